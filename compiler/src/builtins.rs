@@ -1,0 +1,199 @@
+//! Built-in functions: their names, arities and compile-time evaluation.
+//! The flat model refers to them by [`Func`], never by name.
+
+use crate::diagnostic::{did_you_mean, Diagnostic, Span};
+use crate::instantiate::eval::Value;
+use crate::syntax::ast::Name;
+use serde::Serialize;
+use std::ops::RangeInclusive;
+
+/// A scalar built-in function that may appear in flat equations.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Func {
+    Sin,
+    Cos,
+    Tan,
+    Asin,
+    Acos,
+    Atan,
+    Atan2,
+    Sinh,
+    Cosh,
+    Tanh,
+    Exp,
+    Log,
+    Log10,
+    Sqrt,
+    Abs,
+    Sign,
+    Min,
+    Max,
+    Floor,
+    Ceil,
+    Mod,
+    /// `noEvent(e)`: evaluate `e` literally, without event handling.
+    NoEvent,
+}
+
+impl Func {
+    pub fn name(self) -> &'static str {
+        SIGNATURES.iter().find(|s| s.func == Some(self)).map(|s| s.name).unwrap_or("?")
+    }
+
+    /// Numeric value for scalar arguments.
+    pub fn apply(self, a: &[f64]) -> f64 {
+        use Func::*;
+        match self {
+            Sin => a[0].sin(),
+            Cos => a[0].cos(),
+            Tan => a[0].tan(),
+            Asin => a[0].asin(),
+            Acos => a[0].acos(),
+            Atan => a[0].atan(),
+            Atan2 => a[0].atan2(a[1]),
+            Sinh => a[0].sinh(),
+            Cosh => a[0].cosh(),
+            Tanh => a[0].tanh(),
+            Exp => a[0].exp(),
+            Log => a[0].ln(),
+            Log10 => a[0].log10(),
+            Sqrt => a[0].sqrt(),
+            Abs => a[0].abs(),
+            Sign => {
+                if a[0] > 0.0 {
+                    1.0
+                } else if a[0] < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                }
+            }
+            Min => a[0].min(a[1]),
+            Max => a[0].max(a[1]),
+            Floor => a[0].floor(),
+            Ceil => a[0].ceil(),
+            Mod => a[0] - (a[0] / a[1]).floor() * a[1],
+            NoEvent => a[0],
+        }
+    }
+}
+
+pub struct Sig {
+    pub name: &'static str,
+    pub arity: RangeInclusive<usize>,
+    /// `None`: evaluated at compile time only (array constructors, `size`).
+    pub func: Option<Func>,
+}
+
+const fn sig(name: &'static str, lo: usize, hi: usize, func: Option<Func>) -> Sig {
+    Sig { name, arity: lo..=hi, func }
+}
+
+pub const SIGNATURES: &[Sig] = &[
+    sig("sin", 1, 1, Some(Func::Sin)),
+    sig("cos", 1, 1, Some(Func::Cos)),
+    sig("tan", 1, 1, Some(Func::Tan)),
+    sig("asin", 1, 1, Some(Func::Asin)),
+    sig("acos", 1, 1, Some(Func::Acos)),
+    sig("atan", 1, 1, Some(Func::Atan)),
+    sig("atan2", 2, 2, Some(Func::Atan2)),
+    sig("sinh", 1, 1, Some(Func::Sinh)),
+    sig("cosh", 1, 1, Some(Func::Cosh)),
+    sig("tanh", 1, 1, Some(Func::Tanh)),
+    sig("exp", 1, 1, Some(Func::Exp)),
+    sig("log", 1, 1, Some(Func::Log)),
+    sig("log10", 1, 1, Some(Func::Log10)),
+    sig("sqrt", 1, 1, Some(Func::Sqrt)),
+    sig("abs", 1, 1, Some(Func::Abs)),
+    sig("sign", 1, 1, Some(Func::Sign)),
+    sig("min", 2, 2, Some(Func::Min)),
+    sig("max", 2, 2, Some(Func::Max)),
+    sig("floor", 1, 1, Some(Func::Floor)),
+    sig("ceil", 1, 1, Some(Func::Ceil)),
+    sig("mod", 2, 2, Some(Func::Mod)),
+    sig("noEvent", 1, 1, Some(Func::NoEvent)),
+    sig("integer", 1, 1, None),
+    sig("size", 1, 2, None),
+    sig("fill", 2, 2, None),
+    sig("zeros", 1, 1, None),
+    sig("ones", 1, 1, None),
+    sig("sum", 1, 1, None),
+];
+
+/// Names that are valid as calls but are not functions of `SIGNATURES`.
+const OPERATORS: &[&str] = &["der", "assert"];
+
+pub fn lookup(name: &str) -> Option<&'static Sig> {
+    let name = name.strip_prefix("Modelica.Math.").unwrap_or(name);
+    SIGNATURES.iter().find(|s| s.name == name)
+}
+
+pub fn unknown_function(func: &Name) -> Diagnostic {
+    let name = func.dotted();
+    let mut d = Diagnostic::error("E0213", format!("unknown function `{name}`")).at(func.span, "not a built-in function");
+    let names = SIGNATURES.iter().map(|s| s.name).chain(OPERATORS.iter().copied());
+    if let Some(b) = did_you_mean(&name, names) {
+        d = d.hint(format!("did you mean `{b}`?"));
+    } else {
+        d = d.note("user-defined functions are not supported yet");
+    }
+    d
+}
+
+pub fn wrong_arity(func: &Name, sig: &Sig, got: usize, span: Span) -> Diagnostic {
+    let want = if sig.arity.start() == sig.arity.end() {
+        format!("{}", sig.arity.start())
+    } else {
+        format!("{} or {}", sig.arity.start(), sig.arity.end())
+    };
+    Diagnostic::error("E0306", format!("`{}` takes {want} argument(s), but {got} were given", func.dotted()))
+        .at(span, "wrong number of arguments")
+}
+
+/// Evaluates a built-in call at compile time.
+pub fn eval_call(name: &str, args: Vec<Value>, span: Span) -> Result<Value, Diagnostic> {
+    let sig = lookup(name).expect("checked by caller");
+    let type_err = |what: &str| Diagnostic::error("E0306", format!("`{}` expects {what}", sig.name)).at(span, "wrong argument type");
+    if let Some(f) = sig.func {
+        // Element-wise on arrays for the one-argument functions.
+        if args.len() == 1 {
+            if let Value::Array(items) = &args[0] {
+                let mut out = Vec::with_capacity(items.len());
+                for it in items {
+                    out.push(eval_call(name, vec![it.clone()], span)?);
+                }
+                return Ok(Value::Array(out));
+            }
+        }
+        let nums: Option<Vec<f64>> = args.iter().map(|a| a.as_f64()).collect();
+        let Some(nums) = nums else { return Err(type_err("numbers")) };
+        let r = f.apply(&nums);
+        if !r.is_finite() {
+            return Err(Diagnostic::error("E0306", format!("`{}` of {:?} is not a finite number", sig.name, nums))
+                .at(span, "outside the function's domain"));
+        }
+        let integer_result = matches!(f, Func::Abs | Func::Min | Func::Max | Func::Sign)
+            && args.iter().all(|a| matches!(a, Value::Int(_)));
+        return Ok(if integer_result { Value::Int(r as i64) } else { Value::Real(r) });
+    }
+    match (sig.name, args.as_slice()) {
+        ("integer", [v]) => v.as_f64().map(|x| Value::Int(x.floor() as i64)).ok_or_else(|| type_err("a number")),
+        ("size", [Value::Array(items)]) => Ok(Value::Array(vec![Value::Int(items.len() as i64)])),
+        ("size", [Value::Array(items), Value::Int(1)]) => Ok(Value::Int(items.len() as i64)),
+        ("size", _) => Err(type_err("a one-dimensional array (and dimension 1)")),
+        ("fill", [v, Value::Int(n)]) if *n >= 0 => Ok(Value::Array(vec![v.clone(); *n as usize])),
+        ("zeros", [Value::Int(n)]) if *n >= 0 => Ok(Value::Array(vec![Value::Real(0.0); *n as usize])),
+        ("ones", [Value::Int(n)]) if *n >= 0 => Ok(Value::Array(vec![Value::Real(1.0); *n as usize])),
+        ("sum", [Value::Array(items)]) => {
+            let mut acc = 0.0;
+            let mut all_int = true;
+            for it in items {
+                all_int &= matches!(it, Value::Int(_));
+                acc += it.as_f64().ok_or_else(|| type_err("an array of numbers"))?;
+            }
+            Ok(if all_int { Value::Int(acc as i64) } else { Value::Real(acc) })
+        }
+        _ => Err(type_err("other arguments")),
+    }
+}

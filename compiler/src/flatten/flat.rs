@@ -1,0 +1,673 @@
+//! The flat model: the output IR of `flatten` and the input of the
+//! structural stages. Variables are identified by [`VarId`]; names are for
+//! display. Every equation keeps its origin and source span.
+
+use crate::builtins::Func;
+use crate::diagnostic::{SourceMap, Span};
+use serde::Serialize;
+use serde_json::{json, Value as Json};
+use std::fmt::Write as _;
+use std::sync::Arc;
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+pub struct VarId(pub u32);
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScalarType {
+    Real,
+    Integer,
+    Boolean,
+    String,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Variability {
+    Constant,
+    Parameter,
+    Discrete,
+    Continuous,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Causality {
+    None,
+    Input,
+    Output,
+}
+
+/// Modelica's `StateSelect`, ordered from "never" to "always".
+#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum StateSelect {
+    Never,
+    Avoid,
+    #[default]
+    Default,
+    Prefer,
+    Always,
+}
+
+impl StateSelect {
+    pub fn from_literal(s: &str) -> Option<StateSelect> {
+        Some(match s {
+            "never" => StateSelect::Never,
+            "avoid" => StateSelect::Avoid,
+            "default" => StateSelect::Default,
+            "prefer" => StateSelect::Prefer,
+            "always" => StateSelect::Always,
+            _ => return None,
+        })
+    }
+    pub fn literal(self) -> &'static str {
+        match self {
+            StateSelect::Never => "never",
+            StateSelect::Avoid => "avoid",
+            StateSelect::Default => "default",
+            StateSelect::Prefer => "prefer",
+            StateSelect::Always => "always",
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct FlatVar {
+    /// Instance path, e.g. `k[3].flange_b.f`.
+    pub name: String,
+    pub ty: ScalarType,
+    pub variability: Variability,
+    pub causality: Causality,
+    pub flow: bool,
+    /// An input of the simulated model itself: known from outside, not an
+    /// unknown of the equation system.
+    pub external_input: bool,
+    pub protected: bool,
+    /// The binding of a parameter or constant (variables' bindings become
+    /// equations).
+    pub binding: Option<FExpr>,
+    /// The compile-time value of a parameter or constant (Booleans as 0/1).
+    pub value: Option<f64>,
+    pub start: Option<FExpr>,
+    pub start_value: Option<f64>,
+    pub fixed: Option<bool>,
+    /// Units and doc strings are shared between the many variables that
+    /// declare the same one.
+    pub unit: Option<Arc<str>>,
+    pub display_unit: Option<Arc<str>>,
+    pub min: Option<f64>,
+    pub max: Option<f64>,
+    pub nominal: Option<f64>,
+    pub state_select: StateSelect,
+    pub doc: Option<Arc<str>>,
+    /// The declaration in its class.
+    pub span: Span,
+    /// The declaration of the outermost component on the path, in the
+    /// user's model: where to point when talking about this variable.
+    pub user_span: Span,
+}
+
+impl FlatVar {
+    pub fn is_unknown(&self) -> bool {
+        matches!(self.variability, Variability::Continuous | Variability::Discrete) && !self.external_input
+    }
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize)]
+pub enum BinOp {
+    Add,
+    Sub,
+    Mul,
+    Div,
+    Pow,
+    Lt,
+    Le,
+    Gt,
+    Ge,
+    Eq,
+    Ne,
+    And,
+    Or,
+}
+
+impl BinOp {
+    pub fn symbol(self) -> &'static str {
+        match self {
+            BinOp::Add => "+",
+            BinOp::Sub => "-",
+            BinOp::Mul => "*",
+            BinOp::Div => "/",
+            BinOp::Pow => "^",
+            BinOp::Lt => "<",
+            BinOp::Le => "<=",
+            BinOp::Gt => ">",
+            BinOp::Ge => ">=",
+            BinOp::Eq => "==",
+            BinOp::Ne => "<>",
+            BinOp::And => "and",
+            BinOp::Or => "or",
+        }
+    }
+    fn precedence(self) -> u8 {
+        match self {
+            BinOp::Or => 1,
+            BinOp::And => 2,
+            BinOp::Lt | BinOp::Le | BinOp::Gt | BinOp::Ge | BinOp::Eq | BinOp::Ne => 4,
+            BinOp::Add | BinOp::Sub => 5,
+            BinOp::Mul | BinOp::Div => 6,
+            BinOp::Pow => 8,
+        }
+    }
+}
+
+/// A scalar expression over flat variables.
+#[derive(Clone, Debug, PartialEq)]
+pub enum FExpr {
+    Const(f64),
+    Bool(bool),
+    Var(VarId),
+    Time,
+    Der(Box<FExpr>),
+    Neg(Box<FExpr>),
+    Not(Box<FExpr>),
+    Binary(BinOp, Box<FExpr>, Box<FExpr>),
+    Call(Func, Vec<FExpr>),
+    If(Box<FExpr>, Box<FExpr>, Box<FExpr>),
+}
+
+impl FExpr {
+    pub fn binary(op: BinOp, a: FExpr, b: FExpr) -> FExpr {
+        FExpr::Binary(op, Box::new(a), Box::new(b))
+    }
+
+    /// Calls `f` on every variable occurrence (inside `der` too), without
+    /// recursion on the length of `+` chains.
+    pub fn for_each_var(&self, f: &mut impl FnMut(VarId)) {
+        let mut stack: Vec<&FExpr> = vec![self];
+        while let Some(e) = stack.pop() {
+            match e {
+                FExpr::Var(v) => f(*v),
+                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time => {}
+                FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
+                FExpr::Binary(_, a, b) => {
+                    stack.push(b);
+                    stack.push(a);
+                }
+                FExpr::Call(_, args) => stack.extend(args.iter().rev()),
+                FExpr::If(c, a, b) => {
+                    stack.push(b);
+                    stack.push(a);
+                    stack.push(c);
+                }
+            }
+        }
+    }
+
+    fn precedence(&self) -> u8 {
+        match self {
+            FExpr::Binary(op, ..) => op.precedence(),
+            FExpr::Neg(_) => 5,
+            FExpr::Not(_) => 3,
+            FExpr::If(..) => 0,
+            FExpr::Const(x) if *x < 0.0 => 5,
+            _ => 10,
+        }
+    }
+
+    /// Modelica-like text; `name` gives each variable's display name.
+    pub fn write(&self, out: &mut String, name: &dyn Fn(VarId) -> String) {
+        match self {
+            FExpr::Const(x) => out.push_str(&fmt_num(*x)),
+            FExpr::Bool(b) => out.push_str(if *b { "true" } else { "false" }),
+            FExpr::Var(v) => out.push_str(&name(*v)),
+            FExpr::Time => out.push_str("time"),
+            FExpr::Der(x) => {
+                out.push_str("der(");
+                x.write(out, name);
+                out.push(')');
+            }
+            FExpr::Neg(x) => {
+                out.push('-');
+                x.write_prec(out, name, 6);
+            }
+            FExpr::Not(x) => {
+                out.push_str("not ");
+                x.write_prec(out, name, 4);
+            }
+            FExpr::Binary(op, a, b) => {
+                let p = op.precedence();
+                a.write_prec(out, name, p);
+                match op {
+                    BinOp::Mul | BinOp::Div | BinOp::Pow => out.push_str(op.symbol()),
+                    _ => {
+                        out.push(' ');
+                        out.push_str(op.symbol());
+                        out.push(' ');
+                    }
+                }
+                // Right operands of non-associative operators need parentheses
+                // at equal precedence: a - (b - c), a / (b*c), a^(b^c).
+                let right_min = match op {
+                    BinOp::Sub | BinOp::Div | BinOp::Pow => p + 1,
+                    _ if p == 4 => p + 1,
+                    _ => p,
+                };
+                b.write_prec(out, name, right_min);
+            }
+            FExpr::Call(f, args) => {
+                out.push_str(f.name());
+                out.push('(');
+                for (i, a) in args.iter().enumerate() {
+                    if i > 0 {
+                        out.push_str(", ");
+                    }
+                    a.write(out, name);
+                }
+                out.push(')');
+            }
+            FExpr::If(c, a, b) => {
+                out.push_str("if ");
+                c.write(out, name);
+                out.push_str(" then ");
+                a.write(out, name);
+                out.push_str(" else ");
+                b.write(out, name);
+            }
+        }
+    }
+
+    fn write_prec(&self, out: &mut String, name: &dyn Fn(VarId) -> String, min: u8) {
+        if self.precedence() < min {
+            out.push('(');
+            self.write(out, name);
+            out.push(')');
+        } else {
+            self.write(out, name);
+        }
+    }
+}
+
+/// Shortest text that reads back as the same number.
+pub fn fmt_num(x: f64) -> String {
+    if x == 0.0 {
+        return "0".into();
+    }
+    let a = x.abs();
+    if (1e-4..1e15).contains(&a) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
+/// Where an equation came from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum OriginKind {
+    /// An equation of a component's class (`component` empty: the model).
+    Equation { component: Arc<str>, class: Arc<str> },
+    /// A declaration binding `Real x = ...` or modifier `x = ...`.
+    Binding { variable: VarId },
+    /// A connection set (potentials equal, or flows summing to zero).
+    Connection { members: Arc<[String]> },
+    /// A flow variable of a connector that is connected to nothing.
+    UnconnectedFlow { variable: VarId },
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Origin {
+    pub kind: OriginKind,
+    pub span: Span,
+}
+
+#[derive(Clone, Debug)]
+pub struct FlatEquation {
+    pub lhs: FExpr,
+    pub rhs: FExpr,
+    pub origin: Origin,
+}
+
+#[derive(Clone, Debug)]
+pub struct FlatAssert {
+    pub condition: FExpr,
+    pub message: String,
+    pub origin: Origin,
+}
+
+/// The `experiment` annotation of the simulated model.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Experiment {
+    #[serde(rename = "StartTime", skip_serializing_if = "Option::is_none")]
+    pub start_time: Option<f64>,
+    #[serde(rename = "StopTime", skip_serializing_if = "Option::is_none")]
+    pub stop_time: Option<f64>,
+    #[serde(rename = "Tolerance", skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<f64>,
+    #[serde(rename = "Interval", skip_serializing_if = "Option::is_none")]
+    pub interval: Option<f64>,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct FlatModel {
+    pub name: String,
+    pub doc: Option<String>,
+    pub variables: Vec<FlatVar>,
+    pub equations: Vec<FlatEquation>,
+    pub initial_equations: Vec<FlatEquation>,
+    pub asserts: Vec<FlatAssert>,
+    pub experiment: Experiment,
+}
+
+/// Counts for `vibc check`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct Summary {
+    pub variables: usize,
+    pub unknowns: usize,
+    pub parameters: usize,
+    pub constants: usize,
+    pub inputs: usize,
+    pub equations: usize,
+    pub initial_equations: usize,
+    /// Variables that appear differentiated: candidates for states.
+    pub differentiated: usize,
+}
+
+impl FlatModel {
+    pub fn var(&self, id: VarId) -> &FlatVar {
+        &self.variables[id.0 as usize]
+    }
+
+    pub fn summary(&self) -> Summary {
+        let count = |v: Variability| self.variables.iter().filter(|x| x.variability == v).count();
+        let mut differentiated = vec![false; self.variables.len()];
+        for eq in &self.equations {
+            for side in [&eq.lhs, &eq.rhs] {
+                mark_differentiated(side, &mut differentiated);
+            }
+        }
+        Summary {
+            variables: self.variables.len(),
+            unknowns: self.variables.iter().filter(|v| v.is_unknown()).count(),
+            parameters: count(Variability::Parameter),
+            constants: count(Variability::Constant),
+            inputs: self.variables.iter().filter(|v| v.external_input).count(),
+            equations: self.equations.len(),
+            initial_equations: self.initial_equations.len(),
+            differentiated: differentiated.iter().filter(|d| **d).count(),
+        }
+    }
+
+    fn name_fn(&self) -> impl Fn(VarId) -> String + '_ {
+        move |v: VarId| self.variables[v.0 as usize].name.clone()
+    }
+
+    pub fn expr_text(&self, e: &FExpr) -> String {
+        let mut s = String::new();
+        e.write(&mut s, &self.name_fn());
+        s
+    }
+
+    pub fn equation_text(&self, eq: &FlatEquation) -> String {
+        format!("{} = {}", self.expr_text(&eq.lhs), self.expr_text(&eq.rhs))
+    }
+
+    fn origin_text(&self, o: &Origin) -> String {
+        match &o.kind {
+            OriginKind::Equation { component, class } if component.is_empty() => format!("{} (the model)", class),
+            OriginKind::Equation { component, class } => format!("{component}: {class}"),
+            OriginKind::Binding { variable } => format!("binding of {}", self.var(*variable).name),
+            OriginKind::Connection { members } => format!("connection {{{}}}", members.join(", ")),
+            OriginKind::UnconnectedFlow { variable } => format!("{} is not connected", connector_of(&self.var(*variable).name)),
+        }
+    }
+
+    /// Readable Modelica-like text, deterministic for golden tests.
+    pub fn to_text(&self) -> String {
+        let mut out = String::new();
+        match &self.doc {
+            Some(d) => writeln!(out, "model {} {}", self.name, quote(d)).ok(),
+            None => writeln!(out, "model {}", self.name).ok(),
+        };
+        for v in &self.variables {
+            out.push_str("  ");
+            out.push_str(&self.declaration_text(v));
+            out.push_str(";\n");
+        }
+        self.write_equations(&mut out, "initial equation", &self.initial_equations);
+        self.write_equations(&mut out, "equation", &self.equations);
+        if !self.asserts.is_empty() && self.equations.is_empty() {
+            out.push_str("equation\n");
+        }
+        for a in &self.asserts {
+            writeln!(out, "  assert({}, {});  // {}", self.expr_text(&a.condition), quote(&a.message), self.origin_text(&a.origin)).ok();
+        }
+        if self.experiment != Experiment::default() {
+            let e = &self.experiment;
+            let mut parts = Vec::new();
+            for (k, v) in [("StartTime", e.start_time), ("StopTime", e.stop_time), ("Tolerance", e.tolerance), ("Interval", e.interval)] {
+                if let Some(v) = v {
+                    parts.push(format!("{k} = {}", fmt_num(v)));
+                }
+            }
+            writeln!(out, "  annotation(experiment({}));", parts.join(", ")).ok();
+        }
+        writeln!(out, "end {};", self.name).ok();
+        out
+    }
+
+    fn write_equations(&self, out: &mut String, keyword: &str, eqs: &[FlatEquation]) {
+        if eqs.is_empty() {
+            return;
+        }
+        writeln!(out, "{keyword}").ok();
+        let mut last: Option<String> = None;
+        for eq in eqs {
+            let origin = self.origin_text(&eq.origin);
+            if last.as_deref() != Some(origin.as_str()) {
+                writeln!(out, "  // {origin}").ok();
+                last = Some(origin);
+            }
+            writeln!(out, "  {};", self.equation_text(eq)).ok();
+        }
+    }
+
+    pub fn declaration_text(&self, v: &FlatVar) -> String {
+        let mut s = String::new();
+        if v.protected {
+            s.push_str("protected ");
+        }
+        match v.variability {
+            Variability::Constant => s.push_str("constant "),
+            Variability::Parameter => s.push_str("parameter "),
+            Variability::Discrete => s.push_str("discrete "),
+            Variability::Continuous => {}
+        }
+        if v.flow {
+            s.push_str("flow ");
+        }
+        match v.causality {
+            Causality::Input => s.push_str("input "),
+            Causality::Output => s.push_str("output "),
+            Causality::None => {}
+        }
+        s.push_str(match v.ty {
+            ScalarType::Real => "Real",
+            ScalarType::Integer => "Integer",
+            ScalarType::Boolean => "Boolean",
+            ScalarType::String => "String",
+        });
+        s.push(' ');
+        s.push_str(&v.name);
+        let mut attrs: Vec<String> = Vec::new();
+        if let Some(u) = &v.unit {
+            attrs.push(format!("unit = {}", quote(u)));
+        }
+        if let Some(u) = &v.display_unit {
+            attrs.push(format!("displayUnit = {}", quote(u)));
+        }
+        if let Some(x) = v.min {
+            attrs.push(format!("min = {}", fmt_num(x)));
+        }
+        if let Some(x) = v.max {
+            attrs.push(format!("max = {}", fmt_num(x)));
+        }
+        if let Some(x) = v.nominal {
+            attrs.push(format!("nominal = {}", fmt_num(x)));
+        }
+        if let Some(st) = &v.start {
+            attrs.push(format!("start = {}", self.expr_text(st)));
+        }
+        if let Some(f) = v.fixed {
+            attrs.push(format!("fixed = {f}"));
+        }
+        if v.state_select != StateSelect::Default {
+            attrs.push(format!("stateSelect = StateSelect.{}", v.state_select.literal()));
+        }
+        if !attrs.is_empty() {
+            write!(s, "({})", attrs.join(", ")).ok();
+        }
+        if let Some(b) = &v.binding {
+            write!(s, " = {}", self.expr_text(b)).ok();
+        }
+        if let Some(d) = &v.doc {
+            write!(s, " {}", quote(d)).ok();
+        }
+        s
+    }
+
+    /// The flat model as JSON (see `docs/language.md` for the schema).
+    pub fn to_json(&self, sources: &SourceMap) -> Json {
+        let location = |span: Span| {
+            let f = sources.get(span.file);
+            let (line, column) = f.line_col(span.start);
+            json!({ "file": f.name, "line": line, "column": column })
+        };
+        let vars: Vec<Json> = self
+            .variables
+            .iter()
+            .map(|v| {
+                let mut o = json!({
+                    "name": v.name,
+                    "type": v.ty,
+                    "variability": v.variability,
+                    "causality": v.causality,
+                    "flow": v.flow,
+                    "input": v.external_input,
+                    "protected": v.protected,
+                    "fixed": v.fixed.unwrap_or(matches!(v.variability, Variability::Parameter | Variability::Constant)),
+                    "stateSelect": v.state_select,
+                    "declared": location(v.span),
+                });
+                let m = o.as_object_mut().expect("object");
+                let mut put = |k: &str, val: Json| {
+                    m.insert(k.to_string(), val);
+                };
+                if let Some(b) = &v.binding {
+                    put("binding", json!(self.expr_text(b)));
+                }
+                if let Some(x) = v.value {
+                    put("value", json_num(x, v.ty));
+                }
+                if let Some(st) = &v.start {
+                    put("start_expr", json!(self.expr_text(st)));
+                }
+                if let Some(x) = v.start_value {
+                    put("start", json_num(x, v.ty));
+                }
+                if let Some(u) = &v.unit {
+                    put("unit", json!(&**u));
+                }
+                if let Some(u) = &v.display_unit {
+                    put("displayUnit", json!(&**u));
+                }
+                for (k, x) in [("min", v.min), ("max", v.max), ("nominal", v.nominal)] {
+                    if let Some(x) = x {
+                        put(k, json!(x));
+                    }
+                }
+                if let Some(d) = &v.doc {
+                    put("doc", json!(&**d));
+                }
+                o
+            })
+            .collect();
+        let eq_json = |eq: &FlatEquation| {
+            let origin = match &eq.origin.kind {
+                OriginKind::Equation { component, class } => json!({"kind": "equation", "component": &**component, "class": &**class}),
+                OriginKind::Binding { variable } => json!({"kind": "binding", "variable": self.var(*variable).name}),
+                OriginKind::Connection { members } => json!({"kind": "connection", "members": &**members}),
+                OriginKind::UnconnectedFlow { variable } => json!({"kind": "unconnected_flow", "variable": self.var(*variable).name}),
+            };
+            let mut origin = origin;
+            origin.as_object_mut().expect("object").insert("location".into(), location(eq.origin.span));
+            json!({
+                "lhs": self.expr_text(&eq.lhs),
+                "rhs": self.expr_text(&eq.rhs),
+                "text": self.equation_text(eq),
+                "origin": origin,
+            })
+        };
+        json!({
+            "model": self.name,
+            "doc": self.doc,
+            "summary": self.summary(),
+            "variables": vars,
+            "equations": self.equations.iter().map(eq_json).collect::<Vec<_>>(),
+            "initial_equations": self.initial_equations.iter().map(eq_json).collect::<Vec<_>>(),
+            "asserts": self.asserts.iter().map(|a| json!({
+                "condition": self.expr_text(&a.condition),
+                "message": a.message,
+                "location": location(a.origin.span),
+            })).collect::<Vec<_>>(),
+            "experiment": self.experiment,
+        })
+    }
+}
+
+fn json_num(x: f64, ty: ScalarType) -> Json {
+    match ty {
+        ScalarType::Boolean => json!(x != 0.0),
+        ScalarType::Integer => json!(x as i64),
+        _ => json!(x),
+    }
+}
+
+fn mark_differentiated(e: &FExpr, marks: &mut [bool]) {
+    let mut stack = vec![e];
+    while let Some(e) = stack.pop() {
+        match e {
+            FExpr::Der(x) => x.for_each_var(&mut |v| marks[v.0 as usize] = true),
+            FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Var(_) => {}
+            FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
+            FExpr::Binary(_, a, b) => {
+                stack.push(a);
+                stack.push(b);
+            }
+            FExpr::Call(_, args) => stack.extend(args.iter()),
+            FExpr::If(c, a, b) => {
+                stack.push(c);
+                stack.push(a);
+                stack.push(b);
+            }
+        }
+    }
+}
+
+/// `a.b.f` → `a.b`: the connector owning a flow variable.
+fn connector_of(var: &str) -> &str {
+    var.rsplit_once('.').map_or(var, |(c, _)| c)
+}
+
+fn quote(s: &str) -> String {
+    let mut out = String::from("\"");
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            '\n' => out.push_str("\\n"),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}

@@ -1,0 +1,584 @@
+//! Compile-time evaluation of parameter expressions, and resolution of
+//! component references in the instance tree (shared with `flatten`).
+//!
+//! Parameter values are memoized per instance; a parameter whose binding
+//! refers back to itself is reported as a cycle, never looped on.
+
+use super::classes::{Builtin, Classes};
+use super::{child_by_name, InstId, InstKind, Instance};
+use crate::diagnostic::{did_you_mean, Diagnostic, Span};
+use crate::syntax::ast::*;
+use std::collections::HashMap;
+
+/// A compile-time value.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Value {
+    Real(f64),
+    Int(i64),
+    Bool(bool),
+    Str(String),
+    /// An enumeration literal such as `StateSelect.prefer` (the literal).
+    Enum(String),
+    Array(Vec<Value>),
+}
+
+impl Value {
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            Value::Real(_) => "Real",
+            Value::Int(_) => "Integer",
+            Value::Bool(_) => "Boolean",
+            Value::Str(_) => "String",
+            Value::Enum(_) => "enumeration literal",
+            Value::Array(_) => "array",
+        }
+    }
+    pub fn as_f64(&self) -> Option<f64> {
+        match self {
+            Value::Real(x) => Some(*x),
+            Value::Int(n) => Some(*n as f64),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Debug)]
+pub enum EvalError {
+    /// A real problem, to be reported.
+    Diag(Diagnostic),
+    /// The expression depends on a variable, so it has no compile-time
+    /// value; whether that is an error depends on the context.
+    NotParameter { name: String, span: Span },
+    /// Depends on something whose error was already reported.
+    Silent,
+}
+
+impl From<Diagnostic> for EvalError {
+    fn from(d: Diagnostic) -> Self {
+        EvalError::Diag(d)
+    }
+}
+
+type R<T> = Result<T, EvalError>;
+
+/// A `for` loop variable in scope.
+pub type Env<'e> = [(&'e str, i64)];
+
+/// What a component reference denotes.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Target {
+    Node(InstId),
+    LoopVar(i64),
+    Time,
+    Constant(f64),
+    Enum(String),
+    /// Points into a component whose type had an error.
+    Unresolved,
+}
+
+pub const STATE_SELECT: &[&str] = &["never", "avoid", "default", "prefer", "always"];
+
+#[derive(Default)]
+pub struct Evaluator {
+    memo: HashMap<InstId, Value>,
+    active: Vec<InstId>,
+    /// Parameters whose evaluation failed and was reported: asking again
+    /// returns `Silent`, so that one mistake gives one error.
+    failed: std::collections::HashSet<InstId>,
+}
+
+impl Evaluator {
+    /// Resolves `cref` as seen from instance `scope`.
+    pub fn resolve(
+        &mut self,
+        classes: &Classes<'_>,
+        nodes: &[Instance<'_>],
+        cref: &ComponentRef,
+        scope: InstId,
+        env: &Env<'_>,
+    ) -> R<Target> {
+        let first = &cref.parts[0];
+        let n = &first.ident.name;
+        if cref.parts.len() == 1 && first.subscripts.is_empty() {
+            if let Some((_, v)) = env.iter().rev().find(|(name, _)| name == n) {
+                return Ok(Target::LoopVar(*v));
+            }
+        }
+        let Some(mut node) = child_by_name(nodes, scope, n) else {
+            return self.builtin_name(nodes, cref, scope, env);
+        };
+        for (k, part) in cref.parts.iter().enumerate() {
+            if k > 0 {
+                let here = &nodes[node.0 as usize];
+                match &here.kind {
+                    InstKind::Error => return Ok(Target::Unresolved),
+                    InstKind::Model { .. } => match child_by_name(nodes, node, &part.ident.name) {
+                        Some(c) => node = c,
+                        None => {
+                            let names: Vec<&str> =
+                                here.children.iter().map(|c| nodes[c.0 as usize].name.as_str()).collect();
+                            let mut d = Diagnostic::error(
+                                "E0202",
+                                format!("`{}` has no element `{}`", here.path, part.ident.name),
+                            )
+                            .at(part.ident.span, "unknown element");
+                            if let Some(b) = did_you_mean(&part.ident.name, names.iter().copied()) {
+                                d = d.hint(format!("did you mean `{}.{b}`?", here.path));
+                            }
+                            return Err(d.into());
+                        }
+                    },
+                    InstKind::Array { .. } => {
+                        return Err(Diagnostic::error("E0306", format!("`{}` is an array; select an element first", here.path))
+                            .at(part.ident.span, "element of an array")
+                            .hint(format!("write `{}[i].{}`", here.name, part.ident.name))
+                            .into())
+                    }
+                    InstKind::Scalar { ty, .. } => {
+                        return Err(Diagnostic::error(
+                            "E0202",
+                            format!("`{}` is a {} and has no element `{}`", here.path, ty.name(), part.ident.name),
+                        )
+                        .at(part.ident.span, "unknown element")
+                        .into())
+                    }
+                }
+            }
+            for sub in &part.subscripts {
+                node = self.index(classes, nodes, node, sub, scope, env)?;
+            }
+        }
+        Ok(Target::Node(node))
+    }
+
+    fn index(
+        &mut self,
+        classes: &Classes<'_>,
+        nodes: &[Instance<'_>],
+        node: InstId,
+        sub: &Subscript,
+        scope: InstId,
+        env: &Env<'_>,
+    ) -> R<InstId> {
+        let here = &nodes[node.0 as usize];
+        let Subscript::Expr(e) = sub else {
+            let Subscript::Colon(sp) = sub else { unreachable!() };
+            return Err(Diagnostic::error("E0310", "slices `[:]` are not supported yet")
+                .at(*sp, "slice")
+                .hint("use a `for` loop over the elements")
+                .into());
+        };
+        let len = match here.kind {
+            InstKind::Array { len } => len,
+            InstKind::Error => return Err(EvalError::Silent),
+            _ => {
+                return Err(Diagnostic::error("E0306", format!("`{}` is not an array", here.path))
+                    .at(e.span, "cannot index a scalar")
+                    .into())
+            }
+        };
+        let i = match self.eval(classes, nodes, e, scope, env) {
+            Ok(Value::Int(i)) => i,
+            Ok(Value::Real(x)) if x.fract() == 0.0 => x as i64,
+            Ok(v) => {
+                return Err(Diagnostic::error("E0306", format!("array index must be an Integer, found {}", v.type_name()))
+                    .at(e.span, "not an Integer")
+                    .into())
+            }
+            Err(EvalError::NotParameter { name, span }) => {
+                return Err(Diagnostic::error("E0305", "array index must be a parameter expression or loop variable")
+                    .at(e.span, "index depends on a variable")
+                    .also(span, format!("`{name}` varies in time"))
+                    .into())
+            }
+            Err(other) => return Err(other),
+        };
+        if i < 1 || i as usize > len {
+            return Err(Diagnostic::error("E0303", format!("index {i} is out of range for `{}` of size {len}", here.path))
+                .at(e.span, format!("valid indices are 1 to {len}"))
+                .also(here.span, format!("`{}` declared here", here.name))
+                .into());
+        }
+        Ok(here.children[i as usize - 1])
+    }
+
+    fn builtin_name(&mut self, nodes: &[Instance<'_>], cref: &ComponentRef, scope: InstId, env: &Env<'_>) -> R<Target> {
+        let names: Vec<&str> = cref.parts.iter().map(|p| p.ident.name.as_str()).collect();
+        let plain = cref.parts.iter().all(|p| p.subscripts.is_empty());
+        match (names.as_slice(), plain) {
+            (["time"], true) => return Ok(Target::Time),
+            (["pi"], true) | (["Modelica", "Constants", "pi"], true) => return Ok(Target::Constant(std::f64::consts::PI)),
+            (["StateSelect", lit], true) => {
+                if STATE_SELECT.contains(lit) {
+                    return Ok(Target::Enum(lit.to_string()));
+                }
+                return Err(Diagnostic::error("E0202", format!("`StateSelect` has no literal `{lit}`"))
+                    .at(cref.parts[1].ident.span, "unknown literal")
+                    .note("literals: never, avoid, default, prefer, always")
+                    .into());
+            }
+            _ => {}
+        }
+        let first = &cref.parts[0].ident;
+        let here = &nodes[scope.0 as usize];
+        let mut candidates: Vec<&str> = here.children.iter().map(|c| nodes[c.0 as usize].name.as_str()).collect();
+        candidates.extend(env.iter().map(|(n, _)| *n));
+        candidates.extend(["time", "pi"]);
+        let scope_desc = if here.path.is_empty() { "the model".to_string() } else { format!("`{}`", here.path) };
+        let mut d = Diagnostic::error("E0202", format!("unknown variable `{}`", first.name))
+            .at(first.span, format!("not found in {scope_desc}"));
+        if let Some(b) = did_you_mean(&first.name, candidates.iter().copied()) {
+            d = d.hint(format!("did you mean `{b}`?"));
+        }
+        Err(d.into())
+    }
+
+    /// The value of a parameter or constant scalar instance.
+    pub fn param_value(&mut self, classes: &Classes<'_>, nodes: &[Instance<'_>], id: InstId, at: Span) -> R<Value> {
+        if let Some(v) = self.memo.get(&id) {
+            return Ok(v.clone());
+        }
+        if self.failed.contains(&id) {
+            return Err(EvalError::Silent);
+        }
+        let r = self.param_value_uncached(classes, nodes, id, at);
+        if let Err(EvalError::Diag(_)) = &r {
+            self.failed.insert(id);
+        }
+        r
+    }
+
+    fn param_value_uncached(&mut self, classes: &Classes<'_>, nodes: &[Instance<'_>], id: InstId, at: Span) -> R<Value> {
+        let inst = &nodes[id.0 as usize];
+        let InstKind::Scalar { ty, attrs, binding } = &inst.kind else {
+            return Err(EvalError::Silent);
+        };
+        if let Some(pos) = self.active.iter().position(|a| *a == id) {
+            let mut chain: Vec<&str> = self.active[pos..].iter().map(|a| nodes[a.0 as usize].path.as_str()).collect();
+            chain.push(&inst.path);
+            let mut d = Diagnostic::error("E0304", format!("cyclic parameter binding: {}", chain.join(" → ")))
+                .at(inst.span, "this parameter depends on itself")
+                .hint("break the cycle by giving one of these parameters a literal value");
+            for a in &self.active[pos + 1..] {
+                d = d.also(nodes[a.0 as usize].span, "part of the cycle");
+            }
+            let members: Vec<InstId> = self.active[pos..].to_vec();
+            self.failed.extend(members);
+            return Err(d.into());
+        }
+        let source = binding.clone().or_else(|| attrs.item("start").and_then(|s| s.m.binding.clone()));
+        let Some(b) = source else {
+            let user = super::user_span(nodes, id);
+            let mut d = Diagnostic::error("E0305", format!("parameter `{}` has no value", inst.path));
+            d = if user != inst.span {
+                d.at(user, format!("`{}` is not given a value here", inst.path)).also(inst.span, "declared without a value")
+            } else {
+                d.at(inst.span, "declared without a value")
+            };
+            if at != inst.span && at != user {
+                d = d.also(at, "value needed here");
+            }
+            let (comp, param) = inst.path.rsplit_once('.').unwrap_or(("", &inst.path));
+            let example = if comp.is_empty() { format!("`parameter Real {param} = ...;`") } else { format!("`{comp}({param} = ...)`") };
+            return Err(d
+                .hint(format!("give it a value with a modifier such as {example}, or on the command line with `--set {}=...`", inst.path))
+                .into());
+        };
+        self.active.push(id);
+        let r = self.eval(classes, nodes, b.expr, b.scope, &[]).and_then(|v| select(v, &b.select, b.expr.span));
+        self.active.pop();
+        let v = r?;
+        let v = match (ty, v) {
+            (Builtin::Real, Value::Int(n)) => Value::Real(n as f64),
+            (Builtin::Integer, Value::Real(x)) if x.fract() == 0.0 => Value::Int(x as i64),
+            (Builtin::Integer, v @ Value::Real(_)) | (Builtin::Boolean, v @ (Value::Real(_) | Value::Int(_))) | (Builtin::Real, v @ Value::Bool(_)) => {
+                return Err(Diagnostic::error("E0306", format!("`{}` is {} but its value is {}", inst.path, article(ty.name()), article(v.type_name())))
+                    .at(b.expr.span, format!("{} value", v.type_name()))
+                    .also(inst.span, format!("declared {}", ty.name()))
+                    .into())
+            }
+            (_, v) => v,
+        };
+        self.memo.insert(id, v.clone());
+        Ok(v)
+    }
+
+    /// Evaluates an expression at compile time.
+    pub fn eval(&mut self, classes: &Classes<'_>, nodes: &[Instance<'_>], e: &Expr, scope: InstId, env: &Env<'_>) -> R<Value> {
+        match &e.kind {
+            ExprKind::Number { value, integer } => {
+                if *integer && *value <= i64::MAX as f64 {
+                    Ok(Value::Int(*value as i64))
+                } else {
+                    Ok(Value::Real(*value))
+                }
+            }
+            ExprKind::String(s) => Ok(Value::Str(s.clone())),
+            ExprKind::Bool(b) => Ok(Value::Bool(*b)),
+            ExprKind::Ref(cref) => match self.resolve(classes, nodes, cref, scope, env)? {
+                Target::LoopVar(i) => Ok(Value::Int(i)),
+                Target::Constant(x) => Ok(Value::Real(x)),
+                Target::Enum(l) => Ok(Value::Enum(l)),
+                Target::Time => Err(EvalError::NotParameter { name: "time".into(), span: e.span }),
+                Target::Unresolved => Err(EvalError::Silent),
+                Target::Node(id) => self.node_value(classes, nodes, id, e.span),
+            },
+            ExprKind::Array(items) => {
+                let mut out = Vec::with_capacity(items.len());
+                for it in items {
+                    out.push(self.eval(classes, nodes, it, scope, env)?);
+                }
+                Ok(Value::Array(out))
+            }
+            ExprKind::Range { start, step, stop } => {
+                let a = self.eval(classes, nodes, start, scope, env)?;
+                let b = self.eval(classes, nodes, stop, scope, env)?;
+                let s = match step {
+                    Some(s) => self.eval(classes, nodes, s, scope, env)?,
+                    None => Value::Int(1),
+                };
+                match (a, s, b) {
+                    (Value::Int(a), Value::Int(s), Value::Int(b)) => {
+                        if s == 0 {
+                            return Err(Diagnostic::error("E0306", "range step is zero").at(e.span, "infinite range").into());
+                        }
+                        let count = if (s > 0 && b < a) || (s < 0 && b > a) { 0 } else { ((b - a) / s + 1) as usize };
+                        if count > 100_000_000 {
+                            return Err(Diagnostic::error("E0306", format!("range has {count} elements")).at(e.span, "too large").into());
+                        }
+                        Ok(Value::Array((0..count as i64).map(|k| Value::Int(a + k * s)).collect()))
+                    }
+                    (a, _, b) => Err(Diagnostic::error("E0306", format!("range bounds must be Integers, found {} and {}", a.type_name(), b.type_name()))
+                        .at(e.span, "not an Integer range")
+                        .into()),
+                }
+            }
+            ExprKind::Unary { op, operand } => {
+                let v = self.eval(classes, nodes, operand, scope, env)?;
+                unary(*op, v, e.span)
+            }
+            ExprKind::Binary { op, lhs, rhs } => {
+                let a = self.eval(classes, nodes, lhs, scope, env)?;
+                let b = self.eval(classes, nodes, rhs, scope, env)?;
+                binary(*op, a, b, e.span)
+            }
+            ExprKind::If { branches, otherwise } => {
+                for (c, v) in branches {
+                    match self.eval(classes, nodes, c, scope, env)? {
+                        Value::Bool(true) => return self.eval(classes, nodes, v, scope, env),
+                        Value::Bool(false) => {}
+                        other => {
+                            return Err(Diagnostic::error("E0306", format!("condition must be Boolean, found {}", other.type_name()))
+                                .at(c.span, "not a Boolean")
+                                .into())
+                        }
+                    }
+                }
+                self.eval(classes, nodes, otherwise, scope, env)
+            }
+            ExprKind::Call { func, args, named } => self.call(classes, nodes, e, func, args, named, scope, env),
+            ExprKind::Tuple(_) => Err(Diagnostic::error("E0306", "a parenthesized list is not a value")
+                .at(e.span, "tuple")
+                .hint("use `{...}` for an array")
+                .into()),
+        }
+    }
+
+    fn node_value(&mut self, classes: &Classes<'_>, nodes: &[Instance<'_>], id: InstId, span: Span) -> R<Value> {
+        let inst = &nodes[id.0 as usize];
+        match &inst.kind {
+            InstKind::Scalar { .. } => match inst.prefixes.variability {
+                Variability::Parameter | Variability::Constant => self.param_value(classes, nodes, id, span),
+                _ => Err(EvalError::NotParameter { name: inst.path.clone(), span }),
+            },
+            InstKind::Array { .. } => {
+                let kids = inst.children.clone();
+                let mut out = Vec::with_capacity(kids.len());
+                for k in kids {
+                    out.push(self.node_value(classes, nodes, k, span)?);
+                }
+                Ok(Value::Array(out))
+            }
+            InstKind::Model { .. } => Err(Diagnostic::error("E0306", format!("`{}` is a component, not a value", inst.path))
+                .at(span, "component used as a value")
+                .into()),
+            InstKind::Error => Err(EvalError::Silent),
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn call(
+        &mut self,
+        classes: &Classes<'_>,
+        nodes: &[Instance<'_>],
+        e: &Expr,
+        func: &Name,
+        args: &[Expr],
+        named: &[(Ident, Expr)],
+        scope: InstId,
+        env: &Env<'_>,
+    ) -> R<Value> {
+        let fname = func.dotted();
+        if let Some((id, _)) = named.first() {
+            return Err(Diagnostic::error("E0306", format!("`{fname}` takes no named arguments")).at(id.span, "named argument").into());
+        }
+        if matches!(fname.as_str(), "der" | "initial" | "pre" | "edge" | "change") {
+            return Err(EvalError::NotParameter { name: format!("{fname}(...)"), span: e.span });
+        }
+        let Some(sig) = crate::builtins::lookup(&fname) else {
+            return Err(crate::builtins::unknown_function(func).into());
+        };
+        if !sig.arity.contains(&args.len()) {
+            return Err(crate::builtins::wrong_arity(func, sig, args.len(), e.span).into());
+        }
+        let mut vals = Vec::with_capacity(args.len());
+        for a in args {
+            vals.push(self.eval(classes, nodes, a, scope, env)?);
+        }
+        crate::builtins::eval_call(&fname, vals, e.span).map_err(EvalError::Diag)
+    }
+}
+
+/// "a Real", "an Integer".
+pub fn article(word: &str) -> String {
+    match word.chars().next() {
+        Some('A' | 'E' | 'I' | 'O' | 'U' | 'a' | 'e' | 'i' | 'o' | 'u') => format!("an {word}"),
+        _ => format!("a {word}"),
+    }
+}
+
+/// Applies the element selection of a split array modifier.
+pub fn select(v: Value, indices: &[usize], span: Span) -> R<Value> {
+    let mut v = v;
+    for &i in indices {
+        v = match v {
+            Value::Array(mut items) => {
+                if i == 0 || i > items.len() {
+                    return Err(Diagnostic::error("E0303", format!("the array has {} elements but element {i} is needed", items.len()))
+                        .at(span, "too few elements")
+                        .hint("give one value per array element, or mark the modifier `each`")
+                        .into());
+                }
+                items.swap_remove(i - 1)
+            }
+            // A scalar given for an array is used for every element.
+            scalar => scalar,
+        };
+    }
+    Ok(v)
+}
+
+fn unary(op: UnOp, v: Value, span: Span) -> R<Value> {
+    Ok(match (op, v) {
+        (UnOp::Neg, Value::Real(x)) => Value::Real(-x),
+        (UnOp::Neg, Value::Int(n)) => Value::Int(-n),
+        (UnOp::Plus, v @ (Value::Real(_) | Value::Int(_))) => v,
+        (UnOp::Not, Value::Bool(b)) => Value::Bool(!b),
+        (op, Value::Array(items)) if op != UnOp::Not => {
+            Value::Array(items.into_iter().map(|x| unary(op, x, span)).collect::<R<Vec<_>>>()?)
+        }
+        (op, v) => {
+            return Err(Diagnostic::error("E0306", format!("operator `{}` cannot be applied to a {}", un_sym(op), v.type_name()))
+                .at(span, "type mismatch")
+                .into())
+        }
+    })
+}
+
+fn un_sym(op: UnOp) -> &'static str {
+    match op {
+        UnOp::Neg => "-",
+        UnOp::Plus => "+",
+        UnOp::Not => "not",
+    }
+}
+
+pub fn bin_sym(op: BinOp) -> &'static str {
+    match op {
+        BinOp::Add => "+",
+        BinOp::Sub => "-",
+        BinOp::Mul => "*",
+        BinOp::Div => "/",
+        BinOp::Pow => "^",
+        BinOp::Lt => "<",
+        BinOp::Le => "<=",
+        BinOp::Gt => ">",
+        BinOp::Ge => ">=",
+        BinOp::Eq => "==",
+        BinOp::Ne => "<>",
+        BinOp::And => "and",
+        BinOp::Or => "or",
+    }
+}
+
+fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
+    use Value::*;
+    let mismatch = |a: &Value, b: &Value| -> EvalError {
+        Diagnostic::error("E0306", format!("operator `{}` cannot combine a {} and a {}", bin_sym(op), a.type_name(), b.type_name()))
+            .at(span, "type mismatch")
+            .into()
+    };
+    Ok(match (op, a, b) {
+        (BinOp::And, Bool(x), Bool(y)) => Bool(x && y),
+        (BinOp::Or, Bool(x), Bool(y)) => Bool(x || y),
+        (BinOp::Eq, Bool(x), Bool(y)) => Bool(x == y),
+        (BinOp::Ne, Bool(x), Bool(y)) => Bool(x != y),
+        (BinOp::Eq, Enum(x), Enum(y)) => Bool(x == y),
+        (BinOp::Ne, Enum(x), Enum(y)) => Bool(x != y),
+        (BinOp::Eq, Str(x), Str(y)) => Bool(x == y),
+        (BinOp::Add, Str(x), Str(y)) => Str(x + &y),
+        (op, Int(x), Int(y)) if matches!(op, BinOp::Add | BinOp::Sub | BinOp::Mul) => {
+            let r = match op {
+                BinOp::Add => x.checked_add(y),
+                BinOp::Sub => x.checked_sub(y),
+                _ => x.checked_mul(y),
+            };
+            match r {
+                Some(n) => Int(n),
+                None => return Err(Diagnostic::error("E0306", "Integer overflow").at(span, "result does not fit 64 bits").into()),
+            }
+        }
+        (op, Array(xs), Array(ys)) if matches!(op, BinOp::Add | BinOp::Sub) => {
+            if xs.len() != ys.len() {
+                return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", xs.len(), ys.len()))
+                    .at(span, "size mismatch")
+                    .into());
+            }
+            Array(xs.into_iter().zip(ys).map(|(x, y)| binary(op, x, y, span)).collect::<R<Vec<_>>>()?)
+        }
+        (op, Array(xs), y) if matches!(op, BinOp::Mul | BinOp::Div) && !matches!(y, Array(_)) => {
+            Array(xs.into_iter().map(|x| binary(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?)
+        }
+        (BinOp::Mul, x, Array(ys)) if !matches!(x, Array(_)) => {
+            Array(ys.into_iter().map(|y| binary(BinOp::Mul, x.clone(), y, span)).collect::<R<Vec<_>>>()?)
+        }
+        (op, a, b) => {
+            let (Some(x), Some(y)) = (a.as_f64(), b.as_f64()) else { return Err(mismatch(&a, &b)) };
+            match op {
+                BinOp::Add => Real(x + y),
+                BinOp::Sub => Real(x - y),
+                BinOp::Mul => Real(x * y),
+                BinOp::Div => {
+                    if y == 0.0 {
+                        return Err(Diagnostic::error("E0306", "division by zero").at(span, "divisor evaluates to 0").into());
+                    }
+                    Real(x / y)
+                }
+                BinOp::Pow => {
+                    let r = x.powf(y);
+                    if !r.is_finite() {
+                        return Err(Diagnostic::error("E0306", format!("{x}^{y} is not a finite number")).at(span, "here").into());
+                    }
+                    Real(r)
+                }
+                BinOp::Lt => Bool(x < y),
+                BinOp::Le => Bool(x <= y),
+                BinOp::Gt => Bool(x > y),
+                BinOp::Ge => Bool(x >= y),
+                BinOp::Eq => Bool(x == y),
+                BinOp::Ne => Bool(x != y),
+                BinOp::And | BinOp::Or => return Err(mismatch(&a, &b)),
+            }
+        }
+    })
+}

@@ -1,0 +1,635 @@
+//! Instantiation: the AST of the user's file and the standard library in,
+//! an instance tree out. Each node is a component (a model instance, an
+//! array, or a scalar of a built-in type) with its merged modifiers.
+//!
+//! This stage resolves class names, applies `extends` and modifiers
+//! (outer over inner) and evaluates structural parameters (array sizes).
+//! It must not create equations: that is `flatten`'s job.
+
+pub mod classes;
+pub mod eval;
+pub mod modification;
+
+use crate::diagnostic::{did_you_mean, Diagnostic, Span};
+use crate::syntax::ast::*;
+use classes::{Builtin, ClassId, ClassRef, Classes};
+use eval::{EvalError, Evaluator, Value};
+use modification::{merge, Mod};
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct InstId(pub u32);
+
+/// Attributes a built-in scalar accepts as modifiers.
+pub const REAL_ATTRIBUTES: &[&str] =
+    &["start", "fixed", "unit", "displayUnit", "min", "max", "nominal", "stateSelect", "quantity"];
+const OTHER_ATTRIBUTES: &[&str] = &["start", "fixed", "min", "max", "quantity"];
+
+pub struct Instance<'a> {
+    /// Last segment, e.g. `m[3]` or `mass`.
+    pub name: String,
+    /// Full path, e.g. `chain.m[3]`; empty for the model itself.
+    pub path: String,
+    pub parent: Option<InstId>,
+    pub kind: InstKind<'a>,
+    /// In declaration order (for arrays: element order).
+    pub children: Vec<InstId>,
+    pub decl: Option<&'a Component>,
+    pub prefixes: Prefixes,
+    /// Is this a connector (or an element of an array of connectors)?
+    pub connector: bool,
+    pub protected: bool,
+    pub span: Span,
+}
+
+pub enum InstKind<'a> {
+    Model {
+        class: ClassId,
+        /// Equations of the class and its bases, each with the class it
+        /// was written in.
+        equations: Vec<(&'a Equation, ClassId)>,
+        initial_equations: Vec<(&'a Equation, ClassId)>,
+    },
+    Array {
+        len: usize,
+    },
+    Scalar {
+        ty: Builtin,
+        attrs: Mod<'a>,
+        binding: Option<modification::Binding<'a>>,
+    },
+    /// A component whose type could not be resolved; errors about it were
+    /// reported, and references into it are silently accepted.
+    Error,
+}
+
+pub struct InstanceTree<'a> {
+    pub nodes: Vec<Instance<'a>>,
+    pub root: InstId,
+    pub root_class: ClassId,
+}
+
+impl<'a> InstanceTree<'a> {
+    pub fn node(&self, id: InstId) -> &Instance<'a> {
+        &self.nodes[id.0 as usize]
+    }
+}
+
+/// Finds a child by name (not for array elements).
+pub fn child_by_name(nodes: &[Instance<'_>], id: InstId, name: &str) -> Option<InstId> {
+    nodes[id.0 as usize].children.iter().copied().find(|c| nodes[c.0 as usize].name == name)
+}
+
+/// Where to point when talking about an instance to the user: the
+/// declaration, in the simulated model, of the outermost component on its
+/// path.
+pub fn user_span(nodes: &[Instance<'_>], mut id: InstId) -> Span {
+    loop {
+        let n = &nodes[id.0 as usize];
+        match n.parent {
+            Some(p) if nodes[p.0 as usize].parent.is_none() => return n.span,
+            Some(p) => id = p,
+            None => return n.span,
+        }
+    }
+}
+
+/// Instance nesting deeper than this is reported as recursive.
+const MAX_DEPTH: usize = 64;
+
+struct Instantiator<'a, 'c, 'd> {
+    classes: &'c Classes<'a>,
+    nodes: Vec<Instance<'a>>,
+    eval: Evaluator,
+    diags: &'d mut Vec<Diagnostic>,
+}
+
+/// Builds the instance tree of class `root`, with `top_mod` (from `--set`)
+/// applied to it.
+pub fn instantiate<'a>(
+    classes: &Classes<'a>,
+    root: ClassId,
+    top_mod: impl FnOnce(InstId, &mut Vec<Diagnostic>) -> Mod<'a>,
+    diags: &mut Vec<Diagnostic>,
+) -> (InstanceTree<'a>, Evaluator) {
+    let def = classes.def(root);
+    let mut inst = Instantiator { classes, nodes: Vec::new(), eval: Evaluator::default(), diags };
+    let root_id = inst.push(Instance {
+        name: String::new(),
+        path: String::new(),
+        parent: None,
+        kind: InstKind::Error,
+        children: Vec::new(),
+        decl: None,
+        prefixes: Prefixes::default(),
+        connector: def.kind == ClassKind::Connector,
+        protected: false,
+        span: def.name.span,
+    });
+    let m = top_mod(root_id, inst.diags);
+    match &def.body {
+        ClassBody::Long(_) => {
+            inst.nodes[0].kind =
+                InstKind::Model { class: root, equations: Vec::new(), initial_equations: Vec::new() };
+            inst.elaborate(root_id, root, m, 0);
+        }
+        ClassBody::Short(_) => {
+            inst.diags.push(
+                Diagnostic::error("E0206", format!("`{}` is a short class definition, not a model", def.name.name))
+                    .at(def.name.span, "cannot be simulated"),
+            );
+        }
+    }
+    let tree = InstanceTree { nodes: inst.nodes, root: root_id, root_class: root };
+    (tree, inst.eval)
+}
+
+/// A component collected from a class and its bases.
+struct Collected<'a> {
+    comp: &'a Component,
+    lexical: ClassId,
+    m: Mod<'a>,
+    /// Made `final` by an `extends` modifier: no outer modifier may change it.
+    is_final: Option<Span>,
+}
+
+impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
+    fn push(&mut self, inst: Instance<'a>) -> InstId {
+        self.nodes.push(inst);
+        InstId(self.nodes.len() as u32 - 1)
+    }
+
+    /// Fills a model instance: collects its elements through `extends`,
+    /// merges modifiers and instantiates every component.
+    fn elaborate(&mut self, node: InstId, class: ClassId, m: Mod<'a>, depth: usize) {
+        let mut items: Vec<Collected<'a>> = Vec::new();
+        let mut eqs = Vec::new();
+        let mut ieqs = Vec::new();
+        let mut stack = vec![class];
+        self.collect(class, node, Mod::default(), &mut items, &mut eqs, &mut ieqs, &mut stack);
+        if let InstKind::Model { equations, initial_equations, .. } = &mut self.nodes[node.0 as usize].kind {
+            *equations = eqs;
+            *initial_equations = ieqs;
+        }
+
+        // Duplicate names.
+        for (i, it) in items.iter().enumerate() {
+            if let Some(prev) = items[..i].iter().find(|p| p.comp.name.name == it.comp.name.name) {
+                self.diags.push(
+                    Diagnostic::error("E0204", format!("`{}` is declared twice", it.comp.name.name))
+                        .at(it.comp.name.span, "declared again here")
+                        .also(prev.comp.name.span, "first declared here")
+                        .hint("give each component its own name"),
+                );
+            }
+        }
+        let names: Vec<&str> = items.iter().map(|i| i.comp.name.name.as_str()).collect();
+        self.check_mod_names(&m, &names, class);
+
+        // Outer modifier over the class's own.
+        let mut decls: Vec<(usize, Collected<'a>)> = Vec::new();
+        for (i, it) in items.into_iter().enumerate() {
+            if let (Some(fin), Some(outer)) = (it.is_final, m.item(&it.comp.name.name)) {
+                self.diags.push(
+                    Diagnostic::error("E0212", format!("`{}` is final and cannot be modified", it.comp.name.name))
+                        .at(outer.span, "modified here")
+                        .also(fin, "made final here"),
+                );
+                decls.push((i, it));
+                continue;
+            }
+            let outer = m.child(&it.comp.name.name);
+            let merged = merge(outer, it.m, self.diags);
+            decls.push((i, Collected { m: merged, ..it }));
+        }
+        // Scalars first, then components, then arrays, so that array sizes
+        // can refer to parameters declared anywhere in the class.
+        let priority = |c: &Collected<'a>| -> u8 {
+            if !c.comp.subscripts.is_empty() || !c.comp.type_subscripts.is_empty() {
+                2
+            } else if matches!(self.classes.lookup(Some(c.lexical), &c.comp.type_name), Ok(ClassRef::Builtin(_))) {
+                0
+            } else {
+                1
+            }
+        };
+        let mut order: Vec<(u8, usize)> = decls.iter().map(|(i, c)| (priority(c), *i)).collect();
+        order.sort();
+        let mut slots: Vec<Option<InstId>> = vec![None; decls.len()];
+        let mut decls: Vec<Option<Collected<'a>>> = decls.into_iter().map(|(_, c)| Some(c)).collect();
+        for (_, i) in order {
+            let c = decls[i].take().expect("each declaration once");
+            let id = self.component(node, c, depth + 1);
+            slots[i] = Some(id);
+            self.nodes[node.0 as usize].children.push(id);
+        }
+        self.nodes[node.0 as usize].children = slots.into_iter().flatten().collect();
+    }
+
+    /// Collects components and equations of `class` and, recursively, of
+    /// its base classes. `ext` holds the modifiers of the `extends` clauses
+    /// that led here, outermost first.
+    #[allow(clippy::too_many_arguments)]
+    fn collect(
+        &mut self,
+        class: ClassId,
+        node: InstId,
+        ext: Mod<'a>,
+        out: &mut Vec<Collected<'a>>,
+        eqs: &mut Vec<(&'a Equation, ClassId)>,
+        ieqs: &mut Vec<(&'a Equation, ClassId)>,
+        stack: &mut Vec<ClassId>,
+    ) {
+        let def = self.classes.def(class);
+        let ClassBody::Long(comp) = &def.body else { return };
+        for el in &comp.elements {
+            match el {
+                Element::Extends(x) => {
+                    let base = match self.classes.lookup(Some(class), &x.base) {
+                        Ok(r) => r,
+                        Err(d) => {
+                            self.diags.push(d);
+                            continue;
+                        }
+                    };
+                    let base = match self.long_class_of(base, &x.base) {
+                        Some(b) => b,
+                        None => continue,
+                    };
+                    if stack.contains(&base) {
+                        let cycle: Vec<&str> = stack.iter().map(|c| self.classes.full_name(*c)).collect();
+                        self.diags.push(
+                            Diagnostic::error("E0205", format!("cyclic `extends`: {} → {}", cycle.join(" → "), self.classes.full_name(base)))
+                                .at(x.base.span, "extends a class that extends this one")
+                                .hint("a class cannot inherit from itself, directly or through its bases"),
+                        );
+                        continue;
+                    }
+                    let own = Mod::from_ast(x.modification.as_ref(), node, self.diags);
+                    let own_items = own.clone();
+                    let combined = merge(ext.clone(), own, self.diags);
+                    let before = out.len();
+                    stack.push(base);
+                    self.collect(base, node, combined.clone(), out, eqs, ieqs, stack);
+                    stack.pop();
+                    let names: Vec<&'a str> = out[before..].iter().map(|c| c.comp.name.name.as_str()).collect();
+                    self.check_mod_names(&own_items, &names, base);
+                }
+                Element::Component(c) => {
+                    let own = Mod::from_ast(c.modification.as_ref(), node, self.diags);
+                    let is_final = ext.item(&c.name.name).filter(|i| i.is_final).map(|i| i.span);
+                    let m = merge(ext.child(&c.name.name), own, self.diags);
+                    out.push(Collected { comp: c, lexical: class, m, is_final });
+                }
+                Element::Import(_) | Element::Class(_) => {}
+            }
+        }
+        eqs.extend(comp.equations.iter().map(|e| (e, class)));
+        ieqs.extend(comp.initial_equations.iter().map(|e| (e, class)));
+    }
+
+    /// The long class behind a class reference used in `extends`.
+    fn long_class_of(&mut self, r: ClassRef, name: &Name) -> Option<ClassId> {
+        let mut r = r;
+        for _ in 0..32 {
+            match r {
+                ClassRef::Builtin(b) => {
+                    self.diags.push(
+                        Diagnostic::error("E0310", format!("extending the built-in type `{}` is not supported", b.name()))
+                            .at(name.span, "not supported")
+                            .hint("use a short class definition instead: `type T = Real(...);`"),
+                    );
+                    return None;
+                }
+                ClassRef::Class(c) => match &self.classes.def(c).body {
+                    ClassBody::Long(_) => return Some(c),
+                    ClassBody::Short(s) => match self.classes.lookup(self.classes.get(c).parent, &s.base) {
+                        Ok(next) => r = next,
+                        Err(d) => {
+                            self.diags.push(d);
+                            return None;
+                        }
+                    },
+                },
+            }
+        }
+        self.diags.push(Diagnostic::error("E0205", "cyclic short class definitions").at(name.span, "here"));
+        None
+    }
+
+    /// Reports modifiers that name no element of the class.
+    fn check_mod_names(&mut self, m: &Mod<'a>, names: &[&str], class: ClassId) {
+        for item in &m.items {
+            if !names.contains(&item.name.name.as_str()) {
+                let mut d = Diagnostic::error(
+                    "E0203",
+                    format!("unknown modifier `{}`: class `{}` has no element of that name", item.name.name, self.classes.full_name(class)),
+                )
+                .at(item.name.span, "no such element");
+                if let Some(best) = did_you_mean(&item.name.name, names.iter().copied()) {
+                    d = d.hint(format!("did you mean `{best}`?"));
+                } else if !names.is_empty() {
+                    d = d.note(format!("elements of `{}`: {}", self.classes.full_name(class), names.join(", ")));
+                }
+                self.diags.push(d);
+            }
+        }
+    }
+
+    /// Instantiates one declared component (an array or a single element).
+    fn component(&mut self, parent: InstId, c: Collected<'a>, depth: usize) -> InstId {
+        let comp = c.comp;
+        let path = |name: &str, nodes: &[Instance<'a>]| {
+            let pp = &nodes[parent.0 as usize].path;
+            if pp.is_empty() { name.to_string() } else { format!("{pp}.{name}") }
+        };
+        let resolved = self.classes.lookup(Some(c.lexical), &comp.type_name);
+        let (target, m, causality, connector) = match resolved {
+            Ok(r) => self.follow_short(r, c.m, parent, &comp.type_name),
+            Err(d) => {
+                self.diags.push(d);
+                let id = self.push(Instance {
+                    name: comp.name.name.clone(),
+                    path: path(&comp.name.name, &self.nodes),
+                    parent: Some(parent),
+                    kind: InstKind::Error,
+                    children: Vec::new(),
+                    decl: Some(comp),
+                    prefixes: comp.prefixes,
+                    connector: false,
+                    protected: comp.protected,
+                    span: comp.name.span,
+                });
+                return id;
+            }
+        };
+        let mut prefixes = comp.prefixes;
+        if prefixes.causality == Causality::None {
+            prefixes.causality = causality;
+        }
+        let parent_connector = self.nodes[parent.0 as usize].connector;
+        let connector = connector || (parent_connector && !matches!(target, Some(ClassRef::Builtin(_))));
+
+        // Array dimensions (structural: evaluated now).
+        let mut dims = Vec::new();
+        for s in comp.subscripts.iter().chain(comp.type_subscripts.iter()) {
+            match s {
+                Subscript::Colon(sp) => self.diags.push(
+                    Diagnostic::error("E0305", "array size `:` must be given")
+                        .at(*sp, "size not known")
+                        .hint("give the size as an Integer parameter expression"),
+                ),
+                Subscript::Expr(e) => match self.eval_integer(e, parent) {
+                    Some(n) if n >= 0 => dims.push(n as usize),
+                    Some(n) => self.diags.push(
+                        Diagnostic::error("E0303", format!("array size {n} is negative")).at(e.span, "must be ≥ 0"),
+                    ),
+                    None => {}
+                },
+            }
+        }
+        if dims.len() > 1 {
+            self.diags.push(
+                Diagnostic::error("E0310", "arrays with more than one dimension are not supported yet")
+                    .at(comp.name.span, "declared here")
+                    .hint("use an array of components, or one-dimensional arrays"),
+            );
+            dims.truncate(1);
+        }
+        let Some(target) = target else {
+            return self.push(Instance {
+                name: comp.name.name.clone(),
+                path: path(&comp.name.name, &self.nodes),
+                parent: Some(parent),
+                kind: InstKind::Error,
+                children: Vec::new(),
+                decl: Some(comp),
+                prefixes,
+                connector,
+                protected: comp.protected,
+                span: comp.name.span,
+            });
+        };
+        if let Some(&n) = dims.first() {
+            let arr = self.push(Instance {
+                name: comp.name.name.clone(),
+                path: path(&comp.name.name, &self.nodes),
+                parent: Some(parent),
+                kind: InstKind::Array { len: n },
+                children: Vec::with_capacity(n),
+                decl: Some(comp),
+                prefixes,
+                connector,
+                protected: comp.protected,
+                span: comp.name.span,
+            });
+            for i in 1..=n {
+                let name = format!("{}[{}]", comp.name.name, i);
+                let el = self.element(arr, name, comp, target, m.select(i), prefixes, connector, depth);
+                self.nodes[arr.0 as usize].children.push(el);
+            }
+            arr
+        } else {
+            self.element(parent, comp.name.name.clone(), comp, target, m, prefixes, connector, depth)
+        }
+    }
+
+    /// Follows short class definitions (`type Length = Real(unit = "m")`)
+    /// to a built-in type or a long class, merging their modifiers.
+    fn follow_short(
+        &mut self,
+        r: ClassRef,
+        m: Mod<'a>,
+        scope: InstId,
+        name: &Name,
+    ) -> (Option<ClassRef>, Mod<'a>, Causality, bool) {
+        let mut r = r;
+        let mut m = m;
+        let mut causality = Causality::None;
+        let mut connector = false;
+        for _ in 0..32 {
+            match r {
+                ClassRef::Builtin(_) => return (Some(r), m, causality, connector),
+                ClassRef::Class(c) => {
+                    let def = self.classes.def(c);
+                    connector |= def.kind == ClassKind::Connector;
+                    match &def.body {
+                        ClassBody::Long(_) => return (Some(r), m, causality, connector),
+                        ClassBody::Short(s) => {
+                            if causality == Causality::None {
+                                causality = s.causality;
+                            }
+                            if !s.subscripts.is_empty() {
+                                self.diags.push(
+                                    Diagnostic::error("E0310", "array types in short class definitions are not supported yet")
+                                        .at(def.name.span, "declared here")
+                                        .also(name.span, "used here"),
+                                );
+                                return (None, m, causality, connector);
+                            }
+                            let inner = Mod::from_ast(s.modification.as_ref(), scope, self.diags);
+                            m = merge(m, inner, self.diags);
+                            match self.classes.lookup(self.classes.get(c).parent, &s.base) {
+                                Ok(next) => r = next,
+                                Err(d) => {
+                                    self.diags.push(d);
+                                    return (None, m, causality, connector);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        self.diags.push(Diagnostic::error("E0205", "cyclic short class definitions").at(name.span, "here"));
+        (None, m, causality, connector)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn element(
+        &mut self,
+        parent: InstId,
+        name: String,
+        comp: &'a Component,
+        target: ClassRef,
+        m: Mod<'a>,
+        prefixes: Prefixes,
+        connector: bool,
+        depth: usize,
+    ) -> InstId {
+        let parent_node = &self.nodes[parent.0 as usize];
+        let pp = &parent_node.path;
+        let path = match (&parent_node.kind, name.find('[')) {
+            // Elements of an array `x` are `x[1]`, `x[2]`, ...
+            (InstKind::Array { .. }, Some(i)) => format!("{pp}{}", &name[i..]),
+            _ if pp.is_empty() => name.clone(),
+            _ => format!("{pp}.{name}"),
+        };
+        match target {
+            ClassRef::Builtin(ty) => {
+                let allowed = if ty == Builtin::Real { REAL_ATTRIBUTES } else { OTHER_ATTRIBUTES };
+                for item in &m.items {
+                    if !allowed.contains(&item.name.name.as_str()) {
+                        let mut d = Diagnostic::error(
+                            "E0203",
+                            format!("unknown modifier `{}`: `{}` is a {} and has no such attribute", item.name.name, path, ty.name()),
+                        )
+                        .at(item.name.span, "not an attribute");
+                        d = match did_you_mean(&item.name.name, allowed.iter().copied()) {
+                            Some(b) => d.hint(format!("did you mean `{b}`?")),
+                            None => d.note(format!("attributes of {}: {}", ty.name(), allowed.join(", "))),
+                        };
+                        self.diags.push(d);
+                    }
+                }
+                let binding = m.binding.clone();
+                let attrs = Mod { binding: None, items: m.items };
+                self.push(Instance {
+                    name,
+                    path,
+                    parent: Some(parent),
+                    kind: InstKind::Scalar { ty, attrs, binding },
+                    children: Vec::new(),
+                    decl: Some(comp),
+                    prefixes,
+                    connector,
+                    protected: comp.protected,
+                    span: comp.name.span,
+                })
+            }
+            ClassRef::Class(class) => {
+                let def = self.classes.def(class);
+                let mut kind = InstKind::Model { class, equations: Vec::new(), initial_equations: Vec::new() };
+                if def.partial {
+                    self.diags.push(
+                        Diagnostic::error("E0209", format!("`{}` is partial and cannot be instantiated", self.classes.full_name(class)))
+                            .at(comp.type_name.span, "partial class used as a component type")
+                            .hint("use a class that extends it and completes it"),
+                    );
+                    kind = InstKind::Error;
+                } else if def.kind == ClassKind::Package {
+                    self.diags.push(
+                        Diagnostic::error("E0206", format!("`{}` is a package, not a component type", self.classes.full_name(class)))
+                            .at(comp.type_name.span, "packages cannot be instantiated"),
+                    );
+                    kind = InstKind::Error;
+                } else if depth > MAX_DEPTH || self.ancestor_has_class(parent, class) {
+                    self.diags.push(
+                        Diagnostic::error("E0210", format!("`{}` contains itself", self.classes.full_name(class)))
+                            .at(comp.type_name.span, "recursive component")
+                            .hint("a class cannot have a component of its own type, directly or indirectly"),
+                    );
+                    kind = InstKind::Error;
+                }
+                if m.binding.is_some() && !matches!(kind, InstKind::Error) {
+                    let b = m.binding.as_ref().expect("binding");
+                    self.diags.push(
+                        Diagnostic::error("E0306", format!("`{path}` is a component of class `{}` and cannot be given a value", self.classes.full_name(class)))
+                            .at(b.expr.span, "value given here")
+                            .hint("modify its parameters instead, e.g. `mass(m = 1)`"),
+                    );
+                }
+                let ok = matches!(kind, InstKind::Model { .. });
+                let id = self.push(Instance {
+                    name,
+                    path,
+                    parent: Some(parent),
+                    kind,
+                    children: Vec::new(),
+                    decl: Some(comp),
+                    prefixes,
+                    connector,
+                    protected: comp.protected,
+                    span: comp.name.span,
+                });
+                if ok {
+                    self.elaborate(id, class, m, depth);
+                }
+                id
+            }
+        }
+    }
+
+    fn ancestor_has_class(&self, mut node: InstId, class: ClassId) -> bool {
+        loop {
+            if let InstKind::Model { class: c, .. } = self.nodes[node.0 as usize].kind {
+                if c == class {
+                    return true;
+                }
+            }
+            match self.nodes[node.0 as usize].parent {
+                Some(p) => node = p,
+                None => return false,
+            }
+        }
+    }
+
+    fn eval_integer(&mut self, e: &Expr, scope: InstId) -> Option<i64> {
+        let r = self.eval.eval(self.classes, &self.nodes, e, scope, &[]);
+        match r {
+            Ok(Value::Int(n)) => Some(n),
+            Ok(Value::Real(x)) if x.fract() == 0.0 && x.abs() < 1e15 => Some(x as i64),
+            Ok(v) => {
+                self.diags.push(
+                    Diagnostic::error("E0306", format!("array size must be an Integer, found {}", v.type_name()))
+                        .at(e.span, "not an Integer"),
+                );
+                None
+            }
+            Err(EvalError::Diag(d)) => {
+                self.diags.push(d);
+                None
+            }
+            Err(EvalError::Silent) => None,
+            Err(EvalError::NotParameter { name, span }) => {
+                self.diags.push(
+                    Diagnostic::error("E0305", "array size must be a parameter expression")
+                        .at(e.span, "size depends on a variable")
+                        .also(span, format!("`{name}` is not a parameter"))
+                        .hint("declare the size with `parameter Integer`"),
+                );
+                None
+            }
+        }
+    }
+}
+

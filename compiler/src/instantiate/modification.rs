@@ -1,0 +1,153 @@
+//! Modifiers after name resolution: a tree of `name -> modifier` with
+//! bindings that remember the instance they must be evaluated in.
+//! Merging follows Modelica: the outer modifier wins over the inner one.
+
+use super::InstId;
+use crate::diagnostic::{Diagnostic, Span};
+use crate::syntax::ast::{Expr, Ident, Modification};
+
+/// A binding expression and the instance whose names it refers to.
+#[derive(Clone, Debug)]
+pub struct Binding<'a> {
+    pub expr: &'a Expr,
+    pub scope: InstId,
+    /// Element indices (1-based) to take from the expression's array value,
+    /// outermost first: a modifier on an array component without `each` is
+    /// split over the elements.
+    pub select: Vec<usize>,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct Mod<'a> {
+    pub binding: Option<Binding<'a>>,
+    pub items: Vec<ModItem<'a>>,
+}
+
+#[derive(Clone, Debug)]
+pub struct ModItem<'a> {
+    pub name: &'a Ident,
+    pub each: bool,
+    pub is_final: bool,
+    pub span: Span,
+    pub m: Mod<'a>,
+}
+
+impl<'a> Mod<'a> {
+    pub fn is_empty(&self) -> bool {
+        self.binding.is_none() && self.items.is_empty()
+    }
+
+    /// Converts a modification as written into a tree; dotted names
+    /// (`s.start = 1`) become nested items, repeated names are merged.
+    pub fn from_ast(m: Option<&'a Modification>, scope: InstId, diags: &mut Vec<Diagnostic>) -> Mod<'a> {
+        let Some(m) = m else { return Mod::default() };
+        let mut out = Mod {
+            binding: m.binding.as_ref().map(|e| Binding { expr: e, scope, select: Vec::new() }),
+            items: Vec::new(),
+        };
+        for arg in &m.args {
+            let mut inner = Mod::from_ast(arg.modification.as_ref(), scope, diags);
+            // `a.b.c = v` is `a(b(c = v))`.
+            for part in arg.name.parts[1..].iter().rev() {
+                inner = Mod {
+                    binding: None,
+                    items: vec![ModItem { name: part, each: false, is_final: arg.is_final, span: arg.span, m: inner }],
+                };
+            }
+            let item = ModItem { name: &arg.name.parts[0], each: arg.each, is_final: arg.is_final, span: arg.span, m: inner };
+            out.add_item(item, diags);
+        }
+        out
+    }
+
+    fn add_item(&mut self, item: ModItem<'a>, diags: &mut Vec<Diagnostic>) {
+        if let Some(existing) = self.items.iter_mut().find(|i| i.name.name == item.name.name) {
+            if existing.m.binding.is_some() && item.m.binding.is_some() {
+                diags.push(
+                    Diagnostic::error("E0204", format!("`{}` is modified twice", item.name.name))
+                        .at(item.span, "modified again here")
+                        .also(existing.span, "first modified here"),
+                );
+                return;
+            }
+            let taken = std::mem::take(&mut existing.m);
+            existing.m = merge_same_level(taken, item.m, diags);
+            existing.each |= item.each;
+            existing.is_final |= item.is_final;
+        } else {
+            self.items.push(item);
+        }
+    }
+
+    pub fn item(&self, name: &str) -> Option<&ModItem<'a>> {
+        self.items.iter().find(|i| i.name.name == name)
+    }
+
+    /// The modifier for element `name`, or empty.
+    pub fn child(&self, name: &str) -> Mod<'a> {
+        self.item(name).map(|i| i.m.clone()).unwrap_or_default()
+    }
+
+    /// The part of this modifier that applies to element `i` (1-based) of
+    /// an array: bindings not marked `each` select their i-th element.
+    pub fn select(&self, i: usize) -> Mod<'a> {
+        let binding = self.binding.as_ref().map(|b| {
+            let mut b = b.clone();
+            b.select.push(i);
+            b
+        });
+        let items = self
+            .items
+            .iter()
+            .map(|it| ModItem { m: if it.each { it.m.clone() } else { it.m.select(i) }, ..it.clone() })
+            .collect();
+        Mod { binding, items }
+    }
+}
+
+/// Two modifiers written side by side in one modification list.
+fn merge_same_level<'a>(a: Mod<'a>, b: Mod<'a>, diags: &mut Vec<Diagnostic>) -> Mod<'a> {
+    let mut out = a;
+    if b.binding.is_some() {
+        out.binding = b.binding;
+    }
+    for item in b.items {
+        out.add_item(item, diags);
+    }
+    out
+}
+
+/// `outer` applied over `inner`: outer bindings and attributes win. Reports
+/// an attempt to change an element declared `final`.
+pub fn merge<'a>(outer: Mod<'a>, inner: Mod<'a>, diags: &mut Vec<Diagnostic>) -> Mod<'a> {
+    if outer.is_empty() {
+        return inner;
+    }
+    if inner.is_empty() {
+        return outer;
+    }
+    let mut out = inner;
+    if outer.binding.is_some() {
+        out.binding = outer.binding;
+    }
+    for o in outer.items {
+        match out.items.iter_mut().find(|i| i.name.name == o.name.name) {
+            Some(existing) => {
+                if existing.is_final {
+                    diags.push(
+                        Diagnostic::error("E0212", format!("`{}` is final and cannot be modified", o.name.name))
+                            .at(o.span, "modified here")
+                            .also(existing.span, "declared final here"),
+                    );
+                    continue;
+                }
+                let inner_m = std::mem::take(&mut existing.m);
+                existing.m = merge(o.m, inner_m, diags);
+                existing.each |= o.each;
+                existing.span = o.span;
+            }
+            None => out.items.push(o),
+        }
+    }
+    out
+}

@@ -1,0 +1,347 @@
+//! vib-compiler: the equation compiler of vibc.
+//!
+//! In: the bytes of a `.vib` model file (plus the embedded standard library
+//! and command-line overrides). Out: a [`Compilation`] holding every
+//! diagnostic and, when the front end succeeded, the [`FlatModel`]: scalar
+//! variables and equations, each equation with its origin.
+//!
+//! The pipeline is a chain of stages, each with one input and one output IR:
+//! `syntax` (text → AST), `instantiate` (AST → instance tree), `flatten`
+//! (instance tree → flat model, with the balance check), and `structure`
+//! (structural algorithms on equation systems). This crate must not print,
+//! exit or panic on any input: problems are [`Diagnostic`]s, rendered by the
+//! command-line layer.
+
+pub mod builtins;
+pub mod diagnostic;
+pub mod flatten;
+pub mod instantiate;
+pub mod stdlib;
+pub mod structure;
+pub mod syntax;
+
+pub use diagnostic::{Diagnostic, SourceMap};
+pub use flatten::flat::FlatModel;
+
+use diagnostic::{did_you_mean, FileId, Span};
+use instantiate::classes::{ClassId, Classes};
+use instantiate::modification::{Binding, Mod, ModItem};
+use instantiate::{InstId, InstKind, InstanceTree};
+use syntax::ast::{self, ClassKind};
+
+/// What to compile, beyond the file itself.
+#[derive(Clone, Debug, Default)]
+pub struct Options {
+    /// The class to compile (`--model`); default: the last top-level class
+    /// of the file that is not a package.
+    pub model: Option<String>,
+    /// `--set name=value` overrides, as written.
+    pub overrides: Vec<String>,
+}
+
+/// The result of compiling one file.
+pub struct Compilation {
+    pub sources: SourceMap,
+    pub diagnostics: Vec<Diagnostic>,
+    /// The flat model, when instantiation and flattening produced one
+    /// without errors.
+    pub model: Option<FlatModel>,
+    /// The flat model also passed the balance check.
+    pub balanced: bool,
+    /// Wall time of each stage, in pipeline order.
+    pub timings: Vec<(&'static str, std::time::Duration)>,
+}
+
+impl Compilation {
+    pub fn has_errors(&self) -> bool {
+        self.diagnostics.iter().any(|d| d.is_error())
+    }
+}
+
+/// Reads and compiles a file. A missing or unreadable file is a diagnostic.
+pub fn compile_path(path: &std::path::Path, opts: &Options) -> Compilation {
+    match std::fs::read(path) {
+        Ok(bytes) => compile_bytes(&path.display().to_string(), &bytes, opts),
+        Err(e) => {
+            let why = match e.kind() {
+                std::io::ErrorKind::NotFound => "no such file".to_string(),
+                std::io::ErrorKind::PermissionDenied => "permission denied".to_string(),
+                _ if path.is_dir() => "is a directory".to_string(),
+                _ => e.to_string(),
+            };
+            let d = Diagnostic::error("E0001", format!("cannot read `{}`: {why}", path.display()))
+                .hint("give the path of a `.vib` model file");
+            Compilation { sources: SourceMap::new(), diagnostics: vec![d], model: None, balanced: false, timings: Vec::new() }
+        }
+    }
+}
+
+/// Stack for the compiler's thread: the stages recurse on nesting depth,
+/// which the parser bounds (see [`syntax::MAX_NESTING`]); this leaves
+/// ample room for the deepest input that passes those bounds.
+const COMPILER_STACK: usize = 512 << 20;
+
+/// Compiles the bytes of a file named `name`. Runs the pipeline on a thread
+/// of its own with a large stack, so that deeply nested input cannot
+/// overflow the caller's stack.
+pub fn compile_bytes(name: &str, bytes: &[u8], opts: &Options) -> Compilation {
+    std::thread::scope(|s| {
+        let worker = std::thread::Builder::new()
+            .stack_size(COMPILER_STACK)
+            .spawn_scoped(s, || compile_bytes_here(name, bytes, opts));
+        match worker {
+            Ok(handle) => match handle.join() {
+                Ok(c) => c,
+                Err(_) => internal_error(name),
+            },
+            // No thread available: compile on the caller's stack.
+            Err(_) => compile_bytes_here(name, bytes, opts),
+        }
+    })
+}
+
+fn internal_error(name: &str) -> Compilation {
+    let d = Diagnostic::error("E9999", format!("internal compiler error while compiling `{name}`"))
+        .hint("this is a bug in vibc; please report it together with the model");
+    Compilation { sources: SourceMap::new(), diagnostics: vec![d], model: None, balanced: false, timings: Vec::new() }
+}
+
+fn compile_bytes_here(name: &str, bytes: &[u8], opts: &Options) -> Compilation {
+    let mut sources = SourceMap::new();
+    let text = match std::str::from_utf8(bytes) {
+        Ok(t) => t.to_string(),
+        Err(e) => {
+            let lossy = String::from_utf8_lossy(bytes).into_owned();
+            let at = e.valid_up_to();
+            let file = sources.add(name, lossy);
+            let binary = bytes.iter().take(4096).filter(|b| **b == 0).count() > 0;
+            let d = Diagnostic::error("E0002", format!("`{name}` is not UTF-8 text"))
+                .at(Span::new(file, at, at + 1), format!("invalid byte 0x{:02x}", bytes[at]))
+                .hint(if binary { "this looks like a binary file; give a `.vib` text file" } else { "save the file as UTF-8" });
+            return Compilation { sources, diagnostics: vec![d], model: None, balanced: false, timings: Vec::new() };
+        }
+    };
+    let file = sources.add(name, text);
+    compile_source(sources, file, opts)
+}
+
+/// Compiles a source already in `sources` (as file `file`).
+pub fn compile_source(mut sources: SourceMap, file: FileId, opts: &Options) -> Compilation {
+    let mut diags = Vec::new();
+    let mut clock = Stopwatch::new();
+    let user = syntax::parse(file, &sources.get(file).text, &mut diags);
+    let user_has_syntax_errors = !diags.is_empty();
+    let lib: Vec<(FileId, ast::StoredDefinition)> = stdlib::FILES
+        .iter()
+        .map(|(n, t)| {
+            let id = sources.add(*n, *t);
+            (id, syntax::parse(id, t, &mut diags))
+        })
+        .collect();
+    let (set_file, overrides) = parse_overrides(&mut sources, &opts.overrides, &mut diags);
+    clock.lap("parse");
+
+    if user.classes.is_empty() && !user_has_syntax_errors {
+        let text = &sources.get(file).text;
+        let what = if text.trim().is_empty() { "is empty" } else { "contains no class definition" };
+        diags.push(
+            Diagnostic::error("E0003", format!("`{}` {what}", sources.get(file).name))
+                .at(Span::new(file, 0, 0), "expected a model here")
+                .hint("a model file defines a class: `model Name ... end Name;`"),
+        );
+        return Compilation { sources, diagnostics: diags, model: None, balanced: false, timings: clock.laps };
+    }
+
+    let mut classes = Classes::new();
+    classes.add_file(file, &user, false, &mut diags);
+    for (id, def) in &lib {
+        classes.add_file(*id, def, true, &mut diags);
+    }
+    classes.check_imports(&mut diags);
+
+    let Some(root) = select_model(&classes, &user, opts, user_has_syntax_errors, &mut diags) else {
+        return Compilation { sources, diagnostics: diags, model: None, balanced: false, timings: Vec::new() };
+    };
+
+    let (tree, eval) = instantiate::instantiate(
+        &classes,
+        root,
+        |root_inst, _| overrides_mod(&overrides, root_inst),
+        &mut diags,
+    );
+    check_overrides(&tree, &overrides, set_file, &mut diags);
+    clock.lap("instantiate");
+    let model = flatten::flatten(&tree, &classes, eval, &mut diags);
+    clock.lap("flatten");
+    let front_end_ok = !diags.iter().any(|d| d.is_error());
+    let balanced = front_end_ok && flatten::balance::check_balance(&model, classes.def(root).name.span, &mut diags);
+    clock.lap("balance");
+    drop(tree);
+    let model = if front_end_ok { Some(model) } else { None };
+    Compilation { sources, diagnostics: diags, model, balanced, timings: clock.laps }
+}
+
+/// Measures the stages for `vibc --timings`.
+struct Stopwatch {
+    last: std::time::Instant,
+    laps: Vec<(&'static str, std::time::Duration)>,
+}
+
+impl Stopwatch {
+    fn new() -> Stopwatch {
+        Stopwatch { last: std::time::Instant::now(), laps: Vec::new() }
+    }
+    fn lap(&mut self, stage: &'static str) {
+        let now = std::time::Instant::now();
+        self.laps.push((stage, now - self.last));
+        self.last = now;
+    }
+}
+
+/// The class to compile: `--model Name`, or the last top-level class of
+/// the file that is not a package.
+fn select_model(
+    classes: &Classes<'_>,
+    user: &ast::StoredDefinition,
+    opts: &Options,
+    syntax_errors: bool,
+    diags: &mut Vec<Diagnostic>,
+) -> Option<ClassId> {
+    if let Some(wanted) = &opts.model {
+        let parts: Vec<ast::Ident> = wanted
+            .split('.')
+            .map(|p| ast::Ident { name: p.to_string(), span: Span::new(FileId(0), 0, 0) })
+            .collect();
+        let name = ast::Name { span: Span::new(FileId(0), 0, 0), parts };
+        if let Some(c) = classes.global(&name) {
+            if classes.def(c).kind == ClassKind::Package {
+                diags.push(Diagnostic::error("E0208", format!("`{wanted}` is a package; choose a model in it with --model {wanted}.Name")));
+                return None;
+            }
+            return Some(c);
+        }
+        let all: Vec<&str> = classes.entries.iter().filter(|e| !e.from_stdlib).map(|e| e.full_name.as_str()).collect();
+        let mut d = Diagnostic::error("E0208", format!("--model: there is no class `{wanted}` in the file"));
+        if let Some(b) = did_you_mean(wanted, all.iter().copied()) {
+            d = d.hint(format!("did you mean `{b}`?"));
+        } else if !all.is_empty() {
+            d = d.note(format!("classes in the file: {}", all.join(", ")));
+        }
+        diags.push(d);
+        return None;
+    }
+    let last = user.classes.iter().rev().find(|c| c.kind != ClassKind::Package);
+    match last {
+        Some(c) => classes.user_roots.iter().find(|(n, _)| *n == c.name.name).map(|(_, id)| *id),
+        // The classes that failed to parse were reported already.
+        None if syntax_errors => None,
+        None => {
+            let models: Vec<&str> = classes
+                .entries
+                .iter()
+                .filter(|e| !e.from_stdlib && e.def.kind != ClassKind::Package)
+                .map(|e| e.full_name.as_str())
+                .collect();
+            let span = user.classes.first().map(|c| c.name.span);
+            let mut d = Diagnostic::error("E0208", "the file defines only packages; which model should be compiled?")
+                .hint(match models.first() {
+                    Some(m) => format!("choose one with --model, e.g. `--model {m}`"),
+                    None => "add a model: `model Name ... end Name;`".to_string(),
+                });
+            if models.len() > 1 {
+                d = d.note(format!("models in the file: {}", models.join(", ")));
+            }
+            if let Some(s) = span {
+                d = d.at(s, "package");
+            }
+            diags.push(d);
+            None
+        }
+    }
+}
+
+/// A parsed `--set name=value`.
+struct Override {
+    name: ast::Name,
+    value: ast::Expr,
+}
+
+/// Parses the overrides into a pseudo-file named `--set`, one per line, so
+/// that errors about them point at what the user typed.
+fn parse_overrides(sources: &mut SourceMap, raw: &[String], diags: &mut Vec<Diagnostic>) -> (Option<FileId>, Vec<Override>) {
+    if raw.is_empty() {
+        return (None, Vec::new());
+    }
+    let text = raw.iter().map(|s| s.replace('\n', " ")).collect::<Vec<_>>().join("\n");
+    let file = sources.add("--set", text.clone());
+    let mut out = Vec::new();
+    let mut offset = 0;
+    for line in text.split('\n') {
+        let start = offset;
+        offset += line.len() + 1;
+        let Some(eq) = line.find('=') else {
+            diags.push(
+                Diagnostic::error("E0309", format!("--set `{line}`: expected `name=value`"))
+                    .at(Span::new(file, start, start + line.len()), "no `=`")
+                    .hint("for example `--set spring.c=2000`"),
+            );
+            continue;
+        };
+        let name = syntax::parse_set_name(file, &text, start, start + eq, diags);
+        let value = syntax::parse_set_value(file, &text, start + eq + 1, start + line.len(), diags);
+        if let (Some(name), Some(value)) = (name, value) {
+            out.push(Override { name, value });
+        }
+    }
+    (Some(file), out)
+}
+
+/// The overrides as a modifier of the simulated model.
+fn overrides_mod(overrides: &[Override], root: InstId) -> Mod<'_> {
+    let mut top = Mod::default();
+    for o in overrides {
+        let mut m = Mod { binding: Some(Binding { expr: &o.value, scope: root, select: Vec::new() }), items: Vec::new() };
+        for part in o.name.parts[1..].iter().rev() {
+            m = Mod { binding: None, items: vec![ModItem { name: part, each: false, is_final: false, span: o.name.span, m }] };
+        }
+        let item = ModItem { name: &o.name.parts[0], each: false, is_final: false, span: o.name.span, m };
+        // Later overrides of the same name win.
+        top = instantiate::modification::merge(Mod { binding: None, items: vec![item] }, top, &mut Vec::new());
+    }
+    top
+}
+
+/// `--set` may change parameters (or attributes such as `x.start`), not
+/// bind variables.
+fn check_overrides(tree: &InstanceTree<'_>, overrides: &[Override], set_file: Option<FileId>, diags: &mut Vec<Diagnostic>) {
+    let Some(_) = set_file else { return };
+    for o in overrides {
+        let mut node = tree.root;
+        let mut attribute = false;
+        for part in &o.name.parts {
+            match instantiate::child_by_name(&tree.nodes, node, &part.name) {
+                Some(c) => node = c,
+                None => {
+                    attribute = matches!(tree.node(node).kind, InstKind::Scalar { .. });
+                    break;
+                }
+            }
+        }
+        let n = tree.node(node);
+        if attribute {
+            continue;
+        }
+        if let InstKind::Scalar { .. } = n.kind {
+            if !matches!(n.prefixes.variability, ast::Variability::Parameter | ast::Variability::Constant) {
+                diags.push(
+                    Diagnostic::error("E0309", format!("--set `{}`: `{}` is a variable, not a parameter", o.name.dotted(), n.path))
+                        .at(o.name.span, "not a parameter")
+                        .hint(format!("to change its initial value, use `--set {}.start=...`", n.path)),
+                );
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,5 @@
+//! Structural analysis of equation systems. For now: maximum matching and
+//! the Dulmage–Mendelsohn parts, used by the balance check of `flatten`.
+//! Index reduction and BLT sorting build on this module.
+
+pub mod matching;

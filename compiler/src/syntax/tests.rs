@@ -1,0 +1,208 @@
+//! Data-driven parser tests: each case is source text and the expected
+//! tree, written as an S-expression so that precedence and associativity
+//! are visible at a glance.
+
+use super::ast::*;
+use super::parse;
+use crate::diagnostic::FileId;
+
+fn sexpr(e: &Expr) -> String {
+    match &e.kind {
+        ExprKind::Number { value, integer } => {
+            if *integer {
+                format!("{}", *value as i64)
+            } else {
+                format!("{value:?}")
+            }
+        }
+        ExprKind::String(s) => format!("{s:?}"),
+        ExprKind::Bool(b) => b.to_string(),
+        ExprKind::Ref(r) => r
+            .parts
+            .iter()
+            .map(|p| {
+                if p.subscripts.is_empty() {
+                    p.ident.name.clone()
+                } else {
+                    let subs: Vec<String> = p
+                        .subscripts
+                        .iter()
+                        .map(|s| match s {
+                            Subscript::Colon(_) => ":".into(),
+                            Subscript::Expr(e) => sexpr(e),
+                        })
+                        .collect();
+                    format!("{}[{}]", p.ident.name, subs.join(","))
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("."),
+        ExprKind::Call { func, args, named } => {
+            let mut parts: Vec<String> = args.iter().map(sexpr).collect();
+            parts.extend(named.iter().map(|(n, e)| format!("{}={}", n.name, sexpr(e))));
+            format!("({} {})", func.dotted(), parts.join(" "))
+        }
+        ExprKind::Unary { op, operand } => {
+            let o = match op {
+                UnOp::Neg => "neg",
+                UnOp::Plus => "pos",
+                UnOp::Not => "not",
+            };
+            format!("({o} {})", sexpr(operand))
+        }
+        ExprKind::Binary { op, lhs, rhs } => {
+            format!("({} {} {})", crate::instantiate::eval::bin_sym(*op), sexpr(lhs), sexpr(rhs))
+        }
+        ExprKind::If { branches, otherwise } => {
+            let b: Vec<String> = branches.iter().map(|(c, v)| format!("{} {}", sexpr(c), sexpr(v))).collect();
+            format!("(if {} else {})", b.join(" "), sexpr(otherwise))
+        }
+        ExprKind::Array(items) => format!("{{{}}}", items.iter().map(sexpr).collect::<Vec<_>>().join(" ")),
+        ExprKind::Range { start, step, stop } => match step {
+            Some(s) => format!("(: {} {} {})", sexpr(start), sexpr(s), sexpr(stop)),
+            None => format!("(: {} {})", sexpr(start), sexpr(stop)),
+        },
+        ExprKind::Tuple(items) => format!("(tuple {})", items.iter().map(sexpr).collect::<Vec<_>>().join(" ")),
+    }
+}
+
+/// Parses `model M Real x = <expr>; end M;` and checks the binding's tree.
+fn check_expr(expr: &str, expect: &str) {
+    let src = format!("model M Real x = {expr}; end M;");
+    let mut diags = Vec::new();
+    let def = parse(FileId(0), &src, &mut diags);
+    assert!(diags.is_empty(), "{expr}: unexpected errors {diags:?}");
+    let ClassBody::Long(c) = &def.classes[0].body else { panic!("long class") };
+    let Element::Component(comp) = &c.elements[0] else { panic!("component") };
+    let binding = comp.modification.as_ref().and_then(|m| m.binding.as_ref()).expect("binding");
+    assert_eq!(sexpr(binding), expect, "for `{expr}`");
+}
+
+#[test]
+fn expressions() {
+    let cases = [
+        ("1", "1"),
+        ("2.5", "2.5"),
+        (".5", "0.5"),
+        ("1e-3", "0.001"),
+        ("1E3", "1000.0"),
+        ("3.", "3.0"),
+        ("a + b*c", "(+ a (* b c))"),
+        ("a - b - c", "(- (- a b) c)"),
+        ("a / b / c", "(/ (/ a b) c)"),
+        ("-a*b", "(neg (* a b))"),
+        ("-a + b", "(+ (neg a) b)"),
+        ("-a^2", "(neg (^ a 2))"),
+        ("a^b", "(^ a b)"),
+        ("2*(a + b)", "(* 2 (+ a b))"),
+        ("a < b and c >= d or not e", "(or (and (< a b) (>= c d)) (not e))"),
+        ("a == b", "(== a b)"),
+        ("a <> b", "(<> a b)"),
+        ("if a then 1 elseif b then 2 else 3", "(if a 1 b 2 else 3)"),
+        ("1 + (if a then 1 else 2)", "(+ 1 (if a 1 else 2))"),
+        ("der(x) + sin(2*pi*t)", "(+ (der x) (sin (* (* 2 pi) t)))"),
+        ("atan2(y, x)", "(atan2 y x)"),
+        ("m[i + 1].flange_a.s", "m[(+ i 1)].flange_a.s"),
+        ("r[1]*r[2]", "(* r[1] r[2])"),
+        ("{1, 2, {3}}", "{1 2 {3}}"),
+        ("1:N", "(: 1 N)"),
+        ("1:2:N", "(: 1 2 N)"),
+        ("true and false", "(and true false)"),
+        ("\"a\\\"b\"", "\"a\\\"b\""),
+        ("Modelica.Math.sin(x)", "(Modelica.Math.sin x)"),
+        ("f(x, k = 2)", "(f x k=2)"),
+        ("a .* b", "(* a b)"),
+        ("x[:]", "x[:]"),
+        ("time", "time"),
+        ("endx + inputs", "(+ endx inputs)"),
+    ];
+    for (src, expect) in cases {
+        check_expr(src, expect);
+    }
+}
+
+/// Parses a whole file; returns (class names, error codes with line:col).
+fn check_file(src: &str) -> (Vec<String>, Vec<String>) {
+    let mut diags = Vec::new();
+    let def = parse(FileId(0), src, &mut diags);
+    let file = crate::diagnostic::SourceFile::new("t", src);
+    let names = def.classes.iter().map(|c| c.name.name.clone()).collect();
+    let errs = diags
+        .iter()
+        .map(|d| {
+            let (l, c) = d.labels.first().map(|l| file.line_col(l.span.start)).unwrap_or((0, 0));
+            format!("{}@{l}:{c}", d.code)
+        })
+        .collect();
+    (names, errs)
+}
+
+#[test]
+fn files() {
+    let cases: &[(&str, &[&str], &[&str])] = &[
+        ("", &[], &[]),
+        ("// nothing\n/* at all */", &[], &[]),
+        ("model A end A;", &["A"], &[]),
+        ("within; model A end A;", &["A"], &[]),
+        ("within P.Q; model A end A;", &["A"], &[]),
+        ("model A \"doc\" + \" more\" Real x \"x doc\"; end A;", &["A"], &[]),
+        ("package P model A end A; model B end B; end P;", &["P"], &[]),
+        ("connector RealInput = input Real \"in\";", &["RealInput"], &[]),
+        ("type Length = Real(unit = \"m\", min = 0);", &["Length"], &[]),
+        ("partial model A end A; model B extends A(x = 1); end B;", &["A", "B"], &[]),
+        ("model A public Real x; protected Real y; public parameter Real z = 1; end A;", &["A"], &[]),
+        ("model A import P.Q; import P.*; import X = P.Q.R; end A;", &["A"], &[]),
+        ("model A Real a, b(start = 1), c[3] = {1, 2, 3}; end A;", &["A"], &[]),
+        ("model A flow Real f; parameter Integer n = 2; constant Real g = 9.81; input Real u; output Real y; discrete Real d; end A;", &["A"], &[]),
+        ("model A M m[N](each k = 1, final c = 2, s(start = 0, fixed = true)); end A;", &["A"], &[]),
+        (
+            "model A equation for i in 1:N loop connect(a[i].b, c[i + 1].d); end for; if n > 1 then x = 1; elseif n > 0 then x = 2; else x = 3; end if; assert(x > 0, \"x\"); end A;",
+            &["A"],
+            &[],
+        ),
+        ("model A initial equation x = 1; equation der(x) = -x; end A;", &["A"], &[]),
+        ("model A Real x annotation(Dialog(group = \"g\")); annotation(experiment(StopTime = 1), Icon(graphics = {Line(points = {{0, 0}, {1, 1}})})); end A;", &["A"], &[]),
+        // Errors, with recovery at the next top-level class.
+        ("model A Real x end A;\nmodel B end B;", &["B"], &["E0101@1:16"]),
+        ("model A\n  x = 1;\nend A;\nmodel B end B;", &["B"], &["E0101@2:5"]),
+        ("model A equation\n  x = = 1;\nend A;\nmodel B end B;", &["B"], &["E0101@2:7"]),
+        ("model A equation\n  x = ;\nend A;", &[], &["E0101@2:7"]),
+        ("model A equation\n  x;\nend A;", &["A"], &["E0101@2:3"]),
+        ("model A end B;", &["A"], &["E0105@1:13"]),
+        ("model A /* open", &[], &["E0102@1:9"]),
+        ("model A \"open", &[], &["E0103@1:9"]),
+        ("model A Real x = 1e999; end A;", &["A"], &["E0106@1:18"]),
+        ("model end end;", &[], &["E0101@1:7"]),
+        ("model A Real x = (1 + 2; end A;", &[], &["E0101@1:24"]),
+        ("model A function f end f; end A;", &[], &["E0101@1:9"]),
+        ("\u{FEFF}model A end A;", &["A"], &[]),
+    ];
+    for (src, names, errs) in cases {
+        let (n, e) = check_file(src);
+        assert_eq!(n, *names, "classes of {src:?}");
+        assert_eq!(e, *errs, "errors of {src:?}");
+    }
+}
+
+#[test]
+fn deep_brackets_are_rejected_without_overflow() {
+    let depth = 100_000;
+    let src = format!("model A Real x = {}1{}; end A;", "(".repeat(depth), ")".repeat(depth));
+    let (_, errs) = check_file(&src);
+    assert_eq!(errs.len(), 1);
+    assert!(errs[0].starts_with("E0104"), "{errs:?}");
+}
+
+#[test]
+fn nesting_just_below_the_limit_parses() {
+    let depth = super::MAX_NESTING - 1;
+    let src = format!("model A Real x = {}1{}; end A;", "(".repeat(depth), ")".repeat(depth));
+    let (names, errs) = std::thread::Builder::new()
+        .stack_size(256 << 20)
+        .spawn(move || check_file(&src))
+        .expect("thread")
+        .join()
+        .expect("no panic");
+    assert_eq!(names, ["A"]);
+    assert!(errs.is_empty(), "{errs:?}");
+}

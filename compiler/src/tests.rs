@@ -1,0 +1,590 @@
+//! Tests of the whole front end: semantics of modifiers, connections and
+//! flattening, checked against hand-derived results, and robustness
+//! properties (no input panics or hangs).
+
+use crate::flatten::flat::{FExpr, FlatModel, OriginKind, VarId, Variability};
+use crate::{compile_bytes, Compilation, Options};
+use std::collections::HashMap;
+
+fn compile_with(src: &str, overrides: &[&str]) -> Compilation {
+    let opts = Options { model: None, overrides: overrides.iter().map(|s| s.to_string()).collect() };
+    compile_bytes("test.vib", src.as_bytes(), &opts)
+}
+
+/// Compiles and expects success.
+fn flat_with(src: &str, overrides: &[&str]) -> FlatModel {
+    let c = compile_with(src, overrides);
+    let errors: Vec<String> =
+        c.diagnostics.iter().filter(|d| d.is_error()).map(|d| format!("{} {}", d.code, d.message)).collect();
+    assert!(errors.is_empty(), "unexpected errors: {errors:#?}");
+    assert!(c.balanced, "model is not balanced");
+    c.model.expect("model")
+}
+
+fn flat(src: &str) -> FlatModel {
+    flat_with(src, &[])
+}
+
+/// Error codes of a model that must fail.
+fn error_codes(src: &str) -> Vec<&'static str> {
+    let c = compile_with(src, &[]);
+    c.diagnostics.iter().filter(|d| d.is_error()).map(|d| d.code).collect()
+}
+
+fn var<'m>(m: &'m FlatModel, name: &str) -> &'m crate::flatten::flat::FlatVar {
+    m.variables.iter().find(|v| v.name == name).unwrap_or_else(|| panic!("no variable {name}"))
+}
+
+fn value(m: &FlatModel, name: &str) -> f64 {
+    var(m, name).value.unwrap_or_else(|| panic!("{name} has no value"))
+}
+
+/// Numeric value of a flat expression for given variable values,
+/// derivatives and time.
+fn eval(e: &FExpr, x: &HashMap<VarId, f64>, dx: &HashMap<VarId, f64>, t: f64) -> f64 {
+    match e {
+        FExpr::Const(c) => *c,
+        FExpr::Bool(b) => *b as i32 as f64,
+        FExpr::Var(v) => *x.get(v).unwrap_or_else(|| panic!("no value for variable {v:?}")),
+        FExpr::Time => t,
+        FExpr::Der(inner) => match &**inner {
+            FExpr::Var(v) => *dx.get(v).unwrap_or_else(|| panic!("no derivative for {v:?}")),
+            other => panic!("der of expression {other:?}"),
+        },
+        FExpr::Neg(a) => -eval(a, x, dx, t),
+        FExpr::Not(a) => (eval(a, x, dx, t) == 0.0) as i32 as f64,
+        FExpr::Binary(op, a, b) => {
+            use crate::flatten::flat::BinOp::*;
+            let (p, q) = (eval(a, x, dx, t), eval(b, x, dx, t));
+            match op {
+                Add => p + q,
+                Sub => p - q,
+                Mul => p * q,
+                Div => p / q,
+                Pow => p.powf(q),
+                Lt => (p < q) as i32 as f64,
+                Le => (p <= q) as i32 as f64,
+                Gt => (p > q) as i32 as f64,
+                Ge => (p >= q) as i32 as f64,
+                Eq => (p == q) as i32 as f64,
+                Ne => (p != q) as i32 as f64,
+                And => (p != 0.0 && q != 0.0) as i32 as f64,
+                Or => (p != 0.0 || q != 0.0) as i32 as f64,
+            }
+        }
+        FExpr::Call(f, args) => f.apply(&args.iter().map(|a| eval(a, x, dx, t)).collect::<Vec<_>>()),
+        FExpr::If(c, a, b) => {
+            if eval(c, x, dx, t) != 0.0 {
+                eval(a, x, dx, t)
+            } else {
+                eval(b, x, dx, t)
+            }
+        }
+    }
+}
+
+/// Largest residual |lhs - rhs| of the flat equations at a hand-made point.
+/// Parameters take their values from the model; every unknown must be
+/// given in `values`.
+fn max_residual(m: &FlatModel, values: &[(&str, f64)], ders: &[(&str, f64)], t: f64) -> f64 {
+    let id = |n: &str| VarId(m.variables.iter().position(|v| v.name == n).unwrap_or_else(|| panic!("no variable {n}")) as u32);
+    let mut x: HashMap<VarId, f64> = HashMap::new();
+    for (i, v) in m.variables.iter().enumerate() {
+        if let Some(val) = v.value {
+            x.insert(VarId(i as u32), val);
+        }
+    }
+    for (n, val) in values {
+        x.insert(id(n), *val);
+    }
+    for (i, v) in m.variables.iter().enumerate() {
+        assert!(x.contains_key(&VarId(i as u32)), "the test gives no value for `{}`", v.name);
+    }
+    let dx: HashMap<VarId, f64> = ders.iter().map(|(n, v)| (id(n), *v)).collect();
+    m.equations
+        .iter()
+        .map(|eq| (eval(&eq.lhs, &x, &dx, t) - eval(&eq.rhs, &x, &dx, t)).abs())
+        .fold(0.0, f64::max)
+}
+
+const EXAMPLE1: &str = include_str!("../../examples/spring_mass_damper.vib");
+
+/// The seed's Example 1, m·a = F0·cos(ωt) − k·x − c·v, with every flange
+/// position and cut force derived by hand from the sign conventions.
+fn example1_point(s: f64, v: f64, t: f64, a_error: f64) -> (Vec<(&'static str, f64)>, Vec<(&'static str, f64)>) {
+    let (m, k, c, f0, w) = (10.0, 1000.0, 100.0, 100.0, 8.16);
+    let force = f0 * (w * t).cos();
+    let f_sd = k * s + c * v; // spring-damper force, positive when stretched
+    let a = (force - f_sd) / m + a_error;
+    let values = vec![
+        ("fixed.flange.s", 0.0),
+        ("fixed.flange.f", f_sd),
+        ("springDamper.flange_a.s", 0.0),
+        ("springDamper.flange_a.f", -f_sd),
+        ("springDamper.flange_b.s", s),
+        ("springDamper.flange_b.f", f_sd),
+        ("springDamper.s_rel", s),
+        ("springDamper.v_rel", v),
+        ("springDamper.f", f_sd),
+        ("mass.flange_a.s", s),
+        ("mass.flange_a.f", -f_sd),
+        ("mass.flange_b.s", s),
+        ("mass.flange_b.f", force),
+        ("mass.s", s),
+        ("mass.v", v),
+        ("mass.a", a),
+        ("force.f", force),
+        ("force.flange.s", s),
+        ("force.flange.f", -force),
+        ("source.y", force),
+    ];
+    let ders = vec![("springDamper.s_rel", v), ("mass.s", v), ("mass.v", a)];
+    (values, ders)
+}
+
+#[test]
+fn example1_flattens_to_the_hand_derived_equations() {
+    let m = flat(EXAMPLE1);
+    assert_eq!(m.summary().unknowns, 20);
+    assert_eq!(m.equations.len(), 20);
+    for (s, v, t) in [(0.01, 0.01, 0.0), (-0.03, 0.4, 1.7), (0.12, -0.9, 7.3)] {
+        let (values, ders) = example1_point(s, v, t, 0.0);
+        let r = max_residual(&m, &values, &ders, t);
+        assert!(r < 1e-9, "residual {r} at s={s}, v={v}, t={t}");
+        // A wrong acceleration must violate an equation.
+        let (values, ders) = example1_point(s, v, t, 0.5);
+        assert!(max_residual(&m, &values, &ders, t) > 1.0, "a wrong acceleration went unnoticed");
+    }
+    assert_eq!(var(&m, "mass.s").start_value, Some(0.01));
+    assert_eq!(var(&m, "mass.v").fixed, Some(true));
+    assert_eq!(var(&m, "springDamper.c").unit.as_deref(), Some("N/m"));
+    assert!((value(&m, "source.f") - 8.16 / (2.0 * std::f64::consts::PI)).abs() < 1e-15);
+    assert_eq!(m.experiment.stop_time, Some(10.0));
+}
+
+#[test]
+fn hierarchical_connectors_sum_inside_and_outside_flows() {
+    let src = format!(
+        "{EXAMPLE1}\n{}",
+        r#"
+model Isolator "a spring and a damper in parallel, built from components"
+  import Translational.*;
+  parameter Real k(unit = "N/m") = 1000;
+  parameter Real d(unit = "N.s/m") = 100;
+  Flange flange_a;
+  Flange flange_b;
+  Spring spring(c = k);
+  Damper damper(d = d);
+equation
+  connect(flange_a, spring.flange_a);
+  connect(flange_a, damper.flange_a);
+  connect(spring.flange_b, flange_b);
+  connect(damper.flange_b, flange_b);
+end Isolator;
+
+model Mounted
+  import Translational.*;
+  Fixed fixed;
+  Isolator iso;
+  Mass mass(m = 10, s(start = 0.01, fixed = true), v(start = 0.01, fixed = true));
+  Force force;
+  Blocks.SineSource source(amplitude = 100, f = 8.16/(2*pi), phase = pi/2);
+equation
+  connect(fixed.flange, iso.flange_a);
+  connect(iso.flange_b, mass.flange_a);
+  connect(mass.flange_b, force.flange);
+  connect(source.y, force.f);
+end Mounted;
+"#
+    );
+    let m = flat(&src);
+    let texts: Vec<String> = m.equations.iter().map(|e| m.equation_text(e)).collect();
+    // Inside flows count positive, the outside connector negative.
+    assert!(texts.contains(&"iso.spring.flange_a.f + iso.damper.flange_a.f - iso.flange_a.f = 0".to_string()), "{texts:#?}");
+    assert!(texts.contains(&"fixed.flange.f + iso.flange_a.f = 0".to_string()), "{texts:#?}");
+    // The damper's `d = d` refers to the isolator's own parameter.
+    assert_eq!(value(&m, "iso.damper.d"), 100.0);
+
+    let (s, v, t) = (0.02, -0.3, 0.9);
+    let (k, c) = (1000.0, 100.0);
+    let (fs, fd) = (k * s, c * v);
+    let (mut values, mut ders) = example1_point(s, v, t, 0.0);
+    values.retain(|(n, _)| !n.starts_with("springDamper"));
+    ders.retain(|(n, _)| !n.starts_with("springDamper"));
+    values.extend([
+        ("fixed.flange.f", fs + fd),
+        ("iso.flange_a.s", 0.0),
+        ("iso.flange_a.f", -(fs + fd)),
+        ("iso.flange_b.s", s),
+        ("iso.flange_b.f", fs + fd),
+        ("iso.spring.flange_a.s", 0.0),
+        ("iso.spring.flange_a.f", -fs),
+        ("iso.spring.flange_b.s", s),
+        ("iso.spring.flange_b.f", fs),
+        ("iso.spring.s_rel", s),
+        ("iso.spring.v_rel", v),
+        ("iso.spring.f", fs),
+        ("iso.damper.flange_a.s", 0.0),
+        ("iso.damper.flange_a.f", -fd),
+        ("iso.damper.flange_b.s", s),
+        ("iso.damper.flange_b.f", fd),
+        ("iso.damper.s_rel", s),
+        ("iso.damper.v_rel", v),
+        ("iso.damper.f", fd),
+    ]);
+    ders.extend([("iso.spring.s_rel", v), ("iso.damper.s_rel", v)]);
+    let r = max_residual(&m, &values, &ders, t);
+    assert!(r < 1e-9, "residual {r}");
+}
+
+#[test]
+fn unconnected_flows_are_zero() {
+    let m = flat("model Free Translational.Mass mass(m = 2); end Free;");
+    let zero: Vec<String> = m
+        .equations
+        .iter()
+        .filter(|e| matches!(e.origin.kind, OriginKind::UnconnectedFlow { .. }))
+        .map(|e| m.equation_text(e))
+        .collect();
+    assert_eq!(zero, ["mass.flange_a.f = 0", "mass.flange_b.f = 0"]);
+}
+
+#[test]
+fn modifiers_merge_outer_over_inner() {
+    let m = flat(
+        r#"
+model A
+  parameter Real k = 1;
+  parameter Real j = 2*k;
+  Real x(start = j);
+equation
+  der(x) = -k*x;
+end A;
+model B
+  A a(k = 2);
+  A other;
+end B;
+model C
+  B b(a(k = 3));
+  A viaExtends;
+end C;
+"#,
+    );
+    assert_eq!(value(&m, "b.a.k"), 3.0);
+    assert_eq!(value(&m, "b.a.j"), 6.0);
+    assert_eq!(var(&m, "b.a.x").start_value, Some(6.0));
+    assert_eq!(value(&m, "b.other.k"), 1.0);
+}
+
+#[test]
+fn extends_modifiers_and_inherited_equations() {
+    let m = flat(
+        r#"
+partial model Base
+  parameter Real k = 1;
+  Real x(start = k, fixed = true);
+equation
+  der(x) = -k*x;
+end Base;
+model Derived
+  extends Base(k = 5, x(start = 7));
+end Derived;
+"#,
+    );
+    assert_eq!(value(&m, "k"), 5.0);
+    assert_eq!(var(&m, "x").start_value, Some(7.0));
+    assert_eq!(var(&m, "x").fixed, Some(true));
+    assert_eq!(m.equations.len(), 1);
+}
+
+#[test]
+fn array_modifiers_split_or_apply_to_each() {
+    let m = flat(
+        r#"
+model P
+  parameter Real k = 0;
+end P;
+model Arrays
+  parameter Integer n = 3;
+  P split[n](k = {1, 2, 3});
+  P each_[n](each k = 7);
+  P broadcast[2](k = 4);
+  parameter Real r[2] = {10, 20};
+  parameter Real rsum = r[1] + r[2];
+  Real y[n](each start = 1);
+equation
+  for i in 1:n loop
+    der(y[i]) = -i*y[i];
+  end for;
+end Arrays;
+"#,
+    );
+    for i in 1..=3 {
+        assert_eq!(value(&m, &format!("split[{i}].k")), i as f64);
+        assert_eq!(value(&m, &format!("each_[{i}].k")), 7.0);
+        assert_eq!(var(&m, &format!("y[{i}]")).start_value, Some(1.0));
+    }
+    assert_eq!(value(&m, "broadcast[2].k"), 4.0);
+    assert_eq!(value(&m, "rsum"), 30.0);
+    assert_eq!(m.equations.len(), 3);
+    assert_eq!(m.equation_text(&m.equations[2]), "der(y[3]) = -3*y[3]");
+}
+
+#[test]
+fn parameters_may_be_declared_after_use() {
+    let m = flat(
+        r#"
+model Late
+  Real x[n];
+  parameter Real b = 2*a;
+  parameter Integer n = m + 1;
+  parameter Real a = 3;
+  parameter Integer m = 1;
+equation
+  x = {b, 7/2};
+end Late;
+"#,
+    );
+    assert_eq!(value(&m, "b"), 6.0);
+    assert_eq!(m.summary().unknowns, 2);
+    // Integer division gives a Real, as in Modelica.
+    assert_eq!(m.equation_text(&m.equations[1]), "x[2] = 7/2");
+}
+
+#[test]
+fn if_equations_and_for_loops_use_parameter_values() {
+    let src = r#"
+model Choice
+  parameter Integer n = 3;
+  parameter Boolean damped = true;
+  Real x[n];
+equation
+  for i in 1:n loop
+    if damped and i > 1 then
+      x[i] = i;
+    elseif i == 1 then
+      x[i] = -1;
+    else
+      x[i] = 0;
+    end if;
+  end for;
+end Choice;
+"#;
+    let m = flat(src);
+    let rhs: Vec<String> = m.equations.iter().map(|e| m.expr_text(&e.rhs)).collect();
+    assert_eq!(rhs, ["-1", "2", "3"]);
+    let m = flat_with(src, &["damped=false", "n=2"]);
+    let rhs: Vec<String> = m.equations.iter().map(|e| m.expr_text(&e.rhs)).collect();
+    assert_eq!(rhs, ["-1", "0"]);
+}
+
+/// The chain of examples/mass_chain.vib, counted by hand: each mass has 7
+/// unknowns (two flanges of s and f, s, v, a), each spring-damper 7 (two
+/// flanges, s_rel, v_rel, f); the wall 2, the force 3 (f and its flange),
+/// the step source 1.
+#[test]
+fn mass_chain_size_follows_the_hand_count() {
+    let src = include_str!("../../examples/mass_chain.vib");
+    for n in [1usize, 2, 7, 40] {
+        let m = flat_with(src, &[&format!("N={n}")]);
+        let s = m.summary();
+        assert_eq!(s.unknowns, 14 * n + 6, "N = {n}");
+        assert_eq!(s.equations, 14 * n + 6, "N = {n}");
+        assert_eq!(s.differentiated, 3 * n, "N = {n}");
+    }
+}
+
+#[test]
+fn set_overrides_parameters_and_attributes() {
+    let m = flat_with(EXAMPLE1, &["springDamper.c=2000", "mass.s.start=0.5", "source.amplitude=2*50+1"]);
+    assert_eq!(value(&m, "springDamper.c"), 2000.0);
+    assert_eq!(var(&m, "mass.s").start_value, Some(0.5));
+    assert_eq!(value(&m, "source.amplitude"), 101.0);
+    let codes = |o: &[&str]| -> Vec<&'static str> {
+        compile_with(EXAMPLE1, o).diagnostics.iter().filter(|d| d.is_error()).map(|d| d.code).collect()
+    };
+    assert_eq!(codes(&["springDamper.cc=1"]), ["E0203"]);
+    assert_eq!(codes(&["mass.s=1"]), ["E0309"]);
+    assert_eq!(codes(&["nonsense"]), ["E0309"]);
+    assert_eq!(codes(&["mass.m=1+"]), ["E0309"]);
+}
+
+#[test]
+fn model_selection() {
+    let src = "model A Real x = 1; end A; model B Real y = 2; end B; package P model Q Real z = 3; end Q; end P;";
+    let pick = |m: Option<&str>| {
+        let opts = Options { model: m.map(String::from), overrides: Vec::new() };
+        let c = compile_bytes("t.vib", src.as_bytes(), &opts);
+        c.model.map(|m| m.name)
+    };
+    assert_eq!(pick(None).as_deref(), Some("B"));
+    assert_eq!(pick(Some("A")).as_deref(), Some("A"));
+    assert_eq!(pick(Some("P.Q")).as_deref(), Some("P.Q"));
+    assert_eq!(pick(Some("C")), None);
+}
+
+#[test]
+fn semantic_errors_have_stable_codes() {
+    let cases: &[(&str, &[&str])] = &[
+        ("model M Translational.Mas m; end M;", &["E0201"]),
+        ("model M Real x; equation y = 1; end M;", &["E0202"]),
+        ("model M Translational.Mass m(mm = 1); end M;", &["E0203"]),
+        ("model M Real x; Real x; equation x = 1; end M;", &["E0204"]),
+        ("model A extends A; end A;", &["E0205"]),
+        ("model M Translational.Fixed f; Translational.Mass m(m = 1); equation connect(f.flange, m); end M;", &["E0302"]),
+        ("model M parameter Real a = b; parameter Real b = a; Real x = a; end M;", &["E0304"]),
+        ("model M parameter Real a[2] = {1, 2}; Real x = a[3]; end M;", &["E0303"]),
+        ("model M Real x; equation x = 1; x = 2; end M;", &["E0402"]),
+        ("model M Real x; Real y; equation x = 1; end M;", &["E0401"]),
+        ("model M Real x(start = time); equation x = 1; end M;", &["E0305"]),
+        ("model M parameter Real p = 1; Real x; equation if x > p then x = 1; end if; end M;", &["E0307"]),
+        ("model M parameter Real p = -1; Real x = 1; equation assert(p > 0, \"p > 0\"); end M;", &["E0308"]),
+        ("model M Real x; equation x = \"a\"; end M;", &["E0306"]),
+        ("model M Real x; equation x = foo(1); end M;", &["E0213"]),
+        ("model M Real x; Real z = 1; parameter Real p = x; equation x = 1; end M;", &["E0314"]),
+        ("model M Real x[2, 2]; end M;", &["E0310"]),
+    ];
+    for (src, want) in cases {
+        assert_eq!(error_codes(src), *want, "for {src}");
+    }
+}
+
+#[test]
+fn top_level_inputs_are_known_from_outside() {
+    let m = flat("model Driven input Real u; Real x(start = 0); equation der(x) = u - x; end Driven;");
+    assert!(var(&m, "u").external_input);
+    assert_eq!(m.summary().unknowns, 1);
+    assert_eq!(var(&m, "x").variability, Variability::Continuous);
+}
+
+#[test]
+fn deeply_nested_packages_do_not_overflow() {
+    let depth = 3000;
+    let mut src = String::new();
+    for i in 0..depth {
+        src.push_str(&format!("package P{i}\n"));
+    }
+    src.push_str("model M Real x = 1; end M;\n");
+    for i in (0..depth).rev() {
+        src.push_str(&format!("end P{i};\n"));
+    }
+    let model = (0..depth).map(|i| format!("P{i}")).collect::<Vec<_>>().join(".") + ".M";
+    let opts = Options { model: Some(model), overrides: Vec::new() };
+    let c = compile_bytes("deep.vib", src.as_bytes(), &opts);
+    assert!(c.balanced, "{:?}", c.diagnostics);
+}
+
+#[test]
+fn non_utf8_and_empty_input() {
+    let c = compile_bytes("bin.vib", &[0x7f, b'E', b'L', b'F', 0, 0xff, 0xfe], &Options::default());
+    assert_eq!(c.diagnostics.iter().map(|d| d.code).collect::<Vec<_>>(), ["E0002"]);
+    let c = compile_bytes("empty.vib", b"   \n", &Options::default());
+    assert_eq!(c.diagnostics.iter().map(|d| d.code).collect::<Vec<_>>(), ["E0003"]);
+}
+
+mod robustness {
+    use super::*;
+    use proptest::prelude::*;
+    use std::sync::mpsc;
+    use std::time::Duration;
+
+    const SEEDS: &[&str] = &[
+        EXAMPLE1,
+        include_str!("../../examples/mass_chain.vib"),
+        include_str!("../../stdlib/Translational.vib"),
+        include_str!("../../stdlib/Blocks.vib"),
+    ];
+
+    /// Compiles on another thread and fails if that takes more than 20 s
+    /// (a hang) or panics.
+    fn compiles_in_time(bytes: Vec<u8>) -> Result<(), TestCaseError> {
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            let c = compile_bytes("fuzz.vib", &bytes, &Options::default());
+            let _ = tx.send(c.diagnostics.len());
+        });
+        match rx.recv_timeout(Duration::from_secs(20)) {
+            Ok(_) => Ok(()),
+            Err(mpsc::RecvTimeoutError::Timeout) => Err(TestCaseError::fail("the front end hung")),
+            Err(mpsc::RecvTimeoutError::Disconnected) => Err(TestCaseError::fail("the front end panicked")),
+        }
+    }
+
+    #[derive(Debug, Clone)]
+    enum Edit {
+        Insert(usize, Vec<u8>),
+        Delete(usize, usize),
+        Replace(usize, u8),
+        Duplicate(usize, usize),
+    }
+
+    fn apply(seed: &str, edits: &[Edit]) -> Vec<u8> {
+        let mut b = seed.as_bytes().to_vec();
+        for e in edits {
+            let n = b.len().max(1);
+            match e {
+                Edit::Insert(at, bytes) => {
+                    let at = at % (b.len() + 1);
+                    b.splice(at..at, bytes.iter().copied());
+                }
+                Edit::Delete(at, len) => {
+                    let at = at % n;
+                    let end = (at + len).min(b.len());
+                    if at < end {
+                        b.drain(at..end);
+                    }
+                }
+                Edit::Replace(at, byte) => {
+                    if !b.is_empty() {
+                        let at = at % b.len();
+                        b[at] = *byte;
+                    }
+                }
+                Edit::Duplicate(at, len) => {
+                    let at = at % n;
+                    let end = (at + len).min(b.len());
+                    let piece: Vec<u8> = b[at.min(end)..end].to_vec();
+                    b.splice(at..at, piece);
+                }
+            }
+        }
+        b
+    }
+
+    /// Fragments that make mutations hit interesting syntax.
+    fn fragment() -> impl Strategy<Value = Vec<u8>> {
+        prop_oneof![
+            proptest::collection::vec(any::<u8>(), 0..8),
+            proptest::sample::select(vec![
+                "(", ")", "{", "}", "[", "]", ";", "=", ".", ",", "\"", "/*", "*/", "//", "end ", "model ",
+                "package ", "connect(", "der(", "for i in 1:N loop ", "end for;", "if ", "then ", "else ",
+                "extends ", "import ", "each ", "final ", "parameter ", "flow ", "1e999", "-", "^", ":",
+                "annotation(", "\n", "\u{00e9}", "\u{FEFF}",
+            ])
+            .prop_map(|s: &str| s.as_bytes().to_vec()),
+        ]
+    }
+
+    fn edit() -> impl Strategy<Value = Edit> {
+        prop_oneof![
+            (any::<usize>(), fragment()).prop_map(|(a, f)| Edit::Insert(a, f)),
+            (any::<usize>(), 0usize..40).prop_map(|(a, l)| Edit::Delete(a, l)),
+            (any::<usize>(), any::<u8>()).prop_map(|(a, b)| Edit::Replace(a, b)),
+            (any::<usize>(), 0usize..200).prop_map(|(a, l)| Edit::Duplicate(a, l)),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 96, failure_persistence: None, ..ProptestConfig::default() })]
+
+        #[test]
+        fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+            compiles_in_time(bytes)?;
+        }
+
+        #[test]
+        fn mutated_models_never_panic(seed in 0usize..SEEDS.len(), edits in proptest::collection::vec(edit(), 1..6)) {
+            compiles_in_time(apply(SEEDS[seed], &edits))?;
+        }
+    }
+}

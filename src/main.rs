@@ -1,0 +1,123 @@
+//! `vibc`: the command-line front end. A thin layer: it parses arguments,
+//! calls the compiler, renders diagnostics and chooses the exit code
+//! (0 success, 1 errors in the model, 2 bad command line).
+
+mod render;
+
+use clap::{Args, Parser, Subcommand};
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use vib_compiler::{compile_path, Compilation, Options};
+
+#[derive(Parser)]
+#[command(name = "vibc", version, about = "Compile and check acausal vibration models written in .vib")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Parse, instantiate and flatten a model and check that it is balanced.
+    Check {
+        #[command(flatten)]
+        input: Input,
+    },
+    /// Print the flat model: every scalar variable and equation, with origins.
+    Flatten {
+        #[command(flatten)]
+        input: Input,
+        /// Print JSON instead of Modelica-like text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Args)]
+struct Input {
+    /// The .vib model file.
+    file: PathBuf,
+    /// The class to compile (default: the last non-package class in the file).
+    #[arg(long, value_name = "NAME")]
+    model: Option<String>,
+    /// Override a parameter, e.g. `--set spring.c=2000` (repeatable).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    set: Vec<String>,
+    /// Print the time each compiler stage took to standard error.
+    #[arg(long)]
+    timings: bool,
+}
+
+impl Input {
+    fn compile(&self) -> Compilation {
+        let opts = Options { model: self.model.clone(), overrides: self.set.clone() };
+        let c = compile_path(&self.file, &opts);
+        if self.timings {
+            for (stage, t) in &c.timings {
+                eprintln!("{stage:>12}: {:9.3} ms", t.as_secs_f64() * 1e3);
+            }
+        }
+        c
+    }
+}
+
+/// The compiler recurses on nesting depth; a large stack lets pathological
+/// input reach the compiler's own depth limits instead of overflowing.
+const STACK_SIZE: usize = 1 << 30;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let worker = std::thread::Builder::new().stack_size(STACK_SIZE).spawn(move || {
+        let code = run(cli);
+        // Everything is written and flushed: exit without spending time on
+        // freeing a large model piece by piece.
+        std::process::exit(code as i32)
+    });
+    match worker.map(|h| h.join()) {
+        Ok(Ok(())) => ExitCode::SUCCESS,
+        _ => {
+            eprintln!("vibc: internal error (this is a bug; please report it with the model that caused it)");
+            ExitCode::from(101)
+        }
+    }
+}
+
+fn run(cli: Cli) -> u8 {
+    match cli.command {
+        Command::Check { input } => {
+            let c = input.compile();
+            render::diagnostics(&c);
+            if c.has_errors() {
+                return 1;
+            }
+            let Some(model) = &c.model else { return 1 };
+            let s = model.summary();
+            println!("{}", render::summary_paragraph(model, &input.file.display().to_string(), &s, c.balanced));
+            0
+        }
+        Command::Flatten { input, json } => {
+            let c = input.compile();
+            render::diagnostics(&c);
+            // An unbalanced model still flattens; the errors explain why it
+            // cannot be simulated.
+            let Some(model) = &c.model else { return 1 };
+            let text = if json {
+                let mut s = serde_json::to_string_pretty(&model.to_json(&c.sources)).unwrap_or_default();
+                s.push('\n');
+                s
+            } else {
+                model.to_text()
+            };
+            let mut out = std::io::stdout().lock();
+            if out.write_all(text.as_bytes()).and_then(|_| out.flush()).is_err() {
+                return 1;
+            }
+            if c.has_errors() {
+                1
+            } else {
+                0
+            }
+        }
+    }
+}

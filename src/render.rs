@@ -1,0 +1,91 @@
+//! Rendering of diagnostics (with codespan-reporting) and summaries. The
+//! only place where compiler data becomes terminal text.
+
+use codespan_reporting::diagnostic::{Diagnostic as CsDiagnostic, Label as CsLabel, Severity as CsSeverity};
+use codespan_reporting::files::SimpleFiles;
+use codespan_reporting::term::{self, termcolor};
+use std::io::IsTerminal;
+use vib_compiler::diagnostic::Severity;
+use vib_compiler::flatten::flat::Summary;
+use vib_compiler::{Compilation, FlatModel};
+
+/// Writes every diagnostic to standard error.
+pub fn diagnostics(c: &Compilation) {
+    if c.diagnostics.is_empty() {
+        return;
+    }
+    let color = if std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none() {
+        termcolor::ColorChoice::Auto
+    } else {
+        termcolor::ColorChoice::Never
+    };
+    let mut files = SimpleFiles::new();
+    for (_, f) in c.sources.files() {
+        files.add(f.name.clone(), f.text.clone());
+    }
+    let writer = termcolor::StandardStream::stderr(color);
+    let config = term::Config::default();
+    let mut lock = writer.lock();
+    for d in &c.diagnostics {
+        let severity = match d.severity {
+            Severity::Error => CsSeverity::Error,
+            Severity::Warning => CsSeverity::Warning,
+        };
+        let labels = d
+            .labels
+            .iter()
+            .map(|l| {
+                let range = l.span.start as usize..l.span.end as usize;
+                let label = if l.primary {
+                    CsLabel::primary(l.span.file.0 as usize, range)
+                } else {
+                    CsLabel::secondary(l.span.file.0 as usize, range)
+                };
+                label.with_message(l.message.clone())
+            })
+            .collect();
+        let mut notes = d.notes.clone();
+        if let Some(h) = &d.hint {
+            notes.push(format!("help: {h}"));
+        }
+        let cs = CsDiagnostic::new(severity)
+            .with_code(d.code)
+            .with_message(d.message.clone())
+            .with_labels(labels)
+            .with_notes(notes);
+        let _ = term::emit(&mut lock, &config, &files, &cs);
+    }
+    let errors = c.diagnostics.iter().filter(|d| d.is_error()).count();
+    let warnings = c.diagnostics.len() - errors;
+    if errors > 0 {
+        let mut msg = format!("{errors} error{}", if errors == 1 { "" } else { "s" });
+        if warnings > 0 {
+            msg.push_str(&format!(", {warnings} warning{}", if warnings == 1 { "" } else { "s" }));
+        }
+        eprintln!("vibc: {msg}");
+    }
+}
+
+/// The one-paragraph summary printed by `vibc check`.
+pub fn summary_paragraph(model: &FlatModel, file: &str, s: &Summary, balanced: bool) -> String {
+    let plural = |n: usize, w: &str| format!("{n} {w}{}", if n == 1 { "" } else { "s" });
+    let mut parts = vec![plural(s.unknowns, "unknown")];
+    parts.push(plural(s.parameters, "parameter"));
+    if s.constants > 0 {
+        parts.push(plural(s.constants, "constant"));
+    }
+    if s.inputs > 0 {
+        parts.push(plural(s.inputs, "top-level input"));
+    }
+    format!(
+        "Model `{}` ({file}): {} ({}); {} for {}, {}; {} appear differentiated.{}",
+        model.name,
+        plural(s.variables, "scalar variable"),
+        parts.join(", "),
+        plural(s.equations, "equation"),
+        plural(s.unknowns, "unknown"),
+        if s.initial_equations > 0 { format!("{} initial", plural(s.initial_equations, "equation")) } else { "no initial equations".into() },
+        plural(s.differentiated, "variable"),
+        if balanced { " The model is balanced." } else { "" },
+    )
+}

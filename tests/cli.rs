@@ -1,0 +1,168 @@
+//! End-to-end tests of the `vibc` command line: golden flat models,
+//! rendered diagnostics for every error kind, exit codes and options.
+//!
+//! Snapshots live in `tests/snapshots/`; after a deliberate change, review
+//! and update them with `make snapshots` (INSTA_UPDATE=always).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Runs vibc in the repository root; returns (exit code, stdout, stderr).
+fn vibc(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_vibc"))
+        .args(args)
+        .current_dir(root())
+        .env("NO_COLOR", "1")
+        .output()
+        .expect("run vibc");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// A path relative to the repository root, with forward slashes.
+fn rel(path: &Path) -> String {
+    path.strip_prefix(root()).expect("inside the repository").to_string_lossy().replace('\\', "/")
+}
+
+#[test]
+fn rendered_diagnostics() {
+    insta::glob!("errors/*.vib", |path| {
+        let (code, out, err) = vibc(&["check", &rel(path)]);
+        assert_eq!(code, 1, "check must fail on {}", path.display());
+        assert!(out.is_empty(), "nothing on stdout for a failing check");
+        assert!(err.contains("error["), "an error diagnostic is printed");
+        insta::assert_snapshot!(err);
+    });
+}
+
+#[test]
+fn golden_flat_models() {
+    insta::glob!("models/*.vib", |path| {
+        let (code, out, err) = vibc(&["flatten", &rel(path)]);
+        assert_eq!(code, 0, "{err}");
+        assert!(err.is_empty(), "{err}");
+        insta::assert_snapshot!(out);
+    });
+}
+
+#[test]
+fn golden_examples() {
+    insta::glob!(root().join("examples"), "*.vib", |path| {
+        let (code, out, err) = vibc(&["flatten", &rel(path)]);
+        assert_eq!(code, 0, "{err}");
+        insta::assert_snapshot!(out);
+        let (code, out, _) = vibc(&["check", &rel(path)]);
+        assert_eq!(code, 0);
+        assert!(out.contains("The model is balanced."), "{out}");
+    });
+}
+
+#[test]
+fn check_prints_a_summary() {
+    let (code, out, err) = vibc(&["check", "examples/spring_mass_damper.vib"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(
+        out.trim(),
+        "Model `SpringMassDamper` (examples/spring_mass_damper.vib): 31 scalar variables (20 unknowns, 11 parameters); \
+         20 equations for 20 unknowns, no initial equations; 3 variables appear differentiated. The model is balanced."
+    );
+}
+
+#[test]
+fn flatten_json_has_the_documented_keys() {
+    let (code, out, err) = vibc(&["flatten", "--json", "examples/spring_mass_damper.vib"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("valid JSON");
+    assert_eq!(v["model"], "SpringMassDamper");
+    let vars = v["variables"].as_array().expect("variables");
+    let eqs = v["equations"].as_array().expect("equations");
+    assert_eq!(vars.len(), 31);
+    assert_eq!(eqs.len(), 20);
+    assert_eq!(v["summary"]["unknowns"], 20);
+    let find = |n: &str| vars.iter().find(|x| x["name"] == n).unwrap_or_else(|| panic!("{n}"));
+    let s = find("mass.s");
+    assert_eq!(s["variability"], "continuous");
+    assert_eq!(s["start"], 0.01);
+    assert_eq!(s["fixed"], true);
+    assert_eq!(s["unit"], "m");
+    assert_eq!(s["stateSelect"], "prefer");
+    let c = find("springDamper.c");
+    assert_eq!(c["variability"], "parameter");
+    assert_eq!(c["value"], 1000.0);
+    assert_eq!(c["fixed"], true);
+    assert_eq!(find("force.f")["causality"], "input");
+    for e in eqs {
+        assert!(e["text"].is_string() && e["origin"]["kind"].is_string() && e["origin"]["location"]["line"].is_u64());
+    }
+    assert_eq!(v["experiment"]["StopTime"], 10.0);
+}
+
+#[test]
+fn set_overrides_a_parameter_without_editing_the_file() {
+    let (code, out, _) = vibc(&["flatten", "examples/spring_mass_damper.vib", "--set", "springDamper.c=2000"]);
+    assert_eq!(code, 0);
+    assert!(out.contains("parameter Real springDamper.c(unit = \"N/m\", min = 0) = 2000"), "{out}");
+    let (code, out, _) = vibc(&["check", "examples/mass_chain.vib", "--set", "N=25"]);
+    assert_eq!(code, 0);
+    // 14 unknowns per mass and spring-damper pair, 6 for the ends (see the
+    // compiler's hand count).
+    assert!(out.contains(&format!("{} equations for {} unknowns", 14 * 25 + 6, 14 * 25 + 6)), "{out}");
+}
+
+#[test]
+fn bad_set_and_model_options() {
+    let (code, _, err) = vibc(&["check", "examples/spring_mass_damper.vib", "--set", "springDamper.cc=1"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("E0203") && err.contains("--set:1:1"), "{err}");
+    let (code, _, err) = vibc(&["check", "examples/spring_mass_damper.vib", "--set", "mass.s=1"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("E0309") && err.contains("mass.s.start"), "{err}");
+    let (code, _, err) = vibc(&["check", "examples/spring_mass_damper.vib", "--model", "SpringMassDampr"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("E0208") && err.contains("did you mean `SpringMassDamper`"), "{err}");
+}
+
+#[test]
+fn unreadable_inputs_are_diagnosed() {
+    let dir = std::env::temp_dir().join(format!("vibc-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let bin = dir.join("model.vib");
+    std::fs::write(&bin, [0x7f, b'E', b'L', b'F', 2, 1, 1, 0, 0xff, 0xfe, 0]).expect("write");
+    let latin1 = dir.join("latin1.vib");
+    std::fs::write(&latin1, b"model M \"caf\xe9\" Real x = 1; end M;").expect("write");
+    let deep = dir.join("deep.vib");
+    let depth = 50_000;
+    std::fs::write(&deep, format!("model M Real x = {}1{}; end M;", "(".repeat(depth), ")".repeat(depth))).expect("write");
+
+    let cases: &[(&str, &str)] = &[
+        (bin.to_str().expect("utf-8 path"), "E0002"),
+        (latin1.to_str().expect("utf-8 path"), "E0002"),
+        (deep.to_str().expect("utf-8 path"), "E0104"),
+        ("no/such/model.vib", "E0001"),
+        (dir.to_str().expect("utf-8 path"), "E0001"),
+    ];
+    for (path, want) in cases {
+        let (code, out, err) = vibc(&["check", path]);
+        assert_eq!(code, 1, "{path}: {err}");
+        assert!(out.is_empty());
+        assert!(err.contains(&format!("error[{want}]")), "{path}: {err}");
+    }
+    let (_, _, err) = vibc(&["check", latin1.to_str().expect("utf-8 path")]);
+    assert!(err.contains("latin1.vib:1:13"), "points at the invalid byte: {err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn usage_errors_exit_with_2() {
+    let (code, _, err) = vibc(&["frobnicate"]);
+    assert_eq!(code, 2, "{err}");
+    let (code, _, _) = vibc(&["check"]);
+    assert_eq!(code, 2);
+}
