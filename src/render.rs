@@ -78,14 +78,21 @@ pub fn summary_paragraph(model: &FlatModel, file: &str, s: &Summary, balanced: b
         parts.push(plural(s.inputs, "top-level input"));
     }
     format!(
-        "Model `{}` ({file}): {} ({}); {} for {}, {}; {} appear differentiated.{}",
+        "Model `{}` ({file}): {} ({}); {} for {}, {}; {} differentiated.{}",
         model.name,
         plural(s.variables, "scalar variable"),
         parts.join(", "),
         plural(s.equations, "equation"),
         plural(s.unknowns, "unknown"),
-        if s.initial_equations > 0 { format!("{} initial", plural(s.initial_equations, "equation")) } else { "no initial equations".into() },
-        plural(s.differentiated, "variable"),
+        match s.initial_equations {
+            0 => "no initial equations".to_string(),
+            1 => "1 initial equation".to_string(),
+            n => format!("{n} initial equations"),
+        },
+        match s.differentiated {
+            1 => "1 variable appears".to_string(),
+            n => format!("{n} variables appear"),
+        },
         if balanced { " The model is balanced." } else { "" },
     )
 }

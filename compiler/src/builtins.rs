@@ -124,6 +124,13 @@ pub const SIGNATURES: &[Sig] = &[
 /// Names that are valid as calls but are not functions of `SIGNATURES`.
 const OPERATORS: &[&str] = &["der", "assert"];
 
+/// Modelica operators and functions that the subset does not have yet.
+const NOT_YET: &[&str] = &[
+    "initial", "terminal", "pre", "edge", "change", "sample", "reinit", "smooth", "delay", "homotopy",
+    "semiLinear", "cardinality", "spatialDistribution", "ndims", "scalar", "vector", "matrix", "transpose",
+    "cross", "identity", "linspace", "product", "cat", "div", "rem",
+];
+
 pub fn lookup(name: &str) -> Option<&'static Sig> {
     let name = name.strip_prefix("Modelica.Math.").unwrap_or(name);
     SIGNATURES.iter().find(|s| s.name == name)
@@ -131,6 +138,10 @@ pub fn lookup(name: &str) -> Option<&'static Sig> {
 
 pub fn unknown_function(func: &Name) -> Diagnostic {
     let name = func.dotted();
+    if NOT_YET.contains(&name.as_str()) {
+        return Diagnostic::error("E0310", format!("`{name}(...)` is a Modelica operator that vibc does not support yet"))
+            .at(func.span, "not supported yet");
+    }
     let mut d = Diagnostic::error("E0213", format!("unknown function `{name}`")).at(func.span, "not a built-in function");
     let names = SIGNATURES.iter().map(|s| s.name).chain(OPERATORS.iter().copied());
     if let Some(b) = did_you_mean(&name, names) {

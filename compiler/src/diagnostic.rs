@@ -166,7 +166,7 @@ pub fn did_you_mean<'a>(wanted: &str, candidates: impl IntoIterator<Item = &'a s
         let score = strsim::jaro_winkler(wanted, c);
         let edits = strsim::levenshtein(wanted, c);
         let close = (wanted.len() > 2 && edits <= 1.max(wanted.len() / 3)) || score > 0.9;
-        if close && best.map_or(true, |(s, _)| score > s) {
+        if close && best.is_none_or(|(s, _)| score > s) {
             best = Some((score, c));
         }
     }

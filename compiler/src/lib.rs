@@ -160,8 +160,17 @@ pub fn compile_source(mut sources: SourceMap, file: FileId, opts: &Options) -> C
     classes.check_imports(&mut diags);
 
     let Some(root) = select_model(&classes, &user, opts, user_has_syntax_errors, &mut diags) else {
-        return Compilation { sources, diagnostics: diags, model: None, balanced: false, timings: Vec::new() };
+        return Compilation { sources, diagnostics: diags, model: None, balanced: false, timings: clock.laps };
     };
+    if classes.def(root).partial {
+        let def = classes.def(root);
+        diags.push(
+            Diagnostic::error("E0209", format!("`{}` is partial and cannot be compiled as a model", classes.full_name(root)))
+                .at(def.name.span, "partial class")
+                .hint("compile a model that extends it, with --model"),
+        );
+        return Compilation { sources, diagnostics: diags, model: None, balanced: false, timings: clock.laps };
+    }
 
     let (tree, eval) = instantiate::instantiate(
         &classes,
@@ -221,7 +230,7 @@ fn select_model(
             return Some(c);
         }
         let all: Vec<&str> = classes.entries.iter().filter(|e| !e.from_stdlib).map(|e| e.full_name.as_str()).collect();
-        let mut d = Diagnostic::error("E0208", format!("--model: there is no class `{wanted}` in the file"));
+        let mut d = Diagnostic::error("E0208", format!("--model: there is no class `{wanted}`"));
         if let Some(b) = did_you_mean(wanted, all.iter().copied()) {
             d = d.hint(format!("did you mean `{b}`?"));
         } else if !all.is_empty() {

@@ -111,7 +111,10 @@ const EXAMPLE1: &str = include_str!("../../examples/spring_mass_damper.vib");
 
 /// The seed's Example 1, m·a = F0·cos(ωt) − k·x − c·v, with every flange
 /// position and cut force derived by hand from the sign conventions.
-fn example1_point(s: f64, v: f64, t: f64, a_error: f64) -> (Vec<(&'static str, f64)>, Vec<(&'static str, f64)>) {
+/// Values (or derivatives) of named variables.
+type Point = Vec<(&'static str, f64)>;
+
+fn example1_point(s: f64, v: f64, t: f64, a_error: f64) -> (Point, Point) {
     let (m, k, c, f0, w) = (10.0, 1000.0, 100.0, 100.0, 8.16);
     let force = f0 * (w * t).cos();
     let f_sd = k * s + c * v; // spring-damper force, positive when stretched
@@ -443,10 +446,39 @@ fn semantic_errors_have_stable_codes() {
         ("model M Real x; equation x = foo(1); end M;", &["E0213"]),
         ("model M Real x; Real z = 1; parameter Real p = x; equation x = 1; end M;", &["E0314"]),
         ("model M Real x[2, 2]; end M;", &["E0310"]),
+        ("model M Real x; Real y; equation x = 1; y = integer(x); end M;", &["E0305"]),
+        ("model M Real x(start = 1); equation der(x) = if initial() then 0 else -x; end M;", &["E0310"]),
+        ("model M parameter Real a[2] = {1}; Real x = a[2]; end M;", &["E0303"]),
+        ("model M Real x(start = \"a\"); equation x = 1; end M;", &["E0306"]),
+        ("partial model M Real x = 1; end M;", &["E0209"]),
+        ("model A final parameter Real k = 1; Real x = k; end A; model M A a(k = 2); end M;", &["E0212"]),
     ];
     for (src, want) in cases {
         assert_eq!(error_codes(src), *want, "for {src}");
     }
+}
+
+#[test]
+fn parameters_of_every_type() {
+    let m = flat(
+        r#"
+model Types
+  parameter input Real k = 1 "a parameter input is a parameter";
+  parameter String label = "left";
+  parameter Real dot = {1, 2}*{3, 4};
+  parameter Integer big = 2^40;
+  Real x[3];
+  Real n;
+equation
+  x = {k, dot, big};
+  n = size(x, 1);
+end Types;
+"#,
+    );
+    assert_eq!(value(&m, "k"), 1.0);
+    assert_eq!(value(&m, "dot"), 11.0);
+    assert_eq!(value(&m, "big"), 1099511627776.0);
+    assert_eq!(m.expr_text(&m.equations[3].rhs), "3");
 }
 
 #[test]

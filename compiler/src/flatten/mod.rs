@@ -95,9 +95,17 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         a
     }
 
+    /// Reports an evaluation error. `NotParameter` reaching here means an
+    /// expression that must be known at compile time depends on a variable.
     fn report(&mut self, e: EvalError) {
-        if let EvalError::Diag(d) = e {
-            self.diags.push(d);
+        match e {
+            EvalError::Diag(d) => self.diags.push(d),
+            EvalError::NotParameter { name, span } => self.diags.push(
+                Diagnostic::error("E0305", format!("this must be known at compile time, but `{name}` is a variable"))
+                    .at(span, "varies in time")
+                    .hint("array sizes, ranges and the arguments of `size`, `fill`, `zeros`, `ones` and `integer` may only use parameters"),
+            ),
+            EvalError::Silent => {}
         }
     }
 
@@ -113,7 +121,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let user_span = user_span.or(if node.parent == Some(tree.root) { Some(node.span) } else { None });
         match &node.kind {
             InstKind::Scalar { ty, .. } => {
-                let external_input = node.prefixes.causality == ast::Causality::Input && self.is_top_level(id);
+                let is_param = matches!(node.prefixes.variability, ast::Variability::Parameter | ast::Variability::Constant);
+                let external_input = node.prefixes.causality == ast::Causality::Input && !is_param && self.is_top_level(id);
                 let v = FlatVar {
                     name: node.path.clone(),
                     ty: match ty {
@@ -207,14 +216,17 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             let InstKind::Scalar { attrs, binding, .. } = &node.kind else { continue };
             let id = InstId(i as u32);
             let is_param = matches!(self.model.variables[vid.0 as usize].variability, Variability::Parameter | Variability::Constant);
+            let is_string = self.model.variables[vid.0 as usize].ty == ScalarType::String;
             if is_param {
-                if let Some(b) = binding {
+                let evaluated = self.eval.param_value(self.classes, &tree.nodes, id, node.span);
+                // Lower the binding only when it evaluated: one mistake, one error.
+                if let (Some(b), true, false) = (binding, evaluated.is_ok(), is_string) {
                     match self.lower_binding(b) {
                         Ok(e) => self.model.variables[vid.0 as usize].binding = Some(e),
                         Err(e) => self.report(e),
                     }
                 }
-                match self.eval.param_value(self.classes, &tree.nodes, id, node.span) {
+                match evaluated {
                     Ok(v) => self.model.variables[vid.0 as usize].value = scalar_number(&v),
                     Err(EvalError::NotParameter { name, span }) => self.diags.push(
                         Diagnostic::error("E0314", format!("parameter `{}` depends on the variable `{name}`", node.path))
@@ -228,12 +240,6 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             for item in &attrs.items {
                 let Some(b) = &item.m.binding else { continue };
                 let attr = item.name.name.as_str();
-                if attr == "start" {
-                    match self.lower_binding(b) {
-                        Ok(e) => self.model.variables[vid.0 as usize].start = Some(e),
-                        Err(e) => self.report(e),
-                    }
-                }
                 let allowed = crate::instantiate::REAL_ATTRIBUTES.contains(&attr);
                 if attr == "quantity" || !allowed {
                     // Unknown attributes were reported by `instantiate`.
@@ -258,6 +264,12 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         continue;
                     }
                 };
+                if attr == "start" && matches!(v, Value::Real(_) | Value::Int(_) | Value::Bool(_)) {
+                    match self.lower_binding(b) {
+                        Ok(e) => self.model.variables[vid.0 as usize].start = Some(e),
+                        Err(e) => self.report(e),
+                    }
+                }
                 let interned = match &v {
                     Value::Str(s) => Some(self.intern(s)),
                     _ => None,
@@ -623,11 +635,12 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             Ok(Value::Bool(false)) => {
                 let path = self.tree.node(scope).path.clone();
                 let whose = if path.is_empty() { String::new() } else { format!(" in `{path}`") };
-                self.diags.push(
-                    Diagnostic::error("E0308", format!("assertion failed{whose}: {message}"))
-                        .at(args[0].span, "this condition is false for the given parameters")
-                        .also(self.tree.node(scope).span, "for this component"),
-                );
+                let mut d = Diagnostic::error("E0308", format!("assertion failed{whose}: {message}"))
+                    .at(args[0].span, "this condition is false for the given parameters");
+                if !path.is_empty() {
+                    d = d.also(self.tree.node(scope).span, "for this component");
+                }
+                self.diags.push(d);
             }
             Ok(v) => self.diags.push(
                 Diagnostic::error("E0306", format!("the condition of `assert` must be Boolean, found {}", v.type_name()))
@@ -817,6 +830,22 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 }
                 call_elementwise(f, lowered, e.span)
             }
+            None if sig.name == "size" => {
+                // The size of an array of variables is known at compile time.
+                let x = self.lower(&args[0], scope, env)?;
+                let Lowered::Array(items) = x else {
+                    return Err(Diagnostic::error("E0306", "`size` expects an array").at(args[0].span, "a scalar").into());
+                };
+                let n = FExpr::Const(items.len() as f64);
+                match args.get(1).map(|d| self.eval.eval(self.classes, &self.tree.nodes, d, scope, env)) {
+                    None => Ok(Lowered::Array(vec![Lowered::Scalar(n)])),
+                    Some(Ok(Value::Int(1))) => Ok(Lowered::Scalar(n)),
+                    Some(Ok(_)) => Err(Diagnostic::error("E0306", "arrays have one dimension; `size(a, 1)` is the only valid form")
+                        .at(args[1].span, "dimension out of range")
+                        .into()),
+                    Some(Err(e)) => Err(e),
+                }
+            }
             None if sig.name == "sum" => {
                 let x = self.lower(&args[0], scope, env)?;
                 let Lowered::Array(items) = x else { return Ok(x) };
@@ -867,7 +896,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         };
         let a_outside = outside(a, self);
         let b_outside = outside(b, self);
-        for (n, c) in [(na, a), (nb, b)] {
+        for (n, c, other) in [(na, a, b), (nb, b, a)] {
             let node = self.tree.node(n);
             if matches!(node.kind, InstKind::Error) {
                 return;
@@ -879,8 +908,12 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     InstKind::Array { .. } => "an array of non-connectors".to_string(),
                     InstKind::Error => String::new(),
                 };
-                let mut d = Diagnostic::error("E0302", format!("`{}` is not a connector: it is {what}", node.path))
-                    .at(c.span, "only connectors can be connected");
+                let mut d = Diagnostic::error(
+                    "E0302",
+                    format!("cannot connect `{}` to `{}`: `{}` is not a connector but {what}", cref_text(a), cref_text(b), node.path),
+                )
+                .at(c.span, "only connectors can be connected")
+                .also(other.span, "the other side");
                 let conns: Vec<String> = node
                     .children
                     .iter()

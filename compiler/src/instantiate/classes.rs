@@ -56,18 +56,22 @@ pub struct ClassEntry<'a> {
     pub from_stdlib: bool,
 }
 
+/// Class lookups already answered: (scope, dotted name) → result.
+type LookupCache = RefCell<HashMap<(Option<ClassId>, String), Option<ClassRef>>>;
+
+#[derive(Default)]
 pub struct Classes<'a> {
     pub entries: Vec<ClassEntry<'a>>,
     /// Top-level classes of the user's file(s).
     pub user_roots: Vec<(&'a str, ClassId)>,
     /// Top-level classes of the standard library.
     pub stdlib_roots: Vec<(&'a str, ClassId)>,
-    cache: RefCell<HashMap<(Option<ClassId>, String), Option<ClassRef>>>,
+    cache: LookupCache,
 }
 
 impl<'a> Classes<'a> {
     pub fn new() -> Classes<'a> {
-        Classes { entries: Vec::new(), user_roots: Vec::new(), stdlib_roots: Vec::new(), cache: RefCell::default() }
+        Classes::default()
     }
 
     /// Registers every class of a parsed file; reports duplicate names.
@@ -144,10 +148,8 @@ impl<'a> Classes<'a> {
     /// (`None`: the top level).
     pub fn lookup(&self, scope: Option<ClassId>, name: &Name) -> Result<ClassRef, Diagnostic> {
         let key = (scope, name.dotted());
-        if let Some(hit) = self.cache.borrow().get(&key) {
-            if let Some(r) = hit {
-                return Ok(*r);
-            }
+        if let Some(Some(r)) = self.cache.borrow().get(&key) {
+            return Ok(*r);
         }
         let result = self.lookup_uncached(scope, name);
         self.cache.borrow_mut().insert(key, result.as_ref().ok().copied());
@@ -266,23 +268,24 @@ impl<'a> Classes<'a> {
         };
         let mut d = Diagnostic::error("E0201", format!("unknown class `{}`", name.dotted()))
             .at(part.span, if failed_at == 0 { "not found".to_string() } else { format!("no class `{}` in `{}`", part.name, prefix.join(".")) });
-        if let Some(best) = did_you_mean(&part.name, candidates.iter().map(|s| s.as_str())) {
+        // A class of a library package used without its package name.
+        let library_hits: Vec<String> = if failed_at == 0 {
+            self.stdlib_roots
+                .iter()
+                .filter_map(|(pkg, p)| self.nested(*p, &part.name).map(|_| format!("{pkg}.{}", part.name)))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        if let Some(h) = library_hits.first() {
+            let pkg = h.split('.').next().unwrap_or("");
+            d = d.hint(format!("did you mean `{h}`? (or add `import {pkg}.*;`)"));
+        } else if let Some(best) = did_you_mean(&part.name, candidates.iter().map(|s| s.as_str())) {
             let mut full: Vec<&str> = prefix.clone();
             full.push(&best);
             let rest: Vec<&str> = name.parts[failed_at + 1..].iter().map(|p| p.name.as_str()).collect();
             full.extend(rest);
             d = d.hint(format!("did you mean `{}`?", full.join(".")));
-        } else if failed_at == 0 {
-            // A class of a library package used without its package name.
-            let hits: Vec<String> = self
-                .stdlib_roots
-                .iter()
-                .filter_map(|(pkg, p)| self.nested(*p, &part.name).map(|_| format!("{pkg}.{}", part.name)))
-                .collect();
-            if let Some(h) = hits.first() {
-                let pkg = h.split('.').next().unwrap_or("");
-                d = d.hint(format!("did you mean `{h}`? (or add `import {pkg}.*;`)"));
-            }
         }
         d
     }

@@ -290,7 +290,7 @@ impl Evaluator {
         let v = r?;
         let v = match (ty, v) {
             (Builtin::Real, Value::Int(n)) => Value::Real(n as f64),
-            (Builtin::Integer, Value::Real(x)) if x.fract() == 0.0 => Value::Int(x as i64),
+            (Builtin::Integer, Value::Real(x)) if x.fract() == 0.0 && x.abs() <= 9.007_199_254_740_992e15 => Value::Int(x as i64),
             (Builtin::Integer, v @ Value::Real(_)) | (Builtin::Boolean, v @ (Value::Real(_) | Value::Int(_))) | (Builtin::Real, v @ Value::Bool(_)) => {
                 return Err(Diagnostic::error("E0306", format!("`{}` is {} but its value is {}", inst.path, article(ty.name()), article(v.type_name())))
                     .at(b.expr.span, format!("{} value", v.type_name()))
@@ -422,7 +422,7 @@ impl Evaluator {
         if let Some((id, _)) = named.first() {
             return Err(Diagnostic::error("E0306", format!("`{fname}` takes no named arguments")).at(id.span, "named argument").into());
         }
-        if matches!(fname.as_str(), "der" | "initial" | "pre" | "edge" | "change") {
+        if fname == "der" {
             return Err(EvalError::NotParameter { name: format!("{fname}(...)"), span: e.span });
         }
         let Some(sig) = crate::builtins::lookup(&fname) else {
@@ -514,7 +514,7 @@ pub fn bin_sym(op: BinOp) -> &'static str {
 fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
     use Value::*;
     let mismatch = |a: &Value, b: &Value| -> EvalError {
-        Diagnostic::error("E0306", format!("operator `{}` cannot combine a {} and a {}", bin_sym(op), a.type_name(), b.type_name()))
+        Diagnostic::error("E0306", format!("operator `{}` cannot combine {} and {}", bin_sym(op), article(a.type_name()), article(b.type_name())))
             .at(span, "type mismatch")
             .into()
     };
@@ -548,6 +548,20 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
         }
         (op, Array(xs), y) if matches!(op, BinOp::Mul | BinOp::Div) && !matches!(y, Array(_)) => {
             Array(xs.into_iter().map(|x| binary(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?)
+        }
+        (BinOp::Mul, Array(xs), Array(ys)) => {
+            // Scalar product of two vectors, as in equations.
+            if xs.len() != ys.len() {
+                return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", xs.len(), ys.len()))
+                    .at(span, "size mismatch")
+                    .into());
+            }
+            let mut acc = Int(0);
+            for (x, y) in xs.into_iter().zip(ys) {
+                let p = binary(BinOp::Mul, x, y, span)?;
+                acc = binary(BinOp::Add, acc, p, span)?;
+            }
+            acc
         }
         (BinOp::Mul, x, Array(ys)) if !matches!(x, Array(_)) => {
             Array(ys.into_iter().map(|y| binary(BinOp::Mul, x.clone(), y, span)).collect::<R<Vec<_>>>()?)

@@ -276,7 +276,11 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 }
                 Element::Component(c) => {
                     let own = Mod::from_ast(c.modification.as_ref(), node, self.diags);
-                    let is_final = ext.item(&c.name.name).filter(|i| i.is_final).map(|i| i.span);
+                    let is_final = ext
+                        .item(&c.name.name)
+                        .filter(|i| i.is_final)
+                        .map(|i| i.span)
+                        .or(if c.is_final { Some(c.name.span) } else { None });
                     let m = merge(ext.child(&c.name.name), own, self.diags);
                     out.push(Collected { comp: c, lexical: class, m, is_final });
                 }
@@ -552,16 +556,22 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                             .at(comp.type_name.span, "packages cannot be instantiated"),
                     );
                     kind = InstKind::Error;
-                } else if depth > MAX_DEPTH || self.ancestor_has_class(parent, class) {
+                } else if self.ancestor_has_class(parent, class) {
                     self.diags.push(
                         Diagnostic::error("E0210", format!("`{}` contains itself", self.classes.full_name(class)))
                             .at(comp.type_name.span, "recursive component")
                             .hint("a class cannot have a component of its own type, directly or indirectly"),
                     );
                     kind = InstKind::Error;
+                } else if depth > MAX_DEPTH {
+                    self.diags.push(
+                        Diagnostic::error("E0210", format!("components nested more than {MAX_DEPTH} levels deep at `{path}`"))
+                            .at(comp.type_name.span, "nesting limit reached here")
+                            .hint("flatten the component hierarchy"),
+                    );
+                    kind = InstKind::Error;
                 }
-                if m.binding.is_some() && !matches!(kind, InstKind::Error) {
-                    let b = m.binding.as_ref().expect("binding");
+                if let (Some(b), false) = (&m.binding, matches!(kind, InstKind::Error)) {
                     self.diags.push(
                         Diagnostic::error("E0306", format!("`{path}` is a component of class `{}` and cannot be given a value", self.classes.full_name(class)))
                             .at(b.expr.span, "value given here")

@@ -66,6 +66,7 @@ pub fn maximum_matching(inc: &Incidence) -> Matching {
     loop {
         // BFS layers from the free equations.
         queue.clear();
+        #[allow(clippy::needless_range_loop)]
         for e in 0..n_eq {
             if m.eq_to_var[e].is_none() {
                 dist[e] = 0;

@@ -158,6 +158,8 @@ pub struct Component {
     pub modification: Option<Modification>,
     pub doc: Option<String>,
     pub protected: bool,
+    /// Declared `final`: no modifier may change it.
+    pub is_final: bool,
     pub span: Span,
 }
 

@@ -172,8 +172,10 @@ impl<'d> Builder<'d> {
 
     fn element_list(&mut self, p: P<'_>, protected: bool, comp: &mut Composition) {
         for e in kids(p) {
+            let mut is_final = false;
             for inner in kids(e) {
                 match inner.as_rule() {
+                    Rule::kw_final => is_final = true,
                     Rule::import_clause => {
                         let i = self.import(inner);
                         comp.elements.push(Element::Import(i));
@@ -186,7 +188,7 @@ impl<'d> Builder<'d> {
                         let c = self.class_definition(inner);
                         comp.elements.push(Element::Class(c));
                     }
-                    Rule::component_clause => self.component_clause(inner, protected, comp),
+                    Rule::component_clause => self.component_clause(inner, protected, is_final, comp),
                     _ => {}
                 }
             }
@@ -222,7 +224,7 @@ impl<'d> Builder<'d> {
         Extends { base: base.expect("extends base"), modification, protected, span }
     }
 
-    fn component_clause(&mut self, p: P<'_>, protected: bool, comp: &mut Composition) {
+    fn component_clause(&mut self, p: P<'_>, protected: bool, is_final: bool, comp: &mut Composition) {
         let mut prefixes = Prefixes::default();
         let mut type_name = None;
         let mut type_subscripts = Vec::new();
@@ -247,7 +249,8 @@ impl<'d> Builder<'d> {
                 Rule::component_list => {
                     let type_name = type_name.clone().expect("type before components");
                     for decl in kids(c) {
-                        let comp_decl = self.component_declaration(decl, prefixes, &type_name, &type_subscripts, protected);
+                        let mut comp_decl = self.component_declaration(decl, prefixes, &type_name, &type_subscripts, protected);
+                        comp_decl.is_final = is_final;
                         comp.elements.push(Element::Component(comp_decl));
                     }
                 }
@@ -287,6 +290,7 @@ impl<'d> Builder<'d> {
             modification,
             doc,
             protected,
+            is_final: false,
             span,
         }
     }
@@ -691,9 +695,15 @@ fn unescape(s: &str) -> String {
     let mut chars = s.chars();
     while let Some(c) = chars.next() {
         if c == '\\' {
+            // Modelica's escapes: \' \" \? \\ \a \b \f \n \r \t \v
             match chars.next() {
                 Some('n') => out.push('\n'),
                 Some('t') => out.push('\t'),
+                Some('r') => out.push('\r'),
+                Some('a') => out.push('\u{07}'),
+                Some('b') => out.push('\u{08}'),
+                Some('f') => out.push('\u{0C}'),
+                Some('v') => out.push('\u{0B}'),
                 Some(other) => out.push(other),
                 None => {}
             }

@@ -206,10 +206,16 @@ fn syntax_error(file: FileId, text: &str, base: usize, e: pest::error::Error<Rul
         d = d.hint("a modifier or binding may be missing its name, or an equation its left side");
     } else if found.is_empty() {
         d = d.hint("a class may be missing its `end Name;`");
-    } else if expected.contains("`;`") {
+    } else if expected.contains("`;`") && starts_line(text, at) {
         d = d.hint("is a `;` missing at the end of the previous line?");
     }
     d
+}
+
+/// Is `at` the first non-blank character of its line?
+fn starts_line(text: &str, at: usize) -> bool {
+    let line_start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    text[line_start..at].trim().is_empty()
 }
 
 /// The token starting at `at`, for messages.
@@ -292,6 +298,7 @@ pub fn parse_set_value(file: FileId, text: &str, base: usize, end: usize, diags:
             let mut d = syntax_error(file, text, base, e);
             d.code = "E0309";
             d.message = format!("--set: the value is not an expression ({})", d.message);
+            d.hint = Some("write the value as a .vib expression, e.g. `--set spring.c=2e3` or `--set src.f=8.16/(2*pi)`".into());
             diags.push(d);
             None
         }
