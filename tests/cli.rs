@@ -43,6 +43,16 @@ fn rendered_diagnostics() {
 }
 
 #[test]
+fn rendered_io_errors() {
+    let (code, _, err) = vibc(&["check", "tests/errors/does_not_exist.vib"]);
+    assert_eq!(code, 1);
+    insta::assert_snapshot!("missing_file", err);
+    let (code, _, err) = vibc(&["check", "tests/errors"]);
+    assert_eq!(code, 1);
+    insta::assert_snapshot!("directory", err);
+}
+
+#[test]
 fn golden_flat_models() {
     insta::glob!("models/*.vib", |path| {
         let (code, out, err) = vibc(&["flatten", &rel(path)]);

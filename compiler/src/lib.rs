@@ -114,10 +114,17 @@ fn compile_bytes_here(name: &str, bytes: &[u8], opts: &Options) -> Compilation {
             let lossy = String::from_utf8_lossy(bytes).into_owned();
             let at = e.valid_up_to();
             let file = sources.add(name, lossy);
-            let binary = bytes.iter().take(4096).filter(|b| **b == 0).count() > 0;
-            let d = Diagnostic::error("E0002", format!("`{name}` is not UTF-8 text"))
-                .at(Span::new(file, at, at + 1), format!("invalid byte 0x{:02x}", bytes[at]))
-                .hint(if binary { "this looks like a binary file; give a `.vib` text file" } else { "save the file as UTF-8" });
+            let binary = bytes.iter().take(4096).any(|b| *b == 0);
+            let d = if binary {
+                // Do not echo binary bytes to the terminal: say where, without the line.
+                let location = sources.location(Span::new(file, at, at + 1));
+                Diagnostic::error("E0002", format!("`{name}` is not UTF-8 text: invalid byte 0x{:02x} at {location}", bytes[at]))
+                    .hint("this looks like a binary file; give a `.vib` text file")
+            } else {
+                Diagnostic::error("E0002", format!("`{name}` is not UTF-8 text"))
+                    .at(Span::new(file, at, at + 1), format!("invalid byte 0x{:02x}", bytes[at]))
+                    .hint("save the file as UTF-8")
+            };
             return Compilation { sources, diagnostics: vec![d], model: None, balanced: false, timings: Vec::new() };
         }
     };

@@ -506,6 +506,54 @@ fn deeply_nested_packages_do_not_overflow() {
     assert!(c.balanced, "{:?}", c.diagnostics);
 }
 
+/// Every library class has a doc string and instantiates without a
+/// front-end error; every Translational variable has a unit.
+#[test]
+fn library_classes_instantiate_with_docs_and_units() {
+    let mut diags = Vec::new();
+    let mut checked = 0;
+    for (file, text) in crate::stdlib::FILES {
+        let def = crate::syntax::parse(crate::diagnostic::FileId(0), text, &mut diags);
+        assert!(diags.is_empty(), "{file}: {diags:?}");
+        for pkg in &def.classes {
+            assert!(pkg.doc.is_some(), "package {} has no doc string", pkg.name.name);
+            let crate::syntax::ast::ClassBody::Long(body) = &pkg.body else { continue };
+            for el in &body.elements {
+                let crate::syntax::ast::Element::Class(c) = el else { continue };
+                let name = format!("{}.{}", pkg.name.name, c.name.name);
+                assert!(c.doc.is_some(), "{name} has no doc string");
+                if c.partial || matches!(c.body, crate::syntax::ast::ClassBody::Short(_)) || c.kind == crate::syntax::ast::ClassKind::Connector {
+                    continue;
+                }
+                // Parameters without a default (a spring's `c`) get one here.
+                let defaults: Vec<String> = ["c", "d", "m", "k"].iter().map(|p| format!("{p}=1")).collect();
+                let src = "model Dummy end Dummy;";
+                let mut comp = compile_bytes("lib.vib", src.as_bytes(), &Options { model: Some(name.clone()), overrides: Vec::new() });
+                if comp.diagnostics.iter().any(|d| d.code == "E0305") {
+                    let overrides: Vec<String> = defaults
+                        .iter()
+                        .filter(|o| comp.diagnostics.iter().any(|d| d.message.contains(&format!("parameter `{}`", &o[..1]))))
+                        .cloned()
+                        .collect();
+                    comp = compile_bytes("lib.vib", src.as_bytes(), &Options { model: Some(name.clone()), overrides });
+                }
+                // A component alone may be unbalanced (E04xx); nothing else may fail.
+                let errors: Vec<_> = comp.diagnostics.iter().filter(|d| d.is_error() && !d.code.starts_with("E04")).collect();
+                assert!(errors.is_empty(), "{name}: {errors:?}");
+                if let Some(m) = comp.model {
+                    if pkg.name.name == "Translational" {
+                        for v in &m.variables {
+                            assert!(v.unit.is_some(), "{name}: `{}` has no unit", v.name);
+                        }
+                    }
+                }
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 9, "only {checked} classes checked");
+}
+
 #[test]
 fn non_utf8_and_empty_input() {
     let c = compile_bytes("bin.vib", &[0x7f, b'E', b'L', b'F', 0, 0xff, 0xfe], &Options::default());
