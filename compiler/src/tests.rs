@@ -668,3 +668,4 @@ mod robustness {
         }
     }
 }
+
