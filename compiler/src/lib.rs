@@ -18,6 +18,7 @@ pub mod flatten;
 pub mod instantiate;
 pub mod stdlib;
 pub mod structure;
+pub mod symbolic;
 pub mod syntax;
 
 pub use diagnostic::{Diagnostic, SourceMap};

@@ -1,0 +1,963 @@
+//! The symbolic core: hash-consed expressions in an arena, with sound
+//! simplification, exact differentiation (partial, for Jacobians, and total
+//! time differentiation, for index reduction), substitution and solving for
+//! a variable that occurs linearly.
+//!
+//! In: expressions of the flat model ([`FExpr`]). Out: [`ExprId`]s in an
+//! [`ExprPool`]; equal expressions share one id, so structural comparisons
+//! are O(1) and repeated sub-expressions are stored once.
+//!
+//! Variables are [`Sym`]bols: a flat variable and how often it is
+//! differentiated (`Sym { var, order: 2 }` is the second derivative), so
+//! that differentiating `der(x)` gives a new derivative variable rather than
+//! a nested `der`. This layer knows nothing about equations or the DAE.
+
+use crate::builtins::Func;
+use crate::flatten::flat::{BinOp as FlatOp, FExpr, VarId};
+use std::collections::HashMap;
+
+#[cfg(test)]
+mod tests;
+
+/// The `order`-th time derivative of a flat variable.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Sym {
+    pub var: VarId,
+    pub order: u8,
+}
+
+impl Sym {
+    pub fn new(var: VarId) -> Sym {
+        Sym { var, order: 0 }
+    }
+    pub fn der(self) -> Sym {
+        Sym { var: self.var, order: self.order + 1 }
+    }
+}
+
+/// Index of an expression in its [`ExprPool`].
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct ExprId(pub u32);
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+pub enum Cmp {
+    Lt,
+    Le,
+    Gt,
+    Ge,
+    Eq,
+    Ne,
+}
+
+/// One node. Constants are stored by their bit pattern so nodes can be
+/// hashed; `-0.0` is normalized to `0.0`.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub enum Node {
+    Const(u64),
+    Sym(Sym),
+    Time,
+    Add(ExprId, ExprId),
+    Mul(ExprId, ExprId),
+    Div(ExprId, ExprId),
+    Pow(ExprId, ExprId),
+    Neg(ExprId),
+    Call(Func, Vec<ExprId>),
+    /// `if c then a else b`.
+    If(ExprId, ExprId, ExprId),
+    Cmp(Cmp, ExprId, ExprId),
+    And(ExprId, ExprId),
+    Or(ExprId, ExprId),
+    Not(ExprId),
+}
+
+/// The arena. Every constructor simplifies, then interns.
+#[derive(Default)]
+pub struct ExprPool {
+    nodes: Vec<Node>,
+    index: HashMap<Node, ExprId>,
+}
+
+/// How a variable is treated by time differentiation.
+pub trait TimeDependence {
+    /// Does this symbol vary with time? Parameters and constants do not.
+    fn varies(&self, s: Sym) -> bool;
+}
+
+impl<F: Fn(Sym) -> bool> TimeDependence for F {
+    fn varies(&self, s: Sym) -> bool {
+        self(s)
+    }
+}
+
+fn bits(x: f64) -> u64 {
+    if x == 0.0 {
+        0.0f64.to_bits()
+    } else {
+        x.to_bits()
+    }
+}
+
+impl ExprPool {
+    pub fn new() -> ExprPool {
+        ExprPool::default()
+    }
+
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    pub fn node(&self, e: ExprId) -> &Node {
+        &self.nodes[e.0 as usize]
+    }
+
+    fn intern(&mut self, n: Node) -> ExprId {
+        if let Some(&id) = self.index.get(&n) {
+            return id;
+        }
+        let id = ExprId(self.nodes.len() as u32);
+        self.nodes.push(n.clone());
+        self.index.insert(n, id);
+        id
+    }
+
+    /// The value of a constant node.
+    pub fn as_const(&self, e: ExprId) -> Option<f64> {
+        match self.node(e) {
+            Node::Const(b) => Some(f64::from_bits(*b)),
+            _ => None,
+        }
+    }
+
+    fn is(&self, e: ExprId, x: f64) -> bool {
+        self.as_const(e) == Some(x)
+    }
+
+    // ------------------------------------------------------ constructors
+
+    pub fn constant(&mut self, x: f64) -> ExprId {
+        self.intern(Node::Const(bits(x)))
+    }
+
+    pub fn sym(&mut self, s: Sym) -> ExprId {
+        self.intern(Node::Sym(s))
+    }
+
+    pub fn var(&mut self, v: VarId) -> ExprId {
+        self.sym(Sym::new(v))
+    }
+
+    pub fn time(&mut self) -> ExprId {
+        self.intern(Node::Time)
+    }
+
+    /// A folded constant, unless folding would produce a non-finite value
+    /// (then the operation is kept, so that evaluation reports it).
+    fn folded(&mut self, x: f64) -> Option<ExprId> {
+        x.is_finite().then(|| self.constant(x))
+    }
+
+    pub fn add(&mut self, a: ExprId, b: ExprId) -> ExprId {
+        if let (Some(x), Some(y)) = (self.as_const(a), self.as_const(b)) {
+            if let Some(c) = self.folded(x + y) {
+                return c;
+            }
+        }
+        if self.is(a, 0.0) {
+            return b;
+        }
+        if self.is(b, 0.0) {
+            return a;
+        }
+        // Constants go right: (x + c1) + c2 → x + (c1 + c2).
+        if self.as_const(a).is_some() && self.as_const(b).is_none() {
+            return self.add(b, a);
+        }
+        if let (Node::Add(p, q), Some(y)) = (self.node(a).clone(), self.as_const(b)) {
+            if let Some(x) = self.as_const(q) {
+                if let Some(c) = self.folded(x + y) {
+                    return self.add(p, c);
+                }
+            }
+        }
+        // x + (-y) stays an addition of a negation; x + (-x) → 0 (exact for
+        // every finite x).
+        if let Node::Neg(n) = self.node(b) {
+            if *n == a {
+                return self.constant(0.0);
+            }
+        }
+        if let Node::Neg(n) = self.node(a) {
+            if *n == b {
+                return self.constant(0.0);
+            }
+        }
+        self.intern(Node::Add(a, b))
+    }
+
+    pub fn sub(&mut self, a: ExprId, b: ExprId) -> ExprId {
+        let nb = self.neg(b);
+        self.add(a, nb)
+    }
+
+    pub fn neg(&mut self, a: ExprId) -> ExprId {
+        if let Some(x) = self.as_const(a) {
+            return self.constant(-x);
+        }
+        match self.node(a) {
+            Node::Neg(x) => *x,
+            _ => self.intern(Node::Neg(a)),
+        }
+    }
+
+    pub fn mul(&mut self, a: ExprId, b: ExprId) -> ExprId {
+        if let (Some(x), Some(y)) = (self.as_const(a), self.as_const(b)) {
+            if let Some(c) = self.folded(x * y) {
+                return c;
+            }
+        }
+        // 0*x → 0: exact for every finite x (the DAE's values are finite).
+        if self.is(a, 0.0) || self.is(b, 0.0) {
+            return self.constant(0.0);
+        }
+        if self.is(a, 1.0) {
+            return b;
+        }
+        if self.is(b, 1.0) {
+            return a;
+        }
+        if self.is(a, -1.0) {
+            return self.neg(b);
+        }
+        if self.is(b, -1.0) {
+            return self.neg(a);
+        }
+        // Constants go left: x*c → c*x; c1*(c2*x) → (c1*c2)*x.
+        if self.as_const(b).is_some() && self.as_const(a).is_none() {
+            return self.mul(b, a);
+        }
+        if let (Some(x), Node::Mul(p, q)) = (self.as_const(a), self.node(b).clone()) {
+            if let Some(y) = self.as_const(p) {
+                if let Some(c) = self.folded(x * y) {
+                    return self.mul(c, q);
+                }
+            }
+        }
+        // Signs move out: (-x)*y → -(x*y).
+        if let Node::Neg(x) = self.node(a).clone() {
+            let m = self.mul(x, b);
+            return self.neg(m);
+        }
+        if let Node::Neg(y) = self.node(b).clone() {
+            let m = self.mul(a, y);
+            return self.neg(m);
+        }
+        self.intern(Node::Mul(a, b))
+    }
+
+    /// `a / b`. No `x/x → 1`: that is wrong where `x = 0`.
+    pub fn div(&mut self, a: ExprId, b: ExprId) -> ExprId {
+        if let (Some(x), Some(y)) = (self.as_const(a), self.as_const(b)) {
+            if y != 0.0 {
+                if let Some(c) = self.folded(x / y) {
+                    return c;
+                }
+            }
+        }
+        if self.is(b, 1.0) {
+            return a;
+        }
+        if self.is(b, -1.0) {
+            return self.neg(a);
+        }
+        if let Node::Neg(x) = self.node(a).clone() {
+            let d = self.div(x, b);
+            return self.neg(d);
+        }
+        self.intern(Node::Div(a, b))
+    }
+
+    pub fn pow(&mut self, a: ExprId, b: ExprId) -> ExprId {
+        if let (Some(x), Some(y)) = (self.as_const(a), self.as_const(b)) {
+            if let Some(c) = self.folded(x.powf(y)) {
+                return c;
+            }
+        }
+        if self.is(b, 1.0) {
+            return a;
+        }
+        // x^0 = 1 for every x, as IEEE pow defines it.
+        if self.is(b, 0.0) {
+            return self.constant(1.0);
+        }
+        self.intern(Node::Pow(a, b))
+    }
+
+    pub fn call(&mut self, f: Func, args: Vec<ExprId>) -> ExprId {
+        let consts: Option<Vec<f64>> = args.iter().map(|a| self.as_const(*a)).collect();
+        if let Some(c) = consts {
+            if let Some(e) = self.folded(f.apply(&c)) {
+                return e;
+            }
+        }
+        self.intern(Node::Call(f, args))
+    }
+
+    pub fn if_(&mut self, c: ExprId, a: ExprId, b: ExprId) -> ExprId {
+        if a == b {
+            return a;
+        }
+        match self.as_const(c) {
+            Some(x) if x != 0.0 => a,
+            Some(_) => b,
+            None => self.intern(Node::If(c, a, b)),
+        }
+    }
+
+    pub fn cmp(&mut self, op: Cmp, a: ExprId, b: ExprId) -> ExprId {
+        if let (Some(x), Some(y)) = (self.as_const(a), self.as_const(b)) {
+            return self.constant(compare(op, x, y) as i32 as f64);
+        }
+        self.intern(Node::Cmp(op, a, b))
+    }
+
+    pub fn and(&mut self, a: ExprId, b: ExprId) -> ExprId {
+        match (self.as_const(a), self.as_const(b)) {
+            (Some(0.0), _) | (_, Some(0.0)) => self.constant(0.0),
+            (Some(_), _) => b,
+            (_, Some(_)) => a,
+            _ => self.intern(Node::And(a, b)),
+        }
+    }
+
+    pub fn or(&mut self, a: ExprId, b: ExprId) -> ExprId {
+        match (self.as_const(a), self.as_const(b)) {
+            (Some(x), _) if x != 0.0 => self.constant(1.0),
+            (_, Some(y)) if y != 0.0 => self.constant(1.0),
+            (Some(_), _) => b,
+            (_, Some(_)) => a,
+            _ => self.intern(Node::Or(a, b)),
+        }
+    }
+
+    pub fn not(&mut self, a: ExprId) -> ExprId {
+        match self.as_const(a) {
+            Some(x) => self.constant((x == 0.0) as i32 as f64),
+            None => self.intern(Node::Not(a)),
+        }
+    }
+
+    // ------------------------------------------------------ from the flat model
+
+    /// Converts a flat expression. `der(x)` becomes the symbol `x'`, and
+    /// `der(e)` of a compound expression its total time derivative.
+    pub fn from_flat(&mut self, e: &FExpr, dep: &dyn TimeDependence) -> ExprId {
+        match e {
+            FExpr::Const(x) => self.constant(*x),
+            FExpr::Bool(b) => self.constant(*b as i32 as f64),
+            FExpr::Var(v) => self.var(*v),
+            FExpr::Time => self.time(),
+            FExpr::Der(x) => {
+                let inner = self.from_flat(x, dep);
+                self.time_derivative(inner, dep)
+            }
+            FExpr::Neg(x) => {
+                let a = self.from_flat(x, dep);
+                self.neg(a)
+            }
+            FExpr::Not(x) => {
+                let a = self.from_flat(x, dep);
+                self.not(a)
+            }
+            FExpr::Binary(op, a, b) => {
+                let a = self.from_flat(a, dep);
+                let b = self.from_flat(b, dep);
+                match op {
+                    FlatOp::Add => self.add(a, b),
+                    FlatOp::Sub => self.sub(a, b),
+                    FlatOp::Mul => self.mul(a, b),
+                    FlatOp::Div => self.div(a, b),
+                    FlatOp::Pow => self.pow(a, b),
+                    FlatOp::Lt => self.cmp(Cmp::Lt, a, b),
+                    FlatOp::Le => self.cmp(Cmp::Le, a, b),
+                    FlatOp::Gt => self.cmp(Cmp::Gt, a, b),
+                    FlatOp::Ge => self.cmp(Cmp::Ge, a, b),
+                    FlatOp::Eq => self.cmp(Cmp::Eq, a, b),
+                    FlatOp::Ne => self.cmp(Cmp::Ne, a, b),
+                    FlatOp::And => self.and(a, b),
+                    FlatOp::Or => self.or(a, b),
+                }
+            }
+            FExpr::Call(f, args) => {
+                let a: Vec<ExprId> = args.iter().map(|x| self.from_flat(x, dep)).collect();
+                self.call(*f, a)
+            }
+            FExpr::If(c, a, b) => {
+                let c = self.from_flat(c, dep);
+                let a = self.from_flat(a, dep);
+                let b = self.from_flat(b, dep);
+                self.if_(c, a, b)
+            }
+        }
+    }
+
+    // ------------------------------------------------------ analysis
+
+    /// The symbols an expression depends on, sorted, without duplicates.
+    pub fn symbols(&self, e: ExprId) -> Vec<Sym> {
+        let mut out = Vec::new();
+        let mut seen = std::collections::HashSet::new();
+        let mut stack = vec![e];
+        while let Some(x) = stack.pop() {
+            if !seen.insert(x) {
+                continue;
+            }
+            match self.node(x) {
+                Node::Sym(s) => out.push(*s),
+                n => stack.extend(children(n)),
+            }
+        }
+        out.sort_unstable();
+        out
+    }
+
+    /// Does `e` contain symbol `s`?
+    pub fn contains(&self, e: ExprId, s: Sym) -> bool {
+        let mut seen = std::collections::HashSet::new();
+        let mut stack = vec![e];
+        while let Some(x) = stack.pop() {
+            if !seen.insert(x) {
+                continue;
+            }
+            match self.node(x) {
+                Node::Sym(t) if *t == s => return true,
+                n => stack.extend(children(n)),
+            }
+        }
+        false
+    }
+
+    /// Numeric value; `value` gives each symbol's value.
+    pub fn eval(&self, e: ExprId, value: &dyn Fn(Sym) -> f64, time: f64) -> f64 {
+        let mut memo: HashMap<ExprId, f64> = HashMap::new();
+        self.eval_memo(e, value, time, &mut memo)
+    }
+
+    fn eval_memo(&self, e: ExprId, value: &dyn Fn(Sym) -> f64, t: f64, memo: &mut HashMap<ExprId, f64>) -> f64 {
+        if let Some(v) = memo.get(&e) {
+            return *v;
+        }
+        let ev = |x: ExprId, memo: &mut HashMap<ExprId, f64>| self.eval_memo(x, value, t, memo);
+        let v = match self.node(e).clone() {
+            Node::Const(b) => f64::from_bits(b),
+            Node::Sym(s) => value(s),
+            Node::Time => t,
+            Node::Add(a, b) => ev(a, memo) + ev(b, memo),
+            Node::Mul(a, b) => ev(a, memo) * ev(b, memo),
+            Node::Div(a, b) => ev(a, memo) / ev(b, memo),
+            Node::Pow(a, b) => ev(a, memo).powf(ev(b, memo)),
+            Node::Neg(a) => -ev(a, memo),
+            Node::Call(f, args) => {
+                let xs: Vec<f64> = args.iter().map(|a| ev(*a, memo)).collect();
+                f.apply(&xs)
+            }
+            Node::If(c, a, b) => {
+                if ev(c, memo) != 0.0 {
+                    ev(a, memo)
+                } else {
+                    ev(b, memo)
+                }
+            }
+            Node::Cmp(op, a, b) => compare(op, ev(a, memo), ev(b, memo)) as i32 as f64,
+            Node::And(a, b) => ((ev(a, memo) != 0.0) && (ev(b, memo) != 0.0)) as i32 as f64,
+            Node::Or(a, b) => ((ev(a, memo) != 0.0) || (ev(b, memo) != 0.0)) as i32 as f64,
+            Node::Not(a) => (ev(a, memo) == 0.0) as i32 as f64,
+        };
+        memo.insert(e, v);
+        v
+    }
+
+    // ------------------------------------------------------ differentiation
+
+    /// ∂e/∂s, exact. Relations and discontinuous functions are treated as
+    /// piecewise constant (derivative zero away from their jumps).
+    pub fn diff(&mut self, e: ExprId, s: Sym) -> ExprId {
+        let mut memo = HashMap::new();
+        self.derive(e, &mut |pool, node| match node {
+            Node::Sym(t) if *t == s => Some(pool.constant(1.0)),
+            Node::Sym(_) | Node::Time => Some(pool.constant(0.0)),
+            _ => None,
+        }, &mut memo)
+    }
+
+    /// d e/dt by the chain rule: a time-varying symbol `x⁽ᵏ⁾` gives
+    /// `x⁽ᵏ⁺¹⁾`, parameters give zero, `time` gives one.
+    pub fn time_derivative(&mut self, e: ExprId, dep: &dyn TimeDependence) -> ExprId {
+        let mut memo = HashMap::new();
+        self.derive(e, &mut |pool, node| match node {
+            Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
+            Node::Sym(_) => Some(pool.constant(0.0)),
+            Node::Time => Some(pool.constant(1.0)),
+            _ => None,
+        }, &mut memo)
+    }
+
+    /// Differentiation with the derivative of the leaves given by `leaf`
+    /// (it returns `None` for inner nodes).
+    fn derive(
+        &mut self,
+        e: ExprId,
+        leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
+        memo: &mut HashMap<ExprId, ExprId>,
+    ) -> ExprId {
+        if let Some(d) = memo.get(&e) {
+            return *d;
+        }
+        let node = self.node(e).clone();
+        if let Some(d) = leaf(self, &node) {
+            memo.insert(e, d);
+            return d;
+        }
+        let d = match node {
+            Node::Const(_) | Node::Sym(_) | Node::Time => self.constant(0.0),
+            Node::Cmp(..) | Node::And(..) | Node::Or(..) | Node::Not(_) => self.constant(0.0),
+            Node::Add(a, b) => {
+                let (da, db) = (self.derive(a, leaf, memo), self.derive(b, leaf, memo));
+                self.add(da, db)
+            }
+            Node::Neg(a) => {
+                let da = self.derive(a, leaf, memo);
+                self.neg(da)
+            }
+            Node::Mul(a, b) => {
+                let (da, db) = (self.derive(a, leaf, memo), self.derive(b, leaf, memo));
+                let l = self.mul(da, b);
+                let r = self.mul(a, db);
+                self.add(l, r)
+            }
+            Node::Div(a, b) => {
+                // (a/b)' = a'/b - a*b'/b²
+                // Zero parts are skipped rather than built as `0/b`, which
+                // must not be simplified (it is NaN where b = 0).
+                let (da, db) = (self.derive(a, leaf, memo), self.derive(b, leaf, memo));
+                let t1 = if self.is(da, 0.0) { self.constant(0.0) } else { self.div(da, b) };
+                if self.is(db, 0.0) {
+                    t1
+                } else {
+                    let two = self.constant(2.0);
+                    let b2 = self.pow(b, two);
+                    let num = self.mul(a, db);
+                    let t2 = self.div(num, b2);
+                    self.sub(t1, t2)
+                }
+            }
+            Node::Pow(a, b) => {
+                let (da, db) = (self.derive(a, leaf, memo), self.derive(b, leaf, memo));
+                if self.is(db, 0.0) {
+                    // (a^n)' = n*a^(n-1)*a'
+                    let one = self.constant(1.0);
+                    let nm1 = self.sub(b, one);
+                    let p = self.pow(a, nm1);
+                    let np = self.mul(b, p);
+                    self.mul(np, da)
+                } else {
+                    // (a^b)' = a^b*(b'*log(a) + b*a'/a)
+                    let ln = self.call(Func::Log, vec![a]);
+                    let t1 = self.mul(db, ln);
+                    let t2 = if self.is(da, 0.0) {
+                        self.constant(0.0)
+                    } else {
+                        let q = self.div(da, a);
+                        self.mul(b, q)
+                    };
+                    let s = self.add(t1, t2);
+                    self.mul(e, s)
+                }
+            }
+            Node::If(c, a, b) => {
+                let (da, db) = (self.derive(a, leaf, memo), self.derive(b, leaf, memo));
+                self.if_(c, da, db)
+            }
+            Node::Call(f, args) => self.derive_call(e, f, &args, leaf, memo),
+        };
+        memo.insert(e, d);
+        d
+    }
+
+    fn derive_call(
+        &mut self,
+        e: ExprId,
+        f: Func,
+        args: &[ExprId],
+        leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
+        memo: &mut HashMap<ExprId, ExprId>,
+    ) -> ExprId {
+        let x = args[0];
+        let dx = self.derive(x, leaf, memo);
+        // A function of arguments that do not vary does not vary.
+        let mut all_zero = self.is(dx, 0.0);
+        for a in &args[1..] {
+            let d = self.derive(*a, leaf, memo);
+            all_zero &= self.is(d, 0.0);
+        }
+        if all_zero {
+            return self.constant(0.0);
+        }
+        let one = self.constant(1.0);
+        let two = self.constant(2.0);
+        // Outer derivative f'(x), multiplied by x' below.
+        let outer = match f {
+            Func::Sin => self.call(Func::Cos, vec![x]),
+            Func::Cos => {
+                let s = self.call(Func::Sin, vec![x]);
+                self.neg(s)
+            }
+            Func::Tan => {
+                // 1 + tan²
+                let t2 = self.pow(e, two);
+                self.add(one, t2)
+            }
+            Func::Asin | Func::Acos => {
+                let x2 = self.pow(x, two);
+                let r = self.sub(one, x2);
+                let s = self.call(Func::Sqrt, vec![r]);
+                let inv = self.div(one, s);
+                if f == Func::Acos {
+                    self.neg(inv)
+                } else {
+                    inv
+                }
+            }
+            Func::Atan => {
+                let x2 = self.pow(x, two);
+                let d = self.add(one, x2);
+                self.div(one, d)
+            }
+            Func::Sinh => self.call(Func::Cosh, vec![x]),
+            Func::Cosh => self.call(Func::Sinh, vec![x]),
+            Func::Tanh => {
+                let t2 = self.pow(e, two);
+                self.sub(one, t2)
+            }
+            Func::Exp => e,
+            Func::Log => self.div(one, x),
+            Func::Log10 => {
+                let ln10 = self.constant(std::f64::consts::LN_10);
+                let d = self.mul(ln10, x);
+                self.div(one, d)
+            }
+            Func::Sqrt => {
+                let d = self.mul(two, e);
+                self.div(one, d)
+            }
+            Func::Abs => self.call(Func::Sign, vec![x]),
+            Func::Sign | Func::Floor | Func::Ceil => self.constant(0.0),
+            Func::NoEvent => one,
+            Func::Atan2 => {
+                // atan2(y, x)' = (x*y' - y*x')/(x² + y²)
+                let (y, xx) = (args[0], args[1]);
+                let dxx = self.derive(xx, leaf, memo);
+                let a = self.mul(xx, dx);
+                let b = self.mul(y, dxx);
+                let num = self.sub(a, b);
+                let y2 = self.pow(y, two);
+                let x2 = self.pow(xx, two);
+                let den = self.add(x2, y2);
+                return self.div(num, den);
+            }
+            Func::Min | Func::Max => {
+                let (a, b) = (args[0], args[1]);
+                let db = self.derive(b, leaf, memo);
+                let op = if f == Func::Min { Cmp::Lt } else { Cmp::Gt };
+                let c = self.cmp(op, a, b);
+                return self.if_(c, dx, db);
+            }
+            Func::Mod => {
+                // mod(a, b) = a - floor(a/b)*b, floor piecewise constant.
+                let (a, b) = (args[0], args[1]);
+                let db = self.derive(b, leaf, memo);
+                let q = self.div(a, b);
+                let fl = self.call(Func::Floor, vec![q]);
+                let t = self.mul(fl, db);
+                return self.sub(dx, t);
+            }
+        };
+        if f == Func::NoEvent {
+            return self.call(Func::NoEvent, vec![dx]);
+        }
+        self.mul(outer, dx)
+    }
+
+    // ------------------------------------------------------ substitution and solving
+
+    /// `e` with symbol `s` replaced by `by`.
+    pub fn substitute(&mut self, e: ExprId, s: Sym, by: ExprId) -> ExprId {
+        let mut memo = HashMap::new();
+        self.subst(e, &mut |pool, node| match node {
+            Node::Sym(t) if *t == s => Some(by),
+            Node::Sym(_) | Node::Const(_) | Node::Time => Some(pool.intern(node.clone())),
+            _ => None,
+        }, &mut memo)
+    }
+
+    fn subst(
+        &mut self,
+        e: ExprId,
+        leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
+        memo: &mut HashMap<ExprId, ExprId>,
+    ) -> ExprId {
+        if let Some(r) = memo.get(&e) {
+            return *r;
+        }
+        let node = self.node(e).clone();
+        if let Some(r) = leaf(self, &node) {
+            memo.insert(e, r);
+            return r;
+        }
+        let mut s = |x: ExprId, pool: &mut ExprPool| pool.subst(x, leaf, memo);
+        let r = match node {
+            Node::Const(_) | Node::Sym(_) | Node::Time => e,
+            Node::Add(a, b) => {
+                let (a, b) = (s(a, self), s(b, self));
+                self.add(a, b)
+            }
+            Node::Mul(a, b) => {
+                let (a, b) = (s(a, self), s(b, self));
+                self.mul(a, b)
+            }
+            Node::Div(a, b) => {
+                let (a, b) = (s(a, self), s(b, self));
+                self.div(a, b)
+            }
+            Node::Pow(a, b) => {
+                let (a, b) = (s(a, self), s(b, self));
+                self.pow(a, b)
+            }
+            Node::Neg(a) => {
+                let a = s(a, self);
+                self.neg(a)
+            }
+            Node::Call(f, args) => {
+                let a: Vec<ExprId> = args.iter().map(|x| s(*x, self)).collect();
+                self.call(f, a)
+            }
+            Node::If(c, a, b) => {
+                let (c, a, b) = (s(c, self), s(a, self), s(b, self));
+                self.if_(c, a, b)
+            }
+            Node::Cmp(op, a, b) => {
+                let (a, b) = (s(a, self), s(b, self));
+                self.cmp(op, a, b)
+            }
+            Node::And(a, b) => {
+                let (a, b) = (s(a, self), s(b, self));
+                self.and(a, b)
+            }
+            Node::Or(a, b) => {
+                let (a, b) = (s(a, self), s(b, self));
+                self.or(a, b)
+            }
+            Node::Not(a) => {
+                let a = s(a, self);
+                self.not(a)
+            }
+        };
+        memo.insert(e, r);
+        r
+    }
+
+    /// Solves `residual = 0` for `s` when `s` occurs linearly: writes the
+    /// residual as `a*s + b` with `a = ∂r/∂s` free of `s`, and returns
+    /// `-b/a` with `b = r|s=0`, plus the coefficient `a` (the caller must
+    /// know `a ≠ 0` where the solution is used). `None` if `s` does not
+    /// occur, or occurs non-linearly or inside an `if` condition.
+    pub fn solve_linear(&mut self, residual: ExprId, s: Sym) -> Option<(ExprId, ExprId)> {
+        if !self.contains(residual, s) || self.in_condition(residual, s) {
+            return None;
+        }
+        let a = self.diff(residual, s);
+        if self.contains(a, s) || self.is(a, 0.0) {
+            return None;
+        }
+        let zero = self.constant(0.0);
+        let b = self.substitute(residual, s, zero);
+        let nb = self.neg(b);
+        Some((self.div(nb, a), a))
+    }
+
+    /// Does `s` occur in a relation, a condition or a discontinuous
+    /// function (where the derivative test for linearity does not hold)?
+    fn in_condition(&self, e: ExprId, s: Sym) -> bool {
+        let mut seen = std::collections::HashSet::new();
+        let mut stack = vec![e];
+        while let Some(x) = stack.pop() {
+            if !seen.insert(x) {
+                continue;
+            }
+            match self.node(x) {
+                Node::If(c, a, b) => {
+                    if self.contains(*c, s) {
+                        return true;
+                    }
+                    stack.push(*a);
+                    stack.push(*b);
+                }
+                Node::Cmp(..) | Node::And(..) | Node::Or(..) | Node::Not(_) => {
+                    if self.contains(x, s) {
+                        return true;
+                    }
+                }
+                Node::Call(Func::Abs | Func::Sign | Func::Floor | Func::Ceil | Func::Mod | Func::Min | Func::Max, args) => {
+                    if args.iter().any(|a| self.contains(*a, s)) {
+                        return true;
+                    }
+                }
+                n => stack.extend(children(n)),
+            }
+        }
+        false
+    }
+
+    /// Modelica-like text; `name` names each symbol.
+    pub fn text(&self, e: ExprId, name: &dyn Fn(Sym) -> String) -> String {
+        let mut out = String::new();
+        self.write(e, name, &mut out, 0);
+        out
+    }
+
+    fn write(&self, e: ExprId, name: &dyn Fn(Sym) -> String, out: &mut String, min_prec: u8) {
+        let prec = self.precedence(e);
+        if prec < min_prec {
+            out.push('(');
+        }
+        match self.node(e) {
+            Node::Const(b) => out.push_str(&crate::flatten::flat::fmt_num(f64::from_bits(*b))),
+            Node::Sym(s) => {
+                let mut n = name(Sym::new(s.var));
+                for _ in 0..s.order {
+                    n = format!("der({n})");
+                }
+                out.push_str(&n);
+            }
+            Node::Time => out.push_str("time"),
+            Node::Add(a, b) => {
+                self.write(*a, name, out, 5);
+                if let Node::Neg(nb) = self.node(*b) {
+                    out.push_str(" - ");
+                    self.write(*nb, name, out, 6);
+                } else {
+                    out.push_str(" + ");
+                    self.write(*b, name, out, 5);
+                }
+            }
+            Node::Mul(a, b) => {
+                self.write(*a, name, out, 6);
+                out.push('*');
+                self.write(*b, name, out, 7);
+            }
+            Node::Div(a, b) => {
+                self.write(*a, name, out, 6);
+                out.push('/');
+                self.write(*b, name, out, 7);
+            }
+            Node::Pow(a, b) => {
+                self.write(*a, name, out, 9);
+                out.push('^');
+                self.write(*b, name, out, 9);
+            }
+            Node::Neg(a) => {
+                out.push('-');
+                self.write(*a, name, out, 6);
+            }
+            Node::Call(f, args) => {
+                out.push_str(f.name());
+                out.push('(');
+                for (i, a) in args.iter().enumerate() {
+                    if i > 0 {
+                        out.push_str(", ");
+                    }
+                    self.write(*a, name, out, 0);
+                }
+                out.push(')');
+            }
+            Node::If(c, a, b) => {
+                out.push_str("if ");
+                self.write(*c, name, out, 0);
+                out.push_str(" then ");
+                self.write(*a, name, out, 0);
+                out.push_str(" else ");
+                self.write(*b, name, out, 0);
+            }
+            Node::Cmp(op, a, b) => {
+                self.write(*a, name, out, 5);
+                out.push_str(match op {
+                    Cmp::Lt => " < ",
+                    Cmp::Le => " <= ",
+                    Cmp::Gt => " > ",
+                    Cmp::Ge => " >= ",
+                    Cmp::Eq => " == ",
+                    Cmp::Ne => " <> ",
+                });
+                self.write(*b, name, out, 5);
+            }
+            Node::And(a, b) => {
+                self.write(*a, name, out, 2);
+                out.push_str(" and ");
+                self.write(*b, name, out, 3);
+            }
+            Node::Or(a, b) => {
+                self.write(*a, name, out, 1);
+                out.push_str(" or ");
+                self.write(*b, name, out, 2);
+            }
+            Node::Not(a) => {
+                out.push_str("not ");
+                self.write(*a, name, out, 4);
+            }
+        }
+        if prec < min_prec {
+            out.push(')');
+        }
+    }
+
+    fn precedence(&self, e: ExprId) -> u8 {
+        match self.node(e) {
+            Node::If(..) => 0,
+            Node::Or(..) => 1,
+            Node::And(..) => 2,
+            Node::Not(_) => 3,
+            Node::Cmp(..) => 4,
+            Node::Add(..) | Node::Neg(_) => 5,
+            Node::Mul(..) | Node::Div(..) => 6,
+            Node::Pow(..) => 8,
+            Node::Const(b) if f64::from_bits(*b) < 0.0 => 5,
+            _ => 10,
+        }
+    }
+}
+
+fn compare(op: Cmp, x: f64, y: f64) -> bool {
+    match op {
+        Cmp::Lt => x < y,
+        Cmp::Le => x <= y,
+        Cmp::Gt => x > y,
+        Cmp::Ge => x >= y,
+        Cmp::Eq => x == y,
+        Cmp::Ne => x != y,
+    }
+}
+
+fn children(n: &Node) -> Vec<ExprId> {
+    match n {
+        Node::Const(_) | Node::Sym(_) | Node::Time => Vec::new(),
+        Node::Neg(a) | Node::Not(a) => vec![*a],
+        Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) | Node::Pow(a, b) | Node::Cmp(_, a, b) | Node::And(a, b) | Node::Or(a, b) => {
+            vec![*a, *b]
+        }
+        Node::If(c, a, b) => vec![*c, *a, *b],
+        Node::Call(_, args) => args.clone(),
+    }
+}
