@@ -2,4 +2,9 @@
 //! the Dulmage–Mendelsohn parts, used by the balance check of `flatten`.
 //! Index reduction and BLT sorting build on this module.
 
+pub mod dae;
 pub mod matching;
+pub mod pantelides;
+
+#[cfg(test)]
+mod tests;

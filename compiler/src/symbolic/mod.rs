@@ -703,6 +703,36 @@ impl ExprPool {
         }, &mut memo)
     }
 
+    /// `e` with several symbols replaced at once (replacements are not
+    /// themselves substituted again).
+    pub fn substitute_all(&mut self, e: ExprId, map: &[(Sym, ExprId)]) -> ExprId {
+        if map.is_empty() {
+            return e;
+        }
+        let mut memo = HashMap::new();
+        self.subst(e, &mut |pool, node| match node {
+            Node::Sym(t) => Some(map.iter().find(|(s, _)| s == t).map_or_else(|| pool.intern(node.clone()), |(_, by)| *by)),
+            Node::Const(_) | Node::Time => Some(pool.intern(node.clone())),
+            _ => None,
+        }, &mut memo)
+    }
+
+    /// Does `e` depend on `time` directly?
+    pub fn contains_time(&self, e: ExprId) -> bool {
+        let mut seen = std::collections::HashSet::new();
+        let mut stack = vec![e];
+        while let Some(x) = stack.pop() {
+            if !seen.insert(x) {
+                continue;
+            }
+            match self.node(x) {
+                Node::Time => return true,
+                n => stack.extend(children(n)),
+            }
+        }
+        false
+    }
+
     fn subst(
         &mut self,
         e: ExprId,

@@ -1,0 +1,216 @@
+//! Alias elimination and index reduction on models with known structure:
+//! published fixtures (the Cartesian pendulum) and hand-derived cases.
+
+use super::dae::{Alias, Dae};
+use super::pantelides::{reduce, IndexReduced};
+use crate::flatten::flat::FlatModel;
+use crate::{compile_bytes, Options};
+
+fn flat(src: &str) -> FlatModel {
+    let c = compile_bytes("t.vib", src.as_bytes(), &Options::default());
+    let errs: Vec<_> = c.diagnostics.iter().filter(|d| d.is_error()).map(|d| d.message.clone()).collect();
+    assert!(errs.is_empty() && c.balanced, "{errs:?}");
+    c.model.expect("model")
+}
+
+fn reduced(src: &str) -> (FlatModel, IndexReduced) {
+    let m = flat(src);
+    let r = reduce(Dae::from_flat(&m)).expect("index reduction");
+    assert_structurally_index_one(&r);
+    (m, r)
+}
+
+/// After Pantelides, the highest-order symbols are matched one-to-one, along
+/// edges, to the equations that were not differentiated further: the system
+/// is structurally solvable for them (index ≤ 1 in the highest derivatives).
+fn assert_structurally_index_one(r: &IndexReduced) {
+    let highest: Vec<usize> = (0..r.vars.len()).filter(|i| r.highest(*i)).collect();
+    let top: Vec<usize> = (0..r.dae.equations.len()).filter(|e| r.eq_diff[*e].is_none()).collect();
+    assert_eq!(highest.len(), top.len(), "as many highest-order symbols as top equations");
+    let mut used = vec![false; r.dae.equations.len()];
+    for &v in &highest {
+        let e = r.assign[v].expect("every highest-order symbol is matched");
+        assert!(r.eq_diff[e].is_none(), "matched to a top equation");
+        assert!(r.incidence[e].contains(&v), "matched along an edge");
+        assert!(!used[e], "one-to-one");
+        used[e] = true;
+    }
+}
+
+/// How often the flat equation whose text is `text` was differentiated.
+fn times_differentiated(m: &FlatModel, r: &IndexReduced, text: &str) -> u8 {
+    let flat_index = m.equations.iter().position(|e| m.equation_text(e) == text).unwrap_or_else(|| panic!("no equation {text}"));
+    r.dae.equations.iter().filter(|e| e.flat_index == flat_index).map(|e| e.differentiated).max().expect("equation kept")
+}
+
+const PENDULUM: &str = r#"
+model Pendulum "point mass on a massless rod, Cartesian coordinates"
+  parameter Real L = 1;
+  parameter Real m = 1;
+  parameter Real g = 9.81;
+  Real x(start = 0.6);
+  Real y(start = -0.8);
+  Real vx;
+  Real vy;
+  Real lambda;
+equation
+  der(x) = vx;
+  der(y) = vy;
+  m*der(vx) = -lambda*x;
+  m*der(vy) = -lambda*y - m*g;
+  x^2 + y^2 = L^2;
+end Pendulum;
+"#;
+
+/// Pantelides (1988) and every tool since: the length constraint is
+/// differentiated twice, the two kinematic equations once, the force
+/// balances not at all; index 3.
+#[test]
+fn cartesian_pendulum_is_index_3() {
+    let (m, r) = reduced(PENDULUM);
+    assert_eq!(r.index, 3);
+    assert_eq!(times_differentiated(&m, &r, "x^2 + y^2 = L^2"), 2);
+    assert_eq!(times_differentiated(&m, &r, "der(x) = vx"), 1);
+    assert_eq!(times_differentiated(&m, &r, "der(y) = vy"), 1);
+    assert_eq!(times_differentiated(&m, &r, "m*der(vx) = -lambda*x"), 0);
+    assert_eq!(times_differentiated(&m, &r, "m*der(vy) = -lambda*y - m*g"), 0);
+    // 5 equations + 2 + 1 + 1 derivatives.
+    assert_eq!(r.dae.equations.len(), 9);
+    // The highest-order symbols are x'', y'', vx', vy' and lambda.
+    assert_eq!((0..r.vars.len()).filter(|i| r.highest(*i)).count(), 5);
+}
+
+/// The second derivative of the constraint, built symbolically, is
+/// 2(x'² + x x'' + y'² + y y'') = 0: check it numerically.
+#[test]
+fn differentiated_constraint_is_exact() {
+    let (m, r) = reduced(PENDULUM);
+    let flat_index = m.equations.iter().position(|e| m.equation_text(e) == "x^2 + y^2 = L^2").unwrap();
+    let twice = r.dae.equations.iter().find(|e| e.flat_index == flat_index && e.differentiated == 2).unwrap();
+    let id = |n: &str| m.variables.iter().position(|v| v.name == n).unwrap() as u32;
+    let (x, y, l) = (id("x"), id("y"), id("L"));
+    let value = |s: crate::symbolic::Sym| match (s.var.0, s.order) {
+        (v, 0) if v == x => 0.6,
+        (v, 0) if v == y => -0.8,
+        (v, 0) if v == l => 1.0,
+        (v, 1) if v == x => 0.4,
+        (v, 1) if v == y => 0.3,
+        (v, 2) if v == x => -1.1,
+        (v, 2) if v == y => 2.5,
+        other => panic!("unexpected symbol {other:?}"),
+    };
+    let got = r.dae.pool.eval(twice.residual, &value, 0.0);
+    let want = 2.0 * (0.4f64 * 0.4 + 0.6 * -1.1 + 0.3 * 0.3 + -0.8 * 2.5);
+    assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+}
+
+#[test]
+fn an_ode_is_index_0_and_an_index_1_dae_is_index_1() {
+    let (_, r) = reduced("model O Real x(start = 1); Real v; equation der(x) = v; der(v) = -x; end O;");
+    assert_eq!(r.index, 0);
+    assert!(r.dae.equations.iter().all(|e| e.differentiated == 0));
+    let (_, r) = reduced("model A Real x(start = 1); Real y; equation der(x) = -y; y = 2*x + sin(time); end A;");
+    assert_eq!(r.index, 1);
+    assert!(r.dae.equations.iter().all(|e| e.differentiated == 0));
+}
+
+/// The seed's Example 1 as the library writes it is index 2: both the
+/// spring-damper's `s_rel` and the mass's `s` appear differentiated, and
+/// `s_rel = mass.s - L/2 - s0` ties them together, so that position
+/// chain is differentiated once (dummy derivatives will then keep
+/// `mass.s`, which prefers to be a state).
+#[test]
+fn example1_is_index_2_through_the_position_chain() {
+    let (m, r) = reduced(include_str!("../../../examples/spring_mass_damper.vib"));
+    assert_eq!(r.index, 2);
+    let differentiated: Vec<String> = r
+        .dae
+        .equations
+        .iter()
+        .filter(|e| e.differentiated == 1)
+        .map(|e| m.equation_text(&m.equations[e.flat_index]))
+        .collect();
+    assert_eq!(differentiated.len(), 2, "{differentiated:?}");
+    assert!(differentiated.contains(&"springDamper.s_rel = springDamper.flange_b.s - springDamper.flange_a.s".to_string()));
+    assert!(differentiated.contains(&"mass.flange_a.s = mass.s - mass.L/2".to_string()));
+}
+
+/// Fixed – Spring – Mass – Mass: the two masses share a position through
+/// their flanges. Alias elimination merges the connection set of the
+/// bolted flanges, but the constraint m2.s = m1.s + (L1 + L2)/2 remains
+/// (the lengths are parameters), so Pantelides differentiates it twice.
+#[test]
+fn bolted_masses_are_index_3() {
+    let (m, r) = reduced(
+        r#"
+model Bolted
+  import Translational.*;
+  Fixed fixed;
+  Spring spring(c = 100);
+  Mass m1(m = 1, L = 0.2, s(start = 0.1, fixed = true));
+  Mass m2(m = 2, L = 0.4);
+equation
+  connect(fixed.flange, spring.flange_a);
+  connect(spring.flange_b, m1.flange_a);
+  connect(m1.flange_b, m2.flange_a);
+end Bolted;
+"#,
+    );
+    assert_eq!(r.index, 3);
+    let diffs: Vec<u8> = r.dae.equations.iter().map(|e| e.differentiated).collect();
+    assert_eq!(*diffs.iter().max().unwrap(), 2);
+    // The bolted flange positions became one variable.
+    let id = |n: &str| m.variables.iter().position(|v| v.name == n).unwrap();
+    let a = &r.dae.aliases;
+    let both = [id("m1.flange_b.s"), id("m2.flange_a.s")];
+    assert!(both.iter().any(|v| matches!(a[*v], Some(Alias::Var { sign, .. }) if sign == 1.0)));
+}
+
+/// Pantelides terminates and leaves an index-≤1 system on chains of every
+/// length, and on the library's examples.
+#[test]
+fn chains_reduce_to_index_one() {
+    let src = include_str!("../../../examples/mass_chain.vib");
+    for n in [1, 2, 3, 10, 60] {
+        let c = compile_bytes("t.vib", src.as_bytes(), &Options { model: None, overrides: vec![format!("N={n}")] });
+        let r = reduce(Dae::from_flat(&c.model.expect("model"))).expect("reduces");
+        assert_structurally_index_one(&r);
+        assert_eq!(r.index, 2, "N = {n}");
+    }
+}
+
+#[test]
+fn connection_aliases_are_eliminated_with_signs() {
+    let m = flat(include_str!("../../../examples/spring_mass_damper.vib"));
+    let dae = Dae::from_flat(&m);
+    let id = |n: &str| m.variables.iter().position(|v| v.name == n).unwrap();
+    let name = |v: crate::flatten::flat::VarId| m.var(v).name.clone();
+    // The wall's position is the parameter s0 (known), and so is the
+    // spring-damper's left flange.
+    for v in ["fixed.flange.s", "springDamper.flange_a.s"] {
+        assert!(matches!(dae.aliases[id(v)], Some(Alias::Known(_))), "{v}: {:?}", dae.aliases[id(v)]);
+    }
+    // Unconnected flows are zero.
+    // Flow pairs: flange_b.f + mass.flange_a.f = 0 → opposite signs.
+    let sign_between = |a: &str, b: &str| -> f64 {
+        let resolve = |v: usize| match &dae.aliases[v] {
+            Some(Alias::Var { sign, rep }) => (*sign, rep.0 as usize),
+            None => (1.0, v),
+            Some(Alias::Known(_)) => panic!("{} is known", name(crate::flatten::flat::VarId(v as u32))),
+        };
+        let (sa, ra) = resolve(id(a));
+        let (sb, rb) = resolve(id(b));
+        assert_eq!(ra, rb, "{a} and {b} are not aliases");
+        sa * sb
+    };
+    assert_eq!(sign_between("springDamper.flange_b.s", "mass.flange_a.s"), 1.0);
+    assert_eq!(sign_between("springDamper.flange_b.f", "mass.flange_a.f"), -1.0);
+    assert_eq!(sign_between("force.f", "source.y"), 1.0);
+    // The position alias keeps the mass's own state-select=prefer variable.
+    assert!(dae.aliases[id("mass.s")].is_none(), "mass.s must stay: {:?}", dae.aliases[id("mass.s")]);
+    // Fewer equations, same balance: equations = remaining unknowns.
+    assert!(dae.equations.len() < m.equations.len());
+    assert_eq!(dae.equations.len(), dae.remaining_unknowns().len());
+}
+
+
