@@ -136,6 +136,11 @@ pub fn lookup(name: &str) -> Option<&'static Sig> {
     SIGNATURES.iter().find(|s| s.name == name)
 }
 
+/// Is this a Modelica operator the subset does not have yet?
+pub fn not_yet(name: &str) -> bool {
+    NOT_YET.contains(&name)
+}
+
 pub fn unknown_function(func: &Name) -> Diagnostic {
     let name = func.dotted();
     if NOT_YET.contains(&name.as_str()) {

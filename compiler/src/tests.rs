@@ -452,6 +452,9 @@ fn semantic_errors_have_stable_codes() {
         ("model M Real x(start = \"a\"); equation x = 1; end M;", &["E0306"]),
         ("partial model M Real x = 1; end M;", &["E0209"]),
         ("model A final parameter Real k = 1; Real x = k; end A; model M A a(k = 2); end M;", &["E0212"]),
+        ("model A final parameter Real k = 1; Real x = k; end A; model M extends A(k = 2); end M;", &["E0212"]),
+        ("model M parameter String s = 1; Real x = 1; end M;", &["E0306"]),
+        ("model M Real x(start = 0); equation der(x) = 1; reinit(x, 0); end M;", &["E0310"]),
     ];
     for (src, want) in cases {
         assert_eq!(error_codes(src), *want, "for {src}");
@@ -466,6 +469,10 @@ model Types
   parameter input Real k = 1 "a parameter input is a parameter";
   parameter String label = "left";
   parameter Real dot = {1, 2}*{3, 4};
+  parameter Real ew[2] = {1, 2} .* {3, 4};
+  parameter Integer nx = size(x, 1);
+  parameter String side = "left";
+  parameter Boolean isLeft = side == "left" and StateSelect.prefer <> StateSelect.never;
   parameter Integer big = 2^40;
   Real x[3];
   Real n;
@@ -477,6 +484,9 @@ end Types;
     );
     assert_eq!(value(&m, "k"), 1.0);
     assert_eq!(value(&m, "dot"), 11.0);
+    assert_eq!((value(&m, "ew[1]"), value(&m, "ew[2]")), (3.0, 8.0));
+    assert_eq!(value(&m, "nx"), 3.0);
+    assert_eq!(value(&m, "isLeft"), 1.0);
     assert_eq!(value(&m, "big"), 1099511627776.0);
     assert_eq!(m.expr_text(&m.equations[3].rhs), "3");
 }

@@ -103,7 +103,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             EvalError::NotParameter { name, span } => self.diags.push(
                 Diagnostic::error("E0305", format!("this must be known at compile time, but `{name}` is a variable"))
                     .at(span, "varies in time")
-                    .hint("array sizes, ranges and the arguments of `size`, `fill`, `zeros`, `ones` and `integer` may only use parameters"),
+                    .hint("array sizes, ranges and the arguments of `fill`, `zeros`, `ones` and `integer` may only use parameters"),
             ),
             EvalError::Silent => {}
         }
@@ -221,9 +221,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 let evaluated = self.eval.param_value(self.classes, &tree.nodes, id, node.span);
                 // Lower the binding only when it evaluated: one mistake, one error.
                 if let (Some(b), true, false) = (binding, evaluated.is_ok(), is_string) {
-                    match self.lower_binding(b) {
-                        Ok(e) => self.model.variables[vid.0 as usize].binding = Some(e),
-                        Err(e) => self.report(e),
+                    // A binding that evaluated but has no flat form (it compares
+                    // Strings or StateSelect literals) keeps just its value.
+                    if let Ok(e) = self.lower_binding(b) {
+                        self.model.variables[vid.0 as usize].binding = Some(e);
                     }
                 }
                 match evaluated {
@@ -601,6 +602,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     fn call_equation(&mut self, call: &'a Expr, scope: InstId, origin: &OriginKind, env: &mut Vec<(&'a str, i64)>, span: Span) {
         // A lone expression was reported by the parser.
         let ExprKind::Call { func, args, .. } = &call.kind else { return };
+        if crate::builtins::not_yet(&func.dotted()) {
+            self.diags.push(builtins::unknown_function(func));
+            return;
+        }
         if func.dotted() != "assert" {
             self.diags.push(
                 Diagnostic::error("E0310", format!("`{}(...)` cannot stand as an equation", func.dotted()))
@@ -714,7 +719,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             ExprKind::Binary { op, lhs, rhs } => {
                 let a = self.lower(lhs, scope, env)?;
                 let b = self.lower(rhs, scope, env)?;
-                binary(flat_op(*op), a, b, e.span)?
+                match crate::instantiate::eval::elementwise_base(*op) {
+                    Some(base) => elementwise(flat_op(base), a, b, e.span)?,
+                    None => binary(flat_op(*op), a, b, e.span)?,
+                }
             }
             ExprKind::If { branches, otherwise } => {
                 let mut acc = self.lower(otherwise, scope, env)?;
@@ -1201,7 +1209,9 @@ fn flat_op(op: ast::BinOp) -> BinOp {
         ast::BinOp::Sub => BinOp::Sub,
         ast::BinOp::Mul => BinOp::Mul,
         ast::BinOp::Div => BinOp::Div,
-        ast::BinOp::Pow => BinOp::Pow,
+        ast::BinOp::Pow | ast::BinOp::ElemPow => BinOp::Pow,
+        ast::BinOp::ElemMul => BinOp::Mul,
+        ast::BinOp::ElemDiv => BinOp::Div,
         ast::BinOp::Lt => BinOp::Lt,
         ast::BinOp::Le => BinOp::Le,
         ast::BinOp::Gt => BinOp::Gt,
@@ -1228,6 +1238,17 @@ fn zip2(a: Lowered, b: Lowered, span: Span, f: &mut dyn FnMut(FExpr, FExpr) -> F
             xs.into_iter().zip(ys).map(|(x, y)| zip2(x, y, span, f)).collect::<R<Vec<_>>>()?,
         )),
         _ => Err(Diagnostic::error("E0306", "array sizes differ").at(span, "size mismatch").into()),
+    }
+}
+
+/// `.*`, `./`, `.^`: element by element, a scalar applying to every element.
+fn elementwise(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
+    use Lowered::*;
+    match (a, b) {
+        (Scalar(x), Scalar(y)) => Ok(Scalar(FExpr::binary(op, x, y))),
+        (a @ Array(_), b @ Array(_)) => zip2(a, b, span, &mut |x, y| FExpr::binary(op, x, y)),
+        (Array(xs), y @ Scalar(_)) => Ok(Array(xs.into_iter().map(|x| elementwise(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?)),
+        (x @ Scalar(_), Array(ys)) => Ok(Array(ys.into_iter().map(|y| elementwise(op, x.clone(), y, span)).collect::<R<Vec<_>>>()?)),
     }
 }
 

@@ -291,7 +291,10 @@ impl Evaluator {
         let v = match (ty, v) {
             (Builtin::Real, Value::Int(n)) => Value::Real(n as f64),
             (Builtin::Integer, Value::Real(x)) if x.fract() == 0.0 && x.abs() <= 9.007_199_254_740_992e15 => Value::Int(x as i64),
-            (Builtin::Integer, v @ Value::Real(_)) | (Builtin::Boolean, v @ (Value::Real(_) | Value::Int(_))) | (Builtin::Real, v @ Value::Bool(_)) => {
+            (Builtin::Integer, v @ (Value::Real(_) | Value::Bool(_) | Value::Str(_) | Value::Enum(_)))
+            | (Builtin::Boolean, v @ (Value::Real(_) | Value::Int(_) | Value::Str(_) | Value::Enum(_)))
+            | (Builtin::Real, v @ (Value::Bool(_) | Value::Str(_) | Value::Enum(_)))
+            | (Builtin::String, v @ (Value::Real(_) | Value::Int(_) | Value::Bool(_) | Value::Enum(_))) => {
                 return Err(Diagnostic::error("E0306", format!("`{}` is {} but its value is {}", inst.path, article(ty.name()), article(v.type_name())))
                     .at(b.expr.span, format!("{} value", v.type_name()))
                     .also(inst.span, format!("declared {}", ty.name()))
@@ -425,6 +428,22 @@ impl Evaluator {
         if fname == "der" {
             return Err(EvalError::NotParameter { name: format!("{fname}(...)"), span: e.span });
         }
+        // The size of an array is known without its elements' values.
+        if fname == "size" {
+            if let Some(ExprKind::Ref(cref)) = args.first().map(|a| &a.kind) {
+                if let Target::Node(id) = self.resolve(classes, nodes, cref, scope, env)? {
+                    if let InstKind::Array { len } = nodes[id.0 as usize].kind {
+                        return match args.get(1).map(|d| self.eval(classes, nodes, d, scope, env)).transpose()? {
+                            None => Ok(Value::Array(vec![Value::Int(len as i64)])),
+                            Some(Value::Int(1)) => Ok(Value::Int(len as i64)),
+                            Some(_) => Err(Diagnostic::error("E0306", "arrays have one dimension; `size(a, 1)` is the only valid form")
+                                .at(e.span, "dimension out of range")
+                                .into()),
+                        };
+                    }
+                }
+            }
+        }
         let Some(sig) = crate::builtins::lookup(&fname) else {
             return Err(crate::builtins::unknown_function(func).into());
         };
@@ -478,7 +497,7 @@ fn unary(op: UnOp, v: Value, span: Span) -> R<Value> {
             Value::Array(items.into_iter().map(|x| unary(op, x, span)).collect::<R<Vec<_>>>()?)
         }
         (op, v) => {
-            return Err(Diagnostic::error("E0306", format!("operator `{}` cannot be applied to a {}", un_sym(op), v.type_name()))
+            return Err(Diagnostic::error("E0306", format!("operator `{}` cannot be applied to {}", un_sym(op), article(v.type_name())))
                 .at(span, "type mismatch")
                 .into())
         }
@@ -500,6 +519,9 @@ pub fn bin_sym(op: BinOp) -> &'static str {
         BinOp::Mul => "*",
         BinOp::Div => "/",
         BinOp::Pow => "^",
+        BinOp::ElemMul => ".*",
+        BinOp::ElemDiv => "./",
+        BinOp::ElemPow => ".^",
         BinOp::Lt => "<",
         BinOp::Le => "<=",
         BinOp::Gt => ">",
@@ -511,8 +533,33 @@ pub fn bin_sym(op: BinOp) -> &'static str {
     }
 }
 
+/// The scalar operator behind an element-wise one.
+pub fn elementwise_base(op: BinOp) -> Option<BinOp> {
+    match op {
+        BinOp::ElemMul => Some(BinOp::Mul),
+        BinOp::ElemDiv => Some(BinOp::Div),
+        BinOp::ElemPow => Some(BinOp::Pow),
+        _ => None,
+    }
+}
+
 fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
     use Value::*;
+    if let Some(base) = elementwise_base(op) {
+        return match (a, b) {
+            (Array(xs), Array(ys)) => {
+                if xs.len() != ys.len() {
+                    return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", xs.len(), ys.len()))
+                        .at(span, "size mismatch")
+                        .into());
+                }
+                Ok(Array(xs.into_iter().zip(ys).map(|(x, y)| binary(op, x, y, span)).collect::<R<Vec<_>>>()?))
+            }
+            (Array(xs), y) => Ok(Array(xs.into_iter().map(|x| binary(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?)),
+            (x, Array(ys)) => Ok(Array(ys.into_iter().map(|y| binary(op, x.clone(), y, span)).collect::<R<Vec<_>>>()?)),
+            (x, y) => binary(base, x, y, span),
+        };
+    }
     let mismatch = |a: &Value, b: &Value| -> EvalError {
         Diagnostic::error("E0306", format!("operator `{}` cannot combine {} and {}", bin_sym(op), article(a.type_name()), article(b.type_name())))
             .at(span, "type mismatch")
@@ -526,6 +573,7 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
         (BinOp::Eq, Enum(x), Enum(y)) => Bool(x == y),
         (BinOp::Ne, Enum(x), Enum(y)) => Bool(x != y),
         (BinOp::Eq, Str(x), Str(y)) => Bool(x == y),
+        (BinOp::Ne, Str(x), Str(y)) => Bool(x != y),
         (BinOp::Add, Str(x), Str(y)) => Str(x + &y),
         (op, Int(x), Int(y)) if matches!(op, BinOp::Add | BinOp::Sub | BinOp::Mul) => {
             let r = match op {
@@ -581,7 +629,7 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
                 BinOp::Pow => {
                     let r = x.powf(y);
                     if !r.is_finite() {
-                        return Err(Diagnostic::error("E0306", format!("{x}^{y} is not a finite number")).at(span, "here").into());
+                        return Err(Diagnostic::error("E0306", format!("({})^({}) is not a finite number", crate::flatten::flat::fmt_num(x), crate::flatten::flat::fmt_num(y))).at(span, "here").into());
                     }
                     Real(r)
                 }
@@ -591,7 +639,7 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
                 BinOp::Ge => Bool(x >= y),
                 BinOp::Eq => Bool(x == y),
                 BinOp::Ne => Bool(x != y),
-                BinOp::And | BinOp::Or => return Err(mismatch(&a, &b)),
+                BinOp::And | BinOp::Or | BinOp::ElemMul | BinOp::ElemDiv | BinOp::ElemPow => return Err(mismatch(&a, &b)),
             }
         }
     })

@@ -192,7 +192,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 self.diags.push(
                     Diagnostic::error("E0212", format!("`{}` is final and cannot be modified", it.comp.name.name))
                         .at(outer.span, "modified here")
-                        .also(fin, "made final here"),
+                        .also(fin, "declared final here"),
                 );
                 decls.push((i, it));
                 continue;
@@ -276,6 +276,13 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 }
                 Element::Component(c) => {
                     let own = Mod::from_ast(c.modification.as_ref(), node, self.diags);
+                    if let (true, Some(by)) = (c.is_final, ext.item(&c.name.name)) {
+                        self.diags.push(
+                            Diagnostic::error("E0212", format!("`{}` is final and cannot be modified", c.name.name))
+                                .at(by.span, "modified here")
+                                .also(c.name.span, "declared final here"),
+                        );
+                    }
                     let is_final = ext
                         .item(&c.name.name)
                         .filter(|i| i.is_final)
@@ -515,7 +522,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     if !allowed.contains(&item.name.name.as_str()) {
                         let mut d = Diagnostic::error(
                             "E0203",
-                            format!("unknown modifier `{}`: `{}` is a {} and has no such attribute", item.name.name, path, ty.name()),
+                            format!("unknown modifier `{}`: `{}` is {} and has no such attribute", item.name.name, path, eval::article(ty.name())),
                         )
                         .at(item.name.span, "not an attribute");
                         d = match did_you_mean(&item.name.name, allowed.iter().copied()) {

@@ -220,6 +220,11 @@ pub enum BinOp {
     Mul,
     Div,
     Pow,
+    /// `.*`, `./`, `.^`: element-wise on arrays (the same as `*`, `/`, `^`
+    /// on scalars).
+    ElemMul,
+    ElemDiv,
+    ElemPow,
     Lt,
     Le,
     Gt,

@@ -675,6 +675,12 @@ fn class_kind(prefix: &str) -> ClassKind {
 }
 
 fn bin_op(s: &str) -> BinOp {
+    match s {
+        ".*" => return BinOp::ElemMul,
+        "./" => return BinOp::ElemDiv,
+        ".^" => return BinOp::ElemPow,
+        _ => {}
+    }
     match s.trim_start_matches('.') {
         "+" => BinOp::Add,
         "-" => BinOp::Sub,
