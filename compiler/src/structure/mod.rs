@@ -3,6 +3,7 @@
 //! Index reduction and BLT sorting build on this module.
 
 pub mod dae;
+pub mod dummy;
 pub mod matching;
 pub mod pantelides;
 

@@ -214,3 +214,101 @@ fn connection_aliases_are_eliminated_with_signs() {
 }
 
 
+
+fn states_of(src: &str) -> (FlatModel, IndexReduced, super::dummy::StateSelection) {
+    let (m, mut r) = reduced(src);
+    let sel = super::dummy::select_states(&m, &mut r).expect("states");
+    (m, r, sel)
+}
+
+fn state_names(m: &FlatModel, r: &IndexReduced, sel: &super::dummy::StateSelection) -> Vec<String> {
+    sel.states
+        .iter()
+        .map(|i| {
+            let s = r.vars[*i];
+            let mut n = m.var(s.var).name.clone();
+            for _ in 0..s.order {
+                n = format!("der({n})");
+            }
+            n
+        })
+        .collect()
+}
+
+/// Released at 37° from the bottom (x = 0.6, y = -0.8): `y` cannot be a
+/// state there for the whole swing (its constraint is singular at the
+/// bottom), so `x` and its velocity are.
+#[test]
+fn cartesian_pendulum_keeps_x_as_state() {
+    let (m, r, sel) = states_of(PENDULUM);
+    let states = state_names(&m, &r, &sel);
+    assert_eq!(states.len(), 2, "{states:?}");
+    assert!(states.contains(&"x".to_string()), "{states:?}");
+    assert!(states.contains(&"vx".to_string()) || states.contains(&"der(x)".to_string()), "{states:?}");
+}
+
+#[test]
+fn example1_states_are_the_mass_position_and_velocity() {
+    let (m, r, sel) = states_of(include_str!("../../../examples/spring_mass_damper.vib"));
+    assert_eq!(state_names(&m, &r, &sel), ["mass.s", "mass.v"]);
+}
+
+#[test]
+fn bolted_masses_have_two_states() {
+    let (m, r, sel) = states_of(
+        r#"
+model Bolted
+  import Translational.*;
+  Fixed fixed;
+  Spring spring(c = 100);
+  Mass m1(m = 1, L = 0.2, s(start = 0.1, fixed = true));
+  Mass m2(m = 2, L = 0.4);
+equation
+  connect(fixed.flange, spring.flange_a);
+  connect(spring.flange_b, m1.flange_a);
+  connect(m1.flange_b, m2.flange_a);
+end Bolted;
+"#,
+    );
+    let states = state_names(&m, &r, &sel);
+    assert_eq!(states.len(), 2, "{states:?}");
+}
+
+/// A pendulum written the way joint-based libraries write it: a revolute
+/// joint (`phi`, `w`, preferred states), a rigid rod placing the body, and
+/// the body's own Cartesian and rotational equations. The states must be
+/// the joint's.
+#[test]
+fn joint_pendulum_states_are_the_joint_angle_and_speed() {
+    let (m, r, sel) = states_of(
+        r#"
+model JointPendulum
+  parameter Real L = 1;
+  parameter Real mass = 1;
+  parameter Real I = 0.1;
+  parameter Real g = 9.81;
+  Real phi(start = 0.6435, fixed = true, stateSelect = StateSelect.prefer) "joint angle";
+  Real w(start = 0, fixed = true, stateSelect = StateSelect.prefer) "joint speed";
+  Real a "joint acceleration";
+  Real x, y, phib, vx, vy, wb, ax, ay, fx, fy, t;
+equation
+  w = der(phi);
+  a = der(w);
+  x = L*sin(phi);
+  y = -L*cos(phi);
+  phib = phi;
+  vx = der(x);
+  vy = der(y);
+  wb = der(phib);
+  ax = der(vx);
+  ay = der(vy);
+  mass*ax = fx;
+  mass*ay = fy - mass*g;
+  I*der(wb) = t;
+  0 = t + x*fy - y*fx;
+end JointPendulum;
+"#,
+    );
+    assert_eq!(r.index, 3);
+    assert_eq!(state_names(&m, &r, &sel), ["phi", "w"]);
+}
