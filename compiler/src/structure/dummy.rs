@@ -26,8 +26,10 @@
 //!    Cartesian pendulum released at 37° from the bottom that keeps `x`
 //!    and its velocity, regular over the whole swing);
 //! 4. declaration order.
+//!
 //! The derivative of a dummy stays paired with the derivative of its
 //! equation (it is locked there while the rest of the level is matched).
+//!
 //! Dynamic state selection (switching states during a run) is not done.
 
 use super::pantelides::IndexReduced;
