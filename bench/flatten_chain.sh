@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Benchmark: `vibc flatten` on the mass chain of examples/mass_chain.vib
 # (component arrays and `for` loops), N = 1,000 to 40,000 masses.
+# STAGE=reduced measures text → reduced index-1 system (alias elimination,
+# Pantelides, dummy derivatives, BLT, initialization) instead of text → flat.
 # For each N: the number of flat equations, the best wall time of REPEAT
 # runs (flat text written to a file), the time per mass, and that time
 # relative to the smallest N (1.00 = perfectly linear).
@@ -12,6 +14,7 @@ cd "$(dirname "$0")/.."
 VIBC=${VIBC:-target/release/vibc}
 REPEAT=${REPEAT:-3}
 SIZES=${SIZES:-"1000 2000 5000 10000 20000 40000"}
+STAGE=${STAGE:-flat}
 [ -x "$VIBC" ] || cargo build --release --quiet
 out=$(mktemp)
 trap 'rm -f "$out"' EXIT
@@ -22,7 +25,7 @@ for n in $SIZES; do
     best=""
     for _ in $(seq "$REPEAT"); do
         start=$(now)
-        "$VIBC" flatten examples/mass_chain.vib --set "N=$n" > "$out"
+        "$VIBC" flatten --stage "$STAGE" examples/mass_chain.vib --set "N=$n" > "$out"
         t=$(( $(now) - start ))
         if [ -z "$best" ] || [ "$t" -lt "$best" ]; then best=$t; fi
     done

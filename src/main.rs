@@ -24,14 +24,26 @@ enum Command {
         #[command(flatten)]
         input: Input,
     },
-    /// Print the flat model: every scalar variable and equation, with origins.
+    /// Print the flat model (every scalar variable and equation, with
+    /// origins), or with `--stage reduced` the index-reduced, sorted system.
     Flatten {
         #[command(flatten)]
         input: Input,
-        /// Print JSON instead of Modelica-like text.
+        /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
+        /// Which stage's output to print.
+        #[arg(long, value_enum, default_value_t = Stage::Flat)]
+        stage: Stage,
     },
+}
+
+#[derive(Copy, Clone, PartialEq, Eq, clap::ValueEnum)]
+enum Stage {
+    /// The flat model, before any structural analysis.
+    Flat,
+    /// After alias elimination, index reduction, state selection and BLT.
+    Reduced,
 }
 
 #[derive(Args)]
@@ -96,7 +108,39 @@ fn run(cli: Cli) -> u8 {
             println!("{}", render::summary_paragraph(model, &input.file.display().to_string(), &s, c.balanced));
             0
         }
-        Command::Flatten { input, json } => {
+        Command::Flatten { input, json, stage: Stage::Reduced } => {
+            let mut c = input.compile();
+            let reduced = match (&c.model, c.balanced) {
+                (Some(model), true) => {
+                    let mut diags = Vec::new();
+                    let r = vib_compiler::structure::reduced::reduce_model(model, &mut diags);
+                    c.diagnostics.append(&mut diags);
+                    match r {
+                        Ok(r) => Some(r),
+                        Err(d) => {
+                            c.diagnostics.push(d);
+                            None
+                        }
+                    }
+                }
+                _ => None,
+            };
+            render::diagnostics(&c);
+            let Some(r) = reduced else { return 1 };
+            let text = if json {
+                let mut s = serde_json::to_string_pretty(&r.to_json()).unwrap_or_default();
+                s.push('\n');
+                s
+            } else {
+                r.to_text()
+            };
+            let mut out = std::io::stdout().lock();
+            if out.write_all(text.as_bytes()).and_then(|_| out.flush()).is_err() {
+                return 1;
+            }
+            0
+        }
+        Command::Flatten { input, json, stage: Stage::Flat } => {
             let c = input.compile();
             render::diagnostics(&c);
             // An unbalanced model still flattens; the errors explain why it

@@ -75,6 +75,47 @@ fn golden_examples() {
 }
 
 #[test]
+fn golden_reduced_systems() {
+    insta::glob!("reduced/*.vib", |path| {
+        let (code, out, err) = vibc(&["flatten", "--stage", "reduced", &rel(path)]);
+        assert_eq!(code, 0, "{err}");
+        insta::assert_snapshot!(out);
+    });
+    let (code, out, err) = vibc(&["flatten", "--stage", "reduced", "examples/spring_mass_damper.vib"]);
+    assert_eq!(code, 0, "{err}");
+    insta::assert_snapshot!("reduced_spring_mass_damper", out);
+}
+
+#[test]
+fn reduced_json_has_the_documented_keys() {
+    let (code, out, err) = vibc(&["flatten", "--stage", "reduced", "--json", "tests/reduced/cartesian_pendulum.vib"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("valid JSON");
+    assert_eq!(v["index"], 3);
+    assert_eq!(v["states"], serde_json::json!(["x", "vx"]));
+    assert_eq!(v["dummy_derivatives"].as_array().map(|a| a.len()), Some(4));
+    assert_eq!(v["equations"].as_array().map(|a| a.len()), Some(9));
+    let algebraic = v["algebraic"].as_array().expect("algebraic");
+    assert_eq!(algebraic.len(), 7);
+    let blocks = v["blocks"].as_array().expect("blocks");
+    let sizes: usize = blocks.iter().map(|b| b["size"].as_u64().unwrap() as usize).sum();
+    assert_eq!(sizes, 9, "blocks cover every equation");
+    // The constraint appears differentiated 0, 1 and 2 times.
+    let mut diffs: Vec<u64> = v["equations"].as_array().unwrap().iter().map(|e| e["differentiated"].as_u64().unwrap()).collect();
+    diffs.sort_unstable();
+    assert_eq!(diffs, [0, 0, 0, 0, 0, 1, 1, 1, 2]);
+    // Every name stays available, eliminated aliases included.
+    let (_, out, _) = vibc(&["flatten", "--stage", "reduced", "--json", "examples/spring_mass_damper.vib"]);
+    let v: serde_json::Value = serde_json::from_str(&out).expect("valid JSON");
+    let outputs = v["outputs"].as_array().expect("outputs");
+    let find = |n: &str| outputs.iter().find(|o| o["name"] == n).unwrap_or_else(|| panic!("{n}")).clone();
+    assert_eq!(find("mass.s")["state"], "mass.s");
+    assert_eq!(find("mass.flange_a.s")["alias_of"], "springDamper.flange_b.s");
+    assert_eq!(find("springDamper.flange_b.f")["sign"], 1.0);
+    assert!(find("fixed.flange.s")["known"].is_string());
+}
+
+#[test]
 fn check_prints_a_summary() {
     let (code, out, err) = vibc(&["check", "examples/spring_mass_damper.vib"]);
     assert_eq!(code, 0, "{err}");

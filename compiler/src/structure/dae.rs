@@ -12,7 +12,7 @@
 
 use crate::flatten::flat::{FlatModel, Origin, StateSelect, VarId};
 use crate::symbolic::{ExprId, ExprPool, Node, Sym};
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 
 /// How an eliminated variable is computed.
 #[derive(Clone, Debug, PartialEq)]
@@ -74,7 +74,7 @@ impl Dae {
             (ss, differentiated[v.0 as usize], fixed, not_flow, shallow, first)
         };
         let mut sets = SignedSets::new(model.variables.len());
-        let mut known: HashMap<u32, ExprId> = HashMap::new();
+        let mut known: HashMap<u32, ExprId> = HashMap::default();
         let mut kept = Vec::new();
         let mut dropped = Vec::new();
         for (i, &r) in residuals.iter().enumerate() {
@@ -136,7 +136,7 @@ impl Dae {
         // Substitute into the remaining equations (derivatives included).
         let dep2 = |s: Sym| varies[s.var.0 as usize];
         let mut equations = Vec::with_capacity(kept.len());
-        let mut cache: HashMap<Sym, ExprId> = HashMap::new();
+        let mut cache: HashMap<Sym, ExprId> = HashMap::default();
         for i in kept {
             let r = residuals[i];
             let syms = pool.symbols(r);

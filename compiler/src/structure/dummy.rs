@@ -37,6 +37,9 @@ use crate::diagnostic::Diagnostic;
 use crate::flatten::flat::{FlatModel, StateSelect};
 use crate::symbolic::Sym;
 
+/// The order in which candidates become dummies: smaller first.
+type DummyRank = (StateSelect, std::cmp::Reverse<u8>, std::cmp::Reverse<u64>, u32);
+
 pub struct StateSelection {
     /// For each symbol of the index-reduced system: is it a dummy
     /// derivative (an algebraic unknown from now on)?
@@ -88,13 +91,13 @@ pub fn select_states(model: &FlatModel, r: &mut IndexReduced) -> Result<StateSel
     let mut below: Vec<(usize, usize)> = Vec::new();
     for lvl in (0..levels.len()).rev() {
         let eqs = &levels[lvl];
-        let mut pos_of_eq: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
+        let mut pos_of_eq: rustc_hash::FxHashMap<usize, usize> = rustc_hash::FxHashMap::default();
         for (k, e) in eqs.iter().enumerate() {
             pos_of_eq.insert(*e, k);
         }
-        let is_cand: std::collections::HashSet<usize> = candidates[lvl].iter().copied().collect();
+        let is_cand: rustc_hash::FxHashSet<usize> = candidates[lvl].iter().copied().collect();
         // Candidate → positions of the level's equations containing it.
-        let mut var_eqs: std::collections::HashMap<usize, Vec<usize>> = std::collections::HashMap::new();
+        let mut var_eqs: rustc_hash::FxHashMap<usize, Vec<usize>> = rustc_hash::FxHashMap::default();
         for (k, e) in eqs.iter().enumerate() {
             for v in &r.incidence[*e] {
                 if is_cand.contains(v) {
@@ -104,7 +107,7 @@ pub fn select_states(model: &FlatModel, r: &mut IndexReduced) -> Result<StateSel
         }
         // eq position → matched symbol, symbol → eq position.
         let mut eq_match: Vec<Option<usize>> = vec![None; eqs.len()];
-        let mut var_match: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
+        let mut var_match: rustc_hash::FxHashMap<usize, usize> = rustc_hash::FxHashMap::default();
         // Forced: the derivative of a dummy below, matched to the
         // derivative of its equation, and locked there.
         let mut seen = vec![0u32; eqs.len()];
@@ -121,7 +124,7 @@ pub fn select_states(model: &FlatModel, r: &mut IndexReduced) -> Result<StateSel
         }
         // The rest by priority, each kept only if the matching grows.
         let mut order: Vec<usize> = candidates[lvl].iter().copied().filter(|v| !var_match.contains_key(v)).collect();
-        let weight: Vec<(usize, (StateSelect, std::cmp::Reverse<u8>, std::cmp::Reverse<u64>, u32))> = order
+        let weight: Vec<(usize, DummyRank)> = order
             .iter()
             .map(|&v| {
                 let s = r.vars[v];
@@ -131,7 +134,7 @@ pub fn select_states(model: &FlatModel, r: &mut IndexReduced) -> Result<StateSel
             })
             .collect();
         let mut weight = weight;
-        weight.sort_by(|a, b| a.1.cmp(&b.1));
+        weight.sort_by_key(|w| w.1);
         order = weight.into_iter().map(|(v, _)| v).collect();
         let mut stamp = 0u32;
         for v in order {
@@ -187,9 +190,9 @@ fn start_jacobian(model: &FlatModel, r: &mut IndexReduced, e: usize, s: Sym) -> 
 /// (positions); `seen` marks the equations visited in this search.
 fn augment_from_var(
     v: usize,
-    var_eqs: &std::collections::HashMap<usize, Vec<usize>>,
+    var_eqs: &rustc_hash::FxHashMap<usize, Vec<usize>>,
     eq_match: &mut [Option<usize>],
-    var_match: &mut std::collections::HashMap<usize, usize>,
+    var_match: &mut rustc_hash::FxHashMap<usize, usize>,
     seen: &mut [u32],
     stamp: u32,
 ) -> bool {

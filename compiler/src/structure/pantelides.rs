@@ -13,7 +13,7 @@ use super::dae::{Dae, DaeEquation};
 use super::matching::{maximum_matching, Incidence};
 use crate::diagnostic::Diagnostic;
 use crate::symbolic::Sym;
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 
 /// No equation of a mechanical model needs more differentiations than
 /// this; more means the system is structurally singular.
@@ -121,7 +121,7 @@ pub fn reduce(mut dae: Dae) -> Result<IndexReduced, Diagnostic> {
     let unknown = |dae: &Dae, s: &Sym| dae.unknown[s.var.0 as usize] && dae.aliases[s.var.0 as usize].is_none();
     let mut st = State {
         vars: Vec::new(),
-        index_of: HashMap::new(),
+        index_of: HashMap::default(),
         var_diff: Vec::new(),
         eq_diff: vec![None; dae.equations.len()],
         incidence: Vec::with_capacity(dae.equations.len()),

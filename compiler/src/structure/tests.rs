@@ -312,3 +312,186 @@ end JointPendulum;
     assert_eq!(r.index, 3);
     assert_eq!(state_names(&m, &r, &sel), ["phi", "w"]);
 }
+
+fn full(src: &str) -> (FlatModel, super::reduced::ReducedSystem, Vec<crate::Diagnostic>) {
+    let m = flat(src);
+    let mut diags = Vec::new();
+    let r = super::reduced::reduce_model(&m, &mut diags).unwrap_or_else(|d| panic!("{}", d.message));
+    (m, r, diags)
+}
+
+const JOINT: &str = include_str!("../../../tests/reduced/joint_pendulum.vib");
+const CARTESIAN: &str = include_str!("../../../tests/reduced/cartesian_pendulum.vib");
+
+/// Every equation of a block uses only states, unknowns of its own block
+/// and unknowns of earlier blocks; every unknown is solved exactly once.
+#[test]
+fn blt_order_is_valid_on_reduced_systems() {
+    use super::reduced::Unknown;
+    let chain = include_str!("../../../examples/mass_chain.vib").replace("parameter Integer N = 10", "parameter Integer N = 30");
+    for src in [include_str!("../../../examples/spring_mass_damper.vib"), CARTESIAN, JOINT, chain.as_str(), include_str!("../../../tests/reduced/algebraic_loop.vib")] {
+        let (_, r, _) = full(src);
+        let mut where_: std::collections::HashMap<crate::symbolic::Sym, Unknown> = std::collections::HashMap::new();
+        for (k, s) in r.states.iter().enumerate() {
+            where_.insert(s.der(), Unknown::StateDerivative(k));
+        }
+        for (k, s) in r.algebraic.iter().enumerate() {
+            where_.insert(*s, Unknown::Algebraic(k));
+        }
+        let mut solved: std::collections::HashSet<Unknown> = std::collections::HashSet::new();
+        for b in &r.blocks {
+            let mine: std::collections::HashSet<Unknown> = b.unknowns.iter().copied().collect();
+            assert_eq!(mine.len(), b.unknowns.len());
+            assert_eq!(b.unknowns.len(), b.equations.len());
+            for e in b.equations.clone() {
+                for s in r.pool.symbols(r.equations[e].residual) {
+                    if let Some(u) = where_.get(&s) {
+                        assert!(solved.contains(u) || mine.contains(u), "{}: uses {} before it is solved", r.name, r.unknown_name(*u));
+                    }
+                }
+            }
+            for u in mine {
+                assert!(solved.insert(u), "solved twice");
+            }
+        }
+        assert_eq!(solved.len(), r.states.len() + r.algebraic.len());
+    }
+}
+
+#[test]
+fn initialization_is_square_when_states_are_fixed() {
+    let (_, r, diags) = full(CARTESIAN);
+    assert!(diags.is_empty(), "{:?}", diags.iter().map(|d| &d.message).collect::<Vec<_>>());
+    assert!(r.initialization.added_start.is_empty());
+    assert_eq!(r.initialization.equations.len(), r.initialization.unknowns.len());
+}
+
+#[test]
+fn free_states_get_their_start_values_with_a_warning() {
+    let src = CARTESIAN.replace("start = 0.6, fixed = true", "start = 0.6").replace("start = 0, fixed = true", "start = 0");
+    let (m, r, diags) = full(&src);
+    let added: Vec<String> = r.initialization.added_start.iter().map(|s| m.var(s.var).name.clone()).collect();
+    assert_eq!(added, ["x", "vx"]);
+    assert_eq!(diags.len(), 1);
+    assert_eq!(diags[0].code, "W0401");
+    assert!(diags[0].message.contains("`x`") && diags[0].message.contains("`vx`"), "{}", diags[0].message);
+    assert_eq!(r.initialization.equations.len(), r.initialization.unknowns.len());
+}
+
+/// Fixing both coordinates of a pendulum position over-determines the
+/// start: consistent values (on the circle) are accepted with a warning,
+/// others are an error naming both.
+#[test]
+fn conflicting_fixed_starts_are_named() {
+    let src = CARTESIAN.replace("start = -0.8)", "start = -0.8, fixed = true)");
+    let (_, r, diags) = full(&src);
+    assert_eq!(diags.iter().map(|d| d.code).collect::<Vec<_>>(), ["W0402"]);
+    assert_eq!(r.initialization.equations.len(), r.initialization.unknowns.len());
+    let src = CARTESIAN.replace("start = -0.8)", "start = -0.7, fixed = true)");
+    let m = flat(&src);
+    let err = super::reduced::reduce_model(&m, &mut Vec::new()).err().expect("over-determined");
+    assert_eq!(err.code, "E0406");
+    let note = err.notes.join(" ");
+    assert!(note.contains("`x`") && note.contains("`y`"), "{note}");
+}
+
+mod random_networks {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A random network of masses joined by springs, dampers and rigid
+    /// bolts, some of it fixed to a wall.
+    /// Returns the model text and whether its rigid bolts close a loop
+    /// (which over-constrains positions: s₁ ± L₁/2 = s₂ ± L₂/2 twice).
+    fn network() -> impl Strategy<Value = (String, bool)> {
+        (1usize..5, proptest::collection::vec((0u8..4, 0usize..11, 0usize..11, 0u8..3), 1..8)).prop_map(|(k, elements)| {
+            // Rigid bodies: the masses and the wall (index k); bolts join them.
+            let mut rigid: Vec<usize> = (0..=k).collect();
+            fn find(p: &mut [usize], x: usize) -> usize {
+                let mut x = x;
+                while p[x] != x {
+                    x = p[x];
+                }
+                x
+            }
+            let body = |i: usize| {
+                let i = i % (2 * k + 1);
+                if i == 2 * k { k } else { i / 2 }
+            };
+            let mut rigid_loop = false;
+            for (kind, a, b, _) in &elements {
+                if *kind == 3 {
+                    let (ra, rb) = (find(&mut rigid, body(*a)), find(&mut rigid, body(*b)));
+                    if ra == rb {
+                        rigid_loop = true;
+                    } else {
+                        rigid[ra] = rb;
+                    }
+                }
+            }
+            let flange = |i: usize| {
+                let i = i % (2 * k + 1);
+                if i == 2 * k {
+                    "wall.flange".to_string()
+                } else {
+                    format!("m{}.flange_{}", i / 2 + 1, if i.is_multiple_of(2) { "a" } else { "b" })
+                }
+            };
+            let mut decl = String::from("  Fixed wall;\n");
+            let mut eqs = String::new();
+            for i in 1..=k {
+                decl.push_str(&format!("  Mass m{i}(m = {i}, L = 0.{i});\n"));
+            }
+            for (j, (kind, a, b, _)) in elements.iter().enumerate() {
+                let (a, b) = (flange(*a), flange(*b));
+                let class = match kind {
+                    0 => "Spring s{j}(c = 10)",
+                    1 => "Damper s{j}(d = 2)",
+                    2 => "SpringDamper s{j}(c = 10, d = 2)",
+                    _ => "",
+                };
+                if class.is_empty() {
+                    eqs.push_str(&format!("  connect({a}, {b});\n"));
+                } else {
+                    decl.push_str(&format!("  {};\n", class.replace("{j}", &j.to_string())));
+                    eqs.push_str(&format!("  connect({a}, s{j}.flange_a);\n  connect(s{j}.flange_b, {b});\n"));
+                }
+            }
+            (format!("model Net\n  import Translational.*;\n{decl}equation\n{eqs}end Net;\n"), rigid_loop)
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 160, failure_persistence: None, ..ProptestConfig::default() })]
+
+        /// Every balanced network reduces: Pantelides terminates, states are
+        /// chosen, and the sorted system is structurally index ≤ 1 with a
+        /// square initialization problem.
+        #[test]
+        fn balanced_networks_reduce_to_index_one((src, rigid_loop) in network()) {
+            let c = compile_bytes("net.vib", src.as_bytes(), &Options::default());
+            prop_assume!(c.balanced);
+            if rigid_loop {
+                // Over-constrained positions: an error, never a panic.
+                let m = c.model.expect("model");
+                if let Err(d) = super::super::reduced::reduce_model(&m, &mut Vec::new()) {
+                    prop_assert!(matches!(d.code, "E0404" | "E0405" | "E0406"), "{}", d.code);
+                }
+                return Ok(());
+            }
+            let m = c.model.expect("model");
+            let r = reduce(Dae::from_flat(&m));
+            prop_assert!(r.is_ok(), "Pantelides failed on\n{src}");
+            let r = r.unwrap();
+            assert_structurally_index_one(&r);
+            let mut diags = Vec::new();
+            match super::super::reduced::reduce_model(&m, &mut diags) {
+                Ok(red) => {
+                    prop_assert!(red.states.len() <= 2 * m.variables.iter().filter(|v| v.name.ends_with(".s") && !v.name.contains("flange")).count());
+                    prop_assert_eq!(red.initialization.equations.len(), red.initialization.unknowns.len());
+                }
+                Err(d) => prop_assert!(false, "{}: {}\n{src}", d.code, d.message),
+            }
+        }
+    }
+}

@@ -14,7 +14,34 @@
 
 use crate::builtins::Func;
 use crate::flatten::flat::{BinOp as FlatOp, FExpr, VarId};
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
+
+/// Visited-set for walks over one expression: a short vector for the
+/// small expressions of acausal models, a hash set past that.
+struct Seen {
+    small: Vec<ExprId>,
+    big: Option<rustc_hash::FxHashSet<ExprId>>,
+}
+
+impl Seen {
+    fn new() -> Seen {
+        Seen { small: Vec::new(), big: None }
+    }
+    /// True the first time `e` is seen.
+    fn insert(&mut self, e: ExprId) -> bool {
+        if let Some(b) = &mut self.big {
+            return b.insert(e);
+        }
+        if self.small.contains(&e) {
+            return false;
+        }
+        self.small.push(e);
+        if self.small.len() > 48 {
+            self.big = Some(self.small.drain(..).collect());
+        }
+        true
+    }
+}
 
 #[cfg(test)]
 mod tests;
@@ -409,7 +436,7 @@ impl ExprPool {
     /// The symbols an expression depends on, sorted, without duplicates.
     pub fn symbols(&self, e: ExprId) -> Vec<Sym> {
         let mut out = Vec::new();
-        let mut seen = std::collections::HashSet::new();
+        let mut seen = Seen::new();
         let mut stack = vec![e];
         while let Some(x) = stack.pop() {
             if !seen.insert(x) {
@@ -426,7 +453,7 @@ impl ExprPool {
 
     /// Does `e` contain symbol `s`?
     pub fn contains(&self, e: ExprId, s: Sym) -> bool {
-        let mut seen = std::collections::HashSet::new();
+        let mut seen = Seen::new();
         let mut stack = vec![e];
         while let Some(x) = stack.pop() {
             if !seen.insert(x) {
@@ -442,7 +469,7 @@ impl ExprPool {
 
     /// Numeric value; `value` gives each symbol's value.
     pub fn eval(&self, e: ExprId, value: &dyn Fn(Sym) -> f64, time: f64) -> f64 {
-        let mut memo: HashMap<ExprId, f64> = HashMap::new();
+        let mut memo: HashMap<ExprId, f64> = HashMap::default();
         self.eval_memo(e, value, time, &mut memo)
     }
 
@@ -485,7 +512,7 @@ impl ExprPool {
     /// ∂e/∂s, exact. Relations and discontinuous functions are treated as
     /// piecewise constant (derivative zero away from their jumps).
     pub fn diff(&mut self, e: ExprId, s: Sym) -> ExprId {
-        let mut memo = HashMap::new();
+        let mut memo = HashMap::default();
         self.derive(e, &mut |pool, node| match node {
             Node::Sym(t) if *t == s => Some(pool.constant(1.0)),
             Node::Sym(_) | Node::Time => Some(pool.constant(0.0)),
@@ -496,7 +523,7 @@ impl ExprPool {
     /// d e/dt by the chain rule: a time-varying symbol `x⁽ᵏ⁾` gives
     /// `x⁽ᵏ⁺¹⁾`, parameters give zero, `time` gives one.
     pub fn time_derivative(&mut self, e: ExprId, dep: &dyn TimeDependence) -> ExprId {
-        let mut memo = HashMap::new();
+        let mut memo = HashMap::default();
         self.derive(e, &mut |pool, node| match node {
             Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
             Node::Sym(_) => Some(pool.constant(0.0)),
@@ -695,7 +722,7 @@ impl ExprPool {
 
     /// `e` with symbol `s` replaced by `by`.
     pub fn substitute(&mut self, e: ExprId, s: Sym, by: ExprId) -> ExprId {
-        let mut memo = HashMap::new();
+        let mut memo = HashMap::default();
         self.subst(e, &mut |pool, node| match node {
             Node::Sym(t) if *t == s => Some(by),
             Node::Sym(_) | Node::Const(_) | Node::Time => Some(pool.intern(node.clone())),
@@ -709,7 +736,7 @@ impl ExprPool {
         if map.is_empty() {
             return e;
         }
-        let mut memo = HashMap::new();
+        let mut memo = HashMap::default();
         self.subst(e, &mut |pool, node| match node {
             Node::Sym(t) => Some(map.iter().find(|(s, _)| s == t).map_or_else(|| pool.intern(node.clone()), |(_, by)| *by)),
             Node::Const(_) | Node::Time => Some(pool.intern(node.clone())),
@@ -719,7 +746,7 @@ impl ExprPool {
 
     /// Does `e` depend on `time` directly?
     pub fn contains_time(&self, e: ExprId) -> bool {
-        let mut seen = std::collections::HashSet::new();
+        let mut seen = Seen::new();
         let mut stack = vec![e];
         while let Some(x) = stack.pop() {
             if !seen.insert(x) {
@@ -821,7 +848,7 @@ impl ExprPool {
     /// Does `s` occur in a relation, a condition or a discontinuous
     /// function (where the derivative test for linearity does not hold)?
     fn in_condition(&self, e: ExprId, s: Sym) -> bool {
-        let mut seen = std::collections::HashSet::new();
+        let mut seen = Seen::new();
         let mut stack = vec![e];
         while let Some(x) = stack.pop() {
             if !seen.insert(x) {

@@ -1,0 +1,553 @@
+//! The reduced index-1 system: the output IR of the structural stages and
+//! everything the runtime needs.
+//!
+//! In: a balanced [`FlatModel`]. Out: a [`ReducedSystem`] — states and
+//! their derivatives, algebraic unknowns (dummy derivatives among them),
+//! residual equations in BLT order with their blocks and tearing
+//! variables, the Jacobian's sparsity, the initialization system, and how
+//! every user-visible name is computed (including eliminated aliases).
+//! Pipeline: alias elimination → Pantelides → dummy derivatives → BLT.
+
+use super::blt::{self, Block};
+use super::dae::{Alias, Dae};
+use super::dummy::select_states;
+use super::matching::{maximum_matching, overdetermined, Incidence};
+use super::pantelides::reduce;
+use crate::diagnostic::{Diagnostic, Span};
+use crate::flatten::flat::{fmt_num, FlatModel, Origin, VarId, Variability};
+use crate::symbolic::{ExprId, ExprPool, Sym};
+use serde_json::{json, Value as Json};
+use rustc_hash::FxHashMap as HashMap;
+use std::fmt::Write as _;
+
+/// An unknown of the reduced system.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+pub enum Unknown {
+    /// The derivative of state `i`.
+    StateDerivative(usize),
+    /// Algebraic unknown `i` (dummy derivatives included).
+    Algebraic(usize),
+}
+
+#[derive(Clone, Debug)]
+pub struct ReducedEquation {
+    /// `0 = residual`.
+    pub residual: ExprId,
+    pub origin: Origin,
+    /// How often index reduction differentiated it.
+    pub differentiated: u8,
+    /// The unknown the BLT matching assigns to it.
+    pub solves: Unknown,
+}
+
+#[derive(Clone, Debug)]
+pub struct ReducedBlock {
+    /// Indices into `ReducedSystem::equations` (contiguous, BLT order).
+    pub equations: std::ops::Range<usize>,
+    pub unknowns: Vec<Unknown>,
+    /// Newton unknowns after tearing (empty: solved equation by equation).
+    pub tearing: Vec<Unknown>,
+}
+
+/// How a user-visible variable is obtained from the solution.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Output {
+    State(usize),
+    Algebraic(usize),
+    /// `sign * output` of another variable.
+    Alias { sign: f64, of: VarId },
+    /// An expression of parameters and constants.
+    Known(ExprId),
+    /// A parameter or constant (its value, when known at compile time).
+    Parameter(Option<f64>),
+}
+
+/// The initialization problem: every symbol is unknown; the equations are
+/// the system's, plus `v = start` for `fixed` variables, the model's
+/// initial equations, and `x = start` for states that nothing else fixes.
+#[derive(Clone, Debug)]
+pub struct Initialization {
+    pub unknowns: Vec<Sym>,
+    pub equations: Vec<(ExprId, Origin)>,
+    /// States given `x = start` because the model left them free (as
+    /// OpenModelica does; reported as a warning).
+    pub added_start: Vec<Sym>,
+}
+
+pub struct ReducedSystem {
+    pub name: String,
+    pub pool: ExprPool,
+    /// Display names of the flat variables (index: `VarId`).
+    pub names: Vec<String>,
+    pub states: Vec<Sym>,
+    pub algebraic: Vec<Sym>,
+    pub dummy_derivatives: Vec<Sym>,
+    pub equations: Vec<ReducedEquation>,
+    pub blocks: Vec<ReducedBlock>,
+    /// The structural differential index of the model as written.
+    pub index: u32,
+    /// Non-zeros of dF/dy + cj·dF/dy' as (equation, column) with columns
+    /// `y = [states…, algebraic…]`.
+    pub jacobian: Vec<(u32, u32)>,
+    pub outputs: Vec<(String, Output)>,
+    pub initialization: Initialization,
+    /// Flat equations removed as aliases or found trivially satisfied.
+    pub eliminated_equations: usize,
+}
+
+impl ReducedSystem {
+    pub fn sym_name(&self, s: Sym) -> String {
+        let mut n = self.names[s.var.0 as usize].clone();
+        for _ in 0..s.order {
+            n = format!("der({n})");
+        }
+        n
+    }
+
+    pub fn unknown_name(&self, u: Unknown) -> String {
+        match u {
+            Unknown::StateDerivative(i) => self.sym_name(self.states[i].der()),
+            Unknown::Algebraic(i) => self.sym_name(self.algebraic[i]),
+        }
+    }
+
+    pub fn expr_text(&self, e: ExprId) -> String {
+        self.pool.text(e, &|s| self.names[s.var.0 as usize].clone())
+    }
+}
+
+/// Runs the structural pipeline. Warnings (added start values) are pushed
+/// to `diags` too.
+pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<ReducedSystem, Diagnostic> {
+    let dae = Dae::from_flat(model);
+    let eliminated = model.equations.len() - dae.equations.len();
+    let mut ir = reduce(dae)?;
+    let sel = select_states(model, &mut ir)?;
+
+    // Unknowns: everything but the states; a state's derivative is its
+    // own kind of unknown.
+    let states: Vec<Sym> = sel.states.iter().map(|i| ir.vars[*i]).collect();
+    let mut slot: Vec<Option<Unknown>> = vec![None; ir.vars.len()];
+    let mut state_of: Vec<Option<usize>> = vec![None; ir.vars.len()];
+    for (k, &i) in sel.states.iter().enumerate() {
+        state_of[i] = Some(k);
+        let d = ir.var_diff[i].expect("a state has a derivative");
+        slot[d] = Some(Unknown::StateDerivative(k));
+    }
+    let mut algebraic = Vec::new();
+    let mut dummy_derivatives = Vec::new();
+    for i in 0..ir.vars.len() {
+        if state_of[i].is_some() || slot[i].is_some() {
+            continue;
+        }
+        slot[i] = Some(Unknown::Algebraic(algebraic.len()));
+        algebraic.push(ir.vars[i]);
+        if sel.dummy[i] {
+            dummy_derivatives.push(ir.vars[i]);
+        }
+    }
+    let n_unknowns = states.len() + algebraic.len();
+    let col = |u: Unknown| match u {
+        Unknown::StateDerivative(k) => k,
+        Unknown::Algebraic(j) => states.len() + j,
+    };
+    let n_eq = ir.dae.equations.len();
+    if n_eq != n_unknowns {
+        return Err(Diagnostic::error(
+            "E0405",
+            format!("after index reduction there are {n_eq} equations for {n_unknowns} unknowns"),
+        )
+        .hint("this is a structural problem of the model; `vibc check` names the culprits"));
+    }
+    // Match equations to unknowns (states known) and sort.
+    let rows: Vec<Vec<usize>> = ir
+        .incidence
+        .iter()
+        .map(|r| {
+            let mut c: Vec<usize> = r.iter().filter(|v| state_of[**v].is_none()).map(|v| col(slot[*v].expect("slot"))).collect();
+            c.sort_unstable();
+            c.dedup();
+            c
+        })
+        .collect();
+    let inc = Incidence { n_vars: n_unknowns, eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect() };
+    let m = maximum_matching(&inc);
+    if m.size() < n_eq {
+        let (eqs, _) = overdetermined(&inc, &m);
+        let mut d = Diagnostic::error("E0405", "the index-reduced system is structurally singular");
+        for e in eqs.iter().take(6) {
+            d = d.also(ir.dae.equations[*e as usize].origin.span, "involved");
+        }
+        return Err(d.hint("check that no two components fix the same position"));
+    }
+    let eq_of: Vec<usize> = m.var_to_eq.iter().map(|e| e.expect("perfect matching") as usize).collect();
+    let blocks = blt::sort(&rows, &eq_of);
+    let unknown_of_col = |c: usize| {
+        if c < states.len() {
+            Unknown::StateDerivative(c)
+        } else {
+            Unknown::Algebraic(c - states.len())
+        }
+    };
+    let mut equations = Vec::with_capacity(n_eq);
+    let mut reduced_blocks = Vec::with_capacity(blocks.len());
+    for Block { equations: beqs, unknowns, tearing, .. } in &blocks {
+        let start = equations.len();
+        for (k, &e) in beqs.iter().enumerate() {
+            let eq = &ir.dae.equations[e];
+            let solves = unknown_of_col(unknowns.get(k).copied().unwrap_or_else(|| m.eq_to_var[e].expect("matched") as usize));
+            equations.push(ReducedEquation { residual: eq.residual, origin: eq.origin.clone(), differentiated: eq.differentiated, solves });
+        }
+        reduced_blocks.push(ReducedBlock {
+            equations: start..equations.len(),
+            unknowns: unknowns.iter().map(|c| unknown_of_col(*c)).collect(),
+            tearing: tearing.iter().map(|c| unknown_of_col(*c)).collect(),
+        });
+    }
+    // Jacobian sparsity in BLT order: y' columns coincide with y columns.
+    let mut eq_pos = vec![0usize; n_eq];
+    for (pos, e) in blocks.iter().flat_map(|b| b.equations.iter()).enumerate() {
+        eq_pos[*e] = pos;
+    }
+    let mut jacobian = Vec::new();
+    for (e, r) in ir.incidence.iter().enumerate() {
+        let mut cols: Vec<u32> = r
+            .iter()
+            .map(|v| match state_of[*v] {
+                Some(k) => k as u32,
+                None => col(slot[*v].expect("slot")) as u32,
+            })
+            .collect();
+        cols.sort_unstable();
+        cols.dedup();
+        jacobian.extend(cols.into_iter().map(|c| (eq_pos[e] as u32, c)));
+    }
+    jacobian.sort_unstable();
+
+    let names: Vec<String> = model.variables.iter().map(|v| v.name.clone()).collect();
+    let outputs = outputs(model, &ir.dae.aliases, &states, &algebraic);
+    let initialization = initialization(model, &mut ir, &states, &algebraic, diags)?;
+    Ok(ReducedSystem {
+        name: model.name.clone(),
+        pool: std::mem::take(&mut ir.dae.pool),
+        names,
+        states,
+        algebraic,
+        dummy_derivatives,
+        equations,
+        blocks: reduced_blocks,
+        index: ir.index,
+        jacobian,
+        outputs,
+        initialization,
+        eliminated_equations: eliminated,
+    })
+}
+
+fn outputs(model: &FlatModel, aliases: &[Option<Alias>], states: &[Sym], algebraic: &[Sym]) -> Vec<(String, Output)> {
+    let mut where_is: HashMap<VarId, Output> = HashMap::default();
+    for (k, s) in states.iter().enumerate() {
+        if s.order == 0 {
+            where_is.insert(s.var, Output::State(k));
+        }
+    }
+    for (k, s) in algebraic.iter().enumerate() {
+        if s.order == 0 {
+            where_is.entry(s.var).or_insert(Output::Algebraic(k));
+        }
+    }
+    model
+        .variables
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let id = VarId(i as u32);
+            let out = if matches!(v.variability, Variability::Parameter | Variability::Constant) || !v.is_unknown() {
+                Output::Parameter(v.value)
+            } else {
+                match &aliases[i] {
+                    Some(Alias::Var { sign, rep }) => Output::Alias { sign: *sign, of: *rep },
+                    Some(Alias::Known(e)) => Output::Known(*e),
+                    None => where_is.get(&id).cloned().unwrap_or(Output::Parameter(None)),
+                }
+            };
+            (v.name.clone(), out)
+        })
+        .collect()
+}
+
+/// Builds the initialization system and checks its balance.
+fn initialization(
+    model: &FlatModel,
+    ir: &mut super::pantelides::IndexReduced,
+    states: &[Sym],
+    algebraic: &[Sym],
+    diags: &mut Vec<Diagnostic>,
+) -> Result<Initialization, Diagnostic> {
+    let pool = &mut ir.dae.pool;
+    let mut unknowns: Vec<Sym> = states.to_vec();
+    unknowns.extend(states.iter().map(|s| s.der()));
+    unknowns.extend(algebraic.iter().copied());
+    unknowns.sort();
+    unknowns.dedup();
+    let index: HashMap<Sym, usize> = unknowns.iter().enumerate().map(|(i, s)| (*s, i)).collect();
+    let mut equations: Vec<(ExprId, Origin)> = ir.dae.equations.iter().map(|e| (e.residual, e.origin.clone())).collect();
+    let n_system = equations.len();
+    // `fixed = true` start values, through aliases.
+    let varies = ir.dae.varies.clone();
+    let dep = |s: Sym| varies[s.var.0 as usize];
+    for (i, v) in model.variables.iter().enumerate() {
+        if v.fixed != Some(true) || !v.is_unknown() {
+            continue;
+        }
+        let start = pool.constant(v.start_value.unwrap_or(0.0));
+        let value = match &ir.dae.aliases[i] {
+            None => pool.var(VarId(i as u32)),
+            Some(Alias::Var { sign, rep }) => {
+                let r = pool.var(*rep);
+                let c = pool.constant(*sign);
+                pool.mul(c, r)
+            }
+            Some(Alias::Known(e)) => *e,
+        };
+        let residual = pool.sub(value, start);
+        if pool.as_const(residual).is_some() {
+            // A fixed start on a variable that is a known constant.
+            if pool.as_const(residual) != Some(0.0) {
+                return Err(Diagnostic::error("E0406", format!("`{}` is fixed to start = {} but is always {}", v.name, fmt_num(v.start_value.unwrap_or(0.0)), fmt_num(pool.as_const(value).unwrap_or(f64::NAN))))
+                    .at(v.user_span, "fixed here")
+                    .hint("remove `fixed = true`, or change the start value"));
+            }
+            continue;
+        }
+        equations.push((residual, Origin { kind: crate::flatten::flat::OriginKind::Binding { variable: VarId(i as u32) }, span: v.user_span }));
+    }
+    for eq in &model.initial_equations {
+        let l = pool.from_flat(&eq.lhs, &dep);
+        let r = pool.from_flat(&eq.rhs, &dep);
+        let res = pool.sub(l, r);
+        let res = substitute_aliases(pool, &ir.dae.aliases, res, &dep);
+        equations.push((res, eq.origin.clone()));
+    }
+    let row = |pool: &ExprPool, e: ExprId| -> Vec<u32> {
+        let mut r: Vec<u32> = pool.symbols(e).into_iter().filter_map(|s| index.get(&s).map(|i| *i as u32)).collect();
+        r.sort_unstable();
+        r.dedup();
+        r
+    };
+    let mut rows: Vec<Vec<u32>> = equations.iter().map(|(e, _)| row(pool, *e)).collect();
+    let mut m = maximum_matching(&Incidence { n_vars: unknowns.len(), eq_vars: rows.clone() });
+    if m.size() < equations.len() {
+        let inc = Incidence { n_vars: unknowns.len(), eq_vars: rows.clone() };
+        let (eqs, _) = overdetermined(&inc, &m);
+        // Redundant conditions that the start values satisfy (say, both
+        // coordinates of a pendulum fixed on its circle) are dropped with a
+        // warning; conflicting ones are an error.
+        let start_of = |s: Sym| {
+            let v = model.var(s.var);
+            if s.order == 0 { v.value.or(v.start_value).unwrap_or(0.0) } else { 0.0 }
+        };
+        let t0 = model.experiment.start_time.unwrap_or(0.0);
+        let consistent = eqs.iter().all(|e| {
+            let r = pool.eval(equations[*e as usize].0, &start_of, t0);
+            r.is_finite() && r.abs() <= 1e-9
+        });
+        let redundant: Vec<usize> = m.unmatched_eqs().into_iter().map(|e| e as usize).filter(|e| *e >= n_system).collect();
+        if consistent && redundant.len() == equations.len() - m.size() {
+            let names: Vec<String> = redundant
+                .iter()
+                .filter_map(|e| match equations[*e].1.kind {
+                    crate::flatten::flat::OriginKind::Binding { variable } => Some(format!("`{}`", model.var(variable).name)),
+                    _ => None,
+                })
+                .collect();
+            let span = equations[redundant[0]].1.span;
+            diags.push(
+                Diagnostic::warning("W0402", format!("redundant initial conditions ({}) agree with the others at the start values; they are ignored", if names.is_empty() { "an initial equation".to_string() } else { names.join(", ") }))
+                    .at(span, "implied by the other conditions")
+                    .hint("remove `fixed = true` here: the value follows from the rest of the model"),
+            );
+            let mut keep = vec![true; equations.len()];
+            for e in &redundant {
+                keep[*e] = false;
+            }
+            let mut k = 0;
+            equations.retain(|_| {
+                k += 1;
+                keep[k - 1]
+            });
+            let mut k = 0;
+            rows.retain(|_| {
+                k += 1;
+                keep[k - 1]
+            });
+            m = maximum_matching(&Incidence { n_vars: unknowns.len(), eq_vars: rows.clone() });
+        }
+    }
+    if m.size() < equations.len() {
+        let inc = Incidence { n_vars: unknowns.len(), eq_vars: rows };
+        let (eqs, _) = overdetermined(&inc, &m);
+        let conditions: Vec<&(ExprId, Origin)> = eqs.iter().map(|e| &equations[*e as usize]).collect();
+        let mut d = Diagnostic::error("E0406", "the initial conditions over-determine the model");
+        let mut named = Vec::new();
+        for (k, (_, o)) in conditions.iter().enumerate() {
+            if eqs[k] as usize >= n_system {
+                d = d.also(o.span, "initial condition");
+                if let crate::flatten::flat::OriginKind::Binding { variable } = o.kind {
+                    named.push(format!("`{}`", model.var(variable).name));
+                }
+            }
+        }
+        if !named.is_empty() {
+            d = d.note(format!("conflicting `fixed = true` start values: {} (only some of them can be fixed)", named.join(", ")));
+        }
+        return Err(d.hint("fix fewer variables, or make their start values agree: their values follow from the others").at(model_span(model), "in this model"));
+    }
+    // Under-determined: fix free states at their start values.
+    let mut added = Vec::new();
+    if m.size() < unknowns.len() {
+        for s in states {
+            if m.size() == unknowns.len() {
+                break;
+            }
+            let Some(&k) = index.get(s) else { continue };
+            let v = model.var(s.var);
+            let start = pool.constant(if s.order == 0 { v.start_value.unwrap_or(0.0) } else { 0.0 });
+            let x = pool.sym(*s);
+            let residual = pool.sub(x, start);
+            rows.push(vec![k as u32]);
+            let trial = maximum_matching(&Incidence { n_vars: unknowns.len(), eq_vars: rows.clone() });
+            if trial.size() > m.size() {
+                m = trial;
+                equations.push((residual, Origin { kind: crate::flatten::flat::OriginKind::Binding { variable: s.var }, span: v.user_span }));
+                added.push(*s);
+            } else {
+                rows.pop();
+            }
+        }
+        if !added.is_empty() {
+            let names: Vec<String> = added.iter().map(|s| format!("`{}`", model.var(s.var).name)).collect();
+            diags.push(
+                Diagnostic::warning("W0401", format!("initial values of {} are not fixed; using their start values", names.join(", ")))
+                    .at(model.var(added[0].var).user_span, "no `fixed = true` here")
+                    .hint("give these states `fixed = true` (or initial equations) to make the choice explicit"),
+            );
+        }
+    }
+    Ok(Initialization { unknowns, equations, added_start: added })
+}
+
+fn model_span(model: &FlatModel) -> Span {
+    model.variables.first().map(|v| v.user_span).unwrap_or(Span { file: crate::diagnostic::FileId(0), start: 0, end: 0 })
+}
+
+fn substitute_aliases(pool: &mut ExprPool, aliases: &[Option<Alias>], e: ExprId, dep: &dyn crate::symbolic::TimeDependence) -> ExprId {
+    let mut map = Vec::new();
+    for s in pool.symbols(e) {
+        let Some(a) = &aliases[s.var.0 as usize] else { continue };
+        let rep = match a {
+            Alias::Var { sign, rep } => {
+                let r = pool.sym(Sym { var: *rep, order: s.order });
+                let c = pool.constant(*sign);
+                pool.mul(c, r)
+            }
+            Alias::Known(k) => {
+                let mut d = *k;
+                for _ in 0..s.order {
+                    d = pool.time_derivative(d, dep);
+                }
+                d
+            }
+        };
+        map.push((s, rep));
+    }
+    pool.substitute_all(e, &map)
+}
+
+impl ReducedSystem {
+    /// Readable text for `vibc flatten --stage reduced`.
+    pub fn to_text(&self) -> String {
+        let mut out = String::new();
+        let list = |v: &[Sym]| v.iter().map(|s| self.sym_name(*s)).collect::<Vec<_>>().join(", ");
+        writeln!(out, "reduced system {}", self.name).ok();
+        writeln!(out, "  structural index: {}", self.index).ok();
+        writeln!(out, "  states ({}): {}", self.states.len(), list(&self.states)).ok();
+        writeln!(out, "  algebraic ({}): {}", self.algebraic.len(), list(&self.algebraic)).ok();
+        writeln!(out, "  dummy derivatives ({}): {}", self.dummy_derivatives.len(), list(&self.dummy_derivatives)).ok();
+        writeln!(out, "  equations: {} ({} flat equations eliminated as aliases)", self.equations.len(), self.eliminated_equations).ok();
+        writeln!(out, "blocks").ok();
+        for (k, b) in self.blocks.iter().enumerate() {
+            let unknowns: Vec<String> = b.unknowns.iter().map(|u| self.unknown_name(*u)).collect();
+            if b.tearing.is_empty() && b.unknowns.len() == 1 {
+                writeln!(out, "  block {} solves {}", k + 1, unknowns[0]).ok();
+            } else {
+                let tear: Vec<String> = b.tearing.iter().map(|u| self.unknown_name(*u)).collect();
+                writeln!(out, "  block {} (algebraic loop of size {}) solves {}; tearing variables: {}", k + 1, b.unknowns.len(), unknowns.join(", "), tear.join(", ")).ok();
+            }
+            for e in b.equations.clone() {
+                let eq = &self.equations[e];
+                let mark = if eq.differentiated > 0 { format!("  // differentiated {}×", eq.differentiated) } else { String::new() };
+                writeln!(out, "    0 = {}{mark}", self.expr_text(eq.residual)).ok();
+            }
+        }
+        if !self.initialization.added_start.is_empty() {
+            writeln!(out, "initialization: start values used for {}", list(&self.initialization.added_start)).ok();
+        }
+        out
+    }
+
+    /// JSON for `vibc flatten --stage reduced --json`.
+    pub fn to_json(&self) -> Json {
+        let names = |v: &[Sym]| v.iter().map(|s| self.sym_name(*s)).collect::<Vec<_>>();
+        let blocks: Vec<Json> = self
+            .blocks
+            .iter()
+            .map(|b| {
+                json!({
+                    "size": b.unknowns.len(),
+                    "equations": b.equations.clone().collect::<Vec<_>>(),
+                    "unknowns": b.unknowns.iter().map(|u| self.unknown_name(*u)).collect::<Vec<_>>(),
+                    "tearing": b.tearing.iter().map(|u| self.unknown_name(*u)).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        let equations: Vec<Json> = self
+            .equations
+            .iter()
+            .map(|e| {
+                json!({
+                    "residual": self.expr_text(e.residual),
+                    "differentiated": e.differentiated,
+                    "solves": self.unknown_name(e.solves),
+                })
+            })
+            .collect();
+        let outputs: Vec<Json> = self
+            .outputs
+            .iter()
+            .map(|(n, o)| match o {
+                Output::State(i) => json!({"name": n, "state": self.sym_name(self.states[*i])}),
+                Output::Algebraic(i) => json!({"name": n, "algebraic": self.sym_name(self.algebraic[*i])}),
+                Output::Alias { sign, of } => json!({"name": n, "alias_of": self.names[of.0 as usize], "sign": sign}),
+                Output::Known(e) => json!({"name": n, "known": self.expr_text(*e)}),
+                Output::Parameter(v) => json!({"name": n, "parameter": v}),
+            })
+            .collect();
+        json!({
+            "model": self.name,
+            "index": self.index,
+            "states": names(&self.states),
+            "algebraic": names(&self.algebraic),
+            "dummy_derivatives": names(&self.dummy_derivatives),
+            "equations": equations,
+            "blocks": blocks,
+            "jacobian_nonzeros": self.jacobian.len(),
+            "outputs": outputs,
+            "initialization": {
+                "unknowns": self.initialization.unknowns.len(),
+                "equations": self.initialization.equations.len(),
+                "start_values_added": names(&self.initialization.added_start),
+            },
+        })
+    }
+}
