@@ -8,7 +8,9 @@
 //! The pipeline is a chain of stages, each with one input and one output IR:
 //! `syntax` (text → AST), `instantiate` (AST → instance tree), `flatten`
 //! (instance tree → flat model, with the balance check), and `structure`
-//! (structural algorithms on equation systems). This crate must not print,
+//! (flat model → alias elimination → Pantelides → dummy derivatives → BLT →
+//! [`structure::reduced::ReducedSystem`], the index-1 DAE for the runtime),
+//! built on the expression core in `symbolic`. This crate must not print,
 //! exit or panic on any input: problems are [`Diagnostic`]s, rendered by the
 //! command-line layer.
 
