@@ -186,7 +186,13 @@ pub fn reduce(mut dae: Dae) -> Result<IndexReduced, Diagnostic> {
                     format!("index reduction did not terminate: an equation was differentiated {MAX_DIFFERENTIATIONS} times"),
                 )
                 .at(eq.origin.span, "this equation")
-                .hint("the system is structurally singular: check for equations that constrain the same variables twice"));
+                .note(match &eq.origin.kind {
+                    crate::flatten::flat::OriginKind::Equation { component, class } if !component.is_empty() => {
+                        format!("an equation of `{component}` ({class})")
+                    }
+                    _ => "an equation of the model".to_string(),
+                })
+                .hint("the constraints are singular: look for a component connected to itself, or a rigid loop of connections"));
             }
             // Differentiate every coloured equation; every coloured symbol
             // gets its derivative.
