@@ -134,11 +134,11 @@ fn run(cli: Cli) -> u8 {
             } else {
                 r.to_text()
             };
-            let mut out = std::io::stdout().lock();
-            if out.write_all(text.as_bytes()).and_then(|_| out.flush()).is_err() {
-                return 1;
+            if emit(&text) {
+                0
+            } else {
+                1
             }
-            0
         }
         Command::Flatten { input, json, stage: Stage::Flat } => {
             let c = input.compile();
@@ -153,15 +153,17 @@ fn run(cli: Cli) -> u8 {
             } else {
                 model.to_text()
             };
-            let mut out = std::io::stdout().lock();
-            if out.write_all(text.as_bytes()).and_then(|_| out.flush()).is_err() {
-                return 1;
-            }
-            if c.has_errors() {
+            if !emit(&text) || c.has_errors() {
                 1
             } else {
                 0
             }
         }
     }
+}
+
+/// Writes `text` to standard output; false if that failed (a closed pipe).
+fn emit(text: &str) -> bool {
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes()).and_then(|_| out.flush()).is_ok()
 }

@@ -20,12 +20,14 @@
 //! 2. higher derivatives first: the derivatives that index reduction
 //!    introduced become dummies, so the states are the model's own
 //!    variables (`w` rather than `der(phi)` when `w = der(phi)`);
-//! 3. the largest |∂e/∂v| at the start values first (the candidate the
+//! 3. variables without `fixed = true` first, so that the states are
+//!    the variables whose start the model fixes;
+//! 4. the largest |∂e/∂v| at the start values first (the candidate the
 //!    equations determine best becomes dummy, so the states left are the
 //!    well-conditioned coordinates where the model starts — for a
 //!    Cartesian pendulum released at 37° from the bottom that keeps `x`
 //!    and its velocity, regular over the whole swing);
-//! 4. declaration order.
+//! 5. declaration order.
 //!
 //! The derivative of a dummy stays paired with the derivative of its
 //! equation (it is locked there while the rest of the level is matched).
@@ -38,7 +40,7 @@ use crate::flatten::flat::{FlatModel, StateSelect};
 use crate::symbolic::Sym;
 
 /// The order in which candidates become dummies: smaller first.
-type DummyRank = (StateSelect, std::cmp::Reverse<u8>, std::cmp::Reverse<u64>, u32);
+type DummyRank = (StateSelect, std::cmp::Reverse<u8>, bool, std::cmp::Reverse<u64>, u32);
 
 pub struct StateSelection {
     /// For each symbol of the index-reduced system: is it a dummy
@@ -130,7 +132,8 @@ pub fn select_states(model: &FlatModel, r: &mut IndexReduced) -> Result<StateSel
                 let s = r.vars[v];
                 let ks = var_eqs.get(&v).cloned().unwrap_or_default();
                 let pivot = ks.iter().map(|k| start_jacobian(model, r, eqs[*k], s)).fold(0.0f64, f64::max);
-                (v, (model.var(s.var).state_select, std::cmp::Reverse(s.order), std::cmp::Reverse(pivot.to_bits()), s.var.0))
+                let fv = model.var(s.var);
+                (v, (fv.state_select, std::cmp::Reverse(s.order), fv.fixed == Some(true), std::cmp::Reverse(pivot.to_bits()), s.var.0))
             })
             .collect();
         let mut weight = weight;

@@ -146,6 +146,17 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
             dummy_derivatives.push(ir.vars[i]);
         }
     }
+    // A state whose derivative is itself a state (x and der(x) both kept)
+    // would need an extra identity equation; the selection rules avoid it
+    // when the model has a velocity variable, so report the rest plainly.
+    if let Some(&i) = sel.states.iter().find(|i| ir.var_diff[**i].is_some_and(|d| state_of[d].is_some())) {
+        let s = ir.vars[i];
+        return Err(Diagnostic::error(
+            "E0405",
+            format!("state selection kept both `{}` and its derivative as states, which is not supported yet", model.var(s.var).name),
+        )
+        .hint(format!("introduce a velocity variable `v = der({})` with `stateSelect = StateSelect.prefer`", model.var(s.var).name)));
+    }
     let n_unknowns = states.len() + algebraic.len();
     let col = |u: Unknown| match u {
         Unknown::StateDerivative(k) => k,

@@ -43,6 +43,8 @@ fn times_differentiated(m: &FlatModel, r: &IndexReduced, text: &str) -> u8 {
     r.dae.equations.iter().filter(|e| e.flat_index == flat_index).map(|e| e.differentiated).max().expect("equation kept")
 }
 
+const BOLTED: &str = include_str!("../../../tests/reduced/bolted_masses.vib");
+
 const PENDULUM: &str = r#"
 model Pendulum "point mass on a massless rod, Cartesian coordinates"
   parameter Real L = 1;
@@ -142,19 +144,7 @@ fn example1_is_index_2_through_the_position_chain() {
 #[test]
 fn bolted_masses_are_index_3() {
     let (m, r) = reduced(
-        r#"
-model Bolted
-  import Translational.*;
-  Fixed fixed;
-  Spring spring(c = 100);
-  Mass m1(m = 1, L = 0.2, s(start = 0.1, fixed = true));
-  Mass m2(m = 2, L = 0.4);
-equation
-  connect(fixed.flange, spring.flange_a);
-  connect(spring.flange_b, m1.flange_a);
-  connect(m1.flange_b, m2.flange_a);
-end Bolted;
-"#,
+        BOLTED,
     );
     assert_eq!(r.index, 3);
     let diffs: Vec<u8> = r.dae.equations.iter().map(|e| e.differentiated).collect();
@@ -256,22 +246,11 @@ fn example1_states_are_the_mass_position_and_velocity() {
 #[test]
 fn bolted_masses_have_two_states() {
     let (m, r, sel) = states_of(
-        r#"
-model Bolted
-  import Translational.*;
-  Fixed fixed;
-  Spring spring(c = 100);
-  Mass m1(m = 1, L = 0.2, s(start = 0.1, fixed = true));
-  Mass m2(m = 2, L = 0.4);
-equation
-  connect(fixed.flange, spring.flange_a);
-  connect(spring.flange_b, m1.flange_a);
-  connect(m1.flange_b, m2.flange_a);
-end Bolted;
-"#,
+        BOLTED,
     );
-    let states = state_names(&m, &r, &sel);
-    assert_eq!(states.len(), 2, "{states:?}");
+    // The mass whose position the model fixes keeps its position and
+    // velocity as states.
+    assert_eq!(state_names(&m, &r, &sel), ["m1.s", "m1.v"]);
 }
 
 /// A pendulum written the way joint-based libraries write it: a revolute
