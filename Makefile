@@ -6,10 +6,11 @@
 
 CARGO ?= cargo
 EXAMPLE ?= examples/spring_mass_damper.vib
-# Debian packages the build needs, as `command:package` pairs. A C compiler
-# and linker are needed by rustc itself; the runtime (SUNDIALS) will add
-# cmake and libclang here.
-SYSTEM_DEPS := cc:gcc
+# Debian packages the build needs, as `check:package` pairs, where check is
+# a command on PATH or an absolute file path. A C compiler and linker are
+# needed by rustc itself; cmake and libclang build the vendored SUNDIALS of
+# the runtime (sundials-sys compiles it, bindgen reads its headers).
+SYSTEM_DEPS := cc:gcc cmake:cmake /usr/lib/llvm-14/lib/libclang.so:libclang-dev
 
 .PHONY: run test deps build release bench snapshots clean
 
@@ -17,7 +18,10 @@ deps:
 	@missing=""; \
 	for pair in $(SYSTEM_DEPS); do \
 	  cmd=$${pair%%:*}; pkg=$${pair##*:}; \
-	  command -v $$cmd >/dev/null 2>&1 || missing="$$missing $$pkg"; \
+	  case $$cmd in \
+	    /*) [ -e $$cmd ] || ls /usr/lib/llvm-*/lib/libclang.so >/dev/null 2>&1 || missing="$$missing $$pkg" ;; \
+	    *) command -v $$cmd >/dev/null 2>&1 || missing="$$missing $$pkg" ;; \
+	  esac; \
 	done; \
 	if [ -n "$$missing" ]; then \
 	  echo "installing system packages:$$missing"; \
@@ -30,7 +34,8 @@ build: deps
 
 run: build
 	./target/release/vibc check $(EXAMPLE)
-	./target/release/vibc flatten $(EXAMPLE)
+	./target/release/vibc flatten --stage reduced $(EXAMPLE)
+	./target/release/vibc run $(EXAMPLE) --stats
 
 test: deps
 	$(CARGO) test --workspace

@@ -19,6 +19,17 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Compile and simulate a model with SUNDIALS IDA; write the results as CSV.
+    Run {
+        #[command(flatten)]
+        input: Input,
+        /// Where to write the results (default: `<Model>.csv` in the current directory).
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        /// Print solver statistics.
+        #[arg(long)]
+        stats: bool,
+    },
     /// Parse, instantiate and flatten a model and check that it is balanced.
     Check {
         #[command(flatten)]
@@ -97,6 +108,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> u8 {
     match cli.command {
+        Command::Run { input, out, stats } => simulate(&input, out, stats),
         Command::Check { input } => {
             let c = input.compile();
             render::diagnostics(&c);
@@ -166,4 +178,61 @@ fn run(cli: Cli) -> u8 {
 fn emit(text: &str) -> bool {
     let mut out = std::io::stdout().lock();
     out.write_all(text.as_bytes()).and_then(|_| out.flush()).is_ok()
+}
+
+/// `vibc run`: compile, reduce, simulate, write CSV. A failed run still
+/// writes what it computed before failing.
+fn simulate(input: &Input, out: Option<PathBuf>, stats: bool) -> u8 {
+    let mut c = input.compile();
+    let reduced = match (&c.model, c.balanced) {
+        (Some(model), true) => {
+            let mut diags = Vec::new();
+            let r = vib_compiler::structure::reduced::reduce_model(model, &mut diags);
+            c.diagnostics.append(&mut diags);
+            match r {
+                Ok(r) => Some(r),
+                Err(d) => {
+                    c.diagnostics.push(d);
+                    None
+                }
+            }
+        }
+        _ => None,
+    };
+    render::diagnostics(&c);
+    let (Some(model), Some(sys)) = (&c.model, reduced) else { return 1 };
+    let exp = vib_runtime::simulate::Experiment::of(model);
+    let path = out.unwrap_or_else(|| PathBuf::from(format!("{}.csv", model.name)));
+    let started = std::time::Instant::now();
+    let (results, failure) = match vib_runtime::simulate::simulate(model, sys, &exp) {
+        Ok(r) => (r, None),
+        Err(f) => (f.partial, Some(f.error)),
+    };
+    let wall = started.elapsed();
+    if results.times.is_empty() {
+        if let Some(e) = failure {
+            eprintln!("error: {e}; nothing was computed");
+        }
+        return 1;
+    }
+    if let Err(e) = std::fs::write(&path, results.to_csv()) {
+        eprintln!("vibc: cannot write `{}`: {e}", path.display());
+        return 1;
+    }
+    let end = results.times.last().copied().unwrap_or(exp.start);
+    println!("wrote {} ({} variables, {} points, t = {} to {})", path.display(), results.names.len(), results.times.len(), exp.start, end);
+    if stats {
+        let s = &results.stats;
+        println!(
+            "steps {}, residual evaluations {}, Jacobian evaluations {}, error test failures {}, convergence failures {}, wall time {:.3} s",
+            s.steps, s.residual_evals, s.jacobian_evals, s.error_test_failures, s.convergence_failures, wall.as_secs_f64()
+        );
+    }
+    match failure {
+        None => 0,
+        Some(e) => {
+            eprintln!("error: {e}\n  the results up to t = {end} are in `{}`", path.display());
+            1
+        }
+    }
 }

@@ -116,6 +116,38 @@ fn reduced_json_has_the_documented_keys() {
 }
 
 #[test]
+fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
+    let dir = std::env::temp_dir().join(format!("vibc-run-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let out = dir.join("smd.csv");
+    let (code, stdout, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--out", out.to_str().unwrap(), "--stats"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("1001 points") && stdout.contains("steps "), "{stdout}");
+    let csv = std::fs::read_to_string(&out).expect("csv written");
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[0], "time");
+    assert!(header.contains(&"mass.s") && header.contains(&"springDamper.flange_b.f"), "aliases are columns too");
+    let last: Vec<f64> = csv.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    assert_eq!(last[0], 10.0, "the stop time is an output point");
+    // x' = x², x(0) = 1 reaches infinity at t = 1: IDA fails there, and the
+    // results up to the failure are written.
+    let model = dir.join("blowup.vib");
+    std::fs::write(&model, "model Blowup\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = x^2;\n  annotation(experiment(StopTime = 2, Interval = 0.1));\nend Blowup;\n").unwrap();
+    let out = dir.join("blowup.csv");
+    let (code, _, err) = vibc(&["run", model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    assert!(err.contains("IDA failed during integration at t = 0.99"), "{err}");
+    let csv = std::fs::read_to_string(&out).expect("partial results written");
+    let rows: Vec<Vec<f64>> = csv.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.len(), 10, "t = 0, 0.1, …, 0.9");
+    for r in &rows {
+        assert!((r[1] - 1.0 / (1.0 - r[0])).abs() < 1e-4 * r[1], "x = 1/(1 - t) at t = {}", r[0]);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn check_prints_a_summary() {
     let (code, out, err) = vibc(&["check", "examples/spring_mass_damper.vib"]);
     assert_eq!(code, 0, "{err}");

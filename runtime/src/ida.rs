@@ -1,0 +1,326 @@
+//! A safe wrapper around SUNDIALS IDA (vendored SUNDIALS 7, static).
+//!
+//! The problem (residual, Jacobian, which unknowns are differential) is a
+//! [`DaeProblem`]; [`Ida`] owns every SUNDIALS object it creates and frees
+//! them in `Drop`. Errors from IDA become [`IdaError`]s carrying IDA's flag
+//! name and the time. Callbacks never unwind into C: a panic inside the
+//! problem is caught and reported as an unrecoverable failure.
+
+use std::ffi::CStr;
+use std::os::raw::{c_int, c_long, c_void};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use sundials_sys as sun;
+
+/// A DAE `F(t, y, y') = 0` for IDA.
+pub trait DaeProblem {
+    fn size(&self) -> usize;
+    /// Which unknowns are differential (their derivative appears).
+    fn differential(&self) -> Vec<bool>;
+    /// Writes `F(t, y, y')` to `r`. Returns false if a value is not finite
+    /// (IDA then retries with a smaller step).
+    fn residual(&mut self, t: f64, y: &[f64], yp: &[f64], r: &mut [f64]) -> bool;
+    /// Writes `dF/dy + cj·dF/dy'` as (row, column, value) triples.
+    fn jacobian(&mut self, t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64));
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct IdaError {
+    /// IDA's name for the failure, e.g. `IDA_CONV_FAIL`.
+    pub flag: String,
+    pub time: f64,
+    pub during: &'static str,
+}
+
+impl std::fmt::Display for IdaError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "IDA failed during {} at t = {}: {}", self.during, self.time, self.flag)
+    }
+}
+
+impl std::error::Error for IdaError {}
+
+/// Solver options; every one documents its default.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Relative tolerance (default 1e-6, or the experiment's Tolerance).
+    pub rtol: f64,
+    /// Absolute tolerance (default 1e-8).
+    pub atol: f64,
+    /// Maximum internal steps between two outputs (default 100,000).
+    pub max_steps: i64,
+    /// Leave the algebraic unknowns out of the local error test (default
+    /// true). After index reduction they include dummy derivatives —
+    /// accelerations and forces that the constraints determine exactly —
+    /// and testing their error makes IDA take tiny steps and fail
+    /// (measured on the Cartesian pendulum: it fails within 5 s with the
+    /// test, runs 20 s in 2,948 steps without).
+    pub suppress_algebraic_error: bool,
+}
+
+impl Default for Options {
+    fn default() -> Options {
+        Options { rtol: 1e-6, atol: 1e-8, max_steps: 100_000, suppress_algebraic_error: true }
+    }
+}
+
+/// Solver statistics.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Stats {
+    pub steps: i64,
+    pub residual_evals: i64,
+    pub jacobian_evals: i64,
+    pub error_test_failures: i64,
+    pub convergence_failures: i64,
+}
+
+struct UserData<P> {
+    problem: P,
+    panicked: bool,
+}
+
+pub struct Ida<P: DaeProblem> {
+    ctx: sun::SUNContext,
+    mem: *mut c_void,
+    y: sun::N_Vector,
+    yp: sun::N_Vector,
+    id: sun::N_Vector,
+    mat: sun::SUNMatrix,
+    ls: sun::SUNLinearSolver,
+    data: Box<UserData<P>>,
+    n: usize,
+    t: f64,
+}
+
+fn slice<'a>(v: sun::N_Vector, n: usize) -> &'a [f64] {
+    // SAFETY: `v` is a serial N_Vector of length `n` owned by the solver.
+    unsafe { std::slice::from_raw_parts(sun::N_VGetArrayPointer(v), n) }
+}
+
+fn slice_mut<'a>(v: sun::N_Vector, n: usize) -> &'a mut [f64] {
+    // SAFETY: as above; IDA hands each output vector to one callback at a time.
+    unsafe { std::slice::from_raw_parts_mut(sun::N_VGetArrayPointer(v), n) }
+}
+
+unsafe extern "C" fn residual_cb<P: DaeProblem>(t: f64, y: sun::N_Vector, yp: sun::N_Vector, r: sun::N_Vector, user: *mut c_void) -> c_int {
+    let data = &mut *(user as *mut UserData<P>);
+    let n = data.problem.size();
+    let result = catch_unwind(AssertUnwindSafe(|| data.problem.residual(t, slice(y, n), slice(yp, n), slice_mut(r, n))));
+    match result {
+        Ok(true) => 0,
+        Ok(false) => 1,
+        Err(_) => {
+            data.panicked = true;
+            -1
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+unsafe extern "C" fn jacobian_cb<P: DaeProblem>(
+    t: f64,
+    cj: f64,
+    y: sun::N_Vector,
+    yp: sun::N_Vector,
+    _r: sun::N_Vector,
+    jac: sun::SUNMatrix,
+    user: *mut c_void,
+    _t1: sun::N_Vector,
+    _t2: sun::N_Vector,
+    _t3: sun::N_Vector,
+) -> c_int {
+    let data = &mut *(user as *mut UserData<P>);
+    let n = data.problem.size();
+    sun::SUNMatZero(jac);
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        data.problem.jacobian(t, cj, slice(y, n), slice(yp, n), &mut |row, col, v| {
+            // SAFETY: dense n×n matrix; row, col < n by the problem's contract.
+            let column = sun::SUNDenseMatrix_Column(jac, col as i64);
+            *column.add(row) += v;
+        })
+    }));
+    match result {
+        Ok(()) => 0,
+        Err(_) => {
+            data.panicked = true;
+            -1
+        }
+    }
+}
+
+fn flag_name(flag: c_int) -> String {
+    // SAFETY: IDAGetReturnFlagName returns a malloc'ed C string.
+    unsafe {
+        let p = sun::IDAGetReturnFlagName(flag as c_long);
+        if p.is_null() {
+            return format!("IDA flag {flag}");
+        }
+        let s = CStr::from_ptr(p).to_string_lossy().into_owned();
+        libc_free(p as *mut c_void);
+        s
+    }
+}
+
+extern "C" {
+    #[link_name = "free"]
+    fn libc_free(p: *mut c_void);
+}
+
+impl<P: DaeProblem> Ida<P> {
+    /// Sets up IDA with a dense direct linear solver and the problem's
+    /// analytic Jacobian. `y0`, `yp0` are initial guesses.
+    pub fn new(problem: P, t0: f64, y0: &[f64], yp0: &[f64], opts: &Options) -> Result<Ida<P>, IdaError> {
+        let n = problem.size();
+        let fail = |during: &'static str, flag: c_int| IdaError { flag: flag_name(flag), time: t0, during };
+        let differential = problem.differential();
+        let mut ida = Ida {
+            ctx: std::ptr::null_mut(),
+            mem: std::ptr::null_mut(),
+            y: std::ptr::null_mut(),
+            yp: std::ptr::null_mut(),
+            id: std::ptr::null_mut(),
+            mat: std::ptr::null_mut(),
+            ls: std::ptr::null_mut(),
+            data: Box::new(UserData { problem, panicked: false }),
+            n,
+            t: t0,
+        };
+        // SAFETY: every object is created here, checked for null, and owned
+        // by `ida`, whose Drop frees what was created even on early return.
+        unsafe {
+            if sun::SUNContext_Create(0, &mut ida.ctx) != 0 || ida.ctx.is_null() {
+                return Err(fail("setup (SUNContext)", -1));
+            }
+            // Failures come back as IdaError; SUNDIALS need not print them.
+            sun::SUNContext_ClearErrHandlers(ida.ctx);
+            ida.y = sun::N_VNew_Serial(n as i64, ida.ctx);
+            ida.yp = sun::N_VNew_Serial(n as i64, ida.ctx);
+            ida.id = sun::N_VNew_Serial(n as i64, ida.ctx);
+            if ida.y.is_null() || ida.yp.is_null() || ida.id.is_null() {
+                return Err(fail("setup (vectors)", -1));
+            }
+            slice_mut(ida.y, n).copy_from_slice(y0);
+            slice_mut(ida.yp, n).copy_from_slice(yp0);
+            for (d, x) in slice_mut(ida.id, n).iter_mut().zip(&differential) {
+                *d = if *x { 1.0 } else { 0.0 };
+            }
+            ida.mem = sun::IDACreate(ida.ctx);
+            if ida.mem.is_null() {
+                return Err(fail("setup (IDACreate)", -1));
+            }
+            let check = |flag: c_int, during: &'static str| if flag < 0 { Err(fail(during, flag)) } else { Ok(()) };
+            check(sun::IDAInit(ida.mem, Some(residual_cb::<P>), t0, ida.y, ida.yp), "IDAInit")?;
+            check(sun::IDASStolerances(ida.mem, opts.rtol, opts.atol), "IDASStolerances")?;
+            let user = &mut *ida.data as *mut UserData<P> as *mut c_void;
+            check(sun::IDASetUserData(ida.mem, user), "IDASetUserData")?;
+            ida.mat = sun::SUNDenseMatrix(n as i64, n as i64, ida.ctx);
+            ida.ls = sun::SUNLinSol_Dense(ida.y, ida.mat, ida.ctx);
+            if ida.mat.is_null() || ida.ls.is_null() {
+                return Err(fail("setup (dense solver)", -1));
+            }
+            check(sun::IDASetLinearSolver(ida.mem, ida.ls, ida.mat), "IDASetLinearSolver")?;
+            check(sun::IDASetJacFn(ida.mem, Some(jacobian_cb::<P>)), "IDASetJacFn")?;
+            check(sun::IDASetId(ida.mem, ida.id), "IDASetId")?;
+            if opts.suppress_algebraic_error {
+                check(sun::IDASetSuppressAlg(ida.mem, 1), "IDASetSuppressAlg")?;
+            }
+            check(sun::IDASetMaxNumSteps(ida.mem, opts.max_steps as c_long), "IDASetMaxNumSteps")?;
+        }
+        Ok(ida)
+    }
+
+    /// Computes consistent algebraic unknowns and derivatives for the given
+    /// differential unknowns (IDA_YA_YDP_INIT).
+    pub fn consistent_start(&mut self, tout1: f64) -> Result<(), IdaError> {
+        // SAFETY: mem is a live IDA instance.
+        let flag = unsafe { sun::IDACalcIC(self.mem, sun::IDA_YA_YDP_INIT, tout1) };
+        self.result(flag, "consistent initialization")?;
+        // SAFETY: after IDACalcIC, IDAGetConsistentIC copies into y, yp.
+        unsafe { sun::IDAGetConsistentIC(self.mem, self.y, self.yp) };
+        Ok(())
+    }
+
+    /// Integrates to `tout` (exactly, stopping there).
+    pub fn solve_to(&mut self, tout: f64) -> Result<f64, IdaError> {
+        let mut tret = self.t;
+        // SAFETY: mem, y and yp are live and owned by self.
+        let flag = unsafe {
+            sun::IDASetStopTime(self.mem, tout);
+            sun::IDASolve(self.mem, tout, &mut tret, self.y, self.yp, sun::IDA_NORMAL)
+        };
+        self.t = tret;
+        self.result(flag, "integration")?;
+        Ok(tret)
+    }
+
+    fn result(&self, flag: c_int, during: &'static str) -> Result<(), IdaError> {
+        if self.data.panicked {
+            return Err(IdaError { flag: "a panic inside the model evaluation (a bug)".into(), time: self.t, during });
+        }
+        if flag < 0 {
+            return Err(IdaError { flag: flag_name(flag), time: self.t, during });
+        }
+        Ok(())
+    }
+
+    pub fn y(&self) -> &[f64] {
+        slice(self.y, self.n)
+    }
+
+    pub fn yp(&self) -> &[f64] {
+        slice(self.yp, self.n)
+    }
+
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    pub fn problem(&mut self) -> &mut P {
+        &mut self.data.problem
+    }
+
+    // `c_long` is 32 bits on some platforms: the conversions are not useless there.
+    #[allow(clippy::useless_conversion)]
+    pub fn stats(&self) -> Stats {
+        let mut s = Stats::default();
+        let (mut a, mut b, mut c, mut d, mut e): (c_long, c_long, c_long, c_long, c_long) = (0, 0, 0, 0, 0);
+        // SAFETY: mem is live; the getters only write their out-parameter.
+        unsafe {
+            sun::IDAGetNumSteps(self.mem, &mut a);
+            sun::IDAGetNumResEvals(self.mem, &mut b);
+            sun::IDAGetNumJacEvals(self.mem, &mut c);
+            sun::IDAGetNumErrTestFails(self.mem, &mut d);
+            sun::IDAGetNumNonlinSolvConvFails(self.mem, &mut e);
+        }
+        s.steps = i64::from(a);
+        s.residual_evals = i64::from(b);
+        s.jacobian_evals = i64::from(c);
+        s.error_test_failures = i64::from(d);
+        s.convergence_failures = i64::from(e);
+        s
+    }
+}
+
+impl<P: DaeProblem> Drop for Ida<P> {
+    fn drop(&mut self) {
+        // SAFETY: each pointer is either null or owned by self and freed once.
+        unsafe {
+            if !self.mem.is_null() {
+                sun::IDAFree(&mut self.mem);
+            }
+            if !self.ls.is_null() {
+                sun::SUNLinSolFree(self.ls);
+            }
+            if !self.mat.is_null() {
+                sun::SUNMatDestroy(self.mat);
+            }
+            for v in [self.y, self.yp, self.id] {
+                if !v.is_null() {
+                    sun::N_VDestroy(v);
+                }
+            }
+            if !self.ctx.is_null() {
+                sun::SUNContext_Free(&mut self.ctx);
+            }
+        }
+    }
+}

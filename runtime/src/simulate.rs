@@ -1,0 +1,340 @@
+//! Simulation of a reduced system: the IDA problem built from the
+//! [`ReducedSystem`] (residuals and the analytic Jacobian on one tape), a
+//! consistent start, output at fixed intervals, and every user-visible
+//! variable reconstructed from the solution (aliases included).
+
+use crate::ida::{DaeProblem, Ida, IdaError, Options, Stats};
+use crate::tape::{Source, Tape};
+use vib_compiler::flatten::flat::FlatModel;
+use vib_compiler::structure::reduced::{Output, ReducedSystem};
+use vib_compiler::symbolic::{ExprId, Sym};
+
+/// What to simulate: the experiment, with defaults.
+#[derive(Clone, Debug)]
+pub struct Experiment {
+    /// Default 0, or the model's StartTime.
+    pub start: f64,
+    /// Default 1, or the model's StopTime.
+    pub stop: f64,
+    /// Output interval; default (stop - start)/500, or the model's Interval.
+    pub interval: f64,
+    pub solver: Options,
+}
+
+impl Experiment {
+    /// The model's `experiment` annotation, with the defaults above.
+    pub fn of(model: &FlatModel) -> Experiment {
+        let e = &model.experiment;
+        let start = e.start_time.unwrap_or(0.0);
+        let stop = e.stop_time.unwrap_or(start + 1.0);
+        let interval = e.interval.unwrap_or((stop - start) / 500.0);
+        let mut solver = Options::default();
+        if let Some(tol) = e.tolerance {
+            solver.rtol = tol;
+        }
+        Experiment { start, stop, interval, solver }
+    }
+}
+
+/// Results at the output times: one row per time, one column per name.
+#[derive(Clone, Debug, Default)]
+pub struct Results {
+    pub names: Vec<String>,
+    pub times: Vec<f64>,
+    pub rows: Vec<Vec<f64>>,
+    pub stats: Stats,
+}
+
+impl Results {
+    /// The column of a variable.
+    pub fn column(&self, name: &str) -> Option<Vec<f64>> {
+        let k = self.names.iter().position(|n| n == name)?;
+        Some(self.rows.iter().map(|r| r[k]).collect())
+    }
+
+    /// CSV with a header row `time,<names>`.
+    pub fn to_csv(&self) -> String {
+        let mut out = String::from("time");
+        for n in &self.names {
+            out.push(',');
+            out.push_str(n);
+        }
+        out.push('\n');
+        for (t, row) in self.times.iter().zip(&self.rows) {
+            out.push_str(&format!("{t}"));
+            for v in row {
+                out.push_str(&format!(",{v}"));
+            }
+            out.push('\n');
+        }
+        out
+    }
+}
+
+/// A failed run: what was computed before the failure, and why.
+#[derive(Debug)]
+pub struct Failure {
+    pub partial: Results,
+    pub error: IdaError,
+}
+
+/// How an output column is computed from y and the tape.
+#[derive(Clone, Debug)]
+enum Column {
+    Y(usize, f64),
+    Expr(ExprId, f64),
+}
+
+struct Problem {
+    n: usize,
+    ns: usize,
+    tape: Tape,
+    residuals: Vec<ExprId>,
+    /// (row, column, ∂F/∂y or ∂F/∂y' expression, is it the y' part?)
+    jacobian: Vec<(usize, usize, ExprId, bool)>,
+}
+
+impl DaeProblem for Problem {
+    fn size(&self) -> usize {
+        self.n
+    }
+    fn differential(&self) -> Vec<bool> {
+        (0..self.n).map(|i| i < self.ns).collect()
+    }
+    fn residual(&mut self, t: f64, y: &[f64], yp: &[f64], r: &mut [f64]) -> bool {
+        self.tape.run(t, y, yp);
+        let mut finite = true;
+        for (ri, e) in r.iter_mut().zip(&self.residuals) {
+            *ri = self.tape.value(*e);
+            finite &= ri.is_finite();
+        }
+        finite
+    }
+    fn jacobian(&mut self, t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64)) {
+        self.tape.run(t, y, yp);
+        for (row, col, e, is_yp) in &self.jacobian {
+            let v = self.tape.value(*e);
+            out(*row, *col, if *is_yp { cj * v } else { v });
+        }
+    }
+}
+
+/// Simulates the reduced system of `model` over `exp`.
+/// Largest system for the dense direct solver; larger ones need the sparse
+/// solver, which is not there yet.
+pub const MAX_DENSE: usize = 3000;
+
+pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> Result<Results, Box<Failure>> {
+    let ns = sys.states.len();
+    let n = ns + sys.algebraic.len();
+    if n > MAX_DENSE {
+        return Err(Box::new(Failure {
+            partial: Results::default(),
+            error: IdaError {
+                flag: format!("{n} unknowns is more than the dense solver's {MAX_DENSE}; the sparse solver is not implemented yet"),
+                time: exp.start,
+                during: "setup",
+            },
+        }));
+    }
+    let mut index: rustc_hash::FxHashMap<Sym, Source> = rustc_hash::FxHashMap::default();
+    for (k, s) in sys.states.iter().enumerate() {
+        index.insert(*s, Source::Y(k));
+        index.insert(s.der(), Source::Yp(k));
+    }
+    for (j, s) in sys.algebraic.iter().enumerate() {
+        index.insert(*s, Source::Y(ns + j));
+    }
+    let value_of = |s: Sym| -> f64 {
+        match &sys.outputs[s.var.0 as usize].1 {
+            Output::Parameter(Some(v)) => *v,
+            _ => model.var(s.var).start_value.unwrap_or(0.0),
+        }
+    };
+    let source = |s: Sym| index.get(&s).copied().unwrap_or_else(|| Source::Value(if s.order == 0 { value_of(s) } else { 0.0 }));
+
+    let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
+    // The analytic Jacobian, symbolically: ∂F/∂y and ∂F/∂y'.
+    let mut jacobian = Vec::new();
+    for (row, &r) in residuals.iter().enumerate() {
+        for s in sys.pool.symbols(r) {
+            let Some(src) = index.get(&s).copied() else { continue };
+            let d = sys.pool.diff(r, s);
+            if sys.pool.as_const(d) == Some(0.0) {
+                continue;
+            }
+            match src {
+                Source::Y(c) => jacobian.push((row, c, d, false)),
+                Source::Yp(c) => jacobian.push((row, c, d, true)),
+                Source::Value(_) => {}
+            }
+        }
+    }
+    // Output columns: every variable that is not a parameter.
+    let mut names = Vec::new();
+    let mut columns = Vec::new();
+    let mut roots = residuals.clone();
+    roots.extend(jacobian.iter().map(|j| j.2));
+    for (i, (name, out)) in sys.outputs.iter().enumerate() {
+        let col = resolve(&sys.outputs, i, ns);
+        match (out, col) {
+            (Output::Parameter(_), _) | (_, None) => continue,
+            (_, Some(c)) => {
+                if let Column::Expr(e, _) = c {
+                    roots.push(e);
+                }
+                names.push(name.clone());
+                columns.push(c);
+            }
+        }
+    }
+    let tape = Tape::new(&sys.pool, &roots, &source);
+    let problem = Problem { n, ns, tape, residuals, jacobian };
+
+    // Initial guesses: start values; states must be fixed by the model
+    // (the initialization system of issue 4 will solve the general case).
+    let mut y0 = vec![0.0; n];
+    for (k, s) in sys.states.iter().enumerate() {
+        y0[k] = if s.order == 0 { model.var(s.var).start_value.unwrap_or(0.0) } else { 0.0 };
+    }
+    for (j, s) in sys.algebraic.iter().enumerate() {
+        y0[ns + j] = if s.order == 0 { model.var(s.var).start_value.unwrap_or(0.0) } else { 0.0 };
+    }
+    let mut yp0 = vec![0.0; n];
+    let mut problem = problem;
+    // Consistent values block by block, in BLT order, before IDA's own
+    // correction: every block is solved by Newton's method for its unknowns.
+    if let Err(e) = solve_blocks(&mut problem, &sys, exp.start, &mut y0, &mut yp0) {
+        let results = Results { names, ..Results::default() };
+        return Err(Box::new(Failure { partial: results, error: e }));
+    }
+    let fail = |error: IdaError, partial: Results| Box::new(Failure { partial, error });
+    let mut results = Results { names, ..Results::default() };
+    let mut ida = match Ida::new(problem, exp.start, &y0, &yp0, &exp.solver) {
+        Ok(i) => i,
+        Err(e) => return Err(fail(e, results)),
+    };
+    let first = (exp.interval.min(exp.stop - exp.start)).max(1e-12);
+    if let Err(e) = ida.consistent_start(exp.start + first) {
+        return Err(fail(e, results));
+    }
+    let record = |ida: &mut Ida<Problem>, results: &mut Results| {
+        let t = ida.time();
+        let y = ida.y().to_vec();
+        let yp = ida.yp().to_vec();
+        let p = ida.problem();
+        p.tape.run(t, &y, &yp);
+        let row: Vec<f64> = columns
+            .iter()
+            .map(|c| match c {
+                Column::Y(k, sign) => sign * y[*k],
+                Column::Expr(e, sign) => sign * p.tape.value(*e),
+            })
+            .collect();
+        results.times.push(t);
+        results.rows.push(row);
+    };
+    record(&mut ida, &mut results);
+    let steps = ((exp.stop - exp.start) / exp.interval).round().max(1.0) as usize;
+    for k in 1..=steps {
+        let tout = if k == steps { exp.stop } else { exp.start + k as f64 * exp.interval };
+        if let Err(e) = ida.solve_to(tout) {
+            results.stats = ida.stats();
+            return Err(fail(e, results));
+        }
+        record(&mut ida, &mut results);
+    }
+    results.stats = ida.stats();
+    Ok(results)
+}
+
+/// The column for output `i`, following one alias step.
+fn resolve(outputs: &[(String, Output)], i: usize, ns: usize) -> Option<Column> {
+    let direct = |o: &Output, sign: f64| match o {
+        Output::State(k) => Some(Column::Y(*k, sign)),
+        Output::Algebraic(j) => Some(Column::Y(ns + j, sign)),
+        Output::Known(e) => Some(Column::Expr(*e, sign)),
+        _ => None,
+    };
+    match &outputs[i].1 {
+        Output::Alias { sign, of } => direct(&outputs[of.0 as usize].1, *sign),
+        o => direct(o, 1.0),
+    }
+}
+
+/// Solves the BLT blocks one after the other for their unknowns (algebraic
+/// values and state derivatives), with the states at their start values:
+/// Newton's method with the analytic Jacobian and step halving.
+fn solve_blocks(p: &mut Problem, sys: &ReducedSystem, t: f64, y: &mut [f64], yp: &mut [f64]) -> Result<(), IdaError> {
+    use vib_compiler::structure::reduced::Unknown;
+    let ns = p.ns;
+    let mut by_row: Vec<Vec<(usize, ExprId, bool)>> = vec![Vec::new(); p.n];
+    for (row, col, e, is_yp) in &p.jacobian {
+        by_row[*row].push((*col, *e, *is_yp));
+    }
+    let mut r = vec![0.0; p.n];
+    for block in &sys.blocks {
+        let rows: Vec<usize> = block.equations.clone().collect();
+        // (is it y'?, index) of each unknown.
+        let unknowns: Vec<(bool, usize)> = block
+            .unknowns
+            .iter()
+            .map(|u| match u {
+                Unknown::StateDerivative(k) => (true, *k),
+                Unknown::Algebraic(j) => (false, ns + j),
+            })
+            .collect();
+        let m = rows.len();
+        let norm = |p: &mut Problem, y: &[f64], yp: &[f64], r: &mut [f64]| -> f64 {
+            p.residual(t, y, yp, r);
+            rows.iter().map(|i| r[*i].abs()).fold(0.0, f64::max)
+        };
+        let mut current = norm(p, y, yp, &mut r);
+        for _ in 0..60 {
+            if current <= 1e-10 {
+                break;
+            }
+            p.tape.run(t, y, yp);
+            let mut jm = nalgebra::DMatrix::<f64>::zeros(m, m);
+            for (a, row) in rows.iter().enumerate() {
+                for (col, e, is_yp) in &by_row[*row] {
+                    if let Some(b) = unknowns.iter().position(|(uy, ui)| *uy == *is_yp && *ui == *col) {
+                        jm[(a, b)] += p.tape.value(*e);
+                    }
+                }
+            }
+            let rhs = nalgebra::DVector::from_iterator(m, rows.iter().map(|i| -r[*i]));
+            let Some(step) = jm.lu().solve(&rhs) else { break };
+            let apply = |y: &mut [f64], yp: &mut [f64], s: f64| {
+                for (b, (is_yp, i)) in unknowns.iter().enumerate() {
+                    if *is_yp {
+                        yp[*i] += s * step[b];
+                    } else {
+                        y[*i] += s * step[b];
+                    }
+                }
+            };
+            let mut scale = 1.0;
+            loop {
+                apply(y, yp, scale);
+                let next = norm(p, y, yp, &mut r);
+                if next.is_finite() && (next < current || scale < 1e-4) {
+                    current = next;
+                    break;
+                }
+                apply(y, yp, -scale);
+                scale *= 0.5;
+            }
+        }
+        if !(current <= 1e-8) {
+            let e = &sys.equations[rows[0]];
+            let _ = e;
+            return Err(IdaError {
+                flag: format!("the equations solving {} did not converge (residual {current:e})", block.unknowns.iter().map(|u| sys.unknown_name(*u)).collect::<Vec<_>>().join(", ")),
+                time: t,
+                during: "initialization",
+            });
+        }
+    }
+    Ok(())
+}

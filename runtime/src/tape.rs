@@ -1,0 +1,162 @@
+//! The reduced system lowered to a register tape: every expression node the
+//! residuals, the Jacobian and the outputs need, in one array, evaluated in
+//! a single forward pass. Hash-consing made the pool topologically ordered
+//! (children have smaller ids), so sorting the needed ids is the schedule,
+//! and shared sub-expressions are computed once.
+
+use vib_compiler::builtins::Func;
+use vib_compiler::symbolic::{Cmp, ExprId, ExprPool, Node, Sym};
+
+/// Where a symbol's value comes from.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub enum Source {
+    /// `y[i]`
+    Y(usize),
+    /// `y'[i]`
+    Yp(usize),
+    /// A parameter, constant or input value.
+    Value(f64),
+}
+
+#[derive(Clone, Debug)]
+enum Op {
+    Const(f64),
+    Load(Source),
+    Time,
+    Add(u32, u32),
+    Mul(u32, u32),
+    Div(u32, u32),
+    Pow(u32, u32),
+    Neg(u32),
+    Call(Func, Vec<u32>),
+    If(u32, u32, u32),
+    Cmp(Cmp, u32, u32),
+    And(u32, u32),
+    Or(u32, u32),
+    Not(u32),
+}
+
+pub struct Tape {
+    ops: Vec<Op>,
+    regs: Vec<f64>,
+    slot_of: rustc_hash::FxHashMap<ExprId, u32>,
+}
+
+impl Tape {
+    /// Builds the tape for `roots`; `source` says where each symbol's value is.
+    pub fn new(pool: &ExprPool, roots: &[ExprId], source: &dyn Fn(Sym) -> Source) -> Tape {
+        let mut needed = rustc_hash::FxHashSet::default();
+        let mut stack: Vec<ExprId> = roots.to_vec();
+        while let Some(e) = stack.pop() {
+            if !needed.insert(e) {
+                continue;
+            }
+            stack.extend(children(pool.node(e)));
+        }
+        let mut ids: Vec<ExprId> = needed.into_iter().collect();
+        ids.sort_unstable();
+        let mut slot_of = rustc_hash::FxHashMap::default();
+        for (i, id) in ids.iter().enumerate() {
+            slot_of.insert(*id, i as u32);
+        }
+        let s = |e: &ExprId| slot_of[e];
+        let ops = ids
+            .iter()
+            .map(|id| match pool.node(*id) {
+                Node::Const(b) => Op::Const(f64::from_bits(*b)),
+                Node::Sym(sym) => match source(*sym) {
+                    Source::Value(v) => Op::Const(v),
+                    src => Op::Load(src),
+                },
+                Node::Time => Op::Time,
+                Node::Add(a, b) => Op::Add(s(a), s(b)),
+                Node::Mul(a, b) => Op::Mul(s(a), s(b)),
+                Node::Div(a, b) => Op::Div(s(a), s(b)),
+                Node::Pow(a, b) => Op::Pow(s(a), s(b)),
+                Node::Neg(a) => Op::Neg(s(a)),
+                Node::Call(f, args) => Op::Call(*f, args.iter().map(s).collect()),
+                Node::If(c, a, b) => Op::If(s(c), s(a), s(b)),
+                Node::Cmp(op, a, b) => Op::Cmp(*op, s(a), s(b)),
+                Node::And(a, b) => Op::And(s(a), s(b)),
+                Node::Or(a, b) => Op::Or(s(a), s(b)),
+                Node::Not(a) => Op::Not(s(a)),
+            })
+            .collect::<Vec<_>>();
+        let regs = vec![0.0; ops.len()];
+        Tape { ops, regs, slot_of }
+    }
+
+    /// Evaluates every node at (t, y, y').
+    pub fn run(&mut self, t: f64, y: &[f64], yp: &[f64]) {
+        let r = &mut self.regs;
+        let mut args = [0.0f64; 4];
+        for i in 0..self.ops.len() {
+            let v = match &self.ops[i] {
+                Op::Const(c) => *c,
+                Op::Load(Source::Y(k)) => y[*k],
+                Op::Load(Source::Yp(k)) => yp[*k],
+                Op::Load(Source::Value(v)) => *v,
+                Op::Time => t,
+                Op::Add(a, b) => r[*a as usize] + r[*b as usize],
+                Op::Mul(a, b) => r[*a as usize] * r[*b as usize],
+                Op::Div(a, b) => r[*a as usize] / r[*b as usize],
+                Op::Pow(a, b) => r[*a as usize].powf(r[*b as usize]),
+                Op::Neg(a) => -r[*a as usize],
+                Op::Call(f, xs) => {
+                    for (k, x) in xs.iter().enumerate().take(4) {
+                        args[k] = r[*x as usize];
+                    }
+                    f.apply(&args[..xs.len().min(4)])
+                }
+                Op::If(c, a, b) => {
+                    if r[*c as usize] != 0.0 {
+                        r[*a as usize]
+                    } else {
+                        r[*b as usize]
+                    }
+                }
+                Op::Cmp(op, a, b) => {
+                    let (x, z) = (r[*a as usize], r[*b as usize]);
+                    let res = match op {
+                        Cmp::Lt => x < z,
+                        Cmp::Le => x <= z,
+                        Cmp::Gt => x > z,
+                        Cmp::Ge => x >= z,
+                        Cmp::Eq => x == z,
+                        Cmp::Ne => x != z,
+                    };
+                    res as i32 as f64
+                }
+                Op::And(a, b) => ((r[*a as usize] != 0.0) && (r[*b as usize] != 0.0)) as i32 as f64,
+                Op::Or(a, b) => ((r[*a as usize] != 0.0) || (r[*b as usize] != 0.0)) as i32 as f64,
+                Op::Not(a) => (r[*a as usize] == 0.0) as i32 as f64,
+            };
+            r[i] = v;
+        }
+    }
+
+    /// The value of a root after [`Tape::run`].
+    pub fn value(&self, e: ExprId) -> f64 {
+        self.regs[self.slot_of[&e] as usize]
+    }
+
+    pub fn len(&self) -> usize {
+        self.ops.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ops.is_empty()
+    }
+}
+
+fn children(n: &Node) -> Vec<ExprId> {
+    match n {
+        Node::Const(_) | Node::Sym(_) | Node::Time => Vec::new(),
+        Node::Neg(a) | Node::Not(a) => vec![*a],
+        Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) | Node::Pow(a, b) | Node::Cmp(_, a, b) | Node::And(a, b) | Node::Or(a, b) => {
+            vec![*a, *b]
+        }
+        Node::If(c, a, b) => vec![*c, *a, *b],
+        Node::Call(_, args) => args.clone(),
+    }
+}

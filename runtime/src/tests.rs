@@ -1,0 +1,82 @@
+//! Reference problems with known solutions drive the numerical tests.
+
+use crate::simulate::{simulate, Experiment};
+use vib_compiler::{compile_bytes, Options};
+
+fn run(src: &str) -> crate::simulate::Results {
+    let c = compile_bytes("t.vib", src.as_bytes(), &Options::default());
+    assert!(c.balanced, "{:?}", c.diagnostics.iter().map(|d| &d.message).collect::<Vec<_>>());
+    let model = c.model.expect("model");
+    let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let exp = Experiment::of(&model);
+    simulate(&model, sys, &exp).unwrap_or_else(|f| panic!("{}", f.error))
+}
+
+/// The seed's Example 1: m x'' + c x' + k x = F0 cos(ω t) with
+/// m = 10, c = 100, k = 1000, F0 = 100, ω = 8.16, x(0) = 0.01, v(0) = 0.01.
+/// The closed form is derived here, independently of the model.
+#[test]
+fn example1_matches_the_closed_form() {
+    let r = run(include_str!("../../examples/spring_mass_damper.vib"));
+    let (m, c, k, f0, w, x0, v0): (f64, f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 100.0, 8.16, 0.01, 0.01);
+    let wn = (k / m).sqrt();
+    let zeta = c / (2.0 * (k * m).sqrt());
+    let wd = wn * (1.0 - zeta * zeta).sqrt();
+    let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
+    let theta = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
+    // The seed's steady state: 0.1134089965·cos(8.16 t − 1.182135612).
+    assert!((amp - 0.1134089965).abs() < 1e-9 && (theta - 1.182135612).abs() < 1e-9);
+    let c1 = x0 - amp * theta.cos();
+    let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
+    let exact = |t: f64| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos();
+    let s = r.column("mass.s").expect("mass.s");
+    assert_eq!(r.times.len(), 1001, "output every 0.01 s from 0 to 10, both ends included");
+    assert_eq!(*r.times.last().unwrap(), 10.0);
+    let worst = r.times.iter().zip(&s).map(|(t, x)| (x - exact(*t)).abs()).fold(0.0, f64::max);
+    assert!(worst < 2e-5, "largest deviation from the closed form: {worst}");
+    // Aliases are outputs too: the mass's flanges move with it.
+    let flange = r.column("mass.flange_b.s").unwrap();
+    // An algebraic unknown is as accurate as IDA's Newton iteration.
+    assert!(flange.iter().zip(&s).all(|(a, b)| (a - b).abs() < 1e-7), "L = 0: the flange is at the mass");
+    let f = r.column("force.f").unwrap();
+    // An algebraic unknown is as accurate as IDA's Newton iteration (rtol 1e-6).
+    let force_error = r.times.iter().zip(&f).map(|(t, fv)| (fv - 100.0 * (w * t).cos()).abs()).fold(0.0, f64::max);
+    assert!(force_error < 1e-3, "the force is F0 cos(ω t): off by {force_error}");
+    assert!(r.stats.steps > 0 && r.stats.jacobian_evals > 0);
+}
+
+/// The Cartesian pendulum conserves energy; with x, vx as states released
+/// at 37° it swings through the bottom, back and forth, for 20 s (about
+/// ten periods).
+#[test]
+fn cartesian_pendulum_conserves_energy_through_the_bottom() {
+    let src = include_str!("../../tests/reduced/cartesian_pendulum.vib").replace("StopTime = 5", "StopTime = 20, Tolerance = 1e-8");
+    let r = run(&src);
+    let (x, y, vx, vy) = (r.column("x").unwrap(), r.column("y").unwrap(), r.column("vx").unwrap(), r.column("vy").unwrap());
+    let energy = |i: usize| 0.5 * (vx[i] * vx[i] + vy[i] * vy[i]) + 9.81 * y[i];
+    let e0 = energy(0);
+    assert!((e0 - 9.81 * -0.8).abs() < 1e-9, "released at rest at y = -0.8");
+    let drift = (0..r.times.len()).map(|i| (energy(i) - e0).abs()).fold(0.0, f64::max);
+    assert!(drift < 1e-4, "energy drift {drift}");
+    assert_eq!(*r.times.last().unwrap(), 20.0);
+    let length = (0..r.times.len()).map(|i| (x[i] * x[i] + y[i] * y[i] - 1.0).abs()).fold(0.0, f64::max);
+    assert!(length < 1e-6, "the rod stays 1 m long: {length}");
+    assert!(x.iter().any(|v| *v < -0.59) && x.iter().any(|v| *v > 0.59), "it swings from side to side, amplitude 0.6");
+}
+
+/// The joint-coordinate pendulum with a rotating body (I = 0.1) conserves
+/// its energy ½m(vx² + vy²) + ½I·wb² + m·g·y, and its states are the
+/// joint's.
+#[test]
+fn joint_pendulum_conserves_energy() {
+    let src = include_str!("../../tests/reduced/joint_pendulum.vib").replace("end JointPendulum;", "  annotation(experiment(StopTime = 10, Tolerance = 1e-8));\nend JointPendulum;");
+    let r = run(&src);
+    let col = |n: &str| r.column(n).unwrap_or_else(|| panic!("{n}"));
+    let (vx, vy, wb, y, phi) = (col("vx"), col("vy"), col("wb"), col("y"), col("phi"));
+    let energy = |i: usize| 0.5 * (vx[i] * vx[i] + vy[i] * vy[i]) + 0.5 * 0.1 * wb[i] * wb[i] + 9.81 * y[i];
+    let e0 = energy(0);
+    assert!((e0 - 9.81 * -(0.6435f64).cos()).abs() < 1e-9);
+    let drift = (0..r.times.len()).map(|i| (energy(i) - e0).abs()).fold(0.0, f64::max);
+    assert!(drift < 1e-4, "energy drift {drift}");
+    assert!(phi.iter().any(|p| *p < -0.64), "swings to the other side");
+}
