@@ -326,9 +326,7 @@ fn solve_blocks(p: &mut Problem, sys: &ReducedSystem, t: f64, y: &mut [f64], yp:
                 scale *= 0.5;
             }
         }
-        if !(current <= 1e-8) {
-            let e = &sys.equations[rows[0]];
-            let _ = e;
+        if current.is_nan() || current > 1e-8 {
             return Err(IdaError {
                 flag: format!("the equations solving {} did not converge (residual {current:e})", block.unknowns.iter().map(|u| sys.unknown_name(*u)).collect::<Vec<_>>().join(", ")),
                 time: t,
