@@ -239,14 +239,18 @@ impl<P: DaeProblem> Ida<P> {
         Ok(())
     }
 
-    /// Integrates to `tout` (exactly, stopping there).
+    /// IDA will not step past `t` (the end of the run, or later an event).
+    pub fn set_stop_time(&mut self, t: f64) {
+        // SAFETY: mem is a live IDA instance.
+        unsafe { sun::IDASetStopTime(self.mem, t) };
+    }
+
+    /// Integrates to `tout`; values between internal steps are IDA's
+    /// interpolation, so output points do not shorten the steps.
     pub fn solve_to(&mut self, tout: f64) -> Result<f64, IdaError> {
         let mut tret = self.t;
         // SAFETY: mem, y and yp are live and owned by self.
-        let flag = unsafe {
-            sun::IDASetStopTime(self.mem, tout);
-            sun::IDASolve(self.mem, tout, &mut tret, self.y, self.yp, sun::IDA_NORMAL)
-        };
+        let flag = unsafe { sun::IDASolve(self.mem, tout, &mut tret, self.y, self.yp, sun::IDA_NORMAL) };
         self.t = tret;
         self.result(flag, "integration")?;
         Ok(tret)

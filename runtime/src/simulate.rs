@@ -235,6 +235,7 @@ pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> 
         results.rows.push(row);
     };
     record(&mut ida, &mut results);
+    ida.set_stop_time(exp.stop);
     let steps = ((exp.stop - exp.start) / exp.interval).round().max(1.0) as usize;
     for k in 1..=steps {
         let tout = if k == steps { exp.stop } else { exp.start + k as f64 * exp.interval };
