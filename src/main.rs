@@ -73,6 +73,28 @@ struct Input {
 }
 
 impl Input {
+    /// Compiles, and for a balanced model runs the structural stages; their
+    /// diagnostics join the compilation's.
+    fn compile_reduced(&self) -> (Compilation, Option<vib_compiler::structure::reduced::ReducedSystem>) {
+        let mut c = self.compile();
+        let reduced = match (&c.model, c.balanced) {
+            (Some(model), true) => {
+                let mut diags = Vec::new();
+                let r = vib_compiler::structure::reduced::reduce_model(model, &mut diags);
+                c.diagnostics.append(&mut diags);
+                match r {
+                    Ok(r) => Some(r),
+                    Err(d) => {
+                        c.diagnostics.push(d);
+                        None
+                    }
+                }
+            }
+            _ => None,
+        };
+        (c, reduced)
+    }
+
     fn compile(&self) -> Compilation {
         let opts = Options { model: self.model.clone(), overrides: self.set.clone() };
         let c = compile_path(&self.file, &opts);
@@ -121,22 +143,7 @@ fn run(cli: Cli) -> u8 {
             0
         }
         Command::Flatten { input, json, stage: Stage::Reduced } => {
-            let mut c = input.compile();
-            let reduced = match (&c.model, c.balanced) {
-                (Some(model), true) => {
-                    let mut diags = Vec::new();
-                    let r = vib_compiler::structure::reduced::reduce_model(model, &mut diags);
-                    c.diagnostics.append(&mut diags);
-                    match r {
-                        Ok(r) => Some(r),
-                        Err(d) => {
-                            c.diagnostics.push(d);
-                            None
-                        }
-                    }
-                }
-                _ => None,
-            };
+            let (c, reduced) = input.compile_reduced();
             render::diagnostics(&c);
             let Some(r) = reduced else { return 1 };
             let text = if json {
@@ -183,22 +190,7 @@ fn emit(text: &str) -> bool {
 /// `vibc run`: compile, reduce, simulate, write CSV. A failed run still
 /// writes what it computed before failing.
 fn simulate(input: &Input, out: Option<PathBuf>, stats: bool) -> u8 {
-    let mut c = input.compile();
-    let reduced = match (&c.model, c.balanced) {
-        (Some(model), true) => {
-            let mut diags = Vec::new();
-            let r = vib_compiler::structure::reduced::reduce_model(model, &mut diags);
-            c.diagnostics.append(&mut diags);
-            match r {
-                Ok(r) => Some(r),
-                Err(d) => {
-                    c.diagnostics.push(d);
-                    None
-                }
-            }
-        }
-        _ => None,
-    };
+    let (c, reduced) = input.compile_reduced();
     render::diagnostics(&c);
     let (Some(model), Some(sys)) = (&c.model, reduced) else { return 1 };
     let exp = vib_runtime::simulate::Experiment::of(model);

@@ -5,7 +5,7 @@
 //! and shared sub-expressions are computed once.
 
 use vib_compiler::builtins::Func;
-use vib_compiler::symbolic::{Cmp, ExprId, ExprPool, Node, Sym};
+use vib_compiler::symbolic::{children, Cmp, ExprId, ExprPool, Node, Sym};
 
 /// Where a symbol's value comes from.
 #[derive(Copy, Clone, Debug, PartialEq)]
@@ -146,17 +146,5 @@ impl Tape {
 
     pub fn is_empty(&self) -> bool {
         self.ops.is_empty()
-    }
-}
-
-fn children(n: &Node) -> Vec<ExprId> {
-    match n {
-        Node::Const(_) | Node::Sym(_) | Node::Time => Vec::new(),
-        Node::Neg(a) | Node::Not(a) => vec![*a],
-        Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) | Node::Pow(a, b) | Node::Cmp(_, a, b) | Node::And(a, b) | Node::Or(a, b) => {
-            vec![*a, *b]
-        }
-        Node::If(c, a, b) => vec![*c, *a, *b],
-        Node::Call(_, args) => args.clone(),
     }
 }

@@ -1007,7 +1007,8 @@ fn compare(op: Cmp, x: f64, y: f64) -> bool {
     }
 }
 
-fn children(n: &Node) -> Vec<ExprId> {
+/// The operands of a node.
+pub fn children(n: &Node) -> Vec<ExprId> {
     match n {
         Node::Const(_) | Node::Sym(_) | Node::Time => Vec::new(),
         Node::Neg(a) | Node::Not(a) => vec![*a],
