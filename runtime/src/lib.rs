@@ -8,12 +8,13 @@
 //!
 //! First step of the runtime issue: residuals and the analytic Jacobian on a
 //! register tape, SUNDIALS IDA (vendored SUNDIALS 7, static) with a dense
-//! direct solver, consistent start by IDACalcIC for models whose states are
-//! fixed, fixed-interval output. Still to come: the sparse solver on faer,
-//! the Newton initialization system, events and root finding, `--set` at
-//! run time without recompiling, JSON output, plots, progress bars.
+//! direct solver, the initialization system solved block by block by
+//! Newton's method, fixed-interval output. Still to come: the sparse solver
+//! on faer, events and root finding, `--set` at run time without
+//! recompiling, JSON output, plots, progress bars.
 
 pub mod ida;
+pub mod init;
 pub mod simulate;
 pub mod tape;
 

@@ -145,12 +145,16 @@ pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> 
     for (j, s) in sys.algebraic.iter().enumerate() {
         index.insert(*s, Source::Y(ns + j));
     }
-    let value_of = |s: Sym| -> f64 {
-        match &sys.outputs[s.var.0 as usize].1 {
+    let values: Vec<f64> = sys
+        .outputs
+        .iter()
+        .enumerate()
+        .map(|(i, (_, o))| match o {
             Output::Parameter(Some(v)) => *v,
-            _ => model.var(s.var).start_value.unwrap_or(0.0),
-        }
-    };
+            _ => model.variables[i].start_value.unwrap_or(0.0),
+        })
+        .collect();
+    let value_of = |s: Sym| values[s.var.0 as usize];
     let source = |s: Sym| index.get(&s).copied().unwrap_or_else(|| Source::Value(if s.order == 0 { value_of(s) } else { 0.0 }));
 
     let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
@@ -191,20 +195,11 @@ pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> 
     let tape = Tape::new(&sys.pool, &roots, &source);
     let problem = Problem { n, ns, tape, residuals, jacobian };
 
-    // Initial guesses: start values; states must be fixed by the model
-    // (the initialization system of issue 4 will solve the general case).
+    // Consistent start: the initialization system (fixed starts, initial
+    // equations, the DAE itself) solved block by block.
     let mut y0 = vec![0.0; n];
-    for (k, s) in sys.states.iter().enumerate() {
-        y0[k] = if s.order == 0 { model.var(s.var).start_value.unwrap_or(0.0) } else { 0.0 };
-    }
-    for (j, s) in sys.algebraic.iter().enumerate() {
-        y0[ns + j] = if s.order == 0 { model.var(s.var).start_value.unwrap_or(0.0) } else { 0.0 };
-    }
     let mut yp0 = vec![0.0; n];
-    let mut problem = problem;
-    // Consistent values block by block, in BLT order, before IDA's own
-    // correction: every block is solved by Newton's method for its unknowns.
-    if let Err(e) = solve_blocks(&mut problem, &sys, exp.start, &mut y0, &mut yp0) {
+    if let Err(e) = crate::init::initialize(model, &mut sys, &source, exp.start, &mut y0, &mut yp0) {
         let results = Results { names, ..Results::default() };
         return Err(Box::new(Failure { partial: results, error: e }));
     }
@@ -261,79 +256,4 @@ fn resolve(outputs: &[(String, Output)], i: usize, ns: usize) -> Option<Column> 
         Output::Alias { sign, of } => direct(&outputs[of.0 as usize].1, *sign),
         o => direct(o, 1.0),
     }
-}
-
-/// Solves the BLT blocks one after the other for their unknowns (algebraic
-/// values and state derivatives), with the states at their start values:
-/// Newton's method with the analytic Jacobian and step halving.
-fn solve_blocks(p: &mut Problem, sys: &ReducedSystem, t: f64, y: &mut [f64], yp: &mut [f64]) -> Result<(), IdaError> {
-    use vib_compiler::structure::reduced::Unknown;
-    let ns = p.ns;
-    let mut by_row: Vec<Vec<(usize, ExprId, bool)>> = vec![Vec::new(); p.n];
-    for (row, col, e, is_yp) in &p.jacobian {
-        by_row[*row].push((*col, *e, *is_yp));
-    }
-    let mut r = vec![0.0; p.n];
-    for block in &sys.blocks {
-        let rows: Vec<usize> = block.equations.clone().collect();
-        // (is it y'?, index) of each unknown.
-        let unknowns: Vec<(bool, usize)> = block
-            .unknowns
-            .iter()
-            .map(|u| match u {
-                Unknown::StateDerivative(k) => (true, *k),
-                Unknown::Algebraic(j) => (false, ns + j),
-            })
-            .collect();
-        let m = rows.len();
-        let norm = |p: &mut Problem, y: &[f64], yp: &[f64], r: &mut [f64]| -> f64 {
-            p.residual(t, y, yp, r);
-            rows.iter().map(|i| r[*i].abs()).fold(0.0, f64::max)
-        };
-        let mut current = norm(p, y, yp, &mut r);
-        for _ in 0..60 {
-            if current <= 1e-10 {
-                break;
-            }
-            p.tape.run(t, y, yp);
-            let mut jm = nalgebra::DMatrix::<f64>::zeros(m, m);
-            for (a, row) in rows.iter().enumerate() {
-                for (col, e, is_yp) in &by_row[*row] {
-                    if let Some(b) = unknowns.iter().position(|(uy, ui)| *uy == *is_yp && *ui == *col) {
-                        jm[(a, b)] += p.tape.value(*e);
-                    }
-                }
-            }
-            let rhs = nalgebra::DVector::from_iterator(m, rows.iter().map(|i| -r[*i]));
-            let Some(step) = jm.lu().solve(&rhs) else { break };
-            let apply = |y: &mut [f64], yp: &mut [f64], s: f64| {
-                for (b, (is_yp, i)) in unknowns.iter().enumerate() {
-                    if *is_yp {
-                        yp[*i] += s * step[b];
-                    } else {
-                        y[*i] += s * step[b];
-                    }
-                }
-            };
-            let mut scale = 1.0;
-            loop {
-                apply(y, yp, scale);
-                let next = norm(p, y, yp, &mut r);
-                if next.is_finite() && (next < current || scale < 1e-4) {
-                    current = next;
-                    break;
-                }
-                apply(y, yp, -scale);
-                scale *= 0.5;
-            }
-        }
-        if current.is_nan() || current > 1e-8 {
-            return Err(IdaError {
-                flag: format!("the equations solving {} did not converge (residual {current:e})", block.unknowns.iter().map(|u| sys.unknown_name(*u)).collect::<Vec<_>>().join(", ")),
-                time: t,
-                during: "initialization",
-            });
-        }
-    }
-    Ok(())
 }

@@ -80,3 +80,31 @@ fn joint_pendulum_conserves_energy() {
     assert!(drift < 1e-4, "energy drift {drift}");
     assert!(phi.iter().any(|p| *p < -0.64), "swings to the other side");
 }
+
+/// Initial equations are honoured: x(0) = 2 and v(0) = 0 give x = 2 cos t;
+/// a steady-state start der(y) = 0 for der(y) = 1 - y gives y ≡ 1.
+#[test]
+fn initial_equations_set_the_start() {
+    let r = run(
+        r#"
+model Init
+  Real x(start = 0);
+  Real v;
+  Real y(start = 5);
+initial equation
+  x = 2;
+  v = 0;
+  der(y) = 0;
+equation
+  der(x) = v;
+  der(v) = -x;
+  der(y) = 1 - y;
+  annotation(experiment(StopTime = 6.283185307179586, Tolerance = 1e-9));
+end Init;
+"#,
+    );
+    let (x, y) = (r.column("x").unwrap(), r.column("y").unwrap());
+    let worst = r.times.iter().zip(&x).map(|(t, v)| (v - 2.0 * t.cos()).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-5, "x = 2 cos t: off by {worst}");
+    assert!(y.iter().all(|v| (v - 1.0).abs() < 1e-9), "y stays at its steady state 1");
+}

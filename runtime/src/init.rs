@@ -1,0 +1,138 @@
+//! Consistent initialization: the compiler's initialization system (the
+//! DAE's equations, `fixed = true` start values, initial equations, and the
+//! start values it added for free states) solved for every unknown at the
+//! start time — states, their derivatives and the algebraic unknowns.
+//!
+//! The system is matched and sorted into blocks (the compiler's BLT), and
+//! each block is solved in turn by Newton's method with the analytic
+//! Jacobian and step halving, from the start values as guesses. Blocks keep
+//! it cheap on large models, where nearly every block is one equation.
+
+use crate::ida::IdaError;
+use crate::tape::{Source, Tape};
+use vib_compiler::flatten::flat::FlatModel;
+use vib_compiler::structure::blt;
+use vib_compiler::structure::matching::{maximum_matching, Incidence};
+use vib_compiler::structure::reduced::ReducedSystem;
+use vib_compiler::symbolic::{ExprId, Sym};
+
+/// Where an unknown of the initialization lives in IDA's vectors.
+#[derive(Copy, Clone, Debug, PartialEq)]
+enum Loc {
+    Y(usize),
+    Yp(usize),
+}
+
+/// Solves the initialization system; on success `y`, `yp` are consistent.
+pub fn initialize(
+    model: &FlatModel,
+    sys: &mut ReducedSystem,
+    source: &dyn Fn(Sym) -> Source,
+    t: f64,
+    y: &mut [f64],
+    yp: &mut [f64],
+) -> Result<(), IdaError> {
+    let fail = |flag: String| IdaError { flag, time: t, during: "initialization" };
+    let init = sys.initialization.clone();
+    let loc_of = |s: Sym| match source(s) {
+        Source::Y(i) => Some(Loc::Y(i)),
+        Source::Yp(i) => Some(Loc::Yp(i)),
+        Source::Value(_) => None,
+    };
+    // Columns: the initialization's unknowns that IDA stores.
+    let cols: Vec<(Sym, Loc)> = init.unknowns.iter().filter_map(|s| loc_of(*s).map(|l| (*s, l))).collect();
+    let col_of: rustc_hash::FxHashMap<Sym, usize> = cols.iter().enumerate().map(|(i, (s, _))| (*s, i)).collect();
+    let residuals: Vec<ExprId> = init.equations.iter().map(|(e, _)| *e).collect();
+    let mut rows: Vec<Vec<usize>> = Vec::with_capacity(residuals.len());
+    let mut jac: Vec<Vec<(usize, ExprId)>> = Vec::with_capacity(residuals.len());
+    for &r in &residuals {
+        let mut row = Vec::new();
+        let mut entries = Vec::new();
+        for s in sys.pool.symbols(r) {
+            if let Some(&c) = col_of.get(&s) {
+                row.push(c);
+                let d = sys.pool.diff(r, s);
+                if sys.pool.as_const(d) != Some(0.0) {
+                    entries.push((c, d));
+                }
+            }
+        }
+        row.sort_unstable();
+        row.dedup();
+        rows.push(row);
+        jac.push(entries);
+    }
+    if rows.len() != cols.len() {
+        return Err(fail(format!("{} initial conditions for {} unknowns", rows.len(), cols.len())));
+    }
+    let inc = Incidence { n_vars: cols.len(), eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect() };
+    let m = maximum_matching(&inc);
+    if m.size() < rows.len() {
+        return Err(fail("the initialization system is structurally singular".into()));
+    }
+    let eq_of: Vec<usize> = m.var_to_eq.iter().map(|e| e.expect("perfect") as usize).collect();
+    let blocks = blt::sort(&rows, &eq_of);
+
+    let mut roots = residuals.clone();
+    roots.extend(jac.iter().flatten().map(|(_, e)| *e));
+    let mut tape = Tape::new(&sys.pool, &roots, source);
+    // Start values as the first guess of every unknown.
+    for (s, l) in &cols {
+        let guess = if s.order == 0 { model.var(s.var).start_value.unwrap_or(0.0) } else { 0.0 };
+        match l {
+            Loc::Y(i) => y[*i] = guess,
+            Loc::Yp(i) => yp[*i] = guess,
+        }
+    }
+    let set = |y: &mut [f64], yp: &mut [f64], l: Loc, v: f64| match l {
+        Loc::Y(i) => y[i] += v,
+        Loc::Yp(i) => yp[i] += v,
+    };
+    for b in &blocks {
+        let unknowns: Vec<usize> = b.unknowns.clone();
+        let eqs: Vec<usize> = b.equations.clone();
+        let k = eqs.len();
+        let residual_norm = |tape: &mut Tape, y: &[f64], yp: &[f64]| -> f64 {
+            tape.run(t, y, yp);
+            eqs.iter().map(|e| tape.value(residuals[*e]).abs()).fold(0.0, f64::max)
+        };
+        let mut current = residual_norm(&mut tape, y, yp);
+        for _ in 0..60 {
+            if current <= 1e-11 {
+                break;
+            }
+            let mut jm = nalgebra::DMatrix::<f64>::zeros(k, k);
+            for (a, e) in eqs.iter().enumerate() {
+                for (c, d) in &jac[*e] {
+                    if let Some(bpos) = unknowns.iter().position(|u| u == c) {
+                        jm[(a, bpos)] += tape.value(*d);
+                    }
+                }
+            }
+            let rhs = nalgebra::DVector::from_iterator(k, eqs.iter().map(|e| -tape.value(residuals[*e])));
+            let Some(step) = jm.lu().solve(&rhs) else { break };
+            let mut scale = 1.0;
+            loop {
+                for (bpos, c) in unknowns.iter().enumerate() {
+                    set(y, yp, cols[*c].1, scale * step[bpos]);
+                }
+                let next = residual_norm(&mut tape, y, yp);
+                if next.is_finite() && (next < current || scale < 1e-4) {
+                    current = next;
+                    break;
+                }
+                for (bpos, c) in unknowns.iter().enumerate() {
+                    set(y, yp, cols[*c].1, -scale * step[bpos]);
+                }
+                // Restore the tape's values at the accepted point.
+                residual_norm(&mut tape, y, yp);
+                scale *= 0.5;
+            }
+        }
+        if current.is_nan() || current > 1e-8 {
+            let names: Vec<String> = unknowns.iter().map(|c| sys.sym_name(cols[*c].0)).collect();
+            return Err(fail(format!("the equations for {} did not converge (residual {current:e})", names.join(", "))));
+        }
+    }
+    Ok(())
+}
