@@ -216,8 +216,8 @@ fn simulate(input: &Input, out: Option<PathBuf>, stats: bool) -> u8 {
     if stats {
         let s = &results.stats;
         println!(
-            "steps {}, residual evaluations {}, Jacobian evaluations {}, error test failures {}, convergence failures {}, wall time {:.3} s",
-            s.steps, s.residual_evals, s.jacobian_evals, s.error_test_failures, s.convergence_failures, wall.as_secs_f64()
+            "steps {}, residual evaluations {}, Jacobian evaluations {}, error test failures {}, convergence failures {}, events {}, wall time {:.3} s",
+            s.steps, s.residual_evals, s.jacobian_evals, s.error_test_failures, s.convergence_failures, results.events, wall.as_secs_f64()
         );
     }
     match failure {

@@ -21,6 +21,22 @@ pub trait DaeProblem {
     fn residual(&mut self, t: f64, y: &[f64], yp: &[f64], r: &mut [f64]) -> bool;
     /// Writes `dF/dy + cj·dF/dy'` as (row, column, value) triples.
     fn jacobian(&mut self, t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64));
+    /// How many root functions (event indicators) the problem has.
+    fn n_roots(&self) -> usize {
+        0
+    }
+    /// Writes the root functions at (t, y, y').
+    fn roots(&mut self, _t: f64, _y: &[f64], _yp: &[f64], _g: &mut [f64]) {}
+}
+
+/// What an integration call ended with.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Reached {
+    /// The requested output time.
+    Time(f64),
+    /// A root of the event indicators: for each, 0 (none), +1 (rising) or
+    /// −1 (falling).
+    Root(f64, Vec<i32>),
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -147,6 +163,20 @@ unsafe extern "C" fn jacobian_cb<P: DaeProblem>(
     }
 }
 
+unsafe extern "C" fn roots_cb<P: DaeProblem>(t: f64, y: sun::N_Vector, yp: sun::N_Vector, g: *mut f64, user: *mut c_void) -> c_int {
+    let data = &mut *(user as *mut UserData<P>);
+    let n = data.problem.size();
+    let nr = data.problem.n_roots();
+    let out = std::slice::from_raw_parts_mut(g, nr);
+    match catch_unwind(AssertUnwindSafe(|| data.problem.roots(t, slice(y, n), slice(yp, n), out))) {
+        Ok(()) => 0,
+        Err(_) => {
+            data.panicked = true;
+            -1
+        }
+    }
+}
+
 fn flag_name(flag: c_int) -> String {
     // SAFETY: IDAGetReturnFlagName returns a malloc'ed C string.
     unsafe {
@@ -191,7 +221,9 @@ impl<P: DaeProblem> Ida<P> {
                 return Err(fail("setup (SUNContext)", -1));
             }
             // Failures come back as IdaError; SUNDIALS need not print them.
-            sun::SUNContext_ClearErrHandlers(ida.ctx);
+            if std::env::var_os("VIBC_SUNDIALS_ERRORS").is_none() {
+                sun::SUNContext_ClearErrHandlers(ida.ctx);
+            }
             ida.y = sun::N_VNew_Serial(n as i64, ida.ctx);
             ida.yp = sun::N_VNew_Serial(n as i64, ida.ctx);
             ida.id = sun::N_VNew_Serial(n as i64, ida.ctx);
@@ -224,6 +256,11 @@ impl<P: DaeProblem> Ida<P> {
                 check(sun::IDASetSuppressAlg(ida.mem, 1), "IDASetSuppressAlg")?;
             }
             check(sun::IDASetMaxNumSteps(ida.mem, opts.max_steps as c_long), "IDASetMaxNumSteps")?;
+            let nr = ida.data.problem.n_roots();
+            if nr > 0 {
+                check(sun::IDARootInit(ida.mem, nr as c_int, Some(roots_cb::<P>)), "IDARootInit")?;
+                sun::IDASetNoInactiveRootWarn(ida.mem);
+            }
         }
         Ok(ida)
     }
@@ -247,13 +284,29 @@ impl<P: DaeProblem> Ida<P> {
 
     /// Integrates to `tout`; values between internal steps are IDA's
     /// interpolation, so output points do not shorten the steps.
-    pub fn solve_to(&mut self, tout: f64) -> Result<f64, IdaError> {
+    pub fn solve_to(&mut self, tout: f64) -> Result<Reached, IdaError> {
         let mut tret = self.t;
         // SAFETY: mem, y and yp are live and owned by self.
         let flag = unsafe { sun::IDASolve(self.mem, tout, &mut tret, self.y, self.yp, sun::IDA_NORMAL) };
         self.t = tret;
         self.result(flag, "integration")?;
-        Ok(tret)
+        if flag == sun::IDA_ROOT_RETURN {
+            let mut info = vec![0 as c_int; self.data.problem.n_roots()];
+            // SAFETY: info has one entry per root function.
+            unsafe { sun::IDAGetRootInfo(self.mem, info.as_mut_ptr()) };
+            return Ok(Reached::Root(tret, info));
+        }
+        Ok(Reached::Time(tret))
+    }
+
+    /// Restarts the integration at the current time from the current
+    /// values (after an event changed the equations), and makes the
+    /// algebraic unknowns and derivatives consistent again.
+    pub fn restart(&mut self, tout1: f64) -> Result<(), IdaError> {
+        // SAFETY: mem, y and yp are live and owned by self.
+        let flag = unsafe { sun::IDAReInit(self.mem, self.t, self.y, self.yp) };
+        self.result(flag, "restart after an event")?;
+        self.consistent_start(tout1)
     }
 
     fn result(&self, flag: c_int, during: &'static str) -> Result<(), IdaError> {

@@ -9,9 +9,10 @@
 //! First step of the runtime issue: residuals and the analytic Jacobian on a
 //! register tape, SUNDIALS IDA (vendored SUNDIALS 7, static) with a dense
 //! direct solver, the initialization system solved block by block by
-//! Newton's method, fixed-interval output. Still to come: the sparse solver
-//! on faer, events and root finding, `--set` at run time without
-//! recompiling, JSON output, plots, progress bars.
+//! Newton's method, events (relations as root functions, held between
+//! events), fixed-interval output. Still to come: the sparse solver on faer,
+//! `--set` at run time without recompiling, JSON output, plots, progress
+//! bars.
 
 pub mod ida;
 pub mod init;

@@ -3,7 +3,7 @@
 //! consistent start, output at fixed intervals, and every user-visible
 //! variable reconstructed from the solution (aliases included).
 
-use crate::ida::{DaeProblem, Ida, IdaError, Options, Stats};
+use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
 use crate::tape::{Source, Tape};
 use vib_compiler::flatten::flat::FlatModel;
 use vib_compiler::structure::reduced::{Output, ReducedSystem};
@@ -43,6 +43,8 @@ pub struct Results {
     pub times: Vec<f64>,
     pub rows: Vec<Vec<f64>>,
     pub stats: Stats,
+    /// How many events (relation switches) the run handled.
+    pub events: usize,
 }
 
 impl Results {
@@ -116,6 +118,13 @@ impl DaeProblem for Problem {
             let v = self.tape.value(*e);
             out(*row, *col, if *is_yp { cj * v } else { v });
         }
+    }
+    fn n_roots(&self) -> usize {
+        self.tape.n_relations()
+    }
+    fn roots(&mut self, t: f64, y: &[f64], yp: &[f64], g: &mut [f64]) {
+        self.tape.run(t, y, yp);
+        self.tape.root_values(g);
     }
 }
 
@@ -210,6 +219,15 @@ pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> 
         Err(e) => return Err(fail(e, results)),
     };
     let first = (exp.interval.min(exp.stop - exp.start)).max(1e-12);
+    // The event relations take their values at the start, then hold them
+    // between events.
+    {
+        let p = ida.problem();
+        p.tape.held = false;
+        p.tape.run(exp.start, &y0, &yp0);
+        p.tape.capture_modes();
+        p.tape.held = true;
+    }
     if let Err(e) = ida.consistent_start(exp.start + first) {
         return Err(fail(e, results));
     }
@@ -234,9 +252,34 @@ pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> 
     let steps = ((exp.stop - exp.start) / exp.interval).round().max(1.0) as usize;
     for k in 1..=steps {
         let tout = if k == steps { exp.stop } else { exp.start + k as f64 * exp.interval };
-        if let Err(e) = ida.solve_to(tout) {
-            results.stats = ida.stats();
-            return Err(fail(e, results));
+        loop {
+            match ida.solve_to(tout) {
+                Ok(Reached::Time(_)) => break,
+                Ok(Reached::Root(t, info)) => {
+                    // An event: switch the relations that crossed, then
+                    // restart from consistent values.
+                    let p = ida.problem();
+                    for (k, dir) in info.iter().enumerate() {
+                        if *dir != 0 {
+                            p.tape.cross(k, *dir > 0);
+                        }
+                    }
+                    results.events += 1;
+                    let tout1 = t + (1e-6 * (1.0 + t.abs())).min((exp.stop - t).max(1e-12));
+                    if let Err(e) = ida.restart(tout1) {
+                        results.stats = ida.stats();
+                        return Err(fail(e, results));
+                    }
+                    // An event exactly at an output time: that output is reached.
+                    if t >= tout - 1e-12 * (1.0 + tout.abs()) {
+                        break;
+                    }
+                }
+                Err(e) => {
+                    results.stats = ida.stats();
+                    return Err(fail(e, results));
+                }
+            }
         }
         record(&mut ida, &mut results);
     }

@@ -40,6 +40,13 @@ pub struct Tape {
     ops: Vec<Op>,
     regs: Vec<f64>,
     slot_of: rustc_hash::FxHashMap<ExprId, u32>,
+    /// Relations that generate events: (op index, relation, lhs, rhs).
+    relations: Vec<(usize, Cmp, u32, u32)>,
+    /// The value each event relation holds between events.
+    pub modes: Vec<bool>,
+    /// Hold the event relations at `modes` (during integration), or
+    /// evaluate them (at initialization and events).
+    pub held: bool,
 }
 
 impl Tape {
@@ -83,12 +90,72 @@ impl Tape {
             })
             .collect::<Vec<_>>();
         let regs = vec![0.0; ops.len()];
-        Tape { ops, regs, slot_of }
+        // Relations outside `noEvent(...)` switch at events.
+        let mut event = rustc_hash::FxHashSet::default();
+        let mut seen = rustc_hash::FxHashSet::default();
+        let mut stack: Vec<ExprId> = roots.to_vec();
+        while let Some(e) = stack.pop() {
+            if !seen.insert(e) {
+                continue;
+            }
+            match pool.node(e) {
+                Node::Call(Func::NoEvent, _) => {}
+                n => {
+                    if matches!(n, Node::Cmp(..)) {
+                        event.insert(e);
+                    }
+                    stack.extend(children(n));
+                }
+            }
+        }
+        let mut relations: Vec<(usize, Cmp, u32, u32)> = Vec::new();
+        for (i, id) in ids.iter().enumerate() {
+            if let (true, Node::Cmp(op, a, b)) = (event.contains(id), pool.node(*id)) {
+                relations.push((i, *op, slot_of[a], slot_of[b]));
+            }
+        }
+        let modes = vec![false; relations.len()];
+        Tape { ops, regs, slot_of, relations, modes, held: false }
+    }
+
+    /// How many relations generate events.
+    pub fn n_relations(&self) -> usize {
+        self.relations.len()
+    }
+
+    /// Root functions `lhs - rhs` of the event relations (after `run`).
+    pub fn root_values(&self, g: &mut [f64]) {
+        for (k, (_, _, a, b)) in self.relations.iter().enumerate() {
+            g[k] = self.regs[*a as usize] - self.regs[*b as usize];
+        }
+    }
+
+    /// Sets every held relation to its value now (after `run` with
+    /// `held = false`).
+    pub fn capture_modes(&mut self) {
+        for (k, (i, _, _, _)) in self.relations.iter().enumerate() {
+            self.modes[k] = self.regs[*i] != 0.0;
+        }
+    }
+
+    /// After a root: the relation `k` crossed with `lhs - rhs` rising
+    /// (`rising`) or falling; hold its value just past the crossing.
+    pub fn cross(&mut self, k: usize, rising: bool) {
+        let op = self.relations[k].1;
+        // Just after the root, lhs - rhs has the sign of the crossing.
+        let g: f64 = if rising { 1.0 } else { -1.0 };
+        self.modes[k] = match op {
+            Cmp::Lt | Cmp::Le => g < 0.0,
+            Cmp::Gt | Cmp::Ge => g > 0.0,
+            Cmp::Eq => false,
+            Cmp::Ne => true,
+        };
     }
 
     /// Evaluates every node at (t, y, y').
     pub fn run(&mut self, t: f64, y: &[f64], yp: &[f64]) {
         let r = &mut self.regs;
+        let mut next_rel = 0usize;
         let mut args = [0.0f64; 4];
         for i in 0..self.ops.len() {
             let v = match &self.ops[i] {
@@ -115,7 +182,14 @@ impl Tape {
                         r[*b as usize]
                     }
                 }
+                Op::Cmp(_, _, _) if self.held && self.relations.get(next_rel).is_some_and(|rel| rel.0 == i) => {
+                    next_rel += 1;
+                    self.modes[next_rel - 1] as i32 as f64
+                }
                 Op::Cmp(op, a, b) => {
+                    if self.relations.get(next_rel).is_some_and(|rel| rel.0 == i) {
+                        next_rel += 1;
+                    }
                     let (x, z) = (r[*a as usize], r[*b as usize]);
                     let res = match op {
                         Cmp::Lt => x < z,

@@ -108,3 +108,34 @@ end Init;
     assert!(worst < 1e-5, "x = 2 cos t: off by {worst}");
     assert!(y.iter().all(|v| (v - 1.0).abs() < 1e-9), "y stays at its steady state 1");
 }
+
+/// A step at t = 0.5 is an event: x' = 2·step(t - 0.5) integrates to
+/// x = 2·max(0, t - 0.5) exactly, and a sine that starts at t = 0.3 to
+/// (A/ω)(1 - cos ω(t - 0.3)).
+#[test]
+fn sources_switch_exactly_at_their_start_times() {
+    let r = run(
+        r#"
+model Sources
+  Blocks.Step step(height = 2, startTime = 0.5);
+  Blocks.SineSource sine(amplitude = 3, f = 2, startTime = 0.3);
+  Real x(start = 0, fixed = true);
+  Real z(start = 0, fixed = true);
+equation
+  der(x) = step.y;
+  der(z) = sine.y;
+  annotation(experiment(StopTime = 1, Interval = 0.1, Tolerance = 1e-8));
+end Sources;
+"#,
+    );
+    assert_eq!(r.events, 2, "one event per source");
+    let w = 2.0 * std::f64::consts::PI * 2.0;
+    for (k, t) in r.times.iter().enumerate() {
+        let x = r.column("x").unwrap()[k];
+        let z = r.column("z").unwrap()[k];
+        let want_x = 2.0 * (t - 0.5).max(0.0);
+        let want_z = if *t < 0.3 { 0.0 } else { 3.0 / w * (1.0 - (w * (t - 0.3)).cos()) };
+        assert!((x - want_x).abs() < 1e-7, "x({t}) = {x}, want {want_x}");
+        assert!((z - want_z).abs() < 1e-6, "z({t}) = {z}, want {want_z}");
+    }
+}
