@@ -2,6 +2,7 @@
 //! calls the compiler, renders diagnostics and chooses the exit code
 //! (0 success, 1 errors in the model, 2 bad command line).
 
+mod plot;
 mod render;
 
 use clap::{Args, Parser, Subcommand};
@@ -19,13 +20,20 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Compile and simulate a model with SUNDIALS IDA; write the results as CSV.
+    /// Compile and simulate a model with SUNDIALS IDA; write the results and a plot.
     Run {
         #[command(flatten)]
         input: Input,
-        /// Where to write the results (default: `<Model>.csv` in the current directory).
+        /// Where to write the results, CSV or JSON by the extension
+        /// (default: `<Model>.csv` in the current directory).
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
+        /// Where to draw the plot, SVG (default: `<Model>.svg` in the current directory).
+        #[arg(long, value_name = "FILE.svg")]
+        plot: Option<PathBuf>,
+        /// The variables to write and plot, comma-separated (default: write all, plot the states).
+        #[arg(long, value_name = "A,B,...", value_delimiter = ',')]
+        vars: Vec<String>,
         /// Print solver statistics.
         #[arg(long)]
         stats: bool,
@@ -130,7 +138,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> u8 {
     match cli.command {
-        Command::Run { input, out, stats } => simulate(&input, out, stats),
+        Command::Run { input, out, plot, vars, stats } => simulate(&input, out, plot, &vars, stats),
         Command::Check { input } => {
             let c = input.compile();
             render::diagnostics(&c);
@@ -187,16 +195,30 @@ fn emit(text: &str) -> bool {
     out.write_all(text.as_bytes()).and_then(|_| out.flush()).is_ok()
 }
 
-/// `vibc run`: compile, reduce, simulate, write CSV. A failed run still
-/// writes what it computed before failing.
-fn simulate(input: &Input, out: Option<PathBuf>, stats: bool) -> u8 {
+/// `vibc run`: compile, reduce, simulate, write the results and a plot. A
+/// failed run still writes what it computed before failing.
+fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[String], stats: bool) -> u8 {
     let (c, reduced) = input.compile_reduced();
     render::diagnostics(&c);
     let (Some(model), Some(sys)) = (&c.model, reduced) else { return 1 };
+    // Check the requested variables before spending time on the run.
+    for v in vars {
+        if !model.variables.iter().any(|x| &x.name == v) {
+            let names: Vec<&str> = model.variables.iter().map(|x| x.name.as_str()).collect();
+            let hint = vib_compiler::diagnostic::did_you_mean(v, names.iter().copied())
+                .map(|b| format!("; did you mean `{b}`?"))
+                .unwrap_or_default();
+            eprintln!("error: --vars: the model has no variable `{v}`{hint}");
+            return 1;
+        }
+    }
+    // Plotted by default: the states (up to 8), the variables that carry the motion.
+    let states: Vec<String> = sys.states.iter().filter(|s| s.order == 0).map(|s| model.var(s.var).name.clone()).take(8).collect();
     let exp = vib_runtime::simulate::Experiment::of(model);
     let path = out.unwrap_or_else(|| PathBuf::from(format!("{}.csv", model.name)));
+    let plot_path = plot.unwrap_or_else(|| PathBuf::from(format!("{}.svg", model.name)));
     let started = std::time::Instant::now();
-    let (results, failure) = match vib_runtime::simulate::simulate(model, sys, &exp) {
+    let (mut results, failure) = match vib_runtime::simulate::simulate(model, sys, &exp) {
         Ok(r) => (r, None),
         Err(f) => (f.partial, Some(f.error)),
     };
@@ -207,12 +229,29 @@ fn simulate(input: &Input, out: Option<PathBuf>, stats: bool) -> u8 {
         }
         return 1;
     }
-    if let Err(e) = std::fs::write(&path, results.to_csv()) {
+    if !vars.is_empty() {
+        results = results.select(vars);
+    }
+    let json = path.extension().is_some_and(|e| e == "json");
+    let text = if json {
+        let mut s = serde_json::to_string_pretty(&results_json(&model.name, &results, wall.as_secs_f64())).unwrap_or_default();
+        s.push('\n');
+        s
+    } else {
+        results.to_csv()
+    };
+    if let Err(e) = std::fs::write(&path, text) {
         eprintln!("vibc: cannot write `{}`: {e}", path.display());
         return 1;
     }
     let end = results.times.last().copied().unwrap_or(exp.start);
     println!("wrote {} ({} variables, {} points, t = {} to {})", path.display(), results.names.len(), results.times.len(), exp.start, end);
+    let unit_of = |n: &str| model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
+    let plotted = if vars.is_empty() { &states[..] } else { vars };
+    match plot::svg(&plot_path, &model.name, &results, plotted, &unit_of) {
+        Ok(()) => println!("plotted {}", plot_path.display()),
+        Err(e) => eprintln!("vibc: cannot draw `{}`: {e}", plot_path.display()),
+    }
     if stats {
         let s = &results.stats;
         println!(
@@ -227,4 +266,28 @@ fn simulate(input: &Input, out: Option<PathBuf>, stats: bool) -> u8 {
             1
         }
     }
+}
+
+/// The JSON form of results: the time axis, one array per variable, and
+/// the solver statistics.
+fn results_json(model: &str, r: &vib_runtime::simulate::Results, wall: f64) -> serde_json::Value {
+    let mut vars = serde_json::Map::new();
+    for (k, n) in r.names.iter().enumerate() {
+        vars.insert(n.clone(), serde_json::json!(r.rows.iter().map(|row| row[k]).collect::<Vec<_>>()));
+    }
+    let s = &r.stats;
+    serde_json::json!({
+        "model": model,
+        "time": r.times,
+        "variables": vars,
+        "stats": {
+            "steps": s.steps,
+            "residual_evals": s.residual_evals,
+            "jacobian_evals": s.jacobian_evals,
+            "error_test_failures": s.error_test_failures,
+            "convergence_failures": s.convergence_failures,
+            "events": r.events,
+            "wall_time_s": wall,
+        },
+    })
 }

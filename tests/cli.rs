@@ -120,9 +120,13 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
     let dir = std::env::temp_dir().join(format!("vibc-run-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let out = dir.join("smd.csv");
-    let (code, stdout, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--out", out.to_str().unwrap(), "--stats"]);
+    let svg = dir.join("smd.svg");
+    let (code, stdout, err) =
+        vibc(&["run", "examples/spring_mass_damper.vib", "--out", out.to_str().unwrap(), "--plot", svg.to_str().unwrap(), "--stats"]);
     assert_eq!(code, 0, "{err}");
     assert!(stdout.contains("1001 points") && stdout.contains("steps "), "{stdout}");
+    let picture = std::fs::read_to_string(&svg).expect("plot written");
+    assert!(picture.starts_with("<svg") && picture.contains("time [s]") && picture.contains("mass.s [m]"), "axis and legend labels: {}", &picture[..picture.len().min(300)]);
     let csv = std::fs::read_to_string(&out).expect("csv written");
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -135,7 +139,7 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
     let model = dir.join("blowup.vib");
     std::fs::write(&model, "model Blowup\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = x^2;\n  annotation(experiment(StopTime = 2, Interval = 0.1));\nend Blowup;\n").unwrap();
     let out = dir.join("blowup.csv");
-    let (code, _, err) = vibc(&["run", model.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let (code, _, err) = vibc(&["run", model.to_str().unwrap(), "--out", out.to_str().unwrap(), "--plot", dir.join("b.svg").to_str().unwrap()]);
     assert_eq!(code, 1);
     assert!(err.contains("IDA failed during integration at t = 0.99"), "{err}");
     let csv = std::fs::read_to_string(&out).expect("partial results written");
@@ -146,6 +150,21 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
     for r in &rows {
         assert!((r[1] - 1.0 / (1.0 - r[0])).abs() < 1e-3 * r[1], "x = 1/(1 - t) at t = {}", r[0]);
     }
+    // JSON by the extension, with a chosen set of variables.
+    let out = dir.join("smd.json");
+    let (code, _, err) = vibc(&[
+        "run", "examples/spring_mass_damper.vib", "--vars", "mass.s,force.f", "--out", out.to_str().unwrap(), "--plot", svg.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).expect("valid JSON");
+    let vars = v["variables"].as_object().expect("variables");
+    assert_eq!(vars.keys().collect::<Vec<_>>(), ["force.f", "mass.s"]);
+    assert_eq!(v["time"].as_array().unwrap().len(), 1001);
+    assert_eq!(vars["mass.s"][0], 0.01, "the fixed start value");
+    assert!(v["stats"]["steps"].as_u64().unwrap() > 0);
+    let (code, _, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--vars", "mass.q", "--out", out.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    assert!(err.contains("no variable `mass.q`") && err.contains("did you mean"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -54,6 +54,18 @@ impl Results {
         Some(self.rows.iter().map(|r| r[k]).collect())
     }
 
+    /// Only the named columns, in the order given (unknown names are skipped).
+    pub fn select(&self, names: &[String]) -> Results {
+        let idx: Vec<usize> = names.iter().filter_map(|n| self.names.iter().position(|m| m == n)).collect();
+        Results {
+            names: idx.iter().map(|k| self.names[*k].clone()).collect(),
+            times: self.times.clone(),
+            rows: self.rows.iter().map(|r| idx.iter().map(|k| r[*k]).collect()).collect(),
+            stats: self.stats.clone(),
+            events: self.events,
+        }
+    }
+
     /// CSV with a header row `time,<names>`.
     pub fn to_csv(&self) -> String {
         let mut out = String::from("time");
