@@ -45,11 +45,19 @@ pub struct IdaError {
     pub flag: String,
     pub time: f64,
     pub during: &'static str,
+    /// The unknowns that dominated the last error estimate, by name, with
+    /// their weighted local error (filled in by the simulation).
+    pub culprits: Vec<(String, f64)>,
 }
 
 impl std::fmt::Display for IdaError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "IDA failed during {} at t = {}: {}", self.during, self.time, self.flag)
+        write!(f, "IDA failed during {} at t = {}: {}", self.during, self.time, self.flag)?;
+        if !self.culprits.is_empty() {
+            let list: Vec<String> = self.culprits.iter().map(|(n, x)| format!("{n} ({x:.3e})")).collect();
+            write!(f, "; largest weighted local errors: {}", list.join(", "))?;
+        }
+        Ok(())
     }
 }
 
@@ -200,7 +208,7 @@ impl<P: DaeProblem> Ida<P> {
     /// analytic Jacobian. `y0`, `yp0` are initial guesses.
     pub fn new(problem: P, t0: f64, y0: &[f64], yp0: &[f64], opts: &Options) -> Result<Ida<P>, IdaError> {
         let n = problem.size();
-        let fail = |during: &'static str, flag: c_int| IdaError { flag: flag_name(flag), time: t0, during };
+        let fail = |during: &'static str, flag: c_int| IdaError { flag: flag_name(flag), time: t0, during, culprits: Vec::new() };
         let differential = problem.differential();
         let mut ida = Ida {
             ctx: std::ptr::null_mut(),
@@ -311,12 +319,35 @@ impl<P: DaeProblem> Ida<P> {
 
     fn result(&self, flag: c_int, during: &'static str) -> Result<(), IdaError> {
         if self.data.panicked {
-            return Err(IdaError { flag: "a panic inside the model evaluation (a bug)".into(), time: self.t, during });
+            return Err(IdaError { flag: "a panic inside the model evaluation (a bug)".into(), time: self.t, during, culprits: Vec::new() });
         }
         if flag < 0 {
-            return Err(IdaError { flag: flag_name(flag), time: self.t, during });
+            return Err(IdaError { flag: flag_name(flag), time: self.t, during, culprits: Vec::new() });
         }
         Ok(())
+    }
+
+    /// The unknowns that weigh most in IDA's last error estimate
+    /// (|local error| × error weight), largest first: where a failure
+    /// comes from.
+    pub fn worst_unknowns(&self, count: usize) -> Vec<(usize, f64)> {
+        // SAFETY: temporary vectors of the solver's length, freed below.
+        unsafe {
+            let w = sun::N_VNew_Serial(self.n as i64, self.ctx);
+            let e = sun::N_VNew_Serial(self.n as i64, self.ctx);
+            if w.is_null() || e.is_null() {
+                return Vec::new();
+            }
+            sun::IDAGetErrWeights(self.mem, w);
+            sun::IDAGetEstLocalErrors(self.mem, e);
+            let (ws, es) = (slice(w, self.n), slice(e, self.n));
+            let mut v: Vec<(usize, f64)> = (0..self.n).map(|i| (i, (ws[i] * es[i]).abs())).filter(|(_, x)| x.is_finite()).collect();
+            v.sort_by(|a, b| b.1.total_cmp(&a.1));
+            v.truncate(count);
+            sun::N_VDestroy(w);
+            sun::N_VDestroy(e);
+            v
+        }
     }
 
     pub fn y(&self) -> &[f64] {

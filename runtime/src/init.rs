@@ -32,7 +32,7 @@ pub fn initialize(
     y: &mut [f64],
     yp: &mut [f64],
 ) -> Result<(), IdaError> {
-    let fail = |flag: String| IdaError { flag, time: t, during: "initialization" };
+    let fail = |flag: String| IdaError { flag, time: t, during: "initialization", culprits: Vec::new() };
     let init = sys.initialization.clone();
     let loc_of = |s: Sym| match source(s) {
         Source::Y(i) => Some(Loc::Y(i)),

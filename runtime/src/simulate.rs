@@ -155,6 +155,7 @@ pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> 
                 flag: format!("{n} unknowns is more than the dense solver's {MAX_DENSE}; the sparse solver is not implemented yet"),
                 time: exp.start,
                 during: "setup",
+                culprits: Vec::new(),
             },
         }));
     }
@@ -214,6 +215,8 @@ pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> 
         }
     }
     let tape = Tape::new(&sys.pool, &roots, &source);
+    // Names of IDA's unknowns, for failure reports.
+    let sys_names: Vec<String> = sys.states.iter().chain(sys.algebraic.iter()).map(|s| sys.sym_name(*s)).collect();
     let problem = Problem { n, ns, tape, residuals, jacobian };
 
     // Consistent start: the initialization system (fixed starts, initial
@@ -287,8 +290,9 @@ pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> 
                         break;
                     }
                 }
-                Err(e) => {
+                Err(mut e) => {
                     results.stats = ida.stats();
+                    e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&sys_names, i), x)).collect();
                     return Err(fail(e, results));
                 }
             }
@@ -311,4 +315,8 @@ fn resolve(outputs: &[(String, Output)], i: usize, ns: usize) -> Option<Column> 
         Output::Alias { sign, of } => direct(&outputs[of.0 as usize].1, *sign),
         o => direct(o, 1.0),
     }
+}
+
+fn unknown_name(names: &[String], i: usize) -> String {
+    names.get(i).cloned().unwrap_or_else(|| format!("unknown {i}"))
 }
