@@ -218,7 +218,29 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
     let path = out.unwrap_or_else(|| PathBuf::from(format!("{}.csv", model.name)));
     let plot_path = plot.unwrap_or_else(|| PathBuf::from(format!("{}.svg", model.name)));
     let started = std::time::Instant::now();
-    let (mut results, failure) = match vib_runtime::simulate::simulate(model, sys, &exp) {
+    // A progress bar on a terminal, once a run has taken a second.
+    let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let mut bar: Option<indicatif::ProgressBar> = None;
+    let span = (exp.stop - exp.start).max(1e-300);
+    let mut progress = |t: f64| {
+        if !terminal || started.elapsed().as_secs_f64() < 1.0 {
+            return;
+        }
+        let b = bar.get_or_insert_with(|| {
+            let b = indicatif::ProgressBar::new(1000);
+            if let Ok(style) = indicatif::ProgressStyle::with_template("{spinner} simulating [{bar:40}] t = {msg} ({eta} left)") {
+                b.set_style(style.progress_chars("=> "));
+            }
+            b
+        });
+        b.set_position((1000.0 * (t - exp.start) / span) as u64);
+        b.set_message(format!("{t:.4}"));
+    };
+    let outcome = vib_runtime::simulate::simulate_with_progress(model, sys, &exp, &mut progress);
+    if let Some(b) = bar.take() {
+        b.finish_and_clear();
+    }
+    let (mut results, failure) = match outcome {
         Ok(r) => (r, None),
         Err(f) => (f.partial, Some(f.error)),
     };

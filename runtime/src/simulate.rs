@@ -145,7 +145,17 @@ impl DaeProblem for Problem {
 /// solver, which is not there yet.
 pub const MAX_DENSE: usize = 3000;
 
-pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> Result<Results, Box<Failure>> {
+pub fn simulate(model: &FlatModel, sys: ReducedSystem, exp: &Experiment) -> Result<Results, Box<Failure>> {
+    simulate_with_progress(model, sys, exp, &mut |_| {})
+}
+
+/// As [`simulate`], calling `progress(t)` after every output point.
+pub fn simulate_with_progress(
+    model: &FlatModel,
+    mut sys: ReducedSystem,
+    exp: &Experiment,
+    progress: &mut dyn FnMut(f64),
+) -> Result<Results, Box<Failure>> {
     let ns = sys.states.len();
     let n = ns + sys.algebraic.len();
     if n > MAX_DENSE {
@@ -298,6 +308,7 @@ pub fn simulate(model: &FlatModel, mut sys: ReducedSystem, exp: &Experiment) -> 
             }
         }
         record(&mut ida, &mut results);
+        progress(tout);
     }
     results.stats = ida.stats();
     Ok(results)
