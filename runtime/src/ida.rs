@@ -72,6 +72,9 @@ pub struct Options {
     pub atol: f64,
     /// Maximum internal steps between two outputs (default 100,000).
     pub max_steps: i64,
+    /// Systems with more unknowns than this use the sparse LU (faer)
+    /// instead of the dense one (default 64).
+    pub dense_limit: usize,
     /// Leave the algebraic unknowns out of the local error test (default
     /// true). After index reduction they include dummy derivatives —
     /// accelerations and forces that the constraints determine exactly —
@@ -83,7 +86,7 @@ pub struct Options {
 
 impl Default for Options {
     fn default() -> Options {
-        Options { rtol: 1e-6, atol: 1e-8, max_steps: 100_000, suppress_algebraic_error: true }
+        Options { rtol: 1e-6, atol: 1e-8, max_steps: 100_000, dense_limit: 64, suppress_algebraic_error: true }
     }
 }
 
@@ -102,7 +105,7 @@ struct UserData<P> {
     panicked: bool,
 }
 
-pub struct Ida<P: DaeProblem> {
+pub struct Ida<P: DaeProblem + 'static> {
     ctx: sun::SUNContext,
     mem: *mut c_void,
     y: sun::N_Vector,
@@ -203,7 +206,7 @@ extern "C" {
     fn libc_free(p: *mut c_void);
 }
 
-impl<P: DaeProblem> Ida<P> {
+impl<P: DaeProblem + 'static> Ida<P> {
     /// Sets up IDA with a dense direct linear solver and the problem's
     /// analytic Jacobian. `y0`, `yp0` are initial guesses.
     pub fn new(problem: P, t0: f64, y0: &[f64], yp0: &[f64], opts: &Options) -> Result<Ida<P>, IdaError> {
@@ -252,13 +255,29 @@ impl<P: DaeProblem> Ida<P> {
             check(sun::IDASStolerances(ida.mem, opts.rtol, opts.atol), "IDASStolerances")?;
             let user = &mut *ida.data as *mut UserData<P> as *mut c_void;
             check(sun::IDASetUserData(ida.mem, user), "IDASetUserData")?;
-            ida.mat = sun::SUNDenseMatrix(n as i64, n as i64, ida.ctx);
-            ida.ls = sun::SUNLinSol_Dense(ida.y, ida.mat, ida.ctx);
-            if ida.mat.is_null() || ida.ls.is_null() {
-                return Err(fail("setup (dense solver)", -1));
+            if n > opts.dense_limit {
+                // Sparse: our own solver on faer, fed by the analytic Jacobian.
+                let data: *mut UserData<P> = &mut *ida.data;
+                let jac = Box::new(move |t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64)| {
+                    // SAFETY: the user data lives in a Box owned by the Ida,
+                    // which frees the linear solver before it.
+                    (*data).problem.jacobian(t, cj, y, yp, out)
+                });
+                ida.ls = crate::sparse::new_linear_solver(ida.ctx, crate::sparse::SparseLu::new(n, jac));
+                if ida.ls.is_null() {
+                    return Err(fail("setup (sparse solver)", -1));
+                }
+                check(sun::IDASetLinearSolver(ida.mem, ida.ls, std::ptr::null_mut()), "IDASetLinearSolver")?;
+                crate::sparse::attach(ida.ls, ida.mem);
+            } else {
+                ida.mat = sun::SUNDenseMatrix(n as i64, n as i64, ida.ctx);
+                ida.ls = sun::SUNLinSol_Dense(ida.y, ida.mat, ida.ctx);
+                if ida.mat.is_null() || ida.ls.is_null() {
+                    return Err(fail("setup (dense solver)", -1));
+                }
+                check(sun::IDASetLinearSolver(ida.mem, ida.ls, ida.mat), "IDASetLinearSolver")?;
+                check(sun::IDASetJacFn(ida.mem, Some(jacobian_cb::<P>)), "IDASetJacFn")?;
             }
-            check(sun::IDASetLinearSolver(ida.mem, ida.ls, ida.mat), "IDASetLinearSolver")?;
-            check(sun::IDASetJacFn(ida.mem, Some(jacobian_cb::<P>)), "IDASetJacFn")?;
             check(sun::IDASetId(ida.mem, ida.id), "IDASetId")?;
             if opts.suppress_algebraic_error {
                 check(sun::IDASetSuppressAlg(ida.mem, 1), "IDASetSuppressAlg")?;
@@ -388,7 +407,7 @@ impl<P: DaeProblem> Ida<P> {
     }
 }
 
-impl<P: DaeProblem> Drop for Ida<P> {
+impl<P: DaeProblem + 'static> Drop for Ida<P> {
     fn drop(&mut self) {
         // SAFETY: each pointer is either null or owned by self and freed once.
         unsafe {

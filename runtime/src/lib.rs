@@ -17,6 +17,7 @@
 pub mod ida;
 pub mod init;
 pub mod simulate;
+pub mod sparse;
 pub mod tape;
 
 #[cfg(test)]

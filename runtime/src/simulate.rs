@@ -141,10 +141,6 @@ impl DaeProblem for Problem {
 }
 
 /// Simulates the reduced system of `model` over `exp`.
-/// Largest system for the dense direct solver; larger ones need the sparse
-/// solver, which is not there yet.
-pub const MAX_DENSE: usize = 3000;
-
 pub fn simulate(model: &FlatModel, sys: ReducedSystem, exp: &Experiment) -> Result<Results, Box<Failure>> {
     simulate_with_progress(model, sys, exp, &mut |_| {})
 }
@@ -158,17 +154,6 @@ pub fn simulate_with_progress(
 ) -> Result<Results, Box<Failure>> {
     let ns = sys.states.len();
     let n = ns + sys.algebraic.len();
-    if n > MAX_DENSE {
-        return Err(Box::new(Failure {
-            partial: Results::default(),
-            error: IdaError {
-                flag: format!("{n} unknowns is more than the dense solver's {MAX_DENSE}; the sparse solver is not implemented yet"),
-                time: exp.start,
-                during: "setup",
-                culprits: Vec::new(),
-            },
-        }));
-    }
     let mut index: rustc_hash::FxHashMap<Sym, Source> = rustc_hash::FxHashMap::default();
     for (k, s) in sys.states.iter().enumerate() {
         index.insert(*s, Source::Y(k));

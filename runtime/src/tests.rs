@@ -4,11 +4,20 @@ use crate::simulate::{simulate, Experiment};
 use vib_compiler::{compile_bytes, Options};
 
 fn run(src: &str) -> crate::simulate::Results {
-    let c = compile_bytes("t.vib", src.as_bytes(), &Options::default());
+    run_with(src, &[], None)
+}
+
+/// Simulates with `--set` overrides and, if given, a dense/sparse limit.
+fn run_with(src: &str, overrides: &[&str], dense_limit: Option<usize>) -> crate::simulate::Results {
+    let opts = Options { model: None, overrides: overrides.iter().map(|s| s.to_string()).collect() };
+    let c = compile_bytes("t.vib", src.as_bytes(), &opts);
     assert!(c.balanced, "{:?}", c.diagnostics.iter().map(|d| &d.message).collect::<Vec<_>>());
     let model = c.model.expect("model");
     let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
-    let exp = Experiment::of(&model);
+    let mut exp = Experiment::of(&model);
+    if let Some(l) = dense_limit {
+        exp.solver.dense_limit = l;
+    }
     simulate(&model, sys, &exp).unwrap_or_else(|f| panic!("{}", f.error))
 }
 
@@ -138,4 +147,32 @@ end Sources;
         assert!((x - want_x).abs() < 1e-7, "x({t}) = {x}, want {want_x}");
         assert!((z - want_z).abs() < 1e-6, "z({t}) = {z}, want {want_z}");
     }
+}
+
+/// The sparse LU (faer, our SUNLinearSolver) and SUNDIALS' dense LU give
+/// the same trajectories on a chain of 8 masses (118 unknowns).
+#[test]
+fn sparse_and_dense_solvers_agree() {
+    // At a tight tolerance both must be close to the one exact solution.
+    let src = include_str!("../../examples/mass_chain.vib").replace("StopTime = 5, Interval = 0.01", "StopTime = 2, Interval = 0.01, Tolerance = 1e-10");
+    let dense = run_with(&src, &["N=8"], Some(usize::MAX));
+    let sparse = run_with(&src, &["N=8"], Some(0));
+    assert_eq!(dense.names, sparse.names);
+    assert_eq!(dense.times, sparse.times);
+    // The states (positions and velocities) are what IDA's error test
+    // controls; accelerations and forces are algebraic, as accurate as the
+    // Newton iteration and IDA's derivative approximation.
+    let mut worst = 0.0f64;
+    for (k, name) in dense.names.iter().enumerate() {
+        if !(name.starts_with("m[") && (name.ends_with("].s") || name.ends_with("].v"))) {
+            continue;
+        }
+        for (a, b) in dense.rows.iter().zip(&sparse.rows) {
+            worst = worst.max((a[k] - b[k]).abs() / (1.0 + a[k].abs()));
+        }
+    }
+    assert!(worst < 1e-6, "dense and sparse differ by {worst}");
+    // The chain moves: the last mass is pulled by the step.
+    let last = dense.column("m[8].s").unwrap();
+    assert!(last.last().unwrap() > &0.01);
 }
