@@ -138,24 +138,7 @@ impl Dae {
         let mut equations = Vec::with_capacity(kept.len());
         let mut cache: HashMap<Sym, ExprId> = HashMap::default();
         for i in kept {
-            let r = residuals[i];
-            let syms = pool.symbols(r);
-            let mut replacement: Vec<(Sym, ExprId)> = Vec::new();
-            for s in syms {
-                if aliases[s.var.0 as usize].is_none() {
-                    continue;
-                }
-                let rep = match cache.get(&s) {
-                    Some(e) => *e,
-                    None => {
-                        let e = alias_expr(&mut pool, &aliases, s, &dep2);
-                        cache.insert(s, e);
-                        e
-                    }
-                };
-                replacement.push((s, rep));
-            }
-            let r = pool.substitute_all(r, &replacement);
+            let r = substitute_aliases(&mut pool, &aliases, residuals[i], &dep2, &mut cache);
             if pool.as_const(r) == Some(0.0) {
                 dropped.push(i);
                 continue;
@@ -174,8 +157,36 @@ impl Dae {
     }
 }
 
-/// The replacement of symbol `s` (a derivative of an eliminated variable).
-fn alias_expr(pool: &mut ExprPool, aliases: &[Option<Alias>], s: Sym, dep: &dyn crate::symbolic::TimeDependence) -> ExprId {
+/// `e` with every eliminated variable (and its derivatives) replaced by
+/// what it is an alias of; `cache` keeps replacements across calls.
+pub fn substitute_aliases(
+    pool: &mut ExprPool,
+    aliases: &[Option<Alias>],
+    e: ExprId,
+    dep: &dyn crate::symbolic::TimeDependence,
+    cache: &mut HashMap<Sym, ExprId>,
+) -> ExprId {
+    let mut map: Vec<(Sym, ExprId)> = Vec::new();
+    for s in pool.symbols(e) {
+        if aliases[s.var.0 as usize].is_none() {
+            continue;
+        }
+        let rep = match cache.get(&s) {
+            Some(r) => *r,
+            None => {
+                let r = alias_expr(pool, aliases, s, dep);
+                cache.insert(s, r);
+                r
+            }
+        };
+        map.push((s, rep));
+    }
+    pool.substitute_all(e, &map)
+}
+
+/// The replacement of symbol `s` (an eliminated variable or a derivative
+/// of one).
+pub fn alias_expr(pool: &mut ExprPool, aliases: &[Option<Alias>], s: Sym, dep: &dyn crate::symbolic::TimeDependence) -> ExprId {
     match aliases[s.var.0 as usize].clone().expect("eliminated variable") {
         Alias::Var { sign, rep } => {
             let r = pool.sym(Sym { var: rep, order: s.order });

@@ -314,12 +314,7 @@ fn initialization(
         let start = pool.constant(v.start_value.unwrap_or(0.0));
         let value = match &ir.dae.aliases[i] {
             None => pool.var(VarId(i as u32)),
-            Some(Alias::Var { sign, rep }) => {
-                let r = pool.var(*rep);
-                let c = pool.constant(*sign);
-                pool.mul(c, r)
-            }
-            Some(Alias::Known(e)) => *e,
+            Some(_) => super::dae::alias_expr(pool, &ir.dae.aliases, Sym::new(VarId(i as u32)), &dep),
         };
         let residual = pool.sub(value, start);
         if pool.as_const(residual).is_some() {
@@ -333,11 +328,12 @@ fn initialization(
         }
         equations.push((residual, Origin { kind: crate::flatten::flat::OriginKind::Binding { variable: VarId(i as u32) }, span: v.user_span }));
     }
+    let mut cache = HashMap::default();
     for eq in &model.initial_equations {
         let l = pool.from_flat(&eq.lhs, &dep);
         let r = pool.from_flat(&eq.rhs, &dep);
         let res = pool.sub(l, r);
-        let res = substitute_aliases(pool, &ir.dae.aliases, res, &dep);
+        let res = super::dae::substitute_aliases(pool, &ir.dae.aliases, res, &dep, &mut cache);
         equations.push((res, eq.origin.clone()));
     }
     let row = |pool: &ExprPool, e: ExprId| -> Vec<u32> {
@@ -450,29 +446,6 @@ fn initialization(
 
 fn model_span(model: &FlatModel) -> Span {
     model.variables.first().map(|v| v.user_span).unwrap_or(Span { file: crate::diagnostic::FileId(0), start: 0, end: 0 })
-}
-
-fn substitute_aliases(pool: &mut ExprPool, aliases: &[Option<Alias>], e: ExprId, dep: &dyn crate::symbolic::TimeDependence) -> ExprId {
-    let mut map = Vec::new();
-    for s in pool.symbols(e) {
-        let Some(a) = &aliases[s.var.0 as usize] else { continue };
-        let rep = match a {
-            Alias::Var { sign, rep } => {
-                let r = pool.sym(Sym { var: *rep, order: s.order });
-                let c = pool.constant(*sign);
-                pool.mul(c, r)
-            }
-            Alias::Known(k) => {
-                let mut d = *k;
-                for _ in 0..s.order {
-                    d = pool.time_derivative(d, dep);
-                }
-                d
-            }
-        };
-        map.push((s, rep));
-    }
-    pool.substitute_all(e, &map)
 }
 
 impl ReducedSystem {
