@@ -36,8 +36,6 @@ pub struct SparseLu {
     /// cj of the current factorization, and solves since it was made.
     cj_factored: f64,
     solves_since: usize,
-    /// Factorizations made (for statistics).
-    pub factorizations: usize,
 }
 
 impl SparseLu {
@@ -55,7 +53,6 @@ impl SparseLu {
             last_flag: 0,
             cj_factored: 0.0,
             solves_since: 0,
-            factorizations: 0,
         }
     }
 
@@ -117,7 +114,6 @@ impl SparseLu {
                 self.lu = Some(lu);
                 self.cj_factored = cj;
                 self.solves_since = 0;
-                self.factorizations += 1;
                 0
             }
             // A singular matrix: recoverable, IDA retries with a smaller step.
