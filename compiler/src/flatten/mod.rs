@@ -1008,20 +1008,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             InstKind::Model { .. } | InstKind::Array { .. } => {
                 for &c in &node.children {
                     let cn = &self.tree.node(c).name;
-                    let r = if rel.is_empty() {
-                        cn.clone()
-                    } else if cn.starts_with('[') {
-                        format!("{rel}{cn}")
-                    } else {
-                        format!("{rel}.{cn}")
-                    };
                     let r = match &node.kind {
                         // Array elements are named `x[i]`; keep only `[i]`.
                         InstKind::Array { .. } => {
                             let idx = cn.find('[').map_or(cn.as_str(), |i| &cn[i..]);
                             format!("{rel}{idx}")
                         }
-                        _ => r,
+                        _ if rel.is_empty() => cn.clone(),
+                        _ => format!("{rel}.{cn}"),
                     };
                     self.leaves(c, r, f);
                 }
