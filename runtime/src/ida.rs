@@ -27,6 +27,12 @@ pub trait DaeProblem {
     }
     /// Writes the root functions at (t, y, y').
     fn roots(&mut self, _t: f64, _y: &[f64], _yp: &[f64], _g: &mut [f64]) {}
+    /// For each residual, the unknown it is matched to (solved for) in the
+    /// compiler's BLT, if known: the sparse solver puts these entries on
+    /// the diagonal, where pivoting keeps them and fill-in stays small.
+    fn matching(&self) -> Option<Vec<usize>> {
+        None
+    }
 }
 
 /// What an integration call ended with.
@@ -116,6 +122,9 @@ pub struct Ida<P: DaeProblem + 'static> {
     data: Box<UserData<P>>,
     n: usize,
     t: f64,
+    /// Counters of the runs before the last restart (IDAReInit zeroes
+    /// IDA's own).
+    earlier: Stats,
 }
 
 fn slice<'a>(v: sun::N_Vector, n: usize) -> &'a [f64] {
@@ -224,6 +233,7 @@ impl<P: DaeProblem + 'static> Ida<P> {
             data: Box::new(UserData { problem, panicked: false }),
             n,
             t: t0,
+            earlier: Stats::default(),
         };
         // SAFETY: every object is created here, checked for null, and owned
         // by `ida`, whose Drop frees what was created even on early return.
@@ -263,7 +273,8 @@ impl<P: DaeProblem + 'static> Ida<P> {
                     // which frees the linear solver before it.
                     (*data).problem.jacobian(t, cj, y, yp, out)
                 });
-                ida.ls = crate::sparse::new_linear_solver(ida.ctx, crate::sparse::SparseLu::new(n, jac));
+                let matching = ida.data.problem.matching();
+                ida.ls = crate::sparse::new_linear_solver(ida.ctx, crate::sparse::SparseLu::new(n, jac, matching));
                 if ida.ls.is_null() {
                     return Err(fail("setup (sparse solver)", -1));
                 }
@@ -331,6 +342,7 @@ impl<P: DaeProblem + 'static> Ida<P> {
     /// algebraic unknowns and derivatives consistent again.
     pub fn restart(&mut self, tout1: f64) -> Result<(), IdaError> {
         // SAFETY: mem, y and yp are live and owned by self.
+        self.earlier = self.stats();
         let flag = unsafe { sun::IDAReInit(self.mem, self.t, self.y, self.yp) };
         self.result(flag, "restart after an event")?;
         self.consistent_start(tout1)
@@ -398,11 +410,17 @@ impl<P: DaeProblem + 'static> Ida<P> {
             sun::IDAGetNumErrTestFails(self.mem, &mut d);
             sun::IDAGetNumNonlinSolvConvFails(self.mem, &mut e);
         }
-        s.steps = i64::from(a);
-        s.residual_evals = i64::from(b);
-        s.jacobian_evals = i64::from(c);
-        s.error_test_failures = i64::from(d);
-        s.convergence_failures = i64::from(e);
+        if !self.ls.is_null() && self.mat.is_null() {
+            // The sparse solver counts its own factorizations.
+            // SAFETY: a matrix-embedded `ls` is always ours (see `new`).
+            c = unsafe { crate::sparse::factorizations(self.ls) } as c_long;
+        }
+        let e0 = &self.earlier;
+        s.steps = e0.steps + i64::from(a);
+        s.residual_evals = e0.residual_evals + i64::from(b);
+        s.jacobian_evals = if self.mat.is_null() { i64::from(c) } else { e0.jacobian_evals + i64::from(c) };
+        s.error_test_failures = e0.error_test_failures + i64::from(d);
+        s.convergence_failures = e0.convergence_failures + i64::from(e);
         s
     }
 }

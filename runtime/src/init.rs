@@ -16,13 +16,6 @@ use vib_compiler::structure::matching::{maximum_matching, Incidence};
 use vib_compiler::structure::reduced::ReducedSystem;
 use vib_compiler::symbolic::{ExprId, Sym};
 
-/// Where an unknown of the initialization lives in IDA's vectors.
-#[derive(Copy, Clone, Debug, PartialEq)]
-enum Loc {
-    Y(usize),
-    Yp(usize),
-}
-
 /// Solves the initialization system; on success `y`, `yp` are consistent.
 pub fn initialize(
     model: &FlatModel,
@@ -34,14 +27,14 @@ pub fn initialize(
 ) -> Result<(), IdaError> {
     let fail = |flag: String| IdaError { flag, time: t, during: "initialization", culprits: Vec::new() };
     let init = sys.initialization.clone();
-    let loc_of = |s: Sym| match source(s) {
-        Source::Y(i) => Some(Loc::Y(i)),
-        Source::Yp(i) => Some(Loc::Yp(i)),
-        Source::Value(_) => None,
+    // The initialization's own unknown vector `u`: every symbol it solves
+    // for, the unknowns that IDA does not store (observed variables) too.
+    let cols: Vec<Sym> = init.unknowns.clone();
+    let col_of: rustc_hash::FxHashMap<Sym, usize> = cols.iter().enumerate().map(|(i, s)| (*s, i)).collect();
+    let init_source = |s: Sym| match col_of.get(&s) {
+        Some(&i) => Source::Y(i),
+        None => source(s),
     };
-    // Columns: the initialization's unknowns that IDA stores.
-    let cols: Vec<(Sym, Loc)> = init.unknowns.iter().filter_map(|s| loc_of(*s).map(|l| (*s, l))).collect();
-    let col_of: rustc_hash::FxHashMap<Sym, usize> = cols.iter().enumerate().map(|(i, (s, _))| (*s, i)).collect();
     let residuals: Vec<ExprId> = init.equations.iter().map(|(e, _)| *e).collect();
     let mut rows: Vec<Vec<usize>> = Vec::with_capacity(residuals.len());
     let mut jac: Vec<Vec<(usize, ExprId)>> = Vec::with_capacity(residuals.len());
@@ -73,30 +66,27 @@ pub fn initialize(
     let eq_of: Vec<usize> = m.var_to_eq.iter().map(|e| e.expect("perfect") as usize).collect();
     let blocks = blt::sort(&rows, &eq_of);
 
-    let mut roots = residuals.clone();
-    roots.extend(jac.iter().flatten().map(|(_, e)| *e));
-    let mut tape = Tape::new(&sys.pool, &roots, source);
+    // One tape program per block: a block's Newton iteration evaluates
+    // only its own residuals and derivatives (linear in the model's size
+    // overall, where evaluating everything per block would be quadratic).
+    let groups: Vec<Vec<ExprId>> = blocks
+        .iter()
+        .map(|b| b.equations.iter().flat_map(|e| std::iter::once(residuals[*e]).chain(jac[*e].iter().map(|(_, d)| *d))).collect())
+        .collect();
+    let group_refs: Vec<&[ExprId]> = groups.iter().map(|g| &g[..]).collect();
+    let mut tape = Tape::with_programs(&sys.pool, &group_refs, &init_source);
     // Start values as the first guess of every unknown.
-    for (s, l) in &cols {
-        let guess = if s.order == 0 { model.var(s.var).start_value.unwrap_or(0.0) } else { 0.0 };
-        match l {
-            Loc::Y(i) => y[*i] = guess,
-            Loc::Yp(i) => yp[*i] = guess,
-        }
-    }
-    let set = |y: &mut [f64], yp: &mut [f64], l: Loc, v: f64| match l {
-        Loc::Y(i) => y[i] += v,
-        Loc::Yp(i) => yp[i] += v,
-    };
-    for b in &blocks {
+    let mut u: Vec<f64> = cols.iter().map(|s| if s.order == 0 { model.var(s.var).start_value.unwrap_or(0.0) } else { 0.0 }).collect();
+    let none: Vec<f64> = Vec::new();
+    for (program, b) in blocks.iter().enumerate() {
         let unknowns: Vec<usize> = b.unknowns.clone();
         let eqs: Vec<usize> = b.equations.clone();
         let k = eqs.len();
-        let residual_norm = |tape: &mut Tape, y: &[f64], yp: &[f64]| -> f64 {
-            tape.run(t, y, yp);
+        let residual_norm = |tape: &mut Tape, u: &[f64]| -> f64 {
+            tape.run_program(program, t, u, &none);
             eqs.iter().map(|e| tape.value(residuals[*e]).abs()).fold(0.0, f64::max)
         };
-        let mut current = residual_norm(&mut tape, y, yp);
+        let mut current = residual_norm(&mut tape, &u);
         for _ in 0..60 {
             if current <= 1e-11 {
                 break;
@@ -114,24 +104,32 @@ pub fn initialize(
             let mut scale = 1.0;
             loop {
                 for (bpos, c) in unknowns.iter().enumerate() {
-                    set(y, yp, cols[*c].1, scale * step[bpos]);
+                    u[*c] += scale * step[bpos];
                 }
-                let next = residual_norm(&mut tape, y, yp);
+                let next = residual_norm(&mut tape, &u);
                 if next.is_finite() && (next < current || scale < 1e-4) {
                     current = next;
                     break;
                 }
                 for (bpos, c) in unknowns.iter().enumerate() {
-                    set(y, yp, cols[*c].1, -scale * step[bpos]);
+                    u[*c] -= scale * step[bpos];
                 }
                 // Restore the tape's values at the accepted point.
-                residual_norm(&mut tape, y, yp);
+                residual_norm(&mut tape, &u);
                 scale *= 0.5;
             }
         }
         if current.is_nan() || current > 1e-8 {
-            let names: Vec<String> = unknowns.iter().map(|c| sys.sym_name(cols[*c].0)).collect();
+            let names: Vec<String> = unknowns.iter().map(|c| sys.sym_name(cols[*c])).collect();
             return Err(fail(format!("the equations for {} did not converge (residual {current:e})", names.join(", "))));
+        }
+    }
+    // Hand IDA its part.
+    for (s, value) in cols.iter().zip(&u) {
+        match source(*s) {
+            Source::Y(i) => y[i] = *value,
+            Source::Yp(i) => yp[i] = *value,
+            Source::Value(_) => {}
         }
     }
     Ok(())

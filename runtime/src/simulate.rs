@@ -6,7 +6,7 @@
 use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
 use crate::tape::{Source, Tape};
 use vib_compiler::flatten::flat::FlatModel;
-use vib_compiler::structure::reduced::{Output, ReducedSystem};
+use vib_compiler::structure::reduced::{Output, ReducedSystem, Unknown};
 use vib_compiler::symbolic::{ExprId, Sym};
 
 /// What to simulate: the experiment, with defaults.
@@ -97,15 +97,25 @@ pub struct Failure {
 enum Column {
     Y(usize, f64),
     Expr(ExprId, f64),
+    /// A register of the output program.
+    Reg(u32, f64),
 }
+
+/// The tape's programs.
+const RESIDUALS: usize = 0;
+const JACOBIAN: usize = 1;
+const OUTPUTS: usize = 2;
 
 struct Problem {
     n: usize,
     ns: usize,
     tape: Tape,
-    residuals: Vec<ExprId>,
-    /// (row, column, ∂F/∂y or ∂F/∂y' expression, is it the y' part?)
-    jacobian: Vec<(usize, usize, ExprId, bool)>,
+    /// Registers of the residuals.
+    residuals: Vec<u32>,
+    /// (row, column, register of ∂F/∂y or ∂F/∂y', is it the y' part?)
+    jacobian: Vec<(usize, usize, u32, bool)>,
+    /// The column each residual solves for (the compiler's BLT matching).
+    matching: Vec<usize>,
 }
 
 impl DaeProblem for Problem {
@@ -116,18 +126,18 @@ impl DaeProblem for Problem {
         (0..self.n).map(|i| i < self.ns).collect()
     }
     fn residual(&mut self, t: f64, y: &[f64], yp: &[f64], r: &mut [f64]) -> bool {
-        self.tape.run(t, y, yp);
+        self.tape.run_program(RESIDUALS, t, y, yp);
         let mut finite = true;
         for (ri, e) in r.iter_mut().zip(&self.residuals) {
-            *ri = self.tape.value(*e);
+            *ri = self.tape.reg(*e);
             finite &= ri.is_finite();
         }
         finite
     }
     fn jacobian(&mut self, t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64)) {
-        self.tape.run(t, y, yp);
+        self.tape.run_program(JACOBIAN, t, y, yp);
         for (row, col, e, is_yp) in &self.jacobian {
-            let v = self.tape.value(*e);
+            let v = self.tape.reg(*e);
             out(*row, *col, if *is_yp { cj * v } else { v });
         }
     }
@@ -135,8 +145,11 @@ impl DaeProblem for Problem {
         self.tape.n_relations()
     }
     fn roots(&mut self, t: f64, y: &[f64], yp: &[f64], g: &mut [f64]) {
-        self.tape.run(t, y, yp);
+        self.tape.run_program(RESIDUALS, t, y, yp);
         self.tape.root_values(g);
+    }
+    fn matching(&self) -> Option<Vec<usize>> {
+        Some(self.matching.clone())
     }
 }
 
@@ -194,25 +207,42 @@ pub fn simulate_with_progress(
     // Output columns: every variable that is not a parameter.
     let mut names = Vec::new();
     let mut columns = Vec::new();
-    let mut roots = residuals.clone();
-    roots.extend(jacobian.iter().map(|j| j.2));
+    let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
+    let mut shown = Vec::new();
     for (i, (name, out)) in sys.outputs.iter().enumerate() {
         let col = resolve(&sys.outputs, i, ns);
         match (out, col) {
             (Output::Parameter(_), _) | (_, None) => continue,
             (_, Some(c)) => {
                 if let Column::Expr(e, _) = c {
-                    roots.push(e);
+                    shown.push(e);
                 }
                 names.push(name.clone());
                 columns.push(c);
             }
         }
     }
-    let tape = Tape::new(&sys.pool, &roots, &source);
+    let tape = Tape::with_programs(&sys.pool, &[&residuals, &derivatives, &shown], &source);
+    let columns: Vec<Column> = columns
+        .into_iter()
+        .map(|c| match c {
+            Column::Expr(e, sign) => Column::Reg(tape.slot(e), sign),
+            c => c,
+        })
+        .collect();
+    let residuals: Vec<u32> = residuals.iter().map(|e| tape.slot(*e)).collect();
+    let jacobian: Vec<(usize, usize, u32, bool)> = jacobian.into_iter().map(|(r, c, e, yp)| (r, c, tape.slot(e), yp)).collect();
     // Names of IDA's unknowns, for failure reports.
     let sys_names: Vec<String> = sys.states.iter().chain(sys.algebraic.iter()).map(|s| sys.sym_name(*s)).collect();
-    let problem = Problem { n, ns, tape, residuals, jacobian };
+    let matching = sys
+        .equations
+        .iter()
+        .map(|e| match e.solves {
+            Unknown::StateDerivative(k) => k,
+            Unknown::Algebraic(j) => ns + j,
+        })
+        .collect();
+    let problem = Problem { n, ns, tape, residuals, jacobian, matching };
 
     // Consistent start: the initialization system (fixed starts, initial
     // equations, the DAE itself) solved block by block.
@@ -246,12 +276,13 @@ pub fn simulate_with_progress(
         let y = ida.y().to_vec();
         let yp = ida.yp().to_vec();
         let p = ida.problem();
-        p.tape.run(t, &y, &yp);
+        p.tape.run_program(OUTPUTS, t, &y, &yp);
         let row: Vec<f64> = columns
             .iter()
             .map(|c| match c {
                 Column::Y(k, sign) => sign * y[*k],
-                Column::Expr(e, sign) => sign * p.tape.value(*e),
+                Column::Reg(r, sign) => sign * p.tape.reg(*r),
+                Column::Expr(..) => unreachable!("output expressions are lowered to registers"),
             })
             .collect();
         results.times.push(t);
@@ -304,7 +335,7 @@ fn resolve(outputs: &[(String, Output)], i: usize, ns: usize) -> Option<Column> 
     let direct = |o: &Output, sign: f64| match o {
         Output::State(k) => Some(Column::Y(*k, sign)),
         Output::Algebraic(j) => Some(Column::Y(ns + j, sign)),
-        Output::Known(e) => Some(Column::Expr(*e, sign)),
+        Output::Known(e) | Output::Observed(e) => Some(Column::Expr(*e, sign)),
         _ => None,
     };
     match &outputs[i].1 {

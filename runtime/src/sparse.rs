@@ -5,15 +5,27 @@
 //! its setup, so the solver decides itself when to refactorize. When it
 //! does, it asks IDA for the current t, y, y′ and cj, has the problem write
 //! the Jacobian dF/dy + cj·dF/dy′ as triplets into a fixed pattern, and
-//! factorizes it, reusing the symbolic factorization (the pattern only
-//! grows). Between factorizations it is a modified Newton method, as IDA's
+//! factorizes it, reusing the fill-reducing order (the pattern only
+//! grows).
+//!
+//! Fill-in: the rows are permuted by the compiler's BLT matching, so that
+//! the entry of each equation for the unknown it solves sits on the
+//! diagonal, and the columns (symmetrically) by AMD on A + Aᵀ; faer's
+//! simplicial LU then pivots on the diagonal almost always. On a chain of
+//! masses this gives no fill at all: nnz(L + U) ≈ nnz(A), where COLAMD
+//! with free partial pivoting gave 50× more and made large runs quadratic.
+//!
+//! Between factorizations it is a modified Newton method, as IDA's
 //! own direct solvers are: it refactorizes when cj has moved by more than
 //! 25 %, after 20 solves, or after a failed solve, and scales each solution
 //! by 2/(1 + cj/cj₀) for a factorization made at cj₀ (IDA's own correction).
 
-use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::{Lu, SymbolicLu};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::perm::PermRef;
+use faer::sparse::linalg::amd;
+use faer::sparse::linalg::lu::simplicial::{self, SimplicialLu};
 use faer::sparse::{SparseColMat, Triplet};
+use faer::{Conj, Par};
 use std::os::raw::{c_int, c_void};
 use sundials_sys as sun;
 
@@ -22,37 +34,59 @@ pub type JacobianFn = dyn FnMut(f64, f64, &[f64], &[f64], &mut dyn FnMut(usize, 
 
 pub struct SparseLu {
     n: usize,
+    /// `row_to[r]`: where residual r goes in the factorized matrix, so that
+    /// the matched entries form the diagonal (identity without a matching).
+    row_to: Vec<usize>,
     ida_mem: *mut c_void,
     jacobian: Box<JacobianFn>,
     /// Position of each (row, column) in the value array, from the first setup.
     slot: rustc_hash::FxHashMap<(usize, usize), usize>,
     pattern: Vec<(usize, usize)>,
     values: Vec<f64>,
-    symbolic: Option<SymbolicLu<usize>>,
-    /// Pattern size when `symbolic` was computed.
+    /// The fill-reducing column order (forward, inverse), once per pattern.
+    col_perm: Option<(Vec<usize>, Vec<usize>)>,
+    /// Pattern size when `col_perm` was computed.
     symbolic_len: usize,
-    lu: Option<Lu<usize, f64>>,
+    numeric: SimplicialLu<usize, f64>,
+    row_perm: (Vec<usize>, Vec<usize>),
+    /// Is `numeric` a valid factorization of the current pattern?
+    factored: bool,
+    /// Workspace for factorizing and solving.
+    scratch: MemBuffer,
     last_flag: c_int,
     /// cj of the current factorization, and solves since it was made.
     cj_factored: f64,
     solves_since: usize,
+    /// Jacobian evaluations and factorizations since the solver was made.
+    factorizations: usize,
 }
 
 impl SparseLu {
-    pub fn new(n: usize, jacobian: Box<JacobianFn>) -> SparseLu {
+    /// A solver for `n` unknowns; `matching[r]` is the unknown residual r
+    /// is solved for, if known (a perfect matching, as BLT gives).
+    pub fn new(n: usize, jacobian: Box<JacobianFn>, matching: Option<Vec<usize>>) -> SparseLu {
+        let row_to = match matching {
+            Some(m) if is_permutation(&m, n) => m,
+            _ => (0..n).collect(),
+        };
         SparseLu {
             n,
+            row_to,
             ida_mem: std::ptr::null_mut(),
             jacobian,
             slot: rustc_hash::FxHashMap::default(),
             pattern: Vec::new(),
             values: Vec::new(),
-            symbolic: None,
+            col_perm: None,
             symbolic_len: 0,
-            lu: None,
+            numeric: SimplicialLu::new(),
+            row_perm: (vec![0; n], vec![0; n]),
+            factored: false,
+            scratch: MemBuffer::new(StackReq::empty()),
             last_flag: 0,
             cj_factored: 0.0,
             solves_since: 0,
+            factorizations: 0,
         }
     }
 
@@ -78,8 +112,9 @@ impl SparseLu {
             )
         };
         self.values.iter_mut().for_each(|v| *v = 0.0);
-        let (slot, pattern, values) = (&mut self.slot, &mut self.pattern, &mut self.values);
+        let (slot, pattern, values, row_to) = (&mut self.slot, &mut self.pattern, &mut self.values, &self.row_to);
         (self.jacobian)(t, cj, ys, yps, &mut |r, c, v| {
+            let r = row_to[r];
             let k = *slot.entry((r, c)).or_insert_with(|| {
                 pattern.push((r, c));
                 values.push(0.0);
@@ -99,25 +134,42 @@ impl SparseLu {
             self.pattern.iter().zip(&self.values).map(|(&(r, c), &v)| Triplet::new(r, c, v)).collect();
         let Ok(mat) = SparseColMat::<usize, f64>::try_new_from_triplets(self.n, self.n, &triplets) else { return -1 };
         // The pattern only grows when a new entry shows up (an `if` branch
-        // taken for the first time); then the symbolic factorization is redone.
-        if self.symbolic.is_none() || self.symbolic_len != self.pattern.len() {
-            match SymbolicLu::try_new(mat.symbolic()) {
-                Ok(s) => {
-                    self.symbolic = Some(s);
-                    self.symbolic_len = self.pattern.len();
-                }
-                Err(_) => return -1,
+        // taken for the first time); then the column order is redone.
+        if self.col_perm.is_none() || self.symbolic_len != self.pattern.len() {
+            let (n, nnz) = (self.n, self.pattern.len());
+            let mut fwd = vec![0usize; n];
+            let mut inv = vec![0usize; n];
+            // A symmetric fill-reducing order (AMD on A + Aᵀ), applied to
+            // columns; with the matched entries on the diagonal, partial
+            // pivoting mostly keeps them, and the order stays symmetric.
+            let mut mem = MemBuffer::new(amd::order_scratch::<usize>(n, nnz));
+            if amd::order(&mut fwd, &mut inv, mat.symbolic(), amd::Control::default(), MemStack::new(&mut mem)).is_err() {
+                return -1;
             }
+            self.scratch = MemBuffer::new(StackReq::any_of(&[
+                simplicial::factorize_simplicial_numeric_lu_scratch::<usize, f64>(n, n),
+                simplicial::solve_in_place_scratch::<usize, f64>(n, 1, Par::Seq),
+            ]));
+            self.col_perm = Some((fwd, inv));
+            self.symbolic_len = self.pattern.len();
         }
-        match Lu::try_new_with_symbolic(self.symbolic.clone().expect("symbolic"), mat.as_ref()) {
-            Ok(lu) => {
-                self.lu = Some(lu);
+        let Some((fwd, inv)) = &self.col_perm else { return -1 };
+        let col_perm = PermRef::new_checked(fwd, inv, self.n);
+        let stack = MemStack::new(&mut self.scratch);
+        let (rf, ri) = (&mut self.row_perm.0, &mut self.row_perm.1);
+        match simplicial::factorize_simplicial_numeric_lu(rf, ri, &mut self.numeric, mat.as_ref(), col_perm, stack) {
+            Ok(()) => {
+                self.factorizations += 1;
+                self.factored = true;
                 self.cj_factored = cj;
                 self.solves_since = 0;
                 0
             }
             // A singular matrix: recoverable, IDA retries with a smaller step.
-            Err(_) => 1,
+            Err(_) => {
+                self.factored = false;
+                1
+            }
         }
     }
 
@@ -125,7 +177,7 @@ impl SparseLu {
         let mut cj = 0.0;
         // SAFETY: ida_mem is the live IDA instance this solver is attached to.
         unsafe { sun::IDAGetCurrentCj(self.ida_mem, &mut cj) };
-        let stale = self.lu.is_none()
+        let stale = !self.factored
             || self.last_flag != 0
             || self.solves_since >= 20
             || (cj / self.cj_factored - 1.0).abs() > 0.25;
@@ -135,10 +187,15 @@ impl SparseLu {
                 return flag;
             }
         }
-        let Some(lu) = &self.lu else { return -1 };
-        x.copy_from_slice(b);
-        let mut col = faer::MatMut::from_column_major_slice_mut(x, self.n, 1);
-        lu.solve_in_place(col.as_mut());
+        let Some((fwd, inv)) = &self.col_perm else { return -1 };
+        for (r, v) in b.iter().enumerate() {
+            x[self.row_to[r]] = *v;
+        }
+        let col = faer::MatMut::from_column_major_slice_mut(x, self.n, 1);
+        let stack = MemStack::new(&mut self.scratch);
+        let row_perm = PermRef::new_checked(&self.row_perm.0, &self.row_perm.1, self.n);
+        let col_perm = PermRef::new_checked(fwd, inv, self.n);
+        self.numeric.solve_in_place_with_conj(row_perm, col_perm, Conj::No, col, Par::Seq, stack);
         let ratio = cj / self.cj_factored;
         if (ratio - 1.0).abs() > 1e-12 {
             let scale = 2.0 / (1.0 + ratio);
@@ -151,6 +208,11 @@ impl SparseLu {
             1
         }
     }
+}
+
+fn is_permutation(m: &[usize], n: usize) -> bool {
+    let mut seen = vec![false; n];
+    m.len() == n && m.iter().all(|&c| c < n && !std::mem::replace(&mut seen[c], true))
 }
 
 unsafe fn content(s: sun::SUNLinearSolver) -> &'static mut SparseLu {
@@ -216,6 +278,14 @@ pub unsafe fn new_linear_solver(ctx: sun::SUNContext, solver: SparseLu) -> sun::
     (*ops).free = Some(free);
     (*s).content = Box::into_raw(Box::new(solver)) as *mut c_void;
     s
+}
+
+/// Jacobian evaluations (each followed by a factorization) so far.
+///
+/// # Safety
+/// `s` must come from [`new_linear_solver`].
+pub unsafe fn factorizations(s: sun::SUNLinearSolver) -> usize {
+    content(s).factorizations
 }
 
 /// Tells the solver which IDA instance to ask for the current point.

@@ -42,6 +42,12 @@ pub struct Tape {
     slot_of: rustc_hash::FxHashMap<ExprId, u32>,
     /// Relations that generate events: (op index, relation, lhs, rhs).
     relations: Vec<(usize, Cmp, u32, u32)>,
+    /// For each op, its index in `relations` (`u32::MAX` if none).
+    relation_of: Vec<u32>,
+    /// Sub-programs: the sorted op indices one group of roots needs (the
+    /// residuals, the Jacobian, the outputs), so that a residual
+    /// evaluation does not compute the Jacobian.
+    programs: Vec<Vec<u32>>,
     /// The value each event relation holds between events.
     pub modes: Vec<bool>,
     /// Hold the event relations at `modes` (during integration), or
@@ -52,6 +58,14 @@ pub struct Tape {
 impl Tape {
     /// Builds the tape for `roots`; `source` says where each symbol's value is.
     pub fn new(pool: &ExprPool, roots: &[ExprId], source: &dyn Fn(Sym) -> Source) -> Tape {
+        Tape::with_programs(pool, &[roots], source)
+    }
+
+    /// Builds one tape for several groups of roots, with a program per
+    /// group ([`Tape::run_program`]); relation operands join group 0.
+    pub fn with_programs(pool: &ExprPool, groups: &[&[ExprId]], source: &dyn Fn(Sym) -> Source) -> Tape {
+        let roots: Vec<ExprId> = groups.iter().flat_map(|g| g.iter().copied()).collect();
+        let roots = &roots[..];
         let mut needed = rustc_hash::FxHashSet::default();
         let mut stack: Vec<ExprId> = roots.to_vec();
         while let Some(e) = stack.pop() {
@@ -115,7 +129,44 @@ impl Tape {
             }
         }
         let modes = vec![false; relations.len()];
-        Tape { ops, regs, slot_of, relations, modes, held: false }
+        let mut relation_of = vec![u32::MAX; ops.len()];
+        for (k, (i, ..)) in relations.iter().enumerate() {
+            relation_of[*i] = k as u32;
+        }
+        let mut programs = Vec::with_capacity(groups.len());
+        // `seen[i] == g + 1`: op i is already in program g.
+        let mut seen = vec![0u32; ops.len()];
+        for (g, group) in groups.iter().enumerate() {
+            let stamp = g as u32 + 1;
+            let mut stack: Vec<u32> = group.iter().map(|e| slot_of[e]).collect();
+            if g == 0 {
+                // Root functions need the relations' operands.
+                stack.extend(relations.iter().flat_map(|(i, _, a, b)| [*i as u32, *a, *b]));
+            }
+            let mut program = Vec::new();
+            while let Some(i) = stack.pop() {
+                if std::mem::replace(&mut seen[i as usize], stamp) == stamp {
+                    continue;
+                }
+                program.push(i);
+                stack.extend(op_args(&ops[i as usize]));
+            }
+            // Children have smaller indices: sorted is evaluation order.
+            program.sort_unstable();
+            programs.push(program);
+        }
+        Tape { ops, regs, slot_of, relations, relation_of, programs, modes, held: false }
+    }
+
+    /// The register that holds root `e` (for [`Tape::reg`]).
+    pub fn slot(&self, e: ExprId) -> u32 {
+        self.slot_of[&e]
+    }
+
+    /// The value in a register after a run.
+    #[inline]
+    pub fn reg(&self, slot: u32) -> f64 {
+        self.regs[slot as usize]
     }
 
     /// How many relations generate events.
@@ -154,42 +205,53 @@ impl Tape {
 
     /// Evaluates every node at (t, y, y').
     pub fn run(&mut self, t: f64, y: &[f64], yp: &[f64]) {
-        let r = &mut self.regs;
-        let mut next_rel = 0usize;
-        let mut args = [0.0f64; 4];
         for i in 0..self.ops.len() {
-            let v = match &self.ops[i] {
-                Op::Const(c) => *c,
-                Op::Load(Source::Y(k)) => y[*k],
-                Op::Load(Source::Yp(k)) => yp[*k],
-                Op::Load(Source::Value(v)) => *v,
-                Op::Time => t,
-                Op::Add(a, b) => r[*a as usize] + r[*b as usize],
-                Op::Mul(a, b) => r[*a as usize] * r[*b as usize],
-                Op::Div(a, b) => r[*a as usize] / r[*b as usize],
-                Op::Pow(a, b) => r[*a as usize].powf(r[*b as usize]),
-                Op::Neg(a) => -r[*a as usize],
-                Op::Call(f, xs) => {
-                    for (k, x) in xs.iter().enumerate().take(4) {
-                        args[k] = r[*x as usize];
-                    }
-                    f.apply(&args[..xs.len().min(4)])
+            self.step(i, t, y, yp);
+        }
+    }
+
+    /// Evaluates the nodes of program `p` at (t, y, y').
+    pub fn run_program(&mut self, p: usize, t: f64, y: &[f64], yp: &[f64]) {
+        let program = std::mem::take(&mut self.programs[p]);
+        for &i in &program {
+            self.step(i as usize, t, y, yp);
+        }
+        self.programs[p] = program;
+    }
+
+    #[inline]
+    fn step(&mut self, i: usize, t: f64, y: &[f64], yp: &[f64]) {
+        let r = &self.regs;
+        let v = match &self.ops[i] {
+            Op::Const(c) => *c,
+            Op::Load(Source::Y(k)) => y[*k],
+            Op::Load(Source::Yp(k)) => yp[*k],
+            Op::Load(Source::Value(v)) => *v,
+            Op::Time => t,
+            Op::Add(a, b) => r[*a as usize] + r[*b as usize],
+            Op::Mul(a, b) => r[*a as usize] * r[*b as usize],
+            Op::Div(a, b) => r[*a as usize] / r[*b as usize],
+            Op::Pow(a, b) => r[*a as usize].powf(r[*b as usize]),
+            Op::Neg(a) => -r[*a as usize],
+            Op::Call(f, xs) => {
+                let mut args = [0.0f64; 4];
+                for (k, x) in xs.iter().enumerate().take(4) {
+                    args[k] = r[*x as usize];
                 }
-                Op::If(c, a, b) => {
-                    if r[*c as usize] != 0.0 {
-                        r[*a as usize]
-                    } else {
-                        r[*b as usize]
-                    }
+                f.apply(&args[..xs.len().min(4)])
+            }
+            Op::If(c, a, b) => {
+                if r[*c as usize] != 0.0 {
+                    r[*a as usize]
+                } else {
+                    r[*b as usize]
                 }
-                Op::Cmp(_, _, _) if self.held && self.relations.get(next_rel).is_some_and(|rel| rel.0 == i) => {
-                    next_rel += 1;
-                    self.modes[next_rel - 1] as i32 as f64
-                }
-                Op::Cmp(op, a, b) => {
-                    if self.relations.get(next_rel).is_some_and(|rel| rel.0 == i) {
-                        next_rel += 1;
-                    }
+            }
+            Op::Cmp(op, a, b) => {
+                let rel = self.relation_of[i];
+                if self.held && rel != u32::MAX {
+                    self.modes[rel as usize] as i32 as f64
+                } else {
                     let (x, z) = (r[*a as usize], r[*b as usize]);
                     let res = match op {
                         Cmp::Lt => x < z,
@@ -201,12 +263,12 @@ impl Tape {
                     };
                     res as i32 as f64
                 }
-                Op::And(a, b) => ((r[*a as usize] != 0.0) && (r[*b as usize] != 0.0)) as i32 as f64,
-                Op::Or(a, b) => ((r[*a as usize] != 0.0) || (r[*b as usize] != 0.0)) as i32 as f64,
-                Op::Not(a) => (r[*a as usize] == 0.0) as i32 as f64,
-            };
-            r[i] = v;
-        }
+            }
+            Op::And(a, b) => ((r[*a as usize] != 0.0) && (r[*b as usize] != 0.0)) as i32 as f64,
+            Op::Or(a, b) => ((r[*a as usize] != 0.0) || (r[*b as usize] != 0.0)) as i32 as f64,
+            Op::Not(a) => (r[*a as usize] == 0.0) as i32 as f64,
+        };
+        self.regs[i] = v;
     }
 
     /// The value of a root after [`Tape::run`].
@@ -220,5 +282,16 @@ impl Tape {
 
     pub fn is_empty(&self) -> bool {
         self.ops.is_empty()
+    }
+}
+
+/// The registers an op reads.
+fn op_args(op: &Op) -> Vec<u32> {
+    match op {
+        Op::Const(_) | Op::Load(_) | Op::Time => Vec::new(),
+        Op::Neg(a) | Op::Not(a) => vec![*a],
+        Op::Add(a, b) | Op::Mul(a, b) | Op::Div(a, b) | Op::Pow(a, b) | Op::Cmp(_, a, b) | Op::And(a, b) | Op::Or(a, b) => vec![*a, *b],
+        Op::If(c, a, b) => vec![*c, *a, *b],
+        Op::Call(_, xs) => xs.clone(),
     }
 }

@@ -1,11 +1,14 @@
-//! Structural analysis of equation systems. For now: maximum matching and
-//! the Dulmage–Mendelsohn parts, used by the balance check of `flatten`.
-//! Index reduction and BLT sorting build on this module.
+//! Structural analysis of equation systems: matching and the
+//! Dulmage–Mendelsohn parts (the balance check), alias elimination,
+//! Pantelides, dummy derivatives, BLT with tearing, and explicit
+//! elimination of the unknowns that BLT gives explicitly; `reduced` runs
+//! them in that order and builds the runtime's input IR.
 
 pub mod blt;
 pub mod dae;
 pub mod dummy;
 pub mod matching;
+pub mod observed;
 pub mod pantelides;
 pub mod reduced;
 

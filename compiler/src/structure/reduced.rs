@@ -58,6 +58,9 @@ pub enum Output {
     Alias { sign: f64, of: VarId },
     /// An expression of parameters and constants.
     Known(ExprId),
+    /// An unknown eliminated by an explicit equation: an expression of the
+    /// remaining unknowns, the states and their derivatives.
+    Observed(ExprId),
     /// A parameter or constant (its value, when known at compile time).
     Parameter(Option<f64>),
 }
@@ -93,6 +96,9 @@ pub struct ReducedSystem {
     pub initialization: Initialization,
     /// Flat equations removed as aliases or found trivially satisfied.
     pub eliminated_equations: usize,
+    /// Unknowns given explicitly by their equation and eliminated from the
+    /// integrator's system, in evaluation order, with their expressions.
+    pub observed: Vec<(Sym, ExprId)>,
 }
 
 impl ReducedSystem {
@@ -215,29 +221,14 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
             tearing: tearing.iter().map(|c| unknown_of_col(*c)).collect(),
         });
     }
-    // Jacobian sparsity in BLT order: y' columns coincide with y columns.
-    let mut eq_pos = vec![0usize; n_eq];
-    for (pos, e) in blocks.iter().flat_map(|b| b.equations.iter()).enumerate() {
-        eq_pos[*e] = pos;
-    }
-    let mut jacobian = Vec::new();
-    for (e, r) in ir.incidence.iter().enumerate() {
-        let mut cols: Vec<u32> = r
-            .iter()
-            .map(|v| match state_of[*v] {
-                Some(k) => k as u32,
-                None => col(slot[*v].expect("slot")) as u32,
-            })
-            .collect();
-        cols.sort_unstable();
-        cols.dedup();
-        jacobian.extend(cols.into_iter().map(|c| (eq_pos[e] as u32, c)));
-    }
-    jacobian.sort_unstable();
+    // The initialization solves for every unknown, eliminated or not.
+    let initialization = initialization(model, &mut ir, &states, &algebraic, diags)?;
+    let eliminated_unknowns =
+        super::observed::eliminate(model, &mut ir.dae.pool, &mut equations, &mut reduced_blocks, &mut algebraic);
+    let jacobian = jacobian_pattern(&ir.dae.pool, &equations, &states, &algebraic);
 
     let names: Vec<String> = model.variables.iter().map(|v| v.name.clone()).collect();
-    let outputs = outputs(model, &ir.dae.aliases, &states, &algebraic);
-    let initialization = initialization(model, &mut ir, &states, &algebraic, diags)?;
+    let outputs = outputs(model, &ir.dae.aliases, &states, &algebraic, &eliminated_unknowns.observed);
     Ok(ReducedSystem {
         name: model.name.clone(),
         pool: std::mem::take(&mut ir.dae.pool),
@@ -252,11 +243,37 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
         outputs,
         initialization,
         eliminated_equations: eliminated,
+        observed: eliminated_unknowns.observed,
     })
 }
 
-fn outputs(model: &FlatModel, aliases: &[Option<Alias>], states: &[Sym], algebraic: &[Sym]) -> Vec<(String, Output)> {
+/// Non-zeros of dF/dy + cj·dF/dy′, columns `[states…, algebraic…]`.
+fn jacobian_pattern(pool: &ExprPool, equations: &[ReducedEquation], states: &[Sym], algebraic: &[Sym]) -> Vec<(u32, u32)> {
+    let mut column: HashMap<Sym, u32> = HashMap::default();
+    for (k, s) in states.iter().enumerate() {
+        column.insert(*s, k as u32);
+        column.insert(s.der(), k as u32);
+    }
+    for (j, s) in algebraic.iter().enumerate() {
+        column.insert(*s, (states.len() + j) as u32);
+    }
+    let mut jacobian = Vec::new();
+    for (row, eq) in equations.iter().enumerate() {
+        let mut cols: Vec<u32> = pool.symbols(eq.residual).iter().filter_map(|s| column.get(s).copied()).collect();
+        cols.sort_unstable();
+        cols.dedup();
+        jacobian.extend(cols.into_iter().map(|c| (row as u32, c)));
+    }
+    jacobian
+}
+
+fn outputs(model: &FlatModel, aliases: &[Option<Alias>], states: &[Sym], algebraic: &[Sym], observed: &[(Sym, ExprId)]) -> Vec<(String, Output)> {
     let mut where_is: HashMap<VarId, Output> = HashMap::default();
+    for (s, e) in observed {
+        if s.order == 0 {
+            where_is.insert(s.var, Output::Observed(*e));
+        }
+    }
     for (k, s) in states.iter().enumerate() {
         if s.order == 0 {
             where_is.insert(s.var, Output::State(k));
@@ -458,7 +475,11 @@ impl ReducedSystem {
         writeln!(out, "  states ({}): {}", self.states.len(), list(&self.states)).ok();
         writeln!(out, "  algebraic ({}): {}", self.algebraic.len(), list(&self.algebraic)).ok();
         writeln!(out, "  dummy derivatives ({}): {}", self.dummy_derivatives.len(), list(&self.dummy_derivatives)).ok();
-        writeln!(out, "  equations: {} ({} flat equations eliminated as aliases)", self.equations.len(), self.eliminated_equations).ok();
+        let given = match self.observed.len() {
+            1 => "1 unknown given explicitly".to_string(),
+            k => format!("{k} unknowns given explicitly"),
+        };
+        writeln!(out, "  equations: {} ({} flat equations eliminated as aliases; {given})", self.equations.len(), self.eliminated_equations).ok();
         writeln!(out, "blocks").ok();
         for (k, b) in self.blocks.iter().enumerate() {
             let unknowns: Vec<String> = b.unknowns.iter().map(|u| self.unknown_name(*u)).collect();
@@ -472,6 +493,12 @@ impl ReducedSystem {
                 let eq = &self.equations[e];
                 let mark = if eq.differentiated > 0 { format!("  // differentiated {}×", eq.differentiated) } else { String::new() };
                 writeln!(out, "    0 = {}{mark}", self.expr_text(eq.residual)).ok();
+            }
+        }
+        if !self.observed.is_empty() {
+            writeln!(out, "observed (computed from the unknowns above)").ok();
+            for (x, e) in &self.observed {
+                writeln!(out, "  {} := {}", self.sym_name(*x), self.expr_text(*e)).ok();
             }
         }
         if !self.initialization.added_start.is_empty() {
@@ -514,6 +541,7 @@ impl ReducedSystem {
                 Output::Algebraic(i) => json!({"name": n, "algebraic": self.sym_name(self.algebraic[*i])}),
                 Output::Alias { sign, of } => json!({"name": n, "alias_of": self.names[of.0 as usize], "sign": sign}),
                 Output::Known(e) => json!({"name": n, "known": self.expr_text(*e)}),
+                Output::Observed(e) => json!({"name": n, "observed": self.expr_text(*e)}),
                 Output::Parameter(v) => json!({"name": n, "parameter": v}),
             })
             .collect();
@@ -526,6 +554,7 @@ impl ReducedSystem {
             "equations": equations,
             "blocks": blocks,
             "jacobian_nonzeros": self.jacobian.len(),
+            "observed": self.observed.iter().map(|(x, e)| json!({"name": self.sym_name(*x), "value": self.expr_text(*e)})).collect::<Vec<_>>(),
             "outputs": outputs,
             "initialization": {
                 "unknowns": self.initialization.unknowns.len(),

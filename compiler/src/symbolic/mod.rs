@@ -744,6 +744,19 @@ impl ExprPool {
         }, &mut memo)
     }
 
+    /// As [`ExprPool::substitute_all`] with a hash map, for many symbols.
+    pub fn substitute_map(&mut self, e: ExprId, map: &HashMap<Sym, ExprId>) -> ExprId {
+        if map.is_empty() {
+            return e;
+        }
+        let mut memo = HashMap::default();
+        self.subst(e, &mut |pool, node| match node {
+            Node::Sym(t) => Some(map.get(t).copied().unwrap_or_else(|| pool.intern(node.clone()))),
+            Node::Const(_) | Node::Time => Some(pool.intern(node.clone())),
+            _ => None,
+        }, &mut memo)
+    }
+
     /// Does `e` depend on `time` directly?
     pub fn contains_time(&self, e: ExprId) -> bool {
         let mut seen = Seen::new();
