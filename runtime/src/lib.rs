@@ -22,3 +22,5 @@ pub mod tape;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod library_tests;

@@ -1,0 +1,375 @@
+//! Numerical tests of the component library (`stdlib/*.vib`) and of the
+//! seed's examples (`examples/*.vib`). Every expected value is derived here,
+//! from a closed form or an independent integration, never copied from the
+//! program's output.
+
+use crate::simulate::{simulate, Experiment, Results};
+use std::f64::consts::PI;
+use vib_compiler::{compile_bytes, Options};
+
+fn run(src: &str) -> Results {
+    run_with(src, &[], None)
+}
+
+/// Simulates with `--set` overrides and, if given, a dense/sparse limit.
+fn run_with(src: &str, overrides: &[&str], dense_limit: Option<usize>) -> Results {
+    run_opts(src, overrides, dense_limit, true)
+}
+
+/// A model without states (all motion prescribed) needs its algebraic
+/// unknowns in IDA's error test: otherwise nothing limits the step, and the
+/// outputs between IDA's steps are interpolated far from the solution (see
+/// `a_model_without_states_is_output_accurately`).
+fn run_all_algebraic(src: &str) -> Results {
+    run_opts(src, &[], None, false)
+}
+
+fn run_opts(src: &str, overrides: &[&str], dense_limit: Option<usize>, suppress_algebraic_error: bool) -> Results {
+    let opts = Options { model: None, overrides: overrides.iter().map(|s| s.to_string()).collect() };
+    let c = compile_bytes("t.vib", src.as_bytes(), &opts);
+    assert!(c.balanced, "{:?}", c.diagnostics.iter().map(|d| &d.message).collect::<Vec<_>>());
+    let model = c.model.expect("model");
+    let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let mut exp = Experiment::of(&model);
+    if let Some(l) = dense_limit {
+        exp.solver.dense_limit = l;
+    }
+    exp.solver.suppress_algebraic_error = suppress_algebraic_error;
+    simulate(&model, sys, &exp).unwrap_or_else(|f| panic!("{}", f.error))
+}
+
+/// Compiles a model and returns the messages of its diagnostics, and whether
+/// it is balanced.
+fn check(src: &str) -> (bool, Vec<String>) {
+    let c = compile_bytes("t.vib", src.as_bytes(), &Options { model: None, overrides: vec![] });
+    (c.balanced, c.diagnostics.iter().map(|d| d.message.clone()).collect())
+}
+
+fn col(r: &Results, name: &str) -> Vec<f64> {
+    r.column(name).unwrap_or_else(|| panic!("no column {name}"))
+}
+
+/// The largest |column(t) - want(t)| over the output times.
+fn max_err(r: &Results, name: &str, want: impl Fn(f64) -> f64) -> f64 {
+    let c = col(r, name);
+    r.times.iter().zip(&c).map(|(t, v)| (v - want(*t)).abs()).fold(0.0, f64::max)
+}
+
+fn assert_close(r: &Results, name: &str, tol: f64, want: impl Fn(f64) -> f64) {
+    let e = max_err(r, name, want);
+    assert!(e < tol, "{name}: largest deviation {e} (tolerance {tol})");
+}
+
+/// Free response of x'' + 2σx' + ωn²(x - xe) = 0 from (x0, v0) at τ = 0, for
+/// an underdamped system (σ < ωn): position and velocity at τ.
+fn damped(x0: f64, v0: f64, xe: f64, sigma: f64, wn: f64, tau: f64) -> (f64, f64) {
+    let wd = (wn * wn - sigma * sigma).sqrt();
+    let a = x0 - xe;
+    let b = (v0 + sigma * a) / wd;
+    let e = (-sigma * tau).exp();
+    let (c, s) = ((wd * tau).cos(), (wd * tau).sin());
+    let x = xe + e * (a * c + b * s);
+    let v = e * (-sigma * (a * c + b * s) + (-a * wd * s + b * wd * c));
+    (x, v)
+}
+
+/// A classical fourth-order Runge–Kutta integration of y' = f(t, y) with a
+/// fixed step, sampled at the given times.
+fn rk4<const N: usize>(f: impl Fn(f64, &[f64; N]) -> [f64; N], y0: [f64; N], times: &[f64], h: f64) -> Vec<[f64; N]> {
+    let mut out = Vec::with_capacity(times.len());
+    let (mut t, mut y) = (times[0], y0);
+    for &target in times {
+        while t < target - 1e-12 {
+            let dt = h.min(target - t);
+            let k1 = f(t, &y);
+            let mut tmp = y;
+            for i in 0..N {
+                tmp[i] = y[i] + 0.5 * dt * k1[i];
+            }
+            let k2 = f(t + 0.5 * dt, &tmp);
+            for i in 0..N {
+                tmp[i] = y[i] + 0.5 * dt * k2[i];
+            }
+            let k3 = f(t + 0.5 * dt, &tmp);
+            for i in 0..N {
+                tmp[i] = y[i] + dt * k3[i];
+            }
+            let k4 = f(t + dt, &tmp);
+            for i in 0..N {
+                y[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            }
+            t += dt;
+        }
+        out.push(y);
+    }
+    out
+}
+
+// ------------------------------------------------------------ runtime bug
+
+/// A model with no states: `y = sin(2πt)` output every 0.01 s. With the
+/// default options (algebraic unknowns left out of the error test) IDA's
+/// steps are not limited by anything, and the output between them is
+/// interpolated: y(0.2) comes out 0.863 instead of 0.951. Reported, not
+/// fixed here (the fix belongs in `simulate.rs`/`ida.rs`).
+#[test]
+#[ignore = "runtime bug: outputs of a model without states are interpolated between unlimited IDA steps"]
+fn a_model_without_states_is_output_accurately() {
+    let src = "model NoStates\n  Real y;\nequation\n  y = sin(2*pi*time);\n  annotation(experiment(StopTime = 2, Interval = 0.01));\nend NoStates;\n";
+    let r = run(src);
+    assert_close(&r, "y", 1e-4, |t| (2.0 * PI * t).sin());
+}
+
+/// The workaround used for prescribed-motion tests works on the same model.
+#[test]
+fn a_model_without_states_with_algebraic_error_test() {
+    let src = "model NoStates\n  Real y;\nequation\n  y = sin(2*pi*time);\n  annotation(experiment(StopTime = 2, Interval = 0.01));\nend NoStates;\n";
+    let r = run_all_algebraic(src);
+    assert_close(&r, "y", 1e-4, |t| (2.0 * PI * t).sin());
+}
+
+// ---------------------------------------------------------------- Blocks
+
+/// Every new block against its formula: a ramp (with offset and start time)
+/// feeds a gain, a sum, a product, a feedback and an integrator; a cosine
+/// is the other operand.
+#[test]
+fn blocks_follow_their_formulas() {
+    let r = run(r#"
+model B
+  Blocks.Ramp ramp(height = 2, duration = 1, offset = 0.5, startTime = 0.2);
+  Blocks.CosineSource cs(amplitude = 2, f = 0.5, phase = 0.3, offset = -0.1, startTime = 0.1);
+  Blocks.Gain gain(k = 3);
+  Blocks.Add add(k1 = 2, k2 = -1);
+  Blocks.Add sum "default gains 1";
+  Blocks.Product prod;
+  Blocks.Feedback fb;
+  Blocks.Integrator integ(k = 2, y_start = 1);
+  Blocks.Integrator plain;
+equation
+  connect(ramp.y, gain.u);
+  connect(ramp.y, add.u1);
+  connect(cs.y, add.u2);
+  connect(ramp.y, sum.u1);
+  connect(cs.y, sum.u2);
+  connect(ramp.y, prod.u1);
+  connect(cs.y, prod.u2);
+  connect(gain.y, fb.u1);
+  connect(cs.y, fb.u2);
+  connect(ramp.y, integ.u);
+  connect(cs.y, plain.u);
+  annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-9));
+end B;
+"#);
+    let ramp = |t: f64| 0.5 + if t < 0.2 { 0.0 } else if t < 1.2 { 2.0 * (t - 0.2) } else { 2.0 };
+    let w = 2.0 * PI * 0.5;
+    let cs = |t: f64| -0.1 + if t < 0.1 { 0.0 } else { 2.0 * (w * (t - 0.1) + 0.3).cos() };
+    // ∫ramp from 0 to t and ∫cs from 0 to t, by hand.
+    let int_ramp = |t: f64| 0.5 * t + if t < 0.2 { 0.0 } else if t < 1.2 { (t - 0.2).powi(2) } else { 1.0 + 2.0 * (t - 1.2) };
+    let int_cs = |t: f64| -0.1 * t + if t < 0.1 { 0.0 } else { 2.0 / w * ((w * (t - 0.1) + 0.3).sin() - 0.3f64.sin()) };
+    // Algebraic outputs are IDA's interpolation between its steps.
+    assert_close(&r, "ramp.y", 1e-6, ramp);
+    assert_close(&r, "cs.y", 1e-6, cs);
+    assert_close(&r, "gain.y", 1e-6, |t| 3.0 * ramp(t));
+    assert_close(&r, "add.y", 1e-6, |t| 2.0 * ramp(t) - cs(t));
+    assert_close(&r, "sum.y", 1e-6, |t| ramp(t) + cs(t));
+    assert_close(&r, "prod.y", 1e-6, |t| ramp(t) * cs(t));
+    assert_close(&r, "fb.y", 1e-6, |t| 3.0 * ramp(t) - cs(t));
+    assert_close(&r, "integ.y", 1e-6, |t| 1.0 + 2.0 * int_ramp(t));
+    assert_close(&r, "plain.y", 1e-6, int_cs);
+    // Ramp: two corners; cosine: one start; all exact events.
+    assert_eq!(r.events, 3);
+}
+
+// --------------------------------------------------------- Translational
+
+/// Position drives a mass through a force sensor: the mass follows
+/// s_ref = 0.1 sin(2πt) exactly, the sensors read back position, speed and
+/// acceleration, and the force sensor reads m·a.
+#[test]
+fn translational_position_source_and_sensors() {
+    let r = run_all_algebraic(r#"
+model T
+  import Translational.*;
+  Position pos;
+  Blocks.SineSource sine(amplitude = 0.1, f = 1);
+  Mass mass(m = 2, L = 0.2);
+  ForceSensor fs;
+  SpeedSensor vs;
+  PositionSensor ps;
+  AccSensor acc;
+equation
+  connect(sine.y, pos.s_ref);
+  connect(pos.flange, fs.flange_a);
+  connect(fs.flange_b, mass.flange_a);
+  connect(mass.flange_b, vs.flange);
+  connect(mass.flange_b, ps.flange);
+  connect(mass.flange_b, acc.flange);
+  annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-8));
+end T;
+"#);
+    let w = 2.0 * PI;
+    assert_close(&r, "mass.s", 1e-9, |t| 0.1 * (w * t).sin() + 0.1);
+    assert_close(&r, "ps.s", 1e-9, |t| 0.1 * (w * t).sin() + 0.2);
+    assert_close(&r, "vs.v", 1e-6, |t| 0.1 * w * (w * t).cos());
+    assert_close(&r, "pos.v", 1e-6, |t| 0.1 * w * (w * t).cos());
+    assert_close(&r, "acc.a", 1e-5, |t| -0.1 * w * w * (w * t).sin());
+    // The sensor reads the cut force on its flange_a, which here pushes the mass.
+    assert_close(&r, "fs.f", 1e-5, |t| -2.0 * 0.1 * w * w * (w * t).sin());
+    // The sensors take no force.
+    assert_close(&r, "mass.flange_b.f", 1e-12, |_| 0.0);
+}
+
+/// Speed (ramp reference) and Accelerate (constant reference) sources:
+/// the flange positions are the integrals, and the force that accelerates a
+/// 1 kg mass at 3 m/s² is 3 N.
+#[test]
+fn translational_speed_and_accelerate_sources() {
+    let r = run(r#"
+model T2
+  import Translational.*;
+  Speed sp(s(start = 0.5, fixed = true));
+  Blocks.Ramp r(height = 2, duration = 1);
+  Mass mass(m = 4);
+  Accelerate ac(s(start = 1, fixed = true), v(start = -1, fixed = true));
+  Blocks.Constant k(k = 3);
+  Mass m2(m = 1);
+equation
+  connect(r.y, sp.v_ref);
+  connect(sp.flange, mass.flange_a);
+  connect(k.y, ac.a_ref);
+  connect(ac.flange, m2.flange_a);
+  annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-8));
+end T2;
+"#);
+    let s = |t: f64| 0.5 + if t < 1.0 { t * t } else { 1.0 + 2.0 * (t - 1.0) };
+    assert_close(&r, "sp.s", 1e-6, s);
+    assert_close(&r, "mass.s", 1e-6, s);
+    assert_close(&r, "mass.v", 1e-6, |t| if t < 1.0 { 2.0 * t } else { 2.0 });
+    assert_close(&r, "m2.s", 1e-6, |t| 1.0 - t + 1.5 * t * t);
+    assert_close(&r, "m2.v", 1e-6, |t| -1.0 + 3.0 * t);
+    assert_close(&r, "ac.flange.f", 1e-6, |_| -3.0);
+    // The speed source pushes the 4 kg mass at 2 m/s² during the ramp, then not at all.
+    let f = col(&r, "sp.flange.f");
+    for (t, f) in r.times.iter().zip(&f) {
+        if (*t - 1.0).abs() > 0.02 {
+            let want = if *t < 1.0 { -8.0 } else { 0.0 };
+            assert!((f - want).abs() < 1e-4, "sp.flange.f({t}) = {f}, want {want}");
+        }
+    }
+}
+
+/// A Mass-Spring driven through a ForceSensor by a ConstantForce: the
+/// sensor's unconnected twin reads zero, and the oscillation is the SDOF
+/// closed form about the static deflection F/c.
+#[test]
+fn translational_unconnected_sensor_reads_zero_and_constant_force() {
+    let r = run(r#"
+model T3
+  import Translational.*;
+  Fixed wall;
+  Spring spring(c = 400, s_rel0 = 0.1);
+  Mass mass(m = 1, s(start = 0.1, fixed = true), v(start = 0, fixed = true));
+  ForceSensor loose "flange_b left unconnected";
+  ConstantForce push(f_constant = 20);
+equation
+  connect(wall.flange, spring.flange_a);
+  connect(spring.flange_b, mass.flange_a);
+  connect(mass.flange_b, push.flange);
+  connect(mass.flange_a, loose.flange_a);
+  annotation(experiment(StopTime = 1, Interval = 0.01, Tolerance = 1e-9));
+end T3;
+"#);
+    assert_close(&r, "loose.f", 1e-9, |_| 0.0);
+    // x'' = -400 (x - 0.1) + 20: equilibrium 0.15, ωn = 20.
+    assert_close(&r, "mass.s", 1e-6, |t| damped(0.1, 0.0, 0.15, 0.0, 20.0, t).0);
+    assert_close(&r, "loose.flange_b.s", 1e-6, |t| damped(0.1, 0.0, 0.15, 0.0, 20.0, t).0);
+}
+
+// ------------------------------------------------------------ Rotational
+
+/// Inertia on a rotational SpringDamper to a Fixed, released from 0.1 rad
+/// and hit by a 1 N·m torque step at 0.5 s: the damped oscillator closed
+/// form, piecewise; the angle and speed sensors read it back.
+#[test]
+fn rotational_inertia_spring_damper_matches_the_closed_form() {
+    let r = run(r#"
+model R
+  import Rotational.*;
+  Fixed fixed(phi0 = 0.02);
+  SpringDamper sd(c = 100, d = 2, phi_rel0 = -0.02);
+  Inertia inertia(J = 0.5, phi(start = 0.1, fixed = true), w(start = 0, fixed = true));
+  Torque torque;
+  Blocks.Step step(height = 1, startTime = 0.5);
+  AngleSensor as;
+  SpeedSensor ws;
+equation
+  connect(fixed.flange, sd.flange_a);
+  connect(sd.flange_b, inertia.flange_a);
+  connect(inertia.flange_b, torque.flange);
+  connect(step.y, torque.tau);
+  connect(inertia.flange_b, as.flange);
+  connect(inertia.flange_b, ws.flange);
+  annotation(experiment(StopTime = 3, Interval = 0.01, Tolerance = 1e-9));
+end R;
+"#);
+    // J φ'' + d φ' + c (φ - φ0 - φrel0) = τ: σ = d/(2J), ωn = √(c/J); the
+    // spring is relaxed at φ = 0.02 - 0.02 = 0.
+    let (sigma, wn) = (2.0 / (2.0 * 0.5), (100.0f64 / 0.5).sqrt());
+    let (x1, v1) = damped(0.1, 0.0, 0.0, sigma, wn, 0.5);
+    let exact = |t: f64| if t <= 0.5 { damped(0.1, 0.0, 0.0, sigma, wn, t) } else { damped(x1, v1, 1.0 / 100.0, sigma, wn, t - 0.5) };
+    assert_close(&r, "inertia.phi", 2e-6, |t| exact(t).0);
+    assert_close(&r, "as.phi", 2e-6, |t| exact(t).0);
+    assert_close(&r, "ws.w", 1e-4, |t| exact(t).1);
+    assert_close(&r, "sd.tau", 1e-3, |t| 100.0 * exact(t).0 + 2.0 * exact(t).1);
+    assert_eq!(r.events, 1);
+}
+
+/// A Speed source turns an inertia at 2 rad/s against a damper to the
+/// housing, through a TorqueSensor, which reads d·w; a Position source
+/// moves a spring whose other flange is free (no torque, so it follows);
+/// an Accelerate source spins an inertia, needing J·a.
+#[test]
+fn rotational_sources_and_torque_sensor() {
+    let r = run_all_algebraic(r#"
+model R2
+  import Rotational.*;
+  Speed speed(phi(start = 0.3, fixed = true));
+  Blocks.Constant w(k = 2);
+  TorqueSensor ts;
+  Inertia i2(J = 1);
+  Damper damper(d = 3);
+  Fixed f2;
+  Position position;
+  Blocks.SineSource s(f = 1, amplitude = 0.4);
+  Spring sp(c = 5);
+  Accelerate acc(phi(fixed = true), w(start = 1, fixed = true));
+  Blocks.Constant a(k = -0.5);
+  Inertia i3(J = 4);
+  ConstantTorque extra(tau_constant = 1);
+equation
+  connect(w.y, speed.w_ref);
+  connect(speed.flange, ts.flange_a);
+  connect(ts.flange_b, i2.flange_a);
+  connect(i2.flange_b, damper.flange_a);
+  connect(damper.flange_b, f2.flange);
+  connect(s.y, position.phi_ref);
+  connect(position.flange, sp.flange_a);
+  connect(a.y, acc.a_ref);
+  connect(acc.flange, i3.flange_a);
+  connect(i3.flange_b, extra.flange);
+  annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-8));
+end R2;
+"#);
+    assert_close(&r, "i2.phi", 1e-7, |t| 0.3 + 2.0 * t);
+    assert_close(&r, "i2.w", 1e-7, |_| 2.0);
+    assert_close(&r, "ts.tau", 1e-6, |_| 6.0);
+    assert_close(&r, "damper.tau", 1e-6, |_| -6.0);
+    let ww = 2.0 * PI;
+    assert_close(&r, "position.w", 1e-6, |t| 0.4 * ww * (ww * t).cos());
+    assert_close(&r, "sp.flange_b.phi", 1e-8, |t| 0.4 * (ww * t).sin());
+    assert_close(&r, "sp.tau", 1e-9, |_| 0.0);
+    assert_close(&r, "i3.phi", 1e-6, |t| t - 0.25 * t * t);
+    // J a = τ_source + 1 → the source's flange takes -(J a - 1) = 3.
+    assert_close(&r, "acc.flange.tau", 1e-6, |_| 3.0);
+}
