@@ -373,3 +373,216 @@ end R2;
     // J a = τ_source + 1 → the source's flange takes -(J a - 1) = 3.
     assert_close(&r, "acc.flange.tau", 1e-6, |_| 3.0);
 }
+
+// ------------------------------------------------------------- Multibody
+
+/// A pendulum: FixedFrame, Revolute (flange left unconnected: no torque),
+/// a massless rod (RigidBodyFrame), a RigidBody. Its angle against the
+/// angle-form ODE (m L² + I) θ'' = -m g L sin θ, integrated here by RK4; the
+/// rod is r = {0.6, -0.8} (1 m, turned), so the revolute's angle is θ - θ_r
+/// with θ_r = atan2(0.6, 0.8) the rod's own angle from the downward vertical.
+/// Run with I = 0 (a point mass on a massless chain) and with I = 0.3.
+#[test]
+fn multibody_revolute_pendulum_matches_the_angle_ode() {
+    let src = r#"
+model P
+  import Multibody.*;
+  parameter Real inertia = 0;
+  FixedFrame ground(r = {0.2, 1});
+  Revolute rev(phi(start = 0.5, fixed = true), w(start = 0, fixed = true));
+  RigidBodyFrame rod(r = {0.6, -0.8});
+  RigidBody body(m = 2, I = inertia);
+  AbsolutePosition pos;
+  AbsoluteAngle angle;
+equation
+  connect(ground.frame_b, rev.frame_a);
+  connect(rev.frame_b, rod.frame_a);
+  connect(rod.frame_b, body.frame_a);
+  connect(rod.frame_b, pos.frame_a);
+  connect(rod.frame_b, angle.frame_a);
+  annotation(experiment(StopTime = 5, Interval = 0.01, Tolerance = 1e-9));
+end P;
+"#;
+    let theta_r = 0.6f64.atan2(0.8);
+    for inertia in [0.0, 0.3] {
+        let r = run_with(src, &[&format!("inertia={inertia}")], None);
+        let (m, l, g) = (2.0, 1.0, 9.81);
+        let jp = m * l * l + inertia;
+        let sol = rk4(|_, y: &[f64; 2]| [y[1], -m * g * l * y[0].sin() / jp], [0.5 + theta_r, 0.0], &r.times, 1e-4);
+        let phi = col(&r, "rev.phi");
+        let worst = phi.iter().zip(&sol).map(|(p, y)| (p + theta_r - y[0]).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-5, "I = {inertia}: the revolute's angle is off the ODE by {worst}");
+        let w = col(&r, "rev.w");
+        let worst_w = w.iter().zip(&sol).map(|(p, y)| (p - y[1]).abs()).fold(0.0, f64::max);
+        assert!(worst_w < 1e-4, "I = {inertia}: speed off by {worst_w}");
+        // The body and the sensors are where the rod puts them.
+        for (k, y) in sol.iter().enumerate() {
+            let (bx, by) = (0.2 + l * y[0].sin(), 1.0 - l * y[0].cos());
+            for (nx, ny) in [("body.x", "body.y"), ("pos.x", "pos.y")] {
+                let (x, yy) = (col(&r, nx)[k], col(&r, ny)[k]);
+                assert!((x - bx).abs() < 1e-5 && (yy - by).abs() < 1e-5, "{nx}, {ny} at t = {}: ({x}, {yy}), want ({bx}, {by})", r.times[k]);
+            }
+        }
+        assert_close(&r, "angle.phi", 1e-5, |t| {
+            let k = r.times.iter().position(|x| *x == t).unwrap();
+            sol[k][0] - theta_r
+        });
+        // The drive flange is unconnected: no torque, and it turns with the joint.
+        assert_close(&r, "rev.flange_a.tau", 1e-12, |_| 0.0);
+        let fphi = col(&r, "rev.flange_a.phi");
+        assert!(fphi.iter().zip(&phi).all(|(a, b)| (a - b).abs() < 1e-9));
+        // The pivot carries the weight plus the centripetal force: at the bottom
+        // of the swing (θ = 0) |f| = m g + m L w².
+        let (fx, fy) = (col(&r, "ground.frame_b.fx"), col(&r, "ground.frame_b.fy"));
+        let k = (0..sol.len()).min_by(|a, b| sol[*a][0].abs().total_cmp(&sol[*b][0].abs())).unwrap();
+        let want = m * g + m * l * sol[k][1] * sol[k][1];
+        let got = (fx[k] * fx[k] + fy[k] * fy[k]).sqrt();
+        assert!((got - want).abs() < 0.05 * want, "pivot force {got} near the bottom, want about {want}");
+    }
+}
+
+/// The Revolute's drive flange, MSL-like: a Rotational.Torque on it turns
+/// frame_b (and the body on it) positively, and a Rotational.Inertia on it
+/// adds its inertia: θ'' = τ/(J + I + m L²), no gravity (g = 0).
+#[test]
+fn multibody_revolute_driven_through_its_flange() {
+    let r = run(r#"
+model D
+  import Multibody.*;
+  FixedFrame ground;
+  Revolute rev(phi(start = 0, fixed = true), w(start = 0.5, fixed = true));
+  RigidBodyFrame arm(r = {0.5, 0});
+  RigidBody body(m = 4, I = 0.2, g = 0);
+  Rotational.Torque torque;
+  Rotational.Inertia rotor(J = 0.8);
+  Blocks.Constant tau(k = 3);
+equation
+  connect(ground.frame_b, rev.frame_a);
+  connect(rev.frame_b, arm.frame_a);
+  connect(arm.frame_b, body.frame_a);
+  connect(tau.y, torque.tau);
+  connect(torque.flange, rotor.flange_a);
+  connect(rotor.flange_b, rev.flange_a);
+  annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-9));
+end D;
+"#);
+    let alpha = 3.0 / (0.8 + 0.2 + 4.0 * 0.25);
+    assert_close(&r, "rev.phi", 1e-6, |t| 0.5 * t + 0.5 * alpha * t * t);
+    assert_close(&r, "rotor.phi", 1e-6, |t| 0.5 * t + 0.5 * alpha * t * t);
+    assert_close(&r, "body.phi", 1e-6, |t| 0.5 * t + 0.5 * alpha * t * t);
+    // The torque that reaches the joint drives the body's inertia and its mass on the arm.
+    assert_close(&r, "rev.flange_a.tau", 1e-5, |_| alpha * (0.2 + 1.0));
+}
+
+/// A Prismatic joint with a Translational spring on its drive flange (the
+/// other end on a Translational.Fixed, the joint's housing): the SDOF
+/// formula. The axis e = {1, 0} in a frame turned by π/2 is the world's y
+/// axis, so gravity shifts the equilibrium by -m g/c.
+#[test]
+fn multibody_prismatic_with_a_spring_is_an_sdof_oscillator() {
+    let r = run(r#"
+model S
+  import Multibody.*;
+  FixedFrame ground(r = {1, 2}, phi = pi/2);
+  Prismatic slider(e = {2, 0}, s(start = 0.1, fixed = true), v(start = 0, fixed = true));
+  RigidBody body(m = 0.5, I = 0.01);
+  Translational.Fixed housing;
+  Translational.Spring spring(c = 50);
+  Prismatic horizontal(s(start = 0, fixed = true), v(start = 1, fixed = true)) "world x axis, no spring";
+  RigidBody puck(m = 1, I = 0.1);
+equation
+  connect(ground.frame_b, slider.frame_a);
+  connect(slider.frame_b, body.frame_a);
+  connect(housing.flange, spring.flange_a);
+  connect(spring.flange_b, slider.flange_a);
+  connect(ground.frame_b, horizontal.frame_a);
+  connect(horizontal.frame_b, puck.frame_a);
+  annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-9));
+end S;
+"#);
+    let (m, c, g): (f64, f64, f64) = (0.5, 50.0, 9.81);
+    let wn = (c / m).sqrt();
+    let se = -m * g / c;
+    assert_close(&r, "slider.s", 1e-6, |t| damped(0.1, 0.0, se, 0.0, wn, t).0);
+    assert_close(&r, "body.y", 1e-6, |t| 2.0 + damped(0.1, 0.0, se, 0.0, wn, t).0);
+    assert_close(&r, "body.x", 1e-9, |_| 1.0);
+    assert_close(&r, "spring.f", 1e-4, |t| c * damped(0.1, 0.0, se, 0.0, wn, t).0);
+    // Default axis {1, 0} of a frame turned by π/2 is the world y axis too:
+    // the puck falls freely along it (the drive flange is unconnected).
+    assert_close(&r, "horizontal.s", 1e-6, |t| t - 0.5 * g * t * t);
+    assert_close(&r, "puck.x", 1e-9, |_| 1.0);
+    assert_close(&r, "horizontal.flange_a.f", 1e-12, |_| 0.0);
+}
+
+/// A free RigidBody hanging from a fixed point on an undamped TSDA (a 2-D
+/// elastic pendulum): its energy ½m v² + ½I w² + m g y + ½c (s - s0)² is
+/// conserved, and the TSDA length is the distance.
+#[test]
+fn multibody_tsda_conserves_energy_without_damping() {
+    let r = run(r#"
+model E
+  import Multibody.*;
+  FixedFrame top(r = {0, 1});
+  TSDA spring(c = 100, s_unstretched = 0.5);
+  RigidBody body(m = 1, I = 0.05, x(start = 0.3, fixed = true), y(start = 0.2, fixed = true), phi(start = 0, fixed = true),
+                 vx(start = 0, fixed = true), vy(start = 0.5, fixed = true), w(start = 2, fixed = true));
+equation
+  connect(top.frame_b, spring.frame_a);
+  connect(spring.frame_b, body.frame_a);
+  annotation(experiment(StopTime = 5, Interval = 0.01, Tolerance = 1e-9));
+end E;
+"#);
+    let (x, y, vx, vy, w, s) = (col(&r, "body.x"), col(&r, "body.y"), col(&r, "body.vx"), col(&r, "body.vy"), col(&r, "body.w"), col(&r, "spring.s"));
+    let energy = |k: usize| 0.5 * (vx[k] * vx[k] + vy[k] * vy[k]) + 0.5 * 0.05 * w[k] * w[k] + 9.81 * y[k] + 0.5 * 100.0 * (s[k] - 0.5).powi(2);
+    let d0 = (0.3f64 * 0.3 + 0.8 * 0.8).sqrt();
+    let e0 = 0.5 * 0.25 + 0.5 * 0.05 * 4.0 + 9.81 * 0.2 + 50.0 * (d0 - 0.5).powi(2);
+    assert!((energy(0) - e0).abs() < 1e-9, "initial energy {} vs {e0}", energy(0));
+    let drift = (0..r.times.len()).map(|k| (energy(k) - e0).abs()).fold(0.0, f64::max);
+    assert!(drift < 1e-4, "energy drift {drift}");
+    for k in 0..r.times.len() {
+        let d = (x[k] * x[k] + (y[k] - 1.0).powi(2)).sqrt();
+        assert!((s[k] - d).abs() < 1e-7, "spring.s is the distance");
+    }
+    // The TSDA applies no torque: the body spins at a constant rate.
+    assert_close(&r, "body.w", 1e-6, |_| 2.0);
+    assert_close(&r, "body.phi", 1e-6, |t| 2.0 * t);
+    // It moves: released at 0.854 m, it swings through the static length
+    // 0.5 + m g/c = 0.598 m.
+    assert!(s.iter().any(|v| *v < 0.598));
+}
+
+/// AppliedWorldForce and AppliedWorldMoment on a free body: a parabola and
+/// a constant angular acceleration; the velocity sensor reads them back.
+#[test]
+fn multibody_applied_world_force_and_moment() {
+    let r = run(r#"
+model F
+  import Multibody.*;
+  RigidBody body(m = 2, I = 0.5, x(start = 0, fixed = true), y(start = 0, fixed = true), phi(start = 0, fixed = true),
+                 vx(start = 1, fixed = true), vy(start = 0, fixed = true), w(start = 0, fixed = true));
+  AppliedWorldForce force;
+  AppliedWorldMoment moment;
+  Blocks.Constant fx(k = 4);
+  Blocks.Constant fy(k = 19.62);
+  Blocks.Ramp tau(height = 1, duration = 1);
+  AbsoluteVelocity vel;
+equation
+  connect(fx.y, force.fx);
+  connect(fy.y, force.fy);
+  connect(tau.y, moment.tau);
+  connect(force.frame_b, body.frame_a);
+  connect(moment.frame_b, body.frame_a);
+  connect(vel.frame_a, body.frame_a);
+  annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-9));
+end F;
+"#);
+    // fy balances the weight 2*9.81; fx accelerates at 2 m/s².
+    assert_close(&r, "body.x", 1e-6, |t| t + t * t);
+    assert_close(&r, "body.y", 1e-6, |_| 0.0);
+    assert_close(&r, "vel.vx", 1e-5, |t| 1.0 + 2.0 * t);
+    assert_close(&r, "vel.vy", 1e-5, |_| 0.0);
+    // I w' = τ = t (t < 1), then 1.
+    let w = |t: f64| if t < 1.0 { t * t / (2.0 * 0.5) } else { 1.0 + (t - 1.0) / 0.5 };
+    assert_close(&r, "body.w", 1e-6, w);
+    assert_close(&r, "vel.w", 1e-5, w);
+}
