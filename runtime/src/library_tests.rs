@@ -586,3 +586,54 @@ end F;
     assert_close(&r, "body.w", 1e-6, w);
     assert_close(&r, "vel.w", 1e-5, w);
 }
+
+// -------------------------------------------------------------- examples
+
+/// Example 2, the spring-pendulum, against an independent integration of its
+/// exact (large-angle) equation of motion: the spring-damper runs from the
+/// anchor A = (-l/2, -l/2) to the rod's midpoint P = (l/2)(sin θ, -cos θ), and
+/// m l² θ'' = -m g l sin θ + P × F_spring + 10 cos(4πt). Then the maximum
+/// angle against the small-angle closed form (with the damping ratio
+/// computed correctly, see the README): about 0.285 rad at 0.18 s.
+#[test]
+fn example2_spring_pendulum() {
+    let r = run(include_str!("../../examples/spring_pendulum.vib"));
+    let (m, l, k, c, g) = (2.0f64, 0.5f64, 20.0f64, 20.0f64, 9.81f64);
+    let h = l / 2.0;
+    let rhs = |t: f64, y: &[f64; 2]| {
+        let (th, w) = (y[0], y[1]);
+        let (px, py) = (h * th.sin(), -h * th.cos());
+        let (vx, vy) = (h * w * th.cos(), h * w * th.sin());
+        let (dx, dy) = (px + h, py + h);
+        let s = (dx * dx + dy * dy).sqrt();
+        let sdot = (dx * vx + dy * vy) / s;
+        let f = k * (s - h) + c * sdot;
+        let (fx, fy) = (-f * dx / s, -f * dy / s);
+        let torque = px * fy - py * fx - m * g * l * th.sin() + 10.0 * (4.0 * PI * t).cos();
+        [w, torque / (m * l * l)]
+    };
+    let sol = rk4(rhs, [0.175, 0.0], &r.times, 1e-4);
+    let phi = col(&r, "revolute.phi");
+    let worst = phi.iter().zip(&sol).map(|(p, y)| (p - y[0]).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-5, "the pendulum's angle is off its equation of motion by {worst}");
+    assert_eq!(*r.times.last().unwrap(), 10.0);
+    // Maximum angle and when.
+    let (kmax, pmax) = phi.iter().enumerate().fold((0, 0.0f64), |b, (k, p)| if p.abs() > b.1.abs() { (k, *p) } else { b });
+    let tmax = r.times[kmax];
+    // Small-angle closed form: θ'' + 2ζωn θ' + ωn² θ = (10/(m l²)) cos(ωt).
+    let wn = ((k / 4.0 + m * g / l) / m).sqrt();
+    let zeta = (c / (4.0 * m)) / (2.0 * wn);
+    assert!((wn - 4.7032).abs() < 1e-3 && (zeta - 0.26578).abs() < 1e-4);
+    let w = 4.0 * PI;
+    let f0 = 10.0 / (m * l * l);
+    let x = f0 / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
+    let th = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
+    let wd = wn * (1.0 - zeta * zeta).sqrt();
+    let a = 0.175 - x * th.cos();
+    let b = (zeta * wn * a - w * x * th.sin()) / wd;
+    let lin = |t: f64| (-zeta * wn * t).exp() * (a * (wd * t).cos() + b * (wd * t).sin()) + x * (w * t - th).cos();
+    let (tl, pl) = (0..100_000).map(|i| i as f64 * 1e-4).map(|t| (t, lin(t))).fold((0.0, 0.0f64), |b, p| if p.1.abs() > b.1.abs() { p } else { b });
+    assert!((pmax - pl).abs() < 0.01, "max angle {pmax} rad vs small-angle {pl}");
+    assert!((tmax - tl).abs() < 0.01, "at {tmax} s vs small-angle {tl} s");
+    assert!(pmax > 0.28 && pmax < 0.29 && tmax > 0.17 && tmax < 0.19, "about 0.285 rad at 0.18 s: {pmax} at {tmax}");
+}
