@@ -637,3 +637,50 @@ fn example2_spring_pendulum() {
     assert!((tmax - tl).abs() < 0.01, "at {tmax} s vs small-angle {tl} s");
     assert!(pmax > 0.28 && pmax < 0.29 && tmax > 0.17 && tmax < 0.19, "about 0.285 rad at 0.18 s: {pmax} at {tmax}");
 }
+
+/// The exact response of x'' + 2ζωn x' + ωn² x = f0 cos(ωt) from (x0, v0),
+/// for ζ < 1 and ζ > 1, derived here: the steady state X cos(ωt - θ) plus the
+/// homogeneous solution fitted to the initial conditions.
+fn forced_exact(zeta: f64, wn: f64, f0: f64, w: f64, x0: f64, v0: f64) -> impl Fn(f64) -> (f64, f64) {
+    let x = f0 / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
+    let th = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
+    let (a, b) = (x0 - x * th.cos(), v0 - w * x * th.sin());
+    move |t: f64| {
+        let ss = x * (w * t - th).cos();
+        let h = if zeta < 1.0 {
+            let wd = wn * (1.0 - zeta * zeta).sqrt();
+            (-zeta * wn * t).exp() * (a * (wd * t).cos() + (b + zeta * wn * a) / wd * (wd * t).sin())
+        } else {
+            let q = wn * (zeta * zeta - 1.0).sqrt();
+            let (r1, r2) = (-zeta * wn + q, -zeta * wn - q);
+            // c1 + c2 = a, r1 c1 + r2 c2 = b
+            let c1 = (b - r2 * a) / (r1 - r2);
+            let c2 = a - c1;
+            c1 * (r1 * t).exp() + c2 * (r2 * t).exp()
+        };
+        (ss + h, ss)
+    }
+}
+
+/// The damping comparison: each oscillator against its exact total
+/// response, the model's x_ss against X cos(ωt - θ), and the total response
+/// merging into the steady state.
+#[test]
+fn damping_comparison_matches_the_exact_solutions() {
+    let r = run(include_str!("../../examples/damping_comparison.vib"));
+    let (k, m, f0, w, x0): (f64, f64, f64, f64, f64) = (16.0, 1.0, 10.0, 2.0, 0.5);
+    let wn = (k / m).sqrt();
+    for (name, zeta) in [("zeta005", 0.05), ("zeta15", 1.5), ("zeta5", 5.0)] {
+        let exact = forced_exact(zeta, wn, f0 / m, w, x0, 0.0);
+        assert_close(&r, &format!("{name}.mass.s"), 5e-5, |t| exact(t).0);
+        assert_close(&r, &format!("{name}.x_ss"), 1e-6, |t| exact(t).1);
+        // Late in the run the transient has died out: its slowest envelope
+        // (ζ = 0.05) is 0.33·e^(-0.2 t), 0.009 m after 18 s.
+        let (s, ss) = (col(&r, &format!("{name}.mass.s")), col(&r, &format!("{name}.x_ss")));
+        let late = r.times.iter().zip(s.iter().zip(&ss)).filter(|(t, _)| **t > 18.0).map(|(_, (a, b))| (a - b).abs()).fold(0.0, f64::max);
+        assert!(late < 1e-2, "{name}: total and steady-state response have merged by 18 s ({late})");
+    }
+    // ζ = 0.05: X = f0/√((16-4)² + (0.4·2)²) = 10/12.0266 = 0.8315 m.
+    let amp = col(&r, "zeta005.x_ss").iter().fold(0.0f64, |a, b| a.max(b.abs()));
+    assert!((amp - 10.0 / (144.0f64 + 0.64).sqrt()).abs() < 1e-4, "{amp}");
+}
