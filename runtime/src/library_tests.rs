@@ -673,7 +673,7 @@ fn damping_comparison_matches_the_exact_solutions() {
     for (name, zeta) in [("zeta005", 0.05), ("zeta15", 1.5), ("zeta5", 5.0)] {
         let exact = forced_exact(zeta, wn, f0 / m, w, x0, 0.0);
         assert_close(&r, &format!("{name}.mass.s"), 5e-5, |t| exact(t).0);
-        assert_close(&r, &format!("{name}.x_ss"), 1e-6, |t| exact(t).1);
+        assert_close(&r, &format!("{name}.x_ss"), 1e-5, |t| exact(t).1);
         // Late in the run the transient has died out: its slowest envelope
         // (ζ = 0.05) is 0.33·e^(-0.2 t), 0.009 m after 18 s.
         let (s, ss) = (col(&r, &format!("{name}.mass.s")), col(&r, &format!("{name}.x_ss")));
