@@ -684,3 +684,51 @@ fn damping_comparison_matches_the_exact_solutions() {
     let amp = col(&r, "zeta005.x_ss").iter().fold(0.0f64, |a, b| a.max(b.abs()));
     assert!((amp - 10.0 / (144.0f64 + 0.64).sqrt()).abs() < 1e-4, "{amp}");
 }
+
+/// Example 3, the wind turbine, for h = 10 m and h = 5 m. Independently of
+/// the model: the tower data give k = 3EI/h³ and the moving mass M; the
+/// tip's equation of motion is the SDOF M s'' + d s' + k s = r Σ mᵢ (ω² cos(φ + αᵢ)
+/// + ω' sin(φ + αᵢ)) with the hub angle φ = ∫ω of the ramp, integrated here by
+/// RK4 and compared with the whole multibody model. The largest deflection
+/// occurs as the rotor speed passes √(k/M).
+#[test]
+fn example3_wind_turbine_peaks_at_the_tower_natural_frequency() {
+    // The ramp passes the natural frequency at 300 s; run to 400 s.
+    let src = include_str!("../../examples/wind_turbine.vib").replace("StopTime = 600, Interval = 0.02", "StopTime = 400, Interval = 0.02");
+    for h in [10.0f64, 5.0] {
+        let r = run_with(&src, &[&format!("h={h}")], None);
+        let (d_o, d_i, e, rho): (f64, f64, f64, f64) = (0.2, 0.15, 2e11, 7800.0);
+        let i_area = PI / 64.0 * (d_o.powi(4) - d_i.powi(4));
+        let k = 3.0 * e * i_area / h.powi(3);
+        let m_tower = rho * h * PI * (d_o * d_o - d_i * d_i) / 4.0;
+        let masses = [10.0, 10.0, 9.9];
+        let big_m = m_tower / 3.0 + 500.0 + masses.iter().sum::<f64>();
+        let wn = (k / big_m).sqrt();
+        if h == 10.0 {
+            assert!((k - 32_213.0).abs() < 1.0 && (m_tower - 1072.1).abs() < 0.1 && (wn - 6.0253).abs() < 1e-3, "k {k}, m_tower {m_tower}, wn {wn}");
+        } else {
+            assert!((wn - 19.071).abs() < 1e-2, "wn {wn}");
+        }
+        let d = 2.0 * 0.02 * (k * big_m).sqrt();
+        let (w_end, t_ramp, rb) = (2.0 * wn, 600.0, 2.0f64.sqrt());
+        let alphas = [0.0, 2.0 * PI / 3.0, 4.0 * PI / 3.0];
+        let force = |t: f64| {
+            let (w, dw, phi) = (w_end * t / t_ramp, w_end / t_ramp, w_end * t * t / (2.0 * t_ramp));
+            (0..3).map(|i| rb * masses[i] * (w * w * (phi + alphas[i]).cos() + dw * (phi + alphas[i]).sin())).sum::<f64>()
+        };
+        let sol = rk4(|t, y: &[f64; 2]| [y[1], (force(t) - d * y[1] - k * y[0]) / big_m], [0.0, 0.0], &r.times, 5e-4);
+        let s = col(&r, "tower.s");
+        let peak_ref = sol.iter().fold(0.0f64, |a, y| a.max(y[0].abs()));
+        let worst = s.iter().zip(&sol).map(|(a, y)| (a - y[0]).abs()).fold(0.0, f64::max);
+        assert!(worst < 0.01 * peak_ref, "h = {h}: tower deflection off the SDOF by {worst} (peak {peak_ref})");
+        // The peak, and the rotor speed when it occurs.
+        let kmax = (0..s.len()).max_by(|a, b| s[*a].abs().total_cmp(&s[*b].abs())).unwrap();
+        let w_at_peak = col(&r, "hub.w")[kmax];
+        assert!((w_at_peak - w_end * r.times[kmax] / t_ramp).abs() < 1e-6, "the hub turns at the ramp's speed");
+        assert!((w_at_peak / wn - 1.0).abs() < 0.05, "h = {h}: peak at {w_at_peak} rad/s, natural frequency {wn}");
+        // Below the steady-state resonance amplitude m_e r/(2ζM), 0.1·√2/(2·0.02·M).
+        let x_res = 0.1 * rb / (2.0 * 0.02 * big_m);
+        assert!(s[kmax].abs() < x_res && s[kmax].abs() > 0.7 * x_res, "h = {h}: peak {} m vs resonance amplitude {x_res} m", s[kmax]);
+        eprintln!("h = {h}: k = {k:.1} N/m, M = {big_m:.1} kg, wn = {wn:.3} rad/s; peak {:.3} mm at {:.3} rad/s (t = {} s)", s[kmax].abs() * 1e3, w_at_peak, r.times[kmax]);
+    }
+}
