@@ -732,3 +732,16 @@ fn example3_wind_turbine_peaks_at_the_tower_natural_frequency() {
         eprintln!("h = {h}: k = {k:.1} N/m, M = {big_m:.1} kg, wn = {wn:.3} rad/s; peak {:.3} mm at {:.3} rad/s (t = {} s)", s[kmax].abs() * 1e3, w_at_peak, r.times[kmax]);
     }
 }
+
+/// Example 1 runs end to end and settles on the seed's steady state
+/// 0.1134089965·cos(8.16 t − 1.182135612): with ζωn = 5 s⁻¹ the transient is
+/// below 1e-7 m after 3 s.
+#[test]
+fn example1_settles_on_the_seed_steady_state() {
+    let r = run(include_str!("../../examples/spring_mass_damper.vib"));
+    let s = col(&r, "mass.s");
+    let late = r.times.iter().zip(&s).filter(|(t, _)| **t >= 3.0).map(|(t, x)| (x - 0.1134089965 * (8.16 * t - 1.182135612).cos()).abs()).fold(0.0, f64::max);
+    assert!(late < 1e-5, "steady state off by {late}");
+    let amp = r.times.iter().zip(&s).filter(|(t, _)| **t >= 5.0).fold(0.0f64, |a, (_, x)| a.max(x.abs()));
+    assert!((amp - 0.1134089965).abs() < 1e-4, "amplitude {amp}");
+}
