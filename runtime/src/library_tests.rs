@@ -587,6 +587,78 @@ end F;
     assert_close(&r, "vel.w", 1e-5, w);
 }
 
+/// The joints' drive flanges with compliant and prescribed elements: a
+/// torsion spring from a Rotational.Fixed to a Revolute's flange (no
+/// gravity) is an SDOF oscillator θ'' = -c θ/(I + m L²); a Translational
+/// Position source on a Prismatic's flange moves the slider exactly, and
+/// the force it needs is m·s'' (the slider is horizontal, g acts across it).
+/// A RigidBodyFrame whose frame_b is left unconnected changes nothing.
+#[test]
+fn multibody_joint_flanges_with_springs_and_prescribed_motion() {
+    let r = run(r#"
+model J
+  import Multibody.*;
+  FixedFrame ground;
+  Revolute rev(phi(start = 0.3, fixed = true), w(start = 0, fixed = true));
+  RigidBodyFrame arm(r = {0.5, 0});
+  RigidBodyFrame dangling(r = {3, 4}) "frame_b unconnected";
+  RigidBody body(m = 2, I = 0.1, g = 0);
+  Rotational.Fixed housing;
+  Rotational.Spring torsion(c = 12);
+  Prismatic slider(s(start = 0.2));
+  RigidBody cart(m = 3, I = 0.2);
+  Translational.Position drive;
+  Blocks.SineSource motion(amplitude = 0.1, f = 0.5, offset = 0.2, phase = pi/2);
+equation
+  connect(ground.frame_b, rev.frame_a);
+  connect(rev.frame_b, arm.frame_a);
+  connect(rev.frame_b, dangling.frame_a);
+  connect(arm.frame_b, body.frame_a);
+  connect(housing.flange, torsion.flange_a);
+  connect(torsion.flange_b, rev.flange_a);
+  connect(ground.frame_b, slider.frame_a);
+  connect(slider.frame_b, cart.frame_a);
+  connect(motion.y, drive.s_ref);
+  connect(drive.flange, slider.flange_a);
+  annotation(experiment(StopTime = 3, Interval = 0.01, Tolerance = 1e-9));
+end J;
+"#);
+    let wn = (12.0f64 / (0.1 + 2.0 * 0.25)).sqrt();
+    assert_close(&r, "rev.phi", 1e-6, |t| 0.3 * (wn * t).cos());
+    assert_close(&r, "torsion.tau", 1e-5, |t| 12.0 * 0.3 * (wn * t).cos());
+    assert_close(&r, "dangling.frame_b.fx", 1e-12, |_| 0.0);
+    let w = PI;
+    assert_close(&r, "slider.s", 1e-6, |t| 0.2 + 0.1 * (w * t).cos());
+    assert_close(&r, "cart.x", 1e-6, |t| 0.2 + 0.1 * (w * t).cos());
+    // The source's flange takes -(force on the slider) = m·s''.
+    assert_close(&r, "drive.flange.f", 1e-4, |t| 3.0 * 0.1 * w * w * (w * t).cos());
+    // The ground holds the slider, and the cart's weight, up.
+    assert_close(&r, "slider.frame_a.fy", 1e-5, |_| 3.0 * 9.81);
+}
+
+/// Rotational.Position drives an Inertia through a TorqueSensor: the
+/// angle is exactly φ_ref = 0.2 sin(3t), and the sensor reads J·φ_ref''.
+#[test]
+fn rotational_position_source_drives_an_inertia() {
+    let r = run_all_algebraic(r#"
+model RP
+  import Rotational.*;
+  Position pos;
+  Blocks.SineSource ref(amplitude = 0.2, f = 3/(2*pi));
+  TorqueSensor ts;
+  Inertia inertia(J = 0.7);
+equation
+  connect(ref.y, pos.phi_ref);
+  connect(pos.flange, ts.flange_a);
+  connect(ts.flange_b, inertia.flange_a);
+  annotation(experiment(StopTime = 3, Interval = 0.01, Tolerance = 1e-8));
+end RP;
+"#);
+    assert_close(&r, "inertia.phi", 1e-7, |t| 0.2 * (3.0 * t).sin());
+    assert_close(&r, "inertia.w", 1e-5, |t| 0.6 * (3.0 * t).cos());
+    assert_close(&r, "ts.tau", 1e-4, |t| -0.7 * 1.8 * (3.0 * t).sin());
+}
+
 // -------------------------------------------------------------- examples
 
 /// Example 2, the spring-pendulum, against an independent integration of its
