@@ -659,6 +659,45 @@ end RP;
     assert_close(&r, "ts.tau", 1e-4, |t| -0.7 * 1.8 * (3.0 * t).sin());
 }
 
+/// A double pendulum (two Revolutes in series, the second body a point
+/// mass): chaotic, but its energy ½Σm v² + ½I w² + Σ m g y is conserved,
+/// and the bodies stay at their rods' lengths.
+#[test]
+fn multibody_double_pendulum_conserves_energy() {
+    let r = run(r#"
+model DoublePendulum
+  import Multibody.*;
+  FixedFrame ground;
+  Revolute j1(phi(start = 1.2, fixed = true), w(start = 0, fixed = true));
+  RigidBodyFrame rod1(r = {0, -1});
+  RigidBody b1(m = 1, I = 0.05);
+  Revolute j2(phi(start = -0.5, fixed = true), w(start = 1, fixed = true));
+  RigidBodyFrame rod2(r = {0, -0.7});
+  RigidBody b2(m = 0.5, I = 0);
+equation
+  connect(ground.frame_b, j1.frame_a);
+  connect(j1.frame_b, rod1.frame_a);
+  connect(rod1.frame_b, b1.frame_a);
+  connect(rod1.frame_b, j2.frame_a);
+  connect(j2.frame_b, rod2.frame_a);
+  connect(rod2.frame_b, b2.frame_a);
+  annotation(experiment(StopTime = 10, Interval = 0.01, Tolerance = 1e-9));
+end DoublePendulum;
+"#);
+    let c: Vec<Vec<f64>> = ["b1.vx", "b1.vy", "b1.w", "b1.y", "b2.vx", "b2.vy", "b2.y", "b1.x", "b2.x"].iter().map(|n| col(&r, n)).collect();
+    let energy = |k: usize| 0.5 * (c[0][k].powi(2) + c[1][k].powi(2)) + 0.5 * 0.05 * c[2][k].powi(2) + 9.81 * c[3][k] + 0.25 * (c[4][k].powi(2) + c[5][k].powi(2)) + 0.5 * 9.81 * c[6][k];
+    // At the start: b1 at rest at angle 1.2; b2 moves with w = 1 relative, 0.7 m from b1.
+    let (th1, th2) = (1.2f64, 0.7f64);
+    let e0 = 9.81 * -th1.cos() + 0.25 * 0.49 + 0.5 * 9.81 * (-th1.cos() - 0.7 * th2.cos());
+    assert!((energy(0) - e0).abs() < 1e-8, "{} vs {e0}", energy(0));
+    let drift = (0..r.times.len()).map(|k| (energy(k) - e0).abs()).fold(0.0, f64::max);
+    assert!(drift < 1e-4, "energy drift {drift}");
+    for k in 0..r.times.len() {
+        let l2 = ((c[8][k] - c[7][k]).powi(2) + (c[6][k] - c[3][k]).powi(2)).sqrt();
+        assert!((l2 - 0.7).abs() < 1e-5 && (c[7][k].hypot(c[3][k]) - 1.0).abs() < 1e-5, "rod lengths at t = {}", r.times[k]);
+    }
+}
+
 // -------------------------------------------------------------- examples
 
 /// Example 2, the spring-pendulum, against an independent integration of its
