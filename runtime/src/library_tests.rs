@@ -38,11 +38,11 @@ fn run_opts(src: &str, overrides: &[&str], dense_limit: Option<usize>, suppress_
     simulate(&model, sys, &exp).unwrap_or_else(|f| panic!("{}", f.error))
 }
 
-/// Compiles a model and returns the messages of its diagnostics, and whether
-/// it is balanced.
+/// Compiles a model and returns whether it is balanced, and the message and
+/// hint of each diagnostic.
 fn check(src: &str) -> (bool, Vec<String>) {
     let c = compile_bytes("t.vib", src.as_bytes(), &Options { model: None, overrides: vec![] });
-    (c.balanced, c.diagnostics.iter().map(|d| d.message.clone()).collect())
+    (c.balanced, c.diagnostics.iter().map(|d| format!("{} / {}", d.message, d.hint.clone().unwrap_or_default())).collect())
 }
 
 fn col(r: &Results, name: &str) -> Vec<f64> {
@@ -696,6 +696,24 @@ end DoublePendulum;
         let l2 = ((c[8][k] - c[7][k]).powi(2) + (c[6][k] - c[3][k]).powi(2)).sqrt();
         assert!((l2 - 0.7).abs() < 1e-5 && (c[7][k].hypot(c[3][k]) - 1.0).abs() < 1e-5, "rod lengths at t = {}", r.times[k]);
     }
+}
+
+/// As documented in docs/library.md: a source whose input is left open is
+/// under-determined, and the message names the input; a free point mass
+/// (RigidBody with I = 0, no joint) is structurally balanced but nothing
+/// fixes its angle, so the simulation fails at the start.
+#[test]
+fn open_inputs_and_free_point_masses_are_reported() {
+    let (balanced, messages) = check("model Open\n  Translational.Position pos;\n  Translational.Mass mass(m = 1);\nequation\n  connect(pos.flange, mass.flange_a);\nend Open;\n");
+    assert!(!balanced);
+    assert!(messages.iter().any(|m| m.contains("under-determined") && m.contains("`pos.s_ref` is an input that nothing drives")), "{messages:?}");
+    let src = "model Free\n  Multibody.RigidBody body(m = 1, I = 0);\nend Free;\n";
+    let (balanced, _) = check(src);
+    assert!(balanced, "0*z = t still names z");
+    let c = compile_bytes("t.vib", src.as_bytes(), &Options::default());
+    let model = c.model.expect("model");
+    let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    assert!(simulate(&model, sys, &Experiment::of(&model)).is_err(), "a free point mass cannot be simulated");
 }
 
 // -------------------------------------------------------------- examples
