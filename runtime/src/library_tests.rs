@@ -105,22 +105,39 @@ fn rk4<const N: usize>(f: impl Fn(f64, &[f64; N]) -> [f64; N], y0: [f64; N], tim
     out
 }
 
-// ------------------------------------------------------------ runtime bug
+// ------------------------------------------------------- models without states
 
-/// A model with no states: `y = sin(2πt)` output every 0.01 s. With the
-/// default options (algebraic unknowns left out of the error test) IDA's
-/// steps are not limited by anything, and the output between them is
-/// interpolated: y(0.2) comes out 0.863 instead of 0.951. Reported, not
-/// fixed here (the fix belongs in `simulate.rs`/`ida.rs`).
+/// A model with no states: `y = sin(2πt)` output every 0.01 s. The
+/// compiler gives y explicitly, so nothing is integrated and y is exact.
 #[test]
-#[ignore = "runtime bug: outputs of a model without states are interpolated between unlimited IDA steps"]
 fn a_model_without_states_is_output_accurately() {
     let src = "model NoStates\n  Real y;\nequation\n  y = sin(2*pi*time);\n  annotation(experiment(StopTime = 2, Interval = 0.01));\nend NoStates;\n";
     let r = run(src);
-    assert_close(&r, "y", 1e-4, |t| (2.0 * PI * t).sin());
+    assert_eq!(r.times.len(), 201);
+    assert_close(&r, "y", 1e-12, |t| (2.0 * PI * t).sin());
 }
 
-/// The workaround used for prescribed-motion tests works on the same model.
+/// No states, but an implicit (nonlinear) algebraic unknown: y³ + y =
+/// sin(2πt). IDA integrates it; with no states the algebraic unknown must
+/// stay in the error test, or IDA strides past the output points and
+/// interpolates (y(0.2) came out 0.863 instead of 0.951 before).
+#[test]
+fn a_model_without_states_with_an_implicit_unknown() {
+    let src = "model Cubic\n  Real y;\nequation\n  y^3 + y = sin(2*pi*time);\n  annotation(experiment(StopTime = 2, Interval = 0.01));\nend Cubic;\n";
+    let r = run(src);
+    // The real root of y³ + y − s, by Newton's method, here in the test.
+    let root = |s: f64| {
+        let mut y = s;
+        for _ in 0..50 {
+            y -= (y * y * y + y - s) / (3.0 * y * y + 1.0);
+        }
+        y
+    };
+    assert_close(&r, "y", 1e-4, |t| root((2.0 * PI * t).sin()));
+}
+
+/// The workaround the library tests use for prescribed motion (algebraic
+/// unknowns in the error test) gives the same answer.
 #[test]
 fn a_model_without_states_with_algebraic_error_test() {
     let src = "model NoStates\n  Real y;\nequation\n  y = sin(2*pi*time);\n  annotation(experiment(StopTime = 2, Interval = 0.01));\nend NoStates;\n";

@@ -254,7 +254,26 @@ pub fn simulate_with_progress(
     }
     let fail = |error: IdaError, partial: Results| Box::new(Failure { partial, error });
     let mut results = Results { names, ..Results::default() };
-    let mut ida = match Ida::new(problem, exp.start, &y0, &yp0, &exp.solver) {
+    let output_times = output_times(exp);
+    if n == 0 {
+        // Nothing to integrate: every variable is a function of time.
+        let mut problem = problem;
+        for &t in &output_times {
+            problem.tape.run_program(OUTPUTS, t, &[], &[]);
+            results.times.push(t);
+            results.rows.push(columns.iter().map(|c| column_value(c, &[], &problem.tape)).collect());
+            progress(t);
+        }
+        return Ok(results);
+    }
+    let mut solver = exp.solver.clone();
+    if ns == 0 {
+        // Without states, the algebraic unknowns are all the error test has
+        // to limit the step size; without it IDA would stride past the
+        // output points and interpolate.
+        solver.suppress_algebraic_error = false;
+    }
+    let mut ida = match Ida::new(problem, exp.start, &y0, &yp0, &solver) {
         Ok(i) => i,
         Err(e) => return Err(fail(e, results)),
     };
@@ -277,22 +296,13 @@ pub fn simulate_with_progress(
         let yp = ida.yp().to_vec();
         let p = ida.problem();
         p.tape.run_program(OUTPUTS, t, &y, &yp);
-        let row: Vec<f64> = columns
-            .iter()
-            .map(|c| match c {
-                Column::Y(k, sign) => sign * y[*k],
-                Column::Reg(r, sign) => sign * p.tape.reg(*r),
-                Column::Expr(..) => unreachable!("output expressions are lowered to registers"),
-            })
-            .collect();
+        let row: Vec<f64> = columns.iter().map(|c| column_value(c, &y, &p.tape)).collect();
         results.times.push(t);
         results.rows.push(row);
     };
     record(&mut ida, &mut results);
     ida.set_stop_time(exp.stop);
-    let steps = ((exp.stop - exp.start) / exp.interval).round().max(1.0) as usize;
-    for k in 1..=steps {
-        let tout = if k == steps { exp.stop } else { exp.start + k as f64 * exp.interval };
+    for &tout in &output_times[1..] {
         loop {
             match ida.solve_to(tout) {
                 Ok(Reached::Time(_)) => break,
@@ -328,6 +338,22 @@ pub fn simulate_with_progress(
     }
     results.stats = ida.stats();
     Ok(results)
+}
+
+/// The output times: start, every interval, and the stop time.
+fn output_times(exp: &Experiment) -> Vec<f64> {
+    let steps = ((exp.stop - exp.start) / exp.interval).round().max(1.0) as usize;
+    (0..=steps).map(|k| if k == steps { exp.stop } else { exp.start + k as f64 * exp.interval }).collect()
+}
+
+/// An output column's value after the output program ran.
+fn column_value(c: &Column, y: &[f64], tape: &Tape) -> f64 {
+    match c {
+        Column::Y(k, sign) => sign * y[*k],
+        Column::Reg(r, sign) => sign * tape.reg(*r),
+        // Lowered to registers when the tape is built.
+        Column::Expr(..) => f64::NAN,
+    }
 }
 
 /// The column for output `i`, following one alias step.
