@@ -37,6 +37,8 @@ enum Command {
         /// Print solver statistics.
         #[arg(long)]
         stats: bool,
+        #[command(flatten)]
+        experiment: ExperimentArgs,
     },
     /// Parse, instantiate and flatten a model and check that it is balanced.
     Check {
@@ -65,7 +67,59 @@ enum Stage {
     Reduced,
 }
 
-#[derive(Args)]
+/// Overrides of the model's `experiment` annotation.
+#[derive(Args, Clone, Copy, Default)]
+struct ExperimentArgs {
+    /// Start time (default: the model's StartTime, else 0).
+    #[arg(long, value_name = "T0")]
+    start_time: Option<f64>,
+    /// Stop time (default: the model's StopTime, else start + 1).
+    #[arg(long, value_name = "T")]
+    stop_time: Option<f64>,
+    /// Output interval (default: the model's Interval, else 500 intervals).
+    #[arg(long, value_name = "DT")]
+    interval: Option<f64>,
+    /// Relative tolerance (default: the model's Tolerance, else 1e-6).
+    #[arg(long, value_name = "RTOL")]
+    tol: Option<f64>,
+}
+
+impl ExperimentArgs {
+    /// The experiment: the model's annotation with these overrides, checked.
+    fn apply(&self, model: &vib_compiler::flatten::flat::FlatModel) -> Result<vib_runtime::simulate::Experiment, String> {
+        let mut exp = vib_runtime::simulate::Experiment::of(model);
+        let default_span = model.experiment.stop_time.is_none() && self.stop_time.is_none();
+        if let Some(t0) = self.start_time {
+            exp.start = t0;
+            if default_span {
+                exp.stop = t0 + 1.0;
+            }
+        }
+        if let Some(t) = self.stop_time {
+            exp.stop = t;
+        }
+        exp.interval = match (self.interval, model.experiment.interval) {
+            (Some(dt), _) | (None, Some(dt)) => dt,
+            (None, None) => (exp.stop - exp.start) / 500.0,
+        };
+        if let Some(tol) = self.tol {
+            exp.solver.rtol = tol;
+        }
+        let finite = [exp.start, exp.stop, exp.interval, exp.solver.rtol].iter().all(|x| x.is_finite());
+        if !finite || exp.stop <= exp.start {
+            return Err(format!("the stop time ({}) must be after the start time ({})", exp.stop, exp.start));
+        }
+        if exp.interval <= 0.0 || (exp.stop - exp.start) / exp.interval > 1e8 {
+            return Err(format!("the output interval must be positive and give at most 10^8 points (it is {})", exp.interval));
+        }
+        if !(exp.solver.rtol > 0.0 && exp.solver.rtol < 1.0) {
+            return Err(format!("the tolerance must be between 0 and 1 (it is {})", exp.solver.rtol));
+        }
+        Ok(exp)
+    }
+}
+
+#[derive(Args, Clone)]
 struct Input {
     /// The .vib model file.
     file: PathBuf,
@@ -138,7 +192,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> u8 {
     match cli.command {
-        Command::Run { input, out, plot, vars, stats } => simulate(&input, out, plot, &vars, stats),
+        Command::Run { input, out, plot, vars, stats, experiment } => simulate(&input, out, plot, &vars, stats, experiment),
         Command::Check { input } => {
             let c = input.compile();
             render::diagnostics(&c);
@@ -195,10 +249,41 @@ fn emit(text: &str) -> bool {
     out.write_all(text.as_bytes()).and_then(|_| out.flush()).is_ok()
 }
 
+type Run = (Compilation, Option<vib_compiler::structure::reduced::ReducedSystem>, Vec<(vib_compiler::flatten::flat::VarId, f64)>);
+
+/// Compiles for `vibc run`. `--set` values that are numbers for
+/// non-structural parameters are applied at run time to the model compiled
+/// once with its own values; anything else (structural parameters,
+/// expressions, unknown names, whose diagnostics the compiler gives)
+/// compiles with the overrides as modifiers.
+fn compile_for_run(input: &Input) -> Run {
+    let numeric: Option<Vec<(String, f64)>> = input
+        .set
+        .iter()
+        .map(|s| {
+            let (name, value) = s.split_once('=')?;
+            Some((name.trim().to_string(), value.trim().parse::<f64>().ok().filter(|x| x.is_finite())?))
+        })
+        .collect();
+    if let (Some(numeric), false) = (numeric, input.set.is_empty()) {
+        let plain = Input { set: Vec::new(), ..input.clone() };
+        let (c, reduced) = plain.compile_reduced();
+        if let (Some(model), Some(_), false) = (&c.model, &reduced, c.has_errors()) {
+            let ids: Option<Vec<_>> =
+                numeric.iter().map(|(n, x)| vib_runtime::parameters::settable(model, n).ok().map(|id| (id, *x))).collect();
+            if let Some(ids) = ids {
+                return (c, reduced, ids);
+            }
+        }
+    }
+    let (c, reduced) = input.compile_reduced();
+    (c, reduced, Vec::new())
+}
+
 /// `vibc run`: compile, reduce, simulate, write the results and a plot. A
 /// failed run still writes what it computed before failing.
-fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[String], stats: bool) -> u8 {
-    let (c, reduced) = input.compile_reduced();
+fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[String], stats: bool, experiment: ExperimentArgs) -> u8 {
+    let (c, reduced, parameters) = compile_for_run(input);
     render::diagnostics(&c);
     let (Some(model), Some(sys)) = (&c.model, reduced) else { return 1 };
     // Check the requested variables before spending time on the run.
@@ -214,7 +299,14 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
     }
     // Plotted by default: the states (up to 8), the variables that carry the motion.
     let states: Vec<String> = sys.states.iter().filter(|s| s.order == 0).map(|s| model.var(s.var).name.clone()).take(8).collect();
-    let exp = vib_runtime::simulate::Experiment::of(model);
+    let mut exp = match experiment.apply(model) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return 2;
+        }
+    };
+    exp.parameters = parameters;
     let path = out.unwrap_or_else(|| PathBuf::from(format!("{}.csv", model.name)));
     let plot_path = plot.unwrap_or_else(|| PathBuf::from(format!("{}.svg", model.name)));
     let started = std::time::Instant::now();

@@ -319,7 +319,7 @@ fn parse_overrides(sources: &mut SourceMap, raw: &[String], diags: &mut Vec<Diag
 fn overrides_mod(overrides: &[Override], root: InstId) -> Mod<'_> {
     let mut top = Mod::default();
     for o in overrides {
-        let mut m = Mod { binding: Some(Binding { expr: &o.value, scope: root, select: Vec::new() }), items: Vec::new() };
+        let mut m = Mod { binding: Some(Binding { expr: &o.value, scope: root, select: Vec::new(), is_final: false }), items: Vec::new() };
         for part in o.name.parts[1..].iter().rev() {
             m = Mod { binding: None, items: vec![ModItem { name: part, each: false, is_final: false, span: o.name.span, m }] };
         }

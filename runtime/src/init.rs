@@ -10,7 +10,6 @@
 
 use crate::ida::IdaError;
 use crate::tape::{Source, Tape};
-use vib_compiler::flatten::flat::FlatModel;
 use vib_compiler::structure::blt;
 use vib_compiler::structure::matching::{maximum_matching, Incidence};
 use vib_compiler::structure::reduced::ReducedSystem;
@@ -18,9 +17,9 @@ use vib_compiler::symbolic::{ExprId, Sym};
 
 /// Solves the initialization system; on success `y`, `yp` are consistent.
 pub fn initialize(
-    model: &FlatModel,
     sys: &mut ReducedSystem,
     source: &dyn Fn(Sym) -> Source,
+    start: &[f64],
     t: f64,
     y: &mut [f64],
     yp: &mut [f64],
@@ -76,7 +75,7 @@ pub fn initialize(
     let group_refs: Vec<&[ExprId]> = groups.iter().map(|g| &g[..]).collect();
     let mut tape = Tape::with_programs(&sys.pool, &group_refs, &init_source);
     // Start values as the first guess of every unknown.
-    let mut u: Vec<f64> = cols.iter().map(|s| if s.order == 0 { model.var(s.var).start_value.unwrap_or(0.0) } else { 0.0 }).collect();
+    let mut u: Vec<f64> = cols.iter().map(|s| if s.order == 0 { start[s.var.0 as usize] } else { 0.0 }).collect();
     let none: Vec<f64> = Vec::new();
     for (program, b) in blocks.iter().enumerate() {
         let unknowns: Vec<usize> = b.unknowns.clone();

@@ -16,6 +16,7 @@
 
 pub mod ida;
 pub mod init;
+pub mod parameters;
 pub mod simulate;
 pub mod sparse;
 pub mod tape;

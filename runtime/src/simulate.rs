@@ -5,7 +5,7 @@
 
 use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
 use crate::tape::{Source, Tape};
-use vib_compiler::flatten::flat::FlatModel;
+use vib_compiler::flatten::flat::{FlatModel, VarId, Variability};
 use vib_compiler::structure::reduced::{Output, ReducedSystem, Unknown};
 use vib_compiler::symbolic::{ExprId, Sym};
 
@@ -19,6 +19,9 @@ pub struct Experiment {
     /// Output interval; default (stop - start)/500, or the model's Interval.
     pub interval: f64,
     pub solver: Options,
+    /// Run-time values of non-structural parameters (see
+    /// [`crate::parameters::settable`]); default none.
+    pub parameters: Vec<(VarId, f64)>,
 }
 
 impl Experiment {
@@ -32,7 +35,7 @@ impl Experiment {
         if let Some(tol) = e.tolerance {
             solver.rtol = tol;
         }
-        Experiment { start, stop, interval, solver }
+        Experiment { start, stop, interval, solver, parameters: Vec::new() }
     }
 }
 
@@ -175,13 +178,14 @@ pub fn simulate_with_progress(
     for (j, s) in sys.algebraic.iter().enumerate() {
         index.insert(*s, Source::Y(ns + j));
     }
-    let values: Vec<f64> = sys
-        .outputs
+    let given = crate::parameters::evaluate(model, &mut sys.pool, &exp.parameters);
+    let values: Vec<f64> = model
+        .variables
         .iter()
         .enumerate()
-        .map(|(i, (_, o))| match o {
-            Output::Parameter(Some(v)) => *v,
-            _ => model.variables[i].start_value.unwrap_or(0.0),
+        .map(|(i, v)| match v.variability {
+            Variability::Parameter | Variability::Constant => given.value[i],
+            _ => given.start[i],
         })
         .collect();
     let value_of = |s: Sym| values[s.var.0 as usize];
@@ -248,7 +252,7 @@ pub fn simulate_with_progress(
     // equations, the DAE itself) solved block by block.
     let mut y0 = vec![0.0; n];
     let mut yp0 = vec![0.0; n];
-    if let Err(e) = crate::init::initialize(model, &mut sys, &source, exp.start, &mut y0, &mut yp0) {
+    if let Err(e) = crate::init::initialize(&mut sys, &source, &given.start, exp.start, &mut y0, &mut yp0) {
         let results = Results { names, ..Results::default() };
         return Err(Box::new(Failure { partial: results, error: e }));
     }

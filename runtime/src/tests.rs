@@ -54,6 +54,57 @@ fn example1_matches_the_closed_form() {
     assert!(r.stats.steps > 0 && r.stats.jacobian_evals > 0);
 }
 
+/// At a tolerance of 1e-9, Example 1 is within 1e-6 of the closed form
+/// over 0–10 s (the runtime issue's accuracy requirement).
+#[test]
+fn example1_is_within_1e_6_at_tolerance_1e_9() {
+    let src = include_str!("../../examples/spring_mass_damper.vib").replace("Interval = 0.01", "Interval = 0.01, Tolerance = 1e-9");
+    let r = run(&src);
+    let exact = example1_closed_form();
+    let s = r.column("mass.s").expect("mass.s");
+    let worst = r.times.iter().zip(&s).map(|(t, x)| (x - exact(*t)).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-6, "largest deviation from the closed form at rtol 1e-9: {worst}");
+}
+
+/// The seed's total solution of Example 1 (Eq. 14 with the constants of
+/// Eqs. 15–18), derived from m, c, k, F0, ω, x0, v0.
+fn example1_closed_form() -> impl Fn(f64) -> f64 {
+    let (m, c, k, f0, w, x0, v0): (f64, f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 100.0, 8.16, 0.01, 0.01);
+    let wn = (k / m).sqrt();
+    let zeta = c / (2.0 * (k * m).sqrt());
+    let wd = wn * (1.0 - zeta * zeta).sqrt();
+    let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
+    let theta = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
+    let c1 = x0 - amp * theta.cos();
+    let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
+    move |t: f64| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos()
+}
+
+/// Parameters change at run time without compiling again: one compiled
+/// model, simulated with other values of k (which a dependent parameter
+/// follows) and of a start value's parameter, matches x = x0·e^(−k₂t)
+/// with k₂ = 2k. The array size is structural and cannot be set.
+#[test]
+fn parameters_change_at_run_time() {
+    let src = "model P\n  parameter Integer n = 2;\n  parameter Real k = 1;\n  parameter Real k2 = 2*k;\n  parameter Real x0 = 1;\n  Real x[n](each start = x0, each fixed = true);\nequation\n  for i in 1:n loop\n    der(x[i]) = -k2*x[i];\n  end for;\n  annotation(experiment(StopTime = 1));\nend P;\n";
+    let c = compile_bytes("p.vib", src.as_bytes(), &Options::default());
+    let model = c.model.expect("model");
+    let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    use crate::parameters::{settable, NotSettable};
+    assert_eq!(settable(&model, "n"), Err(NotSettable::Structural));
+    assert_eq!(settable(&model, "nope"), Err(NotSettable::Unknown));
+    assert_eq!(settable(&model, "x[1]"), Err(NotSettable::NotAParameter));
+    let (k, x0) = (settable(&model, "k").expect("k"), settable(&model, "x0").expect("x0"));
+    for (kv, x0v) in [(1.0, 1.0), (3.0, 2.0), (0.5, -1.0)] {
+        let mut exp = Experiment::of(&model);
+        exp.parameters = vec![(k, kv), (x0, x0v)];
+        let r = simulate(&model, sys.clone(), &exp).unwrap_or_else(|f| panic!("{}", f.error));
+        let x = r.column("x[2]").expect("x[2]");
+        let worst = r.times.iter().zip(&x).map(|(t, v)| (v - x0v * (-2.0 * kv * t).exp()).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-5, "k = {kv}, x0 = {x0v}: off by {worst}");
+    }
+}
+
 /// The Cartesian pendulum conserves energy; with x, vx as states released
 /// at 37° it swings through the bottom, back and forth, for 20 s (about
 /// ten periods).
@@ -71,6 +122,33 @@ fn cartesian_pendulum_conserves_energy_through_the_bottom() {
     let length = (0..r.times.len()).map(|i| (x[i] * x[i] + y[i] * y[i] - 1.0).abs()).fold(0.0, f64::max);
     assert!(length < 1e-6, "the rod stays 1 m long: {length}");
     assert!(x.iter().any(|v| *v < -0.59) && x.iter().any(|v| *v > 0.59), "it swings from side to side, amplitude 0.6");
+    // The same motion as the angle-form ODE θ'' = -(g/L) sin θ from
+    // θ0 = atan2(0.6, 0.8), θ'0 = 0, integrated here by RK4: x = L sin θ.
+    let theta = rk4_pendulum(0.6f64.atan2(0.8), 9.81, &r.times, 1e-4);
+    let worst = x.iter().zip(&theta).map(|(x, th)| (x - th.sin()).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-4, "x against L sin θ from the angle ODE: {worst}");
+}
+
+/// θ'' = -(g/L) sin θ (L = 1) from rest at θ0, by classical RK4 with step
+/// `h`, sampled at `times` (which must be increasing from 0).
+fn rk4_pendulum(theta0: f64, g: f64, times: &[f64], h: f64) -> Vec<f64> {
+    let f = |th: f64, w: f64| (w, -g * th.sin());
+    let (mut t, mut th, mut w) = (0.0f64, theta0, 0.0f64);
+    let mut out = Vec::with_capacity(times.len());
+    for &target in times {
+        while t < target - 1e-12 {
+            let dt = h.min(target - t);
+            let k1 = f(th, w);
+            let k2 = f(th + 0.5 * dt * k1.0, w + 0.5 * dt * k1.1);
+            let k3 = f(th + 0.5 * dt * k2.0, w + 0.5 * dt * k2.1);
+            let k4 = f(th + dt * k3.0, w + dt * k3.1);
+            th += dt / 6.0 * (k1.0 + 2.0 * k2.0 + 2.0 * k3.0 + k4.0);
+            w += dt / 6.0 * (k1.1 + 2.0 * k2.1 + 2.0 * k3.1 + k4.1);
+            t += dt;
+        }
+        out.push(th);
+    }
+    out
 }
 
 /// The joint-coordinate pendulum with a rotating body (I = 0.1) conserves

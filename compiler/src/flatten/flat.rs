@@ -100,6 +100,11 @@ pub struct FlatVar {
     pub max: Option<f64>,
     pub nominal: Option<f64>,
     pub state_select: StateSelect,
+    /// A parameter whose value shaped the model (an array size, a loop
+    /// range, an `if`-equation condition, …) or that is `final`: only the
+    /// compiler can change it (recompiling, or reporting why not); the
+    /// others can change at run time.
+    pub structural: bool,
     pub doc: Option<Arc<str>>,
     /// The declaration in its class.
     pub span: Span,

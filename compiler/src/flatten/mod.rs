@@ -81,11 +81,29 @@ pub fn flatten<'a>(
     f.equations_of(tree.root);
     f.connection_equations();
     f.model.experiment = experiment(tree, classes, &mut f.diags);
+    f.mark_structural();
     diags.append(&mut f.diags);
     f.model
 }
 
 impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
+    /// Marks the parameters that shaped the model, and those their
+    /// bindings depend on, as structural.
+    fn mark_structural(&mut self) {
+        let mut stack: Vec<VarId> = self.eval.structural.iter().filter_map(|id| self.var_of[id.0 as usize]).collect();
+        let mut seen = vec![false; self.model.variables.len()];
+        while let Some(v) = stack.pop() {
+            if std::mem::replace(&mut seen[v.0 as usize], true) {
+                continue;
+            }
+            let var = &mut self.model.variables[v.0 as usize];
+            var.structural = true;
+            if let Some(b) = &var.binding {
+                b.for_each_var(&mut |d| stack.push(d));
+            }
+        }
+    }
+
     fn intern(&mut self, s: &str) -> Arc<str> {
         if let Some(a) = self.strings.get(s) {
             return a.clone();
@@ -158,6 +176,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     max: None,
                     nominal: None,
                     state_select: StateSelect::Default,
+                    structural: false,
                     doc: node.decl.and_then(|d| d.doc.as_deref()).map(|d| self.intern(d)),
                     span: node.span,
                     user_span: user_span.unwrap_or(node.span),
@@ -218,7 +237,12 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             let is_param = matches!(self.model.variables[vid.0 as usize].variability, Variability::Parameter | Variability::Constant);
             let is_string = self.model.variables[vid.0 as usize].ty == ScalarType::String;
             if is_param {
+                // A final parameter cannot change, at run time either.
+                let fixed = binding.as_ref().is_some_and(|b| b.is_final) || node.decl.is_some_and(|d| d.is_final);
+                self.model.variables[vid.0 as usize].structural |= fixed;
+                self.eval.not_structural = true;
                 let evaluated = self.eval.param_value(self.classes, &tree.nodes, id, node.span);
+                self.eval.not_structural = false;
                 // Lower the binding only when it evaluated: one mistake, one error.
                 if let (Some(b), true, false) = (binding, evaluated.is_ok(), is_string) {
                     // A binding that evaluated but has no flat form (it compares
@@ -246,10 +270,13 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     // Unknown attributes were reported by `instantiate`.
                     continue;
                 }
+                // `fixed` and `stateSelect` shape the system; the others do not.
+                self.eval.not_structural = !matches!(attr, "fixed" | "stateSelect");
                 let value = self
                     .eval
                     .eval(self.classes, &tree.nodes, b.expr, b.scope, &[])
                     .and_then(|v| select(v, &b.select, b.expr.span));
+                self.eval.not_structural = false;
                 let v = match value {
                     Ok(v) => v,
                     Err(EvalError::NotParameter { name, span }) => {

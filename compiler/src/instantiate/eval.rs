@@ -85,6 +85,14 @@ pub struct Evaluator {
     /// Parameters whose evaluation failed and was reported: asking again
     /// returns `Silent`, so that one mistake gives one error.
     failed: std::collections::HashSet<InstId>,
+    /// When false, parameter reads are not recorded as structural (the
+    /// flattener turns it off to compute parameter values and start values).
+    pub not_structural: bool,
+    /// Parameters whose value shaped the model (array sizes, `for` ranges,
+    /// `if`-equation conditions, asserts, folded array constructors, the
+    /// `fixed` and `stateSelect` attributes): changing one means compiling
+    /// again. Direct reads only; the flattener closes the set over bindings.
+    pub structural: std::collections::HashSet<InstId>,
 }
 
 impl Evaluator {
@@ -391,7 +399,12 @@ impl Evaluator {
         let inst = &nodes[id.0 as usize];
         match &inst.kind {
             InstKind::Scalar { .. } => match inst.prefixes.variability {
-                Variability::Parameter | Variability::Constant => self.param_value(classes, nodes, id, span),
+                Variability::Parameter | Variability::Constant => {
+                    if !self.not_structural {
+                        self.structural.insert(id);
+                    }
+                    self.param_value(classes, nodes, id, span)
+                }
                 _ => Err(EvalError::NotParameter { name: inst.path.clone(), span }),
             },
             InstKind::Array { .. } => {

@@ -15,6 +15,9 @@ pub struct Binding<'a> {
     /// outermost first: a modifier on an array component without `each` is
     /// split over the elements.
     pub select: Vec<usize>,
+    /// Given by a `final` modifier: no one may change it, not even at run
+    /// time.
+    pub is_final: bool,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -42,7 +45,7 @@ impl<'a> Mod<'a> {
     pub fn from_ast(m: Option<&'a Modification>, scope: InstId, diags: &mut Vec<Diagnostic>) -> Mod<'a> {
         let Some(m) = m else { return Mod::default() };
         let mut out = Mod {
-            binding: m.binding.as_ref().map(|e| Binding { expr: e, scope, select: Vec::new() }),
+            binding: m.binding.as_ref().map(|e| Binding { expr: e, scope, select: Vec::new(), is_final: false }),
             items: Vec::new(),
         };
         for arg in &m.args {
@@ -85,7 +88,15 @@ impl<'a> Mod<'a> {
 
     /// The modifier for element `name`, or empty.
     pub fn child(&self, name: &str) -> Mod<'a> {
-        self.item(name).map(|i| i.m.clone()).unwrap_or_default()
+        self.item(name)
+            .map(|i| {
+                let mut m = i.m.clone();
+                if let (true, Some(b)) = (i.is_final, &mut m.binding) {
+                    b.is_final = true;
+                }
+                m
+            })
+            .unwrap_or_default()
     }
 
     /// The part of this modifier that applies to element `i` (1-based) of

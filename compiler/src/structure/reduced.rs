@@ -77,6 +77,7 @@ pub struct Initialization {
     pub added_start: Vec<Sym>,
 }
 
+#[derive(Clone)]
 pub struct ReducedSystem {
     pub name: String,
     pub pool: ExprPool,
@@ -328,7 +329,11 @@ fn initialization(
         if v.fixed != Some(true) || !v.is_unknown() {
             continue;
         }
-        let start = pool.constant(v.start_value.unwrap_or(0.0));
+        // The start expression, not its value: parameters can change at run time.
+        let start = match &v.start {
+            Some(e) => pool.from_flat(e, &dep),
+            None => pool.constant(v.start_value.unwrap_or(0.0)),
+        };
         let value = match &ir.dae.aliases[i] {
             None => pool.var(VarId(i as u32)),
             Some(_) => super::dae::alias_expr(pool, &ir.dae.aliases, Sym::new(VarId(i as u32)), &dep),
@@ -436,7 +441,11 @@ fn initialization(
             }
             let Some(&k) = index.get(s) else { continue };
             let v = model.var(s.var);
-            let start = pool.constant(if s.order == 0 { v.start_value.unwrap_or(0.0) } else { 0.0 });
+            let start = match (&v.start, s.order) {
+                (Some(e), 0) => pool.from_flat(e, &dep),
+                (None, 0) => pool.constant(v.start_value.unwrap_or(0.0)),
+                _ => pool.constant(0.0),
+            };
             let x = pool.sym(*s);
             let residual = pool.sub(x, start);
             rows.push(vec![k as u32]);

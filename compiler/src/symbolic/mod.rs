@@ -98,7 +98,7 @@ pub enum Node {
 }
 
 /// The arena. Every constructor simplifies, then interns.
-#[derive(Default)]
+#[derive(Clone, Default)]
 pub struct ExprPool {
     nodes: Vec<Node>,
     index: HashMap<Node, ExprId>,
