@@ -148,7 +148,7 @@ impl DaeProblem for Problem {
         self.tape.n_relations()
     }
     fn roots(&mut self, t: f64, y: &[f64], yp: &[f64], g: &mut [f64]) {
-        self.tape.run_program(RESIDUALS, t, y, yp);
+        self.tape.run_roots(t, y, yp);
         self.tape.root_values(g);
     }
     fn matching(&self) -> Option<Vec<usize>> {
@@ -226,7 +226,8 @@ pub fn simulate_with_progress(
             }
         }
     }
-    let tape = Tape::with_programs(&sys.pool, &[&residuals, &derivatives, &shown], &source);
+    let mut tape = Tape::with_programs(&sys.pool, &[&residuals, &derivatives, &shown], &source);
+    tape.retire_past_time_relations(exp.start);
     let columns: Vec<Column> = columns
         .into_iter()
         .map(|c| match c {

@@ -48,6 +48,8 @@ pub struct Tape {
     /// residuals, the Jacobian, the outputs), so that a residual
     /// evaluation does not compute the Jacobian.
     programs: Vec<Vec<u32>>,
+    /// The relations that are root functions (indices into `relations`).
+    active: Vec<usize>,
     /// The value each event relation holds between events.
     pub modes: Vec<bool>,
     /// Hold the event relations at `modes` (during integration), or
@@ -103,7 +105,8 @@ impl Tape {
                 Node::Not(a) => Op::Not(s(a)),
             })
             .collect::<Vec<_>>();
-        let regs = vec![0.0; ops.len()];
+        let mut ops = ops;
+        let mut regs = vec![0.0; ops.len()];
         // Relations outside `noEvent(...)` switch at events.
         let mut event = rustc_hash::FxHashSet::default();
         let mut seen = rustc_hash::FxHashSet::default();
@@ -133,14 +136,23 @@ impl Tape {
         for (k, (i, ..)) in relations.iter().enumerate() {
             relation_of[*i] = k as u32;
         }
-        let mut programs = Vec::with_capacity(groups.len());
+        fold_constants(&mut ops, &mut regs, &relation_of);
+        for (i, op) in ops.iter().enumerate() {
+            if let Op::Const(c) = op {
+                regs[i] = *c;
+            }
+        }
+        let mut programs = Vec::with_capacity(groups.len() + 1);
         // `seen[i] == g + 1`: op i is already in program g.
         let mut seen = vec![0u32; ops.len()];
-        for (g, group) in groups.iter().enumerate() {
+        let relation_operands: Vec<ExprId> = Vec::new();
+        let roots_group: &[ExprId] = &relation_operands;
+        for (g, group) in groups.iter().chain(std::iter::once(&roots_group)).enumerate() {
             let stamp = g as u32 + 1;
             let mut stack: Vec<u32> = group.iter().map(|e| slot_of[e]).collect();
-            if g == 0 {
-                // Root functions need the relations' operands.
+            if g == 0 || g == groups.len() {
+                // The residuals use the relations; the root functions need
+                // their operands (the last program).
                 stack.extend(relations.iter().flat_map(|(i, _, a, b)| [*i as u32, *a, *b]));
             }
             let mut program = Vec::new();
@@ -148,14 +160,18 @@ impl Tape {
                 if std::mem::replace(&mut seen[i as usize], stamp) == stamp {
                     continue;
                 }
-                program.push(i);
+                // Constants are in their registers already.
+                if !matches!(ops[i as usize], Op::Const(_)) {
+                    program.push(i);
+                }
                 stack.extend(op_args(&ops[i as usize]));
             }
             // Children have smaller indices: sorted is evaluation order.
             program.sort_unstable();
             programs.push(program);
         }
-        Tape { ops, regs, slot_of, relations, relation_of, programs, modes, held: false }
+        let active = (0..relations.len()).collect();
+        Tape { ops, regs, slot_of, relations, relation_of, programs, active, modes, held: false }
     }
 
     /// The register that holds root `e` (for [`Tape::reg`]).
@@ -171,12 +187,35 @@ impl Tape {
 
     /// How many relations generate events.
     pub fn n_relations(&self) -> usize {
-        self.relations.len()
+        self.active.len()
+    }
+
+    /// Leaves out of the root functions the relations `time ⋚ c` with a
+    /// constant `c` at or before `t0`: time only grows, so they never
+    /// switch again (the sources' default `startTime = 0`), and a root
+    /// function that cannot cross only costs IDA work at every step.
+    pub fn retire_past_time_relations(&mut self, t0: f64) {
+        let ops = &self.ops;
+        let constant = |r: u32| match ops[r as usize] {
+            Op::Const(c) => Some(c),
+            _ => None,
+        };
+        let is_time = |r: u32| matches!(ops[r as usize], Op::Time);
+        let relations = &self.relations;
+        self.active.retain(|k| {
+            let (_, _, a, b) = relations[*k];
+            let threshold = match (is_time(a), is_time(b)) {
+                (true, false) => constant(b),
+                (false, true) => constant(a),
+                _ => None,
+            };
+            !threshold.is_some_and(|c| c <= t0)
+        });
     }
 
     /// Root functions `lhs - rhs` of the event relations (after `run`).
     pub fn root_values(&self, g: &mut [f64]) {
-        for (k, (_, _, a, b)) in self.relations.iter().enumerate() {
+        for (k, (_, _, a, b)) in self.active.iter().map(|r| &self.relations[*r]).enumerate() {
             g[k] = self.regs[*a as usize] - self.regs[*b as usize];
         }
     }
@@ -192,6 +231,7 @@ impl Tape {
     /// After a root: the relation `k` crossed with `lhs - rhs` rising
     /// (`rising`) or falling; hold its value just past the crossing.
     pub fn cross(&mut self, k: usize, rising: bool) {
+        let k = self.active[k];
         let op = self.relations[k].1;
         // Just after the root, lhs - rhs has the sign of the crossing.
         let g: f64 = if rising { 1.0 } else { -1.0 };
@@ -210,6 +250,11 @@ impl Tape {
         }
     }
 
+    /// Evaluates what the root functions need ([`Tape::root_values`]).
+    pub fn run_roots(&mut self, t: f64, y: &[f64], yp: &[f64]) {
+        self.run_program(self.programs.len() - 1, t, y, yp);
+    }
+
     /// Evaluates the nodes of program `p` at (t, y, y').
     pub fn run_program(&mut self, p: usize, t: f64, y: &[f64], yp: &[f64]) {
         let program = std::mem::take(&mut self.programs[p]);
@@ -221,54 +266,9 @@ impl Tape {
 
     #[inline]
     fn step(&mut self, i: usize, t: f64, y: &[f64], yp: &[f64]) {
-        let r = &self.regs;
-        let v = match &self.ops[i] {
-            Op::Const(c) => *c,
-            Op::Load(Source::Y(k)) => y[*k],
-            Op::Load(Source::Yp(k)) => yp[*k],
-            Op::Load(Source::Value(v)) => *v,
-            Op::Time => t,
-            Op::Add(a, b) => r[*a as usize] + r[*b as usize],
-            Op::Mul(a, b) => r[*a as usize] * r[*b as usize],
-            Op::Div(a, b) => r[*a as usize] / r[*b as usize],
-            Op::Pow(a, b) => r[*a as usize].powf(r[*b as usize]),
-            Op::Neg(a) => -r[*a as usize],
-            Op::Call(f, xs) => {
-                let mut args = [0.0f64; 4];
-                for (k, x) in xs.iter().enumerate().take(4) {
-                    args[k] = r[*x as usize];
-                }
-                f.apply(&args[..xs.len().min(4)])
-            }
-            Op::If(c, a, b) => {
-                if r[*c as usize] != 0.0 {
-                    r[*a as usize]
-                } else {
-                    r[*b as usize]
-                }
-            }
-            Op::Cmp(op, a, b) => {
-                let rel = self.relation_of[i];
-                if self.held && rel != u32::MAX {
-                    self.modes[rel as usize] as i32 as f64
-                } else {
-                    let (x, z) = (r[*a as usize], r[*b as usize]);
-                    let res = match op {
-                        Cmp::Lt => x < z,
-                        Cmp::Le => x <= z,
-                        Cmp::Gt => x > z,
-                        Cmp::Ge => x >= z,
-                        Cmp::Eq => x == z,
-                        Cmp::Ne => x != z,
-                    };
-                    res as i32 as f64
-                }
-            }
-            Op::And(a, b) => ((r[*a as usize] != 0.0) && (r[*b as usize] != 0.0)) as i32 as f64,
-            Op::Or(a, b) => ((r[*a as usize] != 0.0) || (r[*b as usize] != 0.0)) as i32 as f64,
-            Op::Not(a) => (r[*a as usize] == 0.0) as i32 as f64,
-        };
-        self.regs[i] = v;
+        let rel = self.relation_of[i];
+        let held = if self.held && rel != u32::MAX { Some(self.modes[rel as usize]) } else { None };
+        self.regs[i] = eval_op(&self.ops[i], &self.regs, t, y, yp, held);
     }
 
     /// The value of a root after [`Tape::run`].
@@ -282,6 +282,77 @@ impl Tape {
 
     pub fn is_empty(&self) -> bool {
         self.ops.is_empty()
+    }
+}
+
+/// One op on the registers `r`; `held` is the held value of an event
+/// relation during integration.
+#[inline]
+fn eval_op(op: &Op, r: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bool>) -> f64 {
+    match op {
+        Op::Const(c) => *c,
+        Op::Load(Source::Y(k)) => y[*k],
+        Op::Load(Source::Yp(k)) => yp[*k],
+        Op::Load(Source::Value(v)) => *v,
+        Op::Time => t,
+        Op::Add(a, b) => r[*a as usize] + r[*b as usize],
+        Op::Mul(a, b) => r[*a as usize] * r[*b as usize],
+        Op::Div(a, b) => r[*a as usize] / r[*b as usize],
+        Op::Pow(a, b) => r[*a as usize].powf(r[*b as usize]),
+        Op::Neg(a) => -r[*a as usize],
+        Op::Call(f, xs) => {
+            let mut args = [0.0f64; 4];
+            for (k, x) in xs.iter().enumerate().take(4) {
+                args[k] = r[*x as usize];
+            }
+            f.apply(&args[..xs.len().min(4)])
+        }
+        Op::If(c, a, b) => {
+            if r[*c as usize] != 0.0 {
+                r[*a as usize]
+            } else {
+                r[*b as usize]
+            }
+        }
+        Op::Cmp(op, a, b) => match held {
+            Some(mode) => mode as i32 as f64,
+            None => {
+                let (x, z) = (r[*a as usize], r[*b as usize]);
+                let res = match op {
+                    Cmp::Lt => x < z,
+                    Cmp::Le => x <= z,
+                    Cmp::Gt => x > z,
+                    Cmp::Ge => x >= z,
+                    Cmp::Eq => x == z,
+                    Cmp::Ne => x != z,
+                };
+                res as i32 as f64
+            }
+        },
+        Op::And(a, b) => ((r[*a as usize] != 0.0) && (r[*b as usize] != 0.0)) as i32 as f64,
+        Op::Or(a, b) => ((r[*a as usize] != 0.0) || (r[*b as usize] != 0.0)) as i32 as f64,
+        Op::Not(a) => (r[*a as usize] == 0.0) as i32 as f64,
+    }
+}
+
+/// Parameters are constants on the tape: every op whose inputs are all
+/// constants is computed once here and becomes a constant, so that a run
+/// evaluates only what depends on t, y and y′. Event relations stay (their
+/// value is held between events).
+fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
+    let mut constant = vec![false; ops.len()];
+    for i in 0..ops.len() {
+        let foldable = match &ops[i] {
+            Op::Const(_) => true,
+            Op::Load(_) | Op::Time => false,
+            Op::Cmp(..) if relation_of[i] != u32::MAX => false,
+            op => op_args(op).iter().all(|a| constant[*a as usize]),
+        };
+        if foldable {
+            regs[i] = eval_op(&ops[i], regs, 0.0, &[], &[], None);
+            ops[i] = Op::Const(regs[i]);
+            constant[i] = true;
+        }
     }
 }
 

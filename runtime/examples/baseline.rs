@@ -1,0 +1,86 @@
+//! Benchmark: vibc's compiled Example 1 against a hand-written residual
+//! passed to the same IDA with the same settings (dense solver, rtol 1e-6,
+//! atol 1e-8, output every 0.01 s over 10 s, analytic Jacobian).
+//!
+//!     cargo run --release -p vib-runtime --example baseline [REPEAT]
+//!
+//! Both run alternately in one process, so the ratio is robust to the
+//! machine's load; each figure is the best of REPEAT runs (default 200).
+
+use std::time::{Duration, Instant};
+use vib_runtime::ida::{DaeProblem, Ida, Options, Reached};
+use vib_runtime::simulate::{simulate, Experiment};
+
+/// m x'' + c x' + k x = F0 cos(ω t), as y = [x, v]:
+/// F = [v − x', (F0 cos(ω t) − c v − k x)/m − v'].
+struct Oscillator {
+    m: f64,
+    c: f64,
+    k: f64,
+    f0: f64,
+    w: f64,
+}
+
+impl DaeProblem for Oscillator {
+    fn size(&self) -> usize {
+        2
+    }
+    fn differential(&self) -> Vec<bool> {
+        vec![true, true]
+    }
+    fn residual(&mut self, t: f64, y: &[f64], yp: &[f64], r: &mut [f64]) -> bool {
+        r[0] = y[1] - yp[0];
+        r[1] = (self.f0 * (self.w * t).cos() - self.c * y[1] - self.k * y[0]) / self.m - yp[1];
+        true
+    }
+    fn jacobian(&mut self, _t: f64, cj: f64, _y: &[f64], _yp: &[f64], out: &mut dyn FnMut(usize, usize, f64)) {
+        out(0, 0, -cj);
+        out(0, 1, 1.0);
+        out(1, 0, -self.k / self.m);
+        out(1, 1, -self.c / self.m - cj);
+    }
+}
+
+fn hand_written(opts: &Options) -> (Duration, f64, i64) {
+    let started = Instant::now();
+    let p = Oscillator { m: 10.0, c: 100.0, k: 1000.0, f0: 100.0, w: 8.16 };
+    let (x0, v0) = (0.01, 0.01);
+    let a0 = (p.f0 - p.c * v0 - p.k * x0) / p.m;
+    let mut ida = Ida::new(p, 0.0, &[x0, v0], &[v0, a0], opts).expect("IDA");
+    ida.set_stop_time(10.0);
+    let mut last = 0.0;
+    for k in 1..=1000 {
+        let tout = if k == 1000 { 10.0 } else { k as f64 * 0.01 };
+        match ida.solve_to(tout) {
+            Ok(Reached::Time(_)) => last = ida.y()[0],
+            other => panic!("{other:?}"),
+        }
+    }
+    (started.elapsed(), last, ida.stats().steps)
+}
+
+fn main() {
+    let repeat: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(200);
+    let src = include_str!("../../examples/spring_mass_damper.vib");
+    let c = vib_compiler::compile_bytes("spring_mass_damper.vib", src.as_bytes(), &vib_compiler::Options::default());
+    let model = c.model.expect("model");
+    let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let exp = Experiment::of(&model);
+    let (mut best_vibc, mut best_hand) = (Duration::MAX, Duration::MAX);
+    let (mut x_vibc, mut x_hand, mut steps_vibc, mut steps_hand) = (0.0, 0.0, 0, 0);
+    for _ in 0..repeat {
+        let started = Instant::now();
+        let r = simulate(&model, sys.clone(), &exp).expect("simulates");
+        best_vibc = best_vibc.min(started.elapsed());
+        x_vibc = *r.column("mass.s").expect("mass.s").last().expect("a row");
+        steps_vibc = r.stats.steps;
+        let (t, x, steps) = hand_written(&exp.solver);
+        best_hand = best_hand.min(t);
+        x_hand = x;
+        steps_hand = steps;
+    }
+    println!("Example 1, 0–10 s, rtol {:e}, best of {repeat}:", exp.solver.rtol);
+    println!("  vibc (compiled model, in-process simulate): {:8.3} ms, {steps_vibc} steps, x(10) = {x_vibc:.9}", best_vibc.as_secs_f64() * 1e3);
+    println!("  hand-written residual, same IDA settings:   {:8.3} ms, {steps_hand} steps, x(10) = {x_hand:.9}", best_hand.as_secs_f64() * 1e3);
+    println!("  ratio vibc / hand-written: {:.2}", best_vibc.as_secs_f64() / best_hand.as_secs_f64());
+}
