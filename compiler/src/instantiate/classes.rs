@@ -277,9 +277,13 @@ impl<'a> Classes<'a> {
         } else {
             Vec::new()
         };
-        if let Some(h) = library_hits.first() {
+        if let [h] = &library_hits[..] {
             let pkg = h.split('.').next().unwrap_or("");
             d = d.hint(format!("did you mean `{h}`? (or add `import {pkg}.*;`)"));
+        } else if !library_hits.is_empty() {
+            // The same name in several packages (`Spring`): name them all.
+            let list: Vec<String> = library_hits.iter().map(|h| format!("`{h}`")).collect();
+            d = d.hint(format!("did you mean one of {}? (or import the package you mean)", list.join(", ")));
         } else if let Some(best) = did_you_mean(&part.name, candidates.iter().map(|s| s.as_str())) {
             let mut full: Vec<&str> = prefix.clone();
             full.push(&best);
