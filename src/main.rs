@@ -307,6 +307,9 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
         }
     };
     exp.parameters = parameters;
+    if !vars.is_empty() {
+        exp.variables = Some(vars.to_vec());
+    }
     let path = out.unwrap_or_else(|| PathBuf::from(format!("{}.csv", model.name)));
     let plot_path = plot.unwrap_or_else(|| PathBuf::from(format!("{}.svg", model.name)));
     let started = std::time::Instant::now();

@@ -41,7 +41,7 @@ impl DaeProblem for Oscillator {
     }
 }
 
-fn hand_written(opts: &Options) -> (Duration, f64, i64) {
+fn hand_written(opts: &Options) -> (Duration, f64, vib_runtime::ida::Stats) {
     let started = Instant::now();
     let p = Oscillator { m: 10.0, c: 100.0, k: 1000.0, f0: 100.0, w: 8.16 };
     let (x0, v0) = (0.01, 0.01);
@@ -56,31 +56,80 @@ fn hand_written(opts: &Options) -> (Duration, f64, i64) {
             other => panic!("{other:?}"),
         }
     }
-    (started.elapsed(), last, ida.stats().steps)
+    (started.elapsed(), last, ida.stats())
 }
 
 fn main() {
     let repeat: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(200);
+    let only_fixed = std::env::var_os("VIBC_BASELINE_ONLY_FIXED").is_some();
     let src = include_str!("../../examples/spring_mass_damper.vib");
     let c = vib_compiler::compile_bytes("spring_mass_damper.vib", src.as_bytes(), &vib_compiler::Options::default());
     let model = c.model.expect("model");
     let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
-    let exp = Experiment::of(&model);
+    // Record what the hand-written run records: the mass's position.
+    let mut exp = Experiment::of(&model);
+    exp.variables = Some(vec!["mass.s".to_string()]);
     let (mut best_vibc, mut best_hand) = (Duration::MAX, Duration::MAX);
-    let (mut x_vibc, mut x_hand, mut steps_vibc, mut steps_hand) = (0.0, 0.0, 0, 0);
+    let (mut x_vibc, mut x_hand) = (0.0, 0.0);
+    let (mut stats_vibc, mut stats_hand) = Default::default();
+    if only_fixed {
+        let mut short = exp.clone();
+        short.stop = 1e-3;
+        short.interval = 1e-3;
+        for _ in 0..repeat {
+            simulate(&model, sys.clone(), &short).expect("simulates");
+        }
+        return;
+    }
     for _ in 0..repeat {
         let started = Instant::now();
         let r = simulate(&model, sys.clone(), &exp).expect("simulates");
         best_vibc = best_vibc.min(started.elapsed());
         x_vibc = *r.column("mass.s").expect("mass.s").last().expect("a row");
-        steps_vibc = r.stats.steps;
+        stats_vibc = r.stats;
         let (t, x, steps) = hand_written(&exp.solver);
         best_hand = best_hand.min(t);
         x_hand = x;
-        steps_hand = steps;
+        stats_hand = steps;
     }
     println!("Example 1, 0–10 s, rtol {:e}, best of {repeat}:", exp.solver.rtol);
-    println!("  vibc (compiled model, in-process simulate): {:8.3} ms, {steps_vibc} steps, x(10) = {x_vibc:.9}", best_vibc.as_secs_f64() * 1e3);
-    println!("  hand-written residual, same IDA settings:   {:8.3} ms, {steps_hand} steps, x(10) = {x_hand:.9}", best_hand.as_secs_f64() * 1e3);
+    println!("  vibc (compiled model, in-process simulate): {:8.3} ms, x(10) = {x_vibc:.9}, {}", best_vibc.as_secs_f64() * 1e3, describe(&stats_vibc));
+    println!("  hand-written residual, same IDA settings:   {:8.3} ms, x(10) = {x_hand:.9}, {}", best_hand.as_secs_f64() * 1e3, describe(&stats_hand));
     println!("  ratio vibc / hand-written: {:.2}", best_vibc.as_secs_f64() / best_hand.as_secs_f64());
+    if std::env::var_os("VIBC_BASELINE_SETUP").is_some() {
+        let mut short = exp.clone();
+        short.stop = 1e-3;
+        short.interval = 1e-3;
+        let mut best = Duration::MAX;
+        for _ in 0..repeat {
+            let started = Instant::now();
+            simulate(&model, sys.clone(), &short).expect("simulates");
+            best = best.min(started.elapsed());
+        }
+        println!("  vibc fixed cost (a run to t = 1 ms): {:.3} ms", best.as_secs_f64() * 1e3);
+        let mut best = Duration::MAX;
+        for _ in 0..repeat {
+            let started = Instant::now();
+            std::hint::black_box(sys.clone());
+            best = best.min(started.elapsed());
+        }
+        println!("  of which cloning the reduced system: {:.3} ms", best.as_secs_f64() * 1e3);
+        let mut sparse_out = exp.clone();
+        sparse_out.interval = 10.0;
+        let mut best = Duration::MAX;
+        let mut steps = 0;
+        for _ in 0..repeat {
+            let started = Instant::now();
+            steps = simulate(&model, sys.clone(), &sparse_out).expect("simulates").stats.steps;
+            best = best.min(started.elapsed());
+        }
+        println!("  vibc with one output point instead of 1,001: {:.3} ms ({steps} steps)", best.as_secs_f64() * 1e3);
+    }
 }
+
+fn describe(s: &vib_runtime::ida::Stats) -> String {
+    format!("{} steps, {} residual / {} Jacobian evaluations", s.steps, s.residual_evals, s.jacobian_evals)
+}
+
+#[allow(dead_code)]
+fn setup_cost() {}

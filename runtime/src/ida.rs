@@ -397,6 +397,11 @@ impl<P: DaeProblem + 'static> Ida<P> {
         &mut self.data.problem
     }
 
+    /// The problem together with the current t, y and y′ (no copies).
+    pub fn problem_at(&mut self) -> (&mut P, f64, &[f64], &[f64]) {
+        (&mut self.data.problem, self.t, slice(self.y, self.n), slice(self.yp, self.n))
+    }
+
     // `c_long` is 32 bits on some platforms: the conversions are not useless there.
     #[allow(clippy::useless_conversion)]
     pub fn stats(&self) -> Stats {

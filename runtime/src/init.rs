@@ -25,7 +25,7 @@ pub fn initialize(
     yp: &mut [f64],
 ) -> Result<(), IdaError> {
     let fail = |flag: String| IdaError { flag, time: t, during: "initialization", culprits: Vec::new() };
-    let init = sys.initialization.clone();
+    let init = &sys.initialization;
     // The initialization's own unknown vector `u`: every symbol it solves
     // for, the unknowns that IDA does not store (observed variables) too.
     let cols: Vec<Sym> = init.unknowns.clone();

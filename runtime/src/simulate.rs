@@ -22,6 +22,10 @@ pub struct Experiment {
     /// Run-time values of non-structural parameters (see
     /// [`crate::parameters::settable`]); default none.
     pub parameters: Vec<(VarId, f64)>,
+    /// The variables to record (default `None`: every variable that is not
+    /// a parameter). Unknown names are ignored; fewer columns, less work
+    /// at every output point.
+    pub variables: Option<Vec<String>>,
 }
 
 impl Experiment {
@@ -35,7 +39,7 @@ impl Experiment {
         if let Some(tol) = e.tolerance {
             solver.rtol = tol;
         }
-        Experiment { start, stop, interval, solver, parameters: Vec::new() }
+        Experiment { start, stop, interval, solver, parameters: Vec::new(), variables: None }
     }
 }
 
@@ -213,7 +217,11 @@ pub fn simulate_with_progress(
     let mut columns = Vec::new();
     let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
     let mut shown = Vec::new();
+    let wanted: Option<rustc_hash::FxHashSet<&str>> = exp.variables.as_ref().map(|v| v.iter().map(|s| s.as_str()).collect());
     for (i, (name, out)) in sys.outputs.iter().enumerate() {
+        if wanted.as_ref().is_some_and(|w| !w.contains(name.as_str())) {
+            continue;
+        }
         let col = resolve(&sys.outputs, i, ns);
         match (out, col) {
             (Output::Parameter(_), _) | (_, None) => continue,
@@ -228,6 +236,9 @@ pub fn simulate_with_progress(
     }
     let mut tape = Tape::with_programs(&sys.pool, &[&residuals, &derivatives, &shown], &source);
     tape.retire_past_time_relations(exp.start);
+    if std::env::var_os("VIBC_TAPE_DEBUG").is_some() {
+        eprintln!("tape programs {:?}", tape.program_sizes());
+    }
     let columns: Vec<Column> = columns
         .into_iter()
         .map(|c| match c {
@@ -292,16 +303,23 @@ pub fn simulate_with_progress(
         p.tape.capture_modes();
         p.tape.held = true;
     }
-    if let Err(e) = ida.consistent_start(exp.start + first) {
-        return Err(fail(e, results));
+    // The initialization solved for y and y′ together; IDA's own
+    // consistent-initial-condition solve is needed only if it left a
+    // residual (it stops at 1e-11 per block, far below IDA's tolerance).
+    let consistent = {
+        let (p, t, y, yp) = ida.problem_at();
+        let mut r = vec![0.0; n];
+        p.residual(t, y, yp, &mut r) && r.iter().all(|x| x.abs() <= 1e-10)
+    };
+    if !consistent {
+        if let Err(e) = ida.consistent_start(exp.start + first) {
+            return Err(fail(e, results));
+        }
     }
     let record = |ida: &mut Ida<Problem>, results: &mut Results| {
-        let t = ida.time();
-        let y = ida.y().to_vec();
-        let yp = ida.yp().to_vec();
-        let p = ida.problem();
-        p.tape.run_program(OUTPUTS, t, &y, &yp);
-        let row: Vec<f64> = columns.iter().map(|c| column_value(c, &y, &p.tape)).collect();
+        let (p, t, y, yp) = ida.problem_at();
+        p.tape.run_program(OUTPUTS, t, y, yp);
+        let row: Vec<f64> = columns.iter().map(|c| column_value(c, y, &p.tape)).collect();
         results.times.push(t);
         results.rows.push(row);
     };

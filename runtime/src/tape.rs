@@ -28,6 +28,8 @@ enum Op {
     Div(u32, u32),
     Pow(u32, u32),
     Neg(u32),
+    /// The value of another register (an `if` whose condition is decided).
+    Copy(u32),
     Call(Func, Vec<u32>),
     If(u32, u32, u32),
     Cmp(Cmp, u32, u32),
@@ -47,7 +49,9 @@ pub struct Tape {
     /// Sub-programs: the sorted op indices one group of roots needs (the
     /// residuals, the Jacobian, the outputs), so that a residual
     /// evaluation does not compute the Jacobian.
-    programs: Vec<Vec<u32>>,
+    programs: Vec<Vec<Instr>>,
+    /// The registers of each group's roots, to rebuild the programs.
+    group_roots: Vec<Vec<u32>>,
     /// The relations that are root functions (indices into `relations`).
     active: Vec<usize>,
     /// The value each event relation holds between events.
@@ -136,42 +140,18 @@ impl Tape {
         for (k, (i, ..)) in relations.iter().enumerate() {
             relation_of[*i] = k as u32;
         }
+        // `eval_op` relies on this: every op reads earlier registers only.
+        assert!(ops.iter().enumerate().all(|(i, op)| all_args(op, |a| (a as usize) < i)), "tape out of order");
         fold_constants(&mut ops, &mut regs, &relation_of);
         for (i, op) in ops.iter().enumerate() {
             if let Op::Const(c) = op {
                 regs[i] = *c;
             }
         }
-        let mut programs = Vec::with_capacity(groups.len() + 1);
-        // `seen[i] == g + 1`: op i is already in program g.
-        let mut seen = vec![0u32; ops.len()];
-        let relation_operands: Vec<ExprId> = Vec::new();
-        let roots_group: &[ExprId] = &relation_operands;
-        for (g, group) in groups.iter().chain(std::iter::once(&roots_group)).enumerate() {
-            let stamp = g as u32 + 1;
-            let mut stack: Vec<u32> = group.iter().map(|e| slot_of[e]).collect();
-            if g == 0 || g == groups.len() {
-                // The residuals use the relations; the root functions need
-                // their operands (the last program).
-                stack.extend(relations.iter().flat_map(|(i, _, a, b)| [*i as u32, *a, *b]));
-            }
-            let mut program = Vec::new();
-            while let Some(i) = stack.pop() {
-                if std::mem::replace(&mut seen[i as usize], stamp) == stamp {
-                    continue;
-                }
-                // Constants are in their registers already.
-                if !matches!(ops[i as usize], Op::Const(_)) {
-                    program.push(i);
-                }
-                stack.extend(op_args(&ops[i as usize]));
-            }
-            // Children have smaller indices: sorted is evaluation order.
-            program.sort_unstable();
-            programs.push(program);
-        }
-        let active = (0..relations.len()).collect();
-        Tape { ops, regs, slot_of, relations, relation_of, programs, active, modes, held: false }
+        let group_roots: Vec<Vec<u32>> = groups.iter().map(|g| g.iter().map(|e| slot_of[e]).collect()).collect();
+        let active: Vec<usize> = (0..relations.len()).collect();
+        let programs = build_programs(&ops, &relations, &relation_of, &active, &group_roots);
+        Tape { ops, regs, slot_of, relations, relation_of, programs, group_roots, active, modes, held: false }
     }
 
     /// The register that holds root `e` (for [`Tape::reg`]).
@@ -201,16 +181,36 @@ impl Tape {
             _ => None,
         };
         let is_time = |r: u32| matches!(ops[r as usize], Op::Time);
-        let relations = &self.relations;
-        self.active.retain(|k| {
-            let (_, _, a, b) = relations[*k];
-            let threshold = match (is_time(a), is_time(b)) {
-                (true, false) => constant(b),
-                (false, true) => constant(a),
-                _ => None,
+        // The value of each decided relation for every t > t0.
+        let mut decided = Vec::new();
+        for (k, &(i, op, a, b)) in self.relations.iter().enumerate() {
+            let (time_left, threshold) = match (is_time(a), is_time(b)) {
+                (true, false) => (true, constant(b)),
+                (false, true) => (false, constant(a)),
+                _ => continue,
             };
-            !threshold.is_some_and(|c| c <= t0)
-        });
+            if !threshold.is_some_and(|c| c <= t0) {
+                continue;
+            }
+            // time > c for every t > t0 ≥ c.
+            let value = match (op, time_left) {
+                (Cmp::Gt | Cmp::Ge, true) | (Cmp::Lt | Cmp::Le, false) | (Cmp::Ne, _) => true,
+                (Cmp::Lt | Cmp::Le, true) | (Cmp::Gt | Cmp::Ge, false) | (Cmp::Eq, _) => false,
+            };
+            decided.push((k, i, value));
+        }
+        if decided.is_empty() {
+            return;
+        }
+        for &(k, i, value) in &decided {
+            self.ops[i] = Op::Const(value as i32 as f64);
+            self.modes[k] = value;
+        }
+        self.active.retain(|k| !decided.iter().any(|d| d.0 == *k));
+        // Fold what the decided relations made constant (an `if` on one
+        // keeps only its branch) and rebuild the programs without the rest.
+        fold_constants(&mut self.ops, &mut self.regs, &self.relation_of);
+        self.programs = build_programs(&self.ops, &self.relations, &self.relation_of, &self.active, &self.group_roots);
     }
 
     /// Root functions `lhs - rhs` of the event relations (after `run`).
@@ -250,6 +250,11 @@ impl Tape {
         }
     }
 
+    /// The size of each program (residuals, Jacobian, … , root functions).
+    pub fn program_sizes(&self) -> Vec<usize> {
+        self.programs.iter().map(|p| p.len()).collect()
+    }
+
     /// Evaluates what the root functions need ([`Tape::root_values`]).
     pub fn run_roots(&mut self, t: f64, y: &[f64], yp: &[f64]) {
         self.run_program(self.programs.len() - 1, t, y, yp);
@@ -257,11 +262,17 @@ impl Tape {
 
     /// Evaluates the nodes of program `p` at (t, y, y').
     pub fn run_program(&mut self, p: usize, t: f64, y: &[f64], yp: &[f64]) {
-        let program = std::mem::take(&mut self.programs[p]);
-        for &i in &program {
-            self.step(i as usize, t, y, yp);
+        let modes = if self.held { Some(&self.modes[..]) } else { None };
+        let regs = &mut self.regs;
+        for ins in &self.programs[p] {
+            let v = match &ins.op {
+                Op::Cmp(..) if ins.relation != u32::MAX && modes.is_some() => {
+                    modes.map_or(0.0, |m| m[ins.relation as usize] as i32 as f64)
+                }
+                op => eval_op(op, regs, t, y, yp, None),
+            };
+            regs[ins.dest as usize] = v;
         }
-        self.programs[p] = program;
     }
 
     #[inline]
@@ -288,36 +299,41 @@ impl Tape {
 /// One op on the registers `r`; `held` is the held value of an event
 /// relation during integration.
 #[inline]
-fn eval_op(op: &Op, r: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bool>) -> f64 {
+fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bool>) -> f64 {
+    // SAFETY: an op reads only registers of smaller index (the pool is
+    // topologically ordered and `Tape::with_programs` keeps that order),
+    // all within `regs`; checked once when the tape is built.
+    let r = |k: &u32| unsafe { *regs.get_unchecked(*k as usize) };
     match op {
         Op::Const(c) => *c,
         Op::Load(Source::Y(k)) => y[*k],
         Op::Load(Source::Yp(k)) => yp[*k],
         Op::Load(Source::Value(v)) => *v,
         Op::Time => t,
-        Op::Add(a, b) => r[*a as usize] + r[*b as usize],
-        Op::Mul(a, b) => r[*a as usize] * r[*b as usize],
-        Op::Div(a, b) => r[*a as usize] / r[*b as usize],
-        Op::Pow(a, b) => r[*a as usize].powf(r[*b as usize]),
-        Op::Neg(a) => -r[*a as usize],
+        Op::Add(a, b) => r(a) + r(b),
+        Op::Mul(a, b) => r(a) * r(b),
+        Op::Div(a, b) => r(a) / r(b),
+        Op::Pow(a, b) => r(a).powf(r(b)),
+        Op::Neg(a) => -r(a),
+        Op::Copy(a) => r(a),
         Op::Call(f, xs) => {
             let mut args = [0.0f64; 4];
             for (k, x) in xs.iter().enumerate().take(4) {
-                args[k] = r[*x as usize];
+                args[k] = r(x);
             }
             f.apply(&args[..xs.len().min(4)])
         }
         Op::If(c, a, b) => {
-            if r[*c as usize] != 0.0 {
-                r[*a as usize]
+            if r(c) != 0.0 {
+                r(a)
             } else {
-                r[*b as usize]
+                r(b)
             }
         }
         Op::Cmp(op, a, b) => match held {
             Some(mode) => mode as i32 as f64,
             None => {
-                let (x, z) = (r[*a as usize], r[*b as usize]);
+                let (x, z) = (r(a), r(b));
                 let res = match op {
                     Cmp::Lt => x < z,
                     Cmp::Le => x <= z,
@@ -329,9 +345,9 @@ fn eval_op(op: &Op, r: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bool>
                 res as i32 as f64
             }
         },
-        Op::And(a, b) => ((r[*a as usize] != 0.0) && (r[*b as usize] != 0.0)) as i32 as f64,
-        Op::Or(a, b) => ((r[*a as usize] != 0.0) || (r[*b as usize] != 0.0)) as i32 as f64,
-        Op::Not(a) => (r[*a as usize] == 0.0) as i32 as f64,
+        Op::And(a, b) => ((r(a) != 0.0) && (r(b) != 0.0)) as i32 as f64,
+        Op::Or(a, b) => ((r(a) != 0.0) || (r(b) != 0.0)) as i32 as f64,
+        Op::Not(a) => (r(a) == 0.0) as i32 as f64,
     }
 }
 
@@ -342,11 +358,17 @@ fn eval_op(op: &Op, r: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bool>
 fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
     let mut constant = vec![false; ops.len()];
     for i in 0..ops.len() {
+        if let Op::If(c, a, b) = ops[i] {
+            if constant[c as usize] {
+                // A decided condition: the op copies its branch.
+                ops[i] = Op::Copy(if regs[c as usize] != 0.0 { a } else { b });
+            }
+        }
         let foldable = match &ops[i] {
             Op::Const(_) => true,
             Op::Load(_) | Op::Time => false,
             Op::Cmp(..) if relation_of[i] != u32::MAX => false,
-            op => op_args(op).iter().all(|a| constant[*a as usize]),
+            op => all_args(op, |a| constant[a as usize]),
         };
         if foldable {
             regs[i] = eval_op(&ops[i], regs, 0.0, &[], &[], None);
@@ -356,13 +378,70 @@ fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
     }
 }
 
-/// The registers an op reads.
-fn op_args(op: &Op) -> Vec<u32> {
-    match op {
-        Op::Const(_) | Op::Load(_) | Op::Time => Vec::new(),
-        Op::Neg(a) | Op::Not(a) => vec![*a],
-        Op::Add(a, b) | Op::Mul(a, b) | Op::Div(a, b) | Op::Pow(a, b) | Op::Cmp(_, a, b) | Op::And(a, b) | Op::Or(a, b) => vec![*a, *b],
-        Op::If(c, a, b) => vec![*c, *a, *b],
-        Op::Call(_, xs) => xs.clone(),
+/// The programs: for each group, the ops its roots need, in order; then
+/// one for the root functions of the `active` relations.
+fn build_programs(ops: &[Op], relations: &[(usize, Cmp, u32, u32)], relation_of: &[u32], active: &[usize], groups: &[Vec<u32>]) -> Vec<Vec<Instr>> {
+    let mut programs = Vec::with_capacity(groups.len() + 1);
+    // `seen[i] == g + 1`: op i is already in program g.
+    let mut seen = vec![0u32; ops.len()];
+    let root_operands: Vec<u32> = active.iter().flat_map(|k| [relations[*k].2, relations[*k].3]).collect();
+    for (g, group) in groups.iter().chain(std::iter::once(&root_operands)).enumerate() {
+        let stamp = g as u32 + 1;
+        let mut stack: Vec<u32> = group.clone();
+        let mut program = Vec::new();
+        while let Some(i) = stack.pop() {
+            if std::mem::replace(&mut seen[i as usize], stamp) == stamp {
+                continue;
+            }
+            // Constants are in their registers already.
+            if !matches!(ops[i as usize], Op::Const(_)) {
+                program.push(i);
+            }
+            each_arg(&ops[i as usize], |a| stack.push(a));
+        }
+        // Children have smaller indices: sorted is evaluation order.
+        program.sort_unstable();
+        programs.push(program.iter().map(|&i| instr(ops, relation_of, i)).collect());
     }
+    programs
+}
+
+/// One instruction of a program: the op, where its value goes, and its
+/// event relation (`u32::MAX` if none).
+#[derive(Clone, Debug)]
+struct Instr {
+    dest: u32,
+    relation: u32,
+    op: Op,
+}
+
+fn instr(ops: &[Op], relation_of: &[u32], i: u32) -> Instr {
+    Instr { dest: i, relation: relation_of[i as usize], op: ops[i as usize].clone() }
+}
+
+/// Calls `f` on each register an op reads (no allocation: this runs for
+/// every op when a tape is built).
+#[inline]
+fn each_arg(op: &Op, mut f: impl FnMut(u32)) {
+    match op {
+        Op::Const(_) | Op::Load(_) | Op::Time => {}
+        Op::Neg(a) | Op::Not(a) | Op::Copy(a) => f(*a),
+        Op::Add(a, b) | Op::Mul(a, b) | Op::Div(a, b) | Op::Pow(a, b) | Op::Cmp(_, a, b) | Op::And(a, b) | Op::Or(a, b) => {
+            f(*a);
+            f(*b);
+        }
+        Op::If(c, a, b) => {
+            f(*c);
+            f(*a);
+            f(*b);
+        }
+        Op::Call(_, xs) => xs.iter().for_each(|x| f(*x)),
+    }
+}
+
+/// Are all registers an op reads `ok`?
+fn all_args(op: &Op, ok: impl Fn(u32) -> bool) -> bool {
+    let mut all = true;
+    each_arg(op, |a| all &= ok(a));
+    all
 }
