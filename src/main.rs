@@ -390,7 +390,7 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
 fn results_json(model: &str, r: &vib_runtime::simulate::Results, wall: f64) -> serde_json::Value {
     let mut vars = serde_json::Map::new();
     for (k, n) in r.names.iter().enumerate() {
-        vars.insert(n.clone(), serde_json::json!(r.rows.iter().map(|row| row[k]).collect::<Vec<_>>()));
+        vars.insert(n.clone(), serde_json::json!(r.rows().map(|row| row[k]).collect::<Vec<_>>()));
     }
     let s = &r.stats;
     serde_json::json!({

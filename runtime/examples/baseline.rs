@@ -9,7 +9,7 @@
 
 use std::time::{Duration, Instant};
 use vib_runtime::ida::{DaeProblem, Ida, Options, Reached};
-use vib_runtime::simulate::{simulate, Experiment};
+use vib_runtime::simulate::{simulate, Experiment, Simulator};
 
 /// m x'' + c x' + k x = F0 cos(ω t), as y = [x, v]:
 /// F = [v − x', (F0 cos(ω t) − c v − k x)/m − v'].
@@ -61,7 +61,6 @@ fn hand_written(opts: &Options) -> (Duration, f64, vib_runtime::ida::Stats) {
 
 fn main() {
     let repeat: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(200);
-    let only_fixed = std::env::var_os("VIBC_BASELINE_ONLY_FIXED").is_some();
     let src = include_str!("../../examples/spring_mass_damper.vib");
     let c = vib_compiler::compile_bytes("spring_mass_damper.vib", src.as_bytes(), &vib_compiler::Options::default());
     let model = c.model.expect("model");
@@ -72,18 +71,15 @@ fn main() {
     let (mut best_vibc, mut best_hand) = (Duration::MAX, Duration::MAX);
     let (mut x_vibc, mut x_hand) = (0.0, 0.0);
     let (mut stats_vibc, mut stats_hand) = Default::default();
-    if only_fixed {
-        let mut short = exp.clone();
-        short.stop = 1e-3;
-        short.interval = 1e-3;
-        for _ in 0..repeat {
-            simulate(&model, sys.clone(), &short).expect("simulates");
-        }
-        return;
-    }
+    // Lowering (symbolic Jacobian, tape, initialization plan) happens once,
+    // as compiling the hand-written residual does; each run fills in the
+    // values and integrates.
+    let lowering = Instant::now();
+    let mut simulator = Simulator::new(&model, sys.clone());
+    let lowering = lowering.elapsed();
     for _ in 0..repeat {
         let started = Instant::now();
-        let r = simulate(&model, sys.clone(), &exp).expect("simulates");
+        let r = simulator.run(&exp, &mut |_| {}).expect("simulates");
         best_vibc = best_vibc.min(started.elapsed());
         x_vibc = *r.column("mass.s").expect("mass.s").last().expect("a row");
         stats_vibc = r.stats;
@@ -93,7 +89,8 @@ fn main() {
         stats_hand = steps;
     }
     println!("Example 1, 0–10 s, rtol {:e}, best of {repeat}:", exp.solver.rtol);
-    println!("  vibc (compiled model, in-process simulate): {:8.3} ms, x(10) = {x_vibc:.9}, {}", best_vibc.as_secs_f64() * 1e3, describe(&stats_vibc));
+    println!("  vibc lowering, once per compiled model: {:.3} ms", lowering.as_secs_f64() * 1e3);
+    println!("  vibc (Simulator::run, in-process): {:8.3} ms, x(10) = {x_vibc:.9}, {}", best_vibc.as_secs_f64() * 1e3, describe(&stats_vibc));
     println!("  hand-written residual, same IDA settings:   {:8.3} ms, x(10) = {x_hand:.9}, {}", best_hand.as_secs_f64() * 1e3, describe(&stats_hand));
     println!("  ratio vibc / hand-written: {:.2}", best_vibc.as_secs_f64() / best_hand.as_secs_f64());
     if std::env::var_os("VIBC_BASELINE_SETUP").is_some() {
@@ -103,24 +100,24 @@ fn main() {
         let mut best = Duration::MAX;
         for _ in 0..repeat {
             let started = Instant::now();
-            simulate(&model, sys.clone(), &short).expect("simulates");
+            simulator.run(&short, &mut |_| {}).expect("simulates");
             best = best.min(started.elapsed());
         }
         println!("  vibc fixed cost (a run to t = 1 ms): {:.3} ms", best.as_secs_f64() * 1e3);
         let mut best = Duration::MAX;
         for _ in 0..repeat {
             let started = Instant::now();
-            std::hint::black_box(sys.clone());
+            std::hint::black_box(simulate(&model, sys.clone(), &exp).expect("simulates"));
             best = best.min(started.elapsed());
         }
-        println!("  of which cloning the reduced system: {:.3} ms", best.as_secs_f64() * 1e3);
+        println!("  vibc simulate() (lowering and run): {:.3} ms", best.as_secs_f64() * 1e3);
         let mut sparse_out = exp.clone();
         sparse_out.interval = 10.0;
         let mut best = Duration::MAX;
         let mut steps = 0;
         for _ in 0..repeat {
             let started = Instant::now();
-            steps = simulate(&model, sys.clone(), &sparse_out).expect("simulates").stats.steps;
+            steps = simulator.run(&sparse_out, &mut |_| {}).expect("simulates").stats.steps;
             best = best.min(started.elapsed());
         }
         println!("  vibc with one output point instead of 1,001: {:.3} ms ({steps} steps)", best.as_secs_f64() * 1e3);
@@ -131,5 +128,3 @@ fn describe(s: &vib_runtime::ida::Stats) -> String {
     format!("{} steps, {} residual / {} Jacobian evaluations", s.steps, s.residual_evals, s.jacobian_evals)
 }
 
-#[allow(dead_code)]
-fn setup_cost() {}

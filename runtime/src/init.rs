@@ -15,121 +15,154 @@ use vib_compiler::structure::matching::{maximum_matching, Incidence};
 use vib_compiler::structure::reduced::ReducedSystem;
 use vib_compiler::symbolic::{ExprId, Sym};
 
-/// Solves the initialization system; on success `y`, `yp` are consistent.
-pub fn initialize(
-    sys: &mut ReducedSystem,
-    source: &dyn Fn(Sym) -> Source,
-    start: &[f64],
-    t: f64,
-    y: &mut [f64],
-    yp: &mut [f64],
-) -> Result<(), IdaError> {
-    let fail = |flag: String| IdaError { flag, time: t, during: "initialization", culprits: Vec::new() };
-    let init = &sys.initialization;
-    // The initialization's own unknown vector `u`: every symbol it solves
-    // for, the unknowns that IDA does not store (observed variables) too.
-    let cols: Vec<Sym> = init.unknowns.clone();
-    let col_of: rustc_hash::FxHashMap<Sym, usize> = cols.iter().enumerate().map(|(i, s)| (*s, i)).collect();
-    let init_source = |s: Sym| match col_of.get(&s) {
-        Some(&i) => Source::Y(i),
-        None => source(s),
-    };
-    let residuals: Vec<ExprId> = init.equations.iter().map(|(e, _)| *e).collect();
-    let mut rows: Vec<Vec<usize>> = Vec::with_capacity(residuals.len());
-    let mut jac: Vec<Vec<(usize, ExprId)>> = Vec::with_capacity(residuals.len());
-    for &r in &residuals {
-        let mut row = Vec::new();
-        let mut entries = Vec::new();
-        for s in sys.pool.symbols(r) {
-            if let Some(&c) = col_of.get(&s) {
-                row.push(c);
-                let d = sys.pool.diff(r, s);
-                if sys.pool.as_const(d) != Some(0.0) {
-                    entries.push((c, d));
-                }
-            }
-        }
-        row.sort_unstable();
-        row.dedup();
-        rows.push(row);
-        jac.push(entries);
-    }
-    if rows.len() != cols.len() {
-        return Err(fail(format!("{} initial conditions for {} unknowns", rows.len(), cols.len())));
-    }
-    let inc = Incidence { n_vars: cols.len(), eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect() };
-    let m = maximum_matching(&inc);
-    if m.size() < rows.len() {
-        return Err(fail("the initialization system is structurally singular".into()));
-    }
-    let eq_of: Vec<usize> = m.var_to_eq.iter().map(|e| e.expect("perfect") as usize).collect();
-    let blocks = blt::sort(&rows, &eq_of);
+/// The initialization system prepared once per compiled model: its
+/// unknowns, residuals and Jacobian entries, the BLT blocks, and a tape
+/// template with one program per block (a block's Newton iteration
+/// evaluates only its own residuals and derivatives: linear in the model's
+/// size overall, where evaluating everything per block would be quadratic).
+pub struct InitPlan {
+    /// The initialization's own unknown vector `u`: every symbol it solves
+    /// for, the unknowns that IDA does not store (observed variables) too.
+    cols: Vec<Sym>,
+    /// Where each of them lives in IDA's vectors, if it does.
+    to_ida: Vec<Source>,
+    residuals: Vec<u32>,
+    /// Per equation: (column, register of ∂residual/∂u[column]).
+    jac: Vec<Vec<(usize, u32)>>,
+    blocks: Vec<blt::Block>,
+    template: Tape,
+    /// A structural problem found while preparing (reported by `solve`).
+    problem: Option<String>,
+}
 
-    // One tape program per block: a block's Newton iteration evaluates
-    // only its own residuals and derivatives (linear in the model's size
-    // overall, where evaluating everything per block would be quadratic).
-    let groups: Vec<Vec<ExprId>> = blocks
-        .iter()
-        .map(|b| b.equations.iter().flat_map(|e| std::iter::once(residuals[*e]).chain(jac[*e].iter().map(|(_, d)| *d))).collect())
-        .collect();
-    let group_refs: Vec<&[ExprId]> = groups.iter().map(|g| &g[..]).collect();
-    let mut tape = Tape::with_programs(&sys.pool, &group_refs, &init_source);
-    // Start values as the first guess of every unknown.
-    let mut u: Vec<f64> = cols.iter().map(|s| if s.order == 0 { start[s.var.0 as usize] } else { 0.0 }).collect();
-    let none: Vec<f64> = Vec::new();
-    for (program, b) in blocks.iter().enumerate() {
-        let unknowns: Vec<usize> = b.unknowns.clone();
-        let eqs: Vec<usize> = b.equations.clone();
-        let k = eqs.len();
-        let residual_norm = |tape: &mut Tape, u: &[f64]| -> f64 {
-            tape.run_program(program, t, u, &none);
-            eqs.iter().map(|e| tape.value(residuals[*e]).abs()).fold(0.0, f64::max)
+impl InitPlan {
+    /// Prepares the initialization of `sys`; `source` says where IDA keeps
+    /// each symbol (and `Source::Var` for values given per run).
+    pub fn new(sys: &mut ReducedSystem, source: &dyn Fn(Sym) -> Source) -> InitPlan {
+        let cols: Vec<Sym> = sys.initialization.unknowns.clone();
+        let col_of: rustc_hash::FxHashMap<Sym, usize> = cols.iter().enumerate().map(|(i, s)| (*s, i)).collect();
+        let init_source = |s: Sym| match col_of.get(&s) {
+            Some(&i) => Source::Y(i),
+            None => source(s),
         };
-        let mut current = residual_norm(&mut tape, &u);
-        for _ in 0..60 {
-            if current <= 1e-11 {
-                break;
-            }
-            let mut jm = nalgebra::DMatrix::<f64>::zeros(k, k);
-            for (a, e) in eqs.iter().enumerate() {
-                for (c, d) in &jac[*e] {
-                    if let Some(bpos) = unknowns.iter().position(|u| u == c) {
-                        jm[(a, bpos)] += tape.value(*d);
+        let residuals: Vec<ExprId> = sys.initialization.equations.iter().map(|(e, _)| *e).collect();
+        let mut rows: Vec<Vec<usize>> = Vec::with_capacity(residuals.len());
+        let mut jac: Vec<Vec<(usize, ExprId)>> = Vec::with_capacity(residuals.len());
+        for &r in &residuals {
+            let mut row = Vec::new();
+            let mut entries = Vec::new();
+            for s in sys.pool.symbols(r) {
+                if let Some(&c) = col_of.get(&s) {
+                    row.push(c);
+                    let d = sys.pool.diff(r, s);
+                    if sys.pool.as_const(d) != Some(0.0) {
+                        entries.push((c, d));
                     }
                 }
             }
-            let rhs = nalgebra::DVector::from_iterator(k, eqs.iter().map(|e| -tape.value(residuals[*e])));
-            let Some(step) = jm.lu().solve(&rhs) else { break };
-            let mut scale = 1.0;
-            loop {
-                for (bpos, c) in unknowns.iter().enumerate() {
-                    u[*c] += scale * step[bpos];
-                }
-                let next = residual_norm(&mut tape, &u);
-                if next.is_finite() && (next < current || scale < 1e-4) {
-                    current = next;
+            row.sort_unstable();
+            row.dedup();
+            rows.push(row);
+            jac.push(entries);
+        }
+        let to_ida = cols.iter().map(|s| source(*s)).collect();
+        let empty = |problem: String| InitPlan {
+            cols: cols.clone(),
+            to_ida: Vec::new(),
+            residuals: Vec::new(),
+            jac: Vec::new(),
+            blocks: Vec::new(),
+            template: Tape::template(&sys.pool, &[], &init_source),
+            problem: Some(problem),
+        };
+        if rows.len() != cols.len() {
+            return empty(format!("{} initial conditions for {} unknowns", rows.len(), cols.len()));
+        }
+        let inc = Incidence { n_vars: cols.len(), eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect() };
+        let m = maximum_matching(&inc);
+        if m.size() < rows.len() {
+            return empty("the initialization system is structurally singular".into());
+        }
+        let eq_of: Vec<usize> = m.var_to_eq.iter().map(|e| e.expect("perfect") as usize).collect();
+        let blocks = blt::sort(&rows, &eq_of);
+        let groups: Vec<Vec<ExprId>> = blocks
+            .iter()
+            .map(|b| b.equations.iter().flat_map(|e| std::iter::once(residuals[*e]).chain(jac[*e].iter().map(|(_, d)| *d))).collect())
+            .collect();
+        let group_refs: Vec<&[ExprId]> = groups.iter().map(|g| &g[..]).collect();
+        let template = Tape::template(&sys.pool, &group_refs, &init_source);
+        let residuals = residuals.iter().map(|e| template.slot(*e)).collect();
+        let jac = jac.into_iter().map(|es| es.into_iter().map(|(c, d)| (c, template.slot(d))).collect()).collect();
+        InitPlan { cols, to_ida, residuals, jac, blocks, template, problem: None }
+    }
+
+    /// Solves the initialization at time `t` with the run's `values`
+    /// (parameters, start values) and start values as first guesses; on
+    /// success `y`, `yp` are consistent.
+    pub fn solve(&self, sys: &ReducedSystem, values: &[f64], start: &[f64], t: f64, y: &mut [f64], yp: &mut [f64]) -> Result<(), IdaError> {
+        let fail = |flag: String| IdaError { flag, time: t, during: "initialization", culprits: Vec::new() };
+        if let Some(p) = &self.problem {
+            return Err(fail(p.clone()));
+        }
+        let (cols, residuals, jac) = (&self.cols, &self.residuals, &self.jac);
+        // Relations are evaluated, not held, during initialization.
+        let mut tape = self.template.specialize(values, f64::NEG_INFINITY, None);
+        let mut u: Vec<f64> = cols.iter().map(|s| if s.order == 0 { start[s.var.0 as usize] } else { 0.0 }).collect();
+        let none: Vec<f64> = Vec::new();
+        for (program, b) in self.blocks.iter().enumerate() {
+            let unknowns: &[usize] = &b.unknowns;
+            let eqs: &[usize] = &b.equations;
+            let k = eqs.len();
+            let residual_norm = |tape: &mut Tape, u: &[f64]| -> f64 {
+                tape.run_program(program, t, u, &none);
+                eqs.iter().map(|e| tape.reg(residuals[*e]).abs()).fold(0.0, f64::max)
+            };
+            let mut current = residual_norm(&mut tape, &u);
+            for _ in 0..60 {
+                if current <= 1e-11 {
                     break;
                 }
-                for (bpos, c) in unknowns.iter().enumerate() {
-                    u[*c] -= scale * step[bpos];
+                let mut jm = nalgebra::DMatrix::<f64>::zeros(k, k);
+                for (a, e) in eqs.iter().enumerate() {
+                    for (c, d) in &jac[*e] {
+                        if let Some(bpos) = unknowns.iter().position(|u| u == c) {
+                            jm[(a, bpos)] += tape.reg(*d);
+                        }
+                    }
                 }
-                // Restore the tape's values at the accepted point.
-                residual_norm(&mut tape, &u);
-                scale *= 0.5;
+                let rhs = nalgebra::DVector::from_iterator(k, eqs.iter().map(|e| -tape.reg(residuals[*e])));
+                let Some(step) = jm.lu().solve(&rhs) else { break };
+                let mut scale = 1.0;
+                loop {
+                    for (bpos, c) in unknowns.iter().enumerate() {
+                        u[*c] += scale * step[bpos];
+                    }
+                    let next = residual_norm(&mut tape, &u);
+                    if next.is_finite() && (next < current || scale < 1e-4) {
+                        current = next;
+                        break;
+                    }
+                    for (bpos, c) in unknowns.iter().enumerate() {
+                        u[*c] -= scale * step[bpos];
+                    }
+                    // Restore the tape's values at the accepted point.
+                    residual_norm(&mut tape, &u);
+                    scale *= 0.5;
+                }
+            }
+            if current.is_nan() || current > 1e-8 {
+                let names: Vec<String> = unknowns.iter().map(|c| sys.sym_name(cols[*c])).collect();
+                return Err(fail(format!("the equations for {} did not converge (residual {current:e})", names.join(", "))));
             }
         }
-        if current.is_nan() || current > 1e-8 {
-            let names: Vec<String> = unknowns.iter().map(|c| sys.sym_name(cols[*c])).collect();
-            return Err(fail(format!("the equations for {} did not converge (residual {current:e})", names.join(", "))));
+        // Hand IDA its part.
+        for (to, value) in self.to_ida.iter().zip(&u) {
+            match to {
+                Source::Y(i) => y[*i] = *value,
+                Source::Yp(i) => yp[*i] = *value,
+                Source::Value(_) | Source::Var(_) => {}
+            }
         }
+        Ok(())
     }
-    // Hand IDA its part.
-    for (s, value) in cols.iter().zip(&u) {
-        match source(*s) {
-            Source::Y(i) => y[i] = *value,
-            Source::Yp(i) => yp[i] = *value,
-            Source::Value(_) => {}
-        }
-    }
-    Ok(())
 }

@@ -43,22 +43,47 @@ impl Experiment {
     }
 }
 
-/// Results at the output times: one row per time, one column per name.
+/// Results at the output times: one row per time, one column per name,
+/// stored row after row in one buffer.
 #[derive(Clone, Debug, Default)]
 pub struct Results {
     pub names: Vec<String>,
     pub times: Vec<f64>,
-    pub rows: Vec<Vec<f64>>,
+    /// `times.len() × names.len()` values, row-major.
+    values: Vec<f64>,
     pub stats: Stats,
     /// How many events (relation switches) the run handled.
     pub events: usize,
 }
 
 impl Results {
+    /// Empty results with these columns.
+    pub fn with_names(names: Vec<String>) -> Results {
+        Results { names, ..Results::default() }
+    }
+
+    /// Appends the row at time `t` (one value per name).
+    pub fn push(&mut self, t: f64, row: impl IntoIterator<Item = f64>) {
+        self.times.push(t);
+        self.values.extend(row);
+        self.values.resize(self.times.len() * self.names.len(), f64::NAN);
+    }
+
+    /// The values at output point `i`, one per name.
+    pub fn row(&self, i: usize) -> &[f64] {
+        let w = self.names.len();
+        &self.values[i * w..(i + 1) * w]
+    }
+
+    /// The rows, in time order.
+    pub fn rows(&self) -> impl Iterator<Item = &[f64]> + '_ {
+        (0..self.times.len()).map(|i| self.row(i))
+    }
+
     /// The column of a variable.
     pub fn column(&self, name: &str) -> Option<Vec<f64>> {
         let k = self.names.iter().position(|n| n == name)?;
-        Some(self.rows.iter().map(|r| r[k]).collect())
+        Some(self.rows().map(|r| r[k]).collect())
     }
 
     /// Only the named columns, in the order given (unknown names are skipped).
@@ -67,7 +92,7 @@ impl Results {
         Results {
             names: idx.iter().map(|k| self.names[*k].clone()).collect(),
             times: self.times.clone(),
-            rows: self.rows.iter().map(|r| idx.iter().map(|k| r[*k]).collect()).collect(),
+            values: self.rows().flat_map(|r| idx.iter().map(move |k| r[*k])).collect(),
             stats: self.stats.clone(),
             events: self.events,
         }
@@ -81,7 +106,7 @@ impl Results {
             out.push_str(n);
         }
         out.push('\n');
-        for (t, row) in self.times.iter().zip(&self.rows) {
+        for (t, row) in self.times.iter().zip(self.rows()) {
             out.push_str(&format!("{t}"));
             for v in row {
                 out.push_str(&format!(",{v}"));
@@ -162,122 +187,169 @@ impl DaeProblem for Problem {
 
 /// Simulates the reduced system of `model` over `exp`.
 pub fn simulate(model: &FlatModel, sys: ReducedSystem, exp: &Experiment) -> Result<Results, Box<Failure>> {
-    simulate_with_progress(model, sys, exp, &mut |_| {})
+    Simulator::new(model, sys).run(exp, &mut |_| {})
 }
 
 /// As [`simulate`], calling `progress(t)` after every output point.
 pub fn simulate_with_progress(
     model: &FlatModel,
-    mut sys: ReducedSystem,
+    sys: ReducedSystem,
     exp: &Experiment,
     progress: &mut dyn FnMut(f64),
 ) -> Result<Results, Box<Failure>> {
-    let ns = sys.states.len();
-    let n = ns + sys.algebraic.len();
-    let mut index: rustc_hash::FxHashMap<Sym, Source> = rustc_hash::FxHashMap::default();
-    for (k, s) in sys.states.iter().enumerate() {
-        index.insert(*s, Source::Y(k));
-        index.insert(s.der(), Source::Yp(k));
-    }
-    for (j, s) in sys.algebraic.iter().enumerate() {
-        index.insert(*s, Source::Y(ns + j));
-    }
-    let given = crate::parameters::evaluate(model, &mut sys.pool, &exp.parameters);
-    let values: Vec<f64> = model
-        .variables
-        .iter()
-        .enumerate()
-        .map(|(i, v)| match v.variability {
-            Variability::Parameter | Variability::Constant => given.value[i],
-            _ => given.start[i],
-        })
-        .collect();
-    let value_of = |s: Sym| values[s.var.0 as usize];
-    let source = |s: Sym| index.get(&s).copied().unwrap_or_else(|| Source::Value(if s.order == 0 { value_of(s) } else { 0.0 }));
+    Simulator::new(model, sys).run(exp, progress)
+}
 
-    let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
-    // The analytic Jacobian, symbolically: ∂F/∂y and ∂F/∂y'.
-    let mut jacobian = Vec::new();
-    for (row, &r) in residuals.iter().enumerate() {
-        for s in sys.pool.symbols(r) {
-            let Some(src) = index.get(&s).copied() else { continue };
-            let d = sys.pool.diff(r, s);
-            if sys.pool.as_const(d) == Some(0.0) {
+/// A compiled model lowered once and simulated any number of times (with
+/// other experiments and parameter values): the symbolic Jacobian, the
+/// output map, the tape and the initialization's structure are built in
+/// [`Simulator::new`]; [`Simulator::run`] only fills in the values of the
+/// run, folds constants and integrates.
+pub struct Simulator<'m> {
+    model: &'m FlatModel,
+    sys: ReducedSystem,
+    ns: usize,
+    n: usize,
+    /// Residuals, Jacobian entries and every output expression, with
+    /// parameter and start values open (`Source::Var`).
+    template: Tape,
+    residual_regs: Vec<u32>,
+    /// (row, column, register, is it the y′ part?)
+    jacobian: Vec<(usize, usize, u32, bool)>,
+    /// Every variable that can be recorded, with its column.
+    outputs: Vec<(String, Column)>,
+    matching: Vec<usize>,
+    /// Names of IDA's unknowns, for failure reports.
+    unknown_names: Vec<String>,
+    init: crate::init::InitPlan,
+}
+
+impl<'m> Simulator<'m> {
+    /// Lowers `sys` (compiled from `model`) for simulation.
+    pub fn new(model: &'m FlatModel, mut sys: ReducedSystem) -> Simulator<'m> {
+        let ns = sys.states.len();
+        let n = ns + sys.algebraic.len();
+        let mut index: rustc_hash::FxHashMap<Sym, Source> = rustc_hash::FxHashMap::default();
+        for (k, s) in sys.states.iter().enumerate() {
+            index.insert(*s, Source::Y(k));
+            index.insert(s.der(), Source::Yp(k));
+        }
+        for (j, s) in sys.algebraic.iter().enumerate() {
+            index.insert(*s, Source::Y(ns + j));
+        }
+        let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
+        // The analytic Jacobian, symbolically: ∂F/∂y and ∂F/∂y'.
+        let mut jacobian = Vec::new();
+        for (row, &r) in residuals.iter().enumerate() {
+            for s in sys.pool.symbols(r) {
+                let Some(src) = index.get(&s).copied() else { continue };
+                let d = sys.pool.diff(r, s);
+                if sys.pool.as_const(d) == Some(0.0) {
+                    continue;
+                }
+                match src {
+                    Source::Y(c) => jacobian.push((row, c, d, false)),
+                    Source::Yp(c) => jacobian.push((row, c, d, true)),
+                    Source::Value(_) | Source::Var(_) => {}
+                }
+            }
+        }
+        // Output columns: every variable that is not a parameter.
+        let mut columns = Vec::new();
+        let mut shown = Vec::new();
+        for (i, (name, out)) in sys.outputs.iter().enumerate() {
+            match (out, resolve(&sys.outputs, i, ns)) {
+                (Output::Parameter(_), _) | (_, None) => continue,
+                (_, Some(c)) => {
+                    if let Column::Expr(e, _) = c {
+                        shown.push(e);
+                    }
+                    columns.push((name.clone(), c));
+                }
+            }
+        }
+        let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
+        let source = |s: Sym| index.get(&s).copied().unwrap_or(if s.order == 0 { Source::Var(s.var) } else { Source::Value(0.0) });
+        let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown], &source);
+        let outputs = columns
+            .into_iter()
+            .map(|(name, c)| match c {
+                Column::Expr(e, sign) => (name, Column::Reg(template.slot(e), sign)),
+                c => (name, c),
+            })
+            .collect();
+        let residual_regs = residuals.iter().map(|e| template.slot(*e)).collect();
+        let jacobian = jacobian.into_iter().map(|(r, c, e, yp)| (r, c, template.slot(e), yp)).collect();
+        let unknown_names = sys.states.iter().chain(sys.algebraic.iter()).map(|s| sys.sym_name(*s)).collect();
+        let matching = sys
+            .equations
+            .iter()
+            .map(|e| match e.solves {
+                Unknown::StateDerivative(k) => k,
+                Unknown::Algebraic(j) => ns + j,
+            })
+            .collect();
+        let init = crate::init::InitPlan::new(&mut sys, &source);
+        Simulator { model, sys, ns, n, template, residual_regs, jacobian, outputs, matching, unknown_names, init }
+    }
+
+    /// The names of the variables a run can record, in the flat model's order.
+    pub fn variable_names(&self) -> impl Iterator<Item = &str> {
+        self.outputs.iter().map(|(n, _)| n.as_str())
+    }
+
+    /// Simulates over `exp`, calling `progress(t)` after every output point.
+    pub fn run(&mut self, exp: &Experiment, progress: &mut dyn FnMut(f64)) -> Result<Results, Box<Failure>> {
+        let (model, ns, n) = (self.model, self.ns, self.n);
+        let given = crate::parameters::evaluate(model, &mut self.sys.pool, &exp.parameters);
+        let values: Vec<f64> = model
+            .variables
+            .iter()
+            .enumerate()
+            .map(|(i, v)| match v.variability {
+                Variability::Parameter | Variability::Constant => given.value[i],
+                _ => given.start[i],
+            })
+            .collect();
+        // The recorded columns, and the output program that computes them.
+        let wanted: Option<rustc_hash::FxHashSet<&str>> = exp.variables.as_ref().map(|v| v.iter().map(|s| s.as_str()).collect());
+        let mut names = Vec::new();
+        let mut columns = Vec::new();
+        for (name, c) in &self.outputs {
+            if wanted.as_ref().is_some_and(|w| !w.contains(name.as_str())) {
                 continue;
             }
-            match src {
-                Source::Y(c) => jacobian.push((row, c, d, false)),
-                Source::Yp(c) => jacobian.push((row, c, d, true)),
-                Source::Value(_) => {}
-            }
+            names.push(name.clone());
+            columns.push(c.clone());
         }
-    }
-    // Output columns: every variable that is not a parameter.
-    let mut names = Vec::new();
-    let mut columns = Vec::new();
-    let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
-    let mut shown = Vec::new();
-    let wanted: Option<rustc_hash::FxHashSet<&str>> = exp.variables.as_ref().map(|v| v.iter().map(|s| s.as_str()).collect());
-    for (i, (name, out)) in sys.outputs.iter().enumerate() {
-        if wanted.as_ref().is_some_and(|w| !w.contains(name.as_str())) {
-            continue;
-        }
-        let col = resolve(&sys.outputs, i, ns);
-        match (out, col) {
-            (Output::Parameter(_), _) | (_, None) => continue,
-            (_, Some(c)) => {
-                if let Column::Expr(e, _) = c {
-                    shown.push(e);
-                }
-                names.push(name.clone());
-                columns.push(c);
-            }
-        }
-    }
-    let mut tape = Tape::with_programs(&sys.pool, &[&residuals, &derivatives, &shown], &source);
-    tape.retire_past_time_relations(exp.start);
-    if std::env::var_os("VIBC_TAPE_DEBUG").is_some() {
-        eprintln!("tape programs {:?}", tape.program_sizes());
-    }
-    let columns: Vec<Column> = columns
-        .into_iter()
-        .map(|c| match c {
-            Column::Expr(e, sign) => Column::Reg(tape.slot(e), sign),
-            c => c,
-        })
-        .collect();
-    let residuals: Vec<u32> = residuals.iter().map(|e| tape.slot(*e)).collect();
-    let jacobian: Vec<(usize, usize, u32, bool)> = jacobian.into_iter().map(|(r, c, e, yp)| (r, c, tape.slot(e), yp)).collect();
-    // Names of IDA's unknowns, for failure reports.
-    let sys_names: Vec<String> = sys.states.iter().chain(sys.algebraic.iter()).map(|s| sys.sym_name(*s)).collect();
-    let matching = sys
-        .equations
-        .iter()
-        .map(|e| match e.solves {
-            Unknown::StateDerivative(k) => k,
-            Unknown::Algebraic(j) => ns + j,
-        })
-        .collect();
-    let problem = Problem { n, ns, tape, residuals, jacobian, matching };
+        let shown: Vec<u32> = columns.iter().filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None }).collect();
+        let groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
+        let tape = self.template.specialize(&values, exp.start, Some(groups));
+        let residuals = self.residual_regs.clone();
+        let jacobian = self.jacobian.clone();
+        let matching = self.matching.clone();
+        let sys_names = &self.unknown_names;
+        let problem = Problem { n, ns, tape, residuals, jacobian, matching };
 
     // Consistent start: the initialization system (fixed starts, initial
     // equations, the DAE itself) solved block by block.
     let mut y0 = vec![0.0; n];
     let mut yp0 = vec![0.0; n];
-    if let Err(e) = crate::init::initialize(&mut sys, &source, &given.start, exp.start, &mut y0, &mut yp0) {
-        let results = Results { names, ..Results::default() };
+    if let Err(e) = self.init.solve(&self.sys, &values, &given.start, exp.start, &mut y0, &mut yp0) {
+        let results = Results::with_names(names);
         return Err(Box::new(Failure { partial: results, error: e }));
     }
     let fail = |error: IdaError, partial: Results| Box::new(Failure { partial, error });
-    let mut results = Results { names, ..Results::default() };
+    let mut results = Results::with_names(names);
     let output_times = output_times(exp);
+    results.times.reserve(output_times.len());
+    results.values.reserve(output_times.len() * results.names.len());
     if n == 0 {
         // Nothing to integrate: every variable is a function of time.
         let mut problem = problem;
         for &t in &output_times {
             problem.tape.run_program(OUTPUTS, t, &[], &[]);
-            results.times.push(t);
-            results.rows.push(columns.iter().map(|c| column_value(c, &[], &problem.tape)).collect());
+            results.push(t, columns.iter().map(|c| column_value(c, &[], &problem.tape)));
             progress(t);
         }
         return Ok(results);
@@ -319,9 +391,7 @@ pub fn simulate_with_progress(
     let record = |ida: &mut Ida<Problem>, results: &mut Results| {
         let (p, t, y, yp) = ida.problem_at();
         p.tape.run_program(OUTPUTS, t, y, yp);
-        let row: Vec<f64> = columns.iter().map(|c| column_value(c, y, &p.tape)).collect();
-        results.times.push(t);
-        results.rows.push(row);
+        results.push(t, columns.iter().map(|c| column_value(c, y, &p.tape)));
     };
     record(&mut ida, &mut results);
     ida.set_stop_time(exp.stop);
@@ -361,6 +431,7 @@ pub fn simulate_with_progress(
     }
     results.stats = ida.stats();
     Ok(results)
+}
 }
 
 /// The output times: start, every interval, and the stop time.

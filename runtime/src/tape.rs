@@ -5,6 +5,7 @@
 //! and shared sub-expressions are computed once.
 
 use vib_compiler::builtins::Func;
+use vib_compiler::flatten::flat::VarId;
 use vib_compiler::symbolic::{children, Cmp, ExprId, ExprPool, Node, Sym};
 
 /// Where a symbol's value comes from.
@@ -14,8 +15,11 @@ pub enum Source {
     Y(usize),
     /// `y'[i]`
     Yp(usize),
-    /// A parameter, constant or input value.
+    /// A constant.
     Value(f64),
+    /// The value of a flat variable given per run (a parameter's value or
+    /// a start value), filled in by [`Tape::specialize`].
+    Var(VarId),
 }
 
 #[derive(Clone, Debug)]
@@ -38,6 +42,7 @@ enum Op {
     Not(u32),
 }
 
+#[derive(Clone)]
 pub struct Tape {
     ops: Vec<Op>,
     regs: Vec<f64>,
@@ -68,8 +73,14 @@ impl Tape {
     }
 
     /// Builds one tape for several groups of roots, with a program per
-    /// group ([`Tape::run_program`]); relation operands join group 0.
+    /// group ([`Tape::run_program`]) and one for the root functions.
     pub fn with_programs(pool: &ExprPool, groups: &[&[ExprId]], source: &dyn Fn(Sym) -> Source) -> Tape {
+        Tape::template(pool, groups, source).specialize(&[], f64::NEG_INFINITY, None)
+    }
+
+    /// A tape whose `Source::Var` loads are still open: built once per
+    /// compiled model, made runnable per run by [`Tape::specialize`].
+    pub fn template(pool: &ExprPool, groups: &[&[ExprId]], source: &dyn Fn(Sym) -> Source) -> Tape {
         let roots: Vec<ExprId> = groups.iter().flat_map(|g| g.iter().copied()).collect();
         let roots = &roots[..];
         let mut needed = rustc_hash::FxHashSet::default();
@@ -150,8 +161,38 @@ impl Tape {
         }
         let group_roots: Vec<Vec<u32>> = groups.iter().map(|g| g.iter().map(|e| slot_of[e]).collect()).collect();
         let active: Vec<usize> = (0..relations.len()).collect();
-        let programs = build_programs(&ops, &relations, &relation_of, &active, &group_roots);
+        let programs = Vec::new();
         Tape { ops, regs, slot_of, relations, relation_of, programs, group_roots, active, modes, held: false }
+    }
+
+    /// A runnable tape: `values[v]` for every `Source::Var(v)` load,
+    /// constants folded again, relations `time ⋚ c` already decided at
+    /// `t0` folded too, and the programs built — for `groups` (register
+    /// lists) when given, else for the template's groups.
+    pub fn specialize(&self, values: &[f64], t0: f64, groups: Option<Vec<Vec<u32>>>) -> Tape {
+        let mut t = self.clone();
+        for op in t.ops.iter_mut() {
+            if let Op::Load(Source::Var(v)) = op {
+                *op = Op::Const(values.get(v.0 as usize).copied().unwrap_or(f64::NAN));
+            }
+        }
+        if let Some(g) = groups {
+            t.group_roots = g;
+        }
+        fold_constants(&mut t.ops, &mut t.regs, &t.relation_of);
+        t.decide_past_time_relations(t0);
+        for (i, op) in t.ops.iter().enumerate() {
+            if let Op::Const(c) = op {
+                t.regs[i] = *c;
+            }
+        }
+        t.programs = build_programs(&t.ops, &t.relations, &t.relation_of, &t.active, &t.group_roots);
+        t
+    }
+
+    /// The register lists of the template's groups (to choose from).
+    pub fn group(&self, g: usize) -> &[u32] {
+        &self.group_roots[g]
     }
 
     /// The register that holds root `e` (for [`Tape::reg`]).
@@ -170,11 +211,12 @@ impl Tape {
         self.active.len()
     }
 
-    /// Leaves out of the root functions the relations `time ⋚ c` with a
-    /// constant `c` at or before `t0`: time only grows, so they never
-    /// switch again (the sources' default `startTime = 0`), and a root
-    /// function that cannot cross only costs IDA work at every step.
-    pub fn retire_past_time_relations(&mut self, t0: f64) {
+    /// Relations `time ⋚ c` with a constant `c` at or before `t0` are
+    /// decided for the whole run (time only grows; the sources' default
+    /// `startTime = 0`): they become constants, leave the root functions
+    /// (one that cannot cross only costs IDA work at every step), and an
+    /// `if` on one keeps only its branch.
+    fn decide_past_time_relations(&mut self, t0: f64) {
         let ops = &self.ops;
         let constant = |r: u32| match ops[r as usize] {
             Op::Const(c) => Some(c),
@@ -207,10 +249,7 @@ impl Tape {
             self.modes[k] = value;
         }
         self.active.retain(|k| !decided.iter().any(|d| d.0 == *k));
-        // Fold what the decided relations made constant (an `if` on one
-        // keeps only its branch) and rebuild the programs without the rest.
         fold_constants(&mut self.ops, &mut self.regs, &self.relation_of);
-        self.programs = build_programs(&self.ops, &self.relations, &self.relation_of, &self.active, &self.group_roots);
     }
 
     /// Root functions `lhs - rhs` of the event relations (after `run`).
@@ -309,6 +348,8 @@ fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bo
         Op::Load(Source::Y(k)) => y[*k],
         Op::Load(Source::Yp(k)) => yp[*k],
         Op::Load(Source::Value(v)) => *v,
+        // Filled in by `specialize`; a template is never run.
+        Op::Load(Source::Var(_)) => f64::NAN,
         Op::Time => t,
         Op::Add(a, b) => r(a) + r(b),
         Op::Mul(a, b) => r(a) * r(b),

@@ -245,7 +245,7 @@ fn sparse_and_dense_solvers_agree() {
         if !(name.starts_with("m[") && (name.ends_with("].s") || name.ends_with("].v"))) {
             continue;
         }
-        for (a, b) in dense.rows.iter().zip(&sparse.rows) {
+        for (a, b) in dense.rows().zip(sparse.rows()) {
             worst = worst.max((a[k] - b[k]).abs() / (1.0 + a[k].abs()));
         }
     }
