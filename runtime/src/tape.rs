@@ -28,6 +28,8 @@ enum Op {
     Load(Source),
     Time,
     Add(u32, u32),
+    /// `a − b`: the pool writes it `a + (−b)`; fused here.
+    Sub(u32, u32),
     Mul(u32, u32),
     Div(u32, u32),
     Pow(u32, u32),
@@ -151,6 +153,7 @@ impl Tape {
         for (k, (i, ..)) in relations.iter().enumerate() {
             relation_of[*i] = k as u32;
         }
+        fuse_subtractions(&mut ops);
         // `eval_op` relies on this: every op reads earlier registers only.
         assert!(ops.iter().enumerate().all(|(i, op)| all_args(op, |a| (a as usize) < i)), "tape out of order");
         fold_constants(&mut ops, &mut regs, &relation_of);
@@ -335,9 +338,23 @@ impl Tape {
     }
 }
 
+/// `a + (−b)` becomes `a − b` (the negation stays only if something else
+/// uses it; programs leave out what no root needs).
+fn fuse_subtractions(ops: &mut [Op]) {
+    for i in 0..ops.len() {
+        if let Op::Add(a, b) = ops[i] {
+            match (&ops[a as usize], &ops[b as usize]) {
+                (_, Op::Neg(x)) => ops[i] = Op::Sub(a, *x),
+                (Op::Neg(x), _) => ops[i] = Op::Sub(b, *x),
+                _ => {}
+            }
+        }
+    }
+}
+
 /// One op on the registers `r`; `held` is the held value of an event
 /// relation during integration.
-#[inline]
+#[inline(always)]
 fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bool>) -> f64 {
     // SAFETY: an op reads only registers of smaller index (the pool is
     // topologically ordered and `Tape::with_programs` keeps that order),
@@ -352,6 +369,7 @@ fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bo
         Op::Load(Source::Var(_)) => f64::NAN,
         Op::Time => t,
         Op::Add(a, b) => r(a) + r(b),
+        Op::Sub(a, b) => r(a) - r(b),
         Op::Mul(a, b) => r(a) * r(b),
         Op::Div(a, b) => r(a) / r(b),
         Op::Pow(a, b) => r(a).powf(r(b)),
@@ -467,7 +485,7 @@ fn each_arg(op: &Op, mut f: impl FnMut(u32)) {
     match op {
         Op::Const(_) | Op::Load(_) | Op::Time => {}
         Op::Neg(a) | Op::Not(a) | Op::Copy(a) => f(*a),
-        Op::Add(a, b) | Op::Mul(a, b) | Op::Div(a, b) | Op::Pow(a, b) | Op::Cmp(_, a, b) | Op::And(a, b) | Op::Or(a, b) => {
+        Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Div(a, b) | Op::Pow(a, b) | Op::Cmp(_, a, b) | Op::And(a, b) | Op::Or(a, b) => {
             f(*a);
             f(*b);
         }
