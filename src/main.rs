@@ -28,8 +28,9 @@ enum Command {
         /// (default: `<Model>.csv` in the current directory).
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
-        /// Where to draw the plot, SVG (default: `<Model>.svg` in the current directory).
-        #[arg(long, value_name = "FILE.svg")]
+        /// Where to draw the plot, SVG or PNG by the extension (default:
+        /// `<Model>.svg` in the current directory).
+        #[arg(long, value_name = "FILE.svg|FILE.png")]
         plot: Option<PathBuf>,
         /// The variables to write and plot, comma-separated (default: write all, plot the states).
         #[arg(long, value_name = "A,B,...", value_delimiter = ',')]
@@ -71,13 +72,13 @@ enum Stage {
 #[derive(Args, Clone, Copy, Default)]
 struct ExperimentArgs {
     /// Start time (default: the model's StartTime, else 0).
-    #[arg(long, value_name = "T0")]
+    #[arg(long, value_name = "T0", allow_negative_numbers = true)]
     start_time: Option<f64>,
     /// Stop time (default: the model's StopTime, else start + 1).
-    #[arg(long, value_name = "T")]
+    #[arg(long, value_name = "T", allow_negative_numbers = true)]
     stop_time: Option<f64>,
     /// Output interval (default: the model's Interval, else 500 intervals).
-    #[arg(long, value_name = "DT")]
+    #[arg(long, value_name = "DT", allow_negative_numbers = true)]
     interval: Option<f64>,
     /// Relative tolerance (default: the model's Tolerance, else 1e-6).
     #[arg(long, value_name = "RTOL")]
@@ -283,6 +284,13 @@ fn compile_for_run(input: &Input) -> Run {
 /// `vibc run`: compile, reduce, simulate, write the results and a plot. A
 /// failed run still writes what it computed before failing.
 fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[String], stats: bool, experiment: ExperimentArgs) -> u8 {
+    if let Some(p) = &plot {
+        let ext = p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
+        if !matches!(ext.as_deref(), Some("svg" | "png")) {
+            eprintln!("error: --plot `{}`: a plot is written as .svg or .png", p.display());
+            return 2;
+        }
+    }
     let (c, reduced, parameters) = compile_for_run(input);
     render::diagnostics(&c);
     let (Some(model), Some(sys)) = (&c.model, reduced) else { return 1 };
@@ -365,7 +373,7 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
     println!("wrote {} ({} variables, {} points, t = {} to {})", path.display(), results.names.len(), results.times.len(), exp.start, end);
     let unit_of = |n: &str| model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
     let plotted = if vars.is_empty() { &states[..] } else { vars };
-    match plot::svg(&plot_path, &model.name, &results, plotted, &unit_of) {
+    match plot::plot(&plot_path, &model.name, &results, plotted, &unit_of) {
         Ok(()) => println!("plotted {}", plot_path.display()),
         Err(e) => eprintln!("vibc: cannot draw `{}`: {e}", plot_path.display()),
     }

@@ -1,11 +1,42 @@
-//! Plots of simulation results (SVG, with plotters): the chosen variables
-//! against time, one line each, axes labelled with names and units.
+//! Plots of simulation results (SVG or PNG, with plotters): the chosen
+//! variables against time, one line each, axes labelled with names and
+//! units. PNG text uses Noto Sans compiled into the binary (ab_glyph), so
+//! no system fonts are needed.
 
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use vib_runtime::simulate::Results;
 
-/// Draws `vars` (all result columns when empty, at most 8) against time.
-pub fn svg(path: &std::path::Path, title: &str, r: &Results, vars: &[String], unit_of: &dyn Fn(&str) -> Option<String>) -> Result<(), String> {
+/// Draws `vars` (all result columns when empty, at most 8) against time,
+/// as SVG or PNG by the extension of `path`.
+pub fn plot(path: &std::path::Path, title: &str, r: &Results, vars: &[String], unit_of: &dyn Fn(&str) -> Option<String>) -> Result<(), String> {
+    let size = (960, 540);
+    // Text layout needs font metrics for SVG too.
+    register_font();
+    match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
+        Some("svg") => draw(SVGBackend::new(path, size).into_drawing_area(), title, r, vars, unit_of),
+        Some("png") => draw(BitMapBackend::new(path, size).into_drawing_area(), title, r, vars, unit_of),
+        _ => Err("a plot is written as .svg or .png".to_string()),
+    }
+}
+
+/// Makes the embedded font plotters' "sans-serif" (metrics for SVG,
+/// glyphs for PNG).
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // Only fails for bytes that are not a font; these are.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, ttf_noto_sans::REGULAR);
+    });
+}
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    r: &Results,
+    vars: &[String],
+    unit_of: &dyn Fn(&str) -> Option<String>,
+) -> Result<(), String> {
     let chosen: Vec<String> = if vars.is_empty() { r.names.iter().take(8).cloned().collect() } else { vars.to_vec() };
     let columns: Vec<(String, Vec<f64>)> = chosen
         .iter()
@@ -32,7 +63,6 @@ pub fn svg(path: &std::path::Path, title: &str, r: &Results, vars: &[String], un
         Some(u) if units.iter().all(|x| x == u) => format!("value [{u}]"),
         _ => "value".to_string(),
     };
-    let root = SVGBackend::new(path, (960, 540)).into_drawing_area();
     let err = |e: &dyn std::fmt::Display| e.to_string();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let mut chart = ChartBuilder::on(&root)

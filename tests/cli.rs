@@ -168,6 +168,23 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
     let (code, _, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--vars", "mass.q", "--out", out.to_str().unwrap()]);
     assert_eq!(code, 1);
     assert!(err.contains("no variable `mass.q`") && err.contains("did you mean"), "{err}");
+    // PNG by the extension; other extensions are refused before the run.
+    let png = dir.join("smd.png");
+    let (code, _, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--vars", "mass.s", "--out", out.to_str().unwrap(), "--plot", png.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let bytes = std::fs::read(&png).expect("png written");
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "a PNG file");
+    assert!(bytes.len() > 10_000, "a 960×540 plot with text, not a blank image: {} bytes", bytes.len());
+    let (code, _, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--out", out.to_str().unwrap(), "--plot", dir.join("p.jpg").to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains(".svg or .png"), "{err}");
+    // The experiment can be changed from the command line.
+    let (code, stdout, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--stop-time", "2", "--interval", "0.5", "--out", out.to_str().unwrap(), "--plot", svg.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("5 points, t = 0 to 2"), "{stdout}");
+    let (code, _, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--stop-time", "-1", "--out", out.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(err.contains("must be after the start time"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
