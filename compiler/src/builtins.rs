@@ -4,11 +4,11 @@
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::instantiate::eval::Value;
 use crate::syntax::ast::Name;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::ops::RangeInclusive;
 
 /// A scalar built-in function that may appear in flat equations.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Func {
     Sin,

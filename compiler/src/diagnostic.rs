@@ -4,14 +4,14 @@
 //! notes, hint); it is rendered only by the command-line layer. Every stage of
 //! the compiler reports problems by pushing diagnostics, never by printing.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Index of a source file in a [`SourceMap`].
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct FileId(pub u32);
 
 /// A byte range in one source file.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct Span {
     pub file: FileId,
     pub start: u32,

@@ -6,20 +6,34 @@
 //! variable included, and solver statistics; or, when IDA fails, what was
 //! computed up to the failure and why. This layer must never see the AST.
 //!
-//! First step of the runtime issue: residuals and the analytic Jacobian on a
-//! register tape, SUNDIALS IDA (vendored SUNDIALS 7, static) with a dense
-//! direct solver, the initialization system solved block by block by
-//! Newton's method, events (relations as root functions, held between
-//! events), fixed-interval output. Still to come: the sparse solver on faer,
-//! `--set` at run time without recompiling, JSON output, plots, progress
-//! bars.
+//! Stages: [`simulate::Simulator::new`] lowers the reduced system once
+//! (the symbolic Jacobian, a register [`tape`] with parameter values left
+//! open, the [`init`] plan); [`simulate::Simulator::run`] fills in the
+//! run's parameter values ([`parameters`]), solves the initialization
+//! block by block, and integrates with SUNDIALS IDA ([`ida`]; vendored
+//! SUNDIALS 7, static) — dense LU up to 64 unknowns, above that the
+//! [`sparse`] LU on faer. Events: relations are IDA root functions, held
+//! between events. [`Compiled`] bundles a flat model and its reduced system
+//! for embedding: compile once, simulate many times, save and load as JSON.
+//!
+//! ```
+//! let compiled = vib_runtime::Compiled::from_source(
+//!     "smd.vib",
+//!     include_str!("../../examples/spring_mass_damper.vib"),
+//! ).expect("compiles");
+//! let results = compiled.simulate(&compiled.experiment()).expect("simulates");
+//! assert_eq!(results.times.len(), 1001);
+//! ```
 
+pub mod compiled;
 pub mod ida;
 pub mod init;
 pub mod parameters;
 pub mod simulate;
 pub mod sparse;
 pub mod tape;
+
+pub use compiled::{CompileError, Compiled};
 
 #[cfg(test)]
 mod tests;

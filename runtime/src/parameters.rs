@@ -31,6 +31,19 @@ pub enum NotSettable {
     Structural,
 }
 
+impl std::fmt::Display for NotSettable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            NotSettable::Unknown => "the model has no variable of that name",
+            NotSettable::NotAParameter => "not a parameter",
+            NotSettable::Constant => "a constant",
+            NotSettable::Structural => "a structural (or final) parameter: compile again with the new value",
+        })
+    }
+}
+
+impl std::error::Error for NotSettable {}
+
 /// Can `name` change at run time? Returns its id if so.
 pub fn settable(model: &FlatModel, name: &str) -> Result<VarId, NotSettable> {
     let i = model.variables.iter().position(|v| v.name == name).ok_or(NotSettable::Unknown)?;

@@ -124,6 +124,14 @@ pub struct Failure {
     pub error: IdaError,
 }
 
+impl std::fmt::Display for Failure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} ({} output points computed before)", self.error, self.partial.times.len())
+    }
+}
+
+impl std::error::Error for Failure {}
+
 /// How an output column is computed from y and the tape.
 #[derive(Clone, Debug)]
 enum Column {

@@ -254,3 +254,31 @@ fn sparse_and_dense_solvers_agree() {
     let last = dense.column("m[8].s").unwrap();
     assert!(last.last().unwrap() > &0.01);
 }
+
+/// A compiled model survives JSON, simulates the same after loading, and
+/// a damaged file is refused with a reason instead of crashing the runtime.
+#[test]
+fn compiled_models_save_load_and_refuse_damaged_files() {
+    let compiled = crate::Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib")).expect("compiles");
+    let exp = compiled.experiment();
+    let before = compiled.simulate(&exp).expect("simulates");
+    let saved = compiled.to_json();
+    let loaded = crate::Compiled::from_json(&saved).expect("loads");
+    let after = loaded.simulate(&exp).expect("simulates");
+    assert_eq!(before.names, after.names);
+    assert!(before.rows().zip(after.rows()).all(|(a, b)| a == b), "the same numbers, bit for bit");
+    // Damaged: an equation pointing past the expression pool.
+    let mut v: serde_json::Value = serde_json::from_str(&saved).unwrap();
+    v["system"]["equations"][0]["residual"] = serde_json::json!(1_000_000);
+    let err = crate::Compiled::from_json(&v.to_string()).err().expect("refused");
+    assert!(err.contains("out of range"), "{err}");
+    // Damaged: a pool node referring forwards.
+    let mut v: serde_json::Value = serde_json::from_str(&saved).unwrap();
+    v["system"]["pool"][0] = serde_json::json!({"Neg": 5});
+    let err = crate::Compiled::from_json(&v.to_string()).err().expect("refused");
+    assert!(err.contains("later expression"), "{err}");
+    assert!(crate::Compiled::from_json("{").err().unwrap().contains("not a compiled vibc model"));
+    // Errors in the source come back as located messages.
+    let err = crate::Compiled::from_source("bad.vib", "model M\n  Reall x;\nend M;\n").err().expect("does not compile");
+    assert!(err.messages[0].starts_with("bad.vib:2:3: error[E0201]"), "{err}");
+}

@@ -4,15 +4,15 @@
 
 use crate::builtins::Func;
 use crate::diagnostic::{SourceMap, Span};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Value as Json};
 use std::fmt::Write as _;
 use std::sync::Arc;
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct VarId(pub u32);
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ScalarType {
     Real,
@@ -21,7 +21,7 @@ pub enum ScalarType {
     String,
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Variability {
     Constant,
@@ -30,7 +30,7 @@ pub enum Variability {
     Continuous,
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Causality {
     None,
@@ -39,7 +39,7 @@ pub enum Causality {
 }
 
 /// Modelica's `StateSelect`, ordered from "never" to "always".
-#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Default)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Default, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum StateSelect {
     Never,
@@ -72,7 +72,7 @@ impl StateSelect {
     }
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct FlatVar {
     /// Instance path, e.g. `k[3].flange_b.f`.
     pub name: String,
@@ -119,7 +119,7 @@ impl FlatVar {
     }
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum BinOp {
     Add,
     Sub,
@@ -167,7 +167,7 @@ impl BinOp {
 }
 
 /// A scalar expression over flat variables.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum FExpr {
     Const(f64),
     Bool(bool),
@@ -307,7 +307,7 @@ pub fn fmt_num(x: f64) -> String {
 }
 
 /// Where an equation came from.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum OriginKind {
     /// An equation of a component's class (`component` empty: the model).
     Equation { component: Arc<str>, class: Arc<str> },
@@ -319,20 +319,20 @@ pub enum OriginKind {
     UnconnectedFlow { variable: VarId },
 }
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Origin {
     pub kind: OriginKind,
     pub span: Span,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct FlatEquation {
     pub lhs: FExpr,
     pub rhs: FExpr,
     pub origin: Origin,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct FlatAssert {
     pub condition: FExpr,
     pub message: String,
@@ -340,7 +340,7 @@ pub struct FlatAssert {
 }
 
 /// The `experiment` annotation of the simulated model.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Experiment {
     #[serde(rename = "StartTime", skip_serializing_if = "Option::is_none")]
     pub start_time: Option<f64>,
@@ -352,7 +352,7 @@ pub struct Experiment {
     pub interval: Option<f64>,
 }
 
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct FlatModel {
     pub name: String,
     pub doc: Option<String>,
@@ -361,6 +361,30 @@ pub struct FlatModel {
     pub initial_equations: Vec<FlatEquation>,
     pub asserts: Vec<FlatAssert>,
     pub experiment: Experiment,
+}
+
+impl FlatModel {
+    /// Checks that every variable reference is in range (for models loaded
+    /// from a file).
+    pub fn check(&self) -> Result<(), String> {
+        let n = self.variables.len();
+        let mut bad = None;
+        let mut look = |e: &FExpr| e.for_each_var(&mut |v| if v.0 as usize >= n { bad = Some(v.0) });
+        for v in &self.variables {
+            v.binding.iter().chain(&v.start).for_each(&mut look);
+        }
+        for eq in self.equations.iter().chain(&self.initial_equations) {
+            look(&eq.lhs);
+            look(&eq.rhs);
+        }
+        for a in &self.asserts {
+            look(&a.condition);
+        }
+        match bad {
+            Some(v) => Err(format!("the flat model refers to variable {v}, beyond its {n} variables")),
+            None => Ok(()),
+        }
+    }
 }
 
 /// Counts for `vibc check`.

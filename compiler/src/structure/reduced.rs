@@ -16,12 +16,13 @@ use super::pantelides::reduce;
 use crate::diagnostic::{Diagnostic, Span};
 use crate::flatten::flat::{fmt_num, FlatModel, Origin, VarId, Variability};
 use crate::symbolic::{ExprId, ExprPool, Sym};
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Value as Json};
 use rustc_hash::FxHashMap as HashMap;
 use std::fmt::Write as _;
 
 /// An unknown of the reduced system.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Unknown {
     /// The derivative of state `i`.
     StateDerivative(usize),
@@ -29,7 +30,7 @@ pub enum Unknown {
     Algebraic(usize),
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ReducedEquation {
     /// `0 = residual`.
     pub residual: ExprId,
@@ -40,7 +41,7 @@ pub struct ReducedEquation {
     pub solves: Unknown,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ReducedBlock {
     /// Indices into `ReducedSystem::equations` (contiguous, BLT order).
     pub equations: std::ops::Range<usize>,
@@ -50,7 +51,7 @@ pub struct ReducedBlock {
 }
 
 /// How a user-visible variable is obtained from the solution.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Output {
     State(usize),
     Algebraic(usize),
@@ -68,7 +69,7 @@ pub enum Output {
 /// The initialization problem: every symbol is unknown; the equations are
 /// the system's, plus `v = start` for `fixed` variables, the model's
 /// initial equations, and `x = start` for states that nothing else fixes.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Initialization {
     pub unknowns: Vec<Sym>,
     pub equations: Vec<(ExprId, Origin)>,
@@ -77,7 +78,7 @@ pub struct Initialization {
     pub added_start: Vec<Sym>,
 }
 
-#[derive(Clone)]
+#[derive(Clone, Serialize, Deserialize)]
 pub struct ReducedSystem {
     pub name: String,
     pub pool: ExprPool,
@@ -571,5 +572,69 @@ impl ReducedSystem {
                 "start_values_added": names(&self.initialization.added_start),
             },
         })
+    }
+}
+
+impl ReducedSystem {
+    /// Checks that this system and `model` belong together and that every
+    /// index in it is in range, so that a system loaded from a file (or
+    /// edited by hand) cannot make the runtime index out of bounds.
+    pub fn check(&self, model: &FlatModel) -> Result<(), String> {
+        let n_vars = model.variables.len();
+        if self.names.len() != n_vars || self.outputs.len() != n_vars {
+            return Err(format!("the reduced system has {} variables, the flat model {n_vars}", self.names.len()));
+        }
+        let pool_len = self.pool.len();
+        let expr = |e: ExprId, what: &str| if (e.0 as usize) < pool_len { Ok(()) } else { Err(format!("{what}: expression {} out of range", e.0)) };
+        let sym = |s: &Sym, what: &str| if (s.var.0 as usize) < n_vars { Ok(()) } else { Err(format!("{what}: variable {} out of range", s.var.0)) };
+        for i in 0..pool_len {
+            if let crate::symbolic::Node::Sym(s) = self.pool.node(ExprId(i as u32)) {
+                sym(s, "expression")?;
+            }
+        }
+        for s in self.states.iter().chain(&self.algebraic).chain(&self.dummy_derivatives).chain(&self.initialization.unknowns) {
+            sym(s, "unknown")?;
+        }
+        let (ns, na) = (self.states.len(), self.algebraic.len());
+        let unknown = |u: Unknown| match u {
+            Unknown::StateDerivative(k) if k < ns => Ok(()),
+            Unknown::Algebraic(j) if j < na => Ok(()),
+            _ => Err(format!("unknown {u:?} out of range")),
+        };
+        if self.equations.len() != ns + na {
+            return Err(format!("{} equations for {} unknowns", self.equations.len(), ns + na));
+        }
+        for e in &self.equations {
+            expr(e.residual, "equation")?;
+            unknown(e.solves)?;
+        }
+        for b in &self.blocks {
+            if b.equations.end > self.equations.len() || b.equations.start > b.equations.end {
+                return Err("a block's equations are out of range".into());
+            }
+            b.unknowns.iter().chain(&b.tearing).try_for_each(|u| unknown(*u))?;
+        }
+        for (r, c) in &self.jacobian {
+            if *r as usize >= ns + na || *c as usize >= ns + na {
+                return Err("a Jacobian entry is out of range".into());
+            }
+        }
+        for (_, o) in &self.outputs {
+            match o {
+                Output::State(k) if *k >= ns => return Err("an output state is out of range".into()),
+                Output::Algebraic(j) if *j >= na => return Err("an output unknown is out of range".into()),
+                Output::Alias { of, .. } if of.0 as usize >= n_vars => return Err("an alias is out of range".into()),
+                Output::Known(e) | Output::Observed(e) => expr(*e, "output")?,
+                _ => {}
+            }
+        }
+        for (s, e) in &self.observed {
+            sym(s, "observed")?;
+            expr(*e, "observed")?;
+        }
+        for (e, _) in &self.initialization.equations {
+            expr(*e, "initial equation")?;
+        }
+        model.check()
     }
 }

@@ -15,6 +15,7 @@
 use crate::builtins::Func;
 use crate::flatten::flat::{BinOp as FlatOp, FExpr, VarId};
 use rustc_hash::FxHashMap as HashMap;
+use serde::{Deserialize, Serialize};
 
 /// Visited-set for walks over one expression: a short vector for the
 /// small expressions of acausal models, a hash set past that.
@@ -47,7 +48,7 @@ impl Seen {
 mod tests;
 
 /// The `order`-th time derivative of a flat variable.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct Sym {
     pub var: VarId,
     pub order: u8,
@@ -63,10 +64,10 @@ impl Sym {
 }
 
 /// Index of an expression in its [`ExprPool`].
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct ExprId(pub u32);
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Cmp {
     Lt,
     Le,
@@ -78,7 +79,7 @@ pub enum Cmp {
 
 /// One node. Constants are stored by their bit pattern so nodes can be
 /// hashed; `-0.0` is normalized to `0.0`.
-#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Node {
     Const(u64),
     Sym(Sym),
@@ -102,6 +103,30 @@ pub enum Node {
 pub struct ExprPool {
     nodes: Vec<Node>,
     index: HashMap<Node, ExprId>,
+}
+
+/// Serialized as its node list; the hash-consing index is rebuilt on
+/// loading, and a node list that is not topologically ordered (a child at
+/// or after its parent) is refused, so a loaded pool is as safe to
+/// evaluate as a built one.
+impl Serialize for ExprPool {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.nodes.serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for ExprPool {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<ExprPool, D::Error> {
+        let nodes: Vec<Node> = Vec::deserialize(d)?;
+        let mut index = HashMap::default();
+        for (i, n) in nodes.iter().enumerate() {
+            if children(n).iter().any(|c| c.0 as usize >= i) {
+                return Err(serde::de::Error::custom(format!("expression {i} refers to a later expression")));
+            }
+            index.insert(n.clone(), ExprId(i as u32));
+        }
+        Ok(ExprPool { nodes, index })
+    }
 }
 
 /// How a variable is treated by time differentiation.
