@@ -83,6 +83,10 @@ struct ExperimentArgs {
     /// Relative tolerance (default: the model's Tolerance, else 1e-6).
     #[arg(long, value_name = "RTOL")]
     tol: Option<f64>,
+    /// Record every internal step of the integrator instead of the output
+    /// interval.
+    #[arg(long)]
+    every_step: bool,
 }
 
 impl ExperimentArgs {
@@ -106,6 +110,7 @@ impl ExperimentArgs {
         if let Some(tol) = self.tol {
             exp.solver.rtol = tol;
         }
+        exp.every_step = self.every_step;
         let finite = [exp.start, exp.stop, exp.interval, exp.solver.rtol].iter().all(|x| x.is_finite());
         if !finite || exp.stop <= exp.start {
             return Err(format!("the stop time ({}) must be after the start time ({})", exp.stop, exp.start));

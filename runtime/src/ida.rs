@@ -323,9 +323,18 @@ impl<P: DaeProblem + 'static> Ida<P> {
     /// Integrates to `tout`; values between internal steps are IDA's
     /// interpolation, so output points do not shorten the steps.
     pub fn solve_to(&mut self, tout: f64) -> Result<Reached, IdaError> {
+        self.advance(tout, sun::IDA_NORMAL)
+    }
+
+    /// Takes one internal step towards `tout` (never past the stop time).
+    pub fn step_towards(&mut self, tout: f64) -> Result<Reached, IdaError> {
+        self.advance(tout, sun::IDA_ONE_STEP)
+    }
+
+    fn advance(&mut self, tout: f64, mode: c_int) -> Result<Reached, IdaError> {
         let mut tret = self.t;
         // SAFETY: mem, y and yp are live and owned by self.
-        let flag = unsafe { sun::IDASolve(self.mem, tout, &mut tret, self.y, self.yp, sun::IDA_NORMAL) };
+        let flag = unsafe { sun::IDASolve(self.mem, tout, &mut tret, self.y, self.yp, mode) };
         self.t = tret;
         self.result(flag, "integration")?;
         if flag == sun::IDA_ROOT_RETURN {

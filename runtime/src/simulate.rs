@@ -22,6 +22,9 @@ pub struct Experiment {
     /// Run-time values of non-structural parameters (see
     /// [`crate::parameters::settable`]); default none.
     pub parameters: Vec<(VarId, f64)>,
+    /// Record at every internal step of IDA (and at events) instead of at
+    /// the output interval (default false).
+    pub every_step: bool,
     /// The variables to record (default `None`: every variable that is not
     /// a parameter). Unknown names are ignored; fewer columns, less work
     /// at every output point.
@@ -39,7 +42,7 @@ impl Experiment {
         if let Some(tol) = e.tolerance {
             solver.rtol = tol;
         }
-        Experiment { start, stop, interval, solver, parameters: Vec::new(), variables: None }
+        Experiment { start, stop, interval, solver, parameters: Vec::new(), every_step: false, variables: None }
     }
 }
 
@@ -403,35 +406,58 @@ impl<'m> Simulator<'m> {
     };
     record(&mut ida, &mut results);
     ida.set_stop_time(exp.stop);
+    // An event: switch the relations that crossed, then restart from
+    // consistent values.
+    let on_event = |ida: &mut Ida<Problem>, t: f64, info: &[i32], results: &mut Results| -> Result<(), IdaError> {
+        let p = ida.problem();
+        for (k, dir) in info.iter().enumerate() {
+            if *dir != 0 {
+                p.tape.cross(k, *dir > 0);
+            }
+        }
+        results.events += 1;
+        let tout1 = t + (1e-6 * (1.0 + t.abs())).min((exp.stop - t).max(1e-12));
+        ida.restart(tout1)
+    };
+    let failed = |ida: &mut Ida<Problem>, mut e: IdaError, mut results: Results| {
+        results.stats = ida.stats();
+        if e.during == "integration" {
+            e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(sys_names, i), x)).collect();
+        }
+        fail(e, results)
+    };
+    if exp.every_step {
+        // Output at every internal step (and at events), up to the stop time.
+        while ida.time() < exp.stop {
+            match ida.step_towards(exp.stop) {
+                Ok(Reached::Time(_)) => {}
+                Ok(Reached::Root(t, info)) => {
+                    if let Err(e) = on_event(&mut ida, t, &info, &mut results) {
+                        return Err(failed(&mut ida, e, results));
+                    }
+                }
+                Err(e) => return Err(failed(&mut ida, e, results)),
+            }
+            record(&mut ida, &mut results);
+            progress(ida.time());
+        }
+        results.stats = ida.stats();
+        return Ok(results);
+    }
     for &tout in &output_times[1..] {
         loop {
             match ida.solve_to(tout) {
                 Ok(Reached::Time(_)) => break,
                 Ok(Reached::Root(t, info)) => {
-                    // An event: switch the relations that crossed, then
-                    // restart from consistent values.
-                    let p = ida.problem();
-                    for (k, dir) in info.iter().enumerate() {
-                        if *dir != 0 {
-                            p.tape.cross(k, *dir > 0);
-                        }
-                    }
-                    results.events += 1;
-                    let tout1 = t + (1e-6 * (1.0 + t.abs())).min((exp.stop - t).max(1e-12));
-                    if let Err(e) = ida.restart(tout1) {
-                        results.stats = ida.stats();
-                        return Err(fail(e, results));
+                    if let Err(e) = on_event(&mut ida, t, &info, &mut results) {
+                        return Err(failed(&mut ida, e, results));
                     }
                     // An event exactly at an output time: that output is reached.
                     if t >= tout - 1e-12 * (1.0 + tout.abs()) {
                         break;
                     }
                 }
-                Err(mut e) => {
-                    results.stats = ida.stats();
-                    e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&sys_names, i), x)).collect();
-                    return Err(fail(e, results));
-                }
+                Err(e) => return Err(failed(&mut ida, e, results)),
             }
         }
         record(&mut ida, &mut results);

@@ -282,3 +282,21 @@ fn compiled_models_save_load_and_refuse_damaged_files() {
     let err = crate::Compiled::from_source("bad.vib", "model M\n  Reall x;\nend M;\n").err().expect("does not compile");
     assert!(err.messages[0].starts_with("bad.vib:2:3: error[E0201]"), "{err}");
 }
+
+/// With `every_step`, the results are IDA's own steps: one row per step
+/// (the start included), times strictly increasing up to the stop time,
+/// each on the closed form of Example 1.
+#[test]
+fn every_internal_step_can_be_recorded() {
+    let compiled = crate::Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib")).expect("compiles");
+    let mut exp = compiled.experiment();
+    exp.every_step = true;
+    let r = compiled.simulate(&exp).expect("simulates");
+    assert_eq!(r.times.len() as i64, r.stats.steps + 1, "the start and every step");
+    assert!(r.times.windows(2).all(|w| w[1] > w[0]));
+    assert_eq!(*r.times.last().unwrap(), 10.0);
+    let exact = example1_closed_form();
+    let s = r.column("mass.s").unwrap();
+    let worst = r.times.iter().zip(&s).map(|(t, x)| (x - exact(*t)).abs()).fold(0.0, f64::max);
+    assert!(worst < 2e-5, "{worst}");
+}
