@@ -309,11 +309,13 @@ impl<'m> Simulator<'m> {
         self.outputs.iter().map(|(n, _)| n.as_str())
     }
 
-    /// Simulates over `exp`, calling `progress(t)` after every output point.
-    pub fn run(&mut self, exp: &Experiment, progress: &mut dyn FnMut(f64)) -> Result<Results, Box<Failure>> {
-        let (model, ns, n) = (self.model, self.ns, self.n);
+    /// The run's values: parameters (overrides applied, bindings evaluated
+    /// again) and start values; and per flat variable the value a tape
+    /// loads for it (a parameter's value, else its start value).
+    fn values(&mut self, exp: &Experiment) -> (crate::parameters::Values, Vec<f64>) {
+        let model = self.model;
         let given = crate::parameters::evaluate(model, &mut self.sys.pool, &exp.parameters);
-        let values: Vec<f64> = model
+        let values = model
             .variables
             .iter()
             .enumerate()
@@ -322,6 +324,27 @@ impl<'m> Simulator<'m> {
                 _ => given.start[i],
             })
             .collect();
+        (given, values)
+    }
+
+    /// The consistent initial point of `exp`: per flat variable the value
+    /// a tape loads for it, and IDA's y and y′.
+    pub fn initial_point(&mut self, exp: &Experiment) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>), IdaError> {
+        let (given, values) = self.values(exp);
+        let (mut y, mut yp) = (vec![0.0; self.n], vec![0.0; self.n]);
+        self.init.solve(&self.sys, &values, &given.start, exp.start, &mut y, &mut yp)?;
+        Ok((values, y, yp))
+    }
+
+    /// The reduced system being simulated.
+    pub fn system(&self) -> &ReducedSystem {
+        &self.sys
+    }
+
+    /// Simulates over `exp`, calling `progress(t)` after every output point.
+    pub fn run(&mut self, exp: &Experiment, progress: &mut dyn FnMut(f64)) -> Result<Results, Box<Failure>> {
+        let (ns, n) = (self.ns, self.n);
+        let (given, values) = self.values(exp);
         // The recorded columns, and the output program that computes them.
         let wanted: Option<rustc_hash::FxHashSet<&str>> = exp.variables.as_ref().map(|v| v.iter().map(|s| s.as_str()).collect());
         let mut names = Vec::new();

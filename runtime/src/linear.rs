@@ -1,0 +1,754 @@
+//! Vibration analysis on the compiled model: linearization, modal analysis
+//! and frequency response.
+//!
+//! In: a flat model, the names of its inputs (input connector variables,
+//! cut from what drives them, or parameters) and outputs (any variable),
+//! and an operating point. Out: the state-space matrices A, B, C, D of
+//! `x' = A x + B u, y = C x + D u` about that point, computed from the
+//! analytic Jacobian of the reduced index-1 system: with w = (x', z) the
+//! unknowns the integrator solves for, `F_w dw = −(F_x dx + F_u du)`, so
+//! `A` and `B` are the x′ rows of `−F_w⁻¹ [F_x F_u]`, and an output
+//! `y = g(x, w, u)` gives `C = g_x + g_w W_x`, `D = g_u + g_w W_u`.
+//! Then the modes (eigenvalues and eigenvectors of A) and G(jω).
+
+use crate::simulate::{Experiment, Simulator};
+use faer::{c64, Mat};
+use vib_compiler::flatten::flat::{FExpr, FlatModel, OriginKind, VarId, Variability};
+use vib_compiler::structure::reduced::{reduce_model, Output, ReducedSystem};
+use vib_compiler::symbolic::{ExprId, Sym};
+
+/// Where to linearize.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum OperatingPoint {
+    /// The consistent initial point of the experiment (default).
+    Start,
+    /// An equilibrium: all state derivatives zero, from the start values.
+    Steady,
+    /// The state a simulation reaches at this time.
+    Time(f64),
+}
+
+impl std::str::FromStr for OperatingPoint {
+    type Err = String;
+    fn from_str(s: &str) -> Result<OperatingPoint, String> {
+        match s {
+            "start" => Ok(OperatingPoint::Start),
+            "steady" => Ok(OperatingPoint::Steady),
+            t => t.parse::<f64>().ok().filter(|x| x.is_finite()).map(OperatingPoint::Time).ok_or_else(|| format!("`{t}` is not `start`, `steady` or a time")),
+        }
+    }
+}
+
+/// A linear model `x' = A x + B u, y = C x + D u` (deviations from the
+/// operating point).
+#[derive(Clone, Debug)]
+pub struct Linear {
+    pub states: Vec<String>,
+    pub inputs: Vec<String>,
+    pub outputs: Vec<String>,
+    pub a: Mat<f64>,
+    pub b: Mat<f64>,
+    pub c: Mat<f64>,
+    pub d: Mat<f64>,
+    /// The time of the operating point, and the states' values there.
+    pub time: f64,
+    pub point: Vec<f64>,
+    /// For each state, the state it is the derivative of (`v` of `s` when
+    /// `der(s) = v`), so that mode shapes can show positions only.
+    pub velocity_of: Vec<Option<usize>>,
+}
+
+/// Linearizes `model` about `at`; `exp` gives the start time and parameter
+/// values.
+pub fn linearize(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment) -> Result<Linear, String> {
+    let (cut, input_vars) = cut_inputs(model, inputs)?;
+    let mut warnings = Vec::new();
+    let sys = reduce_model(&cut, &mut warnings).map_err(|d| d.message)?;
+    let mut sim = Simulator::new(&cut, sys.clone());
+    let (values, mut y, mut yp) = sim.initial_point(exp).map_err(|e| e.to_string())?;
+    let mut sys = sys;
+    let ns = sys.states.len();
+    let n = ns + sys.algebraic.len();
+    let mut time = exp.start;
+    let states: Vec<String> = sys.states.iter().map(|s| sys.sym_name(*s)).collect();
+    let lin = Jacobians::new(&mut sys, &input_vars);
+    match at {
+        OperatingPoint::Start => {}
+        OperatingPoint::Time(t) => {
+            if t < exp.start {
+                return Err(format!("the operating time {t} is before the start time {}", exp.start));
+            }
+            if t > exp.start {
+                let mut run = exp.clone();
+                run.stop = t;
+                run.interval = t - exp.start;
+                run.variables = Some(states.clone());
+                let r = sim.run(&run, &mut |_| {}).map_err(|f| f.to_string())?;
+                for (k, name) in states.iter().enumerate() {
+                    if let Some(col) = r.column(name) {
+                        y[k] = *col.last().unwrap_or(&y[k]);
+                    }
+                }
+                time = t;
+                lin.solve_unknowns(&sys, &values, time, &mut y, &mut yp, false)?;
+            }
+        }
+        OperatingPoint::Steady => {
+            yp[..ns].iter_mut().for_each(|v| *v = 0.0);
+            lin.solve_unknowns(&sys, &values, time, &mut y, &mut yp, true)?;
+        }
+    }
+    let eval = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| pool.eval(e, &|s| lin.value(s, &values, &y, &yp), time);
+    // F_w W = −[F_x F_u].
+    let nu = input_vars.len();
+    let mut fw = Mat::<f64>::zeros(n, n);
+    let mut rhs = Mat::<f64>::zeros(n, ns + nu);
+    for &(row, col, e) in &lin.f_w {
+        fw[(row, col)] += eval(&sys.pool, e);
+    }
+    for &(row, col, e) in &lin.f_xu {
+        rhs[(row, col)] -= eval(&sys.pool, e);
+    }
+    let w = if n == 0 {
+        Mat::<f64>::zeros(0, ns + nu)
+    } else {
+        use faer::linalg::solvers::Solve;
+        fw.partial_piv_lu().solve(&rhs)
+    };
+    if (0..w.nrows()).any(|i| (0..w.ncols()).any(|j| !w[(i, j)].is_finite())) {
+        return Err("the system is singular at the operating point: it cannot be linearized there".into());
+    }
+    let a = Mat::from_fn(ns, ns, |i, j| w[(i, j)]);
+    let b = Mat::from_fn(ns, nu, |i, j| w[(i, ns + j)]);
+    // Outputs.
+    let mut c = Mat::<f64>::zeros(outputs.len(), ns);
+    let mut d = Mat::<f64>::zeros(outputs.len(), nu);
+    for (k, name) in outputs.iter().enumerate() {
+        let e = output_expr(&mut sys, name)?;
+        for s in sys.pool.symbols(e) {
+            let de = sys.pool.diff(e, s);
+            let g = eval(&sys.pool, de);
+            match lin.column(s) {
+                Some(Column::State(i)) => c[(k, i)] += g,
+                Some(Column::Unknown(j)) => {
+                    for i in 0..ns {
+                        c[(k, i)] += g * w[(j, i)];
+                    }
+                    for i in 0..nu {
+                        d[(k, i)] += g * w[(j, ns + i)];
+                    }
+                }
+                Some(Column::Input(i)) => d[(k, i)] += g,
+                None => {}
+            }
+        }
+    }
+    let velocity_of = velocities(&sys);
+    Ok(Linear { states, inputs: inputs.to_vec(), outputs: outputs.to_vec(), a, b, c, d, time, point: y[..ns].to_vec(), velocity_of })
+}
+
+/// The model with each input connector variable among `inputs` cut from
+/// what drives it (its connection equation removed, the variable made an
+/// input of the model); parameters stay. Returns the input variables.
+fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<(FlatModel, Vec<VarId>), String> {
+    let mut cut = model.clone();
+    let mut vars = Vec::new();
+    for name in inputs {
+        let Some(i) = cut.variables.iter().position(|v| &v.name == name) else {
+            let names = cut.variables.iter().map(|v| v.name.as_str());
+            let hint = vib_compiler::diagnostic::did_you_mean(name, names).map(|b| format!("; did you mean `{b}`?")).unwrap_or_default();
+            return Err(format!("the model has no variable `{name}`{hint}"));
+        };
+        let id = VarId(i as u32);
+        vars.push(id);
+        let v = &cut.variables[i];
+        if matches!(v.variability, Variability::Parameter | Variability::Constant) || v.external_input {
+            continue;
+        }
+        if v.causality != vib_compiler::flatten::flat::Causality::Input {
+            return Err(format!("`{name}` is neither an input nor a parameter: inputs are input connector variables (such as a Force's `f`) or parameters"));
+        }
+        let is_v = |e: &FExpr| matches!(e, FExpr::Var(x) if *x == id);
+        let before = cut.equations.len();
+        cut.equations.retain(|eq| !(matches!(eq.origin.kind, OriginKind::Connection { .. }) && (is_v(&eq.lhs) || is_v(&eq.rhs))));
+        if cut.equations.len() + 1 != before {
+            return Err(format!("`{name}` is driven by {} connections; an input to cut has one", before - cut.equations.len()));
+        }
+        cut.variables[i].external_input = true;
+    }
+    Ok((cut, vars))
+}
+
+enum Column {
+    State(usize),
+    /// Index into w = (x′, z).
+    Unknown(usize),
+    Input(usize),
+}
+
+/// The symbolic Jacobian entries of the residuals: F_w (w = x′, z) and
+/// [F_x F_u], as (row, column, expression).
+struct Jacobians {
+    ns: usize,
+    f_w: Vec<(usize, usize, ExprId)>,
+    f_xu: Vec<(usize, usize, ExprId)>,
+    /// F_x and F_z for the steady-state solve: (row, column in (x, z)).
+    f_xz: Vec<(usize, usize, ExprId)>,
+    residuals: Vec<ExprId>,
+    where_is: rustc_hash::FxHashMap<Sym, (u8, usize)>,
+}
+
+impl Jacobians {
+    fn new(sys: &mut ReducedSystem, inputs: &[VarId]) -> Jacobians {
+        let ns = sys.states.len();
+        let mut where_is = rustc_hash::FxHashMap::default();
+        for (k, s) in sys.states.iter().enumerate() {
+            where_is.insert(*s, (0u8, k));
+            where_is.insert(s.der(), (1u8, k));
+        }
+        for (j, s) in sys.algebraic.iter().enumerate() {
+            where_is.insert(*s, (2u8, j));
+        }
+        for (i, v) in inputs.iter().enumerate() {
+            where_is.entry(Sym::new(*v)).or_insert((3u8, i));
+        }
+        let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
+        let (mut f_w, mut f_xu, mut f_xz) = (Vec::new(), Vec::new(), Vec::new());
+        for (row, &r) in residuals.iter().enumerate() {
+            for s in sys.pool.symbols(r) {
+                let Some(&(kind, k)) = where_is.get(&s) else { continue };
+                let d = sys.pool.diff(r, s);
+                if sys.pool.as_const(d) == Some(0.0) {
+                    continue;
+                }
+                match kind {
+                    0 => {
+                        f_xu.push((row, k, d));
+                        f_xz.push((row, k, d));
+                    }
+                    1 => f_w.push((row, k, d)),
+                    2 => {
+                        f_w.push((row, ns + k, d));
+                        f_xz.push((row, ns + k, d));
+                    }
+                    _ => f_xu.push((row, ns + k, d)),
+                }
+            }
+        }
+        Jacobians { ns, f_w, f_xu, f_xz, residuals, where_is }
+    }
+
+    fn column(&self, s: Sym) -> Option<Column> {
+        match self.where_is.get(&s)? {
+            (0, k) => Some(Column::State(*k)),
+            (1, k) => Some(Column::Unknown(*k)),
+            (2, j) => Some(Column::Unknown(self.ns + j)),
+            (_, i) => Some(Column::Input(*i)),
+        }
+    }
+
+    fn value(&self, s: Sym, values: &[f64], y: &[f64], yp: &[f64]) -> f64 {
+        match self.where_is.get(&s) {
+            Some((0, k)) => y[*k],
+            Some((1, k)) => yp[*k],
+            Some((2, j)) => y[self.ns + j],
+            _ if s.order == 0 => values.get(s.var.0 as usize).copied().unwrap_or(f64::NAN),
+            _ => 0.0,
+        }
+    }
+
+    /// Newton's method on the residuals: for the unknowns w = (x′, z) at
+    /// the given states, or (`steady`) for the states and z with x′ = 0.
+    fn solve_unknowns(&self, sys: &ReducedSystem, values: &[f64], t: f64, y: &mut [f64], yp: &mut [f64], steady: bool) -> Result<(), String> {
+        use faer::linalg::solvers::Solve;
+        let n = self.residuals.len();
+        let ns = self.ns;
+        let entries = if steady { &self.f_xz } else { &self.f_w };
+        for _ in 0..50 {
+            let r: Vec<f64> = self.residuals.iter().map(|e| sys.pool.eval(*e, &|s| self.value(s, values, y, yp), t)).collect();
+            let norm = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if !norm.is_finite() {
+                return Err("the residuals are not finite at the operating point".into());
+            }
+            if norm < 1e-12 {
+                return Ok(());
+            }
+            let mut j = Mat::<f64>::zeros(n, n);
+            for &(row, col, e) in entries {
+                j[(row, col)] += sys.pool.eval(e, &|s| self.value(s, values, y, yp), t);
+            }
+            let rhs = Mat::from_fn(n, 1, |i, _| -r[i]);
+            let step = j.partial_piv_lu().solve(&rhs);
+            for col in 0..n {
+                let dv = step[(col, 0)];
+                if !dv.is_finite() {
+                    return Err(if steady { "no equilibrium found: the steady-state system is singular (a free rigid-body motion?)".into() } else { "the system is singular at the operating point".into() });
+                }
+                match (col < ns, steady) {
+                    (true, false) => yp[col] += dv,
+                    (true, true) => y[col] += dv,
+                    (false, _) => y[col] += dv,
+                }
+            }
+        }
+        Err(if steady { "no equilibrium found: Newton's method did not converge".into() } else { "the unknowns at the operating point did not converge".into() })
+    }
+}
+
+/// The expression of a variable in the reduced system.
+fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, String> {
+    let Some(i) = sys.outputs.iter().position(|(n, _)| n == name) else {
+        let hint = vib_compiler::diagnostic::did_you_mean(name, sys.outputs.iter().map(|(n, _)| n.as_str())).map(|b| format!("; did you mean `{b}`?")).unwrap_or_default();
+        return Err(format!("the model has no variable `{name}`{hint}"));
+    };
+    let (sign, out) = match &sys.outputs[i].1 {
+        Output::Alias { sign, of } => (*sign, sys.outputs[of.0 as usize].1.clone()),
+        o => (1.0, o.clone()),
+    };
+    let e = match out {
+        Output::State(k) => sys.pool.sym(sys.states[k]),
+        Output::Algebraic(j) => sys.pool.sym(sys.algebraic[j]),
+        Output::Known(e) | Output::Observed(e) => e,
+        Output::Parameter(_) => sys.pool.var(VarId(i as u32)),
+        Output::Alias { .. } => return Err(format!("`{name}` is an alias of an alias (not expected)")),
+    };
+    let s = sys.pool.constant(sign);
+    Ok(sys.pool.mul(s, e))
+}
+
+/// `der(x_j) = x_k` equations: state k is the velocity of state j.
+fn velocities(sys: &ReducedSystem) -> Vec<Option<usize>> {
+    let ns = sys.states.len();
+    let mut of = vec![None; ns];
+    let index: rustc_hash::FxHashMap<Sym, usize> = sys.states.iter().enumerate().map(|(k, s)| (*s, k)).collect();
+    for eq in &sys.equations {
+        let syms = sys.pool.symbols(eq.residual);
+        if let [a, b] = syms[..] {
+            let (x, d) = if a.order == 0 { (a, b) } else { (b, a) };
+            if let (Some(&k), Some(&j)) = (index.get(&x), index.get(&Sym { var: d.var, order: d.order.saturating_sub(1) })) {
+                if d.order >= 1 && k != j && of[k].is_none() {
+                    of[k] = Some(j);
+                }
+            }
+        }
+    }
+    of
+}
+
+/// What kind of motion a mode is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModeKind {
+    /// A damped oscillation (a complex pair of eigenvalues).
+    Oscillatory,
+    /// A real, decaying eigenvalue: over-damped (or first-order) motion.
+    Overdamped,
+    /// A zero eigenvalue: a free rigid-body motion (or an integrator).
+    RigidBody,
+    /// A real eigenvalue with a positive real part.
+    Unstable,
+}
+
+impl ModeKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ModeKind::Oscillatory => "oscillatory",
+            ModeKind::Overdamped => "overdamped",
+            ModeKind::RigidBody => "rigid-body",
+            ModeKind::Unstable => "unstable",
+        }
+    }
+}
+
+/// One mode of the linear model.
+#[derive(Clone, Debug)]
+pub struct Mode {
+    pub kind: ModeKind,
+    /// The eigenvalue λ (the one with Im λ ≥ 0 of a pair).
+    pub eigenvalue: c64,
+    /// Undamped natural frequency |λ| (rad/s), and in Hz.
+    pub omega_n: f64,
+    pub freq_hz: f64,
+    /// Damped frequency |Im λ| (rad/s).
+    pub omega_d: f64,
+    /// Damping ratio −Re λ / |λ| (for an oscillatory pair; for two real
+    /// eigenvalues of one degree of freedom, from their product and sum).
+    pub zeta: Option<f64>,
+    /// The eigenvector on the position states (velocities left out),
+    /// scaled so that its largest entry is 1.
+    pub shape: Vec<(String, f64)>,
+}
+
+/// The modes of `lin`, sorted by ω_n.
+pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
+    let ns = lin.a.nrows();
+    if ns == 0 {
+        return Ok(Vec::new());
+    }
+    let evd = lin.a.eigen().map_err(|e| format!("the eigenvalue problem failed: {e:?}"))?;
+    let (u, s) = (evd.U(), evd.S());
+    let lambdas: Vec<c64> = (0..ns).map(|i| s[i]).collect();
+    let scale = lambdas.iter().map(|l| l.norm()).fold(0.0, f64::max).max(1.0);
+    // Position states: those that are not the velocity of another state.
+    let positions: Vec<usize> = (0..ns).filter(|k| lin.velocity_of[*k].is_none()).collect();
+    let shape_of = |i: usize| -> Vec<(String, f64)> {
+        let v: Vec<c64> = (0..ns).map(|k| u[(k, i)]).collect();
+        let pick: Vec<usize> = if positions.is_empty() { (0..ns).collect() } else { positions.clone() };
+        let big = pick.iter().copied().max_by(|a, b| v[*a].norm().total_cmp(&v[*b].norm())).unwrap_or(0);
+        let r = v[big];
+        let rn = r.norm();
+        pick.iter().map(|k| (lin.states[*k].clone(), if rn > 0.0 { (v[*k] / r).re } else { 0.0 })).collect()
+    };
+    let mut out = Vec::new();
+    let mut real: Vec<(usize, f64)> = Vec::new();
+    for (i, l) in lambdas.iter().enumerate() {
+        let tol = 1e-9 * scale;
+        if l.im.abs() > tol {
+            if l.im > 0.0 {
+                let wn = l.norm();
+                out.push(Mode { kind: ModeKind::Oscillatory, eigenvalue: *l, omega_n: wn, freq_hz: wn / (2.0 * std::f64::consts::PI), omega_d: l.im, zeta: Some(-l.re / wn), shape: shape_of(i) });
+            }
+        } else if l.re.abs() <= tol {
+            out.push(Mode { kind: ModeKind::RigidBody, eigenvalue: c64::new(0.0, 0.0), omega_n: 0.0, freq_hz: 0.0, omega_d: 0.0, zeta: None, shape: shape_of(i) });
+        } else {
+            real.push((i, l.re));
+        }
+    }
+    // One degree of freedom with two real eigenvalues: one over-damped
+    // mode, ω_n = √(λ₁λ₂), ζ = −(λ₁ + λ₂)/(2ω_n).
+    if ns == 2 && real.len() == 2 && real.iter().all(|(_, r)| *r < 0.0) {
+        let (l1, l2) = (real[0].1, real[1].1);
+        let wn = (l1 * l2).sqrt();
+        out.push(Mode { kind: ModeKind::Overdamped, eigenvalue: c64::new(l1.max(l2), 0.0), omega_n: wn, freq_hz: wn / (2.0 * std::f64::consts::PI), omega_d: 0.0, zeta: Some(-(l1 + l2) / (2.0 * wn)), shape: shape_of(real[0].0) });
+    } else {
+        for (i, r) in real {
+            let kind = if r < 0.0 { ModeKind::Overdamped } else { ModeKind::Unstable };
+            out.push(Mode { kind, eigenvalue: c64::new(r, 0.0), omega_n: r.abs(), freq_hz: r.abs() / (2.0 * std::f64::consts::PI), omega_d: 0.0, zeta: None, shape: shape_of(i) });
+        }
+    }
+    out.sort_by(|a, b| a.omega_n.total_cmp(&b.omega_n));
+    Ok(out)
+}
+
+/// G(jω) for input `i` and output `o`: `C (jωI − A)⁻¹ B + D`. Small
+/// systems solve the complex system at each frequency; above 64 states
+/// the eigendecomposition of A is used once (modal superposition, O(n)
+/// per frequency), unless A is defective there.
+pub fn frequency_response(lin: &Linear, i: usize, o: usize, omegas: &[f64]) -> Vec<c64> {
+    let ns = lin.a.nrows();
+    let d = lin.d[(o, i)];
+    if ns == 0 {
+        return omegas.iter().map(|_| c64::new(d, 0.0)).collect();
+    }
+    if ns > 64 {
+        if let Some(g) = modal_response(lin, i, o, omegas) {
+            return g;
+        }
+    }
+    use faer::linalg::solvers::Solve;
+    omegas
+        .iter()
+        .map(|w| {
+            let m = Mat::<c64>::from_fn(ns, ns, |r, c| c64::new(if r == c { 0.0 } else { 0.0 }, if r == c { *w } else { 0.0 }) - c64::new(lin.a[(r, c)], 0.0));
+            let b = Mat::<c64>::from_fn(ns, 1, |r, _| c64::new(lin.b[(r, i)], 0.0));
+            let x = m.partial_piv_lu().solve(&b);
+            (0..ns).map(|k| c64::new(lin.c[(o, k)], 0.0) * x[(k, 0)]).fold(c64::new(d, 0.0), |acc, v| acc + v)
+        })
+        .collect()
+}
+
+fn modal_response(lin: &Linear, i: usize, o: usize, omegas: &[f64]) -> Option<Vec<c64>> {
+    use faer::linalg::solvers::Solve;
+    let ns = lin.a.nrows();
+    let evd = lin.a.eigen().ok()?;
+    let (v, s) = (evd.U(), evd.S());
+    let b = Mat::<c64>::from_fn(ns, 1, |r, _| c64::new(lin.b[(r, i)], 0.0));
+    let vinv_b = v.partial_piv_lu().solve(&b);
+    // Defective or nearly so: V⁻¹ does not reproduce B.
+    let back = v * &vinv_b;
+    let err = (0..ns).map(|r| (back[(r, 0)] - b[(r, 0)]).norm()).fold(0.0, f64::max);
+    let bnorm = (0..ns).map(|r| b[(r, 0)].norm()).fold(0.0, f64::max).max(1e-300);
+    if !(err <= 1e-8 * bnorm) {
+        return None;
+    }
+    let cv: Vec<c64> = (0..ns).map(|k| (0..ns).map(|r| c64::new(lin.c[(o, r)], 0.0) * v[(r, k)]).fold(c64::new(0.0, 0.0), |a, x| a + x)).collect();
+    let d = lin.d[(o, i)];
+    Some(
+        omegas
+            .iter()
+            .map(|w| (0..ns).map(|k| cv[k] * vinv_b[(k, 0)] / (c64::new(0.0, *w) - s[k])).fold(c64::new(d, 0.0), |a, x| a + x))
+            .collect(),
+    )
+}
+
+/// A peak of |G(jω)|.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Peak {
+    pub omega: f64,
+    pub magnitude: f64,
+    pub phase: f64,
+}
+
+/// The local maxima of |G| on the grid, each refined by golden-section
+/// search between its neighbours to a relative precision of 1e-10 in ω;
+/// largest first. End points are not peaks.
+pub fn peaks(lin: &Linear, i: usize, o: usize, omegas: &[f64], g: &[c64]) -> Vec<Peak> {
+    let mag: Vec<f64> = g.iter().map(|z| z.norm()).collect();
+    let mut out = Vec::new();
+    for k in 1..mag.len().saturating_sub(1) {
+        if mag[k] > mag[k - 1] && mag[k] >= mag[k + 1] {
+            let at = |w: f64| frequency_response(lin, i, o, &[w])[0].norm();
+            let (mut a, mut b) = (omegas[k - 1], omegas[k + 1]);
+            let phi = (5f64.sqrt() - 1.0) / 2.0;
+            let (mut x1, mut x2) = (b - phi * (b - a), a + phi * (b - a));
+            let (mut f1, mut f2) = (at(x1), at(x2));
+            for _ in 0..200 {
+                if (b - a) <= 1e-10 * b.abs().max(1e-300) {
+                    break;
+                }
+                if f1 < f2 {
+                    a = x1;
+                    x1 = x2;
+                    f1 = f2;
+                    x2 = a + phi * (b - a);
+                    f2 = at(x2);
+                } else {
+                    b = x2;
+                    x2 = x1;
+                    f2 = f1;
+                    x1 = b - phi * (b - a);
+                    f1 = at(x1);
+                }
+            }
+            let w = 0.5 * (a + b);
+            let z = frequency_response(lin, i, o, &[w])[0];
+            // The phase continued from the nearest grid point.
+            let phase = unwrap_near(z.arg(), unwrapped_phase(g)[k]);
+            out.push(Peak { omega: w, magnitude: z.norm(), phase });
+        }
+    }
+    out.sort_by(|a, b| b.magnitude.total_cmp(&a.magnitude));
+    out
+}
+
+/// The phase of each point, unwrapped along the curve (no jumps of 2π),
+/// starting in (−π, π].
+pub fn unwrapped_phase(g: &[c64]) -> Vec<f64> {
+    let mut out: Vec<f64> = Vec::with_capacity(g.len());
+    for z in g {
+        let p = z.arg();
+        out.push(match out.last() {
+            Some(prev) => unwrap_near(p, *prev),
+            None => p,
+        });
+    }
+    out
+}
+
+fn unwrap_near(p: f64, near: f64) -> f64 {
+    let two_pi = 2.0 * std::f64::consts::PI;
+    p + two_pi * ((near - p) / two_pi).round()
+}
+
+/// `points` frequencies from `from` to `to`, logarithmically spaced (or
+/// linearly).
+pub fn grid(from: f64, to: f64, points: usize, log: bool) -> Vec<f64> {
+    let n = points.max(2);
+    (0..n)
+        .map(|k| {
+            let f = k as f64 / (n - 1) as f64;
+            if log {
+                (from.ln() + f * (to.ln() - from.ln())).exp()
+            } else {
+                from + f * (to - from)
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Compiled;
+
+    fn example1() -> Compiled {
+        Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib")).expect("compiles")
+    }
+
+    /// m x'' + c x' + k x = f with m = 10, c = 100, k = 1000, cut at the
+    /// force input: A = [[0, 1], [−k/m, −c/m]], B = [0, 1/m], C = [1, 0].
+    #[test]
+    fn example1_linearizes_to_the_textbook_state_space() {
+        let c = example1();
+        let lin = linearize(&c.model, &["force.f".into()], &["mass.s".into(), "mass.v".into(), "springDamper.f".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        assert_eq!(lin.states, ["mass.s", "mass.v"]);
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12 * (1.0 + b.abs());
+        let a = [[0.0, 1.0], [-100.0, -10.0]];
+        for i in 0..2 {
+            for j in 0..2 {
+                assert!(close(lin.a[(i, j)], a[i][j]), "A[{i}][{j}] = {}", lin.a[(i, j)]);
+            }
+        }
+        assert!(close(lin.b[(0, 0)], 0.0) && close(lin.b[(1, 0)], 0.1));
+        assert!(close(lin.c[(0, 0)], 1.0) && close(lin.c[(0, 1)], 0.0) && close(lin.c[(1, 1)], 1.0));
+        // The spring-damper force k s + c v is an observed variable.
+        assert!(close(lin.c[(2, 0)], 1000.0) && close(lin.c[(2, 1)], 100.0) && close(lin.d[(2, 0)], 0.0));
+        assert_eq!(lin.point, [0.01, 0.01], "the fixed start values");
+        let modes = modes(&lin).expect("modes");
+        assert_eq!(modes.len(), 1);
+        assert!(close(modes[0].omega_n, 10.0) && close(modes[0].zeta.unwrap(), 0.5), "{:?}", modes[0]);
+        assert!(close(modes[0].omega_d, 10.0 * 0.75f64.sqrt()));
+        assert_eq!(modes[0].shape, [("mass.s".to_string(), 1.0)]);
+    }
+
+    /// The seed's Eq. 19 and phase: X·k/F0 = 1/√((1−r²)² + (2ζr)²) and
+    /// θ = atan2(2ζr, 1 − r²) (the response lags by θ), at many r for
+    /// several ζ; the peak at r = √(1 − 2ζ²) for ζ < 1/√2 and none above.
+    #[test]
+    fn sdof_frequency_response_follows_the_seed_formulas() {
+        let c = example1();
+        let d = c.parameter("springDamper.d").expect("settable");
+        let (k, m) = (1000.0f64, 10.0f64);
+        let wn = (k / m).sqrt();
+        for zeta in [0.05, 0.2, 0.5, 0.7, 0.8, 1.5] {
+            let mut exp = c.experiment();
+            exp.parameters = vec![(d, 2.0 * zeta * (k * m).sqrt())];
+            let lin = linearize(&c.model, &["force.f".into()], &["mass.s".into()], OperatingPoint::Start, &exp).expect("linearizes");
+            let omegas = grid(0.05 * wn, 5.0 * wn, 400, true);
+            let g = frequency_response(&lin, 0, 0, &omegas);
+            let phase = unwrapped_phase(&g);
+            for (j, w) in omegas.iter().enumerate() {
+                let r = w / wn;
+                let normalized = 1.0 / ((1.0 - r * r).powi(2) + (2.0 * zeta * r).powi(2)).sqrt();
+                assert!((g[j].norm() * k - normalized).abs() < 1e-9 * normalized, "ζ = {zeta}, r = {r}");
+                let theta = (2.0 * zeta * r).atan2(1.0 - r * r);
+                assert!((phase[j] + theta).abs() < 1e-9, "ζ = {zeta}, r = {r}: phase {} against −{theta}", phase[j]);
+            }
+            assert!(phase[0] > -0.2, "from near 0");
+            if zeta <= 0.5 {
+                assert!(*phase.last().unwrap() < -2.9, "to near −π");
+            }
+            let p = peaks(&lin, 0, 0, &omegas, &g);
+            if zeta < 1.0 / 2f64.sqrt() {
+                assert_eq!(p.len(), 1, "ζ = {zeta}");
+                let r_peak = (1.0 - 2.0 * zeta * zeta).sqrt();
+                assert!((p[0].omega / wn - r_peak).abs() < 1e-7, "ζ = {zeta}: peak at r = {} against {r_peak}", p[0].omega / wn);
+                let top = 1.0 / (2.0 * zeta * (1.0 - zeta * zeta).sqrt());
+                assert!((p[0].magnitude * k - top).abs() < 1e-9 * top);
+            } else {
+                assert!(p.is_empty(), "ζ = {zeta}: no resonance peak, found {p:?}");
+            }
+        }
+    }
+
+    /// A chain of masses m_i joined to a wall and to each other by springs
+    /// k_i and dampers d_i = β k_i (so C = β K): the natural frequencies
+    /// and mode shapes are those of K v = ω² M v, solved here by nalgebra,
+    /// and the damping ratios ζ_i = β ω_i / 2.
+    #[test]
+    fn chains_match_the_analytic_eigenproblem() {
+        let cases: [(Vec<f64>, Vec<f64>); 2] = [(vec![1.0, 2.0], vec![100.0, 50.0]), (vec![1.0, 1.5, 0.5], vec![200.0, 80.0, 120.0])];
+        for (masses, springs) in cases {
+            let beta = 0.002;
+            let n = masses.len();
+            let mut src = String::from("model Chain\n  import Translational.*;\n  Fixed wall;\n");
+            for i in 0..n {
+                src += &format!("  Mass m{i}(m = {}, s(start = 0, fixed = true), v(start = 0, fixed = true));\n", masses[i]);
+                src += &format!("  SpringDamper k{i}(c = {}, d = {});\n", springs[i], beta * springs[i]);
+            }
+            src += "equation\n  connect(wall.flange, k0.flange_a);\n";
+            for i in 0..n {
+                src += &format!("  connect(k{i}.flange_b, m{i}.flange_a);\n");
+                if i + 1 < n {
+                    src += &format!("  connect(m{i}.flange_b, k{}.flange_a);\n", i + 1);
+                }
+            }
+            src += "end Chain;\n";
+            let c = Compiled::from_source("chain.vib", &src).expect("compiles");
+            let lin = linearize(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+            let found = modes(&lin).expect("modes");
+            assert_eq!(found.len(), n);
+            // K (springs k_i from mass i−1 to mass i), M; M^(−1/2) K M^(−1/2).
+            let mut kmat = nalgebra::DMatrix::<f64>::zeros(n, n);
+            for i in 0..n {
+                kmat[(i, i)] += springs[i];
+                if i + 1 < n {
+                    kmat[(i, i)] += springs[i + 1];
+                    kmat[(i, i + 1)] -= springs[i + 1];
+                    kmat[(i + 1, i)] -= springs[i + 1];
+                }
+            }
+            let mh = nalgebra::DMatrix::from_fn(n, n, |i, j| if i == j { 1.0 / masses[i].sqrt() } else { 0.0 });
+            let eig = (&mh * &kmat * &mh).symmetric_eigen();
+            let mut order: Vec<usize> = (0..n).collect();
+            order.sort_by(|a, b| eig.eigenvalues[*a].total_cmp(&eig.eigenvalues[*b]));
+            for (mode, &e) in found.iter().zip(&order) {
+                let w = eig.eigenvalues[e].sqrt();
+                assert!((mode.omega_n - w).abs() < 1e-8 * w, "ω = {} against {w}", mode.omega_n);
+                assert!((mode.zeta.unwrap() - beta * w / 2.0).abs() < 1e-9, "ζ = {:?} against {}", mode.zeta, beta * w / 2.0);
+                // The mode shape v = M^(−1/2) u, scaled like vibc's (largest entry 1).
+                let v: Vec<f64> = (0..n).map(|i| eig.eigenvectors[(i, e)] / masses[i].sqrt()).collect();
+                let big = (0..n).max_by(|a, b| v[*a].abs().total_cmp(&v[*b].abs())).unwrap();
+                for i in 0..n {
+                    let (name, x) = &mode.shape[i];
+                    assert_eq!(name, &format!("m{i}.s"));
+                    assert!((x - v[i] / v[big]).abs() < 1e-6, "shape {i}: {x} against {}", v[i] / v[big]);
+                }
+            }
+        }
+    }
+
+    /// A mass on a spring under a constant force: the steady operating
+    /// point is the static deflection F/k; a free mass is a rigid-body mode.
+    #[test]
+    fn steady_operating_points_and_rigid_body_modes() {
+        let src = "model Hang\n  import Translational.*;\n  Fixed wall;\n  Spring spring(c = 200);\n  Mass mass(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  ConstantForce load(f_constant = 30);\nequation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, mass.flange_a);\n  connect(mass.flange_b, load.flange);\nend Hang;\n";
+        let c = Compiled::from_source("hang.vib", src).expect("compiles");
+        let lin = linearize(&c.model, &[], &["mass.s".into()], OperatingPoint::Steady, &c.experiment()).expect("linearizes");
+        assert!((lin.point[0] - 30.0 / 200.0).abs() < 1e-12, "static deflection F/k: {:?}", lin.point);
+        let m = modes(&lin).unwrap();
+        assert!((m[0].omega_n - 10.0).abs() < 1e-10 && m[0].zeta.unwrap().abs() < 1e-12);
+        let free = "model Free\n  import Translational.*;\n  Mass mass(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Force push;\n  Blocks.Constant none(k = 1);\nequation\n  connect(mass.flange_b, push.flange);\n  connect(none.y, push.f);\nend Free;\n";
+        let c = Compiled::from_source("free.vib", free).expect("compiles");
+        let lin = linearize(&c.model, &["push.f".into()], &["mass.s".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        let m = modes(&lin).unwrap();
+        assert!(m.iter().all(|x| x.kind == ModeKind::RigidBody), "{m:?}");
+        // 1/(m (jω)²): |G| = 1/(m ω²), with a defective A (a double zero).
+        let g = frequency_response(&lin, 0, 0, &[2.0]);
+        assert!((g[0].norm() - 1.0 / (2.0 * 4.0)).abs() < 1e-12);
+        // Bad inputs are errors, not panics.
+        assert!(linearize(&c.model, &["mass.s".into()], &[], OperatingPoint::Start, &c.experiment()).unwrap_err().contains("neither an input nor a parameter"));
+        assert!(linearize(&c.model, &["push.q".into()], &[], OperatingPoint::Start, &c.experiment()).unwrap_err().contains("did you mean"));
+        assert!(linearize(&c.model, &[], &[], OperatingPoint::Steady, &c.experiment()).unwrap_err().contains("equilibrium"));
+    }
+
+    /// A chain too large for per-frequency dense solves uses the modal
+    /// form; it agrees with the direct solve.
+    #[test]
+    fn modal_and_direct_frequency_responses_agree() {
+        let c = Compiled::from_source_with(
+            "chain.vib",
+            include_str!("../../examples/mass_chain.vib"),
+            &vib_compiler::Options { model: None, overrides: vec!["N=40".into()] },
+        )
+        .expect("compiles");
+        let lin = linearize(&c.model, &["pull.f".into()], &["m[40].s".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        assert_eq!(lin.a.nrows(), 80);
+        let omegas = grid(0.5, 60.0, 50, true);
+        let modal = modal_response(&lin, 0, 0, &omegas).expect("diagonalizable");
+        let mut direct = lin.clone();
+        direct.a = lin.a.clone();
+        for (k, w) in omegas.iter().enumerate() {
+            let small = frequency_response_direct(&direct, 0, 0, *w);
+            assert!((modal[k] - small).norm() < 1e-8 * small.norm(), "ω = {w}");
+        }
+    }
+
+    fn frequency_response_direct(lin: &Linear, i: usize, o: usize, w: f64) -> c64 {
+        use faer::linalg::solvers::Solve;
+        let ns = lin.a.nrows();
+        let m = Mat::<c64>::from_fn(ns, ns, |r, c| c64::new(-lin.a[(r, c)], if r == c { w } else { 0.0 }));
+        let b = Mat::<c64>::from_fn(ns, 1, |r, _| c64::new(lin.b[(r, i)], 0.0));
+        let x = m.partial_piv_lu().solve(&b);
+        (0..ns).map(|k| c64::new(lin.c[(o, k)], 0.0) * x[(k, 0)]).fold(c64::new(lin.d[(o, i)], 0.0), |a, v| a + v)
+    }
+}
