@@ -2,6 +2,7 @@
 //! calls the compiler, renders diagnostics and chooses the exit code
 //! (0 success, 1 errors in the model, 2 bad command line).
 
+mod analysis;
 mod plot;
 mod render;
 
@@ -38,6 +39,78 @@ enum Command {
         /// Print solver statistics.
         #[arg(long)]
         stats: bool,
+        #[command(flatten)]
+        experiment: ExperimentArgs,
+    },
+    /// Linearize about an operating point: the state-space matrices A, B, C, D.
+    Linearize {
+        #[command(flatten)]
+        input: Input,
+        /// Inputs u: input connector variables (cut from what drives them) or parameters.
+        #[arg(long = "input", value_name = "U", value_delimiter = ',')]
+        inputs: Vec<String>,
+        /// Outputs y: any variables.
+        #[arg(long = "output", value_name = "Y", value_delimiter = ',')]
+        outputs: Vec<String>,
+        /// The operating point: `start` (the consistent initial point), `steady` (an equilibrium) or a time.
+        #[arg(long, default_value = "start", value_name = "start|steady|T")]
+        at: String,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        experiment: ExperimentArgs,
+    },
+    /// Modal analysis: natural frequencies, damping ratios and mode shapes.
+    Modes {
+        #[command(flatten)]
+        input: Input,
+        /// The operating point: `start`, `steady` or a time.
+        #[arg(long, default_value = "start", value_name = "start|steady|T")]
+        at: String,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Draw the mode shapes as bars (SVG or PNG).
+        #[arg(long, value_name = "FILE.svg|FILE.png")]
+        plot: Option<PathBuf>,
+        #[command(flatten)]
+        experiment: ExperimentArgs,
+    },
+    /// Frequency response G(jω) from an input to an output, with its peaks.
+    Freqresp {
+        #[command(flatten)]
+        input: Input,
+        /// The input u (an input connector variable or a parameter).
+        #[arg(long = "input", value_name = "U")]
+        u: String,
+        /// The output y (any variable).
+        #[arg(long = "output", value_name = "Y")]
+        y: String,
+        /// Lowest frequency, rad/s (default: a tenth of the lowest natural frequency).
+        #[arg(long, value_name = "W0")]
+        from: Option<f64>,
+        /// Highest frequency, rad/s (default: ten times the highest natural frequency).
+        #[arg(long, value_name = "W1")]
+        to: Option<f64>,
+        /// Number of frequencies (default 500).
+        #[arg(long, default_value_t = 500)]
+        points: usize,
+        /// A linear frequency grid instead of a logarithmic one.
+        #[arg(long)]
+        linear: bool,
+        /// The operating point: `start`, `steady` or a time.
+        #[arg(long, default_value = "start", value_name = "start|steady|T")]
+        at: String,
+        /// Write the curve: CSV (`omega,magnitude,phase`) or JSON by the extension.
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        /// Draw a Bode plot (SVG or PNG).
+        #[arg(long, value_name = "FILE.svg|FILE.png")]
+        plot: Option<PathBuf>,
+        /// Print the curve and its peaks as JSON.
+        #[arg(long)]
+        json: bool,
         #[command(flatten)]
         experiment: ExperimentArgs,
     },
@@ -199,6 +272,11 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> u8 {
     match cli.command {
         Command::Run { input, out, plot, vars, stats, experiment } => simulate(&input, out, plot, &vars, stats, experiment),
+        Command::Linearize { input, inputs, outputs, at, json, experiment } => analysis::linearize(&input, experiment, &inputs, &outputs, &at, json),
+        Command::Modes { input, at, json, plot, experiment } => analysis::modes(&input, experiment, &at, json, plot),
+        Command::Freqresp { input, u, y, from, to, points, linear, at, out, plot, json, experiment } => {
+            analysis::freqresp(&input, experiment, &u, &y, (from, to, points, linear), &at, out, plot, json)
+        }
         Command::Check { input } => {
             let c = input.compile();
             render::diagnostics(&c);

@@ -22,7 +22,7 @@ pub fn plot(path: &std::path::Path, title: &str, r: &Results, vars: &[String], u
 
 /// Makes the embedded font plotters' "sans-serif" (metrics for SVG,
 /// glyphs for PNG).
-fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         // Only fails for bytes that are not a font; these are.

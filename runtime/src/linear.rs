@@ -12,7 +12,7 @@
 //! Then the modes (eigenvalues and eigenvectors of A) and G(jω).
 
 use crate::simulate::{Experiment, Simulator};
-use faer::{c64, Mat};
+pub use faer::{c64, Mat};
 use vib_compiler::flatten::flat::{FExpr, FlatModel, OriginKind, VarId, Variability};
 use vib_compiler::structure::reduced::{reduce_model, Output, ReducedSystem};
 use vib_compiler::symbolic::{ExprId, Sym};

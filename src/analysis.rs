@@ -1,0 +1,373 @@
+//! `vibc linearize`, `vibc modes`, `vibc freqresp`: the vibration analyses
+//! of `vib_runtime::linear`, with text, JSON, CSV and plots.
+
+use crate::{compile_for_run, render, ExperimentArgs, Input};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use vib_runtime::linear::{self, Linear, Mode, OperatingPoint};
+
+/// A line (or, `sayn!`, a piece of one) of standard output, collected and
+/// written at the end by `crate::emit`, which survives a closed pipe.
+macro_rules! say {
+    ($out:expr) => {
+        $out.push('\n')
+    };
+    ($out:expr, $($arg:tt)*) => {{
+        use std::fmt::Write as _;
+        let _ = writeln!($out, $($arg)*);
+    }};
+}
+macro_rules! sayn {
+    ($out:expr, $($arg:tt)*) => {{
+        use std::fmt::Write as _;
+        let _ = write!($out, $($arg)*);
+    }};
+}
+
+fn finish(out: &str, code: u8) -> u8 {
+    if crate::emit(out) {
+        code
+    } else {
+        1
+    }
+}
+
+/// Compiles and linearizes; prints diagnostics and errors itself.
+fn linearized(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], at: &str) -> Result<Linear, u8> {
+    let at: OperatingPoint = at.parse().map_err(|e| {
+        eprintln!("error: --at: {e}");
+        2u8
+    })?;
+    let (c, reduced, parameters) = compile_for_run(input);
+    render::diagnostics(&c);
+    let (Some(model), Some(_)) = (&c.model, reduced) else { return Err(1) };
+    let mut exp = experiment.apply(model).map_err(|e| {
+        eprintln!("error: {e}");
+        2u8
+    })?;
+    exp.parameters = parameters;
+    linear::linearize(model, inputs, outputs, at, &exp).map_err(|e| {
+        eprintln!("error: {e}");
+        1u8
+    })
+}
+
+fn matrix_json(m: &linear::Mat<f64>) -> serde_json::Value {
+    json!((0..m.nrows()).map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>())
+}
+
+fn print_matrix(text: &mut String, name: &str, m: &linear::Mat<f64>, rows: &[String], cols: &[String]) {
+    say!(text, "{name} ({} × {}):", m.nrows(), m.ncols());
+    if m.nrows() == 0 || m.ncols() == 0 {
+        say!(text, "  (empty)");
+        return;
+    }
+    let width = rows.iter().map(|r| r.len()).max().unwrap_or(0);
+    sayn!(text, "  {:width$}", "");
+    for c in cols {
+        sayn!(text, " {c:>14}");
+    }
+    say!(text);
+    for (i, r) in rows.iter().enumerate() {
+        sayn!(text, "  {r:width$}");
+        for j in 0..m.ncols() {
+            sayn!(text, " {:>14.6e}", m[(i, j)]);
+        }
+        say!(text);
+    }
+}
+
+/// `vibc linearize`.
+pub fn linearize(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], at: &str, as_json: bool) -> u8 {
+    let lin = match linearized(input, experiment, inputs, outputs, at) {
+        Ok(l) => l,
+        Err(code) => return code,
+    };
+    let mut text = String::new();
+    if as_json {
+        let v = json!({
+            "states": lin.states,
+            "inputs": lin.inputs,
+            "outputs": lin.outputs,
+            "time": lin.time,
+            "operating_point": lin.states.iter().zip(&lin.point).map(|(n, x)| (n.clone(), json!(x))).collect::<serde_json::Map<_, _>>(),
+            "A": matrix_json(&lin.a),
+            "B": matrix_json(&lin.b),
+            "C": matrix_json(&lin.c),
+            "D": matrix_json(&lin.d),
+        });
+        say!(text, "{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        return finish(&text, 0);
+    }
+    say!(text, "x' = A x + B u, y = C x + D u about t = {} (deviations from the operating point)", lin.time);
+    for (n, x) in lin.states.iter().zip(&lin.point) {
+        say!(text, "  {n} = {x}");
+    }
+    print_matrix(&mut text, "A", &lin.a, &lin.states, &lin.states);
+    print_matrix(&mut text, "B", &lin.b, &lin.states, &lin.inputs);
+    print_matrix(&mut text, "C", &lin.c, &lin.outputs, &lin.states);
+    print_matrix(&mut text, "D", &lin.d, &lin.outputs, &lin.inputs);
+    finish(&text, 0)
+}
+
+fn mode_json(m: &Mode) -> serde_json::Value {
+    json!({
+        "kind": m.kind.name(),
+        "omega_n": m.omega_n,
+        "freq_hz": m.freq_hz,
+        "omega_d": m.omega_d,
+        "zeta": m.zeta,
+        "eigenvalue": [m.eigenvalue.re, m.eigenvalue.im],
+        "shape": m.shape.iter().map(|(n, x)| (n.clone(), json!(x))).collect::<serde_json::Map<_, _>>(),
+    })
+}
+
+/// `vibc modes`.
+pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, as_json: bool, plot: Option<PathBuf>) -> u8 {
+    if let Some(code) = check_plot(plot.as_deref()) {
+        return code;
+    }
+    let lin = match linearized(input, experiment, &[], &[], at) {
+        Ok(l) => l,
+        Err(code) => return code,
+    };
+    let modes = match linear::modes(&lin) {
+        Ok(m) => m,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return 1;
+        }
+    };
+    let mut text = String::new();
+    if as_json {
+        say!(text, "{}", serde_json::to_string_pretty(&json!({ "modes": modes.iter().map(mode_json).collect::<Vec<_>>() })).unwrap_or_default());
+    } else {
+        say!(text, "{} modes of {} states, about t = {}:", modes.len(), lin.states.len(), lin.time);
+        say!(text, "  {:>4} {:>12} {:>12} {:>12} {:>10}  kind", "mode", "ω_n [rad/s]", "f [Hz]", "ω_d [rad/s]", "ζ");
+        for (k, m) in modes.iter().enumerate() {
+            let zeta = m.zeta.map(|z| format!("{z:.6}")).unwrap_or_else(|| "—".into());
+            say!(text, "  {:>4} {:>12.6} {:>12.6} {:>12.6} {:>10}  {}", k + 1, m.omega_n, m.freq_hz, m.omega_d, zeta, m.kind.name());
+            let shape: Vec<String> = m.shape.iter().map(|(n, x)| format!("{n} {x:+.4}")).collect();
+            say!(text, "       shape: {}", shape.join(", "));
+        }
+    }
+    if let Some(p) = plot {
+        match with_backend(&p, |root| draw_modes(root, &modes), |root| draw_modes(root, &modes)) {
+            Ok(()) if !as_json => say!(text, "plotted {}", p.display()),
+            Ok(()) => {}
+            Err(e) => {
+                eprintln!("vibc: cannot draw `{}`: {e}", p.display());
+                return 1;
+            }
+        }
+    }
+    finish(&text, 0)
+}
+
+/// `vibc freqresp`.
+#[allow(clippy::too_many_arguments)]
+pub fn freqresp(
+    input: &Input,
+    experiment: ExperimentArgs,
+    u: &str,
+    y: &str,
+    range: (Option<f64>, Option<f64>, usize, bool),
+    at: &str,
+    out: Option<PathBuf>,
+    plot: Option<PathBuf>,
+    as_json: bool,
+) -> u8 {
+    if let Some(code) = check_plot(plot.as_deref()) {
+        return code;
+    }
+    let (from, to, points, linear_grid) = range;
+    if points < 2 || points > 10_000_000 {
+        eprintln!("error: --points must be between 2 and 10^7");
+        return 2;
+    }
+    let lin = match linearized(input, experiment, &[u.to_string()], &[y.to_string()], at) {
+        Ok(l) => l,
+        Err(code) => return code,
+    };
+    // The default band: a decade below the lowest mode to a decade above the highest.
+    let (lo, hi) = match linear::modes(&lin) {
+        Ok(m) => {
+            let w: Vec<f64> = m.iter().map(|x| x.omega_n).filter(|w| *w > 0.0).collect();
+            match (w.iter().cloned().fold(f64::INFINITY, f64::min), w.iter().cloned().fold(0.0, f64::max)) {
+                (a, b) if a.is_finite() && b > 0.0 => (a / 10.0, b * 10.0),
+                _ => (0.1, 100.0),
+            }
+        }
+        Err(_) => (0.1, 100.0),
+    };
+    let (w0, w1) = (from.unwrap_or(lo), to.unwrap_or(hi));
+    if !(w0.is_finite() && w1.is_finite() && w0 < w1 && (linear_grid || w0 > 0.0)) {
+        eprintln!("error: the frequency range must be increasing{} (got {w0} to {w1})", if linear_grid { "" } else { " and positive for a log grid" });
+        return 2;
+    }
+    let omegas = linear::grid(w0, w1, points, !linear_grid);
+    let g = linear::frequency_response(&lin, 0, 0, &omegas);
+    let phase = linear::unwrapped_phase(&g);
+    let peaks = linear::peaks(&lin, 0, 0, &omegas, &g);
+    let mag: Vec<f64> = g.iter().map(|z| z.norm()).collect();
+    let peaks_json: Vec<_> = peaks.iter().map(|p| json!({"omega": p.omega, "magnitude": p.magnitude, "phase": p.phase})).collect();
+    let mut text = String::new();
+    let doc = json!({
+        "input": u,
+        "output": y,
+        "omega": omegas,
+        "magnitude": mag,
+        "phase": phase,
+        "peaks": peaks_json,
+    });
+    if as_json {
+        say!(text, "{}", serde_json::to_string_pretty(&doc).unwrap_or_default());
+    } else {
+        say!(text, "G(jω) = {y} / {u}, ω from {w0} to {w1} rad/s ({points} points, {} grid)", if linear_grid { "linear" } else { "log" });
+        if peaks.is_empty() {
+            say!(text, "  no resonance peak in this band");
+        }
+        for p in &peaks {
+            say!(text, "  peak at ω = {:.9} rad/s ({:.9} Hz): |G| = {:.9e}, phase = {:.6} rad", p.omega, p.omega / (2.0 * std::f64::consts::PI), p.magnitude, p.phase);
+        }
+    }
+    if let Some(path) = out {
+        let file = if path.extension().is_some_and(|e| e == "json") {
+            serde_json::to_string_pretty(&doc).unwrap_or_default() + "\n"
+        } else {
+            let mut s = String::from("omega,magnitude,phase\n");
+            for k in 0..omegas.len() {
+                s.push_str(&format!("{},{},{}\n", omegas[k], mag[k], phase[k]));
+            }
+            s
+        };
+        if let Err(e) = std::fs::write(&path, file) {
+            eprintln!("vibc: cannot write `{}`: {e}", path.display());
+            return 1;
+        }
+        if !as_json {
+            say!(text, "wrote {}", path.display());
+        }
+    }
+    if let Some(p) = plot {
+        match with_backend(&p, |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid), |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid)) {
+            Ok(()) => {
+                if !as_json {
+                    say!(text, "plotted {}", p.display())
+                }
+            }
+            Err(e) => {
+                eprintln!("vibc: cannot draw `{}`: {e}", p.display());
+                return 1;
+            }
+        }
+    }
+    finish(&text, 0)
+}
+
+fn check_plot(plot: Option<&Path>) -> Option<u8> {
+    let p = plot?;
+    let ext = p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
+    if matches!(ext.as_deref(), Some("svg" | "png")) {
+        None
+    } else {
+        eprintln!("error: --plot `{}`: a plot is written as .svg or .png", p.display());
+        Some(2)
+    }
+}
+
+const SIZE: (u32, u32) = (960, 640);
+
+/// Runs the SVG or the PNG drawing by the extension of `path`.
+fn with_backend(
+    path: &Path,
+    svg: impl FnOnce(DrawingArea<SVGBackend<'_>, Shift>) -> Result<(), String>,
+    png: impl FnOnce(DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), String>,
+) -> Result<(), String> {
+    crate::plot::register_font();
+    match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
+        Some("png") => png(BitMapBackend::new(path, SIZE).into_drawing_area()),
+        _ => svg(SVGBackend::new(path, SIZE).into_drawing_area()),
+    }
+}
+
+fn err(e: impl std::fmt::Display) -> String {
+    e.to_string()
+}
+
+/// Mode shapes as bars: one panel per mode (at most 6), a bar per coordinate.
+fn draw_modes<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, modes: &[Mode]) -> Result<(), String> {
+    root.fill(&WHITE).map_err(err)?;
+    let shown: Vec<&Mode> = modes.iter().take(6).collect();
+    if shown.is_empty() {
+        root.titled("no modes", ("sans-serif", 22)).map_err(err)?;
+        return root.present().map_err(err);
+    }
+    let rows = shown.len().div_ceil(2);
+    let cols = if shown.len() == 1 { 1 } else { 2 };
+    let panels = root.split_evenly((rows, cols));
+    for (m, area) in shown.iter().zip(panels.iter()) {
+        let n = m.shape.len().max(1);
+        let title = match m.zeta {
+            Some(z) => format!("ω_n = {:.4} rad/s ({:.4} Hz), ζ = {:.4}", m.omega_n, m.freq_hz, z),
+            None => format!("{} mode, ω_n = {:.4} rad/s", m.kind.name(), m.omega_n),
+        };
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(50)
+            .build_cartesian_2d((0..n).into_segmented(), -1.1f64..1.1f64)
+            .map_err(err)?;
+        let names: Vec<String> = m.shape.iter().map(|(name, _)| name.clone()).collect();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_label_formatter(&|x| match x {
+                SegmentValue::CenterOf(i) => names.get(*i).cloned().unwrap_or_default(),
+                _ => String::new(),
+            })
+            .y_desc("shape")
+            .draw()
+            .map_err(err)?;
+        chart
+            .draw_series(m.shape.iter().enumerate().map(|(i, (_, x))| {
+                let (lo, hi) = if *x >= 0.0 { (0.0, *x) } else { (*x, 0.0) };
+                let mut bar = Rectangle::new([(SegmentValue::Exact(i), lo), (SegmentValue::Exact(i + 1), hi)], BLUE.mix(0.6).filled());
+                bar.set_margin(0, 0, 8, 8);
+                bar
+            }))
+            .map_err(err)?;
+    }
+    root.present().map_err(err)
+}
+
+/// A Bode plot: magnitude (log scale) above, phase below, against ω.
+fn draw_bode<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, omegas: &[f64], mag: &[f64], phase: &[f64], log: bool) -> Result<(), String> {
+    root.fill(&WHITE).map_err(err)?;
+    let root = root.titled(title, ("sans-serif", 20)).map_err(err)?;
+    let (top, bottom) = root.split_vertically(SIZE.1 / 2 - 20);
+    let (w0, w1) = (omegas[0], *omegas.last().unwrap_or(&omegas[0]));
+    let positive: Vec<f64> = mag.iter().copied().filter(|m| *m > 0.0 && m.is_finite()).collect();
+    let (m0, m1) = (positive.iter().copied().fold(f64::INFINITY, f64::min), positive.iter().copied().fold(0.0, f64::max));
+    let (m0, m1) = if m0.is_finite() && m1 > m0 { (m0 / 1.5, m1 * 1.5) } else { (1e-3, 1.0) };
+    let (p0, p1) = (phase.iter().copied().fold(f64::INFINITY, f64::min), phase.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+    let (p0, p1) = if p0.is_finite() && p1 > p0 { (p0 - 0.1, p1 + 0.1) } else { (-3.3, 0.2) };
+    macro_rules! panel {
+        ($area:expr, $x:expr, $y:expr, $ydesc:expr, $data:expr) => {{
+            let mut chart = ChartBuilder::on(&$area).margin(12).x_label_area_size(36).y_label_area_size(70).build_cartesian_2d($x, $y).map_err(err)?;
+            chart.configure_mesh().x_desc("ω [rad/s]").y_desc($ydesc).draw().map_err(err)?;
+            chart.draw_series(LineSeries::new(omegas.iter().copied().zip($data.iter().copied()), BLUE.stroke_width(2))).map_err(err)?;
+        }};
+    }
+    if log {
+        panel!(top, (w0..w1).log_scale(), (m0..m1).log_scale(), "|G|", mag);
+        panel!(bottom, (w0..w1).log_scale(), p0..p1, "phase [rad]", phase);
+    } else {
+        panel!(top, w0..w1, (m0..m1).log_scale(), "|G|", mag);
+        panel!(bottom, w0..w1, p0..p1, "phase [rad]", phase);
+    }
+    root.present().map_err(err)
+}
