@@ -290,3 +290,57 @@ fn usage_errors_exit_with_2() {
     let (code, _, _) = vibc(&["check"]);
     assert_eq!(code, 2);
 }
+
+#[test]
+fn linearize_modes_and_freqresp() {
+    let dir = std::env::temp_dir().join(format!("vibc-analysis-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    // Example 1: A = [[0, 1], [−k/m, −c/m]] with k = 1000, c = 100, m = 10.
+    let (code, out, err) = vibc(&["linearize", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.s", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert_eq!(v["states"], serde_json::json!(["mass.s", "mass.v"]));
+    let matrix = |k: &str| -> Vec<Vec<f64>> { serde_json::from_value(v[k].clone()).expect("a matrix") };
+    let near = |a: Vec<Vec<f64>>, b: &[&[f64]]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.len() == y.len() && x.iter().zip(*y).all(|(p, q)| (p - q).abs() <= 1e-12 * (1.0 + q.abs())));
+    assert!(near(matrix("A"), &[&[0.0, 1.0], &[-100.0, -10.0]]), "{}", v["A"]);
+    assert!(near(matrix("B"), &[&[0.0], &[0.1]]), "{}", v["B"]);
+    assert!(near(matrix("C"), &[&[1.0, 0.0]]) && near(matrix("D"), &[&[0.0]]));
+    // ω_n = √(k/m) = 10 rad/s, ζ = c/(2√(km)) = 0.5.
+    let (code, out, err) = vibc(&["modes", "examples/spring_mass_damper.vib", "--json", "--plot", dir.join("modes.svg").to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let m = &v["modes"][0];
+    assert!((m["omega_n"].as_f64().unwrap() - 10.0).abs() < 1e-9 && (m["zeta"].as_f64().unwrap() - 0.5).abs() < 1e-9, "{m}");
+    assert!((m["freq_hz"].as_f64().unwrap() - 10.0 / (2.0 * std::f64::consts::PI)).abs() < 1e-9);
+    assert_eq!(m["shape"]["mass.s"], 1.0);
+    assert!(std::fs::read_to_string(dir.join("modes.svg")).unwrap().contains("ζ = 0.5000"));
+    // The peak of 1/(k − mω² + jcω) at ω_n √(1 − 2ζ²), |G| = 1/(2ζk√(1 − ζ²)).
+    let csv = dir.join("fr.csv");
+    let (code, out, err) = vibc(&[
+        "freqresp", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.s", "--from", "1", "--to", "100", "--points", "300",
+        "--out", csv.to_str().unwrap(), "--plot", dir.join("bode.png").to_str().unwrap(), "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let peak = &v["peaks"][0];
+    assert!((peak["omega"].as_f64().unwrap() - 10.0 * 0.5f64.sqrt()).abs() < 1e-7, "{peak}");
+    assert!((peak["magnitude"].as_f64().unwrap() - 1.0 / (1000.0 * 0.75f64.sqrt())).abs() < 1e-12);
+    assert_eq!(v["omega"].as_array().unwrap().len(), 300);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(text.lines().next(), Some("omega,magnitude,phase"));
+    assert_eq!(text.lines().count(), 301);
+    assert_eq!(&std::fs::read(dir.join("bode.png")).unwrap()[..4], b"\x89PNG");
+    // Bad requests: exit 1 with a reason, or 2 for the command line.
+    let (code, _, err) = vibc(&["linearize", "examples/spring_mass_damper.vib", "--input", "mass.s"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("neither an input nor a parameter"), "{err}");
+    let (code, _, err) = vibc(&["freqresp", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.q"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("did you mean `mass.s`"), "{err}");
+    let (code, _, err) = vibc(&["modes", "examples/spring_mass_damper.vib", "--at", "later"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("`later` is not `start`, `steady` or a time"), "{err}");
+    let (code, _, _) = vibc(&["freqresp", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.s", "--from", "5", "--to", "1"]);
+    assert_eq!(code, 2);
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -298,7 +298,9 @@ impl Jacobians {
 /// The expression of a variable in the reduced system.
 fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, String> {
     let Some(i) = sys.outputs.iter().position(|(n, _)| n == name) else {
-        let hint = vib_compiler::diagnostic::did_you_mean(name, sys.outputs.iter().map(|(n, _)| n.as_str())).map(|b| format!("; did you mean `{b}`?")).unwrap_or_default();
+        // Suggest a variable rather than a parameter.
+        let variables = sys.outputs.iter().filter(|(_, o)| !matches!(o, Output::Parameter(_))).map(|(n, _)| n.as_str());
+        let hint = vib_compiler::diagnostic::did_you_mean(name, variables).map(|b| format!("; did you mean `{b}`?")).unwrap_or_default();
         return Err(format!("the model has no variable `{name}`{hint}"));
     };
     let (sign, out) = match &sys.outputs[i].1 {
@@ -719,6 +721,45 @@ mod tests {
         assert!(linearize(&c.model, &["mass.s".into()], &[], OperatingPoint::Start, &c.experiment()).unwrap_err().contains("neither an input nor a parameter"));
         assert!(linearize(&c.model, &["push.q".into()], &[], OperatingPoint::Start, &c.experiment()).unwrap_err().contains("did you mean"));
         assert!(linearize(&c.model, &[], &[], OperatingPoint::Steady, &c.experiment()).unwrap_err().contains("equilibrium"));
+    }
+
+    /// The seed's Example 2 about its equilibrium (the moment cut, so zero):
+    /// for small angles I θ'' + d a² θ' + (m g L + c a²) θ = M with the
+    /// point mass m = 2 kg at L = 0.5 m (I = m L²) and the spring-damper
+    /// (c = d = 20) at a = 0.25 m, so ω_n = √((m g L + c a²)/I) and
+    /// ζ = d a² / (2 √((m g L + c a²) I)) — 4.703 rad/s and 0.2658, where
+    /// the seed writes 0.1329. Example 3's tower: ω_n = √(k/m) with
+    /// k = 3EI/h³ of the tube and m the moving mass, ζ = 2 % as assumed.
+    #[test]
+    fn the_seeds_pendulum_and_tower_modes() {
+        let c = Compiled::from_source("p.vib", include_str!("../../examples/spring_pendulum.vib")).expect("compiles");
+        let lin = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &c.experiment()).expect("linearizes");
+        let (m, g, l, a, k, d) = (2.0f64, 9.81f64, 0.5f64, 0.25f64, 20.0f64, 20.0f64);
+        let (inertia, stiffness, damping) = (m * l * l, m * g * l + k * a * a, d * a * a);
+        let wn = (stiffness / inertia).sqrt();
+        let zeta = damping / (2.0 * (stiffness * inertia).sqrt());
+        let found = modes(&lin).unwrap();
+        assert_eq!(found.len(), 1);
+        assert!((found[0].omega_n - wn).abs() < 1e-9 * wn, "{} against {wn}", found[0].omega_n);
+        assert!((found[0].zeta.unwrap() - zeta).abs() < 1e-9, "{:?} against {zeta}", found[0].zeta);
+        assert!((zeta - 0.2658).abs() < 1e-4 && (wn - 4.7032).abs() < 1e-4);
+        // The resonance of the angle's steady-state amplitude, at ω_n √(1 − 2ζ²).
+        let omegas = grid(1.0, 10.0, 200, true);
+        let gain = frequency_response(&lin, 0, 0, &omegas);
+        let p = peaks(&lin, 0, 0, &omegas, &gain);
+        assert!((p[0].omega - wn * (1.0 - 2.0 * zeta * zeta).sqrt()).abs() < 1e-6, "{:?}", p[0]);
+
+        let c = Compiled::from_source("t.vib", include_str!("../../examples/wind_turbine.vib")).expect("compiles");
+        let lin = linearize(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        let (h, d_o, d_i, e, rho) = (10.0f64, 0.2f64, 0.15f64, 2e11f64, 7800.0f64);
+        let area_moment = std::f64::consts::PI / 64.0 * (d_o.powi(4) - d_i.powi(4));
+        let k_tip = 3.0 * e * area_moment / h.powi(3);
+        let m_tower = rho * h * std::f64::consts::PI * (d_o * d_o - d_i * d_i) / 4.0;
+        let moving = m_tower / 3.0 + 500.0 + 10.0 + 10.0 + 9.9;
+        let tower = modes(&lin).unwrap().into_iter().find(|m| m.kind == ModeKind::Oscillatory).expect("the tower mode");
+        assert!((tower.omega_n - (k_tip / moving).sqrt()).abs() < 1e-9 * tower.omega_n, "{} against {}", tower.omega_n, (k_tip / moving).sqrt());
+        assert!((tower.zeta.unwrap() - 0.02).abs() < 1e-9);
+        assert_eq!(tower.shape[0], ("tower.s".to_string(), 1.0));
     }
 
     /// A chain too large for per-frequency dense solves uses the modal
