@@ -431,34 +431,53 @@ pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
     Ok(out)
 }
 
-/// G(jω) for input `i` and output `o`: `C (jωI − A)⁻¹ B + D`. Small
-/// systems solve the complex system at each frequency; above 64 states
-/// the eigendecomposition of A is used once (modal superposition, O(n)
-/// per frequency), unless A is defective there.
-pub fn frequency_response(lin: &Linear, i: usize, o: usize, omegas: &[f64]) -> Vec<c64> {
-    let ns = lin.a.nrows();
-    let d = lin.d[(o, i)];
-    if ns == 0 {
-        return omegas.iter().map(|_| c64::new(d, 0.0)).collect();
-    }
-    if ns > 64 {
-        if let Some(g) = modal_response(lin, i, o, omegas) {
-            return g;
-        }
-    }
-    use faer::linalg::solvers::Solve;
-    omegas
-        .iter()
-        .map(|w| {
-            let m = Mat::<c64>::from_fn(ns, ns, |r, c| c64::new(if r == c { 0.0 } else { 0.0 }, if r == c { *w } else { 0.0 }) - c64::new(lin.a[(r, c)], 0.0));
-            let b = Mat::<c64>::from_fn(ns, 1, |r, _| c64::new(lin.b[(r, i)], 0.0));
-            let x = m.partial_piv_lu().solve(&b);
-            (0..ns).map(|k| c64::new(lin.c[(o, k)], 0.0) * x[(k, 0)]).fold(c64::new(d, 0.0), |acc, v| acc + v)
-        })
-        .collect()
+/// G(jω) for input `i` and output `o`: `C (jωI − A)⁻¹ B + D`, prepared
+/// once and evaluated at any ω. Small systems solve the complex system at
+/// each frequency; above 64 states the eigendecomposition of A is made
+/// once and G is a sum of n residues over (jω − λ_k) — O(n) per
+/// frequency — unless A is defective (then the direct solve is used).
+pub struct Response<'a> {
+    lin: &'a Linear,
+    i: usize,
+    o: usize,
+    /// (residue, eigenvalue) pairs of the modal form.
+    modal: Option<Vec<(c64, c64)>>,
 }
 
-fn modal_response(lin: &Linear, i: usize, o: usize, omegas: &[f64]) -> Option<Vec<c64>> {
+impl<'a> Response<'a> {
+    pub fn new(lin: &'a Linear, i: usize, o: usize) -> Response<'a> {
+        let modal = if lin.a.nrows() > 64 { residues(lin, i, o) } else { None };
+        Response { lin, i, o, modal }
+    }
+
+    /// G(jω).
+    pub fn at(&self, w: f64) -> c64 {
+        let lin = self.lin;
+        let d = c64::new(lin.d[(self.o, self.i)], 0.0);
+        let ns = lin.a.nrows();
+        if ns == 0 {
+            return d;
+        }
+        if let Some(terms) = &self.modal {
+            return terms.iter().fold(d, |acc, (r, l)| acc + *r / (c64::new(0.0, w) - *l));
+        }
+        use faer::linalg::solvers::Solve;
+        let m = Mat::<c64>::from_fn(ns, ns, |r, c| c64::new(-lin.a[(r, c)], if r == c { w } else { 0.0 }));
+        let b = Mat::<c64>::from_fn(ns, 1, |r, _| c64::new(lin.b[(r, self.i)], 0.0));
+        let x = m.partial_piv_lu().solve(&b);
+        (0..ns).map(|k| c64::new(lin.c[(self.o, k)], 0.0) * x[(k, 0)]).fold(d, |acc, v| acc + v)
+    }
+}
+
+/// G(jω) at each of `omegas` (see [`Response`]).
+pub fn frequency_response(lin: &Linear, i: usize, o: usize, omegas: &[f64]) -> Vec<c64> {
+    let r = Response::new(lin, i, o);
+    omegas.iter().map(|w| r.at(*w)).collect()
+}
+
+/// The modal residues (C v_k)(V⁻¹ B)_k with their eigenvalues λ_k, if A
+/// is diagonalizable to working accuracy.
+fn residues(lin: &Linear, i: usize, o: usize) -> Option<Vec<(c64, c64)>> {
     use faer::linalg::solvers::Solve;
     let ns = lin.a.nrows();
     let evd = lin.a.eigen().ok()?;
@@ -472,12 +491,12 @@ fn modal_response(lin: &Linear, i: usize, o: usize, omegas: &[f64]) -> Option<Ve
     if !(err <= 1e-8 * bnorm) {
         return None;
     }
-    let cv: Vec<c64> = (0..ns).map(|k| (0..ns).map(|r| c64::new(lin.c[(o, r)], 0.0) * v[(r, k)]).fold(c64::new(0.0, 0.0), |a, x| a + x)).collect();
-    let d = lin.d[(o, i)];
     Some(
-        omegas
-            .iter()
-            .map(|w| (0..ns).map(|k| cv[k] * vinv_b[(k, 0)] / (c64::new(0.0, *w) - s[k])).fold(c64::new(d, 0.0), |a, x| a + x))
+        (0..ns)
+            .map(|k| {
+                let cv = (0..ns).map(|r| c64::new(lin.c[(o, r)], 0.0) * v[(r, k)]).fold(c64::new(0.0, 0.0), |a, x| a + x);
+                (cv * vinv_b[(k, 0)], s[k])
+            })
             .collect(),
     )
 }
@@ -494,11 +513,13 @@ pub struct Peak {
 /// search between its neighbours to a relative precision of 1e-10 in ω;
 /// largest first. End points are not peaks.
 pub fn peaks(lin: &Linear, i: usize, o: usize, omegas: &[f64], g: &[c64]) -> Vec<Peak> {
+    let response = Response::new(lin, i, o);
     let mag: Vec<f64> = g.iter().map(|z| z.norm()).collect();
+    let unwrapped = unwrapped_phase(g);
     let mut out = Vec::new();
     for k in 1..mag.len().saturating_sub(1) {
         if mag[k] > mag[k - 1] && mag[k] >= mag[k + 1] {
-            let at = |w: f64| frequency_response(lin, i, o, &[w])[0].norm();
+            let at = |w: f64| response.at(w).norm();
             let (mut a, mut b) = (omegas[k - 1], omegas[k + 1]);
             let phi = (5f64.sqrt() - 1.0) / 2.0;
             let (mut x1, mut x2) = (b - phi * (b - a), a + phi * (b - a));
@@ -522,9 +543,9 @@ pub fn peaks(lin: &Linear, i: usize, o: usize, omegas: &[f64], g: &[c64]) -> Vec
                 }
             }
             let w = 0.5 * (a + b);
-            let z = frequency_response(lin, i, o, &[w])[0];
+            let z = response.at(w);
             // The phase continued from the nearest grid point.
-            let phase = unwrap_near(z.arg(), unwrapped_phase(g)[k]);
+            let phase = unwrap_near(z.arg(), unwrapped[k]);
             out.push(Peak { omega: w, magnitude: z.norm(), phase });
         }
     }
@@ -775,7 +796,9 @@ mod tests {
         let lin = linearize(&c.model, &["pull.f".into()], &["m[40].s".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
         assert_eq!(lin.a.nrows(), 80);
         let omegas = grid(0.5, 60.0, 50, true);
-        let modal = modal_response(&lin, 0, 0, &omegas).expect("diagonalizable");
+        let response = Response::new(&lin, 0, 0);
+        assert!(response.modal.is_some(), "diagonalizable: the modal form is used");
+        let modal: Vec<c64> = omegas.iter().map(|w| response.at(*w)).collect();
         let mut direct = lin.clone();
         direct.a = lin.a.clone();
         for (k, w) in omegas.iter().enumerate() {
