@@ -34,8 +34,13 @@ fn finish(out: &str, code: u8) -> u8 {
     }
 }
 
-/// Compiles and linearizes; prints diagnostics and errors itself.
+/// Compiles and linearizes (densely, or `sparse` for a frequency
+/// response); prints diagnostics and errors itself.
 fn linearized(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], at: &str) -> Result<Linear, u8> {
+    linearized_as(input, experiment, inputs, outputs, at, false)
+}
+
+fn linearized_as(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], at: &str, sparse: bool) -> Result<Linear, u8> {
     let at: OperatingPoint = at.parse().map_err(|e| {
         eprintln!("error: --at: {e}");
         2u8
@@ -48,7 +53,8 @@ fn linearized(input: &Input, experiment: ExperimentArgs, inputs: &[String], outp
         2u8
     })?;
     exp.parameters = parameters;
-    linear::linearize(model, inputs, outputs, at, &exp).map_err(|e| {
+    let how = if sparse { linear::linearize_sparse } else { linear::linearize };
+    how(model, inputs, outputs, at, &exp).map_err(|e| {
         eprintln!("error: {e}");
         1u8
     })
@@ -187,20 +193,27 @@ pub fn freqresp(
         eprintln!("error: --points must be between 2 and 10^7");
         return 2;
     }
-    let lin = match linearized(input, experiment, &[u.to_string()], &[y.to_string()], at) {
+    let lin = match linearized_as(input, experiment, &[u.to_string()], &[y.to_string()], at, true) {
         Ok(l) => l,
         Err(code) => return code,
     };
-    // The default band: a decade below the lowest mode to a decade above the highest.
-    let (lo, hi) = match linear::modes(&lin) {
-        Ok(m) => {
-            let w: Vec<f64> = m.iter().map(|x| x.omega_n).filter(|w| *w > 0.0).collect();
-            match (w.iter().cloned().fold(f64::INFINITY, f64::min), w.iter().cloned().fold(0.0, f64::max)) {
-                (a, b) if a.is_finite() && b > 0.0 => (a / 10.0, b * 10.0),
-                _ => (0.1, 100.0),
-            }
+    // The default band: a decade below the lowest mode to a decade above
+    // the highest (models with a dense state space; for large ones, whose
+    // eigenvalues would cost O(n³), 0.01 to 1000 rad/s).
+    let band = || -> Option<(f64, f64)> {
+        if lin.a.nrows() != lin.states.len() {
+            return None;
         }
-        Err(_) => (0.1, 100.0),
+        let w: Vec<f64> = linear::modes(&lin).ok()?.iter().map(|x| x.omega_n).filter(|w| *w > 0.0).collect();
+        let (a, b) = (w.iter().cloned().fold(f64::INFINITY, f64::min), w.iter().cloned().fold(0.0, f64::max));
+        (a.is_finite() && b > 0.0).then_some((a / 10.0, b * 10.0))
+    };
+    let (lo, hi) = if from.is_some() && to.is_some() {
+        (0.0, 0.0)
+    } else if lin.a.nrows() == lin.states.len() {
+        band().unwrap_or((0.1, 100.0))
+    } else {
+        (0.01, 1000.0)
     };
     let (w0, w1) = (from.unwrap_or(lo), to.unwrap_or(hi));
     if !(w0.is_finite() && w1.is_finite() && w0 < w1 && (linear_grid || w0 > 0.0)) {

@@ -56,11 +56,41 @@ pub struct Linear {
     /// For each state, the state it is the derivative of (`v` of `s` when
     /// `der(s) = v`), so that mode shapes can show positions only.
     pub velocity_of: Vec<Option<usize>>,
+    /// The linearized DAE itself, sparse: what large frequency responses
+    /// solve instead of forming (jωI − A)⁻¹.
+    pub pencil: Pencil,
+}
+
+/// The linearized reduced system `F_x X + jω F_x′ X + F_z Z = −F_u U`
+/// (rows: the residuals in BLT order; columns: the states, then the
+/// algebraic unknowns) and each output's `g_x X + jω g_x′ X + g_z Z + g_u U`.
+#[derive(Clone, Debug, Default)]
+pub struct Pencil {
+    /// (row, column, F_x, F_x′) for state columns; (row, column, F_z, 0)
+    /// for algebraic ones.
+    pub entries: Vec<(usize, usize, f64, f64)>,
+    /// Per input: (row, ∂F/∂u).
+    pub inputs: Vec<Vec<(usize, f64)>>,
+    /// Per output: (column, ∂g/∂x or ∂g/∂z, ∂g/∂x′) and per input ∂g/∂u.
+    pub outputs: Vec<(Vec<(usize, f64, f64)>, Vec<f64>)>,
+    /// The column each row is solved for (the BLT matching).
+    pub matching: Vec<usize>,
 }
 
 /// Linearizes `model` about `at`; `exp` gives the start time and parameter
 /// values.
 pub fn linearize(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment) -> Result<Linear, String> {
+    linearize_with(model, inputs, outputs, at, exp, true)
+}
+
+/// As [`linearize`], but above 64 states only the sparse [`Pencil`] is
+/// built (A, B, C, D are left empty): what a frequency response of a large
+/// model needs, without the O(n³) dense state-space form.
+pub fn linearize_sparse(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment) -> Result<Linear, String> {
+    linearize_with(model, inputs, outputs, at, exp, false)
+}
+
+fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment, dense: bool) -> Result<Linear, String> {
     let (cut, input_vars) = cut_inputs(model, inputs)?;
     let mut warnings = Vec::new();
     let sys = reduce_model(&cut, &mut warnings).map_err(|d| d.message)?;
@@ -101,16 +131,39 @@ pub fn linearize(model: &FlatModel, inputs: &[String], outputs: &[String], at: O
     let eval = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| pool.eval(e, &|s| lin.value(s, &values, &y, &yp), time);
     // F_w W = −[F_x F_u].
     let nu = input_vars.len();
-    let mut fw = Mat::<f64>::zeros(n, n);
-    let mut rhs = Mat::<f64>::zeros(n, ns + nu);
+    let dense = dense || ns <= 64;
+    let (dn, dm) = if dense { (n, ns + nu) } else { (0, 0) };
+    let mut fw = Mat::<f64>::zeros(dn, dn);
+    let mut rhs = Mat::<f64>::zeros(dn, dm);
+    let mut pencil = Pencil { inputs: vec![Vec::new(); nu], ..Pencil::default() };
     for &(row, col, e) in &lin.f_w {
-        fw[(row, col)] += eval(&sys.pool, e);
+        let v = eval(&sys.pool, e);
+        if dense {
+            fw[(row, col)] += v;
+        }
+        pencil.entries.push(if col < ns { (row, col, 0.0, v) } else { (row, col, v, 0.0) });
     }
     for &(row, col, e) in &lin.f_xu {
-        rhs[(row, col)] -= eval(&sys.pool, e);
+        let v = eval(&sys.pool, e);
+        if dense {
+            rhs[(row, col)] -= v;
+        }
+        if col < ns {
+            pencil.entries.push((row, col, v, 0.0));
+        } else {
+            pencil.inputs[col - ns].push((row, v));
+        }
     }
-    let w = if n == 0 {
-        Mat::<f64>::zeros(0, ns + nu)
+    pencil.matching = sys
+        .equations
+        .iter()
+        .map(|e| match e.solves {
+            vib_compiler::structure::reduced::Unknown::StateDerivative(k) => k,
+            vib_compiler::structure::reduced::Unknown::Algebraic(j) => ns + j,
+        })
+        .collect();
+    let w = if n == 0 || !dense {
+        Mat::<f64>::zeros(if dense { 0 } else { n }, ns + nu)
     } else {
         use faer::linalg::solvers::Solve;
         fw.partial_piv_lu().solve(&rhs)
@@ -118,17 +171,27 @@ pub fn linearize(model: &FlatModel, inputs: &[String], outputs: &[String], at: O
     if (0..w.nrows()).any(|i| (0..w.ncols()).any(|j| !w[(i, j)].is_finite())) {
         return Err("the system is singular at the operating point: it cannot be linearized there".into());
     }
-    let a = Mat::from_fn(ns, ns, |i, j| w[(i, j)]);
-    let b = Mat::from_fn(ns, nu, |i, j| w[(i, ns + j)]);
+    let (da, db) = if dense { (ns, nu) } else { (0, 0) };
+    let a = Mat::from_fn(da, da, |i, j| w[(i, j)]);
+    let b = Mat::from_fn(da, db, |i, j| w[(i, ns + j)]);
     // Outputs.
-    let mut c = Mat::<f64>::zeros(outputs.len(), ns);
-    let mut d = Mat::<f64>::zeros(outputs.len(), nu);
+    let mut c = Mat::<f64>::zeros(if dense { outputs.len() } else { 0 }, da);
+    let mut d = Mat::<f64>::zeros(if dense { outputs.len() } else { 0 }, db);
     for (k, name) in outputs.iter().enumerate() {
         let e = output_expr(&mut sys, name)?;
+        let (mut g_cols, mut g_u) = (Vec::new(), vec![0.0; nu]);
         for s in sys.pool.symbols(e) {
             let de = sys.pool.diff(e, s);
             let g = eval(&sys.pool, de);
             match lin.column(s) {
+                Some(Column::State(i)) => g_cols.push((i, g, 0.0)),
+                Some(Column::Unknown(j)) if j < ns => g_cols.push((j, 0.0, g)),
+                Some(Column::Unknown(j)) => g_cols.push((j, g, 0.0)),
+                Some(Column::Input(i)) => g_u[i] += g,
+                None => {}
+            }
+            match lin.column(s) {
+                _ if !dense => {}
                 Some(Column::State(i)) => c[(k, i)] += g,
                 Some(Column::Unknown(j)) => {
                     for i in 0..ns {
@@ -142,9 +205,10 @@ pub fn linearize(model: &FlatModel, inputs: &[String], outputs: &[String], at: O
                 None => {}
             }
         }
+        pencil.outputs.push((g_cols, g_u));
     }
     let velocity_of = velocities(&sys);
-    Ok(Linear { states, inputs: inputs.to_vec(), outputs: outputs.to_vec(), a, b, c, d, time, point: y[..ns].to_vec(), velocity_of })
+    Ok(Linear { states, inputs: inputs.to_vec(), outputs: outputs.to_vec(), a, b, c, d, time, point: y[..ns].to_vec(), velocity_of, pencil })
 }
 
 /// The model with each input connector variable among `inputs` cut from
@@ -432,34 +496,46 @@ pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
 }
 
 /// G(jω) for input `i` and output `o`: `C (jωI − A)⁻¹ B + D`, prepared
-/// once and evaluated at any ω. Small systems solve the complex system at
-/// each frequency; above 64 states the eigendecomposition of A is made
-/// once and G is a sum of n residues over (jω − λ_k) — O(n) per
-/// frequency — unless A is defective (then the direct solve is used).
+/// once and evaluated at any ω. Up to 64 states the dense complex system
+/// is solved at each frequency; above, the sparse linearized DAE itself
+/// (`Pencil`) is factorized at each frequency, with its rows permuted by
+/// the BLT matching and a fill-reducing order computed once — the cost per
+/// frequency grows with the model's non-zeros, not with n³.
 pub struct Response<'a> {
     lin: &'a Linear,
     i: usize,
     o: usize,
-    /// (residue, eigenvalue) pairs of the modal form.
-    modal: Option<Vec<(c64, c64)>>,
+    sparse: Option<SparsePlan>,
+}
+
+struct SparsePlan {
+    n: usize,
+    row_to: Vec<usize>,
+    col_perm: (Vec<usize>, Vec<usize>),
 }
 
 impl<'a> Response<'a> {
     pub fn new(lin: &'a Linear, i: usize, o: usize) -> Response<'a> {
-        let modal = if lin.a.nrows() > 64 { residues(lin, i, o) } else { None };
-        Response { lin, i, o, modal }
+        let dense = lin.a.nrows() == lin.states.len();
+        let sparse = if lin.states.len() > 64 || !dense { sparse_plan(&lin.pencil) } else { None };
+        Response { lin, i, o, sparse }
     }
 
-    /// G(jω).
+    /// G(jω) (NaN if it cannot be computed there).
     pub fn at(&self, w: f64) -> c64 {
         let lin = self.lin;
-        let d = c64::new(lin.d[(self.o, self.i)], 0.0);
+        if let Some(plan) = &self.sparse {
+            if let Some(g) = sparse_at(plan, &lin.pencil, self.i, self.o, w) {
+                return g;
+            }
+        }
         let ns = lin.a.nrows();
+        if ns != lin.states.len() || lin.d.nrows() <= self.o || lin.d.ncols() <= self.i {
+            return c64::new(f64::NAN, f64::NAN);
+        }
+        let d = c64::new(lin.d[(self.o, self.i)], 0.0);
         if ns == 0 {
             return d;
-        }
-        if let Some(terms) = &self.modal {
-            return terms.iter().fold(d, |acc, (r, l)| acc + *r / (c64::new(0.0, w) - *l));
         }
         use faer::linalg::solvers::Solve;
         let m = Mat::<c64>::from_fn(ns, ns, |r, c| c64::new(-lin.a[(r, c)], if r == c { w } else { 0.0 }));
@@ -475,30 +551,50 @@ pub fn frequency_response(lin: &Linear, i: usize, o: usize, omegas: &[f64]) -> V
     omegas.iter().map(|w| r.at(*w)).collect()
 }
 
-/// The modal residues (C v_k)(V⁻¹ B)_k with their eigenvalues λ_k, if A
-/// is diagonalizable to working accuracy.
-fn residues(lin: &Linear, i: usize, o: usize) -> Option<Vec<(c64, c64)>> {
-    use faer::linalg::solvers::Solve;
-    let ns = lin.a.nrows();
-    let evd = lin.a.eigen().ok()?;
-    let (v, s) = (evd.U(), evd.S());
-    let b = Mat::<c64>::from_fn(ns, 1, |r, _| c64::new(lin.b[(r, i)], 0.0));
-    let vinv_b = v.partial_piv_lu().solve(&b);
-    // Defective or nearly so: V⁻¹ does not reproduce B.
-    let back = v * &vinv_b;
-    let err = (0..ns).map(|r| (back[(r, 0)] - b[(r, 0)]).norm()).fold(0.0, f64::max);
-    let bnorm = (0..ns).map(|r| b[(r, 0)].norm()).fold(0.0, f64::max).max(1e-300);
-    if !(err <= 1e-8 * bnorm) {
+fn sparse_plan(p: &Pencil) -> Option<SparsePlan> {
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    let n = p.matching.len();
+    let mut seen = vec![false; n];
+    if n == 0 || !p.matching.iter().all(|&c| c < n && !std::mem::replace(&mut seen[c], true)) {
         return None;
     }
-    Some(
-        (0..ns)
-            .map(|k| {
-                let cv = (0..ns).map(|r| c64::new(lin.c[(o, r)], 0.0) * v[(r, k)]).fold(c64::new(0.0, 0.0), |a, x| a + x);
-                (cv * vinv_b[(k, 0)], s[k])
-            })
-            .collect(),
-    )
+    let mut triplets: Vec<faer::sparse::Triplet<usize, usize, f64>> = p.entries.iter().map(|&(r, c, _, _)| faer::sparse::Triplet::new(p.matching[r], c, 1.0)).collect();
+    triplets.extend((0..n).map(|i| faer::sparse::Triplet::new(i, i, 1.0)));
+    let pattern = faer::sparse::SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &triplets).ok()?;
+    let (mut fwd, mut inv) = (vec![0usize; n], vec![0usize; n]);
+    let mut mem = MemBuffer::new(faer::sparse::linalg::amd::order_scratch::<usize>(n, pattern.compute_nnz()));
+    faer::sparse::linalg::amd::order(&mut fwd, &mut inv, pattern.symbolic(), Default::default(), MemStack::new(&mut mem)).ok()?;
+    Some(SparsePlan { n, row_to: p.matching.clone(), col_perm: (fwd, inv) })
+}
+
+fn sparse_at(plan: &SparsePlan, p: &Pencil, i: usize, o: usize, w: f64) -> Option<c64> {
+    use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+    use faer::sparse::linalg::lu::simplicial;
+    let n = plan.n;
+    let triplets: Vec<faer::sparse::Triplet<usize, usize, c64>> =
+        p.entries.iter().map(|&(r, c, a, b)| faer::sparse::Triplet::new(plan.row_to[r], c, c64::new(a, w * b))).collect();
+    let m = faer::sparse::SparseColMat::<usize, c64>::try_new_from_triplets(n, n, &triplets).ok()?;
+    let col_perm = faer::perm::PermRef::new_checked(&plan.col_perm.0, &plan.col_perm.1, n);
+    let (mut rf, mut ri) = (vec![0usize; n], vec![0usize; n]);
+    let mut lu = simplicial::SimplicialLu::<usize, c64>::new();
+    let mut mem = MemBuffer::new(StackReq::any_of(&[
+        simplicial::factorize_simplicial_numeric_lu_scratch::<usize, c64>(n, n),
+        simplicial::solve_in_place_scratch::<usize, c64>(n, 1, faer::Par::Seq),
+    ]));
+    simplicial::factorize_simplicial_numeric_lu(&mut rf, &mut ri, &mut lu, m.as_ref(), col_perm, MemStack::new(&mut mem)).ok()?;
+    let mut rhs = vec![c64::new(0.0, 0.0); n];
+    for &(r, v) in &p.inputs[i] {
+        rhs[plan.row_to[r]] -= c64::new(v, 0.0);
+    }
+    let x = faer::MatMut::from_column_major_slice_mut(&mut rhs, n, 1);
+    let row_perm = faer::perm::PermRef::new_checked(&rf, &ri, n);
+    lu.solve_in_place_with_conj(row_perm, col_perm, faer::Conj::No, x, faer::Par::Seq, MemStack::new(&mut mem));
+    let (g_cols, g_u) = &p.outputs[o];
+    let mut y = c64::new(g_u[i], 0.0);
+    for &(c, g, gp) in g_cols {
+        y += rhs[c] * c64::new(g, w * gp);
+    }
+    y.re.is_finite().then_some(y)
 }
 
 /// A peak of |G(jω)|.
@@ -783,10 +879,10 @@ mod tests {
         assert_eq!(tower.shape[0], ("tower.s".to_string(), 1.0));
     }
 
-    /// A chain too large for per-frequency dense solves uses the modal
-    /// form; it agrees with the direct solve.
+    /// A chain too large for per-frequency dense solves uses the sparse
+    /// linearized DAE; it agrees with the direct solve of the state space.
     #[test]
-    fn modal_and_direct_frequency_responses_agree() {
+    fn sparse_and_dense_frequency_responses_agree() {
         let c = Compiled::from_source_with(
             "chain.vib",
             include_str!("../../examples/mass_chain.vib"),
@@ -797,7 +893,7 @@ mod tests {
         assert_eq!(lin.a.nrows(), 80);
         let omegas = grid(0.5, 60.0, 50, true);
         let response = Response::new(&lin, 0, 0);
-        assert!(response.modal.is_some(), "diagonalizable: the modal form is used");
+        assert!(response.sparse.is_some(), "the sparse form is used");
         let modal: Vec<c64> = omegas.iter().map(|w| response.at(*w)).collect();
         let mut direct = lin.clone();
         direct.a = lin.a.clone();
