@@ -323,7 +323,7 @@ fn linearize_modes_and_freqresp() {
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     let peak = &v["peaks"][0];
-    assert!((peak["omega"].as_f64().unwrap() - 10.0 * 0.5f64.sqrt()).abs() < 1e-7, "{peak}");
+    assert!((peak["omega"].as_f64().unwrap() - 10.0 * 0.5f64.sqrt()).abs() < 1e-9, "{peak}");
     assert!((peak["magnitude"].as_f64().unwrap() - 1.0 / (1000.0 * 0.75f64.sqrt())).abs() < 1e-12);
     assert_eq!(v["omega"].as_array().unwrap().len(), 300);
     let text = std::fs::read_to_string(&csv).unwrap();

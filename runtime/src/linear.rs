@@ -605,9 +605,9 @@ pub struct Peak {
     pub phase: f64,
 }
 
-/// The local maxima of |G| on the grid, each refined by golden-section
-/// search between its neighbours to a relative precision of 1e-10 in ω;
-/// largest first. End points are not peaks.
+/// The local maxima of |G| on the grid, each refined between its
+/// neighbours to where the slope of |G|² vanishes (about 1e-11 relative in
+/// ω); largest first. End points are not peaks.
 pub fn peaks(lin: &Linear, i: usize, o: usize, omegas: &[f64], g: &[c64]) -> Vec<Peak> {
     let response = Response::new(lin, i, o);
     let mag: Vec<f64> = g.iter().map(|z| z.norm()).collect();
@@ -615,27 +615,24 @@ pub fn peaks(lin: &Linear, i: usize, o: usize, omegas: &[f64], g: &[c64]) -> Vec
     let mut out = Vec::new();
     for k in 1..mag.len().saturating_sub(1) {
         if mag[k] > mag[k - 1] && mag[k] >= mag[k + 1] {
-            let at = |w: f64| response.at(w).norm();
+            // The root of d|G|²/dω (central differences, h = 1e-5 ω) by
+            // bisection between the neighbours: where |G| is flat at its top,
+            // its slope still has a clear sign, so ω comes out to ~1e-11
+            // relative rather than the √ε of maximizing |G| itself.
+            let slope = |w: f64| {
+                let h = 1e-5 * w.abs().max(1e-300);
+                response.at(w + h).norm_sqr() - response.at(w - h).norm_sqr()
+            };
             let (mut a, mut b) = (omegas[k - 1], omegas[k + 1]);
-            let phi = (5f64.sqrt() - 1.0) / 2.0;
-            let (mut x1, mut x2) = (b - phi * (b - a), a + phi * (b - a));
-            let (mut f1, mut f2) = (at(x1), at(x2));
             for _ in 0..200 {
-                if (b - a) <= 1e-10 * b.abs().max(1e-300) {
+                let m = 0.5 * (a + b);
+                if (b - a) <= 1e-13 * m.abs() || m == a || m == b {
                     break;
                 }
-                if f1 < f2 {
-                    a = x1;
-                    x1 = x2;
-                    f1 = f2;
-                    x2 = a + phi * (b - a);
-                    f2 = at(x2);
+                if slope(m) > 0.0 {
+                    a = m;
                 } else {
-                    b = x2;
-                    x2 = x1;
-                    f2 = f1;
-                    x1 = b - phi * (b - a);
-                    f1 = at(x1);
+                    b = m;
                 }
             }
             let w = 0.5 * (a + b);
@@ -750,7 +747,7 @@ mod tests {
             if zeta < 1.0 / 2f64.sqrt() {
                 assert_eq!(p.len(), 1, "ζ = {zeta}");
                 let r_peak = (1.0 - 2.0 * zeta * zeta).sqrt();
-                assert!((p[0].omega / wn - r_peak).abs() < 1e-7, "ζ = {zeta}: peak at r = {} against {r_peak}", p[0].omega / wn);
+                assert!((p[0].omega / wn - r_peak).abs() < 1e-9, "ζ = {zeta}: peak at r = {} against {r_peak}", p[0].omega / wn);
                 let top = 1.0 / (2.0 * zeta * (1.0 - zeta * zeta).sqrt());
                 assert!((p[0].magnitude * k - top).abs() < 1e-9 * top);
             } else {
