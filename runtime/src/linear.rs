@@ -876,6 +876,40 @@ mod tests {
         assert_eq!(tower.shape[0], ("tower.s".to_string(), 1.0));
     }
 
+    /// Small drives: the nonlinear pendulum's simulated steady-state
+    /// amplitude follows the linear |G(jω)| (within 1 %), and the largest
+    /// lies at the grid frequency nearest the linear resonance peak.
+    #[test]
+    fn the_pendulums_simulated_resonance_agrees_with_the_linear_peak() {
+        let c = Compiled::from_source("p.vib", include_str!("../../examples/spring_pendulum.vib")).expect("compiles");
+        let lin = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &c.experiment()).expect("linearizes");
+        let response = Response::new(&lin, 0, 0);
+        let omegas = grid(1.0, 10.0, 200, true);
+        let linear_peak = peaks(&lin, 0, 0, &omegas, &frequency_response(&lin, 0, 0, &omegas))[0].omega;
+        let (f, amplitude) = (c.parameter("source.f").unwrap(), c.parameter("source.amplitude").unwrap());
+        let mut sim = c.simulator();
+        let drive = 0.1;
+        let mut best = (0.0, 0.0);
+        for k in 0..13 {
+            let w = 3.8 + 0.1 * k as f64;
+            let mut exp = c.experiment();
+            exp.stop = 14.0;
+            exp.interval = 0.002;
+            exp.variables = Some(vec!["revolute.phi".into()]);
+            exp.parameters = vec![(f, w / (2.0 * std::f64::consts::PI)), (amplitude, drive)];
+            let r = sim.run(&exp, &mut |_| {}).expect("simulates");
+            let phi = r.column("revolute.phi").unwrap();
+            let tail: Vec<f64> = r.times.iter().zip(&phi).filter(|(t, _)| **t >= 8.0).map(|(_, p)| *p).collect();
+            let simulated = (tail.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - tail.iter().cloned().fold(f64::INFINITY, f64::min)) / 2.0;
+            let linear = drive * response.at(w).norm();
+            assert!((simulated - linear).abs() < 0.01 * linear, "ω = {w}: simulated {simulated}, linear {linear}");
+            if simulated > best.1 {
+                best = (w, simulated);
+            }
+        }
+        assert!((best.0 - linear_peak).abs() <= 0.05 + 1e-9, "simulated peak at {} rad/s, linear at {linear_peak}", best.0);
+    }
+
     /// A chain too large for per-frequency dense solves uses the sparse
     /// linearized DAE; it agrees with the direct solve of the state space.
     #[test]
