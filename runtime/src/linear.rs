@@ -714,6 +714,11 @@ mod tests {
         assert!(close(modes[0].omega_n, 10.0) && close(modes[0].zeta.unwrap(), 0.5), "{:?}", modes[0]);
         assert!(close(modes[0].omega_d, 10.0 * 0.75f64.sqrt()));
         assert_eq!(modes[0].shape, [("mass.s".to_string(), 1.0)]);
+        // A parameter as input: ∂v′/∂k = −s/m at the start point s = 0.01;
+        // the spring force k s + c v changes by s per unit k.
+        let lin = linearize(&c.model, &["springDamper.c".into()], &["springDamper.f".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        assert!(close(lin.b[(0, 0)], 0.0) && close(lin.b[(1, 0)], -0.01 / 10.0), "B = {:?}", lin.b);
+        assert!(close(lin.d[(0, 0)], 0.01), "D = {:?}", lin.d);
     }
 
     /// The seed's Eq. 19 and phase: X·k/F0 = 1/√((1−r²)² + (2ζr)²) and
