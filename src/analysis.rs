@@ -131,11 +131,11 @@ fn mode_json(m: &Mode) -> serde_json::Value {
 }
 
 /// `vibc modes`.
-pub fn modes(input: &Input, experiment: ExperimentArgs, inputs: &[String], at: &str, as_json: bool, plot: Option<PathBuf>) -> u8 {
+pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, as_json: bool, plot: Option<PathBuf>) -> u8 {
     if let Some(code) = check_plot(plot.as_deref()) {
         return code;
     }
-    let lin = match linearized(input, experiment, inputs, &[], at) {
+    let lin = match linearized(input, experiment, &[], &[], at) {
         Ok(l) => l,
         Err(code) => return code,
     };

@@ -65,10 +65,6 @@ enum Command {
     Modes {
         #[command(flatten)]
         input: Input,
-        /// Input connector variables to cut from what drives them (they then
-        /// keep their start values, which sets the operating point).
-        #[arg(long = "input", value_name = "U", value_delimiter = ',')]
-        inputs: Vec<String>,
         /// The operating point: `start`, `steady` or a time.
         #[arg(long, default_value = "start", value_name = "start|steady|T")]
         at: String,
@@ -277,7 +273,7 @@ fn run(cli: Cli) -> u8 {
     match cli.command {
         Command::Run { input, out, plot, vars, stats, experiment } => simulate(&input, out, plot, &vars, stats, experiment),
         Command::Linearize { input, inputs, outputs, at, json, experiment } => analysis::linearize(&input, experiment, &inputs, &outputs, &at, json),
-        Command::Modes { input, inputs, at, json, plot, experiment } => analysis::modes(&input, experiment, &inputs, &at, json, plot),
+        Command::Modes { input, at, json, plot, experiment } => analysis::modes(&input, experiment, &at, json, plot),
         Command::Freqresp { input, u, y, from, to, points, linear, at, out, plot, json, experiment } => {
             analysis::freqresp(&input, experiment, &u, &y, (from, to, points, linear), &at, out, plot, json)
         }

@@ -95,39 +95,49 @@ fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: 
     let mut warnings = Vec::new();
     let sys = reduce_model(&cut, &mut warnings).map_err(|d| d.message)?;
     let mut sim = Simulator::new(&cut, sys.clone());
-    let (values, mut y, mut yp) = sim.initial_point(exp).map_err(|e| e.to_string())?;
+    // The cut model's parameter and start values, and its initial point.
+    let (mut values, mut y, mut yp) = sim.initial_point(exp).map_err(|e| e.to_string())?;
     let mut sys = sys;
     let ns = sys.states.len();
-    let n = ns + sys.algebraic.len();
-    let mut time = exp.start;
     let states: Vec<String> = sys.states.iter().map(|s| sys.sym_name(*s)).collect();
     let lin = Jacobians::new(&mut sys, &input_vars);
-    match at {
-        OperatingPoint::Start => {}
-        OperatingPoint::Time(t) => {
-            if t < exp.start {
-                return Err(format!("the operating time {t} is before the start time {}", exp.start));
-            }
-            if t > exp.start {
-                let mut run = exp.clone();
-                run.stop = t;
-                run.interval = t - exp.start;
-                run.variables = Some(states.clone());
-                let r = sim.run(&run, &mut |_| {}).map_err(|f| f.to_string())?;
-                for (k, name) in states.iter().enumerate() {
-                    if let Some(col) = r.column(name) {
-                        y[k] = *col.last().unwrap_or(&y[k]);
-                    }
-                }
-                time = t;
-                lin.solve_unknowns(&sys, &values, time, &mut y, &mut yp, false)?;
+    // The operating point is the model's own, with its inputs driven as
+    // they are: simulate the model as written to the chosen time (an
+    // instant for `start` and `steady`), and take the states and the cut
+    // inputs' values there.
+    let time = match at {
+        OperatingPoint::Time(t) if t < exp.start => return Err(format!("the operating time {t} is before the start time {}", exp.start)),
+        OperatingPoint::Time(t) => t,
+        _ => exp.start,
+    };
+    let driven: Vec<usize> = input_vars.iter().map(|v| v.0 as usize).filter(|i| !matches!(model.variables[*i].variability, Variability::Parameter | Variability::Constant)).collect();
+    if !driven.is_empty() || time > exp.start {
+        let sys0 = reduce_model(model, &mut warnings).map_err(|d| d.message)?;
+        let mut run = exp.clone();
+        run.stop = if time > exp.start { time } else { exp.start + 1e-9 * (1.0 + exp.start.abs()) };
+        run.interval = run.stop - exp.start;
+        let wanted: Vec<String> = states.iter().cloned().chain(driven.iter().map(|i| model.variables[*i].name.clone())).collect();
+        run.variables = Some(wanted);
+        let r = Simulator::new(model, sys0).run(&run, &mut |_| {}).map_err(|f| f.to_string())?;
+        let row = if time > exp.start { r.times.len().saturating_sub(1) } else { 0 };
+        let pick = |name: &str| r.names.iter().position(|n| n == name).map(|j| r.row(row)[j]);
+        for (k, name) in states.iter().enumerate() {
+            if let Some(v) = pick(name) {
+                y[k] = v;
             }
         }
-        OperatingPoint::Steady => {
-            yp[..ns].iter_mut().for_each(|v| *v = 0.0);
-            lin.solve_unknowns(&sys, &values, time, &mut y, &mut yp, true)?;
+        for i in &driven {
+            if let Some(v) = pick(&model.variables[*i].name) {
+                values[*i] = v;
+            }
         }
+        lin.solve_unknowns(&sys, &values, time, &mut y, &mut yp, false)?;
     }
+    if at == OperatingPoint::Steady {
+        yp[..ns].iter_mut().for_each(|v| *v = 0.0);
+        lin.solve_unknowns(&sys, &values, time, &mut y, &mut yp, true)?;
+    }
+    let n = ns + sys.algebraic.len();
     let eval = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| pool.eval(e, &|s| lin.value(s, &values, &y, &yp), time);
     // F_w W = −[F_x F_u].
     let nu = input_vars.len();
@@ -714,6 +724,12 @@ mod tests {
         assert!(close(modes[0].omega_n, 10.0) && close(modes[0].zeta.unwrap(), 0.5), "{:?}", modes[0]);
         assert!(close(modes[0].omega_d, 10.0 * 0.75f64.sqrt()));
         assert_eq!(modes[0].shape, [("mass.s".to_string(), 1.0)]);
+        // At a time of a simulation: the state there (the closed form), the
+        // same A (the model is linear).
+        let at1 = linearize(&c.model, &["force.f".into()], &["mass.s".into()], OperatingPoint::Time(1.0), &c.experiment()).expect("linearizes");
+        assert_eq!(at1.time, 1.0);
+        assert!((at1.point[0] - crate::tests::example1_closed_form()(1.0)).abs() < 2e-5, "{:?}", at1.point);
+        assert!(close(at1.a[(1, 0)], -100.0) && close(at1.a[(1, 1)], -10.0));
         // A parameter as input: ∂v′/∂k = −s/m at the start point s = 0.01;
         // the spring force k s + c v changes by s per unit k.
         let lin = linearize(&c.model, &["springDamper.c".into()], &["springDamper.f".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
@@ -852,7 +868,11 @@ mod tests {
     #[test]
     fn the_seeds_pendulum_and_tower_modes() {
         let c = Compiled::from_source("p.vib", include_str!("../../examples/spring_pendulum.vib")).expect("compiles");
-        let lin = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &c.experiment()).expect("linearizes");
+        // The equilibrium of the undriven pendulum: the drive's amplitude 0.
+        let mut undriven = c.experiment();
+        undriven.parameters = vec![(c.parameter("source.amplitude").unwrap(), 0.0)];
+        let lin = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &undriven).expect("linearizes");
+        assert!(lin.point[0].abs() < 1e-12, "hanging straight down: {:?}", lin.point);
         let (m, g, l, a, k, d) = (2.0f64, 9.81f64, 0.5f64, 0.25f64, 20.0f64, 20.0f64);
         let (inertia, stiffness, damping) = (m * l * l, m * g * l + k * a * a, d * a * a);
         let wn = (stiffness / inertia).sqrt();
@@ -887,7 +907,9 @@ mod tests {
     #[test]
     fn the_pendulums_simulated_resonance_agrees_with_the_linear_peak() {
         let c = Compiled::from_source("p.vib", include_str!("../../examples/spring_pendulum.vib")).expect("compiles");
-        let lin = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &c.experiment()).expect("linearizes");
+        let mut undriven = c.experiment();
+        undriven.parameters = vec![(c.parameter("source.amplitude").unwrap(), 0.0)];
+        let lin = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &undriven).expect("linearizes");
         let response = Response::new(&lin, 0, 0);
         let omegas = grid(1.0, 10.0, 200, true);
         let linear_peak = peaks(&lin, 0, 0, &omegas, &frequency_response(&lin, 0, 0, &omegas))[0].omega;

@@ -68,7 +68,7 @@ fn example1_is_within_1e_6_at_tolerance_1e_9() {
 
 /// The seed's total solution of Example 1 (Eq. 14 with the constants of
 /// Eqs. 15–18), derived from m, c, k, F0, ω, x0, v0.
-fn example1_closed_form() -> impl Fn(f64) -> f64 {
+pub(crate) fn example1_closed_form() -> impl Fn(f64) -> f64 {
     let (m, c, k, f0, w, x0, v0): (f64, f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 100.0, 8.16, 0.01, 0.01);
     let wn = (k / m).sqrt();
     let zeta = c / (2.0 * (k * m).sqrt());
