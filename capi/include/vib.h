@@ -1,0 +1,67 @@
+/* vib.h — the vibc runtime as a C library (libvib.so).
+ *
+ * Opaque handles: a VibModel is a compiled model (from .vib source or from
+ * the JSON of vib_model_to_json); a VibResults holds one simulation's
+ * output. Every handle has a free function; freeing NULL is a no-op.
+ * Functions that can fail return NULL or a negative status, and
+ * vib_last_error() then describes the failure (per thread, valid until
+ * the next call on that thread). No function panics or aborts on bad
+ * input: NULL or invalid handles and strings are reported as errors.
+ */
+#ifndef VIB_H
+#define VIB_H
+
+#include <stddef.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+typedef struct VibModel VibModel;
+typedef struct VibResults VibResults;
+
+#define VIB_OK 0
+#define VIB_ERROR (-1)
+
+/* The last error on this thread, or "" if none. Never NULL. */
+const char *vib_last_error(void);
+
+/* Compiles .vib source text (file_name is used in messages). NULL on error. */
+VibModel *vib_model_compile(const char *source, const char *file_name);
+/* Loads a model saved by vib_model_to_json (checked). NULL on error. */
+VibModel *vib_model_from_json(const char *json);
+/* The compiled model as JSON; free it with vib_string_free. NULL on error. */
+char *vib_model_to_json(const VibModel *model);
+void vib_model_free(VibModel *model);
+void vib_string_free(char *s);
+
+/* The variables a simulation records, in order, and their names
+ * (borrowed: valid while the model lives). */
+size_t vib_model_variable_count(const VibModel *model);
+const char *vib_model_variable_name(const VibModel *model, size_t index);
+
+/* Parameters: set changes the value for the following simulations
+ * (non-structural parameters only, without compiling again); get reads
+ * the value a simulation would use. */
+int vib_model_set_parameter(VibModel *model, const char *name, double value);
+int vib_model_get_parameter(const VibModel *model, const char *name, double *value);
+
+/* Simulates from t0 to t1 with output every dt (rtol: relative tolerance,
+ * 0 for the model's). NULL on failure; vib_last_error says why. */
+VibResults *vib_simulate(VibModel *model, double t0, double t1, double dt, double rtol);
+void vib_results_free(VibResults *results);
+
+size_t vib_results_rows(const VibResults *results);
+size_t vib_results_columns(const VibResults *results);
+const char *vib_results_name(const VibResults *results, size_t column);
+double vib_results_time(const VibResults *results, size_t row);
+/* NaN for an index out of range. */
+double vib_results_value(const VibResults *results, size_t row, size_t column);
+/* The index of a column by name, or -1. */
+long vib_results_find(const VibResults *results, const char *name);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* VIB_H */

@@ -1,0 +1,326 @@
+//! vib-capi: the vibc runtime as a C library (`libvib.so`, header
+//! `capi/include/vib.h`).
+//!
+//! In: C calls with opaque handles and C strings. Out: status codes,
+//! handles, numbers, and a per-thread error message. This layer must not
+//! let a panic cross the FFI boundary (every entry point catches it), must
+//! not trust a pointer it did not hand out (live handles are registered;
+//! anything else is an error, not a dereference), and must not own any
+//! logic of its own beyond translating to `vib_runtime::Compiled`.
+
+use std::cell::RefCell;
+use std::collections::HashSet;
+use std::ffi::{c_char, c_int, c_long, CStr, CString};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::Mutex;
+use vib_compiler::flatten::flat::VarId;
+use vib_runtime::simulate::Results;
+use vib_runtime::Compiled;
+
+/// A compiled model with the parameter values set through the API.
+pub struct VibModel {
+    compiled: Compiled,
+    names: Vec<CString>,
+    parameters: Vec<(VarId, f64)>,
+}
+
+/// One simulation's output.
+pub struct VibResults {
+    results: Results,
+    names: Vec<CString>,
+}
+
+pub const VIB_OK: c_int = 0;
+pub const VIB_ERROR: c_int = -1;
+
+thread_local! {
+    static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
+}
+
+/// Addresses of the live handles of both kinds.
+static LIVE: Mutex<Option<HashSet<usize>>> = Mutex::new(None);
+
+fn register<T>(b: Box<T>) -> *mut T {
+    let p = Box::into_raw(b);
+    if let Ok(mut live) = LIVE.lock() {
+        live.get_or_insert_with(HashSet::new).insert(p as usize);
+    }
+    p
+}
+
+fn is_live<T>(p: *const T) -> bool {
+    !p.is_null() && LIVE.lock().map(|l| l.as_ref().is_some_and(|s| s.contains(&(p as usize)))).unwrap_or(false)
+}
+
+fn unregister<T>(p: *mut T) -> Option<Box<T>> {
+    let removed = LIVE.lock().map(|mut l| l.as_mut().is_some_and(|s| s.remove(&(p as usize)))).unwrap_or(false);
+    // SAFETY: `p` was produced by `Box::into_raw` in `register` and is
+    // removed from the registry exactly once, here.
+    removed.then(|| unsafe { Box::from_raw(p) })
+}
+
+fn set_error(message: impl Into<String>) {
+    let m = CString::new(message.into().replace('\0', " ")).unwrap_or_default();
+    LAST_ERROR.with(|e| *e.borrow_mut() = m);
+}
+
+fn clear_error() {
+    LAST_ERROR.with(|e| *e.borrow_mut() = CString::default());
+}
+
+/// Runs `f`, turning a panic into an error with `fallback` returned.
+fn guard<R>(fallback: R, f: impl FnOnce() -> Result<R, String>) -> R {
+    clear_error();
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(Ok(r)) => r,
+        Ok(Err(message)) => {
+            set_error(message);
+            fallback
+        }
+        Err(_) => {
+            set_error("internal error in vibc (a bug; please report it)");
+            fallback
+        }
+    }
+}
+
+/// A C string argument as UTF-8.
+fn text<'a>(s: *const c_char, what: &str) -> Result<&'a str, String> {
+    if s.is_null() {
+        return Err(format!("{what} is NULL"));
+    }
+    // SAFETY: the caller passes a NUL-terminated string (the documented contract).
+    unsafe { CStr::from_ptr(s) }.to_str().map_err(|_| format!("{what} is not UTF-8"))
+}
+
+fn model_ref<'a>(m: *const VibModel) -> Result<&'a VibModel, String> {
+    if !is_live(m) {
+        return Err(if m.is_null() { "the model handle is NULL".into() } else { "not a live model handle".into() });
+    }
+    // SAFETY: registered, so it points to a live VibModel we allocated.
+    Ok(unsafe { &*m })
+}
+
+fn model_mut<'a>(m: *mut VibModel) -> Result<&'a mut VibModel, String> {
+    model_ref(m)?;
+    // SAFETY: as above; the C API is not for concurrent use of one handle.
+    Ok(unsafe { &mut *m })
+}
+
+fn results_ref<'a>(r: *const VibResults) -> Option<&'a VibResults> {
+    // SAFETY: registered, so it points to live results we allocated.
+    is_live(r).then(|| unsafe { &*r })
+}
+
+fn wrap(compiled: Compiled) -> *mut VibModel {
+    let names = compiled.simulator().variable_names().map(|n| CString::new(n).unwrap_or_default()).collect();
+    register(Box::new(VibModel { compiled, names, parameters: Vec::new() }))
+}
+
+/// The last error on this thread, or "". Never NULL.
+#[no_mangle]
+pub extern "C" fn vib_last_error() -> *const c_char {
+    LAST_ERROR.with(|e| e.borrow().as_ptr())
+}
+
+/// Compiles `.vib` source text. NULL on error.
+#[no_mangle]
+pub extern "C" fn vib_model_compile(source: *const c_char, file_name: *const c_char) -> *mut VibModel {
+    guard(std::ptr::null_mut(), || {
+        let src = text(source, "the source")?;
+        let name = if file_name.is_null() { "model.vib" } else { text(file_name, "the file name")? };
+        Compiled::from_source(name, src).map(wrap).map_err(|e| e.to_string())
+    })
+}
+
+/// Loads a model saved by `vib_model_to_json`. NULL on error.
+#[no_mangle]
+pub extern "C" fn vib_model_from_json(json: *const c_char) -> *mut VibModel {
+    guard(std::ptr::null_mut(), || Compiled::from_json(text(json, "the JSON")?).map(wrap))
+}
+
+/// The compiled model as JSON (free with `vib_string_free`). NULL on error.
+#[no_mangle]
+pub extern "C" fn vib_model_to_json(model: *const VibModel) -> *mut c_char {
+    guard(std::ptr::null_mut(), || {
+        let m = model_ref(model)?;
+        let s = CString::new(m.compiled.to_json()).map_err(|_| "the JSON contains a NUL byte".to_string())?;
+        let p = s.into_raw();
+        if let Ok(mut live) = LIVE.lock() {
+            live.get_or_insert_with(HashSet::new).insert(p as usize);
+        }
+        Ok(p)
+    })
+}
+
+/// Frees a string returned by the library.
+#[no_mangle]
+pub extern "C" fn vib_string_free(s: *mut c_char) {
+    guard((), || {
+        if s.is_null() {
+            return Ok(());
+        }
+        let removed = LIVE.lock().map(|mut l| l.as_mut().is_some_and(|set| set.remove(&(s as usize)))).unwrap_or(false);
+        if !removed {
+            return Err("not a string returned by vibc".into());
+        }
+        // SAFETY: `s` came from `CString::into_raw` in `vib_model_to_json`
+        // and was registered; it is released exactly once, here.
+        drop(unsafe { CString::from_raw(s) });
+        Ok(())
+    })
+}
+
+/// Frees a model.
+#[no_mangle]
+pub extern "C" fn vib_model_free(model: *mut VibModel) {
+    guard((), || {
+        if !model.is_null() && unregister(model).is_none() {
+            return Err("not a live model handle".into());
+        }
+        Ok(())
+    })
+}
+
+/// How many variables a simulation records.
+#[no_mangle]
+pub extern "C" fn vib_model_variable_count(model: *const VibModel) -> usize {
+    guard(0, || Ok(model_ref(model)?.names.len()))
+}
+
+/// The name of recorded variable `index` (borrowed), or NULL.
+#[no_mangle]
+pub extern "C" fn vib_model_variable_name(model: *const VibModel, index: usize) -> *const c_char {
+    guard(std::ptr::null(), || {
+        let m = model_ref(model)?;
+        m.names.get(index).map(|n| n.as_ptr()).ok_or_else(|| format!("variable index {index} is out of range ({} variables)", m.names.len()))
+    })
+}
+
+/// Sets a non-structural parameter for the following simulations.
+#[no_mangle]
+pub extern "C" fn vib_model_set_parameter(model: *mut VibModel, name: *const c_char, value: f64) -> c_int {
+    guard(VIB_ERROR, || {
+        let m = model_mut(model)?;
+        let name = text(name, "the parameter name")?;
+        if !value.is_finite() {
+            return Err(format!("the value for `{name}` is not finite"));
+        }
+        let id = m.compiled.parameter(name).map_err(|e| format!("`{name}`: {e}"))?;
+        m.parameters.retain(|(v, _)| *v != id);
+        m.parameters.push((id, value));
+        Ok(VIB_OK)
+    })
+}
+
+/// The value a simulation would use for a parameter.
+#[no_mangle]
+pub extern "C" fn vib_model_get_parameter(model: *const VibModel, name: *const c_char, value: *mut f64) -> c_int {
+    guard(VIB_ERROR, || {
+        let m = model_ref(model)?;
+        let name = text(name, "the parameter name")?;
+        if value.is_null() {
+            return Err("the output pointer is NULL".into());
+        }
+        let vars = &m.compiled.model.variables;
+        let i = vars.iter().position(|v| v.name == name).ok_or_else(|| format!("the model has no variable `{name}`"))?;
+        let mut pool = m.compiled.system.pool.clone();
+        let values = vib_runtime::parameters::evaluate(&m.compiled.model, &mut pool, &m.parameters);
+        let x = values.value[i];
+        if x.is_nan() {
+            return Err(format!("`{name}` is not a parameter"));
+        }
+        // SAFETY: checked non-NULL; the caller passes a writable double.
+        unsafe { *value = x };
+        Ok(VIB_OK)
+    })
+}
+
+/// Simulates from `t0` to `t1` with output every `dt`. NULL on failure.
+#[no_mangle]
+pub extern "C" fn vib_simulate(model: *mut VibModel, t0: f64, t1: f64, dt: f64, rtol: f64) -> *mut VibResults {
+    guard(std::ptr::null_mut(), || {
+        let m = model_mut(model)?;
+        if !(t0.is_finite() && t1.is_finite() && t1 > t0) {
+            return Err(format!("the stop time ({t1}) must be after the start time ({t0})"));
+        }
+        if !(dt.is_finite() && dt > 0.0 && (t1 - t0) / dt <= 1e8) {
+            return Err(format!("the output interval must be positive and give at most 10^8 points (it is {dt})"));
+        }
+        if !(rtol == 0.0 || (rtol > 0.0 && rtol < 1.0)) {
+            return Err(format!("the tolerance must be 0 (the model's) or between 0 and 1 (it is {rtol})"));
+        }
+        let mut exp = m.compiled.experiment();
+        (exp.start, exp.stop, exp.interval) = (t0, t1, dt);
+        if rtol > 0.0 {
+            exp.solver.rtol = rtol;
+        }
+        exp.parameters = m.parameters.clone();
+        let results = m.compiled.simulate(&exp).map_err(|f| f.to_string())?;
+        let names = results.names.iter().map(|n| CString::new(n.as_str()).unwrap_or_default()).collect();
+        Ok(register(Box::new(VibResults { results, names })))
+    })
+}
+
+/// Frees results.
+#[no_mangle]
+pub extern "C" fn vib_results_free(results: *mut VibResults) {
+    guard((), || {
+        if !results.is_null() && unregister(results).is_none() {
+            return Err("not a live results handle".into());
+        }
+        Ok(())
+    })
+}
+
+/// The number of output points (0 for an invalid handle).
+#[no_mangle]
+pub extern "C" fn vib_results_rows(results: *const VibResults) -> usize {
+    guard(0, || results_ref(results).map(|r| r.results.times.len()).ok_or_else(|| "not a live results handle".into()))
+}
+
+/// The number of recorded variables (0 for an invalid handle).
+#[no_mangle]
+pub extern "C" fn vib_results_columns(results: *const VibResults) -> usize {
+    guard(0, || results_ref(results).map(|r| r.names.len()).ok_or_else(|| "not a live results handle".into()))
+}
+
+/// The name of a column (borrowed), or NULL.
+#[no_mangle]
+pub extern "C" fn vib_results_name(results: *const VibResults, column: usize) -> *const c_char {
+    guard(std::ptr::null(), || {
+        let r = results_ref(results).ok_or("not a live results handle")?;
+        r.names.get(column).map(|n| n.as_ptr()).ok_or_else(|| format!("column {column} is out of range"))
+    })
+}
+
+/// The time of an output point, or NaN.
+#[no_mangle]
+pub extern "C" fn vib_results_time(results: *const VibResults, row: usize) -> f64 {
+    guard(f64::NAN, || {
+        let r = results_ref(results).ok_or("not a live results handle")?;
+        r.results.times.get(row).copied().ok_or_else(|| format!("row {row} is out of range"))
+    })
+}
+
+/// A value, or NaN.
+#[no_mangle]
+pub extern "C" fn vib_results_value(results: *const VibResults, row: usize, column: usize) -> f64 {
+    guard(f64::NAN, || {
+        let r = results_ref(results).ok_or("not a live results handle")?;
+        if row >= r.results.times.len() || column >= r.names.len() {
+            return Err(format!("({row}, {column}) is out of range"));
+        }
+        Ok(r.results.row(row)[column])
+    })
+}
+
+/// The index of a column by name, or −1.
+#[no_mangle]
+pub extern "C" fn vib_results_find(results: *const VibResults, name: *const c_char) -> c_long {
+    guard(-1, || {
+        let r = results_ref(results).ok_or("not a live results handle")?;
+        let name = text(name, "the name")?;
+        r.results.names.iter().position(|n| n == name).map(|k| k as c_long).ok_or_else(|| format!("no column `{name}`"))
+    })
+}
