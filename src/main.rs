@@ -4,6 +4,7 @@
 
 mod plot;
 mod render;
+mod sweep;
 
 use clap::{Args, Parser, Subcommand};
 use std::io::Write;
@@ -41,6 +42,8 @@ enum Command {
         #[command(flatten)]
         experiment: ExperimentArgs,
     },
+    /// Simulate a model over a grid of parameter values, in parallel; write one row of metrics per run and plot them.
+    Sweep(sweep::SweepArgs),
     /// Parse, instantiate and flatten a model and check that it is balanced.
     Check {
         #[command(flatten)]
@@ -199,6 +202,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> u8 {
     match cli.command {
         Command::Run { input, out, plot, vars, stats, experiment } => simulate(&input, out, plot, &vars, stats, experiment),
+        Command::Sweep(args) => sweep::sweep(&args),
         Command::Check { input } => {
             let c = input.compile();
             render::diagnostics(&c);

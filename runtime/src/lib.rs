@@ -31,6 +31,7 @@ pub mod init;
 pub mod parameters;
 pub mod simulate;
 pub mod sparse;
+pub mod sweep;
 pub mod tape;
 
 pub use compiled::{CompileError, Compiled};

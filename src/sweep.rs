@@ -1,0 +1,265 @@
+//! `vibc sweep`: many simulations of one compiled model over a grid of
+//! parameter values, in parallel, each reduced to metrics; a table (CSV or
+//! JSON) and a plot of each metric against the first parameter.
+
+use crate::{render, ExperimentArgs, Input};
+use clap::Args;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+use vib_runtime::sweep::{Grid, Metric, Statistic, Sweep, Table};
+use vib_runtime::Compiled;
+
+#[derive(Args)]
+pub struct SweepArgs {
+    #[command(flatten)]
+    input: Input,
+    /// A swept parameter: `NAME=START:STOP:COUNT` (COUNT evenly spaced
+    /// values, both ends included) or `NAME=V1,V2,...`; several form the
+    /// Cartesian product (the first varies slowest).
+    #[arg(long = "param", value_name = "NAME=START:STOP:COUNT", required = true)]
+    params: Vec<String>,
+    /// A metric of each run: `max(EXPR)`, `min`, `mean`, `rms`, `argmax`,
+    /// `argmin` (each with an optional window `, T`: the last T seconds),
+    /// `final(EXPR)`, `amplitude(EXPR, T)`; EXPR is a variable or `abs(VAR)`.
+    #[arg(long = "metric", value_name = "EXPR", required = true)]
+    metrics: Vec<String>,
+    /// Where to write the table, CSV or JSON by the extension (default:
+    /// `<Model>_sweep.csv` in the current directory).
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+    /// Where to draw each metric against the first parameter, SVG or PNG by
+    /// the extension (default: `<Model>_sweep.svg`).
+    #[arg(long, value_name = "FILE.svg|FILE.png")]
+    plot: Option<PathBuf>,
+    /// Worker threads (default: one per core).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    threads: Option<u16>,
+    #[command(flatten)]
+    experiment: ExperimentArgs,
+}
+
+/// Runs `vibc sweep`; returns the exit code (0 every run succeeded, 1 an
+/// error in the model or the request or a failed run, 2 bad command line).
+pub fn sweep(args: &SweepArgs) -> u8 {
+    if let Some(p) = &args.plot {
+        if !matches!(extension(p).as_deref(), Some("svg" | "png")) {
+            eprintln!("error: --plot `{}`: a plot is written as .svg or .png", p.display());
+            return 2;
+        }
+    }
+    if let Some(p) = &args.out {
+        if !matches!(extension(p).as_deref(), Some("csv" | "json")) {
+            eprintln!("error: --out `{}`: a sweep is written as .csv or .json", p.display());
+            return 2;
+        }
+    }
+    let grid = match Grid::parse(&args.params) {
+        Ok(g) => g,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return 2;
+        }
+    };
+    let metrics: Vec<Metric> = match args.metrics.iter().map(|m| Metric::parse(m)).collect() {
+        Ok(m) => m,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return 2;
+        }
+    };
+    let (mut c, reduced, set) = crate::compile_for_run(&args.input);
+    render::diagnostics(&c);
+    let (Some(model), Some(system)) = (c.model.take(), reduced) else { return 1 };
+    let compiled = Compiled { model, system };
+    let mut exp = match args.experiment.apply(&compiled.model) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return 2;
+        }
+    };
+    exp.parameters = set;
+    let sweep = match Sweep::new(&compiled, exp, grid, metrics) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return 1;
+        }
+    };
+    let pool = match args.threads {
+        Some(n) => rayon::ThreadPoolBuilder::new().num_threads(n as usize).build(),
+        None => rayon::ThreadPoolBuilder::new().build(),
+    };
+    let pool = match pool {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("vibc: cannot start the worker threads: {e}");
+            return 1;
+        }
+    };
+    let runs = sweep.grid().len();
+    let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let bar = if terminal { indicatif::ProgressBar::new(runs as u64) } else { indicatif::ProgressBar::hidden() };
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{spinner} sweeping [{bar:40}] {pos}/{len} runs ({eta} left)") {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    let started = std::time::Instant::now();
+    let table = pool.install(|| sweep.run(&|| bar.inc(1)));
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    let name = &compiled.model.name;
+    let path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.csv")));
+    let text = if extension(&path).as_deref() == Some("json") {
+        let mut s = serde_json::to_string_pretty(&table.to_json(name)).unwrap_or_default();
+        s.push('\n');
+        s
+    } else {
+        table.to_csv()
+    };
+    if let Err(e) = std::fs::write(&path, text) {
+        eprintln!("vibc: cannot write `{}`: {e}", path.display());
+        return 1;
+    }
+    println!(
+        "wrote {} ({} runs, {} metrics; {:.3} s on {} thread{})",
+        path.display(),
+        runs,
+        table.metrics.len(),
+        wall,
+        pool.current_num_threads(),
+        if pool.current_num_threads() == 1 { "" } else { "s" }
+    );
+    let plot_path = args.plot.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.svg")));
+    let unit_of = |n: &str| compiled.model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
+    match plot(&plot_path, name, &table, sweep.metrics(), &unit_of) {
+        Ok(()) => println!("plotted {}", plot_path.display()),
+        Err(e) => eprintln!("vibc: cannot draw `{}`: {e}", plot_path.display()),
+    }
+    let failed = table.failures();
+    if failed == 0 {
+        return 0;
+    }
+    let first = table.rows.iter().find(|r| r.error.is_some());
+    if let Some(r) = first {
+        let at: Vec<String> = table.parameters.iter().zip(&r.parameters).map(|(n, v)| format!("{n} = {v}")).collect();
+        eprintln!(
+            "error: {failed} of {runs} runs failed (their metrics are NaN, the error is in the `error` column); the first, at {}: {}",
+            at.join(", "),
+            r.error.as_deref().unwrap_or("")
+        );
+    }
+    1
+}
+
+fn extension(p: &Path) -> Option<String> {
+    p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase())
+}
+
+/// Draws each metric against the first parameter, one panel per metric
+/// (at most 8), a line per combination of the other parameters' values.
+fn plot(path: &Path, title: &str, table: &Table, metrics: &[Metric], unit_of: &dyn Fn(&str) -> Option<String>) -> Result<(), String> {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // Only fails for bytes that are not a font; these are.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, ttf_noto_sans::REGULAR);
+    });
+    let panels = metrics.len().clamp(1, 8);
+    let size = (960, (120 + 300 * panels as u32).min(2000));
+    match extension(path).as_deref() {
+        Some("svg") => draw(SVGBackend::new(path, size).into_drawing_area(), title, table, metrics, unit_of),
+        Some("png") => draw(BitMapBackend::new(path, size).into_drawing_area(), title, table, metrics, unit_of),
+        _ => Err("a plot is written as .svg or .png".to_string()),
+    }
+}
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    table: &Table,
+    metrics: &[Metric],
+    unit_of: &dyn Fn(&str) -> Option<String>,
+) -> Result<(), String> {
+    let err = |e: &dyn std::fmt::Display| e.to_string();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let root = root.titled(&format!("{title}: sweep over {}", table.parameters.join(", ")), ("sans-serif", 22)).map_err(|e| err(&e))?;
+    // The lines: rows with the same values of the other parameters, in grid order.
+    let mut groups: Vec<(Vec<f64>, Vec<usize>)> = Vec::new();
+    for (i, r) in table.rows.iter().enumerate() {
+        let key = r.parameters[1..].to_vec();
+        match groups.iter_mut().find(|(k, _)| k.iter().zip(&key).all(|(a, b)| a.to_bits() == b.to_bits())) {
+            Some((_, rows)) => rows.push(i),
+            None => groups.push((key, vec![i])),
+        }
+    }
+    let xs: Vec<f64> = table.rows.iter().map(|r| r.parameters[0]).collect();
+    let (mut x0, mut x1) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(*x), b.max(*x)));
+    if !(x1 > x0) {
+        (x0, x1) = (x0 - 0.5 * x0.abs().max(1.0), x1 + 0.5 * x1.abs().max(1.0));
+    }
+    let x_name = &table.parameters[0];
+    let x_label = match unit_of(x_name) {
+        Some(u) => format!("{x_name} [{u}]"),
+        None => x_name.clone(),
+    };
+    let panels = root.split_evenly((metrics.len().clamp(1, 8), 1));
+    for (k, (area, m)) in panels.iter().zip(metrics).enumerate() {
+        let ys: Vec<f64> = table.rows.iter().map(|r| r.metrics[k]).collect();
+        let (mut lo, mut hi) = ys.iter().filter(|y| y.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(*y), b.max(*y)));
+        if !lo.is_finite() {
+            (lo, hi) = (-1.0, 1.0);
+        }
+        if hi - lo < 1e-12 * (1.0 + hi.abs()) {
+            (lo, hi) = (lo - 0.5 * lo.abs().max(1e-12), hi + 0.5 * hi.abs().max(1e-12));
+        }
+        let pad = 0.05 * (hi - lo);
+        let unit = match m.statistic {
+            Statistic::Argmax | Statistic::Argmin => Some("s".to_string()),
+            _ => unit_of(m.signal.variable()),
+        };
+        let y_label = match unit {
+            Some(u) => format!("{m} [{u}]"),
+            None => m.to_string(),
+        };
+        let mut chart = ChartBuilder::on(area)
+            .margin(14)
+            .x_label_area_size(40)
+            .y_label_area_size(80)
+            .build_cartesian_2d(x0..x1, (lo - pad)..(hi + pad))
+            .map_err(|e| err(&e))?;
+        chart.configure_mesh().x_desc(x_label.as_str()).y_desc(y_label.as_str()).draw().map_err(|e| err(&e))?;
+        let markers = table.rows.len() / groups.len().max(1) <= 60;
+        for (g, (key, rows)) in groups.iter().enumerate().take(12) {
+            let color = Palette99::pick(g).to_rgba();
+            let label = if key.is_empty() {
+                m.to_string()
+            } else {
+                table.parameters[1..].iter().zip(key).map(|(n, v)| format!("{n} = {v}")).collect::<Vec<_>>().join(", ")
+            };
+            // Lines break at failed runs.
+            let mut segments: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
+            for &i in rows {
+                let (x, y) = (xs[i], ys[i]);
+                if y.is_finite() {
+                    segments.last_mut().map(|s| s.push((x, y)));
+                } else if segments.last().is_some_and(|s| !s.is_empty()) {
+                    segments.push(Vec::new());
+                }
+            }
+            let mut first = true;
+            for seg in segments.into_iter().filter(|s| !s.is_empty()) {
+                let series = chart.draw_series(LineSeries::new(seg.iter().copied(), color.stroke_width(2))).map_err(|e| err(&e))?;
+                if first {
+                    series.label(label.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                    first = false;
+                }
+                if markers {
+                    chart.draw_series(seg.iter().map(|p| Circle::new(*p, 3, color.filled()))).map_err(|e| err(&e))?;
+                }
+            }
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
