@@ -309,7 +309,8 @@ impl<'a> Parser<'a> {
             self.pos += len;
             return Ok((start, Token::Name(name)));
         }
-        if c.is_ascii_digit() || c == '.' || c == '-' || c == '+' {
+        let signed = (c == '-' || c == '+') && rest[1..].starts_with(|x: char| x.is_ascii_digit() || x == '.');
+        if c.is_ascii_digit() || c == '.' || signed {
             // A number: digits, a point, an exponent with its sign.
             let b = rest.as_bytes();
             let mut len = 0;
@@ -747,7 +748,7 @@ mod tests {
             // The transient decays as e^(−ζ ω_n t) = e^(−5 t): gone by t = 7.
             for (k, got) in row.metrics.iter().enumerate() {
                 let rel = (got - x).abs() / x;
-                assert!(rel < 2e-5, "f = {f} Hz, metric {k}: {got} against X = {x} (relative error {rel:e})");
+                assert!(rel < 2e-6, "f = {f} Hz, metric {k}: {got} against X = {x} (relative error {rel:e})");
             }
         }
         // At ω = 8.16 rad/s, the seed's steady-state amplitude 0.1134089965 m.
@@ -850,6 +851,7 @@ mod tests {
             ("max(x, -2)", "positive"),
             ("max(x, y)", "window in seconds"),
             ("max(x) + 1", "unexpected `+`"),
+            ("max(x, +)", "unexpected `+`"),
             ("max(x))", "after the metric"),
             ("amplitude(x)", "needs a window"),
             ("final(x, 2)", "no window"),
@@ -874,10 +876,15 @@ mod tests {
         let pi = std::f64::consts::PI;
         assert!((eval("max(y)") - 1.0).abs() < 1e-4, "{}", eval("max(y)"));
         assert!((eval("min(y)") + 1.0).abs() < 1e-4);
-        assert!((eval("argmax(y)") - (pi / 2.0 + 2.0 * pi)).abs() < 1e-2, "{}", eval("argmax(y)"));
-        assert!((eval("argmin(y)") - 1.5 * pi).abs() < 1e-2);
+        // Two maxima of 1 (π/2 and 5π/2): the larger sample, sin(1.6) > sin(7.9), decides.
+        assert!((eval("argmax(y)") - pi / 2.0).abs() < 1e-4, "{}", eval("argmax(y)"));
+        assert!((eval("argmin(y)") - 1.5 * pi).abs() < 1e-4, "{}", eval("argmin(y)"));
+        assert!((eval("argmax(y, 5)") - 2.5 * pi).abs() < 1e-4, "{}", eval("argmax(y, 5)"));
         assert!((eval("amplitude(y, 7)") - 1.0).abs() < 1e-4);
-        assert!((eval("max(abs(y), 2)") - 1.0).abs() < 1e-4);
+        assert!((eval("max(abs(y), 4)") - 1.0).abs() < 1e-4);
+        // On [8, 10] |sin| is largest at the window's first sample.
+        assert!((eval("max(abs(y), 2)") - 8f64.sin()).abs() < 1e-12);
+        assert!((eval("min(abs(y))")).abs() < 1e-12, "|sin| is 0 at t = 0");
         assert_eq!(eval("final(y)"), 10f64.sin());
         // Mean of sin over [0, 10] is (1 − cos 10)/10; rms² is 1/2 − sin(20)/40.
         assert!((eval("mean(y)") - (1.0 - 10f64.cos()) / 10.0).abs() < 1e-3);
