@@ -290,3 +290,62 @@ fn usage_errors_exit_with_2() {
     let (code, _, _) = vibc(&["check"]);
     assert_eq!(code, 2);
 }
+
+/// `vibc sweep` over the drive frequency of the seed's Example 1: the
+/// steady-state amplitude against the closed form
+/// X = F0/√((k − mω²)² + (cω)²), derived here (x = X cos(ωt − θ) in
+/// m x'' + c x' + k x = F0 cos ωt); and an unknown variable in a metric.
+#[test]
+fn sweep_example1_amplitude_and_errors() {
+    let dir = std::env::temp_dir().join(format!("vibc-cli-sweep-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let csv = dir.join("sweep.csv");
+    let svg = dir.join("sweep.svg");
+    let (code, out, err) = vibc(&[
+        "sweep",
+        "examples/spring_mass_damper.vib",
+        "--param",
+        "source.f=0.5:2.5:3",
+        "--metric",
+        "amplitude(mass.s, 3)",
+        "--metric",
+        "final(time)",
+        "--tol",
+        "1e-8",
+        "--threads",
+        "2",
+        "--out",
+        csv.to_str().expect("utf-8 path"),
+        "--plot",
+        svg.to_str().expect("utf-8 path"),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("3 runs"), "{out}");
+    let text = std::fs::read_to_string(&csv).expect("the table is written");
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[0], "source.f,\"amplitude(mass.s, 3)\",final(time),error");
+    assert_eq!(lines.len(), 4, "{text}");
+    let (m, c, k, f0) = (10.0f64, 100.0f64, 1000.0f64, 100.0f64);
+    for (line, f) in lines[1..].iter().zip([0.5f64, 1.5, 2.5]) {
+        let fields: Vec<&str> = line.split(',').collect();
+        assert_eq!(fields.len(), 4, "{line}");
+        assert_eq!(fields[0].parse::<f64>().unwrap(), f);
+        let w = 2.0 * std::f64::consts::PI * f;
+        let x = f0 / ((k - m * w * w).powi(2) + (c * w).powi(2)).sqrt();
+        let got: f64 = fields[1].parse().unwrap();
+        assert!((got - x).abs() < 1e-5 * x, "f = {f} Hz: amplitude {got}, closed form {x}");
+        assert_eq!(fields[2].parse::<f64>().unwrap(), 10.0, "the run ends at the StopTime");
+        assert_eq!(fields[3], "", "no error");
+    }
+    assert!(std::fs::read_to_string(&svg).expect("the plot is drawn").contains("<svg"));
+
+    // An unknown variable: exit 1 before any run, with a suggestion.
+    let (code, _, err) = vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.z)"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("--metric `max(mass.z)`") && err.contains("no variable `mass.z`") && err.contains("did you mean `mass.s`"), "{err}");
+    // A malformed metric is a command-line error.
+    let (code, _, err) = vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.s"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("expected `)`"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

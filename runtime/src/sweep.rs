@@ -234,7 +234,8 @@ impl Signal {
 }
 
 /// A metric: `STAT(SIGNAL)` or `STAT(SIGNAL, T)` over the last `T`
-/// seconds of the run; `amplitude` needs its `T`, `final` takes none.
+/// seconds of the run; `amplitude` needs its `T`, `final` takes none. The
+/// signal's variable may be `time` (`final(time)`: where the run ended).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Metric {
     pub statistic: Statistic,
@@ -575,6 +576,9 @@ fn csv_field(s: &str) -> String {
     }
 }
 
+/// The column of a metric on `time`, which every run has.
+const TIME: usize = usize::MAX;
+
 /// A checked sweep, ready to run.
 pub struct Sweep<'c> {
     compiled: &'c Compiled,
@@ -582,7 +586,8 @@ pub struct Sweep<'c> {
     grid: Grid,
     ids: Vec<VarId>,
     metrics: Vec<Metric>,
-    /// The variable each metric reads, as an index into `variables`.
+    /// The variable each metric reads, as an index into `variables`
+    /// ([`TIME`] for `time`).
     columns: Vec<usize>,
     variables: Vec<String>,
 }
@@ -630,6 +635,10 @@ impl<'c> Sweep<'c> {
         let mut columns = Vec::new();
         for m in &metrics {
             let v = m.signal.variable();
+            if v == "time" {
+                columns.push(TIME);
+                continue;
+            }
             if !recordable.contains(v) {
                 let why = if names().any(|n| n == v) {
                     format!("`{v}` is a parameter or constant, not a variable that changes in time")
@@ -673,7 +682,12 @@ impl<'c> Sweep<'c> {
         match simulator.run(&exp, &mut |_| {}) {
             Ok(r) => {
                 let cols: Vec<Vec<f64>> = self.variables.iter().map(|v| r.column(v).unwrap_or_default()).collect();
-                let metrics = self.metrics.iter().zip(&self.columns).map(|(m, k)| m.evaluate(&r.times, &cols[*k])).collect();
+                let metrics = self
+                    .metrics
+                    .iter()
+                    .zip(&self.columns)
+                    .map(|(m, k)| m.evaluate(&r.times, if *k == TIME { &r.times } else { &cols[*k] }))
+                    .collect();
                 Row { parameters, metrics, error: None }
             }
             Err(f) => Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(f.to_string()) },
@@ -944,7 +958,8 @@ mod tests {
                    equation der(x) = 1/(p - time); annotation(experiment(StopTime = 1)); end Blow;";
         let compiled = Compiled::from_source("blow.vib", src).unwrap();
         let grid = Grid::parse(&["p=2,3,0.5,4,5"]).unwrap();
-        let sweep = Sweep::new(&compiled, compiled.experiment(), grid, vec![Metric::parse("final(x)").unwrap()]).unwrap();
+        let metrics = vec![Metric::parse("final(x)").unwrap(), Metric::parse("final(time)").unwrap()];
+        let sweep = Sweep::new(&compiled, compiled.experiment(), grid, metrics).unwrap();
         let table = sweep.run(&|| {});
         assert_eq!(table.rows.len(), 5);
         assert_eq!(table.failures(), 1);
@@ -957,11 +972,12 @@ mod tests {
             assert!(r.error.is_none());
             let exact = -(1.0 - 1.0 / p).ln();
             assert!((r.metrics[0] - exact).abs() < 1e-4, "p = {p}: {} against {exact}", r.metrics[0]);
+            assert_eq!(r.metrics[1], 1.0, "the run reached the StopTime");
         }
         let csv = table.to_csv();
         let lines: Vec<&str> = csv.lines().collect();
-        assert_eq!(lines[0], "p,final(x),error");
-        assert!(lines[3].starts_with("0.5,NaN,\"IDA failed") || lines[3].starts_with("0.5,NaN,IDA failed"), "{}", lines[3]);
+        assert_eq!(lines[0], "p,final(x),final(time),error");
+        assert!(lines[3].starts_with("0.5,NaN,NaN,\"IDA failed") || lines[3].starts_with("0.5,NaN,NaN,IDA failed"), "{}", lines[3]);
         assert!(lines[1].starts_with("2,") && lines[1].ends_with(','));
         let json = table.to_json("Blow");
         assert_eq!(json["model"], "Blow");
