@@ -122,10 +122,12 @@ pub fn sweep(args: &SweepArgs) -> u8 {
         return 1;
     }
     println!(
-        "wrote {} ({} runs, {} metrics; {:.3} s on {} thread{})",
+        "wrote {} ({} run{}, {} metric{}; {:.3} s on {} thread{})",
         path.display(),
         runs,
+        if runs == 1 { "" } else { "s" },
         table.metrics.len(),
+        if table.metrics.len() == 1 { "" } else { "s" },
         wall,
         pool.current_num_threads(),
         if pool.current_num_threads() == 1 { "" } else { "s" }

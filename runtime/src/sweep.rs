@@ -81,7 +81,9 @@ impl Parameter {
                 .map(|i| match i {
                     0 => start,
                     i if i + 1 == count => stop,
-                    i => start + (stop - start) * (i as f64 / (count - 1) as f64),
+                    // Rounded to 15 significant digits, so that 0.1:3:59
+                    // gives 1.15 rather than 1.1500000000000001.
+                    i => round15(start + (stop - start) * (i as f64 / (count - 1) as f64)),
                 })
                 .collect();
             return Ok(Parameter { name, values });
@@ -92,6 +94,10 @@ impl Parameter {
         let values = values.split(',').map(|v| number(v, "value")).collect::<Result<Vec<_>, _>>()?;
         Ok(Parameter { name, values })
     }
+}
+
+fn round15(x: f64) -> f64 {
+    format!("{x:.14e}").parse().unwrap_or(x)
 }
 
 /// A dotted name whose parts may carry subscripts: `mass.s`, `m[3].s`,
@@ -808,6 +814,9 @@ mod tests {
         assert_eq!(p.values.len(), 30);
         assert_eq!((p.values[0], p.values[29]), (0.1, 3.0));
         assert!((p.values[1] - 0.2).abs() < 1e-12);
+        let p = Parameter::parse("f=0.1:3:59").unwrap();
+        assert_eq!((p.values[21], p.values[21].to_string()), (1.15, "1.15".to_string()));
+        assert!(p.values.windows(2).all(|w| (w[1] - w[0] - 0.05).abs() < 1e-14));
         assert_eq!(Parameter::parse("k = 1, 2.5 ,-3e2").unwrap().values, [1.0, 2.5, -300.0]);
         assert_eq!(Parameter::parse("k=4").unwrap().values, [4.0]);
         assert_eq!(Parameter::parse("sd[3].c=1,2").unwrap().name, "sd[3].c");
