@@ -3,6 +3,14 @@
 //! JSON) and a plot of each metric against the first parameter.
 
 use crate::{render, ExperimentArgs, Input};
+
+/// `println!` that ignores a closed standard output (`vibc sweep … | head -1`).
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
 use clap::Args;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -121,7 +129,7 @@ pub fn sweep(args: &SweepArgs) -> u8 {
         eprintln!("vibc: cannot write `{}`: {e}", path.display());
         return 1;
     }
-    println!(
+    say!(
         "wrote {} ({} run{}, {} metric{}; {:.3} s on {} thread{})",
         path.display(),
         runs,
@@ -135,7 +143,7 @@ pub fn sweep(args: &SweepArgs) -> u8 {
     let plot_path = args.plot.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.svg")));
     let unit_of = |n: &str| compiled.model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
     match plot(&plot_path, name, &table, sweep.metrics(), &unit_of) {
-        Ok(()) => println!("plotted {}", plot_path.display()),
+        Ok(()) => say!("plotted {}", plot_path.display()),
         Err(e) => eprintln!("vibc: cannot draw `{}`: {e}", plot_path.display()),
     }
     let failed = table.failures();
