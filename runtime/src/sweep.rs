@@ -32,6 +32,7 @@ use crate::compiled::Compiled;
 use crate::parameters::NotSettable;
 use crate::simulate::{Experiment, Simulator};
 use rayon::prelude::*;
+use std::sync::Mutex;
 use vib_compiler::diagnostic::did_you_mean;
 use vib_compiler::flatten::flat::{VarId, Variability};
 
@@ -596,6 +597,26 @@ pub struct Sweep<'c> {
     /// ([`TIME`] for `time`).
     columns: Vec<usize>,
     variables: Vec<String>,
+    /// A lowered simulator kept between runs (the one `new` lowered to
+    /// find the recordable variables, at first).
+    spare: Mutex<Option<Simulator<'c>>>,
+}
+
+/// A worker's simulator, put back in its thread's slot when rayon's job
+/// ends, so that each thread lowers the model once.
+struct Lease<'a, 'c> {
+    slot: Option<&'a Mutex<Option<Simulator<'c>>>>,
+    sim: Option<Simulator<'c>>,
+}
+
+impl Drop for Lease<'_, '_> {
+    fn drop(&mut self) {
+        if let (Some(slot), Some(sim)) = (self.slot, self.sim.take()) {
+            if let Ok(mut s) = slot.lock() {
+                *s = Some(sim);
+            }
+        }
+    }
 }
 
 impl<'c> Sweep<'c> {
@@ -669,7 +690,7 @@ impl<'c> Sweep<'c> {
             columns.push(k);
         }
         experiment.variables = Some(variables.clone());
-        Ok(Sweep { compiled, experiment, grid, ids, metrics, columns, variables })
+        Ok(Sweep { compiled, experiment, grid, ids, metrics, columns, variables, spare: Mutex::new(Some(simulator)) })
     }
 
     pub fn grid(&self) -> &Grid {
@@ -701,29 +722,50 @@ impl<'c> Sweep<'c> {
     }
 
     /// Runs every grid point in the current rayon thread pool (each worker
-    /// lowers its own [`Simulator`]), calling `progress()` after each run.
-    /// The rows are in grid order.
+    /// thread lowers its own [`Simulator`] once and reuses it), calling
+    /// `progress()` after each run. The rows are in grid order.
     pub fn run(&self, progress: &(dyn Fn() + Sync)) -> Table {
+        let slots: Vec<Mutex<Option<Simulator<'c>>>> = (0..rayon::current_num_threads().max(1)).map(|_| Mutex::new(None)).collect();
+        if let (Ok(mut spare), Ok(mut first)) = (self.spare.lock(), slots[0].lock()) {
+            *first = spare.take();
+        }
         let rows = (0..self.grid.len())
             .into_par_iter()
-            .with_min_len(1)
             .map_init(
-                || self.compiled.simulator(),
-                |sim, i| {
+                || {
+                    let slot = rayon::current_thread_index().and_then(|i| slots.get(i));
+                    let sim = slot.and_then(|s| s.lock().ok().and_then(|mut s| s.take()));
+                    Lease { slot, sim }
+                },
+                |lease, i| {
+                    let sim = lease.sim.get_or_insert_with(|| self.compiled.simulator());
                     let row = self.run_point(sim, i);
                     progress();
                     row
                 },
             )
             .collect();
-        Table { parameters: self.grid.names(), metrics: self.metrics.iter().map(|m| m.to_string()).collect(), rows }
+        if let Some(sim) = slots.into_iter().find_map(|s| s.into_inner().ok().flatten()) {
+            if let Ok(mut spare) = self.spare.lock() {
+                *spare = Some(sim);
+            }
+        }
+        self.table(rows)
     }
 
     /// Runs every grid point one after the other on this thread, with one
     /// simulator.
     pub fn run_sequential(&self) -> Table {
-        let mut sim = self.compiled.simulator();
+        let spare = self.spare.lock().ok().and_then(|mut s| s.take());
+        let mut sim = spare.unwrap_or_else(|| self.compiled.simulator());
         let rows = (0..self.grid.len()).map(|i| self.run_point(&mut sim, i)).collect();
+        if let Ok(mut spare) = self.spare.lock() {
+            *spare = Some(sim);
+        }
+        self.table(rows)
+    }
+
+    fn table(&self, rows: Vec<Row>) -> Table {
         Table { parameters: self.grid.names(), metrics: self.metrics.iter().map(|m| m.to_string()).collect(), rows }
     }
 }
