@@ -204,7 +204,7 @@ fn draw<DB: DrawingBackend>(
     }
     let xs: Vec<f64> = table.rows.iter().map(|r| r.parameters[0]).collect();
     let (mut x0, mut x1) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(*x), b.max(*x)));
-    if !(x1 > x0) {
+    if x1.is_nan() || x0.is_nan() || x1 <= x0 {
         (x0, x1) = (x0 - 0.5 * x0.abs().max(1.0), x1 + 0.5 * x1.abs().max(1.0));
     }
     let x_name = &table.parameters[0];
@@ -251,7 +251,9 @@ fn draw<DB: DrawingBackend>(
             for &i in rows {
                 let (x, y) = (xs[i], ys[i]);
                 if y.is_finite() {
-                    segments.last_mut().map(|s| s.push((x, y)));
+                    if let Some(s) = segments.last_mut() {
+                        s.push((x, y));
+                    }
                 } else if segments.last().is_some_and(|s| !s.is_empty()) {
                     segments.push(Vec::new());
                 }

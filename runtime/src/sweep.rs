@@ -506,7 +506,7 @@ fn extreme(t: &[f64], y: &[f64], sign: f64) -> (f64, f64) {
     let d1 = (y1 - y0) / (t1 - t0);
     let d2 = (y2 - y1) / (t2 - t1);
     let a = (d2 - d1) / (t2 - t0);
-    if !(a < 0.0) || !a.is_finite() {
+    if a.is_nan() || a >= 0.0 || !a.is_finite() {
         return (t[k], y[k]);
     }
     let tv = (0.5 * (t0 + t1) - d1 / (2.0 * a)).clamp(t0, t2);
@@ -702,11 +702,23 @@ impl<'c> Sweep<'c> {
     }
 
     /// Runs grid point `i` with `simulator` (lowered from the same model).
-    pub fn run_point(&self, simulator: &mut Simulator<'_>, i: usize) -> Row {
+    /// A panic inside the run (a bug) becomes that run's error, and the
+    /// simulator is lowered again.
+    pub fn run_point(&self, simulator: &mut Simulator<'c>, i: usize) -> Row {
         let parameters = self.grid.point(i);
         let mut exp = self.experiment.clone();
         exp.parameters.extend(self.ids.iter().copied().zip(parameters.iter().copied()));
-        match simulator.run(&exp, &mut |_| {}) {
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| simulator.run(&exp, &mut |_| {})));
+        let outcome = match outcome {
+            Ok(o) => o,
+            Err(panic) => {
+                *simulator = self.compiled.simulator();
+                let what = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()));
+                let error = format!("internal error in the simulation (a bug in vibc): {}", what.unwrap_or_default());
+                return Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(error) };
+            }
+        };
+        match outcome {
             Ok(r) => {
                 let cols: Vec<Vec<f64>> = self.variables.iter().map(|v| r.column(v).unwrap_or_default()).collect();
                 let metrics = self
