@@ -829,6 +829,51 @@ mod tests {
         assert!((closed_form_amplitude(10.0, 100.0, 1000.0, 100.0, 8.16) - 0.1134089965).abs() < 1e-9);
     }
 
+    /// The seed's Example 2 (spring pendulum) driven gently: the swept
+    /// steady-state amplitude of the nonlinear multibody model against the
+    /// small-angle closed form, and its peak at ω_n √(1 − 2ζ²).
+    #[test]
+    fn sweep_example2_resonance_of_the_spring_pendulum() {
+        let compiled = Compiled::from_source("spring_pendulum.vib", include_str!("../../examples/spring_pendulum.vib")).unwrap();
+        let mut exp = compiled.experiment();
+        exp.stop = 25.0;
+        exp.interval = 0.01;
+        // M(t) = M0 cos(ω t) with M0 = 0.1 N·m: about 1° of swing, where
+        // sin θ ≈ θ to 5·10⁻⁵.
+        let m0 = 0.1;
+        exp.parameters.push((compiled.parameter("source.amplitude").unwrap(), m0));
+        // Small angles, derived here: the point mass m at l, the
+        // spring-damper (k, c) horizontal at l/2, gravity:
+        // m l² θ'' + c (l/2)² θ' + (k (l/2)² + m g l) θ = M0 cos ω t.
+        let (m, l, k, c, g) = (2.0f64, 0.5f64, 20.0f64, 20.0f64, 9.80665f64);
+        let inertia = m * l * l;
+        let damping = c * l * l / 4.0;
+        let stiffness = k * l * l / 4.0 + m * g * l;
+        let amplitude = |w: f64| m0 / ((stiffness - inertia * w * w).powi(2) + (damping * w).powi(2)).sqrt();
+        let wn = (stiffness / inertia).sqrt();
+        let zeta = damping / (2.0 * (stiffness * inertia).sqrt());
+        let w_peak = wn * (1.0 - 2.0 * zeta * zeta).sqrt();
+        assert!((w_peak - 4.358).abs() < 2e-3, "the README's 4.358 rad/s: {w_peak}");
+        // ω from 3.6 to 5.2 rad/s in steps of 0.1, as drive frequencies in Hz.
+        let omegas: Vec<f64> = (0..17).map(|i| 3.6 + 0.1 * i as f64).collect();
+        let list = omegas.iter().map(|w| (w / (2.0 * std::f64::consts::PI)).to_string()).collect::<Vec<_>>().join(",");
+        let grid = Grid::parse(&[format!("source.f={list}")]).unwrap();
+        // The transient decays as e^(−ζ ω_n t) = e^(−1.25 t): gone by t = 20.
+        let sweep = Sweep::new(&compiled, exp, grid, vec![Metric::parse("amplitude(revolute.phi, 5)").unwrap()]).unwrap();
+        let table = sweep.run(&|| {});
+        let got: Vec<f64> = table.rows.iter().map(|r| r.metrics[0]).collect();
+        for (w, x) in omegas.iter().zip(&got) {
+            let rel = (x - amplitude(*w)).abs() / amplitude(*w);
+            assert!(rel < 1e-3, "ω = {w}: amplitude {x} against the small-angle {} (relative {rel:e})", amplitude(*w));
+        }
+        // The resonance from the sweep: the parabola through the largest
+        // amplitude and its neighbours.
+        let top = (1..got.len() - 1).max_by(|a, b| got[*a].total_cmp(&got[*b])).unwrap();
+        let (y0, y1, y2) = (got[top - 1], got[top], got[top + 1]);
+        let w_sweep = omegas[top] + 0.1 * 0.5 * (y0 - y2) / (y0 - 2.0 * y1 + y2);
+        assert!((w_sweep - w_peak).abs() < 2e-3, "the swept resonance at {w_sweep} rad/s, the closed form's at {w_peak}");
+    }
+
     #[test]
     fn sweep_parallel_equals_sequential_and_keeps_grid_order() {
         let compiled = example1();
