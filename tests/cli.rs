@@ -339,6 +339,38 @@ fn sweep_example1_amplitude_and_errors() {
     }
     assert!(std::fs::read_to_string(&svg).expect("the plot is drawn").contains("<svg"));
 
+    // The same as JSON, with a second parameter (a line per value in the plot).
+    let json = dir.join("sweep.json");
+    let (code, _, err) = vibc(&[
+        "sweep",
+        "examples/spring_mass_damper.vib",
+        "--param",
+        "source.f=0.5,2.5",
+        "--param",
+        "springDamper.d=100,200",
+        "--metric",
+        "amplitude(mass.s, 3)",
+        "--out",
+        json.to_str().expect("utf-8 path"),
+        "--plot",
+        svg.to_str().expect("utf-8 path"),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("written")).expect("JSON");
+    assert_eq!(v["model"], "SpringMassDamper");
+    assert_eq!(v["parameters"], serde_json::json!(["source.f", "springDamper.d"]));
+    assert_eq!(v["metrics"], serde_json::json!(["amplitude(mass.s, 3)"]));
+    let rows = v["rows"].as_array().expect("rows");
+    assert_eq!(rows.len(), 4);
+    for (row, (f, d)) in rows.iter().zip([(0.5f64, 100.0f64), (0.5, 200.0), (2.5, 100.0), (2.5, 200.0)]) {
+        assert_eq!(row["parameters"], serde_json::json!([f, d]));
+        assert!(row["error"].is_null());
+        let w = 2.0 * std::f64::consts::PI * f;
+        let x = f0 / ((k - m * w * w).powi(2) + (d * w).powi(2)).sqrt();
+        let got = row["metrics"][0].as_f64().expect("a number");
+        assert!((got - x).abs() < 1e-4 * x, "f = {f} Hz, d = {d}: {got} against {x}");
+    }
+
     // An unknown variable: exit 1 before any run, with a suggestion.
     let (code, _, err) = vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.z)"]);
     assert_eq!(code, 1, "{err}");
