@@ -149,6 +149,9 @@ impl Grid {
             return Err("a sweep needs at least one --param".to_string());
         }
         for (i, p) in parameters.iter().enumerate() {
+            if p.values.is_empty() {
+                return Err(format!("--param `{}` has no values", p.name));
+            }
             if parameters[..i].iter().any(|q| q.name == p.name) {
                 return Err(format!("--param `{}` is given twice", p.name));
             }
@@ -944,6 +947,7 @@ mod tests {
         let points: Vec<Vec<f64>> = (0..6).map(|i| g.point(i)).collect();
         assert_eq!(points, [[1.0, 10.0], [1.0, 20.0], [2.0, 10.0], [2.0, 20.0], [3.0, 10.0], [3.0, 20.0]]);
         assert!(Grid::parse(&["a=1", "a=2"]).unwrap_err().contains("twice"));
+        assert!(Grid::new(vec![Parameter { name: "a".into(), values: vec![] }]).unwrap_err().contains("no values"));
         assert!(Grid::parse::<&str>(&[]).unwrap_err().contains("at least one"));
         assert!(Grid::parse(&["a=0:1:10000", "b=0:1:10000"]).unwrap_err().contains("more than"));
     }
@@ -980,10 +984,36 @@ mod tests {
             ("max(x.)", "not a variable name"),
             ("max(x, 1e999)", "not a number"),
             ("max(x; 2)", "unexpected `;`"),
+            ("max(ü)", "unexpected `ü`"),
+            ("ümax(x)", "unexpected `ü`"),
+            ("max(x, 1ü)", "unexpected `ü`"),
+            ("max(m[1.s)", "unexpected `[`"),
+            ("max(m[].s)", "unexpected `[`"),
         ] {
             let e = Metric::parse(bad).unwrap_err();
             assert!(e.contains(says), "{bad:?}: {e}");
             assert!(e.starts_with(&format!("--metric `{bad}`")), "{e}");
+        }
+    }
+
+    /// No input makes the parsers panic: random strings over the characters
+    /// that matter (and some that do not).
+    #[test]
+    fn sweep_parsers_never_panic() {
+        let alphabet: Vec<char> = "maxbsfinlrtpud(),.:=[]0123456789eE+- _;ü→\"".chars().collect();
+        let mut state: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 33) as usize
+        };
+        for _ in 0..20_000 {
+            let len = next() % 16;
+            let text: String = (0..len).map(|_| alphabet[next() % alphabet.len()]).collect();
+            for prefix in ["", "max(", "amplitude(m[1].s, ", "k="] {
+                let t = format!("{prefix}{text}");
+                let _ = Metric::parse(&t);
+                let _ = Parameter::parse(&t);
+            }
         }
     }
 
