@@ -23,8 +23,9 @@ pub struct SweepArgs {
     #[command(flatten)]
     input: Input,
     /// A swept parameter: `NAME=START:STOP:COUNT` (COUNT evenly spaced
-    /// values, both ends included) or `NAME=V1,V2,...`; several form the
-    /// Cartesian product (the first varies slowest).
+    /// values, both ends included), `NAME=START:STOP:COUNT:log` (a
+    /// logarithmic scale) or `NAME=V1,V2,...`; several form the Cartesian
+    /// product (the first varies slowest).
     #[arg(long = "param", value_name = "NAME=START:STOP:COUNT", required = true)]
     params: Vec<String>,
     /// A metric of each run: `max(EXPR)`, `min`, `mean`, `rms`, `argmax`,

@@ -48,8 +48,9 @@ pub struct Parameter {
 
 impl Parameter {
     /// Parses `NAME=START:STOP:COUNT` (COUNT ≥ 1 evenly spaced values,
-    /// both ends included; COUNT = 1 gives START) or `NAME=V1,V2,...` (a
-    /// list, a single value included).
+    /// both ends included; COUNT = 1 gives START), `NAME=START:STOP:COUNT:log`
+    /// (evenly spaced logarithms, START and STOP positive) or
+    /// `NAME=V1,V2,...` (a list, a single value included).
     pub fn parse(spec: &str) -> Result<Parameter, String> {
         let bad = |why: &str| format!("--param `{spec}`: {why} (write NAME=START:STOP:COUNT, e.g. `source.f=0.1:3:30`, or NAME=V1,V2,...)");
         let (name, values) = spec.split_once('=').ok_or_else(|| bad("no `=`"))?;
@@ -67,8 +68,16 @@ impl Parameter {
         let values = values.trim();
         if values.contains(':') {
             let parts: Vec<&str> = values.split(':').collect();
-            let [start, stop, count] = parts[..] else {
-                return Err(bad("a range has three parts, START:STOP:COUNT"));
+            let (start, stop, count, log) = match parts[..] {
+                [start, stop, count] => (start, stop, count, false),
+                [start, stop, count, spacing] if spacing.trim() == "log" => (start, stop, count, true),
+                [_, _, _, spacing] if spacing.trim() == "lin" => {
+                    return Parameter::parse(&spec[..spec.rfind(':').unwrap_or(spec.len())]);
+                }
+                [_, _, _, spacing] => {
+                    return Err(bad(&format!("the spacing `{}` is neither `log` nor `lin`", spacing.trim())));
+                }
+                _ => return Err(bad("a range has three parts, START:STOP:COUNT (and optionally `:log`)")),
             };
             let (start, stop) = (number(start, "start")?, number(stop, "stop")?);
             let count: usize = match count.trim().parse() {
@@ -78,13 +87,20 @@ impl Parameter {
             if count > MAX_RUNS {
                 return Err(bad(&format!("{count} values are more than {MAX_RUNS}")));
             }
+            if log && !(start > 0.0 && stop > 0.0) {
+                return Err(bad("a `:log` range needs a positive START and STOP"));
+            }
             let values = (0..count)
-                .map(|i| match i {
-                    0 => start,
-                    i if i + 1 == count => stop,
-                    // Rounded to 15 significant digits, so that 0.1:3:59
-                    // gives 1.15 rather than 1.1500000000000001.
-                    i => round15(start + (stop - start) * (i as f64 / (count - 1) as f64)),
+                .map(|i| {
+                    let u = i as f64 / (count - 1).max(1) as f64;
+                    match i {
+                        0 => start,
+                        i if i + 1 == count => stop,
+                        // Rounded to 15 significant digits, so that 0.1:3:59
+                        // gives 1.15 rather than 1.1500000000000001.
+                        _ if log => round15(start * (stop / start).powf(u)),
+                        _ => round15(start + (stop - start) * u),
+                    }
                 })
                 .collect();
             return Ok(Parameter { name, values });
@@ -924,12 +940,18 @@ mod tests {
         assert_eq!(Parameter::parse("sd[3].c=1,2").unwrap().name, "sd[3].c");
         assert_eq!(Parameter::parse("k=2:5:1").unwrap().values, [2.0]);
         assert_eq!(Parameter::parse("k=3:1:3").unwrap().values, [3.0, 2.0, 1.0]);
+        assert_eq!(Parameter::parse("w=1:1000:4:log").unwrap().values, [1.0, 10.0, 100.0, 1000.0]);
+        assert_eq!(Parameter::parse("w=0.1:10:5: log ").unwrap().values, [0.1, 0.316227766016838, 1.0, 3.16227766016838, 10.0]);
+        assert_eq!(Parameter::parse("w=1:2:3:lin").unwrap().values, [1.0, 1.5, 2.0]);
         for (bad, says) in [
             ("k", "no `=`"),
             ("=1:2:3", "not a parameter name"),
             ("k=", "no values"),
             ("k=1:2", "three parts"),
-            ("k=1:2:3:4", "three parts"),
+            ("k=1:2:3:4", "neither `log` nor `lin`"),
+            ("k=1:2:3:log:5", "three parts"),
+            ("k=0:2:3:log", "positive START and STOP"),
+            ("k=-1:-2:3:log", "positive START and STOP"),
             ("k=1:2:0", "at least 1"),
             ("k=1:2:x", "whole number"),
             ("k=1:2:2.5", "whole number"),
