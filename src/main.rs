@@ -5,6 +5,7 @@
 mod analysis;
 mod plot;
 mod render;
+mod sweep;
 
 use clap::{Args, Parser, Subcommand};
 use std::io::Write;
@@ -114,6 +115,8 @@ enum Command {
         #[command(flatten)]
         experiment: ExperimentArgs,
     },
+    /// Simulate a model over a grid of parameter values, in parallel; write one row of metrics per run and plot them.
+    Sweep(sweep::SweepArgs),
     /// Parse, instantiate and flatten a model and check that it is balanced.
     Check {
         #[command(flatten)]
@@ -277,6 +280,7 @@ fn run(cli: Cli) -> u8 {
         Command::Freqresp { input, u, y, from, to, points, linear, at, out, plot, json, experiment } => {
             analysis::freqresp(&input, experiment, &u, &y, (from, to, points, linear), &at, out, plot, json)
         }
+        Command::Sweep(args) => sweep::sweep(&args),
         Command::Check { input } => {
             let c = input.compile();
             render::diagnostics(&c);

@@ -32,6 +32,7 @@ pub mod linear;
 pub mod parameters;
 pub mod simulate;
 pub mod sparse;
+pub mod sweep;
 pub mod tape;
 
 pub use compiled::{CompileError, Compiled};
