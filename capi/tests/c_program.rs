@@ -1,0 +1,72 @@
+//! The C example (`examples/c/simulate.c`) compiled with the system C
+//! compiler against `libvib.so` and run: its numbers against the closed
+//! form of the seed's Example 1 with k = 2000, and its error reports.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// target/<profile>/, where cargo put libvib.so next to the test's deps/.
+fn library_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test binary path");
+    exe.parent().and_then(|d| d.parent()).expect("target/<profile>").to_path_buf()
+}
+
+/// m x'' + c x' + k x = F0 cos ωt, x(0) = x0, x'(0) = v0, derived here.
+fn closed_form(k: f64) -> impl Fn(f64) -> f64 {
+    let (m, c, f0, w, x0, v0): (f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 100.0, 8.16, 0.01, 0.01);
+    let wn = (k / m).sqrt();
+    let zeta = c / (2.0 * (k * m).sqrt());
+    let wd = wn * (1.0 - zeta * zeta).sqrt();
+    let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
+    let theta = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
+    let c1 = x0 - amp * theta.cos();
+    let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
+    move |t| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos()
+}
+
+#[test]
+fn the_c_example_compiles_runs_and_reports_errors() {
+    let lib = library_dir();
+    assert!(lib.join("libvib.so").exists(), "libvib.so in {}", lib.display());
+    let exe = std::env::temp_dir().join(format!("vib-c-example-{}", std::process::id()));
+    let status = Command::new(std::env::var("CC").unwrap_or_else(|_| "cc".into()))
+        .arg(root().join("examples/c/simulate.c"))
+        .arg("-Wall")
+        .arg("-Werror")
+        .arg(format!("-I{}", root().join("capi/include").display()))
+        .arg(format!("-L{}", lib.display()))
+        .arg("-lvib")
+        .arg(format!("-Wl,-rpath,{}", lib.display()))
+        .arg("-o")
+        .arg(&exe)
+        .status()
+        .expect("a C compiler");
+    assert!(status.success(), "cc failed");
+    let out = Command::new(&exe).arg(root().join("examples/spring_mass_damper.vib")).output().expect("runs");
+    std::fs::remove_file(&exe).ok();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("k 2000\n"), "{stdout}");
+    let exact = closed_form(2000.0);
+    let points: Vec<(f64, f64)> = stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix("x "))
+        .map(|l| {
+            let mut it = l.split(' ').map(|v| v.parse::<f64>().unwrap());
+            (it.next().unwrap(), it.next().unwrap())
+        })
+        .collect();
+    assert_eq!(points.len(), 21, "t = 0, 0.5, …, 10");
+    for (t, x) in points {
+        assert!((x - exact(t)).abs() < 1e-6, "x({t}) = {x}, closed form {}", exact(t));
+    }
+    assert!(stdout.contains("reloaded yes"), "{stdout}");
+    assert!(stdout.contains("null -1: the model handle is NULL"), "{stdout}");
+    assert!(stdout.contains("unknown -1: `springDamper.q`: the model has no variable of that name"), "{stdout}");
+    assert!(stdout.contains("freed -1: not a live model handle"), "{stdout}");
+    assert!(stdout.contains("bad source NULL: bad.vib:2:3: error[E0201]"), "{stdout}");
+}
