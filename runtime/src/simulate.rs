@@ -343,6 +343,44 @@ impl<'m> Simulator<'m> {
 
     /// Simulates over `exp`, calling `progress(t)` after every output point.
     pub fn run(&mut self, exp: &Experiment, progress: &mut dyn FnMut(f64)) -> Result<Results, Box<Failure>> {
+        let mut session = self.start(exp)?;
+        let mut results = Results::with_names(session.names.clone());
+        let output_times = output_times(exp);
+        results.times.reserve(output_times.len());
+        results.values.reserve(output_times.len() * results.names.len());
+        let finish = |session: &Session, mut results: Results, error: Option<IdaError>| {
+            results.stats = session.stats();
+            results.events = session.events;
+            match error {
+                None => Ok(results),
+                Some(error) => Err(Box::new(Failure { partial: results, error })),
+            }
+        };
+        session.record(&mut results);
+        if exp.every_step && session.is_integrated() {
+            // Output at every internal step (and at events), up to the stop time.
+            while session.time() < exp.stop {
+                if let Err(e) = session.step() {
+                    return finish(&session, results, Some(e));
+                }
+                session.record(&mut results);
+                progress(session.time());
+            }
+            return finish(&session, results, None);
+        }
+        for &tout in &output_times[1..] {
+            if let Err(e) = session.advance_to(tout) {
+                return finish(&session, results, Some(e));
+            }
+            session.record(&mut results);
+            progress(tout);
+        }
+        finish(&session, results, None)
+    }
+
+    /// Starts a simulation of `exp` that the caller advances itself
+    /// ([`Session::advance_to`]): initialized, consistent, at the start time.
+    pub fn start(&mut self, exp: &Experiment) -> Result<Session, Box<Failure>> {
         let (ns, n) = (self.ns, self.n);
         let (given, values) = self.values(exp);
         // The recorded columns, and the output program that computes them.
@@ -359,136 +397,202 @@ impl<'m> Simulator<'m> {
         let shown: Vec<u32> = columns.iter().filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None }).collect();
         let groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
         let tape = self.template.specialize(&values, exp.start, Some(groups));
-        let residuals = self.residual_regs.clone();
-        let jacobian = self.jacobian.clone();
-        let matching = self.matching.clone();
-        let sys_names = &self.unknown_names;
-        let problem = Problem { n, ns, tape, residuals, jacobian, matching };
+        let problem = Problem { n, ns, tape, residuals: self.residual_regs.clone(), jacobian: self.jacobian.clone(), matching: self.matching.clone() };
+        let fail = |error: IdaError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
+        // Consistent start: the initialization system (fixed starts, initial
+        // equations, the DAE itself) solved block by block.
+        let mut y0 = vec![0.0; n];
+        let mut yp0 = vec![0.0; n];
+        if let Err(e) = self.init.solve(&self.sys, &values, &given.start, exp.start, &mut y0, &mut yp0) {
+            return Err(fail(e, names));
+        }
+        let unknown_names = self.unknown_names.clone();
+        if n == 0 {
+            // Nothing to integrate: every variable is a function of time.
+            return Ok(Session { engine: Engine::Explicit(problem, exp.start), columns, names, stop: exp.stop, events: 0, unknown_names });
+        }
+        let mut solver = exp.solver.clone();
+        if ns == 0 {
+            // Without states, the algebraic unknowns are all the error test has
+            // to limit the step size; without it IDA would stride past the
+            // output points and interpolate.
+            solver.suppress_algebraic_error = false;
+        }
+        let mut ida = match Ida::new(problem, exp.start, &y0, &yp0, &solver) {
+            Ok(i) => i,
+            Err(e) => return Err(fail(e, names)),
+        };
+        let first = (exp.interval.min(exp.stop - exp.start)).max(1e-12);
+        // The event relations take their values at the start, then hold them
+        // between events.
+        {
+            let p = ida.problem();
+            p.tape.held = false;
+            p.tape.run(exp.start, &y0, &yp0);
+            p.tape.capture_modes();
+            p.tape.held = true;
+        }
+        // The initialization solved for y and y′ together; IDA's own
+        // consistent-initial-condition solve is needed only if it left a
+        // residual (it stops at 1e-11 per block, far below IDA's tolerance).
+        let consistent = {
+            let (p, t, y, yp) = ida.problem_at();
+            let mut r = vec![0.0; n];
+            p.residual(t, y, yp, &mut r) && r.iter().all(|x| x.abs() <= 1e-10)
+        };
+        if !consistent {
+            if let Err(e) = ida.consistent_start(exp.start + first) {
+                return Err(fail(e, names));
+            }
+        }
+        ida.set_stop_time(exp.stop);
+        Ok(Session { engine: Engine::Integrated(Box::new(ida)), columns, names, stop: exp.stop, events: 0, unknown_names })
+    }
+}
 
-    // Consistent start: the initialization system (fixed starts, initial
-    // equations, the DAE itself) solved block by block.
-    let mut y0 = vec![0.0; n];
-    let mut yp0 = vec![0.0; n];
-    if let Err(e) = self.init.solve(&self.sys, &values, &given.start, exp.start, &mut y0, &mut yp0) {
-        let results = Results::with_names(names);
-        return Err(Box::new(Failure { partial: results, error: e }));
-    }
-    let fail = |error: IdaError, partial: Results| Box::new(Failure { partial, error });
-    let mut results = Results::with_names(names);
-    let output_times = output_times(exp);
-    results.times.reserve(output_times.len());
-    results.values.reserve(output_times.len() * results.names.len());
-    if n == 0 {
-        // Nothing to integrate: every variable is a function of time.
-        let mut problem = problem;
-        for &t in &output_times {
-            problem.tape.run_program(OUTPUTS, t, &[], &[]);
-            results.push(t, columns.iter().map(|c| column_value(c, &[], &problem.tape)));
-            progress(t);
-        }
-        return Ok(results);
-    }
-    let mut solver = exp.solver.clone();
-    if ns == 0 {
-        // Without states, the algebraic unknowns are all the error test has
-        // to limit the step size; without it IDA would stride past the
-        // output points and interpolate.
-        solver.suppress_algebraic_error = false;
-    }
-    let mut ida = match Ida::new(problem, exp.start, &y0, &yp0, &solver) {
-        Ok(i) => i,
-        Err(e) => return Err(fail(e, results)),
-    };
-    let first = (exp.interval.min(exp.stop - exp.start)).max(1e-12);
-    // The event relations take their values at the start, then hold them
-    // between events.
-    {
-        let p = ida.problem();
-        p.tape.held = false;
-        p.tape.run(exp.start, &y0, &yp0);
-        p.tape.capture_modes();
-        p.tape.held = true;
-    }
-    // The initialization solved for y and y′ together; IDA's own
-    // consistent-initial-condition solve is needed only if it left a
-    // residual (it stops at 1e-11 per block, far below IDA's tolerance).
-    let consistent = {
-        let (p, t, y, yp) = ida.problem_at();
-        let mut r = vec![0.0; n];
-        p.residual(t, y, yp, &mut r) && r.iter().all(|x| x.abs() <= 1e-10)
-    };
-    if !consistent {
-        if let Err(e) = ida.consistent_start(exp.start + first) {
-            return Err(fail(e, results));
+/// A simulation in progress, advanced by its owner: the embedding API for
+/// co-simulation and stepping (the C API's `vib_session_*`, FMUs).
+pub struct Session {
+    engine: Engine,
+    columns: Vec<Column>,
+    names: Vec<String>,
+    stop: f64,
+    /// Events handled so far.
+    pub events: usize,
+    unknown_names: Vec<String>,
+}
+
+enum Engine {
+    Integrated(Box<Ida<Problem>>),
+    /// No unknowns: the variables are functions of time (and the time).
+    Explicit(Problem, f64),
+}
+
+impl Session {
+    /// The current time.
+    pub fn time(&self) -> f64 {
+        match &self.engine {
+            Engine::Integrated(ida) => ida.time(),
+            Engine::Explicit(_, t) => *t,
         }
     }
-    let record = |ida: &mut Ida<Problem>, results: &mut Results| {
-        let (p, t, y, yp) = ida.problem_at();
-        p.tape.run_program(OUTPUTS, t, y, yp);
-        results.push(t, columns.iter().map(|c| column_value(c, y, &p.tape)));
-    };
-    record(&mut ida, &mut results);
-    ida.set_stop_time(exp.stop);
-    // An event: switch the relations that crossed, then restart from
-    // consistent values.
-    let on_event = |ida: &mut Ida<Problem>, t: f64, info: &[i32], results: &mut Results| -> Result<(), IdaError> {
-        let p = ida.problem();
-        for (k, dir) in info.iter().enumerate() {
-            if *dir != 0 {
-                p.tape.cross(k, *dir > 0);
+
+    /// The stop time of the experiment (never passed).
+    pub fn stop_time(&self) -> f64 {
+        self.stop
+    }
+
+    /// The recorded variables' names.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    fn is_integrated(&self) -> bool {
+        matches!(self.engine, Engine::Integrated(_))
+    }
+
+    /// Solver statistics so far.
+    pub fn stats(&self) -> Stats {
+        match &self.engine {
+            Engine::Integrated(ida) => ida.stats(),
+            Engine::Explicit(..) => Stats::default(),
+        }
+    }
+
+    /// The recorded variables at the current time.
+    pub fn values(&mut self) -> Vec<f64> {
+        let columns = &self.columns;
+        match &mut self.engine {
+            Engine::Integrated(ida) => {
+                let (p, t, y, yp) = ida.problem_at();
+                p.tape.run_program(OUTPUTS, t, y, yp);
+                columns.iter().map(|c| column_value(c, y, &p.tape)).collect()
+            }
+            Engine::Explicit(p, t) => {
+                p.tape.run_program(OUTPUTS, *t, &[], &[]);
+                columns.iter().map(|c| column_value(c, &[], &p.tape)).collect()
             }
         }
-        results.events += 1;
-        let tout1 = t + (1e-6 * (1.0 + t.abs())).min((exp.stop - t).max(1e-12));
-        ida.restart(tout1)
-    };
-    let failed = |ida: &mut Ida<Problem>, mut e: IdaError, mut results: Results| {
-        results.stats = ida.stats();
-        if e.during == "integration" {
-            e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(sys_names, i), x)).collect();
-        }
-        fail(e, results)
-    };
-    if exp.every_step {
-        // Output at every internal step (and at events), up to the stop time.
-        while ida.time() < exp.stop {
-            match ida.step_towards(exp.stop) {
-                Ok(Reached::Time(_)) => {}
-                Ok(Reached::Root(t, info)) => {
-                    if let Err(e) = on_event(&mut ida, t, &info, &mut results) {
-                        return Err(failed(&mut ida, e, results));
-                    }
-                }
-                Err(e) => return Err(failed(&mut ida, e, results)),
-            }
-            record(&mut ida, &mut results);
-            progress(ida.time());
-        }
-        results.stats = ida.stats();
-        return Ok(results);
     }
-    for &tout in &output_times[1..] {
+
+    /// Appends the current values to `results` (no allocation per row).
+    fn record(&mut self, results: &mut Results) {
+        let columns = &self.columns;
+        match &mut self.engine {
+            Engine::Integrated(ida) => {
+                let (p, t, y, yp) = ida.problem_at();
+                p.tape.run_program(OUTPUTS, t, y, yp);
+                results.push(t, columns.iter().map(|c| column_value(c, y, &p.tape)));
+            }
+            Engine::Explicit(p, t) => {
+                p.tape.run_program(OUTPUTS, *t, &[], &[]);
+                results.push(*t, columns.iter().map(|c| column_value(c, &[], &p.tape)));
+            }
+        }
+    }
+
+    /// Integrates to `tout` (at most the stop time), handling events on
+    /// the way. On failure the session stays at the last time reached.
+    pub fn advance_to(&mut self, tout: f64) -> Result<(), IdaError> {
+        let tout = tout.min(self.stop);
+        let ida = match &mut self.engine {
+            Engine::Explicit(_, t) => {
+                *t = tout.max(*t);
+                return Ok(());
+            }
+            Engine::Integrated(ida) => ida,
+        };
+        if tout <= ida.time() {
+            return Ok(());
+        }
         loop {
             match ida.solve_to(tout) {
-                Ok(Reached::Time(_)) => break,
+                Ok(Reached::Time(_)) => return Ok(()),
                 Ok(Reached::Root(t, info)) => {
-                    if let Err(e) = on_event(&mut ida, t, &info, &mut results) {
-                        return Err(failed(&mut ida, e, results));
-                    }
-                    // An event exactly at an output time: that output is reached.
+                    on_event(ida, t, &info, self.stop)?;
+                    self.events += 1;
+                    // An event exactly at the requested time: it is reached.
                     if t >= tout - 1e-12 * (1.0 + tout.abs()) {
-                        break;
+                        return Ok(());
                     }
                 }
-                Err(e) => return Err(failed(&mut ida, e, results)),
+                Err(mut e) => {
+                    e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&self.unknown_names, i), x)).collect();
+                    return Err(e);
+                }
             }
         }
-        record(&mut ida, &mut results);
-        progress(tout);
     }
-    results.stats = ida.stats();
-    Ok(results)
+
+    /// One internal step of the integrator (or to the next event).
+    fn step(&mut self) -> Result<(), IdaError> {
+        let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
+        match ida.step_towards(self.stop) {
+            Ok(Reached::Time(_)) => Ok(()),
+            Ok(Reached::Root(t, info)) => {
+                on_event(ida, t, &info, self.stop)?;
+                self.events += 1;
+                Ok(())
+            }
+            Err(mut e) => {
+                e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&self.unknown_names, i), x)).collect();
+                Err(e)
+            }
+        }
+    }
 }
+
+/// An event: switch the relations that crossed, then restart from
+/// consistent values.
+fn on_event(ida: &mut Ida<Problem>, t: f64, info: &[i32], stop: f64) -> Result<(), IdaError> {
+    let p = ida.problem();
+    for (k, dir) in info.iter().enumerate() {
+        if *dir != 0 {
+            p.tape.cross(k, *dir > 0);
+        }
+    }
+    let tout1 = t + (1e-6 * (1.0 + t.abs())).min((stop - t).max(1e-12));
+    ida.restart(tout1)
 }
 
 /// The output times: start, every interval, and the stop time.

@@ -184,6 +184,7 @@ impl Tape {
         }
         fold_constants(&mut t.ops, &mut t.regs, &t.relation_of);
         t.decide_past_time_relations(t0);
+        drop_identities(&mut t.ops);
         for (i, op) in t.ops.iter().enumerate() {
             if let Op::Const(c) = op {
                 t.regs[i] = *c;
@@ -290,6 +291,11 @@ impl Tape {
         for i in 0..self.ops.len() {
             self.step(i, t, y, yp);
         }
+    }
+
+    /// A readable listing of program `p` (for debugging).
+    pub fn listing(&self, p: usize) -> String {
+        self.programs[p].iter().map(|i| format!("r{} = {:?}\n", i.dest, i.op)).collect()
     }
 
     /// The size of each program (residuals, Jacobian, … , root functions).
@@ -476,6 +482,51 @@ struct Instr {
 
 fn instr(ops: &[Op], relation_of: &[u32], i: u32) -> Instr {
     Instr { dest: i, relation: relation_of[i as usize], op: ops[i as usize].clone() }
+}
+
+/// `x − 0`, `x + 0`, `0 + x`, `x·1`, `1·x`, `x/1` become copies of x (a
+/// parameter that is zero or one in this run), and every use of a copy
+/// reads its source instead, so the copies drop out of the programs.
+fn drop_identities(ops: &mut [Op]) {
+    let is = |ops: &[Op], r: u32, v: f64| matches!(ops[r as usize], Op::Const(c) if c == v);
+    for i in 0..ops.len() {
+        let copy = match ops[i] {
+            Op::Sub(a, b) | Op::Add(a, b) if is(ops, b, 0.0) => Some(a),
+            Op::Add(a, b) if is(ops, a, 0.0) => Some(b),
+            Op::Mul(a, b) | Op::Div(a, b) if is(ops, b, 1.0) => Some(a),
+            Op::Mul(a, b) if is(ops, a, 1.0) => Some(b),
+            _ => None,
+        };
+        if let Some(a) = copy {
+            ops[i] = Op::Copy(a);
+        }
+    }
+    // Copy propagation, in order (sources come first).
+    let mut source: Vec<u32> = (0..ops.len() as u32).collect();
+    for i in 0..ops.len() {
+        each_arg_mut(&mut ops[i], |a| *a = source[*a as usize]);
+        if let Op::Copy(a) = ops[i] {
+            source[i] = a;
+        }
+    }
+}
+
+/// Calls `f` on each register an op reads, mutably.
+fn each_arg_mut(op: &mut Op, mut f: impl FnMut(&mut u32)) {
+    match op {
+        Op::Const(_) | Op::Load(_) | Op::Time => {}
+        Op::Neg(a) | Op::Not(a) | Op::Copy(a) => f(a),
+        Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Div(a, b) | Op::Pow(a, b) | Op::Cmp(_, a, b) | Op::And(a, b) | Op::Or(a, b) => {
+            f(a);
+            f(b);
+        }
+        Op::If(c, a, b) => {
+            f(c);
+            f(a);
+            f(b);
+        }
+        Op::Call(_, xs) => xs.iter_mut().for_each(f),
+    }
 }
 
 /// Calls `f` on each register an op reads (no allocation: this runs for

@@ -300,3 +300,32 @@ fn every_internal_step_can_be_recorded() {
     let worst = r.times.iter().zip(&s).map(|(t, x)| (x - exact(*t)).abs()).fold(0.0, f64::max);
     assert!(worst < 2e-5, "{worst}");
 }
+
+/// A session advanced by its owner in uneven steps, through the step
+/// source's event, gives what a run gives at the same times.
+#[test]
+fn sessions_advance_like_runs() {
+    let src = "model S\n  Real x(start = 0, fixed = true);\n  Blocks.Step step(height = 2, startTime = 0.35);\nequation\n  der(x) = -x + step.y;\n  annotation(experiment(StopTime = 1, Interval = 0.05));\nend S;\n";
+    let compiled = crate::Compiled::from_source("s.vib", src).expect("compiles");
+    let exp = compiled.experiment();
+    let mut sim = compiled.simulator();
+    let run = sim.run(&exp, &mut |_| {}).expect("runs");
+    let mut session = sim.start(&exp).expect("starts");
+    let k = session.names().iter().position(|n| n == "x").unwrap();
+    let mut t = 0.0;
+    for (i, dt) in [0.05, 0.2, 0.05, 0.3, 0.1, 0.3].iter().enumerate() {
+        t += dt;
+        session.advance_to(t).expect("advances");
+        assert!((session.time() - t).abs() < 1e-12, "step {i}");
+        // x = 2(1 − e^−(t − 0.35)) after the step, 0 before.
+        let exact = if t <= 0.35 { 0.0 } else { 2.0 * (1.0 - (-(t - 0.35f64)).exp()) };
+        assert!((session.values()[k] - exact).abs() < 1e-5, "x({t}) = {} against {exact}", session.values()[k]);
+        if let Some(j) = run.times.iter().position(|rt| (rt - t).abs() < 1e-12) {
+            assert!((session.values()[k] - run.row(j)[k]).abs() < 1e-6);
+        }
+    }
+    assert_eq!(session.events, 1, "the step switched once");
+    // Past the stop time: it stops there.
+    session.advance_to(5.0).expect("advances");
+    assert_eq!(session.time(), 1.0);
+}
