@@ -19,6 +19,7 @@ extern "C" {
 
 typedef struct VibModel VibModel;
 typedef struct VibResults VibResults;
+typedef struct VibSession VibSession;
 
 #define VIB_OK 0
 #define VIB_ERROR (-1)
@@ -50,6 +51,14 @@ int vib_model_get_parameter(const VibModel *model, const char *name, double *val
  * 0 for the model's). NULL on failure; vib_last_error says why. */
 VibResults *vib_simulate(VibModel *model, double t0, double t1, double dt, double rtol);
 void vib_results_free(VibResults *results);
+
+/* Step by step: start at t0 (consistent initial values), advance to any
+ * later time up to t1 (events are handled on the way), read variables. */
+VibSession *vib_session_start(VibModel *model, double t0, double t1, double rtol);
+int vib_session_advance(VibSession *session, double t);
+double vib_session_time(VibSession *session);
+int vib_session_get(VibSession *session, const char *name, double *value);
+void vib_session_free(VibSession *session);
 
 size_t vib_results_rows(const VibResults *results);
 size_t vib_results_columns(const VibResults *results);

@@ -24,6 +24,11 @@ pub struct VibModel {
     parameters: Vec<(VarId, f64)>,
 }
 
+/// A simulation the caller advances step by step.
+pub struct VibSession {
+    session: vib_runtime::simulate::Session,
+}
+
 /// One simulation's output.
 pub struct VibResults {
     results: Results,
@@ -259,6 +264,84 @@ pub extern "C" fn vib_simulate(model: *mut VibModel, t0: f64, t1: f64, dt: f64, 
         let results = m.compiled.simulate(&exp).map_err(|f| f.to_string())?;
         let names = results.names.iter().map(|n| CString::new(n.as_str()).unwrap_or_default()).collect();
         Ok(register(Box::new(VibResults { results, names })))
+    })
+}
+
+/// Starts a simulation from `t0` (consistent initial values) that
+/// `vib_session_advance` moves forward, up to `t1`. NULL on failure.
+#[no_mangle]
+pub extern "C" fn vib_session_start(model: *mut VibModel, t0: f64, t1: f64, rtol: f64) -> *mut VibSession {
+    guard(std::ptr::null_mut(), || {
+        let m = model_mut(model)?;
+        if !(t0.is_finite() && t1.is_finite() && t1 > t0) {
+            return Err(format!("the stop time ({t1}) must be after the start time ({t0})"));
+        }
+        if !(rtol == 0.0 || (rtol > 0.0 && rtol < 1.0)) {
+            return Err(format!("the tolerance must be 0 (the model's) or between 0 and 1 (it is {rtol})"));
+        }
+        let mut exp = m.compiled.experiment();
+        (exp.start, exp.stop, exp.interval) = (t0, t1, t1 - t0);
+        if rtol > 0.0 {
+            exp.solver.rtol = rtol;
+        }
+        exp.parameters = m.parameters.clone();
+        let session = m.compiled.simulator().start(&exp).map_err(|f| f.to_string())?;
+        Ok(register(Box::new(VibSession { session })))
+    })
+}
+
+fn session_mut<'a>(s: *mut VibSession) -> Result<&'a mut VibSession, String> {
+    if !is_live(s) {
+        return Err(if s.is_null() { "the session handle is NULL".into() } else { "not a live session handle".into() });
+    }
+    // SAFETY: registered, so it points to a live VibSession we allocated.
+    Ok(unsafe { &mut *s })
+}
+
+/// Integrates to `t` (at most the stop time), handling events.
+#[no_mangle]
+pub extern "C" fn vib_session_advance(session: *mut VibSession, t: f64) -> c_int {
+    guard(VIB_ERROR, || {
+        let s = session_mut(session)?;
+        if !t.is_finite() {
+            return Err("the time is not finite".into());
+        }
+        s.session.advance_to(t).map_err(|e| e.to_string())?;
+        Ok(VIB_OK)
+    })
+}
+
+/// The session's current time (NaN for an invalid handle).
+#[no_mangle]
+pub extern "C" fn vib_session_time(session: *mut VibSession) -> f64 {
+    guard(f64::NAN, || Ok(session_mut(session)?.session.time()))
+}
+
+/// The value of a variable at the session's current time.
+#[no_mangle]
+pub extern "C" fn vib_session_get(session: *mut VibSession, name: *const c_char, value: *mut f64) -> c_int {
+    guard(VIB_ERROR, || {
+        let s = session_mut(session)?;
+        let name = text(name, "the variable name")?;
+        if value.is_null() {
+            return Err("the output pointer is NULL".into());
+        }
+        let k = s.session.names().iter().position(|n| n == name).ok_or_else(|| format!("no variable `{name}`"))?;
+        let x = s.session.values()[k];
+        // SAFETY: checked non-NULL; the caller passes a writable double.
+        unsafe { *value = x };
+        Ok(VIB_OK)
+    })
+}
+
+/// Frees a session.
+#[no_mangle]
+pub extern "C" fn vib_session_free(session: *mut VibSession) {
+    guard((), || {
+        if !session.is_null() && unregister(session).is_none() {
+            return Err("not a live session handle".into());
+        }
+        Ok(())
     })
 }
 

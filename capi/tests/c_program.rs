@@ -28,9 +28,22 @@ fn closed_form(k: f64) -> impl Fn(f64) -> f64 {
     move |t| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos()
 }
 
+/// Builds `libvib.so` of this profile: `cargo test` builds the crate as an
+/// rlib for the tests, not its cdylib.
+fn build_library(lib: &std::path::Path) {
+    let mut cargo = Command::new(env!("CARGO"));
+    cargo.args(["build", "--quiet", "-p", "vib-capi", "--lib"]).current_dir(root());
+    if lib.ends_with("release") {
+        cargo.arg("--release");
+    }
+    let status = cargo.status().expect("cargo");
+    assert!(status.success(), "cargo build -p vib-capi failed");
+}
+
 #[test]
 fn the_c_example_compiles_runs_and_reports_errors() {
     let lib = library_dir();
+    build_library(&lib);
     assert!(lib.join("libvib.so").exists(), "libvib.so in {}", lib.display());
     let exe = std::env::temp_dir().join(format!("vib-c-example-{}", std::process::id()));
     let status = Command::new(std::env::var("CC").unwrap_or_else(|_| "cc".into()))
@@ -63,6 +76,18 @@ fn the_c_example_compiles_runs_and_reports_errors() {
     assert_eq!(points.len(), 21, "t = 0, 0.5, …, 10");
     for (t, x) in points {
         assert!((x - exact(t)).abs() < 1e-6, "x({t}) = {x}, closed form {}", exact(t));
+    }
+    let steps: Vec<(f64, f64)> = stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix("step "))
+        .map(|l| {
+            let mut it = l.split(' ').map(|v| v.parse::<f64>().unwrap());
+            (it.next().unwrap(), it.next().unwrap())
+        })
+        .collect();
+    assert_eq!(steps.iter().map(|s| s.0).collect::<Vec<_>>(), [2.0, 4.0, 6.0, 8.0, 10.0], "stepped 0.25 s at a time");
+    for (t, x) in steps {
+        assert!((x - exact(t)).abs() < 1e-6, "stepped x({t}) = {x}, closed form {}", exact(t));
     }
     assert!(stdout.contains("reloaded yes"), "{stdout}");
     assert!(stdout.contains("null -1: the model handle is NULL"), "{stdout}");

@@ -49,6 +49,19 @@ int main(int argc, char **argv) {
         printf("x %.17g %.17g\n", vib_results_time(r, i), vib_results_value(r, i, (size_t)s));
     vib_results_free(r);
 
+    /* Step by step, as a co-simulation master would: 0.25 s at a time. */
+    VibSession *session = vib_session_start(model, 0.0, 10.0, 1e-9);
+    if (!session) { fprintf(stderr, "%s\n", vib_last_error()); return 1; }
+    for (int k = 1; k <= 40; k++) {
+        double x = 0.0;
+        if (vib_session_advance(session, 0.25 * k) != VIB_OK || vib_session_get(session, "mass.s", &x) != VIB_OK) {
+            fprintf(stderr, "%s\n", vib_last_error());
+            return 1;
+        }
+        if (k % 8 == 0) printf("step %.17g %.17g\n", vib_session_time(session), x);
+    }
+    vib_session_free(session);
+
     /* Compile once, simulate later. */
     char *json = vib_model_to_json(model);
     VibModel *again = vib_model_from_json(json);
