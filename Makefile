@@ -35,7 +35,7 @@ build: deps
 run: build
 	./target/release/vibc check $(EXAMPLE)
 	./target/release/vibc flatten --stage reduced $(EXAMPLE)
-	./target/release/vibc run $(EXAMPLE) --stats --out target/$(notdir $(EXAMPLE:.vib=.csv))
+	./target/release/vibc run $(EXAMPLE) --stats --out target/$(notdir $(EXAMPLE:.vib=.csv)) --plot target/$(notdir $(EXAMPLE:.vib=.svg))
 
 test: deps
 	$(CARGO) test --workspace
