@@ -489,16 +489,47 @@ pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
             real.push((i, l.re));
         }
     }
-    // One degree of freedom with two real eigenvalues: one over-damped
-    // mode, ω_n = √(λ₁λ₂), ζ = −(λ₁ + λ₂)/(2ω_n).
-    if ns == 2 && real.len() == 2 && real.iter().all(|(_, r)| *r < 0.0) {
-        let (l1, l2) = (real[0].1, real[1].1);
-        let wn = (l1 * l2).sqrt();
-        out.push(Mode { kind: ModeKind::Overdamped, eigenvalue: c64::new(l1.max(l2), 0.0), omega_n: wn, freq_hz: wn / (2.0 * std::f64::consts::PI), omega_d: 0.0, zeta: Some(-(l1 + l2) / (2.0 * wn)), shape: shape_of(real[0].0) });
-    } else {
-        for (i, r) in real {
-            let kind = if r < 0.0 { ModeKind::Overdamped } else { ModeKind::Unstable };
-            out.push(Mode { kind, eigenvalue: c64::new(r, 0.0), omega_n: r.abs(), freq_hz: r.abs() / (2.0 * std::f64::consts::PI), omega_d: 0.0, zeta: None, shape: shape_of(i) });
+    // Two decaying real eigenvalues whose eigenvectors have the same shape
+    // on the positions belong to one over-damped degree of freedom (its
+    // displacement and velocity decay together): one mode, with
+    // ω_n = √(λ₁λ₂) and ζ = −(λ₁ + λ₂)/(2ω_n). Others stay single.
+    let unit = |i: usize| -> Vec<f64> {
+        let v: Vec<f64> = shape_of(i).into_iter().map(|(_, x)| x).collect();
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        v.into_iter().map(|x| if norm > 0.0 { x / norm } else { 0.0 }).collect()
+    };
+    let mut used = vec![false; real.len()];
+    for a in 0..real.len() {
+        if used[a] {
+            continue;
+        }
+        used[a] = true;
+        let (i, l1) = real[a];
+        let partner = (a + 1..real.len()).find(|b| {
+            !used[*b] && l1 < 0.0 && real[*b].1 < 0.0 && {
+                let (u, w) = (unit(i), unit(real[*b].0));
+                u.iter().zip(&w).map(|(x, y)| x * y).sum::<f64>().abs() > 1.0 - 1e-9
+            }
+        });
+        match partner {
+            Some(b) => {
+                used[b] = true;
+                let l2 = real[b].1;
+                let wn = (l1 * l2).sqrt();
+                out.push(Mode { kind: ModeKind::Overdamped, eigenvalue: c64::new(l1.max(l2), 0.0), omega_n: wn, freq_hz: wn / (2.0 * std::f64::consts::PI), omega_d: 0.0, zeta: Some(-(l1 + l2) / (2.0 * wn)), shape: shape_of(i) });
+            }
+            None => {
+                let kind = if l1 < 0.0 { ModeKind::Overdamped } else { ModeKind::Unstable };
+                out.push(Mode { kind, eigenvalue: c64::new(l1, 0.0), omega_n: l1.abs(), freq_hz: l1.abs() / (2.0 * std::f64::consts::PI), omega_d: 0.0, zeta: None, shape: shape_of(i) });
+            }
+        }
+    }
+    // −0 prints as "−0": an undamped mode has ζ = 0.
+    for m in &mut out {
+        if let Some(z) = &mut m.zeta {
+            if z.abs() < 1e-12 {
+                *z = 0.0;
+            }
         }
     }
     out.sort_by(|a, b| a.omega_n.total_cmp(&b.omega_n));
@@ -935,6 +966,25 @@ mod tests {
             }
         }
         assert!((best.0 - linear_peak).abs() <= 0.05 + 1e-9, "simulated peak at {} rad/s, linear at {linear_peak}", best.0);
+    }
+
+    /// The seed's damping comparison: three independent oscillators with
+    /// k = 16, m = 1 and ζ = 0.05, 1.5, 5. Each over-damped one is one mode
+    /// (its two real eigenvalues paired by their common shape) with its ζ;
+    /// all have ω_n = 4.
+    #[test]
+    fn overdamped_degrees_of_freedom_are_one_mode_each() {
+        let c = Compiled::from_source("d.vib", include_str!("../../examples/damping_comparison.vib")).expect("compiles");
+        let lin = linearize(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        let found = modes(&lin).unwrap();
+        assert_eq!(found.len(), 3, "{found:?}");
+        let mut zetas: Vec<f64> = found.iter().map(|m| m.zeta.unwrap()).collect();
+        zetas.sort_by(f64::total_cmp);
+        for (z, expected) in zetas.iter().zip([0.05, 1.5, 5.0]) {
+            assert!((z - expected).abs() < 1e-9, "ζ = {z} against {expected}");
+        }
+        assert!(found.iter().all(|m| (m.omega_n - 4.0).abs() < 1e-9));
+        assert_eq!(found.iter().filter(|m| m.kind == ModeKind::Overdamped).count(), 2);
     }
 
     /// A chain too large for per-frequency dense solves uses the sparse
