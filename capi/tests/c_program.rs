@@ -29,10 +29,12 @@ fn closed_form(k: f64) -> impl Fn(f64) -> f64 {
 }
 
 /// Builds `libvib.so` of this profile: `cargo test` builds the crate as an
-/// rlib for the tests, not its cdylib.
+/// rlib for the tests, not its cdylib. With the same selection of targets
+/// as `cargo test --workspace` (libraries and tests, so the same features),
+/// everything is already built and only the library is linked.
 fn build_library(lib: &std::path::Path) {
     let mut cargo = Command::new(env!("CARGO"));
-    cargo.args(["build", "--quiet", "-p", "vib-capi", "--lib"]).current_dir(root());
+    cargo.args(["build", "--quiet", "--workspace", "--lib", "--tests"]).current_dir(root());
     if lib.ends_with("release") {
         cargo.arg("--release");
     }
