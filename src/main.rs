@@ -289,8 +289,12 @@ fn run(cli: Cli) -> u8 {
             }
             let Some(model) = &c.model else { return 1 };
             let s = model.summary();
-            println!("{}", render::summary_paragraph(model, &input.file.display().to_string(), &s, c.balanced));
-            0
+            let text = render::summary_paragraph(model, &input.file.display().to_string(), &s, c.balanced) + "\n";
+            if emit(&text) {
+                0
+            } else {
+                1
+            }
         }
         Command::Flatten { input, json, stage: Stage::Reduced } => {
             let (c, reduced) = input.compile_reduced();
@@ -457,20 +461,23 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
         return 1;
     }
     let end = results.times.last().copied().unwrap_or(exp.start);
-    println!("wrote {} ({} variables, {} points, t = {} to {})", path.display(), results.names.len(), results.times.len(), exp.start, end);
+    // Standard output is collected and written once by `emit`, which
+    // survives a closed pipe (`vibc run … | head`).
+    let mut report = format!("wrote {} ({} variables, {} points, t = {} to {})\n", path.display(), results.names.len(), results.times.len(), exp.start, end);
     let unit_of = |n: &str| model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
     let plotted = if vars.is_empty() { &states[..] } else { vars };
     match plot::plot(&plot_path, &model.name, &results, plotted, &unit_of) {
-        Ok(()) => println!("plotted {}", plot_path.display()),
+        Ok(()) => report += &format!("plotted {}\n", plot_path.display()),
         Err(e) => eprintln!("vibc: cannot draw `{}`: {e}", plot_path.display()),
     }
     if stats {
         let s = &results.stats;
-        println!(
-            "steps {}, residual evaluations {}, Jacobian evaluations {}, error test failures {}, convergence failures {}, events {}, wall time {:.3} s",
+        report += &format!(
+            "steps {}, residual evaluations {}, Jacobian evaluations {}, error test failures {}, convergence failures {}, events {}, wall time {:.3} s\n",
             s.steps, s.residual_evals, s.jacobian_evals, s.error_test_failures, s.convergence_failures, results.events, wall.as_secs_f64()
         );
     }
+    let printed = emit(&report);
     match failure {
         None => 0,
         Some(e) => {
@@ -478,6 +485,7 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
             1
         }
     }
+    .max(if printed { 0 } else { 1 })
 }
 
 /// The JSON form of results: the time axis, one array per variable, and
