@@ -10,7 +10,9 @@ EXAMPLE ?= examples/spring_mass_damper.vib
 # a command on PATH or an absolute file path. A C compiler and linker are
 # needed by rustc itself; cmake and libclang build the vendored SUNDIALS of
 # the runtime (sundials-sys compiles it, bindgen reads its headers).
-SYSTEM_DEPS := cc:gcc cmake:cmake /usr/lib/llvm-14/lib/libclang.so:libclang-dev
+# Python 3 with venv runs FMPy, the independent FMI implementation the
+# FMU tests check vibc's FMUs with (pip installs it into target/fmpy-venv).
+SYSTEM_DEPS := cc:gcc cmake:cmake /usr/lib/llvm-14/lib/libclang.so:libclang-dev python3:python3
 
 .PHONY: run test deps build release bench snapshots clean
 
@@ -23,6 +25,8 @@ deps:
 	    *) command -v $$cmd >/dev/null 2>&1 || missing="$$missing $$pkg" ;; \
 	  esac; \
 	done; \
+	if command -v python3 >/dev/null 2>&1 && ! python3 -c 'import ensurepip, venv' >/dev/null 2>&1; then missing="$$missing python3-venv"; fi; \
+	if ! command -v python3 >/dev/null 2>&1; then missing="$$missing python3-venv"; fi; \
 	if [ -n "$$missing" ]; then \
 	  echo "installing system packages:$$missing"; \
 	  if [ "$$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi; \

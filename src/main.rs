@@ -3,6 +3,7 @@
 //! (0 success, 1 errors in the model, 2 bad command line).
 
 mod analysis;
+mod fmu;
 mod plot;
 mod render;
 mod sweep;
@@ -117,6 +118,20 @@ enum Command {
     },
     /// Simulate a model over a grid of parameter values, in parallel; write one row of metrics per run and plot them.
     Sweep(sweep::SweepArgs),
+    /// Export the model as an FMI 2.0 Co-Simulation FMU.
+    ExportFmu {
+        #[command(flatten)]
+        input: Input,
+        /// The FMU to write.
+        #[arg(short = 'o', long = "out", value_name = "FILE.fmu")]
+        out: PathBuf,
+        /// The FMI interface: `cs` (Co-Simulation; Model Exchange is not supported yet).
+        #[arg(long, default_value = "cs", value_name = "cs")]
+        kind: String,
+        /// The FMI version (2).
+        #[arg(long, default_value_t = 2)]
+        fmi: u32,
+    },
     /// Parse, instantiate and flatten a model and check that it is balanced.
     Check {
         #[command(flatten)]
@@ -281,6 +296,7 @@ fn run(cli: Cli) -> u8 {
             analysis::freqresp(&input, experiment, &u, &y, (from, to, points, linear), &at, out, plot, json)
         }
         Command::Sweep(args) => sweep::sweep(&args),
+        Command::ExportFmu { input, out, kind, fmi } => export_fmu(&input, &out, &kind, fmi),
         Command::Check { input } => {
             let c = input.compile();
             render::diagnostics(&c);
@@ -331,6 +347,35 @@ fn run(cli: Cli) -> u8 {
             } else {
                 0
             }
+        }
+    }
+}
+
+/// `vibc export-fmu`.
+fn export_fmu(input: &Input, out: &std::path::Path, kind: &str, fmi: u32) -> u8 {
+    if fmi != 2 {
+        eprintln!("error: --fmi {fmi}: only FMI 2.0 is supported");
+        return 2;
+    }
+    if kind != "cs" {
+        eprintln!("error: --kind {kind}: only Co-Simulation (`cs`) is supported yet");
+        return 2;
+    }
+    let (c, reduced) = input.compile_reduced();
+    render::diagnostics(&c);
+    let (Some(model), Some(system)) = (c.model, reduced) else { return 1 };
+    let compiled = vib_runtime::Compiled { model, system };
+    match fmu::export(&compiled, out) {
+        Ok(()) => {
+            if emit(&format!("wrote {} (FMI 2.0 Co-Simulation)\n", out.display())) {
+                0
+            } else {
+                1
+            }
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            1
         }
     }
 }

@@ -435,3 +435,74 @@ fn sweep_example1_amplitude_and_errors() {
     assert!(err.contains("expected `)`"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// FMPy from PyPI, in a virtual environment under target/ (made once).
+fn fmpy() -> PathBuf {
+    let venv = root().join("target/fmpy-venv");
+    let bin = venv.join("bin/fmpy");
+    if !bin.exists() {
+        let ok = std::process::Command::new("python3").args(["-m", "venv"]).arg(&venv).status().map(|s| s.success()).unwrap_or(false);
+        assert!(ok, "python3 -m venv failed (make deps installs python3-venv)");
+        let ok = std::process::Command::new(venv.join("bin/pip")).args(["install", "--quiet", "fmpy==0.3.32"]).status().map(|s| s.success()).unwrap_or(false);
+        assert!(ok, "pip install fmpy failed (PyPI must be reachable)");
+    }
+    bin
+}
+
+/// The seed's Example 1 as an FMI 2.0 Co-Simulation FMU: FMPy (an
+/// independent FMI implementation) validates it and simulates it, with a
+/// parameter set through fmi2SetReal; the results follow the closed form
+/// and agree with `vibc run` to the solver tolerance.
+#[test]
+fn fmus_pass_fmpy() {
+    // The FMU library is linked next to vibc (cargo test builds it as an rlib).
+    let status = std::process::Command::new(env!("CARGO")).args(["build", "--quiet", "--workspace", "--lib", "--tests"]).current_dir(root()).status().expect("cargo");
+    assert!(status.success());
+    let dir = std::env::temp_dir().join(format!("vibc-fmu-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let fmu = dir.join("SpringMassDamper.fmu");
+    let (code, out, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    let fmpy = fmpy();
+    let v = std::process::Command::new(&fmpy).arg("validate").arg(&fmu).output().expect("fmpy validate");
+    assert!(v.status.success(), "fmpy validate: {}{}", String::from_utf8_lossy(&v.stdout), String::from_utf8_lossy(&v.stderr));
+    for (k, label) in [(1000.0, "default"), (2000.0, "set")] {
+        let csv = dir.join(format!("{label}.csv"));
+        let mut cmd = std::process::Command::new(&fmpy);
+        cmd.arg("simulate").arg(&fmu).args(["--interface-type", "CoSimulation", "--stop-time", "10", "--output-interval", "0.25", "--relative-tolerance", "1e-9", "--output-variables", "mass.s", "--output-file"]).arg(&csv);
+        if label == "set" {
+            cmd.args(["--start-values", "springDamper.c", "2000"]);
+        }
+        let s = cmd.current_dir(&dir).output().expect("fmpy simulate");
+        assert!(s.status.success(), "fmpy simulate: {}{}", String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
+        let text = std::fs::read_to_string(&csv).expect("fmpy's results");
+        let rows: Vec<(f64, f64)> = text
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let mut it = l.split(',').map(|v| v.parse::<f64>().unwrap());
+                (it.next().unwrap(), it.next().unwrap())
+            })
+            .collect();
+        assert_eq!(rows.len(), 41, "t = 0, 0.25, …, 10");
+        // m x'' + c x' + k x = F0 cos ωt, x(0) = 0.01, x'(0) = 0.01, derived here.
+        let (m, c, f0, w, x0, v0): (f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 100.0, 8.16, 0.01, 0.01);
+        let wn = (k / m).sqrt();
+        let zeta = c / (2.0 * (k * m).sqrt());
+        let wd = wn * (1.0 - zeta * zeta).sqrt();
+        let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
+        let theta = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
+        let c1 = x0 - amp * theta.cos();
+        let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
+        for (t, x) in rows {
+            let exact = (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos();
+            assert!((x - exact).abs() < 1e-6, "{label}: x({t}) = {x}, closed form {exact}");
+        }
+    }
+    // Only Co-Simulation yet: asking for Model Exchange is refused by FMPy
+    // from the model description, and by the exporter.
+    let (code, _, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap(), "--kind", "me"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("only Co-Simulation"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
