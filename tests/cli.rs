@@ -499,6 +499,36 @@ fn fmus_pass_fmpy() {
             assert!((x - exact).abs() < 1e-6, "{label}: x({t}) = {x}, closed form {exact}");
         }
     }
+    // A model with an event (a step at t = 0.35): x' = −x + 2·step, so
+    // x = 2(1 − e^−(t − 0.35)) after the step; FMPy's communication points
+    // (every 0.1 s) do not hit the event, which the FMU handles inside.
+    let model = dir.join("step.vib");
+    std::fs::write(&model, "model StepResponse\n  Real x(start = 0, fixed = true);\n  Blocks.Step step(height = 2, startTime = 0.35);\nequation\n  der(x) = -x + step.y;\n  annotation(experiment(StopTime = 2));\nend StepResponse;\n").unwrap();
+    let step_fmu = dir.join("StepResponse.fmu");
+    let (code, out, err) = vibc(&["export-fmu", model.to_str().unwrap(), "-o", step_fmu.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    let v = std::process::Command::new(&fmpy).arg("validate").arg(&step_fmu).output().expect("fmpy validate");
+    assert!(v.status.success(), "fmpy validate: {}", String::from_utf8_lossy(&v.stdout));
+    let csv = dir.join("step.csv");
+    let s = std::process::Command::new(&fmpy)
+        .arg("simulate")
+        .arg(&step_fmu)
+        .args(["--interface-type", "CoSimulation", "--stop-time", "2", "--output-interval", "0.1", "--relative-tolerance", "1e-9", "--output-variables", "x", "--output-file"])
+        .arg(&csv)
+        .current_dir(&dir)
+        .output()
+        .expect("fmpy simulate");
+    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    let text = std::fs::read_to_string(&csv).expect("results");
+    let rows: Vec<(f64, f64)> = text.lines().skip(1).map(|l| {
+        let mut it = l.split(',').map(|v| v.parse::<f64>().unwrap());
+        (it.next().unwrap(), it.next().unwrap())
+    }).collect();
+    assert_eq!(rows.len(), 21);
+    for (t, x) in rows {
+        let exact = if t <= 0.35 { 0.0 } else { 2.0 * (1.0 - (-(t - 0.35f64)).exp()) };
+        assert!((x - exact).abs() < 1e-6, "x({t}) = {x}, exact {exact}");
+    }
     // Only Co-Simulation yet: asking for Model Exchange is refused by FMPy
     // from the model description, and by the exporter.
     let (code, _, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap(), "--kind", "me"]);
