@@ -1,4 +1,5 @@
-//! `vibc export-fmu`: a compiled model as an FMI 2.0 Co-Simulation FMU.
+//! `vibc export-fmu`: a compiled model as an FMI 2.0 FMU (Model Exchange,
+//! Co-Simulation, or both).
 //!
 //! The zip holds `modelDescription.xml` (from `vib_fmu::model_description`,
 //! so value references agree with the library), the prebuilt
@@ -31,12 +32,15 @@ fn identifier(name: &str) -> String {
 }
 
 /// Writes the FMU of `compiled` to `out`.
-pub fn export(compiled: &vib_runtime::Compiled, out: &Path) -> Result<(), String> {
+pub fn export(compiled: &vib_runtime::Compiled, out: &Path, me: bool, cs: bool) -> Result<(), String> {
+    if me && !vib_fmu::supports_model_exchange(compiled) {
+        return Err("this model cannot be exported for Model Exchange: one of its states is not a variable".into());
+    }
     let lib = std::fs::read(library()?).map_err(|e| format!("cannot read the FMU library: {e}"))?;
     let json = compiled.to_json();
     let guid = vib_fmu::guid(&json);
     let id = identifier(&compiled.model.name);
-    let description = vib_fmu::model_description(compiled, &id, &guid);
+    let description = vib_fmu::model_description(compiled, &id, &guid, me, cs);
     let file = std::fs::File::create(out).map_err(|e| format!("cannot write `{}`: {e}", out.display()))?;
     let mut zip = zip::ZipWriter::new(file);
     let options = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);

@@ -118,15 +118,15 @@ enum Command {
     },
     /// Simulate a model over a grid of parameter values, in parallel; write one row of metrics per run and plot them.
     Sweep(sweep::SweepArgs),
-    /// Export the model as an FMI 2.0 Co-Simulation FMU.
+    /// Export the model as an FMI 2.0 FMU (Model Exchange and Co-Simulation).
     ExportFmu {
         #[command(flatten)]
         input: Input,
         /// The FMU to write.
         #[arg(short = 'o', long = "out", value_name = "FILE.fmu")]
         out: PathBuf,
-        /// The FMI interface: `cs` (Co-Simulation; Model Exchange is not supported yet).
-        #[arg(long, default_value = "cs", value_name = "cs")]
+        /// The FMI interface: `cs` (Co-Simulation), `me` (Model Exchange) or `both`.
+        #[arg(long, default_value = "both", value_name = "cs|me|both")]
         kind: String,
         /// The FMI version (2).
         #[arg(long, default_value_t = 2)]
@@ -357,17 +357,23 @@ fn export_fmu(input: &Input, out: &std::path::Path, kind: &str, fmi: u32) -> u8 
         eprintln!("error: --fmi {fmi}: only FMI 2.0 is supported");
         return 2;
     }
-    if kind != "cs" {
-        eprintln!("error: --kind {kind}: only Co-Simulation (`cs`) is supported yet");
+    if !matches!(kind, "cs" | "me" | "both") {
+        eprintln!("error: --kind {kind}: `cs`, `me` or `both`");
         return 2;
     }
     let (c, reduced) = input.compile_reduced();
     render::diagnostics(&c);
     let (Some(model), Some(system)) = (c.model, reduced) else { return 1 };
     let compiled = vib_runtime::Compiled { model, system };
-    match fmu::export(&compiled, out) {
+    let (me, cs) = (kind != "cs", kind != "me");
+    let interfaces = match kind {
+        "cs" => "Co-Simulation",
+        "me" => "Model Exchange",
+        _ => "Model Exchange and Co-Simulation",
+    };
+    match fmu::export(&compiled, out, me, cs) {
         Ok(()) => {
-            if emit(&format!("wrote {} (FMI 2.0 Co-Simulation)\n", out.display())) {
+            if emit(&format!("wrote {} (FMI 2.0 {interfaces})\n", out.display())) {
                 0
             } else {
                 1

@@ -449,10 +449,11 @@ fn fmpy() -> PathBuf {
     bin
 }
 
-/// The seed's Example 1 as an FMI 2.0 Co-Simulation FMU: FMPy (an
-/// independent FMI implementation) validates it and simulates it, with a
-/// parameter set through fmi2SetReal; the results follow the closed form
-/// and agree with `vibc run` to the solver tolerance.
+/// The seed's Example 1 as an FMI 2.0 FMU: FMPy (an independent FMI
+/// implementation) validates it and simulates both interfaces (Model
+/// Exchange with FMPy's CVode, Co-Simulation with vibc's IDA inside), with
+/// a parameter set through fmi2SetReal; the results follow the closed form
+/// to the solvers' tolerance. Then a model with an event.
 #[test]
 fn fmus_pass_fmpy() {
     // The FMU library is linked next to vibc (cargo test builds it as an rlib).
@@ -466,10 +467,10 @@ fn fmus_pass_fmpy() {
     let fmpy = fmpy();
     let v = std::process::Command::new(&fmpy).arg("validate").arg(&fmu).output().expect("fmpy validate");
     assert!(v.status.success(), "fmpy validate: {}{}", String::from_utf8_lossy(&v.stdout), String::from_utf8_lossy(&v.stderr));
-    for (k, label) in [(1000.0, "default"), (2000.0, "set")] {
-        let csv = dir.join(format!("{label}.csv"));
+    for (k, label, interface) in [(1000.0, "default", "CoSimulation"), (2000.0, "set", "CoSimulation"), (1000.0, "default", "ModelExchange"), (2000.0, "set", "ModelExchange")] {
+        let csv = dir.join(format!("{label}-{interface}.csv"));
         let mut cmd = std::process::Command::new(&fmpy);
-        cmd.arg("simulate").arg(&fmu).args(["--interface-type", "CoSimulation", "--stop-time", "10", "--output-interval", "0.25", "--relative-tolerance", "1e-9", "--output-variables", "mass.s", "--output-file"]).arg(&csv);
+        cmd.arg("simulate").arg(&fmu).args(["--interface-type", interface, "--stop-time", "10", "--output-interval", "0.25", "--relative-tolerance", "1e-9", "--output-variables", "mass.s", "--output-file"]).arg(&csv);
         if label == "set" {
             cmd.args(["--start-values", "springDamper.c", "2000"]);
         }
@@ -496,7 +497,7 @@ fn fmus_pass_fmpy() {
         let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
         for (t, x) in rows {
             let exact = (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos();
-            assert!((x - exact).abs() < 1e-6, "{label}: x({t}) = {x}, closed form {exact}");
+            assert!((x - exact).abs() < 1e-6, "{label}, {interface}: x({t}) = {x}, closed form {exact}");
         }
     }
     // A model with an event (a step at t = 0.35): x' = −x + 2·step, so
@@ -509,30 +510,40 @@ fn fmus_pass_fmpy() {
     assert_eq!(code, 0, "{out}{err}");
     let v = std::process::Command::new(&fmpy).arg("validate").arg(&step_fmu).output().expect("fmpy validate");
     assert!(v.status.success(), "fmpy validate: {}", String::from_utf8_lossy(&v.stdout));
-    let csv = dir.join("step.csv");
-    let s = std::process::Command::new(&fmpy)
-        .arg("simulate")
-        .arg(&step_fmu)
-        .args(["--interface-type", "CoSimulation", "--stop-time", "2", "--output-interval", "0.1", "--relative-tolerance", "1e-9", "--output-variables", "x", "--output-file"])
-        .arg(&csv)
-        .current_dir(&dir)
-        .output()
-        .expect("fmpy simulate");
-    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
-    let text = std::fs::read_to_string(&csv).expect("results");
-    let rows: Vec<(f64, f64)> = text.lines().skip(1).map(|l| {
-        let mut it = l.split(',').map(|v| v.parse::<f64>().unwrap());
-        (it.next().unwrap(), it.next().unwrap())
-    }).collect();
-    assert_eq!(rows.len(), 21);
-    for (t, x) in rows {
-        let exact = if t <= 0.35 { 0.0 } else { 2.0 * (1.0 - (-(t - 0.35f64)).exp()) };
-        assert!((x - exact).abs() < 1e-6, "x({t}) = {x}, exact {exact}");
+    for interface in ["CoSimulation", "ModelExchange"] {
+        let csv = dir.join(format!("step-{interface}.csv"));
+        let s = std::process::Command::new(&fmpy)
+            .arg("simulate")
+            .arg(&step_fmu)
+            .args(["--interface-type", interface, "--stop-time", "2", "--output-interval", "0.1", "--relative-tolerance", "1e-9", "--output-variables", "x", "--output-file"])
+            .arg(&csv)
+            .current_dir(&dir)
+            .output()
+            .expect("fmpy simulate");
+        assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+        let text = std::fs::read_to_string(&csv).expect("results");
+        let rows: Vec<(f64, f64)> = text
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let mut it = l.split(',').map(|v| v.parse::<f64>().unwrap());
+                (it.next().unwrap(), it.next().unwrap())
+            })
+            .collect();
+        assert_eq!(rows.len(), 21);
+        for (t, x) in rows {
+            let exact = if t <= 0.35 { 0.0 } else { 2.0 * (1.0 - (-(t - 0.35f64)).exp()) };
+            assert!((x - exact).abs() < 1e-6, "{interface}: x({t}) = {x}, exact {exact}");
+        }
     }
-    // Only Co-Simulation yet: asking for Model Exchange is refused by FMPy
-    // from the model description, and by the exporter.
-    let (code, _, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap(), "--kind", "me"]);
+    // One interface only: the other is not in the model description.
+    let cs_only = dir.join("cs.fmu");
+    let (code, _, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", cs_only.to_str().unwrap(), "--kind", "cs"]);
+    assert_eq!(code, 0, "{err}");
+    let s = std::process::Command::new(&fmpy).arg("simulate").arg(&cs_only).args(["--interface-type", "ModelExchange"]).current_dir(&dir).output().expect("fmpy");
+    assert!(!s.status.success(), "a Co-Simulation-only FMU has no Model Exchange");
+    let (code, _, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap(), "--kind", "xx"]);
     assert_eq!(code, 2);
-    assert!(err.contains("only Co-Simulation"), "{err}");
+    assert!(err.contains("`cs`, `me` or `both`"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -1,4 +1,5 @@
-//! vib-fmu: the shared library inside a vibc FMU (FMI 2.0 Co-Simulation).
+//! vib-fmu: the shared library inside a vibc FMU (FMI 2.0 Model Exchange
+//! and Co-Simulation).
 //!
 //! In: fmi2 calls from an FMI importer (a co-simulation master), and the
 //! compiled model the exporter put in the FMU's `resources/model.json`.
@@ -9,8 +10,12 @@
 //! not trust an instance pointer it did not hand out, and must not do
 //! numerics of its own: it drives `vib_runtime`'s `Session`.
 //!
-//! Model Exchange is not provided yet: its functions exist (the standard's
-//! full set is exported) and return `fmi2Error` with a logged message.
+//! Co-Simulation advances a `Session` (IDA inside `fmi2DoStep`). Model
+//! Exchange presents the states and their derivatives: `Dynamics` solves
+//! the algebraic part for the importer's (t, x). There are no event
+//! indicators yet: relations are evaluated as they are, and the importer's
+//! integrator steps over their switches. FMU states and directional
+//! derivatives return `fmi2Error` with a message.
 
 use std::collections::HashSet;
 use std::ffi::{c_char, c_int, c_void, CStr, CString};
@@ -34,6 +39,9 @@ pub enum Kind {
     Parameter(VarId, f64),
     /// A recorded variable: its column in the simulation's results.
     Variable(usize),
+    /// The derivative of state `k` (Model Exchange), with the value
+    /// reference of the state.
+    Derivative(usize, u32),
 }
 
 /// A variable of the FMU, value reference = its index.
@@ -66,7 +74,19 @@ pub fn variables(c: &Compiled) -> Vec<FmuVar> {
         let (unit, description) = i.map(describe).unwrap_or((None, None));
         out.push(FmuVar { name: name.to_string(), kind: Kind::Variable(k), unit, description });
     }
+    // The states' derivatives, for Model Exchange.
+    for (k, s) in c.system.states.iter().enumerate() {
+        let name = c.system.sym_name(*s);
+        if let Some(vr) = out.iter().position(|v| v.name == name) {
+            out.push(FmuVar { name: format!("der({name})"), kind: Kind::Derivative(k, vr as u32), unit: None, description: None });
+        }
+    }
     out
+}
+
+/// Can the model be exported for Model Exchange (every state a variable)?
+pub fn supports_model_exchange(c: &Compiled) -> bool {
+    variables(c).iter().filter(|v| matches!(v.kind, Kind::Derivative(..))).count() == c.system.states.len()
 }
 
 /// A stable GUID for a compiled model (from its JSON).
@@ -81,8 +101,9 @@ fn xml_escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
-/// `modelDescription.xml` for a Co-Simulation FMU.
-pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str) -> String {
+/// `modelDescription.xml`, with the Model Exchange and/or Co-Simulation
+/// interface.
+pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: bool, cs: bool) -> String {
     let exp = c.experiment();
     let mut x = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     x += &format!(
@@ -91,8 +112,14 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str) -> St
         xml_escape(c.model.doc.as_deref().unwrap_or("")),
         env!("CARGO_PKG_VERSION")
     );
-    x += &format!("  <CoSimulation modelIdentifier=\"{}\" canHandleVariableCommunicationStepSize=\"true\" canBeInstantiatedOnlyOncePerProcess=\"false\" canNotUseMemoryManagementFunctions=\"true\"/>\n", xml_escape(model_identifier));
     let vars = variables(c);
+    let me = me && supports_model_exchange(c);
+    if me {
+        x += &format!("  <ModelExchange modelIdentifier=\"{}\" canNotUseMemoryManagementFunctions=\"true\"/>\n", xml_escape(model_identifier));
+    }
+    if cs {
+        x += &format!("  <CoSimulation modelIdentifier=\"{}\" canHandleVariableCommunicationStepSize=\"true\" canBeInstantiatedOnlyOncePerProcess=\"false\" canNotUseMemoryManagementFunctions=\"true\"/>\n", xml_escape(model_identifier));
+    }
     let mut units: Vec<&str> = vars.iter().filter_map(|v| v.unit.as_deref()).collect();
     units.sort_unstable();
     units.dedup();
@@ -115,9 +142,30 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str) -> St
             Kind::Variable(_) => {
                 x += &format!("    <ScalarVariable name=\"{}\" valueReference=\"{vr}\" causality=\"local\" variability=\"continuous\"{desc}>\n      <Real{unit}/>\n    </ScalarVariable>\n", xml_escape(&v.name));
             }
+            Kind::Derivative(_, state) => {
+                x += &format!("    <ScalarVariable name=\"{}\" valueReference=\"{vr}\" causality=\"local\" variability=\"continuous\">\n      <Real derivative=\"{}\"/>\n    </ScalarVariable>\n", xml_escape(&v.name), state + 1);
+            }
         }
     }
-    x += "  </ModelVariables>\n  <ModelStructure>\n  </ModelStructure>\n</fmiModelDescription>\n";
+    x += "  </ModelVariables>\n  <ModelStructure>\n";
+    let derivatives: Vec<usize> = vars.iter().enumerate().filter(|(_, v)| matches!(v.kind, Kind::Derivative(..))).map(|(i, _)| i + 1).collect();
+    if !derivatives.is_empty() && me {
+        x += "    <Derivatives>\n";
+        for i in &derivatives {
+            x += &format!("      <Unknown index=\"{i}\"/>\n");
+        }
+        x += "    </Derivatives>\n    <InitialUnknowns>\n";
+        // The states (no start: calculated at initialization) and their
+        // derivatives, in index order.
+        let mut initial: Vec<usize> = vars.iter().filter_map(|v| if let Kind::Derivative(_, s) = v.kind { Some(s as usize + 1) } else { None }).collect();
+        initial.extend(&derivatives);
+        initial.sort_unstable();
+        for i in initial {
+            x += &format!("      <Unknown index=\"{i}\"/>\n");
+        }
+        x += "    </InitialUnknowns>\n";
+    }
+    x += "  </ModelStructure>\n</fmiModelDescription>\n";
     x
 }
 
@@ -157,6 +205,13 @@ pub struct Instance {
     /// The recorded variables at the session's current time.
     current: Vec<f64>,
     stage: Stage,
+    /// Model Exchange: the model as an ODE, its time and states, and
+    /// whether the unknowns must be solved for again.
+    me: bool,
+    dynamics: Option<vib_runtime::linear::Dynamics>,
+    me_time: f64,
+    me_states: Vec<f64>,
+    dirty: bool,
 }
 
 static LIVE: Mutex<Option<HashSet<usize>>> = Mutex::new(None);
@@ -185,6 +240,17 @@ impl Instance {
         if let Some(s) = &mut self.session {
             self.current = s.values();
         }
+    }
+
+    /// Model Exchange: the unknowns at the current (t, x).
+    fn solve(&mut self) -> Result<(), String> {
+        if self.dirty {
+            let (t, x) = (self.me_time, self.me_states.clone());
+            let d = self.dynamics.as_mut().ok_or("not initialized")?;
+            d.set(t, &x)?;
+            self.dirty = false;
+        }
+        Ok(())
     }
 }
 
@@ -276,8 +342,8 @@ pub unsafe extern "C" fn fmi2Instantiate(
             }
         };
         let _ = logging_on;
-        if fmu_type != 1 {
-            report("this FMU supports Co-Simulation only (Model Exchange is not implemented yet)");
+        if fmu_type != 0 && fmu_type != 1 {
+            report("unknown FMU type");
             return std::ptr::null_mut();
         }
         let compiled = match cstr(resource_location).ok_or_else(|| "no resource location".to_string()).and_then(load) {
@@ -289,6 +355,10 @@ pub unsafe extern "C" fn fmi2Instantiate(
         };
         if cstr(fmu_guid) != Some(&guid(&compiled.to_json())) {
             report("the GUID does not match this FMU's model");
+            return std::ptr::null_mut();
+        }
+        if fmu_type == 0 && !supports_model_exchange(&compiled) {
+            report("this model cannot be exported for Model Exchange (a state is not a variable)");
             return std::ptr::null_mut();
         }
         let vars = variables(&compiled);
@@ -305,6 +375,11 @@ pub unsafe extern "C" fn fmi2Instantiate(
             session: None,
             current: Vec::new(),
             stage: Stage::Instantiated,
+            me: fmu_type == 0,
+            dynamics: None,
+            me_time: 0.0,
+            me_states: Vec::new(),
+            dirty: false,
         });
         let p = Box::into_raw(inst) as *mut c_void;
         if let Ok(mut l) = LIVE.lock() {
@@ -368,6 +443,22 @@ pub extern "C" fn fmi2ExitInitializationMode(c: *mut c_void) -> Status {
             exp.solver.rtol = t;
         }
         exp.parameters = i.parameters.clone();
+        if i.me {
+            return match vib_runtime::linear::Dynamics::new(&i.compiled.model, &exp) {
+                Ok(d) => {
+                    i.me_time = exp.start;
+                    i.me_states = d.state().to_vec();
+                    i.dynamics = Some(d);
+                    i.dirty = false;
+                    i.stage = Stage::Stepping;
+                    OK
+                }
+                Err(e) => {
+                    i.stage = Stage::Failed;
+                    i.fail(&format!("initialization failed: {e}"))
+                }
+            };
+        }
         match i.compiled.simulator().start(&exp) {
             Ok(s) => {
                 i.session = Some(s);
@@ -395,6 +486,7 @@ pub extern "C" fn fmi2Terminate(c: *mut c_void) -> Status {
 pub extern "C" fn fmi2Reset(c: *mut c_void) -> Status {
     with(c, |i| {
         i.session = None;
+        i.dynamics = None;
         i.parameters.clear();
         i.current.clear();
         i.stage = Stage::Instantiated;
@@ -413,13 +505,27 @@ pub unsafe extern "C" fn fmi2GetReal(c: *mut c_void, vr: *const u32, n: usize, v
         for k in 0..n {
             // SAFETY: n elements, checked non-NULL.
             let r = unsafe { *vr.add(k) } as usize;
-            let Some(var) = i.vars.get(r) else { return i.fail(&format!("fmi2GetReal: unknown value reference {r}")) };
+            let Some(var) = i.vars.get(r).cloned() else { return i.fail(&format!("fmi2GetReal: unknown value reference {r}")) };
             let x = match &var.kind {
                 Kind::Parameter(id, start) => i.parameters.iter().find(|(p, _)| p == id).map(|p| p.1).unwrap_or(*start),
+                _ if i.me => {
+                    if let Err(e) = i.solve() {
+                        return i.fail(&format!("fmi2GetReal: {e}"));
+                    }
+                    let Some(d) = &i.dynamics else { return i.fail(&format!("fmi2GetReal: `{}` has no value before initialization ends", var.name)) };
+                    match &var.kind {
+                        Kind::Derivative(k, _) => d.derivatives()[*k],
+                        _ => match d.value(&var.name) {
+                            Some(x) => x,
+                            None => return i.fail(&format!("fmi2GetReal: `{}` cannot be evaluated", var.name)),
+                        },
+                    }
+                }
                 Kind::Variable(col) => match i.current.get(*col) {
                     Some(x) => *x,
                     None => return i.fail(&format!("fmi2GetReal: `{}` has no value before initialization ends", var.name)),
                 },
+                Kind::Derivative(..) => return i.fail("fmi2GetReal: derivatives are Model Exchange variables"),
             };
             // SAFETY: as above.
             unsafe { *value.add(k) = x };
@@ -449,7 +555,7 @@ pub unsafe extern "C" fn fmi2SetReal(c: *mut c_void, vr: *const u32, n: usize, v
                     i.parameters.push((id, x));
                 }
                 Kind::Parameter(..) => return i.fail(&format!("fmi2SetReal: `{}` is a fixed parameter: set it before initialization", var.name)),
-                Kind::Variable(_) => return i.fail(&format!("fmi2SetReal: `{}` is computed by the model and cannot be set", var.name)),
+                Kind::Variable(_) | Kind::Derivative(..) => return i.fail(&format!("fmi2SetReal: `{}` is computed by the model and cannot be set", var.name)),
             }
         }
         OK
@@ -500,6 +606,151 @@ pub unsafe extern "C" fn fmi2GetRealStatus(c: *mut c_void, kind: c_int, value: *
     })
 }
 
+// ------------------------------------------------------------ Model Exchange
+
+fn me_only(i: &mut Instance, what: &str) -> Option<Status> {
+    if !i.me {
+        return Some(i.fail(&format!("{what} is a Model Exchange function; this instance is Co-Simulation")));
+    }
+    if i.stage != Stage::Stepping {
+        return Some(i.fail(&format!("{what}: not initialized (or terminated)")));
+    }
+    None
+}
+
+#[no_mangle]
+pub extern "C" fn fmi2EnterEventMode(c: *mut c_void) -> Status {
+    with(c, |i| me_only(i, "fmi2EnterEventMode").unwrap_or(OK))
+}
+
+#[no_mangle]
+pub extern "C" fn fmi2EnterContinuousTimeMode(c: *mut c_void) -> Status {
+    with(c, |i| me_only(i, "fmi2EnterContinuousTimeMode").unwrap_or(OK))
+}
+
+/// fmi2EventInfo.
+#[repr(C)]
+pub struct EventInfo {
+    new_discrete_states_needed: c_int,
+    terminate_simulation: c_int,
+    nominals_changed: c_int,
+    values_changed: c_int,
+    next_event_time_defined: c_int,
+    next_event_time: f64,
+}
+
+/// # Safety
+/// FMI's contract: `info` points to an fmi2EventInfo.
+#[no_mangle]
+pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventInfo) -> Status {
+    with(c, |i| {
+        if let Some(s) = me_only(i, "fmi2NewDiscreteStates") {
+            return s;
+        }
+        if info.is_null() {
+            return i.fail("fmi2NewDiscreteStates: NULL event info");
+        }
+        // No discrete states, no time events announced.
+        // SAFETY: checked non-NULL.
+        unsafe { *info = EventInfo { new_discrete_states_needed: 0, terminate_simulation: 0, nominals_changed: 0, values_changed: 0, next_event_time_defined: 0, next_event_time: 0.0 } };
+        OK
+    })
+}
+
+/// # Safety
+/// FMI's contract.
+#[no_mangle]
+pub unsafe extern "C" fn fmi2CompletedIntegratorStep(c: *mut c_void, _no_set: c_int, enter_event: *mut c_int, terminate: *mut c_int) -> Status {
+    with(c, |i| {
+        if let Some(s) = me_only(i, "fmi2CompletedIntegratorStep") {
+            return s;
+        }
+        // SAFETY: FMI passes writable flags (checked non-NULL).
+        unsafe {
+            if !enter_event.is_null() {
+                *enter_event = 0;
+            }
+            if !terminate.is_null() {
+                *terminate = 0;
+            }
+        }
+        OK
+    })
+}
+
+#[no_mangle]
+pub extern "C" fn fmi2SetTime(c: *mut c_void, t: f64) -> Status {
+    with(c, |i| {
+        if !i.me {
+            return i.fail("fmi2SetTime is a Model Exchange function");
+        }
+        i.me_time = t;
+        i.dirty = true;
+        OK
+    })
+}
+
+/// # Safety
+/// FMI's contract: `x` points to `n` values.
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetContinuousStates(c: *mut c_void, x: *const f64, n: usize) -> Status {
+    with(c, |i| {
+        if let Some(s) = me_only(i, "fmi2SetContinuousStates") {
+            return s;
+        }
+        if n != i.me_states.len() || (n > 0 && x.is_null()) {
+            return i.fail(&format!("fmi2SetContinuousStates: {n} states given, the model has {}", i.me_states.len()));
+        }
+        for k in 0..n {
+            // SAFETY: n values, checked non-NULL.
+            i.me_states[k] = unsafe { *x.add(k) };
+        }
+        i.dirty = true;
+        OK
+    })
+}
+
+/// Copies `n` values of `get(instance)` into `out`.
+fn copy_out(c: *mut c_void, what: &str, out: *mut f64, n: usize, get: fn(&Instance) -> Vec<f64>) -> Status {
+    with(c, |i| {
+        if let Some(s) = me_only(i, what) {
+            return s;
+        }
+        if let Err(e) = i.solve() {
+            return i.fail(&format!("{what}: {e}"));
+        }
+        let v = get(i);
+        if n != v.len() || (n > 0 && out.is_null()) {
+            return i.fail(&format!("{what}: {n} values asked for, the model has {}", v.len()));
+        }
+        for (k, x) in v.iter().enumerate() {
+            // SAFETY: n values, checked non-NULL.
+            unsafe { *out.add(k) = *x };
+        }
+        OK
+    })
+}
+
+#[no_mangle]
+pub extern "C" fn fmi2GetDerivatives(c: *mut c_void, dx: *mut f64, n: usize) -> Status {
+    copy_out(c, "fmi2GetDerivatives", dx, n, |i| i.dynamics.as_ref().map(|d| d.derivatives().to_vec()).unwrap_or_default())
+}
+
+#[no_mangle]
+pub extern "C" fn fmi2GetContinuousStates(c: *mut c_void, x: *mut f64, n: usize) -> Status {
+    copy_out(c, "fmi2GetContinuousStates", x, n, |i| i.me_states.clone())
+}
+
+#[no_mangle]
+pub extern "C" fn fmi2GetNominalsOfContinuousStates(c: *mut c_void, x: *mut f64, n: usize) -> Status {
+    copy_out(c, "fmi2GetNominalsOfContinuousStates", x, n, |i| vec![1.0; i.me_states.len()])
+}
+
+#[no_mangle]
+pub extern "C" fn fmi2GetEventIndicators(c: *mut c_void, _z: *mut f64, n: usize) -> Status {
+    with(c, |i| if n == 0 { OK } else { i.fail("fmi2GetEventIndicators: this FMU has no event indicators") })
+}
+
 macro_rules! unsupported {
     ($($name:ident($($arg:ident: $ty:ty),*)),* $(,)?) => {
         $(
@@ -534,16 +785,6 @@ unsupported!(
     fmi2GetIntegerStatus(kind: c_int, v: *mut c_int),
     fmi2GetBooleanStatus(kind: c_int, v: *mut c_int),
     fmi2GetStringStatus(kind: c_int, v: *mut *const c_char),
-    fmi2EnterEventMode(),
-    fmi2NewDiscreteStates(info: *mut c_void),
-    fmi2EnterContinuousTimeMode(),
-    fmi2CompletedIntegratorStep(no_set: c_int, enter_event: *mut c_int, terminate: *mut c_int),
-    fmi2SetTime(t: f64),
-    fmi2SetContinuousStates(x: *const f64, n: usize),
-    fmi2GetDerivatives(dx: *mut f64, n: usize),
-    fmi2GetEventIndicators(z: *mut f64, n: usize),
-    fmi2GetContinuousStates(x: *mut f64, n: usize),
-    fmi2GetNominalsOfContinuousStates(x: *mut f64, n: usize),
 );
 
 #[cfg(test)]
@@ -559,6 +800,77 @@ mod tests {
         assert!(load("file:///nonexistent/resources").err().unwrap().contains("cannot read /nonexistent/resources/model.json"));
         assert!(load("file:/nonexistent/resources").err().unwrap().contains("/nonexistent/resources/model.json"));
         assert_eq!(WARNING, 1);
+    }
+
+    thread_local! {
+        static MESSAGES: std::cell::RefCell<Vec<String>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+
+    /// A logger for the tests. FMI's logger is variadic, which stable Rust
+    /// cannot define; this one takes the one argument vibc ever passes (the
+    /// message for the "%s" format), which the x86-64 and AArch64 calling
+    /// conventions pass exactly as for a variadic call.
+    unsafe extern "C" fn record(_env: *mut c_void, _name: *const c_char, status: Status, _cat: *const c_char, _fmt: *const c_char, message: *const c_char) {
+        let m = unsafe { CStr::from_ptr(message) }.to_string_lossy().into_owned();
+        MESSAGES.with(|v| v.borrow_mut().push(format!("{status}: {m}")));
+    }
+
+    fn last_message() -> String {
+        MESSAGES.with(|v| v.borrow().last().cloned().unwrap_or_default())
+    }
+
+    /// Bad calls return fmi2Error with a message through the logger:
+    /// unknown value references, setting computed variables, calls in the
+    /// wrong state, a wrong GUID, a model that fails to initialize.
+    #[test]
+    fn bad_calls_are_errors_with_messages() {
+        let dir = std::env::temp_dir().join(format!("vib-fmu-unit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let src = "model Bad\n  parameter Real a = 1;\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = -x/a;\nend Bad;\n";
+        let compiled = Compiled::from_source("bad.vib", src).unwrap();
+        std::fs::write(dir.join("model.json"), compiled.to_json()).unwrap();
+        let g = CString::new(guid(&compiled.to_json())).unwrap();
+        let location = CString::new(format!("file://{}", dir.display())).unwrap();
+        // SAFETY: the signature differs only in the variadic tail; see `record`.
+        let logger: Logger = unsafe { std::mem::transmute(record as unsafe extern "C" fn(*mut c_void, *const c_char, Status, *const c_char, *const c_char, *const c_char)) };
+        let callbacks = CallbackFunctions { logger: Some(logger), allocate_memory: None, free_memory: None, step_finished: None, component_environment: std::ptr::null_mut() };
+        let name = c"unit";
+        let wrong = unsafe { fmi2Instantiate(name.as_ptr(), 1, c"{nope}".as_ptr(), location.as_ptr(), &callbacks, 0, 0) };
+        assert!(wrong.is_null());
+        assert!(last_message().contains("GUID does not match"), "{}", last_message());
+        let c = unsafe { fmi2Instantiate(name.as_ptr(), 1, g.as_ptr(), location.as_ptr(), &callbacks, 0, 0) };
+        assert!(!c.is_null());
+        assert_eq!(fmi2DoStep(c, 0.0, 0.1, 0), ERROR);
+        assert!(last_message().contains("not initialized"));
+        let mut v = 0.0;
+        assert_eq!(unsafe { fmi2GetReal(c, &999, 1, &mut v) }, ERROR);
+        assert!(last_message().contains("unknown value reference 999"));
+        let vars = variables(&compiled);
+        let x = vars.iter().position(|v| v.name == "x").unwrap() as u32;
+        let a = vars.iter().position(|v| v.name == "a").unwrap() as u32;
+        assert_eq!(unsafe { fmi2SetReal(c, &x, 1, &2.0) }, ERROR);
+        assert!(last_message().contains("computed by the model"));
+        // a = 0 makes der(x) = −x/0: initialization fails, with a reason.
+        assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &0.0) }, OK);
+        assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 1, 1.0), OK);
+        assert_eq!(fmi2EnterInitializationMode(c), OK);
+        assert_eq!(fmi2ExitInitializationMode(c), ERROR);
+        assert!(last_message().contains("initialization failed"), "{}", last_message());
+        assert_eq!(fmi2DoStep(c, 0.0, 0.1, 0), ERROR);
+        // Reset, a good value, and it runs: x(1) = e^−1 with a = 1.
+        assert_eq!(fmi2Reset(c), OK);
+        assert_eq!(fmi2SetupExperiment(c, 1, 1e-9, 0.0, 1, 1.0), OK);
+        assert_eq!(fmi2EnterInitializationMode(c), OK);
+        assert_eq!(fmi2ExitInitializationMode(c), OK);
+        assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &5.0) }, ERROR, "a fixed parameter after initialization");
+        assert_eq!(fmi2DoStep(c, 0.0, 1.0, 0), OK);
+        assert_eq!(unsafe { fmi2GetReal(c, &x, 1, &mut v) }, OK);
+        assert!((v - (-1.0f64).exp()).abs() < 1e-6, "{v}");
+        assert_eq!(fmi2DoStep(c, 0.5, 0.1, 0), ERROR, "a communication point that is not the FMU's time");
+        assert_eq!(fmi2SetTime(c, 0.0), ERROR, "a Model Exchange call on a Co-Simulation instance");
+        fmi2FreeInstance(c);
+        assert_eq!(fmi2DoStep(c, 1.0, 0.1, 0), ERROR, "a freed instance");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     /// The GUID changes with the model and is in the 8-4-4-4-12 form.

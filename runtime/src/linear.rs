@@ -1020,3 +1020,65 @@ mod tests {
         (0..ns).map(|k| c64::new(lin.c[(o, k)], 0.0) * x[(k, 0)]).fold(c64::new(lin.d[(o, i)], 0.0), |a, v| a + v)
     }
 }
+
+/// The model as an ODE in its states, for Model Exchange: given the time
+/// and the states, the unknowns the integrator would solve for (state
+/// derivatives, algebraic unknowns) by Newton's method, and any variable.
+pub struct Dynamics {
+    sys: ReducedSystem,
+    jac: Jacobians,
+    values: Vec<f64>,
+    /// The states' names (what `set_state` takes, in order).
+    pub states: Vec<String>,
+    y: Vec<f64>,
+    yp: Vec<f64>,
+    t: f64,
+    /// Expressions of the variables that can be read.
+    readable: rustc_hash::FxHashMap<String, ExprId>,
+}
+
+impl Dynamics {
+    /// At the consistent initial point of `exp`.
+    pub fn new(model: &FlatModel, exp: &Experiment) -> Result<Dynamics, String> {
+        let mut sys = reduce_model(model, &mut Vec::new()).map_err(|d| d.message)?;
+        let mut sim = Simulator::new(model, sys.clone());
+        let (values, y, yp) = sim.initial_point(exp).map_err(|e| e.to_string())?;
+        let states = sys.states.iter().map(|s| sys.sym_name(*s)).collect();
+        let jac = Jacobians::new(&mut sys, &[]);
+        let names: Vec<String> = sim.variable_names().map(String::from).collect();
+        let mut readable = rustc_hash::FxHashMap::default();
+        for n in names {
+            if let Ok(e) = output_expr(&mut sys, &n) {
+                readable.insert(n, e);
+            }
+        }
+        Ok(Dynamics { sys, jac, values, states, y, yp, t: exp.start, readable })
+    }
+
+    /// The current states.
+    pub fn state(&self) -> &[f64] {
+        &self.y[..self.sys.states.len()]
+    }
+
+    /// The derivatives of the states at the current point.
+    pub fn derivatives(&self) -> &[f64] {
+        &self.yp[..self.sys.states.len()]
+    }
+
+    /// Moves to (t, x) and solves for the other unknowns there.
+    pub fn set(&mut self, t: f64, x: &[f64]) -> Result<(), String> {
+        let ns = self.sys.states.len();
+        if x.len() != ns {
+            return Err(format!("{} states given, the model has {ns}", x.len()));
+        }
+        self.t = t;
+        self.y[..ns].copy_from_slice(x);
+        self.jac.solve_unknowns(&self.sys, &self.values, t, &mut self.y, &mut self.yp, false)
+    }
+
+    /// A variable's value at the current point.
+    pub fn value(&self, name: &str) -> Option<f64> {
+        let e = *self.readable.get(name)?;
+        Some(self.sys.pool.eval(e, &|s| self.jac.value(s, &self.values, &self.y, &self.yp), self.t))
+    }
+}
