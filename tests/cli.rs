@@ -436,6 +436,18 @@ fn sweep_example1_amplitude_and_errors() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// (time, value) rows of a two-column CSV with a header (FMPy's output).
+fn time_series(csv: &Path) -> Vec<(f64, f64)> {
+    let text = std::fs::read_to_string(csv).expect("fmpy's results");
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let mut it = l.split(',').map(|v| v.parse::<f64>().expect("a number"));
+            (it.next().expect("time"), it.next().expect("value"))
+        })
+        .collect()
+}
+
 /// FMPy from PyPI, in a virtual environment under target/ (made once).
 fn fmpy() -> PathBuf {
     let venv = root().join("target/fmpy-venv");
@@ -476,15 +488,7 @@ fn fmus_pass_fmpy() {
         }
         let s = cmd.current_dir(&dir).output().expect("fmpy simulate");
         assert!(s.status.success(), "fmpy simulate: {}{}", String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
-        let text = std::fs::read_to_string(&csv).expect("fmpy's results");
-        let rows: Vec<(f64, f64)> = text
-            .lines()
-            .skip(1)
-            .map(|l| {
-                let mut it = l.split(',').map(|v| v.parse::<f64>().unwrap());
-                (it.next().unwrap(), it.next().unwrap())
-            })
-            .collect();
+        let rows = time_series(&csv);
         assert_eq!(rows.len(), 41, "t = 0, 0.25, …, 10");
         // m x'' + c x' + k x = F0 cos ωt, x(0) = 0.01, x'(0) = 0.01, derived here.
         let (m, c, f0, w, x0, v0): (f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 100.0, 8.16, 0.01, 0.01);
@@ -521,15 +525,7 @@ fn fmus_pass_fmpy() {
             .output()
             .expect("fmpy simulate");
         assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
-        let text = std::fs::read_to_string(&csv).expect("results");
-        let rows: Vec<(f64, f64)> = text
-            .lines()
-            .skip(1)
-            .map(|l| {
-                let mut it = l.split(',').map(|v| v.parse::<f64>().unwrap());
-                (it.next().unwrap(), it.next().unwrap())
-            })
-            .collect();
+        let rows = time_series(&csv);
         assert_eq!(rows.len(), 21);
         for (t, x) in rows {
             let exact = if t <= 0.35 { 0.0 } else { 2.0 * (1.0 - (-(t - 0.35f64)).exp()) };
