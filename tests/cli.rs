@@ -526,7 +526,13 @@ fn fmus_pass_fmpy() {
             .expect("fmpy simulate");
         assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
         let rows = time_series(&csv);
-        assert_eq!(rows.len(), 21);
+        if interface == "ModelExchange" {
+            // The relation is an event indicator: FMPy stops at the step
+            // and records it (before and after), besides the 21 points.
+            assert!(rows.iter().filter(|r| (r.0 - 0.35).abs() < 1e-9).count() >= 2, "an event at t = 0.35: {rows:?}");
+        } else {
+            assert_eq!(rows.len(), 21);
+        }
         for (t, x) in rows {
             let exact = if t <= 0.35 { 0.0 } else { 2.0 * (1.0 - (-(t - 0.35f64)).exp()) };
             assert!((x - exact).abs() < 1e-6, "{interface}: x({t}) = {x}, exact {exact}");

@@ -12,9 +12,10 @@
 //!
 //! Co-Simulation advances a `Session` (IDA inside `fmi2DoStep`). Model
 //! Exchange presents the states and their derivatives: `Dynamics` solves
-//! the algebraic part for the importer's (t, x). There are no event
-//! indicators yet: relations are evaluated as they are, and the importer's
-//! integrator steps over their switches. FMU states and directional
+//! the algebraic part for the importer's (t, x); every relation outside
+//! `noEvent` is an event indicator (`lhs − rhs`), so the importer locates
+//! its switches (the relations themselves are evaluated as they are, not
+//! held between events). FMU states and directional
 //! derivatives return `fmi2Error` with a message.
 
 use std::collections::HashSet;
@@ -105,15 +106,16 @@ fn xml_escape(s: &str) -> String {
 /// interface.
 pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: bool, cs: bool) -> String {
     let exp = c.experiment();
+    let me = me && supports_model_exchange(c);
     let mut x = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     x += &format!(
-        "<fmiModelDescription fmiVersion=\"2.0\" modelName=\"{}\" guid=\"{guid}\" description=\"{}\" generationTool=\"vibc {}\" variableNamingConvention=\"structured\" numberOfEventIndicators=\"0\">\n",
+        "<fmiModelDescription fmiVersion=\"2.0\" modelName=\"{}\" guid=\"{guid}\" description=\"{}\" generationTool=\"vibc {}\" variableNamingConvention=\"structured\" numberOfEventIndicators=\"{}\">\n",
         xml_escape(&c.model.name),
         xml_escape(c.model.doc.as_deref().unwrap_or("")),
-        env!("CARGO_PKG_VERSION")
+        env!("CARGO_PKG_VERSION"),
+        if me { vib_runtime::linear::crossings(&mut c.system.clone()).len() } else { 0 }
     );
     let vars = variables(c);
-    let me = me && supports_model_exchange(c);
     if me {
         x += &format!("  <ModelExchange modelIdentifier=\"{}\" canNotUseMemoryManagementFunctions=\"true\"/>\n", xml_escape(model_identifier));
     }
@@ -747,8 +749,8 @@ pub extern "C" fn fmi2GetNominalsOfContinuousStates(c: *mut c_void, x: *mut f64,
 }
 
 #[no_mangle]
-pub extern "C" fn fmi2GetEventIndicators(c: *mut c_void, _z: *mut f64, n: usize) -> Status {
-    with(c, |i| if n == 0 { OK } else { i.fail("fmi2GetEventIndicators: this FMU has no event indicators") })
+pub extern "C" fn fmi2GetEventIndicators(c: *mut c_void, z: *mut f64, n: usize) -> Status {
+    copy_out(c, "fmi2GetEventIndicators", z, n, |i| i.dynamics.as_ref().map(|d| d.crossings()).unwrap_or_default())
 }
 
 macro_rules! unsupported {

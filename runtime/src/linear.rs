@@ -1035,6 +1035,9 @@ pub struct Dynamics {
     t: f64,
     /// Expressions of the variables that can be read.
     readable: rustc_hash::FxHashMap<String, ExprId>,
+    /// The zero crossings: `lhs − rhs` of every relation outside
+    /// `noEvent(...)` in the equations.
+    crossings: Vec<ExprId>,
 }
 
 impl Dynamics {
@@ -1052,7 +1055,18 @@ impl Dynamics {
                 readable.insert(n, e);
             }
         }
-        Ok(Dynamics { sys, jac, values, states, y, yp, t: exp.start, readable })
+        let crossings = crossings(&mut sys);
+        Ok(Dynamics { sys, jac, values, states, y, yp, t: exp.start, readable, crossings })
+    }
+
+    /// How many zero crossings (event indicators) the model has.
+    pub fn n_crossings(&self) -> usize {
+        self.crossings.len()
+    }
+
+    /// The zero crossings at the current point (a sign change is an event).
+    pub fn crossings(&self) -> Vec<f64> {
+        self.crossings.iter().map(|e| self.sys.pool.eval(*e, &|s| self.jac.value(s, &self.values, &self.y, &self.yp), self.t)).collect()
     }
 
     /// The current states.
@@ -1081,4 +1095,29 @@ impl Dynamics {
         let e = *self.readable.get(name)?;
         Some(self.sys.pool.eval(e, &|s| self.jac.value(s, &self.values, &self.y, &self.yp), self.t))
     }
+}
+
+/// `lhs − rhs` of each relation outside `noEvent(...)` in the residuals,
+/// in a stable order (as the runtime's root functions).
+pub fn crossings(sys: &mut ReducedSystem) -> Vec<ExprId> {
+    use vib_compiler::builtins::Func;
+    use vib_compiler::symbolic::{children, Node};
+    let mut seen = rustc_hash::FxHashSet::default();
+    let mut relations = Vec::new();
+    let mut stack: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
+    while let Some(e) = stack.pop() {
+        if !seen.insert(e) {
+            continue;
+        }
+        match sys.pool.node(e) {
+            Node::Call(Func::NoEvent, _) => {}
+            Node::Cmp(_, a, b) => {
+                relations.push((e, *a, *b));
+                stack.extend([*a, *b]);
+            }
+            n => stack.extend(children(n)),
+        }
+    }
+    relations.sort_by_key(|r| r.0);
+    relations.into_iter().map(|(_, a, b)| sys.pool.sub(a, b)).collect()
 }
