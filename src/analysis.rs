@@ -5,7 +5,7 @@ use crate::{compile_for_run, render, ExperimentArgs, Input};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde_json::json;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use vib_runtime::linear::{self, Linear, Mode, OperatingPoint};
 
 /// A line (or, `sayn!`, a piece of one) of standard output, collected and
@@ -132,7 +132,7 @@ fn mode_json(m: &Mode) -> serde_json::Value {
 
 /// `vibc modes`.
 pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, as_json: bool, plot: Option<PathBuf>) -> u8 {
-    if let Some(code) = check_plot(plot.as_deref()) {
+    if let Some(code) = crate::plot::check_extension(plot.as_deref()) {
         return code;
     }
     let lin = match linearized(input, experiment, &[], &[], at) {
@@ -160,7 +160,7 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, as_json: bool,
         }
     }
     if let Some(p) = plot {
-        match with_backend(&p, |root| draw_modes(root, &modes), |root| draw_modes(root, &modes)) {
+        match crate::plot::with_backend(&p, SIZE, |root| draw_modes(root, &modes), |root| draw_modes(root, &modes)) {
             Ok(()) if !as_json => say!(text, "plotted {}", p.display()),
             Ok(()) => {}
             Err(e) => {
@@ -185,7 +185,7 @@ pub fn freqresp(
     plot: Option<PathBuf>,
     as_json: bool,
 ) -> u8 {
-    if let Some(code) = check_plot(plot.as_deref()) {
+    if let Some(code) = crate::plot::check_extension(plot.as_deref()) {
         return code;
     }
     let (from, to, points, linear_grid) = range;
@@ -265,7 +265,7 @@ pub fn freqresp(
         }
     }
     if let Some(p) = plot {
-        match with_backend(&p, |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid), |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid)) {
+        match crate::plot::with_backend(&p, SIZE, |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid), |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid)) {
             Ok(()) => {
                 if !as_json {
                     say!(text, "plotted {}", p.display())
@@ -280,31 +280,7 @@ pub fn freqresp(
     finish(&text, 0)
 }
 
-fn check_plot(plot: Option<&Path>) -> Option<u8> {
-    let p = plot?;
-    let ext = p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
-    if matches!(ext.as_deref(), Some("svg" | "png")) {
-        None
-    } else {
-        eprintln!("error: --plot `{}`: a plot is written as .svg or .png", p.display());
-        Some(2)
-    }
-}
-
 const SIZE: (u32, u32) = (960, 640);
-
-/// Runs the SVG or the PNG drawing by the extension of `path`.
-fn with_backend(
-    path: &Path,
-    svg: impl FnOnce(DrawingArea<SVGBackend<'_>, Shift>) -> Result<(), String>,
-    png: impl FnOnce(DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), String>,
-) -> Result<(), String> {
-    crate::plot::register_font();
-    match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
-        Some("png") => png(BitMapBackend::new(path, SIZE).into_drawing_area()),
-        _ => svg(SVGBackend::new(path, SIZE).into_drawing_area()),
-    }
-}
 
 fn err(e: impl std::fmt::Display) -> String {
     e.to_string()

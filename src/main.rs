@@ -426,12 +426,8 @@ fn compile_for_run(input: &Input) -> Run {
 /// `vibc run`: compile, reduce, simulate, write the results and a plot. A
 /// failed run still writes what it computed before failing.
 fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[String], stats: bool, experiment: ExperimentArgs) -> u8 {
-    if let Some(p) = &plot {
-        let ext = p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
-        if !matches!(ext.as_deref(), Some("svg" | "png")) {
-            eprintln!("error: --plot `{}`: a plot is written as .svg or .png", p.display());
-            return 2;
-        }
+    if let Some(code) = plot::check_extension(plot.as_deref()) {
+        return code;
     }
     let (c, reduced, parameters) = compile_for_run(input);
     render::diagnostics(&c);

@@ -5,24 +5,52 @@
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use std::path::Path;
 use vib_runtime::simulate::Results;
 
 /// Draws `vars` (all result columns when empty, at most 8) against time,
 /// as SVG or PNG by the extension of `path`.
-pub fn plot(path: &std::path::Path, title: &str, r: &Results, vars: &[String], unit_of: &dyn Fn(&str) -> Option<String>) -> Result<(), String> {
-    let size = (960, 540);
+pub fn plot(path: &Path, title: &str, r: &Results, vars: &[String], unit_of: &dyn Fn(&str) -> Option<String>) -> Result<(), String> {
+    with_backend(path, (960, 540), |root| draw(root, title, r, vars, unit_of), |root| draw(root, title, r, vars, unit_of))
+}
+
+/// A path's extension, lower case.
+pub(crate) fn extension(p: &Path) -> Option<String> {
+    p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase())
+}
+
+/// A `--plot` argument that is not `.svg` or `.png`: the usage error's
+/// exit code (2), after saying so; checked before any work is done.
+pub(crate) fn check_extension(plot: Option<&Path>) -> Option<u8> {
+    let p = plot?;
+    if matches!(extension(p).as_deref(), Some("svg" | "png")) {
+        None
+    } else {
+        eprintln!("error: --plot `{}`: a plot is written as .svg or .png", p.display());
+        Some(2)
+    }
+}
+
+/// Runs the SVG or the PNG drawing by the extension of `path`, with the
+/// embedded font registered.
+pub(crate) fn with_backend(
+    path: &Path,
+    size: (u32, u32),
+    svg: impl FnOnce(DrawingArea<SVGBackend<'_>, Shift>) -> Result<(), String>,
+    png: impl FnOnce(DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), String>,
+) -> Result<(), String> {
     // Text layout needs font metrics for SVG too.
     register_font();
-    match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
-        Some("svg") => draw(SVGBackend::new(path, size).into_drawing_area(), title, r, vars, unit_of),
-        Some("png") => draw(BitMapBackend::new(path, size).into_drawing_area(), title, r, vars, unit_of),
+    match extension(path).as_deref() {
+        Some("svg") => svg(SVGBackend::new(path, size).into_drawing_area()),
+        Some("png") => png(BitMapBackend::new(path, size).into_drawing_area()),
         _ => Err("a plot is written as .svg or .png".to_string()),
     }
 }
 
 /// Makes the embedded font plotters' "sans-serif" (metrics for SVG,
 /// glyphs for PNG).
-pub(crate) fn register_font() {
+fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         // Only fails for bytes that are not a font; these are.

@@ -51,14 +51,11 @@ pub struct SweepArgs {
 /// Runs `vibc sweep`; returns the exit code (0 every run succeeded, 1 an
 /// error in the model or the request or a failed run, 2 bad command line).
 pub fn sweep(args: &SweepArgs) -> u8 {
-    if let Some(p) = &args.plot {
-        if !matches!(extension(p).as_deref(), Some("svg" | "png")) {
-            eprintln!("error: --plot `{}`: a plot is written as .svg or .png", p.display());
-            return 2;
-        }
+    if let Some(code) = crate::plot::check_extension(args.plot.as_deref()) {
+        return code;
     }
     if let Some(p) = &args.out {
-        if !matches!(extension(p).as_deref(), Some("csv" | "json")) {
+        if !matches!(crate::plot::extension(p).as_deref(), Some("csv" | "json")) {
             eprintln!("error: --out `{}`: a sweep is written as .csv or .json", p.display());
             return 2;
         }
@@ -119,7 +116,7 @@ pub fn sweep(args: &SweepArgs) -> u8 {
     let wall = started.elapsed().as_secs_f64();
     let name = &compiled.model.name;
     let path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.csv")));
-    let text = if extension(&path).as_deref() == Some("json") {
+    let text = if crate::plot::extension(&path).as_deref() == Some("json") {
         let mut s = serde_json::to_string_pretty(&table.to_json(name)).unwrap_or_default();
         s.push('\n');
         s
@@ -163,25 +160,12 @@ pub fn sweep(args: &SweepArgs) -> u8 {
     1
 }
 
-fn extension(p: &Path) -> Option<String> {
-    p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase())
-}
-
 /// Draws each metric against the first parameter, one panel per metric
 /// (at most 8), a line per combination of the other parameters' values.
 fn plot(path: &Path, title: &str, table: &Table, metrics: &[Metric], unit_of: &dyn Fn(&str) -> Option<String>) -> Result<(), String> {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        // Only fails for bytes that are not a font; these are.
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, ttf_noto_sans::REGULAR);
-    });
     let panels = metrics.len().clamp(1, 8);
     let size = (960, (120 + 300 * panels as u32).min(2000));
-    match extension(path).as_deref() {
-        Some("svg") => draw(SVGBackend::new(path, size).into_drawing_area(), title, table, metrics, unit_of),
-        Some("png") => draw(BitMapBackend::new(path, size).into_drawing_area(), title, table, metrics, unit_of),
-        _ => Err("a plot is written as .svg or .png".to_string()),
-    }
+    crate::plot::with_backend(path, size, |root| draw(root, title, table, metrics, unit_of), |root| draw(root, title, table, metrics, unit_of))
 }
 
 fn draw<DB: DrawingBackend>(
