@@ -164,14 +164,7 @@ fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: 
             pencil.inputs[col - ns].push((row, v));
         }
     }
-    pencil.matching = sys
-        .equations
-        .iter()
-        .map(|e| match e.solves {
-            vib_compiler::structure::reduced::Unknown::StateDerivative(k) => k,
-            vib_compiler::structure::reduced::Unknown::Algebraic(j) => ns + j,
-        })
-        .collect();
+    pencil.matching = sys.matching();
     let w = if n == 0 || !dense {
         Mat::<f64>::zeros(if dense { 0 } else { n }, ns + nu)
     } else {

@@ -6,7 +6,7 @@
 use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
 use crate::tape::{Source, Tape};
 use vib_compiler::flatten::flat::{FlatModel, VarId, Variability};
-use vib_compiler::structure::reduced::{Output, ReducedSystem, Unknown};
+use vib_compiler::structure::reduced::{Output, ReducedSystem};
 use vib_compiler::symbolic::{ExprId, Sym};
 
 /// What to simulate: the experiment, with defaults.
@@ -292,14 +292,7 @@ impl<'m> Simulator<'m> {
         let residual_regs = residuals.iter().map(|e| template.slot(*e)).collect();
         let jacobian = jacobian.into_iter().map(|(r, c, e, yp)| (r, c, template.slot(e), yp)).collect();
         let unknown_names = sys.states.iter().chain(sys.algebraic.iter()).map(|s| sys.sym_name(*s)).collect();
-        let matching = sys
-            .equations
-            .iter()
-            .map(|e| match e.solves {
-                Unknown::StateDerivative(k) => k,
-                Unknown::Algebraic(j) => ns + j,
-            })
-            .collect();
+        let matching = sys.matching();
         let init = crate::init::InitPlan::new(&mut sys, &source);
         Simulator { model, sys, ns, n, template, residual_regs, jacobian, outputs, matching, unknown_names, init }
     }

@@ -112,6 +112,20 @@ impl ReducedSystem {
         n
     }
 
+    /// The column of an unknown in `y = [states…, algebraic…]` (a state's
+    /// derivative shares its state's column).
+    pub fn column(&self, u: Unknown) -> usize {
+        match u {
+            Unknown::StateDerivative(k) => k,
+            Unknown::Algebraic(j) => self.states.len() + j,
+        }
+    }
+
+    /// For each equation, the column of the unknown BLT matched it to.
+    pub fn matching(&self) -> Vec<usize> {
+        self.equations.iter().map(|e| self.column(e.solves)).collect()
+    }
+
     pub fn unknown_name(&self, u: Unknown) -> String {
         match u {
             Unknown::StateDerivative(i) => self.sym_name(self.states[i].der()),
