@@ -25,17 +25,12 @@ fn run_all_algebraic(src: &str) -> Results {
 }
 
 fn run_opts(src: &str, overrides: &[&str], dense_limit: Option<usize>, suppress_algebraic_error: bool) -> Results {
-    let opts = Options { model: None, overrides: overrides.iter().map(|s| s.to_string()).collect() };
-    let c = compile_bytes("t.vib", src.as_bytes(), &opts);
-    assert!(c.balanced, "{:?}", c.diagnostics.iter().map(|d| &d.message).collect::<Vec<_>>());
-    let model = c.model.expect("model");
-    let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
-    let mut exp = Experiment::of(&model);
-    if let Some(l) = dense_limit {
-        exp.solver.dense_limit = l;
-    }
-    exp.solver.suppress_algebraic_error = suppress_algebraic_error;
-    simulate(&model, sys, &exp).unwrap_or_else(|f| panic!("{}", f.error))
+    crate::tests::run_configured(src, overrides, |exp| {
+        if let Some(l) = dense_limit {
+            exp.solver.dense_limit = l;
+        }
+        exp.solver.suppress_algebraic_error = suppress_algebraic_error;
+    })
 }
 
 /// Compiles a model and returns whether it is balanced, and the message and

@@ -9,15 +9,23 @@ fn run(src: &str) -> crate::simulate::Results {
 
 /// Simulates with `--set` overrides and, if given, a dense/sparse limit.
 fn run_with(src: &str, overrides: &[&str], dense_limit: Option<usize>) -> crate::simulate::Results {
+    run_configured(src, overrides, |exp| {
+        if let Some(l) = dense_limit {
+            exp.solver.dense_limit = l;
+        }
+    })
+}
+
+/// Compiles (with `--set` overrides), checks the balance, lets `configure`
+/// adjust the model's experiment, and simulates; the tests' common harness.
+pub(crate) fn run_configured(src: &str, overrides: &[&str], configure: impl FnOnce(&mut Experiment)) -> crate::simulate::Results {
     let opts = Options { model: None, overrides: overrides.iter().map(|s| s.to_string()).collect() };
     let c = compile_bytes("t.vib", src.as_bytes(), &opts);
     assert!(c.balanced, "{:?}", c.diagnostics.iter().map(|d| &d.message).collect::<Vec<_>>());
     let model = c.model.expect("model");
     let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
     let mut exp = Experiment::of(&model);
-    if let Some(l) = dense_limit {
-        exp.solver.dense_limit = l;
-    }
+    configure(&mut exp);
     simulate(&model, sys, &exp).unwrap_or_else(|f| panic!("{}", f.error))
 }
 
@@ -27,17 +35,11 @@ fn run_with(src: &str, overrides: &[&str], dense_limit: Option<usize>) -> crate:
 #[test]
 fn example1_matches_the_closed_form() {
     let r = run(include_str!("../../examples/spring_mass_damper.vib"));
-    let (m, c, k, f0, w, x0, v0): (f64, f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 100.0, 8.16, 0.01, 0.01);
-    let wn = (k / m).sqrt();
-    let zeta = c / (2.0 * (k * m).sqrt());
-    let wd = wn * (1.0 - zeta * zeta).sqrt();
-    let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
-    let theta = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
+    let (amp, theta) = example1_steady_state();
     // The seed's steady state: 0.1134089965·cos(8.16 t − 1.182135612).
     assert!((amp - 0.1134089965).abs() < 1e-9 && (theta - 1.182135612).abs() < 1e-9);
-    let c1 = x0 - amp * theta.cos();
-    let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
-    let exact = |t: f64| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos();
+    let exact = example1_closed_form();
+    let w = 8.16;
     let s = r.column("mass.s").expect("mass.s");
     assert_eq!(r.times.len(), 1001, "output every 0.01 s from 0 to 10, both ends included");
     assert_eq!(*r.times.last().unwrap(), 10.0);
@@ -69,15 +71,24 @@ fn example1_is_within_1e_6_at_tolerance_1e_9() {
 /// The seed's total solution of Example 1 (Eq. 14 with the constants of
 /// Eqs. 15–18), derived from m, c, k, F0, ω, x0, v0.
 pub(crate) fn example1_closed_form() -> impl Fn(f64) -> f64 {
-    let (m, c, k, f0, w, x0, v0): (f64, f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 100.0, 8.16, 0.01, 0.01);
+    let (m, c, k, w, x0, v0): (f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 8.16, 0.01, 0.01);
     let wn = (k / m).sqrt();
     let zeta = c / (2.0 * (k * m).sqrt());
     let wd = wn * (1.0 - zeta * zeta).sqrt();
-    let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
-    let theta = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
+    let (amp, theta) = example1_steady_state();
     let c1 = x0 - amp * theta.cos();
     let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
     move |t: f64| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos()
+}
+
+/// Example 1's steady state X cos(ωt − θ): X = (F0/m)/√((ω_n² − ω²)² +
+/// (2ζω_nω)²), θ = atan2(2ζω_nω, ω_n² − ω²) (the seed's Eqs. 15–16).
+fn example1_steady_state() -> (f64, f64) {
+    let (m, c, k, f0, w): (f64, f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 100.0, 8.16);
+    let wn = (k / m).sqrt();
+    let zeta = c / (2.0 * (k * m).sqrt());
+    let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
+    (amp, (2.0 * zeta * wn * w).atan2(wn * wn - w * w))
 }
 
 /// Parameters change at run time without compiling again: one compiled
