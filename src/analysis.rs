@@ -45,14 +45,14 @@ fn linearized_as(input: &Input, experiment: ExperimentArgs, inputs: &[String], o
         eprintln!("error: --at: {e}");
         2u8
     })?;
-    let (c, reduced, parameters) = compile_for_run(input);
+    let (c, reduced, settings) = compile_for_run(input);
     render::diagnostics(&c);
     let (Some(model), Some(_)) = (&c.model, reduced) else { return Err(1) };
     let mut exp = experiment.apply(model).map_err(|e| {
         eprintln!("error: {e}");
         2u8
     })?;
-    exp.parameters = parameters;
+    settings.apply(&mut exp);
     let how = if sparse { linear::linearize_sparse } else { linear::linearize };
     how(model, inputs, outputs, at, &exp).map_err(|e| {
         eprintln!("error: {e}");

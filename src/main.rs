@@ -223,7 +223,8 @@ struct Input {
     /// The class to compile (default: the last non-package class in the file).
     #[arg(long, value_name = "NAME")]
     model: Option<String>,
-    /// Override a parameter, e.g. `--set spring.c=2000` (repeatable).
+    /// Override a parameter, e.g. `--set spring.c=2000`, or a start value,
+    /// e.g. `--set mass.s.start=0.1` (repeatable).
     #[arg(long = "set", value_name = "NAME=VALUE")]
     set: Vec<String>,
     /// Print the time each compiler stage took to standard error.
@@ -392,13 +393,29 @@ fn emit(text: &str) -> bool {
     out.write_all(text.as_bytes()).and_then(|_| out.flush()).is_ok()
 }
 
-type Run = (Compilation, Option<vib_compiler::structure::reduced::ReducedSystem>, Vec<(vib_compiler::flatten::flat::VarId, f64)>);
+type Run = (Compilation, Option<vib_compiler::structure::reduced::ReducedSystem>, Settings);
+
+/// The `--set` values applied at run time, as an experiment's parameter and
+/// start overrides.
+#[derive(Clone, Default)]
+struct Settings {
+    parameters: Vec<(vib_compiler::flatten::flat::VarId, f64)>,
+    starts: Vec<(vib_compiler::flatten::flat::VarId, f64)>,
+}
+
+impl Settings {
+    fn apply(&self, exp: &mut vib_runtime::simulate::Experiment) {
+        exp.parameters = self.parameters.clone();
+        exp.starts = self.starts.clone();
+    }
+}
 
 /// Compiles for `vibc run`. `--set` values that are numbers for
-/// non-structural parameters are applied at run time to the model compiled
-/// once with its own values; anything else (structural parameters,
-/// expressions, unknown names, whose diagnostics the compiler gives)
-/// compiles with the overrides as modifiers.
+/// non-structural parameters, or for `x.start` of a variable whose start
+/// value the initialization uses, are applied at run time to the model
+/// compiled once with its own values; anything else (structural
+/// parameters, expressions, unknown names, whose diagnostics the compiler
+/// gives) compiles with the overrides as modifiers.
 fn compile_for_run(input: &Input) -> Run {
     let numeric: Option<Vec<(String, f64)>> = input
         .set
@@ -411,16 +428,34 @@ fn compile_for_run(input: &Input) -> Run {
     if let (Some(numeric), false) = (numeric, input.set.is_empty()) {
         let plain = Input { set: Vec::new(), ..input.clone() };
         let (c, reduced) = plain.compile_reduced();
-        if let (Some(model), Some(_), false) = (&c.model, &reduced, c.has_errors()) {
-            let ids: Option<Vec<_>> =
-                numeric.iter().map(|(n, x)| vib_runtime::parameters::settable(model, n).ok().map(|id| (id, *x))).collect();
-            if let Some(ids) = ids {
-                return (c, reduced, ids);
+        if let (Some(model), Some(sys), false) = (&c.model, &reduced, c.has_errors()) {
+            let settings: Option<Vec<_>> =
+                numeric.iter().map(|(n, x)| run_time_setting(model, sys, n, *x).map(|s| (s, *x))).collect();
+            if let Some(settings) = settings {
+                let (parameters, starts) = vib_runtime::parameters::split(&settings);
+                return (c, reduced, Settings { parameters, starts });
             }
         }
     }
     let (c, reduced) = input.compile_reduced();
-    (c, reduced, Vec::new())
+    (c, reduced, Settings::default())
+}
+
+/// `NAME=VALUE` as a run-time setting, if it is one: a non-structural
+/// Real or Integer parameter given a value of its type (Booleans are
+/// written `true`/`false`, which the compiler takes), or a start value.
+fn run_time_setting(
+    model: &vib_compiler::flatten::flat::FlatModel,
+    sys: &vib_compiler::structure::reduced::ReducedSystem,
+    name: &str,
+    x: f64,
+) -> Option<vib_runtime::parameters::Setting> {
+    use vib_runtime::parameters::{check_value, setting, Setting};
+    match setting(model, sys, name).ok()? {
+        Setting::Parameter(v) if model.var(v).ty == vib_compiler::flatten::flat::ScalarType::Boolean => None,
+        Setting::Parameter(v) => check_value(model, v, x).ok().map(|_| Setting::Parameter(v)),
+        s => Some(s),
+    }
 }
 
 /// `vibc run`: compile, reduce, simulate, write the results and a plot. A
@@ -429,7 +464,7 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
     if let Some(code) = plot::check_extension(plot.as_deref()) {
         return code;
     }
-    let (c, reduced, parameters) = compile_for_run(input);
+    let (c, reduced, settings) = compile_for_run(input);
     render::diagnostics(&c);
     let (Some(model), Some(sys)) = (&c.model, reduced) else { return 1 };
     // Check the requested variables before spending time on the run.
@@ -452,7 +487,7 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
             return 2;
         }
     };
-    exp.parameters = parameters;
+    settings.apply(&mut exp);
     if !vars.is_empty() {
         exp.variables = Some(vars.to_vec());
     }

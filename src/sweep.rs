@@ -25,7 +25,8 @@ pub struct SweepArgs {
     /// A swept parameter: `NAME=START:STOP:COUNT` (COUNT evenly spaced
     /// values, both ends included), `NAME=START:STOP:COUNT:log` (a
     /// logarithmic scale) or `NAME=V1,V2,...`; several form the Cartesian
-    /// product (the first varies slowest).
+    /// product (the first varies slowest). `NAME` is a non-structural
+    /// parameter, or `x.start` for the start value of a variable `x`.
     #[arg(long = "param", value_name = "NAME=START:STOP:COUNT", required = true)]
     params: Vec<String>,
     /// A metric of each run: `max(EXPR)`, `min`, `mean`, `rms`, `argmax`,
@@ -85,7 +86,7 @@ pub fn sweep(args: &SweepArgs) -> u8 {
             return 2;
         }
     };
-    exp.parameters = set;
+    set.apply(&mut exp);
     let sweep = match Sweep::new(&compiled, exp, grid, metrics) {
         Ok(s) => s,
         Err(e) => {

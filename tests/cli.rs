@@ -425,6 +425,34 @@ fn sweep_example1_amplitude_and_errors() {
         assert!((got - x).abs() < 1e-4 * x, "f = {f} Hz, d = {d}: {got} against {x}");
     }
 
+    // Start values are swept too: x(0.3) from x(0) = −0.02 and 0.03.
+    let (code, _, err) = vibc(&[
+        "sweep",
+        "examples/spring_mass_damper.vib",
+        "--param",
+        "mass.s.start=-0.02,0.03",
+        "--metric",
+        "final(mass.s)",
+        "--stop-time",
+        "0.3",
+        "--tol",
+        "1e-9",
+        "--out",
+        json.to_str().expect("utf-8 path"),
+        "--plot",
+        svg.to_str().expect("utf-8 path"),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("written")).expect("JSON");
+    for (row, x0) in v["rows"].as_array().expect("rows").iter().zip([-0.02, 0.03]) {
+        let exact = example1(1000.0, x0, 0.01)(0.3);
+        let got = row["metrics"][0].as_f64().expect("a number");
+        assert!((got - exact).abs() < 1e-6, "x0 = {x0}: x(0.3) = {got}, closed form {exact}");
+    }
+    let (code, _, err) = vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "springDamper.c.start=1,2", "--metric", "max(mass.s)"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("the start value of `springDamper.c`: a parameter or constant"), "{err}");
+
     // An unknown variable: exit 1 before any run, with a suggestion.
     let (code, _, err) = vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.z)"]);
     assert_eq!(code, 1, "{err}");
@@ -438,14 +466,33 @@ fn sweep_example1_amplitude_and_errors() {
 
 /// (time, value) rows of a two-column CSV with a header (FMPy's output).
 fn time_series(csv: &Path) -> Vec<(f64, f64)> {
-    let text = std::fs::read_to_string(csv).expect("fmpy's results");
-    text.lines()
-        .skip(1)
-        .map(|l| {
-            let mut it = l.split(',').map(|v| v.parse::<f64>().expect("a number"));
-            (it.next().expect("time"), it.next().expect("value"))
-        })
-        .collect()
+    table(csv).1.into_iter().map(|r| (r[0], r[1])).collect()
+}
+
+/// The header and every row of a CSV file (booleans as 0 and 1).
+fn table(csv: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
+    let text = std::fs::read_to_string(csv).expect("results");
+    let header = text.lines().next().unwrap_or("").split(',').map(|h| h.trim().trim_matches('"').to_string()).collect();
+    let number = |v: &str| match v.trim().trim_matches('"') {
+        "True" | "true" => 1.0,
+        "False" | "false" => 0.0,
+        v => v.parse::<f64>().unwrap_or_else(|_| panic!("a number: {v}")),
+    };
+    (header, text.lines().skip(1).map(|l| l.split(',').map(number).collect()).collect())
+}
+
+/// m x'' + c x' + k x = F0 cos ωt, x(0) = x0, x'(0) = v0 (the seed's
+/// Example 1 with m = 10, c = 100, F0 = 100, ω = 8.16), derived here.
+fn example1(k: f64, x0: f64, v0: f64) -> impl Fn(f64) -> f64 {
+    let (m, c, f0, w): (f64, f64, f64, f64) = (10.0, 100.0, 100.0, 8.16);
+    let wn = (k / m).sqrt();
+    let zeta = c / (2.0 * (k * m).sqrt());
+    let wd = wn * (1.0 - zeta * zeta).sqrt();
+    let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
+    let theta = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
+    let c1 = x0 - amp * theta.cos();
+    let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
+    move |t| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos()
 }
 
 /// FMPy from PyPI, in a virtual environment under target/ (made once).
@@ -464,8 +511,9 @@ fn fmpy() -> PathBuf {
 /// The seed's Example 1 as an FMI 2.0 FMU: FMPy (an independent FMI
 /// implementation) validates it and simulates both interfaces (Model
 /// Exchange with FMPy's CVode, Co-Simulation with vibc's IDA inside), with
-/// a parameter set through fmi2SetReal; the results follow the closed form
-/// to the solvers' tolerance. Then a model with an event.
+/// a parameter and with start values set through fmi2SetReal; the results
+/// follow the closed form and `vibc run` to the solvers' tolerance. Then a
+/// model with an event, and one with Integer and Boolean variables.
 #[test]
 fn fmus_pass_fmpy() {
     // The FMU library is linked next to vibc (cargo test builds it as an rlib).
@@ -479,29 +527,42 @@ fn fmus_pass_fmpy() {
     let fmpy = fmpy();
     let v = std::process::Command::new(&fmpy).arg("validate").arg(&fmu).output().expect("fmpy validate");
     assert!(v.status.success(), "fmpy validate: {}{}", String::from_utf8_lossy(&v.stdout), String::from_utf8_lossy(&v.stderr));
-    for (k, label, interface) in [(1000.0, "default", "CoSimulation"), (2000.0, "set", "CoSimulation"), (1000.0, "default", "ModelExchange"), (2000.0, "set", "ModelExchange")] {
-        let csv = dir.join(format!("{label}-{interface}.csv"));
-        let mut cmd = std::process::Command::new(&fmpy);
-        cmd.arg("simulate").arg(&fmu).args(["--interface-type", interface, "--stop-time", "10", "--output-interval", "0.25", "--relative-tolerance", "1e-9", "--output-variables", "mass.s", "--output-file"]).arg(&csv);
-        if label == "set" {
-            cmd.args(["--start-values", "springDamper.c", "2000"]);
+    // (label, fmpy's --start-values, vibc run's --set, k, x0, v0)
+    let cases: [(&str, &[&str], &[&str], f64, f64, f64); 3] = [
+        ("default", &[], &[], 1000.0, 0.01, 0.01),
+        ("parameter", &["springDamper.c", "2000"], &["springDamper.c=2000"], 2000.0, 0.01, 0.01),
+        ("start", &["mass.s", "-0.02", "mass.v", "0.5"], &["mass.s.start=-0.02", "mass.v.start=0.5"], 1000.0, -0.02, 0.5),
+    ];
+    for (label, start_values, set, k, x0, v0) in cases {
+        // vibc's own run of the same case, at the same points and tolerance.
+        let own = dir.join(format!("{label}-vibc.csv"));
+        let mut args = vec!["run", "examples/spring_mass_damper.vib", "--interval", "0.25", "--tol", "1e-9", "--vars", "mass.s", "--out", own.to_str().unwrap(), "--plot"];
+        let plot = dir.join(format!("{label}.svg"));
+        args.push(plot.to_str().unwrap());
+        for s in set {
+            args.extend(["--set", s]);
         }
-        let s = cmd.current_dir(&dir).output().expect("fmpy simulate");
-        assert!(s.status.success(), "fmpy simulate: {}{}", String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
-        let rows = time_series(&csv);
-        assert_eq!(rows.len(), 41, "t = 0, 0.25, …, 10");
-        // m x'' + c x' + k x = F0 cos ωt, x(0) = 0.01, x'(0) = 0.01, derived here.
-        let (m, c, f0, w, x0, v0): (f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 100.0, 8.16, 0.01, 0.01);
-        let wn = (k / m).sqrt();
-        let zeta = c / (2.0 * (k * m).sqrt());
-        let wd = wn * (1.0 - zeta * zeta).sqrt();
-        let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
-        let theta = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
-        let c1 = x0 - amp * theta.cos();
-        let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
-        for (t, x) in rows {
-            let exact = (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos();
-            assert!((x - exact).abs() < 1e-6, "{label}, {interface}: x({t}) = {x}, closed form {exact}");
+        let (code, out, err) = vibc(&args);
+        assert_eq!(code, 0, "{out}{err}");
+        let own = time_series(&own);
+        let exact = example1(k, x0, v0);
+        for interface in ["CoSimulation", "ModelExchange"] {
+            let csv = dir.join(format!("{label}-{interface}.csv"));
+            let mut cmd = std::process::Command::new(&fmpy);
+            cmd.arg("simulate").arg(&fmu).args(["--interface-type", interface, "--stop-time", "10", "--output-interval", "0.25", "--relative-tolerance", "1e-9", "--output-variables", "mass.s", "--output-file"]).arg(&csv);
+            if !start_values.is_empty() {
+                cmd.arg("--start-values").args(start_values);
+            }
+            let s = cmd.current_dir(&dir).output().expect("fmpy simulate");
+            assert!(s.status.success(), "fmpy simulate: {}{}", String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
+            let rows = time_series(&csv);
+            assert_eq!(rows.len(), 41, "t = 0, 0.25, …, 10");
+            assert_eq!(own.len(), 41);
+            for ((t, x), (t_own, x_own)) in rows.into_iter().zip(own.iter().copied()) {
+                assert!((t - t_own).abs() < 1e-12);
+                assert!((x - exact(t)).abs() < 1e-6, "{label}, {interface}: x({t}) = {x}, closed form {}", exact(t));
+                assert!((x - x_own).abs() < 1e-6, "{label}, {interface}: x({t}) = {x}, vibc run {x_own}");
+            }
         }
     }
     // A model with an event (a step at t = 0.35): x' = −x + 2·step, so
@@ -536,6 +597,43 @@ fn fmus_pass_fmpy() {
         for (t, x) in rows {
             let exact = if t <= 0.35 { 0.0 } else { 2.0 * (1.0 - (-(t - 0.35f64)).exp()) };
             assert!((x - exact).abs() < 1e-6, "{interface}: x({t}) = {x}, exact {exact}");
+        }
+    }
+    // Integer and Boolean parameters and variables, a structural parameter,
+    // a constant and a start value: gain = 3 and x(0) = 2 set through
+    // fmi2SetInteger and fmi2SetReal give x = 2 e^(−3t); `late` = time > 0.5
+    // and `count` = n once late.
+    let model = dir.join("types.vib");
+    std::fs::write(&model, "model Types\n  parameter Integer n = 3;\n  parameter Boolean on = true;\n  parameter Integer gain = 2;\n  parameter Integer m = 2;\n  constant Real g = 9.81;\n  Boolean late = time > 0.5;\n  Integer count = if late then n else 0;\n  Real x(start = 1, fixed = true);\n  Real y[m];\nequation\n  der(x) = if on then -gain*x else 0;\n  for i in 1:m loop\n    y[i] = i*x;\n  end for;\n  annotation(experiment(StopTime = 1));\nend Types;\n").unwrap();
+    let types_fmu = dir.join("Types.fmu");
+    let (code, out, err) = vibc(&["export-fmu", model.to_str().unwrap(), "-o", types_fmu.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    let v = std::process::Command::new(&fmpy).arg("validate").arg(&types_fmu).output().expect("fmpy validate");
+    assert!(v.status.success(), "fmpy validate: {}", String::from_utf8_lossy(&v.stdout));
+    for interface in ["CoSimulation", "ModelExchange"] {
+        let csv = dir.join(format!("types-{interface}.csv"));
+        let s = std::process::Command::new(&fmpy)
+            .arg("simulate")
+            .arg(&types_fmu)
+            .args(["--interface-type", interface, "--stop-time", "1", "--output-interval", "0.125", "--relative-tolerance", "1e-9"])
+            .args(["--start-values", "gain", "3", "x", "2", "--output-variables", "x", "late", "count", "m", "--output-file"])
+            .arg(&csv)
+            .current_dir(&dir)
+            .output()
+            .expect("fmpy simulate");
+        assert!(s.status.success(), "{interface}: {}{}", String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
+        let (header, rows) = table(&csv);
+        let col = |name: &str| header.iter().position(|h| h == name).unwrap_or_else(|| panic!("{name} in {header:?}"));
+        let (xc, latec, countc, mc) = (col("x"), col("late"), col("count"), col("m"));
+        assert!(rows.len() >= 9, "{rows:?}");
+        for r in rows {
+            let (t, x, late, count, m) = (r[0], r[xc], r[latec], r[countc], r[mc]);
+            assert!((x - 2.0 * (-3.0 * t).exp()).abs() < 1e-6, "{interface}: x({t}) = {x}");
+            if (t - 0.5).abs() > 1e-9 {
+                assert_eq!(late, (t > 0.5) as i32 as f64, "{interface}: late at {t}");
+                assert_eq!(count, if t > 0.5 { 3.0 } else { 0.0 }, "{interface}: count at {t}");
+            }
+            assert_eq!(m, 2.0);
         }
     }
     // One interface only: the other is not in the model description.

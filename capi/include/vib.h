@@ -47,6 +47,16 @@ const char *vib_model_variable_name(const VibModel *model, size_t index);
 int vib_model_set_parameter(VibModel *model, const char *name, double value);
 int vib_model_get_parameter(const VibModel *model, const char *name, double *value);
 
+/* Start values: set changes a variable's start value for the following
+ * simulations, without compiling again. It is the variable's initial value
+ * when the initialization fixes it there (fixed = true, or a state), else
+ * the first guess of the initialization's iteration. A start value the
+ * initialization does not use (a parameter's, or that of a variable that is
+ * always a known constant) is an error. get reads the start value a
+ * simulation would use. */
+int vib_model_set_start(VibModel *model, const char *name, double value);
+int vib_model_get_start(const VibModel *model, const char *name, double *value);
+
 /* Simulates from t0 to t1 with output every dt (rtol: relative tolerance,
  * 0 for the model's). NULL on failure; vib_last_error says why. */
 VibResults *vib_simulate(VibModel *model, double t0, double t1, double dt, double rtol);

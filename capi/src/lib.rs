@@ -17,11 +17,12 @@ use vib_compiler::flatten::flat::VarId;
 use vib_runtime::simulate::Results;
 use vib_runtime::Compiled;
 
-/// A compiled model with the parameter values set through the API.
+/// A compiled model with the parameter and start values set through the API.
 pub struct VibModel {
     compiled: Compiled,
     names: Vec<CString>,
     parameters: Vec<(VarId, f64)>,
+    starts: Vec<(VarId, f64)>,
 }
 
 /// A simulation the caller advances step by step.
@@ -119,7 +120,7 @@ fn results_ref<'a>(r: *const VibResults) -> Option<&'a VibResults> {
 
 fn wrap(compiled: Compiled) -> *mut VibModel {
     let names = compiled.simulator().variable_names().map(|n| CString::new(n).unwrap_or_default()).collect();
-    register(Box::new(VibModel { compiled, names, parameters: Vec::new() }))
+    register(Box::new(VibModel { compiled, names, parameters: Vec::new(), starts: Vec::new() }))
 }
 
 /// The last error on this thread, or "". Never NULL.
@@ -212,6 +213,7 @@ pub extern "C" fn vib_model_set_parameter(model: *mut VibModel, name: *const c_c
             return Err(format!("the value for `{name}` is not finite"));
         }
         let id = m.compiled.parameter(name).map_err(|e| format!("`{name}`: {e}"))?;
+        vib_runtime::parameters::check_value(&m.compiled.model, id, value)?;
         m.parameters.retain(|(v, _)| *v != id);
         m.parameters.push((id, value));
         Ok(VIB_OK)
@@ -229,9 +231,7 @@ pub extern "C" fn vib_model_get_parameter(model: *const VibModel, name: *const c
         }
         let vars = &m.compiled.model.variables;
         let i = vars.iter().position(|v| v.name == name).ok_or_else(|| format!("the model has no variable `{name}`"))?;
-        let mut pool = m.compiled.system.pool.clone();
-        let values = vib_runtime::parameters::evaluate(&m.compiled.model, &mut pool, &m.parameters);
-        let x = values.value[i];
+        let x = m.values().value[i];
         if x.is_nan() {
             return Err(format!("`{name}` is not a parameter"));
         }
@@ -241,26 +241,78 @@ pub extern "C" fn vib_model_get_parameter(model: *const VibModel, name: *const c
     })
 }
 
+/// Sets the start value of a variable for the following simulations: its
+/// initial value when the initialization fixes it there (`fixed = true`,
+/// or a state), else the first guess of the initialization.
+#[no_mangle]
+pub extern "C" fn vib_model_set_start(model: *mut VibModel, name: *const c_char, value: f64) -> c_int {
+    guard(VIB_ERROR, || {
+        let m = model_mut(model)?;
+        let name = text(name, "the variable name")?;
+        if !value.is_finite() {
+            return Err(format!("the start value for `{name}` is not finite"));
+        }
+        let (id, _) = m.compiled.start(name).map_err(|e| format!("the start value of `{name}`: {e}"))?;
+        m.starts.retain(|(v, _)| *v != id);
+        m.starts.push((id, value));
+        Ok(VIB_OK)
+    })
+}
+
+/// The start value a simulation would use for a variable (set, or the
+/// model's, evaluated with the parameters set).
+#[no_mangle]
+pub extern "C" fn vib_model_get_start(model: *const VibModel, name: *const c_char, value: *mut f64) -> c_int {
+    guard(VIB_ERROR, || {
+        let m = model_ref(model)?;
+        let name = text(name, "the variable name")?;
+        if value.is_null() {
+            return Err("the output pointer is NULL".into());
+        }
+        let (id, _) = m.compiled.start(name).map_err(|e| format!("the start value of `{name}`: {e}"))?;
+        let x = m.values().start[id.0 as usize];
+        // SAFETY: checked non-NULL; the caller passes a writable double.
+        unsafe { *value = x };
+        Ok(VIB_OK)
+    })
+}
+
+impl VibModel {
+    /// The parameter and start values a simulation would use.
+    fn values(&self) -> vib_runtime::parameters::Values {
+        let mut pool = self.compiled.system.pool.clone();
+        vib_runtime::parameters::evaluate(&self.compiled.model, &mut pool, &self.parameters, &self.starts)
+    }
+
+    /// The experiment from `t0` to `t1`, output every `dt`, at `rtol` (0:
+    /// the model's), with the values set through the API.
+    fn experiment(&self, t0: f64, t1: f64, dt: f64, rtol: f64) -> Result<vib_runtime::simulate::Experiment, String> {
+        if !(t0.is_finite() && t1.is_finite() && t1 > t0) {
+            return Err(format!("the stop time ({t1}) must be after the start time ({t0})"));
+        }
+        if !(rtol == 0.0 || (rtol > 0.0 && rtol < 1.0)) {
+            return Err(format!("the tolerance must be 0 (the model's) or between 0 and 1 (it is {rtol})"));
+        }
+        let mut exp = self.compiled.experiment();
+        (exp.start, exp.stop, exp.interval) = (t0, t1, dt);
+        if rtol > 0.0 {
+            exp.solver.rtol = rtol;
+        }
+        exp.parameters = self.parameters.clone();
+        exp.starts = self.starts.clone();
+        Ok(exp)
+    }
+}
+
 /// Simulates from `t0` to `t1` with output every `dt`. NULL on failure.
 #[no_mangle]
 pub extern "C" fn vib_simulate(model: *mut VibModel, t0: f64, t1: f64, dt: f64, rtol: f64) -> *mut VibResults {
     guard(std::ptr::null_mut(), || {
         let m = model_mut(model)?;
-        if !(t0.is_finite() && t1.is_finite() && t1 > t0) {
-            return Err(format!("the stop time ({t1}) must be after the start time ({t0})"));
-        }
         if !(dt.is_finite() && dt > 0.0 && (t1 - t0) / dt <= 1e8) {
             return Err(format!("the output interval must be positive and give at most 10^8 points (it is {dt})"));
         }
-        if !(rtol == 0.0 || (rtol > 0.0 && rtol < 1.0)) {
-            return Err(format!("the tolerance must be 0 (the model's) or between 0 and 1 (it is {rtol})"));
-        }
-        let mut exp = m.compiled.experiment();
-        (exp.start, exp.stop, exp.interval) = (t0, t1, dt);
-        if rtol > 0.0 {
-            exp.solver.rtol = rtol;
-        }
-        exp.parameters = m.parameters.clone();
+        let exp = m.experiment(t0, t1, dt, rtol)?;
         let results = m.compiled.simulate(&exp).map_err(|f| f.to_string())?;
         let names = results.names.iter().map(|n| CString::new(n.as_str()).unwrap_or_default()).collect();
         Ok(register(Box::new(VibResults { results, names })))
@@ -273,18 +325,7 @@ pub extern "C" fn vib_simulate(model: *mut VibModel, t0: f64, t1: f64, dt: f64, 
 pub extern "C" fn vib_session_start(model: *mut VibModel, t0: f64, t1: f64, rtol: f64) -> *mut VibSession {
     guard(std::ptr::null_mut(), || {
         let m = model_mut(model)?;
-        if !(t0.is_finite() && t1.is_finite() && t1 > t0) {
-            return Err(format!("the stop time ({t1}) must be after the start time ({t0})"));
-        }
-        if !(rtol == 0.0 || (rtol > 0.0 && rtol < 1.0)) {
-            return Err(format!("the tolerance must be 0 (the model's) or between 0 and 1 (it is {rtol})"));
-        }
-        let mut exp = m.compiled.experiment();
-        (exp.start, exp.stop, exp.interval) = (t0, t1, t1 - t0);
-        if rtol > 0.0 {
-            exp.solver.rtol = rtol;
-        }
-        exp.parameters = m.parameters.clone();
+        let exp = m.experiment(t0, t1, t1 - t0, rtol)?;
         let session = m.compiled.simulator().start(&exp).map_err(|f| f.to_string())?;
         Ok(register(Box::new(VibSession { session })))
     })

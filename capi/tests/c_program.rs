@@ -1,6 +1,7 @@
 //! The C example (`examples/c/simulate.c`) compiled with the system C
 //! compiler against `libvib.so` and run: its numbers against the closed
-//! form of the seed's Example 1 with k = 2000, and its error reports.
+//! form of the seed's Example 1 with k = 2000 (from the model's initial
+//! values and from others set through the API), and its error reports.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -16,8 +17,8 @@ fn library_dir() -> PathBuf {
 }
 
 /// m x'' + c x' + k x = F0 cos ωt, x(0) = x0, x'(0) = v0, derived here.
-fn closed_form(k: f64) -> impl Fn(f64) -> f64 {
-    let (m, c, f0, w, x0, v0): (f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 100.0, 8.16, 0.01, 0.01);
+fn closed_form(k: f64, x0: f64, v0: f64) -> impl Fn(f64) -> f64 {
+    let (m, c, f0, w): (f64, f64, f64, f64) = (10.0, 100.0, 100.0, 8.16);
     let wn = (k / m).sqrt();
     let zeta = c / (2.0 * (k * m).sqrt());
     let wd = wn * (1.0 - zeta * zeta).sqrt();
@@ -66,34 +67,41 @@ fn the_c_example_compiles_runs_and_reports_errors() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("k 2000\n"), "{stdout}");
-    let exact = closed_form(2000.0);
-    let points: Vec<(f64, f64)> = stdout
-        .lines()
-        .filter_map(|l| l.strip_prefix("x "))
-        .map(|l| {
-            let mut it = l.split(' ').map(|v| v.parse::<f64>().unwrap());
-            (it.next().unwrap(), it.next().unwrap())
-        })
-        .collect();
+    let exact = closed_form(2000.0, 0.01, 0.01);
+    let points = pairs(&stdout, "x ");
     assert_eq!(points.len(), 21, "t = 0, 0.5, …, 10");
     for (t, x) in points {
         assert!((x - exact(t)).abs() < 1e-6, "x({t}) = {x}, closed form {}", exact(t));
     }
-    let steps: Vec<(f64, f64)> = stdout
-        .lines()
-        .filter_map(|l| l.strip_prefix("step "))
-        .map(|l| {
-            let mut it = l.split(' ').map(|v| v.parse::<f64>().unwrap());
-            (it.next().unwrap(), it.next().unwrap())
-        })
-        .collect();
+    let steps = pairs(&stdout, "step ");
     assert_eq!(steps.iter().map(|s| s.0).collect::<Vec<_>>(), [2.0, 4.0, 6.0, 8.0, 10.0], "stepped 0.25 s at a time");
     for (t, x) in steps {
         assert!((x - exact(t)).abs() < 1e-6, "stepped x({t}) = {x}, closed form {}", exact(t));
     }
+    assert!(stdout.contains("start -0.02\n"), "{stdout}");
+    let restarted = closed_form(2000.0, -0.02, 0.5);
+    let points = pairs(&stdout, "restarted ");
+    assert_eq!(points.len(), 21);
+    assert_eq!(points[0], (0.0, -0.02), "the initial value set");
+    for (t, x) in points {
+        assert!((x - restarted(t)).abs() < 1e-6, "restarted x({t}) = {x}, closed form {}", restarted(t));
+    }
     assert!(stdout.contains("reloaded yes"), "{stdout}");
+    assert!(stdout.contains("start of a parameter -1: the start value of `springDamper.c`: a parameter or constant: set its value, not its start value"), "{stdout}");
     assert!(stdout.contains("null -1: the model handle is NULL"), "{stdout}");
     assert!(stdout.contains("unknown -1: `springDamper.q`: the model has no variable of that name"), "{stdout}");
     assert!(stdout.contains("freed -1: not a live model handle"), "{stdout}");
     assert!(stdout.contains("bad source NULL: bad.vib:2:3: error[E0201]"), "{stdout}");
+}
+
+/// The "PREFIX t x" lines of the example's output.
+fn pairs(stdout: &str, prefix: &str) -> Vec<(f64, f64)> {
+    stdout
+        .lines()
+        .filter_map(|l| l.strip_prefix(prefix))
+        .map(|l| {
+            let mut it = l.split(' ').map(|v| v.parse::<f64>().unwrap());
+            (it.next().unwrap(), it.next().unwrap())
+        })
+        .collect()
 }

@@ -1,6 +1,8 @@
 /* A C program embedding vibc through its C API (capi/include/vib.h):
  * compile the seed's Example 1 from its .vib file, set the spring
- * stiffness, simulate, print the mass's position at a few times, save the
+ * stiffness, simulate, print the mass's position at a few times, step
+ * through it as a co-simulation master would, start it again from other
+ * initial values, save the
  * compiled model as JSON and load it back, and show that bad calls are
  * errors, not crashes.
  *
@@ -62,6 +64,20 @@ int main(int argc, char **argv) {
     }
     vib_session_free(session);
 
+    /* Other initial values, without compiling again. */
+    if (vib_model_set_start(model, "mass.s", -0.02) != VIB_OK || vib_model_set_start(model, "mass.v", 0.5) != VIB_OK) {
+        fprintf(stderr, "%s\n", vib_last_error());
+        return 1;
+    }
+    double x0 = 0.0;
+    vib_model_get_start(model, "mass.s", &x0);
+    printf("start %.17g\n", x0);
+    r = vib_simulate(model, 0.0, 10.0, 0.5, 1e-9);
+    if (!r) { fprintf(stderr, "%s\n", vib_last_error()); return 1; }
+    for (size_t i = 0; i < vib_results_rows(r); i++)
+        printf("restarted %.17g %.17g\n", vib_results_time(r, i), vib_results_value(r, i, (size_t)s));
+    vib_results_free(r);
+
     /* Compile once, simulate later. */
     char *json = vib_model_to_json(model);
     VibModel *again = vib_model_from_json(json);
@@ -74,6 +90,8 @@ int main(int argc, char **argv) {
     printf("null %d: %s\n", status, vib_last_error());
     status = vib_model_set_parameter(model, "springDamper.q", 1.0);
     printf("unknown %d: %s\n", status, vib_last_error());
+    status = vib_model_set_start(model, "springDamper.c", 1.0);
+    printf("start of a parameter %d: %s\n", status, vib_last_error());
     vib_model_free(model);
     status = vib_model_set_parameter(model, "springDamper.c", 1.0);
     printf("freed %d: %s\n", status, vib_last_error());

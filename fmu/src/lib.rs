@@ -23,6 +23,7 @@ use std::ffi::{c_char, c_int, c_void, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Mutex;
 use vib_compiler::flatten::flat::{ScalarType, VarId, Variability};
+use vib_runtime::parameters::StartRole;
 use vib_runtime::simulate::Session;
 use vib_runtime::Compiled;
 
@@ -38,51 +39,96 @@ pub const FATAL: Status = 4;
 pub enum Kind {
     /// A parameter that can be set before initialization (its value).
     Parameter(VarId, f64),
-    /// A recorded variable: its column in the simulation's results.
-    Variable(usize),
+    /// A structural parameter: its value shaped the compiled model, so it
+    /// is a calculated parameter of the FMU (read, not set).
+    Calculated(f64),
+    /// A constant.
+    Constant(f64),
+    /// A recorded variable: its column in the simulation's results, and the
+    /// start value that can be set before initialization, if any.
+    Variable(usize, Option<Start>),
     /// The derivative of state `k` (Model Exchange), with the value
     /// reference of the state.
     Derivative(usize, u32),
+}
+
+/// A start value an importer can set: the variable it belongs to, the
+/// model's value, and whether it is the initial value (`initial="exact"`)
+/// or a guess of the initialization (`initial="approx"`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Start {
+    pub var: VarId,
+    pub value: f64,
+    pub role: StartRole,
 }
 
 /// A variable of the FMU, value reference = its index.
 #[derive(Clone, Debug)]
 pub struct FmuVar {
     pub name: String,
+    /// Real, Integer or Boolean (the fmi2 function that reads and sets it).
+    pub ty: ScalarType,
     pub kind: Kind,
     pub unit: Option<String>,
     pub description: Option<String>,
 }
 
-/// The FMU's variables: the settable parameters, then every recorded
-/// variable (Reals; Integer and Boolean parameters are not exported yet).
+/// The FMU's variables: the parameters and constants (settable ones first
+/// in the model's order, then the others), every recorded variable, and the
+/// states' derivatives. String variables are not exported.
 pub fn variables(c: &Compiled) -> Vec<FmuVar> {
     let m = &c.model;
     let mut out = Vec::new();
-    let describe = |i: usize| (m.variables[i].unit.as_deref().map(String::from), m.variables[i].doc.as_deref().map(String::from));
+    let var = |i: usize, kind: Kind| {
+        let v = &m.variables[i];
+        FmuVar { name: v.name.clone(), ty: v.ty, kind, unit: v.unit.as_deref().map(String::from), description: v.doc.as_deref().map(String::from) }
+    };
+    let exported = |i: usize| m.variables[i].ty != ScalarType::String;
     for (i, v) in m.variables.iter().enumerate() {
-        if v.ty == ScalarType::Real && v.variability == Variability::Parameter && c.parameter(&v.name).is_ok() {
-            let (unit, description) = describe(i);
-            out.push(FmuVar { name: v.name.clone(), kind: Kind::Parameter(VarId(i as u32), v.value.unwrap_or(0.0)), unit, description });
+        if exported(i) && v.variability == Variability::Parameter && c.parameter(&v.name).is_ok() {
+            out.push(var(i, Kind::Parameter(VarId(i as u32), v.value.unwrap_or(0.0))));
         }
     }
-    let sim = c.simulator();
-    for (k, name) in sim.variable_names().enumerate() {
-        let i = m.variables.iter().position(|v| v.name == name);
-        if i.is_some_and(|i| m.variables[i].ty != ScalarType::Real) {
+    for (i, v) in m.variables.iter().enumerate() {
+        let Some(value) = v.value else { continue };
+        if !exported(i) || v.protected {
             continue;
         }
-        let (unit, description) = i.map(describe).unwrap_or((None, None));
-        out.push(FmuVar { name: name.to_string(), kind: Kind::Variable(k), unit, description });
+        match v.variability {
+            Variability::Parameter if c.parameter(&v.name).is_err() => out.push(var(i, Kind::Calculated(value))),
+            Variability::Constant => out.push(var(i, Kind::Constant(value))),
+            _ => {}
+        }
+    }
+    let given = vib_runtime::parameters::evaluate(m, &mut c.system.pool.clone(), &[], &[]);
+    let sim = c.simulator();
+    for (k, name) in sim.variable_names().enumerate() {
+        let Some(i) = m.variables.iter().position(|v| v.name == name) else { continue };
+        if !exported(i) {
+            continue;
+        }
+        out.push(var(i, Kind::Variable(k, settable_start(c, i, &given.start))));
     }
     // The states' derivatives, for Model Exchange.
     for (k, s) in c.system.states.iter().enumerate() {
         let name = c.system.sym_name(*s);
         if let Some(vr) = out.iter().position(|v| v.name == name) {
-            out.push(FmuVar { name: format!("der({name})"), kind: Kind::Derivative(k, vr as u32), unit: None, description: None });
+            out.push(FmuVar { name: format!("der({name})"), ty: ScalarType::Real, kind: Kind::Derivative(k, vr as u32), unit: None, description: None });
         }
     }
     out
+}
+
+/// The start value of Real variable `i` that an importer may set: an
+/// initial value, or a guess the model gives explicitly.
+fn settable_start(c: &Compiled, i: usize, starts: &[f64]) -> Option<Start> {
+    let v = &c.model.variables[i];
+    if v.ty != ScalarType::Real {
+        return None;
+    }
+    let (var, role) = c.start(&v.name).ok()?;
+    let explicit = v.start.is_some() || v.start_value.is_some();
+    (role == StartRole::Initial || explicit).then(|| Start { var, value: starts[i], role })
 }
 
 /// Can the model be exported for Model Exchange (every state a variable)?
@@ -135,33 +181,20 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: b
     x += &format!("  <DefaultExperiment startTime=\"{}\" stopTime=\"{}\" tolerance=\"{}\" stepSize=\"{}\"/>\n", exp.start, exp.stop, exp.solver.rtol, exp.interval);
     x += "  <ModelVariables>\n";
     for (vr, v) in vars.iter().enumerate() {
-        let desc = v.description.as_ref().map(|d| format!(" description=\"{}\"", xml_escape(d))).unwrap_or_default();
-        let unit = v.unit.as_ref().map(|u| format!(" unit=\"{}\"", xml_escape(u))).unwrap_or_default();
-        match &v.kind {
-            Kind::Parameter(_, start) => {
-                x += &format!("    <ScalarVariable name=\"{}\" valueReference=\"{vr}\" causality=\"parameter\" variability=\"fixed\" initial=\"exact\"{desc}>\n      <Real start=\"{start:?}\"{unit}/>\n    </ScalarVariable>\n", xml_escape(&v.name));
-            }
-            Kind::Variable(_) => {
-                x += &format!("    <ScalarVariable name=\"{}\" valueReference=\"{vr}\" causality=\"local\" variability=\"continuous\"{desc}>\n      <Real{unit}/>\n    </ScalarVariable>\n", xml_escape(&v.name));
-            }
-            Kind::Derivative(_, state) => {
-                x += &format!("    <ScalarVariable name=\"{}\" valueReference=\"{vr}\" causality=\"local\" variability=\"continuous\">\n      <Real derivative=\"{}\"/>\n    </ScalarVariable>\n", xml_escape(&v.name), state + 1);
-            }
-        }
+        x += &scalar_variable(vr, v);
     }
     x += "  </ModelVariables>\n  <ModelStructure>\n";
     let derivatives: Vec<usize> = vars.iter().enumerate().filter(|(_, v)| matches!(v.kind, Kind::Derivative(..))).map(|(i, _)| i + 1).collect();
-    if !derivatives.is_empty() && me {
+    if me && !derivatives.is_empty() {
         x += "    <Derivatives>\n";
         for i in &derivatives {
             x += &format!("      <Unknown index=\"{i}\"/>\n");
         }
-        x += "    </Derivatives>\n    <InitialUnknowns>\n";
-        // The states (no start: calculated at initialization) and their
-        // derivatives, in index order.
-        let mut initial: Vec<usize> = vars.iter().filter_map(|v| if let Kind::Derivative(_, s) = v.kind { Some(s as usize + 1) } else { None }).collect();
-        initial.extend(&derivatives);
-        initial.sort_unstable();
+        x += "    </Derivatives>\n";
+    }
+    let initial = initial_unknowns(&vars, me);
+    if !initial.is_empty() {
+        x += "    <InitialUnknowns>\n";
         for i in initial {
             x += &format!("      <Unknown index=\"{i}\"/>\n");
         }
@@ -169,6 +202,69 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: b
     }
     x += "  </ModelStructure>\n</fmiModelDescription>\n";
     x
+}
+
+/// What the importer computes in initialization mode (1-based indices, in
+/// order): the calculated parameters and, for Model Exchange, the states
+/// without an exact start value and every state derivative.
+fn initial_unknowns(vars: &[FmuVar], me: bool) -> Vec<usize> {
+    let state_vrs: HashSet<u32> = vars.iter().filter_map(|v| if let Kind::Derivative(_, s) = v.kind { Some(s) } else { None }).collect();
+    let exact = |v: &FmuVar| matches!(&v.kind, Kind::Variable(_, Some(s)) if s.role == StartRole::Initial);
+    (0..vars.len())
+        .filter(|&vr| match &vars[vr].kind {
+            Kind::Calculated(_) => true,
+            Kind::Derivative(..) => me,
+            Kind::Variable(..) => me && state_vrs.contains(&(vr as u32)) && !exact(&vars[vr]),
+            _ => false,
+        })
+        .map(|vr| vr + 1)
+        .collect()
+}
+
+/// One `<ScalarVariable>` element.
+fn scalar_variable(vr: usize, v: &FmuVar) -> String {
+    let desc = v.description.as_ref().map(|d| format!(" description=\"{}\"", xml_escape(d))).unwrap_or_default();
+    let (ty, continuous) = match v.ty {
+        ScalarType::Integer => ("Integer", "discrete"),
+        ScalarType::Boolean => ("Boolean", "discrete"),
+        _ => ("Real", "continuous"),
+    };
+    let number = |x: f64| match v.ty {
+        ScalarType::Boolean => (if x != 0.0 { "true" } else { "false" }).to_string(),
+        ScalarType::Integer => format!("{}", x as i64),
+        _ => format!("{x:?}"),
+    };
+    let mut type_attrs = String::new();
+    let (causality, variability, initial) = match &v.kind {
+        Kind::Parameter(_, value) => {
+            type_attrs += &format!(" start=\"{}\"", number(*value));
+            ("parameter", "fixed", Some("exact"))
+        }
+        Kind::Calculated(_) => ("calculatedParameter", "fixed", Some("calculated")),
+        Kind::Constant(value) => {
+            type_attrs += &format!(" start=\"{}\"", number(*value));
+            ("local", "constant", Some("exact"))
+        }
+        Kind::Variable(_, start) => match start {
+            Some(s) => {
+                type_attrs += &format!(" start=\"{}\"", number(s.value));
+                ("local", continuous, Some(if s.role == StartRole::Initial { "exact" } else { "approx" }))
+            }
+            None => ("local", continuous, None),
+        },
+        Kind::Derivative(_, state) => {
+            type_attrs += &format!(" derivative=\"{}\"", state + 1);
+            ("local", "continuous", None)
+        }
+    };
+    if let (Some(u), ScalarType::Real) = (&v.unit, v.ty) {
+        type_attrs += &format!(" unit=\"{}\"", xml_escape(u));
+    }
+    let initial = initial.map(|i| format!(" initial=\"{i}\"")).unwrap_or_default();
+    format!(
+        "    <ScalarVariable name=\"{}\" valueReference=\"{vr}\" causality=\"{causality}\" variability=\"{variability}\"{initial}{desc}>\n      <{ty}{type_attrs}/>\n    </ScalarVariable>\n",
+        xml_escape(&v.name)
+    )
 }
 
 // ------------------------------------------------------------------ instances
@@ -200,6 +296,8 @@ pub struct Instance {
     compiled: Compiled,
     vars: Vec<FmuVar>,
     parameters: Vec<(VarId, f64)>,
+    /// Start values set before initialization.
+    starts: Vec<(VarId, f64)>,
     start: f64,
     stop: Option<f64>,
     tolerance: Option<f64>,
@@ -371,6 +469,7 @@ pub unsafe extern "C" fn fmi2Instantiate(
             compiled,
             vars,
             parameters: Vec::new(),
+            starts: Vec::new(),
             start: 0.0,
             stop: None,
             tolerance: None,
@@ -445,6 +544,7 @@ pub extern "C" fn fmi2ExitInitializationMode(c: *mut c_void) -> Status {
             exp.solver.rtol = t;
         }
         exp.parameters = i.parameters.clone();
+        exp.starts = i.starts.clone();
         if i.me {
             return match vib_runtime::linear::Dynamics::new(&i.compiled.model, &exp) {
                 Ok(d) => {
@@ -490,8 +590,112 @@ pub extern "C" fn fmi2Reset(c: *mut c_void) -> Status {
         i.session = None;
         i.dynamics = None;
         i.parameters.clear();
+        i.starts.clear();
         i.current.clear();
         i.stage = Stage::Instantiated;
+        OK
+    })
+}
+
+impl Instance {
+    /// The value of `var` now (Integers and Booleans as numbers).
+    fn value_of(&mut self, var: &FmuVar) -> Result<f64, String> {
+        let before_init = matches!(self.stage, Stage::Instantiated | Stage::Initializing);
+        match &var.kind {
+            Kind::Parameter(id, default) => Ok(self.parameters.iter().find(|(p, _)| p == id).map_or(*default, |p| p.1)),
+            Kind::Calculated(x) | Kind::Constant(x) => Ok(*x),
+            Kind::Variable(_, Some(s)) if before_init => Ok(self.starts.iter().find(|(v, _)| *v == s.var).map_or(s.value, |v| v.1)),
+            _ if self.me => {
+                self.solve()?;
+                let d = self.dynamics.as_ref().ok_or_else(|| format!("`{}` has no value before initialization ends", var.name))?;
+                match &var.kind {
+                    Kind::Derivative(k, _) => Ok(d.derivatives()[*k]),
+                    _ => d.value(&var.name).ok_or_else(|| format!("`{}` cannot be evaluated", var.name)),
+                }
+            }
+            Kind::Variable(col, _) => self.current.get(*col).copied().ok_or_else(|| format!("`{}` has no value before initialization ends", var.name)),
+            Kind::Derivative(..) => Err("derivatives are Model Exchange variables".into()),
+        }
+    }
+
+    /// Sets `var` to `x` (allowed for parameters and start values, before
+    /// initialization ends).
+    fn set_value(&mut self, var: &FmuVar, x: f64) -> Result<(), String> {
+        let before_init = matches!(self.stage, Stage::Instantiated | Stage::Initializing);
+        if !x.is_finite() {
+            return Err(format!("the value for `{}` is not finite", var.name));
+        }
+        match &var.kind {
+            Kind::Parameter(id, _) if before_init => {
+                self.parameters.retain(|(p, _)| p != id);
+                self.parameters.push((*id, x));
+                Ok(())
+            }
+            Kind::Parameter(..) => Err(format!("`{}` is a fixed parameter: set it before initialization", var.name)),
+            Kind::Variable(_, Some(s)) if before_init => {
+                self.starts.retain(|(v, _)| *v != s.var);
+                self.starts.push((s.var, x));
+                Ok(())
+            }
+            Kind::Variable(_, Some(_)) => Err(format!("`{}`: its start value can only be set before initialization ends", var.name)),
+            Kind::Calculated(_) => Err(format!("`{}` is a structural parameter (it shaped the compiled model): export the FMU again with another value", var.name)),
+            Kind::Constant(_) => Err(format!("`{}` is a constant", var.name)),
+            Kind::Variable(_, None) | Kind::Derivative(..) => Err(format!("`{}` is computed by the model and cannot be set", var.name)),
+        }
+    }
+
+    /// The variable behind value reference `r`, if it has type `ty`.
+    fn typed_var(&self, r: u32, ty: ScalarType) -> Result<FmuVar, String> {
+        let var = self.vars.get(r as usize).ok_or_else(|| format!("unknown value reference {r}"))?;
+        if var.ty != ty {
+            return Err(format!("`{}` (value reference {r}) is {}, not {}", var.name, type_name(var.ty), type_name(ty)));
+        }
+        Ok(var.clone())
+    }
+}
+
+fn type_name(ty: ScalarType) -> &'static str {
+    match ty {
+        ScalarType::Real => "a Real",
+        ScalarType::Integer => "an Integer",
+        ScalarType::Boolean => "a Boolean",
+        ScalarType::String => "a String",
+    }
+}
+
+/// fmi2Get<Type>: `n` values of type `ty` by value reference, each handed
+/// to `write(k, value)`.
+fn get_values(c: *mut c_void, what: &str, ty: ScalarType, vr: *const u32, n: usize, out_is_null: bool, write: impl Fn(usize, f64)) -> Status {
+    with(c, |i| {
+        if n > 0 && (vr.is_null() || out_is_null) {
+            return i.fail(&format!("{what}: NULL array"));
+        }
+        for k in 0..n {
+            // SAFETY: n elements, checked non-NULL.
+            let r = unsafe { *vr.add(k) };
+            match i.typed_var(r, ty).and_then(|var| i.value_of(&var)) {
+                Ok(x) => write(k, x),
+                Err(e) => return i.fail(&format!("{what}: {e}")),
+            }
+        }
+        OK
+    })
+}
+
+/// fmi2Set<Type>: `n` values of type `ty` by value reference, value `k`
+/// given by `read(k)`.
+fn set_values(c: *mut c_void, what: &str, ty: ScalarType, vr: *const u32, n: usize, in_is_null: bool, read: impl Fn(usize) -> f64) -> Status {
+    with(c, |i| {
+        if n > 0 && (vr.is_null() || in_is_null) {
+            return i.fail(&format!("{what}: NULL array"));
+        }
+        for k in 0..n {
+            // SAFETY: n elements, checked non-NULL.
+            let r = unsafe { *vr.add(k) };
+            if let Err(e) = i.typed_var(r, ty).and_then(|var| i.set_value(&var, read(k))) {
+                return i.fail(&format!("{what}: {e}"));
+            }
+        }
         OK
     })
 }
@@ -500,68 +704,48 @@ pub extern "C" fn fmi2Reset(c: *mut c_void) -> Status {
 /// FMI's contract: `vr` and `value` point to `n` elements.
 #[no_mangle]
 pub unsafe extern "C" fn fmi2GetReal(c: *mut c_void, vr: *const u32, n: usize, value: *mut f64) -> Status {
-    with(c, |i| {
-        if n > 0 && (vr.is_null() || value.is_null()) {
-            return i.fail("fmi2GetReal: NULL array");
-        }
-        for k in 0..n {
-            // SAFETY: n elements, checked non-NULL.
-            let r = unsafe { *vr.add(k) } as usize;
-            let Some(var) = i.vars.get(r).cloned() else { return i.fail(&format!("fmi2GetReal: unknown value reference {r}")) };
-            let x = match &var.kind {
-                Kind::Parameter(id, start) => i.parameters.iter().find(|(p, _)| p == id).map(|p| p.1).unwrap_or(*start),
-                _ if i.me => {
-                    if let Err(e) = i.solve() {
-                        return i.fail(&format!("fmi2GetReal: {e}"));
-                    }
-                    let Some(d) = &i.dynamics else { return i.fail(&format!("fmi2GetReal: `{}` has no value before initialization ends", var.name)) };
-                    match &var.kind {
-                        Kind::Derivative(k, _) => d.derivatives()[*k],
-                        _ => match d.value(&var.name) {
-                            Some(x) => x,
-                            None => return i.fail(&format!("fmi2GetReal: `{}` cannot be evaluated", var.name)),
-                        },
-                    }
-                }
-                Kind::Variable(col) => match i.current.get(*col) {
-                    Some(x) => *x,
-                    None => return i.fail(&format!("fmi2GetReal: `{}` has no value before initialization ends", var.name)),
-                },
-                Kind::Derivative(..) => return i.fail("fmi2GetReal: derivatives are Model Exchange variables"),
-            };
-            // SAFETY: as above.
-            unsafe { *value.add(k) = x };
-        }
-        OK
-    })
+    // SAFETY: `value` has n elements (checked non-NULL before any write).
+    get_values(c, "fmi2GetReal", ScalarType::Real, vr, n, value.is_null(), |k, x| unsafe { *value.add(k) = x })
+}
+
+/// # Safety
+/// FMI's contract: `vr` and `value` point to `n` elements.
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetInteger(c: *mut c_void, vr: *const u32, n: usize, value: *mut c_int) -> Status {
+    // SAFETY: as fmi2GetReal.
+    get_values(c, "fmi2GetInteger", ScalarType::Integer, vr, n, value.is_null(), |k, x| unsafe { *value.add(k) = x.round() as c_int })
+}
+
+/// # Safety
+/// FMI's contract: `vr` and `value` point to `n` elements.
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetBoolean(c: *mut c_void, vr: *const u32, n: usize, value: *mut c_int) -> Status {
+    // SAFETY: as fmi2GetReal.
+    get_values(c, "fmi2GetBoolean", ScalarType::Boolean, vr, n, value.is_null(), |k, x| unsafe { *value.add(k) = (x != 0.0) as c_int })
 }
 
 /// # Safety
 /// FMI's contract: `vr` and `value` point to `n` elements.
 #[no_mangle]
 pub unsafe extern "C" fn fmi2SetReal(c: *mut c_void, vr: *const u32, n: usize, value: *const f64) -> Status {
-    with(c, |i| {
-        if n > 0 && (vr.is_null() || value.is_null()) {
-            return i.fail("fmi2SetReal: NULL array");
-        }
-        for k in 0..n {
-            // SAFETY: n elements, checked non-NULL.
-            let (r, x) = unsafe { (*vr.add(k) as usize, *value.add(k)) };
-            let Some(var) = i.vars.get(r).cloned() else { return i.fail(&format!("fmi2SetReal: unknown value reference {r}")) };
-            match var.kind {
-                Kind::Parameter(id, _) if matches!(i.stage, Stage::Instantiated | Stage::Initializing) => {
-                    if !x.is_finite() {
-                        return i.fail(&format!("fmi2SetReal: the value for `{}` is not finite", var.name));
-                    }
-                    i.parameters.retain(|(p, _)| *p != id);
-                    i.parameters.push((id, x));
-                }
-                Kind::Parameter(..) => return i.fail(&format!("fmi2SetReal: `{}` is a fixed parameter: set it before initialization", var.name)),
-                Kind::Variable(_) | Kind::Derivative(..) => return i.fail(&format!("fmi2SetReal: `{}` is computed by the model and cannot be set", var.name)),
-            }
-        }
-        OK
-    })
+    // SAFETY: `value` has n elements (checked non-NULL before any read).
+    set_values(c, "fmi2SetReal", ScalarType::Real, vr, n, value.is_null(), |k| unsafe { *value.add(k) })
+}
+
+/// # Safety
+/// FMI's contract: `vr` and `value` point to `n` elements.
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetInteger(c: *mut c_void, vr: *const u32, n: usize, value: *const c_int) -> Status {
+    // SAFETY: as fmi2SetReal.
+    set_values(c, "fmi2SetInteger", ScalarType::Integer, vr, n, value.is_null(), |k| unsafe { *value.add(k) } as f64)
+}
+
+/// # Safety
+/// FMI's contract: `vr` and `value` point to `n` elements.
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetBoolean(c: *mut c_void, vr: *const u32, n: usize, value: *const c_int) -> Status {
+    // SAFETY: as fmi2SetReal.
+    set_values(c, "fmi2SetBoolean", ScalarType::Boolean, vr, n, value.is_null(), |k| (unsafe { *value.add(k) } != 0) as i32 as f64)
 }
 
 #[no_mangle]
@@ -767,11 +951,7 @@ macro_rules! unsupported {
 }
 
 unsupported!(
-    fmi2GetInteger(vr: *const u32, n: usize, v: *mut c_int),
-    fmi2GetBoolean(vr: *const u32, n: usize, v: *mut c_int),
     fmi2GetString(vr: *const u32, n: usize, v: *mut *const c_char),
-    fmi2SetInteger(vr: *const u32, n: usize, v: *const c_int),
-    fmi2SetBoolean(vr: *const u32, n: usize, v: *const c_int),
     fmi2SetString(vr: *const u32, n: usize, v: *const *const c_char),
     fmi2GetFMUstate(s: *mut *mut c_void),
     fmi2SetFMUstate(s: *mut c_void),
@@ -821,37 +1001,71 @@ mod tests {
         MESSAGES.with(|v| v.borrow().last().cloned().unwrap_or_default())
     }
 
+    /// A model written to a resources folder of its own, the GUID and
+    /// resource location an importer would pass, and callbacks with the
+    /// recording logger.
+    struct Unpacked {
+        dir: std::path::PathBuf,
+        compiled: Compiled,
+        guid: CString,
+        location: CString,
+        callbacks: CallbackFunctions,
+    }
+
+    impl Unpacked {
+        fn new(tag: &str, src: &str) -> Unpacked {
+            let dir = std::env::temp_dir().join(format!("vib-fmu-{tag}-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).unwrap();
+            let compiled = Compiled::from_source(&format!("{tag}.vib"), src).unwrap();
+            std::fs::write(dir.join("model.json"), compiled.to_json()).unwrap();
+            let guid = CString::new(guid(&compiled.to_json())).unwrap();
+            let location = CString::new(format!("file://{}", dir.display())).unwrap();
+            // SAFETY: the signature differs only in the variadic tail; see `record`.
+            let logger: Logger = unsafe { std::mem::transmute(record as unsafe extern "C" fn(*mut c_void, *const c_char, Status, *const c_char, *const c_char, *const c_char)) };
+            let callbacks = CallbackFunctions { logger: Some(logger), allocate_memory: None, free_memory: None, step_finished: None, component_environment: std::ptr::null_mut() };
+            Unpacked { dir, compiled, guid, location, callbacks }
+        }
+
+        /// A Co-Simulation (`fmu_type` 1) or Model Exchange (0) instance.
+        fn instantiate(&self, fmu_type: c_int) -> *mut c_void {
+            // SAFETY: valid strings and callbacks that outlive the instance.
+            unsafe { fmi2Instantiate(c"unit".as_ptr(), fmu_type, self.guid.as_ptr(), self.location.as_ptr(), &self.callbacks, 0, 0) }
+        }
+
+        fn vr(&self, name: &str) -> u32 {
+            variables(&self.compiled).iter().position(|v| v.name == name).unwrap_or_else(|| panic!("no FMU variable {name}")) as u32
+        }
+    }
+
+    impl Drop for Unpacked {
+        fn drop(&mut self) {
+            std::fs::remove_dir_all(&self.dir).ok();
+        }
+    }
+
     /// Bad calls return fmi2Error with a message through the logger:
     /// unknown value references, setting computed variables, calls in the
     /// wrong state, a wrong GUID, a model that fails to initialize.
     #[test]
     fn bad_calls_are_errors_with_messages() {
-        let dir = std::env::temp_dir().join(format!("vib-fmu-unit-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let src = "model Bad\n  parameter Real a = 1;\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = -x/a;\nend Bad;\n";
-        let compiled = Compiled::from_source("bad.vib", src).unwrap();
-        std::fs::write(dir.join("model.json"), compiled.to_json()).unwrap();
-        let g = CString::new(guid(&compiled.to_json())).unwrap();
-        let location = CString::new(format!("file://{}", dir.display())).unwrap();
-        // SAFETY: the signature differs only in the variadic tail; see `record`.
-        let logger: Logger = unsafe { std::mem::transmute(record as unsafe extern "C" fn(*mut c_void, *const c_char, Status, *const c_char, *const c_char, *const c_char)) };
-        let callbacks = CallbackFunctions { logger: Some(logger), allocate_memory: None, free_memory: None, step_finished: None, component_environment: std::ptr::null_mut() };
-        let name = c"unit";
-        let wrong = unsafe { fmi2Instantiate(name.as_ptr(), 1, c"{nope}".as_ptr(), location.as_ptr(), &callbacks, 0, 0) };
+        let src = "model Bad\n  parameter Real a = 1;\n  Real x(start = 1, fixed = true);\n  Real y = 2*x;\nequation\n  der(x) = -x/a;\nend Bad;\n";
+        let fmu = Unpacked::new("bad", src);
+        // SAFETY: valid strings and callbacks.
+        let wrong = unsafe { fmi2Instantiate(c"unit".as_ptr(), 1, c"{nope}".as_ptr(), fmu.location.as_ptr(), &fmu.callbacks, 0, 0) };
         assert!(wrong.is_null());
         assert!(last_message().contains("GUID does not match"), "{}", last_message());
-        let c = unsafe { fmi2Instantiate(name.as_ptr(), 1, g.as_ptr(), location.as_ptr(), &callbacks, 0, 0) };
+        let c = fmu.instantiate(1);
         assert!(!c.is_null());
         assert_eq!(fmi2DoStep(c, 0.0, 0.1, 0), ERROR);
         assert!(last_message().contains("not initialized"));
         let mut v = 0.0;
         assert_eq!(unsafe { fmi2GetReal(c, &999, 1, &mut v) }, ERROR);
         assert!(last_message().contains("unknown value reference 999"));
-        let vars = variables(&compiled);
-        let x = vars.iter().position(|v| v.name == "x").unwrap() as u32;
-        let a = vars.iter().position(|v| v.name == "a").unwrap() as u32;
-        assert_eq!(unsafe { fmi2SetReal(c, &x, 1, &2.0) }, ERROR);
-        assert!(last_message().contains("computed by the model"));
+        let (x, y, a) = (fmu.vr("x"), fmu.vr("y"), fmu.vr("a"));
+        assert_eq!(unsafe { fmi2SetReal(c, &y, 1, &2.0) }, ERROR);
+        assert!(last_message().contains("`y` is computed by the model"), "{}", last_message());
+        assert_eq!(unsafe { fmi2SetReal(c, &x, 1, &f64::NAN) }, ERROR);
+        assert!(last_message().contains("not finite"), "{}", last_message());
         // a = 0 makes der(x) = −x/0: initialization fails, with a reason.
         assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &0.0) }, OK);
         assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 1, 1.0), OK);
@@ -869,10 +1083,76 @@ mod tests {
         assert_eq!(unsafe { fmi2GetReal(c, &x, 1, &mut v) }, OK);
         assert!((v - (-1.0f64).exp()).abs() < 1e-6, "{v}");
         assert_eq!(fmi2DoStep(c, 0.5, 0.1, 0), ERROR, "a communication point that is not the FMU's time");
+        assert_eq!(unsafe { fmi2SetReal(c, &x, 1, &2.0) }, ERROR, "a start value after initialization");
+        assert!(last_message().contains("before initialization ends"), "{}", last_message());
         assert_eq!(fmi2SetTime(c, 0.0), ERROR, "a Model Exchange call on a Co-Simulation instance");
         fmi2FreeInstance(c);
         assert_eq!(fmi2DoStep(c, 1.0, 0.1, 0), ERROR, "a freed instance");
-        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// Integer and Boolean parameters and variables through fmi2Get/Set
+    /// Integer/Boolean, a structural parameter as a calculated parameter, a
+    /// constant, and a start value set before initialization: with gain =
+    /// 3 and x(0) = 2, x = 2 e^(−3t); `late` = time > 0.5, `count` = n once
+    /// late. Types are checked.
+    #[test]
+    fn integers_booleans_and_start_values() {
+        let src = "model B\n  parameter Integer n = 3;\n  parameter Boolean on = true;\n  parameter Integer gain = 2;\n  parameter Integer m = 2;\n  constant Real g = 9.81;\n  Boolean late = time > 0.5;\n  Integer count = if late then n else 0;\n  Real x(start = 1, fixed = true);\n  Real y[m];\nequation\n  der(x) = if on then -gain*x else 0;\n  for i in 1:m loop\n    y[i] = i*x;\n  end for;\nend B;\n";
+        let fmu = Unpacked::new("types", src);
+        let kinds: Vec<(String, ScalarType, Kind)> = variables(&fmu.compiled).into_iter().map(|v| (v.name, v.ty, v.kind)).collect();
+        let kind = |name: &str| kinds.iter().find(|k| k.0 == name).map(|k| (k.1, k.2.clone())).unwrap();
+        assert_eq!(kind("m"), (ScalarType::Integer, Kind::Calculated(2.0)), "m sizes y: structural");
+        assert_eq!(kind("g"), (ScalarType::Real, Kind::Constant(9.81)));
+        assert!(matches!(kind("n"), (ScalarType::Integer, Kind::Parameter(_, 3.0))));
+        assert!(matches!(kind("on"), (ScalarType::Boolean, Kind::Parameter(_, 1.0))));
+        assert!(matches!(kind("late"), (ScalarType::Boolean, Kind::Variable(_, None))));
+        assert!(matches!(kind("x"), (ScalarType::Real, Kind::Variable(_, Some(Start { value: 1.0, role: StartRole::Initial, .. })))));
+        let c = fmu.instantiate(1);
+        let (n, on, gain, m, g, late, count, x) = ["n", "on", "gain", "m", "g", "late", "count", "x"].map(|v| fmu.vr(v)).into();
+        let (mut i, mut b, mut r) = (0, 0, 0.0);
+        assert_eq!(unsafe { fmi2GetInteger(c, &n, 1, &mut i) }, OK);
+        assert_eq!(i, 3);
+        assert_eq!(unsafe { fmi2GetReal(c, &x, 1, &mut r) }, OK, "a start value before initialization");
+        assert_eq!(r, 1.0);
+        assert_eq!(unsafe { fmi2SetInteger(c, &gain, 1, &3) }, OK);
+        assert_eq!(unsafe { fmi2SetBoolean(c, &on, 1, &1) }, OK);
+        assert_eq!(unsafe { fmi2SetReal(c, &x, 1, &2.0) }, OK);
+        assert_eq!(unsafe { fmi2GetReal(c, &x, 1, &mut r) }, OK);
+        assert_eq!(r, 2.0, "the start value set");
+        assert_eq!(unsafe { fmi2GetReal(c, &late, 1, &mut r) }, ERROR);
+        assert!(last_message().contains("`late` (value reference") && last_message().contains("is a Boolean, not a Real"), "{}", last_message());
+        assert_eq!(unsafe { fmi2SetInteger(c, &m, 1, &4) }, ERROR);
+        assert!(last_message().contains("structural parameter"), "{}", last_message());
+        assert_eq!(unsafe { fmi2SetReal(c, &g, 1, &1.0) }, ERROR);
+        assert!(last_message().contains("`g` is a constant"), "{}", last_message());
+        assert_eq!(fmi2SetupExperiment(c, 1, 1e-9, 0.0, 1, 1.0), OK);
+        assert_eq!(fmi2EnterInitializationMode(c), OK);
+        assert_eq!(fmi2ExitInitializationMode(c), OK);
+        assert_eq!(fmi2DoStep(c, 0.0, 0.25, 0), OK);
+        assert_eq!(unsafe { fmi2GetBoolean(c, &late, 1, &mut b) }, OK);
+        assert_eq!(unsafe { fmi2GetInteger(c, &count, 1, &mut i) }, OK);
+        assert_eq!((b, i), (0, 0), "t = 0.25: not late yet");
+        assert_eq!(fmi2DoStep(c, 0.25, 0.75, 0), OK);
+        assert_eq!(unsafe { fmi2GetBoolean(c, &late, 1, &mut b) }, OK);
+        assert_eq!(unsafe { fmi2GetInteger(c, &count, 1, &mut i) }, OK);
+        assert_eq!((b, i), (1, 3), "t = 1: late, count = n");
+        assert_eq!(unsafe { fmi2GetReal(c, &x, 1, &mut r) }, OK);
+        assert!((r - 2.0 * (-3.0f64).exp()).abs() < 1e-6, "x(1) = 2 e^-3, got {r}");
+        assert_eq!(unsafe { fmi2GetInteger(c, &m, 1, &mut i) }, OK);
+        assert_eq!(i, 2);
+        let xml = model_description(&fmu.compiled, "B", "{g}", true, true);
+        for line in [
+            r#"name="m" valueReference="#,
+            r#"causality="calculatedParameter" variability="fixed" initial="calculated""#,
+            r#"<Integer start="3"/>"#,
+            r#"<Boolean start="true"/>"#,
+            r#"causality="local" variability="constant" initial="exact""#,
+            r#"causality="local" variability="discrete">"#,
+            r#"<Real start="1.0"/>"#,
+        ] {
+            assert!(xml.contains(line), "{line} in\n{xml}");
+        }
+        fmi2FreeInstance(c);
     }
 
     /// The GUID changes with the model and is in the 8-4-4-4-12 form.

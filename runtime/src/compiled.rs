@@ -32,7 +32,7 @@
 //! assert_eq!(loaded.simulate(&experiment).unwrap().times, results.times);
 //! ```
 
-use crate::parameters::NotSettable;
+use crate::parameters::{NotSettable, StartNotSettable, StartRole};
 use crate::simulate::{Experiment, Failure, Results, Simulator};
 use serde::{Deserialize, Serialize};
 use vib_compiler::flatten::flat::{FlatModel, VarId};
@@ -105,6 +105,13 @@ impl Compiled {
     /// [`crate::parameters::settable`]), for [`Experiment::parameters`].
     pub fn parameter(&self, name: &str) -> Result<VarId, NotSettable> {
         crate::parameters::settable(&self.model, name)
+    }
+
+    /// A variable whose start value can change at run time, and what its
+    /// start value does (see [`crate::parameters::start_role`]), for
+    /// [`Experiment::starts`].
+    pub fn start(&self, name: &str) -> Result<(VarId, StartRole), StartNotSettable> {
+        crate::parameters::start_role(&self.model, &self.system, name)
     }
 
     /// Lowers the model for simulation; reuse the simulator for many runs.

@@ -6,10 +6,13 @@
 //! the start value of every variable, the bindings of the parameters not
 //! overridden evaluated again (so `k = 3*E*I/L^3` follows a new `L`).
 //! Structural parameters (array sizes, loop ranges, …) cannot change here;
-//! [`settable`] says which can.
+//! [`settable`] says which can. Start values can be overridden too
+//! ([`start_role`] says what a variable's start value does): the
+//! initialization refers to each start value, not to a number compiled in.
 
-use vib_compiler::flatten::flat::{FExpr, FlatModel, VarId, Variability};
-use vib_compiler::symbolic::{ExprPool, Sym};
+use vib_compiler::flatten::flat::{FExpr, FlatModel, ScalarType, VarId, Variability};
+use vib_compiler::structure::reduced::ReducedSystem;
+use vib_compiler::symbolic::{children, ExprId, ExprPool, Node, Sym};
 
 /// The values a simulation uses.
 #[derive(Clone, Debug)]
@@ -56,9 +59,154 @@ pub fn settable(model: &FlatModel, name: &str) -> Result<VarId, NotSettable> {
     }
 }
 
+/// What a variable's start value does in the initialization.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StartRole {
+    /// It is the variable's initial value (`fixed = true`, or a state the
+    /// compiler fixed at its start value).
+    Initial,
+    /// It is the first guess of the initialization's Newton iteration.
+    Guess,
+}
+
+/// Why a start value cannot be set.
+#[derive(Clone, Debug, PartialEq)]
+pub enum StartNotSettable {
+    Unknown,
+    /// Parameters and constants have values, not start values.
+    NotAVariable,
+    /// The initialization does not read it (the variable is always a known
+    /// constant, say, or an alias of one).
+    Unused,
+}
+
+impl std::fmt::Display for StartNotSettable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            StartNotSettable::Unknown => "the model has no variable of that name",
+            StartNotSettable::NotAVariable => "a parameter or constant: set its value, not its start value",
+            StartNotSettable::Unused => "its start value is not used: the initialization does not solve for it",
+        })
+    }
+}
+
+impl std::error::Error for StartNotSettable {}
+
+/// Can the start value of `name` be set, and what does it do? Returns the
+/// variable's id and its role.
+pub fn start_role(model: &FlatModel, sys: &ReducedSystem, name: &str) -> Result<(VarId, StartRole), StartNotSettable> {
+    let i = model.variables.iter().position(|v| v.name == name).ok_or(StartNotSettable::Unknown)?;
+    let id = VarId(i as u32);
+    if matches!(model.variables[i].variability, Variability::Parameter | Variability::Constant) {
+        return Err(StartNotSettable::NotAVariable);
+    }
+    if initial_values(sys).contains(&id) {
+        return Ok((id, StartRole::Initial));
+    }
+    if sys.initialization.unknowns.contains(&Sym::new(id)) {
+        return Ok((id, StartRole::Guess));
+    }
+    Err(StartNotSettable::Unused)
+}
+
+/// The variables whose start value is an initial value: those the
+/// initialization's conditions refer to.
+pub fn initial_values(sys: &ReducedSystem) -> Vec<VarId> {
+    let mut out = Vec::new();
+    let mut seen = rustc_hash::FxHashSet::default();
+    let mut stack: Vec<ExprId> = sys.initialization.equations.iter().map(|(e, _)| *e).collect();
+    while let Some(e) = stack.pop() {
+        if !seen.insert(e) {
+            continue;
+        }
+        match sys.pool.node(e) {
+            Node::Start(v) => out.push(*v),
+            n => stack.extend(children(n)),
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
+    out
+}
+
+/// What a run-time setting `NAME=VALUE` changes: a parameter's value, or
+/// (for `NAME` = `x.start`) the start value of variable `x`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Setting {
+    Parameter(VarId),
+    Start(VarId, StartRole),
+}
+
+/// Why a setting cannot be made at run time.
+#[derive(Clone, Debug, PartialEq)]
+pub enum NotASetting {
+    Parameter(NotSettable),
+    Start(StartNotSettable),
+}
+
+impl std::fmt::Display for NotASetting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NotASetting::Parameter(e) => e.fmt(f),
+            NotASetting::Start(e) => e.fmt(f),
+        }
+    }
+}
+
+impl std::error::Error for NotASetting {}
+
+/// Resolves `name` as a setting: a parameter, or `x.start` for a variable
+/// `x` (a variable's own name comes first: no variable is called `start`
+/// in the standard library, but a user's might be).
+pub fn setting(model: &FlatModel, sys: &ReducedSystem, name: &str) -> Result<Setting, NotASetting> {
+    let exists = |n: &str| model.variables.iter().any(|v| v.name == n);
+    match name.strip_suffix(".start") {
+        Some(var) if !exists(name) && exists(var) => {
+            start_role(model, sys, var).map(|(id, role)| Setting::Start(id, role)).map_err(NotASetting::Start)
+        }
+        _ => settable(model, name).map(Setting::Parameter).map_err(NotASetting::Parameter),
+    }
+}
+
+/// Values by variable: an experiment's parameter or start overrides.
+pub type Overrides = Vec<(VarId, f64)>;
+
+/// Splits settings into an experiment's parameter and start overrides.
+pub fn split(settings: &[(Setting, f64)]) -> (Overrides, Overrides) {
+    let mut parameters = Vec::new();
+    let mut starts = Vec::new();
+    for (s, x) in settings {
+        match s {
+            Setting::Parameter(v) => parameters.push((*v, *x)),
+            Setting::Start(v, _) => starts.push((*v, *x)),
+        }
+    }
+    (parameters, starts)
+}
+
+/// Is `x` a value of parameter `v`'s type? Integers must be whole numbers
+/// and Booleans 0 or 1 (the run-time form of false and true).
+pub fn check_value(model: &FlatModel, v: VarId, x: f64) -> Result<(), String> {
+    let var = model.var(v);
+    match var.ty {
+        _ if !x.is_finite() => Err(format!("the value for `{}` is not finite", var.name)),
+        ScalarType::Integer if x.fract() != 0.0 || x.abs() > 2f64.powi(53) => Err(format!("`{}` is an Integer; {x} is not a whole number", var.name)),
+        ScalarType::Boolean if x != 0.0 && x != 1.0 => Err(format!("`{}` is a Boolean; give 0 (false) or 1 (true), not {x}", var.name)),
+        _ => Ok(()),
+    }
+}
+
 /// Evaluates every parameter (overrides first, then bindings in dependency
-/// order) and every start value.
-pub fn evaluate(model: &FlatModel, pool: &mut ExprPool, overrides: &[(VarId, f64)]) -> Values {
+/// order) and every start value (`starts` first, then start expressions).
+pub fn evaluate(model: &FlatModel, pool: &mut ExprPool, overrides: &[(VarId, f64)], starts: &[(VarId, f64)]) -> Values {
+    let mut values = evaluate_parameters(model, pool, overrides);
+    for (v, x) in starts {
+        values.start[v.0 as usize] = *x;
+    }
+    values
+}
+
+fn evaluate_parameters(model: &FlatModel, pool: &mut ExprPool, overrides: &[(VarId, f64)]) -> Values {
     let n = model.variables.len();
     if overrides.is_empty() {
         // The compiler's values.

@@ -22,6 +22,10 @@ pub struct Experiment {
     /// Run-time values of non-structural parameters (see
     /// [`crate::parameters::settable`]); default none.
     pub parameters: Vec<(VarId, f64)>,
+    /// Run-time start values (see [`crate::parameters::start_role`]): an
+    /// initial value, or the initialization's first guess; default none
+    /// (the model's start values).
+    pub starts: Vec<(VarId, f64)>,
     /// Record at every internal step of IDA (and at events) instead of at
     /// the output interval (default false).
     pub every_step: bool,
@@ -42,7 +46,7 @@ impl Experiment {
         if let Some(tol) = e.tolerance {
             solver.rtol = tol;
         }
-        Experiment { start, stop, interval, solver, parameters: Vec::new(), every_step: false, variables: None }
+        Experiment { start, stop, interval, solver, parameters: Vec::new(), starts: Vec::new(), every_step: false, variables: None }
     }
 }
 
@@ -307,7 +311,7 @@ impl<'m> Simulator<'m> {
     /// loads for it (a parameter's value, else its start value).
     fn values(&mut self, exp: &Experiment) -> (crate::parameters::Values, Vec<f64>) {
         let model = self.model;
-        let given = crate::parameters::evaluate(model, &mut self.sys.pool, &exp.parameters);
+        let given = crate::parameters::evaluate(model, &mut self.sys.pool, &exp.parameters, &exp.starts);
         let values = model
             .variables
             .iter()

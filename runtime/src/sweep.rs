@@ -3,9 +3,10 @@
 //! (metrics such as `max(abs(mass.s))` or `amplitude(mass.s, 3)`).
 //!
 //! In: a [`Compiled`] model, an [`Experiment`] (the base of every run), a
-//! [`Grid`] of non-structural parameters and the [`Metric`]s. Out: one
-//! [`Row`] per grid point, in grid order whatever the scheduling; a run
-//! that fails gives NaN metrics and its error text, and the sweep goes on.
+//! [`Grid`] of non-structural parameters (or start values, `x.start`) and
+//! the [`Metric`]s. Out: one [`Row`] per grid point, in grid order
+//! whatever the scheduling; a run that fails gives NaN metrics and its
+//! error text, and the sweep goes on.
 //!
 //! Everything that can be wrong with the request (unknown or structural
 //! parameters, unknown variables, malformed metrics, windows longer than
@@ -29,12 +30,12 @@
 //! ```
 
 use crate::compiled::Compiled;
-use crate::parameters::NotSettable;
+use crate::parameters::{NotASetting, NotSettable, Setting};
 use crate::simulate::{Experiment, Simulator};
 use rayon::prelude::*;
 use std::sync::Mutex;
 use vib_compiler::diagnostic::did_you_mean;
-use vib_compiler::flatten::flat::{VarId, Variability};
+use vib_compiler::flatten::flat::Variability;
 
 /// The largest number of runs a grid may have.
 pub const MAX_RUNS: usize = 10_000_000;
@@ -610,7 +611,8 @@ pub struct Sweep<'c> {
     compiled: &'c Compiled,
     experiment: Experiment,
     grid: Grid,
-    ids: Vec<VarId>,
+    /// What each grid parameter sets: a parameter, or a start value.
+    ids: Vec<Setting>,
     metrics: Vec<Metric>,
     /// The variable each metric reads, as an index into `variables`
     /// ([`TIME`] for `time`).
@@ -650,7 +652,11 @@ impl<'c> Sweep<'c> {
         };
         let mut ids = Vec::new();
         for p in &grid.parameters {
-            let id = compiled.parameter(&p.name).map_err(|e| {
+            let id = crate::parameters::setting(model, &compiled.system, &p.name).map_err(|e| {
+                let e = match e {
+                    NotASetting::Start(e) => return format!("--param {}: the start value of `{}`: {e}", p.name, p.name.trim_end_matches(".start")),
+                    NotASetting::Parameter(e) => e,
+                };
                 let what = match e {
                     NotSettable::Unknown => {
                         let hint = did_you_mean(&p.name, parameter_names()).map(|b| format!("; did you mean `{b}`?")).unwrap_or_default();
@@ -665,8 +671,17 @@ impl<'c> Sweep<'c> {
                 };
                 format!("--param {}: {what}", p.name)
             })?;
-            if experiment.parameters.iter().any(|(v, _)| *v == id) {
+            let also_set = match id {
+                Setting::Parameter(v) => experiment.parameters.iter().any(|(w, _)| *w == v),
+                Setting::Start(v, _) => experiment.starts.iter().any(|(w, _)| *w == v),
+            };
+            if also_set {
                 return Err(format!("--param {}: the parameter is also set (--set); give it once", p.name));
+            }
+            if let Setting::Parameter(v) = id {
+                for x in &p.values {
+                    crate::parameters::check_value(model, v, *x).map_err(|e| format!("--param {}: {e}", p.name))?;
+                }
             }
             ids.push(id);
         }
@@ -726,7 +741,10 @@ impl<'c> Sweep<'c> {
     pub fn run_point(&self, simulator: &mut Simulator<'c>, i: usize) -> Row {
         let parameters = self.grid.point(i);
         let mut exp = self.experiment.clone();
-        exp.parameters.extend(self.ids.iter().copied().zip(parameters.iter().copied()));
+        let settings: Vec<(Setting, f64)> = self.ids.iter().copied().zip(parameters.iter().copied()).collect();
+        let (values, starts) = crate::parameters::split(&settings);
+        exp.parameters.extend(values);
+        exp.starts.extend(starts);
         let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| simulator.run(&exp, &mut |_| {})));
         let outcome = match outcome {
             Ok(o) => o,

@@ -109,6 +109,9 @@ impl Tape {
                     src => Op::Load(src),
                 },
                 Node::Time => Op::Time,
+                // Per run, as a parameter's value: `Source::Var` of an
+                // unknown loads its start value.
+                Node::Start(v) => Op::Load(Source::Var(*v)),
                 Node::Add(a, b) => Op::Add(s(a), s(b)),
                 Node::Mul(a, b) => Op::Mul(s(a), s(b)),
                 Node::Div(a, b) => Op::Div(s(a), s(b)),

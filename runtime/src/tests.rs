@@ -71,7 +71,12 @@ fn example1_is_within_1e_6_at_tolerance_1e_9() {
 /// The seed's total solution of Example 1 (Eq. 14 with the constants of
 /// Eqs. 15–18), derived from m, c, k, F0, ω, x0, v0.
 pub(crate) fn example1_closed_form() -> impl Fn(f64) -> f64 {
-    let (m, c, k, w, x0, v0): (f64, f64, f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 8.16, 0.01, 0.01);
+    example1_closed_form_from(0.01, 0.01)
+}
+
+/// Example 1's total solution from other initial values x(0) = x0, v(0) = v0.
+fn example1_closed_form_from(x0: f64, v0: f64) -> impl Fn(f64) -> f64 {
+    let (m, c, k, w): (f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 8.16);
     let wn = (k / m).sqrt();
     let zeta = c / (2.0 * (k * m).sqrt());
     let wd = wn * (1.0 - zeta * zeta).sqrt();
@@ -106,6 +111,10 @@ fn parameters_change_at_run_time() {
     assert_eq!(settable(&model, "nope"), Err(NotSettable::Unknown));
     assert_eq!(settable(&model, "x[1]"), Err(NotSettable::NotAParameter));
     let (k, x0) = (settable(&model, "k").expect("k"), settable(&model, "x0").expect("x0"));
+    let n = vib_compiler::flatten::flat::VarId(model.variables.iter().position(|v| v.name == "n").unwrap() as u32);
+    assert!(crate::parameters::check_value(&model, n, 3.0).is_ok());
+    assert!(crate::parameters::check_value(&model, n, 2.5).unwrap_err().contains("not a whole number"));
+    assert!(crate::parameters::check_value(&model, k, f64::INFINITY).unwrap_err().contains("not finite"));
     for (kv, x0v) in [(1.0, 1.0), (3.0, 2.0), (0.5, -1.0)] {
         let mut exp = Experiment::of(&model);
         exp.parameters = vec![(k, kv), (x0, x0v)];
@@ -113,6 +122,54 @@ fn parameters_change_at_run_time() {
         let x = r.column("x[2]").expect("x[2]");
         let worst = r.times.iter().zip(&x).map(|(t, v)| (v - x0v * (-2.0 * kv * t).exp()).abs()).fold(0.0, f64::max);
         assert!(worst < 1e-5, "k = {kv}, x0 = {x0v}: off by {worst}");
+    }
+}
+
+/// Start values change at run time without compiling again: Example 1
+/// from other initial values matches its closed form from them; a state
+/// the model leaves free starts where it is set; an algebraic unknown's
+/// start value is the first guess, and picks the root of z² = 4. What
+/// cannot be set says why.
+#[test]
+fn start_values_change_at_run_time() {
+    use crate::parameters::{setting, start_role, NotASetting, Setting, StartNotSettable, StartRole};
+    let c = crate::Compiled::from_source("e1.vib", include_str!("../../examples/spring_mass_damper.vib")).expect("compiles");
+    let (s, v) = (c.start("mass.s").expect("mass.s"), c.start("mass.v").expect("mass.v"));
+    assert_eq!((s.1, v.1), (StartRole::Initial, StartRole::Initial), "fixed = true: initial values");
+    let sim = &mut c.simulator();
+    for (x0, v0) in [(0.01, 0.01), (-0.05, 0.0), (0.0, 2.0)] {
+        let mut exp = c.experiment();
+        exp.solver.rtol = 1e-9;
+        exp.starts = vec![(s.0, x0), (v.0, v0)];
+        let r = sim.run(&exp, &mut |_| {}).unwrap_or_else(|f| panic!("{}", f.error));
+        let exact = example1_closed_form_from(x0, v0);
+        let x = r.column("mass.s").unwrap();
+        let worst = r.times.iter().zip(&x).map(|(t, x)| (x - exact(*t)).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-6, "x0 = {x0}, v0 = {v0}: off by {worst}");
+    }
+    assert_eq!(c.start("springDamper.c"), Err(StartNotSettable::NotAVariable));
+    assert_eq!(c.start("mass.q"), Err(StartNotSettable::Unknown));
+    // The wall's position is always 0: nothing solves for it.
+    assert_eq!(c.start("fixed.flange.s"), Err(StartNotSettable::Unused));
+    assert_eq!(setting(&c.model, &c.system, "mass.s.start"), Ok(Setting::Start(s.0, StartRole::Initial)));
+    assert!(matches!(setting(&c.model, &c.system, "mass.q.start"), Err(NotASetting::Parameter(_))), "no variable mass.q");
+
+    let free = crate::Compiled::from_source(
+        "free.vib",
+        "model Free\n  Real x(start = 1);\n  Real z(start = -1);\nequation\n  der(x) = -x;\n  z*z = 4 + 0*x;\n  annotation(experiment(StopTime = 1));\nend Free;\n",
+    )
+    .expect("compiles");
+    let (x, z) = (start_role(&free.model, &free.system, "x").expect("x"), start_role(&free.model, &free.system, "z").expect("z"));
+    assert_eq!((x.1, z.1), (StartRole::Initial, StartRole::Guess), "a free state's start is its initial value; z's is a guess");
+    let sim = &mut free.simulator();
+    for (x0, guess, root) in [(1.0, -1.0, -2.0), (3.0, 1.5, 2.0)] {
+        let mut exp = free.experiment();
+        exp.starts = vec![(x.0, x0), (z.0, guess)];
+        let r = sim.run(&exp, &mut |_| {}).unwrap_or_else(|f| panic!("{}", f.error));
+        let (xs, zs) = (r.column("x").unwrap(), r.column("z").unwrap());
+        let worst = r.times.iter().zip(&xs).map(|(t, v)| (v - x0 * (-t).exp()).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-5, "x = {x0} e^-t: off by {worst}");
+        assert!(zs.iter().all(|v| (v - root).abs() < 1e-9), "from the guess {guess}, z stays at the root {root}");
     }
 }
 

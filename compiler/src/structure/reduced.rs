@@ -344,7 +344,10 @@ fn initialization(
         if v.fixed != Some(true) || !v.is_unknown() {
             continue;
         }
-        // The start expression, not its value: parameters can change at run time.
+        // Whether the condition is decided already (a fixed start on a
+        // variable that is a known constant), judged with the start
+        // expression; the condition itself refers to the start value, which
+        // each run gives (from the start expression, or overridden).
         let start = match &v.start {
             Some(e) => pool.from_flat(e, &dep),
             None => pool.constant(v.start_value.unwrap_or(0.0)),
@@ -353,16 +356,17 @@ fn initialization(
             None => pool.var(VarId(i as u32)),
             Some(_) => super::dae::alias_expr(pool, &ir.dae.aliases, Sym::new(VarId(i as u32)), &dep),
         };
-        let residual = pool.sub(value, start);
-        if pool.as_const(residual).is_some() {
-            // A fixed start on a variable that is a known constant.
-            if pool.as_const(residual) != Some(0.0) {
+        let decided = pool.sub(value, start);
+        if pool.as_const(decided).is_some() {
+            if pool.as_const(decided) != Some(0.0) {
                 return Err(Diagnostic::error("E0406", format!("`{}` is fixed to start = {} but is always {}", v.name, fmt_num(v.start_value.unwrap_or(0.0)), fmt_num(pool.as_const(value).unwrap_or(f64::NAN))))
                     .at(v.user_span, "fixed here")
                     .hint("remove `fixed = true`, or change the start value"));
             }
             continue;
         }
+        let given = pool.start_of(VarId(i as u32));
+        let residual = pool.sub(value, given);
         equations.push((residual, Origin { kind: crate::flatten::flat::OriginKind::Binding { variable: VarId(i as u32) }, span: v.user_span }));
     }
     let mut cache = HashMap::default();
@@ -391,9 +395,10 @@ fn initialization(
             let v = model.var(s.var);
             if s.order == 0 { v.value.or(v.start_value).unwrap_or(0.0) } else { 0.0 }
         };
+        let given = |v: VarId| model.var(v).start_value.unwrap_or(0.0);
         let t0 = model.experiment.start_time.unwrap_or(0.0);
         let consistent = eqs.iter().all(|e| {
-            let r = pool.eval(equations[*e as usize].0, &start_of, t0);
+            let r = pool.eval_with_starts(equations[*e as usize].0, &start_of, &given, t0);
             r.is_finite() && r.abs() <= 1e-9
         });
         let redundant: Vec<usize> = m.unmatched_eqs().into_iter().map(|e| e as usize).filter(|e| *e >= n_system).collect();
@@ -456,9 +461,8 @@ fn initialization(
             }
             let Some(&k) = index.get(s) else { continue };
             let v = model.var(s.var);
-            let start = match (&v.start, s.order) {
-                (Some(e), 0) => pool.from_flat(e, &dep),
-                (None, 0) => pool.constant(v.start_value.unwrap_or(0.0)),
+            let start = match s.order {
+                0 => pool.start_of(s.var),
                 _ => pool.constant(0.0),
             };
             let x = pool.sym(*s);
@@ -602,8 +606,10 @@ impl ReducedSystem {
         let expr = |e: ExprId, what: &str| if (e.0 as usize) < pool_len { Ok(()) } else { Err(format!("{what}: expression {} out of range", e.0)) };
         let sym = |s: &Sym, what: &str| if (s.var.0 as usize) < n_vars { Ok(()) } else { Err(format!("{what}: variable {} out of range", s.var.0)) };
         for i in 0..pool_len {
-            if let crate::symbolic::Node::Sym(s) = self.pool.node(ExprId(i as u32)) {
-                sym(s, "expression")?;
+            match self.pool.node(ExprId(i as u32)) {
+                crate::symbolic::Node::Sym(s) => sym(s, "expression")?,
+                crate::symbolic::Node::Start(v) => sym(&Sym::new(*v), "start value")?,
+                _ => {}
             }
         }
         for s in self.states.iter().chain(&self.algebraic).chain(&self.dummy_derivatives).chain(&self.initialization.unknowns) {

@@ -84,6 +84,10 @@ pub enum Node {
     Const(u64),
     Sym(Sym),
     Time,
+    /// The start value of a variable: a constant of each run, given with
+    /// the run (initial conditions refer to it, so a start value can change
+    /// without compiling again).
+    Start(VarId),
     Add(ExprId, ExprId),
     Mul(ExprId, ExprId),
     Div(ExprId, ExprId),
@@ -127,6 +131,12 @@ impl<'de> Deserialize<'de> for ExprPool {
         }
         Ok(ExprPool { nodes, index })
     }
+}
+
+/// What [`ExprPool::eval_with_starts`] reads the leaves from.
+struct Leaves<'a> {
+    value: &'a dyn Fn(Sym) -> f64,
+    start: &'a dyn Fn(VarId) -> f64,
 }
 
 /// How a variable is treated by time differentiation.
@@ -204,6 +214,11 @@ impl ExprPool {
 
     pub fn time(&mut self) -> ExprId {
         self.intern(Node::Time)
+    }
+
+    /// The start value of `v` (see [`Node::Start`]).
+    pub fn start_of(&mut self, v: VarId) -> ExprId {
+        self.intern(Node::Start(v))
     }
 
     /// A folded constant, unless folding would produce a non-finite value
@@ -492,20 +507,28 @@ impl ExprPool {
         false
     }
 
-    /// Numeric value; `value` gives each symbol's value.
+    /// Numeric value; `value` gives each symbol's value (start values,
+    /// found only in initial conditions, are NaN: see [`ExprPool::eval_with_starts`]).
     pub fn eval(&self, e: ExprId, value: &dyn Fn(Sym) -> f64, time: f64) -> f64 {
-        let mut memo: HashMap<ExprId, f64> = HashMap::default();
-        self.eval_memo(e, value, time, &mut memo)
+        self.eval_with_starts(e, value, &|_| f64::NAN, time)
     }
 
-    fn eval_memo(&self, e: ExprId, value: &dyn Fn(Sym) -> f64, t: f64, memo: &mut HashMap<ExprId, f64>) -> f64 {
+    /// Numeric value; `value` gives each symbol's value and `start` each
+    /// [`Node::Start`]'s.
+    pub fn eval_with_starts(&self, e: ExprId, value: &dyn Fn(Sym) -> f64, start: &dyn Fn(VarId) -> f64, time: f64) -> f64 {
+        let mut memo: HashMap<ExprId, f64> = HashMap::default();
+        self.eval_memo(e, &Leaves { value, start }, time, &mut memo)
+    }
+
+    fn eval_memo(&self, e: ExprId, leaves: &Leaves, t: f64, memo: &mut HashMap<ExprId, f64>) -> f64 {
         if let Some(v) = memo.get(&e) {
             return *v;
         }
-        let ev = |x: ExprId, memo: &mut HashMap<ExprId, f64>| self.eval_memo(x, value, t, memo);
+        let ev = |x: ExprId, memo: &mut HashMap<ExprId, f64>| self.eval_memo(x, leaves, t, memo);
         let v = match self.node(e).clone() {
             Node::Const(b) => f64::from_bits(b),
-            Node::Sym(s) => value(s),
+            Node::Sym(s) => (leaves.value)(s),
+            Node::Start(v) => (leaves.start)(v),
             Node::Time => t,
             Node::Add(a, b) => ev(a, memo) + ev(b, memo),
             Node::Mul(a, b) => ev(a, memo) * ev(b, memo),
@@ -540,7 +563,7 @@ impl ExprPool {
         let mut memo = HashMap::default();
         self.derive(e, &mut |pool, node| match node {
             Node::Sym(t) if *t == s => Some(pool.constant(1.0)),
-            Node::Sym(_) | Node::Time => Some(pool.constant(0.0)),
+            Node::Sym(_) | Node::Time | Node::Start(_) => Some(pool.constant(0.0)),
             _ => None,
         }, &mut memo)
     }
@@ -551,7 +574,7 @@ impl ExprPool {
         let mut memo = HashMap::default();
         self.derive(e, &mut |pool, node| match node {
             Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
-            Node::Sym(_) => Some(pool.constant(0.0)),
+            Node::Sym(_) | Node::Start(_) => Some(pool.constant(0.0)),
             Node::Time => Some(pool.constant(1.0)),
             _ => None,
         }, &mut memo)
@@ -574,7 +597,7 @@ impl ExprPool {
             return d;
         }
         let d = match node {
-            Node::Const(_) | Node::Sym(_) | Node::Time => self.constant(0.0),
+            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Start(_) => self.constant(0.0),
             Node::Cmp(..) | Node::And(..) | Node::Or(..) | Node::Not(_) => self.constant(0.0),
             Node::Add(a, b) => {
                 let (da, db) = (self.derive(a, leaf, memo), self.derive(b, leaf, memo));
@@ -750,7 +773,7 @@ impl ExprPool {
         let mut memo = HashMap::default();
         self.subst(e, &mut |pool, node| match node {
             Node::Sym(t) if *t == s => Some(by),
-            Node::Sym(_) | Node::Const(_) | Node::Time => Some(pool.intern(node.clone())),
+            Node::Sym(_) | Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
             _ => None,
         }, &mut memo)
     }
@@ -764,7 +787,7 @@ impl ExprPool {
         let mut memo = HashMap::default();
         self.subst(e, &mut |pool, node| match node {
             Node::Sym(t) => Some(map.iter().find(|(s, _)| s == t).map_or_else(|| pool.intern(node.clone()), |(_, by)| *by)),
-            Node::Const(_) | Node::Time => Some(pool.intern(node.clone())),
+            Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
             _ => None,
         }, &mut memo)
     }
@@ -777,7 +800,7 @@ impl ExprPool {
         let mut memo = HashMap::default();
         self.subst(e, &mut |pool, node| match node {
             Node::Sym(t) => Some(map.get(t).copied().unwrap_or_else(|| pool.intern(node.clone()))),
-            Node::Const(_) | Node::Time => Some(pool.intern(node.clone())),
+            Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
             _ => None,
         }, &mut memo)
     }
@@ -814,7 +837,7 @@ impl ExprPool {
         }
         let mut s = |x: ExprId, pool: &mut ExprPool| pool.subst(x, leaf, memo);
         let r = match node {
-            Node::Const(_) | Node::Sym(_) | Node::Time => e,
+            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Start(_) => e,
             Node::Add(a, b) => {
                 let (a, b) = (s(a, self), s(b, self));
                 self.add(a, b)
@@ -938,6 +961,11 @@ impl ExprPool {
                 out.push_str(&n);
             }
             Node::Time => out.push_str("time"),
+            Node::Start(v) => {
+                out.push_str("start(");
+                out.push_str(&name(Sym::new(*v)));
+                out.push(')');
+            }
             Node::Add(a, b) => {
                 self.write(*a, name, out, 5);
                 if let Node::Neg(nb) = self.node(*b) {
@@ -1048,7 +1076,7 @@ fn compare(op: Cmp, x: f64, y: f64) -> bool {
 /// The operands of a node.
 pub fn children(n: &Node) -> Vec<ExprId> {
     match n {
-        Node::Const(_) | Node::Sym(_) | Node::Time => Vec::new(),
+        Node::Const(_) | Node::Sym(_) | Node::Time | Node::Start(_) => Vec::new(),
         Node::Neg(a) | Node::Not(a) => vec![*a],
         Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) | Node::Pow(a, b) | Node::Cmp(_, a, b) | Node::And(a, b) | Node::Or(a, b) => {
             vec![*a, *b]
