@@ -252,7 +252,7 @@ pub extern "C" fn vib_model_set_start(model: *mut VibModel, name: *const c_char,
         if !value.is_finite() {
             return Err(format!("the start value for `{name}` is not finite"));
         }
-        let (id, _) = m.compiled.start(name).map_err(|e| format!("the start value of `{name}`: {e}"))?;
+        let (id, _) = m.compiled.start_value(name).map_err(|e| format!("the start value of `{name}`: {e}"))?;
         m.starts.retain(|(v, _)| *v != id);
         m.starts.push((id, value));
         Ok(VIB_OK)
@@ -269,7 +269,7 @@ pub extern "C" fn vib_model_get_start(model: *const VibModel, name: *const c_cha
         if value.is_null() {
             return Err("the output pointer is NULL".into());
         }
-        let (id, _) = m.compiled.start(name).map_err(|e| format!("the start value of `{name}`: {e}"))?;
+        let (id, _) = m.compiled.start_value(name).map_err(|e| format!("the start value of `{name}`: {e}"))?;
         let x = m.values().start[id.0 as usize];
         // SAFETY: checked non-NULL; the caller passes a writable double.
         unsafe { *value = x };

@@ -126,7 +126,7 @@ fn settable_start(c: &Compiled, i: usize, starts: &[f64]) -> Option<Start> {
     if v.ty != ScalarType::Real {
         return None;
     }
-    let (var, role) = c.start(&v.name).ok()?;
+    let (var, role) = c.start_value(&v.name).ok()?;
     let explicit = v.start.is_some() || v.start_value.is_some();
     (role == StartRole::Initial || explicit).then(|| Start { var, value: starts[i], role })
 }

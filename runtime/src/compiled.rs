@@ -110,7 +110,7 @@ impl Compiled {
     /// A variable whose start value can change at run time, and what its
     /// start value does (see [`crate::parameters::start_role`]), for
     /// [`Experiment::starts`].
-    pub fn start(&self, name: &str) -> Result<(VarId, StartRole), StartNotSettable> {
+    pub fn start_value(&self, name: &str) -> Result<(VarId, StartRole), StartNotSettable> {
         crate::parameters::start_role(&self.model, &self.system, name)
     }
 

@@ -134,7 +134,7 @@ fn parameters_change_at_run_time() {
 fn start_values_change_at_run_time() {
     use crate::parameters::{setting, start_role, NotASetting, Setting, StartNotSettable, StartRole};
     let c = crate::Compiled::from_source("e1.vib", include_str!("../../examples/spring_mass_damper.vib")).expect("compiles");
-    let (s, v) = (c.start("mass.s").expect("mass.s"), c.start("mass.v").expect("mass.v"));
+    let (s, v) = (c.start_value("mass.s").expect("mass.s"), c.start_value("mass.v").expect("mass.v"));
     assert_eq!((s.1, v.1), (StartRole::Initial, StartRole::Initial), "fixed = true: initial values");
     let sim = &mut c.simulator();
     for (x0, v0) in [(0.01, 0.01), (-0.05, 0.0), (0.0, 2.0)] {
@@ -147,10 +147,10 @@ fn start_values_change_at_run_time() {
         let worst = r.times.iter().zip(&x).map(|(t, x)| (x - exact(*t)).abs()).fold(0.0, f64::max);
         assert!(worst < 1e-6, "x0 = {x0}, v0 = {v0}: off by {worst}");
     }
-    assert_eq!(c.start("springDamper.c"), Err(StartNotSettable::NotAVariable));
-    assert_eq!(c.start("mass.q"), Err(StartNotSettable::Unknown));
+    assert_eq!(c.start_value("springDamper.c"), Err(StartNotSettable::NotAVariable));
+    assert_eq!(c.start_value("mass.q"), Err(StartNotSettable::Unknown));
     // The wall's position is always 0: nothing solves for it.
-    assert_eq!(c.start("fixed.flange.s"), Err(StartNotSettable::Unused));
+    assert_eq!(c.start_value("fixed.flange.s"), Err(StartNotSettable::Unused));
     assert_eq!(setting(&c.model, &c.system, "mass.s.start"), Ok(Setting::Start(s.0, StartRole::Initial)));
     assert!(matches!(setting(&c.model, &c.system, "mass.q.start"), Err(NotASetting::Parameter(_))), "no variable mass.q");
 
