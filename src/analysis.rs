@@ -131,15 +131,26 @@ fn mode_json(m: &Mode) -> serde_json::Value {
 }
 
 /// `vibc modes`.
-pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, as_json: bool, plot: Option<PathBuf>) -> u8 {
+pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, count: Option<usize>, as_json: bool, plot: Option<PathBuf>) -> u8 {
     if let Some(code) = crate::plot::check_extension(plot.as_deref()) {
         return code;
     }
-    let lin = match linearized(input, experiment, &[], &[], at) {
+    let lin = match linearized_as(input, experiment, &[], &[], at, true) {
         Ok(l) => l,
         Err(code) => return code,
     };
-    let modes = match linear::modes(&lin) {
+    // Up to 64 states, every mode from the dense eigendecomposition of A;
+    // above, the lowest ones by shift-invert Arnoldi on the sparse system.
+    let dense = lin.a.nrows() == lin.states.len();
+    let found = if dense {
+        linear::modes(&lin).map(|mut m| {
+            m.truncate(count.unwrap_or(usize::MAX));
+            m
+        })
+    } else {
+        vib_runtime::modal::lowest_modes(&lin, count.unwrap_or(DEFAULT_SPARSE_MODES))
+    };
+    let modes = match found {
         Ok(m) => m,
         Err(e) => {
             eprintln!("error: {e}");
@@ -148,14 +159,28 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, as_json: bool,
     };
     let mut text = String::new();
     if as_json {
-        say!(text, "{}", serde_json::to_string_pretty(&json!({ "modes": modes.iter().map(mode_json).collect::<Vec<_>>() })).unwrap_or_default());
-    } else {
+        let report = json!({ "states": lin.states.len(), "time": lin.time, "method": if dense { "dense" } else { "shift-invert Arnoldi" }, "modes": modes.iter().map(mode_json).collect::<Vec<_>>() });
+        say!(text, "{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+    } else if dense {
         say!(text, "{} modes of {} states, about t = {}:", modes.len(), lin.states.len(), lin.time);
+    } else {
+        say!(
+            text,
+            "the {} lowest modes of {} states (shift-invert Arnoldi on the sparse linearized system; --count N for more), about t = {}:",
+            modes.len(),
+            lin.states.len(),
+            lin.time
+        );
+    }
+    if !as_json {
         say!(text, "  {:>4} {:>12} {:>12} {:>12} {:>10}  kind", "mode", "ω_n [rad/s]", "f [Hz]", "ω_d [rad/s]", "ζ");
         for (k, m) in modes.iter().enumerate() {
             let zeta = m.zeta.map(|z| format!("{z:.6}")).unwrap_or_else(|| "—".into());
             say!(text, "  {:>4} {:>12.6} {:>12.6} {:>12.6} {:>10}  {}", k + 1, m.omega_n, m.freq_hz, m.omega_d, zeta, m.kind.name());
-            let shape: Vec<String> = m.shape.iter().map(|(n, x)| format!("{n} {x:+.4}")).collect();
+            let mut shape: Vec<String> = m.shape.iter().take(SHAPE_ENTRIES).map(|(n, x)| format!("{n} {x:+.4}")).collect();
+            if m.shape.len() > SHAPE_ENTRIES {
+                shape.push(format!("… ({} more; --json gives them all)", m.shape.len() - SHAPE_ENTRIES));
+            }
             say!(text, "       shape: {}", shape.join(", "));
         }
     }
@@ -171,6 +196,12 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, as_json: bool,
     }
     finish(&text, 0)
 }
+
+/// How many modes `vibc modes` computes, by default, of a model too large
+/// for the dense eigendecomposition.
+const DEFAULT_SPARSE_MODES: usize = 20;
+/// How many entries of a mode shape the text output shows.
+const SHAPE_ENTRIES: usize = 12;
 
 /// `vibc freqresp`.
 #[allow(clippy::too_many_arguments)]
@@ -198,23 +229,15 @@ pub fn freqresp(
         Err(code) => return code,
     };
     // The default band: a decade below the lowest mode to a decade above
-    // the highest (models with a dense state space; for large ones, whose
-    // eigenvalues would cost O(n³), 0.01 to 1000 rad/s).
+    // the highest (for models too large for the dense eigendecomposition,
+    // the highest of the 20 lowest modes).
     let band = || -> Option<(f64, f64)> {
-        if lin.a.nrows() != lin.states.len() {
-            return None;
-        }
-        let w: Vec<f64> = linear::modes(&lin).ok()?.iter().map(|x| x.omega_n).filter(|w| *w > 0.0).collect();
+        let found = if lin.a.nrows() == lin.states.len() { linear::modes(&lin) } else { vib_runtime::modal::lowest_modes(&lin, DEFAULT_SPARSE_MODES) };
+        let w: Vec<f64> = found.ok()?.iter().map(|x| x.omega_n).filter(|w| *w > 0.0).collect();
         let (a, b) = (w.iter().cloned().fold(f64::INFINITY, f64::min), w.iter().cloned().fold(0.0, f64::max));
         (a.is_finite() && b > 0.0).then_some((a / 10.0, b * 10.0))
     };
-    let (lo, hi) = if from.is_some() && to.is_some() {
-        (0.0, 0.0)
-    } else if lin.a.nrows() == lin.states.len() {
-        band().unwrap_or((0.1, 100.0))
-    } else {
-        (0.01, 1000.0)
-    };
+    let (lo, hi) = if from.is_some() && to.is_some() { (0.0, 0.0) } else { band().unwrap_or((0.1, 100.0)) };
     let (w0, w1) = (from.unwrap_or(lo), to.unwrap_or(hi));
     if !(w0.is_finite() && w1.is_finite() && w0 < w1 && (linear_grid || w0 > 0.0)) {
         eprintln!("error: the frequency range must be increasing{} (got {w0} to {w1})", if linear_grid { "" } else { " and positive for a log grid" });

@@ -70,6 +70,11 @@ enum Command {
         /// The operating point: `start`, `steady` or a time.
         #[arg(long, default_value = "start", value_name = "start|steady|T")]
         at: String,
+        /// How many of the lowest modes (default: all up to 64 states;
+        /// above, the 20 lowest, by shift-invert Arnoldi on the sparse
+        /// linearized system).
+        #[arg(long, value_name = "N")]
+        count: Option<usize>,
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
@@ -292,7 +297,7 @@ fn run(cli: Cli) -> u8 {
     match cli.command {
         Command::Run { input, out, plot, vars, stats, experiment } => simulate(&input, out, plot, &vars, stats, experiment),
         Command::Linearize { input, inputs, outputs, at, json, experiment } => analysis::linearize(&input, experiment, &inputs, &outputs, &at, json),
-        Command::Modes { input, at, json, plot, experiment } => analysis::modes(&input, experiment, &at, json, plot),
+        Command::Modes { input, at, count, json, plot, experiment } => analysis::modes(&input, experiment, &at, count, json, plot),
         Command::Freqresp { input, u, y, from, to, points, linear, at, out, plot, json, experiment } => {
             analysis::freqresp(&input, experiment, &u, &y, (from, to, points, linear), &at, out, plot, json)
         }

@@ -314,6 +314,23 @@ fn linearize_modes_and_freqresp() {
     assert!((m["freq_hz"].as_f64().unwrap() - 10.0 / (2.0 * std::f64::consts::PI)).abs() < 1e-9);
     assert_eq!(m["shape"]["mass.s"], 1.0);
     assert!(std::fs::read_to_string(dir.join("modes.svg")).unwrap().contains("ζ = 0.5000"));
+    // A chain of 100 unit masses and springs k = 1000 (200 states: the
+    // sparse iteration): ω_j = 2√k sin((2j − 1)π/(2(2N + 1))), fixed–free.
+    let (code, out, err) = vibc(&["modes", "examples/mass_chain.vib", "--set", "N=100", "--set", "damping=0", "--count", "3", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert_eq!((v["states"].as_u64(), v["method"].as_str()), (Some(200), Some("shift-invert Arnoldi")));
+    let found = v["modes"].as_array().expect("modes");
+    assert_eq!(found.len(), 3);
+    for (j, m) in found.iter().enumerate() {
+        let w = 2.0 * 1000f64.sqrt() * ((2 * j + 1) as f64 * std::f64::consts::PI / 402.0).sin();
+        assert!((m["omega_n"].as_f64().unwrap() - w).abs() < 1e-8 * w, "mode {}: {m} against {w}", j + 1);
+        assert_eq!(m["zeta"].as_f64(), Some(0.0), "undamped");
+    }
+    let (code, out, err) = vibc(&["modes", "examples/mass_chain.vib", "--set", "N=100", "--count", "2"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.starts_with("the 2 lowest modes of 200 states (shift-invert Arnoldi"), "{out}");
+    assert!(out.contains("m[12].s") && !out.contains("m[13].s") && out.contains("… (88 more; --json gives them all)"), "{out}");
     // The peak of 1/(k − mω² + jcω) at ω_n √(1 − 2ζ²), |G| = 1/(2ζk√(1 − ζ²)).
     let csv = dir.join("fr.csv");
     let (code, out, err) = vibc(&[

@@ -29,6 +29,7 @@ pub mod compiled;
 pub mod ida;
 pub mod init;
 pub mod linear;
+pub mod modal;
 pub mod parameters;
 pub mod simulate;
 pub mod sparse;

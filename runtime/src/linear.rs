@@ -166,7 +166,9 @@ fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: 
     }
     pencil.matching = sys.matching();
     let w = if n == 0 || !dense {
-        Mat::<f64>::zeros(if dense { 0 } else { n }, ns + nu)
+        // (Nothing dense for a large model: an n × n zero matrix alone
+        // would be 800 MB at 10,000 states.)
+        Mat::<f64>::zeros(0, if dense { ns + nu } else { 0 })
     } else {
         use faer::linalg::solvers::Solve;
         fw.partial_piv_lu().solve(&rhs)
@@ -456,11 +458,19 @@ pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
     let evd = lin.a.eigen().map_err(|e| format!("the eigenvalue problem failed: {e:?}"))?;
     let (u, s) = (evd.U(), evd.S());
     let lambdas: Vec<c64> = (0..ns).map(|i| s[i]).collect();
+    let vectors: Vec<Vec<c64>> = (0..ns).map(|i| (0..ns).map(|k| u[(k, i)]).collect()).collect();
+    Ok(classify(lin, &lambdas, &vectors))
+}
+
+/// Modes from eigenvalues and their eigenvectors on the states (all of
+/// them, or those nearest a shift), sorted by ω_n.
+pub(crate) fn classify(lin: &Linear, lambdas: &[c64], vectors: &[Vec<c64>]) -> Vec<Mode> {
+    let ns = lin.states.len();
     let scale = lambdas.iter().map(|l| l.norm()).fold(0.0, f64::max).max(1.0);
     // Position states: those that are not the velocity of another state.
     let positions: Vec<usize> = (0..ns).filter(|k| lin.velocity_of[*k].is_none()).collect();
     let shape_of = |i: usize| -> Vec<(String, f64)> {
-        let v: Vec<c64> = (0..ns).map(|k| u[(k, i)]).collect();
+        let v = &vectors[i];
         let pick: Vec<usize> = if positions.is_empty() { (0..ns).collect() } else { positions.clone() };
         let big = pick.iter().copied().max_by(|a, b| v[*a].norm().total_cmp(&v[*b].norm())).unwrap_or(0);
         let r = v[big];
@@ -469,6 +479,7 @@ pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
     };
     let mut out = Vec::new();
     let mut real: Vec<(usize, f64)> = Vec::new();
+    let mut rigid: Vec<usize> = Vec::new();
     for (i, l) in lambdas.iter().enumerate() {
         let tol = 1e-9 * scale;
         if l.im.abs() > tol {
@@ -477,7 +488,7 @@ pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
                 out.push(Mode { kind: ModeKind::Oscillatory, eigenvalue: *l, omega_n: wn, freq_hz: wn / (2.0 * std::f64::consts::PI), omega_d: l.im, zeta: Some(-l.re / wn), shape: shape_of(i) });
             }
         } else if l.re.abs() <= tol {
-            out.push(Mode { kind: ModeKind::RigidBody, eigenvalue: c64::new(0.0, 0.0), omega_n: 0.0, freq_hz: 0.0, omega_d: 0.0, zeta: None, shape: shape_of(i) });
+            rigid.push(i);
         } else {
             real.push((i, l.re));
         }
@@ -491,6 +502,22 @@ pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
         let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
         v.into_iter().map(|x| if norm > 0.0 { x / norm } else { 0.0 }).collect()
     };
+    // (1e-6: eigenvectors from the sparse iteration are that accurate;
+    // distinct shapes are far from parallel.)
+    let parallel = |i: usize, j: usize| {
+        let (u, w) = (unit(i), unit(j));
+        u.iter().zip(&w).map(|(x, y)| x * y).sum::<f64>().abs() > 1.0 - 1e-6
+    };
+    // A free body's position and velocity share the double eigenvalue 0
+    // (a defective pair with one shape): one rigid-body mode.
+    let mut seen: Vec<usize> = Vec::new();
+    for &i in &rigid {
+        if seen.iter().any(|&j| parallel(i, j)) {
+            continue;
+        }
+        seen.push(i);
+        out.push(Mode { kind: ModeKind::RigidBody, eigenvalue: c64::new(0.0, 0.0), omega_n: 0.0, freq_hz: 0.0, omega_d: 0.0, zeta: None, shape: shape_of(i) });
+    }
     let mut used = vec![false; real.len()];
     for a in 0..real.len() {
         if used[a] {
@@ -498,12 +525,7 @@ pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
         }
         used[a] = true;
         let (i, l1) = real[a];
-        let partner = (a + 1..real.len()).find(|b| {
-            !used[*b] && l1 < 0.0 && real[*b].1 < 0.0 && {
-                let (u, w) = (unit(i), unit(real[*b].0));
-                u.iter().zip(&w).map(|(x, y)| x * y).sum::<f64>().abs() > 1.0 - 1e-9
-            }
-        });
+        let partner = (a + 1..real.len()).find(|b| !used[*b] && l1 < 0.0 && real[*b].1 < 0.0 && parallel(i, real[*b].0));
         match partner {
             Some(b) => {
                 used[b] = true;
@@ -526,7 +548,7 @@ pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
         }
     }
     out.sort_by(|a, b| a.omega_n.total_cmp(&b.omega_n));
-    Ok(out)
+    out
 }
 
 /// G(jω) for input `i` and output `o`: `C (jωI − A)⁻¹ B + D`, prepared
@@ -542,9 +564,10 @@ pub struct Response<'a> {
     sparse: Option<SparsePlan>,
 }
 
-struct SparsePlan {
-    n: usize,
-    row_to: Vec<usize>,
+pub(crate) struct SparsePlan {
+    pub(crate) n: usize,
+    /// Where each row of the pencil goes (its matched column).
+    pub(crate) row_to: Vec<usize>,
     col_perm: (Vec<usize>, Vec<usize>),
 }
 
@@ -585,7 +608,7 @@ pub fn frequency_response(lin: &Linear, i: usize, o: usize, omegas: &[f64]) -> V
     omegas.iter().map(|w| r.at(*w)).collect()
 }
 
-fn sparse_plan(p: &Pencil) -> Option<SparsePlan> {
+pub(crate) fn sparse_plan(p: &Pencil) -> Option<SparsePlan> {
     use faer::dyn_stack::{MemBuffer, MemStack};
     let n = p.matching.len();
     let mut seen = vec![false; n];
@@ -602,33 +625,62 @@ fn sparse_plan(p: &Pencil) -> Option<SparsePlan> {
 }
 
 fn sparse_at(plan: &SparsePlan, p: &Pencil, i: usize, o: usize, w: f64) -> Option<c64> {
-    use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
-    use faer::sparse::linalg::lu::simplicial;
-    let n = plan.n;
-    let triplets: Vec<faer::sparse::Triplet<usize, usize, c64>> =
-        p.entries.iter().map(|&(r, c, a, b)| faer::sparse::Triplet::new(plan.row_to[r], c, c64::new(a, w * b))).collect();
-    let m = faer::sparse::SparseColMat::<usize, c64>::try_new_from_triplets(n, n, &triplets).ok()?;
-    let col_perm = faer::perm::PermRef::new_checked(&plan.col_perm.0, &plan.col_perm.1, n);
-    let (mut rf, mut ri) = (vec![0usize; n], vec![0usize; n]);
-    let mut lu = simplicial::SimplicialLu::<usize, c64>::new();
-    let mut mem = MemBuffer::new(StackReq::any_of(&[
-        simplicial::factorize_simplicial_numeric_lu_scratch::<usize, c64>(n, n),
-        simplicial::solve_in_place_scratch::<usize, c64>(n, 1, faer::Par::Seq),
-    ]));
-    simplicial::factorize_simplicial_numeric_lu(&mut rf, &mut ri, &mut lu, m.as_ref(), col_perm, MemStack::new(&mut mem)).ok()?;
-    let mut rhs = vec![c64::new(0.0, 0.0); n];
+    let lu = plan.factor(p, c64::new(0.0, w))?;
+    let mut rhs = vec![c64::new(0.0, 0.0); plan.n];
     for &(r, v) in &p.inputs[i] {
         rhs[plan.row_to[r]] -= c64::new(v, 0.0);
     }
-    let x = faer::MatMut::from_column_major_slice_mut(&mut rhs, n, 1);
-    let row_perm = faer::perm::PermRef::new_checked(&rf, &ri, n);
-    lu.solve_in_place_with_conj(row_perm, col_perm, faer::Conj::No, x, faer::Par::Seq, MemStack::new(&mut mem));
+    lu.solve_in_place(&mut rhs);
     let (g_cols, g_u) = &p.outputs[o];
     let mut y = c64::new(g_u[i], 0.0);
     for &(c, g, gp) in g_cols {
         y += rhs[c] * c64::new(g, w * gp);
     }
     y.re.is_finite().then_some(y)
+}
+
+/// The pencil `F_x + s F_x′ | F_z` at one complex `s`, factorized by
+/// faer's simplicial LU in the plan's orders.
+pub(crate) struct PencilLu<'p> {
+    plan: &'p SparsePlan,
+    lu: faer::sparse::linalg::lu::simplicial::SimplicialLu<usize, c64>,
+    row_perm: (Vec<usize>, Vec<usize>),
+    mem: std::cell::RefCell<faer::dyn_stack::MemBuffer>,
+}
+
+impl SparsePlan {
+    /// Factorizes `F_x + s F_x′ | F_z`; `None` if it is singular.
+    pub(crate) fn factor(&self, p: &Pencil, s: c64) -> Option<PencilLu<'_>> {
+        use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+        use faer::sparse::linalg::lu::simplicial;
+        let n = self.n;
+        let triplets: Vec<faer::sparse::Triplet<usize, usize, c64>> =
+            p.entries.iter().map(|&(r, c, a, b)| faer::sparse::Triplet::new(self.row_to[r], c, c64::new(a, 0.0) + s * b)).collect();
+        let m = faer::sparse::SparseColMat::<usize, c64>::try_new_from_triplets(n, n, &triplets).ok()?;
+        let col_perm = faer::perm::PermRef::new_checked(&self.col_perm.0, &self.col_perm.1, n);
+        let (mut rf, mut ri) = (vec![0usize; n], vec![0usize; n]);
+        let mut lu = simplicial::SimplicialLu::<usize, c64>::new();
+        let mut mem = MemBuffer::new(StackReq::any_of(&[
+            simplicial::factorize_simplicial_numeric_lu_scratch::<usize, c64>(n, n),
+            simplicial::solve_in_place_scratch::<usize, c64>(n, 1, faer::Par::Seq),
+        ]));
+        simplicial::factorize_simplicial_numeric_lu(&mut rf, &mut ri, &mut lu, m.as_ref(), col_perm, MemStack::new(&mut mem)).ok()?;
+        Some(PencilLu { plan: self, lu, row_perm: (rf, ri), mem: std::cell::RefCell::new(mem) })
+    }
+}
+
+impl PencilLu<'_> {
+    /// Solves in place: `rhs` is indexed by permuted row (`row_to`) on
+    /// entry, by column (states, then algebraic unknowns) on return.
+    pub(crate) fn solve_in_place(&self, rhs: &mut [c64]) {
+        use faer::dyn_stack::MemStack;
+        let n = self.plan.n;
+        let col_perm = faer::perm::PermRef::new_checked(&self.plan.col_perm.0, &self.plan.col_perm.1, n);
+        let row_perm = faer::perm::PermRef::new_checked(&self.row_perm.0, &self.row_perm.1, n);
+        let x = faer::MatMut::from_column_major_slice_mut(rhs, n, 1);
+        let mut mem = self.mem.borrow_mut();
+        self.lu.solve_in_place_with_conj(row_perm, col_perm, faer::Conj::No, x, faer::Par::Seq, MemStack::new(&mut mem));
+    }
 }
 
 /// A peak of |G(jω)|.
@@ -872,7 +924,8 @@ mod tests {
         let c = Compiled::from_source("free.vib", free).expect("compiles");
         let lin = linearize(&c.model, &["push.f".into()], &["mass.s".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
         let m = modes(&lin).unwrap();
-        assert!(m.iter().all(|x| x.kind == ModeKind::RigidBody), "{m:?}");
+        assert_eq!(m.len(), 1, "one free body, one rigid-body mode (a double, defective zero): {m:?}");
+        assert_eq!(m[0].kind, ModeKind::RigidBody);
         // 1/(m (jω)²): |G| = 1/(m ω²), with a defective A (a double zero).
         let g = frequency_response(&lin, 0, 0, &[2.0]);
         assert!((g[0].norm() - 1.0 / (2.0 * 4.0)).abs() < 1e-12);
