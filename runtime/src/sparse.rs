@@ -1,5 +1,7 @@
 //! A sparse direct `SUNLinearSolver`, written in Rust on faer's sparse LU,
-//! so that large models need no system SuiteSparse.
+//! so that large models need no system SuiteSparse. Its factorization
+//! ([`SparseFactor`]: triplets in, LU out, solves) stands on its own, and
+//! Model Exchange ([`crate::exchange`]) uses it too.
 //!
 //! It is a *matrix-embedded* solver: IDA hands it no matrix and never calls
 //! its setup, so the solver decides itself when to refactorize. When it
@@ -32,13 +34,17 @@ use sundials_sys as sun;
 /// Writes the Jacobian at (t, cj, y, y′) as (row, column, value) triplets.
 pub type JacobianFn = dyn FnMut(f64, f64, &[f64], &[f64], &mut dyn FnMut(usize, usize, f64));
 
-pub struct SparseLu {
+/// A sparse LU of a square matrix assembled from triplets, for any caller
+/// that needs repeated factorizations of one changing matrix (IDA's
+/// Jacobian through [`SparseLu`]; Model Exchange's ∂F/∂(x′, z) in
+/// [`crate::exchange`]). Rows are permuted by a matching so that the
+/// matched entries form the diagonal, columns by AMD, computed once per
+/// pattern (the pattern only grows).
+pub struct SparseFactor {
     n: usize,
-    /// `row_to[r]`: where residual r goes in the factorized matrix, so that
+    /// `row_to[r]`: where row r goes in the factorized matrix, so that
     /// the matched entries form the diagonal (identity without a matching).
     row_to: Vec<usize>,
-    ida_mem: *mut c_void,
-    jacobian: Box<JacobianFn>,
     /// Position of each (row, column) in the value array, from the first setup.
     slot: rustc_hash::FxHashMap<(usize, usize), usize>,
     pattern: Vec<(usize, usize)>,
@@ -53,27 +59,29 @@ pub struct SparseLu {
     factored: bool,
     /// Workspace for factorizing and solving.
     scratch: MemBuffer,
-    last_flag: c_int,
-    /// cj of the current factorization, and solves since it was made.
-    cj_factored: f64,
-    solves_since: usize,
-    /// Jacobian evaluations and factorizations since the solver was made.
-    factorizations: usize,
 }
 
-impl SparseLu {
-    /// A solver for `n` unknowns; `matching[r]` is the unknown residual r
-    /// is solved for, if known (a perfect matching, as BLT gives).
-    pub fn new(n: usize, jacobian: Box<JacobianFn>, matching: Option<Vec<usize>>) -> SparseLu {
+/// Why a factorization failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FactorError {
+    /// The triplets do not form a matrix, or the ordering failed: not
+    /// recoverable by trying again at another point.
+    Invalid,
+    /// The matrix is singular here (perhaps not at another point).
+    Singular,
+}
+
+impl SparseFactor {
+    /// A factorization of an `n × n` matrix; `matching[r]` is the column
+    /// row r is matched to, if known (a perfect matching, as BLT gives).
+    pub fn new(n: usize, matching: Option<Vec<usize>>) -> SparseFactor {
         let row_to = match matching {
             Some(m) if is_permutation(&m, n) => m,
             _ => (0..n).collect(),
         };
-        SparseLu {
+        SparseFactor {
             n,
             row_to,
-            ida_mem: std::ptr::null_mut(),
-            jacobian,
             slot: rustc_hash::FxHashMap::default(),
             pattern: Vec::new(),
             values: Vec::new(),
@@ -83,38 +91,25 @@ impl SparseLu {
             row_perm: (vec![0; n], vec![0; n]),
             factored: false,
             scratch: MemBuffer::new(StackReq::empty()),
-            last_flag: 0,
-            cj_factored: 0.0,
-            solves_since: 0,
-            factorizations: 0,
         }
     }
 
-    /// Assembles and factorizes the Jacobian at IDA's current point.
-    fn setup(&mut self) -> c_int {
-        let (mut t, mut cj) = (0.0, 0.0);
-        let (mut y, mut yp): (sun::N_Vector, sun::N_Vector) = (std::ptr::null_mut(), std::ptr::null_mut());
-        // SAFETY: ida_mem is the live IDA instance this solver is attached to.
-        unsafe {
-            sun::IDAGetCurrentTime(self.ida_mem, &mut t);
-            sun::IDAGetCurrentCj(self.ida_mem, &mut cj);
-            sun::IDAGetCurrentY(self.ida_mem, &mut y);
-            sun::IDAGetCurrentYp(self.ida_mem, &mut yp);
-        }
-        if y.is_null() || yp.is_null() {
-            return -1;
-        }
-        // SAFETY: serial vectors of length n owned by IDA.
-        let (ys, yps) = unsafe {
-            (
-                std::slice::from_raw_parts(sun::N_VGetArrayPointer(y), self.n),
-                std::slice::from_raw_parts(sun::N_VGetArrayPointer(yp), self.n),
-            )
-        };
+    /// Is there a valid factorization to solve with?
+    pub fn is_factored(&self) -> bool {
+        self.factored
+    }
+
+    /// Assembles the matrix — `entries` calls its argument once per
+    /// (row, column, value), repeated positions adding up — and factorizes it.
+    pub fn factorize(&mut self, entries: impl FnOnce(&mut dyn FnMut(usize, usize, f64))) -> Result<(), FactorError> {
+        self.factored = false;
         self.values.iter_mut().for_each(|v| *v = 0.0);
-        let (slot, pattern, values, row_to) = (&mut self.slot, &mut self.pattern, &mut self.values, &self.row_to);
-        (self.jacobian)(t, cj, ys, yps, &mut |r, c, v| {
-            let r = row_to[r];
+        let (n, slot, pattern, values, row_to) = (self.n, &mut self.slot, &mut self.pattern, &mut self.values, &self.row_to);
+        entries(&mut |r, c, v| {
+            // An entry outside the matrix is a caller's bug; leave it out
+            // rather than index out of range (the factorization then fails
+            // or is of the rest).
+            let (Some(&r), true) = (row_to.get(r), c < n) else { return };
             let k = *slot.entry((r, c)).or_insert_with(|| {
                 pattern.push((r, c));
                 values.push(0.0);
@@ -132,7 +127,7 @@ impl SparseLu {
         }
         let triplets: Vec<Triplet<usize, usize, f64>> =
             self.pattern.iter().zip(&self.values).map(|(&(r, c), &v)| Triplet::new(r, c, v)).collect();
-        let Ok(mat) = SparseColMat::<usize, f64>::try_new_from_triplets(self.n, self.n, &triplets) else { return -1 };
+        let mat = SparseColMat::<usize, f64>::try_new_from_triplets(self.n, self.n, &triplets).map_err(|_| FactorError::Invalid)?;
         // The pattern only grows when a new entry shows up (an `if` branch
         // taken for the first time); then the column order is redone.
         if self.col_perm.is_none() || self.symbolic_len != self.pattern.len() {
@@ -144,7 +139,7 @@ impl SparseLu {
             // pivoting mostly keeps them, and the order stays symmetric.
             let mut mem = MemBuffer::new(amd::order_scratch::<usize>(n, nnz));
             if amd::order(&mut fwd, &mut inv, mat.symbolic(), amd::Control::default(), MemStack::new(&mut mem)).is_err() {
-                return -1;
+                return Err(FactorError::Invalid);
             }
             self.scratch = MemBuffer::new(StackReq::any_of(&[
                 simplicial::factorize_simplicial_numeric_lu_scratch::<usize, f64>(n, n),
@@ -153,23 +148,96 @@ impl SparseLu {
             self.col_perm = Some((fwd, inv));
             self.symbolic_len = self.pattern.len();
         }
-        let Some((fwd, inv)) = &self.col_perm else { return -1 };
+        let Some((fwd, inv)) = &self.col_perm else { return Err(FactorError::Invalid) };
         let col_perm = PermRef::new_checked(fwd, inv, self.n);
         let stack = MemStack::new(&mut self.scratch);
         let (rf, ri) = (&mut self.row_perm.0, &mut self.row_perm.1);
-        match simplicial::factorize_simplicial_numeric_lu(rf, ri, &mut self.numeric, mat.as_ref(), col_perm, stack) {
+        simplicial::factorize_simplicial_numeric_lu(rf, ri, &mut self.numeric, mat.as_ref(), col_perm, stack).map_err(|_| FactorError::Singular)?;
+        self.factored = true;
+        Ok(())
+    }
+
+    /// Solves A x = b with the last factorization; false if there is none
+    /// or the solution is not finite (a numerically singular matrix).
+    pub fn solve(&mut self, b: &[f64], x: &mut [f64]) -> bool {
+        let Some((fwd, inv)) = &self.col_perm else { return false };
+        if !self.factored || b.len() != self.n || x.len() != self.n {
+            return false;
+        }
+        for (r, v) in b.iter().enumerate() {
+            x[self.row_to[r]] = *v;
+        }
+        let col = faer::MatMut::from_column_major_slice_mut(x, self.n, 1);
+        let stack = MemStack::new(&mut self.scratch);
+        let row_perm = PermRef::new_checked(&self.row_perm.0, &self.row_perm.1, self.n);
+        let col_perm = PermRef::new_checked(fwd, inv, self.n);
+        self.numeric.solve_in_place_with_conj(row_perm, col_perm, Conj::No, col, Par::Seq, stack);
+        x.iter().all(|v| v.is_finite())
+    }
+}
+
+/// IDA's linear solver: a [`SparseFactor`] of dF/dy + cj·dF/dy′,
+/// refactorized when it has gone stale.
+pub struct SparseLu {
+    ida_mem: *mut c_void,
+    jacobian: Box<JacobianFn>,
+    factor: SparseFactor,
+    last_flag: c_int,
+    /// cj of the current factorization, and solves since it was made.
+    cj_factored: f64,
+    solves_since: usize,
+    /// Jacobian evaluations and factorizations since the solver was made.
+    factorizations: usize,
+}
+
+impl SparseLu {
+    /// A solver for `n` unknowns; `matching[r]` is the unknown residual r
+    /// is solved for, if known (a perfect matching, as BLT gives).
+    pub fn new(n: usize, jacobian: Box<JacobianFn>, matching: Option<Vec<usize>>) -> SparseLu {
+        SparseLu {
+            ida_mem: std::ptr::null_mut(),
+            jacobian,
+            factor: SparseFactor::new(n, matching),
+            last_flag: 0,
+            cj_factored: 0.0,
+            solves_since: 0,
+            factorizations: 0,
+        }
+    }
+
+    /// Assembles and factorizes the Jacobian at IDA's current point.
+    fn setup(&mut self) -> c_int {
+        let n = self.factor.n;
+        let (mut t, mut cj) = (0.0, 0.0);
+        let (mut y, mut yp): (sun::N_Vector, sun::N_Vector) = (std::ptr::null_mut(), std::ptr::null_mut());
+        // SAFETY: ida_mem is the live IDA instance this solver is attached to.
+        unsafe {
+            sun::IDAGetCurrentTime(self.ida_mem, &mut t);
+            sun::IDAGetCurrentCj(self.ida_mem, &mut cj);
+            sun::IDAGetCurrentY(self.ida_mem, &mut y);
+            sun::IDAGetCurrentYp(self.ida_mem, &mut yp);
+        }
+        if y.is_null() || yp.is_null() {
+            return -1;
+        }
+        // SAFETY: serial vectors of length n owned by IDA.
+        let (ys, yps) = unsafe {
+            (
+                std::slice::from_raw_parts(sun::N_VGetArrayPointer(y), n),
+                std::slice::from_raw_parts(sun::N_VGetArrayPointer(yp), n),
+            )
+        };
+        let jacobian = &mut self.jacobian;
+        match self.factor.factorize(|out| jacobian(t, cj, ys, yps, out)) {
             Ok(()) => {
                 self.factorizations += 1;
-                self.factored = true;
                 self.cj_factored = cj;
                 self.solves_since = 0;
                 0
             }
+            Err(FactorError::Invalid) => -1,
             // A singular matrix: recoverable, IDA retries with a smaller step.
-            Err(_) => {
-                self.factored = false;
-                1
-            }
+            Err(FactorError::Singular) => 1,
         }
     }
 
@@ -177,7 +245,7 @@ impl SparseLu {
         let mut cj = 0.0;
         // SAFETY: ida_mem is the live IDA instance this solver is attached to.
         unsafe { sun::IDAGetCurrentCj(self.ida_mem, &mut cj) };
-        let stale = !self.factored
+        let stale = !self.factor.is_factored()
             || self.last_flag != 0
             || self.solves_since >= 20
             || (cj / self.cj_factored - 1.0).abs() > 0.25;
@@ -187,22 +255,14 @@ impl SparseLu {
                 return flag;
             }
         }
-        let Some((fwd, inv)) = &self.col_perm else { return -1 };
-        for (r, v) in b.iter().enumerate() {
-            x[self.row_to[r]] = *v;
-        }
-        let col = faer::MatMut::from_column_major_slice_mut(x, self.n, 1);
-        let stack = MemStack::new(&mut self.scratch);
-        let row_perm = PermRef::new_checked(&self.row_perm.0, &self.row_perm.1, self.n);
-        let col_perm = PermRef::new_checked(fwd, inv, self.n);
-        self.numeric.solve_in_place_with_conj(row_perm, col_perm, Conj::No, col, Par::Seq, stack);
+        let finite = self.factor.solve(b, x);
         let ratio = cj / self.cj_factored;
         if (ratio - 1.0).abs() > 1e-12 {
             let scale = 2.0 / (1.0 + ratio);
             x.iter_mut().for_each(|v| *v *= scale);
         }
         self.solves_since += 1;
-        if x.iter().all(|v| v.is_finite()) {
+        if finite {
             0
         } else {
             1
@@ -235,7 +295,7 @@ unsafe extern "C" fn setup(s: sun::SUNLinearSolver, _a: sun::SUNMatrix) -> c_int
 
 unsafe extern "C" fn solve(s: sun::SUNLinearSolver, _a: sun::SUNMatrix, x: sun::N_Vector, b: sun::N_Vector, _tol: f64) -> c_int {
     let c = content(s);
-    let n = c.n;
+    let n = c.factor.n;
     let xs = std::slice::from_raw_parts_mut(sun::N_VGetArrayPointer(x), n);
     let bs = std::slice::from_raw_parts(sun::N_VGetArrayPointer(b), n);
     let bcopy = bs.to_vec();
