@@ -26,6 +26,7 @@
 //! ```
 
 pub mod compiled;
+pub mod exchange;
 pub mod ida;
 pub mod init;
 pub mod linear;

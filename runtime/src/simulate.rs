@@ -137,7 +137,7 @@ impl std::error::Error for Failure {}
 
 /// How an output column is computed from y and the tape.
 #[derive(Clone, Debug)]
-enum Column {
+pub(crate) enum Column {
     Y(usize, f64),
     Expr(ExprId, f64),
     /// A register of the output program.
@@ -443,6 +443,38 @@ impl<'m> Simulator<'m> {
     }
 }
 
+/// The lowered model as an evaluator other than IDA needs it (Model
+/// Exchange, [`crate::exchange`]): borrowed from the [`Simulator`].
+pub(crate) struct Lowered<'a> {
+    pub ns: usize,
+    /// Residuals, Jacobian entries and outputs, parameter values open.
+    pub template: &'a Tape,
+    pub residuals: &'a [u32],
+    /// (row, column, register, is it the y′ part?)
+    pub jacobian: &'a [(usize, usize, u32, bool)],
+    /// The column each residual solves for.
+    pub matching: &'a [usize],
+    /// Every recorded variable, in [`Simulator::variable_names`] order.
+    pub outputs: &'a [(String, Column)],
+    /// The names of the states, then of the algebraic unknowns.
+    pub unknown_names: &'a [String],
+}
+
+impl Simulator<'_> {
+    /// What [`crate::exchange::Exchange`] evaluates.
+    pub(crate) fn lowered(&self) -> Lowered<'_> {
+        Lowered {
+            ns: self.ns,
+            template: &self.template,
+            residuals: &self.residual_regs,
+            jacobian: &self.jacobian,
+            matching: &self.matching,
+            outputs: &self.outputs,
+            unknown_names: &self.unknown_names,
+        }
+    }
+}
+
 /// A simulation in progress, advanced by its owner: the embedding API for
 /// co-simulation and stepping (the C API's `vib_session_*`, FMUs).
 pub struct Session {
@@ -595,7 +627,7 @@ fn output_times(exp: &Experiment) -> Vec<f64> {
 }
 
 /// An output column's value after the output program ran.
-fn column_value(c: &Column, y: &[f64], tape: &Tape) -> f64 {
+pub(crate) fn column_value(c: &Column, y: &[f64], tape: &Tape) -> f64 {
     match c {
         Column::Y(k, sign) => sign * y[*k],
         Column::Reg(r, sign) => sign * tape.reg(*r),

@@ -1,0 +1,626 @@
+//! Model Exchange on the runtime's tape: the compiled model as an ODE in
+//! its states, for an importer (an FMU's host) that integrates the states
+//! itself.
+//!
+//! In: a [`Simulator`] and an [`Experiment`] — its consistent start
+//! ([`Simulator::initial_point`], so parameter overrides and whatever else
+//! the experiment carries apply) is the first point — and then, from the
+//! importer, the time and the states. Out: the states' derivatives and the
+//! algebraic unknowns at that point, solved from F(t, x, x′, z) = 0 by
+//! Newton's method on the Simulator's specialized tape (its residual
+//! program and the analytic Jacobian ∂F/∂(x′, z), factorized by
+//! [`crate::sparse::SparseFactor`]); the event indicators; every recorded
+//! variable.
+//!
+//! Relations follow FMI 2's Model Exchange. Between events they hold the
+//! values they took at the last event (the tape's `modes`, as between
+//! IDA's roots in [`crate::simulate`]), so the equations the importer
+//! integrates are smooth; the event indicators (`lhs − rhs` of every
+//! relation outside `noEvent`) show where one would switch; at an event,
+//! [`Exchange::event_update`] lets them take their values at the current
+//! point, and the importer repeats it until nothing changes (event
+//! iteration).
+//!
+//! Must not: integrate or decide when an event happens (the importer
+//! does), switch a relation anywhere but in `event_update`, evaluate with
+//! the expression pool (the tape only), or panic on any input: a bad
+//! argument or a point where the equations have no solution is an error
+//! message.
+
+use crate::simulate::{column_value, Column, Experiment, Simulator};
+use crate::sparse::{FactorError, SparseFactor};
+use crate::tape::Tape;
+
+/// The programs of the Exchange's tape.
+const RESIDUALS: usize = 0;
+/// Only ∂F/∂x′ and ∂F/∂z: Newton does not need ∂F/∂x.
+const JACOBIAN: usize = 1;
+const OUTPUTS: usize = 2;
+
+/// Newton's convergence test, per unknown: |error| ≤ RTOL·|w| + ATOL
+/// (nominal values 1). Far below any importer's tolerance, so that the
+/// derivatives it integrates are the model's to rounding.
+const RTOL: f64 = 1e-10;
+const ATOL: f64 = 1e-10;
+/// Newton's method proper (a factorization per iteration) converges
+/// quadratically near a solution; this many iterations allow for a start
+/// some way off.
+const MAX_ITERATIONS: usize = 30;
+/// The chord method with a factorization from an earlier point: if it has
+/// not converged in this many, a fresh factorization is cheaper.
+const MAX_CHORD_ITERATIONS: usize = 6;
+/// A Newton step with a fresh Jacobian that has stopped shrinking
+/// quadratically is rounding noise: accepted if within this many
+/// tolerances (1e-7 relative), for unknowns near zero beside large terms.
+const ROUNDING_FLOOR: f64 = 1e3;
+/// Event iterations without a fixed point before giving up (relations
+/// that keep switching one another would loop the importer forever).
+const MAX_EVENT_ITERATIONS: usize = 100;
+
+/// The model as an ODE in its states at the importer's (t, x), with the
+/// relations held between events. See the module documentation.
+pub struct Exchange {
+    ns: usize,
+    tape: Tape,
+    residuals: Vec<u32>,
+    /// ∂F/∂w for w = (x′, z): (row, column of w, register).
+    jacobian: Vec<(usize, usize, u32)>,
+    columns: Vec<Column>,
+    /// The states' names, then the algebraic unknowns' (for messages).
+    unknown_names: Vec<String>,
+    lu: SparseFactor,
+    /// Must the Jacobian be factorized again before it is used (the
+    /// relations switched, so it may be another matrix)?
+    refactor: bool,
+    t: f64,
+    /// (x, z): the importer's states, then the algebraic unknowns.
+    y: Vec<f64>,
+    /// (x′, unused): the tape reads the states' derivatives here.
+    yp: Vec<f64>,
+    /// Are x′ and z solved for the current (t, x) and modes?
+    solved: bool,
+    values: Vec<f64>,
+    values_current: bool,
+    indicators: Vec<f64>,
+    nominals: Vec<f64>,
+    /// Event updates in a row that changed a relation.
+    event_iterations: usize,
+    /// Newton's workspace: the residuals and the step.
+    r: Vec<f64>,
+    dw: Vec<f64>,
+}
+
+/// How a Newton iteration ended.
+enum Newton {
+    Converged,
+    Failed(String),
+}
+
+impl Exchange {
+    /// At the consistent initial point of `exp`, with the relations'
+    /// values there.
+    pub fn new(sim: &mut Simulator, exp: &Experiment) -> Result<Exchange, String> {
+        let (values, y, yp) = sim.initial_point(exp).map_err(|e| e.to_string())?;
+        let low = sim.lowered();
+        let (ns, n) = (low.ns, low.unknown_names.len());
+        if y.len() != n || yp.len() != n || low.residuals.len() != n {
+            return Err(format!("{} residuals and {} unknowns (an inconsistent compiled model)", low.residuals.len(), y.len()));
+        }
+        // Column k < ns of ∂F/∂w is ∂F/∂x′_k, column k ≥ ns is ∂F/∂z_k:
+        // the y′ entries of the states and the y entries of the rest.
+        let jacobian: Vec<(usize, usize, u32)> = low.jacobian.iter().filter(|j| j.3 == (j.1 < ns)).map(|j| (j.0, j.1, j.2)).collect();
+        let columns: Vec<Column> = low.outputs.iter().map(|(_, c)| c.clone()).collect();
+        let shown: Vec<u32> = columns.iter().filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None }).collect();
+        let groups = vec![low.residuals.to_vec(), jacobian.iter().map(|j| j.2).collect(), shown];
+        // No relation is decided in advance (IDA decides `time > c` for
+        // c before the start): the importer moves time, and the number of
+        // event indicators must not depend on the start time.
+        let tape = low.template.specialize(&values, f64::NEG_INFINITY, Some(groups));
+        let mut exchange = Exchange {
+            ns,
+            tape,
+            residuals: low.residuals.to_vec(),
+            jacobian,
+            lu: SparseFactor::new(n, Some(low.matching.to_vec())),
+            refactor: true,
+            unknown_names: low.unknown_names.to_vec(),
+            values: Vec::with_capacity(columns.len()),
+            columns,
+            t: exp.start,
+            y,
+            yp,
+            solved: false,
+            values_current: false,
+            indicators: Vec::new(),
+            nominals: vec![1.0; ns],
+            event_iterations: 0,
+            r: vec![0.0; n],
+            dw: vec![0.0; n],
+        };
+        exchange.indicators = vec![0.0; exchange.tape.n_relations()];
+        exchange.capture_modes();
+        Ok(exchange)
+    }
+
+    /// How many event indicators an Exchange of `sim` has (for the FMU's
+    /// model description; the same for every experiment).
+    pub fn indicator_count(sim: &Simulator) -> usize {
+        sim.lowered().template.n_relations()
+    }
+
+    /// The current time.
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    /// Moves to time `t` (the states stay).
+    pub fn set_time(&mut self, t: f64) -> Result<(), String> {
+        if !t.is_finite() {
+            return Err(format!("the time {t} is not finite"));
+        }
+        if t != self.t {
+            self.t = t;
+            self.moved();
+        }
+        Ok(())
+    }
+
+    /// Sets the states (in [`Exchange::state_names`] order).
+    pub fn set_states(&mut self, x: &[f64]) -> Result<(), String> {
+        if x.len() != self.ns {
+            return Err(format!("{} states given, the model has {}", x.len(), self.ns));
+        }
+        if let Some(k) = x.iter().position(|v| !v.is_finite()) {
+            return Err(format!("the state `{}` is given as {}", self.unknown_names[k], x[k]));
+        }
+        if x != &self.y[..self.ns] {
+            self.y[..self.ns].copy_from_slice(x);
+            self.moved();
+        }
+        Ok(())
+    }
+
+    /// The current states.
+    pub fn states(&self) -> &[f64] {
+        &self.y[..self.ns]
+    }
+
+    /// The states' names, in the order of the states.
+    pub fn state_names(&self) -> &[String] {
+        &self.unknown_names[..self.ns]
+    }
+
+    /// The states' nominal values (1 each).
+    pub fn nominals(&self) -> &[f64] {
+        &self.nominals
+    }
+
+    /// The states' derivatives at the current point, with the relations
+    /// held (solved when first asked for after a move).
+    pub fn derivatives(&mut self) -> Result<&[f64], String> {
+        self.solve()?;
+        Ok(&self.yp[..self.ns])
+    }
+
+    /// How many event indicators there are.
+    pub fn n_event_indicators(&self) -> usize {
+        self.indicators.len()
+    }
+
+    /// The event indicators at the current point: `lhs − rhs` of every
+    /// relation outside `noEvent`, in the tape's order. A change of sign
+    /// is where a relation would switch.
+    pub fn event_indicators(&mut self) -> Result<&[f64], String> {
+        self.solve()?;
+        self.tape.run_roots(self.t, &self.y, &self.yp);
+        self.tape.root_values(&mut self.indicators);
+        Ok(&self.indicators)
+    }
+
+    /// Every recorded variable at the current point, in
+    /// [`Simulator::variable_names`] order.
+    pub fn values(&mut self) -> Result<&[f64], String> {
+        self.solve()?;
+        if !self.values_current {
+            self.tape.run_program(OUTPUTS, self.t, &self.y, &self.yp);
+            let (y, tape) = (&self.y, &self.tape);
+            self.values.clear();
+            self.values.extend(self.columns.iter().map(|c| column_value(c, y, tape)));
+            self.values_current = true;
+        }
+        Ok(&self.values)
+    }
+
+    /// An event: the relations take their values at the current point.
+    /// Returns whether any changed; then the unknowns are solved again with
+    /// the new values, and the caller repeats until nothing changes.
+    pub fn event_update(&mut self) -> Result<bool, String> {
+        self.solve()?;
+        let before = self.tape.modes.clone();
+        self.capture_modes();
+        if self.tape.modes == before {
+            self.event_iterations = 0;
+            return Ok(false);
+        }
+        self.event_iterations += 1;
+        if self.event_iterations > MAX_EVENT_ITERATIONS {
+            return Err(format!("event iteration at t = {}: the relations still switch after {MAX_EVENT_ITERATIONS} updates", self.t));
+        }
+        self.solved = false;
+        self.values_current = false;
+        self.refactor = true;
+        Ok(true)
+    }
+
+    /// The relations' values at the current point become the held ones.
+    fn capture_modes(&mut self) {
+        self.tape.held = false;
+        self.tape.run(self.t, &self.y, &self.yp);
+        self.tape.capture_modes();
+        self.tape.held = true;
+    }
+
+    /// (t, x) changed: the unknowns and values are stale.
+    fn moved(&mut self) {
+        self.solved = false;
+        self.values_current = false;
+        self.event_iterations = 0;
+    }
+
+    /// Solves F(t, x, x′, z) = 0 for w = (x′, z) from the previous
+    /// solution: first with the last factorization (the Jacobian changes
+    /// little between an importer's calls), then, if that does not
+    /// converge, with one made here.
+    fn solve(&mut self) -> Result<(), String> {
+        if self.solved {
+            return Ok(());
+        }
+        if self.r.is_empty() {
+            self.solved = true;
+            return Ok(());
+        }
+        let guess = self.unknowns();
+        if self.lu.is_factored() && !self.refactor {
+            if let Newton::Converged = self.newton(false) {
+                self.solved = true;
+                return Ok(());
+            }
+            self.set_unknowns(&guess);
+        }
+        self.factorize()?;
+        match self.newton(true) {
+            Newton::Converged => {
+                self.solved = true;
+                Ok(())
+            }
+            Newton::Failed(why) => {
+                // Start again from the last solution, with a Jacobian made there.
+                self.set_unknowns(&guess);
+                self.refactor = true;
+                Err(format!("the unknowns could not be solved for at t = {} and the states given: {why}", self.t))
+            }
+        }
+    }
+
+    /// Newton's iteration. `fresh`: the factorization was made at the
+    /// starting point and is made again at every iterate (Newton's method
+    /// proper, for when the last one did not do); else the chord method
+    /// with the factorization as it is, given up when it contracts slowly
+    /// (IDA's convergence-rate test).
+    fn newton(&mut self, fresh: bool) -> Newton {
+        let mut previous = f64::NAN;
+        let limit = if fresh { MAX_ITERATIONS } else { MAX_CHORD_ITERATIONS };
+        for k in 0..limit {
+            if fresh && k > 0 {
+                if let Err(why) = self.factorize() {
+                    return Newton::Failed(why);
+                }
+            }
+            if let Err(why) = self.evaluate_residuals() {
+                return Newton::Failed(why);
+            }
+            if !self.lu.solve(&self.r, &mut self.dw) {
+                return Newton::Failed("the Jacobian ∂F/∂(x′, z) is singular".into());
+            }
+            let (norm, worst) = self.apply_step();
+            if !norm.is_finite() {
+                return Newton::Failed(format!("Newton's step in {} is not finite", self.unknown_name(worst)));
+            }
+            let rate = norm / previous;
+            let converged = norm == 0.0
+                || (k == 0 && norm <= 1.0)
+                || (k > 0 && rate < 1.0 && norm * rate / (1.0 - rate) <= 1.0)
+                || (fresh && k > 0 && rate >= 0.5 && norm <= ROUNDING_FLOOR);
+            if converged {
+                return Newton::Converged;
+            }
+            if !fresh && k > 0 && rate > 0.9 {
+                return Newton::Failed("the chord iteration diverges".into());
+            }
+            previous = norm;
+        }
+        Newton::Failed(format!("Newton's method did not converge in {limit} iterations"))
+    }
+
+    /// The residuals at the current iterate into `r`.
+    fn evaluate_residuals(&mut self) -> Result<(), String> {
+        self.tape.run_program(RESIDUALS, self.t, &self.y, &self.yp);
+        for (ri, reg) in self.r.iter_mut().zip(&self.residuals) {
+            *ri = self.tape.reg(*reg);
+        }
+        match self.r.iter().position(|v| !v.is_finite()) {
+            None => Ok(()),
+            Some(row) => Err(format!("residual {row} is {} at the states given", self.r[row])),
+        }
+    }
+
+    /// w ← w − dw; the step's weighted max norm and where it is largest.
+    fn apply_step(&mut self) -> (f64, usize) {
+        let ns = self.ns;
+        let (mut norm, mut worst) = (0.0f64, 0);
+        for (k, d) in self.dw.iter().enumerate() {
+            let w = if k < ns { &mut self.yp[k] } else { &mut self.y[k] };
+            *w -= d;
+            let scaled = d.abs() / (RTOL * w.abs() + ATOL);
+            // NaN wins, so that a non-finite step is seen.
+            if !(scaled <= norm) {
+                norm = scaled;
+                worst = k;
+            }
+        }
+        (norm, worst)
+    }
+
+    /// Evaluates ∂F/∂(x′, z) at the current iterate and factorizes it.
+    fn factorize(&mut self) -> Result<(), String> {
+        self.tape.run_program(JACOBIAN, self.t, &self.y, &self.yp);
+        let (tape, entries) = (&self.tape, &self.jacobian);
+        let result = self.lu.factorize(|out| {
+            for &(row, col, reg) in entries {
+                out(row, col, tape.reg(reg));
+            }
+        });
+        self.refactor = false;
+        match result {
+            Ok(()) => Ok(()),
+            Err(FactorError::Singular) => Err(format!("the Jacobian ∂F/∂(x′, z) is singular at t = {}", self.t)),
+            Err(FactorError::Invalid) => Err("the Jacobian ∂F/∂(x′, z) cannot be factorized (an inconsistent compiled model)".into()),
+        }
+    }
+
+    /// w = (x′, z), copied.
+    fn unknowns(&self) -> Vec<f64> {
+        self.yp[..self.ns].iter().chain(&self.y[self.ns..]).copied().collect()
+    }
+
+    fn set_unknowns(&mut self, w: &[f64]) {
+        let ns = self.ns;
+        self.yp[..ns].copy_from_slice(&w[..ns]);
+        self.y[ns..].copy_from_slice(&w[ns..]);
+    }
+
+    /// The name of unknown k of w: `der(x)` for a state, else its own.
+    fn unknown_name(&self, k: usize) -> String {
+        match self.unknown_names.get(k) {
+            Some(name) if k < self.ns => format!("der({name})"),
+            Some(name) => name.clone(),
+            None => format!("unknown {k}"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Compiled;
+
+    fn compile(src: &str) -> Compiled {
+        Compiled::from_source("t.vib", src).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn exchange(c: &Compiled) -> Exchange {
+        Exchange::new(&mut c.simulator(), &c.experiment()).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn position(names: &[String], name: &str) -> usize {
+        names.iter().position(|n| n == name).unwrap_or_else(|| panic!("no `{name}` in {names:?}"))
+    }
+
+    /// The seed's Example 1: at any (t, s, v), s′ = v and
+    /// m v′ = F0 cos(ω t) − c v − k s, written out here; with the spring's
+    /// c set through the experiment, the new k applies.
+    #[test]
+    fn example1_derivatives_follow_the_equation_of_motion() {
+        let c = compile(include_str!("../../examples/spring_mass_damper.vib"));
+        for k in [1000.0, 2000.0] {
+            let mut exp = c.experiment();
+            exp.parameters = vec![(c.parameter("springDamper.c").unwrap(), k)];
+            let mut sim = c.simulator();
+            let mut ex = Exchange::new(&mut sim, &exp).unwrap();
+            let names = ex.state_names().to_vec();
+            let (is, iv) = (position(&names, "mass.s"), position(&names, "mass.v"));
+            assert_eq!(ex.states()[is], 0.01, "the fixed start");
+            assert_eq!(ex.states()[iv], 0.01);
+            let variables: Vec<String> = sim.variable_names().map(String::from).collect();
+            let (f_col, a_col) = (position(&variables, "force.f"), position(&variables, "mass.a"));
+            let (m, d, f0, w) = (10.0, 100.0, 100.0, 8.16);
+            for (t, s, v) in [(0.0, 0.01, 0.01), (0.3, -0.05, 0.2), (2.7, 0.11, -0.4), (9.9, 0.0, 0.0), (1.0, 3.0, -7.0)] {
+                let mut x = vec![0.0; names.len()];
+                x[is] = s;
+                x[iv] = v;
+                ex.set_time(t).unwrap();
+                ex.set_states(&x).unwrap();
+                let force = f0 * (w * t).cos();
+                let a = (force - d * v - k * s) / m;
+                let dx = ex.derivatives().unwrap().to_vec();
+                assert!((dx[is] - v).abs() <= 1e-12 * (1.0 + v.abs()), "k = {k}, t = {t}: s′ = {} against v = {v}", dx[is]);
+                assert!((dx[iv] - a).abs() <= 1e-10 * (1.0 + a.abs()), "k = {k}, t = {t}: v′ = {} against {a}", dx[iv]);
+                let values = ex.values().unwrap();
+                assert!((values[f_col] - force).abs() <= 1e-10 * f0, "force.f = {} against {force}", values[f_col]);
+                assert!((values[a_col] - a).abs() <= 1e-10 * (1.0 + a.abs()), "mass.a = {} against {a}", values[a_col]);
+            }
+        }
+    }
+
+    /// `der(x) = if x > 0.5 then -1 else 1`: moved past the threshold
+    /// without an event, the relation holds (the derivative keeps its
+    /// branch) while the indicator x − 0.5 has changed sign; an event
+    /// update switches it, and a second one finds nothing to do.
+    #[test]
+    fn relations_hold_between_events() {
+        let c = compile("model Held\n  Real x(start = 0, fixed = true);\nequation\n  der(x) = if x > 0.5 then -1 else 1;\nend Held;\n");
+        let mut ex = exchange(&c);
+        assert_eq!(ex.n_event_indicators(), 1);
+        assert_eq!(Exchange::indicator_count(&c.simulator()), 1, "what the model description says");
+        assert_eq!(ex.derivatives().unwrap(), &[1.0]);
+        assert_eq!(ex.event_indicators().unwrap(), &[-0.5]);
+        ex.set_states(&[0.7]).unwrap();
+        assert_eq!(ex.derivatives().unwrap(), &[1.0], "held: x > 0.5 is still false");
+        assert!((ex.event_indicators().unwrap()[0] - 0.2).abs() < 1e-15, "the indicator has changed sign");
+        assert!(ex.event_update().unwrap(), "the relation switches");
+        assert_eq!(ex.derivatives().unwrap(), &[-1.0]);
+        assert!(!ex.event_update().unwrap(), "nothing more to switch");
+        // And back, again only at an event.
+        ex.set_time(0.4).unwrap();
+        ex.set_states(&[0.3]).unwrap();
+        assert_eq!(ex.derivatives().unwrap(), &[-1.0]);
+        assert!(ex.event_indicators().unwrap()[0] < 0.0);
+        assert!(ex.event_update().unwrap());
+        assert_eq!(ex.derivatives().unwrap(), &[1.0]);
+        assert!(!ex.event_update().unwrap());
+    }
+
+    /// A relation on a derivative, which only Newton's solution gives:
+    /// after the first relation switches, the second sees the new der(x)
+    /// only at the next update — event iteration, ended by an update that
+    /// changes nothing.
+    #[test]
+    fn event_iteration_reaches_a_fixed_point() {
+        let c = compile("model Chained\n  Real x(start = 0, fixed = true);\n  Real y(start = 0, fixed = true);\nequation\n  der(x) = if x > 0.5 then -1 else 1;\n  der(y) = if der(x) < 0 then 3 else 0;\nend Chained;\n");
+        let mut ex = exchange(&c);
+        let names = ex.state_names().to_vec();
+        let (ix, iy) = (position(&names, "x"), position(&names, "y"));
+        assert_eq!(ex.n_event_indicators(), 2);
+        let at = |ex: &mut Exchange| {
+            let d = ex.derivatives().unwrap();
+            (d[ix], d[iy])
+        };
+        assert_eq!(at(&mut ex), (1.0, 0.0));
+        let mut x = vec![0.0; 2];
+        x[ix] = 0.7;
+        ex.set_states(&x).unwrap();
+        assert_eq!(at(&mut ex), (1.0, 0.0), "both held");
+        assert!(ex.event_update().unwrap());
+        assert_eq!(at(&mut ex), (-1.0, 0.0), "the first switched; the second saw der(x) = 1");
+        assert!(ex.event_update().unwrap());
+        assert_eq!(at(&mut ex), (-1.0, 3.0));
+        assert!(!ex.event_update().unwrap());
+    }
+
+    /// Bad arguments and points without a solution are errors, and the
+    /// Exchange works again at a good point: z² = 1 − x has no real z for
+    /// x > 1.
+    #[test]
+    fn bad_points_are_errors() {
+        let c = compile("model Root\n  Real x(start = 0, fixed = true);\n  Real z(start = 1);\nequation\n  der(x) = z;\n  z^2 = 1 - x;\nend Root;\n");
+        let mut ex = exchange(&c);
+        assert!(ex.set_states(&[1.0, 2.0]).unwrap_err().contains("2 states given, the model has 1"));
+        assert!(ex.set_states(&[f64::NAN]).unwrap_err().contains("`x` is given as NaN"));
+        assert!(ex.set_time(f64::INFINITY).unwrap_err().contains("not finite"));
+        ex.set_states(&[2.0]).unwrap();
+        let e = ex.derivatives().unwrap_err();
+        assert!(e.contains("could not be solved for at t = 0"), "{e}");
+        assert!(ex.values().is_err() && ex.event_indicators().is_err() && ex.event_update().is_err(), "everything needs the unknowns");
+        ex.set_states(&[0.75]).unwrap();
+        assert!((ex.derivatives().unwrap()[0] - 0.5).abs() < 1e-12, "z = √(1 − 0.75) from the start's branch");
+    }
+
+    /// The chain of masses as its equations of motion, written out:
+    /// link i pulls with f_i = k (s_i − s_{i−1}) + d (v_i − v_{i−1}) (the
+    /// wall at s_0 = v_0 = 0), and m a_i = f_{i+1} − f_i with f_{N+1} the
+    /// pull (10 N from t = 0.1). The accelerations at the states given.
+    fn chain_accelerations(s: &[f64], v: &[f64], pull: f64) -> Vec<f64> {
+        let (k, d, m) = (1000.0, 5.0, 1.0);
+        let n = s.len();
+        let link = |i: usize| if i == 0 { k * s[0] + d * v[0] } else { k * (s[i] - s[i - 1]) + d * (v[i] - v[i - 1]) };
+        (0..n).map(|i| ((if i + 1 < n { link(i + 1) } else { pull }) - link(i)) / m).collect()
+    }
+
+    /// 200 masses (400 states, the sparse LU): the derivatives at states
+    /// IDA reached agree with IDA's own accelerations there, and at any
+    /// states with the equations of motion; the step force is held until
+    /// the event update that switches it on.
+    #[test]
+    fn a_chain_of_masses_agrees_with_ida_and_its_equations() {
+        let n = 200;
+        let c = Compiled::from_source_with(
+            "chain.vib",
+            include_str!("../../examples/mass_chain.vib"),
+            &vib_compiler::Options { model: None, overrides: vec![format!("N={n}")] },
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let mut sim = c.simulator();
+        let mut ex = Exchange::new(&mut sim, &c.experiment()).unwrap();
+        assert_eq!(ex.states().len(), 2 * n);
+        assert_eq!(ex.n_event_indicators(), Exchange::indicator_count(&sim));
+        let names = ex.state_names().to_vec();
+        let s_at: Vec<usize> = (1..=n).map(|i| position(&names, &format!("m[{i}].s"))).collect();
+        let v_at: Vec<usize> = (1..=n).map(|i| position(&names, &format!("m[{i}].v"))).collect();
+        // IDA to t = 2, tightly.
+        let t_end = 2.0;
+        let mut exp = c.experiment();
+        exp.stop = t_end;
+        exp.solver.rtol = 1e-10;
+        exp.solver.atol = 1e-12;
+        let mut session = sim.start(&exp).unwrap_or_else(|f| panic!("{f}"));
+        session.advance_to(t_end).unwrap();
+        let recorded: Vec<String> = session.names().to_vec();
+        let values = session.values();
+        let value = |name: String| values[position(&recorded, &name)];
+        let s: Vec<f64> = (1..=n).map(|i| value(format!("m[{i}].s"))).collect();
+        let v: Vec<f64> = (1..=n).map(|i| value(format!("m[{i}].v"))).collect();
+        let a_ida: Vec<f64> = (1..=n).map(|i| value(format!("m[{i}].a"))).collect();
+        let mut x = vec![0.0; 2 * n];
+        for i in 0..n {
+            x[s_at[i]] = s[i];
+            x[v_at[i]] = v[i];
+        }
+        ex.set_time(t_end).unwrap();
+        ex.set_states(&x).unwrap();
+        let accelerations = |ex: &mut Exchange| -> Vec<f64> {
+            let d = ex.derivatives().unwrap().to_vec();
+            for i in 0..n {
+                assert_eq!(d[s_at[i]], ex.states()[v_at[i]], "s′ = v");
+            }
+            v_at.iter().map(|k| d[*k]).collect()
+        };
+        // No event yet: the step still gives 0 N.
+        let held = accelerations(&mut ex);
+        let off = chain_accelerations(&s, &v, 0.0);
+        let scale = off.iter().fold(1.0f64, |m, a| m.max(a.abs()));
+        assert!(held.iter().zip(&off).all(|(a, b)| (a - b).abs() <= 1e-10 * scale), "held: the pull is still off");
+        assert!(ex.event_update().unwrap(), "time > 0.1: the step switches");
+        let on = accelerations(&mut ex);
+        let scale = a_ida.iter().fold(0.0f64, |m, a| m.max(a.abs()));
+        assert!(scale > 1.0, "the chain moves: {scale}");
+        for i in 0..n {
+            assert!((on[i] - a_ida[i]).abs() <= 1e-8 * scale, "m[{}].a = {} against IDA's {}", i + 1, on[i], a_ida[i]);
+        }
+        let written = chain_accelerations(&s, &v, 10.0);
+        assert!(on.iter().zip(&written).all(|(a, b)| (a - b).abs() <= 1e-10 * scale), "the equations of motion");
+        // Anywhere, not only where IDA went.
+        let s: Vec<f64> = (0..n).map(|i| 0.01 * (i as f64).sin()).collect();
+        let v: Vec<f64> = (0..n).map(|i| 0.1 * (3.0 * i as f64).cos()).collect();
+        for i in 0..n {
+            x[s_at[i]] = s[i];
+            x[v_at[i]] = v[i];
+        }
+        ex.set_states(&x).unwrap();
+        let got = accelerations(&mut ex);
+        let written = chain_accelerations(&s, &v, 10.0);
+        let scale = written.iter().fold(1.0f64, |m, a| m.max(a.abs()));
+        for i in 0..n {
+            assert!((got[i] - written[i]).abs() <= 1e-10 * scale, "m[{}].a = {} against {}", i + 1, got[i], written[i]);
+        }
+    }
+}
