@@ -11,18 +11,26 @@
 //! numerics of its own: it drives `vib_runtime`'s `Session`.
 //!
 //! Co-Simulation advances a `Session` (IDA inside `fmi2DoStep`). Model
-//! Exchange presents the states and their derivatives: `Dynamics` solves
-//! the algebraic part for the importer's (t, x); every relation outside
-//! `noEvent` is an event indicator (`lhs − rhs`), so the importer locates
-//! its switches (the relations themselves are evaluated as they are, not
-//! held between events). FMU states and directional
-//! derivatives return `fmi2Error` with a message.
+//! Exchange presents the states and their derivatives through an
+//! `exchange::Exchange`, which solves the rest of the system for the
+//! importer's (t, x) on the runtime's tape. Every relation outside
+//! `noEvent` is an event indicator (`lhs − rhs`; as many as the model
+//! description's `numberOfEventIndicators`, both counted from the tape's
+//! relations). Between events the relations hold the values they took at
+//! the last one, so what the importer integrates is smooth and an
+//! indicator's sign change marks a switch still to come; in
+//! fmi2NewDiscreteStates they take their values at the current point, and
+//! `newDiscreteStatesNeeded` asks the importer to call again while that
+//! changes one (event iteration); fmi2CompletedIntegratorStep switches
+//! nothing. FMU states and directional derivatives return `fmi2Error` with
+//! a message.
 
 use std::collections::HashSet;
 use std::ffi::{c_char, c_int, c_void, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Mutex;
 use vib_compiler::flatten::flat::{ScalarType, VarId, Variability};
+use vib_runtime::exchange::Exchange;
 use vib_runtime::simulate::Session;
 use vib_runtime::Compiled;
 
@@ -113,7 +121,7 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: b
         xml_escape(&c.model.name),
         xml_escape(c.model.doc.as_deref().unwrap_or("")),
         env!("CARGO_PKG_VERSION"),
-        if me { vib_runtime::linear::crossings(&mut c.system.clone()).len() } else { 0 }
+        if me { Exchange::indicator_count(&c.simulator()) } else { 0 }
     );
     let vars = variables(c);
     if me {
@@ -207,13 +215,10 @@ pub struct Instance {
     /// The recorded variables at the session's current time.
     current: Vec<f64>,
     stage: Stage,
-    /// Model Exchange: the model as an ODE, its time and states, and
-    /// whether the unknowns must be solved for again.
+    /// Model Exchange: the model as an ODE in its states, with its time,
+    /// states and held relations.
     me: bool,
-    dynamics: Option<vib_runtime::linear::Dynamics>,
-    me_time: f64,
-    me_states: Vec<f64>,
-    dirty: bool,
+    exchange: Option<Exchange>,
 }
 
 static LIVE: Mutex<Option<HashSet<usize>>> = Mutex::new(None);
@@ -242,17 +247,6 @@ impl Instance {
         if let Some(s) = &mut self.session {
             self.current = s.values();
         }
-    }
-
-    /// Model Exchange: the unknowns at the current (t, x).
-    fn solve(&mut self) -> Result<(), String> {
-        if self.dirty {
-            let (t, x) = (self.me_time, self.me_states.clone());
-            let d = self.dynamics.as_mut().ok_or("not initialized")?;
-            d.set(t, &x)?;
-            self.dirty = false;
-        }
-        Ok(())
     }
 }
 
@@ -378,10 +372,7 @@ pub unsafe extern "C" fn fmi2Instantiate(
             current: Vec::new(),
             stage: Stage::Instantiated,
             me: fmu_type == 0,
-            dynamics: None,
-            me_time: 0.0,
-            me_states: Vec::new(),
-            dirty: false,
+            exchange: None,
         });
         let p = Box::into_raw(inst) as *mut c_void;
         if let Ok(mut l) = LIVE.lock() {
@@ -446,12 +437,9 @@ pub extern "C" fn fmi2ExitInitializationMode(c: *mut c_void) -> Status {
         }
         exp.parameters = i.parameters.clone();
         if i.me {
-            return match vib_runtime::linear::Dynamics::new(&i.compiled.model, &exp) {
-                Ok(d) => {
-                    i.me_time = exp.start;
-                    i.me_states = d.state().to_vec();
-                    i.dynamics = Some(d);
-                    i.dirty = false;
+            return match Exchange::new(&mut i.compiled.simulator(), &exp) {
+                Ok(x) => {
+                    i.exchange = Some(x);
                     i.stage = Stage::Stepping;
                     OK
                 }
@@ -488,7 +476,7 @@ pub extern "C" fn fmi2Terminate(c: *mut c_void) -> Status {
 pub extern "C" fn fmi2Reset(c: *mut c_void) -> Status {
     with(c, |i| {
         i.session = None;
-        i.dynamics = None;
+        i.exchange = None;
         i.parameters.clear();
         i.current.clear();
         i.stage = Stage::Instantiated;
@@ -511,16 +499,17 @@ pub unsafe extern "C" fn fmi2GetReal(c: *mut c_void, vr: *const u32, n: usize, v
             let x = match &var.kind {
                 Kind::Parameter(id, start) => i.parameters.iter().find(|(p, _)| p == id).map(|p| p.1).unwrap_or(*start),
                 _ if i.me => {
-                    if let Err(e) = i.solve() {
-                        return i.fail(&format!("fmi2GetReal: {e}"));
-                    }
-                    let Some(d) = &i.dynamics else { return i.fail(&format!("fmi2GetReal: `{}` has no value before initialization ends", var.name)) };
-                    match &var.kind {
-                        Kind::Derivative(k, _) => d.derivatives()[*k],
-                        _ => match d.value(&var.name) {
-                            Some(x) => x,
-                            None => return i.fail(&format!("fmi2GetReal: `{}` cannot be evaluated", var.name)),
-                        },
+                    let Some(ex) = &mut i.exchange else { return i.fail(&format!("fmi2GetReal: `{}` has no value before initialization ends", var.name)) };
+                    let got = match &var.kind {
+                        Kind::Derivative(k, _) => ex.derivatives().map(|d| d.get(*k).copied()),
+                        // The Exchange's values are in the recorded columns' order.
+                        Kind::Variable(col) => ex.values().map(|v| v.get(*col).copied()),
+                        Kind::Parameter(..) => Ok(None),
+                    };
+                    match got {
+                        Ok(Some(x)) => x,
+                        Ok(None) => return i.fail(&format!("fmi2GetReal: `{}` cannot be evaluated", var.name)),
+                        Err(e) => return i.fail(&format!("fmi2GetReal: {e}")),
                     }
                 }
                 Kind::Variable(col) => match i.current.get(*col) {
@@ -652,9 +641,25 @@ pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventI
         if info.is_null() {
             return i.fail("fmi2NewDiscreteStates: NULL event info");
         }
-        // No discrete states, no time events announced.
+        // The relations take their values here; while that changes one,
+        // the importer calls again (event iteration). No discrete states,
+        // the states do not jump, no time events announced.
+        let changed = match i.exchange.as_mut().map(|x| x.event_update()) {
+            Some(Ok(changed)) => changed,
+            Some(Err(e)) => return i.fail(&format!("fmi2NewDiscreteStates: {e}")),
+            None => return i.fail("fmi2NewDiscreteStates: not initialized"),
+        };
         // SAFETY: checked non-NULL.
-        unsafe { *info = EventInfo { new_discrete_states_needed: 0, terminate_simulation: 0, nominals_changed: 0, values_changed: 0, next_event_time_defined: 0, next_event_time: 0.0 } };
+        unsafe {
+            *info = EventInfo {
+                new_discrete_states_needed: changed as c_int,
+                terminate_simulation: 0,
+                nominals_changed: 0,
+                values_changed: 0,
+                next_event_time_defined: 0,
+                next_event_time: 0.0,
+            }
+        };
         OK
     })
 }
@@ -667,6 +672,8 @@ pub unsafe extern "C" fn fmi2CompletedIntegratorStep(c: *mut c_void, _no_set: c_
         if let Some(s) = me_only(i, "fmi2CompletedIntegratorStep") {
             return s;
         }
+        // Nothing switches after a step: the relations stay held until the
+        // importer finds an indicator's sign change and enters event mode.
         // SAFETY: FMI passes writable flags (checked non-NULL).
         unsafe {
             if !enter_event.is_null() {
@@ -686,9 +693,11 @@ pub extern "C" fn fmi2SetTime(c: *mut c_void, t: f64) -> Status {
         if !i.me {
             return i.fail("fmi2SetTime is a Model Exchange function");
         }
-        i.me_time = t;
-        i.dirty = true;
-        OK
+        // Before initialization the start time is fmi2SetupExperiment's.
+        match i.exchange.as_mut().map(|x| x.set_time(t)) {
+            Some(Err(e)) => i.fail(&format!("fmi2SetTime: {e}")),
+            _ => OK,
+        }
     })
 }
 
@@ -700,57 +709,61 @@ pub unsafe extern "C" fn fmi2SetContinuousStates(c: *mut c_void, x: *const f64, 
         if let Some(s) = me_only(i, "fmi2SetContinuousStates") {
             return s;
         }
-        if n != i.me_states.len() || (n > 0 && x.is_null()) {
-            return i.fail(&format!("fmi2SetContinuousStates: {n} states given, the model has {}", i.me_states.len()));
+        if n > 0 && x.is_null() {
+            return i.fail("fmi2SetContinuousStates: NULL array");
         }
-        for k in 0..n {
-            // SAFETY: n values, checked non-NULL.
-            i.me_states[k] = unsafe { *x.add(k) };
+        // SAFETY: n values, checked non-NULL.
+        let states = if n == 0 { &[][..] } else { unsafe { std::slice::from_raw_parts(x, n) } };
+        match i.exchange.as_mut().map(|ex| ex.set_states(states)) {
+            Some(Ok(())) => OK,
+            Some(Err(e)) => i.fail(&format!("fmi2SetContinuousStates: {e}")),
+            None => i.fail("fmi2SetContinuousStates: not initialized"),
         }
-        i.dirty = true;
-        OK
     })
 }
 
-/// Copies `n` values of `get(instance)` into `out`.
-fn copy_out(c: *mut c_void, what: &str, out: *mut f64, n: usize, get: fn(&Instance) -> Vec<f64>) -> Status {
+/// Copies the `n` values `get` reads off the Exchange into `out`.
+fn copy_out(c: *mut c_void, what: &str, out: *mut f64, n: usize, get: fn(&mut Exchange) -> Result<&[f64], String>) -> Status {
     with(c, |i| {
         if let Some(s) = me_only(i, what) {
             return s;
         }
-        if let Err(e) = i.solve() {
-            return i.fail(&format!("{what}: {e}"));
+        let Some(ex) = i.exchange.as_mut() else { return i.fail(&format!("{what}: not initialized")) };
+        let copied = get(ex).and_then(|v| {
+            if n != v.len() || (n > 0 && out.is_null()) {
+                return Err(format!("{n} values asked for, the model has {}", v.len()));
+            }
+            for (k, x) in v.iter().enumerate() {
+                // SAFETY: n values, checked non-NULL.
+                unsafe { *out.add(k) = *x };
+            }
+            Ok(())
+        });
+        match copied {
+            Ok(()) => OK,
+            Err(e) => i.fail(&format!("{what}: {e}")),
         }
-        let v = get(i);
-        if n != v.len() || (n > 0 && out.is_null()) {
-            return i.fail(&format!("{what}: {n} values asked for, the model has {}", v.len()));
-        }
-        for (k, x) in v.iter().enumerate() {
-            // SAFETY: n values, checked non-NULL.
-            unsafe { *out.add(k) = *x };
-        }
-        OK
     })
 }
 
 #[no_mangle]
 pub extern "C" fn fmi2GetDerivatives(c: *mut c_void, dx: *mut f64, n: usize) -> Status {
-    copy_out(c, "fmi2GetDerivatives", dx, n, |i| i.dynamics.as_ref().map(|d| d.derivatives().to_vec()).unwrap_or_default())
+    copy_out(c, "fmi2GetDerivatives", dx, n, |x| x.derivatives())
 }
 
 #[no_mangle]
 pub extern "C" fn fmi2GetContinuousStates(c: *mut c_void, x: *mut f64, n: usize) -> Status {
-    copy_out(c, "fmi2GetContinuousStates", x, n, |i| i.me_states.clone())
+    copy_out(c, "fmi2GetContinuousStates", x, n, |x| Ok(x.states()))
 }
 
 #[no_mangle]
 pub extern "C" fn fmi2GetNominalsOfContinuousStates(c: *mut c_void, x: *mut f64, n: usize) -> Status {
-    copy_out(c, "fmi2GetNominalsOfContinuousStates", x, n, |i| vec![1.0; i.me_states.len()])
+    copy_out(c, "fmi2GetNominalsOfContinuousStates", x, n, |x| Ok(x.nominals()))
 }
 
 #[no_mangle]
 pub extern "C" fn fmi2GetEventIndicators(c: *mut c_void, z: *mut f64, n: usize) -> Status {
-    copy_out(c, "fmi2GetEventIndicators", z, n, |i| i.dynamics.as_ref().map(|d| d.crossings()).unwrap_or_default())
+    copy_out(c, "fmi2GetEventIndicators", z, n, |x| x.event_indicators())
 }
 
 macro_rules! unsupported {
@@ -872,6 +885,72 @@ mod tests {
         assert_eq!(fmi2SetTime(c, 0.0), ERROR, "a Model Exchange call on a Co-Simulation instance");
         fmi2FreeInstance(c);
         assert_eq!(fmi2DoStep(c, 1.0, 0.1, 0), ERROR, "a freed instance");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// Model Exchange through the fmi2 calls, as an importer makes them:
+    /// `der(x) = if x > 0.5 then -r else r`. The relation holds between
+    /// events while its indicator changes sign; fmi2NewDiscreteStates
+    /// switches it and asks to be called again, until nothing changes.
+    /// The description's numberOfEventIndicators is what the library gives.
+    #[test]
+    fn model_exchange_holds_relations_until_an_event() {
+        let dir = std::env::temp_dir().join(format!("vib-fmu-me-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let src = "model Held\n  parameter Real r = 1;\n  Real x(start = 0, fixed = true);\n  Real y;\nequation\n  der(x) = if x > 0.5 then -r else r;\n  y = 2*der(x);\nend Held;\n";
+        let compiled = Compiled::from_source("held.vib", src).unwrap();
+        let xml = model_description(&compiled, "Held", "{g}", true, false);
+        assert!(xml.contains("numberOfEventIndicators=\"1\""), "{xml}");
+        std::fs::write(dir.join("model.json"), compiled.to_json()).unwrap();
+        let g = CString::new(guid(&compiled.to_json())).unwrap();
+        let location = CString::new(format!("file://{}", dir.display())).unwrap();
+        // SAFETY: the signature differs only in the variadic tail; see `record`.
+        let logger: Logger = unsafe { std::mem::transmute(record as unsafe extern "C" fn(*mut c_void, *const c_char, Status, *const c_char, *const c_char, *const c_char)) };
+        let callbacks = CallbackFunctions { logger: Some(logger), allocate_memory: None, free_memory: None, step_finished: None, component_environment: std::ptr::null_mut() };
+        let c = unsafe { fmi2Instantiate(c"me".as_ptr(), 0, g.as_ptr(), location.as_ptr(), &callbacks, 0, 0) };
+        assert!(!c.is_null());
+        let vars = variables(&compiled);
+        let vr = |name: &str| vars.iter().position(|v| v.name == name).unwrap() as u32;
+        assert_eq!(unsafe { fmi2SetReal(c, &vr("r"), 1, &2.0) }, OK);
+        assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
+        assert_eq!(fmi2EnterInitializationMode(c), OK);
+        assert_eq!(fmi2ExitInitializationMode(c), OK);
+        let mut info = EventInfo { new_discrete_states_needed: 1, terminate_simulation: 1, nominals_changed: 1, values_changed: 1, next_event_time_defined: 1, next_event_time: 0.0 };
+        assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, OK);
+        assert_eq!((info.new_discrete_states_needed, info.values_changed, info.terminate_simulation), (0, 0, 0), "consistent at the start");
+        assert_eq!(fmi2EnterContinuousTimeMode(c), OK);
+        let (mut dx, mut z, mut v) = (0.0, 0.0, 0.0);
+        assert_eq!(fmi2GetDerivatives(c, &mut dx, 1), OK);
+        assert_eq!(dx, 2.0, "r = 2 from fmi2SetReal");
+        // The importer integrates past x = 0.5 (x = 0.6 at t = 0.3).
+        assert_eq!(fmi2SetTime(c, 0.3), OK);
+        assert_eq!(unsafe { fmi2SetContinuousStates(c, &0.6, 1) }, OK);
+        let (mut enter, mut terminate) = (1, 1);
+        assert_eq!(unsafe { fmi2CompletedIntegratorStep(c, 1, &mut enter, &mut terminate) }, OK);
+        assert_eq!((enter, terminate), (0, 0));
+        assert_eq!(fmi2GetDerivatives(c, &mut dx, 1), OK);
+        assert_eq!(dx, 2.0, "held until the event");
+        assert_eq!(unsafe { fmi2GetReal(c, &vr("y"), 1, &mut v) }, OK);
+        assert_eq!(v, 4.0);
+        assert_eq!(fmi2GetEventIndicators(c, &mut z, 1), OK);
+        assert!((z - 0.1).abs() < 1e-15, "x − 0.5 has changed sign: {z}");
+        assert_eq!(fmi2GetEventIndicators(c, &mut z, 2), ERROR, "as many indicators as the description says");
+        assert!(last_message().contains("2 values asked for, the model has 1"), "{}", last_message());
+        assert_eq!(fmi2EnterEventMode(c), OK);
+        assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, OK);
+        assert_eq!(info.new_discrete_states_needed, 1, "the relation switched: iterate");
+        assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, OK);
+        assert_eq!(info.new_discrete_states_needed, 0, "nothing more to switch");
+        assert_eq!(fmi2EnterContinuousTimeMode(c), OK);
+        assert_eq!(fmi2GetDerivatives(c, &mut dx, 1), OK);
+        assert_eq!(dx, -2.0);
+        assert_eq!(unsafe { fmi2GetReal(c, &vr("der(x)"), 1, &mut v) }, OK);
+        assert_eq!(v, -2.0);
+        assert_eq!(unsafe { fmi2SetContinuousStates(c, [0.1, 0.2].as_ptr(), 2) }, ERROR);
+        assert!(last_message().contains("2 states given, the model has 1"), "{}", last_message());
+        assert_eq!(unsafe { fmi2SetContinuousStates(c, &f64::NAN, 1) }, ERROR);
+        assert!(last_message().contains("`x` is given as NaN"), "{}", last_message());
+        fmi2FreeInstance(c);
         std::fs::remove_dir_all(&dir).ok();
     }
 
