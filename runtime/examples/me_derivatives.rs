@@ -3,7 +3,8 @@
 //! cost) on a chain of N masses (default 1000: 2N states), the runtime's
 //! `exchange::Exchange` against the evaluator FMUs used before it — Newton
 //! with the expression pool's tree-walking `eval` and a dense LU of
-//! ∂F/∂(x′, z), copied below as `linear::Dynamics` had it.
+//! ∂F/∂(x′, z), copied below as `linear::Dynamics` had it before the
+//! Exchange replaced it.
 //!
 //!     cargo run --release -p vib-runtime --example me_derivatives [N] [CALLS]
 //!
