@@ -13,8 +13,11 @@
 //! block by block, and integrates with SUNDIALS IDA ([`ida`]; vendored
 //! SUNDIALS 7, static) — dense LU up to 64 unknowns, above that the
 //! [`sparse`] LU on faer. Events: relations are IDA root functions, held
-//! between events. [`Compiled`] bundles a flat model and its reduced system
-//! for embedding: compile once, simulate many times, save and load as JSON.
+//! between events. [`exchange::Exchange`] evaluates the same tape for an
+//! FMU's Model Exchange (the importer integrates; relations held between
+//! events, switched by event iteration). [`Compiled`] bundles a flat
+//! model and its reduced system for embedding: compile once, simulate many
+//! times, save and load as JSON.
 //!
 //! ```
 //! let compiled = vib_runtime::Compiled::from_source(
