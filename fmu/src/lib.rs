@@ -650,16 +650,7 @@ pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventI
             None => return i.fail("fmi2NewDiscreteStates: not initialized"),
         };
         // SAFETY: checked non-NULL.
-        unsafe {
-            *info = EventInfo {
-                new_discrete_states_needed: changed as c_int,
-                terminate_simulation: 0,
-                nominals_changed: 0,
-                values_changed: 0,
-                next_event_time_defined: 0,
-                next_event_time: 0.0,
-            }
-        };
+        unsafe { *info = EventInfo { new_discrete_states_needed: changed as c_int, terminate_simulation: 0, nominals_changed: 0, values_changed: 0, next_event_time_defined: 0, next_event_time: 0.0 } };
         OK
     })
 }

@@ -363,7 +363,7 @@ impl Exchange {
             *w -= d;
             let scaled = d.abs() / (RTOL * w.abs() + ATOL);
             // NaN wins, so that a non-finite step is seen.
-            if !(scaled <= norm) {
+            if scaled > norm || scaled.is_nan() {
                 norm = scaled;
                 worst = k;
             }

@@ -194,15 +194,7 @@ impl SparseLu {
     /// A solver for `n` unknowns; `matching[r]` is the unknown residual r
     /// is solved for, if known (a perfect matching, as BLT gives).
     pub fn new(n: usize, jacobian: Box<JacobianFn>, matching: Option<Vec<usize>>) -> SparseLu {
-        SparseLu {
-            ida_mem: std::ptr::null_mut(),
-            jacobian,
-            factor: SparseFactor::new(n, matching),
-            last_flag: 0,
-            cj_factored: 0.0,
-            solves_since: 0,
-            factorizations: 0,
-        }
+        SparseLu { ida_mem: std::ptr::null_mut(), jacobian, factor: SparseFactor::new(n, matching), last_flag: 0, cj_factored: 0.0, solves_since: 0, factorizations: 0 }
     }
 
     /// Assembles and factorizes the Jacobian at IDA's current point.
