@@ -82,6 +82,12 @@ pub struct Exchange {
     values: Vec<f64>,
     values_current: bool,
     indicators: Vec<f64>,
+    /// The indicators at the last event (or the start): a relation whose
+    /// indicator has changed sign since, or reached zero, has crossed.
+    at_last_event: Vec<f64>,
+    /// Which side each relation is on (±1), for one whose indicator is
+    /// zero at the last event: the side it crossed to (0: not known).
+    side: Vec<f64>,
     nominals: Vec<f64>,
     /// Event updates in a row that changed a relation.
     event_iterations: usize,
@@ -132,6 +138,8 @@ impl Exchange {
             solved: false,
             values_current: false,
             indicators: Vec::new(),
+            at_last_event: Vec::new(),
+            side: Vec::new(),
             nominals: vec![1.0; ns],
             event_iterations: 0,
             r: vec![0.0; n],
@@ -139,6 +147,8 @@ impl Exchange {
         };
         exchange.indicators = vec![0.0; exchange.tape.n_relations()];
         exchange.capture_modes();
+        exchange.at_last_event = exchange.event_indicators()?.to_vec();
+        exchange.side = exchange.at_last_event.iter().map(|z| if *z == 0.0 { 0.0 } else { z.signum() }).collect();
         Ok(exchange)
     }
 
@@ -234,10 +244,35 @@ impl Exchange {
     /// An event: the relations take their values at the current point.
     /// Returns whether any changed; then the unknowns are solved again with
     /// the new values, and the caller repeats until nothing changes.
+    ///
+    /// A relation whose indicator has changed sign since the last event, or
+    /// reached zero, takes the value past its crossing: an importer
+    /// reports the event at the root, where `time > 0.5` is still false at
+    /// t = 0.5. One that sits on zero keeps its value; the others take
+    /// their values at the current point.
     pub fn event_update(&mut self) -> Result<bool, String> {
         self.solve()?;
+        let z = self.event_indicators()?.to_vec();
         let before = self.tape.modes.clone();
+        let held: Vec<bool> = (0..z.len()).map(|k| self.tape.held_value(k)).collect();
         self.capture_modes();
+        for (k, &now) in z.iter().enumerate() {
+            let (then, side) = (self.at_last_event[k], self.side[k]);
+            let crossed = if then != 0.0 { (then < 0.0 && now >= 0.0) || (then > 0.0 && now <= 0.0) } else { now != 0.0 && side != 0.0 && now.signum() != side };
+            let rising = if then != 0.0 { now > then } else { now > 0.0 };
+            if crossed {
+                self.tape.cross(k, rising);
+            } else if now == 0.0 {
+                self.tape.hold(k, held[k]);
+            }
+            self.at_last_event[k] = now;
+            // On zero, the side it came to zero from the other side of.
+            self.side[k] = match (now == 0.0, crossed) {
+                (false, _) => now.signum(),
+                (true, true) => if rising { 1.0 } else { -1.0 },
+                (true, false) => side,
+            };
+        }
         if self.tape.modes == before {
             self.event_iterations = 0;
             return Ok(false);
@@ -487,6 +522,36 @@ mod tests {
         assert!(ex.event_indicators().unwrap()[0] < 0.0);
         assert!(ex.event_update().unwrap());
         assert_eq!(ex.derivatives().unwrap(), &[1.0]);
+        assert!(!ex.event_update().unwrap());
+    }
+
+    /// An importer reports an event at the root itself, where `time > 0.5`
+    /// is still false at t = 0.5: the relation takes the value past its
+    /// crossing, keeps it while its indicator sits on zero, and a later
+    /// update there changes nothing. A recorded variable that is only a
+    /// relation (`late`) switches with it.
+    #[test]
+    fn events_at_the_root_take_the_value_past_the_crossing() {
+        let c = compile("model Late\n  Real x(start = 0, fixed = true);\n  Boolean late = time > 0.5;\nequation\n  der(x) = if late then 1 else 0;\nend Late;\n");
+        let mut ex = exchange(&c);
+        let late = c.simulator().variable_names().position(|n| n == "late").unwrap();
+        ex.set_time(0.3).unwrap();
+        assert_eq!(ex.derivatives().unwrap(), &[0.0]);
+        assert!(!ex.event_update().unwrap(), "no crossing, and time > 0.5 is false at 0.3");
+        ex.set_time(0.5).unwrap();
+        assert_eq!(ex.event_indicators().unwrap(), &[0.0], "at the root");
+        assert!(ex.event_update().unwrap(), "crossed: the value past the root");
+        assert_eq!(ex.derivatives().unwrap(), &[1.0]);
+        assert_eq!(ex.values().unwrap()[late], 1.0);
+        assert!(!ex.event_update().unwrap(), "still on the root: kept");
+        ex.set_time(0.8).unwrap();
+        assert!(!ex.event_update().unwrap(), "past it, the same value");
+        // Back to the root from above (as a state relation comes back): the
+        // value past that crossing, false; then nothing more below it.
+        ex.set_time(0.5).unwrap();
+        assert!(ex.event_update().unwrap(), "crossed downwards to the root");
+        assert_eq!(ex.derivatives().unwrap(), &[0.0]);
+        ex.set_time(0.2).unwrap();
         assert!(!ex.event_update().unwrap());
     }
 

@@ -274,6 +274,17 @@ impl Tape {
         }
     }
 
+    /// Holds root function `k`'s relation at `value`.
+    pub fn hold(&mut self, k: usize, value: bool) {
+        let k = self.active[k];
+        self.modes[k] = value;
+    }
+
+    /// The held value of root function `k`'s relation.
+    pub fn held_value(&self, k: usize) -> bool {
+        self.modes[self.active[k]]
+    }
+
     /// After a root: the relation `k` crossed with `lhs - rhs` rising
     /// (`rising`) or falling; hold its value just past the crossing.
     pub fn cross(&mut self, k: usize, rising: bool) {
