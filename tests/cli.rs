@@ -653,6 +653,40 @@ fn fmus_pass_fmpy() {
             assert_eq!(m, 2.0);
         }
     }
+    // A top-level input driven from a CSV file by FMPy (1 N, then 3 N from
+    // t = 1) and a top-level output: y is a 1 N step response plus a 2 N
+    // one from t = 1, derived here (m = 1, d = 10, c = 100: ζ = 0.5).
+    let driven_fmu = dir.join("Driven.fmu");
+    let (code, out, err) = vibc(&["export-fmu", "tests/models/driven.vib", "-o", driven_fmu.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    let v = std::process::Command::new(&fmpy).arg("validate").arg(&driven_fmu).output().expect("fmpy validate");
+    assert!(v.status.success(), "fmpy validate: {}", String::from_utf8_lossy(&v.stdout));
+    let input = dir.join("u.csv");
+    std::fs::write(&input, "\"time\",\"u\"\n0,1\n1,1\n1,3\n2,3\n").unwrap();
+    let step = |force: f64, t: f64| {
+        let wd = 5.0 * 3f64.sqrt();
+        if t <= 0.0 { 0.0 } else { force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt())) }
+    };
+    for interface in ["CoSimulation", "ModelExchange"] {
+        let csv = dir.join(format!("driven-{interface}.csv"));
+        let s = std::process::Command::new(&fmpy)
+            .arg("simulate")
+            .arg(&driven_fmu)
+            .args(["--interface-type", interface, "--output-interval", "0.25", "--relative-tolerance", "1e-9", "--output-variables", "y", "--input-file"])
+            .arg(&input)
+            .arg("--output-file")
+            .arg(&csv)
+            .current_dir(&dir)
+            .output()
+            .expect("fmpy simulate");
+        assert!(s.status.success(), "{interface}: {}{}", String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
+        let rows = time_series(&csv);
+        assert!(rows.len() >= 9, "{rows:?}");
+        for (t, y) in rows {
+            let exact = step(1.0, t) + step(2.0, t - 1.0);
+            assert!((y - exact).abs() < 1e-6, "{interface}: y({t}) = {y}, exact {exact}");
+        }
+    }
     // One interface only: the other is not in the model description.
     let cs_only = dir.join("cs.fmu");
     let (code, _, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", cs_only.to_str().unwrap(), "--kind", "cs"]);

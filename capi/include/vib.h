@@ -66,6 +66,9 @@ void vib_results_free(VibResults *results);
  * later time up to t1 (events are handled on the way), read variables. */
 VibSession *vib_session_start(VibModel *model, double t0, double t1, double rtol);
 int vib_session_advance(VibSession *session, double t);
+/* Sets a top-level input of the model (`input Real u`) from the session's
+ * current time on, held until set again; the integration restarts there. */
+int vib_session_set_input(VibSession *session, const char *name, double value);
 double vib_session_time(VibSession *session);
 int vib_session_get(VibSession *session, const char *name, double *value);
 void vib_session_free(VibSession *session);

@@ -28,6 +28,8 @@ pub struct VibModel {
 /// A simulation the caller advances step by step.
 pub struct VibSession {
     session: vib_runtime::simulate::Session,
+    /// The model's top-level inputs by name.
+    inputs: Vec<(String, VarId)>,
 }
 
 /// One simulation's output.
@@ -327,7 +329,9 @@ pub extern "C" fn vib_session_start(model: *mut VibModel, t0: f64, t1: f64, rtol
         let m = model_mut(model)?;
         let exp = m.experiment(t0, t1, t1 - t0, rtol)?;
         let session = m.compiled.simulator().start(&exp).map_err(|f| f.to_string())?;
-        Ok(register(Box::new(VibSession { session })))
+        let vars = &m.compiled.model.variables;
+        let inputs = (0..vars.len()).filter(|i| vars[*i].external_input).map(|i| (vars[i].name.clone(), VarId(i as u32))).collect();
+        Ok(register(Box::new(VibSession { session, inputs })))
     })
 }
 
@@ -348,6 +352,22 @@ pub extern "C" fn vib_session_advance(session: *mut VibSession, t: f64) -> c_int
             return Err("the time is not finite".into());
         }
         s.session.advance_to(t).map_err(|e| e.to_string())?;
+        Ok(VIB_OK)
+    })
+}
+
+/// Sets a top-level `input` of the model from the session's current time
+/// on (held until set again; the integration restarts there).
+#[no_mangle]
+pub extern "C" fn vib_session_set_input(session: *mut VibSession, name: *const c_char, value: f64) -> c_int {
+    guard(VIB_ERROR, || {
+        let s = session_mut(session)?;
+        let name = text(name, "the input name")?;
+        let Some(&(_, id)) = s.inputs.iter().find(|(n, _)| n == name) else {
+            let known: Vec<&str> = s.inputs.iter().map(|(n, _)| n.as_str()).collect();
+            return Err(format!("`{name}` is not an input of the model (its inputs: {})", if known.is_empty() { "none".to_string() } else { known.join(", ") }));
+        };
+        s.session.set_input(id, value).map_err(|e| format!("`{name}`: {e}"))?;
         Ok(VIB_OK)
     })
 }
@@ -447,4 +467,41 @@ pub extern "C" fn vib_results_find(results: *const VibResults, name: *const c_ch
         let name = text(name, "the name")?;
         r.results.names.iter().position(|n| n == name).map(|k| k as c_long).ok_or_else(|| format!("no column `{name}`"))
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A session's input set through the C API: 1 N (its start value) until
+    /// t = 1, 3 N after; y follows a 1 N step at 0 plus a 2 N step at 1
+    /// (m = 1, d = 10, c = 100, derived here). Unknown inputs are errors.
+    #[test]
+    fn session_inputs() {
+        let src = CString::new(include_str!("../../tests/models/driven.vib")).unwrap();
+        let model = vib_model_compile(src.as_ptr(), std::ptr::null());
+        assert!(!model.is_null(), "{:?}", unsafe { CStr::from_ptr(vib_last_error()) });
+        let session = vib_session_start(model, 0.0, 2.0, 1e-9);
+        assert!(!session.is_null());
+        let step = |force: f64, t: f64| {
+            let wd = 5.0 * 3f64.sqrt();
+            if t <= 0.0 { 0.0 } else { force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt())) }
+        };
+        for i in 1..=8 {
+            let t = 0.25 * i as f64;
+            if i == 5 {
+                assert_eq!(vib_session_set_input(session, c"u".as_ptr(), 3.0), VIB_OK);
+            }
+            assert_eq!(vib_session_advance(session, t), VIB_OK);
+            let mut y = 0.0;
+            assert_eq!(vib_session_get(session, c"y".as_ptr(), &mut y), VIB_OK);
+            let exact = step(1.0, t) + step(2.0, t - 1.0);
+            assert!((y - exact).abs() < 1e-7, "y({t}) = {y} against {exact}");
+        }
+        assert_eq!(vib_session_set_input(session, c"mass.s".as_ptr(), 1.0), VIB_ERROR);
+        let message = unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned();
+        assert_eq!(message, "`mass.s` is not an input of the model (its inputs: u)");
+        vib_session_free(session);
+        vib_model_free(model);
+    }
 }

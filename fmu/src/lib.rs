@@ -52,6 +52,9 @@ pub enum Kind {
     Calculated(f64),
     /// A constant.
     Constant(f64),
+    /// A top-level `input` of the model, with its start value: set by the
+    /// importer at any time (held until set again).
+    Input(VarId, f64),
     /// A recorded variable: its column in the simulation's results, and the
     /// start value that can be set before initialization, if any.
     Variable(usize, Option<Start>),
@@ -77,6 +80,8 @@ pub struct FmuVar {
     /// Real, Integer or Boolean (the fmi2 function that reads and sets it).
     pub ty: ScalarType,
     pub kind: Kind,
+    /// A top-level `output` of the model (causality "output").
+    pub output: bool,
     pub unit: Option<String>,
     pub description: Option<String>,
 }
@@ -89,7 +94,8 @@ pub fn variables(c: &Compiled) -> Vec<FmuVar> {
     let mut out = Vec::new();
     let var = |i: usize, kind: Kind| {
         let v = &m.variables[i];
-        FmuVar { name: v.name.clone(), ty: v.ty, kind, unit: v.unit.as_deref().map(String::from), description: v.doc.as_deref().map(String::from) }
+        let output = v.causality == vib_compiler::flatten::flat::Causality::Output && !v.name.contains('.');
+        FmuVar { name: v.name.clone(), ty: v.ty, kind, output, unit: v.unit.as_deref().map(String::from), description: v.doc.as_deref().map(String::from) }
     };
     let exported = |i: usize| m.variables[i].ty != ScalarType::String;
     for (i, v) in m.variables.iter().enumerate() {
@@ -109,19 +115,29 @@ pub fn variables(c: &Compiled) -> Vec<FmuVar> {
         }
     }
     let given = vib_runtime::parameters::evaluate(m, &mut c.system.pool.clone(), &[], &[]);
+    for (i, v) in m.variables.iter().enumerate() {
+        if exported(i) && v.external_input {
+            out.push(var(i, Kind::Input(VarId(i as u32), given.start[i])));
+        }
+    }
     let sim = c.simulator();
     for (k, name) in sim.variable_names().enumerate() {
         let Some(i) = m.variables.iter().position(|v| v.name == name) else { continue };
         if !exported(i) {
             continue;
         }
-        out.push(var(i, Kind::Variable(k, settable_start(c, i, &given.start))));
+        let mut v = var(i, Kind::Variable(k, None));
+        // An output is calculated: it has no start value of its own.
+        if !v.output {
+            v.kind = Kind::Variable(k, settable_start(c, i, &given.start));
+        }
+        out.push(v);
     }
     // The states' derivatives, for Model Exchange.
     for (k, s) in c.system.states.iter().enumerate() {
         let name = c.system.sym_name(*s);
         if let Some(vr) = out.iter().position(|v| v.name == name) {
-            out.push(FmuVar { name: format!("der({name})"), ty: ScalarType::Real, kind: Kind::Derivative(k, vr as u32), unit: None, description: None });
+            out.push(FmuVar { name: format!("der({name})"), ty: ScalarType::Real, kind: Kind::Derivative(k, vr as u32), output: false, unit: None, description: None });
         }
     }
     out
@@ -192,6 +208,14 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: b
         x += &scalar_variable(vr, v);
     }
     x += "  </ModelVariables>\n  <ModelStructure>\n";
+    let outputs: Vec<usize> = vars.iter().enumerate().filter(|(_, v)| v.output).map(|(i, _)| i + 1).collect();
+    if !outputs.is_empty() {
+        x += "    <Outputs>\n";
+        for i in &outputs {
+            x += &format!("      <Unknown index=\"{i}\"/>\n");
+        }
+        x += "    </Outputs>\n";
+    }
     let derivatives: Vec<usize> = vars.iter().enumerate().filter(|(_, v)| matches!(v.kind, Kind::Derivative(..))).map(|(i, _)| i + 1).collect();
     if me && !derivatives.is_empty() {
         x += "    <Derivatives>\n";
@@ -213,13 +237,14 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: b
 }
 
 /// What the importer computes in initialization mode (1-based indices, in
-/// order): the calculated parameters and, for Model Exchange, the states
-/// without an exact start value and every state derivative.
+/// order): the outputs, the calculated parameters and, for Model Exchange,
+/// the states without an exact start value and every state derivative.
 fn initial_unknowns(vars: &[FmuVar], me: bool) -> Vec<usize> {
     let state_vrs: HashSet<u32> = vars.iter().filter_map(|v| if let Kind::Derivative(_, s) = v.kind { Some(s) } else { None }).collect();
     let exact = |v: &FmuVar| matches!(&v.kind, Kind::Variable(_, Some(s)) if s.role == StartRole::Initial);
     (0..vars.len())
         .filter(|&vr| match &vars[vr].kind {
+            _ if vars[vr].output => true,
             Kind::Calculated(_) => true,
             Kind::Derivative(..) => me,
             Kind::Variable(..) => me && state_vrs.contains(&(vr as u32)) && !exact(&vars[vr]),
@@ -249,6 +274,10 @@ fn scalar_variable(vr: usize, v: &FmuVar) -> String {
             ("parameter", "fixed", Some("exact"))
         }
         Kind::Calculated(_) => ("calculatedParameter", "fixed", Some("calculated")),
+        Kind::Input(_, value) => {
+            type_attrs += &format!(" start=\"{}\"", number(*value));
+            ("input", continuous, None)
+        }
         Kind::Constant(value) => {
             type_attrs += &format!(" start=\"{}\"", number(*value));
             ("local", "constant", Some("exact"))
@@ -258,7 +287,7 @@ fn scalar_variable(vr: usize, v: &FmuVar) -> String {
                 type_attrs += &format!(" start=\"{}\"", number(s.value));
                 ("local", continuous, Some(if s.role == StartRole::Initial { "exact" } else { "approx" }))
             }
-            None => ("local", continuous, None),
+            None => (if v.output { "output" } else { "local" }, continuous, None),
         },
         Kind::Derivative(_, state) => {
             type_attrs += &format!(" derivative=\"{}\"", state + 1);
@@ -592,6 +621,11 @@ impl Instance {
         match &var.kind {
             Kind::Parameter(id, default) => Ok(self.parameters.iter().find(|(p, _)| p == id).map_or(*default, |p| p.1)),
             Kind::Calculated(x) | Kind::Constant(x) => Ok(*x),
+            Kind::Input(id, default) if before_init => Ok(self.starts.iter().find(|(v, _)| v == id).map_or(*default, |v| v.1)),
+            Kind::Input(id, _) => {
+                let now = if self.me { self.exchange.as_ref().and_then(|e| e.input(*id)) } else { self.session.as_ref().and_then(|s| s.input(*id)) };
+                now.ok_or_else(|| format!("`{}` has no value (the instance is not running)", var.name))
+            }
             Kind::Variable(_, Some(s)) if before_init => Ok(self.starts.iter().find(|(v, _)| *v == s.var).map_or(s.value, |v| v.1)),
             _ if self.me => {
                 let ex = self.exchange.as_mut().ok_or_else(|| format!("`{}` has no value before initialization ends", var.name))?;
@@ -628,6 +662,21 @@ impl Instance {
                 Ok(())
             }
             Kind::Variable(_, Some(_)) => Err(format!("`{}`: its start value can only be set before initialization ends", var.name)),
+            Kind::Input(id, _) if before_init => {
+                self.starts.retain(|(v, _)| v != id);
+                self.starts.push((*id, x));
+                Ok(())
+            }
+            Kind::Input(id, _) if self.stage == Stage::Stepping => {
+                if self.me {
+                    self.exchange.as_mut().ok_or("not initialized")?.set_input(*id, x)
+                } else {
+                    self.session.as_mut().ok_or("not initialized")?.set_input(*id, x)?;
+                    self.refresh();
+                    Ok(())
+                }
+            }
+            Kind::Input(..) => Err(format!("`{}`: the instance has terminated or failed", var.name)),
             Kind::Calculated(_) => Err(format!("`{}` is a structural parameter (it shaped the compiled model): export the FMU again with another value", var.name)),
             Kind::Constant(_) => Err(format!("`{}` is a constant", var.name)),
             Kind::Variable(_, None) | Kind::Derivative(..) => Err(format!("`{}` is computed by the model and cannot be set", var.name)),
@@ -1224,6 +1273,70 @@ mod tests {
         assert!(last_message().contains("`x` is given as NaN"), "{}", last_message());
         fmi2FreeInstance(c);
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// m x'' + d x' + c x = F from rest (m = 1, d = 10, c = 100): the step
+    /// response (F/c)(1 − e^(−5t)(cos ω_d t + sin ω_d t/√3)), ω_d = 5√3.
+    fn step_response(force: f64, t: f64) -> f64 {
+        let wd = 5.0 * 3f64.sqrt();
+        if t <= 0.0 { 0.0 } else { force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt())) }
+    }
+
+    /// A top-level input set by the master between steps (Co-Simulation)
+    /// or at any time (Model Exchange), and a top-level output: the force
+    /// is 1 N (its start value) until t = 1 and 3 N after, so y is a 1 N
+    /// step at 0 plus a 2 N step at 1. The model description gives the
+    /// input and output causalities and lists the output.
+    #[test]
+    fn inputs_and_outputs() {
+        let fmu = Unpacked::new("driven", include_str!("../../tests/models/driven.vib"));
+        let xml = model_description(&fmu.compiled, "Driven", "{g}", true, true);
+        let (u, y) = (fmu.vr("u"), fmu.vr("y"));
+        for line in [
+            format!(r#"name="u" valueReference="{u}" causality="input" variability="continuous" description="the driving force">"#),
+            r#"<Real start="1.0" unit="N"/>"#.to_string(),
+            format!(r#"name="y" valueReference="{y}" causality="output" variability="continuous""#),
+            format!("<Outputs>\n      <Unknown index=\"{}\"/>\n    </Outputs>", y + 1),
+        ] {
+            assert!(xml.contains(&line), "{line} in\n{xml}");
+        }
+        let c = fmu.instantiate(1);
+        let (mut r, mut t) = (0.0, 0.0);
+        assert_eq!(unsafe { fmi2GetReal(c, &u, 1, &mut r) }, OK);
+        assert_eq!(r, 1.0, "the input's start value");
+        assert_eq!(fmi2SetupExperiment(c, 1, 1e-9, 0.0, 1, 2.0), OK);
+        assert_eq!(fmi2EnterInitializationMode(c), OK);
+        assert_eq!(fmi2ExitInitializationMode(c), OK);
+        for i in 0..20 {
+            if i == 10 {
+                assert_eq!(unsafe { fmi2SetReal(c, &u, 1, &3.0) }, OK);
+            }
+            assert_eq!(fmi2DoStep(c, t, 0.1, 1), OK);
+            t = 0.1 * (i + 1) as f64;
+            assert_eq!(unsafe { fmi2GetReal(c, &y, 1, &mut r) }, OK);
+            let exact = step_response(1.0, t) + step_response(2.0, t - 1.0);
+            assert!((r - exact).abs() < 1e-7, "y({t}) = {r} against {exact}");
+        }
+        assert_eq!(unsafe { fmi2GetReal(c, &u, 1, &mut r) }, OK);
+        assert_eq!(r, 3.0);
+        assert_eq!(unsafe { fmi2SetReal(c, &y, 1, &1.0) }, ERROR, "an output is computed");
+        fmi2FreeInstance(c);
+        // Model Exchange: the derivative of v follows the input at once.
+        let c = fmu.instantiate(0);
+        assert_eq!(unsafe { fmi2SetReal(c, &u, 1, &2.0) }, OK, "before initialization: its start value");
+        assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
+        assert_eq!(fmi2EnterInitializationMode(c), OK);
+        assert_eq!(fmi2ExitInitializationMode(c), OK);
+        let v = fmu.vr("mass.v");
+        let dv = variables(&fmu.compiled).iter().position(|x| matches!(x.kind, Kind::Derivative(_, s) if s == v)).unwrap() as u32;
+        for (force, expected) in [(None, 2.0), (Some(-4.0), -4.0)] {
+            if let Some(f) = force {
+                assert_eq!(unsafe { fmi2SetReal(c, &u, 1, &f) }, OK);
+            }
+            assert_eq!(unsafe { fmi2GetReal(c, &dv, 1, &mut r) }, OK);
+            assert_eq!(r, expected, "a = u at rest");
+        }
+        fmi2FreeInstance(c);
     }
 
     /// The GUID changes with the model and is in the 8-4-4-4-12 form.

@@ -27,7 +27,8 @@
 //! argument or a point where the equations have no solution is an error
 //! message.
 
-use crate::simulate::{column_value, Column, Experiment, Simulator};
+use crate::simulate::{column_value, Column, Experiment, Inputs, Simulator};
+use vib_compiler::flatten::flat::VarId;
 use crate::sparse::{FactorError, SparseFactor};
 use crate::tape::Tape;
 
@@ -88,6 +89,8 @@ pub struct Exchange {
     /// Which side each relation is on (±1), for one whose indicator is
     /// zero at the last event: the side it crossed to (0: not known).
     side: Vec<f64>,
+    /// The model's top-level inputs, which the importer sets.
+    inputs: Option<Inputs>,
     nominals: Vec<f64>,
     /// Event updates in a row that changed a relation.
     event_iterations: usize,
@@ -121,6 +124,7 @@ impl Exchange {
         // No relation is decided in advance (IDA decides `time > c` for
         // c before the start): the importer moves time, and the number of
         // event indicators must not depend on the start time.
+        let inputs = Inputs::of(low.model, low.template, &values, f64::NEG_INFINITY, &groups);
         let tape = low.template.specialize(&values, f64::NEG_INFINITY, Some(groups));
         let mut exchange = Exchange {
             ns,
@@ -140,6 +144,7 @@ impl Exchange {
             indicators: Vec::new(),
             at_last_event: Vec::new(),
             side: Vec::new(),
+            inputs,
             nominals: vec![1.0; ns],
             event_iterations: 0,
             r: vec![0.0; n],
@@ -188,6 +193,23 @@ impl Exchange {
             self.moved();
         }
         Ok(())
+    }
+
+    /// Sets a top-level `input` of the model to `x` (the relations stay
+    /// held; the unknowns are solved again).
+    pub fn set_input(&mut self, var: VarId, x: f64) -> Result<(), String> {
+        let Some(inputs) = &mut self.inputs else { return Err("the model has no inputs".into()) };
+        if let Some(tape) = inputs.set(var, x, &self.tape)? {
+            self.tape = tape;
+            self.moved();
+            self.refactor = true;
+        }
+        Ok(())
+    }
+
+    /// The current value of a top-level input.
+    pub fn input(&self, var: VarId) -> Option<f64> {
+        self.inputs.as_ref()?.value(var)
     }
 
     /// The current states.
@@ -451,6 +473,27 @@ mod tests {
 
     fn compile(src: &str) -> Compiled {
         Compiled::from_source("t.vib", src).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// The importer sets a top-level input: the derivatives follow at once
+    /// (m v′ = u − c s − d v), and an input is all it can set this way.
+    #[test]
+    fn inputs_set_by_the_importer_drive_the_derivatives() {
+        let c = compile(include_str!("../../tests/models/driven.vib"));
+        let mut ex = exchange(&c);
+        let var = |n: &str| VarId(c.model.variables.iter().position(|v| v.name == n).unwrap() as u32);
+        let names = ex.state_names().to_vec();
+        let (is, iv) = (position(&names, "mass.s"), position(&names, "mass.v"));
+        let mut x = vec![0.0; 2];
+        (x[is], x[iv]) = (0.01, -0.2);
+        ex.set_states(&x).unwrap();
+        for u in [1.0, 3.0, -2.5] {
+            ex.set_input(var("u"), u).unwrap();
+            assert_eq!(ex.input(var("u")), Some(u));
+            let a = ex.derivatives().unwrap()[iv];
+            assert!((a - (u - 100.0 * 0.01 - 10.0 * -0.2)).abs() < 1e-12, "u = {u}: a = {a}");
+        }
+        assert!(ex.set_input(var("mass.s"), 1.0).unwrap_err().contains("not an input"));
     }
 
     fn exchange(c: &Compiled) -> Exchange {

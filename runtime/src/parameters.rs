@@ -67,6 +67,8 @@ pub enum StartRole {
     Initial,
     /// It is the first guess of the initialization's Newton iteration.
     Guess,
+    /// It is the value of a top-level input (until a session sets another).
+    Input,
 }
 
 /// Why a start value cannot be set.
@@ -99,6 +101,9 @@ pub fn start_role(model: &FlatModel, sys: &ReducedSystem, name: &str) -> Result<
     let id = VarId(i as u32);
     if matches!(model.variables[i].variability, Variability::Parameter | Variability::Constant) {
         return Err(StartNotSettable::NotAVariable);
+    }
+    if model.variables[i].external_input {
+        return Ok((id, StartRole::Input));
     }
     if initial_values(sys).contains(&id) {
         return Ok((id, StartRole::Initial));

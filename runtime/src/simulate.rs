@@ -393,6 +393,7 @@ impl<'m> Simulator<'m> {
         }
         let shown: Vec<u32> = columns.iter().filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None }).collect();
         let groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
+        let inputs = Inputs::of(self.model, &self.template, &values, exp.start, &groups);
         let tape = self.template.specialize(&values, exp.start, Some(groups));
         let problem = Problem { n, ns, tape, residuals: self.residual_regs.clone(), jacobian: self.jacobian.clone(), matching: self.matching.clone() };
         let fail = |error: IdaError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
@@ -406,7 +407,7 @@ impl<'m> Simulator<'m> {
         let unknown_names = self.unknown_names.clone();
         if n == 0 {
             // Nothing to integrate: every variable is a function of time.
-            return Ok(Session { engine: Engine::Explicit(problem, exp.start), columns, names, stop: exp.stop, events: 0, unknown_names });
+            return Ok(Session { engine: Engine::Explicit(problem, exp.start), columns, names, stop: exp.stop, events: 0, unknown_names, inputs });
         }
         let mut solver = exp.solver.clone();
         if ns == 0 {
@@ -443,7 +444,7 @@ impl<'m> Simulator<'m> {
             }
         }
         ida.set_stop_time(exp.stop);
-        Ok(Session { engine: Engine::Integrated(Box::new(ida)), columns, names, stop: exp.stop, events: 0, unknown_names })
+        Ok(Session { engine: Engine::Integrated(Box::new(ida)), columns, names, stop: exp.stop, events: 0, unknown_names, inputs })
     }
 }
 
@@ -462,6 +463,7 @@ pub(crate) struct Lowered<'a> {
     pub outputs: &'a [(String, Column)],
     /// The names of the states, then of the algebraic unknowns.
     pub unknown_names: &'a [String],
+    pub model: &'a FlatModel,
 }
 
 impl Simulator<'_> {
@@ -475,6 +477,7 @@ impl Simulator<'_> {
             matching: &self.matching,
             outputs: &self.outputs,
             unknown_names: &self.unknown_names,
+            model: self.model,
         }
     }
 }
@@ -489,6 +492,54 @@ pub struct Session {
     /// Events handled so far.
     pub events: usize,
     unknown_names: Vec<String>,
+    /// The model's inputs, which the owner may change as it goes.
+    inputs: Option<Inputs>,
+}
+
+/// What changing an input needs: the tape template and the values it was
+/// specialized with (an input is one of them, folded into the tape), so
+/// that the tape can be specialized again with the new value.
+pub(crate) struct Inputs {
+    template: Tape,
+    loads: Vec<f64>,
+    t0: f64,
+    groups: Vec<Vec<u32>>,
+    /// The top-level `input` variables.
+    vars: Vec<VarId>,
+}
+
+impl Inputs {
+    /// For a model with top-level inputs (`None` without: nothing to keep).
+    pub(crate) fn of(model: &FlatModel, template: &Tape, loads: &[f64], t0: f64, groups: &[Vec<u32>]) -> Option<Inputs> {
+        let vars: Vec<VarId> = (0..model.variables.len()).filter(|i| model.variables[*i].external_input).map(|i| VarId(i as u32)).collect();
+        (!vars.is_empty()).then(|| Inputs { template: template.clone(), loads: loads.to_vec(), t0, groups: groups.to_vec(), vars })
+    }
+
+    /// The tape with input `var` at `x`, the relations held as in `old`;
+    /// `None` if the value does not change.
+    pub(crate) fn set(&mut self, var: VarId, x: f64, old: &Tape) -> Result<Option<Tape>, String> {
+        if !self.vars.contains(&var) {
+            return Err("not an input of the model".into());
+        }
+        if !x.is_finite() {
+            return Err(format!("the input value {x} is not finite"));
+        }
+        if self.loads[var.0 as usize] == x {
+            return Ok(None);
+        }
+        self.loads[var.0 as usize] = x;
+        // The same start time as before, so the same time relations are
+        // decided and the root functions stay the same.
+        let mut tape = self.template.specialize(&self.loads, self.t0, Some(self.groups.clone()));
+        tape.modes = old.modes.clone();
+        tape.held = old.held;
+        Ok(Some(tape))
+    }
+
+    /// The current value of input `var`.
+    pub(crate) fn value(&self, var: VarId) -> Option<f64> {
+        self.vars.contains(&var).then(|| self.loads[var.0 as usize])
+    }
 }
 
 enum Engine {
@@ -558,6 +609,35 @@ impl Session {
                 results.push(*t, columns.iter().map(|c| column_value(c, &[], &p.tape)));
             }
         }
+    }
+
+    /// Sets a top-level `input` of the model to `x` from now on (held
+    /// until set again, as a co-simulation master's zero-order hold). A
+    /// change is a discontinuity: the integration restarts here from
+    /// consistent values, as at an event.
+    pub fn set_input(&mut self, var: VarId, x: f64) -> Result<(), String> {
+        let Some(inputs) = &mut self.inputs else { return Err("the model has no inputs".into()) };
+        let stop = self.stop;
+        match &mut self.engine {
+            Engine::Integrated(ida) => {
+                let t = ida.time();
+                let Some(tape) = inputs.set(var, x, &ida.problem().tape)? else { return Ok(()) };
+                ida.problem().tape = tape;
+                let tout1 = t + (1e-6 * (1.0 + t.abs())).min((stop - t).max(1e-12));
+                ida.restart(tout1).map_err(|e| e.to_string())
+            }
+            Engine::Explicit(p, _) => {
+                if let Some(tape) = inputs.set(var, x, &p.tape)? {
+                    p.tape = tape;
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// The current value of a top-level input.
+    pub fn input(&self, var: VarId) -> Option<f64> {
+        self.inputs.as_ref()?.value(var)
     }
 
     /// Integrates to `tout` (at most the stop time), handling events on

@@ -173,6 +173,52 @@ fn start_values_change_at_run_time() {
     }
 }
 
+/// The step response of m x'' + d x' + c x = F from rest, derived here:
+/// (F/c)(1 − e^(−ζω t)(cos ω_d t + ζ/√(1 − ζ²) sin ω_d t)), 0 before t = 0.
+pub(crate) fn step_response(m: f64, d: f64, c: f64, force: f64) -> impl Fn(f64) -> f64 {
+    let w = (c / m).sqrt();
+    let zeta = d / (2.0 * (c * m).sqrt());
+    let wd = w * (1.0 - zeta * zeta).sqrt();
+    move |t: f64| if t <= 0.0 { 0.0 } else { force / c * (1.0 - (-zeta * w * t).exp() * ((wd * t).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * t).sin())) }
+}
+
+/// A session's input changes as it goes: the force is 1 N until t = 1
+/// and 3 N after, so the response is the sum of a 1 N step at 0 and a
+/// 2 N step at 1 (superposition); set before the start, it is the start
+/// value. Only inputs can be set this way.
+#[test]
+fn inputs_change_during_a_session() {
+    let c = crate::Compiled::from_source("driven.vib", include_str!("../../tests/models/driven.vib")).expect("compiles");
+    let u = vib_compiler::flatten::flat::VarId(c.model.variables.iter().position(|v| v.name == "u").unwrap() as u32);
+    let mut exp = c.experiment();
+    exp.solver.rtol = 1e-9;
+    let mut sim = c.simulator();
+    let mut session = sim.start(&exp).expect("starts");
+    let k = session.names().iter().position(|n| n == "y").unwrap();
+    let (first, second) = (step_response(1.0, 10.0, 100.0, 1.0), step_response(1.0, 10.0, 100.0, 2.0));
+    assert_eq!(session.input(u), Some(1.0), "the start value");
+    for i in 1..=20 {
+        let t = 0.1 * i as f64;
+        if i == 11 {
+            session.set_input(u, 3.0).expect("an input");
+        }
+        session.advance_to(t).expect("advances");
+        let exact = first(t) + second(t - 1.0);
+        assert!((session.values()[k] - exact).abs() < 1e-7, "y({t}) = {} against {exact}", session.values()[k]);
+    }
+    assert_eq!(session.input(u), Some(3.0));
+    let s = vib_compiler::flatten::flat::VarId(c.model.variables.iter().position(|v| v.name == "mass.s").unwrap() as u32);
+    assert!(session.set_input(s, 1.0).unwrap_err().contains("not an input"));
+    assert!(session.set_input(u, f64::NAN).unwrap_err().contains("not finite"));
+    // Given as a start value, the input is constant from the start.
+    assert_eq!(c.start_value("u"), Ok((u, crate::parameters::StartRole::Input)));
+    exp.starts = vec![(u, 2.0)];
+    let r = sim.run(&exp, &mut |_| {}).expect("runs");
+    let y = r.column("y").unwrap();
+    let exact = step_response(1.0, 10.0, 100.0, 2.0);
+    assert!(r.times.iter().zip(&y).all(|(t, v)| (v - exact(*t)).abs() < 1e-7));
+}
+
 /// The Cartesian pendulum conserves energy; with x, vx as states released
 /// at 37° it swings through the bottom, back and forth, for 20 s (about
 /// ten periods).
