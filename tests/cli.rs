@@ -512,6 +512,30 @@ fn example1(k: f64, x0: f64, v0: f64) -> impl Fn(f64) -> f64 {
     move |t| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos()
 }
 
+/// Exports `model` as `fmu` and checks that `fmpy validate` accepts it.
+fn export_validated(fmpy: &Path, model: &str, fmu: &Path) {
+    let (code, out, err) = vibc(&["export-fmu", model, "-o", fmu.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    let v = Command::new(fmpy).arg("validate").arg(fmu).output().expect("fmpy validate");
+    assert!(v.status.success(), "fmpy validate {}: {}{}", fmu.display(), String::from_utf8_lossy(&v.stdout), String::from_utf8_lossy(&v.stderr));
+}
+
+/// `fmpy simulate FMU --interface-type INTERFACE ARGS… --output-file CSV`
+/// at rtol 1e-9, in `dir`; fails the test if FMPy does.
+fn fmpy_simulate(fmpy: &Path, fmu: &Path, interface: &str, args: &[&str], csv: &Path, dir: &Path) {
+    let s = Command::new(fmpy)
+        .arg("simulate")
+        .arg(fmu)
+        .args(["--interface-type", interface, "--relative-tolerance", "1e-9"])
+        .args(args)
+        .arg("--output-file")
+        .arg(csv)
+        .current_dir(dir)
+        .output()
+        .expect("fmpy simulate");
+    assert!(s.status.success(), "fmpy simulate {} ({interface}): {}{}", fmu.display(), String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
+}
+
 /// FMPy from PyPI, in a virtual environment under target/ (made once).
 fn fmpy() -> PathBuf {
     let venv = root().join("target/fmpy-venv");
@@ -539,11 +563,8 @@ fn fmus_pass_fmpy() {
     let dir = std::env::temp_dir().join(format!("vibc-fmu-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let fmu = dir.join("SpringMassDamper.fmu");
-    let (code, out, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap()]);
-    assert_eq!(code, 0, "{out}{err}");
     let fmpy = fmpy();
-    let v = std::process::Command::new(&fmpy).arg("validate").arg(&fmu).output().expect("fmpy validate");
-    assert!(v.status.success(), "fmpy validate: {}{}", String::from_utf8_lossy(&v.stdout), String::from_utf8_lossy(&v.stderr));
+    export_validated(&fmpy, "examples/spring_mass_damper.vib", &fmu);
     // (label, fmpy's --start-values, vibc run's --set, k, x0, v0)
     let cases: [(&str, &[&str], &[&str], f64, f64, f64); 3] = [
         ("default", &[], &[], 1000.0, 0.01, 0.01),
@@ -565,13 +586,12 @@ fn fmus_pass_fmpy() {
         let exact = example1(k, x0, v0);
         for interface in ["CoSimulation", "ModelExchange"] {
             let csv = dir.join(format!("{label}-{interface}.csv"));
-            let mut cmd = std::process::Command::new(&fmpy);
-            cmd.arg("simulate").arg(&fmu).args(["--interface-type", interface, "--stop-time", "10", "--output-interval", "0.25", "--relative-tolerance", "1e-9", "--output-variables", "mass.s", "--output-file"]).arg(&csv);
+            let mut args = vec!["--stop-time", "10", "--output-interval", "0.25", "--output-variables", "mass.s"];
             if !start_values.is_empty() {
-                cmd.arg("--start-values").args(start_values);
+                args.push("--start-values");
+                args.extend(start_values);
             }
-            let s = cmd.current_dir(&dir).output().expect("fmpy simulate");
-            assert!(s.status.success(), "fmpy simulate: {}{}", String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
+            fmpy_simulate(&fmpy, &fmu, interface, &args, &csv, &dir);
             let rows = time_series(&csv);
             assert_eq!(rows.len(), 41, "t = 0, 0.25, …, 10");
             assert_eq!(own.len(), 41);
@@ -588,21 +608,16 @@ fn fmus_pass_fmpy() {
     let model = dir.join("step.vib");
     std::fs::write(&model, "model StepResponse\n  Real x(start = 0, fixed = true);\n  Blocks.Step step(height = 2, startTime = 0.35);\nequation\n  der(x) = -x + step.y;\n  annotation(experiment(StopTime = 2));\nend StepResponse;\n").unwrap();
     let step_fmu = dir.join("StepResponse.fmu");
-    let (code, out, err) = vibc(&["export-fmu", model.to_str().unwrap(), "-o", step_fmu.to_str().unwrap()]);
+    export_validated(&fmpy, model.to_str().unwrap(), &step_fmu);
+    let own = dir.join("step-vibc.csv");
+    let plot = dir.join("step.svg");
+    let (code, out, err) = vibc(&["run", model.to_str().unwrap(), "--interval", "0.1", "--tol", "1e-9", "--vars", "x", "--out", own.to_str().unwrap(), "--plot", plot.to_str().unwrap()]);
     assert_eq!(code, 0, "{out}{err}");
-    let v = std::process::Command::new(&fmpy).arg("validate").arg(&step_fmu).output().expect("fmpy validate");
-    assert!(v.status.success(), "fmpy validate: {}", String::from_utf8_lossy(&v.stdout));
+    let own = time_series(&own);
+    assert_eq!(own.len(), 21);
     for interface in ["CoSimulation", "ModelExchange"] {
         let csv = dir.join(format!("step-{interface}.csv"));
-        let s = std::process::Command::new(&fmpy)
-            .arg("simulate")
-            .arg(&step_fmu)
-            .args(["--interface-type", interface, "--stop-time", "2", "--output-interval", "0.1", "--relative-tolerance", "1e-9", "--output-variables", "x", "--output-file"])
-            .arg(&csv)
-            .current_dir(&dir)
-            .output()
-            .expect("fmpy simulate");
-        assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+        fmpy_simulate(&fmpy, &step_fmu, interface, &["--stop-time", "2", "--output-interval", "0.1", "--output-variables", "x"], &csv, &dir);
         let rows = time_series(&csv);
         if interface == "ModelExchange" {
             // The relation is an event indicator: FMPy stops at the step
@@ -614,6 +629,9 @@ fn fmus_pass_fmpy() {
         for (t, x) in rows {
             let exact = if t <= 0.35 { 0.0 } else { 2.0 * (1.0 - (-(t - 0.35f64)).exp()) };
             assert!((x - exact).abs() < 1e-6, "{interface}: x({t}) = {x}, exact {exact}");
+            if let Some((_, x_own)) = own.iter().find(|(t_own, _)| (t_own - t).abs() < 1e-12) {
+                assert!((x - x_own).abs() < 1e-6, "{interface}: x({t}) = {x}, vibc run {x_own}");
+            }
         }
     }
     // Integer and Boolean parameters and variables, a structural parameter,
@@ -623,22 +641,11 @@ fn fmus_pass_fmpy() {
     let model = dir.join("types.vib");
     std::fs::write(&model, "model Types\n  parameter Integer n = 3;\n  parameter Boolean on = true;\n  parameter Integer gain = 2;\n  parameter Integer m = 2;\n  constant Real g = 9.81;\n  Boolean late = time > 0.5;\n  Integer count = if late then n else 0;\n  Real x(start = 1, fixed = true);\n  Real y[m];\nequation\n  der(x) = if on then -gain*x else 0;\n  for i in 1:m loop\n    y[i] = i*x;\n  end for;\n  annotation(experiment(StopTime = 1));\nend Types;\n").unwrap();
     let types_fmu = dir.join("Types.fmu");
-    let (code, out, err) = vibc(&["export-fmu", model.to_str().unwrap(), "-o", types_fmu.to_str().unwrap()]);
-    assert_eq!(code, 0, "{out}{err}");
-    let v = std::process::Command::new(&fmpy).arg("validate").arg(&types_fmu).output().expect("fmpy validate");
-    assert!(v.status.success(), "fmpy validate: {}", String::from_utf8_lossy(&v.stdout));
+    export_validated(&fmpy, model.to_str().unwrap(), &types_fmu);
     for interface in ["CoSimulation", "ModelExchange"] {
         let csv = dir.join(format!("types-{interface}.csv"));
-        let s = std::process::Command::new(&fmpy)
-            .arg("simulate")
-            .arg(&types_fmu)
-            .args(["--interface-type", interface, "--stop-time", "1", "--output-interval", "0.125", "--relative-tolerance", "1e-9"])
-            .args(["--start-values", "gain", "3", "x", "2", "--output-variables", "x", "late", "count", "m", "--output-file"])
-            .arg(&csv)
-            .current_dir(&dir)
-            .output()
-            .expect("fmpy simulate");
-        assert!(s.status.success(), "{interface}: {}{}", String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
+        let args = ["--stop-time", "1", "--output-interval", "0.125", "--start-values", "gain", "3", "x", "2", "--output-variables", "x", "late", "count", "m"];
+        fmpy_simulate(&fmpy, &types_fmu, interface, &args, &csv, &dir);
         let (header, rows) = table(&csv);
         let col = |name: &str| header.iter().position(|h| h == name).unwrap_or_else(|| panic!("{name} in {header:?}"));
         let (xc, latec, countc, mc) = (col("x"), col("late"), col("count"), col("m"));
@@ -657,10 +664,7 @@ fn fmus_pass_fmpy() {
     // t = 1) and a top-level output: y is a 1 N step response plus a 2 N
     // one from t = 1, derived here (m = 1, d = 10, c = 100: ζ = 0.5).
     let driven_fmu = dir.join("Driven.fmu");
-    let (code, out, err) = vibc(&["export-fmu", "tests/models/driven.vib", "-o", driven_fmu.to_str().unwrap()]);
-    assert_eq!(code, 0, "{out}{err}");
-    let v = std::process::Command::new(&fmpy).arg("validate").arg(&driven_fmu).output().expect("fmpy validate");
-    assert!(v.status.success(), "fmpy validate: {}", String::from_utf8_lossy(&v.stdout));
+    export_validated(&fmpy, "tests/models/driven.vib", &driven_fmu);
     let input = dir.join("u.csv");
     std::fs::write(&input, "\"time\",\"u\"\n0,1\n1,1\n1,3\n2,3\n").unwrap();
     let step = |force: f64, t: f64| {
@@ -669,17 +673,7 @@ fn fmus_pass_fmpy() {
     };
     for interface in ["CoSimulation", "ModelExchange"] {
         let csv = dir.join(format!("driven-{interface}.csv"));
-        let s = std::process::Command::new(&fmpy)
-            .arg("simulate")
-            .arg(&driven_fmu)
-            .args(["--interface-type", interface, "--output-interval", "0.25", "--relative-tolerance", "1e-9", "--output-variables", "y", "--input-file"])
-            .arg(&input)
-            .arg("--output-file")
-            .arg(&csv)
-            .current_dir(&dir)
-            .output()
-            .expect("fmpy simulate");
-        assert!(s.status.success(), "{interface}: {}{}", String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
+        fmpy_simulate(&fmpy, &driven_fmu, interface, &["--output-interval", "0.25", "--output-variables", "y", "--input-file", input.to_str().unwrap()], &csv, &dir);
         let rows = time_series(&csv);
         assert!(rows.len() >= 9, "{rows:?}");
         for (t, y) in rows {
