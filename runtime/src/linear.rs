@@ -12,6 +12,7 @@
 //! Then the modes (eigenvalues and eigenvectors of A) and G(jω).
 
 use crate::simulate::{Experiment, Simulator};
+use crate::sparse::SparseFactor;
 pub use faer::{c64, Mat};
 use vib_compiler::flatten::flat::{FExpr, FlatModel, OriginKind, VarId, Variability};
 use vib_compiler::structure::reduced::{reduce_model, Output, ReducedSystem};
@@ -561,28 +562,22 @@ pub struct Response<'a> {
     lin: &'a Linear,
     i: usize,
     o: usize,
-    sparse: Option<SparsePlan>,
+    sparse: Option<std::cell::RefCell<PencilLu>>,
 }
 
-pub(crate) struct SparsePlan {
-    pub(crate) n: usize,
-    /// Where each row of the pencil goes (its matched column).
-    pub(crate) row_to: Vec<usize>,
-    col_perm: (Vec<usize>, Vec<usize>),
-}
 
 impl<'a> Response<'a> {
     pub fn new(lin: &'a Linear, i: usize, o: usize) -> Response<'a> {
         let dense = lin.a.nrows() == lin.states.len();
-        let sparse = if lin.states.len() > 64 || !dense { sparse_plan(&lin.pencil) } else { None };
+        let sparse = if lin.states.len() > 64 || !dense { PencilLu::new(&lin.pencil).map(std::cell::RefCell::new) } else { None };
         Response { lin, i, o, sparse }
     }
 
     /// G(jω) (NaN if it cannot be computed there).
     pub fn at(&self, w: f64) -> c64 {
         let lin = self.lin;
-        if let Some(plan) = &self.sparse {
-            if let Some(g) = sparse_at(plan, &lin.pencil, self.i, self.o, w) {
+        if let Some(lu) = &self.sparse {
+            if let Some(g) = sparse_at(&mut lu.borrow_mut(), &lin.pencil, self.i, self.o, w) {
                 return g;
             }
         }
@@ -608,78 +603,65 @@ pub fn frequency_response(lin: &Linear, i: usize, o: usize, omegas: &[f64]) -> V
     omegas.iter().map(|w| r.at(*w)).collect()
 }
 
-pub(crate) fn sparse_plan(p: &Pencil) -> Option<SparsePlan> {
-    use faer::dyn_stack::{MemBuffer, MemStack};
-    let n = p.matching.len();
-    let mut seen = vec![false; n];
-    if n == 0 || !p.matching.iter().all(|&c| c < n && !std::mem::replace(&mut seen[c], true)) {
+fn sparse_at(lu: &mut PencilLu, p: &Pencil, i: usize, o: usize, w: f64) -> Option<c64> {
+    if !lu.factor_at(p, c64::new(0.0, w)) {
         return None;
     }
-    let mut triplets: Vec<faer::sparse::Triplet<usize, usize, f64>> = p.entries.iter().map(|&(r, c, _, _)| faer::sparse::Triplet::new(p.matching[r], c, 1.0)).collect();
-    triplets.extend((0..n).map(|i| faer::sparse::Triplet::new(i, i, 1.0)));
-    let pattern = faer::sparse::SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &triplets).ok()?;
-    let (mut fwd, mut inv) = (vec![0usize; n], vec![0usize; n]);
-    let mut mem = MemBuffer::new(faer::sparse::linalg::amd::order_scratch::<usize>(n, pattern.compute_nnz()));
-    faer::sparse::linalg::amd::order(&mut fwd, &mut inv, pattern.symbolic(), Default::default(), MemStack::new(&mut mem)).ok()?;
-    Some(SparsePlan { n, row_to: p.matching.clone(), col_perm: (fwd, inv) })
-}
-
-fn sparse_at(plan: &SparsePlan, p: &Pencil, i: usize, o: usize, w: f64) -> Option<c64> {
-    let lu = plan.factor(p, c64::new(0.0, w))?;
-    let mut rhs = vec![c64::new(0.0, 0.0); plan.n];
+    let mut b = vec![c64::new(0.0, 0.0); lu.size()];
     for &(r, v) in &p.inputs[i] {
-        rhs[plan.row_to[r]] -= c64::new(v, 0.0);
+        b[r] -= c64::new(v, 0.0);
     }
-    lu.solve_in_place(&mut rhs);
+    let mut x = vec![c64::new(0.0, 0.0); lu.size()];
+    if !lu.solve(&b, &mut x) {
+        return None;
+    }
     let (g_cols, g_u) = &p.outputs[o];
     let mut y = c64::new(g_u[i], 0.0);
     for &(c, g, gp) in g_cols {
-        y += rhs[c] * c64::new(g, w * gp);
+        y += x[c] * c64::new(g, w * gp);
     }
     y.re.is_finite().then_some(y)
 }
 
-/// The pencil `F_x + s F_x′ | F_z` at one complex `s`, factorized by
-/// faer's simplicial LU in the plan's orders.
-pub(crate) struct PencilLu<'p> {
-    plan: &'p SparsePlan,
-    lu: faer::sparse::linalg::lu::simplicial::SimplicialLu<usize, c64>,
-    row_perm: (Vec<usize>, Vec<usize>),
-    mem: std::cell::RefCell<faer::dyn_stack::MemBuffer>,
+/// The pencil `F_x + s F_x′ | F_z` factorized at a complex `s`
+/// ([`SparseFactor`]: rows in the BLT matching's order, columns in a
+/// fill-reducing order found at the first factorization and kept, since
+/// the pattern does not depend on `s`).
+pub(crate) struct PencilLu {
+    factor: SparseFactor<c64>,
 }
 
-impl SparsePlan {
-    /// Factorizes `F_x + s F_x′ | F_z`; `None` if it is singular.
-    pub(crate) fn factor(&self, p: &Pencil, s: c64) -> Option<PencilLu<'_>> {
-        use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
-        use faer::sparse::linalg::lu::simplicial;
-        let n = self.n;
-        let triplets: Vec<faer::sparse::Triplet<usize, usize, c64>> =
-            p.entries.iter().map(|&(r, c, a, b)| faer::sparse::Triplet::new(self.row_to[r], c, c64::new(a, 0.0) + s * b)).collect();
-        let m = faer::sparse::SparseColMat::<usize, c64>::try_new_from_triplets(n, n, &triplets).ok()?;
-        let col_perm = faer::perm::PermRef::new_checked(&self.col_perm.0, &self.col_perm.1, n);
-        let (mut rf, mut ri) = (vec![0usize; n], vec![0usize; n]);
-        let mut lu = simplicial::SimplicialLu::<usize, c64>::new();
-        let mut mem = MemBuffer::new(StackReq::any_of(&[
-            simplicial::factorize_simplicial_numeric_lu_scratch::<usize, c64>(n, n),
-            simplicial::solve_in_place_scratch::<usize, c64>(n, 1, faer::Par::Seq),
-        ]));
-        simplicial::factorize_simplicial_numeric_lu(&mut rf, &mut ri, &mut lu, m.as_ref(), col_perm, MemStack::new(&mut mem)).ok()?;
-        Some(PencilLu { plan: self, lu, row_perm: (rf, ri), mem: std::cell::RefCell::new(mem) })
+impl PencilLu {
+    /// `None` if the pencil has no perfect matching to order its rows by.
+    pub(crate) fn new(p: &Pencil) -> Option<PencilLu> {
+        let n = p.matching.len();
+        let mut seen = vec![false; n];
+        if n == 0 || !p.matching.iter().all(|&c| c < n && !std::mem::replace(&mut seen[c], true)) {
+            return None;
+        }
+        Some(PencilLu { factor: SparseFactor::new(n, Some(p.matching.clone())) })
     }
-}
 
-impl PencilLu<'_> {
-    /// Solves in place: `rhs` is indexed by permuted row (`row_to`) on
-    /// entry, by column (states, then algebraic unknowns) on return.
-    pub(crate) fn solve_in_place(&self, rhs: &mut [c64]) {
-        use faer::dyn_stack::MemStack;
-        let n = self.plan.n;
-        let col_perm = faer::perm::PermRef::new_checked(&self.plan.col_perm.0, &self.plan.col_perm.1, n);
-        let row_perm = faer::perm::PermRef::new_checked(&self.row_perm.0, &self.row_perm.1, n);
-        let x = faer::MatMut::from_column_major_slice_mut(rhs, n, 1);
-        let mut mem = self.mem.borrow_mut();
-        self.lu.solve_in_place_with_conj(row_perm, col_perm, faer::Conj::No, x, faer::Par::Seq, MemStack::new(&mut mem));
+    /// The pencil's size (states and algebraic unknowns).
+    pub(crate) fn size(&self) -> usize {
+        self.factor.size()
+    }
+
+    /// Factorizes `F_x + s F_x′ | F_z`; false if it is singular there.
+    pub(crate) fn factor_at(&mut self, p: &Pencil, s: c64) -> bool {
+        self.factor
+            .factorize(|add| {
+                for &(r, c, a, b) in &p.entries {
+                    add(r, c, c64::new(a, 0.0) + s * b);
+                }
+            })
+            .is_ok()
+    }
+
+    /// Solves with the last factorization: `b` by row (residual), `x` by
+    /// column (states, then algebraic unknowns); false if not finite.
+    pub(crate) fn solve(&mut self, b: &[c64], x: &mut [c64]) -> bool {
+        self.factor.solve(b, x)
     }
 }
 

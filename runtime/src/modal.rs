@@ -15,7 +15,7 @@
 //! wanted Ritz values have residuals below 1e-10 |θ|, or the basis spans
 //! the whole space; there is no restart, so memory is the basis, n × m.
 
-use crate::linear::{classify, sparse_plan, Linear, Mode, PencilLu, SparsePlan};
+use crate::linear::{classify, Linear, Mode, PencilLu};
 use faer::c64;
 
 /// The relative residual at which a Ritz pair is accepted.
@@ -32,13 +32,14 @@ pub fn lowest_modes(lin: &Linear, count: usize) -> Result<Vec<Mode>, String> {
     if count == 0 || ns == 0 {
         return Ok(Vec::new());
     }
-    let plan = sparse_plan(&lin.pencil).ok_or("the linearized system has no perfect matching: its modes cannot be computed")?;
-    let (sigma, lu) = factor_near_zero(&plan, lin)?;
-    let op = Operator { lin, plan: &plan, lu };
+    let lu = PencilLu::new(&lin.pencil).ok_or("the linearized system has no perfect matching: its modes cannot be computed")?;
+    let n = lu.size();
+    let (sigma, lu) = factor_near_zero(lu, lin)?;
+    let mut op = Operator { lin, lu };
     // A mode is a pair of eigenvalues (or one, for a first-order state):
     // two per mode, and a pair more so that a pair is not cut in half.
     let want = (2 * count + 2).min(ns);
-    let ritz = arnoldi(&op, want, plan.n.min(20 * count + 100));
+    let ritz = arnoldi(&mut op, want, n.min(20 * count + 100));
     let (lambdas, vectors): (Vec<c64>, Vec<Vec<c64>>) =
         ritz.into_iter().filter(|(theta, _)| theta.norm() > 0.0).map(|(theta, v)| (c64::new(sigma, 0.0) + c64::new(1.0, 0.0) / theta, v[..ns].to_vec())).unzip();
     let mut modes = classify(lin, &lambdas, &vectors);
@@ -48,39 +49,41 @@ pub fn lowest_modes(lin: &Linear, count: usize) -> Result<Vec<Mode>, String> {
 
 /// `J + σE` factorized at σ = 0, or slightly off zero when that is singular
 /// (a rigid-body mode or an integrator has λ = 0 exactly).
-fn factor_near_zero<'p>(plan: &'p SparsePlan, lin: &Linear) -> Result<(f64, PencilLu<'p>), String> {
+fn factor_near_zero(mut lu: PencilLu, lin: &Linear) -> Result<(f64, PencilLu), String> {
     // The shifts off zero scale with the pencil's entries, so that they
     // are small against every mode's |λ| but not below rounding.
     let big = lin.pencil.entries.iter().map(|e| e.2.abs().max(e.3.abs())).fold(0.0, f64::max).max(1.0);
     for sigma in [0.0, -1e-6 * big.sqrt(), 1e-6 * big.sqrt()] {
-        if let Some(lu) = plan.factor(&lin.pencil, c64::new(sigma, 0.0)) {
-            let mut probe = vec![c64::new(1.0, 0.0); plan.n];
-            lu.solve_in_place(&mut probe);
-            if probe.iter().all(|x| x.re.is_finite() && x.im.is_finite()) {
-                return Ok((sigma, lu));
-            }
+        let ones = vec![c64::new(1.0, 0.0); lu.size()];
+        let mut probe = vec![c64::new(0.0, 0.0); lu.size()];
+        if lu.factor_at(&lin.pencil, c64::new(sigma, 0.0)) && lu.solve(&ones, &mut probe) {
+            return Ok((sigma, lu));
         }
     }
     Err("the linearized system is singular at every shift tried: its modes cannot be computed".into())
 }
 
 /// `T = −(J + σE)⁻¹ E`.
-struct Operator<'a, 'p> {
+struct Operator<'a> {
     lin: &'a Linear,
-    plan: &'p SparsePlan,
-    lu: PencilLu<'p>,
+    lu: PencilLu,
 }
 
-impl Operator<'_, '_> {
-    fn apply(&self, v: &[c64]) -> Vec<c64> {
-        let mut rhs = vec![c64::new(0.0, 0.0); self.plan.n];
+impl Operator<'_> {
+    /// T v (NaN where the factorization fails to solve).
+    fn apply(&mut self, v: &[c64]) -> Vec<c64> {
+        let n = self.lu.size();
+        let mut b = vec![c64::new(0.0, 0.0); n];
         for &(r, c, _, e) in &self.lin.pencil.entries {
             if e != 0.0 {
-                rhs[self.plan.row_to[r]] -= v[c] * e;
+                b[r] -= v[c] * e;
             }
         }
-        self.lu.solve_in_place(&mut rhs);
-        rhs
+        let mut x = vec![c64::new(0.0, 0.0); n];
+        if !self.lu.solve(&b, &mut x) {
+            x.iter_mut().for_each(|v| *v = c64::new(f64::NAN, 0.0));
+        }
+        x
     }
 }
 
@@ -94,8 +97,8 @@ fn norm(a: &[c64]) -> f64 {
 
 /// Arnoldi on `op` until the `want` largest Ritz values have converged (or
 /// `max_basis` vectors): returns them with their Ritz vectors.
-fn arnoldi(op: &Operator, want: usize, max_basis: usize) -> Vec<(c64, Vec<c64>)> {
-    let n = op.plan.n;
+fn arnoldi(op: &mut Operator, want: usize, max_basis: usize) -> Vec<(c64, Vec<c64>)> {
+    let n = op.lu.size();
     // A start vector in T's range: T applied to a fixed, generic vector
     // has no component along the algebraic (infinite) eigenvectors.
     let generic: Vec<c64> = (0..n).map(|i| c64::new(1.0 + 0.5 * ((i as f64) * 0.7548776662).fract(), 0.0)).collect();

@@ -1,7 +1,9 @@
 //! A sparse direct `SUNLinearSolver`, written in Rust on faer's sparse LU,
 //! so that large models need no system SuiteSparse. Its factorization
-//! ([`SparseFactor`]: triplets in, LU out, solves) stands on its own, and
-//! Model Exchange ([`crate::exchange`]) uses it too.
+//! ([`SparseFactor`]: triplets in, LU out, solves; real or complex) stands
+//! on its own: Model Exchange ([`crate::exchange`]) uses it too, and so do
+//! the frequency response and the modes of large models (complex, on the
+//! linearized system's pencil).
 //!
 //! It is a *matrix-embedded* solver: IDA hands it no matrix and never calls
 //! its setup, so the solver decides itself when to refactorize. When it
@@ -34,26 +36,55 @@ use sundials_sys as sun;
 /// Writes the Jacobian at (t, cj, y, y′) as (row, column, value) triplets.
 pub type JacobianFn = dyn FnMut(f64, f64, &[f64], &[f64], &mut dyn FnMut(usize, usize, f64));
 
+/// The numbers a [`SparseFactor`] works in: `f64` (IDA's Jacobian, Model
+/// Exchange) and `c64` (the pencil `F_x + s F_x′` at a complex `s`).
+pub trait Scalar: faer::traits::ComplexField + Copy + std::ops::AddAssign {
+    fn zero() -> Self;
+    fn finite(&self) -> bool;
+}
+
+impl Scalar for f64 {
+    fn zero() -> f64 {
+        0.0
+    }
+    fn finite(&self) -> bool {
+        self.is_finite()
+    }
+}
+
+impl Scalar for faer::c64 {
+    fn zero() -> faer::c64 {
+        faer::c64::new(0.0, 0.0)
+    }
+    fn finite(&self) -> bool {
+        self.re.is_finite() && self.im.is_finite()
+    }
+}
+
 /// A sparse LU of a square matrix assembled from triplets, for any caller
 /// that needs repeated factorizations of one changing matrix (IDA's
 /// Jacobian through [`SparseLu`]; Model Exchange's ∂F/∂(x′, z) in
 /// [`crate::exchange`]). Rows are permuted by a matching so that the
 /// matched entries form the diagonal, columns by AMD, computed once per
 /// pattern (the pattern only grows).
-pub struct SparseFactor {
+pub struct SparseFactor<T: Scalar = f64> {
     n: usize,
     /// `row_to[r]`: where row r goes in the factorized matrix, so that
     /// the matched entries form the diagonal (identity without a matching).
     row_to: Vec<usize>,
     /// Position of each (row, column) in the value array, from the first setup.
     slot: rustc_hash::FxHashMap<(usize, usize), usize>,
+    /// The slot of the k-th entry of the last assembly: callers give the
+    /// entries in the same order every time, so a comparison replaces the
+    /// hash lookup.
+    order: Vec<usize>,
     pattern: Vec<(usize, usize)>,
-    values: Vec<f64>,
+    values: Vec<T>,
     /// The fill-reducing column order (forward, inverse), once per pattern.
     col_perm: Option<(Vec<usize>, Vec<usize>)>,
     /// Pattern size when `col_perm` was computed.
     symbolic_len: usize,
-    numeric: SimplicialLu<usize, f64>,
+    numeric: SimplicialLu<usize, T>,
     row_perm: (Vec<usize>, Vec<usize>),
     /// Is `numeric` a valid factorization of the current pattern?
     factored: bool,
@@ -71,10 +102,10 @@ pub enum FactorError {
     Singular,
 }
 
-impl SparseFactor {
+impl<T: Scalar> SparseFactor<T> {
     /// A factorization of an `n × n` matrix; `matching[r]` is the column
     /// row r is matched to, if known (a perfect matching, as BLT gives).
-    pub fn new(n: usize, matching: Option<Vec<usize>>) -> SparseFactor {
+    pub fn new(n: usize, matching: Option<Vec<usize>>) -> SparseFactor<T> {
         let row_to = match matching {
             Some(m) if is_permutation(&m, n) => m,
             _ => (0..n).collect(),
@@ -83,6 +114,7 @@ impl SparseFactor {
             n,
             row_to,
             slot: rustc_hash::FxHashMap::default(),
+            order: Vec::new(),
             pattern: Vec::new(),
             values: Vec::new(),
             col_perm: None,
@@ -94,6 +126,11 @@ impl SparseFactor {
         }
     }
 
+    /// The matrix's size n.
+    pub fn size(&self) -> usize {
+        self.n
+    }
+
     /// Is there a valid factorization to solve with?
     pub fn is_factored(&self) -> bool {
         self.factored
@@ -101,20 +138,30 @@ impl SparseFactor {
 
     /// Assembles the matrix — `entries` calls its argument once per
     /// (row, column, value), repeated positions adding up — and factorizes it.
-    pub fn factorize(&mut self, entries: impl FnOnce(&mut dyn FnMut(usize, usize, f64))) -> Result<(), FactorError> {
+    pub fn factorize(&mut self, entries: impl FnOnce(&mut dyn FnMut(usize, usize, T))) -> Result<(), FactorError> {
         self.factored = false;
-        self.values.iter_mut().for_each(|v| *v = 0.0);
-        let (n, slot, pattern, values, row_to) = (self.n, &mut self.slot, &mut self.pattern, &mut self.values, &self.row_to);
+        self.values.iter_mut().for_each(|v| *v = T::zero());
+        let (n, slot, order, pattern, values, row_to) = (self.n, &mut self.slot, &mut self.order, &mut self.pattern, &mut self.values, &self.row_to);
+        let mut call = 0;
         entries(&mut |r, c, v| {
             // An entry outside the matrix is a caller's bug; leave it out
             // rather than index out of range (the factorization then fails
             // or is of the rest).
             let (Some(&r), true) = (row_to.get(r), c < n) else { return };
-            let k = *slot.entry((r, c)).or_insert_with(|| {
-                pattern.push((r, c));
-                values.push(0.0);
-                pattern.len() - 1
-            });
+            let k = match order.get(call) {
+                Some(&k) if pattern[k] == (r, c) => k,
+                _ => {
+                    let k = *slot.entry((r, c)).or_insert_with(|| {
+                        pattern.push((r, c));
+                        values.push(T::zero());
+                        pattern.len() - 1
+                    });
+                    order.truncate(call);
+                    order.push(k);
+                    k
+                }
+            };
+            call += 1;
             values[k] += v;
         });
         // The diagonal is always in the pattern, so that pivoting has room.
@@ -122,12 +169,12 @@ impl SparseFactor {
             if !self.slot.contains_key(&(i, i)) {
                 self.slot.insert((i, i), self.pattern.len());
                 self.pattern.push((i, i));
-                self.values.push(0.0);
+                self.values.push(T::zero());
             }
         }
-        let triplets: Vec<Triplet<usize, usize, f64>> =
+        let triplets: Vec<Triplet<usize, usize, T>> =
             self.pattern.iter().zip(&self.values).map(|(&(r, c), &v)| Triplet::new(r, c, v)).collect();
-        let mat = SparseColMat::<usize, f64>::try_new_from_triplets(self.n, self.n, &triplets).map_err(|_| FactorError::Invalid)?;
+        let mat = SparseColMat::<usize, T>::try_new_from_triplets(self.n, self.n, &triplets).map_err(|_| FactorError::Invalid)?;
         // The pattern only grows when a new entry shows up (an `if` branch
         // taken for the first time); then the column order is redone.
         if self.col_perm.is_none() || self.symbolic_len != self.pattern.len() {
@@ -142,8 +189,8 @@ impl SparseFactor {
                 return Err(FactorError::Invalid);
             }
             self.scratch = MemBuffer::new(StackReq::any_of(&[
-                simplicial::factorize_simplicial_numeric_lu_scratch::<usize, f64>(n, n),
-                simplicial::solve_in_place_scratch::<usize, f64>(n, 1, Par::Seq),
+                simplicial::factorize_simplicial_numeric_lu_scratch::<usize, T>(n, n),
+                simplicial::solve_in_place_scratch::<usize, T>(n, 1, Par::Seq),
             ]));
             self.col_perm = Some((fwd, inv));
             self.symbolic_len = self.pattern.len();
@@ -159,7 +206,7 @@ impl SparseFactor {
 
     /// Solves A x = b with the last factorization; false if there is none
     /// or the solution is not finite (a numerically singular matrix).
-    pub fn solve(&mut self, b: &[f64], x: &mut [f64]) -> bool {
+    pub fn solve(&mut self, b: &[T], x: &mut [T]) -> bool {
         let Some((fwd, inv)) = &self.col_perm else { return false };
         if !self.factored || b.len() != self.n || x.len() != self.n {
             return false;
@@ -172,7 +219,7 @@ impl SparseFactor {
         let row_perm = PermRef::new_checked(&self.row_perm.0, &self.row_perm.1, self.n);
         let col_perm = PermRef::new_checked(fwd, inv, self.n);
         self.numeric.solve_in_place_with_conj(row_perm, col_perm, Conj::No, col, Par::Seq, stack);
-        x.iter().all(|v| v.is_finite())
+        x.iter().all(|v| v.finite())
     }
 }
 
