@@ -1339,6 +1339,102 @@ mod tests {
         fmi2FreeInstance(c);
     }
 
+    /// One fmi2 call of a random sequence: which, and its numbers.
+    #[derive(Clone, Debug)]
+    enum Call {
+        Setup(f64, f64),
+        EnterInit,
+        ExitInit,
+        DoStep(f64, f64),
+        SetReal(u32, f64),
+        GetReal(u32),
+        SetInteger(u32, i32),
+        GetBoolean(u32),
+        SetTime(f64),
+        SetStates(Vec<f64>),
+        Derivatives(usize),
+        Indicators(usize),
+        NewDiscreteStates,
+        Completed,
+        Terminate,
+        Reset,
+    }
+
+    fn call() -> impl proptest::strategy::Strategy<Value = Call> {
+        use proptest::prelude::*;
+        let number = prop_oneof![-10.0..10.0f64, Just(0.0), Just(f64::NAN), Just(f64::INFINITY), Just(1e300), Just(-1e-300)];
+        prop_oneof![
+            (number.clone(), number.clone()).prop_map(|(a, b)| Call::Setup(a, b)),
+            Just(Call::EnterInit),
+            Just(Call::ExitInit),
+            (number.clone(), number.clone()).prop_map(|(a, b)| Call::DoStep(a, b)),
+            (0..40u32, number.clone()).prop_map(|(r, x)| Call::SetReal(r, x)),
+            (0..40u32).prop_map(Call::GetReal),
+            (0..40u32, any::<i32>()).prop_map(|(r, x)| Call::SetInteger(r, x)),
+            (0..40u32).prop_map(Call::GetBoolean),
+            number.clone().prop_map(Call::SetTime),
+            proptest::collection::vec(number, 0..4).prop_map(Call::SetStates),
+            (0..4usize).prop_map(Call::Derivatives),
+            (0..4usize).prop_map(Call::Indicators),
+            Just(Call::NewDiscreteStates),
+            Just(Call::Completed),
+            Just(Call::Terminate),
+            Just(Call::Reset),
+        ]
+    }
+
+    /// Any sequence of fmi2 calls, in any state, with any numbers (NaN,
+    /// huge, out-of-range value references, wrong sizes), on Model Exchange
+    /// and Co-Simulation instances of models with an event, an input, and
+    /// Integer/Boolean variables, returns a status — never fmi2Fatal, which
+    /// is what a panic inside the library becomes.
+    #[test]
+    fn random_call_sequences_never_panic() {
+        use proptest::prelude::*;
+        let models = [
+            Unpacked::new("fuzz-step", "model S\n  Real x(start = 0, fixed = true);\n  Blocks.Step step(height = 2, startTime = 0.35);\n  Boolean on = x > 0.5;\n  Integer n = if on then 2 else 1;\nequation\n  der(x) = -x + step.y;\nend S;\n"),
+            Unpacked::new("fuzz-driven", include_str!("../../tests/models/driven.vib")),
+        ];
+        let config = ProptestConfig { cases: 96, failure_persistence: None, ..ProptestConfig::default() };
+        proptest!(config, |(model in 0..2usize, fmu_type in 0..2i32, initialized in any::<bool>(), calls in proptest::collection::vec(call(), 1..25))| {
+            let c = models[model].instantiate(fmu_type);
+            prop_assert!(!c.is_null());
+            // Half the sequences start from an initialized instance, where
+            // most of the functions do their work.
+            let start = [Call::Setup(0.0, 1.0), Call::EnterInit, Call::ExitInit];
+            let calls: Vec<Call> = if initialized { start.into_iter().chain(calls).collect() } else { calls };
+            for k in &calls {
+                let (mut r, mut i, mut info) = (0.0, 0, EventInfo { new_discrete_states_needed: 0, terminate_simulation: 0, nominals_changed: 0, values_changed: 0, next_event_time_defined: 0, next_event_time: 0.0 });
+                let mut buf = vec![0.0; 4];
+                let (mut enter, mut stop) = (0, 0);
+                // SAFETY: every pointer is to a live local of the right size
+                // (the lengths passed are those of `buf`'s prefix).
+                let status = unsafe {
+                    match k {
+                        Call::Setup(a, b) => fmi2SetupExperiment(c, 1, 1e-6, *a, 1, *b),
+                        Call::EnterInit => fmi2EnterInitializationMode(c),
+                        Call::ExitInit => fmi2ExitInitializationMode(c),
+                        Call::DoStep(t, h) => fmi2DoStep(c, *t, *h, 1),
+                        Call::SetReal(vr, x) => fmi2SetReal(c, vr, 1, x),
+                        Call::GetReal(vr) => fmi2GetReal(c, vr, 1, &mut r),
+                        Call::SetInteger(vr, x) => fmi2SetInteger(c, vr, 1, x),
+                        Call::GetBoolean(vr) => fmi2GetBoolean(c, vr, 1, &mut i),
+                        Call::SetTime(t) => fmi2SetTime(c, *t),
+                        Call::SetStates(x) => fmi2SetContinuousStates(c, x.as_ptr(), x.len()),
+                        Call::Derivatives(n) => fmi2GetDerivatives(c, buf.as_mut_ptr(), *n),
+                        Call::Indicators(n) => fmi2GetEventIndicators(c, buf.as_mut_ptr(), *n),
+                        Call::NewDiscreteStates => fmi2NewDiscreteStates(c, &mut info),
+                        Call::Completed => fmi2CompletedIntegratorStep(c, 1, &mut enter, &mut stop),
+                        Call::Terminate => fmi2Terminate(c),
+                        Call::Reset => fmi2Reset(c),
+                    }
+                };
+                prop_assert!(matches!(status, OK | WARNING | DISCARD | ERROR), "{k:?} gave {status} after {calls:?}: {}", last_message());
+            }
+            fmi2FreeInstance(c);
+        });
+    }
+
     /// The GUID changes with the model and is in the 8-4-4-4-12 form.
     #[test]
     fn guids_follow_the_model() {
