@@ -25,8 +25,9 @@ pub struct SweepArgs {
     /// A swept parameter: `NAME=START:STOP:COUNT` (COUNT evenly spaced
     /// values, both ends included), `NAME=START:STOP:COUNT:log` (a
     /// logarithmic scale) or `NAME=V1,V2,...`; several form the Cartesian
-    /// product (the first varies slowest). `NAME` is a non-structural
-    /// parameter, or `x.start` for the start value of a variable `x`.
+    /// product (the first varies slowest). `NAME` is a parameter (a
+    /// structural one, such as an array size, compiles the model again for
+    /// each of its values), or `x.start` for the start value of a variable.
     #[arg(long = "param", value_name = "NAME=START:STOP:COUNT", required = true)]
     params: Vec<String>,
     /// A metric of each run: `max(EXPR)`, `min`, `mean`, `rms`, `argmax`,
@@ -87,7 +88,22 @@ pub fn sweep(args: &SweepArgs) -> u8 {
         }
     };
     set.apply(&mut exp);
-    let sweep = match Sweep::new(&compiled, exp, grid, metrics) {
+    for p in &grid.parameters {
+        if args.input.set.iter().any(|s| s.split_once('=').is_some_and(|(n, _)| n.trim() == p.name)) {
+            eprintln!("error: --param {}: the parameter is also set (--set); give it once", p.name);
+            return 1;
+        }
+    }
+    // Structural parameters are swept by compiling again, with the file's
+    // text read once and the `--set` overrides first.
+    let text = std::fs::read(&args.input.file).unwrap_or_default();
+    let file_name = args.input.file.display().to_string();
+    let recompile = |overrides: &[String]| -> Result<Compiled, String> {
+        let source = std::str::from_utf8(&text).map_err(|_| format!("{file_name} is not UTF-8"))?;
+        let opts = vib_compiler::Options { model: args.input.model.clone(), overrides: args.input.set.iter().cloned().chain(overrides.iter().cloned()).collect() };
+        Compiled::from_source_with(&file_name, source, &opts).map_err(|e| e.to_string())
+    };
+    let sweep = match Sweep::with_recompile(&compiled, exp, grid, metrics, &recompile) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("error: {e}");

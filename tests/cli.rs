@@ -470,6 +470,23 @@ fn sweep_example1_amplitude_and_errors() {
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("the start value of `springDamper.c`: a parameter or constant"), "{err}");
 
+    // A structural parameter, the number of masses, compiled again per
+    // value: heavily damped, the chain settles to its static deflection,
+    // the end N·F/k (F = 10 N, k = 1000 N/m).
+    let (code, out, err) = vibc(&[
+        "sweep", "examples/mass_chain.vib", "--set", "damping=200", "--param", "N=1,2,4", "--metric", "final(pull.flange.s)", "--tol", "1e-8",
+        "--out", json.to_str().expect("utf-8 path"), "--plot", svg.to_str().expect("utf-8 path"),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("written")).expect("JSON");
+    for (row, n) in v["rows"].as_array().expect("rows").iter().zip([1.0, 2.0, 4.0]) {
+        let got = row["metrics"][0].as_f64().expect("a number");
+        assert!((got - n * 0.01).abs() < 1e-6, "N = {n}: the end at {got}, statics {}", n * 0.01);
+    }
+    let (code, _, err) = vibc(&["sweep", "examples/mass_chain.vib", "--set", "N=3", "--param", "N=1,2", "--metric", "max(m[1].s)"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("--param N: the parameter is also set (--set)"), "{err}");
+
     // An unknown variable: exit 1 before any run, with a suggestion.
     let (code, _, err) = vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.z)"]);
     assert_eq!(code, 1, "{err}");

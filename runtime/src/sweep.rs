@@ -35,7 +35,7 @@ use crate::simulate::{Experiment, Simulator};
 use rayon::prelude::*;
 use std::sync::Mutex;
 use vib_compiler::diagnostic::did_you_mean;
-use vib_compiler::flatten::flat::Variability;
+use vib_compiler::flatten::flat::{VarId, Variability};
 
 /// The largest number of runs a grid may have.
 pub const MAX_RUNS: usize = 10_000_000;
@@ -606,13 +606,33 @@ fn csv_field(s: &str) -> String {
 /// The column of a metric on `time`, which every run has.
 const TIME: usize = usize::MAX;
 
+/// Compiles the model again with compile-time overrides (`NAME=VALUE`, the
+/// structural parameters of one grid point), for a sweep over structural
+/// parameters; the caller adds whatever else it compiled with.
+pub type Recompile<'r> = dyn Fn(&[String]) -> Result<Compiled, String> + Sync + 'r;
+
+/// What one grid parameter changes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Axis {
+    /// A parameter or a start value, at run time.
+    RunTime(Setting),
+    /// A structural parameter: the model is compiled again.
+    Structural,
+}
+
+/// The models compiled for the structural parameters' values seen so far
+/// (by their bits), each compiled once by whichever worker needs it first.
+type Recompiled = Mutex<rustc_hash::FxHashMap<Vec<u64>, std::sync::Arc<std::sync::OnceLock<Result<Compiled, String>>>>>;
+
 /// A checked sweep, ready to run.
 pub struct Sweep<'c> {
     compiled: &'c Compiled,
     experiment: Experiment,
     grid: Grid,
-    /// What each grid parameter sets: a parameter, or a start value.
-    ids: Vec<Setting>,
+    /// What each grid parameter changes.
+    axes: Vec<Axis>,
+    recompile: Option<&'c Recompile<'c>>,
+    recompiled: Recompiled,
     metrics: Vec<Metric>,
     /// The variable each metric reads, as an index into `variables`
     /// ([`TIME`] for `time`).
@@ -644,14 +664,32 @@ impl<'c> Sweep<'c> {
     /// Checks the sweep: every grid parameter can change at run time and is
     /// not also in `experiment.parameters`, every metric's variable is
     /// recorded by a simulation, every window fits in the run.
-    pub fn new(compiled: &'c Compiled, mut experiment: Experiment, grid: Grid, metrics: Vec<Metric>) -> Result<Sweep<'c>, String> {
+    pub fn new(compiled: &'c Compiled, experiment: Experiment, grid: Grid, metrics: Vec<Metric>) -> Result<Sweep<'c>, String> {
+        Sweep::build(compiled, experiment, grid, metrics, None)
+    }
+
+    /// As [`Sweep::new`], and structural parameters may be swept too: for
+    /// each combination of their values, `recompile` compiles the model
+    /// once (in the worker that needs it first), and the runs of that
+    /// combination use it. The other settings are resolved by name in each
+    /// model so compiled.
+    pub fn with_recompile(compiled: &'c Compiled, experiment: Experiment, grid: Grid, metrics: Vec<Metric>, recompile: &'c Recompile<'c>) -> Result<Sweep<'c>, String> {
+        Sweep::build(compiled, experiment, grid, metrics, Some(recompile))
+    }
+
+    fn build(compiled: &'c Compiled, mut experiment: Experiment, grid: Grid, metrics: Vec<Metric>, recompile: Option<&'c Recompile<'c>>) -> Result<Sweep<'c>, String> {
         let model = &compiled.model;
         let names = || model.variables.iter().map(|v| v.name.as_str());
         let parameter_names = || {
             model.variables.iter().filter(|v| v.variability == Variability::Parameter && !v.structural).map(|v| v.name.as_str())
         };
-        let mut ids = Vec::new();
+        let mut axes = Vec::new();
         for p in &grid.parameters {
+            let structural = model.variables.iter().any(|v| v.name == p.name && v.variability == Variability::Parameter && v.structural);
+            if structural && recompile.is_some() {
+                axes.push(Axis::Structural);
+                continue;
+            }
             let id = crate::parameters::setting(model, &compiled.system, &p.name).map_err(|e| {
                 let e = match e {
                     NotASetting::Start(e) => return format!("--param {}: the start value of `{}`: {e}", p.name, p.name.trim_end_matches(".start")),
@@ -665,7 +703,7 @@ impl<'c> Sweep<'c> {
                     NotSettable::NotAParameter => format!("`{}` is not a parameter (a sweep varies parameters)", p.name),
                     NotSettable::Constant => format!("`{}` is a constant; it cannot be swept", p.name),
                     NotSettable::Structural => format!(
-                        "`{}` is a structural (or final) parameter: its value shaped the compiled model, and compile-time overrides cannot vary per run yet",
+                        "`{}` is a structural (or final) parameter: its value shaped the compiled model (`Sweep::with_recompile` compiles it again per value)",
                         p.name
                     ),
                 };
@@ -683,7 +721,7 @@ impl<'c> Sweep<'c> {
                     crate::parameters::check_value(model, v, *x).map_err(|e| format!("--param {}: {e}", p.name))?;
                 }
             }
-            ids.push(id);
+            axes.push(Axis::RunTime(id));
         }
         if metrics.is_empty() {
             return Err("a sweep needs at least one --metric".to_string());
@@ -724,7 +762,8 @@ impl<'c> Sweep<'c> {
             columns.push(k);
         }
         experiment.variables = Some(variables.clone());
-        Ok(Sweep { compiled, experiment, grid, ids, metrics, columns, variables, spare: Mutex::new(Some(simulator)) })
+        let recompiled = Mutex::new(rustc_hash::FxHashMap::default());
+        Ok(Sweep { compiled, experiment, grid, axes, recompile, recompiled, metrics, columns, variables, spare: Mutex::new(Some(simulator)) })
     }
 
     pub fn grid(&self) -> &Grid {
@@ -740,8 +779,12 @@ impl<'c> Sweep<'c> {
     /// simulator is lowered again.
     pub fn run_point(&self, simulator: &mut Simulator<'c>, i: usize) -> Row {
         let parameters = self.grid.point(i);
+        if self.axes.contains(&Axis::Structural) {
+            return self.run_recompiled(parameters);
+        }
         let mut exp = self.experiment.clone();
-        let settings: Vec<(Setting, f64)> = self.ids.iter().copied().zip(parameters.iter().copied()).collect();
+        let settings: Vec<(Setting, f64)> =
+            self.axes.iter().zip(&parameters).filter_map(|(a, x)| if let Axis::RunTime(s) = a { Some((*s, *x)) } else { None }).collect();
         let (values, starts) = crate::parameters::split(&settings);
         exp.parameters.extend(values);
         exp.starts.extend(starts);
@@ -755,6 +798,11 @@ impl<'c> Sweep<'c> {
                 return Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(error) };
             }
         };
+        self.row(parameters, outcome)
+    }
+
+    /// A run's row: its metrics, or its error.
+    fn row(&self, parameters: Vec<f64>, outcome: Result<crate::simulate::Results, Box<crate::simulate::Failure>>) -> Row {
         match outcome {
             Ok(r) => {
                 let cols: Vec<Vec<f64>> = self.variables.iter().map(|v| r.column(v).unwrap_or_default()).collect();
@@ -768,6 +816,62 @@ impl<'c> Sweep<'c> {
             }
             Err(f) => Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(f.to_string()) },
         }
+    }
+
+    /// A grid point with structural parameters: the model compiled for
+    /// their values (once per combination), the other settings and the
+    /// base experiment's resolved by name in it, one run.
+    fn run_recompiled(&self, parameters: Vec<f64>) -> Row {
+        let failed = |error: String, parameters: Vec<f64>| Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(error) };
+        let Some(recompile) = self.recompile else { return failed("a structural parameter needs the model compiled again".into(), parameters) };
+        let mut key = Vec::new();
+        let mut overrides = Vec::new();
+        for ((p, axis), x) in self.grid.parameters.iter().zip(&self.axes).zip(&parameters) {
+            if *axis == Axis::Structural {
+                key.push(x.to_bits());
+                overrides.push(format!("{}={}", p.name, fmt_override(*x)));
+            }
+        }
+        let cell = match self.recompiled.lock() {
+            Ok(mut map) => map.entry(key).or_default().clone(),
+            Err(_) => return failed("internal error: the compiled models' cache is poisoned".into(), parameters),
+        };
+        let compiled = match cell.get_or_init(|| recompile(&overrides)) {
+            Ok(c) => c,
+            Err(e) => return failed(format!("compiling with {}: {e}", overrides.join(", ")), parameters),
+        };
+        let exp = match self.experiment_for(compiled, &parameters) {
+            Ok(e) => e,
+            Err(e) => return failed(e, parameters),
+        };
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| compiled.simulate(&exp)));
+        match outcome {
+            Ok(outcome) => self.row(parameters, outcome),
+            Err(_) => failed("internal error in the simulation (a bug in vibc)".into(), parameters),
+        }
+    }
+
+    /// The experiment of a grid point in a model compiled again: the base
+    /// experiment's parameter and start values and the grid's run-time
+    /// settings, by name.
+    fn experiment_for(&self, compiled: &Compiled, point: &[f64]) -> Result<Experiment, String> {
+        let base = &self.compiled.model;
+        let mut exp = self.experiment.clone();
+        let by_name = |v: VarId| base.var(v).name.clone();
+        let mut settings: Vec<(String, f64)> = self.experiment.parameters.iter().map(|(v, x)| (by_name(*v), *x)).collect();
+        settings.extend(self.experiment.starts.iter().map(|(v, x)| (format!("{}.start", by_name(*v)), *x)));
+        for ((p, axis), x) in self.grid.parameters.iter().zip(&self.axes).zip(point) {
+            if *axis != Axis::Structural {
+                settings.push((p.name.clone(), *x));
+            }
+        }
+        let mut resolved = Vec::new();
+        for (name, x) in settings {
+            let s = crate::parameters::setting(&compiled.model, &compiled.system, &name).map_err(|e| format!("`{name}` in the model compiled again: {e}"))?;
+            resolved.push((s, x));
+        }
+        (exp.parameters, exp.starts) = crate::parameters::split(&resolved);
+        Ok(exp)
     }
 
     /// Runs every grid point in the current rayon thread pool (each worker
@@ -819,6 +923,16 @@ impl<'c> Sweep<'c> {
     }
 }
 
+/// A structural parameter's value as a compile-time override: whole numbers
+/// without a decimal point (an Integer parameter takes no `3.0`).
+fn fmt_override(x: f64) -> String {
+    if x.fract() == 0.0 && x.abs() < 1e15 {
+        format!("{}", x as i64)
+    } else {
+        format!("{x:?}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -834,6 +948,39 @@ mod tests {
     /// F0 / (k − m ω² + i c ω), so X = F0 / √((k − m ω²)² + (c ω)²).
     fn closed_form_amplitude(m: f64, c: f64, k: f64, f0: f64, w: f64) -> f64 {
         f0 / ((k - m * w * w).powi(2) + (c * w).powi(2)).sqrt()
+    }
+
+    /// A structural parameter (the array size n) swept with a run-time one
+    /// (k): each n is compiled once, and x_i' = −k i x_i, x_i(0) = 1 gives
+    /// final(total) = Σ_{i=1..n} e^(−k i T), derived here. A value the
+    /// compiler refuses (n = −1) is that row's error, and the sweep goes on.
+    #[test]
+    fn structural_parameters_are_swept_by_compiling_again() {
+        let src = "model P\n  parameter Integer n = 1;\n  parameter Real k = 1;\n  Real x[n](each start = 1, each fixed = true);\n  Real total = sum(x);\nequation\n  for i in 1:n loop\n    der(x[i]) = -k*i*x[i];\n  end for;\n  annotation(experiment(StopTime = 0.5, Tolerance = 1e-9));\nend P;\n";
+        let compiled = Compiled::from_source("p.vib", src).unwrap();
+        let compiles = std::sync::atomic::AtomicUsize::new(0);
+        let recompile = |overrides: &[String]| {
+            compiles.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            Compiled::from_source_with("p.vib", src, &vib_compiler::Options { model: None, overrides: overrides.to_vec() }).map_err(|e| e.to_string())
+        };
+        let grid = Grid::parse(&["n=1,2,3,-1".to_string(), "k=1,2".to_string()]).unwrap();
+        let sweep = Sweep::with_recompile(&compiled, compiled.experiment(), grid, vec![Metric::parse("final(total)").unwrap()], &recompile).unwrap();
+        let table = sweep.run(&|| {});
+        assert_eq!(compiles.load(std::sync::atomic::Ordering::SeqCst), 4, "once per value of n");
+        for row in &table.rows {
+            let (n, k) = (row.parameters[0], row.parameters[1]);
+            if n < 0.0 {
+                assert!(row.error.as_deref().is_some_and(|e| e.contains("compiling with n=-1")), "{:?}", row.error);
+                continue;
+            }
+            let exact: f64 = (1..=n as usize).map(|i| (-k * i as f64 * 0.5).exp()).sum();
+            assert!(row.error.is_none(), "{:?}", row.error);
+            assert!((row.metrics[0] - exact).abs() < 1e-7, "n = {n}, k = {k}: {} against {exact}", row.metrics[0]);
+        }
+        // Without a way to compile again, a structural parameter is refused.
+        let grid = Grid::parse(&["n=1,2".to_string()]).unwrap();
+        let refused = Sweep::new(&compiled, compiled.experiment(), grid, vec![Metric::parse("final(total)").unwrap()]).err().unwrap();
+        assert!(refused.contains("structural"), "{refused}");
     }
 
     #[test]
