@@ -95,18 +95,23 @@ fn reduced_json_has_the_documented_keys() {
     assert_eq!(v["states"], serde_json::json!(["x", "vx"]));
     assert_eq!(v["dummy_derivatives"].as_array().map(|a| a.len()), Some(4));
     // Nine equations for nine unknowns; `vy = der(y)` gives vy explicitly,
-    // so it leaves the integrator's system as an observed variable.
-    assert_eq!(v["equations"].as_array().map(|a| a.len()), Some(8));
+    // and inside the torn loop `m der(vy) = −λ y − m g` gives der(vy) and
+    // `der(der(x)) = der(vx)` gives der(der(x)): all three leave the
+    // integrator's system as observed variables.
+    assert_eq!(v["equations"].as_array().map(|a| a.len()), Some(6));
     let algebraic = v["algebraic"].as_array().expect("algebraic");
-    assert_eq!(algebraic.len(), 6);
-    assert_eq!(v["observed"], serde_json::json!([{"name": "vy", "value": "der(y)"}]));
+    assert_eq!(algebraic.len(), 4);
+    assert_eq!(
+        v["observed"],
+        serde_json::json!([{"name": "vy", "value": "der(y)"}, {"name": "der(vy)", "value": "(-lambda*y - m*g)/m"}, {"name": "der(der(x))", "value": "der(vx)"}])
+    );
     let blocks = v["blocks"].as_array().expect("blocks");
     let sizes: usize = blocks.iter().map(|b| b["size"].as_u64().unwrap() as usize).sum();
-    assert_eq!(sizes, 8, "blocks cover every equation");
+    assert_eq!(sizes, 6, "blocks cover every equation");
     // The constraint appears differentiated 0, 1 and 2 times.
     let mut diffs: Vec<u64> = v["equations"].as_array().unwrap().iter().map(|e| e["differentiated"].as_u64().unwrap()).collect();
     diffs.sort_unstable();
-    assert_eq!(diffs, [0, 0, 0, 0, 1, 1, 1, 2]);
+    assert_eq!(diffs, [0, 0, 0, 1, 1, 2]);
     // Every name stays available, eliminated aliases included.
     let (_, out, _) = vibc(&["flatten", "--stage", "reduced", "--json", "examples/spring_mass_damper.vib"]);
     let v: serde_json::Value = serde_json::from_str(&out).expect("valid JSON");

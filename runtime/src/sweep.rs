@@ -1270,7 +1270,7 @@ mod tests {
         let structural = chain.model.variables.iter().find(|v| v.structural && v.variability == Variability::Parameter).unwrap().name.clone();
         let grid = Grid::parse(&[format!("{structural}=2,3")]).unwrap();
         let e = Sweep::new(&chain, chain.experiment(), grid, vec![Metric::parse("max(time)").unwrap()]).err().unwrap_or_default();
-        assert!(e.contains(&format!("--param {structural}")) && e.contains("structural") && e.contains("cannot vary per run"), "{e}");
+        assert!(e.contains(&format!("--param {structural}")) && e.contains("structural") && e.contains("with_recompile"), "{e}");
     }
 
     /// A run that fails in the middle of a sweep gives NaN metrics and its

@@ -14,8 +14,15 @@
 //! An unknown is eliminated only when its equation is linear in it with a
 //! coefficient that cannot vanish during a run: a non-zero number, or a
 //! non-zero expression of parameters. Anything else (nonlinear equations,
-//! algebraic loops, coefficients that depend on unknowns or time) stays
-//! implicit, where IDA's Newton iteration solves it.
+//! coefficients that depend on unknowns or time) stays implicit, where
+//! IDA's Newton iteration solves it.
+//!
+//! Inside a torn algebraic loop the same holds for the equations the
+//! tearing solved one unknown at a time (in the block's causal order, from
+//! the tearing variables): those unknowns are eliminated too, and the
+//! loop's residual equations, with them substituted, remain in the tearing
+//! variables alone. A planar pendulum's loop of 22 unknowns becomes one
+//! equation in one unknown, as one would write it by hand.
 
 use super::reduced::{ReducedBlock, ReducedEquation, Unknown};
 use crate::flatten::flat::{FlatModel, Variability};
@@ -51,17 +58,36 @@ pub fn eliminate(
     let mut removed_eq = vec![false; equations.len()];
     for b in blocks.iter() {
         let scalar = b.unknowns.len() == 1 && b.tearing.is_empty();
+        // A torn loop's unknowns that later equations of it solve: what an
+        // eliminated definition must not refer to (the causal order of the
+        // tearing guarantees it; this keeps any other order safe).
+        let mut later: rustc_hash::FxHashSet<Sym> = if b.tearing.is_empty() {
+            Default::default()
+        } else {
+            b.unknowns
+                .iter()
+                .filter(|u| !b.tearing.contains(u))
+                .filter_map(|u| if let Unknown::Algebraic(j) = u { Some(algebraic[*j]) } else { None })
+                .collect()
+        };
         for e in b.equations.clone() {
             let original = equations[e].residual;
-            if let (true, Unknown::Algebraic(j)) = (scalar, b.unknowns[0]) {
+            let solves = equations[e].solves;
+            let target = match solves {
+                Unknown::Algebraic(j) if scalar || (!b.tearing.is_empty() && !b.tearing.contains(&solves)) => Some(j),
+                _ => None,
+            };
+            if let Some(j) = target {
                 let x = algebraic[j];
+                later.remove(&x);
                 // Solve the equation as written (small), then substitute:
                 // the eliminated unknowns it mentions come from earlier
                 // blocks and cannot contain `x`.
                 let level = 1 + pool.symbols(original).iter().filter_map(|s| depth.get(s)).max().copied().unwrap_or(0);
                 if let (true, Some((solution, coefficient))) = (level <= MAX_NESTING, pool.solve_linear(original, x)) {
-                    if coefficient_is_safe(model, pool, coefficient) {
-                        let value = substitute(pool, solution, &by);
+                    let value = substitute(pool, solution, &by);
+                    let causal = later.is_empty() || !pool.symbols(value).iter().any(|s| later.contains(s));
+                    if causal && coefficient_is_safe(model, pool, coefficient) {
                         by.insert(x, value);
                         depth.insert(x, level);
                         observed.push((x, value));
@@ -101,11 +127,13 @@ pub fn eliminate(
             }
         }
         if new_equations.len() > start {
-            new_blocks.push(ReducedBlock {
-                equations: start..new_equations.len(),
-                unknowns: b.unknowns.iter().filter_map(|u| renumber(*u)).collect(),
-                tearing: b.tearing.iter().filter_map(|u| renumber(*u)).collect(),
-            });
+            let unknowns: Vec<Unknown> = b.unknowns.iter().filter_map(|u| renumber(*u)).collect();
+            let mut tearing: Vec<Unknown> = b.tearing.iter().filter_map(|u| renumber(*u)).collect();
+            // Only the tearing variables left: a plain block in them.
+            if tearing.len() == unknowns.len() {
+                tearing.clear();
+            }
+            new_blocks.push(ReducedBlock { equations: start..new_equations.len(), unknowns, tearing });
         }
     }
     *equations = new_equations;
