@@ -703,6 +703,28 @@ fn fmus_pass_fmpy() {
             assert!((y - exact).abs() < 1e-6, "{interface}: y({t}) = {y}, exact {exact}");
         }
     }
+    // The seed's Example 2, a planar multibody pendulum (index 3, reduced
+    // to one equation in φ″): both interfaces against `vibc run` at the
+    // same tolerance.
+    let pendulum_fmu = dir.join("SpringPendulum.fmu");
+    export_validated(&fmpy, "examples/spring_pendulum.vib", &pendulum_fmu);
+    let own = dir.join("pendulum-vibc.csv");
+    let (code, out, err) = vibc(&["run", "examples/spring_pendulum.vib", "--interval", "0.05", "--tol", "1e-9", "--vars", "revolute.phi", "--out", own.to_str().unwrap(), "--plot", plot.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    let own = time_series(&own);
+    for interface in ["CoSimulation", "ModelExchange"] {
+        let csv = dir.join(format!("pendulum-{interface}.csv"));
+        fmpy_simulate(&fmpy, &pendulum_fmu, interface, &["--output-interval", "0.05", "--output-variables", "revolute.phi"], &csv, &dir);
+        let rows = time_series(&csv);
+        let mut compared = 0;
+        for (t, phi) in rows {
+            if let Some((_, phi_own)) = own.iter().find(|(t_own, _)| (t_own - t).abs() < 1e-9) {
+                assert!((phi - phi_own).abs() < 1e-6, "{interface}: φ({t}) = {phi}, vibc run {phi_own}");
+                compared += 1;
+            }
+        }
+        assert_eq!(compared, own.len(), "{interface}: every point of the run");
+    }
     // One interface only: the other is not in the model description.
     let cs_only = dir.join("cs.fmu");
     let (code, _, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", cs_only.to_str().unwrap(), "--kind", "cs"]);
