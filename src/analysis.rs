@@ -220,7 +220,7 @@ pub fn freqresp(
         return code;
     }
     let (from, to, points, linear_grid) = range;
-    if points < 2 || points > 10_000_000 {
+    if !(2..=10_000_000).contains(&points) {
         eprintln!("error: --points must be between 2 and 10^7");
         return 2;
     }

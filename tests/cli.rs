@@ -588,7 +588,8 @@ fn fmus_pass_fmpy() {
     let fmpy = fmpy();
     export_validated(&fmpy, "examples/spring_mass_damper.vib", &fmu);
     // (label, fmpy's --start-values, vibc run's --set, k, x0, v0)
-    let cases: [(&str, &[&str], &[&str], f64, f64, f64); 3] = [
+    type Case<'a> = (&'a str, &'a [&'a str], &'a [&'a str], f64, f64, f64);
+    let cases: [Case; 3] = [
         ("default", &[], &[], 1000.0, 0.01, 0.01),
         ("parameter", &["springDamper.c", "2000"], &["springDamper.c=2000"], 2000.0, 0.01, 0.01),
         ("start", &["mass.s", "-0.02", "mass.v", "0.5"], &["mass.s.start=-0.02", "mass.v.start=0.5"], 1000.0, -0.02, 0.5),

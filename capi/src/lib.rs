@@ -162,6 +162,9 @@ pub extern "C" fn vib_model_to_json(model: *const VibModel) -> *mut c_char {
 }
 
 /// Frees a string returned by the library.
+// Not `unsafe`: the pointer is dereferenced only if the library handed it
+// out and has not freed it (it is looked up in the registry first).
+#[allow(clippy::not_unsafe_ptr_arg_deref)]
 #[no_mangle]
 pub extern "C" fn vib_string_free(s: *mut c_char) {
     guard((), || {
@@ -223,8 +226,10 @@ pub extern "C" fn vib_model_set_parameter(model: *mut VibModel, name: *const c_c
 }
 
 /// The value a simulation would use for a parameter.
+/// # Safety
+/// `value` is NULL (an error) or points to a writable double.
 #[no_mangle]
-pub extern "C" fn vib_model_get_parameter(model: *const VibModel, name: *const c_char, value: *mut f64) -> c_int {
+pub unsafe extern "C" fn vib_model_get_parameter(model: *const VibModel, name: *const c_char, value: *mut f64) -> c_int {
     guard(VIB_ERROR, || {
         let m = model_ref(model)?;
         let name = text(name, "the parameter name")?;
@@ -263,8 +268,10 @@ pub extern "C" fn vib_model_set_start(model: *mut VibModel, name: *const c_char,
 
 /// The start value a simulation would use for a variable (set, or the
 /// model's, evaluated with the parameters set).
+/// # Safety
+/// `value` is NULL (an error) or points to a writable double.
 #[no_mangle]
-pub extern "C" fn vib_model_get_start(model: *const VibModel, name: *const c_char, value: *mut f64) -> c_int {
+pub unsafe extern "C" fn vib_model_get_start(model: *const VibModel, name: *const c_char, value: *mut f64) -> c_int {
     guard(VIB_ERROR, || {
         let m = model_ref(model)?;
         let name = text(name, "the variable name")?;
@@ -379,8 +386,10 @@ pub extern "C" fn vib_session_time(session: *mut VibSession) -> f64 {
 }
 
 /// The value of a variable at the session's current time.
+/// # Safety
+/// `value` is NULL (an error) or points to a writable double.
 #[no_mangle]
-pub extern "C" fn vib_session_get(session: *mut VibSession, name: *const c_char, value: *mut f64) -> c_int {
+pub unsafe extern "C" fn vib_session_get(session: *mut VibSession, name: *const c_char, value: *mut f64) -> c_int {
     guard(VIB_ERROR, || {
         let s = session_mut(session)?;
         let name = text(name, "the variable name")?;
@@ -494,7 +503,8 @@ mod tests {
             }
             assert_eq!(vib_session_advance(session, t), VIB_OK);
             let mut y = 0.0;
-            assert_eq!(vib_session_get(session, c"y".as_ptr(), &mut y), VIB_OK);
+            // SAFETY: a writable local.
+            assert_eq!(unsafe { vib_session_get(session, c"y".as_ptr(), &mut y) }, VIB_OK);
             let exact = step(1.0, t) + step(2.0, t - 1.0);
             assert!((y - exact).abs() < 1e-7, "y({t}) = {y} against {exact}");
         }

@@ -704,9 +704,9 @@ end DoublePendulum;
     assert!((energy(0) - e0).abs() < 1e-8, "{} vs {e0}", energy(0));
     let drift = (0..r.times.len()).map(|k| (energy(k) - e0).abs()).fold(0.0, f64::max);
     assert!(drift < 1e-4, "energy drift {drift}");
-    for k in 0..r.times.len() {
+    for (k, t) in r.times.iter().enumerate() {
         let l2 = ((c[8][k] - c[7][k]).powi(2) + (c[6][k] - c[3][k]).powi(2)).sqrt();
-        assert!((l2 - 0.7).abs() < 1e-5 && (c[7][k].hypot(c[3][k]) - 1.0).abs() < 1e-5, "rod lengths at t = {}", r.times[k]);
+        assert!((l2 - 0.7).abs() < 1e-5 && (c[7][k].hypot(c[3][k]) - 1.0).abs() < 1e-5, "rod lengths at t = {t}");
     }
 }
 
@@ -828,8 +828,8 @@ fn damping_comparison_matches_the_exact_solutions() {
 
 /// Example 3, the wind turbine, for h = 10 m and h = 5 m. Independently of
 /// the model: the tower data give k = 3EI/h³ and the moving mass M; the
-/// tip's equation of motion is the SDOF M s'' + d s' + k s = r Σ mᵢ (ω² cos(φ + αᵢ)
-/// + ω' sin(φ + αᵢ)) with the hub angle φ = ∫ω of the ramp, integrated here by
+/// tip's equation of motion is the SDOF M s'' + d s' + k s =
+/// r Σ mᵢ (ω² cos(φ + αᵢ) + ω' sin(φ + αᵢ)) with the hub angle φ = ∫ω of the ramp, integrated here by
 /// RK4 and compared with the whole multibody model. The largest deflection
 /// occurs as the rotor speed passes √(k/M).
 #[test]

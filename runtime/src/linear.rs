@@ -73,10 +73,14 @@ pub struct Pencil {
     /// Per input: (row, ∂F/∂u).
     pub inputs: Vec<Vec<(usize, f64)>>,
     /// Per output: (column, ∂g/∂x or ∂g/∂z, ∂g/∂x′) and per input ∂g/∂u.
-    pub outputs: Vec<(Vec<(usize, f64, f64)>, Vec<f64>)>,
+    pub outputs: Vec<PencilOutput>,
     /// The column each row is solved for (the BLT matching).
     pub matching: Vec<usize>,
 }
+
+/// One output's row of the pencil: (column, ∂g/∂x or ∂g/∂z, ∂g/∂x′) for
+/// the columns it depends on, and ∂g/∂u per input.
+pub type PencilOutput = (Vec<(usize, f64, f64)>, Vec<f64>);
 
 /// Linearizes `model` about `at`; `exp` gives the start time and parameter
 /// values.
@@ -767,9 +771,9 @@ mod tests {
         assert_eq!(lin.states, ["mass.s", "mass.v"]);
         let close = |a: f64, b: f64| (a - b).abs() < 1e-12 * (1.0 + b.abs());
         let a = [[0.0, 1.0], [-100.0, -10.0]];
-        for i in 0..2 {
-            for j in 0..2 {
-                assert!(close(lin.a[(i, j)], a[i][j]), "A[{i}][{j}] = {}", lin.a[(i, j)]);
+        for (i, row) in a.iter().enumerate() {
+            for (j, aij) in row.iter().enumerate() {
+                assert!(close(lin.a[(i, j)], *aij), "A[{i}][{j}] = {}", lin.a[(i, j)]);
             }
         }
         assert!(close(lin.b[(0, 0)], 0.0) && close(lin.b[(1, 0)], 0.1));

@@ -326,7 +326,7 @@ impl<'m> Simulator<'m> {
 
     /// The consistent initial point of `exp`: per flat variable the value
     /// a tape loads for it, and IDA's y and y′.
-    pub fn initial_point(&mut self, exp: &Experiment) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>), IdaError> {
+    pub fn initial_point(&mut self, exp: &Experiment) -> Result<InitialPoint, IdaError> {
         let (given, values) = self.values(exp);
         let (mut y, mut yp) = (vec![0.0; self.n], vec![0.0; self.n]);
         self.init.solve(&self.sys, &values, &given.start, exp.start, &mut y, &mut yp)?;
@@ -407,7 +407,7 @@ impl<'m> Simulator<'m> {
         let unknown_names = self.unknown_names.clone();
         if n == 0 {
             // Nothing to integrate: every variable is a function of time.
-            return Ok(Session { engine: Engine::Explicit(problem, exp.start), columns, names, stop: exp.stop, events: 0, unknown_names, inputs });
+            return Ok(Session { engine: Engine::Explicit(Box::new(problem), exp.start), columns, names, stop: exp.stop, events: 0, unknown_names, inputs });
         }
         let mut solver = exp.solver.clone();
         if ns == 0 {
@@ -482,6 +482,10 @@ impl Simulator<'_> {
     }
 }
 
+/// Per flat variable the value a tape loads for it, and IDA's y and y′, at
+/// the consistent initial point.
+pub type InitialPoint = (Vec<f64>, Vec<f64>, Vec<f64>);
+
 /// A simulation in progress, advanced by its owner: the embedding API for
 /// co-simulation and stepping (the C API's `vib_session_*`, FMUs).
 pub struct Session {
@@ -545,7 +549,7 @@ impl Inputs {
 enum Engine {
     Integrated(Box<Ida<Problem>>),
     /// No unknowns: the variables are functions of time (and the time).
-    Explicit(Problem, f64),
+    Explicit(Box<Problem>, f64),
 }
 
 impl Session {

@@ -1,0 +1,273 @@
+//! The FMU's variables and its `modelDescription.xml`: which value
+//! reference stands for what (parameters, calculated parameters,
+//! constants, inputs, recorded variables with their settable start values,
+//! the states' derivatives), and the XML an importer reads. The library's
+//! fmi2 functions use the same numbering, so the two always agree.
+
+use std::collections::HashSet;
+use vib_compiler::flatten::flat::{ScalarType, VarId, Variability};
+use vib_runtime::exchange::Exchange;
+use vib_runtime::parameters::StartRole;
+use vib_runtime::Compiled;
+
+/// What a value reference stands for.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Kind {
+    /// A parameter that can be set before initialization (its value).
+    Parameter(VarId, f64),
+    /// A structural parameter: its value shaped the compiled model, so it
+    /// is a calculated parameter of the FMU (read, not set).
+    Calculated(f64),
+    /// A constant.
+    Constant(f64),
+    /// A top-level `input` of the model, with its start value: set by the
+    /// importer at any time (held until set again).
+    Input(VarId, f64),
+    /// A recorded variable: its column in the simulation's results, and the
+    /// start value that can be set before initialization, if any.
+    Variable(usize, Option<Start>),
+    /// The derivative of state `k` (Model Exchange), with the value
+    /// reference of the state.
+    Derivative(usize, u32),
+}
+
+/// A start value an importer can set: the variable it belongs to, the
+/// model's value, and whether it is the initial value (`initial="exact"`)
+/// or a guess of the initialization (`initial="approx"`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Start {
+    pub var: VarId,
+    pub value: f64,
+    pub role: StartRole,
+}
+
+/// A variable of the FMU, value reference = its index.
+#[derive(Clone, Debug)]
+pub struct FmuVar {
+    pub name: String,
+    /// Real, Integer or Boolean (the fmi2 function that reads and sets it).
+    pub ty: ScalarType,
+    pub kind: Kind,
+    /// A top-level `output` of the model (causality "output").
+    pub output: bool,
+    pub unit: Option<String>,
+    pub description: Option<String>,
+}
+
+/// The FMU's variables: the parameters and constants (settable ones first
+/// in the model's order, then the others), every recorded variable, and the
+/// states' derivatives. String variables are not exported.
+pub fn variables(c: &Compiled) -> Vec<FmuVar> {
+    let m = &c.model;
+    let mut out = Vec::new();
+    let var = |i: usize, kind: Kind| {
+        let v = &m.variables[i];
+        let output = v.causality == vib_compiler::flatten::flat::Causality::Output && !v.name.contains('.');
+        FmuVar { name: v.name.clone(), ty: v.ty, kind, output, unit: v.unit.as_deref().map(String::from), description: v.doc.as_deref().map(String::from) }
+    };
+    let exported = |i: usize| m.variables[i].ty != ScalarType::String;
+    for (i, v) in m.variables.iter().enumerate() {
+        if exported(i) && v.variability == Variability::Parameter && c.parameter(&v.name).is_ok() {
+            out.push(var(i, Kind::Parameter(VarId(i as u32), v.value.unwrap_or(0.0))));
+        }
+    }
+    for (i, v) in m.variables.iter().enumerate() {
+        let Some(value) = v.value else { continue };
+        if !exported(i) || v.protected {
+            continue;
+        }
+        match v.variability {
+            Variability::Parameter if c.parameter(&v.name).is_err() => out.push(var(i, Kind::Calculated(value))),
+            Variability::Constant => out.push(var(i, Kind::Constant(value))),
+            _ => {}
+        }
+    }
+    let given = vib_runtime::parameters::evaluate(m, &mut c.system.pool.clone(), &[], &[]);
+    for (i, v) in m.variables.iter().enumerate() {
+        if exported(i) && v.external_input {
+            out.push(var(i, Kind::Input(VarId(i as u32), given.start[i])));
+        }
+    }
+    let sim = c.simulator();
+    for (k, name) in sim.variable_names().enumerate() {
+        let Some(i) = m.variables.iter().position(|v| v.name == name) else { continue };
+        if !exported(i) {
+            continue;
+        }
+        let mut v = var(i, Kind::Variable(k, None));
+        // An output is calculated: it has no start value of its own.
+        if !v.output {
+            v.kind = Kind::Variable(k, settable_start(c, i, &given.start));
+        }
+        out.push(v);
+    }
+    // The states' derivatives, for Model Exchange.
+    for (k, s) in c.system.states.iter().enumerate() {
+        let name = c.system.sym_name(*s);
+        if let Some(vr) = out.iter().position(|v| v.name == name) {
+            out.push(FmuVar { name: format!("der({name})"), ty: ScalarType::Real, kind: Kind::Derivative(k, vr as u32), output: false, unit: None, description: None });
+        }
+    }
+    out
+}
+
+/// The start value of Real variable `i` that an importer may set: an
+/// initial value, or a guess the model gives explicitly.
+fn settable_start(c: &Compiled, i: usize, starts: &[f64]) -> Option<Start> {
+    let v = &c.model.variables[i];
+    if v.ty != ScalarType::Real {
+        return None;
+    }
+    let (var, role) = c.start_value(&v.name).ok()?;
+    let explicit = v.start.is_some() || v.start_value.is_some();
+    (role == StartRole::Initial || explicit).then(|| Start { var, value: starts[i], role })
+}
+
+/// Can the model be exported for Model Exchange (every state a variable)?
+pub fn supports_model_exchange(c: &Compiled) -> bool {
+    variables(c).iter().filter(|v| matches!(v.kind, Kind::Derivative(..))).count() == c.system.states.len()
+}
+
+/// A stable GUID for a compiled model (from its JSON).
+pub fn guid(model_json: &str) -> String {
+    // FNV-1a, twice with different seeds, as 32 hex digits.
+    let hash = |seed: u64| model_json.bytes().fold(seed, |h, b| (h ^ b as u64).wrapping_mul(0x100000001b3));
+    let (a, b) = (hash(0xcbf29ce484222325), hash(0x84222325cbf29ce4));
+    format!("{{{:08x}-{:04x}-{:04x}-{:04x}-{:012x}}}", a >> 32, (a >> 16) & 0xffff, a & 0xffff, b >> 48, b & 0xffff_ffff_ffff)
+}
+
+fn xml_escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+/// `modelDescription.xml`, with the Model Exchange and/or Co-Simulation
+/// interface.
+pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: bool, cs: bool) -> String {
+    let exp = c.experiment();
+    let me = me && supports_model_exchange(c);
+    let mut x = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+    x += &format!(
+        "<fmiModelDescription fmiVersion=\"2.0\" modelName=\"{}\" guid=\"{guid}\" description=\"{}\" generationTool=\"vibc {}\" variableNamingConvention=\"structured\" numberOfEventIndicators=\"{}\">\n",
+        xml_escape(&c.model.name),
+        xml_escape(c.model.doc.as_deref().unwrap_or("")),
+        env!("CARGO_PKG_VERSION"),
+        if me { Exchange::indicator_count(&c.simulator()) } else { 0 }
+    );
+    let vars = variables(c);
+    if me {
+        x += &format!("  <ModelExchange modelIdentifier=\"{}\" canNotUseMemoryManagementFunctions=\"true\"/>\n", xml_escape(model_identifier));
+    }
+    if cs {
+        x += &format!("  <CoSimulation modelIdentifier=\"{}\" canHandleVariableCommunicationStepSize=\"true\" canBeInstantiatedOnlyOncePerProcess=\"false\" canNotUseMemoryManagementFunctions=\"true\"/>\n", xml_escape(model_identifier));
+    }
+    let mut units: Vec<&str> = vars.iter().filter_map(|v| v.unit.as_deref()).collect();
+    units.sort_unstable();
+    units.dedup();
+    if !units.is_empty() {
+        x += "  <UnitDefinitions>\n";
+        for u in units {
+            x += &format!("    <Unit name=\"{}\"/>\n", xml_escape(u));
+        }
+        x += "  </UnitDefinitions>\n";
+    }
+    x += &format!("  <DefaultExperiment startTime=\"{}\" stopTime=\"{}\" tolerance=\"{}\" stepSize=\"{}\"/>\n", exp.start, exp.stop, exp.solver.rtol, exp.interval);
+    x += "  <ModelVariables>\n";
+    for (vr, v) in vars.iter().enumerate() {
+        x += &scalar_variable(vr, v);
+    }
+    x += "  </ModelVariables>\n  <ModelStructure>\n";
+    let outputs: Vec<usize> = vars.iter().enumerate().filter(|(_, v)| v.output).map(|(i, _)| i + 1).collect();
+    if !outputs.is_empty() {
+        x += "    <Outputs>\n";
+        for i in &outputs {
+            x += &format!("      <Unknown index=\"{i}\"/>\n");
+        }
+        x += "    </Outputs>\n";
+    }
+    let derivatives: Vec<usize> = vars.iter().enumerate().filter(|(_, v)| matches!(v.kind, Kind::Derivative(..))).map(|(i, _)| i + 1).collect();
+    if me && !derivatives.is_empty() {
+        x += "    <Derivatives>\n";
+        for i in &derivatives {
+            x += &format!("      <Unknown index=\"{i}\"/>\n");
+        }
+        x += "    </Derivatives>\n";
+    }
+    let initial = initial_unknowns(&vars, me);
+    if !initial.is_empty() {
+        x += "    <InitialUnknowns>\n";
+        for i in initial {
+            x += &format!("      <Unknown index=\"{i}\"/>\n");
+        }
+        x += "    </InitialUnknowns>\n";
+    }
+    x += "  </ModelStructure>\n</fmiModelDescription>\n";
+    x
+}
+
+/// What the importer computes in initialization mode (1-based indices, in
+/// order): the outputs, the calculated parameters and, for Model Exchange,
+/// the states without an exact start value and every state derivative.
+fn initial_unknowns(vars: &[FmuVar], me: bool) -> Vec<usize> {
+    let state_vrs: HashSet<u32> = vars.iter().filter_map(|v| if let Kind::Derivative(_, s) = v.kind { Some(s) } else { None }).collect();
+    let exact = |v: &FmuVar| matches!(&v.kind, Kind::Variable(_, Some(s)) if s.role == StartRole::Initial);
+    (0..vars.len())
+        .filter(|&vr| match &vars[vr].kind {
+            _ if vars[vr].output => true,
+            Kind::Calculated(_) => true,
+            Kind::Derivative(..) => me,
+            Kind::Variable(..) => me && state_vrs.contains(&(vr as u32)) && !exact(&vars[vr]),
+            _ => false,
+        })
+        .map(|vr| vr + 1)
+        .collect()
+}
+
+/// One `<ScalarVariable>` element.
+fn scalar_variable(vr: usize, v: &FmuVar) -> String {
+    let desc = v.description.as_ref().map(|d| format!(" description=\"{}\"", xml_escape(d))).unwrap_or_default();
+    let (ty, continuous) = match v.ty {
+        ScalarType::Integer => ("Integer", "discrete"),
+        ScalarType::Boolean => ("Boolean", "discrete"),
+        _ => ("Real", "continuous"),
+    };
+    let number = |x: f64| match v.ty {
+        ScalarType::Boolean => (if x != 0.0 { "true" } else { "false" }).to_string(),
+        ScalarType::Integer => format!("{}", x as i64),
+        _ => format!("{x:?}"),
+    };
+    let mut type_attrs = String::new();
+    let (causality, variability, initial) = match &v.kind {
+        Kind::Parameter(_, value) => {
+            type_attrs += &format!(" start=\"{}\"", number(*value));
+            ("parameter", "fixed", Some("exact"))
+        }
+        Kind::Calculated(_) => ("calculatedParameter", "fixed", Some("calculated")),
+        Kind::Input(_, value) => {
+            type_attrs += &format!(" start=\"{}\"", number(*value));
+            ("input", continuous, None)
+        }
+        Kind::Constant(value) => {
+            type_attrs += &format!(" start=\"{}\"", number(*value));
+            ("local", "constant", Some("exact"))
+        }
+        Kind::Variable(_, start) => match start {
+            Some(s) => {
+                type_attrs += &format!(" start=\"{}\"", number(s.value));
+                ("local", continuous, Some(if s.role == StartRole::Initial { "exact" } else { "approx" }))
+            }
+            None => (if v.output { "output" } else { "local" }, continuous, None),
+        },
+        Kind::Derivative(_, state) => {
+            type_attrs += &format!(" derivative=\"{}\"", state + 1);
+            ("local", "continuous", None)
+        }
+    };
+    if let (Some(u), ScalarType::Real) = (&v.unit, v.ty) {
+        type_attrs += &format!(" unit=\"{}\"", xml_escape(u));
+    }
+    let initial = initial.map(|i| format!(" initial=\"{i}\"")).unwrap_or_default();
+    format!(
+        "    <ScalarVariable name=\"{}\" valueReference=\"{vr}\" causality=\"{causality}\" variability=\"{variability}\"{initial}{desc}>\n      <{ty}{type_attrs}/>\n    </ScalarVariable>\n",
+        xml_escape(&v.name)
+    )
+}
