@@ -726,6 +726,20 @@ fn fmus_pass_fmpy() {
         }
         assert_eq!(compared, own.len(), "{interface}: every point of the run");
     }
+    // The Python example of docs/embedding.md, with the venv's Python: k =
+    // 2000 and x(0) = −0.02 set through FMPy's start values.
+    let python = fmpy.with_file_name("python");
+    let out = Command::new(&python).arg(root().join("examples/python/simulate_fmu.py")).arg(&fmu).current_dir(&dir).output().expect("python");
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let exact = example1(2000.0, -0.02, 0.01);
+    let mut printed = 0;
+    for line in String::from_utf8_lossy(&out.stdout).lines() {
+        let fields: Vec<&str> = line.split(' ').collect();
+        let (t, x): (f64, f64) = (fields[1].parse().unwrap(), fields[2].parse().unwrap());
+        assert!((x - exact(t)).abs() < 1e-6, "{line}: closed form {}", exact(t));
+        printed += 1;
+    }
+    assert_eq!(printed, 42, "21 points from each interface");
     // One interface only: the other is not in the model description.
     let cs_only = dir.join("cs.fmu");
     let (code, _, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", cs_only.to_str().unwrap(), "--kind", "cs"]);
