@@ -41,9 +41,12 @@ void vib_string_free(char *s);
 size_t vib_model_variable_count(const VibModel *model);
 const char *vib_model_variable_name(const VibModel *model, size_t index);
 
-/* Parameters: set changes the value for the following simulations
- * (non-structural parameters only, without compiling again); get reads
- * the value a simulation would use. */
+/* Parameters: count/name list the ones that can change at run time (the
+ * non-structural ones); set changes the value for the following
+ * simulations, without compiling again; get reads the value a simulation
+ * would use (of any parameter). */
+size_t vib_model_parameter_count(const VibModel *model);
+const char *vib_model_parameter_name(const VibModel *model, size_t index);
 int vib_model_set_parameter(VibModel *model, const char *name, double value);
 int vib_model_get_parameter(const VibModel *model, const char *name, double *value);
 

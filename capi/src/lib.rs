@@ -21,6 +21,8 @@ use vib_runtime::Compiled;
 pub struct VibModel {
     compiled: Compiled,
     names: Vec<CString>,
+    /// The parameters `vib_model_set_parameter` accepts, in the model's order.
+    parameter_names: Vec<CString>,
     parameters: Vec<(VarId, f64)>,
     starts: Vec<(VarId, f64)>,
 }
@@ -122,7 +124,9 @@ fn results_ref<'a>(r: *const VibResults) -> Option<&'a VibResults> {
 
 fn wrap(compiled: Compiled) -> *mut VibModel {
     let names = compiled.simulator().variable_names().map(|n| CString::new(n).unwrap_or_default()).collect();
-    register(Box::new(VibModel { compiled, names, parameters: Vec::new(), starts: Vec::new() }))
+    let parameter_names =
+        compiled.model.variables.iter().filter(|v| compiled.parameter(&v.name).is_ok()).map(|v| CString::new(v.name.as_str()).unwrap_or_default()).collect();
+    register(Box::new(VibModel { compiled, names, parameter_names, parameters: Vec::new(), starts: Vec::new() }))
 }
 
 /// The last error on this thread, or "". Never NULL.
@@ -205,6 +209,21 @@ pub extern "C" fn vib_model_variable_name(model: *const VibModel, index: usize) 
     guard(std::ptr::null(), || {
         let m = model_ref(model)?;
         m.names.get(index).map(|n| n.as_ptr()).ok_or_else(|| format!("variable index {index} is out of range ({} variables)", m.names.len()))
+    })
+}
+
+/// How many parameters can be set at run time.
+#[no_mangle]
+pub extern "C" fn vib_model_parameter_count(model: *const VibModel) -> usize {
+    guard(0, || Ok(model_ref(model)?.parameter_names.len()))
+}
+
+/// The name of settable parameter `index` (borrowed), or NULL.
+#[no_mangle]
+pub extern "C" fn vib_model_parameter_name(model: *const VibModel, index: usize) -> *const c_char {
+    guard(std::ptr::null(), || {
+        let m = model_ref(model)?;
+        m.parameter_names.get(index).map(|n| n.as_ptr()).ok_or_else(|| format!("parameter index {index} is out of range ({} parameters)", m.parameter_names.len()))
     })
 }
 

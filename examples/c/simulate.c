@@ -35,6 +35,9 @@ int main(int argc, char **argv) {
     free(source);
     if (!model) { fprintf(stderr, "%s\n", vib_last_error()); return 1; }
     printf("variables %zu\n", vib_model_variable_count(model));
+    /* The parameters that can change without compiling again. */
+    for (size_t i = 0; i < vib_model_parameter_count(model); i++)
+        printf("parameter %s\n", vib_model_parameter_name(model, i));
 
     if (vib_model_set_parameter(model, "springDamper.c", 2000.0) != VIB_OK) {
         fprintf(stderr, "%s\n", vib_last_error());
