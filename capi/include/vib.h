@@ -60,6 +60,17 @@ int vib_model_get_parameter(const VibModel *model, const char *name, double *val
 int vib_model_set_start(VibModel *model, const char *name, double value);
 int vib_model_get_start(const VibModel *model, const char *name, double *value);
 
+/* Vibration analysis at the model's initial point (with the parameter and
+ * start values set). modes: the `count` lowest modes' undamped natural
+ * frequencies omega_n (rad/s) and damping ratios zeta (NaN where a mode has
+ * none), sorted by omega_n; *found says how many were written. freqresp:
+ * G(jw) from `input` (an input connector variable, cut from its driver,
+ * or a parameter) to `output` at the n frequencies omegas (rad/s), as its
+ * real and imaginary parts. */
+int vib_model_modes(VibModel *model, size_t count, double *omega_n, double *zeta, size_t *found);
+int vib_model_freqresp(VibModel *model, const char *input, const char *output, size_t n,
+                       const double *omegas, double *re, double *im);
+
 /* Simulates from t0 to t1 with output every dt (rtol: relative tolerance,
  * 0 for the model's). NULL on failure; vib_last_error says why. */
 VibResults *vib_simulate(VibModel *model, double t0, double t1, double dt, double rtol);

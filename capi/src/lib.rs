@@ -312,6 +312,15 @@ impl VibModel {
         vib_runtime::parameters::evaluate(&self.compiled.model, &mut pool, &self.parameters, &self.starts)
     }
 
+    /// The model's experiment with the values set through the API: the
+    /// operating point of the analyses.
+    fn analysis_experiment(&self) -> vib_runtime::simulate::Experiment {
+        let mut exp = self.compiled.experiment();
+        exp.parameters = self.parameters.clone();
+        exp.starts = self.starts.clone();
+        exp
+    }
+
     /// The experiment from `t0` to `t1`, output every `dt`, at `rtol` (0:
     /// the model's), with the values set through the API.
     fn experiment(&self, t0: f64, t1: f64, dt: f64, rtol: f64) -> Result<vib_runtime::simulate::Experiment, String> {
@@ -330,6 +339,76 @@ impl VibModel {
         exp.starts = self.starts.clone();
         Ok(exp)
     }
+}
+
+/// The `count` lowest modes of the model linearized at its initial point
+/// (with the parameter and start values set): undamped natural
+/// frequencies ω_n (rad/s) and damping ratios ζ (NaN where a mode has
+/// none: rigid-body, unstable), sorted by ω_n. `*found` is how many were
+/// written (fewer if the model has fewer).
+///
+/// # Safety
+/// `omega_n` and `zeta` point to `count` writable doubles (or are NULL
+/// with `count` 0), `found` to a writable `size_t`.
+#[no_mangle]
+pub unsafe extern "C" fn vib_model_modes(model: *mut VibModel, count: usize, omega_n: *mut f64, zeta: *mut f64, found: *mut usize) -> c_int {
+    guard(VIB_ERROR, || {
+        let m = model_mut(model)?;
+        if found.is_null() || (count > 0 && (omega_n.is_null() || zeta.is_null())) {
+            return Err("an output pointer is NULL".into());
+        }
+        let exp = m.analysis_experiment();
+        let lin = vib_runtime::linear::linearize_sparse(&m.compiled.model, &[], &[], vib_runtime::linear::OperatingPoint::Start, &exp)?;
+        let modes = if lin.a.nrows() == lin.states.len() {
+            vib_runtime::linear::modes(&lin)?
+        } else {
+            vib_runtime::modal::lowest_modes(&lin, count)?
+        };
+        let n = modes.len().min(count);
+        for (k, mode) in modes.iter().take(n).enumerate() {
+            // SAFETY: k < count, the caller's arrays hold count doubles.
+            unsafe {
+                *omega_n.add(k) = mode.omega_n;
+                *zeta.add(k) = mode.zeta.unwrap_or(f64::NAN);
+            }
+        }
+        // SAFETY: checked non-NULL.
+        unsafe { *found = n };
+        Ok(VIB_OK)
+    })
+}
+
+/// The frequency response G(jω) from `input` (an input connector
+/// variable, cut from what drives it, or a parameter) to `output` (any
+/// variable) at the model's initial point, at `n` frequencies `omegas`
+/// (rad/s): real and imaginary parts.
+///
+/// # Safety
+/// `omegas`, `re` and `im` point to `n` doubles (`re`, `im` writable).
+#[no_mangle]
+pub unsafe extern "C" fn vib_model_freqresp(model: *mut VibModel, input: *const c_char, output: *const c_char, n: usize, omegas: *const f64, re: *mut f64, im: *mut f64) -> c_int {
+    guard(VIB_ERROR, || {
+        let m = model_mut(model)?;
+        let (input, output) = (text(input, "the input name")?, text(output, "the output name")?);
+        if n > 0 && (omegas.is_null() || re.is_null() || im.is_null()) {
+            return Err("an array pointer is NULL".into());
+        }
+        // SAFETY: n doubles, checked non-NULL.
+        let w: Vec<f64> = (0..n).map(|k| unsafe { *omegas.add(k) }).collect();
+        if let Some(bad) = w.iter().find(|x| !x.is_finite()) {
+            return Err(format!("the frequency {bad} is not finite"));
+        }
+        let exp = m.analysis_experiment();
+        let lin = vib_runtime::linear::linearize_sparse(&m.compiled.model, &[input.to_string()], &[output.to_string()], vib_runtime::linear::OperatingPoint::Start, &exp)?;
+        for (k, g) in vib_runtime::linear::frequency_response(&lin, 0, 0, &w).into_iter().enumerate() {
+            // SAFETY: k < n, the caller's arrays hold n doubles.
+            unsafe {
+                *re.add(k) = g.re;
+                *im.add(k) = g.im;
+            }
+        }
+        Ok(VIB_OK)
+    })
 }
 
 /// Simulates from `t0` to `t1` with output every `dt`. NULL on failure.
@@ -531,6 +610,36 @@ mod tests {
         let message = unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned();
         assert_eq!(message, "`mass.s` is not an input of the model (its inputs: u)");
         vib_session_free(session);
+        vib_model_free(model);
+    }
+
+    /// Example 1's mode and frequency response through the C API, against
+    /// m x'' + c x' + k x = F: ω_n = √(k/m), ζ = c/(2√(km)), and
+    /// G(jω) = 1/(k − mω² + jcω), derived here, with k set to 2000.
+    #[test]
+    fn modes_and_frequency_responses() {
+        let src = CString::new(include_str!("../../examples/spring_mass_damper.vib")).unwrap();
+        let model = vib_model_compile(src.as_ptr(), std::ptr::null());
+        assert_eq!(vib_model_set_parameter(model, c"springDamper.c".as_ptr(), 2000.0), VIB_OK);
+        let (m, c, k) = (10.0f64, 100.0f64, 2000.0f64);
+        let (mut w, mut z, mut found) = ([0.0; 3], [0.0; 3], 0usize);
+        // SAFETY: three writable doubles each, a writable size_t.
+        assert_eq!(unsafe { vib_model_modes(model, 3, w.as_mut_ptr(), z.as_mut_ptr(), &mut found) }, VIB_OK);
+        assert_eq!(found, 1, "one degree of freedom");
+        assert!((w[0] - (k / m).sqrt()).abs() < 1e-9 && (z[0] - c / (2.0 * (k * m).sqrt())).abs() < 1e-12, "{w:?} {z:?}");
+        let omegas = [1.0, 10.0, (k / m).sqrt(), 50.0];
+        let (mut re, mut im) = ([0.0; 4], [0.0; 4]);
+        // SAFETY: four doubles each.
+        assert_eq!(unsafe { vib_model_freqresp(model, c"force.f".as_ptr(), c"mass.s".as_ptr(), 4, omegas.as_ptr(), re.as_mut_ptr(), im.as_mut_ptr()) }, VIB_OK);
+        for (i, wi) in omegas.iter().enumerate() {
+            let (a, b) = (k - m * wi * wi, c * wi);
+            let (gr, gi) = (a / (a * a + b * b), -b / (a * a + b * b));
+            assert!((re[i] - gr).abs() < 1e-12 && (im[i] - gi).abs() < 1e-12, "ω = {wi}: {} + {}j against {gr} + {gi}j", re[i], im[i]);
+        }
+        // SAFETY: as above.
+        assert_eq!(unsafe { vib_model_freqresp(model, c"mass.s".as_ptr(), c"mass.s".as_ptr(), 4, omegas.as_ptr(), re.as_mut_ptr(), im.as_mut_ptr()) }, VIB_ERROR);
+        assert!(unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().contains("neither an input nor a parameter"));
+        assert_eq!(unsafe { vib_model_modes(model, 3, std::ptr::null_mut(), z.as_mut_ptr(), &mut found) }, VIB_ERROR, "a NULL array");
         vib_model_free(model);
     }
 }
