@@ -57,6 +57,23 @@ pub struct CallbackFunctions {
     component_environment: *mut c_void,
 }
 
+/// Where a Model Exchange instance is in FMI 2's state machine once
+/// initialized.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum MeMode {
+    Event,
+    Continuous,
+}
+
+impl MeMode {
+    fn name(self) -> &'static str {
+        match self {
+            MeMode::Event => "Event Mode",
+            MeMode::Continuous => "Continuous-Time Mode",
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Stage {
     Instantiated,
@@ -86,6 +103,8 @@ pub struct Instance {
     /// states and held relations.
     me: bool,
     exchange: Option<Exchange>,
+    /// Model Exchange: Event Mode or Continuous-Time Mode.
+    me_mode: MeMode,
 }
 
 static LIVE: Mutex<Option<HashSet<usize>>> = Mutex::new(None);
@@ -241,6 +260,7 @@ pub unsafe extern "C" fn fmi2Instantiate(
             stage: Stage::Instantiated,
             me: fmu_type == 0,
             exchange: None,
+            me_mode: MeMode::Event,
         });
         let p = Box::into_raw(inst) as *mut c_void;
         if let Ok(mut l) = LIVE.lock() {
@@ -309,6 +329,8 @@ pub extern "C" fn fmi2ExitInitializationMode(c: *mut c_void) -> Status {
             return match Exchange::new(&mut i.compiled.simulator(), &exp) {
                 Ok(x) => {
                     i.exchange = Some(x);
+                    // FMI 2: initialization ends in Event Mode.
+                    i.me_mode = MeMode::Event;
                     i.stage = Stage::Stepping;
                     OK
                 }
@@ -583,14 +605,43 @@ fn me_only(i: &mut Instance, what: &str) -> Option<Status> {
     None
 }
 
+/// As [`me_only`], and in Model Exchange's `mode` (FMI 2's state machine:
+/// Event Mode after initialization and after fmi2EnterEventMode,
+/// Continuous-Time Mode after fmi2EnterContinuousTimeMode).
+fn me_in(i: &mut Instance, what: &str, mode: MeMode) -> Option<Status> {
+    if let Some(s) = me_only(i, what) {
+        return Some(s);
+    }
+    if i.me_mode != mode {
+        let hint = match mode {
+            MeMode::Event => "call fmi2EnterEventMode first",
+            MeMode::Continuous => "call fmi2EnterContinuousTimeMode first",
+        };
+        return Some(i.fail(&format!("{what} is not allowed in {}; {hint}", i.me_mode.name())));
+    }
+    None
+}
+
 #[no_mangle]
 pub extern "C" fn fmi2EnterEventMode(c: *mut c_void) -> Status {
-    with(c, |i| me_only(i, "fmi2EnterEventMode").unwrap_or(OK))
+    with(c, |i| {
+        if let Some(s) = me_in(i, "fmi2EnterEventMode", MeMode::Continuous) {
+            return s;
+        }
+        i.me_mode = MeMode::Event;
+        OK
+    })
 }
 
 #[no_mangle]
 pub extern "C" fn fmi2EnterContinuousTimeMode(c: *mut c_void) -> Status {
-    with(c, |i| me_only(i, "fmi2EnterContinuousTimeMode").unwrap_or(OK))
+    with(c, |i| {
+        if let Some(s) = me_in(i, "fmi2EnterContinuousTimeMode", MeMode::Event) {
+            return s;
+        }
+        i.me_mode = MeMode::Continuous;
+        OK
+    })
 }
 
 /// fmi2EventInfo.
@@ -609,7 +660,7 @@ pub struct EventInfo {
 #[no_mangle]
 pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventInfo) -> Status {
     with(c, |i| {
-        if let Some(s) = me_only(i, "fmi2NewDiscreteStates") {
+        if let Some(s) = me_in(i, "fmi2NewDiscreteStates", MeMode::Event) {
             return s;
         }
         if info.is_null() {
@@ -634,7 +685,7 @@ pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventI
 #[no_mangle]
 pub unsafe extern "C" fn fmi2CompletedIntegratorStep(c: *mut c_void, _no_set: c_int, enter_event: *mut c_int, terminate: *mut c_int) -> Status {
     with(c, |i| {
-        if let Some(s) = me_only(i, "fmi2CompletedIntegratorStep") {
+        if let Some(s) = me_in(i, "fmi2CompletedIntegratorStep", MeMode::Continuous) {
             return s;
         }
         // Nothing switches after a step: the relations stay held until the
@@ -671,7 +722,7 @@ pub extern "C" fn fmi2SetTime(c: *mut c_void, t: f64) -> Status {
 #[no_mangle]
 pub unsafe extern "C" fn fmi2SetContinuousStates(c: *mut c_void, x: *const f64, n: usize) -> Status {
     with(c, |i| {
-        if let Some(s) = me_only(i, "fmi2SetContinuousStates") {
+        if let Some(s) = me_in(i, "fmi2SetContinuousStates", MeMode::Continuous) {
             return s;
         }
         if n > 0 && x.is_null() {
@@ -998,7 +1049,16 @@ mod tests {
         assert!((z - 0.1).abs() < 1e-15, "x − 0.5 has changed sign: {z}");
         assert_eq!(fmi2GetEventIndicators(c, &mut z, 2), ERROR, "as many indicators as the description says");
         assert!(last_message().contains("2 values asked for, the model has 1"), "{}", last_message());
+        // FMI's state machine: an event iteration only in Event Mode, an
+        // integrator step and new states only in Continuous-Time Mode.
+        assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, ERROR);
+        assert!(last_message().contains("not allowed in Continuous-Time Mode; call fmi2EnterEventMode first"), "{}", last_message());
+        assert_eq!(fmi2EnterContinuousTimeMode(c), ERROR, "already there");
         assert_eq!(fmi2EnterEventMode(c), OK);
+        assert_eq!(unsafe { fmi2CompletedIntegratorStep(c, 1, &mut enter, &mut terminate) }, ERROR);
+        assert!(last_message().contains("not allowed in Event Mode; call fmi2EnterContinuousTimeMode first"), "{}", last_message());
+        assert_eq!(unsafe { fmi2SetContinuousStates(c, &0.6, 1) }, ERROR);
+        assert_eq!(fmi2EnterEventMode(c), ERROR, "already there");
         assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, OK);
         assert_eq!(info.new_discrete_states_needed, 1, "the relation switched: iterate");
         assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, OK);
