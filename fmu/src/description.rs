@@ -66,8 +66,9 @@ pub fn variables(c: &Compiled) -> Vec<FmuVar> {
         FmuVar { name: v.name.clone(), ty: v.ty, kind, output, unit: v.unit.as_deref().map(String::from), description: v.doc.as_deref().map(String::from) }
     };
     let exported = |i: usize| m.variables[i].ty != ScalarType::String;
+    let settable = |i: usize| vib_runtime::parameters::settable_id(m, VarId(i as u32)).is_ok();
     for (i, v) in m.variables.iter().enumerate() {
-        if exported(i) && v.variability == Variability::Parameter && c.parameter(&v.name).is_ok() {
+        if exported(i) && v.variability == Variability::Parameter && settable(i) {
             out.push(var(i, Kind::Parameter(VarId(i as u32), v.value.unwrap_or(0.0))));
         }
     }
@@ -77,7 +78,7 @@ pub fn variables(c: &Compiled) -> Vec<FmuVar> {
             continue;
         }
         match v.variability {
-            Variability::Parameter if c.parameter(&v.name).is_err() => out.push(var(i, Kind::Calculated(value))),
+            Variability::Parameter if !settable(i) => out.push(var(i, Kind::Calculated(value))),
             Variability::Constant => out.push(var(i, Kind::Constant(value))),
             _ => {}
         }
@@ -89,22 +90,25 @@ pub fn variables(c: &Compiled) -> Vec<FmuVar> {
         }
     }
     let sim = c.simulator();
+    let index: std::collections::HashMap<&str, usize> = m.variables.iter().enumerate().map(|(i, v)| (v.name.as_str(), i)).collect();
+    let roles = vib_runtime::parameters::StartRoles::of(&c.system);
     for (k, name) in sim.variable_names().enumerate() {
-        let Some(i) = m.variables.iter().position(|v| v.name == name) else { continue };
+        let Some(&i) = index.get(name) else { continue };
         if !exported(i) {
             continue;
         }
         let mut v = var(i, Kind::Variable(k, None));
         // An output is calculated: it has no start value of its own.
         if !v.output {
-            v.kind = Kind::Variable(k, settable_start(c, i, &given.start));
+            v.kind = Kind::Variable(k, settable_start(c, &roles, i, &given.start));
         }
         out.push(v);
     }
     // The states' derivatives, for Model Exchange.
+    let vr_of: std::collections::HashMap<String, usize> = out.iter().enumerate().map(|(vr, v)| (v.name.clone(), vr)).collect();
     for (k, s) in c.system.states.iter().enumerate() {
         let name = c.system.sym_name(*s);
-        if let Some(vr) = out.iter().position(|v| v.name == name) {
+        if let Some(&vr) = vr_of.get(&name) {
             out.push(FmuVar { name: format!("der({name})"), ty: ScalarType::Real, kind: Kind::Derivative(k, vr as u32), output: false, unit: None, description: None });
         }
     }
@@ -113,12 +117,13 @@ pub fn variables(c: &Compiled) -> Vec<FmuVar> {
 
 /// The start value of Real variable `i` that an importer may set: an
 /// initial value, or a guess the model gives explicitly.
-fn settable_start(c: &Compiled, i: usize, starts: &[f64]) -> Option<Start> {
+fn settable_start(c: &Compiled, roles: &vib_runtime::parameters::StartRoles, i: usize, starts: &[f64]) -> Option<Start> {
     let v = &c.model.variables[i];
     if v.ty != ScalarType::Real {
         return None;
     }
-    let (var, role) = c.start_value(&v.name).ok()?;
+    let var = VarId(i as u32);
+    let role = roles.role(&c.model, var).ok()?;
     let explicit = v.start.is_some() || v.start_value.is_some();
     (role == StartRole::Initial || explicit).then(|| Start { var, value: starts[i], role })
 }

@@ -50,11 +50,17 @@ impl std::error::Error for NotSettable {}
 /// Can `name` change at run time? Returns its id if so.
 pub fn settable(model: &FlatModel, name: &str) -> Result<VarId, NotSettable> {
     let i = model.variables.iter().position(|v| v.name == name).ok_or(NotSettable::Unknown)?;
-    let v = &model.variables[i];
+    let id = VarId(i as u32);
+    settable_id(model, id).map(|_| id)
+}
+
+/// Can variable `id` change at run time?
+pub fn settable_id(model: &FlatModel, id: VarId) -> Result<(), NotSettable> {
+    let v = model.var(id);
     match v.variability {
         Variability::Constant => Err(NotSettable::Constant),
         Variability::Parameter if v.structural => Err(NotSettable::Structural),
-        Variability::Parameter if v.value.is_some() => Ok(VarId(i as u32)),
+        Variability::Parameter if v.value.is_some() => Ok(()),
         _ => Err(NotSettable::NotAParameter),
     }
 }
@@ -99,19 +105,41 @@ impl std::error::Error for StartNotSettable {}
 pub fn start_role(model: &FlatModel, sys: &ReducedSystem, name: &str) -> Result<(VarId, StartRole), StartNotSettable> {
     let i = model.variables.iter().position(|v| v.name == name).ok_or(StartNotSettable::Unknown)?;
     let id = VarId(i as u32);
-    if matches!(model.variables[i].variability, Variability::Parameter | Variability::Constant) {
-        return Err(StartNotSettable::NotAVariable);
+    StartRoles::of(sys).role(model, id).map(|r| (id, r))
+}
+
+/// What every start value does, worked out once: for callers that ask
+/// about many variables (an FMU's model description asks about all).
+pub struct StartRoles {
+    initial: rustc_hash::FxHashSet<VarId>,
+    guesses: rustc_hash::FxHashSet<VarId>,
+}
+
+impl StartRoles {
+    pub fn of(sys: &ReducedSystem) -> StartRoles {
+        StartRoles {
+            initial: initial_values(sys).into_iter().collect(),
+            guesses: sys.initialization.unknowns.iter().filter(|s| s.order == 0).map(|s| s.var).collect(),
+        }
     }
-    if model.variables[i].external_input {
-        return Ok((id, StartRole::Input));
+
+    /// The role of variable `id`'s start value (see [`start_role`]).
+    pub fn role(&self, model: &FlatModel, id: VarId) -> Result<StartRole, StartNotSettable> {
+        let v = model.var(id);
+        if matches!(v.variability, Variability::Parameter | Variability::Constant) {
+            return Err(StartNotSettable::NotAVariable);
+        }
+        if v.external_input {
+            return Ok(StartRole::Input);
+        }
+        if self.initial.contains(&id) {
+            return Ok(StartRole::Initial);
+        }
+        if self.guesses.contains(&id) {
+            return Ok(StartRole::Guess);
+        }
+        Err(StartNotSettable::Unused)
     }
-    if initial_values(sys).contains(&id) {
-        return Ok((id, StartRole::Initial));
-    }
-    if sys.initialization.unknowns.contains(&Sym::new(id)) {
-        return Ok((id, StartRole::Guess));
-    }
-    Err(StartNotSettable::Unused)
 }
 
 /// The variables whose start value is an initial value: those the
