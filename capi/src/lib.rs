@@ -124,8 +124,11 @@ fn results_ref<'a>(r: *const VibResults) -> Option<&'a VibResults> {
 
 fn wrap(compiled: Compiled) -> *mut VibModel {
     let names = compiled.simulator().variable_names().map(|n| CString::new(n).unwrap_or_default()).collect();
-    let parameter_names =
-        compiled.model.variables.iter().filter(|v| compiled.parameter(&v.name).is_ok()).map(|v| CString::new(v.name.as_str()).unwrap_or_default()).collect();
+    let vars = &compiled.model.variables;
+    let parameter_names = (0..vars.len())
+        .filter(|i| vib_runtime::parameters::settable_id(&compiled.model, VarId(*i as u32)).is_ok())
+        .map(|i| CString::new(vars[i].name.as_str()).unwrap_or_default())
+        .collect();
     register(Box::new(VibModel { compiled, names, parameter_names, parameters: Vec::new(), starts: Vec::new() }))
 }
 
