@@ -22,8 +22,11 @@
 //! fmi2NewDiscreteStates they take their values at the current point, and
 //! `newDiscreteStatesNeeded` asks the importer to call again while that
 //! changes one (event iteration); fmi2CompletedIntegratorStep switches
-//! nothing. FMU states and directional derivatives return `fmi2Error` with
-//! a message.
+//! nothing. The instance follows FMI 2's Event / Continuous-Time modes.
+//! Top-level inputs are set at any time (held until set again), parameters
+//! and start values before initialization ends; `description.rs` says
+//! which value reference is what. String variables, FMU states and
+//! directional derivatives return `fmi2Error` with a message.
 
 use std::collections::HashSet;
 use std::ffi::{c_char, c_int, c_void, CStr, CString};

@@ -9,13 +9,16 @@
 //! Stages: [`simulate::Simulator::new`] lowers the reduced system once
 //! (the symbolic Jacobian, a register [`tape`] with parameter values left
 //! open, the [`init`] plan); [`simulate::Simulator::run`] fills in the
-//! run's parameter values ([`parameters`]), solves the initialization
+//! run's parameter and start values ([`parameters`]), solves the initialization
 //! block by block, and integrates with SUNDIALS IDA ([`ida`]; vendored
 //! SUNDIALS 7, static) — dense LU up to 64 unknowns, above that the
 //! [`sparse`] LU on faer. Events: relations are IDA root functions, held
 //! between events. [`exchange::Exchange`] evaluates the same tape for an
 //! FMU's Model Exchange (the importer integrates; relations held between
-//! events, switched by event iteration). [`Compiled`] bundles a flat
+//! events, switched by event iteration). [`linear`] and [`modal`] are the
+//! vibration analyses (state space, modes, frequency responses; the
+//! lowest modes of large models by shift-invert Arnoldi), [`sweep`] runs
+//! parameter grids in parallel. [`Compiled`] bundles a flat
 //! model and its reduced system for embedding: compile once, simulate many
 //! times, save and load as JSON.
 //!
