@@ -1,7 +1,7 @@
 //! The lowest modes of a large model without its dense state-space form:
 //! shift-invert Arnoldi on the sparse linearized DAE.
 //!
-//! In: a [`Linear`] with its [`Pencil`] (`F_x + λ F_x′` on the states,
+//! In: a [`Linear`] with its [`crate::linear::Pencil`] (`F_x + λ F_x′` on the states,
 //! `F_z` on the algebraic unknowns) and how many modes. Out: the modes
 //! nearest the shift, as [`crate::linear::modes`] reports them (ω_n, ζ, kind,
 //! shape), sorted by ω_n. The dense eigendecomposition of A costs O(n³)
