@@ -4,7 +4,7 @@
 //! `0 = lhs - rhs` as [`ExprId`]s in an [`ExprPool`], with every trivial
 //! equation from connection sets (`a = b`, `a = -b`, `a + b = 0`,
 //! `a = constant or parameter expression`) removed and its variable
-//! eliminated, and an [`AliasMap`] saying how each eliminated variable is
+//! eliminated, and the aliases ([`Dae::aliases`]) saying how each eliminated variable is
 //! computed, so that every user-visible name stays available.
 //!
 //! This stage must not change the solution of the system: it only removes
