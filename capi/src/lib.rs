@@ -616,6 +616,101 @@ mod tests {
         vib_model_free(model);
     }
 
+    /// One C API call of a random sequence.
+    #[derive(Clone, Debug)]
+    enum Call {
+        SetParameter(usize, f64),
+        SetStart(usize, f64),
+        GetStart(usize),
+        Simulate(f64, f64, f64, f64),
+        Start(f64, f64),
+        Advance(f64),
+        SetInput(usize, f64),
+        Get(usize),
+        Results(usize, usize),
+        Modes(usize),
+        FreeSession,
+        FreeResults,
+    }
+
+    const NAMES: [&str; 6] = ["springDamper.c", "mass.s", "mass.v", "u", "nope", "sd.c"];
+
+    fn call() -> impl proptest::strategy::Strategy<Value = Call> {
+        use proptest::prelude::*;
+        let number = prop_oneof![-5.0..5.0f64, Just(0.0), Just(f64::NAN), Just(f64::INFINITY), Just(1e300), Just(1e-300)];
+        let name = 0..NAMES.len();
+        prop_oneof![
+            (name.clone(), number.clone()).prop_map(|(n, x)| Call::SetParameter(n, x)),
+            (name.clone(), number.clone()).prop_map(|(n, x)| Call::SetStart(n, x)),
+            name.clone().prop_map(Call::GetStart),
+            (number.clone(), number.clone(), number.clone(), number.clone()).prop_map(|(a, b, c, d)| Call::Simulate(a, b, c, d)),
+            (number.clone(), number.clone()).prop_map(|(a, b)| Call::Start(a, b)),
+            number.clone().prop_map(Call::Advance),
+            (name.clone(), number).prop_map(|(n, x)| Call::SetInput(n, x)),
+            name.prop_map(Call::Get),
+            (0..30usize, 0..30usize).prop_map(|(r, c)| Call::Results(r, c)),
+            (0..4usize).prop_map(Call::Modes),
+            Just(Call::FreeSession),
+            Just(Call::FreeResults),
+        ]
+    }
+
+    /// Any sequence of C API calls with any numbers (NaN, huge, negative
+    /// times), unknown names, out-of-range indices, freed and NULL handles,
+    /// on Example 1 and on a model with an input, never panics: no call
+    /// leaves the internal-error message a caught panic becomes.
+    #[test]
+    fn random_call_sequences_never_panic() {
+        use proptest::prelude::*;
+        let sources = [CString::new(include_str!("../../examples/spring_mass_damper.vib")).unwrap(), CString::new(include_str!("../../tests/models/driven.vib")).unwrap()];
+        let config = ProptestConfig { cases: 48, failure_persistence: None, ..ProptestConfig::default() };
+        proptest!(config, |(which in 0..2usize, calls in proptest::collection::vec(call(), 1..20))| {
+            let model = vib_model_compile(sources[which].as_ptr(), std::ptr::null());
+            prop_assert!(!model.is_null());
+            let (mut session, mut results): (*mut VibSession, *mut VibResults) = (std::ptr::null_mut(), std::ptr::null_mut());
+            let names: Vec<CString> = NAMES.iter().map(|n| CString::new(*n).unwrap()).collect();
+            for k in &calls {
+                let (mut x, mut found) = (0.0, 0usize);
+                let (mut w, mut z) = ([0.0; 4], [0.0; 4]);
+                // SAFETY: every out pointer is a live local of the right size.
+                unsafe {
+                    match k {
+                        Call::SetParameter(n, v) => { vib_model_set_parameter(model, names[*n].as_ptr(), *v); }
+                        Call::SetStart(n, v) => { vib_model_set_start(model, names[*n].as_ptr(), *v); }
+                        Call::GetStart(n) => { vib_model_get_start(model, names[*n].as_ptr(), &mut x); }
+                        Call::Simulate(a, b, c, d) => {
+                            // Keep the runs short: at most 10^4 output points.
+                            if (b - a).abs() / c.abs().max(1e-300) <= 1e4 {
+                                vib_results_free(results);
+                                results = vib_simulate(model, *a, *b, *c, *d);
+                            }
+                        }
+                        Call::Start(a, b) => {
+                            vib_session_free(session);
+                            session = vib_session_start(model, *a, *b, 0.0);
+                        }
+                        Call::Advance(t) => { vib_session_advance(session, *t); }
+                        Call::SetInput(n, v) => { vib_session_set_input(session, names[*n].as_ptr(), *v); }
+                        Call::Get(n) => { vib_session_get(session, names[*n].as_ptr(), &mut x); }
+                        Call::Results(r, c) => {
+                            vib_results_value(results, *r, *c);
+                            vib_results_time(results, *r);
+                            vib_results_name(results, *c);
+                        }
+                        Call::Modes(n) => { vib_model_modes(model, *n, w.as_mut_ptr(), z.as_mut_ptr(), &mut found); }
+                        Call::FreeSession => vib_session_free(session),
+                        Call::FreeResults => vib_results_free(results),
+                    }
+                }
+                let message = unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned();
+                prop_assert!(!message.contains("internal error"), "{k:?}: {message} after {calls:?}");
+            }
+            vib_session_free(session);
+            vib_results_free(results);
+            vib_model_free(model);
+        });
+    }
+
     /// Example 1's mode and frequency response through the C API, against
     /// m x'' + c x' + k x = F: ω_n = √(k/m), ζ = c/(2√(km)), and
     /// G(jω) = 1/(k − mω² + jcω), derived here, with k set to 2000.
