@@ -131,7 +131,13 @@ fn mode_json(m: &Mode) -> serde_json::Value {
 }
 
 /// `vibc modes`.
-pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, count: Option<usize>, as_json: bool, plot: Option<PathBuf>) -> u8 {
+pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, count: Option<usize>, near: Option<f64>, as_json: bool, plot: Option<PathBuf>) -> u8 {
+    if let Some(w) = near {
+        if !(w.is_finite() && w >= 0.0) {
+            eprintln!("error: --near must be a frequency in rad/s, not negative (it is {w})");
+            return 2;
+        }
+    }
     if let Some(code) = crate::plot::check_extension(plot.as_deref()) {
         return code;
     }
@@ -142,13 +148,16 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, count: Option<
     // Up to 64 states, every mode from the dense eigendecomposition of A;
     // above, the lowest ones by shift-invert Arnoldi on the sparse system.
     let dense = lin.a.nrows() == lin.states.len();
+    let count = count.unwrap_or(match (near, dense) {
+        (Some(_), _) => DEFAULT_NEAR_MODES,
+        (None, true) => usize::MAX,
+        (None, false) => DEFAULT_SPARSE_MODES,
+    });
+    let w = near.unwrap_or(0.0);
     let found = if dense {
-        linear::modes(&lin).map(|mut m| {
-            m.truncate(count.unwrap_or(usize::MAX));
-            m
-        })
+        linear::modes(&lin).map(|m| vib_runtime::modal::nearest(m, count, w))
     } else {
-        vib_runtime::modal::lowest_modes(&lin, count.unwrap_or(DEFAULT_SPARSE_MODES))
+        vib_runtime::modal::modes_near(&lin, count, w)
     };
     let modes = match found {
         Ok(m) => m,
@@ -159,8 +168,10 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, count: Option<
     };
     let mut text = String::new();
     if as_json {
-        let report = json!({ "states": lin.states.len(), "time": lin.time, "method": if dense { "dense" } else { "shift-invert Arnoldi" }, "modes": modes.iter().map(mode_json).collect::<Vec<_>>() });
+        let report = json!({ "states": lin.states.len(), "time": lin.time, "method": if dense { "dense" } else { "shift-invert Arnoldi" }, "near": near, "modes": modes.iter().map(mode_json).collect::<Vec<_>>() });
         say!(text, "{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+    } else if let Some(w) = near {
+        say!(text, "the {} modes nearest {w} rad/s, of {} states{}, about t = {}:", modes.len(), lin.states.len(), if dense { "" } else { " (shift-invert Arnoldi)" }, lin.time);
     } else if dense {
         say!(text, "{} modes of {} states, about t = {}:", modes.len(), lin.states.len(), lin.time);
     } else {
@@ -200,6 +211,8 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, count: Option<
 /// How many modes `vibc modes` computes, by default, of a model too large
 /// for the dense eigendecomposition.
 const DEFAULT_SPARSE_MODES: usize = 20;
+/// How many modes `vibc modes --near W` reports by default.
+const DEFAULT_NEAR_MODES: usize = 10;
 /// How many entries of a mode shape the text output shows.
 const SHAPE_ENTRIES: usize = 12;
 

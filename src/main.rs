@@ -75,6 +75,10 @@ enum Command {
         /// linearized system).
         #[arg(long, value_name = "N")]
         count: Option<usize>,
+        /// The modes nearest this natural frequency (rad/s), however high
+        /// (default --count 10).
+        #[arg(long, value_name = "W")]
+        near: Option<f64>,
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
@@ -297,7 +301,7 @@ fn run(cli: Cli) -> u8 {
     match cli.command {
         Command::Run { input, out, plot, vars, stats, experiment } => simulate(&input, out, plot, &vars, stats, experiment),
         Command::Linearize { input, inputs, outputs, at, json, experiment } => analysis::linearize(&input, experiment, &inputs, &outputs, &at, json),
-        Command::Modes { input, at, count, json, plot, experiment } => analysis::modes(&input, experiment, &at, count, json, plot),
+        Command::Modes { input, at, count, near, json, plot, experiment } => analysis::modes(&input, experiment, &at, count, near, json, plot),
         Command::Freqresp { input, u, y, from, to, points, linear, at, out, plot, json, experiment } => {
             analysis::freqresp(&input, experiment, &u, &y, (from, to, points, linear), &at, out, plot, json)
         }

@@ -332,6 +332,20 @@ fn linearize_modes_and_freqresp() {
         assert!((m["omega_n"].as_f64().unwrap() - w).abs() < 1e-8 * w, "mode {}: {m} against {w}", j + 1);
         assert_eq!(m["zeta"].as_f64(), Some(0.0), "undamped");
     }
+    // The two nearest 30 rad/s, by the same closed form.
+    let (code, out, err) = vibc(&["modes", "examples/mass_chain.vib", "--set", "N=100", "--set", "damping=0", "--near", "30", "--count", "2", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let omega = |j: usize| 2.0 * 1000f64.sqrt() * ((2 * j - 1) as f64 * std::f64::consts::PI / 402.0).sin();
+    let mut nearest: Vec<f64> = (1..=100).map(omega).collect();
+    nearest.sort_by(|a, b| (a - 30.0).abs().total_cmp(&(b - 30.0).abs()));
+    nearest.truncate(2);
+    nearest.sort_by(f64::total_cmp);
+    let found = v["modes"].as_array().expect("modes");
+    assert_eq!(found.len(), 2);
+    for (m, w) in found.iter().zip(&nearest) {
+        assert!((m["omega_n"].as_f64().unwrap() - w).abs() < 1e-8 * w, "{m} against {w}");
+    }
     let (code, out, err) = vibc(&["modes", "examples/mass_chain.vib", "--set", "N=100", "--count", "2"]);
     assert_eq!(code, 0, "{err}");
     assert!(out.starts_with("the 2 lowest modes of 200 states (shift-invert Arnoldi"), "{out}");

@@ -28,35 +28,54 @@ const LOOSE_TOLERANCE: f64 = 1e-6;
 /// iteration stopped before they converged (its basis is capped at
 /// `20·count + 100` vectors).
 pub fn lowest_modes(lin: &Linear, count: usize) -> Result<Vec<Mode>, String> {
+    modes_near(lin, count, 0.0)
+}
+
+/// The `count` modes whose natural frequencies are nearest `near` rad/s
+/// (the shift is σ = j·near, so the iteration converges to the modes
+/// around it however high it is), sorted by ω_n. `near = 0` gives the
+/// lowest modes.
+pub fn modes_near(lin: &Linear, count: usize, near: f64) -> Result<Vec<Mode>, String> {
     let ns = lin.states.len();
     if count == 0 || ns == 0 {
         return Ok(Vec::new());
     }
+    if !(near.is_finite() && near >= 0.0) {
+        return Err(format!("the frequency to look near must be finite and not negative (it is {near})"));
+    }
     let lu = PencilLu::new(&lin.pencil).ok_or("the linearized system has no perfect matching: its modes cannot be computed")?;
     let n = lu.size();
-    let (sigma, lu) = factor_near_zero(lu, lin)?;
+    let (sigma, lu) = factor_near(lu, lin, near)?;
     let mut op = Operator { lin, lu };
     // A mode is a pair of eigenvalues (or one, for a first-order state):
     // two per mode, and a pair more so that a pair is not cut in half.
     let want = (2 * count + 2).min(ns);
     let ritz = arnoldi(&mut op, want, n.min(20 * count + 100));
     let (lambdas, vectors): (Vec<c64>, Vec<Vec<c64>>) =
-        ritz.into_iter().filter(|(theta, _)| theta.norm() > 0.0).map(|(theta, v)| (c64::new(sigma, 0.0) + c64::new(1.0, 0.0) / theta, v[..ns].to_vec())).unzip();
-    let mut modes = classify(lin, &lambdas, &vectors);
-    modes.truncate(count);
-    Ok(modes)
+        ritz.into_iter().filter(|(theta, _)| theta.norm() > 0.0).map(|(theta, v)| (sigma + c64::new(1.0, 0.0) / theta, v[..ns].to_vec())).unzip();
+    Ok(nearest(classify(lin, &lambdas, &vectors), count, near))
 }
 
-/// `J + σE` factorized at σ = 0, or slightly off zero when that is singular
-/// (a rigid-body mode or an integrator has λ = 0 exactly).
-fn factor_near_zero(mut lu: PencilLu, lin: &Linear) -> Result<(f64, PencilLu), String> {
-    // The shifts off zero scale with the pencil's entries, so that they
+/// The `count` modes with ω_n nearest `near`, sorted by ω_n.
+pub fn nearest(mut modes: Vec<Mode>, count: usize, near: f64) -> Vec<Mode> {
+    modes.sort_by(|a, b| (a.omega_n - near).abs().total_cmp(&(b.omega_n - near).abs()));
+    modes.truncate(count);
+    modes.sort_by(|a, b| a.omega_n.total_cmp(&b.omega_n));
+    modes
+}
+
+/// `J + σE` factorized at σ = j·near, or slightly off it when that is
+/// singular (a rigid-body mode or an integrator has λ = 0 exactly; an
+/// undamped mode at `near` has λ = j·near).
+fn factor_near(mut lu: PencilLu, lin: &Linear, near: f64) -> Result<(c64, PencilLu), String> {
+    // The shifts off it scale with the pencil's entries, so that they
     // are small against every mode's |λ| but not below rounding.
     let big = lin.pencil.entries.iter().map(|e| e.2.abs().max(e.3.abs())).fold(0.0, f64::max).max(1.0);
-    for sigma in [0.0, -1e-6 * big.sqrt(), 1e-6 * big.sqrt()] {
+    let delta = 1e-6 * big.sqrt().max(near);
+    for sigma in [c64::new(0.0, near), c64::new(-delta, near), c64::new(delta, near + delta)] {
         let ones = vec![c64::new(1.0, 0.0); lu.size()];
         let mut probe = vec![c64::new(0.0, 0.0); lu.size()];
-        if lu.factor_at(&lin.pencil, c64::new(sigma, 0.0)) && lu.solve(&ones, &mut probe) {
+        if lu.factor_at(&lin.pencil, sigma) && lu.solve(&ones, &mut probe) {
             return Ok((sigma, lu));
         }
     }
@@ -221,6 +240,29 @@ mod tests {
                 assert!((x - e).abs() < 1e-6, "mode {} at mass {}: {x} against {e}", j + 1, i + 1);
             }
         }
+    }
+
+    /// Modes far up the spectrum, found by shifting to them: the three
+    /// nearest 20 rad/s of the 500-mass chain are ω_j of the closed form
+    /// for the three j whose ω_j are nearest 20 rad/s.
+    #[test]
+    fn modes_near_a_frequency_are_the_closed_forms_nearest_it() {
+        let (n, k) = (500usize, 1000.0f64);
+        let c = chain(n, 0.5);
+        let lin = linearize_sparse(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        let omega = |j: usize| 2.0 * k.sqrt() * ((2 * j - 1) as f64 * std::f64::consts::PI / (2.0 * (2 * n + 1) as f64)).sin();
+        let mut by_distance: Vec<usize> = (1..=n).collect();
+        by_distance.sort_by(|a, b| (omega(*a) - 20.0).abs().total_cmp(&(omega(*b) - 20.0).abs()));
+        let mut expected: Vec<f64> = by_distance[..3].iter().map(|j| omega(*j)).collect();
+        expected.sort_by(f64::total_cmp);
+        assert!(expected[0] > 19.0 && expected[2] < 21.0, "{expected:?}");
+        let modes = modes_near(&lin, 3, 20.0).expect("modes");
+        assert_eq!(modes.len(), 3);
+        for (m, w) in modes.iter().zip(&expected) {
+            assert!((m.omega_n - w).abs() < 1e-8 * w, "ω = {} against {w}", m.omega_n);
+            assert_eq!(m.kind, ModeKind::Oscillatory);
+        }
+        assert!(modes_near(&lin, 3, -1.0).is_err());
     }
 
     /// On a model small enough for both, the sparse iteration finds the
