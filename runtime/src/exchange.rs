@@ -28,9 +28,9 @@
 //! message.
 
 use crate::simulate::{column_value, Column, Experiment, Inputs, Simulator};
-use vib_compiler::flatten::flat::VarId;
 use crate::sparse::{FactorError, SparseFactor};
 use crate::tape::Tape;
+use vib_compiler::flatten::flat::VarId;
 
 /// The programs of the Exchange's tape.
 const RESIDUALS: usize = 0;
