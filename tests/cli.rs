@@ -431,22 +431,15 @@ fn sweep_example1_amplitude_and_errors() {
 
     // The same as JSON, with a second parameter (a line per value in the plot).
     let json = dir.join("sweep.json");
-    let (code, _, err) = vibc(&[
-        "sweep",
-        "examples/spring_mass_damper.vib",
-        "--param",
-        "source.f=0.5,2.5",
-        "--param",
-        "springDamper.d=100,200",
-        "--metric",
-        "amplitude(mass.s, 3)",
-        "--out",
-        json.to_str().expect("utf-8 path"),
-        "--plot",
-        svg.to_str().expect("utf-8 path"),
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("written")).expect("JSON");
+    let sweep_json = |args: &[&str]| -> serde_json::Value {
+        let mut all = vec!["sweep"];
+        all.extend(args);
+        all.extend(["--out", json.to_str().expect("utf-8 path"), "--plot", svg.to_str().expect("utf-8 path")]);
+        let (code, out, err) = vibc(&all);
+        assert_eq!(code, 0, "{out}{err}");
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("written")).expect("JSON")
+    };
+    let v = sweep_json(&["examples/spring_mass_damper.vib", "--param", "source.f=0.5,2.5", "--param", "springDamper.d=100,200", "--metric", "amplitude(mass.s, 3)"]);
     assert_eq!(v["model"], "SpringMassDamper");
     assert_eq!(v["parameters"], serde_json::json!(["source.f", "springDamper.d"]));
     assert_eq!(v["metrics"], serde_json::json!(["amplitude(mass.s, 3)"]));
@@ -462,24 +455,7 @@ fn sweep_example1_amplitude_and_errors() {
     }
 
     // Start values are swept too: x(0.3) from x(0) = −0.02 and 0.03.
-    let (code, _, err) = vibc(&[
-        "sweep",
-        "examples/spring_mass_damper.vib",
-        "--param",
-        "mass.s.start=-0.02,0.03",
-        "--metric",
-        "final(mass.s)",
-        "--stop-time",
-        "0.3",
-        "--tol",
-        "1e-9",
-        "--out",
-        json.to_str().expect("utf-8 path"),
-        "--plot",
-        svg.to_str().expect("utf-8 path"),
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("written")).expect("JSON");
+    let v = sweep_json(&["examples/spring_mass_damper.vib", "--param", "mass.s.start=-0.02,0.03", "--metric", "final(mass.s)", "--stop-time", "0.3", "--tol", "1e-9"]);
     for (row, x0) in v["rows"].as_array().expect("rows").iter().zip([-0.02, 0.03]) {
         let exact = example1(1000.0, x0, 0.01)(0.3);
         let got = row["metrics"][0].as_f64().expect("a number");
@@ -492,12 +468,7 @@ fn sweep_example1_amplitude_and_errors() {
     // A structural parameter, the number of masses, compiled again per
     // value: heavily damped, the chain settles to its static deflection,
     // the end N·F/k (F = 10 N, k = 1000 N/m).
-    let (code, out, err) = vibc(&[
-        "sweep", "examples/mass_chain.vib", "--set", "damping=200", "--param", "N=1,2,4", "--metric", "final(pull.flange.s)", "--tol", "1e-8",
-        "--out", json.to_str().expect("utf-8 path"), "--plot", svg.to_str().expect("utf-8 path"),
-    ]);
-    assert_eq!(code, 0, "{out}{err}");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("written")).expect("JSON");
+    let v = sweep_json(&["examples/mass_chain.vib", "--set", "damping=200", "--param", "N=1,2,4", "--metric", "final(pull.flange.s)", "--tol", "1e-8"]);
     for (row, n) in v["rows"].as_array().expect("rows").iter().zip([1.0, 2.0, 4.0]) {
         let got = row["metrics"][0].as_f64().expect("a number");
         assert!((got - n * 0.01).abs() < 1e-6, "N = {n}: the end at {got}, statics {}", n * 0.01);
