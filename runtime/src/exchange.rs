@@ -124,8 +124,8 @@ impl Exchange {
         // No relation is decided in advance (IDA decides `time > c` for
         // c before the start): the importer moves time, and the number of
         // event indicators must not depend on the start time.
-        let inputs = Inputs::of(low.model, low.template, &values, f64::NEG_INFINITY, &groups);
-        let tape = low.template.specialize(&values, f64::NEG_INFINITY, Some(groups));
+        let inputs = Inputs::of(low.model, &values);
+        let tape = low.template.specialize_live(&values, f64::NEG_INFINITY, Some(groups), &Inputs::vars(&inputs));
         let mut exchange = Exchange {
             ns,
             tape,
@@ -199,8 +199,7 @@ impl Exchange {
     /// held; the unknowns are solved again).
     pub fn set_input(&mut self, var: VarId, x: f64) -> Result<(), String> {
         let Some(inputs) = &mut self.inputs else { return Err("the model has no inputs".into()) };
-        if let Some(tape) = inputs.set(var, x, &self.tape)? {
-            self.tape = tape;
+        if inputs.set(var, x, &mut self.tape)? {
             self.moved();
             self.refactor = true;
         }

@@ -393,8 +393,8 @@ impl<'m> Simulator<'m> {
         }
         let shown: Vec<u32> = columns.iter().filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None }).collect();
         let groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
-        let inputs = Inputs::of(self.model, &self.template, &values, exp.start, &groups);
-        let tape = self.template.specialize(&values, exp.start, Some(groups));
+        let inputs = Inputs::of(self.model, &values);
+        let tape = self.template.specialize_live(&values, exp.start, Some(groups), &Inputs::vars(&inputs));
         let problem = Problem { n, ns, tape, residuals: self.residual_regs.clone(), jacobian: self.jacobian.clone(), matching: self.matching.clone() };
         let fail = |error: IdaError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
         // Consistent start: the initialization system (fixed starts, initial
@@ -500,49 +500,44 @@ pub struct Session {
     inputs: Option<Inputs>,
 }
 
-/// What changing an input needs: the tape template and the values it was
-/// specialized with (an input is one of them, folded into the tape), so
-/// that the tape can be specialized again with the new value.
+/// A model's top-level inputs during a run: live values on the tape
+/// ([`Tape::specialize_live`]), which the owner changes as it goes.
 pub(crate) struct Inputs {
-    template: Tape,
-    loads: Vec<f64>,
-    t0: f64,
-    groups: Vec<Vec<u32>>,
-    /// The top-level `input` variables.
-    vars: Vec<VarId>,
+    /// The top-level `input` variables and their current values.
+    values: Vec<(VarId, f64)>,
 }
 
 impl Inputs {
-    /// For a model with top-level inputs (`None` without: nothing to keep).
-    pub(crate) fn of(model: &FlatModel, template: &Tape, loads: &[f64], t0: f64, groups: &[Vec<u32>]) -> Option<Inputs> {
-        let vars: Vec<VarId> = (0..model.variables.len()).filter(|i| model.variables[*i].external_input).map(|i| VarId(i as u32)).collect();
-        (!vars.is_empty()).then(|| Inputs { template: template.clone(), loads: loads.to_vec(), t0, groups: groups.to_vec(), vars })
+    /// For a model with top-level inputs (`None` without), at the values
+    /// the run starts with (`loads`, per flat variable).
+    pub(crate) fn of(model: &FlatModel, loads: &[f64]) -> Option<Inputs> {
+        let values: Vec<(VarId, f64)> =
+            (0..model.variables.len()).filter(|i| model.variables[*i].external_input).map(|i| (VarId(i as u32), loads.get(i).copied().unwrap_or(f64::NAN))).collect();
+        (!values.is_empty()).then_some(Inputs { values })
     }
 
-    /// The tape with input `var` at `x`, the relations held as in `old`;
-    /// `None` if the value does not change.
-    pub(crate) fn set(&mut self, var: VarId, x: f64, old: &Tape) -> Result<Option<Tape>, String> {
-        if !self.vars.contains(&var) {
-            return Err("not an input of the model".into());
-        }
+    /// The inputs' variables, to keep live when specializing the tape.
+    pub(crate) fn vars(inputs: &Option<Inputs>) -> Vec<VarId> {
+        inputs.as_ref().map(|i| i.values.iter().map(|(v, _)| *v).collect()).unwrap_or_default()
+    }
+
+    /// Sets input `var` to `x` on `tape`; whether the value changed.
+    pub(crate) fn set(&mut self, var: VarId, x: f64, tape: &mut Tape) -> Result<bool, String> {
+        let Some(slot) = self.values.iter_mut().find(|(v, _)| *v == var) else { return Err("not an input of the model".into()) };
         if !x.is_finite() {
             return Err(format!("the input value {x} is not finite"));
         }
-        if self.loads[var.0 as usize] == x {
-            return Ok(None);
+        if slot.1 == x {
+            return Ok(false);
         }
-        self.loads[var.0 as usize] = x;
-        // The same start time as before, so the same time relations are
-        // decided and the root functions stay the same.
-        let mut tape = self.template.specialize(&self.loads, self.t0, Some(self.groups.clone()));
-        tape.modes = old.modes.clone();
-        tape.held = old.held;
-        Ok(Some(tape))
+        slot.1 = x;
+        tape.set_input(var, x);
+        Ok(true)
     }
 
     /// The current value of input `var`.
     pub(crate) fn value(&self, var: VarId) -> Option<f64> {
-        self.vars.contains(&var).then(|| self.loads[var.0 as usize])
+        self.values.iter().find(|(v, _)| *v == var).map(|(_, x)| *x)
     }
 }
 
@@ -616,26 +611,23 @@ impl Session {
     }
 
     /// Sets a top-level `input` of the model to `x` from now on (held
-    /// until set again, as a co-simulation master's zero-order hold). A
-    /// change is a discontinuity: the integration restarts here from
-    /// consistent values, as at an event.
+    /// until set again, as a co-simulation master's zero-order hold): a
+    /// live value on the tape, changed in place. A change is a
+    /// discontinuity: the integration restarts here from consistent
+    /// values, as at an event.
     pub fn set_input(&mut self, var: VarId, x: f64) -> Result<(), String> {
         let Some(inputs) = &mut self.inputs else { return Err("the model has no inputs".into()) };
         let stop = self.stop;
         match &mut self.engine {
             Engine::Integrated(ida) => {
                 let t = ida.time();
-                let Some(tape) = inputs.set(var, x, &ida.problem().tape)? else { return Ok(()) };
-                ida.problem().tape = tape;
+                if !inputs.set(var, x, &mut ida.problem().tape)? {
+                    return Ok(());
+                }
                 let tout1 = t + (1e-6 * (1.0 + t.abs())).min((stop - t).max(1e-12));
                 ida.restart(tout1).map_err(|e| e.to_string())
             }
-            Engine::Explicit(p, _) => {
-                if let Some(tape) = inputs.set(var, x, &p.tape)? {
-                    p.tape = tape;
-                }
-                Ok(())
-            }
+            Engine::Explicit(p, _) => inputs.set(var, x, &mut p.tape).map(|_| ()),
         }
     }
 

@@ -25,6 +25,9 @@ pub enum Source {
 #[derive(Clone, Debug)]
 enum Op {
     Const(f64),
+    /// A top-level input's current value: not folded, so that
+    /// [`Tape::set_input`] changes it in place between evaluations.
+    Input(f64),
     Load(Source),
     Time,
     Add(u32, u32),
@@ -66,6 +69,8 @@ pub struct Tape {
     /// Hold the event relations at `modes` (during integration), or
     /// evaluate them (at initialization and events).
     pub held: bool,
+    /// The ops holding each live input's value (see [`Tape::specialize_live`]).
+    inputs: Vec<(VarId, usize)>,
 }
 
 impl Tape {
@@ -168,7 +173,7 @@ impl Tape {
         let group_roots: Vec<Vec<u32>> = groups.iter().map(|g| g.iter().map(|e| slot_of[e]).collect()).collect();
         let active: Vec<usize> = (0..relations.len()).collect();
         let programs = Vec::new();
-        Tape { ops, regs, slot_of, relations, relation_of, programs, group_roots, active, modes, held: false }
+        Tape { ops, regs, slot_of, relations, relation_of, programs, group_roots, active, modes, held: false, inputs: Vec::new() }
     }
 
     /// A runnable tape: `values[v]` for every `Source::Var(v)` load,
@@ -176,10 +181,24 @@ impl Tape {
     /// `t0` folded too, and the programs built — for `groups` (register
     /// lists) when given, else for the template's groups.
     pub fn specialize(&self, values: &[f64], t0: f64, groups: Option<Vec<Vec<u32>>>) -> Tape {
+        self.specialize_live(values, t0, groups, &[])
+    }
+
+    /// As [`Tape::specialize`], with the loads of `live` variables (a
+    /// model's top-level inputs) kept as values [`Tape::set_input`] can
+    /// change during the run, instead of constants folded in.
+    pub fn specialize_live(&self, values: &[f64], t0: f64, groups: Option<Vec<Vec<u32>>>, live: &[VarId]) -> Tape {
         let mut t = self.clone();
-        for op in t.ops.iter_mut() {
+        for (i, op) in t.ops.iter_mut().enumerate() {
             if let Op::Load(Source::Var(v)) = op {
-                *op = Op::Const(values.get(v.0 as usize).copied().unwrap_or(f64::NAN));
+                let x = values.get(v.0 as usize).copied().unwrap_or(f64::NAN);
+                if live.contains(v) {
+                    t.inputs.push((*v, i));
+                    t.regs[i] = x;
+                    *op = Op::Input(x);
+                } else {
+                    *op = Op::Const(x);
+                }
             }
         }
         if let Some(g) = groups {
@@ -195,6 +214,21 @@ impl Tape {
         }
         t.programs = build_programs(&t.ops, &t.relations, &t.relation_of, &t.active, &t.group_roots);
         t
+    }
+
+    /// Sets live input `v` (see [`Tape::specialize_live`]) to `x` for the
+    /// following evaluations; false if `v` is not a live input here (it
+    /// appears in no equation, say).
+    pub fn set_input(&mut self, v: VarId, x: f64) -> bool {
+        let mut found = false;
+        for &(w, i) in &self.inputs {
+            if w == v {
+                self.ops[i] = Op::Input(x);
+                self.regs[i] = x;
+                found = true;
+            }
+        }
+        found
     }
 
     /// The register lists of the template's groups (to choose from).
@@ -387,6 +421,7 @@ fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bo
         Op::Load(Source::Value(v)) => *v,
         // Filled in by `specialize`; a template is never run.
         Op::Load(Source::Var(_)) => f64::NAN,
+        Op::Input(x) => *x,
         Op::Time => t,
         Op::Add(a, b) => r(a) + r(b),
         Op::Sub(a, b) => r(a) - r(b),
@@ -445,7 +480,7 @@ fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
         }
         let foldable = match &ops[i] {
             Op::Const(_) => true,
-            Op::Load(_) | Op::Time => false,
+            Op::Load(_) | Op::Time | Op::Input(_) => false,
             Op::Cmp(..) if relation_of[i] != u32::MAX => false,
             op => all_args(op, |a| constant[a as usize]),
         };
@@ -472,8 +507,9 @@ fn build_programs(ops: &[Op], relations: &[(usize, Cmp, u32, u32)], relation_of:
             if std::mem::replace(&mut seen[i as usize], stamp) == stamp {
                 continue;
             }
-            // Constants are in their registers already.
-            if !matches!(ops[i as usize], Op::Const(_)) {
+            // Constants and live inputs are in their registers already
+            // (`Tape::set_input` writes an input's register).
+            if !matches!(ops[i as usize], Op::Const(_) | Op::Input(_)) {
                 program.push(i);
             }
             each_arg(&ops[i as usize], |a| stack.push(a));
@@ -528,7 +564,7 @@ fn drop_identities(ops: &mut [Op]) {
 /// Calls `f` on each register an op reads, mutably.
 fn each_arg_mut(op: &mut Op, mut f: impl FnMut(&mut u32)) {
     match op {
-        Op::Const(_) | Op::Load(_) | Op::Time => {}
+        Op::Const(_) | Op::Load(_) | Op::Time | Op::Input(_) => {}
         Op::Neg(a) | Op::Not(a) | Op::Copy(a) => f(a),
         Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Div(a, b) | Op::Pow(a, b) | Op::Cmp(_, a, b) | Op::And(a, b) | Op::Or(a, b) => {
             f(a);
@@ -548,7 +584,7 @@ fn each_arg_mut(op: &mut Op, mut f: impl FnMut(&mut u32)) {
 #[inline]
 fn each_arg(op: &Op, mut f: impl FnMut(u32)) {
     match op {
-        Op::Const(_) | Op::Load(_) | Op::Time => {}
+        Op::Const(_) | Op::Load(_) | Op::Time | Op::Input(_) => {}
         Op::Neg(a) | Op::Not(a) | Op::Copy(a) => f(*a),
         Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Div(a, b) | Op::Pow(a, b) | Op::Cmp(_, a, b) | Op::And(a, b) | Op::Or(a, b) => {
             f(*a);
