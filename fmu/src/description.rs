@@ -160,7 +160,7 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: b
     );
     let vars = variables(c);
     if me {
-        x += &format!("  <ModelExchange modelIdentifier=\"{}\" canNotUseMemoryManagementFunctions=\"true\"/>\n", xml_escape(model_identifier));
+        x += &format!("  <ModelExchange modelIdentifier=\"{}\" canNotUseMemoryManagementFunctions=\"true\" providesDirectionalDerivative=\"true\"/>\n", xml_escape(model_identifier));
     }
     if cs {
         x += &format!("  <CoSimulation modelIdentifier=\"{}\" canHandleVariableCommunicationStepSize=\"true\" canBeInstantiatedOnlyOncePerProcess=\"false\" canNotUseMemoryManagementFunctions=\"true\"/>\n", xml_escape(model_identifier));

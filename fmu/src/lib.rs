@@ -25,8 +25,10 @@
 //! nothing. The instance follows FMI 2's Event / Continuous-Time modes.
 //! Top-level inputs are set at any time (held until set again), parameters
 //! and start values before initialization ends; `description.rs` says
-//! which value reference is what. String variables, FMU states and
-//! directional derivatives return `fmi2Error` with a message.
+//! which value reference is what. Model Exchange's directional
+//! derivatives are analytic with respect to the states (the Exchange's
+//! Jacobian), by central differences otherwise. String variables and FMU
+//! states return `fmi2Error` with a message.
 
 use std::collections::HashSet;
 use std::ffi::{c_char, c_int, c_void, CStr, CString};
@@ -785,6 +787,138 @@ pub extern "C" fn fmi2GetEventIndicators(c: *mut c_void, z: *mut f64, n: usize) 
     copy_out(c, "fmi2GetEventIndicators", z, n, |x| x.event_indicators())
 }
 
+/// A known of a directional derivative: a state (with the sign of the
+/// variable that names it) or a top-level input.
+enum Known {
+    State(usize, f64),
+    Input(VarId),
+}
+
+/// What the importer asks for, resolved: the knowns with their seeds.
+fn directional_knowns(i: &Instance, ex: &Exchange, refs: &[u32], seeds: &[f64]) -> Result<Vec<(Known, f64)>, String> {
+    refs.iter()
+        .zip(seeds)
+        .map(|(&r, &d)| {
+            let var = i.vars.get(r as usize).ok_or_else(|| format!("unknown value reference {r}"))?;
+            let known = match &var.kind {
+                Kind::Variable(col, _) => ex.state_of_variable(*col).map(|(s, sign)| Known::State(s, sign)),
+                Kind::Input(v, _) => Some(Known::Input(*v)),
+                _ => None,
+            };
+            known.map(|k| (k, d)).ok_or_else(|| format!("`{}` is neither a state nor an input: directional derivatives are with respect to those", var.name))
+        })
+        .collect()
+}
+
+/// The unknowns' values at the Exchange's point (derivatives, variables,
+/// or a parameter's fixed value).
+fn unknown_values(i: &Instance, ex: &mut Exchange, refs: &[u32]) -> Result<Vec<f64>, String> {
+    let derivatives = ex.derivatives()?.to_vec();
+    let values = ex.values()?.to_vec();
+    refs.iter()
+        .map(|&r| {
+            let var = i.vars.get(r as usize).ok_or_else(|| format!("unknown value reference {r}"))?;
+            match &var.kind {
+                Kind::Derivative(k, _) => derivatives.get(*k).copied(),
+                Kind::Variable(col, _) => values.get(*col).copied(),
+                Kind::Parameter(..) | Kind::Calculated(_) | Kind::Constant(_) | Kind::Input(..) => Some(0.0),
+            }
+            .ok_or_else(|| format!("`{}` cannot be evaluated", var.name))
+        })
+        .collect()
+}
+
+/// Model Exchange's directional derivatives: analytic when the knowns are
+/// states and every unknown is a derivative or an unknown of the system
+/// (−(∂F/∂w)⁻¹ (∂F/∂x) dx from the tape's Jacobian); otherwise (inputs
+/// among the knowns, observed variables among the unknowns) by a central
+/// difference along the seed direction.
+fn directional(i: &mut Instance, unknown: &[u32], known: &[u32], seeds: &[f64]) -> Result<Vec<f64>, String> {
+    let mut ex = i.exchange.take().ok_or("not initialized")?;
+    let result = directional_on(i, &mut ex, unknown, known, seeds);
+    i.exchange = Some(ex);
+    result
+}
+
+fn directional_on(i: &Instance, ex: &mut Exchange, unknown: &[u32], known: &[u32], seeds: &[f64]) -> Result<Vec<f64>, String> {
+    let knowns = directional_knowns(i, ex, known, seeds)?;
+    let ns = ex.states().len();
+    let mut dx = vec![0.0; ns];
+    let mut analytic = true;
+    for (k, d) in &knowns {
+        match k {
+            Known::State(s, sign) => dx[*s] += sign * d,
+            Known::Input(_) => analytic = false,
+        }
+    }
+    if analytic {
+        let dw = ex.directional_derivatives(&dx)?;
+        let exact: Option<Vec<f64>> = unknown
+            .iter()
+            .map(|&r| match &i.vars.get(r as usize)?.kind {
+                Kind::Derivative(k, _) => dw.get(*k).copied(),
+                Kind::Variable(col, _) => ex.variable_derivative(*col, &dx, &dw),
+                Kind::Parameter(..) | Kind::Calculated(_) | Kind::Constant(_) | Kind::Input(..) => Some(0.0),
+            })
+            .collect();
+        if let Some(d) = exact {
+            return Ok(d);
+        }
+    }
+    // Central differences along the seed: states x ± h dx, inputs u ± h du.
+    let x0 = ex.states().to_vec();
+    let inputs: Vec<(VarId, f64, f64)> = knowns.iter().filter_map(|(k, d)| if let Known::Input(v) = k { ex.input(*v).map(|u| (*v, u, *d)) } else { None }).collect();
+    let scale = x0.iter().chain(inputs.iter().map(|(_, u, _)| u)).fold(1.0f64, |m, v| m.max(v.abs()));
+    let h = 1e-6 * scale;
+    let at = |sign: f64, ex: &mut Exchange| -> Result<Vec<f64>, String> {
+        let x: Vec<f64> = x0.iter().zip(&dx).map(|(x, d)| x + sign * h * d).collect();
+        ex.set_states(&x)?;
+        for (v, u, d) in &inputs {
+            ex.set_input(*v, u + sign * h * d)?;
+        }
+        unknown_values(i, ex, unknown)
+    };
+    let plus = at(1.0, ex);
+    let minus = at(-1.0, ex);
+    ex.set_states(&x0)?;
+    for (v, u, _) in &inputs {
+        ex.set_input(*v, *u)?;
+    }
+    let (plus, minus) = (plus?, minus?);
+    Ok(plus.iter().zip(&minus).map(|(p, m)| (p - m) / (2.0 * h)).collect())
+}
+
+/// # Safety
+/// FMI's contract: the reference arrays hold `n_unknown` / `n_known`
+/// entries, `dv_known` `n_known` and `dv_unknown` `n_unknown` doubles.
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetDirectionalDerivative(c: *mut c_void, v_unknown: *const u32, n_unknown: usize, v_known: *const u32, n_known: usize, dv_known: *const f64, dv_unknown: *mut f64) -> Status {
+    with(c, |i| {
+        let what = "fmi2GetDirectionalDerivative";
+        if let Some(s) = me_only(i, what) {
+            return s;
+        }
+        if (n_unknown > 0 && (v_unknown.is_null() || dv_unknown.is_null())) || (n_known > 0 && (v_known.is_null() || dv_known.is_null())) {
+            return i.fail(&format!("{what}: NULL array"));
+        }
+        // SAFETY: the sizes the importer gives, checked non-NULL.
+        let slice = |p: *const u32, n: usize| if n == 0 { Vec::new() } else { unsafe { std::slice::from_raw_parts(p, n) }.to_vec() };
+        let (unknown, known) = (slice(v_unknown, n_unknown), slice(v_known, n_known));
+        // SAFETY: as above.
+        let seeds: Vec<f64> = if n_known == 0 { Vec::new() } else { unsafe { std::slice::from_raw_parts(dv_known, n_known) }.to_vec() };
+        match directional(i, &unknown, &known, &seeds) {
+            Ok(d) => {
+                for (k, v) in d.iter().enumerate() {
+                    // SAFETY: n_unknown writable doubles.
+                    unsafe { *dv_unknown.add(k) = *v };
+                }
+                OK
+            }
+            Err(e) => i.fail(&format!("{what}: {e}")),
+        }
+    })
+}
+
 macro_rules! unsupported {
     ($($name:ident($($arg:ident: $ty:ty),*)),* $(,)?) => {
         $(
@@ -807,7 +941,6 @@ unsupported!(
     fmi2SerializedFMUstateSize(s: *mut c_void, size: *mut usize),
     fmi2SerializeFMUstate(s: *mut c_void, bytes: *mut c_char, size: usize),
     fmi2DeSerializeFMUstate(bytes: *const c_char, size: usize, s: *mut *mut c_void),
-    fmi2GetDirectionalDerivative(u: *const u32, nu: usize, z: *const u32, nz: usize, dv: *const f64, dz: *mut f64),
     fmi2SetRealInputDerivatives(vr: *const u32, n: usize, order: *const c_int, v: *const f64),
     fmi2GetRealOutputDerivatives(vr: *const u32, n: usize, order: *const c_int, v: *mut f64),
     fmi2CancelStep(),
@@ -1237,6 +1370,55 @@ mod tests {
             }
             fmi2FreeInstance(c);
         });
+    }
+
+    /// Directional derivatives in Model Exchange. Example 1 (m x'' + c x' +
+    /// k x = F): ∂(x′, v′)/∂x = (0, −k/m) and ∂(x′, v′)/∂v = (1, −c/m),
+    /// analytic; the spring-damper's force k s + d v, an observed variable,
+    /// has ∂/∂s = k (by central differences). The driven mass: ∂v′/∂u =
+    /// 1/m, with respect to its input. A parameter is no known.
+    #[test]
+    fn directional_derivatives() {
+        let fmu = Unpacked::new("dd", include_str!("../../examples/spring_mass_damper.vib"));
+        assert!(model_description(&fmu.compiled, "DD", "{g}", true, false).contains(r#"providesDirectionalDerivative="true""#));
+        let c = fmu.instantiate(0);
+        assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
+        assert_eq!(fmi2EnterInitializationMode(c), OK);
+        assert_eq!(fmi2ExitInitializationMode(c), OK);
+        let vars = variables(&fmu.compiled);
+        let der = |state: &str| vars.iter().position(|v| matches!(v.kind, Kind::Derivative(_, s) if s == fmu.vr(state))).unwrap() as u32;
+        let unknowns = [der("mass.s"), der("mass.v")];
+        let (m, cd, k) = (10.0, 100.0, 1000.0);
+        let mut out = [0.0; 2];
+        for (known, expected) in [("mass.s", [0.0, -k / m]), ("mass.v", [1.0, -cd / m])] {
+            // SAFETY: arrays of the sizes given.
+            assert_eq!(unsafe { fmi2GetDirectionalDerivative(c, unknowns.as_ptr(), 2, &fmu.vr(known), 1, &1.0, out.as_mut_ptr()) }, OK, "{}", last_message());
+            assert!((out[0] - expected[0]).abs() < 1e-12 && (out[1] - expected[1]).abs() < 1e-12, "∂/∂{known}: {out:?} against {expected:?}");
+        }
+        let mut f = 0.0;
+        // SAFETY: as above.
+        assert_eq!(unsafe { fmi2GetDirectionalDerivative(c, &fmu.vr("springDamper.f"), 1, &fmu.vr("mass.s"), 1, &2.0, &mut f) }, OK, "{}", last_message());
+        assert!((f - 2.0 * k).abs() < 1e-5 * k, "∂f/∂s along 2: {f} against {}", 2.0 * k);
+        assert_eq!(unsafe { fmi2GetDirectionalDerivative(c, unknowns.as_ptr(), 2, &fmu.vr("springDamper.c"), 1, &1.0, out.as_mut_ptr()) }, ERROR);
+        assert!(last_message().contains("neither a state nor an input"), "{}", last_message());
+        // The derivatives are where they were: the differences restored the point.
+        let mut dx = [0.0; 2];
+        assert_eq!(fmi2GetDerivatives(c, dx.as_mut_ptr(), 2), OK);
+        fmi2FreeInstance(c);
+        let driven = Unpacked::new("dd-driven", include_str!("../../tests/models/driven.vib"));
+        let c = driven.instantiate(0);
+        assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
+        assert_eq!(fmi2EnterInitializationMode(c), OK);
+        assert_eq!(fmi2ExitInitializationMode(c), OK);
+        let vars = variables(&driven.compiled);
+        let dv = vars.iter().position(|v| matches!(v.kind, Kind::Derivative(_, s) if s == driven.vr("mass.v"))).unwrap() as u32;
+        let mut a = 0.0;
+        assert_eq!(unsafe { fmi2GetDirectionalDerivative(c, &dv, 1, &driven.vr("u"), 1, &1.0, &mut a) }, OK, "{}", last_message());
+        assert!((a - 1.0).abs() < 1e-6, "∂v′/∂u = 1/m: {a}");
+        let mut u = 0.0;
+        assert_eq!(unsafe { fmi2GetReal(c, &driven.vr("u"), 1, &mut u) }, OK);
+        assert_eq!(u, 1.0, "the input is restored after the differences");
+        fmi2FreeInstance(c);
     }
 
     /// The GUID changes with the model and is in the 8-4-4-4-12 form.

@@ -37,6 +37,8 @@ const RESIDUALS: usize = 0;
 /// Only ∂F/∂x′ and ∂F/∂z: Newton does not need ∂F/∂x.
 const JACOBIAN: usize = 1;
 const OUTPUTS: usize = 2;
+/// ∂F/∂x, for directional derivatives only.
+const JACOBIAN_X: usize = 3;
 
 /// Newton's convergence test, per unknown: |error| ≤ RTOL·|w| + ATOL
 /// (nominal values 1). Far below any importer's tolerance, so that the
@@ -66,6 +68,8 @@ pub struct Exchange {
     residuals: Vec<u32>,
     /// ∂F/∂w for w = (x′, z): (row, column of w, register).
     jacobian: Vec<(usize, usize, u32)>,
+    /// ∂F/∂x: (row, state, register).
+    f_x: Vec<(usize, usize, u32)>,
     columns: Vec<Column>,
     /// The states' names, then the algebraic unknowns' (for messages).
     unknown_names: Vec<String>,
@@ -120,7 +124,9 @@ impl Exchange {
         let jacobian: Vec<(usize, usize, u32)> = low.jacobian.iter().filter(|j| j.3 == (j.1 < ns)).map(|j| (j.0, j.1, j.2)).collect();
         let columns: Vec<Column> = low.outputs.iter().map(|(_, c)| c.clone()).collect();
         let shown: Vec<u32> = columns.iter().filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None }).collect();
-        let groups = vec![low.residuals.to_vec(), jacobian.iter().map(|j| j.2).collect(), shown];
+        // ∂F/∂x: the y entries of the state columns.
+        let f_x: Vec<(usize, usize, u32)> = low.jacobian.iter().filter(|j| !j.3 && j.1 < ns).map(|j| (j.0, j.1, j.2)).collect();
+        let groups = vec![low.residuals.to_vec(), jacobian.iter().map(|j| j.2).collect(), shown, f_x.iter().map(|j| j.2).collect()];
         // No relation is decided in advance (IDA decides `time > c` for
         // c before the start): the importer moves time, and the number of
         // event indicators must not depend on the start time.
@@ -131,6 +137,7 @@ impl Exchange {
             tape,
             residuals: low.residuals.to_vec(),
             jacobian,
+            f_x,
             lu: SparseFactor::new(n, Some(low.matching.to_vec())),
             refactor: true,
             unknown_names: low.unknown_names.to_vec(),
@@ -260,6 +267,54 @@ impl Exchange {
             self.values_current = true;
         }
         Ok(&self.values)
+    }
+
+    /// The directional derivative of the unknowns w = (x′, z) along a
+    /// change `dx` of the states, at the current point with the relations
+    /// held: dw = −(∂F/∂w)⁻¹ (∂F/∂x) dx, from the analytic Jacobian.
+    pub fn directional_derivatives(&mut self, dx: &[f64]) -> Result<Vec<f64>, String> {
+        if dx.len() != self.ns {
+            return Err(format!("{} state changes given, the model has {} states", dx.len(), self.ns));
+        }
+        self.solve()?;
+        let n = self.r.len();
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        // A factorization made here (the last may be a chord's, from an
+        // earlier point).
+        self.factorize()?;
+        self.tape.run_program(JACOBIAN_X, self.t, &self.y, &self.yp);
+        let mut b = vec![0.0; n];
+        for &(row, col, reg) in &self.f_x {
+            b[row] -= self.tape.reg(reg) * dx[col];
+        }
+        let mut dw = vec![0.0; n];
+        if !self.lu.solve(&b, &mut dw) {
+            return Err("the Jacobian ∂F/∂(x′, z) is singular".into());
+        }
+        Ok(dw)
+    }
+
+    /// Recorded variable `k`'s directional derivative, from the states'
+    /// change `dx` and the unknowns' `dw`: `None` for one computed by an
+    /// expression (an observed variable), whose derivative the tape does
+    /// not carry.
+    pub fn variable_derivative(&self, k: usize, dx: &[f64], dw: &[f64]) -> Option<f64> {
+        match self.columns.get(k)? {
+            Column::Y(i, sign) if *i < self.ns => Some(sign * dx.get(*i)?),
+            Column::Y(i, sign) => Some(sign * dw.get(*i)?),
+            _ => None,
+        }
+    }
+
+    /// The state that recorded variable `k` is (with its sign: ±1), if it
+    /// is one.
+    pub fn state_of_variable(&self, k: usize) -> Option<(usize, f64)> {
+        match self.columns.get(k)? {
+            Column::Y(i, sign) if *i < self.ns => Some((*i, *sign)),
+            _ => None,
+        }
     }
 
     /// An event: the relations take their values at the current point.
