@@ -33,7 +33,7 @@ fn identifier(name: &str) -> String {
 
 /// Writes the FMU of `compiled` to `out`.
 pub fn export(compiled: &vib_runtime::Compiled, out: &Path, me: bool, cs: bool) -> Result<(), String> {
-    if me && !vib_fmu::supports_model_exchange(compiled) {
+    if me && !vib_fmu::supports_model_exchange(compiled, &vib_fmu::variables(compiled)) {
         return Err("this model cannot be exported for Model Exchange: one of its states is not a variable".into());
     }
     let lib = std::fs::read(library()?).map_err(|e| format!("cannot read the FMU library: {e}"))?;

@@ -58,6 +58,12 @@ pub struct FmuVar {
 /// in the model's order, then the others), every recorded variable, and the
 /// states' derivatives. String variables are not exported.
 pub fn variables(c: &Compiled) -> Vec<FmuVar> {
+    variables_of(c, &c.simulator())
+}
+
+/// [`variables`], with the recorded variables of a simulator already
+/// lowered from `c` (lowering is the expensive part).
+fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<FmuVar> {
     let m = &c.model;
     let mut out = Vec::new();
     let var = |i: usize, kind: Kind| {
@@ -89,7 +95,6 @@ pub fn variables(c: &Compiled) -> Vec<FmuVar> {
             out.push(var(i, Kind::Input(VarId(i as u32), given.start[i])));
         }
     }
-    let sim = c.simulator();
     let index: std::collections::HashMap<&str, usize> = m.variables.iter().enumerate().map(|(i, v)| (v.name.as_str(), i)).collect();
     let roles = vib_runtime::parameters::StartRoles::of(&c.system);
     for (k, name) in sim.variable_names().enumerate() {
@@ -128,9 +133,10 @@ fn settable_start(c: &Compiled, roles: &vib_runtime::parameters::StartRoles, i: 
     (role == StartRole::Initial || explicit).then(|| Start { var, value: starts[i], role })
 }
 
-/// Can the model be exported for Model Exchange (every state a variable)?
-pub fn supports_model_exchange(c: &Compiled) -> bool {
-    variables(c).iter().filter(|v| matches!(v.kind, Kind::Derivative(..))).count() == c.system.states.len()
+/// Can the model be exported for Model Exchange (every state a
+/// variable)? `vars` are its [`variables`].
+pub fn supports_model_exchange(c: &Compiled, vars: &[FmuVar]) -> bool {
+    vars.iter().filter(|v| matches!(v.kind, Kind::Derivative(..))).count() == c.system.states.len()
 }
 
 /// A stable GUID for a compiled model (from its JSON).
@@ -149,16 +155,18 @@ fn xml_escape(s: &str) -> String {
 /// interface.
 pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: bool, cs: bool) -> String {
     let exp = c.experiment();
-    let me = me && supports_model_exchange(c);
+    // One lowering for the variables and the event indicators.
+    let sim = c.simulator();
+    let vars = variables_of(c, &sim);
+    let me = me && supports_model_exchange(c, &vars);
     let mut x = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     x += &format!(
         "<fmiModelDescription fmiVersion=\"2.0\" modelName=\"{}\" guid=\"{guid}\" description=\"{}\" generationTool=\"vibc {}\" variableNamingConvention=\"structured\" numberOfEventIndicators=\"{}\">\n",
         xml_escape(&c.model.name),
         xml_escape(c.model.doc.as_deref().unwrap_or("")),
         env!("CARGO_PKG_VERSION"),
-        if me { Exchange::indicator_count(&c.simulator()) } else { 0 }
+        if me { Exchange::indicator_count(&sim) } else { 0 }
     );
-    let vars = variables(c);
     if me {
         x += &format!("  <ModelExchange modelIdentifier=\"{}\" canNotUseMemoryManagementFunctions=\"true\" providesDirectionalDerivative=\"true\"/>\n", xml_escape(model_identifier));
     }

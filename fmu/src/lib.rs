@@ -244,11 +244,11 @@ pub unsafe extern "C" fn fmi2Instantiate(
             report("the GUID does not match this FMU's model");
             return std::ptr::null_mut();
         }
-        if fmu_type == 0 && !supports_model_exchange(&compiled) {
+        let vars = variables(&compiled);
+        if fmu_type == 0 && !supports_model_exchange(&compiled, &vars) {
             report("this model cannot be exported for Model Exchange (a state is not a variable)");
             return std::ptr::null_mut();
         }
-        let vars = variables(&compiled);
         let inst = Box::new(Instance {
             name: name.clone(),
             logger,
