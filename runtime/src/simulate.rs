@@ -624,8 +624,7 @@ impl Session {
                 if !inputs.set(var, x, &mut ida.problem().tape)? {
                     return Ok(());
                 }
-                let tout1 = t + (1e-6 * (1.0 + t.abs())).min((stop - t).max(1e-12));
-                ida.restart(tout1).map_err(|e| e.to_string())
+                restart(ida, t, stop).map_err(|e| e.to_string())
             }
             Engine::Explicit(p, _) => inputs.set(var, x, &mut p.tape).map(|_| ()),
         }
@@ -696,6 +695,12 @@ fn on_event(ida: &mut Ida<Problem>, t: f64, info: &[i32], stop: f64) -> Result<(
             p.tape.cross(k, *dir > 0);
         }
     }
+    restart(ida, t, stop)
+}
+
+/// Restarts IDA at `t` from consistent values (after an event or an input
+/// change), its consistent-initial-condition solve aimed just past `t`.
+fn restart(ida: &mut Ida<Problem>, t: f64, stop: f64) -> Result<(), IdaError> {
     let tout1 = t + (1e-6 * (1.0 + t.abs())).min((stop - t).max(1e-12));
     ida.restart(tout1)
 }
