@@ -152,7 +152,7 @@ impl Exchange {
             at_last_event: Vec::new(),
             side: Vec::new(),
             inputs,
-            nominals: vec![1.0; ns],
+            nominals: low.nominals[..ns].iter().map(|n| n.unwrap_or(1.0)).collect(),
             event_iterations: 0,
             r: vec![0.0; n],
             dw: vec![0.0; n],
@@ -228,7 +228,8 @@ impl Exchange {
         &self.unknown_names[..self.ns]
     }
 
-    /// The states' nominal values (1 each).
+    /// The states' nominal values: the `nominal` of their variables (the
+    /// smallest in an alias set), else 1.
     pub fn nominals(&self) -> &[f64] {
         &self.nominals
     }

@@ -33,6 +33,29 @@ pub trait DaeProblem {
     fn matching(&self) -> Option<Vec<usize>> {
         None
     }
+    /// Each unknown's nominal magnitude, where the model gives one: its
+    /// absolute tolerance is then `rtol·|nominal|` instead of
+    /// [`Options::atol`] (see [`absolute_tolerances`]).
+    fn nominals(&self) -> Vec<Option<f64>> {
+        Vec::new()
+    }
+    /// Has the run been asked to stop? Checked before every residual
+    /// evaluation (an atomic load), which then fails unrecoverably, so
+    /// that IDA returns at once even inside a long step.
+    fn cancelled(&self) -> bool {
+        false
+    }
+}
+
+/// The absolute tolerance of each unknown: `rtol·|nominal|` where the
+/// problem gives a nominal value, else `opts.atol`.
+pub fn absolute_tolerances(nominals: &[Option<f64>], n: usize, opts: &Options) -> Vec<f64> {
+    (0..n)
+        .map(|i| match nominals.get(i).copied().flatten() {
+            Some(nom) if nom.is_finite() && nom != 0.0 => opts.rtol * nom.abs(),
+            _ => opts.atol,
+        })
+        .collect()
 }
 
 /// What an integration call ended with.
@@ -74,7 +97,9 @@ impl std::error::Error for IdaError {}
 pub struct Options {
     /// Relative tolerance (default 1e-6, or the experiment's Tolerance).
     pub rtol: f64,
-    /// Absolute tolerance (default 1e-8).
+    /// Absolute tolerance of the unknowns whose variables have no
+    /// `nominal` (default 1e-8, or `--atol`); an unknown with a nominal
+    /// value gets `rtol·|nominal|` ([`absolute_tolerances`]).
     pub atol: f64,
     /// Maximum internal steps between two outputs (default 100,000).
     pub max_steps: i64,
@@ -125,6 +150,10 @@ pub struct Ida<P: DaeProblem + 'static> {
     /// Counters of the runs before the last restart (IDAReInit zeroes
     /// IDA's own).
     earlier: Stats,
+    /// The tolerances the run was set up with: relative, and absolute per
+    /// unknown.
+    rtol: f64,
+    atol: Vec<f64>,
 }
 
 fn slice<'a>(v: sun::N_Vector, n: usize) -> &'a [f64] {
@@ -139,6 +168,9 @@ fn slice_mut<'a>(v: sun::N_Vector, n: usize) -> &'a mut [f64] {
 
 unsafe extern "C" fn residual_cb<P: DaeProblem>(t: f64, y: sun::N_Vector, yp: sun::N_Vector, r: sun::N_Vector, user: *mut c_void) -> c_int {
     let data = &mut *(user as *mut UserData<P>);
+    if data.problem.cancelled() {
+        return -1;
+    }
     let n = data.problem.size();
     let result = catch_unwind(AssertUnwindSafe(|| data.problem.residual(t, slice(y, n), slice(yp, n), slice_mut(r, n))));
     match result {
@@ -234,6 +266,8 @@ impl<P: DaeProblem + 'static> Ida<P> {
             n,
             t: t0,
             earlier: Stats::default(),
+            rtol: opts.rtol,
+            atol: Vec::new(),
         };
         // SAFETY: every object is created here, checked for null, and owned
         // by `ida`, whose Drop frees what was created even on early return.
@@ -262,7 +296,21 @@ impl<P: DaeProblem + 'static> Ida<P> {
             }
             let check = |flag: c_int, during: &'static str| if flag < 0 { Err(fail(during, flag)) } else { Ok(()) };
             check(sun::IDAInit(ida.mem, Some(residual_cb::<P>), t0, ida.y, ida.yp), "IDAInit")?;
-            check(sun::IDASStolerances(ida.mem, opts.rtol, opts.atol), "IDASStolerances")?;
+            let atol = absolute_tolerances(&ida.data.problem.nominals(), n, opts);
+            ida.atol = atol.clone();
+            if atol.iter().all(|a| *a == opts.atol) {
+                check(sun::IDASStolerances(ida.mem, opts.rtol, opts.atol), "IDASStolerances")?;
+            } else {
+                let v = sun::N_VNew_Serial(n as i64, ida.ctx);
+                if v.is_null() {
+                    return Err(fail("setup (vectors)", -1));
+                }
+                slice_mut(v, n).copy_from_slice(&atol);
+                // IDA copies the vector; it is ours to free.
+                let flag = sun::IDASVtolerances(ida.mem, opts.rtol, v);
+                sun::N_VDestroy(v);
+                check(flag, "IDASVtolerances")?;
+            }
             let user = &mut *ida.data as *mut UserData<P> as *mut c_void;
             check(sun::IDASetUserData(ida.mem, user), "IDASetUserData")?;
             if n > opts.dense_limit {
@@ -394,6 +442,18 @@ impl<P: DaeProblem + 'static> Ida<P> {
         slice(self.y, self.n)
     }
 
+    /// The relative tolerance, and the absolute tolerance of each unknown.
+    pub fn tolerances(&self) -> (f64, &[f64]) {
+        (self.rtol, &self.atol)
+    }
+
+    /// The problem with the current t and mutable y, y′: for replacing
+    /// the interpolated values at an output time by consistent ones
+    /// (IDA reads neither vector back: its history is its own).
+    pub fn problem_at_mut(&mut self) -> (&mut P, f64, &mut [f64], &mut [f64]) {
+        (&mut self.data.problem, self.t, slice_mut(self.y, self.n), slice_mut(self.yp, self.n))
+    }
+
     pub fn yp(&self) -> &[f64] {
         slice(self.yp, self.n)
     }
@@ -404,6 +464,10 @@ impl<P: DaeProblem + 'static> Ida<P> {
 
     pub fn problem(&mut self) -> &mut P {
         &mut self.data.problem
+    }
+
+    pub fn problem_ref(&self) -> &P {
+        &self.data.problem
     }
 
     /// The problem together with the current t, y and y′ (no copies).

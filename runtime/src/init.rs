@@ -8,8 +8,9 @@
 //! Jacobian and step halving, from the start values as guesses. Blocks keep
 //! it cheap on large models, where nearly every block is one equation.
 
-use crate::ida::IdaError;
+use crate::report::{self, RunError};
 use crate::tape::{Source, Tape};
+use vib_compiler::flatten::flat::{fmt_num, FlatModel, Variability};
 use vib_compiler::structure::blt;
 use vib_compiler::structure::matching::{maximum_matching, Incidence};
 use vib_compiler::structure::reduced::ReducedSystem;
@@ -99,10 +100,12 @@ impl InitPlan {
     /// Solves the initialization at time `t` with the run's `values`
     /// (parameters, start values) and start values as first guesses; on
     /// success `y`, `yp` are consistent.
-    pub fn solve(&self, sys: &ReducedSystem, values: &[f64], start: &[f64], t: f64, y: &mut [f64], yp: &mut [f64]) -> Result<(), IdaError> {
-        let fail = |flag: String| IdaError { flag, time: t, during: "initialization", culprits: Vec::new() };
+    /// A block that cannot be solved is error E0502, naming its equations
+    /// (the first as the label) and the parameters in them.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve(&self, model: &FlatModel, sys: &ReducedSystem, values: &[f64], start: &[f64], t: f64, y: &mut [f64], yp: &mut [f64]) -> Result<(), RunError> {
         if let Some(p) = &self.problem {
-            return Err(fail(p.clone()));
+            return Err(RunError::new(report::SINGULAR_START, t, format!("the initialization failed: {p}")));
         }
         let (cols, residuals, jac) = (&self.cols, &self.residuals, &self.jac);
         // Relations are evaluated, not held, during initialization.
@@ -118,6 +121,7 @@ impl InitPlan {
                 eqs.iter().map(|e| tape.reg(residuals[*e]).abs()).fold(0.0, f64::max)
             };
             let mut current = residual_norm(&mut tape, &u);
+            let mut singular = false;
             for _ in 0..60 {
                 if current <= 1e-11 {
                     break;
@@ -131,7 +135,10 @@ impl InitPlan {
                     }
                 }
                 let rhs = nalgebra::DVector::from_iterator(k, eqs.iter().map(|e| -tape.reg(residuals[*e])));
-                let Some(step) = jm.lu().solve(&rhs) else { break };
+                let Some(step) = jm.lu().solve(&rhs).filter(|s| s.iter().all(|x| x.is_finite())) else {
+                    singular = true;
+                    break;
+                };
                 let mut scale = 1.0;
                 loop {
                     for (bpos, c) in unknowns.iter().enumerate() {
@@ -150,9 +157,16 @@ impl InitPlan {
                     scale *= 0.5;
                 }
             }
-            if current.is_nan() || current > 1e-8 {
+            if !current.is_finite() || current > 1e-8 {
                 let names: Vec<String> = unknowns.iter().map(|c| sys.sym_name(cols[*c])).collect();
-                return Err(fail(format!("the equations for {} did not converge (residual {current:e})", names.join(", "))));
+                let why = if !current.is_finite() {
+                    "are not finite at the start values".to_string()
+                } else if singular {
+                    "are singular: they do not determine these unknowns".to_string()
+                } else {
+                    format!("did not converge (residual {current:e})")
+                };
+                return Err(block_failure(model, sys, values, eqs, &names, &why, t));
             }
         }
         // Hand IDA its part.
@@ -165,4 +179,38 @@ impl InitPlan {
         }
         Ok(())
     }
+}
+
+/// E0502 for a block of the initialization that cannot be solved: its
+/// equations (the first as the label), the unknowns, and the parameters in
+/// the equations with their values — those that are zero first, since a
+/// parameter that is zero at run time (a mass `m = 0`, a divisor) is the
+/// usual cause.
+fn block_failure(model: &FlatModel, sys: &ReducedSystem, values: &[f64], eqs: &[usize], names: &[String], why: &str, t: f64) -> RunError {
+    let mut parameters: Vec<(String, f64)> = Vec::new();
+    for &e in eqs {
+        let Some((residual, _)) = sys.initialization.equations.get(e) else { continue };
+        for s in sys.pool.symbols(*residual) {
+            let v = model.var(s.var);
+            if s.order == 0 && matches!(v.variability, Variability::Parameter) && !parameters.iter().any(|(n, _)| n == &v.name) {
+                parameters.push((v.name.clone(), values.get(s.var.0 as usize).copied().unwrap_or(f64::NAN)));
+            }
+        }
+    }
+    parameters.sort_by_key(|(_, x)| *x != 0.0);
+    let list = |ps: &[(String, f64)]| ps.iter().map(|(n, x)| format!("`{n}` = {}", fmt_num(*x))).collect::<Vec<_>>().join(", ");
+    let mut err = RunError::new(report::SINGULAR_START, t, format!("the initialization failed: the equations for {} {why}", report::name_list(names, 4)));
+    if let Some((_, origin)) = eqs.first().and_then(|e| sys.initialization.equations.get(*e)) {
+        err = err.at(Some(origin.span), "this equation");
+    }
+    if eqs.len() > 1 {
+        err = err.note(format!("{} equations are solved together here", eqs.len()));
+    }
+    if !parameters.is_empty() {
+        err = err.note(format!("the parameters in them: {}", list(&parameters[..parameters.len().min(6)])));
+    }
+    if parameters.iter().any(|(_, x)| *x == 0.0) {
+        err = err.hint("a parameter that is zero here makes the equations singular (a mass or inertia of 0, a division by 0): give it another value");
+    }
+    err
 }

@@ -32,16 +32,19 @@
 //! ```
 
 pub mod compiled;
+mod consistent;
 pub mod exchange;
 pub mod ida;
 pub mod init;
 pub mod linear;
 pub mod modal;
 pub mod parameters;
+pub mod report;
 pub mod simulate;
 pub mod sparse;
 pub mod sweep;
 pub mod tape;
+mod watch;
 
 pub use compiled::{CompileError, Compiled};
 
@@ -49,3 +52,5 @@ pub use compiled::{CompileError, Compiled};
 mod tests;
 #[cfg(test)]
 mod library_tests;
+#[cfg(test)]
+mod trust_tests;

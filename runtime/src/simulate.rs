@@ -3,8 +3,13 @@
 //! consistent start, output at fixed intervals, and every user-visible
 //! variable reconstructed from the solution (aliases included).
 
+use crate::consistent::Projector;
 use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
+use crate::report::{self, Diagnostic, RunError};
+use crate::watch::{self, Checks, Places, Watch};
 use crate::tape::{Source, Tape};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
 use vib_compiler::flatten::flat::{FlatModel, VarId, Variability};
 use vib_compiler::structure::reduced::{Output, ReducedSystem};
 use vib_compiler::symbolic::{ExprId, Sym};
@@ -33,6 +38,45 @@ pub struct Experiment {
     /// a parameter). Unknown names are ignored; fewer columns, less work
     /// at every output point.
     pub variables: Option<Vec<String>>,
+    /// A variable outside its `min`/`max` at an output point stops the
+    /// run with error E0503 instead of warning W0503 (default false).
+    pub strict_bounds: bool,
+    /// Stops the run when cancelled (default none): the run ends with
+    /// error E0504 and the results so far.
+    pub cancel: Option<CancelToken>,
+}
+
+/// A cancellation flag shared between a run and whoever may stop it (a
+/// signal handler, an interactive server, another thread): cloning shares
+/// it. It carries a reason, a number other than 0 (the command line
+/// stores the signal's number).
+#[derive(Clone, Debug, Default)]
+pub struct CancelToken(Arc<AtomicUsize>);
+
+impl CancelToken {
+    pub fn new() -> CancelToken {
+        CancelToken::default()
+    }
+
+    /// The shared flag itself, for handlers that store a number into it
+    /// (`signal_hook::flag::register_usize`).
+    pub fn flag(&self) -> Arc<AtomicUsize> {
+        self.0.clone()
+    }
+
+    /// Asks the run to stop, with reason 1.
+    pub fn cancel(&self) {
+        self.0.store(1, Ordering::Relaxed);
+    }
+
+    pub fn is_cancelled(&self) -> bool {
+        self.reason() != 0
+    }
+
+    /// Why it was cancelled: 0 if it was not.
+    pub fn reason(&self) -> usize {
+        self.0.load(Ordering::Relaxed)
+    }
 }
 
 impl Experiment {
@@ -46,7 +90,7 @@ impl Experiment {
         if let Some(tol) = e.tolerance {
             solver.rtol = tol;
         }
-        Experiment { start, stop, interval, solver, parameters: Vec::new(), starts: Vec::new(), every_step: false, variables: None }
+        Experiment { start, stop, interval, solver, parameters: Vec::new(), starts: Vec::new(), every_step: false, variables: None, strict_bounds: false, cancel: None }
     }
 }
 
@@ -61,6 +105,9 @@ pub struct Results {
     pub stats: Stats,
     /// How many events (relation switches) the run handled.
     pub events: usize,
+    /// What the run warns about (W05xx): bounds left, motions too small
+    /// for the tolerances, output points that could not be made consistent.
+    pub warnings: Vec<Diagnostic>,
 }
 
 impl Results {
@@ -102,25 +149,71 @@ impl Results {
             values: self.rows().flat_map(|r| idx.iter().map(move |k| r[*k])).collect(),
             stats: self.stats.clone(),
             events: self.events,
+            warnings: self.warnings.clone(),
         }
+    }
+
+    /// Drops the rows from output point `i` on (a failed run keeps what was
+    /// finite).
+    pub fn truncate(&mut self, i: usize) {
+        self.times.truncate(i);
+        self.values.truncate(i * self.names.len());
     }
 
     /// CSV with a header row `time,<names>`.
     pub fn to_csv(&self) -> String {
-        let mut out = String::from("time");
+        let mut out = Vec::new();
+        self.write_csv(&mut out).expect("writing to memory");
+        String::from_utf8(out).expect("CSV is ASCII")
+    }
+
+    /// Writes the CSV form (see [`Results::to_csv`]): numbers as the
+    /// shortest decimals that read back to the same value, with an
+    /// exponent where that is shorter (`1e-300`, `2.5e20`).
+    pub fn write_csv(&self, out: &mut dyn std::io::Write) -> std::io::Result<()> {
+        let mut line = String::from("time");
         for n in &self.names {
-            out.push(',');
-            out.push_str(n);
+            line.push(',');
+            line.push_str(&csv_name(n));
         }
-        out.push('\n');
+        line.push('\n');
+        out.write_all(line.as_bytes())?;
         for (t, row) in self.times.iter().zip(self.rows()) {
-            out.push_str(&format!("{t}"));
+            line.clear();
+            line.push_str(&shortest(*t));
             for v in row {
-                out.push_str(&format!(",{v}"));
+                line.push(',');
+                line.push_str(&shortest(*v));
             }
-            out.push('\n');
+            line.push('\n');
+            out.write_all(line.as_bytes())?;
         }
-        out
+        Ok(())
+    }
+}
+
+/// The shortest decimal that reads back as `x` (Rust's float formatting
+/// is round-trip exact): plain or with an exponent, whichever is shorter.
+pub fn shortest(x: f64) -> String {
+    let plain = format!("{x}");
+    if !x.is_finite() {
+        return plain;
+    }
+    let exp = format!("{x:e}");
+    if exp.len() < plain.len() {
+        exp
+    } else {
+        plain
+    }
+}
+
+/// A column name as a CSV field: quoted if it holds a comma or quote
+/// (`der(x)` and array elements `m[1].s` need none).
+fn csv_name(n: &str) -> String {
+    if n.contains([',', '"', '\n']) {
+        format!("\"{}\"", n.replace('"', "\"\""))
+    } else {
+        n.to_string()
     }
 }
 
@@ -128,7 +221,7 @@ impl Results {
 #[derive(Debug)]
 pub struct Failure {
     pub partial: Results,
-    pub error: IdaError,
+    pub error: RunError,
 }
 
 impl std::fmt::Display for Failure {
@@ -163,6 +256,14 @@ struct Problem {
     jacobian: Vec<(usize, usize, u32, bool)>,
     /// The column each residual solves for (the compiler's BLT matching).
     matching: Vec<usize>,
+    /// Each unknown's nominal value, where its variables give one.
+    nominals: Vec<Option<f64>>,
+    /// The last residual that was not finite, (time, row): what to report
+    /// if IDA gives up there.
+    not_finite: Option<(f64, usize)>,
+    cancel: Option<CancelToken>,
+    /// Solves (x′, z) from the states at output times.
+    projector: Projector,
 }
 
 impl DaeProblem for Problem {
@@ -175,9 +276,12 @@ impl DaeProblem for Problem {
     fn residual(&mut self, t: f64, y: &[f64], yp: &[f64], r: &mut [f64]) -> bool {
         self.tape.run_program(RESIDUALS, t, y, yp);
         let mut finite = true;
-        for (ri, e) in r.iter_mut().zip(&self.residuals) {
+        for (row, (ri, e)) in r.iter_mut().zip(&self.residuals).enumerate() {
             *ri = self.tape.reg(*e);
-            finite &= ri.is_finite();
+            if finite && !ri.is_finite() {
+                finite = false;
+                self.not_finite = Some((t, row));
+            }
         }
         finite
     }
@@ -197,6 +301,12 @@ impl DaeProblem for Problem {
     }
     fn matching(&self) -> Option<Vec<usize>> {
         Some(self.matching.clone())
+    }
+    fn nominals(&self) -> Vec<Option<f64>> {
+        self.nominals.clone()
+    }
+    fn cancelled(&self) -> bool {
+        self.cancel.as_ref().is_some_and(CancelToken::is_cancelled)
     }
 }
 
@@ -231,11 +341,21 @@ pub struct Simulator<'m> {
     residual_regs: Vec<u32>,
     /// (row, column, register, is it the y′ part?)
     jacobian: Vec<(usize, usize, u32, bool)>,
-    /// Every variable that can be recorded, with its column.
+    /// Every variable that can be recorded, with its column, and its flat
+    /// variable.
     outputs: Vec<(String, Column)>,
+    output_vars: Vec<VarId>,
     matching: Vec<usize>,
     /// Names of IDA's unknowns, for failure reports.
     unknown_names: Vec<String>,
+    /// Each unknown's nominal value (the smallest of its alias set's).
+    nominals: Vec<Option<f64>>,
+    /// The equations behind the unknowns and variables, for reports.
+    places: Arc<Places>,
+    /// Bounds, asserts: what each run checks.
+    checks: Arc<Checks>,
+    /// The registers of the asserts on variables.
+    assert_regs: Vec<u32>,
     init: crate::init::InitPlan,
 }
 
@@ -271,6 +391,7 @@ impl<'m> Simulator<'m> {
         }
         // Output columns: every variable that is not a parameter.
         let mut columns = Vec::new();
+        let mut output_vars = Vec::new();
         let mut shown = Vec::new();
         for (i, (name, out)) in sys.outputs.iter().enumerate() {
             match (out, resolve(&sys.outputs, i, ns)) {
@@ -280,9 +401,12 @@ impl<'m> Simulator<'m> {
                         shown.push(e);
                     }
                     columns.push((name.clone(), c));
+                    output_vars.push(VarId(i as u32));
                 }
             }
         }
+        let checks = Checks::new(model, &mut sys, &output_vars);
+        shown.extend(checks.asserts.iter().map(|a| a.condition));
         let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
         let source = |s: Sym| index.get(&s).copied().unwrap_or(if s.order == 0 { Source::Var(s.var) } else { Source::Value(0.0) });
         let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown], &source);
@@ -293,12 +417,15 @@ impl<'m> Simulator<'m> {
                 c => (name, c),
             })
             .collect();
+        let assert_regs = checks.asserts.iter().map(|a| template.slot(a.condition)).collect();
         let residual_regs = residuals.iter().map(|e| template.slot(*e)).collect();
         let jacobian = jacobian.into_iter().map(|(r, c, e, yp)| (r, c, template.slot(e), yp)).collect();
         let unknown_names = sys.states.iter().chain(sys.algebraic.iter()).map(|s| sys.sym_name(*s)).collect();
         let matching = sys.matching();
+        let nominals = unknown_nominals(model, &sys);
+        let places = Arc::new(Places::new(&sys));
         let init = crate::init::InitPlan::new(&mut sys, &source);
-        Simulator { model, sys, ns, n, template, residual_regs, jacobian, outputs, matching, unknown_names, init }
+        Simulator { model, sys, ns, n, template, residual_regs, jacobian, outputs, output_vars, matching, unknown_names, nominals, places, checks: Arc::new(checks), assert_regs, init }
     }
 
     /// The names of the variables a run can record, in the flat model's order.
@@ -325,12 +452,23 @@ impl<'m> Simulator<'m> {
     }
 
     /// The consistent initial point of `exp`: per flat variable the value
-    /// a tape loads for it, and IDA's y and y′.
-    pub fn initial_point(&mut self, exp: &Experiment) -> Result<InitialPoint, IdaError> {
+    /// a tape loads for it, and IDA's y and y′. Parameter values that break
+    /// their bounds or an assert are an error (E0308), as in `vibc check`.
+    pub fn initial_point(&mut self, exp: &Experiment) -> Result<InitialPoint, RunError> {
         let (given, values) = self.values(exp);
+        self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start)?;
         let (mut y, mut yp) = (vec![0.0; self.n], vec![0.0; self.n]);
-        self.init.solve(&self.sys, &values, &given.start, exp.start, &mut y, &mut yp)?;
+        self.init.solve(self.model, &self.sys, &values, &given.start, exp.start, &mut y, &mut yp)?;
         Ok((values, y, yp))
+    }
+
+    /// The absolute tolerance of each unknown of the integrator (states,
+    /// then algebraic unknowns) with these options: `rtol·|nominal|` for
+    /// those whose variables have a `nominal` (the smallest in an alias
+    /// set), else `opts.atol`.
+    pub fn absolute_tolerances(&self, opts: &Options) -> Vec<(String, f64)> {
+        let atol = crate::ida::absolute_tolerances(&self.nominals, self.n, opts);
+        self.unknown_names.iter().cloned().zip(atol).collect()
     }
 
     /// The reduced system being simulated.
@@ -339,40 +477,43 @@ impl<'m> Simulator<'m> {
     }
 
     /// Simulates over `exp`, calling `progress(t)` after every output point.
+    /// A run that fails (or is cancelled) returns what it computed up to
+    /// the last point where every value was finite, and why it stopped.
     pub fn run(&mut self, exp: &Experiment, progress: &mut dyn FnMut(f64)) -> Result<Results, Box<Failure>> {
         let mut session = self.start(exp)?;
         let mut results = Results::with_names(session.names.clone());
         let output_times = output_times(exp);
         results.times.reserve(output_times.len());
         results.values.reserve(output_times.len() * results.names.len());
-        let finish = |session: &Session, mut results: Results, error: Option<IdaError>| {
+        let finish = |session: &mut Session, mut results: Results, error: Option<RunError>| {
             results.stats = session.stats();
             results.events = session.events;
+            results.warnings = session.warnings();
             match error {
                 None => Ok(results),
                 Some(error) => Err(Box::new(Failure { partial: results, error })),
             }
         };
-        session.record(&mut results);
+        if let Err(e) = session.record(&mut results) {
+            return finish(&mut session, results, Some(e));
+        }
         if exp.every_step && session.is_integrated() {
             // Output at every internal step (and at events), up to the stop time.
             while session.time() < exp.stop {
-                if let Err(e) = session.step() {
-                    return finish(&session, results, Some(e));
+                if let Err(e) = session.step().and_then(|_| session.record(&mut results)) {
+                    return finish(&mut session, results, Some(e));
                 }
-                session.record(&mut results);
                 progress(session.time());
             }
-            return finish(&session, results, None);
+            return finish(&mut session, results, None);
         }
         for &tout in &output_times[1..] {
-            if let Err(e) = session.advance_to(tout) {
-                return finish(&session, results, Some(e));
+            if let Err(e) = session.advance_to(tout).and_then(|_| session.record(&mut results)) {
+                return finish(&mut session, results, Some(e));
             }
-            session.record(&mut results);
             progress(tout);
         }
-        finish(&session, results, None)
+        finish(&mut session, results, None)
     }
 
     /// Starts a simulation of `exp` that the caller advances itself
@@ -380,34 +521,72 @@ impl<'m> Simulator<'m> {
     pub fn start(&mut self, exp: &Experiment) -> Result<Session, Box<Failure>> {
         let (ns, n) = (self.ns, self.n);
         let (given, values) = self.values(exp);
-        // The recorded columns, and the output program that computes them.
+        // The recorded columns, and the output program that computes them
+        // (with the bounded variables and the asserts, which are checked).
         let wanted: Option<rustc_hash::FxHashSet<&str>> = exp.variables.as_ref().map(|v| v.iter().map(|s| s.as_str()).collect());
         let mut names = Vec::new();
         let mut columns = Vec::new();
-        for (name, c) in &self.outputs {
+        let mut recorded_vars = Vec::new();
+        for ((name, c), v) in self.outputs.iter().zip(&self.output_vars) {
             if wanted.as_ref().is_some_and(|w| !w.contains(name.as_str())) {
                 continue;
             }
             names.push(name.clone());
             columns.push(c.clone());
+            recorded_vars.push(*v);
         }
-        let shown: Vec<u32> = columns.iter().filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None }).collect();
+        let bounded: Vec<Column> = self.checks.bounded.iter().map(|b| self.outputs[b.output].1.clone()).collect();
+        let shown: Vec<u32> = columns
+            .iter()
+            .chain(&bounded)
+            .filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None })
+            .chain(self.assert_regs.iter().copied())
+            .collect();
         let groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
         let inputs = Inputs::of(self.model, &values);
         let tape = self.template.specialize_live(&values, exp.start, Some(groups), &Inputs::vars(&inputs));
-        let problem = Problem { n, ns, tape, residuals: self.residual_regs.clone(), jacobian: self.jacobian.clone(), matching: self.matching.clone() };
-        let fail = |error: IdaError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
+        let projector = Projector::new(ns, &self.residual_regs, &self.jacobian, (RESIDUALS, JACOBIAN), self.matching.clone());
+        let problem = Problem {
+            n,
+            ns,
+            tape,
+            residuals: self.residual_regs.clone(),
+            jacobian: self.jacobian.clone(),
+            matching: self.matching.clone(),
+            nominals: self.nominals.clone(),
+            not_finite: None,
+            cancel: exp.cancel.clone(),
+            projector,
+        };
+        let fail = |error: RunError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
+        if let Err(e) = self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start) {
+            return Err(fail(e, names));
+        }
         // Consistent start: the initialization system (fixed starts, initial
         // equations, the DAE itself) solved block by block.
         let mut y0 = vec![0.0; n];
         let mut yp0 = vec![0.0; n];
-        if let Err(e) = self.init.solve(&self.sys, &values, &given.start, exp.start, &mut y0, &mut yp0) {
+        if let Err(e) = self.init.solve(self.model, &self.sys, &values, &given.start, exp.start, &mut y0, &mut yp0) {
             return Err(fail(e, names));
         }
-        let unknown_names = self.unknown_names.clone();
+        let watch = Watch::new(ns, &self.checks);
+        let context = Context {
+            unknown_names: self.unknown_names.clone(),
+            recorded_vars,
+            bounded,
+            places: self.places.clone(),
+            checks: self.checks.clone(),
+            assert_regs: self.assert_regs.clone(),
+            strict_bounds: exp.strict_bounds,
+            cancel: exp.cancel.clone(),
+            rtol: exp.solver.rtol,
+            atol: crate::ida::absolute_tolerances(&self.nominals, n, &exp.solver),
+        };
+        let stop = exp.stop;
+        let session = move |engine: Engine, inputs: Option<Inputs>, names: Vec<String>| Session { engine, columns, names, stop, events: 0, inputs, watch, context };
         if n == 0 {
             // Nothing to integrate: every variable is a function of time.
-            return Ok(Session { engine: Engine::Explicit(Box::new(problem), exp.start), columns, names, stop: exp.stop, events: 0, unknown_names, inputs });
+            return Ok(session(Engine::Explicit(Box::new(problem), exp.start), inputs, names));
         }
         let mut solver = exp.solver.clone();
         if ns == 0 {
@@ -418,7 +597,7 @@ impl<'m> Simulator<'m> {
         }
         let mut ida = match Ida::new(problem, exp.start, &y0, &yp0, &solver) {
             Ok(i) => i,
-            Err(e) => return Err(fail(e, names)),
+            Err(e) => return Err(fail(e.into(), names.clone())),
         };
         let first = (exp.interval.min(exp.stop - exp.start)).max(1e-12);
         // The event relations take their values at the start, then hold them
@@ -440,12 +619,40 @@ impl<'m> Simulator<'m> {
         };
         if !consistent {
             if let Err(e) = ida.consistent_start(exp.start + first) {
-                return Err(fail(e, names));
+                return Err(fail(e.into(), names.clone()));
             }
         }
         ida.set_stop_time(exp.stop);
-        Ok(Session { engine: Engine::Integrated(Box::new(ida)), columns, names, stop: exp.stop, events: 0, unknown_names, inputs })
+        Ok(session(Engine::Integrated(Box::new(ida)), inputs, names))
     }
+}
+
+/// Each IDA unknown's nominal value: the smallest |nominal| among the flat
+/// variables that are it (its alias set), where any has one. A derivative
+/// unknown (`der(x)`) has the nominal of a variable that is it (`v`), not
+/// that of `x`.
+fn unknown_nominals(model: &FlatModel, sys: &ReducedSystem) -> Vec<Option<f64>> {
+    let ns = sys.states.len();
+    let mut out: Vec<Option<f64>> = vec![None; ns + sys.algebraic.len()];
+    let mut offer = |col: usize, nominal: f64| {
+        if let Some(slot) = out.get_mut(col) {
+            let nominal = nominal.abs();
+            *slot = Some(slot.map_or(nominal, |n: f64| n.min(nominal)));
+        }
+    };
+    for (i, v) in model.variables.iter().enumerate() {
+        let Some(nominal) = v.nominal.filter(|x| x.is_finite() && *x != 0.0) else { continue };
+        let target = match sys.outputs.get(i).map(|o| &o.1) {
+            Some(Output::Alias { of, .. }) => sys.outputs.get(of.0 as usize).map(|o| &o.1),
+            o => o,
+        };
+        match target {
+            Some(Output::State(k)) => offer(*k, nominal),
+            Some(Output::Algebraic(j)) => offer(ns + j, nominal),
+            _ => {}
+        }
+    }
+    out
 }
 
 /// The lowered model as an evaluator other than IDA needs it (Model
@@ -463,6 +670,8 @@ pub(crate) struct Lowered<'a> {
     pub outputs: &'a [(String, Column)],
     /// The names of the states, then of the algebraic unknowns.
     pub unknown_names: &'a [String],
+    /// Each unknown's nominal value, where the model gives one.
+    pub nominals: &'a [Option<f64>],
     pub model: &'a FlatModel,
 }
 
@@ -477,6 +686,7 @@ impl Simulator<'_> {
             matching: &self.matching,
             outputs: &self.outputs,
             unknown_names: &self.unknown_names,
+            nominals: &self.nominals,
             model: self.model,
         }
     }
@@ -485,6 +695,24 @@ impl Simulator<'_> {
 /// Per flat variable the value a tape loads for it, and IDA's y and y′, at
 /// the consistent initial point.
 pub type InitialPoint = (Vec<f64>, Vec<f64>, Vec<f64>);
+
+/// What a session needs to check and report, beyond its solver.
+struct Context {
+    /// Names of IDA's unknowns, for failure reports.
+    unknown_names: Vec<String>,
+    /// The flat variable of each recorded column.
+    recorded_vars: Vec<VarId>,
+    /// The columns of the bounded variables (as in `checks.bounded`).
+    bounded: Vec<Column>,
+    places: Arc<Places>,
+    checks: Arc<Checks>,
+    assert_regs: Vec<u32>,
+    strict_bounds: bool,
+    cancel: Option<CancelToken>,
+    rtol: f64,
+    /// Per unknown.
+    atol: Vec<f64>,
+}
 
 /// A simulation in progress, advanced by its owner: the embedding API for
 /// co-simulation and stepping (the C API's `vib_session_*`, FMUs).
@@ -495,9 +723,10 @@ pub struct Session {
     stop: f64,
     /// Events handled so far.
     pub events: usize,
-    unknown_names: Vec<String>,
     /// The model's inputs, which the owner may change as it goes.
     inputs: Option<Inputs>,
+    watch: Watch,
+    context: Context,
 }
 
 /// A model's top-level inputs during a run: live values on the tape
@@ -594,20 +823,62 @@ impl Session {
         }
     }
 
-    /// Appends the current values to `results` (no allocation per row).
-    fn record(&mut self, results: &mut Results) {
+    /// Appends the current values to `results` after checking them: a
+    /// value that is not finite is an error (E0501) and the row is not
+    /// kept; bounds and asserts are checked on the same evaluation.
+    fn record(&mut self, results: &mut Results) -> Result<(), RunError> {
         let columns = &self.columns;
-        match &mut self.engine {
+        let (tape, t, y) = match &mut self.engine {
             Engine::Integrated(ida) => {
                 let (p, t, y, yp) = ida.problem_at();
                 p.tape.run_program(OUTPUTS, t, y, yp);
-                results.push(t, columns.iter().map(|c| column_value(c, y, &p.tape)));
+                (&p.tape, t, y)
             }
             Engine::Explicit(p, t) => {
                 p.tape.run_program(OUTPUTS, *t, &[], &[]);
-                results.push(*t, columns.iter().map(|c| column_value(c, &[], &p.tape)));
+                (&p.tape, *t, &[][..])
+            }
+        };
+        let row = results.times.len();
+        results.push(t, columns.iter().map(|c| column_value(c, y, tape)));
+        let ctx = &self.context;
+        if let Some(k) = watch::first_not_finite(results.row(row)) {
+            let value = results.row(row)[k];
+            results.truncate(row);
+            let var = ctx.recorded_vars[k];
+            let name = &results.names[k];
+            return Err(RunError::new(report::NOT_FINITE, t, format!("`{name}` is {} at t = {t}", fmt_value(value)))
+                .at(ctx.places.variables.get(var.0 as usize).copied().flatten(), format!("`{name}` is computed here"))
+                .hint(format!("the results up to the last point where every value was finite are kept; look for a division by zero or a function outside its domain (sqrt, log, …) in the equations that give `{name}`")));
+        }
+        for (k, (b, c)) in ctx.checks.bounded.iter().zip(&ctx.bounded).enumerate() {
+            let x = column_value(c, y, tape);
+            let atol = match c {
+                Column::Y(i, _) => ctx.atol.get(*i).copied().unwrap_or(0.0),
+                _ => 0.0,
+            };
+            self.watch.bound(k, b, x, t, ctx.rtol, atol, ctx.strict_bounds)?;
+        }
+        for (a, reg) in ctx.checks.asserts.iter().zip(&ctx.assert_regs) {
+            if tape.reg(*reg) == 0.0 {
+                return Err(RunError::new(watch::ASSERT_FAILED, t, format!("assertion failed at t = {t}: {}", a.message)).at(Some(a.span), "this condition became false"));
             }
         }
+        if let Engine::Integrated(ida) = &self.engine {
+            self.watch.states(&ida.y()[..ida.y().len().min(ida.problem_ref().ns)]);
+        }
+        Ok(())
+    }
+
+    /// The warnings of the run so far (W05xx): bounds left, motions too
+    /// small for the tolerances, output points left interpolated.
+    pub fn warnings(&self) -> Vec<Diagnostic> {
+        let ctx = &self.context;
+        let ns = match &self.engine {
+            Engine::Integrated(ida) => ida.problem_ref().ns,
+            Engine::Explicit(..) => 0,
+        };
+        self.watch.warnings(&ctx.checks, &ctx.unknown_names[..ns.min(ctx.unknown_names.len())], ctx.rtol, &ctx.atol)
     }
 
     /// Sets a top-level `input` of the model to `x` from now on (held
@@ -624,7 +895,7 @@ impl Session {
                 if !inputs.set(var, x, &mut ida.problem().tape)? {
                     return Ok(());
                 }
-                restart(ida, t, stop).map_err(|e| e.to_string())
+                restart(ida, t, stop).map_err(|e| RunError::from(e).to_string())
             }
             Engine::Explicit(p, _) => inputs.set(var, x, &mut p.tape).map(|_| ()),
         }
@@ -636,9 +907,13 @@ impl Session {
     }
 
     /// Integrates to `tout` (at most the stop time), handling events on
-    /// the way. On failure the session stays at the last time reached.
-    pub fn advance_to(&mut self, tout: f64) -> Result<(), IdaError> {
+    /// the way; the values there are made consistent (the states from
+    /// IDA's interpolation, the algebraic part solved from them, see
+    /// [`crate::consistent`]). On failure the session stays at the last
+    /// time reached.
+    pub fn advance_to(&mut self, tout: f64) -> Result<(), RunError> {
         let tout = tout.min(self.stop);
+        self.check_cancel()?;
         let ida = match &mut self.engine {
             Engine::Explicit(_, t) => {
                 *t = tout.max(*t);
@@ -649,40 +924,116 @@ impl Session {
         if tout <= ida.time() {
             return Ok(());
         }
+        ida.problem().not_finite = None;
         loop {
             match ida.solve_to(tout) {
-                Ok(Reached::Time(_)) => return Ok(()),
+                Ok(Reached::Time(_)) => break,
                 Ok(Reached::Root(t, info)) => {
-                    on_event(ida, t, &info, self.stop)?;
+                    on_event(ida, t, &info, self.stop).map_err(|e| self.context.solver_error(ida, e))?;
                     self.events += 1;
                     // An event exactly at the requested time: it is reached.
                     if t >= tout - 1e-12 * (1.0 + tout.abs()) {
-                        return Ok(());
+                        return self.after_step(false);
                     }
                 }
-                Err(mut e) => {
-                    e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&self.unknown_names, i), x)).collect();
-                    return Err(e);
-                }
+                Err(e) => return Err(self.context.solver_error(ida, e)),
             }
         }
+        self.after_step(true)
     }
 
     /// One internal step of the integrator (or to the next event).
-    fn step(&mut self) -> Result<(), IdaError> {
+    fn step(&mut self) -> Result<(), RunError> {
+        self.check_cancel()?;
         let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
+        ida.problem().not_finite = None;
         match ida.step_towards(self.stop) {
-            Ok(Reached::Time(_)) => Ok(()),
+            Ok(Reached::Time(_)) => {}
             Ok(Reached::Root(t, info)) => {
-                on_event(ida, t, &info, self.stop)?;
+                on_event(ida, t, &info, self.stop).map_err(|e| self.context.solver_error(ida, e))?;
                 self.events += 1;
-                Ok(())
             }
-            Err(mut e) => {
-                e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&self.unknown_names, i), x)).collect();
-                Err(e)
+            Err(e) => return Err(self.context.solver_error(ida, e)),
+        }
+        self.after_step(false)
+    }
+
+    /// After IDA returned: at an interpolated output time (`interpolated`)
+    /// the algebraic part is solved from the states; then every unknown
+    /// and derivative must be finite.
+    fn after_step(&mut self, interpolated: bool) -> Result<(), RunError> {
+        let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
+        if interpolated {
+            let (rtol, atol) = (self.context.rtol, &self.context.atol);
+            let (p, t, y, yp) = ida.problem_at_mut();
+            if p.projector.project(&mut p.tape, t, y, yp, rtol, atol).is_err() {
+                self.watch.interpolated(t);
             }
         }
+        let (t, y, yp) = (ida.time(), ida.y(), ida.yp());
+        let ns = ida.problem_ref().ns;
+        let bad = watch::first_not_finite(y).map(|k| (k, false, y[k])).or_else(|| watch::first_not_finite(yp).map(|k| (k, true, yp[k])));
+        if let Some((k, derivative, value)) = bad {
+            let name = unknown_name(&self.context.unknown_names, k);
+            let name = if derivative && k < ns { format!("der({name})") } else { name };
+            return Err(RunError::new(report::NOT_FINITE, t, format!("`{name}` is {} at t = {t}", fmt_value(value)))
+                .at(self.context.places.unknowns.get(k).copied().flatten(), format!("`{name}` is solved from this equation")));
+        }
+        self.check_cancel()
+    }
+
+    /// An error (E0504) if the run was asked to stop.
+    fn check_cancel(&self) -> Result<(), RunError> {
+        match &self.context.cancel {
+            Some(c) if c.is_cancelled() => Err(interrupted(self.time(), c)),
+            _ => Ok(()),
+        }
+    }
+}
+
+impl Context {
+    /// What an IDA failure is reported as: an interruption if the run was
+    /// cancelled (IDA saw it as a failing residual), a value that is not
+    /// finite if a residual was NaN or infinite just before (E0501, at its
+    /// equation), else the solver's failure (E0505) with the unknowns that
+    /// dominated its error estimate.
+    fn solver_error(&self, ida: &mut Ida<Problem>, mut e: IdaError) -> RunError {
+        if let Some(c) = self.cancel.as_ref().filter(|c| c.is_cancelled()) {
+            return interrupted(ida.time(), c);
+        }
+        if let Some((t, row)) = ida.problem().not_finite {
+            let p = ida.problem_ref();
+            let col = p.matching.get(row).copied().unwrap_or(usize::MAX);
+            let span = self.places.unknowns.get(col).copied().flatten();
+            let name = unknown_name(&self.unknown_names, col);
+            let name = if col < p.ns { format!("der({name})") } else { name };
+            return RunError::new(report::NOT_FINITE, t, format!("the equation solved for `{name}` is not finite at t = {t}: the solver could not step past it ({})", e.flag))
+                .at(span, "this equation gives NaN or an infinite value")
+                .hint("the results up to the last finite point are kept; look for a division by zero or a function outside its domain (sqrt, log, …) here");
+        }
+        e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&self.unknown_names, i), x)).collect();
+        e.into()
+    }
+}
+
+/// The run was cancelled at `t`.
+fn interrupted(t: f64, c: &CancelToken) -> RunError {
+    let why = match c.reason() {
+        2 => " (SIGINT)".to_string(),
+        15 => " (SIGTERM)".to_string(),
+        _ => String::new(),
+    };
+    RunError::new(report::INTERRUPTED, t, format!("interrupted{why} at t = {t}"))
+}
+
+/// NaN, +Inf or −Inf, as a message says it.
+fn fmt_value(x: f64) -> &'static str {
+    if x.is_nan() {
+        "NaN"
+    } else if x > 0.0 {
+        "+Inf"
+    } else {
+        "−Inf"
     }
 }
 

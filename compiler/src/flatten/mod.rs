@@ -662,8 +662,24 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 return;
             }
         };
-        match self.eval.eval(self.classes, &self.tree.nodes, &args[0], scope, env) {
-            Ok(Value::Bool(true)) => {}
+        // An assert on parameters is checked now, for the compiled values,
+        // and kept in the flat model, so that the runtime checks it again
+        // for values set at run time: it does not make them structural.
+        self.eval.not_structural = true;
+        let evaluated = self.eval.eval(self.classes, &self.tree.nodes, &args[0], scope, env);
+        self.eval.not_structural = false;
+        match evaluated {
+            Ok(Value::Bool(true)) => match self.lower(&args[0], scope, env) {
+                Ok(Lowered::Scalar(condition)) => {
+                    let origin = Origin { kind: origin.clone(), span };
+                    self.model.asserts.push(FlatAssert { condition, message, origin });
+                }
+                // No flat form (it compares Strings, say): the runtime
+                // cannot check it, so its parameters stay as compiled.
+                _ => {
+                    let _ = self.eval.eval(self.classes, &self.tree.nodes, &args[0], scope, env);
+                }
+            },
             Ok(Value::Bool(false)) => {
                 let path = self.tree.node(scope).path.clone();
                 let whose = if path.is_empty() { String::new() } else { format!(" in `{path}`") };

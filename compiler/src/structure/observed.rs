@@ -25,7 +25,7 @@
 //! equation in one unknown, as one would write it by hand.
 
 use super::reduced::{ReducedBlock, ReducedEquation, Unknown};
-use crate::flatten::flat::{FlatModel, Variability};
+use crate::flatten::flat::{FlatModel, Origin, Variability};
 use crate::symbolic::{ExprId, ExprPool, Sym};
 use rustc_hash::FxHashMap as HashMap;
 
@@ -39,6 +39,9 @@ const MAX_NESTING: usize = 32;
 /// expression in terms of the remaining unknowns, states and derivatives.
 pub struct Eliminated {
     pub observed: Vec<(Sym, ExprId)>,
+    /// The origin of each observed definition: the equation it was solved
+    /// from (run-time errors about the variable point there).
+    pub origins: Vec<Origin>,
 }
 
 /// Eliminates what can be eliminated from `equations` / `blocks` (BLT
@@ -55,6 +58,7 @@ pub fn eliminate(
     // How many eliminated definitions are nested in each one.
     let mut depth: HashMap<Sym, usize> = HashMap::default();
     let mut observed = Vec::new();
+    let mut origins = Vec::new();
     let mut removed_eq = vec![false; equations.len()];
     for b in blocks.iter() {
         let scalar = b.unknowns.len() == 1 && b.tearing.is_empty();
@@ -91,6 +95,7 @@ pub fn eliminate(
                         by.insert(x, value);
                         depth.insert(x, level);
                         observed.push((x, value));
+                        origins.push(equations[e].origin.clone());
                         removed_eq[e] = true;
                         continue;
                     }
@@ -100,7 +105,7 @@ pub fn eliminate(
         }
     }
     if observed.is_empty() {
-        return Eliminated { observed };
+        return Eliminated { observed, origins };
     }
     // Renumber what remains.
     let mut new_index = vec![None; algebraic.len()];
@@ -139,7 +144,7 @@ pub fn eliminate(
     *equations = new_equations;
     *blocks = new_blocks;
     *algebraic = kept;
-    Eliminated { observed }
+    Eliminated { observed, origins }
 }
 
 /// `e` with every eliminated unknown replaced by its expression.

@@ -101,6 +101,9 @@ pub struct ReducedSystem {
     /// Unknowns given explicitly by their equation and eliminated from the
     /// integrator's system, in evaluation order, with their expressions.
     pub observed: Vec<(Sym, ExprId)>,
+    /// The equation each observed definition came from (same order).
+    #[serde(default)]
+    pub observed_origins: Vec<Origin>,
 }
 
 impl ReducedSystem {
@@ -260,6 +263,7 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
         initialization,
         eliminated_equations: eliminated,
         observed: eliminated_unknowns.observed,
+        observed_origins: eliminated_unknowns.origins,
     })
 }
 

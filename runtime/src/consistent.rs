@@ -1,0 +1,174 @@
+//! Consistent values at an output time: the algebraic part solved from
+//! the interpolated states.
+//!
+//! In: the tape of a run (its residual and Jacobian programs), the time, the
+//! states x as IDA interpolates them between its steps, and IDA's
+//! interpolated (x′, z) as a first guess. Out: (x′, z) solved from
+//! `F(t, x, x′, z) = 0` by Newton's method, in place; or an error, the
+//! guess then left as it was.
+//!
+//! Why: IDA controls the error of the differential states only (the
+//! algebraic unknowns are out of its error test, see
+//! [`crate::ida::Options::suppress_algebraic_error`]), and its
+//! interpolating polynomial between two long steps is accurate for the
+//! states but not for an algebraic unknown that depends on them
+//! nonlinearly: on a crank-slider driven at constant speed (one trivial
+//! state, long steps) the slider's interpolated position was off by
+//! 2 mm on a 100 mm stroke at `Tolerance = 1e-9`. Solving the algebraic
+//! part again from the states makes every written value as accurate as
+//! the states themselves (ARCHITECTURE.md, "values at output times").
+//!
+//! Must not: change the states, or any of IDA's own memory (the vectors
+//! it returns are the caller's).
+
+use crate::sparse::SparseFactor;
+use crate::tape::Tape;
+
+/// Newton's convergence test per unknown: |step| ≤ FRACTION·(rtol·|w| +
+/// atol), a thousandth of what IDA allows the states.
+const FRACTION: f64 = 1e-3;
+/// A Newton step that has stopped shrinking quadratically is rounding
+/// noise: accepted if still within IDA's own tolerance (FRACTION × this = 1).
+const ROUNDING_FLOOR: f64 = 1e3;
+/// Iterations with the factorization of an earlier output point.
+const CHORD_ITERATIONS: usize = 4;
+/// Iterations of Newton's method proper (a factorization each).
+const NEWTON_ITERATIONS: usize = 10;
+
+/// Solves for (x′, z) at given (t, x); the factorization of ∂F/∂(x′, z)
+/// is kept from one output point to the next while it still converges.
+pub(crate) struct Projector {
+    ns: usize,
+    /// ∂F/∂w for w = (x′, z): (row, column of w, register on the tape).
+    jacobian: Vec<(usize, usize, u32)>,
+    residuals: Vec<u32>,
+    /// The program numbers of the residuals and of the Jacobian on the tape.
+    programs: (usize, usize),
+    lu: SparseFactor,
+    r: Vec<f64>,
+    dw: Vec<f64>,
+    /// Solves done (for the statistics) and Newton iterations in all.
+    pub solves: usize,
+    pub iterations: usize,
+}
+
+/// Newton gave up: the Jacobian was singular, a value not finite, or the
+/// iteration did not converge.
+#[derive(Debug)]
+pub(crate) struct NotConsistent;
+
+impl Projector {
+    /// For a run's residual registers and IDA Jacobian entries (row,
+    /// column, register, is it the y′ part?), the residuals and Jacobian
+    /// being programs `programs` of the tape; `matching` puts each
+    /// equation's own unknown on the diagonal.
+    pub(crate) fn new(ns: usize, residuals: &[u32], ida_jacobian: &[(usize, usize, u32, bool)], programs: (usize, usize), matching: Vec<usize>) -> Projector {
+        // Column k < ns of ∂F/∂w is ∂F/∂x′_k; column k ≥ ns is ∂F/∂z_k.
+        let jacobian = ida_jacobian.iter().filter(|j| j.3 == (j.1 < ns)).map(|j| (j.0, j.1, j.2)).collect();
+        let n = residuals.len();
+        Projector { ns, jacobian, residuals: residuals.to_vec(), programs, lu: SparseFactor::new(n, Some(matching)), r: vec![0.0; n], dw: vec![0.0; n], solves: 0, iterations: 0 }
+    }
+
+    /// Replaces the guess of (x′, z) in `y[ns..]`, `yp[..ns]` by the
+    /// solution of F = 0 at (t, x = y[..ns]). `rtol`, `atol` are the run's
+    /// tolerances (per unknown of y).
+    pub(crate) fn project(&mut self, tape: &mut Tape, t: f64, y: &mut [f64], yp: &mut [f64], rtol: f64, atol: &[f64]) -> Result<(), NotConsistent> {
+        if self.r.is_empty() {
+            return Ok(());
+        }
+        self.solves += 1;
+        let guess: Vec<f64> = self.unknowns(y, yp);
+        if self.lu.is_factored() && self.iterate(tape, t, y, yp, rtol, atol, false).is_ok() {
+            return Ok(());
+        }
+        self.set_unknowns(&guess, y, yp);
+        match self.iterate(tape, t, y, yp, rtol, atol, true) {
+            Ok(()) => Ok(()),
+            Err(e) => {
+                self.set_unknowns(&guess, y, yp);
+                Err(e)
+            }
+        }
+    }
+
+    /// Newton's iteration from the current guess: with the factorization
+    /// as it is (`fresh` false, the chord method) or with a new one at
+    /// every iterate.
+    #[allow(clippy::too_many_arguments)]
+    fn iterate(&mut self, tape: &mut Tape, t: f64, y: &mut [f64], yp: &mut [f64], rtol: f64, atol: &[f64], fresh: bool) -> Result<(), NotConsistent> {
+        let limit = if fresh { NEWTON_ITERATIONS } else { CHORD_ITERATIONS };
+        let mut previous = f64::NAN;
+        for k in 0..limit {
+            self.iterations += 1;
+            if fresh && !self.factorize(tape, t, y, yp) {
+                return Err(NotConsistent);
+            }
+            tape.run_program(self.programs.0, t, y, yp);
+            for (ri, reg) in self.r.iter_mut().zip(&self.residuals) {
+                *ri = tape.reg(*reg);
+            }
+            if self.r.iter().any(|v| !v.is_finite()) {
+                return Err(NotConsistent);
+            }
+            if !self.lu.solve(&self.r, &mut self.dw) {
+                return Err(NotConsistent);
+            }
+            let norm = self.apply_step(y, yp, rtol, atol);
+            if !norm.is_finite() {
+                return Err(NotConsistent);
+            }
+            let rate = norm / previous;
+            let converged = norm <= 1.0 || (k > 0 && rate < 1.0 && norm * rate / (1.0 - rate) <= 1.0) || (fresh && k > 0 && rate >= 0.5 && norm <= ROUNDING_FLOOR);
+            if converged {
+                return Ok(());
+            }
+            if !fresh && k > 0 && rate > 0.5 {
+                return Err(NotConsistent);
+            }
+            previous = norm;
+        }
+        Err(NotConsistent)
+    }
+
+    /// Evaluates ∂F/∂(x′, z) at the current iterate and factorizes it.
+    fn factorize(&mut self, tape: &mut Tape, t: f64, y: &[f64], yp: &[f64]) -> bool {
+        tape.run_program(self.programs.1, t, y, yp);
+        let entries = &self.jacobian;
+        let tape = &*tape;
+        self.lu
+            .factorize(|out| {
+                for &(row, col, reg) in entries {
+                    out(row, col, tape.reg(reg));
+                }
+            })
+            .is_ok()
+    }
+
+    /// w ← w − dw; the step's max norm, weighted by FRACTION·(rtol·|w| +
+    /// atol).
+    fn apply_step(&mut self, y: &mut [f64], yp: &mut [f64], rtol: f64, atol: &[f64]) -> f64 {
+        let ns = self.ns;
+        let mut norm = 0.0f64;
+        for (k, d) in self.dw.iter().enumerate() {
+            let w = if k < ns { &mut yp[k] } else { &mut y[k] };
+            *w -= d;
+            let scale = FRACTION * (rtol * w.abs() + atol.get(k).copied().unwrap_or(1e-8));
+            let scaled = d.abs() / scale;
+            // NaN wins, so that a non-finite step is seen.
+            if scaled > norm || scaled.is_nan() {
+                norm = scaled;
+            }
+        }
+        norm
+    }
+
+    fn unknowns(&self, y: &[f64], yp: &[f64]) -> Vec<f64> {
+        yp[..self.ns].iter().chain(&y[self.ns..]).copied().collect()
+    }
+
+    fn set_unknowns(&self, w: &[f64], y: &mut [f64], yp: &mut [f64]) {
+        let ns = self.ns;
+        yp[..ns].copy_from_slice(&w[..ns]);
+        y[ns..].copy_from_slice(&w[ns..]);
+    }
+}
