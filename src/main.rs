@@ -1,11 +1,13 @@
 //! `vibc`: the command-line front end. A thin layer: it parses arguments,
 //! calls the compiler, renders diagnostics and chooses the exit code
-//! (0 success, 1 errors in the model, 2 bad command line).
+//! (see [`EXIT_CODES`]).
 
 mod analysis;
 mod fmu;
+mod outputs;
 mod plot;
 mod render;
+mod signals;
 mod sweep;
 
 use clap::{Args, Parser, Subcommand};
@@ -14,8 +16,16 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use vib_compiler::{compile_path, Compilation, Options};
 
+/// The exit codes, as `vibc --help` lists them.
+const EXIT_CODES: &str = "Exit codes:
+  0    success (warnings, if any, on standard error)
+  1    an error in the model, or a run that failed (what it computed is written)
+  2    a bad command line (unknown option, bad value, an output path that cannot be written)
+  130  interrupted by SIGINT (Ctrl-C): the results so far are written, marked incomplete
+  143  stopped by SIGTERM: as for SIGINT";
+
 #[derive(Parser)]
-#[command(name = "vibc", version, about = "Compile and check acausal vibration models written in .vib")]
+#[command(name = "vibc", version, about = "Compile and check acausal vibration models written in .vib", after_help = EXIT_CODES)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -38,9 +48,16 @@ enum Command {
         /// The variables to write and plot, comma-separated (default: write all, plot the states).
         #[arg(long, value_name = "A,B,...", value_delimiter = ',')]
         vars: Vec<String>,
+        /// Do not draw the plot.
+        #[arg(long, conflicts_with = "plot")]
+        no_plot: bool,
         /// Print solver statistics.
         #[arg(long)]
         stats: bool,
+        /// Print the progress to standard error about once a second, as
+        /// lines (for logs; a terminal shows a progress bar anyway).
+        #[arg(long)]
+        progress: bool,
         #[command(flatten)]
         experiment: ExperimentArgs,
     },
@@ -183,6 +200,14 @@ struct ExperimentArgs {
     /// Relative tolerance (default: the model's Tolerance, else 1e-6).
     #[arg(long, value_name = "RTOL")]
     tol: Option<f64>,
+    /// Absolute tolerance of the variables without a `nominal` (default
+    /// 1e-8); a variable with a `nominal` gets RTOL·|nominal|.
+    #[arg(long, value_name = "ATOL")]
+    atol: Option<f64>,
+    /// A variable outside its `min`/`max` during the run is an error that
+    /// stops it (E0503), not a warning (W0503).
+    #[arg(long)]
+    strict_bounds: bool,
     /// Record every internal step of the integrator instead of the output
     /// interval.
     #[arg(long)]
@@ -210,7 +235,14 @@ impl ExperimentArgs {
         if let Some(tol) = self.tol {
             exp.solver.rtol = tol;
         }
+        if let Some(atol) = self.atol {
+            if !(atol > 0.0 && atol.is_finite()) {
+                return Err(format!("the absolute tolerance must be positive (it is {atol})"));
+            }
+            exp.solver.atol = atol;
+        }
         exp.every_step = self.every_step;
+        exp.strict_bounds = self.strict_bounds;
         let finite = [exp.start, exp.stop, exp.interval, exp.solver.rtol].iter().all(|x| x.is_finite());
         if !finite || exp.stop <= exp.start {
             return Err(format!("the stop time ({}) must be after the start time ({})", exp.stop, exp.start));
@@ -299,7 +331,11 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> u8 {
     match cli.command {
-        Command::Run { input, out, plot, vars, stats, experiment } => simulate(&input, out, plot, &vars, stats, experiment),
+        Command::Run { input, out, plot, vars, no_plot, stats, progress, experiment } => {
+            let vars: Vec<String> = vars.iter().map(|v| v.trim().to_string()).filter(|v| !v.is_empty()).collect();
+            let plot = if no_plot { Plot::None } else { plot.map(Plot::To).unwrap_or(Plot::Default) };
+            simulate(&input, out, plot, &vars, Report { stats, progress }, experiment)
+        }
         Command::Linearize { input, inputs, outputs, at, json, experiment } => analysis::linearize(&input, experiment, &inputs, &outputs, &at, json),
         Command::Modes { input, at, count, near, json, plot, experiment } => analysis::modes(&input, experiment, &at, count, near, json, plot),
         Command::Freqresp { input, u, y, from, to, points, linear, at, out, plot, json, experiment } => {
@@ -467,11 +503,41 @@ fn run_time_setting(
     }
 }
 
-/// `vibc run`: compile, reduce, simulate, write the results and a plot. A
-/// failed run still writes what it computed before failing.
-fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[String], stats: bool, experiment: ExperimentArgs) -> u8 {
-    if let Some(code) = plot::check_extension(plot.as_deref()) {
-        return code;
+/// Where `vibc run` draws its plot.
+enum Plot {
+    /// `<Model>.svg` in the current directory.
+    Default,
+    To(PathBuf),
+    /// `--no-plot`.
+    None,
+}
+
+/// `vibc run`: compile, reduce, simulate, write the results and a plot.
+/// The output paths are checked before anything is computed; a failed or
+/// interrupted run still writes what it computed, and says why.
+/// What `vibc run` prints besides the files it writes.
+#[derive(Clone, Copy)]
+struct Report {
+    /// Solver statistics at the end.
+    stats: bool,
+    /// Progress lines on standard error.
+    progress: bool,
+}
+
+fn simulate(input: &Input, out: Option<PathBuf>, plot: Plot, vars: &[String], report: Report, experiment: ExperimentArgs) -> u8 {
+    let bad_path = |e: String| {
+        eprintln!("error[E0506]: {e}");
+        2
+    };
+    if let Some(p) = &out {
+        if let Err(e) = outputs::check(p, &["csv", "json"], "--out") {
+            return bad_path(e);
+        }
+    }
+    if let Plot::To(p) = &plot {
+        if let Err(e) = outputs::check(p, &["svg", "png"], "--plot") {
+            return bad_path(e);
+        }
     }
     let (c, reduced, settings) = compile_for_run(input);
     render::diagnostics(&c);
@@ -501,14 +567,33 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
         exp.variables = Some(vars.to_vec());
     }
     let path = out.unwrap_or_else(|| PathBuf::from(format!("{}.csv", model.name)));
-    let plot_path = plot.unwrap_or_else(|| PathBuf::from(format!("{}.svg", model.name)));
+    let plot_path = match plot {
+        Plot::Default => Some(PathBuf::from(format!("{}.svg", model.name))),
+        Plot::To(p) => Some(p),
+        Plot::None => None,
+    };
+    if let Err(e) = outputs::check(&path, &["csv", "json"], "--out") {
+        return bad_path(e);
+    }
+    if let Some(e) = plot_path.as_ref().and_then(|p| outputs::check(p, &["svg", "png"], "--plot").err()) {
+        return bad_path(e);
+    }
+    warn_if_large(model, &sys, &exp, vars);
+    let cancel = signals::cancel_on_signals();
+    exp.cancel = Some(cancel.clone());
     let started = std::time::Instant::now();
     // A progress bar on a terminal, once a run has taken a second.
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut bar: Option<indicatif::ProgressBar> = None;
     let span = (exp.stop - exp.start).max(1e-300);
+    let mut last_line = 0.0f64;
     let mut progress = |t: f64| {
-        if !terminal || started.elapsed().as_secs_f64() < 1.0 {
+        let elapsed = started.elapsed().as_secs_f64();
+        if report.progress && !terminal && elapsed >= last_line + 1.0 {
+            last_line = elapsed;
+            eprintln!("progress: t = {t} of {} ({:.0} %, {elapsed:.0} s)", exp.stop, 100.0 * (t - exp.start) / span);
+        }
+        if !terminal || elapsed < 1.0 {
             return;
         }
         let b = bar.get_or_insert_with(|| {
@@ -530,53 +615,94 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Option<PathBuf>, vars: &[
         Err(f) => (f.partial, Some(f.error)),
     };
     let wall = started.elapsed();
+    render::run_diagnostics(&c.sources, &results.warnings);
+    let interrupted = failure.as_ref().is_some_and(|e| e.is_interrupt());
     if results.times.is_empty() {
         if let Some(e) = failure {
-            eprintln!("error: {e}; nothing was computed");
+            render::run_diagnostics(&c.sources, &[e.diagnostic.clone()]);
+            eprintln!("vibc: nothing was computed");
         }
-        return 1;
+        return if interrupted { signals::exit_code(&cancel) } else { 1 };
     }
     if !vars.is_empty() {
         results = results.select(vars);
     }
-    let json = path.extension().is_some_and(|e| e == "json");
-    let text = if json {
-        let mut s = serde_json::to_string_pretty(&results_json(&model.name, &results, wall.as_secs_f64())).unwrap_or_default();
-        s.push('\n');
-        s
-    } else {
-        results.to_csv()
-    };
-    if let Err(e) = std::fs::write(&path, text) {
+    if let Err(e) = write_results(&path, &model.name, &results, wall.as_secs_f64()) {
         eprintln!("vibc: cannot write `{}`: {e}", path.display());
         return 1;
     }
     let end = results.times.last().copied().unwrap_or(exp.start);
     // Standard output is collected and written once by `emit`, which
     // survives a closed pipe (`vibc run … | head`).
-    let mut report = format!("wrote {} ({} variables, {} points, t = {} to {})\n", path.display(), results.names.len(), results.times.len(), exp.start, end);
+    let incomplete = if failure.is_some() { ", incomplete" } else { "" };
+    let mut text = format!("wrote {} ({} variables, {} points, t = {} to {end}{incomplete})\n", path.display(), results.names.len(), results.times.len(), exp.start);
     let unit_of = |n: &str| model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
     let plotted = if vars.is_empty() { &states[..] } else { vars };
-    match plot::plot(&plot_path, &model.name, &results, plotted, &unit_of) {
-        Ok(()) => report += &format!("plotted {}\n", plot_path.display()),
-        Err(e) => eprintln!("vibc: cannot draw `{}`: {e}", plot_path.display()),
+    let mut plot_failed = false;
+    if let Some(plot_path) = &plot_path {
+        match plot::plot(plot_path, &model.name, &results, plotted, &unit_of) {
+            Ok(()) => text += &format!("plotted {}\n", plot_path.display()),
+            Err(e) => {
+                eprintln!("error: cannot draw `{}`: {e}", plot_path.display());
+                plot_failed = true;
+            }
+        }
     }
-    if stats {
+    if report.stats {
         let s = &results.stats;
-        report += &format!(
+        text += &format!(
             "steps {}, residual evaluations {}, Jacobian evaluations {}, error test failures {}, convergence failures {}, events {}, wall time {:.3} s\n",
             s.steps, s.residual_evals, s.jacobian_evals, s.error_test_failures, s.convergence_failures, results.events, wall.as_secs_f64()
         );
     }
-    let printed = emit(&report);
-    match failure {
-        None => 0,
+    let printed = emit(&text);
+    let code = match failure {
+        None => u8::from(plot_failed),
         Some(e) => {
-            eprintln!("error: {e}\n  the results up to t = {end} are in `{}`", path.display());
-            1
+            render::run_diagnostics(&c.sources, &[e.diagnostic.clone()]);
+            eprintln!("vibc: the results up to t = {end} are in `{}` (incomplete)", path.display());
+            if interrupted {
+                signals::exit_code(&cancel)
+            } else {
+                1
+            }
         }
+    };
+    code.max(if printed { 0 } else { 1 })
+}
+
+/// Writes the results as CSV or JSON by the extension of `path`.
+fn write_results(path: &std::path::Path, model: &str, results: &vib_runtime::simulate::Results, wall: f64) -> std::io::Result<()> {
+    let file = std::fs::File::create(path)?;
+    let mut w = std::io::BufWriter::new(file);
+    if path.extension().is_some_and(|e| e == "json") {
+        serde_json::to_writer_pretty(&mut w, &results_json(model, results, wall)).map_err(std::io::Error::other)?;
+        w.write_all(b"\n")?;
+    } else {
+        results.write_csv(&mut w)?;
     }
-    .max(if printed { 0 } else { 1 })
+    w.flush()
+}
+
+/// Warns (W0504) before a run whose results would be larger than 100 MB.
+fn warn_if_large(model: &vib_compiler::FlatModel, sys: &vib_compiler::structure::reduced::ReducedSystem, exp: &vib_runtime::simulate::Experiment, vars: &[String]) {
+    if exp.every_step {
+        return;
+    }
+    let columns = if vars.is_empty() {
+        sys.outputs.iter().filter(|(_, o)| !matches!(o, vib_compiler::structure::reduced::Output::Parameter(_))).count()
+    } else {
+        vars.len()
+    };
+    let points = ((exp.stop - exp.start) / exp.interval).round() + 1.0;
+    let bytes = outputs::estimated_csv_bytes(points, columns);
+    if bytes > outputs::LARGE_OUTPUT {
+        eprintln!(
+            "warning[W0504]: the results of `{}` will be about {:.0} MB ({points} points of {columns} variables)\n  = help: write only the variables you need with `--vars a,b,…`, or a longer `--interval`",
+            model.name,
+            bytes / 1e6
+        );
+    }
 }
 
 /// The JSON form of results: the time axis, one array per variable, and

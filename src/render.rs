@@ -5,28 +5,51 @@ use codespan_reporting::diagnostic::{Diagnostic as CsDiagnostic, Label as CsLabe
 use codespan_reporting::files::SimpleFiles;
 use codespan_reporting::term::{self, termcolor};
 use std::io::IsTerminal;
-use vib_compiler::diagnostic::Severity;
+use vib_compiler::diagnostic::{Diagnostic, Severity, SourceMap};
 use vib_compiler::flatten::flat::Summary;
 use vib_compiler::{Compilation, FlatModel};
 
-/// Writes every diagnostic to standard error.
+/// Writes every diagnostic of a compilation to standard error, then the
+/// count of errors.
 pub fn diagnostics(c: &Compilation) {
     if c.diagnostics.is_empty() {
         return;
     }
+    write(&c.sources, &c.diagnostics);
+    let errors = c.diagnostics.iter().filter(|d| d.is_error()).count();
+    let warnings = c.diagnostics.len() - errors;
+    if errors > 0 {
+        let mut msg = format!("{errors} error{}", if errors == 1 { "" } else { "s" });
+        if warnings > 0 {
+            msg.push_str(&format!(", {warnings} warning{}", if warnings == 1 { "" } else { "s" }));
+        }
+        eprintln!("vibc: {msg}");
+    }
+}
+
+/// Writes diagnostics from a run (E05xx, W05xx, and E0308 for values set
+/// at run time) to standard error, with the model's source where they
+/// point into it.
+pub fn run_diagnostics(sources: &SourceMap, diags: &[Diagnostic]) {
+    if !diags.is_empty() {
+        write(sources, diags);
+    }
+}
+
+fn write(sources: &SourceMap, diags: &[Diagnostic]) {
     let color = if std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none() {
         termcolor::ColorChoice::Auto
     } else {
         termcolor::ColorChoice::Never
     };
     let mut files = SimpleFiles::new();
-    for (_, f) in c.sources.files() {
+    for (_, f) in sources.files() {
         files.add(f.name.clone(), f.text.clone());
     }
     let writer = termcolor::StandardStream::stderr(color);
     let config = term::Config::default();
     let mut lock = writer.lock();
-    for d in &c.diagnostics {
+    for d in diags {
         let severity = match d.severity {
             Severity::Error => CsSeverity::Error,
             Severity::Warning => CsSeverity::Warning,
@@ -54,15 +77,6 @@ pub fn diagnostics(c: &Compilation) {
             .with_labels(labels)
             .with_notes(notes);
         let _ = term::emit(&mut lock, &config, &files, &cs);
-    }
-    let errors = c.diagnostics.iter().filter(|d| d.is_error()).count();
-    let warnings = c.diagnostics.len() - errors;
-    if errors > 0 {
-        let mut msg = format!("{errors} error{}", if errors == 1 { "" } else { "s" });
-        if warnings > 0 {
-            msg.push_str(&format!(", {warnings} warning{}", if warnings == 1 { "" } else { "s" }));
-        }
-        eprintln!("vibc: {msg}");
     }
 }
 

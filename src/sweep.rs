@@ -43,6 +43,10 @@ pub struct SweepArgs {
     /// the extension (default: `<Model>_sweep.svg`).
     #[arg(long, value_name = "FILE.svg|FILE.png")]
     plot: Option<PathBuf>,
+    /// Print the progress to standard error about once a second, as lines
+    /// (for logs; a terminal shows a progress bar anyway).
+    #[arg(long)]
+    progress: bool,
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     threads: Option<u16>,
@@ -53,14 +57,15 @@ pub struct SweepArgs {
 /// Runs `vibc sweep`; returns the exit code (0 every run succeeded, 1 an
 /// error in the model or the request or a failed run, 2 bad command line).
 pub fn sweep(args: &SweepArgs) -> u8 {
-    if let Some(code) = crate::plot::check_extension(args.plot.as_deref()) {
-        return code;
+    let bad_path = |e: String| {
+        eprintln!("error[E0506]: {e}");
+        2
+    };
+    if let Some(e) = args.out.as_ref().and_then(|p| crate::outputs::check(p, &["csv", "json"], "--out").err()) {
+        return bad_path(e);
     }
-    if let Some(p) = &args.out {
-        if !matches!(crate::plot::extension(p).as_deref(), Some("csv" | "json")) {
-            eprintln!("error: --out `{}`: a sweep is written as .csv or .json", p.display());
-            return 2;
-        }
+    if let Some(e) = args.plot.as_ref().and_then(|p| crate::outputs::check(p, &["svg", "png"], "--plot").err()) {
+        return bad_path(e);
     }
     let grid = match Grid::parse(&args.params) {
         Ok(g) => g,
@@ -88,6 +93,17 @@ pub fn sweep(args: &SweepArgs) -> u8 {
         }
     };
     set.apply(&mut exp);
+    let name = compiled.model.name.clone();
+    let path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.csv")));
+    let plot_path = args.plot.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.svg")));
+    for (p, what) in [(&path, "--out"), (&plot_path, "--plot")] {
+        let kinds: &[&str] = if what == "--out" { &["csv", "json"] } else { &["svg", "png"] };
+        if let Err(e) = crate::outputs::check(p, kinds, what) {
+            return bad_path(e);
+        }
+    }
+    let cancel = crate::signals::cancel_on_signals();
+    exp.cancel = Some(cancel.clone());
     for p in &grid.parameters {
         if args.input.set.iter().any(|s| s.split_once('=').is_some_and(|(n, _)| n.trim() == p.name)) {
             eprintln!("error: --param {}: the parameter is also set (--set); give it once", p.name);
@@ -128,11 +144,23 @@ pub fn sweep(args: &SweepArgs) -> u8 {
         bar.set_style(style.progress_chars("=> "));
     }
     let started = std::time::Instant::now();
-    let table = pool.install(|| sweep.run(&|| bar.inc(1)));
+    let finished = std::sync::atomic::AtomicUsize::new(0);
+    let last_line = std::sync::Mutex::new(0.0f64);
+    let step = || {
+        bar.inc(1);
+        let done = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        let elapsed = started.elapsed().as_secs_f64();
+        if let (true, false, Ok(mut last)) = (args.progress, terminal, last_line.lock()) {
+            if elapsed >= *last + 1.0 {
+                *last = elapsed;
+                eprintln!("progress: {done} of {runs} runs ({elapsed:.0} s)");
+            }
+        }
+    };
+    let table = pool.install(|| sweep.run(&step));
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     let name = &compiled.model.name;
-    let path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.csv")));
     let text = if crate::plot::extension(&path).as_deref() == Some("json") {
         let mut s = serde_json::to_string_pretty(&table.to_json(name)).unwrap_or_default();
         s.push('\n');
@@ -144,26 +172,42 @@ pub fn sweep(args: &SweepArgs) -> u8 {
         eprintln!("vibc: cannot write `{}`: {e}", path.display());
         return 1;
     }
+    let done = table.rows.len();
+    let incomplete = if table.is_complete() { String::new() } else { format!(" of {runs}, incomplete") };
     say!(
-        "wrote {} ({} run{}, {} metric{}; {:.3} s on {} thread{})",
+        "wrote {} ({} run{}{incomplete}, {} metric{}; {:.3} s on {} thread{})",
         path.display(),
-        runs,
-        if runs == 1 { "" } else { "s" },
+        done,
+        if done == 1 { "" } else { "s" },
         table.metrics.len(),
         if table.metrics.len() == 1 { "" } else { "s" },
         wall,
         pool.current_num_threads(),
         if pool.current_num_threads() == 1 { "" } else { "s" }
     );
-    let plot_path = args.plot.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.svg")));
     let unit_of = |n: &str| compiled.model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
-    match plot(&plot_path, name, &table, sweep.metrics(), &unit_of) {
-        Ok(()) => say!("plotted {}", plot_path.display()),
-        Err(e) => eprintln!("vibc: cannot draw `{}`: {e}", plot_path.display()),
+    let plotted = match plot(&plot_path, name, &table, sweep.metrics(), &unit_of) {
+        Ok(()) => {
+            say!("plotted {}", plot_path.display());
+            true
+        }
+        Err(e) => {
+            eprintln!("error: cannot draw `{}`: {e}", plot_path.display());
+            false
+        }
+    };
+    let warned: Vec<&vib_runtime::sweep::Row> = table.rows.iter().filter(|r| !r.warnings.is_empty()).collect();
+    if let Some(r) = warned.first() {
+        let at: Vec<String> = table.parameters.iter().zip(&r.parameters).map(|(n, v)| format!("{n} = {v}")).collect();
+        eprintln!("warning: {} of {done} runs gave warnings (their metrics may be inaccurate); the first, at {}: {}", warned.len(), at.join(", "), r.warnings.join("; "));
+    }
+    if !table.is_complete() {
+        eprintln!("error[E0504]: the sweep was interrupted: {done} of {runs} runs finished; their rows are in `{}`", path.display());
+        return crate::signals::exit_code(&cancel);
     }
     let failed = table.failures();
     if failed == 0 {
-        return 0;
+        return if plotted { 0 } else { 1 };
     }
     let first = table.rows.iter().find(|r| r.error.is_some());
     if let Some(r) = first {

@@ -7,6 +7,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+#[path = "cli/trust.rs"]
+mod trust;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
@@ -142,14 +145,16 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
     assert!(header.contains(&"mass.s") && header.contains(&"springDamper.flange_b.f"), "aliases are columns too");
     let last: Vec<f64> = csv.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
     assert_eq!(last[0], 10.0, "the stop time is an output point");
-    // x' = x², x(0) = 1 reaches infinity at t = 1: IDA fails there, and the
-    // results up to the failure are written.
+    // x' = x², x(0) = 1 reaches infinity at t = 1: the run fails there
+    // (E0501: x and its derivative overflow), and the results up to the
+    // failure are written.
     let model = dir.join("blowup.vib");
     std::fs::write(&model, "model Blowup\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = x^2;\n  annotation(experiment(StopTime = 2, Interval = 0.1));\nend Blowup;\n").unwrap();
     let out = dir.join("blowup.csv");
     let (code, _, err) = vibc(&["run", model.to_str().unwrap(), "--out", out.to_str().unwrap(), "--plot", dir.join("b.svg").to_str().unwrap()]);
     assert_eq!(code, 1);
-    assert!(err.contains("IDA failed during integration at t = 0.99"), "{err}");
+    assert!(err.contains("error[E0501]: the equation solved for `der(x)` is not finite at t = 0.99"), "{err}");
+    assert!(err.contains("der(x) = x^2;") && err.contains("blowup.csv` (incomplete)"), "the equation is shown: {err}");
     let csv = std::fs::read_to_string(&out).expect("partial results written");
     let rows: Vec<Vec<f64>> = csv.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
     assert_eq!(rows.len(), 10, "t = 0, 0.1, …, 0.9");

@@ -201,7 +201,11 @@ fn block_failure(model: &FlatModel, sys: &ReducedSystem, values: &[f64], eqs: &[
     let list = |ps: &[(String, f64)]| ps.iter().map(|(n, x)| format!("`{n}` = {}", fmt_num(*x))).collect::<Vec<_>>().join(", ");
     let mut err = RunError::new(report::SINGULAR_START, t, format!("the initialization failed: the equations for {} {why}", report::name_list(names, 4)));
     if let Some((_, origin)) = eqs.first().and_then(|e| sys.initialization.equations.get(*e)) {
-        err = err.at(Some(origin.span), "this equation");
+        let what = match &origin.kind {
+            vib_compiler::flatten::flat::OriginKind::Equation { component, .. } if !component.is_empty() => format!("this equation (in `{component}`)"),
+            _ => "this equation".to_string(),
+        };
+        err = err.at(Some(origin.span), what);
     }
     if eqs.len() > 1 {
         err = err.note(format!("{} equations are solved together here", eqs.len()));

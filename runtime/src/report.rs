@@ -52,6 +52,23 @@ impl RunError {
         self
     }
 
+    /// Adds a secondary label.
+    pub fn also(mut self, span: Span, label: impl Into<String>) -> RunError {
+        self.diagnostic = self.diagnostic.also(span, label);
+        self
+    }
+
+    /// Points at an equation's place (see [`crate::watch`]), if known.
+    pub(crate) fn at_place(self, place: Option<&crate::watch::Place>, what: &str) -> RunError {
+        match place {
+            Some(p) => {
+                let label = p.label(what);
+                self.at(Some(p.span), label)
+            }
+            None => self,
+        }
+    }
+
     pub fn note(mut self, note: impl Into<String>) -> RunError {
         self.diagnostic = self.diagnostic.note(note);
         self

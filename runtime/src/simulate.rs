@@ -245,6 +245,8 @@ pub(crate) enum Column {
 const RESIDUALS: usize = 0;
 const JACOBIAN: usize = 1;
 const OUTPUTS: usize = 2;
+/// Every variable, for finding where a value that is not finite came from.
+const DIAGNOSE: usize = 3;
 
 struct Problem {
     n: usize,
@@ -258,9 +260,9 @@ struct Problem {
     matching: Vec<usize>,
     /// Each unknown's nominal value, where its variables give one.
     nominals: Vec<Option<f64>>,
-    /// The last residual that was not finite, (time, row): what to report
-    /// if IDA gives up there.
-    not_finite: Option<(f64, usize)>,
+    /// The last residual that was not finite for finite y, y′: (time,
+    /// row, y, y′), what to report if IDA gives up there.
+    not_finite: Option<(f64, usize, Vec<f64>, Vec<f64>)>,
     cancel: Option<CancelToken>,
     /// Solves (x′, z) from the states at output times.
     projector: Projector,
@@ -275,15 +277,19 @@ impl DaeProblem for Problem {
     }
     fn residual(&mut self, t: f64, y: &[f64], yp: &[f64], r: &mut [f64]) -> bool {
         self.tape.run_program(RESIDUALS, t, y, yp);
-        let mut finite = true;
+        let mut bad = None;
         for (row, (ri, e)) in r.iter_mut().zip(&self.residuals).enumerate() {
             *ri = self.tape.reg(*e);
-            if finite && !ri.is_finite() {
-                finite = false;
-                self.not_finite = Some((t, row));
+            if bad.is_none() && !ri.is_finite() {
+                bad = Some(row);
             }
         }
-        finite
+        // The equation that made finite values into NaN or ±Inf is the one
+        // to report (after a failure IDA may try non-finite values too).
+        if let (Some(row), true) = (bad, y.iter().chain(yp).all(|v| v.is_finite())) {
+            self.not_finite = Some((t, row, y.to_vec(), yp.to_vec()));
+        }
+        bad.is_none()
     }
     fn jacobian(&mut self, t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64)) {
         self.tape.run_program(JACOBIAN, t, y, yp);
@@ -343,8 +349,8 @@ pub struct Simulator<'m> {
     jacobian: Vec<(usize, usize, u32, bool)>,
     /// Every variable that can be recorded, with its column, and its flat
     /// variable.
-    outputs: Vec<(String, Column)>,
-    output_vars: Vec<VarId>,
+    outputs: Arc<Vec<(String, Column)>>,
+    output_vars: Arc<Vec<VarId>>,
     matching: Vec<usize>,
     /// Names of IDA's unknowns, for failure reports.
     unknown_names: Vec<String>,
@@ -410,7 +416,7 @@ impl<'m> Simulator<'m> {
         let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
         let source = |s: Sym| index.get(&s).copied().unwrap_or(if s.order == 0 { Source::Var(s.var) } else { Source::Value(0.0) });
         let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown], &source);
-        let outputs = columns
+        let outputs: Vec<(String, Column)> = columns
             .into_iter()
             .map(|(name, c)| match c {
                 Column::Expr(e, sign) => (name, Column::Reg(template.slot(e), sign)),
@@ -425,6 +431,7 @@ impl<'m> Simulator<'m> {
         let nominals = unknown_nominals(model, &sys);
         let places = Arc::new(Places::new(&sys));
         let init = crate::init::InitPlan::new(&mut sys, &source);
+        let (outputs, output_vars) = (Arc::new(outputs), Arc::new(output_vars));
         Simulator { model, sys, ns, n, template, residual_regs, jacobian, outputs, output_vars, matching, unknown_names, nominals, places, checks: Arc::new(checks), assert_regs, init }
     }
 
@@ -482,9 +489,12 @@ impl<'m> Simulator<'m> {
     pub fn run(&mut self, exp: &Experiment, progress: &mut dyn FnMut(f64)) -> Result<Results, Box<Failure>> {
         let mut session = self.start(exp)?;
         let mut results = Results::with_names(session.names.clone());
-        let output_times = output_times(exp);
-        results.times.reserve(output_times.len());
-        results.values.reserve(output_times.len() * results.names.len());
+        let (steps, output_time) = output_times(exp);
+        // Room for the rows up front, but not for an output so large that
+        // the run may well be stopped long before it ends.
+        let rows = (steps + 1).min(1 << 20);
+        results.times.reserve(rows);
+        results.values.reserve(rows.saturating_mul(results.names.len()).min(1 << 26));
         let finish = |session: &mut Session, mut results: Results, error: Option<RunError>| {
             results.stats = session.stats();
             results.events = session.events;
@@ -507,7 +517,7 @@ impl<'m> Simulator<'m> {
             }
             return finish(&mut session, results, None);
         }
-        for &tout in &output_times[1..] {
+        for tout in (1..=steps).map(output_time) {
             if let Err(e) = session.advance_to(tout).and_then(|_| session.record(&mut results)) {
                 return finish(&mut session, results, Some(e));
             }
@@ -527,7 +537,7 @@ impl<'m> Simulator<'m> {
         let mut names = Vec::new();
         let mut columns = Vec::new();
         let mut recorded_vars = Vec::new();
-        for ((name, c), v) in self.outputs.iter().zip(&self.output_vars) {
+        for ((name, c), v) in self.outputs.iter().zip(self.output_vars.iter()) {
             if wanted.as_ref().is_some_and(|w| !w.contains(name.as_str())) {
                 continue;
             }
@@ -542,7 +552,8 @@ impl<'m> Simulator<'m> {
             .filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None })
             .chain(self.assert_regs.iter().copied())
             .collect();
-        let groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
+        let everything = self.template.group(OUTPUTS).to_vec();
+        let groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown, everything];
         let inputs = Inputs::of(self.model, &values);
         let tape = self.template.specialize_live(&values, exp.start, Some(groups), &Inputs::vars(&inputs));
         let projector = Projector::new(ns, &self.residual_regs, &self.jacobian, (RESIDUALS, JACOBIAN), self.matching.clone());
@@ -577,6 +588,8 @@ impl<'m> Simulator<'m> {
             places: self.places.clone(),
             checks: self.checks.clone(),
             assert_regs: self.assert_regs.clone(),
+            outputs: self.outputs.clone(),
+            output_vars: self.output_vars.clone(),
             strict_bounds: exp.strict_bounds,
             cancel: exp.cancel.clone(),
             rtol: exp.solver.rtol,
@@ -707,6 +720,9 @@ struct Context {
     places: Arc<Places>,
     checks: Arc<Checks>,
     assert_regs: Vec<u32>,
+    /// Every recordable variable and its flat variable (the Simulator's).
+    outputs: Arc<Vec<(String, Column)>>,
+    output_vars: Arc<Vec<VarId>>,
     strict_bounds: bool,
     cancel: Option<CancelToken>,
     rtol: f64,
@@ -848,7 +864,7 @@ impl Session {
             let var = ctx.recorded_vars[k];
             let name = &results.names[k];
             return Err(RunError::new(report::NOT_FINITE, t, format!("`{name}` is {} at t = {t}", fmt_value(value)))
-                .at(ctx.places.variables.get(var.0 as usize).copied().flatten(), format!("`{name}` is computed here"))
+                .at_place(ctx.places.variables.get(var.0 as usize).and_then(Option::as_ref), &format!("`{name}` is computed here"))
                 .hint(format!("the results up to the last point where every value was finite are kept; look for a division by zero or a function outside its domain (sqrt, log, …) in the equations that give `{name}`")));
         }
         for (k, (b, c)) in ctx.checks.bounded.iter().zip(&ctx.bounded).enumerate() {
@@ -977,7 +993,7 @@ impl Session {
             let name = unknown_name(&self.context.unknown_names, k);
             let name = if derivative && k < ns { format!("der({name})") } else { name };
             return Err(RunError::new(report::NOT_FINITE, t, format!("`{name}` is {} at t = {t}", fmt_value(value)))
-                .at(self.context.places.unknowns.get(k).copied().flatten(), format!("`{name}` is solved from this equation")));
+                .at_place(self.context.places.unknowns.get(k).and_then(Option::as_ref), &format!("`{name}` is solved from this equation")));
         }
         self.check_cancel()
     }
@@ -1001,18 +1017,43 @@ impl Context {
         if let Some(c) = self.cancel.as_ref().filter(|c| c.is_cancelled()) {
             return interrupted(ida.time(), c);
         }
-        if let Some((t, row)) = ida.problem().not_finite {
-            let p = ida.problem_ref();
-            let col = p.matching.get(row).copied().unwrap_or(usize::MAX);
-            let span = self.places.unknowns.get(col).copied().flatten();
-            let name = unknown_name(&self.unknown_names, col);
-            let name = if col < p.ns { format!("der({name})") } else { name };
-            return RunError::new(report::NOT_FINITE, t, format!("the equation solved for `{name}` is not finite at t = {t}: the solver could not step past it ({})", e.flag))
-                .at(span, "this equation gives NaN or an infinite value")
-                .hint("the results up to the last finite point are kept; look for a division by zero or a function outside its domain (sqrt, log, …) here");
+        // A value that was not finite at or after the time IDA got stuck
+        // is why it got stuck (one before it was stepped around).
+        if let Some((t, row, y, yp)) = ida.problem().not_finite.take().filter(|nf| nf.0 >= e.time - 1e-12 * (1.0 + e.time.abs())) {
+            return self.not_finite_at(ida.problem(), t, row, &y, &yp, &e);
         }
         e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&self.unknown_names, i), x)).collect();
         e.into()
+    }
+}
+
+impl Context {
+    /// E0501 for residual `row`, not finite at (t, y, y′) where IDA gave
+    /// up: pointed at the variable computed first (in evaluation order)
+    /// among those that are not finite there, which is where NaN or ±Inf
+    /// came from (`f = sqrt(s)` rather than the equation of motion that
+    /// uses `f`); else at the residual's own equation.
+    fn not_finite_at(&self, p: &mut Problem, t: f64, row: usize, y: &[f64], yp: &[f64], e: &IdaError) -> RunError {
+        p.tape.run_program(DIAGNOSE, t, y, yp);
+        let first = self
+            .outputs
+            .iter()
+            .zip(self.output_vars.iter())
+            .filter(|((_, c), _)| !column_value(c, y, &p.tape).is_finite())
+            .min_by_key(|(_, v)| self.places.rank.get(v.0 as usize).copied().unwrap_or(u32::MAX));
+        let hint = "the results up to the last finite point are kept; look for a division by zero or a function outside its domain (sqrt, log, …) here";
+        if let Some(((name, c), v)) = first {
+            let value = column_value(c, y, &p.tape);
+            return RunError::new(report::NOT_FINITE, t, format!("`{name}` became {} at t = {t}; the solver could not step past it ({})", fmt_value(value), e.flag))
+                .at_place(self.places.variables.get(v.0 as usize).and_then(Option::as_ref), &format!("`{name}` is computed here"))
+                .hint(hint);
+        }
+        let col = p.matching.get(row).copied().unwrap_or(usize::MAX);
+        let name = unknown_name(&self.unknown_names, col);
+        let name = if col < p.ns { format!("der({name})") } else { name };
+        RunError::new(report::NOT_FINITE, t, format!("the equation solved for `{name}` is not finite at t = {t}: the solver could not step past it ({})", e.flag))
+            .at_place(self.places.rows.get(row), "this equation gives NaN or an infinite value")
+            .hint(hint)
     }
 }
 
@@ -1056,10 +1097,12 @@ fn restart(ida: &mut Ida<Problem>, t: f64, stop: f64) -> Result<(), IdaError> {
     ida.restart(tout1)
 }
 
-/// The output times: start, every interval, and the stop time.
-fn output_times(exp: &Experiment) -> Vec<f64> {
+/// The output times: start, every interval, and the stop time; as their
+/// number of intervals and output time k (0 ≤ k ≤ steps).
+fn output_times(exp: &Experiment) -> (usize, impl Fn(usize) -> f64) {
     let steps = ((exp.stop - exp.start) / exp.interval).round().max(1.0) as usize;
-    (0..=steps).map(|k| if k == steps { exp.stop } else { exp.start + k as f64 * exp.interval }).collect()
+    let (start, stop, interval) = (exp.start, exp.stop, exp.interval);
+    (steps, move |k: usize| if k == steps { stop } else { start + k as f64 * interval })
 }
 
 /// An output column's value after the output program ran.

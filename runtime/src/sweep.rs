@@ -541,6 +541,8 @@ pub struct Row {
     pub parameters: Vec<f64>,
     pub metrics: Vec<f64>,
     pub error: Option<String>,
+    /// The run's warnings (`W0502: …`): its metrics may be inaccurate.
+    pub warnings: Vec<String>,
 }
 
 /// The result of a sweep: the parameters' names, the metrics' texts and
@@ -550,9 +552,18 @@ pub struct Table {
     pub parameters: Vec<String>,
     pub metrics: Vec<String>,
     pub rows: Vec<Row>,
+    /// How many runs the grid has: more than `rows` if the sweep was
+    /// cancelled (its experiment's token), which keeps the runs that had
+    /// finished.
+    pub runs: usize,
 }
 
 impl Table {
+    /// Did every run of the grid finish (not cancelled)?
+    pub fn is_complete(&self) -> bool {
+        self.rows.len() == self.runs
+    }
+
     /// How many runs failed.
     pub fn failures(&self) -> usize {
         self.rows.iter().filter(|r| r.error.is_some()).count()
@@ -567,7 +578,7 @@ impl Table {
         out.push_str(&header.join(","));
         out.push('\n');
         for r in &self.rows {
-            let mut fields: Vec<String> = r.parameters.iter().chain(&r.metrics).map(|x| format!("{x}")).collect();
+            let mut fields: Vec<String> = r.parameters.iter().chain(&r.metrics).map(|x| crate::simulate::shortest(*x)).collect();
             fields.push(r.error.as_deref().map(csv_field).unwrap_or_default());
             out.push_str(&fields.join(","));
             out.push('\n');
@@ -795,7 +806,7 @@ impl<'c> Sweep<'c> {
                 *simulator = self.compiled.simulator();
                 let what = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()));
                 let error = format!("internal error in the simulation (a bug in vibc): {}", what.unwrap_or_default());
-                return Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(error) };
+                return Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(error), warnings: Vec::new() };
             }
         };
         self.row(parameters, outcome)
@@ -812,9 +823,15 @@ impl<'c> Sweep<'c> {
                     .zip(&self.columns)
                     .map(|(m, k)| m.evaluate(&r.times, if *k == TIME { &r.times } else { &cols[*k] }))
                     .collect();
-                Row { parameters, metrics, error: None }
+                // A variable outside its bounds makes the run's metrics
+                // meaningless: that row's error.
+                if let Some(w) = r.warnings.iter().find(|w| w.code == crate::report::BOUND_WARNING) {
+                    return Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(format!("{}: {}", w.code, w.message)), warnings: Vec::new() };
+                }
+                let warnings = r.warnings.iter().map(|w| format!("{}: {}", w.code, w.message)).collect();
+                Row { parameters, metrics, error: None, warnings }
             }
-            Err(f) => Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(f.to_string()) },
+            Err(f) => Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(format!("{}: {}", f.error.code(), f)), warnings: Vec::new() },
         }
     }
 
@@ -822,7 +839,7 @@ impl<'c> Sweep<'c> {
     /// their values (once per combination), the other settings and the
     /// base experiment's resolved by name in it, one run.
     fn run_recompiled(&self, parameters: Vec<f64>) -> Row {
-        let failed = |error: String, parameters: Vec<f64>| Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(error) };
+        let failed = |error: String, parameters: Vec<f64>| Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(error), warnings: Vec::new() };
         let Some(recompile) = self.recompile else { return failed("a structural parameter needs the model compiled again".into(), parameters) };
         let mut key = Vec::new();
         let mut overrides = Vec::new();
@@ -891,12 +908,18 @@ impl<'c> Sweep<'c> {
                     Lease { slot, sim }
                 },
                 |lease, i| {
+                    if self.cancelled() {
+                        return None;
+                    }
                     let sim = lease.sim.get_or_insert_with(|| self.compiled.simulator());
                     let row = self.run_point(sim, i);
                     progress();
-                    row
+                    self.kept(row)
                 },
             )
+            .collect::<Vec<Option<Row>>>()
+            .into_iter()
+            .flatten()
             .collect();
         if let Some(sim) = slots.into_iter().find_map(|s| s.into_inner().ok().flatten()) {
             if let Ok(mut spare) = self.spare.lock() {
@@ -911,7 +934,7 @@ impl<'c> Sweep<'c> {
     pub fn run_sequential(&self) -> Table {
         let spare = self.spare.lock().ok().and_then(|mut s| s.take());
         let mut sim = spare.unwrap_or_else(|| self.compiled.simulator());
-        let rows = (0..self.grid.len()).map(|i| self.run_point(&mut sim, i)).collect();
+        let rows = (0..self.grid.len()).take_while(|_| !self.cancelled()).filter_map(|i| self.kept(self.run_point(&mut sim, i))).collect();
         if let Ok(mut spare) = self.spare.lock() {
             *spare = Some(sim);
         }
@@ -919,7 +942,18 @@ impl<'c> Sweep<'c> {
     }
 
     fn table(&self, rows: Vec<Row>) -> Table {
-        Table { parameters: self.grid.names(), metrics: self.metrics.iter().map(|m| m.to_string()).collect(), rows }
+        Table { parameters: self.grid.names(), metrics: self.metrics.iter().map(|m| m.to_string()).collect(), rows, runs: self.grid.len() }
+    }
+
+    /// Has the sweep been asked to stop (its experiment's token)?
+    fn cancelled(&self) -> bool {
+        self.experiment.cancel.as_ref().is_some_and(|c| c.is_cancelled())
+    }
+
+    /// A row to keep: once the sweep is cancelled, a run that failed may
+    /// have been stopped by it, and is left out with those never started.
+    fn kept(&self, row: Row) -> Option<Row> {
+        (row.error.is_none() || !self.cancelled()).then_some(row)
     }
 }
 
@@ -1302,7 +1336,7 @@ mod tests {
         let csv = table.to_csv();
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines[0], "p,final(x),final(time),error");
-        assert!(lines[3].starts_with("0.5,NaN,NaN,\"IDA failed") || lines[3].starts_with("0.5,NaN,NaN,IDA failed"), "{}", lines[3]);
+        assert!(lines[3].starts_with("0.5,NaN,NaN,\"E0505: IDA failed") || lines[3].starts_with("0.5,NaN,NaN,E0505: IDA failed"), "{}", lines[3]);
         assert!(lines[1].starts_with("2,") && lines[1].ends_with(','));
         let json = table.to_json("Blow");
         assert_eq!(json["model"], "Blow");
@@ -1315,7 +1349,8 @@ mod tests {
         let t = Table {
             parameters: vec!["a".into()],
             metrics: vec!["amplitude(x, 2)".into()],
-            rows: vec![Row { parameters: vec![1.0], metrics: vec![0.5], error: None }],
+            rows: vec![Row { parameters: vec![1.0], metrics: vec![0.5], error: None, warnings: Vec::new() }],
+            runs: 1,
         };
         assert_eq!(t.to_csv(), "a,\"amplitude(x, 2)\",error\n1,0.5,\n");
     }

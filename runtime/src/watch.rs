@@ -16,12 +16,40 @@
 
 use crate::report::{self, name_list, Diagnostic, RunError};
 use vib_compiler::diagnostic::Span;
-use vib_compiler::flatten::flat::{fmt_num, FlatModel, VarId, Variability};
+use vib_compiler::flatten::flat::{fmt_num, FlatModel, Origin, OriginKind, VarId, Variability};
 use vib_compiler::structure::reduced::{Output, ReducedSystem, Unknown};
 use vib_compiler::symbolic::{ExprId, ExprPool, Sym};
 
 /// An assert failed during the run.
 pub const ASSERT_FAILED: &str = "E0507";
+
+/// An equation's place in the model: its source, and the component whose
+/// class wrote it (empty for the model's own equations and connections).
+#[derive(Clone, Debug)]
+pub(crate) struct Place {
+    pub span: Span,
+    pub component: std::sync::Arc<str>,
+}
+
+impl Place {
+    fn of(origin: &Origin) -> Place {
+        let component = match &origin.kind {
+            OriginKind::Equation { component, .. } => component.clone(),
+            _ => "".into(),
+        };
+        Place { span: origin.span, component }
+    }
+
+    /// `what`, and in which component (a library class's equation is
+    /// shared by all its instances).
+    pub(crate) fn label(&self, what: &str) -> String {
+        if self.component.is_empty() {
+            what.to_string()
+        } else {
+            format!("{what} (in `{}`)", self.component)
+        }
+    }
+}
 
 /// Where each unknown and each variable comes from in the model: the
 /// equation that determines it (for "it became NaN here").
@@ -29,9 +57,14 @@ pub const ASSERT_FAILED: &str = "E0507";
 pub(crate) struct Places {
     /// Per IDA unknown (states, then algebraic): the equation solved for it
     /// (for a state, the equation of its derivative).
-    pub unknowns: Vec<Option<Span>>,
+    pub unknowns: Vec<Option<Place>>,
     /// Per flat variable: the equation that defines it, if any.
-    pub variables: Vec<Option<Span>>,
+    pub variables: Vec<Option<Place>>,
+    /// Per residual of the integrator's system: its equation.
+    pub rows: Vec<Place>,
+    /// Per flat variable: its place in the evaluation order of the
+    /// observed variables (`u32::MAX` for the others).
+    pub rank: Vec<u32>,
 }
 
 impl Places {
@@ -44,14 +77,14 @@ impl Places {
                 Unknown::Algebraic(j) => ns + j,
             };
             if let Some(u) = unknowns.get_mut(col) {
-                u.get_or_insert(eq.origin.span);
+                u.get_or_insert_with(|| Place::of(&eq.origin));
             }
         }
-        let observed: rustc_hash::FxHashMap<Sym, Span> = sys.observed.iter().zip(&sys.observed_origins).map(|((s, _), o)| (*s, o.span)).collect();
+        let observed: rustc_hash::FxHashMap<Sym, &Origin> = sys.observed.iter().zip(&sys.observed_origins).map(|((s, _), o)| (*s, o)).collect();
         let direct = |i: usize, o: &Output| match o {
-            Output::State(k) => unknowns.get(*k).copied().flatten(),
-            Output::Algebraic(j) => unknowns.get(ns + j).copied().flatten(),
-            Output::Observed(_) => observed.get(&Sym::new(VarId(i as u32))).copied(),
+            Output::State(k) => unknowns.get(*k).cloned().flatten(),
+            Output::Algebraic(j) => unknowns.get(ns + j).cloned().flatten(),
+            Output::Observed(_) => observed.get(&Sym::new(VarId(i as u32))).map(|o| Place::of(o)),
             _ => None,
         };
         let variables = (0..sys.outputs.len())
@@ -60,7 +93,14 @@ impl Places {
                 o => direct(i, o),
             })
             .collect();
-        Places { unknowns, variables }
+        let rows = sys.equations.iter().map(|e| Place::of(&e.origin)).collect();
+        let mut rank = vec![u32::MAX; sys.outputs.len()];
+        for (k, (s, _)) in sys.observed.iter().enumerate() {
+            if let (0, Some(r)) = (s.order, rank.get_mut(s.var.0 as usize)) {
+                *r = k as u32;
+            }
+        }
+        Places { unknowns, variables, rows, rank }
     }
 }
 
@@ -68,8 +108,10 @@ impl Places {
 #[derive(Clone, Debug)]
 pub(crate) struct Bounded {
     pub name: String,
-    /// Its declaration.
+    /// Its declaration, and that of its outermost component in the
+    /// user's model (where the bounds may have been given).
     pub span: Span,
+    pub user_span: Span,
     /// Its index among the simulator's recordable outputs.
     pub output: usize,
     pub min: Option<f64>,
@@ -102,7 +144,7 @@ impl Checks {
         for (k, v) in outputs.iter().enumerate() {
             let var = model.var(*v);
             if var.min.is_some() || var.max.is_some() {
-                checks.bounded.push(Bounded { name: var.name.clone(), span: var.span, output: k, min: var.min, max: var.max });
+                checks.bounded.push(Bounded { name: var.name.clone(), span: var.span, user_span: var.user_span, output: k, min: var.min, max: var.max });
             }
         }
         for a in &model.asserts {
@@ -133,7 +175,8 @@ impl Checks {
                 let (bound, lim) = if below { ("min", v.min) } else { ("max", v.max) };
                 let what = if x.is_nan() { format!("parameter `{}` is not a number for the values given", v.name) } else { format!("parameter `{}` = {} violates {bound} = {}", v.name, fmt_num(x), fmt_num(lim.unwrap_or(0.0))) };
                 return Err(RunError::new("E0308", t0, what)
-                    .at(Some(v.span), "bounds declared here")
+                    .at(Some(v.user_span), "value out of range")
+                    .also(v.span, "bounds declared here")
                     .hint("give a value within the bounds (set at run time, or computed from parameters set at run time)"));
             }
         }
@@ -240,7 +283,8 @@ impl Watch {
         if strict {
             let (bound, lim) = if below { ("min", b.min) } else { ("max", b.max) };
             return Err(RunError::new(report::BOUND_ERROR, t, format!("`{}` = {} at t = {} violates {bound} = {}", b.name, fmt_num(x), fmt_num(t), fmt_num(lim.unwrap_or(0.0))))
-                .at(Some(b.span), "bounds declared here")
+                .at(Some(b.user_span), format!("`{}` is part of this", b.name))
+                .also(b.span, "declared here")
                 .hint("without --strict-bounds this is a warning and the run goes on"));
         }
         let worse = |w: &(f64, f64)| if below { x < w.1 } else { x > w.1 };
@@ -267,7 +311,8 @@ impl Watch {
             };
             out.push(
                 Diagnostic::warning(report::BOUND_WARNING, format!("`{}` left its bounds ({bounds}): {} at t = {} first, {} at t = {} at worst", b.name, fmt_num(h.first.1), fmt_num(h.first.0), fmt_num(h.worst.1), fmt_num(h.worst.0)))
-                    .at(b.span, "bounds declared here")
+                    .at(b.user_span, format!("`{}` is part of this", b.name))
+                    .also(b.span, "declared here")
                     .hint("check the model and its parameters; `--strict-bounds` makes this an error that stops the run"),
             );
         }
