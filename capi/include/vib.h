@@ -71,6 +71,11 @@ int vib_model_modes(VibModel *model, size_t count, double *omega_n, double *zeta
 int vib_model_freqresp(VibModel *model, const char *input, const char *output, size_t n,
                        const double *omegas, double *re, double *im);
 
+/* The absolute tolerance of the following simulations for the unknowns
+ * whose variables have no `nominal` (those with one get rtol*|nominal|);
+ * 0 restores the default, 1e-8. */
+int vib_model_set_absolute_tolerance(VibModel *model, double atol);
+
 /* Simulates from t0 to t1 with output every dt (rtol: relative tolerance,
  * 0 for the model's). NULL on failure; vib_last_error says why. */
 VibResults *vib_simulate(VibModel *model, double t0, double t1, double dt, double rtol);
@@ -86,6 +91,12 @@ int vib_session_set_input(VibSession *session, const char *name, double value);
 double vib_session_time(VibSession *session);
 int vib_session_get(VibSession *session, const char *name, double *value);
 void vib_session_free(VibSession *session);
+
+/* The run's warnings (W05xx: a bound left, a motion too small for the
+ * tolerances, ...), one line each; the string is borrowed (valid while the
+ * results live), NULL for an index out of range. */
+size_t vib_results_warning_count(const VibResults *results);
+const char *vib_results_warning(const VibResults *results, size_t index);
 
 size_t vib_results_rows(const VibResults *results);
 size_t vib_results_columns(const VibResults *results);

@@ -25,6 +25,9 @@ pub struct VibModel {
     parameter_names: Vec<CString>,
     parameters: Vec<(VarId, f64)>,
     starts: Vec<(VarId, f64)>,
+    /// The absolute tolerance of unknowns without a `nominal` (None: the
+    /// runtime's default, 1e-8).
+    atol: Option<f64>,
 }
 
 /// A simulation the caller advances step by step.
@@ -38,6 +41,8 @@ pub struct VibSession {
 pub struct VibResults {
     results: Results,
     names: Vec<CString>,
+    /// The run's warnings, one line each (`W0502: …`).
+    warnings: Vec<CString>,
 }
 
 pub const VIB_OK: c_int = 0;
@@ -129,7 +134,7 @@ fn wrap(compiled: Compiled) -> *mut VibModel {
         .filter(|i| vib_runtime::parameters::settable_id(&compiled.model, VarId(*i as u32)).is_ok())
         .map(|i| CString::new(vars[i].name.as_str()).unwrap_or_default())
         .collect();
-    register(Box::new(VibModel { compiled, names, parameter_names, parameters: Vec::new(), starts: Vec::new() }))
+    register(Box::new(VibModel { compiled, names, parameter_names, parameters: Vec::new(), starts: Vec::new(), atol: None }))
 }
 
 /// The last error on this thread, or "". Never NULL.
@@ -241,8 +246,24 @@ pub extern "C" fn vib_model_set_parameter(model: *mut VibModel, name: *const c_c
         }
         let id = m.compiled.parameter(name).map_err(|e| format!("`{name}`: {e}"))?;
         vib_runtime::parameters::check_value(&m.compiled.model, id, value)?;
+        vib_runtime::parameters::check_bounds(&m.compiled.model, id, value)?;
         m.parameters.retain(|(v, _)| *v != id);
         m.parameters.push((id, value));
+        Ok(VIB_OK)
+    })
+}
+
+/// Sets the absolute tolerance of the following simulations for the
+/// unknowns whose variables have no `nominal` (those with one get
+/// rtol·|nominal|); 0 restores the default (1e-8).
+#[no_mangle]
+pub extern "C" fn vib_model_set_absolute_tolerance(model: *mut VibModel, atol: f64) -> c_int {
+    guard(VIB_ERROR, || {
+        let m = model_mut(model)?;
+        if !(atol >= 0.0 && atol.is_finite()) {
+            return Err(format!("the absolute tolerance must be positive, or 0 for the default (it is {atol})"));
+        }
+        m.atol = (atol > 0.0).then_some(atol);
         Ok(VIB_OK)
     })
 }
@@ -338,6 +359,9 @@ impl VibModel {
         if rtol > 0.0 {
             exp.solver.rtol = rtol;
         }
+        if let Some(atol) = self.atol {
+            exp.solver.atol = atol;
+        }
         exp.parameters = self.parameters.clone();
         exp.starts = self.starts.clone();
         Ok(exp)
@@ -425,7 +449,8 @@ pub extern "C" fn vib_simulate(model: *mut VibModel, t0: f64, t1: f64, dt: f64, 
         let exp = m.experiment(t0, t1, dt, rtol)?;
         let results = m.compiled.simulate(&exp).map_err(|f| f.to_string())?;
         let names = results.names.iter().map(|n| CString::new(n.as_str()).unwrap_or_default()).collect();
-        Ok(register(Box::new(VibResults { results, names })))
+        let warnings = results.warnings.iter().map(|w| CString::new(vib_runtime::report::one_line(w)).unwrap_or_default()).collect();
+        Ok(register(Box::new(VibResults { results, names, warnings })))
     })
 }
 
@@ -579,9 +604,66 @@ pub extern "C" fn vib_results_find(results: *const VibResults, name: *const c_ch
     })
 }
 
+/// How many warnings the run gave (W05xx: a bound left, a motion too
+/// small for the tolerances, …); 0 for a bad handle.
+#[no_mangle]
+pub extern "C" fn vib_results_warning_count(results: *const VibResults) -> usize {
+    guard(0, || Ok(results_ref(results).ok_or("not a live results handle")?.warnings.len()))
+}
+
+/// Warning `index` as one line (`W0502: …`), borrowed: valid while the
+/// results live; NULL if out of range.
+#[no_mangle]
+pub extern "C" fn vib_results_warning(results: *const VibResults, index: usize) -> *const c_char {
+    guard(std::ptr::null(), || {
+        let r = results_ref(results).ok_or("not a live results handle")?;
+        r.warnings.get(index).map(|w| w.as_ptr()).ok_or_else(|| format!("warning {index} of {}", r.warnings.len()))
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn last_error() -> String {
+        // SAFETY: vib_last_error never returns NULL.
+        unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned()
+    }
+
+    /// Parameter values set through the C API are checked as `vibc check`
+    /// checks them: a parameter's own bounds when it is set, those of the
+    /// parameters computed from it when a simulation starts (E0308).
+    /// Warnings reach C too: a 20 nm motion at the default absolute
+    /// tolerance is W0502, which `vib_model_set_absolute_tolerance` cures.
+    #[test]
+    fn parameter_checks_tolerances_and_warnings() {
+        let src = CString::new(
+            "model Shaken\n  import Translational.*;\n  parameter Real k(min = 0) = 1000;\n  parameter Real soft(min = 0) = 2000 - k;\n  Position base;\n  Blocks.SineSource shake(amplitude = 1e-8, f = 15/(2*pi));\n  SpringDamper mount(c = soft, d = 20);\n  Mass mass(m = 10);\nequation\n  connect(shake.y, base.s_ref);\n  connect(base.flange, mount.flange_a);\n  connect(mount.flange_b, mass.flange_a);\nend Shaken;\n",
+        )
+        .unwrap();
+        let model = vib_model_compile(src.as_ptr(), std::ptr::null());
+        assert!(!model.is_null(), "{}", last_error());
+        assert_eq!(vib_model_set_parameter(model, c"k".as_ptr(), -1.0), VIB_ERROR);
+        assert_eq!(last_error(), "E0308: parameter `k` = -1 violates min = 0");
+        assert_eq!(vib_model_set_parameter(model, c"k".as_ptr(), 3000.0), VIB_OK, "k itself is within its bounds");
+        assert!(vib_simulate(model, 0.0, 1.0, 0.1, 0.0).is_null());
+        assert!(last_error().starts_with("E0308: parameter `soft` = -1000 violates min = 0"), "{}", last_error());
+        assert_eq!(vib_model_set_parameter(model, c"k".as_ptr(), 1000.0), VIB_OK);
+        let results = vib_simulate(model, 0.0, 2.0, 0.01, 0.0);
+        assert!(!results.is_null(), "{}", last_error());
+        assert_eq!(vib_results_warning_count(results), 1);
+        let w = unsafe { CStr::from_ptr(vib_results_warning(results, 0)) }.to_string_lossy().into_owned();
+        assert!(w.starts_with("W0502: the motion of `mass.s`"), "{w}");
+        assert!(vib_results_warning(results, 1).is_null());
+        vib_results_free(results);
+        assert_eq!(vib_model_set_absolute_tolerance(model, -1.0), VIB_ERROR);
+        assert_eq!(vib_model_set_absolute_tolerance(model, 1e-16), VIB_OK);
+        let results = vib_simulate(model, 0.0, 2.0, 0.01, 0.0);
+        assert!(!results.is_null(), "{}", last_error());
+        assert_eq!(vib_results_warning_count(results), 0, "resolved at atol = 1e-16");
+        vib_results_free(results);
+        vib_model_free(model);
+    }
 
     /// A session's input set through the C API: 1 N (its start value) until
     /// t = 1, 3 N after; y follows a 1 N step at 0 plus a 2 N step at 1

@@ -52,6 +52,11 @@ pub struct FmuVar {
     pub output: bool,
     pub unit: Option<String>,
     pub description: Option<String>,
+    /// The `min`, `max` and `nominal` attributes (Real variables): the
+    /// importer's bounds and the scale of its absolute tolerance.
+    pub min: Option<f64>,
+    pub max: Option<f64>,
+    pub nominal: Option<f64>,
 }
 
 /// The FMU's variables: the parameters and constants (settable ones first
@@ -69,7 +74,17 @@ fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<Fmu
     let var = |i: usize, kind: Kind| {
         let v = &m.variables[i];
         let output = v.causality == vib_compiler::flatten::flat::Causality::Output && !v.name.contains('.');
-        FmuVar { name: v.name.clone(), ty: v.ty, kind, output, unit: v.unit.as_deref().map(String::from), description: v.doc.as_deref().map(String::from) }
+        FmuVar {
+            name: v.name.clone(),
+            ty: v.ty,
+            kind,
+            output,
+            unit: v.unit.as_deref().map(String::from),
+            description: v.doc.as_deref().map(String::from),
+            min: v.min,
+            max: v.max,
+            nominal: v.nominal.filter(|n| n.is_finite() && *n != 0.0).map(f64::abs),
+        }
     };
     let exported = |i: usize| m.variables[i].ty != ScalarType::String;
     let settable = |i: usize| vib_runtime::parameters::settable_id(m, VarId(i as u32)).is_ok();
@@ -114,7 +129,7 @@ fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<Fmu
     for (k, s) in c.system.states.iter().enumerate() {
         let name = c.system.sym_name(*s);
         if let Some(&vr) = vr_of.get(&name) {
-            out.push(FmuVar { name: format!("der({name})"), ty: ScalarType::Real, kind: Kind::Derivative(k, vr as u32), output: false, unit: None, description: None });
+            out.push(FmuVar { name: format!("der({name})"), ty: ScalarType::Real, kind: Kind::Derivative(k, vr as u32), output: false, unit: None, description: None, min: None, max: None, nominal: None });
         }
     }
     out
@@ -277,6 +292,13 @@ fn scalar_variable(vr: usize, v: &FmuVar) -> String {
     };
     if let (Some(u), ScalarType::Real) = (&v.unit, v.ty) {
         type_attrs += &format!(" unit=\"{}\"", xml_escape(u));
+    }
+    for (attr, value) in [("min", v.min), ("max", v.max), ("nominal", v.nominal)] {
+        if let (Some(x), ScalarType::Real | ScalarType::Integer) = (value.filter(|x| x.is_finite()), v.ty) {
+            if attr != "nominal" || v.ty == ScalarType::Real {
+                type_attrs += &format!(" {attr}=\"{}\"", number(x));
+            }
+        }
     }
     let initial = initial.map(|i| format!(" initial=\"{i}\"")).unwrap_or_default();
     format!(

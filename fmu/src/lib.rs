@@ -416,6 +416,18 @@ impl Instance {
         if !x.is_finite() {
             return Err(format!("the value for `{}` is not finite", var.name));
         }
+        // A parameter's or input's own bounds, as `vibc check` checks them
+        // (those of the parameters computed from it, and the asserts on
+        // parameters, when the instance initializes).
+        if matches!(var.kind, Kind::Parameter(..) | Kind::Input(..)) {
+            let fmt = vib_compiler::flatten::flat::fmt_num;
+            if let Some(lo) = var.min.filter(|lo| x < *lo) {
+                return Err(format!("E0308: `{}` = {} violates min = {}", var.name, fmt(x), fmt(lo)));
+            }
+            if let Some(hi) = var.max.filter(|hi| x > *hi) {
+                return Err(format!("E0308: `{}` = {} violates max = {}", var.name, fmt(x), fmt(hi)));
+            }
+        }
         match &var.kind {
             Kind::Parameter(id, _) if before_init => {
                 self.parameters.retain(|(p, _)| p != id);
@@ -1070,6 +1082,34 @@ mod tests {
         assert_eq!(fmi2SetTime(c, 0.0), ERROR, "a Model Exchange call on a Co-Simulation instance");
         fmi2FreeInstance(c);
         assert_eq!(fmi2DoStep(c, 1.0, 0.1, 0), ERROR, "a freed instance");
+    }
+
+    /// fmi2SetReal checks a parameter's bounds at once (fmi2Error, E0308
+    /// in the log), and the model description carries `min`, `max` and
+    /// `nominal`; the nominals are the Model Exchange states' nominals.
+    #[test]
+    fn bounds_and_nominals() {
+        let src = "model Bounded\n  parameter Real a(min = 0.5, max = 4) = 1;\n  Real x(start = 1, fixed = true, nominal = 1e-3);\nequation\n  der(x) = -x/a;\nend Bounded;\n";
+        let fmu = Unpacked::new("bounded", src);
+        let xml = model_description(&fmu.compiled, "Bounded", "{g}", true, true);
+        assert!(xml.contains(r#"<Real start="1.0" min="0.5" max="4.0"/>"#), "{xml}");
+        assert!(xml.contains(r#"nominal="0.001""#), "{xml}");
+        let c = fmu.instantiate(1);
+        let a = fmu.vr("a");
+        assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &0.1) }, ERROR);
+        assert!(last_message().contains("E0308: `a` = 0.1 violates min = 0.5"), "{}", last_message());
+        assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &5.0) }, ERROR);
+        assert!(last_message().contains("violates max = 4"), "{}", last_message());
+        assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &2.0) }, OK);
+        fmi2FreeInstance(c);
+        let me = fmu.instantiate(0);
+        assert_eq!(fmi2SetupExperiment(me, 0, 0.0, 0.0, 1, 1.0), OK);
+        assert_eq!(fmi2EnterInitializationMode(me), OK);
+        assert_eq!(fmi2ExitInitializationMode(me), OK);
+        let mut nominal = 0.0;
+        assert_eq!(unsafe { fmi2GetNominalsOfContinuousStates(me, &mut nominal, 1) }, OK);
+        assert_eq!(nominal, 1e-3);
+        fmi2FreeInstance(me);
     }
 
     /// Integer and Boolean parameters and variables through fmi2Get/Set

@@ -229,6 +229,19 @@ pub fn check_value(model: &FlatModel, v: VarId, x: f64) -> Result<(), String> {
     }
 }
 
+/// Is `x` within parameter `v`'s own `min`/`max`? (The bounds of the
+/// parameters computed from it, and the asserts on parameters, are checked
+/// when a run starts.) The message is E0308's, as `vibc check` gives it.
+pub fn check_bounds(model: &FlatModel, v: VarId, x: f64) -> Result<(), String> {
+    let var = model.var(v);
+    let fmt = vib_compiler::flatten::flat::fmt_num;
+    match (var.min, var.max) {
+        (Some(lo), _) if x < lo => Err(format!("E0308: parameter `{}` = {} violates min = {}", var.name, fmt(x), fmt(lo))),
+        (_, Some(hi)) if x > hi => Err(format!("E0308: parameter `{}` = {} violates max = {}", var.name, fmt(x), fmt(hi))),
+        _ => Ok(()),
+    }
+}
+
 /// Evaluates every parameter (overrides first, then bindings in dependency
 /// order) and every start value (`starts` first, then start expressions).
 pub fn evaluate(model: &FlatModel, pool: &mut ExprPool, overrides: &[(VarId, f64)], starts: &[(VarId, f64)]) -> Values {

@@ -91,10 +91,10 @@ impl RunError {
 }
 
 impl std::fmt::Display for RunError {
-    /// The message, then the notes: one paragraph for the C API, FMU
-    /// loggers and sweep tables.
+    /// The code, the message, then the notes: one paragraph for the C API,
+    /// FMU loggers and sweep tables.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}", self.diagnostic.message)?;
+        write!(f, "{}: {}", self.diagnostic.code, self.diagnostic.message)?;
         for n in &self.diagnostic.notes {
             write!(f, "; {n}")?;
         }
@@ -108,6 +108,19 @@ impl From<IdaError> for RunError {
     fn from(e: IdaError) -> RunError {
         RunError::new(SOLVER, e.time, e.to_string())
     }
+}
+
+/// A warning as one line (`W0502: …; note; hint: …`), for the C API, FMU
+/// loggers and sweep tables.
+pub fn one_line(d: &Diagnostic) -> String {
+    let mut s = format!("{}: {}", d.code, d.message);
+    for n in &d.notes {
+        s += &format!("; {n}");
+    }
+    if let Some(h) = &d.hint {
+        s += &format!("; hint: {h}");
+    }
+    s
 }
 
 /// A list of names for a message: the first few, then how many more.

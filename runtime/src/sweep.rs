@@ -826,12 +826,12 @@ impl<'c> Sweep<'c> {
                 // A variable outside its bounds makes the run's metrics
                 // meaningless: that row's error.
                 if let Some(w) = r.warnings.iter().find(|w| w.code == crate::report::BOUND_WARNING) {
-                    return Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(format!("{}: {}", w.code, w.message)), warnings: Vec::new() };
+                    return Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(crate::report::one_line(w)), warnings: Vec::new() };
                 }
-                let warnings = r.warnings.iter().map(|w| format!("{}: {}", w.code, w.message)).collect();
+                let warnings = r.warnings.iter().map(crate::report::one_line).collect();
                 Row { parameters, metrics, error: None, warnings }
             }
-            Err(f) => Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(format!("{}: {}", f.error.code(), f)), warnings: Vec::new() },
+            Err(f) => Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(f.to_string()), warnings: Vec::new() },
         }
     }
 
