@@ -113,11 +113,18 @@ pub struct Options {
     /// (measured on the Cartesian pendulum: it fails within 5 s with the
     /// test, runs 20 s in 2,948 steps without).
     pub suppress_algebraic_error: bool,
+    /// At output times between IDA's steps, solve the algebraic unknowns
+    /// and the derivatives from the interpolated states (default true):
+    /// every written value is then as accurate as the states. False keeps
+    /// IDA's interpolation of them, which is cheaper and can be far off
+    /// for algebraic unknowns that depend nonlinearly on the states (see
+    /// [`crate::consistent`]).
+    pub consistent_outputs: bool,
 }
 
 impl Default for Options {
     fn default() -> Options {
-        Options { rtol: 1e-6, atol: 1e-8, max_steps: 100_000, dense_limit: 64, suppress_algebraic_error: true }
+        Options { rtol: 1e-6, atol: 1e-8, max_steps: 100_000, dense_limit: 64, suppress_algebraic_error: true, consistent_outputs: true }
     }
 }
 

@@ -591,6 +591,7 @@ impl<'m> Simulator<'m> {
             outputs: self.outputs.clone(),
             output_vars: self.output_vars.clone(),
             strict_bounds: exp.strict_bounds,
+            consistent_outputs: exp.solver.consistent_outputs,
             cancel: exp.cancel.clone(),
             rtol: exp.solver.rtol,
             atol: crate::ida::absolute_tolerances(&self.nominals, n, &exp.solver),
@@ -724,6 +725,8 @@ struct Context {
     outputs: Arc<Vec<(String, Column)>>,
     output_vars: Arc<Vec<VarId>>,
     strict_bounds: bool,
+    /// Solve the algebraic part at interpolated output times.
+    consistent_outputs: bool,
     cancel: Option<CancelToken>,
     rtol: f64,
     /// Per unknown.
@@ -979,7 +982,7 @@ impl Session {
     /// and derivative must be finite.
     fn after_step(&mut self, interpolated: bool) -> Result<(), RunError> {
         let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
-        if interpolated {
+        if interpolated && self.context.consistent_outputs {
             let (rtol, atol) = (self.context.rtol, &self.context.atol);
             let (p, t, y, yp) = ida.problem_at_mut();
             if p.projector.project(&mut p.tape, t, y, yp, rtol, atol).is_err() {

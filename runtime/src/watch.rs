@@ -322,8 +322,13 @@ impl Watch {
             .enumerate()
             .filter_map(|(k, (lo, hi))| {
                 let span = hi - lo;
-                let resolved = atol.get(k).copied().unwrap_or(0.0) + rtol * lo.abs().max(hi.abs());
-                (span.is_finite() && span > 0.0 && span < 100.0 * resolved).then(|| (state_names.get(k).cloned().unwrap_or_default(), span, resolved))
+                let size = lo.abs().max(hi.abs());
+                let a = atol.get(k).copied().unwrap_or(0.0);
+                let resolved = a + rtol * size;
+                // A state at rest changes by rounding only: that is no
+                // motion to warn about.
+                let noise = (1e-6 * a).max(64.0 * f64::EPSILON * size);
+                (span.is_finite() && span > noise && span < 100.0 * resolved).then(|| (state_names.get(k).cloned().unwrap_or_default(), span, resolved))
             })
             .collect();
         if !small.is_empty() {
