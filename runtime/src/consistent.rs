@@ -24,6 +24,64 @@
 use crate::sparse::SparseFactor;
 use crate::tape::Tape;
 
+/// Up to this many unknowns the LU is dense (a sparse solve's fixed cost
+/// dominates a small one); as IDA's own dense limit.
+const DENSE_LIMIT: usize = 64;
+
+/// The factorization of ∂F/∂(x′, z): dense for small systems, sparse (the
+/// runtime's one sparse LU) for large ones.
+enum Lu {
+    Dense { n: usize, lu: Option<nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>> },
+    Sparse(SparseFactor),
+}
+
+impl Lu {
+    fn is_factored(&self) -> bool {
+        match self {
+            Lu::Dense { lu, .. } => lu.is_some(),
+            Lu::Sparse(f) => f.is_factored(),
+        }
+    }
+
+    /// Assembles from (row, column, value) entries and factorizes; false if
+    /// singular.
+    fn factorize(&mut self, entries: impl Iterator<Item = (usize, usize, f64)>) -> bool {
+        match self {
+            Lu::Dense { n, lu } => {
+                let mut m = nalgebra::DMatrix::<f64>::zeros(*n, *n);
+                for (r, c, v) in entries {
+                    if r < *n && c < *n {
+                        m[(r, c)] += v;
+                    }
+                }
+                let f = m.lu();
+                *lu = f.is_invertible().then_some(f);
+                lu.is_some()
+            }
+            Lu::Sparse(f) => f
+                .factorize(|out| {
+                    for (r, c, v) in entries {
+                        out(r, c, v);
+                    }
+                })
+                .is_ok(),
+        }
+    }
+
+    /// Solves into `x`; false if not factored or not finite.
+    fn solve(&mut self, b: &[f64], x: &mut [f64]) -> bool {
+        match self {
+            Lu::Dense { lu: Some(lu), .. } => {
+                let mut v = nalgebra::DVectorViewMut::from_slice(x, b.len());
+                v.copy_from_slice(b);
+                lu.solve_mut(&mut v) && x.iter().all(|v| v.is_finite())
+            }
+            Lu::Dense { lu: None, .. } => false,
+            Lu::Sparse(f) => f.solve(b, x),
+        }
+    }
+}
+
 /// Newton's convergence test per unknown: |step| ≤ FRACTION·(rtol·|w| +
 /// atol), a thousandth of what IDA allows the states.
 const FRACTION: f64 = 1e-3;
@@ -44,7 +102,12 @@ pub(crate) struct Projector {
     residuals: Vec<u32>,
     /// The program numbers of the residuals and of the Jacobian on the tape.
     programs: (usize, usize),
-    lu: SparseFactor,
+    lu: Lu,
+    /// Is ∂F/∂(x′, z) a constant matrix on this run's tape (F affine in
+    /// x′ and z, as for masses, springs and dampers)? Then it is factorized
+    /// once and one Newton step is the solution. Decided at the first
+    /// projection.
+    affine: Option<bool>,
     r: Vec<f64>,
     dw: Vec<f64>,
     /// Solves done (for the statistics) and Newton iterations in all.
@@ -66,7 +129,7 @@ impl Projector {
         // Column k < ns of ∂F/∂w is ∂F/∂x′_k; column k ≥ ns is ∂F/∂z_k.
         let jacobian = ida_jacobian.iter().filter(|j| j.3 == (j.1 < ns)).map(|j| (j.0, j.1, j.2)).collect();
         let n = residuals.len();
-        Projector { ns, jacobian, residuals: residuals.to_vec(), programs, lu: SparseFactor::new(n, Some(matching)), r: vec![0.0; n], dw: vec![0.0; n], solves: 0, iterations: 0 }
+        Projector { ns, jacobian, residuals: residuals.to_vec(), programs, lu: if n <= DENSE_LIMIT { Lu::Dense { n, lu: None } } else { Lu::Sparse(SparseFactor::new(n, Some(matching))) }, affine: None, r: vec![0.0; n], dw: vec![0.0; n], solves: 0, iterations: 0 }
     }
 
     /// Replaces the guess of (x′, z) in `y[ns..]`, `yp[..ns]` by the
@@ -77,6 +140,10 @@ impl Projector {
             return Ok(());
         }
         self.solves += 1;
+        let affine = *self.affine.get_or_insert_with(|| self.jacobian.iter().all(|j| tape.is_constant(j.2)));
+        if affine {
+            return self.affine_step(tape, t, y, yp);
+        }
         let guess: Vec<f64> = self.unknowns(y, yp);
         if self.lu.is_factored() && self.iterate(tape, t, y, yp, rtol, atol, false).is_ok() {
             return Ok(());
@@ -89,6 +156,28 @@ impl Projector {
                 Err(e)
             }
         }
+    }
+
+    /// F affine in w with a constant ∂F/∂w: w − ∂F/∂w⁻¹ F(w) is the
+    /// solution (to rounding), whatever the guess.
+    fn affine_step(&mut self, tape: &mut Tape, t: f64, y: &mut [f64], yp: &mut [f64]) -> Result<(), NotConsistent> {
+        if !self.lu.is_factored() && !self.factorize(tape, t, y, yp) {
+            return Err(NotConsistent);
+        }
+        self.iterations += 1;
+        tape.run_program(self.programs.0, t, y, yp);
+        for (ri, reg) in self.r.iter_mut().zip(&self.residuals) {
+            *ri = tape.reg(*reg);
+        }
+        if self.r.iter().any(|v| !v.is_finite()) || !self.lu.solve(&self.r, &mut self.dw) {
+            return Err(NotConsistent);
+        }
+        let ns = self.ns;
+        for (k, d) in self.dw.iter().enumerate() {
+            let w = if k < ns { &mut yp[k] } else { &mut y[k] };
+            *w -= d;
+        }
+        Ok(())
     }
 
     /// Newton's iteration from the current guess: with the factorization
@@ -133,15 +222,8 @@ impl Projector {
     /// Evaluates ∂F/∂(x′, z) at the current iterate and factorizes it.
     fn factorize(&mut self, tape: &mut Tape, t: f64, y: &[f64], yp: &[f64]) -> bool {
         tape.run_program(self.programs.1, t, y, yp);
-        let entries = &self.jacobian;
         let tape = &*tape;
-        self.lu
-            .factorize(|out| {
-                for &(row, col, reg) in entries {
-                    out(row, col, tape.reg(reg));
-                }
-            })
-            .is_ok()
+        self.lu.factorize(self.jacobian.iter().map(|&(row, col, reg)| (row, col, tape.reg(reg))))
     }
 
     /// w ← w − dw; the step's max norm, weighted by FRACTION·(rtol·|w| +

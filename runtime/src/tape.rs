@@ -247,6 +247,12 @@ impl Tape {
         self.regs[slot as usize]
     }
 
+    /// Is the register a constant of this tape (folded from numbers and the
+    /// run's parameter values), the same at every point?
+    pub fn is_constant(&self, slot: u32) -> bool {
+        matches!(self.ops.get(slot as usize), Some(Op::Const(_)))
+    }
+
     /// How many relations generate events.
     pub fn n_relations(&self) -> usize {
         self.active.len()
