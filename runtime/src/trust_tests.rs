@@ -183,3 +183,62 @@ fn absolute_tolerances_come_from_nominals_and_options() {
     }
 }
 
+
+/// Item 6 through the Rust API: a parameter that is 0 at run time makes
+/// the initialization singular, and the error names the equation and the
+/// parameter (E0502); a value that becomes NaN is E0501 with the
+/// variable, and the rows before it are kept — x = 0.01 cos(10 t) from
+/// the closed form, up to where it crosses zero at t = π/20.
+#[test]
+fn singular_starts_and_values_that_are_not_finite_are_named() {
+    let src = "model Div\n  import Translational.*;\n  parameter Real k = 2 \"a divisor\";\n  Fixed wall;\n  Spring spring(c = 100);\n  Mass mass(m = 1, s(start = 0.01, fixed = true), v(start = 0, fixed = true));\n  Real q;\n  Real root;\nequation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, mass.flange_a);\n  q*k = mass.s;\n  root = sqrt(mass.s);\nend Div;\n";
+    let c = compile(src);
+    let mut exp = c.experiment();
+    exp.parameters = vec![(c.parameter("k").unwrap(), 0.0)];
+    let f = c.simulate(&exp).expect_err("k = 0 is singular");
+    assert_eq!(f.error.code(), report::SINGULAR_START);
+    assert!(f.error.diagnostic.message.contains("the equations for `q` are singular"), "{}", f.error);
+    assert!(f.error.diagnostic.notes.iter().any(|n| n.contains("`k` = 0")), "{:?}", f.error.diagnostic.notes);
+    assert_eq!(f.error.diagnostic.labels.len(), 1, "the equation is pointed at");
+    assert!(f.partial.times.is_empty());
+    let mut exp = c.experiment();
+    exp.interval = 0.01;
+    let f = c.simulate(&exp).expect_err("sqrt of a negative position");
+    assert_eq!(f.error.code(), report::NOT_FINITE);
+    assert!(f.error.diagnostic.message.starts_with("`root` is NaN at t = 0.16"), "{}", f.error);
+    let s = column(&f.partial, "mass.s");
+    assert_eq!(s.len(), 16, "t = 0 … 0.15");
+    for (t, x) in f.partial.times.iter().zip(&s) {
+        assert!((x - 0.01 * (10.0 * t).cos()).abs() < 1e-6, "t = {t}: {x}");
+    }
+}
+
+/// Item 9 through the Rust API: a cancelled token stops a run (E0504)
+/// with what it computed, and a session honours it at its next advance.
+#[test]
+fn a_cancelled_run_keeps_its_rows() {
+    let c = compile(include_str!("../../examples/spring_mass_damper.vib"));
+    let token = crate::simulate::CancelToken::new();
+    let mut exp = c.experiment();
+    exp.cancel = Some(token.clone());
+    let mut session = c.simulator().start(&exp).expect("starts");
+    session.advance_to(1.0).expect("runs");
+    token.cancel();
+    let e = session.advance_to(2.0).expect_err("cancelled");
+    assert!(e.is_interrupt() && e.code() == report::INTERRUPTED, "{e}");
+    assert_eq!(session.time(), 1.0, "it stopped where it was");
+    // A run cancelled from another thread while it integrates.
+    let token = crate::simulate::CancelToken::new();
+    let mut exp = c.experiment();
+    exp.stop = 1e6;
+    exp.variables = Some(vec!["mass.s".into()]);
+    exp.cancel = Some(token.clone());
+    let stopper = std::thread::spawn(move || {
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        token.cancel();
+    });
+    let f = c.simulate(&exp).expect_err("cancelled");
+    stopper.join().unwrap();
+    assert!(f.error.is_interrupt(), "{}", f.error);
+    assert!(f.partial.times.len() > 1 && *f.partial.times.last().unwrap() < 1e6);
+}
