@@ -3,18 +3,31 @@
 //!
 //! In: a flat model, the names of its inputs (input connector variables,
 //! cut from what drives them, or parameters) and outputs (any variable),
-//! and an operating point. Out: the state-space matrices A, B, C, D of
-//! `x' = A x + B u, y = C x + D u` about that point, computed from the
-//! analytic Jacobian of the reduced index-1 system: with w = (x', z) the
-//! unknowns the integrator solves for, `F_w dw = −(F_x dx + F_u du)`, so
-//! `A` and `B` are the x′ rows of `−F_w⁻¹ [F_x F_u]`, and an output
-//! `y = g(x, w, u)` gives `C = g_x + g_w W_x`, `D = g_u + g_w W_u`.
-//! Then the modes (eigenvalues and eigenvectors of A) and G(jω).
+//! and an operating point (where, and optionally the values at which to
+//! hold cut inputs). Out: the linear model of deviations from that point,
+//! from the analytic Jacobian of the reduced index-1 system: with
+//! w = (x', z) the unknowns the integrator solves for,
+//! `F_w dw = −(F_x dx + Σ_k F_u⁽ᵏ⁾ du⁽ᵏ⁾)` — a cut input enters with the
+//! derivatives index reduction took of it (a prescribed position's velocity
+//! in a damper) — so `x' = A x + Σ_k B_k u⁽ᵏ⁾`, and an output
+//! `y = g(x, w, u⁽ᵏ⁾)`. When derivatives of an input enter, the states are
+//! shifted, `x̃ = x − Σ_k M_k u⁽ᵏ⁻¹⁾`, so that `x̃' = A x̃ + B u,
+//! y = C x̃ + D u` holds exactly; an output that depends on an input's
+//! derivatives itself (an improper transfer function) has no such form:
+//! [`linearize`] refuses it and says why, and the frequency response keeps
+//! the polynomial part. Also the operating point itself (the inputs' held
+//! values and where they came from, the states that moved from their start
+//! values, warnings such as W0501 for a time-varying driver frozen), the
+//! modes (eigenvalues and eigenvectors of A, rigid-body ones recognized
+//! relative to the spectrum) and G(jω), from the state space or from the
+//! sparse linearized DAE, where an input's k-th derivative is (jω)^k·u.
+//! Must not: print (warnings are returned), or integrate itself (the
+//! operating point at a time comes from `Simulator::run`).
 
 use crate::simulate::{Experiment, Simulator};
 use crate::sparse::SparseFactor;
 pub use faer::{c64, Mat};
-use vib_compiler::flatten::flat::{FExpr, FlatModel, OriginKind, VarId, Variability};
+use vib_compiler::flatten::flat::{Causality, FExpr, FlatModel, OriginKind, VarId, Variability};
 use vib_compiler::structure::reduced::{reduce_model, Output, ReducedSystem};
 use vib_compiler::symbolic::{ExprId, Sym};
 
@@ -40,6 +53,17 @@ impl std::str::FromStr for OperatingPoint {
     }
 }
 
+impl OperatingPoint {
+    /// `start`, `steady` or the time, as the command line writes it.
+    pub fn name(self) -> String {
+        match self {
+            OperatingPoint::Start => "start".into(),
+            OperatingPoint::Steady => "steady".into(),
+            OperatingPoint::Time(t) => format!("{t}"),
+        }
+    }
+}
+
 /// A linear model `x' = A x + B u, y = C x + D u` (deviations from the
 /// operating point).
 #[derive(Clone, Debug)]
@@ -51,9 +75,30 @@ pub struct Linear {
     pub b: Mat<f64>,
     pub c: Mat<f64>,
     pub d: Mat<f64>,
-    /// The time of the operating point, and the states' values there.
+    /// When derivatives of an input drive the states (a prescribed
+    /// position acting through a damper), A, B, C, D are of the shifted
+    /// states `x̃ = x − Σ_k M_k u⁽ᵏ⁻¹⁾`: `shift[k − 1]` is M_k (states ×
+    /// inputs). Empty when no derivative of an input enters.
+    pub shift: Vec<Mat<f64>>,
+    /// The part of G(s) that grows with s, `Σ_k P_k s^k` (`improper[k − 1]`
+    /// is P_k, outputs × inputs): non-zero only when an output depends on
+    /// an input's derivatives directly, and then the model has no
+    /// state-space form ([`linearize`] refuses; [`linearize_sparse`] keeps
+    /// it for the frequency response). Empty when no derivative enters.
+    pub improper: Vec<Mat<f64>>,
+    /// The operating point asked for, its time, and the states' values
+    /// there and at the start of the experiment.
+    pub at: OperatingPoint,
     pub time: f64,
     pub point: Vec<f64>,
+    pub start: Vec<f64>,
+    /// The inputs held constant at the operating point: every cut input
+    /// (an analysed one or one given a value), and the model's own drives
+    /// that vary with time (frozen at their value there).
+    pub held: Vec<Held>,
+    /// What the operating point hides (W0501: a driver that varies with
+    /// time was frozen), for the caller to show.
+    pub warnings: Vec<Warning>,
     /// For each state, the state it is the derivative of (`v` of `s` when
     /// `der(s) = v`), so that mode shapes can show positions only.
     pub velocity_of: Vec<Option<usize>>,
@@ -62,60 +107,179 @@ pub struct Linear {
     pub pencil: Pencil,
 }
 
-/// The linearized reduced system `F_x X + jω F_x′ X + F_z Z = −F_u U`
+/// An input held constant at the operating point.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Held {
+    pub name: String,
+    pub value: f64,
+    pub by: HeldBy,
+    /// One of the linearization's inputs (a column of B).
+    pub analysed: bool,
+}
+
+/// Where a held input's value came from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum HeldBy {
+    /// A parameter taken as an input: its value.
+    Parameter,
+    /// A top-level `input` of the model: its start value.
+    TopLevel,
+    /// The value the caller chose (`--input-value`).
+    Chosen,
+    /// Its driver's value at the operating time: the driver (the other
+    /// side of its connection), and whether that varies with time (then
+    /// the value was frozen there, and a W0501 warning says so).
+    Driver { driver: String, varies: bool },
+}
+
+/// A warning about the operating point, with its stable code.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Warning {
+    pub code: &'static str,
+    pub message: String,
+    pub hint: String,
+}
+
+impl Linear {
+    /// The states whose value at the operating point differs from their
+    /// start value (beyond rounding): (index, start, value).
+    pub fn moved(&self) -> Vec<(usize, f64, f64)> {
+        let scale = self.start.iter().chain(&self.point).fold(0.0f64, |m, x| m.max(x.abs()));
+        (0..self.point.len())
+            .map(|k| (k, self.start.get(k).copied().unwrap_or(f64::NAN), self.point[k]))
+            .filter(|(_, x0, x)| !((x - x0).abs() <= 1e-9 * (x0.abs() + x.abs()) || (x - x0).abs() <= 1e-14 * scale))
+            .collect()
+    }
+
+    /// The operating point as JSON: `{"at", "time", "inputs": [{"name",
+    /// "value", "source", "driver", "frozen", "analysed"}], "states":
+    /// {name: value}, "moved": {name: {"start", "value"}}, "warnings":
+    /// [{"code", "message", "hint"}]}`.
+    pub fn operating_point_json(&self) -> serde_json::Value {
+        use serde_json::json;
+        let inputs: Vec<serde_json::Value> = self
+            .held
+            .iter()
+            .map(|h| {
+                let (source, driver, frozen) = match &h.by {
+                    HeldBy::Parameter => ("parameter", None, false),
+                    HeldBy::TopLevel => ("top-level input", None, false),
+                    HeldBy::Chosen => ("chosen", None, false),
+                    HeldBy::Driver { driver, varies } => ("driver", Some(driver.clone()), *varies),
+                };
+                json!({ "name": h.name, "value": h.value, "source": source, "driver": driver, "frozen": frozen, "analysed": h.analysed })
+            })
+            .collect();
+        let states: serde_json::Map<String, serde_json::Value> = self.states.iter().zip(&self.point).map(|(n, x)| (n.clone(), json!(x))).collect();
+        let moved: serde_json::Map<String, serde_json::Value> = self.moved().into_iter().map(|(k, x0, x)| (self.states[k].clone(), json!({ "start": x0, "value": x }))).collect();
+        let warnings: Vec<serde_json::Value> = self.warnings.iter().map(|w| json!({ "code": w.code, "message": w.message, "hint": w.hint })).collect();
+        let at = match self.at {
+            OperatingPoint::Time(t) => json!(t),
+            other => json!(other.name()),
+        };
+        json!({ "at": at, "time": self.time, "inputs": inputs, "states": states, "moved": moved, "warnings": warnings })
+    }
+}
+
+/// The linearized reduced system `F_x X + jω F_x′ X + F_z Z = −Σ_k (jω)^k F_u⁽ᵏ⁾ U`
 /// (rows: the residuals in BLT order; columns: the states, then the
-/// algebraic unknowns) and each output's `g_x X + jω g_x′ X + g_z Z + g_u U`.
+/// algebraic unknowns) and each output's
+/// `g_x X + jω g_x′ X + g_z Z + Σ_k (jω)^k g_u⁽ᵏ⁾ U`.
 #[derive(Clone, Debug, Default)]
 pub struct Pencil {
     /// (row, column, F_x, F_x′) for state columns; (row, column, F_z, 0)
     /// for algebraic ones.
     pub entries: Vec<(usize, usize, f64, f64)>,
-    /// Per input: (row, ∂F/∂u).
-    pub inputs: Vec<Vec<(usize, f64)>>,
-    /// Per output: (column, ∂g/∂x or ∂g/∂z, ∂g/∂x′) and per input ∂g/∂u.
+    /// Per input: (row, k, ∂F/∂u⁽ᵏ⁾), the input's k-th derivative.
+    pub inputs: Vec<Vec<(usize, u8, f64)>>,
+    /// Per output: (column, ∂g/∂x or ∂g/∂z, ∂g/∂x′) and per input
+    /// (k, ∂g/∂u⁽ᵏ⁾).
     pub outputs: Vec<PencilOutput>,
     /// The column each row is solved for (the BLT matching).
     pub matching: Vec<usize>,
 }
 
 /// One output's row of the pencil: (column, ∂g/∂x or ∂g/∂z, ∂g/∂x′) for
-/// the columns it depends on, and ∂g/∂u per input.
-pub type PencilOutput = (Vec<(usize, f64, f64)>, Vec<f64>);
+/// the columns it depends on, and per input (k, ∂g/∂u⁽ᵏ⁾).
+pub type PencilOutput = (Vec<(usize, f64, f64)>, Vec<Vec<(u8, f64)>>);
+
+/// How to linearize, beyond where.
+#[derive(Clone, Debug, Default)]
+pub struct Options {
+    /// Values at which to hold cut inputs (name, value) instead of their
+    /// drivers' values at the operating time. An input connector named
+    /// here but not among the inputs is cut and held too (so that, say,
+    /// the modes about an undriven equilibrium can be asked for).
+    pub input_values: Vec<(String, f64)>,
+    /// A state-space model is wanted: always dense, and an error where
+    /// there is none (an output depends on an input's derivatives).
+    /// Otherwise above 64 states only the sparse [`Pencil`] is built.
+    pub state_space: bool,
+}
 
 /// Linearizes `model` about `at`; `exp` gives the start time and parameter
-/// values.
+/// values. An error where the outputs have no state-space form.
 pub fn linearize(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment) -> Result<Linear, String> {
-    linearize_with(model, inputs, outputs, at, exp, true)
+    linearize_with(model, inputs, outputs, at, exp, &Options { state_space: true, ..Options::default() })
 }
 
 /// As [`linearize`], but above 64 states only the sparse [`Pencil`] is
 /// built (A, B, C, D are left empty): what a frequency response of a large
-/// model needs, without the O(n³) dense state-space form.
+/// model needs, without the O(n³) dense state-space form. An output that
+/// depends on an input's derivatives is kept (in [`Linear::improper`]).
 pub fn linearize_sparse(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment) -> Result<Linear, String> {
-    linearize_with(model, inputs, outputs, at, exp, false)
+    linearize_with(model, inputs, outputs, at, exp, &Options::default())
 }
 
-fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment, dense: bool) -> Result<Linear, String> {
-    let (cut, input_vars) = cut_inputs(model, inputs)?;
+/// Linearizes `model` about `at` with `options`.
+pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment, options: &Options) -> Result<Linear, String> {
+    // The variables to cut: the inputs, then those only given a value.
+    let mut cut_names: Vec<String> = inputs.to_vec();
+    for (name, v) in &options.input_values {
+        if !v.is_finite() {
+            return Err(format!("the value {v} for `{name}` is not finite"));
+        }
+        if !cut_names.contains(name) {
+            cut_names.push(name.clone());
+        }
+    }
+    let (cut, cut_vars, drivers) = cut_inputs(model, &cut_names)?;
+    let chosen = |id: VarId| options.input_values.iter().rev().find(|(n, _)| *n == model.variables[id.0 as usize].name).map(|(_, v)| *v);
+    for &id in &cut_vars {
+        let v = &model.variables[id.0 as usize];
+        if chosen(id).is_some() && matches!(v.variability, Variability::Parameter | Variability::Constant) {
+            return Err(format!("`{}` is a parameter: set its value with --set, not as an input value", v.name));
+        }
+    }
+    let input_vars = &cut_vars[..inputs.len()];
     let mut warnings = Vec::new();
     let sys = reduce_model(&cut, &mut warnings).map_err(|d| d.message)?;
     let mut sim = Simulator::new(&cut, sys.clone());
-    // The cut model's parameter and start values, and its initial point.
-    let (mut values, mut y, mut yp) = sim.initial_point(exp).map_err(|e| e.to_string())?;
+    // The cut model's parameter and start values (a chosen input value is
+    // the input's start), and its initial point.
+    let mut cut_exp = exp.clone();
+    cut_exp.starts.extend(cut_vars.iter().filter_map(|&id| chosen(id).map(|x| (id, x))));
+    let (mut values, mut y, mut yp) = sim.initial_point(&cut_exp).map_err(|e| e.to_string())?;
     let mut sys = sys;
     let ns = sys.states.len();
     let states: Vec<String> = sys.states.iter().map(|s| sys.sym_name(*s)).collect();
-    let lin = Jacobians::new(&mut sys, &input_vars);
+    let lin = Jacobians::new(&mut sys, input_vars);
+    let mut start = y[..ns].to_vec();
     // The operating point is the model's own, with its inputs driven as
     // they are: simulate the model as written to the chosen time (an
     // instant for `start` and `steady`), and take the states and the cut
-    // inputs' values there.
+    // inputs' values there (unless a value was chosen).
     let time = match at {
         OperatingPoint::Time(t) if t < exp.start => return Err(format!("the operating time {t} is before the start time {}", exp.start)),
         OperatingPoint::Time(t) => t,
         _ => exp.start,
     };
-    let driven: Vec<usize> = input_vars.iter().map(|v| v.0 as usize).filter(|i| !matches!(model.variables[*i].variability, Variability::Parameter | Variability::Constant)).collect();
+    let is_driven = |id: VarId| {
+        let v = &model.variables[id.0 as usize];
+        !matches!(v.variability, Variability::Parameter | Variability::Constant) && !v.external_input && chosen(id).is_none()
+    };
+    let driven: Vec<usize> = cut_vars.iter().filter(|id| is_driven(**id)).map(|id| id.0 as usize).collect();
+    let mut uncut: Option<ReducedSystem> = None;
     if !driven.is_empty() || time > exp.start {
         let sys0 = reduce_model(model, &mut warnings).map_err(|d| d.message)?;
         let mut run = exp.clone();
@@ -123,12 +287,16 @@ fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: 
         run.interval = run.stop - exp.start;
         let wanted: Vec<String> = states.iter().cloned().chain(driven.iter().map(|i| model.variables[*i].name.clone())).collect();
         run.variables = Some(wanted);
-        let r = Simulator::new(model, sys0).run(&run, &mut |_| {}).map_err(|f| f.to_string())?;
+        let r = Simulator::new(model, sys0.clone()).run(&run, &mut |_| {}).map_err(|f| f.to_string())?;
         let row = if time > exp.start { r.times.len().saturating_sub(1) } else { 0 };
-        let pick = |name: &str| r.names.iter().position(|n| n == name).map(|j| r.row(row)[j]);
+        let pick_at = |row: usize, name: &str| r.names.iter().position(|n| n == name).map(|j| r.row(row)[j]);
+        let pick = |name: &str| pick_at(row, name);
         for (k, name) in states.iter().enumerate() {
             if let Some(v) = pick(name) {
                 y[k] = v;
+            }
+            if let Some(v) = pick_at(0, name) {
+                start[k] = v;
             }
         }
         for i in &driven {
@@ -137,6 +305,7 @@ fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: 
             }
         }
         lin.solve_unknowns(&sys, &values, time, &mut y, &mut yp, false)?;
+        uncut = Some(sys0);
     }
     if at == OperatingPoint::Steady {
         yp[..ns].iter_mut().for_each(|v| *v = 0.0);
@@ -144,10 +313,18 @@ fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: 
     }
     let n = ns + sys.algebraic.len();
     let eval = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| pool.eval(e, &|s| lin.value(s, &values, &y, &yp), time);
-    // F_w W = −[F_x F_u].
+    // F_w W = −[F_x F_u⁽ᵏ⁾]: the columns of the inputs (order 0 first, then
+    // each derivative that occurs).
     let nu = input_vars.len();
-    let dense = dense || ns <= 64;
-    let (dn, dm) = if dense { (n, ns + nu) } else { (0, 0) };
+    let dense = options.state_space || ns <= 64;
+    let mut ucols: Vec<(usize, u8)> = (0..nu).map(|i| (i, 0)).collect();
+    for &(_, i, k, _) in &lin.f_u {
+        if !ucols.contains(&(i, k)) {
+            ucols.push((i, k));
+        }
+    }
+    let ucol = |i: usize, k: u8| ucols.iter().position(|c| *c == (i, k)).unwrap_or(0);
+    let (dn, dm) = if dense { (n, ns + ucols.len()) } else { (0, 0) };
     let mut fw = Mat::<f64>::zeros(dn, dn);
     let mut rhs = Mat::<f64>::zeros(dn, dm);
     let mut pencil = Pencil { inputs: vec![Vec::new(); nu], ..Pencil::default() };
@@ -158,22 +335,25 @@ fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: 
         }
         pencil.entries.push(if col < ns { (row, col, 0.0, v) } else { (row, col, v, 0.0) });
     }
-    for &(row, col, e) in &lin.f_xu {
+    for &(row, col, e) in &lin.f_x {
         let v = eval(&sys.pool, e);
         if dense {
             rhs[(row, col)] -= v;
         }
-        if col < ns {
-            pencil.entries.push((row, col, v, 0.0));
-        } else {
-            pencil.inputs[col - ns].push((row, v));
+        pencil.entries.push((row, col, v, 0.0));
+    }
+    for &(row, i, k, e) in &lin.f_u {
+        let v = eval(&sys.pool, e);
+        if dense {
+            rhs[(row, ns + ucol(i, k))] -= v;
         }
+        pencil.inputs[i].push((row, k, v));
     }
     pencil.matching = sys.matching();
     let w = if n == 0 || !dense {
         // (Nothing dense for a large model: an n × n zero matrix alone
         // would be 800 MB at 10,000 states.)
-        Mat::<f64>::zeros(0, if dense { ns + nu } else { 0 })
+        Mat::<f64>::zeros(0, if dense { ns + ucols.len() } else { 0 })
     } else {
         use faer::linalg::solvers::Solve;
         fw.partial_piv_lu().solve(&rhs)
@@ -181,52 +361,230 @@ fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: 
     if (0..w.nrows()).any(|i| (0..w.ncols()).any(|j| !w[(i, j)].is_finite())) {
         return Err("the system is singular at the operating point: it cannot be linearized there".into());
     }
-    let (da, db) = if dense { (ns, nu) } else { (0, 0) };
+    let da = if dense { ns } else { 0 };
     let a = Mat::from_fn(da, da, |i, j| w[(i, j)]);
-    let b = Mat::from_fn(da, db, |i, j| w[(i, ns + j)]);
-    // Outputs.
-    let mut c = Mat::<f64>::zeros(if dense { outputs.len() } else { 0 }, da);
-    let mut d = Mat::<f64>::zeros(if dense { outputs.len() } else { 0 }, db);
-    for (k, name) in outputs.iter().enumerate() {
+    // B_k, D_k per input derivative order k (D_k may reach orders the
+    // residuals do not, when an output is an input's derivative).
+    let mut b_k: Vec<Mat<f64>> = Vec::new();
+    let mut d_k: Vec<Mat<f64>> = Vec::new();
+    let ny = if dense { outputs.len() } else { 0 };
+    let nb = if dense { nu } else { 0 };
+    for &(i, k) in &ucols {
+        grow(&mut b_k, k, da, nb);
+        for r in 0..da {
+            b_k[k as usize][(r, i)] = w[(r, ns + ucol(i, k))];
+        }
+    }
+    grow(&mut b_k, 0, da, nb);
+    grow(&mut d_k, 0, ny, nb);
+    let mut c = Mat::<f64>::zeros(ny, da);
+    for (o, name) in outputs.iter().enumerate() {
         let e = output_expr(&mut sys, name)?;
-        let (mut g_cols, mut g_u) = (Vec::new(), vec![0.0; nu]);
+        let (mut g_cols, mut g_u) = (Vec::new(), vec![Vec::new(); nu]);
         for s in sys.pool.symbols(e) {
             let de = sys.pool.diff(e, s);
             let g = eval(&sys.pool, de);
-            match lin.column(s) {
-                Some(Column::State(i)) => g_cols.push((i, g, 0.0)),
-                Some(Column::Unknown(j)) if j < ns => g_cols.push((j, 0.0, g)),
-                Some(Column::Unknown(j)) => g_cols.push((j, g, 0.0)),
-                Some(Column::Input(i)) => g_u[i] += g,
-                None => {}
-            }
-            match lin.column(s) {
-                _ if !dense => {}
-                Some(Column::State(i)) => c[(k, i)] += g,
-                Some(Column::Unknown(j)) => {
-                    for i in 0..ns {
-                        c[(k, i)] += g * w[(j, i)];
+            let row = match lin.place(s) {
+                Some(Place::State(i)) => {
+                    g_cols.push((i, g, 0.0));
+                    if dense {
+                        c[(o, i)] += g;
                     }
-                    for i in 0..nu {
-                        d[(k, i)] += g * w[(j, ns + i)];
-                    }
+                    None
                 }
-                Some(Column::Input(i)) => d[(k, i)] += g,
-                None => {}
+                Some(Place::Derivative(j)) => {
+                    g_cols.push((j, 0.0, g));
+                    Some(j)
+                }
+                Some(Place::Algebraic(j)) => {
+                    g_cols.push((ns + j, g, 0.0));
+                    Some(ns + j)
+                }
+                Some(Place::Input { index, order }) => {
+                    g_u[index].push((order, g));
+                    if dense {
+                        grow(&mut d_k, order, ny, nb);
+                        d_k[order as usize][(o, index)] += g;
+                    }
+                    None
+                }
+                None => None,
+            };
+            // An unknown of w: through W's row, on the states and inputs.
+            if let (Some(j), true) = (row, dense) {
+                for i in 0..ns {
+                    c[(o, i)] += g * w[(j, i)];
+                }
+                for &(i, k) in &ucols {
+                    grow(&mut d_k, k, ny, nb);
+                    d_k[k as usize][(o, i)] += g * w[(j, ns + ucol(i, k))];
+                }
             }
         }
         pencil.outputs.push((g_cols, g_u));
     }
+    let realized = realize(&a, &c, b_k, d_k);
+    if options.state_space {
+        if let Some((o, i, k)) = realized.improper_at {
+            return Err(format!(
+                "`{}` depends directly on the {} derivative of the input `{}` (its response grows like ω^{k}): it has no state-space form x' = A x + B u, y = C x + D u; `vibc freqresp` computes its frequency response exactly",
+                outputs[o],
+                ordinal(k),
+                inputs[i]
+            ));
+        }
+    }
     let velocity_of = velocities(&sys);
-    Ok(Linear { states, inputs: inputs.to_vec(), outputs: outputs.to_vec(), a, b, c, d, time, point: y[..ns].to_vec(), velocity_of, pencil })
+    let point = y[..ns].to_vec();
+    let mut out = Linear {
+        states,
+        inputs: inputs.to_vec(),
+        outputs: outputs.to_vec(),
+        a,
+        b: realized.b,
+        c,
+        d: realized.d,
+        shift: realized.shift,
+        improper: realized.improper,
+        at,
+        time,
+        point,
+        start,
+        held: Vec::new(),
+        warnings: Vec::new(),
+        velocity_of,
+        pencil,
+    };
+    // What was held, and from where.
+    for (k, &id) in cut_vars.iter().enumerate() {
+        let v = &model.variables[id.0 as usize];
+        let value = values[id.0 as usize];
+        let by = if chosen(id).is_some() {
+            HeldBy::Chosen
+        } else if matches!(v.variability, Variability::Parameter | Variability::Constant) {
+            HeldBy::Parameter
+        } else if v.external_input {
+            HeldBy::TopLevel
+        } else {
+            let varies = uncut.as_mut().is_some_and(|s| varies(model, s, &v.name));
+            HeldBy::Driver { driver: drivers[k].clone().unwrap_or_else(|| "its connection".into()), varies }
+        };
+        if let HeldBy::Driver { driver, varies: true } = &by {
+            let when = if at == OperatingPoint::Steady { format!("at its value at t = {time}, {value}, for the equilibrium") } else { format!("at its value at t = {time}, {value}") };
+            out.warnings.push(Warning {
+                code: "W0501",
+                message: format!("the input `{}` is driven by `{driver}`, which varies with time: the linearization holds it constant {when}", v.name),
+                hint: format!("choose the value with `--input-value {}=V` (0 for the undriven model)", v.name),
+            });
+        }
+        out.held.push(Held { name: v.name.clone(), value, by, analysed: k < inputs.len() });
+    }
+    // The model's own drives that vary with time are frozen too.
+    for (i, v) in cut.variables.iter().enumerate() {
+        if v.causality != Causality::Input || v.external_input || matches!(v.variability, Variability::Parameter | Variability::Constant) {
+            continue;
+        }
+        let Some(driver) = driver_of(&cut, VarId(i as u32)) else { continue };
+        let Ok(e) = output_expr(&mut sys, &v.name) else { continue };
+        if !sys.pool.contains_time(e) {
+            continue;
+        }
+        let value = eval(&sys.pool, e);
+        out.warnings.push(Warning {
+            code: "W0501",
+            message: format!("`{}` is driven by `{driver}`, which varies with time: the linearization freezes it at its value at t = {time}, {value}", v.name),
+            hint: format!("choose its value with `--input-value {}=V` (0 for the undriven model)", v.name),
+        });
+        out.held.push(Held { name: v.name.clone(), value, by: HeldBy::Driver { driver, varies: true }, analysed: false });
+    }
+    Ok(out)
+}
+
+/// Whether the variable `name` of the (uncut) reduced system changes
+/// during a run: its expression depends on time, or on the motion.
+fn varies(model: &FlatModel, sys: &mut ReducedSystem, name: &str) -> bool {
+    let Ok(e) = output_expr(sys, name) else { return false };
+    sys.pool.contains_time(e) || sys.pool.symbols(e).iter().any(|s| !matches!(model.variables[s.var.0 as usize].variability, Variability::Parameter | Variability::Constant))
+}
+
+/// "1st", "2nd", "3rd", "4th", ….
+fn ordinal(k: u8) -> String {
+    match k {
+        1 => "1st".into(),
+        2 => "2nd".into(),
+        3 => "3rd".into(),
+        k => format!("{k}th"),
+    }
+}
+
+/// `v[k]`, adding zero `rows × cols` matrices up to it.
+fn grow(v: &mut Vec<Mat<f64>>, k: u8, rows: usize, cols: usize) {
+    while v.len() <= k as usize {
+        v.push(Mat::zeros(rows, cols));
+    }
+}
+
+/// A state-space realization of `x' = A x + Σ_k B_k u⁽ᵏ⁾, y = C x + Σ_k D_k u⁽ᵏ⁾`.
+struct Realization {
+    b: Mat<f64>,
+    d: Mat<f64>,
+    shift: Vec<Mat<f64>>,
+    improper: Vec<Mat<f64>>,
+    /// The first (output, input, order) whose P_k entry is not zero.
+    improper_at: Option<(usize, usize, u8)>,
+}
+
+/// With `x̃ = x − Σ_{k=1}^{K} M_k u⁽ᵏ⁻¹⁾`, `M_K = B_K` and
+/// `M_k = B_k + A M_{k+1}`, the derivatives of u cancel from `x̃'`:
+/// `x̃' = A x̃ + (B_0 + A M_1) u`, and
+/// `y = C x̃ + (D_0 + C M_1) u + Σ_{k≥1} (D_k + C M_{k+1}) u⁽ᵏ⁾`, whose last
+/// terms (P_k) must vanish for a state-space form. An entry of P_k is taken
+/// as zero when it is rounding against the terms it is the sum of.
+fn realize(a: &Mat<f64>, c: &Mat<f64>, b_k: Vec<Mat<f64>>, d_k: Vec<Mat<f64>>) -> Realization {
+    let top = b_k.len().max(d_k.len());
+    let (ns, nu, ny) = (a.nrows(), b_k[0].ncols(), d_k[0].nrows());
+    let (mut b_k, mut d_k) = (b_k, d_k);
+    grow(&mut b_k, (top - 1) as u8, ns, nu);
+    grow(&mut d_k, (top - 1) as u8, ny, nu);
+    if top == 1 {
+        return Realization { b: b_k.swap_remove(0), d: d_k.swap_remove(0), shift: Vec::new(), improper: Vec::new(), improper_at: None };
+    }
+    let kmax = top - 1;
+    // m[k] = M_k for k = 1..=K (m[0] unused), M_{K+1} = 0.
+    let mut m: Vec<Mat<f64>> = vec![Mat::zeros(ns, nu); kmax + 2];
+    for k in (1..=kmax).rev() {
+        m[k] = &b_k[k] + a * &m[k + 1];
+    }
+    let b = &b_k[0] + a * &m[1];
+    let d = &d_k[0] + c * &m[1];
+    let abs = |x: &Mat<f64>| Mat::from_fn(x.nrows(), x.ncols(), |i, j| x[(i, j)].abs());
+    let mut improper = Vec::new();
+    let mut improper_at = None;
+    for k in 1..=kmax {
+        let mut p = &d_k[k] + c * &m[k + 1];
+        let scale = abs(&d_k[k]) + abs(c) * abs(&m[k + 1]);
+        for o in 0..ny {
+            for i in 0..nu {
+                if p[(o, i)].abs() <= 1e-10 * scale[(o, i)] {
+                    p[(o, i)] = 0.0;
+                } else if improper_at.is_none() {
+                    improper_at = Some((o, i, k as u8));
+                }
+            }
+        }
+        improper.push(p);
+    }
+    Realization { b, d, shift: m.drain(1..=kmax).collect(), improper, improper_at }
 }
 
 /// The model with each input connector variable among `inputs` cut from
 /// what drives it (its connection equation removed, the variable made an
-/// input of the model); parameters stay. Returns the input variables.
-fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<(FlatModel, Vec<VarId>), String> {
+/// input of the model); parameters stay. Returns the input variables and,
+/// for each cut one, what drove it (the other side of the connection).
+fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<(FlatModel, Vec<VarId>, Vec<Option<String>>), String> {
     let mut cut = model.clone();
     let mut vars = Vec::new();
+    let mut drivers = Vec::new();
     for name in inputs {
         let Some(i) = cut.variables.iter().position(|v| &v.name == name) else {
             let names = cut.variables.iter().map(|v| v.name.as_str());
@@ -237,11 +595,13 @@ fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<(FlatModel, Vec<Va
         vars.push(id);
         let v = &cut.variables[i];
         if matches!(v.variability, Variability::Parameter | Variability::Constant) || v.external_input {
+            drivers.push(None);
             continue;
         }
-        if v.causality != vib_compiler::flatten::flat::Causality::Input {
+        if v.causality != Causality::Input {
             return Err(format!("`{name}` is neither an input nor a parameter: inputs are input connector variables (such as a Force's `f`) or parameters"));
         }
+        drivers.push(driver_of(&cut, id));
         let is_v = |e: &FExpr| matches!(e, FExpr::Var(x) if *x == id);
         let before = cut.equations.len();
         cut.equations.retain(|eq| !(matches!(eq.origin.kind, OriginKind::Connection { .. }) && (is_v(&eq.lhs) || is_v(&eq.rhs))));
@@ -250,82 +610,104 @@ fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<(FlatModel, Vec<Va
         }
         cut.variables[i].external_input = true;
     }
-    Ok((cut, vars))
+    Ok((cut, vars, drivers))
 }
 
-enum Column {
+/// What drives input `id`: the other side of its connection equation.
+fn driver_of(model: &FlatModel, id: VarId) -> Option<String> {
+    let is_v = |e: &FExpr| matches!(e, FExpr::Var(x) if *x == id);
+    model.equations.iter().filter(|eq| matches!(eq.origin.kind, OriginKind::Connection { .. })).find_map(|eq| {
+        let other = if is_v(&eq.lhs) {
+            &eq.rhs
+        } else if is_v(&eq.rhs) {
+            &eq.lhs
+        } else {
+            return None;
+        };
+        Some(model.expr_text(other))
+    })
+}
+
+/// Where a symbol of the reduced system sits in the linearization.
+#[derive(Clone, Copy, Debug)]
+enum Place {
     State(usize),
-    /// Index into w = (x′, z).
-    Unknown(usize),
-    Input(usize),
+    /// A state's derivative: column k of w = (x′, z).
+    Derivative(usize),
+    /// An algebraic unknown: column ns + j of w.
+    Algebraic(usize),
+    /// The `order`-th derivative of input `index`.
+    Input { index: usize, order: u8 },
 }
 
-/// The symbolic Jacobian entries of the residuals: F_w (w = x′, z) and
-/// [F_x F_u], as (row, column, expression).
+/// The symbolic Jacobian entries of the residuals: F_w (w = x′, z), F_x
+/// and F_u⁽ᵏ⁾, as (row, column, expression).
 struct Jacobians {
     ns: usize,
     f_w: Vec<(usize, usize, ExprId)>,
-    f_xu: Vec<(usize, usize, ExprId)>,
+    f_x: Vec<(usize, usize, ExprId)>,
+    /// (row, input, k, ∂F/∂u⁽ᵏ⁾).
+    f_u: Vec<(usize, usize, u8, ExprId)>,
     /// F_x and F_z for the steady-state solve: (row, column in (x, z)).
     f_xz: Vec<(usize, usize, ExprId)>,
     residuals: Vec<ExprId>,
-    where_is: rustc_hash::FxHashMap<Sym, (u8, usize)>,
+    places: rustc_hash::FxHashMap<Sym, Place>,
+    inputs: rustc_hash::FxHashMap<VarId, usize>,
 }
 
 impl Jacobians {
     fn new(sys: &mut ReducedSystem, inputs: &[VarId]) -> Jacobians {
         let ns = sys.states.len();
-        let mut where_is = rustc_hash::FxHashMap::default();
+        let mut places = rustc_hash::FxHashMap::default();
         for (k, s) in sys.states.iter().enumerate() {
-            where_is.insert(*s, (0u8, k));
-            where_is.insert(s.der(), (1u8, k));
+            places.insert(*s, Place::State(k));
+            places.insert(s.der(), Place::Derivative(k));
         }
         for (j, s) in sys.algebraic.iter().enumerate() {
-            where_is.insert(*s, (2u8, j));
+            places.insert(*s, Place::Algebraic(j));
         }
+        let mut input_index = rustc_hash::FxHashMap::default();
         for (i, v) in inputs.iter().enumerate() {
-            where_is.entry(Sym::new(*v)).or_insert((3u8, i));
+            input_index.entry(*v).or_insert(i);
         }
-        let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
-        let (mut f_w, mut f_xu, mut f_xz) = (Vec::new(), Vec::new(), Vec::new());
-        for (row, &r) in residuals.iter().enumerate() {
+        let mut lin = Jacobians { ns, f_w: Vec::new(), f_x: Vec::new(), f_u: Vec::new(), f_xz: Vec::new(), residuals: Vec::new(), places, inputs: input_index };
+        lin.residuals = sys.equations.iter().map(|e| e.residual).collect();
+        for row in 0..lin.residuals.len() {
+            let r = lin.residuals[row];
             for s in sys.pool.symbols(r) {
-                let Some(&(kind, k)) = where_is.get(&s) else { continue };
+                let Some(place) = lin.place(s) else { continue };
                 let d = sys.pool.diff(r, s);
                 if sys.pool.as_const(d) == Some(0.0) {
                     continue;
                 }
-                match kind {
-                    0 => {
-                        f_xu.push((row, k, d));
-                        f_xz.push((row, k, d));
+                match place {
+                    Place::State(k) => {
+                        lin.f_x.push((row, k, d));
+                        lin.f_xz.push((row, k, d));
                     }
-                    1 => f_w.push((row, k, d)),
-                    2 => {
-                        f_w.push((row, ns + k, d));
-                        f_xz.push((row, ns + k, d));
+                    Place::Derivative(k) => lin.f_w.push((row, k, d)),
+                    Place::Algebraic(j) => {
+                        lin.f_w.push((row, ns + j, d));
+                        lin.f_xz.push((row, ns + j, d));
                     }
-                    _ => f_xu.push((row, ns + k, d)),
+                    Place::Input { index, order } => lin.f_u.push((row, index, order, d)),
                 }
             }
         }
-        Jacobians { ns, f_w, f_xu, f_xz, residuals, where_is }
+        lin
     }
 
-    fn column(&self, s: Sym) -> Option<Column> {
-        match self.where_is.get(&s)? {
-            (0, k) => Some(Column::State(*k)),
-            (1, k) => Some(Column::Unknown(*k)),
-            (2, j) => Some(Column::Unknown(self.ns + j)),
-            (_, i) => Some(Column::Input(*i)),
-        }
+    fn place(&self, s: Sym) -> Option<Place> {
+        self.places.get(&s).copied().or_else(|| self.inputs.get(&s.var).map(|&index| Place::Input { index, order: s.order }))
     }
 
+    /// A symbol's value at the operating point; a held input's derivatives
+    /// are zero.
     fn value(&self, s: Sym, values: &[f64], y: &[f64], yp: &[f64]) -> f64 {
-        match self.where_is.get(&s) {
-            Some((0, k)) => y[*k],
-            Some((1, k)) => yp[*k],
-            Some((2, j)) => y[self.ns + j],
+        match self.places.get(&s) {
+            Some(Place::State(k)) => y[*k],
+            Some(Place::Derivative(k)) => yp[*k],
+            Some(Place::Algebraic(j)) => y[self.ns + j],
             _ if s.order == 0 => values.get(s.var.0 as usize).copied().unwrap_or(f64::NAN),
             _ => 0.0,
         }
@@ -377,15 +759,15 @@ fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, String> {
         let hint = vib_compiler::diagnostic::did_you_mean(name, variables).map(|b| format!("; did you mean `{b}`?")).unwrap_or_default();
         return Err(format!("the model has no variable `{name}`{hint}"));
     };
-    let (sign, out) = match &sys.outputs[i].1 {
-        Output::Alias { sign, of } => (*sign, sys.outputs[of.0 as usize].1.clone()),
-        o => (1.0, o.clone()),
+    let (sign, at, out) = match &sys.outputs[i].1 {
+        Output::Alias { sign, of } => (*sign, of.0 as usize, sys.outputs[of.0 as usize].1.clone()),
+        o => (1.0, i, o.clone()),
     };
     let e = match out {
         Output::State(k) => sys.pool.sym(sys.states[k]),
         Output::Algebraic(j) => sys.pool.sym(sys.algebraic[j]),
         Output::Known(e) | Output::Observed(e) => e,
-        Output::Parameter(_) => sys.pool.var(VarId(i as u32)),
+        Output::Parameter(_) => sys.pool.var(VarId(at as u32)),
         Output::Alias { .. } => return Err(format!("`{name}` is an alias of an alias (not expected)")),
     };
     let s = sys.pool.constant(sign);
@@ -464,14 +846,24 @@ pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
     let (u, s) = (evd.U(), evd.S());
     let lambdas: Vec<c64> = (0..ns).map(|i| s[i]).collect();
     let vectors: Vec<Vec<c64>> = (0..ns).map(|i| (0..ns).map(|k| u[(k, i)]).collect()).collect();
-    Ok(classify(lin, &lambdas, &vectors))
+    let spectrum = lambdas.iter().map(|l| l.norm()).fold(0.0, f64::max);
+    Ok(classify(lin, &lambdas, &vectors, spectrum))
 }
 
+/// |λ| below this fraction of the spectrum's scale is a rigid-body mode
+/// (λ = 0): a free body's double zero eigenvalue is defective, and comes
+/// out of the eigensolver as ±√(ε‖A‖) ≈ 1e-8·|λ_max| or more, real or
+/// imaginary; a mode that slow is indistinguishable from rigid motion in
+/// double precision anyway.
+pub const RIGID_BODY_TOLERANCE: f64 = 1e-6;
+
 /// Modes from eigenvalues and their eigenvectors on the states (all of
-/// them, or those nearest a shift), sorted by ω_n.
-pub(crate) fn classify(lin: &Linear, lambdas: &[c64], vectors: &[Vec<c64>]) -> Vec<Mode> {
+/// them, or those nearest a shift), sorted by ω_n. `spectrum` is the
+/// spectrum's scale (rad/s: the largest |λ|, or the model's frequency
+/// scale), relative to which λ is rigid-body, real or complex.
+pub(crate) fn classify(lin: &Linear, lambdas: &[c64], vectors: &[Vec<c64>], spectrum: f64) -> Vec<Mode> {
     let ns = lin.states.len();
-    let scale = lambdas.iter().map(|l| l.norm()).fold(0.0, f64::max).max(1.0);
+    let scale = spectrum;
     // Position states: those that are not the velocity of another state.
     let positions: Vec<usize> = (0..ns).filter(|k| lin.velocity_of[*k].is_none()).collect();
     let shape_of = |i: usize| -> Vec<(String, f64)> {
@@ -487,13 +879,13 @@ pub(crate) fn classify(lin: &Linear, lambdas: &[c64], vectors: &[Vec<c64>]) -> V
     let mut rigid: Vec<usize> = Vec::new();
     for (i, l) in lambdas.iter().enumerate() {
         let tol = 1e-9 * scale;
-        if l.im.abs() > tol {
+        if l.norm() <= RIGID_BODY_TOLERANCE * scale {
+            rigid.push(i);
+        } else if l.im.abs() > tol {
             if l.im > 0.0 {
                 let wn = l.norm();
                 out.push(Mode { kind: ModeKind::Oscillatory, eigenvalue: *l, omega_n: wn, freq_hz: wn / (2.0 * std::f64::consts::PI), omega_d: l.im, zeta: Some(-l.re / wn), shape: shape_of(i) });
             }
-        } else if l.re.abs() <= tol {
-            rigid.push(i);
         } else {
             real.push((i, l.re));
         }
@@ -556,9 +948,13 @@ pub(crate) fn classify(lin: &Linear, lambdas: &[c64], vectors: &[Vec<c64>]) -> V
     out
 }
 
-/// G(jω) for input `i` and output `o`: `C (jωI − A)⁻¹ B + D`, prepared
-/// once and evaluated at any ω. Up to 64 states the dense complex system
-/// is solved at each frequency; above, the sparse linearized DAE itself
+/// G(jω) for input `i` and output `o`: `C (jωI − A)⁻¹ B + D` (plus
+/// `Σ_k P_k (jω)^k` where the output depends on the input's derivatives,
+/// [`Linear::improper`]), prepared once and evaluated at any ω. Up to 64
+/// states the dense complex system is solved at each frequency (A, B, C, D
+/// of the shifted states when derivatives of the input enter: the same
+/// G); above, the sparse linearized DAE itself, where the input's k-th
+/// derivative is (jω)^k·u,
 /// (`Pencil`) is factorized at each frequency, with its rows permuted by
 /// the BLT matching and a fill-reducing order computed once — the cost per
 /// frequency grows with the model's non-zeros, not with n³.
@@ -589,7 +985,9 @@ impl<'a> Response<'a> {
         if ns != lin.states.len() || lin.d.nrows() <= self.o || lin.d.ncols() <= self.i {
             return c64::new(f64::NAN, f64::NAN);
         }
-        let d = c64::new(lin.d[(self.o, self.i)], 0.0);
+        // D plus the improper part Σ_k P_k (jω)^k (zero for a proper output).
+        let jw = c64::new(0.0, w);
+        let d = lin.improper.iter().zip(1..).fold(c64::new(lin.d[(self.o, self.i)], 0.0), |acc, (p, k)| acc + jw.powi(k) * p[(self.o, self.i)]);
         if ns == 0 {
             return d;
         }
@@ -611,16 +1009,18 @@ fn sparse_at(lu: &mut PencilLu, p: &Pencil, i: usize, o: usize, w: f64) -> Optio
     if !lu.factor_at(p, c64::new(0.0, w)) {
         return None;
     }
+    // An input's k-th derivative is (jω)^k times it.
+    let jw = c64::new(0.0, w);
     let mut b = vec![c64::new(0.0, 0.0); lu.size()];
-    for &(r, v) in &p.inputs[i] {
-        b[r] -= c64::new(v, 0.0);
+    for &(r, k, v) in &p.inputs[i] {
+        b[r] -= jw.powi(k as i32) * v;
     }
     let mut x = vec![c64::new(0.0, 0.0); lu.size()];
     if !lu.solve(&b, &mut x) {
         return None;
     }
     let (g_cols, g_u) = &p.outputs[o];
-    let mut y = c64::new(g_u[i], 0.0);
+    let mut y = g_u[i].iter().fold(c64::new(0.0, 0.0), |acc, &(k, g)| acc + jw.powi(k as i32) * g);
     for &(c, g, gp) in g_cols {
         y += x[c] * c64::new(g, w * gp);
     }
@@ -1050,5 +1450,191 @@ mod tests {
         let b = Mat::<c64>::from_fn(ns, 1, |r, _| c64::new(lin.b[(r, i)], 0.0));
         let x = m.partial_piv_lu().solve(&b);
         (0..ns).map(|k| c64::new(lin.c[(o, k)], 0.0) * x[(k, 0)]).fold(c64::new(lin.d[(o, i)], 0.0), |a, v| a + v)
+    }
+
+    /// G(jω) from the sparse linearized DAE, whatever the model's size.
+    fn frequency_response_sparse(lin: &Linear, i: usize, o: usize, w: f64) -> c64 {
+        let mut lu = PencilLu::new(&lin.pencil).expect("a matching");
+        sparse_at(&mut lu, &lin.pencil, i, o, w).expect("solvable")
+    }
+
+    /// A mass m on a spring-damper (k, c) whose base is moved by a
+    /// prescribed position y (the damper sees der(y)): the transmissibility
+    /// X/Y = (k + jcω)/(k − mω² + jcω), |X/Y| = √((1 + (2ζr)²)/((1 − r²)² + (2ζr)²)).
+    fn base_excited(m: f64, k: f64, c: f64) -> Compiled {
+        let src = format!(
+            "model Base\n  import Translational.*;\n  Position base;\n  SpringDamper mount(c = {k}, d = {c});\n  Mass mass(m = {m}, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Blocks.SineSource shaker(amplitude = 0.001, f = 3);\nequation\n  connect(shaker.y, base.s_ref);\n  connect(base.flange, mount.flange_a);\n  connect(mount.flange_b, mass.flange_a);\nend Base;\n"
+        );
+        Compiled::from_source("base.vib", &src).expect("compiles")
+    }
+
+    /// The base-excited oscillator's transmissibility, through the
+    /// frequency response (dense and sparse) and through linearize's
+    /// A, B, C, D (the states shifted by the input), within 1e-9 relative
+    /// over 0.1–10 ω_n; the acceleration, which depends on der(y) itself,
+    /// has no state-space form (an error that says so) but its response
+    /// −ω² X/Y is exact, and so is the base velocity's, jω.
+    #[test]
+    fn base_excitation_through_a_damper_gives_the_transmissibility() {
+        let (m, k) = (2.0f64, 800.0f64);
+        let wn = (k / m).sqrt();
+        for zeta in [0.05, 0.3, 1.2] {
+            let c = 2.0 * zeta * (k * m).sqrt();
+            let model = base_excited(m, k, c);
+            let outputs = ["mass.s".to_string(), "mass.a".to_string(), "base.v".to_string()];
+            let lin = linearize_sparse(&model.model, &["base.s_ref".into()], &outputs, OperatingPoint::Start, &model.experiment()).expect("linearizes");
+            assert!(!lin.improper.is_empty(), "the acceleration depends on der(y)");
+            let space = linearize(&model.model, &["base.s_ref".into()], &["mass.s".into(), "mass.v".into()], OperatingPoint::Start, &model.experiment()).expect("a state-space model");
+            assert_eq!(space.shift.len(), 1, "x̃ = x − M₁ y");
+            let omegas = grid(0.1 * wn, 10.0 * wn, 300, true);
+            let g = frequency_response(&lin, 0, 0, &omegas);
+            for (j, &w) in omegas.iter().enumerate() {
+                let r = w / wn;
+                let exact = c64::new(k, c * w) / c64::new(k - m * w * w, c * w);
+                let magnitude = ((1.0 + (2.0 * zeta * r).powi(2)) / ((1.0 - r * r).powi(2) + (2.0 * zeta * r).powi(2))).sqrt();
+                assert!((exact.norm() - magnitude).abs() < 1e-12 * magnitude, "the closed forms agree");
+                assert!((g[j].norm() - magnitude).abs() < 1e-9 * magnitude, "ζ = {zeta}, r = {r}: |X/Y| = {} against {magnitude}", g[j].norm());
+                assert!((g[j] - exact).norm() < 1e-9 * magnitude, "ζ = {zeta}, r = {r}: the phase too");
+                let sparse = frequency_response_sparse(&lin, 0, 0, w);
+                assert!((sparse - exact).norm() < 1e-9 * magnitude, "sparse, ζ = {zeta}, r = {r}: {sparse} against {exact}");
+                let state_space = frequency_response_direct(&space, 0, 0, w);
+                assert!((state_space - exact).norm() < 1e-9 * magnitude, "A, B, C, D, ζ = {zeta}, r = {r}: {state_space} against {exact}");
+                // The velocity of the mass is jω X.
+                let velocity = frequency_response_direct(&space, 0, 1, w);
+                assert!((velocity - c64::new(0.0, w) * exact).norm() < 1e-9 * w * magnitude, "v, ζ = {zeta}, r = {r}");
+                let acceleration = Response::new(&lin, 0, 1).at(w);
+                assert!((acceleration + w * w * exact).norm() < 1e-9 * w * w * magnitude, "a, ζ = {zeta}, r = {r}: {acceleration}");
+                let sparse_acceleration = frequency_response_sparse(&lin, 0, 1, w);
+                assert!((sparse_acceleration + w * w * exact).norm() < 1e-9 * w * w * magnitude, "sparse a, ζ = {zeta}, r = {r}");
+                let base_velocity = Response::new(&lin, 0, 2).at(w);
+                assert!((base_velocity - c64::new(0.0, w)).norm() < 1e-12 * w, "der(y) = jω y: {base_velocity}");
+            }
+            let refused = linearize(&model.model, &["base.s_ref".into()], &["mass.a".into()], OperatingPoint::Start, &model.experiment()).unwrap_err();
+            assert!(refused.contains("`mass.a` depends directly on the 1st derivative of the input `base.s_ref`") && refused.contains("no state-space form"), "{refused}");
+        }
+    }
+
+    /// A quarter car: sprung mass m_s on the suspension (k_s, c_s) over
+    /// the unsprung mass m_u, which stands on the tyre (k_t, c_t) on the
+    /// road's position y. With s = jω,
+    /// [m_s s² + c_s s + k_s, −(c_s s + k_s); −(c_s s + k_s), m_u s² + (c_s + c_t) s + k_s + k_t] [X_s; X_u] = [0; (c_t s + k_t) Y],
+    /// solved here by Cramer's rule in complex arithmetic.
+    #[test]
+    fn a_quarter_car_on_a_damped_tyre_follows_its_closed_form() {
+        let (ms, mu, ks, cs, kt, ct) = (300.0f64, 40.0f64, 2.0e4f64, 1.5e3f64, 1.8e5f64, 250.0f64);
+        let src = format!(
+            "model QuarterCar\n  import Translational.*;\n  Position road;\n  SpringDamper tyre(c = {kt}, d = {ct});\n  Mass wheel(m = {mu}, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  SpringDamper suspension(c = {ks}, d = {cs});\n  Mass body(m = {ms}, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Blocks.SineSource bumps(amplitude = 0.01, f = 1);\nequation\n  connect(bumps.y, road.s_ref);\n  connect(road.flange, tyre.flange_a);\n  connect(tyre.flange_b, wheel.flange_a);\n  connect(wheel.flange_b, suspension.flange_a);\n  connect(suspension.flange_b, body.flange_a);\nend QuarterCar;\n"
+        );
+        let model = Compiled::from_source("quarter.vib", &src).expect("compiles");
+        let outputs = ["body.s".to_string(), "wheel.s".to_string()];
+        let lin = linearize(&model.model, &["road.s_ref".into()], &outputs, OperatingPoint::Start, &model.experiment()).expect("a state-space model");
+        assert_eq!(lin.shift.len(), 1);
+        let exact = |w: f64| {
+            let s = c64::new(0.0, w);
+            let a11 = s * s * ms + s * cs + ks;
+            let a12 = -(s * cs + ks);
+            let a22 = s * s * mu + s * (cs + ct) + ks + kt;
+            let f = s * ct + kt;
+            let det = a11 * a22 - a12 * a12;
+            (-a12 * f / det, a11 * f / det)
+        };
+        let body_mode = (ks / ms).sqrt();
+        let wheel_hop = ((ks + kt) / mu).sqrt();
+        for w in grid(0.1 * body_mode, 10.0 * wheel_hop, 400, true) {
+            let (xs, xu) = exact(w);
+            for (o, x) in [(0usize, xs), (1usize, xu)] {
+                let dense = Response::new(&lin, 0, o).at(w);
+                let sparse = frequency_response_sparse(&lin, 0, o, w);
+                let direct = frequency_response_direct(&lin, 0, o, w);
+                for (how, g) in [("freqresp", dense), ("sparse", sparse), ("A, B, C, D", direct)] {
+                    assert!((g - x).norm() < 1e-9 * x.norm(), "{how}, {} at ω = {w}: {g} against {x}", outputs[o]);
+                }
+            }
+        }
+    }
+
+    /// The seed's pendulum with its drive cut but not switched off: the
+    /// moment is held at the driver's value at t = 0, 10·cos(0) = 10 N·m, a
+    /// deflected equilibrium, and a W0501 warning says so; held at 0 by
+    /// choice, the equilibrium hangs straight down and the resonance is at
+    /// ω_n √(1 − 2ζ²) of the closed form (see the test above). Given a
+    /// value without being an analysed input, the moment is cut and held
+    /// all the same (what `vibc modes --input-value` does).
+    #[test]
+    fn the_operating_point_shows_a_frozen_drive_and_takes_a_chosen_value() {
+        let c = Compiled::from_source("p.vib", include_str!("../../examples/spring_pendulum.vib")).expect("compiles");
+        let exp = c.experiment();
+        let frozen = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &exp).expect("linearizes");
+        assert_eq!(frozen.held.len(), 1);
+        assert_eq!(frozen.held[0].name, "moment.tau");
+        assert!((frozen.held[0].value - 10.0).abs() < 1e-9, "{:?}", frozen.held);
+        assert_eq!(frozen.held[0].by, HeldBy::Driver { driver: "source.y".into(), varies: true });
+        assert!(frozen.warnings.iter().any(|w| w.code == "W0501" && w.message.contains("moment.tau") && w.message.contains("source.y")), "{:?}", frozen.warnings);
+        assert!(frozen.point[0].abs() > 0.1, "deflected by 10 N·m: {:?}", frozen.point);
+        assert_eq!(frozen.moved().len(), 1, "the angle moved from its start: {:?}", frozen.moved());
+        let json = frozen.operating_point_json();
+        assert_eq!(json["inputs"][0]["frozen"], true);
+        assert_eq!(json["inputs"][0]["driver"], "source.y");
+        assert_eq!(json["warnings"][0]["code"], "W0501");
+        let (m, g, l, a, k, d) = (2.0f64, 9.81f64, 0.5f64, 0.25f64, 20.0f64, 20.0f64);
+        let (inertia, stiffness, damping) = (m * l * l, m * g * l + k * a * a, d * a * a);
+        let wn = (stiffness / inertia).sqrt();
+        let zeta = damping / (2.0 * (stiffness * inertia).sqrt());
+        let options = Options { input_values: vec![("moment.tau".into(), 0.0)], ..Options::default() };
+        let chosen = linearize_with(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &exp, &options).expect("linearizes");
+        assert!(chosen.point[0].abs() < 1e-12, "hanging straight down: {:?}", chosen.point);
+        assert_eq!(chosen.held, [Held { name: "moment.tau".into(), value: 0.0, by: HeldBy::Chosen, analysed: true }]);
+        assert!(chosen.warnings.is_empty(), "{:?}", chosen.warnings);
+        let omegas = grid(1.0, 10.0, 200, true);
+        let gain = frequency_response(&chosen, 0, 0, &omegas);
+        let p = peaks(&chosen, 0, 0, &omegas, &gain);
+        assert!((p[0].omega - wn * (1.0 - 2.0 * zeta * zeta).sqrt()).abs() < 1e-6, "{:?}", p[0]);
+        // The frozen point's resonance is elsewhere: the silent error this fixes.
+        let q = peaks(&frozen, 0, 0, &omegas, &frequency_response(&frozen, 0, 0, &omegas));
+        assert!((q[0].omega - p[0].omega).abs() > 0.5, "{:?} against {:?}", q[0], p[0]);
+        // Held without being an input: the modes about the undriven equilibrium.
+        let held = linearize_with(&c.model, &[], &[], OperatingPoint::Steady, &exp, &options).expect("linearizes");
+        assert!(held.point[0].abs() < 1e-12 && held.held[0].by == HeldBy::Chosen && !held.held[0].analysed);
+        assert!((modes(&held).unwrap()[0].omega_n - wn).abs() < 1e-9 * wn);
+        // Not cut: the drive inside the model is frozen too, and said so.
+        let inside = linearize_with(&c.model, &[], &[], OperatingPoint::Steady, &exp, &Options::default()).expect("linearizes");
+        assert!(inside.point[0].abs() > 0.1);
+        assert_eq!(inside.held.len(), 1);
+        assert!((inside.held[0].value - 10.0).abs() < 1e-9 && !inside.held[0].analysed, "{:?}", inside.held);
+        assert!(inside.warnings.iter().any(|w| w.code == "W0501" && w.message.contains("moment.tau")), "{:?}", inside.warnings);
+        // A parameter is not an input value; a value must be finite.
+        let bad = Options { input_values: vec![("k".into(), 1.0)], ..Options::default() };
+        assert!(linearize_with(&c.model, &[], &[], OperatingPoint::Start, &exp, &bad).unwrap_err().contains("is a parameter"));
+        let bad = Options { input_values: vec![("moment.tau".into(), f64::NAN)], ..Options::default() };
+        assert!(linearize_with(&c.model, &[], &[], OperatingPoint::Start, &exp, &bad).unwrap_err().contains("not finite"));
+    }
+
+    /// Two inertias on a shaft (a spring-damper), nothing to ground: the
+    /// free rotation is one rigid-body mode whatever the scale (the
+    /// eigensolver returns the defective double zero as ±√(ε‖A‖), which
+    /// was printed as an "overdamped" and an "unstable" mode), and the
+    /// elastic mode has ω_n² = c (J₁ + J₂)/(J₁ J₂), ζ = d/(2√(c J_eff)),
+    /// J_eff = J₁J₂/(J₁ + J₂); by the sparse iteration too.
+    #[test]
+    fn a_free_drivetrain_has_one_rigid_body_mode() {
+        for (j1, j2, c, d) in [(0.1f64, 2.0f64, 1e5f64, 0.5f64), (1.0, 2.0, 1e3, 20.0), (1.0, 2.0, 1e5, 0.5), (5.0, 2.0, 10.0, 0.5), (0.1, 2.0, 10.0, 20.0), (1.0, 1.0, 100.0, 5.0)] {
+            let src = format!(
+                "model Drive\n  import Rotational.*;\n  Inertia motor(J = {j1}, phi(start = 0, fixed = true), w(start = 0, fixed = true));\n  SpringDamper shaft(c = {c}, d = {d});\n  Inertia load(J = {j2}, phi(start = 0, fixed = true), w(start = 0, fixed = true));\nequation\n  connect(motor.flange_b, shaft.flange_a);\n  connect(shaft.flange_b, load.flange_a);\nend Drive;\n"
+            );
+            let model = Compiled::from_source("drive.vib", &src).expect("compiles");
+            let lin = linearize(&model.model, &[], &[], OperatingPoint::Start, &model.experiment()).expect("linearizes");
+            let j_eff = j1 * j2 / (j1 + j2);
+            let wn = (c / j_eff).sqrt();
+            let zeta = d / (2.0 * (c * j_eff).sqrt());
+            let dense = modes(&lin).unwrap();
+            let sparse = crate::modal::lowest_modes(&lin, 2).unwrap();
+            for found in [dense, sparse] {
+                assert_eq!(found.len(), 2, "J = {j1}, {j2}, c = {c}, d = {d}: {found:?}");
+                assert_eq!(found[0].kind, ModeKind::RigidBody, "J = {j1}, {j2}, c = {c}, d = {d}: {found:?}");
+                assert!(found[0].shape.iter().all(|(_, x)| (x - 1.0).abs() < 1e-9), "both turn together: {:?}", found[0].shape);
+                assert!((found[1].omega_n - wn).abs() < 1e-9 * wn, "ω_n = {} against {wn}", found[1].omega_n);
+                assert!((found[1].zeta.unwrap() - zeta).abs() < 1e-9, "ζ = {:?} against {zeta}", found[1].zeta);
+            }
+        }
     }
 }

@@ -1,32 +1,60 @@
 //! The lowest modes of a large model without its dense state-space form:
-//! shift-invert Arnoldi on the sparse linearized DAE.
+//! shift-invert Krylov–Schur on the sparse linearized DAE.
 //!
-//! In: a [`Linear`] with its [`crate::linear::Pencil`] (`F_x + λ F_x′` on the states,
-//! `F_z` on the algebraic unknowns) and how many modes. Out: the modes
-//! nearest the shift, as [`crate::linear::modes`] reports them (ω_n, ζ, kind,
-//! shape), sorted by ω_n. The dense eigendecomposition of A costs O(n³)
-//! (10–20 s at 2,000 states); this costs one sparse LU and a few hundred
-//! sparse solves. This layer must not form A: a free mode of the pencil
-//! `(J + λE) w = 0` is found from the operator `T = −(J + σE)⁻¹ E`, whose
-//! eigenvalues `θ = 1/(λ − σ)` are largest for the λ nearest σ, and whose
-//! algebraic (infinite) eigenvalues are θ = 0 and stay out of the way.
+//! In: a [`Linear`] with its [`crate::linear::Pencil`] (`F_x + λ F_x′` on
+//! the states, `F_z` on the algebraic unknowns) and how many modes. Out:
+//! the modes nearest the shift, as [`crate::linear::modes`] reports them
+//! (ω_n, ζ, kind, shape), sorted by ω_n, and what finding them cost
+//! ([`ModalStats`]: solves, restarts, basis size). The dense
+//! eigendecomposition of A costs O(n³) (10–20 s at 2,000 states); this
+//! costs one sparse LU and some hundred sparse solves. This layer must not
+//! form A: a free mode of the pencil `(J + λE) w = 0` is found from the
+//! operator `T = −(J + σE)⁻¹ E`, whose eigenvalues `θ = 1/(λ − σ)` are
+//! largest for the λ nearest σ. E is zero on the algebraic columns, so T
+//! depends on the states only: the iteration runs on the states (the
+//! algebraic unknowns, forces of the size of k·x, would otherwise swamp
+//! the vectors and their convergence), and the algebraic (infinite)
+//! eigenvalues do not occur.
 //!
-//! The Krylov basis grows (with twice-repeated Gram–Schmidt) until the
-//! wanted Ritz values have residuals below 1e-10 |θ|, or the basis spans
-//! the whole space; there is no restart, so memory is the basis, n × m.
+//! The shift and the tolerances are relative to the model's own frequency
+//! scale (from the pencil, as √(k/m)), so that the work does not depend on
+//! the units or the stiffness scale. Krylov–Schur (Stewart 2001): expand
+//! the basis to m vectors by Arnoldi (twice-repeated Gram–Schmidt), take
+//! the Schur form of the m × m projection ordered by |θ|, and when the
+//! wanted part has not converged (the partial Schur form's residual above
+//! 1e-10 |θ| of its smallest wanted θ), keep its leading Schur vectors and
+//! expand again: memory stays m vectors of the state dimension, m =
+//! max(2·wanted, wanted + 30), and one small Schur decomposition per
+//! restart (sequential: no threads).
 
 use crate::linear::{classify, Linear, Mode, PencilLu};
 use faer::c64;
+use nalgebra::DMatrix;
 
-/// The relative residual at which a Ritz pair is accepted.
+/// The relative residual at which the wanted partial Schur form is accepted.
 const TOLERANCE: f64 = 1e-10;
-/// ... and when the basis reached its cap.
+/// ... and at which a Ritz pair is kept when the restarts ran out (a
+/// defective eigenvalue, a free body's double λ = 0, converges as a pair
+/// only to about √ε).
 const LOOSE_TOLERANCE: f64 = 1e-6;
+/// Restarts before the iteration stops with the pairs that did converge.
+const MAX_RESTARTS: usize = 300;
+
+/// What an iteration did: the same for the same model in other units or
+/// at another stiffness scale.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ModalStats {
+    /// Applications of the operator (one sparse solve each).
+    pub solves: usize,
+    /// Krylov–Schur restarts.
+    pub restarts: usize,
+    /// The largest number of basis vectors held.
+    pub basis: usize,
+}
 
 /// The `count` lowest modes of `lin` (nearest λ = 0), from its sparse
 /// pencil. Fewer come back only if the model has fewer, or if the
-/// iteration stopped before they converged (its basis is capped at
-/// `20·count + 100` vectors).
+/// iteration stopped before they converged.
 pub fn lowest_modes(lin: &Linear, count: usize) -> Result<Vec<Mode>, String> {
     modes_near(lin, count, 0.0)
 }
@@ -36,24 +64,33 @@ pub fn lowest_modes(lin: &Linear, count: usize) -> Result<Vec<Mode>, String> {
 /// around it however high it is), sorted by ω_n. `near = 0` gives the
 /// lowest modes.
 pub fn modes_near(lin: &Linear, count: usize, near: f64) -> Result<Vec<Mode>, String> {
+    modes_near_counted(lin, count, near).map(|(m, _)| m)
+}
+
+/// As [`modes_near`], with what the iteration cost.
+pub fn modes_near_counted(lin: &Linear, count: usize, near: f64) -> Result<(Vec<Mode>, ModalStats), String> {
     let ns = lin.states.len();
     if count == 0 || ns == 0 {
-        return Ok(Vec::new());
+        return Ok((Vec::new(), ModalStats::default()));
     }
     if !(near.is_finite() && near >= 0.0) {
         return Err(format!("the frequency to look near must be finite and not negative (it is {near})"));
     }
     let lu = PencilLu::new(&lin.pencil).ok_or("the linearized system has no perfect matching: its modes cannot be computed")?;
-    let n = lu.size();
-    let (sigma, lu) = factor_near(lu, lin, near)?;
-    let mut op = Operator { lin, lu };
+    let scale = frequency_scale(lin);
+    let (sigma, lu) = factor_near(lu, lin, near, scale)?;
+    let mut op = Operator { lin, lu, ns, solves: 0 };
     // A mode is a pair of eigenvalues (or one, for a first-order state):
     // two per mode, and a pair more so that a pair is not cut in half.
     let want = (2 * count + 2).min(ns);
-    let ritz = arnoldi(&mut op, want, n.min(20 * count + 100));
-    let (lambdas, vectors): (Vec<c64>, Vec<Vec<c64>>) =
-        ritz.into_iter().filter(|(theta, _)| theta.norm() > 0.0).map(|(theta, v)| (sigma + c64::new(1.0, 0.0) / theta, v[..ns].to_vec())).unzip();
-    Ok(nearest(classify(lin, &lambdas, &vectors), count, near))
+    let basis = ns.min((2 * want).max(want + 30));
+    let (ritz, mut stats) = krylov_schur(&mut op, want, basis);
+    stats.solves = op.solves;
+    let (lambdas, vectors): (Vec<c64>, Vec<Vec<c64>>) = ritz.into_iter().filter(|(theta, _)| theta.norm() > 0.0).map(|(theta, v)| (sigma + c64::new(1.0, 0.0) / theta, v)).unzip();
+    // Rigid-body modes are told from slow ones relative to the spectrum:
+    // the model's frequency scale, or the fastest mode found.
+    let spectrum = lambdas.iter().map(|l| l.norm()).fold(scale, f64::max);
+    Ok((nearest(classify(lin, &lambdas, &vectors, spectrum), count, near), stats))
 }
 
 /// The `count` modes with ω_n nearest `near`, sorted by ω_n.
@@ -64,44 +101,95 @@ pub fn nearest(mut modes: Vec<Mode>, count: usize, near: f64) -> Vec<Mode> {
     modes
 }
 
-/// `J + σE` factorized at σ = j·near, or slightly off it when that is
-/// singular (a rigid-body mode or an integrator has λ = 0 exactly; an
-/// undamped mode at `near` has λ = j·near).
-fn factor_near(mut lu: PencilLu, lin: &Linear, near: f64) -> Result<(c64, PencilLu), String> {
-    // The shifts off it scale with the pencil's entries, so that they
-    // are small against every mode's |λ| but not below rounding.
-    let big = lin.pencil.entries.iter().map(|e| e.2.abs().max(e.3.abs())).fold(0.0, f64::max).max(1.0);
-    let delta = 1e-6 * big.sqrt().max(near);
-    for sigma in [c64::new(0.0, near), c64::new(-delta, near), c64::new(delta, near + delta)] {
-        let ones = vec![c64::new(1.0, 0.0); lu.size()];
-        let mut probe = vec![c64::new(0.0, 0.0); lu.size()];
-        if lu.factor_at(&lin.pencil, sigma) && lu.solve(&ones, &mut probe) {
-            return Ok((sigma, lu));
+/// A frequency of the model's own scale (rad/s), near the top of its
+/// spectrum: the largest over the residuals of √(max |F_x| / max |F_x′|) in
+/// the row, as √(k/m) is for a mass's equation of motion (a Gershgorin-like
+/// bound). It scales with the spectrum (√k for a chain of springs k), so
+/// shifts and tolerances relative to it make the same iteration at any
+/// scale and in any units.
+fn frequency_scale(lin: &Linear) -> f64 {
+    let ns = lin.states.len();
+    let rows = lin.pencil.matching.len();
+    let (mut fx, mut fxp) = (vec![0.0f64; rows], vec![0.0f64; rows]);
+    for &(r, c, a, b) in &lin.pencil.entries {
+        if c < ns && r < rows {
+            fx[r] = fx[r].max(a.abs());
+            fxp[r] = fxp[r].max(b.abs());
         }
     }
-    Err("the linearized system is singular at every shift tried: its modes cannot be computed".into())
+    let s = fx.iter().zip(&fxp).filter(|(_, b)| **b > 0.0).map(|(a, b)| a / b).fold(0.0f64, f64::max).sqrt();
+    if s.is_finite() && s > 0.0 {
+        s
+    } else {
+        1.0
+    }
 }
 
-/// `T = −(J + σE)⁻¹ E`.
+/// `J + σE` factorized at σ = j·near, or slightly off it when that is
+/// (nearly) singular: a rigid-body mode or an integrator has λ = 0
+/// exactly, an undamped mode at `near` has λ = j·near, and rounding can
+/// leave such a factorization with a tiny pivot instead of failing. Near
+/// an eigenvalue at distance d, solutions grow like 1/d: a solve at σ far
+/// larger (10⁶×) than at δ off it means σ is an eigenvalue.
+fn factor_near(mut lu: PencilLu, lin: &Linear, near: f64, scale: f64) -> Result<(c64, PencilLu), String> {
+    // Off by a hundredth of the model's frequency scale: small against the
+    // spectrum, and not so small that a rigid body's θ = 1/δ swamps the
+    // other modes in the basis: a free body's double λ = 0 is defective,
+    // so T has a part of size 1/δ² there, and the others' components are
+    // computed to about ε/δ² (at δ = 1e-4 of the scale, a drivetrain's
+    // elastic ω came out 3e-8 off).
+    let delta = 1e-2 * scale.max(near);
+    let candidates = [c64::new(0.0, near), c64::new(-delta, near), c64::new(delta, near + delta)];
+    let mut size_at = |lu: &mut PencilLu, sigma: c64| -> Option<f64> {
+        let ones = vec![c64::new(1.0, 0.0); lu.size()];
+        let mut probe = vec![c64::new(0.0, 0.0); lu.size()];
+        (lu.factor_at(&lin.pencil, sigma) && lu.solve(&ones, &mut probe)).then(|| norm(&probe)).filter(|x| x.is_finite())
+    };
+    let at = size_at(&mut lu, candidates[0]);
+    let off = size_at(&mut lu, candidates[1]);
+    match (at, off) {
+        (Some(a), Some(b)) if a <= 1e6 * b => {
+            size_at(&mut lu, candidates[0]);
+            Ok((candidates[0], lu))
+        }
+        (Some(a), None) if a.is_finite() => {
+            size_at(&mut lu, candidates[0]);
+            Ok((candidates[0], lu))
+        }
+        (_, Some(_)) => Ok((candidates[1], lu)),
+        _ => match size_at(&mut lu, candidates[2]) {
+            Some(_) => Ok((candidates[2], lu)),
+            None => Err("the linearized system is singular at every shift tried: its modes cannot be computed".into()),
+        },
+    }
+}
+
+/// `T = −(J + σE)⁻¹ E` on the states: E is zero on the algebraic
+/// columns, so T w depends on w's states only, and its states are what
+/// the iteration needs.
 struct Operator<'a> {
     lin: &'a Linear,
     lu: PencilLu,
+    ns: usize,
+    solves: usize,
 }
 
 impl Operator<'_> {
-    /// T v (NaN where the factorization fails to solve).
+    /// The states of T v for states v (NaN where the solve fails).
     fn apply(&mut self, v: &[c64]) -> Vec<c64> {
         let n = self.lu.size();
         let mut b = vec![c64::new(0.0, 0.0); n];
         for &(r, c, _, e) in &self.lin.pencil.entries {
-            if e != 0.0 {
+            if e != 0.0 && c < self.ns {
                 b[r] -= v[c] * e;
             }
         }
         let mut x = vec![c64::new(0.0, 0.0); n];
+        self.solves += 1;
         if !self.lu.solve(&b, &mut x) {
             x.iter_mut().for_each(|v| *v = c64::new(f64::NAN, 0.0));
         }
+        x.truncate(self.ns);
         x
     }
 }
@@ -114,75 +202,174 @@ fn norm(a: &[c64]) -> f64 {
     a.iter().map(|x| x.norm_sqr()).sum::<f64>().sqrt()
 }
 
-/// Arnoldi on `op` until the `want` largest Ritz values have converged (or
-/// `max_basis` vectors): returns them with their Ritz vectors.
-fn arnoldi(op: &mut Operator, want: usize, max_basis: usize) -> Vec<(c64, Vec<c64>)> {
-    let n = op.lu.size();
-    // A start vector in T's range: T applied to a fixed, generic vector
-    // has no component along the algebraic (infinite) eigenvectors.
+/// Krylov–Schur on `op` for its `want` eigenvalues of largest modulus,
+/// with at most `m` basis vectors: the converged ones with their vectors
+/// (on the states), and the counters (solves are the operator's).
+fn krylov_schur(op: &mut Operator, want: usize, m: usize) -> (Vec<(c64, Vec<c64>)>, ModalStats) {
+    let n = op.ns;
+    let mut stats = ModalStats::default();
+    // A start vector in T's range: T applied to a fixed, generic vector.
     let generic: Vec<c64> = (0..n).map(|i| c64::new(1.0 + 0.5 * ((i as f64) * 0.7548776662).fract(), 0.0)).collect();
     let mut v0 = op.apply(&generic);
     let n0 = norm(&v0);
     if !(n0 > 0.0 && n0.is_finite()) {
-        return Vec::new();
+        return (Vec::new(), stats);
     }
     v0.iter_mut().for_each(|x| *x /= n0);
     let mut basis = vec![v0];
-    // h[j] is column j of the Hessenberg matrix (length j + 2).
-    let mut h: Vec<Vec<c64>> = Vec::new();
+    // The Krylov decomposition T V_k = V_k H_k + v_k h_k^T: rows 0..k of
+    // column j hold T v_j's coefficients on the basis, row k the residual.
+    let mut h = DMatrix::<c64>::zeros(m + 1, m);
+    let mut k = 0usize;
     loop {
-        let j = basis.len() - 1;
-        let mut w = op.apply(&basis[j]);
-        let mut col = vec![c64::new(0.0, 0.0); j + 2];
-        for _ in 0..2 {
-            for (i, b) in basis.iter().enumerate() {
-                let c = dot(b, &w);
-                col[i] += c;
-                w.iter_mut().zip(b).for_each(|(x, y)| *x -= c * y);
+        let mut invariant = false;
+        while k < m {
+            let mut w = op.apply(&basis[k]);
+            if w.iter().any(|x| !(x.re.is_finite() && x.im.is_finite())) {
+                return (Vec::new(), stats);
             }
-        }
-        let beta = norm(&w);
-        let scale = col.iter().map(|x| x.norm()).fold(beta, f64::max);
-        col[j + 1] = c64::new(beta, 0.0);
-        h.push(col);
-        let m = basis.len();
-        let exhausted = beta.is_nan() || beta <= 1e-13 * scale || m >= max_basis || m >= n;
-        if exhausted || (m >= want + 10 && m % 10 == 0) {
-            let ritz = ritz_pairs(&h, m, want);
-            let done = ritz.iter().all(|(theta, _, residual)| *residual <= TOLERANCE * theta.norm());
-            if done || exhausted {
-                // An invariant subspace (β ≈ 0) is exact. A basis that hit
-                // its cap keeps the pairs that are nearly converged: a
-                // defective eigenvalue (a free body's double λ = 0)
-                // converges only to about √ε.
-                let invariant = beta <= 1e-13 * scale;
-                let accept = |theta: &c64, residual: f64| invariant || residual <= if done { TOLERANCE } else { LOOSE_TOLERANCE } * theta.norm();
-                return ritz.into_iter().filter(|(theta, _, r)| accept(theta, *r)).map(|(theta, s, _)| (theta, combine(&basis, &s))).collect();
+            for _ in 0..2 {
+                for (i, b) in basis.iter().enumerate() {
+                    let c = dot(b, &w);
+                    h[(i, k)] += c;
+                    w.iter_mut().zip(b).for_each(|(x, y)| *x -= c * y);
+                }
             }
+            let beta = norm(&w);
+            h[(k + 1, k)] = c64::new(beta, 0.0);
+            let column = (0..=k).map(|i| h[(i, k)].norm()).fold(beta, f64::max);
+            k += 1;
+            // An invariant subspace (β ≈ 0, or the whole space) is exact.
+            if beta <= 1e-13 * column || k == n {
+                invariant = true;
+                break;
+            }
+            w.iter_mut().for_each(|x| *x /= beta);
+            basis.push(w);
         }
-        w.iter_mut().for_each(|x| *x /= beta);
-        basis.push(w);
+        stats.basis = stats.basis.max(basis.len());
+        let Some((q, s)) = sorted_schur(&h.view((0, 0), (k, k)).into_owned()) else { return (Vec::new(), stats) };
+        // The residual row in the Schur basis.
+        let b: Vec<c64> = if invariant { vec![c64::new(0.0, 0.0); k] } else { (0..k).map(|j| (0..k).map(|i| h[(k, i)] * q[(i, j)]).sum()).collect() };
+        // The wanted block, not cutting between eigenvalues of one modulus
+        // (a conjugate pair when σ is real).
+        let mut wanted = want.min(k);
+        while wanted < k && s[(wanted, wanted)].norm() >= (1.0 - 1e-6) * s[(wanted - 1, wanted - 1)].norm() {
+            wanted += 1;
+        }
+        let smallest = s[(wanted - 1, wanted - 1)].norm();
+        let residual = norm(&b[..wanted]);
+        let done = invariant || residual <= TOLERANCE * smallest;
+        if done || stats.restarts >= MAX_RESTARTS || wanted + 1 >= k {
+            return (ritz_pairs(&basis[..k], &q, &s, &b, wanted, done), stats);
+        }
+        // Restart: keep the leading Schur vectors (the wanted ones and as
+        // many again of the next), and the residual vector after them.
+        let keep = ((wanted + m) / 2).clamp(wanted, k - 1);
+        let residual_vector = basis.pop().unwrap_or_default();
+        let mut kept: Vec<Vec<c64>> = (0..keep).map(|j| combine(&basis, &(0..k).map(|i| q[(i, j)]).collect::<Vec<_>>())).collect();
+        kept.push(residual_vector);
+        basis = kept;
+        h.fill(c64::new(0.0, 0.0));
+        for j in 0..keep {
+            for i in 0..=j {
+                h[(i, j)] = s[(i, j)];
+            }
+            h[(keep, j)] = b[j];
+        }
+        k = keep;
+        stats.restarts += 1;
     }
 }
 
-/// The `want` Ritz values of largest modulus of the m × m Hessenberg
-/// matrix, with their coefficient vectors and residual estimates
-/// |h(m+1, m)| |s(m)| (s normalized).
-fn ritz_pairs(h: &[Vec<c64>], m: usize, want: usize) -> Vec<(c64, Vec<c64>, f64)> {
-    let hm = faer::Mat::<c64>::from_fn(m, m, |r, c| if r < h[c].len() { h[c][r] } else { c64::new(0.0, 0.0) });
-    let Ok(evd) = hm.eigen() else { return Vec::new() };
-    let (u, s) = (evd.U(), evd.S());
-    let beta = h[m - 1][m].norm();
-    let mut pairs: Vec<(c64, Vec<c64>, f64)> = (0..m)
-        .map(|i| {
-            let v: Vec<c64> = (0..m).map(|k| u[(k, i)]).collect();
-            let nv = norm(&v).max(f64::MIN_POSITIVE);
-            (s[i], v.iter().map(|x| x / nv).collect::<Vec<_>>(), beta * (v[m - 1].norm() / nv))
-        })
-        .collect();
-    pairs.sort_by(|a, b| b.0.norm().total_cmp(&a.0.norm()));
-    pairs.truncate(want);
-    pairs
+/// The Schur form `H = Q S Q*` with |S_jj| decreasing down the diagonal
+/// (None if it cannot be computed).
+fn sorted_schur(hm: &DMatrix<c64>) -> Option<(DMatrix<c64>, DMatrix<c64>)> {
+    let k = hm.nrows();
+    if hm.iter().any(|x| !(x.re.is_finite() && x.im.is_finite())) {
+        return None;
+    }
+    let (mut q, mut s) = nalgebra::Schur::try_new(hm.clone(), f64::EPSILON, 100 * k.max(10))?.unpack();
+    let big = s.iter().map(|x| x.norm()).fold(0.0, f64::max);
+    for j in 0..k {
+        for i in j + 1..k {
+            if s[(i, j)].norm() > 1e-8 * big {
+                return None;
+            }
+            s[(i, j)] = c64::new(0.0, 0.0);
+        }
+    }
+    // Bubble the largest |θ| up, by swaps of neighbours.
+    for top in 0..k {
+        for j in (top..k - 1).rev() {
+            if s[(j + 1, j + 1)].norm() > s[(j, j)].norm() {
+                swap_schur(&mut s, &mut q, j);
+            }
+        }
+    }
+    Some((q, s))
+}
+
+/// Swaps the diagonal entries j and j + 1 of the triangular `s` by a
+/// unitary rotation G (`s ← G* s G`, `q ← q G`) whose first column is the
+/// 2 × 2 block's eigenvector for its second eigenvalue.
+fn swap_schur(s: &mut DMatrix<c64>, q: &mut DMatrix<c64>, j: usize) {
+    let k = s.nrows();
+    let (a, b, c) = (s[(j, j)], s[(j + 1, j + 1)], s[(j, j + 1)]);
+    let (x, y) = (c, b - a);
+    let r = (x.norm_sqr() + y.norm_sqr()).sqrt();
+    if r == 0.0 {
+        return;
+    }
+    let (cs, sn) = (x / r, y / r);
+    let rotate_columns = |m: &mut DMatrix<c64>, rows: usize| {
+        for i in 0..rows {
+            let (p, t) = (m[(i, j)], m[(i, j + 1)]);
+            m[(i, j)] = p * cs + t * sn;
+            m[(i, j + 1)] = -p * sn.conj() + t * cs.conj();
+        }
+    };
+    rotate_columns(s, j + 2);
+    rotate_columns(q, k);
+    for col in j..k {
+        let (p, t) = (s[(j, col)], s[(j + 1, col)]);
+        s[(j, col)] = cs.conj() * p + sn.conj() * t;
+        s[(j + 1, col)] = -sn * p + cs * t;
+    }
+    s[(j + 1, j)] = c64::new(0.0, 0.0);
+}
+
+/// The Ritz pairs of the first `wanted` Schur values: θ = S_ii with the
+/// vector V Q x for the eigenvector x of S. All of them when the partial
+/// Schur form converged; otherwise those whose own residual |b·x| is
+/// below the loose tolerance.
+fn ritz_pairs(basis: &[Vec<c64>], q: &DMatrix<c64>, s: &DMatrix<c64>, b: &[c64], wanted: usize, converged: bool) -> Vec<(c64, Vec<c64>)> {
+    let k = s.nrows();
+    let big = s.iter().map(|x| x.norm()).fold(f64::MIN_POSITIVE, f64::max);
+    let mut out = Vec::new();
+    for i in 0..wanted.min(k) {
+        let theta = s[(i, i)];
+        // (S − θ I) x = 0 with x_i = 1, by back substitution; a near-equal
+        // diagonal entry (a defective pair) is kept off zero, as LAPACK does.
+        let mut x = vec![c64::new(0.0, 0.0); k];
+        x[i] = c64::new(1.0, 0.0);
+        for r in (0..i).rev() {
+            let sum: c64 = (r + 1..=i).map(|c| s[(r, c)] * x[c]).sum();
+            let mut den = s[(r, r)] - theta;
+            if den.norm() < f64::EPSILON * big {
+                den = c64::new(f64::EPSILON * big, 0.0);
+            }
+            x[r] = -sum / den;
+        }
+        let nx = norm(&x);
+        let own: f64 = (0..=i).map(|c| b[c] * x[c]).sum::<c64>().norm() / nx;
+        if !converged && own > LOOSE_TOLERANCE * theta.norm() {
+            continue;
+        }
+        let coefficients: Vec<c64> = (0..k).map(|r| (0..=i).map(|c| q[(r, c)] * x[c]).sum::<c64>() / nx).collect();
+        out.push((theta, combine(basis, &coefficients)));
+    }
+    out
 }
 
 /// `V s`.
@@ -201,12 +388,47 @@ mod tests {
     use crate::Compiled;
 
     fn chain(n: usize, damping: f64) -> Compiled {
+        chain_with(n, damping, 1000.0)
+    }
+
+    fn chain_with(n: usize, damping: f64, k: f64) -> Compiled {
         Compiled::from_source_with(
             "chain.vib",
             include_str!("../../examples/mass_chain.vib"),
-            &vib_compiler::Options { model: None, overrides: vec![format!("N={n}"), format!("damping={damping}")] },
+            &vib_compiler::Options { model: None, overrides: vec![format!("N={n}"), format!("damping={damping}"), format!("k={k}")] },
         )
         .expect("compiles")
+    }
+
+    /// The iteration does the same work whatever the stiffness scale: the
+    /// 1,000-mass chain's 20 lowest modes with k = 1e3 and k = 1e7 N/m
+    /// (the spectrum 100× higher, the damping ratios 100× smaller) take
+    /// the same solves and restarts within 1.5× (the solver before
+    /// Krylov–Schur on the states grew its basis to its cap of 500 vectors
+    /// at k = 1e7 without converging, against 100 at k = 1e3), with a
+    /// bounded basis, and both give the closed form
+    /// ω_j = 2√k sin((2j − 1)π/(2(2N + 1))), ζ_j = d ω_j/(2k).
+    #[test]
+    fn the_work_does_not_depend_on_the_stiffness_scale() {
+        let (n, d, count) = (1000usize, 5.0f64, 20usize);
+        let mut work = Vec::new();
+        for k in [1e3f64, 1e7f64] {
+            let c = chain_with(n, d, k);
+            let lin = linearize_sparse(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+            let (modes, stats) = modes_near_counted(&lin, count, 0.0).expect("modes");
+            assert_eq!(modes.len(), count, "k = {k}");
+            for (j, m) in modes.iter().enumerate() {
+                let wj = 2.0 * k.sqrt() * ((2 * j + 1) as f64 * std::f64::consts::PI / (2.0 * (2 * n + 1) as f64)).sin();
+                assert!((m.omega_n - wj).abs() < 1e-8 * wj, "k = {k}, mode {}: ω = {} against {wj}", j + 1, m.omega_n);
+                let zeta = d * wj / (2.0 * k);
+                assert!((m.zeta.unwrap() - zeta).abs() < 1e-8 * zeta.max(1e-3), "k = {k}, mode {}: ζ = {:?} against {zeta}", j + 1, m.zeta);
+            }
+            assert!(stats.solves > 0 && stats.basis <= 2 * (2 * count + 2) + 1, "k = {k}: {stats:?}");
+            work.push(stats);
+        }
+        let (low, high) = (work[0], work[1]);
+        assert!(high.solves as f64 <= 1.5 * low.solves as f64, "solves: {} at k = 1e7 against {} at k = 1e3", high.solves, low.solves);
+        assert!(high.restarts as f64 <= 1.5 * low.restarts as f64, "restarts: {} at k = 1e7 against {} at k = 1e3", high.restarts, low.restarts);
     }
 
     /// A fixed–free chain of N unit masses and springs k has, undamped,
