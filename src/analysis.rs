@@ -6,7 +6,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde_json::json;
 use std::path::PathBuf;
-use vib_runtime::linear::{self, Linear, Mode, OperatingPoint};
+use vib_runtime::linear::{self, HeldBy, Linear, Mode, OperatingPoint};
 
 /// A line (or, `sayn!`, a piece of one) of standard output, collected and
 /// written at the end by `crate::emit`, which survives a closed pipe.
@@ -34,15 +34,17 @@ fn finish(out: &str, code: u8) -> u8 {
     }
 }
 
-/// Compiles and linearizes (densely, or `sparse` for a frequency
-/// response); prints diagnostics and errors itself.
-fn linearized(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], at: &str) -> Result<Linear, u8> {
-    linearized_as(input, experiment, inputs, outputs, at, false)
-}
-
-fn linearized_as(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], at: &str, sparse: bool) -> Result<Linear, u8> {
-    let at: OperatingPoint = at.parse().map_err(|e| {
+/// Compiles and linearizes to a state-space model (or, `sparse`, for a
+/// frequency response or modes: the sparse form above 64 states, and
+/// outputs that depend on an input's derivatives allowed); prints
+/// diagnostics, the operating point's warnings and errors itself.
+fn linearized_as(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], point: &Point, sparse: bool) -> Result<Linear, u8> {
+    let at: OperatingPoint = point.at.parse().map_err(|e| {
         eprintln!("error: --at: {e}");
+        2u8
+    })?;
+    let input_values = input_values(&point.input_values).map_err(|e| {
+        eprintln!("error: --input-value: {e}");
         2u8
     })?;
     let (c, reduced, settings) = compile_for_run(input);
@@ -53,11 +55,74 @@ fn linearized_as(input: &Input, experiment: ExperimentArgs, inputs: &[String], o
         2u8
     })?;
     settings.apply(&mut exp);
-    let how = if sparse { linear::linearize_sparse } else { linear::linearize };
-    how(model, inputs, outputs, at, &exp).map_err(|e| {
+    let options = linear::Options { input_values, state_space: !sparse };
+    let lin = linear::linearize_with(model, inputs, outputs, at, &exp, &options).map_err(|e| {
         eprintln!("error: {e}");
         1u8
-    })
+    })?;
+    for w in &lin.warnings {
+        eprintln!("warning[{}]: {}\n  = help: {}", w.code, w.message, w.hint);
+    }
+    Ok(lin)
+}
+
+/// Where to linearize: `--at` and the `--input-value`s.
+pub struct Point {
+    pub at: String,
+    pub input_values: Vec<String>,
+}
+
+/// `NAME=VALUE` pairs with numbers for values.
+fn input_values(given: &[String]) -> Result<Vec<(String, f64)>, String> {
+    given
+        .iter()
+        .map(|s| {
+            let (name, value) = s.split_once('=').ok_or_else(|| format!("`{s}` is not NAME=VALUE (e.g. `--input-value moment.tau=0`)"))?;
+            let x = value.trim().parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| format!("`{s}`: the value `{}` is not a finite number", value.trim()))?;
+            Ok((name.trim().to_string(), x))
+        })
+        .collect()
+}
+
+/// A number as `{}` prints it, or with an exponent when that is shorter
+/// (rounding left at an equilibrium prints as `-6.2e-18`).
+fn number(x: f64) -> String {
+    let plain = format!("{x}");
+    let exp = format!("{x:e}");
+    if exp.len() < plain.len() {
+        exp
+    } else {
+        plain
+    }
+}
+
+/// The operating point in text: where, the inputs held there and where
+/// their values came from, and the states that moved from their start.
+fn point_text(text: &mut String, lin: &Linear) {
+    let how = match lin.at {
+        OperatingPoint::Start => "the consistent start point (--at start)",
+        OperatingPoint::Steady => "an equilibrium, all state derivatives zero (--at steady)",
+        OperatingPoint::Time(_) => "the state a simulation reaches (--at T)",
+    };
+    say!(text, "operating point: t = {}, {how}", lin.time);
+    for h in &lin.held {
+        let role = if h.analysed { "input" } else { "held " };
+        let from = match &h.by {
+            HeldBy::Parameter => "a parameter".to_string(),
+            HeldBy::TopLevel => "a top-level input, at its start value".to_string(),
+            HeldBy::Chosen => "chosen by --input-value".to_string(),
+            HeldBy::Driver { driver, varies: true } => format!("`{driver}` at t = {}, which varies with time: frozen there", lin.time),
+            HeldBy::Driver { driver, varies: false } => format!("`{driver}` at t = {}", lin.time),
+        };
+        say!(text, "  {role} {} = {} ({from})", h.name, number(h.value));
+    }
+    let moved = lin.moved();
+    for (k, x0, x) in moved.iter().take(SHAPE_ENTRIES) {
+        say!(text, "  moved {} = {} (from {} at the start)", lin.states[*k], number(*x), number(*x0));
+    }
+    if moved.len() > SHAPE_ENTRIES {
+        say!(text, "  … ({} more states moved; --json gives them all)", moved.len() - SHAPE_ENTRIES);
+    }
 }
 
 fn matrix_json(m: &linear::Mat<f64>) -> serde_json::Value {
@@ -86,8 +151,8 @@ fn print_matrix(text: &mut String, name: &str, m: &linear::Mat<f64>, rows: &[Str
 }
 
 /// `vibc linearize`.
-pub fn linearize(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], at: &str, as_json: bool) -> u8 {
-    let lin = match linearized(input, experiment, inputs, outputs, at) {
+pub fn linearize(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], point: &Point, as_json: bool) -> u8 {
+    let lin = match linearized_as(input, experiment, inputs, outputs, point, false) {
         Ok(l) => l,
         Err(code) => return code,
     };
@@ -98,18 +163,29 @@ pub fn linearize(input: &Input, experiment: ExperimentArgs, inputs: &[String], o
             "inputs": lin.inputs,
             "outputs": lin.outputs,
             "time": lin.time,
-            "operating_point": lin.states.iter().zip(&lin.point).map(|(n, x)| (n.clone(), json!(x))).collect::<serde_json::Map<_, _>>(),
+            "operating_point": lin.operating_point_json(),
             "A": matrix_json(&lin.a),
             "B": matrix_json(&lin.b),
             "C": matrix_json(&lin.c),
             "D": matrix_json(&lin.d),
+            "shift": lin.shift.iter().map(matrix_json).collect::<Vec<_>>(),
         });
         say!(text, "{}", serde_json::to_string_pretty(&v).unwrap_or_default());
         return finish(&text, 0);
     }
     say!(text, "x' = A x + B u, y = C x + D u about t = {} (deviations from the operating point)", lin.time);
+    point_text(&mut text, &lin);
+    say!(text, "states there:");
     for (n, x) in lin.states.iter().zip(&lin.point) {
         say!(text, "  {n} = {x}");
+    }
+    if !lin.shift.is_empty() {
+        // x̃ = x − M1 u − M2 u′ − …: the inputs' derivatives drive the states.
+        let terms: Vec<String> = (1..=lin.shift.len()).map(|k| format!("M{k} {}", if k == 1 { "u".to_string() } else { format!("u^({})", k - 1) })).collect();
+        say!(text, "the inputs' derivatives enter the model, so x is the shifted state x̃ = x − {}:", terms.join(" − "));
+        for (k, m) in lin.shift.iter().enumerate() {
+            print_matrix(&mut text, &format!("M{}", k + 1), m, &lin.states, &lin.inputs);
+        }
     }
     print_matrix(&mut text, "A", &lin.a, &lin.states, &lin.states);
     print_matrix(&mut text, "B", &lin.b, &lin.states, &lin.inputs);
@@ -131,7 +207,7 @@ fn mode_json(m: &Mode) -> serde_json::Value {
 }
 
 /// `vibc modes`.
-pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, count: Option<usize>, near: Option<f64>, as_json: bool, plot: Option<PathBuf>) -> u8 {
+pub fn modes(input: &Input, experiment: ExperimentArgs, point: &Point, count: Option<usize>, near: Option<f64>, as_json: bool, plot: Option<PathBuf>) -> u8 {
     if let Some(w) = near {
         if !(w.is_finite() && w >= 0.0) {
             eprintln!("error: --near must be a frequency in rad/s, not negative (it is {w})");
@@ -141,7 +217,7 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, count: Option<
     if let Some(code) = crate::plot::check_extension(plot.as_deref()) {
         return code;
     }
-    let lin = match linearized_as(input, experiment, &[], &[], at, true) {
+    let lin = match linearized_as(input, experiment, &[], &[], point, true) {
         Ok(l) => l,
         Err(code) => return code,
     };
@@ -168,7 +244,7 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, count: Option<
     };
     let mut text = String::new();
     if as_json {
-        let report = json!({ "states": lin.states.len(), "time": lin.time, "method": if dense { "dense" } else { "shift-invert Arnoldi" }, "near": near, "modes": modes.iter().map(mode_json).collect::<Vec<_>>() });
+        let report = json!({ "states": lin.states.len(), "time": lin.time, "operating_point": lin.operating_point_json(), "method": if dense { "dense" } else { "shift-invert Arnoldi" }, "near": near, "modes": modes.iter().map(mode_json).collect::<Vec<_>>() });
         say!(text, "{}", serde_json::to_string_pretty(&report).unwrap_or_default());
     } else if let Some(w) = near {
         say!(text, "the {} modes nearest {w} rad/s, of {} states{}, about t = {}:", modes.len(), lin.states.len(), if dense { "" } else { " (shift-invert Arnoldi)" }, lin.time);
@@ -177,13 +253,14 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, at: &str, count: Option<
     } else {
         say!(
             text,
-            "the {} lowest modes of {} states (shift-invert Arnoldi on the sparse linearized system; --count N for more), about t = {}:",
+            "the {} lowest modes of {} states (shift-invert Arnoldi with Krylov–Schur restarts on the sparse linearized system; --count N for more), about t = {}:",
             modes.len(),
             lin.states.len(),
             lin.time
         );
     }
     if !as_json {
+        point_text(&mut text, &lin);
         say!(text, "  {:>4} {:>12} {:>12} {:>12} {:>10}  kind", "mode", "ω_n [rad/s]", "f [Hz]", "ω_d [rad/s]", "ζ");
         for (k, m) in modes.iter().enumerate() {
             let zeta = m.zeta.map(|z| format!("{z:.6}")).unwrap_or_else(|| "—".into());
@@ -224,7 +301,7 @@ pub fn freqresp(
     u: &str,
     y: &str,
     range: (Option<f64>, Option<f64>, usize, bool),
-    at: &str,
+    point: &Point,
     out: Option<PathBuf>,
     plot: Option<PathBuf>,
     as_json: bool,
@@ -237,7 +314,7 @@ pub fn freqresp(
         eprintln!("error: --points must be between 2 and 10^7");
         return 2;
     }
-    let lin = match linearized_as(input, experiment, &[u.to_string()], &[y.to_string()], at, true) {
+    let lin = match linearized_as(input, experiment, &[u.to_string()], &[y.to_string()], point, true) {
         Ok(l) => l,
         Err(code) => return code,
     };
@@ -270,11 +347,13 @@ pub fn freqresp(
         "magnitude": mag,
         "phase": phase,
         "peaks": peaks_json,
+        "operating_point": lin.operating_point_json(),
     });
     if as_json {
         say!(text, "{}", serde_json::to_string_pretty(&doc).unwrap_or_default());
     } else {
         say!(text, "G(jω) = {y} / {u}, ω from {w0} to {w1} rad/s ({points} points, {} grid)", if linear_grid { "linear" } else { "log" });
+        point_text(&mut text, &lin);
         if peaks.is_empty() {
             say!(text, "  no resonance peak in this band");
         }

@@ -57,6 +57,9 @@ enum Command {
         /// The operating point: `start` (the consistent initial point), `steady` (an equilibrium) or a time.
         #[arg(long, default_value = "start", value_name = "start|steady|T")]
         at: String,
+        /// Hold a cut input at this value at the operating point instead of its driver's value there (repeatable).
+        #[arg(long = "input-value", value_name = "U=V")]
+        input_values: Vec<String>,
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
@@ -70,6 +73,9 @@ enum Command {
         /// The operating point: `start`, `steady` or a time.
         #[arg(long, default_value = "start", value_name = "start|steady|T")]
         at: String,
+        /// Cut the input connector U from its driver and hold it at V at the operating point (repeatable).
+        #[arg(long = "input-value", value_name = "U=V")]
+        input_values: Vec<String>,
         /// How many of the lowest modes (default: all up to 64 states;
         /// above, the 20 lowest, by shift-invert Arnoldi on the sparse
         /// linearized system).
@@ -113,6 +119,9 @@ enum Command {
         /// The operating point: `start`, `steady` or a time.
         #[arg(long, default_value = "start", value_name = "start|steady|T")]
         at: String,
+        /// Hold a cut input at this value at the operating point instead of its driver's value there (repeatable).
+        #[arg(long = "input-value", value_name = "U=V")]
+        input_values: Vec<String>,
         /// Write the curve: CSV (`omega,magnitude,phase`) or JSON by the extension.
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
@@ -300,10 +309,10 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> u8 {
     match cli.command {
         Command::Run { input, out, plot, vars, stats, experiment } => simulate(&input, out, plot, &vars, stats, experiment),
-        Command::Linearize { input, inputs, outputs, at, json, experiment } => analysis::linearize(&input, experiment, &inputs, &outputs, &at, json),
-        Command::Modes { input, at, count, near, json, plot, experiment } => analysis::modes(&input, experiment, &at, count, near, json, plot),
-        Command::Freqresp { input, u, y, from, to, points, linear, at, out, plot, json, experiment } => {
-            analysis::freqresp(&input, experiment, &u, &y, (from, to, points, linear), &at, out, plot, json)
+        Command::Linearize { input, inputs, outputs, at, input_values, json, experiment } => analysis::linearize(&input, experiment, &inputs, &outputs, &analysis::Point { at, input_values }, json),
+        Command::Modes { input, at, input_values, count, near, json, plot, experiment } => analysis::modes(&input, experiment, &analysis::Point { at, input_values }, count, near, json, plot),
+        Command::Freqresp { input, u, y, from, to, points, linear, at, input_values, out, plot, json, experiment } => {
+            analysis::freqresp(&input, experiment, &u, &y, (from, to, points, linear), &analysis::Point { at, input_values }, out, plot, json)
         }
         Command::Sweep(args) => sweep::sweep(&args),
         Command::ExportFmu { input, out, kind, fmi } => export_fmu(&input, &out, &kind, fmi),

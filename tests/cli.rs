@@ -381,6 +381,130 @@ fn linearize_modes_and_freqresp() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The operating point is shown on every linearization command. The seed's
+/// pendulum is driven by 10·cos(4πt): `--at steady` holds the cut moment at
+/// its driver's value at t = 0, 10 N·m, about a deflected equilibrium, and
+/// says so (W0501, in text and JSON); `--input-value moment.tau=0` gives the
+/// undeflected one, whose resonance is at ω_n √(1 − 2ζ²) of the
+/// small-angle closed form I θ'' + d a² θ' + (m g L + c a²) θ = M (point
+/// mass m = 2 kg at L = 0.5 m, spring-damper c = d = 20 at a = 0.25 m).
+#[test]
+fn linearization_commands_show_the_operating_point() {
+    let (m, g, l, a, k, d) = (2.0f64, 9.81f64, 0.5f64, 0.25f64, 20.0f64, 20.0f64);
+    let (inertia, stiffness, damping) = (m * l * l, m * g * l + k * a * a, d * a * a);
+    let wn = (stiffness / inertia).sqrt();
+    let zeta = damping / (2.0 * (stiffness * inertia).sqrt());
+    let freqresp = ["freqresp", "examples/spring_pendulum.vib", "--input", "moment.tau", "--output", "revolute.phi", "--at", "steady", "--from", "1", "--to", "10"];
+    let (code, out, err) = vibc(&freqresp);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("warning[W0501]: the input `moment.tau` is driven by `source.y`, which varies with time: it is held at its value at t = 0, 10"), "{err}");
+    assert!(err.contains("--input-value moment.tau=V"), "{err}");
+    assert!(out.contains("operating point: t = 0, an equilibrium") && out.contains("input moment.tau = 10 (`source.y` at t = 0, which varies with time: frozen there)"), "{out}");
+    assert!(out.contains("moved revolute.phi = "), "{out}");
+    let (code, out, err) = vibc(&[&freqresp[..], &["--json"]].concat());
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("warning[W0501]"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let point = &v["operating_point"];
+    assert_eq!((point["at"].as_str(), point["time"].as_f64()), (Some("steady"), Some(0.0)), "{point}");
+    assert_eq!(point["inputs"][0]["name"], "moment.tau");
+    assert!((point["inputs"][0]["value"].as_f64().unwrap() - 10.0).abs() < 1e-9, "{point}");
+    assert_eq!((point["inputs"][0]["source"].as_str(), point["inputs"][0]["driver"].as_str(), point["inputs"][0]["frozen"].as_bool()), (Some("driver"), Some("source.y"), Some(true)));
+    assert_eq!(point["warnings"][0]["code"], "W0501");
+    let deflected = point["moved"]["revolute.phi"]["value"].as_f64().expect("the angle moved");
+    assert!(deflected > 0.1 && point["moved"]["revolute.phi"]["start"].as_f64() == Some(0.175), "{point}");
+    let frozen_peak = v["peaks"][0]["omega"].as_f64().unwrap();
+    // Held at zero by choice: no warning, hanging straight down, the closed form's resonance.
+    let (code, out, err) = vibc(&[&freqresp[..], &["--input-value", "moment.tau=0", "--json"]].concat());
+    assert_eq!(code, 0, "{err}");
+    assert!(!err.contains("W0501"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let point = &v["operating_point"];
+    assert_eq!((point["inputs"][0]["source"].as_str(), point["inputs"][0]["value"].as_f64()), (Some("chosen"), Some(0.0)), "{point}");
+    assert!(point["states"]["revolute.phi"].as_f64().unwrap().abs() < 1e-12, "{point}");
+    let peak = v["peaks"][0]["omega"].as_f64().unwrap();
+    assert!((peak - wn * (1.0 - 2.0 * zeta * zeta).sqrt()).abs() < 1e-6, "{peak} against {}", wn * (1.0 - 2.0 * zeta * zeta).sqrt());
+    assert!((frozen_peak - peak).abs() > 0.5, "the frozen drive moved the resonance: {frozen_peak} against {peak}");
+    // `modes` freezes the drive inside the model; --input-value cuts it and holds it.
+    let (code, out, err) = vibc(&["modes", "examples/spring_pendulum.vib", "--at", "steady"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("warning[W0501]: `moment.tau` is driven by `source.y`"), "{err}");
+    assert!(out.contains("held  moment.tau = 10 (`source.y` at t = 0, which varies with time: frozen there)"), "{out}");
+    let (code, out, err) = vibc(&["modes", "examples/spring_pendulum.vib", "--at", "steady", "--input-value", "moment.tau=0", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(!err.contains("W0501"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let mode = &v["modes"][0];
+    assert!((mode["omega_n"].as_f64().unwrap() - wn).abs() < 1e-9 * wn && (mode["zeta"].as_f64().unwrap() - zeta).abs() < 1e-9, "{mode}");
+    assert_eq!(v["operating_point"]["inputs"][0]["analysed"], false);
+    // `linearize` shows it too, in text and JSON.
+    let (code, out, err) = vibc(&["linearize", "examples/spring_pendulum.vib", "--input", "moment.tau", "--output", "revolute.phi", "--at", "steady", "--input-value", "moment.tau=0"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("input moment.tau = 0 (chosen by --input-value)"), "{out}");
+    let (code, out, err) = vibc(&["linearize", "examples/spring_pendulum.vib", "--input", "moment.tau", "--output", "revolute.phi", "--at", "steady", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("warning[W0501]"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert_eq!(v["operating_point"]["inputs"][0]["frozen"], true);
+    // A value that is not NAME=NUMBER is a usage error.
+    let (code, _, err) = vibc(&["modes", "examples/spring_pendulum.vib", "--input-value", "moment.tau"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("is not NAME=VALUE"), "{err}");
+}
+
+/// A base moved through a spring-damper (the damper sees der(y)):
+/// `linearize` gives a state-space model of the shifted states
+/// x̃ = x − M₁ y whose response is the transmissibility
+/// (k + jcω)/(k − mω² + jcω), here with k = 100, c = 2, m = 1 from r = 0.1
+/// to 10 (dropping der(y) made it k/(k − mω² + jcω), 55 % low at r = 10
+/// with ζ = 0.1); the acceleration, which
+/// depends on der(y) itself, has no state-space form (exit 1, with why),
+/// and `freqresp` gives its response −ω² X/Y.
+#[test]
+fn base_excitation_linearizes_with_the_input_derivative() {
+    let dir = std::env::temp_dir().join(format!("vibc-base-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let file = dir.join("base.vib");
+    std::fs::write(&file, "model Base\n  import Translational.*;\n  Position base;\n  SpringDamper mount(c = 100, d = 2);\n  Mass mass(m = 1, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Blocks.SineSource road(amplitude = 0.01, f = 1);\nequation\n  connect(road.y, base.s_ref);\n  connect(base.flange, mount.flange_a);\n  connect(mount.flange_b, mass.flange_a);\nend Base;\n").unwrap();
+    let path = file.to_str().unwrap();
+    let (code, out, err) = vibc(&["linearize", path, "--input", "base.s_ref", "--output", "mass.s", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let matrix = |m: &serde_json::Value| -> Vec<Vec<f64>> { serde_json::from_value(m.clone()).expect("a matrix") };
+    let (a, b, c, d) = (matrix(&v["A"]), matrix(&v["B"]), matrix(&v["C"]), matrix(&v["D"]));
+    assert_eq!(matrix(&v["shift"][0]), [[0.0], [2.0]], "M₁ = [0, c/m]");
+    // G(jω) = C (jωI − A)⁻¹ B + D, by hand for 2 × 2.
+    let (k, cd, m) = (100.0f64, 2.0f64, 1.0f64);
+    for r in [0.1f64, 1.0, 3.0, 10.0] {
+        let w = r * (k / m).sqrt();
+        // (jωI − A) x = B, a complex 2 × 2 solve by Cramer's rule ((re, im) pairs).
+        let (m00, m01, m10, m11) = ((-a[0][0], w), (-a[0][1], 0.0), (-a[1][0], 0.0), (-a[1][1], w));
+        let mul = |x: (f64, f64), y: (f64, f64)| (x.0 * y.0 - x.1 * y.1, x.0 * y.1 + x.1 * y.0);
+        let sub = |x: (f64, f64), y: (f64, f64)| (x.0 - y.0, x.1 - y.1);
+        let div = |x: (f64, f64), y: (f64, f64)| {
+            let n = y.0 * y.0 + y.1 * y.1;
+            ((x.0 * y.0 + x.1 * y.1) / n, (x.1 * y.0 - x.0 * y.1) / n)
+        };
+        let det = sub(mul(m00, m11), mul(m01, m10));
+        let x0 = div(sub(mul(m11, (b[0][0], 0.0)), mul(m01, (b[1][0], 0.0))), det);
+        let x1 = div(sub(mul(m00, (b[1][0], 0.0)), mul(m10, (b[0][0], 0.0))), det);
+        let g = (c[0][0] * x0.0 + c[0][1] * x1.0 + d[0][0], c[0][0] * x0.1 + c[0][1] * x1.1);
+        let exact = div((k, cd * w), (k - m * w * w, cd * w));
+        let size = (exact.0 * exact.0 + exact.1 * exact.1).sqrt();
+        assert!(((g.0 - exact.0).powi(2) + (g.1 - exact.1).powi(2)).sqrt() < 1e-9 * size, "r = {r}: {g:?} against {exact:?}");
+    }
+    let (code, _, err) = vibc(&["linearize", path, "--input", "base.s_ref", "--output", "mass.a"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("`mass.a` depends directly on the 1st derivative of the input `base.s_ref`") && err.contains("no state-space form"), "{err}");
+    let (code, out, err) = vibc(&["freqresp", path, "--input", "base.s_ref", "--output", "mass.a", "--from", "30", "--to", "30.000001", "--points", "2", "--linear", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let w = 30.0f64;
+    let exact = w * w * ((k * k + (cd * w).powi(2)) / ((k - m * w * w).powi(2) + (cd * w).powi(2))).sqrt();
+    assert!((v["magnitude"][0].as_f64().unwrap() - exact).abs() < 1e-9 * exact, "{} against {exact}", v["magnitude"][0]);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// `vibc sweep` over the drive frequency of the seed's Example 1: the
 /// steady-state amplitude against the closed form
 /// X = F0/√((k − mω²)² + (cω)²), derived here (x = X cos(ωt − θ) in

@@ -99,6 +99,10 @@ pub struct Linear {
     /// What the operating point hides (W0501: a driver that varies with
     /// time was frozen), for the caller to show.
     pub warnings: Vec<Warning>,
+    /// Whether the matrices depend on the operating point (a nonlinear
+    /// model): a linear model's are the same about any point, so a frozen
+    /// drive only moves the point (no W0501).
+    pub depends_on_point: bool,
     /// For each state, the state it is the derivative of (`v` of `s` when
     /// `der(s) = v`), so that mode shapes can show positions only.
     pub velocity_of: Vec<Option<usize>>,
@@ -378,11 +382,15 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
     grow(&mut b_k, 0, da, nb);
     grow(&mut d_k, 0, ny, nb);
     let mut c = Mat::<f64>::zeros(ny, da);
+    // Whether the matrices depend on where they are taken (a nonlinear
+    // model): only then can a frozen input change them.
+    let mut depends_on_point = lin.f_w.iter().chain(&lin.f_x).map(|e| e.2).chain(lin.f_u.iter().map(|e| e.3)).any(|e| !constant_at_every_point(model, &sys.pool, e));
     for (o, name) in outputs.iter().enumerate() {
         let e = output_expr(&mut sys, name)?;
         let (mut g_cols, mut g_u) = (Vec::new(), vec![Vec::new(); nu]);
         for s in sys.pool.symbols(e) {
             let de = sys.pool.diff(e, s);
+            depends_on_point |= !constant_at_every_point(model, &sys.pool, de);
             let g = eval(&sys.pool, de);
             let row = match lin.place(s) {
                 Some(Place::State(i)) => {
@@ -452,6 +460,7 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
         start,
         held: Vec::new(),
         warnings: Vec::new(),
+        depends_on_point,
         velocity_of,
         pencil,
     };
@@ -469,11 +478,11 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
             let varies = uncut.as_mut().is_some_and(|s| varies(model, s, &v.name));
             HeldBy::Driver { driver: drivers[k].clone().unwrap_or_else(|| "its connection".into()), varies }
         };
-        if let HeldBy::Driver { driver, varies: true } = &by {
-            let when = if at == OperatingPoint::Steady { format!("at its value at t = {time}, {value}, for the equilibrium") } else { format!("at its value at t = {time}, {value}") };
+        if let (HeldBy::Driver { driver, varies: true }, true) = (&by, depends_on_point) {
+            let what = if at == OperatingPoint::Steady { "and the equilibrium and the linearization about it depend on it" } else { "and the linearization depends on it (the model is nonlinear)" };
             out.warnings.push(Warning {
                 code: "W0501",
-                message: format!("the input `{}` is driven by `{driver}`, which varies with time: the linearization holds it constant {when}", v.name),
+                message: format!("the input `{}` is driven by `{driver}`, which varies with time: it is held at its value at t = {time}, {value}, {what}", v.name),
                 hint: format!("choose the value with `--input-value {}=V` (0 for the undriven model)", v.name),
             });
         }
@@ -490,14 +499,23 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
             continue;
         }
         let value = eval(&sys.pool, e);
-        out.warnings.push(Warning {
-            code: "W0501",
-            message: format!("`{}` is driven by `{driver}`, which varies with time: the linearization freezes it at its value at t = {time}, {value}", v.name),
-            hint: format!("choose its value with `--input-value {}=V` (0 for the undriven model)", v.name),
-        });
+        if depends_on_point {
+            let what = if at == OperatingPoint::Steady { "and the equilibrium and the linearization about it depend on it" } else { "and the linearization depends on it (the model is nonlinear)" };
+            out.warnings.push(Warning {
+                code: "W0501",
+                message: format!("`{}` is driven by `{driver}`, which varies with time: it is frozen at its value at t = {time}, {value}, {what}", v.name),
+                hint: format!("choose its value with `--input-value {}=V` (0 for the undriven model)", v.name),
+            });
+        }
         out.held.push(Held { name: v.name.clone(), value, by: HeldBy::Driver { driver, varies: true }, analysed: false });
     }
     Ok(out)
+}
+
+/// Whether `e` is the same at every operating point: no time, no
+/// variable, only parameters and constants.
+fn constant_at_every_point(model: &FlatModel, pool: &vib_compiler::symbolic::ExprPool, e: ExprId) -> bool {
+    !pool.contains_time(e) && pool.symbols(e).iter().all(|s| matches!(model.variables.get(s.var.0 as usize).map(|v| v.variability), Some(Variability::Parameter | Variability::Constant)))
 }
 
 /// Whether the variable `name` of the (uncut) reduced system changes
@@ -1602,6 +1620,14 @@ mod tests {
         assert_eq!(inside.held.len(), 1);
         assert!((inside.held[0].value - 10.0).abs() < 1e-9 && !inside.held[0].analysed, "{:?}", inside.held);
         assert!(inside.warnings.iter().any(|w| w.code == "W0501" && w.message.contains("moment.tau")), "{:?}", inside.warnings);
+        // Example 1 is linear: its frozen drive (100 cos ωt, 100 at t = 0)
+        // is shown but changes nothing, so no warning.
+        let e1 = example1();
+        let lin = linearize(&e1.model, &["force.f".into()], &["mass.s".into()], OperatingPoint::Steady, &e1.experiment()).expect("linearizes");
+        assert!(!lin.depends_on_point && lin.warnings.is_empty(), "{:?}", lin.warnings);
+        assert_eq!(lin.held[0].by, HeldBy::Driver { driver: "source.y".into(), varies: true });
+        assert!((lin.held[0].value - 100.0).abs() < 1e-9 && (lin.point[0] - 0.1).abs() < 1e-12, "F/k = 0.1 m: {:?} {:?}", lin.held, lin.point);
+        assert!(frozen.depends_on_point);
         // A parameter is not an input value; a value must be finite.
         let bad = Options { input_values: vec![("k".into(), 1.0)], ..Options::default() };
         assert!(linearize_with(&c.model, &[], &[], OperatingPoint::Start, &exp, &bad).unwrap_err().contains("is a parameter"));

@@ -140,7 +140,7 @@ fn factor_near(mut lu: PencilLu, lin: &Linear, near: f64, scale: f64) -> Result<
     // elastic ω came out 3e-8 off).
     let delta = 1e-2 * scale.max(near);
     let candidates = [c64::new(0.0, near), c64::new(-delta, near), c64::new(delta, near + delta)];
-    let mut size_at = |lu: &mut PencilLu, sigma: c64| -> Option<f64> {
+    let size_at = |lu: &mut PencilLu, sigma: c64| -> Option<f64> {
         let ones = vec![c64::new(1.0, 0.0); lu.size()];
         let mut probe = vec![c64::new(0.0, 0.0); lu.size()];
         (lu.factor_at(&lin.pencil, sigma) && lu.solve(&ones, &mut probe)).then(|| norm(&probe)).filter(|x| x.is_finite())
@@ -152,7 +152,7 @@ fn factor_near(mut lu: PencilLu, lin: &Linear, near: f64, scale: f64) -> Result<
             size_at(&mut lu, candidates[0]);
             Ok((candidates[0], lu))
         }
-        (Some(a), None) if a.is_finite() => {
+        (Some(_), None) => {
             size_at(&mut lu, candidates[0]);
             Ok((candidates[0], lu))
         }
