@@ -70,6 +70,15 @@ int vib_model_get_start(const VibModel *model, const char *name, double *value);
 int vib_model_modes(VibModel *model, size_t count, double *omega_n, double *zeta, size_t *found);
 int vib_model_freqresp(VibModel *model, const char *input, const char *output, size_t n,
                        const double *omegas, double *re, double *im);
+/* The operating point both linearize about (input NULL for modes, the
+ * input's name for freqresp), as JSON (free with vib_string_free):
+ * {"at", "time", "inputs": [{"name", "value", "source", "driver",
+ * "frozen", "analysed"}], "states", "moved", "warnings": [{"code",
+ * "message", "hint"}]}. A cut input is held at its driver's value at the
+ * start time; a driver that varies with time is frozen there ("frozen"),
+ * with a W0501 warning when that changes the result (a nonlinear model).
+ * NULL on error. */
+char *vib_model_operating_point(VibModel *model, const char *input);
 
 /* Simulates from t0 to t1 with output every dt (rtol: relative tolerance,
  * 0 for the model's). NULL on failure; vib_last_error says why. */

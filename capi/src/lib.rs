@@ -414,6 +414,31 @@ pub unsafe extern "C" fn vib_model_freqresp(model: *mut VibModel, input: *const 
     })
 }
 
+/// The operating point that `vib_model_modes` (`input` NULL) or
+/// `vib_model_freqresp` (`input` its input) linearizes about, as JSON
+/// (free with `vib_string_free`): `{"at", "time", "inputs": [{"name",
+/// "value", "source", "driver", "frozen", "analysed"}], "states",
+/// "moved", "warnings": [{"code", "message", "hint"}]}`. It is the model's
+/// initial point; a cut input is held at its driver's value at the start
+/// time, and a driver that varies with time is frozen there (`frozen`),
+/// with a W0501 warning when that changes the result (a nonlinear model).
+/// NULL on error.
+#[no_mangle]
+pub extern "C" fn vib_model_operating_point(model: *mut VibModel, input: *const c_char) -> *mut c_char {
+    guard(std::ptr::null_mut(), || {
+        let m = model_mut(model)?;
+        let inputs: Vec<String> = if input.is_null() { Vec::new() } else { vec![text(input, "the input name")?.to_string()] };
+        let exp = m.analysis_experiment();
+        let lin = vib_runtime::linear::linearize_sparse(&m.compiled.model, &inputs, &[], vib_runtime::linear::OperatingPoint::Start, &exp)?;
+        let s = CString::new(lin.operating_point_json().to_string()).map_err(|_| "the JSON contains a NUL byte".to_string())?;
+        let p = s.into_raw();
+        if let Ok(mut live) = LIVE.lock() {
+            live.get_or_insert_with(HashSet::new).insert(p as usize);
+        }
+        Ok(p)
+    })
+}
+
 /// Simulates from `t0` to `t1` with output every `dt`. NULL on failure.
 #[no_mangle]
 pub extern "C" fn vib_simulate(model: *mut VibModel, t0: f64, t1: f64, dt: f64, rtol: f64) -> *mut VibResults {
@@ -738,6 +763,43 @@ mod tests {
         assert_eq!(unsafe { vib_model_freqresp(model, c"mass.s".as_ptr(), c"mass.s".as_ptr(), 4, omegas.as_ptr(), re.as_mut_ptr(), im.as_mut_ptr()) }, VIB_ERROR);
         assert!(unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().contains("neither an input nor a parameter"));
         assert_eq!(unsafe { vib_model_modes(model, 3, std::ptr::null_mut(), z.as_mut_ptr(), &mut found) }, VIB_ERROR, "a NULL array");
+        vib_model_free(model);
+    }
+
+    /// The operating point of the analyses, as JSON: the seed's pendulum
+    /// is driven by 10·cos(4πt), so at its initial point the cut moment is
+    /// held at 10 N·m, frozen, and the model is nonlinear: W0501. Example 1
+    /// is linear: its drive (100 cos ωt) is frozen at 100 but changes
+    /// nothing, so no warning.
+    #[test]
+    fn the_analyses_report_their_operating_point() {
+        let src = CString::new(include_str!("../../examples/spring_pendulum.vib")).unwrap();
+        let model = vib_model_compile(src.as_ptr(), std::ptr::null());
+        for input in [c"moment.tau".as_ptr(), std::ptr::null()] {
+            let p = vib_model_operating_point(model, input);
+            assert!(!p.is_null(), "{}", unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy());
+            // SAFETY: a NUL-terminated string from the library.
+            let v: serde_json::Value = serde_json::from_str(&unsafe { CStr::from_ptr(p) }.to_string_lossy()).expect("JSON");
+            vib_string_free(p);
+            assert_eq!((v["at"].as_str(), v["time"].as_f64()), (Some("start"), Some(0.0)), "{v}");
+            let held = &v["inputs"][0];
+            assert_eq!((held["name"].as_str(), held["frozen"].as_bool(), held["analysed"].as_bool()), (Some("moment.tau"), Some(true), Some(!input.is_null())), "{v}");
+            assert!((held["value"].as_f64().unwrap() - 10.0).abs() < 1e-9, "{v}");
+            assert_eq!(v["warnings"][0]["code"], "W0501", "{v}");
+            assert_eq!(v["states"]["revolute.phi"], 0.175);
+        }
+        vib_model_free(model);
+        let src = CString::new(include_str!("../../examples/spring_mass_damper.vib")).unwrap();
+        let model = vib_model_compile(src.as_ptr(), std::ptr::null());
+        let p = vib_model_operating_point(model, c"force.f".as_ptr());
+        // SAFETY: as above.
+        let v: serde_json::Value = serde_json::from_str(&unsafe { CStr::from_ptr(p) }.to_string_lossy()).expect("JSON");
+        vib_string_free(p);
+        assert!((v["inputs"][0]["value"].as_f64().unwrap() - 100.0).abs() < 1e-9 && v["inputs"][0]["frozen"] == true, "{v}");
+        assert_eq!(v["warnings"], serde_json::json!([]));
+        assert!(vib_model_operating_point(model, c"mass.q".as_ptr()).is_null());
+        assert!(unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().contains("the model has no variable `mass.q`"));
+        assert!(vib_model_operating_point(std::ptr::null_mut(), std::ptr::null()).is_null());
         vib_model_free(model);
     }
 }
