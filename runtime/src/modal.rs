@@ -251,10 +251,10 @@ fn krylov_schur(op: &mut Operator, want: usize, m: usize) -> (Vec<(c64, Vec<c64>
         let Some((q, s)) = sorted_schur(&h.view((0, 0), (k, k)).into_owned()) else { return (Vec::new(), stats) };
         // The residual row in the Schur basis.
         let b: Vec<c64> = if invariant { vec![c64::new(0.0, 0.0); k] } else { (0..k).map(|j| (0..k).map(|i| h[(k, i)] * q[(i, j)]).sum()).collect() };
-        // The wanted block, not cutting between eigenvalues of one modulus
-        // (a conjugate pair when σ is real).
+        // The wanted block, not cutting a conjugate pair in half (T is real
+        // when σ is: its eigenvalues come in pairs of one modulus).
         let mut wanted = want.min(k);
-        while wanted < k && s[(wanted, wanted)].norm() >= (1.0 - 1e-6) * s[(wanted - 1, wanted - 1)].norm() {
+        if wanted < k && (s[(wanted, wanted)] - s[(wanted - 1, wanted - 1)].conj()).norm() <= 1e-6 * s[(wanted - 1, wanted - 1)].norm() {
             wanted += 1;
         }
         let smallest = s[(wanted - 1, wanted - 1)].norm();
