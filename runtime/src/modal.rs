@@ -405,8 +405,8 @@ mod tests {
     /// (the spectrum 100× higher, the damping ratios 100× smaller) take
     /// the same solves and restarts within 1.5× (the solver before
     /// Krylov–Schur on the states grew its basis to its cap of 500 vectors
-    /// at k = 1e7 without converging, against 100 at k = 1e3), with a
-    /// bounded basis, and both give the closed form
+    /// at k = 1e7, 501 solves against 101 at k = 1e3), with a bounded
+    /// basis, and both give the closed form
     /// ω_j = 2√k sin((2j − 1)π/(2(2N + 1))), ζ_j = d ω_j/(2k).
     #[test]
     fn the_work_does_not_depend_on_the_stiffness_scale() {
