@@ -1,5 +1,8 @@
 //! `vibc linearize`, `vibc modes`, `vibc freqresp`: the vibration analyses
-//! of `vib_runtime::linear`, with text, JSON, CSV and plots.
+//! of `vib_runtime::linear`, with text, JSON, CSV and plots. Every one
+//! prints its operating point (text and JSON) and the linearization's
+//! warnings (W0501) on standard error; `--input-value U=V` holds a cut
+//! input at V.
 
 use crate::{compile_for_run, render, ExperimentArgs, Input};
 use plotters::coord::Shift;
