@@ -1107,7 +1107,7 @@ mod tests {
         assert_eq!(fmi2EnterInitializationMode(me), OK);
         assert_eq!(fmi2ExitInitializationMode(me), OK);
         let mut nominal = 0.0;
-        assert_eq!(unsafe { fmi2GetNominalsOfContinuousStates(me, &mut nominal, 1) }, OK);
+        assert_eq!(fmi2GetNominalsOfContinuousStates(me, &mut nominal, 1), OK);
         assert_eq!(nominal, 1e-3);
         fmi2FreeInstance(me);
     }
