@@ -127,6 +127,108 @@ pub fn maximum_matching(inc: &Incidence) -> Matching {
     }
 }
 
+/// A maximum matching that grows one equation at a time.
+///
+/// Adding an equation to a graph whose matching is maximum enlarges the
+/// maximum by one exactly when an augmenting path starts at the new
+/// equation (Berge: any other augmenting path would have augmented the
+/// old matching), so one search from it decides whether the equation is
+/// independent of the others — no new matching of the whole graph.
+///
+/// A search that fails leaves a closed alternating tree: every unknown in
+/// it is matched to an equation in it, and those equations contain no
+/// unknown outside it. Adding equations never opens such a tree (a later
+/// augmenting path cannot enter it and leave), so its unknowns are
+/// marked dead and no later search walks them again. Each search visits
+/// an unknown at most once; failed work is never repeated.
+#[derive(Clone, Debug)]
+pub struct GrowingMatching {
+    eq_vars: Vec<Vec<u32>>,
+    matching: Matching,
+    size: usize,
+    dead: Vec<bool>,
+    /// `seen[v] == stamp`: visited by the current search.
+    seen: Vec<u32>,
+    stamp: u32,
+    /// Unknowns visited by the augmenting-path searches so far (the work
+    /// they did, for the tests that check it stays linear).
+    pub visits: u64,
+}
+
+impl GrowingMatching {
+    /// Starts from `matching`, which must be a maximum matching of `inc`.
+    pub fn new(inc: Incidence, matching: Matching) -> GrowingMatching {
+        let size = matching.size();
+        let n = inc.n_vars;
+        GrowingMatching { eq_vars: inc.eq_vars, matching, size, dead: vec![false; n], seen: vec![0; n], stamp: 0, visits: 0 }
+    }
+
+    pub fn size(&self) -> usize {
+        self.size
+    }
+
+    /// Adds the equation containing `vars` if that enlarges the maximum
+    /// matching (the matching is augmented along the path found), and
+    /// returns whether it did; otherwise nothing changes.
+    pub fn try_add(&mut self, vars: Vec<u32>) -> bool {
+        let e = self.eq_vars.len() as u32;
+        self.eq_vars.push(vars);
+        self.matching.eq_to_var.push(None);
+        if self.augment_from(e) {
+            self.size += 1;
+            true
+        } else {
+            self.eq_vars.pop();
+            self.matching.eq_to_var.pop();
+            false
+        }
+    }
+
+    /// A depth-first search for an augmenting path from the free equation
+    /// `e0`, iterative (`stack` holds each equation on the path and how many
+    /// of its unknowns it has tried).
+    fn augment_from(&mut self, e0: u32) -> bool {
+        self.stamp = self.stamp.wrapping_add(1);
+        if self.stamp == 0 {
+            self.seen.iter_mut().for_each(|s| *s = 0);
+            self.stamp = 1;
+        }
+        let mut stack: Vec<(u32, usize)> = vec![(e0, 0)];
+        let mut visited: Vec<u32> = Vec::new();
+        while let Some((e, tried)) = stack.last_mut() {
+            let row = &self.eq_vars[*e as usize];
+            let Some(&v) = row.get(*tried) else {
+                stack.pop();
+                continue;
+            };
+            *tried += 1;
+            let vu = v as usize;
+            if self.dead[vu] || self.seen[vu] == self.stamp {
+                continue;
+            }
+            self.seen[vu] = self.stamp;
+            self.visits += 1;
+            visited.push(v);
+            match self.matching.var_to_eq[vu] {
+                Some(e2) => stack.push((e2, 0)),
+                None => {
+                    // Every equation on the path takes the unknown it tried last.
+                    for &(ek, tried_k) in &stack {
+                        let vk = self.eq_vars[ek as usize][tried_k - 1];
+                        self.matching.eq_to_var[ek as usize] = Some(vk);
+                        self.matching.var_to_eq[vk as usize] = Some(ek);
+                    }
+                    return true;
+                }
+            }
+        }
+        for v in visited {
+            self.dead[v as usize] = true;
+        }
+        false
+    }
+}
+
 /// Unknowns and equations reachable from unmatched unknowns by alternating
 /// paths: the structurally under-determined part. Any of these unknowns
 /// could be the one left without an equation.
@@ -225,6 +327,37 @@ mod tests {
                 if let Some(v) = v {
                     prop_assert!(inc.eq_vars[e].contains(v), "matched along a non-edge");
                     prop_assert_eq!(m.var_to_eq[*v as usize], Some(e as u32));
+                }
+            }
+        }
+    }
+
+    proptest! {
+        /// Equations added one at a time to a maximum matching are accepted
+        /// exactly when they enlarge the maximum matching of everything
+        /// accepted so far (checked by exhaustive search), and the matching
+        /// stays consistent.
+        #[test]
+        fn growing_matching_accepts_exactly_the_independent_equations(inc in graph(), extra in proptest::collection::vec(proptest::collection::btree_set(0..6u32, 0..3), 0..6)) {
+            let m = maximum_matching(&inc);
+            let mut growing = GrowingMatching::new(inc.clone(), m);
+            let mut accepted = inc.clone();
+            for row in extra {
+                let row: Vec<u32> = row.into_iter().filter(|v| (*v as usize) < inc.n_vars).collect();
+                let mut with = accepted.clone();
+                with.eq_vars.push(row.clone());
+                let independent = brute_force(&with) > brute_force(&accepted);
+                prop_assert_eq!(growing.try_add(row), independent);
+                if independent {
+                    accepted = with;
+                }
+                prop_assert_eq!(growing.size(), brute_force(&accepted));
+            }
+            let matched = &growing.matching;
+            for (e, v) in matched.eq_to_var.iter().enumerate() {
+                if let Some(v) = v {
+                    prop_assert!(accepted.eq_vars[e].contains(v), "matched along a non-edge");
+                    prop_assert_eq!(matched.var_to_eq[*v as usize], Some(e as u32));
                 }
             }
         }

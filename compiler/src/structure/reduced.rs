@@ -11,7 +11,7 @@
 use super::blt::{self, Block};
 use super::dae::{Alias, Dae};
 use super::dummy::select_states;
-use super::matching::{maximum_matching, overdetermined, Incidence};
+use super::matching::{maximum_matching, overdetermined, GrowingMatching, Incidence};
 use super::pantelides::reduce;
 use crate::diagnostic::{Diagnostic, Span};
 use crate::flatten::flat::{fmt_num, FlatModel, Origin, VarId, Variability};
@@ -76,6 +76,18 @@ pub struct Initialization {
     /// States given `x = start` because the model left them free (as
     /// OpenModelica does; reported as a warning).
     pub added_start: Vec<Sym>,
+    /// What building it cost (not saved with a compiled model).
+    #[serde(skip)]
+    pub stats: InitializationStats,
+}
+
+/// The work of building the initialization system, for tests that check
+/// it grows linearly with the model.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct InitializationStats {
+    /// Unknowns visited by the augmenting-path searches that decide which
+    /// free states get `x = start` (`matching::GrowingMatching::visits`).
+    pub augmenting_path_visits: u64,
 }
 
 #[derive(Clone, Serialize, Deserialize)]
@@ -452,41 +464,137 @@ fn initialization(
         }
         return Err(d.hint("fix fewer variables, or make their start values agree: their values follow from the others").at(model_span(model), "in this model"));
     }
-    // Under-determined: fix free states at their start values.
+    // Under-determined: fix free states at their start values, in state
+    // order, each one that the others leave free. Whether `x = start` is
+    // independent of the conditions so far is one augmenting-path search
+    // from it in the current matching (see `GrowingMatching`).
     let mut added = Vec::new();
-    if m.size() < unknowns.len() {
-        for s in states {
-            if m.size() == unknowns.len() {
-                break;
-            }
-            let Some(&k) = index.get(s) else { continue };
-            let v = model.var(s.var);
+    let mut growing = GrowingMatching::new(Incidence { n_vars: unknowns.len(), eq_vars: rows }, m);
+    for s in states {
+        if growing.size() == unknowns.len() {
+            break;
+        }
+        let Some(&k) = index.get(s) else { continue };
+        if growing.try_add(vec![k as u32]) {
             let start = match s.order {
                 0 => pool.start_of(s.var),
                 _ => pool.constant(0.0),
             };
             let x = pool.sym(*s);
             let residual = pool.sub(x, start);
-            rows.push(vec![k as u32]);
-            let trial = maximum_matching(&Incidence { n_vars: unknowns.len(), eq_vars: rows.clone() });
-            if trial.size() > m.size() {
-                m = trial;
-                equations.push((residual, Origin { kind: crate::flatten::flat::OriginKind::Binding { variable: s.var }, span: v.user_span }));
-                added.push(*s);
-            } else {
-                rows.pop();
-            }
-        }
-        if !added.is_empty() {
-            let names: Vec<String> = added.iter().map(|s| format!("`{}`", model.var(s.var).name)).collect();
-            diags.push(
-                Diagnostic::warning("W0401", format!("initial values of {} are not fixed; using their start values", names.join(", ")))
-                    .at(model.var(added[0].var).user_span, "no `fixed = true` here")
-                    .hint("give these states `fixed = true` (or initial equations) to make the choice explicit"),
-            );
+            equations.push((residual, Origin { kind: crate::flatten::flat::OriginKind::Binding { variable: s.var }, span: model.var(s.var).user_span }));
+            added.push(*s);
         }
     }
-    Ok(Initialization { unknowns, equations, added_start: added })
+    if !added.is_empty() {
+        diags.push(free_states_warning(model, &added));
+    }
+    let stats = InitializationStats { augmenting_path_visits: growing.visits };
+    Ok(Initialization { unknowns, equations, added_start: added, stats })
+}
+
+/// W0401 for the states given `x = start`. A few names are listed in
+/// full; a long list is cut after the first few and summarized, in a note,
+/// by component array (`m[1..1000].s`), so the warning stays readable for
+/// a 1,000-mass chain.
+fn free_states_warning(model: &FlatModel, added: &[Sym]) -> Diagnostic {
+    const LISTED: usize = 6;
+    let names: Vec<&str> = added.iter().map(|s| model.var(s.var).name.as_str()).collect();
+    let quoted = |names: &[&str]| names.iter().map(|n| format!("`{n}`")).collect::<Vec<_>>().join(", ");
+    let d = if names.len() <= LISTED + 2 {
+        Diagnostic::warning("W0401", format!("initial values of {} are not fixed; using their start values", quoted(&names)))
+    } else {
+        let more = names.len() - LISTED;
+        Diagnostic::warning(
+            "W0401",
+            format!("initial values of {} states are not fixed; using their start values: {} and {} more", thousands(names.len()), quoted(&names[..LISTED]), thousands(more)),
+        )
+        .note(format!("the states without fixed starts: {}", summarize_names(&names)))
+    };
+    d.at(model.var(added[0].var).user_span, "no `fixed = true` here").hint("give these states `fixed = true` (or initial equations) to make the choice explicit")
+}
+
+/// `1994` → `1,994`.
+fn thousands(n: usize) -> String {
+    let digits = n.to_string();
+    let mut out = String::new();
+    for (k, c) in digits.chars().enumerate() {
+        if k > 0 && (digits.len() - k) % 3 == 0 {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
+/// Names grouped by component array, in order of first appearance: the
+/// names that differ only in their first subscript (`m[3].s`, `m[4].s`)
+/// become one group with the subscripts as ranges (`m[1..1000].s`,
+/// `osc[1, 3..5].v`); other names stand alone. At most 12 groups are
+/// listed, then how many more.
+pub(crate) fn summarize_names(names: &[&str]) -> String {
+    const GROUPS: usize = 12;
+    let mut groups: Vec<(String, String, Vec<u64>)> = Vec::new();
+    let mut singles: Vec<&str> = Vec::new();
+    let mut order: Vec<(bool, usize)> = Vec::new();
+    for name in names {
+        match first_subscript(name) {
+            Some((head, index, tail)) => match groups.iter().position(|(h, t, _)| h == head && t == tail) {
+                Some(g) => groups[g].2.push(index),
+                None => {
+                    order.push((true, groups.len()));
+                    groups.push((head.to_string(), tail.to_string(), vec![index]));
+                }
+            },
+            None => {
+                order.push((false, singles.len()));
+                singles.push(name);
+            }
+        }
+    }
+    let text: Vec<String> = order
+        .iter()
+        .map(|(is_group, k)| {
+            if *is_group {
+                let (head, tail, indices) = &groups[*k];
+                format!("`{head}[{}]{tail}`", ranges(indices))
+            } else {
+                format!("`{}`", singles[*k])
+            }
+        })
+        .collect();
+    if text.len() <= GROUPS {
+        text.join(", ")
+    } else {
+        format!("{} and {} more", text[..GROUPS].join(", "), thousands(text.len() - GROUPS))
+    }
+}
+
+/// `m[12].s` → (`m`, 12, `.s`): the first subscript when it is a single
+/// integer.
+fn first_subscript(name: &str) -> Option<(&str, u64, &str)> {
+    let open = name.find('[')?;
+    let close = open + name[open..].find(']')?;
+    let index = name[open + 1..close].parse().ok()?;
+    Some((&name[..open], index, &name[close + 1..]))
+}
+
+/// Sorted, deduplicated indices as runs: `1..1000`, `1, 3..5`.
+fn ranges(indices: &[u64]) -> String {
+    let mut sorted = indices.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    let mut runs: Vec<String> = Vec::new();
+    let mut k = 0;
+    while k < sorted.len() {
+        let mut end = k;
+        while end + 1 < sorted.len() && sorted[end + 1] == sorted[end] + 1 {
+            end += 1;
+        }
+        runs.push(if end == k { sorted[k].to_string() } else { format!("{}..{}", sorted[k], sorted[end]) });
+        k = end + 1;
+    }
+    runs.join(", ")
 }
 
 fn model_span(model: &FlatModel) -> Span {

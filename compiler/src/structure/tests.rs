@@ -374,6 +374,59 @@ fn conflicting_fixed_starts_are_named() {
     assert!(note.contains("`x`") && note.contains("`y`"), "{note}");
 }
 
+/// The mass chain of the benchmark (`examples/mass_chain.vib`) with `n`
+/// masses and no `fixed` starts, compiled with the stdlib.
+fn free_chain(n: usize) -> (FlatModel, super::reduced::ReducedSystem, Vec<crate::Diagnostic>) {
+    let src = include_str!("../../../examples/mass_chain.vib");
+    let src = src.replace("each s(start = 0, fixed = true), each v(start = 0, fixed = true)", "each s(start = 0), each v(start = 0)");
+    assert!(!src.contains("fixed = true"));
+    let c = compile_bytes("chain.vib", src.as_bytes(), &Options { overrides: vec![format!("N={n}")], ..Options::default() });
+    assert!(c.balanced, "{:?}", c.diagnostics.iter().map(|d| &d.message).collect::<Vec<_>>());
+    let m = c.model.expect("model");
+    let mut diags = Vec::new();
+    let r = super::reduced::reduce_model(&m, &mut diags).unwrap_or_else(|d| panic!("{}", d.message));
+    (m, r, diags)
+}
+
+/// Nothing fixes the chain's start: the system gives the 2N derivatives
+/// from the 2N states, so every state, in order, gets `x = start`, and
+/// the initialization is square. Deciding that costs a number of
+/// augmenting-path visits linear in N (2.2× the masses' work for 2× the
+/// masses; a new maximum matching per state grows as N²).
+#[test]
+fn free_states_of_a_long_chain_cost_linear_work() {
+    let mut visits = Vec::new();
+    for n in [1000, 2000] {
+        let (m, r, _) = free_chain(n);
+        let added: Vec<&str> = r.initialization.added_start.iter().map(|s| m.var(s.var).name.as_str()).collect();
+        let expected: Vec<String> = (1..=n).flat_map(|i| [format!("m[{i}].s"), format!("m[{i}].v")]).collect();
+        assert_eq!(added, expected);
+        assert_eq!(r.initialization.equations.len(), r.initialization.unknowns.len());
+        visits.push(r.initialization.stats.augmenting_path_visits);
+    }
+    assert!(visits[0] >= 2000, "at least one visit per free state: {visits:?}");
+    assert!(visits[1] as f64 <= 2.2 * visits[0] as f64, "augmenting-path visits at N = 1,000 and 2,000: {visits:?}");
+}
+
+/// W0401 on 2,000 free states: six names, how many more, and a note with
+/// the names grouped by component array.
+#[test]
+fn many_free_states_are_summarized() {
+    let (_, _, diags) = free_chain(1000);
+    assert_eq!(diags.len(), 1);
+    assert_eq!(diags[0].code, "W0401");
+    assert_eq!(
+        diags[0].message,
+        "initial values of 2,000 states are not fixed; using their start values: `m[1].s`, `m[1].v`, `m[2].s`, `m[2].v`, `m[3].s`, `m[3].v` and 1,994 more"
+    );
+    assert_eq!(diags[0].notes, ["the states without fixed starts: `m[1..1000].s`, `m[1..1000].v`"]);
+    let names = ["x", "osc[1].v", "osc[3].v", "osc[4].v", "osc[5].v", "e[2]", "e[3]", "a[1,2]"];
+    assert_eq!(super::reduced::summarize_names(&names), "`x`, `osc[1, 3..5].v`, `e[2..3]`, `a[1,2]`");
+    let many: Vec<String> = (0..20).map(|i| format!("v{i}")).collect();
+    let many: Vec<&str> = many.iter().map(|s| s.as_str()).collect();
+    assert!(super::reduced::summarize_names(&many).ends_with("`v11` and 8 more"), "{}", super::reduced::summarize_names(&many));
+}
+
 mod random_networks {
     use super::*;
     use proptest::prelude::*;
