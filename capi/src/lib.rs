@@ -4,12 +4,14 @@
 //! In: C calls with opaque handles and C strings. Out: status codes,
 //! handles, numbers, and a per-thread error message. This layer must not
 //! let a panic cross the FFI boundary (every entry point catches it), must
-//! not trust a pointer it did not hand out (live handles are registered;
-//! anything else is an error, not a dereference), and must not own any
-//! logic of its own beyond translating to `vib_runtime::Compiled`.
+//! not trust a pointer it did not hand out (handles are registered with
+//! their kind — model, session, results — and never reused; a handle of
+//! another kind, a freed or a foreign one is an error, not a dereference),
+//! and must not own any logic of its own beyond translating to
+//! `vib_runtime::Compiled`.
 
 use std::cell::RefCell;
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::ffi::{c_char, c_int, c_long, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Mutex;
@@ -47,26 +49,112 @@ thread_local! {
     static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
 }
 
-/// Addresses of the live handles of both kinds.
-static LIVE: Mutex<Option<HashSet<usize>>> = Mutex::new(None);
+/// What a handle stands for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    Model,
+    Session,
+    Results,
+}
 
-fn register<T>(b: Box<T>) -> *mut T {
-    let p = Box::into_raw(b);
-    if let Ok(mut live) = LIVE.lock() {
-        live.get_or_insert_with(HashSet::new).insert(p as usize);
+impl Kind {
+    fn name(self) -> &'static str {
+        match self {
+            Kind::Model => "model",
+            Kind::Session => "session",
+            Kind::Results => "results",
+        }
     }
-    p
 }
 
-fn is_live<T>(p: *const T) -> bool {
-    !p.is_null() && LIVE.lock().map(|l| l.as_ref().is_some_and(|s| s.contains(&(p as usize)))).unwrap_or(false)
+/// The types behind the opaque handles, each with its kind.
+trait Handle {
+    const KIND: Kind;
+}
+impl Handle for VibModel {
+    const KIND: Kind = Kind::Model;
+}
+impl Handle for VibSession {
+    const KIND: Kind = Kind::Session;
+}
+impl Handle for VibResults {
+    const KIND: Kind = Kind::Results;
 }
 
-fn unregister<T>(p: *mut T) -> Option<Box<T>> {
-    let removed = LIVE.lock().map(|mut l| l.as_mut().is_some_and(|s| s.remove(&(p as usize)))).unwrap_or(false);
-    // SAFETY: `p` was produced by `Box::into_raw` in `register` and is
-    // removed from the registry exactly once, here.
-    removed.then(|| unsafe { Box::from_raw(p) })
+/// Everything the library has handed out and not yet freed.
+///
+/// A handle is a number, never reused, that stands for one object of one
+/// kind: a handle of another kind, a freed handle (even once its memory
+/// holds a new object) or a made-up one is found out by the lookup, not
+/// dereferenced. Strings are the exception, because C reads them: they are
+/// handed out as their addresses, and registered as strings.
+#[derive(Default)]
+struct Registry {
+    /// Handle → its kind and the address of its object.
+    handles: HashMap<usize, (Kind, usize)>,
+    /// Addresses of the strings handed out.
+    strings: HashSet<usize>,
+    /// Handles handed out so far.
+    issued: usize,
+}
+
+static REGISTRY: Mutex<Option<Registry>> = Mutex::new(None);
+
+fn registry<R>(f: impl FnOnce(&mut Registry) -> R) -> R {
+    // A panic never happens while the lock is held, but a poisoned lock
+    // would still hold a consistent registry.
+    let mut guard = REGISTRY.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    f(guard.get_or_insert_with(Registry::default))
+}
+
+impl Registry {
+    /// Why `p` is not a live handle of kind `want`.
+    fn mismatch(&self, p: usize, want: Kind) -> String {
+        let want = want.name();
+        match self.handles.get(&p) {
+            Some((kind, _)) => format!("a {} handle was passed where a {want} handle is expected", kind.name()),
+            None if self.strings.contains(&p) => format!("a string returned by vibc was passed where a {want} handle is expected"),
+            None => format!("not a live {want} handle (freed, or not returned by vibc)"),
+        }
+    }
+}
+
+/// Hands out a new handle for `b`.
+fn register<T: Handle>(b: Box<T>) -> *mut T {
+    let address = Box::into_raw(b) as usize;
+    registry(|r| {
+        r.issued += 1;
+        // Multiples of 16, so that a handle looks like an aligned pointer
+        // to debuggers and never equals NULL.
+        let handle = r.issued * 16;
+        r.handles.insert(handle, (T::KIND, address));
+        handle as *mut T
+    })
+}
+
+/// The object behind a live handle of `T`'s kind.
+fn lookup<T: Handle>(p: *const T) -> Result<*mut T, String> {
+    if p.is_null() {
+        return Err(format!("the {} handle is NULL", T::KIND.name()));
+    }
+    registry(|r| match r.handles.get(&(p as usize)) {
+        Some((kind, address)) if *kind == T::KIND => Ok(*address as *mut T),
+        _ => Err(r.mismatch(p as usize, T::KIND)),
+    })
+}
+
+/// Takes a live handle of `T`'s kind out of the registry (NULL: nothing).
+fn unregister<T: Handle>(p: *mut T) -> Result<Option<Box<T>>, String> {
+    if p.is_null() {
+        return Ok(None);
+    }
+    let address = registry(|r| match r.handles.get(&(p as usize)) {
+        Some((kind, _)) if *kind == T::KIND => Ok(r.handles.remove(&(p as usize)).map(|(_, a)| a)),
+        _ => Err(r.mismatch(p as usize, T::KIND)),
+    })?;
+    // SAFETY: the address came from `Box::into_raw` in `register` for a `T`
+    // (the kind says so) and left the registry exactly once, here.
+    Ok(address.map(|a| unsafe { Box::from_raw(a as *mut T) }))
 }
 
 fn set_error(message: impl Into<String>) {
@@ -104,22 +192,18 @@ fn text<'a>(s: *const c_char, what: &str) -> Result<&'a str, String> {
 }
 
 fn model_ref<'a>(m: *const VibModel) -> Result<&'a VibModel, String> {
-    if !is_live(m) {
-        return Err(if m.is_null() { "the model handle is NULL".into() } else { "not a live model handle".into() });
-    }
-    // SAFETY: registered, so it points to a live VibModel we allocated.
-    Ok(unsafe { &*m })
+    // SAFETY: a live model handle: its object is a VibModel we allocated.
+    Ok(unsafe { &*lookup(m)? })
 }
 
 fn model_mut<'a>(m: *mut VibModel) -> Result<&'a mut VibModel, String> {
-    model_ref(m)?;
     // SAFETY: as above; the C API is not for concurrent use of one handle.
-    Ok(unsafe { &mut *m })
+    Ok(unsafe { &mut *lookup(m)? })
 }
 
-fn results_ref<'a>(r: *const VibResults) -> Option<&'a VibResults> {
-    // SAFETY: registered, so it points to live results we allocated.
-    is_live(r).then(|| unsafe { &*r })
+fn results_ref<'a>(r: *const VibResults) -> Result<&'a VibResults, String> {
+    // SAFETY: a live results handle: its object is VibResults we allocated.
+    Ok(unsafe { &*lookup(r)? })
 }
 
 fn wrap(compiled: Compiled) -> *mut VibModel {
@@ -161,9 +245,7 @@ pub extern "C" fn vib_model_to_json(model: *const VibModel) -> *mut c_char {
         let m = model_ref(model)?;
         let s = CString::new(m.compiled.to_json()).map_err(|_| "the JSON contains a NUL byte".to_string())?;
         let p = s.into_raw();
-        if let Ok(mut live) = LIVE.lock() {
-            live.get_or_insert_with(HashSet::new).insert(p as usize);
-        }
+        registry(|r| r.strings.insert(p as usize));
         Ok(p)
     })
 }
@@ -178,10 +260,15 @@ pub extern "C" fn vib_string_free(s: *mut c_char) {
         if s.is_null() {
             return Ok(());
         }
-        let removed = LIVE.lock().map(|mut l| l.as_mut().is_some_and(|set| set.remove(&(s as usize)))).unwrap_or(false);
-        if !removed {
-            return Err("not a string returned by vibc".into());
-        }
+        registry(|r| {
+            if r.strings.remove(&(s as usize)) {
+                return Ok(());
+            }
+            Err(match r.handles.get(&(s as usize)) {
+                Some((kind, _)) => format!("a {} handle was passed to vib_string_free", kind.name()),
+                None => "not a live string returned by vibc (freed, or not from vibc)".to_string(),
+            })
+        })?;
         // SAFETY: `s` came from `CString::into_raw` in `vib_model_to_json`
         // and was registered; it is released exactly once, here.
         drop(unsafe { CString::from_raw(s) });
@@ -193,9 +280,7 @@ pub extern "C" fn vib_string_free(s: *mut c_char) {
 #[no_mangle]
 pub extern "C" fn vib_model_free(model: *mut VibModel) {
     guard((), || {
-        if !model.is_null() && unregister(model).is_none() {
-            return Err("not a live model handle".into());
-        }
+        drop(unregister(model)?);
         Ok(())
     })
 }
@@ -444,11 +529,8 @@ pub extern "C" fn vib_session_start(model: *mut VibModel, t0: f64, t1: f64, rtol
 }
 
 fn session_mut<'a>(s: *mut VibSession) -> Result<&'a mut VibSession, String> {
-    if !is_live(s) {
-        return Err(if s.is_null() { "the session handle is NULL".into() } else { "not a live session handle".into() });
-    }
-    // SAFETY: registered, so it points to a live VibSession we allocated.
-    Ok(unsafe { &mut *s })
+    // SAFETY: a live session handle: its object is a VibSession we allocated.
+    Ok(unsafe { &mut *lookup(s)? })
 }
 
 /// Integrates to `t` (at most the stop time), handling events.
@@ -509,9 +591,7 @@ pub unsafe extern "C" fn vib_session_get(session: *mut VibSession, name: *const 
 #[no_mangle]
 pub extern "C" fn vib_session_free(session: *mut VibSession) {
     guard((), || {
-        if !session.is_null() && unregister(session).is_none() {
-            return Err("not a live session handle".into());
-        }
+        drop(unregister(session)?);
         Ok(())
     })
 }
@@ -520,9 +600,7 @@ pub extern "C" fn vib_session_free(session: *mut VibSession) {
 #[no_mangle]
 pub extern "C" fn vib_results_free(results: *mut VibResults) {
     guard((), || {
-        if !results.is_null() && unregister(results).is_none() {
-            return Err("not a live results handle".into());
-        }
+        drop(unregister(results)?);
         Ok(())
     })
 }
@@ -530,20 +608,20 @@ pub extern "C" fn vib_results_free(results: *mut VibResults) {
 /// The number of output points (0 for an invalid handle).
 #[no_mangle]
 pub extern "C" fn vib_results_rows(results: *const VibResults) -> usize {
-    guard(0, || results_ref(results).map(|r| r.results.times.len()).ok_or_else(|| "not a live results handle".into()))
+    guard(0, || results_ref(results).map(|r| r.results.times.len()))
 }
 
 /// The number of recorded variables (0 for an invalid handle).
 #[no_mangle]
 pub extern "C" fn vib_results_columns(results: *const VibResults) -> usize {
-    guard(0, || results_ref(results).map(|r| r.names.len()).ok_or_else(|| "not a live results handle".into()))
+    guard(0, || results_ref(results).map(|r| r.names.len()))
 }
 
 /// The name of a column (borrowed), or NULL.
 #[no_mangle]
 pub extern "C" fn vib_results_name(results: *const VibResults, column: usize) -> *const c_char {
     guard(std::ptr::null(), || {
-        let r = results_ref(results).ok_or("not a live results handle")?;
+        let r = results_ref(results)?;
         r.names.get(column).map(|n| n.as_ptr()).ok_or_else(|| format!("column {column} is out of range"))
     })
 }
@@ -552,7 +630,7 @@ pub extern "C" fn vib_results_name(results: *const VibResults, column: usize) ->
 #[no_mangle]
 pub extern "C" fn vib_results_time(results: *const VibResults, row: usize) -> f64 {
     guard(f64::NAN, || {
-        let r = results_ref(results).ok_or("not a live results handle")?;
+        let r = results_ref(results)?;
         r.results.times.get(row).copied().ok_or_else(|| format!("row {row} is out of range"))
     })
 }
@@ -561,7 +639,7 @@ pub extern "C" fn vib_results_time(results: *const VibResults, row: usize) -> f6
 #[no_mangle]
 pub extern "C" fn vib_results_value(results: *const VibResults, row: usize, column: usize) -> f64 {
     guard(f64::NAN, || {
-        let r = results_ref(results).ok_or("not a live results handle")?;
+        let r = results_ref(results)?;
         if row >= r.results.times.len() || column >= r.names.len() {
             return Err(format!("({row}, {column}) is out of range"));
         }
@@ -573,7 +651,7 @@ pub extern "C" fn vib_results_value(results: *const VibResults, row: usize, colu
 #[no_mangle]
 pub extern "C" fn vib_results_find(results: *const VibResults, name: *const c_char) -> c_long {
     guard(-1, || {
-        let r = results_ref(results).ok_or("not a live results handle")?;
+        let r = results_ref(results)?;
         let name = text(name, "the name")?;
         r.results.names.iter().position(|n| n == name).map(|k| k as c_long).ok_or_else(|| format!("no column `{name}`"))
     })
@@ -582,6 +660,7 @@ pub extern "C" fn vib_results_find(results: *const VibResults, name: *const c_ch
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::ffi::c_void;
 
     /// A session's input set through the C API: 1 N (its start value) until
     /// t = 1, 3 N after; y follows a 1 N step at 0 plus a 2 N step at 1
@@ -631,6 +710,114 @@ mod tests {
         Modes(usize),
         FreeSession,
         FreeResults,
+        ToJson,
+        FreeString,
+        /// A handle from one slot passed to an entry point of another kind.
+        Mixed(Slot, Api),
+    }
+
+    /// Where a handle of the test comes from.
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    enum Slot {
+        Model,
+        Session,
+        Results,
+        String,
+        /// A model handle freed at the start, whose memory later objects may reuse.
+        FreedModel,
+        /// An address vibc never handed out.
+        Foreign,
+    }
+
+    /// An entry point, by the kind of handle it takes.
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    enum Api {
+        ModelVariableCount,
+        ModelFree,
+        SessionTime,
+        SessionFree,
+        ResultsRows,
+        ResultsFree,
+        StringFree,
+    }
+
+    impl Api {
+        fn kind(self) -> &'static str {
+            match self {
+                Api::ModelVariableCount | Api::ModelFree => "model",
+                Api::SessionTime | Api::SessionFree => "session",
+                Api::ResultsRows | Api::ResultsFree => "results",
+                Api::StringFree => "string",
+            }
+        }
+    }
+
+    /// The handles of one random sequence.
+    struct Handles {
+        model: *mut VibModel,
+        session: *mut VibSession,
+        results: *mut VibResults,
+        json: *mut c_char,
+        freed_model: *mut VibModel,
+        foreign: *mut u64,
+    }
+
+    impl Handles {
+        fn pointer(&self, slot: Slot) -> *mut c_void {
+            match slot {
+                Slot::Model => self.model.cast(),
+                Slot::Session => self.session.cast(),
+                Slot::Results => self.results.cast(),
+                Slot::String => self.json.cast(),
+                Slot::FreedModel => self.freed_model.cast(),
+                Slot::Foreign => self.foreign.cast(),
+            }
+        }
+
+        /// The message the C API must give for the handle in `slot` passed
+        /// to `api`, worked out from what the slot holds.
+        fn expected_error(&self, slot: Slot, api: Api) -> String {
+            let holds = match slot {
+                Slot::Model | Slot::FreedModel => "model",
+                Slot::Session => "session",
+                Slot::Results => "results",
+                Slot::String => "string",
+                Slot::Foreign => "",
+            };
+            let live = slot != Slot::FreedModel && slot != Slot::Foreign;
+            match (api, live) {
+                (Api::StringFree, true) => format!("a {holds} handle was passed to vib_string_free"),
+                (Api::StringFree, false) => "not a live string returned by vibc (freed, or not from vibc)".to_string(),
+                (_, true) if holds == "string" => format!("a string returned by vibc was passed where a {} handle is expected", api.kind()),
+                (_, true) => format!("a {holds} handle was passed where a {} handle is expected", api.kind()),
+                (_, false) => format!("not a live {} handle (freed, or not returned by vibc)", api.kind()),
+            }
+        }
+    }
+
+    /// Calls `api` with `p` (of whatever kind); true if it reported an error.
+    fn call_with(api: Api, p: *mut c_void) -> bool {
+        match api {
+            Api::ModelVariableCount => vib_model_variable_count(p.cast()) == 0,
+            Api::ModelFree => {
+                vib_model_free(p.cast());
+                true
+            }
+            Api::SessionTime => vib_session_time(p.cast()).is_nan(),
+            Api::SessionFree => {
+                vib_session_free(p.cast());
+                true
+            }
+            Api::ResultsRows => vib_results_rows(p.cast()) == 0,
+            Api::ResultsFree => {
+                vib_results_free(p.cast());
+                true
+            }
+            Api::StringFree => {
+                vib_string_free(p.cast());
+                true
+            }
+        }
     }
 
     const NAMES: [&str; 6] = ["springDamper.c", "mass.s", "mass.v", "u", "nope", "sd.c"];
@@ -652,22 +839,52 @@ mod tests {
             (0..4usize).prop_map(Call::Modes),
             Just(Call::FreeSession),
             Just(Call::FreeResults),
+            Just(Call::ToJson),
+            Just(Call::FreeString),
+            (
+                prop_oneof![Just(Slot::Model), Just(Slot::Session), Just(Slot::Results), Just(Slot::String), Just(Slot::FreedModel), Just(Slot::Foreign)],
+                prop_oneof![
+                    Just(Api::ModelVariableCount),
+                    Just(Api::ModelFree),
+                    Just(Api::SessionTime),
+                    Just(Api::SessionFree),
+                    Just(Api::ResultsRows),
+                    Just(Api::ResultsFree),
+                    Just(Api::StringFree)
+                ]
+            )
+                .prop_map(|(slot, api)| Call::Mixed(slot, api)),
         ]
     }
 
     /// Any sequence of C API calls with any numbers (NaN, huge, negative
     /// times), unknown names, out-of-range indices, freed and NULL handles,
     /// on Example 1 and on a model with an input, never panics: no call
-    /// leaves the internal-error message a caught panic becomes.
+    /// leaves the internal-error message a caught panic becomes. Handles of
+    /// every kind are passed where another kind is expected, and freed and
+    /// foreign ones too (a freed model's memory may hold a later session or
+    /// results): each is an error naming what was passed, and leaves the
+    /// handle as it was (they are all freed at the end without an error).
     #[test]
     fn random_call_sequences_never_panic() {
         use proptest::prelude::*;
         let sources = [CString::new(include_str!("../../examples/spring_mass_damper.vib")).unwrap(), CString::new(include_str!("../../tests/models/driven.vib")).unwrap()];
         let config = ProptestConfig { cases: 48, failure_persistence: None, ..ProptestConfig::default() };
         proptest!(config, |(which in 0..2usize, calls in proptest::collection::vec(call(), 1..20))| {
+            let freed_model = vib_model_compile(sources[which].as_ptr(), std::ptr::null());
+            vib_model_free(freed_model);
             let model = vib_model_compile(sources[which].as_ptr(), std::ptr::null());
             prop_assert!(!model.is_null());
-            let (mut session, mut results): (*mut VibSession, *mut VibResults) = (std::ptr::null_mut(), std::ptr::null_mut());
+            let mut foreign = 7u64;
+            let mut h = Handles {
+                model,
+                session: vib_session_start(model, 0.0, 1.0, 0.0),
+                results: vib_simulate(model, 0.0, 1.0, 0.1, 0.0),
+                json: vib_model_to_json(model),
+                freed_model,
+                foreign: &mut foreign,
+            };
+            prop_assert!(!h.session.is_null() && !h.results.is_null() && !h.json.is_null());
             let names: Vec<CString> = NAMES.iter().map(|n| CString::new(*n).unwrap()).collect();
             for k in &calls {
                 let (mut x, mut found) = (0.0, 0usize);
@@ -681,34 +898,84 @@ mod tests {
                         Call::Simulate(a, b, c, d) => {
                             // Keep the runs short: at most 10^4 output points.
                             if (b - a).abs() / c.abs().max(1e-300) <= 1e4 {
-                                vib_results_free(results);
-                                results = vib_simulate(model, *a, *b, *c, *d);
+                                vib_results_free(h.results);
+                                h.results = vib_simulate(model, *a, *b, *c, *d);
                             }
                         }
                         Call::Start(a, b) => {
-                            vib_session_free(session);
-                            session = vib_session_start(model, *a, *b, 0.0);
+                            vib_session_free(h.session);
+                            h.session = vib_session_start(model, *a, *b, 0.0);
                         }
-                        Call::Advance(t) => { vib_session_advance(session, *t); }
-                        Call::SetInput(n, v) => { vib_session_set_input(session, names[*n].as_ptr(), *v); }
-                        Call::Get(n) => { vib_session_get(session, names[*n].as_ptr(), &mut x); }
+                        Call::Advance(t) => { vib_session_advance(h.session, *t); }
+                        Call::SetInput(n, v) => { vib_session_set_input(h.session, names[*n].as_ptr(), *v); }
+                        Call::Get(n) => { vib_session_get(h.session, names[*n].as_ptr(), &mut x); }
                         Call::Results(r, c) => {
-                            vib_results_value(results, *r, *c);
-                            vib_results_time(results, *r);
-                            vib_results_name(results, *c);
+                            vib_results_value(h.results, *r, *c);
+                            vib_results_time(h.results, *r);
+                            vib_results_name(h.results, *c);
                         }
                         Call::Modes(n) => { vib_model_modes(model, *n, w.as_mut_ptr(), z.as_mut_ptr(), &mut found); }
-                        Call::FreeSession => vib_session_free(session),
-                        Call::FreeResults => vib_results_free(results),
+                        Call::FreeSession => {
+                            vib_session_free(h.session);
+                            h.session = std::ptr::null_mut();
+                        }
+                        Call::FreeResults => {
+                            vib_results_free(h.results);
+                            h.results = std::ptr::null_mut();
+                        }
+                        Call::ToJson => {
+                            vib_string_free(h.json);
+                            h.json = vib_model_to_json(model);
+                        }
+                        Call::FreeString => {
+                            vib_string_free(h.json);
+                            h.json = std::ptr::null_mut();
+                        }
+                        Call::Mixed(slot, api) => {
+                            let p = h.pointer(*slot);
+                            let same_kind = matches!((slot, api.kind()), (Slot::Model, "model") | (Slot::Session, "session") | (Slot::Results, "results") | (Slot::String, "string"));
+                            // Right-kind calls are the rest of the sequence; NULL is covered there too.
+                            if !same_kind && !p.is_null() {
+                                prop_assert!(call_with(*api, p), "{api:?} accepted a {slot:?} handle");
+                                let message = CStr::from_ptr(vib_last_error()).to_string_lossy().into_owned();
+                                prop_assert_eq!(message, h.expected_error(*slot, *api), "{:?} given a {:?} handle", api, slot);
+                            }
+                        }
                     }
                 }
                 let message = unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned();
                 prop_assert!(!message.contains("internal error"), "{k:?}: {message} after {calls:?}");
             }
-            vib_session_free(session);
-            vib_results_free(results);
+            // Every handle still live is freed without an error: no wrong-kind call took it.
+            vib_session_free(h.session);
+            prop_assert_eq!(unsafe { CStr::from_ptr(vib_last_error()) }.to_bytes(), b"");
+            vib_results_free(h.results);
+            prop_assert_eq!(unsafe { CStr::from_ptr(vib_last_error()) }.to_bytes(), b"");
+            vib_string_free(h.json);
+            prop_assert_eq!(unsafe { CStr::from_ptr(vib_last_error()) }.to_bytes(), b"");
             vib_model_free(model);
+            prop_assert_eq!(unsafe { CStr::from_ptr(vib_last_error()) }.to_bytes(), b"");
         });
+    }
+
+    /// A freed handle stays invalid when a new object of the same kind
+    /// takes its memory: the new model works through its own handle, the
+    /// old one is an error (not a silent alias of the new model).
+    #[test]
+    fn freed_handles_stay_invalid_when_their_memory_is_reused() {
+        let src = CString::new(include_str!("../../examples/spring_mass_damper.vib")).unwrap();
+        let old = vib_model_compile(src.as_ptr(), std::ptr::null());
+        let old_count = vib_model_variable_count(old);
+        assert!(old_count > 0);
+        vib_model_free(old);
+        let new = vib_model_compile(src.as_ptr(), std::ptr::null());
+        assert_eq!(vib_model_variable_count(new), old_count);
+        assert_eq!(vib_model_variable_count(old), 0);
+        let message = unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned();
+        assert_eq!(message, "not a live model handle (freed, or not returned by vibc)");
+        vib_model_free(old);
+        assert_eq!(vib_model_variable_count(new), old_count, "freeing the stale handle again did not free the new model");
+        vib_model_free(new);
     }
 
     /// Example 1's mode and frequency response through the C API, against
