@@ -163,34 +163,56 @@ fn cstr<'a>(p: *const c_char) -> Option<&'a str> {
     (!p.is_null()).then(|| unsafe { CStr::from_ptr(p) }.to_str().ok()).flatten()
 }
 
-/// Reads `resources/model.json` from the resource location (a `file://` URI).
-fn load(resource_location: &str) -> Result<Compiled, String> {
+/// Reads `resources/model.json` from the resource location (a `file://`
+/// URI); what is odd about the location but not fatal goes to `warn`.
+fn load(resource_location: &str, warn: &dyn Fn(&str)) -> Result<Compiled, String> {
     let path = resource_location.strip_prefix("file://").unwrap_or(resource_location);
+    let path = path.strip_prefix("file:").unwrap_or(path);
     // file:///abs or file:/abs
     let path = path.strip_prefix("localhost").unwrap_or(path);
     let path = if path.starts_with('/') { path.to_string() } else { format!("/{}", path.trim_start_matches('/')) };
-    let path = percent_decode(&path);
-    let file = std::path::Path::new(&path).join("model.json");
+    let (bytes, bad_escape) = percent_decode(&path);
+    if bad_escape {
+        warn(&format!("the resource location `{resource_location}` has a `%` that is not followed by two hexadecimal digits; it is read as a plain `%`"));
+    }
+    let file = path_from_bytes(bytes).join("model.json");
     let text = std::fs::read_to_string(&file).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
     Compiled::from_json(&text)
 }
 
-fn percent_decode(s: &str) -> String {
+/// Decodes the `%XX` escapes of a URI path into bytes (a Unix path is
+/// bytes, not necessarily UTF-8). A `%` without two hexadecimal digits
+/// after it stays as written (and the second value says there was one).
+fn percent_decode(s: &str) -> (Vec<u8>, bool) {
     let b = s.as_bytes();
     let mut out = Vec::with_capacity(b.len());
+    let mut bad = false;
     let mut i = 0;
     while i < b.len() {
-        if b[i] == b'%' && i + 2 < b.len() {
-            if let Ok(v) = u8::from_str_radix(&s[i + 1..i + 3], 16) {
-                out.push(v);
+        if b[i] == b'%' {
+            let hex = |k: usize| b.get(k).and_then(|c| (*c as char).to_digit(16));
+            if let (Some(hi), Some(lo)) = (hex(i + 1), hex(i + 2)) {
+                out.push((hi * 16 + lo) as u8);
                 i += 3;
                 continue;
             }
+            bad = true;
         }
         out.push(b[i]);
         i += 1;
     }
-    String::from_utf8_lossy(&out).into_owned()
+    (out, bad)
+}
+
+#[cfg(unix)]
+fn path_from_bytes(bytes: Vec<u8>) -> std::path::PathBuf {
+    use std::os::unix::ffi::OsStringExt;
+    std::ffi::OsString::from_vec(bytes).into()
+}
+
+#[cfg(not(unix))]
+fn path_from_bytes(bytes: Vec<u8>) -> std::path::PathBuf {
+    String::from_utf8_lossy(&bytes).into_owned().into()
 }
 
 // ------------------------------------------------------------------ fmi2 functions
@@ -221,19 +243,21 @@ pub unsafe extern "C" fn fmi2Instantiate(
         let name = CString::new(cstr(instance_name).unwrap_or("vibc")).unwrap_or_default();
         // SAFETY: FMI passes a valid callback structure (or NULL).
         let (logger, environment) = if functions.is_null() { (None, std::ptr::null_mut()) } else { unsafe { ((*functions).logger, (*functions).component_environment) } };
-        let report = |m: &str| {
+        let log = |status: Status, m: &str| {
             if let Some(l) = logger {
                 let m = CString::new(m.replace('\0', " ")).unwrap_or_default();
+                let category = if status >= ERROR { c"logStatusError" } else { c"logStatusWarning" };
                 // SAFETY: as in `Instance::log`.
-                unsafe { l(environment, name.as_ptr(), ERROR, c"logStatusError".as_ptr(), c"%s".as_ptr(), m.as_ptr()) };
+                unsafe { l(environment, name.as_ptr(), status, category.as_ptr(), c"%s".as_ptr(), m.as_ptr()) };
             }
         };
+        let report = |m: &str| log(ERROR, m);
         let _ = logging_on;
         if fmu_type != 0 && fmu_type != 1 {
             report("unknown FMU type");
             return std::ptr::null_mut();
         }
-        let compiled = match cstr(resource_location).ok_or_else(|| "no resource location".to_string()).and_then(load) {
+        let compiled = match cstr(resource_location).ok_or_else(|| "no resource location".to_string()).and_then(|location| load(location, &|m| log(WARNING, m))) {
             Ok(c) => c,
             Err(e) => {
                 report(&e);
@@ -959,10 +983,15 @@ mod tests {
     /// percent-encoded paths.
     #[test]
     fn resource_locations_are_decoded() {
-        assert_eq!(percent_decode("/tmp/a%20b/resources"), "/tmp/a b/resources");
-        assert_eq!(percent_decode("/x%2"), "/x%2", "a truncated escape stays as it is");
-        assert!(load("file:///nonexistent/resources").err().unwrap().contains("cannot read /nonexistent/resources/model.json"));
-        assert!(load("file:/nonexistent/resources").err().unwrap().contains("/nonexistent/resources/model.json"));
+        let quiet = |m: &str| panic!("unexpected warning: {m}");
+        assert_eq!(percent_decode("/tmp/a%20b/resources"), (b"/tmp/a b/resources".to_vec(), false));
+        assert_eq!(percent_decode("/x%2"), (b"/x%2".to_vec(), true), "a truncated escape stays as it is");
+        assert_eq!(percent_decode("/%a\u{e9}/%C3%A9"), ("/%a\u{e9}/\u{e9}".as_bytes().to_vec(), true), "`%a` before a non-ASCII character");
+        assert_eq!(percent_decode("/%FF"), (vec![b'/', 0xff], false), "an escape for a byte that is not UTF-8");
+        for location in ["file:///nonexistent/resources", "file:/nonexistent/resources", "file://localhost/nonexistent/resources"] {
+            let error = load(location, &quiet).err().unwrap();
+            assert!(error.starts_with("cannot read /nonexistent/resources/model.json"), "{location}: {error}");
+        }
         assert_eq!(WARNING, 1);
     }
 
@@ -1023,6 +1052,36 @@ mod tests {
         fn drop(&mut self) {
             std::fs::remove_dir_all(&self.dir).ok();
         }
+    }
+
+    /// A resource location with a bad escape (`%a` before a non-ASCII
+    /// character) is read with the `%` as written, and the importer is told
+    /// so through the logger, then why the model could not be read; a
+    /// percent-encoded byte that is not UTF-8 names its directory exactly.
+    #[test]
+    fn odd_resource_locations_are_logged() {
+        let fmu = Unpacked::new("escapes", "model E\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = -x;\nend E;\n");
+        let location = CString::new(format!("{}/%a\u{e9}", fmu.location.to_str().unwrap())).unwrap();
+        // SAFETY: valid strings and callbacks.
+        let c = unsafe { fmi2Instantiate(c"unit".as_ptr(), 1, fmu.guid.as_ptr(), location.as_ptr(), &fmu.callbacks, 0, 0) };
+        assert!(c.is_null(), "there is no such directory");
+        let messages = MESSAGES.with(|v| v.borrow().clone());
+        let n = messages.len();
+        assert!(n >= 2, "{messages:?}");
+        assert!(messages[n - 2].starts_with("1: the resource location") && messages[n - 2].contains("not followed by two hexadecimal digits"), "{messages:?}");
+        assert!(messages[n - 1].starts_with("3: cannot read") && messages[n - 1].contains("/%a\u{e9}/model.json"), "{messages:?}");
+        // A directory whose name is the byte 0xFF (not UTF-8), percent-encoded.
+        let odd = {
+            use std::os::unix::ffi::OsStrExt;
+            fmu.dir.join(std::ffi::OsStr::from_bytes(b"\xff"))
+        };
+        std::fs::create_dir_all(&odd).unwrap();
+        std::fs::write(odd.join("model.json"), fmu.compiled.to_json()).unwrap();
+        let location = CString::new(format!("{}/%FF", fmu.location.to_str().unwrap())).unwrap();
+        // SAFETY: as above.
+        let c = unsafe { fmi2Instantiate(c"unit".as_ptr(), 1, fmu.guid.as_ptr(), location.as_ptr(), &fmu.callbacks, 0, 0) };
+        assert!(!c.is_null(), "{}", last_message());
+        fmi2FreeInstance(c);
     }
 
     /// Bad calls return fmi2Error with a message through the logger:
