@@ -19,7 +19,7 @@ fn library() -> Result<PathBuf, String> {
             return Ok(candidate);
         }
     }
-    Err(format!("the FMU library libvib_fmu.so is not next to vibc ({}); build it with `cargo build --release -p vib-fmu`", dir.display()))
+    Err(format!("the FMU library libvib_fmu.so is not next to vibc ({}); `cargo build --release` (or `make run`) builds it there", dir.display()))
 }
 
 /// A model identifier: the model's name as a C identifier.

@@ -556,6 +556,46 @@ fn fmpy() -> PathBuf {
     bin
 }
 
+/// The default build (`cargo build` with no package chosen, as `make run`
+/// does in release) puts libvib_fmu.so and libvib.so next to vibc, which is
+/// where `vibc export-fmu` looks for the FMU library, and the FMU it writes
+/// holds that very library. The build is asked for the library and test
+/// targets of the default packages: the package selection is what is under
+/// test, and with the test targets the features are those of `cargo test
+/// --workspace`, so nothing is built again; cargo lists every artifact,
+/// fresh or not.
+#[test]
+fn the_default_build_puts_the_fmu_library_next_to_vibc() {
+    let vibc_dir = Path::new(env!("CARGO_BIN_EXE_vibc")).parent().expect("target/<profile>").canonicalize().expect("exists");
+    let mut cargo = Command::new(env!("CARGO"));
+    cargo.args(["build", "--quiet", "--message-format=json", "--lib", "--tests"]).current_dir(root());
+    if vibc_dir.ends_with("release") {
+        cargo.arg("--release");
+    }
+    let out = cargo.output().expect("cargo");
+    assert!(out.status.success(), "the default build failed: {}", String::from_utf8_lossy(&out.stderr));
+    let built: Vec<PathBuf> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|m| m["reason"] == "compiler-artifact")
+        .flat_map(|m| m["filenames"].as_array().cloned().unwrap_or_default())
+        .filter_map(|f| f.as_str().and_then(|f| Path::new(f).canonicalize().ok()))
+        .collect();
+    for library in ["libvib_fmu.so", "libvib.so"] {
+        assert!(built.contains(&vibc_dir.join(library)), "the default build does not put {library} in {}: {built:?}", vibc_dir.display());
+    }
+    let dir = std::env::temp_dir().join(format!("vibc-default-build-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let fmu = dir.join("SpringMassDamper.fmu");
+    let (code, out, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    let mut zip = zip::ZipArchive::new(std::fs::File::open(&fmu).expect("the FMU")).expect("a zip");
+    let mut inside = Vec::new();
+    std::io::Read::read_to_end(&mut zip.by_name("binaries/linux64/SpringMassDamper.so").expect("the FMU's library"), &mut inside).expect("read");
+    assert!(inside == std::fs::read(vibc_dir.join("libvib_fmu.so")).expect("libvib_fmu.so"), "the FMU holds the library next to vibc");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// The seed's Example 1 as an FMI 2.0 FMU: FMPy (an independent FMI
 /// implementation) validates it and simulates both interfaces (Model
 /// Exchange with FMPy's CVode, Co-Simulation with vibc's IDA inside), with
