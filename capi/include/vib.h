@@ -6,7 +6,8 @@
  * Functions that can fail return NULL or a negative status, and
  * vib_last_error() then describes the failure (per thread, valid until
  * the next call on that thread). No function panics or aborts on bad
- * input: NULL or invalid handles and strings are reported as errors.
+ * input: NULL, freed or invalid handles and strings, and a handle of one
+ * kind passed where another is expected, are reported as errors.
  */
 #ifndef VIB_H
 #define VIB_H
