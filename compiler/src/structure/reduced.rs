@@ -517,14 +517,8 @@ fn free_states_warning(model: &FlatModel, added: &[Sym]) -> Diagnostic {
 /// `1994` → `1,994`.
 fn thousands(n: usize) -> String {
     let digits = n.to_string();
-    let mut out = String::new();
-    for (k, c) in digits.chars().enumerate() {
-        if k > 0 && (digits.len() - k) % 3 == 0 {
-            out.push(',');
-        }
-        out.push(c);
-    }
-    out
+    let groups: Vec<&str> = digits.as_bytes().rchunks(3).rev().map(|g| std::str::from_utf8(g).unwrap_or_default()).collect();
+    groups.join(",")
 }
 
 /// Names grouped by component array, in order of first appearance: the
