@@ -541,9 +541,7 @@ pub extern "C" fn vib_model_operating_point(model: *mut VibModel, input: *const 
         let lin = vib_runtime::linear::linearize_sparse(&m.compiled.model, &inputs, &[], vib_runtime::linear::OperatingPoint::Start, &exp)?;
         let s = CString::new(lin.operating_point_json().to_string()).map_err(|_| "the JSON contains a NUL byte".to_string())?;
         let p = s.into_raw();
-        if let Ok(mut live) = LIVE.lock() {
-            live.get_or_insert_with(HashSet::new).insert(p as usize);
-        }
+        registry(|r| r.strings.insert(p as usize));
         Ok(p)
     })
 }
@@ -711,7 +709,7 @@ pub extern "C" fn vib_results_find(results: *const VibResults, name: *const c_ch
 /// small for the tolerances, …); 0 for a bad handle.
 #[no_mangle]
 pub extern "C" fn vib_results_warning_count(results: *const VibResults) -> usize {
-    guard(0, || Ok(results_ref(results).ok_or("not a live results handle")?.warnings.len()))
+    guard(0, || Ok(results_ref(results)?.warnings.len()))
 }
 
 /// Warning `index` as one line (`W0502: …`), borrowed: valid while the
@@ -719,7 +717,7 @@ pub extern "C" fn vib_results_warning_count(results: *const VibResults) -> usize
 #[no_mangle]
 pub extern "C" fn vib_results_warning(results: *const VibResults, index: usize) -> *const c_char {
     guard(std::ptr::null(), || {
-        let r = results_ref(results).ok_or("not a live results handle")?;
+        let r = results_ref(results)?;
         r.warnings.get(index).map(|w| w.as_ptr()).ok_or_else(|| format!("warning {index} of {}", r.warnings.len()))
     })
 }
@@ -840,10 +838,12 @@ mod tests {
     #[derive(Clone, Copy, Debug, PartialEq)]
     enum Api {
         ModelVariableCount,
+        ModelSetAbsoluteTolerance,
         ModelFree,
         SessionTime,
         SessionFree,
         ResultsRows,
+        ResultsWarningCount,
         ResultsFree,
         StringFree,
     }
@@ -851,9 +851,9 @@ mod tests {
     impl Api {
         fn kind(self) -> &'static str {
             match self {
-                Api::ModelVariableCount | Api::ModelFree => "model",
+                Api::ModelVariableCount | Api::ModelSetAbsoluteTolerance | Api::ModelFree => "model",
                 Api::SessionTime | Api::SessionFree => "session",
-                Api::ResultsRows | Api::ResultsFree => "results",
+                Api::ResultsRows | Api::ResultsWarningCount | Api::ResultsFree => "results",
                 Api::StringFree => "string",
             }
         }
@@ -916,6 +916,8 @@ mod tests {
                 true
             }
             Api::ResultsRows => vib_results_rows(p.cast()) == 0,
+            Api::ResultsWarningCount => vib_results_warning_count(p.cast()) == 0,
+            Api::ModelSetAbsoluteTolerance => vib_model_set_absolute_tolerance(p.cast(), 1e-9) == VIB_ERROR,
             Api::ResultsFree => {
                 vib_results_free(p.cast());
                 true
@@ -952,10 +954,12 @@ mod tests {
                 prop_oneof![Just(Slot::Model), Just(Slot::Session), Just(Slot::Results), Just(Slot::String), Just(Slot::FreedModel), Just(Slot::Foreign)],
                 prop_oneof![
                     Just(Api::ModelVariableCount),
+                    Just(Api::ModelSetAbsoluteTolerance),
                     Just(Api::ModelFree),
                     Just(Api::SessionTime),
                     Just(Api::SessionFree),
                     Just(Api::ResultsRows),
+                    Just(Api::ResultsWarningCount),
                     Just(Api::ResultsFree),
                     Just(Api::StringFree)
                 ]
