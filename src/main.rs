@@ -628,7 +628,7 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Plot, vars: &[String], re
     let interrupted = failure.as_ref().is_some_and(|e| e.is_interrupt());
     if results.times.is_empty() {
         if let Some(e) = failure {
-            render::run_diagnostics(&c.sources, &[e.diagnostic.clone()]);
+            render::run_diagnostics(&c.sources, std::slice::from_ref(&*e.diagnostic));
             eprintln!("vibc: nothing was computed");
         }
         return if interrupted { signals::exit_code(&cancel) } else { 1 };
@@ -668,7 +668,7 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Plot, vars: &[String], re
     let code = match failure {
         None => u8::from(plot_failed),
         Some(e) => {
-            render::run_diagnostics(&c.sources, &[e.diagnostic.clone()]);
+            render::run_diagnostics(&c.sources, std::slice::from_ref(&*e.diagnostic));
             eprintln!("vibc: the results up to t = {end} are in `{}` (incomplete)", path.display());
             if interrupted {
                 signals::exit_code(&cancel)

@@ -31,8 +31,8 @@ const DENSE_LIMIT: usize = 64;
 /// The factorization of ∂F/∂(x′, z): dense for small systems, sparse (the
 /// runtime's one sparse LU) for large ones.
 enum Lu {
-    Dense { n: usize, lu: Option<nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>> },
-    Sparse(SparseFactor),
+    Dense { n: usize, lu: Option<Box<nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>>> },
+    Sparse(Box<SparseFactor>),
 }
 
 impl Lu {
@@ -55,7 +55,7 @@ impl Lu {
                     }
                 }
                 let f = m.lu();
-                *lu = f.is_invertible().then_some(f);
+                *lu = f.is_invertible().then(|| Box::new(f));
                 lu.is_some()
             }
             Lu::Sparse(f) => f
@@ -129,7 +129,7 @@ impl Projector {
         // Column k < ns of ∂F/∂w is ∂F/∂x′_k; column k ≥ ns is ∂F/∂z_k.
         let jacobian = ida_jacobian.iter().filter(|j| j.3 == (j.1 < ns)).map(|j| (j.0, j.1, j.2)).collect();
         let n = residuals.len();
-        Projector { ns, jacobian, residuals: residuals.to_vec(), programs, lu: if n <= DENSE_LIMIT { Lu::Dense { n, lu: None } } else { Lu::Sparse(SparseFactor::new(n, Some(matching))) }, affine: None, r: vec![0.0; n], dw: vec![0.0; n], solves: 0, iterations: 0 }
+        Projector { ns, jacobian, residuals: residuals.to_vec(), programs, lu: if n <= DENSE_LIMIT { Lu::Dense { n, lu: None } } else { Lu::Sparse(Box::new(SparseFactor::new(n, Some(matching)))) }, affine: None, r: vec![0.0; n], dw: vec![0.0; n], solves: 0, iterations: 0 }
     }
 
     /// Replaces the guess of (x′, z) in `y[ns..]`, `yp[..ns]` by the

@@ -595,11 +595,15 @@ fn realize(a: &Mat<f64>, c: &Mat<f64>, b_k: Vec<Mat<f64>>, d_k: Vec<Mat<f64>>) -
     Realization { b, d, shift: m.drain(1..=kmax).collect(), improper, improper_at }
 }
 
+/// A model with inputs cut: the model, the inputs' variables, and what
+/// drove each cut one (`None` for a parameter or a top-level input).
+type CutModel = (FlatModel, Vec<VarId>, Vec<Option<String>>);
+
 /// The model with each input connector variable among `inputs` cut from
 /// what drives it (its connection equation removed, the variable made an
 /// input of the model); parameters stay. Returns the input variables and,
 /// for each cut one, what drove it (the other side of the connection).
-fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<(FlatModel, Vec<VarId>, Vec<Option<String>>), String> {
+fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<CutModel, String> {
     let mut cut = model.clone();
     let mut vars = Vec::new();
     let mut drivers = Vec::new();

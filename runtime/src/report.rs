@@ -12,7 +12,7 @@
 
 use crate::ida::IdaError;
 pub use vib_compiler::diagnostic::{Diagnostic, Severity};
-use vib_compiler::diagnostic::Span;
+use vib_compiler::diagnostic::{Label, Span};
 
 /// A variable became NaN or ±Inf.
 pub const NOT_FINITE: &str = "E0501";
@@ -35,26 +35,27 @@ pub const INTERPOLATED: &str = "W0506";
 #[derive(Clone, Debug)]
 pub struct RunError {
     pub time: f64,
-    pub diagnostic: Diagnostic,
+    /// Boxed: errors travel in `Result`s through every step of a run.
+    pub diagnostic: Box<Diagnostic>,
 }
 
 impl RunError {
     /// A failure with this code and message at time `t`.
     pub fn new(code: &'static str, time: f64, message: impl Into<String>) -> RunError {
-        RunError { time, diagnostic: Diagnostic::error(code, message) }
+        RunError { time, diagnostic: Box::new(Diagnostic::error(code, message)) }
     }
 
     /// Points at `span` (an equation or declaration) with a label.
     pub fn at(mut self, span: Option<Span>, label: impl Into<String>) -> RunError {
         if let Some(span) = span {
-            self.diagnostic = self.diagnostic.at(span, label);
+            self.diagnostic.labels.push(Label { span, message: label.into(), primary: true });
         }
         self
     }
 
     /// Adds a secondary label.
     pub fn also(mut self, span: Span, label: impl Into<String>) -> RunError {
-        self.diagnostic = self.diagnostic.also(span, label);
+        self.diagnostic.labels.push(Label { span, message: label.into(), primary: false });
         self
     }
 
@@ -70,12 +71,12 @@ impl RunError {
     }
 
     pub fn note(mut self, note: impl Into<String>) -> RunError {
-        self.diagnostic = self.diagnostic.note(note);
+        self.diagnostic.notes.push(note.into());
         self
     }
 
     pub fn hint(mut self, hint: impl Into<String>) -> RunError {
-        self.diagnostic = self.diagnostic.hint(hint);
+        self.diagnostic.hint = Some(hint.into());
         self
     }
 

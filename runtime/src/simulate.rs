@@ -928,7 +928,7 @@ impl Session {
     /// Integrates to `tout` (at most the stop time), handling events on
     /// the way; the values there are made consistent (the states from
     /// IDA's interpolation, the algebraic part solved from them, see
-    /// [`crate::consistent`]). On failure the session stays at the last
+    /// `consistent.rs`). On failure the session stays at the last
     /// time reached.
     pub fn advance_to(&mut self, tout: f64) -> Result<(), RunError> {
         let tout = tout.min(self.stop);

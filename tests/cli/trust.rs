@@ -327,7 +327,7 @@ fn signals_stop_a_run_and_keep_what_it_computed() {
     assert!(rest.contains("the sweep was interrupted"), "{rest}");
     let table = std::fs::read_to_string(&out).unwrap();
     let done = table.lines().count() - 1;
-    assert!(done >= 1 && done < 400, "{done} rows");
+    assert!((1..400).contains(&done), "{done} rows");
     assert!(table.lines().skip(1).all(|l| l.ends_with(',')), "only finished runs, without errors: {table}");
     let _ = std::fs::remove_dir_all(&dir);
 }
