@@ -181,6 +181,14 @@ fn absolute_tolerances_come_from_nominals_and_options() {
         };
         assert!((a - want).abs() < 1e-9 * want, "{name}: atol {a}, expected {want}");
     }
+    // `x = mass.s` makes `x` an alias of `mass.s`: the smaller nominal of
+    // the two is the unknown's.
+    let src = base_excited(1e-3, Some(1e-6)).replace("equation\n", "  Real x(nominal = 1e-9) = mass.s;\nequation\n");
+    let c = compile(&src);
+    let tolerances = c.simulator().absolute_tolerances(&exp.solver);
+    assert_eq!(tolerances[0].0, "mass.s");
+    assert!((tolerances[0].1 - 1e-6 * 1e-9).abs() < 1e-24, "{tolerances:?}");
+    assert!((tolerances[1].1 - 1e-6 * 1e-5).abs() < 1e-20, "the velocity keeps its own: {tolerances:?}");
 }
 
 
