@@ -351,6 +351,11 @@ pub struct Simulator<'m> {
     /// variable.
     outputs: Arc<Vec<(String, Column)>>,
     output_vars: Arc<Vec<VarId>>,
+    /// Per output: does it read an algebraic unknown or a derivative (so
+    /// that its value at an output time needs them solved)?
+    solved: Vec<bool>,
+    /// Does an assert on variables read one?
+    asserts_read_solved: bool,
     matching: Vec<usize>,
     /// Names of IDA's unknowns, for failure reports.
     unknown_names: Vec<String>,
@@ -413,6 +418,18 @@ impl<'m> Simulator<'m> {
         }
         let checks = Checks::new(model, &mut sys, &output_vars);
         shown.extend(checks.asserts.iter().map(|a| a.condition));
+        // Which outputs (and asserts) read an algebraic unknown or a
+        // derivative: only those need the values solved at output times.
+        let reads_solved = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| pool.symbols(e).iter().any(|s| matches!(index.get(s), Some(Source::Yp(_))) || matches!(index.get(s), Some(Source::Y(j)) if *j >= ns));
+        let solved: Vec<bool> = columns
+            .iter()
+            .map(|(_, c)| match c {
+                Column::Y(k, _) => *k >= ns,
+                Column::Expr(e, _) => reads_solved(&sys.pool, *e),
+                Column::Reg(..) => true,
+            })
+            .collect();
+        let asserts_read_solved = checks.asserts.iter().any(|a| reads_solved(&sys.pool, a.condition));
         let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
         let source = |s: Sym| index.get(&s).copied().unwrap_or(if s.order == 0 { Source::Var(s.var) } else { Source::Value(0.0) });
         let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown], &source);
@@ -432,7 +449,9 @@ impl<'m> Simulator<'m> {
         let places = Arc::new(Places::new(&sys));
         let init = crate::init::InitPlan::new(&mut sys, &source);
         let (outputs, output_vars) = (Arc::new(outputs), Arc::new(output_vars));
-        Simulator { model, sys, ns, n, template, residual_regs, jacobian, outputs, output_vars, matching, unknown_names, nominals, places, checks: Arc::new(checks), assert_regs, init }
+        Simulator {
+            solved,
+            asserts_read_solved, model, sys, ns, n, template, residual_regs, jacobian, outputs, output_vars, matching, unknown_names, nominals, places, checks: Arc::new(checks), assert_regs, init }
     }
 
     /// The names of the variables a run can record, in the flat model's order.
@@ -537,10 +556,13 @@ impl<'m> Simulator<'m> {
         let mut names = Vec::new();
         let mut columns = Vec::new();
         let mut recorded_vars = Vec::new();
-        for ((name, c), v) in self.outputs.iter().zip(self.output_vars.iter()) {
+        // States alone are as accurate interpolated as at IDA's steps.
+        let mut reads_solved = self.asserts_read_solved || self.checks.bounded.iter().any(|b| self.solved[b.output]);
+        for (((name, c), v), solved) in self.outputs.iter().zip(self.output_vars.iter()).zip(&self.solved) {
             if wanted.as_ref().is_some_and(|w| !w.contains(name.as_str())) {
                 continue;
             }
+            reads_solved |= *solved;
             names.push(name.clone());
             columns.push(c.clone());
             recorded_vars.push(*v);
@@ -591,7 +613,7 @@ impl<'m> Simulator<'m> {
             outputs: self.outputs.clone(),
             output_vars: self.output_vars.clone(),
             strict_bounds: exp.strict_bounds,
-            consistent_outputs: exp.solver.consistent_outputs,
+            consistent_outputs: exp.solver.consistent_outputs && reads_solved,
             cancel: exp.cancel.clone(),
             rtol: exp.solver.rtol,
             atol: crate::ida::absolute_tolerances(&self.nominals, n, &exp.solver),
