@@ -21,7 +21,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let results = simulator.run(&experiment, &mut |_| {})?;
         let s = results.column("mass.s").unwrap_or_default();
         // The transient (time constant 2m/c = 0.2 s) is gone after 5 s.
-        let amplitude = results.times.iter().zip(&s).filter(|(t, _)| **t >= 5.0).map(|(_, x)| x.abs()).fold(0.0, f64::max);
+        let amplitude =
+            results.times.iter().zip(&s).filter(|(t, _)| **t >= 5.0).map(|(_, x)| x.abs()).fold(0.0, f64::max);
         let exact = f0 / ((stiffness - m * w * w).powi(2) + (c * w).powi(2)).sqrt();
         println!("{stiffness:>8} {amplitude:>14.6} {exact:>14.6}");
     }

@@ -41,7 +41,14 @@ fn finish(out: &str, code: u8) -> u8 {
 /// frequency response or modes: the sparse form above 64 states, and
 /// outputs that depend on an input's derivatives allowed); prints
 /// diagnostics, the operating point's warnings and errors itself.
-fn linearized_as(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], point: &Point, sparse: bool) -> Result<Linear, u8> {
+fn linearized_as(
+    input: &Input,
+    experiment: ExperimentArgs,
+    inputs: &[String],
+    outputs: &[String],
+    point: &Point,
+    sparse: bool,
+) -> Result<Linear, u8> {
     let at: OperatingPoint = point.at.parse().map_err(|e| {
         eprintln!("error: --at: {e}");
         2u8
@@ -80,8 +87,15 @@ fn input_values(given: &[String]) -> Result<Vec<(String, f64)>, String> {
     given
         .iter()
         .map(|s| {
-            let (name, value) = s.split_once('=').ok_or_else(|| format!("`{s}` is not NAME=VALUE (e.g. `--input-value moment.tau=0`)"))?;
-            let x = value.trim().parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| format!("`{s}`: the value `{}` is not a finite number", value.trim()))?;
+            let (name, value) = s
+                .split_once('=')
+                .ok_or_else(|| format!("`{s}` is not NAME=VALUE (e.g. `--input-value moment.tau=0`)"))?;
+            let x = value
+                .trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| format!("`{s}`: the value `{}` is not a finite number", value.trim()))?;
             Ok((name.trim().to_string(), x))
         })
         .collect()
@@ -114,7 +128,9 @@ fn point_text(text: &mut String, lin: &Linear) {
             HeldBy::Parameter => "a parameter".to_string(),
             HeldBy::TopLevel => "a top-level input, at its start value".to_string(),
             HeldBy::Chosen => "chosen by --input-value".to_string(),
-            HeldBy::Driver { driver, varies: true } => format!("`{driver}` at t = {}, which varies with time: frozen there", lin.time),
+            HeldBy::Driver { driver, varies: true } => {
+                format!("`{driver}` at t = {}, which varies with time: frozen there", lin.time)
+            }
             HeldBy::Driver { driver, varies: false } => format!("`{driver}` at t = {}", lin.time),
         };
         say!(text, "  {role} {} = {} ({from})", h.name, number(h.value));
@@ -154,7 +170,14 @@ fn print_matrix(text: &mut String, name: &str, m: &linear::Mat<f64>, rows: &[Str
 }
 
 /// `vibc linearize`.
-pub fn linearize(input: &Input, experiment: ExperimentArgs, inputs: &[String], outputs: &[String], point: &Point, as_json: bool) -> u8 {
+pub fn linearize(
+    input: &Input,
+    experiment: ExperimentArgs,
+    inputs: &[String],
+    outputs: &[String],
+    point: &Point,
+    as_json: bool,
+) -> u8 {
     let lin = match linearized_as(input, experiment, inputs, outputs, point, false) {
         Ok(l) => l,
         Err(code) => return code,
@@ -184,7 +207,9 @@ pub fn linearize(input: &Input, experiment: ExperimentArgs, inputs: &[String], o
     }
     if !lin.shift.is_empty() {
         // x̃ = x − M1 u − M2 u′ − …: the inputs' derivatives drive the states.
-        let terms: Vec<String> = (1..=lin.shift.len()).map(|k| format!("M{k} {}", if k == 1 { "u".to_string() } else { format!("u^({})", k - 1) })).collect();
+        let terms: Vec<String> = (1..=lin.shift.len())
+            .map(|k| format!("M{k} {}", if k == 1 { "u".to_string() } else { format!("u^({})", k - 1) }))
+            .collect();
         say!(text, "the inputs' derivatives enter the model, so x is the shifted state x̃ = x − {}:", terms.join(" − "));
         for (k, m) in lin.shift.iter().enumerate() {
             print_matrix(&mut text, &format!("M{}", k + 1), m, &lin.states, &lin.inputs);
@@ -210,7 +235,15 @@ fn mode_json(m: &Mode) -> serde_json::Value {
 }
 
 /// `vibc modes`.
-pub fn modes(input: &Input, experiment: ExperimentArgs, point: &Point, count: Option<usize>, near: Option<f64>, as_json: bool, plot: Option<PathBuf>) -> u8 {
+pub fn modes(
+    input: &Input,
+    experiment: ExperimentArgs,
+    point: &Point,
+    count: Option<usize>,
+    near: Option<f64>,
+    as_json: bool,
+    plot: Option<PathBuf>,
+) -> u8 {
     if let Some(w) = near {
         if !(w.is_finite() && w >= 0.0) {
             eprintln!("error: --near must be a frequency in rad/s, not negative (it is {w})");
@@ -250,7 +283,14 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, point: &Point, count: Op
         let report = json!({ "states": lin.states.len(), "time": lin.time, "operating_point": lin.operating_point_json(), "method": if dense { "dense" } else { "shift-invert Arnoldi" }, "near": near, "modes": modes.iter().map(mode_json).collect::<Vec<_>>() });
         say!(text, "{}", serde_json::to_string_pretty(&report).unwrap_or_default());
     } else if let Some(w) = near {
-        say!(text, "the {} modes nearest {w} rad/s, of {} states{}, about t = {}:", modes.len(), lin.states.len(), if dense { "" } else { " (shift-invert Arnoldi)" }, lin.time);
+        say!(
+            text,
+            "the {} modes nearest {w} rad/s, of {} states{}, about t = {}:",
+            modes.len(),
+            lin.states.len(),
+            if dense { "" } else { " (shift-invert Arnoldi)" },
+            lin.time
+        );
     } else if dense {
         say!(text, "{} modes of {} states, about t = {}:", modes.len(), lin.states.len(), lin.time);
     } else {
@@ -267,8 +307,18 @@ pub fn modes(input: &Input, experiment: ExperimentArgs, point: &Point, count: Op
         say!(text, "  {:>4} {:>12} {:>12} {:>12} {:>10}  kind", "mode", "ω_n [rad/s]", "f [Hz]", "ω_d [rad/s]", "ζ");
         for (k, m) in modes.iter().enumerate() {
             let zeta = m.zeta.map(|z| format!("{z:.6}")).unwrap_or_else(|| "—".into());
-            say!(text, "  {:>4} {:>12.6} {:>12.6} {:>12.6} {:>10}  {}", k + 1, m.omega_n, m.freq_hz, m.omega_d, zeta, m.kind.name());
-            let mut shape: Vec<String> = m.shape.iter().take(SHAPE_ENTRIES).map(|(n, x)| format!("{n} {x:+.4}")).collect();
+            say!(
+                text,
+                "  {:>4} {:>12.6} {:>12.6} {:>12.6} {:>10}  {}",
+                k + 1,
+                m.omega_n,
+                m.freq_hz,
+                m.omega_d,
+                zeta,
+                m.kind.name()
+            );
+            let mut shape: Vec<String> =
+                m.shape.iter().take(SHAPE_ENTRIES).map(|(n, x)| format!("{n} {x:+.4}")).collect();
             if m.shape.len() > SHAPE_ENTRIES {
                 shape.push(format!("… ({} more; --json gives them all)", m.shape.len() - SHAPE_ENTRIES));
             }
@@ -325,7 +375,11 @@ pub fn freqresp(
     // the highest (for models too large for the dense eigendecomposition,
     // the highest of the 20 lowest modes).
     let band = || -> Option<(f64, f64)> {
-        let found = if lin.a.nrows() == lin.states.len() { linear::modes(&lin) } else { vib_runtime::modal::lowest_modes(&lin, DEFAULT_SPARSE_MODES) };
+        let found = if lin.a.nrows() == lin.states.len() {
+            linear::modes(&lin)
+        } else {
+            vib_runtime::modal::lowest_modes(&lin, DEFAULT_SPARSE_MODES)
+        };
         let w: Vec<f64> = found.ok()?.iter().map(|x| x.omega_n).filter(|w| *w > 0.0).collect();
         let (a, b) = (w.iter().cloned().fold(f64::INFINITY, f64::min), w.iter().cloned().fold(0.0, f64::max));
         (a.is_finite() && b > 0.0).then_some((a / 10.0, b * 10.0))
@@ -333,7 +387,10 @@ pub fn freqresp(
     let (lo, hi) = if from.is_some() && to.is_some() { (0.0, 0.0) } else { band().unwrap_or((0.1, 100.0)) };
     let (w0, w1) = (from.unwrap_or(lo), to.unwrap_or(hi));
     if !(w0.is_finite() && w1.is_finite() && w0 < w1 && (linear_grid || w0 > 0.0)) {
-        eprintln!("error: the frequency range must be increasing{} (got {w0} to {w1})", if linear_grid { "" } else { " and positive for a log grid" });
+        eprintln!(
+            "error: the frequency range must be increasing{} (got {w0} to {w1})",
+            if linear_grid { "" } else { " and positive for a log grid" }
+        );
         return 2;
     }
     let omegas = linear::grid(w0, w1, points, !linear_grid);
@@ -341,7 +398,8 @@ pub fn freqresp(
     let phase = linear::unwrapped_phase(&g);
     let peaks = linear::peaks(&lin, 0, 0, &omegas, &g);
     let mag: Vec<f64> = g.iter().map(|z| z.norm()).collect();
-    let peaks_json: Vec<_> = peaks.iter().map(|p| json!({"omega": p.omega, "magnitude": p.magnitude, "phase": p.phase})).collect();
+    let peaks_json: Vec<_> =
+        peaks.iter().map(|p| json!({"omega": p.omega, "magnitude": p.magnitude, "phase": p.phase})).collect();
     let mut text = String::new();
     let doc = json!({
         "input": u,
@@ -355,13 +413,24 @@ pub fn freqresp(
     if as_json {
         say!(text, "{}", serde_json::to_string_pretty(&doc).unwrap_or_default());
     } else {
-        say!(text, "G(jω) = {y} / {u}, ω from {w0} to {w1} rad/s ({points} points, {} grid)", if linear_grid { "linear" } else { "log" });
+        say!(
+            text,
+            "G(jω) = {y} / {u}, ω from {w0} to {w1} rad/s ({points} points, {} grid)",
+            if linear_grid { "linear" } else { "log" }
+        );
         point_text(&mut text, &lin);
         if peaks.is_empty() {
             say!(text, "  no resonance peak in this band");
         }
         for p in &peaks {
-            say!(text, "  peak at ω = {:.9} rad/s ({:.9} Hz): |G| = {:.9e}, phase = {:.6} rad", p.omega, p.omega / (2.0 * std::f64::consts::PI), p.magnitude, p.phase);
+            say!(
+                text,
+                "  peak at ω = {:.9} rad/s ({:.9} Hz): |G| = {:.9e}, phase = {:.6} rad",
+                p.omega,
+                p.omega / (2.0 * std::f64::consts::PI),
+                p.magnitude,
+                p.phase
+            );
         }
     }
     if let Some(path) = out {
@@ -383,7 +452,12 @@ pub fn freqresp(
         }
     }
     if let Some(p) = plot {
-        match crate::plot::with_backend(&p, SIZE, |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid), |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid)) {
+        match crate::plot::with_backend(
+            &p,
+            SIZE,
+            |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid),
+            |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid),
+        ) {
             Ok(()) => {
                 if !as_json {
                     say!(text, "plotted {}", p.display())
@@ -442,7 +516,10 @@ fn draw_modes<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, modes: &[Mode]) 
         chart
             .draw_series(m.shape.iter().enumerate().map(|(i, (_, x))| {
                 let (lo, hi) = if *x >= 0.0 { (0.0, *x) } else { (*x, 0.0) };
-                let mut bar = Rectangle::new([(SegmentValue::Exact(i), lo), (SegmentValue::Exact(i + 1), hi)], BLUE.mix(0.6).filled());
+                let mut bar = Rectangle::new(
+                    [(SegmentValue::Exact(i), lo), (SegmentValue::Exact(i + 1), hi)],
+                    BLUE.mix(0.6).filled(),
+                );
                 bar.set_margin(0, 0, 8, 8);
                 bar
             }))
@@ -452,21 +529,37 @@ fn draw_modes<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, modes: &[Mode]) 
 }
 
 /// A Bode plot: magnitude (log scale) above, phase below, against ω.
-fn draw_bode<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, omegas: &[f64], mag: &[f64], phase: &[f64], log: bool) -> Result<(), String> {
+fn draw_bode<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    omegas: &[f64],
+    mag: &[f64],
+    phase: &[f64],
+    log: bool,
+) -> Result<(), String> {
     root.fill(&WHITE).map_err(err)?;
     let root = root.titled(title, ("sans-serif", 20)).map_err(err)?;
     let (top, bottom) = root.split_vertically(SIZE.1 / 2 - 20);
     let (w0, w1) = (omegas[0], *omegas.last().unwrap_or(&omegas[0]));
     let positive: Vec<f64> = mag.iter().copied().filter(|m| *m > 0.0 && m.is_finite()).collect();
-    let (m0, m1) = (positive.iter().copied().fold(f64::INFINITY, f64::min), positive.iter().copied().fold(0.0, f64::max));
+    let (m0, m1) =
+        (positive.iter().copied().fold(f64::INFINITY, f64::min), positive.iter().copied().fold(0.0, f64::max));
     let (m0, m1) = if m0.is_finite() && m1 > m0 { (m0 / 1.5, m1 * 1.5) } else { (1e-3, 1.0) };
-    let (p0, p1) = (phase.iter().copied().fold(f64::INFINITY, f64::min), phase.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+    let (p0, p1) =
+        (phase.iter().copied().fold(f64::INFINITY, f64::min), phase.iter().copied().fold(f64::NEG_INFINITY, f64::max));
     let (p0, p1) = if p0.is_finite() && p1 > p0 { (p0 - 0.1, p1 + 0.1) } else { (-3.3, 0.2) };
     macro_rules! panel {
         ($area:expr, $x:expr, $y:expr, $ydesc:expr, $data:expr) => {{
-            let mut chart = ChartBuilder::on(&$area).margin(12).x_label_area_size(36).y_label_area_size(70).build_cartesian_2d($x, $y).map_err(err)?;
+            let mut chart = ChartBuilder::on(&$area)
+                .margin(12)
+                .x_label_area_size(36)
+                .y_label_area_size(70)
+                .build_cartesian_2d($x, $y)
+                .map_err(err)?;
             chart.configure_mesh().x_desc("ω [rad/s]").y_desc($ydesc).draw().map_err(err)?;
-            chart.draw_series(LineSeries::new(omegas.iter().copied().zip($data.iter().copied()), BLUE.stroke_width(2))).map_err(err)?;
+            chart
+                .draw_series(LineSeries::new(omegas.iter().copied().zip($data.iter().copied()), BLUE.stroke_width(2)))
+                .map_err(err)?;
         }};
     }
     if log {

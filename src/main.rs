@@ -225,7 +225,10 @@ struct ExperimentArgs {
 
 impl ExperimentArgs {
     /// The experiment: the model's annotation with these overrides, checked.
-    fn apply(&self, model: &vib_compiler::flatten::flat::FlatModel) -> Result<vib_runtime::simulate::Experiment, String> {
+    fn apply(
+        &self,
+        model: &vib_compiler::flatten::flat::FlatModel,
+    ) -> Result<vib_runtime::simulate::Experiment, String> {
         let mut exp = vib_runtime::simulate::Experiment::of(model);
         let default_span = model.experiment.stop_time.is_none() && self.stop_time.is_none();
         if let Some(t0) = self.start_time {
@@ -257,7 +260,10 @@ impl ExperimentArgs {
             return Err(format!("the stop time ({}) must be after the start time ({})", exp.stop, exp.start));
         }
         if exp.interval <= 0.0 || (exp.stop - exp.start) / exp.interval > 1e8 {
-            return Err(format!("the output interval must be positive and give at most 10^8 points (it is {})", exp.interval));
+            return Err(format!(
+                "the output interval must be positive and give at most 10^8 points (it is {})",
+                exp.interval
+            ));
         }
         if !(exp.solver.rtol > 0.0 && exp.solver.rtol < 1.0) {
             return Err(format!("the tolerance must be between 0 and 1 (it is {})", exp.solver.rtol));
@@ -345,10 +351,24 @@ fn run(cli: Cli) -> u8 {
             let plot = if no_plot { Plot::None } else { plot.map(Plot::To).unwrap_or(Plot::Default) };
             simulate(&input, out, plot, &vars, Report { stats, progress }, experiment)
         }
-        Command::Linearize { input, inputs, outputs, at, input_values, json, experiment } => analysis::linearize(&input, experiment, &inputs, &outputs, &analysis::Point { at, input_values }, json),
-        Command::Modes { input, at, input_values, count, near, json, plot, experiment } => analysis::modes(&input, experiment, &analysis::Point { at, input_values }, count, near, json, plot),
+        Command::Linearize { input, inputs, outputs, at, input_values, json, experiment } => {
+            analysis::linearize(&input, experiment, &inputs, &outputs, &analysis::Point { at, input_values }, json)
+        }
+        Command::Modes { input, at, input_values, count, near, json, plot, experiment } => {
+            analysis::modes(&input, experiment, &analysis::Point { at, input_values }, count, near, json, plot)
+        }
         Command::Freqresp { input, u, y, from, to, points, linear, at, input_values, out, plot, json, experiment } => {
-            analysis::freqresp(&input, experiment, &u, &y, (from, to, points, linear), &analysis::Point { at, input_values }, out, plot, json)
+            analysis::freqresp(
+                &input,
+                experiment,
+                &u,
+                &y,
+                (from, to, points, linear),
+                &analysis::Point { at, input_values },
+                out,
+                plot,
+                json,
+            )
         }
         Command::Sweep(args) => sweep::sweep(&args),
         Command::ExportFmu { input, out, kind, fmi } => export_fmu(&input, &out, &kind, fmi),
@@ -533,7 +553,14 @@ struct Report {
     progress: bool,
 }
 
-fn simulate(input: &Input, out: Option<PathBuf>, plot: Plot, vars: &[String], report: Report, experiment: ExperimentArgs) -> u8 {
+fn simulate(
+    input: &Input,
+    out: Option<PathBuf>,
+    plot: Plot,
+    vars: &[String],
+    report: Report,
+    experiment: ExperimentArgs,
+) -> u8 {
     let bad_path = |e: String| {
         eprintln!("error[E0506]: {e}");
         2
@@ -563,7 +590,8 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Plot, vars: &[String], re
         }
     }
     // Plotted by default: the states (up to 8), the variables that carry the motion.
-    let states: Vec<String> = sys.states.iter().filter(|s| s.order == 0).map(|s| model.var(s.var).name.clone()).take(8).collect();
+    let states: Vec<String> =
+        sys.states.iter().filter(|s| s.order == 0).map(|s| model.var(s.var).name.clone()).take(8).collect();
     let mut exp = match experiment.apply(model) {
         Ok(e) => e,
         Err(e) => {
@@ -607,7 +635,9 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Plot, vars: &[String], re
         }
         let b = bar.get_or_insert_with(|| {
             let b = indicatif::ProgressBar::new(1000);
-            if let Ok(style) = indicatif::ProgressStyle::with_template("{spinner} simulating [{bar:40}] t = {msg} ({eta} left)") {
+            if let Ok(style) =
+                indicatif::ProgressStyle::with_template("{spinner} simulating [{bar:40}] t = {msg} ({eta} left)")
+            {
                 b.set_style(style.progress_chars("=> "));
             }
             b
@@ -644,8 +674,15 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Plot, vars: &[String], re
     // Standard output is collected and written once by `emit`, which
     // survives a closed pipe (`vibc run … | head`).
     let incomplete = if failure.is_some() { ", incomplete" } else { "" };
-    let mut text = format!("wrote {} ({} variables, {} points, t = {} to {end}{incomplete})\n", path.display(), results.names.len(), results.times.len(), exp.start);
-    let unit_of = |n: &str| model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
+    let mut text = format!(
+        "wrote {} ({} variables, {} points, t = {} to {end}{incomplete})\n",
+        path.display(),
+        results.names.len(),
+        results.times.len(),
+        exp.start
+    );
+    let unit_of =
+        |n: &str| model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
     let plotted = if vars.is_empty() { &states[..] } else { vars };
     let mut plot_failed = false;
     if let Some(plot_path) = &plot_path {
@@ -681,7 +718,12 @@ fn simulate(input: &Input, out: Option<PathBuf>, plot: Plot, vars: &[String], re
 }
 
 /// Writes the results as CSV or JSON by the extension of `path`.
-fn write_results(path: &std::path::Path, model: &str, results: &vib_runtime::simulate::Results, wall: f64) -> std::io::Result<()> {
+fn write_results(
+    path: &std::path::Path,
+    model: &str,
+    results: &vib_runtime::simulate::Results,
+    wall: f64,
+) -> std::io::Result<()> {
     let file = std::fs::File::create(path)?;
     let mut w = std::io::BufWriter::new(file);
     if path.extension().is_some_and(|e| e == "json") {
@@ -694,7 +736,12 @@ fn write_results(path: &std::path::Path, model: &str, results: &vib_runtime::sim
 }
 
 /// Warns (W0504) before a run whose results would be larger than 100 MB.
-fn warn_if_large(model: &vib_compiler::FlatModel, sys: &vib_compiler::structure::reduced::ReducedSystem, exp: &vib_runtime::simulate::Experiment, vars: &[String]) {
+fn warn_if_large(
+    model: &vib_compiler::FlatModel,
+    sys: &vib_compiler::structure::reduced::ReducedSystem,
+    exp: &vib_runtime::simulate::Experiment,
+    vars: &[String],
+) {
     if exp.every_step {
         return;
     }

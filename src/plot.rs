@@ -10,8 +10,19 @@ use vib_runtime::simulate::Results;
 
 /// Draws `vars` (all result columns when empty, at most 8) against time,
 /// as SVG or PNG by the extension of `path`.
-pub fn plot(path: &Path, title: &str, r: &Results, vars: &[String], unit_of: &dyn Fn(&str) -> Option<String>) -> Result<(), String> {
-    with_backend(path, (960, 540), |root| draw(root, title, r, vars, unit_of), |root| draw(root, title, r, vars, unit_of))
+pub fn plot(
+    path: &Path,
+    title: &str,
+    r: &Results,
+    vars: &[String],
+    unit_of: &dyn Fn(&str) -> Option<String>,
+) -> Result<(), String> {
+    with_backend(
+        path,
+        (960, 540),
+        |root| draw(root, title, r, vars, unit_of),
+        |root| draw(root, title, r, vars, unit_of),
+    )
 }
 
 /// A path's extension, lower case.

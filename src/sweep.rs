@@ -116,7 +116,10 @@ pub fn sweep(args: &SweepArgs) -> u8 {
     let file_name = args.input.file.display().to_string();
     let recompile = |overrides: &[String]| -> Result<Compiled, String> {
         let source = std::str::from_utf8(&text).map_err(|_| format!("{file_name} is not UTF-8"))?;
-        let opts = vib_compiler::Options { model: args.input.model.clone(), overrides: args.input.set.iter().cloned().chain(overrides.iter().cloned()).collect() };
+        let opts = vib_compiler::Options {
+            model: args.input.model.clone(),
+            overrides: args.input.set.iter().cloned().chain(overrides.iter().cloned()).collect(),
+        };
         Compiled::from_source_with(&file_name, source, &opts).map_err(|e| e.to_string())
     };
     let sweep = match Sweep::with_recompile(&compiled, exp, grid, metrics, &recompile) {
@@ -140,7 +143,9 @@ pub fn sweep(args: &SweepArgs) -> u8 {
     let runs = sweep.grid().len();
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let bar = if terminal { indicatif::ProgressBar::new(runs as u64) } else { indicatif::ProgressBar::hidden() };
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{spinner} sweeping [{bar:40}] {pos}/{len} runs ({eta} left)") {
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{spinner} sweeping [{bar:40}] {pos}/{len} runs ({eta} left)")
+    {
         bar.set_style(style.progress_chars("=> "));
     }
     let started = std::time::Instant::now();
@@ -185,7 +190,9 @@ pub fn sweep(args: &SweepArgs) -> u8 {
         pool.current_num_threads(),
         if pool.current_num_threads() == 1 { "" } else { "s" }
     );
-    let unit_of = |n: &str| compiled.model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
+    let unit_of = |n: &str| {
+        compiled.model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from))
+    };
     let plotted = match plot(&plot_path, name, &table, sweep.metrics(), &unit_of) {
         Ok(()) => {
             say!("plotted {}", plot_path.display());
@@ -199,10 +206,18 @@ pub fn sweep(args: &SweepArgs) -> u8 {
     let warned: Vec<&vib_runtime::sweep::Row> = table.rows.iter().filter(|r| !r.warnings.is_empty()).collect();
     if let Some(r) = warned.first() {
         let at: Vec<String> = table.parameters.iter().zip(&r.parameters).map(|(n, v)| format!("{n} = {v}")).collect();
-        eprintln!("warning: {} of {done} runs gave warnings (their metrics may be inaccurate); the first, at {}: {}", warned.len(), at.join(", "), r.warnings.join("; "));
+        eprintln!(
+            "warning: {} of {done} runs gave warnings (their metrics may be inaccurate); the first, at {}: {}",
+            warned.len(),
+            at.join(", "),
+            r.warnings.join("; ")
+        );
     }
     if !table.is_complete() {
-        eprintln!("error[E0504]: the sweep was interrupted: {done} of {runs} runs finished; their rows are in `{}`", path.display());
+        eprintln!(
+            "error[E0504]: the sweep was interrupted: {done} of {runs} runs finished; their rows are in `{}`",
+            path.display()
+        );
         return crate::signals::exit_code(&cancel);
     }
     let failed = table.failures();
@@ -223,10 +238,21 @@ pub fn sweep(args: &SweepArgs) -> u8 {
 
 /// Draws each metric against the first parameter, one panel per metric
 /// (at most 8), a line per combination of the other parameters' values.
-fn plot(path: &Path, title: &str, table: &Table, metrics: &[Metric], unit_of: &dyn Fn(&str) -> Option<String>) -> Result<(), String> {
+fn plot(
+    path: &Path,
+    title: &str,
+    table: &Table,
+    metrics: &[Metric],
+    unit_of: &dyn Fn(&str) -> Option<String>,
+) -> Result<(), String> {
     let panels = metrics.len().clamp(1, 8);
     let size = (960, (120 + 300 * panels as u32).min(2000));
-    crate::plot::with_backend(path, size, |root| draw(root, title, table, metrics, unit_of), |root| draw(root, title, table, metrics, unit_of))
+    crate::plot::with_backend(
+        path,
+        size,
+        |root| draw(root, title, table, metrics, unit_of),
+        |root| draw(root, title, table, metrics, unit_of),
+    )
 }
 
 fn draw<DB: DrawingBackend>(
@@ -238,7 +264,9 @@ fn draw<DB: DrawingBackend>(
 ) -> Result<(), String> {
     let err = |e: &dyn std::fmt::Display| e.to_string();
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let root = root.titled(&format!("{title}: sweep over {}", table.parameters.join(", ")), ("sans-serif", 22)).map_err(|e| err(&e))?;
+    let root = root
+        .titled(&format!("{title}: sweep over {}", table.parameters.join(", ")), ("sans-serif", 22))
+        .map_err(|e| err(&e))?;
     // The lines: rows with the same values of the other parameters, in grid order.
     let mut groups: Vec<(Vec<f64>, Vec<usize>)> = Vec::new();
     for (i, r) in table.rows.iter().enumerate() {
@@ -261,7 +289,10 @@ fn draw<DB: DrawingBackend>(
     let panels = root.split_evenly((metrics.len().clamp(1, 8), 1));
     for (k, (area, m)) in panels.iter().zip(metrics).enumerate() {
         let ys: Vec<f64> = table.rows.iter().map(|r| r.metrics[k]).collect();
-        let (mut lo, mut hi) = ys.iter().filter(|y| y.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(*y), b.max(*y)));
+        let (mut lo, mut hi) = ys
+            .iter()
+            .filter(|y| y.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(*y), b.max(*y)));
         if !lo.is_finite() {
             (lo, hi) = (-1.0, 1.0);
         }
@@ -306,9 +337,13 @@ fn draw<DB: DrawingBackend>(
             }
             let mut first = true;
             for seg in segments.into_iter().filter(|s| !s.is_empty()) {
-                let series = chart.draw_series(LineSeries::new(seg.iter().copied(), color.stroke_width(2))).map_err(|e| err(&e))?;
+                let series = chart
+                    .draw_series(LineSeries::new(seg.iter().copied(), color.stroke_width(2)))
+                    .map_err(|e| err(&e))?;
                 if first {
-                    series.label(label.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                    series
+                        .label(label.clone())
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
                     first = false;
                 }
                 if markers {
@@ -316,7 +351,12 @@ fn draw<DB: DrawingBackend>(
                 }
             }
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| err(&e))?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| err(&e))?;
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())

@@ -112,7 +112,8 @@ fn reduced_json_has_the_documented_keys() {
     let sizes: usize = blocks.iter().map(|b| b["size"].as_u64().unwrap() as usize).sum();
     assert_eq!(sizes, 6, "blocks cover every equation");
     // The constraint appears differentiated 0, 1 and 2 times.
-    let mut diffs: Vec<u64> = v["equations"].as_array().unwrap().iter().map(|e| e["differentiated"].as_u64().unwrap()).collect();
+    let mut diffs: Vec<u64> =
+        v["equations"].as_array().unwrap().iter().map(|e| e["differentiated"].as_u64().unwrap()).collect();
     diffs.sort_unstable();
     assert_eq!(diffs, [0, 0, 0, 1, 1, 2]);
     // Every name stays available, eliminated aliases included.
@@ -132,12 +133,23 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
     std::fs::create_dir_all(&dir).expect("temp dir");
     let out = dir.join("smd.csv");
     let svg = dir.join("smd.svg");
-    let (code, stdout, err) =
-        vibc(&["run", "examples/spring_mass_damper.vib", "--out", out.to_str().unwrap(), "--plot", svg.to_str().unwrap(), "--stats"]);
+    let (code, stdout, err) = vibc(&[
+        "run",
+        "examples/spring_mass_damper.vib",
+        "--out",
+        out.to_str().unwrap(),
+        "--plot",
+        svg.to_str().unwrap(),
+        "--stats",
+    ]);
     assert_eq!(code, 0, "{err}");
     assert!(stdout.contains("1001 points") && stdout.contains("steps "), "{stdout}");
     let picture = std::fs::read_to_string(&svg).expect("plot written");
-    assert!(picture.starts_with("<svg") && picture.contains("time [s]") && picture.contains("mass.s [m]"), "axis and legend labels: {}", &picture[..picture.len().min(300)]);
+    assert!(
+        picture.starts_with("<svg") && picture.contains("time [s]") && picture.contains("mass.s [m]"),
+        "axis and legend labels: {}",
+        &picture[..picture.len().min(300)]
+    );
     let csv = std::fs::read_to_string(&out).expect("csv written");
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -151,7 +163,14 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
     let model = dir.join("blowup.vib");
     std::fs::write(&model, "model Blowup\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = x^2;\n  annotation(experiment(StopTime = 2, Interval = 0.1));\nend Blowup;\n").unwrap();
     let out = dir.join("blowup.csv");
-    let (code, _, err) = vibc(&["run", model.to_str().unwrap(), "--out", out.to_str().unwrap(), "--plot", dir.join("b.svg").to_str().unwrap()]);
+    let (code, _, err) = vibc(&[
+        "run",
+        model.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--plot",
+        dir.join("b.svg").to_str().unwrap(),
+    ]);
     assert_eq!(code, 1);
     assert!(err.contains("error[E0501]: the equation solved for `der(x)` is not finite at t = 0.99"), "{err}");
     assert!(err.contains("der(x) = x^2;") && err.contains("blowup.csv` (incomplete)"), "the equation is shown: {err}");
@@ -166,7 +185,14 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
     // JSON by the extension, with a chosen set of variables.
     let out = dir.join("smd.json");
     let (code, _, err) = vibc(&[
-        "run", "examples/spring_mass_damper.vib", "--vars", "mass.s,force.f", "--out", out.to_str().unwrap(), "--plot", svg.to_str().unwrap(),
+        "run",
+        "examples/spring_mass_damper.vib",
+        "--vars",
+        "mass.s,force.f",
+        "--out",
+        out.to_str().unwrap(),
+        "--plot",
+        svg.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).expect("valid JSON");
@@ -175,24 +201,53 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
     assert_eq!(v["time"].as_array().unwrap().len(), 1001);
     assert_eq!(vars["mass.s"][0], 0.01, "the fixed start value");
     assert!(v["stats"]["steps"].as_u64().unwrap() > 0);
-    let (code, _, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--vars", "mass.q", "--out", out.to_str().unwrap()]);
+    let (code, _, err) =
+        vibc(&["run", "examples/spring_mass_damper.vib", "--vars", "mass.q", "--out", out.to_str().unwrap()]);
     assert_eq!(code, 1);
     assert!(err.contains("no variable `mass.q`") && err.contains("did you mean"), "{err}");
     // PNG by the extension; other extensions are refused before the run.
     let png = dir.join("smd.png");
-    let (code, _, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--vars", "mass.s", "--out", out.to_str().unwrap(), "--plot", png.to_str().unwrap()]);
+    let (code, _, err) = vibc(&[
+        "run",
+        "examples/spring_mass_damper.vib",
+        "--vars",
+        "mass.s",
+        "--out",
+        out.to_str().unwrap(),
+        "--plot",
+        png.to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{err}");
     let bytes = std::fs::read(&png).expect("png written");
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "a PNG file");
     assert!(bytes.len() > 10_000, "a 960×540 plot with text, not a blank image: {} bytes", bytes.len());
-    let (code, _, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--out", out.to_str().unwrap(), "--plot", dir.join("p.jpg").to_str().unwrap()]);
+    let (code, _, err) = vibc(&[
+        "run",
+        "examples/spring_mass_damper.vib",
+        "--out",
+        out.to_str().unwrap(),
+        "--plot",
+        dir.join("p.jpg").to_str().unwrap(),
+    ]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains(".svg or .png"), "{err}");
     // The experiment can be changed from the command line.
-    let (code, stdout, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--stop-time", "2", "--interval", "0.5", "--out", out.to_str().unwrap(), "--plot", svg.to_str().unwrap()]);
+    let (code, stdout, err) = vibc(&[
+        "run",
+        "examples/spring_mass_damper.vib",
+        "--stop-time",
+        "2",
+        "--interval",
+        "0.5",
+        "--out",
+        out.to_str().unwrap(),
+        "--plot",
+        svg.to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{err}");
     assert!(stdout.contains("5 points, t = 0 to 2"), "{stdout}");
-    let (code, _, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--stop-time", "-1", "--out", out.to_str().unwrap()]);
+    let (code, _, err) =
+        vibc(&["run", "examples/spring_mass_damper.vib", "--stop-time", "-1", "--out", out.to_str().unwrap()]);
     assert_eq!(code, 2);
     assert!(err.contains("must be after the start time"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
@@ -273,7 +328,8 @@ fn unreadable_inputs_are_diagnosed() {
     std::fs::write(&latin1, b"model M \"caf\xe9\" Real x = 1; end M;").expect("write");
     let deep = dir.join("deep.vib");
     let depth = 50_000;
-    std::fs::write(&deep, format!("model M Real x = {}1{}; end M;", "(".repeat(depth), ")".repeat(depth))).expect("write");
+    std::fs::write(&deep, format!("model M Real x = {}1{}; end M;", "(".repeat(depth), ")".repeat(depth)))
+        .expect("write");
 
     let cases: &[(&str, &str)] = &[
         (bin.to_str().expect("utf-8 path"), "E0002"),
@@ -306,27 +362,43 @@ fn linearize_modes_and_freqresp() {
     let dir = std::env::temp_dir().join(format!("vibc-analysis-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     // Example 1: A = [[0, 1], [−k/m, −c/m]] with k = 1000, c = 100, m = 10.
-    let (code, out, err) = vibc(&["linearize", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.s", "--json"]);
+    let (code, out, err) =
+        vibc(&["linearize", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.s", "--json"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     assert_eq!(v["states"], serde_json::json!(["mass.s", "mass.v"]));
     let matrix = |k: &str| -> Vec<Vec<f64>> { serde_json::from_value(v[k].clone()).expect("a matrix") };
-    let near = |a: Vec<Vec<f64>>, b: &[&[f64]]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.len() == y.len() && x.iter().zip(*y).all(|(p, q)| (p - q).abs() <= 1e-12 * (1.0 + q.abs())));
+    let near = |a: Vec<Vec<f64>>, b: &[&[f64]]| {
+        a.len() == b.len()
+            && a.iter().zip(b).all(|(x, y)| {
+                x.len() == y.len() && x.iter().zip(*y).all(|(p, q)| (p - q).abs() <= 1e-12 * (1.0 + q.abs()))
+            })
+    };
     assert!(near(matrix("A"), &[&[0.0, 1.0], &[-100.0, -10.0]]), "{}", v["A"]);
     assert!(near(matrix("B"), &[&[0.0], &[0.1]]), "{}", v["B"]);
     assert!(near(matrix("C"), &[&[1.0, 0.0]]) && near(matrix("D"), &[&[0.0]]));
     // ω_n = √(k/m) = 10 rad/s, ζ = c/(2√(km)) = 0.5.
-    let (code, out, err) = vibc(&["modes", "examples/spring_mass_damper.vib", "--json", "--plot", dir.join("modes.svg").to_str().unwrap()]);
+    let (code, out, err) = vibc(&[
+        "modes",
+        "examples/spring_mass_damper.vib",
+        "--json",
+        "--plot",
+        dir.join("modes.svg").to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     let m = &v["modes"][0];
-    assert!((m["omega_n"].as_f64().unwrap() - 10.0).abs() < 1e-9 && (m["zeta"].as_f64().unwrap() - 0.5).abs() < 1e-9, "{m}");
+    assert!(
+        (m["omega_n"].as_f64().unwrap() - 10.0).abs() < 1e-9 && (m["zeta"].as_f64().unwrap() - 0.5).abs() < 1e-9,
+        "{m}"
+    );
     assert!((m["freq_hz"].as_f64().unwrap() - 10.0 / (2.0 * std::f64::consts::PI)).abs() < 1e-9);
     assert_eq!(m["shape"]["mass.s"], 1.0);
     assert!(std::fs::read_to_string(dir.join("modes.svg")).unwrap().contains("ζ = 0.5000"));
     // A chain of 100 unit masses and springs k = 1000 (200 states: the
     // sparse iteration): ω_j = 2√k sin((2j − 1)π/(2(2N + 1))), fixed–free.
-    let (code, out, err) = vibc(&["modes", "examples/mass_chain.vib", "--set", "N=100", "--set", "damping=0", "--count", "3", "--json"]);
+    let (code, out, err) =
+        vibc(&["modes", "examples/mass_chain.vib", "--set", "N=100", "--set", "damping=0", "--count", "3", "--json"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     assert_eq!((v["states"].as_u64(), v["method"].as_str()), (Some(200), Some("shift-invert Arnoldi")));
@@ -338,7 +410,19 @@ fn linearize_modes_and_freqresp() {
         assert_eq!(m["zeta"].as_f64(), Some(0.0), "undamped");
     }
     // The two nearest 30 rad/s, by the same closed form.
-    let (code, out, err) = vibc(&["modes", "examples/mass_chain.vib", "--set", "N=100", "--set", "damping=0", "--near", "30", "--count", "2", "--json"]);
+    let (code, out, err) = vibc(&[
+        "modes",
+        "examples/mass_chain.vib",
+        "--set",
+        "N=100",
+        "--set",
+        "damping=0",
+        "--near",
+        "30",
+        "--count",
+        "2",
+        "--json",
+    ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     let omega = |j: usize| 2.0 * 1000f64.sqrt() * ((2 * j - 1) as f64 * std::f64::consts::PI / 402.0).sin();
@@ -354,12 +438,30 @@ fn linearize_modes_and_freqresp() {
     let (code, out, err) = vibc(&["modes", "examples/mass_chain.vib", "--set", "N=100", "--count", "2"]);
     assert_eq!(code, 0, "{err}");
     assert!(out.starts_with("the 2 lowest modes of 200 states (shift-invert Arnoldi"), "{out}");
-    assert!(out.contains("m[12].s") && !out.contains("m[13].s") && out.contains("… (88 more; --json gives them all)"), "{out}");
+    assert!(
+        out.contains("m[12].s") && !out.contains("m[13].s") && out.contains("… (88 more; --json gives them all)"),
+        "{out}"
+    );
     // The peak of 1/(k − mω² + jcω) at ω_n √(1 − 2ζ²), |G| = 1/(2ζk√(1 − ζ²)).
     let csv = dir.join("fr.csv");
     let (code, out, err) = vibc(&[
-        "freqresp", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.s", "--from", "1", "--to", "100", "--points", "300",
-        "--out", csv.to_str().unwrap(), "--plot", dir.join("bode.png").to_str().unwrap(), "--json",
+        "freqresp",
+        "examples/spring_mass_damper.vib",
+        "--input",
+        "force.f",
+        "--output",
+        "mass.s",
+        "--from",
+        "1",
+        "--to",
+        "100",
+        "--points",
+        "300",
+        "--out",
+        csv.to_str().unwrap(),
+        "--plot",
+        dir.join("bode.png").to_str().unwrap(),
+        "--json",
     ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
@@ -375,13 +477,25 @@ fn linearize_modes_and_freqresp() {
     let (code, _, err) = vibc(&["linearize", "examples/spring_mass_damper.vib", "--input", "mass.s"]);
     assert_eq!(code, 1);
     assert!(err.contains("neither an input nor a parameter"), "{err}");
-    let (code, _, err) = vibc(&["freqresp", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.q"]);
+    let (code, _, err) =
+        vibc(&["freqresp", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.q"]);
     assert_eq!(code, 1);
     assert!(err.contains("did you mean `mass.s`"), "{err}");
     let (code, _, err) = vibc(&["modes", "examples/spring_mass_damper.vib", "--at", "later"]);
     assert_eq!(code, 2);
     assert!(err.contains("`later` is not `start`, `steady` or a time"), "{err}");
-    let (code, _, _) = vibc(&["freqresp", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.s", "--from", "5", "--to", "1"]);
+    let (code, _, _) = vibc(&[
+        "freqresp",
+        "examples/spring_mass_damper.vib",
+        "--input",
+        "force.f",
+        "--output",
+        "mass.s",
+        "--from",
+        "5",
+        "--to",
+        "1",
+    ]);
     assert_eq!(code, 2);
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -399,12 +513,29 @@ fn linearization_commands_show_the_operating_point() {
     let (inertia, stiffness, damping) = (m * l * l, m * g * l + k * a * a, d * a * a);
     let wn = (stiffness / inertia).sqrt();
     let zeta = damping / (2.0 * (stiffness * inertia).sqrt());
-    let freqresp = ["freqresp", "examples/spring_pendulum.vib", "--input", "moment.tau", "--output", "revolute.phi", "--at", "steady", "--from", "1", "--to", "10"];
+    let freqresp = [
+        "freqresp",
+        "examples/spring_pendulum.vib",
+        "--input",
+        "moment.tau",
+        "--output",
+        "revolute.phi",
+        "--at",
+        "steady",
+        "--from",
+        "1",
+        "--to",
+        "10",
+    ];
     let (code, out, err) = vibc(&freqresp);
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("warning[W0501]: the input `moment.tau` is driven by `source.y`, which varies with time: it is held at its value at t = 0, 10"), "{err}");
     assert!(err.contains("--input-value moment.tau=V"), "{err}");
-    assert!(out.contains("operating point: t = 0, an equilibrium") && out.contains("input moment.tau = 10 (`source.y` at t = 0, which varies with time: frozen there)"), "{out}");
+    assert!(
+        out.contains("operating point: t = 0, an equilibrium")
+            && out.contains("input moment.tau = 10 (`source.y` at t = 0, which varies with time: frozen there)"),
+        "{out}"
+    );
     assert!(out.contains("moved revolute.phi = "), "{out}");
     let (code, out, err) = vibc(&[&freqresp[..], &["--json"]].concat());
     assert_eq!(code, 0, "{err}");
@@ -414,7 +545,14 @@ fn linearization_commands_show_the_operating_point() {
     assert_eq!((point["at"].as_str(), point["time"].as_f64()), (Some("steady"), Some(0.0)), "{point}");
     assert_eq!(point["inputs"][0]["name"], "moment.tau");
     assert!((point["inputs"][0]["value"].as_f64().unwrap() - 10.0).abs() < 1e-9, "{point}");
-    assert_eq!((point["inputs"][0]["source"].as_str(), point["inputs"][0]["driver"].as_str(), point["inputs"][0]["frozen"].as_bool()), (Some("driver"), Some("source.y"), Some(true)));
+    assert_eq!(
+        (
+            point["inputs"][0]["source"].as_str(),
+            point["inputs"][0]["driver"].as_str(),
+            point["inputs"][0]["frozen"].as_bool()
+        ),
+        (Some("driver"), Some("source.y"), Some(true))
+    );
     assert_eq!(point["warnings"][0]["code"], "W0501");
     let deflected = point["moved"]["revolute.phi"]["value"].as_f64().expect("the angle moved");
     assert!(deflected > 0.1 && point["moved"]["revolute.phi"]["start"].as_f64() == Some(0.175), "{point}");
@@ -425,28 +563,62 @@ fn linearization_commands_show_the_operating_point() {
     assert!(!err.contains("W0501"), "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     let point = &v["operating_point"];
-    assert_eq!((point["inputs"][0]["source"].as_str(), point["inputs"][0]["value"].as_f64()), (Some("chosen"), Some(0.0)), "{point}");
+    assert_eq!(
+        (point["inputs"][0]["source"].as_str(), point["inputs"][0]["value"].as_f64()),
+        (Some("chosen"), Some(0.0)),
+        "{point}"
+    );
     assert!(point["states"]["revolute.phi"].as_f64().unwrap().abs() < 1e-12, "{point}");
     let peak = v["peaks"][0]["omega"].as_f64().unwrap();
-    assert!((peak - wn * (1.0 - 2.0 * zeta * zeta).sqrt()).abs() < 1e-6, "{peak} against {}", wn * (1.0 - 2.0 * zeta * zeta).sqrt());
+    assert!(
+        (peak - wn * (1.0 - 2.0 * zeta * zeta).sqrt()).abs() < 1e-6,
+        "{peak} against {}",
+        wn * (1.0 - 2.0 * zeta * zeta).sqrt()
+    );
     assert!((frozen_peak - peak).abs() > 0.5, "the frozen drive moved the resonance: {frozen_peak} against {peak}");
     // `modes` freezes the drive inside the model; --input-value cuts it and holds it.
     let (code, out, err) = vibc(&["modes", "examples/spring_pendulum.vib", "--at", "steady"]);
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("warning[W0501]: `moment.tau` is driven by `source.y`"), "{err}");
     assert!(out.contains("held  moment.tau = 10 (`source.y` at t = 0, which varies with time: frozen there)"), "{out}");
-    let (code, out, err) = vibc(&["modes", "examples/spring_pendulum.vib", "--at", "steady", "--input-value", "moment.tau=0", "--json"]);
+    let (code, out, err) =
+        vibc(&["modes", "examples/spring_pendulum.vib", "--at", "steady", "--input-value", "moment.tau=0", "--json"]);
     assert_eq!(code, 0, "{err}");
     assert!(!err.contains("W0501"), "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     let mode = &v["modes"][0];
-    assert!((mode["omega_n"].as_f64().unwrap() - wn).abs() < 1e-9 * wn && (mode["zeta"].as_f64().unwrap() - zeta).abs() < 1e-9, "{mode}");
+    assert!(
+        (mode["omega_n"].as_f64().unwrap() - wn).abs() < 1e-9 * wn
+            && (mode["zeta"].as_f64().unwrap() - zeta).abs() < 1e-9,
+        "{mode}"
+    );
     assert_eq!(v["operating_point"]["inputs"][0]["analysed"], false);
     // `linearize` shows it too, in text and JSON.
-    let (code, out, err) = vibc(&["linearize", "examples/spring_pendulum.vib", "--input", "moment.tau", "--output", "revolute.phi", "--at", "steady", "--input-value", "moment.tau=0"]);
+    let (code, out, err) = vibc(&[
+        "linearize",
+        "examples/spring_pendulum.vib",
+        "--input",
+        "moment.tau",
+        "--output",
+        "revolute.phi",
+        "--at",
+        "steady",
+        "--input-value",
+        "moment.tau=0",
+    ]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("input moment.tau = 0 (chosen by --input-value)"), "{out}");
-    let (code, out, err) = vibc(&["linearize", "examples/spring_pendulum.vib", "--input", "moment.tau", "--output", "revolute.phi", "--at", "steady", "--json"]);
+    let (code, out, err) = vibc(&[
+        "linearize",
+        "examples/spring_pendulum.vib",
+        "--input",
+        "moment.tau",
+        "--output",
+        "revolute.phi",
+        "--at",
+        "steady",
+        "--json",
+    ]);
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("warning[W0501]"), "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
@@ -496,17 +668,43 @@ fn base_excitation_linearizes_with_the_input_derivative() {
         let g = (c[0][0] * x0.0 + c[0][1] * x1.0 + d[0][0], c[0][0] * x0.1 + c[0][1] * x1.1);
         let exact = div((k, cd * w), (k - m * w * w, cd * w));
         let size = (exact.0 * exact.0 + exact.1 * exact.1).sqrt();
-        assert!(((g.0 - exact.0).powi(2) + (g.1 - exact.1).powi(2)).sqrt() < 1e-9 * size, "r = {r}: {g:?} against {exact:?}");
+        assert!(
+            ((g.0 - exact.0).powi(2) + (g.1 - exact.1).powi(2)).sqrt() < 1e-9 * size,
+            "r = {r}: {g:?} against {exact:?}"
+        );
     }
     let (code, _, err) = vibc(&["linearize", path, "--input", "base.s_ref", "--output", "mass.a"]);
     assert_eq!(code, 1);
-    assert!(err.contains("`mass.a` depends directly on the 1st derivative of the input `base.s_ref`") && err.contains("no state-space form"), "{err}");
-    let (code, out, err) = vibc(&["freqresp", path, "--input", "base.s_ref", "--output", "mass.a", "--from", "30", "--to", "30.000001", "--points", "2", "--linear", "--json"]);
+    assert!(
+        err.contains("`mass.a` depends directly on the 1st derivative of the input `base.s_ref`")
+            && err.contains("no state-space form"),
+        "{err}"
+    );
+    let (code, out, err) = vibc(&[
+        "freqresp",
+        path,
+        "--input",
+        "base.s_ref",
+        "--output",
+        "mass.a",
+        "--from",
+        "30",
+        "--to",
+        "30.000001",
+        "--points",
+        "2",
+        "--linear",
+        "--json",
+    ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     let w = 30.0f64;
     let exact = w * w * ((k * k + (cd * w).powi(2)) / ((k - m * w * w).powi(2) + (cd * w).powi(2))).sqrt();
-    assert!((v["magnitude"][0].as_f64().unwrap() - exact).abs() < 1e-9 * exact, "{} against {exact}", v["magnitude"][0]);
+    assert!(
+        (v["magnitude"][0].as_f64().unwrap() - exact).abs() < 1e-9 * exact,
+        "{} against {exact}",
+        v["magnitude"][0]
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -568,7 +766,15 @@ fn sweep_example1_amplitude_and_errors() {
         assert_eq!(code, 0, "{out}{err}");
         serde_json::from_str(&std::fs::read_to_string(&json).expect("written")).expect("JSON")
     };
-    let v = sweep_json(&["examples/spring_mass_damper.vib", "--param", "source.f=0.5,2.5", "--param", "springDamper.d=100,200", "--metric", "amplitude(mass.s, 3)"]);
+    let v = sweep_json(&[
+        "examples/spring_mass_damper.vib",
+        "--param",
+        "source.f=0.5,2.5",
+        "--param",
+        "springDamper.d=100,200",
+        "--metric",
+        "amplitude(mass.s, 3)",
+    ]);
     assert_eq!(v["model"], "SpringMassDamper");
     assert_eq!(v["parameters"], serde_json::json!(["source.f", "springDamper.d"]));
     assert_eq!(v["metrics"], serde_json::json!(["amplitude(mass.s, 3)"]));
@@ -584,34 +790,69 @@ fn sweep_example1_amplitude_and_errors() {
     }
 
     // Start values are swept too: x(0.3) from x(0) = −0.02 and 0.03.
-    let v = sweep_json(&["examples/spring_mass_damper.vib", "--param", "mass.s.start=-0.02,0.03", "--metric", "final(mass.s)", "--stop-time", "0.3", "--tol", "1e-9"]);
+    let v = sweep_json(&[
+        "examples/spring_mass_damper.vib",
+        "--param",
+        "mass.s.start=-0.02,0.03",
+        "--metric",
+        "final(mass.s)",
+        "--stop-time",
+        "0.3",
+        "--tol",
+        "1e-9",
+    ]);
     for (row, x0) in v["rows"].as_array().expect("rows").iter().zip([-0.02, 0.03]) {
         let exact = example1(1000.0, x0, 0.01)(0.3);
         let got = row["metrics"][0].as_f64().expect("a number");
         assert!((got - exact).abs() < 1e-6, "x0 = {x0}: x(0.3) = {got}, closed form {exact}");
     }
-    let (code, _, err) = vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "springDamper.c.start=1,2", "--metric", "max(mass.s)"]);
+    let (code, _, err) = vibc(&[
+        "sweep",
+        "examples/spring_mass_damper.vib",
+        "--param",
+        "springDamper.c.start=1,2",
+        "--metric",
+        "max(mass.s)",
+    ]);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("the start value of `springDamper.c`: a parameter or constant"), "{err}");
 
     // A structural parameter, the number of masses, compiled again per
     // value: heavily damped, the chain settles to its static deflection,
     // the end N·F/k (F = 10 N, k = 1000 N/m).
-    let v = sweep_json(&["examples/mass_chain.vib", "--set", "damping=200", "--param", "N=1,2,4", "--metric", "final(pull.flange.s)", "--tol", "1e-8"]);
+    let v = sweep_json(&[
+        "examples/mass_chain.vib",
+        "--set",
+        "damping=200",
+        "--param",
+        "N=1,2,4",
+        "--metric",
+        "final(pull.flange.s)",
+        "--tol",
+        "1e-8",
+    ]);
     for (row, n) in v["rows"].as_array().expect("rows").iter().zip([1.0, 2.0, 4.0]) {
         let got = row["metrics"][0].as_f64().expect("a number");
         assert!((got - n * 0.01).abs() < 1e-6, "N = {n}: the end at {got}, statics {}", n * 0.01);
     }
-    let (code, _, err) = vibc(&["sweep", "examples/mass_chain.vib", "--set", "N=3", "--param", "N=1,2", "--metric", "max(m[1].s)"]);
+    let (code, _, err) =
+        vibc(&["sweep", "examples/mass_chain.vib", "--set", "N=3", "--param", "N=1,2", "--metric", "max(m[1].s)"]);
     assert_eq!(code, 1);
     assert!(err.contains("--param N: the parameter is also set (--set)"), "{err}");
 
     // An unknown variable: exit 1 before any run, with a suggestion.
-    let (code, _, err) = vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.z)"]);
+    let (code, _, err) =
+        vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.z)"]);
     assert_eq!(code, 1, "{err}");
-    assert!(err.contains("--metric `max(mass.z)`") && err.contains("no variable `mass.z`") && err.contains("did you mean `mass.s`"), "{err}");
+    assert!(
+        err.contains("--metric `max(mass.z)`")
+            && err.contains("no variable `mass.z`")
+            && err.contains("did you mean `mass.s`"),
+        "{err}"
+    );
     // A malformed metric is a command-line error.
-    let (code, _, err) = vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.s"]);
+    let (code, _, err) =
+        vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.s"]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("expected `)`"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
@@ -653,7 +894,13 @@ fn export_validated(fmpy: &Path, model: &str, fmu: &Path) {
     let (code, out, err) = vibc(&["export-fmu", model, "-o", fmu.to_str().unwrap()]);
     assert_eq!(code, 0, "{out}{err}");
     let v = Command::new(fmpy).arg("validate").arg(fmu).output().expect("fmpy validate");
-    assert!(v.status.success(), "fmpy validate {}: {}{}", fmu.display(), String::from_utf8_lossy(&v.stdout), String::from_utf8_lossy(&v.stderr));
+    assert!(
+        v.status.success(),
+        "fmpy validate {}: {}{}",
+        fmu.display(),
+        String::from_utf8_lossy(&v.stdout),
+        String::from_utf8_lossy(&v.stderr)
+    );
 }
 
 /// `fmpy simulate FMU --interface-type INTERFACE ARGS… --output-file CSV`
@@ -669,7 +916,13 @@ fn fmpy_simulate(fmpy: &Path, fmu: &Path, interface: &str, args: &[&str], csv: &
         .current_dir(dir)
         .output()
         .expect("fmpy simulate");
-    assert!(s.status.success(), "fmpy simulate {} ({interface}): {}{}", fmu.display(), String::from_utf8_lossy(&s.stdout), String::from_utf8_lossy(&s.stderr));
+    assert!(
+        s.status.success(),
+        "fmpy simulate {} ({interface}): {}{}",
+        fmu.display(),
+        String::from_utf8_lossy(&s.stdout),
+        String::from_utf8_lossy(&s.stderr)
+    );
 }
 
 /// FMPy from PyPI, in a virtual environment under target/ (made once).
@@ -677,9 +930,18 @@ fn fmpy() -> PathBuf {
     let venv = root().join("target/fmpy-venv");
     let bin = venv.join("bin/fmpy");
     if !bin.exists() {
-        let ok = std::process::Command::new("python3").args(["-m", "venv"]).arg(&venv).status().map(|s| s.success()).unwrap_or(false);
+        let ok = std::process::Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&venv)
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
         assert!(ok, "python3 -m venv failed (make deps installs python3-venv)");
-        let ok = std::process::Command::new(venv.join("bin/pip")).args(["install", "--quiet", "fmpy==0.3.32"]).status().map(|s| s.success()).unwrap_or(false);
+        let ok = std::process::Command::new(venv.join("bin/pip"))
+            .args(["install", "--quiet", "fmpy==0.3.32"])
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
         assert!(ok, "pip install fmpy failed (PyPI must be reachable)");
     }
     bin
@@ -695,7 +957,8 @@ fn fmpy() -> PathBuf {
 /// fresh or not.
 #[test]
 fn the_default_build_puts_the_fmu_library_next_to_vibc() {
-    let vibc_dir = Path::new(env!("CARGO_BIN_EXE_vibc")).parent().expect("target/<profile>").canonicalize().expect("exists");
+    let vibc_dir =
+        Path::new(env!("CARGO_BIN_EXE_vibc")).parent().expect("target/<profile>").canonicalize().expect("exists");
     let mut cargo = Command::new(env!("CARGO"));
     cargo.args(["build", "--quiet", "--message-format=json", "--lib", "--tests"]).current_dir(root());
     if vibc_dir.ends_with("release") {
@@ -711,7 +974,11 @@ fn the_default_build_puts_the_fmu_library_next_to_vibc() {
         .filter_map(|f| f.as_str().and_then(|f| Path::new(f).canonicalize().ok()))
         .collect();
     for library in ["libvib_fmu.so", "libvib.so"] {
-        assert!(built.contains(&vibc_dir.join(library)), "the default build does not put {library} in {}: {built:?}", vibc_dir.display());
+        assert!(
+            built.contains(&vibc_dir.join(library)),
+            "the default build does not put {library} in {}: {built:?}",
+            vibc_dir.display()
+        );
     }
     let dir = std::env::temp_dir().join(format!("vibc-default-build-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -720,8 +987,15 @@ fn the_default_build_puts_the_fmu_library_next_to_vibc() {
     assert_eq!(code, 0, "{out}{err}");
     let mut zip = zip::ZipArchive::new(std::fs::File::open(&fmu).expect("the FMU")).expect("a zip");
     let mut inside = Vec::new();
-    std::io::Read::read_to_end(&mut zip.by_name("binaries/linux64/SpringMassDamper.so").expect("the FMU's library"), &mut inside).expect("read");
-    assert!(inside == std::fs::read(vibc_dir.join("libvib_fmu.so")).expect("libvib_fmu.so"), "the FMU holds the library next to vibc");
+    std::io::Read::read_to_end(
+        &mut zip.by_name("binaries/linux64/SpringMassDamper.so").expect("the FMU's library"),
+        &mut inside,
+    )
+    .expect("read");
+    assert!(
+        inside == std::fs::read(vibc_dir.join("libvib_fmu.so")).expect("libvib_fmu.so"),
+        "the FMU holds the library next to vibc"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -734,7 +1008,11 @@ fn the_default_build_puts_the_fmu_library_next_to_vibc() {
 #[test]
 fn fmus_pass_fmpy() {
     // The FMU library is linked next to vibc (cargo test builds it as an rlib).
-    let status = std::process::Command::new(env!("CARGO")).args(["build", "--quiet", "--workspace", "--lib", "--tests"]).current_dir(root()).status().expect("cargo");
+    let status = std::process::Command::new(env!("CARGO"))
+        .args(["build", "--quiet", "--workspace", "--lib", "--tests"])
+        .current_dir(root())
+        .status()
+        .expect("cargo");
     assert!(status.success());
     let dir = std::env::temp_dir().join(format!("vibc-fmu-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -746,12 +1024,31 @@ fn fmus_pass_fmpy() {
     let cases: [Case; 3] = [
         ("default", &[], &[], 1000.0, 0.01, 0.01),
         ("parameter", &["springDamper.c", "2000"], &["springDamper.c=2000"], 2000.0, 0.01, 0.01),
-        ("start", &["mass.s", "-0.02", "mass.v", "0.5"], &["mass.s.start=-0.02", "mass.v.start=0.5"], 1000.0, -0.02, 0.5),
+        (
+            "start",
+            &["mass.s", "-0.02", "mass.v", "0.5"],
+            &["mass.s.start=-0.02", "mass.v.start=0.5"],
+            1000.0,
+            -0.02,
+            0.5,
+        ),
     ];
     for (label, start_values, set, k, x0, v0) in cases {
         // vibc's own run of the same case, at the same points and tolerance.
         let own = dir.join(format!("{label}-vibc.csv"));
-        let mut args = vec!["run", "examples/spring_mass_damper.vib", "--interval", "0.25", "--tol", "1e-9", "--vars", "mass.s", "--out", own.to_str().unwrap(), "--plot"];
+        let mut args = vec![
+            "run",
+            "examples/spring_mass_damper.vib",
+            "--interval",
+            "0.25",
+            "--tol",
+            "1e-9",
+            "--vars",
+            "mass.s",
+            "--out",
+            own.to_str().unwrap(),
+            "--plot",
+        ];
         let plot = dir.join(format!("{label}.svg"));
         args.push(plot.to_str().unwrap());
         for s in set {
@@ -788,13 +1085,33 @@ fn fmus_pass_fmpy() {
     export_validated(&fmpy, model.to_str().unwrap(), &step_fmu);
     let own = dir.join("step-vibc.csv");
     let plot = dir.join("step.svg");
-    let (code, out, err) = vibc(&["run", model.to_str().unwrap(), "--interval", "0.1", "--tol", "1e-9", "--vars", "x", "--out", own.to_str().unwrap(), "--plot", plot.to_str().unwrap()]);
+    let (code, out, err) = vibc(&[
+        "run",
+        model.to_str().unwrap(),
+        "--interval",
+        "0.1",
+        "--tol",
+        "1e-9",
+        "--vars",
+        "x",
+        "--out",
+        own.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{out}{err}");
     let own = time_series(&own);
     assert_eq!(own.len(), 21);
     for interface in ["CoSimulation", "ModelExchange"] {
         let csv = dir.join(format!("step-{interface}.csv"));
-        fmpy_simulate(&fmpy, &step_fmu, interface, &["--stop-time", "2", "--output-interval", "0.1", "--output-variables", "x"], &csv, &dir);
+        fmpy_simulate(
+            &fmpy,
+            &step_fmu,
+            interface,
+            &["--stop-time", "2", "--output-interval", "0.1", "--output-variables", "x"],
+            &csv,
+            &dir,
+        );
         let rows = time_series(&csv);
         if interface == "ModelExchange" {
             // The relation is an event indicator: FMPy stops at the step
@@ -821,7 +1138,22 @@ fn fmus_pass_fmpy() {
     export_validated(&fmpy, model.to_str().unwrap(), &types_fmu);
     for interface in ["CoSimulation", "ModelExchange"] {
         let csv = dir.join(format!("types-{interface}.csv"));
-        let args = ["--stop-time", "1", "--output-interval", "0.125", "--start-values", "gain", "3", "x", "2", "--output-variables", "x", "late", "count", "m"];
+        let args = [
+            "--stop-time",
+            "1",
+            "--output-interval",
+            "0.125",
+            "--start-values",
+            "gain",
+            "3",
+            "x",
+            "2",
+            "--output-variables",
+            "x",
+            "late",
+            "count",
+            "m",
+        ];
         fmpy_simulate(&fmpy, &types_fmu, interface, &args, &csv, &dir);
         let (header, rows) = table(&csv);
         let col = |name: &str| header.iter().position(|h| h == name).unwrap_or_else(|| panic!("{name} in {header:?}"));
@@ -846,11 +1178,22 @@ fn fmus_pass_fmpy() {
     std::fs::write(&input, "\"time\",\"u\"\n0,1\n1,1\n1,3\n2,3\n").unwrap();
     let step = |force: f64, t: f64| {
         let wd = 5.0 * 3f64.sqrt();
-        if t <= 0.0 { 0.0 } else { force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt())) }
+        if t <= 0.0 {
+            0.0
+        } else {
+            force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt()))
+        }
     };
     for interface in ["CoSimulation", "ModelExchange"] {
         let csv = dir.join(format!("driven-{interface}.csv"));
-        fmpy_simulate(&fmpy, &driven_fmu, interface, &["--output-interval", "0.25", "--output-variables", "y", "--input-file", input.to_str().unwrap()], &csv, &dir);
+        fmpy_simulate(
+            &fmpy,
+            &driven_fmu,
+            interface,
+            &["--output-interval", "0.25", "--output-variables", "y", "--input-file", input.to_str().unwrap()],
+            &csv,
+            &dir,
+        );
         let rows = time_series(&csv);
         assert!(rows.len() >= 9, "{rows:?}");
         for (t, y) in rows {
@@ -864,12 +1207,32 @@ fn fmus_pass_fmpy() {
     let pendulum_fmu = dir.join("SpringPendulum.fmu");
     export_validated(&fmpy, "examples/spring_pendulum.vib", &pendulum_fmu);
     let own = dir.join("pendulum-vibc.csv");
-    let (code, out, err) = vibc(&["run", "examples/spring_pendulum.vib", "--interval", "0.05", "--tol", "1e-9", "--vars", "revolute.phi", "--out", own.to_str().unwrap(), "--plot", plot.to_str().unwrap()]);
+    let (code, out, err) = vibc(&[
+        "run",
+        "examples/spring_pendulum.vib",
+        "--interval",
+        "0.05",
+        "--tol",
+        "1e-9",
+        "--vars",
+        "revolute.phi",
+        "--out",
+        own.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{out}{err}");
     let own = time_series(&own);
     for interface in ["CoSimulation", "ModelExchange"] {
         let csv = dir.join(format!("pendulum-{interface}.csv"));
-        fmpy_simulate(&fmpy, &pendulum_fmu, interface, &["--output-interval", "0.05", "--output-variables", "revolute.phi"], &csv, &dir);
+        fmpy_simulate(
+            &fmpy,
+            &pendulum_fmu,
+            interface,
+            &["--output-interval", "0.05", "--output-variables", "revolute.phi"],
+            &csv,
+            &dir,
+        );
         let rows = time_series(&csv);
         let mut compared = 0;
         for (t, phi) in rows {
@@ -883,7 +1246,12 @@ fn fmus_pass_fmpy() {
     // The Python example of docs/embedding.md, with the venv's Python: k =
     // 2000 and x(0) = −0.02 set through FMPy's start values.
     let python = fmpy.with_file_name("python");
-    let out = Command::new(&python).arg(root().join("examples/python/simulate_fmu.py")).arg(&fmu).current_dir(&dir).output().expect("python");
+    let out = Command::new(&python)
+        .arg(root().join("examples/python/simulate_fmu.py"))
+        .arg(&fmu)
+        .current_dir(&dir)
+        .output()
+        .expect("python");
     assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     let exact = example1(2000.0, -0.02, 0.01);
     let mut printed = 0;
@@ -896,11 +1264,19 @@ fn fmus_pass_fmpy() {
     assert_eq!(printed, 42, "21 points from each interface");
     // One interface only: the other is not in the model description.
     let cs_only = dir.join("cs.fmu");
-    let (code, _, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", cs_only.to_str().unwrap(), "--kind", "cs"]);
+    let (code, _, err) =
+        vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", cs_only.to_str().unwrap(), "--kind", "cs"]);
     assert_eq!(code, 0, "{err}");
-    let s = std::process::Command::new(&fmpy).arg("simulate").arg(&cs_only).args(["--interface-type", "ModelExchange"]).current_dir(&dir).output().expect("fmpy");
+    let s = std::process::Command::new(&fmpy)
+        .arg("simulate")
+        .arg(&cs_only)
+        .args(["--interface-type", "ModelExchange"])
+        .current_dir(&dir)
+        .output()
+        .expect("fmpy");
     assert!(!s.status.success(), "a Co-Simulation-only FMU has no Model Exchange");
-    let (code, _, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap(), "--kind", "xx"]);
+    let (code, _, err) =
+        vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap(), "--kind", "xx"]);
     assert_eq!(code, 2);
     assert!(err.contains("`cs`, `me` or `both`"), "{err}");
     std::fs::remove_dir_all(&dir).ok();

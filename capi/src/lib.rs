@@ -118,7 +118,9 @@ impl Registry {
         let want = want.name();
         match self.handles.get(&p) {
             Some((kind, _)) => format!("a {} handle was passed where a {want} handle is expected", kind.name()),
-            None if self.strings.contains(&p) => format!("a string returned by vibc was passed where a {want} handle is expected"),
+            None if self.strings.contains(&p) => {
+                format!("a string returned by vibc was passed where a {want} handle is expected")
+            }
             None => format!("not a live {want} handle (freed, or not returned by vibc)"),
         }
     }
@@ -218,7 +220,14 @@ fn wrap(compiled: Compiled) -> *mut VibModel {
         .filter(|i| vib_runtime::parameters::settable_id(&compiled.model, VarId(*i as u32)).is_ok())
         .map(|i| CString::new(vars[i].name.as_str()).unwrap_or_default())
         .collect();
-    register(Box::new(VibModel { compiled, names, parameter_names, parameters: Vec::new(), starts: Vec::new(), atol: None }))
+    register(Box::new(VibModel {
+        compiled,
+        names,
+        parameter_names,
+        parameters: Vec::new(),
+        starts: Vec::new(),
+        atol: None,
+    }))
 }
 
 /// The last error on this thread, or "". Never NULL.
@@ -301,7 +310,10 @@ pub extern "C" fn vib_model_variable_count(model: *const VibModel) -> usize {
 pub extern "C" fn vib_model_variable_name(model: *const VibModel, index: usize) -> *const c_char {
     guard(std::ptr::null(), || {
         let m = model_ref(model)?;
-        m.names.get(index).map(|n| n.as_ptr()).ok_or_else(|| format!("variable index {index} is out of range ({} variables)", m.names.len()))
+        m.names
+            .get(index)
+            .map(|n| n.as_ptr())
+            .ok_or_else(|| format!("variable index {index} is out of range ({} variables)", m.names.len()))
     })
 }
 
@@ -316,7 +328,10 @@ pub extern "C" fn vib_model_parameter_count(model: *const VibModel) -> usize {
 pub extern "C" fn vib_model_parameter_name(model: *const VibModel, index: usize) -> *const c_char {
     guard(std::ptr::null(), || {
         let m = model_ref(model)?;
-        m.parameter_names.get(index).map(|n| n.as_ptr()).ok_or_else(|| format!("parameter index {index} is out of range ({} parameters)", m.parameter_names.len()))
+        m.parameter_names
+            .get(index)
+            .map(|n| n.as_ptr())
+            .ok_or_else(|| format!("parameter index {index} is out of range ({} parameters)", m.parameter_names.len()))
     })
 }
 
@@ -357,7 +372,11 @@ pub extern "C" fn vib_model_set_absolute_tolerance(model: *mut VibModel, atol: f
 /// # Safety
 /// `value` is NULL (an error) or points to a writable double.
 #[no_mangle]
-pub unsafe extern "C" fn vib_model_get_parameter(model: *const VibModel, name: *const c_char, value: *mut f64) -> c_int {
+pub unsafe extern "C" fn vib_model_get_parameter(
+    model: *const VibModel,
+    name: *const c_char,
+    value: *mut f64,
+) -> c_int {
     guard(VIB_ERROR, || {
         let m = model_ref(model)?;
         let name = text(name, "the parameter name")?;
@@ -365,7 +384,8 @@ pub unsafe extern "C" fn vib_model_get_parameter(model: *const VibModel, name: *
             return Err("the output pointer is NULL".into());
         }
         let vars = &m.compiled.model.variables;
-        let i = vars.iter().position(|v| v.name == name).ok_or_else(|| format!("the model has no variable `{name}`"))?;
+        let i =
+            vars.iter().position(|v| v.name == name).ok_or_else(|| format!("the model has no variable `{name}`"))?;
         let x = m.values().value[i];
         if x.is_nan() {
             return Err(format!("`{name}` is not a parameter"));
@@ -463,14 +483,26 @@ impl VibModel {
 /// `omega_n` and `zeta` point to `count` writable doubles (or are NULL
 /// with `count` 0), `found` to a writable `size_t`.
 #[no_mangle]
-pub unsafe extern "C" fn vib_model_modes(model: *mut VibModel, count: usize, omega_n: *mut f64, zeta: *mut f64, found: *mut usize) -> c_int {
+pub unsafe extern "C" fn vib_model_modes(
+    model: *mut VibModel,
+    count: usize,
+    omega_n: *mut f64,
+    zeta: *mut f64,
+    found: *mut usize,
+) -> c_int {
     guard(VIB_ERROR, || {
         let m = model_mut(model)?;
         if found.is_null() || (count > 0 && (omega_n.is_null() || zeta.is_null())) {
             return Err("an output pointer is NULL".into());
         }
         let exp = m.analysis_experiment();
-        let lin = vib_runtime::linear::linearize_sparse(&m.compiled.model, &[], &[], vib_runtime::linear::OperatingPoint::Start, &exp)?;
+        let lin = vib_runtime::linear::linearize_sparse(
+            &m.compiled.model,
+            &[],
+            &[],
+            vib_runtime::linear::OperatingPoint::Start,
+            &exp,
+        )?;
         let modes = if lin.a.nrows() == lin.states.len() {
             vib_runtime::linear::modes(&lin)?
         } else {
@@ -498,7 +530,15 @@ pub unsafe extern "C" fn vib_model_modes(model: *mut VibModel, count: usize, ome
 /// # Safety
 /// `omegas`, `re` and `im` point to `n` doubles (`re`, `im` writable).
 #[no_mangle]
-pub unsafe extern "C" fn vib_model_freqresp(model: *mut VibModel, input: *const c_char, output: *const c_char, n: usize, omegas: *const f64, re: *mut f64, im: *mut f64) -> c_int {
+pub unsafe extern "C" fn vib_model_freqresp(
+    model: *mut VibModel,
+    input: *const c_char,
+    output: *const c_char,
+    n: usize,
+    omegas: *const f64,
+    re: *mut f64,
+    im: *mut f64,
+) -> c_int {
     guard(VIB_ERROR, || {
         let m = model_mut(model)?;
         let (input, output) = (text(input, "the input name")?, text(output, "the output name")?);
@@ -511,7 +551,13 @@ pub unsafe extern "C" fn vib_model_freqresp(model: *mut VibModel, input: *const 
             return Err(format!("the frequency {bad} is not finite"));
         }
         let exp = m.analysis_experiment();
-        let lin = vib_runtime::linear::linearize_sparse(&m.compiled.model, &[input.to_string()], &[output.to_string()], vib_runtime::linear::OperatingPoint::Start, &exp)?;
+        let lin = vib_runtime::linear::linearize_sparse(
+            &m.compiled.model,
+            &[input.to_string()],
+            &[output.to_string()],
+            vib_runtime::linear::OperatingPoint::Start,
+            &exp,
+        )?;
         for (k, g) in vib_runtime::linear::frequency_response(&lin, 0, 0, &w).into_iter().enumerate() {
             // SAFETY: k < n, the caller's arrays hold n doubles.
             unsafe {
@@ -536,10 +582,18 @@ pub unsafe extern "C" fn vib_model_freqresp(model: *mut VibModel, input: *const 
 pub extern "C" fn vib_model_operating_point(model: *mut VibModel, input: *const c_char) -> *mut c_char {
     guard(std::ptr::null_mut(), || {
         let m = model_mut(model)?;
-        let inputs: Vec<String> = if input.is_null() { Vec::new() } else { vec![text(input, "the input name")?.to_string()] };
+        let inputs: Vec<String> =
+            if input.is_null() { Vec::new() } else { vec![text(input, "the input name")?.to_string()] };
         let exp = m.analysis_experiment();
-        let lin = vib_runtime::linear::linearize_sparse(&m.compiled.model, &inputs, &[], vib_runtime::linear::OperatingPoint::Start, &exp)?;
-        let s = CString::new(lin.operating_point_json().to_string()).map_err(|_| "the JSON contains a NUL byte".to_string())?;
+        let lin = vib_runtime::linear::linearize_sparse(
+            &m.compiled.model,
+            &inputs,
+            &[],
+            vib_runtime::linear::OperatingPoint::Start,
+            &exp,
+        )?;
+        let s = CString::new(lin.operating_point_json().to_string())
+            .map_err(|_| "the JSON contains a NUL byte".to_string())?;
         let p = s.into_raw();
         registry(|r| r.strings.insert(p as usize));
         Ok(p)
@@ -557,7 +611,11 @@ pub extern "C" fn vib_simulate(model: *mut VibModel, t0: f64, t1: f64, dt: f64, 
         let exp = m.experiment(t0, t1, dt, rtol)?;
         let results = m.compiled.simulate(&exp).map_err(|f| f.to_string())?;
         let names = results.names.iter().map(|n| CString::new(n.as_str()).unwrap_or_default()).collect();
-        let warnings = results.warnings.iter().map(|w| CString::new(vib_runtime::report::one_line(w)).unwrap_or_default()).collect();
+        let warnings = results
+            .warnings
+            .iter()
+            .map(|w| CString::new(vib_runtime::report::one_line(w)).unwrap_or_default())
+            .collect();
         Ok(register(Box::new(VibResults { results, names, warnings })))
     })
 }
@@ -571,7 +629,10 @@ pub extern "C" fn vib_session_start(model: *mut VibModel, t0: f64, t1: f64, rtol
         let exp = m.experiment(t0, t1, t1 - t0, rtol)?;
         let session = m.compiled.simulator().start(&exp).map_err(|f| f.to_string())?;
         let vars = &m.compiled.model.variables;
-        let inputs = (0..vars.len()).filter(|i| vars[*i].external_input).map(|i| (vars[i].name.clone(), VarId(i as u32))).collect();
+        let inputs = (0..vars.len())
+            .filter(|i| vars[*i].external_input)
+            .map(|i| (vars[i].name.clone(), VarId(i as u32)))
+            .collect();
         Ok(register(Box::new(VibSession { session, inputs })))
     })
 }
@@ -603,7 +664,10 @@ pub extern "C" fn vib_session_set_input(session: *mut VibSession, name: *const c
         let name = text(name, "the input name")?;
         let Some(&(_, id)) = s.inputs.iter().find(|(n, _)| n == name) else {
             let known: Vec<&str> = s.inputs.iter().map(|(n, _)| n.as_str()).collect();
-            return Err(format!("`{name}` is not an input of the model (its inputs: {})", if known.is_empty() { "none".to_string() } else { known.join(", ") }));
+            return Err(format!(
+                "`{name}` is not an input of the model (its inputs: {})",
+                if known.is_empty() { "none".to_string() } else { known.join(", ") }
+            ));
         };
         s.session.set_input(id, value).map_err(|e| format!("`{name}`: {e}"))?;
         Ok(VIB_OK)
@@ -779,7 +843,11 @@ mod tests {
         assert!(!session.is_null());
         let step = |force: f64, t: f64| {
             let wd = 5.0 * 3f64.sqrt();
-            if t <= 0.0 { 0.0 } else { force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt())) }
+            if t <= 0.0 {
+                0.0
+            } else {
+                force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt()))
+            }
         };
         for i in 1..=8 {
             let t = 0.25 * i as f64;
@@ -895,7 +963,9 @@ mod tests {
             match (api, live) {
                 (Api::StringFree, true) => format!("a {holds} handle was passed to vib_string_free"),
                 (Api::StringFree, false) => "not a live string returned by vibc (freed, or not from vibc)".to_string(),
-                (_, true) if holds == "string" => format!("a string returned by vibc was passed where a {} handle is expected", api.kind()),
+                (_, true) if holds == "string" => {
+                    format!("a string returned by vibc was passed where a {} handle is expected", api.kind())
+                }
                 (_, true) => format!("a {holds} handle was passed where a {} handle is expected", api.kind()),
                 (_, false) => format!("not a live {} handle (freed, or not returned by vibc)", api.kind()),
             }
@@ -933,13 +1003,15 @@ mod tests {
 
     fn call() -> impl proptest::strategy::Strategy<Value = Call> {
         use proptest::prelude::*;
-        let number = prop_oneof![-5.0..5.0f64, Just(0.0), Just(f64::NAN), Just(f64::INFINITY), Just(1e300), Just(1e-300)];
+        let number =
+            prop_oneof![-5.0..5.0f64, Just(0.0), Just(f64::NAN), Just(f64::INFINITY), Just(1e300), Just(1e-300)];
         let name = 0..NAMES.len();
         prop_oneof![
             (name.clone(), number.clone()).prop_map(|(n, x)| Call::SetParameter(n, x)),
             (name.clone(), number.clone()).prop_map(|(n, x)| Call::SetStart(n, x)),
             name.clone().prop_map(Call::GetStart),
-            (number.clone(), number.clone(), number.clone(), number.clone()).prop_map(|(a, b, c, d)| Call::Simulate(a, b, c, d)),
+            (number.clone(), number.clone(), number.clone(), number.clone())
+                .prop_map(|(a, b, c, d)| Call::Simulate(a, b, c, d)),
             (number.clone(), number.clone()).prop_map(|(a, b)| Call::Start(a, b)),
             number.clone().prop_map(Call::Advance),
             (name.clone(), number).prop_map(|(n, x)| Call::SetInput(n, x)),
@@ -951,7 +1023,14 @@ mod tests {
             Just(Call::ToJson),
             Just(Call::FreeString),
             (
-                prop_oneof![Just(Slot::Model), Just(Slot::Session), Just(Slot::Results), Just(Slot::String), Just(Slot::FreedModel), Just(Slot::Foreign)],
+                prop_oneof![
+                    Just(Slot::Model),
+                    Just(Slot::Session),
+                    Just(Slot::Results),
+                    Just(Slot::String),
+                    Just(Slot::FreedModel),
+                    Just(Slot::Foreign)
+                ],
                 prop_oneof![
                     Just(Api::ModelVariableCount),
                     Just(Api::ModelSetAbsoluteTolerance),
@@ -979,7 +1058,10 @@ mod tests {
     #[test]
     fn random_call_sequences_never_panic() {
         use proptest::prelude::*;
-        let sources = [CString::new(include_str!("../../examples/spring_mass_damper.vib")).unwrap(), CString::new(include_str!("../../tests/models/driven.vib")).unwrap()];
+        let sources = [
+            CString::new(include_str!("../../examples/spring_mass_damper.vib")).unwrap(),
+            CString::new(include_str!("../../tests/models/driven.vib")).unwrap(),
+        ];
         let config = ProptestConfig { cases: 48, failure_persistence: None, ..ProptestConfig::default() };
         proptest!(config, |(which in 0..2usize, calls in proptest::collection::vec(call(), 1..20))| {
             let freed_model = vib_model_compile(sources[which].as_ptr(), std::ptr::null());
@@ -1085,7 +1167,11 @@ mod tests {
         let message = unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned();
         assert_eq!(message, "not a live model handle (freed, or not returned by vibc)");
         vib_model_free(old);
-        assert_eq!(vib_model_variable_count(new), old_count, "freeing the stale handle again did not free the new model");
+        assert_eq!(
+            vib_model_variable_count(new),
+            old_count,
+            "freeing the stale handle again did not free the new model"
+        );
         vib_model_free(new);
     }
 
@@ -1102,20 +1188,60 @@ mod tests {
         // SAFETY: three writable doubles each, a writable size_t.
         assert_eq!(unsafe { vib_model_modes(model, 3, w.as_mut_ptr(), z.as_mut_ptr(), &mut found) }, VIB_OK);
         assert_eq!(found, 1, "one degree of freedom");
-        assert!((w[0] - (k / m).sqrt()).abs() < 1e-9 && (z[0] - c / (2.0 * (k * m).sqrt())).abs() < 1e-12, "{w:?} {z:?}");
+        assert!(
+            (w[0] - (k / m).sqrt()).abs() < 1e-9 && (z[0] - c / (2.0 * (k * m).sqrt())).abs() < 1e-12,
+            "{w:?} {z:?}"
+        );
         let omegas = [1.0, 10.0, (k / m).sqrt(), 50.0];
         let (mut re, mut im) = ([0.0; 4], [0.0; 4]);
         // SAFETY: four doubles each.
-        assert_eq!(unsafe { vib_model_freqresp(model, c"force.f".as_ptr(), c"mass.s".as_ptr(), 4, omegas.as_ptr(), re.as_mut_ptr(), im.as_mut_ptr()) }, VIB_OK);
+        assert_eq!(
+            unsafe {
+                vib_model_freqresp(
+                    model,
+                    c"force.f".as_ptr(),
+                    c"mass.s".as_ptr(),
+                    4,
+                    omegas.as_ptr(),
+                    re.as_mut_ptr(),
+                    im.as_mut_ptr(),
+                )
+            },
+            VIB_OK
+        );
         for (i, wi) in omegas.iter().enumerate() {
             let (a, b) = (k - m * wi * wi, c * wi);
             let (gr, gi) = (a / (a * a + b * b), -b / (a * a + b * b));
-            assert!((re[i] - gr).abs() < 1e-12 && (im[i] - gi).abs() < 1e-12, "ω = {wi}: {} + {}j against {gr} + {gi}j", re[i], im[i]);
+            assert!(
+                (re[i] - gr).abs() < 1e-12 && (im[i] - gi).abs() < 1e-12,
+                "ω = {wi}: {} + {}j against {gr} + {gi}j",
+                re[i],
+                im[i]
+            );
         }
         // SAFETY: as above.
-        assert_eq!(unsafe { vib_model_freqresp(model, c"mass.s".as_ptr(), c"mass.s".as_ptr(), 4, omegas.as_ptr(), re.as_mut_ptr(), im.as_mut_ptr()) }, VIB_ERROR);
-        assert!(unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().contains("neither an input nor a parameter"));
-        assert_eq!(unsafe { vib_model_modes(model, 3, std::ptr::null_mut(), z.as_mut_ptr(), &mut found) }, VIB_ERROR, "a NULL array");
+        assert_eq!(
+            unsafe {
+                vib_model_freqresp(
+                    model,
+                    c"mass.s".as_ptr(),
+                    c"mass.s".as_ptr(),
+                    4,
+                    omegas.as_ptr(),
+                    re.as_mut_ptr(),
+                    im.as_mut_ptr(),
+                )
+            },
+            VIB_ERROR
+        );
+        assert!(unsafe { CStr::from_ptr(vib_last_error()) }
+            .to_string_lossy()
+            .contains("neither an input nor a parameter"));
+        assert_eq!(
+            unsafe { vib_model_modes(model, 3, std::ptr::null_mut(), z.as_mut_ptr(), &mut found) },
+            VIB_ERROR,
+            "a NULL array"
+        );
         vib_model_free(model);
     }
 
@@ -1132,11 +1258,16 @@ mod tests {
             let p = vib_model_operating_point(model, input);
             assert!(!p.is_null(), "{}", unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy());
             // SAFETY: a NUL-terminated string from the library.
-            let v: serde_json::Value = serde_json::from_str(&unsafe { CStr::from_ptr(p) }.to_string_lossy()).expect("JSON");
+            let v: serde_json::Value =
+                serde_json::from_str(&unsafe { CStr::from_ptr(p) }.to_string_lossy()).expect("JSON");
             vib_string_free(p);
             assert_eq!((v["at"].as_str(), v["time"].as_f64()), (Some("start"), Some(0.0)), "{v}");
             let held = &v["inputs"][0];
-            assert_eq!((held["name"].as_str(), held["frozen"].as_bool(), held["analysed"].as_bool()), (Some("moment.tau"), Some(true), Some(!input.is_null())), "{v}");
+            assert_eq!(
+                (held["name"].as_str(), held["frozen"].as_bool(), held["analysed"].as_bool()),
+                (Some("moment.tau"), Some(true), Some(!input.is_null())),
+                "{v}"
+            );
             assert!((held["value"].as_f64().unwrap() - 10.0).abs() < 1e-9, "{v}");
             assert_eq!(v["warnings"][0]["code"], "W0501", "{v}");
             assert_eq!(v["states"]["revolute.phi"], 0.175);
@@ -1148,10 +1279,15 @@ mod tests {
         // SAFETY: as above.
         let v: serde_json::Value = serde_json::from_str(&unsafe { CStr::from_ptr(p) }.to_string_lossy()).expect("JSON");
         vib_string_free(p);
-        assert!((v["inputs"][0]["value"].as_f64().unwrap() - 100.0).abs() < 1e-9 && v["inputs"][0]["frozen"] == true, "{v}");
+        assert!(
+            (v["inputs"][0]["value"].as_f64().unwrap() - 100.0).abs() < 1e-9 && v["inputs"][0]["frozen"] == true,
+            "{v}"
+        );
         assert_eq!(v["warnings"], serde_json::json!([]));
         assert!(vib_model_operating_point(model, c"mass.q".as_ptr()).is_null());
-        assert!(unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().contains("the model has no variable `mass.q`"));
+        assert!(unsafe { CStr::from_ptr(vib_last_error()) }
+            .to_string_lossy()
+            .contains("the model has no variable `mass.q`"));
         assert!(vib_model_operating_point(std::ptr::null_mut(), std::ptr::null()).is_null());
         vib_model_free(model);
     }

@@ -70,7 +70,12 @@ fn the_c_example_compiles_runs_and_reports_errors() {
     // The parameters that can change at run time, listed by the library:
     // the stiffness, the mass and the drive among them.
     let parameters: Vec<&str> = stdout.lines().filter_map(|l| l.strip_prefix("parameter ")).collect();
-    assert!(parameters.contains(&"springDamper.c") && parameters.contains(&"mass.m") && parameters.contains(&"source.amplitude"), "{parameters:?}");
+    assert!(
+        parameters.contains(&"springDamper.c")
+            && parameters.contains(&"mass.m")
+            && parameters.contains(&"source.amplitude"),
+        "{parameters:?}"
+    );
     let exact = closed_form(2000.0, 0.01, 0.01);
     let points = pairs(&stdout, "x ");
     assert_eq!(points.len(), 21, "t = 0, 0.5, …, 10");

@@ -126,9 +126,31 @@ const OPERATORS: &[&str] = &["der", "assert"];
 
 /// Modelica operators and functions that the subset does not have yet.
 const NOT_YET: &[&str] = &[
-    "initial", "terminal", "pre", "edge", "change", "sample", "reinit", "smooth", "delay", "homotopy",
-    "semiLinear", "cardinality", "spatialDistribution", "ndims", "scalar", "vector", "matrix", "transpose",
-    "cross", "identity", "linspace", "product", "cat", "div", "rem",
+    "initial",
+    "terminal",
+    "pre",
+    "edge",
+    "change",
+    "sample",
+    "reinit",
+    "smooth",
+    "delay",
+    "homotopy",
+    "semiLinear",
+    "cardinality",
+    "spatialDistribution",
+    "ndims",
+    "scalar",
+    "vector",
+    "matrix",
+    "transpose",
+    "cross",
+    "identity",
+    "linspace",
+    "product",
+    "cat",
+    "div",
+    "rem",
 ];
 
 pub fn lookup(name: &str) -> Option<&'static Sig> {
@@ -144,10 +166,14 @@ pub fn not_yet(name: &str) -> bool {
 pub fn unknown_function(func: &Name) -> Diagnostic {
     let name = func.dotted();
     if NOT_YET.contains(&name.as_str()) {
-        return Diagnostic::error("E0310", format!("`{name}(...)` is a Modelica operator that vibc does not support yet"))
-            .at(func.span, "not supported yet");
+        return Diagnostic::error(
+            "E0310",
+            format!("`{name}(...)` is a Modelica operator that vibc does not support yet"),
+        )
+        .at(func.span, "not supported yet");
     }
-    let mut d = Diagnostic::error("E0213", format!("unknown function `{name}`")).at(func.span, "not a built-in function");
+    let mut d =
+        Diagnostic::error("E0213", format!("unknown function `{name}`")).at(func.span, "not a built-in function");
     let names = SIGNATURES.iter().map(|s| s.name).chain(OPERATORS.iter().copied());
     if let Some(b) = did_you_mean(&name, names) {
         d = d.hint(format!("did you mean `{b}`?"));
@@ -170,7 +196,9 @@ pub fn wrong_arity(func: &Name, sig: &Sig, got: usize, span: Span) -> Diagnostic
 /// Evaluates a built-in call at compile time.
 pub fn eval_call(name: &str, args: Vec<Value>, span: Span) -> Result<Value, Diagnostic> {
     let sig = lookup(name).expect("checked by caller");
-    let type_err = |what: &str| Diagnostic::error("E0306", format!("`{}` expects {what}", sig.name)).at(span, "wrong argument type");
+    let type_err = |what: &str| {
+        Diagnostic::error("E0306", format!("`{}` expects {what}", sig.name)).at(span, "wrong argument type")
+    };
     if let Some(f) = sig.func {
         // Element-wise on arrays for the one-argument functions.
         if args.len() == 1 {

@@ -74,7 +74,13 @@ pub fn compile_path(path: &std::path::Path, opts: &Options) -> Compilation {
             };
             let d = Diagnostic::error("E0001", format!("cannot read `{}`: {why}", path.display()))
                 .hint("give the path of a `.vib` model file");
-            Compilation { sources: SourceMap::new(), diagnostics: vec![d], model: None, balanced: false, timings: Vec::new() }
+            Compilation {
+                sources: SourceMap::new(),
+                diagnostics: vec![d],
+                model: None,
+                balanced: false,
+                timings: Vec::new(),
+            }
         }
     }
 }
@@ -121,8 +127,11 @@ fn compile_bytes_here(name: &str, bytes: &[u8], opts: &Options) -> Compilation {
             let d = if binary {
                 // Do not echo binary bytes to the terminal: say where, without the line.
                 let location = sources.location(Span::new(file, at, at + 1));
-                Diagnostic::error("E0002", format!("`{name}` is not UTF-8 text: invalid byte 0x{:02x} at {location}", bytes[at]))
-                    .hint("this looks like a binary file; give a `.vib` text file")
+                Diagnostic::error(
+                    "E0002",
+                    format!("`{name}` is not UTF-8 text: invalid byte 0x{:02x} at {location}", bytes[at]),
+                )
+                .hint("this looks like a binary file; give a `.vib` text file")
             } else {
                 Diagnostic::error("E0002", format!("`{name}` is not UTF-8 text"))
                     .at(Span::new(file, at, at + 1), format!("invalid byte 0x{:02x}", bytes[at]))
@@ -175,19 +184,18 @@ pub fn compile_source(mut sources: SourceMap, file: FileId, opts: &Options) -> C
     if classes.def(root).partial {
         let def = classes.def(root);
         diags.push(
-            Diagnostic::error("E0209", format!("`{}` is partial and cannot be compiled as a model", classes.full_name(root)))
-                .at(def.name.span, "partial class")
-                .hint("compile a model that extends it, with --model"),
+            Diagnostic::error(
+                "E0209",
+                format!("`{}` is partial and cannot be compiled as a model", classes.full_name(root)),
+            )
+            .at(def.name.span, "partial class")
+            .hint("compile a model that extends it, with --model"),
         );
         return Compilation { sources, diagnostics: diags, model: None, balanced: false, timings: clock.laps };
     }
 
-    let (tree, eval) = instantiate::instantiate(
-        &classes,
-        root,
-        |root_inst, _| overrides_mod(&overrides, root_inst),
-        &mut diags,
-    );
+    let (tree, eval) =
+        instantiate::instantiate(&classes, root, |root_inst, _| overrides_mod(&overrides, root_inst), &mut diags);
     check_overrides(&tree, &overrides, set_file, &mut diags);
     clock.lap("instantiate");
     let model = flatten::flatten(&tree, &classes, eval, &mut diags);
@@ -227,14 +235,15 @@ fn select_model(
     diags: &mut Vec<Diagnostic>,
 ) -> Option<ClassId> {
     if let Some(wanted) = &opts.model {
-        let parts: Vec<ast::Ident> = wanted
-            .split('.')
-            .map(|p| ast::Ident { name: p.to_string(), span: Span::new(FileId(0), 0, 0) })
-            .collect();
+        let parts: Vec<ast::Ident> =
+            wanted.split('.').map(|p| ast::Ident { name: p.to_string(), span: Span::new(FileId(0), 0, 0) }).collect();
         let name = ast::Name { span: Span::new(FileId(0), 0, 0), parts };
         if let Some(c) = classes.global(&name) {
             if classes.def(c).kind == ClassKind::Package {
-                diags.push(Diagnostic::error("E0208", format!("`{wanted}` is a package; choose a model in it with --model {wanted}.Name")));
+                diags.push(Diagnostic::error(
+                    "E0208",
+                    format!("`{wanted}` is a package; choose a model in it with --model {wanted}.Name"),
+                ));
                 return None;
             }
             return Some(c);
@@ -287,7 +296,11 @@ struct Override {
 
 /// Parses the overrides into a pseudo-file named `--set`, one per line, so
 /// that errors about them point at what the user typed.
-fn parse_overrides(sources: &mut SourceMap, raw: &[String], diags: &mut Vec<Diagnostic>) -> (Option<FileId>, Vec<Override>) {
+fn parse_overrides(
+    sources: &mut SourceMap,
+    raw: &[String],
+    diags: &mut Vec<Diagnostic>,
+) -> (Option<FileId>, Vec<Override>) {
     if raw.is_empty() {
         return (None, Vec::new());
     }
@@ -319,9 +332,15 @@ fn parse_overrides(sources: &mut SourceMap, raw: &[String], diags: &mut Vec<Diag
 fn overrides_mod(overrides: &[Override], root: InstId) -> Mod<'_> {
     let mut top = Mod::default();
     for o in overrides {
-        let mut m = Mod { binding: Some(Binding { expr: &o.value, scope: root, select: Vec::new(), is_final: false }), items: Vec::new() };
+        let mut m = Mod {
+            binding: Some(Binding { expr: &o.value, scope: root, select: Vec::new(), is_final: false }),
+            items: Vec::new(),
+        };
         for part in o.name.parts[1..].iter().rev() {
-            m = Mod { binding: None, items: vec![ModItem { name: part, each: false, is_final: false, span: o.name.span, m }] };
+            m = Mod {
+                binding: None,
+                items: vec![ModItem { name: part, each: false, is_final: false, span: o.name.span, m }],
+            };
         }
         let item = ModItem { name: &o.name.parts[0], each: false, is_final: false, span: o.name.span, m };
         // Later overrides of the same name win.
@@ -332,7 +351,12 @@ fn overrides_mod(overrides: &[Override], root: InstId) -> Mod<'_> {
 
 /// `--set` may change parameters (or attributes such as `x.start`), not
 /// bind variables.
-fn check_overrides(tree: &InstanceTree<'_>, overrides: &[Override], set_file: Option<FileId>, diags: &mut Vec<Diagnostic>) {
+fn check_overrides(
+    tree: &InstanceTree<'_>,
+    overrides: &[Override],
+    set_file: Option<FileId>,
+    diags: &mut Vec<Diagnostic>,
+) {
     let Some(_) = set_file else { return };
     for o in overrides {
         let mut node = tree.root;
@@ -353,9 +377,12 @@ fn check_overrides(tree: &InstanceTree<'_>, overrides: &[Override], set_file: Op
         if let InstKind::Scalar { .. } = n.kind {
             if !matches!(n.prefixes.variability, ast::Variability::Parameter | ast::Variability::Constant) {
                 diags.push(
-                    Diagnostic::error("E0309", format!("--set `{}`: `{}` is a variable, not a parameter", o.name.dotted(), n.path))
-                        .at(o.name.span, "not a parameter")
-                        .hint(format!("to change its initial value, use `--set {}.start=...`", n.path)),
+                    Diagnostic::error(
+                        "E0309",
+                        format!("--set `{}`: `{}` is a variable, not a parameter", o.name.dotted(), n.path),
+                    )
+                    .at(o.name.span, "not a parameter")
+                    .hint(format!("to change its initial value, use `--set {}.start=...`", n.path)),
                 );
             }
         }

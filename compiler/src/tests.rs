@@ -87,7 +87,9 @@ fn eval(e: &FExpr, x: &HashMap<VarId, f64>, dx: &HashMap<VarId, f64>, t: f64) ->
 /// Parameters take their values from the model; every unknown must be
 /// given in `values`.
 fn max_residual(m: &FlatModel, values: &[(&str, f64)], ders: &[(&str, f64)], t: f64) -> f64 {
-    let id = |n: &str| VarId(m.variables.iter().position(|v| v.name == n).unwrap_or_else(|| panic!("no variable {n}")) as u32);
+    let id = |n: &str| {
+        VarId(m.variables.iter().position(|v| v.name == n).unwrap_or_else(|| panic!("no variable {n}")) as u32)
+    };
     let mut x: HashMap<VarId, f64> = HashMap::new();
     for (i, v) in m.variables.iter().enumerate() {
         if let Some(val) = v.value {
@@ -101,10 +103,7 @@ fn max_residual(m: &FlatModel, values: &[(&str, f64)], ders: &[(&str, f64)], t: 
         assert!(x.contains_key(&VarId(i as u32)), "the test gives no value for `{}`", v.name);
     }
     let dx: HashMap<VarId, f64> = ders.iter().map(|(n, v)| (id(n), *v)).collect();
-    m.equations
-        .iter()
-        .map(|eq| (eval(&eq.lhs, &x, &dx, t) - eval(&eq.rhs, &x, &dx, t)).abs())
-        .fold(0.0, f64::max)
+    m.equations.iter().map(|eq| (eval(&eq.lhs, &x, &dx, t) - eval(&eq.rhs, &x, &dx, t)).abs()).fold(0.0, f64::max)
 }
 
 const EXAMPLE1: &str = include_str!("../../examples/spring_mass_damper.vib");
@@ -203,7 +202,10 @@ end Mounted;
     let m = flat(&src);
     let texts: Vec<String> = m.equations.iter().map(|e| m.equation_text(e)).collect();
     // Inside flows count positive, the outside connector negative.
-    assert!(texts.contains(&"iso.spring.flange_a.f + iso.damper.flange_a.f - iso.flange_a.f = 0".to_string()), "{texts:#?}");
+    assert!(
+        texts.contains(&"iso.spring.flange_a.f + iso.damper.flange_a.f - iso.flange_a.f = 0".to_string()),
+        "{texts:#?}"
+    );
     assert!(texts.contains(&"fixed.flange.f + iso.flange_a.f = 0".to_string()), "{texts:#?}");
     // The damper's `d = d` refers to the isolator's own parameter.
     assert_eq!(value(&m, "iso.damper.d"), 100.0);
@@ -434,7 +436,10 @@ fn semantic_errors_have_stable_codes() {
         ("model M Translational.Mass m(mm = 1); end M;", &["E0203"]),
         ("model M Real x; Real x; equation x = 1; end M;", &["E0204"]),
         ("model A extends A; end A;", &["E0205"]),
-        ("model M Translational.Fixed f; Translational.Mass m(m = 1); equation connect(f.flange, m); end M;", &["E0302"]),
+        (
+            "model M Translational.Fixed f; Translational.Mass m(m = 1); equation connect(f.flange, m); end M;",
+            &["E0302"],
+        ),
         ("model M parameter Real a = b; parameter Real b = a; Real x = a; end M;", &["E0304"]),
         ("model M parameter Real a[2] = {1, 2}; Real x = a[3]; end M;", &["E0303"]),
         ("model M Real x; equation x = 1; x = 2; end M;", &["E0402"]),
@@ -532,23 +537,33 @@ fn library_classes_instantiate_with_docs_and_units() {
                 let crate::syntax::ast::Element::Class(c) = el else { continue };
                 let name = format!("{}.{}", pkg.name.name, c.name.name);
                 assert!(c.doc.is_some(), "{name} has no doc string");
-                if c.partial || matches!(c.body, crate::syntax::ast::ClassBody::Short(_)) || c.kind == crate::syntax::ast::ClassKind::Connector {
+                if c.partial
+                    || matches!(c.body, crate::syntax::ast::ClassBody::Short(_))
+                    || c.kind == crate::syntax::ast::ClassKind::Connector
+                {
                     continue;
                 }
                 // Parameters without a default (a spring's `c`) get one here.
                 let defaults: Vec<String> = ["c", "d", "m", "k"].iter().map(|p| format!("{p}=1")).collect();
                 let src = "model Dummy end Dummy;";
-                let mut comp = compile_bytes("lib.vib", src.as_bytes(), &Options { model: Some(name.clone()), overrides: Vec::new() });
+                let mut comp = compile_bytes(
+                    "lib.vib",
+                    src.as_bytes(),
+                    &Options { model: Some(name.clone()), overrides: Vec::new() },
+                );
                 if comp.diagnostics.iter().any(|d| d.code == "E0305") {
                     let overrides: Vec<String> = defaults
                         .iter()
-                        .filter(|o| comp.diagnostics.iter().any(|d| d.message.contains(&format!("parameter `{}`", &o[..1]))))
+                        .filter(|o| {
+                            comp.diagnostics.iter().any(|d| d.message.contains(&format!("parameter `{}`", &o[..1])))
+                        })
                         .cloned()
                         .collect();
                     comp = compile_bytes("lib.vib", src.as_bytes(), &Options { model: Some(name.clone()), overrides });
                 }
                 // A component alone may be unbalanced (E04xx); nothing else may fail.
-                let errors: Vec<_> = comp.diagnostics.iter().filter(|d| d.is_error() && !d.code.starts_with("E04")).collect();
+                let errors: Vec<_> =
+                    comp.diagnostics.iter().filter(|d| d.is_error() && !d.code.starts_with("E04")).collect();
                 assert!(errors.is_empty(), "{name}: {errors:?}");
                 if let Some(m) = comp.model {
                     if pkg.name.name == "Translational" {
@@ -646,10 +661,44 @@ mod robustness {
         prop_oneof![
             proptest::collection::vec(any::<u8>(), 0..8),
             proptest::sample::select(vec![
-                "(", ")", "{", "}", "[", "]", ";", "=", ".", ",", "\"", "/*", "*/", "//", "end ", "model ",
-                "package ", "connect(", "der(", "for i in 1:N loop ", "end for;", "if ", "then ", "else ",
-                "extends ", "import ", "each ", "final ", "parameter ", "flow ", "1e999", "-", "^", ":",
-                "annotation(", "\n", "\u{00e9}", "\u{FEFF}",
+                "(",
+                ")",
+                "{",
+                "}",
+                "[",
+                "]",
+                ";",
+                "=",
+                ".",
+                ",",
+                "\"",
+                "/*",
+                "*/",
+                "//",
+                "end ",
+                "model ",
+                "package ",
+                "connect(",
+                "der(",
+                "for i in 1:N loop ",
+                "end for;",
+                "if ",
+                "then ",
+                "else ",
+                "extends ",
+                "import ",
+                "each ",
+                "final ",
+                "parameter ",
+                "flow ",
+                "1e999",
+                "-",
+                "^",
+                ":",
+                "annotation(",
+                "\n",
+                "\u{00e9}",
+                "\u{FEFF}",
             ])
             .prop_map(|s: &str| s.as_bytes().to_vec()),
         ]
@@ -678,4 +727,3 @@ mod robustness {
         }
     }
 }
-

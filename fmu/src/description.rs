@@ -110,7 +110,8 @@ fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<Fmu
             out.push(var(i, Kind::Input(VarId(i as u32), given.start[i])));
         }
     }
-    let index: std::collections::HashMap<&str, usize> = m.variables.iter().enumerate().map(|(i, v)| (v.name.as_str(), i)).collect();
+    let index: std::collections::HashMap<&str, usize> =
+        m.variables.iter().enumerate().map(|(i, v)| (v.name.as_str(), i)).collect();
     let roles = vib_runtime::parameters::StartRoles::of(&c.system);
     for (k, name) in sim.variable_names().enumerate() {
         let Some(&i) = index.get(name) else { continue };
@@ -125,11 +126,22 @@ fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<Fmu
         out.push(v);
     }
     // The states' derivatives, for Model Exchange.
-    let vr_of: std::collections::HashMap<String, usize> = out.iter().enumerate().map(|(vr, v)| (v.name.clone(), vr)).collect();
+    let vr_of: std::collections::HashMap<String, usize> =
+        out.iter().enumerate().map(|(vr, v)| (v.name.clone(), vr)).collect();
     for (k, s) in c.system.states.iter().enumerate() {
         let name = c.system.sym_name(*s);
         if let Some(&vr) = vr_of.get(&name) {
-            out.push(FmuVar { name: format!("der({name})"), ty: ScalarType::Real, kind: Kind::Derivative(k, vr as u32), output: false, unit: None, description: None, min: None, max: None, nominal: None });
+            out.push(FmuVar {
+                name: format!("der({name})"),
+                ty: ScalarType::Real,
+                kind: Kind::Derivative(k, vr as u32),
+                output: false,
+                unit: None,
+                description: None,
+                min: None,
+                max: None,
+                nominal: None,
+            });
         }
     }
     out
@@ -137,7 +149,12 @@ fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<Fmu
 
 /// The start value of Real variable `i` that an importer may set: an
 /// initial value, or a guess the model gives explicitly.
-fn settable_start(c: &Compiled, roles: &vib_runtime::parameters::StartRoles, i: usize, starts: &[f64]) -> Option<Start> {
+fn settable_start(
+    c: &Compiled,
+    roles: &vib_runtime::parameters::StartRoles,
+    i: usize,
+    starts: &[f64],
+) -> Option<Start> {
     let v = &c.model.variables[i];
     if v.ty != ScalarType::Real {
         return None;
@@ -159,7 +176,14 @@ pub fn guid(model_json: &str) -> String {
     // FNV-1a, twice with different seeds, as 32 hex digits.
     let hash = |seed: u64| model_json.bytes().fold(seed, |h, b| (h ^ b as u64).wrapping_mul(0x100000001b3));
     let (a, b) = (hash(0xcbf29ce484222325), hash(0x84222325cbf29ce4));
-    format!("{{{:08x}-{:04x}-{:04x}-{:04x}-{:012x}}}", a >> 32, (a >> 16) & 0xffff, a & 0xffff, b >> 48, b & 0xffff_ffff_ffff)
+    format!(
+        "{{{:08x}-{:04x}-{:04x}-{:04x}-{:012x}}}",
+        a >> 32,
+        (a >> 16) & 0xffff,
+        a & 0xffff,
+        b >> 48,
+        b & 0xffff_ffff_ffff
+    )
 }
 
 fn xml_escape(s: &str) -> String {
@@ -198,7 +222,10 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: b
         }
         x += "  </UnitDefinitions>\n";
     }
-    x += &format!("  <DefaultExperiment startTime=\"{}\" stopTime=\"{}\" tolerance=\"{}\" stepSize=\"{}\"/>\n", exp.start, exp.stop, exp.solver.rtol, exp.interval);
+    x += &format!(
+        "  <DefaultExperiment startTime=\"{}\" stopTime=\"{}\" tolerance=\"{}\" stepSize=\"{}\"/>\n",
+        exp.start, exp.stop, exp.solver.rtol, exp.interval
+    );
     x += "  <ModelVariables>\n";
     for (vr, v) in vars.iter().enumerate() {
         x += &scalar_variable(vr, v);
@@ -212,7 +239,8 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: b
         }
         x += "    </Outputs>\n";
     }
-    let derivatives: Vec<usize> = vars.iter().enumerate().filter(|(_, v)| matches!(v.kind, Kind::Derivative(..))).map(|(i, _)| i + 1).collect();
+    let derivatives: Vec<usize> =
+        vars.iter().enumerate().filter(|(_, v)| matches!(v.kind, Kind::Derivative(..))).map(|(i, _)| i + 1).collect();
     if me && !derivatives.is_empty() {
         x += "    <Derivatives>\n";
         for i in &derivatives {
@@ -236,7 +264,8 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: b
 /// order): the outputs, the calculated parameters and, for Model Exchange,
 /// the states without an exact start value and every state derivative.
 fn initial_unknowns(vars: &[FmuVar], me: bool) -> Vec<usize> {
-    let state_vrs: HashSet<u32> = vars.iter().filter_map(|v| if let Kind::Derivative(_, s) = v.kind { Some(s) } else { None }).collect();
+    let state_vrs: HashSet<u32> =
+        vars.iter().filter_map(|v| if let Kind::Derivative(_, s) = v.kind { Some(s) } else { None }).collect();
     let exact = |v: &FmuVar| matches!(&v.kind, Kind::Variable(_, Some(s)) if s.role == StartRole::Initial);
     (0..vars.len())
         .filter(|&vr| match &vars[vr].kind {

@@ -125,7 +125,9 @@ impl Instance {
             let category = CString::new(if status >= ERROR { "logStatusError" } else { "logAll" }).unwrap_or_default();
             // SAFETY: the importer's logger, called as FMI specifies, with a
             // "%s" format so the message is never read as a format.
-            unsafe { logger(self.environment, self.name.as_ptr(), status, category.as_ptr(), c"%s".as_ptr(), m.as_ptr()) };
+            unsafe {
+                logger(self.environment, self.name.as_ptr(), status, category.as_ptr(), c"%s".as_ptr(), m.as_ptr())
+            };
         }
     }
 
@@ -242,7 +244,11 @@ pub unsafe extern "C" fn fmi2Instantiate(
     let result = catch_unwind(AssertUnwindSafe(|| {
         let name = CString::new(cstr(instance_name).unwrap_or("vibc")).unwrap_or_default();
         // SAFETY: FMI passes a valid callback structure (or NULL).
-        let (logger, environment) = if functions.is_null() { (None, std::ptr::null_mut()) } else { unsafe { ((*functions).logger, (*functions).component_environment) } };
+        let (logger, environment) = if functions.is_null() {
+            (None, std::ptr::null_mut())
+        } else {
+            unsafe { ((*functions).logger, (*functions).component_environment) }
+        };
         let log = |status: Status, m: &str| {
             if let Some(l) = logger {
                 let m = CString::new(m.replace('\0', " ")).unwrap_or_default();
@@ -257,7 +263,10 @@ pub unsafe extern "C" fn fmi2Instantiate(
             report("unknown FMU type");
             return std::ptr::null_mut();
         }
-        let compiled = match cstr(resource_location).ok_or_else(|| "no resource location".to_string()).and_then(|location| load(location, &|m| log(WARNING, m))) {
+        let compiled = match cstr(resource_location)
+            .ok_or_else(|| "no resource location".to_string())
+            .and_then(|location| load(location, &|m| log(WARNING, m)))
+        {
             Ok(c) => c,
             Err(e) => {
                 report(&e);
@@ -310,12 +319,24 @@ pub extern "C" fn fmi2FreeInstance(c: *mut c_void) {
 }
 
 #[no_mangle]
-pub extern "C" fn fmi2SetDebugLogging(c: *mut c_void, _on: c_int, _n: usize, _categories: *const *const c_char) -> Status {
+pub extern "C" fn fmi2SetDebugLogging(
+    c: *mut c_void,
+    _on: c_int,
+    _n: usize,
+    _categories: *const *const c_char,
+) -> Status {
     with(c, |_| OK)
 }
 
 #[no_mangle]
-pub extern "C" fn fmi2SetupExperiment(c: *mut c_void, tolerance_defined: c_int, tolerance: f64, start: f64, stop_defined: c_int, stop: f64) -> Status {
+pub extern "C" fn fmi2SetupExperiment(
+    c: *mut c_void,
+    tolerance_defined: c_int,
+    tolerance: f64,
+    start: f64,
+    stop_defined: c_int,
+    stop: f64,
+) -> Status {
     with(c, |i| {
         if i.stage != Stage::Instantiated {
             return i.fail("fmi2SetupExperiment is only allowed before initialization");
@@ -412,14 +433,25 @@ impl Instance {
         match &var.kind {
             Kind::Parameter(id, default) => Ok(self.parameters.iter().find(|(p, _)| p == id).map_or(*default, |p| p.1)),
             Kind::Calculated(x) | Kind::Constant(x) => Ok(*x),
-            Kind::Input(id, default) if before_init => Ok(self.starts.iter().find(|(v, _)| v == id).map_or(*default, |v| v.1)),
+            Kind::Input(id, default) if before_init => {
+                Ok(self.starts.iter().find(|(v, _)| v == id).map_or(*default, |v| v.1))
+            }
             Kind::Input(id, _) => {
-                let now = if self.me { self.exchange.as_ref().and_then(|e| e.input(*id)) } else { self.session.as_ref().and_then(|s| s.input(*id)) };
+                let now = if self.me {
+                    self.exchange.as_ref().and_then(|e| e.input(*id))
+                } else {
+                    self.session.as_ref().and_then(|s| s.input(*id))
+                };
                 now.ok_or_else(|| format!("`{}` has no value (the instance is not running)", var.name))
             }
-            Kind::Variable(_, Some(s)) if before_init => Ok(self.starts.iter().find(|(v, _)| *v == s.var).map_or(s.value, |v| v.1)),
+            Kind::Variable(_, Some(s)) if before_init => {
+                Ok(self.starts.iter().find(|(v, _)| *v == s.var).map_or(s.value, |v| v.1))
+            }
             _ if self.me => {
-                let ex = self.exchange.as_mut().ok_or_else(|| format!("`{}` has no value before initialization ends", var.name))?;
+                let ex = self
+                    .exchange
+                    .as_mut()
+                    .ok_or_else(|| format!("`{}` has no value before initialization ends", var.name))?;
                 let got = match &var.kind {
                     Kind::Derivative(k, _) => ex.derivatives()?.get(*k).copied(),
                     // The Exchange's values are in the recorded columns' order.
@@ -428,7 +460,11 @@ impl Instance {
                 };
                 got.ok_or_else(|| format!("`{}` cannot be evaluated", var.name))
             }
-            Kind::Variable(col, _) => self.current.get(*col).copied().ok_or_else(|| format!("`{}` has no value before initialization ends", var.name)),
+            Kind::Variable(col, _) => self
+                .current
+                .get(*col)
+                .copied()
+                .ok_or_else(|| format!("`{}` has no value before initialization ends", var.name)),
             Kind::Derivative(..) => Err("derivatives are Model Exchange variables".into()),
         }
     }
@@ -490,7 +526,12 @@ impl Instance {
     fn typed_var(&self, r: u32, ty: ScalarType) -> Result<FmuVar, String> {
         let var = self.vars.get(r as usize).ok_or_else(|| format!("unknown value reference {r}"))?;
         if var.ty != ty {
-            return Err(format!("`{}` (value reference {r}) is {}, not {}", var.name, type_name(var.ty), type_name(ty)));
+            return Err(format!(
+                "`{}` (value reference {r}) is {}, not {}",
+                var.name,
+                type_name(var.ty),
+                type_name(ty)
+            ));
         }
         Ok(var.clone())
     }
@@ -507,7 +548,15 @@ fn type_name(ty: ScalarType) -> &'static str {
 
 /// fmi2Get<Type>: `n` values of type `ty` by value reference, each handed
 /// to `write(k, value)`.
-fn get_values(c: *mut c_void, what: &str, ty: ScalarType, vr: *const u32, n: usize, out_is_null: bool, write: impl Fn(usize, f64)) -> Status {
+fn get_values(
+    c: *mut c_void,
+    what: &str,
+    ty: ScalarType,
+    vr: *const u32,
+    n: usize,
+    out_is_null: bool,
+    write: impl Fn(usize, f64),
+) -> Status {
     with(c, |i| {
         if n > 0 && (vr.is_null() || out_is_null) {
             return i.fail(&format!("{what}: NULL array"));
@@ -526,7 +575,15 @@ fn get_values(c: *mut c_void, what: &str, ty: ScalarType, vr: *const u32, n: usi
 
 /// fmi2Set<Type>: `n` values of type `ty` by value reference, value `k`
 /// given by `read(k)`.
-fn set_values(c: *mut c_void, what: &str, ty: ScalarType, vr: *const u32, n: usize, in_is_null: bool, read: impl Fn(usize) -> f64) -> Status {
+fn set_values(
+    c: *mut c_void,
+    what: &str,
+    ty: ScalarType,
+    vr: *const u32,
+    n: usize,
+    in_is_null: bool,
+    read: impl Fn(usize) -> f64,
+) -> Status {
     with(c, |i| {
         if n > 0 && (vr.is_null() || in_is_null) {
             return i.fail(&format!("{what}: NULL array"));
@@ -555,7 +612,9 @@ pub unsafe extern "C" fn fmi2GetReal(c: *mut c_void, vr: *const u32, n: usize, v
 #[no_mangle]
 pub unsafe extern "C" fn fmi2GetInteger(c: *mut c_void, vr: *const u32, n: usize, value: *mut c_int) -> Status {
     // SAFETY: as fmi2GetReal.
-    get_values(c, "fmi2GetInteger", ScalarType::Integer, vr, n, value.is_null(), |k, x| unsafe { *value.add(k) = x.round() as c_int })
+    get_values(c, "fmi2GetInteger", ScalarType::Integer, vr, n, value.is_null(), |k, x| unsafe {
+        *value.add(k) = x.round() as c_int
+    })
 }
 
 /// # Safety
@@ -563,7 +622,9 @@ pub unsafe extern "C" fn fmi2GetInteger(c: *mut c_void, vr: *const u32, n: usize
 #[no_mangle]
 pub unsafe extern "C" fn fmi2GetBoolean(c: *mut c_void, vr: *const u32, n: usize, value: *mut c_int) -> Status {
     // SAFETY: as fmi2GetReal.
-    get_values(c, "fmi2GetBoolean", ScalarType::Boolean, vr, n, value.is_null(), |k, x| unsafe { *value.add(k) = (x != 0.0) as c_int })
+    get_values(c, "fmi2GetBoolean", ScalarType::Boolean, vr, n, value.is_null(), |k, x| unsafe {
+        *value.add(k) = (x != 0.0) as c_int
+    })
 }
 
 /// # Safety
@@ -587,7 +648,9 @@ pub unsafe extern "C" fn fmi2SetInteger(c: *mut c_void, vr: *const u32, n: usize
 #[no_mangle]
 pub unsafe extern "C" fn fmi2SetBoolean(c: *mut c_void, vr: *const u32, n: usize, value: *const c_int) -> Status {
     // SAFETY: as fmi2SetReal.
-    set_values(c, "fmi2SetBoolean", ScalarType::Boolean, vr, n, value.is_null(), |k| (unsafe { *value.add(k) } != 0) as i32 as f64)
+    set_values(c, "fmi2SetBoolean", ScalarType::Boolean, vr, n, value.is_null(), |k| {
+        (unsafe { *value.add(k) } != 0) as i32 as f64
+    })
 }
 
 #[no_mangle]
@@ -716,7 +779,16 @@ pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventI
             None => return i.fail("fmi2NewDiscreteStates: not initialized"),
         };
         // SAFETY: checked non-NULL.
-        unsafe { *info = EventInfo { new_discrete_states_needed: changed as c_int, terminate_simulation: 0, nominals_changed: 0, values_changed: 0, next_event_time_defined: 0, next_event_time: 0.0 } };
+        unsafe {
+            *info = EventInfo {
+                new_discrete_states_needed: changed as c_int,
+                terminate_simulation: 0,
+                nominals_changed: 0,
+                values_changed: 0,
+                next_event_time_defined: 0,
+                next_event_time: 0.0,
+            }
+        };
         OK
     })
 }
@@ -724,7 +796,12 @@ pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventI
 /// # Safety
 /// FMI's contract.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2CompletedIntegratorStep(c: *mut c_void, _no_set: c_int, enter_event: *mut c_int, terminate: *mut c_int) -> Status {
+pub unsafe extern "C" fn fmi2CompletedIntegratorStep(
+    c: *mut c_void,
+    _no_set: c_int,
+    enter_event: *mut c_int,
+    terminate: *mut c_int,
+) -> Status {
     with(c, |i| {
         if let Some(s) = me_in(i, "fmi2CompletedIntegratorStep", MeMode::Continuous) {
             return s;
@@ -780,7 +857,13 @@ pub unsafe extern "C" fn fmi2SetContinuousStates(c: *mut c_void, x: *const f64, 
 }
 
 /// Copies the `n` values `get` reads off the Exchange into `out`.
-fn copy_out(c: *mut c_void, what: &str, out: *mut f64, n: usize, get: fn(&mut Exchange) -> Result<&[f64], String>) -> Status {
+fn copy_out(
+    c: *mut c_void,
+    what: &str,
+    out: *mut f64,
+    n: usize,
+    get: fn(&mut Exchange) -> Result<&[f64], String>,
+) -> Status {
     with(c, |i| {
         if let Some(s) = me_only(i, what) {
             return s;
@@ -841,7 +924,12 @@ fn directional_knowns(i: &Instance, ex: &Exchange, refs: &[u32], seeds: &[f64]) 
                 Kind::Input(v, _) => Some(Known::Input(*v)),
                 _ => None,
             };
-            known.map(|k| (k, d)).ok_or_else(|| format!("`{}` is neither a state nor an input: directional derivatives are with respect to those", var.name))
+            known.map(|k| (k, d)).ok_or_else(|| {
+                format!(
+                    "`{}` is neither a state nor an input: directional derivatives are with respect to those",
+                    var.name
+                )
+            })
         })
         .collect()
 }
@@ -876,7 +964,13 @@ fn directional(i: &mut Instance, unknown: &[u32], known: &[u32], seeds: &[f64]) 
     result
 }
 
-fn directional_on(i: &Instance, ex: &mut Exchange, unknown: &[u32], known: &[u32], seeds: &[f64]) -> Result<Vec<f64>, String> {
+fn directional_on(
+    i: &Instance,
+    ex: &mut Exchange,
+    unknown: &[u32],
+    known: &[u32],
+    seeds: &[f64],
+) -> Result<Vec<f64>, String> {
     let knowns = directional_knowns(i, ex, known, seeds)?;
     let ns = ex.states().len();
     let mut dx = vec![0.0; ns];
@@ -903,7 +997,10 @@ fn directional_on(i: &Instance, ex: &mut Exchange, unknown: &[u32], known: &[u32
     }
     // Central differences along the seed: states x ± h dx, inputs u ± h du.
     let x0 = ex.states().to_vec();
-    let inputs: Vec<(VarId, f64, f64)> = knowns.iter().filter_map(|(k, d)| if let Known::Input(v) = k { ex.input(*v).map(|u| (*v, u, *d)) } else { None }).collect();
+    let inputs: Vec<(VarId, f64, f64)> = knowns
+        .iter()
+        .filter_map(|(k, d)| if let Known::Input(v) = k { ex.input(*v).map(|u| (*v, u, *d)) } else { None })
+        .collect();
     let scale = x0.iter().chain(inputs.iter().map(|(_, u, _)| u)).fold(1.0f64, |m, v| m.max(v.abs()));
     let h = 1e-6 * scale;
     let at = |sign: f64, ex: &mut Exchange| -> Result<Vec<f64>, String> {
@@ -928,20 +1025,37 @@ fn directional_on(i: &Instance, ex: &mut Exchange, unknown: &[u32], known: &[u32
 /// FMI's contract: the reference arrays hold `n_unknown` / `n_known`
 /// entries, `dv_known` `n_known` and `dv_unknown` `n_unknown` doubles.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetDirectionalDerivative(c: *mut c_void, v_unknown: *const u32, n_unknown: usize, v_known: *const u32, n_known: usize, dv_known: *const f64, dv_unknown: *mut f64) -> Status {
+pub unsafe extern "C" fn fmi2GetDirectionalDerivative(
+    c: *mut c_void,
+    v_unknown: *const u32,
+    n_unknown: usize,
+    v_known: *const u32,
+    n_known: usize,
+    dv_known: *const f64,
+    dv_unknown: *mut f64,
+) -> Status {
     with(c, |i| {
         let what = "fmi2GetDirectionalDerivative";
         if let Some(s) = me_only(i, what) {
             return s;
         }
-        if (n_unknown > 0 && (v_unknown.is_null() || dv_unknown.is_null())) || (n_known > 0 && (v_known.is_null() || dv_known.is_null())) {
+        if (n_unknown > 0 && (v_unknown.is_null() || dv_unknown.is_null()))
+            || (n_known > 0 && (v_known.is_null() || dv_known.is_null()))
+        {
             return i.fail(&format!("{what}: NULL array"));
         }
         // SAFETY: the sizes the importer gives, checked non-NULL.
-        let slice = |p: *const u32, n: usize| if n == 0 { Vec::new() } else { unsafe { std::slice::from_raw_parts(p, n) }.to_vec() };
+        let slice = |p: *const u32, n: usize| {
+            if n == 0 {
+                Vec::new()
+            } else {
+                unsafe { std::slice::from_raw_parts(p, n) }.to_vec()
+            }
+        };
         let (unknown, known) = (slice(v_unknown, n_unknown), slice(v_known, n_known));
         // SAFETY: as above.
-        let seeds: Vec<f64> = if n_known == 0 { Vec::new() } else { unsafe { std::slice::from_raw_parts(dv_known, n_known) }.to_vec() };
+        let seeds: Vec<f64> =
+            if n_known == 0 { Vec::new() } else { unsafe { std::slice::from_raw_parts(dv_known, n_known) }.to_vec() };
         match directional(i, &unknown, &known, &seeds) {
             Ok(d) => {
                 for (k, v) in d.iter().enumerate() {
@@ -998,9 +1112,15 @@ mod tests {
         let quiet = |m: &str| panic!("unexpected warning: {m}");
         assert_eq!(percent_decode("/tmp/a%20b/resources"), (b"/tmp/a b/resources".to_vec(), false));
         assert_eq!(percent_decode("/x%2"), (b"/x%2".to_vec(), true), "a truncated escape stays as it is");
-        assert_eq!(percent_decode("/%a\u{e9}/%C3%A9"), ("/%a\u{e9}/\u{e9}".as_bytes().to_vec(), true), "`%a` before a non-ASCII character");
+        assert_eq!(
+            percent_decode("/%a\u{e9}/%C3%A9"),
+            ("/%a\u{e9}/\u{e9}".as_bytes().to_vec(), true),
+            "`%a` before a non-ASCII character"
+        );
         assert_eq!(percent_decode("/%FF"), (vec![b'/', 0xff], false), "an escape for a byte that is not UTF-8");
-        for location in ["file:///nonexistent/resources", "file:/nonexistent/resources", "file://localhost/nonexistent/resources"] {
+        for location in
+            ["file:///nonexistent/resources", "file:/nonexistent/resources", "file://localhost/nonexistent/resources"]
+        {
             let error = load(location, &quiet).err().unwrap();
             assert!(error.starts_with("cannot read /nonexistent/resources/model.json"), "{location}: {error}");
         }
@@ -1015,7 +1135,14 @@ mod tests {
     /// cannot define; this one takes the one argument vibc ever passes (the
     /// message for the "%s" format), which the x86-64 and AArch64 calling
     /// conventions pass exactly as for a variadic call.
-    unsafe extern "C" fn record(_env: *mut c_void, _name: *const c_char, status: Status, _cat: *const c_char, _fmt: *const c_char, message: *const c_char) {
+    unsafe extern "C" fn record(
+        _env: *mut c_void,
+        _name: *const c_char,
+        status: Status,
+        _cat: *const c_char,
+        _fmt: *const c_char,
+        message: *const c_char,
+    ) {
         let m = unsafe { CStr::from_ptr(message) }.to_string_lossy().into_owned();
         MESSAGES.with(|v| v.borrow_mut().push(format!("{status}: {m}")));
     }
@@ -1044,19 +1171,50 @@ mod tests {
             let guid = CString::new(guid(&compiled.to_json())).unwrap();
             let location = CString::new(format!("file://{}", dir.display())).unwrap();
             // SAFETY: the signature differs only in the variadic tail; see `record`.
-            let logger: Logger = unsafe { std::mem::transmute(record as unsafe extern "C" fn(*mut c_void, *const c_char, Status, *const c_char, *const c_char, *const c_char)) };
-            let callbacks = CallbackFunctions { logger: Some(logger), allocate_memory: None, free_memory: None, step_finished: None, component_environment: std::ptr::null_mut() };
+            let logger: Logger = unsafe {
+                std::mem::transmute(
+                    record
+                        as unsafe extern "C" fn(
+                            *mut c_void,
+                            *const c_char,
+                            Status,
+                            *const c_char,
+                            *const c_char,
+                            *const c_char,
+                        ),
+                )
+            };
+            let callbacks = CallbackFunctions {
+                logger: Some(logger),
+                allocate_memory: None,
+                free_memory: None,
+                step_finished: None,
+                component_environment: std::ptr::null_mut(),
+            };
             Unpacked { dir, compiled, guid, location, callbacks }
         }
 
         /// A Co-Simulation (`fmu_type` 1) or Model Exchange (0) instance.
         fn instantiate(&self, fmu_type: c_int) -> *mut c_void {
             // SAFETY: valid strings and callbacks that outlive the instance.
-            unsafe { fmi2Instantiate(c"unit".as_ptr(), fmu_type, self.guid.as_ptr(), self.location.as_ptr(), &self.callbacks, 0, 0) }
+            unsafe {
+                fmi2Instantiate(
+                    c"unit".as_ptr(),
+                    fmu_type,
+                    self.guid.as_ptr(),
+                    self.location.as_ptr(),
+                    &self.callbacks,
+                    0,
+                    0,
+                )
+            }
         }
 
         fn vr(&self, name: &str) -> u32 {
-            variables(&self.compiled).iter().position(|v| v.name == name).unwrap_or_else(|| panic!("no FMU variable {name}")) as u32
+            variables(&self.compiled)
+                .iter()
+                .position(|v| v.name == name)
+                .unwrap_or_else(|| panic!("no FMU variable {name}")) as u32
         }
     }
 
@@ -1072,16 +1230,25 @@ mod tests {
     /// percent-encoded byte that is not UTF-8 names its directory exactly.
     #[test]
     fn odd_resource_locations_are_logged() {
-        let fmu = Unpacked::new("escapes", "model E\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = -x;\nend E;\n");
+        let fmu =
+            Unpacked::new("escapes", "model E\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = -x;\nend E;\n");
         let location = CString::new(format!("{}/%a\u{e9}", fmu.location.to_str().unwrap())).unwrap();
         // SAFETY: valid strings and callbacks.
-        let c = unsafe { fmi2Instantiate(c"unit".as_ptr(), 1, fmu.guid.as_ptr(), location.as_ptr(), &fmu.callbacks, 0, 0) };
+        let c =
+            unsafe { fmi2Instantiate(c"unit".as_ptr(), 1, fmu.guid.as_ptr(), location.as_ptr(), &fmu.callbacks, 0, 0) };
         assert!(c.is_null(), "there is no such directory");
         let messages = MESSAGES.with(|v| v.borrow().clone());
         let n = messages.len();
         assert!(n >= 2, "{messages:?}");
-        assert!(messages[n - 2].starts_with("1: the resource location") && messages[n - 2].contains("not followed by two hexadecimal digits"), "{messages:?}");
-        assert!(messages[n - 1].starts_with("3: cannot read") && messages[n - 1].contains("/%a\u{e9}/model.json"), "{messages:?}");
+        assert!(
+            messages[n - 2].starts_with("1: the resource location")
+                && messages[n - 2].contains("not followed by two hexadecimal digits"),
+            "{messages:?}"
+        );
+        assert!(
+            messages[n - 1].starts_with("3: cannot read") && messages[n - 1].contains("/%a\u{e9}/model.json"),
+            "{messages:?}"
+        );
         // A directory whose name is the byte 0xFF (not UTF-8), percent-encoded.
         let odd = {
             use std::os::unix::ffi::OsStrExt;
@@ -1091,7 +1258,8 @@ mod tests {
         std::fs::write(odd.join("model.json"), fmu.compiled.to_json()).unwrap();
         let location = CString::new(format!("{}/%FF", fmu.location.to_str().unwrap())).unwrap();
         // SAFETY: as above.
-        let c = unsafe { fmi2Instantiate(c"unit".as_ptr(), 1, fmu.guid.as_ptr(), location.as_ptr(), &fmu.callbacks, 0, 0) };
+        let c =
+            unsafe { fmi2Instantiate(c"unit".as_ptr(), 1, fmu.guid.as_ptr(), location.as_ptr(), &fmu.callbacks, 0, 0) };
         assert!(!c.is_null(), "{}", last_message());
         fmi2FreeInstance(c);
     }
@@ -1104,7 +1272,9 @@ mod tests {
         let src = "model Bad\n  parameter Real a = 1;\n  Real x(start = 1, fixed = true);\n  Real y = 2*x;\nequation\n  der(x) = -x/a;\nend Bad;\n";
         let fmu = Unpacked::new("bad", src);
         // SAFETY: valid strings and callbacks.
-        let wrong = unsafe { fmi2Instantiate(c"unit".as_ptr(), 1, c"{nope}".as_ptr(), fmu.location.as_ptr(), &fmu.callbacks, 0, 0) };
+        let wrong = unsafe {
+            fmi2Instantiate(c"unit".as_ptr(), 1, c"{nope}".as_ptr(), fmu.location.as_ptr(), &fmu.callbacks, 0, 0)
+        };
         assert!(wrong.is_null());
         assert!(last_message().contains("GUID does not match"), "{}", last_message());
         let c = fmu.instantiate(1);
@@ -1180,16 +1350,21 @@ mod tests {
     fn integers_booleans_and_start_values() {
         let src = "model B\n  parameter Integer n = 3;\n  parameter Boolean on = true;\n  parameter Integer gain = 2;\n  parameter Integer m = 2;\n  constant Real g = 9.81;\n  Boolean late = time > 0.5;\n  Integer count = if late then n else 0;\n  Real x(start = 1, fixed = true);\n  Real y[m];\nequation\n  der(x) = if on then -gain*x else 0;\n  for i in 1:m loop\n    y[i] = i*x;\n  end for;\nend B;\n";
         let fmu = Unpacked::new("types", src);
-        let kinds: Vec<(String, ScalarType, Kind)> = variables(&fmu.compiled).into_iter().map(|v| (v.name, v.ty, v.kind)).collect();
+        let kinds: Vec<(String, ScalarType, Kind)> =
+            variables(&fmu.compiled).into_iter().map(|v| (v.name, v.ty, v.kind)).collect();
         let kind = |name: &str| kinds.iter().find(|k| k.0 == name).map(|k| (k.1, k.2.clone())).unwrap();
         assert_eq!(kind("m"), (ScalarType::Integer, Kind::Calculated(2.0)), "m sizes y: structural");
         assert_eq!(kind("g"), (ScalarType::Real, Kind::Constant(9.81)));
         assert!(matches!(kind("n"), (ScalarType::Integer, Kind::Parameter(_, 3.0))));
         assert!(matches!(kind("on"), (ScalarType::Boolean, Kind::Parameter(_, 1.0))));
         assert!(matches!(kind("late"), (ScalarType::Boolean, Kind::Variable(_, None))));
-        assert!(matches!(kind("x"), (ScalarType::Real, Kind::Variable(_, Some(Start { value: 1.0, role: StartRole::Initial, .. })))));
+        assert!(matches!(
+            kind("x"),
+            (ScalarType::Real, Kind::Variable(_, Some(Start { value: 1.0, role: StartRole::Initial, .. })))
+        ));
         let c = fmu.instantiate(1);
-        let (n, on, gain, m, g, late, count, x) = ["n", "on", "gain", "m", "g", "late", "count", "x"].map(|v| fmu.vr(v)).into();
+        let (n, on, gain, m, g, late, count, x) =
+            ["n", "on", "gain", "m", "g", "late", "count", "x"].map(|v| fmu.vr(v)).into();
         let (mut i, mut b, mut r) = (0, 0, 0.0);
         assert_eq!(unsafe { fmi2GetInteger(c, &n, 1, &mut i) }, OK);
         assert_eq!(i, 3);
@@ -1201,7 +1376,11 @@ mod tests {
         assert_eq!(unsafe { fmi2GetReal(c, &x, 1, &mut r) }, OK);
         assert_eq!(r, 2.0, "the start value set");
         assert_eq!(unsafe { fmi2GetReal(c, &late, 1, &mut r) }, ERROR);
-        assert!(last_message().contains("`late` (value reference") && last_message().contains("is a Boolean, not a Real"), "{}", last_message());
+        assert!(
+            last_message().contains("`late` (value reference") && last_message().contains("is a Boolean, not a Real"),
+            "{}",
+            last_message()
+        );
         assert_eq!(unsafe { fmi2SetInteger(c, &m, 1, &4) }, ERROR);
         assert!(last_message().contains("structural parameter"), "{}", last_message());
         assert_eq!(unsafe { fmi2SetReal(c, &g, 1, &1.0) }, ERROR);
@@ -1253,8 +1432,26 @@ mod tests {
         let g = CString::new(guid(&compiled.to_json())).unwrap();
         let location = CString::new(format!("file://{}", dir.display())).unwrap();
         // SAFETY: the signature differs only in the variadic tail; see `record`.
-        let logger: Logger = unsafe { std::mem::transmute(record as unsafe extern "C" fn(*mut c_void, *const c_char, Status, *const c_char, *const c_char, *const c_char)) };
-        let callbacks = CallbackFunctions { logger: Some(logger), allocate_memory: None, free_memory: None, step_finished: None, component_environment: std::ptr::null_mut() };
+        let logger: Logger = unsafe {
+            std::mem::transmute(
+                record
+                    as unsafe extern "C" fn(
+                        *mut c_void,
+                        *const c_char,
+                        Status,
+                        *const c_char,
+                        *const c_char,
+                        *const c_char,
+                    ),
+            )
+        };
+        let callbacks = CallbackFunctions {
+            logger: Some(logger),
+            allocate_memory: None,
+            free_memory: None,
+            step_finished: None,
+            component_environment: std::ptr::null_mut(),
+        };
         let c = unsafe { fmi2Instantiate(c"me".as_ptr(), 0, g.as_ptr(), location.as_ptr(), &callbacks, 0, 0) };
         assert!(!c.is_null());
         let vars = variables(&compiled);
@@ -1263,9 +1460,20 @@ mod tests {
         assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
         assert_eq!(fmi2EnterInitializationMode(c), OK);
         assert_eq!(fmi2ExitInitializationMode(c), OK);
-        let mut info = EventInfo { new_discrete_states_needed: 1, terminate_simulation: 1, nominals_changed: 1, values_changed: 1, next_event_time_defined: 1, next_event_time: 0.0 };
+        let mut info = EventInfo {
+            new_discrete_states_needed: 1,
+            terminate_simulation: 1,
+            nominals_changed: 1,
+            values_changed: 1,
+            next_event_time_defined: 1,
+            next_event_time: 0.0,
+        };
         assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, OK);
-        assert_eq!((info.new_discrete_states_needed, info.values_changed, info.terminate_simulation), (0, 0, 0), "consistent at the start");
+        assert_eq!(
+            (info.new_discrete_states_needed, info.values_changed, info.terminate_simulation),
+            (0, 0, 0),
+            "consistent at the start"
+        );
         assert_eq!(fmi2EnterContinuousTimeMode(c), OK);
         let (mut dx, mut z, mut v) = (0.0, 0.0, 0.0);
         assert_eq!(fmi2GetDerivatives(c, &mut dx, 1), OK);
@@ -1287,11 +1495,19 @@ mod tests {
         // FMI's state machine: an event iteration only in Event Mode, an
         // integrator step and new states only in Continuous-Time Mode.
         assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, ERROR);
-        assert!(last_message().contains("not allowed in Continuous-Time Mode; call fmi2EnterEventMode first"), "{}", last_message());
+        assert!(
+            last_message().contains("not allowed in Continuous-Time Mode; call fmi2EnterEventMode first"),
+            "{}",
+            last_message()
+        );
         assert_eq!(fmi2EnterContinuousTimeMode(c), ERROR, "already there");
         assert_eq!(fmi2EnterEventMode(c), OK);
         assert_eq!(unsafe { fmi2CompletedIntegratorStep(c, 1, &mut enter, &mut terminate) }, ERROR);
-        assert!(last_message().contains("not allowed in Event Mode; call fmi2EnterContinuousTimeMode first"), "{}", last_message());
+        assert!(
+            last_message().contains("not allowed in Event Mode; call fmi2EnterContinuousTimeMode first"),
+            "{}",
+            last_message()
+        );
         assert_eq!(unsafe { fmi2SetContinuousStates(c, &0.6, 1) }, ERROR);
         assert_eq!(fmi2EnterEventMode(c), ERROR, "already there");
         assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, OK);
@@ -1315,7 +1531,11 @@ mod tests {
     /// response (F/c)(1 − e^(−5t)(cos ω_d t + sin ω_d t/√3)), ω_d = 5√3.
     fn step_response(force: f64, t: f64) -> f64 {
         let wd = 5.0 * 3f64.sqrt();
-        if t <= 0.0 { 0.0 } else { force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt())) }
+        if t <= 0.0 {
+            0.0
+        } else {
+            force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt()))
+        }
     }
 
     /// A top-level input set by the master between steps (Co-Simulation)
@@ -1329,7 +1549,9 @@ mod tests {
         let xml = model_description(&fmu.compiled, "Driven", "{g}", true, true);
         let (u, y) = (fmu.vr("u"), fmu.vr("y"));
         for line in [
-            format!(r#"name="u" valueReference="{u}" causality="input" variability="continuous" description="the driving force">"#),
+            format!(
+                r#"name="u" valueReference="{u}" causality="input" variability="continuous" description="the driving force">"#
+            ),
             r#"<Real start="1.0" unit="N"/>"#.to_string(),
             format!(r#"name="y" valueReference="{y}" causality="output" variability="continuous""#),
             format!("<Outputs>\n      <Unknown index=\"{}\"/>\n    </Outputs>", y + 1),
@@ -1364,7 +1586,9 @@ mod tests {
         assert_eq!(fmi2EnterInitializationMode(c), OK);
         assert_eq!(fmi2ExitInitializationMode(c), OK);
         let v = fmu.vr("mass.v");
-        let dv = variables(&fmu.compiled).iter().position(|x| matches!(x.kind, Kind::Derivative(_, s) if s == v)).unwrap() as u32;
+        let dv =
+            variables(&fmu.compiled).iter().position(|x| matches!(x.kind, Kind::Derivative(_, s) if s == v)).unwrap()
+                as u32;
         for (force, expected) in [(None, 2.0), (Some(-4.0), -4.0)] {
             if let Some(f) = force {
                 assert_eq!(unsafe { fmi2SetReal(c, &u, 1, &f) }, OK);
@@ -1398,7 +1622,8 @@ mod tests {
 
     fn call() -> impl proptest::strategy::Strategy<Value = Call> {
         use proptest::prelude::*;
-        let number = prop_oneof![-10.0..10.0f64, Just(0.0), Just(f64::NAN), Just(f64::INFINITY), Just(1e300), Just(-1e-300)];
+        let number =
+            prop_oneof![-10.0..10.0f64, Just(0.0), Just(f64::NAN), Just(f64::INFINITY), Just(1e300), Just(-1e-300)];
         prop_oneof![
             (number.clone(), number.clone()).prop_map(|(a, b)| Call::Setup(a, b)),
             Just(Call::EnterInit),
@@ -1479,26 +1704,59 @@ mod tests {
     #[test]
     fn directional_derivatives() {
         let fmu = Unpacked::new("dd", include_str!("../../examples/spring_mass_damper.vib"));
-        assert!(model_description(&fmu.compiled, "DD", "{g}", true, false).contains(r#"providesDirectionalDerivative="true""#));
+        assert!(model_description(&fmu.compiled, "DD", "{g}", true, false)
+            .contains(r#"providesDirectionalDerivative="true""#));
         let c = fmu.instantiate(0);
         assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
         assert_eq!(fmi2EnterInitializationMode(c), OK);
         assert_eq!(fmi2ExitInitializationMode(c), OK);
         let vars = variables(&fmu.compiled);
-        let der = |state: &str| vars.iter().position(|v| matches!(v.kind, Kind::Derivative(_, s) if s == fmu.vr(state))).unwrap() as u32;
+        let der = |state: &str| {
+            vars.iter().position(|v| matches!(v.kind, Kind::Derivative(_, s) if s == fmu.vr(state))).unwrap() as u32
+        };
         let unknowns = [der("mass.s"), der("mass.v")];
         let (m, cd, k) = (10.0, 100.0, 1000.0);
         let mut out = [0.0; 2];
         for (known, expected) in [("mass.s", [0.0, -k / m]), ("mass.v", [1.0, -cd / m])] {
             // SAFETY: arrays of the sizes given.
-            assert_eq!(unsafe { fmi2GetDirectionalDerivative(c, unknowns.as_ptr(), 2, &fmu.vr(known), 1, &1.0, out.as_mut_ptr()) }, OK, "{}", last_message());
-            assert!((out[0] - expected[0]).abs() < 1e-12 && (out[1] - expected[1]).abs() < 1e-12, "∂/∂{known}: {out:?} against {expected:?}");
+            assert_eq!(
+                unsafe {
+                    fmi2GetDirectionalDerivative(c, unknowns.as_ptr(), 2, &fmu.vr(known), 1, &1.0, out.as_mut_ptr())
+                },
+                OK,
+                "{}",
+                last_message()
+            );
+            assert!(
+                (out[0] - expected[0]).abs() < 1e-12 && (out[1] - expected[1]).abs() < 1e-12,
+                "∂/∂{known}: {out:?} against {expected:?}"
+            );
         }
         let mut f = 0.0;
         // SAFETY: as above.
-        assert_eq!(unsafe { fmi2GetDirectionalDerivative(c, &fmu.vr("springDamper.f"), 1, &fmu.vr("mass.s"), 1, &2.0, &mut f) }, OK, "{}", last_message());
+        assert_eq!(
+            unsafe {
+                fmi2GetDirectionalDerivative(c, &fmu.vr("springDamper.f"), 1, &fmu.vr("mass.s"), 1, &2.0, &mut f)
+            },
+            OK,
+            "{}",
+            last_message()
+        );
         assert!((f - 2.0 * k).abs() < 1e-5 * k, "∂f/∂s along 2: {f} against {}", 2.0 * k);
-        assert_eq!(unsafe { fmi2GetDirectionalDerivative(c, unknowns.as_ptr(), 2, &fmu.vr("springDamper.c"), 1, &1.0, out.as_mut_ptr()) }, ERROR);
+        assert_eq!(
+            unsafe {
+                fmi2GetDirectionalDerivative(
+                    c,
+                    unknowns.as_ptr(),
+                    2,
+                    &fmu.vr("springDamper.c"),
+                    1,
+                    &1.0,
+                    out.as_mut_ptr(),
+                )
+            },
+            ERROR
+        );
         assert!(last_message().contains("neither a state nor an input"), "{}", last_message());
         // The derivatives are where they were: the differences restored the point.
         let mut dx = [0.0; 2];
@@ -1510,9 +1768,15 @@ mod tests {
         assert_eq!(fmi2EnterInitializationMode(c), OK);
         assert_eq!(fmi2ExitInitializationMode(c), OK);
         let vars = variables(&driven.compiled);
-        let dv = vars.iter().position(|v| matches!(v.kind, Kind::Derivative(_, s) if s == driven.vr("mass.v"))).unwrap() as u32;
+        let dv = vars.iter().position(|v| matches!(v.kind, Kind::Derivative(_, s) if s == driven.vr("mass.v"))).unwrap()
+            as u32;
         let mut a = 0.0;
-        assert_eq!(unsafe { fmi2GetDirectionalDerivative(c, &dv, 1, &driven.vr("u"), 1, &1.0, &mut a) }, OK, "{}", last_message());
+        assert_eq!(
+            unsafe { fmi2GetDirectionalDerivative(c, &dv, 1, &driven.vr("u"), 1, &1.0, &mut a) },
+            OK,
+            "{}",
+            last_message()
+        );
         assert!((a - 1.0).abs() < 1e-6, "∂v′/∂u = 1/m: {a}");
         let mut u = 0.0;
         assert_eq!(unsafe { fmi2GetReal(c, &driven.vr("u"), 1, &mut u) }, OK);

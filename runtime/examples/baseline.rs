@@ -90,8 +90,16 @@ fn main() {
     }
     println!("Example 1, 0–10 s, rtol {:e}, best of {repeat}:", exp.solver.rtol);
     println!("  vibc lowering, once per compiled model: {:.3} ms", lowering.as_secs_f64() * 1e3);
-    println!("  vibc (Simulator::run, in-process): {:8.3} ms, x(10) = {x_vibc:.9}, {}", best_vibc.as_secs_f64() * 1e3, describe(&stats_vibc));
-    println!("  hand-written residual, same IDA settings:   {:8.3} ms, x(10) = {x_hand:.9}, {}", best_hand.as_secs_f64() * 1e3, describe(&stats_hand));
+    println!(
+        "  vibc (Simulator::run, in-process): {:8.3} ms, x(10) = {x_vibc:.9}, {}",
+        best_vibc.as_secs_f64() * 1e3,
+        describe(&stats_vibc)
+    );
+    println!(
+        "  hand-written residual, same IDA settings:   {:8.3} ms, x(10) = {x_hand:.9}, {}",
+        best_hand.as_secs_f64() * 1e3,
+        describe(&stats_hand)
+    );
     println!("  ratio vibc / hand-written: {:.2}", best_vibc.as_secs_f64() / best_hand.as_secs_f64());
     if std::env::var_os("VIBC_BASELINE_SETUP").is_some() {
         let mut short = exp.clone();
@@ -127,4 +135,3 @@ fn main() {
 fn describe(s: &vib_runtime::ida::Stats) -> String {
     format!("{} steps, {} residual / {} Jacobian evaluations", s.steps, s.residual_evals, s.jacobian_evals)
 }
-

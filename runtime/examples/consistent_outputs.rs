@@ -29,22 +29,36 @@ fn best_of(repeat: usize, simulator: &mut Simulator, exp: &Experiment) -> (Durat
 }
 
 fn report(name: &str, (on, off, steps): (Duration, Duration, usize)) {
-    println!("{name}: consistent {:.3} ms, interpolated {:.3} ms, ratio {:.2} ({steps} steps)", on.as_secs_f64() * 1e3, off.as_secs_f64() * 1e3, on.as_secs_f64() / off.as_secs_f64());
+    println!(
+        "{name}: consistent {:.3} ms, interpolated {:.3} ms, ratio {:.2} ({steps} steps)",
+        on.as_secs_f64() * 1e3,
+        off.as_secs_f64() * 1e3,
+        on.as_secs_f64() / off.as_secs_f64()
+    );
 }
 
 fn main() {
     let repeat: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(50);
-    let example1 = vib_runtime::Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib")).expect("compiles");
+    let example1 = vib_runtime::Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib"))
+        .expect("compiles");
     let mut exp = example1.experiment();
     exp.variables = Some(vec!["mass.s".into()]);
     report("Example 1, 1,001 points, mass.s", best_of(repeat, &mut example1.simulator(), &exp));
     let exp = example1.experiment();
     report("Example 1, 1,001 points, all 20 variables", best_of(repeat, &mut example1.simulator(), &exp));
     let opts = vib_compiler::Options { model: None, overrides: vec!["N=1000".into()] };
-    let chain = vib_runtime::Compiled::from_source_with("chain.vib", include_str!("../../examples/mass_chain.vib"), &opts).expect("compiles");
+    let chain =
+        vib_runtime::Compiled::from_source_with("chain.vib", include_str!("../../examples/mass_chain.vib"), &opts)
+            .expect("compiles");
     let exp = chain.experiment();
-    report("1,000-mass chain, 501 points, all 13,000 variables", best_of(repeat.div_ceil(10).max(3), &mut chain.simulator(), &exp));
+    report(
+        "1,000-mass chain, 501 points, all 13,000 variables",
+        best_of(repeat.div_ceil(10).max(3), &mut chain.simulator(), &exp),
+    );
     let mut exp = chain.experiment();
     exp.variables = Some(vec!["m[1000].s".into()]);
-    report("1,000-mass chain, 501 points, m[1000].s", best_of(repeat.div_ceil(10).max(3), &mut chain.simulator(), &exp));
+    report(
+        "1,000-mass chain, 501 points, m[1000].s",
+        best_of(repeat.div_ceil(10).max(3), &mut chain.simulator(), &exp),
+    );
 }

@@ -89,7 +89,8 @@ impl PoolNewton {
         self.y[..ns].copy_from_slice(x);
         let n = self.residuals.len();
         for _ in 0..50 {
-            let r: Vec<f64> = self.residuals.iter().map(|e| self.sys.pool.eval(*e, &|s| self.value(s), self.t)).collect();
+            let r: Vec<f64> =
+                self.residuals.iter().map(|e| self.sys.pool.eval(*e, &|s| self.value(s), self.t)).collect();
             if r.iter().fold(0.0f64, |m, v| m.max(v.abs())) < 1e-12 {
                 return;
             }
@@ -178,6 +179,10 @@ fn main() {
     println!("old (pool eval, dense LU):  {:>12.3?} per call (median of {old_calls})", old_median);
     println!("Exchange, first call:       {:>12.3?} (evaluates and factorizes the Jacobian)", first);
     println!("Exchange, later calls:      {:>12.3?} per call (median of {})", new_median, exchange_calls - 1);
-    println!("ratio old / Exchange:       {:>12.0}× (later calls), {:.0}× (first call)", old_median.as_secs_f64() / new_median.as_secs_f64(), old_median.as_secs_f64() / first.as_secs_f64());
+    println!(
+        "ratio old / Exchange:       {:>12.0}× (later calls), {:.0}× (first call)",
+        old_median.as_secs_f64() / new_median.as_secs_f64(),
+        old_median.as_secs_f64() / first.as_secs_f64()
+    );
     println!("largest difference of the derivatives: {worst:.1e} of the largest");
 }

@@ -69,7 +69,11 @@ impl Compiled {
 
     /// As [`Compiled::from_source`], with options (the class to compile,
     /// `--set`-style overrides, which are compiled in).
-    pub fn from_source_with(file_name: &str, text: &str, opts: &vib_compiler::Options) -> Result<Compiled, CompileError> {
+    pub fn from_source_with(
+        file_name: &str,
+        text: &str,
+        opts: &vib_compiler::Options,
+    ) -> Result<Compiled, CompileError> {
         let c = vib_compiler::compile_bytes(file_name, text.as_bytes(), opts);
         let lines = |diags: &[vib_compiler::diagnostic::Diagnostic]| -> Vec<String> {
             diags

@@ -125,17 +125,46 @@ impl Projector {
     /// column, register, is it the y′ part?), the residuals and Jacobian
     /// being programs `programs` of the tape; `matching` puts each
     /// equation's own unknown on the diagonal.
-    pub(crate) fn new(ns: usize, residuals: &[u32], ida_jacobian: &[(usize, usize, u32, bool)], programs: (usize, usize), matching: Vec<usize>) -> Projector {
+    pub(crate) fn new(
+        ns: usize,
+        residuals: &[u32],
+        ida_jacobian: &[(usize, usize, u32, bool)],
+        programs: (usize, usize),
+        matching: Vec<usize>,
+    ) -> Projector {
         // Column k < ns of ∂F/∂w is ∂F/∂x′_k; column k ≥ ns is ∂F/∂z_k.
         let jacobian = ida_jacobian.iter().filter(|j| j.3 == (j.1 < ns)).map(|j| (j.0, j.1, j.2)).collect();
         let n = residuals.len();
-        Projector { ns, jacobian, residuals: residuals.to_vec(), programs, lu: if n <= DENSE_LIMIT { Lu::Dense { n, lu: None } } else { Lu::Sparse(Box::new(SparseFactor::new(n, Some(matching)))) }, affine: None, r: vec![0.0; n], dw: vec![0.0; n], solves: 0, iterations: 0 }
+        Projector {
+            ns,
+            jacobian,
+            residuals: residuals.to_vec(),
+            programs,
+            lu: if n <= DENSE_LIMIT {
+                Lu::Dense { n, lu: None }
+            } else {
+                Lu::Sparse(Box::new(SparseFactor::new(n, Some(matching))))
+            },
+            affine: None,
+            r: vec![0.0; n],
+            dw: vec![0.0; n],
+            solves: 0,
+            iterations: 0,
+        }
     }
 
     /// Replaces the guess of (x′, z) in `y[ns..]`, `yp[..ns]` by the
     /// solution of F = 0 at (t, x = y[..ns]). `rtol`, `atol` are the run's
     /// tolerances (per unknown of y).
-    pub(crate) fn project(&mut self, tape: &mut Tape, t: f64, y: &mut [f64], yp: &mut [f64], rtol: f64, atol: &[f64]) -> Result<(), NotConsistent> {
+    pub(crate) fn project(
+        &mut self,
+        tape: &mut Tape,
+        t: f64,
+        y: &mut [f64],
+        yp: &mut [f64],
+        rtol: f64,
+        atol: &[f64],
+    ) -> Result<(), NotConsistent> {
         if self.r.is_empty() {
             return Ok(());
         }
@@ -184,7 +213,16 @@ impl Projector {
     /// as it is (`fresh` false, the chord method) or with a new one at
     /// every iterate.
     #[allow(clippy::too_many_arguments)]
-    fn iterate(&mut self, tape: &mut Tape, t: f64, y: &mut [f64], yp: &mut [f64], rtol: f64, atol: &[f64], fresh: bool) -> Result<(), NotConsistent> {
+    fn iterate(
+        &mut self,
+        tape: &mut Tape,
+        t: f64,
+        y: &mut [f64],
+        yp: &mut [f64],
+        rtol: f64,
+        atol: &[f64],
+        fresh: bool,
+    ) -> Result<(), NotConsistent> {
         let limit = if fresh { NEWTON_ITERATIONS } else { CHORD_ITERATIONS };
         let mut previous = f64::NAN;
         for k in 0..limit {
@@ -207,7 +245,9 @@ impl Projector {
                 return Err(NotConsistent);
             }
             let rate = norm / previous;
-            let converged = norm <= 1.0 || (k > 0 && rate < 1.0 && norm * rate / (1.0 - rate) <= 1.0) || (fresh && k > 0 && rate >= 0.5 && norm <= ROUNDING_FLOOR);
+            let converged = norm <= 1.0
+                || (k > 0 && rate < 1.0 && norm * rate / (1.0 - rate) <= 1.0)
+                || (fresh && k > 0 && rate >= 0.5 && norm <= ROUNDING_FLOOR);
             if converged {
                 return Ok(());
             }

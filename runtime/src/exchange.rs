@@ -117,16 +117,28 @@ impl Exchange {
         let low = sim.lowered();
         let (ns, n) = (low.ns, low.unknown_names.len());
         if y.len() != n || yp.len() != n || low.residuals.len() != n {
-            return Err(format!("{} residuals and {} unknowns (an inconsistent compiled model)", low.residuals.len(), y.len()));
+            return Err(format!(
+                "{} residuals and {} unknowns (an inconsistent compiled model)",
+                low.residuals.len(),
+                y.len()
+            ));
         }
         // Column k < ns of ∂F/∂w is ∂F/∂x′_k, column k ≥ ns is ∂F/∂z_k:
         // the y′ entries of the states and the y entries of the rest.
-        let jacobian: Vec<(usize, usize, u32)> = low.jacobian.iter().filter(|j| j.3 == (j.1 < ns)).map(|j| (j.0, j.1, j.2)).collect();
+        let jacobian: Vec<(usize, usize, u32)> =
+            low.jacobian.iter().filter(|j| j.3 == (j.1 < ns)).map(|j| (j.0, j.1, j.2)).collect();
         let columns: Vec<Column> = low.outputs.iter().map(|(_, c)| c.clone()).collect();
-        let shown: Vec<u32> = columns.iter().filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None }).collect();
+        let shown: Vec<u32> =
+            columns.iter().filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None }).collect();
         // ∂F/∂x: the y entries of the state columns.
-        let f_x: Vec<(usize, usize, u32)> = low.jacobian.iter().filter(|j| !j.3 && j.1 < ns).map(|j| (j.0, j.1, j.2)).collect();
-        let groups = vec![low.residuals.to_vec(), jacobian.iter().map(|j| j.2).collect(), shown, f_x.iter().map(|j| j.2).collect()];
+        let f_x: Vec<(usize, usize, u32)> =
+            low.jacobian.iter().filter(|j| !j.3 && j.1 < ns).map(|j| (j.0, j.1, j.2)).collect();
+        let groups = vec![
+            low.residuals.to_vec(),
+            jacobian.iter().map(|j| j.2).collect(),
+            shown,
+            f_x.iter().map(|j| j.2).collect(),
+        ];
         // No relation is decided in advance (IDA decides `time > c` for
         // c before the start): the importer moves time, and the number of
         // event indicators must not depend on the start time.
@@ -335,7 +347,11 @@ impl Exchange {
         self.capture_modes();
         for (k, &now) in z.iter().enumerate() {
             let (then, side) = (self.at_last_event[k], self.side[k]);
-            let crossed = if then != 0.0 { (then < 0.0 && now >= 0.0) || (then > 0.0 && now <= 0.0) } else { now != 0.0 && side != 0.0 && now.signum() != side };
+            let crossed = if then != 0.0 {
+                (then < 0.0 && now >= 0.0) || (then > 0.0 && now <= 0.0)
+            } else {
+                now != 0.0 && side != 0.0 && now.signum() != side
+            };
             let rising = if then != 0.0 { now > then } else { now > 0.0 };
             if crossed {
                 self.tape.cross(k, rising);
@@ -346,7 +362,13 @@ impl Exchange {
             // On zero, the side it came to zero from the other side of.
             self.side[k] = match (now == 0.0, crossed) {
                 (false, _) => now.signum(),
-                (true, true) => if rising { 1.0 } else { -1.0 },
+                (true, true) => {
+                    if rising {
+                        1.0
+                    } else {
+                        -1.0
+                    }
+                }
                 (true, false) => side,
             };
         }
@@ -356,7 +378,10 @@ impl Exchange {
         }
         self.event_iterations += 1;
         if self.event_iterations > MAX_EVENT_ITERATIONS {
-            return Err(format!("event iteration at t = {}: the relations still switch after {MAX_EVENT_ITERATIONS} updates", self.t));
+            return Err(format!(
+                "event iteration at t = {}: the relations still switch after {MAX_EVENT_ITERATIONS} updates",
+                self.t
+            ));
         }
         self.solved = false;
         self.values_current = false;
@@ -496,7 +521,9 @@ impl Exchange {
         match result {
             Ok(()) => Ok(()),
             Err(FactorError::Singular) => Err(format!("the Jacobian ∂F/∂(x′, z) is singular at t = {}", self.t)),
-            Err(FactorError::Invalid) => Err("the Jacobian ∂F/∂(x′, z) cannot be factorized (an inconsistent compiled model)".into()),
+            Err(FactorError::Invalid) => {
+                Err("the Jacobian ∂F/∂(x′, z) cannot be factorized (an inconsistent compiled model)".into())
+            }
         }
     }
 
@@ -577,7 +604,9 @@ mod tests {
             let variables: Vec<String> = sim.variable_names().map(String::from).collect();
             let (f_col, a_col) = (position(&variables, "force.f"), position(&variables, "mass.a"));
             let (m, d, f0, w) = (10.0, 100.0, 100.0, 8.16);
-            for (t, s, v) in [(0.0, 0.01, 0.01), (0.3, -0.05, 0.2), (2.7, 0.11, -0.4), (9.9, 0.0, 0.0), (1.0, 3.0, -7.0)] {
+            for (t, s, v) in
+                [(0.0, 0.01, 0.01), (0.3, -0.05, 0.2), (2.7, 0.11, -0.4), (9.9, 0.0, 0.0), (1.0, 3.0, -7.0)]
+            {
                 let mut x = vec![0.0; names.len()];
                 x[is] = s;
                 x[iv] = v;
@@ -586,7 +615,11 @@ mod tests {
                 let force = f0 * (w * t).cos();
                 let a = (force - d * v - k * s) / m;
                 let dx = ex.derivatives().unwrap().to_vec();
-                assert!((dx[is] - v).abs() <= 1e-12 * (1.0 + v.abs()), "k = {k}, t = {t}: s′ = {} against v = {v}", dx[is]);
+                assert!(
+                    (dx[is] - v).abs() <= 1e-12 * (1.0 + v.abs()),
+                    "k = {k}, t = {t}: s′ = {} against v = {v}",
+                    dx[is]
+                );
                 assert!((dx[iv] - a).abs() <= 1e-10 * (1.0 + a.abs()), "k = {k}, t = {t}: v′ = {} against {a}", dx[iv]);
                 let values = ex.values().unwrap();
                 assert!((values[f_col] - force).abs() <= 1e-10 * f0, "force.f = {} against {force}", values[f_col]);
@@ -693,7 +726,10 @@ mod tests {
         ex.set_states(&[2.0]).unwrap();
         let e = ex.derivatives().unwrap_err();
         assert!(e.contains("could not be solved for at t = 0"), "{e}");
-        assert!(ex.values().is_err() && ex.event_indicators().is_err() && ex.event_update().is_err(), "everything needs the unknowns");
+        assert!(
+            ex.values().is_err() && ex.event_indicators().is_err() && ex.event_update().is_err(),
+            "everything needs the unknowns"
+        );
         ex.set_states(&[0.75]).unwrap();
         assert!((ex.derivatives().unwrap()[0] - 0.5).abs() < 1e-12, "z = √(1 − 0.75) from the start's branch");
     }

@@ -124,7 +124,14 @@ pub struct Options {
 
 impl Default for Options {
     fn default() -> Options {
-        Options { rtol: 1e-6, atol: 1e-8, max_steps: 100_000, dense_limit: 64, suppress_algebraic_error: true, consistent_outputs: true }
+        Options {
+            rtol: 1e-6,
+            atol: 1e-8,
+            max_steps: 100_000,
+            dense_limit: 64,
+            suppress_algebraic_error: true,
+            consistent_outputs: true,
+        }
     }
 }
 
@@ -173,13 +180,20 @@ fn slice_mut<'a>(v: sun::N_Vector, n: usize) -> &'a mut [f64] {
     unsafe { std::slice::from_raw_parts_mut(sun::N_VGetArrayPointer(v), n) }
 }
 
-unsafe extern "C" fn residual_cb<P: DaeProblem>(t: f64, y: sun::N_Vector, yp: sun::N_Vector, r: sun::N_Vector, user: *mut c_void) -> c_int {
+unsafe extern "C" fn residual_cb<P: DaeProblem>(
+    t: f64,
+    y: sun::N_Vector,
+    yp: sun::N_Vector,
+    r: sun::N_Vector,
+    user: *mut c_void,
+) -> c_int {
     let data = &mut *(user as *mut UserData<P>);
     if data.problem.cancelled() {
         return -1;
     }
     let n = data.problem.size();
-    let result = catch_unwind(AssertUnwindSafe(|| data.problem.residual(t, slice(y, n), slice(yp, n), slice_mut(r, n))));
+    let result =
+        catch_unwind(AssertUnwindSafe(|| data.problem.residual(t, slice(y, n), slice(yp, n), slice_mut(r, n))));
     match result {
         Ok(true) => 0,
         Ok(false) => 1,
@@ -222,7 +236,13 @@ unsafe extern "C" fn jacobian_cb<P: DaeProblem>(
     }
 }
 
-unsafe extern "C" fn roots_cb<P: DaeProblem>(t: f64, y: sun::N_Vector, yp: sun::N_Vector, g: *mut f64, user: *mut c_void) -> c_int {
+unsafe extern "C" fn roots_cb<P: DaeProblem>(
+    t: f64,
+    y: sun::N_Vector,
+    yp: sun::N_Vector,
+    g: *mut f64,
+    user: *mut c_void,
+) -> c_int {
     let data = &mut *(user as *mut UserData<P>);
     let n = data.problem.size();
     let nr = data.problem.n_roots();
@@ -259,7 +279,12 @@ impl<P: DaeProblem + 'static> Ida<P> {
     /// analytic Jacobian. `y0`, `yp0` are initial guesses.
     pub fn new(problem: P, t0: f64, y0: &[f64], yp0: &[f64], opts: &Options) -> Result<Ida<P>, IdaError> {
         let n = problem.size();
-        let fail = |during: &'static str, flag: c_int| IdaError { flag: flag_name(flag), time: t0, during, culprits: Vec::new() };
+        let fail = |during: &'static str, flag: c_int| IdaError {
+            flag: flag_name(flag),
+            time: t0,
+            during,
+            culprits: Vec::new(),
+        };
         let differential = problem.differential();
         let mut ida = Ida {
             ctx: std::ptr::null_mut(),
@@ -323,11 +348,12 @@ impl<P: DaeProblem + 'static> Ida<P> {
             if n > opts.dense_limit {
                 // Sparse: our own solver on faer, fed by the analytic Jacobian.
                 let data: *mut UserData<P> = &mut *ida.data;
-                let jac = Box::new(move |t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64)| {
-                    // SAFETY: the user data lives in a Box owned by the Ida,
-                    // which frees the linear solver before it.
-                    (*data).problem.jacobian(t, cj, y, yp, out)
-                });
+                let jac =
+                    Box::new(move |t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64)| {
+                        // SAFETY: the user data lives in a Box owned by the Ida,
+                        // which frees the linear solver before it.
+                        (*data).problem.jacobian(t, cj, y, yp, out)
+                    });
                 let matching = ida.data.problem.matching();
                 ida.ls = crate::sparse::new_linear_solver(ida.ctx, crate::sparse::SparseLu::new(n, jac, matching));
                 if ida.ls.is_null() {
@@ -414,7 +440,12 @@ impl<P: DaeProblem + 'static> Ida<P> {
 
     fn result(&self, flag: c_int, during: &'static str) -> Result<(), IdaError> {
         if self.data.panicked {
-            return Err(IdaError { flag: "a panic inside the model evaluation (a bug)".into(), time: self.t, during, culprits: Vec::new() });
+            return Err(IdaError {
+                flag: "a panic inside the model evaluation (a bug)".into(),
+                time: self.t,
+                during,
+                culprits: Vec::new(),
+            });
         }
         if flag < 0 {
             return Err(IdaError { flag: flag_name(flag), time: self.t, during, culprits: Vec::new() });
@@ -436,7 +467,8 @@ impl<P: DaeProblem + 'static> Ida<P> {
             sun::IDAGetErrWeights(self.mem, w);
             sun::IDAGetEstLocalErrors(self.mem, e);
             let (ws, es) = (slice(w, self.n), slice(e, self.n));
-            let mut v: Vec<(usize, f64)> = (0..self.n).map(|i| (i, (ws[i] * es[i]).abs())).filter(|(_, x)| x.is_finite()).collect();
+            let mut v: Vec<(usize, f64)> =
+                (0..self.n).map(|i| (i, (ws[i] * es[i]).abs())).filter(|(_, x)| x.is_finite()).collect();
             v.sort_by(|a, b| b.1.total_cmp(&a.1));
             v.truncate(count);
             sun::N_VDestroy(w);

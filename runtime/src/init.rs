@@ -79,7 +79,10 @@ impl InitPlan {
         if rows.len() != cols.len() {
             return empty(format!("{} initial conditions for {} unknowns", rows.len(), cols.len()));
         }
-        let inc = Incidence { n_vars: cols.len(), eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect() };
+        let inc = Incidence {
+            n_vars: cols.len(),
+            eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect(),
+        };
         let m = maximum_matching(&inc);
         if m.size() < rows.len() {
             return empty("the initialization system is structurally singular".into());
@@ -88,7 +91,12 @@ impl InitPlan {
         let blocks = blt::sort(&rows, &eq_of);
         let groups: Vec<Vec<ExprId>> = blocks
             .iter()
-            .map(|b| b.equations.iter().flat_map(|e| std::iter::once(residuals[*e]).chain(jac[*e].iter().map(|(_, d)| *d))).collect())
+            .map(|b| {
+                b.equations
+                    .iter()
+                    .flat_map(|e| std::iter::once(residuals[*e]).chain(jac[*e].iter().map(|(_, d)| *d)))
+                    .collect()
+            })
             .collect();
         let group_refs: Vec<&[ExprId]> = groups.iter().map(|g| &g[..]).collect();
         let template = Tape::template(&sys.pool, &group_refs, &init_source);
@@ -103,7 +111,16 @@ impl InitPlan {
     /// A block that cannot be solved is error E0502, naming its equations
     /// (the first as the label) and the parameters in them.
     #[allow(clippy::too_many_arguments)]
-    pub fn solve(&self, model: &FlatModel, sys: &ReducedSystem, values: &[f64], start: &[f64], t: f64, y: &mut [f64], yp: &mut [f64]) -> Result<(), RunError> {
+    pub fn solve(
+        &self,
+        model: &FlatModel,
+        sys: &ReducedSystem,
+        values: &[f64],
+        start: &[f64],
+        t: f64,
+        y: &mut [f64],
+        yp: &mut [f64],
+    ) -> Result<(), RunError> {
         if let Some(p) = &self.problem {
             return Err(RunError::new(report::SINGULAR_START, t, format!("the initialization failed: {p}")));
         }
@@ -186,23 +203,42 @@ impl InitPlan {
 /// the equations with their values — those that are zero first, since a
 /// parameter that is zero at run time (a mass `m = 0`, a divisor) is the
 /// usual cause.
-fn block_failure(model: &FlatModel, sys: &ReducedSystem, values: &[f64], eqs: &[usize], names: &[String], why: &str, t: f64) -> RunError {
+fn block_failure(
+    model: &FlatModel,
+    sys: &ReducedSystem,
+    values: &[f64],
+    eqs: &[usize],
+    names: &[String],
+    why: &str,
+    t: f64,
+) -> RunError {
     let mut parameters: Vec<(String, f64)> = Vec::new();
     for &e in eqs {
         let Some((residual, _)) = sys.initialization.equations.get(e) else { continue };
         for s in sys.pool.symbols(*residual) {
             let v = model.var(s.var);
-            if s.order == 0 && matches!(v.variability, Variability::Parameter) && !parameters.iter().any(|(n, _)| n == &v.name) {
+            if s.order == 0
+                && matches!(v.variability, Variability::Parameter)
+                && !parameters.iter().any(|(n, _)| n == &v.name)
+            {
                 parameters.push((v.name.clone(), values.get(s.var.0 as usize).copied().unwrap_or(f64::NAN)));
             }
         }
     }
     parameters.sort_by_key(|(_, x)| *x != 0.0);
-    let list = |ps: &[(String, f64)]| ps.iter().map(|(n, x)| format!("`{n}` = {}", fmt_num(*x))).collect::<Vec<_>>().join(", ");
-    let mut err = RunError::new(report::SINGULAR_START, t, format!("the initialization failed: the equations for {} {why}", report::name_list(names, 4)));
+    let list = |ps: &[(String, f64)]| {
+        ps.iter().map(|(n, x)| format!("`{n}` = {}", fmt_num(*x))).collect::<Vec<_>>().join(", ")
+    };
+    let mut err = RunError::new(
+        report::SINGULAR_START,
+        t,
+        format!("the initialization failed: the equations for {} {why}", report::name_list(names, 4)),
+    );
     if let Some((_, origin)) = eqs.first().and_then(|e| sys.initialization.equations.get(*e)) {
         let what = match &origin.kind {
-            vib_compiler::flatten::flat::OriginKind::Equation { component, .. } if !component.is_empty() => format!("this equation (in `{component}`)"),
+            vib_compiler::flatten::flat::OriginKind::Equation { component, .. } if !component.is_empty() => {
+                format!("this equation (in `{component}`)")
+            }
             _ => "this equation".to_string(),
         };
         err = err.at(Some(origin.span), what);

@@ -49,8 +49,8 @@ mod watch;
 pub use compiled::{CompileError, Compiled};
 
 #[cfg(test)]
-mod tests;
-#[cfg(test)]
 mod library_tests;
+#[cfg(test)]
+mod tests;
 #[cfg(test)]
 mod trust_tests;

@@ -37,7 +37,10 @@ fn run_opts(src: &str, overrides: &[&str], dense_limit: Option<usize>, suppress_
 /// hint of each diagnostic.
 fn check(src: &str) -> (bool, Vec<String>) {
     let c = compile_bytes("t.vib", src.as_bytes(), &Options { model: None, overrides: vec![] });
-    (c.balanced, c.diagnostics.iter().map(|d| format!("{} / {}", d.message, d.hint.clone().unwrap_or_default())).collect())
+    (
+        c.balanced,
+        c.diagnostics.iter().map(|d| format!("{} / {}", d.message, d.hint.clone().unwrap_or_default())).collect(),
+    )
 }
 
 fn col(r: &Results, name: &str) -> Vec<f64> {
@@ -173,11 +176,28 @@ equation
   annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-9));
 end B;
 "#);
-    let ramp = |t: f64| 0.5 + if t < 0.2 { 0.0 } else if t < 1.2 { 2.0 * (t - 0.2) } else { 2.0 };
+    let ramp = |t: f64| {
+        0.5 + if t < 0.2 {
+            0.0
+        } else if t < 1.2 {
+            2.0 * (t - 0.2)
+        } else {
+            2.0
+        }
+    };
     let w = 2.0 * PI * 0.5;
     let cs = |t: f64| -0.1 + if t < 0.1 { 0.0 } else { 2.0 * (w * (t - 0.1) + 0.3).cos() };
     // ∫ramp from 0 to t and ∫cs from 0 to t, by hand.
-    let int_ramp = |t: f64| 0.5 * t + if t < 0.2 { 0.0 } else if t < 1.2 { (t - 0.2).powi(2) } else { 1.0 + 2.0 * (t - 1.2) };
+    let int_ramp = |t: f64| {
+        0.5 * t
+            + if t < 0.2 {
+                0.0
+            } else if t < 1.2 {
+                (t - 0.2).powi(2)
+            } else {
+                1.0 + 2.0 * (t - 1.2)
+            }
+    };
     let int_cs = |t: f64| -0.1 * t + if t < 0.1 { 0.0 } else { 2.0 / w * ((w * (t - 0.1) + 0.3).sin() - 0.3f64.sin()) };
     // Algebraic outputs are IDA's interpolation between its steps.
     assert_close(&r, "ramp.y", 1e-6, ramp);
@@ -200,7 +220,8 @@ end B;
 /// acceleration, and the force sensor reads m·a.
 #[test]
 fn translational_position_source_and_sensors() {
-    let r = run_all_algebraic(r#"
+    let r = run_all_algebraic(
+        r#"
 model T
   import Translational.*;
   Position pos;
@@ -219,7 +240,8 @@ equation
   connect(mass.flange_b, acc.flange);
   annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-8));
 end T;
-"#);
+"#,
+    );
     let w = 2.0 * PI;
     assert_close(&r, "mass.s", 1e-9, |t| 0.1 * (w * t).sin() + 0.1);
     assert_close(&r, "ps.s", 1e-9, |t| 0.1 * (w * t).sin() + 0.2);
@@ -329,7 +351,13 @@ end R;
     // spring is relaxed at φ = 0.02 - 0.02 = 0.
     let (sigma, wn) = (2.0 / (2.0 * 0.5), (100.0f64 / 0.5).sqrt());
     let (x1, v1) = damped(0.1, 0.0, 0.0, sigma, wn, 0.5);
-    let exact = |t: f64| if t <= 0.5 { damped(0.1, 0.0, 0.0, sigma, wn, t) } else { damped(x1, v1, 1.0 / 100.0, sigma, wn, t - 0.5) };
+    let exact = |t: f64| {
+        if t <= 0.5 {
+            damped(0.1, 0.0, 0.0, sigma, wn, t)
+        } else {
+            damped(x1, v1, 1.0 / 100.0, sigma, wn, t - 0.5)
+        }
+    };
     assert_close(&r, "inertia.phi", 2e-6, |t| exact(t).0);
     assert_close(&r, "as.phi", 2e-6, |t| exact(t).0);
     assert_close(&r, "ws.w", 1e-4, |t| exact(t).1);
@@ -343,7 +371,8 @@ end R;
 /// an Accelerate source spins an inertia, needing J·a.
 #[test]
 fn rotational_sources_and_torque_sensor() {
-    let r = run_all_algebraic(r#"
+    let r = run_all_algebraic(
+        r#"
 model R2
   import Rotational.*;
   Speed speed(phi(start = 0.3, fixed = true));
@@ -372,7 +401,8 @@ equation
   connect(i3.flange_b, extra.flange);
   annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-8));
 end R2;
-"#);
+"#,
+    );
     assert_close(&r, "i2.phi", 1e-7, |t| 0.3 + 2.0 * t);
     assert_close(&r, "i2.w", 1e-7, |_| 2.0);
     assert_close(&r, "ts.tau", 1e-6, |_| 6.0);
@@ -432,7 +462,11 @@ end P;
             let (bx, by) = (0.2 + l * y[0].sin(), 1.0 - l * y[0].cos());
             for (nx, ny) in [("body.x", "body.y"), ("pos.x", "pos.y")] {
                 let (x, yy) = (col(&r, nx)[k], col(&r, ny)[k]);
-                assert!((x - bx).abs() < 1e-5 && (yy - by).abs() < 1e-5, "{nx}, {ny} at t = {}: ({x}, {yy}), want ({bx}, {by})", r.times[k]);
+                assert!(
+                    (x - bx).abs() < 1e-5 && (yy - by).abs() < 1e-5,
+                    "{nx}, {ny} at t = {}: ({x}, {yy}), want ({bx}, {by})",
+                    r.times[k]
+                );
             }
         }
         assert_close(&r, "angle.phi", 1e-5, |t| {
@@ -544,8 +578,20 @@ equation
   annotation(experiment(StopTime = 5, Interval = 0.01, Tolerance = 1e-9));
 end E;
 "#);
-    let (x, y, vx, vy, w, s) = (col(&r, "body.x"), col(&r, "body.y"), col(&r, "body.vx"), col(&r, "body.vy"), col(&r, "body.w"), col(&r, "spring.s"));
-    let energy = |k: usize| 0.5 * (vx[k] * vx[k] + vy[k] * vy[k]) + 0.5 * 0.05 * w[k] * w[k] + 9.81 * y[k] + 0.5 * 100.0 * (s[k] - 0.5).powi(2);
+    let (x, y, vx, vy, w, s) = (
+        col(&r, "body.x"),
+        col(&r, "body.y"),
+        col(&r, "body.vx"),
+        col(&r, "body.vy"),
+        col(&r, "body.w"),
+        col(&r, "spring.s"),
+    );
+    let energy = |k: usize| {
+        0.5 * (vx[k] * vx[k] + vy[k] * vy[k])
+            + 0.5 * 0.05 * w[k] * w[k]
+            + 9.81 * y[k]
+            + 0.5 * 100.0 * (s[k] - 0.5).powi(2)
+    };
     let d0 = (0.3f64 * 0.3 + 0.8 * 0.8).sqrt();
     let e0 = 0.5 * 0.25 + 0.5 * 0.05 * 4.0 + 9.81 * 0.2 + 50.0 * (d0 - 0.5).powi(2);
     assert!((energy(0) - e0).abs() < 1e-9, "initial energy {} vs {e0}", energy(0));
@@ -652,7 +698,8 @@ end J;
 /// angle is exactly φ_ref = 0.2 sin(3t), and the sensor reads J·φ_ref''.
 #[test]
 fn rotational_position_source_drives_an_inertia() {
-    let r = run_all_algebraic(r#"
+    let r = run_all_algebraic(
+        r#"
 model RP
   import Rotational.*;
   Position pos;
@@ -665,7 +712,8 @@ equation
   connect(ts.flange_b, inertia.flange_a);
   annotation(experiment(StopTime = 3, Interval = 0.01, Tolerance = 1e-8));
 end RP;
-"#);
+"#,
+    );
     assert_close(&r, "inertia.phi", 1e-7, |t| 0.2 * (3.0 * t).sin());
     assert_close(&r, "inertia.w", 1e-5, |t| 0.6 * (3.0 * t).cos());
     assert_close(&r, "ts.tau", 1e-4, |t| -0.7 * 1.8 * (3.0 * t).sin());
@@ -696,8 +744,17 @@ equation
   annotation(experiment(StopTime = 10, Interval = 0.01, Tolerance = 1e-9));
 end DoublePendulum;
 "#);
-    let c: Vec<Vec<f64>> = ["b1.vx", "b1.vy", "b1.w", "b1.y", "b2.vx", "b2.vy", "b2.y", "b1.x", "b2.x"].iter().map(|n| col(&r, n)).collect();
-    let energy = |k: usize| 0.5 * (c[0][k].powi(2) + c[1][k].powi(2)) + 0.5 * 0.05 * c[2][k].powi(2) + 9.81 * c[3][k] + 0.25 * (c[4][k].powi(2) + c[5][k].powi(2)) + 0.5 * 9.81 * c[6][k];
+    let c: Vec<Vec<f64>> = ["b1.vx", "b1.vy", "b1.w", "b1.y", "b2.vx", "b2.vy", "b2.y", "b1.x", "b2.x"]
+        .iter()
+        .map(|n| col(&r, n))
+        .collect();
+    let energy = |k: usize| {
+        0.5 * (c[0][k].powi(2) + c[1][k].powi(2))
+            + 0.5 * 0.05 * c[2][k].powi(2)
+            + 9.81 * c[3][k]
+            + 0.25 * (c[4][k].powi(2) + c[5][k].powi(2))
+            + 0.5 * 9.81 * c[6][k]
+    };
     // At the start: b1 at rest at angle 1.2; b2 moves with w = 1 relative, 0.7 m from b1.
     let (th1, th2) = (1.2f64, 0.7f64);
     let e0 = 9.81 * -th1.cos() + 0.25 * 0.49 + 0.5 * 9.81 * (-th1.cos() - 0.7 * th2.cos());
@@ -718,7 +775,12 @@ end DoublePendulum;
 fn open_inputs_and_free_point_masses_are_reported() {
     let (balanced, messages) = check("model Open\n  Translational.Position pos;\n  Translational.Mass mass(m = 1);\nequation\n  connect(pos.flange, mass.flange_a);\nend Open;\n");
     assert!(!balanced);
-    assert!(messages.iter().any(|m| m.contains("under-determined") && m.contains("`pos.s_ref` is an input that nothing drives")), "{messages:?}");
+    assert!(
+        messages
+            .iter()
+            .any(|m| m.contains("under-determined") && m.contains("`pos.s_ref` is an input that nothing drives")),
+        "{messages:?}"
+    );
     let src = "model Free\n  Multibody.RigidBody body(m = 1, I = 0);\nend Free;\n";
     let (balanced, _) = check(src);
     assert!(balanced, "0*z = t still names z");
@@ -759,7 +821,8 @@ fn example2_spring_pendulum() {
     assert!(worst < 1e-5, "the pendulum's angle is off its equation of motion by {worst}");
     assert_eq!(*r.times.last().unwrap(), 10.0);
     // Maximum angle and when.
-    let (kmax, pmax) = phi.iter().enumerate().fold((0, 0.0f64), |b, (k, p)| if p.abs() > b.1.abs() { (k, *p) } else { b });
+    let (kmax, pmax) =
+        phi.iter().enumerate().fold((0, 0.0f64), |b, (k, p)| if p.abs() > b.1.abs() { (k, *p) } else { b });
     let tmax = r.times[kmax];
     // Small-angle closed form: θ'' + 2ζωn θ' + ωn² θ = (10/(m l²)) cos(ωt).
     let wn = ((k / 4.0 + m * g / l) / m).sqrt();
@@ -773,7 +836,13 @@ fn example2_spring_pendulum() {
     let a = 0.175 - x * th.cos();
     let b = (zeta * wn * a - w * x * th.sin()) / wd;
     let lin = |t: f64| (-zeta * wn * t).exp() * (a * (wd * t).cos() + b * (wd * t).sin()) + x * (w * t - th).cos();
-    let (tl, pl) = (0..100_000).map(|i| i as f64 * 1e-4).map(|t| (t, lin(t))).fold((0.0, 0.0f64), |b, p| if p.1.abs() > b.1.abs() { p } else { b });
+    let (tl, pl) = (0..100_000).map(|i| i as f64 * 1e-4).map(|t| (t, lin(t))).fold((0.0, 0.0f64), |b, p| {
+        if p.1.abs() > b.1.abs() {
+            p
+        } else {
+            b
+        }
+    });
     assert!((pmax - pl).abs() < 0.01, "max angle {pmax} rad vs small-angle {pl}");
     assert!((tmax - tl).abs() < 0.01, "at {tmax} s vs small-angle {tl} s");
     assert!(pmax > 0.28 && pmax < 0.29 && tmax > 0.17 && tmax < 0.19, "about 0.285 rad at 0.18 s: {pmax} at {tmax}");
@@ -818,7 +887,13 @@ fn damping_comparison_matches_the_exact_solutions() {
         // Late in the run the transient has died out: its slowest envelope
         // (ζ = 0.05) is 0.33·e^(-0.2 t), 0.009 m after 18 s.
         let (s, ss) = (col(&r, &format!("{name}.mass.s")), col(&r, &format!("{name}.x_ss")));
-        let late = r.times.iter().zip(s.iter().zip(&ss)).filter(|(t, _)| **t > 18.0).map(|(_, (a, b))| (a - b).abs()).fold(0.0, f64::max);
+        let late = r
+            .times
+            .iter()
+            .zip(s.iter().zip(&ss))
+            .filter(|(t, _)| **t > 18.0)
+            .map(|(_, (a, b))| (a - b).abs())
+            .fold(0.0, f64::max);
         assert!(late < 1e-2, "{name}: total and steady-state response have merged by 18 s ({late})");
     }
     // ζ = 0.05: X = f0/√((16-4)² + (0.4·2)²) = 10/12.0266 = 0.8315 m.
@@ -835,7 +910,8 @@ fn damping_comparison_matches_the_exact_solutions() {
 #[test]
 fn example3_wind_turbine_peaks_at_the_tower_natural_frequency() {
     // The ramp passes the natural frequency at 300 s; run to 400 s.
-    let src = include_str!("../../examples/wind_turbine.vib").replace("StopTime = 600, Interval = 0.02", "StopTime = 400, Interval = 0.02");
+    let src = include_str!("../../examples/wind_turbine.vib")
+        .replace("StopTime = 600, Interval = 0.02", "StopTime = 400, Interval = 0.02");
     for h in [10.0f64, 5.0] {
         let r = run_with(&src, &[&format!("h={h}")], None);
         let (d_o, d_i, e, rho): (f64, f64, f64, f64) = (0.2, 0.15, 2e11, 7800.0);
@@ -846,7 +922,10 @@ fn example3_wind_turbine_peaks_at_the_tower_natural_frequency() {
         let big_m = m_tower / 3.0 + 500.0 + masses.iter().sum::<f64>();
         let wn = (k / big_m).sqrt();
         if h == 10.0 {
-            assert!((k - 32_213.0).abs() < 1.0 && (m_tower - 1072.1).abs() < 0.1 && (wn - 6.0253).abs() < 1e-3, "k {k}, m_tower {m_tower}, wn {wn}");
+            assert!(
+                (k - 32_213.0).abs() < 1.0 && (m_tower - 1072.1).abs() < 0.1 && (wn - 6.0253).abs() < 1e-3,
+                "k {k}, m_tower {m_tower}, wn {wn}"
+            );
         } else {
             assert!((wn - 19.071).abs() < 1e-2, "wn {wn}");
         }
@@ -855,7 +934,9 @@ fn example3_wind_turbine_peaks_at_the_tower_natural_frequency() {
         let alphas = [0.0, 2.0 * PI / 3.0, 4.0 * PI / 3.0];
         let force = |t: f64| {
             let (w, dw, phi) = (w_end * t / t_ramp, w_end / t_ramp, w_end * t * t / (2.0 * t_ramp));
-            (0..3).map(|i| rb * masses[i] * (w * w * (phi + alphas[i]).cos() + dw * (phi + alphas[i]).sin())).sum::<f64>()
+            (0..3)
+                .map(|i| rb * masses[i] * (w * w * (phi + alphas[i]).cos() + dw * (phi + alphas[i]).sin()))
+                .sum::<f64>()
         };
         let sol = rk4(|t, y: &[f64; 2]| [y[1], (force(t) - d * y[1] - k * y[0]) / big_m], [0.0, 0.0], &r.times, 5e-4);
         let s = col(&r, "tower.s");
@@ -869,8 +950,17 @@ fn example3_wind_turbine_peaks_at_the_tower_natural_frequency() {
         assert!((w_at_peak / wn - 1.0).abs() < 0.05, "h = {h}: peak at {w_at_peak} rad/s, natural frequency {wn}");
         // Below the steady-state resonance amplitude m_e r/(2ζM), 0.1·√2/(2·0.02·M).
         let x_res = 0.1 * rb / (2.0 * 0.02 * big_m);
-        assert!(s[kmax].abs() < x_res && s[kmax].abs() > 0.7 * x_res, "h = {h}: peak {} m vs resonance amplitude {x_res} m", s[kmax]);
-        eprintln!("h = {h}: k = {k:.1} N/m, M = {big_m:.1} kg, wn = {wn:.3} rad/s; peak {:.3} mm at {:.3} rad/s (t = {} s)", s[kmax].abs() * 1e3, w_at_peak, r.times[kmax]);
+        assert!(
+            s[kmax].abs() < x_res && s[kmax].abs() > 0.7 * x_res,
+            "h = {h}: peak {} m vs resonance amplitude {x_res} m",
+            s[kmax]
+        );
+        eprintln!(
+            "h = {h}: k = {k:.1} N/m, M = {big_m:.1} kg, wn = {wn:.3} rad/s; peak {:.3} mm at {:.3} rad/s (t = {} s)",
+            s[kmax].abs() * 1e3,
+            w_at_peak,
+            r.times[kmax]
+        );
     }
 }
 
@@ -881,7 +971,13 @@ fn example3_wind_turbine_peaks_at_the_tower_natural_frequency() {
 fn example1_settles_on_the_seed_steady_state() {
     let r = run(include_str!("../../examples/spring_mass_damper.vib"));
     let s = col(&r, "mass.s");
-    let late = r.times.iter().zip(&s).filter(|(t, _)| **t >= 3.0).map(|(t, x)| (x - 0.1134089965 * (8.16 * t - 1.182135612).cos()).abs()).fold(0.0, f64::max);
+    let late = r
+        .times
+        .iter()
+        .zip(&s)
+        .filter(|(t, _)| **t >= 3.0)
+        .map(|(t, x)| (x - 0.1134089965 * (8.16 * t - 1.182135612).cos()).abs())
+        .fold(0.0, f64::max);
     assert!(late < 1e-5, "steady state off by {late}");
     let amp = r.times.iter().zip(&s).filter(|(t, _)| **t >= 5.0).fold(0.0f64, |a, (_, x)| a.max(x.abs()));
     assert!((amp - 0.1134089965).abs() < 1e-4, "amplitude {amp}");

@@ -48,7 +48,12 @@ impl std::str::FromStr for OperatingPoint {
         match s {
             "start" => Ok(OperatingPoint::Start),
             "steady" => Ok(OperatingPoint::Steady),
-            t => t.parse::<f64>().ok().filter(|x| x.is_finite()).map(OperatingPoint::Time).ok_or_else(|| format!("`{t}` is not `start`, `steady` or a time")),
+            t => t
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .map(OperatingPoint::Time)
+                .ok_or_else(|| format!("`{t}` is not `start`, `steady` or a time")),
         }
     }
 }
@@ -174,9 +179,15 @@ impl Linear {
                 json!({ "name": h.name, "value": h.value, "source": source, "driver": driver, "frozen": frozen, "analysed": h.analysed })
             })
             .collect();
-        let states: serde_json::Map<String, serde_json::Value> = self.states.iter().zip(&self.point).map(|(n, x)| (n.clone(), json!(x))).collect();
-        let moved: serde_json::Map<String, serde_json::Value> = self.moved().into_iter().map(|(k, x0, x)| (self.states[k].clone(), json!({ "start": x0, "value": x }))).collect();
-        let warnings: Vec<serde_json::Value> = self.warnings.iter().map(|w| json!({ "code": w.code, "message": w.message, "hint": w.hint })).collect();
+        let states: serde_json::Map<String, serde_json::Value> =
+            self.states.iter().zip(&self.point).map(|(n, x)| (n.clone(), json!(x))).collect();
+        let moved: serde_json::Map<String, serde_json::Value> = self
+            .moved()
+            .into_iter()
+            .map(|(k, x0, x)| (self.states[k].clone(), json!({ "start": x0, "value": x })))
+            .collect();
+        let warnings: Vec<serde_json::Value> =
+            self.warnings.iter().map(|w| json!({ "code": w.code, "message": w.message, "hint": w.hint })).collect();
         let at = match self.at {
             OperatingPoint::Time(t) => json!(t),
             other => json!(other.name()),
@@ -223,7 +234,13 @@ pub struct Options {
 
 /// Linearizes `model` about `at`; `exp` gives the start time and parameter
 /// values. An error where the outputs have no state-space form.
-pub fn linearize(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment) -> Result<Linear, String> {
+pub fn linearize(
+    model: &FlatModel,
+    inputs: &[String],
+    outputs: &[String],
+    at: OperatingPoint,
+    exp: &Experiment,
+) -> Result<Linear, String> {
     linearize_with(model, inputs, outputs, at, exp, &Options { state_space: true, ..Options::default() })
 }
 
@@ -231,12 +248,25 @@ pub fn linearize(model: &FlatModel, inputs: &[String], outputs: &[String], at: O
 /// built (A, B, C, D are left empty): what a frequency response of a large
 /// model needs, without the O(n³) dense state-space form. An output that
 /// depends on an input's derivatives is kept (in [`Linear::improper`]).
-pub fn linearize_sparse(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment) -> Result<Linear, String> {
+pub fn linearize_sparse(
+    model: &FlatModel,
+    inputs: &[String],
+    outputs: &[String],
+    at: OperatingPoint,
+    exp: &Experiment,
+) -> Result<Linear, String> {
     linearize_with(model, inputs, outputs, at, exp, &Options::default())
 }
 
 /// Linearizes `model` about `at` with `options`.
-pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], at: OperatingPoint, exp: &Experiment, options: &Options) -> Result<Linear, String> {
+pub fn linearize_with(
+    model: &FlatModel,
+    inputs: &[String],
+    outputs: &[String],
+    at: OperatingPoint,
+    exp: &Experiment,
+    options: &Options,
+) -> Result<Linear, String> {
     // The variables to cut: the inputs, then those only given a value.
     let mut cut_names: Vec<String> = inputs.to_vec();
     for (name, v) in &options.input_values {
@@ -248,7 +278,9 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
         }
     }
     let (cut, cut_vars, drivers) = cut_inputs(model, &cut_names)?;
-    let chosen = |id: VarId| options.input_values.iter().rev().find(|(n, _)| *n == model.variables[id.0 as usize].name).map(|(_, v)| *v);
+    let chosen = |id: VarId| {
+        options.input_values.iter().rev().find(|(n, _)| *n == model.variables[id.0 as usize].name).map(|(_, v)| *v)
+    };
     for &id in &cut_vars {
         let v = &model.variables[id.0 as usize];
         if chosen(id).is_some() && matches!(v.variability, Variability::Parameter | Variability::Constant) {
@@ -274,13 +306,17 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
     // instant for `start` and `steady`), and take the states and the cut
     // inputs' values there (unless a value was chosen).
     let time = match at {
-        OperatingPoint::Time(t) if t < exp.start => return Err(format!("the operating time {t} is before the start time {}", exp.start)),
+        OperatingPoint::Time(t) if t < exp.start => {
+            return Err(format!("the operating time {t} is before the start time {}", exp.start))
+        }
         OperatingPoint::Time(t) => t,
         _ => exp.start,
     };
     let is_driven = |id: VarId| {
         let v = &model.variables[id.0 as usize];
-        !matches!(v.variability, Variability::Parameter | Variability::Constant) && !v.external_input && chosen(id).is_none()
+        !matches!(v.variability, Variability::Parameter | Variability::Constant)
+            && !v.external_input
+            && chosen(id).is_none()
     };
     let driven: Vec<usize> = cut_vars.iter().filter(|id| is_driven(**id)).map(|id| id.0 as usize).collect();
     let mut uncut: Option<ReducedSystem> = None;
@@ -289,7 +325,8 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
         let mut run = exp.clone();
         run.stop = if time > exp.start { time } else { exp.start + 1e-9 * (1.0 + exp.start.abs()) };
         run.interval = run.stop - exp.start;
-        let wanted: Vec<String> = states.iter().cloned().chain(driven.iter().map(|i| model.variables[*i].name.clone())).collect();
+        let wanted: Vec<String> =
+            states.iter().cloned().chain(driven.iter().map(|i| model.variables[*i].name.clone())).collect();
         run.variables = Some(wanted);
         let r = Simulator::new(model, sys0.clone()).run(&run, &mut |_| {}).map_err(|f| f.to_string())?;
         let row = if time > exp.start { r.times.len().saturating_sub(1) } else { 0 };
@@ -316,7 +353,8 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
         lin.solve_unknowns(&sys, &values, time, &mut y, &mut yp, true)?;
     }
     let n = ns + sys.algebraic.len();
-    let eval = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| pool.eval(e, &|s| lin.value(s, &values, &y, &yp), time);
+    let eval =
+        |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| pool.eval(e, &|s| lin.value(s, &values, &y, &yp), time);
     // F_w W = −[F_x F_u⁽ᵏ⁾]: the columns of the inputs (order 0 first, then
     // each derivative that occurs).
     let nu = input_vars.len();
@@ -384,7 +422,13 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
     let mut c = Mat::<f64>::zeros(ny, da);
     // Whether the matrices depend on where they are taken (a nonlinear
     // model): only then can a frozen input change them.
-    let mut depends_on_point = lin.f_w.iter().chain(&lin.f_x).map(|e| e.2).chain(lin.f_u.iter().map(|e| e.3)).any(|e| !constant_at_every_point(model, &sys.pool, e));
+    let mut depends_on_point = lin
+        .f_w
+        .iter()
+        .chain(&lin.f_x)
+        .map(|e| e.2)
+        .chain(lin.f_u.iter().map(|e| e.3))
+        .any(|e| !constant_at_every_point(model, &sys.pool, e));
     for (o, name) in outputs.iter().enumerate() {
         let e = output_expr(&mut sys, name)?;
         let (mut g_cols, mut g_u) = (Vec::new(), vec![Vec::new(); nu]);
@@ -479,7 +523,11 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
             HeldBy::Driver { driver: drivers[k].clone().unwrap_or_else(|| "its connection".into()), varies }
         };
         if let (HeldBy::Driver { driver, varies: true }, true) = (&by, depends_on_point) {
-            let what = if at == OperatingPoint::Steady { "and the equilibrium and the linearization about it depend on it" } else { "and the linearization depends on it (the model is nonlinear)" };
+            let what = if at == OperatingPoint::Steady {
+                "and the equilibrium and the linearization about it depend on it"
+            } else {
+                "and the linearization depends on it (the model is nonlinear)"
+            };
             out.warnings.push(Warning {
                 code: "W0501",
                 message: format!("the input `{}` is driven by `{driver}`, which varies with time: it is held at its value at t = {time}, {value}, {what}", v.name),
@@ -490,7 +538,10 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
     }
     // The model's own drives that vary with time are frozen too.
     for (i, v) in cut.variables.iter().enumerate() {
-        if v.causality != Causality::Input || v.external_input || matches!(v.variability, Variability::Parameter | Variability::Constant) {
+        if v.causality != Causality::Input
+            || v.external_input
+            || matches!(v.variability, Variability::Parameter | Variability::Constant)
+        {
             continue;
         }
         let Some(driver) = driver_of(&cut, VarId(i as u32)) else { continue };
@@ -500,14 +551,23 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
         }
         let value = eval(&sys.pool, e);
         if depends_on_point {
-            let what = if at == OperatingPoint::Steady { "and the equilibrium and the linearization about it depend on it" } else { "and the linearization depends on it (the model is nonlinear)" };
+            let what = if at == OperatingPoint::Steady {
+                "and the equilibrium and the linearization about it depend on it"
+            } else {
+                "and the linearization depends on it (the model is nonlinear)"
+            };
             out.warnings.push(Warning {
                 code: "W0501",
                 message: format!("`{}` is driven by `{driver}`, which varies with time: it is frozen at its value at t = {time}, {value}, {what}", v.name),
                 hint: format!("choose its value with `--input-value {}=V` (0 for the undriven model)", v.name),
             });
         }
-        out.held.push(Held { name: v.name.clone(), value, by: HeldBy::Driver { driver, varies: true }, analysed: false });
+        out.held.push(Held {
+            name: v.name.clone(),
+            value,
+            by: HeldBy::Driver { driver, varies: true },
+            analysed: false,
+        });
     }
     Ok(out)
 }
@@ -515,14 +575,23 @@ pub fn linearize_with(model: &FlatModel, inputs: &[String], outputs: &[String], 
 /// Whether `e` is the same at every operating point: no time, no
 /// variable, only parameters and constants.
 fn constant_at_every_point(model: &FlatModel, pool: &vib_compiler::symbolic::ExprPool, e: ExprId) -> bool {
-    !pool.contains_time(e) && pool.symbols(e).iter().all(|s| matches!(model.variables.get(s.var.0 as usize).map(|v| v.variability), Some(Variability::Parameter | Variability::Constant)))
+    !pool.contains_time(e)
+        && pool.symbols(e).iter().all(|s| {
+            matches!(
+                model.variables.get(s.var.0 as usize).map(|v| v.variability),
+                Some(Variability::Parameter | Variability::Constant)
+            )
+        })
 }
 
 /// Whether the variable `name` of the (uncut) reduced system changes
 /// during a run: its expression depends on time, or on the motion.
 fn varies(model: &FlatModel, sys: &mut ReducedSystem, name: &str) -> bool {
     let Ok(e) = output_expr(sys, name) else { return false };
-    sys.pool.contains_time(e) || sys.pool.symbols(e).iter().any(|s| !matches!(model.variables[s.var.0 as usize].variability, Variability::Parameter | Variability::Constant))
+    sys.pool.contains_time(e)
+        || sys.pool.symbols(e).iter().any(|s| {
+            !matches!(model.variables[s.var.0 as usize].variability, Variability::Parameter | Variability::Constant)
+        })
 }
 
 /// "1st", "2nd", "3rd", "4th", ….
@@ -565,7 +634,13 @@ fn realize(a: &Mat<f64>, c: &Mat<f64>, b_k: Vec<Mat<f64>>, d_k: Vec<Mat<f64>>) -
     grow(&mut b_k, (top - 1) as u8, ns, nu);
     grow(&mut d_k, (top - 1) as u8, ny, nu);
     if top == 1 {
-        return Realization { b: b_k.swap_remove(0), d: d_k.swap_remove(0), shift: Vec::new(), improper: Vec::new(), improper_at: None };
+        return Realization {
+            b: b_k.swap_remove(0),
+            d: d_k.swap_remove(0),
+            shift: Vec::new(),
+            improper: Vec::new(),
+            improper_at: None,
+        };
     }
     let kmax = top - 1;
     // m[k] = M_k for k = 1..=K (m[0] unused), M_{K+1} = 0.
@@ -610,7 +685,9 @@ fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<CutModel, String> 
     for name in inputs {
         let Some(i) = cut.variables.iter().position(|v| &v.name == name) else {
             let names = cut.variables.iter().map(|v| v.name.as_str());
-            let hint = vib_compiler::diagnostic::did_you_mean(name, names).map(|b| format!("; did you mean `{b}`?")).unwrap_or_default();
+            let hint = vib_compiler::diagnostic::did_you_mean(name, names)
+                .map(|b| format!("; did you mean `{b}`?"))
+                .unwrap_or_default();
             return Err(format!("the model has no variable `{name}`{hint}"));
         };
         let id = VarId(i as u32);
@@ -626,9 +703,14 @@ fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<CutModel, String> 
         drivers.push(driver_of(&cut, id));
         let is_v = |e: &FExpr| matches!(e, FExpr::Var(x) if *x == id);
         let before = cut.equations.len();
-        cut.equations.retain(|eq| !(matches!(eq.origin.kind, OriginKind::Connection { .. }) && (is_v(&eq.lhs) || is_v(&eq.rhs))));
+        cut.equations.retain(|eq| {
+            !(matches!(eq.origin.kind, OriginKind::Connection { .. }) && (is_v(&eq.lhs) || is_v(&eq.rhs)))
+        });
         if cut.equations.len() + 1 != before {
-            return Err(format!("`{name}` is driven by {} connections; an input to cut has one", before - cut.equations.len()));
+            return Err(format!(
+                "`{name}` is driven by {} connections; an input to cut has one",
+                before - cut.equations.len()
+            ));
         }
         cut.variables[i].external_input = true;
     }
@@ -659,7 +741,10 @@ enum Place {
     /// An algebraic unknown: column ns + j of w.
     Algebraic(usize),
     /// The `order`-th derivative of input `index`.
-    Input { index: usize, order: u8 },
+    Input {
+        index: usize,
+        order: u8,
+    },
 }
 
 /// The symbolic Jacobian entries of the residuals: F_w (w = x′, z), F_x
@@ -692,7 +777,16 @@ impl Jacobians {
         for (i, v) in inputs.iter().enumerate() {
             input_index.entry(*v).or_insert(i);
         }
-        let mut lin = Jacobians { ns, f_w: Vec::new(), f_x: Vec::new(), f_u: Vec::new(), f_xz: Vec::new(), residuals: Vec::new(), places, inputs: input_index };
+        let mut lin = Jacobians {
+            ns,
+            f_w: Vec::new(),
+            f_x: Vec::new(),
+            f_u: Vec::new(),
+            f_xz: Vec::new(),
+            residuals: Vec::new(),
+            places,
+            inputs: input_index,
+        };
         lin.residuals = sys.equations.iter().map(|e| e.residual).collect();
         for row in 0..lin.residuals.len() {
             let r = lin.residuals[row];
@@ -720,7 +814,10 @@ impl Jacobians {
     }
 
     fn place(&self, s: Sym) -> Option<Place> {
-        self.places.get(&s).copied().or_else(|| self.inputs.get(&s.var).map(|&index| Place::Input { index, order: s.order }))
+        self.places
+            .get(&s)
+            .copied()
+            .or_else(|| self.inputs.get(&s.var).map(|&index| Place::Input { index, order: s.order }))
     }
 
     /// A symbol's value at the operating point; a held input's derivatives
@@ -737,13 +834,22 @@ impl Jacobians {
 
     /// Newton's method on the residuals: for the unknowns w = (x′, z) at
     /// the given states, or (`steady`) for the states and z with x′ = 0.
-    fn solve_unknowns(&self, sys: &ReducedSystem, values: &[f64], t: f64, y: &mut [f64], yp: &mut [f64], steady: bool) -> Result<(), String> {
+    fn solve_unknowns(
+        &self,
+        sys: &ReducedSystem,
+        values: &[f64],
+        t: f64,
+        y: &mut [f64],
+        yp: &mut [f64],
+        steady: bool,
+    ) -> Result<(), String> {
         use faer::linalg::solvers::Solve;
         let n = self.residuals.len();
         let ns = self.ns;
         let entries = if steady { &self.f_xz } else { &self.f_w };
         for _ in 0..50 {
-            let r: Vec<f64> = self.residuals.iter().map(|e| sys.pool.eval(*e, &|s| self.value(s, values, y, yp), t)).collect();
+            let r: Vec<f64> =
+                self.residuals.iter().map(|e| sys.pool.eval(*e, &|s| self.value(s, values, y, yp), t)).collect();
             let norm = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             if !norm.is_finite() {
                 return Err("the residuals are not finite at the operating point".into());
@@ -760,7 +866,11 @@ impl Jacobians {
             for col in 0..n {
                 let dv = step[(col, 0)];
                 if !dv.is_finite() {
-                    return Err(if steady { "no equilibrium found: the steady-state system is singular (a free rigid-body motion?)".into() } else { "the system is singular at the operating point".into() });
+                    return Err(if steady {
+                        "no equilibrium found: the steady-state system is singular (a free rigid-body motion?)".into()
+                    } else {
+                        "the system is singular at the operating point".into()
+                    });
                 }
                 match (col < ns, steady) {
                     (true, false) => yp[col] += dv,
@@ -769,7 +879,11 @@ impl Jacobians {
                 }
             }
         }
-        Err(if steady { "no equilibrium found: Newton's method did not converge".into() } else { "the unknowns at the operating point did not converge".into() })
+        Err(if steady {
+            "no equilibrium found: Newton's method did not converge".into()
+        } else {
+            "the unknowns at the operating point did not converge".into()
+        })
     }
 }
 
@@ -778,7 +892,9 @@ fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, String> {
     let Some(i) = sys.outputs.iter().position(|(n, _)| n == name) else {
         // Suggest a variable rather than a parameter.
         let variables = sys.outputs.iter().filter(|(_, o)| !matches!(o, Output::Parameter(_))).map(|(n, _)| n.as_str());
-        let hint = vib_compiler::diagnostic::did_you_mean(name, variables).map(|b| format!("; did you mean `{b}`?")).unwrap_or_default();
+        let hint = vib_compiler::diagnostic::did_you_mean(name, variables)
+            .map(|b| format!("; did you mean `{b}`?"))
+            .unwrap_or_default();
         return Err(format!("the model has no variable `{name}`{hint}"));
     };
     let (sign, at, out) = match &sys.outputs[i].1 {
@@ -805,7 +921,9 @@ fn velocities(sys: &ReducedSystem) -> Vec<Option<usize>> {
         let syms = sys.pool.symbols(eq.residual);
         if let [a, b] = syms[..] {
             let (x, d) = if a.order == 0 { (a, b) } else { (b, a) };
-            if let (Some(&k), Some(&j)) = (index.get(&x), index.get(&Sym { var: d.var, order: d.order.saturating_sub(1) })) {
+            if let (Some(&k), Some(&j)) =
+                (index.get(&x), index.get(&Sym { var: d.var, order: d.order.saturating_sub(1) }))
+            {
                 if d.order >= 1 && k != j && of[k].is_none() {
                     of[k] = Some(j);
                 }
@@ -906,7 +1024,15 @@ pub(crate) fn classify(lin: &Linear, lambdas: &[c64], vectors: &[Vec<c64>], spec
         } else if l.im.abs() > tol {
             if l.im > 0.0 {
                 let wn = l.norm();
-                out.push(Mode { kind: ModeKind::Oscillatory, eigenvalue: *l, omega_n: wn, freq_hz: wn / (2.0 * std::f64::consts::PI), omega_d: l.im, zeta: Some(-l.re / wn), shape: shape_of(i) });
+                out.push(Mode {
+                    kind: ModeKind::Oscillatory,
+                    eigenvalue: *l,
+                    omega_n: wn,
+                    freq_hz: wn / (2.0 * std::f64::consts::PI),
+                    omega_d: l.im,
+                    zeta: Some(-l.re / wn),
+                    shape: shape_of(i),
+                });
             }
         } else {
             real.push((i, l.re));
@@ -935,7 +1061,15 @@ pub(crate) fn classify(lin: &Linear, lambdas: &[c64], vectors: &[Vec<c64>], spec
             continue;
         }
         seen.push(i);
-        out.push(Mode { kind: ModeKind::RigidBody, eigenvalue: c64::new(0.0, 0.0), omega_n: 0.0, freq_hz: 0.0, omega_d: 0.0, zeta: None, shape: shape_of(i) });
+        out.push(Mode {
+            kind: ModeKind::RigidBody,
+            eigenvalue: c64::new(0.0, 0.0),
+            omega_n: 0.0,
+            freq_hz: 0.0,
+            omega_d: 0.0,
+            zeta: None,
+            shape: shape_of(i),
+        });
     }
     let mut used = vec![false; real.len()];
     for a in 0..real.len() {
@@ -944,17 +1078,34 @@ pub(crate) fn classify(lin: &Linear, lambdas: &[c64], vectors: &[Vec<c64>], spec
         }
         used[a] = true;
         let (i, l1) = real[a];
-        let partner = (a + 1..real.len()).find(|b| !used[*b] && l1 < 0.0 && real[*b].1 < 0.0 && parallel(i, real[*b].0));
+        let partner =
+            (a + 1..real.len()).find(|b| !used[*b] && l1 < 0.0 && real[*b].1 < 0.0 && parallel(i, real[*b].0));
         match partner {
             Some(b) => {
                 used[b] = true;
                 let l2 = real[b].1;
                 let wn = (l1 * l2).sqrt();
-                out.push(Mode { kind: ModeKind::Overdamped, eigenvalue: c64::new(l1.max(l2), 0.0), omega_n: wn, freq_hz: wn / (2.0 * std::f64::consts::PI), omega_d: 0.0, zeta: Some(-(l1 + l2) / (2.0 * wn)), shape: shape_of(i) });
+                out.push(Mode {
+                    kind: ModeKind::Overdamped,
+                    eigenvalue: c64::new(l1.max(l2), 0.0),
+                    omega_n: wn,
+                    freq_hz: wn / (2.0 * std::f64::consts::PI),
+                    omega_d: 0.0,
+                    zeta: Some(-(l1 + l2) / (2.0 * wn)),
+                    shape: shape_of(i),
+                });
             }
             None => {
                 let kind = if l1 < 0.0 { ModeKind::Overdamped } else { ModeKind::Unstable };
-                out.push(Mode { kind, eigenvalue: c64::new(l1, 0.0), omega_n: l1.abs(), freq_hz: l1.abs() / (2.0 * std::f64::consts::PI), omega_d: 0.0, zeta: None, shape: shape_of(i) });
+                out.push(Mode {
+                    kind,
+                    eigenvalue: c64::new(l1, 0.0),
+                    omega_n: l1.abs(),
+                    freq_hz: l1.abs() / (2.0 * std::f64::consts::PI),
+                    omega_d: 0.0,
+                    zeta: None,
+                    shape: shape_of(i),
+                });
             }
         }
     }
@@ -987,11 +1138,14 @@ pub struct Response<'a> {
     sparse: Option<std::cell::RefCell<PencilLu>>,
 }
 
-
 impl<'a> Response<'a> {
     pub fn new(lin: &'a Linear, i: usize, o: usize) -> Response<'a> {
         let dense = lin.a.nrows() == lin.states.len();
-        let sparse = if lin.states.len() > 64 || !dense { PencilLu::new(&lin.pencil).map(std::cell::RefCell::new) } else { None };
+        let sparse = if lin.states.len() > 64 || !dense {
+            PencilLu::new(&lin.pencil).map(std::cell::RefCell::new)
+        } else {
+            None
+        };
         Response { lin, i, o, sparse }
     }
 
@@ -1009,7 +1163,11 @@ impl<'a> Response<'a> {
         }
         // D plus the improper part Σ_k P_k (jω)^k (zero for a proper output).
         let jw = c64::new(0.0, w);
-        let d = lin.improper.iter().zip(1..).fold(c64::new(lin.d[(self.o, self.i)], 0.0), |acc, (p, k)| acc + jw.powi(k) * p[(self.o, self.i)]);
+        let d = lin
+            .improper
+            .iter()
+            .zip(1..)
+            .fold(c64::new(lin.d[(self.o, self.i)], 0.0), |acc, (p, k)| acc + jw.powi(k) * p[(self.o, self.i)]);
         if ns == 0 {
             return d;
         }
@@ -1189,7 +1347,14 @@ mod tests {
     #[test]
     fn example1_linearizes_to_the_textbook_state_space() {
         let c = example1();
-        let lin = linearize(&c.model, &["force.f".into()], &["mass.s".into(), "mass.v".into(), "springDamper.f".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        let lin = linearize(
+            &c.model,
+            &["force.f".into()],
+            &["mass.s".into(), "mass.v".into(), "springDamper.f".into()],
+            OperatingPoint::Start,
+            &c.experiment(),
+        )
+        .expect("linearizes");
         assert_eq!(lin.states, ["mass.s", "mass.v"]);
         let close = |a: f64, b: f64| (a - b).abs() < 1e-12 * (1.0 + b.abs());
         let a = [[0.0, 1.0], [-100.0, -10.0]];
@@ -1210,13 +1375,22 @@ mod tests {
         assert_eq!(modes[0].shape, [("mass.s".to_string(), 1.0)]);
         // At a time of a simulation: the state there (the closed form), the
         // same A (the model is linear).
-        let at1 = linearize(&c.model, &["force.f".into()], &["mass.s".into()], OperatingPoint::Time(1.0), &c.experiment()).expect("linearizes");
+        let at1 =
+            linearize(&c.model, &["force.f".into()], &["mass.s".into()], OperatingPoint::Time(1.0), &c.experiment())
+                .expect("linearizes");
         assert_eq!(at1.time, 1.0);
         assert!((at1.point[0] - crate::tests::example1_closed_form()(1.0)).abs() < 2e-5, "{:?}", at1.point);
         assert!(close(at1.a[(1, 0)], -100.0) && close(at1.a[(1, 1)], -10.0));
         // A parameter as input: ∂v′/∂k = −s/m at the start point s = 0.01;
         // the spring force k s + c v changes by s per unit k.
-        let lin = linearize(&c.model, &["springDamper.c".into()], &["springDamper.f".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        let lin = linearize(
+            &c.model,
+            &["springDamper.c".into()],
+            &["springDamper.f".into()],
+            OperatingPoint::Start,
+            &c.experiment(),
+        )
+        .expect("linearizes");
         assert!(close(lin.b[(0, 0)], 0.0) && close(lin.b[(1, 0)], -0.01 / 10.0), "B = {:?}", lin.b);
         assert!(close(lin.d[(0, 0)], 0.01), "D = {:?}", lin.d);
     }
@@ -1233,7 +1407,8 @@ mod tests {
         for zeta in [0.05, 0.2, 0.5, 0.7, 0.8, 1.5] {
             let mut exp = c.experiment();
             exp.parameters = vec![(d, 2.0 * zeta * (k * m).sqrt())];
-            let lin = linearize(&c.model, &["force.f".into()], &["mass.s".into()], OperatingPoint::Start, &exp).expect("linearizes");
+            let lin = linearize(&c.model, &["force.f".into()], &["mass.s".into()], OperatingPoint::Start, &exp)
+                .expect("linearizes");
             let omegas = grid(0.05 * wn, 5.0 * wn, 400, true);
             let g = frequency_response(&lin, 0, 0, &omegas);
             let phase = unwrapped_phase(&g);
@@ -1252,7 +1427,11 @@ mod tests {
             if zeta < 1.0 / 2f64.sqrt() {
                 assert_eq!(p.len(), 1, "ζ = {zeta}");
                 let r_peak = (1.0 - 2.0 * zeta * zeta).sqrt();
-                assert!((p[0].omega / wn - r_peak).abs() < 1e-9, "ζ = {zeta}: peak at r = {} against {r_peak}", p[0].omega / wn);
+                assert!(
+                    (p[0].omega / wn - r_peak).abs() < 1e-9,
+                    "ζ = {zeta}: peak at r = {} against {r_peak}",
+                    p[0].omega / wn
+                );
                 let top = 1.0 / (2.0 * zeta * (1.0 - zeta * zeta).sqrt());
                 assert!((p[0].magnitude * k - top).abs() < 1e-9 * top);
             } else {
@@ -1267,13 +1446,17 @@ mod tests {
     /// and the damping ratios ζ_i = β ω_i / 2.
     #[test]
     fn chains_match_the_analytic_eigenproblem() {
-        let cases: [(Vec<f64>, Vec<f64>); 2] = [(vec![1.0, 2.0], vec![100.0, 50.0]), (vec![1.0, 1.5, 0.5], vec![200.0, 80.0, 120.0])];
+        let cases: [(Vec<f64>, Vec<f64>); 2] =
+            [(vec![1.0, 2.0], vec![100.0, 50.0]), (vec![1.0, 1.5, 0.5], vec![200.0, 80.0, 120.0])];
         for (masses, springs) in cases {
             let beta = 0.002;
             let n = masses.len();
             let mut src = String::from("model Chain\n  import Translational.*;\n  Fixed wall;\n");
             for i in 0..n {
-                src += &format!("  Mass m{i}(m = {}, s(start = 0, fixed = true), v(start = 0, fixed = true));\n", masses[i]);
+                src += &format!(
+                    "  Mass m{i}(m = {}, s(start = 0, fixed = true), v(start = 0, fixed = true));\n",
+                    masses[i]
+                );
                 src += &format!("  SpringDamper k{i}(c = {}, d = {});\n", springs[i], beta * springs[i]);
             }
             src += "equation\n  connect(wall.flange, k0.flange_a);\n";
@@ -1305,7 +1488,12 @@ mod tests {
             for (mode, &e) in found.iter().zip(&order) {
                 let w = eig.eigenvalues[e].sqrt();
                 assert!((mode.omega_n - w).abs() < 1e-8 * w, "ω = {} against {w}", mode.omega_n);
-                assert!((mode.zeta.unwrap() - beta * w / 2.0).abs() < 1e-9, "ζ = {:?} against {}", mode.zeta, beta * w / 2.0);
+                assert!(
+                    (mode.zeta.unwrap() - beta * w / 2.0).abs() < 1e-9,
+                    "ζ = {:?} against {}",
+                    mode.zeta,
+                    beta * w / 2.0
+                );
                 // The mode shape v = M^(−1/2) u, scaled like vibc's (largest entry 1).
                 let v: Vec<f64> = (0..n).map(|i| eig.eigenvectors[(i, e)] / masses[i].sqrt()).collect();
                 let big = (0..n).max_by(|a, b| v[*a].abs().total_cmp(&v[*b].abs())).unwrap();
@@ -1324,13 +1512,15 @@ mod tests {
     fn steady_operating_points_and_rigid_body_modes() {
         let src = "model Hang\n  import Translational.*;\n  Fixed wall;\n  Spring spring(c = 200);\n  Mass mass(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  ConstantForce load(f_constant = 30);\nequation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, mass.flange_a);\n  connect(mass.flange_b, load.flange);\nend Hang;\n";
         let c = Compiled::from_source("hang.vib", src).expect("compiles");
-        let lin = linearize(&c.model, &[], &["mass.s".into()], OperatingPoint::Steady, &c.experiment()).expect("linearizes");
+        let lin =
+            linearize(&c.model, &[], &["mass.s".into()], OperatingPoint::Steady, &c.experiment()).expect("linearizes");
         assert!((lin.point[0] - 30.0 / 200.0).abs() < 1e-12, "static deflection F/k: {:?}", lin.point);
         let m = modes(&lin).unwrap();
         assert!((m[0].omega_n - 10.0).abs() < 1e-10 && m[0].zeta.unwrap().abs() < 1e-12);
         let free = "model Free\n  import Translational.*;\n  Mass mass(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Force push;\n  Blocks.Constant none(k = 1);\nequation\n  connect(mass.flange_b, push.flange);\n  connect(none.y, push.f);\nend Free;\n";
         let c = Compiled::from_source("free.vib", free).expect("compiles");
-        let lin = linearize(&c.model, &["push.f".into()], &["mass.s".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        let lin = linearize(&c.model, &["push.f".into()], &["mass.s".into()], OperatingPoint::Start, &c.experiment())
+            .expect("linearizes");
         let m = modes(&lin).unwrap();
         assert_eq!(m.len(), 1, "one free body, one rigid-body mode (a double, defective zero): {m:?}");
         assert_eq!(m[0].kind, ModeKind::RigidBody);
@@ -1338,9 +1528,15 @@ mod tests {
         let g = frequency_response(&lin, 0, 0, &[2.0]);
         assert!((g[0].norm() - 1.0 / (2.0 * 4.0)).abs() < 1e-12);
         // Bad inputs are errors, not panics.
-        assert!(linearize(&c.model, &["mass.s".into()], &[], OperatingPoint::Start, &c.experiment()).unwrap_err().contains("neither an input nor a parameter"));
-        assert!(linearize(&c.model, &["push.q".into()], &[], OperatingPoint::Start, &c.experiment()).unwrap_err().contains("did you mean"));
-        assert!(linearize(&c.model, &[], &[], OperatingPoint::Steady, &c.experiment()).unwrap_err().contains("equilibrium"));
+        assert!(linearize(&c.model, &["mass.s".into()], &[], OperatingPoint::Start, &c.experiment())
+            .unwrap_err()
+            .contains("neither an input nor a parameter"));
+        assert!(linearize(&c.model, &["push.q".into()], &[], OperatingPoint::Start, &c.experiment())
+            .unwrap_err()
+            .contains("did you mean"));
+        assert!(linearize(&c.model, &[], &[], OperatingPoint::Steady, &c.experiment())
+            .unwrap_err()
+            .contains("equilibrium"));
     }
 
     /// The seed's Example 2 about its equilibrium (the moment cut, so zero):
@@ -1356,7 +1552,9 @@ mod tests {
         // The equilibrium of the undriven pendulum: the drive's amplitude 0.
         let mut undriven = c.experiment();
         undriven.parameters = vec![(c.parameter("source.amplitude").unwrap(), 0.0)];
-        let lin = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &undriven).expect("linearizes");
+        let lin =
+            linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &undriven)
+                .expect("linearizes");
         assert!(lin.point[0].abs() < 1e-12, "hanging straight down: {:?}", lin.point);
         let (m, g, l, a, k, d) = (2.0f64, 9.81f64, 0.5f64, 0.25f64, 20.0f64, 20.0f64);
         let (inertia, stiffness, damping) = (m * l * l, m * g * l + k * a * a, d * a * a);
@@ -1381,7 +1579,12 @@ mod tests {
         let m_tower = rho * h * std::f64::consts::PI * (d_o * d_o - d_i * d_i) / 4.0;
         let moving = m_tower / 3.0 + 500.0 + 10.0 + 10.0 + 9.9;
         let tower = modes(&lin).unwrap().into_iter().find(|m| m.kind == ModeKind::Oscillatory).expect("the tower mode");
-        assert!((tower.omega_n - (k_tip / moving).sqrt()).abs() < 1e-9 * tower.omega_n, "{} against {}", tower.omega_n, (k_tip / moving).sqrt());
+        assert!(
+            (tower.omega_n - (k_tip / moving).sqrt()).abs() < 1e-9 * tower.omega_n,
+            "{} against {}",
+            tower.omega_n,
+            (k_tip / moving).sqrt()
+        );
         assert!((tower.zeta.unwrap() - 0.02).abs() < 1e-9);
         assert_eq!(tower.shape[0], ("tower.s".to_string(), 1.0));
     }
@@ -1394,7 +1597,9 @@ mod tests {
         let c = Compiled::from_source("p.vib", include_str!("../../examples/spring_pendulum.vib")).expect("compiles");
         let mut undriven = c.experiment();
         undriven.parameters = vec![(c.parameter("source.amplitude").unwrap(), 0.0)];
-        let lin = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &undriven).expect("linearizes");
+        let lin =
+            linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &undriven)
+                .expect("linearizes");
         let response = Response::new(&lin, 0, 0);
         let omegas = grid(1.0, 10.0, 200, true);
         let linear_peak = peaks(&lin, 0, 0, &omegas, &frequency_response(&lin, 0, 0, &omegas))[0].omega;
@@ -1412,14 +1617,20 @@ mod tests {
             let r = sim.run(&exp, &mut |_| {}).expect("simulates");
             let phi = r.column("revolute.phi").unwrap();
             let tail: Vec<f64> = r.times.iter().zip(&phi).filter(|(t, _)| **t >= 8.0).map(|(_, p)| *p).collect();
-            let simulated = (tail.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - tail.iter().cloned().fold(f64::INFINITY, f64::min)) / 2.0;
+            let simulated = (tail.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+                - tail.iter().cloned().fold(f64::INFINITY, f64::min))
+                / 2.0;
             let linear = drive * response.at(w).norm();
             assert!((simulated - linear).abs() < 0.01 * linear, "ω = {w}: simulated {simulated}, linear {linear}");
             if simulated > best.1 {
                 best = (w, simulated);
             }
         }
-        assert!((best.0 - linear_peak).abs() <= 0.05 + 1e-9, "simulated peak at {} rad/s, linear at {linear_peak}", best.0);
+        assert!(
+            (best.0 - linear_peak).abs() <= 0.05 + 1e-9,
+            "simulated peak at {} rad/s, linear at {linear_peak}",
+            best.0
+        );
     }
 
     /// The seed's damping comparison: three independent oscillators with
@@ -1428,7 +1639,8 @@ mod tests {
     /// all have ω_n = 4.
     #[test]
     fn overdamped_degrees_of_freedom_are_one_mode_each() {
-        let c = Compiled::from_source("d.vib", include_str!("../../examples/damping_comparison.vib")).expect("compiles");
+        let c =
+            Compiled::from_source("d.vib", include_str!("../../examples/damping_comparison.vib")).expect("compiles");
         let lin = linearize(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
         let found = modes(&lin).unwrap();
         assert_eq!(found.len(), 3, "{found:?}");
@@ -1451,7 +1663,8 @@ mod tests {
             &vib_compiler::Options { model: None, overrides: vec!["N=40".into()] },
         )
         .expect("compiles");
-        let lin = linearize(&c.model, &["pull.f".into()], &["m[40].s".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        let lin = linearize(&c.model, &["pull.f".into()], &["m[40].s".into()], OperatingPoint::Start, &c.experiment())
+            .expect("linearizes");
         assert_eq!(lin.a.nrows(), 80);
         let omegas = grid(0.5, 60.0, 50, true);
         let response = Response::new(&lin, 0, 0);
@@ -1504,35 +1717,77 @@ mod tests {
             let c = 2.0 * zeta * (k * m).sqrt();
             let model = base_excited(m, k, c);
             let outputs = ["mass.s".to_string(), "mass.a".to_string(), "base.v".to_string()];
-            let lin = linearize_sparse(&model.model, &["base.s_ref".into()], &outputs, OperatingPoint::Start, &model.experiment()).expect("linearizes");
+            let lin = linearize_sparse(
+                &model.model,
+                &["base.s_ref".into()],
+                &outputs,
+                OperatingPoint::Start,
+                &model.experiment(),
+            )
+            .expect("linearizes");
             assert!(!lin.improper.is_empty(), "the acceleration depends on der(y)");
-            let space = linearize(&model.model, &["base.s_ref".into()], &["mass.s".into(), "mass.v".into()], OperatingPoint::Start, &model.experiment()).expect("a state-space model");
+            let space = linearize(
+                &model.model,
+                &["base.s_ref".into()],
+                &["mass.s".into(), "mass.v".into()],
+                OperatingPoint::Start,
+                &model.experiment(),
+            )
+            .expect("a state-space model");
             assert_eq!(space.shift.len(), 1, "x̃ = x − M₁ y");
             let omegas = grid(0.1 * wn, 10.0 * wn, 300, true);
             let g = frequency_response(&lin, 0, 0, &omegas);
             for (j, &w) in omegas.iter().enumerate() {
                 let r = w / wn;
                 let exact = c64::new(k, c * w) / c64::new(k - m * w * w, c * w);
-                let magnitude = ((1.0 + (2.0 * zeta * r).powi(2)) / ((1.0 - r * r).powi(2) + (2.0 * zeta * r).powi(2))).sqrt();
+                let magnitude =
+                    ((1.0 + (2.0 * zeta * r).powi(2)) / ((1.0 - r * r).powi(2) + (2.0 * zeta * r).powi(2))).sqrt();
                 assert!((exact.norm() - magnitude).abs() < 1e-12 * magnitude, "the closed forms agree");
-                assert!((g[j].norm() - magnitude).abs() < 1e-9 * magnitude, "ζ = {zeta}, r = {r}: |X/Y| = {} against {magnitude}", g[j].norm());
+                assert!(
+                    (g[j].norm() - magnitude).abs() < 1e-9 * magnitude,
+                    "ζ = {zeta}, r = {r}: |X/Y| = {} against {magnitude}",
+                    g[j].norm()
+                );
                 assert!((g[j] - exact).norm() < 1e-9 * magnitude, "ζ = {zeta}, r = {r}: the phase too");
                 let sparse = frequency_response_sparse(&lin, 0, 0, w);
-                assert!((sparse - exact).norm() < 1e-9 * magnitude, "sparse, ζ = {zeta}, r = {r}: {sparse} against {exact}");
+                assert!(
+                    (sparse - exact).norm() < 1e-9 * magnitude,
+                    "sparse, ζ = {zeta}, r = {r}: {sparse} against {exact}"
+                );
                 let state_space = frequency_response_direct(&space, 0, 0, w);
-                assert!((state_space - exact).norm() < 1e-9 * magnitude, "A, B, C, D, ζ = {zeta}, r = {r}: {state_space} against {exact}");
+                assert!(
+                    (state_space - exact).norm() < 1e-9 * magnitude,
+                    "A, B, C, D, ζ = {zeta}, r = {r}: {state_space} against {exact}"
+                );
                 // The velocity of the mass is jω X.
                 let velocity = frequency_response_direct(&space, 0, 1, w);
                 assert!((velocity - c64::new(0.0, w) * exact).norm() < 1e-9 * w * magnitude, "v, ζ = {zeta}, r = {r}");
                 let acceleration = Response::new(&lin, 0, 1).at(w);
-                assert!((acceleration + w * w * exact).norm() < 1e-9 * w * w * magnitude, "a, ζ = {zeta}, r = {r}: {acceleration}");
+                assert!(
+                    (acceleration + w * w * exact).norm() < 1e-9 * w * w * magnitude,
+                    "a, ζ = {zeta}, r = {r}: {acceleration}"
+                );
                 let sparse_acceleration = frequency_response_sparse(&lin, 0, 1, w);
-                assert!((sparse_acceleration + w * w * exact).norm() < 1e-9 * w * w * magnitude, "sparse a, ζ = {zeta}, r = {r}");
+                assert!(
+                    (sparse_acceleration + w * w * exact).norm() < 1e-9 * w * w * magnitude,
+                    "sparse a, ζ = {zeta}, r = {r}"
+                );
                 let base_velocity = Response::new(&lin, 0, 2).at(w);
                 assert!((base_velocity - c64::new(0.0, w)).norm() < 1e-12 * w, "der(y) = jω y: {base_velocity}");
             }
-            let refused = linearize(&model.model, &["base.s_ref".into()], &["mass.a".into()], OperatingPoint::Start, &model.experiment()).unwrap_err();
-            assert!(refused.contains("`mass.a` depends directly on the 1st derivative of the input `base.s_ref`") && refused.contains("no state-space form"), "{refused}");
+            let refused = linearize(
+                &model.model,
+                &["base.s_ref".into()],
+                &["mass.a".into()],
+                OperatingPoint::Start,
+                &model.experiment(),
+            )
+            .unwrap_err();
+            assert!(
+                refused.contains("`mass.a` depends directly on the 1st derivative of the input `base.s_ref`")
+                    && refused.contains("no state-space form"),
+                "{refused}"
+            );
         }
     }
 
@@ -1549,7 +1804,8 @@ mod tests {
         );
         let model = Compiled::from_source("quarter.vib", &src).expect("compiles");
         let outputs = ["body.s".to_string(), "wheel.s".to_string()];
-        let lin = linearize(&model.model, &["road.s_ref".into()], &outputs, OperatingPoint::Start, &model.experiment()).expect("a state-space model");
+        let lin = linearize(&model.model, &["road.s_ref".into()], &outputs, OperatingPoint::Start, &model.experiment())
+            .expect("a state-space model");
         assert_eq!(lin.shift.len(), 1);
         let exact = |w: f64| {
             let s = c64::new(0.0, w);
@@ -1586,12 +1842,21 @@ mod tests {
     fn the_operating_point_shows_a_frozen_drive_and_takes_a_chosen_value() {
         let c = Compiled::from_source("p.vib", include_str!("../../examples/spring_pendulum.vib")).expect("compiles");
         let exp = c.experiment();
-        let frozen = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &exp).expect("linearizes");
+        let frozen =
+            linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &exp)
+                .expect("linearizes");
         assert_eq!(frozen.held.len(), 1);
         assert_eq!(frozen.held[0].name, "moment.tau");
         assert!((frozen.held[0].value - 10.0).abs() < 1e-9, "{:?}", frozen.held);
         assert_eq!(frozen.held[0].by, HeldBy::Driver { driver: "source.y".into(), varies: true });
-        assert!(frozen.warnings.iter().any(|w| w.code == "W0501" && w.message.contains("moment.tau") && w.message.contains("source.y")), "{:?}", frozen.warnings);
+        assert!(
+            frozen
+                .warnings
+                .iter()
+                .any(|w| w.code == "W0501" && w.message.contains("moment.tau") && w.message.contains("source.y")),
+            "{:?}",
+            frozen.warnings
+        );
         assert!(frozen.point[0].abs() > 0.1, "deflected by 10 N·m: {:?}", frozen.point);
         assert_eq!(frozen.moved().len(), 1, "the angle moved from its start: {:?}", frozen.moved());
         let json = frozen.operating_point_json();
@@ -1603,7 +1868,15 @@ mod tests {
         let wn = (stiffness / inertia).sqrt();
         let zeta = damping / (2.0 * (stiffness * inertia).sqrt());
         let options = Options { input_values: vec![("moment.tau".into(), 0.0)], ..Options::default() };
-        let chosen = linearize_with(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &exp, &options).expect("linearizes");
+        let chosen = linearize_with(
+            &c.model,
+            &["moment.tau".into()],
+            &["revolute.phi".into()],
+            OperatingPoint::Steady,
+            &exp,
+            &options,
+        )
+        .expect("linearizes");
         assert!(chosen.point[0].abs() < 1e-12, "hanging straight down: {:?}", chosen.point);
         assert_eq!(chosen.held, [Held { name: "moment.tau".into(), value: 0.0, by: HeldBy::Chosen, analysed: true }]);
         assert!(chosen.warnings.is_empty(), "{:?}", chosen.warnings);
@@ -1619,24 +1892,40 @@ mod tests {
         assert!(held.point[0].abs() < 1e-12 && held.held[0].by == HeldBy::Chosen && !held.held[0].analysed);
         assert!((modes(&held).unwrap()[0].omega_n - wn).abs() < 1e-9 * wn);
         // Not cut: the drive inside the model is frozen too, and said so.
-        let inside = linearize_with(&c.model, &[], &[], OperatingPoint::Steady, &exp, &Options::default()).expect("linearizes");
+        let inside =
+            linearize_with(&c.model, &[], &[], OperatingPoint::Steady, &exp, &Options::default()).expect("linearizes");
         assert!(inside.point[0].abs() > 0.1);
         assert_eq!(inside.held.len(), 1);
         assert!((inside.held[0].value - 10.0).abs() < 1e-9 && !inside.held[0].analysed, "{:?}", inside.held);
-        assert!(inside.warnings.iter().any(|w| w.code == "W0501" && w.message.contains("moment.tau")), "{:?}", inside.warnings);
+        assert!(
+            inside.warnings.iter().any(|w| w.code == "W0501" && w.message.contains("moment.tau")),
+            "{:?}",
+            inside.warnings
+        );
         // Example 1 is linear: its frozen drive (100 cos ωt, 100 at t = 0)
         // is shown but changes nothing, so no warning.
         let e1 = example1();
-        let lin = linearize(&e1.model, &["force.f".into()], &["mass.s".into()], OperatingPoint::Steady, &e1.experiment()).expect("linearizes");
+        let lin =
+            linearize(&e1.model, &["force.f".into()], &["mass.s".into()], OperatingPoint::Steady, &e1.experiment())
+                .expect("linearizes");
         assert!(!lin.depends_on_point && lin.warnings.is_empty(), "{:?}", lin.warnings);
         assert_eq!(lin.held[0].by, HeldBy::Driver { driver: "source.y".into(), varies: true });
-        assert!((lin.held[0].value - 100.0).abs() < 1e-9 && (lin.point[0] - 0.1).abs() < 1e-12, "F/k = 0.1 m: {:?} {:?}", lin.held, lin.point);
+        assert!(
+            (lin.held[0].value - 100.0).abs() < 1e-9 && (lin.point[0] - 0.1).abs() < 1e-12,
+            "F/k = 0.1 m: {:?} {:?}",
+            lin.held,
+            lin.point
+        );
         assert!(frozen.depends_on_point);
         // A parameter is not an input value; a value must be finite.
         let bad = Options { input_values: vec![("k".into(), 1.0)], ..Options::default() };
-        assert!(linearize_with(&c.model, &[], &[], OperatingPoint::Start, &exp, &bad).unwrap_err().contains("is a parameter"));
+        assert!(linearize_with(&c.model, &[], &[], OperatingPoint::Start, &exp, &bad)
+            .unwrap_err()
+            .contains("is a parameter"));
         let bad = Options { input_values: vec![("moment.tau".into(), f64::NAN)], ..Options::default() };
-        assert!(linearize_with(&c.model, &[], &[], OperatingPoint::Start, &exp, &bad).unwrap_err().contains("not finite"));
+        assert!(linearize_with(&c.model, &[], &[], OperatingPoint::Start, &exp, &bad)
+            .unwrap_err()
+            .contains("not finite"));
     }
 
     /// Two inertias on a shaft (a spring-damper), nothing to ground: the
@@ -1647,12 +1936,20 @@ mod tests {
     /// J_eff = J₁J₂/(J₁ + J₂); by the sparse iteration too.
     #[test]
     fn a_free_drivetrain_has_one_rigid_body_mode() {
-        for (j1, j2, c, d) in [(0.1f64, 2.0f64, 1e5f64, 0.5f64), (1.0, 2.0, 1e3, 20.0), (1.0, 2.0, 1e5, 0.5), (5.0, 2.0, 10.0, 0.5), (0.1, 2.0, 10.0, 20.0), (1.0, 1.0, 100.0, 5.0)] {
+        for (j1, j2, c, d) in [
+            (0.1f64, 2.0f64, 1e5f64, 0.5f64),
+            (1.0, 2.0, 1e3, 20.0),
+            (1.0, 2.0, 1e5, 0.5),
+            (5.0, 2.0, 10.0, 0.5),
+            (0.1, 2.0, 10.0, 20.0),
+            (1.0, 1.0, 100.0, 5.0),
+        ] {
             let src = format!(
                 "model Drive\n  import Rotational.*;\n  Inertia motor(J = {j1}, phi(start = 0, fixed = true), w(start = 0, fixed = true));\n  SpringDamper shaft(c = {c}, d = {d});\n  Inertia load(J = {j2}, phi(start = 0, fixed = true), w(start = 0, fixed = true));\nequation\n  connect(motor.flange_b, shaft.flange_a);\n  connect(shaft.flange_b, load.flange_a);\nend Drive;\n"
             );
             let model = Compiled::from_source("drive.vib", &src).expect("compiles");
-            let lin = linearize(&model.model, &[], &[], OperatingPoint::Start, &model.experiment()).expect("linearizes");
+            let lin =
+                linearize(&model.model, &[], &[], OperatingPoint::Start, &model.experiment()).expect("linearizes");
             let j_eff = j1 * j2 / (j1 + j2);
             let wn = (c / j_eff).sqrt();
             let zeta = d / (2.0 * (c * j_eff).sqrt());
@@ -1661,7 +1958,11 @@ mod tests {
             for found in [dense, sparse] {
                 assert_eq!(found.len(), 2, "J = {j1}, {j2}, c = {c}, d = {d}: {found:?}");
                 assert_eq!(found[0].kind, ModeKind::RigidBody, "J = {j1}, {j2}, c = {c}, d = {d}: {found:?}");
-                assert!(found[0].shape.iter().all(|(_, x)| (x - 1.0).abs() < 1e-9), "both turn together: {:?}", found[0].shape);
+                assert!(
+                    found[0].shape.iter().all(|(_, x)| (x - 1.0).abs() < 1e-9),
+                    "both turn together: {:?}",
+                    found[0].shape
+                );
                 assert!((found[1].omega_n - wn).abs() < 1e-9 * wn, "ω_n = {} against {wn}", found[1].omega_n);
                 assert!((found[1].zeta.unwrap() - zeta).abs() < 1e-9, "ζ = {:?} against {zeta}", found[1].zeta);
             }

@@ -76,7 +76,8 @@ pub fn modes_near_counted(lin: &Linear, count: usize, near: f64) -> Result<(Vec<
     if !(near.is_finite() && near >= 0.0) {
         return Err(format!("the frequency to look near must be finite and not negative (it is {near})"));
     }
-    let lu = PencilLu::new(&lin.pencil).ok_or("the linearized system has no perfect matching: its modes cannot be computed")?;
+    let lu = PencilLu::new(&lin.pencil)
+        .ok_or("the linearized system has no perfect matching: its modes cannot be computed")?;
     let scale = frequency_scale(lin);
     let (sigma, lu) = factor_near(lu, lin, near, scale)?;
     let mut op = Operator { lin, lu, ns, solves: 0 };
@@ -86,7 +87,11 @@ pub fn modes_near_counted(lin: &Linear, count: usize, near: f64) -> Result<(Vec<
     let basis = ns.min((2 * want).max(want + 30));
     let (ritz, mut stats) = krylov_schur(&mut op, want, basis);
     stats.solves = op.solves;
-    let (lambdas, vectors): (Vec<c64>, Vec<Vec<c64>>) = ritz.into_iter().filter(|(theta, _)| theta.norm() > 0.0).map(|(theta, v)| (sigma + c64::new(1.0, 0.0) / theta, v)).unzip();
+    let (lambdas, vectors): (Vec<c64>, Vec<Vec<c64>>) = ritz
+        .into_iter()
+        .filter(|(theta, _)| theta.norm() > 0.0)
+        .map(|(theta, v)| (sigma + c64::new(1.0, 0.0) / theta, v))
+        .unzip();
     // Rigid-body modes are told from slow ones relative to the spectrum:
     // the model's frequency scale, or the fastest mode found.
     let spectrum = lambdas.iter().map(|l| l.norm()).fold(scale, f64::max);
@@ -143,7 +148,9 @@ fn factor_near(mut lu: PencilLu, lin: &Linear, near: f64, scale: f64) -> Result<
     let size_at = |lu: &mut PencilLu, sigma: c64| -> Option<f64> {
         let ones = vec![c64::new(1.0, 0.0); lu.size()];
         let mut probe = vec![c64::new(0.0, 0.0); lu.size()];
-        (lu.factor_at(&lin.pencil, sigma) && lu.solve(&ones, &mut probe)).then(|| norm(&probe)).filter(|x| x.is_finite())
+        (lu.factor_at(&lin.pencil, sigma) && lu.solve(&ones, &mut probe))
+            .then(|| norm(&probe))
+            .filter(|x| x.is_finite())
     };
     let at = size_at(&mut lu, candidates[0]);
     let off = size_at(&mut lu, candidates[1]);
@@ -250,11 +257,18 @@ fn krylov_schur(op: &mut Operator, want: usize, m: usize) -> (Vec<(c64, Vec<c64>
         stats.basis = stats.basis.max(basis.len());
         let Some((q, s)) = sorted_schur(&h.view((0, 0), (k, k)).into_owned()) else { return (Vec::new(), stats) };
         // The residual row in the Schur basis.
-        let b: Vec<c64> = if invariant { vec![c64::new(0.0, 0.0); k] } else { (0..k).map(|j| (0..k).map(|i| h[(k, i)] * q[(i, j)]).sum()).collect() };
+        let b: Vec<c64> = if invariant {
+            vec![c64::new(0.0, 0.0); k]
+        } else {
+            (0..k).map(|j| (0..k).map(|i| h[(k, i)] * q[(i, j)]).sum()).collect()
+        };
         // The wanted block, not cutting a conjugate pair in half (T is real
         // when σ is: its eigenvalues come in pairs of one modulus).
         let mut wanted = want.min(k);
-        if wanted < k && (s[(wanted, wanted)] - s[(wanted - 1, wanted - 1)].conj()).norm() <= 1e-6 * s[(wanted - 1, wanted - 1)].norm() {
+        if wanted < k
+            && (s[(wanted, wanted)] - s[(wanted - 1, wanted - 1)].conj()).norm()
+                <= 1e-6 * s[(wanted - 1, wanted - 1)].norm()
+        {
             wanted += 1;
         }
         let smallest = s[(wanted - 1, wanted - 1)].norm();
@@ -267,7 +281,8 @@ fn krylov_schur(op: &mut Operator, want: usize, m: usize) -> (Vec<(c64, Vec<c64>
         // many again of the next), and the residual vector after them.
         let keep = ((wanted + m) / 2).clamp(wanted, k - 1);
         let residual_vector = basis.pop().unwrap_or_default();
-        let mut kept: Vec<Vec<c64>> = (0..keep).map(|j| combine(&basis, &(0..k).map(|i| q[(i, j)]).collect::<Vec<_>>())).collect();
+        let mut kept: Vec<Vec<c64>> =
+            (0..keep).map(|j| combine(&basis, &(0..k).map(|i| q[(i, j)]).collect::<Vec<_>>())).collect();
         kept.push(residual_vector);
         basis = kept;
         h.fill(c64::new(0.0, 0.0));
@@ -343,7 +358,14 @@ fn swap_schur(s: &mut DMatrix<c64>, q: &mut DMatrix<c64>, j: usize) {
 /// vector V Q x for the eigenvector x of S. All of them when the partial
 /// Schur form converged; otherwise those whose own residual |b·x| is
 /// below the loose tolerance.
-fn ritz_pairs(basis: &[Vec<c64>], q: &DMatrix<c64>, s: &DMatrix<c64>, b: &[c64], wanted: usize, converged: bool) -> Vec<(c64, Vec<c64>)> {
+fn ritz_pairs(
+    basis: &[Vec<c64>],
+    q: &DMatrix<c64>,
+    s: &DMatrix<c64>,
+    b: &[c64],
+    wanted: usize,
+    converged: bool,
+) -> Vec<(c64, Vec<c64>)> {
     let k = s.nrows();
     let big = s.iter().map(|x| x.norm()).fold(f64::MIN_POSITIVE, f64::max);
     let mut out = Vec::new();
@@ -395,7 +417,10 @@ mod tests {
         Compiled::from_source_with(
             "chain.vib",
             include_str!("../../examples/mass_chain.vib"),
-            &vib_compiler::Options { model: None, overrides: vec![format!("N={n}"), format!("damping={damping}"), format!("k={k}")] },
+            &vib_compiler::Options {
+                model: None,
+                overrides: vec![format!("N={n}"), format!("damping={damping}"), format!("k={k}")],
+            },
         )
         .expect("compiles")
     }
@@ -418,17 +443,33 @@ mod tests {
             let (modes, stats) = modes_near_counted(&lin, count, 0.0).expect("modes");
             assert_eq!(modes.len(), count, "k = {k}");
             for (j, m) in modes.iter().enumerate() {
-                let wj = 2.0 * k.sqrt() * ((2 * j + 1) as f64 * std::f64::consts::PI / (2.0 * (2 * n + 1) as f64)).sin();
+                let wj =
+                    2.0 * k.sqrt() * ((2 * j + 1) as f64 * std::f64::consts::PI / (2.0 * (2 * n + 1) as f64)).sin();
                 assert!((m.omega_n - wj).abs() < 1e-8 * wj, "k = {k}, mode {}: ω = {} against {wj}", j + 1, m.omega_n);
                 let zeta = d * wj / (2.0 * k);
-                assert!((m.zeta.unwrap() - zeta).abs() < 1e-8 * zeta.max(1e-3), "k = {k}, mode {}: ζ = {:?} against {zeta}", j + 1, m.zeta);
+                assert!(
+                    (m.zeta.unwrap() - zeta).abs() < 1e-8 * zeta.max(1e-3),
+                    "k = {k}, mode {}: ζ = {:?} against {zeta}",
+                    j + 1,
+                    m.zeta
+                );
             }
             assert!(stats.solves > 0 && stats.basis <= 2 * (2 * count + 2) + 1, "k = {k}: {stats:?}");
             work.push(stats);
         }
         let (low, high) = (work[0], work[1]);
-        assert!(high.solves as f64 <= 1.5 * low.solves as f64, "solves: {} at k = 1e7 against {} at k = 1e3", high.solves, low.solves);
-        assert!(high.restarts as f64 <= 1.5 * low.restarts as f64, "restarts: {} at k = 1e7 against {} at k = 1e3", high.restarts, low.restarts);
+        assert!(
+            high.solves as f64 <= 1.5 * low.solves as f64,
+            "solves: {} at k = 1e7 against {} at k = 1e3",
+            high.solves,
+            low.solves
+        );
+        assert!(
+            high.restarts as f64 <= 1.5 * low.restarts as f64,
+            "restarts: {} at k = 1e7 against {} at k = 1e3",
+            high.restarts,
+            low.restarts
+        );
     }
 
     /// A fixed–free chain of N unit masses and springs k has, undamped,
@@ -472,7 +513,8 @@ mod tests {
         let (n, k) = (500usize, 1000.0f64);
         let c = chain(n, 0.5);
         let lin = linearize_sparse(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
-        let omega = |j: usize| 2.0 * k.sqrt() * ((2 * j - 1) as f64 * std::f64::consts::PI / (2.0 * (2 * n + 1) as f64)).sin();
+        let omega =
+            |j: usize| 2.0 * k.sqrt() * ((2 * j - 1) as f64 * std::f64::consts::PI / (2.0 * (2 * n + 1) as f64)).sin();
         let mut by_distance: Vec<usize> = (1..=n).collect();
         by_distance.sort_by(|a, b| (omega(*a) - 20.0).abs().total_cmp(&(omega(*b) - 20.0).abs()));
         let mut expected: Vec<f64> = by_distance[..3].iter().map(|j| omega(*j)).collect();
@@ -510,7 +552,8 @@ mod tests {
             "model Free\n  import Translational.*;\n  Fixed wall;\n  Spring spring(c = 100);\n  Mass a(m = 1, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Mass b(m = 1);\n  Mass loose(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));\nequation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, a.flange_a);\n  connect(a.flange_b, b.flange_a);\nend Free;\n",
         )
         .expect("compiles");
-        let lin = linearize_sparse(&free.model, &[], &[], OperatingPoint::Start, &free.experiment()).expect("linearizes");
+        let lin =
+            linearize_sparse(&free.model, &[], &[], OperatingPoint::Start, &free.experiment()).expect("linearizes");
         let modes = lowest_modes(&lin, 2).expect("modes");
         assert_eq!(modes[0].kind, ModeKind::RigidBody, "{modes:?}");
         // a and b move together on the spring: ω = √(100/2).

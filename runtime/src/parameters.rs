@@ -223,8 +223,12 @@ pub fn check_value(model: &FlatModel, v: VarId, x: f64) -> Result<(), String> {
     let var = model.var(v);
     match var.ty {
         _ if !x.is_finite() => Err(format!("the value for `{}` is not finite", var.name)),
-        ScalarType::Integer if x.fract() != 0.0 || x.abs() > 2f64.powi(53) => Err(format!("`{}` is an Integer; {x} is not a whole number", var.name)),
-        ScalarType::Boolean if x != 0.0 && x != 1.0 => Err(format!("`{}` is a Boolean; give 0 (false) or 1 (true), not {x}", var.name)),
+        ScalarType::Integer if x.fract() != 0.0 || x.abs() > 2f64.powi(53) => {
+            Err(format!("`{}` is an Integer; {x} is not a whole number", var.name))
+        }
+        ScalarType::Boolean if x != 0.0 && x != 1.0 => {
+            Err(format!("`{}` is a Boolean; give 0 (false) or 1 (true), not {x}", var.name))
+        }
         _ => Ok(()),
     }
 }
@@ -236,8 +240,12 @@ pub fn check_bounds(model: &FlatModel, v: VarId, x: f64) -> Result<(), String> {
     let var = model.var(v);
     let fmt = vib_compiler::flatten::flat::fmt_num;
     match (var.min, var.max) {
-        (Some(lo), _) if x < lo => Err(format!("E0308: parameter `{}` = {} violates min = {}", var.name, fmt(x), fmt(lo))),
-        (_, Some(hi)) if x > hi => Err(format!("E0308: parameter `{}` = {} violates max = {}", var.name, fmt(x), fmt(hi))),
+        (Some(lo), _) if x < lo => {
+            Err(format!("E0308: parameter `{}` = {} violates min = {}", var.name, fmt(x), fmt(lo)))
+        }
+        (_, Some(hi)) if x > hi => {
+            Err(format!("E0308: parameter `{}` = {} violates max = {}", var.name, fmt(x), fmt(hi)))
+        }
         _ => Ok(()),
     }
 }
@@ -256,9 +264,15 @@ fn evaluate_parameters(model: &FlatModel, pool: &mut ExprPool, overrides: &[(Var
     let n = model.variables.len();
     if overrides.is_empty() {
         // The compiler's values.
-        let is_param = |v: &vib_compiler::flatten::flat::FlatVar| matches!(v.variability, Variability::Parameter | Variability::Constant);
+        let is_param = |v: &vib_compiler::flatten::flat::FlatVar| {
+            matches!(v.variability, Variability::Parameter | Variability::Constant)
+        };
         return Values {
-            value: model.variables.iter().map(|v| if is_param(v) { v.value.unwrap_or(f64::NAN) } else { f64::NAN }).collect(),
+            value: model
+                .variables
+                .iter()
+                .map(|v| if is_param(v) { v.value.unwrap_or(f64::NAN) } else { f64::NAN })
+                .collect(),
             start: model.variables.iter().map(|v| v.start_value.unwrap_or(0.0)).collect(),
         };
     }

@@ -6,8 +6,8 @@
 use crate::consistent::Projector;
 use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
 use crate::report::{self, Diagnostic, RunError};
-use crate::watch::{self, Checks, Places, Watch};
 use crate::tape::{Source, Tape};
+use crate::watch::{self, Checks, Places, Watch};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use vib_compiler::flatten::flat::{FlatModel, VarId, Variability};
@@ -90,7 +90,18 @@ impl Experiment {
         if let Some(tol) = e.tolerance {
             solver.rtol = tol;
         }
-        Experiment { start, stop, interval, solver, parameters: Vec::new(), starts: Vec::new(), every_step: false, variables: None, strict_bounds: false, cancel: None }
+        Experiment {
+            start,
+            stop,
+            interval,
+            solver,
+            parameters: Vec::new(),
+            starts: Vec::new(),
+            every_step: false,
+            variables: None,
+            strict_bounds: false,
+            cancel: None,
+        }
     }
 }
 
@@ -420,7 +431,11 @@ impl<'m> Simulator<'m> {
         shown.extend(checks.asserts.iter().map(|a| a.condition));
         // Which outputs (and asserts) read an algebraic unknown or a
         // derivative: only those need the values solved at output times.
-        let reads_solved = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| pool.symbols(e).iter().any(|s| matches!(index.get(s), Some(Source::Yp(_))) || matches!(index.get(s), Some(Source::Y(j)) if *j >= ns));
+        let reads_solved = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| {
+            pool.symbols(e).iter().any(|s| {
+                matches!(index.get(s), Some(Source::Yp(_))) || matches!(index.get(s), Some(Source::Y(j)) if *j >= ns)
+            })
+        };
         let solved: Vec<bool> = columns
             .iter()
             .map(|(_, c)| match c {
@@ -431,7 +446,9 @@ impl<'m> Simulator<'m> {
             .collect();
         let asserts_read_solved = checks.asserts.iter().any(|a| reads_solved(&sys.pool, a.condition));
         let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
-        let source = |s: Sym| index.get(&s).copied().unwrap_or(if s.order == 0 { Source::Var(s.var) } else { Source::Value(0.0) });
+        let source = |s: Sym| {
+            index.get(&s).copied().unwrap_or(if s.order == 0 { Source::Var(s.var) } else { Source::Value(0.0) })
+        };
         let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown], &source);
         let outputs: Vec<(String, Column)> = columns
             .into_iter()
@@ -451,7 +468,24 @@ impl<'m> Simulator<'m> {
         let (outputs, output_vars) = (Arc::new(outputs), Arc::new(output_vars));
         Simulator {
             solved,
-            asserts_read_solved, model, sys, ns, n, template, residual_regs, jacobian, outputs, output_vars, matching, unknown_names, nominals, places, checks: Arc::new(checks), assert_regs, init }
+            asserts_read_solved,
+            model,
+            sys,
+            ns,
+            n,
+            template,
+            residual_regs,
+            jacobian,
+            outputs,
+            output_vars,
+            matching,
+            unknown_names,
+            nominals,
+            places,
+            checks: Arc::new(checks),
+            assert_regs,
+            init,
+        }
     }
 
     /// The names of the variables a run can record, in the flat model's order.
@@ -552,7 +586,8 @@ impl<'m> Simulator<'m> {
         let (given, values) = self.values(exp);
         // The recorded columns, and the output program that computes them
         // (with the bounded variables and the asserts, which are checked).
-        let wanted: Option<rustc_hash::FxHashSet<&str>> = exp.variables.as_ref().map(|v| v.iter().map(|s| s.as_str()).collect());
+        let wanted: Option<rustc_hash::FxHashSet<&str>> =
+            exp.variables.as_ref().map(|v| v.iter().map(|s| s.as_str()).collect());
         let mut names = Vec::new();
         let mut columns = Vec::new();
         let mut recorded_vars = Vec::new();
@@ -575,10 +610,12 @@ impl<'m> Simulator<'m> {
             .chain(self.assert_regs.iter().copied())
             .collect();
         let everything = self.template.group(OUTPUTS).to_vec();
-        let groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown, everything];
+        let groups =
+            vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown, everything];
         let inputs = Inputs::of(self.model, &values);
         let tape = self.template.specialize_live(&values, exp.start, Some(groups), &Inputs::vars(&inputs));
-        let projector = Projector::new(ns, &self.residual_regs, &self.jacobian, (RESIDUALS, JACOBIAN), self.matching.clone());
+        let projector =
+            Projector::new(ns, &self.residual_regs, &self.jacobian, (RESIDUALS, JACOBIAN), self.matching.clone());
         let problem = Problem {
             n,
             ns,
@@ -591,7 +628,8 @@ impl<'m> Simulator<'m> {
             cancel: exp.cancel.clone(),
             projector,
         };
-        let fail = |error: RunError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
+        let fail =
+            |error: RunError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
         if let Err(e) = self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start) {
             return Err(fail(e, names));
         }
@@ -619,7 +657,16 @@ impl<'m> Simulator<'m> {
             atol: crate::ida::absolute_tolerances(&self.nominals, n, &exp.solver),
         };
         let stop = exp.stop;
-        let session = move |engine: Engine, inputs: Option<Inputs>, names: Vec<String>| Session { engine, columns, names, stop, events: 0, inputs, watch, context };
+        let session = move |engine: Engine, inputs: Option<Inputs>, names: Vec<String>| Session {
+            engine,
+            columns,
+            names,
+            stop,
+            events: 0,
+            inputs,
+            watch,
+            context,
+        };
         if n == 0 {
             // Nothing to integrate: every variable is a function of time.
             return Ok(session(Engine::Explicit(Box::new(problem), exp.start), inputs, names));
@@ -781,8 +828,10 @@ impl Inputs {
     /// For a model with top-level inputs (`None` without), at the values
     /// the run starts with (`loads`, per flat variable).
     pub(crate) fn of(model: &FlatModel, loads: &[f64]) -> Option<Inputs> {
-        let values: Vec<(VarId, f64)> =
-            (0..model.variables.len()).filter(|i| model.variables[*i].external_input).map(|i| (VarId(i as u32), loads.get(i).copied().unwrap_or(f64::NAN))).collect();
+        let values: Vec<(VarId, f64)> = (0..model.variables.len())
+            .filter(|i| model.variables[*i].external_input)
+            .map(|i| (VarId(i as u32), loads.get(i).copied().unwrap_or(f64::NAN)))
+            .collect();
         (!values.is_empty()).then_some(Inputs { values })
     }
 
@@ -793,7 +842,9 @@ impl Inputs {
 
     /// Sets input `var` to `x` on `tape`; whether the value changed.
     pub(crate) fn set(&mut self, var: VarId, x: f64, tape: &mut Tape) -> Result<bool, String> {
-        let Some(slot) = self.values.iter_mut().find(|(v, _)| *v == var) else { return Err("not an input of the model".into()) };
+        let Some(slot) = self.values.iter_mut().find(|(v, _)| *v == var) else {
+            return Err("not an input of the model".into());
+        };
         if !x.is_finite() {
             return Err(format!("the input value {x} is not finite"));
         }
@@ -902,7 +953,12 @@ impl Session {
         }
         for (a, reg) in ctx.checks.asserts.iter().zip(&ctx.assert_regs) {
             if tape.reg(*reg) == 0.0 {
-                return Err(RunError::new(watch::ASSERT_FAILED, t, format!("assertion failed at t = {t}: {}", a.message)).at(Some(a.span), "this condition became false"));
+                return Err(RunError::new(
+                    watch::ASSERT_FAILED,
+                    t,
+                    format!("assertion failed at t = {t}: {}", a.message),
+                )
+                .at(Some(a.span), "this condition became false"));
             }
         }
         if let Engine::Integrated(ida) = &self.engine {
@@ -1013,12 +1069,17 @@ impl Session {
         }
         let (t, y, yp) = (ida.time(), ida.y(), ida.yp());
         let ns = ida.problem_ref().ns;
-        let bad = watch::first_not_finite(y).map(|k| (k, false, y[k])).or_else(|| watch::first_not_finite(yp).map(|k| (k, true, yp[k])));
+        let bad = watch::first_not_finite(y)
+            .map(|k| (k, false, y[k]))
+            .or_else(|| watch::first_not_finite(yp).map(|k| (k, true, yp[k])));
         if let Some((k, derivative, value)) = bad {
             let name = unknown_name(&self.context.unknown_names, k);
             let name = if derivative && k < ns { format!("der({name})") } else { name };
             return Err(RunError::new(report::NOT_FINITE, t, format!("`{name}` is {} at t = {t}", fmt_value(value)))
-                .at_place(self.context.places.unknowns.get(k).and_then(Option::as_ref), &format!("`{name}` is solved from this equation")));
+                .at_place(
+                    self.context.places.unknowns.get(k).and_then(Option::as_ref),
+                    &format!("`{name}` is solved from this equation"),
+                ));
         }
         self.check_cancel()
     }
@@ -1044,10 +1105,13 @@ impl Context {
         }
         // A value that was not finite at or after the time IDA got stuck
         // is why it got stuck (one before it was stepped around).
-        if let Some((t, row, y, yp)) = ida.problem().not_finite.take().filter(|nf| nf.0 >= e.time - 1e-12 * (1.0 + e.time.abs())) {
+        if let Some((t, row, y, yp)) =
+            ida.problem().not_finite.take().filter(|nf| nf.0 >= e.time - 1e-12 * (1.0 + e.time.abs()))
+        {
             return self.not_finite_at(ida.problem(), t, row, &y, &yp, &e);
         }
-        e.culprits = ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&self.unknown_names, i), x)).collect();
+        e.culprits =
+            ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&self.unknown_names, i), x)).collect();
         e.into()
     }
 }
@@ -1069,16 +1133,34 @@ impl Context {
         let hint = "the results up to the last finite point are kept; look for a division by zero or a function outside its domain (sqrt, log, …) here";
         if let Some(((name, c), v)) = first {
             let value = column_value(c, y, &p.tape);
-            return RunError::new(report::NOT_FINITE, t, format!("`{name}` became {} at t = {t}; the solver could not step past it ({})", fmt_value(value), e.flag))
-                .at_place(self.places.variables.get(v.0 as usize).and_then(Option::as_ref), &format!("`{name}` is computed here"))
-                .hint(hint);
+            return RunError::new(
+                report::NOT_FINITE,
+                t,
+                format!(
+                    "`{name}` became {} at t = {t}; the solver could not step past it ({})",
+                    fmt_value(value),
+                    e.flag
+                ),
+            )
+            .at_place(
+                self.places.variables.get(v.0 as usize).and_then(Option::as_ref),
+                &format!("`{name}` is computed here"),
+            )
+            .hint(hint);
         }
         let col = p.matching.get(row).copied().unwrap_or(usize::MAX);
         let name = unknown_name(&self.unknown_names, col);
         let name = if col < p.ns { format!("der({name})") } else { name };
-        RunError::new(report::NOT_FINITE, t, format!("the equation solved for `{name}` is not finite at t = {t}: the solver could not step past it ({})", e.flag))
-            .at_place(self.places.rows.get(row), "this equation gives NaN or an infinite value")
-            .hint(hint)
+        RunError::new(
+            report::NOT_FINITE,
+            t,
+            format!(
+                "the equation solved for `{name}` is not finite at t = {t}: the solver could not step past it ({})",
+                e.flag
+            ),
+        )
+        .at_place(self.places.rows.get(row), "this equation gives NaN or an infinite value")
+        .hint(hint)
     }
 }
 

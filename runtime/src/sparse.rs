@@ -141,7 +141,8 @@ impl<T: Scalar> SparseFactor<T> {
     pub fn factorize(&mut self, entries: impl FnOnce(&mut dyn FnMut(usize, usize, T))) -> Result<(), FactorError> {
         self.factored = false;
         self.values.iter_mut().for_each(|v| *v = T::zero());
-        let (n, slot, order, pattern, values, row_to) = (self.n, &mut self.slot, &mut self.order, &mut self.pattern, &mut self.values, &self.row_to);
+        let (n, slot, order, pattern, values, row_to) =
+            (self.n, &mut self.slot, &mut self.order, &mut self.pattern, &mut self.values, &self.row_to);
         let mut call = 0;
         entries(&mut |r, c, v| {
             // An entry outside the matrix is a caller's bug; leave it out
@@ -174,7 +175,8 @@ impl<T: Scalar> SparseFactor<T> {
         }
         let triplets: Vec<Triplet<usize, usize, T>> =
             self.pattern.iter().zip(&self.values).map(|(&(r, c), &v)| Triplet::new(r, c, v)).collect();
-        let mat = SparseColMat::<usize, T>::try_new_from_triplets(self.n, self.n, &triplets).map_err(|_| FactorError::Invalid)?;
+        let mat = SparseColMat::<usize, T>::try_new_from_triplets(self.n, self.n, &triplets)
+            .map_err(|_| FactorError::Invalid)?;
         // The pattern only grows when a new entry shows up (an `if` branch
         // taken for the first time); then the column order is redone.
         if self.col_perm.is_none() || self.symbolic_len != self.pattern.len() {
@@ -185,7 +187,8 @@ impl<T: Scalar> SparseFactor<T> {
             // columns; with the matched entries on the diagonal, partial
             // pivoting mostly keeps them, and the order stays symmetric.
             let mut mem = MemBuffer::new(amd::order_scratch::<usize>(n, nnz));
-            if amd::order(&mut fwd, &mut inv, mat.symbolic(), amd::Control::default(), MemStack::new(&mut mem)).is_err() {
+            if amd::order(&mut fwd, &mut inv, mat.symbolic(), amd::Control::default(), MemStack::new(&mut mem)).is_err()
+            {
                 return Err(FactorError::Invalid);
             }
             self.scratch = MemBuffer::new(StackReq::any_of(&[
@@ -199,7 +202,8 @@ impl<T: Scalar> SparseFactor<T> {
         let col_perm = PermRef::new_checked(fwd, inv, self.n);
         let stack = MemStack::new(&mut self.scratch);
         let (rf, ri) = (&mut self.row_perm.0, &mut self.row_perm.1);
-        simplicial::factorize_simplicial_numeric_lu(rf, ri, &mut self.numeric, mat.as_ref(), col_perm, stack).map_err(|_| FactorError::Singular)?;
+        simplicial::factorize_simplicial_numeric_lu(rf, ri, &mut self.numeric, mat.as_ref(), col_perm, stack)
+            .map_err(|_| FactorError::Singular)?;
         self.factored = true;
         Ok(())
     }
@@ -241,7 +245,15 @@ impl SparseLu {
     /// A solver for `n` unknowns; `matching[r]` is the unknown residual r
     /// is solved for, if known (a perfect matching, as BLT gives).
     pub fn new(n: usize, jacobian: Box<JacobianFn>, matching: Option<Vec<usize>>) -> SparseLu {
-        SparseLu { ida_mem: std::ptr::null_mut(), jacobian, factor: SparseFactor::new(n, matching), last_flag: 0, cj_factored: 0.0, solves_since: 0, factorizations: 0 }
+        SparseLu {
+            ida_mem: std::ptr::null_mut(),
+            jacobian,
+            factor: SparseFactor::new(n, matching),
+            last_flag: 0,
+            cj_factored: 0.0,
+            solves_since: 0,
+            factorizations: 0,
+        }
     }
 
     /// Assembles and factorizes the Jacobian at IDA's current point.
@@ -332,7 +344,13 @@ unsafe extern "C" fn setup(s: sun::SUNLinearSolver, _a: sun::SUNMatrix) -> c_int
     c.last_flag
 }
 
-unsafe extern "C" fn solve(s: sun::SUNLinearSolver, _a: sun::SUNMatrix, x: sun::N_Vector, b: sun::N_Vector, _tol: f64) -> c_int {
+unsafe extern "C" fn solve(
+    s: sun::SUNLinearSolver,
+    _a: sun::SUNMatrix,
+    x: sun::N_Vector,
+    b: sun::N_Vector,
+    _tol: f64,
+) -> c_int {
     let c = content(s);
     let n = c.factor.n;
     let xs = std::slice::from_raw_parts_mut(sun::N_VGetArrayPointer(x), n);

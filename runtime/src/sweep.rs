@@ -53,7 +53,11 @@ impl Parameter {
     /// (evenly spaced logarithms, START and STOP positive) or
     /// `NAME=V1,V2,...` (a list, a single value included).
     pub fn parse(spec: &str) -> Result<Parameter, String> {
-        let bad = |why: &str| format!("--param `{spec}`: {why} (write NAME=START:STOP:COUNT, e.g. `source.f=0.1:3:30`, or NAME=V1,V2,...)");
+        let bad = |why: &str| {
+            format!(
+                "--param `{spec}`: {why} (write NAME=START:STOP:COUNT, e.g. `source.f=0.1:3:30`, or NAME=V1,V2,...)"
+            )
+        };
         let (name, values) = spec.split_once('=').ok_or_else(|| bad("no `=`"))?;
         let name: String = name.split_whitespace().collect();
         if !is_name(&name) {
@@ -140,7 +144,9 @@ fn name_len(s: &str) -> usize {
         } else if c == b'[' && i > 0 && b[i - 1] != b'.' {
             let Some(close) = s[i..].find(']') else { break };
             let inside = &s[i + 1..i + close];
-            if inside.is_empty() || !inside.split(',').all(|d| !d.trim().is_empty() && d.trim().bytes().all(|x| x.is_ascii_digit())) {
+            if inside.is_empty()
+                || !inside.split(',').all(|d| !d.trim().is_empty() && d.trim().bytes().all(|x| x.is_ascii_digit()))
+            {
                 break;
             }
             i += close + 1;
@@ -175,9 +181,10 @@ impl Grid {
         }
         let mut runs: usize = 1;
         for p in &parameters {
-            runs = runs.checked_mul(p.values.len()).filter(|n| *n <= MAX_RUNS).ok_or_else(|| {
-                format!("the grid has more than {MAX_RUNS} points; sweep fewer values")
-            })?;
+            runs = runs
+                .checked_mul(p.values.len())
+                .filter(|n| *n <= MAX_RUNS)
+                .ok_or_else(|| format!("the grid has more than {MAX_RUNS} points; sweep fewer values"))?;
         }
         Ok(Grid { parameters })
     }
@@ -383,7 +390,9 @@ impl<'a> Parser<'a> {
             if let Ok((_, Token::Open)) = self.next() {
                 let (at, t) = self.next()?;
                 let Token::Name(v) = t else {
-                    return Err(self.error(at, &format!("expected a variable inside `abs(...)`, found {}", describe(&t))));
+                    return Err(
+                        self.error(at, &format!("expected a variable inside `abs(...)`, found {}", describe(&t)))
+                    );
                 };
                 self.expect(Token::Close, "`)` after the variable in `abs(...)`")?;
                 return Ok(Signal::Abs(v.split_whitespace().collect()));
@@ -421,7 +430,9 @@ impl Metric {
             return Err(p.error(at, &format!("expected a function such as `max`, found {}", describe(&t))));
         };
         let Some(statistic) = STATISTICS.iter().find(|(n, _)| *n == f).map(|(_, s)| *s) else {
-            let hint = did_you_mean(f, STATISTICS.iter().map(|(n, _)| *n)).map(|b| format!("; did you mean `{b}`?")).unwrap_or_default();
+            let hint = did_you_mean(f, STATISTICS.iter().map(|(n, _)| *n))
+                .map(|b| format!("; did you mean `{b}`?"))
+                .unwrap_or_default();
             let all: Vec<&str> = STATISTICS.iter().map(|(n, _)| *n).collect();
             return Err(p.error(at, &format!("unknown function `{f}`{hint} (the functions are {})", all.join(", "))));
         };
@@ -441,17 +452,22 @@ impl Metric {
                 p.expect(Token::Close, "`)`")?;
                 Some(x)
             }
-            t => return Err(p.error(at, &format!("expected `)` or `, T` (a window in seconds), found {}", describe(&t)))),
+            t => {
+                return Err(p.error(at, &format!("expected `)` or `, T` (a window in seconds), found {}", describe(&t))))
+            }
         };
         let (at, t) = p.next()?;
         if t != Token::End {
             return Err(p.error(at, &format!("unexpected {} after the metric", describe(&t))));
         }
         match (statistic, window) {
-            (Statistic::Amplitude, None) => {
-                Err(p.error(0, "`amplitude` needs a window: `amplitude(VARIABLE, T)` is (max − min)/2 over the last T seconds"))
+            (Statistic::Amplitude, None) => Err(p.error(
+                0,
+                "`amplitude` needs a window: `amplitude(VARIABLE, T)` is (max − min)/2 over the last T seconds",
+            )),
+            (Statistic::Final, Some(_)) => {
+                Err(p.error(0, "`final` takes no window: it is the value at the end of the run"))
             }
-            (Statistic::Final, Some(_)) => Err(p.error(0, "`final` takes no window: it is the value at the end of the run")),
             _ => Ok(Metric { statistic, signal, window }),
         }
     }
@@ -491,7 +507,8 @@ impl Metric {
                 let f = |x: f64| if square { x * x } else { x };
                 let span = t[t.len() - 1] - t[0];
                 let m = if span > 0.0 {
-                    t.windows(2).zip(y.windows(2)).map(|(t, y)| 0.5 * (t[1] - t[0]) * (f(y[0]) + f(y[1]))).sum::<f64>() / span
+                    t.windows(2).zip(y.windows(2)).map(|(t, y)| 0.5 * (t[1] - t[0]) * (f(y[0]) + f(y[1]))).sum::<f64>()
+                        / span
                 } else {
                     f(y[0])
                 };
@@ -574,11 +591,13 @@ impl Table {
     /// metrics, the error text in the last column, empty when it succeeded).
     pub fn to_csv(&self) -> String {
         let mut out = String::new();
-        let header: Vec<String> = self.parameters.iter().chain(&self.metrics).map(|s| csv_field(s)).chain(["error".to_string()]).collect();
+        let header: Vec<String> =
+            self.parameters.iter().chain(&self.metrics).map(|s| csv_field(s)).chain(["error".to_string()]).collect();
         out.push_str(&header.join(","));
         out.push('\n');
         for r in &self.rows {
-            let mut fields: Vec<String> = r.parameters.iter().chain(&r.metrics).map(|x| crate::simulate::shortest(*x)).collect();
+            let mut fields: Vec<String> =
+                r.parameters.iter().chain(&r.metrics).map(|x| crate::simulate::shortest(*x)).collect();
             fields.push(r.error.as_deref().map(csv_field).unwrap_or_default());
             out.push_str(&fields.join(","));
             out.push('\n');
@@ -675,7 +694,12 @@ impl<'c> Sweep<'c> {
     /// Checks the sweep: every grid parameter can change at run time and is
     /// not also in `experiment.parameters`, every metric's variable is
     /// recorded by a simulation, every window fits in the run.
-    pub fn new(compiled: &'c Compiled, experiment: Experiment, grid: Grid, metrics: Vec<Metric>) -> Result<Sweep<'c>, String> {
+    pub fn new(
+        compiled: &'c Compiled,
+        experiment: Experiment,
+        grid: Grid,
+        metrics: Vec<Metric>,
+    ) -> Result<Sweep<'c>, String> {
         Sweep::build(compiled, experiment, grid, metrics, None)
     }
 
@@ -684,19 +708,38 @@ impl<'c> Sweep<'c> {
     /// once (in the worker that needs it first), and the runs of that
     /// combination use it. The other settings are resolved by name in each
     /// model so compiled.
-    pub fn with_recompile(compiled: &'c Compiled, experiment: Experiment, grid: Grid, metrics: Vec<Metric>, recompile: &'c Recompile<'c>) -> Result<Sweep<'c>, String> {
+    pub fn with_recompile(
+        compiled: &'c Compiled,
+        experiment: Experiment,
+        grid: Grid,
+        metrics: Vec<Metric>,
+        recompile: &'c Recompile<'c>,
+    ) -> Result<Sweep<'c>, String> {
         Sweep::build(compiled, experiment, grid, metrics, Some(recompile))
     }
 
-    fn build(compiled: &'c Compiled, mut experiment: Experiment, grid: Grid, metrics: Vec<Metric>, recompile: Option<&'c Recompile<'c>>) -> Result<Sweep<'c>, String> {
+    fn build(
+        compiled: &'c Compiled,
+        mut experiment: Experiment,
+        grid: Grid,
+        metrics: Vec<Metric>,
+        recompile: Option<&'c Recompile<'c>>,
+    ) -> Result<Sweep<'c>, String> {
         let model = &compiled.model;
         let names = || model.variables.iter().map(|v| v.name.as_str());
         let parameter_names = || {
-            model.variables.iter().filter(|v| v.variability == Variability::Parameter && !v.structural).map(|v| v.name.as_str())
+            model
+                .variables
+                .iter()
+                .filter(|v| v.variability == Variability::Parameter && !v.structural)
+                .map(|v| v.name.as_str())
         };
         let mut axes = Vec::new();
         for p in &grid.parameters {
-            let structural = model.variables.iter().any(|v| v.name == p.name && v.variability == Variability::Parameter && v.structural);
+            let structural = model
+                .variables
+                .iter()
+                .any(|v| v.name == p.name && v.variability == Variability::Parameter && v.structural);
             if structural && recompile.is_some() {
                 axes.push(Axis::Structural);
                 continue;
@@ -753,14 +796,19 @@ impl<'c> Sweep<'c> {
                 let why = if names().any(|n| n == v) {
                     format!("`{v}` is a parameter or constant, not a variable that changes in time")
                 } else {
-                    let hint = did_you_mean(v, recordable.iter().copied()).map(|b| format!("; did you mean `{b}`?")).unwrap_or_default();
+                    let hint = did_you_mean(v, recordable.iter().copied())
+                        .map(|b| format!("; did you mean `{b}`?"))
+                        .unwrap_or_default();
                     format!("the model has no variable `{v}`{hint}")
                 };
                 return Err(format!("--metric `{m}`: {why}"));
             }
             if let Some(w) = m.window {
                 if w > span * (1.0 + 1e-12) {
-                    return Err(format!("--metric `{m}`: the window of {w} s is longer than the run ({} to {} s)", experiment.start, experiment.stop));
+                    return Err(format!(
+                        "--metric `{m}`: the window of {w} s is longer than the run ({} to {} s)",
+                        experiment.start, experiment.stop
+                    ));
                 }
             }
             let k = match variables.iter().position(|x| x == v) {
@@ -774,7 +822,18 @@ impl<'c> Sweep<'c> {
         }
         experiment.variables = Some(variables.clone());
         let recompiled = Mutex::new(rustc_hash::FxHashMap::default());
-        Ok(Sweep { compiled, experiment, grid, axes, recompile, recompiled, metrics, columns, variables, spare: Mutex::new(Some(simulator)) })
+        Ok(Sweep {
+            compiled,
+            experiment,
+            grid,
+            axes,
+            recompile,
+            recompiled,
+            metrics,
+            columns,
+            variables,
+            spare: Mutex::new(Some(simulator)),
+        })
     }
 
     pub fn grid(&self) -> &Grid {
@@ -794,8 +853,12 @@ impl<'c> Sweep<'c> {
             return self.run_recompiled(parameters);
         }
         let mut exp = self.experiment.clone();
-        let settings: Vec<(Setting, f64)> =
-            self.axes.iter().zip(&parameters).filter_map(|(a, x)| if let Axis::RunTime(s) = a { Some((*s, *x)) } else { None }).collect();
+        let settings: Vec<(Setting, f64)> = self
+            .axes
+            .iter()
+            .zip(&parameters)
+            .filter_map(|(a, x)| if let Axis::RunTime(s) = a { Some((*s, *x)) } else { None })
+            .collect();
         let (values, starts) = crate::parameters::split(&settings);
         exp.parameters.extend(values);
         exp.starts.extend(starts);
@@ -804,16 +867,28 @@ impl<'c> Sweep<'c> {
             Ok(o) => o,
             Err(panic) => {
                 *simulator = self.compiled.simulator();
-                let what = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()));
+                let what = panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()));
                 let error = format!("internal error in the simulation (a bug in vibc): {}", what.unwrap_or_default());
-                return Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(error), warnings: Vec::new() };
+                return Row {
+                    parameters,
+                    metrics: vec![f64::NAN; self.metrics.len()],
+                    error: Some(error),
+                    warnings: Vec::new(),
+                };
             }
         };
         self.row(parameters, outcome)
     }
 
     /// A run's row: its metrics, or its error.
-    fn row(&self, parameters: Vec<f64>, outcome: Result<crate::simulate::Results, Box<crate::simulate::Failure>>) -> Row {
+    fn row(
+        &self,
+        parameters: Vec<f64>,
+        outcome: Result<crate::simulate::Results, Box<crate::simulate::Failure>>,
+    ) -> Row {
         match outcome {
             Ok(r) => {
                 let cols: Vec<Vec<f64>> = self.variables.iter().map(|v| r.column(v).unwrap_or_default()).collect();
@@ -826,12 +901,22 @@ impl<'c> Sweep<'c> {
                 // A variable outside its bounds makes the run's metrics
                 // meaningless: that row's error.
                 if let Some(w) = r.warnings.iter().find(|w| w.code == crate::report::BOUND_WARNING) {
-                    return Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(crate::report::one_line(w)), warnings: Vec::new() };
+                    return Row {
+                        parameters,
+                        metrics: vec![f64::NAN; self.metrics.len()],
+                        error: Some(crate::report::one_line(w)),
+                        warnings: Vec::new(),
+                    };
                 }
                 let warnings = r.warnings.iter().map(crate::report::one_line).collect();
                 Row { parameters, metrics, error: None, warnings }
             }
-            Err(f) => Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(f.to_string()), warnings: Vec::new() },
+            Err(f) => Row {
+                parameters,
+                metrics: vec![f64::NAN; self.metrics.len()],
+                error: Some(f.to_string()),
+                warnings: Vec::new(),
+            },
         }
     }
 
@@ -839,8 +924,15 @@ impl<'c> Sweep<'c> {
     /// their values (once per combination), the other settings and the
     /// base experiment's resolved by name in it, one run.
     fn run_recompiled(&self, parameters: Vec<f64>) -> Row {
-        let failed = |error: String, parameters: Vec<f64>| Row { parameters, metrics: vec![f64::NAN; self.metrics.len()], error: Some(error), warnings: Vec::new() };
-        let Some(recompile) = self.recompile else { return failed("a structural parameter needs the model compiled again".into(), parameters) };
+        let failed = |error: String, parameters: Vec<f64>| Row {
+            parameters,
+            metrics: vec![f64::NAN; self.metrics.len()],
+            error: Some(error),
+            warnings: Vec::new(),
+        };
+        let Some(recompile) = self.recompile else {
+            return failed("a structural parameter needs the model compiled again".into(), parameters);
+        };
         let mut key = Vec::new();
         let mut overrides = Vec::new();
         for ((p, axis), x) in self.grid.parameters.iter().zip(&self.axes).zip(&parameters) {
@@ -875,7 +967,8 @@ impl<'c> Sweep<'c> {
         let base = &self.compiled.model;
         let mut exp = self.experiment.clone();
         let by_name = |v: VarId| base.var(v).name.clone();
-        let mut settings: Vec<(String, f64)> = self.experiment.parameters.iter().map(|(v, x)| (by_name(*v), *x)).collect();
+        let mut settings: Vec<(String, f64)> =
+            self.experiment.parameters.iter().map(|(v, x)| (by_name(*v), *x)).collect();
         settings.extend(self.experiment.starts.iter().map(|(v, x)| (format!("{}.start", by_name(*v)), *x)));
         for ((p, axis), x) in self.grid.parameters.iter().zip(&self.axes).zip(point) {
             if *axis != Axis::Structural {
@@ -884,7 +977,8 @@ impl<'c> Sweep<'c> {
         }
         let mut resolved = Vec::new();
         for (name, x) in settings {
-            let s = crate::parameters::setting(&compiled.model, &compiled.system, &name).map_err(|e| format!("`{name}` in the model compiled again: {e}"))?;
+            let s = crate::parameters::setting(&compiled.model, &compiled.system, &name)
+                .map_err(|e| format!("`{name}` in the model compiled again: {e}"))?;
             resolved.push((s, x));
         }
         (exp.parameters, exp.starts) = crate::parameters::split(&resolved);
@@ -895,7 +989,8 @@ impl<'c> Sweep<'c> {
     /// thread lowers its own [`Simulator`] once and reuses it), calling
     /// `progress()` after each run. The rows are in grid order.
     pub fn run(&self, progress: &(dyn Fn() + Sync)) -> Table {
-        let slots: Vec<Mutex<Option<Simulator<'c>>>> = (0..rayon::current_num_threads().max(1)).map(|_| Mutex::new(None)).collect();
+        let slots: Vec<Mutex<Option<Simulator<'c>>>> =
+            (0..rayon::current_num_threads().max(1)).map(|_| Mutex::new(None)).collect();
         if let (Ok(mut spare), Ok(mut first)) = (self.spare.lock(), slots[0].lock()) {
             *first = spare.take();
         }
@@ -934,7 +1029,10 @@ impl<'c> Sweep<'c> {
     pub fn run_sequential(&self) -> Table {
         let spare = self.spare.lock().ok().and_then(|mut s| s.take());
         let mut sim = spare.unwrap_or_else(|| self.compiled.simulator());
-        let rows = (0..self.grid.len()).take_while(|_| !self.cancelled()).filter_map(|i| self.kept(self.run_point(&mut sim, i))).collect();
+        let rows = (0..self.grid.len())
+            .take_while(|_| !self.cancelled())
+            .filter_map(|i| self.kept(self.run_point(&mut sim, i)))
+            .collect();
         if let Ok(mut spare) = self.spare.lock() {
             *spare = Some(sim);
         }
@@ -942,7 +1040,12 @@ impl<'c> Sweep<'c> {
     }
 
     fn table(&self, rows: Vec<Row>) -> Table {
-        Table { parameters: self.grid.names(), metrics: self.metrics.iter().map(|m| m.to_string()).collect(), rows, runs: self.grid.len() }
+        Table {
+            parameters: self.grid.names(),
+            metrics: self.metrics.iter().map(|m| m.to_string()).collect(),
+            rows,
+            runs: self.grid.len(),
+        }
     }
 
     /// Has the sweep been asked to stop (its experiment's token)?
@@ -995,10 +1098,22 @@ mod tests {
         let compiles = std::sync::atomic::AtomicUsize::new(0);
         let recompile = |overrides: &[String]| {
             compiles.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-            Compiled::from_source_with("p.vib", src, &vib_compiler::Options { model: None, overrides: overrides.to_vec() }).map_err(|e| e.to_string())
+            Compiled::from_source_with(
+                "p.vib",
+                src,
+                &vib_compiler::Options { model: None, overrides: overrides.to_vec() },
+            )
+            .map_err(|e| e.to_string())
         };
         let grid = Grid::parse(&["n=1,2,3,-1".to_string(), "k=1,2".to_string()]).unwrap();
-        let sweep = Sweep::with_recompile(&compiled, compiled.experiment(), grid, vec![Metric::parse("final(total)").unwrap()], &recompile).unwrap();
+        let sweep = Sweep::with_recompile(
+            &compiled,
+            compiled.experiment(),
+            grid,
+            vec![Metric::parse("final(total)").unwrap()],
+            &recompile,
+        )
+        .unwrap();
         let table = sweep.run(&|| {});
         assert_eq!(compiles.load(std::sync::atomic::Ordering::SeqCst), 4, "once per value of n");
         for row in &table.rows {
@@ -1013,7 +1128,9 @@ mod tests {
         }
         // Without a way to compile again, a structural parameter is refused.
         let grid = Grid::parse(&["n=1,2".to_string()]).unwrap();
-        let refused = Sweep::new(&compiled, compiled.experiment(), grid, vec![Metric::parse("final(total)").unwrap()]).err().unwrap();
+        let refused = Sweep::new(&compiled, compiled.experiment(), grid, vec![Metric::parse("final(total)").unwrap()])
+            .err()
+            .unwrap();
         assert!(refused.contains("structural"), "{refused}");
     }
 
@@ -1027,7 +1144,8 @@ mod tests {
         let freqs = [0.5, 1.0, 10.0 / (2.0 * std::f64::consts::PI), 2.0, 3.0];
         let list = freqs.iter().map(|f| f.to_string()).collect::<Vec<_>>().join(",");
         let grid = Grid::parse(&[format!("source.f={list}")]).unwrap();
-        let metrics = vec![Metric::parse("amplitude(mass.s, 3)").unwrap(), Metric::parse("max(abs(mass.s), 3)").unwrap()];
+        let metrics =
+            vec![Metric::parse("amplitude(mass.s, 3)").unwrap(), Metric::parse("max(abs(mass.s), 3)").unwrap()];
         let sweep = Sweep::new(&compiled, exp, grid, metrics).unwrap();
         let table = sweep.run(&|| {});
         assert_eq!(table.parameters, ["source.f"]);
@@ -1052,7 +1170,8 @@ mod tests {
     /// small-angle closed form, and its peak at ω_n √(1 − 2ζ²).
     #[test]
     fn sweep_example2_resonance_of_the_spring_pendulum() {
-        let compiled = Compiled::from_source("spring_pendulum.vib", include_str!("../../examples/spring_pendulum.vib")).unwrap();
+        let compiled =
+            Compiled::from_source("spring_pendulum.vib", include_str!("../../examples/spring_pendulum.vib")).unwrap();
         let mut exp = compiled.experiment();
         exp.stop = 25.0;
         exp.interval = 0.01;
@@ -1077,7 +1196,8 @@ mod tests {
         let list = omegas.iter().map(|w| (w / (2.0 * std::f64::consts::PI)).to_string()).collect::<Vec<_>>().join(",");
         let grid = Grid::parse(&[format!("source.f={list}")]).unwrap();
         // The transient decays as e^(−ζ ω_n t) = e^(−1.25 t): gone by t = 20.
-        let sweep = Sweep::new(&compiled, exp, grid, vec![Metric::parse("amplitude(revolute.phi, 5)").unwrap()]).unwrap();
+        let sweep =
+            Sweep::new(&compiled, exp, grid, vec![Metric::parse("amplitude(revolute.phi, 5)").unwrap()]).unwrap();
         let table = sweep.run(&|| {});
         let got: Vec<f64> = table.rows.iter().map(|r| r.metrics[0]).collect();
         for (w, x) in omegas.iter().zip(&got) {
@@ -1089,14 +1209,25 @@ mod tests {
         let top = (1..got.len() - 1).max_by(|a, b| got[*a].total_cmp(&got[*b])).unwrap();
         let (y0, y1, y2) = (got[top - 1], got[top], got[top + 1]);
         let w_sweep = omegas[top] + 0.1 * 0.5 * (y0 - y2) / (y0 - 2.0 * y1 + y2);
-        assert!((w_sweep - w_peak).abs() < 2e-3, "the swept resonance at {w_sweep} rad/s, the closed form's at {w_peak}");
+        assert!(
+            (w_sweep - w_peak).abs() < 2e-3,
+            "the swept resonance at {w_sweep} rad/s, the closed form's at {w_peak}"
+        );
     }
 
     #[test]
     fn sweep_parallel_equals_sequential_and_keeps_grid_order() {
         let compiled = example1();
         let grid = Grid::parse(&["source.f=0.2:2.8:7", "springDamper.d=50,100"]).unwrap();
-        let metrics = ["max(mass.s)", "argmax(mass.s)", "min(mass.v)", "argmin(mass.v)", "mean(mass.s)", "rms(mass.s, 2)", "final(mass.v)"];
+        let metrics = [
+            "max(mass.s)",
+            "argmax(mass.s)",
+            "min(mass.v)",
+            "argmin(mass.v)",
+            "mean(mass.s)",
+            "rms(mass.s, 2)",
+            "final(mass.v)",
+        ];
         let metrics: Vec<Metric> = metrics.iter().map(|m| Metric::parse(m).unwrap()).collect();
         let sweep = Sweep::new(&compiled, compiled.experiment(), grid.clone(), metrics).unwrap();
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
@@ -1109,13 +1240,19 @@ mod tests {
         let b = two.install(|| sweep.run(&progress));
         let c = sweep.run_sequential();
         assert_eq!(count.load(std::sync::atomic::Ordering::Relaxed), 28, "progress after every run");
-        let bits = |t: &Table| t.rows.iter().map(|r| r.metrics.iter().map(|x| x.to_bits()).collect::<Vec<_>>()).collect::<Vec<_>>();
+        let bits = |t: &Table| {
+            t.rows.iter().map(|r| r.metrics.iter().map(|x| x.to_bits()).collect::<Vec<_>>()).collect::<Vec<_>>()
+        };
         assert_eq!(bits(&a), bits(&b));
         assert_eq!(bits(&a), bits(&c));
         // Grid order: the first parameter varies slowest.
         for (i, r) in b.rows.iter().enumerate() {
             let f = 0.2 + (2.8 - 0.2) * (i / 2) as f64 / 6.0;
-            assert!((r.parameters[0] - f).abs() < 1e-12 && r.parameters[1] == [50.0, 100.0][i % 2], "row {i}: {:?}", r.parameters);
+            assert!(
+                (r.parameters[0] - f).abs() < 1e-12 && r.parameters[1] == [50.0, 100.0][i % 2],
+                "row {i}: {:?}",
+                r.parameters
+            );
             assert!(r.error.is_none() && r.metrics.iter().all(|x| x.is_finite()));
         }
         // Less damping, more motion, at every frequency.
@@ -1140,7 +1277,10 @@ mod tests {
         assert_eq!(Parameter::parse("k=2:5:1").unwrap().values, [2.0]);
         assert_eq!(Parameter::parse("k=3:1:3").unwrap().values, [3.0, 2.0, 1.0]);
         assert_eq!(Parameter::parse("w=1:1000:4:log").unwrap().values, [1.0, 10.0, 100.0, 1000.0]);
-        assert_eq!(Parameter::parse("w=0.1:10:5: log ").unwrap().values, [0.1, 0.316227766016838, 1.0, 3.16227766016838, 10.0]);
+        assert_eq!(
+            Parameter::parse("w=0.1:10:5: log ").unwrap().values,
+            [0.1, 0.316227766016838, 1.0, 3.16227766016838, 10.0]
+        );
         assert_eq!(Parameter::parse("w=1:2:3:lin").unwrap().values, [1.0, 1.5, 2.0]);
         for (bad, says) in [
             ("k", "no `=`"),
@@ -1179,7 +1319,10 @@ mod tests {
         assert_eq!(m, Metric { statistic: Statistic::Max, signal: Signal::Abs("mass.s".into()), window: None });
         assert_eq!(m.to_string(), "max(abs(mass.s))");
         let m = Metric::parse("amplitude(mass.s,2.5)").unwrap();
-        assert_eq!((m.statistic, m.window, m.to_string()), (Statistic::Amplitude, Some(2.5), "amplitude(mass.s, 2.5)".to_string()));
+        assert_eq!(
+            (m.statistic, m.window, m.to_string()),
+            (Statistic::Amplitude, Some(2.5), "amplitude(mass.s, 2.5)".to_string())
+        );
         assert_eq!(Metric::parse("argmin(x_1, 1e-1)").unwrap().window, Some(0.1));
         assert_eq!(Metric::parse("final(abs)").unwrap().signal, Signal::Var("abs".into()));
         assert_eq!(Metric::parse("max(abs(m[2].s))").unwrap().signal, Signal::Abs("m[2].s".into()));
@@ -1287,7 +1430,12 @@ mod tests {
         let e = check(&["mass.s=1,2"], &["max(mass.s)"]);
         assert!(e.contains("`mass.s` is not a parameter"), "{e}");
         let e = check(&["source.f=1,2"], &["max(mass.ss)"]);
-        assert!(e.contains("--metric `max(mass.ss)`") && e.contains("no variable `mass.ss`") && e.contains("did you mean `mass.s`"), "{e}");
+        assert!(
+            e.contains("--metric `max(mass.ss)`")
+                && e.contains("no variable `mass.ss`")
+                && e.contains("did you mean `mass.s`"),
+            "{e}"
+        );
         let e = check(&["source.f=1,2"], &["max(mass.m)"]);
         assert!(e.contains("parameter or constant"), "{e}");
         let e = check(&["source.f=1,2"], &["amplitude(mass.s, 11)"]);
@@ -1301,10 +1449,22 @@ mod tests {
         assert!(e.contains("also set"), "{e}");
         // A structural parameter: its value shaped the compiled model.
         let chain = Compiled::from_source("chain.vib", include_str!("../../examples/mass_chain.vib")).unwrap();
-        let structural = chain.model.variables.iter().find(|v| v.structural && v.variability == Variability::Parameter).unwrap().name.clone();
+        let structural = chain
+            .model
+            .variables
+            .iter()
+            .find(|v| v.structural && v.variability == Variability::Parameter)
+            .unwrap()
+            .name
+            .clone();
         let grid = Grid::parse(&[format!("{structural}=2,3")]).unwrap();
-        let e = Sweep::new(&chain, chain.experiment(), grid, vec![Metric::parse("max(time)").unwrap()]).err().unwrap_or_default();
-        assert!(e.contains(&format!("--param {structural}")) && e.contains("structural") && e.contains("with_recompile"), "{e}");
+        let e = Sweep::new(&chain, chain.experiment(), grid, vec![Metric::parse("max(time)").unwrap()])
+            .err()
+            .unwrap_or_default();
+        assert!(
+            e.contains(&format!("--param {structural}")) && e.contains("structural") && e.contains("with_recompile"),
+            "{e}"
+        );
     }
 
     /// A run that fails in the middle of a sweep gives NaN metrics and its
@@ -1336,7 +1496,12 @@ mod tests {
         let csv = table.to_csv();
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines[0], "p,final(x),final(time),error");
-        assert!(lines[3].starts_with("0.5,NaN,NaN,\"E0505: IDA failed") || lines[3].starts_with("0.5,NaN,NaN,E0505: IDA failed"), "{}", lines[3]);
+        assert!(
+            lines[3].starts_with("0.5,NaN,NaN,\"E0505: IDA failed")
+                || lines[3].starts_with("0.5,NaN,NaN,E0505: IDA failed"),
+            "{}",
+            lines[3]
+        );
         assert!(lines[1].starts_with("2,") && lines[1].ends_with(','));
         let json = table.to_json("Blow");
         assert_eq!(json["model"], "Blow");

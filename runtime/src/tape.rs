@@ -173,7 +173,19 @@ impl Tape {
         let group_roots: Vec<Vec<u32>> = groups.iter().map(|g| g.iter().map(|e| slot_of[e]).collect()).collect();
         let active: Vec<usize> = (0..relations.len()).collect();
         let programs = Vec::new();
-        Tape { ops, regs, slot_of, relations, relation_of, programs, group_roots, active, modes, held: false, inputs: Vec::new() }
+        Tape {
+            ops,
+            regs,
+            slot_of,
+            relations,
+            relation_of,
+            programs,
+            group_roots,
+            active,
+            modes,
+            held: false,
+            inputs: Vec::new(),
+        }
     }
 
     /// A runnable tape: `values[v]` for every `Source::Var(v)` load,
@@ -500,7 +512,13 @@ fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
 
 /// The programs: for each group, the ops its roots need, in order; then
 /// one for the root functions of the `active` relations.
-fn build_programs(ops: &[Op], relations: &[(usize, Cmp, u32, u32)], relation_of: &[u32], active: &[usize], groups: &[Vec<u32>]) -> Vec<Vec<Instr>> {
+fn build_programs(
+    ops: &[Op],
+    relations: &[(usize, Cmp, u32, u32)],
+    relation_of: &[u32],
+    active: &[usize],
+    groups: &[Vec<u32>],
+) -> Vec<Vec<Instr>> {
     let mut programs = Vec::with_capacity(groups.len() + 1);
     // `seen[i] == g + 1`: op i is already in program g.
     let mut seen = vec![0u32; ops.len()];
@@ -572,7 +590,14 @@ fn each_arg_mut(op: &mut Op, mut f: impl FnMut(&mut u32)) {
     match op {
         Op::Const(_) | Op::Load(_) | Op::Time | Op::Input(_) => {}
         Op::Neg(a) | Op::Not(a) | Op::Copy(a) => f(a),
-        Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Div(a, b) | Op::Pow(a, b) | Op::Cmp(_, a, b) | Op::And(a, b) | Op::Or(a, b) => {
+        Op::Add(a, b)
+        | Op::Sub(a, b)
+        | Op::Mul(a, b)
+        | Op::Div(a, b)
+        | Op::Pow(a, b)
+        | Op::Cmp(_, a, b)
+        | Op::And(a, b)
+        | Op::Or(a, b) => {
             f(a);
             f(b);
         }
@@ -592,7 +617,14 @@ fn each_arg(op: &Op, mut f: impl FnMut(u32)) {
     match op {
         Op::Const(_) | Op::Load(_) | Op::Time | Op::Input(_) => {}
         Op::Neg(a) | Op::Not(a) | Op::Copy(a) => f(*a),
-        Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Div(a, b) | Op::Pow(a, b) | Op::Cmp(_, a, b) | Op::And(a, b) | Op::Or(a, b) => {
+        Op::Add(a, b)
+        | Op::Sub(a, b)
+        | Op::Mul(a, b)
+        | Op::Div(a, b)
+        | Op::Pow(a, b)
+        | Op::Cmp(_, a, b)
+        | Op::And(a, b)
+        | Op::Or(a, b) => {
             f(*a);
             f(*b);
         }

@@ -18,7 +18,11 @@ fn run_with(src: &str, overrides: &[&str], dense_limit: Option<usize>) -> crate:
 
 /// Compiles (with `--set` overrides), checks the balance, lets `configure`
 /// adjust the model's experiment, and simulates; the tests' common harness.
-pub(crate) fn run_configured(src: &str, overrides: &[&str], configure: impl FnOnce(&mut Experiment)) -> crate::simulate::Results {
+pub(crate) fn run_configured(
+    src: &str,
+    overrides: &[&str],
+    configure: impl FnOnce(&mut Experiment),
+) -> crate::simulate::Results {
     let opts = Options { model: None, overrides: overrides.iter().map(|s| s.to_string()).collect() };
     let c = compile_bytes("t.vib", src.as_bytes(), &opts);
     assert!(c.balanced, "{:?}", c.diagnostics.iter().map(|d| &d.message).collect::<Vec<_>>());
@@ -60,7 +64,8 @@ fn example1_matches_the_closed_form() {
 /// over 0–10 s (the runtime issue's accuracy requirement).
 #[test]
 fn example1_is_within_1e_6_at_tolerance_1e_9() {
-    let src = include_str!("../../examples/spring_mass_damper.vib").replace("Interval = 0.01", "Interval = 0.01, Tolerance = 1e-9");
+    let src = include_str!("../../examples/spring_mass_damper.vib")
+        .replace("Interval = 0.01", "Interval = 0.01, Tolerance = 1e-9");
     let r = run(&src);
     let exact = example1_closed_form();
     let s = r.column("mass.s").expect("mass.s");
@@ -133,7 +138,8 @@ fn parameters_change_at_run_time() {
 #[test]
 fn start_values_change_at_run_time() {
     use crate::parameters::{setting, start_role, NotASetting, Setting, StartNotSettable, StartRole};
-    let c = crate::Compiled::from_source("e1.vib", include_str!("../../examples/spring_mass_damper.vib")).expect("compiles");
+    let c = crate::Compiled::from_source("e1.vib", include_str!("../../examples/spring_mass_damper.vib"))
+        .expect("compiles");
     let (s, v) = (c.start_value("mass.s").expect("mass.s"), c.start_value("mass.v").expect("mass.v"));
     assert_eq!((s.1, v.1), (StartRole::Initial, StartRole::Initial), "fixed = true: initial values");
     let sim = &mut c.simulator();
@@ -152,15 +158,25 @@ fn start_values_change_at_run_time() {
     // The wall's position is always 0: nothing solves for it.
     assert_eq!(c.start_value("fixed.flange.s"), Err(StartNotSettable::Unused));
     assert_eq!(setting(&c.model, &c.system, "mass.s.start"), Ok(Setting::Start(s.0, StartRole::Initial)));
-    assert!(matches!(setting(&c.model, &c.system, "mass.q.start"), Err(NotASetting::Parameter(_))), "no variable mass.q");
+    assert!(
+        matches!(setting(&c.model, &c.system, "mass.q.start"), Err(NotASetting::Parameter(_))),
+        "no variable mass.q"
+    );
 
     let free = crate::Compiled::from_source(
         "free.vib",
         "model Free\n  Real x(start = 1);\n  Real z(start = -1);\nequation\n  der(x) = -x;\n  z*z = 4 + 0*x;\n  annotation(experiment(StopTime = 1));\nend Free;\n",
     )
     .expect("compiles");
-    let (x, z) = (start_role(&free.model, &free.system, "x").expect("x"), start_role(&free.model, &free.system, "z").expect("z"));
-    assert_eq!((x.1, z.1), (StartRole::Initial, StartRole::Guess), "a free state's start is its initial value; z's is a guess");
+    let (x, z) = (
+        start_role(&free.model, &free.system, "x").expect("x"),
+        start_role(&free.model, &free.system, "z").expect("z"),
+    );
+    assert_eq!(
+        (x.1, z.1),
+        (StartRole::Initial, StartRole::Guess),
+        "a free state's start is its initial value; z's is a guess"
+    );
     let sim = &mut free.simulator();
     for (x0, guess, root) in [(1.0, -1.0, -2.0), (3.0, 1.5, 2.0)] {
         let mut exp = free.experiment();
@@ -179,7 +195,14 @@ pub(crate) fn step_response(m: f64, d: f64, c: f64, force: f64) -> impl Fn(f64) 
     let w = (c / m).sqrt();
     let zeta = d / (2.0 * (c * m).sqrt());
     let wd = w * (1.0 - zeta * zeta).sqrt();
-    move |t: f64| if t <= 0.0 { 0.0 } else { force / c * (1.0 - (-zeta * w * t).exp() * ((wd * t).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * t).sin())) }
+    move |t: f64| {
+        if t <= 0.0 {
+            0.0
+        } else {
+            force / c
+                * (1.0 - (-zeta * w * t).exp() * ((wd * t).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * t).sin()))
+        }
+    }
 }
 
 /// A session's input changes as it goes: the force is 1 N until t = 1
@@ -188,7 +211,8 @@ pub(crate) fn step_response(m: f64, d: f64, c: f64, force: f64) -> impl Fn(f64) 
 /// value. Only inputs can be set this way.
 #[test]
 fn inputs_change_during_a_session() {
-    let c = crate::Compiled::from_source("driven.vib", include_str!("../../tests/models/driven.vib")).expect("compiles");
+    let c =
+        crate::Compiled::from_source("driven.vib", include_str!("../../tests/models/driven.vib")).expect("compiles");
     let u = vib_compiler::flatten::flat::VarId(c.model.variables.iter().position(|v| v.name == "u").unwrap() as u32);
     let mut exp = c.experiment();
     exp.solver.rtol = 1e-9;
@@ -207,7 +231,8 @@ fn inputs_change_during_a_session() {
         assert!((session.values()[k] - exact).abs() < 1e-7, "y({t}) = {} against {exact}", session.values()[k]);
     }
     assert_eq!(session.input(u), Some(3.0));
-    let s = vib_compiler::flatten::flat::VarId(c.model.variables.iter().position(|v| v.name == "mass.s").unwrap() as u32);
+    let s =
+        vib_compiler::flatten::flat::VarId(c.model.variables.iter().position(|v| v.name == "mass.s").unwrap() as u32);
     assert!(session.set_input(s, 1.0).unwrap_err().contains("not an input"));
     assert!(session.set_input(u, f64::NAN).unwrap_err().contains("not finite"));
     // Given as a start value, the input is constant from the start.
@@ -224,9 +249,11 @@ fn inputs_change_during_a_session() {
 /// ten periods).
 #[test]
 fn cartesian_pendulum_conserves_energy_through_the_bottom() {
-    let src = include_str!("../../tests/reduced/cartesian_pendulum.vib").replace("StopTime = 5", "StopTime = 20, Tolerance = 1e-8");
+    let src = include_str!("../../tests/reduced/cartesian_pendulum.vib")
+        .replace("StopTime = 5", "StopTime = 20, Tolerance = 1e-8");
     let r = run(&src);
-    let (x, y, vx, vy) = (r.column("x").unwrap(), r.column("y").unwrap(), r.column("vx").unwrap(), r.column("vy").unwrap());
+    let (x, y, vx, vy) =
+        (r.column("x").unwrap(), r.column("y").unwrap(), r.column("vx").unwrap(), r.column("vy").unwrap());
     let energy = |i: usize| 0.5 * (vx[i] * vx[i] + vy[i] * vy[i]) + 9.81 * y[i];
     let e0 = energy(0);
     assert!((e0 - 9.81 * -0.8).abs() < 1e-9, "released at rest at y = -0.8");
@@ -270,7 +297,10 @@ fn rk4_pendulum(theta0: f64, g: f64, times: &[f64], h: f64) -> Vec<f64> {
 /// joint's.
 #[test]
 fn joint_pendulum_conserves_energy() {
-    let src = include_str!("../../tests/reduced/joint_pendulum.vib").replace("end JointPendulum;", "  annotation(experiment(StopTime = 10, Tolerance = 1e-8));\nend JointPendulum;");
+    let src = include_str!("../../tests/reduced/joint_pendulum.vib").replace(
+        "end JointPendulum;",
+        "  annotation(experiment(StopTime = 10, Tolerance = 1e-8));\nend JointPendulum;",
+    );
     let r = run(&src);
     let col = |n: &str| r.column(n).unwrap_or_else(|| panic!("{n}"));
     let (vx, vy, wb, y, phi) = (col("vx"), col("vy"), col("wb"), col("y"), col("phi"));
@@ -286,8 +316,7 @@ fn joint_pendulum_conserves_energy() {
 /// a steady-state start der(y) = 0 for der(y) = 1 - y gives y ≡ 1.
 #[test]
 fn initial_equations_set_the_start() {
-    let r = run(
-        r#"
+    let r = run(r#"
 model Init
   Real x(start = 0);
   Real v;
@@ -302,8 +331,7 @@ equation
   der(y) = 1 - y;
   annotation(experiment(StopTime = 6.283185307179586, Tolerance = 1e-9));
 end Init;
-"#,
-    );
+"#);
     let (x, y) = (r.column("x").unwrap(), r.column("y").unwrap());
     let worst = r.times.iter().zip(&x).map(|(t, v)| (v - 2.0 * t.cos()).abs()).fold(0.0, f64::max);
     assert!(worst < 1e-5, "x = 2 cos t: off by {worst}");
@@ -315,8 +343,7 @@ end Init;
 /// (A/ω)(1 - cos ω(t - 0.3)).
 #[test]
 fn sources_switch_exactly_at_their_start_times() {
-    let r = run(
-        r#"
+    let r = run(r#"
 model Sources
   Blocks.Step step(height = 2, startTime = 0.5);
   Blocks.SineSource sine(amplitude = 3, f = 2, startTime = 0.3);
@@ -327,8 +354,7 @@ equation
   der(z) = sine.y;
   annotation(experiment(StopTime = 1, Interval = 0.1, Tolerance = 1e-8));
 end Sources;
-"#,
-    );
+"#);
     assert_eq!(r.events, 2, "one event per source");
     let w = 2.0 * std::f64::consts::PI * 2.0;
     for (k, t) in r.times.iter().enumerate() {
@@ -346,7 +372,8 @@ end Sources;
 #[test]
 fn sparse_and_dense_solvers_agree() {
     // At a tight tolerance both must be close to the one exact solution.
-    let src = include_str!("../../examples/mass_chain.vib").replace("StopTime = 5, Interval = 0.01", "StopTime = 2, Interval = 0.01, Tolerance = 1e-10");
+    let src = include_str!("../../examples/mass_chain.vib")
+        .replace("StopTime = 5, Interval = 0.01", "StopTime = 2, Interval = 0.01, Tolerance = 1e-10");
     let dense = run_with(&src, &["N=8"], Some(usize::MAX));
     let sparse = run_with(&src, &["N=8"], Some(0));
     assert_eq!(dense.names, sparse.names);
@@ -373,7 +400,8 @@ fn sparse_and_dense_solvers_agree() {
 /// a damaged file is refused with a reason instead of crashing the runtime.
 #[test]
 fn compiled_models_save_load_and_refuse_damaged_files() {
-    let compiled = crate::Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib")).expect("compiles");
+    let compiled = crate::Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib"))
+        .expect("compiles");
     let exp = compiled.experiment();
     let before = compiled.simulate(&exp).expect("simulates");
     let saved = compiled.to_json();
@@ -402,7 +430,8 @@ fn compiled_models_save_load_and_refuse_damaged_files() {
 /// each on the closed form of Example 1.
 #[test]
 fn every_internal_step_can_be_recorded() {
-    let compiled = crate::Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib")).expect("compiles");
+    let compiled = crate::Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib"))
+        .expect("compiles");
     let mut exp = compiled.experiment();
     exp.every_step = true;
     let r = compiled.simulate(&exp).expect("simulates");

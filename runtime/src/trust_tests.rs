@@ -157,7 +157,11 @@ fn nominal_values_set_the_absolute_tolerance_of_small_motions() {
     assert!(r.warnings.is_empty(), "{:?}", r.warnings);
     let (unscaled, r) = ratio(1e-8, None);
     let warned = r.warnings.iter().any(|d| d.code == report::SMALL_MOTION && d.message.contains("`mass.s`"));
-    assert!((unscaled - expected).abs() < 1e-3 * expected || warned, "10 nm without nominal: {unscaled} against {expected}, and no warning: {:?}", r.warnings);
+    assert!(
+        (unscaled - expected).abs() < 1e-3 * expected || warned,
+        "10 nm without nominal: {unscaled} against {expected}, and no warning: {:?}",
+        r.warnings
+    );
     assert!(warned, "the default atol 1e-8 does not resolve a 20 nm motion: W0502 expected");
 }
 
@@ -190,7 +194,6 @@ fn absolute_tolerances_come_from_nominals_and_options() {
     assert!((tolerances[0].1 - 1e-6 * 1e-9).abs() < 1e-24, "{tolerances:?}");
     assert!((tolerances[1].1 - 1e-6 * 1e-5).abs() < 1e-20, "the velocity keeps its own: {tolerances:?}");
 }
-
 
 /// Item 6 through the Rust API: a parameter that is 0 at run time makes
 /// the initialization singular, and the error names the equation and the

@@ -80,7 +80,8 @@ impl Places {
                 u.get_or_insert_with(|| Place::of(&eq.origin));
             }
         }
-        let observed: rustc_hash::FxHashMap<Sym, &Origin> = sys.observed.iter().zip(&sys.observed_origins).map(|((s, _), o)| (*s, o)).collect();
+        let observed: rustc_hash::FxHashMap<Sym, &Origin> =
+            sys.observed.iter().zip(&sys.observed_origins).map(|((s, _), o)| (*s, o)).collect();
         let direct = |i: usize, o: &Output| match o {
             Output::State(k) => unknowns.get(*k).cloned().flatten(),
             Output::Algebraic(j) => unknowns.get(ns + j).cloned().flatten(),
@@ -144,12 +145,20 @@ impl Checks {
         for (k, v) in outputs.iter().enumerate() {
             let var = model.var(*v);
             if var.min.is_some() || var.max.is_some() {
-                checks.bounded.push(Bounded { name: var.name.clone(), span: var.span, user_span: var.user_span, output: k, min: var.min, max: var.max });
+                checks.bounded.push(Bounded {
+                    name: var.name.clone(),
+                    span: var.span,
+                    user_span: var.user_span,
+                    output: k,
+                    min: var.min,
+                    max: var.max,
+                });
             }
         }
         for a in &model.asserts {
             let Some(condition) = reduced_expr(model, sys, &a.condition) else { continue };
-            let on_parameters = sys.pool.symbols(condition).iter().all(|s| s.order == 0 && is_parameter(model, s.var)) && !sys.pool.contains_time(condition);
+            let on_parameters = sys.pool.symbols(condition).iter().all(|s| s.order == 0 && is_parameter(model, s.var))
+                && !sys.pool.contains_time(condition);
             let message = a.message.clone();
             if on_parameters {
                 checks.parameter_asserts.push(RunAssert { condition, message, span: a.origin.span });
@@ -163,7 +172,13 @@ impl Checks {
 
     /// The run's parameter values against their bounds and the asserts on
     /// parameters: E0308, as `vibc check` reports for compiled values.
-    pub(crate) fn parameters(&self, model: &FlatModel, pool: &ExprPool, value: &[f64], t0: f64) -> Result<(), RunError> {
+    pub(crate) fn parameters(
+        &self,
+        model: &FlatModel,
+        pool: &ExprPool,
+        value: &[f64],
+        t0: f64,
+    ) -> Result<(), RunError> {
         for (i, v) in model.variables.iter().enumerate() {
             if !matches!(v.variability, Variability::Parameter) {
                 continue;
@@ -173,17 +188,33 @@ impl Checks {
             let above = v.max.is_some_and(|m| x > m);
             if below || above || (x.is_nan() && v.value.is_some_and(f64::is_finite)) {
                 let (bound, lim) = if below { ("min", v.min) } else { ("max", v.max) };
-                let what = if x.is_nan() { format!("parameter `{}` is not a number for the values given", v.name) } else { format!("parameter `{}` = {} violates {bound} = {}", v.name, fmt_num(x), fmt_num(lim.unwrap_or(0.0))) };
+                let what = if x.is_nan() {
+                    format!("parameter `{}` is not a number for the values given", v.name)
+                } else {
+                    format!(
+                        "parameter `{}` = {} violates {bound} = {}",
+                        v.name,
+                        fmt_num(x),
+                        fmt_num(lim.unwrap_or(0.0))
+                    )
+                };
                 return Err(RunError::new("E0308", t0, what)
                     .at(Some(v.user_span), "value out of range")
                     .also(v.span, "bounds declared here")
-                    .hint("give a value within the bounds (set at run time, or computed from parameters set at run time)"));
+                    .hint(
+                        "give a value within the bounds (set at run time, or computed from parameters set at run time)",
+                    ));
             }
         }
         for a in &self.parameter_asserts {
             let ok = pool.eval(a.condition, &|s| value.get(s.var.0 as usize).copied().unwrap_or(f64::NAN), t0);
             if ok == 0.0 {
-                return Err(RunError::new("E0308", t0, format!("assertion failed for the parameter values of this run: {}", a.message)).at(Some(a.span), "this condition is false"));
+                return Err(RunError::new(
+                    "E0308",
+                    t0,
+                    format!("assertion failed for the parameter values of this run: {}", a.message),
+                )
+                .at(Some(a.span), "this condition is false"));
             }
         }
         Ok(())
@@ -197,7 +228,11 @@ fn is_parameter(model: &FlatModel, v: VarId) -> bool {
 /// A flat expression in the reduced system's symbols: each variable
 /// replaced by how the run computes it (a state, an algebraic unknown, an
 /// observed expression, an alias of one); parameters stay loads.
-pub(crate) fn reduced_expr(model: &FlatModel, sys: &mut ReducedSystem, e: &vib_compiler::flatten::flat::FExpr) -> Option<ExprId> {
+pub(crate) fn reduced_expr(
+    model: &FlatModel,
+    sys: &mut ReducedSystem,
+    e: &vib_compiler::flatten::flat::FExpr,
+) -> Option<ExprId> {
     let id = sys.pool.from_flat(e, &|_: Sym| false);
     let mut map = rustc_hash::FxHashMap::default();
     for s in sys.pool.symbols(id) {
@@ -250,7 +285,11 @@ pub(crate) struct Watch {
 
 impl Watch {
     pub(crate) fn new(ns: usize, checks: &Checks) -> Watch {
-        Watch { range: vec![(f64::INFINITY, f64::NEG_INFINITY); ns], hits: vec![None; checks.bounded.len()], interpolated: (0, f64::NAN) }
+        Watch {
+            range: vec![(f64::INFINITY, f64::NEG_INFINITY); ns],
+            hits: vec![None; checks.bounded.len()],
+            interpolated: (0, f64::NAN),
+        }
     }
 
     /// Records the states' values at an output point.
@@ -273,7 +312,16 @@ impl Watch {
     /// violation is an error. Values within the run's tolerances of a
     /// bound count as inside it.
     #[allow(clippy::too_many_arguments)]
-    pub(crate) fn bound(&mut self, k: usize, b: &Bounded, x: f64, t: f64, rtol: f64, atol: f64, strict: bool) -> Result<(), RunError> {
+    pub(crate) fn bound(
+        &mut self,
+        k: usize,
+        b: &Bounded,
+        x: f64,
+        t: f64,
+        rtol: f64,
+        atol: f64,
+        strict: bool,
+    ) -> Result<(), RunError> {
         let slack = |lim: f64| rtol * lim.abs().max(x.abs()) + atol;
         let below = b.min.is_some_and(|m| x < m - slack(m));
         let above = b.max.is_some_and(|m| x > m + slack(m));
@@ -282,10 +330,20 @@ impl Watch {
         }
         if strict {
             let (bound, lim) = if below { ("min", b.min) } else { ("max", b.max) };
-            return Err(RunError::new(report::BOUND_ERROR, t, format!("`{}` = {} at t = {} violates {bound} = {}", b.name, fmt_num(x), fmt_num(t), fmt_num(lim.unwrap_or(0.0))))
-                .at(Some(b.user_span), format!("`{}` is part of this", b.name))
-                .also(b.span, "declared here")
-                .hint("without --strict-bounds this is a warning and the run goes on"));
+            return Err(RunError::new(
+                report::BOUND_ERROR,
+                t,
+                format!(
+                    "`{}` = {} at t = {} violates {bound} = {}",
+                    b.name,
+                    fmt_num(x),
+                    fmt_num(t),
+                    fmt_num(lim.unwrap_or(0.0))
+                ),
+            )
+            .at(Some(b.user_span), format!("`{}` is part of this", b.name))
+            .also(b.span, "declared here")
+            .hint("without --strict-bounds this is a warning and the run goes on"));
         }
         let worse = |w: &(f64, f64)| if below { x < w.1 } else { x > w.1 };
         match &mut self.hits[k] {
@@ -310,10 +368,20 @@ impl Watch {
                 (None, None) => String::new(),
             };
             out.push(
-                Diagnostic::warning(report::BOUND_WARNING, format!("`{}` left its bounds ({bounds}): {} at t = {} first, {} at t = {} at worst", b.name, fmt_num(h.first.1), fmt_num(h.first.0), fmt_num(h.worst.1), fmt_num(h.worst.0)))
-                    .at(b.user_span, format!("`{}` is part of this", b.name))
-                    .also(b.span, "declared here")
-                    .hint("check the model and its parameters; `--strict-bounds` makes this an error that stops the run"),
+                Diagnostic::warning(
+                    report::BOUND_WARNING,
+                    format!(
+                        "`{}` left its bounds ({bounds}): {} at t = {} first, {} at t = {} at worst",
+                        b.name,
+                        fmt_num(h.first.1),
+                        fmt_num(h.first.0),
+                        fmt_num(h.worst.1),
+                        fmt_num(h.worst.0)
+                    ),
+                )
+                .at(b.user_span, format!("`{}` is part of this", b.name))
+                .also(b.span, "declared here")
+                .hint("check the model and its parameters; `--strict-bounds` makes this an error that stops the run"),
             );
         }
         let small: Vec<(String, f64, f64)> = self
@@ -328,7 +396,8 @@ impl Watch {
                 // A state at rest changes by rounding only: that is no
                 // motion to warn about.
                 let noise = (1e-6 * a).max(64.0 * f64::EPSILON * size);
-                (span.is_finite() && span > noise && span < 100.0 * resolved).then(|| (state_names.get(k).cloned().unwrap_or_default(), span, resolved))
+                (span.is_finite() && span > noise && span < 100.0 * resolved)
+                    .then(|| (state_names.get(k).cloned().unwrap_or_default(), span, resolved))
             })
             .collect();
         if !small.is_empty() {

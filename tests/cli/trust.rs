@@ -51,7 +51,8 @@ fn bad_output_paths_fail_before_the_run() {
     }
     let sub = dir.join("table.csv");
     std::fs::create_dir_all(&sub).unwrap();
-    let (code, _, err) = vibc(&["sweep", model, "--param", "source.f=1,2", "--metric", "max(mass.s)", "--out", s(&sub)]);
+    let (code, _, err) =
+        vibc(&["sweep", model, "--param", "source.f=1,2", "--metric", "max(mass.s)", "--out", s(&sub)]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("is a directory"), "{err}");
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep");
@@ -75,7 +76,11 @@ fn a_failed_plot_is_an_error_and_no_plot_draws_none() {
     let (code, stdout, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--out", s(&out), "--no-plot"]);
     assert_eq!(code, 0, "{err}");
     assert!(!stdout.contains("plotted"), "{stdout}");
-    assert!(!root().join("SpringMassDamper.svg").exists() || std::fs::metadata(root().join("SpringMassDamper.svg")).unwrap().modified().unwrap().elapsed().unwrap() > Duration::from_secs(5));
+    assert!(
+        !root().join("SpringMassDamper.svg").exists()
+            || std::fs::metadata(root().join("SpringMassDamper.svg")).unwrap().modified().unwrap().elapsed().unwrap()
+                > Duration::from_secs(5)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -97,7 +102,12 @@ fn values_that_are_not_finite_fail_the_run() {
     // x = 0.01 cos(10 t) crosses zero at t = π/20 = 0.157.
     assert!(err.contains("error[E0501]: `y` is NaN at t = 0.16"), "{err}");
     assert!(err.contains("y = sqrt(mass.s);"), "the equation is shown: {err}");
-    let rows: Vec<Vec<f64>> = std::fs::read_to_string(&out).unwrap().lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    let rows: Vec<Vec<f64>> = std::fs::read_to_string(&out)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
     assert_eq!(rows.len(), 16, "t = 0 … 0.15, the last finite point");
     for r in &rows {
         let x = 0.01 * (10.0 * r[0]).cos();
@@ -131,16 +141,31 @@ fn run_time_parameter_values_are_checked() {
     assert!(err.contains("`mass.m` = -1 violates min = 0"), "{err}");
     let (code, _, err) = vibc(&["run", "examples/spring_mass_damper.vib", "--set", "mass.m=0", "--no-plot"]);
     assert_eq!(code, 1, "{err}");
-    assert!(err.contains("error[E0502]") && err.contains("`mass.m` = 0") && err.contains("m*a = flange_a.f + flange_b.f;"), "{err}");
+    assert!(
+        err.contains("error[E0502]") && err.contains("`mass.m` = 0") && err.contains("m*a = flange_a.f + flange_b.f;"),
+        "{err}"
+    );
     // The wind turbine's Ramp asserts duration > 0: run-time settable now,
     // and checked.
-    let (code, _, err) = vibc(&["run", "examples/wind_turbine.vib", "--set", "speed.duration=0", "--stop-time", "1", "--no-plot"]);
+    let (code, _, err) =
+        vibc(&["run", "examples/wind_turbine.vib", "--set", "speed.duration=0", "--stop-time", "1", "--no-plot"]);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("error[E0308]: assertion failed for the parameter values of this run: the duration of a Ramp must be positive"), "{err}");
     // In a sweep, each run's values are checked: a bad one is that row's error.
     let dir = scratch("params");
     let table = dir.join("t.csv");
-    let (code, _, err) = vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "springDamper.d=50,-5", "--metric", "max(mass.s)", "--out", s(&table), "--plot", s(&dir.join("t.svg"))]);
+    let (code, _, err) = vibc(&[
+        "sweep",
+        "examples/spring_mass_damper.vib",
+        "--param",
+        "springDamper.d=50,-5",
+        "--metric",
+        "max(mass.s)",
+        "--out",
+        s(&table),
+        "--plot",
+        s(&dir.join("t.svg")),
+    ]);
     assert_eq!(code, 1, "{err}");
     let text = std::fs::read_to_string(&table).unwrap();
     let lines: Vec<&str> = text.lines().collect();
@@ -173,7 +198,11 @@ fn bounds_are_watched_during_the_run() {
     let (code, _, err) = vibc(&["run", s(&model), "--out", s(&out), "--no-plot", "--strict-bounds"]);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("error[E0503]: `mass.s` = -0.00") && err.contains("at t = 0.16 violates min = 0"), "{err}");
-    assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 1 + 17, "rows up to the violation, t = 0 … 0.16");
+    assert_eq!(
+        std::fs::read_to_string(&out).unwrap().lines().count(),
+        1 + 17,
+        "rows up to the violation, t = 0 … 0.16"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -214,7 +243,10 @@ fn csv_numbers_are_shortest_round_trip() {
     assert!(lines[2].starts_with("0.5,"));
     for field in lines[1..].iter().flat_map(|l| l.split(',')) {
         let x: f64 = field.parse().unwrap();
-        assert!(field.len() <= format!("{x}").len() && field.len() <= format!("{x:e}").len(), "{field} is the shorter form");
+        assert!(
+            field.len() <= format!("{x}").len() && field.len() <= format!("{x:e}").len(),
+            "{field} is the shorter form"
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -286,14 +318,28 @@ fn signals_stop_a_run_and_keep_what_it_computed() {
     let dir = scratch("signals");
     for (signal, code) in [("INT", 130), ("TERM", 143)] {
         let out = dir.join(format!("{signal}.csv"));
-        let mut child = spawn(&["run", "examples/spring_mass_damper.vib", "--stop-time", "1e6", "--interval", "0.01", "--out", s(&out), "--no-plot", "--progress"]);
+        let mut child = spawn(&[
+            "run",
+            "examples/spring_mass_damper.vib",
+            "--stop-time",
+            "1e6",
+            "--interval",
+            "0.01",
+            "--out",
+            s(&out),
+            "--no-plot",
+            "--progress",
+        ]);
         let lines = stderr_lines(&mut child);
         let before = wait_for_line(&lines, "progress:", Duration::from_secs(120));
         let Some(before) = before else {
             let _ = child.kill();
             panic!("no progress line within 120 s");
         };
-        assert!(before.contains("warning[W0504]") && before.contains("--vars"), "the large output is announced first: {before}");
+        assert!(
+            before.contains("warning[W0504]") && before.contains("--vars"),
+            "the large output is announced first: {before}"
+        );
         let status = Command::new("kill").args([&format!("-{signal}"), &child.id().to_string()]).status().unwrap();
         assert!(status.success());
         assert_eq!(wait_for(&mut child, Duration::from_secs(60)), code, "SIG{signal}");
@@ -305,7 +351,8 @@ fn signals_stop_a_run_and_keep_what_it_computed() {
         let csv = std::fs::read_to_string(&out).expect("the rows so far are written");
         let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
         let k = header.iter().position(|h| *h == "mass.s").unwrap();
-        let rows: Vec<Vec<f64>> = csv.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+        let rows: Vec<Vec<f64>> =
+            csv.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
         assert!(rows.len() > 10, "{} rows", rows.len());
         let exact = super::example1(1000.0, 0.01, 0.01);
         for r in &rows {
@@ -315,7 +362,23 @@ fn signals_stop_a_run_and_keep_what_it_computed() {
     }
     // A sweep stops too: the runs that finished are written.
     let out = dir.join("sweep.csv");
-    let mut child = spawn(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=0.1:3:400", "--stop-time", "200", "--metric", "max(mass.s)", "--threads", "1", "--out", s(&out), "--plot", s(&dir.join("sweep.svg")), "--progress"]);
+    let mut child = spawn(&[
+        "sweep",
+        "examples/spring_mass_damper.vib",
+        "--param",
+        "source.f=0.1:3:400",
+        "--stop-time",
+        "200",
+        "--metric",
+        "max(mass.s)",
+        "--threads",
+        "1",
+        "--out",
+        s(&out),
+        "--plot",
+        s(&dir.join("sweep.svg")),
+        "--progress",
+    ]);
     let lines = stderr_lines(&mut child);
     if wait_for_line(&lines, "progress:", Duration::from_secs(120)).is_none() {
         let _ = child.kill();

@@ -58,7 +58,14 @@ pub fn check_balance(model: &FlatModel, model_span: Span, diags: &mut Vec<Diagno
         let (code, message) = if n_eq < n_unk {
             ("E0401", format!("model `{}` is under-determined: {counts}", model.name))
         } else {
-            ("E0403", format!("model `{}` is structurally singular: {counts}, but {free} unknown{} cannot be determined", model.name, plural(free)))
+            (
+                "E0403",
+                format!(
+                    "model `{}` is structurally singular: {counts}, but {free} unknown{} cannot be determined",
+                    model.name,
+                    plural(free)
+                ),
+            )
         };
         let mut d = Diagnostic::error(code, message).at(model_span, "in this model");
         // Point at undriven inputs first: they are the usual cause.
@@ -111,7 +118,15 @@ pub fn check_balance(model: &FlatModel, model_span: Span, diags: &mut Vec<Diagno
         let (code, message) = if n_eq > n_unk {
             ("E0402", format!("model `{}` is over-determined: {counts}", model.name))
         } else {
-            ("E0403", format!("model `{}` is structurally singular: {extra} equation{} {} redundant", model.name, plural(extra), if extra == 1 { "is" } else { "are" }))
+            (
+                "E0403",
+                format!(
+                    "model `{}` is structurally singular: {extra} equation{} {} redundant",
+                    model.name,
+                    plural(extra),
+                    if extra == 1 { "is" } else { "are" }
+                ),
+            )
         };
         let mut d = Diagnostic::error(code, message).at(model_span, "in this model");
         for &e in eqs.iter().take(LABEL_LIMIT) {

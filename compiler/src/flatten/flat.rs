@@ -369,7 +369,13 @@ impl FlatModel {
     pub fn check(&self) -> Result<(), String> {
         let n = self.variables.len();
         let mut bad = None;
-        let mut look = |e: &FExpr| e.for_each_var(&mut |v| if v.0 as usize >= n { bad = Some(v.0) });
+        let mut look = |e: &FExpr| {
+            e.for_each_var(&mut |v| {
+                if v.0 as usize >= n {
+                    bad = Some(v.0)
+                }
+            })
+        };
         for v in &self.variables {
             v.binding.iter().chain(&v.start).for_each(&mut look);
         }
@@ -446,7 +452,9 @@ impl FlatModel {
             OriginKind::Equation { component, class } => format!("{component}: {class}"),
             OriginKind::Binding { variable } => format!("binding of {}", self.var(*variable).name),
             OriginKind::Connection { members } => format!("connection {{{}}}", members.join(", ")),
-            OriginKind::UnconnectedFlow { variable } => format!("{} is not connected", connector_of(&self.var(*variable).name)),
+            OriginKind::UnconnectedFlow { variable } => {
+                format!("{} is not connected", connector_of(&self.var(*variable).name))
+            }
         }
     }
 
@@ -468,12 +476,24 @@ impl FlatModel {
             out.push_str("equation\n");
         }
         for a in &self.asserts {
-            writeln!(out, "  assert({}, {});  // {}", self.expr_text(&a.condition), quote(&a.message), self.origin_text(&a.origin)).ok();
+            writeln!(
+                out,
+                "  assert({}, {});  // {}",
+                self.expr_text(&a.condition),
+                quote(&a.message),
+                self.origin_text(&a.origin)
+            )
+            .ok();
         }
         if self.experiment != Experiment::default() {
             let e = &self.experiment;
             let mut parts = Vec::new();
-            for (k, v) in [("StartTime", e.start_time), ("StopTime", e.stop_time), ("Tolerance", e.tolerance), ("Interval", e.interval)] {
+            for (k, v) in [
+                ("StartTime", e.start_time),
+                ("StopTime", e.stop_time),
+                ("Tolerance", e.tolerance),
+                ("Interval", e.interval),
+            ] {
                 if let Some(v) = v {
                     parts.push(format!("{k} = {}", fmt_num(v)));
                 }
@@ -622,10 +642,14 @@ impl FlatModel {
             .collect();
         let eq_json = |eq: &FlatEquation| {
             let origin = match &eq.origin.kind {
-                OriginKind::Equation { component, class } => json!({"kind": "equation", "component": &**component, "class": &**class}),
+                OriginKind::Equation { component, class } => {
+                    json!({"kind": "equation", "component": &**component, "class": &**class})
+                }
                 OriginKind::Binding { variable } => json!({"kind": "binding", "variable": self.var(*variable).name}),
                 OriginKind::Connection { members } => json!({"kind": "connection", "members": &**members}),
-                OriginKind::UnconnectedFlow { variable } => json!({"kind": "unconnected_flow", "variable": self.var(*variable).name}),
+                OriginKind::UnconnectedFlow { variable } => {
+                    json!({"kind": "unconnected_flow", "variable": self.var(*variable).name})
+                }
             };
             let mut origin = origin;
             origin.as_object_mut().expect("object").insert("location".into(), location(eq.origin.span));

@@ -67,7 +67,11 @@ pub fn flatten<'a>(
         classes,
         eval,
         var_of: vec![None; tree.nodes.len()],
-        model: FlatModel { name: classes.full_name(tree.root_class).to_string(), doc: root_def.doc.clone(), ..FlatModel::default() },
+        model: FlatModel {
+            name: classes.full_name(tree.root_class).to_string(),
+            doc: root_def.doc.clone(),
+            ..FlatModel::default()
+        },
         connects: Vec::new(),
         in_connector: Vec::new(),
         strings: HashMap::new(),
@@ -139,8 +143,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let user_span = user_span.or(if node.parent == Some(tree.root) { Some(node.span) } else { None });
         match &node.kind {
             InstKind::Scalar { ty, .. } => {
-                let is_param = matches!(node.prefixes.variability, ast::Variability::Parameter | ast::Variability::Constant);
-                let external_input = node.prefixes.causality == ast::Causality::Input && !is_param && self.is_top_level(id);
+                let is_param =
+                    matches!(node.prefixes.variability, ast::Variability::Parameter | ast::Variability::Constant);
+                let external_input =
+                    node.prefixes.causality == ast::Causality::Input && !is_param && self.is_top_level(id);
                 let v = FlatVar {
                     name: node.path.clone(),
                     ty: match ty {
@@ -234,7 +240,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             let Some(vid) = self.var_of[i] else { continue };
             let InstKind::Scalar { attrs, binding, .. } = &node.kind else { continue };
             let id = InstId(i as u32);
-            let is_param = matches!(self.model.variables[vid.0 as usize].variability, Variability::Parameter | Variability::Constant);
+            let is_param = matches!(
+                self.model.variables[vid.0 as usize].variability,
+                Variability::Parameter | Variability::Constant
+            );
             let is_string = self.model.variables[vid.0 as usize].ty == ScalarType::String;
             if is_param {
                 // A final parameter cannot change, at run time either.
@@ -281,9 +290,12 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     Ok(v) => v,
                     Err(EvalError::NotParameter { name, span }) => {
                         self.diags.push(
-                            Diagnostic::error("E0305", format!("attribute `{attr}` of `{}` must be a parameter expression", node.path))
-                                .at(b.expr.span, "depends on a variable")
-                                .also(span, format!("`{name}` varies in time")),
+                            Diagnostic::error(
+                                "E0305",
+                                format!("attribute `{attr}` of `{}` must be a parameter expression", node.path),
+                            )
+                            .at(b.expr.span, "depends on a variable")
+                            .also(span, format!("`{name}` varies in time")),
                         );
                         continue;
                     }
@@ -348,8 +360,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         _ => "a number",
                     };
                     self.diags.push(
-                        Diagnostic::error("E0306", format!("attribute `{attr}` of `{}` must be {want}, found {}", node.path, v.type_name()))
-                            .at(b.expr.span, "wrong type"),
+                        Diagnostic::error(
+                            "E0306",
+                            format!("attribute `{attr}` of `{}` must be {want}, found {}", node.path, v.type_name()),
+                        )
+                        .at(b.expr.span, "wrong type"),
                     );
                 }
             }
@@ -366,9 +381,17 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         if below || above {
             let (bound, lim) = if below { ("min", v.min) } else { ("max", v.max) };
             self.diags.push(
-                Diagnostic::error("E0308", format!("parameter `{}` = {} violates {bound} = {}", v.name, fmt_num(x), fmt_num(lim.unwrap_or(0.0))))
-                    .at(v.user_span, "value out of range")
-                    .also(v.span, "bounds declared here"),
+                Diagnostic::error(
+                    "E0308",
+                    format!(
+                        "parameter `{}` = {} violates {bound} = {}",
+                        v.name,
+                        fmt_num(x),
+                        fmt_num(lim.unwrap_or(0.0))
+                    ),
+                )
+                .at(v.user_span, "value out of range")
+                .also(v.span, "bounds declared here"),
             );
         }
     }
@@ -380,10 +403,13 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             l = match l {
                 Lowered::Array(mut items) => {
                     if i == 0 || i > items.len() {
-                        return Err(Diagnostic::error("E0303", format!("the array has {} elements but element {i} is needed", items.len()))
-                            .at(b.expr.span, "too few elements")
-                            .hint("give one value per array element, or mark the modifier `each`")
-                            .into());
+                        return Err(Diagnostic::error(
+                            "E0303",
+                            format!("the array has {} elements but element {i} is needed", items.len()),
+                        )
+                        .at(b.expr.span, "too few elements")
+                        .hint("give one value per array element, or mark the modifier `each`")
+                        .into());
                     }
                     items.swap_remove(i - 1)
                 }
@@ -392,9 +418,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
         match l {
             Lowered::Scalar(e) => Ok(e),
-            Lowered::Array(items) => Err(Diagnostic::error("E0306", format!("an array of {} elements is given for a scalar", items.len()))
-                .at(b.expr.span, "array value")
-                .into()),
+            Lowered::Array(items) => {
+                Err(Diagnostic::error("E0306", format!("an array of {} elements is given for a scalar", items.len()))
+                    .at(b.expr.span, "array value")
+                    .into())
+            }
         }
     }
 
@@ -455,7 +483,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
             InstKind::Scalar { binding: Some(b), .. } => {
                 let Some(vid) = self.var_of[id.0 as usize] else { return };
-                if !self.model.variables[vid.0 as usize].is_unknown() && !self.model.variables[vid.0 as usize].external_input {
+                if !self.model.variables[vid.0 as usize].is_unknown()
+                    && !self.model.variables[vid.0 as usize].external_input
+                {
                     return;
                 }
                 if self.model.variables[vid.0 as usize].external_input {
@@ -514,7 +544,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 }
                 self.record_connect(a, b, scope, env, eq.span);
             }
-            EquationKind::For { indices, body } => self.for_equation(indices, body, scope, lexical, origin, env, initial),
+            EquationKind::For { indices, body } => {
+                self.for_equation(indices, body, scope, lexical, origin, env, initial)
+            }
             EquationKind::If { branches, otherwise } => {
                 for (cond, eqs) in branches {
                     match self.eval.eval(self.classes, &self.tree.nodes, cond, scope, env) {
@@ -527,17 +559,23 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         Ok(Value::Bool(false)) => {}
                         Ok(v) => {
                             self.diags.push(
-                                Diagnostic::error("E0306", format!("condition must be Boolean, found {}", v.type_name()))
-                                    .at(cond.span, "not a Boolean"),
+                                Diagnostic::error(
+                                    "E0306",
+                                    format!("condition must be Boolean, found {}", v.type_name()),
+                                )
+                                .at(cond.span, "not a Boolean"),
                             );
                             return;
                         }
                         Err(EvalError::NotParameter { name, span }) => {
                             self.diags.push(
-                                Diagnostic::error("E0307", "the condition of an `if`-equation must be a parameter expression")
-                                    .at(cond.span, "depends on a variable")
-                                    .also(span, format!("`{name}` varies in time"))
-                                    .hint("use an `if`-expression instead: `x = if cond then a else b;`"),
+                                Diagnostic::error(
+                                    "E0307",
+                                    "the condition of an `if`-equation must be a parameter expression",
+                                )
+                                .at(cond.span, "depends on a variable")
+                                .also(span, format!("`{name}` varies in time"))
+                                .hint("use an `if`-expression instead: `x = if cond then a else b;`"),
                             );
                             return;
                         }
@@ -583,8 +621,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             Ok(Value::Array(items)) => items,
             Ok(v) => {
                 self.diags.push(
-                    Diagnostic::error("E0306", format!("a `for` range must be an array or `a:b`, found {}", v.type_name()))
-                        .at(range.span, "not a range"),
+                    Diagnostic::error(
+                        "E0306",
+                        format!("a `for` range must be an array or `a:b`, found {}", v.type_name()),
+                    )
+                    .at(range.span, "not a range"),
                 );
                 return;
             }
@@ -626,7 +667,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
     }
 
-    fn call_equation(&mut self, call: &'a Expr, scope: InstId, origin: &OriginKind, env: &mut Vec<(&'a str, i64)>, span: Span) {
+    fn call_equation(
+        &mut self,
+        call: &'a Expr,
+        scope: InstId,
+        origin: &OriginKind,
+        env: &mut Vec<(&'a str, i64)>,
+        span: Span,
+    ) {
         // A lone expression was reported by the parser.
         let ExprKind::Call { func, args, .. } = &call.kind else { return };
         if crate::builtins::not_yet(&func.dotted()) {
@@ -652,8 +700,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             Ok(Value::Str(s)) => s,
             Ok(v) => {
                 self.diags.push(
-                    Diagnostic::error("E0306", format!("the message of `assert` must be a String, found {}", v.type_name()))
-                        .at(args[1].span, "not a String"),
+                    Diagnostic::error(
+                        "E0306",
+                        format!("the message of `assert` must be a String, found {}", v.type_name()),
+                    )
+                    .at(args[1].span, "not a String"),
                 );
                 return;
             }
@@ -691,8 +742,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 self.diags.push(d);
             }
             Ok(v) => self.diags.push(
-                Diagnostic::error("E0306", format!("the condition of `assert` must be Boolean, found {}", v.type_name()))
-                    .at(args[0].span, "not a Boolean"),
+                Diagnostic::error(
+                    "E0306",
+                    format!("the condition of `assert` must be Boolean, found {}", v.type_name()),
+                )
+                .at(args[0].span, "not a Boolean"),
             ),
             Err(EvalError::NotParameter { .. }) => match self.lower(&args[0], scope, env) {
                 Ok(Lowered::Scalar(condition)) => {
@@ -730,8 +784,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     Lowered::Array(v) => format!("an array of {}", v.len()),
                 };
                 self.diags.push(
-                    Diagnostic::error("E0306", format!("the two sides of this equation differ in size: {} and {}", shape(&a), shape(&b)))
-                        .at(span, "size mismatch"),
+                    Diagnostic::error(
+                        "E0306",
+                        format!("the two sides of this equation differ in size: {} and {}", shape(&a), shape(&b)),
+                    )
+                    .at(span, "size mismatch"),
                 );
             }
         }
@@ -745,7 +802,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             ExprKind::Number { value, .. } => Scalar(FExpr::Const(*value)),
             ExprKind::Bool(b) => Scalar(FExpr::Bool(*b)),
             ExprKind::String(_) => {
-                return Err(Diagnostic::error("E0306", "strings cannot appear in equations").at(e.span, "String value").into())
+                return Err(Diagnostic::error("E0306", "strings cannot appear in equations")
+                    .at(e.span, "String value")
+                    .into())
             }
             ExprKind::Ref(cref) => self.lower_ref(cref, scope, env)?,
             ExprKind::Unary { op, operand } => {
@@ -771,10 +830,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 let mut acc = self.lower(otherwise, scope, env)?;
                 for (c, v) in branches.iter().rev() {
                     let Scalar(cond) = self.lower(c, scope, env)? else {
-                        return Err(Diagnostic::error("E0306", "an `if` condition must be a scalar").at(c.span, "array").into());
+                        return Err(Diagnostic::error("E0306", "an `if` condition must be a scalar")
+                            .at(c.span, "array")
+                            .into());
                     };
                     let then = self.lower(v, scope, env)?;
-                    acc = zip2(then, acc, e.span, &mut |t, f| FExpr::If(Box::new(cond.clone()), Box::new(t), Box::new(f)))?;
+                    acc = zip2(then, acc, e.span, &mut |t, f| {
+                        FExpr::If(Box::new(cond.clone()), Box::new(t), Box::new(f))
+                    })?;
                 }
                 acc
             }
@@ -807,9 +870,12 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             Target::Time => Lowered::Scalar(FExpr::Time),
             Target::Unresolved => return Err(EvalError::Silent),
             Target::Enum(l) => {
-                return Err(Diagnostic::error("E0306", format!("`StateSelect.{l}` can only be used in a `stateSelect` modifier"))
-                    .at(cref.span, "enumeration literal")
-                    .into())
+                return Err(Diagnostic::error(
+                    "E0306",
+                    format!("`StateSelect.{l}` can only be used in a `stateSelect` modifier"),
+                )
+                .at(cref.span, "enumeration literal")
+                .into())
             }
             Target::Node(id) => self.node_expr(id, cref.span)?,
         })
@@ -833,12 +899,19 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 let what = if node.connector { "connector" } else { "component" };
                 let mut d = Diagnostic::error(
                     "E0306",
-                    format!("`{}` is a {what} of class `{}`, not a variable", node.path, self.classes.full_name(*class)),
+                    format!(
+                        "`{}` is a {what} of class `{}`, not a variable",
+                        node.path,
+                        self.classes.full_name(*class)
+                    ),
                 )
                 .at(span, format!("{what} used as a value"));
                 let names: Vec<&str> = node.children.iter().map(|c| self.tree.node(*c).name.as_str()).collect();
                 if !names.is_empty() {
-                    d = d.hint(format!("use one of its variables: {}", names.iter().map(|n| format!("`{}.{n}`", node.path)).collect::<Vec<_>>().join(", ")));
+                    d = d.hint(format!(
+                        "use one of its variables: {}",
+                        names.iter().map(|n| format!("`{}.{n}`", node.path)).collect::<Vec<_>>().join(", ")
+                    ));
                 }
                 Err(d.into())
             }
@@ -858,11 +931,15 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     ) -> R<Lowered> {
         let name = func.dotted();
         if let Some((id, _)) = named.first() {
-            return Err(Diagnostic::error("E0306", format!("`{name}` takes no named arguments")).at(id.span, "named argument").into());
+            return Err(Diagnostic::error("E0306", format!("`{name}` takes no named arguments"))
+                .at(id.span, "named argument")
+                .into());
         }
         if name == "der" {
             if args.len() != 1 {
-                return Err(Diagnostic::error("E0306", "`der` takes one argument").at(e.span, "wrong number of arguments").into());
+                return Err(Diagnostic::error("E0306", "`der` takes one argument")
+                    .at(e.span, "wrong number of arguments")
+                    .into());
             }
             let x = self.lower(&args[0], scope, env)?;
             return Ok(map1(x, &mut |x| FExpr::Der(Box::new(x))));
@@ -885,15 +962,20 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 // The size of an array of variables is known at compile time.
                 let x = self.lower(&args[0], scope, env)?;
                 let Lowered::Array(items) = x else {
-                    return Err(Diagnostic::error("E0306", "`size` expects an array").at(args[0].span, "a scalar").into());
+                    return Err(Diagnostic::error("E0306", "`size` expects an array")
+                        .at(args[0].span, "a scalar")
+                        .into());
                 };
                 let n = FExpr::Const(items.len() as f64);
                 match args.get(1).map(|d| self.eval.eval(self.classes, &self.tree.nodes, d, scope, env)) {
                     None => Ok(Lowered::Array(vec![Lowered::Scalar(n)])),
                     Some(Ok(Value::Int(1))) => Ok(Lowered::Scalar(n)),
-                    Some(Ok(_)) => Err(Diagnostic::error("E0306", "arrays have one dimension; `size(a, 1)` is the only valid form")
-                        .at(args[1].span, "dimension out of range")
-                        .into()),
+                    Some(Ok(_)) => Err(Diagnostic::error(
+                        "E0306",
+                        "arrays have one dimension; `size(a, 1)` is the only valid form",
+                    )
+                    .at(args[1].span, "dimension out of range")
+                    .into()),
                     Some(Err(e)) => Err(e),
                 }
             }
@@ -903,7 +985,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 let mut acc: Option<FExpr> = None;
                 for it in items {
                     let Lowered::Scalar(s) = it else {
-                        return Err(Diagnostic::error("E0310", "`sum` of nested arrays is not supported").at(e.span, "here").into());
+                        return Err(Diagnostic::error("E0310", "`sum` of nested arrays is not supported")
+                            .at(e.span, "here")
+                            .into());
                     };
                     acc = Some(match acc {
                         None => s,
@@ -922,7 +1006,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
 
     // ---------------------------------------------------------- connections
 
-    fn record_connect(&mut self, a: &ComponentRef, b: &ComponentRef, scope: InstId, env: &[(&'a str, i64)], span: Span) {
+    fn record_connect(
+        &mut self,
+        a: &ComponentRef,
+        b: &ComponentRef,
+        scope: InstId,
+        env: &[(&'a str, i64)],
+        span: Span,
+    ) {
         let ra = self.eval.resolve(self.classes, &self.tree.nodes, a, scope, env);
         let rb = self.eval.resolve(self.classes, &self.tree.nodes, b, scope, env);
         let (na, nb) = match (ra, rb) {
@@ -954,14 +1045,21 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
             if !node.connector {
                 let what = match &node.kind {
-                    InstKind::Model { class, .. } => format!("a component of class `{}`", self.classes.full_name(*class)),
+                    InstKind::Model { class, .. } => {
+                        format!("a component of class `{}`", self.classes.full_name(*class))
+                    }
                     InstKind::Scalar { ty, .. } => format!("a {} variable", ty.name()),
                     InstKind::Array { .. } => "an array of non-connectors".to_string(),
                     InstKind::Error => String::new(),
                 };
                 let mut d = Diagnostic::error(
                     "E0302",
-                    format!("cannot connect `{}` to `{}`: `{}` is not a connector but {what}", cref_text(a), cref_text(b), node.path),
+                    format!(
+                        "cannot connect `{}` to `{}`: `{}` is not a connector but {what}",
+                        cref_text(a),
+                        cref_text(b),
+                        node.path
+                    ),
                 )
                 .at(c.span, "only connectors can be connected")
                 .also(other.span, "the other side");
@@ -1001,20 +1099,28 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             };
             let ta = self.type_desc(na);
             let tb = self.type_desc(nb);
-            let mut d = Diagnostic::error("E0301", format!("cannot connect `{}` ({ta}) to `{}` ({tb})", x.path, y.path))
-                .at(span, "incompatible connectors")
-                .note(format!("`{}` has: {}", x.path, describe(&shape_a)))
-                .note(format!("`{}` has: {}", y.path, describe(&shape_b)));
+            let mut d =
+                Diagnostic::error("E0301", format!("cannot connect `{}` ({ta}) to `{}` ({tb})", x.path, y.path))
+                    .at(span, "incompatible connectors")
+                    .note(format!("`{}` has: {}", x.path, describe(&shape_a)))
+                    .note(format!("`{}` has: {}", y.path, describe(&shape_b)));
             if let (InstKind::Array { len: la }, InstKind::Array { len: lb }) = (&x.kind, &y.kind) {
                 if la != lb {
-                    d = Diagnostic::error("E0301", format!("cannot connect arrays of different sizes: `{}` has {la}, `{}` has {lb}", x.path, y.path))
-                        .at(span, "size mismatch");
+                    d = Diagnostic::error(
+                        "E0301",
+                        format!(
+                            "cannot connect arrays of different sizes: `{}` has {la}, `{}` has {lb}",
+                            x.path, y.path
+                        ),
+                    )
+                    .at(span, "size mismatch");
                 }
             }
             if ta == tb {
                 d = d.hint("the connectors have the same type but different array sizes or contents");
             } else {
-                d = d.hint("connect connectors of the same type, e.g. a translational flange to a translational flange");
+                d = d
+                    .hint("connect connectors of the same type, e.g. a translational flange to a translational flange");
             }
             self.diags.push(d);
             return;
@@ -1143,7 +1249,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             let origin = Origin { kind: OriginKind::Connection { members: names }, span: connects[k as usize].span };
             let first = VarId(group[0].1);
             for &(_, m) in &group[1..] {
-                out.push((k, FlatEquation { lhs: FExpr::Var(first), rhs: FExpr::Var(VarId(m)), origin: origin.clone() }));
+                out.push((
+                    k,
+                    FlatEquation { lhs: FExpr::Var(first), rhs: FExpr::Var(VarId(m)), origin: origin.clone() },
+                ));
             }
         }
 
@@ -1271,9 +1380,9 @@ fn map1(x: Lowered, f: &mut dyn FnMut(FExpr) -> FExpr) -> Lowered {
 fn zip2(a: Lowered, b: Lowered, span: Span, f: &mut dyn FnMut(FExpr, FExpr) -> FExpr) -> R<Lowered> {
     match (a, b) {
         (Lowered::Scalar(x), Lowered::Scalar(y)) => Ok(Lowered::Scalar(f(x, y))),
-        (Lowered::Array(xs), Lowered::Array(ys)) if xs.len() == ys.len() => Ok(Lowered::Array(
-            xs.into_iter().zip(ys).map(|(x, y)| zip2(x, y, span, f)).collect::<R<Vec<_>>>()?,
-        )),
+        (Lowered::Array(xs), Lowered::Array(ys)) if xs.len() == ys.len() => {
+            Ok(Lowered::Array(xs.into_iter().zip(ys).map(|(x, y)| zip2(x, y, span, f)).collect::<R<Vec<_>>>()?))
+        }
         _ => Err(Diagnostic::error("E0306", "array sizes differ").at(span, "size mismatch").into()),
     }
 }
@@ -1284,8 +1393,12 @@ fn elementwise(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
     match (a, b) {
         (Scalar(x), Scalar(y)) => Ok(Scalar(FExpr::binary(op, x, y))),
         (a @ Array(_), b @ Array(_)) => zip2(a, b, span, &mut |x, y| FExpr::binary(op, x, y)),
-        (Array(xs), y @ Scalar(_)) => Ok(Array(xs.into_iter().map(|x| elementwise(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?)),
-        (x @ Scalar(_), Array(ys)) => Ok(Array(ys.into_iter().map(|y| elementwise(op, x.clone(), y, span)).collect::<R<Vec<_>>>()?)),
+        (Array(xs), y @ Scalar(_)) => {
+            Ok(Array(xs.into_iter().map(|x| elementwise(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?))
+        }
+        (x @ Scalar(_), Array(ys)) => {
+            Ok(Array(ys.into_iter().map(|y| elementwise(op, x.clone(), y, span)).collect::<R<Vec<_>>>()?))
+        }
     }
 }
 
@@ -1293,7 +1406,9 @@ fn binary(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
     use Lowered::*;
     match (a, b) {
         (Scalar(x), Scalar(y)) => Ok(Scalar(FExpr::binary(op, x, y))),
-        (a @ Array(_), b @ Array(_)) if matches!(op, BinOp::Add | BinOp::Sub) => zip2(a, b, span, &mut |x, y| FExpr::binary(op, x, y)),
+        (a @ Array(_), b @ Array(_)) if matches!(op, BinOp::Add | BinOp::Sub) => {
+            zip2(a, b, span, &mut |x, y| FExpr::binary(op, x, y))
+        }
         (Array(xs), Scalar(y)) if matches!(op, BinOp::Mul | BinOp::Div) => {
             Ok(Array(xs.into_iter().map(|x| binary(op, x, Scalar(y.clone()), span)).collect::<R<Vec<_>>>()?))
         }
@@ -1305,7 +1420,9 @@ fn binary(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
             let mut acc: Option<FExpr> = None;
             for (x, y) in xs.into_iter().zip(ys) {
                 let Scalar(p) = binary(BinOp::Mul, x, y, span)? else {
-                    return Err(Diagnostic::error("E0310", "products of nested arrays are not supported").at(span, "here").into());
+                    return Err(Diagnostic::error("E0310", "products of nested arrays are not supported")
+                        .at(span, "here")
+                        .into());
                 };
                 acc = Some(match acc {
                     None => p,
@@ -1319,9 +1436,12 @@ fn binary(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
                 Scalar(_) => "a scalar".to_string(),
                 Array(v) => format!("an array of {}", v.len()),
             };
-            Err(Diagnostic::error("E0306", format!("operator `{}` cannot combine {} and {}", op.symbol(), shape(&a), shape(&b)))
-                .at(span, "size mismatch")
-                .into())
+            Err(Diagnostic::error(
+                "E0306",
+                format!("operator `{}` cannot combine {} and {}", op.symbol(), shape(&a), shape(&b)),
+            )
+            .at(span, "size mismatch")
+            .into())
         }
     }
 }
@@ -1379,7 +1499,10 @@ fn experiment(tree: &InstanceTree<'_>, classes: &Classes<'_>, diags: &mut Vec<Di
     }
     if let (Some(a), Some(b)) = (exp.start_time, exp.stop_time) {
         if b < a {
-            diags.push(Diagnostic::error("E0308", format!("StopTime = {} is before StartTime = {}", fmt_num(b), fmt_num(a))).at(classes.def(tree.root_class).name.span, "in this model's experiment annotation"));
+            diags.push(
+                Diagnostic::error("E0308", format!("StopTime = {} is before StartTime = {}", fmt_num(b), fmt_num(a)))
+                    .at(classes.def(tree.root_class).name.span, "in this model's experiment annotation"),
+            );
         }
     }
     exp

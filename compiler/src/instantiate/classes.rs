@@ -137,11 +137,7 @@ impl<'a> Classes<'a> {
     }
 
     fn root(&self, name: &str) -> Option<ClassId> {
-        self.user_roots
-            .iter()
-            .chain(self.stdlib_roots.iter())
-            .find(|(n, _)| *n == name)
-            .map(|(_, c)| *c)
+        self.user_roots.iter().chain(self.stdlib_roots.iter()).find(|(n, _)| *n == name).map(|(_, c)| *c)
     }
 
     /// Looks up a dotted class name as seen from inside class `scope`
@@ -266,8 +262,14 @@ impl<'a> Classes<'a> {
                 _ => Vec::new(),
             }
         };
-        let mut d = Diagnostic::error("E0201", format!("unknown class `{}`", name.dotted()))
-            .at(part.span, if failed_at == 0 { "not found".to_string() } else { format!("no class `{}` in `{}`", part.name, prefix.join(".")) });
+        let mut d = Diagnostic::error("E0201", format!("unknown class `{}`", name.dotted())).at(
+            part.span,
+            if failed_at == 0 {
+                "not found".to_string()
+            } else {
+                format!("no class `{}` in `{}`", part.name, prefix.join("."))
+            },
+        );
         // A class of a library package used without its package name.
         let library_hits: Vec<String> = if failed_at == 0 {
             self.stdlib_roots

@@ -137,10 +137,13 @@ impl Evaluator {
                         }
                     },
                     InstKind::Array { .. } => {
-                        return Err(Diagnostic::error("E0306", format!("`{}` is an array; select an element first", here.path))
-                            .at(part.ident.span, "element of an array")
-                            .hint(format!("write `{}[i].{}`", here.name, part.ident.name))
-                            .into())
+                        return Err(Diagnostic::error(
+                            "E0306",
+                            format!("`{}` is an array; select an element first", here.path),
+                        )
+                        .at(part.ident.span, "element of an array")
+                        .hint(format!("write `{}[i].{}`", here.name, part.ident.name))
+                        .into())
                     }
                     InstKind::Scalar { ty, .. } => {
                         return Err(Diagnostic::error(
@@ -189,9 +192,12 @@ impl Evaluator {
             Ok(Value::Int(i)) => i,
             Ok(Value::Real(x)) if x.fract() == 0.0 => x as i64,
             Ok(v) => {
-                return Err(Diagnostic::error("E0306", format!("array index must be an Integer, found {}", v.type_name()))
-                    .at(e.span, "not an Integer")
-                    .into())
+                return Err(Diagnostic::error(
+                    "E0306",
+                    format!("array index must be an Integer, found {}", v.type_name()),
+                )
+                .at(e.span, "not an Integer")
+                .into())
             }
             Err(EvalError::NotParameter { name, span }) => {
                 return Err(Diagnostic::error("E0305", "array index must be a parameter expression or loop variable")
@@ -202,10 +208,13 @@ impl Evaluator {
             Err(other) => return Err(other),
         };
         if i < 1 || i as usize > len {
-            return Err(Diagnostic::error("E0303", format!("index {i} is out of range for `{}` of size {len}", here.path))
-                .at(e.span, format!("valid indices are 1 to {len}"))
-                .also(here.span, format!("`{}` declared here", here.name))
-                .into());
+            return Err(Diagnostic::error(
+                "E0303",
+                format!("index {i} is out of range for `{}` of size {len}", here.path),
+            )
+            .at(e.span, format!("valid indices are 1 to {len}"))
+            .also(here.span, format!("`{}` declared here", here.name))
+            .into());
         }
         Ok(here.children[i as usize - 1])
     }
@@ -215,7 +224,9 @@ impl Evaluator {
         let plain = cref.parts.iter().all(|p| p.subscripts.is_empty());
         match (names.as_slice(), plain) {
             (["time"], true) => return Ok(Target::Time),
-            (["pi"], true) | (["Modelica", "Constants", "pi"], true) => return Ok(Target::Constant(std::f64::consts::PI)),
+            (["pi"], true) | (["Modelica", "Constants", "pi"], true) => {
+                return Ok(Target::Constant(std::f64::consts::PI))
+            }
             (["StateSelect", lit], true) => {
                 if STATE_SELECT.contains(lit) {
                     return Ok(Target::Enum(lit.to_string()));
@@ -256,7 +267,13 @@ impl Evaluator {
         r
     }
 
-    fn param_value_uncached(&mut self, classes: &Classes<'_>, nodes: &[Instance<'_>], id: InstId, at: Span) -> R<Value> {
+    fn param_value_uncached(
+        &mut self,
+        classes: &Classes<'_>,
+        nodes: &[Instance<'_>],
+        id: InstId,
+        at: Span,
+    ) -> R<Value> {
         let inst = &nodes[id.0 as usize];
         let InstKind::Scalar { ty, attrs, binding } = &inst.kind else {
             return Err(EvalError::Silent);
@@ -279,7 +296,8 @@ impl Evaluator {
             let user = super::user_span(nodes, id);
             let mut d = Diagnostic::error("E0305", format!("parameter `{}` has no value", inst.path));
             d = if user != inst.span {
-                d.at(user, format!("`{}` is not given a value here", inst.path)).also(inst.span, "declared without a value")
+                d.at(user, format!("`{}` is not given a value here", inst.path))
+                    .also(inst.span, "declared without a value")
             } else {
                 d.at(inst.span, "declared without a value")
             };
@@ -287,9 +305,16 @@ impl Evaluator {
                 d = d.also(at, "value needed here");
             }
             let (comp, param) = inst.path.rsplit_once('.').unwrap_or(("", &inst.path));
-            let example = if comp.is_empty() { format!("`parameter Real {param} = ...;`") } else { format!("`{comp}({param} = ...)`") };
+            let example = if comp.is_empty() {
+                format!("`parameter Real {param} = ...;`")
+            } else {
+                format!("`{comp}({param} = ...)`")
+            };
             return Err(d
-                .hint(format!("give it a value with a modifier such as {example}, or on the command line with `--set {}=...`", inst.path))
+                .hint(format!(
+                    "give it a value with a modifier such as {example}, or on the command line with `--set {}=...`",
+                    inst.path
+                ))
                 .into());
         };
         self.active.push(id);
@@ -298,15 +323,20 @@ impl Evaluator {
         let v = r?;
         let v = match (ty, v) {
             (Builtin::Real, Value::Int(n)) => Value::Real(n as f64),
-            (Builtin::Integer, Value::Real(x)) if x.fract() == 0.0 && x.abs() <= 9.007_199_254_740_992e15 => Value::Int(x as i64),
+            (Builtin::Integer, Value::Real(x)) if x.fract() == 0.0 && x.abs() <= 9.007_199_254_740_992e15 => {
+                Value::Int(x as i64)
+            }
             (Builtin::Integer, v @ (Value::Real(_) | Value::Bool(_) | Value::Str(_) | Value::Enum(_)))
             | (Builtin::Boolean, v @ (Value::Real(_) | Value::Int(_) | Value::Str(_) | Value::Enum(_)))
             | (Builtin::Real, v @ (Value::Bool(_) | Value::Str(_) | Value::Enum(_)))
             | (Builtin::String, v @ (Value::Real(_) | Value::Int(_) | Value::Bool(_) | Value::Enum(_))) => {
-                return Err(Diagnostic::error("E0306", format!("`{}` is {} but its value is {}", inst.path, article(ty.name()), article(v.type_name())))
-                    .at(b.expr.span, format!("{} value", v.type_name()))
-                    .also(inst.span, format!("declared {}", ty.name()))
-                    .into())
+                return Err(Diagnostic::error(
+                    "E0306",
+                    format!("`{}` is {} but its value is {}", inst.path, article(ty.name()), article(v.type_name())),
+                )
+                .at(b.expr.span, format!("{} value", v.type_name()))
+                .also(inst.span, format!("declared {}", ty.name()))
+                .into())
             }
             (_, v) => v,
         };
@@ -315,7 +345,14 @@ impl Evaluator {
     }
 
     /// Evaluates an expression at compile time.
-    pub fn eval(&mut self, classes: &Classes<'_>, nodes: &[Instance<'_>], e: &Expr, scope: InstId, env: &Env<'_>) -> R<Value> {
+    pub fn eval(
+        &mut self,
+        classes: &Classes<'_>,
+        nodes: &[Instance<'_>],
+        e: &Expr,
+        scope: InstId,
+        env: &Env<'_>,
+    ) -> R<Value> {
         match &e.kind {
             ExprKind::Number { value, integer } => {
                 if *integer && *value <= i64::MAX as f64 {
@@ -351,17 +388,24 @@ impl Evaluator {
                 match (a, s, b) {
                     (Value::Int(a), Value::Int(s), Value::Int(b)) => {
                         if s == 0 {
-                            return Err(Diagnostic::error("E0306", "range step is zero").at(e.span, "infinite range").into());
+                            return Err(Diagnostic::error("E0306", "range step is zero")
+                                .at(e.span, "infinite range")
+                                .into());
                         }
                         let count = if (s > 0 && b < a) || (s < 0 && b > a) { 0 } else { ((b - a) / s + 1) as usize };
                         if count > 100_000_000 {
-                            return Err(Diagnostic::error("E0306", format!("range has {count} elements")).at(e.span, "too large").into());
+                            return Err(Diagnostic::error("E0306", format!("range has {count} elements"))
+                                .at(e.span, "too large")
+                                .into());
                         }
                         Ok(Value::Array((0..count as i64).map(|k| Value::Int(a + k * s)).collect()))
                     }
-                    (a, _, b) => Err(Diagnostic::error("E0306", format!("range bounds must be Integers, found {} and {}", a.type_name(), b.type_name()))
-                        .at(e.span, "not an Integer range")
-                        .into()),
+                    (a, _, b) => Err(Diagnostic::error(
+                        "E0306",
+                        format!("range bounds must be Integers, found {} and {}", a.type_name(), b.type_name()),
+                    )
+                    .at(e.span, "not an Integer range")
+                    .into()),
                 }
             }
             ExprKind::Unary { op, operand } => {
@@ -379,9 +423,12 @@ impl Evaluator {
                         Value::Bool(true) => return self.eval(classes, nodes, v, scope, env),
                         Value::Bool(false) => {}
                         other => {
-                            return Err(Diagnostic::error("E0306", format!("condition must be Boolean, found {}", other.type_name()))
-                                .at(c.span, "not a Boolean")
-                                .into())
+                            return Err(Diagnostic::error(
+                                "E0306",
+                                format!("condition must be Boolean, found {}", other.type_name()),
+                            )
+                            .at(c.span, "not a Boolean")
+                            .into())
                         }
                     }
                 }
@@ -415,9 +462,11 @@ impl Evaluator {
                 }
                 Ok(Value::Array(out))
             }
-            InstKind::Model { .. } => Err(Diagnostic::error("E0306", format!("`{}` is a component, not a value", inst.path))
-                .at(span, "component used as a value")
-                .into()),
+            InstKind::Model { .. } => {
+                Err(Diagnostic::error("E0306", format!("`{}` is a component, not a value", inst.path))
+                    .at(span, "component used as a value")
+                    .into())
+            }
             InstKind::Error => Err(EvalError::Silent),
         }
     }
@@ -436,7 +485,9 @@ impl Evaluator {
     ) -> R<Value> {
         let fname = func.dotted();
         if let Some((id, _)) = named.first() {
-            return Err(Diagnostic::error("E0306", format!("`{fname}` takes no named arguments")).at(id.span, "named argument").into());
+            return Err(Diagnostic::error("E0306", format!("`{fname}` takes no named arguments"))
+                .at(id.span, "named argument")
+                .into());
         }
         if fname == "der" {
             return Err(EvalError::NotParameter { name: format!("{fname}(...)"), span: e.span });
@@ -449,9 +500,12 @@ impl Evaluator {
                         return match args.get(1).map(|d| self.eval(classes, nodes, d, scope, env)).transpose()? {
                             None => Ok(Value::Array(vec![Value::Int(len as i64)])),
                             Some(Value::Int(1)) => Ok(Value::Int(len as i64)),
-                            Some(_) => Err(Diagnostic::error("E0306", "arrays have one dimension; `size(a, 1)` is the only valid form")
-                                .at(e.span, "dimension out of range")
-                                .into()),
+                            Some(_) => Err(Diagnostic::error(
+                                "E0306",
+                                "arrays have one dimension; `size(a, 1)` is the only valid form",
+                            )
+                            .at(e.span, "dimension out of range")
+                            .into()),
                         };
                     }
                 }
@@ -486,10 +540,13 @@ pub fn select(v: Value, indices: &[usize], span: Span) -> R<Value> {
         v = match v {
             Value::Array(mut items) => {
                 if i == 0 || i > items.len() {
-                    return Err(Diagnostic::error("E0303", format!("the array has {} elements but element {i} is needed", items.len()))
-                        .at(span, "too few elements")
-                        .hint("give one value per array element, or mark the modifier `each`")
-                        .into());
+                    return Err(Diagnostic::error(
+                        "E0303",
+                        format!("the array has {} elements but element {i} is needed", items.len()),
+                    )
+                    .at(span, "too few elements")
+                    .hint("give one value per array element, or mark the modifier `each`")
+                    .into());
                 }
                 items.swap_remove(i - 1)
             }
@@ -510,9 +567,12 @@ fn unary(op: UnOp, v: Value, span: Span) -> R<Value> {
             Value::Array(items.into_iter().map(|x| unary(op, x, span)).collect::<R<Vec<_>>>()?)
         }
         (op, v) => {
-            return Err(Diagnostic::error("E0306", format!("operator `{}` cannot be applied to {}", un_sym(op), article(v.type_name())))
-                .at(span, "type mismatch")
-                .into())
+            return Err(Diagnostic::error(
+                "E0306",
+                format!("operator `{}` cannot be applied to {}", un_sym(op), article(v.type_name())),
+            )
+            .at(span, "type mismatch")
+            .into())
         }
     })
 }
@@ -562,9 +622,12 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
         return match (a, b) {
             (Array(xs), Array(ys)) => {
                 if xs.len() != ys.len() {
-                    return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", xs.len(), ys.len()))
-                        .at(span, "size mismatch")
-                        .into());
+                    return Err(Diagnostic::error(
+                        "E0306",
+                        format!("array sizes differ: {} and {}", xs.len(), ys.len()),
+                    )
+                    .at(span, "size mismatch")
+                    .into());
                 }
                 Ok(Array(xs.into_iter().zip(ys).map(|(x, y)| binary(op, x, y, span)).collect::<R<Vec<_>>>()?))
             }
@@ -574,9 +637,17 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
         };
     }
     let mismatch = |a: &Value, b: &Value| -> EvalError {
-        Diagnostic::error("E0306", format!("operator `{}` cannot combine {} and {}", bin_sym(op), article(a.type_name()), article(b.type_name())))
-            .at(span, "type mismatch")
-            .into()
+        Diagnostic::error(
+            "E0306",
+            format!(
+                "operator `{}` cannot combine {} and {}",
+                bin_sym(op),
+                article(a.type_name()),
+                article(b.type_name())
+            ),
+        )
+        .at(span, "type mismatch")
+        .into()
     };
     Ok(match (op, a, b) {
         (BinOp::And, Bool(x), Bool(y)) => Bool(x && y),
@@ -596,7 +667,11 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
             };
             match r {
                 Some(n) => Int(n),
-                None => return Err(Diagnostic::error("E0306", "Integer overflow").at(span, "result does not fit 64 bits").into()),
+                None => {
+                    return Err(Diagnostic::error("E0306", "Integer overflow")
+                        .at(span, "result does not fit 64 bits")
+                        .into())
+                }
             }
         }
         (op, Array(xs), Array(ys)) if matches!(op, BinOp::Add | BinOp::Sub) => {
@@ -635,14 +710,25 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
                 BinOp::Mul => Real(x * y),
                 BinOp::Div => {
                     if y == 0.0 {
-                        return Err(Diagnostic::error("E0306", "division by zero").at(span, "divisor evaluates to 0").into());
+                        return Err(Diagnostic::error("E0306", "division by zero")
+                            .at(span, "divisor evaluates to 0")
+                            .into());
                     }
                     Real(x / y)
                 }
                 BinOp::Pow => {
                     let r = x.powf(y);
                     if !r.is_finite() {
-                        return Err(Diagnostic::error("E0306", format!("({})^({}) is not a finite number", crate::flatten::flat::fmt_num(x), crate::flatten::flat::fmt_num(y))).at(span, "here").into());
+                        return Err(Diagnostic::error(
+                            "E0306",
+                            format!(
+                                "({})^({}) is not a finite number",
+                                crate::flatten::flat::fmt_num(x),
+                                crate::flatten::flat::fmt_num(y)
+                            ),
+                        )
+                        .at(span, "here")
+                        .into());
                     }
                     Real(r)
                 }
@@ -652,7 +738,9 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
                 BinOp::Ge => Bool(x >= y),
                 BinOp::Eq => Bool(x == y),
                 BinOp::Ne => Bool(x != y),
-                BinOp::And | BinOp::Or | BinOp::ElemMul | BinOp::ElemDiv | BinOp::ElemPow => return Err(mismatch(&a, &b)),
+                BinOp::And | BinOp::Or | BinOp::ElemMul | BinOp::ElemDiv | BinOp::ElemPow => {
+                    return Err(mismatch(&a, &b))
+                }
             }
         }
     })

@@ -128,8 +128,7 @@ pub fn instantiate<'a>(
     let m = top_mod(root_id, inst.diags);
     match &def.body {
         ClassBody::Long(_) => {
-            inst.nodes[0].kind =
-                InstKind::Model { class: root, equations: Vec::new(), initial_equations: Vec::new() };
+            inst.nodes[0].kind = InstKind::Model { class: root, equations: Vec::new(), initial_equations: Vec::new() };
             inst.elaborate(root_id, root, m, 0);
         }
         ClassBody::Short(_) => {
@@ -258,9 +257,12 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     if stack.contains(&base) {
                         let cycle: Vec<&str> = stack.iter().map(|c| self.classes.full_name(*c)).collect();
                         self.diags.push(
-                            Diagnostic::error("E0205", format!("cyclic `extends`: {} → {}", cycle.join(" → "), self.classes.full_name(base)))
-                                .at(x.base.span, "extends a class that extends this one")
-                                .hint("a class cannot inherit from itself, directly or through its bases"),
+                            Diagnostic::error(
+                                "E0205",
+                                format!("cyclic `extends`: {} → {}", cycle.join(" → "), self.classes.full_name(base)),
+                            )
+                            .at(x.base.span, "extends a class that extends this one")
+                            .hint("a class cannot inherit from itself, directly or through its bases"),
                         );
                         continue;
                     }
@@ -283,11 +285,11 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                                 .also(c.name.span, "declared final here"),
                         );
                     }
-                    let is_final = ext
-                        .item(&c.name.name)
-                        .filter(|i| i.is_final)
-                        .map(|i| i.span)
-                        .or(if c.is_final { Some(c.name.span) } else { None });
+                    let is_final = ext.item(&c.name.name).filter(|i| i.is_final).map(|i| i.span).or(if c.is_final {
+                        Some(c.name.span)
+                    } else {
+                        None
+                    });
                     let m = merge(ext.child(&c.name.name), own, self.diags);
                     out.push(Collected { comp: c, lexical: class, m, is_final });
                 }
@@ -305,9 +307,12 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
             match r {
                 ClassRef::Builtin(b) => {
                     self.diags.push(
-                        Diagnostic::error("E0310", format!("extending the built-in type `{}` is not supported", b.name()))
-                            .at(name.span, "not supported")
-                            .hint("use a short class definition instead: `type T = Real(...);`"),
+                        Diagnostic::error(
+                            "E0310",
+                            format!("extending the built-in type `{}` is not supported", b.name()),
+                        )
+                        .at(name.span, "not supported")
+                        .hint("use a short class definition instead: `type T = Real(...);`"),
                     );
                     return None;
                 }
@@ -333,7 +338,11 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
             if !names.contains(&item.name.name.as_str()) {
                 let mut d = Diagnostic::error(
                     "E0203",
-                    format!("unknown modifier `{}`: class `{}` has no element of that name", item.name.name, self.classes.full_name(class)),
+                    format!(
+                        "unknown modifier `{}`: class `{}` has no element of that name",
+                        item.name.name,
+                        self.classes.full_name(class)
+                    ),
                 )
                 .at(item.name.span, "no such element");
                 if let Some(best) = did_you_mean(&item.name.name, names.iter().copied()) {
@@ -351,7 +360,11 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         let comp = c.comp;
         let path = |name: &str, nodes: &[Instance<'a>]| {
             let pp = &nodes[parent.0 as usize].path;
-            if pp.is_empty() { name.to_string() } else { format!("{pp}.{name}") }
+            if pp.is_empty() {
+                name.to_string()
+            } else {
+                format!("{pp}.{name}")
+            }
         };
         let resolved = self.classes.lookup(Some(c.lexical), &comp.type_name);
         let (target, m, causality, connector) = match resolved {
@@ -471,9 +484,12 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                             }
                             if !s.subscripts.is_empty() {
                                 self.diags.push(
-                                    Diagnostic::error("E0310", "array types in short class definitions are not supported yet")
-                                        .at(def.name.span, "declared here")
-                                        .also(name.span, "used here"),
+                                    Diagnostic::error(
+                                        "E0310",
+                                        "array types in short class definitions are not supported yet",
+                                    )
+                                    .at(def.name.span, "declared here")
+                                    .also(name.span, "used here"),
                                 );
                                 return (None, m, causality, connector);
                             }
@@ -522,7 +538,12 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     if !allowed.contains(&item.name.name.as_str()) {
                         let mut d = Diagnostic::error(
                             "E0203",
-                            format!("unknown modifier `{}`: `{}` is {} and has no such attribute", item.name.name, path, eval::article(ty.name())),
+                            format!(
+                                "unknown modifier `{}`: `{}` is {} and has no such attribute",
+                                item.name.name,
+                                path,
+                                eval::article(ty.name())
+                            ),
                         )
                         .at(item.name.span, "not an attribute");
                         d = match did_you_mean(&item.name.name, allowed.iter().copied()) {
@@ -552,15 +573,21 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 let mut kind = InstKind::Model { class, equations: Vec::new(), initial_equations: Vec::new() };
                 if def.partial {
                     self.diags.push(
-                        Diagnostic::error("E0209", format!("`{}` is partial and cannot be instantiated", self.classes.full_name(class)))
-                            .at(comp.type_name.span, "partial class used as a component type")
-                            .hint("use a class that extends it and completes it"),
+                        Diagnostic::error(
+                            "E0209",
+                            format!("`{}` is partial and cannot be instantiated", self.classes.full_name(class)),
+                        )
+                        .at(comp.type_name.span, "partial class used as a component type")
+                        .hint("use a class that extends it and completes it"),
                     );
                     kind = InstKind::Error;
                 } else if def.kind == ClassKind::Package {
                     self.diags.push(
-                        Diagnostic::error("E0206", format!("`{}` is a package, not a component type", self.classes.full_name(class)))
-                            .at(comp.type_name.span, "packages cannot be instantiated"),
+                        Diagnostic::error(
+                            "E0206",
+                            format!("`{}` is a package, not a component type", self.classes.full_name(class)),
+                        )
+                        .at(comp.type_name.span, "packages cannot be instantiated"),
                     );
                     kind = InstKind::Error;
                 } else if self.ancestor_has_class(parent, class) {
@@ -572,17 +599,26 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     kind = InstKind::Error;
                 } else if depth > MAX_DEPTH {
                     self.diags.push(
-                        Diagnostic::error("E0210", format!("components nested more than {MAX_DEPTH} levels deep at `{path}`"))
-                            .at(comp.type_name.span, "nesting limit reached here")
-                            .hint("flatten the component hierarchy"),
+                        Diagnostic::error(
+                            "E0210",
+                            format!("components nested more than {MAX_DEPTH} levels deep at `{path}`"),
+                        )
+                        .at(comp.type_name.span, "nesting limit reached here")
+                        .hint("flatten the component hierarchy"),
                     );
                     kind = InstKind::Error;
                 }
                 if let (Some(b), false) = (&m.binding, matches!(kind, InstKind::Error)) {
                     self.diags.push(
-                        Diagnostic::error("E0306", format!("`{path}` is a component of class `{}` and cannot be given a value", self.classes.full_name(class)))
-                            .at(b.expr.span, "value given here")
-                            .hint("modify its parameters instead, e.g. `mass(m = 1)`"),
+                        Diagnostic::error(
+                            "E0306",
+                            format!(
+                                "`{path}` is a component of class `{}` and cannot be given a value",
+                                self.classes.full_name(class)
+                            ),
+                        )
+                        .at(b.expr.span, "value given here")
+                        .hint("modify its parameters instead, e.g. `mass(m = 1)`"),
                     );
                 }
                 let ok = matches!(kind, InstKind::Model { .. });
@@ -649,4 +685,3 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         }
     }
 }
-

@@ -57,7 +57,8 @@ impl<'a> Mod<'a> {
                     items: vec![ModItem { name: part, each: false, is_final: arg.is_final, span: arg.span, m: inner }],
                 };
             }
-            let item = ModItem { name: &arg.name.parts[0], each: arg.each, is_final: arg.is_final, span: arg.span, m: inner };
+            let item =
+                ModItem { name: &arg.name.parts[0], each: arg.each, is_final: arg.is_final, span: arg.span, m: inner };
             out.add_item(item, diags);
         }
         out

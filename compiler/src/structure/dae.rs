@@ -66,7 +66,13 @@ impl Dae {
         }
         let priority = |v: VarId| -> (StateSelect, bool, bool, usize, std::cmp::Reverse<u32>) {
             let fv = model.var(v);
-            (fv.state_select, fv.fixed == Some(true), !fv.flow, usize::MAX - fv.name.matches('.').count(), std::cmp::Reverse(v.0))
+            (
+                fv.state_select,
+                fv.fixed == Some(true),
+                !fv.flow,
+                usize::MAX - fv.name.matches('.').count(),
+                std::cmp::Reverse(v.0),
+            )
         };
         let differentiated = differentiated_vars(&pool, &residuals, model.variables.len());
         let rank = |v: VarId| {
@@ -143,7 +149,12 @@ impl Dae {
                 dropped.push(i);
                 continue;
             }
-            equations.push(DaeEquation { residual: r, origin: model.equations[i].origin.clone(), flat_index: i, differentiated: 0 });
+            equations.push(DaeEquation {
+                residual: r,
+                origin: model.equations[i].origin.clone(),
+                flat_index: i,
+                differentiated: 0,
+            });
         }
         Dae { pool, equations, aliases, unknown, varies, dropped }
     }
@@ -186,7 +197,12 @@ pub fn substitute_aliases(
 
 /// The replacement of symbol `s` (an eliminated variable or a derivative
 /// of one).
-pub fn alias_expr(pool: &mut ExprPool, aliases: &[Option<Alias>], s: Sym, dep: &dyn crate::symbolic::TimeDependence) -> ExprId {
+pub fn alias_expr(
+    pool: &mut ExprPool,
+    aliases: &[Option<Alias>],
+    s: Sym,
+    dep: &dyn crate::symbolic::TimeDependence,
+) -> ExprId {
     match aliases[s.var.0 as usize].clone().expect("eliminated variable") {
         Alias::Var { sign, rep } => {
             let r = pool.sym(Sym { var: rep, order: s.order });

@@ -63,13 +63,11 @@ pub fn select_states(model: &FlatModel, r: &mut IndexReduced) -> Result<StateSel
     // Level 1: the top equations that are derivatives; level i + 1: their
     // parents that are derivatives themselves.
     let mut levels: Vec<Vec<usize>> = Vec::new();
-    let mut current: Vec<usize> = (0..n_eq).filter(|e| r.eq_diff[*e].is_none() && r.dae.equations[*e].differentiated > 0).collect();
+    let mut current: Vec<usize> =
+        (0..n_eq).filter(|e| r.eq_diff[*e].is_none() && r.dae.equations[*e].differentiated > 0).collect();
     while !current.is_empty() {
-        let next: Vec<usize> = current
-            .iter()
-            .filter_map(|e| parent[*e])
-            .filter(|p| r.dae.equations[*p].differentiated > 0)
-            .collect();
+        let next: Vec<usize> =
+            current.iter().filter_map(|e| parent[*e]).filter(|p| r.dae.equations[*p].differentiated > 0).collect();
         levels.push(current);
         current = next;
     }
@@ -133,7 +131,16 @@ pub fn select_states(model: &FlatModel, r: &mut IndexReduced) -> Result<StateSel
                 let ks = var_eqs.get(&v).cloned().unwrap_or_default();
                 let pivot = ks.iter().map(|k| start_jacobian(model, r, eqs[*k], s)).fold(0.0f64, f64::max);
                 let fv = model.var(s.var);
-                (v, (fv.state_select, std::cmp::Reverse(s.order), fv.fixed == Some(true), std::cmp::Reverse(pivot.to_bits()), s.var.0))
+                (
+                    v,
+                    (
+                        fv.state_select,
+                        std::cmp::Reverse(s.order),
+                        fv.fixed == Some(true),
+                        std::cmp::Reverse(pivot.to_bits()),
+                        s.var.0,
+                    ),
+                )
             })
             .collect();
         let mut weight = weight;
@@ -149,9 +156,12 @@ pub fn select_states(model: &FlatModel, r: &mut IndexReduced) -> Result<StateSel
         }
         if var_match.len() < eqs.len() {
             let e = eqs[eq_match.iter().position(|m| m.is_none()).unwrap_or(0)];
-            return Err(Diagnostic::error("E0405", "no consistent choice of states: the differentiated equations are structurally singular")
-                .at(r.dae.equations[e].origin.span, "this equation cannot be matched to a derivative")
-                .hint("the model over-constrains some positions; check for components fixed twice"));
+            return Err(Diagnostic::error(
+                "E0405",
+                "no consistent choice of states: the differentiated equations are structurally singular",
+            )
+            .at(r.dae.equations[e].origin.span, "this equation cannot be matched to a derivative")
+            .hint("the model over-constrains some positions; check for components fixed twice"));
         }
         below.clear();
         for (k, m) in eq_match.iter().enumerate() {
@@ -161,9 +171,8 @@ pub fn select_states(model: &FlatModel, r: &mut IndexReduced) -> Result<StateSel
         }
     }
     // States: symbols with a derivative that is not dummy.
-    let mut states: Vec<usize> = (0..r.vars.len())
-        .filter(|i| matches!(r.var_diff[*i], Some(d) if !dummy[d]) && !dummy[*i])
-        .collect();
+    let mut states: Vec<usize> =
+        (0..r.vars.len()).filter(|i| matches!(r.var_diff[*i], Some(d) if !dummy[d]) && !dummy[*i]).collect();
     states.sort_by_key(|i| (r.vars[*i].var, r.vars[*i].order));
     Ok(StateSelection { dummy, states })
 }

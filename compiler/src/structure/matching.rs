@@ -160,7 +160,15 @@ impl GrowingMatching {
     pub fn new(inc: Incidence, matching: Matching) -> GrowingMatching {
         let size = matching.size();
         let n = inc.n_vars;
-        GrowingMatching { eq_vars: inc.eq_vars, matching, size, dead: vec![false; n], seen: vec![0; n], stamp: 0, visits: 0 }
+        GrowingMatching {
+            eq_vars: inc.eq_vars,
+            matching,
+            size,
+            dead: vec![false; n],
+            seen: vec![0; n],
+            stamp: 0,
+            visits: 0,
+        }
     }
 
     pub fn size(&self) -> usize {
@@ -313,8 +321,9 @@ mod tests {
 
     fn graph() -> impl Strategy<Value = Incidence> {
         (1usize..7, 1usize..7).prop_flat_map(|(ne, nv)| {
-            proptest::collection::vec(proptest::collection::btree_set(0..nv as u32, 0..=nv), ne)
-                .prop_map(move |rows| Incidence { n_vars: nv, eq_vars: rows.into_iter().map(|r| r.into_iter().collect()).collect() })
+            proptest::collection::vec(proptest::collection::btree_set(0..nv as u32, 0..=nv), ne).prop_map(move |rows| {
+                Incidence { n_vars: nv, eq_vars: rows.into_iter().map(|r| r.into_iter().collect()).collect() }
+            })
         })
     }
 

@@ -16,9 +16,9 @@ use super::pantelides::reduce;
 use crate::diagnostic::{Diagnostic, Span};
 use crate::flatten::flat::{fmt_num, FlatModel, Origin, VarId, Variability};
 use crate::symbolic::{ExprId, ExprPool, Sym};
+use rustc_hash::FxHashMap as HashMap;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value as Json};
-use rustc_hash::FxHashMap as HashMap;
 use std::fmt::Write as _;
 
 /// An unknown of the reduced system.
@@ -56,7 +56,10 @@ pub enum Output {
     State(usize),
     Algebraic(usize),
     /// `sign * output` of another variable.
-    Alias { sign: f64, of: VarId },
+    Alias {
+        sign: f64,
+        of: VarId,
+    },
     /// An expression of parameters and constants.
     Known(ExprId),
     /// An unknown eliminated by an explicit equation: an expression of the
@@ -190,9 +193,15 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
         let s = ir.vars[i];
         return Err(Diagnostic::error(
             "E0405",
-            format!("state selection kept both `{}` and its derivative as states, which is not supported yet", model.var(s.var).name),
+            format!(
+                "state selection kept both `{}` and its derivative as states, which is not supported yet",
+                model.var(s.var).name
+            ),
         )
-        .hint(format!("introduce a velocity variable `v = der({})` with `stateSelect = StateSelect.prefer`", model.var(s.var).name)));
+        .hint(format!(
+            "introduce a velocity variable `v = der({})` with `stateSelect = StateSelect.prefer`",
+            model.var(s.var).name
+        )));
     }
     let n_unknowns = states.len() + algebraic.len();
     let col = |u: Unknown| match u {
@@ -212,13 +221,15 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
         .incidence
         .iter()
         .map(|r| {
-            let mut c: Vec<usize> = r.iter().filter(|v| state_of[**v].is_none()).map(|v| col(slot[*v].expect("slot"))).collect();
+            let mut c: Vec<usize> =
+                r.iter().filter(|v| state_of[**v].is_none()).map(|v| col(slot[*v].expect("slot"))).collect();
             c.sort_unstable();
             c.dedup();
             c
         })
         .collect();
-    let inc = Incidence { n_vars: n_unknowns, eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect() };
+    let inc =
+        Incidence { n_vars: n_unknowns, eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect() };
     let m = maximum_matching(&inc);
     if m.size() < n_eq {
         let (eqs, _) = overdetermined(&inc, &m);
@@ -243,8 +254,14 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
         let start = equations.len();
         for (k, &e) in beqs.iter().enumerate() {
             let eq = &ir.dae.equations[e];
-            let solves = unknown_of_col(unknowns.get(k).copied().unwrap_or_else(|| m.eq_to_var[e].expect("matched") as usize));
-            equations.push(ReducedEquation { residual: eq.residual, origin: eq.origin.clone(), differentiated: eq.differentiated, solves });
+            let solves =
+                unknown_of_col(unknowns.get(k).copied().unwrap_or_else(|| m.eq_to_var[e].expect("matched") as usize));
+            equations.push(ReducedEquation {
+                residual: eq.residual,
+                origin: eq.origin.clone(),
+                differentiated: eq.differentiated,
+                solves,
+            });
         }
         reduced_blocks.push(ReducedBlock {
             equations: start..equations.len(),
@@ -280,7 +297,12 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
 }
 
 /// Non-zeros of dF/dy + cj·dF/dy′, columns `[states…, algebraic…]`.
-fn jacobian_pattern(pool: &ExprPool, equations: &[ReducedEquation], states: &[Sym], algebraic: &[Sym]) -> Vec<(u32, u32)> {
+fn jacobian_pattern(
+    pool: &ExprPool,
+    equations: &[ReducedEquation],
+    states: &[Sym],
+    algebraic: &[Sym],
+) -> Vec<(u32, u32)> {
     let mut column: HashMap<Sym, u32> = HashMap::default();
     for (k, s) in states.iter().enumerate() {
         column.insert(*s, k as u32);
@@ -299,7 +321,13 @@ fn jacobian_pattern(pool: &ExprPool, equations: &[ReducedEquation], states: &[Sy
     jacobian
 }
 
-fn outputs(model: &FlatModel, aliases: &[Option<Alias>], states: &[Sym], algebraic: &[Sym], observed: &[(Sym, ExprId)]) -> Vec<(String, Output)> {
+fn outputs(
+    model: &FlatModel,
+    aliases: &[Option<Alias>],
+    states: &[Sym],
+    algebraic: &[Sym],
+    observed: &[(Sym, ExprId)],
+) -> Vec<(String, Output)> {
     let mut where_is: HashMap<VarId, Output> = HashMap::default();
     for (s, e) in observed {
         if s.order == 0 {
@@ -351,7 +379,8 @@ fn initialization(
     unknowns.sort();
     unknowns.dedup();
     let index: HashMap<Sym, usize> = unknowns.iter().enumerate().map(|(i, s)| (*s, i)).collect();
-    let mut equations: Vec<(ExprId, Origin)> = ir.dae.equations.iter().map(|e| (e.residual, e.origin.clone())).collect();
+    let mut equations: Vec<(ExprId, Origin)> =
+        ir.dae.equations.iter().map(|e| (e.residual, e.origin.clone())).collect();
     let n_system = equations.len();
     // `fixed = true` start values, through aliases.
     let varies = ir.dae.varies.clone();
@@ -375,15 +404,26 @@ fn initialization(
         let decided = pool.sub(value, start);
         if pool.as_const(decided).is_some() {
             if pool.as_const(decided) != Some(0.0) {
-                return Err(Diagnostic::error("E0406", format!("`{}` is fixed to start = {} but is always {}", v.name, fmt_num(v.start_value.unwrap_or(0.0)), fmt_num(pool.as_const(value).unwrap_or(f64::NAN))))
-                    .at(v.user_span, "fixed here")
-                    .hint("remove `fixed = true`, or change the start value"));
+                return Err(Diagnostic::error(
+                    "E0406",
+                    format!(
+                        "`{}` is fixed to start = {} but is always {}",
+                        v.name,
+                        fmt_num(v.start_value.unwrap_or(0.0)),
+                        fmt_num(pool.as_const(value).unwrap_or(f64::NAN))
+                    ),
+                )
+                .at(v.user_span, "fixed here")
+                .hint("remove `fixed = true`, or change the start value"));
             }
             continue;
         }
         let given = pool.start_of(VarId(i as u32));
         let residual = pool.sub(value, given);
-        equations.push((residual, Origin { kind: crate::flatten::flat::OriginKind::Binding { variable: VarId(i as u32) }, span: v.user_span }));
+        equations.push((
+            residual,
+            Origin { kind: crate::flatten::flat::OriginKind::Binding { variable: VarId(i as u32) }, span: v.user_span },
+        ));
     }
     let mut cache = HashMap::default();
     for eq in &model.initial_equations {
@@ -409,7 +449,11 @@ fn initialization(
         // warning; conflicting ones are an error.
         let start_of = |s: Sym| {
             let v = model.var(s.var);
-            if s.order == 0 { v.value.or(v.start_value).unwrap_or(0.0) } else { 0.0 }
+            if s.order == 0 {
+                v.value.or(v.start_value).unwrap_or(0.0)
+            } else {
+                0.0
+            }
         };
         let given = |v: VarId| model.var(v).start_value.unwrap_or(0.0);
         let t0 = model.experiment.start_time.unwrap_or(0.0);
@@ -417,20 +461,29 @@ fn initialization(
             let r = pool.eval_with_starts(equations[*e as usize].0, &start_of, &given, t0);
             r.is_finite() && r.abs() <= 1e-9
         });
-        let redundant: Vec<usize> = m.unmatched_eqs().into_iter().map(|e| e as usize).filter(|e| *e >= n_system).collect();
+        let redundant: Vec<usize> =
+            m.unmatched_eqs().into_iter().map(|e| e as usize).filter(|e| *e >= n_system).collect();
         if consistent && redundant.len() == equations.len() - m.size() {
             let names: Vec<String> = redundant
                 .iter()
                 .filter_map(|e| match equations[*e].1.kind {
-                    crate::flatten::flat::OriginKind::Binding { variable } => Some(format!("`{}`", model.var(variable).name)),
+                    crate::flatten::flat::OriginKind::Binding { variable } => {
+                        Some(format!("`{}`", model.var(variable).name))
+                    }
                     _ => None,
                 })
                 .collect();
             let span = equations[redundant[0]].1.span;
             diags.push(
-                Diagnostic::warning("W0402", format!("redundant initial conditions ({}) agree with the others at the start values; they are ignored", if names.is_empty() { "an initial equation".to_string() } else { names.join(", ") }))
-                    .at(span, "implied by the other conditions")
-                    .hint("remove `fixed = true` here: the value follows from the rest of the model"),
+                Diagnostic::warning(
+                    "W0402",
+                    format!(
+                        "redundant initial conditions ({}) agree with the others at the start values; they are ignored",
+                        if names.is_empty() { "an initial equation".to_string() } else { names.join(", ") }
+                    ),
+                )
+                .at(span, "implied by the other conditions")
+                .hint("remove `fixed = true` here: the value follows from the rest of the model"),
             );
             let mut keep = vec![true; equations.len()];
             for e in &redundant {
@@ -464,9 +517,14 @@ fn initialization(
             }
         }
         if !named.is_empty() {
-            d = d.note(format!("conflicting `fixed = true` start values: {} (only some of them can be fixed)", named.join(", ")));
+            d = d.note(format!(
+                "conflicting `fixed = true` start values: {} (only some of them can be fixed)",
+                named.join(", ")
+            ));
         }
-        return Err(d.hint("fix fewer variables, or make their start values agree: their values follow from the others").at(model_span(model), "in this model"));
+        return Err(d
+            .hint("fix fewer variables, or make their start values agree: their values follow from the others")
+            .at(model_span(model), "in this model"));
     }
     // Under-determined: fix free states at their start values, in state
     // order, each one that the others leave free. Whether `x = start` is
@@ -486,7 +544,13 @@ fn initialization(
             };
             let x = pool.sym(*s);
             let residual = pool.sub(x, start);
-            equations.push((residual, Origin { kind: crate::flatten::flat::OriginKind::Binding { variable: s.var }, span: model.var(s.var).user_span }));
+            equations.push((
+                residual,
+                Origin {
+                    kind: crate::flatten::flat::OriginKind::Binding { variable: s.var },
+                    span: model.var(s.var).user_span,
+                },
+            ));
             added.push(*s);
         }
     }
@@ -506,22 +570,32 @@ fn free_states_warning(model: &FlatModel, added: &[Sym]) -> Diagnostic {
     let names: Vec<&str> = added.iter().map(|s| model.var(s.var).name.as_str()).collect();
     let quoted = |names: &[&str]| names.iter().map(|n| format!("`{n}`")).collect::<Vec<_>>().join(", ");
     let d = if names.len() <= LISTED + 2 {
-        Diagnostic::warning("W0401", format!("initial values of {} are not fixed; using their start values", quoted(&names)))
+        Diagnostic::warning(
+            "W0401",
+            format!("initial values of {} are not fixed; using their start values", quoted(&names)),
+        )
     } else {
         let more = names.len() - LISTED;
         Diagnostic::warning(
             "W0401",
-            format!("initial values of {} states are not fixed; using their start values: {} and {} more", thousands(names.len()), quoted(&names[..LISTED]), thousands(more)),
+            format!(
+                "initial values of {} states are not fixed; using their start values: {} and {} more",
+                thousands(names.len()),
+                quoted(&names[..LISTED]),
+                thousands(more)
+            ),
         )
         .note(format!("the states without fixed starts: {}", summarize_names(&names)))
     };
-    d.at(model.var(added[0].var).user_span, "no `fixed = true` here").hint("give these states `fixed = true` (or initial equations) to make the choice explicit")
+    d.at(model.var(added[0].var).user_span, "no `fixed = true` here")
+        .hint("give these states `fixed = true` (or initial equations) to make the choice explicit")
 }
 
 /// `1994` → `1,994`.
 fn thousands(n: usize) -> String {
     let digits = n.to_string();
-    let groups: Vec<&str> = digits.as_bytes().rchunks(3).rev().map(|g| std::str::from_utf8(g).unwrap_or_default()).collect();
+    let groups: Vec<&str> =
+        digits.as_bytes().rchunks(3).rev().map(|g| std::str::from_utf8(g).unwrap_or_default()).collect();
     groups.join(",")
 }
 
@@ -596,7 +670,11 @@ fn ranges(indices: &[u64]) -> String {
 }
 
 fn model_span(model: &FlatModel) -> Span {
-    model.variables.first().map(|v| v.user_span).unwrap_or(Span { file: crate::diagnostic::FileId(0), start: 0, end: 0 })
+    model.variables.first().map(|v| v.user_span).unwrap_or(Span {
+        file: crate::diagnostic::FileId(0),
+        start: 0,
+        end: 0,
+    })
 }
 
 impl ReducedSystem {
@@ -613,7 +691,13 @@ impl ReducedSystem {
             1 => "1 unknown given explicitly".to_string(),
             k => format!("{k} unknowns given explicitly"),
         };
-        writeln!(out, "  equations: {} ({} flat equations eliminated as aliases; {given})", self.equations.len(), self.eliminated_equations).ok();
+        writeln!(
+            out,
+            "  equations: {} ({} flat equations eliminated as aliases; {given})",
+            self.equations.len(),
+            self.eliminated_equations
+        )
+        .ok();
         writeln!(out, "blocks").ok();
         for (k, b) in self.blocks.iter().enumerate() {
             let unknowns: Vec<String> = b.unknowns.iter().map(|u| self.unknown_name(*u)).collect();
@@ -621,11 +705,23 @@ impl ReducedSystem {
                 writeln!(out, "  block {} solves {}", k + 1, unknowns[0]).ok();
             } else {
                 let tear: Vec<String> = b.tearing.iter().map(|u| self.unknown_name(*u)).collect();
-                writeln!(out, "  block {} (algebraic loop of size {}) solves {}; tearing variables: {}", k + 1, b.unknowns.len(), unknowns.join(", "), tear.join(", ")).ok();
+                writeln!(
+                    out,
+                    "  block {} (algebraic loop of size {}) solves {}; tearing variables: {}",
+                    k + 1,
+                    b.unknowns.len(),
+                    unknowns.join(", "),
+                    tear.join(", ")
+                )
+                .ok();
             }
             for e in b.equations.clone() {
                 let eq = &self.equations[e];
-                let mark = if eq.differentiated > 0 { format!("  // differentiated {}×", eq.differentiated) } else { String::new() };
+                let mark = if eq.differentiated > 0 {
+                    format!("  // differentiated {}×", eq.differentiated)
+                } else {
+                    String::new()
+                };
                 writeln!(out, "    0 = {}{mark}", self.expr_text(eq.residual)).ok();
             }
         }
@@ -709,8 +805,20 @@ impl ReducedSystem {
             return Err(format!("the reduced system has {} variables, the flat model {n_vars}", self.names.len()));
         }
         let pool_len = self.pool.len();
-        let expr = |e: ExprId, what: &str| if (e.0 as usize) < pool_len { Ok(()) } else { Err(format!("{what}: expression {} out of range", e.0)) };
-        let sym = |s: &Sym, what: &str| if (s.var.0 as usize) < n_vars { Ok(()) } else { Err(format!("{what}: variable {} out of range", s.var.0)) };
+        let expr = |e: ExprId, what: &str| {
+            if (e.0 as usize) < pool_len {
+                Ok(())
+            } else {
+                Err(format!("{what}: expression {} out of range", e.0))
+            }
+        };
+        let sym = |s: &Sym, what: &str| {
+            if (s.var.0 as usize) < n_vars {
+                Ok(())
+            } else {
+                Err(format!("{what}: variable {} out of range", s.var.0))
+            }
+        };
         for i in 0..pool_len {
             match self.pool.node(ExprId(i as u32)) {
                 crate::symbolic::Node::Sym(s) => sym(s, "expression")?,
@@ -718,7 +826,13 @@ impl ReducedSystem {
                 _ => {}
             }
         }
-        for s in self.states.iter().chain(&self.algebraic).chain(&self.dummy_derivatives).chain(&self.initialization.unknowns) {
+        for s in self
+            .states
+            .iter()
+            .chain(&self.algebraic)
+            .chain(&self.dummy_derivatives)
+            .chain(&self.initialization.unknowns)
+        {
             sym(s, "unknown")?;
         }
         let (ns, na) = (self.states.len(), self.algebraic.len());

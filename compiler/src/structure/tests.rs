@@ -39,8 +39,15 @@ fn assert_structurally_index_one(r: &IndexReduced) {
 
 /// How often the flat equation whose text is `text` was differentiated.
 fn times_differentiated(m: &FlatModel, r: &IndexReduced, text: &str) -> u8 {
-    let flat_index = m.equations.iter().position(|e| m.equation_text(e) == text).unwrap_or_else(|| panic!("no equation {text}"));
-    r.dae.equations.iter().filter(|e| e.flat_index == flat_index).map(|e| e.differentiated).max().expect("equation kept")
+    let flat_index =
+        m.equations.iter().position(|e| m.equation_text(e) == text).unwrap_or_else(|| panic!("no equation {text}"));
+    r.dae
+        .equations
+        .iter()
+        .filter(|e| e.flat_index == flat_index)
+        .map(|e| e.differentiated)
+        .max()
+        .expect("equation kept")
 }
 
 const BOLTED: &str = include_str!("../../../tests/reduced/bolted_masses.vib");
@@ -133,7 +140,9 @@ fn example1_is_index_2_through_the_position_chain() {
         .map(|e| m.equation_text(&m.equations[e.flat_index]))
         .collect();
     assert_eq!(differentiated.len(), 2, "{differentiated:?}");
-    assert!(differentiated.contains(&"springDamper.s_rel = springDamper.flange_b.s - springDamper.flange_a.s".to_string()));
+    assert!(
+        differentiated.contains(&"springDamper.s_rel = springDamper.flange_b.s - springDamper.flange_a.s".to_string())
+    );
     assert!(differentiated.contains(&"mass.flange_a.s = mass.s - mass.L/2".to_string()));
 }
 
@@ -143,9 +152,7 @@ fn example1_is_index_2_through_the_position_chain() {
 /// (the lengths are parameters), so Pantelides differentiates it twice.
 #[test]
 fn bolted_masses_are_index_3() {
-    let (m, r) = reduced(
-        BOLTED,
-    );
+    let (m, r) = reduced(BOLTED);
     assert_eq!(r.index, 3);
     let diffs: Vec<u8> = r.dae.equations.iter().map(|e| e.differentiated).collect();
     assert_eq!(*diffs.iter().max().unwrap(), 2);
@@ -203,8 +210,6 @@ fn connection_aliases_are_eliminated_with_signs() {
     assert_eq!(dae.equations.len(), dae.remaining_unknowns().len());
 }
 
-
-
 fn states_of(src: &str) -> (FlatModel, IndexReduced, super::dummy::StateSelection) {
     let (m, mut r) = reduced(src);
     let sel = super::dummy::select_states(&m, &mut r).expect("states");
@@ -245,9 +250,7 @@ fn example1_states_are_the_mass_position_and_velocity() {
 
 #[test]
 fn bolted_masses_have_two_states() {
-    let (m, r, sel) = states_of(
-        BOLTED,
-    );
+    let (m, r, sel) = states_of(BOLTED);
     // The mass whose position the model fixes keeps its position and
     // velocity as states.
     assert_eq!(state_names(&m, &r, &sel), ["m1.s", "m1.v"]);
@@ -307,8 +310,15 @@ const CARTESIAN: &str = include_str!("../../../tests/reduced/cartesian_pendulum.
 #[test]
 fn blt_order_is_valid_on_reduced_systems() {
     use super::reduced::Unknown;
-    let chain = include_str!("../../../examples/mass_chain.vib").replace("parameter Integer N = 10", "parameter Integer N = 30");
-    for src in [include_str!("../../../examples/spring_mass_damper.vib"), CARTESIAN, JOINT, chain.as_str(), include_str!("../../../tests/reduced/algebraic_loop.vib")] {
+    let chain = include_str!("../../../examples/mass_chain.vib")
+        .replace("parameter Integer N = 10", "parameter Integer N = 30");
+    for src in [
+        include_str!("../../../examples/spring_mass_damper.vib"),
+        CARTESIAN,
+        JOINT,
+        chain.as_str(),
+        include_str!("../../../tests/reduced/algebraic_loop.vib"),
+    ] {
         let (_, r, _) = full(src);
         let mut where_: std::collections::HashMap<crate::symbolic::Sym, Unknown> = std::collections::HashMap::new();
         for (k, s) in r.states.iter().enumerate() {
@@ -325,7 +335,12 @@ fn blt_order_is_valid_on_reduced_systems() {
             for e in b.equations.clone() {
                 for s in r.pool.symbols(r.equations[e].residual) {
                     if let Some(u) = where_.get(&s) {
-                        assert!(solved.contains(u) || mine.contains(u), "{}: uses {} before it is solved", r.name, r.unknown_name(*u));
+                        assert!(
+                            solved.contains(u) || mine.contains(u),
+                            "{}: uses {} before it is solved",
+                            r.name,
+                            r.unknown_name(*u)
+                        );
                     }
                 }
             }
@@ -347,7 +362,8 @@ fn initialization_is_square_when_states_are_fixed() {
 
 #[test]
 fn free_states_get_their_start_values_with_a_warning() {
-    let src = CARTESIAN.replace("start = 0.6, fixed = true", "start = 0.6").replace("start = 0, fixed = true", "start = 0");
+    let src =
+        CARTESIAN.replace("start = 0.6, fixed = true", "start = 0.6").replace("start = 0, fixed = true", "start = 0");
     let (m, r, diags) = full(&src);
     let added: Vec<String> = r.initialization.added_start.iter().map(|s| m.var(s.var).name.clone()).collect();
     assert_eq!(added, ["x", "vx"]);
@@ -378,9 +394,16 @@ fn conflicting_fixed_starts_are_named() {
 /// masses and no `fixed` starts, compiled with the stdlib.
 fn free_chain(n: usize) -> (FlatModel, super::reduced::ReducedSystem, Vec<crate::Diagnostic>) {
     let src = include_str!("../../../examples/mass_chain.vib");
-    let src = src.replace("each s(start = 0, fixed = true), each v(start = 0, fixed = true)", "each s(start = 0), each v(start = 0)");
+    let src = src.replace(
+        "each s(start = 0, fixed = true), each v(start = 0, fixed = true)",
+        "each s(start = 0), each v(start = 0)",
+    );
     assert!(!src.contains("fixed = true"));
-    let c = compile_bytes("chain.vib", src.as_bytes(), &Options { overrides: vec![format!("N={n}")], ..Options::default() });
+    let c = compile_bytes(
+        "chain.vib",
+        src.as_bytes(),
+        &Options { overrides: vec![format!("N={n}")], ..Options::default() },
+    );
     assert!(c.balanced, "{:?}", c.diagnostics.iter().map(|d| &d.message).collect::<Vec<_>>());
     let m = c.model.expect("model");
     let mut diags = Vec::new();
@@ -424,7 +447,11 @@ fn many_free_states_are_summarized() {
     assert_eq!(super::reduced::summarize_names(&names), "`x`, `osc[1, 3..5].v`, `e[2..3]`, `a[1,2]`");
     let many: Vec<String> = (0..20).map(|i| format!("v{i}")).collect();
     let many: Vec<&str> = many.iter().map(|s| s.as_str()).collect();
-    assert!(super::reduced::summarize_names(&many).ends_with("`v11` and 8 more"), "{}", super::reduced::summarize_names(&many));
+    assert!(
+        super::reduced::summarize_names(&many).ends_with("`v11` and 8 more"),
+        "{}",
+        super::reduced::summarize_names(&many)
+    );
 }
 
 mod random_networks {
@@ -436,61 +463,67 @@ mod random_networks {
     /// Returns the model text and whether its rigid bolts close a loop
     /// (which over-constrains positions: s₁ ± L₁/2 = s₂ ± L₂/2 twice).
     fn network() -> impl Strategy<Value = (String, bool)> {
-        (1usize..5, proptest::collection::vec((0u8..4, 0usize..11, 0usize..11, 0u8..3), 1..8)).prop_map(|(k, elements)| {
-            // Rigid bodies: the masses and the wall (index k); bolts join them.
-            let mut rigid: Vec<usize> = (0..=k).collect();
-            fn find(p: &mut [usize], x: usize) -> usize {
-                let mut x = x;
-                while p[x] != x {
-                    x = p[x];
+        (1usize..5, proptest::collection::vec((0u8..4, 0usize..11, 0usize..11, 0u8..3), 1..8)).prop_map(
+            |(k, elements)| {
+                // Rigid bodies: the masses and the wall (index k); bolts join them.
+                let mut rigid: Vec<usize> = (0..=k).collect();
+                fn find(p: &mut [usize], x: usize) -> usize {
+                    let mut x = x;
+                    while p[x] != x {
+                        x = p[x];
+                    }
+                    x
                 }
-                x
-            }
-            let body = |i: usize| {
-                let i = i % (2 * k + 1);
-                if i == 2 * k { k } else { i / 2 }
-            };
-            let mut rigid_loop = false;
-            for (kind, a, b, _) in &elements {
-                if *kind == 3 {
-                    let (ra, rb) = (find(&mut rigid, body(*a)), find(&mut rigid, body(*b)));
-                    if ra == rb {
-                        rigid_loop = true;
+                let body = |i: usize| {
+                    let i = i % (2 * k + 1);
+                    if i == 2 * k {
+                        k
                     } else {
-                        rigid[ra] = rb;
+                        i / 2
+                    }
+                };
+                let mut rigid_loop = false;
+                for (kind, a, b, _) in &elements {
+                    if *kind == 3 {
+                        let (ra, rb) = (find(&mut rigid, body(*a)), find(&mut rigid, body(*b)));
+                        if ra == rb {
+                            rigid_loop = true;
+                        } else {
+                            rigid[ra] = rb;
+                        }
                     }
                 }
-            }
-            let flange = |i: usize| {
-                let i = i % (2 * k + 1);
-                if i == 2 * k {
-                    "wall.flange".to_string()
-                } else {
-                    format!("m{}.flange_{}", i / 2 + 1, if i.is_multiple_of(2) { "a" } else { "b" })
-                }
-            };
-            let mut decl = String::from("  Fixed wall;\n");
-            let mut eqs = String::new();
-            for i in 1..=k {
-                decl.push_str(&format!("  Mass m{i}(m = {i}, L = 0.{i});\n"));
-            }
-            for (j, (kind, a, b, _)) in elements.iter().enumerate() {
-                let (a, b) = (flange(*a), flange(*b));
-                let class = match kind {
-                    0 => "Spring s{j}(c = 10)",
-                    1 => "Damper s{j}(d = 2)",
-                    2 => "SpringDamper s{j}(c = 10, d = 2)",
-                    _ => "",
+                let flange = |i: usize| {
+                    let i = i % (2 * k + 1);
+                    if i == 2 * k {
+                        "wall.flange".to_string()
+                    } else {
+                        format!("m{}.flange_{}", i / 2 + 1, if i.is_multiple_of(2) { "a" } else { "b" })
+                    }
                 };
-                if class.is_empty() {
-                    eqs.push_str(&format!("  connect({a}, {b});\n"));
-                } else {
-                    decl.push_str(&format!("  {};\n", class.replace("{j}", &j.to_string())));
-                    eqs.push_str(&format!("  connect({a}, s{j}.flange_a);\n  connect(s{j}.flange_b, {b});\n"));
+                let mut decl = String::from("  Fixed wall;\n");
+                let mut eqs = String::new();
+                for i in 1..=k {
+                    decl.push_str(&format!("  Mass m{i}(m = {i}, L = 0.{i});\n"));
                 }
-            }
-            (format!("model Net\n  import Translational.*;\n{decl}equation\n{eqs}end Net;\n"), rigid_loop)
-        })
+                for (j, (kind, a, b, _)) in elements.iter().enumerate() {
+                    let (a, b) = (flange(*a), flange(*b));
+                    let class = match kind {
+                        0 => "Spring s{j}(c = 10)",
+                        1 => "Damper s{j}(d = 2)",
+                        2 => "SpringDamper s{j}(c = 10, d = 2)",
+                        _ => "",
+                    };
+                    if class.is_empty() {
+                        eqs.push_str(&format!("  connect({a}, {b});\n"));
+                    } else {
+                        decl.push_str(&format!("  {};\n", class.replace("{j}", &j.to_string())));
+                        eqs.push_str(&format!("  connect({a}, s{j}.flange_a);\n  connect(s{j}.flange_b, {b});\n"));
+                    }
+                }
+                (format!("model Net\n  import Translational.*;\n{decl}equation\n{eqs}end Net;\n"), rigid_loop)
+            },
+        )
     }
 
     proptest! {

@@ -515,7 +515,13 @@ impl ExprPool {
 
     /// Numeric value; `value` gives each symbol's value and `start` each
     /// [`Node::Start`]'s.
-    pub fn eval_with_starts(&self, e: ExprId, value: &dyn Fn(Sym) -> f64, start: &dyn Fn(VarId) -> f64, time: f64) -> f64 {
+    pub fn eval_with_starts(
+        &self,
+        e: ExprId,
+        value: &dyn Fn(Sym) -> f64,
+        start: &dyn Fn(VarId) -> f64,
+        time: f64,
+    ) -> f64 {
         let mut memo: HashMap<ExprId, f64> = HashMap::default();
         self.eval_memo(e, &Leaves { value, start }, time, &mut memo)
     }
@@ -561,23 +567,31 @@ impl ExprPool {
     /// piecewise constant (derivative zero away from their jumps).
     pub fn diff(&mut self, e: ExprId, s: Sym) -> ExprId {
         let mut memo = HashMap::default();
-        self.derive(e, &mut |pool, node| match node {
-            Node::Sym(t) if *t == s => Some(pool.constant(1.0)),
-            Node::Sym(_) | Node::Time | Node::Start(_) => Some(pool.constant(0.0)),
-            _ => None,
-        }, &mut memo)
+        self.derive(
+            e,
+            &mut |pool, node| match node {
+                Node::Sym(t) if *t == s => Some(pool.constant(1.0)),
+                Node::Sym(_) | Node::Time | Node::Start(_) => Some(pool.constant(0.0)),
+                _ => None,
+            },
+            &mut memo,
+        )
     }
 
     /// d e/dt by the chain rule: a time-varying symbol `x⁽ᵏ⁾` gives
     /// `x⁽ᵏ⁺¹⁾`, parameters give zero, `time` gives one.
     pub fn time_derivative(&mut self, e: ExprId, dep: &dyn TimeDependence) -> ExprId {
         let mut memo = HashMap::default();
-        self.derive(e, &mut |pool, node| match node {
-            Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
-            Node::Sym(_) | Node::Start(_) => Some(pool.constant(0.0)),
-            Node::Time => Some(pool.constant(1.0)),
-            _ => None,
-        }, &mut memo)
+        self.derive(
+            e,
+            &mut |pool, node| match node {
+                Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
+                Node::Sym(_) | Node::Start(_) => Some(pool.constant(0.0)),
+                Node::Time => Some(pool.constant(1.0)),
+                _ => None,
+            },
+            &mut memo,
+        )
     }
 
     /// Differentiation with the derivative of the leaves given by `leaf`
@@ -771,11 +785,15 @@ impl ExprPool {
     /// `e` with symbol `s` replaced by `by`.
     pub fn substitute(&mut self, e: ExprId, s: Sym, by: ExprId) -> ExprId {
         let mut memo = HashMap::default();
-        self.subst(e, &mut |pool, node| match node {
-            Node::Sym(t) if *t == s => Some(by),
-            Node::Sym(_) | Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
-            _ => None,
-        }, &mut memo)
+        self.subst(
+            e,
+            &mut |pool, node| match node {
+                Node::Sym(t) if *t == s => Some(by),
+                Node::Sym(_) | Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
+                _ => None,
+            },
+            &mut memo,
+        )
     }
 
     /// `e` with several symbols replaced at once (replacements are not
@@ -785,11 +803,17 @@ impl ExprPool {
             return e;
         }
         let mut memo = HashMap::default();
-        self.subst(e, &mut |pool, node| match node {
-            Node::Sym(t) => Some(map.iter().find(|(s, _)| s == t).map_or_else(|| pool.intern(node.clone()), |(_, by)| *by)),
-            Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
-            _ => None,
-        }, &mut memo)
+        self.subst(
+            e,
+            &mut |pool, node| match node {
+                Node::Sym(t) => {
+                    Some(map.iter().find(|(s, _)| s == t).map_or_else(|| pool.intern(node.clone()), |(_, by)| *by))
+                }
+                Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
+                _ => None,
+            },
+            &mut memo,
+        )
     }
 
     /// As [`ExprPool::substitute_all`] with a hash map, for many symbols.
@@ -798,11 +822,15 @@ impl ExprPool {
             return e;
         }
         let mut memo = HashMap::default();
-        self.subst(e, &mut |pool, node| match node {
-            Node::Sym(t) => Some(map.get(t).copied().unwrap_or_else(|| pool.intern(node.clone()))),
-            Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
-            _ => None,
-        }, &mut memo)
+        self.subst(
+            e,
+            &mut |pool, node| match node {
+                Node::Sym(t) => Some(map.get(t).copied().unwrap_or_else(|| pool.intern(node.clone()))),
+                Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
+                _ => None,
+            },
+            &mut memo,
+        )
     }
 
     /// Does `e` depend on `time` directly?
@@ -928,7 +956,10 @@ impl ExprPool {
                         return true;
                     }
                 }
-                Node::Call(Func::Abs | Func::Sign | Func::Floor | Func::Ceil | Func::Mod | Func::Min | Func::Max, args) => {
+                Node::Call(
+                    Func::Abs | Func::Sign | Func::Floor | Func::Ceil | Func::Mod | Func::Min | Func::Max,
+                    args,
+                ) => {
                     if args.iter().any(|a| self.contains(*a, s)) {
                         return true;
                     }
@@ -1078,7 +1109,13 @@ pub fn children(n: &Node) -> Vec<ExprId> {
     match n {
         Node::Const(_) | Node::Sym(_) | Node::Time | Node::Start(_) => Vec::new(),
         Node::Neg(a) | Node::Not(a) => vec![*a],
-        Node::Add(a, b) | Node::Mul(a, b) | Node::Div(a, b) | Node::Pow(a, b) | Node::Cmp(_, a, b) | Node::And(a, b) | Node::Or(a, b) => {
+        Node::Add(a, b)
+        | Node::Mul(a, b)
+        | Node::Div(a, b)
+        | Node::Pow(a, b)
+        | Node::Cmp(_, a, b)
+        | Node::And(a, b)
+        | Node::Or(a, b) => {
             vec![*a, *b]
         }
         Node::If(c, a, b) => vec![*c, *a, *b],

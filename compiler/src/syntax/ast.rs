@@ -243,16 +243,37 @@ pub struct Expr {
 
 #[derive(Clone, Debug)]
 pub enum ExprKind {
-    Number { value: f64, integer: bool },
+    Number {
+        value: f64,
+        integer: bool,
+    },
     String(String),
     Bool(bool),
     Ref(ComponentRef),
-    Call { func: Name, args: Vec<Expr>, named: Vec<(Ident, Expr)> },
-    Unary { op: UnOp, operand: Box<Expr> },
-    Binary { op: BinOp, lhs: Box<Expr>, rhs: Box<Expr> },
-    If { branches: Vec<(Expr, Expr)>, otherwise: Box<Expr> },
+    Call {
+        func: Name,
+        args: Vec<Expr>,
+        named: Vec<(Ident, Expr)>,
+    },
+    Unary {
+        op: UnOp,
+        operand: Box<Expr>,
+    },
+    Binary {
+        op: BinOp,
+        lhs: Box<Expr>,
+        rhs: Box<Expr>,
+    },
+    If {
+        branches: Vec<(Expr, Expr)>,
+        otherwise: Box<Expr>,
+    },
     Array(Vec<Expr>),
-    Range { start: Box<Expr>, step: Option<Box<Expr>>, stop: Box<Expr> },
+    Range {
+        start: Box<Expr>,
+        step: Option<Box<Expr>>,
+        stop: Box<Expr>,
+    },
     /// `(a, b)`: only valid as the left side of a function-call equation,
     /// which the subset does not have; kept so the error can point at it.
     Tuple(Vec<Expr>),
@@ -266,10 +287,22 @@ pub struct Equation {
 
 #[derive(Clone, Debug)]
 pub enum EquationKind {
-    Simple { lhs: Expr, rhs: Expr },
+    Simple {
+        lhs: Expr,
+        rhs: Expr,
+    },
     /// A function call standing as an equation, e.g. `assert(x > 0, "...")`.
     Call(Expr),
-    Connect { a: ComponentRef, b: ComponentRef },
-    For { indices: Vec<(Ident, Option<Expr>)>, body: Vec<Equation> },
-    If { branches: Vec<(Expr, Vec<Equation>)>, otherwise: Vec<Equation> },
+    Connect {
+        a: ComponentRef,
+        b: ComponentRef,
+    },
+    For {
+        indices: Vec<(Ident, Option<Expr>)>,
+        body: Vec<Equation>,
+    },
+    If {
+        branches: Vec<(Expr, Vec<Equation>)>,
+        otherwise: Vec<Equation>,
+    },
 }

@@ -25,8 +25,24 @@ fn is_token(r: Rule) -> bool {
     use Rule::*;
     matches!(
         r,
-        semi | equals | EOI | kw_end | kw_within | kw_import | kw_extends | kw_connect | kw_for | kw_loop | kw_in
-            | kw_if | kw_then | kw_elseif | kw_else | kw_equation | kw_initial | kw_annotation | kw_public
+        semi | equals
+            | EOI
+            | kw_end
+            | kw_within
+            | kw_import
+            | kw_extends
+            | kw_connect
+            | kw_for
+            | kw_loop
+            | kw_in
+            | kw_if
+            | kw_then
+            | kw_elseif
+            | kw_else
+            | kw_equation
+            | kw_initial
+            | kw_annotation
+            | kw_public
             | kw_protected
     )
 }
@@ -249,7 +265,8 @@ impl<'d> Builder<'d> {
                 Rule::component_list => {
                     let type_name = type_name.clone().expect("type before components");
                     for decl in kids(c) {
-                        let mut comp_decl = self.component_declaration(decl, prefixes, &type_name, &type_subscripts, protected);
+                        let mut comp_decl =
+                            self.component_declaration(decl, prefixes, &type_name, &type_subscripts, protected);
                         comp_decl.is_final = is_final;
                         comp.elements.push(Element::Component(comp_decl));
                     }
@@ -325,13 +342,8 @@ impl<'d> Builder<'d> {
 
     fn argument(&mut self, p: P<'_>) -> ModArg {
         let span = self.span(&p);
-        let mut arg = ModArg {
-            each: false,
-            is_final: false,
-            name: Name { parts: Vec::new(), span },
-            modification: None,
-            span,
-        };
+        let mut arg =
+            ModArg { each: false, is_final: false, name: Name { parts: Vec::new(), span }, modification: None, span };
         for c in kids(p) {
             match c.as_rule() {
                 Rule::kw_each => arg.each = true,

@@ -262,8 +262,18 @@ fn describe_rule(r: Rule) -> &'static str {
         equals => "`=`",
         UNSIGNED_NUMBER => "a number",
         STRING | string_comment => "a string",
-        expression | simple_expression | primary | arithmetic_expression | term | factor | relation
-        | logical_expression | logical_term | logical_factor | function_call | component_reference => "an expression",
+        expression
+        | simple_expression
+        | primary
+        | arithmetic_expression
+        | term
+        | factor
+        | relation
+        | logical_expression
+        | logical_term
+        | logical_factor
+        | function_call
+        | component_reference => "an expression",
         rel_op | add_op | mul_op | pow_op | op_and | op_or => "an operator",
         equation | simple_equation | connect_clause | for_equation | if_equation => "an equation",
         element | component_clause | import_clause | extends_clause | class_definition => "a declaration",
@@ -286,7 +296,13 @@ mod tests;
 
 /// Parses the value of a `--set name=value` override; `base` is where the
 /// value starts in its (pseudo-)file.
-pub fn parse_set_value(file: FileId, text: &str, base: usize, end: usize, diags: &mut Vec<Diagnostic>) -> Option<ast::Expr> {
+pub fn parse_set_value(
+    file: FileId,
+    text: &str,
+    base: usize,
+    end: usize,
+    diags: &mut Vec<Diagnostic>,
+) -> Option<ast::Expr> {
     let slice = &text[base..end];
     match VibParser::parse(Rule::set_value, slice) {
         Ok(mut pairs) => {
@@ -298,7 +314,9 @@ pub fn parse_set_value(file: FileId, text: &str, base: usize, end: usize, diags:
             let mut d = syntax_error(file, text, base, e);
             d.code = "E0309";
             d.message = format!("--set: the value is not an expression ({})", d.message);
-            d.hint = Some("write the value as a .vib expression, e.g. `--set spring.c=2e3` or `--set src.f=8.16/(2*pi)`".into());
+            d.hint = Some(
+                "write the value as a .vib expression, e.g. `--set spring.c=2e3` or `--set src.f=8.16/(2*pi)`".into(),
+            );
             diags.push(d);
             None
         }
@@ -306,7 +324,13 @@ pub fn parse_set_value(file: FileId, text: &str, base: usize, end: usize, diags:
 }
 
 /// Parses the dotted name of a `--set name=value` override.
-pub fn parse_set_name(file: FileId, text: &str, base: usize, end: usize, diags: &mut Vec<Diagnostic>) -> Option<ast::Name> {
+pub fn parse_set_name(
+    file: FileId,
+    text: &str,
+    base: usize,
+    end: usize,
+    diags: &mut Vec<Diagnostic>,
+) -> Option<ast::Name> {
     let slice = &text[base..end];
     match VibParser::parse(Rule::set_name, slice) {
         Ok(mut pairs) => {
