@@ -341,6 +341,10 @@ pub extern "C" fn fmi2SetupExperiment(
         if i.stage != Stage::Instantiated {
             return i.fail("fmi2SetupExperiment is only allowed before initialization");
         }
+        if !start.is_finite() || (stop_defined != 0 && !stop.is_finite()) {
+            return i
+                .fail(&format!("fmi2SetupExperiment: the start time {start} and the stop time {stop} must be finite"));
+        }
         i.start = start;
         i.stop = (stop_defined != 0).then_some(stop);
         i.tolerance = (tolerance_defined != 0 && tolerance > 0.0 && tolerance < 1.0).then_some(tolerance);
@@ -660,7 +664,7 @@ pub extern "C" fn fmi2DoStep(c: *mut c_void, current: f64, step: f64, _no_set_pr
             return i.fail("fmi2DoStep: not initialized (or terminated)");
         }
         let Some(s) = &mut i.session else { return i.fail("fmi2DoStep: no simulation") };
-        if (current - s.time()).abs() > 1e-9 * (1.0 + current.abs()) {
+        if !current.is_finite() || (current - s.time()).abs() > 1e-9 * (1.0 + current.abs()) {
             let t = s.time();
             return i.fail(&format!("fmi2DoStep: the communication point {current} is not the FMU's time {t}"));
         }
@@ -1330,6 +1334,19 @@ mod tests {
         assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &5.0) }, ERROR);
         assert!(last_message().contains("violates max = 4"), "{}", last_message());
         assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &2.0) }, OK);
+        // Times IDA cannot step through (a random call sequence once hung in
+        // IDA's root finding at t = 4.5e307) are errors, not hangs.
+        assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 1, f64::INFINITY), ERROR);
+        assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 1, 4.4942328371557893e307), OK);
+        assert_eq!(fmi2EnterInitializationMode(c), OK);
+        assert_eq!(fmi2ExitInitializationMode(c), ERROR);
+        assert!(last_message().contains("within ±1e100 s"), "{}", last_message());
+        assert_eq!(fmi2Reset(c), OK);
+        assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 1, 1.0), OK);
+        assert_eq!(fmi2EnterInitializationMode(c), OK);
+        assert_eq!(fmi2ExitInitializationMode(c), OK);
+        assert_eq!(fmi2DoStep(c, f64::INFINITY, 1e300, 1), ERROR);
+        assert_eq!(fmi2DoStep(c, 0.0, 0.5, 1), OK);
         fmi2FreeInstance(c);
         let me = fmu.instantiate(0);
         assert_eq!(fmi2SetupExperiment(me, 0, 0.0, 0.0, 1, 1.0), OK);

@@ -583,6 +583,12 @@ impl<'m> Simulator<'m> {
     /// ([`Session::advance_to`]): initialized, consistent, at the start time.
     pub fn start(&mut self, exp: &Experiment) -> Result<Session, Box<Failure>> {
         let (ns, n) = (self.ns, self.n);
+        if let Err(why) = check_times(exp) {
+            return Err(Box::new(Failure {
+                partial: Results::default(),
+                error: RunError::new(report::SOLVER, exp.start, why),
+            }));
+        }
         let (given, values) = self.values(exp);
         // The recorded columns, and the output program that computes them
         // (with the bounded variables and the asserts, which are checked).
@@ -1009,6 +1015,13 @@ impl Session {
     /// `consistent.rs`). On failure the session stays at the last
     /// time reached.
     pub fn advance_to(&mut self, tout: f64) -> Result<(), RunError> {
+        if !tout.is_finite() {
+            return Err(RunError::new(
+                report::SOLVER,
+                self.time(),
+                format!("the time to advance to must be finite (it is {tout})"),
+            ));
+        }
         let tout = tout.min(self.stop);
         self.check_cancel()?;
         let ida = match &mut self.engine {
@@ -1202,6 +1215,26 @@ fn on_event(ida: &mut Ida<Problem>, t: f64, info: &[i32], stop: f64) -> Result<(
 fn restart(ida: &mut Ida<Problem>, t: f64, stop: f64) -> Result<(), IdaError> {
     let tout1 = t + (1e-6 * (1.0 + t.abs())).min((stop - t).max(1e-12));
     ida.restart(tout1)
+}
+
+/// The largest |time| a run may have: far beyond any physical time, and
+/// far below where IDA's step and root-finding arithmetic overflows (a run
+/// to 4.5e307 s looped forever in `IDARootfind`).
+const MAX_TIME: f64 = 1e100;
+
+/// The experiment's times are finite, in order and within ±[`MAX_TIME`].
+fn check_times(exp: &Experiment) -> Result<(), String> {
+    let ok = |t: f64| t.is_finite() && t.abs() <= MAX_TIME;
+    if !(ok(exp.start) && ok(exp.stop)) {
+        return Err(format!(
+            "the start and stop times must be finite and within ±1e100 s (they are {} and {})",
+            exp.start, exp.stop
+        ));
+    }
+    if exp.stop < exp.start {
+        return Err(format!("the stop time ({}) must not be before the start time ({})", exp.stop, exp.start));
+    }
+    Ok(())
 }
 
 /// The output times: start, every interval, and the stop time; as their
