@@ -14,6 +14,8 @@
 //! exit or panic on any input: problems are [`Diagnostic`]s, rendered by the
 //! command-line layer.
 
+#![forbid(unsafe_code)]
+
 pub mod builtins;
 pub mod diagnostic;
 pub mod flatten;
