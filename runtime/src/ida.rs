@@ -19,7 +19,9 @@ pub trait DaeProblem {
     /// Writes `F(t, y, y')` to `r`. Returns false if a value is not finite
     /// (IDA then retries with a smaller step).
     fn residual(&mut self, t: f64, y: &[f64], yp: &[f64], r: &mut [f64]) -> bool;
-    /// Writes `dF/dy + cj·dF/dy'` as (row, column, value) triples.
+    /// Writes `dF/dy + cj·dF/dy'` as (row, column, value) triples, each
+    /// index below [`DaeProblem::size`] (one out of range is a bug, reported
+    /// as a failure of the run).
     fn jacobian(&mut self, t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64));
     /// How many root functions (event indicators) the problem has.
     fn n_roots(&self) -> usize {
@@ -148,6 +150,10 @@ pub struct Stats {
 struct UserData<P> {
     problem: P,
     panicked: bool,
+    /// The problem's size and number of root functions when IDA was set
+    /// up: the lengths of the vectors and arrays IDA hands the callbacks.
+    n: usize,
+    n_roots: usize,
 }
 
 pub struct Ida<P: DaeProblem + 'static> {
@@ -170,14 +176,38 @@ pub struct Ida<P: DaeProblem + 'static> {
     atol: Vec<f64>,
 }
 
-fn slice<'a>(v: sun::N_Vector, n: usize) -> &'a [f64] {
-    // SAFETY: `v` is a serial N_Vector of length `n` owned by the solver.
+/// The values of a serial N_Vector.
+///
+/// # Safety
+/// `v` must be a live serial N_Vector of length `n`, not written through
+/// any other path while the slice is used.
+unsafe fn slice<'a>(v: sun::N_Vector, n: usize) -> &'a [f64] {
+    // SAFETY: the caller's contract: N_VGetArrayPointer of a serial vector
+    // is its data array of `n` doubles.
     unsafe { std::slice::from_raw_parts(sun::N_VGetArrayPointer(v), n) }
 }
 
-fn slice_mut<'a>(v: sun::N_Vector, n: usize) -> &'a mut [f64] {
-    // SAFETY: as above; IDA hands each output vector to one callback at a time.
+/// The values of a serial N_Vector, writable.
+///
+/// # Safety
+/// As [`slice`], and no other reference to `v`'s data may be alive while
+/// this one is used.
+unsafe fn slice_mut<'a>(v: sun::N_Vector, n: usize) -> &'a mut [f64] {
+    // SAFETY: as in `slice`; the caller guarantees the access is exclusive.
     unsafe { std::slice::from_raw_parts_mut(sun::N_VGetArrayPointer(v), n) }
+}
+
+/// The user data IDA passes to a callback.
+///
+/// # Safety
+/// `user` must be the pointer `Ida::new` gave IDASetUserData, and no other
+/// reference to the data may be alive while the result is used.
+unsafe fn user_data<'a, P>(user: *mut c_void) -> &'a mut UserData<P> {
+    // SAFETY: the caller's contract: `user` points to the `UserData<P>` in
+    // the `Box` that the `Ida` owns, which outlives the IDA instance (Drop
+    // frees IDA first), and IDA runs one callback at a time, while no
+    // method of the `Ida` holds a reference to the data.
+    unsafe { &mut *(user as *mut UserData<P>) }
 }
 
 unsafe extern "C" fn residual_cb<P: DaeProblem>(
@@ -187,13 +217,17 @@ unsafe extern "C" fn residual_cb<P: DaeProblem>(
     r: sun::N_Vector,
     user: *mut c_void,
 ) -> c_int {
-    let data = &mut *(user as *mut UserData<P>);
+    // SAFETY: IDA passes the user data `Ida::new` registered.
+    let data = unsafe { user_data::<P>(user) };
     if data.problem.cancelled() {
         return -1;
     }
-    let n = data.problem.size();
-    let result =
-        catch_unwind(AssertUnwindSafe(|| data.problem.residual(t, slice(y, n), slice(yp, n), slice_mut(r, n))));
+    let n = data.n;
+    // SAFETY: IDA's current y, y′ and the residual it asks for are three
+    // distinct serial vectors of the n unknowns it was set up with; it
+    // reads none of them until the callback returns.
+    let (y, yp, r) = unsafe { (slice(y, n), slice(yp, n), slice_mut(r, n)) };
+    let result = catch_unwind(AssertUnwindSafe(|| data.problem.residual(t, y, yp, r)));
     match result {
         Ok(true) => 0,
         Ok(false) => 1,
@@ -217,14 +251,28 @@ unsafe extern "C" fn jacobian_cb<P: DaeProblem>(
     _t2: sun::N_Vector,
     _t3: sun::N_Vector,
 ) -> c_int {
-    let data = &mut *(user as *mut UserData<P>);
-    let n = data.problem.size();
-    sun::SUNMatZero(jac);
+    // SAFETY: IDA passes the user data `Ida::new` registered.
+    let data = unsafe { user_data::<P>(user) };
+    let n = data.n;
+    // SAFETY: `jac` is the dense n×n matrix `Ida::new` gave
+    // IDASetLinearSolver, which IDA hands to this callback to fill; y and
+    // y′ are its current serial vectors of length n, not written during
+    // the call.
+    let (y, yp) = unsafe {
+        sun::SUNMatZero(jac);
+        (slice(y, n), slice(yp, n))
+    };
     let result = catch_unwind(AssertUnwindSafe(|| {
-        data.problem.jacobian(t, cj, slice(y, n), slice(yp, n), &mut |row, col, v| {
-            // SAFETY: dense n×n matrix; row, col < n by the problem's contract.
-            let column = sun::SUNDenseMatrix_Column(jac, col as i64);
-            *column.add(row) += v;
+        data.problem.jacobian(t, cj, y, yp, &mut |row, col, v| {
+            // An index out of range is a bug in the problem: the panic is
+            // caught and the run fails, instead of writing out of bounds.
+            assert!(row < n && col < n, "Jacobian entry ({row}, {col}) outside the {n}×{n} matrix");
+            // SAFETY: `jac` is the dense n×n matrix above, stored by
+            // columns; column `col` < n has n entries and `row` < n.
+            unsafe {
+                let column = sun::SUNDenseMatrix_Column(jac, col as i64);
+                *column.add(row) += v;
+            }
         })
     }));
     match result {
@@ -243,11 +291,14 @@ unsafe extern "C" fn roots_cb<P: DaeProblem>(
     g: *mut f64,
     user: *mut c_void,
 ) -> c_int {
-    let data = &mut *(user as *mut UserData<P>);
-    let n = data.problem.size();
-    let nr = data.problem.n_roots();
-    let out = std::slice::from_raw_parts_mut(g, nr);
-    match catch_unwind(AssertUnwindSafe(|| data.problem.roots(t, slice(y, n), slice(yp, n), out))) {
+    // SAFETY: IDA passes the user data `Ida::new` registered.
+    let data = unsafe { user_data::<P>(user) };
+    let (n, nr) = (data.n, data.n_roots);
+    // SAFETY: `g` is IDA's array of the nr root values that IDARootInit
+    // was given (`n_roots` is that number); y and y′ are its current
+    // serial vectors of length n, not written during the call.
+    let (y, yp, out) = unsafe { (slice(y, n), slice(yp, n), std::slice::from_raw_parts_mut(g, nr)) };
+    match catch_unwind(AssertUnwindSafe(|| data.problem.roots(t, y, yp, out))) {
         Ok(()) => 0,
         Err(_) => {
             data.panicked = true;
@@ -286,6 +337,7 @@ impl<P: DaeProblem + 'static> Ida<P> {
             culprits: Vec::new(),
         };
         let differential = problem.differential();
+        let n_roots = problem.n_roots();
         let mut ida = Ida {
             ctx: std::ptr::null_mut(),
             mem: std::ptr::null_mut(),
@@ -294,7 +346,7 @@ impl<P: DaeProblem + 'static> Ida<P> {
             id: std::ptr::null_mut(),
             mat: std::ptr::null_mut(),
             ls: std::ptr::null_mut(),
-            data: Box::new(UserData { problem, panicked: false }),
+            data: Box::new(UserData { problem, panicked: false, n, n_roots }),
             n,
             t: t0,
             earlier: Stats::default(),
@@ -351,7 +403,10 @@ impl<P: DaeProblem + 'static> Ida<P> {
                 let jac =
                     Box::new(move |t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64)| {
                         // SAFETY: the user data lives in a Box owned by the Ida,
-                        // which frees the linear solver before it.
+                        // which frees the linear solver before it; the solver
+                        // calls this from its own callbacks, when no residual
+                        // or root callback holds the data.
+                        // (This closure is inside `new`'s unsafe block.)
                         (*data).problem.jacobian(t, cj, y, yp, out)
                     });
                 let matching = ida.data.problem.matching();
@@ -375,7 +430,7 @@ impl<P: DaeProblem + 'static> Ida<P> {
                 check(sun::IDASetSuppressAlg(ida.mem, 1), "IDASetSuppressAlg")?;
             }
             check(sun::IDASetMaxNumSteps(ida.mem, opts.max_steps as c_long), "IDASetMaxNumSteps")?;
-            let nr = ida.data.problem.n_roots();
+            let nr = ida.data.n_roots;
             if nr > 0 {
                 check(sun::IDARootInit(ida.mem, nr as c_int, Some(roots_cb::<P>)), "IDARootInit")?;
                 sun::IDASetNoInactiveRootWarn(ida.mem);
@@ -419,8 +474,8 @@ impl<P: DaeProblem + 'static> Ida<P> {
         self.t = tret;
         self.result(flag, "integration")?;
         if flag == sun::IDA_ROOT_RETURN {
-            let mut info = vec![0 as c_int; self.data.problem.n_roots()];
-            // SAFETY: info has one entry per root function.
+            let mut info = vec![0 as c_int; self.data.n_roots];
+            // SAFETY: info has one entry per root function IDARootInit was given.
             unsafe { sun::IDAGetRootInfo(self.mem, info.as_mut_ptr()) };
             return Ok(Reached::Root(tret, info));
         }
@@ -431,8 +486,8 @@ impl<P: DaeProblem + 'static> Ida<P> {
     /// values (after an event changed the equations), and makes the
     /// algebraic unknowns and derivatives consistent again.
     pub fn restart(&mut self, tout1: f64) -> Result<(), IdaError> {
-        // SAFETY: mem, y and yp are live and owned by self.
         self.earlier = self.stats();
+        // SAFETY: mem, y and yp are live and owned by self.
         let flag = unsafe { sun::IDAReInit(self.mem, self.t, self.y, self.yp) };
         self.result(flag, "restart after an event")?;
         self.consistent_start(tout1)
@@ -466,6 +521,8 @@ impl<P: DaeProblem + 'static> Ida<P> {
             }
             sun::IDAGetErrWeights(self.mem, w);
             sun::IDAGetEstLocalErrors(self.mem, e);
+            // w and e were made above with length n and are freed below,
+            // after the last use of the slices.
             let (ws, es) = (slice(w, self.n), slice(e, self.n));
             let mut v: Vec<(usize, f64)> =
                 (0..self.n).map(|i| (i, (ws[i] * es[i]).abs())).filter(|(_, x)| x.is_finite()).collect();
@@ -478,7 +535,10 @@ impl<P: DaeProblem + 'static> Ida<P> {
     }
 
     pub fn y(&self) -> &[f64] {
-        slice(self.y, self.n)
+        // SAFETY: `y` is the serial vector of length n that `new` made and
+        // `Drop` frees; IDA writes it only inside calls that take `&mut
+        // self`, which this borrow of self excludes while the slice lives.
+        unsafe { slice(self.y, self.n) }
     }
 
     /// The relative tolerance, and the absolute tolerance of each unknown.
@@ -490,11 +550,15 @@ impl<P: DaeProblem + 'static> Ida<P> {
     /// the interpolated values at an output time by consistent ones
     /// (IDA reads neither vector back: its history is its own).
     pub fn problem_at_mut(&mut self) -> (&mut P, f64, &mut [f64], &mut [f64]) {
-        (&mut self.data.problem, self.t, slice_mut(self.y, self.n), slice_mut(self.yp, self.n))
+        // SAFETY: as in `y`; the two vectors are distinct, and `&mut self`
+        // makes these the only references to them.
+        let (y, yp) = unsafe { (slice_mut(self.y, self.n), slice_mut(self.yp, self.n)) };
+        (&mut self.data.problem, self.t, y, yp)
     }
 
     pub fn yp(&self) -> &[f64] {
-        slice(self.yp, self.n)
+        // SAFETY: as in `y`.
+        unsafe { slice(self.yp, self.n) }
     }
 
     pub fn time(&self) -> f64 {
@@ -511,7 +575,9 @@ impl<P: DaeProblem + 'static> Ida<P> {
 
     /// The problem together with the current t, y and y′ (no copies).
     pub fn problem_at(&mut self) -> (&mut P, f64, &[f64], &[f64]) {
-        (&mut self.data.problem, self.t, slice(self.y, self.n), slice(self.yp, self.n))
+        // SAFETY: as in `y`.
+        let (y, yp) = unsafe { (slice(self.y, self.n), slice(self.yp, self.n)) };
+        (&mut self.data.problem, self.t, y, yp)
     }
 
     // `c_long` is 32 bits on some platforms: the conversions are not useless there.

@@ -326,9 +326,23 @@ fn is_permutation(m: &[usize], n: usize) -> bool {
     m.len() == n && m.iter().all(|&c| c < n && !std::mem::replace(&mut seen[c], true))
 }
 
-unsafe fn content(s: sun::SUNLinearSolver) -> &'static mut SparseLu {
-    &mut *((*s).content as *mut SparseLu)
+/// The [`SparseLu`] behind a solver made by [`new_linear_solver`].
+///
+/// # Safety
+/// `s` must come from [`new_linear_solver`] and not be freed yet, and
+/// nothing else may borrow its content while the result is used. SUNDIALS
+/// calls the callbacks below one at a time on the thread that runs IDA,
+/// never one inside another; [`factorizations`] and [`attach`] are called
+/// by `Ida` between IDA calls.
+unsafe fn content<'a>(s: sun::SUNLinearSolver) -> &'a mut SparseLu {
+    // SAFETY: by the contract above, `s` is live and its content is the
+    // `Box<SparseLu>` that `new_linear_solver` leaked into it (only `free`
+    // releases it), borrowed by no one else now.
+    unsafe { &mut *((*s).content as *mut SparseLu) }
 }
+
+// The callbacks of the solver's ops table. SUNDIALS calls each with the
+// solver whose table holds it, which `new_linear_solver` made.
 
 unsafe extern "C" fn gettype(_s: sun::SUNLinearSolver) -> sun::SUNLinearSolver_Type {
     sun::SUNLinearSolver_Type_SUNLINEARSOLVER_MATRIX_EMBEDDED
@@ -339,7 +353,10 @@ unsafe extern "C" fn initialize(_s: sun::SUNLinearSolver) -> sun::SUNErrCode {
 }
 
 unsafe extern "C" fn setup(s: sun::SUNLinearSolver, _a: sun::SUNMatrix) -> c_int {
-    let c = content(s);
+    // SAFETY: `s` is the solver this callback belongs to (from
+    // `new_linear_solver`, live while IDA uses it); IDA runs no other
+    // callback of it meanwhile.
+    let c = unsafe { content(s) };
     c.last_flag = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| c.setup())).unwrap_or(-1);
     c.last_flag
 }
@@ -351,28 +368,42 @@ unsafe extern "C" fn solve(
     b: sun::N_Vector,
     _tol: f64,
 ) -> c_int {
-    let c = content(s);
+    // SAFETY: as in `setup`.
+    let c = unsafe { content(s) };
     let n = c.factor.n;
-    let xs = std::slice::from_raw_parts_mut(sun::N_VGetArrayPointer(x), n);
-    let bs = std::slice::from_raw_parts(sun::N_VGetArrayPointer(b), n);
-    let bcopy = bs.to_vec();
+    // SAFETY: IDA passes its right-hand side `b` and its solution vector
+    // `x`, serial vectors cloned from the problem's own, which `Ida::new`
+    // makes with N_VNew_Serial(n) for the n unknowns this solver was made
+    // for. `b` is copied out before `x` is borrowed mutably, so the two
+    // slices never overlap in time even if IDA passed one vector twice.
+    let bcopy = unsafe { std::slice::from_raw_parts(sun::N_VGetArrayPointer(b), n) }.to_vec();
+    // SAFETY: as above; `x` is IDA's, not borrowed elsewhere during the call.
+    let xs = unsafe { std::slice::from_raw_parts_mut(sun::N_VGetArrayPointer(x), n) };
     c.last_flag = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| c.solve(xs, &bcopy))).unwrap_or(-1);
     c.last_flag
 }
 
 unsafe extern "C" fn lastflag(s: sun::SUNLinearSolver) -> sun::sunindextype {
-    content(s).last_flag as sun::sunindextype
+    // SAFETY: as in `setup`.
+    unsafe { content(s) }.last_flag as sun::sunindextype
 }
 
 unsafe extern "C" fn free(s: sun::SUNLinearSolver) -> sun::SUNErrCode {
     if s.is_null() {
         return 0;
     }
-    if !(*s).content.is_null() {
-        drop(Box::from_raw((*s).content as *mut SparseLu));
-        (*s).content = std::ptr::null_mut();
+    // SAFETY: SUNLinSolFree calls this once, from `Ida::drop`, for a
+    // solver `new_linear_solver` made: its content, if not NULL, is the
+    // `Box<SparseLu>` leaked there, dropped here exactly once (the pointer
+    // is cleared); SUNLinSolFreeEmpty then frees the ops table and the
+    // solver that SUNLinSolNewEmpty allocated, after which nothing uses `s`.
+    unsafe {
+        if !(*s).content.is_null() {
+            drop(Box::from_raw((*s).content as *mut SparseLu));
+            (*s).content = std::ptr::null_mut();
+        }
+        sun::SUNLinSolFreeEmpty(s);
     }
-    sun::SUNLinSolFreeEmpty(s);
     0
 }
 
@@ -382,33 +413,44 @@ unsafe extern "C" fn free(s: sun::SUNLinearSolver) -> sun::SUNErrCode {
 /// # Safety
 /// `ctx` must be a live SUNContext.
 pub unsafe fn new_linear_solver(ctx: sun::SUNContext, solver: SparseLu) -> sun::SUNLinearSolver {
-    let s = sun::SUNLinSolNewEmpty(ctx);
+    // SAFETY: `ctx` is live (the caller's contract).
+    let s = unsafe { sun::SUNLinSolNewEmpty(ctx) };
     if s.is_null() {
         return s;
     }
-    let ops = (*s).ops;
-    (*ops).gettype = Some(gettype);
-    (*ops).initialize = Some(initialize);
-    (*ops).setup = Some(setup);
-    (*ops).solve = Some(solve);
-    (*ops).lastflag = Some(lastflag);
-    (*ops).free = Some(free);
-    (*s).content = Box::into_raw(Box::new(solver)) as *mut c_void;
+    // SAFETY: a non-NULL solver from SUNLinSolNewEmpty is ours, with the
+    // ops table it allocated (every entry set to NULL before it returned)
+    // and no content: we fill in our callbacks and give it the boxed
+    // solver, which `free` takes back.
+    unsafe {
+        let ops = (*s).ops;
+        (*ops).gettype = Some(gettype);
+        (*ops).initialize = Some(initialize);
+        (*ops).setup = Some(setup);
+        (*ops).solve = Some(solve);
+        (*ops).lastflag = Some(lastflag);
+        (*ops).free = Some(free);
+        (*s).content = Box::into_raw(Box::new(solver)) as *mut c_void;
+    }
     s
 }
 
 /// Jacobian evaluations (each followed by a factorization) so far.
 ///
 /// # Safety
-/// `s` must come from [`new_linear_solver`].
+/// `s` must come from [`new_linear_solver`], not be freed, and not be in
+/// use by IDA (no IDA call is running).
 pub unsafe fn factorizations(s: sun::SUNLinearSolver) -> usize {
-    content(s).factorizations
+    // SAFETY: the caller's contract is `content`'s.
+    unsafe { content(s) }.factorizations
 }
 
 /// Tells the solver which IDA instance to ask for the current point.
 ///
 /// # Safety
-/// `s` must come from [`new_linear_solver`]; `ida_mem` must outlive it.
+/// `s` must come from [`new_linear_solver`], not be freed, and not be in
+/// use by IDA; `ida_mem` must outlive it.
 pub unsafe fn attach(s: sun::SUNLinearSolver, ida_mem: *mut c_void) {
-    content(s).ida_mem = ida_mem;
+    // SAFETY: the caller's contract is `content`'s.
+    unsafe { content(s) }.ida_mem = ida_mem;
 }
