@@ -792,7 +792,9 @@ mod tests {
     use std::ffi::c_void;
 
     fn last_error() -> String {
-        // SAFETY: vib_last_error never returns NULL.
+        // SAFETY: vib_last_error never returns NULL: it points to this
+        // thread's current message (empty if none), a CString the library
+        // keeps until the next call on this thread, which is after the copy.
         unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned()
     }
 
@@ -818,6 +820,8 @@ mod tests {
         let results = vib_simulate(model, 0.0, 2.0, 0.01, 0.0);
         assert!(!results.is_null(), "{}", last_error());
         assert_eq!(vib_results_warning_count(results), 1);
+        // SAFETY: warning 0 exists (the count is 1), so the pointer is not
+        // NULL: a NUL-terminated string owned by `results`, still live.
         let w = unsafe { CStr::from_ptr(vib_results_warning(results, 0)) }.to_string_lossy().into_owned();
         assert!(w.starts_with("W0502: the motion of `mass.s`"), "{w}");
         assert!(vib_results_warning(results, 1).is_null());
@@ -838,7 +842,7 @@ mod tests {
     fn session_inputs() {
         let src = CString::new(include_str!("../../tests/models/driven.vib")).unwrap();
         let model = vib_model_compile(src.as_ptr(), std::ptr::null());
-        assert!(!model.is_null(), "{:?}", unsafe { CStr::from_ptr(vib_last_error()) });
+        assert!(!model.is_null(), "{}", last_error());
         let session = vib_session_start(model, 0.0, 2.0, 1e-9);
         assert!(!session.is_null());
         let step = |force: f64, t: f64| {
@@ -862,7 +866,7 @@ mod tests {
             assert!((y - exact).abs() < 1e-7, "y({t}) = {y} against {exact}");
         }
         assert_eq!(vib_session_set_input(session, c"mass.s".as_ptr(), 1.0), VIB_ERROR);
-        let message = unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned();
+        let message = last_error();
         assert_eq!(message, "`mass.s` is not an input of the model (its inputs: u)");
         vib_session_free(session);
         vib_model_free(model);
@@ -1136,18 +1140,18 @@ mod tests {
                         }
                     }
                 }
-                let message = unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned();
+                let message = last_error();
                 prop_assert!(!message.contains("internal error"), "{k:?}: {message} after {calls:?}");
             }
             // Every handle still live is freed without an error: no wrong-kind call took it.
             vib_session_free(h.session);
-            prop_assert_eq!(unsafe { CStr::from_ptr(vib_last_error()) }.to_bytes(), b"");
+            prop_assert_eq!(last_error(), "");
             vib_results_free(h.results);
-            prop_assert_eq!(unsafe { CStr::from_ptr(vib_last_error()) }.to_bytes(), b"");
+            prop_assert_eq!(last_error(), "");
             vib_string_free(h.json);
-            prop_assert_eq!(unsafe { CStr::from_ptr(vib_last_error()) }.to_bytes(), b"");
+            prop_assert_eq!(last_error(), "");
             vib_model_free(model);
-            prop_assert_eq!(unsafe { CStr::from_ptr(vib_last_error()) }.to_bytes(), b"");
+            prop_assert_eq!(last_error(), "");
         });
     }
 
@@ -1164,7 +1168,7 @@ mod tests {
         let new = vib_model_compile(src.as_ptr(), std::ptr::null());
         assert_eq!(vib_model_variable_count(new), old_count);
         assert_eq!(vib_model_variable_count(old), 0);
-        let message = unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned();
+        let message = last_error();
         assert_eq!(message, "not a live model handle (freed, or not returned by vibc)");
         vib_model_free(old);
         assert_eq!(
@@ -1194,8 +1198,8 @@ mod tests {
         );
         let omegas = [1.0, 10.0, (k / m).sqrt(), 50.0];
         let (mut re, mut im) = ([0.0; 4], [0.0; 4]);
-        // SAFETY: four doubles each.
         assert_eq!(
+            // SAFETY: `omegas`, `re` and `im` hold the 4 doubles passed as n.
             unsafe {
                 vib_model_freqresp(
                     model,
@@ -1219,8 +1223,8 @@ mod tests {
                 im[i]
             );
         }
-        // SAFETY: as above.
         assert_eq!(
+            // SAFETY: as above.
             unsafe {
                 vib_model_freqresp(
                     model,
@@ -1234,10 +1238,10 @@ mod tests {
             },
             VIB_ERROR
         );
-        assert!(unsafe { CStr::from_ptr(vib_last_error()) }
-            .to_string_lossy()
-            .contains("neither an input nor a parameter"));
+        assert!(last_error().contains("neither an input nor a parameter"));
         assert_eq!(
+            // SAFETY: the NULL array is refused before anything is written;
+            // `z` holds 3 doubles and `found` is a writable local.
             unsafe { vib_model_modes(model, 3, std::ptr::null_mut(), z.as_mut_ptr(), &mut found) },
             VIB_ERROR,
             "a NULL array"
@@ -1256,7 +1260,7 @@ mod tests {
         let model = vib_model_compile(src.as_ptr(), std::ptr::null());
         for input in [c"moment.tau".as_ptr(), std::ptr::null()] {
             let p = vib_model_operating_point(model, input);
-            assert!(!p.is_null(), "{}", unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy());
+            assert!(!p.is_null(), "{}", last_error());
             // SAFETY: a NUL-terminated string from the library.
             let v: serde_json::Value =
                 serde_json::from_str(&unsafe { CStr::from_ptr(p) }.to_string_lossy()).expect("JSON");
@@ -1285,9 +1289,7 @@ mod tests {
         );
         assert_eq!(v["warnings"], serde_json::json!([]));
         assert!(vib_model_operating_point(model, c"mass.q".as_ptr()).is_null());
-        assert!(unsafe { CStr::from_ptr(vib_last_error()) }
-            .to_string_lossy()
-            .contains("the model has no variable `mass.q`"));
+        assert!(last_error().contains("the model has no variable `mass.q`"));
         assert!(vib_model_operating_point(std::ptr::null_mut(), std::ptr::null()).is_null());
         vib_model_free(model);
     }
