@@ -243,10 +243,11 @@ pub unsafe extern "C" fn fmi2Instantiate(
 ) -> *mut c_void {
     let result = catch_unwind(AssertUnwindSafe(|| {
         let name = CString::new(cstr(instance_name).unwrap_or("vibc")).unwrap_or_default();
-        // SAFETY: FMI passes a valid callback structure (or NULL).
         let (logger, environment) = if functions.is_null() {
             (None, std::ptr::null_mut())
         } else {
+            // SAFETY: not NULL, so by FMI's contract (this function's
+            // `# Safety`) a valid fmi2CallbackFunctions; two fields are copied.
             unsafe { ((*functions).logger, (*functions).component_environment) }
         };
         let log = |status: Status, m: &str| {
@@ -550,23 +551,28 @@ fn type_name(ty: ScalarType) -> &'static str {
     }
 }
 
-/// fmi2Get<Type>: `n` values of type `ty` by value reference, each handed
-/// to `write(k, value)`.
+/// fmi2Get<Type>: `n` values of type `ty` by value reference (`vr`, from
+/// an fmi2Get function, which FMI's contract gives `n` elements), each
+/// handed to `write(k, value)` for k < n; `write` is None where the
+/// importer's array of values is NULL.
 fn get_values(
     c: *mut c_void,
     what: &str,
     ty: ScalarType,
     vr: *const u32,
     n: usize,
-    out_is_null: bool,
-    write: impl Fn(usize, f64),
+    write: Option<impl Fn(usize, f64)>,
 ) -> Status {
     with(c, |i| {
-        if n > 0 && (vr.is_null() || out_is_null) {
-            return i.fail(&format!("{what}: NULL array"));
+        if n == 0 {
+            return OK;
         }
+        let Some(write) = write.filter(|_| !vr.is_null()) else {
+            return i.fail(&format!("{what}: NULL array"));
+        };
         for k in 0..n {
-            // SAFETY: n elements, checked non-NULL.
+            // SAFETY: k < n, and `vr` is not NULL: FMI's contract gives it
+            // n elements.
             let r = unsafe { *vr.add(k) };
             match i.typed_var(r, ty).and_then(|var| i.value_of(&var)) {
                 Ok(x) => write(k, x),
@@ -577,23 +583,26 @@ fn get_values(
     })
 }
 
-/// fmi2Set<Type>: `n` values of type `ty` by value reference, value `k`
-/// given by `read(k)`.
+/// fmi2Set<Type>: `n` values of type `ty` by value reference (`vr`, as in
+/// [`get_values`]), value `k` given by `read(k)` for k < n; `read` is None
+/// where the importer's array of values is NULL.
 fn set_values(
     c: *mut c_void,
     what: &str,
     ty: ScalarType,
     vr: *const u32,
     n: usize,
-    in_is_null: bool,
-    read: impl Fn(usize) -> f64,
+    read: Option<impl Fn(usize) -> f64>,
 ) -> Status {
     with(c, |i| {
-        if n > 0 && (vr.is_null() || in_is_null) {
-            return i.fail(&format!("{what}: NULL array"));
+        if n == 0 {
+            return OK;
         }
+        let Some(read) = read.filter(|_| !vr.is_null()) else {
+            return i.fail(&format!("{what}: NULL array"));
+        };
         for k in 0..n {
-            // SAFETY: n elements, checked non-NULL.
+            // SAFETY: as in `get_values`.
             let r = unsafe { *vr.add(k) };
             if let Err(e) = i.typed_var(r, ty).and_then(|var| i.set_value(&var, read(k))) {
                 return i.fail(&format!("{what}: {e}"));
@@ -607,54 +616,56 @@ fn set_values(
 /// FMI's contract: `vr` and `value` point to `n` elements.
 #[no_mangle]
 pub unsafe extern "C" fn fmi2GetReal(c: *mut c_void, vr: *const u32, n: usize, value: *mut f64) -> Status {
-    // SAFETY: `value` has n elements (checked non-NULL before any write).
-    get_values(c, "fmi2GetReal", ScalarType::Real, vr, n, value.is_null(), |k, x| unsafe { *value.add(k) = x })
+    // SAFETY: `get_values` calls this only with k < n, and only when `value`
+    // is not NULL: FMI's contract gives it n writable elements.
+    let write = |k: usize, x: f64| unsafe { *value.add(k) = x };
+    get_values(c, "fmi2GetReal", ScalarType::Real, vr, n, (!value.is_null()).then_some(write))
 }
 
 /// # Safety
 /// FMI's contract: `vr` and `value` point to `n` elements.
 #[no_mangle]
 pub unsafe extern "C" fn fmi2GetInteger(c: *mut c_void, vr: *const u32, n: usize, value: *mut c_int) -> Status {
-    // SAFETY: as fmi2GetReal.
-    get_values(c, "fmi2GetInteger", ScalarType::Integer, vr, n, value.is_null(), |k, x| unsafe {
-        *value.add(k) = x.round() as c_int
-    })
+    // SAFETY: as in fmi2GetReal.
+    let write = |k: usize, x: f64| unsafe { *value.add(k) = x.round() as c_int };
+    get_values(c, "fmi2GetInteger", ScalarType::Integer, vr, n, (!value.is_null()).then_some(write))
 }
 
 /// # Safety
 /// FMI's contract: `vr` and `value` point to `n` elements.
 #[no_mangle]
 pub unsafe extern "C" fn fmi2GetBoolean(c: *mut c_void, vr: *const u32, n: usize, value: *mut c_int) -> Status {
-    // SAFETY: as fmi2GetReal.
-    get_values(c, "fmi2GetBoolean", ScalarType::Boolean, vr, n, value.is_null(), |k, x| unsafe {
-        *value.add(k) = (x != 0.0) as c_int
-    })
+    // SAFETY: as in fmi2GetReal.
+    let write = |k: usize, x: f64| unsafe { *value.add(k) = (x != 0.0) as c_int };
+    get_values(c, "fmi2GetBoolean", ScalarType::Boolean, vr, n, (!value.is_null()).then_some(write))
 }
 
 /// # Safety
 /// FMI's contract: `vr` and `value` point to `n` elements.
 #[no_mangle]
 pub unsafe extern "C" fn fmi2SetReal(c: *mut c_void, vr: *const u32, n: usize, value: *const f64) -> Status {
-    // SAFETY: `value` has n elements (checked non-NULL before any read).
-    set_values(c, "fmi2SetReal", ScalarType::Real, vr, n, value.is_null(), |k| unsafe { *value.add(k) })
+    // SAFETY: `set_values` calls this only with k < n, and only when `value`
+    // is not NULL: FMI's contract gives it n elements.
+    let read = |k: usize| unsafe { *value.add(k) };
+    set_values(c, "fmi2SetReal", ScalarType::Real, vr, n, (!value.is_null()).then_some(read))
 }
 
 /// # Safety
 /// FMI's contract: `vr` and `value` point to `n` elements.
 #[no_mangle]
 pub unsafe extern "C" fn fmi2SetInteger(c: *mut c_void, vr: *const u32, n: usize, value: *const c_int) -> Status {
-    // SAFETY: as fmi2SetReal.
-    set_values(c, "fmi2SetInteger", ScalarType::Integer, vr, n, value.is_null(), |k| unsafe { *value.add(k) } as f64)
+    // SAFETY: as in fmi2SetReal.
+    let read = |k: usize| unsafe { *value.add(k) } as f64;
+    set_values(c, "fmi2SetInteger", ScalarType::Integer, vr, n, (!value.is_null()).then_some(read))
 }
 
 /// # Safety
 /// FMI's contract: `vr` and `value` point to `n` elements.
 #[no_mangle]
 pub unsafe extern "C" fn fmi2SetBoolean(c: *mut c_void, vr: *const u32, n: usize, value: *const c_int) -> Status {
-    // SAFETY: as fmi2SetReal.
-    set_values(c, "fmi2SetBoolean", ScalarType::Boolean, vr, n, value.is_null(), |k| {
-        (unsafe { *value.add(k) } != 0) as i32 as f64
-    })
+    // SAFETY: as in fmi2SetReal.
+    let read = |k: usize| (unsafe { *value.add(k) } != 0) as i32 as f64;
+    set_values(c, "fmi2SetBoolean", ScalarType::Boolean, vr, n, (!value.is_null()).then_some(read))
 }
 
 #[no_mangle]
@@ -1048,18 +1059,23 @@ pub unsafe extern "C" fn fmi2GetDirectionalDerivative(
         {
             return i.fail(&format!("{what}: NULL array"));
         }
-        // SAFETY: the sizes the importer gives, checked non-NULL.
         let slice = |p: *const u32, n: usize| {
             if n == 0 {
                 Vec::new()
             } else {
+                // SAFETY: `p` is one of the two reference arrays, not NULL
+                // when n > 0 (checked above), with the n entries FMI's
+                // contract (this function's `# Safety`) gives it.
                 unsafe { std::slice::from_raw_parts(p, n) }.to_vec()
             }
         };
         let (unknown, known) = (slice(v_unknown, n_unknown), slice(v_known, n_known));
-        // SAFETY: as above.
-        let seeds: Vec<f64> =
-            if n_known == 0 { Vec::new() } else { unsafe { std::slice::from_raw_parts(dv_known, n_known) }.to_vec() };
+        let seeds: Vec<f64> = if n_known == 0 {
+            Vec::new()
+        } else {
+            // SAFETY: as above: `dv_known` holds n_known doubles, not NULL.
+            unsafe { std::slice::from_raw_parts(dv_known, n_known) }.to_vec()
+        };
         match directional(i, &unknown, &known, &seeds) {
             Ok(d) => {
                 for (k, v) in d.iter().enumerate() {
@@ -1147,12 +1163,63 @@ mod tests {
         _fmt: *const c_char,
         message: *const c_char,
     ) {
+        // SAFETY: vibc calls the logger only with the "%s" format and a
+        // message from `CString::as_ptr`, live through the call.
         let m = unsafe { CStr::from_ptr(message) }.to_string_lossy().into_owned();
         MESSAGES.with(|v| v.borrow_mut().push(format!("{status}: {m}")));
     }
 
     fn last_message() -> String {
         MESSAGES.with(|v| v.borrow().last().cloned().unwrap_or_default())
+    }
+
+    // The fmi2 calls the tests make, as safe functions: each passes
+    // pointers to its own arguments, which live through the call. The
+    // instance pointer needs no promise: `with` looks it up before use.
+
+    fn get_real(c: *mut c_void, vr: u32, value: &mut f64) -> Status {
+        // SAFETY: n = 1: one value reference and one writable double.
+        unsafe { fmi2GetReal(c, &vr, 1, value) }
+    }
+
+    fn set_real(c: *mut c_void, vr: u32, value: f64) -> Status {
+        // SAFETY: n = 1: one value reference and one double.
+        unsafe { fmi2SetReal(c, &vr, 1, &value) }
+    }
+
+    fn get_integer(c: *mut c_void, vr: u32, value: &mut c_int) -> Status {
+        // SAFETY: n = 1: one value reference and one writable int.
+        unsafe { fmi2GetInteger(c, &vr, 1, value) }
+    }
+
+    fn set_integer(c: *mut c_void, vr: u32, value: c_int) -> Status {
+        // SAFETY: n = 1: one value reference and one int.
+        unsafe { fmi2SetInteger(c, &vr, 1, &value) }
+    }
+
+    fn get_boolean(c: *mut c_void, vr: u32, value: &mut c_int) -> Status {
+        // SAFETY: n = 1: one value reference and one writable fmi2Boolean.
+        unsafe { fmi2GetBoolean(c, &vr, 1, value) }
+    }
+
+    fn set_boolean(c: *mut c_void, vr: u32, value: c_int) -> Status {
+        // SAFETY: n = 1: one value reference and one fmi2Boolean.
+        unsafe { fmi2SetBoolean(c, &vr, 1, &value) }
+    }
+
+    fn set_states(c: *mut c_void, x: &[f64]) -> Status {
+        // SAFETY: the slice's pointer with its own length.
+        unsafe { fmi2SetContinuousStates(c, x.as_ptr(), x.len()) }
+    }
+
+    fn new_discrete_states(c: *mut c_void, info: &mut EventInfo) -> Status {
+        // SAFETY: a writable fmi2EventInfo.
+        unsafe { fmi2NewDiscreteStates(c, info) }
+    }
+
+    fn completed_step(c: *mut c_void, enter: &mut c_int, terminate: &mut c_int) -> Status {
+        // SAFETY: two writable flags.
+        unsafe { fmi2CompletedIntegratorStep(c, 1, enter, terminate) }
     }
 
     /// A model written to a resources folder of its own, the GUID and
@@ -1286,15 +1353,15 @@ mod tests {
         assert_eq!(fmi2DoStep(c, 0.0, 0.1, 0), ERROR);
         assert!(last_message().contains("not initialized"));
         let mut v = 0.0;
-        assert_eq!(unsafe { fmi2GetReal(c, &999, 1, &mut v) }, ERROR);
+        assert_eq!(get_real(c, 999, &mut v), ERROR);
         assert!(last_message().contains("unknown value reference 999"));
         let (x, y, a) = (fmu.vr("x"), fmu.vr("y"), fmu.vr("a"));
-        assert_eq!(unsafe { fmi2SetReal(c, &y, 1, &2.0) }, ERROR);
+        assert_eq!(set_real(c, y, 2.0), ERROR);
         assert!(last_message().contains("`y` is computed by the model"), "{}", last_message());
-        assert_eq!(unsafe { fmi2SetReal(c, &x, 1, &f64::NAN) }, ERROR);
+        assert_eq!(set_real(c, x, f64::NAN), ERROR);
         assert!(last_message().contains("not finite"), "{}", last_message());
         // a = 0 makes der(x) = −x/0: initialization fails, with a reason.
-        assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &0.0) }, OK);
+        assert_eq!(set_real(c, a, 0.0), OK);
         assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 1, 1.0), OK);
         assert_eq!(fmi2EnterInitializationMode(c), OK);
         assert_eq!(fmi2ExitInitializationMode(c), ERROR);
@@ -1305,12 +1372,12 @@ mod tests {
         assert_eq!(fmi2SetupExperiment(c, 1, 1e-9, 0.0, 1, 1.0), OK);
         assert_eq!(fmi2EnterInitializationMode(c), OK);
         assert_eq!(fmi2ExitInitializationMode(c), OK);
-        assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &5.0) }, ERROR, "a fixed parameter after initialization");
+        assert_eq!(set_real(c, a, 5.0), ERROR, "a fixed parameter after initialization");
         assert_eq!(fmi2DoStep(c, 0.0, 1.0, 0), OK);
-        assert_eq!(unsafe { fmi2GetReal(c, &x, 1, &mut v) }, OK);
+        assert_eq!(get_real(c, x, &mut v), OK);
         assert!((v - (-1.0f64).exp()).abs() < 1e-6, "{v}");
         assert_eq!(fmi2DoStep(c, 0.5, 0.1, 0), ERROR, "a communication point that is not the FMU's time");
-        assert_eq!(unsafe { fmi2SetReal(c, &x, 1, &2.0) }, ERROR, "a start value after initialization");
+        assert_eq!(set_real(c, x, 2.0), ERROR, "a start value after initialization");
         assert!(last_message().contains("before initialization ends"), "{}", last_message());
         assert_eq!(fmi2SetTime(c, 0.0), ERROR, "a Model Exchange call on a Co-Simulation instance");
         fmi2FreeInstance(c);
@@ -1329,11 +1396,11 @@ mod tests {
         assert!(xml.contains(r#"nominal="0.001""#), "{xml}");
         let c = fmu.instantiate(1);
         let a = fmu.vr("a");
-        assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &0.1) }, ERROR);
+        assert_eq!(set_real(c, a, 0.1), ERROR);
         assert!(last_message().contains("E0308: `a` = 0.1 violates min = 0.5"), "{}", last_message());
-        assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &5.0) }, ERROR);
+        assert_eq!(set_real(c, a, 5.0), ERROR);
         assert!(last_message().contains("violates max = 4"), "{}", last_message());
-        assert_eq!(unsafe { fmi2SetReal(c, &a, 1, &2.0) }, OK);
+        assert_eq!(set_real(c, a, 2.0), OK);
         // Times IDA cannot step through (a random call sequence once hung in
         // IDA's root finding at t = 4.5e307) are errors, not hangs.
         assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 1, f64::INFINITY), ERROR);
@@ -1383,39 +1450,39 @@ mod tests {
         let (n, on, gain, m, g, late, count, x) =
             ["n", "on", "gain", "m", "g", "late", "count", "x"].map(|v| fmu.vr(v)).into();
         let (mut i, mut b, mut r) = (0, 0, 0.0);
-        assert_eq!(unsafe { fmi2GetInteger(c, &n, 1, &mut i) }, OK);
+        assert_eq!(get_integer(c, n, &mut i), OK);
         assert_eq!(i, 3);
-        assert_eq!(unsafe { fmi2GetReal(c, &x, 1, &mut r) }, OK, "a start value before initialization");
+        assert_eq!(get_real(c, x, &mut r), OK, "a start value before initialization");
         assert_eq!(r, 1.0);
-        assert_eq!(unsafe { fmi2SetInteger(c, &gain, 1, &3) }, OK);
-        assert_eq!(unsafe { fmi2SetBoolean(c, &on, 1, &1) }, OK);
-        assert_eq!(unsafe { fmi2SetReal(c, &x, 1, &2.0) }, OK);
-        assert_eq!(unsafe { fmi2GetReal(c, &x, 1, &mut r) }, OK);
+        assert_eq!(set_integer(c, gain, 3), OK);
+        assert_eq!(set_boolean(c, on, 1), OK);
+        assert_eq!(set_real(c, x, 2.0), OK);
+        assert_eq!(get_real(c, x, &mut r), OK);
         assert_eq!(r, 2.0, "the start value set");
-        assert_eq!(unsafe { fmi2GetReal(c, &late, 1, &mut r) }, ERROR);
+        assert_eq!(get_real(c, late, &mut r), ERROR);
         assert!(
             last_message().contains("`late` (value reference") && last_message().contains("is a Boolean, not a Real"),
             "{}",
             last_message()
         );
-        assert_eq!(unsafe { fmi2SetInteger(c, &m, 1, &4) }, ERROR);
+        assert_eq!(set_integer(c, m, 4), ERROR);
         assert!(last_message().contains("structural parameter"), "{}", last_message());
-        assert_eq!(unsafe { fmi2SetReal(c, &g, 1, &1.0) }, ERROR);
+        assert_eq!(set_real(c, g, 1.0), ERROR);
         assert!(last_message().contains("`g` is a constant"), "{}", last_message());
         assert_eq!(fmi2SetupExperiment(c, 1, 1e-9, 0.0, 1, 1.0), OK);
         assert_eq!(fmi2EnterInitializationMode(c), OK);
         assert_eq!(fmi2ExitInitializationMode(c), OK);
         assert_eq!(fmi2DoStep(c, 0.0, 0.25, 0), OK);
-        assert_eq!(unsafe { fmi2GetBoolean(c, &late, 1, &mut b) }, OK);
-        assert_eq!(unsafe { fmi2GetInteger(c, &count, 1, &mut i) }, OK);
+        assert_eq!(get_boolean(c, late, &mut b), OK);
+        assert_eq!(get_integer(c, count, &mut i), OK);
         assert_eq!((b, i), (0, 0), "t = 0.25: not late yet");
         assert_eq!(fmi2DoStep(c, 0.25, 0.75, 0), OK);
-        assert_eq!(unsafe { fmi2GetBoolean(c, &late, 1, &mut b) }, OK);
-        assert_eq!(unsafe { fmi2GetInteger(c, &count, 1, &mut i) }, OK);
+        assert_eq!(get_boolean(c, late, &mut b), OK);
+        assert_eq!(get_integer(c, count, &mut i), OK);
         assert_eq!((b, i), (1, 3), "t = 1: late, count = n");
-        assert_eq!(unsafe { fmi2GetReal(c, &x, 1, &mut r) }, OK);
+        assert_eq!(get_real(c, x, &mut r), OK);
         assert!((r - 2.0 * (-3.0f64).exp()).abs() < 1e-6, "x(1) = 2 e^-3, got {r}");
-        assert_eq!(unsafe { fmi2GetInteger(c, &m, 1, &mut i) }, OK);
+        assert_eq!(get_integer(c, m, &mut i), OK);
         assert_eq!(i, 2);
         let xml = model_description(&fmu.compiled, "B", "{g}", true, true);
         for line in [
@@ -1469,11 +1536,12 @@ mod tests {
             step_finished: None,
             component_environment: std::ptr::null_mut(),
         };
+        // SAFETY: NUL-terminated strings and callbacks that outlive the instance.
         let c = unsafe { fmi2Instantiate(c"me".as_ptr(), 0, g.as_ptr(), location.as_ptr(), &callbacks, 0, 0) };
         assert!(!c.is_null());
         let vars = variables(&compiled);
         let vr = |name: &str| vars.iter().position(|v| v.name == name).unwrap() as u32;
-        assert_eq!(unsafe { fmi2SetReal(c, &vr("r"), 1, &2.0) }, OK);
+        assert_eq!(set_real(c, vr("r"), 2.0), OK);
         assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
         assert_eq!(fmi2EnterInitializationMode(c), OK);
         assert_eq!(fmi2ExitInitializationMode(c), OK);
@@ -1485,7 +1553,7 @@ mod tests {
             next_event_time_defined: 1,
             next_event_time: 0.0,
         };
-        assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, OK);
+        assert_eq!(new_discrete_states(c, &mut info), OK);
         assert_eq!(
             (info.new_discrete_states_needed, info.values_changed, info.terminate_simulation),
             (0, 0, 0),
@@ -1497,13 +1565,13 @@ mod tests {
         assert_eq!(dx, 2.0, "r = 2 from fmi2SetReal");
         // The importer integrates past x = 0.5 (x = 0.6 at t = 0.3).
         assert_eq!(fmi2SetTime(c, 0.3), OK);
-        assert_eq!(unsafe { fmi2SetContinuousStates(c, &0.6, 1) }, OK);
+        assert_eq!(set_states(c, &[0.6]), OK);
         let (mut enter, mut terminate) = (1, 1);
-        assert_eq!(unsafe { fmi2CompletedIntegratorStep(c, 1, &mut enter, &mut terminate) }, OK);
+        assert_eq!(completed_step(c, &mut enter, &mut terminate), OK);
         assert_eq!((enter, terminate), (0, 0));
         assert_eq!(fmi2GetDerivatives(c, &mut dx, 1), OK);
         assert_eq!(dx, 2.0, "held until the event");
-        assert_eq!(unsafe { fmi2GetReal(c, &vr("y"), 1, &mut v) }, OK);
+        assert_eq!(get_real(c, vr("y"), &mut v), OK);
         assert_eq!(v, 4.0);
         assert_eq!(fmi2GetEventIndicators(c, &mut z, 1), OK);
         assert!((z - 0.1).abs() < 1e-15, "x − 0.5 has changed sign: {z}");
@@ -1511,7 +1579,7 @@ mod tests {
         assert!(last_message().contains("2 values asked for, the model has 1"), "{}", last_message());
         // FMI's state machine: an event iteration only in Event Mode, an
         // integrator step and new states only in Continuous-Time Mode.
-        assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, ERROR);
+        assert_eq!(new_discrete_states(c, &mut info), ERROR);
         assert!(
             last_message().contains("not allowed in Continuous-Time Mode; call fmi2EnterEventMode first"),
             "{}",
@@ -1519,26 +1587,26 @@ mod tests {
         );
         assert_eq!(fmi2EnterContinuousTimeMode(c), ERROR, "already there");
         assert_eq!(fmi2EnterEventMode(c), OK);
-        assert_eq!(unsafe { fmi2CompletedIntegratorStep(c, 1, &mut enter, &mut terminate) }, ERROR);
+        assert_eq!(completed_step(c, &mut enter, &mut terminate), ERROR);
         assert!(
             last_message().contains("not allowed in Event Mode; call fmi2EnterContinuousTimeMode first"),
             "{}",
             last_message()
         );
-        assert_eq!(unsafe { fmi2SetContinuousStates(c, &0.6, 1) }, ERROR);
+        assert_eq!(set_states(c, &[0.6]), ERROR);
         assert_eq!(fmi2EnterEventMode(c), ERROR, "already there");
-        assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, OK);
+        assert_eq!(new_discrete_states(c, &mut info), OK);
         assert_eq!(info.new_discrete_states_needed, 1, "the relation switched: iterate");
-        assert_eq!(unsafe { fmi2NewDiscreteStates(c, &mut info) }, OK);
+        assert_eq!(new_discrete_states(c, &mut info), OK);
         assert_eq!(info.new_discrete_states_needed, 0, "nothing more to switch");
         assert_eq!(fmi2EnterContinuousTimeMode(c), OK);
         assert_eq!(fmi2GetDerivatives(c, &mut dx, 1), OK);
         assert_eq!(dx, -2.0);
-        assert_eq!(unsafe { fmi2GetReal(c, &vr("der(x)"), 1, &mut v) }, OK);
+        assert_eq!(get_real(c, vr("der(x)"), &mut v), OK);
         assert_eq!(v, -2.0);
-        assert_eq!(unsafe { fmi2SetContinuousStates(c, [0.1, 0.2].as_ptr(), 2) }, ERROR);
+        assert_eq!(set_states(c, &[0.1, 0.2]), ERROR);
         assert!(last_message().contains("2 states given, the model has 1"), "{}", last_message());
-        assert_eq!(unsafe { fmi2SetContinuousStates(c, &f64::NAN, 1) }, ERROR);
+        assert_eq!(set_states(c, &[f64::NAN]), ERROR);
         assert!(last_message().contains("`x` is given as NaN"), "{}", last_message());
         fmi2FreeInstance(c);
         std::fs::remove_dir_all(&dir).ok();
@@ -1577,28 +1645,28 @@ mod tests {
         }
         let c = fmu.instantiate(1);
         let (mut r, mut t) = (0.0, 0.0);
-        assert_eq!(unsafe { fmi2GetReal(c, &u, 1, &mut r) }, OK);
+        assert_eq!(get_real(c, u, &mut r), OK);
         assert_eq!(r, 1.0, "the input's start value");
         assert_eq!(fmi2SetupExperiment(c, 1, 1e-9, 0.0, 1, 2.0), OK);
         assert_eq!(fmi2EnterInitializationMode(c), OK);
         assert_eq!(fmi2ExitInitializationMode(c), OK);
         for i in 0..20 {
             if i == 10 {
-                assert_eq!(unsafe { fmi2SetReal(c, &u, 1, &3.0) }, OK);
+                assert_eq!(set_real(c, u, 3.0), OK);
             }
             assert_eq!(fmi2DoStep(c, t, 0.1, 1), OK);
             t = 0.1 * (i + 1) as f64;
-            assert_eq!(unsafe { fmi2GetReal(c, &y, 1, &mut r) }, OK);
+            assert_eq!(get_real(c, y, &mut r), OK);
             let exact = step_response(1.0, t) + step_response(2.0, t - 1.0);
             assert!((r - exact).abs() < 1e-7, "y({t}) = {r} against {exact}");
         }
-        assert_eq!(unsafe { fmi2GetReal(c, &u, 1, &mut r) }, OK);
+        assert_eq!(get_real(c, u, &mut r), OK);
         assert_eq!(r, 3.0);
-        assert_eq!(unsafe { fmi2SetReal(c, &y, 1, &1.0) }, ERROR, "an output is computed");
+        assert_eq!(set_real(c, y, 1.0), ERROR, "an output is computed");
         fmi2FreeInstance(c);
         // Model Exchange: the derivative of v follows the input at once.
         let c = fmu.instantiate(0);
-        assert_eq!(unsafe { fmi2SetReal(c, &u, 1, &2.0) }, OK, "before initialization: its start value");
+        assert_eq!(set_real(c, u, 2.0), OK, "before initialization: its start value");
         assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
         assert_eq!(fmi2EnterInitializationMode(c), OK);
         assert_eq!(fmi2ExitInitializationMode(c), OK);
@@ -1608,9 +1676,9 @@ mod tests {
                 as u32;
         for (force, expected) in [(None, 2.0), (Some(-4.0), -4.0)] {
             if let Some(f) = force {
-                assert_eq!(unsafe { fmi2SetReal(c, &u, 1, &f) }, OK);
+                assert_eq!(set_real(c, u, f), OK);
             }
-            assert_eq!(unsafe { fmi2GetReal(c, &dv, 1, &mut r) }, OK);
+            assert_eq!(get_real(c, dv, &mut r), OK);
             assert_eq!(r, expected, "a = u at rest");
         }
         fmi2FreeInstance(c);
@@ -1735,8 +1803,8 @@ mod tests {
         let (m, cd, k) = (10.0, 100.0, 1000.0);
         let mut out = [0.0; 2];
         for (known, expected) in [("mass.s", [0.0, -k / m]), ("mass.v", [1.0, -cd / m])] {
-            // SAFETY: arrays of the sizes given.
             assert_eq!(
+                // SAFETY: two unknowns in and out, one known and its seed.
                 unsafe {
                     fmi2GetDirectionalDerivative(c, unknowns.as_ptr(), 2, &fmu.vr(known), 1, &1.0, out.as_mut_ptr())
                 },
@@ -1750,8 +1818,8 @@ mod tests {
             );
         }
         let mut f = 0.0;
-        // SAFETY: as above.
         assert_eq!(
+            // SAFETY: one unknown, one known, one seed, one writable double.
             unsafe {
                 fmi2GetDirectionalDerivative(c, &fmu.vr("springDamper.f"), 1, &fmu.vr("mass.s"), 1, &2.0, &mut f)
             },
@@ -1761,6 +1829,7 @@ mod tests {
         );
         assert!((f - 2.0 * k).abs() < 1e-5 * k, "∂f/∂s along 2: {f} against {}", 2.0 * k);
         assert_eq!(
+            // SAFETY: two unknowns in and out, one known and its seed.
             unsafe {
                 fmi2GetDirectionalDerivative(
                     c,
@@ -1789,6 +1858,7 @@ mod tests {
             as u32;
         let mut a = 0.0;
         assert_eq!(
+            // SAFETY: one unknown, one known, one seed, one writable double.
             unsafe { fmi2GetDirectionalDerivative(c, &dv, 1, &driven.vr("u"), 1, &1.0, &mut a) },
             OK,
             "{}",
@@ -1796,7 +1866,7 @@ mod tests {
         );
         assert!((a - 1.0).abs() < 1e-6, "∂v′/∂u = 1/m: {a}");
         let mut u = 0.0;
-        assert_eq!(unsafe { fmi2GetReal(c, &driven.vr("u"), 1, &mut u) }, OK);
+        assert_eq!(get_real(c, driven.vr("u"), &mut u), OK);
         assert_eq!(u, 1.0, "the input is restored after the differences");
         fmi2FreeInstance(c);
     }
