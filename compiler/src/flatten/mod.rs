@@ -250,7 +250,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 let fixed = binding.as_ref().is_some_and(|b| b.is_final) || node.decl.is_some_and(|d| d.is_final);
                 self.model.variables[vid.0 as usize].structural |= fixed;
                 self.eval.not_structural = true;
-                let evaluated = self.eval.param_value(self.classes, &tree.nodes, id, node.span);
+                let evaluated = self.eval.param_value(tree.ctx(self.classes), id, node.span);
                 self.eval.not_structural = false;
                 // Lower the binding only when it evaluated: one mistake, one error.
                 if let (Some(b), true, false) = (binding, evaluated.is_ok(), is_string) {
@@ -283,7 +283,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 self.eval.not_structural = !matches!(attr, "fixed" | "stateSelect");
                 let value = self
                     .eval
-                    .eval(self.classes, &tree.nodes, b.expr, b.scope, &[])
+                    .eval(tree.ctx(self.classes), b.expr, b.scope, &[])
                     .and_then(|v| select(v, &b.select, b.expr.span));
                 self.eval.not_structural = false;
                 let v = match value {
@@ -549,7 +549,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
             EquationKind::If { branches, otherwise } => {
                 for (cond, eqs) in branches {
-                    match self.eval.eval(self.classes, &self.tree.nodes, cond, scope, env) {
+                    match self.eval.eval(self.tree.ctx(self.classes), cond, scope, env) {
                         Ok(Value::Bool(true)) => {
                             for e in eqs {
                                 self.equation(e, scope, lexical, origin, env, initial);
@@ -617,7 +617,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             );
             return;
         };
-        let values = match self.eval.eval(self.classes, &self.tree.nodes, range, scope, env) {
+        let values = match self.eval.eval(self.tree.ctx(self.classes), range, scope, env) {
             Ok(Value::Array(items)) => items,
             Ok(v) => {
                 self.diags.push(
@@ -696,7 +696,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             );
             return;
         }
-        let message = match self.eval.eval(self.classes, &self.tree.nodes, &args[1], scope, env) {
+        let message = match self.eval.eval(self.tree.ctx(self.classes), &args[1], scope, env) {
             Ok(Value::Str(s)) => s,
             Ok(v) => {
                 self.diags.push(
@@ -717,7 +717,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         // and kept in the flat model, so that the runtime checks it again
         // for values set at run time: it does not make them structural.
         self.eval.not_structural = true;
-        let evaluated = self.eval.eval(self.classes, &self.tree.nodes, &args[0], scope, env);
+        let evaluated = self.eval.eval(self.tree.ctx(self.classes), &args[0], scope, env);
         self.eval.not_structural = false;
         match evaluated {
             Ok(Value::Bool(true)) => match self.lower(&args[0], scope, env) {
@@ -728,7 +728,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 // No flat form (it compares Strings, say): the runtime
                 // cannot check it, so its parameters stay as compiled.
                 _ => {
-                    let _ = self.eval.eval(self.classes, &self.tree.nodes, &args[0], scope, env);
+                    let _ = self.eval.eval(self.tree.ctx(self.classes), &args[0], scope, env);
                 }
             },
             Ok(Value::Bool(false)) => {
@@ -849,7 +849,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 Lowered::Array(out)
             }
             ExprKind::Range { .. } => {
-                let v = self.eval.eval(self.classes, &self.tree.nodes, e, scope, env)?;
+                let v = self.eval.eval(self.tree.ctx(self.classes), e, scope, env)?;
                 from_value(&v, e.span)?
             }
             ExprKind::Call { func, args, named } => self.lower_call(e, func, args, named, scope, env)?,
@@ -863,7 +863,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     }
 
     fn lower_ref(&mut self, cref: &ComponentRef, scope: InstId, env: &[(&'a str, i64)]) -> R<Lowered> {
-        let target = self.eval.resolve(self.classes, &self.tree.nodes, cref, scope, env)?;
+        let target = self.eval.resolve(self.tree.ctx(self.classes), cref, scope, env)?;
         Ok(match target {
             Target::LoopVar(i) => Lowered::Scalar(FExpr::Const(i as f64)),
             Target::Constant(x) => Lowered::Scalar(FExpr::Const(x)),
@@ -967,7 +967,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         .into());
                 };
                 let n = FExpr::Const(items.len() as f64);
-                match args.get(1).map(|d| self.eval.eval(self.classes, &self.tree.nodes, d, scope, env)) {
+                match args.get(1).map(|d| self.eval.eval(self.tree.ctx(self.classes), d, scope, env)) {
                     None => Ok(Lowered::Array(vec![Lowered::Scalar(n)])),
                     Some(Ok(Value::Int(1))) => Ok(Lowered::Scalar(n)),
                     Some(Ok(_)) => Err(Diagnostic::error(
@@ -998,7 +998,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
             None => {
                 // Array constructors and `size`: values known at compile time.
-                let v = self.eval.eval(self.classes, &self.tree.nodes, e, scope, env)?;
+                let v = self.eval.eval(self.tree.ctx(self.classes), e, scope, env)?;
                 from_value(&v, e.span)
             }
         }
@@ -1014,8 +1014,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         env: &[(&'a str, i64)],
         span: Span,
     ) {
-        let ra = self.eval.resolve(self.classes, &self.tree.nodes, a, scope, env);
-        let rb = self.eval.resolve(self.classes, &self.tree.nodes, b, scope, env);
+        let ra = self.eval.resolve(self.tree.ctx(self.classes), a, scope, env);
+        let rb = self.eval.resolve(self.tree.ctx(self.classes), b, scope, env);
         let (na, nb) = match (ra, rb) {
             (Ok(Target::Node(x)), Ok(Target::Node(y))) => (x, y),
             (ra, rb) => {

@@ -76,6 +76,21 @@ pub enum Target {
     Unresolved,
 }
 
+/// What an evaluation reads: the class table and the instances built so
+/// far (all of them once the tree is complete).
+#[derive(Clone, Copy)]
+pub struct Ctx<'t, 'a> {
+    pub classes: &'t Classes<'a>,
+    pub nodes: &'t [Instance<'a>],
+}
+
+impl<'a> super::InstanceTree<'a> {
+    /// The tree with its class table, as the evaluator reads them.
+    pub fn ctx<'t>(&'t self, classes: &'t Classes<'a>) -> Ctx<'t, 'a> {
+        Ctx { classes, nodes: &self.nodes }
+    }
+}
+
 pub const STATE_SELECT: &[&str] = &["never", "avoid", "default", "prefer", "always"];
 
 #[derive(Default)]
@@ -97,14 +112,7 @@ pub struct Evaluator {
 
 impl Evaluator {
     /// Resolves `cref` as seen from instance `scope`.
-    pub fn resolve(
-        &mut self,
-        classes: &Classes<'_>,
-        nodes: &[Instance<'_>],
-        cref: &ComponentRef,
-        scope: InstId,
-        env: &Env<'_>,
-    ) -> R<Target> {
+    pub fn resolve(&mut self, cx: Ctx<'_, '_>, cref: &ComponentRef, scope: InstId, env: &Env<'_>) -> R<Target> {
         let first = &cref.parts[0];
         let n = &first.ident.name;
         if cref.parts.len() == 1 && first.subscripts.is_empty() {
@@ -112,19 +120,19 @@ impl Evaluator {
                 return Ok(Target::LoopVar(*v));
             }
         }
-        let Some(mut node) = child_by_name(nodes, scope, n) else {
-            return self.builtin_name(nodes, cref, scope, env);
+        let Some(mut node) = child_by_name(cx.nodes, scope, n) else {
+            return self.builtin_name(cx.nodes, cref, scope, env);
         };
         for (k, part) in cref.parts.iter().enumerate() {
             if k > 0 {
-                let here = &nodes[node.0 as usize];
+                let here = &cx.nodes[node.0 as usize];
                 match &here.kind {
                     InstKind::Error => return Ok(Target::Unresolved),
-                    InstKind::Model { .. } => match child_by_name(nodes, node, &part.ident.name) {
+                    InstKind::Model { .. } => match child_by_name(cx.nodes, node, &part.ident.name) {
                         Some(c) => node = c,
                         None => {
                             let names: Vec<&str> =
-                                here.children.iter().map(|c| nodes[c.0 as usize].name.as_str()).collect();
+                                here.children.iter().map(|c| cx.nodes[c.0 as usize].name.as_str()).collect();
                             let mut d = Diagnostic::error(
                                 "E0202",
                                 format!("`{}` has no element `{}`", here.path, part.ident.name),
@@ -156,22 +164,14 @@ impl Evaluator {
                 }
             }
             for sub in &part.subscripts {
-                node = self.index(classes, nodes, node, sub, scope, env)?;
+                node = self.index(cx, node, sub, scope, env)?;
             }
         }
         Ok(Target::Node(node))
     }
 
-    fn index(
-        &mut self,
-        classes: &Classes<'_>,
-        nodes: &[Instance<'_>],
-        node: InstId,
-        sub: &Subscript,
-        scope: InstId,
-        env: &Env<'_>,
-    ) -> R<InstId> {
-        let here = &nodes[node.0 as usize];
+    fn index(&mut self, cx: Ctx<'_, '_>, node: InstId, sub: &Subscript, scope: InstId, env: &Env<'_>) -> R<InstId> {
+        let here = &cx.nodes[node.0 as usize];
         let Subscript::Expr(e) = sub else {
             let Subscript::Colon(sp) = sub else { unreachable!() };
             return Err(Diagnostic::error("E0310", "slices `[:]` are not supported yet")
@@ -188,7 +188,7 @@ impl Evaluator {
                     .into())
             }
         };
-        let i = match self.eval(classes, nodes, e, scope, env) {
+        let i = match self.eval(cx, e, scope, env) {
             Ok(Value::Int(i)) => i,
             Ok(Value::Real(x)) if x.fract() == 0.0 => x as i64,
             Ok(v) => {
@@ -253,39 +253,34 @@ impl Evaluator {
     }
 
     /// The value of a parameter or constant scalar instance.
-    pub fn param_value(&mut self, classes: &Classes<'_>, nodes: &[Instance<'_>], id: InstId, at: Span) -> R<Value> {
+    pub fn param_value(&mut self, cx: Ctx<'_, '_>, id: InstId, at: Span) -> R<Value> {
         if let Some(v) = self.memo.get(&id) {
             return Ok(v.clone());
         }
         if self.failed.contains(&id) {
             return Err(EvalError::Silent);
         }
-        let r = self.param_value_uncached(classes, nodes, id, at);
+        let r = self.param_value_uncached(cx, id, at);
         if let Err(EvalError::Diag(_)) = &r {
             self.failed.insert(id);
         }
         r
     }
 
-    fn param_value_uncached(
-        &mut self,
-        classes: &Classes<'_>,
-        nodes: &[Instance<'_>],
-        id: InstId,
-        at: Span,
-    ) -> R<Value> {
-        let inst = &nodes[id.0 as usize];
+    fn param_value_uncached(&mut self, cx: Ctx<'_, '_>, id: InstId, at: Span) -> R<Value> {
+        let inst = &cx.nodes[id.0 as usize];
         let InstKind::Scalar { ty, attrs, binding } = &inst.kind else {
             return Err(EvalError::Silent);
         };
         if let Some(pos) = self.active.iter().position(|a| *a == id) {
-            let mut chain: Vec<&str> = self.active[pos..].iter().map(|a| nodes[a.0 as usize].path.as_str()).collect();
+            let mut chain: Vec<&str> =
+                self.active[pos..].iter().map(|a| cx.nodes[a.0 as usize].path.as_str()).collect();
             chain.push(&inst.path);
             let mut d = Diagnostic::error("E0304", format!("cyclic parameter binding: {}", chain.join(" → ")))
                 .at(inst.span, "this parameter depends on itself")
                 .hint("break the cycle by giving one of these parameters a literal value");
             for a in &self.active[pos + 1..] {
-                d = d.also(nodes[a.0 as usize].span, "part of the cycle");
+                d = d.also(cx.nodes[a.0 as usize].span, "part of the cycle");
             }
             let members: Vec<InstId> = self.active[pos..].to_vec();
             self.failed.extend(members);
@@ -293,7 +288,7 @@ impl Evaluator {
         }
         let source = binding.clone().or_else(|| attrs.item("start").and_then(|s| s.m.binding.clone()));
         let Some(b) = source else {
-            let user = super::user_span(nodes, id);
+            let user = super::user_span(cx.nodes, id);
             let mut d = Diagnostic::error("E0305", format!("parameter `{}` has no value", inst.path));
             d = if user != inst.span {
                 d.at(user, format!("`{}` is not given a value here", inst.path))
@@ -318,7 +313,7 @@ impl Evaluator {
                 .into());
         };
         self.active.push(id);
-        let r = self.eval(classes, nodes, b.expr, b.scope, &[]).and_then(|v| select(v, &b.select, b.expr.span));
+        let r = self.eval(cx, b.expr, b.scope, &[]).and_then(|v| select(v, &b.select, b.expr.span));
         self.active.pop();
         let v = r?;
         let v = match (ty, v) {
@@ -345,14 +340,7 @@ impl Evaluator {
     }
 
     /// Evaluates an expression at compile time.
-    pub fn eval(
-        &mut self,
-        classes: &Classes<'_>,
-        nodes: &[Instance<'_>],
-        e: &Expr,
-        scope: InstId,
-        env: &Env<'_>,
-    ) -> R<Value> {
+    pub fn eval(&mut self, cx: Ctx<'_, '_>, e: &Expr, scope: InstId, env: &Env<'_>) -> R<Value> {
         match &e.kind {
             ExprKind::Number { value, integer } => {
                 if *integer && *value <= i64::MAX as f64 {
@@ -363,26 +351,26 @@ impl Evaluator {
             }
             ExprKind::String(s) => Ok(Value::Str(s.clone())),
             ExprKind::Bool(b) => Ok(Value::Bool(*b)),
-            ExprKind::Ref(cref) => match self.resolve(classes, nodes, cref, scope, env)? {
+            ExprKind::Ref(cref) => match self.resolve(cx, cref, scope, env)? {
                 Target::LoopVar(i) => Ok(Value::Int(i)),
                 Target::Constant(x) => Ok(Value::Real(x)),
                 Target::Enum(l) => Ok(Value::Enum(l)),
                 Target::Time => Err(EvalError::NotParameter { name: "time".into(), span: e.span }),
                 Target::Unresolved => Err(EvalError::Silent),
-                Target::Node(id) => self.node_value(classes, nodes, id, e.span),
+                Target::Node(id) => self.node_value(cx, id, e.span),
             },
             ExprKind::Array(items) => {
                 let mut out = Vec::with_capacity(items.len());
                 for it in items {
-                    out.push(self.eval(classes, nodes, it, scope, env)?);
+                    out.push(self.eval(cx, it, scope, env)?);
                 }
                 Ok(Value::Array(out))
             }
             ExprKind::Range { start, step, stop } => {
-                let a = self.eval(classes, nodes, start, scope, env)?;
-                let b = self.eval(classes, nodes, stop, scope, env)?;
+                let a = self.eval(cx, start, scope, env)?;
+                let b = self.eval(cx, stop, scope, env)?;
                 let s = match step {
-                    Some(s) => self.eval(classes, nodes, s, scope, env)?,
+                    Some(s) => self.eval(cx, s, scope, env)?,
                     None => Value::Int(1),
                 };
                 match (a, s, b) {
@@ -409,18 +397,18 @@ impl Evaluator {
                 }
             }
             ExprKind::Unary { op, operand } => {
-                let v = self.eval(classes, nodes, operand, scope, env)?;
+                let v = self.eval(cx, operand, scope, env)?;
                 unary(*op, v, e.span)
             }
             ExprKind::Binary { op, lhs, rhs } => {
-                let a = self.eval(classes, nodes, lhs, scope, env)?;
-                let b = self.eval(classes, nodes, rhs, scope, env)?;
+                let a = self.eval(cx, lhs, scope, env)?;
+                let b = self.eval(cx, rhs, scope, env)?;
                 binary(*op, a, b, e.span)
             }
             ExprKind::If { branches, otherwise } => {
                 for (c, v) in branches {
-                    match self.eval(classes, nodes, c, scope, env)? {
-                        Value::Bool(true) => return self.eval(classes, nodes, v, scope, env),
+                    match self.eval(cx, c, scope, env)? {
+                        Value::Bool(true) => return self.eval(cx, v, scope, env),
                         Value::Bool(false) => {}
                         other => {
                             return Err(Diagnostic::error(
@@ -432,9 +420,9 @@ impl Evaluator {
                         }
                     }
                 }
-                self.eval(classes, nodes, otherwise, scope, env)
+                self.eval(cx, otherwise, scope, env)
             }
-            ExprKind::Call { func, args, named } => self.call(classes, nodes, e, func, args, named, scope, env),
+            ExprKind::Call { func, args, named } => self.call(cx, e, func, args, named, scope, env),
             ExprKind::Tuple(_) => Err(Diagnostic::error("E0306", "a parenthesized list is not a value")
                 .at(e.span, "tuple")
                 .hint("use `{...}` for an array")
@@ -442,15 +430,15 @@ impl Evaluator {
         }
     }
 
-    fn node_value(&mut self, classes: &Classes<'_>, nodes: &[Instance<'_>], id: InstId, span: Span) -> R<Value> {
-        let inst = &nodes[id.0 as usize];
+    fn node_value(&mut self, cx: Ctx<'_, '_>, id: InstId, span: Span) -> R<Value> {
+        let inst = &cx.nodes[id.0 as usize];
         match &inst.kind {
             InstKind::Scalar { .. } => match inst.prefixes.variability {
                 Variability::Parameter | Variability::Constant => {
                     if !self.not_structural {
                         self.structural.insert(id);
                     }
-                    self.param_value(classes, nodes, id, span)
+                    self.param_value(cx, id, span)
                 }
                 _ => Err(EvalError::NotParameter { name: inst.path.clone(), span }),
             },
@@ -458,7 +446,7 @@ impl Evaluator {
                 let kids = inst.children.clone();
                 let mut out = Vec::with_capacity(kids.len());
                 for k in kids {
-                    out.push(self.node_value(classes, nodes, k, span)?);
+                    out.push(self.node_value(cx, k, span)?);
                 }
                 Ok(Value::Array(out))
             }
@@ -474,8 +462,7 @@ impl Evaluator {
     #[allow(clippy::too_many_arguments)]
     fn call(
         &mut self,
-        classes: &Classes<'_>,
-        nodes: &[Instance<'_>],
+        cx: Ctx<'_, '_>,
         e: &Expr,
         func: &Name,
         args: &[Expr],
@@ -495,9 +482,9 @@ impl Evaluator {
         // The size of an array is known without its elements' values.
         if fname == "size" {
             if let Some(ExprKind::Ref(cref)) = args.first().map(|a| &a.kind) {
-                if let Target::Node(id) = self.resolve(classes, nodes, cref, scope, env)? {
-                    if let InstKind::Array { len } = nodes[id.0 as usize].kind {
-                        return match args.get(1).map(|d| self.eval(classes, nodes, d, scope, env)).transpose()? {
+                if let Target::Node(id) = self.resolve(cx, cref, scope, env)? {
+                    if let InstKind::Array { len } = cx.nodes[id.0 as usize].kind {
+                        return match args.get(1).map(|d| self.eval(cx, d, scope, env)).transpose()? {
                             None => Ok(Value::Array(vec![Value::Int(len as i64)])),
                             Some(Value::Int(1)) => Ok(Value::Int(len as i64)),
                             Some(_) => Err(Diagnostic::error(
@@ -519,7 +506,7 @@ impl Evaluator {
         }
         let mut vals = Vec::with_capacity(args.len());
         for a in args {
-            vals.push(self.eval(classes, nodes, a, scope, env)?);
+            vals.push(self.eval(cx, a, scope, env)?);
         }
         crate::builtins::eval_call(&fname, vals, e.span).map_err(EvalError::Diag)
     }

@@ -13,7 +13,7 @@ pub mod modification;
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
 use classes::{Builtin, ClassId, ClassRef, Classes};
-use eval::{EvalError, Evaluator, Value};
+use eval::{Ctx, EvalError, Evaluator, Value};
 use modification::{merge, Mod};
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -657,7 +657,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
     }
 
     fn eval_integer(&mut self, e: &Expr, scope: InstId) -> Option<i64> {
-        let r = self.eval.eval(self.classes, &self.nodes, e, scope, &[]);
+        let r = self.eval.eval(Ctx { classes: self.classes, nodes: &self.nodes }, e, scope, &[]);
         match r {
             Ok(Value::Int(n)) => Some(n),
             Ok(Value::Real(x)) if x.fract() == 0.0 && x.abs() < 1e15 => Some(x as i64),
