@@ -3,7 +3,8 @@
 //!
 //! In: the tape of a run (its residual and Jacobian programs), the time, the
 //! states x as IDA interpolates them between its steps, and IDA's
-//! interpolated (x′, z) as a first guess. Out: (x′, z) solved from
+//! interpolated (x′, z) as a first guess, with the run's tolerances
+//! ([`Tolerances`]). Out: (x′, z) solved from
 //! `F(t, x, x′, z) = 0` by Newton's method, in place; or an error, the
 //! guess then left as it was.
 //!
@@ -115,6 +116,14 @@ pub(crate) struct Projector {
     pub iterations: usize,
 }
 
+/// A run's tolerances, which weigh Newton's steps as IDA weighs errors:
+/// relative, and absolute per unknown of y.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Tolerances<'a> {
+    pub rtol: f64,
+    pub atol: &'a [f64],
+}
+
 /// Newton gave up: the Jacobian was singular, a value not finite, or the
 /// iteration did not converge.
 #[derive(Debug)]
@@ -154,16 +163,14 @@ impl Projector {
     }
 
     /// Replaces the guess of (x′, z) in `y[ns..]`, `yp[..ns]` by the
-    /// solution of F = 0 at (t, x = y[..ns]). `rtol`, `atol` are the run's
-    /// tolerances (per unknown of y).
+    /// solution of F = 0 at (t, x = y[..ns]), to the run's tolerances.
     pub(crate) fn project(
         &mut self,
         tape: &mut Tape,
         t: f64,
         y: &mut [f64],
         yp: &mut [f64],
-        rtol: f64,
-        atol: &[f64],
+        tol: Tolerances<'_>,
     ) -> Result<(), NotConsistent> {
         if self.r.is_empty() {
             return Ok(());
@@ -174,11 +181,11 @@ impl Projector {
             return self.affine_step(tape, t, y, yp);
         }
         let guess: Vec<f64> = self.unknowns(y, yp);
-        if self.lu.is_factored() && self.iterate(tape, t, y, yp, rtol, atol, false).is_ok() {
+        if self.lu.is_factored() && self.iterate(tape, t, y, yp, tol, false).is_ok() {
             return Ok(());
         }
         self.set_unknowns(&guess, y, yp);
-        match self.iterate(tape, t, y, yp, rtol, atol, true) {
+        match self.iterate(tape, t, y, yp, tol, true) {
             Ok(()) => Ok(()),
             Err(e) => {
                 self.set_unknowns(&guess, y, yp);
@@ -219,8 +226,7 @@ impl Projector {
         t: f64,
         y: &mut [f64],
         yp: &mut [f64],
-        rtol: f64,
-        atol: &[f64],
+        tol: Tolerances<'_>,
         fresh: bool,
     ) -> Result<(), NotConsistent> {
         let limit = if fresh { NEWTON_ITERATIONS } else { CHORD_ITERATIONS };
@@ -240,7 +246,7 @@ impl Projector {
             if !self.lu.solve(&self.r, &mut self.dw) {
                 return Err(NotConsistent);
             }
-            let norm = self.apply_step(y, yp, rtol, atol);
+            let norm = self.apply_step(y, yp, tol);
             if !norm.is_finite() {
                 return Err(NotConsistent);
             }
@@ -268,7 +274,8 @@ impl Projector {
 
     /// w ← w − dw; the step's max norm, weighted by FRACTION·(rtol·|w| +
     /// atol).
-    fn apply_step(&mut self, y: &mut [f64], yp: &mut [f64], rtol: f64, atol: &[f64]) -> f64 {
+    fn apply_step(&mut self, y: &mut [f64], yp: &mut [f64], tol: Tolerances<'_>) -> f64 {
+        let Tolerances { rtol, atol } = tol;
         let ns = self.ns;
         let mut norm = 0.0f64;
         for (k, d) in self.dw.iter().enumerate() {

@@ -16,6 +16,17 @@ use vib_compiler::structure::matching::{maximum_matching, Incidence};
 use vib_compiler::structure::reduced::ReducedSystem;
 use vib_compiler::symbolic::{ExprId, Sym};
 
+/// The model a run initializes: the flat model (names, variabilities), its
+/// reduced system (the initialization's equations) and the value a tape
+/// loads for every flat variable (a parameter's value, else its start
+/// value).
+#[derive(Clone, Copy)]
+pub struct RunModel<'a> {
+    pub model: &'a FlatModel,
+    pub sys: &'a ReducedSystem,
+    pub values: &'a [f64],
+}
+
 /// The initialization system prepared once per compiled model: its
 /// unknowns, residuals and Jacobian entries, the BLT blocks, and a tape
 /// template with one program per block (a block's Newton iteration
@@ -105,22 +116,20 @@ impl InitPlan {
         InitPlan { cols, to_ida, residuals, jac, blocks, template, problem: None }
     }
 
-    /// Solves the initialization at time `t` with the run's `values`
+    /// Solves the initialization at time `t` with the run's values
     /// (parameters, start values) and start values as first guesses; on
     /// success `y`, `yp` are consistent.
     /// A block that cannot be solved is error E0502, naming its equations
     /// (the first as the label) and the parameters in them.
-    #[allow(clippy::too_many_arguments)]
     pub fn solve(
         &self,
-        model: &FlatModel,
-        sys: &ReducedSystem,
-        values: &[f64],
+        run: RunModel<'_>,
         start: &[f64],
         t: f64,
         y: &mut [f64],
         yp: &mut [f64],
     ) -> Result<(), RunError> {
+        let RunModel { sys, values, .. } = run;
         if let Some(p) = &self.problem {
             return Err(RunError::new(report::SINGULAR_START, t, format!("the initialization failed: {p}")));
         }
@@ -183,7 +192,7 @@ impl InitPlan {
                 } else {
                     format!("did not converge (residual {current:e})")
                 };
-                return Err(block_failure(model, sys, values, eqs, &names, &why, t));
+                return Err(block_failure(run, eqs, &names, &why, t));
             }
         }
         // Hand IDA its part.
@@ -203,15 +212,8 @@ impl InitPlan {
 /// the equations with their values — those that are zero first, since a
 /// parameter that is zero at run time (a mass `m = 0`, a divisor) is the
 /// usual cause.
-fn block_failure(
-    model: &FlatModel,
-    sys: &ReducedSystem,
-    values: &[f64],
-    eqs: &[usize],
-    names: &[String],
-    why: &str,
-    t: f64,
-) -> RunError {
+fn block_failure(run: RunModel<'_>, eqs: &[usize], names: &[String], why: &str, t: f64) -> RunError {
+    let RunModel { model, sys, values } = run;
     let mut parameters: Vec<(String, f64)> = Vec::new();
     for &e in eqs {
         let Some((residual, _)) = sys.initialization.equations.get(e) else { continue };

@@ -345,12 +345,12 @@ pub fn linearize_with(
                 values[*i] = v;
             }
         }
-        lin.solve_unknowns(&sys, &values, time, &mut y, &mut yp, false)?;
+        lin.solve_unknowns(Fixed { sys: &sys, values: &values, t: time }, &mut y, &mut yp, false)?;
         uncut = Some(sys0);
     }
     if at == OperatingPoint::Steady {
         yp[..ns].iter_mut().for_each(|v| *v = 0.0);
-        lin.solve_unknowns(&sys, &values, time, &mut y, &mut yp, true)?;
+        lin.solve_unknowns(Fixed { sys: &sys, values: &values, t: time }, &mut y, &mut yp, true)?;
     }
     let n = ns + sys.algebraic.len();
     let eval =
@@ -749,6 +749,16 @@ enum Place {
 
 /// The symbolic Jacobian entries of the residuals: F_w (w = x′, z), F_x
 /// and F_u⁽ᵏ⁾, as (row, column, expression).
+/// What stays fixed while Newton's method solves for the unknowns at the
+/// operating point: the cut system, the values of its parameters and held
+/// inputs, and the time.
+#[derive(Clone, Copy)]
+struct Fixed<'a> {
+    sys: &'a ReducedSystem,
+    values: &'a [f64],
+    t: f64,
+}
+
 struct Jacobians {
     ns: usize,
     f_w: Vec<(usize, usize, ExprId)>,
@@ -834,15 +844,8 @@ impl Jacobians {
 
     /// Newton's method on the residuals: for the unknowns w = (x′, z) at
     /// the given states, or (`steady`) for the states and z with x′ = 0.
-    fn solve_unknowns(
-        &self,
-        sys: &ReducedSystem,
-        values: &[f64],
-        t: f64,
-        y: &mut [f64],
-        yp: &mut [f64],
-        steady: bool,
-    ) -> Result<(), String> {
+    fn solve_unknowns(&self, fixed: Fixed<'_>, y: &mut [f64], yp: &mut [f64], steady: bool) -> Result<(), String> {
+        let Fixed { sys, values, t } = fixed;
         use faer::linalg::solvers::Solve;
         let n = self.residuals.len();
         let ns = self.ns;

@@ -3,8 +3,9 @@
 //! consistent start, output at fixed intervals, and every user-visible
 //! variable reconstructed from the solution (aliases included).
 
-use crate::consistent::Projector;
+use crate::consistent::{Projector, Tolerances};
 use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
+use crate::init::RunModel;
 use crate::report::{self, Diagnostic, RunError};
 use crate::tape::{Source, Tape};
 use crate::watch::{self, Checks, Places, Watch};
@@ -271,12 +272,21 @@ struct Problem {
     matching: Vec<usize>,
     /// Each unknown's nominal value, where its variables give one.
     nominals: Vec<Option<f64>>,
-    /// The last residual that was not finite for finite y, y′: (time,
-    /// row, y, y′), what to report if IDA gives up there.
-    not_finite: Option<(f64, usize, Vec<f64>, Vec<f64>)>,
+    /// The last residual that was not finite for finite y, y′: what to
+    /// report if IDA gives up there.
+    not_finite: Option<NotFinite>,
     cancel: Option<CancelToken>,
     /// Solves (x′, z) from the states at output times.
     projector: Projector,
+}
+
+/// Where a residual was last not finite for finite values: the time, the
+/// residual's row, and the y, y′ it was evaluated at.
+struct NotFinite {
+    t: f64,
+    row: usize,
+    y: Vec<f64>,
+    yp: Vec<f64>,
 }
 
 impl DaeProblem for Problem {
@@ -298,7 +308,7 @@ impl DaeProblem for Problem {
         // The equation that made finite values into NaN or ±Inf is the one
         // to report (after a failure IDA may try non-finite values too).
         if let (Some(row), true) = (bad, y.iter().chain(yp).all(|v| v.is_finite())) {
-            self.not_finite = Some((t, row, y.to_vec(), yp.to_vec()));
+            self.not_finite = Some(NotFinite { t, row, y: y.to_vec(), yp: yp.to_vec() });
         }
         bad.is_none()
     }
@@ -518,7 +528,8 @@ impl<'m> Simulator<'m> {
         let (given, values) = self.values(exp);
         self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start)?;
         let (mut y, mut yp) = (vec![0.0; self.n], vec![0.0; self.n]);
-        self.init.solve(self.model, &self.sys, &values, &given.start, exp.start, &mut y, &mut yp)?;
+        let run = RunModel { model: self.model, sys: &self.sys, values: &values };
+        self.init.solve(run, &given.start, exp.start, &mut y, &mut yp)?;
         Ok((values, y, yp))
     }
 
@@ -643,7 +654,8 @@ impl<'m> Simulator<'m> {
         // equations, the DAE itself) solved block by block.
         let mut y0 = vec![0.0; n];
         let mut yp0 = vec![0.0; n];
-        if let Err(e) = self.init.solve(self.model, &self.sys, &values, &given.start, exp.start, &mut y0, &mut yp0) {
+        let run = RunModel { model: self.model, sys: &self.sys, values: &values };
+        if let Err(e) = self.init.solve(run, &given.start, exp.start, &mut y0, &mut yp0) {
             return Err(fail(e, names));
         }
         let watch = Watch::new(ns, &self.checks);
@@ -1074,9 +1086,9 @@ impl Session {
     fn after_step(&mut self, interpolated: bool) -> Result<(), RunError> {
         let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
         if interpolated && self.context.consistent_outputs {
-            let (rtol, atol) = (self.context.rtol, &self.context.atol);
+            let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
             let (p, t, y, yp) = ida.problem_at_mut();
-            if p.projector.project(&mut p.tape, t, y, yp, rtol, atol).is_err() {
+            if p.projector.project(&mut p.tape, t, y, yp, tol).is_err() {
                 self.watch.interpolated(t);
             }
         }
@@ -1118,10 +1130,8 @@ impl Context {
         }
         // A value that was not finite at or after the time IDA got stuck
         // is why it got stuck (one before it was stepped around).
-        if let Some((t, row, y, yp)) =
-            ida.problem().not_finite.take().filter(|nf| nf.0 >= e.time - 1e-12 * (1.0 + e.time.abs()))
-        {
-            return self.not_finite_at(ida.problem(), t, row, &y, &yp, &e);
+        if let Some(nf) = ida.problem().not_finite.take().filter(|nf| nf.t >= e.time - 1e-12 * (1.0 + e.time.abs())) {
+            return self.not_finite_at(ida.problem(), &nf, &e);
         }
         e.culprits =
             ida.worst_unknowns(3).into_iter().map(|(i, x)| (unknown_name(&self.unknown_names, i), x)).collect();
@@ -1130,12 +1140,13 @@ impl Context {
 }
 
 impl Context {
-    /// E0501 for residual `row`, not finite at (t, y, y′) where IDA gave
-    /// up: pointed at the variable computed first (in evaluation order)
-    /// among those that are not finite there, which is where NaN or ±Inf
-    /// came from (`f = sqrt(s)` rather than the equation of motion that
-    /// uses `f`); else at the residual's own equation.
-    fn not_finite_at(&self, p: &mut Problem, t: f64, row: usize, y: &[f64], yp: &[f64], e: &IdaError) -> RunError {
+    /// E0501 for residual `nf.row`, not finite at (t, y, y′) where IDA
+    /// gave up: pointed at the variable computed first (in evaluation
+    /// order) among those that are not finite there, which is where NaN or
+    /// ±Inf came from (`f = sqrt(s)` rather than the equation of motion
+    /// that uses `f`); else at the residual's own equation.
+    fn not_finite_at(&self, p: &mut Problem, nf: &NotFinite, e: &IdaError) -> RunError {
+        let NotFinite { t, row, ref y, ref yp } = *nf;
         p.tape.run_program(DIAGNOSE, t, y, yp);
         let first = self
             .outputs
