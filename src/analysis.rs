@@ -82,6 +82,12 @@ pub struct Point {
     pub input_values: Vec<String>,
 }
 
+/// Which modes `vibc modes` reports: `--count` and `--near`.
+pub struct Wanted {
+    pub count: Option<usize>,
+    pub near: Option<f64>,
+}
+
 /// `NAME=VALUE` pairs with numbers for values.
 fn input_values(given: &[String]) -> Result<Vec<(String, f64)>, String> {
     given
@@ -239,11 +245,11 @@ pub fn modes(
     input: &Input,
     experiment: ExperimentArgs,
     point: &Point,
-    count: Option<usize>,
-    near: Option<f64>,
+    wanted: Wanted,
     as_json: bool,
     plot: Option<PathBuf>,
 ) -> u8 {
+    let Wanted { count, near } = wanted;
     if let Some(w) = near {
         if !(w.is_finite() && w >= 0.0) {
             eprintln!("error: --near must be a frequency in rad/s, not negative (it is {w})");

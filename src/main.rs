@@ -355,7 +355,8 @@ fn run(cli: Cli) -> u8 {
             analysis::linearize(&input, experiment, &inputs, &outputs, &analysis::Point { at, input_values }, json)
         }
         Command::Modes { input, at, input_values, count, near, json, plot, experiment } => {
-            analysis::modes(&input, experiment, &analysis::Point { at, input_values }, count, near, json, plot)
+            let (point, wanted) = (analysis::Point { at, input_values }, analysis::Wanted { count, near });
+            analysis::modes(&input, experiment, &point, wanted, json, plot)
         }
         Command::Freqresp { input, u, y, from, to, points, linear, at, input_values, out, plot, json, experiment } => {
             analysis::freqresp(
