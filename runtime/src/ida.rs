@@ -238,6 +238,7 @@ unsafe extern "C" fn residual_cb<P: DaeProblem>(
     }
 }
 
+// The signature is SUNDIALS' IDALsJacFn, which IDASetJacFn takes.
 #[allow(clippy::too_many_arguments)]
 unsafe extern "C" fn jacobian_cb<P: DaeProblem>(
     t: f64,
