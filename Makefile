@@ -14,7 +14,7 @@ EXAMPLE ?= examples/spring_mass_damper.vib
 # FMU tests check vibc's FMUs with (pip installs it into target/fmpy-venv).
 SYSTEM_DEPS := cc:gcc cmake:cmake /usr/lib/llvm-14/lib/libclang.so:libclang-dev python3:python3
 
-.PHONY: run test deps build release bench snapshots clean
+.PHONY: run test deps tools build release bench snapshots clean
 
 deps:
 	@missing=""; \
@@ -33,6 +33,16 @@ deps:
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq $$missing; \
 	fi
 
+# rustfmt and clippy, which `make test` runs, are rustup components that a
+# minimal toolchain leaves out: add them when `cargo fmt` / `cargo clippy`
+# is missing.
+tools:
+	@if ! $(CARGO) fmt --version >/dev/null 2>&1 || ! $(CARGO) clippy --version >/dev/null 2>&1; then \
+	  command -v rustup >/dev/null 2>&1 || { echo "make test needs rustfmt and clippy: install them with your Rust toolchain"; exit 1; }; \
+	  echo "installing rustup components: rustfmt clippy"; \
+	  rustup component add rustfmt clippy; \
+	fi
+
 build: deps
 	$(CARGO) build --release
 
@@ -41,7 +51,15 @@ run: build
 	./target/release/vibc flatten --stage reduced $(EXAMPLE)
 	./target/release/vibc run $(EXAMPLE) --stats --out target/$(notdir $(EXAMPLE:.vib=.csv)) --plot target/$(notdir $(EXAMPLE:.vib=.svg))
 
-test: deps
+# Format, lints (the workspace's [workspace.lints] and clippy.toml, every
+# warning an error) and documentation first, then every test. clippy and
+# rustdoc check the dependencies as `cargo check` does, in the dev
+# profile, so after the first run only the workspace's own crates are
+# checked again.
+test: deps tools
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
+	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --workspace --no-deps
 	$(CARGO) test --workspace
 
 release: build
