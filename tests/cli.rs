@@ -3,12 +3,19 @@
 //!
 //! Snapshots live in `tests/snapshots/`; after a deliberate change, review
 //! and update them with `make snapshots` (INSTA_UPDATE=always).
+//!
+//! Two modules share the binary: `trust` (issue 12 at the command line)
+//! and `tidy`, the repository's own rules (contracts, lints, the C header,
+//! documented codes), checked on its sources.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 #[path = "cli/trust.rs"]
 mod trust;
+
+#[path = "cli/tidy.rs"]
+mod tidy;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

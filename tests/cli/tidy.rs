@@ -1,0 +1,369 @@
+//! Tidy checks: rules of the repository that are data, checked
+//! mechanically (as rust-analyzer's and rustc's tidy tests do).
+//!
+//! In: the repository's files, read as text. Out: a failing test naming
+//! every file, crate, function or code that breaks a rule:
+//! - every `.rs` file under compiler/, runtime/, capi/, fmu/, src/,
+//!   tests/ and examples/ opens with its `//!` contract;
+//! - every member crate inherits the workspace lints (`[lints]` with
+//!   `workspace = true`);
+//! - every `#[no_mangle]` function of the C API is declared in
+//!   capi/include/vib.h;
+//! - every diagnostic code (`E0xxx`, `W0xxx`) in a string literal of the
+//!   Rust sources is listed in the codes tables of docs/language.md §10.
+//!
+//! Each rule is a function of file contents, so that
+//! `checks_find_planted_problems` can show that it fails when it should.
+//!
+//! Must not: write anything, or depend on a build (it reads sources, not
+//! artifacts).
+
+use super::root;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+/// The folders whose Rust files the rules cover.
+const SOURCE_DIRS: &[&str] = &["compiler", "runtime", "capi", "fmu", "src", "tests", "examples"];
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()))
+}
+
+/// A path relative to the repository root, for messages.
+fn shown(path: &Path) -> String {
+    path.strip_prefix(root()).unwrap_or(path).display().to_string()
+}
+
+/// Every `.rs` file under `dir`, in a stable order; `target` folders
+/// (build output) are skipped.
+fn rust_files_in(dir: &Path, out: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let mut paths: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    paths.sort();
+    for path in paths {
+        if path.is_dir() {
+            if path.file_name().is_some_and(|n| n != "target") {
+                rust_files_in(&path, out);
+            }
+        } else if path.extension().is_some_and(|e| e == "rs") {
+            out.push(path);
+        }
+    }
+}
+
+fn rust_files() -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    for dir in SOURCE_DIRS {
+        rust_files_in(&root().join(dir), &mut files);
+    }
+    files
+}
+
+// ------------------------------------------------------------------ rules
+
+/// Does the file open with a `//!` module contract?
+fn has_contract(source: &str) -> bool {
+    source.starts_with("//!")
+}
+
+/// The members of the workspace: the `members` array of `[workspace]`.
+fn workspace_members(manifest: &str) -> Vec<String> {
+    let Some(start) = manifest.find("\nmembers") else { return Vec::new() };
+    let rest = &manifest[start..];
+    let (Some(open), Some(close)) = (rest.find('['), rest.find(']')) else { return Vec::new() };
+    rest[open + 1..close].split(',').map(|m| m.trim().trim_matches('"').to_string()).filter(|m| !m.is_empty()).collect()
+}
+
+/// Does the manifest have a `[lints]` table with `workspace = true`?
+fn inherits_workspace_lints(manifest: &str) -> bool {
+    let mut in_lints = false;
+    for line in manifest.lines() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.starts_with('[') {
+            in_lints = line == "[lints]";
+        } else if in_lints && line.replace(' ', "") == "workspace=true" {
+            return true;
+        }
+    }
+    false
+}
+
+/// The names of the functions marked `#[no_mangle]` in Rust source.
+fn exported_functions(source: &str) -> Vec<String> {
+    let mut names = Vec::new();
+    let mut exported = false;
+    for line in source.lines() {
+        let line = line.trim();
+        if line == "#[no_mangle]" || line == "#[unsafe(no_mangle)]" {
+            exported = true;
+        } else if exported && !line.starts_with("//") && !line.starts_with("#[") {
+            if let Some((_, after)) = line.split_once("fn ") {
+                let name: String = after.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+                names.push(name);
+                exported = false;
+            }
+        }
+    }
+    names
+}
+
+/// C source without its comments.
+fn without_c_comments(source: &str) -> String {
+    let mut out = String::new();
+    let mut rest = source;
+    while !rest.is_empty() {
+        if let Some(after) = rest.strip_prefix("/*") {
+            rest = after.split_once("*/").map_or("", |(_, r)| r);
+            out.push(' ');
+        } else if let Some(after) = rest.strip_prefix("//") {
+            rest = after.split_once('\n').map_or("", |(_, r)| r);
+            out.push('\n');
+        } else {
+            let c = rest.chars().next().unwrap_or(' ');
+            out.push(c);
+            rest = &rest[c.len_utf8()..];
+        }
+    }
+    out
+}
+
+/// The functions a C header declares: every identifier followed by `(`
+/// outside comments (a superset, which is what the check needs: an
+/// exported function must be among them).
+fn declared_functions(header: &str) -> BTreeSet<String> {
+    let code = without_c_comments(header);
+    let mut names = BTreeSet::new();
+    let mut word = String::new();
+    let mut after_word = false;
+    for c in code.chars() {
+        if c.is_alphanumeric() || c == '_' {
+            if after_word {
+                word.clear();
+                after_word = false;
+            }
+            word.push(c);
+        } else if c.is_whitespace() && !word.is_empty() {
+            after_word = true;
+        } else {
+            if c == '(' && !word.is_empty() {
+                names.insert(word.clone());
+            }
+            word.clear();
+            after_word = false;
+        }
+    }
+    names
+}
+
+/// The contents of every string literal in Rust source (plain, raw, byte
+/// and C strings), comments and char literals skipped. A lexer just good
+/// enough for this repository's code: escapes, raw strings' `#`s, nested
+/// block comments, lifetimes.
+fn string_literals(source: &str) -> Vec<String> {
+    let c: Vec<char> = source.chars().collect();
+    let at = |i: usize| c.get(i).copied().unwrap_or('\0');
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < c.len() {
+        match c[i] {
+            '/' if at(i + 1) == '/' => {
+                while i < c.len() && c[i] != '\n' {
+                    i += 1;
+                }
+            }
+            '/' if at(i + 1) == '*' => {
+                let mut depth = 0;
+                while i < c.len() {
+                    if c[i] == '/' && at(i + 1) == '*' {
+                        depth += 1;
+                        i += 2;
+                    } else if c[i] == '*' && at(i + 1) == '/' {
+                        depth -= 1;
+                        i += 2;
+                        if depth == 0 {
+                            break;
+                        }
+                    } else {
+                        i += 1;
+                    }
+                }
+            }
+            'r' if !at(i.wrapping_sub(1)).is_alphanumeric() || matches!(at(i.wrapping_sub(1)), 'b' | 'c') => {
+                let hashes = c[i + 1..].iter().take_while(|&&h| h == '#').count();
+                if at(i + 1 + hashes) != '"' {
+                    i += 1;
+                    continue;
+                }
+                let start = i + 2 + hashes;
+                let mut j = start;
+                while j < c.len() && !(c[j] == '"' && (1..=hashes).all(|k| at(j + k) == '#')) {
+                    j += 1;
+                }
+                out.push(c[start..j.min(c.len())].iter().collect());
+                i = j + 1 + hashes;
+            }
+            '"' => {
+                let mut j = i + 1;
+                let mut text = String::new();
+                while j < c.len() && c[j] != '"' {
+                    if c[j] == '\\' {
+                        text.push(c[j]);
+                        j += 1;
+                    }
+                    if j < c.len() {
+                        text.push(c[j]);
+                    }
+                    j += 1;
+                }
+                out.push(text);
+                i = j + 1;
+            }
+            '\'' if at(i + 1) == '\\' => {
+                // An escaped char literal: '\'', '\n', '\u{e9}'.
+                let mut j = i + 3;
+                while j < c.len() && c[j] != '\'' {
+                    j += 1;
+                }
+                i = j + 1;
+            }
+            '\'' if at(i + 2) == '\'' => i += 3,
+            // A lifetime or a label.
+            _ => i += 1,
+        }
+    }
+    out
+}
+
+/// The diagnostic codes in a text: `E` or `W` and four digits, as a word.
+fn codes_in(text: &str) -> Vec<String> {
+    let c: Vec<char> = text.chars().collect();
+    let mut codes = Vec::new();
+    for i in 0..c.len() {
+        let starts_word = i == 0 || !(c[i - 1].is_alphanumeric() || c[i - 1] == '_');
+        let digits = (1..=4).all(|k| c.get(i + k).is_some_and(|d| d.is_ascii_digit()));
+        let ends_word = c.get(i + 5).is_none_or(|d| !(d.is_alphanumeric() || *d == '_'));
+        if matches!(c[i], 'E' | 'W') && starts_word && digits && ends_word {
+            codes.push(c[i..i + 5].iter().collect());
+        }
+    }
+    codes
+}
+
+/// The codes listed in the tables of docs/language.md §10 (a table row
+/// whose first cell is a code).
+fn documented_codes(language: &str) -> BTreeSet<String> {
+    let mut in_section = false;
+    let mut codes = BTreeSet::new();
+    for line in language.lines() {
+        if line.starts_with("## ") {
+            in_section = line.starts_with("## 10.");
+        } else if in_section && line.starts_with('|') {
+            let first = line.trim_start_matches('|').split('|').next().unwrap_or("").trim();
+            if codes_in(first).len() == 1 && first.len() == 5 {
+                codes.insert(first.to_string());
+            }
+        }
+    }
+    codes
+}
+
+// ------------------------------------------------------------------ the repository
+
+#[test]
+fn every_source_file_opens_with_its_contract() {
+    let files = rust_files();
+    assert!(files.len() > 50, "found only {} Rust files: is the walk right?", files.len());
+    let missing: Vec<String> = files.iter().filter(|f| !has_contract(&read(f))).map(|f| shown(f)).collect();
+    assert!(
+        missing.is_empty(),
+        "files without a `//!` contract (In / Out / Must-not) on the first line:\n{}",
+        missing.join("\n")
+    );
+}
+
+#[test]
+fn every_member_crate_inherits_the_workspace_lints() {
+    let manifest = read(&root().join("Cargo.toml"));
+    let members = workspace_members(&manifest);
+    assert!(members.len() >= 4, "members not found in Cargo.toml: {members:?}");
+    let mut missing = Vec::new();
+    for dir in std::iter::once(".".to_string()).chain(members) {
+        let path = root().join(&dir).join("Cargo.toml");
+        if !inherits_workspace_lints(&read(&path)) {
+            missing.push(shown(&path));
+        }
+    }
+    assert!(missing.is_empty(), "manifests without `[lints]` `workspace = true`:\n{}", missing.join("\n"));
+}
+
+#[test]
+fn every_c_api_function_is_in_the_header() {
+    let exported = exported_functions(&read(&root().join("capi/src/lib.rs")));
+    assert!(exported.len() > 20, "found only {} #[no_mangle] functions in capi/src/lib.rs", exported.len());
+    let declared = declared_functions(&read(&root().join("capi/include/vib.h")));
+    let missing: Vec<&String> = exported.iter().filter(|f| !declared.contains(*f)).collect();
+    assert!(missing.is_empty(), "#[no_mangle] functions not declared in capi/include/vib.h: {missing:?}");
+}
+
+#[test]
+fn every_diagnostic_code_is_documented() {
+    let documented = documented_codes(&read(&root().join("docs/language.md")));
+    assert!(documented.len() > 40, "found only {} codes in docs/language.md §10", documented.len());
+    let (mut used, mut missing) = (BTreeSet::new(), BTreeSet::new());
+    // This file's own literals are the planted problems of the last test.
+    for file in rust_files().into_iter().filter(|f| !f.ends_with("tests/cli/tidy.rs")) {
+        for literal in string_literals(&read(&file)) {
+            for code in codes_in(&literal) {
+                if !documented.contains(&code) {
+                    missing.insert(format!("{code} ({})", shown(&file)));
+                }
+                used.insert(code);
+            }
+        }
+    }
+    assert!(used.len() > 40, "found only {} codes in the sources' string literals: is the lexer right?", used.len());
+    let missing: Vec<String> = missing.into_iter().collect();
+    assert!(
+        missing.is_empty(),
+        "codes used in the sources but not listed in docs/language.md §10:\n{}",
+        missing.join("\n")
+    );
+}
+
+// ------------------------------------------------------------------ the rules themselves
+
+/// Each rule, given contents that break it, says so (and accepts the
+/// corrected contents): the checks above can fail.
+#[test]
+fn checks_find_planted_problems() {
+    assert!(!has_contract("use std::fs;\n//! too late\n"));
+    assert!(!has_contract("\n//! after a blank line\n"));
+    assert!(has_contract("//! In: ... Out: ... Must-not: ...\n"));
+
+    let root_manifest = "[workspace]\nmembers = [\"compiler\", \"runtime\",\n  \"capi\"]\n[package]\n";
+    assert_eq!(workspace_members(root_manifest), ["compiler", "runtime", "capi"]);
+    assert!(!inherits_workspace_lints("[package]\nname = \"x\"\n"));
+    assert!(!inherits_workspace_lints("[lints]\n[dependencies]\nworkspace = true\n"));
+    assert!(!inherits_workspace_lints("[lints]\n# workspace = true\n"));
+    assert!(inherits_workspace_lints("[package]\n[lints]\nworkspace = true # all of them\n"));
+
+    let rust = "#[no_mangle]\npub extern \"C\" fn vib_a() {}\n#[no_mangle]\n/// docs\npub unsafe extern \"C\" fn vib_b(x: *const u8) {}\nfn vib_c() {}\n";
+    assert_eq!(exported_functions(rust), ["vib_a", "vib_b"]);
+    let header = "/* vib_b(): only in a comment */\nint vib_a(void);\n// vib_b(void);\nint\nvib_c (int x);\n";
+    let declared = declared_functions(header);
+    assert!(declared.contains("vib_a") && declared.contains("vib_c") && !declared.contains("vib_b"), "{declared:?}");
+
+    let source = r###"
+        // "E0901" in a comment
+        /* "E0902" /* nested */ still a comment */
+        fn f<'a>(x: &'a str) -> char { let q = '"'; let e = '\''; q }
+        let a = "E0001: with \"E0002\" quoted";
+        let b = r#"W0003 in a raw "string""#;
+        let c = c"E0004";
+        let d = "E00051 is no code, nor xE0006";
+    "###;
+    let found: Vec<String> = string_literals(source).iter().flat_map(|s| codes_in(s)).collect();
+    assert_eq!(found, ["E0001", "E0002", "W0003", "E0004"]);
+    let language = "## 9. Other\n| E0007 | not here |\n## 10. Diagnostics\n| Code | Meaning |\n|---|---|\n| E0001 | a |\n| W0003 | b |\n### more\n| E0004 | c |\n## 11. Next\n| E0002 | not here |\n";
+    assert_eq!(documented_codes(language), BTreeSet::from(["E0001".to_string(), "W0003".into(), "E0004".into()]));
+}
