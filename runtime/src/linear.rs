@@ -747,8 +747,6 @@ enum Place {
     },
 }
 
-/// The symbolic Jacobian entries of the residuals: F_w (w = x′, z), F_x
-/// and F_u⁽ᵏ⁾, as (row, column, expression).
 /// What stays fixed while Newton's method solves for the unknowns at the
 /// operating point: the cut system, the values of its parameters and held
 /// inputs, and the time.
@@ -759,6 +757,8 @@ struct Fixed<'a> {
     t: f64,
 }
 
+/// The symbolic Jacobian entries of the residuals: F_w (w = x′, z), F_x
+/// and F_u⁽ᵏ⁾, as (row, column, expression).
 struct Jacobians {
     ns: usize,
     f_w: Vec<(usize, usize, ExprId)>,
@@ -845,8 +845,8 @@ impl Jacobians {
     /// Newton's method on the residuals: for the unknowns w = (x′, z) at
     /// the given states, or (`steady`) for the states and z with x′ = 0.
     fn solve_unknowns(&self, fixed: Fixed<'_>, y: &mut [f64], yp: &mut [f64], steady: bool) -> Result<(), String> {
-        let Fixed { sys, values, t } = fixed;
         use faer::linalg::solvers::Solve;
+        let Fixed { sys, values, t } = fixed;
         let n = self.residuals.len();
         let ns = self.ns;
         let entries = if steady { &self.f_xz } else { &self.f_w };
