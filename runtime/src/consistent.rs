@@ -201,13 +201,7 @@ impl Projector {
             return Err(NotConsistent);
         }
         self.iterations += 1;
-        tape.run_program(self.programs.0, t, y, yp);
-        for (ri, reg) in self.r.iter_mut().zip(&self.residuals) {
-            *ri = tape.reg(*reg);
-        }
-        if self.r.iter().any(|v| !v.is_finite()) || !self.lu.solve(&self.r, &mut self.dw) {
-            return Err(NotConsistent);
-        }
+        self.newton_step(tape, t, y, yp)?;
         let ns = self.ns;
         for (k, d) in self.dw.iter().enumerate() {
             let w = if k < ns { &mut yp[k] } else { &mut y[k] };
@@ -236,16 +230,7 @@ impl Projector {
             if fresh && !self.factorize(tape, t, y, yp) {
                 return Err(NotConsistent);
             }
-            tape.run_program(self.programs.0, t, y, yp);
-            for (ri, reg) in self.r.iter_mut().zip(&self.residuals) {
-                *ri = tape.reg(*reg);
-            }
-            if self.r.iter().any(|v| !v.is_finite()) {
-                return Err(NotConsistent);
-            }
-            if !self.lu.solve(&self.r, &mut self.dw) {
-                return Err(NotConsistent);
-            }
+            self.newton_step(tape, t, y, yp)?;
             let norm = self.apply_step(y, yp, tol);
             if !norm.is_finite() {
                 return Err(NotConsistent);
@@ -263,6 +248,20 @@ impl Projector {
             previous = norm;
         }
         Err(NotConsistent)
+    }
+
+    /// The residuals at the current iterate, and Newton's step for them in
+    /// `dw` (with the current factorization); an error if either is not
+    /// finite.
+    fn newton_step(&mut self, tape: &mut Tape, t: f64, y: &[f64], yp: &[f64]) -> Result<(), NotConsistent> {
+        tape.run_program(self.programs.0, t, y, yp);
+        for (ri, reg) in self.r.iter_mut().zip(&self.residuals) {
+            *ri = tape.reg(*reg);
+        }
+        if self.r.iter().any(|v| !v.is_finite()) || !self.lu.solve(&self.r, &mut self.dw) {
+            return Err(NotConsistent);
+        }
+        Ok(())
     }
 
     /// Evaluates ∂F/∂(x′, z) at the current iterate and factorizes it.
