@@ -604,18 +604,29 @@ fn simulate(
     if !vars.is_empty() {
         exp.variables = Some(vars.to_vec());
     }
-    let path = out.unwrap_or_else(|| PathBuf::from(format!("{}.csv", model.name)));
+    // The paths given were checked before compiling; the defaults, which
+    // need the model's name, are checked now.
+    let path = match out {
+        Some(p) => p,
+        None => {
+            let p = PathBuf::from(format!("{}.csv", model.name));
+            if let Err(e) = outputs::check(&p, &["csv", "json"], "--out") {
+                return bad_path(e);
+            }
+            p
+        }
+    };
     let plot_path = match plot {
-        Plot::Default => Some(PathBuf::from(format!("{}.svg", model.name))),
+        Plot::Default => {
+            let p = PathBuf::from(format!("{}.svg", model.name));
+            if let Err(e) = outputs::check(&p, &["svg", "png"], "--plot") {
+                return bad_path(e);
+            }
+            Some(p)
+        }
         Plot::To(p) => Some(p),
         Plot::None => None,
     };
-    if let Err(e) = outputs::check(&path, &["csv", "json"], "--out") {
-        return bad_path(e);
-    }
-    if let Some(e) = plot_path.as_ref().and_then(|p| outputs::check(p, &["svg", "png"], "--plot").err()) {
-        return bad_path(e);
-    }
     warn_if_large(model, &sys, &exp, vars);
     let cancel = signals::cancel_on_signals();
     exp.cancel = Some(cancel.clone());

@@ -96,8 +96,12 @@ pub fn sweep(args: &SweepArgs) -> u8 {
     let name = compiled.model.name.clone();
     let path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.csv")));
     let plot_path = args.plot.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.svg")));
-    for (p, what) in [(&path, "--out"), (&plot_path, "--plot")] {
-        let kinds: &[&str] = if what == "--out" { &["csv", "json"] } else { &["svg", "png"] };
+    // The paths given were checked first; the defaults need the model's name.
+    let defaults: [(bool, &PathBuf, &[&str], &str); 2] = [
+        (args.out.is_none(), &path, &["csv", "json"], "--out"),
+        (args.plot.is_none(), &plot_path, &["svg", "png"], "--plot"),
+    ];
+    for (_, p, kinds, what) in defaults.into_iter().filter(|d| d.0) {
         if let Err(e) = crate::outputs::check(p, kinds, what) {
             return bad_path(e);
         }

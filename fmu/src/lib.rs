@@ -1506,40 +1506,14 @@ mod tests {
     /// The description's numberOfEventIndicators is what the library gives.
     #[test]
     fn model_exchange_holds_relations_until_an_event() {
-        let dir = std::env::temp_dir().join(format!("vib-fmu-me-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
         let src = "model Held\n  parameter Real r = 1;\n  Real x(start = 0, fixed = true);\n  Real y;\nequation\n  der(x) = if x > 0.5 then -r else r;\n  y = 2*der(x);\nend Held;\n";
-        let compiled = Compiled::from_source("held.vib", src).unwrap();
-        let xml = model_description(&compiled, "Held", "{g}", true, false);
+        let fmu = Unpacked::new("me", src);
+        let compiled = &fmu.compiled;
+        let xml = model_description(compiled, "Held", "{g}", true, false);
         assert!(xml.contains("numberOfEventIndicators=\"1\""), "{xml}");
-        std::fs::write(dir.join("model.json"), compiled.to_json()).unwrap();
-        let g = CString::new(guid(&compiled.to_json())).unwrap();
-        let location = CString::new(format!("file://{}", dir.display())).unwrap();
-        // SAFETY: the signature differs only in the variadic tail; see `record`.
-        let logger: Logger = unsafe {
-            std::mem::transmute(
-                record
-                    as unsafe extern "C" fn(
-                        *mut c_void,
-                        *const c_char,
-                        Status,
-                        *const c_char,
-                        *const c_char,
-                        *const c_char,
-                    ),
-            )
-        };
-        let callbacks = CallbackFunctions {
-            logger: Some(logger),
-            allocate_memory: None,
-            free_memory: None,
-            step_finished: None,
-            component_environment: std::ptr::null_mut(),
-        };
-        // SAFETY: NUL-terminated strings and callbacks that outlive the instance.
-        let c = unsafe { fmi2Instantiate(c"me".as_ptr(), 0, g.as_ptr(), location.as_ptr(), &callbacks, 0, 0) };
+        let c = fmu.instantiate(0);
         assert!(!c.is_null());
-        let vars = variables(&compiled);
+        let vars = variables(compiled);
         let vr = |name: &str| vars.iter().position(|v| v.name == name).unwrap() as u32;
         assert_eq!(set_real(c, vr("r"), 2.0), OK);
         assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
@@ -1609,7 +1583,6 @@ mod tests {
         assert_eq!(set_states(c, &[f64::NAN]), ERROR);
         assert!(last_message().contains("`x` is given as NaN"), "{}", last_message());
         fmi2FreeInstance(c);
-        std::fs::remove_dir_all(&dir).ok();
     }
 
     /// m x'' + d x' + c x = F from rest (m = 1, d = 10, c = 100): the step

@@ -170,10 +170,6 @@ pub struct Ida<P: DaeProblem + 'static> {
     /// Counters of the runs before the last restart (IDAReInit zeroes
     /// IDA's own).
     earlier: Stats,
-    /// The tolerances the run was set up with: relative, and absolute per
-    /// unknown.
-    rtol: f64,
-    atol: Vec<f64>,
 }
 
 /// The values of a serial N_Vector.
@@ -351,8 +347,6 @@ impl<P: DaeProblem + 'static> Ida<P> {
             n,
             t: t0,
             earlier: Stats::default(),
-            rtol: opts.rtol,
-            atol: Vec::new(),
         };
         // SAFETY: every object is created here, checked for null, and owned
         // by `ida`, whose Drop frees what was created even on early return.
@@ -382,7 +376,6 @@ impl<P: DaeProblem + 'static> Ida<P> {
             let check = |flag: c_int, during: &'static str| if flag < 0 { Err(fail(during, flag)) } else { Ok(()) };
             check(sun::IDAInit(ida.mem, Some(residual_cb::<P>), t0, ida.y, ida.yp), "IDAInit")?;
             let atol = absolute_tolerances(&ida.data.problem.nominals(), n, opts);
-            ida.atol = atol.clone();
             if atol.iter().all(|a| *a == opts.atol) {
                 check(sun::IDASStolerances(ida.mem, opts.rtol, opts.atol), "IDASStolerances")?;
             } else {
@@ -540,11 +533,6 @@ impl<P: DaeProblem + 'static> Ida<P> {
         // `Drop` frees; IDA writes it only inside calls that take `&mut
         // self`, which this borrow of self excludes while the slice lives.
         unsafe { slice(self.y, self.n) }
-    }
-
-    /// The relative tolerance, and the absolute tolerance of each unknown.
-    pub fn tolerances(&self) -> (f64, &[f64]) {
-        (self.rtol, &self.atol)
     }
 
     /// The problem with the current t and mutable y, y′: for replacing

@@ -523,16 +523,7 @@ pub fn linearize_with(
             HeldBy::Driver { driver: drivers[k].clone().unwrap_or_else(|| "its connection".into()), varies }
         };
         if let (HeldBy::Driver { driver, varies: true }, true) = (&by, depends_on_point) {
-            let what = if at == OperatingPoint::Steady {
-                "and the equilibrium and the linearization about it depend on it"
-            } else {
-                "and the linearization depends on it (the model is nonlinear)"
-            };
-            out.warnings.push(Warning {
-                code: "W0501",
-                message: format!("the input `{}` is driven by `{driver}`, which varies with time: it is held at its value at t = {time}, {value}, {what}", v.name),
-                hint: format!("choose the value with `--input-value {}=V` (0 for the undriven model)", v.name),
-            });
+            out.warnings.push(frozen_warning(at, &format!("the input `{}`", v.name), &v.name, driver, time, value));
         }
         out.held.push(Held { name: v.name.clone(), value, by, analysed: k < inputs.len() });
     }
@@ -551,16 +542,7 @@ pub fn linearize_with(
         }
         let value = eval(&sys.pool, e);
         if depends_on_point {
-            let what = if at == OperatingPoint::Steady {
-                "and the equilibrium and the linearization about it depend on it"
-            } else {
-                "and the linearization depends on it (the model is nonlinear)"
-            };
-            out.warnings.push(Warning {
-                code: "W0501",
-                message: format!("`{}` is driven by `{driver}`, which varies with time: it is frozen at its value at t = {time}, {value}, {what}", v.name),
-                hint: format!("choose its value with `--input-value {}=V` (0 for the undriven model)", v.name),
-            });
+            out.warnings.push(frozen_warning(at, &format!("`{}`", v.name), &v.name, &driver, time, value));
         }
         out.held.push(Held {
             name: v.name.clone(),
@@ -570,6 +552,22 @@ pub fn linearize_with(
         });
     }
     Ok(out)
+}
+
+/// W0501: `subject` (an input, or a source inside the model, named
+/// `name`), driven by `driver` that varies with time, is held at its value
+/// at `time`, and the result depends on it.
+fn frozen_warning(at: OperatingPoint, subject: &str, name: &str, driver: &str, time: f64, value: f64) -> Warning {
+    let what = if at == OperatingPoint::Steady {
+        "and the equilibrium and the linearization about it depend on it"
+    } else {
+        "and the linearization depends on it (the model is nonlinear)"
+    };
+    Warning {
+        code: "W0501",
+        message: format!("{subject} is driven by `{driver}`, which varies with time: it is held at its value at t = {time}, {value}, {what}"),
+        hint: format!("choose the value with `--input-value {name}=V` (0 for the undriven model)"),
+    }
 }
 
 /// Whether `e` is the same at every operating point: no time, no

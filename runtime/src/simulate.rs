@@ -257,8 +257,6 @@ pub(crate) enum Column {
 const RESIDUALS: usize = 0;
 const JACOBIAN: usize = 1;
 const OUTPUTS: usize = 2;
-/// Every variable, for finding where a value that is not finite came from.
-const DIAGNOSE: usize = 3;
 
 struct Problem {
     n: usize,
@@ -626,9 +624,11 @@ impl<'m> Simulator<'m> {
             .filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None })
             .chain(self.assert_regs.iter().copied())
             .collect();
-        let everything = self.template.group(OUTPUTS).to_vec();
-        let groups =
-            vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown, everything];
+        // Values that break their bounds or asserts fail before any work.
+        if let Err(error) = self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start) {
+            return Err(Box::new(Failure { partial: Results::with_names(names), error }));
+        }
+        let groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
         let inputs = Inputs::of(self.model, &values);
         let tape = self.template.specialize_live(&values, exp.start, Some(groups), &Inputs::vars(&inputs));
         let projector =
@@ -647,9 +647,6 @@ impl<'m> Simulator<'m> {
         };
         let fail =
             |error: RunError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
-        if let Err(e) = self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start) {
-            return Err(fail(e, names));
-        }
         // Consistent start: the initialization system (fixed starts, initial
         // equations, the DAE itself) solved block by block.
         let mut y0 = vec![0.0; n];
@@ -1147,7 +1144,8 @@ impl Context {
     /// that uses `f`); else at the residual's own equation.
     fn not_finite_at(&self, p: &mut Problem, nf: &NotFinite, e: &IdaError) -> RunError {
         let NotFinite { t, row, ref y, ref yp } = *nf;
-        p.tape.run_program(DIAGNOSE, t, y, yp);
+        // Every node (only on this failure path: no program of its own).
+        p.tape.run(t, y, yp);
         let first = self
             .outputs
             .iter()
