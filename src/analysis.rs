@@ -3,8 +3,17 @@
 //! prints its operating point (text and JSON) and the linearization's
 //! warnings (W0501) on standard error; `--input-value U=V` holds a cut
 //! input at V.
+//!
+//! In: each command's arguments. Out: text or JSON on standard output, the
+//! files asked for, a `CliError` for the exit code.
+//!
+//! Must not: compute anything of the analyses itself (that is the
+//! runtime's `linear` and `modal`); only arrange and print.
 
-use crate::{compile_for_run, render, ExperimentArgs, Input};
+use crate::error::{CliError, CliResult};
+use crate::run::compile_for_run;
+use crate::{render, ExperimentArgs, Input};
+use clap::Args;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde_json::json;
@@ -29,63 +38,127 @@ macro_rules! sayn {
     }};
 }
 
-fn finish(out: &str, code: u8) -> u8 {
-    if crate::emit(out) {
-        code
-    } else {
-        1
-    }
+/// `vibc linearize`.
+#[derive(Args)]
+pub struct LinearizeArgs {
+    #[command(flatten)]
+    input: Input,
+    /// Inputs u: input connector variables (cut from what drives them) or parameters.
+    #[arg(long = "input", value_name = "U", value_delimiter = ',')]
+    inputs: Vec<String>,
+    /// Outputs y: any variables.
+    #[arg(long = "output", value_name = "Y", value_delimiter = ',')]
+    outputs: Vec<String>,
+    #[command(flatten)]
+    point: Point,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    experiment: ExperimentArgs,
+}
+
+/// `vibc modes`.
+#[derive(Args)]
+pub struct ModesArgs {
+    #[command(flatten)]
+    input: Input,
+    #[command(flatten)]
+    point: Point,
+    /// How many of the lowest modes (default: all up to 64 states;
+    /// above, the 20 lowest, by shift-invert Arnoldi on the sparse
+    /// linearized system).
+    #[arg(long, value_name = "N")]
+    count: Option<usize>,
+    /// The modes nearest this natural frequency (rad/s), however high
+    /// (default --count 10).
+    #[arg(long, value_name = "W")]
+    near: Option<f64>,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+    /// Draw the mode shapes as bars (SVG or PNG).
+    #[arg(long, value_name = "FILE.svg|FILE.png")]
+    plot: Option<PathBuf>,
+    #[command(flatten)]
+    experiment: ExperimentArgs,
+}
+
+/// `vibc freqresp`.
+#[derive(Args)]
+pub struct FreqrespArgs {
+    #[command(flatten)]
+    input: Input,
+    /// The input u (an input connector variable or a parameter).
+    #[arg(long = "input", value_name = "U")]
+    u: String,
+    /// The output y (any variable).
+    #[arg(long = "output", value_name = "Y")]
+    y: String,
+    /// Lowest frequency, rad/s (default: a tenth of the lowest natural frequency).
+    #[arg(long, value_name = "W0")]
+    from: Option<f64>,
+    /// Highest frequency, rad/s (default: ten times the highest natural frequency).
+    #[arg(long, value_name = "W1")]
+    to: Option<f64>,
+    /// Number of frequencies (default 500).
+    #[arg(long, default_value_t = 500)]
+    points: usize,
+    /// A linear frequency grid instead of a logarithmic one.
+    #[arg(long)]
+    linear: bool,
+    #[command(flatten)]
+    point: Point,
+    /// Write the curve: CSV (`omega,magnitude,phase`) or JSON by the extension.
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+    /// Draw a Bode plot (SVG or PNG).
+    #[arg(long, value_name = "FILE.svg|FILE.png")]
+    plot: Option<PathBuf>,
+    /// Print the curve and its peaks as JSON.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    experiment: ExperimentArgs,
+}
+
+/// Where to linearize: `--at` and the `--input-value`s.
+#[derive(Args)]
+pub struct Point {
+    /// The operating point: `start` (the consistent initial point), `steady`
+    /// (an equilibrium) or a time T (the state a simulation reaches).
+    #[arg(long, default_value = "start", value_name = "start|steady|T")]
+    at: String,
+    /// Cut the input U from its driver and hold it at V at the operating
+    /// point, instead of its driver's value there (repeatable).
+    #[arg(long = "input-value", value_name = "U=V")]
+    input_values: Vec<String>,
 }
 
 /// Compiles and linearizes to a state-space model (or, `sparse`, for a
 /// frequency response or modes: the sparse form above 64 states, and
 /// outputs that depend on an input's derivatives allowed); prints
-/// diagnostics, the operating point's warnings and errors itself.
+/// diagnostics and the operating point's warnings.
 fn linearized_as(
     input: &Input,
-    experiment: ExperimentArgs,
-    inputs: &[String],
-    outputs: &[String],
+    experiment: &ExperimentArgs,
+    (inputs, outputs): (&[String], &[String]),
     point: &Point,
     sparse: bool,
-) -> Result<Linear, u8> {
-    let at: OperatingPoint = point.at.parse().map_err(|e| {
-        eprintln!("error: --at: {e}");
-        2u8
-    })?;
-    let input_values = input_values(&point.input_values).map_err(|e| {
-        eprintln!("error: --input-value: {e}");
-        2u8
-    })?;
+) -> Result<Linear, CliError> {
+    let at: OperatingPoint = point.at.parse().map_err(|e| CliError::usage(format!("--at: {e}")))?;
+    let input_values = input_values(&point.input_values).map_err(|e| CliError::usage(format!("--input-value: {e}")))?;
     let (c, reduced, settings) = compile_for_run(input);
     render::diagnostics(&c);
-    let (Some(model), Some(_)) = (&c.model, reduced) else { return Err(1) };
-    let mut exp = experiment.apply(model).map_err(|e| {
-        eprintln!("error: {e}");
-        2u8
-    })?;
+    let (Some(model), Some(_)) = (&c.model, reduced) else { return Err(CliError::reported(1)) };
+    let mut exp = experiment.apply(model).map_err(CliError::usage)?;
     settings.apply(&mut exp);
     let options = linear::Options { input_values, state_space: !sparse };
-    let lin = linear::linearize_with(model, inputs, outputs, at, &exp, &options).map_err(|e| {
-        eprintln!("error: {e}");
-        1u8
-    })?;
+    let lin = linear::linearize_with(model, inputs, outputs, at, &exp, &options).map_err(CliError::failed)?;
     for w in &lin.warnings {
         eprintln!("warning[{}]: {}\n  = help: {}", w.code, w.message, w.hint);
     }
     Ok(lin)
-}
-
-/// Where to linearize: `--at` and the `--input-value`s.
-pub struct Point {
-    pub at: String,
-    pub input_values: Vec<String>,
-}
-
-/// Which modes `vibc modes` reports: `--count` and `--near`.
-pub struct Wanted {
-    pub count: Option<usize>,
-    pub near: Option<f64>,
 }
 
 /// `NAME=VALUE` pairs with numbers for values.
@@ -176,20 +249,10 @@ fn print_matrix(text: &mut String, name: &str, m: &linear::Mat<f64>, rows: &[Str
 }
 
 /// `vibc linearize`.
-pub fn linearize(
-    input: &Input,
-    experiment: ExperimentArgs,
-    inputs: &[String],
-    outputs: &[String],
-    point: &Point,
-    as_json: bool,
-) -> u8 {
-    let lin = match linearized_as(input, experiment, inputs, outputs, point, false) {
-        Ok(l) => l,
-        Err(code) => return code,
-    };
+pub fn linearize(args: &LinearizeArgs) -> CliResult {
+    let lin = linearized_as(&args.input, &args.experiment, (&args.inputs, &args.outputs), &args.point, false)?;
     let mut text = String::new();
-    if as_json {
+    if args.json {
         let v = json!({
             "states": lin.states,
             "inputs": lin.inputs,
@@ -203,7 +266,7 @@ pub fn linearize(
             "shift": lin.shift.iter().map(matrix_json).collect::<Vec<_>>(),
         });
         say!(text, "{}", serde_json::to_string_pretty(&v).unwrap_or_default());
-        return finish(&text, 0);
+        return crate::emit(&text);
     }
     say!(text, "x' = A x + B u, y = C x + D u about t = {} (deviations from the operating point)", lin.time);
     point_text(&mut text, &lin);
@@ -225,7 +288,7 @@ pub fn linearize(
     print_matrix(&mut text, "B", &lin.b, &lin.states, &lin.inputs);
     print_matrix(&mut text, "C", &lin.c, &lin.outputs, &lin.states);
     print_matrix(&mut text, "D", &lin.d, &lin.outputs, &lin.inputs);
-    finish(&text, 0)
+    crate::emit(&text)
 }
 
 fn mode_json(m: &Mode) -> serde_json::Value {
@@ -241,28 +304,15 @@ fn mode_json(m: &Mode) -> serde_json::Value {
 }
 
 /// `vibc modes`.
-pub fn modes(
-    input: &Input,
-    experiment: ExperimentArgs,
-    point: &Point,
-    wanted: Wanted,
-    as_json: bool,
-    plot: Option<PathBuf>,
-) -> u8 {
-    let Wanted { count, near } = wanted;
+pub fn modes(args: &ModesArgs) -> CliResult {
+    let (count, near, as_json) = (args.count, args.near, args.json);
     if let Some(w) = near {
         if !(w.is_finite() && w >= 0.0) {
-            eprintln!("error: --near must be a frequency in rad/s, not negative (it is {w})");
-            return 2;
+            return Err(CliError::usage(format!("--near must be a frequency in rad/s, not negative (it is {w})")));
         }
     }
-    if let Some(code) = crate::plot::check_extension(plot.as_deref()) {
-        return code;
-    }
-    let lin = match linearized_as(input, experiment, &[], &[], point, true) {
-        Ok(l) => l,
-        Err(code) => return code,
-    };
+    crate::plot::check_extension(args.plot.as_deref())?;
+    let lin = linearized_as(&args.input, &args.experiment, (&[], &[]), &args.point, true)?;
     // Up to 64 states, every mode from the dense eigendecomposition of A;
     // above, the lowest ones by shift-invert Arnoldi on the sparse system.
     let dense = lin.a.nrows() == lin.states.len();
@@ -277,13 +327,7 @@ pub fn modes(
     } else {
         vib_runtime::modal::modes_near(&lin, count, w)
     };
-    let modes = match found {
-        Ok(m) => m,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return 1;
-        }
-    };
+    let modes = found.map_err(CliError::failed)?;
     let mut text = String::new();
     if as_json {
         let report = json!({ "states": lin.states.len(), "time": lin.time, "operating_point": lin.operating_point_json(), "method": if dense { "dense" } else { "shift-invert Arnoldi" }, "near": near, "modes": modes.iter().map(mode_json).collect::<Vec<_>>() });
@@ -331,17 +375,14 @@ pub fn modes(
             say!(text, "       shape: {}", shape.join(", "));
         }
     }
-    if let Some(p) = plot {
-        match crate::plot::with_backend(&p, SIZE, |root| draw_modes(root, &modes), |root| draw_modes(root, &modes)) {
-            Ok(()) if !as_json => say!(text, "plotted {}", p.display()),
-            Ok(()) => {}
-            Err(e) => {
-                eprintln!("vibc: cannot draw `{}`: {e}", p.display());
-                return 1;
-            }
+    if let Some(p) = &args.plot {
+        crate::plot::with_backend(p, SIZE, |root| draw_modes(root, &modes), |root| draw_modes(root, &modes))
+            .map_err(|e| CliError::io(format!("cannot draw `{}`: {e}", p.display())))?;
+        if !as_json {
+            say!(text, "plotted {}", p.display());
         }
     }
-    finish(&text, 0)
+    crate::emit(&text)
 }
 
 /// How many modes `vibc modes` computes, by default, of a model too large
@@ -353,30 +394,15 @@ const DEFAULT_NEAR_MODES: usize = 10;
 const SHAPE_ENTRIES: usize = 12;
 
 /// `vibc freqresp`.
-#[allow(clippy::too_many_arguments)]
-pub fn freqresp(
-    input: &Input,
-    experiment: ExperimentArgs,
-    u: &str,
-    y: &str,
-    range: (Option<f64>, Option<f64>, usize, bool),
-    point: &Point,
-    out: Option<PathBuf>,
-    plot: Option<PathBuf>,
-    as_json: bool,
-) -> u8 {
-    if let Some(code) = crate::plot::check_extension(plot.as_deref()) {
-        return code;
-    }
-    let (from, to, points, linear_grid) = range;
+pub fn freqresp(args: &FreqrespArgs) -> CliResult {
+    crate::plot::check_extension(args.plot.as_deref())?;
+    let (u, y, as_json) = (args.u.as_str(), args.y.as_str(), args.json);
+    let (from, to, points, linear_grid) = (args.from, args.to, args.points, args.linear);
     if !(2..=10_000_000).contains(&points) {
-        eprintln!("error: --points must be between 2 and 10^7");
-        return 2;
+        return Err(CliError::usage("--points must be between 2 and 10^7"));
     }
-    let lin = match linearized_as(input, experiment, &[u.to_string()], &[y.to_string()], point, true) {
-        Ok(l) => l,
-        Err(code) => return code,
-    };
+    let (inputs, outputs) = ([u.to_string()], [y.to_string()]);
+    let lin = linearized_as(&args.input, &args.experiment, (&inputs, &outputs), &args.point, true)?;
     // The default band: a decade below the lowest mode to a decade above
     // the highest (for models too large for the dense eigendecomposition,
     // the highest of the 20 lowest modes).
@@ -393,11 +419,10 @@ pub fn freqresp(
     let (lo, hi) = if from.is_some() && to.is_some() { (0.0, 0.0) } else { band().unwrap_or((0.1, 100.0)) };
     let (w0, w1) = (from.unwrap_or(lo), to.unwrap_or(hi));
     if !(w0.is_finite() && w1.is_finite() && w0 < w1 && (linear_grid || w0 > 0.0)) {
-        eprintln!(
-            "error: the frequency range must be increasing{} (got {w0} to {w1})",
+        return Err(CliError::usage(format!(
+            "the frequency range must be increasing{} (got {w0} to {w1})",
             if linear_grid { "" } else { " and positive for a log grid" }
-        );
-        return 2;
+        )));
     }
     let omegas = linear::grid(w0, w1, points, !linear_grid);
     let g = linear::frequency_response(&lin, 0, 0, &omegas);
@@ -439,7 +464,7 @@ pub fn freqresp(
             );
         }
     }
-    if let Some(path) = out {
+    if let Some(path) = &args.out {
         let file = if path.extension().is_some_and(|e| e == "json") {
             serde_json::to_string_pretty(&doc).unwrap_or_default() + "\n"
         } else {
@@ -449,33 +474,24 @@ pub fn freqresp(
             }
             s
         };
-        if let Err(e) = std::fs::write(&path, file) {
-            eprintln!("vibc: cannot write `{}`: {e}", path.display());
-            return 1;
-        }
+        std::fs::write(path, file).map_err(|e| CliError::io(format!("cannot write `{}`: {e}", path.display())))?;
         if !as_json {
             say!(text, "wrote {}", path.display());
         }
     }
-    if let Some(p) = plot {
-        match crate::plot::with_backend(
-            &p,
+    if let Some(p) = &args.plot {
+        crate::plot::with_backend(
+            p,
             SIZE,
             |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid),
             |root| draw_bode(root, &format!("{y} / {u}"), &omegas, &mag, &phase, !linear_grid),
-        ) {
-            Ok(()) => {
-                if !as_json {
-                    say!(text, "plotted {}", p.display())
-                }
-            }
-            Err(e) => {
-                eprintln!("vibc: cannot draw `{}`: {e}", p.display());
-                return 1;
-            }
+        )
+        .map_err(|e| CliError::io(format!("cannot draw `{}`: {e}", p.display())))?;
+        if !as_json {
+            say!(text, "plotted {}", p.display());
         }
     }
-    finish(&text, 0)
+    crate::emit(&text)
 }
 
 const SIZE: (u32, u32) = (960, 640);

@@ -30,15 +30,14 @@ pub(crate) fn extension(p: &Path) -> Option<String> {
     p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase())
 }
 
-/// A `--plot` argument that is not `.svg` or `.png`: the usage error's
-/// exit code (2), after saying so; checked before any work is done.
-pub(crate) fn check_extension(plot: Option<&Path>) -> Option<u8> {
-    let p = plot?;
-    if matches!(extension(p).as_deref(), Some("svg" | "png")) {
-        None
-    } else {
-        eprintln!("error: --plot `{}`: a plot is written as .svg or .png", p.display());
-        Some(2)
+/// A `--plot` argument that is not `.svg` or `.png` is a usage error;
+/// checked before any work is done.
+pub(crate) fn check_extension(plot: Option<&Path>) -> Result<(), crate::error::CliError> {
+    match plot {
+        Some(p) if !matches!(extension(p).as_deref(), Some("svg" | "png")) => {
+            Err(crate::error::CliError::usage(format!("--plot `{}`: a plot is written as .svg or .png", p.display())))
+        }
+        _ => Ok(()),
     }
 }
 

@@ -2,6 +2,7 @@
 //! parameter values, in parallel, each reduced to metrics; a table (CSV or
 //! JSON) and a plot of each metric against the first parameter.
 
+use crate::error::{CliError, CliResult};
 use crate::{render, ExperimentArgs, Input};
 
 /// `println!` that ignores a closed standard output (`vibc sweep … | head -1`).
@@ -54,44 +55,23 @@ pub struct SweepArgs {
     experiment: ExperimentArgs,
 }
 
-/// Runs `vibc sweep`; returns the exit code (0 every run succeeded, 1 an
-/// error in the model or the request or a failed run, 2 bad command line).
-pub fn sweep(args: &SweepArgs) -> u8 {
-    let bad_path = |e: String| {
-        eprintln!("error[E0506]: {e}");
-        2
-    };
-    if let Some(e) = args.out.as_ref().and_then(|p| crate::outputs::check(p, &["csv", "json"], "--out").err()) {
-        return bad_path(e);
+/// Runs `vibc sweep`: `Ok` when every run succeeded; exit 1 for an error
+/// in the model or the request or a failed run, 2 for a bad command line.
+pub fn sweep(args: &SweepArgs) -> CliResult {
+    if let Some(p) = &args.out {
+        crate::outputs::check(p, &["csv", "json"], "--out").map_err(CliError::bad_path)?;
     }
-    if let Some(e) = args.plot.as_ref().and_then(|p| crate::outputs::check(p, &["svg", "png"], "--plot").err()) {
-        return bad_path(e);
+    if let Some(p) = &args.plot {
+        crate::outputs::check(p, &["svg", "png"], "--plot").map_err(CliError::bad_path)?;
     }
-    let grid = match Grid::parse(&args.params) {
-        Ok(g) => g,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return 2;
-        }
-    };
-    let metrics: Vec<Metric> = match args.metrics.iter().map(|m| Metric::parse(m)).collect() {
-        Ok(m) => m,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return 2;
-        }
-    };
-    let (mut c, reduced, set) = crate::compile_for_run(&args.input);
+    let grid = Grid::parse(&args.params).map_err(CliError::usage)?;
+    let metrics: Vec<Metric> =
+        args.metrics.iter().map(|m| Metric::parse(m)).collect::<Result<_, _>>().map_err(CliError::usage)?;
+    let (mut c, reduced, set) = crate::run::compile_for_run(&args.input);
     render::diagnostics(&c);
-    let (Some(model), Some(system)) = (c.model.take(), reduced) else { return 1 };
+    let (Some(model), Some(system)) = (c.model.take(), reduced) else { return Err(CliError::reported(1)) };
     let compiled = Compiled { model, system };
-    let mut exp = match args.experiment.apply(&compiled.model) {
-        Ok(e) => e,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return 2;
-        }
-    };
+    let mut exp = args.experiment.apply(&compiled.model).map_err(CliError::usage)?;
     set.apply(&mut exp);
     let name = compiled.model.name.clone();
     let path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.csv")));
@@ -102,16 +82,16 @@ pub fn sweep(args: &SweepArgs) -> u8 {
         (args.plot.is_none(), &plot_path, &["svg", "png"], "--plot"),
     ];
     for (_, p, kinds, what) in defaults.into_iter().filter(|d| d.0) {
-        if let Err(e) = crate::outputs::check(p, kinds, what) {
-            return bad_path(e);
-        }
+        crate::outputs::check(p, kinds, what).map_err(CliError::bad_path)?;
     }
     let cancel = crate::signals::cancel_on_signals();
     exp.cancel = Some(cancel.clone());
     for p in &grid.parameters {
         if args.input.set.iter().any(|s| s.split_once('=').is_some_and(|(n, _)| n.trim() == p.name)) {
-            eprintln!("error: --param {}: the parameter is also set (--set); give it once", p.name);
-            return 1;
+            return Err(CliError::failed(format!(
+                "--param {}: the parameter is also set (--set); give it once",
+                p.name
+            )));
         }
     }
     // Structural parameters are swept by compiling again, with the file's
@@ -126,24 +106,12 @@ pub fn sweep(args: &SweepArgs) -> u8 {
         };
         Compiled::from_source_with(&file_name, source, &opts).map_err(|e| e.to_string())
     };
-    let sweep = match Sweep::with_recompile(&compiled, exp, grid, metrics, &recompile) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return 1;
-        }
-    };
+    let sweep = Sweep::with_recompile(&compiled, exp, grid, metrics, &recompile).map_err(CliError::failed)?;
     let pool = match args.threads {
         Some(n) => rayon::ThreadPoolBuilder::new().num_threads(n as usize).build(),
         None => rayon::ThreadPoolBuilder::new().build(),
     };
-    let pool = match pool {
-        Ok(p) => p,
-        Err(e) => {
-            eprintln!("vibc: cannot start the worker threads: {e}");
-            return 1;
-        }
-    };
+    let pool = pool.map_err(|e| CliError::io(format!("cannot start the worker threads: {e}")))?;
     let runs = sweep.grid().len();
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let bar = if terminal { indicatif::ProgressBar::new(runs as u64) } else { indicatif::ProgressBar::hidden() };
@@ -177,10 +145,7 @@ pub fn sweep(args: &SweepArgs) -> u8 {
     } else {
         table.to_csv()
     };
-    if let Err(e) = std::fs::write(&path, text) {
-        eprintln!("vibc: cannot write `{}`: {e}", path.display());
-        return 1;
-    }
+    std::fs::write(&path, text).map_err(|e| CliError::io(format!("cannot write `{}`: {e}", path.display())))?;
     let done = table.rows.len();
     let incomplete = if table.is_complete() { String::new() } else { format!(" of {runs}, incomplete") };
     say!(
@@ -222,11 +187,11 @@ pub fn sweep(args: &SweepArgs) -> u8 {
             "error[E0504]: the sweep was interrupted: {done} of {runs} runs finished; their rows are in `{}`",
             path.display()
         );
-        return crate::signals::exit_code(&cancel);
+        return Err(CliError::reported(crate::signals::exit_code(&cancel)));
     }
     let failed = table.failures();
     if failed == 0 {
-        return if plotted { 0 } else { 1 };
+        return if plotted { Ok(()) } else { Err(CliError::reported(1)) };
     }
     let first = table.rows.iter().find(|r| r.error.is_some());
     if let Some(r) = first {
@@ -237,7 +202,7 @@ pub fn sweep(args: &SweepArgs) -> u8 {
             r.error.as_deref().unwrap_or("")
         );
     }
-    1
+    Err(CliError::reported(1))
 }
 
 /// Draws each metric against the first parameter, one panel per metric
