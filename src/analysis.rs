@@ -128,7 +128,7 @@ pub struct Point {
     /// The operating point: `start` (the consistent initial point), `steady`
     /// (an equilibrium) or a time T (the state a simulation reaches).
     #[arg(long, default_value = "start", value_name = "start|steady|T")]
-    at: String,
+    at: OperatingPoint,
     /// Cut the input U from its driver and hold it at V at the operating
     /// point, instead of its driver's value there (repeatable).
     #[arg(long = "input-value", value_name = "U=V")]
@@ -146,7 +146,6 @@ fn linearized_as(
     point: &Point,
     sparse: bool,
 ) -> Result<Linear, CliError> {
-    let at: OperatingPoint = point.at.parse().map_err(|e| CliError::usage(format!("--at: {e}")))?;
     let input_values = input_values(&point.input_values).map_err(|e| CliError::usage(format!("--input-value: {e}")))?;
     let (c, reduced, settings) = compile_for_run(input);
     render::diagnostics(&c);
@@ -154,7 +153,7 @@ fn linearized_as(
     let mut exp = experiment.apply(model).map_err(CliError::usage)?;
     settings.apply(&mut exp);
     let options = linear::Options { input_values, state_space: !sparse };
-    let lin = linear::linearize_with(model, inputs, outputs, at, &exp, &options).map_err(CliError::failed)?;
+    let lin = linear::linearize_with(model, inputs, outputs, point.at, &exp, &options).map_err(CliError::failed)?;
     for w in &lin.warnings {
         eprintln!("warning[{}]: {}\n  = help: {}", w.code, w.message, w.hint);
     }

@@ -64,11 +64,30 @@ struct ExportFmuArgs {
     #[arg(short = 'o', long = "out", value_name = "FILE.fmu")]
     out: PathBuf,
     /// The FMI interface: `cs` (Co-Simulation), `me` (Model Exchange) or `both`.
-    #[arg(long, default_value = "both", value_name = "cs|me|both")]
-    kind: String,
+    #[arg(long, value_enum, default_value_t = FmuInterfaces::Both)]
+    kind: FmuInterfaces,
     /// The FMI version (2).
-    #[arg(long, default_value_t = 2)]
-    fmi: u32,
+    #[arg(long, value_enum, default_value_t = FmiVersion::Two)]
+    fmi: FmiVersion,
+}
+
+/// `--kind` of `vibc export-fmu`.
+#[derive(Copy, Clone, PartialEq, Eq, clap::ValueEnum)]
+enum FmuInterfaces {
+    /// Co-Simulation: the FMU integrates itself.
+    Cs,
+    /// Model Exchange: the importer integrates.
+    Me,
+    /// Both interfaces in one FMU.
+    Both,
+}
+
+/// `--fmi` of `vibc export-fmu`: the versions of the standard vibc writes.
+#[derive(Copy, Clone, PartialEq, Eq, clap::ValueEnum)]
+enum FmiVersion {
+    /// FMI 2.0.
+    #[value(name = "2")]
+    Two,
 }
 
 /// `vibc check`.
@@ -300,22 +319,16 @@ fn flatten(args: &FlattenArgs) -> CliResult {
 
 /// `vibc export-fmu`.
 fn export_fmu(args: &ExportFmuArgs) -> CliResult {
-    if args.fmi != 2 {
-        return Err(CliError::usage(format!("--fmi {}: only FMI 2.0 is supported", args.fmi)));
-    }
-    let kind = args.kind.as_str();
-    if !matches!(kind, "cs" | "me" | "both") {
-        return Err(CliError::usage(format!("--kind {kind}: `cs`, `me` or `both`")));
-    }
+    let FmiVersion::Two = args.fmi;
     let (c, reduced) = args.input.compile_reduced();
     render::diagnostics(&c);
     let (Some(model), Some(system)) = (c.model, reduced) else { return Err(CliError::reported(1)) };
     let compiled = vib_runtime::Compiled { model, system };
-    let (me, cs) = (kind != "cs", kind != "me");
-    let interfaces = match kind {
-        "cs" => "Co-Simulation",
-        "me" => "Model Exchange",
-        _ => "Model Exchange and Co-Simulation",
+    let (me, cs) = (args.kind != FmuInterfaces::Cs, args.kind != FmuInterfaces::Me);
+    let interfaces = match args.kind {
+        FmuInterfaces::Cs => "Co-Simulation",
+        FmuInterfaces::Me => "Model Exchange",
+        FmuInterfaces::Both => "Model Exchange and Co-Simulation",
     };
     fmu::export(&compiled, &args.out, me, cs).map_err(CliError::failed)?;
     emit(&format!("wrote {} (FMI 2.0 {interfaces})\n", args.out.display()))

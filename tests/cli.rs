@@ -364,6 +364,47 @@ fn usage_errors_exit_with_2() {
     assert_eq!(code, 2);
 }
 
+/// `--kind`, `--fmi` and `--at` are parsed by clap: a bad value is a usage
+/// error (exit 2) that names the option and, for the enumerations, lists
+/// the values it takes — before anything is compiled (the model file does
+/// not exist, which would otherwise be the error).
+#[test]
+fn enumerated_options_are_checked_before_compiling() {
+    let missing = "no/such/model.vib";
+    let cases: [(&[&str], &[&str]); 4] = [
+        (
+            &["export-fmu", missing, "-o", "x.fmu", "--kind", "xx"],
+            &["invalid value 'xx' for '--kind <KIND>'", "[possible values: cs, me, both]"],
+        ),
+        (
+            &["export-fmu", missing, "-o", "x.fmu", "--fmi", "3"],
+            &["invalid value '3' for '--fmi <FMI>'", "[possible values: 2]"],
+        ),
+        (
+            &["modes", missing, "--at", "later"],
+            &["'--at <start|steady|T>'", "`later` is not `start`, `steady` or a time"],
+        ),
+        (
+            &["linearize", missing, "--at", "inf"],
+            &["'--at <start|steady|T>'", "`inf` is not `start`, `steady` or a time"],
+        ),
+    ];
+    for (args, expected) in cases {
+        let (code, out, err) = vibc(args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(out.is_empty(), "{args:?}: {out}");
+        for e in expected {
+            assert!(err.contains(e), "{args:?}: expected `{e}` in\n{err}");
+        }
+        assert!(!err.contains("no/such"), "{args:?}: nothing is read before the options are checked: {err}");
+    }
+    // The values clap lists are the ones that work: `--kind cs` and `--fmi 2`
+    // get past the options to the missing file.
+    let (code, _, err) = vibc(&["export-fmu", missing, "-o", "x.fmu", "--kind", "cs", "--fmi", "2"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("no/such/model.vib"), "{err}");
+}
+
 #[test]
 fn linearize_modes_and_freqresp() {
     let dir = std::env::temp_dir().join(format!("vibc-analysis-{}", std::process::id()));
@@ -1285,6 +1326,6 @@ fn fmus_pass_fmpy() {
     let (code, _, err) =
         vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap(), "--kind", "xx"]);
     assert_eq!(code, 2);
-    assert!(err.contains("`cs`, `me` or `both`"), "{err}");
+    assert!(err.contains("[possible values: cs, me, both]"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
