@@ -16,7 +16,8 @@ use crate::{render, ExperimentArgs, Input};
 use clap::Args;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use serde_json::json;
+use serde::Serialize;
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use vib_runtime::linear::{self, HeldBy, Linear, Mode, OperatingPoint};
 
@@ -222,8 +223,92 @@ fn point_text(text: &mut String, lin: &Linear) {
     }
 }
 
-fn matrix_json(m: &linear::Mat<f64>) -> serde_json::Value {
-    json!((0..m.nrows()).map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>())
+/// A matrix as JSON: a list of rows.
+fn rows(m: &linear::Mat<f64>) -> Vec<Vec<f64>> {
+    (0..m.nrows()).map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect()).collect()
+}
+
+/// `vibc linearize --json`, keys in the documented order.
+#[derive(Serialize)]
+struct LinearizeJson<'a> {
+    states: &'a [String],
+    inputs: &'a [String],
+    outputs: &'a [String],
+    time: f64,
+    operating_point: serde_json::Value,
+    #[serde(rename = "A")]
+    a: Vec<Vec<f64>>,
+    #[serde(rename = "B")]
+    b: Vec<Vec<f64>>,
+    #[serde(rename = "C")]
+    c: Vec<Vec<f64>>,
+    #[serde(rename = "D")]
+    d: Vec<Vec<f64>>,
+    shift: Vec<Vec<Vec<f64>>>,
+}
+
+/// `vibc modes --json`.
+#[derive(Serialize)]
+struct ModesJson<'a> {
+    states: usize,
+    time: f64,
+    operating_point: serde_json::Value,
+    method: &'static str,
+    near: Option<f64>,
+    modes: Vec<ModeJson<'a>>,
+}
+
+/// One mode of `vibc modes --json`.
+#[derive(Serialize)]
+struct ModeJson<'a> {
+    omega_n: f64,
+    freq_hz: f64,
+    omega_d: f64,
+    zeta: Option<f64>,
+    kind: &'static str,
+    /// `[re, im]`.
+    eigenvalue: [f64; 2],
+    /// By name, in name order.
+    shape: BTreeMap<&'a str, f64>,
+}
+
+impl<'a> ModeJson<'a> {
+    fn of(m: &'a Mode) -> ModeJson<'a> {
+        ModeJson {
+            omega_n: m.omega_n,
+            freq_hz: m.freq_hz,
+            omega_d: m.omega_d,
+            zeta: m.zeta,
+            kind: m.kind.name(),
+            eigenvalue: [m.eigenvalue.re, m.eigenvalue.im],
+            shape: m.shape.iter().map(|(n, x)| (n.as_str(), *x)).collect(),
+        }
+    }
+}
+
+/// `vibc freqresp --json` and its `--out FILE.json`.
+#[derive(Serialize)]
+struct FreqrespJson<'a> {
+    input: &'a str,
+    output: &'a str,
+    omega: &'a [f64],
+    magnitude: &'a [f64],
+    phase: &'a [f64],
+    peaks: Vec<PeakJson>,
+    operating_point: serde_json::Value,
+}
+
+/// A resonance peak of `vibc freqresp --json`.
+#[derive(Serialize)]
+struct PeakJson {
+    omega: f64,
+    magnitude: f64,
+    phase: f64,
+}
+
+/// Pretty JSON and a newline.
+fn pretty(v: &impl Serialize) -> String {
+    serde_json::to_string_pretty(v).unwrap_or_default() + "\n"
 }
 
 fn print_matrix(text: &mut String, name: &str, m: &linear::Mat<f64>, rows: &[String], cols: &[String]) {
@@ -252,20 +337,19 @@ pub fn linearize(args: &LinearizeArgs) -> CliResult {
     let lin = linearized_as(&args.input, &args.experiment, (&args.inputs, &args.outputs), &args.point, false)?;
     let mut text = String::new();
     if args.json {
-        let v = json!({
-            "states": lin.states,
-            "inputs": lin.inputs,
-            "outputs": lin.outputs,
-            "time": lin.time,
-            "operating_point": lin.operating_point_json(),
-            "A": matrix_json(&lin.a),
-            "B": matrix_json(&lin.b),
-            "C": matrix_json(&lin.c),
-            "D": matrix_json(&lin.d),
-            "shift": lin.shift.iter().map(matrix_json).collect::<Vec<_>>(),
-        });
-        say!(text, "{}", serde_json::to_string_pretty(&v).unwrap_or_default());
-        return crate::emit(&text);
+        let v = LinearizeJson {
+            states: &lin.states,
+            inputs: &lin.inputs,
+            outputs: &lin.outputs,
+            time: lin.time,
+            operating_point: lin.operating_point_json(),
+            a: rows(&lin.a),
+            b: rows(&lin.b),
+            c: rows(&lin.c),
+            d: rows(&lin.d),
+            shift: lin.shift.iter().map(rows).collect(),
+        };
+        return crate::emit(&pretty(&v));
     }
     say!(text, "x' = A x + B u, y = C x + D u about t = {} (deviations from the operating point)", lin.time);
     point_text(&mut text, &lin);
@@ -288,18 +372,6 @@ pub fn linearize(args: &LinearizeArgs) -> CliResult {
     print_matrix(&mut text, "C", &lin.c, &lin.outputs, &lin.states);
     print_matrix(&mut text, "D", &lin.d, &lin.outputs, &lin.inputs);
     crate::emit(&text)
-}
-
-fn mode_json(m: &Mode) -> serde_json::Value {
-    json!({
-        "kind": m.kind.name(),
-        "omega_n": m.omega_n,
-        "freq_hz": m.freq_hz,
-        "omega_d": m.omega_d,
-        "zeta": m.zeta,
-        "eigenvalue": [m.eigenvalue.re, m.eigenvalue.im],
-        "shape": m.shape.iter().map(|(n, x)| (n.clone(), json!(x))).collect::<serde_json::Map<_, _>>(),
-    })
 }
 
 /// `vibc modes`.
@@ -329,8 +401,15 @@ pub fn modes(args: &ModesArgs) -> CliResult {
     let modes = found.map_err(CliError::failed)?;
     let mut text = String::new();
     if as_json {
-        let report = json!({ "states": lin.states.len(), "time": lin.time, "operating_point": lin.operating_point_json(), "method": if dense { "dense" } else { "shift-invert Arnoldi" }, "near": near, "modes": modes.iter().map(mode_json).collect::<Vec<_>>() });
-        say!(text, "{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+        let report = ModesJson {
+            states: lin.states.len(),
+            time: lin.time,
+            operating_point: lin.operating_point_json(),
+            method: if dense { "dense" } else { "shift-invert Arnoldi" },
+            near,
+            modes: modes.iter().map(ModeJson::of).collect(),
+        };
+        text += &pretty(&report);
     } else if let Some(w) = near {
         say!(
             text,
@@ -428,20 +507,18 @@ pub fn freqresp(args: &FreqrespArgs) -> CliResult {
     let phase = linear::unwrapped_phase(&g);
     let peaks = linear::peaks(&lin, 0, 0, &omegas, &g);
     let mag: Vec<f64> = g.iter().map(|z| z.norm()).collect();
-    let peaks_json: Vec<_> =
-        peaks.iter().map(|p| json!({"omega": p.omega, "magnitude": p.magnitude, "phase": p.phase})).collect();
     let mut text = String::new();
-    let doc = json!({
-        "input": u,
-        "output": y,
-        "omega": omegas,
-        "magnitude": mag,
-        "phase": phase,
-        "peaks": peaks_json,
-        "operating_point": lin.operating_point_json(),
-    });
+    let doc = FreqrespJson {
+        input: u,
+        output: y,
+        omega: &omegas,
+        magnitude: &mag,
+        phase: &phase,
+        peaks: peaks.iter().map(|p| PeakJson { omega: p.omega, magnitude: p.magnitude, phase: p.phase }).collect(),
+        operating_point: lin.operating_point_json(),
+    };
     if as_json {
-        say!(text, "{}", serde_json::to_string_pretty(&doc).unwrap_or_default());
+        text += &pretty(&doc);
     } else {
         say!(
             text,
@@ -465,7 +542,7 @@ pub fn freqresp(args: &FreqrespArgs) -> CliResult {
     }
     if let Some(path) = &args.out {
         let file = if path.extension().is_some_and(|e| e == "json") {
-            serde_json::to_string_pretty(&doc).unwrap_or_default() + "\n"
+            pretty(&doc)
         } else {
             let mut s = String::from("omega,magnitude,phase\n");
             for k in 0..omegas.len() {

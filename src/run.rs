@@ -305,26 +305,44 @@ fn warn_if_large(
     }
 }
 
-/// The JSON form of results: the time axis, one array per variable, and
-/// the solver statistics.
-fn results_json(model: &str, r: &vib_runtime::simulate::Results, wall: f64) -> serde_json::Value {
-    let mut vars = serde_json::Map::new();
-    for (k, n) in r.names.iter().enumerate() {
-        vars.insert(n.clone(), serde_json::json!(r.rows().map(|row| row[k]).collect::<Vec<_>>()));
-    }
+/// The JSON form of results (`--out FILE.json`): the time axis, one array
+/// per variable (in name order), and the solver statistics.
+#[derive(serde::Serialize)]
+struct ResultsJson<'a> {
+    model: &'a str,
+    time: &'a [f64],
+    variables: std::collections::BTreeMap<&'a str, Vec<f64>>,
+    stats: StatsJson,
+}
+
+/// The solver statistics of [`ResultsJson`].
+#[derive(serde::Serialize)]
+struct StatsJson {
+    steps: i64,
+    residual_evals: i64,
+    jacobian_evals: i64,
+    error_test_failures: i64,
+    convergence_failures: i64,
+    events: usize,
+    wall_time_s: f64,
+}
+
+fn results_json<'a>(model: &'a str, r: &'a vib_runtime::simulate::Results, wall: f64) -> ResultsJson<'a> {
+    let variables =
+        r.names.iter().enumerate().map(|(k, n)| (n.as_str(), r.rows().map(|row| row[k]).collect())).collect();
     let s = &r.stats;
-    serde_json::json!({
-        "model": model,
-        "time": r.times,
-        "variables": vars,
-        "stats": {
-            "steps": s.steps,
-            "residual_evals": s.residual_evals,
-            "jacobian_evals": s.jacobian_evals,
-            "error_test_failures": s.error_test_failures,
-            "convergence_failures": s.convergence_failures,
-            "events": r.events,
-            "wall_time_s": wall,
+    ResultsJson {
+        model,
+        time: &r.times,
+        variables,
+        stats: StatsJson {
+            steps: s.steps,
+            residual_evals: s.residual_evals,
+            jacobian_evals: s.jacobian_evals,
+            error_test_failures: s.error_test_failures,
+            convergence_failures: s.convergence_failures,
+            events: r.events,
+            wall_time_s: wall,
         },
-    })
+    }
 }

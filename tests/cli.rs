@@ -405,6 +405,49 @@ fn enumerated_options_are_checked_before_compiling() {
     assert!(err.contains("no/such/model.vib"), "{err}");
 }
 
+/// The top-level keys of a pretty-printed JSON object, in the order written.
+fn top_level_keys(json: &str) -> Vec<String> {
+    json.lines()
+        .filter_map(|l| l.strip_prefix("  \"").filter(|_| !l.starts_with("   ")))
+        .filter_map(|l| l.split_once("\":").map(|(k, _)| k.to_string()))
+        .collect()
+}
+
+/// The command line's JSON is written from typed views, keys in the order
+/// docs/language.md lists them (`run --out F.json`, `linearize`, `modes`,
+/// `freqresp --json`; a mode's keys too), not in alphabetical order.
+#[test]
+fn json_outputs_keep_the_documented_key_order() {
+    let dir = std::env::temp_dir().join(format!("vibc-json-order-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("r.json");
+    let smd = "examples/spring_mass_damper.vib";
+    let (code, _, err) = vibc(&["run", smd, "--out", out.to_str().unwrap(), "--no-plot", "--stop-time", "0.1"]);
+    assert_eq!(code, 0, "{err}");
+    let results = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(top_level_keys(&results), ["model", "time", "variables", "stats"]);
+    let stats = &results[results.find("\"stats\"").unwrap()..];
+    let stat_keys: Vec<&str> = ["steps", "residual_evals", "jacobian_evals", "events", "wall_time_s"]
+        .into_iter()
+        .filter(|k| stats.contains(&format!("\"{k}\"")))
+        .collect();
+    assert_eq!(stat_keys.len(), 5, "{stats}");
+    let (_, lin, err) = vibc(&["linearize", smd, "--input", "force.f", "--output", "mass.s", "--json"]);
+    let expected = ["states", "inputs", "outputs", "time", "operating_point", "A", "B", "C", "D", "shift"];
+    assert_eq!(top_level_keys(&lin), expected, "{err}");
+    let (_, modes, err) = vibc(&["modes", smd, "--json"]);
+    assert_eq!(top_level_keys(&modes), ["states", "time", "operating_point", "method", "near", "modes"], "{err}");
+    let mode_keys: Vec<usize> = ["omega_n", "freq_hz", "omega_d", "zeta", "kind", "eigenvalue", "shape"]
+        .iter()
+        .map(|k| modes.find(&format!("\"{k}\":")).unwrap_or_else(|| panic!("{k} in {modes}")))
+        .collect();
+    assert!(mode_keys.windows(2).all(|w| w[0] < w[1]), "a mode's keys in the documented order: {modes}");
+    let (_, g, err) = vibc(&["freqresp", smd, "--input", "force.f", "--output", "mass.s", "--points", "5", "--json"]);
+    let expected = ["input", "output", "omega", "magnitude", "phase", "peaks", "operating_point"];
+    assert_eq!(top_level_keys(&g), expected, "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn linearize_modes_and_freqresp() {
     let dir = std::env::temp_dir().join(format!("vibc-analysis-{}", std::process::id()));
