@@ -67,8 +67,8 @@ mod tests {
     /// stop root's writes), and leaves nothing behind.
     #[test]
     fn bad_paths_are_refused_before_anything_is_written() {
-        let dir = std::env::temp_dir().join(format!("vibc-outputs-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path().to_path_buf();
         let file = dir.join("a.csv");
         std::fs::write(&file, "x").unwrap();
         let cases = [
@@ -89,6 +89,5 @@ mod tests {
         assert!(!fresh.exists(), "the check leaves no file behind");
         assert!(check(&file, &["csv"], "--out").is_ok());
         assert_eq!(std::fs::read_to_string(&file).unwrap(), "x", "an existing file is not truncated by the check");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

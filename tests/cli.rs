@@ -4,7 +4,8 @@
 //! Snapshots live in `tests/snapshots/`; after a deliberate change, review
 //! and update them with `make snapshots` (INSTA_UPDATE=always).
 //!
-//! Two modules share the binary: `trust` (issue 12 at the command line)
+//! Modules share the binary: `trust` (issue 12 at the command line),
+//! `fmpy` (vibc's FMUs checked by FMPy, an independent FMI implementation)
 //! and `tidy`, the repository's own rules (contracts, lints, the C header,
 //! documented codes), checked on its sources.
 
@@ -16,6 +17,9 @@ mod trust;
 
 #[path = "cli/tidy.rs"]
 mod tidy;
+
+#[path = "cli/fmpy.rs"]
+mod fmpy;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -136,8 +140,8 @@ fn reduced_json_has_the_documented_keys() {
 
 #[test]
 fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
-    let dir = std::env::temp_dir().join(format!("vibc-run-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let scratch = tempfile::tempdir().expect("temp dir");
+    let dir = scratch.path().to_path_buf();
     let out = dir.join("smd.csv");
     let svg = dir.join("smd.svg");
     let (code, stdout, err) = vibc(&[
@@ -257,7 +261,6 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
         vibc(&["run", "examples/spring_mass_damper.vib", "--stop-time", "-1", "--out", out.to_str().unwrap()]);
     assert_eq!(code, 2);
     assert!(err.contains("must be after the start time"), "{err}");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -327,8 +330,8 @@ fn bad_set_and_model_options() {
 
 #[test]
 fn unreadable_inputs_are_diagnosed() {
-    let dir = std::env::temp_dir().join(format!("vibc-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let scratch = tempfile::tempdir().expect("temp dir");
+    let dir = scratch.path().to_path_buf();
     let bin = dir.join("model.vib");
     std::fs::write(&bin, [0x7f, b'E', b'L', b'F', 2, 1, 1, 0, 0xff, 0xfe, 0]).expect("write");
     let latin1 = dir.join("latin1.vib");
@@ -353,7 +356,6 @@ fn unreadable_inputs_are_diagnosed() {
     }
     let (_, _, err) = vibc(&["check", latin1.to_str().expect("utf-8 path")]);
     assert!(err.contains("latin1.vib:1:13"), "points at the invalid byte: {err}");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -418,8 +420,8 @@ fn top_level_keys(json: &str) -> Vec<String> {
 /// `freqresp --json`; a mode's keys too), not in alphabetical order.
 #[test]
 fn json_outputs_keep_the_documented_key_order() {
-    let dir = std::env::temp_dir().join(format!("vibc-json-order-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let scratch = tempfile::tempdir().expect("temp dir");
+    let dir = scratch.path().to_path_buf();
     let out = dir.join("r.json");
     let smd = "examples/spring_mass_damper.vib";
     let (code, _, err) = vibc(&["run", smd, "--out", out.to_str().unwrap(), "--no-plot", "--stop-time", "0.1"]);
@@ -445,13 +447,12 @@ fn json_outputs_keep_the_documented_key_order() {
     let (_, g, err) = vibc(&["freqresp", smd, "--input", "force.f", "--output", "mass.s", "--points", "5", "--json"]);
     let expected = ["input", "output", "omega", "magnitude", "phase", "peaks", "operating_point"];
     assert_eq!(top_level_keys(&g), expected, "{err}");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn linearize_modes_and_freqresp() {
-    let dir = std::env::temp_dir().join(format!("vibc-analysis-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let scratch = tempfile::tempdir().expect("temp dir");
+    let dir = scratch.path().to_path_buf();
     // Example 1: A = [[0, 1], [−k/m, −c/m]] with k = 1000, c = 100, m = 10.
     let (code, out, err) =
         vibc(&["linearize", "examples/spring_mass_damper.vib", "--input", "force.f", "--output", "mass.s", "--json"]);
@@ -588,7 +589,6 @@ fn linearize_modes_and_freqresp() {
         "1",
     ]);
     assert_eq!(code, 2);
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// The operating point is shown on every linearization command. The seed's
@@ -730,8 +730,8 @@ fn linearization_commands_show_the_operating_point() {
 /// and `freqresp` gives its response −ω² X/Y.
 #[test]
 fn base_excitation_linearizes_with_the_input_derivative() {
-    let dir = std::env::temp_dir().join(format!("vibc-base-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let scratch = tempfile::tempdir().expect("temp dir");
+    let dir = scratch.path().to_path_buf();
     let file = dir.join("base.vib");
     std::fs::write(&file, "model Base\n  import Translational.*;\n  Position base;\n  SpringDamper mount(c = 100, d = 2);\n  Mass mass(m = 1, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Blocks.SineSource road(amplitude = 0.01, f = 1);\nequation\n  connect(road.y, base.s_ref);\n  connect(base.flange, mount.flange_a);\n  connect(mount.flange_b, mass.flange_a);\nend Base;\n").unwrap();
     let path = file.to_str().unwrap();
@@ -796,7 +796,6 @@ fn base_excitation_linearizes_with_the_input_derivative() {
         "{} against {exact}",
         v["magnitude"][0]
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// `vibc sweep` over the drive frequency of the seed's Example 1: the
@@ -805,8 +804,8 @@ fn base_excitation_linearizes_with_the_input_derivative() {
 /// m x'' + c x' + k x = F0 cos ωt); and an unknown variable in a metric.
 #[test]
 fn sweep_example1_amplitude_and_errors() {
-    let dir = std::env::temp_dir().join(format!("vibc-cli-sweep-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let scratch = tempfile::tempdir().expect("temp dir");
+    let dir = scratch.path().to_path_buf();
     let csv = dir.join("sweep.csv");
     let svg = dir.join("sweep.svg");
     let (code, out, err) = vibc(&[
@@ -946,7 +945,6 @@ fn sweep_example1_amplitude_and_errors() {
         vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.s"]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("expected `)`"), "{err}");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// (time, value) rows of a two-column CSV with a header (FMPy's output).
@@ -978,64 +976,6 @@ fn example1(k: f64, x0: f64, v0: f64) -> impl Fn(f64) -> f64 {
     let c1 = x0 - amp * theta.cos();
     let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
     move |t| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos()
-}
-
-/// Exports `model` as `fmu` and checks that `fmpy validate` accepts it.
-fn export_validated(fmpy: &Path, model: &str, fmu: &Path) {
-    let (code, out, err) = vibc(&["export-fmu", model, "-o", fmu.to_str().unwrap()]);
-    assert_eq!(code, 0, "{out}{err}");
-    let v = Command::new(fmpy).arg("validate").arg(fmu).output().expect("fmpy validate");
-    assert!(
-        v.status.success(),
-        "fmpy validate {}: {}{}",
-        fmu.display(),
-        String::from_utf8_lossy(&v.stdout),
-        String::from_utf8_lossy(&v.stderr)
-    );
-}
-
-/// `fmpy simulate FMU --interface-type INTERFACE ARGS… --output-file CSV`
-/// at rtol 1e-9, in `dir`; fails the test if FMPy does.
-fn fmpy_simulate(fmpy: &Path, fmu: &Path, interface: &str, args: &[&str], csv: &Path, dir: &Path) {
-    let s = Command::new(fmpy)
-        .arg("simulate")
-        .arg(fmu)
-        .args(["--interface-type", interface, "--relative-tolerance", "1e-9"])
-        .args(args)
-        .arg("--output-file")
-        .arg(csv)
-        .current_dir(dir)
-        .output()
-        .expect("fmpy simulate");
-    assert!(
-        s.status.success(),
-        "fmpy simulate {} ({interface}): {}{}",
-        fmu.display(),
-        String::from_utf8_lossy(&s.stdout),
-        String::from_utf8_lossy(&s.stderr)
-    );
-}
-
-/// FMPy from PyPI, in a virtual environment under target/ (made once).
-fn fmpy() -> PathBuf {
-    let venv = root().join("target/fmpy-venv");
-    let bin = venv.join("bin/fmpy");
-    if !bin.exists() {
-        let ok = std::process::Command::new("python3")
-            .args(["-m", "venv"])
-            .arg(&venv)
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        assert!(ok, "python3 -m venv failed (make deps installs python3-venv)");
-        let ok = std::process::Command::new(venv.join("bin/pip"))
-            .args(["install", "--quiet", "fmpy==0.3.32"])
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        assert!(ok, "pip install fmpy failed (PyPI must be reachable)");
-    }
-    bin
 }
 
 /// The default build (`cargo build` with no package chosen, as `make run`
@@ -1071,8 +1011,8 @@ fn the_default_build_puts_the_fmu_library_next_to_vibc() {
             vibc_dir.display()
         );
     }
-    let dir = std::env::temp_dir().join(format!("vibc-default-build-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let scratch = tempfile::tempdir().expect("temp dir");
+    let dir = scratch.path().to_path_buf();
     let fmu = dir.join("SpringMassDamper.fmu");
     let (code, out, err) = vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap()]);
     assert_eq!(code, 0, "{out}{err}");
@@ -1087,288 +1027,4 @@ fn the_default_build_puts_the_fmu_library_next_to_vibc() {
         inside == std::fs::read(vibc_dir.join("libvib_fmu.so")).expect("libvib_fmu.so"),
         "the FMU holds the library next to vibc"
     );
-    std::fs::remove_dir_all(&dir).ok();
-}
-
-/// The seed's Example 1 as an FMI 2.0 FMU: FMPy (an independent FMI
-/// implementation) validates it and simulates both interfaces (Model
-/// Exchange with FMPy's CVode, Co-Simulation with vibc's IDA inside), with
-/// a parameter and with start values set through fmi2SetReal; the results
-/// follow the closed form and `vibc run` to the solvers' tolerance. Then a
-/// model with an event, and one with Integer and Boolean variables.
-#[test]
-fn fmus_pass_fmpy() {
-    // The FMU library is linked next to vibc (cargo test builds it as an rlib).
-    let status = std::process::Command::new(env!("CARGO"))
-        .args(["build", "--quiet", "--workspace", "--lib", "--tests"])
-        .current_dir(root())
-        .status()
-        .expect("cargo");
-    assert!(status.success());
-    let dir = std::env::temp_dir().join(format!("vibc-fmu-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let fmu = dir.join("SpringMassDamper.fmu");
-    let fmpy = fmpy();
-    export_validated(&fmpy, "examples/spring_mass_damper.vib", &fmu);
-    // (label, fmpy's --start-values, vibc run's --set, k, x0, v0)
-    type Case<'a> = (&'a str, &'a [&'a str], &'a [&'a str], f64, f64, f64);
-    let cases: [Case; 3] = [
-        ("default", &[], &[], 1000.0, 0.01, 0.01),
-        ("parameter", &["springDamper.c", "2000"], &["springDamper.c=2000"], 2000.0, 0.01, 0.01),
-        (
-            "start",
-            &["mass.s", "-0.02", "mass.v", "0.5"],
-            &["mass.s.start=-0.02", "mass.v.start=0.5"],
-            1000.0,
-            -0.02,
-            0.5,
-        ),
-    ];
-    for (label, start_values, set, k, x0, v0) in cases {
-        // vibc's own run of the same case, at the same points and tolerance.
-        let own = dir.join(format!("{label}-vibc.csv"));
-        let mut args = vec![
-            "run",
-            "examples/spring_mass_damper.vib",
-            "--interval",
-            "0.25",
-            "--tol",
-            "1e-9",
-            "--vars",
-            "mass.s",
-            "--out",
-            own.to_str().unwrap(),
-            "--plot",
-        ];
-        let plot = dir.join(format!("{label}.svg"));
-        args.push(plot.to_str().unwrap());
-        for s in set {
-            args.extend(["--set", s]);
-        }
-        let (code, out, err) = vibc(&args);
-        assert_eq!(code, 0, "{out}{err}");
-        let own = time_series(&own);
-        let exact = example1(k, x0, v0);
-        for interface in ["CoSimulation", "ModelExchange"] {
-            let csv = dir.join(format!("{label}-{interface}.csv"));
-            let mut args = vec!["--stop-time", "10", "--output-interval", "0.25", "--output-variables", "mass.s"];
-            if !start_values.is_empty() {
-                args.push("--start-values");
-                args.extend(start_values);
-            }
-            fmpy_simulate(&fmpy, &fmu, interface, &args, &csv, &dir);
-            let rows = time_series(&csv);
-            assert_eq!(rows.len(), 41, "t = 0, 0.25, …, 10");
-            assert_eq!(own.len(), 41);
-            for ((t, x), (t_own, x_own)) in rows.into_iter().zip(own.iter().copied()) {
-                assert!((t - t_own).abs() < 1e-12);
-                assert!((x - exact(t)).abs() < 1e-6, "{label}, {interface}: x({t}) = {x}, closed form {}", exact(t));
-                assert!((x - x_own).abs() < 1e-6, "{label}, {interface}: x({t}) = {x}, vibc run {x_own}");
-            }
-        }
-    }
-    // A model with an event (a step at t = 0.35): x' = −x + 2·step, so
-    // x = 2(1 − e^−(t − 0.35)) after the step; FMPy's communication points
-    // (every 0.1 s) do not hit the event, which the FMU handles inside.
-    let model = dir.join("step.vib");
-    std::fs::write(&model, "model StepResponse\n  Real x(start = 0, fixed = true);\n  Blocks.Step step(height = 2, startTime = 0.35);\nequation\n  der(x) = -x + step.y;\n  annotation(experiment(StopTime = 2));\nend StepResponse;\n").unwrap();
-    let step_fmu = dir.join("StepResponse.fmu");
-    export_validated(&fmpy, model.to_str().unwrap(), &step_fmu);
-    let own = dir.join("step-vibc.csv");
-    let plot = dir.join("step.svg");
-    let (code, out, err) = vibc(&[
-        "run",
-        model.to_str().unwrap(),
-        "--interval",
-        "0.1",
-        "--tol",
-        "1e-9",
-        "--vars",
-        "x",
-        "--out",
-        own.to_str().unwrap(),
-        "--plot",
-        plot.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{out}{err}");
-    let own = time_series(&own);
-    assert_eq!(own.len(), 21);
-    for interface in ["CoSimulation", "ModelExchange"] {
-        let csv = dir.join(format!("step-{interface}.csv"));
-        fmpy_simulate(
-            &fmpy,
-            &step_fmu,
-            interface,
-            &["--stop-time", "2", "--output-interval", "0.1", "--output-variables", "x"],
-            &csv,
-            &dir,
-        );
-        let rows = time_series(&csv);
-        if interface == "ModelExchange" {
-            // The relation is an event indicator: FMPy stops at the step
-            // and records it (before and after), besides the 21 points.
-            assert!(rows.iter().filter(|r| (r.0 - 0.35).abs() < 1e-9).count() >= 2, "an event at t = 0.35: {rows:?}");
-        } else {
-            assert_eq!(rows.len(), 21);
-        }
-        for (t, x) in rows {
-            let exact = if t <= 0.35 { 0.0 } else { 2.0 * (1.0 - (-(t - 0.35f64)).exp()) };
-            assert!((x - exact).abs() < 1e-6, "{interface}: x({t}) = {x}, exact {exact}");
-            if let Some((_, x_own)) = own.iter().find(|(t_own, _)| (t_own - t).abs() < 1e-12) {
-                assert!((x - x_own).abs() < 1e-6, "{interface}: x({t}) = {x}, vibc run {x_own}");
-            }
-        }
-    }
-    // Integer and Boolean parameters and variables, a structural parameter,
-    // a constant and a start value: gain = 3 and x(0) = 2 set through
-    // fmi2SetInteger and fmi2SetReal give x = 2 e^(−3t); `late` = time > 0.5
-    // and `count` = n once late.
-    let model = dir.join("types.vib");
-    std::fs::write(&model, "model Types\n  parameter Integer n = 3;\n  parameter Boolean on = true;\n  parameter Integer gain = 2;\n  parameter Integer m = 2;\n  constant Real g = 9.81;\n  Boolean late = time > 0.5;\n  Integer count = if late then n else 0;\n  Real x(start = 1, fixed = true);\n  Real y[m];\nequation\n  der(x) = if on then -gain*x else 0;\n  for i in 1:m loop\n    y[i] = i*x;\n  end for;\n  annotation(experiment(StopTime = 1));\nend Types;\n").unwrap();
-    let types_fmu = dir.join("Types.fmu");
-    export_validated(&fmpy, model.to_str().unwrap(), &types_fmu);
-    for interface in ["CoSimulation", "ModelExchange"] {
-        let csv = dir.join(format!("types-{interface}.csv"));
-        let args = [
-            "--stop-time",
-            "1",
-            "--output-interval",
-            "0.125",
-            "--start-values",
-            "gain",
-            "3",
-            "x",
-            "2",
-            "--output-variables",
-            "x",
-            "late",
-            "count",
-            "m",
-        ];
-        fmpy_simulate(&fmpy, &types_fmu, interface, &args, &csv, &dir);
-        let (header, rows) = table(&csv);
-        let col = |name: &str| header.iter().position(|h| h == name).unwrap_or_else(|| panic!("{name} in {header:?}"));
-        let (xc, latec, countc, mc) = (col("x"), col("late"), col("count"), col("m"));
-        assert!(rows.len() >= 9, "{rows:?}");
-        for r in rows {
-            let (t, x, late, count, m) = (r[0], r[xc], r[latec], r[countc], r[mc]);
-            assert!((x - 2.0 * (-3.0 * t).exp()).abs() < 1e-6, "{interface}: x({t}) = {x}");
-            if (t - 0.5).abs() > 1e-9 {
-                assert_eq!(late, (t > 0.5) as i32 as f64, "{interface}: late at {t}");
-                assert_eq!(count, if t > 0.5 { 3.0 } else { 0.0 }, "{interface}: count at {t}");
-            }
-            assert_eq!(m, 2.0);
-        }
-    }
-    // A top-level input driven from a CSV file by FMPy (1 N, then 3 N from
-    // t = 1) and a top-level output: y is a 1 N step response plus a 2 N
-    // one from t = 1, derived here (m = 1, d = 10, c = 100: ζ = 0.5).
-    let driven_fmu = dir.join("Driven.fmu");
-    export_validated(&fmpy, "tests/models/driven.vib", &driven_fmu);
-    let input = dir.join("u.csv");
-    std::fs::write(&input, "\"time\",\"u\"\n0,1\n1,1\n1,3\n2,3\n").unwrap();
-    let step = |force: f64, t: f64| {
-        let wd = 5.0 * 3f64.sqrt();
-        if t <= 0.0 {
-            0.0
-        } else {
-            force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt()))
-        }
-    };
-    for interface in ["CoSimulation", "ModelExchange"] {
-        let csv = dir.join(format!("driven-{interface}.csv"));
-        fmpy_simulate(
-            &fmpy,
-            &driven_fmu,
-            interface,
-            &["--output-interval", "0.25", "--output-variables", "y", "--input-file", input.to_str().unwrap()],
-            &csv,
-            &dir,
-        );
-        let rows = time_series(&csv);
-        assert!(rows.len() >= 9, "{rows:?}");
-        for (t, y) in rows {
-            let exact = step(1.0, t) + step(2.0, t - 1.0);
-            assert!((y - exact).abs() < 1e-6, "{interface}: y({t}) = {y}, exact {exact}");
-        }
-    }
-    // The seed's Example 2, a planar multibody pendulum (index 3, reduced
-    // to one equation in φ″): both interfaces against `vibc run` at the
-    // same tolerance.
-    let pendulum_fmu = dir.join("SpringPendulum.fmu");
-    export_validated(&fmpy, "examples/spring_pendulum.vib", &pendulum_fmu);
-    let own = dir.join("pendulum-vibc.csv");
-    let (code, out, err) = vibc(&[
-        "run",
-        "examples/spring_pendulum.vib",
-        "--interval",
-        "0.05",
-        "--tol",
-        "1e-9",
-        "--vars",
-        "revolute.phi",
-        "--out",
-        own.to_str().unwrap(),
-        "--plot",
-        plot.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{out}{err}");
-    let own = time_series(&own);
-    for interface in ["CoSimulation", "ModelExchange"] {
-        let csv = dir.join(format!("pendulum-{interface}.csv"));
-        fmpy_simulate(
-            &fmpy,
-            &pendulum_fmu,
-            interface,
-            &["--output-interval", "0.05", "--output-variables", "revolute.phi"],
-            &csv,
-            &dir,
-        );
-        let rows = time_series(&csv);
-        let mut compared = 0;
-        for (t, phi) in rows {
-            if let Some((_, phi_own)) = own.iter().find(|(t_own, _)| (t_own - t).abs() < 1e-9) {
-                assert!((phi - phi_own).abs() < 1e-6, "{interface}: φ({t}) = {phi}, vibc run {phi_own}");
-                compared += 1;
-            }
-        }
-        assert_eq!(compared, own.len(), "{interface}: every point of the run");
-    }
-    // The Python example of docs/embedding.md, with the venv's Python: k =
-    // 2000 and x(0) = −0.02 set through FMPy's start values.
-    let python = fmpy.with_file_name("python");
-    let out = Command::new(&python)
-        .arg(root().join("examples/python/simulate_fmu.py"))
-        .arg(&fmu)
-        .current_dir(&dir)
-        .output()
-        .expect("python");
-    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    let exact = example1(2000.0, -0.02, 0.01);
-    let mut printed = 0;
-    for line in String::from_utf8_lossy(&out.stdout).lines() {
-        let fields: Vec<&str> = line.split(' ').collect();
-        let (t, x): (f64, f64) = (fields[1].parse().unwrap(), fields[2].parse().unwrap());
-        assert!((x - exact(t)).abs() < 1e-6, "{line}: closed form {}", exact(t));
-        printed += 1;
-    }
-    assert_eq!(printed, 42, "21 points from each interface");
-    // One interface only: the other is not in the model description.
-    let cs_only = dir.join("cs.fmu");
-    let (code, _, err) =
-        vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", cs_only.to_str().unwrap(), "--kind", "cs"]);
-    assert_eq!(code, 0, "{err}");
-    let s = std::process::Command::new(&fmpy)
-        .arg("simulate")
-        .arg(&cs_only)
-        .args(["--interface-type", "ModelExchange"])
-        .current_dir(&dir)
-        .output()
-        .expect("fmpy");
-    assert!(!s.status.success(), "a Co-Simulation-only FMU has no Model Exchange");
-    let (code, _, err) =
-        vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap(), "--kind", "xx"]);
-    assert_eq!(code, 2);
-    assert!(err.contains("[possible values: cs, me, both]"), "{err}");
-    std::fs::remove_dir_all(&dir).ok();
 }

@@ -5,16 +5,14 @@
 //! computed; CSV numbers are shortest round-trip decimals.
 
 use super::{root, vibc};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// A scratch directory of this test process, under the system's temp dir.
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("vibc-trust-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A scratch directory of this test, removed when it is dropped (a failed
+/// test's too).
+fn scratch() -> tempfile::TempDir {
+    tempfile::tempdir().expect("temp dir")
 }
 
 fn s(p: &Path) -> &str {
@@ -26,7 +24,8 @@ fn s(p: &Path) -> &str {
 /// simulated or written.
 #[test]
 fn bad_output_paths_fail_before_the_run() {
-    let dir = scratch("paths");
+    let scratch = scratch();
+    let dir = scratch.path().to_path_buf();
     let file = dir.join("plain.csv");
     std::fs::write(&file, "keep").unwrap();
     let model = "examples/spring_mass_damper.vib";
@@ -56,7 +55,6 @@ fn bad_output_paths_fail_before_the_run() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("is a directory"), "{err}");
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A plot that cannot be drawn is an error (exit 1) and the CSV is still
@@ -64,7 +62,8 @@ fn bad_output_paths_fail_before_the_run() {
 /// root too.)
 #[test]
 fn a_failed_plot_is_an_error_and_no_plot_draws_none() {
-    let dir = scratch("plot");
+    let scratch = scratch();
+    let dir = scratch.path().to_path_buf();
     let full = dir.join("full.svg");
     std::os::unix::fs::symlink("/dev/full", &full).unwrap();
     let out = dir.join("r.csv");
@@ -81,7 +80,6 @@ fn a_failed_plot_is_an_error_and_no_plot_draws_none() {
             || std::fs::metadata(root().join("SpringMassDamper.svg")).unwrap().modified().unwrap().elapsed().unwrap()
                 > Duration::from_secs(5)
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `y = sqrt(x)` after x crosses zero: exit 1, E0501 naming `y`, the time
@@ -89,7 +87,8 @@ fn a_failed_plot_is_an_error_and_no_plot_draws_none() {
 /// agree with the closed form x = 0.01 cos(10 t).
 #[test]
 fn values_that_are_not_finite_fail_the_run() {
-    let dir = scratch("nan");
+    let scratch = scratch();
+    let dir = scratch.path().to_path_buf();
     let model = dir.join("root.vib");
     std::fs::write(
         &model,
@@ -124,7 +123,6 @@ fn values_that_are_not_finite_fail_the_run() {
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("error[E0501]: `push.f` became NaN at t = 0.1"), "{err}");
     assert!(err.contains("push.f = sqrt(mass.s);"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Parameters set at run time are checked as `vibc check` checks compiled
@@ -152,7 +150,8 @@ fn run_time_parameter_values_are_checked() {
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("error[E0308]: assertion failed for the parameter values of this run: the duration of a Ramp must be positive"), "{err}");
     // In a sweep, each run's values are checked: a bad one is that row's error.
-    let dir = scratch("params");
+    let scratch = scratch();
+    let dir = scratch.path().to_path_buf();
     let table = dir.join("t.csv");
     let (code, _, err) = vibc(&[
         "sweep",
@@ -171,7 +170,6 @@ fn run_time_parameter_values_are_checked() {
     let lines: Vec<&str> = text.lines().collect();
     assert!(lines[1].starts_with("50,") && lines[1].ends_with(','), "{text}");
     assert!(lines[2].starts_with("-5,NaN,") && lines[2].contains("E0308"), "{text}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A variable with `min`/`max` that leaves them: a warning with the
@@ -180,7 +178,8 @@ fn run_time_parameter_values_are_checked() {
 /// zero at t = π/20.
 #[test]
 fn bounds_are_watched_during_the_run() {
-    let dir = scratch("bounds");
+    let scratch = scratch();
+    let dir = scratch.path().to_path_buf();
     let model = dir.join("b.vib");
     std::fs::write(
         &model,
@@ -203,14 +202,14 @@ fn bounds_are_watched_during_the_run() {
         1 + 17,
         "rows up to the violation, t = 0 … 0.16"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// An assert on variables is checked at the output points: the run stops
 /// with E0507 and its message.
 #[test]
 fn asserts_on_variables_stop_the_run() {
-    let dir = scratch("assert");
+    let scratch = scratch();
+    let dir = scratch.path().to_path_buf();
     let model = dir.join("a.vib");
     std::fs::write(
         &model,
@@ -223,14 +222,14 @@ fn asserts_on_variables_stop_the_run() {
     // 0.01 cos(10 t) = −0.005 at t = 2π/30 = 0.209.
     assert!(err.contains("error[E0507]: assertion failed at t = 0.21: the mass hits the stop"), "{err}");
     assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 1 + 22, "t = 0 … 0.21 are written");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// CSV numbers are the shortest decimals that read back exactly, with an
 /// exponent where that is shorter.
 #[test]
 fn csv_numbers_are_shortest_round_trip() {
-    let dir = scratch("csv");
+    let scratch = scratch();
+    let dir = scratch.path().to_path_buf();
     let model = dir.join("n.vib");
     std::fs::write(&model, "model Numbers\n  Real tiny;\n  Real huge;\n  Real tenth;\n  Real third;\nequation\n  tiny = 1e-300;\n  huge = 2.5e20;\n  tenth = 0.1;\n  third = 1/3 + 0*time;\n  annotation(experiment(StopTime = 1, Interval = 0.5));\nend Numbers;\n").unwrap();
     let out = dir.join("n.csv");
@@ -248,7 +247,6 @@ fn csv_numbers_are_shortest_round_trip() {
             "{field} is the shorter form"
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Starts `vibc` in the repository root with piped output.
@@ -315,7 +313,8 @@ fn wait_for(child: &mut std::process::Child, limit: Duration) -> i32 {
 /// output exceeds 100 MB warns before it starts (W0504).
 #[test]
 fn signals_stop_a_run_and_keep_what_it_computed() {
-    let dir = scratch("signals");
+    let scratch = scratch();
+    let dir = scratch.path().to_path_buf();
     for (signal, code) in [("INT", 130), ("TERM", 143)] {
         let out = dir.join(format!("{signal}.csv"));
         let mut child = spawn(&[
@@ -392,7 +391,6 @@ fn signals_stop_a_run_and_keep_what_it_computed() {
     let done = table.lines().count() - 1;
     assert!((1..400).contains(&done), "{done} rows");
     assert!(table.lines().skip(1).all(|l| l.ends_with(',')), "only finished runs, without errors: {table}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `vibc --help` lists the exit codes.
