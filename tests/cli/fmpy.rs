@@ -225,7 +225,7 @@ fn integer_and_boolean_variables_get_and_set() {
 
 /// A top-level input driven from a CSV file by FMPy (1 N, then 3 N from
 /// t = 1) and a top-level output: y is a 1 N step response plus a 2 N
-/// one from t = 1, derived here (m = 1, d = 10, c = 100: ζ = 0.5).
+/// one from t = 1 (m = 1, d = 10, c = 100: ζ = 0.5; vib-testkit).
 #[test]
 fn a_top_level_input_is_driven_by_the_importer() {
     let fmpy = &fixture().fmpy;
@@ -235,14 +235,8 @@ fn a_top_level_input_is_driven_by_the_importer() {
     export_validated(fmpy, "tests/models/driven.vib", &driven_fmu);
     let input = dir.join("u.csv");
     std::fs::write(&input, "\"time\",\"u\"\n0,1\n1,1\n1,3\n2,3\n").unwrap();
-    let step = |force: f64, t: f64| {
-        let wd = 5.0 * 3f64.sqrt();
-        if t <= 0.0 {
-            0.0
-        } else {
-            force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt()))
-        }
-    };
+    // The driven model is vib-testkit's DRIVEN single degree of freedom.
+    let (one, two) = (vib_testkit::DRIVEN.step_response(1.0), vib_testkit::DRIVEN.step_response(2.0));
     for interface in ["CoSimulation", "ModelExchange"] {
         let csv = dir.join(format!("driven-{interface}.csv"));
         fmpy_simulate(
@@ -256,7 +250,7 @@ fn a_top_level_input_is_driven_by_the_importer() {
         let rows = time_series(&csv);
         assert!(rows.len() >= 9, "{rows:?}");
         for (t, y) in rows {
-            let exact = step(1.0, t) + step(2.0, t - 1.0);
+            let exact = one(t) + two(t - 1.0);
             assert!((y - exact).abs() < 1e-6, "{interface}: y({t}) = {y}, exact {exact}");
         }
     }

@@ -3,7 +3,7 @@
 //!
 //! In: the repository's files, read as text. Out: a failing test naming
 //! every file, crate, function or code that breaks a rule:
-//! - every `.rs` file under compiler/, runtime/, capi/, fmu/, src/,
+//! - every `.rs` file under compiler/, runtime/, capi/, fmu/, testkit/, src/,
 //!   tests/ and examples/ opens with its `//!` contract;
 //! - every member crate inherits the workspace lints (`[lints]` with
 //!   `workspace = true`);
@@ -23,7 +23,7 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 /// The folders whose Rust files the rules cover.
-const SOURCE_DIRS: &[&str] = &["compiler", "runtime", "capi", "fmu", "src", "tests", "examples"];
+const SOURCE_DIRS: &[&str] = &["compiler", "runtime", "capi", "fmu", "testkit", "src", "tests", "examples"];
 
 fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()))
