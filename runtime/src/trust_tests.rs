@@ -253,3 +253,24 @@ fn a_cancelled_run_keeps_its_rows() {
     assert!(f.error.is_interrupt(), "{}", f.error);
     assert!(f.partial.times.len() > 1 && *f.partial.times.last().unwrap() < 1e6);
 }
+
+/// Output points whose consistent solve failed (their algebraic part left
+/// as IDA's interpolation) are counted and reported once, as W0506 with
+/// how many and the first time; a run without such points has no W0506.
+#[test]
+fn interpolated_output_points_are_one_warning_with_the_count_and_first_time() {
+    use crate::watch::{Checks, Watch};
+    let checks = Checks::default();
+    let names = ["x".to_string()];
+    let mut clean = Watch::new(1, &checks);
+    clean.states(&[0.0]);
+    clean.states(&[1.0]);
+    assert!(clean.warnings(&checks, &names, 1e-6, &[1e-8]).iter().all(|d| d.code != report::INTERPOLATED));
+    let mut watch = clean.clone();
+    watch.interpolated(0.5);
+    watch.interpolated(0.75);
+    let warnings = watch.warnings(&checks, &names, 1e-6, &[1e-8]);
+    let w506: Vec<_> = warnings.iter().filter(|d| d.code == "W0506").collect();
+    assert_eq!(w506.len(), 1, "{warnings:?}");
+    assert!(w506[0].message.starts_with("at 2 output points (the first at t = 0.5)"), "{}", w506[0].message);
+}

@@ -10,7 +10,11 @@
 //! - every `#[no_mangle]` function of the C API is declared in
 //!   capi/include/vib.h;
 //! - every diagnostic code (`E0xxx`, `W0xxx`) in a string literal of the
-//!   Rust sources is listed in the codes tables of docs/language.md §10.
+//!   Rust sources is listed in the codes tables of docs/language.md §10,
+//!   and has a test case: a golden file of tests/snapshots/ that shows it
+//!   (an error file under tests/errors/, rendered), or a string literal of
+//!   test code (tests/, `tests.rs` and `*_tests.rs` modules, and what
+//!   follows `#[cfg(test)]` in a source file).
 //!
 //! Each rule is a function of file contents, so that
 //! `checks_find_planted_problems` can show that it fails when it should.
@@ -267,6 +271,31 @@ fn documented_codes(language: &str) -> BTreeSet<String> {
     codes
 }
 
+/// The test code of a Rust file: all of it for a test file (under tests/,
+/// or a `tests.rs` / `*_tests.rs` module), else what follows the first
+/// `#[cfg(test)]` (this repository keeps a file's tests at its end).
+fn test_code<'a>(path: &str, source: &'a str) -> &'a str {
+    let name = path.rsplit('/').next().unwrap_or(path);
+    if path.starts_with("tests/") || name == "tests.rs" || name.ends_with("_tests.rs") {
+        return source;
+    }
+    source.find("#[cfg(test)]").map_or("", |at| &source[at..])
+}
+
+/// The codes a body of tests exercises: those in the string literals of
+/// the test code, and in the golden files (rendered diagnostics).
+fn tested_codes<'a>(
+    test_sources: impl Iterator<Item = (String, String)>,
+    goldens: impl Iterator<Item = &'a str>,
+) -> BTreeSet<String> {
+    let mut codes = BTreeSet::new();
+    for (path, source) in test_sources {
+        codes.extend(string_literals(test_code(&path, &source)).iter().flat_map(|l| codes_in(l)));
+    }
+    codes.extend(goldens.flat_map(codes_in));
+    codes
+}
+
 // ------------------------------------------------------------------ the repository
 
 #[test]
@@ -330,6 +359,34 @@ fn every_diagnostic_code_is_documented() {
     );
 }
 
+#[test]
+fn every_diagnostic_code_has_a_test_case() {
+    let files: Vec<PathBuf> = rust_files().into_iter().filter(|f| !f.ends_with("tests/cli/tidy.rs")).collect();
+    let sources: Vec<(String, String)> = files.iter().map(|f| (shown(f), read(f))).collect();
+    let mut goldens = Vec::new();
+    for entry in std::fs::read_dir(root().join("tests/snapshots")).expect("tests/snapshots").flatten() {
+        goldens.push(read(&entry.path()));
+    }
+    assert!(goldens.len() > 30, "found only {} golden files", goldens.len());
+    let tested = tested_codes(sources.iter().cloned(), goldens.iter().map(String::as_str));
+    let mut untested = BTreeSet::new();
+    for (path, source) in &sources {
+        let code_part = &source[..source.len() - test_code(path, source).len()];
+        for code in string_literals(code_part).iter().flat_map(|l| codes_in(l)) {
+            if !tested.contains(&code) {
+                untested.insert(format!("{code} ({path})"));
+            }
+        }
+    }
+    let untested: Vec<String> = untested.into_iter().collect();
+    assert!(
+        untested.is_empty(),
+        "codes the sources emit that no test exercises (add an error file under tests/errors/ or a test that \
+         asserts the code):\n{}",
+        untested.join("\n")
+    );
+}
+
 // ------------------------------------------------------------------ the rules themselves
 
 /// Each rule, given contents that break it, says so (and accepts the
@@ -366,4 +423,19 @@ fn checks_find_planted_problems() {
     assert_eq!(found, ["E0001", "E0002", "W0003", "E0004"]);
     let language = "## 9. Other\n| E0007 | not here |\n## 10. Diagnostics\n| Code | Meaning |\n|---|---|\n| E0001 | a |\n| W0003 | b |\n### more\n| E0004 | c |\n## 11. Next\n| E0002 | not here |\n";
     assert_eq!(documented_codes(language), BTreeSet::from(["E0001".to_string(), "W0003".into(), "E0004".into()]));
+
+    let emitter = "fn f() { warn(\"W0007\") }\n#[cfg(test)]\nmod tests { fn t() { expect(\"E0008\") } }\n";
+    assert_eq!(test_code("compiler/src/x.rs", emitter), "#[cfg(test)]\nmod tests { fn t() { expect(\"E0008\") } }\n");
+    assert_eq!(test_code("runtime/src/trust_tests.rs", "x"), "x");
+    assert_eq!(test_code("tests/cli.rs", "x"), "x");
+    assert_eq!(test_code("compiler/src/x.rs", "no tests"), "");
+    let tested = tested_codes(
+        [("compiler/src/x.rs".to_string(), emitter.to_string())].into_iter(),
+        ["error[E0009]: rendered", "// W0010 in a golden file counts"].into_iter(),
+    );
+    assert_eq!(
+        tested,
+        BTreeSet::from(["E0008".to_string(), "E0009".into(), "W0010".into()]),
+        "W0007 is emitted, not tested"
+    );
 }
