@@ -727,3 +727,17 @@ mod robustness {
         }
     }
 }
+
+/// A crash inside the compiler (a bug) is not a crash of the caller: the
+/// compilation it returns carries E9999, names the file and asks for a
+/// report, and has no model.
+#[test]
+fn an_internal_error_is_a_diagnostic_not_a_crash() {
+    let c = crate::internal_error("broken.vib");
+    assert!(c.model.is_none() && !c.balanced);
+    assert_eq!(c.diagnostics.len(), 1);
+    let d = &c.diagnostics[0];
+    assert_eq!(d.code, "E9999");
+    assert!(d.is_error() && d.message.contains("`broken.vib`"), "{}", d.message);
+    assert!(d.hint.as_deref().is_some_and(|h| h.contains("report")), "{:?}", d.hint);
+}
