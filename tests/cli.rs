@@ -172,7 +172,17 @@ fn run_writes_csv_and_a_failed_run_keeps_what_it_computed() {
     // (E0501: x and its derivative overflow), and the results up to the
     // failure are written.
     let model = dir.join("blowup.vib");
-    std::fs::write(&model, "model Blowup\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = x^2;\n  annotation(experiment(StopTime = 2, Interval = 0.1));\nend Blowup;\n").unwrap();
+    std::fs::write(
+        &model,
+        r#"model Blowup
+  Real x(start = 1, fixed = true);
+equation
+  der(x) = x^2;
+  annotation(experiment(StopTime = 2, Interval = 0.1));
+end Blowup;
+"#,
+    )
+    .unwrap();
     let out = dir.join("blowup.csv");
     let (code, _, err) = vibc(&[
         "run",
@@ -733,7 +743,22 @@ fn base_excitation_linearizes_with_the_input_derivative() {
     let scratch = tempfile::tempdir().expect("temp dir");
     let dir = scratch.path().to_path_buf();
     let file = dir.join("base.vib");
-    std::fs::write(&file, "model Base\n  import Translational.*;\n  Position base;\n  SpringDamper mount(c = 100, d = 2);\n  Mass mass(m = 1, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Blocks.SineSource road(amplitude = 0.01, f = 1);\nequation\n  connect(road.y, base.s_ref);\n  connect(base.flange, mount.flange_a);\n  connect(mount.flange_b, mass.flange_a);\nend Base;\n").unwrap();
+    std::fs::write(
+        &file,
+        r#"model Base
+  import Translational.*;
+  Position base;
+  SpringDamper mount(c = 100, d = 2);
+  Mass mass(m = 1, s(start = 0, fixed = true), v(start = 0, fixed = true));
+  Blocks.SineSource road(amplitude = 0.01, f = 1);
+equation
+  connect(road.y, base.s_ref);
+  connect(base.flange, mount.flange_a);
+  connect(mount.flange_b, mass.flange_a);
+end Base;
+"#,
+    )
+    .unwrap();
     let path = file.to_str().unwrap();
     let (code, out, err) = vibc(&["linearize", path, "--input", "base.s_ref", "--output", "mass.s", "--json"]);
     assert_eq!(code, 0, "{err}");

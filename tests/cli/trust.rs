@@ -92,7 +92,19 @@ fn values_that_are_not_finite_fail_the_run() {
     let model = dir.join("root.vib");
     std::fs::write(
         &model,
-        "model Root\n  import Translational.*;\n  Fixed wall;\n  Spring spring(c = 100);\n  Mass mass(m = 1, s(start = 0.01, fixed = true), v(start = 0, fixed = true));\n  Real y \"the square root of the position\";\nequation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, mass.flange_a);\n  y = sqrt(mass.s);\n  annotation(experiment(StopTime = 1, Interval = 0.01));\nend Root;\n",
+        r#"model Root
+  import Translational.*;
+  Fixed wall;
+  Spring spring(c = 100);
+  Mass mass(m = 1, s(start = 0.01, fixed = true), v(start = 0, fixed = true));
+  Real y "the square root of the position";
+equation
+  connect(wall.flange, spring.flange_a);
+  connect(spring.flange_b, mass.flange_a);
+  y = sqrt(mass.s);
+  annotation(experiment(StopTime = 1, Interval = 0.01));
+end Root;
+"#,
     )
     .unwrap();
     let out = dir.join("root.csv");
@@ -116,7 +128,20 @@ fn values_that_are_not_finite_fail_the_run() {
     // the same crossing: the run names the variable that became NaN.
     std::fs::write(
         &model,
-        "model Root2\n  import Translational.*;\n  Fixed wall;\n  Spring spring(c = 100);\n  Mass mass(m = 1, s(start = 0.01, fixed = true), v(start = 0, fixed = true));\n  Force push;\nequation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, mass.flange_a);\n  connect(mass.flange_b, push.flange);\n  push.f = sqrt(mass.s);\n  annotation(experiment(StopTime = 1, Interval = 0.01));\nend Root2;\n",
+        r#"model Root2
+  import Translational.*;
+  Fixed wall;
+  Spring spring(c = 100);
+  Mass mass(m = 1, s(start = 0.01, fixed = true), v(start = 0, fixed = true));
+  Force push;
+equation
+  connect(wall.flange, spring.flange_a);
+  connect(spring.flange_b, mass.flange_a);
+  connect(mass.flange_b, push.flange);
+  push.f = sqrt(mass.s);
+  annotation(experiment(StopTime = 1, Interval = 0.01));
+end Root2;
+"#,
     )
     .unwrap();
     let (code, _, err) = vibc(&["run", s(&model), "--out", s(&out), "--no-plot"]);
@@ -183,7 +208,14 @@ fn bounds_are_watched_during_the_run() {
     let model = dir.join("b.vib");
     std::fs::write(
         &model,
-        "model Bounded\n  import Translational.*;\n  Fixed wall;\n  Spring spring(c = 100);\n  Mass mass(m = 1, s(start = 0.01, fixed = true, min = 0), v(start = 0, fixed = true));\n  annotation(experiment(StopTime = 1, Interval = 0.01));\nend Bounded;\n",
+        r#"model Bounded
+  import Translational.*;
+  Fixed wall;
+  Spring spring(c = 100);
+  Mass mass(m = 1, s(start = 0.01, fixed = true, min = 0), v(start = 0, fixed = true));
+  annotation(experiment(StopTime = 1, Interval = 0.01));
+end Bounded;
+"#,
     )
     .unwrap();
     std::fs::write(&model, std::fs::read_to_string(&model).unwrap().replace("  annotation", "equation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, mass.flange_a);\n  annotation")).unwrap();
@@ -213,7 +245,18 @@ fn asserts_on_variables_stop_the_run() {
     let model = dir.join("a.vib");
     std::fs::write(
         &model,
-        "model Watched\n  import Translational.*;\n  Fixed wall;\n  Spring spring(c = 100);\n  Mass mass(m = 1, s(start = 0.01, fixed = true), v(start = 0, fixed = true));\nequation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, mass.flange_a);\n  assert(mass.s > -0.005, \"the mass hits the stop\");\n  annotation(experiment(StopTime = 1, Interval = 0.01));\nend Watched;\n",
+        r#"model Watched
+  import Translational.*;
+  Fixed wall;
+  Spring spring(c = 100);
+  Mass mass(m = 1, s(start = 0.01, fixed = true), v(start = 0, fixed = true));
+equation
+  connect(wall.flange, spring.flange_a);
+  connect(spring.flange_b, mass.flange_a);
+  assert(mass.s > -0.005, "the mass hits the stop");
+  annotation(experiment(StopTime = 1, Interval = 0.01));
+end Watched;
+"#,
     )
     .unwrap();
     let out = dir.join("a.csv");
@@ -231,7 +274,23 @@ fn csv_numbers_are_shortest_round_trip() {
     let scratch = scratch();
     let dir = scratch.path().to_path_buf();
     let model = dir.join("n.vib");
-    std::fs::write(&model, "model Numbers\n  Real tiny;\n  Real huge;\n  Real tenth;\n  Real third;\nequation\n  tiny = 1e-300;\n  huge = 2.5e20;\n  tenth = 0.1;\n  third = 1/3 + 0*time;\n  annotation(experiment(StopTime = 1, Interval = 0.5));\nend Numbers;\n").unwrap();
+    std::fs::write(
+        &model,
+        r#"model Numbers
+  Real tiny;
+  Real huge;
+  Real tenth;
+  Real third;
+equation
+  tiny = 1e-300;
+  huge = 2.5e20;
+  tenth = 0.1;
+  third = 1/3 + 0*time;
+  annotation(experiment(StopTime = 1, Interval = 0.5));
+end Numbers;
+"#,
+    )
+    .unwrap();
     let out = dir.join("n.csv");
     let (code, _, err) = vibc(&["run", s(&model), "--out", s(&out), "--no-plot"]);
     assert_eq!(code, 0, "{err}");
