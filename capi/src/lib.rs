@@ -249,7 +249,7 @@ pub extern "C" fn vib_model_compile(source: *const c_char, file_name: *const c_c
 /// Loads a model saved by `vib_model_to_json`. NULL on error.
 #[no_mangle]
 pub extern "C" fn vib_model_from_json(json: *const c_char) -> *mut VibModel {
-    guard(std::ptr::null_mut(), || Compiled::from_json(text(json, "the JSON")?).map(wrap))
+    guard(std::ptr::null_mut(), || Ok(wrap(Compiled::from_json(text(json, "the JSON")?)?)))
 }
 
 /// The compiled model as JSON (free with `vib_string_free`). NULL on error.

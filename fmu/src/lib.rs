@@ -179,7 +179,7 @@ fn load(resource_location: &str, warn: &dyn Fn(&str)) -> Result<Compiled, String
     }
     let file = path_from_bytes(bytes).join("model.json");
     let text = std::fs::read_to_string(&file).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
-    Compiled::from_json(&text)
+    Ok(Compiled::from_json(&text)?)
 }
 
 /// Decodes the `%XX` escapes of a URI path into bytes (a Unix path is
@@ -513,7 +513,7 @@ impl Instance {
             }
             Kind::Input(id, _) if self.stage == Stage::Stepping => {
                 if self.me {
-                    self.exchange.as_mut().ok_or("not initialized")?.set_input(*id, x)
+                    self.exchange.as_mut().ok_or("not initialized")?.set_input(*id, x).map_err(String::from)
                 } else {
                     self.session.as_mut().ok_or("not initialized")?.set_input(*id, x)?;
                     self.refresh();
@@ -903,7 +903,7 @@ fn copy_out(
 
 #[no_mangle]
 pub extern "C" fn fmi2GetDerivatives(c: *mut c_void, dx: *mut f64, n: usize) -> Status {
-    copy_out(c, "fmi2GetDerivatives", dx, n, |x| x.derivatives())
+    copy_out(c, "fmi2GetDerivatives", dx, n, |x| x.derivatives().map_err(String::from))
 }
 
 #[no_mangle]
@@ -918,7 +918,7 @@ pub extern "C" fn fmi2GetNominalsOfContinuousStates(c: *mut c_void, x: *mut f64,
 
 #[no_mangle]
 pub extern "C" fn fmi2GetEventIndicators(c: *mut c_void, z: *mut f64, n: usize) -> Status {
-    copy_out(c, "fmi2GetEventIndicators", z, n, |x| x.event_indicators())
+    copy_out(c, "fmi2GetEventIndicators", z, n, |x| x.event_indicators().map_err(String::from))
 }
 
 /// A known of a directional derivative: a state (with the sign of the

@@ -32,6 +32,7 @@
 //! assert_eq!(loaded.simulate(&experiment).unwrap().times, results.times);
 //! ```
 
+use crate::error::{Error, ModelError};
 use crate::parameters::{NotSettable, StartNotSettable, StartRole};
 use crate::simulate::{Experiment, Failure, Results, Simulator};
 use serde::{Deserialize, Serialize};
@@ -135,9 +136,9 @@ impl Compiled {
 
     /// Loads a compiled model saved by [`Compiled::to_json`], checking that
     /// every index in it is in range.
-    pub fn from_json(text: &str) -> Result<Compiled, String> {
-        let c: Compiled = serde_json::from_str(text).map_err(|e| format!("not a compiled vibc model: {e}"))?;
-        c.system.check(&c.model).map_err(|e| format!("an inconsistent compiled model: {e}"))?;
+    pub fn from_json(text: &str) -> Result<Compiled, Error> {
+        let c: Compiled = serde_json::from_str(text).map_err(|e| ModelError::NotAModel(e.to_string()))?;
+        c.system.check(&c.model).map_err(ModelError::Inconsistent)?;
         Ok(c)
     }
 }

@@ -27,6 +27,7 @@
 //! argument or a point where the equations have no solution is an error
 //! message.
 
+use crate::error::{Error, ExchangeError, InvalidValue, ModelError, NameError};
 use crate::simulate::{column_value, Column, Experiment, Inputs, Simulator};
 use crate::sparse::{FactorError, SparseFactor};
 use crate::tape::Tape;
@@ -112,16 +113,12 @@ enum Newton {
 impl Exchange {
     /// At the consistent initial point of `exp`, with the relations'
     /// values there.
-    pub fn new(sim: &mut Simulator, exp: &Experiment) -> Result<Exchange, String> {
-        let (values, y, yp) = sim.initial_point(exp).map_err(|e| e.to_string())?;
+    pub fn new(sim: &mut Simulator, exp: &Experiment) -> Result<Exchange, Error> {
+        let (values, y, yp) = sim.initial_point(exp)?;
         let low = sim.lowered();
         let (ns, n) = (low.ns, low.unknown_names.len());
         if y.len() != n || yp.len() != n || low.residuals.len() != n {
-            return Err(format!(
-                "{} residuals and {} unknowns (an inconsistent compiled model)",
-                low.residuals.len(),
-                y.len()
-            ));
+            return Err(ModelError::Sizes { residuals: low.residuals.len(), unknowns: y.len() }.into());
         }
         // Column k < ns of ∂F/∂w is ∂F/∂x′_k, column k ≥ ns is ∂F/∂z_k:
         // the y′ entries of the states and the y entries of the rest.
@@ -188,9 +185,9 @@ impl Exchange {
     }
 
     /// Moves to time `t` (the states stay).
-    pub fn set_time(&mut self, t: f64) -> Result<(), String> {
+    pub fn set_time(&mut self, t: f64) -> Result<(), Error> {
         if !t.is_finite() {
-            return Err(format!("the time {t} is not finite"));
+            return Err(InvalidValue::Time(t).into());
         }
         if t != self.t {
             self.t = t;
@@ -200,12 +197,12 @@ impl Exchange {
     }
 
     /// Sets the states (in [`Exchange::state_names`] order).
-    pub fn set_states(&mut self, x: &[f64]) -> Result<(), String> {
+    pub fn set_states(&mut self, x: &[f64]) -> Result<(), Error> {
         if x.len() != self.ns {
-            return Err(format!("{} states given, the model has {}", x.len(), self.ns));
+            return Err(InvalidValue::StateCount { given: x.len(), states: self.ns }.into());
         }
         if let Some(k) = x.iter().position(|v| !v.is_finite()) {
-            return Err(format!("the state `{}` is given as {}", self.unknown_names[k], x[k]));
+            return Err(InvalidValue::State { name: self.unknown_names[k].clone(), value: x[k] }.into());
         }
         if x != &self.y[..self.ns] {
             self.y[..self.ns].copy_from_slice(x);
@@ -216,8 +213,8 @@ impl Exchange {
 
     /// Sets a top-level `input` of the model to `x` (the relations stay
     /// held; the unknowns are solved again).
-    pub fn set_input(&mut self, var: VarId, x: f64) -> Result<(), String> {
-        let Some(inputs) = &mut self.inputs else { return Err("the model has no inputs".into()) };
+    pub fn set_input(&mut self, var: VarId, x: f64) -> Result<(), Error> {
+        let Some(inputs) = &mut self.inputs else { return Err(NameError::NoInputs.into()) };
         if inputs.set(var, x, &mut self.tape)? {
             self.moved();
             self.refactor = true;
@@ -248,7 +245,7 @@ impl Exchange {
 
     /// The states' derivatives at the current point, with the relations
     /// held (solved when first asked for after a move).
-    pub fn derivatives(&mut self) -> Result<&[f64], String> {
+    pub fn derivatives(&mut self) -> Result<&[f64], Error> {
         self.solve()?;
         Ok(&self.yp[..self.ns])
     }
@@ -261,7 +258,7 @@ impl Exchange {
     /// The event indicators at the current point: `lhs − rhs` of every
     /// relation outside `noEvent`, in the tape's order. A change of sign
     /// is where a relation would switch.
-    pub fn event_indicators(&mut self) -> Result<&[f64], String> {
+    pub fn event_indicators(&mut self) -> Result<&[f64], Error> {
         self.solve()?;
         self.tape.run_roots(self.t, &self.y, &self.yp);
         self.tape.root_values(&mut self.indicators);
@@ -270,7 +267,7 @@ impl Exchange {
 
     /// Every recorded variable at the current point, in
     /// [`Simulator::variable_names`] order.
-    pub fn values(&mut self) -> Result<&[f64], String> {
+    pub fn values(&mut self) -> Result<&[f64], Error> {
         self.solve()?;
         if !self.values_current {
             self.tape.run_program(OUTPUTS, self.t, &self.y, &self.yp);
@@ -285,9 +282,9 @@ impl Exchange {
     /// The directional derivative of the unknowns w = (x′, z) along a
     /// change `dx` of the states, at the current point with the relations
     /// held: dw = −(∂F/∂w)⁻¹ (∂F/∂x) dx, from the analytic Jacobian.
-    pub fn directional_derivatives(&mut self, dx: &[f64]) -> Result<Vec<f64>, String> {
+    pub fn directional_derivatives(&mut self, dx: &[f64]) -> Result<Vec<f64>, Error> {
         if dx.len() != self.ns {
-            return Err(format!("{} state changes given, the model has {} states", dx.len(), self.ns));
+            return Err(InvalidValue::SeedCount { given: dx.len(), states: self.ns }.into());
         }
         self.solve()?;
         let n = self.r.len();
@@ -304,7 +301,7 @@ impl Exchange {
         }
         let mut dw = vec![0.0; n];
         if !self.lu.solve(&b, &mut dw) {
-            return Err("the Jacobian ∂F/∂(x′, z) is singular".into());
+            return Err(ExchangeError::Singular { t: None }.into());
         }
         Ok(dw)
     }
@@ -339,7 +336,7 @@ impl Exchange {
     /// reports the event at the root, where `time > 0.5` is still false at
     /// t = 0.5. One that sits on zero keeps its value; the others take
     /// their values at the current point.
-    pub fn event_update(&mut self) -> Result<bool, String> {
+    pub fn event_update(&mut self) -> Result<bool, Error> {
         self.solve()?;
         let z = self.event_indicators()?.to_vec();
         let before = self.tape.modes.clone();
@@ -378,10 +375,7 @@ impl Exchange {
         }
         self.event_iterations += 1;
         if self.event_iterations > MAX_EVENT_ITERATIONS {
-            return Err(format!(
-                "event iteration at t = {}: the relations still switch after {MAX_EVENT_ITERATIONS} updates",
-                self.t
-            ));
+            return Err(ExchangeError::EventIteration { t: self.t, updates: MAX_EVENT_ITERATIONS }.into());
         }
         self.solved = false;
         self.values_current = false;
@@ -408,7 +402,7 @@ impl Exchange {
     /// solution: first with the last factorization (the Jacobian changes
     /// little between an importer's calls), then, if that does not
     /// converge, with one made here.
-    fn solve(&mut self) -> Result<(), String> {
+    fn solve(&mut self) -> Result<(), Error> {
         if self.solved {
             return Ok(());
         }
@@ -434,7 +428,7 @@ impl Exchange {
                 // Start again from the last solution, with a Jacobian made there.
                 self.set_unknowns(&guess);
                 self.refactor = true;
-                Err(format!("the unknowns could not be solved for at t = {} and the states given: {why}", self.t))
+                Err(ExchangeError::Unsolved { t: self.t, why }.into())
             }
         }
     }
@@ -450,14 +444,14 @@ impl Exchange {
         for k in 0..limit {
             if fresh && k > 0 {
                 if let Err(why) = self.factorize() {
-                    return Newton::Failed(why);
+                    return Newton::Failed(why.to_string());
                 }
             }
             if let Err(why) = self.evaluate_residuals() {
-                return Newton::Failed(why);
+                return Newton::Failed(why.to_string());
             }
             if !self.lu.solve(&self.r, &mut self.dw) {
-                return Newton::Failed("the Jacobian ∂F/∂(x′, z) is singular".into());
+                return Newton::Failed(ExchangeError::Singular { t: None }.to_string());
             }
             let (norm, worst) = self.apply_step();
             if !norm.is_finite() {
@@ -480,14 +474,14 @@ impl Exchange {
     }
 
     /// The residuals at the current iterate into `r`.
-    fn evaluate_residuals(&mut self) -> Result<(), String> {
+    fn evaluate_residuals(&mut self) -> Result<(), Error> {
         self.tape.run_program(RESIDUALS, self.t, &self.y, &self.yp);
         for (ri, reg) in self.r.iter_mut().zip(&self.residuals) {
             *ri = self.tape.reg(*reg);
         }
         match self.r.iter().position(|v| !v.is_finite()) {
             None => Ok(()),
-            Some(row) => Err(format!("residual {row} is {} at the states given", self.r[row])),
+            Some(row) => Err(ExchangeError::Residual { row, value: self.r[row] }.into()),
         }
     }
 
@@ -509,7 +503,7 @@ impl Exchange {
     }
 
     /// Evaluates ∂F/∂(x′, z) at the current iterate and factorizes it.
-    fn factorize(&mut self) -> Result<(), String> {
+    fn factorize(&mut self) -> Result<(), Error> {
         self.tape.run_program(JACOBIAN, self.t, &self.y, &self.yp);
         let (tape, entries) = (&self.tape, &self.jacobian);
         let result = self.lu.factorize(|out| {
@@ -520,10 +514,8 @@ impl Exchange {
         self.refactor = false;
         match result {
             Ok(()) => Ok(()),
-            Err(FactorError::Singular) => Err(format!("the Jacobian ∂F/∂(x′, z) is singular at t = {}", self.t)),
-            Err(FactorError::Invalid) => {
-                Err("the Jacobian ∂F/∂(x′, z) cannot be factorized (an inconsistent compiled model)".into())
-            }
+            Err(FactorError::Singular) => Err(ExchangeError::Singular { t: Some(self.t) }.into()),
+            Err(FactorError::Invalid) => Err(ModelError::Unfactorizable.into()),
         }
     }
 
@@ -575,7 +567,7 @@ mod tests {
             let a = ex.derivatives().unwrap()[iv];
             assert!((a - (u - 100.0 * 0.01 - 10.0 * -0.2)).abs() < 1e-12, "u = {u}: a = {a}");
         }
-        assert!(ex.set_input(var("mass.s"), 1.0).unwrap_err().contains("not an input"));
+        assert!(ex.set_input(var("mass.s"), 1.0).unwrap_err().to_string().contains("not an input"));
     }
 
     fn exchange(c: &Compiled) -> Exchange {
@@ -720,11 +712,11 @@ mod tests {
     fn bad_points_are_errors() {
         let c = compile("model Root\n  Real x(start = 0, fixed = true);\n  Real z(start = 1);\nequation\n  der(x) = z;\n  z^2 = 1 - x;\nend Root;\n");
         let mut ex = exchange(&c);
-        assert!(ex.set_states(&[1.0, 2.0]).unwrap_err().contains("2 states given, the model has 1"));
-        assert!(ex.set_states(&[f64::NAN]).unwrap_err().contains("`x` is given as NaN"));
-        assert!(ex.set_time(f64::INFINITY).unwrap_err().contains("not finite"));
+        assert!(ex.set_states(&[1.0, 2.0]).unwrap_err().to_string().contains("2 states given, the model has 1"));
+        assert!(ex.set_states(&[f64::NAN]).unwrap_err().to_string().contains("`x` is given as NaN"));
+        assert!(ex.set_time(f64::INFINITY).unwrap_err().to_string().contains("not finite"));
         ex.set_states(&[2.0]).unwrap();
-        let e = ex.derivatives().unwrap_err();
+        let e = ex.derivatives().unwrap_err().to_string();
         assert!(e.contains("could not be solved for at t = 0"), "{e}");
         assert!(
             ex.values().is_err() && ex.event_indicators().is_err() && ex.event_update().is_err(),

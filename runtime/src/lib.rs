@@ -33,6 +33,7 @@
 
 pub mod compiled;
 mod consistent;
+pub mod error;
 pub mod exchange;
 pub mod ida;
 pub mod init;
@@ -47,6 +48,7 @@ pub mod tape;
 mod watch;
 
 pub use compiled::{CompileError, Compiled};
+pub use error::{Error, Result};
 
 #[cfg(test)]
 mod library_tests;

@@ -24,6 +24,7 @@
 //! Must not: print (warnings are returned), or integrate itself (the
 //! operating point at a time comes from `Simulator::run`).
 
+use crate::error::{AnalysisError, Error, InvalidValue, NameError};
 use crate::simulate::{Experiment, Simulator};
 use crate::sparse::SparseFactor;
 pub use faer::{c64, Mat};
@@ -43,8 +44,8 @@ pub enum OperatingPoint {
 }
 
 impl std::str::FromStr for OperatingPoint {
-    type Err = String;
-    fn from_str(s: &str) -> Result<OperatingPoint, String> {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<OperatingPoint, Error> {
         match s {
             "start" => Ok(OperatingPoint::Start),
             "steady" => Ok(OperatingPoint::Steady),
@@ -53,7 +54,7 @@ impl std::str::FromStr for OperatingPoint {
                 .ok()
                 .filter(|x| x.is_finite())
                 .map(OperatingPoint::Time)
-                .ok_or_else(|| format!("`{t}` is not `start`, `steady` or a time")),
+                .ok_or_else(|| InvalidValue::OperatingPoint(t.to_string()).into()),
         }
     }
 }
@@ -240,7 +241,7 @@ pub fn linearize(
     outputs: &[String],
     at: OperatingPoint,
     exp: &Experiment,
-) -> Result<Linear, String> {
+) -> Result<Linear, Error> {
     linearize_with(model, inputs, outputs, at, exp, &Options { state_space: true, ..Options::default() })
 }
 
@@ -254,7 +255,7 @@ pub fn linearize_sparse(
     outputs: &[String],
     at: OperatingPoint,
     exp: &Experiment,
-) -> Result<Linear, String> {
+) -> Result<Linear, Error> {
     linearize_with(model, inputs, outputs, at, exp, &Options::default())
 }
 
@@ -266,12 +267,12 @@ pub fn linearize_with(
     at: OperatingPoint,
     exp: &Experiment,
     options: &Options,
-) -> Result<Linear, String> {
+) -> Result<Linear, Error> {
     // The variables to cut: the inputs, then those only given a value.
     let mut cut_names: Vec<String> = inputs.to_vec();
     for (name, v) in &options.input_values {
         if !v.is_finite() {
-            return Err(format!("the value {v} for `{name}` is not finite"));
+            return Err(InvalidValue::InputValue { name: name.clone(), value: *v }.into());
         }
         if !cut_names.contains(name) {
             cut_names.push(name.clone());
@@ -284,18 +285,18 @@ pub fn linearize_with(
     for &id in &cut_vars {
         let v = &model.variables[id.0 as usize];
         if chosen(id).is_some() && matches!(v.variability, Variability::Parameter | Variability::Constant) {
-            return Err(format!("`{}` is a parameter: set its value with --set, not as an input value", v.name));
+            return Err(NameError::ParameterAsInput { name: v.name.clone() }.into());
         }
     }
     let input_vars = &cut_vars[..inputs.len()];
     let mut warnings = Vec::new();
-    let sys = reduce_model(&cut, &mut warnings).map_err(|d| d.message)?;
+    let sys = reduce_model(&cut, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?;
     let mut sim = Simulator::new(&cut, sys.clone());
     // The cut model's parameter and start values (a chosen input value is
     // the input's start), and its initial point.
     let mut cut_exp = exp.clone();
     cut_exp.starts.extend(cut_vars.iter().filter_map(|&id| chosen(id).map(|x| (id, x))));
-    let (mut values, mut y, mut yp) = sim.initial_point(&cut_exp).map_err(|e| e.to_string())?;
+    let (mut values, mut y, mut yp) = sim.initial_point(&cut_exp)?;
     let mut sys = sys;
     let ns = sys.states.len();
     let states: Vec<String> = sys.states.iter().map(|s| sys.sym_name(*s)).collect();
@@ -307,7 +308,7 @@ pub fn linearize_with(
     // inputs' values there (unless a value was chosen).
     let time = match at {
         OperatingPoint::Time(t) if t < exp.start => {
-            return Err(format!("the operating time {t} is before the start time {}", exp.start))
+            return Err(InvalidValue::OperatingTime { time: t, start: exp.start }.into())
         }
         OperatingPoint::Time(t) => t,
         _ => exp.start,
@@ -321,14 +322,16 @@ pub fn linearize_with(
     let driven: Vec<usize> = cut_vars.iter().filter(|id| is_driven(**id)).map(|id| id.0 as usize).collect();
     let mut uncut: Option<ReducedSystem> = None;
     if !driven.is_empty() || time > exp.start {
-        let sys0 = reduce_model(model, &mut warnings).map_err(|d| d.message)?;
+        let sys0 = reduce_model(model, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?;
         let mut run = exp.clone();
         run.stop = if time > exp.start { time } else { exp.start + 1e-9 * (1.0 + exp.start.abs()) };
         run.interval = run.stop - exp.start;
         let wanted: Vec<String> =
             states.iter().cloned().chain(driven.iter().map(|i| model.variables[*i].name.clone())).collect();
         run.variables = Some(wanted);
-        let r = Simulator::new(model, sys0.clone()).run(&run, &mut |_| {}).map_err(|f| f.to_string())?;
+        let r = Simulator::new(model, sys0.clone())
+            .run(&run, &mut |_| {})
+            .map_err(|f| Error::Simulation { error: f.error, computed: f.partial.times.len() })?;
         let row = if time > exp.start { r.times.len().saturating_sub(1) } else { 0 };
         let pick_at = |row: usize, name: &str| r.names.iter().position(|n| n == name).map(|j| r.row(row)[j]);
         let pick = |name: &str| pick_at(row, name);
@@ -401,7 +404,7 @@ pub fn linearize_with(
         fw.partial_piv_lu().solve(&rhs)
     };
     if (0..w.nrows()).any(|i| (0..w.ncols()).any(|j| !w[(i, j)].is_finite())) {
-        return Err("the system is singular at the operating point: it cannot be linearized there".into());
+        return Err(AnalysisError::Singular.into());
     }
     let da = if dense { ns } else { 0 };
     let a = Mat::from_fn(da, da, |i, j| w[(i, j)]);
@@ -478,12 +481,9 @@ pub fn linearize_with(
     let realized = realize(&a, &c, b_k, d_k);
     if options.state_space {
         if let Some((o, i, k)) = realized.improper_at {
-            return Err(format!(
-                "`{}` depends directly on the {} derivative of the input `{}` (its response grows like ω^{k}): it has no state-space form x' = A x + B u, y = C x + D u; `vibc freqresp` computes its frequency response exactly",
-                outputs[o],
-                ordinal(k),
-                inputs[i]
-            ));
+            return Err(
+                AnalysisError::Improper { output: outputs[o].clone(), input: inputs[i].clone(), order: k }.into()
+            );
         }
     }
     let velocity_of = velocities(&sys);
@@ -592,16 +592,6 @@ fn varies(model: &FlatModel, sys: &mut ReducedSystem, name: &str) -> bool {
         })
 }
 
-/// "1st", "2nd", "3rd", "4th", ….
-fn ordinal(k: u8) -> String {
-    match k {
-        1 => "1st".into(),
-        2 => "2nd".into(),
-        3 => "3rd".into(),
-        k => format!("{k}th"),
-    }
-}
-
 /// `v[k]`, adding zero `rows × cols` matrices up to it.
 fn grow(v: &mut Vec<Mat<f64>>, k: u8, rows: usize, cols: usize) {
     while v.len() <= k as usize {
@@ -676,17 +666,15 @@ type CutModel = (FlatModel, Vec<VarId>, Vec<Option<String>>);
 /// what drives it (its connection equation removed, the variable made an
 /// input of the model); parameters stay. Returns the input variables and,
 /// for each cut one, what drove it (the other side of the connection).
-fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<CutModel, String> {
+fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<CutModel, Error> {
     let mut cut = model.clone();
     let mut vars = Vec::new();
     let mut drivers = Vec::new();
     for name in inputs {
         let Some(i) = cut.variables.iter().position(|v| &v.name == name) else {
             let names = cut.variables.iter().map(|v| v.name.as_str());
-            let hint = vib_compiler::diagnostic::did_you_mean(name, names)
-                .map(|b| format!("; did you mean `{b}`?"))
-                .unwrap_or_default();
-            return Err(format!("the model has no variable `{name}`{hint}"));
+            let suggestion = vib_compiler::diagnostic::did_you_mean(name, names);
+            return Err(NameError::UnknownVariable { name: name.clone(), suggestion }.into());
         };
         let id = VarId(i as u32);
         vars.push(id);
@@ -696,7 +684,7 @@ fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<CutModel, String> 
             continue;
         }
         if v.causality != Causality::Input {
-            return Err(format!("`{name}` is neither an input nor a parameter: inputs are input connector variables (such as a Force's `f`) or parameters"));
+            return Err(NameError::NotAnInputOrParameter { name: name.clone() }.into());
         }
         drivers.push(driver_of(&cut, id));
         let is_v = |e: &FExpr| matches!(e, FExpr::Var(x) if *x == id);
@@ -705,10 +693,8 @@ fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<CutModel, String> 
             !(matches!(eq.origin.kind, OriginKind::Connection { .. }) && (is_v(&eq.lhs) || is_v(&eq.rhs)))
         });
         if cut.equations.len() + 1 != before {
-            return Err(format!(
-                "`{name}` is driven by {} connections; an input to cut has one",
-                before - cut.equations.len()
-            ));
+            let connections = before - cut.equations.len();
+            return Err(NameError::ManyConnections { name: name.clone(), connections }.into());
         }
         cut.variables[i].external_input = true;
     }
@@ -842,7 +828,13 @@ impl Jacobians {
 
     /// Newton's method on the residuals: for the unknowns w = (x′, z) at
     /// the given states, or (`steady`) for the states and z with x′ = 0.
-    fn solve_unknowns(&self, fixed: Fixed<'_>, y: &mut [f64], yp: &mut [f64], steady: bool) -> Result<(), String> {
+    fn solve_unknowns(
+        &self,
+        fixed: Fixed<'_>,
+        y: &mut [f64],
+        yp: &mut [f64],
+        steady: bool,
+    ) -> Result<(), AnalysisError> {
         use faer::linalg::solvers::Solve;
         let Fixed { sys, values, t } = fixed;
         let n = self.residuals.len();
@@ -853,7 +845,7 @@ impl Jacobians {
                 self.residuals.iter().map(|e| sys.pool.eval(*e, &|s| self.value(s, values, y, yp), t)).collect();
             let norm = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             if !norm.is_finite() {
-                return Err("the residuals are not finite at the operating point".into());
+                return Err(AnalysisError::NotFinite);
             }
             if norm < 1e-12 {
                 return Ok(());
@@ -868,9 +860,9 @@ impl Jacobians {
                 let dv = step[(col, 0)];
                 if !dv.is_finite() {
                     return Err(if steady {
-                        "no equilibrium found: the steady-state system is singular (a free rigid-body motion?)".into()
+                        AnalysisError::SingularEquilibrium
                     } else {
-                        "the system is singular at the operating point".into()
+                        AnalysisError::SingularUnknowns
                     });
                 }
                 match (col < ns, steady) {
@@ -880,23 +872,17 @@ impl Jacobians {
                 }
             }
         }
-        Err(if steady {
-            "no equilibrium found: Newton's method did not converge".into()
-        } else {
-            "the unknowns at the operating point did not converge".into()
-        })
+        Err(if steady { AnalysisError::EquilibriumNotConverged } else { AnalysisError::UnknownsNotConverged })
     }
 }
 
 /// The expression of a variable in the reduced system.
-fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, String> {
+fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, NameError> {
     let Some(i) = sys.outputs.iter().position(|(n, _)| n == name) else {
         // Suggest a variable rather than a parameter.
         let variables = sys.outputs.iter().filter(|(_, o)| !matches!(o, Output::Parameter(_))).map(|(n, _)| n.as_str());
-        let hint = vib_compiler::diagnostic::did_you_mean(name, variables)
-            .map(|b| format!("; did you mean `{b}`?"))
-            .unwrap_or_default();
-        return Err(format!("the model has no variable `{name}`{hint}"));
+        let suggestion = vib_compiler::diagnostic::did_you_mean(name, variables);
+        return Err(NameError::UnknownVariable { name: name.to_string(), suggestion });
     };
     let (sign, at, out) = match &sys.outputs[i].1 {
         Output::Alias { sign, of } => (*sign, of.0 as usize, sys.outputs[of.0 as usize].1.clone()),
@@ -907,7 +893,7 @@ fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, String> {
         Output::Algebraic(j) => sys.pool.sym(sys.algebraic[j]),
         Output::Known(e) | Output::Observed(e) => e,
         Output::Parameter(_) => sys.pool.var(VarId(at as u32)),
-        Output::Alias { .. } => return Err(format!("`{name}` is an alias of an alias (not expected)")),
+        Output::Alias { .. } => return Err(NameError::AliasOfAlias { name: name.to_string() }),
     };
     let s = sys.pool.constant(sign);
     Ok(sys.pool.mul(s, e))
@@ -978,12 +964,12 @@ pub struct Mode {
 }
 
 /// The modes of `lin`, sorted by ω_n.
-pub fn modes(lin: &Linear) -> Result<Vec<Mode>, String> {
+pub fn modes(lin: &Linear) -> Result<Vec<Mode>, Error> {
     let ns = lin.a.nrows();
     if ns == 0 {
         return Ok(Vec::new());
     }
-    let evd = lin.a.eigen().map_err(|e| format!("the eigenvalue problem failed: {e:?}"))?;
+    let evd = lin.a.eigen().map_err(|e| AnalysisError::Eigen(format!("{e:?}")))?;
     let (u, s) = (evd.U(), evd.S());
     let lambdas: Vec<c64> = (0..ns).map(|i| s[i]).collect();
     let vectors: Vec<Vec<c64>> = (0..ns).map(|i| (0..ns).map(|k| u[(k, i)]).collect()).collect();
@@ -1531,12 +1517,15 @@ mod tests {
         // Bad inputs are errors, not panics.
         assert!(linearize(&c.model, &["mass.s".into()], &[], OperatingPoint::Start, &c.experiment())
             .unwrap_err()
+            .to_string()
             .contains("neither an input nor a parameter"));
         assert!(linearize(&c.model, &["push.q".into()], &[], OperatingPoint::Start, &c.experiment())
             .unwrap_err()
+            .to_string()
             .contains("did you mean"));
         assert!(linearize(&c.model, &[], &[], OperatingPoint::Steady, &c.experiment())
             .unwrap_err()
+            .to_string()
             .contains("equilibrium"));
     }
 
@@ -1783,7 +1772,8 @@ mod tests {
                 OperatingPoint::Start,
                 &model.experiment(),
             )
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
             assert!(
                 refused.contains("`mass.a` depends directly on the 1st derivative of the input `base.s_ref`")
                     && refused.contains("no state-space form"),
@@ -1922,10 +1912,12 @@ mod tests {
         let bad = Options { input_values: vec![("k".into(), 1.0)], ..Options::default() };
         assert!(linearize_with(&c.model, &[], &[], OperatingPoint::Start, &exp, &bad)
             .unwrap_err()
+            .to_string()
             .contains("is a parameter"));
         let bad = Options { input_values: vec![("moment.tau".into(), f64::NAN)], ..Options::default() };
         assert!(linearize_with(&c.model, &[], &[], OperatingPoint::Start, &exp, &bad)
             .unwrap_err()
+            .to_string()
             .contains("not finite"));
     }
 

@@ -27,6 +27,7 @@
 //! max(2·wanted, wanted + 30), and one small Schur decomposition per
 //! restart (sequential: no threads).
 
+use crate::error::{AnalysisError, Error, InvalidValue};
 use crate::linear::{classify, Linear, Mode, PencilLu};
 use faer::c64;
 use nalgebra::DMatrix;
@@ -55,7 +56,7 @@ pub struct ModalStats {
 /// The `count` lowest modes of `lin` (nearest λ = 0), from its sparse
 /// pencil. Fewer come back only if the model has fewer, or if the
 /// iteration stopped before they converged.
-pub fn lowest_modes(lin: &Linear, count: usize) -> Result<Vec<Mode>, String> {
+pub fn lowest_modes(lin: &Linear, count: usize) -> Result<Vec<Mode>, Error> {
     modes_near(lin, count, 0.0)
 }
 
@@ -63,21 +64,20 @@ pub fn lowest_modes(lin: &Linear, count: usize) -> Result<Vec<Mode>, String> {
 /// (the shift is σ = j·near, so the iteration converges to the modes
 /// around it however high it is), sorted by ω_n. `near = 0` gives the
 /// lowest modes.
-pub fn modes_near(lin: &Linear, count: usize, near: f64) -> Result<Vec<Mode>, String> {
+pub fn modes_near(lin: &Linear, count: usize, near: f64) -> Result<Vec<Mode>, Error> {
     modes_near_counted(lin, count, near).map(|(m, _)| m)
 }
 
 /// As [`modes_near`], with what the iteration cost.
-pub fn modes_near_counted(lin: &Linear, count: usize, near: f64) -> Result<(Vec<Mode>, ModalStats), String> {
+pub fn modes_near_counted(lin: &Linear, count: usize, near: f64) -> Result<(Vec<Mode>, ModalStats), Error> {
     let ns = lin.states.len();
     if count == 0 || ns == 0 {
         return Ok((Vec::new(), ModalStats::default()));
     }
     if !(near.is_finite() && near >= 0.0) {
-        return Err(format!("the frequency to look near must be finite and not negative (it is {near})"));
+        return Err(InvalidValue::Near(near).into());
     }
-    let lu = PencilLu::new(&lin.pencil)
-        .ok_or("the linearized system has no perfect matching: its modes cannot be computed")?;
+    let lu = PencilLu::new(&lin.pencil).ok_or(AnalysisError::NoMatching)?;
     let scale = frequency_scale(lin);
     let (sigma, lu) = factor_near(lu, lin, near, scale)?;
     let mut op = Operator { lin, lu, ns, solves: 0 };
@@ -136,7 +136,7 @@ fn frequency_scale(lin: &Linear) -> f64 {
 /// leave such a factorization with a tiny pivot instead of failing. Near
 /// an eigenvalue at distance d, solutions grow like 1/d: a solve at σ far
 /// larger (10⁶×) than at δ off it means σ is an eigenvalue.
-fn factor_near(mut lu: PencilLu, lin: &Linear, near: f64, scale: f64) -> Result<(c64, PencilLu), String> {
+fn factor_near(mut lu: PencilLu, lin: &Linear, near: f64, scale: f64) -> Result<(c64, PencilLu), AnalysisError> {
     // Off by a hundredth of the model's frequency scale: small against the
     // spectrum, and not so small that a rigid body's θ = 1/δ swamps the
     // other modes in the basis: a free body's double λ = 0 is defective,
@@ -166,7 +166,7 @@ fn factor_near(mut lu: PencilLu, lin: &Linear, near: f64, scale: f64) -> Result<
         (_, Some(_)) => Ok((candidates[1], lu)),
         _ => match size_at(&mut lu, candidates[2]) {
             Some(_) => Ok((candidates[2], lu)),
-            None => Err("the linearized system is singular at every shift tried: its modes cannot be computed".into()),
+            None => Err(AnalysisError::SingularShifts),
         },
     }
 }

@@ -10,6 +10,7 @@
 //! ([`start_role`] says what a variable's start value does): the
 //! initialization refers to each start value, not to a number compiled in.
 
+use crate::error::{Error, InvalidValue};
 use vib_compiler::flatten::flat::{FExpr, FlatModel, ScalarType, VarId, Variability};
 use vib_compiler::structure::reduced::ReducedSystem;
 use vib_compiler::symbolic::{children, ExprId, ExprPool, Node, Sym};
@@ -219,16 +220,15 @@ pub fn split(settings: &[(Setting, f64)]) -> (Overrides, Overrides) {
 
 /// Is `x` a value of parameter `v`'s type? Integers must be whole numbers
 /// and Booleans 0 or 1 (the run-time form of false and true).
-pub fn check_value(model: &FlatModel, v: VarId, x: f64) -> Result<(), String> {
+pub fn check_value(model: &FlatModel, v: VarId, x: f64) -> Result<(), Error> {
     let var = model.var(v);
+    let name = var.name.clone();
     match var.ty {
-        _ if !x.is_finite() => Err(format!("the value for `{}` is not finite", var.name)),
+        _ if !x.is_finite() => Err(InvalidValue::Parameter { name }.into()),
         ScalarType::Integer if x.fract() != 0.0 || x.abs() > 2f64.powi(53) => {
-            Err(format!("`{}` is an Integer; {x} is not a whole number", var.name))
+            Err(InvalidValue::NotWhole { name, value: x }.into())
         }
-        ScalarType::Boolean if x != 0.0 && x != 1.0 => {
-            Err(format!("`{}` is a Boolean; give 0 (false) or 1 (true), not {x}", var.name))
-        }
+        ScalarType::Boolean if x != 0.0 && x != 1.0 => Err(InvalidValue::NotBoolean { name, value: x }.into()),
         _ => Ok(()),
     }
 }
@@ -236,16 +236,12 @@ pub fn check_value(model: &FlatModel, v: VarId, x: f64) -> Result<(), String> {
 /// Is `x` within parameter `v`'s own `min`/`max`? (The bounds of the
 /// parameters computed from it, and the asserts on parameters, are checked
 /// when a run starts.) The message is E0308's, as `vibc check` gives it.
-pub fn check_bounds(model: &FlatModel, v: VarId, x: f64) -> Result<(), String> {
+pub fn check_bounds(model: &FlatModel, v: VarId, x: f64) -> Result<(), Error> {
     let var = model.var(v);
-    let fmt = vib_compiler::flatten::flat::fmt_num;
+    let name = var.name.clone();
     match (var.min, var.max) {
-        (Some(lo), _) if x < lo => {
-            Err(format!("E0308: parameter `{}` = {} violates min = {}", var.name, fmt(x), fmt(lo)))
-        }
-        (_, Some(hi)) if x > hi => {
-            Err(format!("E0308: parameter `{}` = {} violates max = {}", var.name, fmt(x), fmt(hi)))
-        }
+        (Some(min), _) if x < min => Err(InvalidValue::BelowMin { name, value: x, min }.into()),
+        (_, Some(max)) if x > max => Err(InvalidValue::AboveMax { name, value: x, max }.into()),
         _ => Ok(()),
     }
 }

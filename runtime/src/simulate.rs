@@ -4,6 +4,7 @@
 //! variable reconstructed from the solution (aliases included).
 
 use crate::consistent::{Projector, Tolerances};
+use crate::error::{Error, InvalidValue, NameError};
 use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
 use crate::init::RunModel;
 use crate::report::{self, Diagnostic, RunError};
@@ -595,7 +596,7 @@ impl<'m> Simulator<'m> {
         if let Err(why) = check_times(exp) {
             return Err(Box::new(Failure {
                 partial: Results::default(),
-                error: RunError::new(report::SOLVER, exp.start, why),
+                error: RunError::new(report::SOLVER, exp.start, why.to_string()),
             }));
         }
         let (given, values) = self.values(exp);
@@ -856,12 +857,12 @@ impl Inputs {
     }
 
     /// Sets input `var` to `x` on `tape`; whether the value changed.
-    pub(crate) fn set(&mut self, var: VarId, x: f64, tape: &mut Tape) -> Result<bool, String> {
+    pub(crate) fn set(&mut self, var: VarId, x: f64, tape: &mut Tape) -> Result<bool, Error> {
         let Some(slot) = self.values.iter_mut().find(|(v, _)| *v == var) else {
-            return Err("not an input of the model".into());
+            return Err(NameError::NotAnInput.into());
         };
         if !x.is_finite() {
-            return Err(format!("the input value {x} is not finite"));
+            return Err(InvalidValue::Input(x).into());
         }
         if slot.1 == x {
             return Ok(false);
@@ -998,8 +999,8 @@ impl Session {
     /// live value on the tape, changed in place. A change is a
     /// discontinuity: the integration restarts here from consistent
     /// values, as at an event.
-    pub fn set_input(&mut self, var: VarId, x: f64) -> Result<(), String> {
-        let Some(inputs) = &mut self.inputs else { return Err("the model has no inputs".into()) };
+    pub fn set_input(&mut self, var: VarId, x: f64) -> Result<(), Error> {
+        let Some(inputs) = &mut self.inputs else { return Err(NameError::NoInputs.into()) };
         let stop = self.stop;
         match &mut self.engine {
             Engine::Integrated(ida) => {
@@ -1007,7 +1008,7 @@ impl Session {
                 if !inputs.set(var, x, &mut ida.problem().tape)? {
                     return Ok(());
                 }
-                restart(ida, t, stop).map_err(|e| RunError::from(e).to_string())
+                restart(ida, t, stop).map_err(|e| RunError::from(e).into())
             }
             Engine::Explicit(p, _) => inputs.set(var, x, &mut p.tape).map(|_| ()),
         }
@@ -1232,16 +1233,13 @@ fn restart(ida: &mut Ida<Problem>, t: f64, stop: f64) -> Result<(), IdaError> {
 const MAX_TIME: f64 = 1e100;
 
 /// The experiment's times are finite, in order and within ±[`MAX_TIME`].
-fn check_times(exp: &Experiment) -> Result<(), String> {
+fn check_times(exp: &Experiment) -> Result<(), InvalidValue> {
     let ok = |t: f64| t.is_finite() && t.abs() <= MAX_TIME;
     if !(ok(exp.start) && ok(exp.stop)) {
-        return Err(format!(
-            "the start and stop times must be finite and within ±1e100 s (they are {} and {})",
-            exp.start, exp.stop
-        ));
+        return Err(InvalidValue::Times { start: exp.start, stop: exp.stop });
     }
     if exp.stop < exp.start {
-        return Err(format!("the stop time ({}) must not be before the start time ({})", exp.stop, exp.start));
+        return Err(InvalidValue::StopBeforeStart { start: exp.start, stop: exp.stop });
     }
     Ok(())
 }

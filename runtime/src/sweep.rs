@@ -30,6 +30,7 @@
 //! ```
 
 use crate::compiled::Compiled;
+use crate::error::{Error, SweepError};
 use crate::parameters::{NotASetting, NotSettable, Setting};
 use crate::simulate::{Experiment, Simulator};
 use rayon::prelude::*;
@@ -52,18 +53,14 @@ impl Parameter {
     /// both ends included; COUNT = 1 gives START), `NAME=START:STOP:COUNT:log`
     /// (evenly spaced logarithms, START and STOP positive) or
     /// `NAME=V1,V2,...` (a list, a single value included).
-    pub fn parse(spec: &str) -> Result<Parameter, String> {
-        let bad = |why: &str| {
-            format!(
-                "--param `{spec}`: {why} (write NAME=START:STOP:COUNT, e.g. `source.f=0.1:3:30`, or NAME=V1,V2,...)"
-            )
-        };
+    pub fn parse(spec: &str) -> Result<Parameter, Error> {
+        let bad = |why: &str| Error::from(SweepError::Spec { spec: spec.to_string(), why: why.to_string() });
         let (name, values) = spec.split_once('=').ok_or_else(|| bad("no `=`"))?;
         let name: String = name.split_whitespace().collect();
         if !is_name(&name) {
             return Err(bad(&format!("`{name}` is not a parameter name")));
         }
-        let number = |s: &str, what: &str| -> Result<f64, String> {
+        let number = |s: &str, what: &str| -> Result<f64, Error> {
             let s = s.trim();
             match s.parse::<f64>() {
                 Ok(x) if x.is_finite() => Ok(x),
@@ -167,30 +164,27 @@ pub struct Grid {
 
 impl Grid {
     /// At least one parameter, no name twice, at most [`MAX_RUNS`] points.
-    pub fn new(parameters: Vec<Parameter>) -> Result<Grid, String> {
+    pub fn new(parameters: Vec<Parameter>) -> Result<Grid, Error> {
         if parameters.is_empty() {
-            return Err("a sweep needs at least one --param".to_string());
+            return Err(SweepError::NoParameters.into());
         }
         for (i, p) in parameters.iter().enumerate() {
             if p.values.is_empty() {
-                return Err(format!("--param `{}` has no values", p.name));
+                return Err(SweepError::NoValues { name: p.name.clone() }.into());
             }
             if parameters[..i].iter().any(|q| q.name == p.name) {
-                return Err(format!("--param `{}` is given twice", p.name));
+                return Err(SweepError::Twice { name: p.name.clone() }.into());
             }
         }
         let mut runs: usize = 1;
         for p in &parameters {
-            runs = runs
-                .checked_mul(p.values.len())
-                .filter(|n| *n <= MAX_RUNS)
-                .ok_or_else(|| format!("the grid has more than {MAX_RUNS} points; sweep fewer values"))?;
+            runs = runs.checked_mul(p.values.len()).filter(|n| *n <= MAX_RUNS).ok_or(SweepError::TooManyPoints)?;
         }
         Ok(Grid { parameters })
     }
 
     /// Parses each `--param` (see [`Parameter::parse`]) and forms the grid.
-    pub fn parse<S: AsRef<str>>(specs: &[S]) -> Result<Grid, String> {
+    pub fn parse<S: AsRef<str>>(specs: &[S]) -> Result<Grid, Error> {
         Grid::new(specs.iter().map(|s| Parameter::parse(s.as_ref())).collect::<Result<_, _>>()?)
     }
 
@@ -309,8 +303,8 @@ enum Token<'a> {
 }
 
 impl<'a> Parser<'a> {
-    fn error(&self, at: usize, why: &str) -> String {
-        format!("--metric `{}`: {why} (at column {}); a metric is e.g. `max(abs(mass.s))`, `amplitude(mass.s, 3)` or `final(mass.v)`", self.text, at + 1)
+    fn error(&self, at: usize, why: &str) -> Error {
+        SweepError::MetricSyntax { text: self.text.to_string(), column: at + 1, why: why.to_string() }.into()
     }
 
     fn skip_space(&mut self) {
@@ -320,7 +314,7 @@ impl<'a> Parser<'a> {
     }
 
     /// The next token and where it starts.
-    fn next(&mut self) -> Result<(usize, Token<'a>), String> {
+    fn next(&mut self) -> Result<(usize, Token<'a>), Error> {
         self.skip_space();
         let start = self.pos;
         let rest = &self.text[start..];
@@ -370,7 +364,7 @@ impl<'a> Parser<'a> {
         Err(self.error(start, &format!("unexpected `{c}`")))
     }
 
-    fn expect(&mut self, want: Token<'static>, what: &str) -> Result<(), String> {
+    fn expect(&mut self, want: Token<'static>, what: &str) -> Result<(), Error> {
         let (at, t) = self.next()?;
         if t == want {
             Ok(())
@@ -379,7 +373,7 @@ impl<'a> Parser<'a> {
         }
     }
 
-    fn signal(&mut self) -> Result<Signal, String> {
+    fn signal(&mut self) -> Result<Signal, Error> {
         let (at, t) = self.next()?;
         let Token::Name(name) = t else {
             return Err(self.error(at, &format!("expected a variable or `abs(VARIABLE)`, found {}", describe(&t))));
@@ -423,7 +417,7 @@ impl Metric {
     /// Parses `max(EXPR)`, `min`, `mean`, `rms`, `argmax`, `argmin` (each
     /// with an optional window `, T`), `final(EXPR)` and
     /// `amplitude(EXPR, T)`, where EXPR is a variable or `abs(VARIABLE)`.
-    pub fn parse(text: &str) -> Result<Metric, String> {
+    pub fn parse(text: &str) -> Result<Metric, Error> {
         let mut p = Parser { text, pos: 0 };
         let (at, t) = p.next()?;
         let Token::Name(f) = t else {
@@ -699,7 +693,7 @@ impl<'c> Sweep<'c> {
         experiment: Experiment,
         grid: Grid,
         metrics: Vec<Metric>,
-    ) -> Result<Sweep<'c>, String> {
+    ) -> Result<Sweep<'c>, Error> {
         Sweep::build(compiled, experiment, grid, metrics, None)
     }
 
@@ -714,7 +708,7 @@ impl<'c> Sweep<'c> {
         grid: Grid,
         metrics: Vec<Metric>,
         recompile: &'c Recompile<'c>,
-    ) -> Result<Sweep<'c>, String> {
+    ) -> Result<Sweep<'c>, Error> {
         Sweep::build(compiled, experiment, grid, metrics, Some(recompile))
     }
 
@@ -724,7 +718,7 @@ impl<'c> Sweep<'c> {
         grid: Grid,
         metrics: Vec<Metric>,
         recompile: Option<&'c Recompile<'c>>,
-    ) -> Result<Sweep<'c>, String> {
+    ) -> Result<Sweep<'c>, Error> {
         let model = &compiled.model;
         let names = || model.variables.iter().map(|v| v.name.as_str());
         let parameter_names = || {
@@ -746,7 +740,10 @@ impl<'c> Sweep<'c> {
             }
             let id = crate::parameters::setting(model, &compiled.system, &p.name).map_err(|e| {
                 let e = match e {
-                    NotASetting::Start(e) => return format!("--param {}: the start value of `{}`: {e}", p.name, p.name.trim_end_matches(".start")),
+                    NotASetting::Start(e) => {
+                        let why = format!("the start value of `{}`: {e}", p.name.trim_end_matches(".start"));
+                        return SweepError::Parameter { name: p.name.clone(), why };
+                    }
                     NotASetting::Parameter(e) => e,
                 };
                 let what = match e {
@@ -761,24 +758,26 @@ impl<'c> Sweep<'c> {
                         p.name
                     ),
                 };
-                format!("--param {}: {what}", p.name)
+                SweepError::Parameter { name: p.name.clone(), why: what }
             })?;
             let also_set = match id {
                 Setting::Parameter(v) => experiment.parameters.iter().any(|(w, _)| *w == v),
                 Setting::Start(v, _) => experiment.starts.iter().any(|(w, _)| *w == v),
             };
             if also_set {
-                return Err(format!("--param {}: the parameter is also set (--set); give it once", p.name));
+                let why = "the parameter is also set (--set); give it once".to_string();
+                return Err(SweepError::Parameter { name: p.name.clone(), why }.into());
             }
             if let Setting::Parameter(v) = id {
                 for x in &p.values {
-                    crate::parameters::check_value(model, v, *x).map_err(|e| format!("--param {}: {e}", p.name))?;
+                    crate::parameters::check_value(model, v, *x)
+                        .map_err(|e| SweepError::Parameter { name: p.name.clone(), why: e.to_string() })?;
                 }
             }
             axes.push(Axis::RunTime(id));
         }
         if metrics.is_empty() {
-            return Err("a sweep needs at least one --metric".to_string());
+            return Err(SweepError::NoMetrics.into());
         }
         // The variables a run can record: every variable that is not a parameter.
         let simulator = compiled.simulator();
@@ -801,14 +800,15 @@ impl<'c> Sweep<'c> {
                         .unwrap_or_default();
                     format!("the model has no variable `{v}`{hint}")
                 };
-                return Err(format!("--metric `{m}`: {why}"));
+                return Err(SweepError::Metric { metric: m.to_string(), why }.into());
             }
             if let Some(w) = m.window {
                 if w > span * (1.0 + 1e-12) {
-                    return Err(format!(
-                        "--metric `{m}`: the window of {w} s is longer than the run ({} to {} s)",
+                    let why = format!(
+                        "the window of {w} s is longer than the run ({} to {} s)",
                         experiment.start, experiment.stop
-                    ));
+                    );
+                    return Err(SweepError::Metric { metric: m.to_string(), why }.into());
                 }
             }
             let k = match variables.iter().position(|x| x == v) {
@@ -951,7 +951,7 @@ impl<'c> Sweep<'c> {
         };
         let exp = match self.experiment_for(compiled, &parameters) {
             Ok(e) => e,
-            Err(e) => return failed(e, parameters),
+            Err(e) => return failed(e.to_string(), parameters),
         };
         let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| compiled.simulate(&exp)));
         match outcome {
@@ -963,7 +963,7 @@ impl<'c> Sweep<'c> {
     /// The experiment of a grid point in a model compiled again: the base
     /// experiment's parameter and start values and the grid's run-time
     /// settings, by name.
-    fn experiment_for(&self, compiled: &Compiled, point: &[f64]) -> Result<Experiment, String> {
+    fn experiment_for(&self, compiled: &Compiled, point: &[f64]) -> Result<Experiment, Error> {
         let base = &self.compiled.model;
         let mut exp = self.experiment.clone();
         let by_name = |v: VarId| base.var(v).name.clone();
@@ -978,7 +978,7 @@ impl<'c> Sweep<'c> {
         let mut resolved = Vec::new();
         for (name, x) in settings {
             let s = crate::parameters::setting(&compiled.model, &compiled.system, &name)
-                .map_err(|e| format!("`{name}` in the model compiled again: {e}"))?;
+                .map_err(|e| SweepError::Recompiled { name: name.clone(), why: e.to_string() })?;
             resolved.push((s, x));
         }
         (exp.parameters, exp.starts) = crate::parameters::split(&resolved);
@@ -1130,7 +1130,8 @@ mod tests {
         let grid = Grid::parse(&["n=1,2".to_string()]).unwrap();
         let refused = Sweep::new(&compiled, compiled.experiment(), grid, vec![Metric::parse("final(total)").unwrap()])
             .err()
-            .unwrap();
+            .unwrap()
+            .to_string();
         assert!(refused.contains("structural"), "{refused}");
     }
 
@@ -1300,17 +1301,20 @@ mod tests {
             ("k=1,NaN", "value `NaN`"),
             ("2k=1", "not a parameter name"),
         ] {
-            let e = Parameter::parse(bad).unwrap_err();
+            let e = Parameter::parse(bad).unwrap_err().to_string();
             assert!(e.contains(says) && e.contains("NAME=START:STOP:COUNT"), "{bad}: {e}");
         }
         let g = Grid::parse(&["a=1:3:3", "b=10,20"]).unwrap();
         assert_eq!(g.len(), 6);
         let points: Vec<Vec<f64>> = (0..6).map(|i| g.point(i)).collect();
         assert_eq!(points, [[1.0, 10.0], [1.0, 20.0], [2.0, 10.0], [2.0, 20.0], [3.0, 10.0], [3.0, 20.0]]);
-        assert!(Grid::parse(&["a=1", "a=2"]).unwrap_err().contains("twice"));
-        assert!(Grid::new(vec![Parameter { name: "a".into(), values: vec![] }]).unwrap_err().contains("no values"));
-        assert!(Grid::parse::<&str>(&[]).unwrap_err().contains("at least one"));
-        assert!(Grid::parse(&["a=0:1:10000", "b=0:1:10000"]).unwrap_err().contains("more than"));
+        assert!(Grid::parse(&["a=1", "a=2"]).unwrap_err().to_string().contains("twice"));
+        assert!(Grid::new(vec![Parameter { name: "a".into(), values: vec![] }])
+            .unwrap_err()
+            .to_string()
+            .contains("no values"));
+        assert!(Grid::parse::<&str>(&[]).unwrap_err().to_string().contains("at least one"));
+        assert!(Grid::parse(&["a=0:1:10000", "b=0:1:10000"]).unwrap_err().to_string().contains("more than"));
     }
 
     #[test]
@@ -1354,7 +1358,7 @@ mod tests {
             ("max(m[1.s)", "unexpected `[`"),
             ("max(m[].s)", "unexpected `[`"),
         ] {
-            let e = Metric::parse(bad).unwrap_err();
+            let e = Metric::parse(bad).unwrap_err().to_string();
             assert!(e.contains(says), "{bad:?}: {e}");
             assert!(e.starts_with(&format!("--metric `{bad}`")), "{e}");
         }
@@ -1423,7 +1427,7 @@ mod tests {
         let check = |params: &[&str], metrics: &[&str]| {
             let grid = Grid::parse(params).unwrap();
             let metrics = metrics.iter().map(|m| Metric::parse(m).unwrap()).collect();
-            Sweep::new(&compiled, exp.clone(), grid, metrics).err().unwrap_or_default()
+            Sweep::new(&compiled, exp.clone(), grid, metrics).err().map(|e| e.to_string()).unwrap_or_default()
         };
         let e = check(&["source.ff=1,2"], &["max(mass.s)"]);
         assert!(e.contains("no parameter `source.ff`") && e.contains("did you mean `source.f`"), "{e}");
@@ -1445,7 +1449,10 @@ mod tests {
         let mut set = exp.clone();
         set.parameters.push((compiled.parameter("source.f").unwrap(), 1.0));
         let grid = Grid::parse(&["source.f=1,2"]).unwrap();
-        let e = Sweep::new(&compiled, set, grid, vec![Metric::parse("max(mass.s)").unwrap()]).err().unwrap_or_default();
+        let e = Sweep::new(&compiled, set, grid, vec![Metric::parse("max(mass.s)").unwrap()])
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         assert!(e.contains("also set"), "{e}");
         // A structural parameter: its value shaped the compiled model.
         let chain = Compiled::from_source("chain.vib", include_str!("../../examples/mass_chain.vib")).unwrap();
@@ -1460,6 +1467,7 @@ mod tests {
         let grid = Grid::parse(&[format!("{structural}=2,3")]).unwrap();
         let e = Sweep::new(&chain, chain.experiment(), grid, vec![Metric::parse("max(time)").unwrap()])
             .err()
+            .map(|e| e.to_string())
             .unwrap_or_default();
         assert!(
             e.contains(&format!("--param {structural}")) && e.contains("structural") && e.contains("with_recompile"),

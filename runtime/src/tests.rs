@@ -118,8 +118,8 @@ fn parameters_change_at_run_time() {
     let (k, x0) = (settable(&model, "k").expect("k"), settable(&model, "x0").expect("x0"));
     let n = vib_compiler::flatten::flat::VarId(model.variables.iter().position(|v| v.name == "n").unwrap() as u32);
     assert!(crate::parameters::check_value(&model, n, 3.0).is_ok());
-    assert!(crate::parameters::check_value(&model, n, 2.5).unwrap_err().contains("not a whole number"));
-    assert!(crate::parameters::check_value(&model, k, f64::INFINITY).unwrap_err().contains("not finite"));
+    assert!(crate::parameters::check_value(&model, n, 2.5).unwrap_err().to_string().contains("not a whole number"));
+    assert!(crate::parameters::check_value(&model, k, f64::INFINITY).unwrap_err().to_string().contains("not finite"));
     for (kv, x0v) in [(1.0, 1.0), (3.0, 2.0), (0.5, -1.0)] {
         let mut exp = Experiment::of(&model);
         exp.parameters = vec![(k, kv), (x0, x0v)];
@@ -233,8 +233,8 @@ fn inputs_change_during_a_session() {
     assert_eq!(session.input(u), Some(3.0));
     let s =
         vib_compiler::flatten::flat::VarId(c.model.variables.iter().position(|v| v.name == "mass.s").unwrap() as u32);
-    assert!(session.set_input(s, 1.0).unwrap_err().contains("not an input"));
-    assert!(session.set_input(u, f64::NAN).unwrap_err().contains("not finite"));
+    assert!(session.set_input(s, 1.0).unwrap_err().to_string().contains("not an input"));
+    assert!(session.set_input(u, f64::NAN).unwrap_err().to_string().contains("not finite"));
     // Given as a start value, the input is constant from the start.
     assert_eq!(c.start_value("u"), Ok((u, crate::parameters::StartRole::Input)));
     exp.starts = vec![(u, 2.0)];
@@ -412,14 +412,14 @@ fn compiled_models_save_load_and_refuse_damaged_files() {
     // Damaged: an equation pointing past the expression pool.
     let mut v: serde_json::Value = serde_json::from_str(&saved).unwrap();
     v["system"]["equations"][0]["residual"] = serde_json::json!(1_000_000);
-    let err = crate::Compiled::from_json(&v.to_string()).err().expect("refused");
+    let err = crate::Compiled::from_json(&v.to_string()).err().expect("refused").to_string();
     assert!(err.contains("out of range"), "{err}");
     // Damaged: a pool node referring forwards.
     let mut v: serde_json::Value = serde_json::from_str(&saved).unwrap();
     v["system"]["pool"][0] = serde_json::json!({"Neg": 5});
-    let err = crate::Compiled::from_json(&v.to_string()).err().expect("refused");
+    let err = crate::Compiled::from_json(&v.to_string()).err().expect("refused").to_string();
     assert!(err.contains("later expression"), "{err}");
-    assert!(crate::Compiled::from_json("{").err().unwrap().contains("not a compiled vibc model"));
+    assert!(crate::Compiled::from_json("{").err().unwrap().to_string().contains("not a compiled vibc model"));
     // Errors in the source come back as located messages.
     let err = crate::Compiled::from_source("bad.vib", "model M\n  Reall x;\nend M;\n").err().expect("does not compile");
     assert!(err.messages[0].starts_with("bad.vib:2:3: error[E0201]"), "{err}");
