@@ -1,0 +1,697 @@
+//! Linearization: the model's inputs cut, the reduced system's analytic
+//! Jacobian at the operating point, the state-space form.
+//!
+//! In: a flat model, the inputs to cut and the outputs, an operating point
+//! and [`Options`]. Out: a [`Linear`] (dense A, B, C, D where asked for or
+//! small, and always the sparse [`Pencil`]), the held inputs and W0501
+//! warnings. Must not: print, or integrate itself (the operating point at a
+//! time comes from `Simulator::run`).
+
+use super::*;
+
+/// Linearizes `model` about `at`; `exp` gives the start time and parameter
+/// values. An error where the outputs have no state-space form.
+pub fn linearize(
+    model: &FlatModel,
+    inputs: &[String],
+    outputs: &[String],
+    at: OperatingPoint,
+    exp: &Experiment,
+) -> Result<Linear, Error> {
+    linearize_with(model, inputs, outputs, at, exp, &Options { state_space: true, ..Options::default() })
+}
+
+/// As [`linearize`], but above 64 states only the sparse [`Pencil`] is
+/// built (A, B, C, D are left empty): what a frequency response of a large
+/// model needs, without the O(n³) dense state-space form. An output that
+/// depends on an input's derivatives is kept (in [`Linear::improper`]).
+pub fn linearize_sparse(
+    model: &FlatModel,
+    inputs: &[String],
+    outputs: &[String],
+    at: OperatingPoint,
+    exp: &Experiment,
+) -> Result<Linear, Error> {
+    linearize_with(model, inputs, outputs, at, exp, &Options::default())
+}
+
+/// Linearizes `model` about `at` with `options`.
+pub fn linearize_with(
+    model: &FlatModel,
+    inputs: &[String],
+    outputs: &[String],
+    at: OperatingPoint,
+    exp: &Experiment,
+    options: &Options,
+) -> Result<Linear, Error> {
+    // The variables to cut: the inputs, then those only given a value.
+    let mut cut_names: Vec<String> = inputs.to_vec();
+    for (name, v) in &options.input_values {
+        if !v.is_finite() {
+            return Err(InvalidValue::InputValue { name: name.clone(), value: *v }.into());
+        }
+        if !cut_names.contains(name) {
+            cut_names.push(name.clone());
+        }
+    }
+    let (cut, cut_vars, drivers) = cut_inputs(model, &cut_names)?;
+    let chosen = |id: VarId| {
+        options.input_values.iter().rev().find(|(n, _)| *n == model.variables[id.0 as usize].name).map(|(_, v)| *v)
+    };
+    for &id in &cut_vars {
+        let v = &model.variables[id.0 as usize];
+        if chosen(id).is_some() && matches!(v.variability, Variability::Parameter | Variability::Constant) {
+            return Err(NameError::ParameterAsInput { name: v.name.clone() }.into());
+        }
+    }
+    let input_vars = &cut_vars[..inputs.len()];
+    let mut warnings = Vec::new();
+    let sys = reduce_model(&cut, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?;
+    let mut sim = Simulator::new(&cut, sys.clone());
+    // The cut model's parameter and start values (a chosen input value is
+    // the input's start), and its initial point.
+    let mut cut_exp = exp.clone();
+    cut_exp.starts.extend(cut_vars.iter().filter_map(|&id| chosen(id).map(|x| (id, x))));
+    let (mut values, mut y, mut yp) = sim.initial_point(&cut_exp)?;
+    let mut sys = sys;
+    let ns = sys.states.len();
+    let states: Vec<String> = sys.states.iter().map(|s| sys.sym_name(*s)).collect();
+    let lin = Jacobians::new(&mut sys, input_vars);
+    let mut start = y[..ns].to_vec();
+    // The operating point is the model's own, with its inputs driven as
+    // they are: simulate the model as written to the chosen time (an
+    // instant for `start` and `steady`), and take the states and the cut
+    // inputs' values there (unless a value was chosen).
+    let time = match at {
+        OperatingPoint::Time(t) if t < exp.start => {
+            return Err(InvalidValue::OperatingTime { time: t, start: exp.start }.into())
+        }
+        OperatingPoint::Time(t) => t,
+        _ => exp.start,
+    };
+    let is_driven = |id: VarId| {
+        let v = &model.variables[id.0 as usize];
+        !matches!(v.variability, Variability::Parameter | Variability::Constant)
+            && !v.external_input
+            && chosen(id).is_none()
+    };
+    let driven: Vec<usize> = cut_vars.iter().filter(|id| is_driven(**id)).map(|id| id.0 as usize).collect();
+    let mut uncut: Option<ReducedSystem> = None;
+    if !driven.is_empty() || time > exp.start {
+        let sys0 = reduce_model(model, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?;
+        let mut run = exp.clone();
+        run.stop = if time > exp.start { time } else { exp.start + 1e-9 * (1.0 + exp.start.abs()) };
+        run.interval = run.stop - exp.start;
+        let wanted: Vec<String> =
+            states.iter().cloned().chain(driven.iter().map(|i| model.variables[*i].name.clone())).collect();
+        run.variables = Some(wanted);
+        let r = Simulator::new(model, sys0.clone())
+            .run(&run, &mut |_| {})
+            .map_err(|f| Error::Simulation { error: f.error, computed: f.partial.times.len() })?;
+        let row = if time > exp.start { r.times.len().saturating_sub(1) } else { 0 };
+        let pick_at = |row: usize, name: &str| r.names.iter().position(|n| n == name).map(|j| r.row(row)[j]);
+        let pick = |name: &str| pick_at(row, name);
+        for (k, name) in states.iter().enumerate() {
+            if let Some(v) = pick(name) {
+                y[k] = v;
+            }
+            if let Some(v) = pick_at(0, name) {
+                start[k] = v;
+            }
+        }
+        for i in &driven {
+            if let Some(v) = pick(&model.variables[*i].name) {
+                values[*i] = v;
+            }
+        }
+        lin.solve_unknowns(Fixed { sys: &sys, values: &values, t: time }, &mut y, &mut yp, false)?;
+        uncut = Some(sys0);
+    }
+    if at == OperatingPoint::Steady {
+        yp[..ns].iter_mut().for_each(|v| *v = 0.0);
+        lin.solve_unknowns(Fixed { sys: &sys, values: &values, t: time }, &mut y, &mut yp, true)?;
+    }
+    let n = ns + sys.algebraic.len();
+    let eval =
+        |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| pool.eval(e, &|s| lin.value(s, &values, &y, &yp), time);
+    // F_w W = −[F_x F_u⁽ᵏ⁾]: the columns of the inputs (order 0 first, then
+    // each derivative that occurs).
+    let nu = input_vars.len();
+    let dense = options.state_space || ns <= 64;
+    let mut ucols: Vec<(usize, u8)> = (0..nu).map(|i| (i, 0)).collect();
+    for &(_, i, k, _) in &lin.f_u {
+        if !ucols.contains(&(i, k)) {
+            ucols.push((i, k));
+        }
+    }
+    let ucol = |i: usize, k: u8| ucols.iter().position(|c| *c == (i, k)).unwrap_or(0);
+    let (dn, dm) = if dense { (n, ns + ucols.len()) } else { (0, 0) };
+    let mut fw = Mat::<f64>::zeros(dn, dn);
+    let mut rhs = Mat::<f64>::zeros(dn, dm);
+    let mut pencil = Pencil { inputs: vec![Vec::new(); nu], ..Pencil::default() };
+    for &(row, col, e) in &lin.f_w {
+        let v = eval(&sys.pool, e);
+        if dense {
+            fw[(row, col)] += v;
+        }
+        pencil.entries.push(if col < ns { (row, col, 0.0, v) } else { (row, col, v, 0.0) });
+    }
+    for &(row, col, e) in &lin.f_x {
+        let v = eval(&sys.pool, e);
+        if dense {
+            rhs[(row, col)] -= v;
+        }
+        pencil.entries.push((row, col, v, 0.0));
+    }
+    for &(row, i, k, e) in &lin.f_u {
+        let v = eval(&sys.pool, e);
+        if dense {
+            rhs[(row, ns + ucol(i, k))] -= v;
+        }
+        pencil.inputs[i].push((row, k, v));
+    }
+    pencil.matching = sys.matching();
+    let w = if n == 0 || !dense {
+        // (Nothing dense for a large model: an n × n zero matrix alone
+        // would be 800 MB at 10,000 states.)
+        Mat::<f64>::zeros(0, if dense { ns + ucols.len() } else { 0 })
+    } else {
+        use faer::linalg::solvers::Solve;
+        fw.partial_piv_lu().solve(&rhs)
+    };
+    if (0..w.nrows()).any(|i| (0..w.ncols()).any(|j| !w[(i, j)].is_finite())) {
+        return Err(AnalysisError::Singular.into());
+    }
+    let da = if dense { ns } else { 0 };
+    let a = Mat::from_fn(da, da, |i, j| w[(i, j)]);
+    // B_k, D_k per input derivative order k (D_k may reach orders the
+    // residuals do not, when an output is an input's derivative).
+    let mut b_k: Vec<Mat<f64>> = Vec::new();
+    let mut d_k: Vec<Mat<f64>> = Vec::new();
+    let ny = if dense { outputs.len() } else { 0 };
+    let nb = if dense { nu } else { 0 };
+    for &(i, k) in &ucols {
+        grow(&mut b_k, k, da, nb);
+        for r in 0..da {
+            b_k[k as usize][(r, i)] = w[(r, ns + ucol(i, k))];
+        }
+    }
+    grow(&mut b_k, 0, da, nb);
+    grow(&mut d_k, 0, ny, nb);
+    let mut c = Mat::<f64>::zeros(ny, da);
+    // Whether the matrices depend on where they are taken (a nonlinear
+    // model): only then can a frozen input change them.
+    let mut depends_on_point = lin
+        .f_w
+        .iter()
+        .chain(&lin.f_x)
+        .map(|e| e.2)
+        .chain(lin.f_u.iter().map(|e| e.3))
+        .any(|e| !constant_at_every_point(model, &sys.pool, e));
+    for (o, name) in outputs.iter().enumerate() {
+        let e = output_expr(&mut sys, name)?;
+        let (mut g_cols, mut g_u) = (Vec::new(), vec![Vec::new(); nu]);
+        for s in sys.pool.symbols(e) {
+            let de = sys.pool.diff(e, s);
+            depends_on_point |= !constant_at_every_point(model, &sys.pool, de);
+            let g = eval(&sys.pool, de);
+            let row = match lin.place(s) {
+                Some(Place::State(i)) => {
+                    g_cols.push((i, g, 0.0));
+                    if dense {
+                        c[(o, i)] += g;
+                    }
+                    None
+                }
+                Some(Place::Derivative(j)) => {
+                    g_cols.push((j, 0.0, g));
+                    Some(j)
+                }
+                Some(Place::Algebraic(j)) => {
+                    g_cols.push((ns + j, g, 0.0));
+                    Some(ns + j)
+                }
+                Some(Place::Input { index, order }) => {
+                    g_u[index].push((order, g));
+                    if dense {
+                        grow(&mut d_k, order, ny, nb);
+                        d_k[order as usize][(o, index)] += g;
+                    }
+                    None
+                }
+                None => None,
+            };
+            // An unknown of w: through W's row, on the states and inputs.
+            if let (Some(j), true) = (row, dense) {
+                for i in 0..ns {
+                    c[(o, i)] += g * w[(j, i)];
+                }
+                for &(i, k) in &ucols {
+                    grow(&mut d_k, k, ny, nb);
+                    d_k[k as usize][(o, i)] += g * w[(j, ns + ucol(i, k))];
+                }
+            }
+        }
+        pencil.outputs.push((g_cols, g_u));
+    }
+    let realized = realize(&a, &c, b_k, d_k);
+    if options.state_space {
+        if let Some((o, i, k)) = realized.improper_at {
+            return Err(
+                AnalysisError::Improper { output: outputs[o].clone(), input: inputs[i].clone(), order: k }.into()
+            );
+        }
+    }
+    let velocity_of = velocities(&sys);
+    let point = y[..ns].to_vec();
+    let mut out = Linear {
+        states,
+        inputs: inputs.to_vec(),
+        outputs: outputs.to_vec(),
+        a,
+        b: realized.b,
+        c,
+        d: realized.d,
+        shift: realized.shift,
+        improper: realized.improper,
+        at,
+        time,
+        point,
+        start,
+        held: Vec::new(),
+        warnings: Vec::new(),
+        depends_on_point,
+        velocity_of,
+        pencil,
+    };
+    // What was held, and from where.
+    for (k, &id) in cut_vars.iter().enumerate() {
+        let v = &model.variables[id.0 as usize];
+        let value = values[id.0 as usize];
+        let by = if chosen(id).is_some() {
+            HeldBy::Chosen
+        } else if matches!(v.variability, Variability::Parameter | Variability::Constant) {
+            HeldBy::Parameter
+        } else if v.external_input {
+            HeldBy::TopLevel
+        } else {
+            let varies = uncut.as_mut().is_some_and(|s| varies(model, s, &v.name));
+            HeldBy::Driver { driver: drivers[k].clone().unwrap_or_else(|| "its connection".into()), varies }
+        };
+        if let (HeldBy::Driver { driver, varies: true }, true) = (&by, depends_on_point) {
+            out.warnings.push(frozen_warning(at, &format!("the input `{}`", v.name), &v.name, driver, time, value));
+        }
+        out.held.push(Held { name: v.name.clone(), value, by, analysed: k < inputs.len() });
+    }
+    // The model's own drives that vary with time are frozen too.
+    for (i, v) in cut.variables.iter().enumerate() {
+        if v.causality != Causality::Input
+            || v.external_input
+            || matches!(v.variability, Variability::Parameter | Variability::Constant)
+        {
+            continue;
+        }
+        let Some(driver) = driver_of(&cut, VarId(i as u32)) else { continue };
+        let Ok(e) = output_expr(&mut sys, &v.name) else { continue };
+        if !sys.pool.contains_time(e) {
+            continue;
+        }
+        let value = eval(&sys.pool, e);
+        if depends_on_point {
+            out.warnings.push(frozen_warning(at, &format!("`{}`", v.name), &v.name, &driver, time, value));
+        }
+        out.held.push(Held {
+            name: v.name.clone(),
+            value,
+            by: HeldBy::Driver { driver, varies: true },
+            analysed: false,
+        });
+    }
+    Ok(out)
+}
+
+/// W0501: `subject` (an input, or a source inside the model, named
+/// `name`), driven by `driver` that varies with time, is held at its value
+/// at `time`, and the result depends on it.
+fn frozen_warning(at: OperatingPoint, subject: &str, name: &str, driver: &str, time: f64, value: f64) -> Warning {
+    let what = if at == OperatingPoint::Steady {
+        "and the equilibrium and the linearization about it depend on it"
+    } else {
+        "and the linearization depends on it (the model is nonlinear)"
+    };
+    Warning {
+        code: "W0501",
+        message: format!("{subject} is driven by `{driver}`, which varies with time: it is held at its value at t = {time}, {value}, {what}"),
+        hint: format!("choose the value with `--input-value {name}=V` (0 for the undriven model)"),
+    }
+}
+
+/// Whether `e` is the same at every operating point: no time, no
+/// variable, only parameters and constants.
+fn constant_at_every_point(model: &FlatModel, pool: &vib_compiler::symbolic::ExprPool, e: ExprId) -> bool {
+    !pool.contains_time(e)
+        && pool.symbols(e).iter().all(|s| {
+            matches!(
+                model.variables.get(s.var.0 as usize).map(|v| v.variability),
+                Some(Variability::Parameter | Variability::Constant)
+            )
+        })
+}
+
+/// Whether the variable `name` of the (uncut) reduced system changes
+/// during a run: its expression depends on time, or on the motion.
+fn varies(model: &FlatModel, sys: &mut ReducedSystem, name: &str) -> bool {
+    let Ok(e) = output_expr(sys, name) else { return false };
+    sys.pool.contains_time(e)
+        || sys.pool.symbols(e).iter().any(|s| {
+            !matches!(model.variables[s.var.0 as usize].variability, Variability::Parameter | Variability::Constant)
+        })
+}
+
+/// `v[k]`, adding zero `rows × cols` matrices up to it.
+fn grow(v: &mut Vec<Mat<f64>>, k: u8, rows: usize, cols: usize) {
+    while v.len() <= k as usize {
+        v.push(Mat::zeros(rows, cols));
+    }
+}
+
+/// A state-space realization of `x' = A x + Σ_k B_k u⁽ᵏ⁾, y = C x + Σ_k D_k u⁽ᵏ⁾`.
+struct Realization {
+    b: Mat<f64>,
+    d: Mat<f64>,
+    shift: Vec<Mat<f64>>,
+    improper: Vec<Mat<f64>>,
+    /// The first (output, input, order) whose P_k entry is not zero.
+    improper_at: Option<(usize, usize, u8)>,
+}
+
+/// With `x̃ = x − Σ_{k=1}^{K} M_k u⁽ᵏ⁻¹⁾`, `M_K = B_K` and
+/// `M_k = B_k + A M_{k+1}`, the derivatives of u cancel from `x̃'`:
+/// `x̃' = A x̃ + (B_0 + A M_1) u`, and
+/// `y = C x̃ + (D_0 + C M_1) u + Σ_{k≥1} (D_k + C M_{k+1}) u⁽ᵏ⁾`, whose last
+/// terms (P_k) must vanish for a state-space form. An entry of P_k is taken
+/// as zero when it is rounding against the terms it is the sum of.
+fn realize(a: &Mat<f64>, c: &Mat<f64>, b_k: Vec<Mat<f64>>, d_k: Vec<Mat<f64>>) -> Realization {
+    let top = b_k.len().max(d_k.len());
+    let (ns, nu, ny) = (a.nrows(), b_k[0].ncols(), d_k[0].nrows());
+    let (mut b_k, mut d_k) = (b_k, d_k);
+    grow(&mut b_k, (top - 1) as u8, ns, nu);
+    grow(&mut d_k, (top - 1) as u8, ny, nu);
+    if top == 1 {
+        return Realization {
+            b: b_k.swap_remove(0),
+            d: d_k.swap_remove(0),
+            shift: Vec::new(),
+            improper: Vec::new(),
+            improper_at: None,
+        };
+    }
+    let kmax = top - 1;
+    // m[k] = M_k for k = 1..=K (m[0] unused), M_{K+1} = 0.
+    let mut m: Vec<Mat<f64>> = vec![Mat::zeros(ns, nu); kmax + 2];
+    for k in (1..=kmax).rev() {
+        m[k] = &b_k[k] + a * &m[k + 1];
+    }
+    let b = &b_k[0] + a * &m[1];
+    let d = &d_k[0] + c * &m[1];
+    let abs = |x: &Mat<f64>| Mat::from_fn(x.nrows(), x.ncols(), |i, j| x[(i, j)].abs());
+    let mut improper = Vec::new();
+    let mut improper_at = None;
+    for k in 1..=kmax {
+        let mut p = &d_k[k] + c * &m[k + 1];
+        let scale = abs(&d_k[k]) + abs(c) * abs(&m[k + 1]);
+        for o in 0..ny {
+            for i in 0..nu {
+                if p[(o, i)].abs() <= 1e-10 * scale[(o, i)] {
+                    p[(o, i)] = 0.0;
+                } else if improper_at.is_none() {
+                    improper_at = Some((o, i, k as u8));
+                }
+            }
+        }
+        improper.push(p);
+    }
+    Realization { b, d, shift: m.drain(1..=kmax).collect(), improper, improper_at }
+}
+
+/// A model with inputs cut: the model, the inputs' variables, and what
+/// drove each cut one (`None` for a parameter or a top-level input).
+type CutModel = (FlatModel, Vec<VarId>, Vec<Option<String>>);
+
+/// The model with each input connector variable among `inputs` cut from
+/// what drives it (its connection equation removed, the variable made an
+/// input of the model); parameters stay. Returns the input variables and,
+/// for each cut one, what drove it (the other side of the connection).
+fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<CutModel, Error> {
+    let mut cut = model.clone();
+    let mut vars = Vec::new();
+    let mut drivers = Vec::new();
+    for name in inputs {
+        let Some(i) = cut.variables.iter().position(|v| &v.name == name) else {
+            let names = cut.variables.iter().map(|v| v.name.as_str());
+            let suggestion = vib_compiler::diagnostic::did_you_mean(name, names);
+            return Err(NameError::UnknownVariable { name: name.clone(), suggestion }.into());
+        };
+        let id = VarId(i as u32);
+        vars.push(id);
+        let v = &cut.variables[i];
+        if matches!(v.variability, Variability::Parameter | Variability::Constant) || v.external_input {
+            drivers.push(None);
+            continue;
+        }
+        if v.causality != Causality::Input {
+            return Err(NameError::NotAnInputOrParameter { name: name.clone() }.into());
+        }
+        drivers.push(driver_of(&cut, id));
+        let is_v = |e: &FExpr| matches!(e, FExpr::Var(x) if *x == id);
+        let before = cut.equations.len();
+        cut.equations.retain(|eq| {
+            !(matches!(eq.origin.kind, OriginKind::Connection { .. }) && (is_v(&eq.lhs) || is_v(&eq.rhs)))
+        });
+        if cut.equations.len() + 1 != before {
+            let connections = before - cut.equations.len();
+            return Err(NameError::ManyConnections { name: name.clone(), connections }.into());
+        }
+        cut.variables[i].external_input = true;
+    }
+    Ok((cut, vars, drivers))
+}
+
+/// What drives input `id`: the other side of its connection equation.
+fn driver_of(model: &FlatModel, id: VarId) -> Option<String> {
+    let is_v = |e: &FExpr| matches!(e, FExpr::Var(x) if *x == id);
+    model.equations.iter().filter(|eq| matches!(eq.origin.kind, OriginKind::Connection { .. })).find_map(|eq| {
+        let other = if is_v(&eq.lhs) {
+            &eq.rhs
+        } else if is_v(&eq.rhs) {
+            &eq.lhs
+        } else {
+            return None;
+        };
+        Some(model.expr_text(other))
+    })
+}
+
+/// Where a symbol of the reduced system sits in the linearization.
+#[derive(Clone, Copy, Debug)]
+enum Place {
+    State(usize),
+    /// A state's derivative: column k of w = (x′, z).
+    Derivative(usize),
+    /// An algebraic unknown: column ns + j of w.
+    Algebraic(usize),
+    /// The `order`-th derivative of input `index`.
+    Input {
+        index: usize,
+        order: u8,
+    },
+}
+
+/// What stays fixed while Newton's method solves for the unknowns at the
+/// operating point: the cut system, the values of its parameters and held
+/// inputs, and the time.
+#[derive(Clone, Copy)]
+struct Fixed<'a> {
+    sys: &'a ReducedSystem,
+    values: &'a [f64],
+    t: f64,
+}
+
+/// The symbolic Jacobian entries of the residuals: F_w (w = x′, z), F_x
+/// and F_u⁽ᵏ⁾, as (row, column, expression).
+struct Jacobians {
+    ns: usize,
+    f_w: Vec<(usize, usize, ExprId)>,
+    f_x: Vec<(usize, usize, ExprId)>,
+    /// (row, input, k, ∂F/∂u⁽ᵏ⁾).
+    f_u: Vec<(usize, usize, u8, ExprId)>,
+    /// F_x and F_z for the steady-state solve: (row, column in (x, z)).
+    f_xz: Vec<(usize, usize, ExprId)>,
+    residuals: Vec<ExprId>,
+    places: rustc_hash::FxHashMap<Sym, Place>,
+    inputs: rustc_hash::FxHashMap<VarId, usize>,
+}
+
+impl Jacobians {
+    fn new(sys: &mut ReducedSystem, inputs: &[VarId]) -> Jacobians {
+        let ns = sys.states.len();
+        let mut places = rustc_hash::FxHashMap::default();
+        for (k, s) in sys.states.iter().enumerate() {
+            places.insert(*s, Place::State(k));
+            places.insert(s.der(), Place::Derivative(k));
+        }
+        for (j, s) in sys.algebraic.iter().enumerate() {
+            places.insert(*s, Place::Algebraic(j));
+        }
+        let mut input_index = rustc_hash::FxHashMap::default();
+        for (i, v) in inputs.iter().enumerate() {
+            input_index.entry(*v).or_insert(i);
+        }
+        let mut lin = Jacobians {
+            ns,
+            f_w: Vec::new(),
+            f_x: Vec::new(),
+            f_u: Vec::new(),
+            f_xz: Vec::new(),
+            residuals: Vec::new(),
+            places,
+            inputs: input_index,
+        };
+        lin.residuals = sys.equations.iter().map(|e| e.residual).collect();
+        for row in 0..lin.residuals.len() {
+            let r = lin.residuals[row];
+            for s in sys.pool.symbols(r) {
+                let Some(place) = lin.place(s) else { continue };
+                let d = sys.pool.diff(r, s);
+                if sys.pool.as_const(d) == Some(0.0) {
+                    continue;
+                }
+                match place {
+                    Place::State(k) => {
+                        lin.f_x.push((row, k, d));
+                        lin.f_xz.push((row, k, d));
+                    }
+                    Place::Derivative(k) => lin.f_w.push((row, k, d)),
+                    Place::Algebraic(j) => {
+                        lin.f_w.push((row, ns + j, d));
+                        lin.f_xz.push((row, ns + j, d));
+                    }
+                    Place::Input { index, order } => lin.f_u.push((row, index, order, d)),
+                }
+            }
+        }
+        lin
+    }
+
+    fn place(&self, s: Sym) -> Option<Place> {
+        self.places
+            .get(&s)
+            .copied()
+            .or_else(|| self.inputs.get(&s.var).map(|&index| Place::Input { index, order: s.order }))
+    }
+
+    /// A symbol's value at the operating point; a held input's derivatives
+    /// are zero.
+    fn value(&self, s: Sym, values: &[f64], y: &[f64], yp: &[f64]) -> f64 {
+        match self.places.get(&s) {
+            Some(Place::State(k)) => y[*k],
+            Some(Place::Derivative(k)) => yp[*k],
+            Some(Place::Algebraic(j)) => y[self.ns + j],
+            _ if s.order == 0 => values.get(s.var.0 as usize).copied().unwrap_or(f64::NAN),
+            _ => 0.0,
+        }
+    }
+
+    /// Newton's method on the residuals: for the unknowns w = (x′, z) at
+    /// the given states, or (`steady`) for the states and z with x′ = 0.
+    fn solve_unknowns(
+        &self,
+        fixed: Fixed<'_>,
+        y: &mut [f64],
+        yp: &mut [f64],
+        steady: bool,
+    ) -> Result<(), AnalysisError> {
+        use faer::linalg::solvers::Solve;
+        let Fixed { sys, values, t } = fixed;
+        let n = self.residuals.len();
+        let ns = self.ns;
+        let entries = if steady { &self.f_xz } else { &self.f_w };
+        for _ in 0..50 {
+            let r: Vec<f64> =
+                self.residuals.iter().map(|e| sys.pool.eval(*e, &|s| self.value(s, values, y, yp), t)).collect();
+            let norm = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if !norm.is_finite() {
+                return Err(AnalysisError::NotFinite);
+            }
+            if norm < 1e-12 {
+                return Ok(());
+            }
+            let mut j = Mat::<f64>::zeros(n, n);
+            for &(row, col, e) in entries {
+                j[(row, col)] += sys.pool.eval(e, &|s| self.value(s, values, y, yp), t);
+            }
+            let rhs = Mat::from_fn(n, 1, |i, _| -r[i]);
+            let step = j.partial_piv_lu().solve(&rhs);
+            for col in 0..n {
+                let dv = step[(col, 0)];
+                if !dv.is_finite() {
+                    return Err(if steady {
+                        AnalysisError::SingularEquilibrium
+                    } else {
+                        AnalysisError::SingularUnknowns
+                    });
+                }
+                match (col < ns, steady) {
+                    (true, false) => yp[col] += dv,
+                    (true, true) => y[col] += dv,
+                    (false, _) => y[col] += dv,
+                }
+            }
+        }
+        Err(if steady { AnalysisError::EquilibriumNotConverged } else { AnalysisError::UnknownsNotConverged })
+    }
+}
+
+/// The expression of a variable in the reduced system.
+fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, NameError> {
+    let Some(i) = sys.outputs.iter().position(|(n, _)| n == name) else {
+        // Suggest a variable rather than a parameter.
+        let variables = sys.outputs.iter().filter(|(_, o)| !matches!(o, Output::Parameter(_))).map(|(n, _)| n.as_str());
+        let suggestion = vib_compiler::diagnostic::did_you_mean(name, variables);
+        return Err(NameError::UnknownVariable { name: name.to_string(), suggestion });
+    };
+    let (sign, at, out) = match &sys.outputs[i].1 {
+        Output::Alias { sign, of } => (*sign, of.0 as usize, sys.outputs[of.0 as usize].1.clone()),
+        o => (1.0, i, o.clone()),
+    };
+    let e = match out {
+        Output::State(k) => sys.pool.sym(sys.states[k]),
+        Output::Algebraic(j) => sys.pool.sym(sys.algebraic[j]),
+        Output::Known(e) | Output::Observed(e) => e,
+        Output::Parameter(_) => sys.pool.var(VarId(at as u32)),
+        Output::Alias { .. } => return Err(NameError::AliasOfAlias { name: name.to_string() }),
+    };
+    let s = sys.pool.constant(sign);
+    Ok(sys.pool.mul(s, e))
+}
+
+/// `der(x_j) = x_k` equations: state k is the velocity of state j.
+fn velocities(sys: &ReducedSystem) -> Vec<Option<usize>> {
+    let ns = sys.states.len();
+    let mut of = vec![None; ns];
+    let index: rustc_hash::FxHashMap<Sym, usize> = sys.states.iter().enumerate().map(|(k, s)| (*s, k)).collect();
+    for eq in &sys.equations {
+        let syms = sys.pool.symbols(eq.residual);
+        if let [a, b] = syms[..] {
+            let (x, d) = if a.order == 0 { (a, b) } else { (b, a) };
+            if let (Some(&k), Some(&j)) =
+                (index.get(&x), index.get(&Sym { var: d.var, order: d.order.saturating_sub(1) }))
+            {
+                if d.order >= 1 && k != j && of[k].is_none() {
+                    of[k] = Some(j);
+                }
+            }
+        }
+    }
+    of
+}
