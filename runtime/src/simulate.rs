@@ -14,6 +14,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use vib_compiler::flatten::flat::{FlatModel, VarId, Variability};
 use vib_compiler::structure::reduced::{Output, ReducedSystem};
+use vib_compiler::structure::SymbolPosition;
 use vib_compiler::symbolic::{ExprId, Sym};
 
 /// What to simulate: the experiment, with defaults.
@@ -395,29 +396,19 @@ impl<'m> Simulator<'m> {
     pub fn new(model: &'m FlatModel, mut sys: ReducedSystem) -> Simulator<'m> {
         let ns = sys.states.len();
         let n = ns + sys.algebraic.len();
-        let mut index: rustc_hash::FxHashMap<Sym, Source> = rustc_hash::FxHashMap::default();
-        for (k, s) in sys.states.iter().enumerate() {
-            index.insert(*s, Source::Y(k));
-            index.insert(s.der(), Source::Yp(k));
-        }
-        for (j, s) in sys.algebraic.iter().enumerate() {
-            index.insert(*s, Source::Y(ns + j));
-        }
+        let positions = sys.positions();
         let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
         // The analytic Jacobian, symbolically: ∂F/∂y and ∂F/∂y'.
         let mut jacobian = Vec::new();
         for (row, &r) in residuals.iter().enumerate() {
             for s in sys.pool.symbols(r) {
-                let Some(src) = index.get(&s).copied() else { continue };
+                let position = positions.get(s);
+                let Some(c) = position.column(ns) else { continue };
                 let d = sys.pool.diff(r, s);
                 if sys.pool.as_const(d) == Some(0.0) {
                     continue;
                 }
-                match src {
-                    Source::Y(c) => jacobian.push((row, c, d, false)),
-                    Source::Yp(c) => jacobian.push((row, c, d, true)),
-                    Source::Value(_) | Source::Var(_) => {}
-                }
+                jacobian.push((row, c, d, matches!(position, SymbolPosition::Derivative(_))));
             }
         }
         // Output columns: every variable that is not a parameter.
@@ -441,9 +432,9 @@ impl<'m> Simulator<'m> {
         // Which outputs (and asserts) read an algebraic unknown or a
         // derivative: only those need the values solved at output times.
         let reads_solved = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| {
-            pool.symbols(e).iter().any(|s| {
-                matches!(index.get(s), Some(Source::Yp(_))) || matches!(index.get(s), Some(Source::Y(j)) if *j >= ns)
-            })
+            pool.symbols(e)
+                .iter()
+                .any(|s| matches!(positions.get(*s), SymbolPosition::Derivative(_) | SymbolPosition::Algebraic(_)))
         };
         let solved: Vec<bool> = columns
             .iter()
@@ -455,8 +446,12 @@ impl<'m> Simulator<'m> {
             .collect();
         let asserts_read_solved = checks.asserts.iter().any(|a| reads_solved(&sys.pool, a.condition));
         let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
-        let source = |s: Sym| {
-            index.get(&s).copied().unwrap_or(if s.order == 0 { Source::Var(s.var) } else { Source::Value(0.0) })
+        let source = |s: Sym| match positions.get(s) {
+            SymbolPosition::State(k) => Source::Y(k),
+            SymbolPosition::Derivative(k) => Source::Yp(k),
+            SymbolPosition::Algebraic(j) => Source::Y(ns + j),
+            SymbolPosition::Known if s.order == 0 => Source::Var(s.var),
+            SymbolPosition::Known => Source::Value(0.0),
         };
         let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown], &source);
         let outputs: Vec<(String, Column)> = columns

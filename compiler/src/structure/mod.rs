@@ -10,7 +10,10 @@ pub mod dummy;
 pub mod matching;
 pub mod observed;
 pub mod pantelides;
+pub mod position;
 pub mod reduced;
+
+pub use position::{Positions, SymbolPosition};
 
 #[cfg(test)]
 mod tests;

@@ -8,6 +8,7 @@
 //! time comes from `Simulator::run`).
 
 use super::*;
+use vib_compiler::structure::{Positions, SymbolPosition};
 
 /// Linearizes `model` about `at`; `exp` gives the start time and parameter
 /// values. An error where the outputs have no state-space form.
@@ -215,23 +216,23 @@ pub fn linearize_with(
             let de = sys.pool.diff(e, s);
             depends_on_point |= !constant_at_every_point(model, &sys.pool, de);
             let g = eval(&sys.pool, de);
-            let row = match lin.place(s) {
-                Some(Place::State(i)) => {
+            let row = match (lin.positions.get(s), lin.input(s)) {
+                (SymbolPosition::State(i), _) => {
                     g_cols.push((i, g, 0.0));
                     if dense {
                         c[(o, i)] += g;
                     }
                     None
                 }
-                Some(Place::Derivative(j)) => {
+                (SymbolPosition::Derivative(j), _) => {
                     g_cols.push((j, 0.0, g));
                     Some(j)
                 }
-                Some(Place::Algebraic(j)) => {
+                (SymbolPosition::Algebraic(j), _) => {
                     g_cols.push((ns + j, g, 0.0));
                     Some(ns + j)
                 }
-                Some(Place::Input { index, order }) => {
+                (SymbolPosition::Known, Some((index, order))) => {
                     g_u[index].push((order, g));
                     if dense {
                         grow(&mut d_k, order, ny, nb);
@@ -239,7 +240,7 @@ pub fn linearize_with(
                     }
                     None
                 }
-                None => None,
+                (SymbolPosition::Known, None) => None,
             };
             // An unknown of w: through W's row, on the states and inputs.
             if let (Some(j), true) = (row, dense) {
@@ -492,21 +493,6 @@ fn driver_of(model: &FlatModel, id: VarId) -> Option<String> {
     })
 }
 
-/// Where a symbol of the reduced system sits in the linearization.
-#[derive(Clone, Copy, Debug)]
-enum Place {
-    State(usize),
-    /// A state's derivative: column k of w = (x′, z).
-    Derivative(usize),
-    /// An algebraic unknown: column ns + j of w.
-    Algebraic(usize),
-    /// The `order`-th derivative of input `index`.
-    Input {
-        index: usize,
-        order: u8,
-    },
-}
-
 /// What stays fixed while Newton's method solves for the unknowns at the
 /// operating point: the cut system, the values of its parameters and held
 /// inputs, and the time.
@@ -528,21 +514,17 @@ struct Jacobians {
     /// F_x and F_z for the steady-state solve: (row, column in (x, z)).
     f_xz: Vec<(usize, usize, ExprId)>,
     residuals: Vec<ExprId>,
-    places: rustc_hash::FxHashMap<Sym, Place>,
+    /// Where each symbol sits: a state (a column of F_x), a state's
+    /// derivative (of F_w: w = (x′, z)), an algebraic unknown (column
+    /// ns + j of F_w), or known; a known one may be an input's derivative.
+    positions: Positions,
+    /// Each cut input's variable and its index among the inputs.
     inputs: rustc_hash::FxHashMap<VarId, usize>,
 }
 
 impl Jacobians {
     fn new(sys: &mut ReducedSystem, inputs: &[VarId]) -> Jacobians {
         let ns = sys.states.len();
-        let mut places = rustc_hash::FxHashMap::default();
-        for (k, s) in sys.states.iter().enumerate() {
-            places.insert(*s, Place::State(k));
-            places.insert(s.der(), Place::Derivative(k));
-        }
-        for (j, s) in sys.algebraic.iter().enumerate() {
-            places.insert(*s, Place::Algebraic(j));
-        }
         let mut input_index = rustc_hash::FxHashMap::default();
         for (i, v) in inputs.iter().enumerate() {
             input_index.entry(*v).or_insert(i);
@@ -554,51 +536,54 @@ impl Jacobians {
             f_u: Vec::new(),
             f_xz: Vec::new(),
             residuals: Vec::new(),
-            places,
+            positions: sys.positions(),
             inputs: input_index,
         };
         lin.residuals = sys.equations.iter().map(|e| e.residual).collect();
         for row in 0..lin.residuals.len() {
             let r = lin.residuals[row];
             for s in sys.pool.symbols(r) {
-                let Some(place) = lin.place(s) else { continue };
+                let (position, input) = (lin.positions.get(s), lin.input(s));
+                if (position, input) == (SymbolPosition::Known, None) {
+                    continue;
+                }
                 let d = sys.pool.diff(r, s);
                 if sys.pool.as_const(d) == Some(0.0) {
                     continue;
                 }
-                match place {
-                    Place::State(k) => {
+                match (position, input) {
+                    (SymbolPosition::State(k), _) => {
                         lin.f_x.push((row, k, d));
                         lin.f_xz.push((row, k, d));
                     }
-                    Place::Derivative(k) => lin.f_w.push((row, k, d)),
-                    Place::Algebraic(j) => {
+                    (SymbolPosition::Derivative(k), _) => lin.f_w.push((row, k, d)),
+                    (SymbolPosition::Algebraic(j), _) => {
                         lin.f_w.push((row, ns + j, d));
                         lin.f_xz.push((row, ns + j, d));
                     }
-                    Place::Input { index, order } => lin.f_u.push((row, index, order, d)),
+                    (SymbolPosition::Known, Some((index, order))) => lin.f_u.push((row, index, order, d)),
+                    (SymbolPosition::Known, None) => {}
                 }
             }
         }
         lin
     }
 
-    fn place(&self, s: Sym) -> Option<Place> {
-        self.places
-            .get(&s)
-            .copied()
-            .or_else(|| self.inputs.get(&s.var).map(|&index| Place::Input { index, order: s.order }))
+    /// The input `s` is a derivative of, as (input, order), if it is one
+    /// (a known symbol: an unknown's position comes first).
+    fn input(&self, s: Sym) -> Option<(usize, u8)> {
+        self.inputs.get(&s.var).map(|&index| (index, s.order))
     }
 
     /// A symbol's value at the operating point; a held input's derivatives
     /// are zero.
     fn value(&self, s: Sym, values: &[f64], y: &[f64], yp: &[f64]) -> f64 {
-        match self.places.get(&s) {
-            Some(Place::State(k)) => y[*k],
-            Some(Place::Derivative(k)) => yp[*k],
-            Some(Place::Algebraic(j)) => y[self.ns + j],
-            _ if s.order == 0 => values.get(s.var.0 as usize).copied().unwrap_or(f64::NAN),
-            _ => 0.0,
+        match self.positions.get(s) {
+            SymbolPosition::State(k) => y[k],
+            SymbolPosition::Derivative(k) => yp[k],
+            SymbolPosition::Algebraic(j) => y[self.ns + j],
+            SymbolPosition::Known if s.order == 0 => values.get(s.var.0 as usize).copied().unwrap_or(f64::NAN),
+            SymbolPosition::Known => 0.0,
         }
     }
 
@@ -679,13 +664,13 @@ fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, NameError>
 fn velocities(sys: &ReducedSystem) -> Vec<Option<usize>> {
     let ns = sys.states.len();
     let mut of = vec![None; ns];
-    let index: rustc_hash::FxHashMap<Sym, usize> = sys.states.iter().enumerate().map(|(k, s)| (*s, k)).collect();
+    let positions = sys.positions();
     for eq in &sys.equations {
         let syms = sys.pool.symbols(eq.residual);
         if let [a, b] = syms[..] {
             let (x, d) = if a.order == 0 { (a, b) } else { (b, a) };
-            if let (Some(&k), Some(&j)) =
-                (index.get(&x), index.get(&Sym { var: d.var, order: d.order.saturating_sub(1) }))
+            if let (SymbolPosition::State(k), SymbolPosition::State(j)) =
+                (positions.get(x), positions.get(Sym { var: d.var, order: d.order.saturating_sub(1) }))
             {
                 if d.order >= 1 && k != j && of[k].is_none() {
                     of[k] = Some(j);
