@@ -1,0 +1,87 @@
+//! A sweep's results: one row per grid point, and the table as CSV and
+//! JSON.
+//!
+//! In: the rows of the runs. Out: [`Table`] with its CSV and JSON forms.
+//! Must not: run anything.
+
+/// The outcome of one run: its parameter values, its metrics (NaN when the
+/// run failed) and the error when it failed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Row {
+    pub parameters: Vec<f64>,
+    pub metrics: Vec<f64>,
+    pub error: Option<String>,
+    /// The run's warnings (`W0502: …`): its metrics may be inaccurate.
+    pub warnings: Vec<String>,
+}
+
+/// The result of a sweep: the parameters' names, the metrics' texts and
+/// one row per grid point, in grid order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Table {
+    pub parameters: Vec<String>,
+    pub metrics: Vec<String>,
+    pub rows: Vec<Row>,
+    /// How many runs the grid has: more than `rows` if the sweep was
+    /// cancelled (its experiment's token), which keeps the runs that had
+    /// finished.
+    pub runs: usize,
+}
+
+impl Table {
+    /// Did every run of the grid finish (not cancelled)?
+    pub fn is_complete(&self) -> bool {
+        self.rows.len() == self.runs
+    }
+
+    /// How many runs failed.
+    pub fn failures(&self) -> usize {
+        self.rows.iter().filter(|r| r.error.is_some()).count()
+    }
+
+    /// CSV: a header `<parameters>,<metrics>,error`, one row per run
+    /// (fields with commas or quotes quoted; NaN for a failed run's
+    /// metrics, the error text in the last column, empty when it succeeded).
+    pub fn to_csv(&self) -> String {
+        let mut out = String::new();
+        let header: Vec<String> =
+            self.parameters.iter().chain(&self.metrics).map(|s| csv_field(s)).chain(["error".to_string()]).collect();
+        out.push_str(&header.join(","));
+        out.push('\n');
+        for r in &self.rows {
+            let mut fields: Vec<String> =
+                r.parameters.iter().chain(&r.metrics).map(|x| crate::simulate::shortest(*x)).collect();
+            fields.push(r.error.as_deref().map(csv_field).unwrap_or_default());
+            out.push_str(&fields.join(","));
+            out.push('\n');
+        }
+        out
+    }
+
+    /// JSON: `{"model", "parameters": [names], "metrics": [texts], "rows":
+    /// [{"parameters": [values], "metrics": [values or null], "error":
+    /// null or text}]}`.
+    pub fn to_json(&self, model: &str) -> serde_json::Value {
+        let num = |x: &f64| if x.is_finite() { serde_json::json!(x) } else { serde_json::Value::Null };
+        let rows: Vec<serde_json::Value> = self
+            .rows
+            .iter()
+            .map(|r| {
+                serde_json::json!({
+                    "parameters": r.parameters.iter().map(num).collect::<Vec<_>>(),
+                    "metrics": r.metrics.iter().map(num).collect::<Vec<_>>(),
+                    "error": r.error,
+                })
+            })
+            .collect();
+        serde_json::json!({ "model": model, "parameters": self.parameters, "metrics": self.metrics, "rows": rows })
+    }
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
