@@ -12,7 +12,9 @@ use crate::error::{Error, SweepError};
 use crate::parameters::{NotASetting, NotSettable, Setting};
 use crate::simulate::{Experiment, Simulator};
 use rayon::prelude::*;
+use std::cell::RefCell;
 use std::sync::Mutex;
+use thread_local::ThreadLocal;
 use vib_compiler::diagnostic::did_you_mean;
 use vib_compiler::flatten::flat::{VarId, Variability};
 
@@ -54,23 +56,6 @@ pub struct Sweep<'c> {
     /// A lowered simulator kept between runs (the one `new` lowered to
     /// find the recordable variables, at first).
     spare: Mutex<Option<Simulator<'c>>>,
-}
-
-/// A worker's simulator, put back in its thread's slot when rayon's job
-/// ends, so that each thread lowers the model once.
-struct Lease<'a, 'c> {
-    slot: Option<&'a Mutex<Option<Simulator<'c>>>>,
-    sim: Option<Simulator<'c>>,
-}
-
-impl Drop for Lease<'_, '_> {
-    fn drop(&mut self) {
-        if let (Some(slot), Some(sim)) = (self.slot, self.sim.take()) {
-            if let Ok(mut s) = slot.lock() {
-                *s = Some(sim);
-            }
-        }
-    }
 }
 
 impl<'c> Sweep<'c> {
@@ -378,34 +363,30 @@ impl<'c> Sweep<'c> {
     /// thread lowers its own [`Simulator`] once and reuses it), calling
     /// `progress()` after each run. The rows are in grid order.
     pub fn run(&self, progress: &(dyn Fn() + Sync)) -> Table {
-        let slots: Vec<Mutex<Option<Simulator<'c>>>> =
-            (0..rayon::current_num_threads().max(1)).map(|_| Mutex::new(None)).collect();
-        if let (Ok(mut spare), Ok(mut first)) = (self.spare.lock(), slots[0].lock()) {
-            *first = spare.take();
-        }
+        // Each worker thread's simulator. A run takes it out of the cell and
+        // puts it back, so that a task the thread starts while waiting
+        // inside a run (work stealing) lowers its own rather than sharing.
+        let simulators: ThreadLocal<RefCell<Option<Simulator<'c>>>> = ThreadLocal::new();
         let rows = (0..self.grid.len())
             .into_par_iter()
-            .map_init(
-                || {
-                    let slot = rayon::current_thread_index().and_then(|i| slots.get(i));
-                    let sim = slot.and_then(|s| s.lock().ok().and_then(|mut s| s.take()));
-                    Lease { slot, sim }
-                },
-                |lease, i| {
-                    if self.cancelled() {
-                        return None;
-                    }
-                    let sim = lease.sim.get_or_insert_with(|| self.compiled.simulator());
-                    let row = self.run_point(sim, i);
-                    progress();
-                    self.kept(row)
-                },
-            )
+            .map(|i| {
+                if self.cancelled() {
+                    return None;
+                }
+                // The first worker to start takes the spare one.
+                let cell = simulators.get_or(|| RefCell::new(self.spare.lock().ok().and_then(|mut s| s.take())));
+                let taken = cell.borrow_mut().take();
+                let mut sim = taken.unwrap_or_else(|| self.compiled.simulator());
+                let row = self.run_point(&mut sim, i);
+                *cell.borrow_mut() = Some(sim);
+                progress();
+                self.kept(row)
+            })
             .collect::<Vec<Option<Row>>>()
             .into_iter()
             .flatten()
             .collect();
-        if let Some(sim) = slots.into_iter().find_map(|s| s.into_inner().ok().flatten()) {
+        if let Some(sim) = simulators.into_iter().find_map(RefCell::into_inner) {
             if let Ok(mut spare) = self.spare.lock() {
                 *spare = Some(sim);
             }
