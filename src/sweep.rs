@@ -74,10 +74,14 @@ pub fn sweep(args: &SweepArgs) -> u8 {
             return 2;
         }
     };
-    let metrics: Vec<Metric> = match args.metrics.iter().map(|m| Metric::parse(m)).collect() {
+    // Each metric is a pseudo-file, so that an error points into it.
+    let mut metric_sources = vib_compiler::diagnostic::SourceMap::new();
+    let parsed: Result<Vec<Metric>, _> =
+        args.metrics.iter().map(|m| Metric::parse_in(metric_sources.add("--metric", m.clone()), m)).collect();
+    let metrics = match parsed {
         Ok(m) => m,
-        Err(e) => {
-            eprintln!("error: {e}");
+        Err(d) => {
+            render::run_diagnostics(&metric_sources, &[*d]);
             return 2;
         }
     };

@@ -1288,3 +1288,29 @@ fn fmus_pass_fmpy() {
     assert!(err.contains("`cs`, `me` or `both`"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A malformed `--metric` is E0311, rendered with the metric's text and a
+/// caret under the offending token (the compiler's parser gives the span):
+/// here the `;` at column 11, and the end of an unclosed call.
+#[test]
+fn sweep_metric_errors_point_at_the_token() {
+    let (code, _, err) =
+        vibc(&["sweep", "examples/spring_mass_damper.vib", "--param", "source.f=1,2", "--metric", "max(mass.s; 2)"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("error[E0311]: --metric `max(mass.s; 2)`: unexpected `;`"), "{err}");
+    assert!(err.contains("--metric:1:11"), "{err}");
+    assert!(err.contains("1 │ max(mass.s; 2)\n  │           ^ here"), "{err}");
+    let (code, _, err) = vibc(&[
+        "sweep",
+        "examples/spring_mass_damper.vib",
+        "--param",
+        "source.f=1,2",
+        "--metric",
+        "max(mass.s)",
+        "--metric",
+        "amplitude(abs(mass.s)",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--metric:1:22"), "the second metric's own pseudo-file, at its end: {err}");
+    assert!(err.contains("expected `)` or `, T`"), "{err}");
+}

@@ -294,6 +294,29 @@ fn describe_rule(r: Rule) -> &'static str {
 #[cfg(test)]
 mod tests;
 
+/// Parses one expression standing alone, the whole of `text` (a
+/// command-line expression such as a sweep's metric `max(abs(m[3].s))`),
+/// with spans in `file`. `None` when it does not parse: the syntax error
+/// (E0101, pointing at the token where the parse failed) or the nesting
+/// error (E0104) is in `diags`, as are the builder's (a number out of
+/// range, E0106).
+pub fn parse_expression(file: FileId, text: &str, diags: &mut Vec<Diagnostic>) -> Option<ast::Expr> {
+    if let Some(d) = prescan(file, text) {
+        diags.push(d);
+        return None;
+    }
+    match VibParser::parse(Rule::set_value, text) {
+        Ok(mut pairs) => {
+            let expr = pairs.next()?.into_inner().next()?;
+            Some(build::Builder { file, base: 0, diags }.expression_pub(expr))
+        }
+        Err(e) => {
+            diags.push(syntax_error(file, text, 0, e));
+            None
+        }
+    }
+}
+
 /// Parses the value of a `--set name=value` override; `base` is where the
 /// value starts in its (pseudo-)file.
 pub fn parse_set_value(

@@ -207,3 +207,25 @@ fn nesting_just_below_the_limit_parses() {
     assert_eq!(names, ["A"]);
     assert!(errs.is_empty(), "{errs:?}");
 }
+
+/// An expression standing alone, as the command line gives one (a sweep's
+/// metric): the whole text, spans into it, and a syntax error that points
+/// at the token where the parse failed.
+#[test]
+fn an_expression_standing_alone() {
+    let file = crate::diagnostic::FileId(3);
+    let mut diags = Vec::new();
+    let e = super::parse_expression(file, " max(abs(m[3].s))", &mut diags).expect("parses");
+    assert!(diags.is_empty(), "{diags:?}");
+    assert_eq!((e.span.file, e.span.start, e.span.end), (file, 1, 17));
+    let ExprKind::Call { func, args, .. } = &e.kind else { panic!("a call: {e:?}") };
+    assert_eq!(func.dotted(), "max");
+    assert!(matches!(&args[0].kind, ExprKind::Call { func, .. } if func.dotted() == "abs"));
+    assert!(super::parse_expression(file, "max(x; 2)", &mut diags).is_none());
+    assert_eq!(diags.len(), 1);
+    assert_eq!((diags[0].code, diags[0].labels[0].span.start), ("E0101", 5));
+    diags.clear();
+    let deep = format!("{}x{}", "(".repeat(300), ")".repeat(300));
+    assert!(super::parse_expression(file, &deep, &mut diags).is_none());
+    assert_eq!(diags[0].code, "E0104");
+}

@@ -7,6 +7,8 @@
 //! [`super::Sweep::new`]'s question).
 
 use crate::error::{Error, SweepError};
+use vib_compiler::diagnostic::FileId;
+use vib_compiler::syntax::ast::{ComponentRef, Expr, ExprKind, Subscript};
 
 /// The largest number of runs a grid may have.
 pub const MAX_RUNS: usize = 10_000_000;
@@ -26,10 +28,10 @@ impl Parameter {
     pub fn parse(spec: &str) -> Result<Parameter, Error> {
         let bad = |why: &str| Error::from(SweepError::Spec { spec: spec.to_string(), why: why.to_string() });
         let (name, values) = spec.split_once('=').ok_or_else(|| bad("no `=`"))?;
-        let name: String = name.split_whitespace().collect();
-        if !is_name(&name) {
-            return Err(bad(&format!("`{name}` is not a parameter name")));
-        }
+        let written: String = name.split_whitespace().collect();
+        let Some(name) = parse_name(&written) else {
+            return Err(bad(&format!("`{written}` is not a parameter name")));
+        };
         let number = |s: &str, what: &str| -> Result<f64, Error> {
             let s = s.trim();
             match s.parse::<f64>() {
@@ -89,39 +91,39 @@ fn round15(x: f64) -> f64 {
     format!("{x:.14e}").parse().unwrap_or(x)
 }
 
-/// A dotted name whose parts may carry subscripts: `mass.s`, `m[3].s`,
-/// `plate[1,2].v`.
-pub(super) fn is_name(s: &str) -> bool {
-    !s.is_empty() && name_len(s) == s.len() && !s.ends_with('.') && !s.contains("..")
+/// A variable's name as the flat model writes it (`mass.s`, `m[3].s`,
+/// `plate[1,2].v`): a component reference of the modelling language whose
+/// subscripts are whole numbers; `None` for any other reference.
+pub(super) fn flat_name(r: &ComponentRef) -> Option<String> {
+    let mut parts = Vec::new();
+    for p in &r.parts {
+        let mut part = p.ident.name.clone();
+        if !p.subscripts.is_empty() {
+            let subscripts = p
+                .subscripts
+                .iter()
+                .map(|s| match s {
+                    Subscript::Expr(Expr { kind: ExprKind::Number { value, integer: true }, .. }) => {
+                        Some(format!("{value}"))
+                    }
+                    _ => None,
+                })
+                .collect::<Option<Vec<String>>>()?;
+            part += &format!("[{}]", subscripts.join(","));
+        }
+        parts.push(part);
+    }
+    Some(parts.join("."))
 }
 
-/// The length of the name at the start of `s` (0 if none): identifier
-/// characters, dots, and subscripts `[1]`, `[1,2]` right after an
-/// identifier.
-pub(super) fn name_len(s: &str) -> usize {
-    let b = s.as_bytes();
-    if !b.first().is_some_and(|c| c.is_ascii_alphabetic() || *c == b'_') {
-        return 0;
+/// `text`, all of it, as a variable's name (see [`flat_name`]), parsed by
+/// the compiler's expression parser.
+fn parse_name(text: &str) -> Option<String> {
+    let e = vib_compiler::syntax::parse_expression(FileId(0), text, &mut Vec::new())?;
+    match &e.kind {
+        ExprKind::Ref(r) => flat_name(r),
+        _ => None,
     }
-    let mut i = 0;
-    while i < b.len() {
-        let c = b[i];
-        if c.is_ascii_alphanumeric() || c == b'_' || c == b'.' {
-            i += 1;
-        } else if c == b'[' && i > 0 && b[i - 1] != b'.' {
-            let Some(close) = s[i..].find(']') else { break };
-            let inside = &s[i + 1..i + close];
-            if inside.is_empty()
-                || !inside.split(',').all(|d| !d.trim().is_empty() && d.trim().bytes().all(|x| x.is_ascii_digit()))
-            {
-                break;
-            }
-            i += close + 1;
-        } else {
-            break;
-        }
-    }
-    i
 }
 
 /// The Cartesian product of the parameters' values. Point `i` takes the

@@ -6,9 +6,11 @@
 //! at a model (whether the variable exists is [`super::Sweep::new`]'s
 //! question).
 
-use super::grid::{is_name, name_len};
+use super::grid::flat_name;
 use crate::error::{Error, SweepError};
 use vib_compiler::diagnostic::did_you_mean;
+use vib_compiler::diagnostic::{Diagnostic, FileId, Span};
+use vib_compiler::syntax::ast::{ComponentRef, Expr, ExprKind, UnOp};
 
 /// What a metric computes from its signal.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -83,181 +85,194 @@ impl std::fmt::Display for Metric {
     }
 }
 
-/// A hand-written tokenizer and recursive-descent parser for metrics.
-struct Parser<'a> {
-    text: &'a str,
-    pos: usize,
+/// The code of a metric that does not parse (docs/language.md §10).
+pub const METRIC_SYNTAX: &str = "E0311";
+
+/// The statistic whose name is a keyword, and how it is spelt for parsing.
+const FINAL: &str = "final";
+const FINAL_AS_NAME: &str = "FINAL";
+
+/// What a malformed metric shows besides the problem.
+const EXAMPLES: &str = "a metric is e.g. `max(abs(mass.s))`, `amplitude(mass.s, 3)` or `final(mass.v)`";
+
+/// A problem with a metric's text: where (byte range) and why.
+struct Bad {
+    at: usize,
+    end: usize,
+    why: String,
 }
 
-#[derive(Debug, PartialEq)]
-enum Token<'a> {
-    Name(&'a str),
-    Number(f64),
-    Open,
-    Close,
-    Comma,
-    End,
-}
-
-impl<'a> Parser<'a> {
-    fn error(&self, at: usize, why: &str) -> Error {
-        SweepError::MetricSyntax { text: self.text.to_string(), column: at + 1, why: why.to_string() }.into()
-    }
-
-    fn skip_space(&mut self) {
-        while self.text[self.pos..].starts_with(char::is_whitespace) {
-            self.pos += self.text[self.pos..].chars().next().map_or(1, char::len_utf8);
-        }
-    }
-
-    /// The next token and where it starts.
-    fn next(&mut self) -> Result<(usize, Token<'a>), Error> {
-        self.skip_space();
-        let start = self.pos;
-        let rest = &self.text[start..];
-        let Some(c) = rest.chars().next() else { return Ok((start, Token::End)) };
-        let single = match c {
-            '(' => Some(Token::Open),
-            ')' => Some(Token::Close),
-            ',' => Some(Token::Comma),
-            _ => None,
-        };
-        if let Some(t) = single {
-            self.pos += 1;
-            return Ok((start, t));
-        }
-        if c.is_ascii_alphabetic() || c == '_' {
-            let len = name_len(rest);
-            let name = &rest[..len];
-            if !is_name(name) {
-                return Err(self.error(start, &format!("`{name}` is not a variable name")));
-            }
-            self.pos += len;
-            return Ok((start, Token::Name(name)));
-        }
-        let signed = (c == '-' || c == '+') && rest[1..].starts_with(|x: char| x.is_ascii_digit() || x == '.');
-        if c.is_ascii_digit() || c == '.' || signed {
-            // A number: digits, a point, an exponent with its sign.
-            let b = rest.as_bytes();
-            let mut len = 0;
-            while len < b.len() {
-                let x = b[len];
-                let sign_ok = (x == b'-' || x == b'+') && (len == 0 || matches!(b[len - 1], b'e' | b'E'));
-                if x.is_ascii_digit() || x == b'.' || x == b'e' || x == b'E' || sign_ok {
-                    len += 1;
-                } else {
-                    break;
-                }
-            }
-            let s = &rest[..len];
-            return match s.parse::<f64>() {
-                Ok(x) if x.is_finite() => {
-                    self.pos += len;
-                    Ok((start, Token::Number(x)))
-                }
-                _ => Err(self.error(start, &format!("`{s}` is not a number"))),
-            };
-        }
-        Err(self.error(start, &format!("unexpected `{c}`")))
-    }
-
-    fn expect(&mut self, want: Token<'static>, what: &str) -> Result<(), Error> {
-        let (at, t) = self.next()?;
-        if t == want {
-            Ok(())
-        } else {
-            Err(self.error(at, &format!("expected {what}, found {}", describe(&t))))
-        }
-    }
-
-    fn signal(&mut self) -> Result<Signal, Error> {
-        let (at, t) = self.next()?;
-        let Token::Name(name) = t else {
-            return Err(self.error(at, &format!("expected a variable or `abs(VARIABLE)`, found {}", describe(&t))));
-        };
-        // `abs(` makes it the absolute value; `abs` alone is a variable.
-        let save = self.pos;
-        if name == "abs" {
-            if let Ok((_, Token::Open)) = self.next() {
-                let (at, t) = self.next()?;
-                let Token::Name(v) = t else {
-                    return Err(
-                        self.error(at, &format!("expected a variable inside `abs(...)`, found {}", describe(&t)))
-                    );
-                };
-                self.expect(Token::Close, "`)` after the variable in `abs(...)`")?;
-                return Ok(Signal::Abs(v.split_whitespace().collect()));
-            }
-            self.pos = save;
-        }
-        let (at, t) = self.next()?;
-        self.pos = save;
-        if t == Token::Open {
-            return Err(self.error(at, &format!("`{name}(...)` is not a signal: write a variable or `abs(VARIABLE)`")));
-        }
-        Ok(Signal::Var(name.split_whitespace().collect()))
-    }
-}
-
-fn describe(t: &Token) -> String {
-    match t {
-        Token::Name(n) => format!("`{n}`"),
-        Token::Number(x) => format!("the number {x}"),
-        Token::Open => "`(`".into(),
-        Token::Close => "`)`".into(),
-        Token::Comma => "`,`".into(),
-        Token::End => "the end".into(),
-    }
+fn bad(at: usize, end: usize, why: impl Into<String>) -> Bad {
+    Bad { at, end, why: why.into() }
 }
 
 impl Metric {
     /// Parses `max(EXPR)`, `min`, `mean`, `rms`, `argmax`, `argmin` (each
     /// with an optional window `, T`), `final(EXPR)` and
     /// `amplitude(EXPR, T)`, where EXPR is a variable or `abs(VARIABLE)`.
+    /// The text is an expression of the modelling language, parsed by the
+    /// compiler's parser; the error says where (its column) and why.
     pub fn parse(text: &str) -> Result<Metric, Error> {
-        let mut p = Parser { text, pos: 0 };
-        let (at, t) = p.next()?;
-        let Token::Name(f) = t else {
-            return Err(p.error(at, &format!("expected a function such as `max`, found {}", describe(&t))));
+        Metric::analyse(FileId(0), text)
+            .map_err(|b| SweepError::MetricSyntax { text: text.to_string(), column: b.at + 1, why: b.why }.into())
+    }
+
+    /// As [`Metric::parse`], the error as a diagnostic ([`METRIC_SYNTAX`])
+    /// whose label points at the offending token of `text` in `file` (the
+    /// caller's pseudo-file holding the metric), for rendering with the
+    /// caller's source map.
+    pub fn parse_in(file: FileId, text: &str) -> Result<Metric, Box<Diagnostic>> {
+        Metric::analyse(file, text).map_err(|b| {
+            let label = if b.end > b.at { "here" } else { "the metric ends here" };
+            Box::new(
+                Diagnostic::error(METRIC_SYNTAX, format!("--metric `{text}`: {}", b.why))
+                    .at(Span::new(file, b.at, b.end), label)
+                    .hint(EXAMPLES),
+            )
+        })
+    }
+
+    fn analyse(file: FileId, text: &str) -> Result<Metric, Bad> {
+        // `final` is a keyword of the modelling language (a `final`
+        // modifier), so a metric's leading `final` is parsed spelt as a
+        // name of the same length: every span stays where it was.
+        let lead = text.len() - text.trim_start().len();
+        let keyword = text[lead..].starts_with(FINAL)
+            && !text[lead + FINAL.len()..].starts_with(|c: char| c.is_ascii_alphanumeric() || c == '_');
+        let spelt = if keyword {
+            format!("{}{FINAL_AS_NAME}{}", &text[..lead], &text[lead + FINAL.len()..])
+        } else {
+            text.to_string()
         };
-        let Some(statistic) = STATISTICS.iter().find(|(n, _)| *n == f).map(|(_, s)| *s) else {
-            let hint = did_you_mean(f, STATISTICS.iter().map(|(n, _)| *n))
-                .map(|b| format!("; did you mean `{b}`?"))
-                .unwrap_or_default();
-            let all: Vec<&str> = STATISTICS.iter().map(|(n, _)| *n).collect();
-            return Err(p.error(at, &format!("unknown function `{f}`{hint} (the functions are {})", all.join(", "))));
+        let mut diags = Vec::new();
+        let parsed = vib_compiler::syntax::parse_expression(file, &spelt, &mut diags);
+        if let Some(d) = diags.first() {
+            let (at, end) = d.labels.first().map_or((0, 0), |l| (l.span.start as usize, l.span.end as usize));
+            return Err(match d.code {
+                "E0101" => explain_syntax(text, at, end),
+                "E0106" => bad(at, end, format!("`{}` is not a number", &text[at..end])),
+                _ => bad(at, end, d.message.clone()),
+            });
+        }
+        let Some(e) = parsed else { return Err(bad(0, 0, "expected a function such as `max`, found the end")) };
+        let span = |e: &Expr| (e.span.start as usize, e.span.end as usize);
+        let found = |e: &Expr| match &e.kind {
+            ExprKind::Number { value, .. } => format!("the number {value}"),
+            _ => format!("`{}`", &text[e.span.start as usize..e.span.end as usize]),
         };
-        p.expect(Token::Open, &format!("`(` after `{f}`"))?;
-        let signal = p.signal()?;
-        let (at, t) = p.next()?;
-        let window = match t {
-            Token::Close => None,
-            Token::Comma => {
-                let (at, t) = p.next()?;
-                let Token::Number(x) = t else {
-                    return Err(p.error(at, &format!("expected the window in seconds, found {}", describe(&t))));
+        let names: Vec<&str> = STATISTICS.iter().map(|(n, _)| *n).collect();
+        let statistic = |f: &str, at: usize, end: usize| match STATISTICS.iter().find(|(n, _)| *n == f) {
+            Some((_, s)) => Ok(*s),
+            None => {
+                let hint = did_you_mean(f, names.iter().copied())
+                    .map(|b| format!("; did you mean `{b}`?"))
+                    .unwrap_or_default();
+                Err(bad(at, end, format!("unknown function `{f}`{hint} (the functions are {})", names.join(", "))))
+            }
+        };
+        let (func, args, named) = match &e.kind {
+            ExprKind::Call { func, args, named } => (func, args, named),
+            ExprKind::Ref(r) if r.parts.len() == 1 && r.parts[0].subscripts.is_empty() => {
+                let name = &r.parts[0].ident.name;
+                let f = if keyword && name == FINAL_AS_NAME { FINAL } else { name };
+                let (at, end) = span(&e);
+                statistic(f, at, end)?;
+                return Err(bad(end, end, format!("expected `(` after `{f}`, found the end")));
+            }
+            _ => {
+                // `max(x) + 1`: a metric and something after it.
+                let mut first = &e;
+                while let ExprKind::Binary { lhs, .. } = &first.kind {
+                    first = lhs;
+                }
+                if matches!(first.kind, ExprKind::Call { .. }) && first.span != e.span {
+                    let after = skip_space(text, first.span.end as usize);
+                    let tok = token_at(text, after);
+                    return Err(bad(after, after + tok.len(), format!("unexpected `{tok}` after the metric")));
+                }
+                let (at, end) = span(&e);
+                return Err(bad(at, end, format!("expected a function such as `max`, found {}", found(&e))));
+            }
+        };
+        let f = match func.dotted() {
+            f if keyword && f == FINAL_AS_NAME && func.span.start as usize == lead => FINAL.to_string(),
+            f => f,
+        };
+        let statistic = statistic(&f, func.span.start as usize, func.span.end as usize)?;
+        if let Some((name, _)) = named.first() {
+            let (at, end) = (name.span.start as usize, name.span.end as usize);
+            return Err(bad(at, end, format!("unexpected `{}=`: a metric's arguments have no names", name.name)));
+        }
+        let close = (e.span.end as usize).saturating_sub(1);
+        let Some(arg) = args.first() else {
+            return Err(bad(close, close + 1, "expected a variable or `abs(VARIABLE)`, found `)`"));
+        };
+        let signal = match &arg.kind {
+            ExprKind::Ref(r) => Signal::Var(variable(text, r)?),
+            ExprKind::Call { func, args: inner, .. } if func.dotted() == "abs" => {
+                let close = (arg.span.end as usize).saturating_sub(1);
+                match &inner[..] {
+                    [] => return Err(bad(close, close + 1, "expected a variable inside `abs(...)`, found `)`")),
+                    [v, rest @ ..] => {
+                        let ExprKind::Ref(r) = &v.kind else {
+                            let (at, end) = span(v);
+                            let why = format!("expected a variable inside `abs(...)`, found {}", found(v));
+                            return Err(bad(at, end, why));
+                        };
+                        if !rest.is_empty() {
+                            let comma = comma_after(text, v.span.end as usize);
+                            let why = "expected `)` after the variable in `abs(...)`, found `,`";
+                            return Err(bad(comma, comma + 1, why));
+                        }
+                        Signal::Abs(variable(text, r)?)
+                    }
+                }
+            }
+            ExprKind::Call { func, .. } => {
+                let (at, end) = (func.span.start as usize, func.span.end as usize);
+                let why = format!("`{}(...)` is not a signal: write a variable or `abs(VARIABLE)`", func.dotted());
+                return Err(bad(at, end, why));
+            }
+            _ => {
+                let (at, end) = span(arg);
+                return Err(bad(at, end, format!("expected a variable or `abs(VARIABLE)`, found {}", found(arg))));
+            }
+        };
+        let window = match args.get(1) {
+            None => None,
+            Some(w) => {
+                let (at, end) = span(w);
+                let value = match &w.kind {
+                    ExprKind::Number { value, .. } => Some(*value),
+                    ExprKind::Unary { op, operand } => match (&operand.kind, op) {
+                        (ExprKind::Number { value, .. }, UnOp::Neg) => Some(-*value),
+                        (ExprKind::Number { value, .. }, UnOp::Plus) => Some(*value),
+                        _ => None,
+                    },
+                    _ => None,
+                };
+                let Some(x) = value else {
+                    return Err(bad(at, end, format!("expected the window in seconds, found {}", found(w))));
                 };
                 if x <= 0.0 {
-                    return Err(p.error(at, &format!("the window must be a positive number of seconds, not {x}")));
+                    return Err(bad(at, end, format!("the window must be a positive number of seconds, not {x}")));
                 }
-                p.expect(Token::Close, "`)`")?;
                 Some(x)
             }
-            t => {
-                return Err(p.error(at, &format!("expected `)` or `, T` (a window in seconds), found {}", describe(&t))))
-            }
         };
-        let (at, t) = p.next()?;
-        if t != Token::End {
-            return Err(p.error(at, &format!("unexpected {} after the metric", describe(&t))));
+        if let Some(extra) = args.get(2) {
+            let comma = comma_after(text, args[1].span.end as usize).min(extra.span.start as usize);
+            return Err(bad(comma, comma + 1, "expected `)`, found `,`"));
         }
+        let whole = text.len();
         match (statistic, window) {
-            (Statistic::Amplitude, None) => Err(p.error(
+            (Statistic::Amplitude, None) => Err(bad(
                 0,
+                whole,
                 "`amplitude` needs a window: `amplitude(VARIABLE, T)` is (max − min)/2 over the last T seconds",
             )),
             (Statistic::Final, Some(_)) => {
-                Err(p.error(0, "`final` takes no window: it is the value at the end of the run"))
+                Err(bad(0, whole, "`final` takes no window: it is the value at the end of the run"))
             }
             _ => Ok(Metric { statistic, signal, window }),
         }
@@ -340,4 +355,80 @@ fn extreme(t: &[f64], y: &[f64], sign: f64) -> (f64, f64) {
     let tv = (0.5 * (t0 + t1) - d1 / (2.0 * a)).clamp(t0, t2);
     let pv = y0 + d1 * (tv - t0) + a * (tv - t0) * (tv - t1);
     (tv, sign * pv.max(y1))
+}
+
+/// The variable a component reference names (see [`flat_name`]).
+fn variable(text: &str, r: &ComponentRef) -> Result<String, Bad> {
+    let (at, end) = (r.span.start as usize, r.span.end as usize);
+    flat_name(r).ok_or_else(|| bad(at, end, format!("`{}` is not a variable name", &text[at..end])))
+}
+
+/// The metric language's wording of a syntax error the compiler's parser
+/// found at `at..end` of `text` (where the parse failed, and the token
+/// there): what a metric lacks or has too much at that place.
+fn explain_syntax(text: &str, at: usize, end: usize) -> Bad {
+    let before = &text[..at];
+    let depth = before.matches('(').count() as i64 - before.matches(')').count() as i64;
+    let found = &text[at..end];
+    let prev = before.trim_end();
+    let prev_char = prev.chars().last();
+    let Some(first) = found.chars().next() else {
+        let why = if text.trim().is_empty() {
+            "expected a function such as `max`, found the end"
+        } else if depth == 1 {
+            "expected `)` or `, T` (a window in seconds), found the end"
+        } else if depth >= 2 {
+            "expected `)` after the variable in `abs(...)`, found the end"
+        } else {
+            "unexpected end of the metric"
+        };
+        return bad(at, at, why);
+    };
+    // A subscript that is not closed, or not a whole number.
+    if let Some(open) = before.rfind('[').filter(|&i| !before[i..].contains(']')) {
+        return bad(open, open + 1, "unexpected `[`: a subscript is a whole number, as in `m[2].s`");
+    }
+    if !first.is_ascii() {
+        return bad(at, at + first.len_utf8(), format!("unexpected `{first}`"));
+    }
+    if found == ")" {
+        match prev_char {
+            Some('.') => {
+                let start =
+                    prev.rfind(|c: char| !(c.is_ascii_alphanumeric() || "_.[],".contains(c))).map_or(0, |i| i + 1);
+                return bad(start, prev.len(), format!("`{}` is not a variable name", &prev[start..]));
+            }
+            Some(c) if "+-*/^".contains(c) => return bad(prev.len() - 1, prev.len(), format!("unexpected `{c}`")),
+            _ if depth <= 0 => return bad(at, end, "unexpected `)` after the metric"),
+            _ => {}
+        }
+    }
+    let word = |c: char| c.is_ascii_alphanumeric() || c == '_';
+    if depth == 0 && (first.is_ascii_alphabetic() || first == '_') && prev_char.is_some_and(word) {
+        let start = prev.rfind(|c: char| !word(c)).map_or(0, |i| i + 1);
+        return bad(at, end, format!("expected `(` after `{}`, found `{found}`", &prev[start..]));
+    }
+    bad(at, end, format!("unexpected `{found}`"))
+}
+
+/// The first position at or after `at` that is not white space.
+fn skip_space(text: &str, at: usize) -> usize {
+    at + (text[at..].len() - text[at..].trim_start().len())
+}
+
+/// Where the next `,` after `at` is (or `at`).
+fn comma_after(text: &str, at: usize) -> usize {
+    text[at..].find(',').map_or(at, |i| at + i)
+}
+
+/// The token at `at`: a word or number, or one character (empty at the end).
+fn token_at(text: &str, at: usize) -> &str {
+    let rest = &text[at..];
+    match rest.chars().next() {
+        None => "",
+        Some(c) if c.is_ascii_alphanumeric() || c == '_' || c == '.' => {
+            &rest[..rest.find(|x: char| !(x.is_ascii_alphanumeric() || x == '_' || x == '.')).unwrap_or(rest.len())]
+        }
+        Some(c) => &rest[..c.len_utf8()],
+    }
 }
