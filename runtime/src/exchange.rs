@@ -9,7 +9,7 @@
 //! algebraic unknowns at that point, solved from F(t, x, x′, z) = 0 by
 //! Newton's method on the Simulator's specialized tape (its residual
 //! program and the analytic Jacobian ∂F/∂(x′, z), factorized by
-//! [`crate::sparse::SparseFactor`]); the event indicators; every recorded
+//! `sparse::SparseFactor`); the event indicators; every recorded
 //! variable.
 //!
 //! Relations follow FMI 2's Model Exchange. Between events they hold the

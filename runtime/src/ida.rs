@@ -1,5 +1,12 @@
 //! A safe wrapper around SUNDIALS IDA (vendored SUNDIALS 7, static).
 //!
+//! This is the runtime's low-level layer, public for those who integrate
+//! a DAE of their own with IDA (the hand-written-IDA baseline in
+//! `runtime/examples/baseline.rs` does): a model is simulated through
+//! [`crate::Compiled`] or [`crate::simulate::Simulator`], which build the
+//! [`DaeProblem`] from the compiled model. [`Options`] (tolerances, step
+//! limits) and [`Stats`] are what those APIs take and report.
+//!
 //! The problem (residual, Jacobian, which unknowns are differential) is a
 //! [`DaeProblem`]; [`Ida`] owns every SUNDIALS object it creates and frees
 //! them in `Drop`. Errors from IDA become [`IdaError`]s carrying IDA's flag

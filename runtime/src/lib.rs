@@ -7,12 +7,12 @@
 //! computed up to the failure and why. This layer must never see the AST.
 //!
 //! Stages: [`simulate::Simulator::new`] lowers the reduced system once
-//! (the symbolic Jacobian, a register [`tape`] with parameter values left
-//! open, the [`init`] plan); [`simulate::Simulator::run`] fills in the
+//! (the symbolic Jacobian, a register `tape` with parameter values left
+//! open, the `init` plan); [`simulate::Simulator::run`] fills in the
 //! run's parameter and start values ([`parameters`]), solves the initialization
 //! block by block, and integrates with SUNDIALS IDA ([`ida`]; vendored
 //! SUNDIALS 7, static) — dense LU up to 64 unknowns, above that the
-//! [`sparse`] LU on faer. Events: relations are IDA root functions, held
+//! `sparse` LU on faer. Events: relations are IDA root functions, held
 //! between events. [`exchange::Exchange`] evaluates the same tape for an
 //! FMU's Model Exchange (the importer integrates; relations held between
 //! events, switched by event iteration). [`linear`] and [`modal`] are the
@@ -36,15 +36,15 @@ mod consistent;
 pub mod error;
 pub mod exchange;
 pub mod ida;
-pub mod init;
+pub(crate) mod init;
 pub mod linear;
 pub mod modal;
 pub mod parameters;
 pub mod report;
 pub mod simulate;
-pub mod sparse;
+pub(crate) mod sparse;
 pub mod sweep;
-pub mod tape;
+pub(crate) mod tape;
 mod watch;
 
 pub use compiled::{CompileError, Compiled};

@@ -74,17 +74,6 @@ pub struct Tape {
 }
 
 impl Tape {
-    /// Builds the tape for `roots`; `source` says where each symbol's value is.
-    pub fn new(pool: &ExprPool, roots: &[ExprId], source: &dyn Fn(Sym) -> Source) -> Tape {
-        Tape::with_programs(pool, &[roots], source)
-    }
-
-    /// Builds one tape for several groups of roots, with a program per
-    /// group ([`Tape::run_program`]) and one for the root functions.
-    pub fn with_programs(pool: &ExprPool, groups: &[&[ExprId]], source: &dyn Fn(Sym) -> Source) -> Tape {
-        Tape::template(pool, groups, source).specialize(&[], f64::NEG_INFINITY, None)
-    }
-
     /// A tape whose `Source::Var` loads are still open: built once per
     /// compiled model, made runnable per run by [`Tape::specialize`].
     pub fn template(pool: &ExprPool, groups: &[&[ExprId]], source: &dyn Fn(Sym) -> Source) -> Tape {
@@ -359,16 +348,6 @@ impl Tape {
         }
     }
 
-    /// A readable listing of program `p` (for debugging).
-    pub fn listing(&self, p: usize) -> String {
-        self.programs[p].iter().map(|i| format!("r{} = {:?}\n", i.dest, i.op)).collect()
-    }
-
-    /// The size of each program (residuals, Jacobian, … , root functions).
-    pub fn program_sizes(&self) -> Vec<usize> {
-        self.programs.iter().map(|p| p.len()).collect()
-    }
-
     /// Evaluates what the root functions need ([`Tape::root_values`]).
     pub fn run_roots(&mut self, t: f64, y: &[f64], yp: &[f64]) {
         self.run_program(self.programs.len() - 1, t, y, yp);
@@ -395,19 +374,6 @@ impl Tape {
         let held = if self.held && rel != u32::MAX { Some(self.modes[rel as usize]) } else { None };
         self.regs[i] = eval_op(&self.ops[i], &self.regs, t, y, yp, held);
     }
-
-    /// The value of a root after [`Tape::run`].
-    pub fn value(&self, e: ExprId) -> f64 {
-        self.regs[self.slot_of[&e] as usize]
-    }
-
-    pub fn len(&self) -> usize {
-        self.ops.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.ops.is_empty()
-    }
 }
 
 /// `a + (−b)` becomes `a − b` (the negation stays only if something else
@@ -429,7 +395,7 @@ fn fuse_subtractions(ops: &mut [Op]) {
 #[inline(always)]
 fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bool>) -> f64 {
     // SAFETY: an op reads only registers of smaller index (the pool is
-    // topologically ordered and `Tape::with_programs` keeps that order),
+    // topologically ordered and `Tape::template` keeps that order),
     // all within `regs`; checked once when the tape is built.
     let r = |k: &u32| unsafe { *regs.get_unchecked(*k as usize) };
     match op {

@@ -38,6 +38,6 @@ mod table;
 mod tests;
 
 pub use grid::{Grid, Parameter, MAX_RUNS};
-pub use metric::{Metric, Signal, Statistic};
+pub use metric::{Metric, Signal, Statistic, METRIC_SYNTAX};
 pub use runner::{Recompile, Sweep};
 pub use table::{Row, Table};
