@@ -31,21 +31,18 @@
 //! assert_eq!(results.times.len(), 1001);
 //! ```
 
+pub mod analysis;
 pub mod compiled;
-mod consistent;
 pub mod error;
-pub mod exchange;
-pub mod ida;
-pub(crate) mod init;
-pub mod linear;
-pub mod modal;
 pub mod parameters;
 pub mod report;
-pub mod simulate;
-pub(crate) mod sparse;
+pub mod solve;
 pub mod sweep;
-pub(crate) mod tape;
-mod watch;
+
+// The modules' short paths (those from before the folders).
+pub use analysis::{linear, modal};
+pub(crate) use solve::{consistent, init, sparse, tape, watch};
+pub use solve::{exchange, ida, simulate};
 
 pub use compiled::{CompileError, Compiled};
 pub use error::{Error, Result};

@@ -553,7 +553,7 @@ mod tests {
     /// (m v′ = u − c s − d v), and an input is all it can set this way.
     #[test]
     fn inputs_set_by_the_importer_drive_the_derivatives() {
-        let c = compile(include_str!("../../tests/models/driven.vib"));
+        let c = compile(include_str!("../../../tests/models/driven.vib"));
         let mut ex = exchange(&c);
         let var = |n: &str| VarId(c.model.variables.iter().position(|v| v.name == n).unwrap() as u32);
         let names = ex.state_names().to_vec();
@@ -583,7 +583,7 @@ mod tests {
     /// c set through the experiment, the new k applies.
     #[test]
     fn example1_derivatives_follow_the_equation_of_motion() {
-        let c = compile(include_str!("../../examples/spring_mass_damper.vib"));
+        let c = compile(include_str!("../../../examples/spring_mass_damper.vib"));
         for k in [1000.0, 2000.0] {
             let mut exp = c.experiment();
             exp.parameters = vec![(c.parameter("springDamper.c").unwrap(), k)];
@@ -746,7 +746,7 @@ mod tests {
         let n = 200;
         let c = Compiled::from_source_with(
             "chain.vib",
-            include_str!("../../examples/mass_chain.vib"),
+            include_str!("../../../examples/mass_chain.vib"),
             &vib_compiler::Options { model: None, overrides: vec![format!("N={n}")] },
         )
         .unwrap_or_else(|e| panic!("{e}"));

@@ -416,7 +416,7 @@ mod tests {
     fn chain_with(n: usize, damping: f64, k: f64) -> Compiled {
         Compiled::from_source_with(
             "chain.vib",
-            include_str!("../../examples/mass_chain.vib"),
+            include_str!("../../../examples/mass_chain.vib"),
             &vib_compiler::Options {
                 model: None,
                 overrides: vec![format!("N={n}"), format!("damping={damping}"), format!("k={k}")],

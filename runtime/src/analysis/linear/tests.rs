@@ -10,7 +10,7 @@ use super::*;
 use crate::Compiled;
 
 fn example1() -> Compiled {
-    Compiled::from_source("smd.vib", include_str!("../../../examples/spring_mass_damper.vib")).expect("compiles")
+    Compiled::from_source("smd.vib", include_str!("../../../../examples/spring_mass_damper.vib")).expect("compiles")
 }
 
 /// m x'' + c x' + k x = f with m = 10, c = 100, k = 1000, cut at the
@@ -219,7 +219,7 @@ fn steady_operating_points_and_rigid_body_modes() {
 /// k = 3EI/h³ of the tube and m the moving mass, ζ = 2 % as assumed.
 #[test]
 fn the_seeds_pendulum_and_tower_modes() {
-    let c = Compiled::from_source("p.vib", include_str!("../../../examples/spring_pendulum.vib")).expect("compiles");
+    let c = Compiled::from_source("p.vib", include_str!("../../../../examples/spring_pendulum.vib")).expect("compiles");
     // The equilibrium of the undriven pendulum: the drive's amplitude 0.
     let mut undriven = c.experiment();
     undriven.parameters = vec![(c.parameter("source.amplitude").unwrap(), 0.0)];
@@ -241,7 +241,7 @@ fn the_seeds_pendulum_and_tower_modes() {
     let p = peaks(&lin, 0, 0, &omegas, &gain);
     assert!((p[0].omega - wn * (1.0 - 2.0 * zeta * zeta).sqrt()).abs() < 1e-6, "{:?}", p[0]);
 
-    let c = Compiled::from_source("t.vib", include_str!("../../../examples/wind_turbine.vib")).expect("compiles");
+    let c = Compiled::from_source("t.vib", include_str!("../../../../examples/wind_turbine.vib")).expect("compiles");
     let lin = linearize(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
     let (h, d_o, d_i, e, rho) = (10.0f64, 0.2f64, 0.15f64, 2e11f64, 7800.0f64);
     let area_moment = std::f64::consts::PI / 64.0 * (d_o.powi(4) - d_i.powi(4));
@@ -264,7 +264,7 @@ fn the_seeds_pendulum_and_tower_modes() {
 /// lies at the grid frequency nearest the linear resonance peak.
 #[test]
 fn the_pendulums_simulated_resonance_agrees_with_the_linear_peak() {
-    let c = Compiled::from_source("p.vib", include_str!("../../../examples/spring_pendulum.vib")).expect("compiles");
+    let c = Compiled::from_source("p.vib", include_str!("../../../../examples/spring_pendulum.vib")).expect("compiles");
     let mut undriven = c.experiment();
     undriven.parameters = vec![(c.parameter("source.amplitude").unwrap(), 0.0)];
     let lin = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &undriven)
@@ -304,7 +304,8 @@ fn the_pendulums_simulated_resonance_agrees_with_the_linear_peak() {
 /// all have ω_n = 4.
 #[test]
 fn overdamped_degrees_of_freedom_are_one_mode_each() {
-    let c = Compiled::from_source("d.vib", include_str!("../../../examples/damping_comparison.vib")).expect("compiles");
+    let c =
+        Compiled::from_source("d.vib", include_str!("../../../../examples/damping_comparison.vib")).expect("compiles");
     let lin = linearize(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
     let found = modes(&lin).unwrap();
     assert_eq!(found.len(), 3, "{found:?}");
@@ -323,7 +324,7 @@ fn overdamped_degrees_of_freedom_are_one_mode_each() {
 fn sparse_and_dense_frequency_responses_agree() {
     let c = Compiled::from_source_with(
         "chain.vib",
-        include_str!("../../../examples/mass_chain.vib"),
+        include_str!("../../../../examples/mass_chain.vib"),
         &vib_compiler::Options { model: None, overrides: vec!["N=40".into()] },
     )
     .expect("compiles");
@@ -505,7 +506,7 @@ fn a_quarter_car_on_a_damped_tyre_follows_its_closed_form() {
 /// all the same (what `vibc modes --input-value` does).
 #[test]
 fn the_operating_point_shows_a_frozen_drive_and_takes_a_chosen_value() {
-    let c = Compiled::from_source("p.vib", include_str!("../../../examples/spring_pendulum.vib")).expect("compiles");
+    let c = Compiled::from_source("p.vib", include_str!("../../../../examples/spring_pendulum.vib")).expect("compiles");
     let exp = c.experiment();
     let frozen = linearize(&c.model, &["moment.tau".into()], &["revolute.phi".into()], OperatingPoint::Steady, &exp)
         .expect("linearizes");

@@ -1,0 +1,27 @@
+//! Solving the compiled model: lowering it once, initializing and
+//! integrating it with SUNDIALS IDA per run, or evaluating it for an
+//! importer that integrates (Model Exchange).
+//!
+//! In: a `ReducedSystem` and its flat model, an experiment's values. Out:
+//! [`simulate::Results`] and solver statistics, or a [`simulate::Session`]
+//! advanced by its caller, or an [`exchange::Exchange`]; on failure a
+//! [`crate::report::RunError`].
+//!
+//! The parts: [`simulate`] (the `Simulator`, runs, sessions, output
+//! values), [`exchange`] (Model Exchange), [`ida`] (the safe IDA wrapper,
+//! public as the low-level layer), and inside the crate `tape` (the
+//! register tape), `sparse` (the sparse LU and its `SUNLinearSolver`),
+//! `init` (the block-by-block initialization), `consistent` (consistent
+//! values at output points) and `watch` (bounds, asserts, places of
+//! equations for reports).
+//!
+//! Must not: see the AST, compile anything, or render diagnostics.
+
+pub(crate) mod consistent;
+pub mod exchange;
+pub mod ida;
+pub(crate) mod init;
+pub mod simulate;
+pub(crate) mod sparse;
+pub(crate) mod tape;
+pub(crate) mod watch;
