@@ -262,9 +262,9 @@ pub enum SweepError {
     /// A `--param` given twice.
     #[error("--param `{name}` is given twice")]
     Twice { name: String },
-    /// More grid points than [`crate::sweep::MAX_RUNS`].
-    #[error("the grid has more than {max} points; sweep fewer values", max = crate::sweep::MAX_RUNS)]
-    TooManyPoints,
+    /// More grid points than `max` ([`crate::sweep::MAX_RUNS`]).
+    #[error("the grid has more than {max} points; sweep fewer values")]
+    TooManyPoints { max: usize },
     /// A swept parameter the model cannot vary at run time, or a value
     /// it cannot take: its name and why.
     #[error("--param {name}: {why}")]

@@ -1,26 +1,43 @@
-//! vib-runtime: simulation of a compiled model.
+//! vib-runtime: simulation and analysis of a compiled model.
 //!
 //! In: a [`ReducedSystem`](vib_compiler::structure::reduced::ReducedSystem)
-//! (the compiler's index-1 output IR) and the flat model's start values.
-//! Out: [`simulate::Results`] at the output times, every user-visible
-//! variable included, and solver statistics; or, when IDA fails, what was
-//! computed up to the failure and why. This layer must never see the AST.
+//! (the compiler's index-1 output IR) and its flat model's values. Out:
+//! [`Results`] at the output times, every user-visible variable included,
+//! and solver statistics, or, when a run fails, what was computed up to
+//! the failure and why ([`RunError`]); linear models, modes and frequency
+//! responses; sweep tables. Must not: see the AST, or compile (a
+//! structural sweep compiles through its caller's callback; cutting an
+//! input re-runs the compiler's structural stages through its public API).
 //!
-//! Stages: [`simulate::Simulator::new`] lowers the reduced system once
-//! (the symbolic Jacobian, a register `tape` with parameter values left
-//! open, the `init` plan); [`simulate::Simulator::run`] fills in the
-//! run's parameter and start values ([`parameters`]), solves the initialization
-//! block by block, and integrates with SUNDIALS IDA ([`ida`]; vendored
-//! SUNDIALS 7, static) — dense LU up to 64 unknowns, above that the
-//! `sparse` LU on faer. Events: relations are IDA root functions, held
-//! between events. [`exchange::Exchange`] evaluates the same tape for an
-//! FMU's Model Exchange (the importer integrates; relations held between
-//! events, switched by event iteration). [`linear`] and [`modal`] are the
-//! vibration analyses (state space, modes, frequency responses; the
-//! lowest modes of large models by shift-invert Arnoldi), [`sweep`] runs
-//! parameter grids in parallel. [`Compiled`] bundles a flat
-//! model and its reduced system for embedding: compile once, simulate many
-//! times, save and load as JSON.
+//! # The map
+//!
+//! The folders are the roles; the crate root re-exports the API boundary
+//! by short paths ([`Compiled`], [`Simulator`], [`Session`], [`Results`],
+//! [`Experiment`], the solver [`Options`], the [`parameters`] types,
+//! [`Exchange`], [`Error`]) and the modules [`simulate`], [`exchange`],
+//! [`ida`], [`linear`] and [`modal`] by their old paths.
+//!
+//! | module | role |
+//! | --- | --- |
+//! | [`compiled`] | [`Compiled`]: a flat model and its reduced system, from source or JSON — the embedding API |
+//! | [`parameters`] | run-time values: which parameters and start values can change, their evaluation |
+//! | [`error`] | [`Error`], why a request could not be carried out |
+//! | [`report`] | run-time diagnostics: [`RunError`] and warnings, with stable codes |
+//! | [`solve`] | lowering and running: [`simulate`] (`Simulator`, runs, sessions), [`exchange`] (Model Exchange), [`ida`] (the public low-level IDA wrapper); inside the crate the register `tape`, the `sparse` LU, the `init`ialization, `consistent` output values, `watch` (bounds, asserts) |
+//! | [`analysis`] | vibration analysis: [`linear`] (linearization, dense modes, frequency response), [`modal`] (the lowest modes by shift-invert Arnoldi) |
+//! | [`sweep`] | parameter grids run in parallel: grid, metric, runner, table |
+//!
+//! The rule: `solve` uses only `parameters`, `report` and `error` (and the
+//! compiler); `analysis` and `sweep` use `solve`; `compiled` ties them
+//! together for embedding.
+//!
+//! Stages: [`Simulator::new`] lowers the reduced system once (the symbolic
+//! Jacobian, a register tape with parameter values left open, the
+//! initialization plan); [`Simulator::run`] fills in the run's parameter
+//! and start values, solves the initialization block by block, and
+//! integrates with SUNDIALS IDA (vendored SUNDIALS 7, static) — dense LU
+//! up to 64 unknowns, above that the sparse LU on faer. Events: relations
+//! are IDA root functions, held between events.
 //!
 //! ```
 //! let compiled = vib_runtime::Compiled::from_source(
@@ -41,11 +58,16 @@ pub mod sweep;
 
 // The modules' short paths (those from before the folders).
 pub use analysis::{linear, modal};
-pub(crate) use solve::{consistent, init, sparse, tape, watch};
 pub use solve::{exchange, ida, simulate};
 
+// The API boundary.
 pub use compiled::{CompileError, Compiled};
 pub use error::{Error, Result};
+pub use parameters::{NotASetting, NotSettable, Setting, StartNotSettable, StartRole, StartRoles, Values};
+pub use report::RunError;
+pub use solve::exchange::Exchange;
+pub use solve::ida::{Options, Stats};
+pub use solve::simulate::{CancelToken, Experiment, Failure, Results, Session, Simulator};
 
 #[cfg(test)]
 mod library_tests;

@@ -59,8 +59,8 @@ impl RunError {
         self
     }
 
-    /// Points at an equation's place (see [`crate::watch`]), if known.
-    pub(crate) fn at_place(self, place: Option<&crate::watch::Place>, what: &str) -> RunError {
+    /// Points at an equation's place (see [`crate::solve::watch`]), if known.
+    pub(crate) fn at_place(self, place: Option<&crate::solve::watch::Place>, what: &str) -> RunError {
         match place {
             Some(p) => {
                 let label = p.label(what);

@@ -22,8 +22,8 @@
 //! Must not: change the states, or any of IDA's own memory (the vectors
 //! it returns are the caller's).
 
-use crate::sparse::SparseFactor;
-use crate::tape::Tape;
+use crate::solve::sparse::SparseFactor;
+use crate::solve::tape::Tape;
 
 /// Up to this many unknowns the LU is dense (a sparse solve's fixed cost
 /// dominates a small one); as IDA's own dense limit.

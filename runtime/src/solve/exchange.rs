@@ -29,8 +29,8 @@
 
 use crate::error::{Error, ExchangeError, InvalidValue, ModelError, NameError};
 use crate::simulate::{column_value, Column, Experiment, Inputs, Simulator};
-use crate::sparse::{FactorError, SparseFactor};
-use crate::tape::Tape;
+use crate::solve::sparse::{FactorError, SparseFactor};
+use crate::solve::tape::Tape;
 use vib_compiler::flatten::flat::VarId;
 
 /// The programs of the Exchange's tape.

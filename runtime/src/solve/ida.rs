@@ -411,12 +411,15 @@ impl<P: DaeProblem + 'static> Ida<P> {
                         (*data).problem.jacobian(t, cj, y, yp, out)
                     });
                 let matching = ida.data.problem.matching();
-                ida.ls = crate::sparse::new_linear_solver(ida.ctx, crate::sparse::SparseLu::new(n, jac, matching));
+                ida.ls = crate::solve::sparse::new_linear_solver(
+                    ida.ctx,
+                    crate::solve::sparse::SparseLu::new(n, jac, matching),
+                );
                 if ida.ls.is_null() {
                     return Err(fail("setup (sparse solver)", -1));
                 }
                 check(sun::IDASetLinearSolver(ida.mem, ida.ls, std::ptr::null_mut()), "IDASetLinearSolver")?;
-                crate::sparse::attach(ida.ls, ida.mem);
+                crate::solve::sparse::attach(ida.ls, ida.mem);
             } else {
                 ida.mat = sun::SUNDenseMatrix(n as i64, n as i64, ida.ctx);
                 ida.ls = sun::SUNLinSol_Dense(ida.y, ida.mat, ida.ctx);
@@ -592,7 +595,7 @@ impl<P: DaeProblem + 'static> Ida<P> {
         if !self.ls.is_null() && self.mat.is_null() {
             // The sparse solver counts its own factorizations.
             // SAFETY: a matrix-embedded `ls` is always ours (see `new`).
-            c = unsafe { crate::sparse::factorizations(self.ls) } as c_long;
+            c = unsafe { crate::solve::sparse::factorizations(self.ls) } as c_long;
         }
         let e0 = &self.earlier;
         s.steps = e0.steps + i64::from(a);

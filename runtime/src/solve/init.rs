@@ -9,7 +9,7 @@
 //! it cheap on large models, where nearly every block is one equation.
 
 use crate::report::{self, RunError};
-use crate::tape::{Source, Tape};
+use crate::solve::tape::{Source, Tape};
 use vib_compiler::flatten::flat::{fmt_num, FlatModel, Variability};
 use vib_compiler::structure::blt;
 use vib_compiler::structure::matching::{maximum_matching, Incidence};

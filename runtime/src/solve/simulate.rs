@@ -3,13 +3,13 @@
 //! consistent start, output at fixed intervals, and every user-visible
 //! variable reconstructed from the solution (aliases included).
 
-use crate::consistent::{Projector, Tolerances};
 use crate::error::{Error, InvalidValue, NameError};
 use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
-use crate::init::RunModel;
 use crate::report::{self, Diagnostic, RunError};
-use crate::tape::{Source, Tape};
-use crate::watch::{self, Checks, Places, Watch};
+use crate::solve::consistent::{Projector, Tolerances};
+use crate::solve::init::RunModel;
+use crate::solve::tape::{Source, Tape};
+use crate::solve::watch::{self, Checks, Places, Watch};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use vib_compiler::flatten::flat::{FlatModel, VarId, Variability};
@@ -388,7 +388,7 @@ pub struct Simulator<'m> {
     checks: Arc<Checks>,
     /// The registers of the asserts on variables.
     assert_regs: Vec<u32>,
-    init: crate::init::InitPlan,
+    init: crate::solve::init::InitPlan,
 }
 
 impl<'m> Simulator<'m> {
@@ -468,7 +468,7 @@ impl<'m> Simulator<'m> {
         let matching = sys.matching();
         let nominals = unknown_nominals(model, &sys);
         let places = Arc::new(Places::new(&sys));
-        let init = crate::init::InitPlan::new(&mut sys, &source);
+        let init = crate::solve::init::InitPlan::new(&mut sys, &source);
         let (outputs, output_vars) = (Arc::new(outputs), Arc::new(output_vars));
         Simulator {
             solved,

@@ -150,7 +150,10 @@ impl Grid {
         }
         let mut runs: usize = 1;
         for p in &parameters {
-            runs = runs.checked_mul(p.values.len()).filter(|n| *n <= MAX_RUNS).ok_or(SweepError::TooManyPoints)?;
+            runs = runs
+                .checked_mul(p.values.len())
+                .filter(|n| *n <= MAX_RUNS)
+                .ok_or(SweepError::TooManyPoints { max: MAX_RUNS })?;
         }
         Ok(Grid { parameters })
     }

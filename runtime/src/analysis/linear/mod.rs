@@ -26,7 +26,7 @@
 
 use crate::error::{AnalysisError, Error, InvalidValue, NameError};
 use crate::simulate::{Experiment, Simulator};
-use crate::sparse::SparseFactor;
+use crate::solve::sparse::SparseFactor;
 pub use faer::{c64, Mat};
 use vib_compiler::flatten::flat::{Causality, FExpr, FlatModel, OriginKind, VarId, Variability};
 use vib_compiler::structure::reduced::{reduce_model, Output, ReducedSystem};
