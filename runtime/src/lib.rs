@@ -52,13 +52,12 @@ pub mod analysis;
 pub mod compiled;
 pub mod error;
 pub mod parameters;
-pub mod report;
 pub mod solve;
 pub mod sweep;
 
 // The modules' short paths (those from before the folders).
 pub use analysis::{linear, modal};
-pub use solve::{exchange, ida, simulate};
+pub use solve::{exchange, ida, report, simulate};
 
 // The API boundary.
 pub use compiled::{CompileError, Compiled};

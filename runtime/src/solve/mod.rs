@@ -21,6 +21,7 @@ pub(crate) mod consistent;
 pub mod exchange;
 pub mod ida;
 pub(crate) mod init;
+pub mod report;
 pub mod simulate;
 pub(crate) mod sparse;
 pub(crate) mod tape;
