@@ -14,22 +14,25 @@
 //! The folders are the roles; the crate root re-exports the API boundary
 //! by short paths ([`Compiled`], [`Simulator`], [`Session`], [`Results`],
 //! [`Experiment`], the solver [`Options`], the [`parameters`] types,
-//! [`Exchange`], [`Error`]) and the modules [`simulate`], [`exchange`],
-//! [`ida`], [`linear`] and [`modal`] by their old paths.
+//! [`Exchange`], [`RunError`], [`Error`]) and the modules [`simulate`],
+//! [`exchange`], [`ida`], [`report`], [`linear`] and [`modal`] by their old
+//! paths.
 //!
 //! | module | role |
 //! | --- | --- |
 //! | [`compiled`] | [`Compiled`]: a flat model and its reduced system, from source or JSON — the embedding API |
 //! | [`parameters`] | run-time values: which parameters and start values can change, their evaluation |
 //! | [`error`] | [`Error`], why a request could not be carried out |
-//! | [`report`] | run-time diagnostics: [`RunError`] and warnings, with stable codes |
-//! | [`solve`] | lowering and running: [`simulate`] (`Simulator`, runs, sessions), [`exchange`] (Model Exchange), [`ida`] (the public low-level IDA wrapper); inside the crate the register `tape`, the `sparse` LU, the `init`ialization, `consistent` output values, `watch` (bounds, asserts) |
+//! | [`solve`] | lowering and running: [`simulate`] (`Simulator`, runs, sessions), [`exchange`] (Model Exchange), [`ida`] (the public low-level IDA wrapper), [`report`] (run-time diagnostics: [`RunError`], warnings); inside the crate the register `tape`, the `sparse` LU, the `init`ialization, `consistent` output values, `watch` (bounds, asserts) |
 //! | [`analysis`] | vibration analysis: [`linear`] (linearization, dense modes, frequency response), [`modal`] (the lowest modes by shift-invert Arnoldi) |
 //! | [`sweep`] | parameter grids run in parallel: grid, metric, runner, table |
 //!
-//! The rule: `solve` uses only `parameters`, `report` and `error` (and the
-//! compiler); `analysis` and `sweep` use `solve`; `compiled` ties them
-//! together for embedding.
+//! The rule (which module may import which): `parameters` imports only
+//! `error`; `solve` imports `parameters` and `error`; `analysis` imports
+//! `solve` and `error`; `compiled` imports `solve`, `parameters` and
+//! `error`; `sweep` imports `compiled`, `solve`, `parameters` and `error`.
+//! The one edge back: `error` imports `solve::report`, since
+//! [`Error::Run`] wraps a [`RunError`].
 //!
 //! Stages: [`Simulator::new`] lowers the reduced system once (the symbolic
 //! Jacobian, a register tape with parameter values left open, the

@@ -127,7 +127,7 @@ pub struct Options {
     /// every written value is then as accurate as the states. False keeps
     /// IDA's interpolation of them, which is cheaper and can be far off
     /// for algebraic unknowns that depend nonlinearly on the states (see
-    /// `runtime/src/consistent.rs`).
+    /// `runtime/src/solve/consistent.rs`).
     pub consistent_outputs: bool,
 }
 

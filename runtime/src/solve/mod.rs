@@ -5,11 +5,12 @@
 //! In: a `ReducedSystem` and its flat model, an experiment's values. Out:
 //! [`simulate::Results`] and solver statistics, or a [`simulate::Session`]
 //! advanced by its caller, or an [`exchange::Exchange`]; on failure a
-//! [`crate::report::RunError`].
+//! [`report::RunError`].
 //!
 //! The parts: [`simulate`] (the `Simulator`, runs, sessions, output
 //! values), [`exchange`] (Model Exchange), [`ida`] (the safe IDA wrapper,
-//! public as the low-level layer), and inside the crate `tape` (the
+//! public as the low-level layer), [`report`] (run-time diagnostics: why a
+//! run stopped, what it warns about), and inside the crate `tape` (the
 //! register tape), `sparse` (the sparse LU and its `SUNLinearSolver`),
 //! `init` (the block-by-block initialization), `consistent` (consistent
 //! values at output points) and `watch` (bounds, asserts, places of
