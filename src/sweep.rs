@@ -65,8 +65,14 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
         crate::outputs::check(p, &["svg", "png"], "--plot").map_err(CliError::bad_path)?;
     }
     let grid = Grid::parse(&args.params).map_err(CliError::usage)?;
-    let metrics: Vec<Metric> =
-        args.metrics.iter().map(|m| Metric::parse(m)).collect::<Result<_, _>>().map_err(CliError::usage)?;
+    // Each metric is a pseudo-file, so that an error points into it.
+    let mut metric_sources = vib_compiler::diagnostic::SourceMap::new();
+    let parsed: Result<Vec<Metric>, _> =
+        args.metrics.iter().map(|m| Metric::parse_in(metric_sources.add("--metric", m.clone()), m)).collect();
+    let metrics = parsed.map_err(|d| {
+        render::run_diagnostics(&metric_sources, &[*d]);
+        CliError::reported(2)
+    })?;
     let (mut c, reduced, set) = crate::run::compile_for_run(&args.input);
     render::diagnostics(&c);
     let (Some(model), Some(system)) = (c.model.take(), reduced) else { return Err(CliError::reported(1)) };

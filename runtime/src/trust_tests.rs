@@ -259,7 +259,7 @@ fn a_cancelled_run_keeps_its_rows() {
 /// how many and the first time; a run without such points has no W0506.
 #[test]
 fn interpolated_output_points_are_one_warning_with_the_count_and_first_time() {
-    use crate::watch::{Checks, Watch};
+    use crate::solve::watch::{Checks, Watch};
     let checks = Checks::default();
     let names = ["x".to_string()];
     let mut clean = Watch::new(1, &checks);

@@ -3,16 +3,18 @@
 //! consistent start, output at fixed intervals, and every user-visible
 //! variable reconstructed from the solution (aliases included).
 
-use crate::consistent::{Projector, Tolerances};
+use crate::error::{Error, InvalidValue, NameError};
 use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
-use crate::init::RunModel;
 use crate::report::{self, Diagnostic, RunError};
-use crate::tape::{Source, Tape};
-use crate::watch::{self, Checks, Places, Watch};
+use crate::solve::consistent::{Projector, Tolerances};
+use crate::solve::init::RunModel;
+use crate::solve::tape::{Source, Tape};
+use crate::solve::watch::{self, Checks, Places, Watch};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use vib_compiler::flatten::flat::{FlatModel, VarId, Variability};
 use vib_compiler::structure::reduced::{Output, ReducedSystem};
+use vib_compiler::structure::SymbolPosition;
 use vib_compiler::symbolic::{ExprId, Sym};
 
 /// What to simulate: the experiment, with defaults.
@@ -386,7 +388,7 @@ pub struct Simulator<'m> {
     checks: Arc<Checks>,
     /// The registers of the asserts on variables.
     assert_regs: Vec<u32>,
-    init: crate::init::InitPlan,
+    init: crate::solve::init::InitPlan,
 }
 
 impl<'m> Simulator<'m> {
@@ -394,29 +396,19 @@ impl<'m> Simulator<'m> {
     pub fn new(model: &'m FlatModel, mut sys: ReducedSystem) -> Simulator<'m> {
         let ns = sys.states.len();
         let n = ns + sys.algebraic.len();
-        let mut index: rustc_hash::FxHashMap<Sym, Source> = rustc_hash::FxHashMap::default();
-        for (k, s) in sys.states.iter().enumerate() {
-            index.insert(*s, Source::Y(k));
-            index.insert(s.der(), Source::Yp(k));
-        }
-        for (j, s) in sys.algebraic.iter().enumerate() {
-            index.insert(*s, Source::Y(ns + j));
-        }
+        let positions = sys.positions();
         let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
         // The analytic Jacobian, symbolically: ∂F/∂y and ∂F/∂y'.
         let mut jacobian = Vec::new();
         for (row, &r) in residuals.iter().enumerate() {
             for s in sys.pool.symbols(r) {
-                let Some(src) = index.get(&s).copied() else { continue };
+                let position = positions.get(s);
+                let Some(c) = position.column(ns) else { continue };
                 let d = sys.pool.diff(r, s);
                 if sys.pool.as_const(d) == Some(0.0) {
                     continue;
                 }
-                match src {
-                    Source::Y(c) => jacobian.push((row, c, d, false)),
-                    Source::Yp(c) => jacobian.push((row, c, d, true)),
-                    Source::Value(_) | Source::Var(_) => {}
-                }
+                jacobian.push((row, c, d, matches!(position, SymbolPosition::Derivative(_))));
             }
         }
         // Output columns: every variable that is not a parameter.
@@ -440,9 +432,9 @@ impl<'m> Simulator<'m> {
         // Which outputs (and asserts) read an algebraic unknown or a
         // derivative: only those need the values solved at output times.
         let reads_solved = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| {
-            pool.symbols(e).iter().any(|s| {
-                matches!(index.get(s), Some(Source::Yp(_))) || matches!(index.get(s), Some(Source::Y(j)) if *j >= ns)
-            })
+            pool.symbols(e)
+                .iter()
+                .any(|s| matches!(positions.get(*s), SymbolPosition::Derivative(_) | SymbolPosition::Algebraic(_)))
         };
         let solved: Vec<bool> = columns
             .iter()
@@ -454,8 +446,12 @@ impl<'m> Simulator<'m> {
             .collect();
         let asserts_read_solved = checks.asserts.iter().any(|a| reads_solved(&sys.pool, a.condition));
         let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
-        let source = |s: Sym| {
-            index.get(&s).copied().unwrap_or(if s.order == 0 { Source::Var(s.var) } else { Source::Value(0.0) })
+        let source = |s: Sym| match positions.get(s) {
+            SymbolPosition::State(k) => Source::Y(k),
+            SymbolPosition::Derivative(k) => Source::Yp(k),
+            SymbolPosition::Algebraic(j) => Source::Y(ns + j),
+            SymbolPosition::Known if s.order == 0 => Source::Var(s.var),
+            SymbolPosition::Known => Source::Value(0.0),
         };
         let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown], &source);
         let outputs: Vec<(String, Column)> = columns
@@ -472,7 +468,7 @@ impl<'m> Simulator<'m> {
         let matching = sys.matching();
         let nominals = unknown_nominals(model, &sys);
         let places = Arc::new(Places::new(&sys));
-        let init = crate::init::InitPlan::new(&mut sys, &source);
+        let init = crate::solve::init::InitPlan::new(&mut sys, &source);
         let (outputs, output_vars) = (Arc::new(outputs), Arc::new(output_vars));
         Simulator {
             solved,
@@ -595,7 +591,7 @@ impl<'m> Simulator<'m> {
         if let Err(why) = check_times(exp) {
             return Err(Box::new(Failure {
                 partial: Results::default(),
-                error: RunError::new(report::SOLVER, exp.start, why),
+                error: RunError::new(report::SOLVER, exp.start, why.to_string()),
             }));
         }
         let (given, values) = self.values(exp);
@@ -856,12 +852,12 @@ impl Inputs {
     }
 
     /// Sets input `var` to `x` on `tape`; whether the value changed.
-    pub(crate) fn set(&mut self, var: VarId, x: f64, tape: &mut Tape) -> Result<bool, String> {
+    pub(crate) fn set(&mut self, var: VarId, x: f64, tape: &mut Tape) -> Result<bool, Error> {
         let Some(slot) = self.values.iter_mut().find(|(v, _)| *v == var) else {
-            return Err("not an input of the model".into());
+            return Err(NameError::NotAnInput.into());
         };
         if !x.is_finite() {
-            return Err(format!("the input value {x} is not finite"));
+            return Err(InvalidValue::Input(x).into());
         }
         if slot.1 == x {
             return Ok(false);
@@ -998,8 +994,8 @@ impl Session {
     /// live value on the tape, changed in place. A change is a
     /// discontinuity: the integration restarts here from consistent
     /// values, as at an event.
-    pub fn set_input(&mut self, var: VarId, x: f64) -> Result<(), String> {
-        let Some(inputs) = &mut self.inputs else { return Err("the model has no inputs".into()) };
+    pub fn set_input(&mut self, var: VarId, x: f64) -> Result<(), Error> {
+        let Some(inputs) = &mut self.inputs else { return Err(NameError::NoInputs.into()) };
         let stop = self.stop;
         match &mut self.engine {
             Engine::Integrated(ida) => {
@@ -1007,7 +1003,7 @@ impl Session {
                 if !inputs.set(var, x, &mut ida.problem().tape)? {
                     return Ok(());
                 }
-                restart(ida, t, stop).map_err(|e| RunError::from(e).to_string())
+                restart(ida, t, stop).map_err(|e| RunError::from(e).into())
             }
             Engine::Explicit(p, _) => inputs.set(var, x, &mut p.tape).map(|_| ()),
         }
@@ -1232,16 +1228,13 @@ fn restart(ida: &mut Ida<Problem>, t: f64, stop: f64) -> Result<(), IdaError> {
 const MAX_TIME: f64 = 1e100;
 
 /// The experiment's times are finite, in order and within ±[`MAX_TIME`].
-fn check_times(exp: &Experiment) -> Result<(), String> {
+fn check_times(exp: &Experiment) -> Result<(), InvalidValue> {
     let ok = |t: f64| t.is_finite() && t.abs() <= MAX_TIME;
     if !(ok(exp.start) && ok(exp.stop)) {
-        return Err(format!(
-            "the start and stop times must be finite and within ±1e100 s (they are {} and {})",
-            exp.start, exp.stop
-        ));
+        return Err(InvalidValue::Times { start: exp.start, stop: exp.stop });
     }
     if exp.stop < exp.start {
-        return Err(format!("the stop time ({}) must not be before the start time ({})", exp.stop, exp.start));
+        return Err(InvalidValue::StopBeforeStart { start: exp.start, stop: exp.stop });
     }
     Ok(())
 }

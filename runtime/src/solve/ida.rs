@@ -1,5 +1,12 @@
 //! A safe wrapper around SUNDIALS IDA (vendored SUNDIALS 7, static).
 //!
+//! This is the runtime's low-level layer, public for those who integrate
+//! a DAE of their own with IDA (the hand-written-IDA baseline in
+//! `runtime/examples/baseline.rs` does): a model is simulated through
+//! [`crate::Compiled`] or [`crate::simulate::Simulator`], which build the
+//! [`DaeProblem`] from the compiled model. [`Options`] (tolerances, step
+//! limits) and [`Stats`] are what those APIs take and report.
+//!
 //! The problem (residual, Jacobian, which unknowns are differential) is a
 //! [`DaeProblem`]; [`Ida`] owns every SUNDIALS object it creates and frees
 //! them in `Drop`. Errors from IDA become [`IdaError`]s carrying IDA's flag
@@ -120,7 +127,7 @@ pub struct Options {
     /// every written value is then as accurate as the states. False keeps
     /// IDA's interpolation of them, which is cheaper and can be far off
     /// for algebraic unknowns that depend nonlinearly on the states (see
-    /// `runtime/src/consistent.rs`).
+    /// `runtime/src/solve/consistent.rs`).
     pub consistent_outputs: bool,
 }
 
@@ -404,12 +411,15 @@ impl<P: DaeProblem + 'static> Ida<P> {
                         (*data).problem.jacobian(t, cj, y, yp, out)
                     });
                 let matching = ida.data.problem.matching();
-                ida.ls = crate::sparse::new_linear_solver(ida.ctx, crate::sparse::SparseLu::new(n, jac, matching));
+                ida.ls = crate::solve::sparse::new_linear_solver(
+                    ida.ctx,
+                    crate::solve::sparse::SparseLu::new(n, jac, matching),
+                );
                 if ida.ls.is_null() {
                     return Err(fail("setup (sparse solver)", -1));
                 }
                 check(sun::IDASetLinearSolver(ida.mem, ida.ls, std::ptr::null_mut()), "IDASetLinearSolver")?;
-                crate::sparse::attach(ida.ls, ida.mem);
+                crate::solve::sparse::attach(ida.ls, ida.mem);
             } else {
                 ida.mat = sun::SUNDenseMatrix(n as i64, n as i64, ida.ctx);
                 ida.ls = sun::SUNLinSol_Dense(ida.y, ida.mat, ida.ctx);
@@ -585,7 +595,7 @@ impl<P: DaeProblem + 'static> Ida<P> {
         if !self.ls.is_null() && self.mat.is_null() {
             // The sparse solver counts its own factorizations.
             // SAFETY: a matrix-embedded `ls` is always ours (see `new`).
-            c = unsafe { crate::sparse::factorizations(self.ls) } as c_long;
+            c = unsafe { crate::solve::sparse::factorizations(self.ls) } as c_long;
         }
         let e0 = &self.earlier;
         s.steps = e0.steps + i64::from(a);
