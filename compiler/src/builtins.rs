@@ -2,8 +2,8 @@
 //! The flat model refers to them by [`Func`], never by name.
 
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
-use crate::instantiate::eval::Value;
 use crate::syntax::ast::Name;
+use crate::value::Value;
 use serde::{Deserialize, Serialize};
 use std::ops::RangeInclusive;
 

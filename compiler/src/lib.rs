@@ -19,11 +19,13 @@
 pub mod builtins;
 pub mod diagnostic;
 pub mod flatten;
+pub mod fmt;
 pub mod instantiate;
 pub mod stdlib;
 pub mod structure;
 pub mod symbolic;
 pub mod syntax;
+pub mod value;
 
 pub use diagnostic::{Diagnostic, SourceMap};
 pub use flatten::flat::FlatModel;

@@ -4,6 +4,8 @@
 
 use crate::builtins::Func;
 use crate::diagnostic::{SourceMap, Span};
+/// Re-exported: other crates name it here.
+pub use crate::fmt::fmt_num;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value as Json};
 use std::fmt::Write as _;
@@ -290,19 +292,6 @@ impl FExpr {
         } else {
             self.write(out, name);
         }
-    }
-}
-
-/// Shortest text that reads back as the same number.
-pub fn fmt_num(x: f64) -> String {
-    if x == 0.0 {
-        return "0".into();
-    }
-    let a = x.abs();
-    if (1e-4..1e15).contains(&a) {
-        format!("{x}")
-    } else {
-        format!("{x:e}")
     }
 }
 

@@ -13,11 +13,13 @@ pub mod flat;
 
 use crate::builtins::{self, Func};
 use crate::diagnostic::{Diagnostic, Span};
+use crate::fmt::fmt_num;
 use crate::instantiate::classes::{Builtin, ClassId, Classes};
-use crate::instantiate::eval::{select, EvalError, Evaluator, Target, Value};
+use crate::instantiate::eval::{select, EvalError, Evaluator, Target};
 use crate::instantiate::modification::Binding;
 use crate::instantiate::{InstId, InstKind, InstanceTree};
 use crate::syntax::ast::{self, ComponentRef, Equation, EquationKind, Expr, ExprKind, UnOp};
+use crate::value::Value;
 use flat::*;
 use std::collections::HashMap;
 use std::sync::Arc;

@@ -8,39 +8,8 @@ use super::classes::{Builtin, Classes};
 use super::{child_by_name, InstId, InstKind, Instance};
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
+use crate::value::Value;
 use std::collections::HashMap;
-
-/// A compile-time value.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Value {
-    Real(f64),
-    Int(i64),
-    Bool(bool),
-    Str(String),
-    /// An enumeration literal such as `StateSelect.prefer` (the literal).
-    Enum(String),
-    Array(Vec<Value>),
-}
-
-impl Value {
-    pub fn type_name(&self) -> &'static str {
-        match self {
-            Value::Real(_) => "Real",
-            Value::Int(_) => "Integer",
-            Value::Bool(_) => "Boolean",
-            Value::Str(_) => "String",
-            Value::Enum(_) => "enumeration literal",
-            Value::Array(_) => "array",
-        }
-    }
-    pub fn as_f64(&self) -> Option<f64> {
-        match self {
-            Value::Real(x) => Some(*x),
-            Value::Int(n) => Some(*n as f64),
-            _ => None,
-        }
-    }
-}
 
 #[derive(Debug)]
 pub enum EvalError {
@@ -708,11 +677,7 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
                     if !r.is_finite() {
                         return Err(Diagnostic::error(
                             "E0306",
-                            format!(
-                                "({})^({}) is not a finite number",
-                                crate::flatten::flat::fmt_num(x),
-                                crate::flatten::flat::fmt_num(y)
-                            ),
+                            format!("({})^({}) is not a finite number", crate::fmt::fmt_num(x), crate::fmt::fmt_num(y)),
                         )
                         .at(span, "here")
                         .into());

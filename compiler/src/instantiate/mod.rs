@@ -12,8 +12,9 @@ pub mod modification;
 
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
+use crate::value::Value;
 use classes::{Builtin, ClassId, ClassRef, Classes};
-use eval::{Ctx, EvalError, Evaluator, Value};
+use eval::{Ctx, EvalError, Evaluator};
 use modification::{merge, Mod};
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]

@@ -983,7 +983,7 @@ impl ExprPool {
             out.push('(');
         }
         match self.node(e) {
-            Node::Const(b) => out.push_str(&crate::flatten::flat::fmt_num(f64::from_bits(*b))),
+            Node::Const(b) => out.push_str(&crate::fmt::fmt_num(f64::from_bits(*b))),
             Node::Sym(s) => {
                 let mut n = name(Sym::new(s.var));
                 for _ in 0..s.order {

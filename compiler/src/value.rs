@@ -1,0 +1,38 @@
+//! Compile-time values: what evaluating a parameter expression yields.
+//!
+//! In: nothing (plain data). Out: [`Value`], produced by the evaluator of
+//! `instantiate` and by the built-in functions (`builtins::eval_call`),
+//! read by `flatten`. Must not: depend on any other module of the crate,
+//! so that the built-ins and the evaluator both sit above it.
+
+/// A compile-time value.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Value {
+    Real(f64),
+    Int(i64),
+    Bool(bool),
+    Str(String),
+    /// An enumeration literal such as `StateSelect.prefer` (the literal).
+    Enum(String),
+    Array(Vec<Value>),
+}
+
+impl Value {
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            Value::Real(_) => "Real",
+            Value::Int(_) => "Integer",
+            Value::Bool(_) => "Boolean",
+            Value::Str(_) => "String",
+            Value::Enum(_) => "enumeration literal",
+            Value::Array(_) => "array",
+        }
+    }
+    pub fn as_f64(&self) -> Option<f64> {
+        match self {
+            Value::Real(x) => Some(*x),
+            Value::Int(n) => Some(*n as f64),
+            _ => None,
+        }
+    }
+}
