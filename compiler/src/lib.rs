@@ -20,6 +20,7 @@ pub mod builtins;
 pub mod diagnostic;
 pub mod flatten;
 pub mod fmt;
+pub mod graph;
 pub mod instantiate;
 pub mod stdlib;
 pub mod structure;

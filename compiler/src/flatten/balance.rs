@@ -5,7 +5,7 @@
 
 use super::flat::{Causality, FlatModel, OriginKind, VarId};
 use crate::diagnostic::{Diagnostic, Span};
-use crate::structure::matching::{maximum_matching, overdetermined, underdetermined, Incidence};
+use crate::graph::matching::{maximum_matching, overdetermined, underdetermined, Incidence};
 
 /// How many names a balance error lists before "and N more".
 const LIST_LIMIT: usize = 12;

@@ -1,13 +1,11 @@
-//! Structural analysis of equation systems: matching and the
-//! Dulmage–Mendelsohn parts (the balance check), alias elimination,
-//! Pantelides, dummy derivatives, BLT with tearing, and explicit
-//! elimination of the unknowns that BLT gives explicitly; `reduced` runs
-//! them in that order and builds the runtime's input IR.
+//! Structural analysis of the flat model: alias elimination, Pantelides,
+//! dummy derivatives, then BLT with tearing and explicit elimination of the
+//! unknowns that BLT gives explicitly; `reduced` runs them in that order
+//! and builds the runtime's input IR. The graph algorithms (matching,
+//! Dulmage–Mendelsohn, BLT, tearing) are `crate::graph`'s.
 
-pub mod blt;
 pub mod dae;
 pub mod dummy;
-pub mod matching;
 pub mod observed;
 pub mod pantelides;
 pub mod position;

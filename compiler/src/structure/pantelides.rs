@@ -10,8 +10,8 @@
 //! Must not: choose states, or solve anything numerically.
 
 use super::dae::{Dae, DaeEquation};
-use super::matching::{maximum_matching, Incidence};
 use crate::diagnostic::Diagnostic;
+use crate::graph::matching::{maximum_matching, Incidence};
 use crate::symbolic::Sym;
 use rustc_hash::FxHashMap as HashMap;
 

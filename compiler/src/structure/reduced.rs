@@ -8,14 +8,14 @@
 //! every user-visible name is computed (including eliminated aliases).
 //! Pipeline: alias elimination → Pantelides → dummy derivatives → BLT.
 
-use super::blt::{self, Block};
 use super::dae::{Alias, Dae};
 use super::dummy::select_states;
-use super::matching::{maximum_matching, overdetermined, GrowingMatching, Incidence};
 use super::pantelides::reduce;
 use crate::diagnostic::{Diagnostic, Span};
 use crate::flatten::flat::{FlatModel, Origin, VarId, Variability};
 use crate::fmt::fmt_num;
+use crate::graph::blt::{self, Block};
+use crate::graph::matching::{maximum_matching, overdetermined, GrowingMatching, Incidence};
 use crate::symbolic::{ExprId, ExprPool, Sym};
 use rustc_hash::FxHashMap as HashMap;
 use serde::{Deserialize, Serialize};

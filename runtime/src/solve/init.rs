@@ -11,8 +11,8 @@
 use crate::report::{self, RunError};
 use crate::solve::tape::{Source, Tape};
 use vib_compiler::flatten::flat::{fmt_num, FlatModel, Variability};
-use vib_compiler::structure::blt;
-use vib_compiler::structure::matching::{maximum_matching, Incidence};
+use vib_compiler::graph::blt;
+use vib_compiler::graph::matching::{maximum_matching, Incidence};
 use vib_compiler::structure::reduced::ReducedSystem;
 use vib_compiler::symbolic::{ExprId, Sym};
 

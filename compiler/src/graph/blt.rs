@@ -125,8 +125,8 @@ fn tear(incidence: &[Vec<usize>], eqs: &[usize], var_of: &[usize]) -> Block {
 
 #[cfg(test)]
 mod tests {
+    use super::super::matching::{maximum_matching, Incidence};
     use super::*;
-    use crate::structure::matching::{maximum_matching, Incidence};
     use proptest::prelude::*;
 
     /// Random square systems with a perfect matching (the diagonal), plus
