@@ -6,7 +6,6 @@
 
 pub mod dae;
 pub mod dummy;
-pub mod observed;
 pub mod pantelides;
 pub mod position;
 pub mod reduced;

@@ -24,7 +24,7 @@
 //! variables alone. A planar pendulum's loop of 22 unknowns becomes one
 //! equation in one unknown, as one would write it by hand.
 
-use super::reduced::{ReducedBlock, ReducedEquation, Unknown};
+use super::ir::{ReducedBlock, ReducedEquation, Unknown};
 use crate::flatten::flat::{FlatModel, Origin, Variability};
 use crate::symbolic::{ExprId, ExprPool, Sym};
 use rustc_hash::FxHashMap as HashMap;

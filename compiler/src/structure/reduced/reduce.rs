@@ -1,0 +1,229 @@
+//! `reduce_model`: the structural pipeline from a flat model to the
+//! reduced system.
+//!
+//! In: a balanced [`FlatModel`]. Out: a [`ReducedSystem`]. Pipeline:
+//! alias elimination → Pantelides → dummy derivatives → matching and BLT
+//! with tearing → the initialization system (`init.rs`) → explicit
+//! elimination (`observed.rs`) → the Jacobian's pattern and the output
+//! map. Must not: evaluate the model numerically (state selection's
+//! start-value Jacobian entries aside, in `dummy`).
+
+use super::init::initialization;
+use super::ir::{Output, ReducedBlock, ReducedEquation, ReducedSystem, Unknown};
+use crate::diagnostic::Diagnostic;
+use crate::flatten::flat::{FlatModel, VarId, Variability};
+use crate::graph::blt::{self, Block};
+use crate::graph::matching::{maximum_matching, overdetermined, Incidence};
+use crate::structure::dae::{Alias, Dae};
+use crate::structure::dummy::select_states;
+use crate::structure::pantelides::reduce;
+use crate::symbolic::{ExprId, ExprPool, Sym};
+use rustc_hash::FxHashMap as HashMap;
+
+/// Runs the structural pipeline. Warnings (added start values) are pushed
+/// to `diags` too.
+pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<ReducedSystem, Diagnostic> {
+    let dae = Dae::from_flat(model);
+    let eliminated = model.equations.len() - dae.equations.len();
+    let mut ir = reduce(dae)?;
+    let sel = select_states(model, &mut ir)?;
+
+    // Unknowns: everything but the states; a state's derivative is its
+    // own kind of unknown.
+    let states: Vec<Sym> = sel.states.iter().map(|i| ir.vars[*i]).collect();
+    let mut slot: Vec<Option<Unknown>> = vec![None; ir.vars.len()];
+    let mut state_of: Vec<Option<usize>> = vec![None; ir.vars.len()];
+    for (k, &i) in sel.states.iter().enumerate() {
+        state_of[i] = Some(k);
+        let d = ir.var_diff[i].expect("a state has a derivative");
+        slot[d] = Some(Unknown::StateDerivative(k));
+    }
+    let mut algebraic = Vec::new();
+    let mut dummy_derivatives = Vec::new();
+    for i in 0..ir.vars.len() {
+        if state_of[i].is_some() || slot[i].is_some() {
+            continue;
+        }
+        slot[i] = Some(Unknown::Algebraic(algebraic.len()));
+        algebraic.push(ir.vars[i]);
+        if sel.dummy[i] {
+            dummy_derivatives.push(ir.vars[i]);
+        }
+    }
+    // A state whose derivative is itself a state (x and der(x) both kept)
+    // would need an extra identity equation; the selection rules avoid it
+    // when the model has a velocity variable, so report the rest plainly.
+    if let Some(&i) = sel.states.iter().find(|i| ir.var_diff[**i].is_some_and(|d| state_of[d].is_some())) {
+        let s = ir.vars[i];
+        return Err(Diagnostic::error(
+            "E0405",
+            format!(
+                "state selection kept both `{}` and its derivative as states, which is not supported yet",
+                model.var(s.var).name
+            ),
+        )
+        .hint(format!(
+            "introduce a velocity variable `v = der({})` with `stateSelect = StateSelect.prefer`",
+            model.var(s.var).name
+        )));
+    }
+    let n_unknowns = states.len() + algebraic.len();
+    let col = |u: Unknown| match u {
+        Unknown::StateDerivative(k) => k,
+        Unknown::Algebraic(j) => states.len() + j,
+    };
+    let n_eq = ir.dae.equations.len();
+    if n_eq != n_unknowns {
+        return Err(Diagnostic::error(
+            "E0405",
+            format!("after index reduction there are {n_eq} equations for {n_unknowns} unknowns"),
+        )
+        .hint("this is a structural problem of the model; `vibc check` names the culprits"));
+    }
+    // Match equations to unknowns (states known) and sort.
+    let rows: Vec<Vec<usize>> = ir
+        .incidence
+        .iter()
+        .map(|r| {
+            let mut c: Vec<usize> =
+                r.iter().filter(|v| state_of[**v].is_none()).map(|v| col(slot[*v].expect("slot"))).collect();
+            c.sort_unstable();
+            c.dedup();
+            c
+        })
+        .collect();
+    let inc =
+        Incidence { n_vars: n_unknowns, eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect() };
+    let m = maximum_matching(&inc);
+    if m.size() < n_eq {
+        let (eqs, _) = overdetermined(&inc, &m);
+        let mut d = Diagnostic::error("E0405", "the index-reduced system is structurally singular");
+        for e in eqs.iter().take(6) {
+            d = d.also(ir.dae.equations[*e as usize].origin.span, "involved");
+        }
+        return Err(d.hint("check that no two components fix the same position"));
+    }
+    let eq_of: Vec<usize> = m.var_to_eq.iter().map(|e| e.expect("perfect matching") as usize).collect();
+    let blocks = blt::sort(&rows, &eq_of);
+    let unknown_of_col = |c: usize| {
+        if c < states.len() {
+            Unknown::StateDerivative(c)
+        } else {
+            Unknown::Algebraic(c - states.len())
+        }
+    };
+    let mut equations = Vec::with_capacity(n_eq);
+    let mut reduced_blocks = Vec::with_capacity(blocks.len());
+    for Block { equations: beqs, unknowns, tearing, .. } in &blocks {
+        let start = equations.len();
+        for (k, &e) in beqs.iter().enumerate() {
+            let eq = &ir.dae.equations[e];
+            let solves =
+                unknown_of_col(unknowns.get(k).copied().unwrap_or_else(|| m.eq_to_var[e].expect("matched") as usize));
+            equations.push(ReducedEquation {
+                residual: eq.residual,
+                origin: eq.origin.clone(),
+                differentiated: eq.differentiated,
+                solves,
+            });
+        }
+        reduced_blocks.push(ReducedBlock {
+            equations: start..equations.len(),
+            unknowns: unknowns.iter().map(|c| unknown_of_col(*c)).collect(),
+            tearing: tearing.iter().map(|c| unknown_of_col(*c)).collect(),
+        });
+    }
+    // The initialization solves for every unknown, eliminated or not.
+    let initialization = initialization(model, &mut ir, &states, &algebraic, diags)?;
+    let eliminated_unknowns =
+        super::observed::eliminate(model, &mut ir.dae.pool, &mut equations, &mut reduced_blocks, &mut algebraic);
+    let jacobian = jacobian_pattern(&ir.dae.pool, &equations, &states, &algebraic);
+
+    let names: Vec<String> = model.variables.iter().map(|v| v.name.clone()).collect();
+    let outputs = outputs(model, &ir.dae.aliases, &states, &algebraic, &eliminated_unknowns.observed);
+    Ok(ReducedSystem {
+        name: model.name.clone(),
+        pool: std::mem::take(&mut ir.dae.pool),
+        names,
+        states,
+        algebraic,
+        dummy_derivatives,
+        equations,
+        blocks: reduced_blocks,
+        index: ir.index,
+        jacobian,
+        outputs,
+        initialization,
+        eliminated_equations: eliminated,
+        observed: eliminated_unknowns.observed,
+        observed_origins: eliminated_unknowns.origins,
+    })
+}
+
+/// Non-zeros of dF/dy + cj·dF/dy′, columns `[states…, algebraic…]`.
+fn jacobian_pattern(
+    pool: &ExprPool,
+    equations: &[ReducedEquation],
+    states: &[Sym],
+    algebraic: &[Sym],
+) -> Vec<(u32, u32)> {
+    let mut column: HashMap<Sym, u32> = HashMap::default();
+    for (k, s) in states.iter().enumerate() {
+        column.insert(*s, k as u32);
+        column.insert(s.der(), k as u32);
+    }
+    for (j, s) in algebraic.iter().enumerate() {
+        column.insert(*s, (states.len() + j) as u32);
+    }
+    let mut jacobian = Vec::new();
+    for (row, eq) in equations.iter().enumerate() {
+        let mut cols: Vec<u32> = pool.symbols(eq.residual).iter().filter_map(|s| column.get(s).copied()).collect();
+        cols.sort_unstable();
+        cols.dedup();
+        jacobian.extend(cols.into_iter().map(|c| (row as u32, c)));
+    }
+    jacobian
+}
+
+fn outputs(
+    model: &FlatModel,
+    aliases: &[Option<Alias>],
+    states: &[Sym],
+    algebraic: &[Sym],
+    observed: &[(Sym, ExprId)],
+) -> Vec<(String, Output)> {
+    let mut where_is: HashMap<VarId, Output> = HashMap::default();
+    for (s, e) in observed {
+        if s.order == 0 {
+            where_is.insert(s.var, Output::Observed(*e));
+        }
+    }
+    for (k, s) in states.iter().enumerate() {
+        if s.order == 0 {
+            where_is.insert(s.var, Output::State(k));
+        }
+    }
+    for (k, s) in algebraic.iter().enumerate() {
+        if s.order == 0 {
+            where_is.entry(s.var).or_insert(Output::Algebraic(k));
+        }
+    }
+    model
+        .variables
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let id = VarId(i as u32);
+            let out = if matches!(v.variability, Variability::Parameter | Variability::Constant) || !v.is_unknown() {
+                Output::Parameter(v.value)
+            } else {
+                match &aliases[i] {
+                    Some(Alias::Var { sign, rep }) => Output::Alias { sign: *sign, of: *rep },
+                    Some(Alias::Known(e)) => Output::Known(*e),
+                    None => where_is.get(&id).cloned().unwrap_or(Output::Parameter(None)),
+                }
+            };
+            (v.name.clone(), out)
+        })
+        .collect()
+}
