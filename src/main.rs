@@ -149,10 +149,7 @@ struct ExperimentArgs {
 
 impl ExperimentArgs {
     /// The experiment: the model's annotation with these overrides, checked.
-    fn apply(
-        &self,
-        model: &vib_compiler::flatten::flat::FlatModel,
-    ) -> Result<vib_runtime::simulate::Experiment, String> {
+    fn apply(&self, model: &vib_compiler::FlatModel) -> Result<vib_runtime::simulate::Experiment, String> {
         let mut exp = vib_runtime::simulate::Experiment::of(model);
         let default_span = model.experiment.stop_time.is_none() && self.stop_time.is_none();
         if let Some(t0) = self.start_time {
@@ -215,12 +212,12 @@ struct Input {
 impl Input {
     /// Compiles, and for a balanced model runs the structural stages; their
     /// diagnostics join the compilation's.
-    fn compile_reduced(&self) -> (Compilation, Option<vib_compiler::structure::reduced::ReducedSystem>) {
+    fn compile_reduced(&self) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
         let mut c = self.compile();
         let reduced = match (&c.model, c.balanced) {
             (Some(model), true) => {
                 let mut diags = Vec::new();
-                let r = vib_compiler::structure::reduced::reduce_model(model, &mut diags);
+                let r = vib_compiler::reduce_model(model, &mut diags);
                 c.diagnostics.append(&mut diags);
                 match r {
                     Ok(r) => Some(r),

@@ -47,14 +47,14 @@ pub struct RunArgs {
     experiment: ExperimentArgs,
 }
 
-pub(crate) type Run = (Compilation, Option<vib_compiler::structure::reduced::ReducedSystem>, Settings);
+pub(crate) type Run = (Compilation, Option<vib_compiler::ReducedSystem>, Settings);
 
 /// The `--set` values applied at run time, as an experiment's parameter and
 /// start overrides.
 #[derive(Clone, Default)]
 pub(crate) struct Settings {
-    parameters: Vec<(vib_compiler::flatten::flat::VarId, f64)>,
-    starts: Vec<(vib_compiler::flatten::flat::VarId, f64)>,
+    parameters: Vec<(vib_compiler::VarId, f64)>,
+    starts: Vec<(vib_compiler::VarId, f64)>,
 }
 
 impl Settings {
@@ -99,14 +99,14 @@ pub(crate) fn compile_for_run(input: &Input) -> Run {
 /// Real or Integer parameter given a value of its type (Booleans are
 /// written `true`/`false`, which the compiler takes), or a start value.
 fn run_time_setting(
-    model: &vib_compiler::flatten::flat::FlatModel,
-    sys: &vib_compiler::structure::reduced::ReducedSystem,
+    model: &vib_compiler::FlatModel,
+    sys: &vib_compiler::ReducedSystem,
     name: &str,
     x: f64,
 ) -> Option<vib_runtime::parameters::Setting> {
     use vib_runtime::parameters::{check_value, setting, Setting};
     match setting(model, sys, name).ok()? {
-        Setting::Parameter(v) if model.var(v).ty == vib_compiler::flatten::flat::ScalarType::Boolean => None,
+        Setting::Parameter(v) if model.var(v).ty == vib_compiler::ScalarType::Boolean => None,
         Setting::Parameter(v) => check_value(model, v, x).ok().map(|_| Setting::Parameter(v)),
         s => Some(s),
     }
@@ -282,7 +282,7 @@ fn write_results(
 /// Warns (W0504) before a run whose results would be larger than 100 MB.
 fn warn_if_large(
     model: &vib_compiler::FlatModel,
-    sys: &vib_compiler::structure::reduced::ReducedSystem,
+    sys: &vib_compiler::ReducedSystem,
     exp: &vib_runtime::simulate::Experiment,
     vars: &[String],
 ) {
@@ -290,7 +290,7 @@ fn warn_if_large(
         return;
     }
     let columns = if vars.is_empty() {
-        sys.outputs.iter().filter(|(_, o)| !matches!(o, vib_compiler::structure::reduced::Output::Parameter(_))).count()
+        sys.outputs.iter().filter(|(_, o)| !matches!(o, vib_compiler::Output::Parameter(_))).count()
     } else {
         vars.len()
     };

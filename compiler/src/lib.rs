@@ -9,7 +9,7 @@
 //! `syntax` (text → AST), `instantiate` (AST → instance tree), `flatten`
 //! (instance tree → flat model, with the balance check), and `structure`
 //! (flat model → alias elimination → Pantelides → dummy derivatives → BLT →
-//! [`structure::reduced::ReducedSystem`], the index-1 DAE for the runtime),
+//! [`ReducedSystem`], the index-1 DAE for the runtime),
 //! built on the expression core in `symbolic`. This crate must not print,
 //! exit or panic on any input: problems are [`Diagnostic`]s, rendered by the
 //! command-line layer.
@@ -28,8 +28,15 @@ pub mod symbolic;
 pub mod syntax;
 pub mod value;
 
+// Short paths to the IRs and the names other crates use most (the modules
+// stay public, so the long paths work too). Inside this crate the stages
+// import from the defining module, never from here (ARCHITECTURE.md,
+// "Module map and the layering rule").
+pub use builtins::Func;
 pub use diagnostic::{Diagnostic, SourceMap};
-pub use flatten::flat::FlatModel;
+pub use flatten::flat::{Causality, FExpr, FlatModel, FlatVar, Origin, OriginKind, ScalarType, VarId, Variability};
+pub use structure::reduced::{reduce_model, Output, ReducedSystem, Unknown};
+pub use symbolic::{ExprId, ExprPool, Node, Sym};
 
 use diagnostic::{did_you_mean, FileId, Span};
 use instantiate::classes::{ClassId, Classes};

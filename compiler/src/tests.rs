@@ -2,8 +2,7 @@
 //! flattening, checked against hand-derived results, and robustness
 //! properties (no input panics or hangs).
 
-use crate::flatten::flat::{FExpr, FlatModel, OriginKind, VarId, Variability};
-use crate::{compile_bytes, Compilation, Options};
+use crate::{compile_bytes, Compilation, FExpr, FlatModel, Options, OriginKind, VarId, Variability};
 use std::collections::HashMap;
 
 fn compile_with(src: &str, overrides: &[&str]) -> Compilation {
@@ -31,7 +30,7 @@ fn error_codes(src: &str) -> Vec<&'static str> {
     c.diagnostics.iter().filter(|d| d.is_error()).map(|d| d.code).collect()
 }
 
-fn var<'m>(m: &'m FlatModel, name: &str) -> &'m crate::flatten::flat::FlatVar {
+fn var<'m>(m: &'m FlatModel, name: &str) -> &'m crate::FlatVar {
     m.variables.iter().find(|v| v.name == name).unwrap_or_else(|| panic!("no variable {name}"))
 }
 

@@ -3,8 +3,7 @@
 
 use super::dae::{Alias, Dae};
 use super::pantelides::{reduce, IndexReduced};
-use crate::flatten::flat::FlatModel;
-use crate::{compile_bytes, Options};
+use crate::{compile_bytes, FlatModel, Options};
 
 fn flat(src: &str) -> FlatModel {
     let c = compile_bytes("t.vib", src.as_bytes(), &Options::default());
@@ -98,7 +97,7 @@ fn differentiated_constraint_is_exact() {
     let twice = r.dae.equations.iter().find(|e| e.flat_index == flat_index && e.differentiated == 2).unwrap();
     let id = |n: &str| m.variables.iter().position(|v| v.name == n).unwrap() as u32;
     let (x, y, l) = (id("x"), id("y"), id("L"));
-    let value = |s: crate::symbolic::Sym| match (s.var.0, s.order) {
+    let value = |s: crate::Sym| match (s.var.0, s.order) {
         (v, 0) if v == x => 0.6,
         (v, 0) if v == y => -0.8,
         (v, 0) if v == l => 1.0,
@@ -181,7 +180,7 @@ fn connection_aliases_are_eliminated_with_signs() {
     let m = flat(include_str!("../../../examples/spring_mass_damper.vib"));
     let dae = Dae::from_flat(&m);
     let id = |n: &str| m.variables.iter().position(|v| v.name == n).unwrap();
-    let name = |v: crate::flatten::flat::VarId| m.var(v).name.clone();
+    let name = |v: crate::VarId| m.var(v).name.clone();
     // The wall's position is the parameter s0 (known), and so is the
     // spring-damper's left flange.
     for v in ["fixed.flange.s", "springDamper.flange_a.s"] {
@@ -193,7 +192,7 @@ fn connection_aliases_are_eliminated_with_signs() {
         let resolve = |v: usize| match &dae.aliases[v] {
             Some(Alias::Var { sign, rep }) => (*sign, rep.0 as usize),
             None => (1.0, v),
-            Some(Alias::Known(_)) => panic!("{} is known", name(crate::flatten::flat::VarId(v as u32))),
+            Some(Alias::Known(_)) => panic!("{} is known", name(crate::VarId(v as u32))),
         };
         let (sa, ra) = resolve(id(a));
         let (sb, rb) = resolve(id(b));
@@ -320,7 +319,7 @@ fn blt_order_is_valid_on_reduced_systems() {
         include_str!("../../../tests/reduced/algebraic_loop.vib"),
     ] {
         let (_, r, _) = full(src);
-        let mut where_: std::collections::HashMap<crate::symbolic::Sym, Unknown> = std::collections::HashMap::new();
+        let mut where_: std::collections::HashMap<crate::Sym, Unknown> = std::collections::HashMap::new();
         for (k, s) in r.states.iter().enumerate() {
             where_.insert(s.der(), Unknown::StateDerivative(k));
         }
