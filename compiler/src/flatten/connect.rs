@@ -1,0 +1,369 @@
+//! Flattening, connections: `connect` statements resolved and checked, and
+//! the connection-set equations built from them.
+//!
+//! In: the recorded connects (through the [`Flattener`] context). Out:
+//! equations over union-find sets of potentials (all equal) and of
+//! (flow, inside/outside) elements (inside flows +, outside −, sum zero);
+//! an inside flow connected to nothing is set to zero. Grouping is by
+//! sorting, so the output is deterministic and `O(n log n)`. Must not:
+//! depend on iteration over a hash map, or on which element a union-find
+//! makes its representative.
+
+use super::flat::*;
+use super::{Connect, Flattener};
+use crate::diagnostic::{Diagnostic, Span};
+use crate::instantiate::classes::Builtin;
+use crate::instantiate::eval::Target;
+use crate::instantiate::{InstId, InstKind};
+use crate::syntax::ast::ComponentRef;
+use std::sync::Arc;
+
+impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
+    pub(super) fn record_connect(
+        &mut self,
+        a: &ComponentRef,
+        b: &ComponentRef,
+        scope: InstId,
+        env: &[(&'a str, i64)],
+        span: Span,
+    ) {
+        let ra = self.eval.resolve(self.tree.ctx(self.classes), a, scope, env);
+        let rb = self.eval.resolve(self.tree.ctx(self.classes), b, scope, env);
+        let (na, nb) = match (ra, rb) {
+            (Ok(Target::Node(x)), Ok(Target::Node(y))) => (x, y),
+            (ra, rb) => {
+                for (r, c) in [(ra, a), (rb, b)] {
+                    match r {
+                        Err(e) => self.report(e),
+                        Ok(Target::Node(_)) | Ok(Target::Unresolved) => {}
+                        Ok(_) => self.diags.push(
+                            Diagnostic::error("E0302", format!("`{}` is not a connector", cref_text(c)))
+                                .at(c.span, "not a connector"),
+                        ),
+                    }
+                }
+                return;
+            }
+        };
+        let outside = |cref: &ComponentRef, this: &Self| {
+            crate::instantiate::child_by_name(&this.tree.nodes, scope, &cref.parts[0].ident.name)
+                .is_some_and(|first| this.tree.node(first).connector)
+        };
+        let a_outside = outside(a, self);
+        let b_outside = outside(b, self);
+        for (n, c, other) in [(na, a, b), (nb, b, a)] {
+            let node = self.tree.node(n);
+            if matches!(node.kind, InstKind::Error) {
+                return;
+            }
+            if !node.connector {
+                let what = match &node.kind {
+                    InstKind::Model { class, .. } => {
+                        format!("a component of class `{}`", self.classes.full_name(*class))
+                    }
+                    InstKind::Scalar { ty, .. } => format!("a {} variable", ty.name()),
+                    InstKind::Array { .. } => "an array of non-connectors".to_string(),
+                    InstKind::Error => String::new(),
+                };
+                let mut d = Diagnostic::error(
+                    "E0302",
+                    format!(
+                        "cannot connect `{}` to `{}`: `{}` is not a connector but {what}",
+                        cref_text(a),
+                        cref_text(b),
+                        node.path
+                    ),
+                )
+                .at(c.span, "only connectors can be connected")
+                .also(other.span, "the other side");
+                let conns: Vec<String> = node
+                    .children
+                    .iter()
+                    .filter(|ch| self.tree.node(**ch).connector)
+                    .map(|ch| format!("`{}`", self.tree.node(*ch).path))
+                    .collect();
+                if !conns.is_empty() {
+                    d = d.hint(format!("connect one of its connectors: {}", conns.join(", ")));
+                }
+                self.diags.push(d);
+                return;
+            }
+        }
+        self.pair_connectors(na, nb, a_outside, b_outside, span);
+    }
+
+    /// Checks that two connectors have the same structure and records the
+    /// connection (element-wise for arrays of connectors).
+    fn pair_connectors(&mut self, na: InstId, nb: InstId, a_out: bool, b_out: bool, span: Span) {
+        let (x, y) = (self.tree.node(na), self.tree.node(nb));
+        let shape_a = self.connector_shape(na);
+        let shape_b = self.connector_shape(nb);
+        if shape_a != shape_b {
+            let describe = |s: &[(String, bool, Option<Builtin>)]| {
+                s.iter()
+                    .map(|(n, flow, ty)| match (n.is_empty(), ty) {
+                        (true, Some(t)) => format!("a single {} signal", t.name()),
+                        (true, None) => "nothing".to_string(),
+                        (false, _) if *flow => format!("flow {n}"),
+                        _ => n.clone(),
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
+            let ta = self.type_desc(na);
+            let tb = self.type_desc(nb);
+            let mut d =
+                Diagnostic::error("E0301", format!("cannot connect `{}` ({ta}) to `{}` ({tb})", x.path, y.path))
+                    .at(span, "incompatible connectors")
+                    .note(format!("`{}` has: {}", x.path, describe(&shape_a)))
+                    .note(format!("`{}` has: {}", y.path, describe(&shape_b)));
+            if let (InstKind::Array { len: la }, InstKind::Array { len: lb }) = (&x.kind, &y.kind) {
+                if la != lb {
+                    d = Diagnostic::error(
+                        "E0301",
+                        format!(
+                            "cannot connect arrays of different sizes: `{}` has {la}, `{}` has {lb}",
+                            x.path, y.path
+                        ),
+                    )
+                    .at(span, "size mismatch");
+                }
+            }
+            if ta == tb {
+                d = d.hint("the connectors have the same type but different array sizes or contents");
+            } else {
+                d = d
+                    .hint("connect connectors of the same type, e.g. a translational flange to a translational flange");
+            }
+            self.diags.push(d);
+            return;
+        }
+        self.connects.push(Connect { a: na, b: nb, a_outside: a_out, b_outside: b_out, span });
+    }
+
+    fn type_desc(&self, n: InstId) -> String {
+        let node = self.tree.node(n);
+        match &node.kind {
+            InstKind::Model { class, .. } => self.classes.full_name(*class).to_string(),
+            _ => node.decl.map(|d| d.type_name.dotted()).unwrap_or_else(|| "?".into()),
+        }
+    }
+
+    /// Relative leaf names, flow prefixes and types of a connector.
+    fn connector_shape(&self, n: InstId) -> Vec<(String, bool, Option<Builtin>)> {
+        let mut out = Vec::new();
+        self.leaves(n, String::new(), &mut |rel, id| {
+            let node = self.tree.node(id);
+            let ty = match &node.kind {
+                InstKind::Scalar { ty, .. } => Some(*ty),
+                _ => None,
+            };
+            out.push((rel, node.prefixes.flow, ty));
+        });
+        out
+    }
+
+    fn leaves(&self, n: InstId, rel: String, f: &mut dyn FnMut(String, InstId)) {
+        let node = self.tree.node(n);
+        match &node.kind {
+            InstKind::Scalar { .. } | InstKind::Error => f(rel, n),
+            InstKind::Model { .. } | InstKind::Array { .. } => {
+                for &c in &node.children {
+                    let cn = &self.tree.node(c).name;
+                    let r = match &node.kind {
+                        // Array elements are named `x[i]`; keep only `[i]`.
+                        InstKind::Array { .. } => {
+                            let idx = cn.find('[').map_or(cn.as_str(), |i| &cn[i..]);
+                            format!("{rel}{idx}")
+                        }
+                        _ if rel.is_empty() => cn.clone(),
+                        _ => format!("{rel}.{cn}"),
+                    };
+                    self.leaves(c, r, f);
+                }
+            }
+        }
+    }
+
+    /// The scalar leaves of a connector, in declaration order.
+    fn leaf_ids(&self, n: InstId, out: &mut Vec<InstId>) {
+        let node = self.tree.node(n);
+        match &node.kind {
+            InstKind::Scalar { .. } | InstKind::Error => out.push(n),
+            InstKind::Model { .. } | InstKind::Array { .. } => {
+                for &c in &node.children {
+                    self.leaf_ids(c, out);
+                }
+            }
+        }
+    }
+
+    /// Builds the connection-set equations from all recorded connects.
+    pub(super) fn connection_equations(&mut self) {
+        let nvars = self.model.variables.len();
+        // Potentials: union-find over variables. Flows: over (variable,
+        // inside/outside) pairs, element 2v is inside, 2v+1 outside.
+        let mut pot = UnionFind::new(nvars);
+        let mut flow = UnionFind::new(2 * nvars);
+        let mut first_connect = vec![u32::MAX; 2 * nvars];
+        let mut pot_first = vec![u32::MAX; nvars];
+        // The connector through which each connected variable was reached.
+        let mut owner: Vec<Option<InstId>> = vec![None; nvars];
+        let connects = std::mem::take(&mut self.connects);
+        let (mut la, mut lb) = (Vec::new(), Vec::new());
+        for (k, c) in connects.iter().enumerate() {
+            let k = k as u32;
+            la.clear();
+            lb.clear();
+            self.leaf_ids(c.a, &mut la);
+            self.leaf_ids(c.b, &mut lb);
+            for (&ia, &ib) in la.iter().zip(&lb) {
+                let (Some(va), Some(vb)) = (self.var_of[ia.0 as usize], self.var_of[ib.0 as usize]) else { continue };
+                owner[va.0 as usize].get_or_insert(c.a);
+                owner[vb.0 as usize].get_or_insert(c.b);
+                if self.model.variables[va.0 as usize].flow {
+                    let ea = 2 * va.0 as usize + c.a_outside as usize;
+                    let eb = 2 * vb.0 as usize + c.b_outside as usize;
+                    for e in [ea, eb] {
+                        first_connect[e] = first_connect[e].min(k);
+                    }
+                    flow.union(ea, eb);
+                } else {
+                    for v in [va, vb] {
+                        pot_first[v.0 as usize] = pot_first[v.0 as usize].min(k);
+                    }
+                    pot.union(va.0 as usize, vb.0 as usize);
+                }
+            }
+        }
+        let member_names = |this: &Self, vars: &mut dyn Iterator<Item = usize>| -> Arc<[String]> {
+            let mut names: Vec<String> = Vec::new();
+            for v in vars {
+                let name = match owner[v] {
+                    Some(n) => this.tree.node(n).path.clone(),
+                    None => this.model.variables[v].name.rsplit_once('.').map_or(String::new(), |(c, _)| c.to_string()),
+                };
+                if names.last() != Some(&name) {
+                    names.push(name);
+                }
+            }
+            names.into()
+        };
+        let mut out: Vec<(u32, FlatEquation)> = Vec::new();
+
+        // Potential sets: v0 = vk for each other member. Grouping by sorting
+        // (root, variable) keeps this linear-logarithmic and deterministic.
+        let mut members: Vec<(usize, u32)> =
+            (0..nvars).filter(|v| pot_first[*v] != u32::MAX).map(|v| (pot.find(v), v as u32)).collect();
+        members.sort_unstable();
+        for group in members.chunk_by(|a, b| a.0 == b.0) {
+            let k = group.iter().map(|(_, m)| pot_first[*m as usize]).min().unwrap_or(0);
+            let names = member_names(self, &mut group.iter().map(|(_, m)| *m as usize));
+            let origin = Origin { kind: OriginKind::Connection { members: names }, span: connects[k as usize].span };
+            let first = VarId(group[0].1);
+            for &(_, m) in &group[1..] {
+                out.push((
+                    k,
+                    FlatEquation { lhs: FExpr::Var(first), rhs: FExpr::Var(VarId(m)), origin: origin.clone() },
+                ));
+            }
+        }
+
+        // Flow sets: inside flows count +, outside flows −. An inside flow
+        // connected to nothing forms a set of its own and is set to zero.
+        let mut elems: Vec<(usize, usize)> = Vec::new();
+        for v in 0..nvars {
+            if !(self.model.variables[v].flow && self.in_connector[v]) {
+                continue;
+            }
+            for e in [2 * v, 2 * v + 1] {
+                if e % 2 == 0 || first_connect[e] != u32::MAX {
+                    elems.push((flow.find(e), e));
+                }
+            }
+        }
+        // Within a set: inside flows first, in declaration order.
+        elems.sort_unstable_by_key(|(root, e)| (*root, e % 2, *e));
+        let mut unconnected: Vec<FlatEquation> = Vec::new();
+        for group in elems.chunk_by(|a, b| a.0 == b.0) {
+            let k = group.iter().map(|(_, e)| first_connect[*e]).min().unwrap_or(u32::MAX);
+            if k == u32::MAX {
+                for &(_, e) in group {
+                    let v = VarId((e / 2) as u32);
+                    let span = self.model.variables[v.0 as usize].user_span;
+                    unconnected.push(FlatEquation {
+                        lhs: FExpr::Var(v),
+                        rhs: FExpr::Const(0.0),
+                        origin: Origin { kind: OriginKind::UnconnectedFlow { variable: v }, span },
+                    });
+                }
+                continue;
+            }
+            let mut sum: Option<FExpr> = None;
+            for &(_, e) in group {
+                let term = FExpr::Var(VarId((e / 2) as u32));
+                sum = Some(match (sum, e % 2 == 1) {
+                    (None, false) => term,
+                    (None, true) => FExpr::Neg(Box::new(term)),
+                    (Some(s), false) => FExpr::binary(BinOp::Add, s, term),
+                    (Some(s), true) => FExpr::binary(BinOp::Sub, s, term),
+                });
+            }
+            let names = member_names(self, &mut group.iter().map(|(_, e)| e / 2));
+            let origin = Origin { kind: OriginKind::Connection { members: names }, span: connects[k as usize].span };
+            out.push((k, FlatEquation { lhs: sum.expect("non-empty set"), rhs: FExpr::Const(0.0), origin }));
+        }
+        // Deterministic order: by first connect, potentials before flows,
+        // then by the equation's first variable.
+        out.sort_by_key(|(k, eq)| (*k, matches!(eq.rhs, FExpr::Const(_)), first_var(&eq.lhs)));
+        self.model.equations.reserve(out.len() + unconnected.len());
+        self.model.equations.extend(out.into_iter().map(|(_, e)| e));
+        unconnected.sort_by_key(|e| first_var(&e.lhs));
+        self.model.equations.extend(unconnected);
+    }
+}
+
+/// A reference as written, with subscripts elided: `a.b[…].c`.
+fn cref_text(c: &ComponentRef) -> String {
+    let parts: Vec<String> = c
+        .parts
+        .iter()
+        .map(|p| if p.subscripts.is_empty() { p.ident.name.clone() } else { format!("{}[…]", p.ident.name) })
+        .collect();
+    parts.join(".")
+}
+
+fn first_var(e: &FExpr) -> u32 {
+    let mut first = u32::MAX;
+    e.for_each_var(&mut |v| first = first.min(v.0));
+    first
+}
+
+/// Union-find with path halving and union by size.
+struct UnionFind {
+    parent: Vec<u32>,
+    size: Vec<u32>,
+}
+
+impl UnionFind {
+    fn new(n: usize) -> UnionFind {
+        UnionFind { parent: (0..n as u32).collect(), size: vec![1; n] }
+    }
+    fn find(&mut self, mut x: usize) -> usize {
+        while self.parent[x] as usize != x {
+            let p = self.parent[x] as usize;
+            self.parent[x] = self.parent[p];
+            x = p;
+        }
+        x
+    }
+    fn union(&mut self, a: usize, b: usize) {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra == rb {
+            return;
+        }
+        let (big, small) = if self.size[ra] >= self.size[rb] { (ra, rb) } else { (rb, ra) };
+        self.parent[small] = big as u32;
+        self.size[big] += self.size[small];
+    }
+}

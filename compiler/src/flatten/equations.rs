@@ -1,0 +1,388 @@
+//! Flattening, equations: the equations of every model instance, as scalar
+//! flat equations with their origins.
+//!
+//! In: the instance tree and the variables already declared (through the
+//! [`Flattener`] context). Out: `FlatEquation`s, initial equations and
+//! asserts: `for` loops unrolled, `if`-equations with parameter conditions
+//! chosen, array equations split into scalars, bindings of variables made
+//! equations; `connect`s are recorded for `connect.rs`. Must not: reorder,
+//! solve or eliminate equations.
+
+use super::flat::*;
+use super::{Flattener, Lowered};
+use crate::builtins;
+use crate::diagnostic::{Diagnostic, Span};
+use crate::instantiate::classes::ClassId;
+use crate::instantiate::eval::EvalError;
+use crate::instantiate::{InstId, InstKind};
+use crate::syntax::ast::{self, Equation, EquationKind, Expr, ExprKind};
+use crate::value::Value;
+use std::sync::Arc;
+
+impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
+    /// Equations of a model instance and, recursively, of its components.
+    pub(super) fn equations_of(&mut self, id: InstId) {
+        let tree = self.tree;
+        let node = tree.node(id);
+        let InstKind::Model { class, equations, initial_equations } = &node.kind else { return };
+        // Binding equations of this instance's variables.
+        for &c in &node.children {
+            self.binding_equations(c);
+        }
+        let mut env: Vec<(&'a str, i64)> = Vec::new();
+        let component: Arc<str> = Arc::from(node.path.as_str());
+        for (eq, lexical) in equations {
+            let origin = self.origin_of(&component, *lexical);
+            self.equation(eq, id, *lexical, &origin, &mut env, false);
+        }
+        for (eq, lexical) in initial_equations {
+            let origin = self.origin_of(&component, *lexical);
+            self.equation(eq, id, *lexical, &origin, &mut env, true);
+        }
+        let _ = class;
+        for &c in &node.children {
+            self.equations_in(c);
+        }
+    }
+
+    /// The origin of equations written in class `lexical` for `component`.
+    fn origin_of(&mut self, component: &Arc<str>, lexical: ClassId) -> OriginKind {
+        let class = self.intern(self.classes.full_name(lexical));
+        OriginKind::Equation { component: component.clone(), class }
+    }
+
+    fn equations_in(&mut self, id: InstId) {
+        let node = self.tree.node(id);
+        match node.kind {
+            InstKind::Model { .. } => self.equations_of(id),
+            InstKind::Array { .. } => {
+                for &c in &node.children {
+                    self.equations_in(c);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn binding_equations(&mut self, id: InstId) {
+        let tree = self.tree;
+        let node = tree.node(id);
+        match &node.kind {
+            InstKind::Array { .. } => {
+                for &c in &node.children {
+                    self.binding_equations(c);
+                }
+            }
+            InstKind::Scalar { binding: Some(b), .. } => {
+                let Some(vid) = self.var_of[id.0 as usize] else { return };
+                if !self.model.variables[vid.0 as usize].is_unknown()
+                    && !self.model.variables[vid.0 as usize].external_input
+                {
+                    return;
+                }
+                if self.model.variables[vid.0 as usize].external_input {
+                    // A binding makes a top-level input an ordinary variable.
+                    self.model.variables[vid.0 as usize].external_input = false;
+                }
+                match self.lower_binding(b) {
+                    Ok(rhs) => self.model.equations.push(FlatEquation {
+                        lhs: FExpr::Var(vid),
+                        rhs,
+                        origin: Origin { kind: OriginKind::Binding { variable: vid }, span: b.expr.span },
+                    }),
+                    Err(e) => self.report(e),
+                }
+            }
+            _ => {}
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn equation(
+        &mut self,
+        eq: &'a Equation,
+        scope: InstId,
+        lexical: ClassId,
+        origin: &OriginKind,
+        env: &mut Vec<(&'a str, i64)>,
+        initial: bool,
+    ) {
+        match &eq.kind {
+            EquationKind::Simple { lhs, rhs } => {
+                let l = self.lower(lhs, scope, env);
+                let r = self.lower(rhs, scope, env);
+                let (l, r) = match (l, r) {
+                    (Ok(l), Ok(r)) => (l, r),
+                    (l, r) => {
+                        if let Err(e) = l {
+                            self.report(e);
+                        }
+                        if let Err(e) = r {
+                            self.report(e);
+                        }
+                        return;
+                    }
+                };
+                let origin = Origin { kind: origin.clone(), span: eq.span };
+                self.push_equations(l, r, origin, eq.span, initial);
+            }
+            EquationKind::Connect { a, b } => {
+                if initial {
+                    self.diags.push(
+                        Diagnostic::error("E0302", "`connect` is not allowed in an initial equation section")
+                            .at(eq.span, "move this to the `equation` section"),
+                    );
+                    return;
+                }
+                self.record_connect(a, b, scope, env, eq.span);
+            }
+            EquationKind::For { indices, body } => {
+                self.for_equation(indices, body, scope, lexical, origin, env, initial)
+            }
+            EquationKind::If { branches, otherwise } => {
+                for (cond, eqs) in branches {
+                    match self.eval.eval(self.tree.ctx(self.classes), cond, scope, env) {
+                        Ok(Value::Bool(true)) => {
+                            for e in eqs {
+                                self.equation(e, scope, lexical, origin, env, initial);
+                            }
+                            return;
+                        }
+                        Ok(Value::Bool(false)) => {}
+                        Ok(v) => {
+                            self.diags.push(
+                                Diagnostic::error(
+                                    "E0306",
+                                    format!("condition must be Boolean, found {}", v.type_name()),
+                                )
+                                .at(cond.span, "not a Boolean"),
+                            );
+                            return;
+                        }
+                        Err(EvalError::NotParameter { name, span }) => {
+                            self.diags.push(
+                                Diagnostic::error(
+                                    "E0307",
+                                    "the condition of an `if`-equation must be a parameter expression",
+                                )
+                                .at(cond.span, "depends on a variable")
+                                .also(span, format!("`{name}` varies in time"))
+                                .hint("use an `if`-expression instead: `x = if cond then a else b;`"),
+                            );
+                            return;
+                        }
+                        Err(e) => {
+                            self.report(e);
+                            return;
+                        }
+                    }
+                }
+                for e in otherwise {
+                    self.equation(e, scope, lexical, origin, env, initial);
+                }
+            }
+            EquationKind::Call(call) => self.call_equation(call, scope, origin, env, eq.span),
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn for_equation(
+        &mut self,
+        indices: &'a [(ast::Ident, Option<Expr>)],
+        body: &'a [Equation],
+        scope: InstId,
+        lexical: ClassId,
+        origin: &OriginKind,
+        env: &mut Vec<(&'a str, i64)>,
+        initial: bool,
+    ) {
+        let Some(((ident, range), rest)) = indices.split_first() else {
+            for e in body {
+                self.equation(e, scope, lexical, origin, env, initial);
+            }
+            return;
+        };
+        let Some(range) = range else {
+            self.diags.push(
+                Diagnostic::error("E0310", "a `for` loop needs a range: `for i in 1:n loop`")
+                    .at(ident.span, "range missing"),
+            );
+            return;
+        };
+        let values = match self.eval.eval(self.tree.ctx(self.classes), range, scope, env) {
+            Ok(Value::Array(items)) => items,
+            Ok(v) => {
+                self.diags.push(
+                    Diagnostic::error(
+                        "E0306",
+                        format!("a `for` range must be an array or `a:b`, found {}", v.type_name()),
+                    )
+                    .at(range.span, "not a range"),
+                );
+                return;
+            }
+            Err(EvalError::NotParameter { name, span: s }) => {
+                self.diags.push(
+                    Diagnostic::error("E0305", "a `for` range must be a parameter expression")
+                        .at(range.span, "depends on a variable")
+                        .also(s, format!("`{name}` varies in time")),
+                );
+                return;
+            }
+            Err(e) => {
+                self.report(e);
+                return;
+            }
+        };
+        for v in values {
+            let Value::Int(i) = v else {
+                self.diags.push(
+                    Diagnostic::error("E0306", format!("`for` loops run over Integers, found {}", v.type_name()))
+                        .at(range.span, "not an Integer range"),
+                );
+                return;
+            };
+            env.push((ident.name.as_str(), i));
+            let before = self.diags.len();
+            if rest.is_empty() {
+                for e in body {
+                    self.equation(e, scope, lexical, origin, env, initial);
+                }
+            } else {
+                self.for_equation(rest, body, scope, lexical, origin, env, initial);
+            }
+            env.pop();
+            // One error per loop body is enough: the others repeat it.
+            if self.diags.len() > before {
+                return;
+            }
+        }
+    }
+
+    fn call_equation(
+        &mut self,
+        call: &'a Expr,
+        scope: InstId,
+        origin: &OriginKind,
+        env: &mut Vec<(&'a str, i64)>,
+        span: Span,
+    ) {
+        // A lone expression was reported by the parser.
+        let ExprKind::Call { func, args, .. } = &call.kind else { return };
+        if crate::builtins::not_yet(&func.dotted()) {
+            self.diags.push(builtins::unknown_function(func));
+            return;
+        }
+        if func.dotted() != "assert" {
+            self.diags.push(
+                Diagnostic::error("E0310", format!("`{}(...)` cannot stand as an equation", func.dotted()))
+                    .at(call.span, "only `assert(...)` can be called as an equation")
+                    .hint("write `lhs = rhs;`"),
+            );
+            return;
+        }
+        if !(2..=3).contains(&args.len()) {
+            self.diags.push(
+                Diagnostic::error("E0306", "`assert` takes a condition and a message")
+                    .at(call.span, "write `assert(condition, \"message\")`"),
+            );
+            return;
+        }
+        let message = match self.eval.eval(self.tree.ctx(self.classes), &args[1], scope, env) {
+            Ok(Value::Str(s)) => s,
+            Ok(v) => {
+                self.diags.push(
+                    Diagnostic::error(
+                        "E0306",
+                        format!("the message of `assert` must be a String, found {}", v.type_name()),
+                    )
+                    .at(args[1].span, "not a String"),
+                );
+                return;
+            }
+            Err(e) => {
+                self.report(e);
+                return;
+            }
+        };
+        // An assert on parameters is checked now, for the compiled values,
+        // and kept in the flat model, so that the runtime checks it again
+        // for values set at run time: it does not make them structural.
+        self.eval.not_structural = true;
+        let evaluated = self.eval.eval(self.tree.ctx(self.classes), &args[0], scope, env);
+        self.eval.not_structural = false;
+        match evaluated {
+            Ok(Value::Bool(true)) => match self.lower(&args[0], scope, env) {
+                Ok(Lowered::Scalar(condition)) => {
+                    let origin = Origin { kind: origin.clone(), span };
+                    self.model.asserts.push(FlatAssert { condition, message, origin });
+                }
+                // No flat form (it compares Strings, say): the runtime
+                // cannot check it, so its parameters stay as compiled.
+                _ => {
+                    let _ = self.eval.eval(self.tree.ctx(self.classes), &args[0], scope, env);
+                }
+            },
+            Ok(Value::Bool(false)) => {
+                let path = self.tree.node(scope).path.clone();
+                let whose = if path.is_empty() { String::new() } else { format!(" in `{path}`") };
+                let mut d = Diagnostic::error("E0308", format!("assertion failed{whose}: {message}"))
+                    .at(args[0].span, "this condition is false for the given parameters");
+                if !path.is_empty() {
+                    d = d.also(self.tree.node(scope).span, "for this component");
+                }
+                self.diags.push(d);
+            }
+            Ok(v) => self.diags.push(
+                Diagnostic::error(
+                    "E0306",
+                    format!("the condition of `assert` must be Boolean, found {}", v.type_name()),
+                )
+                .at(args[0].span, "not a Boolean"),
+            ),
+            Err(EvalError::NotParameter { .. }) => match self.lower(&args[0], scope, env) {
+                Ok(Lowered::Scalar(condition)) => {
+                    let origin = Origin { kind: origin.clone(), span };
+                    self.model.asserts.push(FlatAssert { condition, message, origin });
+                }
+                Ok(Lowered::Array(_)) => self.diags.push(
+                    Diagnostic::error("E0306", "the condition of `assert` must be a scalar").at(args[0].span, "array"),
+                ),
+                Err(e) => self.report(e),
+            },
+            Err(e) => self.report(e),
+        }
+    }
+
+    /// Pairs the sides of an (array) equation into scalar equations.
+    fn push_equations(&mut self, l: Lowered, r: Lowered, origin: Origin, span: Span, initial: bool) {
+        match (l, r) {
+            (Lowered::Scalar(lhs), Lowered::Scalar(rhs)) => {
+                let eq = FlatEquation { lhs, rhs, origin };
+                if initial {
+                    self.model.initial_equations.push(eq);
+                } else {
+                    self.model.equations.push(eq);
+                }
+            }
+            (Lowered::Array(a), Lowered::Array(b)) if a.len() == b.len() => {
+                for (x, y) in a.into_iter().zip(b) {
+                    self.push_equations(x, y, origin.clone(), span, initial);
+                }
+            }
+            (a, b) => {
+                let shape = |x: &Lowered| match x {
+                    Lowered::Scalar(_) => "a scalar".to_string(),
+                    Lowered::Array(v) => format!("an array of {}", v.len()),
+                };
+                self.diags.push(
+                    Diagnostic::error(
+                        "E0306",
+                        format!("the two sides of this equation differ in size: {} and {}", shape(&a), shape(&b)),
+                    )
+                    .at(span, "size mismatch"),
+                );
+            }
+        }
+    }
+}

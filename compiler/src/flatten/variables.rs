@@ -1,0 +1,323 @@
+//! Flattening, variables: a flat variable for every scalar leaf of the
+//! instance tree, with its attributes, binding and bounds.
+//!
+//! In: the instance tree (through the [`Flattener`] context). Out: the
+//! flat model's `variables` (named by instance path, with variability,
+//! causality, binding, value, start, fixed, unit, min/max/nominal,
+//! stateSelect) and `var_of`. Must not: create equations (bindings become
+//! equations in `equations.rs`).
+
+use super::flat::*;
+use super::{Flattener, Lowered, R};
+use crate::diagnostic::{Diagnostic, Span};
+use crate::fmt::fmt_num;
+use crate::instantiate::classes::Builtin;
+use crate::instantiate::eval::{select, EvalError};
+use crate::instantiate::modification::Binding;
+use crate::instantiate::{InstId, InstKind};
+use crate::syntax::ast;
+use crate::value::Value;
+
+impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
+    /// Creates a flat variable for every scalar leaf, depth first in
+    /// declaration order.
+    pub(super) fn declare_vars(&mut self, id: InstId, in_connector: bool, user_span: Option<Span>) {
+        let tree = self.tree;
+        let node = tree.node(id);
+        let in_connector = in_connector || node.connector;
+        // Children of the model itself are the user's declarations.
+        let user_span = user_span.or(if node.parent == Some(tree.root) { Some(node.span) } else { None });
+        match &node.kind {
+            InstKind::Scalar { ty, .. } => {
+                let is_param =
+                    matches!(node.prefixes.variability, ast::Variability::Parameter | ast::Variability::Constant);
+                let external_input =
+                    node.prefixes.causality == ast::Causality::Input && !is_param && self.is_top_level(id);
+                let v = FlatVar {
+                    name: node.path.clone(),
+                    ty: match ty {
+                        Builtin::Real => ScalarType::Real,
+                        Builtin::Integer => ScalarType::Integer,
+                        Builtin::Boolean => ScalarType::Boolean,
+                        Builtin::String => ScalarType::String,
+                    },
+                    variability: match node.prefixes.variability {
+                        ast::Variability::Constant => Variability::Constant,
+                        ast::Variability::Parameter => Variability::Parameter,
+                        ast::Variability::Discrete => Variability::Discrete,
+                        // Integer and Boolean variables can only change at events.
+                        ast::Variability::Continuous if *ty != Builtin::Real => Variability::Discrete,
+                        ast::Variability::Continuous => Variability::Continuous,
+                    },
+                    causality: match node.prefixes.causality {
+                        ast::Causality::Input => Causality::Input,
+                        ast::Causality::Output => Causality::Output,
+                        ast::Causality::None => Causality::None,
+                    },
+                    flow: node.prefixes.flow,
+                    external_input,
+                    protected: self.is_protected(id),
+                    binding: None,
+                    value: None,
+                    start: None,
+                    start_value: None,
+                    fixed: None,
+                    unit: None,
+                    display_unit: None,
+                    min: None,
+                    max: None,
+                    nominal: None,
+                    state_select: StateSelect::Default,
+                    structural: false,
+                    doc: node.decl.and_then(|d| d.doc.as_deref()).map(|d| self.intern(d)),
+                    span: node.span,
+                    user_span: user_span.unwrap_or(node.span),
+                };
+                let vid = VarId(self.model.variables.len() as u32);
+                self.model.variables.push(v);
+                self.in_connector.push(in_connector);
+                self.var_of[id.0 as usize] = Some(vid);
+            }
+            InstKind::Model { .. } | InstKind::Array { .. } => {
+                for &c in &node.children {
+                    self.declare_vars(c, in_connector, user_span);
+                }
+            }
+            InstKind::Error => {}
+        }
+    }
+
+    /// Inputs declared in the simulated model itself (also inside its own
+    /// connectors) are known from outside.
+    fn is_top_level(&self, mut id: InstId) -> bool {
+        loop {
+            let node = self.tree.node(id);
+            match node.parent {
+                Some(p) if p == self.tree.root => return true,
+                Some(p) => {
+                    let parent = self.tree.node(p);
+                    if !(parent.connector || matches!(parent.kind, InstKind::Array { .. })) {
+                        return false;
+                    }
+                    id = p;
+                }
+                None => return true,
+            }
+        }
+    }
+
+    fn is_protected(&self, mut id: InstId) -> bool {
+        loop {
+            let node = self.tree.node(id);
+            if node.protected {
+                return true;
+            }
+            match node.parent {
+                Some(p) => id = p,
+                None => return false,
+            }
+        }
+    }
+
+    /// Evaluates bindings and attributes of every variable.
+    pub(super) fn fill_attributes(&mut self) {
+        let tree = self.tree;
+        for (i, node) in tree.nodes.iter().enumerate() {
+            let Some(vid) = self.var_of[i] else { continue };
+            let InstKind::Scalar { attrs, binding, .. } = &node.kind else { continue };
+            let id = InstId(i as u32);
+            let is_param = matches!(
+                self.model.variables[vid.0 as usize].variability,
+                Variability::Parameter | Variability::Constant
+            );
+            let is_string = self.model.variables[vid.0 as usize].ty == ScalarType::String;
+            if is_param {
+                // A final parameter cannot change, at run time either.
+                let fixed = binding.as_ref().is_some_and(|b| b.is_final) || node.decl.is_some_and(|d| d.is_final);
+                self.model.variables[vid.0 as usize].structural |= fixed;
+                self.eval.not_structural = true;
+                let evaluated = self.eval.param_value(tree.ctx(self.classes), id, node.span);
+                self.eval.not_structural = false;
+                // Lower the binding only when it evaluated: one mistake, one error.
+                if let (Some(b), true, false) = (binding, evaluated.is_ok(), is_string) {
+                    // A binding that evaluated but has no flat form (it compares
+                    // Strings or StateSelect literals) keeps just its value.
+                    if let Ok(e) = self.lower_binding(b) {
+                        self.model.variables[vid.0 as usize].binding = Some(e);
+                    }
+                }
+                match evaluated {
+                    Ok(v) => self.model.variables[vid.0 as usize].value = scalar_number(&v),
+                    Err(EvalError::NotParameter { name, span }) => self.diags.push(
+                        Diagnostic::error("E0314", format!("parameter `{}` depends on the variable `{name}`", node.path))
+                            .at(span, "varies in time")
+                            .also(node.span, "parameter declared here")
+                            .hint("a parameter is constant during a simulation; make this a variable, or bind it to parameters only"),
+                    ),
+                    Err(e) => self.report(e),
+                }
+            }
+            for item in &attrs.items {
+                let Some(b) = &item.m.binding else { continue };
+                let attr = item.name.name.as_str();
+                let allowed = crate::instantiate::REAL_ATTRIBUTES.contains(&attr);
+                if attr == "quantity" || !allowed {
+                    // Unknown attributes were reported by `instantiate`.
+                    continue;
+                }
+                // `fixed` and `stateSelect` shape the system; the others do not.
+                self.eval.not_structural = !matches!(attr, "fixed" | "stateSelect");
+                let value = self
+                    .eval
+                    .eval(tree.ctx(self.classes), b.expr, b.scope, &[])
+                    .and_then(|v| select(v, &b.select, b.expr.span));
+                self.eval.not_structural = false;
+                let v = match value {
+                    Ok(v) => v,
+                    Err(EvalError::NotParameter { name, span }) => {
+                        self.diags.push(
+                            Diagnostic::error(
+                                "E0305",
+                                format!("attribute `{attr}` of `{}` must be a parameter expression", node.path),
+                            )
+                            .at(b.expr.span, "depends on a variable")
+                            .also(span, format!("`{name}` varies in time")),
+                        );
+                        continue;
+                    }
+                    Err(e) => {
+                        self.report(e);
+                        continue;
+                    }
+                };
+                if attr == "start" && matches!(v, Value::Real(_) | Value::Int(_) | Value::Bool(_)) {
+                    match self.lower_binding(b) {
+                        Ok(e) => self.model.variables[vid.0 as usize].start = Some(e),
+                        Err(e) => self.report(e),
+                    }
+                }
+                let interned = match &v {
+                    Value::Str(s) => Some(self.intern(s)),
+                    _ => None,
+                };
+                let var = &mut self.model.variables[vid.0 as usize];
+                let ok = match (attr, &v) {
+                    ("start", v) => {
+                        var.start_value = scalar_number(v);
+                        var.start_value.is_some()
+                    }
+                    ("fixed", Value::Bool(f)) => {
+                        var.fixed = Some(*f);
+                        true
+                    }
+                    ("unit", Value::Str(_)) => {
+                        var.unit = interned;
+                        true
+                    }
+                    ("displayUnit", Value::Str(_)) => {
+                        var.display_unit = interned;
+                        true
+                    }
+                    ("min" | "max" | "nominal", v) => match v.as_f64() {
+                        Some(x) => {
+                            match attr {
+                                "min" => var.min = Some(x),
+                                "max" => var.max = Some(x),
+                                _ => var.nominal = Some(x),
+                            }
+                            true
+                        }
+                        None => false,
+                    },
+                    ("stateSelect", Value::Enum(l)) => match StateSelect::from_literal(l) {
+                        Some(s) => {
+                            var.state_select = s;
+                            true
+                        }
+                        None => false,
+                    },
+                    _ => false,
+                };
+                if !ok {
+                    let want = match attr {
+                        "fixed" => "a Boolean",
+                        "unit" | "displayUnit" => "a String",
+                        "stateSelect" => "a StateSelect literal such as `StateSelect.prefer`",
+                        _ => "a number",
+                    };
+                    self.diags.push(
+                        Diagnostic::error(
+                            "E0306",
+                            format!("attribute `{attr}` of `{}` must be {want}, found {}", node.path, v.type_name()),
+                        )
+                        .at(b.expr.span, "wrong type"),
+                    );
+                }
+            }
+            self.check_bounds(vid);
+        }
+    }
+
+    /// A parameter value outside its declared `min`/`max` is an error.
+    fn check_bounds(&mut self, vid: VarId) {
+        let v = &self.model.variables[vid.0 as usize];
+        let Some(x) = v.value else { return };
+        let below = v.min.is_some_and(|m| x < m);
+        let above = v.max.is_some_and(|m| x > m);
+        if below || above {
+            let (bound, lim) = if below { ("min", v.min) } else { ("max", v.max) };
+            self.diags.push(
+                Diagnostic::error(
+                    "E0308",
+                    format!(
+                        "parameter `{}` = {} violates {bound} = {}",
+                        v.name,
+                        fmt_num(x),
+                        fmt_num(lim.unwrap_or(0.0))
+                    ),
+                )
+                .at(v.user_span, "value out of range")
+                .also(v.span, "bounds declared here"),
+            );
+        }
+    }
+
+    pub(super) fn lower_binding(&mut self, b: &Binding<'a>) -> R<FExpr> {
+        let lowered = self.lower(b.expr, b.scope, &[])?;
+        let mut l = lowered;
+        for &i in &b.select {
+            l = match l {
+                Lowered::Array(mut items) => {
+                    if i == 0 || i > items.len() {
+                        return Err(Diagnostic::error(
+                            "E0303",
+                            format!("the array has {} elements but element {i} is needed", items.len()),
+                        )
+                        .at(b.expr.span, "too few elements")
+                        .hint("give one value per array element, or mark the modifier `each`")
+                        .into());
+                    }
+                    items.swap_remove(i - 1)
+                }
+                s => s,
+            };
+        }
+        match l {
+            Lowered::Scalar(e) => Ok(e),
+            Lowered::Array(items) => {
+                Err(Diagnostic::error("E0306", format!("an array of {} elements is given for a scalar", items.len()))
+                    .at(b.expr.span, "array value")
+                    .into())
+            }
+        }
+    }
+}
+
+fn scalar_number(v: &Value) -> Option<f64> {
+    match v {
+        Value::Real(x) => Some(*x),
+        Value::Int(n) => Some(*n as f64),
+        Value::Bool(b) => Some(if *b { 1.0 } else { 0.0 }),
+        _ => None,
+    }
+}
