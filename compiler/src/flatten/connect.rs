@@ -16,6 +16,7 @@ use crate::instantiate::classes::Builtin;
 use crate::instantiate::eval::Target;
 use crate::instantiate::{InstId, InstKind};
 use crate::syntax::ast::ComponentRef;
+use petgraph::unionfind::UnionFind;
 use std::sync::Arc;
 
 impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
@@ -203,8 +204,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let nvars = self.model.variables.len();
         // Potentials: union-find over variables. Flows: over (variable,
         // inside/outside) pairs, element 2v is inside, 2v+1 outside.
-        let mut pot = UnionFind::new(nvars);
-        let mut flow = UnionFind::new(2 * nvars);
+        let mut pot = UnionFind::<u32>::new(nvars);
+        let mut flow = UnionFind::<u32>::new(2 * nvars);
         let mut first_connect = vec![u32::MAX; 2 * nvars];
         let mut pot_first = vec![u32::MAX; nvars];
         // The connector through which each connected variable was reached.
@@ -227,12 +228,12 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     for e in [ea, eb] {
                         first_connect[e] = first_connect[e].min(k);
                     }
-                    flow.union(ea, eb);
+                    flow.union(ea as u32, eb as u32);
                 } else {
                     for v in [va, vb] {
                         pot_first[v.0 as usize] = pot_first[v.0 as usize].min(k);
                     }
-                    pot.union(va.0 as usize, vb.0 as usize);
+                    pot.union(va.0, vb.0);
                 }
             }
         }
@@ -252,9 +253,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let mut out: Vec<(u32, FlatEquation)> = Vec::new();
 
         // Potential sets: v0 = vk for each other member. Grouping by sorting
-        // (root, variable) keeps this linear-logarithmic and deterministic.
-        let mut members: Vec<(usize, u32)> =
-            (0..nvars).filter(|v| pot_first[*v] != u32::MAX).map(|v| (pot.find(v), v as u32)).collect();
+        // (set, variable) keeps this linear-logarithmic and deterministic.
+        let (pot, flow) = (set_names(pot), set_names(flow));
+        let mut members: Vec<(u32, u32)> =
+            (0..nvars).filter(|v| pot_first[*v] != u32::MAX).map(|v| (pot[v], v as u32)).collect();
         members.sort_unstable();
         for group in members.chunk_by(|a, b| a.0 == b.0) {
             let k = group.iter().map(|(_, m)| pot_first[*m as usize]).min().unwrap_or(0);
@@ -271,19 +273,19 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
 
         // Flow sets: inside flows count +, outside flows −. An inside flow
         // connected to nothing forms a set of its own and is set to zero.
-        let mut elems: Vec<(usize, usize)> = Vec::new();
+        let mut elems: Vec<(u32, usize)> = Vec::new();
         for v in 0..nvars {
             if !(self.model.variables[v].flow && self.in_connector[v]) {
                 continue;
             }
             for e in [2 * v, 2 * v + 1] {
                 if e % 2 == 0 || first_connect[e] != u32::MAX {
-                    elems.push((flow.find(e), e));
+                    elems.push((flow[e], e));
                 }
             }
         }
         // Within a set: inside flows first, in declaration order.
-        elems.sort_unstable_by_key(|(root, e)| (*root, e % 2, *e));
+        elems.sort_unstable_by_key(|(set, e)| (*set, e % 2, *e));
         let mut unconnected: Vec<FlatEquation> = Vec::new();
         for group in elems.chunk_by(|a, b| a.0 == b.0) {
             let k = group.iter().map(|(_, e)| first_connect[*e]).min().unwrap_or(u32::MAX);
@@ -339,31 +341,40 @@ fn first_var(e: &FExpr) -> u32 {
     first
 }
 
-/// Union-find with path halving and union by size.
-struct UnionFind {
-    parent: Vec<u32>,
-    size: Vec<u32>,
+/// Each element's set, named by the set's smallest element: a key for
+/// grouping that does not depend on which element the union-find made the
+/// representative.
+fn set_names(sets: UnionFind<u32>) -> Vec<u32> {
+    let labels = sets.into_labeling();
+    let mut smallest = vec![u32::MAX; labels.len()];
+    for (e, &root) in labels.iter().enumerate() {
+        let s = &mut smallest[root as usize];
+        *s = (*s).min(e as u32);
+    }
+    labels.iter().map(|&root| smallest[root as usize]).collect()
 }
 
-impl UnionFind {
-    fn new(n: usize) -> UnionFind {
-        UnionFind { parent: (0..n as u32).collect(), size: vec![1; n] }
-    }
-    fn find(&mut self, mut x: usize) -> usize {
-        while self.parent[x] as usize != x {
-            let p = self.parent[x] as usize;
-            self.parent[x] = self.parent[p];
-            x = p;
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A set's name is its smallest element, whichever element the
+    /// union-find chose as representative and in whatever order the
+    /// unions came.
+    #[test]
+    fn set_names_are_the_smallest_members() {
+        let unions = [(5, 3), (3, 1), (4, 0), (1, 5)];
+        for reversed in [false, true] {
+            let mut sets = UnionFind::<u32>::new(7);
+            let mut order = unions.to_vec();
+            if reversed {
+                order.reverse();
+                order.iter_mut().for_each(|(a, b)| std::mem::swap(a, b));
+            }
+            for (a, b) in order {
+                sets.union(a, b);
+            }
+            assert_eq!(set_names(sets), [0, 1, 2, 1, 0, 1, 6]);
         }
-        x
-    }
-    fn union(&mut self, a: usize, b: usize) {
-        let (ra, rb) = (self.find(a), self.find(b));
-        if ra == rb {
-            return;
-        }
-        let (big, small) = if self.size[ra] >= self.size[rb] { (ra, rb) } else { (rb, ra) };
-        self.parent[small] = big as u32;
-        self.size[big] += self.size[small];
     }
 }
