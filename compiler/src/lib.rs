@@ -10,7 +10,8 @@
 //! (instance tree → flat model, with the balance check), and `structure`
 //! (flat model → alias elimination → Pantelides → dummy derivatives → BLT →
 //! [`ReducedSystem`], the index-1 DAE for the runtime),
-//! built on the expression core in `symbolic`. This crate must not print,
+//! built on the expression core in `symbolic` and the graph algorithms
+//! (matching, BLT, tearing) in `graph`. This crate must not print,
 //! exit or panic on any input: problems are [`Diagnostic`]s, rendered by the
 //! command-line layer.
 
