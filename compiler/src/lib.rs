@@ -37,6 +37,7 @@ pub use builtins::Func;
 pub use diagnostic::{Diagnostic, SourceMap};
 pub use flatten::flat::{Causality, FExpr, FlatModel, FlatVar, Origin, OriginKind, ScalarType, VarId, Variability};
 pub use structure::reduced::{reduce_model, Output, ReducedSystem, Unknown};
+pub use structure::{Positions, SymbolPosition};
 pub use symbolic::{ExprId, ExprPool, Node, Sym};
 
 use diagnostic::{did_you_mean, FileId, Span};
