@@ -14,7 +14,11 @@
 //!   and has a test case: a golden file of tests/snapshots/ that shows it
 //!   (an error file under tests/errors/, rendered), or a string literal of
 //!   test code (tests/, `tests.rs` and `*_tests.rs` modules, and what
-//!   follows `#[cfg(test)]` in a source file).
+//!   follows `#[cfg(test)]` in a source file);
+//! - the layering rule of ARCHITECTURE.md's module map: every path a
+//!   module of the compiler names (`use crate::…`, `use super::…`, a
+//!   child's name, `crate::…` written inline) leads to its own module or
+//!   to one its row allows, and every row names only rows above it.
 //!
 //! Each rule is a function of file contents, so that
 //! `checks_find_planted_problems` can show that it fails when it should.
@@ -296,6 +300,222 @@ fn tested_codes<'a>(
     codes
 }
 
+/// ARCHITECTURE.md's module map: the rows of its tables, in order, as
+/// (module, the modules it may import). `—` is none; the crate root's row
+/// ("every module") is left out (the root may import anything).
+#[derive(Debug, Default, PartialEq)]
+struct ModuleMap {
+    /// Between stages: every top-level module of the crate.
+    stages: Vec<(String, Vec<String>)>,
+    /// Inside a stage: for the stages that have rows here.
+    inside: Vec<(String, Vec<String>)>,
+}
+
+/// The backticked names in a table cell: `` `a`, `b::c` `` → a, b::c.
+fn backticked(cell: &str) -> Vec<String> {
+    cell.split('`').skip(1).step_by(2).map(str::to_string).collect()
+}
+
+/// The two tables of the section "Module map and the layering rule".
+fn module_map(architecture: &str) -> ModuleMap {
+    let mut map = ModuleMap::default();
+    let Some(start) = architecture.find("## Module map and the layering rule") else { return map };
+    let section = &architecture[start..];
+    let section = &section[..section[3..].find("\n## ").map_or(section.len(), |e| e + 3)];
+    let (mut table, mut in_table) = (0, false);
+    for line in section.lines() {
+        if !line.starts_with('|') {
+            in_table = false;
+            continue;
+        }
+        let cells: Vec<&str> = line.trim_matches('|').split('|').map(str::trim).collect();
+        if !in_table {
+            // A table's header row.
+            table += 1;
+            in_table = true;
+            continue;
+        }
+        if cells.len() < 2 || cells[0].starts_with("---") || cells[0].starts_with("crate root") {
+            continue;
+        }
+        let Some(module) = backticked(cells[0]).into_iter().next() else { continue };
+        let row = (module, backticked(cells[1]));
+        if table == 1 {
+            map.stages.push(row);
+        } else {
+            map.inside.push(row);
+        }
+    }
+    map
+}
+
+/// The module a source file of the compiler is: `structure/reduced/init.rs`
+/// is `structure::reduced::init`, a `mod.rs` its directory's, `lib.rs` the
+/// root (empty).
+fn module_of(relative: &str) -> String {
+    let path = relative.trim_end_matches(".rs");
+    let path = path.strip_suffix("/mod").unwrap_or(path);
+    if path == "lib" {
+        String::new()
+    } else {
+        path.replace('/', "::")
+    }
+}
+
+/// `a::{b, c::{d, e}}` → `a::b`, `a::c::d`, `a::c::e` (whitespace removed).
+fn expand_use(tree: &str) -> Vec<String> {
+    let tree: String = tree.chars().filter(|c| !c.is_whitespace()).collect();
+    let Some(open) = tree.find('{') else { return vec![tree] };
+    let (prefix, inner) = (&tree[..open], &tree[open + 1..tree.len().saturating_sub(1)]);
+    let (mut parts, mut depth, mut from) = (Vec::new(), 0, 0);
+    for (i, c) in inner.char_indices() {
+        match c {
+            '{' => depth += 1,
+            '}' => depth -= 1,
+            ',' if depth == 0 => {
+                parts.push(&inner[from..i]);
+                from = i + 1;
+            }
+            _ => {}
+        }
+    }
+    parts.push(&inner[from..]);
+    parts.into_iter().filter(|p| !p.is_empty()).flat_map(|p| expand_use(&format!("{prefix}{p}"))).collect()
+}
+
+/// Rust source with its comments removed and its string literals emptied.
+fn code_only(source: &str) -> String {
+    let c: Vec<char> = source.chars().collect();
+    let at = |i: usize| c.get(i).copied().unwrap_or('\0');
+    let mut out = String::with_capacity(source.len());
+    let mut i = 0;
+    while i < c.len() {
+        if c[i] == '/' && at(i + 1) == '/' {
+            while i < c.len() && c[i] != '\n' {
+                i += 1;
+            }
+        } else if c[i] == '"' {
+            i += 1;
+            while i < c.len() && c[i] != '"' {
+                i += if c[i] == '\\' { 2 } else { 1 };
+            }
+            i += 1;
+            out.push_str("\"\"");
+        } else {
+            out.push(c[i]);
+            i += 1;
+        }
+    }
+    out
+}
+
+/// The crate paths a file of module `module` names, made absolute
+/// (`flatten::flat::VarId`; a path of the crate root is just `VarId`), from
+/// its `use` items and its inline `crate::` paths. `children` are the
+/// modules whose parent is `module` (a `use child::…` names one).
+fn named_paths(module: &str, source: &str, children: &[String]) -> Vec<String> {
+    let code = code_only(source);
+    let parent = module.rsplit_once("::").map_or("", |(p, _)| p);
+    let absolute = |path: &str| -> Option<String> {
+        let path = path.trim_start_matches("::");
+        if let Some(rest) = path.strip_prefix("crate::") {
+            return Some(rest.to_string());
+        }
+        if let Some(rest) = path.strip_prefix("super::") {
+            return Some(if parent.is_empty() { rest.to_string() } else { format!("{parent}::{rest}") });
+        }
+        if let Some(rest) = path.strip_prefix("self::") {
+            return Some(format!("{module}::{rest}"));
+        }
+        let first = path.split("::").next().unwrap_or("");
+        children.iter().any(|c| c.rsplit("::").next() == Some(first)).then(|| format!("{module}::{path}"))
+    };
+    let mut paths = Vec::new();
+    for item in code.split(';') {
+        let item = item.trim_start();
+        let words: Vec<&str> = item.split_whitespace().collect();
+        let Some(k) = words.iter().position(|w| *w == "use") else { continue };
+        // `use` opens the item, or follows only its visibility.
+        if !words[..k].iter().all(|w| w.starts_with("pub")) || !item.starts_with(words[0]) {
+            continue;
+        }
+        let tree = &item[item.find("use ").unwrap_or(0) + 4..];
+        paths.extend(expand_use(tree).iter().filter_map(|p| absolute(p)));
+    }
+    let mut rest = code.as_str();
+    while let Some(at) = rest.find("crate::") {
+        let preceded = rest[..at].chars().last().is_some_and(|c| c.is_alphanumeric() || c == '_');
+        let path: String = rest[at..].chars().take_while(|c| c.is_alphanumeric() || *c == '_' || *c == ':').collect();
+        let in_use = rest[..at].trim_end().ends_with("use") || rest[..at].trim_end().ends_with('{');
+        if !preceded && !in_use {
+            paths.extend(absolute(path.trim_end_matches(':')));
+        }
+        rest = &rest[at + 7..];
+    }
+    paths
+}
+
+/// The module a path leads to: its longest prefix that is a module.
+fn target_module<'a>(path: &str, modules: &'a [String]) -> Option<&'a str> {
+    modules
+        .iter()
+        .filter(|m| m.is_empty() || path == m.as_str() || path.starts_with(&format!("{m}::")))
+        .max_by_key(|m| m.len())
+        .map(String::as_str)
+}
+
+/// Is `module` the module `row` or inside it?
+fn within(module: &str, row: &str) -> bool {
+    module == row || module.starts_with(&format!("{row}::"))
+}
+
+/// What the map says of `from` importing `to` (both modules; the root is
+/// `""`): `None` if allowed, else why not.
+fn layering_violation(map: &ModuleMap, from: &str, to: &str) -> Option<String> {
+    if from.is_empty() {
+        return None;
+    }
+    if to.is_empty() {
+        return Some("the crate root's re-exports are for other crates".into());
+    }
+    let stage = |m: &str| m.split("::").next().unwrap_or("").to_string();
+    let (from_stage, to_stage) = (stage(from), stage(to));
+    if from_stage != to_stage {
+        let Some((_, allowed)) = map.stages.iter().find(|(m, _)| *m == from_stage) else {
+            return Some(format!("`{from_stage}` has no row in the module map"));
+        };
+        return (!allowed.iter().any(|a| within(to, a))).then(|| format!("`{from_stage}` may not import `{to}`"));
+    }
+    // Inside one stage: its own table, where it has rows.
+    let rows: Vec<&(String, Vec<String>)> = map.inside.iter().filter(|(m, _)| stage(m) == from_stage).collect();
+    if rows.is_empty() {
+        return None;
+    }
+    let row_of = |m: &str| rows.iter().filter(|(r, _)| within(m, r)).max_by_key(|(r, _)| r.len()).copied();
+    let (Some((from_row, allowed)), Some((to_row, _))) = (row_of(from), row_of(to)) else {
+        return Some(format!("`{from}` or `{to}` has no row in its stage's table"));
+    };
+    if from_row == to_row || allowed.iter().any(|a| a == to_row) {
+        None
+    } else {
+        Some(format!("`{from_row}` may not import `{to_row}`"))
+    }
+}
+
+/// Rows that name something that is not a row above them: with none, the
+/// map has no circle.
+fn rows_naming_later_rows(rows: &[(String, Vec<String>)]) -> Vec<String> {
+    let mut bad = Vec::new();
+    for (k, (module, allowed)) in rows.iter().enumerate() {
+        for a in allowed {
+            if !rows[..k].iter().any(|(m, _)| within(a, m)) {
+                bad.push(format!("`{module}` names `{a}`, which is not a row above it"));
+            }
+        }
+    }
+    bad
+}
+
 // ------------------------------------------------------------------ the repository
 
 #[test]
@@ -387,6 +607,53 @@ fn every_diagnostic_code_has_a_test_case() {
     );
 }
 
+#[test]
+fn compiler_modules_import_only_what_the_module_map_allows() {
+    let map = module_map(&read(&root().join("ARCHITECTURE.md")));
+    assert!(map.stages.len() >= 10 && map.inside.len() >= 10, "ARCHITECTURE.md's module map not found: {map:?}");
+    let mut problems = rows_naming_later_rows(&map.stages);
+    for stage in map.inside.iter().map(|(m, _)| m.split("::").next().unwrap_or("")).collect::<BTreeSet<_>>() {
+        let rows: Vec<(String, Vec<String>)> =
+            map.inside.iter().filter(|(m, _)| m.split("::").next() == Some(stage)).cloned().collect();
+        problems.extend(rows_naming_later_rows(&rows));
+        if !map.stages.iter().any(|(m, _)| m == stage) {
+            problems.push(format!("`{stage}`: a stage's table for a stage without a row"));
+        }
+    }
+    let src = root().join("compiler/src");
+    let mut files = Vec::new();
+    rust_files_in(&src, &mut files);
+    let relative = |f: &Path| f.strip_prefix(&src).unwrap_or(f).display().to_string().replace('\\', "/");
+    let modules: Vec<String> = files.iter().map(|f| module_of(&relative(f))).collect();
+    let mut checked = 0;
+    for (file, module) in files.iter().zip(&modules) {
+        let shown_path = format!("compiler/src/{}", relative(file));
+        let source = read(file);
+        let code = &source[..source.len() - test_code(&shown_path, &source).len()];
+        let children: Vec<String> = modules
+            .iter()
+            .filter(|m| !m.is_empty() && m.rsplit_once("::").map_or(module.is_empty(), |(p, _)| p == module))
+            .cloned()
+            .collect();
+        for path in named_paths(module, code, &children) {
+            let Some(to) = target_module(&path, &modules) else { continue };
+            checked += 1;
+            if let Some(why) = layering_violation(&map, module, to) {
+                problems.push(format!("{shown_path}: `{path}`: {why}"));
+            }
+        }
+    }
+    assert!(checked > 150, "only {checked} paths into the crate found: is the reader right?");
+    problems.sort();
+    problems.dedup();
+    assert!(
+        problems.is_empty(),
+        "imports against ARCHITECTURE.md's module map (change the code, or the map if the new edge is right and \
+         makes no circle):\n{}",
+        problems.join("\n")
+    );
+}
+
 // ------------------------------------------------------------------ the rules themselves
 
 /// Each rule, given contents that break it, says so (and accepts the
@@ -438,4 +705,33 @@ fn checks_find_planted_problems() {
         BTreeSet::from(["E0008".to_string(), "E0009".into(), "W0010".into()]),
         "W0007 is emitted, not tested"
     );
+
+    let architecture = "## Module map and the layering rule\n\n| module | may import |\n|---|---|\n| `a` | — |\n\
+        | `b` | `a` |\n| `c` | `a`, `b::x` |\n| crate root (`lib.rs`) | every module |\n\ntext\n\n\
+        | module | may import from its own stage |\n|---|---|\n| `c::p` | — |\n| `c::q` | `c::p` |\n\n\
+        ## Next\n| module | x |\n|---|---|\n| `z` | `y` |\n";
+    let map = module_map(architecture);
+    assert_eq!(map.stages.iter().map(|r| r.0.as_str()).collect::<Vec<_>>(), ["a", "b", "c"]);
+    assert_eq!(map.inside, [("c::p".to_string(), vec![]), ("c::q".to_string(), vec!["c::p".to_string()])]);
+    assert!(rows_naming_later_rows(&map.stages).is_empty());
+    assert_eq!(rows_naming_later_rows(&[("a".into(), vec!["b".into()]), ("b".into(), vec![])]).len(), 1);
+    assert_eq!(module_of("structure/reduced/init.rs"), "structure::reduced::init");
+    assert_eq!(module_of("flatten/mod.rs"), "flatten");
+    assert_eq!(module_of("lib.rs"), "");
+    assert_eq!(expand_use("crate::{a::{b, c}, d}"), ["crate::a::b", "crate::a::c", "crate::d"]);
+    let source = "//! use crate::z::X; in a comment\nuse crate::{a::A, b::x::B};\npub(crate) use super::p::P;\n\
+        use std::fmt;\nuse flat::F;\nfn f() { let s = \"crate::y\"; crate::b::g(); }\n";
+    let children = vec!["c::q::flat".to_string()];
+    assert_eq!(named_paths("c::q", source, &children), ["a::A", "b::x::B", "c::p::P", "c::q::flat::F", "b::g"]);
+    let modules: Vec<String> = ["", "a", "b", "b::x", "c", "c::p", "c::q"].map(String::from).to_vec();
+    assert_eq!(target_module("b::x::B", &modules), Some("b::x"));
+    assert_eq!(target_module("VarId", &modules), Some(""));
+    assert_eq!(layering_violation(&map, "b", "a"), None);
+    assert!(layering_violation(&map, "a", "b").is_some(), "a below b imports b");
+    assert_eq!(layering_violation(&map, "c", "b::x"), None);
+    assert!(layering_violation(&map, "c", "b").is_some(), "only b::x is allowed");
+    assert_eq!(layering_violation(&map, "c::q", "c::p"), None);
+    assert!(layering_violation(&map, "c::p", "c::q").is_some(), "inside the stage, against its table");
+    assert!(layering_violation(&map, "b", "").is_some(), "the root's re-exports");
+    assert_eq!(layering_violation(&map, "", "c::q"), None, "the root imports anything");
 }
