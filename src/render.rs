@@ -5,9 +5,9 @@ use codespan_reporting::diagnostic::{Diagnostic as CsDiagnostic, Label as CsLabe
 use codespan_reporting::files::SimpleFiles;
 use codespan_reporting::term::{self, termcolor};
 use std::io::IsTerminal;
-use vib_compiler::diagnostic::{Diagnostic, Severity, SourceMap};
+use vib_compiler::diagnostic::Severity;
 use vib_compiler::flatten::flat::Summary;
-use vib_compiler::{Compilation, FlatModel};
+use vib_compiler::{Compilation, Diagnostic, FlatModel, SourceMap};
 
 /// Writes every diagnostic of a compilation to standard error, then the
 /// count of errors.

@@ -66,7 +66,7 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
     }
     let grid = Grid::parse(&args.params).map_err(CliError::usage)?;
     // Each metric is a pseudo-file, so that an error points into it.
-    let mut metric_sources = vib_compiler::diagnostic::SourceMap::new();
+    let mut metric_sources = vib_compiler::SourceMap::new();
     let parsed: Result<Vec<Metric>, _> =
         args.metrics.iter().map(|m| Metric::parse_in(metric_sources.add("--metric", m.clone()), m)).collect();
     let metrics = parsed.map_err(|d| {

@@ -64,7 +64,7 @@ fn main() {
     let src = include_str!("../../examples/spring_mass_damper.vib");
     let c = vib_compiler::compile_bytes("spring_mass_damper.vib", src.as_bytes(), &vib_compiler::Options::default());
     let model = c.model.expect("model");
-    let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
     // Record what the hand-written run records: the mass's position.
     let mut exp = Experiment::of(&model);
     exp.variables = Some(vec!["mass.s".to_string()]);

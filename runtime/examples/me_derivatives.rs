@@ -15,8 +15,7 @@
 //! of derivatives are compared, so the timing is of equal answers.
 
 use std::time::{Duration, Instant};
-use vib_compiler::structure::reduced::{reduce_model, ReducedSystem};
-use vib_compiler::symbolic::{ExprId, Sym};
+use vib_compiler::{reduce_model, ExprId, ReducedSystem, Sym};
 use vib_runtime::exchange::Exchange;
 use vib_runtime::linear::Mat;
 use vib_runtime::simulate::Simulator;

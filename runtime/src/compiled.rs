@@ -36,8 +36,7 @@ use crate::error::{Error, ModelError};
 use crate::parameters::{NotSettable, StartNotSettable, StartRole};
 use crate::simulate::{Experiment, Failure, Results, Simulator};
 use serde::{Deserialize, Serialize};
-use vib_compiler::flatten::flat::{FlatModel, VarId};
-use vib_compiler::structure::reduced::ReducedSystem;
+use vib_compiler::{FlatModel, ReducedSystem, VarId};
 
 /// The flat model and its reduced index-1 system.
 #[derive(Clone, Serialize, Deserialize)]
@@ -76,7 +75,7 @@ impl Compiled {
         opts: &vib_compiler::Options,
     ) -> Result<Compiled, CompileError> {
         let c = vib_compiler::compile_bytes(file_name, text.as_bytes(), opts);
-        let lines = |diags: &[vib_compiler::diagnostic::Diagnostic]| -> Vec<String> {
+        let lines = |diags: &[vib_compiler::Diagnostic]| -> Vec<String> {
             diags
                 .iter()
                 .filter(|d| d.is_error())
@@ -95,7 +94,7 @@ impl Compiled {
             return Err(CompileError { messages });
         };
         let mut warnings = Vec::new();
-        match vib_compiler::structure::reduced::reduce_model(model, &mut warnings) {
+        match vib_compiler::reduce_model(model, &mut warnings) {
             Ok(system) => Ok(Compiled { model: model.clone(), system }),
             Err(d) => Err(CompileError { messages: lines(&[d]) }),
         }

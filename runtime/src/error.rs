@@ -172,7 +172,7 @@ pub enum InvalidValue {
 }
 
 fn fmt_num(x: f64) -> String {
-    vib_compiler::flatten::flat::fmt_num(x)
+    vib_compiler::fmt::fmt_num(x)
 }
 
 /// A vibration analysis the model does not admit (at that point).

@@ -1,6 +1,6 @@
 //! vib-runtime: simulation and analysis of a compiled model.
 //!
-//! In: a [`ReducedSystem`](vib_compiler::structure::reduced::ReducedSystem)
+//! In: a [`ReducedSystem`](vib_compiler::ReducedSystem)
 //! (the compiler's index-1 output IR) and its flat model's values. Out:
 //! [`Results`] at the output times, every user-visible variable included,
 //! and solver statistics, or, when a run fails, what was computed up to

@@ -786,7 +786,7 @@ fn open_inputs_and_free_point_masses_are_reported() {
     assert!(balanced, "0*z = t still names z");
     let c = compile_bytes("t.vib", src.as_bytes(), &Options::default());
     let model = c.model.expect("model");
-    let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
     assert!(simulate(&model, sys, &Experiment::of(&model)).is_err(), "a free point mass cannot be simulated");
 }
 

@@ -11,9 +11,8 @@
 //! initialization refers to each start value, not to a number compiled in.
 
 use crate::error::{Error, InvalidValue};
-use vib_compiler::flatten::flat::{FExpr, FlatModel, ScalarType, VarId, Variability};
-use vib_compiler::structure::reduced::ReducedSystem;
-use vib_compiler::symbolic::{children, ExprId, ExprPool, Node, Sym};
+use vib_compiler::symbolic::children;
+use vib_compiler::{ExprId, ExprPool, FExpr, FlatModel, Node, ReducedSystem, ScalarType, Sym, VarId, Variability};
 
 /// The values a simulation uses.
 #[derive(Clone, Debug)]
@@ -260,9 +259,8 @@ fn evaluate_parameters(model: &FlatModel, pool: &mut ExprPool, overrides: &[(Var
     let n = model.variables.len();
     if overrides.is_empty() {
         // The compiler's values.
-        let is_param = |v: &vib_compiler::flatten::flat::FlatVar| {
-            matches!(v.variability, Variability::Parameter | Variability::Constant)
-        };
+        let is_param =
+            |v: &vib_compiler::FlatVar| matches!(v.variability, Variability::Parameter | Variability::Constant);
         return Values {
             value: model
                 .variables

@@ -27,7 +27,7 @@ pub(crate) fn run_configured(
     let c = compile_bytes("t.vib", src.as_bytes(), &opts);
     assert!(c.balanced, "{:?}", c.diagnostics.iter().map(|d| &d.message).collect::<Vec<_>>());
     let model = c.model.expect("model");
-    let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
     let mut exp = Experiment::of(&model);
     configure(&mut exp);
     simulate(&model, sys, &exp).unwrap_or_else(|f| panic!("{}", f.error))
@@ -110,13 +110,13 @@ fn parameters_change_at_run_time() {
     let src = "model P\n  parameter Integer n = 2;\n  parameter Real k = 1;\n  parameter Real k2 = 2*k;\n  parameter Real x0 = 1;\n  Real x[n](each start = x0, each fixed = true);\nequation\n  for i in 1:n loop\n    der(x[i]) = -k2*x[i];\n  end for;\n  annotation(experiment(StopTime = 1));\nend P;\n";
     let c = compile_bytes("p.vib", src.as_bytes(), &Options::default());
     let model = c.model.expect("model");
-    let sys = vib_compiler::structure::reduced::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
     use crate::parameters::{settable, NotSettable};
     assert_eq!(settable(&model, "n"), Err(NotSettable::Structural));
     assert_eq!(settable(&model, "nope"), Err(NotSettable::Unknown));
     assert_eq!(settable(&model, "x[1]"), Err(NotSettable::NotAParameter));
     let (k, x0) = (settable(&model, "k").expect("k"), settable(&model, "x0").expect("x0"));
-    let n = vib_compiler::flatten::flat::VarId(model.variables.iter().position(|v| v.name == "n").unwrap() as u32);
+    let n = vib_compiler::VarId(model.variables.iter().position(|v| v.name == "n").unwrap() as u32);
     assert!(crate::parameters::check_value(&model, n, 3.0).is_ok());
     assert!(crate::parameters::check_value(&model, n, 2.5).unwrap_err().to_string().contains("not a whole number"));
     assert!(crate::parameters::check_value(&model, k, f64::INFINITY).unwrap_err().to_string().contains("not finite"));
@@ -213,7 +213,7 @@ pub(crate) fn step_response(m: f64, d: f64, c: f64, force: f64) -> impl Fn(f64) 
 fn inputs_change_during_a_session() {
     let c =
         crate::Compiled::from_source("driven.vib", include_str!("../../tests/models/driven.vib")).expect("compiles");
-    let u = vib_compiler::flatten::flat::VarId(c.model.variables.iter().position(|v| v.name == "u").unwrap() as u32);
+    let u = vib_compiler::VarId(c.model.variables.iter().position(|v| v.name == "u").unwrap() as u32);
     let mut exp = c.experiment();
     exp.solver.rtol = 1e-9;
     let mut sim = c.simulator();
@@ -231,8 +231,7 @@ fn inputs_change_during_a_session() {
         assert!((session.values()[k] - exact).abs() < 1e-7, "y({t}) = {} against {exact}", session.values()[k]);
     }
     assert_eq!(session.input(u), Some(3.0));
-    let s =
-        vib_compiler::flatten::flat::VarId(c.model.variables.iter().position(|v| v.name == "mass.s").unwrap() as u32);
+    let s = vib_compiler::VarId(c.model.variables.iter().position(|v| v.name == "mass.s").unwrap() as u32);
     assert!(session.set_input(s, 1.0).unwrap_err().to_string().contains("not an input"));
     assert!(session.set_input(u, f64::NAN).unwrap_err().to_string().contains("not finite"));
     // Given as a start value, the input is constant from the start.

@@ -31,7 +31,7 @@ use crate::error::{Error, ExchangeError, InvalidValue, ModelError, NameError};
 use crate::simulate::{column_value, Column, Experiment, Inputs, Simulator};
 use crate::solve::sparse::{FactorError, SparseFactor};
 use crate::solve::tape::Tape;
-use vib_compiler::flatten::flat::VarId;
+use vib_compiler::VarId;
 
 /// The programs of the Exchange's tape.
 const RESIDUALS: usize = 0;

@@ -10,11 +10,10 @@
 
 use crate::report::{self, RunError};
 use crate::solve::tape::{Source, Tape};
-use vib_compiler::flatten::flat::{fmt_num, FlatModel, Variability};
+use vib_compiler::fmt::fmt_num;
 use vib_compiler::graph::blt;
 use vib_compiler::graph::matching::{maximum_matching, Incidence};
-use vib_compiler::structure::reduced::ReducedSystem;
-use vib_compiler::symbolic::{ExprId, Sym};
+use vib_compiler::{ExprId, FlatModel, ReducedSystem, Sym, Variability};
 
 /// The model a run initializes: the flat model (names, variabilities), its
 /// reduced system (the initialization's equations) and the value a tape
@@ -238,7 +237,7 @@ fn block_failure(run: RunModel<'_>, eqs: &[usize], names: &[String], why: &str, 
     );
     if let Some((_, origin)) = eqs.first().and_then(|e| sys.initialization.equations.get(*e)) {
         let what = match &origin.kind {
-            vib_compiler::flatten::flat::OriginKind::Equation { component, .. } if !component.is_empty() => {
+            vib_compiler::OriginKind::Equation { component, .. } if !component.is_empty() => {
                 format!("this equation (in `{component}`)")
             }
             _ => "this equation".to_string(),

@@ -11,8 +11,9 @@
 //! the compilation's source map; the C API and FMUs use the message).
 
 use crate::ida::IdaError;
-pub use vib_compiler::diagnostic::{Diagnostic, Severity};
+pub use vib_compiler::diagnostic::Severity;
 use vib_compiler::diagnostic::{Label, Span};
+pub use vib_compiler::Diagnostic;
 
 /// A variable became NaN or ±Inf.
 pub const NOT_FINITE: &str = "E0501";

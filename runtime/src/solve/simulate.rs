@@ -12,10 +12,7 @@ use crate::solve::tape::{Source, Tape};
 use crate::solve::watch::{self, Checks, Places, Watch};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
-use vib_compiler::flatten::flat::{FlatModel, VarId, Variability};
-use vib_compiler::structure::reduced::{Output, ReducedSystem};
-use vib_compiler::structure::SymbolPosition;
-use vib_compiler::symbolic::{ExprId, Sym};
+use vib_compiler::{ExprId, FlatModel, Output, ReducedSystem, Sym, SymbolPosition, VarId, Variability};
 
 /// What to simulate: the experiment, with defaults.
 #[derive(Clone, Debug)]
@@ -431,7 +428,7 @@ impl<'m> Simulator<'m> {
         shown.extend(checks.asserts.iter().map(|a| a.condition));
         // Which outputs (and asserts) read an algebraic unknown or a
         // derivative: only those need the values solved at output times.
-        let reads_solved = |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| {
+        let reads_solved = |pool: &vib_compiler::ExprPool, e: ExprId| {
             pool.symbols(e)
                 .iter()
                 .any(|s| matches!(positions.get(*s), SymbolPosition::Derivative(_) | SymbolPosition::Algebraic(_)))

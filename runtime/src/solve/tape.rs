@@ -4,9 +4,8 @@
 //! (children have smaller ids), so sorting the needed ids is the schedule,
 //! and shared sub-expressions are computed once.
 
-use vib_compiler::builtins::Func;
-use vib_compiler::flatten::flat::VarId;
-use vib_compiler::symbolic::{children, Cmp, ExprId, ExprPool, Node, Sym};
+use vib_compiler::symbolic::{children, Cmp};
+use vib_compiler::{ExprId, ExprPool, Func, Node, Sym, VarId};
 
 /// Where a symbol's value comes from.
 #[derive(Copy, Clone, Debug, PartialEq)]

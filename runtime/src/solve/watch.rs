@@ -16,9 +16,10 @@
 
 use crate::report::{self, name_list, Diagnostic, RunError};
 use vib_compiler::diagnostic::Span;
-use vib_compiler::flatten::flat::{fmt_num, FlatModel, Origin, OriginKind, VarId, Variability};
-use vib_compiler::structure::reduced::{Output, ReducedSystem, Unknown};
-use vib_compiler::symbolic::{ExprId, ExprPool, Sym};
+use vib_compiler::fmt::fmt_num;
+use vib_compiler::{
+    ExprId, ExprPool, FlatModel, Origin, OriginKind, Output, ReducedSystem, Sym, Unknown, VarId, Variability,
+};
 
 /// An assert failed during the run.
 pub const ASSERT_FAILED: &str = "E0507";
@@ -163,7 +164,7 @@ impl Checks {
             if on_parameters {
                 checks.parameter_asserts.push(RunAssert { condition, message, span: a.origin.span });
             } else {
-                let condition = sys.pool.call(vib_compiler::builtins::Func::NoEvent, vec![condition]);
+                let condition = sys.pool.call(vib_compiler::Func::NoEvent, vec![condition]);
                 checks.asserts.push(RunAssert { condition, message, span: a.origin.span });
             }
         }
@@ -228,11 +229,7 @@ fn is_parameter(model: &FlatModel, v: VarId) -> bool {
 /// A flat expression in the reduced system's symbols: each variable
 /// replaced by how the run computes it (a state, an algebraic unknown, an
 /// observed expression, an alias of one); parameters stay loads.
-pub(crate) fn reduced_expr(
-    model: &FlatModel,
-    sys: &mut ReducedSystem,
-    e: &vib_compiler::flatten::flat::FExpr,
-) -> Option<ExprId> {
+pub(crate) fn reduced_expr(model: &FlatModel, sys: &mut ReducedSystem, e: &vib_compiler::FExpr) -> Option<ExprId> {
     let id = sys.pool.from_flat(e, &|_: Sym| false);
     let mut map = rustc_hash::FxHashMap::default();
     for s in sys.pool.symbols(id) {

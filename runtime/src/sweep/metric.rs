@@ -9,8 +9,9 @@
 use super::grid::flat_name;
 use crate::error::{Error, SweepError};
 use vib_compiler::diagnostic::did_you_mean;
-use vib_compiler::diagnostic::{Diagnostic, FileId, Span};
+use vib_compiler::diagnostic::{FileId, Span};
 use vib_compiler::syntax::ast::{ComponentRef, Expr, ExprKind, UnOp};
+use vib_compiler::Diagnostic;
 
 /// What a metric computes from its signal.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]

@@ -16,7 +16,7 @@ use std::cell::RefCell;
 use std::sync::Mutex;
 use thread_local::ThreadLocal;
 use vib_compiler::diagnostic::did_you_mean;
-use vib_compiler::flatten::flat::{VarId, Variability};
+use vib_compiler::{VarId, Variability};
 
 /// The column of a metric on `time`, which every run has.
 const TIME: usize = usize::MAX;

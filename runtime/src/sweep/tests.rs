@@ -7,7 +7,7 @@
 
 use super::*;
 use crate::Compiled;
-use vib_compiler::flatten::flat::Variability;
+use vib_compiler::Variability;
 
 const EXAMPLE1: &str = include_str!("../../../examples/spring_mass_damper.vib");
 

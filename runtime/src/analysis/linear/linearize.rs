@@ -8,7 +8,7 @@
 //! time comes from `Simulator::run`).
 
 use super::*;
-use vib_compiler::structure::{Positions, SymbolPosition};
+use vib_compiler::{Positions, SymbolPosition};
 
 /// Linearizes `model` about `at`; `exp` gives the start time and parameter
 /// values. An error where the outputs have no state-space form.
@@ -133,8 +133,7 @@ pub fn linearize_with(
         lin.solve_unknowns(Fixed { sys: &sys, values: &values, t: time }, &mut y, &mut yp, true)?;
     }
     let n = ns + sys.algebraic.len();
-    let eval =
-        |pool: &vib_compiler::symbolic::ExprPool, e: ExprId| pool.eval(e, &|s| lin.value(s, &values, &y, &yp), time);
+    let eval = |pool: &vib_compiler::ExprPool, e: ExprId| pool.eval(e, &|s| lin.value(s, &values, &y, &yp), time);
     // F_w W = −[F_x F_u⁽ᵏ⁾]: the columns of the inputs (order 0 first, then
     // each derivative that occurs).
     let nu = input_vars.len();
@@ -349,7 +348,7 @@ fn frozen_warning(at: OperatingPoint, subject: &str, name: &str, driver: &str, t
 
 /// Whether `e` is the same at every operating point: no time, no
 /// variable, only parameters and constants.
-fn constant_at_every_point(model: &FlatModel, pool: &vib_compiler::symbolic::ExprPool, e: ExprId) -> bool {
+fn constant_at_every_point(model: &FlatModel, pool: &vib_compiler::ExprPool, e: ExprId) -> bool {
     !pool.contains_time(e)
         && pool.symbols(e).iter().all(|s| {
             matches!(

@@ -28,9 +28,9 @@ use crate::error::{AnalysisError, Error, InvalidValue, NameError};
 use crate::simulate::{Experiment, Simulator};
 use crate::solve::sparse::SparseFactor;
 pub use faer::{c64, Mat};
-use vib_compiler::flatten::flat::{Causality, FExpr, FlatModel, OriginKind, VarId, Variability};
-use vib_compiler::structure::reduced::{reduce_model, Output, ReducedSystem};
-use vib_compiler::symbolic::{ExprId, Sym};
+use vib_compiler::{
+    reduce_model, Causality, ExprId, FExpr, FlatModel, OriginKind, Output, ReducedSystem, Sym, VarId, Variability,
+};
 
 /// Where to linearize.
 #[derive(Clone, Copy, Debug, PartialEq)]
