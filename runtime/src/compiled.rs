@@ -128,16 +128,47 @@ impl Compiled {
         self.simulator().run(experiment, &mut |_| {})
     }
 
-    /// The compiled model as JSON.
+    /// The compiled model as JSON: `{"format", "vibc", "model", "system"}`,
+    /// the [`FORMAT`] it is written in and the vibc version that wrote it
+    /// first, so that another vibc refuses it with a clear message.
     pub fn to_json(&self) -> String {
-        serde_json::to_string(self).unwrap_or_default()
+        let saved = Saved { format: FORMAT, vibc: env!("CARGO_PKG_VERSION"), model: &self.model, system: &self.system };
+        serde_json::to_string(&saved).unwrap_or_default()
     }
 
-    /// Loads a compiled model saved by [`Compiled::to_json`], checking that
-    /// every index in it is in range.
+    /// Loads a compiled model saved by [`Compiled::to_json`]: refused
+    /// ([`ModelError::Format`]) if it is in another format than
+    /// [`FORMAT`], else checked that every index in it is in range.
     pub fn from_json(text: &str) -> Result<Compiled, Error> {
+        // The header first, skipping the rest without building it: a file
+        // of another format may not parse as this one's model at all.
+        let header: Header = serde_json::from_str(text).map_err(|e| ModelError::NotAModel(e.to_string()))?;
+        if header.format != Some(FORMAT) {
+            return Err(ModelError::Format { found: header.format, saved_by: header.vibc }.into());
+        }
         let c: Compiled = serde_json::from_str(text).map_err(|e| ModelError::NotAModel(e.to_string()))?;
         c.system.check(&c.model).map_err(ModelError::Inconsistent)?;
         Ok(c)
     }
+}
+
+/// The format of [`Compiled::to_json`]'s JSON. It changes whenever the
+/// flat model's or the reduced system's serialized form does; a file in
+/// another format is refused on loading (compile the model again).
+pub const FORMAT: u64 = 1;
+
+/// What [`Compiled::to_json`] writes.
+#[derive(Serialize)]
+struct Saved<'a> {
+    format: u64,
+    vibc: &'a str,
+    model: &'a FlatModel,
+    system: &'a ReducedSystem,
+}
+
+/// The part of a saved model that says which format it is in.
+#[derive(Deserialize)]
+struct Header {
+    format: Option<u64>,
+    vibc: Option<String>,
 }

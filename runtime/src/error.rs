@@ -71,6 +71,17 @@ pub enum ModelError {
     /// The text is not a compiled model: serde's reason.
     #[error("not a compiled vibc model: {0}")]
     NotAModel(String),
+    /// A compiled model saved in another format than this vibc reads
+    /// ([`crate::compiled::FORMAT`]): the format found (none in files from
+    /// before formats were numbered) and the vibc that saved it.
+    #[error(
+        "this compiled model is in {}{}, and this vibc ({}) reads format {}: compile the model again with this vibc",
+        .found.map_or("no numbered format (it predates them)".to_string(), |f| format!("format {f}")),
+        .saved_by.as_ref().map_or(String::new(), |v| format!(" (saved by vibc {v})")),
+        env!("CARGO_PKG_VERSION"),
+        crate::compiled::FORMAT
+    )]
+    Format { found: Option<u64>, saved_by: Option<String> },
     /// An index out of range, found on loading: the check's reason.
     #[error("an inconsistent compiled model: {0}")]
     Inconsistent(String),

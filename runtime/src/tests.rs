@@ -424,6 +424,31 @@ fn compiled_models_save_load_and_refuse_damaged_files() {
     assert!(err.messages[0].starts_with("bad.vib:2:3: error[E0201]"), "{err}");
 }
 
+/// A saved model says which format it is in and which vibc wrote it; a
+/// file in another format — one from before formats were numbered, or a
+/// later one — is refused with a message that names both formats and says
+/// what to do, before its model is read.
+#[test]
+fn saved_models_carry_their_format_and_other_formats_are_refused() {
+    let compiled = crate::Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib"))
+        .expect("compiles");
+    let saved: serde_json::Value = serde_json::from_str(&compiled.to_json()).unwrap();
+    assert_eq!(saved["format"], serde_json::json!(crate::compiled::FORMAT));
+    assert_eq!(saved["vibc"], serde_json::json!(env!("CARGO_PKG_VERSION")));
+    assert!(saved["model"].is_object() && saved["system"].is_object());
+    // Before formats: the model and the system alone.
+    let old = serde_json::json!({ "model": saved["model"], "system": saved["system"] }).to_string();
+    let err = crate::Compiled::from_json(&old).err().expect("refused");
+    assert!(matches!(err, crate::Error::Model(crate::error::ModelError::Format { found: None, .. })), "{err:?}");
+    let text = err.to_string();
+    assert!(text.contains("no numbered format") && text.contains("compile the model again"), "{text}");
+    // A later format whose model this vibc could not read at all.
+    let later = serde_json::json!({ "format": 2, "vibc": "9.0.0", "model": 17, "system": [] }).to_string();
+    let text = crate::Compiled::from_json(&later).err().expect("refused").to_string();
+    assert!(text.contains("format 2 (saved by vibc 9.0.0)"), "{text}");
+    assert!(text.contains(&format!("reads format {}", crate::compiled::FORMAT)), "{text}");
+}
+
 /// With `every_step`, the results are IDA's own steps: one row per step
 /// (the start included), times strictly increasing up to the stop time,
 /// each on the closed form of Example 1.
