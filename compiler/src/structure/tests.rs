@@ -526,7 +526,7 @@ mod random_networks {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig { cases: 160, failure_persistence: None, ..ProptestConfig::default() })]
+        #![proptest_config(ProptestConfig { cases: 160, ..ProptestConfig::default() })]
 
         /// Every balanced network reduces: Pantelides terminates, states are
         /// chosen, and the sorted system is structurally index ≤ 1 with a
