@@ -17,7 +17,8 @@ pub extern "C" fn fmi2DoStep(c: *mut c_void, current: f64, step: f64, _no_set_pr
         if i.stage != Stage::Stepping {
             return i.fail("fmi2DoStep: not initialized (or terminated)");
         }
-        let Some(s) = &mut i.session else { return i.fail("fmi2DoStep: no simulation") };
+        let Some(run) = i.cs() else { return i.fail("fmi2DoStep: no simulation") };
+        let s = &mut run.session;
         if !current.is_finite() || (current - s.time()).abs() > 1e-9 * (1.0 + current.abs()) {
             let t = s.time();
             return i.fail(&format!("fmi2DoStep: the communication point {current} is not the FMU's time {t}"));
@@ -25,13 +26,11 @@ pub extern "C" fn fmi2DoStep(c: *mut c_void, current: f64, step: f64, _no_set_pr
         if !(step > 0.0 && step.is_finite()) {
             return i.fail("fmi2DoStep: the step must be positive");
         }
-        match s.advance_to(current + step) {
-            Ok(()) => {
-                i.refresh();
-                OK
-            }
+        let advanced = s.advance_to(current + step);
+        run.refresh();
+        match advanced {
+            Ok(()) => OK,
             Err(e) => {
-                i.refresh();
                 i.stage = Stage::Failed;
                 i.fail(&format!("fmi2DoStep: {e}"))
             }
@@ -46,7 +45,8 @@ pub unsafe extern "C" fn fmi2GetRealStatus(c: *mut c_void, kind: c_int, value: *
     with(c, |i| {
         // fmi2LastSuccessfulTime = 2
         if kind == 2 && !value.is_null() {
-            let t = i.session.as_ref().map(|s| s.time()).unwrap_or(i.start);
+            let start = i.start;
+            let t = i.cs().map(|run| run.session.time()).unwrap_or(start);
             // SAFETY: checked non-NULL.
             unsafe { *value = t };
             return OK;

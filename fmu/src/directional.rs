@@ -10,7 +10,7 @@
 
 use crate::description::Kind;
 use crate::ffi::{Status, OK};
-use crate::instance::{with, Instance};
+use crate::instance::{with, Engine, Instance};
 use crate::model_exchange::me_only;
 use std::ffi::c_void;
 use vib_compiler::flatten::flat::VarId;
@@ -68,9 +68,10 @@ fn unknown_values(i: &Instance, ex: &mut Exchange, refs: &[u32]) -> Result<Vec<f
 /// among the knowns, observed variables among the unknowns) by a central
 /// difference along the seed direction.
 fn directional(i: &mut Instance, unknown: &[u32], known: &[u32], seeds: &[f64]) -> Result<Vec<f64>, String> {
-    let mut ex = i.exchange.take().ok_or("not initialized")?;
-    let result = directional_on(i, &mut ex, unknown, known, seeds);
-    i.exchange = Some(ex);
+    let Engine::Me(run) = &mut i.engine else { return Err("not initialized".into()) };
+    let mut m = run.take().ok_or("not initialized")?;
+    let result = directional_on(i, &mut m.exchange, unknown, known, seeds);
+    i.engine = Engine::Me(Some(m));
     result
 }
 

@@ -10,7 +10,7 @@
 
 use crate::description::{FmuVar, Kind};
 use crate::ffi::{unsupported, Status, OK};
-use crate::instance::{with, Instance, Stage};
+use crate::instance::{with, Engine, Instance, Stage};
 use std::ffi::{c_char, c_int, c_void};
 use vib_compiler::flatten::flat::ScalarType;
 
@@ -25,21 +25,18 @@ impl Instance {
                 Ok(self.starts.iter().find(|(v, _)| v == id).map_or(*default, |v| v.1))
             }
             Kind::Input(id, _) => {
-                let now = if self.me {
-                    self.exchange.as_ref().and_then(|e| e.input(*id))
-                } else {
-                    self.session.as_ref().and_then(|s| s.input(*id))
+                let now = match &self.engine {
+                    Engine::Me(run) => run.as_ref().and_then(|m| m.exchange.input(*id)),
+                    Engine::Cs(run) => run.as_ref().and_then(|c| c.session.input(*id)),
                 };
                 now.ok_or_else(|| format!("`{}` has no value (the instance is not running)", var.name))
             }
             Kind::Variable(_, Some(s)) if before_init => {
                 Ok(self.starts.iter().find(|(v, _)| *v == s.var).map_or(s.value, |v| v.1))
             }
-            _ if self.me => {
-                let ex = self
-                    .exchange
-                    .as_mut()
-                    .ok_or_else(|| format!("`{}` has no value before initialization ends", var.name))?;
+            _ if self.is_me() => {
+                let ex =
+                    self.exchange().ok_or_else(|| format!("`{}` has no value before initialization ends", var.name))?;
                 let got = match &var.kind {
                     Kind::Derivative(k, _) => ex.derivatives()?.get(*k).copied(),
                     // The Exchange's values are in the recorded columns' order.
@@ -49,8 +46,8 @@ impl Instance {
                 got.ok_or_else(|| format!("`{}` cannot be evaluated", var.name))
             }
             Kind::Variable(col, _) => self
-                .current
-                .get(*col)
+                .cs()
+                .and_then(|run| run.current.get(*col))
                 .copied()
                 .ok_or_else(|| format!("`{}` has no value before initialization ends", var.name)),
             Kind::Derivative(..) => Err("derivatives are Model Exchange variables".into()),
@@ -95,11 +92,12 @@ impl Instance {
                 Ok(())
             }
             Kind::Input(id, _) if self.stage == Stage::Stepping => {
-                if self.me {
-                    self.exchange.as_mut().ok_or("not initialized")?.set_input(*id, x).map_err(String::from)
+                if self.is_me() {
+                    self.exchange().ok_or("not initialized")?.set_input(*id, x).map_err(String::from)
                 } else {
-                    self.session.as_mut().ok_or("not initialized")?.set_input(*id, x)?;
-                    self.refresh();
+                    let run = self.cs().ok_or("not initialized")?;
+                    run.session.set_input(*id, x)?;
+                    run.refresh();
                     Ok(())
                 }
             }

@@ -1,5 +1,7 @@
 //! The instance registry and FMI 2's common functions: `Instance` (one
-//! fmi2Component), the set of live instances, `with` (runs an fmi2 call
+//! fmi2Component) with its `Engine` (a Co-Simulation `Session` or a Model
+//! Exchange `Exchange` and its mode, once initialized), the set of live
+//! instances, `with` (runs an fmi2 call
 //! on a live instance, catching panics), loading the model from the
 //! resource location, and the life cycle: instantiate, free, set up,
 //! initialize, terminate, reset (and the FMU-state functions, which are
@@ -45,16 +47,47 @@ pub struct Instance {
     pub(crate) start: f64,
     pub(crate) stop: Option<f64>,
     pub(crate) tolerance: Option<f64>,
-    pub(crate) session: Option<Session>,
+    pub(crate) stage: Stage,
+    /// What runs the model: Co-Simulation or Model Exchange.
+    pub(crate) engine: Engine,
+}
+
+/// What runs an instance's model. The interface is fixed by fmi2Instantiate
+/// (its FMU type); what runs exists once initialization has ended (None
+/// before, after a failed initialization and after fmi2Reset).
+pub(crate) enum Engine {
+    /// Co-Simulation: IDA in a `Session`, which fmi2DoStep advances.
+    Cs(Option<Box<CoSimulation>>),
+    /// Model Exchange: the model as an ODE in its states, which the
+    /// importer integrates. (Both boxed: an instance is mostly the engine.)
+    Me(Option<Box<ModelExchange>>),
+}
+
+/// An initialized Co-Simulation instance.
+pub(crate) struct CoSimulation {
+    pub(crate) session: Session,
     /// The recorded variables at the session's current time.
     pub(crate) current: Vec<f64>,
-    pub(crate) stage: Stage,
-    /// Model Exchange: the model as an ODE in its states, with its time,
-    /// states and held relations.
-    pub(crate) me: bool,
-    pub(crate) exchange: Option<Exchange>,
-    /// Model Exchange: Event Mode or Continuous-Time Mode.
-    pub(crate) me_mode: MeMode,
+}
+
+impl CoSimulation {
+    pub(crate) fn new(mut session: Session) -> CoSimulation {
+        let current = session.values();
+        CoSimulation { session, current }
+    }
+
+    /// Reads the recorded variables at the session's current time again.
+    pub(crate) fn refresh(&mut self) {
+        self.current = self.session.values();
+    }
+}
+
+/// An initialized Model Exchange instance.
+pub(crate) struct ModelExchange {
+    /// The model's time, states and held relations.
+    pub(crate) exchange: Exchange,
+    /// Event Mode or Continuous-Time Mode.
+    pub(crate) mode: MeMode,
 }
 
 static LIVE: Mutex<Option<HashSet<usize>>> = Mutex::new(None);
@@ -81,10 +114,32 @@ impl Instance {
         ERROR
     }
 
-    pub(crate) fn refresh(&mut self) {
-        if let Some(s) = &mut self.session {
-            self.current = s.values();
+    /// Instantiated for Model Exchange.
+    pub(crate) fn is_me(&self) -> bool {
+        matches!(self.engine, Engine::Me(_))
+    }
+
+    /// The running Co-Simulation, if initialized.
+    pub(crate) fn cs(&mut self) -> Option<&mut CoSimulation> {
+        if let Engine::Cs(run) = &mut self.engine {
+            run.as_deref_mut()
+        } else {
+            None
         }
+    }
+
+    /// The running Model Exchange, if initialized.
+    pub(crate) fn me(&mut self) -> Option<&mut ModelExchange> {
+        if let Engine::Me(run) = &mut self.engine {
+            run.as_deref_mut()
+        } else {
+            None
+        }
+    }
+
+    /// The Exchange of an initialized Model Exchange instance.
+    pub(crate) fn exchange(&mut self) -> Option<&mut Exchange> {
+        self.me().map(|m| &mut m.exchange)
     }
 }
 
@@ -227,12 +282,8 @@ pub unsafe extern "C" fn fmi2Instantiate(
             start: 0.0,
             stop: None,
             tolerance: None,
-            session: None,
-            current: Vec::new(),
             stage: Stage::Instantiated,
-            me: fmu_type == 0,
-            exchange: None,
-            me_mode: MeMode::Event,
+            engine: if fmu_type == 0 { Engine::Me(None) } else { Engine::Cs(None) },
         });
         let p = Box::into_raw(inst) as *mut c_void;
         if let Ok(mut l) = LIVE.lock() {
@@ -313,12 +364,11 @@ pub extern "C" fn fmi2ExitInitializationMode(c: *mut c_void) -> Status {
         }
         exp.parameters = i.parameters.clone();
         exp.starts = i.starts.clone();
-        if i.me {
+        if i.is_me() {
             return match Exchange::new(&mut i.compiled.simulator(), &exp) {
-                Ok(x) => {
-                    i.exchange = Some(x);
+                Ok(exchange) => {
                     // FMI 2: initialization ends in Event Mode.
-                    i.me_mode = MeMode::Event;
+                    i.engine = Engine::Me(Some(Box::new(ModelExchange { exchange, mode: MeMode::Event })));
                     i.stage = Stage::Stepping;
                     OK
                 }
@@ -330,8 +380,7 @@ pub extern "C" fn fmi2ExitInitializationMode(c: *mut c_void) -> Status {
         }
         match i.compiled.simulator().start(&exp) {
             Ok(s) => {
-                i.session = Some(s);
-                i.refresh();
+                i.engine = Engine::Cs(Some(Box::new(CoSimulation::new(s))));
                 i.stage = Stage::Stepping;
                 OK
             }
@@ -354,11 +403,9 @@ pub extern "C" fn fmi2Terminate(c: *mut c_void) -> Status {
 #[no_mangle]
 pub extern "C" fn fmi2Reset(c: *mut c_void) -> Status {
     with(c, |i| {
-        i.session = None;
-        i.exchange = None;
+        i.engine = if i.is_me() { Engine::Me(None) } else { Engine::Cs(None) };
         i.parameters.clear();
         i.starts.clear();
-        i.current.clear();
         i.stage = Stage::Instantiated;
         OK
     })

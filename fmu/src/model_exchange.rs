@@ -34,7 +34,7 @@ impl MeMode {
 }
 
 pub(crate) fn me_only(i: &mut Instance, what: &str) -> Option<Status> {
-    if !i.me {
+    if !i.is_me() {
         return Some(i.fail(&format!("{what} is a Model Exchange function; this instance is Co-Simulation")));
     }
     if i.stage != Stage::Stepping {
@@ -50,14 +50,24 @@ fn me_in(i: &mut Instance, what: &str, mode: MeMode) -> Option<Status> {
     if let Some(s) = me_only(i, what) {
         return Some(s);
     }
-    if i.me_mode != mode {
+    let Some(now) = i.me().map(|m| m.mode) else { return Some(i.fail(&format!("{what}: not initialized"))) };
+    if now != mode {
         let hint = match mode {
             MeMode::Event => "call fmi2EnterEventMode first",
             MeMode::Continuous => "call fmi2EnterContinuousTimeMode first",
         };
-        return Some(i.fail(&format!("{what} is not allowed in {}; {hint}", i.me_mode.name())));
+        return Some(i.fail(&format!("{what} is not allowed in {}; {hint}", now.name())));
     }
     None
+}
+
+/// Moves an initialized Model Exchange instance (checked by [`me_in`]) to
+/// `mode`.
+fn set_mode(i: &mut Instance, mode: MeMode) -> Status {
+    if let Some(m) = i.me() {
+        m.mode = mode;
+    }
+    OK
 }
 
 #[no_mangle]
@@ -66,8 +76,7 @@ pub extern "C" fn fmi2EnterEventMode(c: *mut c_void) -> Status {
         if let Some(s) = me_in(i, "fmi2EnterEventMode", MeMode::Continuous) {
             return s;
         }
-        i.me_mode = MeMode::Event;
-        OK
+        set_mode(i, MeMode::Event)
     })
 }
 
@@ -77,8 +86,7 @@ pub extern "C" fn fmi2EnterContinuousTimeMode(c: *mut c_void) -> Status {
         if let Some(s) = me_in(i, "fmi2EnterContinuousTimeMode", MeMode::Event) {
             return s;
         }
-        i.me_mode = MeMode::Continuous;
-        OK
+        set_mode(i, MeMode::Continuous)
     })
 }
 
@@ -96,7 +104,7 @@ pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventI
         // The relations take their values here; while that changes one,
         // the importer calls again (event iteration). No discrete states,
         // the states do not jump, no time events announced.
-        let changed = match i.exchange.as_mut().map(|x| x.event_update()) {
+        let changed = match i.exchange().map(|x| x.event_update()) {
             Some(Ok(changed)) => changed,
             Some(Err(e)) => return i.fail(&format!("fmi2NewDiscreteStates: {e}")),
             None => return i.fail("fmi2NewDiscreteStates: not initialized"),
@@ -147,11 +155,11 @@ pub unsafe extern "C" fn fmi2CompletedIntegratorStep(
 #[no_mangle]
 pub extern "C" fn fmi2SetTime(c: *mut c_void, t: f64) -> Status {
     with(c, |i| {
-        if !i.me {
+        if !i.is_me() {
             return i.fail("fmi2SetTime is a Model Exchange function");
         }
         // Before initialization the start time is fmi2SetupExperiment's.
-        match i.exchange.as_mut().map(|x| x.set_time(t)) {
+        match i.exchange().map(|x| x.set_time(t)) {
             Some(Err(e)) => i.fail(&format!("fmi2SetTime: {e}")),
             _ => OK,
         }
@@ -171,7 +179,7 @@ pub unsafe extern "C" fn fmi2SetContinuousStates(c: *mut c_void, x: *const f64, 
         }
         // SAFETY: n values, checked non-NULL.
         let states = if n == 0 { &[][..] } else { unsafe { std::slice::from_raw_parts(x, n) } };
-        match i.exchange.as_mut().map(|ex| ex.set_states(states)) {
+        match i.exchange().map(|ex| ex.set_states(states)) {
             Some(Ok(())) => OK,
             Some(Err(e)) => i.fail(&format!("fmi2SetContinuousStates: {e}")),
             None => i.fail("fmi2SetContinuousStates: not initialized"),
@@ -191,7 +199,7 @@ fn copy_out(
         if let Some(s) = me_only(i, what) {
             return s;
         }
-        let Some(ex) = i.exchange.as_mut() else { return i.fail(&format!("{what}: not initialized")) };
+        let Some(ex) = i.exchange() else { return i.fail(&format!("{what}: not initialized")) };
         let copied = get(ex).and_then(|v| {
             if n != v.len() || (n > 0 && out.is_null()) {
                 return Err(format!("{n} values asked for, the model has {}", v.len()));
