@@ -32,15 +32,15 @@ fn identifier(name: &str) -> String {
 }
 
 /// Writes the FMU of `compiled` to `out`.
-pub fn export(compiled: &vib_runtime::Compiled, out: &Path, me: bool, cs: bool) -> Result<(), String> {
-    if me && !vib_fmu::supports_model_exchange(compiled, &vib_fmu::variables(compiled)) {
+pub fn export(compiled: &vib_runtime::Compiled, out: &Path, kind: vib_fmu::FmuKind) -> Result<(), String> {
+    if kind.model_exchange() && !vib_fmu::supports_model_exchange(compiled, &vib_fmu::variables(compiled)) {
         return Err("this model cannot be exported for Model Exchange: one of its states is not a variable".into());
     }
     let lib = std::fs::read(library()?).map_err(|e| format!("cannot read the FMU library: {e}"))?;
     let json = compiled.to_json();
     let guid = vib_fmu::guid(&json);
     let id = identifier(&compiled.model.name);
-    let description = vib_fmu::model_description(compiled, &id, &guid, me, cs);
+    let description = vib_fmu::model_description(compiled, &id, &guid, kind);
     let file = std::fs::File::create(out).map_err(|e| format!("cannot write `{}`: {e}", out.display()))?;
     let mut zip = zip::ZipWriter::new(file);
     let options = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);

@@ -321,14 +321,13 @@ fn export_fmu(args: &ExportFmuArgs) -> CliResult {
     render::diagnostics(&c);
     let (Some(model), Some(system)) = (c.model, reduced) else { return Err(CliError::reported(1)) };
     let compiled = vib_runtime::Compiled { model, system };
-    let (me, cs) = (args.kind != FmuInterfaces::Cs, args.kind != FmuInterfaces::Me);
-    let interfaces = match args.kind {
-        FmuInterfaces::Cs => "Co-Simulation",
-        FmuInterfaces::Me => "Model Exchange",
-        FmuInterfaces::Both => "Model Exchange and Co-Simulation",
+    let kind = match args.kind {
+        FmuInterfaces::Cs => vib_fmu::FmuKind::CoSimulation,
+        FmuInterfaces::Me => vib_fmu::FmuKind::ModelExchange,
+        FmuInterfaces::Both => vib_fmu::FmuKind::Both,
     };
-    fmu::export(&compiled, &args.out, me, cs).map_err(CliError::failed)?;
-    emit(&format!("wrote {} (FMI 2.0 {interfaces})\n", args.out.display()))
+    fmu::export(&compiled, &args.out, kind).map_err(CliError::failed)?;
+    emit(&format!("wrote {} (FMI 2.0 {})\n", args.out.display(), kind.interfaces()))
 }
 
 /// Writes `text` to standard output; an error (exit 1, nothing more to

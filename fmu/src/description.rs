@@ -10,6 +10,60 @@ use vib_runtime::exchange::Exchange;
 use vib_runtime::parameters::StartRole;
 use vib_runtime::Compiled;
 
+/// The FMI interfaces an FMU offers (`vibc export-fmu --kind cs|me|both`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FmuKind {
+    ModelExchange,
+    CoSimulation,
+    Both,
+}
+
+impl FmuKind {
+    /// Offers Model Exchange.
+    pub fn model_exchange(self) -> bool {
+        self != FmuKind::CoSimulation
+    }
+
+    /// Offers Co-Simulation.
+    pub fn co_simulation(self) -> bool {
+        self != FmuKind::ModelExchange
+    }
+
+    /// The interfaces by name: "Model Exchange", "Co-Simulation", or both.
+    pub fn interfaces(self) -> &'static str {
+        match self {
+            FmuKind::ModelExchange => "Model Exchange",
+            FmuKind::CoSimulation => "Co-Simulation",
+            FmuKind::Both => "Model Exchange and Co-Simulation",
+        }
+    }
+}
+
+/// `cs`, `me` or `both`; the error says which spellings there are.
+impl std::str::FromStr for FmuKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<FmuKind, String> {
+        match s {
+            "me" => Ok(FmuKind::ModelExchange),
+            "cs" => Ok(FmuKind::CoSimulation),
+            "both" => Ok(FmuKind::Both),
+            _ => Err("`cs`, `me` or `both`".to_string()),
+        }
+    }
+}
+
+/// The spelling [`FmuKind::from_str`](std::str::FromStr::from_str) reads.
+impl std::fmt::Display for FmuKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(match self {
+            FmuKind::ModelExchange => "me",
+            FmuKind::CoSimulation => "cs",
+            FmuKind::Both => "both",
+        })
+    }
+}
+
 /// What a value reference stands for.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Kind {
@@ -191,13 +245,13 @@ fn xml_escape(s: &str) -> String {
 }
 
 /// `modelDescription.xml`, with the Model Exchange and/or Co-Simulation
-/// interface.
-pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: bool, cs: bool) -> String {
+/// interface (Model Exchange only if the model supports it).
+pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, kind: FmuKind) -> String {
     let exp = c.experiment();
     // One lowering for the variables and the event indicators.
     let sim = c.simulator();
     let vars = variables_of(c, &sim);
-    let me = me && supports_model_exchange(c, &vars);
+    let me = kind.model_exchange() && supports_model_exchange(c, &vars);
     let mut x = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     x += &format!(
         "<fmiModelDescription fmiVersion=\"2.0\" modelName=\"{}\" guid=\"{guid}\" description=\"{}\" generationTool=\"vibc {}\" variableNamingConvention=\"structured\" numberOfEventIndicators=\"{}\">\n",
@@ -209,7 +263,7 @@ pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, me: b
     if me {
         x += &format!("  <ModelExchange modelIdentifier=\"{}\" canNotUseMemoryManagementFunctions=\"true\" providesDirectionalDerivative=\"true\"/>\n", xml_escape(model_identifier));
     }
-    if cs {
+    if kind.co_simulation() {
         x += &format!("  <CoSimulation modelIdentifier=\"{}\" canHandleVariableCommunicationStepSize=\"true\" canBeInstantiatedOnlyOncePerProcess=\"false\" canNotUseMemoryManagementFunctions=\"true\"/>\n", xml_escape(model_identifier));
     }
     let mut units: Vec<&str> = vars.iter().filter_map(|v| v.unit.as_deref()).collect();

@@ -278,7 +278,7 @@ fn bad_calls_are_errors_with_messages() {
 fn bounds_and_nominals() {
     let src = "model Bounded\n  parameter Real a(min = 0.5, max = 4) = 1;\n  Real x(start = 1, fixed = true, nominal = 1e-3);\nequation\n  der(x) = -x/a;\nend Bounded;\n";
     let fmu = Unpacked::new("bounded", src);
-    let xml = model_description(&fmu.compiled, "Bounded", "{g}", true, true);
+    let xml = model_description(&fmu.compiled, "Bounded", "{g}", FmuKind::Both);
     assert!(xml.contains(r#"<Real start="1.0" min="0.5" max="4.0"/>"#), "{xml}");
     assert!(xml.contains(r#"nominal="0.001""#), "{xml}");
     let c = fmu.instantiate(1);
@@ -371,7 +371,7 @@ fn integers_booleans_and_start_values() {
     assert!((r - 2.0 * (-3.0f64).exp()).abs() < 1e-6, "x(1) = 2 e^-3, got {r}");
     assert_eq!(get_integer(c, m, &mut i), OK);
     assert_eq!(i, 2);
-    let xml = model_description(&fmu.compiled, "B", "{g}", true, true);
+    let xml = model_description(&fmu.compiled, "B", "{g}", FmuKind::Both);
     for line in [
         r#"name="m" valueReference="#,
         r#"causality="calculatedParameter" variability="fixed" initial="calculated""#,
@@ -396,7 +396,7 @@ fn model_exchange_holds_relations_until_an_event() {
     let src = "model Held\n  parameter Real r = 1;\n  Real x(start = 0, fixed = true);\n  Real y;\nequation\n  der(x) = if x > 0.5 then -r else r;\n  y = 2*der(x);\nend Held;\n";
     let fmu = Unpacked::new("me", src);
     let compiled = &fmu.compiled;
-    let xml = model_description(compiled, "Held", "{g}", true, false);
+    let xml = model_description(compiled, "Held", "{g}", FmuKind::ModelExchange);
     assert!(xml.contains("numberOfEventIndicators=\"1\""), "{xml}");
     let c = fmu.instantiate(0);
     assert!(!c.is_null());
@@ -491,7 +491,7 @@ fn step_response(force: f64, t: f64) -> f64 {
 #[test]
 fn inputs_and_outputs() {
     let fmu = Unpacked::new("driven", include_str!("../../tests/models/driven.vib"));
-    let xml = model_description(&fmu.compiled, "Driven", "{g}", true, true);
+    let xml = model_description(&fmu.compiled, "Driven", "{g}", FmuKind::Both);
     let (u, y) = (fmu.vr("u"), fmu.vr("y"));
     for line in [
         format!(
@@ -648,9 +648,8 @@ fn random_call_sequences_never_panic() {
 #[test]
 fn directional_derivatives() {
     let fmu = Unpacked::new("dd", include_str!("../../examples/spring_mass_damper.vib"));
-    assert!(
-        model_description(&fmu.compiled, "DD", "{g}", true, false).contains(r#"providesDirectionalDerivative="true""#)
-    );
+    assert!(model_description(&fmu.compiled, "DD", "{g}", FmuKind::ModelExchange)
+        .contains(r#"providesDirectionalDerivative="true""#));
     let c = fmu.instantiate(0);
     assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
     assert_eq!(fmi2EnterInitializationMode(c), OK);
@@ -717,6 +716,23 @@ fn directional_derivatives() {
     assert_eq!(get_real(c, driven.vr("u"), &mut u), OK);
     assert_eq!(u, 1.0, "the input is restored after the differences");
     fmi2FreeInstance(c);
+}
+
+/// `--kind`'s spellings, read and written back; anything else is an
+/// error that lists them.
+#[test]
+fn fmu_kinds_are_read_from_their_spellings() {
+    for (text, kind, me, cs) in [
+        ("me", FmuKind::ModelExchange, true, false),
+        ("cs", FmuKind::CoSimulation, false, true),
+        ("both", FmuKind::Both, true, true),
+    ] {
+        assert_eq!(text.parse::<FmuKind>(), Ok(kind));
+        assert_eq!(kind.to_string(), text);
+        assert_eq!((kind.model_exchange(), kind.co_simulation()), (me, cs), "{kind:?}");
+    }
+    assert_eq!("ME".parse::<FmuKind>(), Err("`cs`, `me` or `both`".to_string()));
+    assert_eq!(FmuKind::Both.interfaces(), "Model Exchange and Co-Simulation");
 }
 
 /// The GUID changes with the model and is in the 8-4-4-4-12 form.
