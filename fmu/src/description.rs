@@ -4,8 +4,13 @@
 //! the states' derivatives), and the XML an importer reads. The library's
 //! fmi2 functions use the same numbering, so the two always agree.
 
+use quick_xml::events::attributes::Attribute;
+use quick_xml::events::{BytesDecl, BytesStart, Event};
+use quick_xml::name::QName;
+use quick_xml::Writer;
+use std::borrow::Cow;
 use std::collections::HashSet;
-use vib_compiler::flatten::flat::{ScalarType, VarId, Variability};
+use vib_compiler::flatten::flat::{self, ScalarType, VarId};
 use vib_runtime::exchange::Exchange;
 use vib_runtime::parameters::StartRole;
 use vib_runtime::Compiled;
@@ -143,7 +148,7 @@ fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<Fmu
     let exported = |i: usize| m.variables[i].ty != ScalarType::String;
     let settable = |i: usize| vib_runtime::parameters::settable_id(m, VarId(i as u32)).is_ok();
     for (i, v) in m.variables.iter().enumerate() {
-        if exported(i) && v.variability == Variability::Parameter && settable(i) {
+        if exported(i) && v.variability == flat::Variability::Parameter && settable(i) {
             out.push(var(i, Kind::Parameter(VarId(i as u32), v.value.unwrap_or(0.0))));
         }
     }
@@ -153,8 +158,8 @@ fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<Fmu
             continue;
         }
         match v.variability {
-            Variability::Parameter if !settable(i) => out.push(var(i, Kind::Calculated(value))),
-            Variability::Constant => out.push(var(i, Kind::Constant(value))),
+            flat::Variability::Parameter if !settable(i) => out.push(var(i, Kind::Calculated(value))),
+            flat::Variability::Constant => out.push(var(i, Kind::Constant(value))),
             _ => {}
         }
     }
@@ -240,78 +245,207 @@ pub fn guid(model_json: &str) -> String {
     )
 }
 
+/// An attribute value as today's XML has it: `&`, `<`, `>` and `"` as
+/// entities, everything else as it is.
 fn xml_escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+/// A `<ScalarVariable>`'s causality (FMI 2.0, §2.2.7).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Causality {
+    Parameter,
+    CalculatedParameter,
+    Input,
+    Output,
+    Local,
+}
+
+impl Causality {
+    fn as_str(self) -> &'static str {
+        match self {
+            Causality::Parameter => "parameter",
+            Causality::CalculatedParameter => "calculatedParameter",
+            Causality::Input => "input",
+            Causality::Output => "output",
+            Causality::Local => "local",
+        }
+    }
+}
+
+/// A `<ScalarVariable>`'s variability (FMI 2.0, §2.2.7).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Variability {
+    Constant,
+    Fixed,
+    Discrete,
+    Continuous,
+}
+
+impl Variability {
+    fn as_str(self) -> &'static str {
+        match self {
+            Variability::Constant => "constant",
+            Variability::Fixed => "fixed",
+            Variability::Discrete => "discrete",
+            Variability::Continuous => "continuous",
+        }
+    }
+}
+
+/// A `<ScalarVariable>`'s `initial` attribute (FMI 2.0, §2.2.7).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Initial {
+    Exact,
+    Approx,
+    Calculated,
+}
+
+impl Initial {
+    fn as_str(self) -> &'static str {
+        match self {
+            Initial::Exact => "exact",
+            Initial::Approx => "approx",
+            Initial::Calculated => "calculated",
+        }
+    }
+}
+
+/// An XML element's start tag with its attributes, in order.
+struct Tag(BytesStart<'static>);
+
+impl Tag {
+    fn new(name: &'static str) -> Tag {
+        Tag(BytesStart::new(name))
+    }
+
+    /// Adds `key="value"`, the value escaped.
+    fn attr(mut self, key: &'static str, value: impl AsRef<str>) -> Tag {
+        self.0.push_attribute(Attribute { key: QName(key), value: Cow::Owned(xml_escape(value.as_ref())) });
+        self
+    }
+
+    /// Adds the attribute if there is a value.
+    fn attr_opt(self, key: &'static str, value: Option<impl AsRef<str>>) -> Tag {
+        match value {
+            Some(v) => self.attr(key, v),
+            None => self,
+        }
+    }
+}
+
+/// `modelDescription.xml` as it is written: two-space indentation, one
+/// element a line.
+struct Xml(Writer<Vec<u8>>);
+
+impl Xml {
+    /// `<tag …/>`.
+    fn empty(&mut self, tag: Tag) -> std::io::Result<()> {
+        self.0.write_event(Event::Empty(tag.0))
+    }
+
+    /// `<tag …>`, what `inner` writes, `</tag>`.
+    fn element(&mut self, tag: Tag, inner: impl FnOnce(&mut Xml) -> std::io::Result<()>) -> std::io::Result<()> {
+        let end = tag.0.to_end().into_owned();
+        self.0.write_event(Event::Start(tag.0))?;
+        inner(self)?;
+        self.0.write_event(Event::End(end))
+    }
+
+    /// `<tag>` with an `<Unknown index="…"/>` for each of `indices`, if
+    /// there are any.
+    fn unknowns(&mut self, tag: &'static str, indices: &[usize]) -> std::io::Result<()> {
+        if indices.is_empty() {
+            return Ok(());
+        }
+        self.element(Tag::new(tag), |x| {
+            indices.iter().try_for_each(|i| x.empty(Tag::new("Unknown").attr("index", i.to_string())))
+        })
+    }
 }
 
 /// `modelDescription.xml`, with the Model Exchange and/or Co-Simulation
 /// interface (Model Exchange only if the model supports it).
 pub fn model_description(c: &Compiled, model_identifier: &str, guid: &str, kind: FmuKind) -> String {
+    let mut xml = Xml(Writer::new_with_indent(Vec::new(), b' ', 2));
+    write_description(&mut xml, c, model_identifier, guid, kind).expect("writing XML to memory cannot fail");
+    let mut text = String::from_utf8(xml.0.into_inner()).expect("the XML is written from strings");
+    text.push('\n');
+    text
+}
+
+fn write_description(
+    x: &mut Xml,
+    c: &Compiled,
+    model_identifier: &str,
+    guid: &str,
+    kind: FmuKind,
+) -> std::io::Result<()> {
     let exp = c.experiment();
     // One lowering for the variables and the event indicators.
     let sim = c.simulator();
     let vars = variables_of(c, &sim);
     let me = kind.model_exchange() && supports_model_exchange(c, &vars);
-    let mut x = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
-    x += &format!(
-        "<fmiModelDescription fmiVersion=\"2.0\" modelName=\"{}\" guid=\"{guid}\" description=\"{}\" generationTool=\"vibc {}\" variableNamingConvention=\"structured\" numberOfEventIndicators=\"{}\">\n",
-        xml_escape(&c.model.name),
-        xml_escape(c.model.doc.as_deref().unwrap_or("")),
-        env!("CARGO_PKG_VERSION"),
-        if me { Exchange::indicator_count(&sim) } else { 0 }
-    );
-    if me {
-        x += &format!("  <ModelExchange modelIdentifier=\"{}\" canNotUseMemoryManagementFunctions=\"true\" providesDirectionalDerivative=\"true\"/>\n", xml_escape(model_identifier));
-    }
-    if kind.co_simulation() {
-        x += &format!("  <CoSimulation modelIdentifier=\"{}\" canHandleVariableCommunicationStepSize=\"true\" canBeInstantiatedOnlyOncePerProcess=\"false\" canNotUseMemoryManagementFunctions=\"true\"/>\n", xml_escape(model_identifier));
-    }
-    let mut units: Vec<&str> = vars.iter().filter_map(|v| v.unit.as_deref()).collect();
-    units.sort_unstable();
-    units.dedup();
-    if !units.is_empty() {
-        x += "  <UnitDefinitions>\n";
-        for u in units {
-            x += &format!("    <Unit name=\"{}\"/>\n", xml_escape(u));
+    x.0.write_event(Event::Decl(BytesDecl::new("1.0", Some("UTF-8"), None)))?;
+    let root = Tag::new("fmiModelDescription")
+        .attr("fmiVersion", "2.0")
+        .attr("modelName", &c.model.name)
+        .attr("guid", guid)
+        .attr("description", c.model.doc.as_deref().unwrap_or(""))
+        .attr("generationTool", concat!("vibc ", env!("CARGO_PKG_VERSION")))
+        .attr("variableNamingConvention", "structured")
+        .attr("numberOfEventIndicators", (if me { Exchange::indicator_count(&sim) } else { 0 }).to_string());
+    x.element(root, |x| {
+        if me {
+            x.empty(
+                Tag::new("ModelExchange")
+                    .attr("modelIdentifier", model_identifier)
+                    .attr("canNotUseMemoryManagementFunctions", "true")
+                    .attr("providesDirectionalDerivative", "true"),
+            )?;
         }
-        x += "  </UnitDefinitions>\n";
-    }
-    x += &format!(
-        "  <DefaultExperiment startTime=\"{}\" stopTime=\"{}\" tolerance=\"{}\" stepSize=\"{}\"/>\n",
-        exp.start, exp.stop, exp.solver.rtol, exp.interval
-    );
-    x += "  <ModelVariables>\n";
-    for (vr, v) in vars.iter().enumerate() {
-        x += &scalar_variable(vr, v);
-    }
-    x += "  </ModelVariables>\n  <ModelStructure>\n";
-    let outputs: Vec<usize> = vars.iter().enumerate().filter(|(_, v)| v.output).map(|(i, _)| i + 1).collect();
-    if !outputs.is_empty() {
-        x += "    <Outputs>\n";
-        for i in &outputs {
-            x += &format!("      <Unknown index=\"{i}\"/>\n");
+        if kind.co_simulation() {
+            x.empty(
+                Tag::new("CoSimulation")
+                    .attr("modelIdentifier", model_identifier)
+                    .attr("canHandleVariableCommunicationStepSize", "true")
+                    .attr("canBeInstantiatedOnlyOncePerProcess", "false")
+                    .attr("canNotUseMemoryManagementFunctions", "true"),
+            )?;
         }
-        x += "    </Outputs>\n";
-    }
-    let derivatives: Vec<usize> =
-        vars.iter().enumerate().filter(|(_, v)| matches!(v.kind, Kind::Derivative(..))).map(|(i, _)| i + 1).collect();
-    if me && !derivatives.is_empty() {
-        x += "    <Derivatives>\n";
-        for i in &derivatives {
-            x += &format!("      <Unknown index=\"{i}\"/>\n");
+        let mut units: Vec<&str> = vars.iter().filter_map(|v| v.unit.as_deref()).collect();
+        units.sort_unstable();
+        units.dedup();
+        if !units.is_empty() {
+            x.element(Tag::new("UnitDefinitions"), |x| {
+                units.iter().try_for_each(|u| x.empty(Tag::new("Unit").attr("name", u)))
+            })?;
         }
-        x += "    </Derivatives>\n";
-    }
-    let initial = initial_unknowns(&vars, me);
-    if !initial.is_empty() {
-        x += "    <InitialUnknowns>\n";
-        for i in initial {
-            x += &format!("      <Unknown index=\"{i}\"/>\n");
-        }
-        x += "    </InitialUnknowns>\n";
-    }
-    x += "  </ModelStructure>\n</fmiModelDescription>\n";
-    x
+        x.empty(
+            Tag::new("DefaultExperiment")
+                .attr("startTime", exp.start.to_string())
+                .attr("stopTime", exp.stop.to_string())
+                .attr("tolerance", exp.solver.rtol.to_string())
+                .attr("stepSize", exp.interval.to_string()),
+        )?;
+        x.element(Tag::new("ModelVariables"), |x| {
+            vars.iter().enumerate().try_for_each(|(vr, v)| scalar_variable(x, vr, v))
+        })?;
+        x.element(Tag::new("ModelStructure"), |x| {
+            let outputs: Vec<usize> = vars.iter().enumerate().filter(|(_, v)| v.output).map(|(i, _)| i + 1).collect();
+            x.unknowns("Outputs", &outputs)?;
+            if me {
+                let derivatives: Vec<usize> = vars
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, v)| matches!(v.kind, Kind::Derivative(..)))
+                    .map(|(i, _)| i + 1)
+                    .collect();
+                x.unknowns("Derivatives", &derivatives)?;
+            }
+            x.unknowns("InitialUnknowns", &initial_unknowns(&vars, me))
+        })
+    })
 }
 
 /// What the importer computes in initialization mode (1-based indices, in
@@ -334,58 +468,61 @@ fn initial_unknowns(vars: &[FmuVar], me: bool) -> Vec<usize> {
 }
 
 /// One `<ScalarVariable>` element.
-fn scalar_variable(vr: usize, v: &FmuVar) -> String {
-    let desc = v.description.as_ref().map(|d| format!(" description=\"{}\"", xml_escape(d))).unwrap_or_default();
+fn scalar_variable(x: &mut Xml, vr: usize, v: &FmuVar) -> std::io::Result<()> {
     let (ty, continuous) = match v.ty {
-        ScalarType::Integer => ("Integer", "discrete"),
-        ScalarType::Boolean => ("Boolean", "discrete"),
-        _ => ("Real", "continuous"),
+        ScalarType::Integer => ("Integer", Variability::Discrete),
+        ScalarType::Boolean => ("Boolean", Variability::Discrete),
+        _ => ("Real", Variability::Continuous),
     };
     let number = |x: f64| match v.ty {
         ScalarType::Boolean => (if x != 0.0 { "true" } else { "false" }).to_string(),
         ScalarType::Integer => format!("{}", x as i64),
         _ => format!("{x:?}"),
     };
-    let mut type_attrs = String::new();
+    let mut typed = Tag::new(ty);
     let (causality, variability, initial) = match &v.kind {
         Kind::Parameter(_, value) => {
-            type_attrs += &format!(" start=\"{}\"", number(*value));
-            ("parameter", "fixed", Some("exact"))
+            typed = typed.attr("start", number(*value));
+            (Causality::Parameter, Variability::Fixed, Some(Initial::Exact))
         }
-        Kind::Calculated(_) => ("calculatedParameter", "fixed", Some("calculated")),
+        Kind::Calculated(_) => (Causality::CalculatedParameter, Variability::Fixed, Some(Initial::Calculated)),
         Kind::Input(_, value) => {
-            type_attrs += &format!(" start=\"{}\"", number(*value));
-            ("input", continuous, None)
+            typed = typed.attr("start", number(*value));
+            (Causality::Input, continuous, None)
         }
         Kind::Constant(value) => {
-            type_attrs += &format!(" start=\"{}\"", number(*value));
-            ("local", "constant", Some("exact"))
+            typed = typed.attr("start", number(*value));
+            (Causality::Local, Variability::Constant, Some(Initial::Exact))
         }
         Kind::Variable(_, start) => match start {
             Some(s) => {
-                type_attrs += &format!(" start=\"{}\"", number(s.value));
-                ("local", continuous, Some(if s.role == StartRole::Initial { "exact" } else { "approx" }))
+                typed = typed.attr("start", number(s.value));
+                let initial = if s.role == StartRole::Initial { Initial::Exact } else { Initial::Approx };
+                (Causality::Local, continuous, Some(initial))
             }
-            None => (if v.output { "output" } else { "local" }, continuous, None),
+            None => (if v.output { Causality::Output } else { Causality::Local }, continuous, None),
         },
         Kind::Derivative(_, state) => {
-            type_attrs += &format!(" derivative=\"{}\"", state + 1);
-            ("local", "continuous", None)
+            typed = typed.attr("derivative", (state + 1).to_string());
+            (Causality::Local, Variability::Continuous, None)
         }
     };
     if let (Some(u), ScalarType::Real) = (&v.unit, v.ty) {
-        type_attrs += &format!(" unit=\"{}\"", xml_escape(u));
+        typed = typed.attr("unit", u);
     }
     for (attr, value) in [("min", v.min), ("max", v.max), ("nominal", v.nominal)] {
         if let (Some(x), ScalarType::Real | ScalarType::Integer) = (value.filter(|x| x.is_finite()), v.ty) {
             if attr != "nominal" || v.ty == ScalarType::Real {
-                type_attrs += &format!(" {attr}=\"{}\"", number(x));
+                typed = typed.attr(attr, number(x));
             }
         }
     }
-    let initial = initial.map(|i| format!(" initial=\"{i}\"")).unwrap_or_default();
-    format!(
-        "    <ScalarVariable name=\"{}\" valueReference=\"{vr}\" causality=\"{causality}\" variability=\"{variability}\"{initial}{desc}>\n      <{ty}{type_attrs}/>\n    </ScalarVariable>\n",
-        xml_escape(&v.name)
-    )
+    let variable = Tag::new("ScalarVariable")
+        .attr("name", &v.name)
+        .attr("valueReference", vr.to_string())
+        .attr("causality", causality.as_str())
+        .attr("variability", variability.as_str())
+        .attr_opt("initial", initial.map(Initial::as_str))
+        .attr_opt("description", v.description.as_deref());
+    x.element(variable, |x| x.empty(typed))
 }
