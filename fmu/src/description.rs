@@ -245,10 +245,34 @@ pub fn guid(model_json: &str) -> String {
     )
 }
 
-/// An attribute value as today's XML has it: `&`, `<`, `>` and `"` as
-/// entities, everything else as it is.
+/// An attribute value as XML 1.0 can carry it: `&`, `<`, `>` and `"` as
+/// entities; tab, line feed and carriage return as character references
+/// (written as they are, a reader would turn them into spaces); and the
+/// characters XML 1.0 cannot represent at all, not even as references (the
+/// other C0 controls, U+FFFE, U+FFFF), replaced by U+FFFD, the replacement
+/// character. Everything else as it is.
 fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\t' => out.push_str("&#9;"),
+            '\n' => out.push_str("&#10;"),
+            '\r' => out.push_str("&#13;"),
+            c if !is_xml_char(c) => out.push('\u{FFFD}'),
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+/// XML 1.0's `Char` production (§2.2): #x9 | #xA | #xD | [#x20-#xD7FF] |
+/// [#xE000-#xFFFD] | [#x10000-#x10FFFF] (a Rust `char` is never a surrogate).
+pub(crate) fn is_xml_char(c: char) -> bool {
+    matches!(c, '\t' | '\n' | '\r' | '\u{20}'..='\u{FFFD}' | '\u{10000}'..)
 }
 
 /// A `<ScalarVariable>`'s causality (FMI 2.0, §2.2.7).

@@ -718,6 +718,61 @@ fn directional_derivatives() {
     fmi2FreeInstance(c);
 }
 
+/// Control characters in the model's texts (its description, a variable's
+/// description and unit) give well-formed XML 1.0: those XML cannot
+/// represent become U+FFFD, tab, line feed and carriage return character
+/// references that a reader gives back as they were; the rest of the
+/// markup characters are escaped as before. The document parses with
+/// quick-xml, and every character in it is one XML 1.0 allows (§2.2).
+#[test]
+fn control_characters_in_the_description_give_well_formed_xml() {
+    let fmu = Unpacked::new("controls", include_str!("../../tests/models/driven.vib"));
+    let mut compiled = Compiled::from_json(&fmu.compiled.to_json()).unwrap();
+    compiled.model.doc = Some("bell\u{1}\u{7} & <tab>\there\nnext\r\u{ffff}".into());
+    let u = compiled.model.variables.iter_mut().find(|v| v.name == "u").unwrap();
+    u.doc = Some("the \"driving\" force\u{1b}[31m".into());
+    u.unit = Some("N\u{0}".into());
+    let xml = model_description(&compiled, "Controls", "{g}", FmuKind::Both);
+    let bad: Vec<char> = xml.chars().filter(|c| !crate::description::is_xml_char(*c)).collect();
+    assert!(bad.is_empty(), "characters XML 1.0 does not allow: {bad:?}");
+    let mut reader = quick_xml::Reader::from_str(&xml);
+    let mut attributes = std::collections::HashMap::new();
+    loop {
+        match reader.read_event().expect("well-formed XML") {
+            quick_xml::events::Event::Eof => break,
+            quick_xml::events::Event::Start(e) | quick_xml::events::Event::Empty(e) => {
+                let tag = e.name().as_ref().to_string();
+                let attrs: Vec<(String, String)> = e
+                    .attributes()
+                    .map(|a| {
+                        let a = a.expect("a well-formed attribute");
+                        let key = a.key.as_ref().to_string();
+                        (
+                            key,
+                            a.normalized_value(quick_xml::XmlVersion::Explicit1_0)
+                                .expect("valid references")
+                                .into_owned(),
+                        )
+                    })
+                    .collect();
+                let name = attrs.iter().find(|(k, _)| k == "name").map(|(_, v)| v.clone()).unwrap_or_default();
+                for (k, v) in attrs {
+                    attributes.insert(format!("{tag}[{name}].{k}"), v);
+                }
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(
+        attributes["fmiModelDescription[].description"], "bell\u{fffd}\u{fffd} & <tab>\there\nnext\r\u{fffd}",
+        "{xml}"
+    );
+    assert_eq!(attributes["ScalarVariable[u].description"], "the \"driving\" force\u{fffd}[31m");
+    assert_eq!(attributes["Unit[N\u{fffd}].name"], "N\u{fffd}");
+    let written = "description=\"bell\u{fffd}\u{fffd} &amp; &lt;tab&gt;&#9;here&#10;next&#13;\u{fffd}\"";
+    assert!(xml.contains(written), "{xml}");
+}
+
 /// `--kind`'s spellings, read and written back; anything else is an
 /// error that lists them.
 #[test]
