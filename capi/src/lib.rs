@@ -1,5 +1,7 @@
 //! vib-capi: the vibc runtime as a C library (`libvib.so`, header
-//! `capi/include/vib.h`).
+//! `capi/include/vib.h`, generated from this file by cbindgen with
+//! `capi/cbindgen.toml`: the doc comments of the exported items are the
+//! header's documentation, so they are written for C callers).
 //!
 //! In: C calls with opaque handles and C strings. Out: status codes,
 //! handles, numbers, and a per-thread error message. This layer must not
@@ -47,7 +49,9 @@ pub struct VibResults {
     warnings: Vec<CString>,
 }
 
+/// The status code of success.
 pub const VIB_OK: c_int = 0;
+/// The status code of failure; `vib_last_error` says why.
 pub const VIB_ERROR: c_int = -1;
 
 thread_local! {
@@ -230,13 +234,15 @@ fn wrap(compiled: Compiled) -> *mut VibModel {
     }))
 }
 
-/// The last error on this thread, or "". Never NULL.
+/// The last error on this thread, or "" if none. Never NULL; valid until
+/// the next call on this thread.
 #[no_mangle]
 pub extern "C" fn vib_last_error() -> *const c_char {
     LAST_ERROR.with(|e| e.borrow().as_ptr())
 }
 
-/// Compiles `.vib` source text. NULL on error.
+/// Compiles `.vib` source text (`file_name` is used in messages; NULL:
+/// `model.vib`). NULL on error.
 #[no_mangle]
 pub extern "C" fn vib_model_compile(source: *const c_char, file_name: *const c_char) -> *mut VibModel {
     guard(std::ptr::null_mut(), || {
@@ -246,7 +252,7 @@ pub extern "C" fn vib_model_compile(source: *const c_char, file_name: *const c_c
     })
 }
 
-/// Loads a model saved by `vib_model_to_json`. NULL on error.
+/// Loads a model saved by `vib_model_to_json` (checked). NULL on error.
 #[no_mangle]
 pub extern "C" fn vib_model_from_json(json: *const c_char) -> *mut VibModel {
     guard(std::ptr::null_mut(), || Ok(wrap(Compiled::from_json(text(json, "the JSON")?)?)))
@@ -264,7 +270,8 @@ pub extern "C" fn vib_model_to_json(model: *const VibModel) -> *mut c_char {
     })
 }
 
-/// Frees a string returned by the library.
+/// Frees a string the library returned as `char *` (`vib_model_to_json`,
+/// `vib_model_operating_point`); NULL is a no-op.
 // Not `unsafe`: the pointer is dereferenced only if the library handed it
 // out and has not freed it (it is looked up in the registry first).
 #[allow(clippy::not_unsafe_ptr_arg_deref)]
@@ -290,7 +297,7 @@ pub extern "C" fn vib_string_free(s: *mut c_char) {
     })
 }
 
-/// Frees a model.
+/// Frees a model; NULL is a no-op.
 #[no_mangle]
 pub extern "C" fn vib_model_free(model: *mut VibModel) {
     guard((), || {
@@ -299,13 +306,14 @@ pub extern "C" fn vib_model_free(model: *mut VibModel) {
     })
 }
 
-/// How many variables a simulation records.
+/// How many variables a simulation records (0 for an invalid handle).
 #[no_mangle]
 pub extern "C" fn vib_model_variable_count(model: *const VibModel) -> usize {
     guard(0, || Ok(model_ref(model)?.names.len()))
 }
 
-/// The name of recorded variable `index` (borrowed), or NULL.
+/// The name of recorded variable `index`, in the order a simulation
+/// records them (borrowed: valid while the model lives), or NULL.
 #[no_mangle]
 pub extern "C" fn vib_model_variable_name(model: *const VibModel, index: usize) -> *const c_char {
     guard(std::ptr::null(), || {
@@ -317,13 +325,15 @@ pub extern "C" fn vib_model_variable_name(model: *const VibModel, index: usize) 
     })
 }
 
-/// How many parameters can be set at run time.
+/// How many parameters can change at run time, without compiling again
+/// (the non-structural ones; 0 for an invalid handle).
 #[no_mangle]
 pub extern "C" fn vib_model_parameter_count(model: *const VibModel) -> usize {
     guard(0, || Ok(model_ref(model)?.parameter_names.len()))
 }
 
-/// The name of settable parameter `index` (borrowed), or NULL.
+/// The name of run-time parameter `index` (borrowed: valid while the
+/// model lives), or NULL.
 #[no_mangle]
 pub extern "C" fn vib_model_parameter_name(model: *const VibModel, index: usize) -> *const c_char {
     guard(std::ptr::null(), || {
@@ -335,7 +345,8 @@ pub extern "C" fn vib_model_parameter_name(model: *const VibModel, index: usize)
     })
 }
 
-/// Sets a non-structural parameter for the following simulations.
+/// Sets a non-structural parameter's value for the following simulations,
+/// without compiling again (its bounds are checked at once, E0308).
 #[no_mangle]
 pub extern "C" fn vib_model_set_parameter(model: *mut VibModel, name: *const c_char, value: f64) -> c_int {
     guard(VIB_ERROR, || {
@@ -368,7 +379,9 @@ pub extern "C" fn vib_model_set_absolute_tolerance(model: *mut VibModel, atol: f
     })
 }
 
-/// The value a simulation would use for a parameter.
+/// The value a simulation would use for a parameter (of any parameter,
+/// structural or not).
+///
 /// # Safety
 /// `value` is NULL (an error) or points to a writable double.
 #[no_mangle]
@@ -396,9 +409,12 @@ pub unsafe extern "C" fn vib_model_get_parameter(
     })
 }
 
-/// Sets the start value of a variable for the following simulations: its
-/// initial value when the initialization fixes it there (`fixed = true`,
-/// or a state), else the first guess of the initialization.
+/// Sets the start value of a variable for the following simulations,
+/// without compiling again. It is the variable's initial value when the
+/// initialization fixes it there (`fixed = true`, or a state), else the
+/// first guess of the initialization's iteration. A start value the
+/// initialization does not use (a parameter's, or that of a variable that
+/// is always a known constant) is an error.
 #[no_mangle]
 pub extern "C" fn vib_model_set_start(model: *mut VibModel, name: *const c_char, value: f64) -> c_int {
     guard(VIB_ERROR, || {
@@ -416,6 +432,7 @@ pub extern "C" fn vib_model_set_start(model: *mut VibModel, name: *const c_char,
 
 /// The start value a simulation would use for a variable (set, or the
 /// model's, evaluated with the parameters set).
+///
 /// # Safety
 /// `value` is NULL (an error) or points to a writable double.
 #[no_mangle]
@@ -600,7 +617,9 @@ pub extern "C" fn vib_model_operating_point(model: *mut VibModel, input: *const 
     })
 }
 
-/// Simulates from `t0` to `t1` with output every `dt`. NULL on failure.
+/// Simulates from `t0` to `t1` with output every `dt` (`rtol`: the
+/// relative tolerance, 0 for the model's). NULL on failure;
+/// `vib_last_error` says why.
 #[no_mangle]
 pub extern "C" fn vib_simulate(model: *mut VibModel, t0: f64, t1: f64, dt: f64, rtol: f64) -> *mut VibResults {
     guard(std::ptr::null_mut(), || {
@@ -621,7 +640,8 @@ pub extern "C" fn vib_simulate(model: *mut VibModel, t0: f64, t1: f64, dt: f64, 
 }
 
 /// Starts a simulation from `t0` (consistent initial values) that
-/// `vib_session_advance` moves forward, up to `t1`. NULL on failure.
+/// `vib_session_advance` moves forward, up to `t1` (`rtol` as for
+/// `vib_simulate`). NULL on failure.
 #[no_mangle]
 pub extern "C" fn vib_session_start(model: *mut VibModel, t0: f64, t1: f64, rtol: f64) -> *mut VibSession {
     guard(std::ptr::null_mut(), || {
@@ -642,7 +662,8 @@ fn session_mut<'a>(s: *mut VibSession) -> Result<&'a mut VibSession, String> {
     Ok(unsafe { &mut *lookup(s)? })
 }
 
-/// Integrates to `t` (at most the stop time), handling events.
+/// Integrates to `t`, any later time up to the stop time (events are
+/// handled on the way).
 #[no_mangle]
 pub extern "C" fn vib_session_advance(session: *mut VibSession, t: f64) -> c_int {
     guard(VIB_ERROR, || {
@@ -681,6 +702,7 @@ pub extern "C" fn vib_session_time(session: *mut VibSession) -> f64 {
 }
 
 /// The value of a variable at the session's current time.
+///
 /// # Safety
 /// `value` is NULL (an error) or points to a writable double.
 #[no_mangle]
@@ -699,7 +721,7 @@ pub unsafe extern "C" fn vib_session_get(session: *mut VibSession, name: *const 
     })
 }
 
-/// Frees a session.
+/// Frees a session; NULL is a no-op.
 #[no_mangle]
 pub extern "C" fn vib_session_free(session: *mut VibSession) {
     guard((), || {
@@ -708,7 +730,7 @@ pub extern "C" fn vib_session_free(session: *mut VibSession) {
     })
 }
 
-/// Frees results.
+/// Frees results; NULL is a no-op.
 #[no_mangle]
 pub extern "C" fn vib_results_free(results: *mut VibResults) {
     guard((), || {
@@ -729,7 +751,7 @@ pub extern "C" fn vib_results_columns(results: *const VibResults) -> usize {
     guard(0, || results_ref(results).map(|r| r.names.len()))
 }
 
-/// The name of a column (borrowed), or NULL.
+/// The name of a column (borrowed: valid while the results live), or NULL.
 #[no_mangle]
 pub extern "C" fn vib_results_name(results: *const VibResults, column: usize) -> *const c_char {
     guard(std::ptr::null(), || {
@@ -738,7 +760,7 @@ pub extern "C" fn vib_results_name(results: *const VibResults, column: usize) ->
     })
 }
 
-/// The time of an output point, or NaN.
+/// The time of an output point, or NaN for an index out of range.
 #[no_mangle]
 pub extern "C" fn vib_results_time(results: *const VibResults, row: usize) -> f64 {
     guard(f64::NAN, || {
@@ -747,7 +769,8 @@ pub extern "C" fn vib_results_time(results: *const VibResults, row: usize) -> f6
     })
 }
 
-/// A value, or NaN.
+/// The value of `column` at output point `row`, or NaN for an index out
+/// of range.
 #[no_mangle]
 pub extern "C" fn vib_results_value(results: *const VibResults, row: usize, column: usize) -> f64 {
     guard(f64::NAN, || {

@@ -1,10 +1,15 @@
 //! The C example (`examples/c/simulate.c`) compiled with the system C
 //! compiler against `libvib.so` and run: its numbers against the closed
 //! form of the seed's Example 1 with k = 2000 (from the model's initial
-//! values and from others set through the API), and its error reports.
+//! values and from others set through the API), and its error reports;
+//! and the header itself checked against what cbindgen generates
+//! (`c_program/header.rs`).
 
 use std::path::PathBuf;
 use std::process::Command;
+
+#[path = "c_program/header.rs"]
+mod header;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
