@@ -2,8 +2,9 @@
 //! compiler against `libvib.so` and run: its numbers against the closed
 //! form of the seed's Example 1 with k = 2000 (from the model's initial
 //! values and from others set through the API), and its error reports;
-//! and the header itself checked against what cbindgen generates
-//! (`c_program/header.rs`).
+//! every function of the header compiled through it and called
+//! (`c_program/every_function.c`); and the header itself checked against
+//! what cbindgen generates (`c_program/header.rs`).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -48,14 +49,11 @@ fn build_library(lib: &std::path::Path) {
     assert!(status.success(), "cargo build -p vib-capi failed");
 }
 
-#[test]
-fn the_c_example_compiles_runs_and_reports_errors() {
-    let lib = library_dir();
-    build_library(&lib);
-    assert!(lib.join("libvib.so").exists(), "libvib.so in {}", lib.display());
-    let exe = std::env::temp_dir().join(format!("vib-c-example-{}", std::process::id()));
+/// Compiles and links the C program `source` against the header and
+/// `libvib.so` in `lib`, warnings as errors.
+fn compile(source: &std::path::Path, lib: &std::path::Path, exe: &std::path::Path) {
     let status = Command::new(std::env::var("CC").unwrap_or_else(|_| "cc".into()))
-        .arg(root().join("examples/c/simulate.c"))
+        .arg(source)
         .arg("-Wall")
         .arg("-Werror")
         .arg(format!("-I{}", root().join("capi/include").display()))
@@ -63,10 +61,109 @@ fn the_c_example_compiles_runs_and_reports_errors() {
         .arg("-lvib")
         .arg(format!("-Wl,-rpath,{}", lib.display()))
         .arg("-o")
-        .arg(&exe)
+        .arg(exe)
         .status()
         .expect("a C compiler");
-    assert!(status.success(), "cc failed");
+    assert!(status.success(), "cc failed on {}", source.display());
+}
+
+/// C source without its comments.
+fn without_comments(source: &str) -> String {
+    let mut out = String::new();
+    let mut rest = source;
+    while !rest.is_empty() {
+        if let Some(after) = rest.strip_prefix("/*") {
+            rest = after.split_once("*/").map_or("", |(_, r)| r);
+            out.push(' ');
+        } else if let Some(after) = rest.strip_prefix("//") {
+            rest = after.split_once('\n').map_or("", |(_, r)| r);
+            out.push('\n');
+        } else {
+            let c = rest.chars().next().unwrap_or(' ');
+            out.push(c);
+            rest = &rest[c.len_utf8()..];
+        }
+    }
+    out
+}
+
+/// The `vib_…` functions a C source names (declares or calls): every
+/// such identifier followed by `(`, outside comments.
+fn functions_named(source: &str) -> std::collections::BTreeSet<String> {
+    let code = without_comments(source);
+    let mut names = std::collections::BTreeSet::new();
+    for (i, _) in code.match_indices("vib_") {
+        if i > 0 && code[..i].ends_with(|c: char| c.is_alphanumeric() || c == '_') {
+            continue;
+        }
+        let name: String = code[i..].chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+        if code[i + name.len()..].trim_start().starts_with('(') {
+            names.insert(name);
+        }
+    }
+    names
+}
+
+/// `capi/tests/c_program/every_function.c` calls every function the
+/// header declares, so each is compiled through the header and linked
+/// against `libvib.so`; called with NULL handles, each returns its failure
+/// value with the reason in `vib_last_error` ("the model handle is NULL",
+/// …), and the free functions do nothing.
+#[test]
+fn every_function_compiles_through_the_header_and_refuses_null_handles() {
+    let declared = functions_named(&std::fs::read_to_string(root().join("capi/include/vib.h")).expect("vib.h"));
+    assert!(declared.len() > 30, "only {} functions found in vib.h: {declared:?}", declared.len());
+    let source = root().join("capi/tests/c_program/every_function.c");
+    let called = functions_named(&std::fs::read_to_string(&source).expect("every_function.c"));
+    let missing: Vec<&String> = declared.difference(&called).collect();
+    assert!(missing.is_empty(), "functions of vib.h that every_function.c does not call: {missing:?}");
+    let lib = library_dir();
+    build_library(&lib);
+    let exe = std::env::temp_dir().join(format!("vib-c-every-function-{}", std::process::id()));
+    compile(&source, &lib, &exe);
+    let out = Command::new(&exe).output().expect("runs");
+    std::fs::remove_file(&exe).ok();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    let mut reported = std::collections::BTreeSet::new();
+    for line in stdout.lines() {
+        let mut fields = line.splitn(3, ' ');
+        let (name, result, error) = (fields.next().unwrap(), fields.next().unwrap_or(""), fields.next().unwrap_or(""));
+        reported.insert(name.to_string());
+        let expected_error = if name.ends_with("_free") || name == "vib_last_error" {
+            "-"
+        } else if name == "vib_model_compile" {
+            "the source is NULL"
+        } else if name == "vib_model_from_json" {
+            "the JSON is NULL"
+        } else if name.starts_with("vib_session_") && name != "vib_session_start" {
+            "the session handle is NULL"
+        } else if name.starts_with("vib_results_") {
+            "the results handle is NULL"
+        } else {
+            "the model handle is NULL"
+        };
+        assert_eq!(error, expected_error, "{line}");
+        let expected_result = match name {
+            "vib_last_error" => "pointer",
+            _ if name.ends_with("_free") => "void",
+            _ => result,
+        };
+        assert_eq!(result, expected_result, "{line}");
+        assert!(["NULL", "VIB_ERROR", "0", "NaN", "-1", "void", "pointer"].contains(&result), "{line}");
+        assert!(result != "pointer" || name == "vib_last_error", "{line}: a handle or string for a NULL handle");
+    }
+    let unreported: Vec<&String> = declared.difference(&reported).collect();
+    assert!(unreported.is_empty(), "not called: {unreported:?}\n{stdout}");
+}
+
+#[test]
+fn the_c_example_compiles_runs_and_reports_errors() {
+    let lib = library_dir();
+    build_library(&lib);
+    assert!(lib.join("libvib.so").exists(), "libvib.so in {}", lib.display());
+    let exe = std::env::temp_dir().join(format!("vib-c-example-{}", std::process::id()));
+    compile(&root().join("examples/c/simulate.c"), &lib, &exe);
     let out = Command::new(&exe).arg(root().join("examples/spring_mass_damper.vib")).output().expect("runs");
     std::fs::remove_file(&exe).ok();
     let stdout = String::from_utf8_lossy(&out.stdout);
