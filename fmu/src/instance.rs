@@ -16,7 +16,6 @@
 
 use crate::description::{guid, supports_model_exchange, variables, FmuVar};
 use crate::ffi::{unsupported, CallbackFunctions, Logger, Status, ERROR, FATAL, OK, WARNING};
-use crate::model_exchange::MeMode;
 use std::collections::HashSet;
 use std::ffi::{c_char, c_int, c_void, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -79,6 +78,23 @@ impl CoSimulation {
     /// Reads the recorded variables at the session's current time again.
     pub(crate) fn refresh(&mut self) {
         self.current = self.session.values();
+    }
+}
+
+/// Where a Model Exchange instance is in FMI 2's state machine once
+/// initialized.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum MeMode {
+    Event,
+    Continuous,
+}
+
+impl MeMode {
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            MeMode::Event => "Event Mode",
+            MeMode::Continuous => "Continuous-Time Mode",
+        }
     }
 }
 

@@ -12,26 +12,9 @@
 //! more values than the importer's array holds.
 
 use crate::ffi::{EventInfo, Status, OK};
-use crate::instance::{with, Instance, Stage};
+use crate::instance::{with, Instance, MeMode, Stage};
 use std::ffi::{c_int, c_void};
 use vib_runtime::exchange::Exchange;
-
-/// Where a Model Exchange instance is in FMI 2's state machine once
-/// initialized.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) enum MeMode {
-    Event,
-    Continuous,
-}
-
-impl MeMode {
-    fn name(self) -> &'static str {
-        match self {
-            MeMode::Event => "Event Mode",
-            MeMode::Continuous => "Continuous-Time Mode",
-        }
-    }
-}
 
 pub(crate) fn me_only(i: &mut Instance, what: &str) -> Option<Status> {
     if !i.is_me() {
