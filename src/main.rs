@@ -149,8 +149,8 @@ struct ExperimentArgs {
 
 impl ExperimentArgs {
     /// The experiment: the model's annotation with these overrides, checked.
-    fn apply(&self, model: &vib_compiler::FlatModel) -> Result<vib_runtime::simulate::Experiment, String> {
-        let mut exp = vib_runtime::simulate::Experiment::of(model);
+    fn apply(&self, model: &vib_compiler::FlatModel) -> Result<vib_runtime::Experiment, String> {
+        let mut exp = vib_runtime::Experiment::of(model);
         let default_span = model.experiment.stop_time.is_none() && self.stop_time.is_none();
         if let Some(t0) = self.start_time {
             exp.start = t0;

@@ -6,7 +6,7 @@
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
-use vib_runtime::simulate::Results;
+use vib_runtime::Results;
 
 /// Draws `vars` (all result columns when empty, at most 8) against time,
 /// as SVG or PNG by the extension of `path`.

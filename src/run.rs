@@ -58,7 +58,7 @@ pub(crate) struct Settings {
 }
 
 impl Settings {
-    pub(crate) fn apply(&self, exp: &mut vib_runtime::simulate::Experiment) {
+    pub(crate) fn apply(&self, exp: &mut vib_runtime::Experiment) {
         exp.parameters = self.parameters.clone();
         exp.starts = self.starts.clone();
     }
@@ -103,8 +103,9 @@ fn run_time_setting(
     sys: &vib_compiler::ReducedSystem,
     name: &str,
     x: f64,
-) -> Option<vib_runtime::parameters::Setting> {
-    use vib_runtime::parameters::{check_value, setting, Setting};
+) -> Option<vib_runtime::Setting> {
+    use vib_runtime::parameters::{check_value, setting};
+    use vib_runtime::Setting;
     match setting(model, sys, name).ok()? {
         Setting::Parameter(v) if model.var(v).ty == vib_compiler::ScalarType::Boolean => None,
         Setting::Parameter(v) => check_value(model, v, x).ok().map(|_| Setting::Parameter(v)),
@@ -265,7 +266,7 @@ pub fn run(args: &RunArgs) -> CliResult {
 fn write_results(
     path: &std::path::Path,
     model: &str,
-    results: &vib_runtime::simulate::Results,
+    results: &vib_runtime::Results,
     wall: f64,
 ) -> std::io::Result<()> {
     let file = std::fs::File::create(path)?;
@@ -283,7 +284,7 @@ fn write_results(
 fn warn_if_large(
     model: &vib_compiler::FlatModel,
     sys: &vib_compiler::ReducedSystem,
-    exp: &vib_runtime::simulate::Experiment,
+    exp: &vib_runtime::Experiment,
     vars: &[String],
 ) {
     if exp.every_step {
@@ -327,7 +328,7 @@ struct StatsJson {
     wall_time_s: f64,
 }
 
-fn results_json<'a>(model: &'a str, r: &'a vib_runtime::simulate::Results, wall: f64) -> ResultsJson<'a> {
+fn results_json<'a>(model: &'a str, r: &'a vib_runtime::Results, wall: f64) -> ResultsJson<'a> {
     let variables =
         r.names.iter().enumerate().map(|(k, n)| (n.as_str(), r.rows().map(|row| row[k]).collect())).collect();
     let s = &r.stats;

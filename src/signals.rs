@@ -10,7 +10,7 @@
 use signal_hook::consts::{SIGINT, SIGTERM};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
-use vib_runtime::simulate::CancelToken;
+use vib_runtime::CancelToken;
 
 /// A token that SIGINT and SIGTERM cancel, with the signal's number as
 /// the reason. If the handlers cannot be installed, the token is still

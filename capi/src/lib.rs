@@ -17,9 +17,8 @@ use std::collections::{HashMap, HashSet};
 use std::ffi::{c_char, c_int, c_long, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Mutex;
-use vib_compiler::flatten::flat::VarId;
-use vib_runtime::simulate::Results;
-use vib_runtime::Compiled;
+use vib_compiler::VarId;
+use vib_runtime::{Compiled, Results};
 
 /// A compiled model with the parameter and start values set through the API.
 pub struct VibModel {
@@ -36,7 +35,7 @@ pub struct VibModel {
 
 /// A simulation the caller advances step by step.
 pub struct VibSession {
-    session: vib_runtime::simulate::Session,
+    session: vib_runtime::Session,
     /// The model's top-level inputs by name.
     inputs: Vec<(String, VarId)>,
 }
@@ -453,14 +452,14 @@ pub unsafe extern "C" fn vib_model_get_start(model: *const VibModel, name: *cons
 
 impl VibModel {
     /// The parameter and start values a simulation would use.
-    fn values(&self) -> vib_runtime::parameters::Values {
+    fn values(&self) -> vib_runtime::Values {
         let mut pool = self.compiled.system.pool.clone();
         vib_runtime::parameters::evaluate(&self.compiled.model, &mut pool, &self.parameters, &self.starts)
     }
 
     /// The model's experiment with the values set through the API: the
     /// operating point of the analyses.
-    fn analysis_experiment(&self) -> vib_runtime::simulate::Experiment {
+    fn analysis_experiment(&self) -> vib_runtime::Experiment {
         let mut exp = self.compiled.experiment();
         exp.parameters = self.parameters.clone();
         exp.starts = self.starts.clone();
@@ -469,7 +468,7 @@ impl VibModel {
 
     /// The experiment from `t0` to `t1`, output every `dt`, at `rtol` (0:
     /// the model's), with the values set through the API.
-    fn experiment(&self, t0: f64, t1: f64, dt: f64, rtol: f64) -> Result<vib_runtime::simulate::Experiment, String> {
+    fn experiment(&self, t0: f64, t1: f64, dt: f64, rtol: f64) -> Result<vib_runtime::Experiment, String> {
         if !(t0.is_finite() && t1.is_finite() && t1 > t0) {
             return Err(format!("the stop time ({t1}) must be after the start time ({t0})"));
         }

@@ -10,10 +10,9 @@ use quick_xml::name::QName;
 use quick_xml::Writer;
 use std::borrow::Cow;
 use std::collections::HashSet;
-use vib_compiler::flatten::flat::{self, ScalarType, VarId};
-use vib_runtime::exchange::Exchange;
-use vib_runtime::parameters::StartRole;
-use vib_runtime::Compiled;
+use vib_compiler::flatten::flat;
+use vib_compiler::{ScalarType, VarId};
+use vib_runtime::{Compiled, Exchange, StartRole};
 
 /// The FMI interfaces an FMU offers (`vibc export-fmu --kind cs|me|both`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -127,12 +126,12 @@ pub fn variables(c: &Compiled) -> Vec<FmuVar> {
 
 /// [`variables`], with the recorded variables of a simulator already
 /// lowered from `c` (lowering is the expensive part).
-fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<FmuVar> {
+fn variables_of(c: &Compiled, sim: &vib_runtime::Simulator) -> Vec<FmuVar> {
     let m = &c.model;
     let mut out = Vec::new();
     let var = |i: usize, kind: Kind| {
         let v = &m.variables[i];
-        let output = v.causality == vib_compiler::flatten::flat::Causality::Output && !v.name.contains('.');
+        let output = v.causality == vib_compiler::Causality::Output && !v.name.contains('.');
         FmuVar {
             name: v.name.clone(),
             ty: v.ty,
@@ -171,7 +170,7 @@ fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<Fmu
     }
     let index: std::collections::HashMap<&str, usize> =
         m.variables.iter().enumerate().map(|(i, v)| (v.name.as_str(), i)).collect();
-    let roles = vib_runtime::parameters::StartRoles::of(&c.system);
+    let roles = vib_runtime::StartRoles::of(&c.system);
     for (k, name) in sim.variable_names().enumerate() {
         let Some(&i) = index.get(name) else { continue };
         if !exported(i) {
@@ -208,12 +207,7 @@ fn variables_of(c: &Compiled, sim: &vib_runtime::simulate::Simulator) -> Vec<Fmu
 
 /// The start value of Real variable `i` that an importer may set: an
 /// initial value, or a guess the model gives explicitly.
-fn settable_start(
-    c: &Compiled,
-    roles: &vib_runtime::parameters::StartRoles,
-    i: usize,
-    starts: &[f64],
-) -> Option<Start> {
+fn settable_start(c: &Compiled, roles: &vib_runtime::StartRoles, i: usize, starts: &[f64]) -> Option<Start> {
     let v = &c.model.variables[i];
     if v.ty != ScalarType::Real {
         return None;

@@ -13,8 +13,8 @@ use crate::ffi::{Status, OK};
 use crate::instance::{with, Engine, Instance};
 use crate::model_exchange::me_only;
 use std::ffi::c_void;
-use vib_compiler::flatten::flat::VarId;
-use vib_runtime::exchange::Exchange;
+use vib_compiler::VarId;
+use vib_runtime::Exchange;
 
 /// A known of a directional derivative: a state (with the sign of the
 /// variable that names it) or a top-level input.

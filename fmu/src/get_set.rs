@@ -12,7 +12,7 @@ use crate::description::{FmuVar, Kind};
 use crate::ffi::{unsupported, Status, OK};
 use crate::instance::{with, Engine, Instance, Stage};
 use std::ffi::{c_char, c_int, c_void};
-use vib_compiler::flatten::flat::ScalarType;
+use vib_compiler::ScalarType;
 
 impl Instance {
     /// The value of `var` now (Integers and Booleans as numbers).
@@ -65,7 +65,7 @@ impl Instance {
         // (those of the parameters computed from it, and the asserts on
         // parameters, when the instance initializes).
         if matches!(var.kind, Kind::Parameter(..) | Kind::Input(..)) {
-            let fmt = vib_compiler::flatten::flat::fmt_num;
+            let fmt = vib_compiler::fmt::fmt_num;
             if let Some(lo) = var.min.filter(|lo| x < *lo) {
                 return Err(format!("E0308: `{}` = {} violates min = {}", var.name, fmt(x), fmt(lo)));
             }

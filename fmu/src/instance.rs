@@ -20,10 +20,8 @@ use std::collections::HashSet;
 use std::ffi::{c_char, c_int, c_void, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Mutex;
-use vib_compiler::flatten::flat::VarId;
-use vib_runtime::exchange::Exchange;
-use vib_runtime::simulate::Session;
-use vib_runtime::Compiled;
+use vib_compiler::VarId;
+use vib_runtime::{Compiled, Exchange, Session};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) enum Stage {

@@ -14,7 +14,7 @@
 use crate::ffi::{EventInfo, Status, OK};
 use crate::instance::{with, Instance, MeMode, Stage};
 use std::ffi::{c_int, c_void};
-use vib_runtime::exchange::Exchange;
+use vib_runtime::Exchange;
 
 pub(crate) fn me_only(i: &mut Instance, what: &str) -> Option<Status> {
     if !i.is_me() {

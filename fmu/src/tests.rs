@@ -10,9 +10,8 @@ use crate::ffi::Logger;
 use crate::instance::{load, percent_decode};
 use crate::*;
 use std::ffi::{c_char, c_int, c_void, CStr, CString};
-use vib_compiler::flatten::flat::ScalarType;
-use vib_runtime::parameters::StartRole;
-use vib_runtime::Compiled;
+use vib_compiler::ScalarType;
+use vib_runtime::{Compiled, StartRole};
 
 /// Resource locations as importers pass them: file:///, file:/ and
 /// percent-encoded paths.

@@ -8,8 +8,10 @@
 //! machine's load; each figure is the best of REPEAT runs (default 200).
 
 use std::time::{Duration, Instant};
-use vib_runtime::ida::{DaeProblem, Ida, Options, Reached};
-use vib_runtime::simulate::{simulate, Experiment, Simulator};
+use vib_runtime::ida::{DaeProblem, Ida, Reached};
+use vib_runtime::simulate::simulate;
+use vib_runtime::Options;
+use vib_runtime::{Experiment, Simulator};
 
 /// m x'' + c x' + k x = F0 cos(ω t), as y = [x, v]:
 /// F = [v − x', (F0 cos(ω t) − c v − k x)/m − v'].
@@ -41,7 +43,7 @@ impl DaeProblem for Oscillator {
     }
 }
 
-fn hand_written(opts: &Options) -> (Duration, f64, vib_runtime::ida::Stats) {
+fn hand_written(opts: &Options) -> (Duration, f64, vib_runtime::Stats) {
     let started = Instant::now();
     let p = Oscillator { m: 10.0, c: 100.0, k: 1000.0, f0: 100.0, w: 8.16 };
     let (x0, v0) = (0.01, 0.01);
@@ -132,6 +134,6 @@ fn main() {
     }
 }
 
-fn describe(s: &vib_runtime::ida::Stats) -> String {
+fn describe(s: &vib_runtime::Stats) -> String {
     format!("{} steps, {} residual / {} Jacobian evaluations", s.steps, s.residual_evals, s.jacobian_evals)
 }

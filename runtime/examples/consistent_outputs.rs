@@ -9,7 +9,7 @@
 //! (default 50; 5 for the chain).
 
 use std::time::{Duration, Instant};
-use vib_runtime::simulate::{Experiment, Simulator};
+use vib_runtime::{Experiment, Simulator};
 
 fn best_of(repeat: usize, simulator: &mut Simulator, exp: &Experiment) -> (Duration, Duration, usize) {
     let (mut on, mut off) = (Duration::MAX, Duration::MAX);

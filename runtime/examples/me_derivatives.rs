@@ -16,10 +16,9 @@
 
 use std::time::{Duration, Instant};
 use vib_compiler::{reduce_model, ExprId, ReducedSystem, Sym};
-use vib_runtime::exchange::Exchange;
 use vib_runtime::linear::Mat;
-use vib_runtime::simulate::Simulator;
-use vib_runtime::Compiled;
+use vib_runtime::Exchange;
+use vib_runtime::{Compiled, Simulator};
 
 /// The old evaluator: residuals and ∂F/∂w (w = (x′, z)) as pool
 /// expressions, evaluated by walking the trees; Newton with a dense LU.
