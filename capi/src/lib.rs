@@ -1088,7 +1088,7 @@ mod tests {
             CString::new(include_str!("../../examples/spring_mass_damper.vib")).unwrap(),
             CString::new(include_str!("../../tests/models/driven.vib")).unwrap(),
         ];
-        let config = ProptestConfig { cases: 48, failure_persistence: None, ..ProptestConfig::default() };
+        let config = ProptestConfig { cases: 48, ..ProptestConfig::default() };
         proptest!(config, |(which in 0..2usize, calls in proptest::collection::vec(call(), 1..20))| {
             let freed_model = vib_model_compile(sources[which].as_ptr(), std::ptr::null());
             vib_model_free(freed_model);

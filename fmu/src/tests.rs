@@ -599,7 +599,7 @@ fn random_call_sequences_never_panic() {
         Unpacked::new("fuzz-step", "model S\n  Real x(start = 0, fixed = true);\n  Blocks.Step step(height = 2, startTime = 0.35);\n  Boolean on = x > 0.5;\n  Integer n = if on then 2 else 1;\nequation\n  der(x) = -x + step.y;\nend S;\n"),
         Unpacked::new("fuzz-driven", include_str!("../../tests/models/driven.vib")),
     ];
-    let config = ProptestConfig { cases: 96, failure_persistence: None, ..ProptestConfig::default() };
+    let config = ProptestConfig { cases: 96, ..ProptestConfig::default() };
     proptest!(config, |(model in 0..2usize, fmu_type in 0..2i32, initialized in any::<bool>(), calls in proptest::collection::vec(call(), 1..25))| {
         let c = models[model].instantiate(fmu_type);
         prop_assert!(!c.is_null());

@@ -15,6 +15,9 @@
 //!   (an error file under tests/errors/, rendered), or a string literal of
 //!   test code (tests/, `tests.rs` and `*_tests.rs` modules, and what
 //!   follows `#[cfg(test)]` in a source file);
+//! - no property test throws its failures away (`failure_persistence:
+//!   None`): a failing case goes to `proptest-regressions/`, committed, and
+//!   is replayed first on every later run;
 //! - the layering rule of ARCHITECTURE.md's module map: every path a
 //!   module of the compiler names (`use crate::…`, `use super::…`, a
 //!   child's name, `crate::…` written inline) leads to its own module or
@@ -654,6 +657,26 @@ fn compiler_modules_import_only_what_the_module_map_allows() {
     );
 }
 
+/// Does Rust source turn off proptest's failure persistence?
+fn discards_proptest_failures(source: &str) -> bool {
+    code_only(source).replace(char::is_whitespace, "").contains("failure_persistence:None")
+}
+
+#[test]
+fn property_tests_keep_their_failures() {
+    let files: Vec<PathBuf> = rust_files().into_iter().filter(|f| !f.ends_with("tests/cli/tidy.rs")).collect();
+    let proptests = files.iter().filter(|f| read(f).contains("proptest!")).count();
+    assert!(proptests >= 5, "found only {proptests} files with property tests");
+    let discarding: Vec<String> =
+        files.iter().filter(|f| discards_proptest_failures(&read(f))).map(|f| shown(f)).collect();
+    assert!(
+        discarding.is_empty(),
+        "property tests that discard their failures (failure_persistence: None; the default keeps them in \
+         proptest-regressions/, to be committed):\n{}",
+        discarding.join("\n")
+    );
+}
+
 // ------------------------------------------------------------------ the rules themselves
 
 /// Each rule, given contents that break it, says so (and accepts the
@@ -734,4 +757,11 @@ fn checks_find_planted_problems() {
     assert!(layering_violation(&map, "c::p", "c::q").is_some(), "inside the stage, against its table");
     assert!(layering_violation(&map, "b", "").is_some(), "the root's re-exports");
     assert_eq!(layering_violation(&map, "", "c::q"), None, "the root imports anything");
+
+    assert!(discards_proptest_failures("ProptestConfig { cases: 9, failure_persistence: None, ..Default::default() }"));
+    assert!(discards_proptest_failures("Config {\n    failure_persistence:\n        None,\n}"));
+    assert!(!discards_proptest_failures("ProptestConfig { cases: 9, ..ProptestConfig::default() }"));
+    assert!(!discards_proptest_failures(
+        "// failure_persistence: None in a comment\nlet s = \"failure_persistence: None\";"
+    ));
 }
