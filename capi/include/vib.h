@@ -13,7 +13,10 @@
  *
  * Status codes: functions that can fail return NULL (handles, strings) or
  * VIB_ERROR (status codes; VIB_OK on success), and vib_last_error() then
- * describes the failure; counts are 0, doubles NaN and indices -1 for an
+ * describes the failure and vib_last_error_kind() says which kind it was
+ * (VIB_ERROR_ARGUMENT, _MODEL, _NAME, _VALUE, _ANALYSIS, _RUN, _INTERNAL:
+ * the runtime's errors by variant, documented at each constant); counts
+ * are 0, doubles NaN and indices -1 for an
  * invalid handle or index. No function panics or aborts on bad input:
  * NULL, freed or invalid handles and strings, and a handle of one kind
  * passed where another is expected, are reported as errors.
@@ -38,9 +41,63 @@
 #define VIB_OK 0
 
 /**
- * The status code of failure; `vib_last_error` says why.
+ * The status code of failure; `vib_last_error` says why and
+ * `vib_last_error_kind` what kind of failure it was.
  */
 #define VIB_ERROR -1
+
+/**
+ * `vib_last_error_kind`: the last call on this thread succeeded (or none
+ * was made).
+ */
+#define VIB_ERROR_NONE 0
+
+/**
+ * `vib_last_error_kind`: an argument the call cannot use: a NULL, freed or
+ * wrong-kind handle, a NULL output pointer, a string that is not UTF-8.
+ * The caller's mistake; nothing was changed.
+ */
+#define VIB_ERROR_ARGUMENT 1
+
+/**
+ * `vib_last_error_kind`: the model itself: its source does not compile
+ * (the message has one `file:line:column: error[CODE]: …` line per
+ * error), or its JSON is not a compiled model, is in another format
+ * (compile it again), or is inconsistent.
+ */
+#define VIB_ERROR_MODEL 2
+
+/**
+ * `vib_last_error_kind`: a name the model does not have, or one that is
+ * not what the call needs (a parameter, an input, a settable start
+ * value), or an index or column out of range.
+ */
+#define VIB_ERROR_NAME 3
+
+/**
+ * `vib_last_error_kind`: a value out of range or not finite: a parameter
+ * outside its `min`/`max` (E0308), a start value, times, a tolerance, an
+ * output interval, a frequency.
+ */
+#define VIB_ERROR_VALUE 4
+
+/**
+ * `vib_last_error_kind`: a linearization or modal analysis the model does
+ * not admit at that point (singular, not converging, no state-space form).
+ */
+#define VIB_ERROR_ANALYSIS 5
+
+/**
+ * `vib_last_error_kind`: a run stopped; the message starts with its code
+ * (`E0501`…`E0507`) and says when. A session that failed cannot advance.
+ */
+#define VIB_ERROR_RUN 6
+
+/**
+ * `vib_last_error_kind`: a bug in vibc, caught at the API's boundary
+ * (please report it with the model).
+ */
+#define VIB_ERROR_INTERNAL 7
 
 /**
  * A compiled model with the parameter and start values set through the API.
@@ -66,6 +123,14 @@ extern "C" {
  * the next call on this thread.
  */
 const char *vib_last_error(void);
+
+/**
+ * The kind of the last error on this thread: `VIB_ERROR_NONE` after a
+ * call that succeeded, else one of `VIB_ERROR_ARGUMENT`, `_MODEL`,
+ * `_NAME`, `_VALUE`, `_ANALYSIS`, `_RUN`, `_INTERNAL` (see each). Set by
+ * every call, as `vib_last_error` is.
+ */
+int vib_last_error_kind(void);
 
 /**
  * Compiles `.vib` source text (`file_name` is used in messages; NULL:

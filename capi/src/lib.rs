@@ -50,11 +50,146 @@ pub struct VibResults {
 
 /// The status code of success.
 pub const VIB_OK: c_int = 0;
-/// The status code of failure; `vib_last_error` says why.
+/// The status code of failure; `vib_last_error` says why and
+/// `vib_last_error_kind` what kind of failure it was.
 pub const VIB_ERROR: c_int = -1;
+
+/// `vib_last_error_kind`: the last call on this thread succeeded (or none
+/// was made).
+pub const VIB_ERROR_NONE: c_int = 0;
+/// `vib_last_error_kind`: an argument the call cannot use: a NULL, freed or
+/// wrong-kind handle, a NULL output pointer, a string that is not UTF-8.
+/// The caller's mistake; nothing was changed.
+pub const VIB_ERROR_ARGUMENT: c_int = 1;
+/// `vib_last_error_kind`: the model itself: its source does not compile
+/// (the message has one `file:line:column: error[CODE]: …` line per
+/// error), or its JSON is not a compiled model, is in another format
+/// (compile it again), or is inconsistent.
+pub const VIB_ERROR_MODEL: c_int = 2;
+/// `vib_last_error_kind`: a name the model does not have, or one that is
+/// not what the call needs (a parameter, an input, a settable start
+/// value), or an index or column out of range.
+pub const VIB_ERROR_NAME: c_int = 3;
+/// `vib_last_error_kind`: a value out of range or not finite: a parameter
+/// outside its `min`/`max` (E0308), a start value, times, a tolerance, an
+/// output interval, a frequency.
+pub const VIB_ERROR_VALUE: c_int = 4;
+/// `vib_last_error_kind`: a linearization or modal analysis the model does
+/// not admit at that point (singular, not converging, no state-space form).
+pub const VIB_ERROR_ANALYSIS: c_int = 5;
+/// `vib_last_error_kind`: a run stopped; the message starts with its code
+/// (`E0501`…`E0507`) and says when. A session that failed cannot advance.
+pub const VIB_ERROR_RUN: c_int = 6;
+/// `vib_last_error_kind`: a bug in vibc, caught at the API's boundary
+/// (please report it with the model).
+pub const VIB_ERROR_INTERNAL: c_int = 7;
 
 thread_local! {
     static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
+    static LAST_ERROR_KIND: std::cell::Cell<c_int> = const { std::cell::Cell::new(VIB_ERROR_NONE) };
+}
+
+/// Why a call failed: one of the `VIB_ERROR_*` kinds and the message.
+#[derive(Debug)]
+struct CallError {
+    kind: c_int,
+    message: String,
+}
+
+type CallResult<T> = Result<T, CallError>;
+
+impl CallError {
+    fn new(kind: c_int, message: impl Into<String>) -> CallError {
+        CallError { kind, message: message.into() }
+    }
+
+    /// The same kind, with `prefix` before the message.
+    fn context(self, prefix: &str) -> CallError {
+        CallError { kind: self.kind, message: format!("{prefix}{}", self.message) }
+    }
+}
+
+/// An argument check's message (a NULL or wrong handle or pointer, a bad
+/// string).
+impl From<String> for CallError {
+    fn from(message: String) -> CallError {
+        CallError::new(VIB_ERROR_ARGUMENT, message)
+    }
+}
+
+impl From<&str> for CallError {
+    fn from(message: &str) -> CallError {
+        CallError::new(VIB_ERROR_ARGUMENT, message)
+    }
+}
+
+/// The runtime's errors by variant: the mapping vib.h documents.
+impl From<vib_runtime::Error> for CallError {
+    fn from(e: vib_runtime::Error) -> CallError {
+        use vib_runtime::Error as E;
+        let kind = match &e {
+            E::Model(_) => VIB_ERROR_MODEL,
+            E::Name(_) => VIB_ERROR_NAME,
+            E::Invalid(_) | E::Sweep(_) => VIB_ERROR_VALUE,
+            E::Analysis(_) => VIB_ERROR_ANALYSIS,
+            E::Run(r) | E::Simulation { error: r, .. } => run_kind(r),
+            E::Exchange(_) => VIB_ERROR_RUN,
+            _ => VIB_ERROR_INTERNAL,
+        };
+        CallError::new(kind, e.to_string())
+    }
+}
+
+impl From<vib_runtime::CompileError> for CallError {
+    fn from(e: vib_runtime::CompileError) -> CallError {
+        CallError::new(VIB_ERROR_MODEL, e.to_string())
+    }
+}
+
+/// A run that stopped; one refused at its start because a parameter's
+/// value violates its bounds (E0308) is a value error.
+fn run_kind(e: &vib_runtime::RunError) -> c_int {
+    if e.diagnostic.code == "E0308" {
+        VIB_ERROR_VALUE
+    } else {
+        VIB_ERROR_RUN
+    }
+}
+
+impl From<vib_runtime::RunError> for CallError {
+    fn from(e: vib_runtime::RunError) -> CallError {
+        CallError::new(run_kind(&e), e.to_string())
+    }
+}
+
+impl From<Box<vib_runtime::Failure>> for CallError {
+    fn from(f: Box<vib_runtime::Failure>) -> CallError {
+        CallError::new(run_kind(&f.error), f.to_string())
+    }
+}
+
+/// A parameter that is not one, or not settable without compiling again.
+impl From<vib_runtime::NotSettable> for CallError {
+    fn from(e: vib_runtime::NotSettable) -> CallError {
+        CallError::new(VIB_ERROR_NAME, e.to_string())
+    }
+}
+
+/// A start value that is not one the initialization uses.
+impl From<vib_runtime::StartNotSettable> for CallError {
+    fn from(e: vib_runtime::StartNotSettable) -> CallError {
+        CallError::new(VIB_ERROR_NAME, e.to_string())
+    }
+}
+
+/// A name the model does not have, or not of the kind needed.
+fn name_error(message: String) -> CallError {
+    CallError::new(VIB_ERROR_NAME, message)
+}
+
+/// A value out of range or not finite.
+fn value_error(message: String) -> CallError {
+    CallError::new(VIB_ERROR_VALUE, message)
 }
 
 /// What a handle stands for.
@@ -143,13 +278,13 @@ fn register<T: Handle>(b: Box<T>) -> *mut T {
 }
 
 /// The object behind a live handle of `T`'s kind.
-fn lookup<T: Handle>(p: *const T) -> Result<*mut T, String> {
+fn lookup<T: Handle>(p: *const T) -> CallResult<*mut T> {
     if p.is_null() {
-        return Err(format!("the {} handle is NULL", T::KIND.name()));
+        return Err(format!("the {} handle is NULL", T::KIND.name()).into());
     }
     registry(|r| match r.handles.get(&(p as usize)) {
         Some((kind, address)) if *kind == T::KIND => Ok(*address as *mut T),
-        _ => Err(r.mismatch(p as usize, T::KIND)),
+        _ => Err(r.mismatch(p as usize, T::KIND).into()),
     })
 }
 
@@ -167,51 +302,53 @@ fn unregister<T: Handle>(p: *mut T) -> Result<Option<Box<T>>, String> {
     Ok(address.map(|a| unsafe { Box::from_raw(a as *mut T) }))
 }
 
-fn set_error(message: impl Into<String>) {
-    let m = CString::new(message.into().replace('\0', " ")).unwrap_or_default();
+fn set_error(error: CallError) {
+    let m = CString::new(error.message.replace('\0', " ")).unwrap_or_default();
     LAST_ERROR.with(|e| *e.borrow_mut() = m);
+    LAST_ERROR_KIND.with(|k| k.set(error.kind));
 }
 
 fn clear_error() {
     LAST_ERROR.with(|e| *e.borrow_mut() = CString::default());
+    LAST_ERROR_KIND.with(|k| k.set(VIB_ERROR_NONE));
 }
 
 /// Runs `f`, turning a panic into an error with `fallback` returned.
-fn guard<R>(fallback: R, f: impl FnOnce() -> Result<R, String>) -> R {
+fn guard<R>(fallback: R, f: impl FnOnce() -> CallResult<R>) -> R {
     clear_error();
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(Ok(r)) => r,
-        Ok(Err(message)) => {
-            set_error(message);
+        Ok(Err(error)) => {
+            set_error(error);
             fallback
         }
         Err(_) => {
-            set_error("internal error in vibc (a bug; please report it)");
+            set_error(CallError::new(VIB_ERROR_INTERNAL, "internal error in vibc (a bug; please report it)"));
             fallback
         }
     }
 }
 
 /// A C string argument as UTF-8.
-fn text<'a>(s: *const c_char, what: &str) -> Result<&'a str, String> {
+fn text<'a>(s: *const c_char, what: &str) -> CallResult<&'a str> {
     if s.is_null() {
-        return Err(format!("{what} is NULL"));
+        return Err(format!("{what} is NULL").into());
     }
     // SAFETY: the caller passes a NUL-terminated string (the documented contract).
-    unsafe { CStr::from_ptr(s) }.to_str().map_err(|_| format!("{what} is not UTF-8"))
+    unsafe { CStr::from_ptr(s) }.to_str().map_err(|_| format!("{what} is not UTF-8").into())
 }
 
-fn model_ref<'a>(m: *const VibModel) -> Result<&'a VibModel, String> {
+fn model_ref<'a>(m: *const VibModel) -> CallResult<&'a VibModel> {
     // SAFETY: a live model handle: its object is a VibModel we allocated.
     Ok(unsafe { &*lookup(m)? })
 }
 
-fn model_mut<'a>(m: *mut VibModel) -> Result<&'a mut VibModel, String> {
+fn model_mut<'a>(m: *mut VibModel) -> CallResult<&'a mut VibModel> {
     // SAFETY: as above; the C API is not for concurrent use of one handle.
     Ok(unsafe { &mut *lookup(m)? })
 }
 
-fn results_ref<'a>(r: *const VibResults) -> Result<&'a VibResults, String> {
+fn results_ref<'a>(r: *const VibResults) -> CallResult<&'a VibResults> {
     // SAFETY: a live results handle: its object is VibResults we allocated.
     Ok(unsafe { &*lookup(r)? })
 }
@@ -240,6 +377,15 @@ pub extern "C" fn vib_last_error() -> *const c_char {
     LAST_ERROR.with(|e| e.borrow().as_ptr())
 }
 
+/// The kind of the last error on this thread: `VIB_ERROR_NONE` after a
+/// call that succeeded, else one of `VIB_ERROR_ARGUMENT`, `_MODEL`,
+/// `_NAME`, `_VALUE`, `_ANALYSIS`, `_RUN`, `_INTERNAL` (see each). Set by
+/// every call, as `vib_last_error` is.
+#[no_mangle]
+pub extern "C" fn vib_last_error_kind() -> c_int {
+    LAST_ERROR_KIND.with(|k| k.get())
+}
+
 /// Compiles `.vib` source text (`file_name` is used in messages; NULL:
 /// `model.vib`). NULL on error.
 #[no_mangle]
@@ -247,7 +393,7 @@ pub extern "C" fn vib_model_compile(source: *const c_char, file_name: *const c_c
     guard(std::ptr::null_mut(), || {
         let src = text(source, "the source")?;
         let name = if file_name.is_null() { "model.vib" } else { text(file_name, "the file name")? };
-        Compiled::from_source(name, src).map(wrap).map_err(|e| e.to_string())
+        Ok(wrap(Compiled::from_source(name, src)?))
     })
 }
 
@@ -320,7 +466,7 @@ pub extern "C" fn vib_model_variable_name(model: *const VibModel, index: usize) 
         m.names
             .get(index)
             .map(|n| n.as_ptr())
-            .ok_or_else(|| format!("variable index {index} is out of range ({} variables)", m.names.len()))
+            .ok_or_else(|| name_error(format!("variable index {index} is out of range ({} variables)", m.names.len())))
     })
 }
 
@@ -337,10 +483,9 @@ pub extern "C" fn vib_model_parameter_count(model: *const VibModel) -> usize {
 pub extern "C" fn vib_model_parameter_name(model: *const VibModel, index: usize) -> *const c_char {
     guard(std::ptr::null(), || {
         let m = model_ref(model)?;
-        m.parameter_names
-            .get(index)
-            .map(|n| n.as_ptr())
-            .ok_or_else(|| format!("parameter index {index} is out of range ({} parameters)", m.parameter_names.len()))
+        m.parameter_names.get(index).map(|n| n.as_ptr()).ok_or_else(|| {
+            name_error(format!("parameter index {index} is out of range ({} parameters)", m.parameter_names.len()))
+        })
     })
 }
 
@@ -352,9 +497,9 @@ pub extern "C" fn vib_model_set_parameter(model: *mut VibModel, name: *const c_c
         let m = model_mut(model)?;
         let name = text(name, "the parameter name")?;
         if !value.is_finite() {
-            return Err(format!("the value for `{name}` is not finite"));
+            return Err(value_error(format!("the value for `{name}` is not finite")));
         }
-        let id = m.compiled.parameter(name).map_err(|e| format!("`{name}`: {e}"))?;
+        let id = m.compiled.parameter(name).map_err(|e| CallError::from(e).context(&format!("`{name}`: ")))?;
         vib_runtime::parameters::check_value(&m.compiled.model, id, value)?;
         vib_runtime::parameters::check_bounds(&m.compiled.model, id, value)?;
         m.parameters.retain(|(v, _)| *v != id);
@@ -371,7 +516,9 @@ pub extern "C" fn vib_model_set_absolute_tolerance(model: *mut VibModel, atol: f
     guard(VIB_ERROR, || {
         let m = model_mut(model)?;
         if !(atol >= 0.0 && atol.is_finite()) {
-            return Err(format!("the absolute tolerance must be positive, or 0 for the default (it is {atol})"));
+            return Err(value_error(format!(
+                "the absolute tolerance must be positive, or 0 for the default (it is {atol})"
+            )));
         }
         m.atol = (atol > 0.0).then_some(atol);
         Ok(VIB_OK)
@@ -396,11 +543,13 @@ pub unsafe extern "C" fn vib_model_get_parameter(
             return Err("the output pointer is NULL".into());
         }
         let vars = &m.compiled.model.variables;
-        let i =
-            vars.iter().position(|v| v.name == name).ok_or_else(|| format!("the model has no variable `{name}`"))?;
+        let i = vars
+            .iter()
+            .position(|v| v.name == name)
+            .ok_or_else(|| name_error(format!("the model has no variable `{name}`")))?;
         let x = m.values().value[i];
         if x.is_nan() {
-            return Err(format!("`{name}` is not a parameter"));
+            return Err(name_error(format!("`{name}` is not a parameter")));
         }
         // SAFETY: checked non-NULL; the caller passes a writable double.
         unsafe { *value = x };
@@ -420,9 +569,12 @@ pub extern "C" fn vib_model_set_start(model: *mut VibModel, name: *const c_char,
         let m = model_mut(model)?;
         let name = text(name, "the variable name")?;
         if !value.is_finite() {
-            return Err(format!("the start value for `{name}` is not finite"));
+            return Err(value_error(format!("the start value for `{name}` is not finite")));
         }
-        let (id, _) = m.compiled.start_value(name).map_err(|e| format!("the start value of `{name}`: {e}"))?;
+        let (id, _) = m
+            .compiled
+            .start_value(name)
+            .map_err(|e| CallError::from(e).context(&format!("the start value of `{name}`: ")))?;
         m.starts.retain(|(v, _)| *v != id);
         m.starts.push((id, value));
         Ok(VIB_OK)
@@ -442,7 +594,10 @@ pub unsafe extern "C" fn vib_model_get_start(model: *const VibModel, name: *cons
         if value.is_null() {
             return Err("the output pointer is NULL".into());
         }
-        let (id, _) = m.compiled.start_value(name).map_err(|e| format!("the start value of `{name}`: {e}"))?;
+        let (id, _) = m
+            .compiled
+            .start_value(name)
+            .map_err(|e| CallError::from(e).context(&format!("the start value of `{name}`: ")))?;
         let x = m.values().start[id.0 as usize];
         // SAFETY: checked non-NULL; the caller passes a writable double.
         unsafe { *value = x };
@@ -468,12 +623,14 @@ impl VibModel {
 
     /// The experiment from `t0` to `t1`, output every `dt`, at `rtol` (0:
     /// the model's), with the values set through the API.
-    fn experiment(&self, t0: f64, t1: f64, dt: f64, rtol: f64) -> Result<vib_runtime::Experiment, String> {
+    fn experiment(&self, t0: f64, t1: f64, dt: f64, rtol: f64) -> CallResult<vib_runtime::Experiment> {
         if !(t0.is_finite() && t1.is_finite() && t1 > t0) {
-            return Err(format!("the stop time ({t1}) must be after the start time ({t0})"));
+            return Err(value_error(format!("the stop time ({t1}) must be after the start time ({t0})")));
         }
         if !(rtol == 0.0 || (rtol > 0.0 && rtol < 1.0)) {
-            return Err(format!("the tolerance must be 0 (the model's) or between 0 and 1 (it is {rtol})"));
+            return Err(value_error(format!(
+                "the tolerance must be 0 (the model's) or between 0 and 1 (it is {rtol})"
+            )));
         }
         let mut exp = self.compiled.experiment();
         (exp.start, exp.stop, exp.interval) = (t0, t1, dt);
@@ -564,7 +721,7 @@ pub unsafe extern "C" fn vib_model_freqresp(
         // SAFETY: n doubles, checked non-NULL.
         let w: Vec<f64> = (0..n).map(|k| unsafe { *omegas.add(k) }).collect();
         if let Some(bad) = w.iter().find(|x| !x.is_finite()) {
-            return Err(format!("the frequency {bad} is not finite"));
+            return Err(value_error(format!("the frequency {bad} is not finite")));
         }
         let exp = m.analysis_experiment();
         let lin = vib_runtime::linear::linearize_sparse(
@@ -624,10 +781,12 @@ pub extern "C" fn vib_simulate(model: *mut VibModel, t0: f64, t1: f64, dt: f64, 
     guard(std::ptr::null_mut(), || {
         let m = model_mut(model)?;
         if !(dt.is_finite() && dt > 0.0 && (t1 - t0) / dt <= 1e8) {
-            return Err(format!("the output interval must be positive and give at most 10^8 points (it is {dt})"));
+            return Err(value_error(format!(
+                "the output interval must be positive and give at most 10^8 points (it is {dt})"
+            )));
         }
         let exp = m.experiment(t0, t1, dt, rtol)?;
-        let results = m.compiled.simulate(&exp).map_err(|f| f.to_string())?;
+        let results = m.compiled.simulate(&exp)?;
         let names = results.names.iter().map(|n| CString::new(n.as_str()).unwrap_or_default()).collect();
         let warnings = results
             .warnings
@@ -646,7 +805,7 @@ pub extern "C" fn vib_session_start(model: *mut VibModel, t0: f64, t1: f64, rtol
     guard(std::ptr::null_mut(), || {
         let m = model_mut(model)?;
         let exp = m.experiment(t0, t1, t1 - t0, rtol)?;
-        let session = m.compiled.simulator().start(&exp).map_err(|f| f.to_string())?;
+        let session = m.compiled.simulator().start(&exp)?;
         let vars = &m.compiled.model.variables;
         let inputs = (0..vars.len())
             .filter(|i| vars[*i].external_input)
@@ -656,7 +815,7 @@ pub extern "C" fn vib_session_start(model: *mut VibModel, t0: f64, t1: f64, rtol
     })
 }
 
-fn session_mut<'a>(s: *mut VibSession) -> Result<&'a mut VibSession, String> {
+fn session_mut<'a>(s: *mut VibSession) -> CallResult<&'a mut VibSession> {
     // SAFETY: a live session handle: its object is a VibSession we allocated.
     Ok(unsafe { &mut *lookup(s)? })
 }
@@ -668,9 +827,9 @@ pub extern "C" fn vib_session_advance(session: *mut VibSession, t: f64) -> c_int
     guard(VIB_ERROR, || {
         let s = session_mut(session)?;
         if !t.is_finite() {
-            return Err("the time is not finite".into());
+            return Err(value_error("the time is not finite".to_string()));
         }
-        s.session.advance_to(t).map_err(|e| e.to_string())?;
+        s.session.advance_to(t)?;
         Ok(VIB_OK)
     })
 }
@@ -684,12 +843,12 @@ pub extern "C" fn vib_session_set_input(session: *mut VibSession, name: *const c
         let name = text(name, "the input name")?;
         let Some(&(_, id)) = s.inputs.iter().find(|(n, _)| n == name) else {
             let known: Vec<&str> = s.inputs.iter().map(|(n, _)| n.as_str()).collect();
-            return Err(format!(
+            return Err(name_error(format!(
                 "`{name}` is not an input of the model (its inputs: {})",
                 if known.is_empty() { "none".to_string() } else { known.join(", ") }
-            ));
+            )));
         };
-        s.session.set_input(id, value).map_err(|e| format!("`{name}`: {e}"))?;
+        s.session.set_input(id, value).map_err(|e| CallError::from(e).context(&format!("`{name}`: ")))?;
         Ok(VIB_OK)
     })
 }
@@ -712,7 +871,12 @@ pub unsafe extern "C" fn vib_session_get(session: *mut VibSession, name: *const 
         if value.is_null() {
             return Err("the output pointer is NULL".into());
         }
-        let k = s.session.names().iter().position(|n| n == name).ok_or_else(|| format!("no variable `{name}`"))?;
+        let k = s
+            .session
+            .names()
+            .iter()
+            .position(|n| n == name)
+            .ok_or_else(|| name_error(format!("no variable `{name}`")))?;
         let x = s.session.values()[k];
         // SAFETY: checked non-NULL; the caller passes a writable double.
         unsafe { *value = x };
@@ -755,7 +919,7 @@ pub extern "C" fn vib_results_columns(results: *const VibResults) -> usize {
 pub extern "C" fn vib_results_name(results: *const VibResults, column: usize) -> *const c_char {
     guard(std::ptr::null(), || {
         let r = results_ref(results)?;
-        r.names.get(column).map(|n| n.as_ptr()).ok_or_else(|| format!("column {column} is out of range"))
+        r.names.get(column).map(|n| n.as_ptr()).ok_or_else(|| name_error(format!("column {column} is out of range")))
     })
 }
 
@@ -764,7 +928,7 @@ pub extern "C" fn vib_results_name(results: *const VibResults, column: usize) ->
 pub extern "C" fn vib_results_time(results: *const VibResults, row: usize) -> f64 {
     guard(f64::NAN, || {
         let r = results_ref(results)?;
-        r.results.times.get(row).copied().ok_or_else(|| format!("row {row} is out of range"))
+        r.results.times.get(row).copied().ok_or_else(|| name_error(format!("row {row} is out of range")))
     })
 }
 
@@ -775,7 +939,7 @@ pub extern "C" fn vib_results_value(results: *const VibResults, row: usize, colu
     guard(f64::NAN, || {
         let r = results_ref(results)?;
         if row >= r.results.times.len() || column >= r.names.len() {
-            return Err(format!("({row}, {column}) is out of range"));
+            return Err(name_error(format!("({row}, {column}) is out of range")));
         }
         Ok(r.results.row(row)[column])
     })
@@ -787,7 +951,12 @@ pub extern "C" fn vib_results_find(results: *const VibResults, name: *const c_ch
     guard(-1, || {
         let r = results_ref(results)?;
         let name = text(name, "the name")?;
-        r.results.names.iter().position(|n| n == name).map(|k| k as c_long).ok_or_else(|| format!("no column `{name}`"))
+        r.results
+            .names
+            .iter()
+            .position(|n| n == name)
+            .map(|k| k as c_long)
+            .ok_or_else(|| name_error(format!("no column `{name}`")))
     })
 }
 
@@ -804,7 +973,10 @@ pub extern "C" fn vib_results_warning_count(results: *const VibResults) -> usize
 pub extern "C" fn vib_results_warning(results: *const VibResults, index: usize) -> *const c_char {
     guard(std::ptr::null(), || {
         let r = results_ref(results)?;
-        r.warnings.get(index).map(|w| w.as_ptr()).ok_or_else(|| format!("warning {index} of {}", r.warnings.len()))
+        r.warnings
+            .get(index)
+            .map(|w| w.as_ptr())
+            .ok_or_else(|| name_error(format!("warning {index} of {}", r.warnings.len())))
     })
 }
 
@@ -818,6 +990,58 @@ mod tests {
         // thread's current message (empty if none), a CString the library
         // keeps until the next call on this thread, which is after the copy.
         unsafe { CStr::from_ptr(vib_last_error()) }.to_string_lossy().into_owned()
+    }
+
+    /// Every failure says what kind it was (`vib_last_error_kind`), as
+    /// vib.h documents the mapping of the runtime's errors; a call that
+    /// succeeds clears it.
+    #[test]
+    fn each_failure_has_its_kind() {
+        let src = CString::new(
+            r#"model Smd
+  import Translational.*;
+  parameter Real k(min = 0) = 1000;
+  Fixed wall;
+  Spring spring(c = k);
+  Mass mass(m = 1, s(start = 0.01, fixed = true), v(start = 0, fixed = true));
+equation
+  connect(wall.flange, spring.flange_a);
+  connect(spring.flange_b, mass.flange_a);
+end Smd;
+"#,
+        )
+        .unwrap();
+        let model = vib_model_compile(src.as_ptr(), std::ptr::null());
+        assert!(!model.is_null(), "{}", last_error());
+        assert_eq!(vib_last_error_kind(), VIB_ERROR_NONE);
+        let kind_after = |status: c_int| {
+            assert_eq!(status, VIB_ERROR, "the call fails");
+            vib_last_error_kind()
+        };
+        assert_eq!(kind_after(vib_session_advance(std::ptr::null_mut(), 1.0)), VIB_ERROR_ARGUMENT);
+        assert_eq!(kind_after(vib_model_set_parameter(model, c"nope".as_ptr(), 1.0)), VIB_ERROR_NAME);
+        assert!(last_error().starts_with("`nope`: "), "{}", last_error());
+        assert_eq!(kind_after(vib_model_set_parameter(model, c"k".as_ptr(), -1.0)), VIB_ERROR_VALUE);
+        assert_eq!(kind_after(vib_model_set_parameter(model, c"k".as_ptr(), f64::NAN)), VIB_ERROR_VALUE);
+        assert!(vib_simulate(model, 0.0, 1.0, -0.1, 0.0).is_null());
+        assert_eq!(vib_last_error_kind(), VIB_ERROR_VALUE);
+        assert_eq!(vib_model_set_parameter(model, c"k".as_ptr(), 2000.0), VIB_OK);
+        assert_eq!(vib_last_error_kind(), VIB_ERROR_NONE, "a call that succeeds clears the kind");
+        let bad = CString::new("model M\n  Reall x;\nend M;\n").unwrap();
+        assert!(vib_model_compile(bad.as_ptr(), std::ptr::null()).is_null());
+        assert_eq!(vib_last_error_kind(), VIB_ERROR_MODEL);
+        assert!(vib_model_from_json(c"{".as_ptr()).is_null());
+        assert_eq!(vib_last_error_kind(), VIB_ERROR_MODEL);
+        // A run that stops: x' = x², which leaves every number at t = 1.
+        let blowup =
+            CString::new("model B\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = x^2;\nend B;\n").unwrap();
+        let b = vib_model_compile(blowup.as_ptr(), std::ptr::null());
+        assert!(!b.is_null(), "{}", last_error());
+        assert!(vib_simulate(b, 0.0, 2.0, 0.1, 0.0).is_null());
+        assert_eq!(vib_last_error_kind(), VIB_ERROR_RUN, "{}", last_error());
+        assert!(last_error().starts_with("E05"), "{}", last_error());
+        vib_model_free(b);
+        vib_model_free(model);
     }
 
     /// Parameter values set through the C API are checked as `vibc check`

@@ -132,7 +132,7 @@ fn every_function_compiles_through_the_header_and_refuses_null_handles() {
         reported.insert(name.to_string());
         let expected_error = if name.ends_with("_free") || name == "vib_last_error" {
             "-"
-        } else if name == "vib_model_compile" {
+        } else if name == "vib_model_compile" || name == "vib_last_error_kind" {
             "the source is NULL"
         } else if name == "vib_model_from_json" {
             "the JSON is NULL"
@@ -146,11 +146,16 @@ fn every_function_compiles_through_the_header_and_refuses_null_handles() {
         assert_eq!(error, expected_error, "{line}");
         let expected_result = match name {
             "vib_last_error" => "pointer",
+            // Called right after vib_model_compile(NULL, NULL).
+            "vib_last_error_kind" => "VIB_ERROR_ARGUMENT",
             _ if name.ends_with("_free") => "void",
             _ => result,
         };
         assert_eq!(result, expected_result, "{line}");
-        assert!(["NULL", "VIB_ERROR", "0", "NaN", "-1", "void", "pointer"].contains(&result), "{line}");
+        assert!(
+            ["NULL", "VIB_ERROR", "0", "NaN", "-1", "void", "pointer", "VIB_ERROR_ARGUMENT"].contains(&result),
+            "{line}"
+        );
         assert!(result != "pointer" || name == "vib_last_error", "{line}: a handle or string for a NULL handle");
     }
     let unreported: Vec<&String> = declared.difference(&reported).collect();

@@ -25,6 +25,8 @@ int main(void) {
 
     report("vib_last_error", pointer(vib_last_error()));
     report("vib_model_compile", pointer(vib_model_compile(NULL, NULL)));
+    /* The kind of that failure: a NULL argument. */
+    report("vib_last_error_kind", vib_last_error_kind() == VIB_ERROR_ARGUMENT ? "VIB_ERROR_ARGUMENT" : "other");
     report("vib_model_from_json", pointer(vib_model_from_json(NULL)));
     report("vib_model_to_json", pointer(vib_model_to_json(NULL)));
     vib_string_free(NULL);
