@@ -15,7 +15,7 @@
 //! or builds an `Exchange`).
 
 use crate::description::{guid, supports_model_exchange, variables, FmuVar};
-use crate::ffi::{unsupported, CallbackFunctions, Logger, Status, ERROR, FATAL, OK, WARNING};
+use crate::ffi::{unsupported, CallbackFunctions, Logger, Status, DISCARD, ERROR, FATAL, OK, WARNING};
 use std::collections::HashSet;
 use std::ffi::{c_char, c_int, c_void, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -110,11 +110,31 @@ fn live(p: *mut c_void) -> bool {
     !p.is_null() && LIVE.lock().map(|l| l.as_ref().is_some_and(|s| s.contains(&(p as usize)))).unwrap_or(false)
 }
 
+/// The FMI status of a runtime error: a Model Exchange request the model
+/// cannot solve at the importer's (t, x) — a singular Jacobian, Newton's
+/// method not converging, a residual that is not finite: a function
+/// outside its domain there — is fmi2Discard, which FMI 2.0 (§3.2.3) asks
+/// the importer to answer with a smaller step; every other error (a name,
+/// a value, a run that stopped, an event iteration that does not settle)
+/// is fmi2Error.
+pub(crate) fn status_of(e: &vib_runtime::Error) -> Status {
+    use vib_runtime::error::ExchangeError as X;
+    match e {
+        vib_runtime::Error::Exchange(X::Singular { .. } | X::Unsolved { .. } | X::Residual { .. }) => DISCARD,
+        _ => ERROR,
+    }
+}
+
 impl Instance {
     pub(crate) fn log(&self, status: Status, message: &str) {
         if let Some(logger) = self.logger {
             let m = CString::new(message.replace('\0', " ")).unwrap_or_default();
-            let category = CString::new(if status >= ERROR { "logStatusError" } else { "logAll" }).unwrap_or_default();
+            let category = CString::new(match status {
+                DISCARD => "logStatusDiscard",
+                s if s >= ERROR => "logStatusError",
+                _ => "logAll",
+            })
+            .unwrap_or_default();
             // SAFETY: the importer's logger, called as FMI specifies, with a
             // "%s" format so the message is never read as a format.
             unsafe {
@@ -126,6 +146,14 @@ impl Instance {
     pub(crate) fn fail(&mut self, message: &str) -> Status {
         self.log(ERROR, message);
         ERROR
+    }
+
+    /// Fails `what` for the runtime's error `e`, with its status
+    /// ([`status_of`]) and message, logged under the status's category.
+    pub(crate) fn fail_on(&mut self, what: &str, e: &vib_runtime::Error) -> Status {
+        let status = status_of(e);
+        self.log(status, &format!("{what}: {e}"));
+        status
     }
 
     /// Instantiated for Model Exchange.

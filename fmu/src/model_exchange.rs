@@ -89,7 +89,7 @@ pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventI
         // the states do not jump, no time events announced.
         let changed = match i.exchange().map(|x| x.event_update()) {
             Some(Ok(changed)) => changed,
-            Some(Err(e)) => return i.fail(&format!("fmi2NewDiscreteStates: {e}")),
+            Some(Err(e)) => return i.fail_on("fmi2NewDiscreteStates", &e),
             None => return i.fail("fmi2NewDiscreteStates: not initialized"),
         };
         // SAFETY: checked non-NULL.
@@ -143,7 +143,7 @@ pub extern "C" fn fmi2SetTime(c: *mut c_void, t: f64) -> Status {
         }
         // Before initialization the start time is fmi2SetupExperiment's.
         match i.exchange().map(|x| x.set_time(t)) {
-            Some(Err(e)) => i.fail(&format!("fmi2SetTime: {e}")),
+            Some(Err(e)) => i.fail_on("fmi2SetTime", &e),
             _ => OK,
         }
     })
@@ -164,7 +164,7 @@ pub unsafe extern "C" fn fmi2SetContinuousStates(c: *mut c_void, x: *const f64, 
         let states = if n == 0 { &[][..] } else { unsafe { std::slice::from_raw_parts(x, n) } };
         match i.exchange().map(|ex| ex.set_states(states)) {
             Some(Ok(())) => OK,
-            Some(Err(e)) => i.fail(&format!("fmi2SetContinuousStates: {e}")),
+            Some(Err(e)) => i.fail_on("fmi2SetContinuousStates", &e),
             None => i.fail("fmi2SetContinuousStates: not initialized"),
         }
     })
@@ -176,33 +176,32 @@ fn copy_out(
     what: &str,
     out: *mut f64,
     n: usize,
-    get: fn(&mut Exchange) -> Result<&[f64], String>,
+    get: fn(&mut Exchange) -> Result<&[f64], vib_runtime::Error>,
 ) -> Status {
     with(c, |i| {
         if let Some(s) = me_only(i, what) {
             return s;
         }
         let Some(ex) = i.exchange() else { return i.fail(&format!("{what}: not initialized")) };
-        let copied = get(ex).and_then(|v| {
-            if n != v.len() || (n > 0 && out.is_null()) {
-                return Err(format!("{n} values asked for, the model has {}", v.len()));
-            }
-            for (k, x) in v.iter().enumerate() {
-                // SAFETY: n values, checked non-NULL.
-                unsafe { *out.add(k) = *x };
-            }
-            Ok(())
-        });
-        match copied {
-            Ok(()) => OK,
-            Err(e) => i.fail(&format!("{what}: {e}")),
+        let v = match get(ex) {
+            Ok(v) => v,
+            Err(e) => return i.fail_on(what, &e),
+        };
+        if n != v.len() || (n > 0 && out.is_null()) {
+            let message = format!("{what}: {n} values asked for, the model has {}", v.len());
+            return i.fail(&message);
         }
+        for (k, x) in v.iter().enumerate() {
+            // SAFETY: n values, checked non-NULL.
+            unsafe { *out.add(k) = *x };
+        }
+        OK
     })
 }
 
 #[no_mangle]
 pub extern "C" fn fmi2GetDerivatives(c: *mut c_void, dx: *mut f64, n: usize) -> Status {
-    copy_out(c, "fmi2GetDerivatives", dx, n, |x| x.derivatives().map_err(String::from))
+    copy_out(c, "fmi2GetDerivatives", dx, n, |x| x.derivatives())
 }
 
 #[no_mangle]
@@ -217,5 +216,5 @@ pub extern "C" fn fmi2GetNominalsOfContinuousStates(c: *mut c_void, x: *mut f64,
 
 #[no_mangle]
 pub extern "C" fn fmi2GetEventIndicators(c: *mut c_void, z: *mut f64, n: usize) -> Status {
-    copy_out(c, "fmi2GetEventIndicators", z, n, |x| x.event_indicators().map_err(String::from))
+    copy_out(c, "fmi2GetEventIndicators", z, n, |x| x.event_indicators())
 }

@@ -37,6 +37,8 @@ fn resource_locations_are_decoded() {
 
 thread_local! {
     static MESSAGES: std::cell::RefCell<Vec<String>> = const { std::cell::RefCell::new(Vec::new()) };
+    /// The category of each message, in order.
+    static CATEGORIES: std::cell::RefCell<Vec<String>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// A logger for the tests. FMI's logger is variadic, which stable Rust
@@ -47,18 +49,25 @@ unsafe extern "C" fn record(
     _env: *mut c_void,
     _name: *const c_char,
     status: Status,
-    _cat: *const c_char,
+    category: *const c_char,
     _fmt: *const c_char,
     message: *const c_char,
 ) {
     // SAFETY: vibc calls the logger only with the "%s" format and a
-    // message from `CString::as_ptr`, live through the call.
-    let m = unsafe { CStr::from_ptr(message) }.to_string_lossy().into_owned();
+    // message and a category from `CString::as_ptr` or C literals, live
+    // through the call.
+    let (m, c) = unsafe { (CStr::from_ptr(message), CStr::from_ptr(category)) };
+    let (m, c) = (m.to_string_lossy().into_owned(), c.to_string_lossy().into_owned());
+    CATEGORIES.with(|v| v.borrow_mut().push(c));
     MESSAGES.with(|v| v.borrow_mut().push(format!("{status}: {m}")));
 }
 
 fn last_message() -> String {
     MESSAGES.with(|v| v.borrow().last().cloned().unwrap_or_default())
+}
+
+fn last_category() -> String {
+    CATEGORIES.with(|v| v.borrow().last().cloned().unwrap_or_default())
 }
 
 // The fmi2 calls the tests make, as safe functions: each passes
@@ -390,6 +399,48 @@ fn integers_booleans_and_start_values() {
 /// events while its indicator changes sign; fmi2NewDiscreteStates
 /// switches it and asks to be called again, until nothing changes.
 /// The description's numberOfEventIndicators is what the library gives.
+/// States at which the model has no solution — z² = x with x < 0, a
+/// function outside its domain there — are fmi2Discard, logged as
+/// logStatusDiscard: FMI's request for a smaller step, not the end of the
+/// instance, which computes again at good states; a name the model does not
+/// have stays fmi2Error (logStatusError).
+#[test]
+fn states_without_a_solution_are_discarded_not_errors() {
+    let src = "model Root\n  Real x(start = 1, fixed = true);\n  Real z(start = 1);\nequation\n  der(x) = -z;\n  z^2 = x;\nend Root;\n";
+    let fmu = Unpacked::new("discard", src);
+    let c = fmu.instantiate(0);
+    assert!(!c.is_null());
+    assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
+    assert_eq!(fmi2EnterInitializationMode(c), OK);
+    assert_eq!(fmi2ExitInitializationMode(c), OK);
+    let mut info = EventInfo {
+        new_discrete_states_needed: 0,
+        terminate_simulation: 0,
+        nominals_changed: 0,
+        values_changed: 0,
+        next_event_time_defined: 0,
+        next_event_time: 0.0,
+    };
+    assert_eq!(new_discrete_states(c, &mut info), OK);
+    assert_eq!(fmi2EnterContinuousTimeMode(c), OK);
+    let mut dx = [0.0];
+    // One derivative, into a live array of one.
+    let derivatives = |dx: &mut [f64; 1]| fmi2GetDerivatives(c, dx.as_mut_ptr(), 1);
+    assert_eq!(set_states(c, &[-1.0]), OK);
+    let status = derivatives(&mut dx);
+    assert_eq!(status, DISCARD, "{}", last_message());
+    assert_eq!(last_category(), "logStatusDiscard", "{}", last_message());
+    assert!(last_message().contains("fmi2GetDerivatives"), "{}", last_message());
+    // At good states again, it computes: x = 4 gives z = ±2, der(x) = −z.
+    assert_eq!(set_states(c, &[4.0]), OK);
+    assert_eq!(derivatives(&mut dx), OK, "{}", last_message());
+    assert!((dx[0].abs() - 2.0).abs() < 1e-8, "der(x) = {}", dx[0]);
+    let mut v = 0.0;
+    assert_eq!(get_real(c, 999, &mut v), ERROR);
+    assert_eq!(last_category(), "logStatusError");
+    fmi2FreeInstance(c);
+}
+
 #[test]
 fn model_exchange_holds_relations_until_an_event() {
     let src = "model Held\n  parameter Real r = 1;\n  Real x(start = 0, fixed = true);\n  Real y;\nequation\n  der(x) = if x > 0.5 then -r else r;\n  y = 2*der(x);\nend Held;\n";
