@@ -1052,7 +1052,20 @@ end Smd;
     #[test]
     fn parameter_checks_tolerances_and_warnings() {
         let src = CString::new(
-            "model Shaken\n  import Translational.*;\n  parameter Real k(min = 0) = 1000;\n  parameter Real soft(min = 0) = 2000 - k;\n  Position base;\n  Blocks.SineSource shake(amplitude = 1e-8, f = 15/(2*pi));\n  SpringDamper mount(c = soft, d = 20);\n  Mass mass(m = 10);\nequation\n  connect(shake.y, base.s_ref);\n  connect(base.flange, mount.flange_a);\n  connect(mount.flange_b, mass.flange_a);\nend Shaken;\n",
+            r#"model Shaken
+  import Translational.*;
+  parameter Real k(min = 0) = 1000;
+  parameter Real soft(min = 0) = 2000 - k;
+  Position base;
+  Blocks.SineSource shake(amplitude = 1e-8, f = 15/(2*pi));
+  SpringDamper mount(c = soft, d = 20);
+  Mass mass(m = 10);
+equation
+  connect(shake.y, base.s_ref);
+  connect(base.flange, mount.flange_a);
+  connect(mount.flange_b, mass.flange_a);
+end Shaken;
+"#,
         )
         .unwrap();
         let model = vib_model_compile(src.as_ptr(), std::ptr::null());

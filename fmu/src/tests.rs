@@ -235,7 +235,14 @@ fn odd_resource_locations_are_logged() {
 /// wrong state, a wrong GUID, a model that fails to initialize.
 #[test]
 fn bad_calls_are_errors_with_messages() {
-    let src = "model Bad\n  parameter Real a = 1;\n  Real x(start = 1, fixed = true);\n  Real y = 2*x;\nequation\n  der(x) = -x/a;\nend Bad;\n";
+    let src = r#"model Bad
+  parameter Real a = 1;
+  Real x(start = 1, fixed = true);
+  Real y = 2*x;
+equation
+  der(x) = -x/a;
+end Bad;
+"#;
     let fmu = Unpacked::new("bad", src);
     // SAFETY: valid strings and callbacks.
     let wrong = unsafe {
@@ -284,7 +291,13 @@ fn bad_calls_are_errors_with_messages() {
 /// `nominal`; the nominals are the Model Exchange states' nominals.
 #[test]
 fn bounds_and_nominals() {
-    let src = "model Bounded\n  parameter Real a(min = 0.5, max = 4) = 1;\n  Real x(start = 1, fixed = true, nominal = 1e-3);\nequation\n  der(x) = -x/a;\nend Bounded;\n";
+    let src = r#"model Bounded
+  parameter Real a(min = 0.5, max = 4) = 1;
+  Real x(start = 1, fixed = true, nominal = 1e-3);
+equation
+  der(x) = -x/a;
+end Bounded;
+"#;
     let fmu = Unpacked::new("bounded", src);
     let xml = model_description(&fmu.compiled, "Bounded", "{g}", FmuKind::Both);
     assert!(xml.contains(r#"<Real start="1.0" min="0.5" max="4.0"/>"#), "{xml}");
@@ -327,7 +340,23 @@ fn bounds_and_nominals() {
 /// late. Types are checked.
 #[test]
 fn integers_booleans_and_start_values() {
-    let src = "model B\n  parameter Integer n = 3;\n  parameter Boolean on = true;\n  parameter Integer gain = 2;\n  parameter Integer m = 2;\n  constant Real g = 9.81;\n  Boolean late = time > 0.5;\n  Integer count = if late then n else 0;\n  Real x(start = 1, fixed = true);\n  Real y[m];\nequation\n  der(x) = if on then -gain*x else 0;\n  for i in 1:m loop\n    y[i] = i*x;\n  end for;\nend B;\n";
+    let src = r#"model B
+  parameter Integer n = 3;
+  parameter Boolean on = true;
+  parameter Integer gain = 2;
+  parameter Integer m = 2;
+  constant Real g = 9.81;
+  Boolean late = time > 0.5;
+  Integer count = if late then n else 0;
+  Real x(start = 1, fixed = true);
+  Real y[m];
+equation
+  der(x) = if on then -gain*x else 0;
+  for i in 1:m loop
+    y[i] = i*x;
+  end for;
+end B;
+"#;
     let fmu = Unpacked::new("types", src);
     let kinds: Vec<(String, ScalarType, Kind)> =
         variables(&fmu.compiled).into_iter().map(|v| (v.name, v.ty, v.kind)).collect();
@@ -443,7 +472,15 @@ fn states_without_a_solution_are_discarded_not_errors() {
 
 #[test]
 fn model_exchange_holds_relations_until_an_event() {
-    let src = "model Held\n  parameter Real r = 1;\n  Real x(start = 0, fixed = true);\n  Real y;\nequation\n  der(x) = if x > 0.5 then -r else r;\n  y = 2*der(x);\nend Held;\n";
+    let src = r#"model Held
+  parameter Real r = 1;
+  Real x(start = 0, fixed = true);
+  Real y;
+equation
+  der(x) = if x > 0.5 then -r else r;
+  y = 2*der(x);
+end Held;
+"#;
     let fmu = Unpacked::new("me", src);
     let compiled = &fmu.compiled;
     let xml = model_description(compiled, "Held", "{g}", FmuKind::ModelExchange);
@@ -647,7 +684,18 @@ fn call() -> impl proptest::strategy::Strategy<Value = Call> {
 fn random_call_sequences_never_panic() {
     use proptest::prelude::*;
     let models = [
-        Unpacked::new("fuzz-step", "model S\n  Real x(start = 0, fixed = true);\n  Blocks.Step step(height = 2, startTime = 0.35);\n  Boolean on = x > 0.5;\n  Integer n = if on then 2 else 1;\nequation\n  der(x) = -x + step.y;\nend S;\n"),
+        Unpacked::new(
+            "fuzz-step",
+            r#"model S
+  Real x(start = 0, fixed = true);
+  Blocks.Step step(height = 2, startTime = 0.35);
+  Boolean on = x > 0.5;
+  Integer n = if on then 2 else 1;
+equation
+  der(x) = -x + step.y;
+end S;
+"#,
+        ),
         Unpacked::new("fuzz-driven", include_str!("../../tests/models/driven.vib")),
     ];
     let config = ProptestConfig { cases: 96, ..ProptestConfig::default() };

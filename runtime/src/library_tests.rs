@@ -109,7 +109,13 @@ fn rk4<const N: usize>(f: impl Fn(f64, &[f64; N]) -> [f64; N], y0: [f64; N], tim
 /// compiler gives y explicitly, so nothing is integrated and y is exact.
 #[test]
 fn a_model_without_states_is_output_accurately() {
-    let src = "model NoStates\n  Real y;\nequation\n  y = sin(2*pi*time);\n  annotation(experiment(StopTime = 2, Interval = 0.01));\nend NoStates;\n";
+    let src = r#"model NoStates
+  Real y;
+equation
+  y = sin(2*pi*time);
+  annotation(experiment(StopTime = 2, Interval = 0.01));
+end NoStates;
+"#;
     let r = run(src);
     assert_eq!(r.times.len(), 201);
     assert_close(&r, "y", 1e-12, |t| (2.0 * PI * t).sin());
@@ -121,7 +127,13 @@ fn a_model_without_states_is_output_accurately() {
 /// interpolates (y(0.2) came out 0.863 instead of 0.951 before).
 #[test]
 fn a_model_without_states_with_an_implicit_unknown() {
-    let src = "model Cubic\n  Real y;\nequation\n  y^3 + y = sin(2*pi*time);\n  annotation(experiment(StopTime = 2, Interval = 0.01));\nend Cubic;\n";
+    let src = r#"model Cubic
+  Real y;
+equation
+  y^3 + y = sin(2*pi*time);
+  annotation(experiment(StopTime = 2, Interval = 0.01));
+end Cubic;
+"#;
     let r = run(src);
     // The real root of y³ + y − s, by Newton's method, here in the test.
     let root = |s: f64| {
@@ -138,7 +150,13 @@ fn a_model_without_states_with_an_implicit_unknown() {
 /// unknowns in the error test) gives the same answer.
 #[test]
 fn a_model_without_states_with_algebraic_error_test() {
-    let src = "model NoStates\n  Real y;\nequation\n  y = sin(2*pi*time);\n  annotation(experiment(StopTime = 2, Interval = 0.01));\nend NoStates;\n";
+    let src = r#"model NoStates
+  Real y;
+equation
+  y = sin(2*pi*time);
+  annotation(experiment(StopTime = 2, Interval = 0.01));
+end NoStates;
+"#;
     let r = run_all_algebraic(src);
     assert_close(&r, "y", 1e-4, |t| (2.0 * PI * t).sin());
 }
@@ -773,7 +791,15 @@ end DoublePendulum;
 /// fixes its angle, so the simulation fails at the start.
 #[test]
 fn open_inputs_and_free_point_masses_are_reported() {
-    let (balanced, messages) = check("model Open\n  Translational.Position pos;\n  Translational.Mass mass(m = 1);\nequation\n  connect(pos.flange, mass.flange_a);\nend Open;\n");
+    let (balanced, messages) = check(
+        r#"model Open
+  Translational.Position pos;
+  Translational.Mass mass(m = 1);
+equation
+  connect(pos.flange, mass.flange_a);
+end Open;
+"#,
+    );
     assert!(!balanced);
     assert!(
         messages

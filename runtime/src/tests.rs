@@ -107,7 +107,19 @@ fn example1_steady_state() -> (f64, f64) {
 /// with k₂ = 2k. The array size is structural and cannot be set.
 #[test]
 fn parameters_change_at_run_time() {
-    let src = "model P\n  parameter Integer n = 2;\n  parameter Real k = 1;\n  parameter Real k2 = 2*k;\n  parameter Real x0 = 1;\n  Real x[n](each start = x0, each fixed = true);\nequation\n  for i in 1:n loop\n    der(x[i]) = -k2*x[i];\n  end for;\n  annotation(experiment(StopTime = 1));\nend P;\n";
+    let src = r#"model P
+  parameter Integer n = 2;
+  parameter Real k = 1;
+  parameter Real k2 = 2*k;
+  parameter Real x0 = 1;
+  Real x[n](each start = x0, each fixed = true);
+equation
+  for i in 1:n loop
+    der(x[i]) = -k2*x[i];
+  end for;
+  annotation(experiment(StopTime = 1));
+end P;
+"#;
     let c = compile_bytes("p.vib", src.as_bytes(), &Options::default());
     let model = c.model.expect("model");
     let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
@@ -165,7 +177,15 @@ fn start_values_change_at_run_time() {
 
     let free = crate::Compiled::from_source(
         "free.vib",
-        "model Free\n  Real x(start = 1);\n  Real z(start = -1);\nequation\n  der(x) = -x;\n  z*z = 4 + 0*x;\n  annotation(experiment(StopTime = 1));\nend Free;\n",
+        r#"model Free
+  Real x(start = 1);
+  Real z(start = -1);
+equation
+  der(x) = -x;
+  z*z = 4 + 0*x;
+  annotation(experiment(StopTime = 1));
+end Free;
+"#,
     )
     .expect("compiles");
     let (x, z) = (
@@ -472,7 +492,14 @@ fn every_internal_step_can_be_recorded() {
 /// source's event, gives what a run gives at the same times.
 #[test]
 fn sessions_advance_like_runs() {
-    let src = "model S\n  Real x(start = 0, fixed = true);\n  Blocks.Step step(height = 2, startTime = 0.35);\nequation\n  der(x) = -x + step.y;\n  annotation(experiment(StopTime = 1, Interval = 0.05));\nend S;\n";
+    let src = r#"model S
+  Real x(start = 0, fixed = true);
+  Blocks.Step step(height = 2, startTime = 0.35);
+equation
+  der(x) = -x + step.y;
+  annotation(experiment(StopTime = 1, Interval = 0.05));
+end S;
+"#;
     let compiled = crate::Compiled::from_source("s.vib", src).expect("compiles");
     let exp = compiled.experiment();
     let mut sim = compiled.simulator();

@@ -202,7 +202,21 @@ fn absolute_tolerances_come_from_nominals_and_options() {
 /// the closed form, up to where it crosses zero at t = π/20.
 #[test]
 fn singular_starts_and_values_that_are_not_finite_are_named() {
-    let src = "model Div\n  import Translational.*;\n  parameter Real k = 2 \"a divisor\";\n  Fixed wall;\n  Spring spring(c = 100);\n  Mass mass(m = 1, s(start = 0.01, fixed = true), v(start = 0, fixed = true));\n  Real q;\n  Real root;\nequation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, mass.flange_a);\n  q*k = mass.s;\n  root = sqrt(mass.s);\nend Div;\n";
+    let src = r#"model Div
+  import Translational.*;
+  parameter Real k = 2 "a divisor";
+  Fixed wall;
+  Spring spring(c = 100);
+  Mass mass(m = 1, s(start = 0.01, fixed = true), v(start = 0, fixed = true));
+  Real q;
+  Real root;
+equation
+  connect(wall.flange, spring.flange_a);
+  connect(spring.flange_b, mass.flange_a);
+  q*k = mass.s;
+  root = sqrt(mass.s);
+end Div;
+"#;
     let c = compile(src);
     let mut exp = c.experiment();
     exp.parameters = vec![(c.parameter("k").unwrap(), 0.0)];

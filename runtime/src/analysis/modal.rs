@@ -549,7 +549,19 @@ mod tests {
         assert!((all[29].omega_n - dense[29].omega_n).abs() < 1e-8 * dense[29].omega_n);
         let free = Compiled::from_source(
             "free.vib",
-            "model Free\n  import Translational.*;\n  Fixed wall;\n  Spring spring(c = 100);\n  Mass a(m = 1, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Mass b(m = 1);\n  Mass loose(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));\nequation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, a.flange_a);\n  connect(a.flange_b, b.flange_a);\nend Free;\n",
+            r#"model Free
+  import Translational.*;
+  Fixed wall;
+  Spring spring(c = 100);
+  Mass a(m = 1, s(start = 0, fixed = true), v(start = 0, fixed = true));
+  Mass b(m = 1);
+  Mass loose(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));
+equation
+  connect(wall.flange, spring.flange_a);
+  connect(spring.flange_b, a.flange_a);
+  connect(a.flange_b, b.flange_a);
+end Free;
+"#,
         )
         .expect("compiles");
         let lin =

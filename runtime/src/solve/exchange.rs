@@ -655,7 +655,15 @@ mod tests {
     /// relation (`late`) switches with it.
     #[test]
     fn events_at_the_root_take_the_value_past_the_crossing() {
-        let c = compile("model Late\n  Real x(start = 0, fixed = true);\n  Boolean late = time > 0.5;\nequation\n  der(x) = if late then 1 else 0;\nend Late;\n");
+        let c = compile(
+            r#"model Late
+  Real x(start = 0, fixed = true);
+  Boolean late = time > 0.5;
+equation
+  der(x) = if late then 1 else 0;
+end Late;
+"#,
+        );
         let mut ex = exchange(&c);
         let late = c.simulator().variable_names().position(|n| n == "late").unwrap();
         ex.set_time(0.3).unwrap();
@@ -684,7 +692,16 @@ mod tests {
     /// changes nothing.
     #[test]
     fn event_iteration_reaches_a_fixed_point() {
-        let c = compile("model Chained\n  Real x(start = 0, fixed = true);\n  Real y(start = 0, fixed = true);\nequation\n  der(x) = if x > 0.5 then -1 else 1;\n  der(y) = if der(x) < 0 then 3 else 0;\nend Chained;\n");
+        let c = compile(
+            r#"model Chained
+  Real x(start = 0, fixed = true);
+  Real y(start = 0, fixed = true);
+equation
+  der(x) = if x > 0.5 then -1 else 1;
+  der(y) = if der(x) < 0 then 3 else 0;
+end Chained;
+"#,
+        );
         let mut ex = exchange(&c);
         let names = ex.state_names().to_vec();
         let (ix, iy) = (position(&names, "x"), position(&names, "y"));
@@ -710,7 +727,16 @@ mod tests {
     /// x > 1.
     #[test]
     fn bad_points_are_errors() {
-        let c = compile("model Root\n  Real x(start = 0, fixed = true);\n  Real z(start = 1);\nequation\n  der(x) = z;\n  z^2 = 1 - x;\nend Root;\n");
+        let c = compile(
+            r#"model Root
+  Real x(start = 0, fixed = true);
+  Real z(start = 1);
+equation
+  der(x) = z;
+  z^2 = 1 - x;
+end Root;
+"#,
+        );
         let mut ex = exchange(&c);
         assert!(ex.set_states(&[1.0, 2.0]).unwrap_err().to_string().contains("2 states given, the model has 1"));
         assert!(ex.set_states(&[f64::NAN]).unwrap_err().to_string().contains("`x` is given as NaN"));

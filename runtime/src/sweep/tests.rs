@@ -28,7 +28,18 @@ fn closed_form_amplitude(m: f64, c: f64, k: f64, f0: f64, w: f64) -> f64 {
 /// compiler refuses (n = −1) is that row's error, and the sweep goes on.
 #[test]
 fn structural_parameters_are_swept_by_compiling_again() {
-    let src = "model P\n  parameter Integer n = 1;\n  parameter Real k = 1;\n  Real x[n](each start = 1, each fixed = true);\n  Real total = sum(x);\nequation\n  for i in 1:n loop\n    der(x[i]) = -k*i*x[i];\n  end for;\n  annotation(experiment(StopTime = 0.5, Tolerance = 1e-9));\nend P;\n";
+    let src = r#"model P
+  parameter Integer n = 1;
+  parameter Real k = 1;
+  Real x[n](each start = 1, each fixed = true);
+  Real total = sum(x);
+equation
+  for i in 1:n loop
+    der(x[i]) = -k*i*x[i];
+  end for;
+  annotation(experiment(StopTime = 0.5, Tolerance = 1e-9));
+end P;
+"#;
     let compiled = Compiled::from_source("p.vib", src).unwrap();
     let compiles = std::sync::atomic::AtomicUsize::new(0);
     let recompile = |overrides: &[String]| {

@@ -178,14 +178,34 @@ fn chains_match_the_analytic_eigenproblem() {
 /// point is the static deflection F/k; a free mass is a rigid-body mode.
 #[test]
 fn steady_operating_points_and_rigid_body_modes() {
-    let src = "model Hang\n  import Translational.*;\n  Fixed wall;\n  Spring spring(c = 200);\n  Mass mass(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  ConstantForce load(f_constant = 30);\nequation\n  connect(wall.flange, spring.flange_a);\n  connect(spring.flange_b, mass.flange_a);\n  connect(mass.flange_b, load.flange);\nend Hang;\n";
+    let src = r#"model Hang
+  import Translational.*;
+  Fixed wall;
+  Spring spring(c = 200);
+  Mass mass(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));
+  ConstantForce load(f_constant = 30);
+equation
+  connect(wall.flange, spring.flange_a);
+  connect(spring.flange_b, mass.flange_a);
+  connect(mass.flange_b, load.flange);
+end Hang;
+"#;
     let c = Compiled::from_source("hang.vib", src).expect("compiles");
     let lin =
         linearize(&c.model, &[], &["mass.s".into()], OperatingPoint::Steady, &c.experiment()).expect("linearizes");
     assert!((lin.point[0] - 30.0 / 200.0).abs() < 1e-12, "static deflection F/k: {:?}", lin.point);
     let m = modes(&lin).unwrap();
     assert!((m[0].omega_n - 10.0).abs() < 1e-10 && m[0].zeta.unwrap().abs() < 1e-12);
-    let free = "model Free\n  import Translational.*;\n  Mass mass(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Force push;\n  Blocks.Constant none(k = 1);\nequation\n  connect(mass.flange_b, push.flange);\n  connect(none.y, push.f);\nend Free;\n";
+    let free = r#"model Free
+  import Translational.*;
+  Mass mass(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));
+  Force push;
+  Blocks.Constant none(k = 1);
+equation
+  connect(mass.flange_b, push.flange);
+  connect(none.y, push.f);
+end Free;
+"#;
     let c = Compiled::from_source("free.vib", free).expect("compiles");
     let lin = linearize(&c.model, &["push.f".into()], &["mass.s".into()], OperatingPoint::Start, &c.experiment())
         .expect("linearizes");
@@ -363,7 +383,18 @@ fn frequency_response_sparse(lin: &Linear, i: usize, o: usize, w: f64) -> c64 {
 /// X/Y = (k + jcω)/(k − mω² + jcω), |X/Y| = √((1 + (2ζr)²)/((1 − r²)² + (2ζr)²)).
 fn base_excited(m: f64, k: f64, c: f64) -> Compiled {
     let src = format!(
-        "model Base\n  import Translational.*;\n  Position base;\n  SpringDamper mount(c = {k}, d = {c});\n  Mass mass(m = {m}, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Blocks.SineSource shaker(amplitude = 0.001, f = 3);\nequation\n  connect(shaker.y, base.s_ref);\n  connect(base.flange, mount.flange_a);\n  connect(mount.flange_b, mass.flange_a);\nend Base;\n"
+        r#"model Base
+  import Translational.*;
+  Position base;
+  SpringDamper mount(c = {k}, d = {c});
+  Mass mass(m = {m}, s(start = 0, fixed = true), v(start = 0, fixed = true));
+  Blocks.SineSource shaker(amplitude = 0.001, f = 3);
+equation
+  connect(shaker.y, base.s_ref);
+  connect(base.flange, mount.flange_a);
+  connect(mount.flange_b, mass.flange_a);
+end Base;
+"#
     );
     Compiled::from_source("base.vib", &src).expect("compiles")
 }
@@ -466,7 +497,22 @@ fn base_excitation_through_a_damper_gives_the_transmissibility() {
 fn a_quarter_car_on_a_damped_tyre_follows_its_closed_form() {
     let (ms, mu, ks, cs, kt, ct) = (300.0f64, 40.0f64, 2.0e4f64, 1.5e3f64, 1.8e5f64, 250.0f64);
     let src = format!(
-        "model QuarterCar\n  import Translational.*;\n  Position road;\n  SpringDamper tyre(c = {kt}, d = {ct});\n  Mass wheel(m = {mu}, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  SpringDamper suspension(c = {ks}, d = {cs});\n  Mass body(m = {ms}, s(start = 0, fixed = true), v(start = 0, fixed = true));\n  Blocks.SineSource bumps(amplitude = 0.01, f = 1);\nequation\n  connect(bumps.y, road.s_ref);\n  connect(road.flange, tyre.flange_a);\n  connect(tyre.flange_b, wheel.flange_a);\n  connect(wheel.flange_b, suspension.flange_a);\n  connect(suspension.flange_b, body.flange_a);\nend QuarterCar;\n"
+        r#"model QuarterCar
+  import Translational.*;
+  Position road;
+  SpringDamper tyre(c = {kt}, d = {ct});
+  Mass wheel(m = {mu}, s(start = 0, fixed = true), v(start = 0, fixed = true));
+  SpringDamper suspension(c = {ks}, d = {cs});
+  Mass body(m = {ms}, s(start = 0, fixed = true), v(start = 0, fixed = true));
+  Blocks.SineSource bumps(amplitude = 0.01, f = 1);
+equation
+  connect(bumps.y, road.s_ref);
+  connect(road.flange, tyre.flange_a);
+  connect(tyre.flange_b, wheel.flange_a);
+  connect(wheel.flange_b, suspension.flange_a);
+  connect(suspension.flange_b, body.flange_a);
+end QuarterCar;
+"#
     );
     let model = Compiled::from_source("quarter.vib", &src).expect("compiles");
     let outputs = ["body.s".to_string(), "wheel.s".to_string()];
@@ -611,7 +657,16 @@ fn a_free_drivetrain_has_one_rigid_body_mode() {
         (1.0, 1.0, 100.0, 5.0),
     ] {
         let src = format!(
-            "model Drive\n  import Rotational.*;\n  Inertia motor(J = {j1}, phi(start = 0, fixed = true), w(start = 0, fixed = true));\n  SpringDamper shaft(c = {c}, d = {d});\n  Inertia load(J = {j2}, phi(start = 0, fixed = true), w(start = 0, fixed = true));\nequation\n  connect(motor.flange_b, shaft.flange_a);\n  connect(shaft.flange_b, load.flange_a);\nend Drive;\n"
+            r#"model Drive
+  import Rotational.*;
+  Inertia motor(J = {j1}, phi(start = 0, fixed = true), w(start = 0, fixed = true));
+  SpringDamper shaft(c = {c}, d = {d});
+  Inertia load(J = {j2}, phi(start = 0, fixed = true), w(start = 0, fixed = true));
+equation
+  connect(motor.flange_b, shaft.flange_a);
+  connect(shaft.flange_b, load.flange_a);
+end Drive;
+"#
         );
         let model = Compiled::from_source("drive.vib", &src).expect("compiles");
         let lin = linearize(&model.model, &[], &[], OperatingPoint::Start, &model.experiment()).expect("linearizes");
