@@ -235,7 +235,7 @@ struct LinearizeJson<'a> {
     inputs: &'a [String],
     outputs: &'a [String],
     time: f64,
-    operating_point: serde_json::Value,
+    operating_point: linear::OperatingPointView<'a>,
     #[serde(rename = "A")]
     a: Vec<Vec<f64>>,
     #[serde(rename = "B")]
@@ -252,7 +252,7 @@ struct LinearizeJson<'a> {
 struct ModesJson<'a> {
     states: usize,
     time: f64,
-    operating_point: serde_json::Value,
+    operating_point: linear::OperatingPointView<'a>,
     method: &'static str,
     near: Option<f64>,
     modes: Vec<ModeJson<'a>>,
@@ -295,7 +295,7 @@ struct FreqrespJson<'a> {
     magnitude: &'a [f64],
     phase: &'a [f64],
     peaks: Vec<PeakJson>,
-    operating_point: serde_json::Value,
+    operating_point: linear::OperatingPointView<'a>,
 }
 
 /// A resonance peak of `vibc freqresp --json`.
@@ -342,7 +342,7 @@ pub fn linearize(args: &LinearizeArgs) -> CliResult {
             inputs: &lin.inputs,
             outputs: &lin.outputs,
             time: lin.time,
-            operating_point: lin.operating_point_json(),
+            operating_point: lin.operating_point_view(),
             a: rows(&lin.a),
             b: rows(&lin.b),
             c: rows(&lin.c),
@@ -404,7 +404,7 @@ pub fn modes(args: &ModesArgs) -> CliResult {
         let report = ModesJson {
             states: lin.states.len(),
             time: lin.time,
-            operating_point: lin.operating_point_json(),
+            operating_point: lin.operating_point_view(),
             method: if dense { "dense" } else { "shift-invert Arnoldi" },
             near,
             modes: modes.iter().map(ModeJson::of).collect(),
@@ -515,7 +515,7 @@ pub fn freqresp(args: &FreqrespArgs) -> CliResult {
         magnitude: &mag,
         phase: &phase,
         peaks: peaks.iter().map(|p| PeakJson { omega: p.omega, magnitude: p.magnitude, phase: p.phase }).collect(),
-        operating_point: lin.operating_point_json(),
+        operating_point: lin.operating_point_view(),
     };
     if as_json {
         text += &pretty(&doc);

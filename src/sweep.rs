@@ -145,7 +145,7 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
     let wall = started.elapsed().as_secs_f64();
     let name = &compiled.model.name;
     let text = if crate::plot::extension(&path).as_deref() == Some("json") {
-        let mut s = serde_json::to_string_pretty(&table.to_json(name)).unwrap_or_default();
+        let mut s = serde_json::to_string_pretty(&table.view(name)).unwrap_or_default();
         s.push('\n');
         s
     } else {

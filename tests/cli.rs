@@ -457,6 +457,36 @@ fn json_outputs_keep_the_documented_key_order() {
     let (_, g, err) = vibc(&["freqresp", smd, "--input", "force.f", "--output", "mass.s", "--points", "5", "--json"]);
     let expected = ["input", "output", "omega", "magnitude", "phase", "peaks", "operating_point"];
     assert_eq!(top_level_keys(&g), expected, "{err}");
+    // The operating point's own keys, and those of a held input.
+    let point = &g[g.find("\"operating_point\"").unwrap()..];
+    let in_order = |text: &str, keys: &[&str]| {
+        let at: Vec<usize> =
+            keys.iter().map(|k| text.find(&format!("\"{k}\":")).unwrap_or_else(|| panic!("{k} in {text}"))).collect();
+        at.windows(2).all(|w| w[0] < w[1])
+    };
+    assert!(in_order(point, &["at", "time", "inputs", "states", "moved", "warnings"]), "{point}");
+    assert!(in_order(point, &["name", "value", "source", "driver", "frozen", "analysed"]), "{point}");
+    // A sweep's table, and its rows.
+    let table = dir.join("sweep.json");
+    let (code, _, err) = vibc(&[
+        "sweep",
+        smd,
+        "--param",
+        "springDamper.c=900,1100",
+        "--metric",
+        "max(mass.s)",
+        "--stop-time",
+        "0.2",
+        "--out",
+        table.to_str().unwrap(),
+        "--plot",
+        dir.join("sweep.svg").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let table = std::fs::read_to_string(&table).unwrap();
+    assert_eq!(top_level_keys(&table), ["model", "parameters", "metrics", "rows"]);
+    let rows = &table[table.find("\"rows\"").unwrap()..];
+    assert!(in_order(rows, &["parameters", "metrics", "error"]), "{rows}");
 }
 
 #[test]

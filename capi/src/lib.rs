@@ -765,7 +765,7 @@ pub extern "C" fn vib_model_operating_point(model: *mut VibModel, input: *const 
             vib_runtime::linear::OperatingPoint::Start,
             &exp,
         )?;
-        let s = CString::new(lin.operating_point_json().to_string())
+        let s = CString::new(serde_json::to_string(&lin.operating_point_view()).unwrap_or_default())
             .map_err(|_| "the JSON contains a NUL byte".to_string())?;
         let p = s.into_raw();
         registry(|r| r.strings.insert(p as usize));

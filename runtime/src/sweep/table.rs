@@ -62,20 +62,48 @@ impl Table {
     /// [{"parameters": [values], "metrics": [values or null], "error":
     /// null or text}]}`.
     pub fn to_json(&self, model: &str) -> serde_json::Value {
-        let num = |x: &f64| if x.is_finite() { serde_json::json!(x) } else { serde_json::Value::Null };
-        let rows: Vec<serde_json::Value> = self
-            .rows
-            .iter()
-            .map(|r| {
-                serde_json::json!({
-                    "parameters": r.parameters.iter().map(num).collect::<Vec<_>>(),
-                    "metrics": r.metrics.iter().map(num).collect::<Vec<_>>(),
-                    "error": r.error,
-                })
-            })
-            .collect();
-        serde_json::json!({ "model": model, "parameters": self.parameters, "metrics": self.metrics, "rows": rows })
+        serde_json::to_value(self.view(model)).unwrap_or_default()
     }
+
+    /// The table as a typed view (what [`Table::to_json`] serializes): keys
+    /// in the documented order, numbers that are not finite as `null`.
+    pub fn view<'a>(&'a self, model: &'a str) -> TableView<'a> {
+        let finite = |xs: &[f64]| xs.iter().map(|x| x.is_finite().then_some(*x)).collect();
+        TableView {
+            model,
+            parameters: &self.parameters,
+            metrics: &self.metrics,
+            rows: self
+                .rows
+                .iter()
+                .map(|r| RowView {
+                    parameters: finite(&r.parameters),
+                    metrics: finite(&r.metrics),
+                    error: r.error.as_deref(),
+                })
+                .collect(),
+        }
+    }
+}
+
+/// The JSON of a sweep's [`Table`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TableView<'a> {
+    pub model: &'a str,
+    /// The swept parameters' names.
+    pub parameters: &'a [String],
+    /// The metrics, as written.
+    pub metrics: &'a [String],
+    pub rows: Vec<RowView<'a>>,
+}
+
+/// One run of a [`TableView`]: `null` for a number that is not finite.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RowView<'a> {
+    pub parameters: Vec<Option<f64>>,
+    pub metrics: Vec<Option<f64>>,
+    /// `CODE: message` of a failed run.
+    pub error: Option<&'a str>,
 }
 
 fn csv_field(s: &str) -> String {

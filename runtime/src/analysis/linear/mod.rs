@@ -166,8 +166,13 @@ impl Linear {
     /// {name: value}, "moved": {name: {"start", "value"}}, "warnings":
     /// [{"code", "message", "hint"}]}`.
     pub fn operating_point_json(&self) -> serde_json::Value {
-        use serde_json::json;
-        let inputs: Vec<serde_json::Value> = self
+        serde_json::to_value(self.operating_point_view()).unwrap_or_default()
+    }
+
+    /// The operating point as a typed view (what
+    /// [`Linear::operating_point_json`] serializes), keys in the order above.
+    pub fn operating_point_view(&self) -> OperatingPointView<'_> {
+        let inputs = self
             .held
             .iter()
             .map(|h| {
@@ -175,26 +180,82 @@ impl Linear {
                     HeldBy::Parameter => ("parameter", None, false),
                     HeldBy::TopLevel => ("top-level input", None, false),
                     HeldBy::Chosen => ("chosen", None, false),
-                    HeldBy::Driver { driver, varies } => ("driver", Some(driver.clone()), *varies),
+                    HeldBy::Driver { driver, varies } => ("driver", Some(driver.as_str()), *varies),
                 };
-                json!({ "name": h.name, "value": h.value, "source": source, "driver": driver, "frozen": frozen, "analysed": h.analysed })
+                HeldInputView { name: &h.name, value: h.value, source, driver, frozen, analysed: h.analysed }
             })
             .collect();
-        let states: serde_json::Map<String, serde_json::Value> =
-            self.states.iter().zip(&self.point).map(|(n, x)| (n.clone(), json!(x))).collect();
-        let moved: serde_json::Map<String, serde_json::Value> = self
+        let moved = self
             .moved()
             .into_iter()
-            .map(|(k, x0, x)| (self.states[k].clone(), json!({ "start": x0, "value": x })))
+            .map(|(k, start, value)| (self.states[k].as_str(), MovedView { start, value }))
             .collect();
-        let warnings: Vec<serde_json::Value> =
-            self.warnings.iter().map(|w| json!({ "code": w.code, "message": w.message, "hint": w.hint })).collect();
-        let at = match self.at {
-            OperatingPoint::Time(t) => json!(t),
-            other => json!(other.name()),
-        };
-        json!({ "at": at, "time": self.time, "inputs": inputs, "states": states, "moved": moved, "warnings": warnings })
+        OperatingPointView {
+            at: match self.at {
+                OperatingPoint::Time(t) => AtView::Time(t),
+                other => AtView::Name(other.name()),
+            },
+            time: self.time,
+            inputs,
+            states: self.states.iter().map(String::as_str).zip(self.point.iter().copied()).collect(),
+            moved,
+            warnings: self
+                .warnings
+                .iter()
+                .map(|w| WarningView { code: w.code, message: &w.message, hint: &w.hint })
+                .collect(),
+        }
     }
+}
+
+/// The JSON of an operating point ([`Linear::operating_point_view`]).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct OperatingPointView<'a> {
+    /// `"start"`, `"steady"` or the time asked for.
+    pub at: AtView,
+    pub time: f64,
+    pub inputs: Vec<HeldInputView<'a>>,
+    /// Each state's value there, by name (in name order).
+    pub states: std::collections::BTreeMap<&'a str, f64>,
+    /// The states that moved from their start values, by name.
+    pub moved: std::collections::BTreeMap<&'a str, MovedView>,
+    pub warnings: Vec<WarningView<'a>>,
+}
+
+/// `at` of an [`OperatingPointView`]: a name, or the time asked for.
+#[derive(Clone, Debug, serde::Serialize)]
+#[serde(untagged)]
+pub enum AtView {
+    Time(f64),
+    Name(String),
+}
+
+/// A held input of an [`OperatingPointView`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct HeldInputView<'a> {
+    pub name: &'a str,
+    pub value: f64,
+    /// `"driver"`, `"parameter"`, `"top-level input"` or `"chosen"`.
+    pub source: &'static str,
+    pub driver: Option<&'a str>,
+    /// A time-varying driver frozen at the operating point.
+    pub frozen: bool,
+    pub analysed: bool,
+}
+
+/// A state that moved from its start, in an [`OperatingPointView`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct MovedView {
+    pub start: f64,
+    pub value: f64,
+}
+
+/// A warning of an [`OperatingPointView`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct WarningView<'a> {
+    pub code: &'static str,
+    pub message: &'a str,
+    pub hint: &'a str,
 }
 
 /// The linearized reduced system `F_x X + jω F_x′ X + F_z Z = −Σ_k (jω)^k F_u⁽ᵏ⁾ U`
