@@ -297,17 +297,19 @@ fn check(input: &Input) -> CliResult {
 /// `vibc flatten`: the flat model (an unbalanced one too: the errors say
 /// why it cannot be simulated) or the reduced system.
 fn flatten(args: &FlattenArgs) -> CliResult {
-    let pretty = |v: serde_json::Value| serde_json::to_string_pretty(&v).unwrap_or_default() + "\n";
+    fn pretty(v: &impl serde::Serialize) -> String {
+        serde_json::to_string_pretty(v).unwrap_or_default() + "\n"
+    }
     if args.stage == Stage::Reduced {
         let (c, reduced) = args.input.compile_reduced();
         render::diagnostics(&c);
         let r = reduced.ok_or(CliError::reported(1))?;
-        return emit(&if args.json { pretty(r.to_json()) } else { r.to_text() });
+        return emit(&if args.json { pretty(&r.json_view()) } else { r.to_text() });
     }
     let c = args.input.compile();
     render::diagnostics(&c);
     let model = c.model.as_ref().ok_or(CliError::reported(1))?;
-    emit(&if args.json { pretty(model.to_json(&c.sources)) } else { model.to_text() })?;
+    emit(&if args.json { pretty(&model.json_view(&c.sources)) } else { model.to_text() })?;
     if c.has_errors() {
         return Err(CliError::reported(1));
     }

@@ -487,6 +487,28 @@ fn json_outputs_keep_the_documented_key_order() {
     assert_eq!(top_level_keys(&table), ["model", "parameters", "metrics", "rows"]);
     let rows = &table[table.find("\"rows\"").unwrap()..];
     assert!(in_order(rows, &["parameters", "metrics", "error"]), "{rows}");
+    // The compiler's JSON: the flat model (a variable's keys too) and the reduced system.
+    let (_, flat, err) = vibc(&["flatten", smd, "--json"]);
+    let expected = ["model", "doc", "summary", "variables", "equations", "initial_equations", "asserts", "experiment"];
+    assert_eq!(top_level_keys(&flat), expected, "{err}");
+    let variable = &flat[flat.find("\"variables\"").unwrap()..];
+    let keys = ["name", "type", "variability", "causality", "flow", "input", "protected", "fixed", "stateSelect"];
+    assert!(in_order(variable, &keys), "{variable}");
+    let (_, reduced, err) = vibc(&["flatten", smd, "--stage", "reduced", "--json"]);
+    let expected = [
+        "model",
+        "index",
+        "states",
+        "algebraic",
+        "dummy_derivatives",
+        "equations",
+        "blocks",
+        "jacobian_nonzeros",
+        "observed",
+        "outputs",
+        "initialization",
+    ];
+    assert_eq!(top_level_keys(&reduced), expected, "{err}");
 }
 
 #[test]

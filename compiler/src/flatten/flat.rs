@@ -7,7 +7,7 @@ use crate::diagnostic::{SourceMap, Span};
 /// Re-exported: other crates name it here.
 pub use crate::fmt::fmt_num;
 use serde::{Deserialize, Serialize};
-use serde_json::{json, Value as Json};
+use serde_json::Value as Json;
 use std::fmt::Write as _;
 use std::sync::Arc;
 
@@ -573,105 +573,195 @@ impl FlatModel {
         s
     }
 
-    /// The flat model as JSON (see `docs/language.md` for the schema).
+    /// The flat model as JSON (see `docs/language.md` for the schema), as
+    /// a `serde_json` value (its maps are sorted by key).
     pub fn to_json(&self, sources: &SourceMap) -> Json {
+        serde_json::to_value(self.json_view(sources)).unwrap_or_default()
+    }
+
+    /// The flat model as a typed view (what [`FlatModel::to_json`]
+    /// serializes): keys in docs/language.md's order, the optional ones of
+    /// a variable only when they apply.
+    pub fn json_view<'a>(&'a self, sources: &'a SourceMap) -> FlatModelView<'a> {
         let location = |span: Span| {
             let f = sources.get(span.file);
             let (line, column) = f.line_col(span.start);
-            json!({ "file": f.name, "line": line, "column": column })
+            LocationView { file: &f.name, line, column }
         };
-        let vars: Vec<Json> = self
+        let variables = self
             .variables
             .iter()
-            .map(|v| {
-                let mut o = json!({
-                    "name": v.name,
-                    "type": v.ty,
-                    "variability": v.variability,
-                    "causality": v.causality,
-                    "flow": v.flow,
-                    "input": v.external_input,
-                    "protected": v.protected,
-                    "fixed": v.fixed.unwrap_or(matches!(v.variability, Variability::Parameter | Variability::Constant)),
-                    "stateSelect": v.state_select,
-                    "declared": location(v.span),
-                });
-                let m = o.as_object_mut().expect("object");
-                let mut put = |k: &str, val: Json| {
-                    m.insert(k.to_string(), val);
-                };
-                if let Some(b) = &v.binding {
-                    put("binding", json!(self.expr_text(b)));
-                }
-                if let Some(x) = v.value {
-                    put("value", json_num(x, v.ty));
-                }
-                if let Some(st) = &v.start {
-                    put("start_expr", json!(self.expr_text(st)));
-                }
-                if let Some(x) = v.start_value {
-                    put("start", json_num(x, v.ty));
-                }
-                if let Some(u) = &v.unit {
-                    put("unit", json!(&**u));
-                }
-                if let Some(u) = &v.display_unit {
-                    put("displayUnit", json!(&**u));
-                }
-                for (k, x) in [("min", v.min), ("max", v.max), ("nominal", v.nominal)] {
-                    if let Some(x) = x {
-                        put(k, json!(x));
-                    }
-                }
-                if let Some(d) = &v.doc {
-                    put("doc", json!(&**d));
-                }
-                o
+            .map(|v| VariableView {
+                name: &v.name,
+                ty: v.ty,
+                variability: v.variability,
+                causality: v.causality,
+                flow: v.flow,
+                input: v.external_input,
+                protected: v.protected,
+                fixed: v.fixed.unwrap_or(matches!(v.variability, Variability::Parameter | Variability::Constant)),
+                state_select: v.state_select,
+                declared: location(v.span),
+                binding: v.binding.as_ref().map(|b| self.expr_text(b)),
+                value: v.value.map(|x| JsonNumber::of(x, v.ty)),
+                start_expr: v.start.as_ref().map(|st| self.expr_text(st)),
+                start: v.start_value.map(|x| JsonNumber::of(x, v.ty)),
+                unit: v.unit.as_deref(),
+                display_unit: v.display_unit.as_deref(),
+                min: v.min,
+                max: v.max,
+                nominal: v.nominal,
+                doc: v.doc.as_deref(),
             })
             .collect();
-        let eq_json = |eq: &FlatEquation| {
-            let origin = match &eq.origin.kind {
-                OriginKind::Equation { component, class } => {
-                    json!({"kind": "equation", "component": &**component, "class": &**class})
-                }
-                OriginKind::Binding { variable } => json!({"kind": "binding", "variable": self.var(*variable).name}),
-                OriginKind::Connection { members } => json!({"kind": "connection", "members": &**members}),
-                OriginKind::UnconnectedFlow { variable } => {
-                    json!({"kind": "unconnected_flow", "variable": self.var(*variable).name})
-                }
-            };
-            let mut origin = origin;
-            origin.as_object_mut().expect("object").insert("location".into(), location(eq.origin.span));
-            json!({
-                "lhs": self.expr_text(&eq.lhs),
-                "rhs": self.expr_text(&eq.rhs),
-                "text": self.equation_text(eq),
-                "origin": origin,
-            })
+        let equation = |eq: &'a FlatEquation| EquationView {
+            lhs: self.expr_text(&eq.lhs),
+            rhs: self.expr_text(&eq.rhs),
+            text: self.equation_text(eq),
+            origin: OriginView {
+                kind: match &eq.origin.kind {
+                    OriginKind::Equation { component, class } => OriginKindView::Equation { component, class },
+                    OriginKind::Binding { variable } => OriginKindView::Binding { variable: &self.var(*variable).name },
+                    OriginKind::Connection { members } => OriginKindView::Connection { members },
+                    OriginKind::UnconnectedFlow { variable } => {
+                        OriginKindView::UnconnectedFlow { variable: &self.var(*variable).name }
+                    }
+                },
+                location: location(eq.origin.span),
+            },
         };
-        json!({
-            "model": self.name,
-            "doc": self.doc,
-            "summary": self.summary(),
-            "variables": vars,
-            "equations": self.equations.iter().map(eq_json).collect::<Vec<_>>(),
-            "initial_equations": self.initial_equations.iter().map(eq_json).collect::<Vec<_>>(),
-            "asserts": self.asserts.iter().map(|a| json!({
-                "condition": self.expr_text(&a.condition),
-                "message": a.message,
-                "location": location(a.origin.span),
-            })).collect::<Vec<_>>(),
-            "experiment": self.experiment,
-        })
+        FlatModelView {
+            model: &self.name,
+            doc: self.doc.as_deref(),
+            summary: self.summary(),
+            variables,
+            equations: self.equations.iter().map(equation).collect(),
+            initial_equations: self.initial_equations.iter().map(equation).collect(),
+            asserts: self
+                .asserts
+                .iter()
+                .map(|a| AssertView {
+                    condition: self.expr_text(&a.condition),
+                    message: &a.message,
+                    location: location(a.origin.span),
+                })
+                .collect(),
+            experiment: &self.experiment,
+        }
     }
 }
 
-fn json_num(x: f64, ty: ScalarType) -> Json {
-    match ty {
-        ScalarType::Boolean => json!(x != 0.0),
-        ScalarType::Integer => json!(x as i64),
-        _ => json!(x),
+/// `vibc flatten --json`: the flat model ([`FlatModel::json_view`]).
+#[derive(Serialize)]
+pub struct FlatModelView<'a> {
+    pub model: &'a str,
+    pub doc: Option<&'a str>,
+    pub summary: Summary,
+    pub variables: Vec<VariableView<'a>>,
+    pub equations: Vec<EquationView<'a>>,
+    pub initial_equations: Vec<EquationView<'a>>,
+    pub asserts: Vec<AssertView<'a>>,
+    pub experiment: &'a Experiment,
+}
+
+/// Where something was written.
+#[derive(Serialize)]
+pub struct LocationView<'a> {
+    pub file: &'a str,
+    pub line: usize,
+    pub column: usize,
+}
+
+/// A variable of a [`FlatModelView`]; the `Option`s are left out when `None`.
+#[derive(Serialize)]
+pub struct VariableView<'a> {
+    pub name: &'a str,
+    #[serde(rename = "type")]
+    pub ty: ScalarType,
+    pub variability: Variability,
+    pub causality: Causality,
+    pub flow: bool,
+    pub input: bool,
+    pub protected: bool,
+    pub fixed: bool,
+    #[serde(rename = "stateSelect")]
+    pub state_select: StateSelect,
+    pub declared: LocationView<'a>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub binding: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub value: Option<JsonNumber>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start_expr: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start: Option<JsonNumber>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unit: Option<&'a str>,
+    #[serde(rename = "displayUnit", skip_serializing_if = "Option::is_none")]
+    pub display_unit: Option<&'a str>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub nominal: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub doc: Option<&'a str>,
+}
+
+/// A value as its type writes it: a Boolean as `true`/`false`, an Integer
+/// as an integer, anything else as a number.
+#[derive(Serialize)]
+#[serde(untagged)]
+pub enum JsonNumber {
+    Boolean(bool),
+    Integer(i64),
+    Real(f64),
+}
+
+impl JsonNumber {
+    fn of(x: f64, ty: ScalarType) -> JsonNumber {
+        match ty {
+            ScalarType::Boolean => JsonNumber::Boolean(x != 0.0),
+            ScalarType::Integer => JsonNumber::Integer(x as i64),
+            _ => JsonNumber::Real(x),
+        }
     }
+}
+
+/// An equation of a [`FlatModelView`].
+#[derive(Serialize)]
+pub struct EquationView<'a> {
+    pub lhs: String,
+    pub rhs: String,
+    pub text: String,
+    pub origin: OriginView<'a>,
+}
+
+/// Where an equation came from: its kind's fields, then `location`.
+#[derive(Serialize)]
+pub struct OriginView<'a> {
+    #[serde(flatten)]
+    pub kind: OriginKindView<'a>,
+    pub location: LocationView<'a>,
+}
+
+/// `origin.kind` and the fields that go with it.
+#[derive(Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum OriginKindView<'a> {
+    Equation { component: &'a str, class: &'a str },
+    Binding { variable: &'a str },
+    Connection { members: &'a [String] },
+    UnconnectedFlow { variable: &'a str },
+}
+
+/// An assert of a [`FlatModelView`].
+#[derive(Serialize)]
+pub struct AssertView<'a> {
+    pub condition: String,
+    pub message: &'a str,
+    pub location: LocationView<'a>,
 }
 
 fn mark_differentiated(e: &FExpr, marks: &mut [bool]) {

@@ -13,7 +13,7 @@
 use crate::flatten::flat::{FlatModel, Origin, VarId};
 use crate::symbolic::{ExprId, ExprPool, Sym};
 use serde::{Deserialize, Serialize};
-use serde_json::{json, Value as Json};
+use serde_json::Value as Json;
 use std::fmt::Write as _;
 
 /// An unknown of the reduced system.
@@ -213,59 +213,68 @@ impl ReducedSystem {
 
     /// JSON for `vibc flatten --stage reduced --json`.
     pub fn to_json(&self) -> Json {
+        serde_json::to_value(self.json_view()).unwrap_or_default()
+    }
+
+    /// The system as a typed view (what [`ReducedSystem::to_json`]
+    /// serializes), keys in docs/language.md's order.
+    pub fn json_view(&self) -> ReducedView<'_> {
         let names = |v: &[Sym]| v.iter().map(|s| self.sym_name(*s)).collect::<Vec<_>>();
-        let blocks: Vec<Json> = self
-            .blocks
-            .iter()
-            .map(|b| {
-                json!({
-                    "size": b.unknowns.len(),
-                    "equations": b.equations.clone().collect::<Vec<_>>(),
-                    "unknowns": b.unknowns.iter().map(|u| self.unknown_name(*u)).collect::<Vec<_>>(),
-                    "tearing": b.tearing.iter().map(|u| self.unknown_name(*u)).collect::<Vec<_>>(),
+        let unknowns = |v: &[Unknown]| v.iter().map(|u| self.unknown_name(*u)).collect::<Vec<_>>();
+        ReducedView {
+            model: &self.name,
+            index: self.index,
+            states: names(&self.states),
+            algebraic: names(&self.algebraic),
+            dummy_derivatives: names(&self.dummy_derivatives),
+            equations: self
+                .equations
+                .iter()
+                .map(|e| EquationView {
+                    residual: self.expr_text(e.residual),
+                    differentiated: e.differentiated,
+                    solves: self.unknown_name(e.solves),
                 })
-            })
-            .collect();
-        let equations: Vec<Json> = self
-            .equations
-            .iter()
-            .map(|e| {
-                json!({
-                    "residual": self.expr_text(e.residual),
-                    "differentiated": e.differentiated,
-                    "solves": self.unknown_name(e.solves),
+                .collect(),
+            blocks: self
+                .blocks
+                .iter()
+                .map(|b| BlockView {
+                    size: b.unknowns.len(),
+                    equations: b.equations.clone().collect(),
+                    unknowns: unknowns(&b.unknowns),
+                    tearing: unknowns(&b.tearing),
                 })
-            })
-            .collect();
-        let outputs: Vec<Json> = self
-            .outputs
-            .iter()
-            .map(|(n, o)| match o {
-                Output::State(i) => json!({"name": n, "state": self.sym_name(self.states[*i])}),
-                Output::Algebraic(i) => json!({"name": n, "algebraic": self.sym_name(self.algebraic[*i])}),
-                Output::Alias { sign, of } => json!({"name": n, "alias_of": self.names[of.0 as usize], "sign": sign}),
-                Output::Known(e) => json!({"name": n, "known": self.expr_text(*e)}),
-                Output::Observed(e) => json!({"name": n, "observed": self.expr_text(*e)}),
-                Output::Parameter(v) => json!({"name": n, "parameter": v}),
-            })
-            .collect();
-        json!({
-            "model": self.name,
-            "index": self.index,
-            "states": names(&self.states),
-            "algebraic": names(&self.algebraic),
-            "dummy_derivatives": names(&self.dummy_derivatives),
-            "equations": equations,
-            "blocks": blocks,
-            "jacobian_nonzeros": self.jacobian.len(),
-            "observed": self.observed.iter().map(|(x, e)| json!({"name": self.sym_name(*x), "value": self.expr_text(*e)})).collect::<Vec<_>>(),
-            "outputs": outputs,
-            "initialization": {
-                "unknowns": self.initialization.unknowns.len(),
-                "equations": self.initialization.equations.len(),
-                "start_values_added": names(&self.initialization.added_start),
+                .collect(),
+            jacobian_nonzeros: self.jacobian.len(),
+            observed: self
+                .observed
+                .iter()
+                .map(|(x, e)| ObservedView { name: self.sym_name(*x), value: self.expr_text(*e) })
+                .collect(),
+            outputs: self
+                .outputs
+                .iter()
+                .map(|(n, o)| OutputView {
+                    name: n,
+                    how: match o {
+                        Output::State(i) => OutputHow::State(self.sym_name(self.states[*i])),
+                        Output::Algebraic(i) => OutputHow::Algebraic(self.sym_name(self.algebraic[*i])),
+                        Output::Alias { sign, of } => {
+                            OutputHow::AliasOf { alias_of: &self.names[of.0 as usize], sign: *sign }
+                        }
+                        Output::Known(e) => OutputHow::Known(self.expr_text(*e)),
+                        Output::Observed(e) => OutputHow::Observed(self.expr_text(*e)),
+                        Output::Parameter(v) => OutputHow::Parameter(*v),
+                    },
+                })
+                .collect(),
+            initialization: InitializationView {
+                unknowns: self.initialization.unknowns.len(),
+                equations: self.initialization.equations.len(),
+                start_values_added: names(&self.initialization.added_start),
             },
-        })
+        }
     }
 }
 
@@ -351,4 +360,77 @@ impl ReducedSystem {
         }
         model.check()
     }
+}
+
+/// `vibc flatten --stage reduced --json` ([`ReducedSystem::json_view`]).
+#[derive(Serialize)]
+pub struct ReducedView<'a> {
+    pub model: &'a str,
+    pub index: u32,
+    pub states: Vec<String>,
+    pub algebraic: Vec<String>,
+    pub dummy_derivatives: Vec<String>,
+    pub equations: Vec<EquationView>,
+    pub blocks: Vec<BlockView>,
+    pub jacobian_nonzeros: usize,
+    pub observed: Vec<ObservedView>,
+    pub outputs: Vec<OutputView<'a>>,
+    pub initialization: InitializationView,
+}
+
+/// A residual of a [`ReducedView`].
+#[derive(Serialize)]
+pub struct EquationView {
+    pub residual: String,
+    pub differentiated: u8,
+    pub solves: String,
+}
+
+/// A BLT block of a [`ReducedView`].
+#[derive(Serialize)]
+pub struct BlockView {
+    pub size: usize,
+    pub equations: Vec<usize>,
+    pub unknowns: Vec<String>,
+    pub tearing: Vec<String>,
+}
+
+/// An observed variable of a [`ReducedView`].
+#[derive(Serialize)]
+pub struct ObservedView {
+    pub name: String,
+    pub value: String,
+}
+
+/// How a flat name is computed: `{"name", <how>}`.
+#[derive(Serialize)]
+pub struct OutputView<'a> {
+    pub name: &'a str,
+    #[serde(flatten)]
+    pub how: OutputHow<'a>,
+}
+
+/// The key (and value) that says how an output is computed.
+#[derive(Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputHow<'a> {
+    State(String),
+    Algebraic(String),
+    Known(String),
+    Observed(String),
+    Parameter(Option<f64>),
+    /// `"alias_of"` and `"sign"`.
+    #[serde(untagged)]
+    AliasOf {
+        alias_of: &'a str,
+        sign: f64,
+    },
+}
+
+/// The initialization system's size in a [`ReducedView`].
+#[derive(Serialize)]
+pub struct InitializationView {
+    pub unknowns: usize,
+    pub equations: usize,
+    pub start_values_added: Vec<String>,
 }
