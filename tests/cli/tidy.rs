@@ -21,7 +21,9 @@
 //! - the layering rule of ARCHITECTURE.md's module map: every path a
 //!   module of the compiler names (`use crate::…`, `use super::…`, a
 //!   child's name, `crate::…` written inline) leads to its own module or
-//!   to one its row allows, and every row names only rows above it.
+//!   to one its row allows, and every row names only rows above it; the
+//!   other crates name only the compiler's IRs and leaves (its root, and
+//!   the modules of `OTHER_CRATES_MAY_IMPORT`, as ARCHITECTURE.md says).
 //!
 //! Each rule is a function of file contents, so that
 //! `checks_find_planted_problems` can show that it fails when it should.
@@ -677,6 +679,76 @@ fn property_tests_keep_their_failures() {
     );
 }
 
+/// The compiler's modules the other crates (runtime, capi, fmu, the CLI,
+/// tests, examples) may name, besides its root's re-exports: its IRs and
+/// leaves (ARCHITECTURE.md, "Module map and the layering rule").
+const OTHER_CRATES_MAY_IMPORT: &[&str] =
+    &["diagnostic", "fmt", "builtins", "graph", "syntax", "flatten::flat", "structure::reduced", "symbolic"];
+
+/// The `vib_compiler::…` paths in Rust source (code only).
+fn compiler_paths(source: &str) -> Vec<String> {
+    let code = code_only(source);
+    let mut paths = Vec::new();
+    let mut rest = code.as_str();
+    while let Some(at) = rest.find("vib_compiler::") {
+        let after = &rest[at + "vib_compiler::".len()..];
+        let path: String = after.chars().take_while(|c| c.is_alphanumeric() || *c == '_' || *c == ':').collect();
+        let path = path.trim_end_matches(':');
+        if let Some(group) = after.strip_prefix('{') {
+            // `use vib_compiler::{a::B, c}`: each member.
+            let inner = &group[..group.find(';').unwrap_or(group.len())];
+            paths.extend(expand_use(&format!("{{{inner}")).into_iter().map(|p| p.trim_end_matches('}').to_string()));
+        } else {
+            paths.push(path.to_string());
+        }
+        rest = after;
+    }
+    paths
+}
+
+/// Why another crate may not name `path` of the compiler (`None`: it may).
+fn other_crate_violation(path: &str, modules: &[String]) -> Option<String> {
+    let to = target_module(path, modules)?;
+    // Inside a leaf is fine (`graph::blt`, `syntax::ast`); the files of
+    // `structure::reduced` are reached through its re-exports only.
+    let allowed = |m: &&str| if *m == "structure::reduced" { to == *m } else { within(to, m) };
+    if to.is_empty() || OTHER_CRATES_MAY_IMPORT.iter().any(allowed) {
+        return None;
+    }
+    // `structure`'s own items are SymbolPosition and Positions.
+    if to == "structure" && ["structure::SymbolPosition", "structure::Positions"].iter().any(|p| path.starts_with(p)) {
+        return None;
+    }
+    Some(format!("`vib_compiler::{path}`: `{to}` is not one of the compiler's IRs and leaves"))
+}
+
+#[test]
+fn other_crates_name_only_the_compilers_irs_and_leaves() {
+    let architecture = read(&root().join("ARCHITECTURE.md"));
+    for m in OTHER_CRATES_MAY_IMPORT {
+        assert!(architecture.contains(&format!("`{m}`")), "ARCHITECTURE.md does not name `{m}`");
+    }
+    let src = root().join("compiler/src");
+    let mut files = Vec::new();
+    rust_files_in(&src, &mut files);
+    let modules: Vec<String> = files
+        .iter()
+        .map(|f| module_of(&f.strip_prefix(&src).unwrap_or(f).display().to_string().replace('\\', "/")))
+        .collect();
+    let (mut checked, mut problems) = (0, Vec::new());
+    for file in rust_files().into_iter().filter(|f| !f.starts_with(root().join("compiler")) && !f.ends_with("tidy.rs"))
+    {
+        for path in compiler_paths(&read(&file)) {
+            checked += 1;
+            if let Some(why) = other_crate_violation(&path, &modules) {
+                problems.push(format!("{}: {why}", shown(&file)));
+            }
+        }
+    }
+    assert!(checked > 50, "only {checked} vib_compiler paths found: is the reader right?");
+    assert!(problems.is_empty(), "other crates naming the compiler's insides:\n{}", problems.join("\n"));
+}
+
 // ------------------------------------------------------------------ the rules themselves
 
 /// Each rule, given contents that break it, says so (and accepts the
@@ -758,6 +830,23 @@ fn checks_find_planted_problems() {
     assert!(layering_violation(&map, "b", "").is_some(), "the root's re-exports");
     assert_eq!(layering_violation(&map, "", "c::q"), None, "the root imports anything");
 
+    assert_eq!(
+        compiler_paths("use vib_compiler::{FlatModel, structure::dae::Dae};\nlet x = vib_compiler::fmt::fmt_num(1.0);"),
+        ["FlatModel", "structure::dae::Dae", "fmt::fmt_num"]
+    );
+    let modules: Vec<String> =
+        ["", "fmt", "instantiate", "structure", "structure::dae", "structure::reduced", "structure::reduced::ir"]
+            .map(String::from)
+            .to_vec();
+    assert_eq!(other_crate_violation("FlatModel", &modules), None, "a root re-export");
+    assert_eq!(other_crate_violation("fmt::fmt_num", &modules), None);
+    assert_eq!(other_crate_violation("structure::reduced::Output", &modules), None);
+    assert_eq!(other_crate_violation("structure::SymbolPosition", &modules), None);
+    assert!(other_crate_violation("structure::dae::Dae", &modules).is_some(), "a step of structure");
+    assert!(other_crate_violation("structure::reduced::ir::Output", &modules).is_some(), "a file of reduced");
+    assert!(other_crate_violation("instantiate::eval", &modules).is_some());
+    let modules: Vec<String> = ["", "graph", "graph::blt"].map(String::from).to_vec();
+    assert_eq!(other_crate_violation("graph::blt::blt", &modules), None, "inside a leaf");
     assert!(discards_proptest_failures("ProptestConfig { cases: 9, failure_persistence: None, ..Default::default() }"));
     assert!(discards_proptest_failures("Config {\n    failure_persistence:\n        None,\n}"));
     assert!(!discards_proptest_failures("ProptestConfig { cases: 9, ..ProptestConfig::default() }"));
