@@ -67,30 +67,10 @@ fn compile(source: &std::path::Path, lib: &std::path::Path, exe: &std::path::Pat
     assert!(status.success(), "cc failed on {}", source.display());
 }
 
-/// C source without its comments.
-fn without_comments(source: &str) -> String {
-    let mut out = String::new();
-    let mut rest = source;
-    while !rest.is_empty() {
-        if let Some(after) = rest.strip_prefix("/*") {
-            rest = after.split_once("*/").map_or("", |(_, r)| r);
-            out.push(' ');
-        } else if let Some(after) = rest.strip_prefix("//") {
-            rest = after.split_once('\n').map_or("", |(_, r)| r);
-            out.push('\n');
-        } else {
-            let c = rest.chars().next().unwrap_or(' ');
-            out.push(c);
-            rest = &rest[c.len_utf8()..];
-        }
-    }
-    out
-}
-
 /// The `vib_…` functions a C source names (declares or calls): every
 /// such identifier followed by `(`, outside comments.
 fn functions_named(source: &str) -> std::collections::BTreeSet<String> {
-    let code = without_comments(source);
+    let code = vib_testkit::c_source::without_comments(source);
     let mut names = std::collections::BTreeSet::new();
     for (i, _) in code.match_indices("vib_") {
         if i > 0 && code[..i].ends_with(|c: char| c.is_alphanumeric() || c == '_') {

@@ -1,6 +1,8 @@
 //! Reference problems with known solutions, shared by the tests of every
 //! crate (as diffsol keeps its `test_models/`): closed forms derived here
-//! by hand from the equations of motion, never from vibc's output.
+//! by hand from the equations of motion, never from vibc's output. And
+//! [`c_source`], the little C reading that two test binaries (the C API's
+//! and the tidy test) share.
 //!
 //! In: a problem's physical parameters. Out: its exact solution as a
 //! function of time, and the constants a test compares with (natural
@@ -96,6 +98,30 @@ pub fn example1() -> impl Fn(f64) -> f64 {
     EXAMPLE1.harmonic_response(EXAMPLE1_F0, EXAMPLE1_OMEGA, x0, v0)
 }
 
+/// Reading C source as text, for tests that check a header or a C file.
+pub mod c_source {
+    /// C source without its comments (`/* … */` becomes a space, `// …`
+    /// ends at the line's end).
+    pub fn without_comments(source: &str) -> String {
+        let mut out = String::new();
+        let mut rest = source;
+        while !rest.is_empty() {
+            if let Some(after) = rest.strip_prefix("/*") {
+                rest = after.split_once("*/").map_or("", |(_, r)| r);
+                out.push(' ');
+            } else if let Some(after) = rest.strip_prefix("//") {
+                rest = after.split_once('\n').map_or("", |(_, r)| r);
+                out.push('\n');
+            } else {
+                let c = rest.chars().next().unwrap_or(' ');
+                out.push(c);
+                rest = &rest[c.len_utf8()..];
+            }
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -135,6 +161,12 @@ mod tests {
         assert_eq!(x(0.0), 0.0);
         assert!(x(1e-4).abs() < 1e-7, "starts at rest");
         assert!((x(50.0) - 2.0 / DRIVEN.k).abs() < 1e-12, "settles at F/k");
+    }
+
+    #[test]
+    fn c_comments_are_removed_and_code_kept() {
+        let c = "int a; /* f(x); */ int b(void); // g(y);\nint c;";
+        assert_eq!(c_source::without_comments(c), "int a;   int b(void); \nint c;");
     }
 
     #[test]

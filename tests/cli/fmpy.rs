@@ -75,28 +75,7 @@ fn example1_follows_the_closed_form_with_parameters_and_starts() {
     ];
     for (label, start_values, set, k, x0, v0) in cases {
         // vibc's own run of the same case, at the same points and tolerance.
-        let own = dir.join(format!("{label}-vibc.csv"));
-        let mut args = vec![
-            "run",
-            "examples/spring_mass_damper.vib",
-            "--interval",
-            "0.25",
-            "--tol",
-            "1e-9",
-            "--vars",
-            "mass.s",
-            "--out",
-            own.to_str().unwrap(),
-            "--plot",
-        ];
-        let plot = dir.join(format!("{label}.svg"));
-        args.push(plot.to_str().unwrap());
-        for s in set {
-            args.extend(["--set", s]);
-        }
-        let (code, out, err) = vibc(&args);
-        assert_eq!(code, 0, "{out}{err}");
-        let own = time_series(&own);
+        let own = vibc_run(dir, label, "examples/spring_mass_damper.vib", "0.25", "mass.s", set);
         let exact = example1(k, x0, v0);
         for interface in ["CoSimulation", "ModelExchange"] {
             let csv = dir.join(format!("{label}-{interface}.csv"));
@@ -129,24 +108,7 @@ fn an_event_between_communication_points_is_handled_inside() {
     let model = root().join("tests/fmu/step_response.vib");
     let step_fmu = dir.join("StepResponse.fmu");
     export_validated(fmpy, model.to_str().unwrap(), &step_fmu);
-    let own = dir.join("step-vibc.csv");
-    let plot = dir.join("step.svg");
-    let (code, out, err) = vibc(&[
-        "run",
-        model.to_str().unwrap(),
-        "--interval",
-        "0.1",
-        "--tol",
-        "1e-9",
-        "--vars",
-        "x",
-        "--out",
-        own.to_str().unwrap(),
-        "--plot",
-        plot.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{out}{err}");
-    let own = time_series(&own);
+    let own = vibc_run(dir, "step", model.to_str().unwrap(), "0.1", "x", &[]);
     assert_eq!(own.len(), 21);
     for interface in ["CoSimulation", "ModelExchange"] {
         let csv = dir.join(format!("step-{interface}.csv"));
@@ -264,26 +226,9 @@ fn the_index_3_pendulum_matches_vibc_run() {
     let fmpy = &fixture().fmpy;
     let scratch = scratch();
     let dir = scratch.path();
-    let plot = dir.join("pendulum.svg");
     let pendulum_fmu = dir.join("SpringPendulum.fmu");
     export_validated(fmpy, "examples/spring_pendulum.vib", &pendulum_fmu);
-    let own = dir.join("pendulum-vibc.csv");
-    let (code, out, err) = vibc(&[
-        "run",
-        "examples/spring_pendulum.vib",
-        "--interval",
-        "0.05",
-        "--tol",
-        "1e-9",
-        "--vars",
-        "revolute.phi",
-        "--out",
-        own.to_str().unwrap(),
-        "--plot",
-        plot.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{out}{err}");
-    let own = time_series(&own);
+    let own = vibc_run(dir, "pendulum", "examples/spring_pendulum.vib", "0.05", "revolute.phi", &[]);
     for interface in ["CoSimulation", "ModelExchange"] {
         let csv = dir.join(format!("pendulum-{interface}.csv"));
         fmpy_simulate(
@@ -355,6 +300,21 @@ fn a_co_simulation_only_fmu_has_no_model_exchange() {
         vibc(&["export-fmu", "examples/spring_mass_damper.vib", "-o", fmu.to_str().unwrap(), "--kind", "xx"]);
     assert_eq!(code, 2);
     assert!(err.contains("[possible values: cs, me, both]"), "{err}");
+}
+
+/// `vibc run MODEL` at rtol 1e-9 every `interval` seconds with `--set`s,
+/// recording `variable` (into `dir`, files named by `label`): its time
+/// series, for comparing with FMPy's.
+fn vibc_run(dir: &Path, label: &str, model: &str, interval: &str, variable: &str, set: &[&str]) -> Vec<(f64, f64)> {
+    let (csv, plot) = (dir.join(format!("{label}-vibc.csv")), dir.join(format!("{label}.svg")));
+    let mut args = vec!["run", model, "--interval", interval, "--tol", "1e-9", "--vars", variable];
+    args.extend(["--out", csv.to_str().unwrap(), "--plot", plot.to_str().unwrap()]);
+    for s in set {
+        args.extend(["--set", s]);
+    }
+    let (code, out, err) = vibc(&args);
+    assert_eq!(code, 0, "{out}{err}");
+    time_series(&csv)
 }
 
 /// Exports `model` as `fmu` and checks that `fmpy validate` accepts it.

@@ -120,31 +120,11 @@ fn exported_functions(source: &str) -> Vec<String> {
     names
 }
 
-/// C source without its comments.
-fn without_c_comments(source: &str) -> String {
-    let mut out = String::new();
-    let mut rest = source;
-    while !rest.is_empty() {
-        if let Some(after) = rest.strip_prefix("/*") {
-            rest = after.split_once("*/").map_or("", |(_, r)| r);
-            out.push(' ');
-        } else if let Some(after) = rest.strip_prefix("//") {
-            rest = after.split_once('\n').map_or("", |(_, r)| r);
-            out.push('\n');
-        } else {
-            let c = rest.chars().next().unwrap_or(' ');
-            out.push(c);
-            rest = &rest[c.len_utf8()..];
-        }
-    }
-    out
-}
-
 /// The functions a C header declares: every identifier followed by `(`
 /// outside comments (a superset, which is what the check needs: an
 /// exported function must be among them).
 fn declared_functions(header: &str) -> BTreeSet<String> {
-    let code = without_c_comments(header);
+    let code = vib_testkit::c_source::without_comments(header);
     let mut names = BTreeSet::new();
     let mut word = String::new();
     let mut after_word = false;
