@@ -1104,14 +1104,8 @@ end Shaken;
         assert!(!model.is_null(), "{}", last_error());
         let session = vib_session_start(model, 0.0, 2.0, 1e-9);
         assert!(!session.is_null());
-        let step = |force: f64, t: f64| {
-            let wd = 5.0 * 3f64.sqrt();
-            if t <= 0.0 {
-                0.0
-            } else {
-                force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt()))
-            }
-        };
+        // The driven model's step response (vib-testkit).
+        let step = |force: f64, t: f64| vib_testkit::DRIVEN.step_response(force)(t);
         for i in 1..=8 {
             let t = 0.25 * i as f64;
             if i == 5 {

@@ -22,17 +22,11 @@ fn library_dir() -> PathBuf {
     exe.parent().and_then(|d| d.parent()).expect("target/<profile>").to_path_buf()
 }
 
-/// m x'' + c x' + k x = F0 cos ωt, x(0) = x0, x'(0) = v0, derived here.
+/// The seed's Example 1 with stiffness k from x(0) = x0, x'(0) = v0:
+/// vib-testkit's closed form.
 fn closed_form(k: f64, x0: f64, v0: f64) -> impl Fn(f64) -> f64 {
-    let (m, c, f0, w): (f64, f64, f64, f64) = (10.0, 100.0, 100.0, 8.16);
-    let wn = (k / m).sqrt();
-    let zeta = c / (2.0 * (k * m).sqrt());
-    let wd = wn * (1.0 - zeta * zeta).sqrt();
-    let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
-    let theta = (2.0 * zeta * wn * w).atan2(wn * wn - w * w);
-    let c1 = x0 - amp * theta.cos();
-    let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
-    move |t| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos()
+    use vib_testkit::{SingleDof, EXAMPLE1, EXAMPLE1_F0, EXAMPLE1_OMEGA};
+    SingleDof { k, ..EXAMPLE1 }.harmonic_response(EXAMPLE1_F0, EXAMPLE1_OMEGA, x0, v0)
 }
 
 /// Builds `libvib.so` of this profile: `cargo test` builds the crate as an

@@ -559,15 +559,10 @@ end Held;
     fmi2FreeInstance(c);
 }
 
-/// m x'' + d x' + c x = F from rest (m = 1, d = 10, c = 100): the step
-/// response (F/c)(1 − e^(−5t)(cos ω_d t + sin ω_d t/√3)), ω_d = 5√3.
+/// m x'' + d x' + c x = F from rest (m = 1, d = 10, c = 100: the driven
+/// model): vib-testkit's step response.
 fn step_response(force: f64, t: f64) -> f64 {
-    let wd = 5.0 * 3f64.sqrt();
-    if t <= 0.0 {
-        0.0
-    } else {
-        force / 100.0 * (1.0 - (-5.0 * t).exp() * ((wd * t).cos() + (wd * t).sin() / 3f64.sqrt()))
-    }
+    vib_testkit::DRIVEN.step_response(force)(t)
 }
 
 /// A top-level input set by the master between steps (Co-Simulation)

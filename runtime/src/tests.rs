@@ -74,31 +74,20 @@ fn example1_is_within_1e_6_at_tolerance_1e_9() {
 }
 
 /// The seed's total solution of Example 1 (Eq. 14 with the constants of
-/// Eqs. 15–18), derived from m, c, k, F0, ω, x0, v0.
+/// Eqs. 15–18): vib-testkit's closed form.
 pub(crate) fn example1_closed_form() -> impl Fn(f64) -> f64 {
-    example1_closed_form_from(0.01, 0.01)
+    vib_testkit::example1()
 }
 
 /// Example 1's total solution from other initial values x(0) = x0, v(0) = v0.
 fn example1_closed_form_from(x0: f64, v0: f64) -> impl Fn(f64) -> f64 {
-    let (m, c, k, w): (f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 8.16);
-    let wn = (k / m).sqrt();
-    let zeta = c / (2.0 * (k * m).sqrt());
-    let wd = wn * (1.0 - zeta * zeta).sqrt();
-    let (amp, theta) = example1_steady_state();
-    let c1 = x0 - amp * theta.cos();
-    let c2 = (v0 + zeta * wn * c1 - amp * w * theta.sin()) / wd;
-    move |t: f64| (-zeta * wn * t).exp() * (c1 * (wd * t).cos() + c2 * (wd * t).sin()) + amp * (w * t - theta).cos()
+    use vib_testkit::{EXAMPLE1, EXAMPLE1_F0, EXAMPLE1_OMEGA};
+    EXAMPLE1.harmonic_response(EXAMPLE1_F0, EXAMPLE1_OMEGA, x0, v0)
 }
 
-/// Example 1's steady state X cos(ωt − θ): X = (F0/m)/√((ω_n² − ω²)² +
-/// (2ζω_nω)²), θ = atan2(2ζω_nω, ω_n² − ω²) (the seed's Eqs. 15–16).
+/// Example 1's steady state X cos(ωt − θ) (the seed's Eqs. 15–16).
 fn example1_steady_state() -> (f64, f64) {
-    let (m, c, k, f0, w): (f64, f64, f64, f64, f64) = (10.0, 100.0, 1000.0, 100.0, 8.16);
-    let wn = (k / m).sqrt();
-    let zeta = c / (2.0 * (k * m).sqrt());
-    let amp = (f0 / m) / ((wn * wn - w * w).powi(2) + (2.0 * zeta * wn * w).powi(2)).sqrt();
-    (amp, (2.0 * zeta * wn * w).atan2(wn * wn - w * w))
+    vib_testkit::EXAMPLE1.steady_state(vib_testkit::EXAMPLE1_F0, vib_testkit::EXAMPLE1_OMEGA)
 }
 
 /// Parameters change at run time without compiling again: one compiled
@@ -209,20 +198,10 @@ end Free;
     }
 }
 
-/// The step response of m x'' + d x' + c x = F from rest, derived here:
-/// (F/c)(1 − e^(−ζω t)(cos ω_d t + ζ/√(1 − ζ²) sin ω_d t)), 0 before t = 0.
+/// The step response of m x'' + d x' + c x = F from rest, 0 before t = 0
+/// (library names: d the damping, c the stiffness): vib-testkit's.
 pub(crate) fn step_response(m: f64, d: f64, c: f64, force: f64) -> impl Fn(f64) -> f64 {
-    let w = (c / m).sqrt();
-    let zeta = d / (2.0 * (c * m).sqrt());
-    let wd = w * (1.0 - zeta * zeta).sqrt();
-    move |t: f64| {
-        if t <= 0.0 {
-            0.0
-        } else {
-            force / c
-                * (1.0 - (-zeta * w * t).exp() * ((wd * t).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * t).sin()))
-        }
-    }
+    vib_testkit::SingleDof { m, c: d, k: c }.step_response(force)
 }
 
 /// A session's input changes as it goes: the force is 1 N until t = 1
