@@ -104,13 +104,14 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
     // text read once and the `--set` overrides first.
     let text = std::fs::read(&args.input.file).unwrap_or_default();
     let file_name = args.input.file.display().to_string();
-    let recompile = |overrides: &[String]| -> Result<Compiled, String> {
-        let source = std::str::from_utf8(&text).map_err(|_| format!("{file_name} is not UTF-8"))?;
+    let recompile = |overrides: &[String]| -> Result<Compiled, vib_runtime::CompileError> {
+        let source = std::str::from_utf8(&text)
+            .map_err(|_| vib_runtime::CompileError { messages: vec![format!("{file_name} is not UTF-8")] })?;
         let opts = vib_compiler::Options {
             model: args.input.model.clone(),
             overrides: args.input.set.iter().cloned().chain(overrides.iter().cloned()).collect(),
         };
-        Compiled::from_source_with(&file_name, source, &opts).map_err(|e| e.to_string())
+        Compiled::from_source_with(&file_name, source, &opts)
     };
     let sweep = Sweep::with_recompile(&compiled, exp, grid, metrics, &recompile).map_err(CliError::failed)?;
     let pool = match args.threads {

@@ -7,7 +7,7 @@
 //! except through the caller's [`Recompile`], or print.
 
 use super::{Grid, Metric, Row, Table};
-use crate::compiled::Compiled;
+use crate::compiled::{CompileError, Compiled};
 use crate::error::{Error, SweepError};
 use crate::parameters::{NotASetting, NotSettable, Setting};
 use crate::simulate::{Experiment, Simulator};
@@ -24,7 +24,7 @@ const TIME: usize = usize::MAX;
 /// Compiles the model again with compile-time overrides (`NAME=VALUE`, the
 /// structural parameters of one grid point), for a sweep over structural
 /// parameters; the caller adds whatever else it compiled with.
-pub type Recompile<'r> = dyn Fn(&[String]) -> Result<Compiled, String> + Sync + 'r;
+pub type Recompile<'r> = dyn Fn(&[String]) -> Result<Compiled, CompileError> + Sync + 'r;
 
 /// What one grid parameter changes.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -37,7 +37,8 @@ enum Axis {
 
 /// The models compiled for the structural parameters' values seen so far
 /// (by their bits), each compiled once by whichever worker needs it first.
-type Recompiled = Mutex<rustc_hash::FxHashMap<Vec<u64>, std::sync::Arc<std::sync::OnceLock<Result<Compiled, String>>>>>;
+type Recompiled =
+    Mutex<rustc_hash::FxHashMap<Vec<u64>, std::sync::Arc<std::sync::OnceLock<Result<Compiled, CompileError>>>>>;
 
 /// A checked sweep, ready to run.
 pub struct Sweep<'c> {

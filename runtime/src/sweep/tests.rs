@@ -45,7 +45,6 @@ end P;
     let recompile = |overrides: &[String]| {
         compiles.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
         Compiled::from_source_with("p.vib", src, &vib_compiler::Options { model: None, overrides: overrides.to_vec() })
-            .map_err(|e| e.to_string())
     };
     let grid = Grid::parse(&["n=1,2,3,-1".to_string(), "k=1,2".to_string()]).unwrap();
     let sweep = Sweep::with_recompile(
