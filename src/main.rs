@@ -195,7 +195,11 @@ impl ExperimentArgs {
 
 #[derive(Args, Clone)]
 struct Input {
-    /// The .vib model file.
+    /// The model: a `.vib` or `.mo` file (a `.mo` file inside a library is
+    /// compiled with its library), or the full name of a class of a
+    /// library on MODELICAPATH or `--lib`, e.g.
+    /// `Modelica.Mechanics.Rotational.Examples.First`.
+    #[arg(value_name = "FILE|CLASS")]
     file: PathBuf,
     /// The class to compile (default: the last non-package class in the file).
     #[arg(long, value_name = "NAME")]
@@ -204,7 +208,13 @@ struct Input {
     /// e.g. `--set mass.s.start=0.1` (repeatable).
     #[arg(long = "set", value_name = "NAME=VALUE")]
     set: Vec<String>,
-    /// Print the time each compiler stage took to standard error.
+    /// A Modelica library to load: a folder with `package.mo`, a `.mo`
+    /// file, or a folder of libraries (repeatable; searched in order,
+    /// before the folders of MODELICAPATH).
+    #[arg(long = "lib", value_name = "PATH")]
+    lib: Vec<PathBuf>,
+    /// Print the time each compiler stage took, and how many files were
+    /// parsed, to standard error.
     #[arg(long)]
     timings: bool,
 }
@@ -233,14 +243,43 @@ impl Input {
     }
 
     fn compile(&self) -> Compilation {
-        let opts = Options { model: self.model.clone(), overrides: self.set.clone() };
-        let c = compile_path(&self.file, &opts);
+        let c = self.compile_with_overrides(&[]);
         if self.timings {
             for (stage, t) in &c.timings {
                 eprintln!("{stage:>12}: {:9.3} ms", t.as_secs_f64() * 1e3);
             }
+            eprintln!("{:>12}: {} files, {:.1} kB", "parsed", c.loaded.files, c.loaded.bytes as f64 / 1e3);
         }
         c
+    }
+
+    /// Compiles with `extra` overrides after those of `--set` (a sweep of
+    /// a structural parameter compiles once per value).
+    fn compile_with_overrides(&self, extra: &[String]) -> Compilation {
+        let modelicapath = std::env::var("MODELICAPATH").ok();
+        let opts = Options {
+            model: self.model.clone(),
+            overrides: self.set.iter().chain(extra).cloned().collect(),
+            library_path: vib_compiler::LibraryPath::new(&self.lib, modelicapath.as_deref()),
+        };
+        match self.class_name() {
+            Some(class) => vib_compiler::compile_class(class, &Options { model: None, ..opts }),
+            None => compile_path(&self.file, &opts),
+        }
+    }
+
+    /// The model given as a class name (`Modelica.Mechanics.Rotational.
+    /// Examples.First`) rather than a file: no such file exists, and it
+    /// reads as a dotted Modelica name that does not end in `.vib`/`.mo`.
+    fn class_name(&self) -> Option<&str> {
+        let s = self.file.to_str()?;
+        let ident = |p: &str| {
+            p.chars().next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+                && p.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+        };
+        let looks_like_class =
+            s.contains('.') && s.split('.').all(ident) && !s.ends_with(".vib") && !s.ends_with(".mo");
+        (looks_like_class && !self.file.exists()).then_some(s)
     }
 }
 

@@ -100,18 +100,11 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
             )));
         }
     }
-    // Structural parameters are swept by compiling again, with the file's
-    // text read once and the `--set` overrides first.
-    let text = std::fs::read(&args.input.file).unwrap_or_default();
-    let file_name = args.input.file.display().to_string();
+    // Structural parameters are swept by compiling again, with the
+    // `--set` overrides first.
+    let name = args.input.file.display().to_string();
     let recompile = |overrides: &[String]| -> Result<Compiled, vib_runtime::CompileError> {
-        let source = std::str::from_utf8(&text)
-            .map_err(|_| vib_runtime::CompileError { messages: vec![format!("{file_name} is not UTF-8")] })?;
-        let opts = vib_compiler::Options {
-            model: args.input.model.clone(),
-            overrides: args.input.set.iter().cloned().chain(overrides.iter().cloned()).collect(),
-        };
-        Compiled::from_source_with(&file_name, source, &opts)
+        Compiled::from_compilation(&args.input.compile_with_overrides(overrides), &name)
     };
     let sweep = Sweep::with_recompile(&compiled, exp, grid, metrics, &recompile).map_err(CliError::failed)?;
     let pool = match args.threads {

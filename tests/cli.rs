@@ -5,7 +5,8 @@
 //! and update them with `make snapshots` (INSTA_UPDATE=always).
 //!
 //! Modules share the binary: `trust` (issue 12 at the command line),
-//! `fmpy` (vibc's FMUs checked by FMPy, an independent FMI implementation)
+//! `fmpy` (vibc's FMUs checked by FMPy, an independent FMI implementation),
+//! `modelica` (libraries from MODELICAPATH and `--lib`, and MSL's examples)
 //! and `tidy`, the repository's own rules (contracts, lints, the C header,
 //! documented codes), checked on its sources.
 
@@ -20,6 +21,9 @@ mod tidy;
 
 #[path = "cli/fmpy.rs"]
 mod fmpy;
+
+#[path = "cli/modelica.rs"]
+mod modelica;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

@@ -23,6 +23,7 @@ pub mod flatten;
 pub mod fmt;
 pub mod graph;
 pub mod instantiate;
+pub mod library;
 pub mod stdlib;
 pub mod structure;
 pub mod symbolic;
@@ -40,8 +41,11 @@ pub use structure::reduced::{reduce_model, Output, ReducedSystem, Unknown};
 pub use structure::{Positions, SymbolPosition};
 pub use symbolic::{ExprId, ExprPool, Node, Sym};
 
+pub use instantiate::classes::LoadStats;
+pub use library::LibraryPath;
+
 use diagnostic::{did_you_mean, FileId, Span};
-use instantiate::classes::{ClassId, Classes};
+use instantiate::classes::{ClassId, Classes, Store};
 use instantiate::modification::{Binding, Mod, ModItem};
 use instantiate::{InstId, InstKind, InstanceTree};
 use syntax::ast::{self, ClassKind};
@@ -54,6 +58,9 @@ pub struct Options {
     pub model: Option<String>,
     /// `--set name=value` overrides, as written.
     pub overrides: Vec<String>,
+    /// Where Modelica libraries are found (`--lib`, `MODELICAPATH`); the
+    /// caller reads the environment, the compiler does not.
+    pub library_path: LibraryPath,
 }
 
 /// The result of compiling one file.
@@ -67,16 +74,42 @@ pub struct Compilation {
     pub balanced: bool,
     /// Wall time of each stage, in pipeline order.
     pub timings: Vec<(&'static str, std::time::Duration)>,
+    /// How many files were read and parsed (the user's, and those of the
+    /// libraries that lookups needed).
+    pub loaded: LoadStats,
 }
 
 impl Compilation {
     pub fn has_errors(&self) -> bool {
         self.diagnostics.iter().any(|d| d.is_error())
     }
+
+    /// A compilation that stopped before the front end ran.
+    fn failed(sources: SourceMap, diagnostics: Vec<Diagnostic>) -> Compilation {
+        Compilation {
+            sources,
+            diagnostics,
+            model: None,
+            balanced: false,
+            timings: Vec::new(),
+            loaded: LoadStats::default(),
+        }
+    }
 }
 
 /// Reads and compiles a file. A missing or unreadable file is a diagnostic.
+/// A `.mo` file inside a library (its folder holds a `package.mo`, and so
+/// on up) is compiled as the class it defines, with its library loaded from
+/// the folder above the library's top (as other Modelica tools do).
 pub fn compile_path(path: &std::path::Path, opts: &Options) -> Compilation {
+    if path.extension().is_some_and(|e| e == "mo") {
+        if let Some((root, class)) = library::library_root_of(path) {
+            let mut opts = opts.clone();
+            opts.library_path.prepend_root(root);
+            let model = opts.model.take().unwrap_or(class);
+            return compile_class(&model, &opts);
+        }
+    }
     match std::fs::read(path) {
         Ok(bytes) => compile_bytes(&path.display().to_string(), &bytes, opts),
         Err(e) => {
@@ -87,16 +120,17 @@ pub fn compile_path(path: &std::path::Path, opts: &Options) -> Compilation {
                 _ => e.to_string(),
             };
             let d = Diagnostic::error("E0001", format!("cannot read `{}`: {why}", path.display()))
-                .hint("give the path of a `.vib` model file");
-            Compilation {
-                sources: SourceMap::new(),
-                diagnostics: vec![d],
-                model: None,
-                balanced: false,
-                timings: Vec::new(),
-            }
+                .hint("give the path of a `.vib` model file, or the full name of a class of a library on MODELICAPATH");
+            Compilation::failed(SourceMap::new(), vec![d])
         }
     }
+}
+
+/// Compiles a class of a library on the library path by its full name
+/// (`Modelica.Mechanics.Rotational.Examples.First`); no user file.
+pub fn compile_class(name: &str, opts: &Options) -> Compilation {
+    let opts = Options { model: Some(name.to_string()), ..opts.clone() };
+    on_compiler_stack(name, || compile_with(SourceMap::new(), None, &opts))
 }
 
 /// Stack for the compiler's thread: the stages recurse on nesting depth,
@@ -104,29 +138,32 @@ pub fn compile_path(path: &std::path::Path, opts: &Options) -> Compilation {
 /// ample room for the deepest input that passes those bounds.
 const COMPILER_STACK: usize = 512 << 20;
 
-/// Compiles the bytes of a file named `name`. Runs the pipeline on a thread
-/// of its own with a large stack, so that deeply nested input cannot
-/// overflow the caller's stack.
-pub fn compile_bytes(name: &str, bytes: &[u8], opts: &Options) -> Compilation {
+/// Runs `f` on a thread of its own with a large stack, so that deeply
+/// nested input cannot overflow the caller's stack.
+fn on_compiler_stack(name: &str, f: impl FnOnce() -> Compilation + Send) -> Compilation {
     std::thread::scope(|s| {
-        let worker = std::thread::Builder::new()
-            .stack_size(COMPILER_STACK)
-            .spawn_scoped(s, || compile_bytes_here(name, bytes, opts));
+        let worker = std::thread::Builder::new().stack_size(COMPILER_STACK).spawn_scoped(s, f);
         match worker {
             Ok(handle) => match handle.join() {
                 Ok(c) => c,
                 Err(_) => internal_error(name),
             },
-            // No thread available: compile on the caller's stack.
-            Err(_) => compile_bytes_here(name, bytes, opts),
+            // No thread available: the caller's stack is all there is.
+            Err(_) => internal_error(name),
         }
     })
+}
+
+/// Compiles the bytes of a file named `name`, on a thread with a large
+/// stack.
+pub fn compile_bytes(name: &str, bytes: &[u8], opts: &Options) -> Compilation {
+    on_compiler_stack(name, || compile_bytes_here(name, bytes, opts))
 }
 
 fn internal_error(name: &str) -> Compilation {
     let d = Diagnostic::error("E9999", format!("internal compiler error while compiling `{name}`"))
         .hint("this is a bug in vibc; please report it together with the model");
-    Compilation { sources: SourceMap::new(), diagnostics: vec![d], model: None, balanced: false, timings: Vec::new() }
+    Compilation::failed(SourceMap::new(), vec![d])
 }
 
 fn compile_bytes_here(name: &str, bytes: &[u8], opts: &Options) -> Compilation {
@@ -151,50 +188,61 @@ fn compile_bytes_here(name: &str, bytes: &[u8], opts: &Options) -> Compilation {
                     .at(Span::new(file, at, at + 1), format!("invalid byte 0x{:02x}", bytes[at]))
                     .hint("save the file as UTF-8")
             };
-            return Compilation { sources, diagnostics: vec![d], model: None, balanced: false, timings: Vec::new() };
+            return Compilation::failed(sources, vec![d]);
         }
     };
     let file = sources.add(name, text);
-    compile_source(sources, file, opts)
+    compile_with(sources, Some(file), opts)
 }
 
 /// Compiles a source already in `sources` (as file `file`).
-pub fn compile_source(mut sources: SourceMap, file: FileId, opts: &Options) -> Compilation {
+pub fn compile_source(sources: SourceMap, file: FileId, opts: &Options) -> Compilation {
+    compile_with(sources, Some(file), opts)
+}
+
+/// The front end: the user's file (if any) and the libraries its names
+/// need, to a checked flat model.
+fn compile_with(mut sources: SourceMap, user_file: Option<FileId>, opts: &Options) -> Compilation {
     let mut diags = Vec::new();
     let mut clock = Stopwatch::new();
-    let user = syntax::parse(file, &sources.get(file).text, &mut diags);
+    let user = user_file.map(|f| syntax::parse(f, &sources.get(f).text, &mut diags));
     let user_has_syntax_errors = !diags.is_empty();
-    let lib: Vec<(FileId, ast::StoredDefinition)> = stdlib::FILES
-        .iter()
-        .map(|(n, t)| {
-            let id = sources.add(*n, *t);
-            (id, syntax::parse(id, t, &mut diags))
-        })
-        .collect();
     let (set_file, overrides) = parse_overrides(&mut sources, &opts.overrides, &mut diags);
+
+    if let (Some(file), Some(user)) = (user_file, &user) {
+        if user.classes.is_empty() && !user_has_syntax_errors {
+            let text = &sources.get(file).text;
+            let what = if text.trim().is_empty() { "is empty" } else { "contains no class definition" };
+            diags.push(
+                Diagnostic::error("E0003", format!("`{}` {what}", sources.get(file).name))
+                    .at(Span::new(file, 0, 0), "expected a model here")
+                    .hint("a model file defines a class: `model Name ... end Name;`"),
+            );
+            return Compilation::failed(sources, diags);
+        }
+    }
+
+    let user_bytes = user_file.map(|f| sources.get(f).text.len());
+    let store = Store::default();
+    let mut classes = Classes::new(&store, sources, opts.library_path.clone());
+    let user = match (user_file, user) {
+        (Some(file), Some(def)) => {
+            classes.count_parsed(user_bytes.unwrap_or(0));
+            Some(classes.add_user_file(file, def))
+        }
+        _ => None,
+    };
+    classes.check_imports(&mut diags);
+    classes.drain_diagnostics(&mut diags);
     clock.lap("parse");
 
-    if user.classes.is_empty() && !user_has_syntax_errors {
-        let text = &sources.get(file).text;
-        let what = if text.trim().is_empty() { "is empty" } else { "contains no class definition" };
-        diags.push(
-            Diagnostic::error("E0003", format!("`{}` {what}", sources.get(file).name))
-                .at(Span::new(file, 0, 0), "expected a model here")
-                .hint("a model file defines a class: `model Name ... end Name;`"),
-        );
-        return Compilation { sources, diagnostics: diags, model: None, balanced: false, timings: clock.laps };
-    }
-
-    let mut classes = Classes::new();
-    classes.add_file(file, &user, false, &mut diags);
-    for (id, def) in &lib {
-        classes.add_file(*id, def, true, &mut diags);
-    }
-    classes.check_imports(&mut diags);
-
-    let Some(root) = select_model(&classes, &user, opts, user_has_syntax_errors, &mut diags) else {
-        return Compilation { sources, diagnostics: diags, model: None, balanced: false, timings: clock.laps };
+    let done = |classes: &Classes<'_>, diags: Vec<Diagnostic>, laps| {
+        let (sources, loaded) = classes.finish();
+        Compilation { sources, diagnostics: diags, model: None, balanced: false, timings: laps, loaded }
     };
+    let root = select_model(&classes, user, opts, user_has_syntax_errors, &mut diags);
+    classes.drain_diagnostics(&mut diags);
+    let Some(root) = root else { return done(&classes, diags, clock.laps) };
     if classes.def(root).partial {
         let def = classes.def(root);
         diags.push(
@@ -205,21 +253,32 @@ pub fn compile_source(mut sources: SourceMap, file: FileId, opts: &Options) -> C
             .at(def.name.span, "partial class")
             .hint("compile a model that extends it, with --model"),
         );
-        return Compilation { sources, diagnostics: diags, model: None, balanced: false, timings: clock.laps };
+        return done(&classes, diags, clock.laps);
     }
 
     let (tree, eval) =
         instantiate::instantiate(&classes, root, |root_inst, _| overrides_mod(&overrides, root_inst), &mut diags);
     check_overrides(&tree, &overrides, set_file, &mut diags);
+    classes.drain_diagnostics(&mut diags);
     clock.lap("instantiate");
     let model = flatten::flatten(&tree, &classes, eval, &mut diags);
+    classes.drain_diagnostics(&mut diags);
     clock.lap("flatten");
     let front_end_ok = !diags.iter().any(|d| d.is_error());
     let balanced = front_end_ok && flatten::balance::check_balance(&model, classes.def(root).name.span, &mut diags);
     clock.lap("balance");
     drop(tree);
     let model = if front_end_ok { Some(model) } else { None };
-    Compilation { sources, diagnostics: diags, model, balanced, timings: clock.laps }
+    let (sources, loaded) = classes.finish();
+    Compilation { sources, diagnostics: dedup(diags), model, balanced, timings: clock.laps, loaded }
+}
+
+/// Drops repeats of a diagnostic (same code, message and place): a
+/// library class used by many components would otherwise report the same
+/// problem once per component.
+fn dedup(diags: Vec<Diagnostic>) -> Vec<Diagnostic> {
+    let mut seen = std::collections::HashSet::new();
+    diags.into_iter().filter(|d| seen.insert((d.code, d.message.clone(), d.labels.first().map(|l| l.span)))).collect()
 }
 
 /// Measures the stages for `vibc --timings`.
@@ -239,11 +298,12 @@ impl Stopwatch {
     }
 }
 
-/// The class to compile: `--model Name`, or the last top-level class of
-/// the file that is not a package.
+/// The class to compile: `--model Name` (a class of the file, or the full
+/// name of a library class), or the last top-level class of the file that
+/// is not a package.
 fn select_model(
     classes: &Classes<'_>,
-    user: &ast::StoredDefinition,
+    user: Option<&ast::StoredDefinition>,
     opts: &Options,
     syntax_errors: bool,
     diags: &mut Vec<Diagnostic>,
@@ -262,27 +322,43 @@ fn select_model(
             }
             return Some(c);
         }
-        let all: Vec<&str> = classes.entries.iter().filter(|e| !e.from_stdlib).map(|e| e.full_name.as_str()).collect();
-        let mut d = Diagnostic::error("E0208", format!("--model: there is no class `{wanted}`"));
-        if let Some(b) = did_you_mean(wanted, all.iter().copied()) {
+        let all = classes.user_class_names();
+        let mut d = Diagnostic::error(
+            "E0208",
+            if user.is_some() {
+                format!("--model: there is no class `{wanted}`")
+            } else {
+                format!("there is no class `{wanted}`")
+            },
+        );
+        let first = &name.parts[0].name;
+        if let Some(b) = did_you_mean(wanted, all.iter().map(|s| s.as_str())) {
             d = d.hint(format!("did you mean `{b}`?"));
+        } else if classes.user_root(first).is_none() {
+            // A library class: say what is missing, and how to load it.
+            if let Err(lookup) = classes.lookup(None, &name) {
+                if let Some(h) = lookup.hint {
+                    d = d.hint(h);
+                }
+            }
         } else if !all.is_empty() {
             d = d.note(format!("classes in the file: {}", all.join(", ")));
         }
         diags.push(d);
         return None;
     }
+    let user = user?;
     let last = user.classes.iter().rev().find(|c| c.kind != ClassKind::Package);
     match last {
-        Some(c) => classes.user_roots.iter().find(|(n, _)| *n == c.name.name).map(|(_, id)| *id),
+        Some(c) => classes.user_root(&c.name.name),
         // The classes that failed to parse were reported already.
         None if syntax_errors => None,
         None => {
-            let models: Vec<&str> = classes
-                .entries
+            let models: Vec<String> = user
+                .classes
                 .iter()
-                .filter(|e| !e.from_stdlib && e.def.kind != ClassKind::Package)
-                .map(|e| e.full_name.as_str())
+                .filter_map(|c| classes.user_root(&c.name.name))
+                .flat_map(|c| user_models(classes, c))
                 .collect();
             let span = user.classes.first().map(|c| c.name.span);
             let mut d = Diagnostic::error("E0208", "the file defines only packages; which model should be compiled?")
@@ -300,6 +376,25 @@ fn select_model(
             None
         }
     }
+}
+
+/// The classes that are not packages in a user class, itself included,
+/// by full name, in declaration order.
+fn user_models(classes: &Classes<'_>, c: ClassId) -> Vec<String> {
+    let mut out = Vec::new();
+    if classes.def(c).kind != ClassKind::Package {
+        out.push(classes.full_name(c).to_string());
+    }
+    for n in classes.nested_names(c) {
+        let name = ast::Name {
+            span: Span::new(FileId(0), 0, 0),
+            parts: vec![ast::Ident { name: n, span: Span::new(FileId(0), 0, 0) }],
+        };
+        if let Ok(instantiate::classes::ClassRef::Class(k)) = classes.lookup(Some(c), &name) {
+            out.extend(user_models(classes, k));
+        }
+    }
+    out
 }
 
 /// A parsed `--set name=value`.

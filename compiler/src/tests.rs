@@ -6,7 +6,8 @@ use crate::{compile_bytes, Compilation, FExpr, FlatModel, Options, OriginKind, V
 use std::collections::HashMap;
 
 fn compile_with(src: &str, overrides: &[&str]) -> Compilation {
-    let opts = Options { model: None, overrides: overrides.iter().map(|s| s.to_string()).collect() };
+    let opts =
+        Options { model: None, overrides: overrides.iter().map(|s| s.to_string()).collect(), ..Default::default() };
     compile_bytes("test.vib", src.as_bytes(), &opts)
 }
 
@@ -417,7 +418,7 @@ fn set_overrides_parameters_and_attributes() {
 fn model_selection() {
     let src = "model A Real x = 1; end A; model B Real y = 2; end B; package P model Q Real z = 3; end Q; end P;";
     let pick = |m: Option<&str>| {
-        let opts = Options { model: m.map(String::from), overrides: Vec::new() };
+        let opts = Options { model: m.map(String::from), overrides: Vec::new(), ..Default::default() };
         let c = compile_bytes("t.vib", src.as_bytes(), &opts);
         c.model.map(|m| m.name)
     };
@@ -515,7 +516,7 @@ fn deeply_nested_packages_do_not_overflow() {
         src.push_str(&format!("end P{i};\n"));
     }
     let model = (0..depth).map(|i| format!("P{i}")).collect::<Vec<_>>().join(".") + ".M";
-    let opts = Options { model: Some(model), overrides: Vec::new() };
+    let opts = Options { model: Some(model), overrides: Vec::new(), ..Default::default() };
     let c = compile_bytes("deep.vib", src.as_bytes(), &opts);
     assert!(c.balanced, "{:?}", c.diagnostics);
 }
@@ -548,7 +549,7 @@ fn library_classes_instantiate_with_docs_and_units() {
                 let mut comp = compile_bytes(
                     "lib.vib",
                     src.as_bytes(),
-                    &Options { model: Some(name.clone()), overrides: Vec::new() },
+                    &Options { model: Some(name.clone()), overrides: Vec::new(), ..Default::default() },
                 );
                 if comp.diagnostics.iter().any(|d| d.code == "E0305") {
                     let overrides: Vec<String> = defaults
@@ -558,7 +559,11 @@ fn library_classes_instantiate_with_docs_and_units() {
                         })
                         .cloned()
                         .collect();
-                    comp = compile_bytes("lib.vib", src.as_bytes(), &Options { model: Some(name.clone()), overrides });
+                    comp = compile_bytes(
+                        "lib.vib",
+                        src.as_bytes(),
+                        &Options { model: Some(name.clone()), overrides, ..Default::default() },
+                    );
                 }
                 // A component alone may be unbalanced (E04xx); nothing else may fail.
                 let errors: Vec<_> =
@@ -739,4 +744,57 @@ fn an_internal_error_is_a_diagnostic_not_a_crash() {
     assert_eq!(d.code, "E9999");
     assert!(d.is_error() && d.message.contains("`broken.vib`"), "{}", d.message);
     assert!(d.hint.as_deref().is_some_and(|h| h.contains("report")), "{:?}", d.hint);
+}
+
+fn flat_model(src: &str, model: &str) -> Compilation {
+    let opts = Options { model: Some(model.to_string()), ..Default::default() };
+    compile_bytes("test.vib", src.as_bytes(), &opts)
+}
+
+#[test]
+fn package_constants_are_found_in_enclosing_packages_imports_and_by_full_name() {
+    let src = r#"
+package P
+  constant Real g = 9.81;
+  constant Integer n = 3;
+  constant Real twice = 2 * g "uses a constant of its own package";
+  package Q
+    constant Real h = g + 1 "found in the enclosing package";
+  end Q;
+  model M
+    import P.Q.h;
+    parameter Real a = twice;
+    parameter Real b = h;
+    parameter Real c = P.Q.h * n;
+    Real x[n];
+  equation
+    for i in 1:n loop
+      x[i] = i * g;
+    end for;
+  end M;
+end P;
+"#;
+    let c = flat_model(src, "P.M");
+    let errors: Vec<String> = c.diagnostics.iter().filter(|d| d.is_error()).map(|d| d.message.clone()).collect();
+    assert!(errors.is_empty(), "{errors:#?}");
+    let m = c.model.expect("model");
+    assert!((value(&m, "a") - 2.0 * 9.81).abs() < 1e-12);
+    assert!((value(&m, "b") - 10.81).abs() < 1e-12);
+    assert!((value(&m, "c") - 3.0 * 10.81).abs() < 1e-12);
+    // `n` sized the array: a constant is structural.
+    assert!(m.variables.iter().any(|v| v.name == "x[3]"));
+}
+
+#[test]
+fn a_cyclic_or_non_constant_package_element_is_an_error() {
+    let src = "package P\n  constant Real a = b;\n  constant Real b = a;\n  model M\n    parameter Real x = a;\n  end M;\nend P;\n";
+    let c = flat_model(src, "P.M");
+    assert!(c.diagnostics.iter().any(|d| d.code == "E0304" && d.message.contains("depends on itself")));
+    let src = "package P\n  parameter Real k = 1;\n  model M\n    parameter Real x = P.k;\n  end M;\nend P;\n";
+    let c = flat_model(src, "P.M");
+    assert!(
+        c.diagnostics.iter().any(|d| d.code == "E0202" && d.message.contains("not a constant")),
+        "{:#?}",
+        c.diagnostics
+    );
 }

@@ -46,7 +46,7 @@ fn main() {
     report("Example 1, 1,001 points, mass.s", best_of(repeat, &mut example1.simulator(), &exp));
     let exp = example1.experiment();
     report("Example 1, 1,001 points, all 20 variables", best_of(repeat, &mut example1.simulator(), &exp));
-    let opts = vib_compiler::Options { model: None, overrides: vec!["N=1000".into()] };
+    let opts = vib_compiler::Options { model: None, overrides: vec!["N=1000".into()], ..Default::default() };
     let chain =
         vib_runtime::Compiled::from_source_with("chain.vib", include_str!("../../examples/mass_chain.vib"), &opts)
             .expect("compiles");

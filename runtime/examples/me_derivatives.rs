@@ -131,7 +131,7 @@ fn main() {
     let c = Compiled::from_source_with(
         "mass_chain.vib",
         include_str!("../../examples/mass_chain.vib"),
-        &vib_compiler::Options { model: None, overrides: vec![format!("N={n}")] },
+        &vib_compiler::Options { model: None, overrides: vec![format!("N={n}")], ..Default::default() },
     )
     .expect("compiles");
     let t = 0.05;

@@ -21,7 +21,11 @@ fn main() {
         |i: usize, default: usize| args.get(i).map(|a| a.parse::<usize>().expect("a whole number")).unwrap_or(default);
     let (n, count) = (whole(0, 1000), whole(1, 20));
     let k = args.get(2).map(|a| a.parse::<f64>().expect("a stiffness")).unwrap_or(1000.0);
-    let opts = vib_compiler::Options { model: None, overrides: vec![format!("N={n}"), format!("k={k}")] };
+    let opts = vib_compiler::Options {
+        model: None,
+        overrides: vec![format!("N={n}"), format!("k={k}")],
+        ..Default::default()
+    };
     let c = Compiled::from_source_with("mass_chain.vib", include_str!("../../examples/mass_chain.vib"), &opts)
         .expect("compiles");
     let exp = c.experiment();

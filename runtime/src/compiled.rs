@@ -75,6 +75,13 @@ impl Compiled {
         opts: &vib_compiler::Options,
     ) -> Result<Compiled, CompileError> {
         let c = vib_compiler::compile_bytes(file_name, text.as_bytes(), opts);
+        Compiled::from_compilation(&c, file_name)
+    }
+
+    /// The compiled model of a finished compilation (of a file, or of a
+    /// library class by name): its errors as messages when it has any or
+    /// is not balanced; reduced for simulation otherwise.
+    pub fn from_compilation(c: &vib_compiler::Compilation, name: &str) -> Result<Compiled, CompileError> {
         let lines = |diags: &[vib_compiler::Diagnostic]| -> Vec<String> {
             diags
                 .iter()
@@ -89,7 +96,7 @@ impl Compiled {
         let (Some(model), true, false) = (&c.model, c.balanced, c.has_errors()) else {
             let mut messages = lines(&c.diagnostics);
             if messages.is_empty() {
-                messages.push(format!("{file_name}: the model is not balanced"));
+                messages.push(format!("{name}: the model is not balanced"));
             }
             return Err(CompileError { messages });
         };

@@ -36,7 +36,7 @@ fn run_opts(src: &str, overrides: &[&str], dense_limit: Option<usize>, suppress_
 /// Compiles a model and returns whether it is balanced, and the message and
 /// hint of each diagnostic.
 fn check(src: &str) -> (bool, Vec<String>) {
-    let c = compile_bytes("t.vib", src.as_bytes(), &Options { model: None, overrides: vec![] });
+    let c = compile_bytes("t.vib", src.as_bytes(), &Options { model: None, overrides: vec![], ..Default::default() });
     (
         c.balanced,
         c.diagnostics.iter().map(|d| format!("{} / {}", d.message, d.hint.clone().unwrap_or_default())).collect(),

@@ -23,7 +23,8 @@ pub(crate) fn run_configured(
     overrides: &[&str],
     configure: impl FnOnce(&mut Experiment),
 ) -> crate::simulate::Results {
-    let opts = Options { model: None, overrides: overrides.iter().map(|s| s.to_string()).collect() };
+    let opts =
+        Options { model: None, overrides: overrides.iter().map(|s| s.to_string()).collect(), ..Default::default() };
     let c = compile_bytes("t.vib", src.as_bytes(), &opts);
     assert!(c.balanced, "{:?}", c.diagnostics.iter().map(|d| &d.message).collect::<Vec<_>>());
     let model = c.model.expect("model");

@@ -87,6 +87,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         Ok(match target {
             Target::LoopVar(i) => Lowered::Scalar(FExpr::Const(i as f64)),
             Target::Constant(x) => Lowered::Scalar(FExpr::Const(x)),
+            Target::Value(v) => from_value(&v, cref.span)?,
             Target::Time => Lowered::Scalar(FExpr::Time),
             Target::Unresolved => return Err(EvalError::Silent),
             Target::Enum(l) => {

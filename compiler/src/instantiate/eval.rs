@@ -4,7 +4,7 @@
 //! Parameter values are memoized per instance; a parameter whose binding
 //! refers back to itself is reported as a cycle, never looped on.
 
-use super::classes::{Builtin, Classes};
+use super::classes::{Builtin, ClassId, ClassRef, Classes};
 use super::{child_by_name, InstId, InstKind, Instance};
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
@@ -40,6 +40,9 @@ pub enum Target {
     LoopVar(i64),
     Time,
     Constant(f64),
+    /// A constant declared in a class (a package constant such as
+    /// `Modelica.Constants.g_n`, or one of an enclosing package).
+    Value(Value),
     Enum(String),
     /// Points into a component whose type had an error.
     Unresolved,
@@ -77,6 +80,11 @@ pub struct Evaluator {
     /// `fixed` and `stateSelect` attributes): changing one means compiling
     /// again. Direct reads only; the flattener closes the set over bindings.
     pub structural: std::collections::HashSet<InstId>,
+    /// Values of constants declared in classes, by (class, name).
+    class_constants: HashMap<(ClassId, String), Value>,
+    /// Class constants being evaluated (to report cycles), innermost last;
+    /// while one is, names are looked up in its class, not in instances.
+    class_scope: Vec<(ClassId, String)>,
 }
 
 impl Evaluator {
@@ -89,8 +97,11 @@ impl Evaluator {
                 return Ok(Target::LoopVar(*v));
             }
         }
+        if let Some((class, _)) = self.class_scope.last().cloned() {
+            return self.class_name_target(cx, Some(class), cref, scope, env);
+        }
         let Some(mut node) = child_by_name(cx.nodes, scope, n) else {
-            return self.builtin_name(cx.nodes, cref, scope, env);
+            return self.class_name_target(cx, lexical_class(cx.nodes, scope), cref, scope, env);
         };
         for (k, part) in cref.parts.iter().enumerate() {
             if k > 0 {
@@ -186,6 +197,133 @@ impl Evaluator {
             .into());
         }
         Ok(here.children[i as usize - 1])
+    }
+
+    /// A name that is not an element of the instance: `time`, a built-in
+    /// enumeration literal, or a constant of a class (an enclosing
+    /// package's, an imported one, or one named by its class:
+    /// `Modelica.Constants.pi`), looked up from class `lexical`.
+    fn class_name_target(
+        &mut self,
+        cx: Ctx<'_, '_>,
+        lexical: Option<ClassId>,
+        cref: &ComponentRef,
+        scope: InstId,
+        env: &Env<'_>,
+    ) -> R<Target> {
+        let plain = cref.parts.iter().all(|p| p.subscripts.is_empty());
+        let names: Vec<&str> = cref.parts.iter().map(|p| p.ident.name.as_str()).collect();
+        if plain && !matches!(names.as_slice(), ["time"] | ["StateSelect", _]) {
+            if let Some(v) = self.lexical_constant(cx, lexical, &names, cref.span)? {
+                return Ok(Target::Value(v));
+            }
+        }
+        self.builtin_name(cx.nodes, cref, scope, env)
+    }
+
+    /// The value of the constant `names` denotes in the scope of class
+    /// `lexical` (Modelica's lookup: enclosing classes outwards, their
+    /// imports, then the global scope), or `None` if it names none.
+    fn lexical_constant(
+        &mut self,
+        cx: Ctx<'_, '_>,
+        lexical: Option<ClassId>,
+        names: &[&str],
+        span: Span,
+    ) -> R<Option<Value>> {
+        let first = names[0];
+        let mut c = lexical;
+        while let Some(k) = c {
+            if cx.classes.has_nested(k, first) {
+                break;
+            }
+            if names.len() == 1 {
+                if let Some(comp) = cx.classes.element(k, first) {
+                    if comp.0.prefixes.variability != Variability::Constant {
+                        if Some(k) == lexical && self.class_scope.is_empty() {
+                            // An element of the instance's own class that
+                            // is not instantiated: not a constant.
+                            return Ok(None);
+                        }
+                        return Err(Diagnostic::error(
+                            "E0202",
+                            format!("`{first}` of `{}` is not a constant", cx.classes.full_name(k)),
+                        )
+                        .at(span, "only constants of enclosing classes can be used here")
+                        .into());
+                    }
+                    return self.class_constant(cx, k, first, span).map(Some);
+                }
+            }
+            if let Some((pkg, name)) = cx.classes.imported_constant(k, first) {
+                if names.len() == 1 {
+                    return self.class_constant(cx, pkg, &name, span).map(Some);
+                }
+            }
+            c = cx.classes.get(k).parent;
+        }
+        // `A.B.c`: the longest prefix that is a class, then its constant.
+        for k in (1..names.len()).rev() {
+            if let Some(ClassRef::Class(pkg)) = cx.classes.find(lexical, &names[..k]) {
+                if k + 1 == names.len() && cx.classes.element(pkg, names[k]).is_some() {
+                    return self.class_constant(cx, pkg, names[k], span).map(Some);
+                }
+                return Ok(None);
+            }
+        }
+        Ok(None)
+    }
+
+    /// The value of constant `name` declared in class `class` (or one of
+    /// its bases), evaluated once.
+    fn class_constant(&mut self, cx: Ctx<'_, '_>, class: ClassId, name: &str, span: Span) -> R<Value> {
+        let key = (class, name.to_string());
+        if let Some(v) = self.class_constants.get(&key) {
+            return Ok(v.clone());
+        }
+        let full = format!("{}.{name}", cx.classes.full_name(class));
+        if self.class_scope.contains(&key) {
+            return Err(Diagnostic::error("E0304", format!("the constant `{full}` depends on itself"))
+                .at(span, "cyclic constant")
+                .into());
+        }
+        let Some((comp, lexical)) = cx.classes.element(class, name) else {
+            return Err(Diagnostic::error(
+                "E0202",
+                format!("`{}` has no constant `{name}`", cx.classes.full_name(class)),
+            )
+            .at(span, "unknown constant")
+            .into());
+        };
+        if comp.prefixes.variability != Variability::Constant {
+            return Err(Diagnostic::error("E0202", format!("`{full}` is not a constant"))
+                .at(span, "only constants can be used from a class")
+                .also(comp.name.span, "declared here")
+                .into());
+        }
+        let Some(binding) = comp.modification.as_ref().and_then(|m| m.binding.as_ref()) else {
+            return Err(Diagnostic::error("E0305", format!("the constant `{full}` has no value"))
+                .at(span, "used here")
+                .also(comp.name.span, "declared without a value")
+                .into());
+        };
+        if self.class_scope.len() > 256 {
+            return Err(Diagnostic::error(
+                "E0304",
+                format!("the constant `{full}` is defined through too many others"),
+            )
+            .at(span, "used here")
+            .into());
+        }
+        self.class_scope.push((lexical, name.to_string()));
+        let r = self.eval(cx, binding, InstId(0), &[]);
+        self.class_scope.pop();
+        let v = match (cx.classes.builtin_type(lexical, &comp.type_name), r?) {
+            (Some(Builtin::Real), Value::Int(n)) => Value::Real(n as f64),
+            (_, v) => v,
+        };
+        self.class_constants.insert(key, v.clone());
+        Ok(v)
     }
 
     fn builtin_name(&mut self, nodes: &[Instance<'_>], cref: &ComponentRef, scope: InstId, env: &Env<'_>) -> R<Target> {
@@ -323,6 +461,7 @@ impl Evaluator {
             ExprKind::Ref(cref) => match self.resolve(cx, cref, scope, env)? {
                 Target::LoopVar(i) => Ok(Value::Int(i)),
                 Target::Constant(x) => Ok(Value::Real(x)),
+                Target::Value(v) => Ok(v),
                 Target::Enum(l) => Ok(Value::Enum(l)),
                 Target::Time => Err(EvalError::NotParameter { name: "time".into(), span: e.span }),
                 Target::Unresolved => Err(EvalError::Silent),
@@ -479,6 +618,20 @@ impl Evaluator {
         }
         crate::builtins::eval_call(&fname, vals, e.span).map_err(EvalError::Diag)
     }
+}
+
+/// The class in whose scope expressions of instance `id` are looked up:
+/// the class of the nearest model instance at or above it.
+pub fn lexical_class(nodes: &[Instance<'_>], id: InstId) -> Option<ClassId> {
+    let mut cur = Some(id);
+    while let Some(i) = cur {
+        let n = nodes.get(i.0 as usize)?;
+        if let InstKind::Model { class, .. } = n.kind {
+            return Some(class);
+        }
+        cur = n.parent;
+    }
+    None
 }
 
 /// "a Real", "an Integer".

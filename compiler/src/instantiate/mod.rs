@@ -10,6 +10,9 @@ pub mod classes;
 pub mod eval;
 pub mod modification;
 
+#[cfg(test)]
+mod loading_tests;
+
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
 use crate::value::Value;

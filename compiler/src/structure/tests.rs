@@ -168,7 +168,11 @@ fn bolted_masses_are_index_3() {
 fn chains_reduce_to_index_one() {
     let src = include_str!("../../../examples/mass_chain.vib");
     for n in [1, 2, 3, 10, 60] {
-        let c = compile_bytes("t.vib", src.as_bytes(), &Options { model: None, overrides: vec![format!("N={n}")] });
+        let c = compile_bytes(
+            "t.vib",
+            src.as_bytes(),
+            &Options { model: None, overrides: vec![format!("N={n}")], ..Default::default() },
+        );
         let r = reduce(Dae::from_flat(&c.model.expect("model"))).expect("reduces");
         assert_structurally_index_one(&r);
         assert_eq!(r.index, 2, "N = {n}");

@@ -420,6 +420,7 @@ mod tests {
             &vib_compiler::Options {
                 model: None,
                 overrides: vec![format!("N={n}"), format!("damping={damping}"), format!("k={k}")],
+                ..Default::default()
             },
         )
         .expect("compiles")

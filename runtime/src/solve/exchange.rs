@@ -773,7 +773,7 @@ end Root;
         let c = Compiled::from_source_with(
             "chain.vib",
             include_str!("../../../examples/mass_chain.vib"),
-            &vib_compiler::Options { model: None, overrides: vec![format!("N={n}")] },
+            &vib_compiler::Options { model: None, overrides: vec![format!("N={n}")], ..Default::default() },
         )
         .unwrap_or_else(|e| panic!("{e}"));
         let mut sim = c.simulator();

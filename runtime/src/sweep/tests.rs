@@ -44,7 +44,11 @@ end P;
     let compiles = std::sync::atomic::AtomicUsize::new(0);
     let recompile = |overrides: &[String]| {
         compiles.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        Compiled::from_source_with("p.vib", src, &vib_compiler::Options { model: None, overrides: overrides.to_vec() })
+        Compiled::from_source_with(
+            "p.vib",
+            src,
+            &vib_compiler::Options { model: None, overrides: overrides.to_vec(), ..Default::default() },
+        )
     };
     let grid = Grid::parse(&["n=1,2,3,-1".to_string(), "k=1,2".to_string()]).unwrap();
     let sweep = Sweep::with_recompile(

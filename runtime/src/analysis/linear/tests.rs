@@ -345,7 +345,7 @@ fn sparse_and_dense_frequency_responses_agree() {
     let c = Compiled::from_source_with(
         "chain.vib",
         include_str!("../../../../examples/mass_chain.vib"),
-        &vib_compiler::Options { model: None, overrides: vec!["N=40".into()] },
+        &vib_compiler::Options { model: None, overrides: vec!["N=40".into()], ..Default::default() },
     )
     .expect("compiles");
     let lin = linearize(&c.model, &["pull.f".into()], &["m[40].s".into()], OperatingPoint::Start, &c.experiment())
