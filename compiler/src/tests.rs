@@ -798,3 +798,34 @@ fn a_cyclic_or_non_constant_package_element_is_an_error() {
         c.diagnostics
     );
 }
+
+#[test]
+fn builtin_enumerations_are_types_of_structural_parameters() {
+    let src = r#"
+model M
+  parameter StateSelect ss = StateSelect.prefer;
+  parameter AssertionLevel level = AssertionLevel.warning;
+  Real x(start = 1, fixed = true, stateSelect = ss);
+  Real y = if ss == StateSelect.prefer then 1 else 2;
+  Real z = if level <> AssertionLevel.warning then 1 else 2;
+equation
+  der(x) = -x;
+end M;
+"#;
+    let m = flat(src);
+    assert_eq!(var(&m, "x").state_select, crate::flatten::flat::StateSelect::Prefer);
+    // The comparisons were decided at compile time: y = 1, z = 2.
+    let text = m.to_text();
+    assert!(text.contains("y = 1"), "{text}");
+    assert!(text.contains("z = 2"), "{text}");
+    // Enumeration parameters are not flat variables.
+    assert!(!m.variables.iter().any(|v| v.name == "ss" || v.name == "level"));
+    assert!(error_codes(
+        "model M\n  parameter StateSelect s = StateSelect.sometimes;\n  Real x(stateSelect = s) = 1;\nend M;\n"
+    )
+    .contains(&"E0202"));
+    assert!(error_codes("model M\n  parameter StateSelect s = 3;\n  Real x(stateSelect = s) = 1;\nend M;\n")
+        .contains(&"E0306"));
+    assert!(error_codes("model M\n  parameter StateSelect s = StateSelect.never;\n  Real x = s + 1;\nend M;\n")
+        .contains(&"E0306"));
+}

@@ -38,6 +38,24 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     UnOp::Not => FExpr::Not(Box::new(x)),
                 })
             }
+            ExprKind::Binary { op, lhs, rhs }
+                if self.is_enumeration(lhs, scope, env) || self.is_enumeration(rhs, scope, env) =>
+            {
+                // Enumeration values exist at compile time only: a
+                // comparison of them is decided here.
+                match self.eval.eval(self.tree.ctx(self.classes), e, scope, env)? {
+                    Value::Bool(b) => Scalar(FExpr::Bool(b)),
+                    other => {
+                        return Err(Diagnostic::error(
+                            "E0306",
+                            format!("operator `{}` on enumeration values", crate::instantiate::eval::bin_sym(*op)),
+                        )
+                        .at(e.span, format!("gives {}, not a Boolean", other.type_name()))
+                        .hint("enumeration values can be compared with `==` and `<>`")
+                        .into())
+                    }
+                }
+            }
             ExprKind::Binary { op, lhs, rhs } => {
                 let a = self.lower(lhs, scope, env)?;
                 let b = self.lower(rhs, scope, env)?;
@@ -55,6 +73,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                             .into());
                     };
                     let then = self.lower(v, scope, env)?;
+                    if let FExpr::Bool(known) = cond {
+                        // Decided at compile time (a comparison of
+                        // enumeration values): keep only the branch taken.
+                        if known {
+                            acc = then;
+                        }
+                        continue;
+                    }
                     acc = zip2(then, acc, e.span, &mut |t, f| {
                         FExpr::If(Box::new(cond.clone()), Box::new(t), Box::new(f))
                     })?;
@@ -102,8 +128,30 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         })
     }
 
+    /// Does `e` denote an enumeration value (a literal, or a parameter of
+    /// an enumeration type)?
+    fn is_enumeration(&mut self, e: &Expr, scope: InstId, env: &[(&'a str, i64)]) -> bool {
+        let ExprKind::Ref(cref) = &e.kind else { return false };
+        match self.eval.resolve(self.tree.ctx(self.classes), cref, scope, env) {
+            Ok(Target::Enum(_)) | Ok(Target::Value(Value::Enum(_))) => true,
+            Ok(Target::Node(id)) => {
+                matches!(
+                    self.tree.node(id).kind,
+                    InstKind::Scalar { ty: crate::instantiate::classes::Builtin::Enumeration, .. }
+                )
+            }
+            _ => false,
+        }
+    }
+
     fn node_expr(&self, id: InstId, span: Span) -> R<Lowered> {
         let node = self.tree.node(id);
+        if let InstKind::Scalar { ty: crate::instantiate::classes::Builtin::Enumeration, .. } = node.kind {
+            return Err(Diagnostic::error("E0306", format!("`{}` is an enumeration value, not a number", node.path))
+                .at(span, "enumeration used as a number")
+                .hint(format!("compare it with a literal, e.g. `{} == StateSelect.prefer`", node.path))
+                .into());
+        }
         match &node.kind {
             InstKind::Scalar { .. } => match self.var_of[id.0 as usize] {
                 Some(v) => Ok(Lowered::Scalar(FExpr::Var(v))),

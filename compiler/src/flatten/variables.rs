@@ -31,6 +31,21 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             InstKind::Scalar { ty, .. } => {
                 let is_param =
                     matches!(node.prefixes.variability, ast::Variability::Parameter | ast::Variability::Constant);
+                if *ty == Builtin::Enumeration {
+                    // Enumeration parameters are compile-time values (read
+                    // by the evaluator), not flat variables.
+                    if !is_param {
+                        self.diags.push(
+                            Diagnostic::error(
+                                "E0310",
+                                format!("`{}`: enumeration variables are not supported yet", node.path),
+                            )
+                            .at(node.span, "declared here")
+                            .hint("make it a parameter, or use an Integer"),
+                        );
+                    }
+                    return;
+                }
                 let external_input =
                     node.prefixes.causality == ast::Causality::Input && !is_param && self.is_top_level(id);
                 let v = FlatVar {
@@ -40,6 +55,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         Builtin::Integer => ScalarType::Integer,
                         Builtin::Boolean => ScalarType::Boolean,
                         Builtin::String => ScalarType::String,
+                        Builtin::Enumeration => unreachable!("returned above"),
                     },
                     variability: match node.prefixes.variability {
                         ast::Variability::Constant => Variability::Constant,

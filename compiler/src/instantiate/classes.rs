@@ -35,7 +35,15 @@ pub enum Builtin {
     Integer,
     Boolean,
     String,
+    /// An enumeration type: the built-in `StateSelect` and
+    /// `AssertionLevel`. Its values are compile-time literals; a parameter
+    /// of such a type is structural and not a flat variable.
+    Enumeration,
 }
+
+/// The built-in enumeration types and their literals.
+pub const BUILTIN_ENUMERATIONS: &[(&str, &[&str])] =
+    &[("StateSelect", &["never", "avoid", "default", "prefer", "always"]), ("AssertionLevel", &["error", "warning"])];
 
 impl Builtin {
     pub fn name(self) -> &'static str {
@@ -44,6 +52,7 @@ impl Builtin {
             Builtin::Integer => "Integer",
             Builtin::Boolean => "Boolean",
             Builtin::String => "String",
+            Builtin::Enumeration => "enumeration",
         }
     }
     fn from_name(s: &str) -> Option<Builtin> {
@@ -52,6 +61,7 @@ impl Builtin {
             "Integer" => Builtin::Integer,
             "Boolean" => Builtin::Boolean,
             "String" => Builtin::String,
+            name if BUILTIN_ENUMERATIONS.iter().any(|(n, _)| *n == name) => Builtin::Enumeration,
             _ => return None,
         })
     }

@@ -4,7 +4,7 @@
 //! Parameter values are memoized per instance; a parameter whose binding
 //! refers back to itself is reported as a cycle, never looped on.
 
-use super::classes::{Builtin, ClassId, ClassRef, Classes};
+use super::classes::{Builtin, ClassId, ClassRef, Classes, BUILTIN_ENUMERATIONS};
 use super::{child_by_name, InstId, InstKind, Instance};
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
@@ -62,8 +62,6 @@ impl<'a> super::InstanceTree<'a> {
         Ctx { classes, nodes: &self.nodes }
     }
 }
-
-pub const STATE_SELECT: &[&str] = &["never", "avoid", "default", "prefer", "always"];
 
 #[derive(Default)]
 pub struct Evaluator {
@@ -213,7 +211,8 @@ impl Evaluator {
     ) -> R<Target> {
         let plain = cref.parts.iter().all(|p| p.subscripts.is_empty());
         let names: Vec<&str> = cref.parts.iter().map(|p| p.ident.name.as_str()).collect();
-        if plain && !matches!(names.as_slice(), ["time"] | ["StateSelect", _]) {
+        let builtin_literal = names.len() == 2 && BUILTIN_ENUMERATIONS.iter().any(|(n, _)| *n == names[0]);
+        if plain && names != ["time"] && !builtin_literal {
             if let Some(v) = self.lexical_constant(cx, lexical, &names, cref.span)? {
                 return Ok(Target::Value(v));
             }
@@ -334,13 +333,14 @@ impl Evaluator {
             (["pi"], true) | (["Modelica", "Constants", "pi"], true) => {
                 return Ok(Target::Constant(std::f64::consts::PI))
             }
-            (["StateSelect", lit], true) => {
-                if STATE_SELECT.contains(lit) {
+            ([ty, lit], true) if BUILTIN_ENUMERATIONS.iter().any(|(n, _)| n == ty) => {
+                let literals = BUILTIN_ENUMERATIONS.iter().find(|(n, _)| n == ty).map(|(_, l)| *l).unwrap_or(&[]);
+                if literals.contains(lit) {
                     return Ok(Target::Enum(lit.to_string()));
                 }
-                return Err(Diagnostic::error("E0202", format!("`StateSelect` has no literal `{lit}`"))
+                return Err(Diagnostic::error("E0202", format!("`{ty}` has no literal `{lit}`"))
                     .at(cref.parts[1].ident.span, "unknown literal")
-                    .note("literals: never, avoid, default, prefer, always")
+                    .note(format!("literals: {}", literals.join(", ")))
                     .into());
             }
             _ => {}
@@ -431,7 +431,8 @@ impl Evaluator {
             (Builtin::Integer, v @ (Value::Real(_) | Value::Bool(_) | Value::Str(_) | Value::Enum(_)))
             | (Builtin::Boolean, v @ (Value::Real(_) | Value::Int(_) | Value::Str(_) | Value::Enum(_)))
             | (Builtin::Real, v @ (Value::Bool(_) | Value::Str(_) | Value::Enum(_)))
-            | (Builtin::String, v @ (Value::Real(_) | Value::Int(_) | Value::Bool(_) | Value::Enum(_))) => {
+            | (Builtin::String, v @ (Value::Real(_) | Value::Int(_) | Value::Bool(_) | Value::Enum(_)))
+            | (Builtin::Enumeration, v @ (Value::Real(_) | Value::Int(_) | Value::Bool(_) | Value::Str(_))) => {
                 return Err(Diagnostic::error(
                     "E0306",
                     format!("`{}` is {} but its value is {}", inst.path, article(ty.name()), article(v.type_name())),
