@@ -2,7 +2,7 @@
 //! The flat model refers to them by [`Func`], never by name.
 
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
-use crate::syntax::ast::Name;
+use crate::syntax::ast::{Expr, Ident, Name};
 use crate::value::Value;
 use serde::{Deserialize, Serialize};
 use std::ops::RangeInclusive;
@@ -121,8 +121,88 @@ pub const SIGNATURES: &[Sig] = &[
     sig("sum", 1, 1, None),
 ];
 
-/// Names that are valid as calls but are not functions of `SIGNATURES`.
-const OPERATORS: &[&str] = &["der", "assert"];
+/// Names that are valid as calls but are not functions of `SIGNATURES`:
+/// operators with their own rules (`der`, `assert`), and those the
+/// front end rewrites into other expressions (`smooth(p, e)` is `e`,
+/// `homotopy(actual, simplified)` is `actual`, `semiLinear(x, a, b)` is
+/// `if x >= 0 then a*x else b*x`, `div` and `rem` truncate towards zero,
+/// `String` and `getInstanceName` are compile-time strings).
+pub const OPERATORS: &[&str] =
+    &["der", "assert", "smooth", "homotopy", "semiLinear", "div", "rem", "String", "getInstanceName"];
+
+/// The formal parameters of the operators that take named arguments.
+pub fn parameters(name: &str) -> Option<&'static [&'static str]> {
+    Some(match name {
+        "homotopy" => &["actual", "simplified"],
+        "assert" => &["condition", "message", "level"],
+        "smooth" => &["p", "u"],
+        "semiLinear" => &["x", "k1", "k2"],
+        "div" | "rem" => &["x", "y"],
+        "String" => &["x", "significantDigits", "minimumLength", "leftJustified"],
+        "getInstanceName" => &[],
+        _ => return None,
+    })
+}
+
+/// The arguments of a call of operator `name` by position, named ones
+/// put in their place; `None` for an argument not given.
+pub fn bind_arguments<'e>(
+    func: &Name,
+    args: &'e [Expr],
+    named: &'e [(Ident, Expr)],
+    span: Span,
+) -> Result<Vec<Option<&'e Expr>>, Diagnostic> {
+    let name = func.dotted();
+    let params = parameters(&name).unwrap_or(&[]);
+    if args.len() > params.len() {
+        return Err(Diagnostic::error(
+            "E0306",
+            format!("`{name}` takes at most {} argument(s), but {} were given", params.len(), args.len()),
+        )
+        .at(span, "too many arguments"));
+    }
+    let mut out: Vec<Option<&Expr>> = vec![None; params.len()];
+    for (i, a) in args.iter().enumerate() {
+        out[i] = Some(a);
+    }
+    for (id, e) in named {
+        let Some(i) = params.iter().position(|p| *p == id.name) else {
+            return Err(Diagnostic::error("E0306", format!("`{name}` has no argument `{}`", id.name))
+                .at(id.span, "unknown argument")
+                .note(format!("its arguments: {}", params.join(", "))));
+        };
+        if out[i].is_some() {
+            return Err(Diagnostic::error("E0306", format!("argument `{}` of `{name}` is given twice", id.name))
+                .at(id.span, "given again"));
+        }
+        out[i] = Some(e);
+    }
+    Ok(out)
+}
+
+/// A required argument of an operator call.
+pub fn required<'e>(bound: &[Option<&'e Expr>], i: usize, func: &Name, span: Span) -> Result<&'e Expr, Diagnostic> {
+    bound.get(i).copied().flatten().ok_or_else(|| {
+        let params = parameters(&func.dotted()).unwrap_or(&[]);
+        Diagnostic::error(
+            "E0306",
+            format!("`{}` needs its argument `{}`", func.dotted(), params.get(i).copied().unwrap_or("?")),
+        )
+        .at(span, "missing argument")
+    })
+}
+
+/// `String(v)` of a compile-time value.
+pub fn to_string(v: &Value) -> Option<String> {
+    Some(match v {
+        Value::Real(x) => crate::fmt::fmt_num(*x),
+        Value::Int(n) => n.to_string(),
+        Value::Bool(b) => b.to_string(),
+        Value::Str(s) => s.clone(),
+        Value::Enum(l) => l.clone(),
+        Value::Array(_) => return None,
+    })
+}
 
 /// Modelica operators and functions that the subset does not have yet.
 const NOT_YET: &[&str] = &[
@@ -133,10 +213,7 @@ const NOT_YET: &[&str] = &[
     "change",
     "sample",
     "reinit",
-    "smooth",
     "delay",
-    "homotopy",
-    "semiLinear",
     "cardinality",
     "spatialDistribution",
     "ndims",
@@ -149,8 +226,6 @@ const NOT_YET: &[&str] = &[
     "linspace",
     "product",
     "cat",
-    "div",
-    "rem",
 ];
 
 pub fn lookup(name: &str) -> Option<&'static Sig> {

@@ -829,3 +829,59 @@ end M;
     assert!(error_codes("model M\n  parameter StateSelect s = StateSelect.never;\n  Real x = s + 1;\nend M;\n")
         .contains(&"E0306"));
 }
+
+#[test]
+fn operators_rewritten_by_the_front_end_follow_the_specification() {
+    let src = r#"
+model M
+  parameter Integer d1 = div(7, 2);
+  parameter Integer d2 = div(-7, 2) "truncates towards zero";
+  parameter Integer r1 = rem(-7, 2) "has the sign of the dividend";
+  parameter Real d3 = div(-7.5, 2);
+  parameter Real r2 = rem(7.5, -2);
+  parameter Real s = smooth(1, 2.5);
+  parameter Real h = homotopy(simplified = 1, actual = 3);
+  parameter Real l1 = semiLinear(2, 3, 5);
+  parameter Real l2 = semiLinear(-2, 3, 5);
+  parameter String text = "k = " + String(2.5) + ", n = " + String(3) + " in " + getInstanceName();
+  Real x(start = 1, fixed = true);
+  Real y = semiLinear(x, 2, 3) + smooth(0, x) + homotopy(actual = x, simplified = 0) + div(x, 2);
+equation
+  der(x) = -x;
+  assert(s > 0, "s is " + String(s));
+end M;
+"#;
+    let m = flat(src);
+    assert_eq!(value(&m, "d1"), 3.0);
+    assert_eq!(value(&m, "d2"), -3.0);
+    assert_eq!(value(&m, "r1"), -1.0);
+    assert_eq!(value(&m, "d3"), -3.0);
+    assert_eq!(value(&m, "r2"), 7.5 - (-3.0) * (-2.0));
+    assert_eq!(value(&m, "s"), 2.5);
+    assert_eq!(value(&m, "h"), 3.0);
+    assert_eq!(value(&m, "l1"), 6.0);
+    assert_eq!(value(&m, "l2"), -10.0);
+    let text = m.to_text();
+    // The run-time forms: semiLinear as an if-expression, div by floor/ceil.
+    assert!(
+        text.contains("y = (if x >= 0 then 2*x else 3*x) + x + x + (if x/2 >= 0 then floor(x/2) else ceil(x/2));"),
+        "{text}"
+    );
+    let c = compile_with("model M\n  parameter Real k = 1;\n  parameter Real x = div(k, 0);\nend M;\n", &[]);
+    assert!(c.diagnostics.iter().any(|d| d.code == "E0306" && d.message.contains("by zero")));
+    let c = compile_with("model M\n  Real x = homotopy(actual = 1, wrong = 2);\nend M;\n", &[]);
+    assert!(c.diagnostics.iter().any(|d| d.code == "E0306" && d.message.contains("no argument `wrong`")));
+}
+
+#[test]
+fn assert_levels_make_a_failed_parameter_check_a_warning() {
+    let warn = "model M\n  parameter Real k = -1;\n  Real x = k;\nequation\n  assert(k > 0, \"k should be positive\", level = AssertionLevel.warning);\nend M;\n";
+    let c = compile_with(warn, &[]);
+    assert!(!c.has_errors(), "{:#?}", c.diagnostics);
+    assert!(c.diagnostics.iter().any(|d| d.code == "W0308" && d.message.contains("k should be positive")));
+    let err = warn.replace("AssertionLevel.warning", "AssertionLevel.error");
+    assert!(error_codes(&err).contains(&"E0308"));
+    let on_variables =
+        "model M\n  Real x = time;\nequation\n  assert(x < 1, \"late\", AssertionLevel.warning);\nend M;\n";
+    assert!(error_codes(on_variables).contains(&"E0310"));
+}

@@ -268,7 +268,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         span: Span,
     ) {
         // A lone expression was reported by the parser.
-        let ExprKind::Call { func, args, .. } = &call.kind else { return };
+        let ExprKind::Call { func, args: given, named } = &call.kind else { return };
         if crate::builtins::not_yet(&func.dotted()) {
             self.diags.push(builtins::unknown_function(func));
             return;
@@ -281,14 +281,41 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             );
             return;
         }
-        if !(2..=3).contains(&args.len()) {
+        let bound = match builtins::bind_arguments(func, given, named, call.span) {
+            Ok(b) => b,
+            Err(d) => {
+                self.diags.push(d);
+                return;
+            }
+        };
+        let (Some(condition), Some(message_expr)) = (bound[0], bound[1]) else {
             self.diags.push(
                 Diagnostic::error("E0306", "`assert` takes a condition and a message")
                     .at(call.span, "write `assert(condition, \"message\")`"),
             );
             return;
-        }
-        let message = match self.eval.eval(self.tree.ctx(self.classes), &args[1], scope, env) {
+        };
+        let args: [&'a Expr; 2] = [condition, message_expr];
+        // `level = AssertionLevel.warning`: a failure is a warning.
+        let warning = match bound[2] {
+            None => false,
+            Some(level) => match self.eval.eval(self.tree.ctx(self.classes), level, scope, env) {
+                Ok(Value::Enum(l)) if l == "warning" => true,
+                Ok(Value::Enum(l)) if l == "error" => false,
+                Ok(_) => {
+                    self.diags.push(
+                        Diagnostic::error("E0306", "the level of `assert` must be an `AssertionLevel`")
+                            .at(level.span, "write `AssertionLevel.error` or `AssertionLevel.warning`"),
+                    );
+                    return;
+                }
+                Err(e) => {
+                    self.report(e);
+                    return;
+                }
+            },
+        };
+        let message = match self.eval.eval(self.tree.ctx(self.classes), args[1], scope, env) {
             Ok(Value::Str(s)) => s,
             Ok(v) => {
                 self.diags.push(
@@ -309,10 +336,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         // and kept in the flat model, so that the runtime checks it again
         // for values set at run time: it does not make them structural.
         self.eval.not_structural = true;
-        let evaluated = self.eval.eval(self.tree.ctx(self.classes), &args[0], scope, env);
+        let evaluated = self.eval.eval(self.tree.ctx(self.classes), args[0], scope, env);
         self.eval.not_structural = false;
         match evaluated {
-            Ok(Value::Bool(true)) => match self.lower(&args[0], scope, env) {
+            Ok(Value::Bool(true)) => match self.lower(args[0], scope, env) {
                 Ok(Lowered::Scalar(condition)) => {
                     let origin = Origin { kind: origin.clone(), span };
                     self.model.asserts.push(FlatAssert { condition, message, origin });
@@ -320,14 +347,18 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 // No flat form (it compares Strings, say): the runtime
                 // cannot check it, so its parameters stay as compiled.
                 _ => {
-                    let _ = self.eval.eval(self.tree.ctx(self.classes), &args[0], scope, env);
+                    let _ = self.eval.eval(self.tree.ctx(self.classes), args[0], scope, env);
                 }
             },
             Ok(Value::Bool(false)) => {
                 let path = self.tree.node(scope).path.clone();
                 let whose = if path.is_empty() { String::new() } else { format!(" in `{path}`") };
-                let mut d = Diagnostic::error("E0308", format!("assertion failed{whose}: {message}"))
-                    .at(args[0].span, "this condition is false for the given parameters");
+                let mut d = if warning {
+                    Diagnostic::warning("W0308", format!("assertion failed{whose} (level = warning): {message}"))
+                } else {
+                    Diagnostic::error("E0308", format!("assertion failed{whose}: {message}"))
+                }
+                .at(args[0].span, "this condition is false for the given parameters");
                 if !path.is_empty() {
                     d = d.also(self.tree.node(scope).span, "for this component");
                 }
@@ -340,7 +371,15 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 )
                 .at(args[0].span, "not a Boolean"),
             ),
-            Err(EvalError::NotParameter { .. }) => match self.lower(&args[0], scope, env) {
+            Err(EvalError::NotParameter { .. }) if warning => self.diags.push(
+                Diagnostic::error(
+                    "E0310",
+                    "`assert` with `level = AssertionLevel.warning` on variables is not supported yet",
+                )
+                .at(call.span, "a warning-level assert on variables")
+                .hint("vibc checks asserts on variables as errors only, for now"),
+            ),
+            Err(EvalError::NotParameter { .. }) => match self.lower(args[0], scope, env) {
                 Ok(Lowered::Scalar(condition)) => {
                     let origin = Origin { kind: origin.clone(), span };
                     self.model.asserts.push(FlatAssert { condition, message, origin });

@@ -194,11 +194,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         e: &'a Expr,
         func: &ast::Name,
         args: &'a [Expr],
-        named: &[(ast::Ident, Expr)],
+        named: &'a [(ast::Ident, Expr)],
         scope: InstId,
         env: &[(&'a str, i64)],
     ) -> R<Lowered> {
         let name = func.dotted();
+        if builtins::parameters(&name).is_some() && name != "assert" {
+            return self.lower_operator(e, func, args, named, scope, env);
+        }
         if let Some((id, _)) = named.first() {
             return Err(Diagnostic::error("E0306", format!("`{name}` takes no named arguments"))
                 .at(id.span, "named argument")
@@ -272,6 +275,73 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
         }
     }
+}
+
+impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
+    /// The operators the front end rewrites (see `builtins::OPERATORS`).
+    #[allow(clippy::too_many_arguments)]
+    fn lower_operator(
+        &mut self,
+        e: &'a Expr,
+        func: &ast::Name,
+        args: &'a [Expr],
+        named: &'a [(ast::Ident, Expr)],
+        scope: InstId,
+        env: &[(&'a str, i64)],
+    ) -> R<Lowered> {
+        let bound = builtins::bind_arguments(func, args, named, e.span)?;
+        let arg = |i: usize| builtins::required(&bound, i, func, e.span);
+        let name = func.dotted();
+        match name.as_str() {
+            "smooth" => self.lower(arg(1)?, scope, env),
+            "homotopy" => self.lower(arg(0)?, scope, env),
+            "semiLinear" | "div" | "rem" => {
+                let mut scalars = Vec::new();
+                for i in 0..if name == "semiLinear" { 3 } else { 2 } {
+                    let a = arg(i)?;
+                    match self.lower(a, scope, env)? {
+                        Lowered::Scalar(x) => scalars.push(x),
+                        Lowered::Array(_) => {
+                            return Err(Diagnostic::error("E0310", format!("`{name}` of arrays is not supported yet"))
+                                .at(a.span, "an array")
+                                .into())
+                        }
+                    }
+                }
+                let x = scalars.remove(0);
+                let zero = FExpr::Const(0.0);
+                Ok(Lowered::Scalar(match name.as_str() {
+                    "semiLinear" => {
+                        let (k1, k2) = (scalars.remove(0), scalars.remove(0));
+                        FExpr::If(
+                            Box::new(FExpr::binary(BinOp::Ge, x.clone(), zero)),
+                            Box::new(FExpr::binary(BinOp::Mul, k1, x.clone())),
+                            Box::new(FExpr::binary(BinOp::Mul, k2, x)),
+                        )
+                    }
+                    "div" => truncated_quotient(x, scalars.remove(0)),
+                    _ => {
+                        let y = scalars.remove(0);
+                        let q = truncated_quotient(x.clone(), y.clone());
+                        FExpr::binary(BinOp::Sub, x, FExpr::binary(BinOp::Mul, q, y))
+                    }
+                }))
+            }
+            _ => Err(Diagnostic::error("E0306", format!("`{name}(...)` is a String and cannot appear in an equation"))
+                .at(e.span, "String value")
+                .into()),
+        }
+    }
+}
+
+/// `x / y` truncated towards zero, as `div` defines it.
+fn truncated_quotient(x: FExpr, y: FExpr) -> FExpr {
+    let q = FExpr::binary(BinOp::Div, x, y);
+    FExpr::If(
+        Box::new(FExpr::binary(BinOp::Ge, q.clone(), FExpr::Const(0.0))),
+        Box::new(FExpr::Call(Func::Floor, vec![q.clone()])),
+        Box::new(FExpr::Call(Func::Ceil, vec![q])),
+    )
 }
 
 fn from_value(v: &Value, span: Span) -> R<Lowered> {

@@ -580,6 +580,9 @@ impl Evaluator {
         env: &Env<'_>,
     ) -> R<Value> {
         let fname = func.dotted();
+        if crate::builtins::parameters(&fname).is_some() && fname != "assert" {
+            return self.operator(cx, e, func, args, named, scope, env);
+        }
         if let Some((id, _)) = named.first() {
             return Err(Diagnostic::error("E0306", format!("`{fname}` takes no named arguments"))
                 .at(id.span, "named argument")
@@ -618,6 +621,75 @@ impl Evaluator {
             vals.push(self.eval(cx, a, scope, env)?);
         }
         crate::builtins::eval_call(&fname, vals, e.span).map_err(EvalError::Diag)
+    }
+}
+
+impl Evaluator {
+    /// The operators the front end rewrites (see `builtins::OPERATORS`),
+    /// at compile time.
+    #[allow(clippy::too_many_arguments)]
+    fn operator(
+        &mut self,
+        cx: Ctx<'_, '_>,
+        e: &Expr,
+        func: &Name,
+        args: &[Expr],
+        named: &[(Ident, Expr)],
+        scope: InstId,
+        env: &Env<'_>,
+    ) -> R<Value> {
+        use crate::builtins::{bind_arguments, required, to_string};
+        let bound = bind_arguments(func, args, named, e.span)?;
+        let arg = |i: usize| required(&bound, i, func, e.span);
+        let name = func.dotted();
+        let number = |v: &Value, at: Span| -> R<f64> {
+            v.as_f64().ok_or_else(|| {
+                Diagnostic::error("E0306", format!("`{name}` expects numbers, found {}", article(v.type_name())))
+                    .at(at, "not a number")
+                    .into()
+            })
+        };
+        match name.as_str() {
+            "smooth" => self.eval(cx, arg(1)?, scope, env),
+            "homotopy" => self.eval(cx, arg(0)?, scope, env),
+            "semiLinear" => {
+                let x = self.eval(cx, arg(0)?, scope, env)?;
+                let k1 = self.eval(cx, arg(1)?, scope, env)?;
+                let k2 = self.eval(cx, arg(2)?, scope, env)?;
+                let (x, k1, k2) = (number(&x, e.span)?, number(&k1, e.span)?, number(&k2, e.span)?);
+                Ok(Value::Real(if x >= 0.0 { k1 * x } else { k2 * x }))
+            }
+            "div" | "rem" => {
+                let x = self.eval(cx, arg(0)?, scope, env)?;
+                let y = self.eval(cx, arg(1)?, scope, env)?;
+                if y.as_f64() == Some(0.0) {
+                    return Err(Diagnostic::error("E0306", format!("`{name}` by zero"))
+                        .at(e.span, "divisor is 0")
+                        .into());
+                }
+                Ok(match (x, y) {
+                    // Rust's integer `/` and `%` truncate towards zero, as
+                    // Modelica's `div` and `rem` do.
+                    (Value::Int(a), Value::Int(b)) => Value::Int(if name == "div" { a / b } else { a % b }),
+                    (a, b) => {
+                        let (a, b) = (number(&a, e.span)?, number(&b, e.span)?);
+                        let q = (a / b).trunc();
+                        Value::Real(if name == "div" { q } else { a - q * b })
+                    }
+                })
+            }
+            "String" => {
+                let v = self.eval(cx, arg(0)?, scope, env)?;
+                to_string(&v).map(Value::Str).ok_or_else(|| {
+                    Diagnostic::error("E0306", "`String` of an array").at(e.span, "give a scalar").into()
+                })
+            }
+            _ => {
+                // getInstanceName(): the instance the call is written in.
+                let path = &cx.nodes.get(scope.0 as usize).map(|n| n.path.clone()).unwrap_or_default();
+                Ok(Value::Str(path.clone()))
+            }
+        }
     }
 }
 
