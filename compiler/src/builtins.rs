@@ -128,6 +128,7 @@ const OPERATORS: &[&str] = &["der", "assert"];
 const NOT_YET: &[&str] = &[
     "initial",
     "terminal",
+    "pure",
     "pre",
     "edge",
     "change",

@@ -251,7 +251,7 @@ fn select_model(
     if let Some(wanted) = &opts.model {
         let parts: Vec<ast::Ident> =
             wanted.split('.').map(|p| ast::Ident { name: p.to_string(), span: Span::new(FileId(0), 0, 0) }).collect();
-        let name = ast::Name { span: Span::new(FileId(0), 0, 0), parts };
+        let name = ast::Name { span: Span::new(FileId(0), 0, 0), parts, global: false };
         if let Some(c) = classes.global(&name) {
             if classes.def(c).kind == ClassKind::Package {
                 diags.push(Diagnostic::error(

@@ -79,6 +79,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     .hint("use `{...}` for an array")
                     .into())
             }
+            ExprKind::End
+            | ExprKind::Matrix(_)
+            | ExprKind::Comprehension { .. }
+            | ExprKind::FunctionPartial { .. }
+            | ExprKind::Index { .. }
+            | ExprKind::Break => {
+                return Err(crate::instantiate::unsupported::expression(e).map_or(EvalError::Silent, EvalError::Diag))
+            }
         })
     }
 

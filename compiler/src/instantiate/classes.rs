@@ -256,7 +256,7 @@ impl<'a> Classes<'a> {
         let candidates: Vec<String> = if failed_at == 0 {
             self.visible_names(scope)
         } else {
-            let container = Name { parts: name.parts[..failed_at].to_vec(), span: name.span };
+            let container = Name { parts: name.parts[..failed_at].to_vec(), span: name.span, global: name.global };
             match self.lookup_uncached(scope, &container) {
                 Ok(ClassRef::Class(c)) => self.get(c).nested.iter().map(|(n, _)| n.to_string()).collect(),
                 _ => Vec::new(),

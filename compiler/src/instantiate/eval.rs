@@ -84,6 +84,11 @@ impl Evaluator {
     pub fn resolve(&mut self, cx: Ctx<'_, '_>, cref: &ComponentRef, scope: InstId, env: &Env<'_>) -> R<Target> {
         let first = &cref.parts[0];
         let n = &first.ident.name;
+        if cref.global {
+            // `.A.b` names nothing in the instance tree: only the top-level
+            // names (`.Modelica.Constants.pi`) are left.
+            return self.builtin_name(cx.nodes, cref, scope, env);
+        }
         if cref.parts.len() == 1 && first.subscripts.is_empty() {
             if let Some((_, v)) = env.iter().rev().find(|(name, _)| name == n) {
                 return Ok(Target::LoopVar(*v));
@@ -396,6 +401,12 @@ impl Evaluator {
                 .at(e.span, "tuple")
                 .hint("use `{...}` for an array")
                 .into()),
+            ExprKind::End
+            | ExprKind::Matrix(_)
+            | ExprKind::Comprehension { .. }
+            | ExprKind::FunctionPartial { .. }
+            | ExprKind::Index { .. }
+            | ExprKind::Break => Err(super::unsupported::expression(e).map_or(EvalError::Silent, EvalError::Diag)),
         }
     }
 

@@ -4,11 +4,13 @@
 //!
 //! This stage resolves class names, applies `extends` and modifiers
 //! (outer over inner) and evaluates structural parameters (array sizes).
-//! It must not create equations: that is `flatten`'s job.
+//! A construct it meets that vibc does not support yet is E0310
+//! (`unsupported`). It must not create equations: that is `flatten`'s job.
 
 pub mod classes;
 pub mod eval;
 pub mod modification;
+pub mod unsupported;
 
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
@@ -102,6 +104,9 @@ struct Instantiator<'a, 'c, 'd> {
     nodes: Vec<Instance<'a>>,
     eval: Evaluator,
     diags: &'d mut Vec<Diagnostic>,
+    /// Where an unsupported construct was already reported (a class used
+    /// by several instances gives one error, not one per instance).
+    unsupported_at: std::collections::HashSet<Span>,
 }
 
 /// Builds the instance tree of class `root`, with `top_mod` (from `--set`)
@@ -113,7 +118,13 @@ pub fn instantiate<'a>(
     diags: &mut Vec<Diagnostic>,
 ) -> (InstanceTree<'a>, Evaluator) {
     let def = classes.def(root);
-    let mut inst = Instantiator { classes, nodes: Vec::new(), eval: Evaluator::default(), diags };
+    let mut inst = Instantiator {
+        classes,
+        nodes: Vec::new(),
+        eval: Evaluator::default(),
+        diags,
+        unsupported_at: Default::default(),
+    };
     let root_id = inst.push(Instance {
         name: String::new(),
         path: String::new(),
@@ -127,16 +138,24 @@ pub fn instantiate<'a>(
         span: def.name.span,
     });
     let m = top_mod(root_id, inst.diags);
-    match &def.body {
-        ClassBody::Long(_) => {
-            inst.nodes[0].kind = InstKind::Model { class: root, equations: Vec::new(), initial_equations: Vec::new() };
-            inst.elaborate(root_id, root, m, 0);
-        }
-        ClassBody::Short(_) => {
-            inst.diags.push(
-                Diagnostic::error("E0206", format!("`{}` is a short class definition, not a model", def.name.name))
-                    .at(def.name.span, "cannot be simulated"),
-            );
+    if let Some(d) = unsupported::class_kind(def, classes.full_name(root), def.name.span) {
+        inst.diags.push(d);
+    } else {
+        match &def.body {
+            ClassBody::Long(_) => {
+                inst.nodes[0].kind =
+                    InstKind::Model { class: root, equations: Vec::new(), initial_equations: Vec::new() };
+                inst.elaborate(root_id, root, m, 0);
+            }
+            ClassBody::Extends(_) => {
+                inst.diags.extend(unsupported::class_body(def, classes.full_name(root), def.name.span));
+            }
+            ClassBody::Short(_) | ClassBody::Enumeration { .. } | ClassBody::Der { .. } => {
+                inst.diags.push(
+                    Diagnostic::error("E0206", format!("`{}` is a short class definition, not a model", def.name.name))
+                        .at(def.name.span, "cannot be simulated"),
+                );
+            }
         }
     }
     let tree = InstanceTree { nodes: inst.nodes, root: root_id, root_class: root };
@@ -156,6 +175,20 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
     fn push(&mut self, inst: Instance<'a>) -> InstId {
         self.nodes.push(inst);
         InstId(self.nodes.len() as u32 - 1)
+    }
+
+    /// Reports an unsupported construct (E0310) once per source location.
+    fn unsupported(&mut self, d: Diagnostic) {
+        let at = d.labels.first().map(|l| l.span);
+        if at.is_none_or(|s| self.unsupported_at.insert(s)) {
+            self.diags.push(d);
+        }
+    }
+
+    /// Looks up a type name written in class `scope`; a global name
+    /// (`.A.B`) from the top level.
+    fn lookup(&self, scope: Option<ClassId>, name: &Name) -> Result<ClassRef, Diagnostic> {
+        self.classes.lookup(if name.global { None } else { scope }, name)
     }
 
     /// Fills a model instance: collects its elements through `extends`,
@@ -206,7 +239,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         let priority = |c: &Collected<'a>| -> u8 {
             if !c.comp.subscripts.is_empty() || !c.comp.type_subscripts.is_empty() {
                 2
-            } else if matches!(self.classes.lookup(Some(c.lexical), &c.comp.type_name), Ok(ClassRef::Builtin(_))) {
+            } else if matches!(self.lookup(Some(c.lexical), &c.comp.type_name), Ok(ClassRef::Builtin(_))) {
                 0
             } else {
                 1
@@ -241,10 +274,16 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
     ) {
         let def = self.classes.def(class);
         let ClassBody::Long(comp) = &def.body else { return };
+        for d in unsupported::composition(comp) {
+            self.unsupported(d);
+        }
         for el in &comp.elements {
             match el {
                 Element::Extends(x) => {
-                    let base = match self.classes.lookup(Some(class), &x.base) {
+                    for d in unsupported::extends_clause(x) {
+                        self.unsupported(d);
+                    }
+                    let base = match self.lookup(Some(class), &x.base) {
                         Ok(r) => r,
                         Err(d) => {
                             self.diags.push(d);
@@ -277,6 +316,12 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     let names: Vec<&'a str> = out[before..].iter().map(|c| c.comp.name.name.as_str()).collect();
                     self.check_mod_names(&own_items, &names, base);
                 }
+                Element::Component(c) if c.redeclare => {
+                    // Not collected: it would clash with the element it redeclares.
+                    for d in unsupported::component(c) {
+                        self.unsupported(d);
+                    }
+                }
                 Element::Component(c) => {
                     let own = Mod::from_ast(c.modification.as_ref(), node, self.diags);
                     if let (true, Some(by)) = (c.is_final, ext.item(&c.name.name)) {
@@ -294,7 +339,12 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     let m = merge(ext.child(&c.name.name), own, self.diags);
                     out.push(Collected { comp: c, lexical: class, m, is_final });
                 }
-                Element::Import(_) | Element::Class(_) => {}
+                Element::Class(c) => {
+                    if let Some(d) = unsupported::class_element(c) {
+                        self.unsupported(d);
+                    }
+                }
+                Element::Import(_) => {}
             }
         }
         eqs.extend(comp.equations.iter().map(|e| (e, class)));
@@ -319,13 +369,20 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 }
                 ClassRef::Class(c) => match &self.classes.def(c).body {
                     ClassBody::Long(_) => return Some(c),
-                    ClassBody::Short(s) => match self.classes.lookup(self.classes.get(c).parent, &s.base) {
+                    ClassBody::Short(s) => match self.lookup(self.classes.get(c).parent, &s.base) {
                         Ok(next) => r = next,
                         Err(d) => {
                             self.diags.push(d);
                             return None;
                         }
                     },
+                    ClassBody::Enumeration { .. } | ClassBody::Der { .. } | ClassBody::Extends(_) => {
+                        let def = self.classes.def(c);
+                        if let Some(d) = unsupported::class_body(def, self.classes.full_name(c), name.span) {
+                            self.unsupported(d);
+                        }
+                        return None;
+                    }
                 },
             }
         }
@@ -359,6 +416,12 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
     /// Instantiates one declared component (an array or a single element).
     fn component(&mut self, parent: InstId, c: Collected<'a>, depth: usize) -> InstId {
         let comp = c.comp;
+        for d in unsupported::component(comp) {
+            self.unsupported(d);
+        }
+        if let Some(d) = unsupported::condition(comp) {
+            self.unsupported(d);
+        }
         let path = |name: &str, nodes: &[Instance<'a>]| {
             let pp = &nodes[parent.0 as usize].path;
             if pp.is_empty() {
@@ -367,7 +430,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 format!("{pp}.{name}")
             }
         };
-        let resolved = self.classes.lookup(Some(c.lexical), &comp.type_name);
+        let resolved = self.lookup(Some(c.lexical), &comp.type_name);
         let (target, m, causality, connector) = match resolved {
             Ok(r) => self.follow_short(r, c.m, parent, &comp.type_name),
             Err(d) => {
@@ -479,6 +542,12 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     connector |= def.kind == ClassKind::Connector;
                     match &def.body {
                         ClassBody::Long(_) => return (Some(r), m, causality, connector),
+                        ClassBody::Enumeration { .. } | ClassBody::Der { .. } | ClassBody::Extends(_) => {
+                            if let Some(d) = unsupported::class_body(def, self.classes.full_name(c), name.span) {
+                                self.unsupported(d);
+                            }
+                            return (None, m, causality, connector);
+                        }
                         ClassBody::Short(s) => {
                             if causality == Causality::None {
                                 causality = s.causality;
@@ -496,7 +565,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                             }
                             let inner = Mod::from_ast(s.modification.as_ref(), scope, self.diags);
                             m = merge(m, inner, self.diags);
-                            match self.classes.lookup(self.classes.get(c).parent, &s.base) {
+                            match self.lookup(self.classes.get(c).parent, &s.base) {
                                 Ok(next) => r = next,
                                 Err(d) => {
                                     self.diags.push(d);
@@ -572,7 +641,10 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
             ClassRef::Class(class) => {
                 let def = self.classes.def(class);
                 let mut kind = InstKind::Model { class, equations: Vec::new(), initial_equations: Vec::new() };
-                if def.partial {
+                if let Some(d) = unsupported::class_kind(def, self.classes.full_name(class), comp.type_name.span) {
+                    self.unsupported(d);
+                    kind = InstKind::Error;
+                } else if def.partial {
                     self.diags.push(
                         Diagnostic::error(
                             "E0209",

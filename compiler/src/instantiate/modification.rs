@@ -49,6 +49,10 @@ impl<'a> Mod<'a> {
             items: Vec::new(),
         };
         for arg in &m.args {
+            if let Some(d) = super::unsupported::mod_arg(arg) {
+                diags.push(d);
+                continue;
+            }
             let mut inner = Mod::from_ast(arg.modification.as_ref(), scope, diags);
             // `a.b.c = v` is `a(b(c = v))`.
             for part in arg.name.parts[1..].iter().rev() {

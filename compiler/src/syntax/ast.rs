@@ -1,6 +1,11 @@
-//! The abstract syntax tree of a `.vib` file. Every node carries its span.
-//! Names here are still strings: resolution to indices happens in
-//! `instantiate`.
+//! The abstract syntax tree of a `.vib` (Modelica 3.6) file.
+//!
+//! In: built by `syntax::build` from pest's parse tree. Out: every construct
+//! of the specification's grammar, each node with its span, so that a later
+//! stage can name an unsupported construct where it is written (E0310).
+//! Must not: resolve names (they are still strings; resolution to indices
+//! happens in `instantiate`) or drop a construct that changes the meaning
+//! of a model.
 
 use crate::diagnostic::Span;
 
@@ -15,6 +20,9 @@ pub struct Ident {
 pub struct Name {
     pub parts: Vec<Ident>,
     pub span: Span,
+    /// Written with a leading dot (`.Modelica.Units.SI.Time`): looked up
+    /// from the top level, not from the enclosing classes.
+    pub global: bool,
 }
 
 impl Name {
@@ -39,6 +47,12 @@ pub enum ClassKind {
     Type,
     Record,
     Class,
+    Function,
+    /// `operator`: a package of operator functions of an operator record.
+    Operator,
+    OperatorRecord,
+    OperatorFunction,
+    ExpandableConnector,
 }
 
 impl ClassKind {
@@ -51,8 +65,22 @@ impl ClassKind {
             ClassKind::Type => "type",
             ClassKind::Record => "record",
             ClassKind::Class => "class",
+            ClassKind::Function => "function",
+            ClassKind::Operator => "operator",
+            ClassKind::OperatorRecord => "operator record",
+            ClassKind::OperatorFunction => "operator function",
+            ClassKind::ExpandableConnector => "expandable connector",
         }
     }
+}
+
+/// `pure` / `impure` before `function`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Default)]
+pub enum Purity {
+    #[default]
+    Unspecified,
+    Pure,
+    Impure,
 }
 
 #[derive(Clone, Debug)]
@@ -64,12 +92,70 @@ pub struct ClassDef {
     pub body: ClassBody,
     /// The whole definition, from its first keyword to the closing name.
     pub span: Span,
+    pub encapsulated: bool,
+    pub purity: Purity,
+    /// The element prefixes of a class defined inside another class (or
+    /// redeclared in a modifier). `final` also for a top-level class.
+    pub is_final: bool,
+    pub redeclare: bool,
+    pub replaceable: bool,
+    pub inner: bool,
+    pub outer: bool,
+    /// `replaceable model M = N constrainedby C(...)`.
+    pub constrainedby: Option<ConstrainingClause>,
 }
 
 #[derive(Clone, Debug)]
 pub enum ClassBody {
     Long(Composition),
     Short(ShortClass),
+    /// `type E = enumeration(a "doc", b);`; `enumeration(:)` is `open`.
+    Enumeration {
+        literals: Vec<EnumLiteral>,
+        open: bool,
+    },
+    /// `class extends Name(mods) ... end Name;`: extends the inherited
+    /// replaceable class `Name` (the class's own name).
+    Extends(ExtendsClass),
+    /// `type DF = der(f, x, y);`: the partial derivative of function `f`.
+    Der {
+        function: Name,
+        wrt: Vec<Ident>,
+    },
+}
+
+impl ClassBody {
+    /// The elements, equations and sections of a long class, whether
+    /// written `model M ...` or `model extends M ...`.
+    pub fn composition(&self) -> Option<&Composition> {
+        match self {
+            ClassBody::Long(c) => Some(c),
+            ClassBody::Extends(x) => Some(&x.composition),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct ExtendsClass {
+    pub modification: Option<Modification>,
+    pub composition: Composition,
+}
+
+#[derive(Clone, Debug)]
+pub struct EnumLiteral {
+    pub name: Ident,
+    pub doc: Option<String>,
+}
+
+/// `constrainedby Base(mods) "doc" annotation(...)`.
+#[derive(Clone, Debug)]
+pub struct ConstrainingClause {
+    pub base: Name,
+    pub modification: Option<Modification>,
+    pub doc: Option<String>,
+    pub annotation: Option<Modification>,
+    pub span: Span,
 }
 
 /// `type Length = Real(unit = "m");`, `connector RealInput = input Real;`
@@ -88,6 +174,33 @@ pub struct Composition {
     pub initial_equations: Vec<Equation>,
     /// Class annotations (`annotation(experiment(...));`).
     pub annotations: Vec<Modification>,
+    pub algorithms: Vec<Algorithm>,
+    pub initial_algorithms: Vec<Algorithm>,
+    /// `external "C" y = f(x) annotation(...);` (functions only).
+    pub external: Option<External>,
+}
+
+/// `external ["language"] [[out =] f(args)] [annotation(...)];`
+#[derive(Clone, Debug)]
+pub struct External {
+    pub language: Option<String>,
+    pub call: Option<ExternalCall>,
+    pub annotation: Option<Modification>,
+    pub span: Span,
+}
+
+#[derive(Clone, Debug)]
+pub struct ExternalCall {
+    pub output: Option<ComponentRef>,
+    pub function: Ident,
+    pub args: Vec<Expr>,
+}
+
+/// One `algorithm` (or `initial algorithm`) section.
+#[derive(Clone, Debug)]
+pub struct Algorithm {
+    pub statements: Vec<Statement>,
+    pub span: Span,
 }
 
 #[derive(Clone, Debug)]
@@ -100,7 +213,9 @@ pub enum Element {
 
 #[derive(Clone, Debug)]
 pub enum ImportKind {
-    /// `import A.B;` makes `B` mean `A.B`.
+    /// `import A.B;` makes `B` mean `A.B`. `import A.{B, C};` is written
+    /// into the tree as `import A.B; import A.C;`, as the specification
+    /// defines it, each with the span of the whole clause.
     Single(Name),
     /// `import A.B.*;` makes every class of `A.B` visible.
     Wildcard(Name),
@@ -120,6 +235,24 @@ pub struct Extends {
     pub modification: Option<Modification>,
     pub protected: bool,
     pub span: Span,
+    pub annotation: Option<Modification>,
+    /// `break x`, `break connect(a, b)` in the modifier (selective model
+    /// extension, Modelica 3.6).
+    pub breaks: Vec<InheritanceBreak>,
+}
+
+#[derive(Clone, Debug)]
+pub struct InheritanceBreak {
+    pub kind: BreakKind,
+    pub span: Span,
+}
+
+#[derive(Clone, Debug)]
+pub enum BreakKind {
+    /// `break x`: the inherited element `x` is not inherited.
+    Element(Ident),
+    /// `break connect(a, b)`: the inherited connection is not inherited.
+    Connect(ComponentRef, ComponentRef),
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Default)]
@@ -161,6 +294,15 @@ pub struct Component {
     /// Declared `final`: no modifier may change it.
     pub is_final: bool,
     pub span: Span,
+    /// `Real x if c;`: the component exists only when `c` is true.
+    pub condition: Option<Expr>,
+    pub inner: bool,
+    pub outer: bool,
+    pub replaceable: bool,
+    pub redeclare: bool,
+    pub constrainedby: Option<ConstrainingClause>,
+    /// The declaration's annotation (`annotation(Evaluate = true)`).
+    pub annotation: Option<Modification>,
 }
 
 /// `(a = 1, b(start = 2)) = expr`
@@ -175,9 +317,26 @@ pub struct Modification {
 pub struct ModArg {
     pub each: bool,
     pub is_final: bool,
+    /// The modified element; for a redeclaration, the name of the
+    /// redeclared class or component.
     pub name: Name,
     pub modification: Option<Modification>,
     pub span: Span,
+    /// `redeclare ...` in a modifier.
+    pub redeclare: bool,
+    /// `replaceable ...` in a modifier (with or without `redeclare`).
+    pub replaceable: bool,
+    /// The new element of `redeclare model M = N`, `redeclare Real x`,
+    /// `replaceable package Medium = ...`; `None` for a plain modifier.
+    pub element: Option<Box<ModElement>>,
+    pub constrainedby: Option<ConstrainingClause>,
+}
+
+/// The element declared by a redeclaration or a replaceable in a modifier.
+#[derive(Clone, Debug)]
+pub enum ModElement {
+    Class(ClassDef),
+    Component(Component),
 }
 
 #[derive(Clone, Debug)]
@@ -197,6 +356,8 @@ pub struct RefPart {
 pub struct ComponentRef {
     pub parts: Vec<RefPart>,
     pub span: Span,
+    /// Written with a leading dot: looked up from the top level.
+    pub global: bool,
 }
 
 impl ComponentRef {
@@ -274,9 +435,31 @@ pub enum ExprKind {
         step: Option<Box<Expr>>,
         stop: Box<Expr>,
     },
-    /// `(a, b)`: only valid as the left side of a function-call equation,
-    /// which the subset does not have; kept so the error can point at it.
-    Tuple(Vec<Expr>),
+    /// `(a, b)`, `(a, , c)`, `()`: an output expression list, valid as the
+    /// left side of a function-call equation; an absent slot is `None`.
+    Tuple(Vec<Option<Expr>>),
+    /// `end` in a subscript: the size of the dimension.
+    End,
+    /// `[a, b; c, d]`: rows of a matrix.
+    Matrix(Vec<Vec<Expr>>),
+    /// `{f(i) for i in 1:n}`, and the argument of a reduction such as
+    /// `sum(x[i] for i in 1:n)` (a call whose single argument is this).
+    Comprehension {
+        body: Box<Expr>,
+        indices: Vec<(Ident, Option<Expr>)>,
+    },
+    /// `function f(a = 1)` passed as an argument.
+    FunctionPartial {
+        func: Name,
+        named: Vec<(Ident, Expr)>,
+    },
+    /// `(f(x))[2]`: subscripts on a parenthesized expression.
+    Index {
+        base: Box<Expr>,
+        subscripts: Vec<Subscript>,
+    },
+    /// `break` as a modifier value (`x = break`): removes the binding.
+    Break,
 }
 
 #[derive(Clone, Debug)]
@@ -305,4 +488,47 @@ pub enum EquationKind {
         branches: Vec<(Expr, Vec<Equation>)>,
         otherwise: Vec<Equation>,
     },
+    /// `when c1 then ... elsewhen c2 then ... end when`.
+    When {
+        branches: Vec<(Expr, Vec<Equation>)>,
+    },
+}
+
+#[derive(Clone, Debug)]
+pub struct Statement {
+    pub kind: StatementKind,
+    pub span: Span,
+}
+
+#[derive(Clone, Debug)]
+pub enum StatementKind {
+    /// `x := e;`
+    Assign {
+        lhs: ComponentRef,
+        rhs: Expr,
+    },
+    /// `f(x);`
+    Call(Expr),
+    /// `(a, , c) := f(x);`
+    TupleAssign {
+        outputs: Vec<Option<Expr>>,
+        call: Expr,
+    },
+    If {
+        branches: Vec<(Expr, Vec<Statement>)>,
+        otherwise: Vec<Statement>,
+    },
+    For {
+        indices: Vec<(Ident, Option<Expr>)>,
+        body: Vec<Statement>,
+    },
+    While {
+        condition: Expr,
+        body: Vec<Statement>,
+    },
+    When {
+        branches: Vec<(Expr, Vec<Statement>)>,
+    },
+    Break,
+    Return,
 }

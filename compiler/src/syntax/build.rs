@@ -1,6 +1,11 @@
-//! Builds the AST from pest's parse tree. The grammar guarantees the shape of
-//! each pair, so this code only walks children; the few checks the grammar
-//! cannot express (matching `end` names, number ranges) become diagnostics.
+//! Builds the AST from pest's parse tree.
+//!
+//! In: a pair of a rule of `vib.pest`. Out: the AST node, with spans offset
+//! by `base` into the file. The grammar guarantees the shape of each pair,
+//! so this code only walks children; the few checks the grammar cannot
+//! express (matching `end` names, number ranges, an expression standing as
+//! an equation) become diagnostics. Must not: resolve names or judge
+//! whether a construct is supported (that is for the later stages).
 
 use super::ast::*;
 use super::Rule;
@@ -26,6 +31,7 @@ fn is_token(r: Rule) -> bool {
     matches!(
         r,
         semi | equals
+            | assign
             | EOI
             | kw_end
             | kw_within
@@ -44,7 +50,27 @@ fn is_token(r: Rule) -> bool {
             | kw_annotation
             | kw_public
             | kw_protected
+            | kw_algorithm
+            | kw_when
+            | kw_elsewhen
+            | kw_while
+            | kw_external
+            | kw_constrainedby
+            | kw_enumeration
+            | kw_der
+            | kw_replaceable
+            | kw_function
     )
+}
+
+/// The element prefixes written before a class or component.
+#[derive(Default, Clone, Copy)]
+struct ElementPrefixes {
+    is_final: bool,
+    redeclare: bool,
+    replaceable: bool,
+    inner: bool,
+    outer: bool,
 }
 
 impl<'d> Builder<'d> {
@@ -71,36 +97,96 @@ impl<'d> Builder<'d> {
 
     pub fn top_class_item(&mut self, p: P<'_>) -> Option<ClassDef> {
         let top = kids(p).find(|c| c.as_rule() == Rule::top_class)?;
-        let def = kids(top).find(|c| c.as_rule() == Rule::class_definition)?;
-        Some(self.class_definition(def))
+        let mut is_final = false;
+        let mut def = None;
+        for c in kids(top) {
+            match c.as_rule() {
+                Rule::kw_final => is_final = true,
+                Rule::class_definition => def = Some(self.class_definition(c)),
+                _ => {}
+            }
+        }
+        let mut def = def?;
+        def.is_final = is_final;
+        Some(def)
     }
 
     fn class_definition(&mut self, p: P<'_>) -> ClassDef {
         let span = self.span(&p);
         let mut partial = false;
+        let mut encapsulated = false;
         let mut kind = ClassKind::Model;
+        let mut purity = Purity::Unspecified;
         let mut spec = None;
         for c in kids(p) {
             match c.as_rule() {
                 Rule::kw_partial => partial = true,
-                Rule::class_prefix => kind = class_kind(c.as_str()),
+                Rule::kw_encapsulated => encapsulated = true,
+                Rule::class_prefix => (kind, purity) = class_kind(c),
                 Rule::class_specifier => spec = c.into_inner().next(),
                 _ => {}
             }
         }
         let spec = spec.expect("class specifier");
-        match spec.as_rule() {
-            Rule::short_class_specifier => self.short_class(spec, kind, partial, span),
-            _ => self.long_class(spec, kind, partial, span),
+        let (name, doc, body) = match spec.as_rule() {
+            Rule::short_class_specifier => self.short_class(spec),
+            Rule::der_class_specifier => self.der_class(spec),
+            Rule::extends_class_specifier => self.extends_class(spec),
+            _ => self.long_class(spec),
+        };
+        ClassDef {
+            name,
+            kind,
+            partial,
+            doc,
+            body,
+            span,
+            encapsulated,
+            purity,
+            is_final: false,
+            redeclare: false,
+            replaceable: false,
+            inner: false,
+            outer: false,
+            constrainedby: None,
         }
     }
 
-    fn long_class(&mut self, p: P<'_>, kind: ClassKind, partial: bool, span: Span) -> ClassDef {
-        let mut it = kids(p);
-        let name = self.ident(it.next().expect("class name"));
-        let doc = self.string_comment(it.next().expect("string comment"));
-        let composition = self.composition(it.next().expect("composition"));
-        let end_name = self.ident(it.next().expect("end name"));
+    /// `short_class_definition` of a modifier: `[partial] prefix short-spec`.
+    fn short_class_definition(&mut self, p: P<'_>) -> ClassDef {
+        let span = self.span(&p);
+        let mut partial = false;
+        let mut kind = ClassKind::Model;
+        let mut purity = Purity::Unspecified;
+        let mut parts = None;
+        for c in kids(p) {
+            match c.as_rule() {
+                Rule::kw_partial => partial = true,
+                Rule::class_prefix => (kind, purity) = class_kind(c),
+                Rule::short_class_specifier => parts = Some(self.short_class(c)),
+                _ => {}
+            }
+        }
+        let (name, doc, body) = parts.expect("short class specifier");
+        ClassDef {
+            name,
+            kind,
+            partial,
+            doc,
+            body,
+            span,
+            encapsulated: false,
+            purity,
+            is_final: false,
+            redeclare: false,
+            replaceable: false,
+            inner: false,
+            outer: false,
+            constrainedby: None,
+        }
+    }
+
+    fn check_end_name(&mut self, name: &Ident, end_name: &Ident) {
         if end_name.name != name.name {
             self.diags.push(
                 Diagnostic::error("E0105", format!("`end {}` closes class `{}`", end_name.name, name.name))
@@ -109,19 +195,74 @@ impl<'d> Builder<'d> {
                     .hint(format!("write `end {};`", name.name)),
             );
         }
-        ClassDef { name, kind, partial, doc, body: ClassBody::Long(composition), span }
     }
 
-    fn short_class(&mut self, p: P<'_>, kind: ClassKind, partial: bool, span: Span) -> ClassDef {
+    fn long_class(&mut self, p: P<'_>) -> (Ident, Option<String>, ClassBody) {
+        let mut it = kids(p);
+        let name = self.ident(it.next().expect("class name"));
+        let doc = self.string_comment(it.next().expect("string comment"));
+        let composition = self.composition(it.next().expect("composition"));
+        let end_name = self.ident(it.next().expect("end name"));
+        self.check_end_name(&name, &end_name);
+        (name, doc, ClassBody::Long(composition))
+    }
+
+    fn extends_class(&mut self, p: P<'_>) -> (Ident, Option<String>, ClassBody) {
         let mut name = None;
+        let mut modification = None;
+        let mut doc = None;
+        let mut composition = None;
+        for c in kids(p) {
+            match c.as_rule() {
+                Rule::IDENT if name.is_none() => name = Some(self.ident(c)),
+                Rule::IDENT => {
+                    let end_name = self.ident(c);
+                    if let Some(n) = &name {
+                        self.check_end_name(n, &end_name);
+                    }
+                }
+                Rule::class_modification => modification = Some(self.class_modification(c)),
+                Rule::string_comment => doc = self.string_comment(c),
+                Rule::composition => composition = Some(self.composition(c)),
+                _ => {}
+            }
+        }
+        let body = ClassBody::Extends(ExtendsClass { modification, composition: composition.unwrap_or_default() });
+        (name.expect("class name"), doc, body)
+    }
+
+    fn short_class(&mut self, p: P<'_>) -> (Ident, Option<String>, ClassBody) {
+        let mut it = kids(p);
+        let name = self.ident(it.next().expect("short class name"));
+        let rhs = it.next().expect("short class body");
+        if rhs.as_rule() == Rule::enumeration_body {
+            let mut literals = Vec::new();
+            let mut open = false;
+            let mut doc = None;
+            for c in kids(rhs) {
+                match c.as_rule() {
+                    Rule::enum_colon => open = true,
+                    Rule::enum_list => {
+                        for lit in kids(c) {
+                            let mut li = kids(lit);
+                            let name = self.ident(li.next().expect("literal name"));
+                            let doc = li.next().and_then(|cm| self.comment(cm).0);
+                            literals.push(EnumLiteral { name, doc });
+                        }
+                    }
+                    Rule::comment => doc = self.comment(c).0,
+                    _ => {}
+                }
+            }
+            return (name, doc, ClassBody::Enumeration { literals, open });
+        }
         let mut causality = Causality::None;
         let mut base = None;
         let mut subscripts = Vec::new();
         let mut modification = None;
         let mut doc = None;
-        for c in kids(p) {
+        for c in kids(rhs) {
             match c.as_rule() {
-                Rule::IDENT => name = Some(self.ident(c)),
                 Rule::base_prefix => {
                     for k in c.into_inner() {
                         causality = match k.as_rule() {
@@ -130,21 +271,32 @@ impl<'d> Builder<'d> {
                         };
                     }
                 }
-                Rule::type_specifier => base = Some(self.name(c.into_inner().next().expect("name"))),
+                Rule::type_specifier => base = Some(self.type_specifier(c)),
                 Rule::array_subscripts => subscripts = self.subscripts(c),
-                Rule::class_modification => modification = Some(self.class_modification(c, None)),
-                Rule::comment => doc = self.comment(c),
+                Rule::class_modification => modification = Some(self.class_modification(c)),
+                Rule::comment => doc = self.comment(c).0,
                 _ => {}
             }
         }
-        ClassDef {
-            name: name.expect("short class name"),
-            kind,
-            partial,
-            doc,
-            body: ClassBody::Short(ShortClass { causality, base: base.expect("base"), subscripts, modification }),
-            span,
+        let body = ClassBody::Short(ShortClass { causality, base: base.expect("base"), subscripts, modification });
+        (name, doc, body)
+    }
+
+    fn der_class(&mut self, p: P<'_>) -> (Ident, Option<String>, ClassBody) {
+        let mut name = None;
+        let mut function = None;
+        let mut wrt = Vec::new();
+        let mut doc = None;
+        for c in kids(p) {
+            match c.as_rule() {
+                Rule::IDENT if name.is_none() => name = Some(self.ident(c)),
+                Rule::IDENT => wrt.push(self.ident(c)),
+                Rule::type_specifier => function = Some(self.type_specifier(c)),
+                Rule::comment => doc = self.comment(c).0,
+                _ => {}
+            }
         }
+        (name.expect("class name"), doc, ClassBody::Der { function: function.expect("function"), wrt })
     }
 
     fn composition(&mut self, p: P<'_>) -> Composition {
@@ -174,6 +326,15 @@ impl<'d> Builder<'d> {
                         comp.initial_equations.push(eq);
                     }
                 }
+                Rule::algorithm_section => {
+                    let a = self.algorithm(c);
+                    comp.algorithms.push(a);
+                }
+                Rule::initial_algorithm_section => {
+                    let a = self.algorithm(c);
+                    comp.initial_algorithms.push(a);
+                }
+                Rule::external_clause => comp.external = Some(self.external(c)),
                 Rule::annotation_item => {
                     if let Some(a) = kids(c).next() {
                         let m = self.annotation(a);
@@ -186,32 +347,98 @@ impl<'d> Builder<'d> {
         comp
     }
 
+    fn algorithm(&mut self, p: P<'_>) -> Algorithm {
+        let span = self.span(&p);
+        let statements = kids(p).map(|s| self.statement(s)).collect();
+        Algorithm { statements, span }
+    }
+
+    fn external(&mut self, p: P<'_>) -> External {
+        let span = self.span(&p);
+        let mut ext = External { language: None, call: None, annotation: None, span };
+        for c in kids(p) {
+            match c.as_rule() {
+                Rule::language_specification => {
+                    ext.language = c.into_inner().next().map(|s| self.string_literal(s));
+                }
+                Rule::external_function_call => {
+                    let mut output = None;
+                    let mut function = None;
+                    let mut args = Vec::new();
+                    for k in kids(c) {
+                        match k.as_rule() {
+                            Rule::component_reference => output = Some(self.component_reference(k)),
+                            Rule::IDENT => function = Some(self.ident(k)),
+                            Rule::expression => args.push(self.expression(k)),
+                            _ => {}
+                        }
+                    }
+                    ext.call = Some(ExternalCall { output, function: function.expect("external function"), args });
+                }
+                Rule::annotation => ext.annotation = Some(self.annotation(c)),
+                _ => {}
+            }
+        }
+        ext
+    }
+
     fn element_list(&mut self, p: P<'_>, protected: bool, comp: &mut Composition) {
         for e in kids(p) {
-            let mut is_final = false;
+            let mut pre = ElementPrefixes::default();
             for inner in kids(e) {
                 match inner.as_rule() {
-                    Rule::kw_final => is_final = true,
-                    Rule::import_clause => {
-                        let i = self.import(inner);
-                        comp.elements.push(Element::Import(i));
-                    }
+                    Rule::kw_final => pre.is_final = true,
+                    Rule::kw_redeclare => pre.redeclare = true,
+                    Rule::kw_inner => pre.inner = true,
+                    Rule::kw_outer => pre.outer = true,
+                    Rule::import_clause => self.import(inner, comp),
                     Rule::extends_clause => {
                         let x = self.extends(inner, protected);
                         comp.elements.push(Element::Extends(x));
                     }
                     Rule::class_definition => {
                         let c = self.class_definition(inner);
-                        comp.elements.push(Element::Class(c));
+                        comp.elements.push(Element::Class(with_class_prefixes(c, pre, None)));
                     }
-                    Rule::component_clause => self.component_clause(inner, protected, is_final, comp),
+                    Rule::component_clause => {
+                        for c in self.component_clause(inner, protected, pre, None) {
+                            comp.elements.push(Element::Component(c));
+                        }
+                    }
+                    Rule::replaceable_element => {
+                        pre.replaceable = true;
+                        let mut constraint = None;
+                        let mut body = None;
+                        for k in kids(inner) {
+                            match k.as_rule() {
+                                Rule::constraining_clause => constraint = Some(self.constraining_clause(k)),
+                                Rule::comment => {
+                                    if let Some(cc) = constraint.as_mut() {
+                                        let (doc, ann) = self.comment(k);
+                                        cc.doc = doc;
+                                        cc.annotation = ann;
+                                    }
+                                }
+                                _ => body = Some(k),
+                            }
+                        }
+                        let body = body.expect("replaceable element");
+                        if body.as_rule() == Rule::class_definition {
+                            let c = self.class_definition(body);
+                            comp.elements.push(Element::Class(with_class_prefixes(c, pre, constraint)));
+                        } else {
+                            for c in self.component_clause(body, protected, pre, constraint.as_ref()) {
+                                comp.elements.push(Element::Component(c));
+                            }
+                        }
+                    }
                     _ => {}
                 }
             }
         }
     }
 
-    fn import(&mut self, p: P<'_>) -> Import {
+    fn import(&mut self, p: P<'_>, comp: &mut Composition) {
         let span = self.span(&p);
         let spec = kids(p).find(|c| c.as_rule() != Rule::comment).expect("import spec");
         let kind = match spec.as_rule() {
@@ -220,30 +447,90 @@ impl<'d> Builder<'d> {
                 let alias = self.ident(it.next().expect("alias"));
                 ImportKind::Alias(alias, self.name(it.next().expect("name")))
             }
+            Rule::import_multiple => {
+                let mut it = kids(spec);
+                let prefix = self.name(it.next().expect("name"));
+                for id in it {
+                    let id = self.ident(id);
+                    let mut n = prefix.clone();
+                    n.span = prefix.span.to(id.span);
+                    n.parts.push(id);
+                    comp.elements.push(Element::Import(Import { kind: ImportKind::Single(n), span }));
+                }
+                return;
+            }
             Rule::import_wildcard => ImportKind::Wildcard(self.name(kids(spec).next().expect("name"))),
             _ => ImportKind::Single(self.name(kids(spec).next().expect("name"))),
         };
-        Import { kind, span }
+        comp.elements.push(Element::Import(Import { kind, span }));
     }
 
     fn extends(&mut self, p: P<'_>, protected: bool) -> Extends {
         let span = self.span(&p);
         let mut base = None;
         let mut modification = None;
+        let mut annotation = None;
+        let mut breaks = Vec::new();
         for c in kids(p) {
             match c.as_rule() {
-                Rule::type_specifier => base = Some(self.name(c.into_inner().next().expect("name"))),
-                Rule::class_modification => modification = Some(self.class_modification(c, None)),
+                Rule::type_specifier => base = Some(self.type_specifier(c)),
+                Rule::extends_modification => {
+                    let mspan = self.span(&c);
+                    let mut args = Vec::new();
+                    for a in kids(c) {
+                        let a = a.into_inner().next().expect("extends argument");
+                        if a.as_rule() == Rule::inheritance_modification {
+                            let bspan = self.span(&a);
+                            let target = kids(a).find(|k| k.as_rule() != Rule::kw_break).expect("break target");
+                            let kind = if target.as_rule() == Rule::connect_clause {
+                                let mut it = kids(target);
+                                let x = self.component_reference(it.next().expect("connect a"));
+                                let y = self.component_reference(it.next().expect("connect b"));
+                                BreakKind::Connect(x, y)
+                            } else {
+                                BreakKind::Element(self.ident(target))
+                            };
+                            breaks.push(InheritanceBreak { kind, span: bspan });
+                        } else {
+                            args.push(self.argument(a));
+                        }
+                    }
+                    modification = Some(Modification { args, binding: None, span: mspan });
+                }
+                Rule::annotation => annotation = Some(self.annotation(c)),
                 _ => {}
             }
         }
-        Extends { base: base.expect("extends base"), modification, protected, span }
+        Extends { base: base.expect("extends base"), modification, protected, span, annotation, breaks }
     }
 
-    fn component_clause(&mut self, p: P<'_>, protected: bool, is_final: bool, comp: &mut Composition) {
+    fn constraining_clause(&mut self, p: P<'_>) -> ConstrainingClause {
+        let span = self.span(&p);
+        let mut base = None;
+        let mut modification = None;
+        for c in kids(p) {
+            match c.as_rule() {
+                Rule::type_specifier => base = Some(self.type_specifier(c)),
+                Rule::class_modification => modification = Some(self.class_modification(c)),
+                _ => {}
+            }
+        }
+        ConstrainingClause { base: base.expect("constraining type"), modification, doc: None, annotation: None, span }
+    }
+
+    /// A component clause (or `component_clause1` of a modifier): one
+    /// component per declared name.
+    fn component_clause(
+        &mut self,
+        p: P<'_>,
+        protected: bool,
+        pre: ElementPrefixes,
+        constraint: Option<&ConstrainingClause>,
+    ) -> Vec<Component> {
         let mut prefixes = Prefixes::default();
         let mut type_name = None;
         let mut type_subscripts = Vec::new();
+        let mut out = Vec::new();
         for c in kids(p) {
             match c.as_rule() {
                 Rule::type_prefix => {
@@ -260,20 +547,28 @@ impl<'d> Builder<'d> {
                         }
                     }
                 }
-                Rule::type_specifier => type_name = Some(self.name(c.into_inner().next().expect("name"))),
+                Rule::type_specifier => type_name = Some(self.type_specifier(c)),
                 Rule::array_subscripts => type_subscripts = self.subscripts(c),
-                Rule::component_list => {
+                Rule::component_list | Rule::component_declaration1 => {
                     let type_name = type_name.clone().expect("type before components");
-                    for decl in kids(c) {
-                        let mut comp_decl =
-                            self.component_declaration(decl, prefixes, &type_name, &type_subscripts, protected);
-                        comp_decl.is_final = is_final;
-                        comp.elements.push(Element::Component(comp_decl));
+                    let decls: Vec<P<'_>> =
+                        if c.as_rule() == Rule::component_list { kids(c).collect() } else { vec![c] };
+                    for decl in decls {
+                        let mut comp = self.component_declaration(decl, prefixes, &type_name, &type_subscripts);
+                        comp.protected = protected;
+                        comp.is_final = pre.is_final;
+                        comp.redeclare = pre.redeclare;
+                        comp.replaceable = pre.replaceable;
+                        comp.inner = pre.inner;
+                        comp.outer = pre.outer;
+                        comp.constrainedby = constraint.cloned();
+                        out.push(comp);
                     }
                 }
                 _ => {}
             }
         }
+        out
     }
 
     fn component_declaration(
@@ -282,19 +577,23 @@ impl<'d> Builder<'d> {
         prefixes: Prefixes,
         type_name: &Name,
         type_subscripts: &[Subscript],
-        protected: bool,
     ) -> Component {
         let span = self.span(&p);
         let mut name = None;
         let mut subscripts = Vec::new();
         let mut modification = None;
         let mut doc = None;
+        let mut annotation = None;
+        let mut condition = None;
         for c in kids(p) {
             match c.as_rule() {
                 Rule::IDENT => name = Some(self.ident(c)),
                 Rule::array_subscripts => subscripts = self.subscripts(c),
                 Rule::modification => modification = Some(self.modification(c)),
-                Rule::comment => doc = self.comment(c),
+                Rule::condition_attribute => {
+                    condition = kids(c).next().map(|e| self.expression(e));
+                }
+                Rule::comment => (doc, annotation) = self.comment(c),
                 _ => {}
             }
         }
@@ -306,16 +605,41 @@ impl<'d> Builder<'d> {
             subscripts,
             modification,
             doc,
-            protected,
+            protected: false,
             is_final: false,
             span,
+            condition,
+            inner: false,
+            outer: false,
+            replaceable: false,
+            redeclare: false,
+            constrainedby: None,
+            annotation,
         }
     }
 
     fn name(&mut self, p: P<'_>) -> Name {
         let span = self.span(&p);
         let parts = p.into_inner().filter(|c| c.as_rule() == Rule::IDENT).map(|c| self.ident(c)).collect();
-        Name { parts, span }
+        Name { parts, span, global: false }
+    }
+
+    /// `[.] name`.
+    fn type_specifier(&mut self, p: P<'_>) -> Name {
+        let span = self.span(&p);
+        let mut global = false;
+        let mut out = None;
+        for c in p.into_inner() {
+            match c.as_rule() {
+                Rule::global_dot => global = true,
+                Rule::name => out = Some(self.name(c)),
+                _ => {}
+            }
+        }
+        let mut n = out.expect("name");
+        n.global = global;
+        n.span = span;
+        n
     }
 
     fn modification(&mut self, p: P<'_>) -> Modification {
@@ -323,59 +647,128 @@ impl<'d> Builder<'d> {
         let mut m = Modification { args: Vec::new(), binding: None, span };
         for c in kids(p) {
             match c.as_rule() {
-                Rule::class_modification => m.args = self.class_modification(c, None).args,
-                Rule::expression => m.binding = Some(self.expression(c)),
+                Rule::class_modification => m.args = self.class_modification(c).args,
+                Rule::modification_expression => {
+                    let inner = c.into_inner().next().expect("modification expression");
+                    m.binding = Some(match inner.as_rule() {
+                        Rule::kw_break => Expr { kind: ExprKind::Break, span: self.span(&inner) },
+                        _ => self.expression(inner),
+                    });
+                }
                 _ => {}
             }
         }
         m
     }
 
-    fn class_modification(&mut self, p: P<'_>, binding: Option<Expr>) -> Modification {
+    fn class_modification(&mut self, p: P<'_>) -> Modification {
         let span = self.span(&p);
         let mut args = Vec::new();
         for a in kids(p) {
             args.push(self.argument(a));
         }
-        Modification { args, binding, span }
+        Modification { args, binding: None, span }
     }
 
     fn argument(&mut self, p: P<'_>) -> ModArg {
         let span = self.span(&p);
-        let mut arg =
-            ModArg { each: false, is_final: false, name: Name { parts: Vec::new(), span }, modification: None, span };
-        for c in kids(p) {
+        let mut arg = ModArg {
+            each: false,
+            is_final: false,
+            name: Name { parts: Vec::new(), span, global: false },
+            modification: None,
+            span,
+            redeclare: false,
+            replaceable: false,
+            element: None,
+            constrainedby: None,
+        };
+        let inner = p.into_inner().next().expect("argument body");
+        for c in kids(inner) {
             match c.as_rule() {
                 Rule::kw_each => arg.each = true,
                 Rule::kw_final => arg.is_final = true,
-                Rule::name => arg.name = self.name(c),
-                Rule::modification => arg.modification = Some(self.modification(c)),
+                Rule::kw_redeclare => arg.redeclare = true,
+                Rule::element_modification => {
+                    for k in kids(c) {
+                        match k.as_rule() {
+                            Rule::name => arg.name = self.name(k),
+                            Rule::modification => arg.modification = Some(self.modification(k)),
+                            _ => {}
+                        }
+                    }
+                }
+                Rule::element_replaceable => {
+                    arg.replaceable = true;
+                    for k in kids(c) {
+                        match k.as_rule() {
+                            Rule::constraining_clause => arg.constrainedby = Some(self.constraining_clause(k)),
+                            _ => self.mod_element(k, &mut arg),
+                        }
+                    }
+                }
+                Rule::short_class_definition | Rule::component_clause1 => self.mod_element(c, &mut arg),
                 _ => {}
             }
         }
         arg
     }
 
-    fn annotation(&mut self, p: P<'_>) -> Modification {
-        let cm = kids(p).find(|c| c.as_rule() == Rule::class_modification).expect("annotation body");
-        self.class_modification(cm, None)
+    /// The class or component of a redeclaration or replaceable modifier.
+    fn mod_element(&mut self, p: P<'_>, arg: &mut ModArg) {
+        let pre = ElementPrefixes {
+            is_final: arg.is_final,
+            redeclare: arg.redeclare,
+            replaceable: arg.replaceable,
+            inner: false,
+            outer: false,
+        };
+        let element = match p.as_rule() {
+            Rule::short_class_definition => {
+                let c = self.short_class_definition(p);
+                ModElement::Class(with_class_prefixes(c, pre, arg.constrainedby.clone()))
+            }
+            _ => {
+                let Some(c) = self.component_clause(p, false, pre, arg.constrainedby.as_ref()).pop() else { return };
+                ModElement::Component(c)
+            }
+        };
+        let id = match &element {
+            ModElement::Class(c) => c.name.clone(),
+            ModElement::Component(c) => c.name.clone(),
+        };
+        arg.name = Name { span: id.span, parts: vec![id], global: false };
+        arg.element = Some(Box::new(element));
     }
 
-    fn comment(&mut self, p: P<'_>) -> Option<String> {
+    fn annotation(&mut self, p: P<'_>) -> Modification {
+        let cm = kids(p).find(|c| c.as_rule() == Rule::class_modification).expect("annotation body");
+        self.class_modification(cm)
+    }
+
+    /// A description: the string and the annotation.
+    fn comment(&mut self, p: P<'_>) -> (Option<String>, Option<Modification>) {
         let mut doc = None;
+        let mut annotation = None;
         for c in kids(p) {
-            if c.as_rule() == Rule::string_comment {
-                doc = self.string_comment(c);
+            match c.as_rule() {
+                Rule::string_comment => doc = self.string_comment(c),
+                Rule::annotation => annotation = Some(self.annotation(c)),
+                _ => {}
             }
         }
-        doc
+        (doc, annotation)
+    }
+
+    fn string_literal(&mut self, s: P<'_>) -> String {
+        unescape(s.into_inner().next().map_or("", |i| i.as_str()))
     }
 
     fn string_comment(&mut self, p: P<'_>) -> Option<String> {
         let mut out: Option<String> = None;
         for s in p.into_inner() {
             if s.as_rule() == Rule::STRING {
-                let text = unescape(s.into_inner().next().map_or("", |i| i.as_str()));
+                let text = self.string_literal(s);
                 out = Some(out.unwrap_or_default() + &text);
             }
         }
@@ -399,19 +792,29 @@ impl<'d> Builder<'d> {
                 let mut eqs = Vec::new();
                 for c in kids(body) {
                     match c.as_rule() {
-                        Rule::for_indices => {
-                            for fi in kids(c) {
-                                let mut it = kids(fi);
-                                let id = self.ident(it.next().expect("loop variable"));
-                                let range = it.next().map(|e| self.expression(e));
-                                indices.push((id, range));
-                            }
-                        }
+                        Rule::for_indices => indices = self.for_indices(c),
                         Rule::equation => eqs.push(self.equation(c)),
                         _ => {}
                     }
                 }
                 EquationKind::For { indices, body: eqs }
+            }
+            Rule::when_equation => {
+                let mut branches = Vec::new();
+                let mut cond: Option<Expr> = None;
+                for c in kids(body) {
+                    match c.as_rule() {
+                        Rule::expression => cond = Some(self.expression(c)),
+                        Rule::equation_block => {
+                            let eqs: Vec<Equation> = kids(c).map(|e| self.equation(e)).collect();
+                            if let Some(cnd) = cond.take() {
+                                branches.push((cnd, eqs));
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+                EquationKind::When { branches }
             }
             Rule::if_equation => {
                 let mut branches = Vec::new();
@@ -450,6 +853,127 @@ impl<'d> Builder<'d> {
             }
         };
         Equation { kind, span }
+    }
+
+    fn for_indices(&mut self, p: P<'_>) -> Vec<(Ident, Option<Expr>)> {
+        let mut indices = Vec::new();
+        for fi in kids(p) {
+            let mut it = kids(fi);
+            let id = self.ident(it.next().expect("loop variable"));
+            let range = it.next().map(|e| self.expression(e));
+            indices.push((id, range));
+        }
+        indices
+    }
+
+    // ----------------------------------------------------------- statements
+
+    fn statement(&mut self, p: P<'_>) -> Statement {
+        let span = self.span(&p);
+        let body = kids(p).find(|c| c.as_rule() != Rule::comment).expect("statement body");
+        let kind = match body.as_rule() {
+            Rule::kw_break => StatementKind::Break,
+            Rule::kw_return => StatementKind::Return,
+            Rule::assign_or_call => {
+                let mut it = kids(body);
+                let target = it.next().expect("reference");
+                let target_span = self.span(&target);
+                let cref = self.component_reference(target);
+                let rest = it.next().expect("assignment or arguments");
+                match rest.as_rule() {
+                    Rule::function_call_args => {
+                        let cspan = target_span.to(self.span(&rest));
+                        StatementKind::Call(self.call_from(cref, rest, cspan))
+                    }
+                    _ => StatementKind::Assign { lhs: cref, rhs: self.expression(rest) },
+                }
+            }
+            Rule::tuple_assignment => {
+                let mut outputs = Vec::new();
+                let mut cref = None;
+                let mut call = None;
+                for c in kids(body) {
+                    match c.as_rule() {
+                        Rule::output_expression_list => outputs = self.output_expression_list(c),
+                        Rule::component_reference => cref = Some(c),
+                        Rule::function_call_args => {
+                            let head = cref.take().expect("function name");
+                            let cspan = self.span(&head).to(self.span(&c));
+                            let r = self.component_reference(head);
+                            call = Some(self.call_from(r, c, cspan));
+                        }
+                        _ => {}
+                    }
+                }
+                StatementKind::TupleAssign { outputs, call: call.expect("call") }
+            }
+            Rule::if_statement => {
+                let mut branches = Vec::new();
+                let mut otherwise = Vec::new();
+                let mut cond: Option<Expr> = None;
+                for c in kids(body) {
+                    match c.as_rule() {
+                        Rule::expression => cond = Some(self.expression(c)),
+                        Rule::statement_block => {
+                            let ss = self.statement_block(c);
+                            match cond.take() {
+                                Some(cnd) => branches.push((cnd, ss)),
+                                None => otherwise = ss,
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+                StatementKind::If { branches, otherwise }
+            }
+            Rule::when_statement => {
+                let mut branches = Vec::new();
+                let mut cond: Option<Expr> = None;
+                for c in kids(body) {
+                    match c.as_rule() {
+                        Rule::expression => cond = Some(self.expression(c)),
+                        Rule::statement_block => {
+                            let ss = self.statement_block(c);
+                            if let Some(cnd) = cond.take() {
+                                branches.push((cnd, ss));
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+                StatementKind::When { branches }
+            }
+            Rule::for_statement => {
+                let mut indices = Vec::new();
+                let mut stmts = Vec::new();
+                for c in kids(body) {
+                    match c.as_rule() {
+                        Rule::for_indices => indices = self.for_indices(c),
+                        Rule::statement_block => stmts = self.statement_block(c),
+                        _ => {}
+                    }
+                }
+                StatementKind::For { indices, body: stmts }
+            }
+            _ => {
+                // while_statement
+                let mut condition = None;
+                let mut stmts = Vec::new();
+                for c in kids(body) {
+                    match c.as_rule() {
+                        Rule::expression => condition = Some(self.expression(c)),
+                        Rule::statement_block => stmts = self.statement_block(c),
+                        _ => {}
+                    }
+                }
+                StatementKind::While { condition: condition.expect("while condition"), body: stmts }
+            }
+        };
+        Statement { kind, span }
+    }
+
+    fn statement_block(&mut self, p: P<'_>) -> Vec<Statement> {
+        kids(p).map(|s| self.statement(s)).collect()
     }
 
     // ---------------------------------------------------------- expressions
@@ -598,66 +1122,180 @@ impl<'d> Builder<'d> {
                 }
                 ExprKind::Number { value, integer }
             }
-            Rule::STRING => ExprKind::String(unescape(inner.into_inner().next().map_or("", |i| i.as_str()))),
+            Rule::STRING => ExprKind::String(self.string_literal(inner)),
             Rule::kw_true => ExprKind::Bool(true),
             Rule::kw_false => ExprKind::Bool(false),
-            Rule::function_call => return self.function_call(inner),
-            Rule::component_reference => ExprKind::Ref(self.component_reference(inner)),
-            Rule::paren_expression => {
-                let mut items: Vec<Expr> = kids(inner).map(|e| self.expression(e)).collect();
-                if items.len() == 1 {
-                    let mut e = items.pop().expect("one");
-                    e.span = span;
-                    return e;
-                }
-                ExprKind::Tuple(items)
+            Rule::keyword_call => {
+                let mut it = kids(inner);
+                let id = self.ident(it.next().expect("keyword"));
+                let func = Name { span: id.span, parts: vec![id], global: false };
+                let args = it.next().expect("arguments");
+                return self.call_args(func, args, span);
             }
-            Rule::array_constructor => ExprKind::Array(kids(inner).map(|e| self.expression(e)).collect()),
+            Rule::ref_or_call => {
+                let mut it = kids(inner);
+                let cref = self.component_reference(it.next().expect("reference"));
+                match it.next() {
+                    Some(args) => return self.call_from(cref, args, span),
+                    None => ExprKind::Ref(cref),
+                }
+            }
+            Rule::paren_expression => {
+                let mut items = Vec::new();
+                let mut subs = None;
+                for c in kids(inner) {
+                    match c.as_rule() {
+                        Rule::output_expression_list => items = self.output_expression_list(c),
+                        _ => subs = Some(self.subscripts(c)),
+                    }
+                }
+                let base = if items.len() == 1 && items[0].is_some() {
+                    let mut e = items.pop().flatten().expect("one");
+                    e.span = span;
+                    e
+                } else if items.len() == 1 {
+                    Expr { kind: ExprKind::Tuple(Vec::new()), span }
+                } else {
+                    Expr { kind: ExprKind::Tuple(items), span }
+                };
+                match subs {
+                    None => return base,
+                    Some(subscripts) => ExprKind::Index { base: Box::new(base), subscripts },
+                }
+            }
+            Rule::array_constructor => {
+                let mut items = Vec::new();
+                let mut indices = None;
+                for c in kids(inner) {
+                    match c.as_rule() {
+                        Rule::for_clause => indices = Some(self.for_clause(c)),
+                        _ => items.push(self.expression(c)),
+                    }
+                }
+                match (indices, items.pop()) {
+                    (Some(indices), Some(body)) => ExprKind::Comprehension { body: Box::new(body), indices },
+                    (_, last) => {
+                        items.extend(last);
+                        ExprKind::Array(items)
+                    }
+                }
+            }
+            Rule::matrix_constructor => {
+                ExprKind::Matrix(kids(inner).map(|row| kids(row).map(|e| self.expression(e)).collect()).collect())
+            }
+            Rule::end_expression => ExprKind::End,
             r => unreachable!("primary {r:?}"),
         };
         Expr { kind, span }
     }
 
-    fn function_call(&mut self, p: P<'_>) -> Expr {
-        let span = self.span(&p);
-        let mut it = kids(p);
-        let head = it.next().expect("function name");
-        let func = match head.as_rule() {
-            Rule::func_keyword => {
-                let id = self.ident(head);
-                Name { span: id.span, parts: vec![id] }
-            }
-            _ => self.name(head),
-        };
-        let mut args = Vec::new();
-        let mut named = Vec::new();
-        if let Some(arglist) = it.next() {
-            for a in kids(arglist) {
-                let a = a.into_inner().next().expect("argument");
+    fn for_clause(&mut self, p: P<'_>) -> Vec<(Ident, Option<Expr>)> {
+        let fi = kids(p).next().expect("for indices");
+        self.for_indices(fi)
+    }
+
+    fn output_expression_list(&mut self, p: P<'_>) -> Vec<Option<Expr>> {
+        kids(p).map(|slot| kids(slot).next().map(|e| self.expression(e))).collect()
+    }
+
+    /// A call through a component reference: the function's name is the
+    /// reference's identifiers. A subscripted reference (`a[1].f(x)`) is
+    /// valid syntax but names no function vibc can call.
+    fn call_from(&mut self, cref: ComponentRef, args: P<'_>, span: Span) -> Expr {
+        if let Some(p) = cref.parts.iter().find(|p| !p.subscripts.is_empty()) {
+            self.diags.push(
+                Diagnostic::error("E0310", "calling a function through a subscripted component is not supported yet")
+                    .at(p.ident.span, "subscripted here"),
+            );
+        }
+        let func =
+            Name { parts: cref.parts.into_iter().map(|p| p.ident).collect(), span: cref.span, global: cref.global };
+        self.call_args(func, args, span)
+    }
+
+    /// The arguments of a call (`function_call_args`).
+    fn call_args(&mut self, func: Name, p: P<'_>, span: Span) -> Expr {
+        let mut args: Vec<Expr> = Vec::new();
+        let mut named: Vec<(Ident, Expr)> = Vec::new();
+        if let Some(list) = kids(p).next() {
+            for a in kids(list) {
                 match a.as_rule() {
-                    Rule::named_argument => {
-                        let mut ni = kids(a);
-                        let id = self.ident(ni.next().expect("arg name"));
-                        let e = self.expression(ni.next().expect("arg value"));
-                        named.push((id, e));
+                    Rule::for_clause => {
+                        // A reduction: its body is the one positional argument.
+                        let indices = self.for_clause(a);
+                        match args.pop() {
+                            Some(body) => {
+                                let cspan = body.span.to(span_end(&indices).unwrap_or(body.span));
+                                args.push(Expr {
+                                    kind: ExprKind::Comprehension { body: Box::new(body), indices },
+                                    span: cspan,
+                                });
+                            }
+                            None => {
+                                let at = named.last().map_or(span, |(n, _)| n.span);
+                                self.diags.push(
+                                    Diagnostic::error("E0101", "syntax error: a named argument cannot be iterated")
+                                        .at(at, "expected an expression before `for`"),
+                                );
+                            }
+                        }
                     }
-                    _ => args.push(self.expression(a)),
+                    _ => {
+                        let a = a.into_inner().next().expect("argument");
+                        match a.as_rule() {
+                            Rule::named_argument => {
+                                let mut ni = kids(a);
+                                let id = self.ident(ni.next().expect("arg name"));
+                                let e = self.argument_value(ni.next().expect("arg value"));
+                                named.push((id, e));
+                            }
+                            _ => args.push(self.argument_value(a)),
+                        }
+                    }
                 }
             }
         }
         Expr { kind: ExprKind::Call { func, args, named }, span }
     }
 
+    /// An expression or a function partial application.
+    fn argument_value(&mut self, p: P<'_>) -> Expr {
+        if p.as_rule() != Rule::function_partial_application {
+            return self.expression(p);
+        }
+        let span = self.span(&p);
+        let mut func = None;
+        let mut named = Vec::new();
+        for c in kids(p) {
+            match c.as_rule() {
+                Rule::type_specifier => func = Some(self.type_specifier(c)),
+                Rule::named_argument => {
+                    let mut ni = kids(c);
+                    let id = self.ident(ni.next().expect("arg name"));
+                    let e = self.argument_value(ni.next().expect("arg value"));
+                    named.push((id, e));
+                }
+                _ => {}
+            }
+        }
+        Expr { kind: ExprKind::FunctionPartial { func: func.expect("function name"), named }, span }
+    }
+
     fn component_reference(&mut self, p: P<'_>) -> ComponentRef {
         let span = self.span(&p);
         let mut parts = Vec::new();
+        let mut global = false;
         for rp in kids(p) {
+            if rp.as_rule() == Rule::global_dot {
+                global = true;
+                continue;
+            }
             let mut it = kids(rp);
             let ident = self.ident(it.next().expect("ref ident"));
             let subscripts = it.next().map(|s| self.subscripts(s)).unwrap_or_default();
             parts.push(RefPart { ident, subscripts });
         }
-        ComponentRef { parts, span }
+        ComponentRef { parts, span, global }
     }
 
     fn subscripts(&mut self, p: P<'_>) -> Vec<Subscript> {
@@ -673,17 +1311,48 @@ impl<'d> Builder<'d> {
     }
 }
 
-fn class_kind(prefix: &str) -> ClassKind {
-    let last = prefix.split_whitespace().last().unwrap_or(prefix);
-    match last {
-        "package" => ClassKind::Package,
-        "model" => ClassKind::Model,
-        "block" => ClassKind::Block,
-        "connector" => ClassKind::Connector,
-        "type" => ClassKind::Type,
-        "record" => ClassKind::Record,
-        _ => ClassKind::Class,
+fn class_kind(p: P<'_>) -> (ClassKind, Purity) {
+    let mut purity = Purity::Unspecified;
+    let mut words = Vec::new();
+    for k in p.into_inner() {
+        match k.as_rule() {
+            Rule::kw_pure => purity = Purity::Pure,
+            Rule::kw_impure => purity = Purity::Impure,
+            r => words.push(r),
+        }
     }
+    let kind = match words[..] {
+        [Rule::kw_operator, Rule::kw_record] => ClassKind::OperatorRecord,
+        [Rule::kw_operator, Rule::kw_function] => ClassKind::OperatorFunction,
+        [Rule::kw_expandable, Rule::kw_connector] => ClassKind::ExpandableConnector,
+        [Rule::kw_operator] => ClassKind::Operator,
+        [Rule::kw_function] => ClassKind::Function,
+        [Rule::kw_package] => ClassKind::Package,
+        [Rule::kw_model] => ClassKind::Model,
+        [Rule::kw_block] => ClassKind::Block,
+        [Rule::kw_connector] => ClassKind::Connector,
+        [Rule::kw_type] => ClassKind::Type,
+        [Rule::kw_record] => ClassKind::Record,
+        _ => ClassKind::Class,
+    };
+    (kind, purity)
+}
+
+/// Gives a class the element prefixes written before it.
+fn with_class_prefixes(mut c: ClassDef, pre: ElementPrefixes, constraint: Option<ConstrainingClause>) -> ClassDef {
+    c.is_final = pre.is_final;
+    c.redeclare = pre.redeclare;
+    c.replaceable = pre.replaceable;
+    c.inner = pre.inner;
+    c.outer = pre.outer;
+    c.constrainedby = constraint;
+    c
+}
+
+/// The end of the last range of a list of `for` indices.
+fn span_end(indices: &[(Ident, Option<Expr>)]) -> Option<Span> {
+    let (id, range) = indices.last()?;
+    Some(range.as_ref().map_or(id.span, |r| r.span))
 }
 
 fn bin_op(s: &str) -> BinOp {

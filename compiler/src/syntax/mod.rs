@@ -1,9 +1,14 @@
 //! Syntax: source text in, an AST plus diagnostics out. This stage never
 //! fails: a file with errors still yields every top-level class that parsed.
 //!
-//! It must not resolve names or look at other files. Parsing is done with
-//! the pest grammar in `vib.pest`, one top-level class at a time so that a
-//! syntax error in one class does not hide errors in the next.
+//! In: the text of one file. Out: a `StoredDefinition` with every construct
+//! of Modelica 3.6 (appendix A of the specification) as an AST node, and
+//! syntax diagnostics (E0101–E0106). Must not: resolve names, look at other
+//! files, panic, or reject valid Modelica: whether a construct is supported
+//! is for the later stages to say (E0310). Parsing is done with the pest
+//! grammar in `vib.pest`, one top-level class at a time so that a syntax
+//! error in one class does not hide errors in the next; a lexical prescan
+//! bounds bracket nesting first.
 
 pub mod ast;
 mod build;
@@ -76,17 +81,35 @@ fn error_offset(e: &pest::error::Error<Rule>) -> usize {
     }
 }
 
+/// Words that open a top-level class at the start of a line: a class
+/// keyword or a prefix that may stand before one.
+const CLASS_OPENERS: &[&str] = &[
+    "model ",
+    "package ",
+    "partial ",
+    "block ",
+    "connector ",
+    "type ",
+    "record ",
+    "class ",
+    "function ",
+    "operator ",
+    "encapsulated ",
+    "expandable ",
+    "impure ",
+    "pure ",
+    "redeclare ",
+    "replaceable ",
+    "final ",
+];
+
 /// Where to resume after a syntax error: after the next line that closes a
 /// top-level class (`end Name;` at column 0), or at the next line that opens
 /// one, whichever comes first. Always past the line of the error.
 fn recovery_point(text: &str, from: usize) -> usize {
     let from = from.min(text.len());
     let line_end = |start: usize| text[start..].find('\n').map_or(text.len(), |i| start + i + 1);
-    let opens = |line: &str| {
-        ["model ", "package ", "partial ", "block ", "connector ", "type ", "record ", "class "]
-            .iter()
-            .any(|k| line.starts_with(k))
-    };
+    let opens = |line: &str| CLASS_OPENERS.iter().any(|k| line.starts_with(k));
     let error_line = text[..from].rfind('\n').map_or(0, |i| i + 1);
     let mut start = line_end(error_line);
     if text[error_line..].starts_with("end ") {
@@ -168,6 +191,17 @@ fn prescan(file: FileId, text: &str) -> Option<Diagnostic> {
                     }
                 }
                 continue;
+            }
+            // A quoted identifier may hold brackets and `"`; it ends at
+            // the next unescaped `'` on the same line.
+            b'\'' => {
+                let mut j = i + 1;
+                while j < bytes.len() && bytes[j] != b'\'' && bytes[j] != b'\n' {
+                    j += if bytes[j] == b'\\' { 2 } else { 1 };
+                }
+                if bytes.get(j) == Some(&b'\'') {
+                    i = j;
+                }
             }
             b'(' | b'[' | b'{' => {
                 stack.push(i);
@@ -272,13 +306,37 @@ fn describe_rule(r: Rule) -> &'static str {
         | logical_expression
         | logical_term
         | logical_factor
-        | function_call
+        | ref_or_call
+        | keyword_call
+        | end_expression
+        | paren_expression
+        | array_constructor
+        | matrix_constructor
+        | function_argument
+        | function_arguments
+        | named_argument
+        | output_expression_list
+        | output_slot
+        | modification_expression
         | component_reference => "an expression",
         rel_op | add_op | mul_op | pow_op | op_and | op_or => "an operator",
-        equation | simple_equation | connect_clause | for_equation | if_equation => "an equation",
-        element | component_clause | import_clause | extends_clause | class_definition => "a declaration",
+        equation | simple_equation | connect_clause | for_equation | if_equation | when_equation => "an equation",
+        statement | assign_or_call | tuple_assignment | if_statement | for_statement | while_statement
+        | when_statement => "a statement",
+        element | component_clause | import_clause | extends_clause | class_definition | replaceable_element => {
+            "a declaration"
+        }
         class_prefix | top_class => "a class definition (`model`, `package`, …)",
-        modification | class_modification => "a modifier",
+        modification | class_modification | extends_modification | argument | extends_argument => "a modifier",
+        function_call_args => "`(`",
+        assign => "`:=`",
+        for_clause | kw_for => "`for`",
+        condition_attribute => "`if`",
+        external_clause | kw_external => "`external`",
+        algorithm_section | initial_algorithm_section | kw_algorithm => "`algorithm`",
+        equation_section | initial_equation_section => "`equation`",
+        public_section | kw_public => "`public`",
+        protected_section | kw_protected => "`protected`",
         array_subscripts => "`[`",
         kw_loop => "`loop`",
         kw_then => "`then`",

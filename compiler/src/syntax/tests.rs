@@ -17,30 +17,33 @@ fn sexpr(e: &Expr) -> String {
         }
         ExprKind::String(s) => format!("{s:?}"),
         ExprKind::Bool(b) => b.to_string(),
-        ExprKind::Ref(r) => r
-            .parts
-            .iter()
-            .map(|p| {
-                if p.subscripts.is_empty() {
-                    p.ident.name.clone()
-                } else {
-                    let subs: Vec<String> = p
-                        .subscripts
-                        .iter()
-                        .map(|s| match s {
-                            Subscript::Colon(_) => ":".into(),
-                            Subscript::Expr(e) => sexpr(e),
-                        })
-                        .collect();
-                    format!("{}[{}]", p.ident.name, subs.join(","))
-                }
-            })
-            .collect::<Vec<_>>()
-            .join("."),
+        ExprKind::Ref(r) => {
+            (if r.global { "." } else { "" }).to_string()
+                + &r.parts
+                    .iter()
+                    .map(|p| {
+                        if p.subscripts.is_empty() {
+                            p.ident.name.clone()
+                        } else {
+                            let subs: Vec<String> = p
+                                .subscripts
+                                .iter()
+                                .map(|s| match s {
+                                    Subscript::Colon(_) => ":".into(),
+                                    Subscript::Expr(e) => sexpr(e),
+                                })
+                                .collect();
+                            format!("{}[{}]", p.ident.name, subs.join(","))
+                        }
+                    })
+                    .collect::<Vec<_>>()
+                    .join(".")
+        }
         ExprKind::Call { func, args, named } => {
             let mut parts: Vec<String> = args.iter().map(sexpr).collect();
             parts.extend(named.iter().map(|(n, e)| format!("{}={}", n.name, sexpr(e))));
-            format!("({} {})", func.dotted(), parts.join(" "))
+            let dot = if func.global { "." } else { "" };
+            format!("({dot}{} {})", func.dotted(), parts.join(" "))
         }
         ExprKind::Unary { op, operand } => {
             let o = match op {
@@ -62,7 +65,40 @@ fn sexpr(e: &Expr) -> String {
             Some(s) => format!("(: {} {} {})", sexpr(start), sexpr(s), sexpr(stop)),
             None => format!("(: {} {})", sexpr(start), sexpr(stop)),
         },
-        ExprKind::Tuple(items) => format!("(tuple {})", items.iter().map(sexpr).collect::<Vec<_>>().join(" ")),
+        ExprKind::Tuple(items) => format!(
+            "(tuple {})",
+            items.iter().map(|i| i.as_ref().map_or("_".to_string(), sexpr)).collect::<Vec<_>>().join(" ")
+        ),
+        ExprKind::End => "end".into(),
+        ExprKind::Matrix(rows) => format!(
+            "[{}]",
+            rows.iter().map(|r| r.iter().map(sexpr).collect::<Vec<_>>().join(" ")).collect::<Vec<_>>().join("; ")
+        ),
+        ExprKind::Comprehension { body, indices } => {
+            let ix: Vec<String> = indices
+                .iter()
+                .map(|(i, r)| match r {
+                    Some(r) => format!("{} in {}", i.name, sexpr(r)),
+                    None => i.name.clone(),
+                })
+                .collect();
+            format!("(for {} {})", sexpr(body), ix.join(", "))
+        }
+        ExprKind::FunctionPartial { func, named } => {
+            let parts: Vec<String> = named.iter().map(|(n, e)| format!("{}={}", n.name, sexpr(e))).collect();
+            format!("(function {} {})", func.dotted(), parts.join(" "))
+        }
+        ExprKind::Index { base, subscripts } => {
+            let subs: Vec<String> = subscripts
+                .iter()
+                .map(|s| match s {
+                    Subscript::Colon(_) => ":".into(),
+                    Subscript::Expr(e) => sexpr(e),
+                })
+                .collect();
+            format!("(index {} {})", sexpr(base), subs.join(","))
+        }
+        ExprKind::Break => "break".into(),
     }
 }
 
@@ -175,7 +211,8 @@ fn files() {
         ("model A Real x = 1e999; end A;", &["A"], &["E0106@1:18"]),
         ("model end end;", &[], &["E0101@1:7"]),
         ("model A Real x = (1 + 2; end A;", &[], &["E0101@1:24"]),
-        ("model A function f end f; end A;", &[], &["E0101@1:9"]),
+        ("model A function f end f; end A;", &["A"], &[]),
+        ("model A Real 'x y'; end A;\nmodel B Real x = ; end B;\nmodel C end C;", &["A", "C"], &["E0101@2:18"]),
         ("\u{FEFF}model A end A;", &["A"], &[]),
     ];
     for (src, names, errs) in cases {
@@ -228,4 +265,81 @@ fn an_expression_standing_alone() {
     let deep = format!("{}x{}", "(".repeat(300), ")".repeat(300));
     assert!(super::parse_expression(file, &deep, &mut diags).is_none());
     assert_eq!(diags[0].code, "E0104");
+}
+
+// ------------------------------------------------------------------ MSL
+
+/// The root of the Modelica Standard Library: the first `MODELICAPATH`
+/// entry that holds a `Modelica` directory, else `<repo>/../shared/msl`.
+fn msl_root() -> Option<std::path::PathBuf> {
+    if let Ok(path) = std::env::var("MODELICAPATH") {
+        for entry in path.split(':').filter(|e| !e.is_empty()) {
+            let p = std::path::PathBuf::from(entry);
+            if p.join("Modelica").is_dir() {
+                return Some(p);
+            }
+        }
+    }
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let p = repo.join("../shared/msl");
+    p.join("Modelica").is_dir().then_some(p)
+}
+
+fn mo_files(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let mut entries: Vec<_> = entries.flatten().map(|e| e.path()).collect();
+    entries.sort();
+    for p in entries {
+        if p.is_dir() {
+            mo_files(&p, out);
+        } else if p.extension().is_some_and(|x| x == "mo") {
+            out.push(p);
+        }
+    }
+}
+
+/// Every `.mo` file of the Modelica Standard Library parses without a
+/// syntax error. Each file is parsed and dropped, one at a time.
+#[test]
+fn the_modelica_standard_library_parses() {
+    let Some(root) = msl_root() else {
+        assert!(std::env::var("CI").as_deref() != Ok("true"), "MSL not found (set MODELICAPATH) and CI=true");
+        println!("skipped: MSL not found (set MODELICAPATH)");
+        return;
+    };
+    let mut files = Vec::new();
+    mo_files(&root, &mut files);
+    assert!(!files.is_empty(), "no .mo files under {}", root.display());
+    let start = std::time::Instant::now();
+    let mut failures = Vec::new();
+    let mut bytes = 0usize;
+    for path in &files {
+        let text = match std::fs::read_to_string(path) {
+            Ok(t) => t,
+            Err(e) => {
+                failures.push(format!("{}: cannot read: {e}", path.display()));
+                continue;
+            }
+        };
+        bytes += text.len();
+        let mut diags = Vec::new();
+        let def = parse(FileId(0), &text, &mut diags);
+        drop(def);
+        if let Some(d) = diags.first() {
+            let file = crate::diagnostic::SourceFile::new("msl", &text);
+            let (l, c) = d.labels.first().map(|l| file.line_col(l.span.start)).unwrap_or((0, 0));
+            let label = d.labels.first().map_or("", |l| l.message.as_str());
+            failures.push(format!("{}:{l}:{c}: {} {} ({label})", path.display(), d.code, d.message));
+        }
+    }
+    let elapsed = start.elapsed();
+    println!(
+        "parsed {} MSL files ({:.1} MB) from {} in {:.2} s; {} with errors",
+        files.len(),
+        bytes as f64 / 1e6,
+        root.display(),
+        elapsed.as_secs_f64(),
+        failures.len()
+    );
+    assert!(failures.is_empty(), "{} of {} files failed:\n{}", failures.len(), files.len(), failures.join("\n"));
 }

@@ -1,0 +1,176 @@
+//! The constructs of Modelica 3.6 that parse but that instantiation and
+//! flattening do not support yet, each as its E0310 diagnostic.
+//!
+//! In: an AST node that instantiation or flattening has just met while
+//! building the selected model (a class that is never used is never
+//! looked at). Out: the E0310 diagnostic that names the construct, pointing
+//! at where it is written; `None` when the node is supported. Must not:
+//! decide what to do after the error (the caller does: skip the element,
+//! or instantiate it as declared), or report anything but E0310.
+//!
+//! One function per kind of node, so that supporting a construct means
+//! deleting its case here and handling it in the caller: conditional
+//! components are [`condition`].
+
+use crate::diagnostic::{Diagnostic, Span};
+use crate::syntax::ast::*;
+
+fn not_yet(what: &str, at: Span, label: &str) -> Diagnostic {
+    Diagnostic::error("E0310", format!("{what} not supported yet")).at(at, label.to_string())
+}
+
+/// The sections of a class's composition that are not equations:
+/// `algorithm`, `initial algorithm` and `external`.
+pub fn composition(comp: &Composition) -> Vec<Diagnostic> {
+    let mut out = Vec::new();
+    for a in &comp.algorithms {
+        out.push(
+            not_yet("`algorithm` sections are", a.span, "algorithm section")
+                .hint("write the statements as equations in an `equation` section"),
+        );
+    }
+    for a in &comp.initial_algorithms {
+        out.push(
+            not_yet("`initial algorithm` sections are", a.span, "initial algorithm section")
+                .hint("write the statements as equations in an `initial equation` section"),
+        );
+    }
+    if let Some(x) = &comp.external {
+        out.push(not_yet("`external` function bodies are", x.span, "external clause"));
+    }
+    out
+}
+
+/// A class defined as an element of a class being instantiated.
+pub fn class_element(c: &ClassDef) -> Option<Diagnostic> {
+    if c.redeclare {
+        return Some(not_yet("`redeclare` of a class is", c.name.span, "redeclared here"));
+    }
+    if let ClassBody::Extends(_) = c.body {
+        return Some(not_yet(
+            "`class extends` (extending an inherited replaceable class) is",
+            c.name.span,
+            "extends the inherited class of this name",
+        ));
+    }
+    None
+}
+
+/// `break x` and `break connect(a, b)` in an `extends` modifier.
+pub fn extends_clause(x: &Extends) -> Vec<Diagnostic> {
+    x.breaks
+        .iter()
+        .map(|b| not_yet("`break` in an `extends` modifier (selective model extension) is", b.span, "break"))
+        .collect()
+}
+
+/// Prefixes of a component declaration. A plain `replaceable` component
+/// (with or without `constrainedby`) is supported: it is instantiated as
+/// declared, since nothing redeclares it.
+pub fn component(c: &Component) -> Vec<Diagnostic> {
+    let mut out = Vec::new();
+    if c.redeclare {
+        out.push(
+            not_yet("`redeclare` of a component is", c.name.span, "redeclared here")
+                .hint("modify the inherited component instead of redeclaring it"),
+        );
+    }
+    if c.inner || c.outer {
+        let which = match (c.inner, c.outer) {
+            (true, true) => "`inner outer` components are",
+            (true, false) => "`inner` components are",
+            _ => "`outer` components are",
+        };
+        out.push(
+            not_yet(which, c.name.span, "declared here")
+                .hint("pass the shared component through a connector or a parameter"),
+        );
+    }
+    if c.prefixes.stream {
+        out.push(not_yet("`stream` variables are", c.name.span, "declared `stream` here"));
+    }
+    out
+}
+
+/// A conditional component (`Support support if useSupport;`).
+pub fn condition(c: &Component) -> Option<Diagnostic> {
+    let cond = c.condition.as_ref()?;
+    Some(
+        not_yet("conditional components are", cond.span, "condition")
+            .also(c.name.span, "conditional component")
+            .hint("declare the component without the condition"),
+    )
+}
+
+/// The kind of class a component is declared with (or the model to
+/// compile): functions, `operator`s, `operator record`s and `expandable
+/// connector`s are not supported as instances.
+pub fn class_kind(def: &ClassDef, full_name: &str, used_at: Span) -> Option<Diagnostic> {
+    let what = match def.kind {
+        ClassKind::Function | ClassKind::OperatorFunction => "functions as component types are",
+        ClassKind::Operator => "`operator` classes are",
+        ClassKind::OperatorRecord => "`operator record`s are",
+        ClassKind::ExpandableConnector => "`expandable connector`s are",
+        _ => return None,
+    };
+    Some(
+        not_yet(what, used_at, &format!("`{full_name}` is {}", article_kind(def.kind)))
+            .also(def.name.span, "defined here"),
+    )
+}
+
+fn article_kind(k: ClassKind) -> String {
+    let w = k.keyword();
+    if w.starts_with(['a', 'e', 'i', 'o', 'u']) {
+        format!("an {w}")
+    } else {
+        format!("a {w}")
+    }
+}
+
+/// A class body that cannot be the type of a component or a base class:
+/// enumerations, `der(...)` classes and `class extends`.
+pub fn class_body(def: &ClassDef, full_name: &str, used_at: Span) -> Option<Diagnostic> {
+    let what = match def.body {
+        ClassBody::Enumeration { .. } => "enumeration types are",
+        ClassBody::Der { .. } => "`der(...)` function classes are",
+        ClassBody::Extends(_) => "`class extends` (extending an inherited replaceable class) is",
+        ClassBody::Long(_) | ClassBody::Short(_) => return None,
+    };
+    let mut d = not_yet(what, used_at, &format!("`{full_name}` used here")).also(def.name.span, "defined here");
+    if let ClassBody::Enumeration { .. } = def.body {
+        d = d.hint("use an Integer parameter; the built-in `StateSelect` is the only enumeration vibc has");
+    }
+    Some(d)
+}
+
+/// A redeclaration or replaceable element in a modifier.
+pub fn mod_arg(arg: &ModArg) -> Option<Diagnostic> {
+    arg.element.as_ref()?;
+    let what = if arg.redeclare { "`redeclare` in a modifier is" } else { "`replaceable` in a modifier is" };
+    Some(not_yet(what, arg.span, "redeclaration"))
+}
+
+/// An expression that parses but has no value in vibc yet; `None` for the
+/// supported kinds.
+pub fn expression(e: &Expr) -> Option<Diagnostic> {
+    let d = match &e.kind {
+        ExprKind::End => not_yet("`end` in subscripts is", e.span, "end").hint("write the size of the array"),
+        ExprKind::Matrix(_) => not_yet("matrix literals `[a, b; c, d]` are", e.span, "matrix")
+            .hint("arrays have one dimension: use `{a, b}`"),
+        ExprKind::Comprehension { .. } => {
+            not_yet("array comprehensions and reductions (`... for i in ...`) are", e.span, "comprehension")
+                .hint("write the elements out, or use a `for` equation")
+        }
+        ExprKind::FunctionPartial { .. } => not_yet("function partial application is", e.span, "function argument"),
+        ExprKind::Index { .. } => not_yet("subscripts on a parenthesized expression are", e.span, "subscripted"),
+        ExprKind::Break => not_yet("`break` as a modifier value is", e.span, "break"),
+        _ => return None,
+    };
+    Some(d)
+}
+
+/// A `when`-equation.
+pub fn when_equation(span: Span) -> Diagnostic {
+    not_yet("`when` equations are", span, "when equation")
+}
