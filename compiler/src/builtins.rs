@@ -208,6 +208,7 @@ pub fn to_string(v: &Value) -> Option<String> {
 const NOT_YET: &[&str] = &[
     "initial",
     "terminal",
+    "pure",
     "pre",
     "edge",
     "change",
