@@ -389,6 +389,7 @@ fn user_models(classes: &Classes<'_>, c: ClassId) -> Vec<String> {
         let name = ast::Name {
             span: Span::new(FileId(0), 0, 0),
             parts: vec![ast::Ident { name: n, span: Span::new(FileId(0), 0, 0) }],
+            global: false,
         };
         if let Ok(instantiate::classes::ClassRef::Class(k)) = classes.lookup(Some(c), &name) {
             out.extend(user_models(classes, k));

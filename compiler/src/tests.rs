@@ -885,3 +885,49 @@ fn assert_levels_make_a_failed_parameter_check_a_warning() {
         "model M\n  Real x = time;\nequation\n  assert(x < 1, \"late\", AssertionLevel.warning);\nend M;\n";
     assert!(error_codes(on_variables).contains(&"E0310"));
 }
+
+#[test]
+fn conditional_components_exist_only_when_their_condition_holds() {
+    let src = r#"
+connector C
+  Real s;
+  flow Real f;
+end C;
+model Part
+  parameter Boolean useSupport = false;
+  C support(s = s_support, f = 0) if useSupport;
+  Real s_support;
+equation
+  if not useSupport then
+    s_support = 0;
+  end if;
+end Part;
+model Wall
+  C flange;
+equation
+  flange.s = 0.5;
+end Wall;
+model Top
+  Part a;
+  Part b(useSupport = true);
+  Wall w1;
+  Wall w2;
+equation
+  connect(a.support, w1.flange) "dropped: a.support is disabled";
+  connect(b.support, w2.flange);
+end Top;
+"#;
+    let m = flat(src);
+    let names: Vec<&str> = m.variables.iter().map(|v| v.name.as_str()).collect();
+    assert!(!names.iter().any(|n| n.starts_with("a.support")), "{names:?}");
+    assert!(names.contains(&"b.support.s") && names.contains(&"b.support.f"), "{names:?}");
+    // The dropped connection left w1.flange.f unconnected (so zero), and
+    // useSupport became structural.
+    assert!(var(&m, "b.useSupport").structural || !names.contains(&"b.useSupport"));
+    let text = m.to_text();
+    assert!(text.contains("b.support.s = w2.flange.s") || text.contains("w2.flange.s = b.support.s"), "{text}");
+    let varying = "model M\n  Real x = time;\n  Real y = 1 if x > 1;\nend M;\n";
+    assert!(error_codes(varying).contains(&"E0305"));
+    let not_bool = "model M\n  Real y = 1 if 3;\nend M;\n";
+    assert!(error_codes(not_bool).contains(&"E0306"));
+}

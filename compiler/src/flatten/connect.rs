@@ -20,6 +20,28 @@ use petgraph::unionfind::UnionFind;
 use std::sync::Arc;
 
 impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
+    /// Does `cref` name (something inside) a conditional component whose
+    /// condition is false?
+    fn is_absent(&self, cref: &ComponentRef, scope: InstId) -> bool {
+        let mut node = scope;
+        for part in &cref.parts {
+            match crate::instantiate::child_by_name(&self.tree.nodes, node, &part.ident.name) {
+                Some(c) => {
+                    node = c;
+                    // Inside an array, any element has the same members.
+                    if !part.subscripts.is_empty() {
+                        match self.tree.node(node).children.first() {
+                            Some(first) if matches!(self.tree.node(node).kind, InstKind::Array { .. }) => node = *first,
+                            _ => return false,
+                        }
+                    }
+                }
+                None => return self.tree.absent.contains(&(node, part.ident.name.clone())),
+            }
+        }
+        false
+    }
+
     pub(super) fn record_connect(
         &mut self,
         a: &ComponentRef,
@@ -28,6 +50,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         env: &[(&'a str, i64)],
         span: Span,
     ) {
+        if self.is_absent(a, scope) || self.is_absent(b, scope) {
+            // A connection to a disabled conditional component is dropped.
+            return;
+        }
         let ra = self.eval.resolve(self.tree.ctx(self.classes), a, scope, env);
         let rb = self.eval.resolve(self.tree.ctx(self.classes), b, scope, env);
         let (na, nb) = match (ra, rb) {

@@ -426,6 +426,20 @@ impl<'a> Classes<'a> {
         Some(ClassRef::Class(cur))
     }
 
+    /// [`Classes::find`] for a name as written (a global name `.A.B` from
+    /// the top level).
+    fn find_name(&self, scope: Option<ClassId>, name: &Name) -> Option<ClassRef> {
+        let parts: Vec<&str> = name.parts.iter().map(|p| p.name.as_str()).collect();
+        if name.global {
+            let mut cur = self.root(scope, parts.first()?)?;
+            for p in &parts[1..] {
+                cur = self.nested(cur, p)?;
+            }
+            return Some(ClassRef::Class(cur));
+        }
+        self.find(scope, &parts)
+    }
+
     /// The component `name` declared in `class` or inherited from one of
     /// its bases, with the class that declares it (its lexical scope).
     pub fn element(&self, class: ClassId, name: &str) -> Option<(&'a Component, ClassId)> {
@@ -446,8 +460,7 @@ impl<'a> Classes<'a> {
         }
         for el in &comp.elements {
             if let Element::Extends(x) = el {
-                let parts: Vec<&str> = x.base.parts.iter().map(|p| p.name.as_str()).collect();
-                if let Some(ClassRef::Class(base)) = self.find(Some(class), &parts) {
+                if let Some(ClassRef::Class(base)) = self.find_name(Some(class), &x.base) {
                     if let Some(found) = self.element_in(base, name, depth + 1) {
                         return Some(found);
                     }
@@ -481,6 +494,7 @@ impl<'a> Classes<'a> {
             let name_of = Name {
                 parts: pkg_parts.iter().map(|p| Ident { name: p.to_string(), span: imp.span }).collect(),
                 span: imp.span,
+                global: true,
             };
             if let Some(pkg) = self.global_from(Some(class), &name_of) {
                 if self.element(pkg, constant).is_some() {
@@ -494,15 +508,13 @@ impl<'a> Classes<'a> {
     /// The built-in type behind a type name (through short classes such as
     /// `type Length = Real(unit = "m")`), if it is one.
     pub fn builtin_type(&self, scope: ClassId, type_name: &Name) -> Option<Builtin> {
-        let parts: Vec<&str> = type_name.parts.iter().map(|p| p.name.as_str()).collect();
-        let mut r = self.find(Some(scope), &parts)?;
+        let mut r = self.find_name(Some(scope), type_name)?;
         for _ in 0..32 {
             match r {
                 ClassRef::Builtin(b) => return Some(b),
                 ClassRef::Class(c) => {
                     let ClassBody::Short(s) = &self.def(c).body else { return None };
-                    let parts: Vec<&str> = s.base.parts.iter().map(|p| p.name.as_str()).collect();
-                    r = self.find(self.get(c).parent, &parts)?;
+                    r = self.find_name(self.get(c).parent, &s.base)?;
                 }
             }
         }
@@ -576,7 +588,8 @@ impl<'a> Classes<'a> {
                 return Ok(ClassRef::Builtin(b));
             }
         }
-        let Some(mut current) = self.lookup_first(scope, &first.name) else {
+        let start = if name.global { self.root(scope, &first.name) } else { self.lookup_first(scope, &first.name) };
+        let Some(mut current) = start else {
             return Err(self.unknown_class(scope, name, 0));
         };
         for (i, part) in name.parts.iter().enumerate().skip(1) {
@@ -601,6 +614,11 @@ impl<'a> Classes<'a> {
             }
             if let Some(n) = self.via_imports(c, first) {
                 return Some(n);
+            }
+            if entry.def.encapsulated {
+                // An encapsulated class sees outside only through its
+                // imports (and the built-in types, found before this).
+                return None;
             }
             s = entry.parent;
         }
@@ -654,7 +672,7 @@ impl<'a> Classes<'a> {
         if prefix.is_empty() {
             return false;
         }
-        let container = Name { parts: prefix.to_vec(), span: n.span };
+        let container = Name { parts: prefix.to_vec(), span: n.span, global: true };
         let Some(pkg) = self.global_from(Some(scope), &container) else { return false };
         let ClassBody::Long(comp) = &self.def(pkg).body else { return false };
         comp.elements.iter().any(|e| matches!(e, Element::Component(c) if c.name.name == last.name))
@@ -768,7 +786,7 @@ impl<'a> Classes<'a> {
     /// Why `name.parts[failed_at]` is missing although its container
     /// lists it: its file could not be loaded (reported already).
     fn broken_nested(&self, scope: Option<ClassId>, name: &Name, failed_at: usize) -> Option<String> {
-        let container = Name { parts: name.parts[..failed_at].to_vec(), span: name.span };
+        let container = Name { parts: name.parts[..failed_at].to_vec(), span: name.span, global: name.global };
         let Ok(ClassRef::Class(c)) = self.lookup_uncached(scope, &container) else { return None };
         let broken = self
             .get(c)

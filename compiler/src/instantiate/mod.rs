@@ -72,6 +72,10 @@ pub struct InstanceTree<'a> {
     pub nodes: Vec<Instance<'a>>,
     pub root: InstId,
     pub root_class: ClassId,
+    /// Conditional components whose condition is false, by the instance
+    /// they would be in and their name: they do not exist, and connections
+    /// to them are dropped (Modelica §4.4.5).
+    pub absent: std::collections::HashSet<(InstId, String)>,
 }
 
 impl<'a> InstanceTree<'a> {
@@ -110,6 +114,8 @@ struct Instantiator<'a, 'c, 'd> {
     /// Where an unsupported construct was already reported (a class used
     /// by several instances gives one error, not one per instance).
     unsupported_at: std::collections::HashSet<Span>,
+    /// Conditional components left out (see [`InstanceTree::absent`]).
+    absent: std::collections::HashSet<(InstId, String)>,
 }
 
 /// Builds the instance tree of class `root`, with `top_mod` (from `--set`)
@@ -127,6 +133,7 @@ pub fn instantiate<'a>(
         eval: Evaluator::default(),
         diags,
         unsupported_at: Default::default(),
+        absent: std::collections::HashSet::new(),
     };
     let root_id = inst.push(Instance {
         name: String::new(),
@@ -161,7 +168,7 @@ pub fn instantiate<'a>(
             }
         }
     }
-    let tree = InstanceTree { nodes: inst.nodes, root: root_id, root_class: root };
+    let tree = InstanceTree { nodes: inst.nodes, root: root_id, root_class: root, absent: inst.absent };
     (tree, inst.eval)
 }
 
@@ -254,6 +261,10 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         let mut decls: Vec<Option<Collected<'a>>> = decls.into_iter().map(|(_, c)| Some(c)).collect();
         for (_, i) in order {
             let c = decls[i].take().expect("each declaration once");
+            if !self.condition_holds(node, c.comp) {
+                self.absent.insert((node, c.comp.name.name.clone()));
+                continue;
+            }
             let id = self.component(node, c, depth + 1);
             slots[i] = Some(id);
             self.nodes[node.0 as usize].children.push(id);
@@ -416,13 +427,51 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         }
     }
 
+    /// Whether a component exists: true without a condition; the value of
+    /// its condition otherwise (a parameter expression, evaluated now, so
+    /// its parameters are structural). An error in the condition is
+    /// reported and the component kept, so that later errors still show.
+    fn condition_holds(&mut self, parent: InstId, comp: &'a Component) -> bool {
+        let Some(cond) = &comp.condition else { return true };
+        let cx = Ctx { classes: self.classes, nodes: &self.nodes };
+        match self.eval.eval(cx, cond, parent, &[]) {
+            Ok(Value::Bool(b)) => b,
+            Ok(v) => {
+                self.diags.push(
+                    Diagnostic::error(
+                        "E0306",
+                        format!("the condition of `{}` must be Boolean, found {}", comp.name.name, v.type_name()),
+                    )
+                    .at(cond.span, "not a Boolean"),
+                );
+                true
+            }
+            Err(EvalError::NotParameter { name, span }) => {
+                self.diags.push(
+                    Diagnostic::error(
+                        "E0305",
+                        format!(
+                            "the condition of the conditional component `{}` must be a parameter expression",
+                            comp.name.name
+                        ),
+                    )
+                    .at(cond.span, "depends on a variable")
+                    .also(span, format!("`{name}` varies in time")),
+                );
+                true
+            }
+            Err(EvalError::Diag(d)) => {
+                self.diags.push(d);
+                true
+            }
+            Err(EvalError::Silent) => true,
+        }
+    }
+
     /// Instantiates one declared component (an array or a single element).
     fn component(&mut self, parent: InstId, c: Collected<'a>, depth: usize) -> InstId {
         let comp = c.comp;
         for d in unsupported::component(comp) {
-            self.unsupported(d);
-        }
-        if let Some(d) = unsupported::condition(comp) {
             self.unsupported(d);
         }
         let path = |name: &str, nodes: &[Instance<'a>]| {

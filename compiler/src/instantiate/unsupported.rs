@@ -9,8 +9,8 @@
 //! or instantiate it as declared), or report anything but E0310.
 //!
 //! One function per kind of node, so that supporting a construct means
-//! deleting its case here and handling it in the caller: conditional
-//! components are [`condition`].
+//! deleting its case here and handling it in the caller (conditional
+//! components went that way: `Instantiator::condition_holds`).
 
 use crate::diagnostic::{Diagnostic, Span};
 use crate::syntax::ast::*;
@@ -90,16 +90,6 @@ pub fn component(c: &Component) -> Vec<Diagnostic> {
         out.push(not_yet("`stream` variables are", c.name.span, "declared `stream` here"));
     }
     out
-}
-
-/// A conditional component (`Support support if useSupport;`).
-pub fn condition(c: &Component) -> Option<Diagnostic> {
-    let cond = c.condition.as_ref()?;
-    Some(
-        not_yet("conditional components are", cond.span, "condition")
-            .also(c.name.span, "conditional component")
-            .hint("declare the component without the condition"),
-    )
 }
 
 /// The kind of class a component is declared with (or the model to
