@@ -126,9 +126,10 @@ pub const SIGNATURES: &[Sig] = &[
 /// front end rewrites into other expressions (`smooth(p, e)` is `e`,
 /// `homotopy(actual, simplified)` is `actual`, `semiLinear(x, a, b)` is
 /// `if x >= 0 then a*x else b*x`, `div` and `rem` truncate towards zero,
-/// `String` and `getInstanceName` are compile-time strings).
+/// `String` and `getInstanceName` are compile-time strings, `Integer(e)`
+/// the position of an enumeration literal).
 pub const OPERATORS: &[&str] =
-    &["der", "assert", "smooth", "homotopy", "semiLinear", "div", "rem", "String", "getInstanceName"];
+    &["der", "assert", "smooth", "homotopy", "semiLinear", "div", "rem", "String", "getInstanceName", "Integer"];
 
 /// The formal parameters of the operators that take named arguments.
 pub fn parameters(name: &str) -> Option<&'static [&'static str]> {
@@ -140,6 +141,7 @@ pub fn parameters(name: &str) -> Option<&'static [&'static str]> {
         "div" | "rem" => &["x", "y"],
         "String" => &["x", "significantDigits", "minimumLength", "leftJustified"],
         "getInstanceName" => &[],
+        "Integer" => &["e"],
         _ => return None,
     })
 }
@@ -199,7 +201,7 @@ pub fn to_string(v: &Value) -> Option<String> {
         Value::Int(n) => n.to_string(),
         Value::Bool(b) => b.to_string(),
         Value::Str(s) => s.clone(),
-        Value::Enum(l) => l.clone(),
+        Value::Enum(e) => e.literal.clone(),
         Value::Array(_) => return None,
     })
 }
@@ -260,6 +262,11 @@ pub fn unknown_function(func: &Name) -> Diagnostic {
 }
 
 pub fn wrong_arity(func: &Name, sig: &Sig, got: usize, span: Span) -> Diagnostic {
+    if matches!(sig.name, "min" | "max") && got == 1 {
+        return Diagnostic::error("E0310", format!("`{}` of an array (a reduction) is not supported yet", sig.name))
+            .at(span, "one array argument")
+            .hint(format!("write `{}(a, b)` for two scalars", sig.name));
+    }
     let want = if sig.arity.start() == sig.arity.end() {
         format!("{}", sig.arity.start())
     } else {

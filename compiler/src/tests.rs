@@ -445,7 +445,7 @@ fn semantic_errors_have_stable_codes() {
         ("model M Real x; equation x = 1; x = 2; end M;", &["E0402"]),
         ("model M Real x; Real y; equation x = 1; end M;", &["E0401"]),
         ("model M Real x(start = time); equation x = 1; end M;", &["E0305"]),
-        ("model M parameter Real p = 1; Real x; equation if x > p then x = 1; end if; end M;", &["E0307"]),
+        ("model M parameter Real p = 1; Real x; equation if x > p then x = 1; end if; end M;", &["E0310"]),
         ("model M parameter Real p = -1; Real x = 1; equation assert(p > 0, \"p > 0\"); end M;", &["E0308"]),
         ("model M Real x; equation x = \"a\"; end M;", &["E0306"]),
         ("model M Real x; equation x = foo(1); end M;", &["E0213"]),
@@ -930,4 +930,77 @@ end Top;
     assert!(error_codes(varying).contains(&"E0305"));
     let not_bool = "model M\n  Real y = 1 if 3;\nend M;\n";
     assert!(error_codes(not_bool).contains(&"E0306"));
+}
+
+#[test]
+fn user_enumerations_are_types_literals_and_integers() {
+    let src = r#"
+package P
+  type Init = enumeration(NoInit "no initialization", SteadyState, InitialState) "how to start";
+  type Same = Init;
+  model M
+    parameter Init init = Init.SteadyState;
+    parameter Same other = P.Init.InitialState;
+    parameter Integer n = Integer(init);
+    parameter Boolean later = other > init;
+    Real x(start = 1, fixed = init == Init.InitialState);
+    Real y = if init == Init.SteadyState then 1 else 2;
+  equation
+    der(x) = -x;
+  end M;
+end P;
+"#;
+    let c = flat_model(src, "P.M");
+    let errors: Vec<String> = c.diagnostics.iter().filter(|d| d.is_error()).map(|d| d.message.clone()).collect();
+    assert!(errors.is_empty(), "{errors:#?}");
+    let m = c.model.expect("model");
+    assert_eq!(value(&m, "n"), 2.0);
+    assert_eq!(var(&m, "later").value, Some(1.0));
+    assert_eq!(var(&m, "x").fixed, Some(false));
+    assert!(m.to_text().contains("y = 1;"), "{}", m.to_text());
+    let codes = |src: &str| {
+        let c = flat_model(src, "P.M");
+        c.diagnostics.iter().filter(|d| d.is_error()).map(|d| d.code).collect::<Vec<_>>()
+    };
+    let unknown = "package P\n  type E = enumeration(a, b);\n  model M\n    parameter E e = E.c;\n    Real x = if e == E.a then 1 else 0;\n  end M;\nend P;\n";
+    assert!(codes(unknown).contains(&"E0202"));
+    let mixed = "package P\n  type E = enumeration(a, b);\n  type F = enumeration(a, b);\n  model M\n    parameter Boolean s = E.a == F.a;\n    Real x = if s then 1 else 0;\n  end M;\nend P;\n";
+    assert!(codes(mixed).contains(&"E0306"));
+}
+
+#[test]
+fn function_classes_declared_builtin_are_the_built_ins_and_others_are_not_supported_yet() {
+    let src = r#"
+package P
+  package Math
+    function mySin "declared as MSL declares Modelica.Math.sin"
+      input Real u;
+      output Real y;
+    external "builtin" y = sin(u);
+    end mySin;
+    function twice
+      input Real u;
+      output Real y;
+    algorithm
+      y := 2 * u;
+    end twice;
+  end Math;
+  model M
+    parameter Real a = Math.mySin(0.5);
+    Real x = Math.mySin(time);
+  end M;
+  model N
+    Real x = Math.twice(time);
+  end N;
+end P;
+"#;
+    let c = flat_model(src, "P.M");
+    assert!(!c.has_errors(), "{:#?}", c.diagnostics);
+    let m = c.model.expect("model");
+    assert!((value(&m, "a") - 0.5f64.sin()).abs() < 1e-15);
+    assert!(m.to_text().contains("x = sin(time)"), "{}", m.to_text());
+    let c = flat_model(src, "P.N");
+    let d = c.diagnostics.iter().find(|d| d.is_error()).expect("an error");
+    assert_eq!(d.code, "E0310");
+    assert!(d.message.contains("P.Math.twice"), "{}", d.message);
 }

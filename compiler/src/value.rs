@@ -12,9 +12,19 @@ pub enum Value {
     Int(i64),
     Bool(bool),
     Str(String),
-    /// An enumeration literal such as `StateSelect.prefer` (the literal).
-    Enum(String),
+    /// An enumeration literal such as `StateSelect.prefer`.
+    Enum(EnumValue),
     Array(Vec<Value>),
+}
+
+/// A literal of an enumeration type.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnumValue {
+    /// The type: `StateSelect`, or a user type's full name.
+    pub ty: String,
+    pub literal: String,
+    /// `Integer(e)`: the literal's position, from 1.
+    pub index: i64,
 }
 
 impl Value {

@@ -86,3 +86,291 @@ fn a_class_that_is_not_on_the_path_says_how_to_load_its_library() {
     assert_eq!(code, 1);
     assert!(err.contains("E0208") && err.contains("MODELICAPATH") && err.contains("--lib"), "{err}");
 }
+
+// ------------------------------------------------------------------ MSL
+
+/// The folder that holds MSL's `Modelica/`: an entry of `MODELICAPATH`,
+/// else `../shared/msl` beside the repository. `None` (the tests say that
+/// they skipped) when neither has it; with `CI=true` that is a failure.
+fn msl() -> Option<std::path::PathBuf> {
+    let from_env = std::env::var("MODELICAPATH")
+        .ok()
+        .into_iter()
+        .flat_map(|p| p.split(':').filter(|e| !e.is_empty()).map(std::path::PathBuf::from).collect::<Vec<_>>());
+    let beside = super::root().join("../shared/msl");
+    let found = from_env.chain([beside]).find(|d| d.join("Modelica/package.mo").is_file());
+    if found.is_none() {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI=true: MSL is needed (set MODELICAPATH, or put it at ../shared/msl)"
+        );
+        eprintln!("skipped: MSL not found (set MODELICAPATH to the folder that contains Modelica/)");
+    }
+    found.map(|d| d.canonicalize().unwrap_or(d))
+}
+
+/// MSL's Mechanics examples, and how far vibc takes each one today: the
+/// test fails when an example falls below its row (and says when one
+/// rises above it, so the table can be raised).
+#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum Reached {
+    /// Compiling stops with E0310 ("not supported yet") and no other error.
+    NotSupportedYet,
+    /// Checks: balanced, no errors.
+    Checked,
+    /// Simulates to the reference's StopTime.
+    Simulated,
+    /// Every comparison signal is inside the tube around the reference.
+    Matched,
+}
+
+/// Where each example is expected to get (the 13 continuous examples must
+/// match; the hybrid ones stop at a construct not supported yet).
+const EXAMPLES: &[(&str, Reached)] = &[
+    ("Translational.Examples.SignConvention", Reached::Matched),
+    ("Translational.Examples.InitialConditions", Reached::Matched),
+    ("Translational.Examples.WhyArrows", Reached::Matched),
+    ("Translational.Examples.Accelerate", Reached::Matched),
+    ("Translational.Examples.Damper", Reached::Matched),
+    ("Translational.Examples.Oscillator", Reached::Matched),
+    ("Translational.Examples.Sensors", Reached::Matched),
+    ("Translational.Examples.PreLoad", Reached::Matched),
+    ("Translational.Examples.ElastoGap", Reached::Matched),
+    ("Rotational.Examples.First", Reached::Matched),
+    ("Rotational.Examples.FirstGrounded", Reached::Matched),
+    ("Rotational.Examples.ElasticBearing", Reached::Matched),
+    ("Rotational.Examples.RollingWheel", Reached::Matched),
+    ("Translational.Examples.Brake", Reached::NotSupportedYet),
+    ("Translational.Examples.EddyCurrentBrake", Reached::NotSupportedYet),
+    ("Translational.Examples.Friction", Reached::NotSupportedYet),
+    ("Translational.Examples.GenerationOfFMUs", Reached::NotSupportedYet),
+    ("Translational.Examples.HeatLosses", Reached::NotSupportedYet),
+    ("Translational.Examples.Vehicle", Reached::NotSupportedYet),
+    ("Rotational.Examples.Backlash", Reached::NotSupportedYet),
+    ("Rotational.Examples.CoupledClutches", Reached::NotSupportedYet),
+    ("Rotational.Examples.EddyCurrentBrake", Reached::NotSupportedYet),
+    ("Rotational.Examples.Friction", Reached::NotSupportedYet),
+    ("Rotational.Examples.GenerationOfFMUs", Reached::NotSupportedYet),
+    ("Rotational.Examples.HeatLosses", Reached::NotSupportedYet),
+    ("Rotational.Examples.LossyGearDemo1", Reached::NotSupportedYet),
+    ("Rotational.Examples.LossyGearDemo2", Reached::NotSupportedYet),
+    ("Rotational.Examples.LossyGearDemo3", Reached::NotSupportedYet),
+    ("Rotational.Examples.OneWayClutch", Reached::NotSupportedYet),
+    ("Rotational.Examples.OneWayClutchDisengaged", Reached::NotSupportedYet),
+    ("Rotational.Examples.SimpleGearShift", Reached::NotSupportedYet),
+];
+
+/// The one tolerance of the comparison: each signal within this fraction
+/// of its range over the run (the range floored at 1e-10/RELATIVE for a
+/// constant signal), on the reference's output grid.
+const RELATIVE: f64 = 5e-3;
+const FLOOR: f64 = 1e-10;
+
+/// A reference result: the signals' names and columns, and the
+/// experiment of its `creation.txt`.
+struct Reference {
+    signals: Vec<String>,
+    time: Vec<f64>,
+    columns: Vec<Vec<f64>>,
+    stop: f64,
+    interval: f64,
+    tolerance: f64,
+}
+
+fn read_reference(dir: &Path, example: &str) -> Reference {
+    let short = example.rsplit('.').next().expect("name");
+    let creation = std::fs::read_to_string(dir.join("creation.txt")).expect("creation.txt");
+    let setting = |key: &str| -> f64 {
+        let line = creation.lines().find(|l| l.starts_with(&format!("{key}="))).expect(key);
+        line[key.len() + 1..].split("//").next().expect("value").trim().parse().expect("a number")
+    };
+    let signals: Vec<String> = std::fs::read_to_string(dir.join("comparisonSignals.txt"))
+        .expect("comparisonSignals.txt")
+        .lines()
+        .map(|l| l.trim().to_string())
+        .filter(|l| !l.is_empty() && l != "time")
+        .collect();
+    let csv = std::fs::read_to_string(dir.join(format!("{short}.csv"))).expect("reference csv");
+    let mut lines = csv.lines();
+    let header: Vec<String> =
+        lines.next().expect("header").split(',').map(|h| h.trim().trim_matches('"').to_string()).collect();
+    let index: Vec<usize> =
+        signals.iter().map(|s| header.iter().position(|h| h == s).expect("signal in the csv")).collect();
+    let mut time = Vec::new();
+    let mut columns = vec![Vec::new(); signals.len()];
+    for line in lines.filter(|l| !l.trim().is_empty()) {
+        let row: Vec<f64> = line.split(',').map(|x| x.trim().parse().expect("number")).collect();
+        time.push(row[0]);
+        for (c, &i) in columns.iter_mut().zip(&index) {
+            c.push(row[i]);
+        }
+    }
+    Reference {
+        signals,
+        time,
+        columns,
+        stop: setting("StopTime"),
+        interval: setting("Interval"),
+        tolerance: setting("Tolerance"),
+    }
+}
+
+/// vibc's result, linearly interpolated at `t`.
+fn at(time: &[f64], values: &[f64], t: f64) -> f64 {
+    let i = time.partition_point(|x| *x < t).min(time.len() - 1);
+    if i == 0 || time[i] == t {
+        return values[i];
+    }
+    let (t0, t1) = (time[i - 1], time[i]);
+    let w = (t - t0) / (t1 - t0);
+    values[i - 1] * (1.0 - w) + values[i] * w
+}
+
+/// Compares one signal on the reference's output grid (its rows at
+/// multiples of the interval): each value within the tolerance of vibc's
+/// at that time. Within one output interval of an event (a time the
+/// reference repeats, for the values before and after it) the comparison
+/// is a tube: the reference value must lie within the tolerance of the
+/// range vibc's result spans over a window one interval wide on each side,
+/// so that an event that vibc places a step apart still matches. Rows at
+/// event times off the grid mark events and are not compared themselves.
+fn compare(reference: &Reference, k: usize, time: &[f64], values: &[f64]) -> Result<(), String> {
+    let column = &reference.columns[k];
+    let lo = column.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = column.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let tol = (RELATIVE * (hi - lo)).max(FLOOR);
+    let dt = reference.interval;
+    let events: Vec<f64> = reference.time.windows(2).filter(|w| w[0] == w[1]).map(|w| w[0]).collect();
+    for (&t, &y) in reference.time.iter().zip(column) {
+        let on_grid = ((t / dt) - (t / dt).round()).abs() < 1e-6;
+        if !on_grid {
+            continue;
+        }
+        let near_event = events.iter().any(|e| (t - e).abs() <= dt * (1.0 + 1e-9));
+        let ok = if near_event {
+            let mut window = vec![at(time, values, t - dt), at(time, values, t), at(time, values, t + dt)];
+            let first = time.partition_point(|x| *x < t - dt);
+            window.extend(time.iter().zip(values).skip(first).take_while(|(x, _)| **x <= t + dt).map(|(_, v)| *v));
+            let wlo = window.iter().copied().fold(f64::INFINITY, f64::min);
+            let whi = window.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            y >= wlo - tol && y <= whi + tol
+        } else {
+            (at(time, values, t) - y).abs() <= tol
+        };
+        if !ok {
+            return Err(format!(
+                "{} at t = {t}: reference {y}, vibc {} (tolerance {tol:.3e}{})",
+                reference.signals[k],
+                at(time, values, t),
+                if near_event { ", near an event" } else { "" }
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// How far vibc takes one example, and why it stopped there.
+fn reach(msl: &Path, reference_root: &Path, example: &str, scratch: &Path) -> (Reached, String) {
+    let class = format!("Modelica.Mechanics.{example}");
+    let (code, _, err) = vibc_with_path(&["check", &class], Some(msl));
+    let codes: Vec<&str> =
+        err.lines().filter_map(|l| l.strip_prefix("error[")).filter_map(|l| l.split(']').next()).collect();
+    if code != 0 {
+        let only_not_yet = !codes.is_empty() && codes.iter().all(|c| *c == "E0310");
+        let first = err.lines().find(|l| l.starts_with("error")).unwrap_or("").to_string();
+        return if only_not_yet {
+            (Reached::NotSupportedYet, first)
+        } else {
+            (Reached::NotSupportedYet, format!("FAILS: {first}"))
+        };
+    }
+    let dir = reference_root.join(example.replace('.', "/"));
+    let reference = read_reference(&dir, example);
+    let csv = scratch.join(format!("{}.csv", example.replace('.', "_")));
+    let vars = reference.signals.join(",");
+    let (stop, interval, tol) =
+        (reference.stop.to_string(), reference.interval.to_string(), reference.tolerance.to_string());
+    let (code, _, err) = vibc_with_path(
+        &[
+            "run",
+            &class,
+            "--stop-time",
+            &stop,
+            "--interval",
+            &interval,
+            "--tol",
+            &tol,
+            "--vars",
+            &vars,
+            "--no-plot",
+            "--out",
+            csv.to_str().expect("utf-8"),
+        ],
+        Some(msl),
+    );
+    if code != 0 {
+        return (Reached::Checked, err.lines().find(|l| l.starts_with("error")).unwrap_or("run failed").to_string());
+    }
+    let text = std::fs::read_to_string(&csv).expect("result csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|x| x.parse().unwrap_or(f64::NAN)).collect()).collect();
+    let time: Vec<f64> = rows.iter().map(|r| r[0]).collect();
+    for (k, signal) in reference.signals.iter().enumerate() {
+        let Some(col) = header.iter().position(|h| h == signal) else {
+            return (Reached::Simulated, format!("{signal} is not in vibc's output"));
+        };
+        let values: Vec<f64> = rows.iter().map(|r| r[col]).collect();
+        if let Err(why) = compare(&reference, k, &time, &values) {
+            return (Reached::Simulated, why);
+        }
+    }
+    (Reached::Matched, String::new())
+}
+
+#[test]
+fn msl_mechanics_examples_reach_their_expected_stage() {
+    let Some(msl) = msl() else { return };
+    let reference_root = msl.parent().expect("parent").join("msl-reference/Modelica/Mechanics");
+    assert!(reference_root.is_dir(), "no reference results at {}", reference_root.display());
+    let scratch = tempfile::tempdir().expect("tempdir");
+    let mut failures = Vec::new();
+    let mut table = String::from("\nMSL Mechanics examples:\n");
+    for &(example, expected) in EXAMPLES {
+        let (reached, why) = reach(&msl, &reference_root, example, scratch.path());
+        table.push_str(&format!("  {example:45} {reached:?} {why}\n"));
+        let wrong_failure = reached == Reached::NotSupportedYet && why.starts_with("FAILS");
+        if reached < expected || wrong_failure {
+            failures.push(format!("{example}: expected {expected:?}, reached {reached:?}: {why}"));
+        } else if reached > expected {
+            eprintln!("{example} now reaches {reached:?} (expected {expected:?}): raise its row in EXAMPLES");
+        }
+    }
+    eprintln!("{table}");
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn the_comparison_tube_accepts_an_event_one_interval_late_and_rejects_a_wrong_value() {
+    // A step at t = 0.5 that the reference shows as two rows at one time,
+    // and an event row off the grid at t = 0.6 (not compared itself).
+    let reference = Reference {
+        signals: vec!["y".into()],
+        time: vec![0.0, 0.25, 0.5, 0.5, 0.6, 0.6, 0.75, 1.0, 1.25, 1.5],
+        columns: vec![vec![0.0, 0.0, 0.0, 1.0, 7.0, 1.0, 1.0, 1.0, 1.0, 1.0]],
+        stop: 1.5,
+        interval: 0.25,
+        tolerance: 1e-6,
+    };
+    let time = [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5];
+    let good = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0];
+    // The step lands one output point late: inside the tube around it.
+    assert!(compare(&reference, 0, &time, &good).is_ok());
+    // Away from events, a value off by 1 % of the range is outside.
+    assert!(compare(&reference, 0, &time, &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.07]).is_err());
+    // Within 0.5 % of the range (7): inside.
+    assert!(compare(&reference, 0, &time, &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.03]).is_ok());
+    // Away from events there is no time tube: a step two intervals late
+    // (at 1.0, where the reference is 1 and vibc still 0) is outside.
+    assert!(compare(&reference, 0, &time, &[0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0]).is_err());
+}

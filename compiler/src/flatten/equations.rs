@@ -107,6 +107,22 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         env: &mut Vec<(&'a str, i64)>,
         initial: bool,
     ) {
+        let outer = self.eval.lexical.replace(lexical);
+        self.equation_in(eq, scope, lexical, origin, env, initial);
+        self.eval.lexical = outer;
+    }
+
+    /// [`Self::equation`], with names looked up in class `lexical`.
+    #[allow(clippy::too_many_arguments)]
+    fn equation_in(
+        &mut self,
+        eq: &'a Equation,
+        scope: InstId,
+        lexical: ClassId,
+        origin: &OriginKind,
+        env: &mut Vec<(&'a str, i64)>,
+        initial: bool,
+    ) {
         match &eq.kind {
             EquationKind::Simple { lhs, rhs } => {
                 let l = self.lower(lhs, scope, env);
@@ -162,8 +178,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         Err(EvalError::NotParameter { name, span }) => {
                             self.diags.push(
                                 Diagnostic::error(
-                                    "E0307",
-                                    "the condition of an `if`-equation must be a parameter expression",
+                                    "E0310",
+                                    "`if`-equations whose condition varies in time are not supported yet",
                                 )
                                 .at(cond.span, "depends on a variable")
                                 .also(span, format!("`{name}` varies in time"))
@@ -303,8 +319,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let warning = match bound[2] {
             None => false,
             Some(level) => match self.eval.eval(self.tree.ctx(self.classes), level, scope, env) {
-                Ok(Value::Enum(l)) if l == "warning" => true,
-                Ok(Value::Enum(l)) if l == "error" => false,
+                Ok(Value::Enum(l)) if l.ty == "AssertionLevel" && l.literal == "warning" => true,
+                Ok(Value::Enum(l)) if l.ty == "AssertionLevel" && l.literal == "error" => false,
                 Ok(_) => {
                     self.diags.push(
                         Diagnostic::error("E0306", "the level of `assert` must be an `AssertionLevel`")

@@ -121,17 +121,18 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         Ok(match target {
             Target::LoopVar(i) => Lowered::Scalar(FExpr::Const(i as f64)),
             Target::Constant(x) => Lowered::Scalar(FExpr::Const(x)),
+            Target::Value(Value::Enum(e)) => {
+                return Err(Diagnostic::error(
+                    "E0306",
+                    format!("`{}.{}` is an enumeration literal, not a number", e.ty, e.literal),
+                )
+                .at(cref.span, "enumeration literal")
+                .hint("compare enumeration values with `==`, or give a literal in a modifier such as `stateSelect`")
+                .into())
+            }
             Target::Value(v) => from_value(&v, cref.span)?,
             Target::Time => Lowered::Scalar(FExpr::Time),
             Target::Unresolved => return Err(EvalError::Silent),
-            Target::Enum(l) => {
-                return Err(Diagnostic::error(
-                    "E0306",
-                    format!("`StateSelect.{l}` can only be used in a `stateSelect` modifier"),
-                )
-                .at(cref.span, "enumeration literal")
-                .into())
-            }
             Target::Node(id) => self.node_expr(id, cref.span)?,
         })
     }
@@ -141,7 +142,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     fn is_enumeration(&mut self, e: &Expr, scope: InstId, env: &[(&'a str, i64)]) -> bool {
         let ExprKind::Ref(cref) = &e.kind else { return false };
         match self.eval.resolve(self.tree.ctx(self.classes), cref, scope, env) {
-            Ok(Target::Enum(_)) | Ok(Target::Value(Value::Enum(_))) => true,
+            Ok(Target::Value(Value::Enum(_))) => true,
             Ok(Target::Node(id)) => {
                 matches!(
                     self.tree.node(id).kind,
@@ -211,6 +212,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             return self.lower_operator(e, func, args, named, scope, env);
         }
         if let Some((id, _)) = named.first() {
+            let lexical =
+                self.eval.lexical.or_else(|| crate::instantiate::eval::lexical_class(&self.tree.nodes, scope));
+            crate::instantiate::eval::resolve_function(self.tree.ctx(self.classes), lexical, func)?;
             return Err(Diagnostic::error("E0306", format!("`{name}` takes no named arguments"))
                 .at(id.span, "named argument")
                 .into());
@@ -224,9 +228,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             let x = self.lower(&args[0], scope, env)?;
             return Ok(map1(x, &mut |x| FExpr::Der(Box::new(x))));
         }
-        let Some(sig) = builtins::lookup(&name) else {
-            return Err(builtins::unknown_function(func).into());
-        };
+        let lexical = self.eval.lexical.or_else(|| crate::instantiate::eval::lexical_class(&self.tree.nodes, scope));
+        let sig = crate::instantiate::eval::resolve_function(self.tree.ctx(self.classes), lexical, func)?;
         if !sig.arity.contains(&args.len()) {
             return Err(builtins::wrong_arity(func, sig, args.len(), e.span).into());
         }
@@ -302,6 +305,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let name = func.dotted();
         match name.as_str() {
             "smooth" => self.lower(arg(1)?, scope, env),
+            // Of an enumeration value, known at compile time.
+            "Integer" => {
+                let v = self.eval.eval(self.tree.ctx(self.classes), e, scope, env)?;
+                from_value(&v, e.span)
+            }
             "homotopy" => self.lower(arg(0)?, scope, env),
             "semiLinear" | "div" | "rem" => {
                 let mut scalars = Vec::new();

@@ -245,13 +245,15 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         }
                         None => false,
                     },
-                    ("stateSelect", Value::Enum(l)) => match StateSelect::from_literal(l) {
-                        Some(s) => {
-                            var.state_select = s;
-                            true
+                    ("stateSelect", Value::Enum(e)) if e.ty == "StateSelect" => {
+                        match StateSelect::from_literal(&e.literal) {
+                            Some(s) => {
+                                var.state_select = s;
+                                true
+                            }
+                            None => false,
                         }
-                        None => false,
-                    },
+                    }
                     _ => false,
                 };
                 if !ok {

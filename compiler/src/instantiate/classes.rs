@@ -428,7 +428,7 @@ impl<'a> Classes<'a> {
 
     /// [`Classes::find`] for a name as written (a global name `.A.B` from
     /// the top level).
-    fn find_name(&self, scope: Option<ClassId>, name: &Name) -> Option<ClassRef> {
+    pub fn find_name(&self, scope: Option<ClassId>, name: &Name) -> Option<ClassRef> {
         let parts: Vec<&str> = name.parts.iter().map(|p| p.name.as_str()).collect();
         if name.global {
             let mut cur = self.root(scope, parts.first()?)?;
@@ -516,6 +516,23 @@ impl<'a> Classes<'a> {
                     let ClassBody::Short(s) = &self.def(c).body else { return None };
                     r = self.find_name(self.get(c).parent, &s.base)?;
                 }
+            }
+        }
+        None
+    }
+
+    /// The enumeration type behind a class (through short classes such as
+    /// `type T = Other;`), with its literals.
+    pub fn enumeration(&self, class: ClassId) -> Option<(ClassId, &'a [EnumLiteral])> {
+        let mut c = class;
+        for _ in 0..32 {
+            match &self.def(c).body {
+                ClassBody::Enumeration { literals, .. } => return Some((c, literals)),
+                ClassBody::Short(s) => match self.find_name(self.get(c).parent, &s.base)? {
+                    ClassRef::Class(next) => c = next,
+                    ClassRef::Builtin(_) => return None,
+                },
+                _ => return None,
             }
         }
         None

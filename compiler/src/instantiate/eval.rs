@@ -8,7 +8,7 @@ use super::classes::{Builtin, ClassId, ClassRef, Classes, BUILTIN_ENUMERATIONS};
 use super::{child_by_name, InstId, InstKind, Instance};
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
-use crate::value::Value;
+use crate::value::{EnumValue, Value};
 use std::collections::HashMap;
 
 #[derive(Debug)]
@@ -43,7 +43,6 @@ pub enum Target {
     /// A constant declared in a class (a package constant such as
     /// `Modelica.Constants.g_n`, or one of an enclosing package).
     Value(Value),
-    Enum(String),
     /// Points into a component whose type had an error.
     Unresolved,
 }
@@ -80,6 +79,10 @@ pub struct Evaluator {
     pub structural: std::collections::HashSet<InstId>,
     /// Values of constants declared in classes, by (class, name).
     class_constants: HashMap<(ClassId, String), Value>,
+    /// The class an equation being flattened was written in (a base class
+    /// of the instance's, for an inherited equation): names in it are
+    /// looked up there. `None`: the class of the instance.
+    pub lexical: Option<ClassId>,
     /// Class constants being evaluated (to report cycles), innermost last;
     /// while one is, names are looked up in its class, not in instances.
     class_scope: Vec<(ClassId, String)>,
@@ -104,7 +107,8 @@ impl Evaluator {
             return self.class_name_target(cx, Some(class), cref, scope, env);
         }
         let Some(mut node) = child_by_name(cx.nodes, scope, n) else {
-            return self.class_name_target(cx, lexical_class(cx.nodes, scope), cref, scope, env);
+            let lexical = self.lexical.or_else(|| lexical_class(cx.nodes, scope));
+            return self.class_name_target(cx, lexical, cref, scope, env);
         };
         for (k, part) in cref.parts.iter().enumerate() {
             if k > 0 {
@@ -269,6 +273,28 @@ impl Evaluator {
         // `A.B.c`: the longest prefix that is a class, then its constant.
         for k in (1..names.len()).rev() {
             if let Some(ClassRef::Class(pkg)) = cx.classes.find(lexical, &names[..k]) {
+                if let Some((ty, literals)) = cx.classes.enumeration(pkg) {
+                    if k + 1 != names.len() {
+                        return Ok(None);
+                    }
+                    return match literals.iter().position(|l| l.name.name == names[k]) {
+                        Some(i) => Ok(Some(Value::Enum(EnumValue {
+                            ty: cx.classes.full_name(ty).to_string(),
+                            literal: names[k].to_string(),
+                            index: i as i64 + 1,
+                        }))),
+                        None => {
+                            let all: Vec<&str> = literals.iter().map(|l| l.name.name.as_str()).collect();
+                            Err(Diagnostic::error(
+                                "E0202",
+                                format!("the enumeration `{}` has no literal `{}`", cx.classes.full_name(ty), names[k]),
+                            )
+                            .at(span, "unknown literal")
+                            .note(format!("literals: {}", all.join(", ")))
+                            .into())
+                        }
+                    };
+                }
                 if k + 1 == names.len() && cx.classes.element(pkg, names[k]).is_some() {
                     return self.class_constant(cx, pkg, names[k], span).map(Some);
                 }
@@ -340,8 +366,9 @@ impl Evaluator {
             }
             ([ty, lit], true) if BUILTIN_ENUMERATIONS.iter().any(|(n, _)| n == ty) => {
                 let literals = BUILTIN_ENUMERATIONS.iter().find(|(n, _)| n == ty).map(|(_, l)| *l).unwrap_or(&[]);
-                if literals.contains(lit) {
-                    return Ok(Target::Enum(lit.to_string()));
+                if let Some(i) = literals.iter().position(|l| l == lit) {
+                    let e = EnumValue { ty: ty.to_string(), literal: lit.to_string(), index: i as i64 + 1 };
+                    return Ok(Target::Value(Value::Enum(e)));
                 }
                 return Err(Diagnostic::error("E0202", format!("`{ty}` has no literal `{lit}`"))
                     .at(cref.parts[1].ident.span, "unknown literal")
@@ -425,7 +452,11 @@ impl Evaluator {
                 .into());
         };
         self.active.push(id);
+        // The binding is written where the parameter is declared or
+        // modified, not in the equation that reads it.
+        let lexical = self.lexical.take();
         let r = self.eval(cx, b.expr, b.scope, &[]).and_then(|v| select(v, &b.select, b.expr.span));
+        self.lexical = lexical;
         self.active.pop();
         let v = r?;
         let v = match (ty, v) {
@@ -468,7 +499,6 @@ impl Evaluator {
                 Target::LoopVar(i) => Ok(Value::Int(i)),
                 Target::Constant(x) => Ok(Value::Real(x)),
                 Target::Value(v) => Ok(v),
-                Target::Enum(l) => Ok(Value::Enum(l)),
                 Target::Time => Err(EvalError::NotParameter { name: "time".into(), span: e.span }),
                 Target::Unresolved => Err(EvalError::Silent),
                 Target::Node(id) => self.node_value(cx, id, e.span),
@@ -595,6 +625,8 @@ impl Evaluator {
             return self.operator(cx, e, func, args, named, scope, env);
         }
         if let Some((id, _)) = named.first() {
+            // A function class first says that it is not supported yet.
+            resolve_function(cx, self.lexical.or_else(|| lexical_class(cx.nodes, scope)), func)?;
             return Err(Diagnostic::error("E0306", format!("`{fname}` takes no named arguments"))
                 .at(id.span, "named argument")
                 .into());
@@ -621,9 +653,7 @@ impl Evaluator {
                 }
             }
         }
-        let Some(sig) = crate::builtins::lookup(&fname) else {
-            return Err(crate::builtins::unknown_function(func).into());
-        };
+        let sig = resolve_function(cx, self.lexical.or_else(|| lexical_class(cx.nodes, scope)), func)?;
         if !sig.arity.contains(&args.len()) {
             return Err(crate::builtins::wrong_arity(func, sig, args.len(), e.span).into());
         }
@@ -631,7 +661,7 @@ impl Evaluator {
         for a in args {
             vals.push(self.eval(cx, a, scope, env)?);
         }
-        crate::builtins::eval_call(&fname, vals, e.span).map_err(EvalError::Diag)
+        crate::builtins::eval_call(sig.name, vals, e.span).map_err(EvalError::Diag)
     }
 }
 
@@ -689,6 +719,17 @@ impl Evaluator {
                     }
                 })
             }
+            "Integer" => match self.eval(cx, arg(0)?, scope, env)? {
+                Value::Enum(lit) => Ok(Value::Int(lit.index)),
+                v @ Value::Int(_) => Ok(v),
+                v => Err(Diagnostic::error(
+                    "E0306",
+                    format!("`Integer` expects an enumeration value, found {}", article(v.type_name())),
+                )
+                .at(e.span, "not an enumeration")
+                .hint("`integer(x)` (lower case) rounds a number down")
+                .into()),
+            },
             "String" => {
                 let v = self.eval(cx, arg(0)?, scope, env)?;
                 to_string(&v).map(Value::Str).ok_or_else(|| {
@@ -702,6 +743,43 @@ impl Evaluator {
             }
         }
     }
+}
+
+/// The built-in function a call names: a built-in by name, or a function
+/// class declared `external "builtin"` (MSL's `Modelica.Math.sin`). A
+/// call of any other function class is E0310 (not supported yet); a name
+/// that is no function is E0213.
+pub fn resolve_function(
+    cx: Ctx<'_, '_>,
+    lexical: Option<ClassId>,
+    func: &Name,
+) -> Result<&'static crate::builtins::Sig, Diagnostic> {
+    if let Some(sig) = crate::builtins::lookup(&func.dotted()) {
+        return Ok(sig);
+    }
+    let Some(ClassRef::Class(c)) = cx.classes.find_name(lexical, func) else {
+        return Err(crate::builtins::unknown_function(func));
+    };
+    let def = cx.classes.def(c);
+    if !matches!(def.kind, ClassKind::Function | ClassKind::OperatorFunction) {
+        return Err(Diagnostic::error(
+            "E0213",
+            format!("`{}` is a {}, not a function", cx.classes.full_name(c), def.kind.keyword()),
+        )
+        .at(func.span, "called here")
+        .also(def.name.span, "defined here"));
+    }
+    let external = def.body.composition().and_then(|comp| comp.external.as_ref());
+    if let Some(x) = external.filter(|x| x.language.as_deref() == Some("builtin")) {
+        let name = x.call.as_ref().map_or(def.name.name.as_str(), |call| call.function.name.as_str());
+        if let Some(sig) = crate::builtins::lookup(name) {
+            return Ok(sig);
+        }
+    }
+    Err(Diagnostic::error("E0310", format!("calling the function `{}` is not supported yet", cx.classes.full_name(c)))
+        .at(func.span, "function call")
+        .also(def.name.span, "the function is defined here")
+        .hint("vibc has built-in functions only, for now (sin, exp, abs, …)"))
 }
 
 /// The class in whose scope expressions of instance `id` are looked up:
@@ -847,8 +925,29 @@ fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
         (BinOp::Or, Bool(x), Bool(y)) => Bool(x || y),
         (BinOp::Eq, Bool(x), Bool(y)) => Bool(x == y),
         (BinOp::Ne, Bool(x), Bool(y)) => Bool(x != y),
-        (BinOp::Eq, Enum(x), Enum(y)) => Bool(x == y),
-        (BinOp::Ne, Enum(x), Enum(y)) => Bool(x != y),
+        (op, Enum(x), Enum(y)) => {
+            if x.ty != y.ty {
+                return Err(Diagnostic::error(
+                    "E0306",
+                    format!(
+                        "`{}.{}` and `{}.{}` are literals of different enumerations",
+                        x.ty, x.literal, y.ty, y.literal
+                    ),
+                )
+                .at(span, "cannot be compared")
+                .into());
+            }
+            let (a, b) = (x.index, y.index);
+            Bool(match op {
+                BinOp::Eq => a == b,
+                BinOp::Ne => a != b,
+                BinOp::Lt => a < b,
+                BinOp::Le => a <= b,
+                BinOp::Gt => a > b,
+                BinOp::Ge => a >= b,
+                _ => return Err(mismatch(&Enum(x), &Enum(y))),
+            })
+        }
         (BinOp::Eq, Str(x), Str(y)) => Bool(x == y),
         (BinOp::Ne, Str(x), Str(y)) => Bool(x != y),
         (BinOp::Add, Str(x), Str(y)) => Str(x + &y),

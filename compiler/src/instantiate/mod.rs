@@ -103,6 +103,15 @@ pub fn user_span(nodes: &[Instance<'_>], mut id: InstId) -> Span {
     }
 }
 
+/// Where a class says `extends ExternalObject;` (Modelica's external C
+/// data), if it does.
+fn extends_external_object(def: &ClassDef) -> Option<Span> {
+    def.body.composition()?.elements.iter().find_map(|e| match e {
+        Element::Extends(x) if x.base.dotted() == "ExternalObject" => Some(x.base.span),
+        _ => None,
+    })
+}
+
 /// Instance nesting deeper than this is reported as recursive.
 const MAX_DEPTH: usize = 64;
 
@@ -511,19 +520,37 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
 
         // Array dimensions (structural: evaluated now).
         let mut dims = Vec::new();
+        let mut sized = true;
         for s in comp.subscripts.iter().chain(comp.type_subscripts.iter()) {
             match s {
-                Subscript::Colon(sp) => self.diags.push(
-                    Diagnostic::error("E0305", "array size `:` must be given")
-                        .at(*sp, "size not known")
-                        .hint("give the size as an Integer parameter expression"),
-                ),
+                // `Real table[:, 2] = {...}`: the size comes from the
+                // binding, which needs multi-dimensional arrays.
+                Subscript::Colon(sp) if m.binding.is_some() => {
+                    sized = false;
+                    let d =
+                        Diagnostic::error("E0310", "array sizes `[:]` taken from the binding are not supported yet")
+                            .at(*sp, "size from the binding")
+                            .also(comp.name.span, "declared here")
+                            .hint("give the size as an Integer parameter expression");
+                    self.unsupported(d);
+                }
+                Subscript::Colon(sp) => {
+                    sized = false;
+                    self.diags.push(
+                        Diagnostic::error("E0305", "array size `:` must be given")
+                            .at(*sp, "size not known")
+                            .hint("give the size as an Integer parameter expression, or bind the array"),
+                    )
+                }
                 Subscript::Expr(e) => match self.eval_integer(e, parent) {
                     Some(n) if n >= 0 => dims.push(n as usize),
-                    Some(n) => self.diags.push(
-                        Diagnostic::error("E0303", format!("array size {n} is negative")).at(e.span, "must be ≥ 0"),
-                    ),
-                    None => {}
+                    Some(n) => {
+                        sized = false;
+                        self.diags.push(
+                            Diagnostic::error("E0303", format!("array size {n} is negative")).at(e.span, "must be ≥ 0"),
+                        )
+                    }
+                    None => sized = false,
                 },
             }
         }
@@ -535,6 +562,9 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
             );
             dims.truncate(1);
         }
+        // An array whose size is unknown (reported) is an error node, so
+        // that references into it give no further errors.
+        let target = target.filter(|_| sized);
         let Some(target) = target else {
             return self.push(Instance {
                 name: comp.name.name.clone(),
@@ -594,6 +624,10 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     connector |= def.kind == ClassKind::Connector;
                     match &def.body {
                         ClassBody::Long(_) => return (Some(r), m, causality, connector),
+                        ClassBody::Enumeration { open: false, .. } => {
+                            // A scalar whose values are the type's literals.
+                            return (Some(ClassRef::Builtin(Builtin::Enumeration)), m, causality, connector);
+                        }
                         ClassBody::Enumeration { .. } | ClassBody::Der { .. } | ClassBody::Extends(_) => {
                             if let Some(d) = unsupported::class_body(def, self.classes.full_name(c), name.span) {
                                 self.unsupported(d);
@@ -705,6 +739,19 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                         .at(comp.type_name.span, "partial class used as a component type")
                         .hint("use a class that extends it and completes it"),
                     );
+                    kind = InstKind::Error;
+                } else if let Some(x) = extends_external_object(def) {
+                    let d = Diagnostic::error(
+                        "E0310",
+                        format!(
+                            "external objects (`{}` extends `ExternalObject`) are not supported yet",
+                            self.classes.full_name(class)
+                        ),
+                    )
+                    .at(comp.type_name.span, "external object used here")
+                    .also(x, "extends ExternalObject")
+                    .hint("external objects hold C data, such as MSL's tables; vibc does not call C code yet");
+                    self.unsupported(d);
                     kind = InstKind::Error;
                 } else if def.kind == ClassKind::Package {
                     self.diags.push(

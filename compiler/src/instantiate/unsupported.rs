@@ -122,14 +122,14 @@ fn article_kind(k: ClassKind) -> String {
 /// enumerations, `der(...)` classes and `class extends`.
 pub fn class_body(def: &ClassDef, full_name: &str, used_at: Span) -> Option<Diagnostic> {
     let what = match def.body {
-        ClassBody::Enumeration { .. } => "enumeration types are",
+        ClassBody::Enumeration { .. } => "enumeration(:) (an enumeration without literals) is",
         ClassBody::Der { .. } => "`der(...)` function classes are",
         ClassBody::Extends(_) => "`class extends` (extending an inherited replaceable class) is",
         ClassBody::Long(_) | ClassBody::Short(_) => return None,
     };
     let mut d = not_yet(what, used_at, &format!("`{full_name}` used here")).also(def.name.span, "defined here");
     if let ClassBody::Enumeration { .. } = def.body {
-        d = d.hint("use an Integer parameter; the built-in `StateSelect` is the only enumeration vibc has");
+        d = d.hint("list the literals: `enumeration(a, b, c)`");
     }
     Some(d)
 }
