@@ -17,6 +17,9 @@ pub(super) struct Builder<'d> {
     /// Offset of the parsed slice in the file.
     pub base: usize,
     pub diags: &'d mut Vec<Diagnostic>,
+    /// Whitespace and comment runs of the text, in file offsets (see
+    /// `syntax::trivia_runs`).
+    pub trivia: &'d [(usize, usize)],
 }
 
 type P<'i> = Pair<'i, Rule>;
@@ -74,9 +77,15 @@ struct ElementPrefixes {
 }
 
 impl<'d> Builder<'d> {
+    /// The span of a pair, without the whitespace and comments pest may
+    /// have taken in at its end.
     fn span(&self, p: &P<'_>) -> Span {
         let s = p.as_span();
-        Span::new(self.file, self.base + s.start(), self.base + s.end())
+        let (start, mut end) = (self.base + s.start(), self.base + s.end());
+        if let Ok(k) = self.trivia.binary_search_by_key(&end, |&(_, e)| e) {
+            end = self.trivia[k].0.max(start);
+        }
+        Span::new(self.file, start, end)
     }
 
     fn ident(&self, p: P<'_>) -> Ident {

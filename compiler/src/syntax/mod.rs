@@ -32,13 +32,14 @@ pub fn parse(file: FileId, text: &str, diags: &mut Vec<Diagnostic>) -> StoredDef
         return StoredDefinition::default();
     }
     let mut def = StoredDefinition::default();
+    let trivia = trivia_runs(text);
     let mut pos = skip_trivia(text, 0);
     if text[pos..].starts_with("within") {
         match VibParser::parse(Rule::within_clause, &text[pos..]) {
             Ok(mut pairs) => {
                 let pair = pairs.next().expect("within clause");
                 let end = pos + pair.as_span().end();
-                def.within = build::Builder { file, base: pos, diags }.within(pair);
+                def.within = build::Builder { file, base: pos, diags, trivia: &trivia }.within(pair);
                 pos = end;
             }
             Err(e) => {
@@ -57,7 +58,7 @@ pub fn parse(file: FileId, text: &str, diags: &mut Vec<Diagnostic>) -> StoredDef
             Ok(mut pairs) => {
                 let item = pairs.next().expect("top class item");
                 let end = pos + item.as_span().end();
-                let mut b = build::Builder { file, base: pos, diags };
+                let mut b = build::Builder { file, base: pos, diags, trivia: &trivia };
                 if let Some(class) = b.top_class_item(item) {
                     def.classes.push(class);
                 }
@@ -146,6 +147,51 @@ fn skip_trivia(text: &str, mut pos: usize) -> usize {
             return pos;
         }
     }
+}
+
+/// The runs of whitespace and comments between tokens, as `(start, end)`
+/// byte offsets in increasing order. pest's span of a rule that ends in an
+/// optional part (`a ~ b?`) includes the whitespace skipped before trying
+/// `b`; the builder cuts such a span back to the end of its last token.
+fn trivia_runs(text: &str) -> Vec<(usize, usize)> {
+    let bytes = text.as_bytes();
+    let mut runs = Vec::new();
+    let mut i = 0;
+    let trivia_at = |i: usize| {
+        bytes[i].is_ascii_whitespace()
+            || text[i..].starts_with('\u{FEFF}')
+            || (bytes[i] == b'/' && matches!(bytes.get(i + 1), Some(b'/' | b'*')))
+    };
+    while i < bytes.len() {
+        if trivia_at(i) {
+            let start = i;
+            while i < bytes.len() && trivia_at(i) {
+                if bytes[i] == b'/' && bytes[i + 1] == b'/' {
+                    i = text[i..].find('\n').map_or(bytes.len(), |n| i + n);
+                } else if bytes[i] == b'/' {
+                    i = text[i + 2..].find("*/").map_or(bytes.len(), |n| i + 2 + n + 2);
+                } else if bytes[i] == 0xEF {
+                    i += 3;
+                } else {
+                    i += 1;
+                }
+            }
+            runs.push((start, i));
+            continue;
+        }
+        match bytes[i] {
+            // Strings and quoted identifiers hold no trivia.
+            q @ (b'"' | b'\'') => {
+                i += 1;
+                while i < bytes.len() && bytes[i] != q && !(q == b'\'' && bytes[i] == b'\n') {
+                    i += if bytes[i] == b'\\' { 2 } else { 1 };
+                }
+                i += 1;
+            }
+            _ => i += 1,
+        }
+    }
+    runs
 }
 
 /// A cheap lexical pass before pest: finds unterminated comments and
@@ -366,7 +412,8 @@ pub fn parse_expression(file: FileId, text: &str, diags: &mut Vec<Diagnostic>) -
     match VibParser::parse(Rule::set_value, text) {
         Ok(mut pairs) => {
             let expr = pairs.next()?.into_inner().next()?;
-            Some(build::Builder { file, base: 0, diags }.expression_pub(expr))
+            let trivia = trivia_runs(text);
+            Some(build::Builder { file, base: 0, diags, trivia: &trivia }.expression_pub(expr))
         }
         Err(e) => {
             diags.push(syntax_error(file, text, 0, e));
@@ -389,7 +436,8 @@ pub fn parse_set_value(
         Ok(mut pairs) => {
             let pair = pairs.next()?;
             let expr = pair.into_inner().next()?;
-            Some(build::Builder { file, base, diags }.expression_pub(expr))
+            let trivia = trivia_runs(text);
+            Some(build::Builder { file, base, diags, trivia: &trivia }.expression_pub(expr))
         }
         Err(e) => {
             let mut d = syntax_error(file, text, base, e);
@@ -417,7 +465,8 @@ pub fn parse_set_name(
         Ok(mut pairs) => {
             let pair = pairs.next()?;
             let name = pair.into_inner().next()?;
-            Some(build::Builder { file, base, diags }.name_pub(name))
+            let trivia = trivia_runs(text);
+            Some(build::Builder { file, base, diags, trivia: &trivia }.name_pub(name))
         }
         Err(e) => {
             let mut d = syntax_error(file, text, base, e);

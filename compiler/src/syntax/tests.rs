@@ -343,3 +343,457 @@ fn the_modelica_standard_library_parses() {
     );
     assert!(failures.is_empty(), "{} of {} files failed:\n{}", failures.len(), files.len(), failures.join("\n"));
 }
+
+// ------------------------------------------------- Modelica 3.6 constructs
+
+/// Parses a file that must have no diagnostics.
+fn parse_ok(src: &str) -> StoredDefinition {
+    let mut diags = Vec::new();
+    let def = parse(FileId(0), src, &mut diags);
+    assert!(diags.is_empty(), "{src}: unexpected errors {diags:?}");
+    def
+}
+
+/// The composition of the first class of `src`.
+fn comp_of(def: &StoredDefinition) -> &Composition {
+    def.classes[0].body.composition().expect("a long class")
+}
+
+fn components(c: &Composition) -> Vec<&Component> {
+    c.elements
+        .iter()
+        .filter_map(|e| match e {
+            Element::Component(c) => Some(c),
+            _ => None,
+        })
+        .collect()
+}
+
+fn nested<'d>(c: &'d Composition, name: &str) -> &'d ClassDef {
+    c.elements
+        .iter()
+        .find_map(|e| match e {
+            Element::Class(k) if k.name.name == name => Some(k),
+            _ => None,
+        })
+        .unwrap_or_else(|| panic!("no class {name}"))
+}
+
+fn text(src: &str, s: crate::diagnostic::Span) -> &str {
+    &src[s.start as usize..s.end as usize]
+}
+
+#[test]
+fn modelica_expressions() {
+    let cases = [
+        ("[1, 2; 3, 4]", "[1 2; 3 4]"),
+        ("[a]", "[a]"),
+        ("{2*i for i in 1:n}", "(for (* 2 i) i in (: 1 n))"),
+        ("{a[i] + b[j] for i in 1:2, j}", "(for (+ a[i] b[j]) i in (: 1 2), j)"),
+        ("sum(x[i] for i in 1:n)", "(sum (for x[i] i in (: 1 n)))"),
+        ("x[end]", "x[end]"),
+        ("x[end - 1, 2:end]", "x[(- end 1),(: 2 end)]"),
+        ("der(x + y)", "(der (+ x y))"),
+        ("initial() and not terminal()", "(and (initial ) (not (terminal )))"),
+        ("pure(f(x))", "(pure (f x))"),
+        ("f(function g(a = 1, b = h), 2)", "(f (function g a=1 b=h) 2)"),
+        ("f(k = function g())", "(f k=(function g ))"),
+        (".A.b + .f(1)", "(+ .A.b (.f 1))"),
+        ("rev. axis . phi", "rev.axis.phi"),
+        ("'x y' + 'x' + x", "(+ (+ 'x y' 'x') x)"),
+        ("'a\\'b\"'", "'a\\'b\"'"),
+        ("\"a\" + \"b\"", "(+ \"a\" \"b\")"),
+        ("(f(x))[2]", "(index (f x) 2)"),
+        ("sample(0, 0.1) or Clock(0.1) == c", "(or (sample 0 0.1) (== (Clock 0.1) c))"),
+        ("a.b[1].f", "a.b[1].f"),
+        ("x[:, 1]", "x[:,1]"),
+        ("if end > 1 then a[end] else 0", "(if (> end 1) a[end] else 0)"),
+    ];
+    for (src, expect) in cases {
+        check_expr(src, expect);
+    }
+}
+
+#[test]
+fn quoted_identifiers_keep_their_quotes() {
+    let def = parse_ok("model 'M 1' Real 'x'; Real x; end 'M 1';");
+    assert_eq!(def.classes[0].name.name, "'M 1'");
+    let names: Vec<String> = components(comp_of(&def)).iter().map(|c| c.name.name.clone()).collect();
+    assert_eq!(names, ["'x'", "x"]);
+}
+
+#[test]
+fn class_prefixes_and_kinds() {
+    let src = "package P
+      encapsulated model A end A;
+      partial block B end B;
+      function F end F;
+      pure function G end G;
+      impure function H end H;
+      operator record R end R;
+      operator O end O;
+      operator function OF end OF;
+      pure operator function POF end POF;
+      expandable connector Bus end Bus;
+      record Rec end Rec;
+      class C end C;
+    end P;";
+    let def = parse_ok(src);
+    let c = comp_of(&def);
+    let kinds: Vec<(String, ClassKind, Purity, bool, bool)> = c
+        .elements
+        .iter()
+        .filter_map(|e| match e {
+            Element::Class(k) => Some((k.name.name.clone(), k.kind, k.purity, k.encapsulated, k.partial)),
+            _ => None,
+        })
+        .collect();
+    use ClassKind::*;
+    use Purity::*;
+    let want = [
+        ("A", Model, Unspecified, true, false),
+        ("B", Block, Unspecified, false, true),
+        ("F", Function, Unspecified, false, false),
+        ("G", Function, Pure, false, false),
+        ("H", Function, Impure, false, false),
+        ("R", OperatorRecord, Unspecified, false, false),
+        ("O", Operator, Unspecified, false, false),
+        ("OF", OperatorFunction, Unspecified, false, false),
+        ("POF", OperatorFunction, Pure, false, false),
+        ("Bus", ExpandableConnector, Unspecified, false, false),
+        ("Rec", Record, Unspecified, false, false),
+        ("C", Class, Unspecified, false, false),
+    ];
+    let got: Vec<(&str, ClassKind, Purity, bool, bool)> =
+        kinds.iter().map(|(n, k, p, e, pa)| (n.as_str(), *k, *p, *e, *pa)).collect();
+    assert_eq!(got, want);
+    assert_eq!(OperatorRecord.keyword(), "operator record");
+}
+
+#[test]
+fn functions_with_algorithms_and_external_clauses() {
+    let src = r#"package P
+  function f "doc"
+    input Real x;
+    input Real v[:];
+    output Real y;
+    output Real z = 2;
+  protected
+    Integer i;
+  algorithm
+    y := x;
+    (y, , z) := g(x, v);
+    (, z) := g(x);
+    print("x");
+    if x > 0 then y := 1; elseif x < 0 then y := -1; else y := 0; end if;
+    for k in 1:3, j in 1:2 loop y := y + k*j; end for;
+    while y > 10 loop y := y / 2; if y < 1 then break; end if; end while;
+    when initial() then z := 1; elsewhen x > 1 then z := 2; end when;
+    return;
+  initial algorithm
+    z := 0;
+    annotation(Inline = true);
+  end f;
+  function e
+    input Real x;
+    output Real y;
+  external "C" y = ext_e(x, size(x, 1)) annotation(Library = "m");
+    annotation(Documentation(info = "<html></html>"));
+  end e;
+  function b
+    input Real x;
+    output Real y;
+  external "builtin";
+  end b;
+  function n
+  external;
+  end n;
+  function c
+    input Real x;
+  external ext_c(x);
+  end c;
+end P;"#;
+    let def = parse_ok(src);
+    let p = comp_of(&def);
+    let f = nested(p, "f");
+    assert_eq!(f.kind, ClassKind::Function);
+    let fc = f.body.composition().expect("long");
+    assert_eq!(components(fc).len(), 5);
+    assert_eq!(fc.algorithms.len(), 1);
+    assert_eq!(fc.initial_algorithms.len(), 1);
+    assert_eq!(fc.annotations.len(), 1, "annotation after the algorithm section");
+    let a = &fc.algorithms[0];
+    assert!(text(src, a.span).starts_with("algorithm"));
+    let kinds: Vec<&str> = a
+        .statements
+        .iter()
+        .map(|s| match &s.kind {
+            StatementKind::Assign { .. } => "assign",
+            StatementKind::Call(_) => "call",
+            StatementKind::TupleAssign { .. } => "tuple",
+            StatementKind::If { .. } => "if",
+            StatementKind::For { .. } => "for",
+            StatementKind::While { .. } => "while",
+            StatementKind::When { .. } => "when",
+            StatementKind::Break => "break",
+            StatementKind::Return => "return",
+        })
+        .collect();
+    assert_eq!(kinds, ["assign", "tuple", "tuple", "call", "if", "for", "while", "when", "return"]);
+    let StatementKind::TupleAssign { outputs, call } = &a.statements[1].kind else { panic!() };
+    assert_eq!(outputs.iter().map(|o| o.is_some()).collect::<Vec<_>>(), [true, false, true]);
+    assert_eq!(sexpr(call), "(g x v)");
+    let StatementKind::TupleAssign { outputs, .. } = &a.statements[2].kind else { panic!() };
+    assert_eq!(outputs.iter().map(|o| o.is_some()).collect::<Vec<_>>(), [false, true]);
+    let StatementKind::If { branches, otherwise } = &a.statements[4].kind else { panic!() };
+    assert_eq!((branches.len(), otherwise.len()), (2, 1));
+    let StatementKind::For { indices, body } = &a.statements[5].kind else { panic!() };
+    assert_eq!((indices.len(), body.len()), (2, 1));
+    let StatementKind::While { condition, body } = &a.statements[6].kind else { panic!() };
+    assert_eq!(sexpr(condition), "(> y 10)");
+    let StatementKind::If { branches, .. } = &body[1].kind else { panic!() };
+    assert!(matches!(branches[0].1[0].kind, StatementKind::Break));
+    let StatementKind::When { branches } = &a.statements[7].kind else { panic!() };
+    assert_eq!(branches.len(), 2);
+    assert!(text(src, a.statements[3].span).starts_with("print(\"x\")"));
+
+    let e = nested(p, "e").body.composition().expect("long");
+    let ext = e.external.as_ref().expect("external");
+    assert_eq!(ext.language.as_deref(), Some("C"));
+    let call = ext.call.as_ref().expect("call");
+    assert_eq!(call.function.name, "ext_e");
+    assert_eq!(call.output.as_ref().map(|o| o.parts[0].ident.name.as_str()), Some("y"));
+    assert_eq!(call.args.len(), 2);
+    assert!(ext.annotation.is_some());
+    assert_eq!(e.annotations.len(), 1, "class annotation after `external`");
+    assert!(text(src, ext.span).starts_with("external \"C\""));
+    let b = nested(p, "b").body.composition().expect("long").external.as_ref().expect("external");
+    assert_eq!((b.language.as_deref(), b.call.is_none()), (Some("builtin"), true));
+    let n = nested(p, "n").body.composition().expect("long").external.as_ref().expect("external");
+    assert_eq!((n.language.is_none(), n.call.is_none()), (true, true));
+    let c = nested(p, "c").body.composition().expect("long").external.as_ref().expect("external");
+    assert!(c.call.as_ref().is_some_and(|c| c.output.is_none() && c.function.name == "ext_c"));
+}
+
+#[test]
+fn enumerations_der_classes_and_class_extends() {
+    let src = r#"package P
+  type E = enumeration(a "first", b, 'c d' "third") "an enumeration";
+  type Open = enumeration(:);
+  type None_ = enumeration();
+  type DF = der(f, x, y);
+  redeclare model extends M(k = 2) "more"
+    Real z;
+  equation
+    z = 1;
+  end M;
+  model extends N end N;
+end P;"#;
+    let def = parse_ok(src);
+    let p = comp_of(&def);
+    let e = nested(p, "E");
+    let ClassBody::Enumeration { literals, open } = &e.body else { panic!("{:?}", e.body) };
+    assert!(!open);
+    let lits: Vec<(&str, Option<&str>)> = literals.iter().map(|l| (l.name.name.as_str(), l.doc.as_deref())).collect();
+    assert_eq!(lits, [("a", Some("first")), ("b", None), ("'c d'", Some("third"))]);
+    assert_eq!(e.doc.as_deref(), Some("an enumeration"));
+    assert!(matches!(&nested(p, "Open").body, ClassBody::Enumeration { literals, open: true } if literals.is_empty()));
+    assert!(
+        matches!(&nested(p, "None_").body, ClassBody::Enumeration { literals, open: false } if literals.is_empty())
+    );
+    let ClassBody::Der { function, wrt } = &nested(p, "DF").body else { panic!() };
+    assert_eq!(function.dotted(), "f");
+    assert_eq!(wrt.iter().map(|w| w.name.as_str()).collect::<Vec<_>>(), ["x", "y"]);
+    let m = nested(p, "M");
+    assert!(m.redeclare);
+    let ClassBody::Extends(x) = &m.body else { panic!() };
+    assert_eq!(x.modification.as_ref().map(|m| m.args[0].name.dotted()), Some("k".into()));
+    assert_eq!((components(&x.composition).len(), x.composition.equations.len()), (1, 1));
+    assert_eq!(m.doc.as_deref(), Some("more"));
+    assert!(matches!(&nested(p, "N").body, ClassBody::Extends(_)));
+    // `class extends` closed by another name is E0105, as for a long class.
+    let (_, errs) = check_file("model extends M end N;");
+    assert_eq!(errs, ["E0105@1:21"]);
+}
+
+#[test]
+fn element_prefixes_conditions_and_constraints() {
+    let src = r#"model M
+  inner Real a;
+  outer Real b;
+  inner outer Real c;
+  replaceable Real d constrainedby Real(min = 0) "constraint doc" annotation(choicesAllMatching = true);
+  redeclare replaceable Real e;
+  redeclare final Real f2;
+  Support support if useSupport "doc" annotation(Dialog(enable = true));
+  replaceable package Medium = Modelica.Media.Water constrainedby .Modelica.Media.Interfaces.PartialMedium;
+  replaceable model Inner = Base;
+  parameter Real g annotation(Evaluate = true);
+  stream Real h;
+  flow discrete input Real i;
+  constant output Real j = 1;
+  parameter input Real k = 1;
+end M;"#;
+    let def = parse_ok(src);
+    let c = comp_of(&def);
+    let cs = components(c);
+    let by = |n: &str| *cs.iter().find(|c| c.name.name == n).unwrap_or_else(|| panic!("no {n}"));
+    assert!(by("a").inner && !by("a").outer);
+    assert!(!by("b").inner && by("b").outer);
+    assert!(by("c").inner && by("c").outer);
+    let d = by("d");
+    assert!(d.replaceable && !d.redeclare);
+    let cc = d.constrainedby.as_ref().expect("constrainedby");
+    assert_eq!(cc.base.dotted(), "Real");
+    assert!(cc.modification.is_some());
+    assert_eq!(cc.doc.as_deref(), Some("constraint doc"));
+    assert!(cc.annotation.is_some());
+    assert!(by("e").redeclare && by("e").replaceable);
+    assert!(by("f2").redeclare && by("f2").is_final);
+    let s = by("support");
+    assert_eq!(s.condition.as_ref().map(sexpr).as_deref(), Some("useSupport"));
+    assert_eq!(text(src, s.condition.as_ref().expect("condition").span), "useSupport");
+    assert_eq!(s.doc.as_deref(), Some("doc"));
+    assert!(s.annotation.is_some());
+    let medium = nested(c, "Medium");
+    assert!(medium.replaceable && matches!(medium.body, ClassBody::Short(_)));
+    let mc = medium.constrainedby.as_ref().expect("constrainedby");
+    assert!(mc.base.global);
+    assert_eq!(mc.base.dotted(), "Modelica.Media.Interfaces.PartialMedium");
+    assert!(nested(c, "Inner").replaceable);
+    let g = by("g").annotation.as_ref().expect("annotation");
+    assert_eq!(g.args[0].name.dotted(), "Evaluate");
+    assert!(by("h").prefixes.stream);
+    let i = by("i").prefixes;
+    assert!(i.flow && i.variability == Variability::Discrete && i.causality == Causality::Input);
+    let j = by("j").prefixes;
+    assert!(j.variability == Variability::Constant && j.causality == Causality::Output);
+}
+
+#[test]
+fn modifications_with_redeclarations_and_break() {
+    let src = r#"model M
+  A a(redeclare package Medium = Water, redeclare Real x(start = 1) "x", redeclare each final model B = C(k = 1),
+      replaceable model D = E constrainedby F, each final k = 2, final s(start = 0) = 1, redeclare replaceable Real y,
+      redeclare function f = g, redeclare type T = enumeration(a, b), v = break);
+  extends Base(k = 1, break x, break connect(a.p, b.n)) annotation(IconMap(primitivesVisible = false));
+  extends .Other;
+end M;"#;
+    let def = parse_ok(src);
+    let c = comp_of(&def);
+    let a = components(c)[0];
+    let args = &a.modification.as_ref().expect("modification").args;
+    let summary: Vec<(String, bool, bool, bool, bool, &str)> = args
+        .iter()
+        .map(|g| {
+            let what = match g.element.as_deref() {
+                Some(ModElement::Class(_)) => "class",
+                Some(ModElement::Component(_)) => "component",
+                None => "mod",
+            };
+            (g.name.dotted(), g.redeclare, g.replaceable, g.each, g.is_final, what)
+        })
+        .collect();
+    let s = |n: &str| n.to_string();
+    assert_eq!(
+        summary,
+        [
+            (s("Medium"), true, false, false, false, "class"),
+            (s("x"), true, false, false, false, "component"),
+            (s("B"), true, false, true, true, "class"),
+            (s("D"), false, true, false, false, "class"),
+            (s("k"), false, false, true, true, "mod"),
+            (s("s"), false, false, false, true, "mod"),
+            (s("y"), true, true, false, false, "component"),
+            (s("f"), true, false, false, false, "class"),
+            (s("T"), true, false, false, false, "class"),
+            (s("v"), false, false, false, false, "mod"),
+        ]
+    );
+    let Some(ModElement::Class(b)) = args[2].element.as_deref() else { panic!() };
+    assert!(matches!(&b.body, ClassBody::Short(sc) if sc.base.dotted() == "C" && sc.modification.is_some()));
+    assert!(args[3].constrainedby.as_ref().is_some_and(|c| c.base.dotted() == "F"));
+    let Some(ModElement::Component(x)) = args[1].element.as_deref() else { panic!() };
+    assert_eq!((x.type_name.dotted(), x.doc.as_deref()), ("Real".into(), Some("x")));
+    assert!(matches!(args[7].element.as_deref(), Some(ModElement::Class(f)) if f.kind == ClassKind::Function));
+    assert!(
+        matches!(args[8].element.as_deref(), Some(ModElement::Class(t)) if matches!(t.body, ClassBody::Enumeration { .. }))
+    );
+    let binding = args[9].modification.as_ref().and_then(|m| m.binding.as_ref()).expect("binding");
+    assert!(matches!(binding.kind, ExprKind::Break));
+    let exts: Vec<&Extends> = c
+        .elements
+        .iter()
+        .filter_map(|e| match e {
+            Element::Extends(x) => Some(x),
+            _ => None,
+        })
+        .collect();
+    let x = exts[0];
+    assert_eq!(x.modification.as_ref().map(|m| m.args.len()), Some(1));
+    assert_eq!(x.breaks.len(), 2);
+    assert!(matches!(&x.breaks[0].kind, BreakKind::Element(id) if id.name == "x"));
+    assert!(matches!(&x.breaks[1].kind, BreakKind::Connect(p, n) if p.parts.len() == 2 && n.parts.len() == 2));
+    assert_eq!(text(src, x.breaks[1].span), "break connect(a.p, b.n)");
+    assert!(x.annotation.is_some());
+    assert!(exts[1].base.global && exts[1].base.dotted() == "Other");
+}
+
+#[test]
+fn equations_when_tuples_and_imports() {
+    let src = r#"within;
+model M
+  import A.B.{c, d};
+  import E = A.B;
+  import A.*;
+  .A.B.T t;
+  Real x[3], y;
+equation
+  when sample(0, 1) then
+    y = pre(y) + 1;
+    reinit(x[1], 0);
+  elsewhen initial() then
+    y = 0;
+  end when;
+  (a, , b) = f(x);
+  x[end] = 1;
+  connect(a. p /* c */ , b .n // c
+  );
+  annotation(experiment(StopTime = 1));
+end M;"#;
+    let def = parse_ok(src);
+    assert!(def.within.is_none());
+    let c = comp_of(&def);
+    let imports: Vec<String> = c
+        .elements
+        .iter()
+        .filter_map(|e| match e {
+            Element::Import(i) => Some(match &i.kind {
+                ImportKind::Single(n) => format!("single {}", n.dotted()),
+                ImportKind::Wildcard(n) => format!("wildcard {}", n.dotted()),
+                ImportKind::Alias(a, n) => format!("alias {} {}", a.name, n.dotted()),
+            }),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(imports, ["single A.B.c", "single A.B.d", "alias E A.B", "wildcard A"]);
+    let t = components(c)[0];
+    assert!(t.type_name.global);
+    assert_eq!(t.type_name.dotted(), "A.B.T");
+    // Spans end at the last token, not at the whitespace after it.
+    assert_eq!(text(src, t.type_name.span), ".A.B.T");
+    let EquationKind::When { branches } = &c.equations[0].kind else { panic!() };
+    assert_eq!(branches.len(), 2);
+    assert_eq!(sexpr(&branches[0].0), "(sample 0 1)");
+    assert_eq!(branches[0].1.len(), 2);
+    assert!(matches!(&branches[0].1[1].kind, EquationKind::Call(_)));
+    assert!(text(src, c.equations[0].span).starts_with("when sample(0, 1) then"));
+    let EquationKind::Simple { lhs, rhs } = &c.equations[1].kind else { panic!() };
+    assert_eq!((sexpr(lhs).as_str(), sexpr(rhs).as_str()), ("(tuple a _ b)", "(f x)"));
+    let EquationKind::Simple { lhs, .. } = &c.equations[2].kind else { panic!() };
+    assert_eq!(sexpr(lhs), "x[end]");
+    let EquationKind::Connect { a, b } = &c.equations[3].kind else { panic!() };
+    assert_eq!((a.parts.len(), b.parts.len()), (2, 2));
+    assert_eq!((text(src, a.span), text(src, b.span)), ("a. p", "b .n"));
+    assert_eq!(c.annotations.len(), 1);
+}
