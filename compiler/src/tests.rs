@@ -740,3 +740,193 @@ fn an_internal_error_is_a_diagnostic_not_a_crash() {
     assert!(d.is_error() && d.message.contains("`broken.vib`"), "{}", d.message);
     assert!(d.hint.as_deref().is_some_and(|h| h.contains("report")), "{:?}", d.hint);
 }
+
+/// The errors of a model that must fail, as (code, message, the source text
+/// of the first label).
+fn errors_at(src: &str) -> Vec<(&'static str, String, String)> {
+    let c = compile_with(src, &[]);
+    c.diagnostics
+        .iter()
+        .filter(|d| d.is_error())
+        .map(|d| {
+            (d.code, d.message.clone(), d.labels.first().map_or(String::new(), |l| c.sources.snippet(l.span).into()))
+        })
+        .collect()
+}
+
+/// Every construct that parses but is not supported yet is one E0310 that
+/// names it, at the place it is written.
+#[test]
+fn unsupported_constructs_are_e0310_at_their_span() {
+    let cases: &[(&str, &str, &str)] = &[
+        (
+            "model M Real x(start = 0); equation der(x) = 1; when x > 1 then reinit(x, 0); end when; end M;",
+            "`when` equations are not supported yet",
+            "when x > 1 then reinit(x, 0); end when",
+        ),
+        (
+            "model M Real x; algorithm x := 1; if x > 0 then x := 2; end if; end M;",
+            "`algorithm` sections are not supported yet",
+            "algorithm x := 1; if x > 0 then x := 2; end if;",
+        ),
+        (
+            "model M Real x; equation x = 1; initial algorithm x := 1; end M;",
+            "`initial algorithm` sections are not supported yet",
+            "initial algorithm x := 1;",
+        ),
+        ("model M stream Real h; equation h = 1; end M;", "`stream` variables are not supported yet", "h"),
+        (
+            "connector C Real p; flow Real f; stream Real h; end C; model M C c; equation c.p = 1; c.h = 1; end M;",
+            "`stream` variables are not supported yet",
+            "h",
+        ),
+        ("expandable connector Bus end Bus; model M Bus b; end M;", "`expandable connector`s are not supported yet", "Bus"),
+        (
+            "operator record R Real re; end R; model M R r(re = 1); end M;",
+            "`operator record`s are not supported yet",
+            "R",
+        ),
+        (
+            "function f input Real x; output Real y; algorithm y := x; end f; model M f g; end M;",
+            "functions as component types are not supported yet",
+            "f",
+        ),
+        ("type E = enumeration(a, b); model M E e; end M;", "enumeration types are not supported yet", "E"),
+        ("type E = enumeration(:); model M extends E; end M;", "enumeration types are not supported yet", "E"),
+        (
+            "model M parameter Boolean b = true; Real x if b; equation x = 1; end M;",
+            "conditional components are not supported yet",
+            "b",
+        ),
+        ("model M inner Real x; equation x = 1; end M;", "`inner` components are not supported yet", "x"),
+        ("model M outer Real x; equation x = 1; end M;", "`outer` components are not supported yet", "x"),
+        (
+            "model A replaceable Real x = 1; end A; model M A a(redeclare Real x = 2); end M;",
+            "`redeclare` in a modifier is not supported yet",
+            "redeclare Real x = 2",
+        ),
+        (
+            "model A replaceable Real x = 1; end A; model M extends A; redeclare Real x = 2; end M;",
+            "`redeclare` of a component is not supported yet",
+            "x",
+        ),
+        (
+            "model B replaceable model I Real x = 1; end I; I i; end B; model M extends B; redeclare model extends I Real y = 2; end I; end M;",
+            "`redeclare` of a class is not supported yet",
+            "I",
+        ),
+        (
+            "model B Real x = 1; end B; model M extends B(break x); end M;",
+            "`break` in an `extends` modifier (selective model extension) is not supported yet",
+            "break x",
+        ),
+        (
+            "model A parameter Real k = 1; Real x = k; end A; model M A a(k = break); end M;",
+            "`break` as a modifier value is not supported yet",
+            "break",
+        ),
+        ("model M Real x = 1; external \"C\"; end M;", "`external` function bodies are not supported yet", "external \"C\";"),
+        ("model M Real x; equation x = [1]; end M;", "matrix literals `[a, b; c, d]` are not supported yet", "[1]"),
+        (
+            "model M parameter Real a[3] = {i for i in 1:3}; Real x = a[1]; end M;",
+            "array comprehensions and reductions (`... for i in ...`) are not supported yet",
+            "{i for i in 1:3}",
+        ),
+        (
+            "model M parameter Real a[3] = {1, 2, 3}; Real x = a[end]; end M;",
+            "`end` in subscripts is not supported yet",
+            "end",
+        ),
+        (
+            "model M Real x = pure(1); end M;",
+            "`pure(...)` is a Modelica operator that vibc does not support yet",
+            "pure",
+        ),
+        (
+            "type DF = der(f, x); model M DF d; end M;",
+            "`der(...)` function classes are not supported yet",
+            "DF",
+        ),
+    ];
+    for (src, message, at) in cases {
+        let errs = errors_at(src);
+        assert_eq!(errs.len(), 1, "one error for {src}: {errs:#?}");
+        let (code, msg, span) = &errs[0];
+        assert_eq!((*code, msg.as_str(), span.as_str()), ("E0310", *message, *at), "for {src}");
+    }
+}
+
+/// A class used by several instances reports its unsupported parts once.
+#[test]
+fn an_unsupported_construct_is_reported_once_per_place() {
+    let src = "model A Real x; algorithm x := 1; end A; model M A a1, a2, a3; end M;";
+    let errs = errors_at(src);
+    assert_eq!(errs.len(), 1, "{errs:#?}");
+}
+
+/// Unsupported constructs in classes that the model does not use are not
+/// errors: instantiation looks only at what it meets.
+#[test]
+fn unsupported_constructs_in_unused_classes_are_not_errors() {
+    let m = flat(
+        "package P
+           function f input Real x; output Real y; algorithm y := x; end f;
+           model W Real x; equation when x > 1 then reinit(x, 0); end when; end W;
+           type E = enumeration(a, b);
+           expandable connector Bus end Bus;
+           operator record R Real re; end R;
+           model C inner Real x; stream Real h; Real y if false; equation x = [1]; end C;
+         end P;
+         model M Real x(start = 1, fixed = true); equation der(x) = -x; end M;",
+    );
+    assert_eq!(m.variables.len(), 1);
+}
+
+/// Constructs that parse and are supported as they are: a plain
+/// `replaceable` (instantiated as declared), global names (looked up from
+/// the top level), quoted identifiers, `encapsulated`, `pure` functions
+/// that are never called, annotations everywhere.
+#[test]
+fn replaceable_global_and_quoted_names_instantiate() {
+    let m = flat(
+        "model A
+           replaceable parameter Real k = 2 constrainedby Real annotation(Dialog(group = \"g\"));
+           Real x(start = 1, fixed = true) annotation(Evaluate = true);
+         equation
+           der(x) = -k*x;
+         end A;
+         encapsulated model M
+           .A a;
+           Real 'y z' = .Modelica.Constants.pi \"doc\" + \" more\";
+           annotation(experiment(StopTime = 1));
+         end M;",
+    );
+    assert_eq!(value(&m, "a.k"), 2.0);
+    assert!(m.variables.iter().any(|v| v.name == "'y z'"));
+    // `.A` is the top-level `A`, not `P.A`.
+    let c = compile_bytes(
+        "t.vib",
+        b"package P model A Real wrong = 1; end A; model M .A a; end M; end P; model A Real right = 2; end A;",
+        &Options { model: Some("P.M".into()), overrides: Vec::new() },
+    );
+    let model = c.model.expect("compiles");
+    assert!(
+        model.variables.iter().any(|v| v.name == "a.right"),
+        "{:?}",
+        model.variables.iter().map(|v| &v.name).collect::<Vec<_>>()
+    );
+}
+
+/// Several instances and array elements meeting the same unsupported
+/// expression or equation give one error.
+#[test]
+fn unsupported_expressions_are_reported_once_per_place() {
+    let src = "model A Real x(start = 0); equation der(x) = 1; when x > 1 then reinit(x, 0); end when; end A;
+               model M A a[3]; parameter Real p[2] = [1, 2]; end M;";
+    let mut codes: Vec<String> = errors_at(src).into_iter().map(|(c, m, _)| format!("{c} {m}")).collect();
+    codes.sort();
+    assert_eq!(
+        codes,
+        ["E0310 `when` equations are not supported yet", "E0310 matrix literals `[a, b; c, d]` are not supported yet"]
+    );
+}

@@ -183,7 +183,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
             EquationKind::Call(call) => self.call_equation(call, scope, origin, env, eq.span),
             EquationKind::When { .. } => {
-                self.diags.push(crate::instantiate::unsupported::when_equation(eq.span));
+                self.report_unsupported(crate::instantiate::unsupported::when_equation(eq.span));
             }
         }
     }

@@ -131,6 +131,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     /// expression that must be known at compile time depends on a variable.
     fn report(&mut self, e: EvalError) {
         match e {
+            EvalError::Diag(d) if d.code == "E0310" => self.report_unsupported(d),
             EvalError::Diag(d) => self.diags.push(d),
             EvalError::NotParameter { name, span } => self.diags.push(
                 Diagnostic::error("E0305", format!("this must be known at compile time, but `{name}` is a variable"))
@@ -138,6 +139,15 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     .hint("array sizes, ranges and the arguments of `fill`, `zeros`, `ones` and `integer` may only use parameters"),
             ),
             EvalError::Silent => {}
+        }
+    }
+
+    /// Reports an unsupported construct (E0310) once per place, however
+    /// many instances or array elements meet it.
+    fn report_unsupported(&mut self, d: Diagnostic) {
+        let at = |d: &Diagnostic| d.labels.first().map(|l| l.span);
+        if !self.diags.iter().any(|p| p.code == d.code && p.message == d.message && at(p) == at(&d)) {
+            self.diags.push(d);
         }
     }
 }
