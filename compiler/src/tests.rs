@@ -1193,3 +1193,26 @@ fn unsupported_expressions_are_reported_once_per_place() {
         ["E0310 `when` equations are not supported yet", "E0310 matrix literals `[a, b; c, d]` are not supported yet"]
     );
 }
+
+#[test]
+fn evaluate_true_and_final_parameters_are_structural() {
+    let src = r#"
+model M
+  parameter Real a = 1 annotation(Evaluate = true);
+  final parameter Real b = 2;
+  parameter Real c = 3;
+  parameter Real d = 4 annotation(Evaluate = false);
+  Real x = a + b + c + d;
+end M;
+model Top
+  M m(final c = 5);
+  M n;
+end Top;
+"#;
+    let m = flat(src);
+    for (name, structural) in
+        [("m.a", true), ("m.b", true), ("m.c", true), ("m.d", false), ("n.c", false), ("n.a", true)]
+    {
+        assert_eq!(var(&m, name).structural, structural, "{name}");
+    }
+}

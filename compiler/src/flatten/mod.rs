@@ -100,11 +100,38 @@ pub fn flatten<'a>(
     f.model
 }
 
+/// `annotation(Evaluate = true)` on a declaration.
+fn evaluate_annotation(decl: &crate::syntax::ast::Component) -> bool {
+    decl.annotation.as_ref().is_some_and(|a| {
+        a.args.iter().any(|arg| {
+            arg.name.dotted() == "Evaluate"
+                && matches!(
+                    arg.modification.as_ref().and_then(|m| m.binding.as_ref()).map(|e| &e.kind),
+                    Some(crate::syntax::ast::ExprKind::Bool(true))
+                )
+        })
+    })
+}
+
 impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     /// Marks the parameters that shaped the model, and those their
     /// bindings depend on, as structural.
+    /// So are parameters declared `final` or given a `final` value, and
+    /// those annotated `Evaluate = true` (Modelica's request to fix them
+    /// when translating).
     fn mark_structural(&mut self) {
         let mut stack: Vec<VarId> = self.eval.structural.iter().filter_map(|id| self.var_of[id.0 as usize]).collect();
+        for (i, node) in self.tree.nodes.iter().enumerate() {
+            let InstKind::Scalar { binding, .. } = &node.kind else { continue };
+            if !matches!(node.prefixes.variability, crate::syntax::ast::Variability::Parameter) {
+                continue;
+            }
+            let fixed_by_author = node.decl.is_some_and(|d| d.is_final || evaluate_annotation(d))
+                || binding.as_ref().is_some_and(|b| b.is_final);
+            if let (true, Some(v)) = (fixed_by_author, self.var_of[i]) {
+                stack.push(v);
+            }
+        }
         let mut seen = vec![false; self.model.variables.len()];
         while let Some(v) = stack.pop() {
             if std::mem::replace(&mut seen[v.0 as usize], true) {
