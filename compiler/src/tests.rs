@@ -1216,3 +1216,28 @@ end Top;
         assert_eq!(var(&m, name).structural, structural, "{name}");
     }
 }
+
+#[test]
+fn an_encapsulated_class_sees_outside_only_through_imports() {
+    let src = r#"
+package P
+  constant Real k = 2;
+  model Part
+    Real x = 1;
+  end Part;
+  encapsulated model Closed
+    Part p "not visible: P is outside";
+  end Closed;
+  encapsulated model Open
+    import P.Part;
+    import P.k;
+    Part p;
+    Real y = k;
+  end Open;
+end P;
+"#;
+    let c = flat_model(src, "P.Closed");
+    assert!(c.diagnostics.iter().any(|d| d.code == "E0201" && d.message.contains("`Part`")), "{:#?}", c.diagnostics);
+    let c = flat_model(src, "P.Open");
+    assert!(!c.has_errors(), "{:#?}", c.diagnostics);
+}

@@ -374,3 +374,34 @@ pub(super) fn fmpy() -> PathBuf {
     }
     bin
 }
+
+/// A class of MSL, named instead of a file, exported and run by FMPy
+/// (Co-Simulation): it follows the Modelica Association's reference
+/// result within the comparison's tolerance.
+#[test]
+fn an_msl_class_exports_as_an_fmu_that_matches_its_reference() {
+    use super::modelica::{compare, msl, read_reference, vibc_with_path, OSCILLATOR};
+    let Some(msl) = msl() else { return };
+    let f = fixture();
+    let dir = scratch();
+    let fmu = dir.path().join("Oscillator.fmu");
+    let (code, out, err) = vibc_with_path(&["export-fmu", OSCILLATOR, "-o", fmu.to_str().unwrap()], Some(&msl));
+    assert_eq!(code, 0, "{out}{err}");
+    let v = Command::new(&f.fmpy).arg("validate").arg(&fmu).output().expect("fmpy validate");
+    assert!(v.status.success(), "{}{}", String::from_utf8_lossy(&v.stdout), String::from_utf8_lossy(&v.stderr));
+    let reference_dir =
+        msl.parent().expect("parent").join("msl-reference/Modelica/Mechanics/Translational/Examples/Oscillator");
+    let reference = read_reference(&reference_dir, OSCILLATOR);
+    let csv = dir.path().join("fmpy.csv");
+    let interval = reference.interval.to_string();
+    let mut args = vec!["--stop-time", "1", "--output-interval", &interval, "--output-variables"];
+    args.extend(reference.signals.iter().map(|s| s.as_str()));
+    fmpy_simulate(&f.fmpy, &fmu, "CoSimulation", &args, &csv, dir.path());
+    let (header, rows) = table(&csv);
+    let time: Vec<f64> = rows.iter().map(|r| r[0]).collect();
+    for (k, signal) in reference.signals.iter().enumerate() {
+        let col = header.iter().position(|h| h == signal).unwrap_or_else(|| panic!("{signal} in {header:?}"));
+        let values: Vec<f64> = rows.iter().map(|r| r[col]).collect();
+        compare(&reference, k, &time, &values).unwrap_or_else(|why| panic!("{why}"));
+    }
+}

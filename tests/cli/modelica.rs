@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::Command;
 
 /// Runs vibc with `MODELICAPATH` set to `path` (or unset).
-fn vibc_with_path(args: &[&str], path: Option<&Path>) -> (i32, String, String) {
+pub(super) fn vibc_with_path(args: &[&str], path: Option<&Path>) -> (i32, String, String) {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_vibc"));
     cmd.args(args).current_dir(super::root()).env("NO_COLOR", "1");
     match path {
@@ -92,7 +92,7 @@ fn a_class_that_is_not_on_the_path_says_how_to_load_its_library() {
 /// The folder that holds MSL's `Modelica/`: an entry of `MODELICAPATH`,
 /// else `../shared/msl` beside the repository. `None` (the tests say that
 /// they skipped) when neither has it; with `CI=true` that is a failure.
-fn msl() -> Option<std::path::PathBuf> {
+pub(super) fn msl() -> Option<std::path::PathBuf> {
     let from_env = std::env::var("MODELICAPATH")
         .ok()
         .into_iter()
@@ -168,16 +168,16 @@ const FLOOR: f64 = 1e-10;
 
 /// A reference result: the signals' names and columns, and the
 /// experiment of its `creation.txt`.
-struct Reference {
-    signals: Vec<String>,
-    time: Vec<f64>,
-    columns: Vec<Vec<f64>>,
-    stop: f64,
-    interval: f64,
-    tolerance: f64,
+pub(super) struct Reference {
+    pub(super) signals: Vec<String>,
+    pub(super) time: Vec<f64>,
+    pub(super) columns: Vec<Vec<f64>>,
+    pub(super) stop: f64,
+    pub(super) interval: f64,
+    pub(super) tolerance: f64,
 }
 
-fn read_reference(dir: &Path, example: &str) -> Reference {
+pub(super) fn read_reference(dir: &Path, example: &str) -> Reference {
     let short = example.rsplit('.').next().expect("name");
     let creation = std::fs::read_to_string(dir.join("creation.txt")).expect("creation.txt");
     let setting = |key: &str| -> f64 {
@@ -234,7 +234,7 @@ fn at(time: &[f64], values: &[f64], t: f64) -> f64 {
 /// range vibc's result spans over a window one interval wide on each side,
 /// so that an event that vibc places a step apart still matches. Rows at
 /// event times off the grid mark events and are not compared themselves.
-fn compare(reference: &Reference, k: usize, time: &[f64], values: &[f64]) -> Result<(), String> {
+pub(super) fn compare(reference: &Reference, k: usize, time: &[f64], values: &[f64]) -> Result<(), String> {
     let column = &reference.columns[k];
     let lo = column.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = column.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -373,4 +373,91 @@ fn the_comparison_tube_accepts_an_event_one_interval_late_and_rejects_a_wrong_va
     // Away from events there is no time tube: a step two intervals late
     // (at 1.0, where the reference is 1 and vibc still 0) is outside.
     assert!(compare(&reference, 0, &time, &[0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0]).is_err());
+}
+
+/// The MSL example the tests of the other commands use: two 1-DOF
+/// oscillators (m = 1 kg, c = 10⁴ N/m; the second with d = 10 N·s/m).
+pub(super) const OSCILLATOR: &str = "Modelica.Mechanics.Translational.Examples.Oscillator";
+
+#[test]
+fn msl_loading_is_lazy_for_oscillator() {
+    let Some(msl) = msl() else { return };
+    let (code, _, err) = vibc_with_path(&["check", OSCILLATOR, "--timings"], Some(&msl));
+    assert_eq!(code, 0, "{err}");
+    let files: usize = err
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("parsed: "))
+        .and_then(|l| l.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .expect("the count of files parsed");
+    // MSL has 2,509 files; the oscillator needs its own, its components'
+    // and their interfaces', the units and the icons: about 35.
+    assert!((10..=60).contains(&files), "{files} files parsed");
+}
+
+#[test]
+fn an_msl_class_linearizes_and_has_the_modes_of_its_closed_form() {
+    let Some(msl) = msl() else { return };
+    let (code, out, err) =
+        vibc_with_path(&["linearize", OSCILLATOR, "--input", "force1.f", "--output", "mass1.s", "--json"], Some(&msl));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let states: Vec<String> = serde_json::from_value(v["states"].clone()).expect("states");
+    let a: Vec<Vec<f64>> = serde_json::from_value(v["A"].clone()).expect("A");
+    let b: Vec<Vec<f64>> = serde_json::from_value(v["B"].clone()).expect("B");
+    let (s, vel) = (
+        states.iter().position(|x| x == "mass1.s").expect("mass1.s is a state"),
+        states.iter().position(|x| x == "mass1.v").expect("mass1.v is a state"),
+    );
+    // s' = v, v' = (-c s + f)/m with c = 10⁴, m = 1.
+    assert!((a[s][vel] - 1.0).abs() < 1e-12 && (a[vel][s] + 1e4).abs() < 1e-8, "{a:?}");
+    assert!((b[vel][0] - 1.0).abs() < 1e-12 && b[s][0].abs() < 1e-12, "{b:?}");
+
+    let (code, out, err) = vibc_with_path(&["modes", OSCILLATOR, "--json"], Some(&msl));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let mut zetas: Vec<f64> = v["modes"]
+        .as_array()
+        .expect("modes")
+        .iter()
+        .map(|m| {
+            // ω_n = √(c/m) = 100 rad/s for both.
+            assert!((m["omega_n"].as_f64().expect("omega_n") - 100.0).abs() < 1e-6, "{m}");
+            m["zeta"].as_f64().expect("zeta")
+        })
+        .collect();
+    zetas.sort_by(f64::total_cmp);
+    // ζ = 0 undamped, and d/(2√(cm)) = 10/200 = 0.05.
+    assert_eq!(zetas.len(), 2);
+    assert!(zetas[0].abs() < 1e-9 && (zetas[1] - 0.05).abs() < 1e-9, "{zetas:?}");
+}
+
+#[test]
+fn msl_constants_have_their_values_in_a_users_model() {
+    let Some(msl) = msl() else { return };
+    let t = tempfile::tempdir().expect("tempdir");
+    let model = t.path().join("constants.vib");
+    write(
+        t.path(),
+        "constants.vib",
+        "model Constants\n  import Modelica.Constants.g_n;\n  parameter Real g = g_n;\n  parameter Real p = Modelica.Constants.pi;\n  parameter Real e = Modelica.Constants.e;\n  parameter Real eps = Modelica.Constants.eps;\n  parameter Real big = Modelica.Constants.inf;\n  parameter Real d2r = Modelica.Constants.D2R;\nend Constants;\n",
+    );
+    let (code, out, err) = vibc_with_path(&["flatten", model.to_str().expect("utf-8"), "--json"], Some(&msl));
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let value = |name: &str| -> f64 {
+        v["variables"]
+            .as_array()
+            .expect("variables")
+            .iter()
+            .find(|x| x["name"] == name)
+            .and_then(|x| x["value"].as_f64())
+            .unwrap_or_else(|| panic!("{name} has a value"))
+    };
+    assert_eq!(value("g"), 9.80665, "standard gravity (CGPM 1901)");
+    assert!((value("p") - std::f64::consts::PI).abs() < 1e-15);
+    assert!((value("e") - std::f64::consts::E).abs() < 1e-15);
+    assert!((value("d2r") - std::f64::consts::PI / 180.0).abs() < 1e-17);
+    assert!(value("eps") > 0.0 && value("eps") < 1e-12);
+    assert!(value("big") > 1e50);
 }
