@@ -1,12 +1,14 @@
 //! vib-compiler: the equation compiler of vibc.
 //!
-//! In: the bytes of a `.vib` model file (plus the embedded standard library
-//! and command-line overrides). Out: a [`Compilation`] holding every
+//! In: the bytes of a `.vib` or `.mo` model file, or the name of a class of
+//! a Modelica library (plus the library path, the embedded vibc library and
+//! command-line overrides). Out: a [`Compilation`] holding every
 //! diagnostic and, when the front end succeeded, the [`FlatModel`]: scalar
 //! variables and equations, each equation with its origin.
 //!
 //! The pipeline is a chain of stages, each with one input and one output IR:
-//! `syntax` (text → AST), `instantiate` (AST → instance tree), `flatten`
+//! `syntax` (text → AST), `library` (where classes are stored on disk),
+//! `instantiate` (AST → instance tree, loading library files lazily), `flatten`
 //! (instance tree → flat model, with the balance check), and `structure`
 //! (flat model → alias elimination → Pantelides → dummy derivatives → BLT →
 //! [`ReducedSystem`], the index-1 DAE for the runtime),

@@ -461,3 +461,29 @@ fn msl_constants_have_their_values_in_a_users_model() {
     assert!(value("eps") > 0.0 && value("eps") < 1e-12);
     assert!(value("big") > 1e50);
 }
+
+#[test]
+fn the_readme_table_of_msl_results_is_the_tested_one() {
+    let readme = std::fs::read_to_string(super::root().join("README.md")).expect("README.md");
+    let rows: Vec<(String, String)> = readme
+        .lines()
+        .filter_map(|l| {
+            let cells: Vec<&str> = l.split('|').map(|c| c.trim()).collect();
+            let name = cells.get(1)?.strip_prefix('`')?.strip_suffix('`')?;
+            (name.contains(".Examples.") && cells.len() >= 4).then(|| (name.to_string(), cells[2].to_string()))
+        })
+        .collect();
+    let expected: Vec<(String, String)> = EXAMPLES
+        .iter()
+        .map(|(name, reached)| {
+            let stage = match reached {
+                Reached::Matched => "matched",
+                Reached::Simulated => "simulated",
+                Reached::Checked => "checked",
+                Reached::NotSupportedYet => "not supported yet",
+            };
+            (name.to_string(), stage.to_string())
+        })
+        .collect();
+    assert_eq!(rows, expected, "README.md's MSL table and EXAMPLES in tests/cli/modelica.rs differ");
+}
