@@ -128,8 +128,19 @@ pub const SIGNATURES: &[Sig] = &[
 /// `if x >= 0 then a*x else b*x`, `div` and `rem` truncate towards zero,
 /// `String` and `getInstanceName` are compile-time strings, `Integer(e)`
 /// the position of an enumeration literal).
-pub const OPERATORS: &[&str] =
-    &["der", "assert", "smooth", "homotopy", "semiLinear", "div", "rem", "String", "getInstanceName", "Integer"];
+pub const OPERATORS: &[&str] = &[
+    "der",
+    "initial",
+    "assert",
+    "smooth",
+    "homotopy",
+    "semiLinear",
+    "div",
+    "rem",
+    "String",
+    "getInstanceName",
+    "Integer",
+];
 
 /// The formal parameters of the operators that take named arguments.
 pub fn parameters(name: &str) -> Option<&'static [&'static str]> {
@@ -208,7 +219,6 @@ pub fn to_string(v: &Value) -> Option<String> {
 
 /// Modelica operators and functions that the subset does not have yet.
 const NOT_YET: &[&str] = &[
-    "initial",
     "terminal",
     "pure",
     "pre",

@@ -224,6 +224,12 @@ fn compile_with(mut sources: SourceMap, user_file: Option<FileId>, opts: &Option
         }
     }
 
+    for lib in &opts.library_path.missing {
+        diags.push(
+            Diagnostic::error("E0214", format!("--lib `{}`: no such file or folder", lib.display()))
+                .hint("give a library folder (with a package.mo), a .mo file, or a folder of libraries"),
+        );
+    }
     let user_bytes = user_file.map(|f| sources.get(f).text.len());
     let store = Store::default();
     let mut classes = Classes::new(&store, sources, opts.library_path.clone());

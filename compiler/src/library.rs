@@ -39,6 +39,10 @@ pub struct LibraryPath {
     pub libraries: Vec<(String, Location)>,
     /// Directories whose entries are libraries.
     pub roots: Vec<PathBuf>,
+    /// `--lib` arguments that name nothing on disk (an error for the
+    /// compilation to report; `MODELICAPATH` entries that do not exist are
+    /// skipped silently, as other tools do).
+    pub missing: Vec<PathBuf>,
 }
 
 impl LibraryPath {
@@ -58,7 +62,9 @@ impl LibraryPath {
     /// Adds one `--lib` argument: a library directory, a library file, or
     /// a directory of libraries.
     pub fn add_lib(&mut self, lib: &Path) {
-        if lib.is_dir() && lib.join("package.mo").is_file() {
+        if !lib.exists() {
+            self.missing.push(lib.to_path_buf());
+        } else if lib.is_dir() && lib.join("package.mo").is_file() {
             if let Some(name) = lib.file_name().map(|n| unversioned(&n.to_string_lossy()).0.to_string()) {
                 self.libraries.push((name, Location::Dir(lib.to_path_buf())));
             }

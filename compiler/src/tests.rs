@@ -47,6 +47,8 @@ fn eval(e: &FExpr, x: &HashMap<VarId, f64>, dx: &HashMap<VarId, f64>, t: f64) ->
         FExpr::Bool(b) => *b as i32 as f64,
         FExpr::Var(v) => *x.get(v).unwrap_or_else(|| panic!("no value for variable {v:?}")),
         FExpr::Time => t,
+        // The integration's value.
+        FExpr::Initial => 0.0,
         FExpr::Der(inner) => match &**inner {
             FExpr::Var(v) => *dx.get(v).unwrap_or_else(|| panic!("no derivative for {v:?}")),
             other => panic!("der of expression {other:?}"),
@@ -1240,4 +1242,17 @@ end P;
     assert!(c.diagnostics.iter().any(|d| d.code == "E0201" && d.message.contains("`Part`")), "{:#?}", c.diagnostics);
     let c = flat_model(src, "P.Open");
     assert!(!c.has_errors(), "{:#?}", c.diagnostics);
+}
+
+#[test]
+fn an_if_equation_with_a_varying_condition_becomes_conditional_equations() {
+    let src = "model M\n  Real x(start = 0, fixed = true);\n  Real u;\n  Real v;\n  Real w;\nequation\n  der(x) = u;\n  if time < 0.5 then\n    u = 1;\n    v = 2;\n    w = 1;\n  elseif initial() then\n    u = 3;\n    v = 4;\n    w = 2;\n  else\n    u = -1;\n    v = x;\n    2 * w = x;\n  end if;\nend M;\n";
+    let m = flat(src);
+    let text = m.to_text();
+    assert!(text.contains("u = if time < 0.5 then 1 else if initial() then 3 else -1;"), "{text}");
+    assert!(text.contains("v = if time < 0.5 then 2 else if initial() then 4 else x;"), "{text}");
+    // Different left sides: the residuals.
+    assert!(text.contains("0 = if time < 0.5 then w - 1 else if initial() then w - 2 else 2*w - x;"), "{text}");
+    let unequal = "model M\n  Real u;\n  Real v;\nequation\n  if time < 0.5 then\n    u = 1;\n    v = 2;\n  else\n    u = -1;\n  end if;\n  v = 0;\nend M;\n";
+    assert!(error_codes(unequal).contains(&"E0306"));
 }

@@ -503,3 +503,59 @@ end S;
     session.advance_to(5.0).expect("advances");
     assert_eq!(session.time(), 1.0);
 }
+
+/// `initial()` holds while the initial conditions are solved: here it
+/// changes the rate only then (k = 100 at the start, 2 after), so the run
+/// follows x = e^(−2t), and the integration starts from a consistent point.
+#[test]
+fn initial_is_true_only_while_initializing() {
+    let r = run("model I
+           Real x(start = 1, fixed = true);
+           Real k;
+           Real y = if initial() then -1 else 1;
+           Real z; // keeps the value y had at the initialization
+         initial equation
+           z = y;
+         equation
+           der(z) = 0;
+           if initial() then
+             k = 100;
+           else
+             k = 2;
+           end if;
+           der(x) = -k * x;
+           annotation(experiment(StopTime = 1, Interval = 0.1));
+         end I;");
+    let x = r.column("x").expect("x");
+    let k = r.column("k").expect("k");
+    let y = r.column("y").expect("y");
+    for (i, t) in r.times.iter().enumerate().skip(1) {
+        assert!((x[i] - (-2.0 * t).exp()).abs() < 1e-5, "x({t}) = {}", x[i]);
+        assert_eq!((k[i], y[i]), (2.0, 1.0), "at t = {t}");
+    }
+    // initial() was true when the initial equation z = y was solved.
+    assert!(r.column("z").expect("z").iter().all(|z| *z == -1.0), "{:?}", r.column("z"));
+}
+
+/// An `if`-equation whose condition varies: u = 1 before t = 0.5, −1 after
+/// (an event at the switch), so x = t, then 1 − t.
+#[test]
+fn an_if_equation_with_a_varying_condition_switches_at_its_event() {
+    let r = run("model S
+           Real x(start = 0, fixed = true);
+           Real u;
+         equation
+           der(x) = u;
+           if time < 0.5 then
+             u = 1;
+           else
+             u = -1;
+           end if;
+           annotation(experiment(StopTime = 1, Interval = 0.05));
+         end S;");
+    let x = r.column("x").expect("x");
+    for (i, t) in r.times.iter().enumerate() {
+        let exact = if *t <= 0.5 { *t } else { 1.0 - t };
+        assert!((x[i] - exact).abs() < 1e-6, "x({t}) = {}, expected {exact}", x[i]);
+    }
+}

@@ -125,7 +125,8 @@ enum Reached {
 }
 
 /// Where each example is expected to get (the 13 continuous examples must
-/// match; the hybrid ones stop at a construct not supported yet).
+/// match, and so does Backlash, whose `if initial()` and event relations
+/// vibc handles; the others stop at a construct not supported yet).
 const EXAMPLES: &[(&str, Reached)] = &[
     ("Translational.Examples.SignConvention", Reached::Matched),
     ("Translational.Examples.InitialConditions", Reached::Matched),
@@ -146,7 +147,7 @@ const EXAMPLES: &[(&str, Reached)] = &[
     ("Translational.Examples.GenerationOfFMUs", Reached::NotSupportedYet),
     ("Translational.Examples.HeatLosses", Reached::NotSupportedYet),
     ("Translational.Examples.Vehicle", Reached::NotSupportedYet),
-    ("Rotational.Examples.Backlash", Reached::NotSupportedYet),
+    ("Rotational.Examples.Backlash", Reached::Matched),
     ("Rotational.Examples.CoupledClutches", Reached::NotSupportedYet),
     ("Rotational.Examples.EddyCurrentBrake", Reached::NotSupportedYet),
     ("Rotational.Examples.Friction", Reached::NotSupportedYet),

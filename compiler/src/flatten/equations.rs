@@ -156,7 +156,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 self.for_equation(indices, body, scope, lexical, origin, env, initial)
             }
             EquationKind::If { branches, otherwise } => {
-                for (cond, eqs) in branches {
+                for (k, (cond, eqs)) in branches.iter().enumerate() {
                     match self.eval.eval(self.tree.ctx(self.classes), cond, scope, env) {
                         Ok(Value::Bool(true)) => {
                             for e in eqs {
@@ -175,16 +175,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                             );
                             return;
                         }
-                        Err(EvalError::NotParameter { name, span }) => {
-                            self.diags.push(
-                                Diagnostic::error(
-                                    "E0310",
-                                    "`if`-equations whose condition varies in time are not supported yet",
-                                )
-                                .at(cond.span, "depends on a variable")
-                                .also(span, format!("`{name}` varies in time"))
-                                .hint("use an `if`-expression instead: `x = if cond then a else b;`"),
-                            );
+                        Err(EvalError::NotParameter { .. }) => {
+                            let rest = IfBranches { branches: &branches[k..], otherwise, span: eq.span };
+                            self.varying_if_equation(rest, scope, lexical, origin, env, initial);
                             return;
                         }
                         Err(e) => {
@@ -201,6 +194,109 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             EquationKind::When { .. } => {
                 self.report_unsupported(crate::instantiate::unsupported::when_equation(eq.span));
             }
+        }
+    }
+
+    /// An `if`-equation whose conditions vary in time (from the first
+    /// that is not a parameter expression on): every branch must give as
+    /// many scalar equations, and the i-th equation of the result is the
+    /// i-th of whichever branch holds, `lhs = rhs` written as
+    /// `(if c1 then l1 elseif … else le) = (if c1 then r1 elseif … else re)`
+    /// (the same residual in each branch). The conditions' relations are
+    /// event relations, as in if-expressions.
+    #[allow(clippy::too_many_arguments)]
+    fn varying_if_equation(
+        &mut self,
+        rest: IfBranches<'a>,
+        scope: InstId,
+        lexical: ClassId,
+        origin: &OriginKind,
+        env: &mut Vec<(&'a str, i64)>,
+        initial: bool,
+    ) {
+        let mut conditions = Vec::new();
+        for (cond, _) in rest.branches {
+            match self.lower(cond, scope, env) {
+                Ok(Lowered::Scalar(c)) => conditions.push(c),
+                Ok(Lowered::Array(_)) => {
+                    self.diags
+                        .push(Diagnostic::error("E0306", "an `if` condition must be a scalar").at(cond.span, "array"));
+                    return;
+                }
+                Err(e) => {
+                    self.report(e);
+                    return;
+                }
+            }
+        }
+        let bodies: Vec<&'a [Equation]> =
+            rest.branches.iter().map(|(_, eqs)| eqs.as_slice()).chain(std::iter::once(rest.otherwise)).collect();
+        let mut flat: Vec<Vec<FlatEquation>> = Vec::new();
+        for body in &bodies {
+            let (eqs_before, asserts_before, connects_before) =
+                (self.target(initial).len(), self.model.asserts.len(), self.connects.len());
+            for e in *body {
+                self.equation(e, scope, lexical, origin, env, initial);
+            }
+            if self.model.asserts.len() > asserts_before || self.connects.len() > connects_before {
+                self.model.asserts.truncate(asserts_before);
+                self.connects.truncate(connects_before);
+                self.diags.push(
+                    Diagnostic::error(
+                        "E0310",
+                        "`assert` and `connect` inside an `if`-equation whose condition varies in time are not supported yet",
+                    )
+                    .at(rest.span, "this if-equation"),
+                );
+            }
+            flat.push(self.target(initial).split_off(eqs_before));
+        }
+        if self.diags.iter().any(|d| d.is_error()) {
+            // An error in a branch (here, or reported once for an earlier
+            // instance) leaves it short of equations: its count would
+            // mislead, and the compilation fails anyway.
+            return;
+        }
+        let counts: Vec<usize> = flat.iter().map(|f| f.len()).collect();
+        if counts.iter().any(|n| *n != counts[0]) {
+            self.diags.push(
+                Diagnostic::error(
+                    "E0306",
+                    format!(
+                        "the branches of an `if`-equation whose condition varies in time must give as many equations (they give {})",
+                        counts.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
+                    ),
+                )
+                .at(rest.span, "this if-equation")
+                .hint("give every branch, `else` included, the same number of equations"),
+            );
+            return;
+        }
+        let mut per_branch: Vec<std::vec::IntoIter<FlatEquation>> = flat.into_iter().map(|f| f.into_iter()).collect();
+        for _ in 0..counts[0] {
+            let row: Vec<FlatEquation> = per_branch.iter_mut().filter_map(|it| it.next()).collect();
+            let Some((last, branches)) = row.split_last() else { continue };
+            // `u = a` in one branch and `u = b` in the other: `u = if … then
+            // a else b`; other pairs as residuals, `0 = if … then l1 - r1 …`.
+            let same_lhs = branches.iter().all(|e| e.lhs == last.lhs);
+            let residual = |e: &FlatEquation| FExpr::binary(BinOp::Sub, e.lhs.clone(), e.rhs.clone());
+            let (lhs, mut rhs) =
+                if same_lhs { (last.lhs.clone(), last.rhs.clone()) } else { (FExpr::Const(0.0), residual(last)) };
+            for (eq, cond) in branches.iter().zip(&conditions).rev() {
+                let this = if same_lhs { eq.rhs.clone() } else { residual(eq) };
+                rhs = FExpr::If(Box::new(cond.clone()), Box::new(this), Box::new(rhs));
+            }
+            let origin = branches.first().map_or_else(|| last.origin.clone(), |e| e.origin.clone());
+            self.target(initial).push(FlatEquation { lhs, rhs, origin });
+        }
+    }
+
+    /// The equations an equation section adds to.
+    fn target(&mut self, initial: bool) -> &mut Vec<FlatEquation> {
+        if initial {
+            &mut self.model.initial_equations
+        } else {
+            &mut self.model.equations
         }
     }
 
@@ -443,4 +539,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
         }
     }
+}
+
+/// The branches of an `if`-equation from one on, with its `else`.
+struct IfBranches<'a> {
+    branches: &'a [(Expr, Vec<Equation>)],
+    otherwise: &'a [Equation],
+    span: Span,
 }

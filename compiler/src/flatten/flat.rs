@@ -175,6 +175,9 @@ pub enum FExpr {
     Bool(bool),
     Var(VarId),
     Time,
+    /// `initial()`: true while the initial conditions are solved, false
+    /// during the integration.
+    Initial,
     Der(Box<FExpr>),
     Neg(Box<FExpr>),
     Not(Box<FExpr>),
@@ -195,7 +198,7 @@ impl FExpr {
         while let Some(e) = stack.pop() {
             match e {
                 FExpr::Var(v) => f(*v),
-                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time => {}
+                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Initial => {}
                 FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
                 FExpr::Binary(_, a, b) => {
                     stack.push(b);
@@ -229,6 +232,7 @@ impl FExpr {
             FExpr::Bool(b) => out.push_str(if *b { "true" } else { "false" }),
             FExpr::Var(v) => out.push_str(&name(*v)),
             FExpr::Time => out.push_str("time"),
+            FExpr::Initial => out.push_str("initial()"),
             FExpr::Der(x) => {
                 out.push_str("der(");
                 x.write(out, name);
@@ -769,7 +773,7 @@ fn mark_differentiated(e: &FExpr, marks: &mut [bool]) {
     while let Some(e) = stack.pop() {
         match e {
             FExpr::Der(x) => x.for_each_var(&mut |v| marks[v.0 as usize] = true),
-            FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Var(_) => {}
+            FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Initial | FExpr::Var(_) => {}
             FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
             FExpr::Binary(_, a, b) => {
                 stack.push(a);

@@ -219,6 +219,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 .at(id.span, "named argument")
                 .into());
         }
+        if name == "initial" {
+            if !args.is_empty() {
+                return Err(Diagnostic::error("E0306", "`initial()` takes no arguments")
+                    .at(e.span, "wrong number of arguments")
+                    .into());
+            }
+            return Ok(Lowered::Scalar(FExpr::Initial));
+        }
         if name == "der" {
             if args.len() != 1 {
                 return Err(Diagnostic::error("E0306", "`der` takes one argument")

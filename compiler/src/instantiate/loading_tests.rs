@@ -162,6 +162,14 @@ fn a_single_file_library_is_loaded_with_lib() {
 }
 
 #[test]
+fn a_lib_that_does_not_exist_is_an_error() {
+    let path = LibraryPath::new(&[std::path::PathBuf::from("/no/such/library")], None);
+    let c = compile_bytes("m.vib", b"model M\n  Real x = 1;\nend M;\n", &opts_with(path));
+    let errs = errors(&c);
+    assert!(errs.iter().any(|e| e.starts_with("E0214") && e.contains("/no/such/library")), "{errs:#?}");
+}
+
+#[test]
 fn a_missing_standard_library_says_how_to_load_it() {
     let src = "model M\n  Modelica.Mechanics.Translational.Components.Mass m;\nend M;\n";
     let c = compile_bytes("m.vib", src.as_bytes(), &Options::default());

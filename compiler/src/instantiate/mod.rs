@@ -560,7 +560,8 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     .at(comp.name.span, "declared here")
                     .hint("use an array of components, or one-dimensional arrays"),
             );
-            dims.truncate(1);
+            // An error node: references into it give no further errors.
+            sized = false;
         }
         // An array whose size is unknown (reported) is an error node, so
         // that references into it give no further errors.

@@ -269,7 +269,10 @@ fn alias_form(pool: &mut ExprPool, r: ExprId, unknown: &[bool], varies: &[bool])
     let rest = pool.substitute(r, unk[0], zero);
     // Only constants and parameters: an explicit function of time or of an
     // input stays an equation (it may switch at events).
-    if pool.contains_time(rest) || pool.symbols(rest).iter().any(|s| varies[s.var.0 as usize]) {
+    if pool.contains_time(rest)
+        || pool.contains_initial(rest)
+        || pool.symbols(rest).iter().any(|s| varies[s.var.0 as usize])
+    {
         return None;
     }
     // ca*a + rest = 0  ⇒  a = -rest/ca.

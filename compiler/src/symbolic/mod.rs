@@ -84,6 +84,9 @@ pub enum Node {
     Const(u64),
     Sym(Sym),
     Time,
+    /// `initial()`: 1 while the initial conditions are solved, 0 during
+    /// the integration (a leaf whose derivatives are zero).
+    Initial,
     /// The start value of a variable: a constant of each run, given with
     /// the run (initial conditions refer to it, so a start value can change
     /// without compiling again).
@@ -137,6 +140,9 @@ impl<'de> Deserialize<'de> for ExprPool {
 struct Leaves<'a> {
     value: &'a dyn Fn(Sym) -> f64,
     start: &'a dyn Fn(VarId) -> f64,
+    /// The value of `initial()`: true when start values are given (the
+    /// initial conditions are evaluated).
+    initial: bool,
 }
 
 /// How a variable is treated by time differentiation.
@@ -214,6 +220,10 @@ impl ExprPool {
 
     pub fn time(&mut self) -> ExprId {
         self.intern(Node::Time)
+    }
+
+    pub fn initial(&mut self) -> ExprId {
+        self.intern(Node::Initial)
     }
 
     /// The start value of `v` (see [`Node::Start`]).
@@ -427,6 +437,7 @@ impl ExprPool {
             FExpr::Bool(b) => self.constant(*b as i32 as f64),
             FExpr::Var(v) => self.var(*v),
             FExpr::Time => self.time(),
+            FExpr::Initial => self.initial(),
             FExpr::Der(x) => {
                 let inner = self.from_flat(x, dep);
                 self.time_derivative(inner, dep)
@@ -509,12 +520,14 @@ impl ExprPool {
 
     /// Numeric value; `value` gives each symbol's value (start values,
     /// found only in initial conditions, are NaN: see [`ExprPool::eval_with_starts`]).
+    /// `initial()` is false (the integration's value).
     pub fn eval(&self, e: ExprId, value: &dyn Fn(Sym) -> f64, time: f64) -> f64 {
-        self.eval_with_starts(e, value, &|_| f64::NAN, time)
+        let mut memo: HashMap<ExprId, f64> = HashMap::default();
+        self.eval_memo(e, &Leaves { value, start: &|_| f64::NAN, initial: false }, time, &mut memo)
     }
 
-    /// Numeric value; `value` gives each symbol's value and `start` each
-    /// [`Node::Start`]'s.
+    /// Numeric value of an initial condition; `value` gives each symbol's
+    /// value and `start` each [`Node::Start`]'s; `initial()` is true.
     pub fn eval_with_starts(
         &self,
         e: ExprId,
@@ -523,7 +536,7 @@ impl ExprPool {
         time: f64,
     ) -> f64 {
         let mut memo: HashMap<ExprId, f64> = HashMap::default();
-        self.eval_memo(e, &Leaves { value, start }, time, &mut memo)
+        self.eval_memo(e, &Leaves { value, start, initial: true }, time, &mut memo)
     }
 
     fn eval_memo(&self, e: ExprId, leaves: &Leaves, t: f64, memo: &mut HashMap<ExprId, f64>) -> f64 {
@@ -536,6 +549,7 @@ impl ExprPool {
             Node::Sym(s) => (leaves.value)(s),
             Node::Start(v) => (leaves.start)(v),
             Node::Time => t,
+            Node::Initial => f64::from(u8::from(leaves.initial)),
             Node::Add(a, b) => ev(a, memo) + ev(b, memo),
             Node::Mul(a, b) => ev(a, memo) * ev(b, memo),
             Node::Div(a, b) => ev(a, memo) / ev(b, memo),
@@ -571,7 +585,7 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if *t == s => Some(pool.constant(1.0)),
-                Node::Sym(_) | Node::Time | Node::Start(_) => Some(pool.constant(0.0)),
+                Node::Sym(_) | Node::Time | Node::Initial | Node::Start(_) => Some(pool.constant(0.0)),
                 _ => None,
             },
             &mut memo,
@@ -586,7 +600,7 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
-                Node::Sym(_) | Node::Start(_) => Some(pool.constant(0.0)),
+                Node::Sym(_) | Node::Start(_) | Node::Initial => Some(pool.constant(0.0)),
                 Node::Time => Some(pool.constant(1.0)),
                 _ => None,
             },
@@ -611,7 +625,7 @@ impl ExprPool {
             return d;
         }
         let d = match node {
-            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Start(_) => self.constant(0.0),
+            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Start(_) => self.constant(0.0),
             Node::Cmp(..) | Node::And(..) | Node::Or(..) | Node::Not(_) => self.constant(0.0),
             Node::Add(a, b) => {
                 let (da, db) = (self.derive(a, leaf, memo), self.derive(b, leaf, memo));
@@ -789,7 +803,9 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if *t == s => Some(by),
-                Node::Sym(_) | Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
+                Node::Sym(_) | Node::Const(_) | Node::Time | Node::Initial | Node::Start(_) => {
+                    Some(pool.intern(node.clone()))
+                }
                 _ => None,
             },
             &mut memo,
@@ -809,7 +825,7 @@ impl ExprPool {
                 Node::Sym(t) => {
                     Some(map.iter().find(|(s, _)| s == t).map_or_else(|| pool.intern(node.clone()), |(_, by)| *by))
                 }
-                Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
+                Node::Const(_) | Node::Time | Node::Initial | Node::Start(_) => Some(pool.intern(node.clone())),
                 _ => None,
             },
             &mut memo,
@@ -826,11 +842,28 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) => Some(map.get(t).copied().unwrap_or_else(|| pool.intern(node.clone()))),
-                Node::Const(_) | Node::Time | Node::Start(_) => Some(pool.intern(node.clone())),
+                Node::Const(_) | Node::Time | Node::Initial | Node::Start(_) => Some(pool.intern(node.clone())),
                 _ => None,
             },
             &mut memo,
         )
+    }
+
+    /// Does `e` read `initial()` (so that its value differs between the
+    /// initialization and the integration)?
+    pub fn contains_initial(&self, e: ExprId) -> bool {
+        let mut seen = Seen::new();
+        let mut stack = vec![e];
+        while let Some(x) = stack.pop() {
+            if !seen.insert(x) {
+                continue;
+            }
+            match self.node(x) {
+                Node::Initial => return true,
+                n => stack.extend(children(n)),
+            }
+        }
+        false
     }
 
     /// Does `e` depend on `time` directly?
@@ -865,7 +898,7 @@ impl ExprPool {
         }
         let mut s = |x: ExprId, pool: &mut ExprPool| pool.subst(x, leaf, memo);
         let r = match node {
-            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Start(_) => e,
+            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Start(_) => e,
             Node::Add(a, b) => {
                 let (a, b) = (s(a, self), s(b, self));
                 self.add(a, b)
@@ -992,6 +1025,7 @@ impl ExprPool {
                 out.push_str(&n);
             }
             Node::Time => out.push_str("time"),
+            Node::Initial => out.push_str("initial()"),
             Node::Start(v) => {
                 out.push_str("start(");
                 out.push_str(&name(Sym::new(*v)));
@@ -1107,7 +1141,7 @@ fn compare(op: Cmp, x: f64, y: f64) -> bool {
 /// The operands of a node.
 pub fn children(n: &Node) -> Vec<ExprId> {
     match n {
-        Node::Const(_) | Node::Sym(_) | Node::Time | Node::Start(_) => Vec::new(),
+        Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Start(_) => Vec::new(),
         Node::Neg(a) | Node::Not(a) => vec![*a],
         Node::Add(a, b)
         | Node::Mul(a, b)

@@ -135,6 +135,7 @@ impl InitPlan {
         let (cols, residuals, jac) = (&self.cols, &self.residuals, &self.jac);
         // Relations are evaluated, not held, during initialization.
         let mut tape = self.template.specialize(values, f64::NEG_INFINITY, None);
+        tape.set_initial(true);
         let mut u: Vec<f64> = cols.iter().map(|s| if s.order == 0 { start[s.var.0 as usize] } else { 0.0 }).collect();
         let none: Vec<f64> = Vec::new();
         for (program, b) in self.blocks.iter().enumerate() {

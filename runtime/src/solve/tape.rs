@@ -70,6 +70,9 @@ pub struct Tape {
     pub held: bool,
     /// The ops holding each live input's value (see [`Tape::specialize_live`]).
     inputs: Vec<(VarId, usize)>,
+    /// The ops of `initial()`: 1 while the initial conditions are solved
+    /// ([`Tape::set_initial`]), 0 otherwise.
+    initial_ops: Vec<usize>,
 }
 
 impl Tape {
@@ -102,6 +105,8 @@ impl Tape {
                     src => Op::Load(src),
                 },
                 Node::Time => Op::Time,
+                // A value set in place (`Tape::set_initial`), never folded.
+                Node::Initial => Op::Input(0.0),
                 // Per run, as a parameter's value: `Source::Var` of an
                 // unknown loads its start value.
                 Node::Start(v) => Op::Load(Source::Var(*v)),
@@ -119,6 +124,8 @@ impl Tape {
             })
             .collect::<Vec<_>>();
         let mut ops = ops;
+        let initial_ops: Vec<usize> =
+            ids.iter().enumerate().filter(|(_, id)| matches!(pool.node(**id), Node::Initial)).map(|(i, _)| i).collect();
         let mut regs = vec![0.0; ops.len()];
         // Relations outside `noEvent(...)` switch at events.
         let mut event = rustc_hash::FxHashSet::default();
@@ -173,6 +180,7 @@ impl Tape {
             modes,
             held: false,
             inputs: Vec::new(),
+            initial_ops,
         }
     }
 
@@ -219,6 +227,16 @@ impl Tape {
     /// Sets live input `v` (see [`Tape::specialize_live`]) to `x` for the
     /// following evaluations; false if `v` is not a live input here (it
     /// appears in no equation, say).
+    /// `initial()` is true (while the initial conditions are solved) or
+    /// false (the integration, and everything after).
+    pub fn set_initial(&mut self, on: bool) {
+        let x = if on { 1.0 } else { 0.0 };
+        for &i in &self.initial_ops {
+            self.ops[i] = Op::Input(x);
+            self.regs[i] = x;
+        }
+    }
+
     pub fn set_input(&mut self, v: VarId, x: f64) -> bool {
         let mut found = false;
         for &(w, i) in &self.inputs {

@@ -159,7 +159,8 @@ impl Checks {
         for a in &model.asserts {
             let Some(condition) = reduced_expr(model, sys, &a.condition) else { continue };
             let on_parameters = sys.pool.symbols(condition).iter().all(|s| s.order == 0 && is_parameter(model, s.var))
-                && !sys.pool.contains_time(condition);
+                && !sys.pool.contains_time(condition)
+                && !sys.pool.contains_initial(condition);
             let message = a.message.clone();
             if on_parameters {
                 checks.parameter_asserts.push(RunAssert { condition, message, span: a.origin.span });

@@ -163,7 +163,7 @@ fn coefficient_is_safe(model: &FlatModel, pool: &ExprPool, a: ExprId) -> bool {
     if let Some(c) = pool.as_const(a) {
         return c != 0.0 && c.is_finite();
     }
-    if pool.contains_time(a) {
+    if pool.contains_time(a) || pool.contains_initial(a) {
         return false;
     }
     let symbols = pool.symbols(a);
