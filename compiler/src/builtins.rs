@@ -127,7 +127,8 @@ pub const SIGNATURES: &[Sig] = &[
 /// `homotopy(actual, simplified)` is `actual`, `semiLinear(x, a, b)` is
 /// `if x >= 0 then a*x else b*x`, `div` and `rem` truncate towards zero,
 /// `String` and `getInstanceName` are compile-time strings, `Integer(e)`
-/// the position of an enumeration literal).
+/// the position of an enumeration literal, `cardinality(c)` the number
+/// of `connect`s that name connector `c`).
 pub const OPERATORS: &[&str] = &[
     "der",
     "initial",
@@ -140,6 +141,7 @@ pub const OPERATORS: &[&str] = &[
     "String",
     "getInstanceName",
     "Integer",
+    "cardinality",
 ];
 
 /// The formal parameters of the operators that take named arguments.
@@ -153,6 +155,7 @@ pub fn parameters(name: &str) -> Option<&'static [&'static str]> {
         "String" => &["x", "significantDigits", "minimumLength", "leftJustified"],
         "getInstanceName" => &[],
         "Integer" => &["e"],
+        "cardinality" => &["c"],
         _ => return None,
     })
 }
@@ -227,7 +230,6 @@ const NOT_YET: &[&str] = &[
     "sample",
     "reinit",
     "delay",
-    "cardinality",
     "spatialDistribution",
     "ndims",
     "scalar",

@@ -1256,3 +1256,52 @@ fn an_if_equation_with_a_varying_condition_becomes_conditional_equations() {
     let unequal = "model M\n  Real u;\n  Real v;\nequation\n  if time < 0.5 then\n    u = 1;\n    v = 2;\n  else\n    u = -1;\n  end if;\n  v = 0;\nend M;\n";
     assert!(error_codes(unequal).contains(&"E0306"));
 }
+
+#[test]
+fn cardinality_counts_the_connections_of_a_connector() {
+    let src = r#"
+connector C
+  Real s;
+  flow Real f;
+end C;
+model Port
+  C a;
+  parameter Integer n = cardinality(a);
+equation
+  if cardinality(a) == 0 then
+    a.s = 0 "an unconnected port holds still";
+  end if;
+end Port;
+model Wall
+  C w;
+equation
+  w.s = 1;
+end Wall;
+model Top
+  Port free;
+  Port once;
+  Port twice;
+  Wall walls[2];
+equation
+  connect(once.a, walls[1].w);
+  for i in 1:2 loop
+    connect(twice.a, walls[i].w);
+  end for;
+end Top;
+"#;
+    let c = compile_with(src, &[]);
+    let errors: Vec<String> = c.diagnostics.iter().filter(|d| d.is_error()).map(|d| d.message.clone()).collect();
+    assert!(errors.iter().all(|e| !e.contains("cardinality")), "{errors:#?}");
+    let m = c.model.expect("model");
+    assert_eq!(value(&m, "free.n"), 0.0);
+    assert_eq!(value(&m, "once.n"), 1.0);
+    assert_eq!(value(&m, "twice.n"), 2.0);
+    // The if-equation is kept only for the unconnected port.
+    let text = m.to_text();
+    assert!(text.contains("free.a.s = 0;") && !text.contains("once.a.s = 0;"), "{text}");
+    let not_connector = "model M\n  Real x = 1;\n  parameter Integer n = cardinality(x);\nend M;\n";
+    assert!(error_codes(not_connector).contains(&"E0306"));
+    let in_size =
+        "connector C\n  Real s;\n  flow Real f;\nend C;\nmodel M\n  C c;\n  Real x[cardinality(c) + 1];\nend M;\n";
+    assert!(error_codes(in_size).contains(&"E0310"));
+}

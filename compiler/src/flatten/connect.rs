@@ -13,13 +13,130 @@ use super::flat::*;
 use super::{Connect, Flattener};
 use crate::diagnostic::{Diagnostic, Span};
 use crate::instantiate::classes::Builtin;
-use crate::instantiate::eval::Target;
+use crate::instantiate::eval::{EvalError, Target};
 use crate::instantiate::{InstId, InstKind};
-use crate::syntax::ast::ComponentRef;
+use crate::syntax::ast::{self, ComponentRef};
+use crate::value::Value;
 use petgraph::unionfind::UnionFind;
+use std::collections::HashMap;
 use std::sync::Arc;
 
 impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
+    /// Counts, for `cardinality(c)`, the `connect`s that name each
+    /// connector, before the equations are flattened: `for` loops are
+    /// unrolled and `if`-equations with parameter conditions decided; where
+    /// a condition cannot be decided (it reads `cardinality` itself, or a
+    /// variable), every branch is counted. Errors are reported here (the
+    /// evaluator remembers a failed parameter, so the second pass would
+    /// not say it again; repeats are dropped at the end).
+    pub(super) fn count_connections(&mut self) {
+        let mut counts: HashMap<InstId, i64> = HashMap::new();
+        self.eval.counting_connections = true;
+        for (i, node) in self.tree.nodes.iter().enumerate() {
+            let InstKind::Model { equations, .. } = &node.kind else { continue };
+            let mut env = Vec::new();
+            for (eq, lexical) in equations {
+                let outer = self.eval.lexical.replace(*lexical);
+                self.count_in(eq, InstId(i as u32), &mut env, &mut counts);
+                self.eval.lexical = outer;
+            }
+        }
+        self.eval.counting_connections = false;
+        self.eval.cardinality = Some(counts);
+    }
+
+    fn count_in(
+        &mut self,
+        eq: &'a ast::Equation,
+        scope: InstId,
+        env: &mut Vec<(&'a str, i64)>,
+        counts: &mut HashMap<InstId, i64>,
+    ) {
+        match &eq.kind {
+            ast::EquationKind::Connect { a, b } => {
+                if self.is_absent(a, scope) || self.is_absent(b, scope) {
+                    return;
+                }
+                for c in [a, b] {
+                    let n = match self.eval.resolve(self.tree.ctx(self.classes), c, scope, env) {
+                        Ok(Target::Node(n)) => n,
+                        Ok(_) => continue,
+                        Err(e) => {
+                            self.report(e);
+                            continue;
+                        }
+                    };
+                    {
+                        let mut stack = vec![n];
+                        while let Some(x) = stack.pop() {
+                            *counts.entry(x).or_insert(0) += 1;
+                            if matches!(self.tree.node(x).kind, InstKind::Array { .. }) {
+                                stack.extend(self.tree.node(x).children.iter().copied());
+                            }
+                        }
+                    }
+                }
+            }
+            ast::EquationKind::For { indices, body } => self.count_in_for(indices, body, scope, env, counts),
+            ast::EquationKind::If { branches, otherwise } => {
+                for (k, (cond, eqs)) in branches.iter().enumerate() {
+                    match self.eval.eval(self.tree.ctx(self.classes), cond, scope, env) {
+                        Ok(Value::Bool(true)) => {
+                            for e in eqs {
+                                self.count_in(e, scope, env, counts);
+                            }
+                            return;
+                        }
+                        Ok(Value::Bool(false)) => {}
+                        Err(EvalError::Diag(d)) => {
+                            self.report(EvalError::Diag(d));
+                            return;
+                        }
+                        _ => {
+                            for e in branches[k..].iter().flat_map(|(_, eqs)| eqs).chain(otherwise) {
+                                self.count_in(e, scope, env, counts);
+                            }
+                            return;
+                        }
+                    }
+                }
+                for e in otherwise {
+                    self.count_in(e, scope, env, counts);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn count_in_for(
+        &mut self,
+        indices: &'a [(ast::Ident, Option<ast::Expr>)],
+        body: &'a [ast::Equation],
+        scope: InstId,
+        env: &mut Vec<(&'a str, i64)>,
+        counts: &mut HashMap<InstId, i64>,
+    ) {
+        let Some(((ident, Some(range)), rest)) = indices.split_first() else {
+            if indices.is_empty() {
+                for e in body {
+                    self.count_in(e, scope, env, counts);
+                }
+            }
+            return;
+        };
+        let values = match self.eval.eval(self.tree.ctx(self.classes), range, scope, env) {
+            Ok(Value::Array(values)) => values,
+            Err(EvalError::Diag(d)) => return self.report(EvalError::Diag(d)),
+            _ => return,
+        };
+        for v in values {
+            let Value::Int(i) = v else { return };
+            env.push((ident.name.as_str(), i));
+            self.count_in_for(rest, body, scope, env, counts);
+            env.pop();
+        }
+    }
+
     /// Does `cref` name (something inside) a conditional component whose
     /// condition is false?
     fn is_absent(&self, cref: &ComponentRef, scope: InstId) -> bool {

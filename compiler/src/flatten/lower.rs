@@ -313,8 +313,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let name = func.dotted();
         match name.as_str() {
             "smooth" => self.lower(arg(1)?, scope, env),
-            // Of an enumeration value, known at compile time.
-            "Integer" => {
+            // Known at compile time: of an enumeration value, or the count
+            // of a connector's connections.
+            "Integer" | "cardinality" => {
                 let v = self.eval.eval(self.tree.ctx(self.classes), e, scope, env)?;
                 from_value(&v, e.span)
             }

@@ -91,6 +91,7 @@ pub fn flatten<'a>(
     f.model.variables.reserve_exact(scalars);
     f.in_connector.reserve_exact(scalars);
     f.declare_vars(tree.root, false, None);
+    f.count_connections();
     f.fill_attributes();
     f.equations_of(tree.root);
     f.connection_equations();

@@ -83,6 +83,13 @@ pub struct Evaluator {
     /// of the instance's, for an inherited equation): names in it are
     /// looked up there. `None`: the class of the instance.
     pub lexical: Option<ClassId>,
+    /// `cardinality(c)`: the number of `connect`s naming each connector,
+    /// once the flattener has counted them (`None` before: during
+    /// instantiation, where `cardinality` is not available).
+    pub cardinality: Option<HashMap<InstId, i64>>,
+    /// The flattener is counting connections: `cardinality` is not known
+    /// yet, so an expression reading it cannot be decided.
+    pub counting_connections: bool,
     /// Class constants being evaluated (to report cycles), innermost last;
     /// while one is, names are looked up in its class, not in instances.
     class_scope: Vec<(ClassId, String)>,
@@ -718,6 +725,29 @@ impl Evaluator {
                         Value::Real(if name == "div" { q } else { a - q * b })
                     }
                 })
+            }
+            "cardinality" => {
+                let c = arg(0)?;
+                let not_connector = || -> EvalError {
+                    Diagnostic::error("E0306", "`cardinality` takes a connector").at(c.span, "not a connector").into()
+                };
+                let ExprKind::Ref(cref) = &c.kind else { return Err(not_connector()) };
+                let Target::Node(id) = self.resolve(cx, cref, scope, env)? else { return Err(not_connector()) };
+                if !cx.nodes[id.0 as usize].connector {
+                    return Err(not_connector());
+                }
+                if self.counting_connections {
+                    return Err(EvalError::NotParameter { name: "cardinality(...)".into(), span: e.span });
+                }
+                match &self.cardinality {
+                    Some(counts) => Ok(Value::Int(counts.get(&id).copied().unwrap_or(0))),
+                    None => Err(Diagnostic::error(
+                        "E0310",
+                        "`cardinality` in a declaration (an array size, a component's condition) is not supported yet",
+                    )
+                    .at(e.span, "only equations, asserts and bindings can use it")
+                    .into()),
+                }
             }
             "Integer" => match self.eval(cx, arg(0)?, scope, env)? {
                 Value::Enum(lit) => Ok(Value::Int(lit.index)),
