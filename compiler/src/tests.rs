@@ -885,7 +885,9 @@ fn assert_levels_make_a_failed_parameter_check_a_warning() {
     assert!(error_codes(&err).contains(&"E0308"));
     let on_variables =
         "model M\n  Real x = time;\nequation\n  assert(x < 1, \"late\", AssertionLevel.warning);\nend M;\n";
-    assert!(error_codes(on_variables).contains(&"E0310"));
+    // On variables, the assert goes to the runtime as a warning-level one.
+    let m = flat(on_variables);
+    assert!(m.asserts.len() == 1 && m.asserts[0].warning && m.asserts[0].message == "late");
 }
 
 #[test]

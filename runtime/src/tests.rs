@@ -559,3 +559,26 @@ fn an_if_equation_with_a_varying_condition_switches_at_its_event() {
         assert!((x[i] - exact).abs() < 1e-6, "x({t}) = {}, expected {exact}", x[i]);
     }
 }
+
+/// A warning-level assert on variables: the run goes on to the end and
+/// W0507 says when the condition first became false (x = t passes 0.5).
+#[test]
+fn a_warning_level_assert_is_a_warning_and_the_run_goes_on() {
+    let r = run("model W
+           Real x = time;
+         equation
+           assert(x < 0.5, \"x passed 0.5\", level = AssertionLevel.warning);
+           annotation(experiment(StopTime = 1, Interval = 0.1));
+         end W;");
+    assert_eq!(*r.times.last().expect("rows"), 1.0);
+    let w = r.warnings.iter().find(|d| d.code == "W0507").expect("W0507");
+    assert!(w.message.contains("x passed 0.5") && w.message.contains("t = 0.5"), "{}", w.message);
+    // The same assert at the error level stops the run there.
+    let opts = Options::default();
+    let src = "model E\n  Real x = time;\nequation\n  assert(x < 0.5, \"x passed 0.5\");\n  annotation(experiment(StopTime = 1, Interval = 0.1));\nend E;\n";
+    let c = compile_bytes("e.vib", src.as_bytes(), &opts);
+    let model = c.model.expect("model");
+    let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let failure = simulate(&model, sys, &Experiment::of(&model)).expect_err("the assert stops the run");
+    assert_eq!(failure.error.code(), "E0507");
+}

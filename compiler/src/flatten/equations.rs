@@ -457,7 +457,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             Ok(Value::Bool(true)) => match self.lower(args[0], scope, env) {
                 Ok(Lowered::Scalar(condition)) => {
                     let origin = Origin { kind: origin.clone(), span };
-                    self.model.asserts.push(FlatAssert { condition, message, origin });
+                    self.model.asserts.push(FlatAssert { condition, message, origin, warning });
                 }
                 // No flat form (it compares Strings, say): the runtime
                 // cannot check it, so its parameters stay as compiled.
@@ -486,18 +486,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 )
                 .at(args[0].span, "not a Boolean"),
             ),
-            Err(EvalError::NotParameter { .. }) if warning => self.diags.push(
-                Diagnostic::error(
-                    "E0310",
-                    "`assert` with `level = AssertionLevel.warning` on variables is not supported yet",
-                )
-                .at(call.span, "a warning-level assert on variables")
-                .hint("vibc checks asserts on variables as errors only, for now"),
-            ),
             Err(EvalError::NotParameter { .. }) => match self.lower(args[0], scope, env) {
                 Ok(Lowered::Scalar(condition)) => {
                     let origin = Origin { kind: origin.clone(), span };
-                    self.model.asserts.push(FlatAssert { condition, message, origin });
+                    self.model.asserts.push(FlatAssert { condition, message, origin, warning });
                 }
                 Ok(Lowered::Array(_)) => self.diags.push(
                     Diagnostic::error("E0306", "the condition of `assert` must be a scalar").at(args[0].span, "array"),

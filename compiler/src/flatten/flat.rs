@@ -330,6 +330,10 @@ pub struct FlatAssert {
     pub condition: FExpr,
     pub message: String,
     pub origin: Origin,
+    /// `level = AssertionLevel.warning`: a false condition is a warning,
+    /// and the run goes on.
+    #[serde(default)]
+    pub warning: bool,
 }
 
 /// The `experiment` annotation of the simulated model.

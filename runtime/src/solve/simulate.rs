@@ -959,8 +959,10 @@ impl Session {
             };
             self.watch.bound(k, b, x, t, ctx.rtol, atol, ctx.strict_bounds)?;
         }
-        for (a, reg) in ctx.checks.asserts.iter().zip(&ctx.assert_regs) {
-            if tape.reg(*reg) == 0.0 {
+        for (k, (a, reg)) in ctx.checks.asserts.iter().zip(&ctx.assert_regs).enumerate() {
+            if tape.reg(*reg) == 0.0 && a.warning {
+                self.watch.assert_false(k, t);
+            } else if tape.reg(*reg) == 0.0 {
                 return Err(RunError::new(
                     watch::ASSERT_FAILED,
                     t,

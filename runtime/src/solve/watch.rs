@@ -127,7 +127,13 @@ pub(crate) struct RunAssert {
     pub condition: ExprId,
     pub message: String,
     pub span: Span,
+    /// `level = AssertionLevel.warning`: W0507 the first time it is false,
+    /// and the run goes on.
+    pub warning: bool,
 }
+
+/// A warning-level assert that became false (W0507).
+pub const ASSERT_WARNING: &str = "W0507";
 
 /// What is checked, prepared once per compiled model.
 #[derive(Clone, Debug, Default)]
@@ -162,11 +168,13 @@ impl Checks {
                 && !sys.pool.contains_time(condition)
                 && !sys.pool.contains_initial(condition);
             let message = a.message.clone();
-            if on_parameters {
-                checks.parameter_asserts.push(RunAssert { condition, message, span: a.origin.span });
+            // A warning-level assert is watched at the output points even
+            // on parameters: a warning does not stop the run at its start.
+            if on_parameters && !a.warning {
+                checks.parameter_asserts.push(RunAssert { condition, message, span: a.origin.span, warning: false });
             } else {
                 let condition = sys.pool.call(vib_compiler::Func::NoEvent, vec![condition]);
-                checks.asserts.push(RunAssert { condition, message, span: a.origin.span });
+                checks.asserts.push(RunAssert { condition, message, span: a.origin.span, warning: a.warning });
             }
         }
         checks
@@ -279,6 +287,9 @@ pub(crate) struct Watch {
     /// Output points whose algebraic part is IDA's interpolation (the
     /// consistent solve failed there): how many, and the first time.
     interpolated: (usize, f64),
+    /// Per assert on variables (as in `Checks::asserts`): the first time
+    /// a warning-level one was false.
+    assert_false: Vec<Option<f64>>,
 }
 
 impl Watch {
@@ -287,6 +298,14 @@ impl Watch {
             range: vec![(f64::INFINITY, f64::NEG_INFINITY); ns],
             hits: vec![None; checks.bounded.len()],
             interpolated: (0, f64::NAN),
+            assert_false: vec![None; checks.asserts.len()],
+        }
+    }
+
+    /// A warning-level assert (`k` in `Checks::asserts`) is false at `t`.
+    pub(crate) fn assert_false(&mut self, k: usize, t: f64) {
+        if let Some(slot @ None) = self.assert_false.get_mut(k) {
+            *slot = Some(t);
         }
     }
 
@@ -357,6 +376,17 @@ impl Watch {
     /// (W0502), output points left interpolated (W0506).
     pub(crate) fn warnings(&self, checks: &Checks, state_names: &[String], rtol: f64, atol: &[f64]) -> Vec<Diagnostic> {
         let mut out = Vec::new();
+        for (a, first) in checks.asserts.iter().zip(&self.assert_false) {
+            if let Some(t) = first {
+                out.push(
+                    Diagnostic::warning(
+                        ASSERT_WARNING,
+                        format!("assertion (level = warning) false from t = {} on: {}", fmt_num(*t), a.message),
+                    )
+                    .at(a.span, "this condition became false"),
+                );
+            }
+        }
         for (b, hit) in checks.bounded.iter().zip(&self.hits) {
             let Some(h) = hit else { continue };
             let bounds = match (b.min, b.max) {
