@@ -132,6 +132,7 @@ pub const SIGNATURES: &[Sig] = &[
 pub const OPERATORS: &[&str] = &[
     "der",
     "initial",
+    "terminal",
     "assert",
     "smooth",
     "homotopy",
@@ -222,7 +223,6 @@ pub fn to_string(v: &Value) -> Option<String> {
 
 /// Modelica operators and functions that the subset does not have yet.
 const NOT_YET: &[&str] = &[
-    "terminal",
     "pure",
     "pre",
     "edge",

@@ -48,7 +48,7 @@ fn eval(e: &FExpr, x: &HashMap<VarId, f64>, dx: &HashMap<VarId, f64>, t: f64) ->
         FExpr::Var(v) => *x.get(v).unwrap_or_else(|| panic!("no value for variable {v:?}")),
         FExpr::Time => t,
         // The integration's value.
-        FExpr::Initial => 0.0,
+        FExpr::Initial | FExpr::Terminal => 0.0,
         FExpr::Der(inner) => match &**inner {
             FExpr::Var(v) => *dx.get(v).unwrap_or_else(|| panic!("no derivative for {v:?}")),
             other => panic!("der of expression {other:?}"),
@@ -454,7 +454,7 @@ fn semantic_errors_have_stable_codes() {
         ("model M Real x; Real z = 1; parameter Real p = x; equation x = 1; end M;", &["E0314"]),
         ("model M Real x[2, 2]; end M;", &["E0310"]),
         ("model M Real x; Real y; equation x = 1; y = integer(x); end M;", &["E0305"]),
-        ("model M Real x(start = 1); equation der(x) = if terminal() then 0 else -x; end M;", &["E0310"]),
+        ("model M Real x(start = 1); equation der(x) = if edge(x > 0) then 0 else -x; end M;", &["E0310"]),
         ("model M parameter Real a[2] = {1}; Real x = a[2]; end M;", &["E0303"]),
         ("model M Real x(start = \"a\"); equation x = 1; end M;", &["E0306"]),
         ("partial model M Real x = 1; end M;", &["E0209"]),

@@ -582,3 +582,33 @@ fn a_warning_level_assert_is_a_warning_and_the_run_goes_on() {
     let failure = simulate(&model, sys, &Experiment::of(&model)).expect_err("the assert stops the run");
     assert_eq!(failure.error.code(), "E0507");
 }
+
+/// `terminal()` is false until the run reaches its stop time, then true:
+/// the last row is solved again with it (an algebraic unknown, z, and an
+/// observed one, y, both change there; the states do not).
+#[test]
+fn terminal_is_true_only_at_the_end() {
+    let r = run("model T
+           Real x(start = 0, fixed = true);
+           Real y = if terminal() then 1 else 0;
+           Real z;
+         equation
+           der(x) = 1;
+           z = if terminal() then 2 * x else x;
+           annotation(experiment(StopTime = 1, Interval = 0.25));
+         end T;");
+    let (x, y, z) = (r.column("x").expect("x"), r.column("y").expect("y"), r.column("z").expect("z"));
+    let last = r.times.len() - 1;
+    assert_eq!(r.times.len(), 5, "one row per output point, the last one replaced");
+    for i in 0..last {
+        assert_eq!(y[i], 0.0);
+        assert!((z[i] - x[i]).abs() < 1e-9, "z({}) = {}", r.times[i], z[i]);
+    }
+    assert!(
+        (x[last] - 1.0).abs() < 1e-6 && y[last] == 1.0 && (z[last] - 2.0).abs() < 1e-6,
+        "{} {} {}",
+        x[last],
+        y[last],
+        z[last]
+    );
+}

@@ -178,6 +178,9 @@ pub enum FExpr {
     /// `initial()`: true while the initial conditions are solved, false
     /// during the integration.
     Initial,
+    /// `terminal()`: true at the stop time only, once the integration has
+    /// reached it.
+    Terminal,
     Der(Box<FExpr>),
     Neg(Box<FExpr>),
     Not(Box<FExpr>),
@@ -198,7 +201,7 @@ impl FExpr {
         while let Some(e) = stack.pop() {
             match e {
                 FExpr::Var(v) => f(*v),
-                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Initial => {}
+                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
                 FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
                 FExpr::Binary(_, a, b) => {
                     stack.push(b);
@@ -233,6 +236,7 @@ impl FExpr {
             FExpr::Var(v) => out.push_str(&name(*v)),
             FExpr::Time => out.push_str("time"),
             FExpr::Initial => out.push_str("initial()"),
+            FExpr::Terminal => out.push_str("terminal()"),
             FExpr::Der(x) => {
                 out.push_str("der(");
                 x.write(out, name);
@@ -777,7 +781,7 @@ fn mark_differentiated(e: &FExpr, marks: &mut [bool]) {
     while let Some(e) = stack.pop() {
         match e {
             FExpr::Der(x) => x.for_each_var(&mut |v| marks[v.0 as usize] = true),
-            FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Initial | FExpr::Var(_) => {}
+            FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal | FExpr::Var(_) => {}
             FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
             FExpr::Binary(_, a, b) => {
                 stack.push(a);

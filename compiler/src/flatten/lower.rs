@@ -219,13 +219,13 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 .at(id.span, "named argument")
                 .into());
         }
-        if name == "initial" {
+        if name == "initial" || name == "terminal" {
             if !args.is_empty() {
-                return Err(Diagnostic::error("E0306", "`initial()` takes no arguments")
+                return Err(Diagnostic::error("E0306", format!("`{name}()` takes no arguments"))
                     .at(e.span, "wrong number of arguments")
                     .into());
             }
-            return Ok(Lowered::Scalar(FExpr::Initial));
+            return Ok(Lowered::Scalar(if name == "initial" { FExpr::Initial } else { FExpr::Terminal }));
         }
         if name == "der" {
             if args.len() != 1 {

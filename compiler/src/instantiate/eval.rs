@@ -638,7 +638,7 @@ impl Evaluator {
                 .at(id.span, "named argument")
                 .into());
         }
-        if fname == "der" || (fname == "initial" && args.is_empty()) {
+        if fname == "der" || (matches!(fname.as_str(), "initial" | "terminal") && args.is_empty()) {
             return Err(EvalError::NotParameter { name: format!("{fname}(...)"), span: e.span });
         }
         // The size of an array is known without its elements' values.

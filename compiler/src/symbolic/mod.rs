@@ -87,6 +87,9 @@ pub enum Node {
     /// `initial()`: 1 while the initial conditions are solved, 0 during
     /// the integration (a leaf whose derivatives are zero).
     Initial,
+    /// `terminal()`: 1 at the stop time once the integration reached it,
+    /// 0 before (a leaf whose derivatives are zero).
+    Terminal,
     /// The start value of a variable: a constant of each run, given with
     /// the run (initial conditions refer to it, so a start value can change
     /// without compiling again).
@@ -224,6 +227,10 @@ impl ExprPool {
 
     pub fn initial(&mut self) -> ExprId {
         self.intern(Node::Initial)
+    }
+
+    pub fn terminal(&mut self) -> ExprId {
+        self.intern(Node::Terminal)
     }
 
     /// The start value of `v` (see [`Node::Start`]).
@@ -438,6 +445,7 @@ impl ExprPool {
             FExpr::Var(v) => self.var(*v),
             FExpr::Time => self.time(),
             FExpr::Initial => self.initial(),
+            FExpr::Terminal => self.terminal(),
             FExpr::Der(x) => {
                 let inner = self.from_flat(x, dep);
                 self.time_derivative(inner, dep)
@@ -550,6 +558,8 @@ impl ExprPool {
             Node::Start(v) => (leaves.start)(v),
             Node::Time => t,
             Node::Initial => f64::from(u8::from(leaves.initial)),
+            // Compile-time and initial-condition evaluations are before the end.
+            Node::Terminal => 0.0,
             Node::Add(a, b) => ev(a, memo) + ev(b, memo),
             Node::Mul(a, b) => ev(a, memo) * ev(b, memo),
             Node::Div(a, b) => ev(a, memo) / ev(b, memo),
@@ -585,7 +595,7 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if *t == s => Some(pool.constant(1.0)),
-                Node::Sym(_) | Node::Time | Node::Initial | Node::Start(_) => Some(pool.constant(0.0)),
+                Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => Some(pool.constant(0.0)),
                 _ => None,
             },
             &mut memo,
@@ -600,7 +610,7 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
-                Node::Sym(_) | Node::Start(_) | Node::Initial => Some(pool.constant(0.0)),
+                Node::Sym(_) | Node::Start(_) | Node::Initial | Node::Terminal => Some(pool.constant(0.0)),
                 Node::Time => Some(pool.constant(1.0)),
                 _ => None,
             },
@@ -625,7 +635,9 @@ impl ExprPool {
             return d;
         }
         let d = match node {
-            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Start(_) => self.constant(0.0),
+            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => {
+                self.constant(0.0)
+            }
             Node::Cmp(..) | Node::And(..) | Node::Or(..) | Node::Not(_) => self.constant(0.0),
             Node::Add(a, b) => {
                 let (da, db) = (self.derive(a, leaf, memo), self.derive(b, leaf, memo));
@@ -803,7 +815,7 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if *t == s => Some(by),
-                Node::Sym(_) | Node::Const(_) | Node::Time | Node::Initial | Node::Start(_) => {
+                Node::Sym(_) | Node::Const(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => {
                     Some(pool.intern(node.clone()))
                 }
                 _ => None,
@@ -825,7 +837,9 @@ impl ExprPool {
                 Node::Sym(t) => {
                     Some(map.iter().find(|(s, _)| s == t).map_or_else(|| pool.intern(node.clone()), |(_, by)| *by))
                 }
-                Node::Const(_) | Node::Time | Node::Initial | Node::Start(_) => Some(pool.intern(node.clone())),
+                Node::Const(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => {
+                    Some(pool.intern(node.clone()))
+                }
                 _ => None,
             },
             &mut memo,
@@ -842,15 +856,17 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) => Some(map.get(t).copied().unwrap_or_else(|| pool.intern(node.clone()))),
-                Node::Const(_) | Node::Time | Node::Initial | Node::Start(_) => Some(pool.intern(node.clone())),
+                Node::Const(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => {
+                    Some(pool.intern(node.clone()))
+                }
                 _ => None,
             },
             &mut memo,
         )
     }
 
-    /// Does `e` read `initial()` (so that its value differs between the
-    /// initialization and the integration)?
+    /// Does `e` read `initial()` or `terminal()` (so that its value
+    /// differs between the initialization, the integration and the end)?
     pub fn contains_initial(&self, e: ExprId) -> bool {
         let mut seen = Seen::new();
         let mut stack = vec![e];
@@ -859,7 +875,7 @@ impl ExprPool {
                 continue;
             }
             match self.node(x) {
-                Node::Initial => return true,
+                Node::Initial | Node::Terminal => return true,
                 n => stack.extend(children(n)),
             }
         }
@@ -898,7 +914,7 @@ impl ExprPool {
         }
         let mut s = |x: ExprId, pool: &mut ExprPool| pool.subst(x, leaf, memo);
         let r = match node {
-            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Start(_) => e,
+            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => e,
             Node::Add(a, b) => {
                 let (a, b) = (s(a, self), s(b, self));
                 self.add(a, b)
@@ -1026,6 +1042,7 @@ impl ExprPool {
             }
             Node::Time => out.push_str("time"),
             Node::Initial => out.push_str("initial()"),
+            Node::Terminal => out.push_str("terminal()"),
             Node::Start(v) => {
                 out.push_str("start(");
                 out.push_str(&name(Sym::new(*v)));
@@ -1141,7 +1158,7 @@ fn compare(op: Cmp, x: f64, y: f64) -> bool {
 /// The operands of a node.
 pub fn children(n: &Node) -> Vec<ExprId> {
     match n {
-        Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Start(_) => Vec::new(),
+        Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => Vec::new(),
         Node::Neg(a) | Node::Not(a) => vec![*a],
         Node::Add(a, b)
         | Node::Mul(a, b)

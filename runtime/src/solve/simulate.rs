@@ -570,13 +570,17 @@ impl<'m> Simulator<'m> {
                 }
                 progress(session.time());
             }
-            return finish(&mut session, results, None);
+            let end = session.terminal(&mut results);
+            return finish(&mut session, results, end.err());
         }
         for tout in (1..=steps).map(output_time) {
             if let Err(e) = session.advance_to(tout).and_then(|_| session.record(&mut results)) {
                 return finish(&mut session, results, Some(e));
             }
             progress(tout);
+        }
+        if let Err(e) = session.terminal(&mut results) {
+            return finish(&mut session, results, Some(e));
         }
         finish(&mut session, results, None)
     }
@@ -926,6 +930,34 @@ impl Session {
     /// Appends the current values to `results` after checking them: a
     /// value that is not finite is an error (E0501) and the row is not
     /// kept; bounds and asserts are checked on the same evaluation.
+    /// At the stop time, for a model that reads `terminal()`: the flag is
+    /// set, the algebraic part solved again from the states (as after an
+    /// event), and the last row recorded again with those values.
+    fn terminal(&mut self, results: &mut Results) -> Result<(), RunError> {
+        let last = results.times.len().checked_sub(1);
+        match &mut self.engine {
+            Engine::Integrated(ida) => {
+                if !ida.problem().tape.has_terminal() {
+                    return Ok(());
+                }
+                ida.problem().tape.set_terminal(true);
+                let t = ida.time();
+                restart(ida, t, self.stop).map_err(|e| self.context.solver_error(ida, e))?;
+                self.after_step(false)?;
+            }
+            Engine::Explicit(p, _) => {
+                if !p.tape.has_terminal() {
+                    return Ok(());
+                }
+                p.tape.set_terminal(true);
+            }
+        }
+        if let Some(row) = last {
+            results.truncate(row);
+        }
+        self.record(results)
+    }
+
     fn record(&mut self, results: &mut Results) -> Result<(), RunError> {
         let columns = &self.columns;
         let (tape, t, y) = match &mut self.engine {

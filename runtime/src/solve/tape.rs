@@ -73,6 +73,8 @@ pub struct Tape {
     /// The ops of `initial()`: 1 while the initial conditions are solved
     /// ([`Tape::set_initial`]), 0 otherwise.
     initial_ops: Vec<usize>,
+    /// The ops of `terminal()` ([`Tape::set_terminal`]).
+    terminal_ops: Vec<usize>,
 }
 
 impl Tape {
@@ -106,7 +108,7 @@ impl Tape {
                 },
                 Node::Time => Op::Time,
                 // A value set in place (`Tape::set_initial`), never folded.
-                Node::Initial => Op::Input(0.0),
+                Node::Initial | Node::Terminal => Op::Input(0.0),
                 // Per run, as a parameter's value: `Source::Var` of an
                 // unknown loads its start value.
                 Node::Start(v) => Op::Load(Source::Var(*v)),
@@ -124,8 +126,10 @@ impl Tape {
             })
             .collect::<Vec<_>>();
         let mut ops = ops;
-        let initial_ops: Vec<usize> =
-            ids.iter().enumerate().filter(|(_, id)| matches!(pool.node(**id), Node::Initial)).map(|(i, _)| i).collect();
+        let ops_of = |leaf: Node| -> Vec<usize> {
+            ids.iter().enumerate().filter(|(_, id)| *pool.node(**id) == leaf).map(|(i, _)| i).collect()
+        };
+        let (initial_ops, terminal_ops) = (ops_of(Node::Initial), ops_of(Node::Terminal));
         let mut regs = vec![0.0; ops.len()];
         // Relations outside `noEvent(...)` switch at events.
         let mut event = rustc_hash::FxHashSet::default();
@@ -181,6 +185,7 @@ impl Tape {
             held: false,
             inputs: Vec::new(),
             initial_ops,
+            terminal_ops,
         }
     }
 
@@ -235,6 +240,21 @@ impl Tape {
             self.ops[i] = Op::Input(x);
             self.regs[i] = x;
         }
+    }
+
+    /// `terminal()` is true (the integration reached the stop time) or
+    /// false.
+    pub fn set_terminal(&mut self, on: bool) {
+        let x = if on { 1.0 } else { 0.0 };
+        for &i in &self.terminal_ops {
+            self.ops[i] = Op::Input(x);
+            self.regs[i] = x;
+        }
+    }
+
+    /// Does the model read `terminal()`?
+    pub fn has_terminal(&self) -> bool {
+        !self.terminal_ops.is_empty()
     }
 
     pub fn set_input(&mut self, v: VarId, x: f64) -> bool {
