@@ -158,9 +158,10 @@ fn version_key(v: &str) -> Vec<u64> {
 }
 
 /// The classes stored in a package directory besides `package.mo`: each
-/// `Name.mo` file and each subdirectory with a `package.mo`, in the order
-/// of `package.order` (names it does not list follow, sorted).
-pub fn children(dir: &Path) -> Vec<(String, Location)> {
+/// `Name.mo` file and each subdirectory with a `package.mo`, in `order`
+/// (the directory's [`package_order`]; names it does not list follow,
+/// sorted).
+pub fn children(dir: &Path, order: &[String]) -> Vec<(String, Location)> {
     let mut found: Vec<(String, Location)> = Vec::new();
     if let Ok(entries) = std::fs::read_dir(dir) {
         for e in entries.flatten() {
@@ -178,7 +179,6 @@ pub fn children(dir: &Path) -> Vec<(String, Location)> {
         }
     }
     found.sort_by(|a, b| a.0.cmp(&b.0));
-    let order = package_order(dir);
     found.sort_by_key(|(n, _)| order.iter().position(|o| o == n).unwrap_or(usize::MAX));
     found
 }
@@ -255,7 +255,7 @@ mod tests {
         touch(&p.join("Sub/package.mo"));
         touch(&p.join("NotAPackage/x.mo"));
         std::fs::write(p.join("package.order"), "Sub\nInline\nB\n").unwrap();
-        let names: Vec<String> = children(&p).into_iter().map(|(n, _)| n).collect();
+        let names: Vec<String> = children(&p, &package_order(&p)).into_iter().map(|(n, _)| n).collect();
         assert_eq!(names, ["Sub", "B", "A"]);
     }
 

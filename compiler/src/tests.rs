@@ -1307,3 +1307,14 @@ end Top;
         "connector C\n  Real s;\n  flow Real f;\nend C;\nmodel M\n  C c;\n  Real x[cardinality(c) + 1];\nend M;\n";
     assert!(error_codes(in_size).contains(&"E0310"));
 }
+
+#[test]
+fn a_global_name_and_the_same_name_unqualified_are_looked_up_apart() {
+    // In P.M, `.A` is the top-level A and `A` is P.A, in one class (the
+    // lookup cache keys the two apart).
+    let src =
+        "package P model A Real wrong = 1; end A; model M extends .A; A b; end M; end P; model A Real right = 2; end A;";
+    let c = flat_model(src, "P.M");
+    let names: Vec<String> = c.model.expect("compiles").variables.iter().map(|v| v.name.clone()).collect();
+    assert!(names.contains(&"right".to_string()) && names.contains(&"b.wrong".to_string()), "{names:?}");
+}

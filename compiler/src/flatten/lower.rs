@@ -212,8 +212,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             return self.lower_operator(e, func, args, named, scope, env);
         }
         if let Some((id, _)) = named.first() {
-            let lexical =
-                self.eval.lexical.or_else(|| crate::instantiate::eval::lexical_class(&self.tree.nodes, scope));
+            let lexical = self.eval.lexical_of(&self.tree.nodes, scope);
             crate::instantiate::eval::resolve_function(self.tree.ctx(self.classes), lexical, func)?;
             return Err(Diagnostic::error("E0306", format!("`{name}` takes no named arguments"))
                 .at(id.span, "named argument")
@@ -236,7 +235,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             let x = self.lower(&args[0], scope, env)?;
             return Ok(map1(x, &mut |x| FExpr::Der(Box::new(x))));
         }
-        let lexical = self.eval.lexical.or_else(|| crate::instantiate::eval::lexical_class(&self.tree.nodes, scope));
+        let lexical = self.eval.lexical_of(&self.tree.nodes, scope);
         let sig = crate::instantiate::eval::resolve_function(self.tree.ctx(self.classes), lexical, func)?;
         if !sig.arity.contains(&args.len()) {
             return Err(builtins::wrong_arity(func, sig, args.len(), e.span).into());

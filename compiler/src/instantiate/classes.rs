@@ -124,8 +124,8 @@ pub struct LoadStats {
     pub bytes: usize,
 }
 
-/// Class lookups already answered: (scope, dotted name) → result.
-type LookupCache = RefCell<HashMap<(Option<ClassId>, String), Option<ClassRef>>>;
+/// Class lookups already answered: (scope, global, dotted name) → result.
+type LookupCache = RefCell<HashMap<(Option<ClassId>, bool, String), Option<ClassRef>>>;
 
 pub struct Classes<'a> {
     store: &'a Store<'a>,
@@ -326,7 +326,8 @@ impl<'a> Classes<'a> {
         if let Location::Dir(dir) = loc {
             let entry = self.get(id);
             let mut nested = entry.nested.borrow_mut();
-            for (child, child_loc) in library::children(dir) {
+            let order = library::package_order(dir);
+            for (child, child_loc) in library::children(dir, &order) {
                 if let Some((_, Slot::Loaded(inline))) = nested.iter().find(|(n, _)| *n == child) {
                     let prev = self.get(*inline).def.name.span;
                     self.report(
@@ -340,7 +341,6 @@ impl<'a> Classes<'a> {
                 nested.push((child, Slot::OnDisk(child_loc)));
             }
             // `package.order` may interleave inline classes and files.
-            let order = library::package_order(dir);
             if !order.is_empty() {
                 nested.sort_by_key(|(n, _)| order.iter().position(|o| o == n).unwrap_or(usize::MAX));
             }
@@ -429,14 +429,10 @@ impl<'a> Classes<'a> {
     /// [`Classes::find`] for a name as written (a global name `.A.B` from
     /// the top level).
     pub fn find_name(&self, scope: Option<ClassId>, name: &Name) -> Option<ClassRef> {
-        let parts: Vec<&str> = name.parts.iter().map(|p| p.name.as_str()).collect();
         if name.global {
-            let mut cur = self.root(scope, parts.first()?)?;
-            for p in &parts[1..] {
-                cur = self.nested(cur, p)?;
-            }
-            return Some(ClassRef::Class(cur));
+            return self.global_from(scope, name).map(ClassRef::Class);
         }
+        let parts: Vec<&str> = name.parts.iter().map(|p| p.name.as_str()).collect();
         self.find(scope, &parts)
     }
 
@@ -589,7 +585,8 @@ impl<'a> Classes<'a> {
     /// Looks up a dotted class name as seen from inside class `scope`
     /// (`None`: the top level).
     pub fn lookup(&self, scope: Option<ClassId>, name: &Name) -> Result<ClassRef, Diagnostic> {
-        let key = (scope, name.dotted());
+        // `.A` and `A` are different names in the same scope.
+        let key = (scope, name.global, name.dotted());
         if let Some(Some(r)) = self.cache.borrow().get(&key) {
             return Ok(*r);
         }

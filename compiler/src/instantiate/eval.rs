@@ -114,7 +114,7 @@ impl Evaluator {
             return self.class_name_target(cx, Some(class), cref, scope, env);
         }
         let Some(mut node) = child_by_name(cx.nodes, scope, n) else {
-            let lexical = self.lexical.or_else(|| lexical_class(cx.nodes, scope));
+            let lexical = self.lexical_of(cx.nodes, scope);
             return self.class_name_target(cx, lexical, cref, scope, env);
         };
         for (k, part) in cref.parts.iter().enumerate() {
@@ -211,6 +211,13 @@ impl Evaluator {
             .into());
         }
         Ok(here.children[i as usize - 1])
+    }
+
+    /// The class names in an expression of instance `scope` are looked up
+    /// in: the class that wrote the equation being flattened, else the
+    /// instance's class.
+    pub fn lexical_of(&self, nodes: &[Instance<'_>], scope: InstId) -> Option<ClassId> {
+        self.lexical.or_else(|| lexical_class(nodes, scope))
     }
 
     /// A name that is not an element of the instance: `time`, a built-in
@@ -633,7 +640,7 @@ impl Evaluator {
         }
         if let Some((id, _)) = named.first() {
             // A function class first says that it is not supported yet.
-            resolve_function(cx, self.lexical.or_else(|| lexical_class(cx.nodes, scope)), func)?;
+            resolve_function(cx, self.lexical_of(cx.nodes, scope), func)?;
             return Err(Diagnostic::error("E0306", format!("`{fname}` takes no named arguments"))
                 .at(id.span, "named argument")
                 .into());
@@ -660,7 +667,7 @@ impl Evaluator {
                 }
             }
         }
-        let sig = resolve_function(cx, self.lexical.or_else(|| lexical_class(cx.nodes, scope)), func)?;
+        let sig = resolve_function(cx, self.lexical_of(cx.nodes, scope), func)?;
         if !sig.arity.contains(&args.len()) {
             return Err(crate::builtins::wrong_arity(func, sig, args.len(), e.span).into());
         }

@@ -512,18 +512,7 @@ impl ExprPool {
 
     /// Does `e` contain symbol `s`?
     pub fn contains(&self, e: ExprId, s: Sym) -> bool {
-        let mut seen = Seen::new();
-        let mut stack = vec![e];
-        while let Some(x) = stack.pop() {
-            if !seen.insert(x) {
-                continue;
-            }
-            match self.node(x) {
-                Node::Sym(t) if *t == s => return true,
-                n => stack.extend(children(n)),
-            }
-        }
-        false
+        self.any_node(e, |n| matches!(n, Node::Sym(t) if *t == s))
     }
 
     /// Numeric value; `value` gives each symbol's value (start values,
@@ -868,32 +857,27 @@ impl ExprPool {
     /// Does `e` read `initial()` or `terminal()` (so that its value
     /// differs between the initialization, the integration and the end)?
     pub fn contains_initial(&self, e: ExprId) -> bool {
-        let mut seen = Seen::new();
-        let mut stack = vec![e];
-        while let Some(x) = stack.pop() {
-            if !seen.insert(x) {
-                continue;
-            }
-            match self.node(x) {
-                Node::Initial | Node::Terminal => return true,
-                n => stack.extend(children(n)),
-            }
-        }
-        false
+        self.any_node(e, |n| matches!(n, Node::Initial | Node::Terminal))
     }
 
     /// Does `e` depend on `time` directly?
     pub fn contains_time(&self, e: ExprId) -> bool {
+        self.any_node(e, |n| matches!(n, Node::Time))
+    }
+
+    /// Does `e` have a node for which `leaf` holds (each node visited once)?
+    fn any_node(&self, e: ExprId, leaf: impl Fn(&Node) -> bool) -> bool {
         let mut seen = Seen::new();
         let mut stack = vec![e];
         while let Some(x) = stack.pop() {
             if !seen.insert(x) {
                 continue;
             }
-            match self.node(x) {
-                Node::Time => return true,
-                n => stack.extend(children(n)),
+            let n = self.node(x);
+            if leaf(n) {
+                return true;
             }
+            stack.extend(children(n));
         }
         false
     }
