@@ -19,10 +19,12 @@
 
 #![forbid(unsafe_code)]
 
+pub mod arith;
 pub mod builtins;
 pub mod diagnostic;
 pub mod flatten;
 pub mod fmt;
+pub mod function;
 pub mod graph;
 pub mod instantiate;
 pub mod library;

@@ -75,6 +75,7 @@ fn eval(e: &FExpr, x: &HashMap<VarId, f64>, dx: &HashMap<VarId, f64>, t: f64) ->
             }
         }
         FExpr::Call(f, args) => f.apply(&args.iter().map(|a| eval(a, x, dx, t)).collect::<Vec<_>>()),
+        FExpr::FnCall(call) => panic!("run-time call of {}", call.name),
         FExpr::If(c, a, b) => {
             if eval(c, x, dx, t) != 0.0 {
                 eval(a, x, dx, t)

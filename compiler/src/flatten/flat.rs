@@ -3,7 +3,7 @@
 //! display. Every equation keeps its origin and source span.
 
 use crate::builtins::Func;
-use crate::diagnostic::{SourceMap, Span};
+use crate::diagnostic::{Diagnostic, SourceMap, Span};
 /// Re-exported: other crates name it here.
 pub use crate::fmt::fmt_num;
 use serde::{Deserialize, Serialize};
@@ -187,11 +187,44 @@ pub enum FExpr {
     Binary(BinOp, Box<FExpr>, Box<FExpr>),
     Call(Func, Vec<FExpr>),
     If(Box<FExpr>, Box<FExpr>, Box<FExpr>),
+    /// A call of a Modelica function whose arguments vary in time and
+    /// that could not be inlined: counted by the balance check, not yet
+    /// evaluated at run time (`FlatModel::not_runnable_yet`).
+    FnCall(Box<FnCall>),
+}
+
+/// A run-time call of a function of the compilation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FnCall {
+    /// The function's full name.
+    pub name: String,
+    /// Which output is the value (0: the first).
+    pub output: usize,
+    /// The arguments' scalars, in order (array arguments element by
+    /// element).
+    pub args: Vec<FExpr>,
 }
 
 impl FExpr {
     pub fn binary(op: BinOp, a: FExpr, b: FExpr) -> FExpr {
         FExpr::Binary(op, Box::new(a), Box::new(b))
+    }
+
+    /// Calls `f` on every node, parents before children, without
+    /// recursion.
+    pub fn visit<'e>(&'e self, f: &mut impl FnMut(&'e FExpr)) {
+        let mut stack: Vec<&FExpr> = vec![self];
+        while let Some(e) = stack.pop() {
+            f(e);
+            match e {
+                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Var(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
+                FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
+                FExpr::Binary(_, a, b) => stack.extend([&**b, &**a]),
+                FExpr::Call(_, args) => stack.extend(args.iter().rev()),
+                FExpr::FnCall(call) => stack.extend(call.args.iter().rev()),
+                FExpr::If(c, a, b) => stack.extend([&**b, &**a, &**c]),
+            }
+        }
     }
 
     /// Calls `f` on every variable occurrence (inside `der` too), without
@@ -208,6 +241,7 @@ impl FExpr {
                     stack.push(a);
                 }
                 FExpr::Call(_, args) => stack.extend(args.iter().rev()),
+                FExpr::FnCall(call) => stack.extend(call.args.iter().rev()),
                 FExpr::If(c, a, b) => {
                     stack.push(b);
                     stack.push(a);
@@ -269,6 +303,17 @@ impl FExpr {
                     _ => p,
                 };
                 b.write_prec(out, name, right_min);
+            }
+            FExpr::FnCall(call) => {
+                out.push_str(&call.name);
+                out.push('(');
+                for (i, a) in call.args.iter().enumerate() {
+                    if i > 0 {
+                        out.push_str(", ");
+                    }
+                    a.write(out, name);
+                }
+                out.push(')');
             }
             FExpr::Call(f, args) => {
                 out.push_str(f.name());
@@ -365,6 +410,32 @@ pub struct FlatModel {
 }
 
 impl FlatModel {
+    /// Why the model can be checked but not simulated yet: the first
+    /// equation that calls a function at run time (E0310), if any.
+    pub fn not_runnable_yet(&self) -> Option<Diagnostic> {
+        for eq in self.equations.iter().chain(&self.initial_equations) {
+            let mut found = None;
+            for side in [&eq.lhs, &eq.rhs] {
+                side.visit(&mut |e| {
+                    if let (FExpr::FnCall(call), None) = (e, &found) {
+                        found = Some(call.name.clone());
+                    }
+                });
+            }
+            if let Some(name) = found {
+                return Some(
+                    Diagnostic::error(
+                        "E0310",
+                        format!("calling the function `{name}` during the simulation is not supported yet"),
+                    )
+                    .at(eq.origin.span, "its arguments vary in time, and it cannot be inlined")
+                    .hint("`vibc check` accepts the model; functions whose body is a sequence of assignments are inlined and run"),
+                );
+            }
+        }
+        None
+    }
+
     /// Checks that every variable reference is in range (for models loaded
     /// from a file).
     pub fn check(&self) -> Result<(), String> {
@@ -788,6 +859,7 @@ fn mark_differentiated(e: &FExpr, marks: &mut [bool]) {
                 stack.push(b);
             }
             FExpr::Call(_, args) => stack.extend(args.iter()),
+            FExpr::FnCall(call) => stack.extend(call.args.iter()),
             FExpr::If(c, a, b) => {
                 stack.push(c);
                 stack.push(a);

@@ -11,6 +11,7 @@ use super::{Flattener, Lowered, R};
 use crate::builtins::{self, Func};
 use crate::diagnostic::{Diagnostic, Span};
 use crate::instantiate::eval::{EvalError, Target};
+use crate::instantiate::functions::Callee;
 use crate::instantiate::{InstId, InstKind};
 use crate::syntax::ast::{self, ComponentRef, Expr, ExprKind, UnOp};
 use crate::value::Value;
@@ -211,6 +212,13 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         if builtins::parameters(&name).is_some() && name != "assert" {
             return self.lower_operator(e, func, args, named, scope, env);
         }
+        if !matches!(name.as_str(), "der" | "initial" | "terminal" | "size") {
+            let lexical = self.eval.lexical_of(&self.tree.nodes, scope);
+            let ctx = self.tree.ctx(self.classes);
+            if let Ok(Callee::User(c)) = crate::instantiate::functions::resolve_callee(ctx, lexical, func) {
+                return self.lower_user_call(e, c, func, args, named, scope, env);
+            }
+        }
         if let Some((id, _)) = named.first() {
             let lexical = self.eval.lexical_of(&self.tree.nodes, scope);
             crate::instantiate::eval::resolve_function(self.tree.ctx(self.classes), lexical, func)?;
@@ -368,7 +376,7 @@ fn truncated_quotient(x: FExpr, y: FExpr) -> FExpr {
     )
 }
 
-fn from_value(v: &Value, span: Span) -> R<Lowered> {
+pub(super) fn from_value(v: &Value, span: Span) -> R<Lowered> {
     Ok(match v {
         Value::Real(x) => Lowered::Scalar(FExpr::Const(*x)),
         Value::Int(n) => Lowered::Scalar(FExpr::Const(*n as f64)),
@@ -382,7 +390,7 @@ fn from_value(v: &Value, span: Span) -> R<Lowered> {
     })
 }
 
-fn flat_op(op: ast::BinOp) -> BinOp {
+pub(super) fn flat_op(op: ast::BinOp) -> BinOp {
     match op {
         ast::BinOp::Add => BinOp::Add,
         ast::BinOp::Sub => BinOp::Sub,
@@ -402,7 +410,7 @@ fn flat_op(op: ast::BinOp) -> BinOp {
     }
 }
 
-fn map1(x: Lowered, f: &mut dyn FnMut(FExpr) -> FExpr) -> Lowered {
+pub(super) fn map1(x: Lowered, f: &mut dyn FnMut(FExpr) -> FExpr) -> Lowered {
     match x {
         Lowered::Scalar(s) => Lowered::Scalar(f(s)),
         Lowered::Array(items) => Lowered::Array(items.into_iter().map(|i| map1(i, f)).collect()),
@@ -410,7 +418,7 @@ fn map1(x: Lowered, f: &mut dyn FnMut(FExpr) -> FExpr) -> Lowered {
 }
 
 /// Element-wise combination of two same-shaped values.
-fn zip2(a: Lowered, b: Lowered, span: Span, f: &mut dyn FnMut(FExpr, FExpr) -> FExpr) -> R<Lowered> {
+pub(super) fn zip2(a: Lowered, b: Lowered, span: Span, f: &mut dyn FnMut(FExpr, FExpr) -> FExpr) -> R<Lowered> {
     match (a, b) {
         (Lowered::Scalar(x), Lowered::Scalar(y)) => Ok(Lowered::Scalar(f(x, y))),
         (Lowered::Array(xs), Lowered::Array(ys)) if xs.len() == ys.len() => {
@@ -421,7 +429,7 @@ fn zip2(a: Lowered, b: Lowered, span: Span, f: &mut dyn FnMut(FExpr, FExpr) -> F
 }
 
 /// `.*`, `./`, `.^`: element by element, a scalar applying to every element.
-fn elementwise(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
+pub(super) fn elementwise(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
     use Lowered::*;
     match (a, b) {
         (Scalar(x), Scalar(y)) => Ok(Scalar(FExpr::binary(op, x, y))),
@@ -435,7 +443,7 @@ fn elementwise(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
     }
 }
 
-fn binary(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
+pub(super) fn binary(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
     use Lowered::*;
     match (a, b) {
         (Scalar(x), Scalar(y)) => Ok(Scalar(FExpr::binary(op, x, y))),
@@ -479,7 +487,7 @@ fn binary(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
     }
 }
 
-fn call_elementwise(f: Func, args: Vec<Lowered>, span: Span) -> R<Lowered> {
+pub(super) fn call_elementwise(f: Func, args: Vec<Lowered>, span: Span) -> R<Lowered> {
     if args.iter().all(|a| matches!(a, Lowered::Scalar(_))) {
         let scalars = args.into_iter().map(|a| match a {
             Lowered::Scalar(s) => s,

@@ -13,10 +13,12 @@
 //! impl blocks by concern (as rust-analyzer's `hir-ty/src/infer/` spreads
 //! its inference context): `variables.rs` (flat variables and their
 //! attributes), `equations.rs` (equations, `for`, `if`, bindings),
-//! `lower.rs` (expressions), `connect.rs` (connections and their sets) and
+//! `lower.rs` (expressions), `calls.rs` (calls of Modelica functions:
+//! evaluated, inlined, or kept as calls), `connect.rs` (connections and their sets) and
 //! `experiment.rs` (the experiment annotation).
 
 pub mod balance;
+mod calls;
 mod connect;
 mod equations;
 mod experiment;
@@ -98,6 +100,7 @@ pub fn flatten<'a>(
     f.model.experiment = experiment::experiment(tree, classes, &mut f.diags);
     f.mark_structural();
     diags.append(&mut f.diags);
+    diags.append(&mut f.eval.warnings);
     f.model
 }
 

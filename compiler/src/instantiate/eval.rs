@@ -9,6 +9,8 @@ use super::{child_by_name, InstId, InstKind, Instance};
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
 use crate::value::{EnumValue, Value};
+pub use crate::arith::{article, bin_sym, elementwise_base};
+use crate::arith::{binary, unary};
 use std::collections::HashMap;
 
 #[derive(Debug)]
@@ -93,6 +95,14 @@ pub struct Evaluator {
     /// Class constants being evaluated (to report cycles), innermost last;
     /// while one is, names are looked up in its class, not in instances.
     class_scope: Vec<(ClassId, String)>,
+    /// The functions called so far, built on first use
+    /// (`instantiate::functions`).
+    pub functions: crate::function::FunctionTable,
+    pub(super) fn_ids: HashMap<ClassId, crate::function::FnId>,
+    pub(super) fn_failed: std::collections::HashSet<ClassId>,
+    /// Warnings of compile-time calls (a function's `assert` at level
+    /// warning), for the caller to report.
+    pub warnings: Vec<Diagnostic>,
 }
 
 impl Evaluator {
@@ -241,6 +251,17 @@ impl Evaluator {
             }
         }
         self.builtin_name(cx.nodes, cref, scope, env)
+    }
+
+    /// [`Evaluator::lexical_constant`], for the function builder.
+    pub(super) fn constant_in(
+        &mut self,
+        cx: Ctx<'_, '_>,
+        lexical: Option<ClassId>,
+        names: &[&str],
+        span: Span,
+    ) -> R<Option<Value>> {
+        self.lexical_constant(cx, lexical, names, span)
     }
 
     /// The value of the constant `names` denotes in the scope of class
@@ -556,12 +577,12 @@ impl Evaluator {
             }
             ExprKind::Unary { op, operand } => {
                 let v = self.eval(cx, operand, scope, env)?;
-                unary(*op, v, e.span)
+                Ok(unary(*op, v, e.span)?)
             }
             ExprKind::Binary { op, lhs, rhs } => {
                 let a = self.eval(cx, lhs, scope, env)?;
                 let b = self.eval(cx, rhs, scope, env)?;
-                binary(*op, a, b, e.span)
+                Ok(binary(*op, a, b, e.span)?)
             }
             ExprKind::If { branches, otherwise } => {
                 for (c, v) in branches {
@@ -638,8 +659,13 @@ impl Evaluator {
         if crate::builtins::parameters(&fname).is_some() && fname != "assert" {
             return self.operator(cx, e, func, args, named, scope, env);
         }
+        if !matches!(fname.as_str(), "der" | "initial" | "terminal" | "size") {
+            let lexical = self.lexical_of(cx.nodes, scope);
+            if let Ok(super::functions::Callee::User(c)) = super::functions::resolve_callee(cx, lexical, func) {
+                return self.call_user(cx, e, c, args, named, scope, env);
+            }
+        }
         if let Some((id, _)) = named.first() {
-            // A function class first says that it is not supported yet.
             resolve_function(cx, self.lexical_of(cx.nodes, scope), func)?;
             return Err(Diagnostic::error("E0306", format!("`{fname}` takes no named arguments"))
                 .at(id.span, "named argument")
@@ -680,6 +706,51 @@ impl Evaluator {
 }
 
 impl Evaluator {
+    /// A call of function class `class` at compile time: its arguments
+    /// evaluated, then the function run by the interpreter.
+    #[allow(clippy::too_many_arguments)]
+    fn call_user(
+        &mut self,
+        cx: Ctx<'_, '_>,
+        e: &Expr,
+        class: ClassId,
+        args: &[Expr],
+        named: &[(Ident, Expr)],
+        scope: InstId,
+        env: &Env<'_>,
+    ) -> R<Value> {
+        let id = self.function(cx, class)?;
+        let mut vals = Vec::with_capacity(args.len());
+        for a in args {
+            vals.push(self.eval(cx, a, scope, env)?);
+        }
+        let mut named_vals = Vec::with_capacity(named.len());
+        for (n, a) in named {
+            named_vals.push((n, self.eval(cx, a, scope, env)?));
+        }
+        let ExprKind::Call { func, .. } = &e.kind else { unreachable!("a call") };
+        let placed = super::functions::place_arguments(self.functions.get(id), func, vals, named_vals, e.span)?;
+        let f = self.functions.get(id);
+        if f.outputs.is_empty() {
+            return Err(Diagnostic::error("E0306", format!("`{}` has no output, so its call has no value", f.name))
+                .at(e.span, "used as a value")
+                .into());
+        }
+        match crate::function::interp::call(&self.functions, id, placed) {
+            Ok((mut outs, warnings)) => {
+                for w in warnings {
+                    self.warnings.push(
+                        Diagnostic::warning("W0309", format!("`{}`: {}", w.function, w.message))
+                            .at(e.span, "in this call, at compile time")
+                            .also(w.span, "the assert"),
+                    );
+                }
+                Ok(outs.swap_remove(0))
+            }
+            Err(failure) => Err(call_failed(&self.functions.get(id).name, e.span, failure).into()),
+        }
+    }
+
     /// The operators the front end rewrites (see `builtins::OPERATORS`),
     /// at compile time.
     #[allow(clippy::too_many_arguments)]
@@ -782,6 +853,25 @@ impl Evaluator {
     }
 }
 
+/// The diagnostic of a call that failed at compile time (E0315).
+pub fn call_failed(name: &str, at: Span, failure: crate::function::interp::Failure) -> Diagnostic {
+    let mut d = Diagnostic::error("E0315", format!("the call of `{name}` failed: {}", failure.message))
+        .at(at, "called here")
+        .also(failure.span, "failed here");
+    // Innermost calls first; a deep recursion shows its two ends.
+    let n = failure.calls.len();
+    for (k, c) in failure.calls.iter().enumerate() {
+        if n > 8 && (4..n - 2).contains(&k) {
+            if k == 4 {
+                d = d.note(format!("… {} more calls", n - 6));
+            }
+            continue;
+        }
+        d = d.note(format!("in {c}"));
+    }
+    d
+}
+
 /// The built-in function a call names: a built-in by name, or a function
 /// class declared `external "builtin"` (MSL's `Modelica.Math.sin`). A
 /// call of any other function class is E0310 (not supported yet); a name
@@ -833,14 +923,6 @@ pub fn lexical_class(nodes: &[Instance<'_>], id: InstId) -> Option<ClassId> {
     None
 }
 
-/// "a Real", "an Integer".
-pub fn article(word: &str) -> String {
-    match word.chars().next() {
-        Some('A' | 'E' | 'I' | 'O' | 'U' | 'a' | 'e' | 'i' | 'o' | 'u') => format!("an {word}"),
-        _ => format!("a {word}"),
-    }
-}
-
 /// Applies the element selection of a split array modifier.
 pub fn select(v: Value, indices: &[usize], span: Span) -> R<Value> {
     let mut v = v;
@@ -865,208 +947,3 @@ pub fn select(v: Value, indices: &[usize], span: Span) -> R<Value> {
     Ok(v)
 }
 
-fn unary(op: UnOp, v: Value, span: Span) -> R<Value> {
-    Ok(match (op, v) {
-        (UnOp::Neg, Value::Real(x)) => Value::Real(-x),
-        (UnOp::Neg, Value::Int(n)) => Value::Int(-n),
-        (UnOp::Plus, v @ (Value::Real(_) | Value::Int(_))) => v,
-        (UnOp::Not, Value::Bool(b)) => Value::Bool(!b),
-        (op, Value::Array(items)) if op != UnOp::Not => {
-            Value::Array(items.into_iter().map(|x| unary(op, x, span)).collect::<R<Vec<_>>>()?)
-        }
-        (op, v) => {
-            return Err(Diagnostic::error(
-                "E0306",
-                format!("operator `{}` cannot be applied to {}", un_sym(op), article(v.type_name())),
-            )
-            .at(span, "type mismatch")
-            .into())
-        }
-    })
-}
-
-fn un_sym(op: UnOp) -> &'static str {
-    match op {
-        UnOp::Neg => "-",
-        UnOp::Plus => "+",
-        UnOp::Not => "not",
-    }
-}
-
-pub fn bin_sym(op: BinOp) -> &'static str {
-    match op {
-        BinOp::Add => "+",
-        BinOp::Sub => "-",
-        BinOp::Mul => "*",
-        BinOp::Div => "/",
-        BinOp::Pow => "^",
-        BinOp::ElemMul => ".*",
-        BinOp::ElemDiv => "./",
-        BinOp::ElemPow => ".^",
-        BinOp::Lt => "<",
-        BinOp::Le => "<=",
-        BinOp::Gt => ">",
-        BinOp::Ge => ">=",
-        BinOp::Eq => "==",
-        BinOp::Ne => "<>",
-        BinOp::And => "and",
-        BinOp::Or => "or",
-    }
-}
-
-/// The scalar operator behind an element-wise one.
-pub fn elementwise_base(op: BinOp) -> Option<BinOp> {
-    match op {
-        BinOp::ElemMul => Some(BinOp::Mul),
-        BinOp::ElemDiv => Some(BinOp::Div),
-        BinOp::ElemPow => Some(BinOp::Pow),
-        _ => None,
-    }
-}
-
-fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
-    use Value::*;
-    if let Some(base) = elementwise_base(op) {
-        return match (a, b) {
-            (Array(xs), Array(ys)) => {
-                if xs.len() != ys.len() {
-                    return Err(Diagnostic::error(
-                        "E0306",
-                        format!("array sizes differ: {} and {}", xs.len(), ys.len()),
-                    )
-                    .at(span, "size mismatch")
-                    .into());
-                }
-                Ok(Array(xs.into_iter().zip(ys).map(|(x, y)| binary(op, x, y, span)).collect::<R<Vec<_>>>()?))
-            }
-            (Array(xs), y) => Ok(Array(xs.into_iter().map(|x| binary(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?)),
-            (x, Array(ys)) => Ok(Array(ys.into_iter().map(|y| binary(op, x.clone(), y, span)).collect::<R<Vec<_>>>()?)),
-            (x, y) => binary(base, x, y, span),
-        };
-    }
-    let mismatch = |a: &Value, b: &Value| -> EvalError {
-        Diagnostic::error(
-            "E0306",
-            format!(
-                "operator `{}` cannot combine {} and {}",
-                bin_sym(op),
-                article(a.type_name()),
-                article(b.type_name())
-            ),
-        )
-        .at(span, "type mismatch")
-        .into()
-    };
-    Ok(match (op, a, b) {
-        (BinOp::And, Bool(x), Bool(y)) => Bool(x && y),
-        (BinOp::Or, Bool(x), Bool(y)) => Bool(x || y),
-        (BinOp::Eq, Bool(x), Bool(y)) => Bool(x == y),
-        (BinOp::Ne, Bool(x), Bool(y)) => Bool(x != y),
-        (op, Enum(x), Enum(y)) => {
-            if x.ty != y.ty {
-                return Err(Diagnostic::error(
-                    "E0306",
-                    format!(
-                        "`{}.{}` and `{}.{}` are literals of different enumerations",
-                        x.ty, x.literal, y.ty, y.literal
-                    ),
-                )
-                .at(span, "cannot be compared")
-                .into());
-            }
-            let (a, b) = (x.index, y.index);
-            Bool(match op {
-                BinOp::Eq => a == b,
-                BinOp::Ne => a != b,
-                BinOp::Lt => a < b,
-                BinOp::Le => a <= b,
-                BinOp::Gt => a > b,
-                BinOp::Ge => a >= b,
-                _ => return Err(mismatch(&Enum(x), &Enum(y))),
-            })
-        }
-        (BinOp::Eq, Str(x), Str(y)) => Bool(x == y),
-        (BinOp::Ne, Str(x), Str(y)) => Bool(x != y),
-        (BinOp::Add, Str(x), Str(y)) => Str(x + &y),
-        (op, Int(x), Int(y)) if matches!(op, BinOp::Add | BinOp::Sub | BinOp::Mul) => {
-            let r = match op {
-                BinOp::Add => x.checked_add(y),
-                BinOp::Sub => x.checked_sub(y),
-                _ => x.checked_mul(y),
-            };
-            match r {
-                Some(n) => Int(n),
-                None => {
-                    return Err(Diagnostic::error("E0306", "Integer overflow")
-                        .at(span, "result does not fit 64 bits")
-                        .into())
-                }
-            }
-        }
-        (op, Array(xs), Array(ys)) if matches!(op, BinOp::Add | BinOp::Sub) => {
-            if xs.len() != ys.len() {
-                return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", xs.len(), ys.len()))
-                    .at(span, "size mismatch")
-                    .into());
-            }
-            Array(xs.into_iter().zip(ys).map(|(x, y)| binary(op, x, y, span)).collect::<R<Vec<_>>>()?)
-        }
-        (op, Array(xs), y) if matches!(op, BinOp::Mul | BinOp::Div) && !matches!(y, Array(_)) => {
-            Array(xs.into_iter().map(|x| binary(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?)
-        }
-        (BinOp::Mul, Array(xs), Array(ys)) => {
-            // Scalar product of two vectors, as in equations.
-            if xs.len() != ys.len() {
-                return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", xs.len(), ys.len()))
-                    .at(span, "size mismatch")
-                    .into());
-            }
-            let mut acc = Int(0);
-            for (x, y) in xs.into_iter().zip(ys) {
-                let p = binary(BinOp::Mul, x, y, span)?;
-                acc = binary(BinOp::Add, acc, p, span)?;
-            }
-            acc
-        }
-        (BinOp::Mul, x, Array(ys)) if !matches!(x, Array(_)) => {
-            Array(ys.into_iter().map(|y| binary(BinOp::Mul, x.clone(), y, span)).collect::<R<Vec<_>>>()?)
-        }
-        (op, a, b) => {
-            let (Some(x), Some(y)) = (a.as_f64(), b.as_f64()) else { return Err(mismatch(&a, &b)) };
-            match op {
-                BinOp::Add => Real(x + y),
-                BinOp::Sub => Real(x - y),
-                BinOp::Mul => Real(x * y),
-                BinOp::Div => {
-                    if y == 0.0 {
-                        return Err(Diagnostic::error("E0306", "division by zero")
-                            .at(span, "divisor evaluates to 0")
-                            .into());
-                    }
-                    Real(x / y)
-                }
-                BinOp::Pow => {
-                    let r = x.powf(y);
-                    if !r.is_finite() {
-                        return Err(Diagnostic::error(
-                            "E0306",
-                            format!("({})^({}) is not a finite number", crate::fmt::fmt_num(x), crate::fmt::fmt_num(y)),
-                        )
-                        .at(span, "here")
-                        .into());
-                    }
-                    Real(r)
-                }
-                BinOp::Lt => Bool(x < y),
-                BinOp::Le => Bool(x <= y),
-                BinOp::Gt => Bool(x > y),
-                BinOp::Ge => Bool(x >= y),
-                BinOp::Eq => Bool(x == y),
-                BinOp::Ne => Bool(x != y),
-                BinOp::And | BinOp::Or | BinOp::ElemMul | BinOp::ElemDiv | BinOp::ElemPow => {
-                    return Err(mismatch(&a, &b))
-                }
-            }
-        }
-    })
-}

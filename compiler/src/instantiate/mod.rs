@@ -9,6 +9,7 @@
 
 pub mod classes;
 pub mod eval;
+pub mod functions;
 pub mod modification;
 pub mod unsupported;
 

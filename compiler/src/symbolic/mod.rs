@@ -446,6 +446,9 @@ impl ExprPool {
             FExpr::Time => self.time(),
             FExpr::Initial => self.initial(),
             FExpr::Terminal => self.terminal(),
+            // `reduce_model` refuses a model with run-time calls before it
+            // gets here; NaN keeps any other path from a finite wrong value.
+            FExpr::FnCall(_) => self.constant(f64::NAN),
             FExpr::Der(x) => {
                 let inner = self.from_flat(x, dep);
                 self.time_derivative(inner, dep)

@@ -23,6 +23,9 @@ use rustc_hash::FxHashMap as HashMap;
 /// Runs the structural pipeline. Warnings (added start values) are pushed
 /// to `diags` too.
 pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<ReducedSystem, Diagnostic> {
+    if let Some(d) = model.not_runnable_yet() {
+        return Err(d);
+    }
     let dae = Dae::from_flat(model);
     let eliminated = model.equations.len() - dae.equations.len();
     let mut ir = reduce(dae)?;

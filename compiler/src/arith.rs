@@ -1,0 +1,228 @@
+//! The operators of expressions on compile-time values: arithmetic,
+//! comparison and logic on [`Value`]s, element-wise over arrays.
+//!
+//! In: operator and operand values. Out: the result value, or an E0306
+//! diagnostic (type mismatch, size mismatch, division by zero, overflow)
+//! at the given span. Shared by the compile-time evaluator
+//! (`instantiate::eval`) and the function interpreter (`function`).
+//! Must not: look anything up; it sees values only.
+
+use crate::diagnostic::{Diagnostic, Span};
+use crate::syntax::ast::{BinOp, UnOp};
+use crate::value::Value;
+
+type R<T> = Result<T, Diagnostic>;
+
+/// "a Real", "an Integer".
+pub fn article(word: &str) -> String {
+    match word.chars().next() {
+        Some('A' | 'E' | 'I' | 'O' | 'U' | 'a' | 'e' | 'i' | 'o' | 'u') => format!("an {word}"),
+        _ => format!("a {word}"),
+    }
+}
+
+pub fn unary(op: UnOp, v: Value, span: Span) -> R<Value> {
+    Ok(match (op, v) {
+        (UnOp::Neg, Value::Real(x)) => Value::Real(-x),
+        (UnOp::Neg, Value::Int(n)) => Value::Int(-n),
+        (UnOp::Plus, v @ (Value::Real(_) | Value::Int(_))) => v,
+        (UnOp::Not, Value::Bool(b)) => Value::Bool(!b),
+        (op, Value::Array(items)) if op != UnOp::Not => {
+            Value::Array(items.into_iter().map(|x| unary(op, x, span)).collect::<R<Vec<_>>>()?)
+        }
+        (op, v) => {
+            return Err(Diagnostic::error(
+                "E0306",
+                format!("operator `{}` cannot be applied to {}", un_sym(op), article(v.type_name())),
+            )
+            .at(span, "type mismatch")
+            .into())
+        }
+    })
+}
+
+fn un_sym(op: UnOp) -> &'static str {
+    match op {
+        UnOp::Neg => "-",
+        UnOp::Plus => "+",
+        UnOp::Not => "not",
+    }
+}
+
+pub fn bin_sym(op: BinOp) -> &'static str {
+    match op {
+        BinOp::Add => "+",
+        BinOp::Sub => "-",
+        BinOp::Mul => "*",
+        BinOp::Div => "/",
+        BinOp::Pow => "^",
+        BinOp::ElemMul => ".*",
+        BinOp::ElemDiv => "./",
+        BinOp::ElemPow => ".^",
+        BinOp::Lt => "<",
+        BinOp::Le => "<=",
+        BinOp::Gt => ">",
+        BinOp::Ge => ">=",
+        BinOp::Eq => "==",
+        BinOp::Ne => "<>",
+        BinOp::And => "and",
+        BinOp::Or => "or",
+    }
+}
+
+/// The scalar operator behind an element-wise one.
+pub fn elementwise_base(op: BinOp) -> Option<BinOp> {
+    match op {
+        BinOp::ElemMul => Some(BinOp::Mul),
+        BinOp::ElemDiv => Some(BinOp::Div),
+        BinOp::ElemPow => Some(BinOp::Pow),
+        _ => None,
+    }
+}
+
+pub fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
+    use Value::*;
+    if let Some(base) = elementwise_base(op) {
+        return match (a, b) {
+            (Array(xs), Array(ys)) => {
+                if xs.len() != ys.len() {
+                    return Err(Diagnostic::error(
+                        "E0306",
+                        format!("array sizes differ: {} and {}", xs.len(), ys.len()),
+                    )
+                    .at(span, "size mismatch")
+                    .into());
+                }
+                Ok(Array(xs.into_iter().zip(ys).map(|(x, y)| binary(op, x, y, span)).collect::<R<Vec<_>>>()?))
+            }
+            (Array(xs), y) => Ok(Array(xs.into_iter().map(|x| binary(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?)),
+            (x, Array(ys)) => Ok(Array(ys.into_iter().map(|y| binary(op, x.clone(), y, span)).collect::<R<Vec<_>>>()?)),
+            (x, y) => binary(base, x, y, span),
+        };
+    }
+    let mismatch = |a: &Value, b: &Value| -> Diagnostic {
+        Diagnostic::error(
+            "E0306",
+            format!(
+                "operator `{}` cannot combine {} and {}",
+                bin_sym(op),
+                article(a.type_name()),
+                article(b.type_name())
+            ),
+        )
+        .at(span, "type mismatch")
+        .into()
+    };
+    Ok(match (op, a, b) {
+        (BinOp::And, Bool(x), Bool(y)) => Bool(x && y),
+        (BinOp::Or, Bool(x), Bool(y)) => Bool(x || y),
+        (BinOp::Eq, Bool(x), Bool(y)) => Bool(x == y),
+        (BinOp::Ne, Bool(x), Bool(y)) => Bool(x != y),
+        (op, Enum(x), Enum(y)) => {
+            if x.ty != y.ty {
+                return Err(Diagnostic::error(
+                    "E0306",
+                    format!(
+                        "`{}.{}` and `{}.{}` are literals of different enumerations",
+                        x.ty, x.literal, y.ty, y.literal
+                    ),
+                )
+                .at(span, "cannot be compared")
+                .into());
+            }
+            let (a, b) = (x.index, y.index);
+            Bool(match op {
+                BinOp::Eq => a == b,
+                BinOp::Ne => a != b,
+                BinOp::Lt => a < b,
+                BinOp::Le => a <= b,
+                BinOp::Gt => a > b,
+                BinOp::Ge => a >= b,
+                _ => return Err(mismatch(&Enum(x), &Enum(y))),
+            })
+        }
+        (BinOp::Eq, Str(x), Str(y)) => Bool(x == y),
+        (BinOp::Ne, Str(x), Str(y)) => Bool(x != y),
+        (BinOp::Add, Str(x), Str(y)) => Str(x + &y),
+        (op, Int(x), Int(y)) if matches!(op, BinOp::Add | BinOp::Sub | BinOp::Mul) => {
+            let r = match op {
+                BinOp::Add => x.checked_add(y),
+                BinOp::Sub => x.checked_sub(y),
+                _ => x.checked_mul(y),
+            };
+            match r {
+                Some(n) => Int(n),
+                None => {
+                    return Err(Diagnostic::error("E0306", "Integer overflow")
+                        .at(span, "result does not fit 64 bits")
+                        .into())
+                }
+            }
+        }
+        (op, Array(xs), Array(ys)) if matches!(op, BinOp::Add | BinOp::Sub) => {
+            if xs.len() != ys.len() {
+                return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", xs.len(), ys.len()))
+                    .at(span, "size mismatch")
+                    .into());
+            }
+            Array(xs.into_iter().zip(ys).map(|(x, y)| binary(op, x, y, span)).collect::<R<Vec<_>>>()?)
+        }
+        (op, Array(xs), y) if matches!(op, BinOp::Mul | BinOp::Div) && !matches!(y, Array(_)) => {
+            Array(xs.into_iter().map(|x| binary(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?)
+        }
+        (BinOp::Mul, Array(xs), Array(ys)) => {
+            // Scalar product of two vectors, as in equations.
+            if xs.len() != ys.len() {
+                return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", xs.len(), ys.len()))
+                    .at(span, "size mismatch")
+                    .into());
+            }
+            let mut acc = Int(0);
+            for (x, y) in xs.into_iter().zip(ys) {
+                let p = binary(BinOp::Mul, x, y, span)?;
+                acc = binary(BinOp::Add, acc, p, span)?;
+            }
+            acc
+        }
+        (BinOp::Mul, x, Array(ys)) if !matches!(x, Array(_)) => {
+            Array(ys.into_iter().map(|y| binary(BinOp::Mul, x.clone(), y, span)).collect::<R<Vec<_>>>()?)
+        }
+        (op, a, b) => {
+            let (Some(x), Some(y)) = (a.as_f64(), b.as_f64()) else { return Err(mismatch(&a, &b)) };
+            match op {
+                BinOp::Add => Real(x + y),
+                BinOp::Sub => Real(x - y),
+                BinOp::Mul => Real(x * y),
+                BinOp::Div => {
+                    if y == 0.0 {
+                        return Err(Diagnostic::error("E0306", "division by zero")
+                            .at(span, "divisor evaluates to 0")
+                            .into());
+                    }
+                    Real(x / y)
+                }
+                BinOp::Pow => {
+                    let r = x.powf(y);
+                    if !r.is_finite() {
+                        return Err(Diagnostic::error(
+                            "E0306",
+                            format!("({})^({}) is not a finite number", crate::fmt::fmt_num(x), crate::fmt::fmt_num(y)),
+                        )
+                        .at(span, "here")
+                        .into());
+                    }
+                    Real(r)
+                }
+                BinOp::Lt => Bool(x < y),
+                BinOp::Le => Bool(x <= y),
+                BinOp::Gt => Bool(x > y),
+                BinOp::Ge => Bool(x >= y),
+                BinOp::Eq => Bool(x == y),
+                BinOp::Ne => Bool(x != y),
+                BinOp::And | BinOp::Or | BinOp::ElemMul | BinOp::ElemDiv | BinOp::ElemPow => {
+                    return Err(mismatch(&a, &b))
+                }
+            }
+        }
+    })
+}

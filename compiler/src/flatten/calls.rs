@@ -1,0 +1,210 @@
+//! Flattening, calls of Modelica functions in equations.
+//!
+//! In: a call of a function class (resolved by `instantiate::functions`),
+//! its arguments, scope and `for` variables. Out: a `Lowered` value, the
+//! first way that applies:
+//! 1. every argument is a parameter expression: the call is made now, by
+//!    the interpreter, and its value is a constant (the parameters read
+//!    become structural, so changing one compiles again);
+//! 2. the function is straight-line (assignments only, scalar inputs and
+//!    first output, built-in and straight-line callees): its body is
+//!    inlined, so the call is an ordinary expression that runs, and that
+//!    index reduction and the Jacobian differentiate;
+//! 3. otherwise an `FExpr::FnCall` over the arguments' scalars, which the
+//!    balance check counts and `reduce_model` refuses (not supported yet).
+//!
+//! Must not: create variables or equations.
+
+use super::flat::*;
+use super::lower::{binary, call_elementwise, elementwise, flat_op, from_value, map1, zip2};
+use super::{Flattener, Lowered, R};
+use crate::function::{FnExpr, FnId, Function, LocalKind, Stmt};
+use crate::instantiate::classes::ClassId;
+use crate::instantiate::eval::EvalError;
+use crate::instantiate::InstId;
+use crate::syntax::ast::{self, Expr, UnOp};
+use crate::value::Value;
+
+/// How deep inlining follows straight-line callees.
+const MAX_INLINE_DEPTH: usize = 16;
+
+impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn lower_user_call(
+        &mut self,
+        e: &'a Expr,
+        class: ClassId,
+        func: &ast::Name,
+        args: &'a [Expr],
+        named: &'a [(ast::Ident, Expr)],
+        scope: InstId,
+        env: &[(&'a str, i64)],
+    ) -> R<Lowered> {
+        let ctx = self.tree.ctx(self.classes);
+        match self.eval.eval(ctx, e, scope, env) {
+            Ok(v) => return from_value(&v, e.span),
+            Err(EvalError::NotParameter { .. }) => {}
+            Err(other) => return Err(other),
+        }
+        let id = self.eval.function(ctx, class)?;
+        let mut lowered = Vec::with_capacity(args.len());
+        for a in args {
+            lowered.push(self.lower(a, scope, env)?);
+        }
+        let mut named_lowered = Vec::with_capacity(named.len());
+        for (n, a) in named {
+            named_lowered.push((n, self.lower(a, scope, env)?));
+        }
+        let placed =
+            crate::instantiate::functions::place_arguments(self.eval.functions.get(id), func, lowered, named_lowered, e.span)?;
+        if let Some(v) = inline(&self.eval.functions, id, &placed, e.span, 0)? {
+            return Ok(v);
+        }
+        let f = self.eval.functions.get(id);
+        let mut scalars = Vec::new();
+        for a in placed.into_iter().flatten() {
+            flatten_into(a, &mut scalars);
+        }
+        Ok(Lowered::Scalar(FExpr::FnCall(Box::new(FnCall { name: f.name.clone(), output: 0, args: scalars }))))
+    }
+}
+
+fn flatten_into(l: Lowered, out: &mut Vec<FExpr>) {
+    match l {
+        Lowered::Scalar(x) => out.push(x),
+        Lowered::Array(items) => items.into_iter().for_each(|x| flatten_into(x, out)),
+    }
+}
+
+/// Is `f` straight-line: scalar inputs and outputs, a body of assignments
+/// to whole locals?
+fn straight_line(f: &Function) -> bool {
+    !f.outputs.is_empty()
+        && f.locals.iter().all(|l| l.dims.is_empty() && l.kind != LocalKind::Loop)
+        && f.body.iter().all(|s| matches!(s, Stmt::Assign { place, .. } if place.subscripts.is_empty()))
+}
+
+/// The body of `id` with `args` in place of its inputs, as a flat
+/// expression of its first output; `None` when it is not straight-line
+/// (or uses what inlining cannot express).
+fn inline(
+    table: &crate::function::FunctionTable,
+    id: FnId,
+    args: &[Option<Lowered>],
+    span: crate::diagnostic::Span,
+    depth: usize,
+) -> R<Option<Lowered>> {
+    let f = table.get(id);
+    if depth > MAX_INLINE_DEPTH || !straight_line(f) {
+        return Ok(None);
+    }
+    let mut env: Vec<Option<Lowered>> = vec![None; f.locals.len()];
+    for (&slot, a) in f.inputs.iter().zip(args) {
+        env[slot as usize] = match a {
+            Some(a) => Some(a.clone()),
+            None => match &f.locals[slot as usize].default {
+                Some(d) => match lower_fn_expr(table, d, &env, span, depth)? {
+                    Some(v) => Some(v),
+                    None => return Ok(None),
+                },
+                None => return Ok(None),
+            },
+        };
+    }
+    for (slot, local) in f.locals.iter().enumerate() {
+        if local.kind == LocalKind::Input {
+            continue;
+        }
+        if let Some(d) = &local.default {
+            match lower_fn_expr(table, d, &env, span, depth)? {
+                Some(v) => env[slot] = Some(v),
+                None => return Ok(None),
+            }
+        }
+    }
+    for s in &f.body {
+        let Stmt::Assign { place, value, .. } = s else { return Ok(None) };
+        match lower_fn_expr(table, value, &env, span, depth)? {
+            Some(v) => env[place.slot as usize] = Some(v),
+            None => return Ok(None),
+        }
+    }
+    // An output never assigned has no value to inline.
+    Ok(env[f.outputs[0] as usize].take())
+}
+
+/// A function expression over lowered locals; `None` for what has no flat
+/// form.
+fn lower_fn_expr(
+    table: &crate::function::FunctionTable,
+    e: &FnExpr,
+    env: &[Option<Lowered>],
+    span: crate::diagnostic::Span,
+    depth: usize,
+) -> R<Option<Lowered>> {
+    let sub = |x: &FnExpr| lower_fn_expr(table, x, env, span, depth);
+    Ok(Some(match e {
+        FnExpr::Const(v @ (Value::Real(_) | Value::Int(_) | Value::Bool(_))) => from_value(v, span)?,
+        FnExpr::Const(_) => return Ok(None),
+        FnExpr::Local(s) => match &env[*s as usize] {
+            Some(v) => v.clone(),
+            None => return Ok(None),
+        },
+        FnExpr::Unary { op, operand, .. } => {
+            let Some(x) = sub(operand)? else { return Ok(None) };
+            map1(x, &mut |x| match op {
+                UnOp::Neg => match x {
+                    FExpr::Const(c) => FExpr::Const(-c),
+                    x => FExpr::Neg(Box::new(x)),
+                },
+                UnOp::Plus => x,
+                UnOp::Not => FExpr::Not(Box::new(x)),
+            })
+        }
+        FnExpr::Binary { op, lhs, rhs, span } => {
+            let (Some(a), Some(b)) = (sub(lhs)?, sub(rhs)?) else { return Ok(None) };
+            match crate::arith::elementwise_base(*op) {
+                Some(base) => elementwise(flat_op(base), a, b, *span)?,
+                None => binary(flat_op(*op), a, b, *span)?,
+            }
+        }
+        FnExpr::If { branches, otherwise, span } => {
+            let Some(mut acc) = sub(otherwise)? else { return Ok(None) };
+            for (c, v) in branches.iter().rev() {
+                let (Some(Lowered::Scalar(cond)), Some(then)) = (sub(c)?, sub(v)?) else { return Ok(None) };
+                acc = zip2(then, acc, *span, &mut |t, f| FExpr::If(Box::new(cond.clone()), Box::new(t), Box::new(f)))?;
+            }
+            acc
+        }
+        FnExpr::Builtin { name, args, span } => {
+            let Some(sig) = crate::builtins::lookup(name) else { return Ok(None) };
+            let Some(func) = sig.func else { return Ok(None) };
+            if !sig.arity.contains(&args.len()) {
+                return Ok(None);
+            }
+            let mut lowered = Vec::with_capacity(args.len());
+            for a in args {
+                let Some(x) = sub(a)? else { return Ok(None) };
+                lowered.push(x);
+            }
+            call_elementwise(func, lowered, *span)?
+        }
+        FnExpr::Call { func, args, output: 0, span } => {
+            let mut lowered = Vec::with_capacity(args.len());
+            for a in args {
+                lowered.push(match a {
+                    None => None,
+                    Some(a) => match sub(a)? {
+                        Some(x) => Some(x),
+                        None => return Ok(None),
+                    },
+                });
+            }
+            match inline(table, *func, &lowered, *span, depth + 1)? {
+                Some(v) => v,
+                None => return Ok(None),
+            }
+        }
+        _ => return Ok(None),
+    }))
+}

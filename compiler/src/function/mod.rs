@@ -1,0 +1,249 @@
+//! Modelica functions as the compiler keeps them once their names are
+//! resolved: locals by slot, callees by [`FnId`], package constants folded
+//! to values.
+//!
+//! In: built by `instantiate::functions` from a `function` class (its
+//! inputs, outputs, protected locals and `algorithm` section). Out: a
+//! [`FunctionTable`], read by the interpreter (`interp`, compile-time calls
+//! in parameter bindings, and the place run-time calls will go through)
+//! and by `flatten` (inlining of straight-line functions into equations).
+//! Must not: look names up (that was done when building) or depend on the
+//! instance tree; a function sees only its arguments.
+
+pub mod interp;
+
+use crate::diagnostic::Span;
+use crate::syntax::ast::{BinOp, UnOp};
+use crate::value::Value;
+
+/// A function of the table.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct FnId(pub u32);
+
+/// The functions a compilation calls.
+#[derive(Clone, Debug, Default)]
+pub struct FunctionTable {
+    pub functions: Vec<Function>,
+}
+
+impl FunctionTable {
+    pub fn get(&self, id: FnId) -> &Function {
+        &self.functions[id.0 as usize]
+    }
+}
+
+/// One function: its locals (inputs first, in declaration order, then
+/// outputs and protected locals, then `for` variables) and its body.
+#[derive(Clone, Debug)]
+pub struct Function {
+    /// The full name (`Modelica.Math.Vectors.interpolate`).
+    pub name: String,
+    pub locals: Vec<Local>,
+    /// Slots of the inputs, in the order of positional arguments.
+    pub inputs: Vec<u32>,
+    /// Slots of the outputs, in the order of `(a, b) := f(x)`.
+    pub outputs: Vec<u32>,
+    pub body: Vec<Stmt>,
+    /// Where the function is defined.
+    pub span: Span,
+}
+
+impl Function {
+    /// The position of the input named `name`.
+    pub fn input_position(&self, name: &str) -> Option<usize> {
+        self.inputs.iter().position(|&s| self.locals[s as usize].name == name)
+    }
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum LocalKind {
+    Input,
+    Output,
+    Protected,
+    /// A `for` variable or the index of a comprehension.
+    Loop,
+}
+
+/// The scalar type of a local (an array local has it for its elements).
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum ScalarType {
+    Real,
+    Integer,
+    Boolean,
+    String,
+    Enumeration,
+}
+
+impl ScalarType {
+    pub fn name(self) -> &'static str {
+        match self {
+            ScalarType::Real => "Real",
+            ScalarType::Integer => "Integer",
+            ScalarType::Boolean => "Boolean",
+            ScalarType::String => "String",
+            ScalarType::Enumeration => "enumeration",
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct Local {
+    pub name: String,
+    pub kind: LocalKind,
+    pub ty: ScalarType,
+    /// Declared dimensions; empty for a scalar.
+    pub dims: Vec<Dim>,
+    /// The binding (`input Integer iLast = 1`, `Integer n = size(x, 1)`):
+    /// an input's default, the initial value of an output or protected
+    /// local, evaluated in declaration order when the call starts.
+    pub default: Option<FnExpr>,
+    pub span: Span,
+}
+
+/// One declared dimension of a local.
+#[derive(Clone, Debug)]
+pub enum Dim {
+    /// `[:]`: the size of the argument (an input), or of what is assigned.
+    Colon,
+    Size(FnExpr),
+}
+
+/// A function's expression.
+#[derive(Clone, Debug)]
+pub enum FnExpr {
+    Const(Value),
+    Local(u32),
+    /// `x[i]`, `M[i, j]`, `M[:, 1]`, `(f(x))[2]`.
+    Index {
+        base: Box<FnExpr>,
+        subscripts: Vec<FnSub>,
+        span: Span,
+    },
+    Unary {
+        op: UnOp,
+        operand: Box<FnExpr>,
+        span: Span,
+    },
+    Binary {
+        op: BinOp,
+        lhs: Box<FnExpr>,
+        rhs: Box<FnExpr>,
+        span: Span,
+    },
+    If {
+        branches: Vec<(FnExpr, FnExpr)>,
+        otherwise: Box<FnExpr>,
+        span: Span,
+    },
+    /// `{a, b, c}`.
+    Array(Vec<FnExpr>),
+    /// `[a, b; c, d]`.
+    Matrix(Vec<Vec<FnExpr>>, Span),
+    Range {
+        start: Box<FnExpr>,
+        step: Option<Box<FnExpr>>,
+        stop: Box<FnExpr>,
+        span: Span,
+    },
+    /// `{body for i in range}` (the index is local `slot`).
+    Comprehension {
+        body: Box<FnExpr>,
+        slot: u32,
+        range: Box<FnExpr>,
+        span: Span,
+    },
+    /// `end` in a subscript: the size of the dimension it indexes.
+    End(Span),
+    /// A built-in function or operator (`sin`, `size`, `min`, `String`…).
+    Builtin {
+        name: String,
+        args: Vec<FnExpr>,
+        span: Span,
+    },
+    /// A call of a function of the table. `args` has one entry per input
+    /// of the callee (positional and named arguments already placed);
+    /// `None` takes the input's default. The value is output `output`.
+    Call {
+        func: FnId,
+        args: Vec<Option<FnExpr>>,
+        output: usize,
+        span: Span,
+    },
+}
+
+impl FnExpr {
+    pub fn span(&self) -> Option<Span> {
+        match self {
+            FnExpr::Const(_) | FnExpr::Local(_) | FnExpr::Array(_) => None,
+            FnExpr::Index { span, .. }
+            | FnExpr::Unary { span, .. }
+            | FnExpr::Binary { span, .. }
+            | FnExpr::If { span, .. }
+            | FnExpr::Matrix(_, span)
+            | FnExpr::Range { span, .. }
+            | FnExpr::Comprehension { span, .. }
+            | FnExpr::End(span)
+            | FnExpr::Builtin { span, .. }
+            | FnExpr::Call { span, .. } => Some(*span),
+        }
+    }
+}
+
+/// A subscript: an index (or an array of indices), or `:` (all).
+#[derive(Clone, Debug)]
+pub enum FnSub {
+    Index(FnExpr),
+    All,
+}
+
+/// The target of an assignment: a local, or elements of it.
+#[derive(Clone, Debug)]
+pub struct Place {
+    pub slot: u32,
+    pub subscripts: Vec<FnSub>,
+    pub span: Span,
+}
+
+/// A statement of an `algorithm` section.
+#[derive(Clone, Debug)]
+pub enum Stmt {
+    Assign {
+        place: Place,
+        value: FnExpr,
+        span: Span,
+    },
+    /// `(a, , c) := f(x)`: outputs of one call to several places.
+    AssignOutputs {
+        places: Vec<Option<Place>>,
+        func: FnId,
+        args: Vec<Option<FnExpr>>,
+        span: Span,
+    },
+    If {
+        branches: Vec<(FnExpr, Vec<Stmt>)>,
+        otherwise: Vec<Stmt>,
+    },
+    For {
+        slot: u32,
+        range: FnExpr,
+        body: Vec<Stmt>,
+        span: Span,
+    },
+    While {
+        condition: FnExpr,
+        body: Vec<Stmt>,
+        span: Span,
+    },
+    Break,
+    Return,
+    /// `assert(condition, message, level)`; `warning` for
+    /// `AssertionLevel.warning` (reported, the call goes on).
+    Assert {
+        condition: FnExpr,
+        message: FnExpr,
+        warning: bool,
+        span: Span,
+    },
+    /// A call whose outputs (if any) are not used.
+    Call(FnExpr),
+}
