@@ -9,7 +9,7 @@
 
 use crate::diagnostic::{Diagnostic, Span};
 use crate::syntax::ast::{BinOp, UnOp};
-use crate::value::Value;
+use crate::value::{Tree, Value};
 
 type R<T> = Result<T, Diagnostic>;
 
@@ -170,6 +170,7 @@ pub fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
         (op, Array(xs), y) if matches!(op, BinOp::Mul | BinOp::Div) && !matches!(y, Array(_)) => {
             Array(xs.into_iter().map(|x| binary(op, x, y.clone(), span)).collect::<R<Vec<_>>>()?)
         }
+        (BinOp::Mul, a @ Array(_), b @ Array(_)) if rank(&a) == 2 || rank(&b) == 2 => matrix_product(a, b, span)?,
         (BinOp::Mul, Array(xs), Array(ys)) => {
             // Scalar product of two vectors, as in equations.
             if xs.len() != ys.len() {
@@ -225,4 +226,136 @@ pub fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
             }
         }
     })
+}
+
+/// The number of dimensions of a value.
+pub fn rank(v: &Value) -> usize {
+    match v {
+        Value::Array(items) => 1 + items.first().map_or(0, rank),
+        _ => 0,
+    }
+}
+
+/// `a * b` with a matrix on at least one side: matrix × vector, vector ×
+/// matrix, matrix × matrix (specification 10.6.4).
+fn matrix_product(a: Value, b: Value, span: Span) -> R<Value> {
+    let rows = |v: Value| -> Vec<Value> {
+        match v {
+            Value::Array(items) => items,
+            x => vec![x],
+        }
+    };
+    let dot = |x: &[Value], y: &[Value]| -> R<Value> {
+        if x.len() != y.len() {
+            return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", x.len(), y.len()))
+                .at(span, "size mismatch in a matrix product"));
+        }
+        let mut acc = Value::Int(0);
+        for (p, q) in x.iter().zip(y) {
+            acc = binary(BinOp::Add, acc, binary(BinOp::Mul, p.clone(), q.clone(), span)?, span)?;
+        }
+        Ok(acc)
+    };
+    let columns = |m: &[Value]| -> Vec<Vec<Value>> {
+        let n = m.first().and_then(|r| r.items_len()).unwrap_or(0);
+        (0..n).map(|j| m.iter().map(|r| r.item(j)).collect()).collect()
+    };
+    match (rank(&a), rank(&b)) {
+        (2, 1) => {
+            let y = rows(b);
+            let out = rows(a).into_iter().map(|r| dot(&rows(r), &y)).collect::<R<Vec<_>>>()?;
+            Ok(Value::Array(out))
+        }
+        (1, 2) => {
+            let x = rows(a);
+            let out = columns(&rows(b)).iter().map(|c| dot(&x, c)).collect::<R<Vec<_>>>()?;
+            Ok(Value::Array(out))
+        }
+        (2, 2) => {
+            let cols = columns(&rows(b));
+            let mut out = Vec::new();
+            for r in rows(a) {
+                let r = rows(r);
+                out.push(Value::Array(cols.iter().map(|c| dot(&r, c)).collect::<R<Vec<_>>>()?));
+            }
+            Ok(Value::Array(out))
+        }
+        (ra, rb) => Err(Diagnostic::error(
+            "E0306",
+            format!("a product of arrays of {ra} and {rb} dimensions is not defined"),
+        )
+        .at(span, "matrix product")),
+    }
+}
+
+trait Items {
+    fn items_len(&self) -> Option<usize>;
+    fn item(&self, j: usize) -> Value;
+}
+
+impl Items for Value {
+    fn items_len(&self) -> Option<usize> {
+        match self {
+            Value::Array(items) => Some(items.len()),
+            _ => None,
+        }
+    }
+    fn item(&self, j: usize) -> Value {
+        match self {
+            Value::Array(items) => items.get(j).cloned().unwrap_or(Value::Int(0)),
+            x => x.clone(),
+        }
+    }
+}
+
+/// A matrix literal `[a, b; c, d]` (specification 10.4.2): each element a
+/// scalar (1×1), a vector (a column) or a matrix; the elements of a row
+/// joined side by side, the rows one under another. Always two
+/// dimensions.
+pub fn matrix<T: Tree>(rows: Vec<Vec<T>>, span: Span) -> R<T> {
+    let as_matrix = |v: T| -> R<Vec<Vec<T>>> {
+        match v.rank() {
+            0 => Ok(vec![vec![v]]),
+            1 => Ok(v.into_items().unwrap_or_default().into_iter().map(|x| vec![x]).collect()),
+            2 => Ok(v
+                .into_items()
+                .unwrap_or_default()
+                .into_iter()
+                .map(|r| r.into_items().unwrap_or_else(|x| vec![x]))
+                .collect()),
+            n => Err(Diagnostic::error("E0306", format!("an array of {n} dimensions in a matrix literal"))
+                .at(span, "matrix literal")),
+        }
+    };
+    let mut out: Vec<Vec<T>> = Vec::new();
+    for row in rows {
+        let mut block: Vec<Vec<T>> = Vec::new();
+        for x in row {
+            let m = as_matrix(x)?;
+            if block.is_empty() {
+                block = m;
+            } else if block.len() != m.len() {
+                return Err(Diagnostic::error(
+                    "E0306",
+                    format!("elements of one row of a matrix have {} and {} rows", block.len(), m.len()),
+                )
+                .at(span, "matrix literal"));
+            } else {
+                for (b, r) in block.iter_mut().zip(m) {
+                    b.extend(r);
+                }
+            }
+        }
+        if let (Some(first), Some(have)) = (out.first(), block.first()) {
+            if first.len() != have.len() {
+                return Err(Diagnostic::error(
+                    "E0306",
+                    format!("rows of a matrix have {} and {} columns", first.len(), have.len()),
+                )
+                .at(span, "matrix literal"));
+            }
+        }
+        out.extend(block);
+    }
+    Ok(T::array(out.into_iter().map(T::array).collect()))
 }

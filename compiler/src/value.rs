@@ -46,3 +46,35 @@ impl Value {
         }
     }
 }
+
+/// A tree of scalars: a value, or (in `flatten`) a lowered expression.
+/// Slices and matrix literals are written once over it.
+pub trait Tree: Sized + Clone {
+    /// The elements, if an array.
+    fn items(&self) -> Option<&[Self]>;
+    /// The elements, if an array; else the scalar back.
+    fn into_items(self) -> Result<Vec<Self>, Self>;
+    fn array(items: Vec<Self>) -> Self;
+    /// The number of dimensions.
+    fn rank(&self) -> usize {
+        self.items().map_or(0, |items| 1 + items.first().map_or(0, Tree::rank))
+    }
+}
+
+impl Tree for Value {
+    fn items(&self) -> Option<&[Value]> {
+        match self {
+            Value::Array(items) => Some(items),
+            _ => None,
+        }
+    }
+    fn into_items(self) -> Result<Vec<Value>, Value> {
+        match self {
+            Value::Array(items) => Ok(items),
+            x => Err(x),
+        }
+    }
+    fn array(items: Vec<Value>) -> Value {
+        Value::Array(items)
+    }
+}

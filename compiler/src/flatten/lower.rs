@@ -14,7 +14,7 @@ use crate::instantiate::eval::{EvalError, Target};
 use crate::instantiate::functions::Callee;
 use crate::instantiate::{InstId, InstKind};
 use crate::syntax::ast::{self, ComponentRef, Expr, ExprKind, UnOp};
-use crate::value::Value;
+use crate::value::{Tree, Value};
 
 impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     pub(super) fn lower(&mut self, e: &'a Expr, scope: InstId, env: &[(&'a str, i64)]) -> R<Lowered> {
@@ -106,10 +106,23 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     .hint("use `{...}` for an array")
                     .into())
             }
-            ExprKind::End
-            | ExprKind::Matrix(_)
-            | ExprKind::Comprehension { .. }
-            | ExprKind::FunctionPartial { .. }
+            ExprKind::Matrix(rows) => {
+                let mut out = Vec::with_capacity(rows.len());
+                for r in rows {
+                    let mut row = Vec::with_capacity(r.len());
+                    for x in r {
+                        row.push(self.lower(x, scope, env)?);
+                    }
+                    out.push(row);
+                }
+                crate::arith::matrix(out, e.span)?
+            }
+            ExprKind::End => {
+                let v = self.eval.eval(self.tree.ctx(self.classes), e, scope, env)?;
+                from_value(&v, e.span)?
+            }
+            ExprKind::Comprehension { body, indices } => self.lower_comprehension(body, indices, scope, env)?,
+            ExprKind::FunctionPartial { .. }
             | ExprKind::Index { .. }
             | ExprKind::Break => {
                 return Err(crate::instantiate::unsupported::expression(e).map_or(EvalError::Silent, EvalError::Diag))
@@ -117,7 +130,65 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         })
     }
 
+    /// `{body for i in r, ...}`: the body lowered once per index value.
+    fn lower_comprehension(
+        &mut self,
+        body: &'a Expr,
+        indices: &'a [(ast::Ident, Option<Expr>)],
+        scope: InstId,
+        env: &[(&'a str, i64)],
+    ) -> R<Lowered> {
+        let Some(((name, range), rest)) = indices.split_first() else { return self.lower(body, scope, env) };
+        let values = crate::instantiate::eval::loop_values(
+            &mut self.eval,
+            self.tree.ctx(self.classes),
+            name,
+            range.as_ref(),
+            scope,
+            env,
+        )?;
+        let mut out = Vec::with_capacity(values.len());
+        for i in values {
+            let mut inner = env.to_vec();
+            inner.push((name.name.as_str(), i));
+            out.push(self.lower_comprehension(body, rest, scope, &inner)?);
+        }
+        Ok(Lowered::Array(out))
+    }
+
+    /// `min`, `max`, `sum` and `product` of one array (or of a
+    /// comprehension): its scalars folded, from the first.
+    fn reduction(&mut self, name: &str, arg: &'a Expr, span: Span, scope: InstId, env: &[(&'a str, i64)]) -> R<Lowered> {
+        fn scalars(l: Lowered, out: &mut Vec<FExpr>) {
+            match l {
+                Lowered::Scalar(x) => out.push(x),
+                Lowered::Array(items) => items.into_iter().for_each(|x| scalars(x, out)),
+            }
+        }
+        let mut items = Vec::new();
+        scalars(self.lower(arg, scope, env)?, &mut items);
+        let mut it = items.into_iter();
+        let Some(first) = it.next() else {
+            return match name {
+                "sum" => Ok(Lowered::Scalar(FExpr::Const(0.0))),
+                "product" => Ok(Lowered::Scalar(FExpr::Const(1.0))),
+                _ => Err(Diagnostic::error("E0306", format!("`{name}` of an empty array")).at(span, "no elements").into()),
+            };
+        };
+        Ok(Lowered::Scalar(it.fold(first, |acc, x| match name {
+            "min" => FExpr::Call(Func::Min, vec![acc, x]),
+            "max" => FExpr::Call(Func::Max, vec![acc, x]),
+            "sum" => FExpr::binary(BinOp::Add, acc, x),
+            _ => FExpr::binary(BinOp::Mul, acc, x),
+        })))
+    }
+
     fn lower_ref(&mut self, cref: &ComponentRef, scope: InstId, env: &[(&'a str, i64)]) -> R<Lowered> {
+        if crate::instantiate::eval::has_slice(cref) {
+            let (id, subs) = self.eval.sliced(self.tree.ctx(self.classes), cref, scope, env)?;
+            let whole = self.node_expr(id, cref.span)?;
+            return crate::instantiate::eval::select_slices(&whole, &subs, cref.span);
+        }
         let target = self.eval.resolve(self.tree.ctx(self.classes), cref, scope, env)?;
         Ok(match target {
             Target::LoopVar(i) => Lowered::Scalar(FExpr::Const(i as f64)),
@@ -243,6 +314,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             let x = self.lower(&args[0], scope, env)?;
             return Ok(map1(x, &mut |x| FExpr::Der(Box::new(x))));
         }
+        if args.len() == 1 && matches!(name.as_str(), "min" | "max" | "sum" | "product") {
+            return self.reduction(&name, &args[0], e.span, scope, env);
+        }
         let lexical = self.eval.lexical_of(&self.tree.nodes, scope);
         let sig = crate::instantiate::eval::resolve_function(self.tree.ctx(self.classes), lexical, func)?;
         if !sig.arity.contains(&args.len()) {
@@ -264,13 +338,23 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         .at(args[0].span, "a scalar")
                         .into());
                 };
-                let n = FExpr::Const(items.len() as f64);
+                let whole = Lowered::Array(items);
+                let mut shape = Vec::new();
+                let mut cur = &whole;
+                while let Some(items) = cur.items() {
+                    shape.push(items.len());
+                    match items.first() {
+                        Some(first) => cur = first,
+                        None => break,
+                    }
+                }
+                let n = |k: usize| Lowered::Scalar(FExpr::Const(shape[k] as f64));
                 match args.get(1).map(|d| self.eval.eval(self.tree.ctx(self.classes), d, scope, env)) {
-                    None => Ok(Lowered::Array(vec![Lowered::Scalar(n)])),
-                    Some(Ok(Value::Int(1))) => Ok(Lowered::Scalar(n)),
+                    None => Ok(Lowered::Array((0..shape.len()).map(n).collect())),
+                    Some(Ok(Value::Int(d))) if d >= 1 && d as usize <= shape.len() => Ok(n(d as usize - 1)),
                     Some(Ok(_)) => Err(Diagnostic::error(
                         "E0306",
-                        "arrays have one dimension; `size(a, 1)` is the only valid form",
+                        format!("`size(a, d)`: `a` has {} dimension(s)", shape.len()),
                     )
                     .at(args[1].span, "dimension out of range")
                     .into()),
@@ -456,6 +540,9 @@ pub(super) fn binary(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered
         (Scalar(x), Array(ys)) if op == BinOp::Mul => {
             Ok(Array(ys.into_iter().map(|y| binary(op, Scalar(x.clone()), y, span)).collect::<R<Vec<_>>>()?))
         }
+        (a @ Array(_), b @ Array(_)) if op == BinOp::Mul && (a.rank() == 2 || b.rank() == 2) => {
+            lowered_matrix_product(a, b, span)
+        }
         (Array(xs), Array(ys)) if op == BinOp::Mul && xs.len() == ys.len() => {
             // Scalar product of two vectors.
             let mut acc: Option<FExpr> = None;
@@ -499,4 +586,58 @@ pub(super) fn call_elementwise(f: Func, args: Vec<Lowered>, span: Span) -> R<Low
         return Ok(map1(args.into_iter().next().expect("one"), &mut |x| FExpr::Call(f, vec![x])));
     }
     Err(Diagnostic::error("E0306", format!("`{}` takes scalar arguments", f.name())).at(span, "array argument").into())
+}
+
+impl Tree for Lowered {
+    fn items(&self) -> Option<&[Lowered]> {
+        match self {
+            Lowered::Array(items) => Some(items),
+            Lowered::Scalar(_) => None,
+        }
+    }
+    fn into_items(self) -> Result<Vec<Lowered>, Lowered> {
+        match self {
+            Lowered::Array(items) => Ok(items),
+            x => Err(x),
+        }
+    }
+    fn array(items: Vec<Lowered>) -> Lowered {
+        Lowered::Array(items)
+    }
+}
+
+/// `a * b` with a matrix on at least one side (specification 10.6.4).
+fn lowered_matrix_product(a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
+    use Lowered::Array;
+    let dot = |x: &[Lowered], y: &[Lowered]| -> R<Lowered> {
+        if x.len() != y.len() {
+            return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", x.len(), y.len()))
+                .at(span, "size mismatch in a matrix product")
+                .into());
+        }
+        binary(BinOp::Mul, Array(x.to_vec()), Array(y.to_vec()), span)
+    };
+    let columns = |m: &[Lowered]| -> Vec<Vec<Lowered>> {
+        let n = m.first().and_then(|r| r.items()).map_or(0, |r| r.len());
+        (0..n).map(|j| m.iter().map(|r| r.items().map_or_else(|| r.clone(), |items| items[j].clone())).collect()).collect()
+    };
+    let (ra, rb) = (a.rank(), b.rank());
+    let (Array(xs), Array(ys)) = (a, b) else { unreachable!("arrays") };
+    Ok(match (ra, rb) {
+        (2, 1) => Array(xs.iter().map(|r| dot(r.items().unwrap_or(&[]), &ys)).collect::<R<Vec<_>>>()?),
+        (1, 2) => Array(columns(&ys).iter().map(|c| dot(&xs, c)).collect::<R<Vec<_>>>()?),
+        (2, 2) => {
+            let cols = columns(&ys);
+            let mut out = Vec::with_capacity(xs.len());
+            for r in &xs {
+                out.push(Array(cols.iter().map(|c| dot(r.items().unwrap_or(&[]), c)).collect::<R<Vec<_>>>()?));
+            }
+            Array(out)
+        }
+        _ => {
+            return Err(Diagnostic::error("E0306", format!("a product of arrays of {ra} and {rb} dimensions is not defined"))
+                .at(span, "matrix product")
+                .into())
+        }
+    })
 }

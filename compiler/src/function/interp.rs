@@ -495,20 +495,15 @@ impl<'t> Machine<'t> {
                 Ok(Value::Array(out))
             }
             FnExpr::Matrix(rows, span) => {
-                let mut out = Vec::with_capacity(rows.len());
+                let mut vals = Vec::with_capacity(rows.len());
                 for row in rows {
                     let mut r = Vec::with_capacity(row.len());
                     for it in row {
-                        match self.eval(frame, it)? {
-                            Value::Array(_) => {
-                                return Err(fail("matrix literals of arrays (block matrices) are not supported yet", *span))
-                            }
-                            v => r.push(v),
-                        }
+                        r.push(self.eval(frame, it)?);
                     }
-                    out.push(Value::Array(r));
+                    vals.push(r);
                 }
-                Ok(Value::Array(out))
+                crate::arith::matrix(vals, *span).map_err(|d| diag(d, *span))
             }
             FnExpr::Range { start, step, stop, span } => {
                 let a = self.eval(frame, start)?;

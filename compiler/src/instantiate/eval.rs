@@ -8,7 +8,7 @@ use super::classes::{Builtin, ClassId, ClassRef, Classes, BUILTIN_ENUMERATIONS};
 use super::{child_by_name, InstId, InstKind, Instance};
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
-use crate::value::{EnumValue, Value};
+use crate::value::{EnumValue, Tree, Value};
 pub use crate::arith::{article, bin_sym, elementwise_base};
 use crate::arith::{binary, unary};
 use std::collections::HashMap;
@@ -100,6 +100,9 @@ pub struct Evaluator {
     pub functions: crate::function::FunctionTable,
     pub(super) fn_ids: HashMap<ClassId, crate::function::FnId>,
     pub(super) fn_failed: std::collections::HashSet<ClassId>,
+    /// The sizes `end` stands for in the subscripts being evaluated,
+    /// innermost last.
+    ends: Vec<i64>,
     /// Warnings of compile-time calls (a function's `assert` at level
     /// warning), for the caller to report.
     pub warnings: Vec<Diagnostic>,
@@ -192,7 +195,10 @@ impl Evaluator {
                     .into())
             }
         };
-        let i = match self.eval(cx, e, scope, env) {
+        self.ends.push(len as i64);
+        let r = self.eval(cx, e, scope, env);
+        self.ends.pop();
+        let i = match r {
             Ok(Value::Int(i)) => i,
             Ok(Value::Real(x)) if x.fract() == 0.0 => x as i64,
             Ok(v) => {
@@ -221,6 +227,85 @@ impl Evaluator {
             .into());
         }
         Ok(here.children[i as usize - 1])
+    }
+
+    /// A reference with slices (`m[:, 1]`, `x[2:3]`): the array instance
+    /// it slices (its last part, without subscripts) and what each
+    /// subscript selects.
+    pub fn sliced(&mut self, cx: Ctx<'_, '_>, cref: &ComponentRef, scope: InstId, env: &Env<'_>) -> R<(InstId, Vec<Slice>)> {
+        let (last, init) = cref.parts.split_last().expect("a reference has a part");
+        if init.iter().any(|p| p.subscripts.iter().any(is_slice)) {
+            return Err(Diagnostic::error("E0310", "slices of components (`a[:].b`) are not supported yet")
+                .at(cref.span, "slice before an element")
+                .hint("use a `for` loop over the components")
+                .into());
+        }
+        let mut base = cref.clone();
+        base.parts.last_mut().expect("a part").subscripts.clear();
+        let Target::Node(id) = self.resolve(cx, &base, scope, env)? else {
+            return Err(Diagnostic::error("E0306", "only arrays of the model can be sliced")
+                .at(cref.span, "not an array component")
+                .into());
+        };
+        let shape = node_shape(cx.nodes, id);
+        if last.subscripts.len() > shape.len() {
+            return Err(Diagnostic::error(
+                "E0306",
+                format!("{} subscripts for an array of {} dimension(s)", last.subscripts.len(), shape.len()),
+            )
+            .at(cref.span, "too many subscripts")
+            .into());
+        }
+        let mut subs = Vec::with_capacity(last.subscripts.len());
+        for (k, sub) in last.subscripts.iter().enumerate() {
+            let n = shape[k];
+            subs.push(match sub {
+                Subscript::Colon(_) => Slice::All,
+                Subscript::Expr(x) => {
+                    self.ends.push(n as i64);
+                    let r = self.eval(cx, x, scope, env);
+                    self.ends.pop();
+                    let check = |i: i64| -> R<usize> {
+                        if i < 1 || i as usize > n {
+                            return Err(Diagnostic::error("E0303", format!("index {i} is out of range 1 to {n}"))
+                                .at(x.span, format!("dimension {} has size {n}", k + 1))
+                                .into());
+                        }
+                        Ok(i as usize - 1)
+                    };
+                    match r {
+                        Ok(Value::Int(i)) => Slice::One(check(i)?),
+                        Ok(Value::Array(items)) => {
+                            let mut out = Vec::with_capacity(items.len());
+                            for it in items {
+                                match it {
+                                    Value::Int(i) => out.push(check(i)?),
+                                    _ => {
+                                        return Err(Diagnostic::error("E0306", "indices must be Integers")
+                                            .at(x.span, "not an Integer")
+                                            .into())
+                                    }
+                                }
+                            }
+                            Slice::Many(out)
+                        }
+                        Ok(v) => {
+                            return Err(Diagnostic::error("E0306", format!("an index must be an Integer, found {}", v.type_name()))
+                                .at(x.span, "not an Integer")
+                                .into())
+                        }
+                        Err(EvalError::NotParameter { name, span }) => {
+                            return Err(Diagnostic::error("E0305", "array index must be a parameter expression or loop variable")
+                                .at(x.span, "index depends on a variable")
+                                .also(span, format!("`{name}` varies in time"))
+                                .into())
+                        }
+                        Err(other) => return Err(other),
+                    }
+                }
+            });
+        }
+        Ok((id, subs))
     }
 
     /// The class names in an expression of instance `scope` are looked up
@@ -530,6 +615,11 @@ impl Evaluator {
             }
             ExprKind::String(s) => Ok(Value::Str(s.clone())),
             ExprKind::Bool(b) => Ok(Value::Bool(*b)),
+            ExprKind::Ref(cref) if has_slice(cref) => {
+                let (id, subs) = self.sliced(cx, cref, scope, env)?;
+                let v = self.node_value(cx, id, e.span)?;
+                select_slices(&v, &subs, cref.span)
+            }
             ExprKind::Ref(cref) => match self.resolve(cx, cref, scope, env)? {
                 Target::LoopVar(i) => Ok(Value::Int(i)),
                 Target::Constant(x) => Ok(Value::Real(x)),
@@ -606,13 +696,59 @@ impl Evaluator {
                 .at(e.span, "tuple")
                 .hint("use `{...}` for an array")
                 .into()),
-            ExprKind::End
-            | ExprKind::Matrix(_)
-            | ExprKind::Comprehension { .. }
-            | ExprKind::FunctionPartial { .. }
+            ExprKind::End => match self.ends.last() {
+                Some(&n) => Ok(Value::Int(n)),
+                None => Err(Diagnostic::error("E0306", "`end` outside a subscript").at(e.span, "end").into()),
+            },
+            ExprKind::Matrix(rows) => {
+                let mut vals = Vec::with_capacity(rows.len());
+                for r in rows {
+                    let mut row = Vec::with_capacity(r.len());
+                    for x in r {
+                        row.push(self.eval(cx, x, scope, env)?);
+                    }
+                    vals.push(row);
+                }
+                Ok(crate::arith::matrix(vals, e.span)?)
+            }
+            ExprKind::Comprehension { body, indices } => {
+                let mut out = Vec::new();
+                self.comprehension(cx, body, indices, scope, env, &mut out)?;
+                Ok(Value::Array(out))
+            }
+            ExprKind::FunctionPartial { .. }
             | ExprKind::Index { .. }
             | ExprKind::Break => Err(super::unsupported::expression(e).map_or(EvalError::Silent, EvalError::Diag)),
         }
+    }
+
+    /// The values of `{body for i in r, j in s}`, the first index
+    /// outermost (nested arrays for several indices).
+    fn comprehension(
+        &mut self,
+        cx: Ctx<'_, '_>,
+        body: &Expr,
+        indices: &[(Ident, Option<Expr>)],
+        scope: InstId,
+        env: &Env<'_>,
+        out: &mut Vec<Value>,
+    ) -> R<()> {
+        let Some(((name, range), rest)) = indices.split_first() else {
+            out.push(self.eval(cx, body, scope, env)?);
+            return Ok(());
+        };
+        for i in loop_values(self, cx, name, range.as_ref(), scope, env)? {
+            let mut inner_env = env.to_vec();
+            inner_env.push((name.name.as_str(), i));
+            if rest.is_empty() {
+                out.push(self.eval(cx, body, scope, &inner_env)?);
+            } else {
+                let mut inner = Vec::new();
+                self.comprehension(cx, body, rest, scope, &inner_env, &mut inner)?;
+                out.push(Value::Array(inner));
+            }
+        }
+        Ok(())
     }
 
     fn node_value(&mut self, cx: Ctx<'_, '_>, id: InstId, span: Span) -> R<Value> {
@@ -678,13 +814,16 @@ impl Evaluator {
         if fname == "size" {
             if let Some(ExprKind::Ref(cref)) = args.first().map(|a| &a.kind) {
                 if let Target::Node(id) = self.resolve(cx, cref, scope, env)? {
-                    if let InstKind::Array { len } = cx.nodes[id.0 as usize].kind {
+                    let shape = node_shape(cx.nodes, id);
+                    if !shape.is_empty() {
                         return match args.get(1).map(|d| self.eval(cx, d, scope, env)).transpose()? {
-                            None => Ok(Value::Array(vec![Value::Int(len as i64)])),
-                            Some(Value::Int(1)) => Ok(Value::Int(len as i64)),
+                            None => Ok(Value::Array(shape.iter().map(|&n| Value::Int(n as i64)).collect())),
+                            Some(Value::Int(d)) if d >= 1 && d as usize <= shape.len() => {
+                                Ok(Value::Int(shape[d as usize - 1] as i64))
+                            }
                             Some(_) => Err(Diagnostic::error(
                                 "E0306",
-                                "arrays have one dimension; `size(a, 1)` is the only valid form",
+                                format!("`size(a, d)`: `a` has {} dimension(s)", shape.len()),
                             )
                             .at(e.span, "dimension out of range")
                             .into()),
@@ -692,6 +831,11 @@ impl Evaluator {
                     }
                 }
             }
+        }
+        if args.len() == 1 && matches!(fname.as_str(), "min" | "max" | "sum" | "product") {
+            let v = self.eval(cx, &args[0], scope, env)?;
+            return crate::function::interp::builtin(&fname, vec![v], e.span)
+                .map_err(|f| Diagnostic::error("E0306", f.message).at(e.span, "here").into());
         }
         let sig = resolve_function(cx, self.lexical_of(cx.nodes, scope), func)?;
         if !sig.arity.contains(&args.len()) {
@@ -947,3 +1091,147 @@ pub fn select(v: Value, indices: &[usize], span: Span) -> R<Value> {
     Ok(v)
 }
 
+
+/// The sizes of an instance: empty for a scalar or a component, the
+/// sizes of each dimension for an array.
+pub fn node_shape(nodes: &[Instance<'_>], id: InstId) -> Vec<usize> {
+    let mut out = Vec::new();
+    let mut cur = id;
+    while let InstKind::Array { len } = nodes[cur.0 as usize].kind {
+        out.push(len);
+        match nodes[cur.0 as usize].children.first() {
+            Some(&c) => cur = c,
+            None => break,
+        }
+    }
+    out
+}
+
+/// The sizes of an expression's value, told from its form where its value
+/// is not known at compile time (an array of variables); `None` when the
+/// form does not say.
+pub fn shape_of(cx: Ctx<'_, '_>, ev: &mut Evaluator, e: &Expr, scope: InstId) -> Option<Vec<usize>> {
+    match &e.kind {
+        ExprKind::Number { .. } | ExprKind::Bool(_) | ExprKind::String(_) => Some(Vec::new()),
+        ExprKind::Array(items) => {
+            let inner = match items.first() {
+                Some(x) => shape_of(cx, ev, x, scope)?,
+                None => Vec::new(),
+            };
+            Some([vec![items.len()], inner].concat())
+        }
+        ExprKind::Matrix(rows) => {
+            let cols: usize = match rows.first() {
+                Some(r) => {
+                    let mut n = 0;
+                    for x in r {
+                        n += shape_of(cx, ev, x, scope)?.first().copied().unwrap_or(1);
+                    }
+                    n
+                }
+                None => 0,
+            };
+            Some(vec![rows.len(), cols])
+        }
+        ExprKind::Ref(cref) => match ev.resolve(cx, cref, scope, &[]) {
+            Ok(Target::Node(id)) => Some(node_shape(cx.nodes, id)),
+            Ok(Target::Value(v)) => Some(crate::function::interp::shape(&v)),
+            Ok(Target::LoopVar(_) | Target::Constant(_) | Target::Time) => Some(Vec::new()),
+            _ => None,
+        },
+        ExprKind::Unary { operand, .. } => shape_of(cx, ev, operand, scope),
+        ExprKind::Binary { op, lhs, rhs } => {
+            let (a, b) = (shape_of(cx, ev, lhs, scope)?, shape_of(cx, ev, rhs, scope)?);
+            match (op, a.len(), b.len()) {
+                (_, 0, _) => Some(b),
+                (_, _, 0) => Some(a),
+                (BinOp::Mul, 1, 1) => Some(Vec::new()),
+                (BinOp::Mul, 2, 1) => Some(vec![a[0]]),
+                (BinOp::Mul, 1, 2) => Some(vec![b[1]]),
+                (BinOp::Mul, 2, 2) => Some(vec![a[0], b[1]]),
+                _ => Some(a),
+            }
+        }
+        ExprKind::If { branches, .. } => shape_of(cx, ev, &branches.first()?.1, scope),
+        ExprKind::Call { func, args, .. } if args.len() == 1 && crate::builtins::lookup(&func.dotted()).is_some_and(|s| s.func.is_some()) => {
+            shape_of(cx, ev, &args[0], scope)
+        }
+        ExprKind::Call { func, args, .. } if func.dotted() == "der" && args.len() == 1 => shape_of(cx, ev, &args[0], scope),
+        _ => match ev.eval(cx, e, scope, &[]) {
+            Ok(v) => Some(crate::function::interp::shape(&v)),
+            Err(_) => None,
+        },
+    }
+}
+
+/// What a subscript of a slice selects in its dimension.
+#[derive(Clone, Debug)]
+pub enum Slice {
+    One(usize),
+    Many(Vec<usize>),
+    All,
+}
+
+fn is_slice(s: &Subscript) -> bool {
+    match s {
+        Subscript::Colon(_) => true,
+        Subscript::Expr(e) => matches!(e.kind, ExprKind::Range { .. } | ExprKind::Array(_)),
+    }
+}
+
+/// Does the reference slice an array (`:`, a range or an array of indices
+/// as a subscript)?
+pub fn has_slice(cref: &ComponentRef) -> bool {
+    cref.parts.iter().any(|p| p.subscripts.iter().any(is_slice))
+}
+
+/// The elements of `v` that `subs` select, dimension by dimension.
+pub fn select_slices<T: Tree>(v: &T, subs: &[Slice], span: Span) -> R<T> {
+    let Some((first, rest)) = subs.split_first() else { return Ok(v.clone()) };
+    let Some(items) = v.items() else {
+        return Err(Diagnostic::error("E0306", "too many subscripts").at(span, "a scalar cannot be subscripted").into());
+    };
+    Ok(match first {
+        Slice::One(i) => select_slices(&items[*i], rest, span)?,
+        Slice::Many(is) => T::array(is.iter().map(|&i| select_slices(&items[i], rest, span)).collect::<R<Vec<_>>>()?),
+        Slice::All => T::array(items.iter().map(|x| select_slices(x, rest, span)).collect::<R<Vec<_>>>()?),
+    })
+}
+
+/// The Integer values an index of a comprehension or reduction runs over.
+pub fn loop_values(
+    ev: &mut Evaluator,
+    cx: Ctx<'_, '_>,
+    name: &Ident,
+    range: Option<&Expr>,
+    scope: InstId,
+    env: &Env<'_>,
+) -> R<Vec<i64>> {
+    let Some(range) = range else {
+        return Err(Diagnostic::error("E0310", "an index without a range (`for i`) is not supported yet")
+            .at(name.span, "give the range: `for i in 1:n`")
+            .into());
+    };
+    let v = match ev.eval(cx, range, scope, env) {
+        Err(EvalError::NotParameter { name: var, span }) => {
+            return Err(Diagnostic::error("E0305", "the range of an index must be a parameter expression")
+                .at(range.span, "range depends on a variable")
+                .also(span, format!("`{var}` varies in time"))
+                .into())
+        }
+        other => other?,
+    };
+    let items = match v {
+        Value::Array(items) => items,
+        one => vec![one],
+    };
+    items
+        .into_iter()
+        .map(|x| match x {
+            Value::Int(i) => Ok(i),
+            other => Err(Diagnostic::error("E0310", format!("an index over {} values is not supported yet", other.type_name()))
+                .at(range.span, "give an Integer range")
+                .into()),
+        })
+        .collect()
+}

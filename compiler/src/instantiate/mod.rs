@@ -267,6 +267,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         };
         let mut order: Vec<(u8, usize)> = decls.iter().map(|(i, c)| (priority(c), *i)).collect();
         order.sort();
+        let order = arrays_in_dependency_order(order, &decls);
         let mut slots: Vec<Option<InstId>> = vec![None; decls.len()];
         let mut decls: Vec<Option<Collected<'a>>> = decls.into_iter().map(|(_, c)| Some(c)).collect();
         for (_, i) in order {
@@ -522,18 +523,29 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         // Array dimensions (structural: evaluated now).
         let mut dims = Vec::new();
         let mut sized = true;
-        for s in comp.subscripts.iter().chain(comp.type_subscripts.iter()) {
+        let mut from_binding: Option<Option<Vec<usize>>> = None;
+        for (k, s) in comp.subscripts.iter().chain(comp.type_subscripts.iter()).enumerate() {
             match s {
-                // `Real table[:, 2] = {...}`: the size comes from the
-                // binding, which needs multi-dimensional arrays.
+                // `Real table[:, 2] = [0, 1; 1, 2]`: the size comes from
+                // the binding.
                 Subscript::Colon(sp) if m.binding.is_some() => {
-                    sized = false;
-                    let d =
-                        Diagnostic::error("E0310", "array sizes `[:]` taken from the binding are not supported yet")
-                            .at(*sp, "size from the binding")
-                            .also(comp.name.span, "declared here")
-                            .hint("give the size as an Integer parameter expression");
-                    self.unsupported(d);
+                    let b = m.binding.clone().expect("checked");
+                    let shape = from_binding.get_or_insert_with(|| self.binding_shape(&b)).clone();
+                    match shape {
+                        Some(shape) if k < shape.len() => dims.push(shape[k]),
+                        Some(shape) => {
+                            sized = false;
+                            self.diags.push(
+                                Diagnostic::error(
+                                    "E0306",
+                                    format!("the binding has {} dimension(s), `:` asks for dimension {}", shape.len(), k + 1),
+                                )
+                                .at(*sp, "size from the binding")
+                                .at(b.expr.span, "the binding"),
+                            );
+                        }
+                        None => sized = false,
+                    }
                 }
                 Subscript::Colon(sp) => {
                     sized = false;
@@ -555,15 +567,6 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 },
             }
         }
-        if dims.len() > 1 {
-            self.diags.push(
-                Diagnostic::error("E0310", "arrays with more than one dimension are not supported yet")
-                    .at(comp.name.span, "declared here")
-                    .hint("use an array of components, or one-dimensional arrays"),
-            );
-            // An error node: references into it give no further errors.
-            sized = false;
-        }
         // An array whose size is unknown (reported) is an error node, so
         // that references into it give no further errors.
         let target = target.filter(|_| sized);
@@ -581,28 +584,43 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 span: comp.name.span,
             });
         };
-        if let Some(&n) = dims.first() {
-            let arr = self.push(Instance {
-                name: comp.name.name.clone(),
-                path: path(&comp.name.name, &self.nodes),
-                parent: Some(parent),
-                kind: InstKind::Array { len: n },
-                children: Vec::with_capacity(n),
-                decl: Some(comp),
-                prefixes,
-                connector,
-                protected: comp.protected,
-                span: comp.name.span,
-            });
-            for i in 1..=n {
-                let name = format!("{}[{}]", comp.name.name, i);
-                let el = self.element(arr, name, comp, target, m.select(i), prefixes, connector, depth);
-                self.nodes[arr.0 as usize].children.push(el);
-            }
-            arr
-        } else {
+        if dims.is_empty() {
             self.element(parent, comp.name.name.clone(), comp, target, m, prefixes, connector, depth)
+        } else {
+            let name = comp.name.name.clone();
+            let p = path(&name, &self.nodes);
+            let shape = ArrayShape { comp, target, prefixes, connector, depth };
+            self.array(parent, name, p, &shape, m, &dims)
         }
+    }
+
+    /// An array node of size `dims[0]` whose elements are arrays of the
+    /// remaining sizes (`x[2, 3]`: `x[1]` and `x[2]`, each of `x[i,1]` to
+    /// `x[i,3]`), the leaves instances of the component's type.
+    fn array(&mut self, parent: InstId, name: String, path: String, a: &ArrayShape<'a>, m: Mod<'a>, dims: &[usize]) -> InstId {
+        let n = dims[0];
+        let arr = self.push(Instance {
+            name: name.clone(),
+            path: path.clone(),
+            parent: Some(parent),
+            kind: InstKind::Array { len: n },
+            children: Vec::with_capacity(n),
+            decl: Some(a.comp),
+            prefixes: a.prefixes,
+            connector: a.connector,
+            protected: a.comp.protected,
+            span: a.comp.name.span,
+        });
+        for i in 1..=n {
+            let el_name = indexed(&name, i);
+            let el = if dims.len() > 1 {
+                self.array(arr, el_name, indexed(&path, i), a, m.select(i), &dims[1..])
+            } else {
+                self.element(arr, el_name, a.comp, a.target, m.select(i), a.prefixes, a.connector, a.depth)
+            };
+            self.nodes[arr.0 as usize].children.push(el);
+        }
+        arr
     }
 
     /// Follows short class definitions (`type Length = Real(unit = "m")`)
@@ -683,9 +701,10 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
     ) -> InstId {
         let parent_node = &self.nodes[parent.0 as usize];
         let pp = &parent_node.path;
-        let path = match (&parent_node.kind, name.find('[')) {
-            // Elements of an array `x` are `x[1]`, `x[2]`, ...
-            (InstKind::Array { .. }, Some(i)) => format!("{pp}{}", &name[i..]),
+        let path = match (&parent_node.kind, name.rfind(['[', ','])) {
+            // Elements of an array `x` are `x[1]`, `x[2]`, ...; of a row
+            // `x[1]` of a matrix, `x[1,1]`, `x[1,2]`, ...
+            (InstKind::Array { .. }, Some(i)) => indexed(pp, name[i + 1..].trim_end_matches(']').parse().unwrap_or(0)),
             _ if pp.is_empty() => name.clone(),
             _ => format!("{pp}.{name}"),
         };
@@ -830,6 +849,34 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         }
     }
 
+    /// The sizes of a binding's value, for a declared size `:`: its value's
+    /// when it is a parameter expression, else what its form says (an
+    /// array literal, a matrix, a reference to an array); `None` after
+    /// reporting why it cannot be told.
+    fn binding_shape(&mut self, b: &modification::Binding<'a>) -> Option<Vec<usize>> {
+        let cx = Ctx { classes: self.classes, nodes: &self.nodes };
+        let r = self.eval.eval(cx, b.expr, b.scope, &[]).and_then(|v| eval::select(v, &b.select, b.expr.span));
+        match r {
+            Ok(v) => Some(crate::function::interp::shape(&v)),
+            Err(EvalError::NotParameter { .. }) => {
+                let shape = eval::shape_of(cx, &mut self.eval, b.expr, b.scope).map(|s| s[b.select.len().min(s.len())..].to_vec());
+                if shape.is_none() {
+                    self.diags.push(
+                        Diagnostic::error("E0305", "the size `:` cannot be told from this binding")
+                            .at(b.expr.span, "binding of an array declared with `:`")
+                            .hint("give the size as an Integer parameter expression"),
+                    );
+                }
+                shape
+            }
+            Err(EvalError::Diag(d)) => {
+                self.diags.push(d);
+                None
+            }
+            Err(EvalError::Silent) => None,
+        }
+    }
+
     fn eval_integer(&mut self, e: &Expr, scope: InstId) -> Option<i64> {
         let r = self.eval.eval(Ctx { classes: self.classes, nodes: &self.nodes }, e, scope, &[]);
         match r {
@@ -857,5 +904,143 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 None
             }
         }
+    }
+}
+
+/// The element `i` of array `name`: `x` → `x[i]`, `x[1]` → `x[1,i]`.
+fn indexed(name: &str, i: usize) -> String {
+    match name.strip_suffix(']') {
+        Some(open) => format!("{open},{i}]"),
+        None => format!("{name}[{i}]"),
+    }
+}
+
+/// What every element of one declared array shares.
+struct ArrayShape<'a> {
+    comp: &'a Component,
+    target: ClassRef,
+    prefixes: Prefixes,
+    connector: bool,
+    depth: usize,
+}
+
+/// Reorders the arrays (priority 2, after scalars and components) so that
+/// an array whose sizes depend on another array (`y[nout]` with `nout =
+/// size(columns, 1)`, `columns[:] = ...`) comes after it; otherwise keeps
+/// declaration order. A cycle keeps declaration order (its error comes
+/// from evaluation).
+fn arrays_in_dependency_order(order: Vec<(u8, usize)>, decls: &[(usize, Collected<'_>)]) -> Vec<(u8, usize)> {
+    let by_name: std::collections::HashMap<&str, usize> = decls.iter().map(|(i, c)| (c.comp.name.name.as_str(), *i)).collect();
+    let decl = |i: usize| &decls.iter().find(|(k, _)| *k == i).expect("a declaration").1;
+    // The sibling names an array's sizes depend on, through the bindings
+    // of the scalars they name.
+    let depends = |i: usize| -> Vec<usize> {
+        let c = decl(i);
+        let mut names = Vec::new();
+        for s in c.comp.subscripts.iter().chain(c.comp.type_subscripts.iter()) {
+            match s {
+                Subscript::Expr(e) => referenced_names(e, &mut names),
+                Subscript::Colon(_) => {
+                    if let Some(b) = &c.m.binding {
+                        referenced_names(b.expr, &mut names);
+                    }
+                }
+            }
+        }
+        let mut seen = std::collections::HashSet::new();
+        let mut out = Vec::new();
+        while let Some(n) = names.pop() {
+            let Some(&k) = by_name.get(n.as_str()) else { continue };
+            if !seen.insert(k) || k == i {
+                continue;
+            }
+            let d = decl(k);
+            if d.comp.subscripts.is_empty() && d.comp.type_subscripts.is_empty() {
+                if let Some(b) = &d.m.binding {
+                    referenced_names(b.expr, &mut names);
+                }
+            } else {
+                out.push(k);
+            }
+        }
+        out
+    };
+    let (first, arrays): (Vec<_>, Vec<_>) = order.into_iter().partition(|(p, _)| *p < 2);
+    let mut out = first;
+    let mut placed = std::collections::HashSet::new();
+    let mut visiting = std::collections::HashSet::new();
+    fn visit(
+        i: usize,
+        depends: &dyn Fn(usize) -> Vec<usize>,
+        is_array: &dyn Fn(usize) -> bool,
+        placed: &mut std::collections::HashSet<usize>,
+        visiting: &mut std::collections::HashSet<usize>,
+        out: &mut Vec<(u8, usize)>,
+    ) {
+        if placed.contains(&i) || !visiting.insert(i) {
+            return;
+        }
+        for d in depends(i) {
+            if is_array(d) {
+                visit(d, depends, is_array, placed, visiting, out);
+            }
+        }
+        visiting.remove(&i);
+        if placed.insert(i) {
+            out.push((2, i));
+        }
+    }
+    let array_set: std::collections::HashSet<usize> = arrays.iter().map(|(_, i)| *i).collect();
+    let is_array = |i: usize| array_set.contains(&i);
+    for (_, i) in arrays {
+        visit(i, &depends, &is_array, &mut placed, &mut visiting, &mut out);
+    }
+    out
+}
+
+/// The first names of the component references in `e`.
+fn referenced_names(e: &Expr, out: &mut Vec<String>) {
+    match &e.kind {
+        ExprKind::Ref(cref) => {
+            out.push(cref.parts[0].ident.name.clone());
+            for p in &cref.parts {
+                for s in &p.subscripts {
+                    if let Subscript::Expr(x) = s {
+                        referenced_names(x, out);
+                    }
+                }
+            }
+        }
+        ExprKind::Call { args, named, .. } => {
+            args.iter().for_each(|a| referenced_names(a, out));
+            named.iter().for_each(|(_, a)| referenced_names(a, out));
+        }
+        ExprKind::Unary { operand, .. } => referenced_names(operand, out),
+        ExprKind::Binary { lhs, rhs, .. } => {
+            referenced_names(lhs, out);
+            referenced_names(rhs, out);
+        }
+        ExprKind::If { branches, otherwise } => {
+            for (c, v) in branches {
+                referenced_names(c, out);
+                referenced_names(v, out);
+            }
+            referenced_names(otherwise, out);
+        }
+        ExprKind::Array(items) => items.iter().for_each(|a| referenced_names(a, out)),
+        ExprKind::Matrix(rows) => rows.iter().flatten().for_each(|a| referenced_names(a, out)),
+        ExprKind::Range { start, step, stop } => {
+            referenced_names(start, out);
+            if let Some(s) = step {
+                referenced_names(s, out);
+            }
+            referenced_names(stop, out);
+        }
+        ExprKind::Comprehension { body, indices } => {
+            referenced_names(body, out);
+            indices.iter().filter_map(|(_, r)| r.as_ref()).for_each(|r| referenced_names(r, out));
+        }
+        ExprKind::Index { base, .. } => referenced_names(base, out),
+        _ => {}
     }
 }
