@@ -1319,3 +1319,79 @@ fn a_global_name_and_the_same_name_unqualified_are_looked_up_apart() {
     let names: Vec<String> = c.model.expect("compiles").variables.iter().map(|v| v.name.clone()).collect();
     assert!(names.contains(&"right".to_string()) && names.contains(&"b.wrong".to_string()), "{names:?}");
 }
+
+/// Arrays of two dimensions: sizes from bindings, slices, `end`,
+/// comprehensions, reductions and matrix products, each value derived by
+/// hand.
+#[test]
+fn matrices_slices_sizes_from_bindings_and_reductions() {
+    let m = flat(
+        "model A
+           parameter Real M[2, 2] = [2, 0; 1, 3];
+           parameter Real tab[:, 2] = [0, 1; 1, 3; 2, 7];
+           parameter Real c[:] = tab[:, 2];
+           parameter Integer n = size(tab, 1);
+           parameter Integer cols = size(tab, 2);
+           parameter Real last = tab[end, end];
+           parameter Real total = sum(tab[i, 2]*i for i in 1:n);
+           parameter Real biggest = max(c);
+           parameter Real MM[2, 2] = M*M;
+           parameter Real Mv[2] = M*{1, 1};
+           parameter Real vM[2] = {1, 1}*M;
+           parameter Real col[2, 1] = [5; 6];
+           Real x[2](each start = 1, each fixed = true);
+           Real y[3];
+           Real s;
+         equation
+           der(x) = -M*x;
+           y = c*time;
+           s = max(y) + sum(x[i] for i in 1:2);
+         end A;",
+    );
+    let v = |n: &str| value(&m, n);
+    assert_eq!([v("c[1]"), v("c[2]"), v("c[3]")], [1.0, 3.0, 7.0]);
+    assert_eq!((v("n"), v("cols"), v("last")), (3.0, 2.0, 7.0));
+    // 1·1 + 3·2 + 7·3.
+    assert_eq!(v("total"), 28.0);
+    assert_eq!(v("biggest"), 7.0);
+    // [2 0; 1 3]² = [4 0; 5 9]; M·{1,1} = {2, 4}; {1,1}·M = {3, 3}.
+    assert_eq!([v("MM[1,1]"), v("MM[1,2]"), v("MM[2,1]"), v("MM[2,2]")], [4.0, 0.0, 5.0, 9.0]);
+    assert_eq!([v("Mv[1]"), v("Mv[2]"), v("vM[1]"), v("vM[2]")], [2.0, 4.0, 3.0, 3.0]);
+    assert_eq!([v("col[1,1]"), v("col[2,1]")], [5.0, 6.0]);
+    // The matrix product in the equations, row by row.
+    let text: Vec<String> = m.equations.iter().map(|e| m.equation_text(e)).collect();
+    assert!(text.iter().any(|t| t.contains("der(x[2]) = -(M[2,1]*x[1] + M[2,2]*x[2])")), "{text:#?}");
+    assert!(text.iter().any(|t| t.contains("s = max(max(y[1], y[2]), y[3]) + x[1] + x[2]")), "{text:#?}");
+}
+
+#[test]
+fn array_shape_errors_have_codes() {
+    let cases = [
+        ("parameter Real t[:, 3] = [1, 2; 3, 4];", "E0303"),
+        ("parameter Real t[2, 2] = [1, 2; 3];", "E0306"),
+        ("parameter Real t[2] = [1, 2; 3, 4]*{1, 2, 3};", "E0306"),
+        ("parameter Real t[2] = {1, 2}; parameter Real u = t[3];", "E0303"),
+        ("parameter Real t[2, 2] = [1, 2; 3, 4]; parameter Real u = size(t, 3);", "E0306"),
+    ];
+    for (decl, code) in cases {
+        let src = format!("model E {decl} Real x(start = 1, fixed = true); equation der(x) = -x; end E;");
+        let codes = error_codes(&src);
+        assert!(codes.contains(&code), "{decl}: expected {code}, got {codes:?}");
+    }
+}
+
+/// `y[n]` with `n = size(cols, 1)` and `cols[:]` declared after `y`: the
+/// array the size depends on is created first.
+#[test]
+fn arrays_are_created_after_the_arrays_their_sizes_depend_on() {
+    let m = flat(
+        "model O
+           parameter Integer n = size(cols, 1);
+           Real y[n];
+           parameter Integer cols[:] = {1, 2, 3};
+         equation
+           y = {1, 2, 3}*time;
+         end O;",
+    );
+    assert_eq!(m.variables.iter().filter(|v| v.name.starts_with("y[")).count(), 3);
+}

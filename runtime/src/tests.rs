@@ -612,3 +612,37 @@ fn terminal_is_true_only_at_the_end() {
         z[last]
     );
 }
+
+/// A matrix ODE x' = −M x, M = [2 0; 1 3], x(0) = {1, 1}: x₁ = e^(−2t),
+/// x₂ = −e^(−2t) + 2 e^(−3t) (derived by hand: x₂' + 3x₂ = −e^(−2t)); and
+/// z' = rate(z) through a straight-line function (inlined) whose default
+/// rate is a package constant: z = e^(−1.5t).
+#[test]
+fn matrix_equations_and_inlined_functions_match_their_closed_forms() {
+    let r = run("package P
+           constant Real k0 = 1.5;
+           function rate
+             input Real x;
+             input Real k = k0;
+             output Real y;
+           algorithm
+             y := -k*x;
+           end rate;
+         end P;
+         model A
+           parameter Real M[2, 2] = [2, 0; 1, 3];
+           Real x[2](each start = 1, each fixed = true);
+           Real z(start = 1, fixed = true);
+         equation
+           der(x) = -M*x;
+           der(z) = P.rate(z);
+           annotation(experiment(StopTime = 1, Interval = 0.1));
+         end A;");
+    let (x1, x2, z) = (r.column("x[1]").expect("x1"), r.column("x[2]").expect("x2"), r.column("z").expect("z"));
+    for (i, t) in r.times.iter().enumerate() {
+        let e2 = (-2.0 * t).exp();
+        assert!((x1[i] - e2).abs() < 1e-5, "x1({t}) = {}", x1[i]);
+        assert!((x2[i] - (-e2 + 2.0 * (-3.0 * t).exp())).abs() < 1e-5, "x2({t}) = {}", x2[i]);
+        assert!((z[i] - (-1.5 * t).exp()).abs() < 1e-5, "z({t}) = {}", z[i]);
+    }
+}

@@ -247,3 +247,6 @@ pub enum Stmt {
     /// A call whose outputs (if any) are not used.
     Call(FnExpr),
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,254 @@
+//! Functions: compile-time calls (values derived by hand here), their
+//! errors, and how calls in equations are inlined or kept.
+
+use crate::{compile_bytes, Compilation, FExpr, FlatModel, Options};
+
+fn compile(src: &str) -> Compilation {
+    compile_bytes("f.vib", src.as_bytes(), &Options::default())
+}
+
+fn flat(src: &str) -> FlatModel {
+    let c = compile(src);
+    let errors: Vec<String> =
+        c.diagnostics.iter().filter(|d| d.is_error()).map(|d| format!("{} {}", d.code, d.message)).collect();
+    assert!(errors.is_empty(), "unexpected errors: {errors:#?}");
+    assert!(c.balanced, "not balanced");
+    c.model.expect("model")
+}
+
+fn value(m: &FlatModel, name: &str) -> f64 {
+    let v = m.variables.iter().find(|v| v.name == name).unwrap_or_else(|| panic!("no {name}"));
+    v.value.unwrap_or_else(|| panic!("{name} has no value"))
+}
+
+/// The errors' codes and messages.
+fn errors(src: &str) -> Vec<(&'static str, String)> {
+    compile(src).diagnostics.into_iter().filter(|d| d.is_error()).map(|d| (d.code, d.message)).collect()
+}
+
+const LIBRARY: &str = "
+package F
+  function interp \"linear interpolation, with a search from iLast\"
+    input Real x[:];
+    input Real y[size(x, 1)];
+    input Real xi;
+    input Integer iLast = 1;
+    output Real yi;
+    output Integer iNew = 1;
+  protected
+    Integer i;
+    Integer nx = size(x, 1);
+  algorithm
+    assert(nx > 1, \"at least two points\");
+    i := min(max(iLast, 1), nx - 1);
+    if xi >= x[i] then
+      while i < nx and xi >= x[i] loop
+        i := i + 1;
+      end while;
+      i := i - 1;
+    else
+      while i > 1 and xi < x[i] loop
+        i := i - 1;
+      end while;
+    end if;
+    yi := y[i] + (y[i + 1] - y[i])*(xi - x[i])/(x[i + 1] - x[i]);
+    iNew := i;
+  end interp;
+  function fact
+    input Integer n;
+    output Integer f;
+  algorithm
+    f := if n <= 1 then 1 else n*fact(n - 1);
+  end fact;
+  function stats \"sum and largest element, leaving the loop at a negative one\"
+    input Real v[:];
+    output Real s = 0;
+    output Real m;
+  algorithm
+    m := v[1];
+    for k in 1:size(v, 1) loop
+      if v[k] < 0 then
+        break;
+      end if;
+      s := s + v[k];
+      m := max(m, v[k]);
+    end for;
+  end stats;
+  function second \"the second output of stats\"
+    input Real v[:];
+    output Real m;
+  protected
+    Real s;
+  algorithm
+    (s, m) := stats(v);
+    if s > 100 then
+      m := -1;
+      return;
+    end if;
+    m := 2*m;
+  end second;
+  function squares
+    input Integer n;
+    output Real q[n];
+  algorithm
+    for i in 1:n loop
+      q[i] := i^2;
+    end for;
+  end squares;
+  function firstOf \"an index taken with end\"
+    input Real v[:];
+    output Real last = v[end];
+  algorithm
+  end firstOf;
+end F;
+";
+
+#[test]
+fn functions_run_at_compile_time_with_the_hand_computed_values() {
+    let m = flat(&format!(
+        "{LIBRARY}
+        model M
+          parameter Real a = F.interp({{0, 1, 2}}, {{0, 10, 40}}, 1.5);
+          parameter Real b = F.interp({{0, 1, 2}}, {{0, 10, 40}}, -1, iLast = 2);
+          parameter Real c = F.interp(xi = 0.25, y = {{1, 3}}, x = {{0, 1}});
+          parameter Integer f = F.fact(6);
+          parameter Real s = F.stats({{1, 5, 2, -1, 100}});
+          parameter Real m2 = F.second({{1, 5, 2}});
+          parameter Real big = F.second({{60, 70}});
+          parameter Real q[3] = F.squares(3);
+          parameter Real l = F.firstOf({{4, 5, 6}});
+          Real x(start = 1, fixed = true);
+        equation
+          der(x) = -a*x;
+        end M;"
+    ));
+    // Between (1, 10) and (2, 40): 10 + 30·0.5.
+    assert_eq!(value(&m, "a"), 25.0);
+    // Left of the table: the first segment extrapolated, 0 + 10·(−1).
+    assert_eq!(value(&m, "b"), -10.0);
+    assert_eq!(value(&m, "c"), 1.5);
+    assert_eq!(value(&m, "f"), 720.0);
+    // The loop stops at −1: 1 + 5 + 2.
+    assert_eq!(value(&m, "s"), 8.0);
+    assert_eq!(value(&m, "m2"), 10.0);
+    assert_eq!(value(&m, "big"), -1.0);
+    assert_eq!([value(&m, "q[1]"), value(&m, "q[2]"), value(&m, "q[3]")], [1.0, 4.0, 9.0]);
+    assert_eq!(value(&m, "l"), 6.0);
+}
+
+#[test]
+fn failing_calls_name_the_function_its_arguments_and_the_cause() {
+    let src = format!(
+        "{LIBRARY}
+        function deep
+          input Integer n;
+          output Integer r;
+        algorithm
+          r := deep(n + 1);
+        end deep;
+        function forever
+          input Integer n;
+          output Integer r = 0;
+        algorithm
+          while n > 0 loop
+            r := r + 1;
+          end while;
+        end forever;
+        model M
+          parameter Real a = F.interp({{1}}, {{2}}, 0);
+          parameter Integer d = deep(1);
+          parameter Integer e = forever(1);
+          parameter Real z = F.interp({{0, 0}}, {{1, 2}}, 0.5);
+          Real x(start = 1, fixed = true);
+        equation
+          der(x) = -x;
+        end M;"
+    );
+    let errs = errors(&src);
+    let find = |needle: &str| {
+        errs.iter()
+            .find(|(_, m)| m.contains(needle))
+            .unwrap_or_else(|| panic!("no error with {needle:?} in {errs:#?}"))
+    };
+    assert_eq!(find("at least two points").0, "E0315");
+    assert_eq!(find("recursed deeper than").0, "E0315");
+    assert_eq!(find("did not finish within").0, "E0315");
+    // x[i + 1] − x[i] = 0: the division by zero inside the function.
+    assert_eq!(find("division by zero").0, "E0315");
+    // The call chain, innermost first, with the arguments.
+    let c = compile(&src);
+    let d = c.diagnostics.iter().find(|d| d.message.contains("at least two points")).expect("assert");
+    assert!(d.notes.iter().any(|n| n.contains("F.interp(x = {1}, y = {2}, xi = 0, iLast = 1)")), "{:?}", d.notes);
+}
+
+#[test]
+fn bad_calls_and_bad_bodies_are_errors_with_codes() {
+    let cases = [
+        ("parameter Real a = F.interp({0, 1}, {0, 1});", "E0306", "needs its argument `xi`"),
+        ("parameter Real a = F.interp({0, 1}, {0, 1}, 0, 1, 2);", "E0306", "takes 4 argument(s)"),
+        ("parameter Real a = F.interp({0, 1}, {0, 1}, xj = 0);", "E0306", "has no input `xj`"),
+        ("parameter Real a = F.interp({0, 1}, {0, 1, 2}, 0);", "E0315", "size 3 in dimension 1, 2 declared"),
+        ("parameter Real a = G.assignsInput(1);", "E0306", "is an input of `G.assignsInput`"),
+        ("parameter Real a = G.unknownName(1);", "E0202", "unknown name `zz`"),
+        ("parameter Real a = G.noOutput(1);", "E0306", "has no output"),
+    ];
+    for (decl, code, needle) in cases {
+        let src = format!(
+            "{LIBRARY}
+            package G
+              function assignsInput input Real u; output Real y; algorithm u := 2; y := u; end assignsInput;
+              function unknownName input Real u; output Real y; algorithm y := zz; end unknownName;
+              function noOutput input Real u; algorithm assert(u > 0, \"u\"); end noOutput;
+            end G;
+            model M
+              {decl}
+              Real x(start = 1, fixed = true);
+            equation
+              der(x) = -x;
+            end M;"
+        );
+        let errs = errors(&src);
+        assert!(errs.iter().any(|(c, m)| *c == code && m.contains(needle)), "{decl}: expected {code} {needle:?}, got {errs:#?}");
+    }
+}
+
+/// A function that is a sequence of assignments becomes part of the
+/// equation; one with loops stays a call, which `check` counts and
+/// `reduce_model` refuses.
+#[test]
+fn straight_line_functions_are_inlined_and_others_are_counted() {
+    let m = flat(
+        "function rate
+           input Real x;
+           input Real k = 3;
+           output Real y;
+         protected
+           Real kk;
+         algorithm
+           kk := k*k;
+           y := -kk*x;
+         end rate;
+         function looped
+           input Real x;
+           output Real y = 0;
+         algorithm
+           for i in 1:2 loop
+             y := y - x/2;
+           end for;
+         end looped;
+         model M
+           Real x(start = 1, fixed = true);
+           Real z(start = 1, fixed = true);
+         equation
+           der(x) = rate(x, k = 2);
+           der(z) = looped(z);
+         end M;",
+    );
+    let rhs: Vec<&FExpr> = m.equations.iter().map(|e| &e.rhs).collect();
+    let text: Vec<String> = rhs.iter().map(|e| m.expr_text(e)).collect();
+    assert_eq!(text[0], "-2*2*x", "inlined body: {text:?}");
+    assert!(matches!(rhs[1], FExpr::FnCall(call) if call.name == "looped" && call.args.len() == 1), "{text:?}");
+    let Err(err) = crate::reduce_model(&m, &mut Vec::new()) else { panic!("a run-time call must be refused") };
+    assert_eq!(err.code, "E0310");
+    assert!(err.message.contains("`looped`"), "{}", err.message);
+}
