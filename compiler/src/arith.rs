@@ -280,11 +280,10 @@ fn matrix_product(a: Value, b: Value, span: Span) -> R<Value> {
             }
             Ok(Value::Array(out))
         }
-        (ra, rb) => Err(Diagnostic::error(
-            "E0306",
-            format!("a product of arrays of {ra} and {rb} dimensions is not defined"),
-        )
-        .at(span, "matrix product")),
+        (ra, rb) => {
+            Err(Diagnostic::error("E0306", format!("a product of arrays of {ra} and {rb} dimensions is not defined"))
+                .at(span, "matrix product"))
+        }
     }
 }
 

@@ -222,26 +222,7 @@ pub fn to_string(v: &Value) -> Option<String> {
 }
 
 /// Modelica operators and functions that the subset does not have yet.
-const NOT_YET: &[&str] = &[
-    "pure",
-    "pre",
-    "edge",
-    "change",
-    "sample",
-    "reinit",
-    "delay",
-    "spatialDistribution",
-    "ndims",
-    "scalar",
-    "vector",
-    "matrix",
-    "transpose",
-    "cross",
-    "identity",
-    "linspace",
-    "product",
-    "cat",
-];
+const NOT_YET: &[&str] = &["pure", "pre", "edge", "change", "sample", "reinit", "delay", "spatialDistribution"];
 
 pub fn lookup(name: &str) -> Option<&'static Sig> {
     let name = name.strip_prefix("Modelica.Math.").unwrap_or(name);

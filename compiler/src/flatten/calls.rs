@@ -21,8 +21,9 @@ use super::{Flattener, Lowered, R};
 use crate::function::{FnExpr, FnId, Function, LocalKind, Stmt};
 use crate::instantiate::classes::ClassId;
 use crate::instantiate::eval::EvalError;
+use crate::instantiate::functions::{resolve_callee, Callee};
 use crate::instantiate::InstId;
-use crate::syntax::ast::{self, Expr, UnOp};
+use crate::syntax::ast::{self, Expr, ExprKind, UnOp};
 use crate::value::Value;
 
 /// How deep inlining follows straight-line callees.
@@ -55,18 +56,135 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         for (n, a) in named {
             named_lowered.push((n, self.lower(a, scope, env)?));
         }
-        let placed =
-            crate::instantiate::functions::place_arguments(self.eval.functions.get(id), func, lowered, named_lowered, e.span)?;
-        if let Some(v) = inline(&self.eval.functions, id, &placed, e.span, 0)? {
-            return Ok(v);
-        }
-        let f = self.eval.functions.get(id);
-        let mut scalars = Vec::new();
-        for a in placed.into_iter().flatten() {
-            flatten_into(a, &mut scalars);
-        }
-        Ok(Lowered::Scalar(FExpr::FnCall(Box::new(FnCall { name: f.name.clone(), output: 0, args: scalars }))))
+        let placed = crate::instantiate::functions::place_arguments(
+            self.eval.functions.get(id),
+            func,
+            lowered,
+            named_lowered,
+            e.span,
+        )?;
+        call_placed(&self.eval.functions, id, placed, 0, e.span)
     }
+
+    /// `(a, b) = f(x)`: every output of the call, for an equation per
+    /// output.
+    pub(super) fn lower_call_outputs(&mut self, e: &'a Expr, scope: InstId, env: &[(&'a str, i64)]) -> R<Vec<Lowered>> {
+        let not_a_call = || -> EvalError {
+            crate::diagnostic::Diagnostic::error(
+                "E0306",
+                "`(a, b) = ...` needs a call of a function with several outputs",
+            )
+            .at(e.span, "not a function call")
+            .into()
+        };
+        let ExprKind::Call { func, args, named } = &e.kind else { return Err(not_a_call()) };
+        let ctx = self.tree.ctx(self.classes);
+        let lexical = self.eval.lexical_of(&self.tree.nodes, scope);
+        let Callee::User(class) = resolve_callee(ctx, lexical, func)? else { return Err(not_a_call()) };
+        match self.eval.call_user_outputs(ctx, e, class, args, named, scope, env) {
+            Ok(vals) => return vals.iter().map(|v| from_value(v, e.span)).collect(),
+            Err(EvalError::NotParameter { .. }) => {}
+            Err(other) => return Err(other),
+        }
+        let id = self.eval.function(ctx, class)?;
+        let mut lowered = Vec::with_capacity(args.len());
+        for a in args {
+            lowered.push(self.lower(a, scope, env)?);
+        }
+        let mut named_lowered = Vec::with_capacity(named.len());
+        for (n, a) in named {
+            named_lowered.push((n, self.lower(a, scope, env)?));
+        }
+        let placed = crate::instantiate::functions::place_arguments(
+            self.eval.functions.get(id),
+            func,
+            lowered,
+            named_lowered,
+            e.span,
+        )?;
+        let n = self.eval.functions.get(id).outputs.len();
+        (0..n).map(|k| call_placed(&self.eval.functions, id, placed.clone(), k, e.span)).collect()
+    }
+}
+
+/// A call with its arguments placed: vectorized over the arrays given for
+/// scalar inputs (specification 12.4.6), then inlined, or kept as a call.
+fn call_placed(
+    table: &crate::function::FunctionTable,
+    id: FnId,
+    placed: Vec<Option<Lowered>>,
+    output: usize,
+    span: crate::diagnostic::Span,
+) -> R<Lowered> {
+    let f = table.get(id);
+    let n = crate::function::interp::vectorized(f, &placed, span)
+        .map_err(|fail| crate::diagnostic::Diagnostic::error("E0306", fail.message).at(span, "this call"))?;
+    if let Some(n) = n {
+        let mut out = Vec::with_capacity(n);
+        for i in 0..n {
+            let mut a = placed.clone();
+            for (k, slot) in f.inputs.iter().enumerate() {
+                if let (true, Some(Lowered::Array(items))) = (f.locals[*slot as usize].dims.is_empty(), &placed[k]) {
+                    a[k] = Some(items[i].clone());
+                }
+            }
+            out.push(call_placed(table, id, a, output, span)?);
+        }
+        return Ok(Lowered::Array(out));
+    }
+    if let Some(v) = inline(table, id, &placed, output, span, 0)? {
+        return Ok(v);
+    }
+    let shapes: Vec<Option<Vec<usize>>> = placed.iter().map(|a| a.as_ref().map(shape_of_lowered)).collect();
+    let Some(shape) = crate::function::interp::output_shape(table, id, output, &shapes) else {
+        return Err(crate::diagnostic::Diagnostic::error(
+            "E0310",
+            format!("an output of `{}` whose size is not declared (`:`), with arguments that vary in time, is not supported yet", f.name),
+        )
+        .at(span, "call with time-varying arguments")
+        .into());
+    };
+    let mut scalars = Vec::new();
+    for a in placed.into_iter().flatten() {
+        flatten_into(a, &mut scalars);
+    }
+    let name = f.name.clone();
+    Ok(call_elements(&name, output, &scalars, &shape, &mut Vec::new()))
+}
+
+/// The calls of each element of an output of the given sizes.
+fn call_elements(name: &str, output: usize, args: &[FExpr], shape: &[usize], at: &mut Vec<usize>) -> Lowered {
+    match shape.split_first() {
+        None => Lowered::Scalar(FExpr::FnCall(Box::new(FnCall {
+            name: name.to_string(),
+            output,
+            element: at.clone(),
+            args: args.to_vec(),
+        }))),
+        Some((&n, rest)) => Lowered::Array(
+            (0..n)
+                .map(|i| {
+                    at.push(i);
+                    let l = call_elements(name, output, args, rest, at);
+                    at.pop();
+                    l
+                })
+                .collect(),
+        ),
+    }
+}
+
+fn shape_of_lowered(l: &Lowered) -> Vec<usize> {
+    let mut out = Vec::new();
+    let mut cur = l;
+    while let Lowered::Array(items) = cur {
+        out.push(items.len());
+        match items.first() {
+            Some(first) => cur = first,
+            None => break,
+        }
+    }
+    out
 }
 
 fn flatten_into(l: Lowered, out: &mut Vec<FExpr>) {
@@ -91,6 +209,7 @@ fn inline(
     table: &crate::function::FunctionTable,
     id: FnId,
     args: &[Option<Lowered>],
+    output: usize,
     span: crate::diagnostic::Span,
     depth: usize,
 ) -> R<Option<Lowered>> {
@@ -130,7 +249,7 @@ fn inline(
         }
     }
     // An output never assigned has no value to inline.
-    Ok(env[f.outputs[0] as usize].take())
+    Ok(f.outputs.get(output).and_then(|&o| env[o as usize].take()))
 }
 
 /// A function expression over lowered locals; `None` for what has no flat
@@ -189,7 +308,7 @@ fn lower_fn_expr(
             }
             call_elementwise(func, lowered, *span)?
         }
-        FnExpr::Call { func, args, output: 0, span } => {
+        FnExpr::Call { func, args, output, span } => {
             let mut lowered = Vec::with_capacity(args.len());
             for a in args {
                 lowered.push(match a {
@@ -200,7 +319,7 @@ fn lower_fn_expr(
                     },
                 });
             }
-            match inline(table, *func, &lowered, *span, depth + 1)? {
+            match inline(table, *func, &lowered, *output, *span, depth + 1)? {
                 Some(v) => v,
                 None => return Ok(None),
             }

@@ -124,6 +124,32 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         initial: bool,
     ) {
         match &eq.kind {
+            EquationKind::Simple { lhs: ast_tuple @ Expr { kind: ExprKind::Tuple(targets), .. }, rhs } => {
+                let outputs = match self.lower_call_outputs(rhs, scope, env) {
+                    Ok(o) => o,
+                    Err(e) => return self.report(e),
+                };
+                if targets.len() > outputs.len() {
+                    self.diags.push(
+                        Diagnostic::error(
+                            "E0306",
+                            format!("{} outputs are assigned, the function has {}", targets.len(), outputs.len()),
+                        )
+                        .at(ast_tuple.span, "too many outputs"),
+                    );
+                    return;
+                }
+                for (target, value) in targets.iter().zip(outputs) {
+                    let Some(target) = target else { continue };
+                    match self.lower(target, scope, env) {
+                        Ok(l) => {
+                            let origin = Origin { kind: origin.clone(), span: eq.span };
+                            self.push_equations(l, value, origin, eq.span, initial);
+                        }
+                        Err(e) => self.report(e),
+                    }
+                }
+            }
             EquationKind::Simple { lhs, rhs } => {
                 let l = self.lower(lhs, scope, env);
                 let r = self.lower(rhs, scope, env);

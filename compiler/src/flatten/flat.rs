@@ -200,6 +200,9 @@ pub struct FnCall {
     pub name: String,
     /// Which output is the value (0: the first).
     pub output: usize,
+    /// The element of an array output (indices from 0, outermost first);
+    /// empty for a scalar output.
+    pub element: Vec<usize>,
     /// The arguments' scalars, in order (array arguments element by
     /// element).
     pub args: Vec<FExpr>,
@@ -314,6 +317,13 @@ impl FExpr {
                     a.write(out, name);
                 }
                 out.push(')');
+                if call.output > 0 {
+                    let _ = write!(out, ".output{}", call.output + 1);
+                }
+                if !call.element.is_empty() {
+                    let idx: Vec<String> = call.element.iter().map(|i| (i + 1).to_string()).collect();
+                    let _ = write!(out, "[{}]", idx.join(","));
+                }
             }
             FExpr::Call(f, args) => {
                 out.push_str(f.name());

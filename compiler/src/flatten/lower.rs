@@ -122,9 +122,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 from_value(&v, e.span)?
             }
             ExprKind::Comprehension { body, indices } => self.lower_comprehension(body, indices, scope, env)?,
-            ExprKind::FunctionPartial { .. }
-            | ExprKind::Index { .. }
-            | ExprKind::Break => {
+            ExprKind::FunctionPartial { .. } | ExprKind::Index { .. } | ExprKind::Break => {
                 return Err(crate::instantiate::unsupported::expression(e).map_or(EvalError::Silent, EvalError::Diag))
             }
         })
@@ -158,7 +156,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
 
     /// `min`, `max`, `sum` and `product` of one array (or of a
     /// comprehension): its scalars folded, from the first.
-    fn reduction(&mut self, name: &str, arg: &'a Expr, span: Span, scope: InstId, env: &[(&'a str, i64)]) -> R<Lowered> {
+    fn reduction(
+        &mut self,
+        name: &str,
+        arg: &'a Expr,
+        span: Span,
+        scope: InstId,
+        env: &[(&'a str, i64)],
+    ) -> R<Lowered> {
         fn scalars(l: Lowered, out: &mut Vec<FExpr>) {
             match l {
                 Lowered::Scalar(x) => out.push(x),
@@ -172,7 +177,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             return match name {
                 "sum" => Ok(Lowered::Scalar(FExpr::Const(0.0))),
                 "product" => Ok(Lowered::Scalar(FExpr::Const(1.0))),
-                _ => Err(Diagnostic::error("E0306", format!("`{name}` of an empty array")).at(span, "no elements").into()),
+                _ => Err(Diagnostic::error("E0306", format!("`{name}` of an empty array"))
+                    .at(span, "no elements")
+                    .into()),
             };
         };
         Ok(Lowered::Scalar(it.fold(first, |acc, x| match name {
@@ -317,6 +324,29 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         if args.len() == 1 && matches!(name.as_str(), "min" | "max" | "sum" | "product") {
             return self.reduction(&name, &args[0], e.span, scope, env);
         }
+        if matches!(
+            name.as_str(),
+            "cross"
+                | "skew"
+                | "transpose"
+                | "outerProduct"
+                | "vector"
+                | "scalar"
+                | "matrix"
+                | "diagonal"
+                | "symmetric"
+                | "ndims"
+        ) {
+            let mut lowered = Vec::with_capacity(args.len());
+            for a in args {
+                lowered.push(self.lower(a, scope, env)?);
+            }
+            return array_builtin(&name, lowered, e.span);
+        }
+        if matches!(name.as_str(), "identity" | "linspace" | "cat") {
+            let v = self.eval.eval(self.tree.ctx(self.classes), e, scope, env)?;
+            return from_value(&v, e.span);
+        }
         let lexical = self.eval.lexical_of(&self.tree.nodes, scope);
         let sig = crate::instantiate::eval::resolve_function(self.tree.ctx(self.classes), lexical, func)?;
         if !sig.arity.contains(&args.len()) {
@@ -352,12 +382,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 match args.get(1).map(|d| self.eval.eval(self.tree.ctx(self.classes), d, scope, env)) {
                     None => Ok(Lowered::Array((0..shape.len()).map(n).collect())),
                     Some(Ok(Value::Int(d))) if d >= 1 && d as usize <= shape.len() => Ok(n(d as usize - 1)),
-                    Some(Ok(_)) => Err(Diagnostic::error(
-                        "E0306",
-                        format!("`size(a, d)`: `a` has {} dimension(s)", shape.len()),
-                    )
-                    .at(args[1].span, "dimension out of range")
-                    .into()),
+                    Some(Ok(_)) => {
+                        Err(Diagnostic::error("E0306", format!("`size(a, d)`: `a` has {} dimension(s)", shape.len()))
+                            .at(args[1].span, "dimension out of range")
+                            .into())
+                    }
                     Some(Err(e)) => Err(e),
                 }
             }
@@ -619,7 +648,9 @@ fn lowered_matrix_product(a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
     };
     let columns = |m: &[Lowered]| -> Vec<Vec<Lowered>> {
         let n = m.first().and_then(|r| r.items()).map_or(0, |r| r.len());
-        (0..n).map(|j| m.iter().map(|r| r.items().map_or_else(|| r.clone(), |items| items[j].clone())).collect()).collect()
+        (0..n)
+            .map(|j| m.iter().map(|r| r.items().map_or_else(|| r.clone(), |items| items[j].clone())).collect())
+            .collect()
     };
     let (ra, rb) = (a.rank(), b.rank());
     let (Array(xs), Array(ys)) = (a, b) else { unreachable!("arrays") };
@@ -635,9 +666,121 @@ fn lowered_matrix_product(a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
             Array(out)
         }
         _ => {
-            return Err(Diagnostic::error("E0306", format!("a product of arrays of {ra} and {rb} dimensions is not defined"))
-                .at(span, "matrix product")
-                .into())
+            return Err(Diagnostic::error(
+                "E0306",
+                format!("a product of arrays of {ra} and {rb} dimensions is not defined"),
+            )
+            .at(span, "matrix product")
+            .into())
         }
+    })
+}
+
+/// The array built-ins on lowered expressions (specification 10.3).
+fn array_builtin(name: &str, args: Vec<Lowered>, span: Span) -> R<Lowered> {
+    use Lowered::{Array, Scalar};
+    let bad = |what: &str| -> EvalError {
+        Diagnostic::error("E0306", format!("`{name}` expects {what}")).at(span, "wrong argument").into()
+    };
+    let vec3 = |l: &Lowered| -> R<[FExpr; 3]> {
+        match l.items() {
+            Some([Scalar(a), Scalar(b), Scalar(c)]) => Ok([a.clone(), b.clone(), c.clone()]),
+            _ => Err(bad("vectors of 3 elements")),
+        }
+    };
+    let mul = |a: &FExpr, b: &FExpr| FExpr::binary(BinOp::Mul, a.clone(), b.clone());
+    let sub = |a: FExpr, b: FExpr| FExpr::binary(BinOp::Sub, a, b);
+    let neg = |a: &FExpr| FExpr::Neg(Box::new(a.clone()));
+    let zero = || Scalar(FExpr::Const(0.0));
+    let row = |xs: Vec<FExpr>| Array(xs.into_iter().map(Scalar).collect());
+    let mut scalars = Vec::new();
+    fn flat(l: &Lowered, out: &mut Vec<FExpr>) {
+        match l {
+            Lowered::Scalar(x) => out.push(x.clone()),
+            Lowered::Array(items) => items.iter().for_each(|x| flat(x, out)),
+        }
+    }
+    let one = |i: usize| args.get(i).ok_or_else(|| bad("more arguments"));
+    Ok(match name {
+        "cross" => {
+            let (a, b) = (vec3(one(0)?)?, vec3(one(1)?)?);
+            row(vec![
+                sub(mul(&a[1], &b[2]), mul(&a[2], &b[1])),
+                sub(mul(&a[2], &b[0]), mul(&a[0], &b[2])),
+                sub(mul(&a[0], &b[1]), mul(&a[1], &b[0])),
+            ])
+        }
+        "skew" => {
+            let a = vec3(one(0)?)?;
+            Array(vec![
+                Array(vec![zero(), Scalar(neg(&a[2])), Scalar(a[1].clone())]),
+                Array(vec![Scalar(a[2].clone()), zero(), Scalar(neg(&a[0]))]),
+                Array(vec![Scalar(neg(&a[1])), Scalar(a[0].clone()), zero()]),
+            ])
+        }
+        "transpose" => {
+            let m = one(0)?;
+            let rows = m.items().ok_or_else(|| bad("a matrix"))?;
+            let n = rows.first().and_then(|r| r.items()).map(|r| r.len()).ok_or_else(|| bad("a matrix"))?;
+            Array(
+                (0..n)
+                    .map(|j| Array(rows.iter().map(|r| r.items().map_or_else(zero, |r| r[j].clone())).collect()))
+                    .collect(),
+            )
+        }
+        "outerProduct" => {
+            let (Some(a), Some(b)) = (one(0)?.items(), one(1)?.items()) else { return Err(bad("two vectors")) };
+            let mut out = Vec::with_capacity(a.len());
+            for x in a {
+                let mut r = Vec::with_capacity(b.len());
+                for y in b {
+                    r.push(binary(BinOp::Mul, x.clone(), y.clone(), span)?);
+                }
+                out.push(Array(r));
+            }
+            Array(out)
+        }
+        "vector" => {
+            flat(one(0)?, &mut scalars);
+            row(scalars)
+        }
+        "scalar" => {
+            flat(one(0)?, &mut scalars);
+            match <[FExpr; 1]>::try_from(scalars) {
+                Ok([x]) => Scalar(x),
+                Err(v) => return Err(bad(&format!("one element, not {}", v.len()))),
+            }
+        }
+        "matrix" => match one(0)? {
+            Scalar(x) => Array(vec![row(vec![x.clone()])]),
+            Array(items) => Array(
+                items
+                    .iter()
+                    .map(|x| {
+                        let mut r = Vec::new();
+                        flat(x, &mut r);
+                        row(r)
+                    })
+                    .collect(),
+            ),
+        },
+        "diagonal" => {
+            let v = one(0)?.items().ok_or_else(|| bad("a vector"))?;
+            Array(
+                (0..v.len())
+                    .map(|i| Array((0..v.len()).map(|j| if i == j { v[i].clone() } else { zero() }).collect()))
+                    .collect(),
+            )
+        }
+        "symmetric" => {
+            let rows = one(0)?.items().ok_or_else(|| bad("a square matrix"))?;
+            let at = |i: usize, j: usize| rows[i].items().map_or_else(zero, |r| r[j].clone());
+            Array(
+                (0..rows.len())
+                    .map(|i| Array((0..rows.len()).map(|j| if i > j { at(j, i) } else { at(i, j) }).collect()))
+                    .collect(),
+            )
+        }
+        _ => Scalar(FExpr::Const(one(0)?.rank() as f64)),
     })
 }

@@ -133,7 +133,11 @@ fn coerce(v: Value, ty: ScalarType) -> Result<Value, String> {
         | (ScalarType::Boolean, v @ Value::Bool(_))
         | (ScalarType::String, v @ Value::Str(_))
         | (ScalarType::Enumeration, v @ Value::Enum(_)) => Ok(v),
-        (ty, v) => Err(format!("{} where {} is declared", crate::arith::article(v.type_name()), crate::arith::article(ty.name()))),
+        (ty, v) => Err(format!(
+            "{} where {} is declared",
+            crate::arith::article(v.type_name()),
+            crate::arith::article(ty.name())
+        )),
     }
 }
 
@@ -142,14 +146,18 @@ fn as_int(v: &Value, what: &str, span: Span) -> R<i64> {
         Value::Int(n) => Ok(*n),
         Value::Enum(e) => Ok(e.index),
         Value::Real(x) if x.fract() == 0.0 && x.abs() < 9.0e15 => Ok(*x as i64),
-        other => Err(fail(format!("{what} must be an Integer, not {}", crate::arith::article(other.type_name())), span)),
+        other => {
+            Err(fail(format!("{what} must be an Integer, not {}", crate::arith::article(other.type_name())), span))
+        }
     }
 }
 
 fn as_bool(v: &Value, span: Span) -> R<bool> {
     match v {
         Value::Bool(b) => Ok(*b),
-        other => Err(fail(format!("a condition must be a Boolean, not {}", crate::arith::article(other.type_name())), span)),
+        other => {
+            Err(fail(format!("a condition must be a Boolean, not {}", crate::arith::article(other.type_name())), span))
+        }
     }
 }
 
@@ -173,12 +181,34 @@ impl<'t> Machine<'t> {
                 at,
             ));
         }
+        if let Some(n) = vectorized(f, &args, at)? {
+            return self.call_elementwise(id, args, n, at);
+        }
         self.depth += 1;
         self.names.push(&f.name);
         let r = self.run(f, args);
         self.names.pop();
         self.depth -= 1;
         r
+    }
+
+    /// A call vectorized over `n` elements (specification 12.4.6): one
+    /// call per element, each output the array of the calls' outputs.
+    fn call_elementwise(&mut self, id: FnId, args: Vec<Option<Value>>, n: usize, at: Span) -> R<Vec<Value>> {
+        let f = self.table.get(id);
+        let mut per_output: Vec<Vec<Value>> = vec![Vec::with_capacity(n); f.outputs.len()];
+        for i in 0..n {
+            let mut a = args.clone();
+            for (k, slot) in f.inputs.iter().enumerate() {
+                if let (true, Some(Value::Array(items))) = (f.locals[*slot as usize].dims.is_empty(), &args[k]) {
+                    a[k] = Some(items[i].clone());
+                }
+            }
+            for (o, v) in self.call(id, a, at)?.into_iter().enumerate() {
+                per_output[o].push(v);
+            }
+        }
+        Ok(per_output.into_iter().map(Value::Array).collect())
     }
 
     fn run(&mut self, f: &'t Function, args: Vec<Option<Value>>) -> R<Vec<Value>> {
@@ -262,7 +292,10 @@ impl<'t> Machine<'t> {
         let local = &f.locals[slot as usize];
         if local.dims.is_empty() {
             if let Value::Array(_) = frame.vals[slot as usize] {
-                return Err(fail(format!("argument `{}` of `{}` is an array, but a scalar is declared", local.name, f.name), local.span));
+                return Err(fail(
+                    format!("argument `{}` of `{}` is an array, but a scalar is declared", local.name, f.name),
+                    local.span,
+                ));
             }
             return Ok(());
         }
@@ -303,7 +336,10 @@ impl<'t> Machine<'t> {
     fn step(&mut self, span: Span) -> R<()> {
         self.steps += 1;
         if self.steps > MAX_STEPS {
-            return Err(fail(format!("the call did not finish within {MAX_STEPS} steps (a loop that does not end?)"), span));
+            return Err(fail(
+                format!("the call did not finish within {MAX_STEPS} steps (a loop that does not end?)"),
+                span,
+            ));
         }
         Ok(())
     }
@@ -550,6 +586,31 @@ impl<'t> Machine<'t> {
     }
 }
 
+/// The element count a call is vectorized over: the size of the arrays
+/// given for scalar inputs, which must agree; `None` when no array is given
+/// for a scalar input.
+pub fn vectorized<T: crate::value::Tree>(f: &Function, args: &[Option<T>], at: Span) -> R<Option<usize>> {
+    let mut n = None;
+    for (k, slot) in f.inputs.iter().enumerate() {
+        let local = &f.locals[*slot as usize];
+        let Some(items) = args.get(k).and_then(|a| a.as_ref()).and_then(|a| a.items()) else { continue };
+        if !local.dims.is_empty() {
+            continue;
+        }
+        match n {
+            None => n = Some(items.len()),
+            Some(m) if m != items.len() => {
+                return Err(fail(
+                    format!("`{}` applied element-wise to arrays of sizes {m} and {}", f.name, items.len()),
+                    at,
+                ))
+            }
+            _ => {}
+        }
+    }
+    Ok(n)
+}
+
 fn dim_size(v: &Value, k: usize) -> usize {
     shape(v).get(k).copied().unwrap_or(0)
 }
@@ -635,7 +696,8 @@ fn flat_reals(v: &Value, out: &mut Vec<Value>) {
 /// The built-in functions and operators, on values.
 pub fn builtin(name: &str, args: Vec<Value>, span: Span) -> R<Value> {
     let n = args.len();
-    let arg = |i: usize| -> R<&Value> { args.get(i).ok_or_else(|| fail(format!("`{name}` needs argument {}", i + 1), span)) };
+    let arg =
+        |i: usize| -> R<&Value> { args.get(i).ok_or_else(|| fail(format!("`{name}` needs argument {}", i + 1), span)) };
     let reduce = |op: BinOp, start: Value| -> R<Value> {
         let mut items = Vec::new();
         flat_reals(arg(0)?, &mut items);
@@ -645,7 +707,8 @@ pub fn builtin(name: &str, args: Vec<Value>, span: Span) -> R<Value> {
                 None => x,
                 Some(a) => match op {
                     BinOp::Lt | BinOp::Gt => {
-                        let better = as_bool(&binary(op, x.clone(), a.clone(), span).map_err(|d| diag(d, span))?, span)?;
+                        let better =
+                            as_bool(&binary(op, x.clone(), a.clone(), span).map_err(|d| diag(d, span))?, span)?;
                         if better {
                             x
                         } else {
@@ -703,9 +766,7 @@ pub fn builtin(name: &str, args: Vec<Value>, span: Span) -> R<Value> {
             let k = v.len();
             Ok(Value::Array(
                 (0..k)
-                    .map(|i| {
-                        Value::Array((0..k).map(|j| if i == j { v[i].clone() } else { Value::Int(0) }).collect())
-                    })
+                    .map(|i| Value::Array((0..k).map(|j| if i == j { v[i].clone() } else { Value::Int(0) }).collect()))
                     .collect(),
             ))
         }
@@ -767,7 +828,9 @@ pub fn builtin(name: &str, args: Vec<Value>, span: Span) -> R<Value> {
             };
             let k = rows.len();
             Ok(Value::Array(
-                (0..k).map(|i| Value::Array((0..k).map(|j| if i > j { at(j, i) } else { at(i, j) }).collect())).collect(),
+                (0..k)
+                    .map(|i| Value::Array((0..k).map(|j| if i > j { at(j, i) } else { at(i, j) }).collect()))
+                    .collect(),
             ))
         }
         ("scalar", 1) => {
@@ -815,9 +878,9 @@ pub fn builtin(name: &str, args: Vec<Value>, span: Span) -> R<Value> {
             }
             Ok(Value::Array(out))
         }
-        ("String", _) if n >= 1 => crate::builtins::to_string(&args[0])
-            .map(Value::Str)
-            .ok_or_else(|| fail("`String` of an array", span)),
+        ("String", _) if n >= 1 => {
+            crate::builtins::to_string(&args[0]).map(Value::Str).ok_or_else(|| fail("`String` of an array", span))
+        }
         ("Integer", 1) => Ok(Value::Int(as_int(&args[0], "`Integer`'s argument", span)?)),
         ("div" | "rem", 2) => {
             if args[1].as_f64() == Some(0.0) {
@@ -865,4 +928,42 @@ fn vec3(v: &Value, span: Span) -> R<[f64; 3]> {
 
 fn reals(xs: &[f64]) -> Value {
     Value::Array(xs.iter().map(|&x| Value::Real(x)).collect())
+}
+
+/// The sizes output `output` of `id` has for arguments of the given sizes
+/// (`None`: left to the default): its declared sizes evaluated with zero
+/// arguments of those sizes, since sizes depend on sizes, not values.
+/// `None` when they cannot be told (a `:` output, a failure).
+pub fn output_shape(
+    table: &FunctionTable,
+    id: FnId,
+    output: usize,
+    arg_shapes: &[Option<Vec<usize>>],
+) -> Option<Vec<usize>> {
+    let f = table.get(id);
+    let slot = *f.outputs.get(output)?;
+    let local = &f.locals[slot as usize];
+    if local.dims.is_empty() {
+        return Some(Vec::new());
+    }
+    let mut m = Machine { table, depth: 0, steps: 0, warnings: Vec::new(), names: Vec::new() };
+    let mut frame = Frame { vals: vec![Value::Int(0); f.locals.len()], ends: Vec::new() };
+    for (k, &s) in f.inputs.iter().enumerate() {
+        let l = &f.locals[s as usize];
+        frame.vals[s as usize] = match arg_shapes.get(k).cloned().flatten() {
+            Some(shape) => filled(&shape, &zero_of(l.ty)),
+            None => match &l.default {
+                Some(d) => m.eval(&mut frame, d).ok()?,
+                None => return None,
+            },
+        };
+    }
+    let mut dims = Vec::with_capacity(local.dims.len());
+    for d in &local.dims {
+        match d {
+            Dim::Colon => return None,
+            Dim::Size(e) => dims.push(as_int(&m.eval(&mut frame, e).ok()?, "", local.span).ok()?.max(0) as usize),
+        }
+    }
+    Some(dims)
 }

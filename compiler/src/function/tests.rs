@@ -166,9 +166,7 @@ fn failing_calls_name_the_function_its_arguments_and_the_cause() {
     );
     let errs = errors(&src);
     let find = |needle: &str| {
-        errs.iter()
-            .find(|(_, m)| m.contains(needle))
-            .unwrap_or_else(|| panic!("no error with {needle:?} in {errs:#?}"))
+        errs.iter().find(|(_, m)| m.contains(needle)).unwrap_or_else(|| panic!("no error with {needle:?} in {errs:#?}"))
     };
     assert_eq!(find("at least two points").0, "E0315");
     assert_eq!(find("recursed deeper than").0, "E0315");
@@ -208,7 +206,10 @@ fn bad_calls_and_bad_bodies_are_errors_with_codes() {
             end M;"
         );
         let errs = errors(&src);
-        assert!(errs.iter().any(|(c, m)| *c == code && m.contains(needle)), "{decl}: expected {code} {needle:?}, got {errs:#?}");
+        assert!(
+            errs.iter().any(|(c, m)| *c == code && m.contains(needle)),
+            "{decl}: expected {code} {needle:?}, got {errs:#?}"
+        );
     }
 }
 

@@ -508,13 +508,38 @@ impl<'a> Classes<'a> {
         for _ in 0..32 {
             match r {
                 ClassRef::Builtin(b) => return Some(b),
-                ClassRef::Class(c) => {
-                    let ClassBody::Short(s) = &self.def(c).body else { return None };
-                    r = self.find_name(self.get(c).parent, &s.base)?;
-                }
+                ClassRef::Class(c) => match &self.def(c).body {
+                    ClassBody::Short(s) => r = self.find_name(self.get(c).parent, &s.base)?,
+                    ClassBody::Long(comp) => r = self.find_name(Some(c), &extends_builtin_only(comp)?.base)?,
+                    _ => return None,
+                },
             }
         }
         None
+    }
+
+    /// The sizes a type name brings with it (`type Axis = Real[3]`, or a
+    /// type extending such a type), outermost first; empty for a scalar
+    /// type or a class.
+    pub fn type_dims(&self, scope: ClassId, type_name: &Name) -> Vec<&'a Subscript> {
+        let mut out = Vec::new();
+        let Some(mut r) = self.find_name(Some(scope), type_name) else { return out };
+        for _ in 0..32 {
+            let ClassRef::Class(c) = r else { break };
+            let next = match &self.def(c).body {
+                ClassBody::Short(s) => {
+                    out.extend(s.subscripts.iter());
+                    self.find_name(self.get(c).parent, &s.base)
+                }
+                ClassBody::Long(comp) => extends_builtin_only(comp).and_then(|x| self.find_name(Some(c), &x.base)),
+                _ => None,
+            };
+            match next {
+                Some(n) => r = n,
+                None => break,
+            }
+        }
+        out
     }
 
     /// The enumeration type behind a class (through short classes such as
@@ -904,4 +929,23 @@ fn duplicate_class(class: &ClassDef, prev: Span) -> Diagnostic {
         .at(class.name.span, "defined again here")
         .also(prev, "first defined here")
         .hint("rename one of the two classes")
+}
+
+/// The single `extends` of a long class that declares nothing else (no
+/// components, equations or algorithms; nested classes such as MSL's
+/// `equalityConstraint` functions aside): `type T extends Real; end T;`.
+/// Whether its base is a built-in type is for the caller to look up.
+pub fn extends_builtin_only(comp: &Composition) -> Option<&Extends> {
+    let mut found = None;
+    for el in &comp.elements {
+        match el {
+            Element::Extends(x) if found.is_none() => found = Some(x),
+            Element::Import(_) | Element::Class(_) => {}
+            _ => return None,
+        }
+    }
+    if !comp.equations.is_empty() || !comp.algorithms.is_empty() {
+        return None;
+    }
+    found
 }

@@ -6,11 +6,11 @@
 
 use super::classes::{Builtin, ClassId, ClassRef, Classes, BUILTIN_ENUMERATIONS};
 use super::{child_by_name, InstId, InstKind, Instance};
+pub use crate::arith::{article, bin_sym, elementwise_base};
+use crate::arith::{binary, unary};
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
 use crate::value::{EnumValue, Tree, Value};
-pub use crate::arith::{article, bin_sym, elementwise_base};
-use crate::arith::{binary, unary};
 use std::collections::HashMap;
 
 #[derive(Debug)]
@@ -232,7 +232,13 @@ impl Evaluator {
     /// A reference with slices (`m[:, 1]`, `x[2:3]`): the array instance
     /// it slices (its last part, without subscripts) and what each
     /// subscript selects.
-    pub fn sliced(&mut self, cx: Ctx<'_, '_>, cref: &ComponentRef, scope: InstId, env: &Env<'_>) -> R<(InstId, Vec<Slice>)> {
+    pub fn sliced(
+        &mut self,
+        cx: Ctx<'_, '_>,
+        cref: &ComponentRef,
+        scope: InstId,
+        env: &Env<'_>,
+    ) -> R<(InstId, Vec<Slice>)> {
         let (last, init) = cref.parts.split_last().expect("a reference has a part");
         if init.iter().any(|p| p.subscripts.iter().any(is_slice)) {
             return Err(Diagnostic::error("E0310", "slices of components (`a[:].b`) are not supported yet")
@@ -290,15 +296,21 @@ impl Evaluator {
                             Slice::Many(out)
                         }
                         Ok(v) => {
-                            return Err(Diagnostic::error("E0306", format!("an index must be an Integer, found {}", v.type_name()))
-                                .at(x.span, "not an Integer")
-                                .into())
+                            return Err(Diagnostic::error(
+                                "E0306",
+                                format!("an index must be an Integer, found {}", v.type_name()),
+                            )
+                            .at(x.span, "not an Integer")
+                            .into())
                         }
                         Err(EvalError::NotParameter { name, span }) => {
-                            return Err(Diagnostic::error("E0305", "array index must be a parameter expression or loop variable")
-                                .at(x.span, "index depends on a variable")
-                                .also(span, format!("`{name}` varies in time"))
-                                .into())
+                            return Err(Diagnostic::error(
+                                "E0305",
+                                "array index must be a parameter expression or loop variable",
+                            )
+                            .at(x.span, "index depends on a variable")
+                            .also(span, format!("`{name}` varies in time"))
+                            .into())
                         }
                         Err(other) => return Err(other),
                     }
@@ -716,9 +728,9 @@ impl Evaluator {
                 self.comprehension(cx, body, indices, scope, env, &mut out)?;
                 Ok(Value::Array(out))
             }
-            ExprKind::FunctionPartial { .. }
-            | ExprKind::Index { .. }
-            | ExprKind::Break => Err(super::unsupported::expression(e).map_or(EvalError::Silent, EvalError::Diag)),
+            ExprKind::FunctionPartial { .. } | ExprKind::Index { .. } | ExprKind::Break => {
+                Err(super::unsupported::expression(e).map_or(EvalError::Silent, EvalError::Diag))
+            }
         }
     }
 
@@ -832,9 +844,29 @@ impl Evaluator {
                 }
             }
         }
-        if args.len() == 1 && matches!(fname.as_str(), "min" | "max" | "sum" | "product") {
-            let v = self.eval(cx, &args[0], scope, env)?;
-            return crate::function::interp::builtin(&fname, vec![v], e.span)
+        let array_builtin = matches!(
+            fname.as_str(),
+            "identity"
+                | "diagonal"
+                | "linspace"
+                | "transpose"
+                | "cross"
+                | "skew"
+                | "outerProduct"
+                | "symmetric"
+                | "scalar"
+                | "vector"
+                | "matrix"
+                | "cat"
+                | "ndims"
+                | "product"
+        );
+        if array_builtin || (args.len() == 1 && matches!(fname.as_str(), "min" | "max" | "sum")) {
+            let mut vals = Vec::with_capacity(args.len());
+            for a in args {
+                vals.push(self.eval(cx, a, scope, env)?);
+            }
+            return crate::function::interp::builtin(&fname, vals, e.span)
                 .map_err(|f| Diagnostic::error("E0306", f.message).at(e.span, "here").into());
         }
         let sig = resolve_function(cx, self.lexical_of(cx.nodes, scope), func)?;
@@ -863,6 +895,22 @@ impl Evaluator {
         scope: InstId,
         env: &Env<'_>,
     ) -> R<Value> {
+        let mut outs = self.call_user_outputs(cx, e, class, args, named, scope, env)?;
+        Ok(outs.swap_remove(0))
+    }
+
+    /// Every output of a call of function class `class` at compile time.
+    #[allow(clippy::too_many_arguments)]
+    pub fn call_user_outputs(
+        &mut self,
+        cx: Ctx<'_, '_>,
+        e: &Expr,
+        class: ClassId,
+        args: &[Expr],
+        named: &[(Ident, Expr)],
+        scope: InstId,
+        env: &Env<'_>,
+    ) -> R<Vec<Value>> {
         let id = self.function(cx, class)?;
         let mut vals = Vec::with_capacity(args.len());
         for a in args {
@@ -881,7 +929,7 @@ impl Evaluator {
                 .into());
         }
         match crate::function::interp::call(&self.functions, id, placed) {
-            Ok((mut outs, warnings)) => {
+            Ok((outs, warnings)) => {
                 for w in warnings {
                     self.warnings.push(
                         Diagnostic::warning("W0309", format!("`{}`: {}", w.function, w.message))
@@ -889,7 +937,7 @@ impl Evaluator {
                             .also(w.span, "the assert"),
                     );
                 }
-                Ok(outs.swap_remove(0))
+                Ok(outs)
             }
             Err(failure) => Err(call_failed(&self.functions.get(id).name, e.span, failure).into()),
         }
@@ -1091,7 +1139,6 @@ pub fn select(v: Value, indices: &[usize], span: Span) -> R<Value> {
     Ok(v)
 }
 
-
 /// The sizes of an instance: empty for a scalar or a component, the
 /// sizes of each dimension for an array.
 pub fn node_shape(nodes: &[Instance<'_>], id: InstId) -> Vec<usize> {
@@ -1153,10 +1200,14 @@ pub fn shape_of(cx: Ctx<'_, '_>, ev: &mut Evaluator, e: &Expr, scope: InstId) ->
             }
         }
         ExprKind::If { branches, .. } => shape_of(cx, ev, &branches.first()?.1, scope),
-        ExprKind::Call { func, args, .. } if args.len() == 1 && crate::builtins::lookup(&func.dotted()).is_some_and(|s| s.func.is_some()) => {
+        ExprKind::Call { func, args, .. }
+            if args.len() == 1 && crate::builtins::lookup(&func.dotted()).is_some_and(|s| s.func.is_some()) =>
+        {
             shape_of(cx, ev, &args[0], scope)
         }
-        ExprKind::Call { func, args, .. } if func.dotted() == "der" && args.len() == 1 => shape_of(cx, ev, &args[0], scope),
+        ExprKind::Call { func, args, .. } if func.dotted() == "der" && args.len() == 1 => {
+            shape_of(cx, ev, &args[0], scope)
+        }
         _ => match ev.eval(cx, e, scope, &[]) {
             Ok(v) => Some(crate::function::interp::shape(&v)),
             Err(_) => None,
@@ -1189,7 +1240,9 @@ pub fn has_slice(cref: &ComponentRef) -> bool {
 pub fn select_slices<T: Tree>(v: &T, subs: &[Slice], span: Span) -> R<T> {
     let Some((first, rest)) = subs.split_first() else { return Ok(v.clone()) };
     let Some(items) = v.items() else {
-        return Err(Diagnostic::error("E0306", "too many subscripts").at(span, "a scalar cannot be subscripted").into());
+        return Err(Diagnostic::error("E0306", "too many subscripts")
+            .at(span, "a scalar cannot be subscripted")
+            .into());
     };
     Ok(match first {
         Slice::One(i) => select_slices(&items[*i], rest, span)?,
@@ -1229,9 +1282,12 @@ pub fn loop_values(
         .into_iter()
         .map(|x| match x {
             Value::Int(i) => Ok(i),
-            other => Err(Diagnostic::error("E0310", format!("an index over {} values is not supported yet", other.type_name()))
-                .at(range.span, "give an Integer range")
-                .into()),
+            other => Err(Diagnostic::error(
+                "E0310",
+                format!("an index over {} values is not supported yet", other.type_name()),
+            )
+            .at(range.span, "give an Integer range")
+            .into()),
         })
         .collect()
 }

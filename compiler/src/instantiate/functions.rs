@@ -141,7 +141,14 @@ impl Evaluator {
                 _ => {}
             }
             let ty = scalar_type(cx, *lexical, c)?;
-            locals.push(Local { name: c.name.name.clone(), kind, ty, dims: Vec::new(), default: None, span: c.name.span });
+            locals.push(Local {
+                name: c.name.name.clone(),
+                kind,
+                ty,
+                dims: Vec::new(),
+                default: None,
+                span: c.name.span,
+            });
         }
         let id = FnId(self.functions.functions.len() as u32);
         self.functions.functions.push(Function {
@@ -161,7 +168,8 @@ impl Evaluator {
         for (k, (c, lexical)) in comps.iter().enumerate() {
             b.lexical = *lexical;
             let mut dims = Vec::new();
-            for s in c.subscripts.iter().chain(c.type_subscripts.iter()) {
+            let from_type = b.cx.classes.type_dims(*lexical, &c.type_name);
+            for s in c.subscripts.iter().chain(c.type_subscripts.iter()).chain(from_type) {
                 dims.push(match s {
                     Subscript::Colon(_) => Dim::Colon,
                     Subscript::Expr(e) => Dim::Size(b.expr(e)?),
@@ -170,10 +178,26 @@ impl Evaluator {
             let default = match c.modification.as_ref() {
                 Some(m) => {
                     if let Some(arg) = m.args.first() {
-                        if m.args.iter().any(|a| !matches!(a.name.dotted().as_str(), "min" | "max" | "unit" | "displayUnit" | "quantity" | "start" | "nominal" | "fixed" | "stateSelect")) {
-                            return Err(Diagnostic::error("E0310", "modifiers of a function's locals other than attributes are not supported yet")
-                                .at(arg.span, "modifier")
-                                .into());
+                        if m.args.iter().any(|a| {
+                            !matches!(
+                                a.name.dotted().as_str(),
+                                "min"
+                                    | "max"
+                                    | "unit"
+                                    | "displayUnit"
+                                    | "quantity"
+                                    | "start"
+                                    | "nominal"
+                                    | "fixed"
+                                    | "stateSelect"
+                            )
+                        }) {
+                            return Err(Diagnostic::error(
+                                "E0310",
+                                "modifiers of a function's locals other than attributes are not supported yet",
+                            )
+                            .at(arg.span, "modifier")
+                            .into());
                         }
                     }
                     m.binding.as_ref().map(|e| b.expr(e)).transpose()?
@@ -211,7 +235,10 @@ fn parts<'a>(
         _ => {
             return Err(Diagnostic::error(
                 "E0310",
-                format!("the function `{}` is a short class definition, which is not supported yet", cx.classes.full_name(class)),
+                format!(
+                    "the function `{}` is a short class definition, which is not supported yet",
+                    cx.classes.full_name(class)
+                ),
             )
             .at(def.name.span, "defined here")
             .into())
@@ -235,9 +262,12 @@ fn parts<'a>(
         match el {
             Element::Extends(x) => {
                 if x.modification.as_ref().is_some_and(|m| !m.args.is_empty() || m.binding.is_some()) {
-                    return Err(Diagnostic::error("E0310", "modifiers on `extends` in a function are not supported yet")
-                        .at(x.span, "extends with a modifier")
-                        .into());
+                    return Err(Diagnostic::error(
+                        "E0310",
+                        "modifiers on `extends` in a function are not supported yet",
+                    )
+                    .at(x.span, "extends with a modifier")
+                    .into());
                 }
                 match cx.classes.find_name(Some(class), &x.base) {
                     Some(ClassRef::Class(base)) => parts(cx, base, comps, algorithms, depth + 1)?,
@@ -285,7 +315,12 @@ fn scalar_type(cx: Ctx<'_, '_>, lexical: ClassId, c: &Component) -> R<ScalarType
         let def = cx.classes.def(t);
         return Err(Diagnostic::error(
             "E0310",
-            format!("{} `{}` as the type of a function's {} is not supported yet", def.kind.keyword(), cx.classes.full_name(t), c.name.name),
+            format!(
+                "{} `{}` as the type of a function's {} is not supported yet",
+                def.kind.keyword(),
+                cx.classes.full_name(t),
+                c.name.name
+            ),
         )
         .at(c.type_name.span, "type of a function input, output or local")
         .into());
@@ -354,12 +389,9 @@ impl Builder<'_, '_, '_> {
             ExprKind::Unary { op, operand } => {
                 FnExpr::Unary { op: *op, operand: Box::new(self.expr(operand)?), span: e.span }
             }
-            ExprKind::Binary { op, lhs, rhs } => FnExpr::Binary {
-                op: *op,
-                lhs: Box::new(self.expr(lhs)?),
-                rhs: Box::new(self.expr(rhs)?),
-                span: e.span,
-            },
+            ExprKind::Binary { op, lhs, rhs } => {
+                FnExpr::Binary { op: *op, lhs: Box::new(self.expr(lhs)?), rhs: Box::new(self.expr(rhs)?), span: e.span }
+            }
             ExprKind::If { branches, otherwise } => {
                 let mut bs = Vec::with_capacity(branches.len());
                 for (c, v) in branches {
@@ -420,15 +452,22 @@ impl Builder<'_, '_, '_> {
         if !cref.global {
             if let Some(slot) = self.slot(&first.ident.name) {
                 if cref.parts.len() > 1 {
-                    return Err(Diagnostic::error("E0310", "records (elements of a function's locals) are not supported yet in functions")
-                        .at(cref.span, "element of a local")
-                        .into());
+                    return Err(Diagnostic::error(
+                        "E0310",
+                        "records (elements of a function's locals) are not supported yet in functions",
+                    )
+                    .at(cref.span, "element of a local")
+                    .into());
                 }
                 let base = FnExpr::Local(slot);
                 if first.subscripts.is_empty() {
                     return Ok(base);
                 }
-                return Ok(FnExpr::Index { base: Box::new(base), subscripts: self.subscripts(&first.subscripts)?, span: cref.span });
+                return Ok(FnExpr::Index {
+                    base: Box::new(base),
+                    subscripts: self.subscripts(&first.subscripts)?,
+                    span: cref.span,
+                });
             }
         }
         let names: Vec<&str> = cref.parts.iter().map(|p| p.ident.name.as_str()).collect();
@@ -452,15 +491,13 @@ impl Builder<'_, '_, '_> {
                 }
             }
         }
-        let value = if cref.global {
-            None
-        } else {
-            self.ev.constant_in(self.cx, Some(self.lexical), &names, cref.span)?
-        };
+        let value =
+            if cref.global { None } else { self.ev.constant_in(self.cx, Some(self.lexical), &names, cref.span)? };
         let Some(value) = value else {
             let f = self.func();
-            let mut d = Diagnostic::error("E0202", format!("unknown name `{}` in the function `{}`", names.join("."), f.name))
-                .at(cref.span, "not an input, output, local or constant");
+            let mut d =
+                Diagnostic::error("E0202", format!("unknown name `{}` in the function `{}`", names.join("."), f.name))
+                    .at(cref.span, "not an input, output, local or constant");
             if let Some(b) = did_you_mean(&first.ident.name, f.locals.iter().map(|l| l.name.as_str())) {
                 d = d.hint(format!("did you mean `{b}`?"));
             }
@@ -477,7 +514,21 @@ impl Builder<'_, '_, '_> {
     /// with several outputs.
     fn call(&mut self, e: &Expr, func: &Name, args: &[Expr], named: &[(Ident, Expr)], output: usize) -> R<FnExpr> {
         let dotted = func.dotted();
-        if matches!(dotted.as_str(), "der" | "initial" | "terminal" | "cardinality" | "getInstanceName" | "pre" | "edge" | "change" | "sample" | "reinit" | "assert" | "terminate") {
+        if matches!(
+            dotted.as_str(),
+            "der"
+                | "initial"
+                | "terminal"
+                | "cardinality"
+                | "getInstanceName"
+                | "pre"
+                | "edge"
+                | "change"
+                | "sample"
+                | "reinit"
+                | "assert"
+                | "terminate"
+        ) {
             return Err(Diagnostic::error("E0306", format!("`{dotted}(...)` cannot be used in a function expression"))
                 .at(e.span, "not allowed here")
                 .into());
@@ -485,9 +536,12 @@ impl Builder<'_, '_, '_> {
         match resolve_callee(self.cx, Some(self.lexical), func)? {
             Callee::Builtin(name) => {
                 if let Some((id, _)) = named.first() {
-                    return Err(Diagnostic::error("E0310", format!("named arguments of the built-in `{name}` are not supported yet"))
-                        .at(id.span, "named argument")
-                        .into());
+                    return Err(Diagnostic::error(
+                        "E0310",
+                        format!("named arguments of the built-in `{name}` are not supported yet"),
+                    )
+                    .at(id.span, "named argument")
+                    .into());
                 }
                 let args = args.iter().map(|a| self.expr(a)).collect::<R<Vec<_>>>()?;
                 Ok(FnExpr::Builtin { name: name.to_string(), args, span: e.span })
@@ -501,7 +555,14 @@ impl Builder<'_, '_, '_> {
     }
 
     /// Positional and named arguments placed on the callee's inputs.
-    fn bind(&mut self, callee: FnId, func: &Name, args: &[Expr], named: &[(Ident, Expr)], span: Span) -> R<Vec<Option<FnExpr>>> {
+    fn bind(
+        &mut self,
+        callee: FnId,
+        func: &Name,
+        args: &[Expr],
+        named: &[(Ident, Expr)],
+        span: Span,
+    ) -> R<Vec<Option<FnExpr>>> {
         let built: Vec<FnExpr> = args.iter().map(|a| self.expr(a)).collect::<R<_>>()?;
         let mut named_built = Vec::with_capacity(named.len());
         for (id, x) in named {
@@ -513,9 +574,12 @@ impl Builder<'_, '_, '_> {
     fn place(&mut self, cref: &ComponentRef) -> R<Place> {
         let first = &cref.parts[0];
         let Some(slot) = self.slot(&first.ident.name).filter(|_| !cref.global) else {
-            return Err(Diagnostic::error("E0202", format!("`{}` is not a local of the function `{}`", names_of(cref), self.func().name))
-                .at(cref.span, "cannot be assigned")
-                .into());
+            return Err(Diagnostic::error(
+                "E0202",
+                format!("`{}` is not a local of the function `{}`", names_of(cref), self.func().name),
+            )
+            .at(cref.span, "cannot be assigned")
+            .into());
         };
         if cref.parts.len() > 1 {
             return Err(Diagnostic::error("E0310", "assigning elements of records is not supported yet in functions")
@@ -525,11 +589,14 @@ impl Builder<'_, '_, '_> {
         let local = &self.func().locals[slot as usize];
         if matches!(local.kind, LocalKind::Input | LocalKind::Loop) {
             let what = if local.kind == LocalKind::Input { "an input" } else { "a `for` variable" };
-            return Err(Diagnostic::error("E0306", format!("`{}` is {what} of `{}` and cannot be assigned", local.name, self.func().name))
-                .at(cref.span, "assigned here")
-                .also(local.span, "declared here")
-                .hint("assign a protected local or an output instead")
-                .into());
+            return Err(Diagnostic::error(
+                "E0306",
+                format!("`{}` is {what} of `{}` and cannot be assigned", local.name, self.func().name),
+            )
+            .at(cref.span, "assigned here")
+            .also(local.span, "declared here")
+            .hint("assign a protected local or an output instead")
+            .into());
         }
         Ok(Place { slot, subscripts: self.subscripts(&first.subscripts)?, span: cref.span })
     }
@@ -555,9 +622,12 @@ impl Builder<'_, '_, '_> {
                 let callee = self.ev.function(self.cx, c)?;
                 let n_out = self.ev.functions.get(callee).outputs.len();
                 if outputs.len() > n_out {
-                    return Err(Diagnostic::error("E0306", format!("`{}` has {n_out} output(s), {} are assigned", func.dotted(), outputs.len()))
-                        .at(s.span, "too many outputs")
-                        .into());
+                    return Err(Diagnostic::error(
+                        "E0306",
+                        format!("`{}` has {n_out} output(s), {} are assigned", func.dotted(), outputs.len()),
+                    )
+                    .at(s.span, "too many outputs")
+                    .into());
                 }
                 let mut places = Vec::with_capacity(outputs.len());
                 for o in outputs {
@@ -640,7 +710,9 @@ impl Builder<'_, '_, '_> {
 
     fn call_statement(&mut self, e: &Expr, span: Span) -> R<Stmt> {
         let ExprKind::Call { func, args, named } = &e.kind else {
-            return Err(Diagnostic::error("E0306", "a statement must be an assignment or a call").at(span, "here").into());
+            return Err(Diagnostic::error("E0306", "a statement must be an assignment or a call")
+                .at(span, "here")
+                .into());
         };
         if func.dotted() == "assert" {
             let bound = crate::builtins::bind_arguments(func, args, named, e.span)?;
@@ -651,16 +723,21 @@ impl Builder<'_, '_, '_> {
                 Some(level) => match self.expr(level)? {
                     FnExpr::Const(Value::Enum(lit)) => lit.literal == "warning",
                     _ => {
-                        return Err(Diagnostic::error("E0306", "the level of an `assert` must be an `AssertionLevel` literal")
-                            .at(level.span, "not a literal")
-                            .into())
+                        return Err(Diagnostic::error(
+                            "E0306",
+                            "the level of an `assert` must be an `AssertionLevel` literal",
+                        )
+                        .at(level.span, "not a literal")
+                        .into())
                     }
                 },
             };
             return Ok(Stmt::Assert { condition, message, warning, span });
         }
         if func.dotted() == "terminate" {
-            return Err(Diagnostic::error("E0310", "`terminate` in a function is not supported yet").at(e.span, "terminate").into());
+            return Err(Diagnostic::error("E0310", "`terminate` in a function is not supported yet")
+                .at(e.span, "terminate")
+                .into());
         }
         Ok(Stmt::Call(self.call(e, func, args, named, 0)?))
     }
@@ -668,7 +745,13 @@ impl Builder<'_, '_, '_> {
 
 /// Places the arguments of a call of `f`: positional first, then named;
 /// `None` for an input left to its default.
-pub fn place_arguments<T>(f: &Function, func: &Name, args: Vec<T>, named: Vec<(&Ident, T)>, span: Span) -> R<Vec<Option<T>>> {
+pub fn place_arguments<T>(
+    f: &Function,
+    func: &Name,
+    args: Vec<T>,
+    named: Vec<(&Ident, T)>,
+    span: Span,
+) -> R<Vec<Option<T>>> {
     if args.len() > f.inputs.len() {
         return Err(Diagnostic::error(
             "E0306",
@@ -704,11 +787,14 @@ pub fn place_arguments<T>(f: &Function, func: &Name, args: Vec<T>, named: Vec<(&
         // input without one is known to need an argument.
         let local = &f.locals[*slot as usize];
         if a.is_none() && local.default.is_none() {
-            return Err(Diagnostic::error("E0306", format!("`{}` needs its argument `{}` (input {})", f.name, local.name, k + 1))
-                .at(span, "missing argument")
-                .also(local.span, "declared without a default")
-                .hint(format!("pass it: `{}(..., {} = ...)`", func.dotted(), local.name))
-                .into());
+            return Err(Diagnostic::error(
+                "E0306",
+                format!("`{}` needs its argument `{}` (input {})", f.name, local.name, k + 1),
+            )
+            .at(span, "missing argument")
+            .also(local.span, "declared without a default")
+            .hint(format!("pass it: `{}(..., {} = ...)`", func.dotted(), local.name))
+            .into());
         }
     }
     Ok(out)

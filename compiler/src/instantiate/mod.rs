@@ -494,8 +494,15 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
             }
         };
         let resolved = self.lookup(Some(c.lexical), &comp.type_name);
+        // Sizes that come with the type (`type Axis = Real[3]`), after the
+        // component's own.
+        let type_dims: Vec<&'a Subscript>;
         let (target, m, causality, connector) = match resolved {
-            Ok(r) => self.follow_short(r, c.m, parent, &comp.type_name),
+            Ok(r) => {
+                let (t, m, causality, connector, dims) = self.follow_short(r, c.m, parent, &comp.type_name);
+                type_dims = dims;
+                (t, m, causality, connector)
+            }
             Err(d) => {
                 self.diags.push(d);
                 let id = self.push(Instance {
@@ -524,7 +531,9 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         let mut dims = Vec::new();
         let mut sized = true;
         let mut from_binding: Option<Option<Vec<usize>>> = None;
-        for (k, s) in comp.subscripts.iter().chain(comp.type_subscripts.iter()).enumerate() {
+        for (k, s) in
+            comp.subscripts.iter().chain(comp.type_subscripts.iter()).chain(type_dims.iter().copied()).enumerate()
+        {
             match s {
                 // `Real table[:, 2] = [0, 1; 1, 2]`: the size comes from
                 // the binding.
@@ -538,7 +547,11 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                             self.diags.push(
                                 Diagnostic::error(
                                     "E0306",
-                                    format!("the binding has {} dimension(s), `:` asks for dimension {}", shape.len(), k + 1),
+                                    format!(
+                                        "the binding has {} dimension(s), `:` asks for dimension {}",
+                                        shape.len(),
+                                        k + 1
+                                    ),
                                 )
                                 .at(*sp, "size from the binding")
                                 .at(b.expr.span, "the binding"),
@@ -597,7 +610,15 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
     /// An array node of size `dims[0]` whose elements are arrays of the
     /// remaining sizes (`x[2, 3]`: `x[1]` and `x[2]`, each of `x[i,1]` to
     /// `x[i,3]`), the leaves instances of the component's type.
-    fn array(&mut self, parent: InstId, name: String, path: String, a: &ArrayShape<'a>, m: Mod<'a>, dims: &[usize]) -> InstId {
+    fn array(
+        &mut self,
+        parent: InstId,
+        name: String,
+        path: String,
+        a: &ArrayShape<'a>,
+        m: Mod<'a>,
+        dims: &[usize],
+    ) -> InstId {
         let n = dims[0];
         let arr = self.push(Instance {
             name: name.clone(),
@@ -631,51 +652,57 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         m: Mod<'a>,
         scope: InstId,
         name: &Name,
-    ) -> (Option<ClassRef>, Mod<'a>, Causality, bool) {
+    ) -> (Option<ClassRef>, Mod<'a>, Causality, bool, Vec<&'a Subscript>) {
         let mut r = r;
         let mut m = m;
         let mut causality = Causality::None;
         let mut connector = false;
+        let mut dims: Vec<&'a Subscript> = Vec::new();
         for _ in 0..32 {
             match r {
-                ClassRef::Builtin(_) => return (Some(r), m, causality, connector),
+                ClassRef::Builtin(_) => return (Some(r), m, causality, connector, dims),
                 ClassRef::Class(c) => {
                     let def = self.classes.def(c);
                     connector |= def.kind == ClassKind::Connector;
                     match &def.body {
-                        ClassBody::Long(_) => return (Some(r), m, causality, connector),
+                        ClassBody::Long(comp) => match classes::extends_builtin_only(comp) {
+                            // `type T extends Real(unit = "m"); end T;` is the
+                            // built-in type with the modifier of its extends.
+                            Some(x) if self.classes.builtin_type(c, &x.base).is_some() => {
+                                let inner = Mod::from_ast(x.modification.as_ref(), scope, self.diags);
+                                m = merge(m, inner, self.diags);
+                                match self.lookup(Some(c), &x.base) {
+                                    Ok(next) => r = next,
+                                    Err(_) => return (Some(r), m, causality, connector, dims),
+                                }
+                            }
+                            Some(_) => return (Some(r), m, causality, connector, dims),
+                            None => return (Some(r), m, causality, connector, dims),
+                        },
                         ClassBody::Enumeration { open: false, .. } => {
                             // A scalar whose values are the type's literals.
-                            return (Some(ClassRef::Builtin(Builtin::Enumeration)), m, causality, connector);
+                            return (Some(ClassRef::Builtin(Builtin::Enumeration)), m, causality, connector, dims);
                         }
                         ClassBody::Enumeration { .. } | ClassBody::Der { .. } | ClassBody::Extends(_) => {
                             if let Some(d) = unsupported::class_body(def, self.classes.full_name(c), name.span) {
                                 self.unsupported(d);
                             }
-                            return (None, m, causality, connector);
+                            return (None, m, causality, connector, dims);
                         }
                         ClassBody::Short(s) => {
                             if causality == Causality::None {
                                 causality = s.causality;
                             }
-                            if !s.subscripts.is_empty() {
-                                self.diags.push(
-                                    Diagnostic::error(
-                                        "E0310",
-                                        "array types in short class definitions are not supported yet",
-                                    )
-                                    .at(def.name.span, "declared here")
-                                    .also(name.span, "used here"),
-                                );
-                                return (None, m, causality, connector);
-                            }
+                            // `type T = Real[3]`: an outer type's sizes come
+                            // before those of the type it is defined by.
+                            dims.extend(s.subscripts.iter());
                             let inner = Mod::from_ast(s.modification.as_ref(), scope, self.diags);
                             m = merge(m, inner, self.diags);
                             match self.lookup(self.classes.get(c).parent, &s.base) {
                                 Ok(next) => r = next,
                                 Err(d) => {
                                     self.diags.push(d);
-                                    return (None, m, causality, connector);
+                                    return (None, m, causality, connector, dims);
                                 }
                             }
                         }
@@ -684,7 +711,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
             }
         }
         self.diags.push(Diagnostic::error("E0205", "cyclic short class definitions").at(name.span, "here"));
-        (None, m, causality, connector)
+        (None, m, causality, connector, dims)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -859,7 +886,8 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         match r {
             Ok(v) => Some(crate::function::interp::shape(&v)),
             Err(EvalError::NotParameter { .. }) => {
-                let shape = eval::shape_of(cx, &mut self.eval, b.expr, b.scope).map(|s| s[b.select.len().min(s.len())..].to_vec());
+                let shape = eval::shape_of(cx, &mut self.eval, b.expr, b.scope)
+                    .map(|s| s[b.select.len().min(s.len())..].to_vec());
                 if shape.is_none() {
                     self.diags.push(
                         Diagnostic::error("E0305", "the size `:` cannot be told from this binding")
@@ -930,7 +958,8 @@ struct ArrayShape<'a> {
 /// declaration order. A cycle keeps declaration order (its error comes
 /// from evaluation).
 fn arrays_in_dependency_order(order: Vec<(u8, usize)>, decls: &[(usize, Collected<'_>)]) -> Vec<(u8, usize)> {
-    let by_name: std::collections::HashMap<&str, usize> = decls.iter().map(|(i, c)| (c.comp.name.name.as_str(), *i)).collect();
+    let by_name: std::collections::HashMap<&str, usize> =
+        decls.iter().map(|(i, c)| (c.comp.name.name.as_str(), *i)).collect();
     let decl = |i: usize| &decls.iter().find(|(k, _)| *k == i).expect("a declaration").1;
     // The sibling names an array's sizes depend on, through the bindings
     // of the scalars they name.
