@@ -453,7 +453,7 @@ fn semantic_errors_have_stable_codes() {
         ("model M Real x; equation x = \"a\"; end M;", &["E0306"]),
         ("model M Real x; equation x = foo(1); end M;", &["E0213"]),
         ("model M Real x; Real z = 1; parameter Real p = x; equation x = 1; end M;", &["E0314"]),
-        ("model M Real x[2, 2]; end M;", &["E0310"]),
+        ("model M Real x[2, 2]; equation x[1] = {1, 2}; end M;", &["E0401"]),
         ("model M Real x; Real y; equation x = 1; y = integer(x); end M;", &["E0305"]),
         ("model M Real x(start = 1); equation der(x) = if edge(x > 0) then 0 else -x; end M;", &["E0310"]),
         ("model M parameter Real a[2] = {1}; Real x = a[2]; end M;", &["E0303"]),
@@ -974,7 +974,7 @@ end P;
 }
 
 #[test]
-fn function_classes_declared_builtin_are_the_built_ins_and_others_are_not_supported_yet() {
+fn function_classes_declared_builtin_are_the_built_ins_and_external_ones_are_not_supported_yet() {
     let src = r#"
 package P
   package Math
@@ -1004,10 +1004,18 @@ end P;
     let m = c.model.expect("model");
     assert!((value(&m, "a") - 0.5f64.sin()).abs() < 1e-15);
     assert!(m.to_text().contains("x = sin(time)"), "{}", m.to_text());
+    // A function with an algorithm section is inlined into the equation.
     let c = flat_model(src, "P.N");
+    assert!(!c.has_errors(), "{:#?}", c.diagnostics);
+    assert!(c.model.expect("model").to_text().contains("x = 2*time"));
+    // External C functions are not called yet.
+    let c = flat_model(
+        "function f input Real u; output Real y; external \"C\" y = cf(u); end f; model M Real x = f(time); end M;",
+        "M",
+    );
     let d = c.diagnostics.iter().find(|d| d.is_error()).expect("an error");
     assert_eq!(d.code, "E0310");
-    assert!(d.message.contains("P.Math.twice"), "{}", d.message);
+    assert!(d.message.contains("external function `f`"), "{}", d.message);
 }
 
 /// The errors of a model that must fail, as (code, message, the source text
@@ -1094,17 +1102,6 @@ fn unsupported_constructs_are_e0310_at_their_span() {
             "break",
         ),
         ("model M Real x = 1; external \"C\"; end M;", "`external` function bodies are not supported yet", "external \"C\";"),
-        ("model M Real x; equation x = [1]; end M;", "matrix literals `[a, b; c, d]` are not supported yet", "[1]"),
-        (
-            "model M parameter Real a[3] = {i for i in 1:3}; Real x = a[1]; end M;",
-            "array comprehensions and reductions (`... for i in ...`) are not supported yet",
-            "{i for i in 1:3}",
-        ),
-        (
-            "model M parameter Real a[3] = {1, 2, 3}; Real x = a[end]; end M;",
-            "`end` in subscripts is not supported yet",
-            "end",
-        ),
         (
             "model M Real x = pure(1); end M;",
             "`pure(...)` is a Modelica operator that vibc does not support yet",
@@ -1190,12 +1187,12 @@ fn replaceable_global_and_quoted_names_instantiate() {
 #[test]
 fn unsupported_expressions_are_reported_once_per_place() {
     let src = "model A Real x(start = 0); equation der(x) = 1; when x > 1 then reinit(x, 0); end when; end A;
-               model M A a[3]; parameter Real p[2] = [1, 2]; end M;";
+               model M A a[3]; parameter Real p = pure(1); end M;";
     let mut codes: Vec<String> = errors_at(src).into_iter().map(|(c, m, _)| format!("{c} {m}")).collect();
     codes.sort();
     assert_eq!(
         codes,
-        ["E0310 `when` equations are not supported yet", "E0310 matrix literals `[a, b; c, d]` are not supported yet"]
+        ["E0310 `pure(...)` is a Modelica operator that vibc does not support yet", "E0310 `when` equations are not supported yet"]
     );
 }
 

@@ -145,13 +145,6 @@ pub fn mod_arg(arg: &ModArg) -> Option<Diagnostic> {
 /// supported kinds.
 pub fn expression(e: &Expr) -> Option<Diagnostic> {
     let d = match &e.kind {
-        ExprKind::End => not_yet("`end` in subscripts is", e.span, "end").hint("write the size of the array"),
-        ExprKind::Matrix(_) => not_yet("matrix literals `[a, b; c, d]` are", e.span, "matrix")
-            .hint("arrays have one dimension: use `{a, b}`"),
-        ExprKind::Comprehension { .. } => {
-            not_yet("array comprehensions and reductions (`... for i in ...`) are", e.span, "comprehension")
-                .hint("write the elements out, or use a `for` equation")
-        }
         ExprKind::FunctionPartial { .. } => not_yet("function partial application is", e.span, "function argument"),
         ExprKind::Index { .. } => not_yet("subscripts on a parenthesized expression are", e.span, "subscripted"),
         ExprKind::Break => not_yet("`break` as a modifier value is", e.span, "break"),
