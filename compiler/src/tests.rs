@@ -1192,7 +1192,10 @@ fn unsupported_expressions_are_reported_once_per_place() {
     codes.sort();
     assert_eq!(
         codes,
-        ["E0310 `pure(...)` is a Modelica operator that vibc does not support yet", "E0310 `when` equations are not supported yet"]
+        [
+            "E0310 `pure(...)` is a Modelica operator that vibc does not support yet",
+            "E0310 `when` equations are not supported yet"
+        ]
     );
 }
 

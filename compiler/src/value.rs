@@ -2,11 +2,12 @@
 //!
 //! In: nothing (plain data). Out: [`Value`], produced by the evaluator of
 //! `instantiate` and by the built-in functions (`builtins::eval_call`),
-//! read by `flatten`. Must not: depend on any other module of the crate,
+//! read by `flatten` and by the function interpreter (also at run time:
+//! serialized with the functions). Must not: depend on any other module of the crate,
 //! so that the built-ins and the evaluator both sit above it.
 
 /// A compile-time value.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Value {
     Real(f64),
     Int(i64),
@@ -18,7 +19,7 @@ pub enum Value {
 }
 
 /// A literal of an enumeration type.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EnumValue {
     /// The type: `StateSelect`, or a user type's full name.
     pub ty: String,

@@ -148,24 +148,19 @@ fn call_placed(
     for a in placed.into_iter().flatten() {
         flatten_into(a, &mut scalars);
     }
-    let name = f.name.clone();
-    Ok(call_elements(&name, output, &scalars, &shape, &mut Vec::new()))
+    let proto = FnCall { name: f.name.clone(), func: id, inputs: shapes, output, element: Vec::new(), args: scalars };
+    Ok(call_elements(&proto, &shape, &mut Vec::new()))
 }
 
 /// The calls of each element of an output of the given sizes.
-fn call_elements(name: &str, output: usize, args: &[FExpr], shape: &[usize], at: &mut Vec<usize>) -> Lowered {
+fn call_elements(proto: &FnCall, shape: &[usize], at: &mut Vec<usize>) -> Lowered {
     match shape.split_first() {
-        None => Lowered::Scalar(FExpr::FnCall(Box::new(FnCall {
-            name: name.to_string(),
-            output,
-            element: at.clone(),
-            args: args.to_vec(),
-        }))),
+        None => Lowered::Scalar(FExpr::FnCall(Box::new(FnCall { element: at.clone(), ..proto.clone() }))),
         Some((&n, rest)) => Lowered::Array(
             (0..n)
                 .map(|i| {
                     at.push(i);
-                    let l = call_elements(name, output, args, rest, at);
+                    let l = call_elements(proto, rest, at);
                     at.pop();
                     l
                 })

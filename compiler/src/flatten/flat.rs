@@ -3,7 +3,7 @@
 //! display. Every equation keeps its origin and source span.
 
 use crate::builtins::Func;
-use crate::diagnostic::{Diagnostic, SourceMap, Span};
+use crate::diagnostic::{SourceMap, Span};
 /// Re-exported: other crates name it here.
 pub use crate::fmt::fmt_num;
 use serde::{Deserialize, Serialize};
@@ -188,8 +188,8 @@ pub enum FExpr {
     Call(Func, Vec<FExpr>),
     If(Box<FExpr>, Box<FExpr>, Box<FExpr>),
     /// A call of a Modelica function whose arguments vary in time and
-    /// that could not be inlined: counted by the balance check, not yet
-    /// evaluated at run time (`FlatModel::not_runnable_yet`).
+    /// that could not be inlined: run by the function interpreter on the
+    /// runtime's tape, differentiated by its derivative function.
     FnCall(Box<FnCall>),
 }
 
@@ -198,6 +198,11 @@ pub enum FExpr {
 pub struct FnCall {
     /// The function's full name.
     pub name: String,
+    /// The function, in the model's table.
+    pub func: crate::function::FnId,
+    /// The sizes of each input's argument (empty: a scalar); `None` for an
+    /// input left to its default. `args` holds the given ones' scalars.
+    pub inputs: Vec<Option<Vec<usize>>>,
     /// Which output is the value (0: the first).
     pub output: usize,
     /// The element of an array output (indices from 0, outermost first);
@@ -417,35 +422,12 @@ pub struct FlatModel {
     pub initial_equations: Vec<FlatEquation>,
     pub asserts: Vec<FlatAssert>,
     pub experiment: Experiment,
+    /// The functions the model's equations call at run time (`FExpr::FnCall`).
+    #[serde(default)]
+    pub functions: crate::function::FunctionTable,
 }
 
 impl FlatModel {
-    /// Why the model can be checked but not simulated yet: the first
-    /// equation that calls a function at run time (E0310), if any.
-    pub fn not_runnable_yet(&self) -> Option<Diagnostic> {
-        for eq in self.equations.iter().chain(&self.initial_equations) {
-            let mut found = None;
-            for side in [&eq.lhs, &eq.rhs] {
-                side.visit(&mut |e| {
-                    if let (FExpr::FnCall(call), None) = (e, &found) {
-                        found = Some(call.name.clone());
-                    }
-                });
-            }
-            if let Some(name) = found {
-                return Some(
-                    Diagnostic::error(
-                        "E0310",
-                        format!("calling the function `{name}` during the simulation is not supported yet"),
-                    )
-                    .at(eq.origin.span, "its arguments vary in time, and it cannot be inlined")
-                    .hint("`vibc check` accepts the model; functions whose body is a sequence of assignments are inlined and run"),
-                );
-            }
-        }
-        None
-    }
-
     /// Checks that every variable reference is in range (for models loaded
     /// from a file).
     pub fn check(&self) -> Result<(), String> {

@@ -101,6 +101,7 @@ pub fn flatten<'a>(
     f.mark_structural();
     diags.append(&mut f.diags);
     diags.append(&mut f.eval.warnings);
+    f.model.functions = std::mem::take(&mut f.eval.functions);
     f.model
 }
 

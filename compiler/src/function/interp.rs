@@ -967,3 +967,48 @@ pub fn output_shape(
     }
     Some(dims)
 }
+
+/// A run-time call: the arguments' scalars shaped as the call site says,
+/// the function run, the scalar the site selects returned.
+pub fn call_site(table: &FunctionTable, site: &crate::symbolic::CallSite, args: &[f64]) -> Result<f64, Failure> {
+    let f = table.get(site.func);
+    let mut at = 0;
+    let mut vals = Vec::with_capacity(site.inputs.len());
+    for (k, shape) in site.inputs.iter().enumerate() {
+        let ty = f.inputs.get(k).map_or(ScalarType::Real, |&s| f.locals[s as usize].ty);
+        vals.push(shape.as_ref().map(|sh| {
+            let n: usize = sh.iter().product();
+            let v = shaped(&args[at..at + n], sh, ty);
+            at += n;
+            v
+        }));
+    }
+    let (outs, _) = call(table, site.func, vals)?;
+    let mut v =
+        outs.get(site.output).ok_or_else(|| fail(format!("`{}` has no output {}", f.name, site.output + 1), f.span))?;
+    for &i in &site.element {
+        v = match v {
+            Value::Array(items) if i < items.len() => &items[i],
+            _ => return Err(fail(format!("`{}` returned an output of another size than declared", f.name), f.span)),
+        };
+    }
+    v.as_f64().ok_or_else(|| fail(format!("`{}` returned {}, not a number", f.name, v.type_name()), f.span))
+}
+
+/// Scalars laid out in the given sizes (row-major).
+fn shaped(xs: &[f64], shape: &[usize], ty: ScalarType) -> Value {
+    match shape.split_first() {
+        None => {
+            let x = xs.first().copied().unwrap_or(f64::NAN);
+            match ty {
+                ScalarType::Integer if x.fract() == 0.0 && x.abs() < 9.0e15 => Value::Int(x as i64),
+                ScalarType::Boolean => Value::Bool(x != 0.0),
+                _ => Value::Real(x),
+            }
+        }
+        Some((&n, rest)) => {
+            let stride: usize = rest.iter().product();
+            Value::Array((0..n).map(|i| shaped(&xs[i * stride..(i + 1) * stride], rest, ty)).collect())
+        }
+    }
+}

@@ -10,18 +10,20 @@
 //! Must not: look names up (that was done when building) or depend on the
 //! instance tree; a function sees only its arguments.
 
+pub mod derivative;
 pub mod interp;
 
 use crate::diagnostic::Span;
 use crate::syntax::ast::{BinOp, UnOp};
 use crate::value::Value;
+use serde::{Deserialize, Serialize};
 
 /// A function of the table.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct FnId(pub u32);
 
 /// The functions a compilation calls.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct FunctionTable {
     pub functions: Vec<Function>,
 }
@@ -34,7 +36,7 @@ impl FunctionTable {
 
 /// One function: its locals (inputs first, in declaration order, then
 /// outputs and protected locals, then `for` variables) and its body.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Function {
     /// The full name (`Modelica.Math.Vectors.interpolate`).
     pub name: String,
@@ -46,6 +48,35 @@ pub struct Function {
     pub body: Vec<Stmt>,
     /// Where the function is defined.
     pub span: Span,
+    /// The derivative function `annotation(derivative = f_der)` gives;
+    /// index reduction (time derivatives) calls it.
+    #[serde(default)]
+    pub derivative: Option<FnId>,
+    /// The derivative function built from the body (forward mode, by
+    /// `derivative::derivative` on first use); Jacobians call it, and index
+    /// reduction when there is no annotation.
+    #[serde(default)]
+    pub generated: Option<FnId>,
+    /// Inputs the derivative function takes no derivative of
+    /// (`noDerivative`, `zeroDerivative`), by name.
+    #[serde(default)]
+    pub no_derivative: Vec<String>,
+}
+
+impl Function {
+    /// For each input: does the derivative function take its derivative?
+    /// Every Real input for the built derivative; for the annotated one
+    /// (`annotated`, when there is one) not the `noDerivative` ones.
+    pub fn derivative_inputs(&self, annotated: bool) -> Vec<bool> {
+        let annotated = annotated && self.derivative.is_some();
+        self.inputs
+            .iter()
+            .map(|&s| {
+                let l = &self.locals[s as usize];
+                l.ty == ScalarType::Real && !(annotated && self.no_derivative.contains(&l.name))
+            })
+            .collect()
+    }
 }
 
 impl Function {
@@ -55,7 +86,7 @@ impl Function {
     }
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum LocalKind {
     Input,
     Output,
@@ -65,7 +96,7 @@ pub enum LocalKind {
 }
 
 /// The scalar type of a local (an array local has it for its elements).
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ScalarType {
     Real,
     Integer,
@@ -86,7 +117,7 @@ impl ScalarType {
     }
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Local {
     pub name: String,
     pub kind: LocalKind,
@@ -101,7 +132,7 @@ pub struct Local {
 }
 
 /// One declared dimension of a local.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum Dim {
     /// `[:]`: the size of the argument (an input), or of what is assigned.
     Colon,
@@ -109,7 +140,7 @@ pub enum Dim {
 }
 
 /// A function's expression.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum FnExpr {
     Const(Value),
     Local(u32),
@@ -190,14 +221,14 @@ impl FnExpr {
 }
 
 /// A subscript: an index (or an array of indices), or `:` (all).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum FnSub {
     Index(FnExpr),
     All,
 }
 
 /// The target of an assignment: a local, or elements of it.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Place {
     pub slot: u32,
     pub subscripts: Vec<FnSub>,
@@ -205,7 +236,7 @@ pub struct Place {
 }
 
 /// A statement of an `algorithm` section.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum Stmt {
     Assign {
         place: Place,

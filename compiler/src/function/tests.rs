@@ -168,11 +168,11 @@ fn failing_calls_name_the_function_its_arguments_and_the_cause() {
     let find = |needle: &str| {
         errs.iter().find(|(_, m)| m.contains(needle)).unwrap_or_else(|| panic!("no error with {needle:?} in {errs:#?}"))
     };
-    assert_eq!(find("at least two points").0, "E0315");
-    assert_eq!(find("recursed deeper than").0, "E0315");
-    assert_eq!(find("did not finish within").0, "E0315");
+    assert_eq!(find("at least two points").0, "E0316");
+    assert_eq!(find("recursed deeper than").0, "E0316");
+    assert_eq!(find("did not finish within").0, "E0316");
     // x[i + 1] − x[i] = 0: the division by zero inside the function.
-    assert_eq!(find("division by zero").0, "E0315");
+    assert_eq!(find("division by zero").0, "E0316");
     // The call chain, innermost first, with the arguments.
     let c = compile(&src);
     let d = c.diagnostics.iter().find(|d| d.message.contains("at least two points")).expect("assert");
@@ -185,7 +185,7 @@ fn bad_calls_and_bad_bodies_are_errors_with_codes() {
         ("parameter Real a = F.interp({0, 1}, {0, 1});", "E0306", "needs its argument `xi`"),
         ("parameter Real a = F.interp({0, 1}, {0, 1}, 0, 1, 2);", "E0306", "takes 4 argument(s)"),
         ("parameter Real a = F.interp({0, 1}, {0, 1}, xj = 0);", "E0306", "has no input `xj`"),
-        ("parameter Real a = F.interp({0, 1}, {0, 1, 2}, 0);", "E0315", "size 3 in dimension 1, 2 declared"),
+        ("parameter Real a = F.interp({0, 1}, {0, 1, 2}, 0);", "E0316", "size 3 in dimension 1, 2 declared"),
         ("parameter Real a = G.assignsInput(1);", "E0306", "is an input of `G.assignsInput`"),
         ("parameter Real a = G.unknownName(1);", "E0202", "unknown name `zz`"),
         ("parameter Real a = G.noOutput(1);", "E0306", "has no output"),

@@ -1045,9 +1045,9 @@ impl Evaluator {
     }
 }
 
-/// The diagnostic of a call that failed at compile time (E0315).
+/// The diagnostic of a call that failed at compile time (E0316).
 pub fn call_failed(name: &str, at: Span, failure: crate::function::interp::Failure) -> Diagnostic {
-    let mut d = Diagnostic::error("E0315", format!("the call of `{name}` failed: {}", failure.message))
+    let mut d = Diagnostic::error("E0316", format!("the call of `{name}` failed: {}", failure.message))
         .at(at, "called here")
         .also(failure.span, "failed here");
     // Innermost calls first; a deep recursion shows its two ends.

@@ -158,6 +158,9 @@ impl Evaluator {
             outputs,
             body: Vec::new(),
             span: def.name.span,
+            derivative: None,
+            generated: None,
+            no_derivative: Vec::new(),
         });
         self.fn_ids.insert(class, id);
         // Phase 2: sizes, bindings and the body.
@@ -216,7 +219,73 @@ impl Evaluator {
             }
         }
         self.functions.functions[id.0 as usize].body = body;
+        self.derivative_annotation(cx, class, id)?;
         Ok(id)
+    }
+
+    /// `annotation(derivative(noDerivative = u) = f_der)`: the derivative
+    /// function the library gives, checked against the inputs it must take.
+    fn derivative_annotation(&mut self, cx: Ctx<'_, '_>, class: ClassId, id: FnId) -> R<()> {
+        let Some(comp) = cx.classes.def(class).body.composition() else { return Ok(()) };
+        let Some(arg) = comp.annotations.iter().flat_map(|a| &a.args).find(|a| a.name.dotted() == "derivative") else {
+            return Ok(());
+        };
+        let Some(m) = &arg.modification else { return Ok(()) };
+        let Some(Expr { kind: ExprKind::Ref(target), span }) = &m.binding else { return Ok(()) };
+        let mut no_derivative = Vec::new();
+        for a in &m.args {
+            if matches!(a.name.dotted().as_str(), "noDerivative" | "zeroDerivative") {
+                if let Some(Expr { kind: ExprKind::Ref(r), .. }) =
+                    a.modification.as_ref().and_then(|m| m.binding.as_ref())
+                {
+                    no_derivative.push(r.parts[0].ident.name.clone());
+                }
+            }
+        }
+        let name =
+            Name { parts: target.parts.iter().map(|p| p.ident.clone()).collect(), span: *span, global: target.global };
+        let Some(ClassRef::Class(dclass)) = cx.classes.find_name(Some(class), &name) else {
+            return Err(Diagnostic::error("E0201", format!("unknown derivative function `{}`", name.dotted()))
+                .at(*span, "named by `annotation(derivative = ...)`")
+                .into());
+        };
+        self.functions.functions[id.0 as usize].no_derivative = no_derivative;
+        let order = m.args.iter().any(|a| a.name.dotted() == "order");
+        let d = self.function(cx, dclass)?;
+        self.functions.functions[id.0 as usize].derivative = Some(d);
+        if order {
+            // `derivative(order = 2) = f_der2` on a first derivative
+            // `f_der(x, der_x)`: `der(x)` is `der_x`, already an input, so
+            // only the last inputs (the derivatives) are differentiated
+            // again, as many as `f_der2` takes more than `f_der`.
+            let extra = self.functions.get(d).inputs.len().saturating_sub(self.functions.get(id).inputs.len());
+            let f = &self.functions.functions[id.0 as usize];
+            let with: Vec<usize> =
+                f.derivative_inputs(true).iter().enumerate().filter(|(_, w)| **w).map(|(k, _)| k).collect();
+            let skip: Vec<String> = with
+                .iter()
+                .take(with.len().saturating_sub(extra))
+                .map(|&k| f.locals[f.inputs[k] as usize].name.clone())
+                .collect();
+            self.functions.functions[id.0 as usize].no_derivative.extend(skip);
+        }
+        let f = self.functions.get(id);
+        let want = f.inputs.len() + f.derivative_inputs(true).iter().filter(|x| **x).count();
+        let (have, want_out) = (
+            self.functions.get(d).inputs.len(),
+            f.outputs.iter().filter(|&&o| f.locals[o as usize].ty == ScalarType::Real).count(),
+        );
+        if have != want || self.functions.get(d).outputs.len() != want_out {
+            let message = format!(
+                "the derivative `{}` of `{}` takes {have} input(s) and gives {} output(s); {want} and {want_out} are needed",
+                self.functions.get(d).name,
+                f.name,
+                self.functions.get(d).outputs.len()
+            );
+            self.functions.functions[id.0 as usize].derivative = None;
+            return Err(Diagnostic::error("E0306", message).at(*span, "derivative function").into());
+        }
+        Ok(())
     }
 }
 

@@ -57,6 +57,7 @@ impl Dae {
         let unknown: Vec<bool> = model.variables.iter().map(|v| v.is_unknown()).collect();
         let varies: Vec<bool> = model.variables.iter().map(|v| v.is_unknown() || v.external_input).collect();
         let mut pool = ExprPool::new();
+        pool.functions = model.functions.clone();
         let dep = |s: Sym| varies[s.var.0 as usize];
         let mut residuals = Vec::with_capacity(model.equations.len());
         for eq in &model.equations {

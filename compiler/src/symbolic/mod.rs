@@ -100,6 +100,9 @@ pub enum Node {
     Pow(ExprId, ExprId),
     Neg(ExprId),
     Call(Func, Vec<ExprId>),
+    /// A call of a Modelica function ([`CallSite`] `site` of the pool) on
+    /// its arguments' scalars.
+    FnCall(u32, Vec<ExprId>),
     /// `if c then a else b`.
     If(ExprId, ExprId, ExprId),
     Cmp(Cmp, ExprId, ExprId),
@@ -113,6 +116,40 @@ pub enum Node {
 pub struct ExprPool {
     nodes: Vec<Node>,
     index: HashMap<Node, ExprId>,
+    /// The functions that `Node::FnCall`s call (and their derivatives,
+    /// added as differentiation needs them).
+    pub functions: crate::function::FunctionTable,
+    /// What each `Node::FnCall` calls: the function, which scalar of its
+    /// result, the sizes of its arguments.
+    pub sites: Vec<CallSite>,
+    /// Functions that differentiation could not differentiate (why), for
+    /// the structural stage to report.
+    pub underivable: Vec<String>,
+    /// A time derivative is being taken (`time_derivative`): calls take
+    /// the library's derivative functions.
+    time_mode: bool,
+}
+
+/// A call of a function of the pool, as a `Node::FnCall` makes it.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct CallSite {
+    pub func: crate::function::FnId,
+    /// The output, and the element of it (indices from 0) when it is an
+    /// array.
+    pub output: usize,
+    pub element: Vec<usize>,
+    /// The sizes of each input's argument; `None`: its default.
+    pub inputs: Vec<Option<Vec<usize>>>,
+}
+
+/// The serialized form of a pool.
+#[derive(Serialize, Deserialize)]
+struct PoolData {
+    nodes: Vec<Node>,
+    #[serde(default)]
+    functions: crate::function::FunctionTable,
+    #[serde(default)]
+    sites: Vec<CallSite>,
 }
 
 /// Serialized as its node list; the hash-consing index is rebuilt on
@@ -121,21 +158,35 @@ pub struct ExprPool {
 /// evaluate as a built one.
 impl Serialize for ExprPool {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        self.nodes.serialize(s)
+        #[derive(Serialize)]
+        struct View<'a> {
+            nodes: &'a [Node],
+            functions: &'a crate::function::FunctionTable,
+            sites: &'a [CallSite],
+        }
+        View { nodes: &self.nodes, functions: &self.functions, sites: &self.sites }.serialize(s)
     }
 }
 
 impl<'de> Deserialize<'de> for ExprPool {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<ExprPool, D::Error> {
-        let nodes: Vec<Node> = Vec::deserialize(d)?;
+        let PoolData { nodes, functions, sites } = PoolData::deserialize(d)?;
         let mut index = HashMap::default();
         for (i, n) in nodes.iter().enumerate() {
             if children(n).iter().any(|c| c.0 as usize >= i) {
                 return Err(serde::de::Error::custom(format!("expression {i} refers to a later expression")));
             }
+            if let Node::FnCall(site, _) = n {
+                let Some(site) = sites.get(*site as usize) else {
+                    return Err(serde::de::Error::custom(format!("expression {i} calls an unknown function")));
+                };
+                if site.func.0 as usize >= functions.functions.len() {
+                    return Err(serde::de::Error::custom(format!("expression {i} calls an unknown function")));
+                }
+            }
             index.insert(n.clone(), ExprId(i as u32));
         }
-        Ok(ExprPool { nodes, index })
+        Ok(ExprPool { nodes, index, functions, sites, underivable: Vec::new(), time_mode: false })
     }
 }
 
@@ -390,6 +441,32 @@ impl ExprPool {
         self.intern(Node::Call(f, args))
     }
 
+    /// A call of a function of the pool (its call site interned once).
+    pub fn fn_call(&mut self, site: CallSite, args: Vec<ExprId>) -> ExprId {
+        let k = match self.sites.iter().position(|s| *s == site) {
+            Some(k) => k,
+            None => {
+                self.sites.push(site);
+                self.sites.len() - 1
+            }
+        };
+        let consts: Option<Vec<f64>> = args.iter().map(|a| self.as_const(*a)).collect();
+        if let Some(c) = consts {
+            // Constant arguments: the value now (a failure stays a call,
+            // so that the run reports it where it happens).
+            if let Some(e) = self.eval_site(k as u32, &c).ok().and_then(|v| self.folded(v)) {
+                return e;
+            }
+        }
+        self.intern(Node::FnCall(k as u32, args))
+    }
+
+    /// The value of a call site on its arguments' scalars; NaN when the
+    /// function fails (with why, for the caller that reports it).
+    pub fn eval_site(&self, site: u32, args: &[f64]) -> Result<f64, crate::function::interp::Failure> {
+        crate::function::interp::call_site(&self.functions, &self.sites[site as usize], args)
+    }
+
     pub fn if_(&mut self, c: ExprId, a: ExprId, b: ExprId) -> ExprId {
         if a == b {
             return a;
@@ -446,9 +523,16 @@ impl ExprPool {
             FExpr::Time => self.time(),
             FExpr::Initial => self.initial(),
             FExpr::Terminal => self.terminal(),
-            // `reduce_model` refuses a model with run-time calls before it
-            // gets here; NaN keeps any other path from a finite wrong value.
-            FExpr::FnCall(_) => self.constant(f64::NAN),
+            FExpr::FnCall(call) => {
+                let args: Vec<ExprId> = call.args.iter().map(|x| self.from_flat(x, dep)).collect();
+                let site = CallSite {
+                    func: call.func,
+                    output: call.output,
+                    element: call.element.clone(),
+                    inputs: call.inputs.clone(),
+                };
+                self.fn_call(site, args)
+            }
             FExpr::Der(x) => {
                 let inner = self.from_flat(x, dep);
                 self.time_derivative(inner, dep)
@@ -561,6 +645,10 @@ impl ExprPool {
                 let xs: Vec<f64> = args.iter().map(|a| ev(*a, memo)).collect();
                 f.apply(&xs)
             }
+            Node::FnCall(site, args) => {
+                let xs: Vec<f64> = args.iter().map(|a| ev(*a, memo)).collect();
+                self.eval_site(site, &xs).unwrap_or(f64::NAN)
+            }
             Node::If(c, a, b) => {
                 if ev(c, memo) != 0.0 {
                     ev(a, memo)
@@ -598,7 +686,8 @@ impl ExprPool {
     /// `x⁽ᵏ⁺¹⁾`, parameters give zero, `time` gives one.
     pub fn time_derivative(&mut self, e: ExprId, dep: &dyn TimeDependence) -> ExprId {
         let mut memo = HashMap::default();
-        self.derive(
+        self.time_mode = true;
+        let d = self.derive(
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
@@ -607,7 +696,9 @@ impl ExprPool {
                 _ => None,
             },
             &mut memo,
-        )
+        );
+        self.time_mode = false;
+        d
     }
 
     /// Differentiation with the derivative of the leaves given by `leaf`
@@ -689,9 +780,60 @@ impl ExprPool {
                 self.if_(c, da, db)
             }
             Node::Call(f, args) => self.derive_call(e, f, &args, leaf, memo),
+            Node::FnCall(site, args) => self.derive_fn_call(site, &args, leaf, memo),
         };
         memo.insert(e, d);
         d
+    }
+
+    /// d f(x) = f_der(x, dx): the call of the function's derivative
+    /// (`function::derivative`) with the arguments and their derivatives
+    /// (of the Real inputs).
+    fn derive_fn_call(
+        &mut self,
+        site: u32,
+        args: &[ExprId],
+        leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
+        memo: &mut HashMap<ExprId, ExprId>,
+    ) -> ExprId {
+        let dargs: Vec<ExprId> = args.iter().map(|a| self.derive(*a, leaf, memo)).collect();
+        if dargs.iter().all(|d| self.is(*d, 0.0)) {
+            return self.constant(0.0);
+        }
+        let s = self.sites[site as usize].clone();
+        let Some(output) = crate::function::derivative::derivative_output(self.functions.get(s.func), s.output) else {
+            return self.constant(0.0);
+        };
+        // Time derivatives (index reduction) take the library's derivative
+        // function; partial ones (Jacobians) the exact one of the body,
+        // since `noDerivative` inputs do depend on the unknowns.
+        let annotated = self.time_mode;
+        let dfunc = match crate::function::derivative::derivative(&mut self.functions, s.func, annotated) {
+            Ok(d) => d,
+            Err(why) => {
+                self.underivable.push(why);
+                return self.constant(f64::NAN);
+            }
+        };
+        // The derivative's inputs: the originals, then a derivative for
+        // each Real one (of the same size; its default's derivative when
+        // the original is left to its default).
+        let with = self.functions.get(s.func).derivative_inputs(annotated);
+        let mut inputs = s.inputs.clone();
+        let mut all_args = args.to_vec();
+        let mut offset = 0;
+        let mut d_args = Vec::new();
+        for (k, shape) in s.inputs.iter().enumerate() {
+            let n = shape.as_ref().map_or(0, |sh| sh.iter().product::<usize>());
+            if with[k] {
+                inputs.push(shape.clone());
+                d_args.extend_from_slice(&dargs[offset..offset + n]);
+            }
+            offset += n;
+        }
+        all_args.extend(d_args);
+        let dsite = CallSite { func: dfunc, output, element: s.element, inputs };
+        self.fn_call(dsite, all_args)
     }
 
     fn derive_call(
@@ -926,6 +1068,10 @@ impl ExprPool {
                 let a: Vec<ExprId> = args.iter().map(|x| s(*x, self)).collect();
                 self.call(f, a)
             }
+            Node::FnCall(site, args) => {
+                let a: Vec<ExprId> = args.iter().map(|x| s(*x, self)).collect();
+                self.intern(Node::FnCall(site, a))
+            }
             Node::If(c, a, b) => {
                 let (c, a, b) = (s(c, self), s(a, self), s(b, self));
                 self.if_(c, a, b)
@@ -1075,6 +1221,25 @@ impl ExprPool {
                 }
                 out.push(')');
             }
+            Node::FnCall(site, args) => {
+                let site = &self.sites[*site as usize];
+                out.push_str(&self.functions.get(site.func).name);
+                out.push('(');
+                for (i, a) in args.iter().enumerate() {
+                    if i > 0 {
+                        out.push_str(", ");
+                    }
+                    self.write(*a, name, out, 0);
+                }
+                out.push(')');
+                if site.output > 0 {
+                    out.push_str(&format!(".output{}", site.output + 1));
+                }
+                if !site.element.is_empty() {
+                    let idx: Vec<String> = site.element.iter().map(|i| (i + 1).to_string()).collect();
+                    out.push_str(&format!("[{}]", idx.join(",")));
+                }
+            }
             Node::If(c, a, b) => {
                 out.push_str("if ");
                 self.write(*c, name, out, 0);
@@ -1157,6 +1322,6 @@ pub fn children(n: &Node) -> Vec<ExprId> {
             vec![*a, *b]
         }
         Node::If(c, a, b) => vec![*c, *a, *b],
-        Node::Call(_, args) => args.clone(),
+        Node::Call(_, args) | Node::FnCall(_, args) => args.clone(),
     }
 }

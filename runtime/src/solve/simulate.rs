@@ -556,7 +556,7 @@ impl<'m> Simulator<'m> {
             results.warnings = session.warnings();
             match error {
                 None => Ok(results),
-                Some(error) => Err(Box::new(Failure { partial: results, error })),
+                Some(error) => Err(Box::new(Failure { partial: results, error: session.explain(error) })),
             }
         };
         if let Err(e) = session.record(&mut results) {
@@ -933,6 +933,25 @@ impl Session {
     /// At the stop time, for a model that reads `terminal()`: the flag is
     /// set, the algebraic part solved again from the states (as after an
     /// event), and the last row recorded again with those values.
+    /// `error` with the failure of a function called at run time, when
+    /// one failed: its message first (the NaN it gave is its consequence),
+    /// where it failed, and the calls with their arguments.
+    fn explain(&mut self, error: RunError) -> RunError {
+        let failure = match &mut self.engine {
+            Engine::Integrated(ida) => ida.problem().tape.function_failure(),
+            Engine::Explicit(p, _) => p.tape.function_failure(),
+        };
+        let Some(f) = failure else { return error };
+        let mut d = *error.diagnostic;
+        let callee = f.calls.first().map(|c| c.split('(').next().unwrap_or(c).to_string()).unwrap_or_default();
+        d.message = format!("the function `{callee}` failed: {}; so {}", f.message, d.message);
+        d.labels.push(vib_compiler::diagnostic::Label { span: f.span, message: "failed here".into(), primary: false });
+        for c in &f.calls {
+            d.notes.push(format!("in {c}"));
+        }
+        RunError { time: error.time, diagnostic: Box::new(d) }
+    }
+
     fn terminal(&mut self, results: &mut Results) -> Result<(), RunError> {
         let last = results.times.len().checked_sub(1);
         match &mut self.engine {

@@ -39,11 +39,39 @@ enum Op {
     /// The value of another register (an `if` whose condition is decided).
     Copy(u32),
     Call(Func, Vec<u32>),
+    /// A call of a Modelica function, run by the function interpreter.
+    FnCall(Box<FnOp>),
     If(u32, u32, u32),
     Cmp(Cmp, u32, u32),
     And(u32, u32),
     Or(u32, u32),
     Not(u32),
+}
+
+/// A run-time function call on the tape.
+#[derive(Clone, Debug)]
+struct FnOp {
+    site: vib_compiler::symbolic::CallSite,
+    functions: std::sync::Arc<vib_compiler::function::FunctionTable>,
+    args: Vec<u32>,
+    /// The first failure of this call (an `assert`, a division by zero…):
+    /// the call's value is then NaN, and the run's error says why.
+    failure: std::sync::Arc<std::sync::Mutex<Option<vib_compiler::function::interp::Failure>>>,
+}
+
+impl FnOp {
+    fn eval(&self, regs: &[f64]) -> f64 {
+        let xs: Vec<f64> = self.args.iter().map(|a| regs[*a as usize]).collect();
+        match vib_compiler::function::interp::call_site(&self.functions, &self.site, &xs) {
+            Ok(v) => v,
+            Err(f) => {
+                if let Ok(mut slot) = self.failure.lock() {
+                    slot.get_or_insert(f);
+                }
+                f64::NAN
+            }
+        }
+    }
 }
 
 #[derive(Clone)]
@@ -75,6 +103,9 @@ pub struct Tape {
     initial_ops: Vec<usize>,
     /// The ops of `terminal()` ([`Tape::set_terminal`]).
     terminal_ops: Vec<usize>,
+    /// The first failure of a run-time function call (shared with the
+    /// calls' ops; see [`Tape::function_failure`]).
+    fn_failure: std::sync::Arc<std::sync::Mutex<Option<vib_compiler::function::interp::Failure>>>,
 }
 
 impl Tape {
@@ -98,6 +129,8 @@ impl Tape {
             slot_of.insert(*id, i as u32);
         }
         let s = |e: &ExprId| slot_of[e];
+        let functions = std::sync::Arc::new(pool.functions.clone());
+        let failure = std::sync::Arc::new(std::sync::Mutex::new(None));
         let ops = ids
             .iter()
             .map(|id| match pool.node(*id) {
@@ -118,6 +151,12 @@ impl Tape {
                 Node::Pow(a, b) => Op::Pow(s(a), s(b)),
                 Node::Neg(a) => Op::Neg(s(a)),
                 Node::Call(f, args) => Op::Call(*f, args.iter().map(s).collect()),
+                Node::FnCall(site, args) => Op::FnCall(Box::new(FnOp {
+                    site: pool.sites[*site as usize].clone(),
+                    functions: functions.clone(),
+                    args: args.iter().map(s).collect(),
+                    failure: failure.clone(),
+                })),
                 Node::If(c, a, b) => Op::If(s(c), s(a), s(b)),
                 Node::Cmp(op, a, b) => Op::Cmp(*op, s(a), s(b)),
                 Node::And(a, b) => Op::And(s(a), s(b)),
@@ -186,6 +225,7 @@ impl Tape {
             inputs: Vec::new(),
             initial_ops,
             terminal_ops,
+            fn_failure: failure,
         }
     }
 
@@ -202,6 +242,13 @@ impl Tape {
     /// change during the run, instead of constants folded in.
     pub fn specialize_live(&self, values: &[f64], t0: f64, groups: Option<Vec<Vec<u32>>>, live: &[VarId]) -> Tape {
         let mut t = self.clone();
+        // A run of its own records its own function failures.
+        t.fn_failure = std::sync::Arc::new(std::sync::Mutex::new(None));
+        for op in t.ops.iter_mut() {
+            if let Op::FnCall(call) = op {
+                call.failure = t.fn_failure.clone();
+            }
+        }
         for (i, op) in t.ops.iter_mut().enumerate() {
             if let Op::Load(Source::Var(v)) = op {
                 let x = values.get(v.0 as usize).copied().unwrap_or(f64::NAN);
@@ -234,6 +281,12 @@ impl Tape {
     /// appears in no equation, say).
     /// `initial()` is true (while the initial conditions are solved) or
     /// false (the integration, and everything after).
+    /// Why a function called at run time failed (its value was NaN), if
+    /// one did: the message, where, and the calls with their arguments.
+    pub fn function_failure(&self) -> Option<vib_compiler::function::interp::Failure> {
+        self.fn_failure.lock().ok().and_then(|f| f.clone())
+    }
+
     pub fn set_initial(&mut self, on: bool) {
         let x = if on { 1.0 } else { 0.0 };
         for &i in &self.initial_ops {
@@ -458,6 +511,7 @@ fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bo
             }
             f.apply(&args[..xs.len().min(4)])
         }
+        Op::FnCall(call) => call.eval(regs),
         Op::If(c, a, b) => {
             if r(c) != 0.0 {
                 r(a)
@@ -610,6 +664,7 @@ fn each_arg_mut(op: &mut Op, mut f: impl FnMut(&mut u32)) {
             f(b);
         }
         Op::Call(_, xs) => xs.iter_mut().for_each(f),
+        Op::FnCall(call) => call.args.iter_mut().for_each(f),
     }
 }
 
@@ -637,6 +692,7 @@ fn each_arg(op: &Op, mut f: impl FnMut(u32)) {
             f(*b);
         }
         Op::Call(_, xs) => xs.iter().for_each(|x| f(*x)),
+        Op::FnCall(call) => call.args.iter().for_each(|x| f(*x)),
     }
 }
 

@@ -23,9 +23,6 @@ use rustc_hash::FxHashMap as HashMap;
 /// Runs the structural pipeline. Warnings (added start values) are pushed
 /// to `diags` too.
 pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<ReducedSystem, Diagnostic> {
-    if let Some(d) = model.not_runnable_yet() {
-        return Err(d);
-    }
     let dae = Dae::from_flat(model);
     let eliminated = model.equations.len() - dae.equations.len();
     let mut ir = reduce(dae)?;
@@ -142,6 +139,8 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
         super::observed::eliminate(model, &mut ir.dae.pool, &mut equations, &mut reduced_blocks, &mut algebraic);
     let jacobian = jacobian_pattern(&ir.dae.pool, &equations, &states, &algebraic);
 
+    functions_differentiable(model, &mut ir.dae.pool)?;
+
     let names: Vec<String> = model.variables.iter().map(|v| v.name.clone()).collect();
     let outputs = outputs(model, &ir.dae.aliases, &states, &algebraic, &eliminated_unknowns.observed);
     Ok(ReducedSystem {
@@ -229,4 +228,34 @@ fn outputs(
             (v.name.clone(), out)
         })
         .collect()
+}
+
+/// The derivative of every function called at run time, built now (the
+/// runtime's Jacobian calls them; index reduction may have built some
+/// already): a function that cannot be differentiated is an error here,
+/// not a NaN in a Jacobian during the run.
+fn functions_differentiable(model: &FlatModel, pool: &mut ExprPool) -> Result<(), Diagnostic> {
+    let mut why = pool.underivable.first().cloned();
+    let mut k = 0;
+    while why.is_none() && k < pool.sites.len() {
+        let func = pool.sites[k].func;
+        if let Err(w) = crate::function::derivative::derivative(&mut pool.functions, func, false) {
+            why = Some(w);
+        }
+        k += 1;
+    }
+    let Some(why) = why else { return Ok(()) };
+    let span = model.equations.iter().find(|eq| {
+        let mut calls = false;
+        for side in [&eq.lhs, &eq.rhs] {
+            side.visit(&mut |e| calls |= matches!(e, crate::flatten::flat::FExpr::FnCall(_)));
+        }
+        calls
+    });
+    let mut d = Diagnostic::error("E0310", format!("differentiating a function called during the simulation: {why}"))
+        .hint("give the function a derivative with `annotation(derivative = f_der)`, or write it with operators vibc can differentiate");
+    if let Some(eq) = span {
+        d = d.at(eq.origin.span, "a call of a function that cannot be differentiated");
+    }
+    Err(d)
 }
