@@ -128,7 +128,9 @@ pub const SIGNATURES: &[Sig] = &[
 /// `if x >= 0 then a*x else b*x`, `div` and `rem` truncate towards zero,
 /// `String` and `getInstanceName` are compile-time strings, `Integer(e)`
 /// the position of an enumeration literal, `cardinality(c)` the number
-/// of `connect`s that name connector `c`).
+/// of `connect`s that name connector `c`), and the event operators the
+/// flat model keeps (`pre`, `edge`, `change`, `sample`: `flat::EventOp`)
+/// or that are statements (`reinit`, `terminate`, in `when`).
 pub const OPERATORS: &[&str] = &[
     "der",
     "initial",
@@ -143,7 +145,18 @@ pub const OPERATORS: &[&str] = &[
     "getInstanceName",
     "Integer",
     "cardinality",
+    "pre",
+    "edge",
+    "change",
+    "sample",
+    "reinit",
+    "terminate",
 ];
+
+/// Is this an event operator: varies in time, never a compile-time value?
+pub fn is_event_operator(name: &str) -> bool {
+    matches!(name, "pre" | "edge" | "change" | "sample" | "reinit" | "terminate")
+}
 
 /// The formal parameters of the operators that take named arguments.
 pub fn parameters(name: &str) -> Option<&'static [&'static str]> {
@@ -157,6 +170,12 @@ pub fn parameters(name: &str) -> Option<&'static [&'static str]> {
         "getInstanceName" => &[],
         "Integer" => &["e"],
         "cardinality" => &["c"],
+        "pre" => &["y"],
+        "edge" => &["b"],
+        "change" => &["v"],
+        "sample" => &["start", "interval"],
+        "reinit" => &["x", "expr"],
+        "terminate" => &["message"],
         _ => return None,
     })
 }
@@ -224,11 +243,6 @@ pub fn to_string(v: &Value) -> Option<String> {
 /// Modelica operators and functions that the subset does not have yet.
 const NOT_YET: &[&str] = &[
     "pure",
-    "pre",
-    "edge",
-    "change",
-    "sample",
-    "reinit",
     "delay",
     "spatialDistribution",
     "ndims",

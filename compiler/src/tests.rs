@@ -82,6 +82,7 @@ fn eval(e: &FExpr, x: &HashMap<VarId, f64>, dx: &HashMap<VarId, f64>, t: f64) ->
                 eval(b, x, dx, t)
             }
         }
+        FExpr::Event(op, _) => panic!("no value for the event operator {op:?}"),
     }
 }
 
@@ -454,14 +455,14 @@ fn semantic_errors_have_stable_codes() {
         ("model M Real x; Real z = 1; parameter Real p = x; equation x = 1; end M;", &["E0314"]),
         ("model M Real x[2, 2]; end M;", &["E0310"]),
         ("model M Real x; Real y; equation x = 1; y = integer(x); end M;", &["E0305"]),
-        ("model M Real x(start = 1); equation der(x) = if edge(x > 0) then 0 else -x; end M;", &["E0310"]),
+        ("model M Real x(start = 1); equation der(x) = if edge(x > 0) then 0 else -x; end M;", &["E0306"]),
         ("model M parameter Real a[2] = {1}; Real x = a[2]; end M;", &["E0303"]),
         ("model M Real x(start = \"a\"); equation x = 1; end M;", &["E0306"]),
         ("partial model M Real x = 1; end M;", &["E0209"]),
         ("model A final parameter Real k = 1; Real x = k; end A; model M A a(k = 2); end M;", &["E0212"]),
         ("model A final parameter Real k = 1; Real x = k; end A; model M extends A(k = 2); end M;", &["E0212"]),
         ("model M parameter String s = 1; Real x = 1; end M;", &["E0306"]),
-        ("model M Real x(start = 0); equation der(x) = 1; reinit(x, 0); end M;", &["E0310"]),
+        ("model M Real x(start = 0); equation der(x) = 1; reinit(x, 0); end M;", &["E0315"]),
     ];
     for (src, want) in cases {
         assert_eq!(error_codes(src), *want, "for {src}");
@@ -1027,21 +1028,6 @@ fn errors_at(src: &str) -> Vec<(&'static str, String, String)> {
 #[test]
 fn unsupported_constructs_are_e0310_at_their_span() {
     let cases: &[(&str, &str, &str)] = &[
-        (
-            "model M Real x(start = 0); equation der(x) = 1; when x > 1 then reinit(x, 0); end when; end M;",
-            "`when` equations are not supported yet",
-            "when x > 1 then reinit(x, 0); end when",
-        ),
-        (
-            "model M Real x; algorithm x := 1; if x > 0 then x := 2; end if; end M;",
-            "`algorithm` sections are not supported yet",
-            "algorithm x := 1; if x > 0 then x := 2; end if;",
-        ),
-        (
-            "model M Real x; equation x = 1; initial algorithm x := 1; end M;",
-            "`initial algorithm` sections are not supported yet",
-            "initial algorithm x := 1;",
-        ),
         ("model M stream Real h; equation h = 1; end M;", "`stream` variables are not supported yet", "h"),
         (
             "connector C Real p; flow Real f; stream Real h; end C; model M C c; equation c.p = 1; c.h = 1; end M;",
@@ -1126,7 +1112,7 @@ fn unsupported_constructs_are_e0310_at_their_span() {
 /// A class used by several instances reports its unsupported parts once.
 #[test]
 fn an_unsupported_construct_is_reported_once_per_place() {
-    let src = "model A Real x; algorithm x := 1; end A; model M A a1, a2, a3; end M;";
+    let src = "model A stream Real h; equation h = 1; end A; model M A a1, a2, a3; end M;";
     let errs = errors_at(src);
     assert_eq!(errs.len(), 1, "{errs:#?}");
 }
@@ -1188,13 +1174,16 @@ fn replaceable_global_and_quoted_names_instantiate() {
 /// expression or equation give one error.
 #[test]
 fn unsupported_expressions_are_reported_once_per_place() {
-    let src = "model A Real x(start = 0); equation der(x) = 1; when x > 1 then reinit(x, 0); end when; end A;
+    let src = "model A Real x(start = 0); equation der(x) = delay(x, 1); end A;
                model M A a[3]; parameter Real p[2] = [1, 2]; end M;";
     let mut codes: Vec<String> = errors_at(src).into_iter().map(|(c, m, _)| format!("{c} {m}")).collect();
     codes.sort();
     assert_eq!(
         codes,
-        ["E0310 `when` equations are not supported yet", "E0310 matrix literals `[a, b; c, d]` are not supported yet"]
+        [
+            "E0310 `delay(...)` is a Modelica operator that vibc does not support yet",
+            "E0310 matrix literals `[a, b; c, d]` are not supported yet"
+        ]
     );
 }
 

@@ -2,8 +2,16 @@
 //! matching between them (with `der(x)` counted as `x`). When either fails,
 //! the culprits are found with a maximum matching and its
 //! Dulmage–Mendelsohn parts, not guessed.
+//!
+//! The equations counted (specification §8.3.5 and §11.1.2): the flat
+//! equations (an occurrence inside `pre(...)` is a known value, not an
+//! unknown); a `when`-equation, one equation for each variable it assigns,
+//! in which only that variable occurs; an algorithm section, one equation
+//! for each distinct variable it assigns, in which all of those occur.
+//! `reinit`, `assert` and `terminate` count for nothing, nor do initial
+//! equations and initial algorithms.
 
-use super::flat::{Causality, FlatModel, OriginKind, VarId};
+use super::flat::{Causality, FExpr, FlatModel, OriginKind, VarId};
 use crate::diagnostic::{Diagnostic, Span};
 use crate::graph::matching::{maximum_matching, overdetermined, underdetermined, Incidence};
 
@@ -23,13 +31,13 @@ pub fn check_balance(model: &FlatModel, model_span: Span, diags: &mut Vec<Diagno
             unknowns.push(VarId(i as u32));
         }
     }
-    let eq_vars: Vec<Vec<u32>> = model
+    let mut eq_vars: Vec<Vec<u32>> = model
         .equations
         .iter()
         .map(|eq| {
             let mut vars = Vec::new();
             for side in [&eq.lhs, &eq.rhs] {
-                side.for_each_var(&mut |v| {
+                side.for_each_unknown(&mut |v| {
                     let k = index_of[v.0 as usize];
                     if k != u32::MAX {
                         vars.push(k);
@@ -41,9 +49,23 @@ pub fn check_balance(model: &FlatModel, model_span: Span, diags: &mut Vec<Diagno
             vars
         })
         .collect();
+    let rows = rows(model);
+    let known = |vars: &[VarId]| -> Vec<u32> {
+        let mut ks: Vec<u32> = vars.iter().map(|v| index_of[v.0 as usize]).filter(|k| *k != u32::MAX).collect();
+        ks.sort_unstable();
+        ks.dedup();
+        ks
+    };
+    for row in &rows[model.equations.len()..] {
+        eq_vars.push(match *row {
+            Row::When { var, .. } => known(&[var]),
+            Row::Algorithm { alg, .. } => known(&model.algorithms[alg].assigned),
+            Row::Equation(_) => Vec::new(),
+        });
+    }
     let inc = Incidence { n_vars: unknowns.len(), eq_vars };
     let m = maximum_matching(&inc);
-    let n_eq = model.equations.len();
+    let n_eq = rows.len();
     let n_unk = unknowns.len();
     if m.size() == n_eq && n_eq == n_unk {
         return true;
@@ -130,19 +152,19 @@ pub fn check_balance(model: &FlatModel, model_span: Span, diags: &mut Vec<Diagno
         };
         let mut d = Diagnostic::error(code, message).at(model_span, "in this model");
         for &e in eqs.iter().take(LABEL_LIMIT) {
-            let eq = &model.equations[e as usize];
-            d = d.also(eq.origin.span, format!("`{}`", model.equation_text(eq)));
+            let (span, text, _) = rows[e as usize].describe(model);
+            d = d.also(span, format!("`{text}`"));
         }
         let listed: Vec<String> = eqs
             .iter()
             .map(|e| {
-                let eq = &model.equations[*e as usize];
-                let from = match &eq.origin.kind {
+                let (_, text, kind) = rows[*e as usize].describe(model);
+                let from = match kind {
                     OriginKind::Equation { component, .. } if !component.is_empty() => format!(" (in {component})"),
                     OriginKind::Connection { .. } => " (connection)".to_string(),
                     _ => String::new(),
                 };
-                format!("`{}`{from}", model.equation_text(eq))
+                format!("`{text}`{from}")
             })
             .collect();
         d = d.note(format!(
@@ -156,6 +178,54 @@ pub fn check_balance(model: &FlatModel, model_span: Span, diags: &mut Vec<Diagno
         diags.push(d);
     }
     false
+}
+
+/// An equation of the balance check: a flat equation, a variable that a
+/// `when`-equation assigns, or one that an algorithm section assigns.
+#[derive(Copy, Clone)]
+enum Row {
+    Equation(usize),
+    When { when: usize, var: VarId },
+    Algorithm { alg: usize, var: VarId },
+}
+
+/// The rows in order: the flat equations first (row i is equation i).
+fn rows(model: &FlatModel) -> Vec<Row> {
+    let mut rows: Vec<Row> = (0..model.equations.len()).map(Row::Equation).collect();
+    for (when, w) in model.whens.iter().enumerate() {
+        rows.extend(w.assigned().into_iter().map(|var| Row::When { when, var }));
+    }
+    for (alg, a) in model.algorithms.iter().enumerate() {
+        rows.extend(a.assigned.iter().map(|&var| Row::Algorithm { alg, var }));
+    }
+    rows
+}
+
+impl Row {
+    /// Where it is written, its text, and its origin.
+    fn describe<'m>(&self, model: &'m FlatModel) -> (crate::diagnostic::Span, String, &'m OriginKind) {
+        match *self {
+            Row::Equation(e) => {
+                let eq = &model.equations[e];
+                (eq.origin.span, model.equation_text(eq), &eq.origin.kind)
+            }
+            Row::When { when, var } => {
+                let w = &model.whens[when];
+                let first = w.branches.first();
+                let cond = first.and_then(|b| b.conditions.first()).map_or(String::new(), |c| model.expr_text(c));
+                let eq = first.and_then(|b| b.equations.iter().find(|e| e.lhs == FExpr::Var(var)));
+                let text = match eq {
+                    Some(eq) => format!("when {cond} then {}", model.equation_text(eq)),
+                    None => format!("when {cond} then {} = …", model.var(var).name),
+                };
+                (eq.map_or(w.origin.span, |e| e.origin.span), text, &w.origin.kind)
+            }
+            Row::Algorithm { alg, var } => {
+                let a = &model.algorithms[alg];
+                (a.origin.span, format!("algorithm: {} := …", model.var(var).name), &a.origin.kind)
+            }
+        }
+    }
 }
 
 fn plural(n: usize) -> &'static str {

@@ -98,7 +98,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn equation(
+    pub(super) fn equation(
         &mut self,
         eq: &'a Equation,
         scope: InstId,
@@ -191,9 +191,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 }
             }
             EquationKind::Call(call) => self.call_equation(call, scope, origin, env, eq.span),
-            EquationKind::When { .. } => {
-                self.report_unsupported(crate::instantiate::unsupported::when_equation(eq.span));
-            }
+            EquationKind::When { branches } => self.when_equation(eq, branches, scope, lexical, origin, env, initial),
         }
     }
 
@@ -233,10 +231,18 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             rest.branches.iter().map(|(_, eqs)| eqs.as_slice()).chain(std::iter::once(rest.otherwise)).collect();
         let mut flat: Vec<Vec<FlatEquation>> = Vec::new();
         for body in &bodies {
-            let (eqs_before, asserts_before, connects_before) =
-                (self.target(initial).len(), self.model.asserts.len(), self.connects.len());
+            let (eqs_before, asserts_before, connects_before, whens_before) =
+                (self.target(initial).len(), self.model.asserts.len(), self.connects.len(), self.model.whens.len());
             for e in *body {
                 self.equation(e, scope, lexical, origin, env, initial);
+            }
+            if self.model.whens.len() > whens_before {
+                self.model.whens.truncate(whens_before);
+                self.diags.push(
+                    Diagnostic::error("E0315", "a `when` equation cannot be inside an `if`-equation whose condition varies in time")
+                        .at(rest.span, "this if-equation")
+                        .hint("put the `if` inside the `when`, or make the condition a parameter expression (Modelica §8.3.5)"),
+                );
             }
             if self.model.asserts.len() > asserts_before || self.connects.len() > connects_before {
                 self.model.asserts.truncate(asserts_before);
@@ -374,7 +380,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
     }
 
-    fn call_equation(
+    pub(super) fn call_equation(
         &mut self,
         call: &'a Expr,
         scope: InstId,
@@ -384,6 +390,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     ) {
         // A lone expression was reported by the parser.
         let ExprKind::Call { func, args: given, named } = &call.kind else { return };
+        if matches!(func.dotted().as_str(), "reinit" | "terminate") {
+            self.when_call(call, scope, env, span);
+            return;
+        }
         if crate::builtins::not_yet(&func.dotted()) {
             self.diags.push(builtins::unknown_function(func));
             return;

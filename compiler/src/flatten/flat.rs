@@ -187,6 +187,36 @@ pub enum FExpr {
     Binary(BinOp, Box<FExpr>, Box<FExpr>),
     Call(Func, Vec<FExpr>),
     If(Box<FExpr>, Box<FExpr>, Box<FExpr>),
+    /// An event operator (`pre`, `edge`, `change`, `sample`) and its
+    /// arguments; `pre`, `edge` and `change` take one variable.
+    Event(EventOp, Vec<FExpr>),
+}
+
+/// The event operators of Modelica that the flat model keeps (§3.7.5 of
+/// the specification). The balance check counts models with them; the
+/// structural stages do not simulate them yet.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EventOp {
+    /// `pre(v)`: the value of `v` just before the event (known at it).
+    Pre,
+    /// `edge(b)`: `b and not pre(b)`.
+    Edge,
+    /// `change(v)`: `v <> pre(v)`.
+    Change,
+    /// `sample(start, interval)`: true at `start + i*interval`.
+    Sample,
+}
+
+impl EventOp {
+    pub fn name(self) -> &'static str {
+        match self {
+            EventOp::Pre => "pre",
+            EventOp::Edge => "edge",
+            EventOp::Change => "change",
+            EventOp::Sample => "sample",
+        }
+    }
 }
 
 impl FExpr {
@@ -207,6 +237,53 @@ impl FExpr {
                     stack.push(b);
                     stack.push(a);
                 }
+                FExpr::Call(_, args) | FExpr::Event(_, args) => stack.extend(args.iter().rev()),
+                FExpr::If(c, a, b) => {
+                    stack.push(b);
+                    stack.push(a);
+                    stack.push(c);
+                }
+            }
+        }
+    }
+
+    /// Calls `f` on every variable occurrence that makes the expression
+    /// depend on the variable as an unknown: as [`FExpr::for_each_var`],
+    /// but not inside `pre(...)`, which is a known value at an event.
+    pub fn for_each_unknown(&self, f: &mut impl FnMut(VarId)) {
+        let mut stack: Vec<&FExpr> = vec![self];
+        while let Some(e) = stack.pop() {
+            match e {
+                FExpr::Var(v) => f(*v),
+                FExpr::Event(EventOp::Pre, _) => {}
+                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
+                FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
+                FExpr::Binary(_, a, b) => {
+                    stack.push(b);
+                    stack.push(a);
+                }
+                FExpr::Call(_, args) | FExpr::Event(_, args) => stack.extend(args.iter().rev()),
+                FExpr::If(c, a, b) => {
+                    stack.push(b);
+                    stack.push(a);
+                    stack.push(c);
+                }
+            }
+        }
+    }
+
+    /// The first event operator in the expression, if any.
+    pub fn event_op(&self) -> Option<EventOp> {
+        let mut stack: Vec<&FExpr> = vec![self];
+        while let Some(e) = stack.pop() {
+            match e {
+                FExpr::Event(op, _) => return Some(*op),
+                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Var(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
+                FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
+                FExpr::Binary(_, a, b) => {
+                    stack.push(b);
+                    stack.push(a);
+                }
                 FExpr::Call(_, args) => stack.extend(args.iter().rev()),
                 FExpr::If(c, a, b) => {
                     stack.push(b);
@@ -215,6 +292,7 @@ impl FExpr {
                 }
             }
         }
+        None
     }
 
     fn precedence(&self) -> u8 {
@@ -270,17 +348,8 @@ impl FExpr {
                 };
                 b.write_prec(out, name, right_min);
             }
-            FExpr::Call(f, args) => {
-                out.push_str(f.name());
-                out.push('(');
-                for (i, a) in args.iter().enumerate() {
-                    if i > 0 {
-                        out.push_str(", ");
-                    }
-                    a.write(out, name);
-                }
-                out.push(')');
-            }
+            FExpr::Call(f, args) => write_call(out, f.name(), args, name),
+            FExpr::Event(op, args) => write_call(out, op.name(), args, name),
             FExpr::If(c, a, b) => {
                 out.push_str("if ");
                 c.write(out, name);
@@ -301,6 +370,18 @@ impl FExpr {
             self.write(out, name);
         }
     }
+}
+
+fn write_call(out: &mut String, f: &str, args: &[FExpr], name: &dyn Fn(VarId) -> String) {
+    out.push_str(f);
+    out.push('(');
+    for (i, a) in args.iter().enumerate() {
+        if i > 0 {
+            out.push_str(", ");
+        }
+        a.write(out, name);
+    }
+    out.push(')');
 }
 
 /// Where an equation came from.
@@ -340,6 +421,138 @@ pub struct FlatAssert {
     pub warning: bool,
 }
 
+/// A `when`-equation: the `when` branch, then each `elsewhen`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct FlatWhen {
+    pub branches: Vec<WhenBranch>,
+    /// The component and class it was written in, and the whole equation.
+    pub origin: Origin,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct WhenBranch {
+    /// The condition; an array condition `{c1, c2}` holds its elements,
+    /// and the branch is activated when any of them becomes true.
+    pub conditions: Vec<FExpr>,
+    /// `v = expr`, each with a variable on the left.
+    pub equations: Vec<FlatEquation>,
+    /// `reinit`, `assert` and `terminate`: not equations.
+    pub actions: Vec<FlatStatement>,
+}
+
+impl FlatWhen {
+    /// The variables the equation assigns (those of its first branch:
+    /// flattening checked that every branch assigns the same), once per
+    /// equation: it counts as one equation for each.
+    pub fn assigned(&self) -> Vec<VarId> {
+        let Some(first) = self.branches.first() else { return Vec::new() };
+        first
+            .equations
+            .iter()
+            .filter_map(|eq| match eq.lhs {
+                FExpr::Var(v) => Some(v),
+                _ => None,
+            })
+            .collect()
+    }
+}
+
+/// An `algorithm` (or `initial algorithm`) section of one instance.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct FlatAlgorithm {
+    pub statements: Vec<FlatStatement>,
+    /// The distinct variables assigned in it, in order of first
+    /// assignment: the section counts as one equation for each
+    /// (specification §11.1.2).
+    pub assigned: Vec<VarId>,
+    pub origin: Origin,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct FlatStatement {
+    pub kind: FlatStatementKind,
+    pub span: Span,
+}
+
+/// A statement over flat variables. Array assignments are split into
+/// scalars, `if`s with parameter conditions are decided.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub enum FlatStatementKind {
+    Assign {
+        target: VarId,
+        value: FExpr,
+    },
+    If {
+        branches: Vec<(FExpr, Vec<FlatStatement>)>,
+        otherwise: Vec<FlatStatement>,
+    },
+    /// A `for` loop, unrolled: its body once per value of the index (a
+    /// `break` leaves the whole loop).
+    For {
+        iterations: Vec<Vec<FlatStatement>>,
+    },
+    While {
+        condition: FExpr,
+        body: Vec<FlatStatement>,
+    },
+    /// Each branch: its conditions (as [`WhenBranch::conditions`]) and body.
+    When {
+        branches: Vec<(Vec<FExpr>, Vec<FlatStatement>)>,
+    },
+    Reinit {
+        var: VarId,
+        value: FExpr,
+    },
+    Assert {
+        condition: FExpr,
+        message: String,
+        warning: bool,
+    },
+    Terminate {
+        message: String,
+    },
+    Break,
+    Return,
+}
+
+impl FlatStatement {
+    /// Calls `f` on every expression of the statement and of those nested
+    /// in it (targets as `FExpr::Var`).
+    pub fn for_each_expr(&self, f: &mut dyn FnMut(&FExpr)) {
+        use FlatStatementKind::*;
+        match &self.kind {
+            Assign { target, value } => {
+                f(&FExpr::Var(*target));
+                f(value);
+            }
+            If { branches, otherwise } => {
+                for (c, body) in branches {
+                    f(c);
+                    body.iter().for_each(|s| s.for_each_expr(f));
+                }
+                otherwise.iter().for_each(|s| s.for_each_expr(f));
+            }
+            For { iterations } => iterations.iter().flatten().for_each(|s| s.for_each_expr(f)),
+            While { condition, body } => {
+                f(condition);
+                body.iter().for_each(|s| s.for_each_expr(f));
+            }
+            When { branches } => {
+                for (cs, body) in branches {
+                    cs.iter().for_each(&mut *f);
+                    body.iter().for_each(|s| s.for_each_expr(f));
+                }
+            }
+            Reinit { var, value } => {
+                f(&FExpr::Var(*var));
+                f(value);
+            }
+            Assert { condition, .. } => f(condition),
+            Terminate { .. } | Break | Return => {}
+        }
+    }
+}
+
 /// The `experiment` annotation of the simulated model.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Experiment {
@@ -361,6 +574,14 @@ pub struct FlatModel {
     pub equations: Vec<FlatEquation>,
     pub initial_equations: Vec<FlatEquation>,
     pub asserts: Vec<FlatAssert>,
+    /// `when`-equations (counted by the balance check, not simulated yet).
+    #[serde(default)]
+    pub whens: Vec<FlatWhen>,
+    /// `algorithm` sections, one per section of each instance.
+    #[serde(default)]
+    pub algorithms: Vec<FlatAlgorithm>,
+    #[serde(default)]
+    pub initial_algorithms: Vec<FlatAlgorithm>,
     pub experiment: Experiment,
 }
 
@@ -386,6 +607,20 @@ impl FlatModel {
         }
         for a in &self.asserts {
             look(&a.condition);
+        }
+        for w in &self.whens {
+            for b in &w.branches {
+                b.conditions.iter().for_each(&mut look);
+                for eq in &b.equations {
+                    look(&eq.lhs);
+                    look(&eq.rhs);
+                }
+                b.actions.iter().for_each(|s| s.for_each_expr(&mut look));
+            }
+        }
+        for a in self.algorithms.iter().chain(&self.initial_algorithms) {
+            a.statements.iter().for_each(|s| s.for_each_expr(&mut look));
+            a.assigned.iter().for_each(|v| look(&FExpr::Var(*v)));
         }
         match bad {
             Some(v) => Err(format!("the flat model refers to variable {v}, beyond its {n} variables")),
@@ -427,10 +662,37 @@ impl FlatModel {
             parameters: count(Variability::Parameter),
             constants: count(Variability::Constant),
             inputs: self.variables.iter().filter(|v| v.external_input).count(),
-            equations: self.equations.len(),
-            initial_equations: self.initial_equations.len(),
+            equations: self.equations.len()
+                + self.whens.iter().map(|w| w.assigned().len()).sum::<usize>()
+                + self.algorithms.iter().map(|a| a.assigned.len()).sum::<usize>(),
+            initial_equations: self.initial_equations.len()
+                + self.initial_algorithms.iter().map(|a| a.assigned.len()).sum::<usize>(),
             differentiated: differentiated.iter().filter(|d| **d).count(),
         }
+    }
+
+    /// The first construct of the model that the structural stages and
+    /// the runtime cannot handle yet (a `when`-equation, an algorithm
+    /// section, an event operator such as `pre`): what it is, and where.
+    pub fn first_hybrid(&self) -> Option<(String, Span)> {
+        if let Some(w) = self.whens.first() {
+            return Some(("`when` equations are".to_string(), w.origin.span));
+        }
+        if let Some(a) = self.algorithms.first() {
+            return Some(("`algorithm` sections are".to_string(), a.origin.span));
+        }
+        if let Some(a) = self.initial_algorithms.first() {
+            return Some(("`initial algorithm` sections are".to_string(), a.origin.span));
+        }
+        let eqs = self.equations.iter().chain(&self.initial_equations);
+        let sides = eqs.flat_map(|eq| [(&eq.lhs, eq.origin.span), (&eq.rhs, eq.origin.span)]);
+        let asserts = self.asserts.iter().map(|a| (&a.condition, a.origin.span));
+        for (e, span) in sides.chain(asserts) {
+            if let Some(op) = e.event_op() {
+                return Some((format!("`{}(...)` is", op.name()), span));
+            }
+        }
+        None
     }
 
     fn name_fn(&self) -> impl Fn(VarId) -> String + '_ {
@@ -472,9 +734,25 @@ impl FlatModel {
             out.push_str(";\n");
         }
         self.write_equations(&mut out, "initial equation", &self.initial_equations);
+        self.write_algorithms(&mut out, "initial algorithm", &self.initial_algorithms);
         self.write_equations(&mut out, "equation", &self.equations);
-        if !self.asserts.is_empty() && self.equations.is_empty() {
+        if (!self.asserts.is_empty() || !self.whens.is_empty()) && self.equations.is_empty() {
             out.push_str("equation\n");
+        }
+        for w in &self.whens {
+            writeln!(out, "  // {}", self.origin_text(&w.origin)).ok();
+            for (i, b) in w.branches.iter().enumerate() {
+                let conds: Vec<String> = b.conditions.iter().map(|c| self.expr_text(c)).collect();
+                let cond = if conds.len() == 1 { conds[0].clone() } else { format!("{{{}}}", conds.join(", ")) };
+                writeln!(out, "  {} {cond} then", if i == 0 { "when" } else { "elsewhen" }).ok();
+                for eq in &b.equations {
+                    writeln!(out, "    {};", self.equation_text(eq)).ok();
+                }
+                for st in &b.actions {
+                    self.write_statement(&mut out, st, 2);
+                }
+            }
+            out.push_str("  end when;\n");
         }
         for a in &self.asserts {
             writeln!(
@@ -486,6 +764,7 @@ impl FlatModel {
             )
             .ok();
         }
+        self.write_algorithms(&mut out, "algorithm", &self.algorithms);
         if self.experiment != Experiment::default() {
             let e = &self.experiment;
             let mut parts = Vec::new();
@@ -503,6 +782,75 @@ impl FlatModel {
         }
         writeln!(out, "end {};", self.name).ok();
         out
+    }
+
+    fn write_algorithms(&self, out: &mut String, keyword: &str, algs: &[FlatAlgorithm]) {
+        for a in algs {
+            writeln!(out, "{keyword}  // {}", self.origin_text(&a.origin)).ok();
+            for st in &a.statements {
+                self.write_statement(out, st, 1);
+            }
+        }
+    }
+
+    fn write_statement(&self, out: &mut String, st: &FlatStatement, depth: usize) {
+        use FlatStatementKind::*;
+        let pad = "  ".repeat(depth);
+        let body =
+            |out: &mut String, b: &[FlatStatement]| b.iter().for_each(|s| self.write_statement(out, s, depth + 1));
+        match &st.kind {
+            Assign { target, value } => {
+                writeln!(out, "{pad}{} := {};", self.var(*target).name, self.expr_text(value)).ok();
+            }
+            If { branches, otherwise } => {
+                for (i, (c, b)) in branches.iter().enumerate() {
+                    writeln!(out, "{pad}{} {} then", if i == 0 { "if" } else { "elseif" }, self.expr_text(c)).ok();
+                    body(out, b);
+                }
+                if !otherwise.is_empty() {
+                    writeln!(out, "{pad}else").ok();
+                    body(out, otherwise);
+                }
+                writeln!(out, "{pad}end if;").ok();
+            }
+            For { iterations } => {
+                writeln!(out, "{pad}for each of {} iterations loop", iterations.len()).ok();
+                for (i, b) in iterations.iter().enumerate() {
+                    writeln!(out, "{pad}  // iteration {}", i + 1).ok();
+                    body(out, b);
+                }
+                writeln!(out, "{pad}end for;").ok();
+            }
+            While { condition, body: b } => {
+                writeln!(out, "{pad}while {} loop", self.expr_text(condition)).ok();
+                body(out, b);
+                writeln!(out, "{pad}end while;").ok();
+            }
+            When { branches } => {
+                for (i, (cs, b)) in branches.iter().enumerate() {
+                    let conds: Vec<String> = cs.iter().map(|c| self.expr_text(c)).collect();
+                    let cond = if conds.len() == 1 { conds[0].clone() } else { format!("{{{}}}", conds.join(", ")) };
+                    writeln!(out, "{pad}{} {cond} then", if i == 0 { "when" } else { "elsewhen" }).ok();
+                    body(out, b);
+                }
+                writeln!(out, "{pad}end when;").ok();
+            }
+            Reinit { var, value } => {
+                writeln!(out, "{pad}reinit({}, {});", self.var(*var).name, self.expr_text(value)).ok();
+            }
+            Assert { condition, message, .. } => {
+                writeln!(out, "{pad}assert({}, {});", self.expr_text(condition), quote(message)).ok();
+            }
+            Terminate { message } => {
+                writeln!(out, "{pad}terminate({});", quote(message)).ok();
+            }
+            Break => {
+                writeln!(out, "{pad}break;").ok();
+            }
+            Return => {
+                writeln!(out, "{pad}return;").ok();
+            }
+        }
     }
 
     fn write_equations(&self, out: &mut String, keyword: &str, eqs: &[FlatEquation]) {
@@ -787,7 +1135,7 @@ fn mark_differentiated(e: &FExpr, marks: &mut [bool]) {
                 stack.push(a);
                 stack.push(b);
             }
-            FExpr::Call(_, args) => stack.extend(args.iter()),
+            FExpr::Call(_, args) | FExpr::Event(_, args) => stack.extend(args.iter()),
             FExpr::If(c, a, b) => {
                 stack.push(c);
                 stack.push(a);

@@ -116,7 +116,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         })
     }
 
-    fn lower_ref(&mut self, cref: &ComponentRef, scope: InstId, env: &[(&'a str, i64)]) -> R<Lowered> {
+    pub(super) fn lower_ref(&mut self, cref: &ComponentRef, scope: InstId, env: &[(&'a str, i64)]) -> R<Lowered> {
         let target = self.eval.resolve(self.tree.ctx(self.classes), cref, scope, env)?;
         Ok(match target {
             Target::LoopVar(i) => Lowered::Scalar(FExpr::Const(i as f64)),
@@ -319,6 +319,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 from_value(&v, e.span)
             }
             "homotopy" => self.lower(arg(0)?, scope, env),
+            "pre" | "edge" | "change" | "sample" | "reinit" | "terminate" => {
+                self.lower_event(e, &name, &bound, scope, env)
+            }
             "semiLinear" | "div" | "rem" => {
                 let mut scalars = Vec::new();
                 for i in 0..if name == "semiLinear" { 3 } else { 2 } {

@@ -13,6 +13,7 @@
 //! impl blocks by concern (as rust-analyzer's `hir-ty/src/infer/` spreads
 //! its inference context): `variables.rs` (flat variables and their
 //! attributes), `equations.rs` (equations, `for`, `if`, bindings),
+//! `hybrid.rs` (`when`-equations, algorithm sections, event operators),
 //! `lower.rs` (expressions), `connect.rs` (connections and their sets) and
 //! `experiment.rs` (the experiment annotation).
 
@@ -21,6 +22,9 @@ mod connect;
 mod equations;
 mod experiment;
 pub mod flat;
+mod hybrid;
+#[cfg(test)]
+mod hybrid_tests;
 mod lower;
 mod variables;
 
@@ -62,6 +66,9 @@ pub struct Flattener<'t, 'a, 'c> {
     /// Shared copies of repeated strings (units, doc strings, class names).
     strings: HashMap<String, Arc<str>>,
     diags: Vec<Diagnostic>,
+    /// Inside a branch of a `when`-equation: its `reinit`s and
+    /// `terminate`s so far.
+    when_actions: Option<Vec<FlatStatement>>,
 }
 
 /// Flattens an instance tree. Errors are appended to `diags`.
@@ -86,6 +93,7 @@ pub fn flatten<'a>(
         in_connector: Vec::new(),
         strings: HashMap::new(),
         diags: Vec::new(),
+        when_actions: None,
     };
     let scalars = tree.nodes.iter().filter(|n| matches!(n.kind, InstKind::Scalar { .. })).count();
     f.model.variables.reserve_exact(scalars);
@@ -94,6 +102,7 @@ pub fn flatten<'a>(
     f.count_connections();
     f.fill_attributes();
     f.equations_of(tree.root);
+    f.algorithms();
     f.connection_equations();
     f.model.experiment = experiment::experiment(tree, classes, &mut f.diags);
     f.mark_structural();

@@ -705,6 +705,9 @@ impl Evaluator {
             })
         };
         match name.as_str() {
+            n if crate::builtins::is_event_operator(n) => {
+                Err(EvalError::NotParameter { name: format!("{n}(...)"), span: e.span })
+            }
             "smooth" => self.eval(cx, arg(1)?, scope, env),
             "homotopy" => self.eval(cx, arg(0)?, scope, env),
             "semiLinear" => {

@@ -76,6 +76,17 @@ pub struct InstanceTree<'a> {
     /// they would be in and their name: they do not exist, and connections
     /// to them are dropped (Modelica §4.4.5).
     pub absent: std::collections::HashSet<(InstId, String)>,
+    /// The `algorithm` and `initial algorithm` sections of the model
+    /// instances (their classes' and their bases'), in the order met.
+    pub algorithms: Vec<AlgorithmOf<'a>>,
+}
+
+/// An algorithm section of a model instance, with the class it is written in.
+pub struct AlgorithmOf<'a> {
+    pub instance: InstId,
+    pub section: &'a Algorithm,
+    pub lexical: ClassId,
+    pub initial: bool,
 }
 
 impl<'a> InstanceTree<'a> {
@@ -125,6 +136,8 @@ struct Instantiator<'a, 'c, 'd> {
     unsupported_at: std::collections::HashSet<Span>,
     /// Conditional components left out (see [`InstanceTree::absent`]).
     absent: std::collections::HashSet<(InstId, String)>,
+    /// See [`InstanceTree::algorithms`].
+    algorithms: Vec<AlgorithmOf<'a>>,
 }
 
 /// Builds the instance tree of class `root`, with `top_mod` (from `--set`)
@@ -143,6 +156,7 @@ pub fn instantiate<'a>(
         diags,
         unsupported_at: Default::default(),
         absent: std::collections::HashSet::new(),
+        algorithms: Vec::new(),
     };
     let root_id = inst.push(Instance {
         name: String::new(),
@@ -177,7 +191,13 @@ pub fn instantiate<'a>(
             }
         }
     }
-    let tree = InstanceTree { nodes: inst.nodes, root: root_id, root_class: root, absent: inst.absent };
+    let tree = InstanceTree {
+        nodes: inst.nodes,
+        root: root_id,
+        root_class: root,
+        absent: inst.absent,
+        algorithms: inst.algorithms,
+    };
     (tree, inst.eval)
 }
 
@@ -372,6 +392,11 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         }
         eqs.extend(comp.equations.iter().map(|e| (e, class)));
         ieqs.extend(comp.initial_equations.iter().map(|e| (e, class)));
+        let sections =
+            comp.algorithms.iter().map(|a| (a, false)).chain(comp.initial_algorithms.iter().map(|a| (a, true)));
+        for (section, initial) in sections {
+            self.algorithms.push(AlgorithmOf { instance: node, section, lexical: class, initial });
+        }
     }
 
     /// The long class behind a class reference used in `extends`.

@@ -19,22 +19,11 @@ fn not_yet(what: &str, at: Span, label: &str) -> Diagnostic {
     Diagnostic::error("E0310", format!("{what} not supported yet")).at(at, label.to_string())
 }
 
-/// The sections of a class's composition that are not equations:
-/// `algorithm`, `initial algorithm` and `external`.
+/// The sections of a class's composition that are not supported:
+/// `external` (algorithm sections are flattened, and counted by the
+/// balance check).
 pub fn composition(comp: &Composition) -> Vec<Diagnostic> {
     let mut out = Vec::new();
-    for a in &comp.algorithms {
-        out.push(
-            not_yet("`algorithm` sections are", a.span, "algorithm section")
-                .hint("write the statements as equations in an `equation` section"),
-        );
-    }
-    for a in &comp.initial_algorithms {
-        out.push(
-            not_yet("`initial algorithm` sections are", a.span, "initial algorithm section")
-                .hint("write the statements as equations in an `initial equation` section"),
-        );
-    }
     if let Some(x) = &comp.external {
         out.push(not_yet("`external` function bodies are", x.span, "external clause"));
     }
@@ -158,9 +147,4 @@ pub fn expression(e: &Expr) -> Option<Diagnostic> {
         _ => return None,
     };
     Some(d)
-}
-
-/// A `when`-equation.
-pub fn when_equation(span: Span) -> Diagnostic {
-    not_yet("`when` equations are", span, "when equation")
 }

@@ -13,7 +13,7 @@
 //! a nested `der`. This layer knows nothing about equations or the DAE.
 
 use crate::builtins::Func;
-use crate::flatten::flat::{BinOp as FlatOp, FExpr, VarId};
+use crate::flatten::flat::{BinOp as FlatOp, EventOp, FExpr, VarId};
 use rustc_hash::FxHashMap as HashMap;
 use serde::{Deserialize, Serialize};
 
@@ -487,6 +487,15 @@ impl ExprPool {
                 let b = self.from_flat(b, dep);
                 self.if_(c, a, b)
             }
+            // The values between events, which is all the pool can say:
+            // `pre(v)` is `v`, and `edge`, `change` and `sample` are false.
+            // The structural stages refuse models with event operators
+            // (`FlatModel::first_hybrid`) before converting them.
+            FExpr::Event(EventOp::Pre, args) => match args.first() {
+                Some(x) => self.from_flat(x, dep),
+                None => self.constant(0.0),
+            },
+            FExpr::Event(EventOp::Edge | EventOp::Change | EventOp::Sample, _) => self.constant(0.0),
         }
     }
 

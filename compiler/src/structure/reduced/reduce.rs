@@ -5,8 +5,11 @@
 //! alias elimination → Pantelides → dummy derivatives → matching and BLT
 //! with tearing → the initialization system (`init.rs`) → explicit
 //! elimination (`observed.rs`) → the Jacobian's pattern and the output
-//! map. Must not: evaluate the model numerically (state selection's
-//! start-value Jacobian entries aside, in `dummy`).
+//! map. A model with hybrid constructs (`when`, algorithm sections,
+//! `pre`, `edge`, `change`, `sample`) is refused first, with E0310: they
+//! are counted by the balance check but not simulated yet. Must not:
+//! evaluate the model numerically (state selection's start-value Jacobian
+//! entries aside, in `dummy`).
 
 use super::init::initialization;
 use super::ir::{Output, ReducedBlock, ReducedEquation, ReducedSystem, Unknown};
@@ -23,6 +26,12 @@ use rustc_hash::FxHashMap as HashMap;
 /// Runs the structural pipeline. Warnings (added start values) are pushed
 /// to `diags` too.
 pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<ReducedSystem, Diagnostic> {
+    if let Some((what, span)) = model.first_hybrid() {
+        return Err(Diagnostic::error("E0310", format!("{what} not supported yet in simulation"))
+            .at(span, "a hybrid construct")
+            .note("`vibc check` counts it for the balance check, but nothing that needs the reduced system (run, linearize, modes, freqresp, sweep, export-fmu, sessions) can handle it")
+            .hint("hybrid support (events, `when`, `pre`, algorithm sections) is coming: until then, only `vibc check` and `vibc flatten` accept this model"));
+    }
     let dae = Dae::from_flat(model);
     let eliminated = model.equations.len() - dae.equations.len();
     let mut ir = reduce(dae)?;

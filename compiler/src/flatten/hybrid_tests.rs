@@ -1,0 +1,299 @@
+//! Tests of the hybrid constructs' flattening and counting: `when`
+//! equations, discrete variables, `pre`/`edge`/`change`/`sample`,
+//! algorithm sections, the rules of §8.3.5 (E0315), the balance check's
+//! counts (derived by hand in each test), and the structural stages'
+//! refusal (E0310) of what they cannot simulate yet.
+
+use crate::flatten::flat::{EventOp, FExpr, FlatStatementKind, Variability};
+use crate::{compile_bytes, Compilation, FlatModel, Options};
+
+fn compile(src: &str) -> Compilation {
+    compile_bytes("hybrid.vib", src.as_bytes(), &Options::default())
+}
+
+/// (code, message) of every error.
+fn errors(src: &str) -> Vec<(&'static str, String)> {
+    compile(src).diagnostics.iter().filter(|d| d.is_error()).map(|d| (d.code, d.message.clone())).collect()
+}
+
+/// Compiles a model that must be balanced.
+fn balanced(src: &str) -> FlatModel {
+    let c = compile(src);
+    let errs: Vec<String> =
+        c.diagnostics.iter().filter(|d| d.is_error()).map(|d| format!("{} {}", d.code, d.message)).collect();
+    assert!(errs.is_empty(), "unexpected errors: {errs:#?}");
+    assert!(c.balanced, "not balanced");
+    c.model.expect("a model")
+}
+
+fn id(m: &FlatModel, name: &str) -> crate::VarId {
+    crate::VarId(m.variables.iter().position(|v| v.name == name).unwrap_or_else(|| panic!("no {name}")) as u32)
+}
+
+/// A bouncing ball that counts its bounces. By hand: unknowns h, v
+/// (continuous), vImpact (discrete Real), n (Integer), flying (Boolean) =
+/// 5; equations der(h), der(v), `flying = h > 0`, and the when equation
+/// for vImpact and n = 5; `reinit` counts for nothing.
+const BOUNCE: &str = "
+model Bounce
+  parameter Real e = 0.8;
+  Real h(start = 1, fixed = true);
+  Real v(start = 0, fixed = true);
+  discrete Real vImpact(start = 0);
+  Integer n(start = 0);
+  Boolean flying(start = true);
+equation
+  der(h) = v;
+  der(v) = -9.81;
+  flying = h > 0;
+  when {h < 0, edge(flying)} then
+    vImpact = pre(v);
+    n = pre(n) + 1;
+    reinit(v, -e*pre(v));
+  end when;
+end Bounce;
+";
+
+#[test]
+fn a_when_equation_counts_one_equation_per_assigned_variable() {
+    let m = balanced(BOUNCE);
+    let s = m.summary();
+    assert_eq!((s.unknowns, s.equations), (5, 5));
+    assert_eq!(m.equations.len(), 3);
+    assert_eq!(m.whens.len(), 1);
+    assert_eq!(m.whens[0].assigned(), vec![id(&m, "vImpact"), id(&m, "n")]);
+    let branch = &m.whens[0].branches[0];
+    assert_eq!(branch.conditions.len(), 2, "the vector condition keeps both elements");
+    assert_eq!(branch.conditions[1], FExpr::Event(EventOp::Edge, vec![FExpr::Var(id(&m, "flying"))]));
+    assert!(
+        matches!(branch.actions.as_slice(), [a] if matches!(a.kind, FlatStatementKind::Reinit { var, .. } if var == id(&m, "v")))
+    );
+    for name in ["vImpact", "n", "flying"] {
+        assert_eq!(m.var(id(&m, name)).variability, Variability::Discrete, "{name}");
+    }
+    assert!(m.to_text().contains("when {h < 0, edge(flying)} then\n    vImpact = pre(v);"), "{}", m.to_text());
+}
+
+/// `pre(d)` is known at an event: the equation `y = pre(d) + 1` depends
+/// on y only, while `for_each_var` still sees d.
+#[test]
+fn pre_is_not_an_occurrence_of_its_variable_as_an_unknown() {
+    let m = balanced(
+        "model M
+           discrete Real d(start = 0);
+           Real y;
+         equation
+           y = pre(d) + 1;
+           when time > 1 then d = y; end when;
+         end M;",
+    );
+    let eq = &m.equations[0];
+    let mut unknowns = Vec::new();
+    eq.rhs.for_each_unknown(&mut |v| unknowns.push(v));
+    assert!(unknowns.is_empty(), "{unknowns:?}");
+    let mut all = Vec::new();
+    eq.rhs.for_each_var(&mut |v| all.push(v));
+    assert_eq!(all, vec![id(&m, "d")]);
+    assert_eq!(m.summary().equations, 2);
+}
+
+/// The same variable assigned by a when equation and by an ordinary
+/// equation: 3 equations for 2 unknowns, and the redundant pair is named.
+#[test]
+fn a_variable_assigned_twice_is_over_determined_and_named() {
+    let c = compile(
+        "model M
+           discrete Real d(start = 0);
+           Real y = time;
+         equation
+           d = 2;
+           when y > 1 then d = y; end when;
+         end M;",
+    );
+    let d = c.diagnostics.iter().find(|d| d.code == "E0402").expect("E0402");
+    assert!(d.message.contains("3 equations and 2 unknowns"), "{}", d.message);
+    assert!(d.notes.iter().any(|n| n.contains("when y > 1 then d = y")), "{:?}", d.notes);
+}
+
+#[test]
+fn branches_assigning_different_variables_are_an_error() {
+    let errs = errors(
+        "model M
+           Real x(start = 0, fixed = true);
+           discrete Real a, b;
+         equation
+           der(x) = 1;
+           when x > 1 then
+             a = 1;
+             b = 2;
+           elsewhen x > 2 then
+             a = 3;
+           end when;
+         end M;",
+    );
+    assert_eq!(errs, vec![("E0315", "the branches of a `when` equation must assign the same variables".to_string())]);
+}
+
+#[test]
+fn the_rules_of_when_equations_are_checked() {
+    let cases: &[(&str, &str)] = &[
+        ("model M discrete Real a; equation when time > 1 then 2 = a; end when; end M;", "the left side"),
+        (
+            "model M discrete Real a; equation when time > 1 then when time > 2 then a = 1; end when; end when; end M;",
+            "cannot be nested",
+        ),
+        ("model M discrete Real a(start = 0); equation a = 1; initial equation when time > 1 then a = 1; end when; end M;", "initial equation"),
+        ("model M Real x(start = 0); equation der(x) = 1; reinit(x, 0); end M;", "only be used inside a `when`"),
+        ("model M discrete Real a; equation when time > 1 then reinit(a, 0); end when; end M;", "continuous Real"),
+        ("model M Real x = time + reinit(x, 1); end M;", "is a statement"),
+        (
+            "model M Real x(start = 0); discrete Real a; equation der(x) = 1; if x > 1 then when x > 2 then a = 1; end when; else a = 2; end if; end M;",
+            "inside an `if`-equation",
+        ),
+    ];
+    for (src, want) in cases {
+        let errs = errors(src);
+        assert!(
+            errs.iter().any(|(c, m)| *c == "E0315" && m.contains(want)),
+            "expected E0315 `{want}` for {src}, got {errs:#?}"
+        );
+    }
+}
+
+/// An algorithm section assigning y (three times) and z counts 2
+/// equations; with der(x) = … that balances the 3 unknowns x, y, z.
+#[test]
+fn an_algorithm_counts_one_equation_per_distinct_assigned_variable() {
+    let m = balanced(
+        "model M
+           parameter Integer n = 3;
+           Real x(start = 0, fixed = true);
+           Real y;
+           Real z;
+         algorithm
+           y := 0;
+           for i in 1:n loop
+             y := y + i*x;
+           end for;
+           if x > 1 then
+             z := y;
+           else
+             z := -y;
+           end if;
+         equation
+           der(x) = 1 - 0.1*z;
+         end M;",
+    );
+    assert_eq!(m.algorithms.len(), 1);
+    assert_eq!(m.algorithms[0].assigned, vec![id(&m, "y"), id(&m, "z")]);
+    assert_eq!(m.summary().equations, 3);
+    let st = &m.algorithms[0].statements;
+    assert!(matches!(&st[1].kind, FlatStatementKind::For { iterations } if iterations.len() == 3));
+    assert!(
+        matches!(&st[2].kind, FlatStatementKind::If { branches, otherwise } if branches.len() == 1 && otherwise.len() == 1)
+    );
+}
+
+/// Two unknowns, one equation, and an algorithm assigning one of them:
+/// balanced; without it, under-determined.
+#[test]
+fn an_algorithm_with_when_while_and_break_is_kept_and_counted() {
+    let m = balanced(
+        "model M
+           Integer count(start = 0);
+           Real acc(start = 0);
+           Real x = time;
+         algorithm
+           when x > 0.5 then
+             count := pre(count) + 1;
+           end when;
+           acc := 0;
+           while acc < x loop
+             acc := acc + 0.25;
+             if acc > 10 then
+               break;
+             end if;
+           end while;
+           assert(acc >= 0, \"acc is never negative\");
+         end M;",
+    );
+    assert_eq!(m.algorithms[0].assigned, vec![id(&m, "count"), id(&m, "acc")]);
+    let kinds: Vec<&FlatStatementKind> = m.algorithms[0].statements.iter().map(|s| &s.kind).collect();
+    assert!(
+        matches!(
+            kinds.as_slice(),
+            [
+                FlatStatementKind::When { .. },
+                FlatStatementKind::Assign { .. },
+                FlatStatementKind::While { .. },
+                FlatStatementKind::Assert { .. }
+            ]
+        ),
+        "{kinds:?}"
+    );
+    assert!(m.asserts.is_empty(), "the algorithm's assert stays in the algorithm");
+}
+
+#[test]
+fn initial_algorithms_count_with_the_initial_equations() {
+    let m = balanced(
+        "model M
+           Real x(start = 0);
+           parameter Real x0 = 2;
+         initial algorithm
+           x := x0;
+         equation
+           der(x) = -x;
+         end M;",
+    );
+    assert_eq!(m.initial_algorithms.len(), 1);
+    let s = m.summary();
+    assert_eq!((s.equations, s.initial_equations), (1, 1));
+}
+
+#[test]
+fn assigning_a_parameter_or_break_outside_a_loop_is_an_error() {
+    let errs = errors("model M parameter Real p = 1; Real x; algorithm p := 2; x := 1; end M;");
+    assert!(errs.iter().any(|(c, m)| *c == "E0315" && m.contains("only a variable can be assigned")), "{errs:#?}");
+    let errs = errors("model M Real x; algorithm x := 1; break; end M;");
+    assert!(errs.iter().any(|(c, m)| *c == "E0315" && m.contains("`break` outside a loop")), "{errs:#?}");
+}
+
+#[test]
+fn change_sample_and_pre_of_a_parameter_lower_to_their_flat_forms() {
+    let m = balanced(
+        "model M
+           parameter Real p = 3;
+           Integer k(start = 0);
+           Boolean c;
+           Real y;
+         equation
+           c = change(k);
+           y = pre(p);
+           when sample(0, 0.1) then k = pre(k) + 1; end when;
+         end M;",
+    );
+    assert_eq!(m.equations[0].rhs, FExpr::Event(EventOp::Change, vec![FExpr::Var(id(&m, "k"))]));
+    assert!(!matches!(m.equations[1].rhs, FExpr::Event(..)), "pre of a parameter is the parameter");
+    assert_eq!(
+        m.whens[0].branches[0].conditions[0],
+        FExpr::Event(EventOp::Sample, vec![FExpr::Const(0.0), FExpr::Const(0.1)])
+    );
+}
+
+/// The structural stages refuse what they cannot simulate, pointing at it.
+#[test]
+fn reducing_a_hybrid_model_is_e0310_at_the_construct() {
+    let c = compile(BOUNCE);
+    let m = c.model.as_ref().expect("a model");
+    let d = crate::reduce_model(m, &mut Vec::new()).err().expect("refused");
+    assert_eq!(d.code, "E0310");
+    assert!(d.message.contains("`when` equations"), "{}", d.message);
+    let at = d.labels[0].span;
+    assert!(c.sources.get(at.file).text[at.start as usize..at.end as usize].starts_with("when {h < 0"));
+    assert!(d.hint.as_deref().is_some_and(|h| h.contains("hybrid support")));
+
+    let pre_only = compile("model M Real x(start = 1, fixed = true); equation der(x) = -pre(x); end M;");
+    let d = crate::reduce_model(pre_only.model.as_ref().expect("a model"), &mut Vec::new()).err().expect("refused");
+    assert!(d.message.contains("`pre(...)`"), "{}", d.message);
+}
