@@ -454,7 +454,6 @@ fn semantic_errors_have_stable_codes() {
         ("model M Real x; equation x = foo(1); end M;", &["E0213"]),
         ("model M Real x; Real z = 1; parameter Real p = x; equation x = 1; end M;", &["E0314"]),
         ("model M Real x[2, 2]; end M;", &["E0310"]),
-        ("model M Real x; Real y; equation x = 1; y = integer(x); end M;", &["E0305"]),
         ("model M Real x(start = 1); equation der(x) = if edge(x > 0) then 0 else -x; end M;", &["E0306"]),
         ("model M parameter Real a[2] = {1}; Real x = a[2]; end M;", &["E0303"]),
         ("model M Real x(start = \"a\"); equation x = 1; end M;", &["E0306"]),

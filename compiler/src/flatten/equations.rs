@@ -452,6 +452,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 );
                 return;
             }
+            // Built from variables (`"s = " + String(s)`): its literal
+            // parts, the rest written `…`.
+            Err(EvalError::NotParameter { .. }) => message_template(args[1]),
             Err(e) => {
                 self.report(e);
                 return;
@@ -541,6 +544,24 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
         }
     }
+}
+
+/// The text of a message that depends on variables: its string literals,
+/// and `…` for each other part of the `+` chain.
+fn message_template(e: &Expr) -> String {
+    let mut out = String::new();
+    let mut stack = vec![e];
+    while let Some(e) = stack.pop() {
+        match &e.kind {
+            ExprKind::String(s) => out.push_str(s),
+            ExprKind::Binary { op: ast::BinOp::Add, lhs, rhs } => {
+                stack.push(rhs);
+                stack.push(lhs);
+            }
+            _ => out.push('…'),
+        }
+    }
+    out
 }
 
 /// The branches of an `if`-equation from one on, with its `else`.

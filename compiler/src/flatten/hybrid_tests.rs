@@ -297,3 +297,32 @@ fn reducing_a_hybrid_model_is_e0310_at_the_construct() {
     let d = crate::reduce_model(pre_only.model.as_ref().expect("a model"), &mut Vec::new()).err().expect("refused");
     assert!(d.message.contains("`pre(...)`"), "{}", d.message);
 }
+
+/// MSL's sources and hard stops: `integer` of a variable is `floor` at
+/// run time, and an assert message built from variables keeps its
+/// literal parts.
+#[test]
+fn integer_of_a_variable_and_messages_built_from_variables_flatten() {
+    let m = balanced(
+        "model M
+           Integer count;
+           Real s = time;
+         initial algorithm
+           count := integer(s / 2);
+         equation
+           when integer(s / 2) > pre(count) then
+             count = pre(count) + 1;
+             assert(s >= 0, \"s = \" + String(s) + \" must not be negative\");
+           end when;
+         end M;",
+    );
+    let FlatStatementKind::Assign { value, .. } = &m.initial_algorithms[0].statements[0].kind else {
+        panic!("an assignment")
+    };
+    assert!(matches!(value, FExpr::Call(crate::Func::Floor, _)), "{value:?}");
+    let actions = &m.whens[0].branches[0].actions;
+    assert!(
+        matches!(&actions[0].kind, FlatStatementKind::Assert { message, .. } if message == "s = … must not be negative"),
+        "{actions:?}"
+    );
+}

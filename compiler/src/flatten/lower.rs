@@ -286,6 +286,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 }
                 Ok(Lowered::Scalar(acc.unwrap_or(FExpr::Const(0.0))))
             }
+            None if sig.name == "integer" => match self.eval.eval(self.tree.ctx(self.classes), e, scope, env) {
+                // Of a variable: `floor`, at run time (an Integer-valued Real).
+                Err(EvalError::NotParameter { .. }) => {
+                    let x = self.lower(&args[0], scope, env)?;
+                    Ok(map1(x, &mut |x| FExpr::Call(Func::Floor, vec![x])))
+                }
+                v => from_value(&v?, e.span),
+            },
             None => {
                 // Array constructors and `size`: values known at compile time.
                 let v = self.eval.eval(self.tree.ctx(self.classes), e, scope, env)?;
