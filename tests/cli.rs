@@ -16,6 +16,9 @@ use std::process::Command;
 #[path = "cli/trust.rs"]
 mod trust;
 
+#[path = "cli/hybrid.rs"]
+mod hybrid;
+
 #[path = "cli/tidy.rs"]
 mod tidy;
 
