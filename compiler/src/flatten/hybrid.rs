@@ -535,6 +535,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     }
 
     /// A call standing as a statement: `assert`, `terminate`, `reinit`.
+    #[allow(clippy::too_many_arguments)]
     fn call_statement(
         &mut self,
         call: &'a Expr,
@@ -583,6 +584,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
 
     /// A `for` statement, unrolled: one iteration per value of the index;
     /// several indices nest, the first outermost.
+    #[allow(clippy::too_many_arguments)]
     fn for_statement(
         &mut self,
         indices: &'a [(ast::Ident, Option<Expr>)],
