@@ -98,7 +98,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn equation(
+    pub(super) fn equation(
         &mut self,
         eq: &'a Equation,
         scope: InstId,
@@ -217,9 +217,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 }
             }
             EquationKind::Call(call) => self.call_equation(call, scope, origin, env, eq.span),
-            EquationKind::When { .. } => {
-                self.report_unsupported(crate::instantiate::unsupported::when_equation(eq.span));
-            }
+            EquationKind::When { branches } => self.when_equation(eq, branches, scope, lexical, origin, env, initial),
         }
     }
 
@@ -259,10 +257,18 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             rest.branches.iter().map(|(_, eqs)| eqs.as_slice()).chain(std::iter::once(rest.otherwise)).collect();
         let mut flat: Vec<Vec<FlatEquation>> = Vec::new();
         for body in &bodies {
-            let (eqs_before, asserts_before, connects_before) =
-                (self.target(initial).len(), self.model.asserts.len(), self.connects.len());
+            let (eqs_before, asserts_before, connects_before, whens_before) =
+                (self.target(initial).len(), self.model.asserts.len(), self.connects.len(), self.model.whens.len());
             for e in *body {
                 self.equation(e, scope, lexical, origin, env, initial);
+            }
+            if self.model.whens.len() > whens_before {
+                self.model.whens.truncate(whens_before);
+                self.diags.push(
+                    Diagnostic::error("E0315", "a `when` equation cannot be inside an `if`-equation whose condition varies in time")
+                        .at(rest.span, "this if-equation")
+                        .hint("put the `if` inside the `when`, or make the condition a parameter expression (Modelica §8.3.5)"),
+                );
             }
             if self.model.asserts.len() > asserts_before || self.connects.len() > connects_before {
                 self.model.asserts.truncate(asserts_before);
@@ -400,7 +406,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
     }
 
-    fn call_equation(
+    pub(super) fn call_equation(
         &mut self,
         call: &'a Expr,
         scope: InstId,
@@ -410,6 +416,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     ) {
         // A lone expression was reported by the parser.
         let ExprKind::Call { func, args: given, named } = &call.kind else { return };
+        if matches!(func.dotted().as_str(), "reinit" | "terminate") {
+            self.when_call(call, scope, env, span);
+            return;
+        }
         if crate::builtins::not_yet(&func.dotted()) {
             self.diags.push(builtins::unknown_function(func));
             return;
@@ -468,6 +478,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 );
                 return;
             }
+            // Built from variables (`"s = " + String(s)`): its literal
+            // parts, the rest written `…`.
+            Err(EvalError::NotParameter { .. }) => message_template(args[1]),
             Err(e) => {
                 self.report(e);
                 return;
@@ -557,6 +570,24 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
         }
     }
+}
+
+/// The text of a message that depends on variables: its string literals,
+/// and `…` for each other part of the `+` chain.
+fn message_template(e: &Expr) -> String {
+    let mut out = String::new();
+    let mut stack = vec![e];
+    while let Some(e) = stack.pop() {
+        match &e.kind {
+            ExprKind::String(s) => out.push_str(s),
+            ExprKind::Binary { op: ast::BinOp::Add, lhs, rhs } => {
+                stack.push(rhs);
+                stack.push(lhs);
+            }
+            _ => out.push('…'),
+        }
+    }
+    out
 }
 
 /// The branches of an `if`-equation from one on, with its `else`.

@@ -190,7 +190,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         })))
     }
 
-    fn lower_ref(&mut self, cref: &ComponentRef, scope: InstId, env: &[(&'a str, i64)]) -> R<Lowered> {
+    pub(super) fn lower_ref(&mut self, cref: &ComponentRef, scope: InstId, env: &[(&'a str, i64)]) -> R<Lowered> {
         if crate::instantiate::eval::has_slice(cref) {
             let (id, subs) = self.eval.sliced(self.tree.ctx(self.classes), cref, scope, env)?;
             let whole = self.node_expr(id, cref.span)?;
@@ -407,6 +407,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 }
                 Ok(Lowered::Scalar(acc.unwrap_or(FExpr::Const(0.0))))
             }
+            None if sig.name == "integer" => match self.eval.eval(self.tree.ctx(self.classes), e, scope, env) {
+                // Of a variable: `floor`, at run time (an Integer-valued Real).
+                Err(EvalError::NotParameter { .. }) => {
+                    let x = self.lower(&args[0], scope, env)?;
+                    Ok(map1(x, &mut |x| FExpr::Call(Func::Floor, vec![x])))
+                }
+                v => from_value(&v?, e.span),
+            },
             None => {
                 // Array constructors and `size`: values known at compile time.
                 let v = self.eval.eval(self.tree.ctx(self.classes), e, scope, env)?;
@@ -440,6 +448,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 from_value(&v, e.span)
             }
             "homotopy" => self.lower(arg(0)?, scope, env),
+            "pre" | "edge" | "change" | "sample" | "reinit" | "terminate" => {
+                self.lower_event(e, &name, &bound, scope, env)
+            }
             "semiLinear" | "div" | "rem" => {
                 let mut scalars = Vec::new();
                 for i in 0..if name == "semiLinear" { 3 } else { 2 } {

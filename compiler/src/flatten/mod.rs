@@ -13,6 +13,7 @@
 //! impl blocks by concern (as rust-analyzer's `hir-ty/src/infer/` spreads
 //! its inference context): `variables.rs` (flat variables and their
 //! attributes), `equations.rs` (equations, `for`, `if`, bindings),
+//! `hybrid.rs` (`when`-equations, algorithm sections, event operators),
 //! `lower.rs` (expressions), `calls.rs` (calls of Modelica functions:
 //! evaluated, inlined, or kept as calls), `connect.rs` (connections and their sets) and
 //! `experiment.rs` (the experiment annotation).
@@ -23,6 +24,9 @@ mod connect;
 mod equations;
 mod experiment;
 pub mod flat;
+mod hybrid;
+#[cfg(test)]
+mod hybrid_tests;
 mod lower;
 mod variables;
 
@@ -64,6 +68,9 @@ pub struct Flattener<'t, 'a, 'c> {
     /// Shared copies of repeated strings (units, doc strings, class names).
     strings: HashMap<String, Arc<str>>,
     diags: Vec<Diagnostic>,
+    /// Inside a branch of a `when`-equation: its `reinit`s and
+    /// `terminate`s so far.
+    when_actions: Option<Vec<FlatStatement>>,
 }
 
 /// Flattens an instance tree. Errors are appended to `diags`.
@@ -88,6 +95,7 @@ pub fn flatten<'a>(
         in_connector: Vec::new(),
         strings: HashMap::new(),
         diags: Vec::new(),
+        when_actions: None,
     };
     let scalars = tree.nodes.iter().filter(|n| matches!(n.kind, InstKind::Scalar { .. })).count();
     f.model.variables.reserve_exact(scalars);
@@ -96,6 +104,7 @@ pub fn flatten<'a>(
     f.count_connections();
     f.fill_attributes();
     f.equations_of(tree.root);
+    f.algorithms();
     f.connection_equations();
     f.model.experiment = experiment::experiment(tree, classes, &mut f.diags);
     f.mark_structural();

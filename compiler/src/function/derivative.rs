@@ -131,6 +131,15 @@ fn zero_like(e: &FnExpr) -> FnExpr {
     }
 }
 
+/// Is `e` a zero that `zero_like` made (an exponent with no derivative:
+/// a constant, an Integer or a `for` variable)?
+fn is_zero(e: &FnExpr) -> bool {
+    match e {
+        FnExpr::Binary { op: BinOp::Mul, lhs, .. } => matches!(**lhs, FnExpr::Const(Value::Real(z)) if z == 0.0),
+        _ => false,
+    }
+}
+
 fn bin(op: BinOp, a: FnExpr, b: FnExpr, span: Span) -> FnExpr {
     FnExpr::Binary { op, lhs: Box::new(a), rhs: Box::new(b), span }
 }
@@ -293,10 +302,10 @@ impl Diff<'_> {
                     da,
                     span,
                 );
-                if matches!(b, FnExpr::Const(_)) {
+                let db = self.expr(b)?;
+                if is_zero(&db) {
                     first
                 } else {
-                    let db = self.expr(b)?;
                     let second = bin(
                         elem,
                         bin(elem, bin(op, a.clone(), b.clone(), span), call("log", vec![a.clone()], span), span),

@@ -214,8 +214,8 @@ fn bad_calls_and_bad_bodies_are_errors_with_codes() {
 }
 
 /// A function that is a sequence of assignments becomes part of the
-/// equation; one with loops stays a call, which `check` counts and
-/// `reduce_model` refuses.
+/// equation; one with loops stays a call (run by the interpreter on the
+/// runtime's tape, its derivative built from its body).
 #[test]
 fn straight_line_functions_are_inlined_and_others_are_counted() {
     let m = flat(
@@ -249,7 +249,49 @@ fn straight_line_functions_are_inlined_and_others_are_counted() {
     let text: Vec<String> = rhs.iter().map(|e| m.expr_text(e)).collect();
     assert_eq!(text[0], "-2*2*x", "inlined body: {text:?}");
     assert!(matches!(rhs[1], FExpr::FnCall(call) if call.name == "looped" && call.args.len() == 1), "{text:?}");
-    let Err(err) = crate::reduce_model(&m, &mut Vec::new()) else { panic!("a run-time call must be refused") };
-    assert_eq!(err.code, "E0310");
-    assert!(err.message.contains("`looped`"), "{}", err.message);
+    let sys = crate::reduce_model(&m, &mut Vec::new()).unwrap_or_else(|d| panic!("{}", d.message));
+    // The Jacobian will call the derivative built from the body.
+    let f = sys.pool.functions.functions.iter().find(|f| f.name == "looped").expect("looped");
+    let d = sys.pool.functions.get(f.generated.expect("a derivative"));
+    assert_eq!((d.name.as_str(), d.inputs.len(), d.outputs.len()), ("der(looped)", 2, 1));
+}
+
+/// The derivative built from a body, run by the interpreter, against the
+/// derivative derived by hand: f(x) = Σᵢ₌₁³ sin(i·x)·x^i, so
+/// f'(x) = Σ i·cos(i·x)·x^i + sin(i·x)·i·x^(i−1).
+#[test]
+fn derivatives_built_from_bodies_match_the_hand_derived_ones() {
+    let m = flat(
+        "function f
+           input Real x;
+           output Real y = 0;
+         protected
+           Real t;
+         algorithm
+           for i in 1:3 loop
+             t := sin(i*x)*x^i;
+             y := y + t;
+           end for;
+         end f;
+         model M
+           Real x(start = 0.3, fixed = true);
+         equation
+           der(x) = f(x);
+         end M;",
+    );
+    let mut table = m.functions.clone();
+    let id = crate::function::FnId(table.functions.iter().position(|f| f.name == "f").expect("f") as u32);
+    let d = crate::function::derivative::derivative(&mut table, id, false).expect("differentiable");
+    for x in [0.3, -1.2, 2.0] {
+        let exact: f64 = (1..=3)
+            .map(|i| {
+                let i = i as f64;
+                i * (i * x).cos() * x.powf(i) + (i * x).sin() * i * x.powf(i - 1.0)
+            })
+            .sum();
+        let args = vec![Some(crate::value::Value::Real(x)), Some(crate::value::Value::Real(1.0))];
+        let (out, _) = crate::function::interp::call(&table, d, args).expect("runs");
+        let got = out[0].as_f64().expect("a number");
+        assert!((got - exact).abs() < 1e-12 * exact.abs().max(1.0), "f'({x}) = {got}, expected {exact}");
+    }
 }
