@@ -457,10 +457,11 @@ fn overrides_mod(overrides: &[Override], root: InstId) -> Mod<'_> {
         for part in o.name.parts[1..].iter().rev() {
             m = Mod {
                 binding: None,
-                items: vec![ModItem { name: part, each: false, is_final: false, span: o.name.span, m }],
+                items: vec![ModItem { name: part, each: false, is_final: false, span: o.name.span, m, redeclare: None }],
             };
         }
-        let item = ModItem { name: &o.name.parts[0], each: false, is_final: false, span: o.name.span, m };
+        let item =
+            ModItem { name: &o.name.parts[0], each: false, is_final: false, span: o.name.span, m, redeclare: None };
         // Later overrides of the same name win.
         top = instantiate::modification::merge(Mod { binding: None, items: vec![item] }, top, &mut Vec::new());
     }

@@ -207,7 +207,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     }
                     InstKind::Scalar { ty, .. } => format!("a {} variable", ty.name()),
                     InstKind::Array { .. } => "an array of non-connectors".to_string(),
-                    InstKind::Error => String::new(),
+                    InstKind::Error | InstKind::Outer { .. } => String::new(),
                 };
                 let mut d = Diagnostic::error(
                     "E0302",
@@ -311,6 +311,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let node = self.tree.node(n);
         match &node.kind {
             InstKind::Scalar { .. } | InstKind::Error => f(rel, n),
+            InstKind::Outer { .. } => {}
             InstKind::Model { .. } | InstKind::Array { .. } => {
                 for &c in &node.children {
                     let cn = &self.tree.node(c).name;
@@ -334,6 +335,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let node = self.tree.node(n);
         match &node.kind {
             InstKind::Scalar { .. } | InstKind::Error => out.push(n),
+            InstKind::Outer { .. } => {}
             InstKind::Model { .. } | InstKind::Array { .. } => {
                 for &c in &node.children {
                     self.leaf_ids(c, out);

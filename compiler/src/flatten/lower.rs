@@ -193,7 +193,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 }
                 Err(d.into())
             }
-            InstKind::Error => Err(EvalError::Silent),
+            InstKind::Error | InstKind::Outer { .. } => Err(EvalError::Silent),
         }
     }
 

@@ -99,7 +99,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     self.declare_vars(c, in_connector, user_span);
                 }
             }
-            InstKind::Error => {}
+            // An `outer` component's variables are its `inner` one's.
+            InstKind::Error | InstKind::Outer { .. } => {}
         }
     }
 

@@ -143,6 +143,13 @@ pub struct Classes<'a> {
     diags: RefCell<Vec<Diagnostic>>,
     stats: Cell<LoadStats>,
     cache: LookupCache,
+    /// Classes defined in modifiers (`redeclare model M = N`), registered
+    /// once each, by the address of their definition.
+    local: RefCell<HashMap<usize, ClassId>>,
+    /// Classes whose base classes are being looked up: their inherited
+    /// classes are not visible meanwhile (the names of base classes are
+    /// looked up without them, Modelica §7.1).
+    expanding: RefCell<Vec<ClassId>>,
 }
 
 impl<'a> Classes<'a> {
@@ -169,7 +176,72 @@ impl<'a> Classes<'a> {
             diags: RefCell::new(Vec::new()),
             stats: Cell::new(LoadStats::default()),
             cache: RefCell::new(HashMap::new()),
+            local: RefCell::new(HashMap::new()),
+            expanding: RefCell::new(Vec::new()),
         }
+    }
+
+    /// Registers a class defined in a modifier (`redeclare model M = N`)
+    /// as if it were nested in `parent`, the class where the modifier is
+    /// written; the same definition always gives the same class.
+    pub fn add_local(&self, def: &'a ClassDef, parent: ClassId) -> ClassId {
+        let key = def as *const ClassDef as usize;
+        if let Some(c) = self.local.borrow().get(&key) {
+            return *c;
+        }
+        let entry = self.get(parent);
+        let id = self.add_class(def, Some(parent), entry.file, entry.origin);
+        self.local.borrow_mut().insert(key, id);
+        id
+    }
+
+    /// The class `name` that `class` inherits from one of its base
+    /// classes (not one it defines itself), as a member of that base.
+    pub fn inherited_class(&self, class: ClassId, name: &str) -> Option<ClassId> {
+        self.inherited_class_in(class, name, 0)
+    }
+
+    fn inherited_class_in(&self, class: ClassId, name: &str, depth: usize) -> Option<ClassId> {
+        if depth > 32 || self.expanding.borrow().contains(&class) {
+            return None;
+        }
+        let comp = self.def(class).body.composition()?;
+        self.expanding.borrow_mut().push(class);
+        let mut found = None;
+        for el in &comp.elements {
+            let Element::Extends(x) = el else { continue };
+            let Some(ClassRef::Class(base)) = self.find_name(Some(class), &x.base) else { continue };
+            let Some(base) = self.long_class(base) else { continue };
+            found = self.nested(base, name).or_else(|| self.inherited_class_in(base, name, depth + 1));
+            if found.is_some() {
+                break;
+            }
+        }
+        self.expanding.borrow_mut().pop();
+        found
+    }
+
+    /// The class `name` of `class`: one it defines, else one it inherits.
+    pub fn member_class(&self, class: ClassId, name: &str) -> Option<ClassId> {
+        let class = self.long_class(class).unwrap_or(class);
+        self.nested(class, name).or_else(|| self.inherited_class(class, name))
+    }
+
+    /// The long class behind short class definitions (`package M = P;`),
+    /// followed by plain lookup; a `class extends` counts as long.
+    pub fn long_class(&self, class: ClassId) -> Option<ClassId> {
+        let mut c = class;
+        for _ in 0..32 {
+            match &self.def(c).body {
+                ClassBody::Short(s) => match self.find_name(self.get(c).parent, &s.base)? {
+                    ClassRef::Class(next) => c = next,
+                    ClassRef::Builtin(_) => return None,
+                },
+                ClassBody::Long(_) | ClassBody::Extends(_) => return Some(c),
+                _ => return None,
+            }
+        }
+        None
     }
 
     /// Registers the classes of the user's parsed file; reports duplicate
@@ -245,7 +317,7 @@ impl<'a> Classes<'a> {
             entries.push(entry);
             ClassId(entries.len() as u32 - 1)
         };
-        if let ClassBody::Long(comp) = &def.body {
+        if let Some(comp) = def.body.composition() {
             let mut nested: Vec<(String, Slot)> = Vec::new();
             for el in &comp.elements {
                 if let Element::Class(c) = el {
@@ -421,7 +493,7 @@ impl<'a> Classes<'a> {
         }
         let mut cur = self.lookup_first(scope, first)?;
         for p in rest {
-            cur = self.nested(cur, p)?;
+            cur = self.nested(cur, p).or_else(|| self.member_class(cur, p))?;
         }
         Some(ClassRef::Class(cur))
     }
@@ -443,7 +515,8 @@ impl<'a> Classes<'a> {
     }
 
     fn element_in(&self, class: ClassId, name: &str, depth: usize) -> Option<(&'a Component, ClassId)> {
-        let ClassBody::Long(comp) = &self.def(class).body else { return None };
+        let class = self.long_class(class)?;
+        let comp = self.def(class).body.composition()?;
         for el in &comp.elements {
             if let Element::Component(c) = el {
                 if c.name.name == name {
@@ -607,7 +680,7 @@ impl<'a> Classes<'a> {
             return Err(self.unknown_class(scope, name, 0));
         };
         for (i, part) in name.parts.iter().enumerate().skip(1) {
-            match self.nested(current, &part.name) {
+            match self.nested(current, &part.name).or_else(|| self.member_class(current, &part.name)) {
                 Some(c) => current = c,
                 None => return Err(self.unknown_class(scope, name, i)),
             }
@@ -624,6 +697,9 @@ impl<'a> Classes<'a> {
                 return Some(c);
             }
             if let Some(n) = self.nested(c, first) {
+                return Some(n);
+            }
+            if let Some(n) = self.inherited_class(c, first) {
                 return Some(n);
             }
             if let Some(n) = self.via_imports(c, first) {

@@ -93,6 +93,9 @@ pub struct Evaluator {
     /// Class constants being evaluated (to report cycles), innermost last;
     /// while one is, names are looked up in its class, not in instances.
     class_scope: Vec<(ClassId, String)>,
+    /// The classes redeclared in the instance tree, which lookups of
+    /// class names (`Medium.T`) see.
+    pub redeclared: super::redeclare::Redeclared,
 }
 
 impl Evaluator {
@@ -121,7 +124,7 @@ impl Evaluator {
             if k > 0 {
                 let here = &cx.nodes[node.0 as usize];
                 match &here.kind {
-                    InstKind::Error => return Ok(Target::Unresolved),
+                    InstKind::Error | InstKind::Outer { .. } => return Ok(Target::Unresolved),
                     InstKind::Model { .. } => match child_by_name(cx.nodes, node, &part.ident.name) {
                         Some(c) => node = c,
                         None => {
@@ -236,7 +239,7 @@ impl Evaluator {
         let names: Vec<&str> = cref.parts.iter().map(|p| p.ident.name.as_str()).collect();
         let builtin_literal = names.len() == 2 && BUILTIN_ENUMERATIONS.iter().any(|(n, _)| *n == names[0]);
         if plain && names != ["time"] && !builtin_literal {
-            if let Some(v) = self.lexical_constant(cx, lexical, &names, cref.span)? {
+            if let Some(v) = self.lexical_constant(cx, lexical, &names, (scope, cref.span))? {
                 return Ok(Target::Value(v));
             }
         }
@@ -251,7 +254,7 @@ impl Evaluator {
         cx: Ctx<'_, '_>,
         lexical: Option<ClassId>,
         names: &[&str],
-        span: Span,
+        (scope, span): (InstId, Span),
     ) -> R<Option<Value>> {
         let first = names[0];
         let mut c = lexical;
@@ -286,7 +289,7 @@ impl Evaluator {
         }
         // `A.B.c`: the longest prefix that is a class, then its constant.
         for k in (1..names.len()).rev() {
-            if let Some(ClassRef::Class(pkg)) = cx.classes.find(lexical, &names[..k]) {
+            if let Some(ClassRef::Class(pkg)) = self.find_class(cx, scope, lexical, &names[..k], span) {
                 if let Some((ty, literals)) = cx.classes.enumeration(pkg) {
                     if k + 1 != names.len() {
                         return Ok(None);
@@ -316,6 +319,28 @@ impl Evaluator {
             }
         }
         Ok(None)
+    }
+
+    /// The class `names` denotes in class `lexical` as instance `scope`
+    /// sees it (with the classes redeclared there: `Medium.T`).
+    fn find_class(
+        &self,
+        cx: Ctx<'_, '_>,
+        scope: InstId,
+        lexical: Option<ClassId>,
+        names: &[&str],
+        span: Span,
+    ) -> Option<ClassRef> {
+        let name = Name {
+            parts: names.iter().map(|n| Ident { name: n.to_string(), span }).collect(),
+            span,
+            global: false,
+        };
+        match self.redeclared.find(cx.classes, cx.nodes, scope, lexical, &name) {
+            Some(Ok((r, _))) => Some(r),
+            Some(Err(_)) => None,
+            None => cx.classes.find(lexical, names),
+        }
     }
 
     /// The value of constant `name` declared in class `class` (or one of
@@ -619,7 +644,7 @@ impl Evaluator {
                     .at(span, "component used as a value")
                     .into())
             }
-            InstKind::Error => Err(EvalError::Silent),
+            InstKind::Error | InstKind::Outer { .. } => Err(EvalError::Silent),
         }
     }
 

@@ -9,11 +9,16 @@
 
 pub mod classes;
 pub mod eval;
+mod inner_outer;
 pub mod modification;
+pub mod redeclare;
+mod replace;
 pub mod unsupported;
 
 #[cfg(test)]
 mod loading_tests;
+#[cfg(test)]
+mod redeclare_tests;
 
 use crate::diagnostic::{did_you_mean, Diagnostic, Span};
 use crate::syntax::ast::*;
@@ -66,6 +71,12 @@ pub enum InstKind<'a> {
     /// A component whose type could not be resolved; errors about it were
     /// reported, and references into it are silently accepted.
     Error,
+    /// An `outer` component: references to it are references to `inner`,
+    /// the matching `inner` component of an enclosing instance
+    /// ([`child_by_name`] follows it). It has no variables or equations.
+    Outer {
+        inner: InstId,
+    },
 }
 
 pub struct InstanceTree<'a> {
@@ -84,9 +95,14 @@ impl<'a> InstanceTree<'a> {
     }
 }
 
-/// Finds a child by name (not for array elements).
+/// Finds a child by name (not for array elements); an `outer` child is
+/// its `inner` component.
 pub fn child_by_name(nodes: &[Instance<'_>], id: InstId, name: &str) -> Option<InstId> {
-    nodes[id.0 as usize].children.iter().copied().find(|c| nodes[c.0 as usize].name == name)
+    let c = nodes[id.0 as usize].children.iter().copied().find(|c| nodes[c.0 as usize].name == name)?;
+    match nodes[c.0 as usize].kind {
+        InstKind::Outer { inner } => Some(inner),
+        _ => Some(c),
+    }
 }
 
 /// Where to point when talking about an instance to the user: the
@@ -125,6 +141,9 @@ struct Instantiator<'a, 'c, 'd> {
     unsupported_at: std::collections::HashSet<Span>,
     /// Conditional components left out (see [`InstanceTree::absent`]).
     absent: std::collections::HashSet<(InstId, String)>,
+    /// Default `inner` components added at the top level for `outer`
+    /// ones that found none (`inner_outer.rs`).
+    default_inners: Vec<InstId>,
 }
 
 /// Builds the instance tree of class `root`, with `top_mod` (from `--set`)
@@ -143,6 +162,7 @@ pub fn instantiate<'a>(
         diags,
         unsupported_at: Default::default(),
         absent: std::collections::HashSet::new(),
+        default_inners: Vec::new(),
     };
     let root_id = inst.push(Instance {
         name: String::new(),
@@ -165,6 +185,8 @@ pub fn instantiate<'a>(
                 inst.nodes[0].kind =
                     InstKind::Model { class: root, equations: Vec::new(), initial_equations: Vec::new() };
                 inst.elaborate(root_id, root, m, 0);
+                let defaults = std::mem::take(&mut inst.default_inners);
+                inst.nodes[0].children.extend(defaults);
             }
             ClassBody::Extends(_) => {
                 inst.diags.extend(unsupported::class_body(def, classes.full_name(root), def.name.span));
@@ -204,15 +226,23 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         }
     }
 
-    /// Looks up a type name written in class `scope`; a global name
-    /// (`.A.B`) from the top level.
-    fn lookup(&self, scope: Option<ClassId>, name: &Name) -> Result<ClassRef, Diagnostic> {
-        self.classes.lookup(if name.global { None } else { scope }, name)
+    /// Looks up a type name written in class `scope` and used in instance
+    /// `at`, seeing the classes redeclared there; a global name (`.A.B`)
+    /// from the top level. Also gives the instance whose redeclarations
+    /// the class's own names see (where a redeclaration was written).
+    fn lookup(&self, at: InstId, scope: Option<ClassId>, name: &Name) -> Result<(ClassRef, InstId), Diagnostic> {
+        if let Some(r) = self.eval.redeclared.find(self.classes, &self.nodes, at, scope, name) {
+            return r;
+        }
+        self.classes.lookup(if name.global { None } else { scope }, name).map(|r| (r, at))
     }
 
     /// Fills a model instance: collects its elements through `extends`,
     /// merges modifiers and instantiates every component.
     fn elaborate(&mut self, node: InstId, class: ClassId, m: Mod<'a>, depth: usize) {
+        // Classes redeclared by the outer modifier, before anything is
+        // looked up in the class.
+        let m = self.redeclare_classes(node, class, m);
         let mut items: Vec<Collected<'a>> = Vec::new();
         let mut eqs = Vec::new();
         let mut ieqs = Vec::new();
@@ -249,19 +279,28 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 decls.push((i, it));
                 continue;
             }
+            if let Some(r) = m.item(&it.comp.name.name).and_then(|o| o.redeclare) {
+                let outer = m.child(&it.comp.name.name);
+                decls.push((i, self.redeclare_component(node, it, r, outer)));
+                continue;
+            }
             let outer = m.child(&it.comp.name.name);
             let merged = merge(outer, it.m, self.diags);
             decls.push((i, Collected { m: merged, ..it }));
         }
         // Scalars first, then components, then arrays, so that array sizes
         // can refer to parameters declared anywhere in the class.
+        // `inner` components come before the other components, so that
+        // the `outer` ones inside those find them.
         let priority = |c: &Collected<'a>| -> u8 {
             if !c.comp.subscripts.is_empty() || !c.comp.type_subscripts.is_empty() {
-                2
-            } else if matches!(self.lookup(Some(c.lexical), &c.comp.type_name), Ok(ClassRef::Builtin(_))) {
+                3
+            } else if matches!(self.lookup(node, Some(c.lexical), &c.comp.type_name), Ok((ClassRef::Builtin(_), _))) {
                 0
-            } else {
+            } else if c.comp.inner {
                 1
+            } else {
+                2
             }
         };
         let mut order: Vec<(u8, usize)> = decls.iter().map(|(i, c)| (priority(c), *i)).collect();
@@ -296,9 +335,23 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         stack: &mut Vec<ClassId>,
     ) {
         let def = self.classes.def(class);
-        let ClassBody::Long(comp) = &def.body else { return };
+        let Some(comp) = def.body.composition() else { return };
         for d in unsupported::composition(comp) {
             self.unsupported(d);
+        }
+        // Classes this class (or an `extends` modifier in it) redeclares,
+        // before its bases are looked at; then the base a `class extends`
+        // extends.
+        self.redeclare_in_class(node, class, comp);
+        let first_own = out.len();
+        if let ClassBody::Extends(xc) = &def.body {
+            if let Some(base) = self.class_extends_base(class, stack) {
+                let own = Mod::from_ast(xc.modification.as_ref(), node, Some(class), self.diags);
+                let combined = merge(ext.clone(), own, self.diags);
+                stack.push(base);
+                self.collect(base, node, combined, out, eqs, ieqs, stack);
+                stack.pop();
+            }
         }
         for el in &comp.elements {
             match el {
@@ -306,14 +359,14 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     for d in unsupported::extends_clause(x) {
                         self.unsupported(d);
                     }
-                    let base = match self.lookup(Some(class), &x.base) {
-                        Ok(r) => r,
+                    let base = match self.lookup(node, Some(class), &x.base) {
+                        Ok((r, _)) => r,
                         Err(d) => {
                             self.diags.push(d);
                             continue;
                         }
                     };
-                    let base = match self.long_class_of(base, &x.base) {
+                    let base = match self.long_class_of(node, base, &x.base) {
                         Some(b) => b,
                         None => continue,
                     };
@@ -329,8 +382,8 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                         );
                         continue;
                     }
-                    let own = Mod::from_ast(x.modification.as_ref(), node, self.diags);
-                    let own_items = own.clone();
+                    let own = Mod::from_ast(x.modification.as_ref(), node, Some(class), self.diags);
+                    let own_items = own.without_classes();
                     let combined = merge(ext.clone(), own, self.diags);
                     let before = out.len();
                     stack.push(base);
@@ -340,13 +393,20 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     self.check_mod_names(&own_items, &names, base);
                 }
                 Element::Component(c) if c.redeclare => {
-                    // Not collected: it would clash with the element it redeclares.
+                    // Replaces the inherited element of its name (below).
                     for d in unsupported::component(c) {
                         self.unsupported(d);
                     }
                 }
                 Element::Component(c) => {
-                    let own = Mod::from_ast(c.modification.as_ref(), node, self.diags);
+                    if let Some(r) = ext.item(&c.name.name).and_then(|i| i.redeclare) {
+                        // `extends B(redeclare C c)`.
+                        let it = Collected { comp: c, lexical: class, m: Mod::default(), is_final: None };
+                        let collected = self.redeclare_component(node, it, r, ext.child(&c.name.name));
+                        out.push(collected);
+                        continue;
+                    }
+                    let own = Mod::from_ast(c.modification.as_ref(), node, Some(class), self.diags);
                     if let (true, Some(by)) = (c.is_final, ext.item(&c.name.name)) {
                         self.diags.push(
                             Diagnostic::error("E0212", format!("`{}` is final and cannot be modified", c.name.name))
@@ -362,21 +422,20 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     let m = merge(ext.child(&c.name.name), own, self.diags);
                     out.push(Collected { comp: c, lexical: class, m, is_final });
                 }
-                Element::Class(c) => {
-                    if let Some(d) = unsupported::class_element(c) {
-                        self.unsupported(d);
-                    }
-                }
+                // Nested classes are looked up where they are used; the
+                // redeclared ones were recorded above.
+                Element::Class(_) => {}
                 Element::Import(_) => {}
             }
         }
+        self.redeclare_elements(node, class, comp, &ext, out, first_own);
         eqs.extend(comp.equations.iter().map(|e| (e, class)));
         ieqs.extend(comp.initial_equations.iter().map(|e| (e, class)));
     }
 
     /// The long class behind a class reference used in `extends`.
-    fn long_class_of(&mut self, r: ClassRef, name: &Name) -> Option<ClassId> {
-        let mut r = r;
+    fn long_class_of(&mut self, at: InstId, r: ClassRef, name: &Name) -> Option<ClassId> {
+        let (mut r, mut at) = (r, at);
         for _ in 0..32 {
             match r {
                 ClassRef::Builtin(b) => {
@@ -391,15 +450,15 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     return None;
                 }
                 ClassRef::Class(c) => match &self.classes.def(c).body {
-                    ClassBody::Long(_) => return Some(c),
-                    ClassBody::Short(s) => match self.lookup(self.classes.get(c).parent, &s.base) {
-                        Ok(next) => r = next,
+                    ClassBody::Long(_) | ClassBody::Extends(_) => return Some(c),
+                    ClassBody::Short(s) => match self.lookup(at, self.classes.get(c).parent, &s.base) {
+                        Ok(next) => (r, at) = next,
                         Err(d) => {
                             self.diags.push(d);
                             return None;
                         }
                     },
-                    ClassBody::Enumeration { .. } | ClassBody::Der { .. } | ClassBody::Extends(_) => {
+                    ClassBody::Enumeration { .. } | ClassBody::Der { .. } => {
                         let def = self.classes.def(c);
                         if let Some(d) = unsupported::class_body(def, self.classes.full_name(c), name.span) {
                             self.unsupported(d);
@@ -477,8 +536,9 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         }
     }
 
-    /// Instantiates one declared component (an array or a single element).
-    fn component(&mut self, parent: InstId, c: Collected<'a>, depth: usize) -> InstId {
+    /// Instantiates one declared component (an array or a single element),
+    /// not `outer` (see `inner_outer.rs`).
+    fn declared_component(&mut self, parent: InstId, c: Collected<'a>, depth: usize) -> InstId {
         let comp = c.comp;
         for d in unsupported::component(comp) {
             self.unsupported(d);
@@ -491,9 +551,9 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 format!("{pp}.{name}")
             }
         };
-        let resolved = self.lookup(Some(c.lexical), &comp.type_name);
+        let resolved = self.lookup(parent, Some(c.lexical), &comp.type_name);
         let (target, m, causality, connector) = match resolved {
-            Ok(r) => self.follow_short(r, c.m, parent, &comp.type_name),
+            Ok((r, ctx)) => self.follow_short(r, c.m, ctx, &comp.type_name),
             Err(d) => {
                 self.diags.push(d);
                 let id = self.push(Instance {
@@ -610,7 +670,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         &mut self,
         r: ClassRef,
         m: Mod<'a>,
-        scope: InstId,
+        mut scope: InstId,
         name: &Name,
     ) -> (Option<ClassRef>, Mod<'a>, Causality, bool) {
         let mut r = r;
@@ -624,12 +684,12 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     let def = self.classes.def(c);
                     connector |= def.kind == ClassKind::Connector;
                     match &def.body {
-                        ClassBody::Long(_) => return (Some(r), m, causality, connector),
+                        ClassBody::Long(_) | ClassBody::Extends(_) => return (Some(r), m, causality, connector),
                         ClassBody::Enumeration { open: false, .. } => {
                             // A scalar whose values are the type's literals.
                             return (Some(ClassRef::Builtin(Builtin::Enumeration)), m, causality, connector);
                         }
-                        ClassBody::Enumeration { .. } | ClassBody::Der { .. } | ClassBody::Extends(_) => {
+                        ClassBody::Enumeration { .. } | ClassBody::Der { .. } => {
                             if let Some(d) = unsupported::class_body(def, self.classes.full_name(c), name.span) {
                                 self.unsupported(d);
                             }
@@ -650,10 +710,11 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                                 );
                                 return (None, m, causality, connector);
                             }
-                            let inner = Mod::from_ast(s.modification.as_ref(), scope, self.diags);
+                            let parent = self.classes.get(c).parent;
+                            let inner = Mod::from_ast(s.modification.as_ref(), scope, parent, self.diags);
                             m = merge(m, inner, self.diags);
-                            match self.lookup(self.classes.get(c).parent, &s.base) {
-                                Ok(next) => r = next,
+                            match self.lookup(scope, parent, &s.base) {
+                                Ok(next) => (r, scope) = next,
                                 Err(d) => {
                                     self.diags.push(d);
                                     return (None, m, causality, connector);

@@ -2,9 +2,10 @@
 //! bindings that remember the instance they must be evaluated in.
 //! Merging follows Modelica: the outer modifier wins over the inner one.
 
+use super::classes::ClassId;
 use super::InstId;
 use crate::diagnostic::{Diagnostic, Span};
-use crate::syntax::ast::{Expr, Ident, Modification};
+use crate::syntax::ast::{Expr, Ident, ModElement, Modification};
 
 /// A binding expression and the instance whose names it refers to.
 #[derive(Clone, Debug)]
@@ -33,6 +34,20 @@ pub struct ModItem<'a> {
     pub is_final: bool,
     pub span: Span,
     pub m: Mod<'a>,
+    /// `redeclare` (or `replaceable`) in the modifier: the new element.
+    pub redeclare: Option<Redecl<'a>>,
+}
+
+/// The element a modifier redeclares (`redeclare model M = N`,
+/// `redeclare Real x = 1`), with where it was written: its names are
+/// looked up in class `lexical`, its bindings in instance `scope`. For a
+/// component, the item's `m` already holds the new declaration's modifier.
+#[derive(Clone, Copy, Debug)]
+pub struct Redecl<'a> {
+    pub element: &'a ModElement,
+    pub lexical: Option<ClassId>,
+    pub scope: InstId,
+    pub span: Span,
 }
 
 impl<'a> Mod<'a> {
@@ -40,29 +55,57 @@ impl<'a> Mod<'a> {
         self.binding.is_none() && self.items.is_empty()
     }
 
-    /// Converts a modification as written into a tree; dotted names
-    /// (`s.start = 1`) become nested items, repeated names are merged.
-    pub fn from_ast(m: Option<&'a Modification>, scope: InstId, diags: &mut Vec<Diagnostic>) -> Mod<'a> {
+    /// Converts a modification as written in class `lexical` into a tree;
+    /// dotted names (`s.start = 1`) become nested items, repeated names
+    /// are merged.
+    pub fn from_ast(
+        m: Option<&'a Modification>,
+        scope: InstId,
+        lexical: Option<ClassId>,
+        diags: &mut Vec<Diagnostic>,
+    ) -> Mod<'a> {
         let Some(m) = m else { return Mod::default() };
         let mut out = Mod {
             binding: m.binding.as_ref().map(|e| Binding { expr: e, scope, select: Vec::new(), is_final: false }),
             items: Vec::new(),
         };
         for arg in &m.args {
-            if let Some(d) = super::unsupported::mod_arg(arg) {
-                diags.push(d);
+            if let Some(element) = arg.element.as_deref() {
+                // `redeclare Real x = 1`: the item's modifier is the new
+                // declaration's; `redeclare model M = N`: none.
+                let inner = match element {
+                    ModElement::Component(c) => Mod::from_ast(c.modification.as_ref(), scope, lexical, diags),
+                    ModElement::Class(_) => Mod::default(),
+                };
+                let redeclare = Some(Redecl { element, lexical, scope, span: arg.span });
+                let name = &arg.name.parts[0];
+                let item = ModItem { name, each: arg.each, is_final: arg.is_final, span: arg.span, m: inner, redeclare };
+                out.add_item(item, diags);
                 continue;
             }
-            let mut inner = Mod::from_ast(arg.modification.as_ref(), scope, diags);
+            let mut inner = Mod::from_ast(arg.modification.as_ref(), scope, lexical, diags);
             // `a.b.c = v` is `a(b(c = v))`.
             for part in arg.name.parts[1..].iter().rev() {
                 inner = Mod {
                     binding: None,
-                    items: vec![ModItem { name: part, each: false, is_final: arg.is_final, span: arg.span, m: inner }],
+                    items: vec![ModItem {
+                        name: part,
+                        each: false,
+                        is_final: arg.is_final,
+                        span: arg.span,
+                        m: inner,
+                        redeclare: None,
+                    }],
                 };
             }
-            let item =
-                ModItem { name: &arg.name.parts[0], each: arg.each, is_final: arg.is_final, span: arg.span, m: inner };
+            let item = ModItem {
+                name: &arg.name.parts[0],
+                each: arg.each,
+                is_final: arg.is_final,
+                span: arg.span,
+                m: inner,
+                redeclare: None,
+            };
             out.add_item(item, diags);
         }
         out
@@ -82,9 +125,22 @@ impl<'a> Mod<'a> {
             existing.m = merge_same_level(taken, item.m, diags);
             existing.each |= item.each;
             existing.is_final |= item.is_final;
+            existing.redeclare = item.redeclare.or(existing.redeclare);
         } else {
             self.items.push(item);
         }
+    }
+
+    /// This modifier without its class redeclarations (`redeclare model M
+    /// = N`), which name classes, not elements.
+    pub fn without_classes(&self) -> Mod<'a> {
+        let items = self
+            .items
+            .iter()
+            .filter(|i| !matches!(i.redeclare, Some(Redecl { element: ModElement::Class(_), .. })))
+            .cloned()
+            .collect();
+        Mod { binding: self.binding.clone(), items }
     }
 
     pub fn item(&self, name: &str) -> Option<&ModItem<'a>> {
@@ -158,7 +214,14 @@ pub fn merge<'a>(outer: Mod<'a>, inner: Mod<'a>, diags: &mut Vec<Diagnostic>) ->
                     continue;
                 }
                 let inner_m = std::mem::take(&mut existing.m);
-                existing.m = merge(o.m, inner_m, diags);
+                if o.redeclare.is_some() {
+                    // A redeclaration replaces the element: the inner
+                    // modifiers were for the old declaration.
+                    existing.m = o.m;
+                    existing.redeclare = o.redeclare;
+                } else {
+                    existing.m = merge(o.m, inner_m, diags);
+                }
                 existing.each |= o.each;
                 existing.span = o.span;
             }

@@ -41,21 +41,6 @@ pub fn composition(comp: &Composition) -> Vec<Diagnostic> {
     out
 }
 
-/// A class defined as an element of a class being instantiated.
-pub fn class_element(c: &ClassDef) -> Option<Diagnostic> {
-    if c.redeclare {
-        return Some(not_yet("`redeclare` of a class is", c.name.span, "redeclared here"));
-    }
-    if let ClassBody::Extends(_) = c.body {
-        return Some(not_yet(
-            "`class extends` (extending an inherited replaceable class) is",
-            c.name.span,
-            "extends the inherited class of this name",
-        ));
-    }
-    None
-}
-
 /// `break x` and `break connect(a, b)` in an `extends` modifier.
 pub fn extends_clause(x: &Extends) -> Vec<Diagnostic> {
     x.breaks
@@ -64,28 +49,10 @@ pub fn extends_clause(x: &Extends) -> Vec<Diagnostic> {
         .collect()
 }
 
-/// Prefixes of a component declaration. A plain `replaceable` component
-/// (with or without `constrainedby`) is supported: it is instantiated as
-/// declared, since nothing redeclares it.
+/// Prefixes of a component declaration (`replaceable`, `redeclare`,
+/// `inner` and `outer` are supported: `replace.rs`, `inner_outer.rs`).
 pub fn component(c: &Component) -> Vec<Diagnostic> {
     let mut out = Vec::new();
-    if c.redeclare {
-        out.push(
-            not_yet("`redeclare` of a component is", c.name.span, "redeclared here")
-                .hint("modify the inherited component instead of redeclaring it"),
-        );
-    }
-    if c.inner || c.outer {
-        let which = match (c.inner, c.outer) {
-            (true, true) => "`inner outer` components are",
-            (true, false) => "`inner` components are",
-            _ => "`outer` components are",
-        };
-        out.push(
-            not_yet(which, c.name.span, "declared here")
-                .hint("pass the shared component through a connector or a parameter"),
-        );
-    }
     if c.prefixes.stream {
         out.push(not_yet("`stream` variables are", c.name.span, "declared `stream` here"));
     }
@@ -119,7 +86,8 @@ fn article_kind(k: ClassKind) -> String {
 }
 
 /// A class body that cannot be the type of a component or a base class:
-/// enumerations, `der(...)` classes and `class extends`.
+/// enumerations and `der(...)` classes (and a `class extends` compiled
+/// as the model itself).
 pub fn class_body(def: &ClassDef, full_name: &str, used_at: Span) -> Option<Diagnostic> {
     let what = match def.body {
         ClassBody::Enumeration { .. } => "enumeration(:) (an enumeration without literals) is",
@@ -132,13 +100,6 @@ pub fn class_body(def: &ClassDef, full_name: &str, used_at: Span) -> Option<Diag
         d = d.hint("list the literals: `enumeration(a, b, c)`");
     }
     Some(d)
-}
-
-/// A redeclaration or replaceable element in a modifier.
-pub fn mod_arg(arg: &ModArg) -> Option<Diagnostic> {
-    arg.element.as_ref()?;
-    let what = if arg.redeclare { "`redeclare` in a modifier is" } else { "`replaceable` in a modifier is" };
-    Some(not_yet(what, arg.span, "redeclaration"))
 }
 
 /// An expression that parses but has no value in vibc yet; `None` for the
