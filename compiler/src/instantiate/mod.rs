@@ -253,7 +253,10 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
             *initial_equations = ieqs;
         }
 
-        // Duplicate names.
+        // The same declaration inherited twice (through two bases) is one
+        // element (Modelica §7.1.3); other duplicate names are errors.
+        let mut seen: std::collections::HashSet<*const Component> = Default::default();
+        items.retain(|it| seen.insert(it.comp as *const Component));
         for (i, it) in items.iter().enumerate() {
             if let Some(prev) = items[..i].iter().find(|p| p.comp.name.name == it.comp.name.name) {
                 self.diags.push(
