@@ -6,9 +6,10 @@
 //!
 //! Modules share the binary: `trust` (issue 12 at the command line),
 //! `fmpy` (vibc's FMUs checked by FMPy, an independent FMI implementation),
-//! `modelica` (libraries from MODELICAPATH and `--lib`, and MSL's examples)
-//! and `tidy`, the repository's own rules (contracts, lints, the C header,
-//! documented codes), checked on its sources.
+//! `modelica` (libraries from MODELICAPATH and `--lib`, and MSL's examples),
+//! `redeclare` (inner/outer and redeclarations, simulated) and `tidy`,
+//! the repository's own rules (contracts, lints, the C header, documented
+//! codes), checked on its sources.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -24,6 +25,9 @@ mod fmpy;
 
 #[path = "cli/modelica.rs"]
 mod modelica;
+
+#[path = "cli/redeclare.rs"]
+mod redeclare;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
