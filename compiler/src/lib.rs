@@ -457,7 +457,14 @@ fn overrides_mod(overrides: &[Override], root: InstId) -> Mod<'_> {
         for part in o.name.parts[1..].iter().rev() {
             m = Mod {
                 binding: None,
-                items: vec![ModItem { name: part, each: false, is_final: false, span: o.name.span, m, redeclare: None }],
+                items: vec![ModItem {
+                    name: part,
+                    each: false,
+                    is_final: false,
+                    span: o.name.span,
+                    m,
+                    redeclare: None,
+                }],
             };
         }
         let item =

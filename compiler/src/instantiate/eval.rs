@@ -331,11 +331,8 @@ impl Evaluator {
         names: &[&str],
         span: Span,
     ) -> Option<ClassRef> {
-        let name = Name {
-            parts: names.iter().map(|n| Ident { name: n.to_string(), span }).collect(),
-            span,
-            global: false,
-        };
+        let name =
+            Name { parts: names.iter().map(|n| Ident { name: n.to_string(), span }).collect(), span, global: false };
         match self.redeclared.find(cx.classes, cx.nodes, scope, lexical, &name) {
             Some(Ok((r, _))) => Some(r),
             Some(Err(_)) => None,

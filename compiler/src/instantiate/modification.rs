@@ -79,7 +79,8 @@ impl<'a> Mod<'a> {
                 };
                 let redeclare = Some(Redecl { element, lexical, scope, span: arg.span });
                 let name = &arg.name.parts[0];
-                let item = ModItem { name, each: arg.each, is_final: arg.is_final, span: arg.span, m: inner, redeclare };
+                let item =
+                    ModItem { name, each: arg.each, is_final: arg.is_final, span: arg.span, m: inner, redeclare };
                 out.add_item(item, diags);
                 continue;
             }

@@ -295,7 +295,8 @@ impl<'a> Instantiator<'a, '_, '_> {
             };
             let own = Mod::from_ast(c.modification.as_ref(), node, Some(class), self.diags);
             let m = merge(ext.child(&c.name.name), own, self.diags);
-            let old = Collected { comp: out[j].comp, lexical: out[j].lexical, m: Mod::default(), is_final: out[j].is_final };
+            let old =
+                Collected { comp: out[j].comp, lexical: out[j].lexical, m: Mod::default(), is_final: out[j].is_final };
             out[j] = self.replace_component(node, old, c, class, m, c.name.span);
         }
     }
