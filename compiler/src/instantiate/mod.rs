@@ -431,7 +431,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 Element::Import(_) => {}
             }
         }
-        self.redeclare_elements(node, class, comp, &ext, out, first_own);
+        self.redeclare_elements(node, class, comp, &ext, &mut out[first_own..]);
         eqs.extend(comp.equations.iter().map(|e| (e, class)));
         ieqs.extend(comp.initial_equations.iter().map(|e| (e, class)));
     }

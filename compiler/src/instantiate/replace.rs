@@ -200,15 +200,14 @@ impl<'a> Instantiator<'a, '_, '_> {
             return old;
         };
         let lexical = r.lexical.unwrap_or(old.lexical);
-        self.replace_component(node, old, new, lexical, m, r.span)
+        self.replace_component(node, old, (new, lexical), m, r.span)
     }
 
     fn replace_component(
         &mut self,
         node: InstId,
         old: Collected<'a>,
-        new: &'a Component,
-        lexical: ClassId,
+        (new, lexical): (&'a Component, ClassId),
         m: Mod<'a>,
         at: Span,
     ) -> Collected<'a> {
@@ -263,23 +262,21 @@ impl<'a> Instantiator<'a, '_, '_> {
     }
 
     /// `redeclare C x(...);` elements of class `class`: each replaces the
-    /// component `x` inherited from a base (collected into `out` from
-    /// index `start`).
+    /// component `x` inherited from a base (collected into `inherited`).
     pub(super) fn redeclare_elements(
         &mut self,
         node: InstId,
         class: ClassId,
         comp: &'a Composition,
         ext: &Mod<'a>,
-        out: &mut [Collected<'a>],
-        start: usize,
+        inherited: &mut [Collected<'a>],
     ) {
         for el in &comp.elements {
             let Element::Component(c) = el else { continue };
             if !c.redeclare {
                 continue;
             }
-            let Some(j) = (start..out.len()).find(|&j| out[j].comp.name.name == c.name.name) else {
+            let Some(j) = inherited.iter().position(|it| it.comp.name.name == c.name.name) else {
                 let d = Diagnostic::error(
                     "E0203",
                     format!(
@@ -295,9 +292,13 @@ impl<'a> Instantiator<'a, '_, '_> {
             };
             let own = Mod::from_ast(c.modification.as_ref(), node, Some(class), self.diags);
             let m = merge(ext.child(&c.name.name), own, self.diags);
-            let old =
-                Collected { comp: out[j].comp, lexical: out[j].lexical, m: Mod::default(), is_final: out[j].is_final };
-            out[j] = self.replace_component(node, old, c, class, m, c.name.span);
+            let old = Collected {
+                comp: inherited[j].comp,
+                lexical: inherited[j].lexical,
+                m: Mod::default(),
+                is_final: inherited[j].is_final,
+            };
+            inherited[j] = self.replace_component(node, old, (c, class), m, c.name.span);
         }
     }
 }
