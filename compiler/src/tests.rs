@@ -1048,7 +1048,11 @@ fn unsupported_constructs_are_e0310_at_their_span() {
             "`stream` variables are not supported yet",
             "h",
         ),
-        ("expandable connector Bus end Bus; model M Bus b; end M;", "`expandable connector`s are not supported yet", "Bus"),
+        (
+            "expandable connector Bus end Bus; model M Bus b; end M;",
+            "`expandable connector`s are not supported yet",
+            "Bus",
+        ),
         (
             "operator record R Real re; end R; model M R r(re = 1); end M;",
             "`operator record`s are not supported yet",
@@ -1065,23 +1069,6 @@ fn unsupported_constructs_are_e0310_at_their_span() {
             "enumeration(:) (an enumeration without literals) is not supported yet",
             "E",
         ),
-        ("model M inner Real x; equation x = 1; end M;", "`inner` components are not supported yet", "x"),
-        ("model M outer Real x; equation x = 1; end M;", "`outer` components are not supported yet", "x"),
-        (
-            "model A replaceable Real x = 1; end A; model M A a(redeclare Real x = 2); end M;",
-            "`redeclare` in a modifier is not supported yet",
-            "redeclare Real x = 2",
-        ),
-        (
-            "model A replaceable Real x = 1; end A; model M extends A; redeclare Real x = 2; end M;",
-            "`redeclare` of a component is not supported yet",
-            "x",
-        ),
-        (
-            "model B replaceable model I Real x = 1; end I; I i; end B; model M extends B; redeclare model extends I Real y = 2; end I; end M;",
-            "`redeclare` of a class is not supported yet",
-            "I",
-        ),
         (
             "model B Real x = 1; end B; model M extends B(break x); end M;",
             "`break` in an `extends` modifier (selective model extension) is not supported yet",
@@ -1092,7 +1079,11 @@ fn unsupported_constructs_are_e0310_at_their_span() {
             "`break` as a modifier value is not supported yet",
             "break",
         ),
-        ("model M Real x = 1; external \"C\"; end M;", "`external` function bodies are not supported yet", "external \"C\";"),
+        (
+            "model M Real x = 1; external \"C\"; end M;",
+            "`external` function bodies are not supported yet",
+            "external \"C\";",
+        ),
         ("model M Real x; equation x = [1]; end M;", "matrix literals `[a, b; c, d]` are not supported yet", "[1]"),
         (
             "model M parameter Real a[3] = {i for i in 1:3}; Real x = a[1]; end M;",
@@ -1109,11 +1100,7 @@ fn unsupported_constructs_are_e0310_at_their_span() {
             "`pure(...)` is a Modelica operator that vibc does not support yet",
             "pure",
         ),
-        (
-            "type DF = der(f, x); model M DF d; end M;",
-            "`der(...)` function classes are not supported yet",
-            "DF",
-        ),
+        ("type DF = der(f, x); model M DF d; end M;", "`der(...)` function classes are not supported yet", "DF"),
     ];
     for (src, message, at) in cases {
         let errs = errors_at(src);

@@ -210,7 +210,8 @@ impl<'a> Classes<'a> {
         let mut found = None;
         for el in &comp.elements {
             let Element::Extends(x) = el else { continue };
-            let Some(ClassRef::Class(base)) = self.find_name(Some(class), &x.base) else { continue };
+            // The cached lookup: every class's bases are looked up once.
+            let Ok(ClassRef::Class(base)) = self.lookup(Some(class), &x.base) else { continue };
             let Some(base) = self.long_class(base) else { continue };
             found = self.nested(base, name).or_else(|| self.inherited_class_in(base, name, depth + 1));
             if found.is_some() {

@@ -269,3 +269,30 @@ end C;
     let (m, _) = flat(src, "C");
     assert_eq!(names(&m), ["a"]);
 }
+
+/// The cases that were E0310 before: each compiles now, to the values
+/// derived by hand.
+#[test]
+fn inner_outer_and_redeclare_are_no_longer_unsupported() {
+    let (m, w) = flat("model M inner Real x; equation x = 1; end M;", "M");
+    assert!(w.is_empty(), "{w:?}");
+    assert_eq!(names(&m), ["x"]);
+    // The model's own outer component gets the default inner one.
+    let (m, w) = flat("model M outer Real x; equation x = 1; end M;", "M");
+    assert_eq!(w, ["W0202"]);
+    assert_eq!(names(&m), ["x"]);
+    let (m, _) = flat(
+        "model A replaceable parameter Real x = 1; end A; model M A a(redeclare parameter Real x = 2); end M;",
+        "M",
+    );
+    assert_eq!(value(&m, "a.x"), 2.0);
+    let (m, _) = flat(
+        "model A replaceable parameter Real x = 1; end A; model M extends A; redeclare parameter Real x = 2; end M;",
+        "M",
+    );
+    assert_eq!(value(&m, "x"), 2.0);
+    let src = "model B replaceable model I parameter Real x = 1; end I; I i; end B;
+               model M extends B; redeclare model extends I parameter Real y = 2; end I; end M;";
+    let (m, _) = flat(src, "M");
+    assert_eq!((value(&m, "i.x"), value(&m, "i.y")), (1.0, 2.0));
+}
