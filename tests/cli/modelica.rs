@@ -141,24 +141,24 @@ const EXAMPLES: &[(&str, Reached)] = &[
     ("Rotational.Examples.FirstGrounded", Reached::Matched),
     ("Rotational.Examples.ElasticBearing", Reached::Matched),
     ("Rotational.Examples.RollingWheel", Reached::Matched),
-    ("Translational.Examples.Brake", Reached::NotSupportedYet),
+    ("Translational.Examples.Brake", Reached::Checked),
     ("Translational.Examples.EddyCurrentBrake", Reached::Matched),
-    ("Translational.Examples.Friction", Reached::NotSupportedYet),
+    ("Translational.Examples.Friction", Reached::Checked),
     ("Translational.Examples.GenerationOfFMUs", Reached::Checked),
-    ("Translational.Examples.HeatLosses", Reached::NotSupportedYet),
+    ("Translational.Examples.HeatLosses", Reached::Checked),
     ("Translational.Examples.Vehicle", Reached::NotSupportedYet),
     ("Rotational.Examples.Backlash", Reached::Matched),
-    ("Rotational.Examples.CoupledClutches", Reached::NotSupportedYet),
+    ("Rotational.Examples.CoupledClutches", Reached::Checked),
     ("Rotational.Examples.EddyCurrentBrake", Reached::Matched),
-    ("Rotational.Examples.Friction", Reached::NotSupportedYet),
-    ("Rotational.Examples.GenerationOfFMUs", Reached::NotSupportedYet),
-    ("Rotational.Examples.HeatLosses", Reached::NotSupportedYet),
-    ("Rotational.Examples.LossyGearDemo1", Reached::NotSupportedYet),
-    ("Rotational.Examples.LossyGearDemo2", Reached::NotSupportedYet),
-    ("Rotational.Examples.LossyGearDemo3", Reached::NotSupportedYet),
-    ("Rotational.Examples.OneWayClutch", Reached::NotSupportedYet),
-    ("Rotational.Examples.OneWayClutchDisengaged", Reached::NotSupportedYet),
-    ("Rotational.Examples.SimpleGearShift", Reached::NotSupportedYet),
+    ("Rotational.Examples.Friction", Reached::Checked),
+    ("Rotational.Examples.GenerationOfFMUs", Reached::Matched),
+    ("Rotational.Examples.HeatLosses", Reached::Checked),
+    ("Rotational.Examples.LossyGearDemo1", Reached::Checked),
+    ("Rotational.Examples.LossyGearDemo2", Reached::Checked),
+    ("Rotational.Examples.LossyGearDemo3", Reached::Checked),
+    ("Rotational.Examples.OneWayClutch", Reached::Checked),
+    ("Rotational.Examples.OneWayClutchDisengaged", Reached::Checked),
+    ("Rotational.Examples.SimpleGearShift", Reached::Checked),
 ];
 
 /// The one tolerance of the comparison: each signal within this fraction
@@ -286,6 +286,19 @@ fn reach(msl: &Path, reference_root: &Path, example: &str, scratch: &Path) -> (R
         };
     }
     let dir = reference_root.join(example.replace('.', "/"));
+    let short = example.rsplit('.').next().expect("name");
+    if !dir.join(format!("{short}.csv")).is_file() {
+        // No reference result (Rotational HeatLosses has none): run with
+        // the model's own experiment; simulating is as far as it can get.
+        let csv = scratch.join(format!("{}.csv", example.replace('.', "_")));
+        let (code, _, err) =
+            vibc_with_path(&["run", &class, "--no-plot", "--out", csv.to_str().expect("utf-8")], Some(msl));
+        return if code == 0 {
+            (Reached::Simulated, "no reference result to compare with".to_string())
+        } else {
+            (Reached::Checked, err.lines().find(|l| l.starts_with("error")).unwrap_or("run failed").to_string())
+        };
+    }
     let reference = read_reference(&dir, example);
     let csv = scratch.join(format!("{}.csv", example.replace('.', "_")));
     let vars = reference.signals.join(",");
