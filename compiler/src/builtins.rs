@@ -268,7 +268,7 @@ pub fn unknown_function(func: &Name) -> Diagnostic {
     if let Some(b) = did_you_mean(&name, names) {
         d = d.hint(format!("did you mean `{b}`?"));
     } else {
-        d = d.note("user-defined functions are not supported yet");
+        d = d.note("a function is a built-in one or a `function` class that the name finds (docs/language.md §6a)");
     }
     d
 }

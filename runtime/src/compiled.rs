@@ -162,7 +162,7 @@ impl Compiled {
 /// The format of [`Compiled::to_json`]'s JSON. It changes whenever the
 /// flat model's or the reduced system's serialized form does; a file in
 /// another format is refused on loading (compile the model again).
-pub const FORMAT: u64 = 1;
+pub const FORMAT: u64 = 2;
 
 /// What [`Compiled::to_json`] writes.
 #[derive(Serialize)]

@@ -415,7 +415,7 @@ fn compiled_models_save_load_and_refuse_damaged_files() {
     assert!(err.contains("out of range"), "{err}");
     // Damaged: a pool node referring forwards.
     let mut v: serde_json::Value = serde_json::from_str(&saved).unwrap();
-    v["system"]["pool"][0] = serde_json::json!({"Neg": 5});
+    v["system"]["pool"]["nodes"][0] = serde_json::json!({"Neg": 5});
     let err = crate::Compiled::from_json(&v.to_string()).err().expect("refused").to_string();
     assert!(err.contains("later expression"), "{err}");
     assert!(crate::Compiled::from_json("{").err().unwrap().to_string().contains("not a compiled vibc model"));
@@ -443,9 +443,9 @@ fn saved_models_carry_their_format_and_other_formats_are_refused() {
     let text = err.to_string();
     assert!(text.contains("no numbered format") && text.contains("compile the model again"), "{text}");
     // A later format whose model this vibc could not read at all.
-    let later = serde_json::json!({ "format": 2, "vibc": "9.0.0", "model": 17, "system": [] }).to_string();
+    let later = serde_json::json!({ "format": 99, "vibc": "9.0.0", "model": 17, "system": [] }).to_string();
     let text = crate::Compiled::from_json(&later).err().expect("refused").to_string();
-    assert!(text.contains("format 2 (saved by vibc 9.0.0)"), "{text}");
+    assert!(text.contains("format 99 (saved by vibc 9.0.0)"), "{text}");
     assert!(text.contains(&format!("reads format {}", crate::compiled::FORMAT)), "{text}");
 }
 
@@ -645,4 +645,87 @@ fn matrix_equations_and_inlined_functions_match_their_closed_forms() {
         assert!((x2[i] - (-e2 + 2.0 * (-3.0 * t).exp())).abs() < 1e-5, "x2({t}) = {}", x2[i]);
         assert!((z[i] - (-1.5 * t).exp()).abs() < 1e-5, "z({t}) = {}", z[i]);
     }
+}
+
+/// A function with a loop runs on the tape, and its derivative (built
+/// from the body) drives the Newton iterations: z' = −decay(z) with
+/// decay(z) = Σᵢ₌₁ⁿ z/n = z through a `while` loop, so z = e^(−t); and
+/// x' = −g(x) with g(x) = x³ computed by a `for` loop (x(0) = 1:
+/// x = 1/√(1 + 2t)).
+#[test]
+fn run_time_function_calls_match_their_closed_forms() {
+    let r = run("function decay
+           input Real z;
+           input Integer n = 4;
+           output Real y = 0;
+         protected
+           Integer i = 0;
+         algorithm
+           while i < n loop
+             i := i + 1;
+             y := y + z/n;
+           end while;
+         end decay;
+         function cube
+           input Real x;
+           output Real y = 1;
+         algorithm
+           for k in 1:3 loop
+             y := y*x;
+           end for;
+         end cube;
+         model M
+           Real z(start = 1, fixed = true);
+           Real x(start = 1, fixed = true);
+           Real w;
+         equation
+           der(z) = -decay(z);
+           der(x) = -cube(x);
+           w + cube(w) = 2;
+           annotation(experiment(StopTime = 1, Interval = 0.1));
+         end M;");
+    let (z, x, w) = (r.column("z").expect("z"), r.column("x").expect("x"), r.column("w").expect("w"));
+    for (i, t) in r.times.iter().enumerate() {
+        assert!((z[i] - (-t).exp()).abs() < 1e-5, "z({t}) = {}", z[i]);
+        assert!((x[i] - 1.0 / (1.0 + 2.0 * t).sqrt()).abs() < 1e-5, "x({t}) = {}", x[i]);
+        // w + w³ = 2 has the one real root w = 1 (an algebraic loop
+        // through the call, solved by Newton with the call's derivative).
+        assert!((w[i] - 1.0).abs() < 1e-8, "w({t}) = {}", w[i]);
+    }
+}
+
+/// A function that fails during the run (its assert) stops the run with
+/// the function's message and arguments; the rows before are kept.
+#[test]
+fn a_function_failing_at_run_time_names_itself_and_its_arguments() {
+    let src = "function root
+           input Real x;
+           output Real y;
+         algorithm
+           assert(x >= 0, \"root of a negative number\");
+           y := sqrt(x);
+           for i in 1:1 loop
+             y := y;
+           end for;
+         end root;
+         model M
+           Real x(start = 1, fixed = true);
+           Real y;
+         equation
+           der(x) = -1;
+           y = root(x);
+           annotation(experiment(StopTime = 2, Interval = 0.1));
+         end M;";
+    let opts = Options::default();
+    let c = compile_bytes("t.vib", src.as_bytes(), &opts);
+    let model = c.model.expect("model");
+    let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let exp = Experiment::of(&model);
+    let Err(f) = simulate(&model, sys, &exp) else { panic!("x < 0 after t = 1 must fail the run") };
+    let d = &f.error.diagnostic;
+    assert!(d.message.contains("the function `root` failed: assertion failed: root of a negative number"), "{}", d.message);
+    assert!(d.notes.iter().any(|n| n.starts_with("in root(x = -")), "{:?}", d.notes);
+    // x = 1 − t: the run gets to t = 1 and not much beyond.
+    let last = *f.partial.times.last().expect("rows before the failure");
+    assert!((0.9..=1.1).contains(&last), "stopped at {last}");
 }
