@@ -35,8 +35,7 @@ pub fn unary(op: UnOp, v: Value, span: Span) -> R<Value> {
                 "E0306",
                 format!("operator `{}` cannot be applied to {}", un_sym(op), article(v.type_name())),
             )
-            .at(span, "type mismatch")
-            .into())
+            .at(span, "type mismatch"))
         }
     })
 }
@@ -90,8 +89,7 @@ pub fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
                         "E0306",
                         format!("array sizes differ: {} and {}", xs.len(), ys.len()),
                     )
-                    .at(span, "size mismatch")
-                    .into());
+                    .at(span, "size mismatch"));
                 }
                 Ok(Array(xs.into_iter().zip(ys).map(|(x, y)| binary(op, x, y, span)).collect::<R<Vec<_>>>()?))
             }
@@ -111,7 +109,6 @@ pub fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
             ),
         )
         .at(span, "type mismatch")
-        .into()
     };
     Ok(match (op, a, b) {
         (BinOp::And, Bool(x), Bool(y)) => Bool(x && y),
@@ -127,8 +124,7 @@ pub fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
                         x.ty, x.literal, y.ty, y.literal
                     ),
                 )
-                .at(span, "cannot be compared")
-                .into());
+                .at(span, "cannot be compared"));
             }
             let (a, b) = (x.index, y.index);
             Bool(match op {
@@ -153,17 +149,14 @@ pub fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
             match r {
                 Some(n) => Int(n),
                 None => {
-                    return Err(Diagnostic::error("E0306", "Integer overflow")
-                        .at(span, "result does not fit 64 bits")
-                        .into())
+                    return Err(Diagnostic::error("E0306", "Integer overflow").at(span, "result does not fit 64 bits"))
                 }
             }
         }
         (op, Array(xs), Array(ys)) if matches!(op, BinOp::Add | BinOp::Sub) => {
             if xs.len() != ys.len() {
                 return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", xs.len(), ys.len()))
-                    .at(span, "size mismatch")
-                    .into());
+                    .at(span, "size mismatch"));
             }
             Array(xs.into_iter().zip(ys).map(|(x, y)| binary(op, x, y, span)).collect::<R<Vec<_>>>()?)
         }
@@ -175,8 +168,7 @@ pub fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
             // Scalar product of two vectors, as in equations.
             if xs.len() != ys.len() {
                 return Err(Diagnostic::error("E0306", format!("array sizes differ: {} and {}", xs.len(), ys.len()))
-                    .at(span, "size mismatch")
-                    .into());
+                    .at(span, "size mismatch"));
             }
             let mut acc = Int(0);
             for (x, y) in xs.into_iter().zip(ys) {
@@ -196,9 +188,7 @@ pub fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
                 BinOp::Mul => Real(x * y),
                 BinOp::Div => {
                     if y == 0.0 {
-                        return Err(Diagnostic::error("E0306", "division by zero")
-                            .at(span, "divisor evaluates to 0")
-                            .into());
+                        return Err(Diagnostic::error("E0306", "division by zero").at(span, "divisor evaluates to 0"));
                     }
                     Real(x / y)
                 }
@@ -209,8 +199,7 @@ pub fn binary(op: BinOp, a: Value, b: Value, span: Span) -> R<Value> {
                             "E0306",
                             format!("({})^({}) is not a finite number", crate::fmt::fmt_num(x), crate::fmt::fmt_num(y)),
                         )
-                        .at(span, "here")
-                        .into());
+                        .at(span, "here"));
                     }
                     Real(r)
                 }

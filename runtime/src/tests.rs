@@ -723,7 +723,11 @@ fn a_function_failing_at_run_time_names_itself_and_its_arguments() {
     let exp = Experiment::of(&model);
     let Err(f) = simulate(&model, sys, &exp) else { panic!("x < 0 after t = 1 must fail the run") };
     let d = &f.error.diagnostic;
-    assert!(d.message.contains("the function `root` failed: assertion failed: root of a negative number"), "{}", d.message);
+    assert!(
+        d.message.contains("the function `root` failed: assertion failed: root of a negative number"),
+        "{}",
+        d.message
+    );
     assert!(d.notes.iter().any(|n| n.starts_with("in root(x = -")), "{:?}", d.notes);
     // x = 1 − t: the run gets to t = 1 and not much beyond.
     let last = *f.partial.times.last().expect("rows before the failure");

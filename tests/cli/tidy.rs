@@ -662,8 +662,17 @@ fn property_tests_keep_their_failures() {
 /// The compiler's modules the other crates (runtime, capi, fmu, the CLI,
 /// tests, examples) may name, besides its root's re-exports: its IRs and
 /// leaves (ARCHITECTURE.md, "Module map and the layering rule").
-const OTHER_CRATES_MAY_IMPORT: &[&str] =
-    &["diagnostic", "fmt", "builtins", "graph", "syntax", "flatten::flat", "structure::reduced", "symbolic"];
+const OTHER_CRATES_MAY_IMPORT: &[&str] = &[
+    "diagnostic",
+    "fmt",
+    "builtins",
+    "graph",
+    "syntax",
+    "function",
+    "flatten::flat",
+    "structure::reduced",
+    "symbolic",
+];
 
 /// The `vib_compiler::…` paths in Rust source (code only).
 fn compiler_paths(source: &str) -> Vec<String> {

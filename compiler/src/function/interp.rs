@@ -970,7 +970,7 @@ pub fn output_shape(
 
 /// A run-time call: the arguments' scalars shaped as the call site says,
 /// the function run, the scalar the site selects returned.
-pub fn call_site(table: &FunctionTable, site: &crate::symbolic::CallSite, args: &[f64]) -> Result<f64, Failure> {
+pub fn call_site(table: &FunctionTable, site: &CallSite, args: &[f64]) -> Result<f64, Failure> {
     let f = table.get(site.func);
     let mut at = 0;
     let mut vals = Vec::with_capacity(site.inputs.len());

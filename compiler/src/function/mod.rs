@@ -22,6 +22,18 @@ use serde::{Deserialize, Serialize};
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct FnId(pub u32);
 
+/// A run-time call, as the symbolic layer's `Node::FnCall` makes it.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct CallSite {
+    pub func: crate::function::FnId,
+    /// The output, and the element of it (indices from 0) when it is an
+    /// array.
+    pub output: usize,
+    pub element: Vec<usize>,
+    /// The sizes of each input's argument; `None`: its default.
+    pub inputs: Vec<Option<Vec<usize>>>,
+}
+
 /// The functions a compilation calls.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct FunctionTable {

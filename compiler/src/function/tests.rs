@@ -295,3 +295,28 @@ fn derivatives_built_from_bodies_match_the_hand_derived_ones() {
         assert!((got - exact).abs() < 1e-12 * exact.abs().max(1.0), "f'({x}) = {got}, expected {exact}");
     }
 }
+
+/// An `assert` at level warning inside a function called at compile time
+/// is W0309, and the call goes on to its value.
+#[test]
+fn a_warning_assert_in_a_function_is_w0309_and_the_call_goes_on() {
+    let c = compile(
+        "function clip
+           input Real x;
+           output Real y;
+         algorithm
+           assert(x <= 1, \"x is clipped to 1\", AssertionLevel.warning);
+           y := min(x, 1);
+         end clip;
+         model M
+           parameter Real k = clip(3);
+           Real x(start = 1, fixed = true);
+         equation
+           der(x) = -k*x;
+         end M;",
+    );
+    assert!(!c.has_errors(), "{:?}", c.diagnostics);
+    let w = c.diagnostics.iter().find(|d| d.code == "W0309").expect("W0309");
+    assert!(w.message.contains("x is clipped to 1") && w.message.contains("clip"), "{}", w.message);
+    assert_eq!(value(c.model.as_ref().expect("model"), "k"), 1.0);
+}

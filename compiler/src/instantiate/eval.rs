@@ -746,9 +746,7 @@ impl Evaluator {
                 Ok(crate::arith::matrix(vals, e.span)?)
             }
             ExprKind::Comprehension { body, indices } => {
-                let mut out = Vec::new();
-                self.comprehension(cx, body, indices, scope, env, &mut out)?;
-                Ok(Value::Array(out))
+                Ok(Value::Array(self.comprehension(cx, body, indices, scope, env)?))
             }
             ExprKind::FunctionPartial { .. } | ExprKind::Index { .. } | ExprKind::Break => {
                 Err(super::unsupported::expression(e).map_or(EvalError::Silent, EvalError::Diag))
@@ -765,24 +763,21 @@ impl Evaluator {
         indices: &[(Ident, Option<Expr>)],
         scope: InstId,
         env: &Env<'_>,
-        out: &mut Vec<Value>,
-    ) -> R<()> {
+    ) -> R<Vec<Value>> {
         let Some(((name, range), rest)) = indices.split_first() else {
-            out.push(self.eval(cx, body, scope, env)?);
-            return Ok(());
+            return Ok(vec![self.eval(cx, body, scope, env)?]);
         };
+        let mut out = Vec::new();
         for i in loop_values(self, cx, name, range.as_ref(), scope, env)? {
             let mut inner_env = env.to_vec();
             inner_env.push((name.name.as_str(), i));
             if rest.is_empty() {
                 out.push(self.eval(cx, body, scope, &inner_env)?);
             } else {
-                let mut inner = Vec::new();
-                self.comprehension(cx, body, rest, scope, &inner_env, &mut inner)?;
-                out.push(Value::Array(inner));
+                out.push(Value::Array(self.comprehension(cx, body, rest, scope, &inner_env)?));
             }
         }
-        Ok(())
+        Ok(out)
     }
 
     fn node_value(&mut self, cx: Ctx<'_, '_>, id: InstId, span: Span) -> R<Value> {

@@ -691,7 +691,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
             let name = comp.name.name.clone();
             let p = path(&name, &self.nodes);
             let shape = ArrayShape { comp, target, prefixes, connector, depth };
-            self.array(parent, name, p, &shape, m, &dims)
+            self.array(parent, (name, p), &shape, m, &dims)
         }
     }
 
@@ -701,8 +701,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
     fn array(
         &mut self,
         parent: InstId,
-        name: String,
-        path: String,
+        (name, path): (String, String),
         a: &ArrayShape<'a>,
         m: Mod<'a>,
         dims: &[usize],
@@ -723,7 +722,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         for i in 1..=n {
             let el_name = indexed(&name, i);
             let el = if dims.len() > 1 {
-                self.array(arr, el_name, indexed(&path, i), a, m.select(i), &dims[1..])
+                self.array(arr, (el_name, indexed(&path, i)), a, m.select(i), &dims[1..])
             } else {
                 self.element(arr, el_name, a.comp, a.target, m.select(i), a.prefixes, a.connector, a.depth)
             };

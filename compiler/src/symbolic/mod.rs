@@ -130,17 +130,7 @@ pub struct ExprPool {
     time_mode: bool,
 }
 
-/// A call of a function of the pool, as a `Node::FnCall` makes it.
-#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub struct CallSite {
-    pub func: crate::function::FnId,
-    /// The output, and the element of it (indices from 0) when it is an
-    /// array.
-    pub output: usize,
-    pub element: Vec<usize>,
-    /// The sizes of each input's argument; `None`: its default.
-    pub inputs: Vec<Option<Vec<usize>>>,
-}
+pub use crate::function::CallSite;
 
 /// The serialized form of a pool.
 #[derive(Serialize, Deserialize)]
