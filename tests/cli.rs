@@ -1135,3 +1135,39 @@ fn sweep_metric_errors_point_at_the_token() {
     assert!(err.contains("--metric:1:22"), "the second metric's own pseudo-file, at its end: {err}");
     assert!(err.contains("expected `)` or `, T`"), "{err}");
 }
+
+/// `--set` reaches elements of matrices and of arrays: with M = [2 1; 1 3]
+/// and x(0) = {1, 2}, x(1) = exp(−M) x(0), computed here from M's
+/// eigen-decomposition (λ = (5 ± √5)/2).
+#[test]
+fn set_reaches_matrix_elements() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("m.csv");
+    let (code, _, err) = vibc(&[
+        "run",
+        "tests/models/matrix_ode.vib",
+        "--set",
+        "M[1,2]=1",
+        "--set",
+        "x[2].start=2",
+        "--no-plot",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&out).expect("csv");
+    let last: Vec<f64> = text.lines().last().expect("rows").split(',').map(|x| x.parse().expect("number")).collect();
+    let (l1, l2) = ((5.0 + 5f64.sqrt()) / 2.0, (5.0 - 5f64.sqrt()) / 2.0);
+    // Eigenvectors of [2 1; 1 3]: (1, λ − 2), normalised.
+    let v = |l: f64| {
+        let n = (1.0 + (l - 2.0) * (l - 2.0)).sqrt();
+        (1.0 / n, (l - 2.0) / n)
+    };
+    let (v1, v2) = (v(l1), v(l2));
+    let (c1, c2) = (v1.0 + 2.0 * v1.1, v2.0 + 2.0 * v2.1);
+    let exact = [
+        c1 * (-l1).exp() * v1.0 + c2 * (-l2).exp() * v2.0,
+        c1 * (-l1).exp() * v1.1 + c2 * (-l2).exp() * v2.1,
+    ];
+    assert!((last[1] - exact[0]).abs() < 1e-5 && (last[2] - exact[1]).abs() < 1e-5, "{last:?} vs {exact:?}");
+}
