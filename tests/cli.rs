@@ -1165,9 +1165,6 @@ fn set_reaches_matrix_elements() {
     };
     let (v1, v2) = (v(l1), v(l2));
     let (c1, c2) = (v1.0 + 2.0 * v1.1, v2.0 + 2.0 * v2.1);
-    let exact = [
-        c1 * (-l1).exp() * v1.0 + c2 * (-l2).exp() * v2.0,
-        c1 * (-l1).exp() * v1.1 + c2 * (-l2).exp() * v2.1,
-    ];
+    let exact = [c1 * (-l1).exp() * v1.0 + c2 * (-l2).exp() * v2.0, c1 * (-l1).exp() * v1.1 + c2 * (-l2).exp() * v2.1];
     assert!((last[1] - exact[0]).abs() < 1e-5 && (last[2] - exact[1]).abs() < 1e-5, "{last:?} vs {exact:?}");
 }

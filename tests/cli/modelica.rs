@@ -501,3 +501,48 @@ fn the_readme_table_of_msl_results_is_the_tested_one() {
         .collect();
     assert_eq!(rows, expected, "README.md's MSL table and EXAMPLES in tests/cli/modelica.rs differ");
 }
+
+/// The language is not tuned to mechanics: MSL's electrical examples with
+/// op-amps, transistors and replaceable sources check balanced (their
+/// counts derived from the circuit: every two-pin component two unknown
+/// currents and potentials, an ideal op-amp's three pins), and the Cauer
+/// filter, a linear circuit, runs to its stop time. MultiBody's pendulums
+/// and the filter block stop at what is not supported yet (records in
+/// functions, `Connections.*`, parameters computed by initial equations).
+#[test]
+fn msl_examples_beyond_mechanics_check() {
+    let Some(msl) = msl() else { return };
+    for example in [
+        "Modelica.Electrical.Analog.Examples.CauerLowPassOPV",
+        "Modelica.Electrical.Analog.Examples.DifferenceAmplifier",
+    ] {
+        let (code, out, err) = vibc_with_path(&["check", example], Some(&msl));
+        assert_eq!(code, 0, "{example}: {err}");
+        assert!(out.contains("The model is balanced."), "{example}: {out}");
+    }
+    let scratch = tempfile::tempdir().expect("tempdir");
+    let csv = scratch.path().join("cauer.csv");
+    let (code, _, err) = vibc_with_path(
+        &[
+            "run",
+            "Modelica.Electrical.Analog.Examples.CauerLowPassOPV",
+            "--no-plot",
+            "--out",
+            csv.to_str().expect("utf-8"),
+        ],
+        Some(&msl),
+    );
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&csv).expect("csv");
+    let last_time: f64 =
+        text.lines().last().and_then(|l| l.split(',').next()).and_then(|t| t.parse().ok()).expect("a row");
+    assert_eq!(last_time, 60.0, "the experiment's StopTime");
+    for example in [
+        "Modelica.Mechanics.MultiBody.Examples.Elementary.Pendulum",
+        "Modelica.Mechanics.MultiBody.Examples.Elementary.DoublePendulum",
+    ] {
+        let (code, _, err) = vibc_with_path(&["check", example], Some(&msl));
+        assert_ne!(code, 0);
+        assert!(err.contains("error[E0310]"), "{example} names what is not supported yet: {err}");
+    }
+}
