@@ -506,9 +506,13 @@ fn the_readme_table_of_msl_results_is_the_tested_one() {
 /// op-amps, transistors and replaceable sources check balanced (their
 /// counts derived from the circuit: every two-pin component two unknown
 /// currents and potentials, an ideal op-amp's three pins), and the Cauer
-/// filter, a linear circuit, runs to its stop time. MultiBody's pendulums
+/// filter, a linear circuit, and the difference amplifier run to their stop
+/// times. MultiBody's pendulums
 /// and the filter block stop at what is not supported yet (records in
 /// functions, `Connections.*`, parameters computed by initial equations).
+/// The transistors' `powlin`/`exlin` are inlined with their relations
+/// left literal (no events, as in a function), so the difference amplifier
+/// runs through its switching too.
 #[test]
 fn msl_examples_beyond_mechanics_check() {
     let Some(msl) = msl() else { return };
@@ -521,22 +525,19 @@ fn msl_examples_beyond_mechanics_check() {
         assert!(out.contains("The model is balanced."), "{example}: {out}");
     }
     let scratch = tempfile::tempdir().expect("tempdir");
-    let csv = scratch.path().join("cauer.csv");
-    let (code, _, err) = vibc_with_path(
-        &[
-            "run",
-            "Modelica.Electrical.Analog.Examples.CauerLowPassOPV",
-            "--no-plot",
-            "--out",
-            csv.to_str().expect("utf-8"),
-        ],
-        Some(&msl),
-    );
-    assert_eq!(code, 0, "{err}");
-    let text = std::fs::read_to_string(&csv).expect("csv");
-    let last_time: f64 =
-        text.lines().last().and_then(|l| l.split(',').next()).and_then(|t| t.parse().ok()).expect("a row");
-    assert_eq!(last_time, 60.0, "the experiment's StopTime");
+    for (example, stop) in [
+        ("Modelica.Electrical.Analog.Examples.CauerLowPassOPV", 60.0),
+        ("Modelica.Electrical.Analog.Examples.DifferenceAmplifier", 1.0),
+    ] {
+        let csv = scratch.path().join("out.csv");
+        let (code, _, err) =
+            vibc_with_path(&["run", example, "--no-plot", "--out", csv.to_str().expect("utf-8")], Some(&msl));
+        assert_eq!(code, 0, "{example}: {err}");
+        let text = std::fs::read_to_string(&csv).expect("csv");
+        let last_time: f64 =
+            text.lines().last().and_then(|l| l.split(',').next()).and_then(|t| t.parse().ok()).expect("a row");
+        assert_eq!(last_time, stop, "{example}: the experiment's StopTime");
+    }
     for example in [
         "Modelica.Mechanics.MultiBody.Examples.Elementary.Pendulum",
         "Modelica.Mechanics.MultiBody.Examples.Elementary.DoublePendulum",

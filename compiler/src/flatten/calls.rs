@@ -9,7 +9,9 @@
 //! 2. the function is straight-line (assignments only, scalar inputs and
 //!    first output, built-in and straight-line callees): its body is
 //!    inlined, so the call is an ordinary expression that runs, and that
-//!    index reduction and the Jacobian differentiate;
+//!    index reduction and the Jacobian differentiate; its `if` conditions
+//!    are wrapped in `noEvent`, since relations in a function generate no
+//!    events;
 //! 3. otherwise an `FExpr::FnCall` over the arguments' scalars, which the
 //!    balance check counts and `reduce_model` refuses (not supported yet).
 //!
@@ -286,6 +288,9 @@ fn lower_fn_expr(
             let Some(mut acc) = sub(otherwise)? else { return Ok(None) };
             for (c, v) in branches.iter().rev() {
                 let (Some(Lowered::Scalar(cond)), Some(then)) = (sub(c)?, sub(v)?) else { return Ok(None) };
+                // Relations inside a function generate no events
+                // (specification 8.5): inlined, they stay literal.
+                let cond = FExpr::Call(crate::builtins::Func::NoEvent, vec![cond]);
                 acc = zip2(then, acc, *span, &mut |t, f| FExpr::If(Box::new(cond.clone()), Box::new(t), Box::new(f)))?;
             }
             acc

@@ -320,3 +320,26 @@ fn a_warning_assert_in_a_function_is_w0309_and_the_call_goes_on() {
     assert!(w.message.contains("x is clipped to 1") && w.message.contains("clip"), "{}", w.message);
     assert_eq!(value(c.model.as_ref().expect("model"), "k"), 1.0);
 }
+
+/// Relations in a function generate no events (specification 8.5): an
+/// inlined body keeps its `if` conditions literal, inside `noEvent`.
+#[test]
+fn inlined_conditions_generate_no_events() {
+    let m = flat(
+        "function ramp
+           input Real x;
+           output Real y;
+         algorithm
+           y := if x > 0 then x else 0;
+         end ramp;
+         model M
+           Real x(start = -1, fixed = true);
+           Real y;
+         equation
+           der(x) = 1;
+           y = ramp(x);
+         end M;",
+    );
+    let text: Vec<String> = m.equations.iter().map(|e| m.equation_text(e)).collect();
+    assert!(text.iter().any(|t| t.contains("y = if noEvent(x > 0) then x else 0")), "{text:#?}");
+}
