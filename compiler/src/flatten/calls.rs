@@ -50,6 +50,22 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             Err(other) => return Err(other),
         }
         let id = self.eval.function(ctx, class)?;
+        let placed = self.placed_arguments(id, e, func, args, named, scope, env)?;
+        call_placed(&self.eval.functions, id, placed, 0, e.span)
+    }
+
+    /// The arguments of a call of `id`, lowered and placed on its inputs.
+    #[allow(clippy::too_many_arguments)]
+    fn placed_arguments(
+        &mut self,
+        id: FnId,
+        e: &'a Expr,
+        func: &ast::Name,
+        args: &'a [Expr],
+        named: &'a [(ast::Ident, Expr)],
+        scope: InstId,
+        env: &[(&'a str, i64)],
+    ) -> R<Vec<Option<Lowered>>> {
         let mut lowered = Vec::with_capacity(args.len());
         for a in args {
             lowered.push(self.lower(a, scope, env)?);
@@ -58,14 +74,13 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         for (n, a) in named {
             named_lowered.push((n, self.lower(a, scope, env)?));
         }
-        let placed = crate::instantiate::functions::place_arguments(
+        crate::instantiate::functions::place_arguments(
             self.eval.functions.get(id),
             func,
             lowered,
             named_lowered,
             e.span,
-        )?;
-        call_placed(&self.eval.functions, id, placed, 0, e.span)
+        )
     }
 
     /// `(a, b) = f(x)`: every output of the call, for an equation per
@@ -89,21 +104,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             Err(other) => return Err(other),
         }
         let id = self.eval.function(ctx, class)?;
-        let mut lowered = Vec::with_capacity(args.len());
-        for a in args {
-            lowered.push(self.lower(a, scope, env)?);
-        }
-        let mut named_lowered = Vec::with_capacity(named.len());
-        for (n, a) in named {
-            named_lowered.push((n, self.lower(a, scope, env)?));
-        }
-        let placed = crate::instantiate::functions::place_arguments(
-            self.eval.functions.get(id),
-            func,
-            lowered,
-            named_lowered,
-            e.span,
-        )?;
+        let placed = self.placed_arguments(id, e, func, args, named, scope, env)?;
         let n = self.eval.functions.get(id).outputs.len();
         (0..n).map(|k| call_placed(&self.eval.functions, id, placed.clone(), k, e.span)).collect()
     }

@@ -248,12 +248,15 @@ impl FExpr {
         FExpr::Binary(op, Box::new(a), Box::new(b))
     }
 
-    /// Calls `f` on every node, parents before children, without
-    /// recursion.
-    pub fn visit<'e>(&'e self, f: &mut impl FnMut(&'e FExpr)) {
+    /// Calls `f` on every node, parents before children, left to right,
+    /// without recursion; the children of a node are visited only if `f`
+    /// returns true for it.
+    pub fn walk<'e>(&'e self, f: &mut impl FnMut(&'e FExpr) -> bool) {
         let mut stack: Vec<&FExpr> = vec![self];
         while let Some(e) = stack.pop() {
-            f(e);
+            if !f(e) {
+                continue;
+            }
             match e {
                 FExpr::Const(_) | FExpr::Bool(_) | FExpr::Var(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
                 FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
@@ -265,78 +268,47 @@ impl FExpr {
         }
     }
 
-    /// Calls `f` on every variable occurrence (inside `der` too), without
-    /// recursion on the length of `+` chains.
+    /// Calls `f` on every node ([`FExpr::walk`] into every child).
+    pub fn visit<'e>(&'e self, f: &mut impl FnMut(&'e FExpr)) {
+        self.walk(&mut |e| {
+            f(e);
+            true
+        });
+    }
+
+    /// Calls `f` on every variable occurrence (inside `der` too).
     pub fn for_each_var(&self, f: &mut impl FnMut(VarId)) {
-        let mut stack: Vec<&FExpr> = vec![self];
-        while let Some(e) = stack.pop() {
-            match e {
-                FExpr::Var(v) => f(*v),
-                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
-                FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
-                FExpr::Binary(_, a, b) => {
-                    stack.push(b);
-                    stack.push(a);
-                }
-                FExpr::Call(_, args) | FExpr::Event(_, args) => stack.extend(args.iter().rev()),
-                FExpr::FnCall(call) => stack.extend(call.args.iter().rev()),
-                FExpr::If(c, a, b) => {
-                    stack.push(b);
-                    stack.push(a);
-                    stack.push(c);
-                }
+        self.visit(&mut |e| {
+            if let FExpr::Var(v) = e {
+                f(*v);
             }
-        }
+        });
     }
 
     /// Calls `f` on every variable occurrence that makes the expression
     /// depend on the variable as an unknown: as [`FExpr::for_each_var`],
     /// but not inside `pre(...)`, which is a known value at an event.
     pub fn for_each_unknown(&self, f: &mut impl FnMut(VarId)) {
-        let mut stack: Vec<&FExpr> = vec![self];
-        while let Some(e) = stack.pop() {
-            match e {
-                FExpr::Var(v) => f(*v),
-                FExpr::Event(EventOp::Pre, _) => {}
-                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
-                FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
-                FExpr::Binary(_, a, b) => {
-                    stack.push(b);
-                    stack.push(a);
-                }
-                FExpr::Call(_, args) | FExpr::Event(_, args) => stack.extend(args.iter().rev()),
-                FExpr::FnCall(call) => stack.extend(call.args.iter().rev()),
-                FExpr::If(c, a, b) => {
-                    stack.push(b);
-                    stack.push(a);
-                    stack.push(c);
-                }
+        self.walk(&mut |e| match e {
+            FExpr::Var(v) => {
+                f(*v);
+                true
             }
-        }
+            FExpr::Event(EventOp::Pre, _) => false,
+            _ => true,
+        });
     }
 
     /// The first event operator in the expression, if any.
     pub fn event_op(&self) -> Option<EventOp> {
-        let mut stack: Vec<&FExpr> = vec![self];
-        while let Some(e) = stack.pop() {
-            match e {
-                FExpr::Event(op, _) => return Some(*op),
-                FExpr::Const(_) | FExpr::Bool(_) | FExpr::Var(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
-                FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => stack.push(x),
-                FExpr::Binary(_, a, b) => {
-                    stack.push(b);
-                    stack.push(a);
-                }
-                FExpr::Call(_, args) => stack.extend(args.iter().rev()),
-                FExpr::FnCall(call) => stack.extend(call.args.iter().rev()),
-                FExpr::If(c, a, b) => {
-                    stack.push(b);
-                    stack.push(a);
-                    stack.push(c);
-                }
+        let mut found = None;
+        self.walk(&mut |e| {
+            if let (None, FExpr::Event(op, _)) = (found, e) {
+                found = Some(*op);
             }
-        }
-        None
+            found.is_none()
+        });
+        found
     }
 
     fn precedence(&self) -> u8 {

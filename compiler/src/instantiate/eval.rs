@@ -198,27 +198,13 @@ impl Evaluator {
                     .into())
             }
         };
-        self.ends.push(len as i64);
-        let r = self.eval(cx, e, scope, env);
-        self.ends.pop();
-        let i = match r {
-            Ok(Value::Int(i)) => i,
-            Ok(Value::Real(x)) if x.fract() == 0.0 => x as i64,
-            Ok(v) => {
-                return Err(Diagnostic::error(
-                    "E0306",
-                    format!("array index must be an Integer, found {}", v.type_name()),
-                )
-                .at(e.span, "not an Integer")
-                .into())
-            }
-            Err(EvalError::NotParameter { name, span }) => {
-                return Err(Diagnostic::error("E0305", "array index must be a parameter expression or loop variable")
-                    .at(e.span, "index depends on a variable")
-                    .also(span, format!("`{name}` varies in time"))
+        let i = match self.index_value(cx, e, len, scope, env)? {
+            IndexValue::One(i) => i,
+            IndexValue::Many(_) => {
+                return Err(Diagnostic::error("E0306", "array index must be an Integer, found an array")
+                    .at(e.span, "several indices")
                     .into())
             }
-            Err(other) => return Err(other),
         };
         if i < 1 || i as usize > len {
             return Err(Diagnostic::error(
@@ -230,6 +216,41 @@ impl Evaluator {
             .into());
         }
         Ok(here.children[i as usize - 1])
+    }
+
+    /// The value of subscript `x` of a dimension of size `size` (which
+    /// `end` in it stands for): one index, or several (a range, an array
+    /// of indices); not yet checked against the size.
+    fn index_value(&mut self, cx: Ctx<'_, '_>, x: &Expr, size: usize, scope: InstId, env: &Env<'_>) -> R<IndexValue> {
+        self.ends.push(size as i64);
+        let r = self.eval(cx, x, scope, env);
+        self.ends.pop();
+        let integer = |v: &Value| match v {
+            Value::Int(i) => Some(*i),
+            Value::Real(r) if r.fract() == 0.0 && r.abs() < 9.0e15 => Some(*r as i64),
+            _ => None,
+        };
+        match r {
+            Ok(Value::Array(items)) => match items.iter().map(integer).collect::<Option<Vec<i64>>>() {
+                Some(is) => Ok(IndexValue::Many(is)),
+                None => Err(Diagnostic::error("E0306", "indices must be Integers").at(x.span, "not an Integer").into()),
+            },
+            Ok(v) => match integer(&v) {
+                Some(i) => Ok(IndexValue::One(i)),
+                None => {
+                    Err(Diagnostic::error("E0306", format!("array index must be an Integer, found {}", v.type_name()))
+                        .at(x.span, "not an Integer")
+                        .into())
+                }
+            },
+            Err(EvalError::NotParameter { name, span }) => {
+                Err(Diagnostic::error("E0305", "array index must be a parameter expression or loop variable")
+                    .at(x.span, "index depends on a variable")
+                    .also(span, format!("`{name}` varies in time"))
+                    .into())
+            }
+            Err(other) => Err(other),
+        }
     }
 
     /// A reference with slices (`m[:, 1]`, `x[2:3]`): the array instance
@@ -271,9 +292,6 @@ impl Evaluator {
             subs.push(match sub {
                 Subscript::Colon(_) => Slice::All,
                 Subscript::Expr(x) => {
-                    self.ends.push(n as i64);
-                    let r = self.eval(cx, x, scope, env);
-                    self.ends.pop();
                     let check = |i: i64| -> R<usize> {
                         if i < 1 || i as usize > n {
                             return Err(Diagnostic::error("E0303", format!("index {i} is out of range 1 to {n}"))
@@ -282,40 +300,9 @@ impl Evaluator {
                         }
                         Ok(i as usize - 1)
                     };
-                    match r {
-                        Ok(Value::Int(i)) => Slice::One(check(i)?),
-                        Ok(Value::Array(items)) => {
-                            let mut out = Vec::with_capacity(items.len());
-                            for it in items {
-                                match it {
-                                    Value::Int(i) => out.push(check(i)?),
-                                    _ => {
-                                        return Err(Diagnostic::error("E0306", "indices must be Integers")
-                                            .at(x.span, "not an Integer")
-                                            .into())
-                                    }
-                                }
-                            }
-                            Slice::Many(out)
-                        }
-                        Ok(v) => {
-                            return Err(Diagnostic::error(
-                                "E0306",
-                                format!("an index must be an Integer, found {}", v.type_name()),
-                            )
-                            .at(x.span, "not an Integer")
-                            .into())
-                        }
-                        Err(EvalError::NotParameter { name, span }) => {
-                            return Err(Diagnostic::error(
-                                "E0305",
-                                "array index must be a parameter expression or loop variable",
-                            )
-                            .at(x.span, "index depends on a variable")
-                            .also(span, format!("`{name}` varies in time"))
-                            .into())
-                        }
-                        Err(other) => return Err(other),
+                    match self.index_value(cx, x, n, scope, env)? {
+                        IndexValue::One(i) => Slice::One(check(i)?),
+                        IndexValue::Many(is) => Slice::Many(is.into_iter().map(check).collect::<R<_>>()?),
                     }
                 }
             });
@@ -1093,32 +1080,18 @@ pub fn resolve_function(
     lexical: Option<ClassId>,
     func: &Name,
 ) -> Result<&'static crate::builtins::Sig, Diagnostic> {
-    if let Some(sig) = crate::builtins::lookup(&func.dotted()) {
-        return Ok(sig);
-    }
-    let Some(ClassRef::Class(c)) = cx.classes.find_name(lexical, func) else {
-        return Err(crate::builtins::unknown_function(func));
-    };
-    let def = cx.classes.def(c);
-    if !matches!(def.kind, ClassKind::Function | ClassKind::OperatorFunction) {
-        return Err(Diagnostic::error(
-            "E0213",
-            format!("`{}` is a {}, not a function", cx.classes.full_name(c), def.kind.keyword()),
-        )
-        .at(func.span, "called here")
-        .also(def.name.span, "defined here"));
-    }
-    let external = def.body.composition().and_then(|comp| comp.external.as_ref());
-    if let Some(x) = external.filter(|x| x.language.as_deref() == Some("builtin")) {
-        let name = x.call.as_ref().map_or(def.name.name.as_str(), |call| call.function.name.as_str());
-        if let Some(sig) = crate::builtins::lookup(name) {
-            return Ok(sig);
+    match super::functions::resolve_callee(cx, lexical, func)? {
+        super::functions::Callee::Builtin(name) => {
+            crate::builtins::lookup(name).ok_or_else(|| crate::builtins::unknown_function(func))
         }
-    }
-    Err(Diagnostic::error("E0310", format!("calling the function `{}` is not supported yet", cx.classes.full_name(c)))
+        super::functions::Callee::User(c) => Err(Diagnostic::error(
+            "E0310",
+            format!("calling the function `{}` here is not supported yet", cx.classes.full_name(c)),
+        )
         .at(func.span, "function call")
-        .also(def.name.span, "the function is defined here")
-        .hint("vibc has built-in functions only, for now (sin, exp, abs, …)"))
+        .also(cx.classes.def(c).name.span, "the function is defined here")
+        .hint("functions are called in expressions: bindings, equations, assignments (docs/language.md §6a)")),
+    }
 }
 
 /// The class in whose scope expressions of instance `id` are looked up:
@@ -1233,6 +1206,12 @@ pub fn shape_of(cx: Ctx<'_, '_>, ev: &mut Evaluator, e: &Expr, scope: InstId) ->
             Err(_) => None,
         },
     }
+}
+
+/// A subscript's value: one index or several, from 1.
+enum IndexValue {
+    One(i64),
+    Many(Vec<i64>),
 }
 
 /// What a subscript of a slice selects in its dimension.
