@@ -236,7 +236,7 @@ pub fn to_string(v: &Value) -> Option<String> {
         Value::Bool(b) => b.to_string(),
         Value::Str(s) => s.clone(),
         Value::Enum(e) => e.literal.clone(),
-        Value::Array(_) => return None,
+        Value::Array(_) | Value::Record(_) => return None,
     })
 }
 

@@ -16,6 +16,27 @@ pub enum Value {
     /// An enumeration literal such as `StateSelect.prefer`.
     Enum(EnumValue),
     Array(Vec<Value>),
+    /// A record value (`Frames.Orientation(T = …, w = …)`): its fields in
+    /// the declaration order of the record class.
+    Record(Box<Record>),
+}
+
+/// The value of a record: the record class and its fields.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Record {
+    /// The record class's full name.
+    pub class: String,
+    pub fields: Vec<(String, Value)>,
+}
+
+impl Record {
+    /// The field named `name`.
+    pub fn field(&self, name: &str) -> Option<&Value> {
+        self.fields.iter().find(|(n, _)| n == name).map(|(_, v)| v)
+    }
+    pub fn field_mut(&mut self, name: &str) -> Option<&mut Value> {
+        self.fields.iter_mut().find(|(n, _)| n == name).map(|(_, v)| v)
+    }
 }
 
 /// A literal of an enumeration type.
@@ -37,6 +58,7 @@ impl Value {
             Value::Str(_) => "String",
             Value::Enum(_) => "enumeration literal",
             Value::Array(_) => "array",
+            Value::Record(_) => "record",
         }
     }
     pub fn as_f64(&self) -> Option<f64> {

@@ -26,7 +26,7 @@ use crate::instantiate::eval::EvalError;
 use crate::instantiate::functions::{resolve_callee, Callee};
 use crate::instantiate::InstId;
 use crate::syntax::ast::{self, Expr, ExprKind, UnOp};
-use crate::value::Value;
+use crate::value::{Tree, Value};
 
 /// How deep inlining follows straight-line callees.
 const MAX_INLINE_DEPTH: usize = 16;
@@ -138,6 +138,19 @@ fn call_placed(
     if let Some(v) = inline(table, id, &placed, output, span, 0)? {
         return Ok(v);
     }
+    let record_io = placed.iter().flatten().any(|a| matches!(a, Lowered::Record(_)))
+        || f.locals
+            .iter()
+            .any(|l| matches!(l.ty, crate::function::ScalarType::Record(_)) && l.kind != LocalKind::Protected);
+    if record_io {
+        return Err(crate::diagnostic::Diagnostic::error(
+            "E0310",
+            format!("a run-time call of `{}`, which takes or returns records, is not supported yet", f.name),
+        )
+        .at(span, "call with time-varying arguments")
+        .note("calls with record inputs or outputs work at compile time and when the function can be inlined (assignments only)")
+        .into());
+    }
     let shapes: Vec<Option<Vec<usize>>> = placed.iter().map(|a| a.as_ref().map(shape_of_lowered)).collect();
     let Some(shape) = crate::function::interp::output_shape(table, id, output, &shapes) else {
         return Err(crate::diagnostic::Diagnostic::error(
@@ -172,6 +185,16 @@ fn call_elements(proto: &FnCall, shape: &[usize], at: &mut Vec<usize>) -> Lowere
     }
 }
 
+/// The value of a lowered expression of constants.
+fn constant_value(l: &Lowered) -> Option<Value> {
+    match l {
+        Lowered::Scalar(FExpr::Const(x)) => Some(Value::Real(*x)),
+        Lowered::Scalar(FExpr::Bool(b)) => Some(Value::Bool(*b)),
+        Lowered::Scalar(_) | Lowered::Record(_) => None,
+        Lowered::Array(items) => items.iter().map(constant_value).collect::<Option<Vec<_>>>().map(Value::Array),
+    }
+}
+
 fn shape_of_lowered(l: &Lowered) -> Vec<usize> {
     let mut out = Vec::new();
     let mut cur = l;
@@ -189,15 +212,17 @@ fn flatten_into(l: Lowered, out: &mut Vec<FExpr>) {
     match l {
         Lowered::Scalar(x) => out.push(x),
         Lowered::Array(items) => items.into_iter().for_each(|x| flatten_into(x, out)),
+        Lowered::Record(r) => r.fields.into_iter().for_each(|(_, x)| flatten_into(x, out)),
     }
 }
 
-/// Is `f` straight-line: scalar inputs and outputs, a body of assignments
-/// to whole locals?
+/// Is `f` straight-line: a body of assignments to whole locals, no loops?
 fn straight_line(f: &Function) -> bool {
     !f.outputs.is_empty()
-        && f.locals.iter().all(|l| l.dims.is_empty() && l.kind != LocalKind::Loop)
-        && f.body.iter().all(|s| matches!(s, Stmt::Assign { place, .. } if place.subscripts.is_empty()))
+        && f.locals.iter().all(|l| l.kind != LocalKind::Loop)
+        && f.body
+            .iter()
+            .all(|s| matches!(s, Stmt::Assign { place, .. } if place.subscripts.is_empty() && place.fields.is_empty()))
 }
 
 /// The body of `id` with `args` in place of its inputs, as a flat
@@ -296,6 +321,122 @@ fn lower_fn_expr(
             }
             acc
         }
+        FnExpr::Array(items) => {
+            let mut out = Vec::with_capacity(items.len());
+            for x in items {
+                let Some(x) = sub(x)? else { return Ok(None) };
+                out.push(x);
+            }
+            Lowered::Array(out)
+        }
+        FnExpr::Matrix(rows, span) => {
+            let mut out = Vec::with_capacity(rows.len());
+            for r in rows {
+                let mut row = Vec::with_capacity(r.len());
+                for x in r {
+                    let Some(x) = sub(x)? else { return Ok(None) };
+                    row.push(x);
+                }
+                out.push(row);
+            }
+            crate::arith::matrix(out, *span)?
+        }
+        FnExpr::Index { base, subscripts, span } => {
+            let Some(whole) = sub(base)? else { return Ok(None) };
+            let mut slices = Vec::with_capacity(subscripts.len());
+            let mut cur = Some(&whole);
+            for s in subscripts {
+                let size = cur.and_then(|c| c.items()).map_or(0, |items| items.len());
+                let slice = match s {
+                    crate::function::FnSub::All => crate::instantiate::eval::Slice::All,
+                    crate::function::FnSub::Index(x) => {
+                        let Some(Lowered::Scalar(FExpr::Const(k))) = sub(x)? else { return Ok(None) };
+                        if k.fract() != 0.0 || k < 1.0 || k as usize > size {
+                            return Ok(None);
+                        }
+                        crate::instantiate::eval::Slice::One(k as usize - 1)
+                    }
+                };
+                cur = match &slice {
+                    crate::instantiate::eval::Slice::One(i) => cur.and_then(|c| c.items()).map(|items| &items[*i]),
+                    _ => cur.and_then(|c| c.items()).and_then(|items| items.first()),
+                };
+                slices.push(slice);
+            }
+            crate::instantiate::eval::select_slices(&whole, &slices, *span)?
+        }
+        FnExpr::Builtin { name, args, span } if name == "size" => {
+            let Some(x) = args.first().map(sub).transpose()?.flatten() else { return Ok(None) };
+            let shape = shape_of_lowered(&x);
+            match args.get(1).map(sub).transpose()?.flatten() {
+                None => Lowered::Array(shape.iter().map(|&n| Lowered::Scalar(FExpr::Const(n as f64))).collect()),
+                Some(Lowered::Scalar(FExpr::Const(d))) if d >= 1.0 && (d as usize) <= shape.len() => {
+                    Lowered::Scalar(FExpr::Const(shape[d as usize - 1] as f64))
+                }
+                Some(_) => {
+                    return Err(crate::diagnostic::Diagnostic::error("E0306", "`size(a, d)`: no such dimension")
+                        .at(*span, "here")
+                        .into())
+                }
+            }
+        }
+        FnExpr::Builtin { name, args, span }
+            if matches!(
+                name.as_str(),
+                "cross"
+                    | "skew"
+                    | "transpose"
+                    | "outerProduct"
+                    | "vector"
+                    | "scalar"
+                    | "matrix"
+                    | "diagonal"
+                    | "symmetric"
+            ) =>
+        {
+            let mut lowered = Vec::with_capacity(args.len());
+            for a in args {
+                let Some(x) = sub(a)? else { return Ok(None) };
+                lowered.push(x);
+            }
+            super::lower::array_builtin(name, lowered, *span)?
+        }
+        FnExpr::Builtin { name, args, .. }
+            if args.len() == 1 && matches!(name.as_str(), "sum" | "product" | "min" | "max") =>
+        {
+            let Some(x) = sub(&args[0])? else { return Ok(None) };
+            if x.items().is_none() {
+                return Ok(None);
+            }
+            let mut items = Vec::new();
+            flatten_into(x, &mut items);
+            let mut it = items.into_iter();
+            let Some(first) = it.next() else { return Ok(None) };
+            Lowered::Scalar(it.fold(first, |acc, x| match name.as_str() {
+                "min" => FExpr::Call(crate::builtins::Func::Min, vec![acc, x]),
+                "max" => FExpr::Call(crate::builtins::Func::Max, vec![acc, x]),
+                "sum" => FExpr::binary(BinOp::Add, acc, x),
+                _ => FExpr::binary(BinOp::Mul, acc, x),
+            }))
+        }
+        FnExpr::Builtin { name, args, span } if crate::builtins::lookup(name).and_then(|s| s.func).is_none() => {
+            // Array constructors and conversions (`identity(3)`,
+            // `zeros(n)`, `fill(x, n)`, `String(k)`) of constant arguments:
+            // evaluated now.
+            let mut vals = Vec::with_capacity(args.len());
+            for a in args {
+                let Some(x) = sub(a)? else { return Ok(None) };
+                let Some(v) = constant_value(&x) else { return Ok(None) };
+                vals.push(v);
+            }
+            match crate::function::interp::builtin(name, vals, *span) {
+                Ok(v) => match from_value(&v, *span) {
+                    Ok(l) => l,
+                    Err(_) => return Ok(None),
+                },
+                Err(_) => return Ok(None),
+            }
+        }
         FnExpr::Builtin { name, args, span } => {
             let Some(sig) = crate::builtins::lookup(name) else { return Ok(None) };
             let Some(func) = sig.func else { return Ok(None) };
@@ -308,6 +449,22 @@ fn lower_fn_expr(
                 lowered.push(x);
             }
             call_elementwise(func, lowered, *span)?
+        }
+        FnExpr::Field { base, name, .. } => match sub(base)? {
+            Some(Lowered::Record(r)) => match r.field(name) {
+                Some(x) => x.clone(),
+                None => return Ok(None),
+            },
+            _ => return Ok(None),
+        },
+        FnExpr::Record { ty, fields, .. } => {
+            let names: Vec<String> = table.record_fields(*ty).map(|l| l.name.clone()).collect();
+            let mut out = Vec::with_capacity(fields.len());
+            for (n, x) in names.into_iter().zip(fields) {
+                let Some(x) = sub(x)? else { return Ok(None) };
+                out.push((n, x));
+            }
+            Lowered::Record(Box::new(super::LRecord { class: table.get(*ty).name.clone(), fields: out }))
         }
         FnExpr::Call { func, args, output, span } => {
             let mut lowered = Vec::with_capacity(args.len());

@@ -242,7 +242,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         for (cond, _) in rest.branches {
             match self.lower(cond, scope, env) {
                 Ok(Lowered::Scalar(c)) => conditions.push(c),
-                Ok(Lowered::Array(_)) => {
+                Ok(Lowered::Array(_) | Lowered::Record(_)) => {
                     self.diags
                         .push(Diagnostic::error("E0306", "an `if` condition must be a scalar").at(cond.span, "array"));
                     return;
@@ -530,7 +530,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     let origin = Origin { kind: origin.clone(), span };
                     self.model.asserts.push(FlatAssert { condition, message, origin, warning });
                 }
-                Ok(Lowered::Array(_)) => self.diags.push(
+                Ok(Lowered::Array(_) | Lowered::Record(_)) => self.diags.push(
                     Diagnostic::error("E0306", "the condition of `assert` must be a scalar").at(args[0].span, "array"),
                 ),
                 Err(e) => self.report(e),
@@ -555,10 +555,20 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     self.push_equations(x, y, origin.clone(), span, initial);
                 }
             }
+            // A record equation is one equation per field.
+            (Lowered::Record(a), Lowered::Record(b)) => match super::lower::record_pairs(*a, *b, span) {
+                Ok((_, pairs)) => {
+                    for (_, x, y) in pairs {
+                        self.push_equations(x, y, origin.clone(), span, initial);
+                    }
+                }
+                Err(e) => self.report(e),
+            },
             (a, b) => {
                 let shape = |x: &Lowered| match x {
                     Lowered::Scalar(_) => "a scalar".to_string(),
                     Lowered::Array(v) => format!("an array of {}", v.len()),
+                    Lowered::Record(r) => format!("a record `{}`", r.class),
                 };
                 self.diags.push(
                     Diagnostic::error(

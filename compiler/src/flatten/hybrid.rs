@@ -67,7 +67,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     let a = arg(i)?;
                     match self.lower(a, scope, env)? {
                         Lowered::Scalar(x) => scalars.push(x),
-                        Lowered::Array(_) => {
+                        Lowered::Array(_) | Lowered::Record(_) => {
                             return Err(Diagnostic::error("E0306", "the arguments of `sample` are scalars")
                                 .at(a.span, "an array")
                                 .into())
@@ -93,6 +93,12 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
 
     fn map_event(&mut self, op: EventOp, x: Lowered, span: Span) -> R<Lowered> {
         match x {
+            Lowered::Record(mut r) => {
+                for (_, f) in &mut r.fields {
+                    *f = self.map_event(op, std::mem::replace(f, Lowered::Array(Vec::new())), span)?;
+                }
+                Ok(Lowered::Record(r))
+            }
             Lowered::Array(items) => {
                 Ok(Lowered::Array(items.into_iter().map(|i| self.map_event(op, i, span)).collect::<R<Vec<_>>>()?))
             }
@@ -297,7 +303,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         };
         let value = match self.lower(value, scope, env)? {
             Lowered::Scalar(v) => v,
-            Lowered::Array(_) => {
+            Lowered::Array(_) | Lowered::Record(_) => {
                 return Err(Diagnostic::error("E0306", "`reinit` of a scalar takes a scalar value")
                     .at(value.span, "an array")
                     .into())
@@ -404,7 +410,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                                 let body = self.statements(body, scope, env, section);
                                 varying.push((c, body));
                             }
-                            Ok(Lowered::Array(_)) => {
+                            Ok(Lowered::Array(_) | Lowered::Record(_)) => {
                                 self.diags.push(
                                     Diagnostic::error("E0306", "an `if` condition must be a scalar")
                                         .at(cond.span, "array"),
@@ -437,7 +443,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             StatementKind::While { condition, body } => {
                 let condition = match self.lower(condition, scope, env) {
                     Ok(Lowered::Scalar(c)) => c,
-                    Ok(Lowered::Array(_)) => {
+                    Ok(Lowered::Array(_) | Lowered::Record(_)) => {
                         self.diags.push(
                             Diagnostic::error("E0306", "a `while` condition must be a scalar")
                                 .at(condition.span, "array"),
@@ -518,10 +524,19 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     self.assignments(x, y, span, section, out);
                 }
             }
+            (Lowered::Record(a), Lowered::Record(b)) => match super::lower::record_pairs(*a, *b, span) {
+                Ok((_, pairs)) => {
+                    for (_, x, y) in pairs {
+                        self.assignments(x, y, span, section, out);
+                    }
+                }
+                Err(e) => self.report(e),
+            },
             (a, b) => {
                 let shape = |x: &Lowered| match x {
                     Lowered::Scalar(_) => "a scalar".to_string(),
                     Lowered::Array(v) => format!("an array of {}", v.len()),
+                    Lowered::Record(r) => format!("a record `{}`", r.class),
                 };
                 self.diags.push(
                     Diagnostic::error(
@@ -661,11 +676,12 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
 fn scalars(x: Lowered) -> Option<Vec<FExpr>> {
     match x {
         Lowered::Scalar(c) => Some(vec![c]),
+        Lowered::Record(_) => None,
         Lowered::Array(items) => items
             .into_iter()
             .map(|i| match i {
                 Lowered::Scalar(c) => Some(c),
-                Lowered::Array(_) => None,
+                Lowered::Array(_) | Lowered::Record(_) => None,
             })
             .collect(),
     }

@@ -168,6 +168,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             match l {
                 Lowered::Scalar(x) => out.push(x),
                 Lowered::Array(items) => items.into_iter().for_each(|x| scalars(x, out)),
+                Lowered::Record(r) => r.fields.into_iter().for_each(|(_, x)| scalars(x, out)),
             }
         }
         let mut items = Vec::new();
@@ -251,6 +252,16 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     out.push(self.node_expr(c, span)?);
                 }
                 Ok(Lowered::Array(out))
+            }
+            InstKind::Model { class, .. } if self.classes.def(*class).kind == ast::ClassKind::Record => {
+                let mut fields = Vec::with_capacity(node.children.len());
+                for &c in &node.children {
+                    fields.push((self.tree.node(c).name.clone(), self.node_expr(c, span)?));
+                }
+                Ok(Lowered::Record(Box::new(super::LRecord {
+                    class: self.classes.full_name(*class).to_string(),
+                    fields,
+                })))
             }
             InstKind::Model { class, .. } => {
                 let what = if node.connector { "connector" } else { "component" };
@@ -457,7 +468,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     let a = arg(i)?;
                     match self.lower(a, scope, env)? {
                         Lowered::Scalar(x) => scalars.push(x),
-                        Lowered::Array(_) => {
+                        Lowered::Array(_) | Lowered::Record(_) => {
                             return Err(Diagnostic::error("E0310", format!("`{name}` of arrays is not supported yet"))
                                 .at(a.span, "an array")
                                 .into())
@@ -506,6 +517,13 @@ pub(super) fn from_value(v: &Value, span: Span) -> R<Lowered> {
         Value::Int(n) => Lowered::Scalar(FExpr::Const(*n as f64)),
         Value::Bool(b) => Lowered::Scalar(FExpr::Bool(*b)),
         Value::Array(items) => Lowered::Array(items.iter().map(|i| from_value(i, span)).collect::<R<Vec<_>>>()?),
+        Value::Record(r) => {
+            let mut fields = Vec::with_capacity(r.fields.len());
+            for (n, v) in &r.fields {
+                fields.push((n.clone(), from_value(v, span)?));
+            }
+            Lowered::Record(Box::new(super::LRecord { class: r.class.clone(), fields }))
+        }
         other => {
             return Err(Diagnostic::error("E0306", format!("a {} cannot appear in an equation", other.type_name()))
                 .at(span, "not a number")
@@ -538,18 +556,67 @@ pub(super) fn map1(x: Lowered, f: &mut dyn FnMut(FExpr) -> FExpr) -> Lowered {
     match x {
         Lowered::Scalar(s) => Lowered::Scalar(f(s)),
         Lowered::Array(items) => Lowered::Array(items.into_iter().map(|i| map1(i, f)).collect()),
+        Lowered::Record(mut r) => {
+            r.fields = std::mem::take(&mut r.fields).into_iter().map(|(n, x)| (n, map1(x, f))).collect();
+            Lowered::Record(r)
+        }
     }
 }
 
-/// Element-wise combination of two same-shaped values.
+/// Element-wise combination of two same-shaped values (records field by
+/// field).
 pub(super) fn zip2(a: Lowered, b: Lowered, span: Span, f: &mut dyn FnMut(FExpr, FExpr) -> FExpr) -> R<Lowered> {
     match (a, b) {
         (Lowered::Scalar(x), Lowered::Scalar(y)) => Ok(Lowered::Scalar(f(x, y))),
         (Lowered::Array(xs), Lowered::Array(ys)) if xs.len() == ys.len() => {
             Ok(Lowered::Array(xs.into_iter().zip(ys).map(|(x, y)| zip2(x, y, span, f)).collect::<R<Vec<_>>>()?))
         }
+        (Lowered::Record(a), Lowered::Record(b)) => {
+            let pairs = record_pairs(*a, *b, span)?;
+            let class = pairs.0;
+            let mut fields = Vec::with_capacity(pairs.1.len());
+            for (n, x, y) in pairs.1 {
+                fields.push((n, zip2(x, y, span, f)?));
+            }
+            Ok(Lowered::Record(Box::new(super::LRecord { class, fields })))
+        }
+        (Lowered::Record(r), _) | (_, Lowered::Record(r)) => Err(Diagnostic::error(
+            "E0306",
+            format!("a record `{}` cannot be combined with a value that is not a record", r.class),
+        )
+        .at(span, "record and non-record")
+        .into()),
         _ => Err(Diagnostic::error("E0306", "array sizes differ").at(span, "size mismatch").into()),
     }
+}
+
+/// The fields of two records paired by name (records are compatible when
+/// they have the same fields, specification 6.4), in `a`'s order.
+pub(super) fn record_pairs(
+    a: super::LRecord,
+    b: super::LRecord,
+    span: Span,
+) -> R<(String, Vec<(String, Lowered, Lowered)>)> {
+    let mut b_fields = b.fields;
+    let names = |fs: &[(String, Lowered)]| fs.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", ");
+    let mismatch = |a_names: String, b_names: String| -> EvalError {
+        Diagnostic::error("E0306", format!("the records `{}` and `{}` have different fields", a.class, b.class))
+            .at(span, "incompatible records")
+            .note(format!("fields of `{}`: {a_names}; of `{}`: {b_names}", a.class, b.class))
+            .into()
+    };
+    if a.fields.len() != b_fields.len() {
+        return Err(mismatch(names(&a.fields), names(&b_fields)));
+    }
+    let mut out = Vec::with_capacity(a.fields.len());
+    for (n, x) in &a.fields {
+        let Some(k) = b_fields.iter().position(|(m, _)| m == n) else {
+            return Err(mismatch(names(&a.fields), names(&b_fields)));
+        };
+        let y = b_fields.swap_remove(k).1;
+        out.push((n.clone(), x.clone(), y));
+    }
+    Ok((a.class, out))
 }
 
 /// `.*`, `./`, `.^`: element by element, a scalar applying to every element.
@@ -564,12 +631,23 @@ pub(super) fn elementwise(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lo
         (x @ Scalar(_), Array(ys)) => {
             Ok(Array(ys.into_iter().map(|y| elementwise(op, x.clone(), y, span)).collect::<R<Vec<_>>>()?))
         }
+        (Lowered::Record(r), _) | (_, Lowered::Record(r)) => Err(no_record_arithmetic(&r, op, span)),
     }
+}
+
+/// Records have no arithmetic (only `operator record`s, which vibc does
+/// not support yet, define it).
+fn no_record_arithmetic(r: &super::LRecord, op: BinOp, span: Span) -> EvalError {
+    Diagnostic::error("E0306", format!("operator `{}` is not defined for the record `{}`", op.symbol(), r.class))
+        .at(span, "record operand")
+        .hint("combine the record's fields instead, e.g. `r.x + q.x`")
+        .into()
 }
 
 pub(super) fn binary(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
     use Lowered::*;
     match (a, b) {
+        (Record(r), _) | (_, Record(r)) => Err(no_record_arithmetic(&r, op, span)),
         (Scalar(x), Scalar(y)) => Ok(Scalar(FExpr::binary(op, x, y))),
         (a @ Array(_), b @ Array(_)) if matches!(op, BinOp::Add | BinOp::Sub) => {
             zip2(a, b, span, &mut |x, y| FExpr::binary(op, x, y))
@@ -603,6 +681,7 @@ pub(super) fn binary(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered
             let shape = |x: &Lowered| match x {
                 Scalar(_) => "a scalar".to_string(),
                 Array(v) => format!("an array of {}", v.len()),
+                Lowered::Record(r) => format!("a record `{}`", r.class),
             };
             Err(Diagnostic::error(
                 "E0306",
@@ -615,12 +694,20 @@ pub(super) fn binary(op: BinOp, a: Lowered, b: Lowered, span: Span) -> R<Lowered
 }
 
 pub(super) fn call_elementwise(f: Func, args: Vec<Lowered>, span: Span) -> R<Lowered> {
-    if args.iter().all(|a| matches!(a, Lowered::Scalar(_))) {
-        let scalars = args.into_iter().map(|a| match a {
-            Lowered::Scalar(s) => s,
-            Lowered::Array(_) => unreachable!(),
-        });
-        return Ok(Lowered::Scalar(FExpr::Call(f, scalars.collect())));
+    if args.iter().any(|a| matches!(a, Lowered::Record(_))) {
+        return Err(Diagnostic::error("E0306", format!("`{}` of a record", f.name()))
+            .at(span, "record argument")
+            .into());
+    }
+    let mut scalars = Vec::with_capacity(args.len());
+    for a in &args {
+        match a {
+            Lowered::Scalar(s) => scalars.push(s.clone()),
+            _ => break,
+        }
+    }
+    if scalars.len() == args.len() {
+        return Ok(Lowered::Scalar(FExpr::Call(f, scalars)));
     }
     if args.len() == 1 {
         return Ok(map1(args.into_iter().next().expect("one"), &mut |x| FExpr::Call(f, vec![x])));
@@ -632,7 +719,7 @@ impl Tree for Lowered {
     fn items(&self) -> Option<&[Lowered]> {
         match self {
             Lowered::Array(items) => Some(items),
-            Lowered::Scalar(_) => None,
+            Lowered::Scalar(_) | Lowered::Record(_) => None,
         }
     }
     fn into_items(self) -> Result<Vec<Lowered>, Lowered> {
@@ -688,7 +775,7 @@ fn lowered_matrix_product(a: Lowered, b: Lowered, span: Span) -> R<Lowered> {
 }
 
 /// The array built-ins on lowered expressions (specification 10.3).
-fn array_builtin(name: &str, args: Vec<Lowered>, span: Span) -> R<Lowered> {
+pub(super) fn array_builtin(name: &str, args: Vec<Lowered>, span: Span) -> R<Lowered> {
     use Lowered::{Array, Scalar};
     let bad = |what: &str| -> EvalError {
         Diagnostic::error("E0306", format!("`{name}` expects {what}")).at(span, "wrong argument").into()
@@ -709,6 +796,7 @@ fn array_builtin(name: &str, args: Vec<Lowered>, span: Span) -> R<Lowered> {
         match l {
             Lowered::Scalar(x) => out.push(x.clone()),
             Lowered::Array(items) => items.iter().for_each(|x| flat(x, out)),
+            Lowered::Record(r) => r.fields.iter().for_each(|(_, x)| flat(x, out)),
         }
     }
     let one = |i: usize| args.get(i).ok_or_else(|| bad("more arguments"));
@@ -763,6 +851,7 @@ fn array_builtin(name: &str, args: Vec<Lowered>, span: Span) -> R<Lowered> {
             }
         }
         "matrix" => match one(0)? {
+            Lowered::Record(_) => return Err(bad("an array, not a record")),
             Scalar(x) => Array(vec![row(vec![x.clone()])]),
             Array(items) => Array(
                 items

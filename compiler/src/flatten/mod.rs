@@ -38,11 +38,27 @@ use flat::*;
 use std::collections::HashMap;
 use std::sync::Arc;
 
-/// A lowered expression: a scalar, or an array of lowered expressions.
+/// A lowered expression: a scalar, an array of lowered expressions, or a
+/// record of them.
 #[derive(Clone, Debug)]
 enum Lowered {
     Scalar(FExpr),
     Array(Vec<Lowered>),
+    Record(Box<LRecord>),
+}
+
+/// A record value in equations: its fields, lowered.
+#[derive(Clone, Debug)]
+struct LRecord {
+    /// The record class's full name.
+    class: String,
+    fields: Vec<(String, Lowered)>,
+}
+
+impl LRecord {
+    fn field(&self, name: &str) -> Option<&Lowered> {
+        self.fields.iter().find(|(n, _)| n == name).map(|(_, l)| l)
+    }
 }
 
 type R<T> = Result<T, EvalError>;

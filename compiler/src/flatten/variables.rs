@@ -14,6 +14,7 @@ use crate::fmt::fmt_num;
 use crate::instantiate::classes::Builtin;
 use crate::instantiate::eval::{select, EvalError};
 use crate::instantiate::modification::Binding;
+use crate::instantiate::modification::Step;
 use crate::instantiate::{InstId, InstKind};
 use crate::syntax::ast;
 use crate::value::Value;
@@ -304,9 +305,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     pub(super) fn lower_binding(&mut self, b: &Binding<'a>) -> R<FExpr> {
         let lowered = self.lower(b.expr, b.scope, &[])?;
         let mut l = lowered;
-        for &i in &b.select {
-            l = match l {
-                Lowered::Array(mut items) => {
+        for step in &b.select {
+            l = match (step, l) {
+                (Step::Index(i), Lowered::Array(mut items)) => {
+                    let i = *i;
                     if i == 0 || i > items.len() {
                         return Err(Diagnostic::error(
                             "E0303",
@@ -318,7 +320,23 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     }
                     items.swap_remove(i - 1)
                 }
-                s => s,
+                (Step::Index(_), s) => s,
+                (Step::Field(name), Lowered::Record(mut r)) => match r.fields.iter().position(|(n, _)| n == name) {
+                    Some(k) => r.fields.swap_remove(k).1,
+                    None => {
+                        return Err(Diagnostic::error(
+                            "E0306",
+                            format!("the record `{}` given here has no field `{name}`", r.class),
+                        )
+                        .at(b.expr.span, "record value")
+                        .into())
+                    }
+                },
+                (Step::Field(name), _) => {
+                    return Err(Diagnostic::error("E0306", format!("a record is expected here, with a field `{name}`"))
+                        .at(b.expr.span, "not a record")
+                        .into())
+                }
             };
         }
         match l {
@@ -326,6 +344,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             Lowered::Array(items) => {
                 Err(Diagnostic::error("E0306", format!("an array of {} elements is given for a scalar", items.len()))
                     .at(b.expr.span, "array value")
+                    .into())
+            }
+            Lowered::Record(r) => {
+                Err(Diagnostic::error("E0306", format!("a record `{}` is given for a scalar", r.class))
+                    .at(b.expr.span, "record value")
                     .into())
             }
         }

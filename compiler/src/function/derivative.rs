@@ -39,13 +39,13 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
     }
     let mut d_of: Vec<Option<u32>> = vec![None; f.locals.len()];
     for (s, l) in f.locals.iter().enumerate() {
-        if l.ty == ScalarType::Real && l.kind != LocalKind::Loop {
+        if l.ty.has_derivative() && l.kind != LocalKind::Loop {
             d_of[s] = Some(locals.len() as u32);
             let kind = l.kind;
             locals.push(Local {
                 name: format!("der_{}", l.name),
                 kind,
-                ty: ScalarType::Real,
+                ty: l.ty,
                 dims: l.dims.clone(),
                 default: None,
                 span: l.span,
@@ -64,6 +64,7 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
         derivative: None,
         generated: None,
         no_derivative: Vec::new(),
+        record: false,
     });
     table.functions[id.0 as usize].generated = Some(new_id);
     let built = (|| -> R<Function> {
@@ -90,6 +91,7 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
             derivative: None,
             generated: None,
             no_derivative: Vec::new(),
+            record: false,
         })
     })();
     match built {
@@ -110,10 +112,10 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
 /// is not Real (piecewise constant).
 pub fn derivative_output(f: &Function, output: usize) -> Option<usize> {
     let o = *f.outputs.get(output)?;
-    if f.locals[o as usize].ty != ScalarType::Real {
+    if !f.locals[o as usize].ty.has_derivative() {
         return None;
     }
-    Some(f.outputs[..output].iter().filter(|&&p| f.locals[p as usize].ty == ScalarType::Real).count())
+    Some(f.outputs[..output].iter().filter(|&&p| f.locals[p as usize].ty.has_derivative()).count())
 }
 
 struct Diff<'t> {
@@ -166,11 +168,7 @@ impl Diff<'_> {
             Stmt::Assign { place, value, span } => {
                 if let Some(ds) = self.d_of[place.slot as usize] {
                     let dvalue = self.expr(value)?;
-                    out.push(Stmt::Assign {
-                        place: Place { slot: ds, subscripts: place.subscripts.clone(), span: place.span },
-                        value: dvalue,
-                        span: *span,
-                    });
+                    out.push(Stmt::Assign { place: Place { slot: ds, ..place.clone() }, value: dvalue, span: *span });
                 }
                 out.push(s.clone());
             }
@@ -180,15 +178,9 @@ impl Diff<'_> {
                 let dplaces: Vec<Option<Place>> = places
                     .iter()
                     .zip(&callee.outputs)
-                    .filter(|(_, &o)| callee.locals[o as usize].ty == ScalarType::Real)
+                    .filter(|(_, &o)| callee.locals[o as usize].ty.has_derivative())
                     .map(|(p, _)| {
-                        p.as_ref().and_then(|p| {
-                            self.d_of[p.slot as usize].map(|ds| Place {
-                                slot: ds,
-                                subscripts: p.subscripts.clone(),
-                                span: p.span,
-                            })
-                        })
+                        p.as_ref().and_then(|p| self.d_of[p.slot as usize].map(|ds| Place { slot: ds, ..p.clone() }))
                     })
                     .collect();
                 out.push(Stmt::AssignOutputs { places: dplaces, func: dfunc, args: dargs, span: *span });
@@ -267,6 +259,19 @@ impl Diff<'_> {
                 span: *span,
             },
             FnExpr::Builtin { name, args, span } => self.builtin(e, name, args, *span)?,
+            FnExpr::Field { base, name, span } => {
+                FnExpr::Field { base: Box::new(self.expr(base)?), name: name.clone(), span: *span }
+            }
+            FnExpr::Record { ty, fields, span } => {
+                // The derivative of a record is the record of its fields'
+                // derivatives; a field that has none keeps its value.
+                let types: Vec<ScalarType> = self.table.record_fields(*ty).map(|l| l.ty).collect();
+                let mut out = Vec::with_capacity(fields.len());
+                for (x, t) in fields.iter().zip(types) {
+                    out.push(if t.has_derivative() { self.expr(x)? } else { x.clone() });
+                }
+                FnExpr::Record { ty: *ty, fields: out, span: *span }
+            }
             FnExpr::Call { func, args, output, span } => match derivative_output(self.table.get(*func), *output) {
                 Some(k) => {
                     let (dfunc, dargs) = self.derivative_call(*func, args)?;

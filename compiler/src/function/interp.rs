@@ -87,6 +87,10 @@ pub fn show(v: &Value) -> String {
             let more = if items.len() > 8 { ", …" } else { "" };
             format!("{{{}{more}}}", shown.join(", "))
         }
+        Value::Record(r) => {
+            let shown: Vec<String> = r.fields.iter().map(|(n, v)| format!("{n} = {}", show(v))).collect();
+            format!("{}({})", r.class, shown.join(", "))
+        }
     }
 }
 
@@ -104,12 +108,42 @@ pub fn shape(v: &Value) -> Vec<usize> {
     out
 }
 
-fn zero_of(ty: ScalarType) -> Value {
+/// The value a local of type `ty` starts with when it has no binding: a
+/// zero, or for a record its fields' bindings where they are constant
+/// (zeros of the declared sizes otherwise).
+fn zero_of(table: &FunctionTable, ty: ScalarType) -> Value {
     match ty {
         ScalarType::Real => Value::Real(0.0),
         ScalarType::Integer | ScalarType::Enumeration => Value::Int(0),
         ScalarType::Boolean => Value::Bool(false),
         ScalarType::String => Value::Str(String::new()),
+        ScalarType::Record(id) => {
+            let ctor = table.get(id);
+            let mut m = Machine { table, depth: 0, steps: 0, warnings: Vec::new(), names: Vec::new() };
+            let mut frame = Frame { vals: vec![Value::Int(0); ctor.locals.len()], ends: Vec::new() };
+            let mut fields = Vec::with_capacity(ctor.inputs.len());
+            for &slot in &ctor.inputs {
+                let l = &ctor.locals[slot as usize];
+                let given = l.default.as_ref().and_then(|d| m.eval(&mut frame, d).ok());
+                let v = match given.and_then(|v| coerce(table, v, l.ty).ok()) {
+                    Some(v) => v,
+                    None => {
+                        let mut dims = Vec::with_capacity(l.dims.len());
+                        for d in &l.dims {
+                            let n = match d {
+                                Dim::Size(e) => m.eval(&mut frame, e).ok().and_then(|n| as_int(&n, "", l.span).ok()),
+                                Dim::Colon => Some(0),
+                            };
+                            dims.push(n.unwrap_or(0).max(0) as usize);
+                        }
+                        filled(&dims, &zero_of(table, l.ty))
+                    }
+                };
+                frame.vals[slot as usize] = v.clone();
+                fields.push((l.name.clone(), v));
+            }
+            Value::Record(Box::new(crate::value::Record { class: ctor.name.clone(), fields }))
+        }
     }
 }
 
@@ -121,11 +155,12 @@ fn filled(dims: &[usize], v: &Value) -> Value {
 }
 
 /// `v` as a value of type `ty` (an Integer where a Real is declared
-/// becomes a Real), or why it cannot be.
-fn coerce(v: Value, ty: ScalarType) -> Result<Value, String> {
+/// becomes a Real; a record's fields in its declared order), or why it
+/// cannot be.
+fn coerce(table: &FunctionTable, v: Value, ty: ScalarType) -> Result<Value, String> {
     match (ty, v) {
         (_, Value::Array(items)) => {
-            Ok(Value::Array(items.into_iter().map(|x| coerce(x, ty)).collect::<Result<Vec<_>, _>>()?))
+            Ok(Value::Array(items.into_iter().map(|x| coerce(table, x, ty)).collect::<Result<Vec<_>, _>>()?))
         }
         (ScalarType::Real, Value::Int(n)) => Ok(Value::Real(n as f64)),
         (ScalarType::Real, v @ Value::Real(_))
@@ -133,6 +168,25 @@ fn coerce(v: Value, ty: ScalarType) -> Result<Value, String> {
         | (ScalarType::Boolean, v @ Value::Bool(_))
         | (ScalarType::String, v @ Value::Str(_))
         | (ScalarType::Enumeration, v @ Value::Enum(_)) => Ok(v),
+        (ScalarType::Record(id), Value::Record(mut r)) => {
+            // Records are compatible when they have the declared fields
+            // (specification 6.4): taken by name, in the declared order.
+            let declared: Vec<(String, ScalarType)> = table.record_fields(id).map(|l| (l.name.clone(), l.ty)).collect();
+            let mut fields = Vec::with_capacity(declared.len());
+            for (name, fty) in declared {
+                let Some(k) = r.fields.iter().position(|(n, _)| *n == name) else {
+                    return Err(format!("the record `{}` has no field `{name}` of `{}`", r.class, table.get(id).name));
+                };
+                let v = r.fields.swap_remove(k).1;
+                fields.push((name.clone(), coerce(table, v, fty).map_err(|why| format!("field `{name}`: {why}"))?));
+            }
+            Ok(Value::Record(Box::new(crate::value::Record { class: table.get(id).name.clone(), fields })))
+        }
+        (ScalarType::Record(id), v) => Err(format!(
+            "{} where the record `{}` is declared",
+            crate::arith::article(v.type_name()),
+            table.get(id).name
+        )),
         (ty, v) => Err(format!(
             "{} where {} is declared",
             crate::arith::article(v.type_name()),
@@ -238,7 +292,7 @@ impl<'t> Machine<'t> {
                         }
                     },
                 };
-                let v = coerce(v, local.ty)
+                let v = coerce(self.table, v, local.ty)
                     .map_err(|why| fail(format!("argument `{}` of `{}`: {why}", local.name, f.name), local.span))?;
                 frame.vals[slot as usize] = v;
             }
@@ -252,7 +306,8 @@ impl<'t> Machine<'t> {
                 let v = match &local.default {
                     Some(d) => {
                         let v = self.eval(&mut frame, d)?;
-                        coerce(v, local.ty).map_err(|why| fail(format!("`{}`: {why}", local.name), local.span))?
+                        coerce(self.table, v, local.ty)
+                            .map_err(|why| fail(format!("`{}`: {why}", local.name), local.span))?
                     }
                     None => {
                         let mut dims = Vec::with_capacity(local.dims.len());
@@ -270,7 +325,7 @@ impl<'t> Machine<'t> {
                             }
                         }
                         if local.dims.is_empty() || !dims.is_empty() {
-                            filled(&dims, &zero_of(local.ty))
+                            filled(&dims, &zero_of(self.table, local.ty))
                         } else {
                             Value::Array(Vec::new())
                         }
@@ -443,6 +498,18 @@ impl<'t> Machine<'t> {
     }
 
     fn assign(&mut self, frame: &mut Frame, place: &Place, v: Value) -> R<()> {
+        if !place.fields.is_empty() {
+            let whole = std::mem::replace(&mut frame.vals[place.slot as usize], Value::Int(0));
+            let r = self.update(frame, whole.clone(), &place.subscripts, &place.fields, v, place.span);
+            frame.vals[place.slot as usize] = match r {
+                Ok(new) => new,
+                Err(e) => {
+                    frame.vals[place.slot as usize] = whole;
+                    return Err(e);
+                }
+            };
+            return Ok(());
+        }
         // The local's type is known to the function, not to the place.
         let mut sels = Vec::with_capacity(place.subscripts.len());
         for (k, s) in place.subscripts.iter().enumerate() {
@@ -455,6 +522,43 @@ impl<'t> Machine<'t> {
             return Ok(());
         }
         store(target, &sels, v, place.span)
+    }
+
+    /// `cur` with `v` stored at `cur[subs].f1[subs1]...` (`r.a[2].b := v`).
+    fn update(
+        &mut self,
+        frame: &mut Frame,
+        mut cur: Value,
+        subs: &[FnSub],
+        fields: &[(String, Vec<FnSub>)],
+        v: Value,
+        span: Span,
+    ) -> R<Value> {
+        if !subs.is_empty() {
+            let mut sels = Vec::with_capacity(subs.len());
+            for (k, s) in subs.iter().enumerate() {
+                let size = dim_size(&cur, k);
+                sels.push(self.selection(frame, s, size, span)?);
+            }
+            let element = select(&cur, &sels, span)?;
+            let new = self.update(frame, element, &[], fields, v, span)?;
+            store(&mut cur, &sels, new, span)?;
+            return Ok(cur);
+        }
+        let Some(((name, inner), rest)) = fields.split_first() else { return Ok(v) };
+        let Value::Record(mut r) = cur else {
+            return Err(fail(
+                format!("`.{name}` of {}, not of a record", crate::arith::article(cur.type_name())),
+                span,
+            ));
+        };
+        let Some(field) = r.field_mut(name) else {
+            return Err(fail(format!("the record `{}` has no field `{name}`", r.class), span));
+        };
+        let old = std::mem::replace(field, Value::Int(0));
+        let new = self.update(frame, old, inner, rest, v, span)?;
+        *r.field_mut(name).expect("found above") = new;
+        Ok(Value::Record(r))
     }
 
     fn selection(&mut self, frame: &mut Frame, s: &FnSub, size: usize, span: Span) -> R<Sel> {
@@ -572,6 +676,30 @@ impl<'t> Machine<'t> {
                     vals.push(self.eval(frame, a)?);
                 }
                 builtin(name, vals, *span)
+            }
+            FnExpr::Field { base, name, span } => match self.eval(frame, base)? {
+                Value::Record(r) => match r.field(name) {
+                    Some(v) => Ok(v.clone()),
+                    None => Err(fail(format!("the record `{}` has no field `{name}`", r.class), *span)),
+                },
+                other => Err(fail(
+                    format!("`.{name}` of {}, not of a record", crate::arith::article(other.type_name())),
+                    *span,
+                )),
+            },
+            FnExpr::Record { ty, fields, span } => {
+                let declared: Vec<(String, ScalarType)> =
+                    self.table.record_fields(*ty).map(|l| (l.name.clone(), l.ty)).collect();
+                let mut out = Vec::with_capacity(fields.len());
+                for ((name, fty), x) in declared.into_iter().zip(fields) {
+                    let v = self.eval(frame, x)?;
+                    let v = coerce(self.table, v, fty).map_err(|why| fail(format!("field `{name}`: {why}"), *span))?;
+                    out.push((name, v));
+                }
+                Ok(Value::Record(Box::new(crate::value::Record {
+                    class: self.table.get(*ty).name.clone(),
+                    fields: out,
+                })))
             }
             FnExpr::Call { func, args, output, span } => {
                 self.step(*span)?;
@@ -951,7 +1079,7 @@ pub fn output_shape(
     for (k, &s) in f.inputs.iter().enumerate() {
         let l = &f.locals[s as usize];
         frame.vals[s as usize] = match arg_shapes.get(k).cloned().flatten() {
-            Some(shape) => filled(&shape, &zero_of(l.ty)),
+            Some(shape) => filled(&shape, &zero_of(table, l.ty)),
             None => match &l.default {
                 Some(d) => m.eval(&mut frame, d).ok()?,
                 None => return None,
@@ -989,6 +1117,7 @@ pub fn call_site(table: &FunctionTable, site: &CallSite, args: &[f64]) -> Result
     for &i in &site.element {
         v = match v {
             Value::Array(items) if i < items.len() => &items[i],
+            Value::Record(r) if i < r.fields.len() => &r.fields[i].1,
             _ => return Err(fail(format!("`{}` returned an output of another size than declared", f.name), f.span)),
         };
     }

@@ -44,6 +44,12 @@ impl FunctionTable {
     pub fn get(&self, id: FnId) -> &Function {
         &self.functions[id.0 as usize]
     }
+
+    /// The fields of the record type `ty` (its constructor's inputs).
+    pub fn record_fields(&self, ty: FnId) -> impl Iterator<Item = &Local> {
+        let f = self.get(ty);
+        f.inputs.iter().map(move |&s| &f.locals[s as usize])
+    }
 }
 
 /// One function: its locals (inputs first, in declaration order, then
@@ -73,6 +79,11 @@ pub struct Function {
     /// (`noDerivative`, `zeroDerivative`), by name.
     #[serde(default)]
     pub no_derivative: Vec<String>,
+    /// A record constructor: the record class's components are its
+    /// inputs (the record's fields, in order) and its one output is the
+    /// record.
+    #[serde(default)]
+    pub record: bool,
 }
 
 impl Function {
@@ -85,7 +96,7 @@ impl Function {
             .iter()
             .map(|&s| {
                 let l = &self.locals[s as usize];
-                l.ty == ScalarType::Real && !(annotated && self.no_derivative.contains(&l.name))
+                l.ty.has_derivative() && !(annotated && self.no_derivative.contains(&l.name))
             })
             .collect()
     }
@@ -115,9 +126,17 @@ pub enum ScalarType {
     Boolean,
     String,
     Enumeration,
+    /// A record, by its constructor (whose inputs are its fields).
+    Record(FnId),
 }
 
 impl ScalarType {
+    /// Does a value of this type have a derivative (a Real, or a record,
+    /// whose derivative is the record of its Real fields' derivatives)?
+    pub fn has_derivative(self) -> bool {
+        matches!(self, ScalarType::Real | ScalarType::Record(_))
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             ScalarType::Real => "Real",
@@ -125,6 +144,7 @@ impl ScalarType {
             ScalarType::Boolean => "Boolean",
             ScalarType::String => "String",
             ScalarType::Enumeration => "enumeration",
+            ScalarType::Record(_) => "record",
         }
     }
 }
@@ -156,6 +176,19 @@ pub enum Dim {
 pub enum FnExpr {
     Const(Value),
     Local(u32),
+    /// The field of a record: `R.T`.
+    Field {
+        base: Box<FnExpr>,
+        name: String,
+        span: Span,
+    },
+    /// A record built from its fields, in the order of its constructor's
+    /// inputs (the body of a record constructor).
+    Record {
+        ty: FnId,
+        fields: Vec<FnExpr>,
+        span: Span,
+    },
     /// `x[i]`, `M[i, j]`, `M[:, 1]`, `(f(x))[2]`.
     Index {
         base: Box<FnExpr>,
@@ -227,6 +260,8 @@ impl FnExpr {
             | FnExpr::Comprehension { span, .. }
             | FnExpr::End(span)
             | FnExpr::Builtin { span, .. }
+            | FnExpr::Field { span, .. }
+            | FnExpr::Record { span, .. }
             | FnExpr::Call { span, .. } => Some(*span),
         }
     }
@@ -239,11 +274,14 @@ pub enum FnSub {
     All,
 }
 
-/// The target of an assignment: a local, or elements of it.
+/// The target of an assignment: a local, or elements of it, or fields of
+/// a record local (`r.a[2].b := x`: `fields` is `[(a, [2]), (b, [])]`).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Place {
     pub slot: u32,
     pub subscripts: Vec<FnSub>,
+    #[serde(default)]
+    pub fields: Vec<(String, Vec<FnSub>)>,
     pub span: Span,
 }
 

@@ -5,6 +5,7 @@
 //! refers back to itself is reported as a cycle, never looped on.
 
 use super::classes::{Builtin, ClassId, ClassRef, Classes, BUILTIN_ENUMERATIONS};
+use super::modification::Step;
 use super::{child_by_name, InstId, InstKind, Instance};
 pub use crate::arith::{article, bin_sym, elementwise_base};
 use crate::arith::{binary, unary};
@@ -787,6 +788,16 @@ impl Evaluator {
                 }
                 Ok(Value::Array(out))
             }
+            InstKind::Model { class, .. } if cx.classes.def(*class).kind == ClassKind::Record => {
+                let class = cx.classes.full_name(*class).to_string();
+                let kids = inst.children.clone();
+                let mut fields = Vec::with_capacity(kids.len());
+                for k in kids {
+                    let name = cx.nodes[k.0 as usize].name.clone();
+                    fields.push((name, self.node_value(cx, k, span)?));
+                }
+                Ok(Value::Record(Box::new(crate::value::Record { class, fields })))
+            }
             InstKind::Model { .. } => {
                 Err(Diagnostic::error("E0306", format!("`{}` is a component, not a value", inst.path))
                     .at(span, "component used as a value")
@@ -1108,12 +1119,13 @@ pub fn lexical_class(nodes: &[Instance<'_>], id: InstId) -> Option<ClassId> {
     None
 }
 
-/// Applies the element selection of a split array modifier.
-pub fn select(v: Value, indices: &[usize], span: Span) -> R<Value> {
+/// Applies the selection of a split array or record modifier.
+pub fn select(v: Value, steps: &[Step], span: Span) -> R<Value> {
     let mut v = v;
-    for &i in indices {
-        v = match v {
-            Value::Array(mut items) => {
+    for step in steps {
+        v = match (step, v) {
+            (Step::Index(i), Value::Array(mut items)) => {
+                let i = *i;
                 if i == 0 || i > items.len() {
                     return Err(Diagnostic::error(
                         "E0303",
@@ -1126,7 +1138,29 @@ pub fn select(v: Value, indices: &[usize], span: Span) -> R<Value> {
                 items.swap_remove(i - 1)
             }
             // A scalar given for an array is used for every element.
-            scalar => scalar,
+            (Step::Index(_), scalar) => scalar,
+            (Step::Field(name), Value::Record(mut r)) => match r.fields.iter().position(|(n, _)| n == name) {
+                Some(k) => r.fields.swap_remove(k).1,
+                None => {
+                    return Err(Diagnostic::error(
+                        "E0306",
+                        format!("the record `{}` given here has no field `{name}`", r.class),
+                    )
+                    .at(span, "record value")
+                    .into())
+                }
+            },
+            (Step::Field(name), other) => {
+                return Err(Diagnostic::error(
+                    "E0306",
+                    format!(
+                        "a record is expected here, with a field `{name}`, but the value is {}",
+                        article(other.type_name())
+                    ),
+                )
+                .at(span, "not a record")
+                .into())
+            }
         };
     }
     Ok(v)

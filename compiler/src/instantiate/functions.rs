@@ -80,7 +80,7 @@ pub fn resolve_callee(cx: Ctx<'_, '_>, lexical: Option<ClassId>, func: &Name) ->
         return Err(crate::builtins::unknown_function(func));
     };
     let def = cx.classes.def(c);
-    if !matches!(def.kind, ClassKind::Function | ClassKind::OperatorFunction) {
+    if !matches!(def.kind, ClassKind::Function | ClassKind::OperatorFunction | ClassKind::Record) {
         return Err(Diagnostic::error(
             "E0213",
             format!("`{}` is a {}, not a function", cx.classes.full_name(c), def.kind.keyword()),
@@ -126,11 +126,16 @@ impl Evaluator {
         let mut comps = Vec::new();
         let mut algorithms = Vec::new();
         parts(cx, class, &mut comps, &mut algorithms, 0)?;
+        // A record class is called as its constructor (specification
+        // 12.6): its components are the inputs, the record the output.
+        let record = def.kind == ClassKind::Record;
+        let id = FnId(self.functions.functions.len() as u32);
         // Phase 1: the signature, entered before the body is built.
-        let mut locals = Vec::with_capacity(comps.len());
+        let mut locals = Vec::with_capacity(comps.len() + 1);
         let (mut inputs, mut outputs) = (Vec::new(), Vec::new());
         for (k, (c, lexical)) in comps.iter().enumerate() {
             let kind = match c.prefixes.causality {
+                _ if record => LocalKind::Input,
                 Causality::Input => LocalKind::Input,
                 Causality::Output => LocalKind::Output,
                 Causality::None => LocalKind::Protected,
@@ -140,7 +145,7 @@ impl Evaluator {
                 LocalKind::Output => outputs.push(k as u32),
                 _ => {}
             }
-            let ty = scalar_type(cx, *lexical, c)?;
+            let ty = scalar_type(self, cx, *lexical, c)?;
             locals.push(Local {
                 name: c.name.name.clone(),
                 kind,
@@ -150,7 +155,23 @@ impl Evaluator {
                 span: c.name.span,
             });
         }
+        if record {
+            outputs.push(locals.len() as u32);
+            locals.push(Local {
+                name: "(record)".into(),
+                kind: LocalKind::Output,
+                ty: ScalarType::Record(id),
+                dims: Vec::new(),
+                default: None,
+                span: def.name.span,
+            });
+        }
+        // Nested record types were entered first: this one's id is the next.
         let id = FnId(self.functions.functions.len() as u32);
+        if record {
+            let out = locals.len() - 1;
+            locals[out].ty = ScalarType::Record(id);
+        }
         self.functions.functions.push(Function {
             name: name.clone(),
             locals,
@@ -161,6 +182,7 @@ impl Evaluator {
             derivative: None,
             generated: None,
             no_derivative: Vec::new(),
+            record,
         });
         self.fn_ids.insert(class, id);
         // Phase 2: sizes, bindings and the body.
@@ -212,6 +234,13 @@ impl Evaluator {
             local.default = default;
         }
         let mut body = Vec::new();
+        if record {
+            let f = b.ev.functions.get(id);
+            let fields = f.inputs.iter().map(|&s| FnExpr::Local(s)).collect();
+            let place = Place { slot: f.outputs[0], subscripts: Vec::new(), fields: Vec::new(), span: def.name.span };
+            let value = FnExpr::Record { ty: id, fields, span: def.name.span };
+            body.push(Stmt::Assign { place, value, span: def.name.span });
+        }
         for alg in &algorithms {
             b.lexical = alg.1;
             for s in &alg.0.statements {
@@ -273,7 +302,7 @@ impl Evaluator {
         let want = f.inputs.len() + f.derivative_inputs(true).iter().filter(|x| **x).count();
         let (have, want_out) = (
             self.functions.get(d).inputs.len(),
-            f.outputs.iter().filter(|&&o| f.locals[o as usize].ty == ScalarType::Real).count(),
+            f.outputs.iter().filter(|&&o| f.locals[o as usize].ty.has_derivative()).count(),
         );
         if have != want || self.functions.get(d).outputs.len() != want_out {
             let message = format!(
@@ -368,7 +397,7 @@ fn parts<'a>(
     Ok(())
 }
 
-fn scalar_type(cx: Ctx<'_, '_>, lexical: ClassId, c: &Component) -> R<ScalarType> {
+fn scalar_type(ev: &mut Evaluator, cx: Ctx<'_, '_>, lexical: ClassId, c: &Component) -> R<ScalarType> {
     match cx.classes.builtin_type(lexical, &c.type_name) {
         Some(Builtin::Real) => return Ok(ScalarType::Real),
         Some(Builtin::Integer) => return Ok(ScalarType::Integer),
@@ -382,6 +411,9 @@ fn scalar_type(cx: Ctx<'_, '_>, lexical: ClassId, c: &Component) -> R<ScalarType
             return Ok(ScalarType::Enumeration);
         }
         let def = cx.classes.def(t);
+        if def.kind == ClassKind::Record {
+            return Ok(ScalarType::Record(ev.function(cx, t)?));
+        }
         return Err(Diagnostic::error(
             "E0310",
             format!(
@@ -417,6 +449,29 @@ impl Builder<'_, '_, '_> {
 
     fn slot(&self, name: &str) -> Option<u32> {
         self.names.iter().rev().find(|(n, _)| n == name).map(|(_, s)| *s)
+    }
+
+    /// The type of field `name` of a value of type `ty` (a record).
+    fn field_type(&self, ty: ScalarType, name: &Ident, cref: &ComponentRef) -> R<ScalarType> {
+        let ScalarType::Record(rid) = ty else {
+            return Err(Diagnostic::error(
+                "E0306",
+                format!("`{}` has no fields: it is {}, not a record", names_of(cref), crate::arith::article(ty.name())),
+            )
+            .at(name.span, "field of a value that is not a record")
+            .into());
+        };
+        let table = &self.ev.functions;
+        if let Some(l) = table.record_fields(rid).find(|l| l.name == name.name) {
+            return Ok(l.ty);
+        }
+        let mut d =
+            Diagnostic::error("E0202", format!("the record `{}` has no field `{}`", table.get(rid).name, name.name))
+                .at(name.span, "unknown field");
+        if let Some(b) = did_you_mean(&name.name, table.record_fields(rid).map(|l| l.name.as_str())) {
+            d = d.hint(format!("did you mean `{b}`?"));
+        }
+        Err(d.into())
     }
 
     /// A new local for a `for` variable or comprehension index.
@@ -520,23 +575,27 @@ impl Builder<'_, '_, '_> {
         let first = &cref.parts[0];
         if !cref.global {
             if let Some(slot) = self.slot(&first.ident.name) {
-                if cref.parts.len() > 1 {
-                    return Err(Diagnostic::error(
-                        "E0310",
-                        "records (elements of a function's locals) are not supported yet in functions",
-                    )
-                    .at(cref.span, "element of a local")
-                    .into());
+                let mut base = FnExpr::Local(slot);
+                if !first.subscripts.is_empty() {
+                    base = FnExpr::Index {
+                        base: Box::new(base),
+                        subscripts: self.subscripts(&first.subscripts)?,
+                        span: cref.span,
+                    };
                 }
-                let base = FnExpr::Local(slot);
-                if first.subscripts.is_empty() {
-                    return Ok(base);
+                let mut ty = self.func().locals[slot as usize].ty;
+                for part in &cref.parts[1..] {
+                    ty = self.field_type(ty, &part.ident, cref)?;
+                    base = FnExpr::Field { base: Box::new(base), name: part.ident.name.clone(), span: cref.span };
+                    if !part.subscripts.is_empty() {
+                        base = FnExpr::Index {
+                            base: Box::new(base),
+                            subscripts: self.subscripts(&part.subscripts)?,
+                            span: cref.span,
+                        };
+                    }
                 }
-                return Ok(FnExpr::Index {
-                    base: Box::new(base),
-                    subscripts: self.subscripts(&first.subscripts)?,
-                    span: cref.span,
-                });
+                return Ok(base);
             }
         }
         let names: Vec<&str> = cref.parts.iter().map(|p| p.ident.name.as_str()).collect();
@@ -650,10 +709,11 @@ impl Builder<'_, '_, '_> {
             .at(cref.span, "cannot be assigned")
             .into());
         };
-        if cref.parts.len() > 1 {
-            return Err(Diagnostic::error("E0310", "assigning elements of records is not supported yet in functions")
-                .at(cref.span, "record element")
-                .into());
+        let mut fields = Vec::with_capacity(cref.parts.len() - 1);
+        let mut ty = self.func().locals[slot as usize].ty;
+        for part in &cref.parts[1..] {
+            ty = self.field_type(ty, &part.ident, cref)?;
+            fields.push((part.ident.name.clone(), self.subscripts(&part.subscripts)?));
         }
         let local = &self.func().locals[slot as usize];
         if matches!(local.kind, LocalKind::Input | LocalKind::Loop) {
@@ -667,7 +727,7 @@ impl Builder<'_, '_, '_> {
             .hint("assign a protected local or an output instead")
             .into());
         }
-        Ok(Place { slot, subscripts: self.subscripts(&first.subscripts)?, span: cref.span })
+        Ok(Place { slot, subscripts: self.subscripts(&first.subscripts)?, fields, span: cref.span })
     }
 
     fn stmt(&mut self, s: &Statement, out: &mut Vec<Stmt>) -> R<()> {

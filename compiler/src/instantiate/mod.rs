@@ -291,7 +291,9 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         let names: Vec<&str> = items.iter().map(|i| i.comp.name.name.as_str()).collect();
         self.check_mod_names(&m, &names, class);
 
-        // Outer modifier over the class's own.
+        // Outer modifier over the class's own; a record's binding is split
+        // over its fields.
+        let is_record = self.classes.def(class).kind == ClassKind::Record;
         let mut decls: Vec<(usize, Collected<'a>)> = Vec::new();
         for (i, it) in items.into_iter().enumerate() {
             if let (Some(fin), Some(outer)) = (it.is_final, m.item(&it.comp.name.name)) {
@@ -308,7 +310,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 decls.push((i, self.redeclare_component(node, it, r, outer)));
                 continue;
             }
-            let outer = m.child(&it.comp.name.name);
+            let outer = if is_record { m.field(&it.comp.name.name) } else { m.child(&it.comp.name.name) };
             let merged = merge(outer, it.m, self.diags);
             decls.push((i, Collected { m: merged, ..it }));
         }
@@ -611,6 +613,16 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         let mut prefixes = comp.prefixes;
         if prefixes.causality == Causality::None {
             prefixes.causality = causality;
+        }
+        // The prefixes of a structured component apply to its elements
+        // (specification 4.5): the fields of a `parameter` record are
+        // parameters, those of an `input` record inputs.
+        let outer_prefixes = self.nodes[parent.0 as usize].prefixes;
+        if outer_prefixes.variability > prefixes.variability {
+            prefixes.variability = outer_prefixes.variability;
+        }
+        if prefixes.causality == Causality::None {
+            prefixes.causality = outer_prefixes.causality;
         }
         let parent_connector = self.nodes[parent.0 as usize].connector;
         let connector = connector || (parent_connector && !matches!(target, Some(ClassRef::Builtin(_))));
@@ -916,7 +928,9 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     );
                     kind = InstKind::Error;
                 }
-                if let (Some(b), false) = (&m.binding, matches!(kind, InstKind::Error)) {
+                if let (Some(b), false, false) =
+                    (&m.binding, matches!(kind, InstKind::Error), def.kind == ClassKind::Record)
+                {
                     self.diags.push(
                         Diagnostic::error(
                             "E0306",
@@ -974,8 +988,10 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         match r {
             Ok(v) => Some(crate::function::interp::shape(&v)),
             Err(EvalError::NotParameter { .. }) => {
-                let shape = eval::shape_of(cx, &mut self.eval, b.expr, b.scope)
-                    .map(|s| s[b.select.len().min(s.len())..].to_vec());
+                let shape = eval::shape_of(cx, &mut self.eval, b.expr, b.scope).map(|s| {
+                    let indices = b.select.iter().filter(|x| matches!(x, modification::Step::Index(_))).count();
+                    s[indices.min(s.len())..].to_vec()
+                });
                 if shape.is_none() {
                     self.diags.push(
                         Diagnostic::error("E0305", "the size `:` cannot be told from this binding")

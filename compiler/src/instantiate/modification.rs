@@ -12,13 +12,23 @@ use crate::syntax::ast::{Expr, Ident, ModElement, Modification};
 pub struct Binding<'a> {
     pub expr: &'a Expr,
     pub scope: InstId,
-    /// Element indices (1-based) to take from the expression's array value,
-    /// outermost first: a modifier on an array component without `each` is
-    /// split over the elements.
-    pub select: Vec<usize>,
+    /// What to take from the expression's value, outermost first: element
+    /// indices (1-based) of an array (a modifier on an array component
+    /// without `each` is split over the elements), and fields of a record
+    /// (a record's binding is split over its components).
+    pub select: Vec<Step>,
     /// Given by a `final` modifier: no one may change it, not even at run
     /// time.
     pub is_final: bool,
+}
+
+/// One step of a binding's selection.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Step {
+    /// Element `i` (1-based) of an array.
+    Index(usize),
+    /// The field of a record.
+    Field(String),
 }
 
 #[derive(Clone, Debug, Default)]
@@ -161,12 +171,25 @@ impl<'a> Mod<'a> {
             .unwrap_or_default()
     }
 
+    /// The modifier of field `name` of a record whose modifier this is:
+    /// the record's binding, if any, split over its fields (and winning
+    /// over a field's own), then the item for `name`.
+    pub fn field(&self, name: &str) -> Mod<'a> {
+        let mut m = self.child(name);
+        if let Some(b) = &self.binding {
+            let mut b = b.clone();
+            b.select.push(Step::Field(name.to_string()));
+            m.binding = Some(b);
+        }
+        m
+    }
+
     /// The part of this modifier that applies to element `i` (1-based) of
     /// an array: bindings not marked `each` select their i-th element.
     pub fn select(&self, i: usize) -> Mod<'a> {
         let binding = self.binding.as_ref().map(|b| {
             let mut b = b.clone();
-            b.select.push(i);
+            b.select.push(Step::Index(i));
             b
         });
         let items = self

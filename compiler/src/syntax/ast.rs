@@ -255,7 +255,7 @@ pub enum BreakKind {
     Connect(ComponentRef, ComponentRef),
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Default)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Default)]
 pub enum Variability {
     #[default]
     Continuous,
