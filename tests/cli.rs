@@ -32,6 +32,9 @@ mod modelica;
 #[path = "cli/redeclare.rs"]
 mod redeclare;
 
+#[path = "cli/records.rs"]
+mod records;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }

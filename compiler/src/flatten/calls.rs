@@ -50,7 +50,32 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             Err(other) => return Err(other),
         }
         let id = self.eval.function(ctx, class)?;
-        let placed = self.placed_arguments(id, e, func, args, named, scope, env)?;
+        let placed = self.placed_arguments(id, e, func, &[], args, named, scope, env)?;
+        call_placed(&self.eval.functions, id, placed, 0, e.span)
+    }
+
+    /// A call of a function named through a component
+    /// (`world.gravityAcceleration(r)`), with the inputs its short class
+    /// definitions bind.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn lower_member_call(
+        &mut self,
+        e: &'a Expr,
+        m: crate::instantiate::functions::MemberFunction<'a>,
+        func: &ast::Name,
+        args: &'a [Expr],
+        named: &'a [(ast::Ident, Expr)],
+        scope: InstId,
+        env: &[(&'a str, i64)],
+    ) -> R<Lowered> {
+        let ctx = self.tree.ctx(self.classes);
+        match self.eval.eval(ctx, e, scope, env) {
+            Ok(v) => return from_value(&v, e.span),
+            Err(EvalError::NotParameter { .. }) => {}
+            Err(other) => return Err(other),
+        }
+        let id = self.eval.function(ctx, m.class)?;
+        let placed = self.placed_arguments(id, e, func, &m.defaults, args, named, scope, env)?;
         call_placed(&self.eval.functions, id, placed, 0, e.span)
     }
 
@@ -61,18 +86,31 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         id: FnId,
         e: &'a Expr,
         func: &ast::Name,
+        defaults: &[(&'a ast::Ident, &'a Expr, InstId)],
         args: &'a [Expr],
         named: &'a [(ast::Ident, Expr)],
         scope: InstId,
         env: &[(&'a str, i64)],
     ) -> R<Vec<Option<Lowered>>> {
+        let ty_of = |f: &Function, k: Option<usize>| k.and_then(|k| f.inputs.get(k)).map(|&s| f.locals[s as usize].ty);
         let mut lowered = Vec::with_capacity(args.len());
-        for a in args {
-            lowered.push(self.lower(a, scope, env)?);
+        for (k, a) in args.iter().enumerate() {
+            let ty = ty_of(self.eval.functions.get(id), Some(k));
+            lowered.push(self.lower_argument(a, ty, scope, env)?);
         }
         let mut named_lowered = Vec::with_capacity(named.len());
         for (n, a) in named {
-            named_lowered.push((n, self.lower(a, scope, env)?));
+            let f = self.eval.functions.get(id);
+            let ty = ty_of(f, f.input_position(&n.name));
+            named_lowered.push((n, self.lower_argument(a, ty, scope, env)?));
+        }
+        for &(n, x, at) in defaults {
+            let f = self.eval.functions.get(id);
+            let positional = f.input_position(&n.name).is_some_and(|k| k < args.len());
+            if !positional && !named.iter().any(|(m, _)| m.name == n.name) {
+                let ty = ty_of(f, f.input_position(&n.name));
+                named_lowered.push((n, self.lower_argument(x, ty, at, &[])?));
+            }
         }
         crate::instantiate::functions::place_arguments(
             self.eval.functions.get(id),
@@ -81,6 +119,24 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             named_lowered,
             e.span,
         )
+    }
+
+    /// An argument for an input of type `ty`: an enumeration (known at
+    /// compile time) as its literal's position, what the inlined body
+    /// compares it with; anything else lowered.
+    fn lower_argument(
+        &mut self,
+        a: &'a Expr,
+        ty: Option<crate::function::ScalarType>,
+        scope: InstId,
+        env: &[(&'a str, i64)],
+    ) -> R<Lowered> {
+        if ty == Some(crate::function::ScalarType::Enumeration) {
+            if let Value::Enum(lit) = self.eval.eval(self.tree.ctx(self.classes), a, scope, env)? {
+                return Ok(Lowered::Scalar(FExpr::Const(lit.index as f64)));
+            }
+        }
+        self.lower(a, scope, env)
     }
 
     /// `(a, b) = f(x)`: every output of the call, for an equation per
@@ -98,13 +154,13 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let ctx = self.tree.ctx(self.classes);
         let lexical = self.eval.lexical_of(&self.tree.nodes, scope);
         let Callee::User(class) = resolve_callee(ctx, lexical, func)? else { return Err(not_a_call()) };
-        match self.eval.call_user_outputs(ctx, e, class, args, named, scope, env) {
+        match self.eval.call_user_outputs(ctx, e, class, &[], args, named, scope, env) {
             Ok(vals) => return vals.iter().map(|v| from_value(v, e.span)).collect(),
             Err(EvalError::NotParameter { .. }) => {}
             Err(other) => return Err(other),
         }
         let id = self.eval.function(ctx, class)?;
-        let placed = self.placed_arguments(id, e, func, args, named, scope, env)?;
+        let placed = self.placed_arguments(id, e, func, &[], args, named, scope, env)?;
         let n = self.eval.functions.get(id).outputs.len();
         (0..n).map(|k| call_placed(&self.eval.functions, id, placed.clone(), k, e.span)).collect()
     }
@@ -287,6 +343,8 @@ fn lower_fn_expr(
     let sub = |x: &FnExpr| lower_fn_expr(table, x, env, span, depth);
     Ok(Some(match e {
         FnExpr::Const(v @ (Value::Real(_) | Value::Int(_) | Value::Bool(_))) => from_value(v, span)?,
+        // Enumeration arguments are passed as their literals' positions.
+        FnExpr::Const(Value::Enum(lit)) => Lowered::Scalar(FExpr::Const(lit.index as f64)),
         FnExpr::Const(_) => return Ok(None),
         FnExpr::Local(s) => match &env[*s as usize] {
             Some(v) => v.clone(),

@@ -182,6 +182,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 self.for_equation(indices, body, scope, lexical, origin, env, initial)
             }
             EquationKind::If { branches, otherwise } => {
+                let conditions = branches.iter().map(|(c, _)| c);
+                if self.defer_if_graph(eq, conditions, scope, lexical, origin, env, initial) {
+                    return;
+                }
                 for (k, (cond, eqs)) in branches.iter().enumerate() {
                     match self.eval.eval(self.tree.ctx(self.classes), cond, scope, env) {
                         Ok(Value::Bool(true)) => {
@@ -422,6 +426,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
         if crate::builtins::not_yet(&func.dotted()) {
             self.diags.push(builtins::unknown_function(func));
+            return;
+        }
+        if self.connections_statement(call, scope, env) {
             return;
         }
         if func.dotted() != "assert" {

@@ -301,6 +301,15 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         if builtins::parameters(&name).is_some() && name != "assert" {
             return self.lower_operator(e, func, args, named, scope, env);
         }
+        if crate::flatten::overdetermined::asks_graph(&name) {
+            let v = self.eval.eval(self.tree.ctx(self.classes), e, scope, env)?;
+            return from_value(&v, e.span);
+        }
+        if let Some(m) =
+            crate::instantiate::functions::member_function(&self.eval, self.tree.ctx(self.classes), func, scope)
+        {
+            return self.lower_member_call(e, m, func, args, named, scope, env);
+        }
         if !matches!(name.as_str(), "der" | "initial" | "terminal" | "size") {
             let lexical = self.eval.lexical_of(&self.tree.nodes, scope);
             let ctx = self.tree.ctx(self.classes);

@@ -28,6 +28,7 @@ mod hybrid;
 #[cfg(test)]
 mod hybrid_tests;
 mod lower;
+pub mod overdetermined;
 mod variables;
 
 use crate::diagnostic::{Diagnostic, Span};
@@ -87,6 +88,10 @@ pub struct Flattener<'t, 'a, 'c> {
     /// Inside a branch of a `when`-equation: its `reinit`s and
     /// `terminate`s so far.
     when_actions: Option<Vec<FlatStatement>>,
+    /// The virtual connection graph of overdetermined connectors.
+    graph: overdetermined::Graph,
+    /// If-equations that ask the graph, flattened once it is known.
+    deferred: Vec<overdetermined::Deferred<'a>>,
 }
 
 /// Flattens an instance tree. Errors are appended to `diags`.
@@ -112,6 +117,8 @@ pub fn flatten<'a>(
         strings: HashMap::new(),
         diags: Vec::new(),
         when_actions: None,
+        graph: Default::default(),
+        deferred: Vec::new(),
     };
     let scalars = tree.nodes.iter().filter(|n| matches!(n.kind, InstKind::Scalar { .. })).count();
     f.model.variables.reserve_exact(scalars);
@@ -121,6 +128,7 @@ pub fn flatten<'a>(
     f.fill_attributes();
     f.equations_of(tree.root);
     f.algorithms();
+    f.finish_graph();
     f.connection_equations();
     f.model.experiment = experiment::experiment(tree, classes, &mut f.diags);
     f.mark_structural();

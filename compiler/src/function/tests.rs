@@ -343,3 +343,122 @@ fn inlined_conditions_generate_no_events() {
     let text: Vec<String> = m.equations.iter().map(|e| m.equation_text(e)).collect();
     assert!(text.iter().any(|t| t.contains("y = if noEvent(x > 0) then x else 0")), "{text:#?}");
 }
+
+const RECORDS: &str = "
+record Rot2 \"a planar rotation: T = [cos, sin; -sin, cos], w its angular velocity\"
+  Real T[2,2];
+  Real w;
+end Rot2;
+record Spec \"a constructor with defaults\"
+  Real k = 4;
+  Real m = 1;
+end Spec;
+function planar
+  input Real phi;
+  input Real w = 0;
+  output Rot2 R;
+algorithm
+  R := Rot2(T = [cos(phi), sin(phi); -sin(phi), cos(phi)], w = w);
+end planar;
+function compose \"the rotation R2 after R1\"
+  input Rot2 R1;
+  input Rot2 R2;
+  output Rot2 R;
+algorithm
+  R := Rot2(T = R2.T*R1.T, w = R1.w + R2.w);
+end compose;
+function edited \"fields assigned one by one\"
+  input Real a;
+  output Rot2 R;
+algorithm
+  R.T := a*identity(2);
+  R.w := 2*a;
+  R.T[1, 2] := 7;
+end edited;
+function scaled \"a record input read field by field\"
+  input Spec s;
+  input Real f;
+  output Spec out;
+algorithm
+  out := Spec(k = s.k*f, m = s.m);
+end scaled;
+";
+
+/// Records at compile time: constructors with defaults, positional and
+/// named arguments; functions that take, build and edit records; a
+/// record binding split over the fields.
+#[test]
+fn records_are_built_passed_and_returned_at_compile_time() {
+    let m = flat(&format!(
+        "{RECORDS}
+         model M
+           parameter Rot2 R = compose(planar(0.3), planar(0.4, w = 2));
+           parameter Rot2 E = edited(3);
+           parameter Spec a = Spec(m = 2);
+           parameter Spec b = Spec(9);
+           parameter Spec c;
+           parameter Spec d = scaled(b, 0.5);
+           Real x(start = 0, fixed = true);
+         equation
+           der(x) = R.w;
+         end M;"
+    ));
+    // rot(0.4)·rot(0.3) = rot(0.7).
+    let (c, s) = (0.7_f64.cos(), 0.7_f64.sin());
+    for (name, want) in [("R.T[1,1]", c), ("R.T[1,2]", s), ("R.T[2,1]", -s), ("R.T[2,2]", c), ("R.w", 2.0)] {
+        assert!((value(&m, name) - want).abs() < 1e-15, "{name} = {}, expected {want}", value(&m, name));
+    }
+    for (name, want) in [("E.T[1,1]", 3.0), ("E.T[1,2]", 7.0), ("E.T[2,1]", 0.0), ("E.T[2,2]", 3.0), ("E.w", 6.0)] {
+        assert_eq!(value(&m, name), want, "{name}");
+    }
+    for (name, want) in [("a.k", 4.0), ("a.m", 2.0), ("b.k", 9.0), ("b.m", 1.0), ("c.k", 4.0), ("c.m", 1.0)] {
+        assert_eq!(value(&m, name), want, "{name}");
+    }
+    assert_eq!((value(&m, "d.k"), value(&m, "d.m")), (4.5, 1.0));
+}
+
+/// Records in equations: a record equation is one equation per field, a
+/// record binding of a variable one binding equation per field, and the
+/// record functions are inlined into them.
+#[test]
+fn record_equations_are_one_equation_per_field() {
+    let m = flat(&format!(
+        "{RECORDS}
+         model M
+           Real phi(start = 0, fixed = true);
+           Rot2 Ra = planar(phi, der(phi));
+           Rot2 Rb;
+         equation
+           der(phi) = 1;
+           Rb = compose(Ra, Ra);
+         end M;"
+    ));
+    assert_eq!(m.equations.len(), 11, "der(phi), 5 for Ra, 5 for Rb");
+    let text: Vec<String> =
+        m.equations.iter().map(|e| format!("{} = {}", m.expr_text(&e.lhs), m.expr_text(&e.rhs))).collect();
+    assert!(text.contains(&"Rb.w = Ra.w + Ra.w".to_string()), "{text:#?}");
+    assert!(text.contains(&"Ra.T[1,2] = sin(phi)".to_string()), "{text:#?}");
+    assert!(!m.equations.iter().any(|e| matches!(e.rhs, FExpr::FnCall(_))), "inlined: {text:#?}");
+}
+
+#[test]
+fn misused_records_are_errors_with_codes() {
+    let cases = [
+        ("model M Rot2 R; Real x; equation R = planar(x) + planar(x); x = 1; end M;", "E0306", "operator `+` is not defined for the record `Rot2`"),
+        ("model M Rot2 R; equation R = planar(R.q); end M;", "E0202", "no element `q`"),
+        ("function f input Rot2 R; output Real y; algorithm y := R.q; end f; model M parameter Real y = f(planar(1)); end M;", "E0202", "the record `Rot2` has no field `q`"),
+        ("function f input Real x; output Real y; algorithm y := x.k; end f; model M parameter Real y = f(1); end M;", "E0306", "it is a Real, not a record"),
+        ("model M Rot2 R; Spec s; equation R = s; end M;", "E0306", "the records `Rot2` and `Spec` have different fields"),
+        ("model M Rot2 R; Real x; equation R = x; x = 1; end M;", "E0306", "differ in size"),
+        (
+            "function g input Real x; output Rot2 R; algorithm for i in 1:2 loop R.w := x; end for; R.T := identity(2); end g;
+             model M Rot2 R; Real x(start = 0, fixed = true); equation der(x) = 1; R = g(x); end M;",
+            "E0310",
+            "a run-time call of `g`, which takes or returns records, is not supported yet",
+        ),
+    ];
+    for (model, code, message) in cases {
+        let errs = errors(&format!("{RECORDS}\n{model}"));
+        assert!(errs.iter().any(|(c, m)| *c == code && m.contains(message)), "{model}: {errs:#?}");
+    }
+}

@@ -67,6 +67,9 @@ impl<'a> super::InstanceTree<'a> {
 
 #[derive(Default)]
 pub struct Evaluator {
+    /// The answers of the virtual connection graph, once flattening has
+    /// built it (`Connections.isRoot`, `Connections.rooted`).
+    pub graph: Option<crate::flatten::overdetermined::GraphAnswers>,
     memo: HashMap<InstId, Value>,
     active: Vec<InstId>,
     /// Parameters whose evaluation failed and was reported: asking again
@@ -807,6 +810,58 @@ impl Evaluator {
         }
     }
 
+    /// `Connections.isRoot(a)`, `Connections.rooted(a)` (and the older
+    /// `rooted(a)`): answered from the virtual connection graph, known
+    /// once every equation but the if-equations that ask it is flattened.
+    fn graph_query(
+        &mut self,
+        cx: Ctx<'_, '_>,
+        e: &Expr,
+        name: &str,
+        args: &[Expr],
+        scope: InstId,
+        env: &Env<'_>,
+    ) -> R<Value> {
+        let [Expr { kind: ExprKind::Ref(cref), .. }] = args else {
+            return Err(Diagnostic::error("E0306", format!("`{name}` takes one component reference"))
+                .at(e.span, "wrong arguments")
+                .into());
+        };
+        let Target::Node(id) = self.resolve(cx, cref, scope, env)? else {
+            return Err(Diagnostic::error("E0306", format!("the argument of `{name}` must be a component"))
+                .at(cref.span, "not a component")
+                .into());
+        };
+        let Some(graph) = &self.graph else {
+            if self.counting_connections {
+                // `cardinality` is counted over every branch that may hold.
+                return Err(EvalError::NotParameter { name: name.to_string(), span: e.span });
+            }
+            return Err(Diagnostic::error(
+                "E0310",
+                format!("`{name}` is supported in the conditions of if-equations only"),
+            )
+            .at(e.span, "the connection graph is not known here yet")
+            .into());
+        };
+        if name == "Connections.isRoot" {
+            return Ok(Value::Bool(graph.roots.contains(&id)));
+        }
+        let path = |id: InstId| cx.nodes[id.0 as usize].path.clone();
+        let Some(&Some(other)) = graph.partner.get(&id) else {
+            return Err(Diagnostic::error(
+                "E0306",
+                format!("`{name}({})` needs exactly one `Connections.branch` with `{}`", path(id), path(id)),
+            )
+            .at(e.span, "no single branch")
+            .into());
+        };
+        match (graph.depth.get(&id), graph.depth.get(&other)) {
+            (Some(a), Some(b)) => Ok(Value::Bool(a < b)),
+            _ => Err(EvalError::Silent),
+        }
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn call(
         &mut self,
@@ -819,6 +874,13 @@ impl Evaluator {
         env: &Env<'_>,
     ) -> R<Value> {
         let fname = func.dotted();
+        if crate::flatten::overdetermined::asks_graph(&fname) {
+            return self.graph_query(cx, e, &fname, args, scope, env);
+        }
+        if let Some(m) = super::functions::member_function(self, cx, func, scope) {
+            let mut outs = self.call_user_outputs(cx, e, m.class, &m.defaults, args, named, scope, env)?;
+            return Ok(outs.swap_remove(0));
+        }
         if crate::builtins::parameters(&fname).is_some() && fname != "assert" {
             return self.operator(cx, e, func, args, named, scope, env);
         }
@@ -910,7 +972,7 @@ impl Evaluator {
         scope: InstId,
         env: &Env<'_>,
     ) -> R<Value> {
-        let mut outs = self.call_user_outputs(cx, e, class, args, named, scope, env)?;
+        let mut outs = self.call_user_outputs(cx, e, class, &[], args, named, scope, env)?;
         Ok(outs.swap_remove(0))
     }
 
@@ -921,6 +983,7 @@ impl Evaluator {
         cx: Ctx<'_, '_>,
         e: &Expr,
         class: ClassId,
+        defaults: &[(&Ident, &Expr, InstId)],
         args: &[Expr],
         named: &[(Ident, Expr)],
         scope: InstId,
@@ -934,6 +997,18 @@ impl Evaluator {
         let mut named_vals = Vec::with_capacity(named.len());
         for (n, a) in named {
             named_vals.push((n, self.eval(cx, a, scope, env)?));
+        }
+        for &(n, x, at) in defaults {
+            let f = self.functions.get(id);
+            let positional = f.input_position(&n.name).is_some_and(|k| k < args.len());
+            if positional || named.iter().any(|(m, _)| m.name == n.name) {
+                continue;
+            }
+            // Written in the component's class: its names are its own.
+            let lexical = self.lexical.take();
+            let v = self.eval(cx, x, at, &[]);
+            self.lexical = lexical;
+            named_vals.push((n, v?));
         }
         let ExprKind::Call { func, .. } = &e.kind else { unreachable!("a call") };
         let placed = super::functions::place_arguments(self.functions.get(id), func, vals, named_vals, e.span)?;

@@ -932,3 +932,57 @@ pub fn place_arguments<T>(
 fn names_of(cref: &ComponentRef) -> String {
     cref.parts.iter().map(|p| p.ident.name.as_str()).collect::<Vec<_>>().join(".")
 }
+
+/// A function named through a component, `world.gravityAcceleration(r)`
+/// (specification 5.3.2): the function class the component's class (as
+/// redeclared for it) declares under that name, and the modifiers of the
+/// short class definitions on the way (`function gravityAcceleration =
+/// standardGravityAcceleration(g = g, mu = mu)`), which give inputs
+/// their values from the component's parameters.
+pub struct MemberFunction<'a> {
+    pub class: ClassId,
+    /// Input name, value, and the instance the value is evaluated in; the
+    /// outer modifier first.
+    pub defaults: Vec<(&'a Ident, &'a Expr, super::InstId)>,
+}
+
+/// The function `func` names through a component of `scope`, if its
+/// first part is one.
+pub fn member_function<'a>(
+    ev: &Evaluator,
+    cx: Ctx<'_, 'a>,
+    func: &Name,
+    scope: super::InstId,
+) -> Option<MemberFunction<'a>> {
+    let (last, path) = func.parts.split_last()?;
+    if path.is_empty() || func.global {
+        return None;
+    }
+    let mut node = super::child_by_name(cx.nodes, scope, &path[0].name)?;
+    for p in &path[1..] {
+        node = super::child_by_name(cx.nodes, node, &p.name)?;
+    }
+    let super::InstKind::Model { class, .. } = cx.nodes[node.0 as usize].kind else { return None };
+    let member = cx.classes.member_class(class, &last.name)?;
+    let (mut c, mut at) = ev.redeclared.resolve(cx.nodes, node, member);
+    let mut defaults: Vec<(&'a Ident, &'a Expr, super::InstId)> = Vec::new();
+    for _ in 0..32 {
+        let def = cx.classes.def(c);
+        let ClassBody::Short(s) = &def.body else { break };
+        for arg in s.modification.iter().flat_map(|m| &m.args) {
+            let (Some(binding), [name]) =
+                (arg.modification.as_ref().and_then(|m| m.binding.as_ref()), arg.name.parts.as_slice())
+            else {
+                continue;
+            };
+            if !defaults.iter().any(|(n, _, _)| n.name == name.name) {
+                defaults.push((name, binding, at));
+            }
+        }
+        let Some(ClassRef::Class(next)) = cx.classes.find_name(cx.classes.get(c).parent, &s.base) else { return None };
+        (c, at) = ev.redeclared.resolve(cx.nodes, at, next);
+    }
+    let def = cx.classes.def(c);
+    matches!(def.kind, ClassKind::Function | ClassKind::OperatorFunction)
+        .then_some(MemberFunction { class: c, defaults })
+}
