@@ -1046,7 +1046,17 @@ fn time_series(csv: &Path) -> Vec<(f64, f64)> {
 /// The header and every row of a CSV file (booleans as 0 and 1).
 fn table(csv: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
     let text = std::fs::read_to_string(csv).expect("results");
-    let header = text.lines().next().unwrap_or("").split(',').map(|h| h.trim().trim_matches('"').to_string()).collect();
+    // Names with commas (`"m.T[1,2]"`) are quoted.
+    let mut header = Vec::new();
+    let (mut field, mut quoted) = (String::new(), false);
+    for ch in text.lines().next().unwrap_or("").chars() {
+        match ch {
+            '"' => quoted = !quoted,
+            ',' if !quoted => header.push(std::mem::take(&mut field).trim().to_string()),
+            c => field.push(c),
+        }
+    }
+    header.push(field.trim().to_string());
     let number = |v: &str| match v.trim().trim_matches('"') {
         "True" | "true" => 1.0,
         "False" | "false" => 0.0,

@@ -4,6 +4,7 @@
 //! library of its own; the tests against the Modelica Standard Library
 //! itself follow (they need `MODELICAPATH` or `../shared/msl`).
 
+use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
 
@@ -503,47 +504,158 @@ fn the_readme_table_of_msl_results_is_the_tested_one() {
 }
 
 /// The language is not tuned to mechanics: MSL's electrical examples with
-/// op-amps, transistors and replaceable sources check balanced (their
-/// counts derived from the circuit: every two-pin component two unknown
-/// currents and potentials, an ideal op-amp's three pins), and the Cauer
-/// filter, a linear circuit, and the difference amplifier run to their stop
-/// times. MultiBody's pendulums
-/// and the filter block stop at what is not supported yet (records in
-/// functions, `Connections.*`, parameters computed by initial equations).
-/// The transistors' `powlin`/`exlin` are inlined with their relations
-/// left literal (no events, as in a function), so the difference amplifier
-/// runs through its switching too.
+/// op-amps, transistors and replaceable sources, and MultiBody's pendulums
+/// (inner/outer `world`, records of orientation, overdetermined frame
+/// connectors, 3-D frame arrays), and the Blocks filter whose
+/// coefficients are parameters computed by initial equations, check
+/// balanced.
 #[test]
 fn msl_examples_beyond_mechanics_check() {
     let Some(msl) = msl() else { return };
     for example in [
         "Modelica.Electrical.Analog.Examples.CauerLowPassOPV",
         "Modelica.Electrical.Analog.Examples.DifferenceAmplifier",
+        "Modelica.Mechanics.MultiBody.Examples.Elementary.Pendulum",
+        "Modelica.Mechanics.MultiBody.Examples.Elementary.DoublePendulum",
+        "Modelica.Blocks.Examples.FilterWithDifferentiation",
     ] {
         let (code, out, err) = vibc_with_path(&["check", example], Some(&msl));
         assert_eq!(code, 0, "{example}: {err}");
         assert!(out.contains("The model is balanced."), "{example}: {out}");
     }
+}
+
+/// Runs an MSL example and returns its results by column name.
+fn run_msl(msl: &Path, example: &str, extra: &[&str]) -> HashMap<String, Vec<f64>> {
     let scratch = tempfile::tempdir().expect("tempdir");
-    for (example, stop) in [
-        ("Modelica.Electrical.Analog.Examples.CauerLowPassOPV", 60.0),
-        ("Modelica.Electrical.Analog.Examples.DifferenceAmplifier", 1.0),
-    ] {
-        let csv = scratch.path().join("out.csv");
-        let (code, _, err) =
-            vibc_with_path(&["run", example, "--no-plot", "--out", csv.to_str().expect("utf-8")], Some(&msl));
-        assert_eq!(code, 0, "{example}: {err}");
-        let text = std::fs::read_to_string(&csv).expect("csv");
-        let last_time: f64 =
-            text.lines().last().and_then(|l| l.split(',').next()).and_then(|t| t.parse().ok()).expect("a row");
-        assert_eq!(last_time, stop, "{example}: the experiment's StopTime");
+    let csv = scratch.path().join("out.csv");
+    let mut args = vec!["run", example, "--no-plot", "--out", csv.to_str().expect("utf-8")];
+    args.extend_from_slice(extra);
+    let (code, _, err) = vibc_with_path(&args, Some(msl));
+    assert_eq!(code, 0, "{example}: {err}");
+    let (header, rows) = super::table(&csv);
+    header.iter().enumerate().map(|(k, h)| (h.clone(), rows.iter().map(|r| r[k]).collect())).collect()
+}
+
+/// The Cauer filter built with five ideal op-amps and negative resistors
+/// (CauerLowPassOPV) simulates the passive LC ladder (CauerLowPassAnalog):
+/// the two circuits' step responses agree at every output point, and
+/// settle at the ladder's DC gain, R_L/(R_s + R_L) = 1/2 (inductors short,
+/// capacitors open).
+#[test]
+fn msl_cauer_filter_with_op_amps_matches_the_passive_ladder() {
+    let Some(msl) = msl() else { return };
+    let opv = run_msl(&msl, "Modelica.Electrical.Analog.Examples.CauerLowPassOPV", &["--tol", "1e-8"]);
+    let ladder = run_msl(&msl, "Modelica.Electrical.Analog.Examples.CauerLowPassAnalog", &["--tol", "1e-8"]);
+    let (a, b) = (&opv["Op5.out.v"], &ladder["R2.p.v"]);
+    assert_eq!(opv["time"], ladder["time"]);
+    for (k, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!((x - y).abs() < 1e-4, "t = {}: op-amp filter {x}, ladder {y}", opv["time"][k]);
     }
-    for example in [
+    let last = *a.last().expect("rows");
+    assert!((last - 0.5).abs() < 2e-3, "settles at the DC gain 1/2: {last}");
+    assert!(a.iter().any(|&v| v > 0.55), "the Cauer step response overshoots");
+}
+
+/// The difference amplifier at rest (its input V1 has died away by
+/// t = 1 s): the two halves of the differential pair are equal, so the
+/// outputs are equal, and the power the sources deliver is the power
+/// the resistors and transistors dissipate (the capacitors carry no
+/// current).
+#[test]
+fn msl_difference_amplifier_at_rest_is_symmetric_and_balances_its_power() {
+    let Some(msl) = msl() else { return };
+    let r = run_msl(&msl, "Modelica.Electrical.Analog.Examples.DifferenceAmplifier", &[]);
+    let last = |name: &str| *r.get(name).unwrap_or_else(|| panic!("no {name}")).last().expect("rows");
+    assert_eq!(last("time"), 1.0);
+    let (out1, out2) = (last("R2.n.v"), last("R4.n.v"));
+    assert!((out1 - out2).abs() < 1e-9 * out1.abs(), "{out1} and {out2}");
+    let delivered: f64 = ["V1", "V2", "I1"].iter().map(|s| -last(&format!("{s}.v")) * last(&format!("{s}.i"))).sum();
+    let dissipated: f64 = r.keys().filter(|k| k.ends_with(".LossPower")).map(|k| last(k)).sum();
+    assert!(delivered > 1.0, "the supply delivers power: {delivered}");
+    assert!((delivered - dissipated).abs() < 1e-9 * delivered, "delivered {delivered}, dissipated {dissipated}");
+}
+
+/// MultiBody's pendulum with its damper set to zero keeps its energy:
+/// m g y + ½ (I₃₃ + m r²) ω² with m = 1 kg, r = 0.5 m (the body's centre of
+/// mass on the rod), I₃₃ = 0.001 kg m² and g = 9.80665 m/s² (MSL's
+/// defaults), y = r sin φ. Released horizontal, it swings to the other
+/// horizontal, φ = −π.
+#[test]
+fn msl_pendulum_without_damping_keeps_its_energy() {
+    let Some(msl) = msl() else { return };
+    let r = run_msl(
+        &msl,
         "Modelica.Mechanics.MultiBody.Examples.Elementary.Pendulum",
-        "Modelica.Mechanics.MultiBody.Examples.Elementary.DoublePendulum",
-    ] {
-        let (code, _, err) = vibc_with_path(&["check", example], Some(&msl));
-        assert_ne!(code, 0);
-        assert!(err.contains("error[E0310]"), "{example} names what is not supported yet: {err}");
+        &["--set", "damper.d=0", "--tol", "1e-8"],
+    );
+    let (m, l, i33, g) = (1.0, 0.5, 0.001, 9.80665);
+    let energy: Vec<f64> = r["rev.phi"]
+        .iter()
+        .zip(&r["rev.w"])
+        .map(|(phi, w)| m * g * l * phi.sin() + 0.5 * (i33 + m * l * l) * w * w)
+        .collect();
+    for (k, e) in energy.iter().enumerate() {
+        assert!(e.abs() < 1e-4, "t = {}: energy {e} J, 0 at the start", r["time"][k]);
     }
+    let lowest = r["rev.phi"].iter().cloned().fold(f64::INFINITY, f64::min);
+    assert!((lowest + std::f64::consts::PI).abs() < 1e-3, "swings to −π: {lowest}");
+}
+
+/// The double pendulum without damping keeps its energy too. Each arm is a
+/// `BodyBox` 0.5 m long, 0.06 m wide and high, of steel (7700 kg/m³):
+/// m = 7700·0.5·0.06² = 13.86 kg, its centre of mass 0.25 m along the arm,
+/// I_zz = m (0.5² + 0.06²)/12 about it. The energy is summed from the
+/// arms' frames as simulated (position, orientation, velocity, angular
+/// velocity): Σ m g y_c + ½ m |v_c|² + ½ I_zz ω².
+#[test]
+fn msl_double_pendulum_without_damping_keeps_its_energy() {
+    let Some(msl) = msl() else { return };
+    let r = run_msl(
+        &msl,
+        "Modelica.Mechanics.MultiBody.Examples.Elementary.DoublePendulum",
+        &["--set", "damper.d=0", "--tol", "1e-8"],
+    );
+    let m = 7700.0 * 0.5 * 0.06 * 0.06;
+    let izz = m * (0.5_f64.powi(2) + 0.06_f64.powi(2)) / 12.0;
+    let g = 9.80665;
+    let rows = r["time"].len();
+    let col = |name: String| r.get(&name).unwrap_or_else(|| panic!("no {name}")).clone();
+    let mut energy = vec![0.0; rows];
+    for arm in ["boxBody1", "boxBody2"] {
+        // The centre of mass in the world: r_0 + Tᵀ {0.25, 0, 0}.
+        let (t11, t12) = (col(format!("{arm}.frame_a.R.T[1,1]")), col(format!("{arm}.frame_a.R.T[1,2]")));
+        let (y0, vx, vy) =
+            (col(format!("{arm}.body.r_0[2]")), col(format!("{arm}.body.v_0[1]")), col(format!("{arm}.body.v_0[2]")));
+        let w = col(format!("{arm}.body.w_a[3]"));
+        for k in 0..rows {
+            let (cx, cy) = (0.25 * t11[k], 0.25 * t12[k]);
+            let (vcx, vcy) = (vx[k] - w[k] * cy, vy[k] + w[k] * cx);
+            energy[k] += m * g * (y0[k] + cy) + 0.5 * m * (vcx * vcx + vcy * vcy) + 0.5 * izz * w[k] * w[k];
+        }
+    }
+    assert!(r["revolute2.phi"].iter().any(|p| p.abs() > 1.0), "the second arm swings");
+    for (k, e) in energy.iter().enumerate() {
+        assert!((e - energy[0]).abs() < 1e-3, "t = {}: energy {e} J, {} J at the start", r["time"][k], energy[0]);
+    }
+}
+
+/// MSL's Bessel filter of order 3, whose coefficients are parameters
+/// computed by initial equations (`fixed = false`): its step response
+/// (a step of 1 on an offset of 0.1 at t = 0.1 s) starts at rest, settles
+/// at the DC gain 1 and overshoots by 0.75 %, the textbook overshoot of a
+/// third-order Bessel filter; the `Der` block after it is its derivative
+/// (integrated by the trapezoidal rule, it gives the output's change).
+#[test]
+fn msl_bessel_filter_computes_its_coefficients_and_has_the_bessel_overshoot() {
+    let Some(msl) = msl() else { return };
+    let r = run_msl(&msl, "Modelica.Blocks.Examples.FilterWithDifferentiation", &["--tol", "1e-8"]);
+    let (t, y, dy) = (&r["time"], &r["Bessel.y"], &r["der1.y"]);
+    assert!((y[0] - 0.1).abs() < 1e-9, "at rest before the step: {}", y[0]);
+    let last = *y.last().expect("rows");
+    assert!((last - 1.1).abs() < 1e-4, "settles at 1.1: {last}");
+    let overshoot = (y.iter().cloned().fold(f64::MIN, f64::max) - 1.1) / 1.0;
+    assert!((overshoot - 0.0075).abs() < 3e-4, "overshoot {overshoot}");
+    let integral: f64 = (1..t.len()).map(|k| (t[k] - t[k - 1]) * (dy[k] + dy[k - 1]) / 2.0).sum();
+    assert!((integral - (last - y[0])).abs() < 1e-3, "∫ der(y) dt = {integral}, Δy = {}", last - y[0]);
 }

@@ -124,6 +124,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         initial: bool,
     ) {
         match &eq.kind {
+            // Became the binding of the parameters it computes.
+            EquationKind::Simple { .. }
+                if initial && self.tree.computed_by_initial_equations.contains(&(scope, eq as *const Equation)) => {}
             EquationKind::Simple { lhs: ast_tuple @ Expr { kind: ExprKind::Tuple(targets), .. }, rhs } => {
                 let outputs = match self.lower_call_outputs(rhs, scope, env) {
                     Ok(o) => o,

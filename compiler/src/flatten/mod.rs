@@ -29,6 +29,8 @@ mod hybrid;
 mod hybrid_tests;
 mod lower;
 pub mod overdetermined;
+#[cfg(test)]
+mod overdetermined_tests;
 mod variables;
 
 use crate::diagnostic::{Diagnostic, Span};

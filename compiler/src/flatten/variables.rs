@@ -303,9 +303,17 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     }
 
     pub(super) fn lower_binding(&mut self, b: &Binding<'a>) -> R<FExpr> {
-        let lowered = self.lower(b.expr, b.scope, &[])?;
-        let mut l = lowered;
-        for step in &b.select {
+        let (mut l, steps) = match b.select.first() {
+            Some(Step::Output(k)) => {
+                let mut outs = self.lower_call_outputs(b.expr, b.scope, &[])?;
+                if *k >= outs.len() {
+                    return Err(Diagnostic::error("E0306", "too few outputs").at(b.expr.span, "this call").into());
+                }
+                (outs.swap_remove(*k), &b.select[1..])
+            }
+            _ => (self.lower(b.expr, b.scope, &[])?, &b.select[..]),
+        };
+        for step in steps {
             l = match (step, l) {
                 (Step::Index(i), Lowered::Array(mut items)) => {
                     let i = *i;
@@ -320,7 +328,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     }
                     items.swap_remove(i - 1)
                 }
-                (Step::Index(_), s) => s,
+                (Step::Index(_) | Step::Output(_), s) => s,
                 (Step::Field(name), Lowered::Record(mut r)) => match r.fields.iter().position(|(n, _)| n == name) {
                     Some(k) => r.fields.swap_remove(k).1,
                     None => {

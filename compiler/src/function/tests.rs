@@ -462,3 +462,99 @@ fn misused_records_are_errors_with_codes() {
         assert!(errs.iter().any(|(c, m)| *c == code && m.contains(message)), "{model}: {errs:#?}");
     }
 }
+
+/// A function named through a component (MultiBody's
+/// `world.gravityAcceleration`): the component's short class definition
+/// binds inputs to the component's parameters.
+#[test]
+fn a_function_named_through_a_component_takes_its_bound_inputs() {
+    let m = flat(
+        "function standard
+           input Real r[2];
+           input Real g;
+           input Real n[2];
+           output Real a[2];
+         algorithm
+           a := g*n + 0*r;
+         end standard;
+         model World
+           parameter Real g = 9.81;
+           parameter Real n[2] = {0, -2};
+           replaceable function gravity = standard(g = g, n = n/sqrt(n*n));
+         end World;
+         model M
+           World world(g = 3);
+           parameter Real p[2] = world.gravity({1, 2});
+           Real x(start = 0, fixed = true);
+           Real a[2];
+         equation
+           a = world.gravity({x, 0});
+           der(x) = a[2];
+         end M;",
+    );
+    assert_eq!((value(&m, "p[1]"), value(&m, "p[2]")), (0.0, -3.0));
+    assert!(!m.equations.iter().any(|e| matches!(e.rhs, FExpr::FnCall(_))), "inlined");
+    assert_eq!(m.equations.len(), 3);
+}
+
+/// Parameters declared `fixed = false` and given by initial equations
+/// from other parameters (MSL's filters) are bound parameters: their
+/// values are computed when compiling, and the initial equations are gone.
+#[test]
+fn parameters_computed_by_initial_equations_are_bound() {
+    let m = flat(
+        "function coeffs
+           input Integer n;
+           output Real a[n];
+           output Real b;
+         algorithm
+           for i in 1:n loop
+             a[i] := i;
+           end for;
+           b := 10*n;
+         end coeffs;
+         model M
+           parameter Integer n = 3;
+           parameter Real a[n](each fixed = false);
+           parameter Real b(fixed = false);
+           parameter Real c(fixed = false);
+           Real x(start = 0, fixed = true);
+         initial equation
+           (a, b) = coeffs(n);
+           c = 2*b;
+         equation
+           der(x) = a[3] + c;
+         end M;",
+    );
+    let got: Vec<f64> = ["a[1]", "a[2]", "a[3]", "b", "c"].iter().map(|n| value(&m, n)).collect();
+    assert_eq!(got, vec![1.0, 2.0, 3.0, 30.0, 60.0]);
+    assert!(m.initial_equations.is_empty(), "they became bindings");
+}
+
+/// An external function that calls `ModelicaError` (MSL's
+/// `Modelica.Utilities.Streams.error`) fails the call with its message.
+#[test]
+fn modelica_error_fails_the_call_with_its_message() {
+    let errs = errors(
+        "package U
+           function error
+             input String string;
+             external \"C\" ModelicaError(string);
+           end error;
+         end U;
+         function f
+           input Real x;
+           output Real y;
+         algorithm
+           if x > 1 then
+             U.error(\"x = \" + String(x) + \" is too big\");
+           end if;
+           y := x;
+         end f;
+         model M
+           parameter Real p = f(2);
+           Real z = p;
+         end M;",
+    );
+    assert!(errs.iter().any(|(c, m)| *c == "E0316" && m.contains("x = 2 is too big")), "{errs:#?}");
+}

@@ -600,7 +600,7 @@ impl Evaluator {
         // The binding is written where the parameter is declared or
         // modified, not in the equation that reads it.
         let lexical = self.lexical.take();
-        let r = self.eval(cx, b.expr, b.scope, &[]).and_then(|v| select(v, &b.select, b.expr.span));
+        let r = self.eval_binding(cx, &b);
         self.lexical = lexical;
         self.active.pop();
         let v = r?;
@@ -626,6 +626,27 @@ impl Evaluator {
         };
         self.memo.insert(id, v.clone());
         Ok(v)
+    }
+
+    /// The value a binding gives: its expression's value (the output it
+    /// names, for an output of a call), selected.
+    pub fn eval_binding(&mut self, cx: Ctx<'_, '_>, b: &super::modification::Binding<'_>) -> R<Value> {
+        if let (Some(Step::Output(k)), ExprKind::Call { func, args, named }) = (b.select.first(), &b.expr.kind) {
+            let lexical = self.lexical_of(cx.nodes, b.scope);
+            if let Ok(super::functions::Callee::User(class)) = super::functions::resolve_callee(cx, lexical, func) {
+                let mut outs = self.call_user_outputs(cx, b.expr, class, &[], args, named, b.scope, &[])?;
+                if *k >= outs.len() {
+                    return Err(Diagnostic::error(
+                        "E0306",
+                        format!("`{}` has {} output(s)", func.dotted(), outs.len()),
+                    )
+                    .at(b.expr.span, "too few outputs")
+                    .into());
+                }
+                return select(outs.swap_remove(*k), &b.select[1..], b.expr.span);
+            }
+        }
+        self.eval(cx, b.expr, b.scope, &[]).and_then(|v| select(v, &b.select, b.expr.span))
     }
 
     /// Evaluates an expression at compile time.
@@ -1225,6 +1246,7 @@ pub fn select(v: Value, steps: &[Step], span: Span) -> R<Value> {
                     .into())
                 }
             },
+            (Step::Output(_), v) => v,
             (Step::Field(name), other) => {
                 return Err(Diagnostic::error(
                     "E0306",

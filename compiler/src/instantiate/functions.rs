@@ -863,6 +863,22 @@ impl Builder<'_, '_, '_> {
             };
             return Ok(Stmt::Assert { condition, message, warning, span });
         }
+        if let Ok(Callee::User(c)) = resolve_callee(self.cx, Some(self.lexical), func) {
+            if reports_an_error(self.cx, c) {
+                // `Modelica.Utilities.Streams.error(message)`, external
+                // `ModelicaError`: the call fails with its message.
+                let message = match (args.first(), named.first()) {
+                    (Some(m), _) | (None, Some((_, m))) => self.expr(m)?,
+                    (None, None) => FnExpr::Const(Value::Str(String::new())),
+                };
+                return Ok(Stmt::Assert {
+                    condition: FnExpr::Const(Value::Bool(false)),
+                    message,
+                    warning: false,
+                    span,
+                });
+            }
+        }
         if func.dotted() == "terminate" {
             return Err(Diagnostic::error("E0310", "`terminate` in a function is not supported yet")
                 .at(e.span, "terminate")
@@ -870,6 +886,18 @@ impl Builder<'_, '_, '_> {
         }
         Ok(Stmt::Call(self.call(e, func, args, named, 0)?))
     }
+}
+
+/// Is `class` an external function that calls `ModelicaError` (MSL's
+/// `Modelica.Utilities.Streams.error`), which vibc runs as a failing
+/// `assert`?
+fn reports_an_error(cx: Ctx<'_, '_>, class: ClassId) -> bool {
+    let def = cx.classes.def(class);
+    def.body
+        .composition()
+        .and_then(|c| c.external.as_ref())
+        .and_then(|x| x.call.as_ref())
+        .is_some_and(|call| call.function.name == "ModelicaError")
 }
 
 /// Places the arguments of a call of `f`: positional first, then named;

@@ -10,6 +10,7 @@
 pub mod classes;
 pub mod eval;
 pub mod functions;
+mod initial_parameters;
 mod inner_outer;
 pub mod modification;
 pub mod redeclare;
@@ -91,6 +92,10 @@ pub struct InstanceTree<'a> {
     /// The `algorithm` and `initial algorithm` sections of the model
     /// instances (their classes' and their bases'), in the order met.
     pub algorithms: Vec<AlgorithmOf<'a>>,
+    /// The initial equations that became the bindings of parameters
+    /// declared `fixed = false` (`initial_parameters`): flattening skips
+    /// them.
+    pub computed_by_initial_equations: std::collections::HashSet<initial_parameters::EquationAt>,
 }
 
 /// An algorithm section of a model instance, with the class it is written in.
@@ -214,12 +219,14 @@ pub fn instantiate<'a>(
             }
         }
     }
+    let computed_by_initial_equations = inst.bind_initial_parameters();
     let tree = InstanceTree {
         nodes: inst.nodes,
         root: root_id,
         root_class: root,
         absent: inst.absent,
         algorithms: inst.algorithms,
+        computed_by_initial_equations,
     };
     (tree, inst.eval)
 }
@@ -984,7 +991,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
     /// reporting why it cannot be told.
     fn binding_shape(&mut self, b: &modification::Binding<'a>) -> Option<Vec<usize>> {
         let cx = Ctx { classes: self.classes, nodes: &self.nodes };
-        let r = self.eval.eval(cx, b.expr, b.scope, &[]).and_then(|v| eval::select(v, &b.select, b.expr.span));
+        let r = self.eval.eval_binding(cx, b);
         match r {
             Ok(v) => Some(crate::function::interp::shape(&v)),
             Err(EvalError::NotParameter { .. }) => {

@@ -29,6 +29,10 @@ pub enum Step {
     Index(usize),
     /// The field of a record.
     Field(String),
+    /// Output `k` (from 0) of a call with several outputs: the binding
+    /// `(a, b) = f(x)` gives `b` from an initial equation
+    /// (`initial_parameters`). Only first.
+    Output(usize),
 }
 
 #[derive(Clone, Debug, Default)]
