@@ -974,7 +974,7 @@ end P;
 }
 
 #[test]
-fn function_classes_declared_builtin_are_the_built_ins_and_external_ones_are_not_supported_yet() {
+fn function_classes_declared_builtin_are_the_built_ins_and_external_ones_are_refused_in_simulation() {
     let src = r#"
 package P
   package Math
@@ -1008,14 +1008,16 @@ end P;
     let c = flat_model(src, "P.N");
     assert!(!c.has_errors(), "{:#?}", c.diagnostics);
     assert!(c.model.expect("model").to_text().contains("x = 2*time"));
-    // External C functions are not called yet.
+    // External C functions are counted, but not called yet: the models
+    // that call them check, and do not simulate.
     let c = flat_model(
         "function f input Real u; output Real y; external \"C\" y = cf(u); end f; model M Real x = f(time); end M;",
         "M",
     );
-    let d = c.diagnostics.iter().find(|d| d.is_error()).expect("an error");
+    assert!(!c.has_errors(), "{:#?}", c.diagnostics);
+    let d = crate::reduce_model(&c.model.expect("model"), &mut Vec::new()).err().expect("refused");
     assert_eq!(d.code, "E0310");
-    assert!(d.message.contains("external function `f`"), "{}", d.message);
+    assert!(d.message.contains("external function `f` (C `cf`)"), "{}", d.message);
 }
 
 /// The errors of a model that must fail, as (code, message, the source text

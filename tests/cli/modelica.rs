@@ -147,7 +147,7 @@ const EXAMPLES: &[(&str, Reached)] = &[
     ("Translational.Examples.Friction", Reached::Checked),
     ("Translational.Examples.GenerationOfFMUs", Reached::Checked),
     ("Translational.Examples.HeatLosses", Reached::Checked),
-    ("Translational.Examples.Vehicle", Reached::NotSupportedYet),
+    ("Translational.Examples.Vehicle", Reached::Checked),
     ("Rotational.Examples.Backlash", Reached::Matched),
     ("Rotational.Examples.CoupledClutches", Reached::Checked),
     ("Rotational.Examples.EddyCurrentBrake", Reached::Matched),

@@ -46,7 +46,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let ctx = self.tree.ctx(self.classes);
         match self.eval.eval(ctx, e, scope, env) {
             Ok(v) => return from_value(&v, e.span),
-            Err(EvalError::NotParameter { .. }) => {}
+            // Known only at run time: a call in the equations.
+            Err(EvalError::NotParameter { .. } | EvalError::External { .. }) => {}
             Err(other) => return Err(other),
         }
         let id = self.eval.function(ctx, class)?;
@@ -71,7 +72,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let ctx = self.tree.ctx(self.classes);
         match self.eval.eval(ctx, e, scope, env) {
             Ok(v) => return from_value(&v, e.span),
-            Err(EvalError::NotParameter { .. }) => {}
+            // Known only at run time: a call in the equations.
+            Err(EvalError::NotParameter { .. } | EvalError::External { .. }) => {}
             Err(other) => return Err(other),
         }
         let id = self.eval.function(ctx, m.class)?;
@@ -156,7 +158,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         let Callee::User(class) = resolve_callee(ctx, lexical, func)? else { return Err(not_a_call()) };
         match self.eval.call_user_outputs(ctx, e, class, &[], args, named, scope, env) {
             Ok(vals) => return vals.iter().map(|v| from_value(v, e.span)).collect(),
-            Err(EvalError::NotParameter { .. }) => {}
+            // Known only at run time: a call in the equations.
+            Err(EvalError::NotParameter { .. } | EvalError::External { .. }) => {}
             Err(other) => return Err(other),
         }
         let id = self.eval.function(ctx, class)?;

@@ -301,7 +301,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         if builtins::parameters(&name).is_some() && name != "assert" {
             return self.lower_operator(e, func, args, named, scope, env);
         }
-        if crate::flatten::overdetermined::asks_graph(&name) {
+        if crate::instantiate::eval::asks_graph(&name) {
             let v = self.eval.eval(self.tree.ctx(self.classes), e, scope, env)?;
             return from_value(&v, e.span);
         }

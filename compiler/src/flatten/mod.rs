@@ -206,6 +206,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     .hint("array sizes, ranges and the arguments of `fill`, `zeros`, `ones` and `integer` may only use parameters"),
             ),
             EvalError::Silent => {}
+            EvalError::External { function, span } => {
+                self.report_unsupported(EvalError::external_needed(&function, span))
+            }
         }
     }
 

@@ -15,7 +15,7 @@
 use super::flat::OriginKind;
 use super::Flattener;
 use crate::diagnostic::{Diagnostic, Span};
-use crate::instantiate::eval::Target;
+use crate::instantiate::eval::{asks_graph, GraphAnswers, Target};
 use crate::instantiate::{InstId, InstKind};
 use crate::syntax::ast::{ClassKind, Equation, Expr, ExprKind};
 use std::collections::{HashMap, HashSet, VecDeque};
@@ -38,23 +38,6 @@ pub(super) struct Deferred<'a> {
     origin: OriginKind,
     env: Vec<(&'a str, i64)>,
     initial: bool,
-}
-
-/// The graph's answers, for the evaluator.
-#[derive(Debug, Default)]
-pub struct GraphAnswers {
-    /// The root chosen for each connected part of the graph.
-    pub roots: HashSet<InstId>,
-    /// Distance from the root along the spanning tree.
-    pub depth: HashMap<InstId, usize>,
-    /// The other end of the one `Connections.branch(a, b)` each node is
-    /// in (none when it is in none, or in several).
-    pub partner: HashMap<InstId, Option<InstId>>,
-}
-
-/// The names that ask the graph.
-pub fn asks_graph(name: &str) -> bool {
-    matches!(name, "Connections.isRoot" | "Connections.rooted" | "rooted")
 }
 
 /// Does `e` call `Connections.isRoot` or `Connections.rooted`?

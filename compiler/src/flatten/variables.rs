@@ -172,6 +172,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                             .also(node.span, "parameter declared here")
                             .hint("a parameter is constant during a simulation; make this a variable, or bind it to parameters only"),
                     ),
+                    // Computed by external code when the model runs (an
+                    // external object, a table's bounds): no value now.
+                    Err(EvalError::External { .. }) => {}
                     Err(e) => self.report(e),
                 }
             }

@@ -29,6 +29,9 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
         return Err("too many derivative functions (a derivative of a derivative of ...)".into());
     }
     let f = table.get(id).clone();
+    if f.external.is_some() {
+        return Err(format!("`{}` is an external function", f.name));
+    }
     // The derivative's locals: the originals (outputs become protected),
     // then a derivative of each Real local but `for` variables.
     let mut locals = f.locals.clone();
@@ -65,6 +68,7 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
         generated: None,
         no_derivative: Vec::new(),
         record: false,
+        external: None,
     });
     table.functions[id.0 as usize].generated = Some(new_id);
     let built = (|| -> R<Function> {
@@ -92,6 +96,7 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
             generated: None,
             no_derivative: Vec::new(),
             record: false,
+            external: None,
         })
     })();
     match built {

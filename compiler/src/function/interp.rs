@@ -26,6 +26,8 @@ pub struct Failure {
     pub span: Span,
     /// The calls that led there, innermost first: `f(x = 1, n = 2)`.
     pub calls: Vec<String>,
+    /// The external function whose call failed, when that is the cause.
+    pub external: Option<String>,
 }
 
 /// A warning an `assert(..., level = AssertionLevel.warning)` gave.
@@ -67,7 +69,7 @@ enum Flow {
 }
 
 fn fail(message: impl Into<String>, span: Span) -> Failure {
-    Failure { message: message.into(), span, calls: Vec::new() }
+    Failure { message: message.into(), span, calls: Vec::new(), external: None }
 }
 
 fn diag(d: crate::diagnostic::Diagnostic, span: Span) -> Failure {
@@ -266,6 +268,12 @@ impl<'t> Machine<'t> {
     }
 
     fn run(&mut self, f: &'t Function, args: Vec<Option<Value>>) -> R<Vec<Value>> {
+        if let Some(c) = &f.external {
+            let mut e =
+                fail(format!("`{}` is an external function (C `{c}`), which vibc does not call yet", f.name), f.span);
+            e.external = Some(f.name.clone());
+            return Err(e);
+        }
         let mut frame = Frame { vals: vec![Value::Int(0); f.locals.len()], ends: Vec::new() };
         let trace = |frame: &Frame| -> String {
             let shown: Vec<String> = f

@@ -84,6 +84,12 @@ pub struct Function {
     /// record.
     #[serde(default)]
     pub record: bool,
+    /// An `external "C"` function: the C function it calls. vibc does
+    /// not call C code yet: a call fails (at compile time the value is not
+    /// known, `EvalError::External`), and `reduce_model` refuses a model
+    /// that calls one, so `vibc check` can count such a model.
+    #[serde(default)]
+    pub external: Option<String>,
 }
 
 impl Function {

@@ -558,3 +558,68 @@ fn modelica_error_fails_the_call_with_its_message() {
     );
     assert!(errs.iter().any(|(c, m)| *c == "E0316" && m.contains("x = 2 is too big")), "{errs:#?}");
 }
+
+const EXTERNAL: &str = "
+package T
+  class Table
+    extends ExternalObject;
+    function constructor
+      input Real data[:, 2];
+      output Table t;
+      external \"C\" t = tableNew(data);
+    end constructor;
+    function destructor
+      input Table t;
+      external \"C\" tableFree(t);
+    end destructor;
+  end Table;
+  function lookup
+    input Table t;
+    input Real x;
+    output Real y;
+    external \"C\" y = tableLookup(t, x);
+  end lookup;
+  function xmax
+    input Table t;
+    output Real x;
+    external \"C\" x = tableMax(t);
+  end xmax;
+end T;
+";
+
+/// External functions and objects (MSL's tables) are counted: `check`
+/// finds the model balanced, a parameter bound by external code has no
+/// value yet, and everything that simulates refuses the model (E0310)
+/// rather than guess.
+#[test]
+fn external_functions_are_counted_and_refused_in_simulation() {
+    let m = flat(&format!(
+        "{EXTERNAL}
+         model M
+           parameter T.Table tab = T.Table([0, 0; 1, 2]);
+           parameter Real top = T.xmax(tab);
+           Real y;
+         equation
+           y = T.lookup(tab, time)*top;
+         end M;"
+    ));
+    let top = m.variables.iter().find(|v| v.name == "top").expect("top");
+    assert_eq!(top.value, None, "known only when external code runs");
+    assert!(
+        matches!(&m.equations[0].rhs, FExpr::Binary(_, a, _) if matches!(**a, FExpr::FnCall(_))),
+        "{}",
+        m.expr_text(&m.equations[0].rhs)
+    );
+    let why = crate::reduce_model(&m, &mut Vec::new()).err().expect("refused");
+    assert_eq!(why.code, "E0310");
+    assert!(why.message.contains("(C `table"), "{}", why.message);
+
+    let errs = errors(&format!(
+        "{EXTERNAL}
+         model M
+           parameter T.Table tab = T.Table([0, 0; 1, 2]);
+           Real z[integer(T.xmax(tab))];
+         end M;"
+    ));
+    assert!(errs.iter().any(|(c, m)| *c == "E0310" && m.contains("needs the value of the external function `T.Table.constructor`")), "{errs:#?}");
+}

@@ -23,6 +23,22 @@ pub enum EvalError {
     NotParameter { name: String, span: Span },
     /// Depends on something whose error was already reported.
     Silent,
+    /// Depends on a call of an external (C) function, whose value vibc
+    /// cannot compute yet: known only when the model runs.
+    External { function: String, span: Span },
+}
+
+impl EvalError {
+    /// The diagnostic for a value that needs an external function where
+    /// it must be known now.
+    pub fn external_needed(function: &str, span: Span) -> Diagnostic {
+        Diagnostic::error(
+            "E0310",
+            format!("this needs the value of the external function `{function}`, which vibc does not call yet"),
+        )
+        .at(span, "calls external C code")
+        .hint("external C functions and tables come with issue 17; `vibc check` counts such models")
+    }
 }
 
 impl From<Diagnostic> for EvalError {
@@ -65,11 +81,29 @@ impl<'a> super::InstanceTree<'a> {
     }
 }
 
+/// The answers of the virtual connection graph of overdetermined
+/// connectors, which `flatten::overdetermined` builds, for the evaluator.
+#[derive(Debug, Default)]
+pub struct GraphAnswers {
+    /// The root chosen for each connected part of the graph.
+    pub roots: std::collections::HashSet<InstId>,
+    /// Distance from the root along the spanning tree.
+    pub depth: HashMap<InstId, usize>,
+    /// The other end of the one `Connections.branch(a, b)` each node is
+    /// in (none when it is in none, or in several).
+    pub partner: HashMap<InstId, Option<InstId>>,
+}
+
+/// The names that ask the graph.
+pub fn asks_graph(name: &str) -> bool {
+    matches!(name, "Connections.isRoot" | "Connections.rooted" | "rooted")
+}
+
 #[derive(Default)]
 pub struct Evaluator {
     /// The answers of the virtual connection graph, once flattening has
     /// built it (`Connections.isRoot`, `Connections.rooted`).
-    pub graph: Option<crate::flatten::overdetermined::GraphAnswers>,
+    pub graph: Option<GraphAnswers>,
     memo: HashMap<InstId, Value>,
     active: Vec<InstId>,
     /// Parameters whose evaluation failed and was reported: asking again
@@ -895,7 +929,7 @@ impl Evaluator {
         env: &Env<'_>,
     ) -> R<Value> {
         let fname = func.dotted();
-        if crate::flatten::overdetermined::asks_graph(&fname) {
+        if asks_graph(&fname) {
             return self.graph_query(cx, e, &fname, args, scope, env);
         }
         if let Some(m) = super::functions::member_function(self, cx, func, scope) {
@@ -1050,7 +1084,10 @@ impl Evaluator {
                 }
                 Ok(outs)
             }
-            Err(failure) => Err(call_failed(&self.functions.get(id).name, e.span, failure).into()),
+            Err(failure) => match failure.external {
+                Some(function) => Err(EvalError::External { function, span: e.span }),
+                None => Err(call_failed(&self.functions.get(id).name, e.span, failure).into()),
+            },
         }
     }
 

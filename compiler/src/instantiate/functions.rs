@@ -80,6 +80,12 @@ pub fn resolve_callee(cx: Ctx<'_, '_>, lexical: Option<ClassId>, func: &Name) ->
         return Err(crate::builtins::unknown_function(func));
     };
     let def = cx.classes.def(c);
+    if super::extends_external_object(def).is_some() {
+        // `ExternalCombiTimeTable(...)`: the external object's constructor.
+        if let Some(ctor) = cx.classes.member_class(c, "constructor") {
+            return Ok(Callee::User(ctor));
+        }
+    }
     if !matches!(def.kind, ClassKind::Function | ClassKind::OperatorFunction | ClassKind::Record) {
         return Err(Diagnostic::error(
             "E0213",
@@ -183,6 +189,7 @@ impl Evaluator {
             generated: None,
             no_derivative: Vec::new(),
             record,
+            external: external_c_function(def),
         });
         self.fn_ids.insert(class, id);
         // Phase 2: sizes, bindings and the body.
@@ -345,17 +352,6 @@ fn parts<'a>(
     if depth > 32 {
         return Err(Diagnostic::error("E0205", "cyclic `extends` of functions").at(def.name.span, "here").into());
     }
-    if let Some(x) = &comp.external {
-        if x.language.as_deref() != Some("builtin") {
-            return Err(Diagnostic::error(
-                "E0310",
-                format!("calling the external function `{}` is not supported yet", cx.classes.full_name(class)),
-            )
-            .at(x.span, "external clause")
-            .hint("external C functions come with the support of external code and tables")
-            .into());
-        }
-    }
     for el in &comp.elements {
         match el {
             Element::Extends(x) => {
@@ -413,6 +409,10 @@ fn scalar_type(ev: &mut Evaluator, cx: Ctx<'_, '_>, lexical: ClassId, c: &Compon
         let def = cx.classes.def(t);
         if def.kind == ClassKind::Record {
             return Ok(ScalarType::Record(ev.function(cx, t)?));
+        }
+        if super::extends_external_object(def).is_some() {
+            // The handle of an external object, as instances have it.
+            return Ok(ScalarType::Integer);
         }
         return Err(Diagnostic::error(
             "E0310",
@@ -886,6 +886,16 @@ impl Builder<'_, '_, '_> {
         }
         Ok(Stmt::Call(self.call(e, func, args, named, 0)?))
     }
+}
+
+/// The C function an `external` function calls (its external call's
+/// name, else its own); `None` for other functions.
+fn external_c_function(def: &ClassDef) -> Option<String> {
+    let x = def.body.composition()?.external.as_ref()?;
+    if x.language.as_deref() == Some("builtin") {
+        return None;
+    }
+    Some(x.call.as_ref().map_or(def.name.name.clone(), |c| c.function.name.clone()))
 }
 
 /// Is `class` an external function that calls `ModelicaError` (MSL's

@@ -138,7 +138,7 @@ pub fn user_span(nodes: &[Instance<'_>], mut id: InstId) -> Span {
 
 /// Where a class says `extends ExternalObject;` (Modelica's external C
 /// data), if it does.
-fn extends_external_object(def: &ClassDef) -> Option<Span> {
+pub(crate) fn extends_external_object(def: &ClassDef) -> Option<Span> {
     def.body.composition()?.elements.iter().find_map(|e| match e {
         Element::Extends(x) if x.base.dotted() == "ExternalObject" => Some(x.base.span),
         _ => None,
@@ -572,6 +572,10 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 true
             }
             Err(EvalError::Silent) => true,
+            Err(EvalError::External { function, span }) => {
+                self.diags.push(EvalError::external_needed(&function, span));
+                true
+            }
         }
     }
 
@@ -879,6 +883,26 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     span: comp.name.span,
                 })
             }
+            ClassRef::Class(class) if extends_external_object(self.classes.def(class)).is_some() => {
+                // An external object (MSL's tables): an opaque handle that
+                // its constructor's external code makes when the model
+                // runs. A parameter with no value at compile time; the
+                // functions that take it are external too.
+                let ty = Builtin::Integer;
+                let binding = m.binding.clone();
+                self.push(Instance {
+                    name,
+                    path,
+                    parent: Some(parent),
+                    kind: InstKind::Scalar { ty, attrs: Mod { binding: None, items: Vec::new() }, binding },
+                    children: Vec::new(),
+                    decl: Some(comp),
+                    prefixes,
+                    connector,
+                    protected: comp.protected,
+                    span: comp.name.span,
+                })
+            }
             ClassRef::Class(class) => {
                 let def = self.classes.def(class);
                 let mut kind = InstKind::Model { class, equations: Vec::new(), initial_equations: Vec::new() };
@@ -894,19 +918,6 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                         .at(comp.type_name.span, "partial class used as a component type")
                         .hint("use a class that extends it and completes it"),
                     );
-                    kind = InstKind::Error;
-                } else if let Some(x) = extends_external_object(def) {
-                    let d = Diagnostic::error(
-                        "E0310",
-                        format!(
-                            "external objects (`{}` extends `ExternalObject`) are not supported yet",
-                            self.classes.full_name(class)
-                        ),
-                    )
-                    .at(comp.type_name.span, "external object used here")
-                    .also(x, "extends ExternalObject")
-                    .hint("external objects hold C data, such as MSL's tables; vibc does not call C code yet");
-                    self.unsupported(d);
                     kind = InstKind::Error;
                 } else if def.kind == ClassKind::Package {
                     self.diags.push(
@@ -1013,6 +1024,10 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 None
             }
             Err(EvalError::Silent) => None,
+            Err(EvalError::External { function, span }) => {
+                self.diags.push(EvalError::external_needed(&function, span));
+                None
+            }
         }
     }
 
@@ -1033,6 +1048,10 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 None
             }
             Err(EvalError::Silent) => None,
+            Err(EvalError::External { function, span }) => {
+                self.diags.push(EvalError::external_needed(&function, span));
+                None
+            }
             Err(EvalError::NotParameter { name, span }) => {
                 self.diags.push(
                     Diagnostic::error("E0305", "array size must be a parameter expression")

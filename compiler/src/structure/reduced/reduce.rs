@@ -32,6 +32,15 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
             .note("`vibc check` counts it for the balance check, but nothing that needs the reduced system (run, linearize, modes, freqresp, sweep, export-fmu, sessions) can handle it")
             .hint("hybrid support (events, `when`, `pre`, algorithm sections) is coming: until then, only `vibc check` and `vibc flatten` accept this model"));
     }
+    if let Some(f) = model.functions.functions.iter().find(|f| f.external.is_some()) {
+        return Err(Diagnostic::error(
+            "E0310",
+            format!("the external function `{}` (C `{}`) is not supported yet in simulation", f.name, f.external.as_deref().unwrap_or("")),
+        )
+        .at(f.span, "external function")
+        .note("`vibc check` counts the model, but vibc does not compile or call C code yet (external functions, external objects such as MSL's tables)")
+        .hint("external C code and tables come with issue 17"));
+    }
     let dae = Dae::from_flat(model);
     let eliminated = model.equations.len() - dae.equations.len();
     let mut ir = reduce(dae)?;
