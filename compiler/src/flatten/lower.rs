@@ -599,13 +599,12 @@ pub(super) fn zip2(a: Lowered, b: Lowered, span: Span, f: &mut dyn FnMut(FExpr, 
     }
 }
 
+/// A field's name and its values in two records.
+pub(super) type FieldPair = (String, Lowered, Lowered);
+
 /// The fields of two records paired by name (records are compatible when
 /// they have the same fields, specification 6.4), in `a`'s order.
-pub(super) fn record_pairs(
-    a: super::LRecord,
-    b: super::LRecord,
-    span: Span,
-) -> R<(String, Vec<(String, Lowered, Lowered)>)> {
+pub(super) fn record_pairs(a: super::LRecord, b: super::LRecord, span: Span) -> R<(String, Vec<FieldPair>)> {
     let mut b_fields = b.fields;
     let names = |fs: &[(String, Lowered)]| fs.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", ");
     let mismatch = |a_names: String, b_names: String| -> EvalError {

@@ -61,6 +61,7 @@ fn mentions_graph(e: &Expr) -> bool {
 impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     /// Defers an if-equation whose conditions ask the graph while it is
     /// not yet known; true when deferred.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn defer_if_graph(
         &mut self,
         eq: &'a Equation,
@@ -325,14 +326,14 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
         // A part without a root has nothing to fix its orientation.
         let mut reported = HashSet::new();
-        for k in 0..n {
-            if !answers.depth.contains_key(&nodes[k]) && reported.insert(uf.find(k as u32)) {
+        for (k, node) in nodes.iter().enumerate() {
+            if !answers.depth.contains_key(node) && reported.insert(uf.find(k as u32)) {
                 self.diags.push(
                     Diagnostic::error(
                         "E0306",
-                        format!("no root in the connection graph part of `{}`", self.tree.node(nodes[k]).path),
+                        format!("no root in the connection graph part of `{}`", self.tree.node(*node).path),
                     )
-                    .at(self.tree.node(nodes[k]).span, "declared here")
+                    .at(self.tree.node(*node).span, "declared here")
                     .hint("some component must call `Connections.root` or `Connections.potentialRoot` on it (MultiBody: a `world` or a body)"),
                 );
             }

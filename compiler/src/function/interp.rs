@@ -533,6 +533,7 @@ impl<'t> Machine<'t> {
     }
 
     /// `cur` with `v` stored at `cur[subs].f1[subs1]...` (`r.a[2].b := v`).
+    #[allow(clippy::too_many_arguments)]
     fn update(
         &mut self,
         frame: &mut Frame,

@@ -868,6 +868,7 @@ impl Evaluator {
     /// `Connections.isRoot(a)`, `Connections.rooted(a)` (and the older
     /// `rooted(a)`): answered from the virtual connection graph, known
     /// once every equation but the if-equations that ask it is flattened.
+    #[allow(clippy::too_many_arguments)]
     fn graph_query(
         &mut self,
         cx: Ctx<'_, '_>,
