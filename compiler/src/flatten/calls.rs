@@ -169,6 +169,17 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     }
 }
 
+/// A call of `id` with its arguments placed (one per input; `None` for a
+/// default): evaluated if constant, inlined, or kept as a call.
+pub(super) fn call_function(
+    table: &crate::function::FunctionTable,
+    id: FnId,
+    placed: Vec<Option<Lowered>>,
+    span: crate::diagnostic::Span,
+) -> R<Lowered> {
+    call_placed(table, id, placed, 0, span)
+}
+
 /// A call with its arguments placed: vectorized over the arrays given for
 /// scalar inputs (specification 12.4.6), then inlined, or kept as a call.
 fn call_placed(

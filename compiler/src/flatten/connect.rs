@@ -331,7 +331,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     }
 
     /// The scalar leaves of a connector, in declaration order.
-    fn leaf_ids(&self, n: InstId, out: &mut Vec<InstId>) {
+    pub(super) fn leaf_ids(&self, n: InstId, out: &mut Vec<InstId>) {
         let node = self.tree.node(n);
         match &node.kind {
             InstKind::Scalar { .. } | InstKind::Error => out.push(n),
@@ -364,6 +364,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             self.leaf_ids(c.a, &mut la);
             self.leaf_ids(c.b, &mut lb);
             for (&ia, &ib) in la.iter().zip(&lb) {
+                if self.broken.contains(&(ia, ib)) {
+                    continue;
+                }
                 let (Some(va), Some(vb)) = (self.var_of[ia.0 as usize], self.var_of[ib.0 as usize]) else { continue };
                 owner[va.0 as usize].get_or_insert(c.a);
                 owner[vb.0 as usize].get_or_insert(c.b);

@@ -550,7 +550,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     }
 
     /// Pairs the sides of an (array) equation into scalar equations.
-    fn push_equations(&mut self, l: Lowered, r: Lowered, origin: Origin, span: Span, initial: bool) {
+    pub(super) fn push_equations(&mut self, l: Lowered, r: Lowered, origin: Origin, span: Span, initial: bool) {
         match (l, r) {
             (Lowered::Scalar(lhs), Lowered::Scalar(rhs)) => {
                 let eq = FlatEquation { lhs, rhs, origin };

@@ -233,7 +233,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
     }
 
-    fn node_expr(&self, id: InstId, span: Span) -> R<Lowered> {
+    pub(super) fn node_expr(&self, id: InstId, span: Span) -> R<Lowered> {
         let node = self.tree.node(id);
         if let InstKind::Scalar { ty: crate::instantiate::classes::Builtin::Enumeration, .. } = node.kind {
             return Err(Diagnostic::error("E0306", format!("`{}` is an enumeration value, not a number", node.path))

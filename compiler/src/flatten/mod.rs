@@ -94,6 +94,9 @@ pub struct Flattener<'t, 'a, 'c> {
     graph: overdetermined::Graph,
     /// If-equations that ask the graph, flattened once it is known.
     deferred: Vec<overdetermined::Deferred<'a>>,
+    /// Leaf pairs of connections that close a loop of the graph: not
+    /// equated (their `equalityConstraint` is an equation instead).
+    broken: std::collections::HashSet<(InstId, InstId)>,
 }
 
 /// Flattens an instance tree. Errors are appended to `diags`.
@@ -121,6 +124,7 @@ pub fn flatten<'a>(
         when_actions: None,
         graph: Default::default(),
         deferred: Vec::new(),
+        broken: Default::default(),
     };
     let scalars = tree.nodes.iter().filter(|n| matches!(n.kind, InstKind::Scalar { .. })).count();
     f.model.variables.reserve_exact(scalars);

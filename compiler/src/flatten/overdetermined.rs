@@ -7,10 +7,12 @@
 //! the recorded `connect`s (through the [`Flattener`] context); the
 //! if-equations whose conditions ask the graph, deferred until it is
 //! known. Out: a [`GraphAnswers`] in the evaluator, then the deferred
-//! equations flattened. Must not: create equations itself; a connection
-//! that closes a loop of the graph (it would need the `equalityConstraint`
-//! function of the overdetermined type instead of the equality of all its
-//! elements) is reported as not supported yet, never silently equated.
+//! equations flattened; for a connection that closes a loop of the graph,
+//! the `equalityConstraint` equations of the overdetermined type instead
+//! of the equality of all its elements (whose leaf pairs
+//! `connection_equations` then skips). Must not: equate the elements of
+//! a connection left out of the spanning tree, or answer `isRoot` and
+//! `rooted` before the graph is complete.
 
 use super::flat::OriginKind;
 use super::Flattener;
@@ -258,19 +260,9 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
         for &(a, b, span) in &conns {
             if uf.find(a as u32) == uf.find(b as u32) {
-                let path = |k: usize| self.tree.node(nodes[k]).path.clone();
-                self.diags.push(
-                    Diagnostic::error(
-                        "E0310",
-                        format!(
-                            "this connection closes a loop of the connection graph (`{}` and `{}`): its `equalityConstraint` is not supported yet",
-                            path(a),
-                            path(b)
-                        ),
-                    )
-                    .at(span, "connection in a loop")
-                    .note("kinematic loops of overdetermined connectors (MultiBody's frames) need the equalityConstraint function of their orientation type"),
-                );
+                // Closes a loop: instead of equating every element, the
+                // type's `equalityConstraint` residues are zero.
+                self.break_connection(nodes[a], nodes[b], span);
                 continue;
             }
             uf.union(a as u32, b as u32);
@@ -340,6 +332,34 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
         self.eval.graph = Some(answers);
         self.flatten_deferred();
+    }
+
+    /// A connection of overdetermined records `a` and `b` left out of the
+    /// spanning tree: their elements are not equated
+    /// (`connection_equations` skips them); `0 = equalityConstraint(a,
+    /// b)` is an equation per residue instead (specification 9.4.2).
+    fn break_connection(&mut self, a: InstId, b: InstId, span: Span) {
+        let (mut la, mut lb) = (Vec::new(), Vec::new());
+        self.leaf_ids(a, &mut la);
+        self.leaf_ids(b, &mut lb);
+        self.broken.extend(la.into_iter().zip(lb));
+        let InstKind::Model { class, .. } = self.tree.node(a).kind else { return };
+        let Some(constraint) = self.classes.member_class(class, "equalityConstraint") else { return };
+        let residues = (|| -> super::R<super::Lowered> {
+            let id = self.eval.function(self.tree.ctx(self.classes), constraint)?;
+            let args = vec![Some(self.node_expr(a, span)?), Some(self.node_expr(b, span)?)];
+            super::calls::call_function(&self.eval.functions, id, args, span)
+        })();
+        match residues {
+            Ok(r) => {
+                let zero = super::lower::map1(r.clone(), &mut |_| super::flat::FExpr::Const(0.0));
+                let members: std::sync::Arc<[String]> =
+                    vec![self.tree.node(a).path.clone(), self.tree.node(b).path.clone()].into();
+                let origin = super::flat::Origin { kind: OriginKind::Connection { members }, span };
+                self.push_equations(zero, r, origin, span, false);
+            }
+            Err(e) => self.report(e),
+        }
     }
 
     fn flatten_deferred(&mut self) {

@@ -13,8 +13,9 @@ fn compile(src: &str) -> Compilation {
 /// bodies that are potential roots; each if-equation that asks the graph
 /// sets a flag variable, so the flat model tells the answers.
 const LIBRARY: &str = "
-record Rot \"an angle, overdetermined as MultiBody's orientation is\"
+record Rot \"an angle and its rate, overdetermined as MultiBody's orientation is: one residue\"
   Real angle;
+  Real w;
   function equalityConstraint
     input Rot R1;
     input Rot R2;
@@ -32,6 +33,7 @@ model Root
 equation
   Connections.root(b.R);
   b.R.angle = 0;
+  b.R.w = 0;
 end Root;
 model Joint
   Frame a;
@@ -42,9 +44,11 @@ equation
   Connections.branch(a.R, b.R);
   if Connections.rooted(a.R) then
     b.R.angle = a.R.angle + phi;
+    b.R.w = a.R.w + der(phi);
     rootward = 1;
   else
     a.R.angle = b.R.angle - phi;
+    a.R.w = b.R.w - der(phi);
     rootward = 0;
   end if;
   a.t + b.t = 0;
@@ -58,6 +62,7 @@ equation
   Connections.potentialRoot(a.R, priority);
   if Connections.isRoot(a.R) then
     a.R.angle = 0;
+    a.R.w = 0;
     isRoot = 1;
   else
     isRoot = 0;
@@ -135,12 +140,6 @@ fn graph_errors_have_codes() {
             "two definite roots in one connected part",
         ),
         (
-            "model M Root r; Joint j1(phi = time); Joint j2(phi = time);
-             equation connect(r.b, j1.a); connect(j1.b, j2.a); connect(j2.b, j1.a); end M;",
-            "E0310",
-            "closes a loop of the connection graph",
-        ),
-        (
             "model M Joint j(phi = time); Joint k(phi = time); equation connect(j.b, k.a); end M;",
             "E0306",
             "no root in the connection graph part of `j.a.R`",
@@ -154,4 +153,38 @@ fn graph_errors_have_codes() {
             c.diagnostics.iter().map(|d| format!("{} {}", d.code, d.message)).collect::<Vec<_>>()
         );
     }
+}
+
+/// A loop root → j1 → j2 → root: the connection that closes it is left
+/// out of the spanning tree; instead of equating both elements of the
+/// records, its `equalityConstraint` gives the one residue (the angles
+/// agree), so the model stays balanced with j2's angle determined by the
+/// loop (φ₂ = −φ₁) and the rates not equated.
+#[test]
+fn a_connection_that_closes_a_loop_gives_its_equality_constraint() {
+    let c = compile(&format!(
+        "{LIBRARY}
+         model M
+           Root world;
+           Joint j1(phi = time);
+           Joint j2;
+         equation
+           connect(world.b, j1.a);
+           connect(j1.b, j2.a);
+           connect(j2.b, world.b);
+           j2.a.t = 0;
+         end M;"
+    ));
+    let errors: Vec<String> =
+        c.diagnostics.iter().filter(|d| d.is_error()).map(|d| format!("{} {}", d.code, d.message)).collect();
+    assert!(errors.is_empty(), "{errors:#?}");
+    assert!(c.balanced, "balanced");
+    let m = c.model.expect("model");
+    let text: Vec<String> =
+        m.equations.iter().map(|e| format!("{} = {}", m.expr_text(&e.lhs), m.expr_text(&e.rhs))).collect();
+    assert!(text.contains(&"0 = j2.b.R.angle - world.b.R.angle".to_string()), "{text:#?}");
+    let equated = |x: &str, y: &str| text.iter().any(|t| t.contains(x) && t.contains(y) && !t.contains(" - "));
+    assert!(!equated("j2.b.R.w", "world.b.R.w"), "the rates are not equated: {text:#?}");
+    let sys = crate::reduce_model(&m, &mut Vec::new()).unwrap_or_else(|d| panic!("{}", d.message));
+    assert!(sys.states.is_empty(), "no states: φ₂ follows from the loop");
 }
