@@ -60,6 +60,8 @@ struct Frame {
     vals: Vec<Value>,
     /// The sizes `end` stands for, innermost subscript last.
     ends: Vec<i64>,
+    /// Locals assigned so far (or given a binding).
+    assigned: Vec<bool>,
 }
 
 enum Flow {
@@ -122,7 +124,7 @@ fn zero_of(table: &FunctionTable, ty: ScalarType) -> Value {
         ScalarType::Record(id) => {
             let ctor = table.get(id);
             let mut m = Machine { table, depth: 0, steps: 0, warnings: Vec::new(), names: Vec::new() };
-            let mut frame = Frame { vals: vec![Value::Int(0); ctor.locals.len()], ends: Vec::new() };
+            let mut frame = Frame { vals: vec![Value::Int(0); ctor.locals.len()], ends: Vec::new(), assigned: Vec::new() };
             let mut fields = Vec::with_capacity(ctor.inputs.len());
             for &slot in &ctor.inputs {
                 let l = &ctor.locals[slot as usize];
@@ -274,7 +276,7 @@ impl<'t> Machine<'t> {
             e.external = Some(f.name.clone());
             return Err(e);
         }
-        let mut frame = Frame { vals: vec![Value::Int(0); f.locals.len()], ends: Vec::new() };
+        let mut frame = Frame { vals: vec![Value::Int(0); f.locals.len()], ends: Vec::new(), assigned: vec![false; f.locals.len()] };
         let trace = |frame: &Frame| -> String {
             let shown: Vec<String> = f
                 .inputs
@@ -342,6 +344,14 @@ impl<'t> Machine<'t> {
                 frame.vals[slot] = v;
             }
             self.block(&mut frame, &f.body)?;
+            for &s in &f.outputs {
+                let l = &f.locals[s as usize];
+                // A scalar output the body never gives a value has none: a
+                // silent zero would be a wrong answer.
+                if l.dims.is_empty() && l.default.is_none() && !frame.assigned[s as usize] {
+                    return Err(fail(format!("the output `{}` of `{}` is never assigned", l.name, f.name), l.span));
+                }
+            }
             Ok(f.outputs.iter().map(|&s| frame.vals[s as usize].clone()).collect())
         })();
         r.map_err(|mut e| {
@@ -506,6 +516,9 @@ impl<'t> Machine<'t> {
     }
 
     fn assign(&mut self, frame: &mut Frame, place: &Place, v: Value) -> R<()> {
+        if let Some(a) = frame.assigned.get_mut(place.slot as usize) {
+            *a = true;
+        }
         if !place.fields.is_empty() {
             let whole = std::mem::replace(&mut frame.vals[place.slot as usize], Value::Int(0));
             let r = self.update(frame, whole.clone(), &place.subscripts, &place.fields, v, place.span);
@@ -1084,7 +1097,7 @@ pub fn output_shape(
         return Some(Vec::new());
     }
     let mut m = Machine { table, depth: 0, steps: 0, warnings: Vec::new(), names: Vec::new() };
-    let mut frame = Frame { vals: vec![Value::Int(0); f.locals.len()], ends: Vec::new() };
+    let mut frame = Frame { vals: vec![Value::Int(0); f.locals.len()], ends: Vec::new(), assigned: vec![false; f.locals.len()] };
     for (k, &s) in f.inputs.iter().enumerate() {
         let l = &f.locals[s as usize];
         frame.vals[s as usize] = match arg_shapes.get(k).cloned().flatten() {

@@ -623,3 +623,30 @@ fn external_functions_are_counted_and_refused_in_simulation() {
     ));
     assert!(errs.iter().any(|(c, m)| *c == "E0310" && m.contains("needs the value of the external function `T.Table.constructor`")), "{errs:#?}");
 }
+
+/// An output the body leaves without a value fails the call (it would
+/// otherwise be a silent zero).
+#[test]
+fn an_output_never_assigned_fails_the_call() {
+    let errs = errors(
+        "function f
+           input Real x;
+           output Real y;
+           output Real z;
+         algorithm
+           if x > 0 then
+             y := x;
+             z := 2*x;
+           else
+             y := -x;
+           end if;
+         end f;
+         model M
+           parameter Real a = f(1);
+           parameter Real b = f(-1);
+           Real w = a + b;
+         end M;",
+    );
+    assert_eq!(errs.len(), 1, "{errs:#?}");
+    assert!(errs[0].0 == "E0316" && errs[0].1.contains("the output `z` of `f` is never assigned"), "{errs:#?}");
+}
