@@ -1369,3 +1369,49 @@ fn arrays_are_created_after_the_arrays_their_sizes_depend_on() {
     );
     assert_eq!(m.variables.iter().filter(|v| v.name.starts_with("y[")).count(), 3);
 }
+
+/// `connect(force.y, sink.u)` with `force` an array of components is the
+/// connection of each element's `y` (specification 10.6.1); a conditional
+/// component's condition may name a parameter of an enumeration type
+/// declared after it.
+#[test]
+fn members_of_component_arrays_connect_element_by_element() {
+    let src = r#"
+connector RealOutput = output Real;
+connector RealInput = input Real;
+model Constant
+  parameter Real k = 1;
+  RealOutput y;
+equation
+  y = k;
+end Constant;
+type Where = enumeration(here, there);
+model Sink
+  RealInput u[3];
+  Real total;
+  Constant extra if where == Where.there;
+  parameter Where where = Where.here;
+equation
+  total = u[1] + u[2] + u[3];
+end Sink;
+model M
+  Constant force[3](k = {1, 2, 4});
+  Sink sink;
+equation
+  connect(force.y, sink.u);
+end M;
+"#;
+    let c = flat_model(src, "M");
+    assert!(!c.has_errors(), "{:#?}", c.diagnostics);
+    assert!(c.balanced);
+    let m = c.model.expect("model");
+    let text = m.to_text();
+    for i in 1..=3 {
+        assert!(
+            text.contains(&format!("force[{i}].y = sink.u[{i}]"))
+                || text.contains(&format!("sink.u[{i}] = force[{i}].y")),
+            "{text}"
+        );
+    }
+    assert!(!m.variables.iter().any(|v| v.name.starts_with("sink.extra")), "extra is absent: where = here");
+}

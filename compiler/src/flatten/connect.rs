@@ -22,6 +22,38 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
+    /// The pairs a `connect(a, b)` joins: itself, or element by element
+    /// when a side passes through an array of components (`force.y` with
+    /// `force[3]`: `force[1].y`, …), the other side then an array of as
+    /// many or expanded the same way. `None` (reported) when the sizes
+    /// differ.
+    fn connect_pairs(
+        &mut self,
+        a: &ComponentRef,
+        b: &ComponentRef,
+        scope: InstId,
+        span: Span,
+    ) -> Option<Vec<(ComponentRef, ComponentRef)>> {
+        use crate::instantiate::eval::{array_members, indexed_ref};
+        let (ea, eb) = (array_members(&self.tree.nodes, a, scope), array_members(&self.tree.nodes, b, scope));
+        if ea.is_none() && eb.is_none() {
+            return Some(vec![(a.clone(), b.clone())]);
+        }
+        let n = ea.as_ref().or(eb.as_ref()).map_or(0, |v| v.len());
+        let side = |e: Option<Vec<ComponentRef>>, c: &ComponentRef| {
+            e.unwrap_or_else(|| (1..=n).map(|i| indexed_ref(c, i)).collect())
+        };
+        let (la, lb) = (side(ea, a), side(eb, b));
+        if la.len() != lb.len() {
+            self.diags.push(
+                Diagnostic::error("E0302", format!("cannot connect {} connectors to {}", la.len(), lb.len()))
+                    .at(span, "the sides differ in size"),
+            );
+            return None;
+        }
+        Some(la.into_iter().zip(lb).collect())
+    }
+
     /// Counts, for `cardinality(c)`, the `connect`s that name each
     /// connector, before the equations are flattened: `for` loops are
     /// unrolled and `if`-equations with parameter conditions decided; where
@@ -55,6 +87,26 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         match &eq.kind {
             ast::EquationKind::Connect { a, b } => {
                 if self.is_absent(a, scope) || self.is_absent(b, scope) {
+                    return;
+                }
+                let Some(pairs) = self.connect_pairs(a, b, scope, eq.span) else { return };
+                if pairs.len() > 1 {
+                    let before = self.diags.len();
+                    for (x, y) in &pairs {
+                        for c in [x, y] {
+                            if let Ok(Target::Node(n)) = self.eval.resolve(self.tree.ctx(self.classes), c, scope, env) {
+                                let mut stack = vec![n];
+                                while let Some(x) = stack.pop() {
+                                    *counts.entry(x).or_insert(0) += 1;
+                                    if matches!(self.tree.node(x).kind, InstKind::Array { .. }) {
+                                        stack.extend(self.tree.node(x).children.iter().copied());
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    // Errors are reported when the connects are recorded.
+                    self.diags.truncate(before);
                     return;
                 }
                 for c in [a, b] {
@@ -169,6 +221,13 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     ) {
         if self.is_absent(a, scope) || self.is_absent(b, scope) {
             // A connection to a disabled conditional component is dropped.
+            return;
+        }
+        let Some(pairs) = self.connect_pairs(a, b, scope, span) else { return };
+        if pairs.len() > 1 {
+            for (x, y) in &pairs {
+                self.record_connect(x, y, scope, env, span);
+            }
             return;
         }
         let ra = self.eval.resolve(self.tree.ctx(self.classes), a, scope, env);

@@ -124,7 +124,8 @@ fn zero_of(table: &FunctionTable, ty: ScalarType) -> Value {
         ScalarType::Record(id) => {
             let ctor = table.get(id);
             let mut m = Machine { table, depth: 0, steps: 0, warnings: Vec::new(), names: Vec::new() };
-            let mut frame = Frame { vals: vec![Value::Int(0); ctor.locals.len()], ends: Vec::new(), assigned: Vec::new() };
+            let mut frame =
+                Frame { vals: vec![Value::Int(0); ctor.locals.len()], ends: Vec::new(), assigned: Vec::new() };
             let mut fields = Vec::with_capacity(ctor.inputs.len());
             for &slot in &ctor.inputs {
                 let l = &ctor.locals[slot as usize];
@@ -276,7 +277,11 @@ impl<'t> Machine<'t> {
             e.external = Some(f.name.clone());
             return Err(e);
         }
-        let mut frame = Frame { vals: vec![Value::Int(0); f.locals.len()], ends: Vec::new(), assigned: vec![false; f.locals.len()] };
+        let mut frame = Frame {
+            vals: vec![Value::Int(0); f.locals.len()],
+            ends: Vec::new(),
+            assigned: vec![false; f.locals.len()],
+        };
         let trace = |frame: &Frame| -> String {
             let shown: Vec<String> = f
                 .inputs
@@ -1097,7 +1102,8 @@ pub fn output_shape(
         return Some(Vec::new());
     }
     let mut m = Machine { table, depth: 0, steps: 0, warnings: Vec::new(), names: Vec::new() };
-    let mut frame = Frame { vals: vec![Value::Int(0); f.locals.len()], ends: Vec::new(), assigned: vec![false; f.locals.len()] };
+    let mut frame =
+        Frame { vals: vec![Value::Int(0); f.locals.len()], ends: Vec::new(), assigned: vec![false; f.locals.len()] };
     for (k, &s) in f.inputs.iter().enumerate() {
         let l = &f.locals[s as usize];
         frame.vals[s as usize] = match arg_shapes.get(k).cloned().flatten() {

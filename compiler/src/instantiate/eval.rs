@@ -1253,6 +1253,52 @@ pub fn lexical_class(nodes: &[Instance<'_>], id: InstId) -> Option<ClassId> {
     None
 }
 
+/// `cref` with the array it passes through expanded: `force.y`, where
+/// `force` is an array of components, is `force[1].y`, `force[2].y`, …
+/// (specification 10.6.1, for each array dimension in turn). `None` when
+/// no part before the last is an unsubscripted array.
+pub fn array_members(nodes: &[Instance<'_>], cref: &ComponentRef, scope: InstId) -> Option<Vec<ComponentRef>> {
+    let mut node = child_by_name(nodes, scope, &cref.parts[0].ident.name)?;
+    for (k, part) in cref.parts.iter().enumerate() {
+        if k > 0 {
+            node = child_by_name(nodes, node, &part.ident.name)?;
+        }
+        for _ in &part.subscripts {
+            match nodes[node.0 as usize].kind {
+                // Only literal positions: computed subscripts go the
+                // ordinary way (the expansion needs none).
+                InstKind::Array { .. } => node = *nodes[node.0 as usize].children.first()?,
+                _ => return None,
+            }
+        }
+        if let (InstKind::Array { len }, true) = (&nodes[node.0 as usize].kind, k + 1 < cref.parts.len()) {
+            let mut out = Vec::new();
+            for i in 1..=*len {
+                let mut c = cref.clone();
+                c.parts[k].subscripts.push(Subscript::Expr(Expr {
+                    kind: ExprKind::Number { value: i as f64, integer: true },
+                    span: part.ident.span,
+                }));
+                match array_members(nodes, &c, scope) {
+                    Some(more) => out.extend(more),
+                    None => out.push(c),
+                }
+            }
+            return Some(out);
+        }
+    }
+    None
+}
+
+/// `cref[i]` (1-based): its last part subscripted once more.
+pub fn indexed_ref(cref: &ComponentRef, i: usize) -> ComponentRef {
+    let mut c = cref.clone();
+    let last = c.parts.last_mut().expect("a reference has a part");
+    let span = last.ident.span;
+    last.subscripts.push(Subscript::Expr(Expr { kind: ExprKind::Number { value: i as f64, integer: true }, span }));
+    c
+}
+
 /// Applies the selection of a split array or record modifier.
 pub fn select(v: Value, steps: &[Step], span: Span) -> R<Value> {
     let mut v = v;

@@ -330,6 +330,15 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 3
             } else if matches!(self.lookup(node, Some(c.lexical), &c.comp.type_name), Ok((ClassRef::Builtin(_), _))) {
                 0
+            } else if matches!(
+                self.lookup(node, Some(c.lexical), &c.comp.type_name),
+                Ok((ClassRef::Class(t), _)) if self.classes.def(t).kind == ClassKind::Type
+            ) && self.classes.type_dims(c.lexical, &c.comp.type_name).is_empty()
+            {
+                // Scalars of a `type` (`SI.Angle`, an enumeration) are
+                // scalars too: a condition or size declared earlier may
+                // name them.
+                0
             } else if c.comp.inner {
                 1
             } else {
