@@ -566,7 +566,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 }
             }
             // A record equation is one equation per field.
-            (Lowered::Record(a), Lowered::Record(b)) => match super::lower::record_pairs(*a, *b, span) {
+            (Lowered::Record(a), Lowered::Record(b)) => match a.pair_with(*b, span) {
                 Ok((_, pairs)) => {
                     for (_, x, y) in pairs {
                         self.push_equations(x, y, origin.clone(), span, initial);

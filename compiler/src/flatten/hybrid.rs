@@ -524,7 +524,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     self.assignments(x, y, span, section, out);
                 }
             }
-            (Lowered::Record(a), Lowered::Record(b)) => match super::lower::record_pairs(*a, *b, span) {
+            (Lowered::Record(a), Lowered::Record(b)) => match a.pair_with(*b, span) {
                 Ok((_, pairs)) => {
                     for (_, x, y) in pairs {
                         self.assignments(x, y, span, section, out);

@@ -581,7 +581,7 @@ pub(super) fn zip2(a: Lowered, b: Lowered, span: Span, f: &mut dyn FnMut(FExpr, 
             Ok(Lowered::Array(xs.into_iter().zip(ys).map(|(x, y)| zip2(x, y, span, f)).collect::<R<Vec<_>>>()?))
         }
         (Lowered::Record(a), Lowered::Record(b)) => {
-            let pairs = record_pairs(*a, *b, span)?;
+            let pairs = a.pair_with(*b, span)?;
             let class = pairs.0;
             let mut fields = Vec::with_capacity(pairs.1.len());
             for (n, x, y) in pairs.1 {
@@ -597,34 +597,6 @@ pub(super) fn zip2(a: Lowered, b: Lowered, span: Span, f: &mut dyn FnMut(FExpr, 
         .into()),
         _ => Err(Diagnostic::error("E0306", "array sizes differ").at(span, "size mismatch").into()),
     }
-}
-
-/// A field's name and its values in two records.
-pub(super) type FieldPair = (String, Lowered, Lowered);
-
-/// The fields of two records paired by name (records are compatible when
-/// they have the same fields, specification 6.4), in `a`'s order.
-pub(super) fn record_pairs(a: super::LRecord, b: super::LRecord, span: Span) -> R<(String, Vec<FieldPair>)> {
-    let mut b_fields = b.fields;
-    let names = |fs: &[(String, Lowered)]| fs.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", ");
-    let mismatch = |a_names: String, b_names: String| -> EvalError {
-        Diagnostic::error("E0306", format!("the records `{}` and `{}` have different fields", a.class, b.class))
-            .at(span, "incompatible records")
-            .note(format!("fields of `{}`: {a_names}; of `{}`: {b_names}", a.class, b.class))
-            .into()
-    };
-    if a.fields.len() != b_fields.len() {
-        return Err(mismatch(names(&a.fields), names(&b_fields)));
-    }
-    let mut out = Vec::with_capacity(a.fields.len());
-    for (n, x) in &a.fields {
-        let Some(k) = b_fields.iter().position(|(m, _)| m == n) else {
-            return Err(mismatch(names(&a.fields), names(&b_fields)));
-        };
-        let y = b_fields.swap_remove(k).1;
-        out.push((n.clone(), x.clone(), y));
-    }
-    Ok((a.class, out))
 }
 
 /// `.*`, `./`, `.^`: element by element, a scalar applying to every element.

@@ -58,6 +58,37 @@ struct LRecord {
     fields: Vec<(String, Lowered)>,
 }
 
+/// A field's name and its values in two records.
+type FieldPair = (String, Lowered, Lowered);
+
+impl LRecord {
+    /// The fields of two records paired by name (records are compatible when
+    /// they have the same fields, specification 6.4), in `a`'s order.
+    fn pair_with(self, b: LRecord, span: Span) -> R<(String, Vec<FieldPair>)> {
+        let a = self;
+        let mut b_fields = b.fields;
+        let names = |fs: &[(String, Lowered)]| fs.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", ");
+        let mismatch = |a_names: String, b_names: String| -> EvalError {
+            Diagnostic::error("E0306", format!("the records `{}` and `{}` have different fields", a.class, b.class))
+                .at(span, "incompatible records")
+                .note(format!("fields of `{}`: {a_names}; of `{}`: {b_names}", a.class, b.class))
+                .into()
+        };
+        if a.fields.len() != b_fields.len() {
+            return Err(mismatch(names(&a.fields), names(&b_fields)));
+        }
+        let mut out = Vec::with_capacity(a.fields.len());
+        for (n, x) in &a.fields {
+            let Some(k) = b_fields.iter().position(|(m, _)| m == n) else {
+                return Err(mismatch(names(&a.fields), names(&b_fields)));
+            };
+            let y = b_fields.swap_remove(k).1;
+            out.push((n.clone(), x.clone(), y));
+        }
+        Ok((a.class, out))
+    }
+}
+
 impl LRecord {
     fn field(&self, name: &str) -> Option<&Lowered> {
         self.fields.iter().find(|(n, _)| n == name).map(|(_, l)| l)
