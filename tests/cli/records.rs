@@ -57,6 +57,41 @@ equation
   frame_a.t = 0;
   r = resolve1(frame_a.R, {1, 0});
 end Tip;
+function rotateInSteps "rotation by phi in n steps: a loop, so called at run time, not inlined"
+  input Real phi;
+  input Real w;
+  input Integer n = 4;
+  output Rot2 R;
+protected
+  Real c;
+  Real s;
+algorithm
+  R := Rot2(T = identity(2), w = w);
+  for i in 1:n loop
+    c := cos(phi/n);
+    s := sin(phi/n);
+    R.T := [c, s; -s, c]*R.T;
+  end for;
+end rotateInSteps;
+function angleOf "the angle of a rotation (a loop: called at run time)"
+  input Rot2 R;
+  output Real a;
+algorithm
+  a := 0;
+  for i in 1:1 loop
+    a := atan2(R.T[1, 2], R.T[1, 1]);
+  end for;
+end angleOf;
+model RunTime "records into and out of functions called at run time: a = phi = 0.2 + t"
+  Real phi(start = 0.2, fixed = true);
+  Rot2 R;
+  Real a;
+equation
+  der(phi) = 1;
+  R = rotateInSteps(phi, der(phi));
+  a = angleOf(R);
+  annotation(experiment(StopTime = 2, Interval = 0.1));
+end RunTime;
 model TwoJoints "ground at 0.3 rad, joints turning at 1 and 2 rad/s from 0 and 0.5 rad"
   Ground ground;
   Joint j1(phi(start = 0, fixed = true));
@@ -113,6 +148,42 @@ fn rotations_written_with_records_compose_as_the_closed_form_says() {
         let rows = column(&out, name);
         assert_eq!(rows.len(), 21, "{name}");
         for (time, v) in rows {
+            assert!((v - exact(time)).abs() < 1e-6, "{name}({time}) = {v}, expected {}", exact(time));
+        }
+    }
+}
+
+/// Records passed to and returned from functions the interpreter runs
+/// during the simulation (their loops keep them from being inlined): the
+/// rotation built in four steps is rot(φ), and its angle read back is φ.
+#[test]
+fn records_pass_through_functions_called_at_run_time() {
+    let t = tempfile::tempdir().expect("tempdir");
+    let file = t.path().join("records.vib");
+    std::fs::write(&file, MODELS).expect("write");
+    let out = t.path().join("runtime.csv");
+    let (code, _, err) = vibc(&[
+        "run",
+        file.to_str().unwrap(),
+        "--model",
+        "RunTime",
+        "--out",
+        out.to_str().unwrap(),
+        "--no-plot",
+        "--tol",
+        "1e-9",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let phi = |t: f64| 0.2 + t;
+    let checks: [(&str, &dyn Fn(f64) -> f64); 5] = [
+        ("R.T[1,1]", &|t| phi(t).cos()),
+        ("R.T[1,2]", &|t| phi(t).sin()),
+        ("R.T[2,1]", &|t| -phi(t).sin()),
+        ("R.w", &|_| 1.0),
+        ("a", &phi),
+    ];
+    for (name, exact) in checks {
+        for (time, v) in column(&out, name) {
             assert!((v - exact(time)).abs() < 1e-6, "{name}({time}) = {v}, expected {}", exact(time));
         }
     }

@@ -208,20 +208,55 @@ fn call_placed(
     if let Some(v) = inline(table, id, &placed, output, span, 0)? {
         return Ok(v);
     }
-    let record_io = placed.iter().flatten().any(|a| matches!(a, Lowered::Record(_)))
-        || f.locals
-            .iter()
-            .any(|l| matches!(l.ty, crate::function::ScalarType::Record(_)) && l.kind != LocalKind::Protected);
-    if record_io {
-        return Err(crate::diagnostic::Diagnostic::error(
-            "E0310",
-            format!("a run-time call of `{}`, which takes or returns records, is not supported yet", f.name),
-        )
-        .at(span, "call with time-varying arguments")
-        .note("calls with record inputs or outputs work at compile time and when the function can be inlined (assignments only)")
-        .into());
+    // A record argument is passed as its scalars, field by field (the
+    // callee's declared record type lays them out again): its size is
+    // their count.
+    let mut shapes: Vec<Option<Vec<usize>>> = Vec::with_capacity(placed.len());
+    for (k, a) in placed.iter().enumerate() {
+        let ty = f.inputs.get(k).map(|&s| f.locals[s as usize].ty);
+        shapes.push(match (a, ty) {
+            (None, _) => None,
+            (Some(Lowered::Record(_)), Some(crate::function::ScalarType::Record(_))) => {
+                Some(vec![count_scalars(a.as_ref().expect("some"))])
+            }
+            (Some(Lowered::Record(r)), _) => {
+                return Err(crate::diagnostic::Diagnostic::error(
+                    "E0306",
+                    format!("a record `{}` is given for an input of `{}` that is not a record", r.class, f.name),
+                )
+                .at(span, "this call")
+                .into())
+            }
+            (Some(_), Some(crate::function::ScalarType::Record(rid))) => {
+                return Err(crate::diagnostic::Diagnostic::error(
+                    "E0306",
+                    format!(
+                        "input {} of `{}` is the record `{}`, but the argument is not a record",
+                        k + 1,
+                        f.name,
+                        table.get(rid).name
+                    ),
+                )
+                .at(span, "this call")
+                .into())
+            }
+            (Some(a), _) => Some(shape_of_lowered(a)),
+        });
     }
-    let shapes: Vec<Option<Vec<usize>>> = placed.iter().map(|a| a.as_ref().map(shape_of_lowered)).collect();
+    let out_ty = f.outputs.get(output).map(|&s| (f.locals[s as usize].ty, f.locals[s as usize].dims.is_empty()));
+    if let Some((crate::function::ScalarType::Record(_), scalar)) = out_ty {
+        if !scalar {
+            return Err(crate::diagnostic::Diagnostic::error(
+                "E0310",
+                format!(
+                    "an array of records as the output of `{}`, with arguments that vary in time, is not supported yet",
+                    f.name
+                ),
+            )
+            .at(span, "call with time-varying arguments")
+            .into());
+        }
+    }
     let Some(shape) = crate::function::interp::output_shape(table, id, output, &shapes) else {
         return Err(crate::diagnostic::Diagnostic::error(
             "E0310",
@@ -235,7 +270,46 @@ fn call_placed(
         flatten_into(a, &mut scalars);
     }
     let proto = FnCall { name: f.name.clone(), func: id, inputs: shapes, output, element: Vec::new(), args: scalars };
+    if let Some((ty @ crate::function::ScalarType::Record(_), true)) = out_ty {
+        // One call per scalar of the record the output is, laid out as
+        // its type declares it.
+        let template = crate::function::interp::default_of(table, ty);
+        return Ok(record_elements(&proto, &template, &mut Vec::new()));
+    }
     Ok(call_elements(&proto, &shape, &mut Vec::new()))
+}
+
+/// The calls of each scalar of a record output, shaped as `template`.
+fn record_elements(proto: &FnCall, template: &Value, at: &mut Vec<usize>) -> Lowered {
+    let each = |items: Vec<&Value>, at: &mut Vec<usize>| -> Vec<Lowered> {
+        items
+            .into_iter()
+            .enumerate()
+            .map(|(i, v)| {
+                at.push(i);
+                let l = record_elements(proto, v, at);
+                at.pop();
+                l
+            })
+            .collect()
+    };
+    match template {
+        Value::Record(r) => {
+            let lowered = each(r.fields.iter().map(|(_, v)| v).collect(), at);
+            let fields = r.fields.iter().map(|(n, _)| n.clone()).zip(lowered).collect();
+            Lowered::Record(Box::new(super::LRecord { class: r.class.clone(), fields }))
+        }
+        Value::Array(items) => Lowered::Array(each(items.iter().collect(), at)),
+        _ => Lowered::Scalar(FExpr::FnCall(Box::new(FnCall { element: at.clone(), ..proto.clone() }))),
+    }
+}
+
+fn count_scalars(l: &Lowered) -> usize {
+    match l {
+        Lowered::Scalar(_) => 1,
+        Lowered::Array(items) => items.iter().map(count_scalars).sum(),
+        Lowered::Record(r) => r.fields.iter().map(|(_, x)| count_scalars(x)).sum(),
+    }
 }
 
 /// The calls of each element of an output of the given sizes.

@@ -112,6 +112,13 @@ pub fn shape(v: &Value) -> Vec<usize> {
     out
 }
 
+/// The value a local of type `ty` starts with (a record's fields from
+/// their constant bindings or zeros of their declared sizes): how record
+/// arguments and outputs of run-time calls are laid out.
+pub fn default_of(table: &FunctionTable, ty: ScalarType) -> Value {
+    zero_of(table, ty)
+}
+
 /// The value a local of type `ty` starts with when it has no binding: a
 /// zero, or for a record its fields' bindings where they are constant
 /// (zeros of the declared sizes otherwise).
@@ -1132,12 +1139,33 @@ pub fn call_site(table: &FunctionTable, site: &CallSite, args: &[f64]) -> Result
     let mut vals = Vec::with_capacity(site.inputs.len());
     for (k, shape) in site.inputs.iter().enumerate() {
         let ty = f.inputs.get(k).map_or(ScalarType::Real, |&s| f.locals[s as usize].ty);
-        vals.push(shape.as_ref().map(|sh| {
-            let n: usize = sh.iter().product();
-            let v = shaped(&args[at..at + n], sh, ty);
-            at += n;
-            v
-        }));
+        vals.push(match shape {
+            None => None,
+            Some(sh) => {
+                let n: usize = sh.iter().product();
+                let xs = &args[at..at + n];
+                at += n;
+                Some(match ty {
+                    // A record's scalars, field by field, into its type's layout.
+                    ScalarType::Record(_) => {
+                        let mut v = zero_of(table, ty);
+                        let mut it = xs.iter();
+                        if !fill_scalars(&mut v, &mut it) || it.next().is_some() {
+                            return Err(fail(
+                                format!(
+                                    "argument {} of `{}` has {n} numbers, not those of its record type",
+                                    k + 1,
+                                    f.name
+                                ),
+                                f.span,
+                            ));
+                        }
+                        v
+                    }
+                    _ => shaped(xs, sh, ty),
+                })
+            }
+        });
     }
     let (outs, _) = call(table, site.func, vals)?;
     let mut v =
@@ -1150,6 +1178,18 @@ pub fn call_site(table: &FunctionTable, site: &CallSite, args: &[f64]) -> Result
         };
     }
     v.as_f64().ok_or_else(|| fail(format!("`{}` returned {}, not a number", f.name, v.type_name()), f.span))
+}
+
+/// Stores the numbers of `it` into the scalars of `v`, in order; false
+/// when they run out.
+fn fill_scalars(v: &mut Value, it: &mut std::slice::Iter<'_, f64>) -> bool {
+    match v {
+        Value::Array(items) => items.iter_mut().all(|x| fill_scalars(x, it)),
+        Value::Record(r) => r.fields.iter_mut().all(|(_, x)| fill_scalars(x, it)),
+        Value::Int(n) => it.next().map(|&x| *n = x as i64).is_some(),
+        Value::Bool(b) => it.next().map(|&x| *b = x != 0.0).is_some(),
+        other => it.next().map(|&x| *other = Value::Real(x)).is_some(),
+    }
 }
 
 /// Scalars laid out in the given sizes (row-major).

@@ -451,10 +451,10 @@ fn misused_records_are_errors_with_codes() {
         ("model M Rot2 R; Spec s; equation R = s; end M;", "E0306", "the records `Rot2` and `Spec` have different fields"),
         ("model M Rot2 R; Real x; equation R = x; x = 1; end M;", "E0306", "differ in size"),
         (
-            "function g input Real x; output Rot2 R; algorithm for i in 1:2 loop R.w := x; end for; R.T := identity(2); end g;
-             model M Rot2 R; Real x(start = 0, fixed = true); equation der(x) = 1; R = g(x); end M;",
-            "E0310",
-            "a run-time call of `g`, which takes or returns records, is not supported yet",
+            "function g input Rot2 R; output Real y; algorithm for i in 1:2 loop y := R.w; end for; end g;
+             model M Real y; Real x(start = 0, fixed = true); equation der(x) = 1; y = g(x); end M;",
+            "E0306",
+            "input 1 of `g` is the record `Rot2`, but the argument is not a record",
         ),
     ];
     for (model, code, message) in cases {
