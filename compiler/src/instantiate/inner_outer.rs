@@ -29,6 +29,15 @@ impl<'a> Instantiator<'a, '_, '_> {
     fn outer_component(&mut self, parent: InstId, c: Collected<'a>, depth: usize) -> InstId {
         let comp = c.comp;
         let name = comp.name.name.as_str();
+        if !c.m.is_empty() {
+            // They would be silently dropped: the inner component is the
+            // one that exists (specification 5.4).
+            self.diags.push(
+                Diagnostic::error("E0306", format!("the outer component `{name}` cannot be modified"))
+                    .at(comp.modification.as_ref().map_or(comp.name.span, |m| m.span), "modifier of an outer component")
+                    .hint(format!("modify the `inner {name}` declaration instead")),
+            );
+        }
         let inner = match self.find_inner(parent, name) {
             Some(i) => Some(i),
             None => self.default_inner(parent, c, depth),

@@ -296,3 +296,22 @@ fn inner_outer_and_redeclare_are_no_longer_unsupported() {
     let (m, _) = flat(src, "M");
     assert_eq!((value(&m, "i.x"), value(&m, "i.y")), (1.0, 2.0));
 }
+
+/// An outer component's modifiers would be dropped (the inner one is the
+/// component that exists): they are an error.
+#[test]
+fn an_outer_component_cannot_be_modified() {
+    let src = format!(
+        "{WORLD}
+         model Tweaked
+           inner World world;
+           Body b(world(g = 1));
+         end Tweaked;
+         model Declared
+           inner World world;
+           outer World other(g = 5);
+         end Declared;"
+    );
+    assert_eq!(codes(&src, "Tweaked"), ["E0306"]);
+    assert!(codes(&src, "Declared").contains(&"E0306"));
+}
