@@ -328,6 +328,10 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         let priority = |c: &Collected<'a>| -> u8 {
             if !c.comp.subscripts.is_empty() || !c.comp.type_subscripts.is_empty() {
                 3
+            } else if c.comp.condition.is_some() {
+                // After the scalars and the inner and outer components its
+                // condition may read.
+                2
             } else if matches!(self.lookup(node, Some(c.lexical), &c.comp.type_name), Ok((ClassRef::Builtin(_), _))) {
                 0
             } else if matches!(
@@ -339,7 +343,9 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 // scalars too: a condition or size declared earlier may
                 // name them.
                 0
-            } else if c.comp.inner {
+            } else if c.comp.inner || c.comp.outer {
+                // An outer component only names its inner one: a
+                // condition declared before it may read it.
                 1
             } else {
                 2

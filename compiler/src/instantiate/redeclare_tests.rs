@@ -315,3 +315,30 @@ fn an_outer_component_cannot_be_modified() {
     assert_eq!(codes(&src, "Tweaked"), ["E0306"]);
     assert!(codes(&src, "Declared").contains(&"E0306"));
 }
+
+/// A conditional component's condition may read an outer component
+/// declared after it (MultiBody's `Rotor1D`: `frame_a if
+/// world.driveTrainMechanics3D`, with `outer World world` below).
+#[test]
+fn a_condition_may_read_an_outer_component_declared_later() {
+    let src = "
+        model Flags
+          parameter Boolean enabled = true;
+        end Flags;
+        model Part
+          Real extra = 1 if flags.enabled;
+          outer Flags flags;
+        end Part;
+        model On
+          Part p;
+          inner Flags flags;
+        end On;
+        model Off
+          Part p;
+          inner Flags flags(enabled = false);
+        end Off;";
+    let (on, _) = flat(src, "On");
+    assert!(names(&on).contains(&"p.extra"), "{:?}", names(&on));
+    let (off, _) = flat(src, "Off");
+    assert!(!names(&off).contains(&"p.extra"), "{:?}", names(&off));
+}
