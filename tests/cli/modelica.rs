@@ -485,7 +485,9 @@ fn the_readme_table_of_msl_results_is_the_tested_one() {
         .filter_map(|l| {
             let cells: Vec<&str> = l.split('|').map(|c| c.trim()).collect();
             let name = cells.get(1)?.strip_prefix('`')?.strip_suffix('`')?;
-            (name.contains(".Examples.") && cells.len() >= 4).then(|| (name.to_string(), cells[2].to_string()))
+            // The Mechanics table (the examples beyond mechanics have a table of their own).
+            let mechanics = name.starts_with("Translational.Examples.") || name.starts_with("Rotational.Examples.");
+            (mechanics && cells.len() >= 4).then(|| (name.to_string(), cells[2].to_string()))
         })
         .collect();
     let expected: Vec<(String, String)> = EXAMPLES
