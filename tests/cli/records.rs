@@ -107,6 +107,28 @@ equation
 end TwoJoints;
 "#;
 
+/// Runs `model` of MODELS (tolerance 1e-9); the results file, in a folder
+/// that lives as long as the first value.
+fn run(model: &str) -> (tempfile::TempDir, std::path::PathBuf) {
+    let t = tempfile::tempdir().expect("tempdir");
+    let file = t.path().join("records.vib");
+    std::fs::write(&file, MODELS).expect("write");
+    let out = t.path().join(format!("{model}.csv"));
+    let (code, _, err) = vibc(&[
+        "run",
+        file.to_str().expect("utf-8"),
+        "--model",
+        model,
+        "--out",
+        out.to_str().expect("utf-8"),
+        "--no-plot",
+        "--tol",
+        "1e-9",
+    ]);
+    assert_eq!(code, 0, "{model}: {err}");
+    (t, out)
+}
+
 /// The column `name` of a results file, as (time, value) rows.
 fn column(csv: &Path, name: &str) -> Vec<(f64, f64)> {
     let (header, rows) = table(csv);
@@ -119,22 +141,7 @@ fn column(csv: &Path, name: &str) -> Vec<(f64, f64)> {
 /// and its axis in the world {cos θ, sin θ}.
 #[test]
 fn rotations_written_with_records_compose_as_the_closed_form_says() {
-    let t = tempfile::tempdir().expect("tempdir");
-    let file = t.path().join("records.vib");
-    std::fs::write(&file, MODELS).expect("write");
-    let out = t.path().join("two.csv");
-    let (code, _, err) = vibc(&[
-        "run",
-        file.to_str().unwrap(),
-        "--model",
-        "TwoJoints",
-        "--out",
-        out.to_str().unwrap(),
-        "--no-plot",
-        "--tol",
-        "1e-9",
-    ]);
-    assert_eq!(code, 0, "{err}");
+    let (_dir, out) = run("TwoJoints");
     let theta = |t: f64| 0.8 + 3.0 * t;
     let checks: [(&str, &dyn Fn(f64) -> f64); 6] = [
         ("tip.frame_a.R.T[1,1]", &|t| theta(t).cos()),
@@ -158,22 +165,7 @@ fn rotations_written_with_records_compose_as_the_closed_form_says() {
 /// rotation built in four steps is rot(φ), and its angle read back is φ.
 #[test]
 fn records_pass_through_functions_called_at_run_time() {
-    let t = tempfile::tempdir().expect("tempdir");
-    let file = t.path().join("records.vib");
-    std::fs::write(&file, MODELS).expect("write");
-    let out = t.path().join("runtime.csv");
-    let (code, _, err) = vibc(&[
-        "run",
-        file.to_str().unwrap(),
-        "--model",
-        "RunTime",
-        "--out",
-        out.to_str().unwrap(),
-        "--no-plot",
-        "--tol",
-        "1e-9",
-    ]);
-    assert_eq!(code, 0, "{err}");
+    let (_dir, out) = run("RunTime");
     let phi = |t: f64| 0.2 + t;
     let checks: [(&str, &dyn Fn(f64) -> f64); 5] = [
         ("R.T[1,1]", &|t| phi(t).cos()),

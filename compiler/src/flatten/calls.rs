@@ -37,6 +37,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         &mut self,
         e: &'a Expr,
         class: ClassId,
+        defaults: &[(&'a ast::Ident, &'a Expr, InstId)],
         func: &ast::Name,
         args: &'a [Expr],
         named: &'a [(ast::Ident, Expr)],
@@ -51,33 +52,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             Err(other) => return Err(other),
         }
         let id = self.eval.function(ctx, class)?;
-        let placed = self.placed_arguments(id, e, func, &[], args, named, scope, env)?;
-        call_placed(&self.eval.functions, id, placed, 0, e.span)
-    }
-
-    /// A call of a function named through a component
-    /// (`world.gravityAcceleration(r)`), with the inputs its short class
-    /// definitions bind.
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn lower_member_call(
-        &mut self,
-        e: &'a Expr,
-        m: crate::instantiate::functions::MemberFunction<'a>,
-        func: &ast::Name,
-        args: &'a [Expr],
-        named: &'a [(ast::Ident, Expr)],
-        scope: InstId,
-        env: &[(&'a str, i64)],
-    ) -> R<Lowered> {
-        let ctx = self.tree.ctx(self.classes);
-        match self.eval.eval(ctx, e, scope, env) {
-            Ok(v) => return from_value(&v, e.span),
-            // Known only at run time: a call in the equations.
-            Err(EvalError::NotParameter { .. } | EvalError::External { .. }) => {}
-            Err(other) => return Err(other),
-        }
-        let id = self.eval.function(ctx, m.class)?;
-        let placed = self.placed_arguments(id, e, func, &m.defaults, args, named, scope, env)?;
+        let placed = self.placed_arguments(id, e, func, defaults, args, named, scope, env)?;
         call_placed(&self.eval.functions, id, placed, 0, e.span)
     }
 
@@ -267,7 +242,7 @@ fn call_placed(
     };
     let mut scalars = Vec::new();
     for a in placed.into_iter().flatten() {
-        flatten_into(a, &mut scalars);
+        super::lower::scalars_into(a, &mut scalars);
     }
     let proto = FnCall { name: f.name.clone(), func: id, inputs: shapes, output, element: Vec::new(), args: scalars };
     if let Some((ty @ crate::function::ScalarType::Record(_), true)) = out_ty {
@@ -350,14 +325,6 @@ fn shape_of_lowered(l: &Lowered) -> Vec<usize> {
         }
     }
     out
-}
-
-fn flatten_into(l: Lowered, out: &mut Vec<FExpr>) {
-    match l {
-        Lowered::Scalar(x) => out.push(x),
-        Lowered::Array(items) => items.into_iter().for_each(|x| flatten_into(x, out)),
-        Lowered::Record(r) => r.fields.into_iter().for_each(|(_, x)| flatten_into(x, out)),
-    }
 }
 
 /// Is `f` straight-line: a body of assignments to whole locals, no loops?
@@ -526,20 +493,7 @@ fn lower_fn_expr(
                 }
             }
         }
-        FnExpr::Builtin { name, args, span }
-            if matches!(
-                name.as_str(),
-                "cross"
-                    | "skew"
-                    | "transpose"
-                    | "outerProduct"
-                    | "vector"
-                    | "scalar"
-                    | "matrix"
-                    | "diagonal"
-                    | "symmetric"
-            ) =>
-        {
+        FnExpr::Builtin { name, args, span } if super::lower::ARRAY_BUILTINS.contains(&name.as_str()) => {
             let mut lowered = Vec::with_capacity(args.len());
             for a in args {
                 let Some(x) = sub(a)? else { return Ok(None) };
@@ -547,23 +501,14 @@ fn lower_fn_expr(
             }
             super::lower::array_builtin(name, lowered, *span)?
         }
-        FnExpr::Builtin { name, args, .. }
+        FnExpr::Builtin { name, args, span }
             if args.len() == 1 && matches!(name.as_str(), "sum" | "product" | "min" | "max") =>
         {
             let Some(x) = sub(&args[0])? else { return Ok(None) };
             if x.items().is_none() {
                 return Ok(None);
             }
-            let mut items = Vec::new();
-            flatten_into(x, &mut items);
-            let mut it = items.into_iter();
-            let Some(first) = it.next() else { return Ok(None) };
-            Lowered::Scalar(it.fold(first, |acc, x| match name.as_str() {
-                "min" => FExpr::Call(crate::builtins::Func::Min, vec![acc, x]),
-                "max" => FExpr::Call(crate::builtins::Func::Max, vec![acc, x]),
-                "sum" => FExpr::binary(BinOp::Add, acc, x),
-                _ => FExpr::binary(BinOp::Mul, acc, x),
-            }))
+            super::lower::reduce(name, x, *span)?
         }
         FnExpr::Builtin { name, args, span } if crate::builtins::lookup(name).and_then(|s| s.func).is_none() => {
             // Array constructors and conversions (`identity(3)`,

@@ -164,31 +164,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         scope: InstId,
         env: &[(&'a str, i64)],
     ) -> R<Lowered> {
-        fn scalars(l: Lowered, out: &mut Vec<FExpr>) {
-            match l {
-                Lowered::Scalar(x) => out.push(x),
-                Lowered::Array(items) => items.into_iter().for_each(|x| scalars(x, out)),
-                Lowered::Record(r) => r.fields.into_iter().for_each(|(_, x)| scalars(x, out)),
-            }
-        }
-        let mut items = Vec::new();
-        scalars(self.lower(arg, scope, env)?, &mut items);
-        let mut it = items.into_iter();
-        let Some(first) = it.next() else {
-            return match name {
-                "sum" => Ok(Lowered::Scalar(FExpr::Const(0.0))),
-                "product" => Ok(Lowered::Scalar(FExpr::Const(1.0))),
-                _ => Err(Diagnostic::error("E0306", format!("`{name}` of an empty array"))
-                    .at(span, "no elements")
-                    .into()),
-            };
-        };
-        Ok(Lowered::Scalar(it.fold(first, |acc, x| match name {
-            "min" => FExpr::Call(Func::Min, vec![acc, x]),
-            "max" => FExpr::Call(Func::Max, vec![acc, x]),
-            "sum" => FExpr::binary(BinOp::Add, acc, x),
-            _ => FExpr::binary(BinOp::Mul, acc, x),
-        })))
+        let x = self.lower(arg, scope, env)?;
+        reduce(name, x, span)
     }
 
     pub(super) fn lower_ref(&mut self, cref: &ComponentRef, scope: InstId, env: &[(&'a str, i64)]) -> R<Lowered> {
@@ -308,13 +285,13 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         if let Some(m) =
             crate::instantiate::functions::member_function(&self.eval, self.tree.ctx(self.classes), func, scope)
         {
-            return self.lower_member_call(e, m, func, args, named, scope, env);
+            return self.lower_user_call(e, m.class, &m.defaults, func, args, named, scope, env);
         }
         if !matches!(name.as_str(), "der" | "initial" | "terminal" | "size") {
             let lexical = self.eval.lexical_of(&self.tree.nodes, scope);
             let ctx = self.tree.ctx(self.classes);
             if let Ok(Callee::User(c)) = crate::instantiate::functions::resolve_callee(ctx, lexical, func) {
-                return self.lower_user_call(e, c, func, args, named, scope, env);
+                return self.lower_user_call(e, c, &[], func, args, named, scope, env);
             }
         }
         if let Some((id, _)) = named.first() {
@@ -344,19 +321,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         if args.len() == 1 && matches!(name.as_str(), "min" | "max" | "sum" | "product") {
             return self.reduction(&name, &args[0], e.span, scope, env);
         }
-        if matches!(
-            name.as_str(),
-            "cross"
-                | "skew"
-                | "transpose"
-                | "outerProduct"
-                | "vector"
-                | "scalar"
-                | "matrix"
-                | "diagonal"
-                | "symmetric"
-                | "ndims"
-        ) {
+        if ARRAY_BUILTINS.contains(&name.as_str()) {
             let mut lowered = Vec::with_capacity(args.len());
             for a in args {
                 lowered.push(self.lower(a, scope, env)?);
@@ -519,6 +484,40 @@ fn truncated_quotient(x: FExpr, y: FExpr) -> FExpr {
         Box::new(FExpr::Call(Func::Ceil, vec![q])),
     )
 }
+
+/// The scalars of a lowered value, in order (a record's field by field).
+pub(super) fn scalars_into(l: Lowered, out: &mut Vec<FExpr>) {
+    match l {
+        Lowered::Scalar(x) => out.push(x),
+        Lowered::Array(items) => items.into_iter().for_each(|x| scalars_into(x, out)),
+        Lowered::Record(r) => r.fields.into_iter().for_each(|(_, x)| scalars_into(x, out)),
+    }
+}
+
+/// `min`, `max`, `sum` or `product` of one array: its scalars folded,
+/// from the first.
+pub(super) fn reduce(name: &str, x: Lowered, span: Span) -> R<Lowered> {
+    let mut items = Vec::new();
+    scalars_into(x, &mut items);
+    let mut it = items.into_iter();
+    let Some(first) = it.next() else {
+        return match name {
+            "sum" => Ok(Lowered::Scalar(FExpr::Const(0.0))),
+            "product" => Ok(Lowered::Scalar(FExpr::Const(1.0))),
+            _ => Err(Diagnostic::error("E0306", format!("`{name}` of an empty array")).at(span, "no elements").into()),
+        };
+    };
+    Ok(Lowered::Scalar(it.fold(first, |acc, x| match name {
+        "min" => FExpr::Call(Func::Min, vec![acc, x]),
+        "max" => FExpr::Call(Func::Max, vec![acc, x]),
+        "sum" => FExpr::binary(BinOp::Add, acc, x),
+        _ => FExpr::binary(BinOp::Mul, acc, x),
+    })))
+}
+
+/// The array built-ins `array_builtin` lowers.
+pub(super) const ARRAY_BUILTINS: &[&str] =
+    &["cross", "skew", "transpose", "outerProduct", "vector", "scalar", "matrix", "diagonal", "symmetric", "ndims"];
 
 pub(super) fn from_value(v: &Value, span: Span) -> R<Lowered> {
     Ok(match v {
