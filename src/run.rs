@@ -39,6 +39,11 @@ pub struct RunArgs {
     /// Print solver statistics.
     #[arg(long)]
     stats: bool,
+    /// Write the event log to this JSON file: for every event its time,
+    /// what caused it (the relations that crossed), the `when` conditions
+    /// that fired and the variables that changed, before and after.
+    #[arg(long, value_name = "FILE.json")]
+    events: Option<PathBuf>,
     /// Print the progress to standard error about once a second, as
     /// lines (for logs; a terminal shows a progress bar anyway).
     #[arg(long)]
@@ -125,6 +130,9 @@ pub fn run(args: &RunArgs) -> CliResult {
     if let (Some(p), false) = (&args.plot, args.no_plot) {
         outputs::check(p, &["svg", "png"], "--plot").map_err(CliError::bad_path)?;
     }
+    if let Some(p) = &args.events {
+        outputs::check(p, &["json"], "--events").map_err(CliError::bad_path)?;
+    }
     let (c, reduced, settings) = compile_for_run(&args.input);
     render::diagnostics(&c);
     let (Some(model), Some(sys)) = (&c.model, reduced) else { return Err(CliError::reported(1)) };
@@ -165,6 +173,7 @@ pub fn run(args: &RunArgs) -> CliResult {
             Some(p)
         }
     };
+    exp.log_events = args.events.is_some();
     warn_if_large(model, &sys, &exp, vars);
     let cancel = signals::cancel_on_signals();
     exp.cancel = Some(cancel.clone());
@@ -214,6 +223,10 @@ pub fn run(args: &RunArgs) -> CliResult {
         }
         return Err(CliError::reported(failed_code));
     }
+    if let Some(p) = &args.events {
+        write_events(p, &results.event_log)
+            .map_err(|e| CliError::io(format!("cannot write `{}`: {e}", p.display())))?;
+    }
     if !vars.is_empty() {
         results = results.select(vars);
     }
@@ -230,6 +243,12 @@ pub fn run(args: &RunArgs) -> CliResult {
         results.times.len(),
         exp.start
     );
+    if let Some(p) = &args.events {
+        text += &format!("wrote {} ({} events)\n", p.display(), results.event_log.len());
+    }
+    if let Some((t, message)) = &results.terminated {
+        text += &format!("terminated at t = {t}: {message}\n");
+    }
     let unit_of =
         |n: &str| model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
     let plotted = if vars.is_empty() { &states[..] } else { vars };
@@ -260,6 +279,15 @@ pub fn run(args: &RunArgs) -> CliResult {
         return Err(CliError::reported(1));
     }
     printed
+}
+
+/// Writes the event log as JSON: an array with one object per event.
+fn write_events(path: &std::path::Path, log: &[vib_runtime::events::EventRecord]) -> std::io::Result<()> {
+    let file = std::fs::File::create(path)?;
+    let mut w = std::io::BufWriter::new(file);
+    serde_json::to_writer_pretty(&mut w, log).map_err(std::io::Error::other)?;
+    w.write_all(b"\n")?;
+    w.flush()
 }
 
 /// Writes the results as CSV or JSON by the extension of `path`.

@@ -41,7 +41,7 @@ pub mod value;
 pub use builtins::Func;
 pub use diagnostic::{Diagnostic, SourceMap};
 pub use flatten::flat::{Causality, FExpr, FlatModel, FlatVar, Origin, OriginKind, ScalarType, VarId, Variability};
-pub use structure::reduced::{reduce_model, Output, ReducedSystem, Unknown};
+pub use structure::reduced::{reduce_model, Discrete, Output, ReducedSystem, Unknown, WhenAction};
 pub use structure::{Positions, SymbolPosition};
 pub use symbolic::{ExprId, ExprPool, Node, Sym};
 

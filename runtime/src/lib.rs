@@ -15,15 +15,15 @@
 //! by short paths ([`Compiled`], [`Simulator`], [`Session`], [`Results`],
 //! [`Experiment`], the solver [`Options`], the [`parameters`] types,
 //! [`Exchange`], [`RunError`], [`Error`]) and the modules [`simulate`],
-//! [`exchange`], [`ida`], [`report`], [`linear`] and [`modal`] by their old
-//! paths.
+//! [`events`], [`exchange`], [`ida`], [`report`], [`linear`] and [`modal`]
+//! by their old paths.
 //!
 //! | module | role |
 //! | --- | --- |
 //! | [`compiled`] | [`Compiled`]: a flat model and its reduced system, from source or JSON — the embedding API |
 //! | [`parameters`] | run-time values: which parameters and start values can change, their evaluation |
 //! | [`error`] | [`Error`], why a request could not be carried out |
-//! | [`solve`] | lowering and running: [`simulate`] (`Simulator`, runs, sessions), [`exchange`] (Model Exchange), [`ida`] (the public low-level IDA wrapper), [`report`] (run-time diagnostics: [`RunError`], warnings); inside the crate the register `tape`, the `sparse` LU, the `init`ialization, `consistent` output values, `watch` (bounds, asserts) |
+//! | [`solve`] | lowering and running: [`simulate`] (`Simulator`, runs, sessions), [`events`] (the event iteration of hybrid models, the event log), [`exchange`] (Model Exchange), [`ida`] (the public low-level IDA wrapper), [`report`] (run-time diagnostics: [`RunError`], warnings); inside the crate the register `tape`, the `sparse` LU, the `init`ialization, `consistent` output values, `watch` (bounds, asserts) |
 //! | [`analysis`] | vibration analysis: [`linear`] (linearization, dense modes, frequency response), [`modal`] (the lowest modes by shift-invert Arnoldi) |
 //! | [`sweep`] | parameter grids run in parallel: grid, metric, runner, table |
 //!
@@ -40,7 +40,8 @@
 //! and start values, solves the initialization block by block, and
 //! integrates with SUNDIALS IDA (vendored SUNDIALS 7, static) — dense LU
 //! up to 64 unknowns, above that the sparse LU on faer. Events: relations
-//! are IDA root functions, held between events.
+//! are IDA root functions, held between events; in a model with `when`s
+//! or `pre` each event runs the event iteration ([`events`]).
 //!
 //! ```
 //! let compiled = vib_runtime::Compiled::from_source(
@@ -60,7 +61,7 @@ pub mod sweep;
 
 // The modules' short paths (those from before the folders).
 pub use analysis::{linear, modal};
-pub use solve::{exchange, ida, report, simulate};
+pub use solve::{events, exchange, ida, report, simulate};
 
 // The API boundary.
 pub use compiled::{CompileError, Compiled};

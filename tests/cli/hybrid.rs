@@ -1,8 +1,11 @@
-//! Hybrid constructs at the command line (issue 15): `vibc check` counts
+//! Hybrid models at the command line: `vibc check` counts
 //! `when`-equations, discrete variables, `pre` and algorithm sections and
-//! says whether the model is balanced; `vibc run`, `flatten --stage
-//! reduced` and the analysis commands stop with E0310 at the construct,
-//! exit code 1, and write no results.
+//! says whether the model is balanced; `vibc run` simulates `when`, `pre`,
+//! `edge`, `change`, `reinit`, `terminate` and `initial()` with the event
+//! iteration (issue 16), checked against closed forms derived in the tests
+//! (a bouncing ball, stick-slip on a belt), with its event log
+//! (`--events`); algorithm sections stop with E0310, and the analyses
+//! refuse models with events for now.
 
 use super::vibc;
 use std::path::Path;
@@ -45,24 +48,320 @@ fn check_counts_a_when_equation_and_says_balanced() {
     );
 }
 
+/// A ball dropped from h0 = 1 m onto a floor with restitution e: the
+/// `when` on `h < 0` reverses the velocity (`reinit`), another records
+/// each apex (where `v` becomes negative).
+const BALL: &str = "model Ball
+  parameter Real g = 9.81;
+  parameter Real e = 0.8 \"restitution\";
+  Real h(start = 1, fixed = true);
+  Real v(start = 0, fixed = true);
+  Integer n(start = 0) \"bounces\";
+  discrete Real apex(start = 0);
+equation
+  der(h) = v;
+  der(v) = -g;
+  when h < 0 then
+    reinit(v, -e*pre(v));
+    n = pre(n) + 1;
+  end when;
+  when v < 0 then
+    apex = h;
+  end when;
+  annotation(experiment(StopTime = 3, Tolerance = 1e-10));
+end Ball;
+";
+
+/// The event log of a run: (time, fired conditions, changed variables as
+/// (name, before, after)).
+type Event = (f64, Vec<String>, Vec<(String, f64, f64)>);
+
+fn event_log(path: &Path) -> Vec<Event> {
+    let text = std::fs::read_to_string(path).expect("event log");
+    let json: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+    let events = json.as_array().expect("an array of events");
+    events
+        .iter()
+        .map(|e| {
+            let fired = e["fired"].as_array().expect("fired").iter().map(|c| c.as_str().unwrap_or("").to_string());
+            let changed = e["changed"].as_array().expect("changed").iter().map(|c| {
+                let name = c[0].as_str().expect("name").to_string();
+                (name, c[1].as_f64().unwrap_or(f64::NAN), c[2].as_f64().unwrap_or(f64::NAN))
+            });
+            (e["time"].as_f64().expect("time"), fired.collect(), changed.collect())
+        })
+        .collect()
+}
+
+/// Free fall between impacts, derived here: the first impact at
+/// t1 = √(2h0/g) with speed v1 = √(2 g h0); bounce n leaves at eⁿ·v1, so
+/// it lasts 2eⁿv1/g and its apex is e²ⁿ·h0.
 #[test]
-fn run_and_the_commands_that_simulate_stop_with_e0310_at_the_construct() {
+fn a_bouncing_ball_matches_free_fall_between_impacts() {
     let dir = tempfile::tempdir().expect("temp dir");
-    let file = write(dir.path(), "bounce.vib", BOUNCE);
-    let csv = dir.path().join("out.csv");
-    let (code, _, err) = vibc(&["run", &file, "--out", csv.to_str().expect("path")]);
-    assert_eq!(code, 1, "{err}");
-    assert!(err.contains("error[E0310]: `when` equations are not supported yet in simulation"), "{err}");
-    assert!(err.contains("bounce.vib:10:3"), "points at the when equation: {err}");
-    assert!(err.contains("hybrid support"), "the hint names what is coming: {err}");
-    assert!(!csv.exists(), "no results are written");
-    for args in [&["flatten", "--stage", "reduced"][..], &["modes"][..]] {
-        let mut all = args.to_vec();
-        all.push(&file);
-        let (code, _, err) = vibc(&all);
-        assert_ne!(code, 0, "{args:?}: {err}");
-        assert!(err.contains("E0310") && err.contains("not supported yet in simulation"), "{args:?}: {err}");
+    let file = write(dir.path(), "ball.vib", BALL);
+    let csv = dir.path().join("ball.csv");
+    let log = dir.path().join("events.json");
+    let (code, out, err) = vibc(&[
+        "run",
+        &file,
+        "--out",
+        csv.to_str().expect("path"),
+        "--events",
+        log.to_str().expect("path"),
+        "--no-plot",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("events)"), "the summary counts the events: {out}");
+    let (g, e, h0) = (9.81f64, 0.8f64, 1.0f64);
+    let v1 = (2.0 * g * h0).sqrt();
+    let events = event_log(&log);
+    let impacts: Vec<&Event> = events.iter().filter(|ev| ev.1.iter().any(|c| c == "h < 0")).collect();
+    let apexes: Vec<&Event> = events.iter().filter(|ev| ev.1.iter().any(|c| c == "v < 0")).collect();
+    assert!(impacts.len() >= 5 && apexes.len() >= 6, "{events:?}");
+    let mut t_impact = (2.0 * h0 / g).sqrt();
+    for (n, ev) in impacts.iter().take(5).enumerate() {
+        assert!((ev.0 - t_impact).abs() < 1e-8, "impact {}: at {} s, expected {t_impact}", n + 1, ev.0);
+        // The velocity reverses: -e times the speed it arrived with.
+        let arrives = -e.powi(n as i32) * v1;
+        let dv = ev.2.iter().find(|c| c.0 == "v").expect("v changes");
+        assert!((dv.1 - arrives).abs() < 1e-7 && (dv.2 + e * arrives).abs() < 1e-7, "impact {}: {dv:?}", n + 1);
+        let dn = ev.2.iter().find(|c| c.0 == "n").expect("n counts");
+        assert_eq!((dn.1, dn.2), (n as f64, n as f64 + 1.0));
+        t_impact += 2.0 * e.powi(n as i32 + 1) * v1 / g;
     }
+    // The first apex is the drop itself, at the start (`v < 0` just after
+    // t = 0, where v = 0); then e^(2n)·h0.
+    assert_eq!(apexes[0].0, 0.0, "{:?}", apexes[0]);
+    for (n, ev) in apexes.iter().take(6).enumerate() {
+        let apex = ev.2.iter().find(|c| c.0 == "apex").map(|c| c.2).unwrap_or(f64::NAN);
+        let expected = e.powi(2 * n as i32) * h0;
+        assert!(((apex - expected) / expected).abs() < 1e-8, "apex {n}: {apex}, expected {expected}");
+    }
+    // Two rows at each impact, both at its time: just before (h at the
+    // floor, falling) and just after (rising).
+    let (names, rows) = super::table(&csv);
+    let col = |n: &str| names.iter().position(|x| x == n).expect(n);
+    let (t, v) = (col("time"), col("v"));
+    let at_first: Vec<&Vec<f64>> = rows.iter().filter(|r| r[t] == impacts[0].0).collect();
+    assert_eq!(at_first.len(), 2, "two rows at the first impact");
+    assert!((at_first[0][v] + v1).abs() < 1e-7 && (at_first[1][v] - e * v1).abs() < 1e-7, "{at_first:?}");
+    assert!(rows.windows(2).all(|w| w[1][t] >= w[0][t]), "times never go back");
+}
+
+/// Running into the Zeno point (t* = t1 + (2v1/g)·e/(1 − e) ≈ 4.0637 s)
+/// stops with E0509 and the results so far, instead of letting the ball
+/// fall through the floor once the bounces are too short to see.
+#[test]
+fn a_bouncing_ball_stops_at_its_zeno_point_with_e0509() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = write(dir.path(), "ball.vib", BALL);
+    let csv = dir.path().join("ball.csv");
+    let (code, _, err) = vibc(&["run", &file, "--out", csv.to_str().expect("path"), "--no-plot", "--stop-time", "6"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("error[E0509]: Zeno behaviour at t = 4.06"), "{err}");
+    let (g, e) = (9.81f64, 0.8f64);
+    let v1 = (2.0 * g).sqrt();
+    let zeno = (2.0 / g).sqrt() + 2.0 * v1 / g * e / (1.0 - e);
+    let near = err.split("accumulate near t = ").nth(1).and_then(|s| s.split_whitespace().next()).expect("a time");
+    let near: f64 = near.parse().expect("a number");
+    assert!((near - zeno).abs() < 1e-5, "{near} vs {zeno}");
+    let (names, rows) = super::table(&csv);
+    let h = names.iter().position(|n| n == "h").expect("h");
+    assert!(rows.iter().all(|r| r[h] > -1e-6), "never below the floor");
+    assert!(rows.last().expect("rows")[0] < zeno, "the results stop before the Zeno point");
+}
+
+/// A mass on a belt moving at vb, tied to the wall by a spring k, with
+/// Coulomb friction (static Fs above kinetic Fk), written with a mode
+/// Integer, `pre` and start flags as MSL's friction elements are (the
+/// mode and the acceleration depend on each other: the event iteration
+/// solves them). Derived here: stuck until k·x = Fs (t = Fs/(k·vb)), then
+/// a slip about x_k = Fk/k, x − x_k = A·cos ωτ + (vb/ω)·sin ωτ with
+/// A = (Fs − Fk)/k, until the speed is vb again at ωτ = 2π − 2·atan(Aω/vb)
+/// (where x = x_k − A); stuck again for 2A/vb; and so on.
+#[test]
+fn stick_slip_on_a_belt_matches_the_piecewise_closed_form() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = write(dir.path(), "belt.vib", BELT);
+    let csv = dir.path().join("belt.csv");
+    let log = dir.path().join("events.json");
+    let (code, _, err) = vibc(&[
+        "run",
+        &file,
+        "--out",
+        csv.to_str().expect("path"),
+        "--events",
+        log.to_str().expect("path"),
+        "--no-plot",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (m, k, vb, fs, fk) = (1.0f64, 10.0f64, 0.1f64, 1.0f64, 0.7f64);
+    let w = (k / m).sqrt();
+    let (xs, xk) = (fs / k, fk / k);
+    let a = xs - xk;
+    let slip = (2.0 * std::f64::consts::PI - 2.0 * (a * w / vb).atan()) / w;
+    let period = slip + 2.0 * a / vb;
+    let t_break = xs / vb;
+    let exact = |t: f64| {
+        if t <= t_break {
+            return vb * t;
+        }
+        let tau = (t - t_break) % period;
+        if tau < slip {
+            xk + a * (w * tau).cos() + vb / w * (w * tau).sin()
+        } else {
+            xk - a + vb * (tau - slip)
+        }
+    };
+    let (names, rows) = super::table(&csv);
+    let (t, x) = (0, names.iter().position(|n| n == "x").expect("x"));
+    let worst = rows.iter().map(|r| (r[x] - exact(r[t])).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-6, "position off by {worst} m");
+    // The switching times: the mode goes 0 → −1 at each breakaway and
+    // back to 0 where the mass moves with the belt again.
+    let events = event_log(&log);
+    let switches: Vec<(f64, f64)> =
+        events.iter().filter_map(|e| e.2.iter().find(|c| c.0 == "mode").map(|c| (e.0, c.2))).collect();
+    let mut expected = Vec::new();
+    let mut tb = t_break;
+    while tb < 5.0 {
+        expected.push((tb, -1.0));
+        if tb + slip < 5.0 {
+            expected.push((tb + slip, 0.0));
+        }
+        tb += period;
+    }
+    assert_eq!(switches.len(), expected.len(), "{switches:?} vs {expected:?}");
+    for (got, want) in switches.iter().zip(&expected) {
+        assert!((got.0 - want.0).abs() < 1e-6 && got.1 == want.1, "{got:?} vs {want:?}");
+    }
+}
+
+const BELT: &str = "model Belt
+  parameter Real m = 1;
+  parameter Real k = 10;
+  parameter Real vb = 0.1 \"belt speed\";
+  parameter Real Fs = 1 \"largest static friction force\";
+  parameter Real Fk = 0.7 \"kinetic friction force\";
+  parameter Real vSmall = 1e-3;
+  Real x(start = 0, fixed = true);
+  Real v(start = 0.1, fixed = true);
+  Real vrel \"speed relative to the belt\";
+  Real arel;
+  Real f \"friction force, in the direction of vrel\";
+  Real sa \"force while stuck, shifted acceleration while slipping\";
+  Integer mode(start = 0, fixed = true) \"-1 backward, 0 stuck, 1 forward\";
+  Boolean startForward(start = false, fixed = true);
+  Boolean startBackward(start = false, fixed = true);
+  Boolean locked(start = false);
+equation
+  der(x) = v;
+  vrel = v - vb;
+  arel = der(v);
+  m*der(v) = -k*x - f;
+  startForward = pre(mode) == 0 and (sa > Fs or pre(startForward) and sa > Fk) or pre(mode) == -1 and vrel > vSmall or initial() and vrel > 0;
+  startBackward = pre(mode) == 0 and (sa < -Fs or pre(startBackward) and sa < -Fk) or pre(mode) == 1 and vrel < -vSmall or initial() and vrel < 0;
+  locked = not (pre(mode) == 1 or startForward or pre(mode) == -1 or startBackward);
+  arel = if locked then 0 elseif startForward then sa - Fs elseif startBackward then sa + Fs elseif pre(mode) == 1 then sa - Fs else sa + Fs;
+  f = if locked then sa elseif startForward then Fk elseif startBackward then -Fk elseif pre(mode) == 1 then Fk else -Fk;
+  mode = if (pre(mode) == 1 or startForward) and vrel > 0 then 1 elseif (pre(mode) == -1 or startBackward) and vrel < 0 then -1 else 0;
+  annotation(experiment(StopTime = 5, Interval = 0.001, Tolerance = 1e-8));
+end Belt;
+";
+
+/// `terminate` ends the run successfully where its `when` fires, with its
+/// message; `when initial()` fires at the start; `edge` and `change`.
+#[test]
+fn terminate_initial_edge_and_change() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = write(
+        dir.path(),
+        "t.vib",
+        "model T
+  Real x(start = 0, fixed = true);
+  discrete Real x0(start = -1);
+  Boolean high(start = false);
+  Integer rises(start = 0);
+  Integer changes(start = 0);
+equation
+  der(x) = 1;
+  high = x > 0.25;
+  when initial() then
+    x0 = x + 10;
+  end when;
+  when edge(high) then
+    rises = pre(rises) + 1;
+  end when;
+  when change(high) then
+    changes = pre(changes) + 1;
+  end when;
+  when x > 0.5 then
+    terminate(\"x reached 0.5\");
+  end when;
+  annotation(experiment(StopTime = 2));
+end T;
+",
+    );
+    let csv = dir.path().join("t.csv");
+    let (code, out, err) = vibc(&["run", &file, "--out", csv.to_str().expect("path"), "--no-plot"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("terminated at t = 0.5"), "{out}");
+    assert!(out.contains("x reached 0.5"), "{out}");
+    let (names, rows) = super::table(&csv);
+    let col = |n: &str| names.iter().position(|x| x == n).expect(n);
+    let last = rows.last().expect("rows");
+    assert!((last[0] - 0.5).abs() < 1e-9, "the last row is at the terminate: {last:?}");
+    assert!((last[col("x")] - 0.5).abs() < 1e-6);
+    assert_eq!(last[col("x0")], 10.0, "`when initial()` fired at the start");
+    assert_eq!((last[col("rises")], last[col("changes")]), (1.0, 1.0));
+    assert_eq!(rows[0][col("x0")], 10.0);
+}
+
+/// A `reinit` of a variable that is not a state, a discrete variable that
+/// never settles at an event, and the analyses (not yet for events).
+#[test]
+fn hybrid_errors_are_diagnosed() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let not_state = write(
+        dir.path(),
+        "ns.vib",
+        "model NS
+  Real x(start = 0, fixed = true);
+  Real y;
+equation
+  der(x) = 1;
+  y = 2*x;
+  when x > 1 then
+    reinit(y, 0);
+  end when;
+end NS;
+",
+    );
+    let (code, _, err) = vibc(&["run", &not_state]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("error[E0315]: `reinit(y, …)`: `y` is not a state"), "{err}");
+    assert!(err.contains("ns.vib:8:5"), "{err}");
+    let flip = write(
+        dir.path(),
+        "flip.vib",
+        "model Flip
+  Real x(start = 0, fixed = true);
+  Boolean b(start = false);
+equation
+  der(x) = 1;
+  b = not pre(b);
+end Flip;
+",
+    );
+    let (code, _, err) = vibc(&["run", &flip, "--no-plot", "--out", dir.path().join("f.csv").to_str().expect("path")]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("error[E0508]: the event iteration at t = 0 did not settle after 100 rounds"), "{err}");
+    assert!(err.contains("still changing: b"), "{err}");
+    let ball = write(dir.path(), "ball.vib", BALL);
+    let (code, _, err) = vibc(&["modes", &ball]);
+    assert_ne!(code, 0, "{err}");
+    assert!(err.contains("E0310") && err.contains("not supported yet for a model with `when`-equations"), "{err}");
 }
 
 #[test]

@@ -708,13 +708,28 @@ impl FlatModel {
         }
     }
 
-    /// The first construct of the model that the structural stages and
-    /// the runtime cannot handle yet (a `when`-equation, an algorithm
-    /// section, an event operator such as `pre`): what it is, and where.
-    pub fn first_hybrid(&self) -> Option<(String, Span)> {
-        if let Some(w) = self.whens.first() {
-            return Some(("`when` equations are".to_string(), w.origin.span));
+    /// For each variable: is it assigned by a `when`-equation? Such a
+    /// variable is discrete: it keeps its value between events, and the
+    /// continuous equations read it as known.
+    pub fn when_assigned(&self) -> Vec<bool> {
+        let mut held = vec![false; self.variables.len()];
+        for w in &self.whens {
+            for b in &w.branches {
+                for eq in &b.equations {
+                    if let FExpr::Var(v) = eq.lhs {
+                        held[v.0 as usize] = true;
+                    }
+                }
+            }
         }
+        held
+    }
+
+    /// The first construct of the model that the structural stages and
+    /// the runtime cannot handle yet (an algorithm section, `sample`):
+    /// what it is, and where. `when`-equations, `pre`, `edge` and
+    /// `change` are simulated.
+    pub fn first_hybrid(&self) -> Option<(String, Span)> {
         if let Some(a) = self.algorithms.first() {
             return Some(("`algorithm` sections are".to_string(), a.origin.span));
         }
@@ -722,11 +737,20 @@ impl FlatModel {
             return Some(("`initial algorithm` sections are".to_string(), a.origin.span));
         }
         let eqs = self.equations.iter().chain(&self.initial_equations);
-        let sides = eqs.flat_map(|eq| [(&eq.lhs, eq.origin.span), (&eq.rhs, eq.origin.span)]);
-        let asserts = self.asserts.iter().map(|a| (&a.condition, a.origin.span));
-        for (e, span) in sides.chain(asserts) {
-            if let Some(op) = e.event_op() {
-                return Some((format!("`{}(...)` is", op.name()), span));
+        let mut sides: Vec<(&FExpr, Span)> =
+            eqs.flat_map(|eq| [(&eq.lhs, eq.origin.span), (&eq.rhs, eq.origin.span)]).collect();
+        sides.extend(self.asserts.iter().map(|a| (&a.condition, a.origin.span)));
+        for w in &self.whens {
+            for b in &w.branches {
+                sides.extend(b.conditions.iter().map(|c| (c, w.origin.span)));
+                sides.extend(b.equations.iter().map(|eq| (&eq.rhs, eq.origin.span)));
+            }
+        }
+        for (e, span) in sides {
+            let mut sample = false;
+            e.visit(&mut |x| sample |= matches!(x, FExpr::Event(EventOp::Sample, _)));
+            if sample {
+                return Some(("`sample(...)` is".to_string(), span));
             }
         }
         None

@@ -4,7 +4,7 @@
 //! counts (derived by hand in each test), and the structural stages'
 //! refusal (E0310) of what they cannot simulate yet.
 
-use crate::flatten::flat::{EventOp, FExpr, FlatStatementKind, Variability};
+use crate::flatten::flat::{EventOp, FExpr, FlatStatementKind, VarId, Variability};
 use crate::{compile_bytes, Compilation, FlatModel, Options};
 
 fn compile(src: &str) -> Compilation {
@@ -281,21 +281,41 @@ fn change_sample_and_pre_of_a_parameter_lower_to_their_flat_forms() {
     );
 }
 
-/// The structural stages refuse what they cannot simulate, pointing at it.
+/// The structural stages keep a `when` as the discrete part: the
+/// variables it assigns are held (known to the continuous system, not
+/// unknowns), its conditions and values are expressions of the reduced
+/// system, and `reinit` names a state; `pre(v)` is a leaf of its own.
+/// What they cannot simulate yet (`sample`) is E0310 at the construct.
 #[test]
-fn reducing_a_hybrid_model_is_e0310_at_the_construct() {
+fn reducing_a_hybrid_model_keeps_its_when_as_the_discrete_part() {
     let c = compile(BOUNCE);
     let m = c.model.as_ref().expect("a model");
-    let d = crate::reduce_model(m, &mut Vec::new()).err().expect("refused");
-    assert_eq!(d.code, "E0310");
-    assert!(d.message.contains("`when` equations"), "{}", d.message);
-    let at = d.labels[0].span;
-    assert!(c.sources.get(at.file).text[at.start as usize..at.end as usize].starts_with("when {h < 0"));
-    assert!(d.hint.as_deref().is_some_and(|h| h.contains("hybrid support")));
+    let sys = crate::reduce_model(m, &mut Vec::new()).expect("reduces");
+    let names = |vs: &[VarId]| vs.iter().map(|v| m.var(*v).name.clone()).collect::<Vec<_>>();
+    let mut held = names(&sys.discrete.held);
+    held.sort();
+    assert_eq!(held, ["n", "vImpact"]);
+    let states: Vec<String> = sys.states.iter().map(|s| sys.sym_name(*s)).collect();
+    assert_eq!(states, ["h", "v"]);
+    assert!(sys.algebraic.iter().all(|s| !held.contains(&sys.sym_name(*s))), "held variables are no unknowns");
+    let b = &sys.discrete.whens[0].branches[0];
+    let conditions: Vec<String> = b.conditions.iter().map(|c| sys.expr_text(*c)).collect();
+    assert_eq!(conditions, ["h < 0", "h > 0 and not pre(flying)"], "edge(flying) is `flying and not pre(flying)`");
+    let assigned: Vec<(String, String)> =
+        b.assign.iter().map(|(v, e)| (m.var(*v).name.clone(), sys.expr_text(*e))).collect();
+    assert!(assigned.contains(&("n".to_string(), "pre(n) + 1".to_string())), "{assigned:?}");
+    assert!(assigned.contains(&("vImpact".to_string(), "pre(v)".to_string())), "{assigned:?}");
+    let crate::structure::reduced::WhenAction::Reinit { state, sign, value, .. } = &b.actions[0] else {
+        panic!("a reinit")
+    };
+    assert_eq!((sys.sym_name(sys.states[*state]).as_str(), *sign), ("v", 1.0));
+    assert_eq!(sys.expr_text(*value), "-e*pre(v)");
+    assert!(sys.check(m).is_ok(), "{:?}", sys.check(m));
 
-    let pre_only = compile("model M Real x(start = 1, fixed = true); equation der(x) = -pre(x); end M;");
-    let d = crate::reduce_model(pre_only.model.as_ref().expect("a model"), &mut Vec::new()).err().expect("refused");
-    assert!(d.message.contains("`pre(...)`"), "{}", d.message);
+    let sampled = compile("model M discrete Real y; Real x(start = 1, fixed = true); equation der(x) = -x; when sample(0, 0.1) then y = x; end when; end M;");
+    let d = crate::reduce_model(sampled.model.as_ref().expect("a model"), &mut Vec::new()).err().expect("refused");
+    assert_eq!(d.code, "E0310");
+    assert!(d.message.contains("`sample(...)` is not supported yet"), "{}", d.message);
 }
 
 /// MSL's sources and hard stops: `integer` of a variable is `floor` at

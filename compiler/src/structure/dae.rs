@@ -46,6 +46,9 @@ pub struct Dae {
     pub unknown: Vec<bool>,
     /// For each flat variable: does it vary in time (unknowns and inputs)?
     pub varies: Vec<bool>,
+    /// For each flat variable: is it assigned by a `when`-equation (known
+    /// to the continuous system, changed at events)?
+    pub held: Vec<bool>,
     /// Equations that alias elimination found trivially satisfied and
     /// dropped (their flat indices).
     pub dropped: Vec<usize>,
@@ -54,8 +57,12 @@ pub struct Dae {
 impl Dae {
     /// Builds the residuals and eliminates aliases.
     pub fn from_flat(model: &FlatModel) -> Dae {
-        let unknown: Vec<bool> = model.variables.iter().map(|v| v.is_unknown()).collect();
-        let varies: Vec<bool> = model.variables.iter().map(|v| v.is_unknown() || v.external_input).collect();
+        // Variables assigned by `when`-equations are known between events
+        // (held at their last value, derivative zero): not unknowns here.
+        let held = model.when_assigned();
+        let unknown: Vec<bool> = model.variables.iter().zip(&held).map(|(v, h)| v.is_unknown() && !h).collect();
+        let varies: Vec<bool> =
+            model.variables.iter().zip(&held).map(|(v, h)| (v.is_unknown() || v.external_input) && !h).collect();
         let mut pool = ExprPool::new();
         pool.functions = model.functions.clone();
         let dep = |s: Sym| varies[s.var.0 as usize];
@@ -85,7 +92,7 @@ impl Dae {
         let mut kept = Vec::new();
         let mut dropped = Vec::new();
         for (i, &r) in residuals.iter().enumerate() {
-            match alias_form(&mut pool, r, &unknown, &varies) {
+            match alias_form(&mut pool, r, &unknown, &varies, &held) {
                 Some(Form::Pair { a, b, k }) => {
                     let ((ra, sa), (rb, sb)) = (sets.find(a.0), sets.find(b.0));
                     // a = k*b, a = sa*ra, b = sb*rb  ⇒  ra = k*sa*sb*rb.
@@ -157,7 +164,7 @@ impl Dae {
                 differentiated: 0,
             });
         }
-        Dae { pool, equations, aliases, unknown, varies, dropped }
+        Dae { pool, equations, aliases, unknown, varies, held, dropped }
     }
 
     /// The unknowns that remain in the equations (not eliminated).
@@ -242,7 +249,7 @@ enum Form {
 
 /// Recognizes `0 = ±a ± b` and `0 = ±a + known` over undifferentiated
 /// unknowns, exactly: by the residual's derivatives, not by its shape.
-fn alias_form(pool: &mut ExprPool, r: ExprId, unknown: &[bool], varies: &[bool]) -> Option<Form> {
+fn alias_form(pool: &mut ExprPool, r: ExprId, unknown: &[bool], varies: &[bool], held: &[bool]) -> Option<Form> {
     let syms = pool.symbols(r);
     let unk: Vec<Sym> = syms.iter().copied().filter(|s| unknown[s.var.0 as usize]).collect();
     if unk.iter().any(|s| s.order > 0) || unk.is_empty() || unk.len() > 2 {
@@ -270,9 +277,12 @@ fn alias_form(pool: &mut ExprPool, r: ExprId, unknown: &[bool], varies: &[bool])
     let rest = pool.substitute(r, unk[0], zero);
     // Only constants and parameters: an explicit function of time or of an
     // input stays an equation (it may switch at events).
+    // Nor of a value that changes at events (`pre(...)`, a variable a
+    // `when`-equation assigns).
     if pool.contains_time(rest)
         || pool.contains_initial(rest)
-        || pool.symbols(rest).iter().any(|s| varies[s.var.0 as usize])
+        || pool.contains_pre(rest)
+        || pool.symbols(rest).iter().any(|s| varies[s.var.0 as usize] || held[s.var.0 as usize])
     {
         return None;
     }

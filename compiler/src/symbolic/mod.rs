@@ -94,6 +94,10 @@ pub enum Node {
     /// the run (initial conditions refer to it, so a start value can change
     /// without compiling again).
     Start(VarId),
+    /// `pre(v)`: the value of variable `v` just before the current event
+    /// (its left limit), held between events. A leaf: its derivatives
+    /// are zero, and it is known wherever it occurs.
+    Pre(VarId),
     Add(ExprId, ExprId),
     Mul(ExprId, ExprId),
     Div(ExprId, ExprId),
@@ -277,6 +281,11 @@ impl ExprPool {
     /// The start value of `v` (see [`Node::Start`]).
     pub fn start_of(&mut self, v: VarId) -> ExprId {
         self.intern(Node::Start(v))
+    }
+
+    /// `pre(v)` (see [`Node::Pre`]).
+    pub fn pre(&mut self, v: VarId) -> ExprId {
+        self.intern(Node::Pre(v))
     }
 
     /// A folded constant, unless folding would produce a non-finite value
@@ -564,15 +573,31 @@ impl ExprPool {
                 let b = self.from_flat(b, dep);
                 self.if_(c, a, b)
             }
-            // The values between events, which is all the pool can say:
-            // `pre(v)` is `v`, and `edge`, `change` and `sample` are false.
-            // The structural stages refuse models with event operators
-            // (`FlatModel::first_hybrid`) before converting them.
-            FExpr::Event(EventOp::Pre, args) => match args.first() {
-                Some(x) => self.from_flat(x, dep),
-                None => self.constant(0.0),
-            },
-            FExpr::Event(EventOp::Edge | EventOp::Change | EventOp::Sample, _) => self.constant(0.0),
+            // `pre(v)` is a leaf of its own; `edge` and `change` are
+            // written with it.
+            FExpr::Event(op @ (EventOp::Pre | EventOp::Edge | EventOp::Change), args) => {
+                let Some(x) = args.first() else { return self.constant(0.0) };
+                let now = self.from_flat(x, dep);
+                let before = match x {
+                    FExpr::Var(v) => self.pre(*v),
+                    // Flattening gives these operators a variable; anything
+                    // else has no left limit of its own to hold.
+                    _ => now,
+                };
+                match op {
+                    EventOp::Pre => before,
+                    // `edge(b)`: `b and not pre(b)`.
+                    EventOp::Edge => {
+                        let not_before = self.not(before);
+                        self.and(now, not_before)
+                    }
+                    // `change(v)`: `v <> pre(v)`.
+                    _ => self.cmp(Cmp::Ne, now, before),
+                }
+            }
+            // The structural stages refuse `sample` (`FlatModel::first_hybrid`)
+            // before converting an expression with it.
+            FExpr::Event(EventOp::Sample, _) => self.constant(0.0),
         }
     }
 
@@ -631,6 +656,10 @@ impl ExprPool {
             Node::Const(b) => f64::from_bits(b),
             Node::Sym(s) => (leaves.value)(s),
             Node::Start(v) => (leaves.start)(v),
+            // Before any event, the left limit is the start value (during
+            // the initialization) or the value itself.
+            Node::Pre(v) if leaves.initial => (leaves.start)(v),
+            Node::Pre(v) => (leaves.value)(Sym::new(v)),
             Node::Time => t,
             Node::Initial => f64::from(u8::from(leaves.initial)),
             // Compile-time and initial-condition evaluations are before the end.
@@ -674,7 +703,9 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if *t == s => Some(pool.constant(1.0)),
-                Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => Some(pool.constant(0.0)),
+                Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_) => {
+                    Some(pool.constant(0.0))
+                }
                 _ => None,
             },
             &mut memo,
@@ -690,7 +721,9 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
-                Node::Sym(_) | Node::Start(_) | Node::Initial | Node::Terminal => Some(pool.constant(0.0)),
+                Node::Sym(_) | Node::Start(_) | Node::Pre(_) | Node::Initial | Node::Terminal => {
+                    Some(pool.constant(0.0))
+                }
                 Node::Time => Some(pool.constant(1.0)),
                 _ => None,
             },
@@ -717,9 +750,13 @@ impl ExprPool {
             return d;
         }
         let d = match node {
-            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => {
-                self.constant(0.0)
-            }
+            Node::Const(_)
+            | Node::Sym(_)
+            | Node::Time
+            | Node::Initial
+            | Node::Terminal
+            | Node::Start(_)
+            | Node::Pre(_) => self.constant(0.0),
             Node::Cmp(..) | Node::And(..) | Node::Or(..) | Node::Not(_) => self.constant(0.0),
             Node::Add(a, b) => {
                 let (da, db) = (self.derive(a, leaf, memo), self.derive(b, leaf, memo));
@@ -948,9 +985,13 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if *t == s => Some(by),
-                Node::Sym(_) | Node::Const(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => {
-                    Some(pool.intern(node.clone()))
-                }
+                Node::Sym(_)
+                | Node::Const(_)
+                | Node::Time
+                | Node::Initial
+                | Node::Terminal
+                | Node::Start(_)
+                | Node::Pre(_) => Some(pool.intern(node.clone())),
                 _ => None,
             },
             &mut memo,
@@ -970,7 +1011,7 @@ impl ExprPool {
                 Node::Sym(t) => {
                     Some(map.iter().find(|(s, _)| s == t).map_or_else(|| pool.intern(node.clone()), |(_, by)| *by))
                 }
-                Node::Const(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => {
+                Node::Const(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_) => {
                     Some(pool.intern(node.clone()))
                 }
                 _ => None,
@@ -989,7 +1030,7 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) => Some(map.get(t).copied().unwrap_or_else(|| pool.intern(node.clone()))),
-                Node::Const(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => {
+                Node::Const(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_) => {
                     Some(pool.intern(node.clone()))
                 }
                 _ => None,
@@ -1002,6 +1043,30 @@ impl ExprPool {
     /// differs between the initialization, the integration and the end)?
     pub fn contains_initial(&self, e: ExprId) -> bool {
         self.any_node(e, |n| matches!(n, Node::Initial | Node::Terminal))
+    }
+
+    /// Does `e` read a value held between events (`pre(...)`)?
+    pub fn contains_pre(&self, e: ExprId) -> bool {
+        self.any_node(e, |n| matches!(n, Node::Pre(_)))
+    }
+
+    /// The variables whose `pre(...)` `e` reads, sorted, without duplicates.
+    pub fn pre_vars(&self, e: ExprId) -> Vec<VarId> {
+        let mut out = Vec::new();
+        let mut seen = Seen::new();
+        let mut stack = vec![e];
+        while let Some(x) = stack.pop() {
+            if !seen.insert(x) {
+                continue;
+            }
+            match self.node(x) {
+                Node::Pre(v) => out.push(*v),
+                n => stack.extend(children(n)),
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+        out
     }
 
     /// Does `e` depend on `time` directly?
@@ -1042,7 +1107,13 @@ impl ExprPool {
         }
         let mut s = |x: ExprId, pool: &mut ExprPool| pool.subst(x, leaf, memo);
         let r = match node {
-            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => e,
+            Node::Const(_)
+            | Node::Sym(_)
+            | Node::Time
+            | Node::Initial
+            | Node::Terminal
+            | Node::Start(_)
+            | Node::Pre(_) => e,
             Node::Add(a, b) => {
                 let (a, b) = (s(a, self), s(b, self));
                 self.add(a, b)
@@ -1180,6 +1251,11 @@ impl ExprPool {
                 out.push_str(&name(Sym::new(*v)));
                 out.push(')');
             }
+            Node::Pre(v) => {
+                out.push_str("pre(");
+                out.push_str(&name(Sym::new(*v)));
+                out.push(')');
+            }
             Node::Add(a, b) => {
                 self.write(*a, name, out, 5);
                 if let Node::Neg(nb) = self.node(*b) {
@@ -1309,7 +1385,9 @@ fn compare(op: Cmp, x: f64, y: f64) -> bool {
 /// The operands of a node.
 pub fn children(n: &Node) -> Vec<ExprId> {
     match n {
-        Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) => Vec::new(),
+        Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_) => {
+            Vec::new()
+        }
         Node::Neg(a) | Node::Not(a) => vec![*a],
         Node::Add(a, b)
         | Node::Mul(a, b)

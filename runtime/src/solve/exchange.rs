@@ -114,6 +114,9 @@ impl Exchange {
     /// At the consistent initial point of `exp`, with the relations'
     /// values there.
     pub fn new(sim: &mut Simulator, exp: &Experiment) -> Result<Exchange, Error> {
+        if sim.is_hybrid() {
+            return Err(ModelError::Hybrid { what: "Model Exchange" }.into());
+        }
         let (values, y, yp) = sim.initial_point(exp)?;
         let low = sim.lowered();
         let (ns, n) = (low.ns, low.unknown_names.len());

@@ -200,7 +200,7 @@ impl InitPlan {
             match to {
                 Source::Y(i) => y[*i] = *value,
                 Source::Yp(i) => yp[*i] = *value,
-                Source::Value(_) | Source::Var(_) => {}
+                Source::Value(_) | Source::Var(_) | Source::Pre(_) => {}
             }
         }
         Ok(())

@@ -14,11 +14,13 @@
 //! register tape), `sparse` (the sparse LU and its `SUNLinearSolver`),
 //! `init` (the block-by-block initialization), `consistent` (consistent
 //! values at output points) and `watch` (bounds, asserts, places of
-//! equations for reports).
+//! equations for reports); [`events`] is the event iteration of hybrid
+//! models (`when`, `pre`, `reinit`), public for its event log.
 //!
 //! Must not: see the AST, compile anything, or render diagnostics.
 
 pub(crate) mod consistent;
+pub mod events;
 pub mod exchange;
 pub mod ida;
 pub(crate) mod init;

@@ -7,6 +7,7 @@ use crate::error::{Error, InvalidValue, NameError};
 use crate::ida::{DaeProblem, Ida, IdaError, Options, Reached, Stats};
 use crate::report::{self, Diagnostic, RunError};
 use crate::solve::consistent::{Projector, Tolerances};
+use crate::solve::events::{self, EventPlan, EventState};
 use crate::solve::init::RunModel;
 use crate::solve::tape::{Source, Tape};
 use crate::solve::watch::{self, Checks, Places, Watch};
@@ -44,6 +45,12 @@ pub struct Experiment {
     /// Stops the run when cancelled (default none): the run ends with
     /// error E0504 and the results so far.
     pub cancel: Option<CancelToken>,
+    /// Keep a log of the events (`Results::event_log`; default false).
+    pub log_events: bool,
+    /// For a model with `when`-equations or `pre`, record a row just
+    /// before and one just after every event, at the event's time
+    /// (default true; see `docs/language.md` §5a).
+    pub event_rows: bool,
 }
 
 /// A cancellation flag shared between a run and whoever may stop it (a
@@ -101,6 +108,8 @@ impl Experiment {
             variables: None,
             strict_bounds: false,
             cancel: None,
+            log_events: false,
+            event_rows: true,
         }
     }
 }
@@ -119,6 +128,10 @@ pub struct Results {
     /// What the run warns about (W05xx): bounds left, motions too small
     /// for the tolerances, output points that could not be made consistent.
     pub warnings: Vec<Diagnostic>,
+    /// The `terminate` that ended the run early: its time and message.
+    pub terminated: Option<(f64, String)>,
+    /// The events, when [`Experiment::log_events`] asked for them.
+    pub event_log: Vec<crate::solve::events::EventRecord>,
 }
 
 impl Results {
@@ -161,6 +174,8 @@ impl Results {
             stats: self.stats.clone(),
             events: self.events,
             warnings: self.warnings.clone(),
+            terminated: self.terminated.clone(),
+            event_log: self.event_log.clone(),
         }
     }
 
@@ -257,10 +272,10 @@ const RESIDUALS: usize = 0;
 const JACOBIAN: usize = 1;
 const OUTPUTS: usize = 2;
 
-struct Problem {
+pub(crate) struct Problem {
     n: usize,
     ns: usize,
-    tape: Tape,
+    pub(crate) tape: Tape,
     /// Registers of the residuals.
     residuals: Vec<u32>,
     /// (row, column, register of ∂F/∂y or ∂F/∂y', is it the y' part?)
@@ -386,6 +401,10 @@ pub struct Simulator<'m> {
     /// The registers of the asserts on variables.
     assert_regs: Vec<u32>,
     init: crate::solve::init::InitPlan,
+    /// The discrete part (`when`s, `pre` values) on the tape.
+    events: Arc<EventPlan>,
+    /// The text of each event relation, for the event log and errors.
+    relation_texts: Arc<Vec<String>>,
 }
 
 impl<'m> Simulator<'m> {
@@ -412,8 +431,9 @@ impl<'m> Simulator<'m> {
         let mut columns = Vec::new();
         let mut output_vars = Vec::new();
         let mut shown = Vec::new();
+        let held = held_columns(&mut sys);
         for (i, (name, out)) in sys.outputs.iter().enumerate() {
-            match (out, resolve(&sys.outputs, i, ns)) {
+            match (out, held[i].clone().or_else(|| resolve(&sys.outputs, i, ns))) {
                 (Output::Parameter(_), _) | (_, None) => continue,
                 (_, Some(c)) => {
                     if let Column::Expr(e, _) = c {
@@ -443,6 +463,9 @@ impl<'m> Simulator<'m> {
             .collect();
         let asserts_read_solved = checks.asserts.iter().any(|a| reads_solved(&sys.pool, a.condition));
         let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
+        let tracked = tracked_variables(model, &mut sys);
+        let event_roots =
+            EventPlan::roots(&mut sys, &tracked.iter().map(|(v, c, _)| (*v, c.clone())).collect::<Vec<_>>());
         let source = |s: Sym| match positions.get(s) {
             SymbolPosition::State(k) => Source::Y(k),
             SymbolPosition::Derivative(k) => Source::Yp(k),
@@ -450,7 +473,9 @@ impl<'m> Simulator<'m> {
             SymbolPosition::Known if s.order == 0 => Source::Var(s.var),
             SymbolPosition::Known => Source::Value(0.0),
         };
-        let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown], &source);
+        let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
+        let events = Arc::new(EventPlan::lower(&sys, &template, tracked));
+        let relation_texts = Arc::new(template.relation_exprs().iter().map(|e| sys.expr_text(*e)).collect());
         let outputs: Vec<(String, Column)> = columns
             .into_iter()
             .map(|(name, c)| match c {
@@ -486,6 +511,8 @@ impl<'m> Simulator<'m> {
             checks: Arc::new(checks),
             assert_regs,
             init,
+            events,
+            relation_texts,
         }
     }
 
@@ -533,6 +560,11 @@ impl<'m> Simulator<'m> {
         self.unknown_names.iter().cloned().zip(atol).collect()
     }
 
+    /// Does the model have events of its own (`when`-equations, `pre`)?
+    pub fn is_hybrid(&self) -> bool {
+        !self.events.is_empty()
+    }
+
     /// The reduced system being simulated.
     pub fn system(&self) -> &ReducedSystem {
         &self.sys
@@ -554,6 +586,8 @@ impl<'m> Simulator<'m> {
             results.stats = session.stats();
             results.events = session.events;
             results.warnings = session.warnings();
+            results.terminated = session.discrete.terminated.clone();
+            results.event_log = session.discrete.log.take().unwrap_or_default();
             match error {
                 None => Ok(results),
                 Some(error) => Err(Box::new(Failure { partial: results, error: session.explain(error) })),
@@ -564,7 +598,7 @@ impl<'m> Simulator<'m> {
         }
         if exp.every_step && session.is_integrated() {
             // Output at every internal step (and at events), up to the stop time.
-            while session.time() < exp.stop {
+            while session.time() < session.stop_time() {
                 if let Err(e) = session.step().and_then(|_| session.record(&mut results)) {
                     return finish(&mut session, results, Some(e));
                 }
@@ -578,6 +612,9 @@ impl<'m> Simulator<'m> {
                 return finish(&mut session, results, Some(e));
             }
             progress(tout);
+            if session.discrete.terminated.is_some() {
+                return finish(&mut session, results, None);
+            }
         }
         if let Err(e) = session.terminal(&mut results) {
             return finish(&mut session, results, Some(e));
@@ -625,9 +662,17 @@ impl<'m> Simulator<'m> {
         if let Err(error) = self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start) {
             return Err(Box::new(Failure { partial: Results::with_names(names), error }));
         }
-        let groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
+        let hybrid = !self.events.is_empty();
+        let mut groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
         let inputs = Inputs::of(self.model, &values);
-        let tape = self.template.specialize_live(&values, exp.start, Some(groups), &Inputs::vars(&inputs));
+        let mut live = Inputs::vars(&inputs);
+        let tape = if hybrid {
+            groups.push(self.template.group(events::EVENTS).to_vec());
+            live.extend(self.events.held.iter().copied());
+            self.template.specialize_hybrid(&values, exp.start, Some(groups), &live)
+        } else {
+            self.template.specialize_live(&values, exp.start, Some(groups), &live)
+        };
         let projector =
             Projector::new(ns, &self.residual_regs, &self.jacobian, (RESIDUALS, JACOBIAN), self.matching.clone());
         let problem = Problem {
@@ -669,6 +714,10 @@ impl<'m> Simulator<'m> {
             atol: crate::ida::absolute_tolerances(&self.nominals, n, &exp.solver),
         };
         let stop = exp.stop;
+        let plan = self.events.clone();
+        let discrete = EventState::new(&plan, exp.log_events);
+        let relation_texts = self.relation_texts.clone();
+        let event_rows = hybrid && exp.event_rows;
         let session = move |engine: Engine, inputs: Option<Inputs>, names: Vec<String>| Session {
             engine,
             columns,
@@ -678,7 +727,23 @@ impl<'m> Simulator<'m> {
             inputs,
             watch,
             context,
+            plan,
+            discrete,
+            relation_texts,
+            event_rows,
+            pending: Vec::new(),
         };
+        if n == 0 && hybrid {
+            return Err(fail(
+                RunError::new(
+                    report::SOLVER,
+                    exp.start,
+                    "a model with `when`-equations or `pre` and nothing to integrate is not supported yet",
+                )
+                .hint("the event iteration runs on the integrator's events: give the model a state"),
+                names,
+            ));
+        }
         if n == 0 {
             // Nothing to integrate: every variable is a function of time.
             return Ok(session(Engine::Explicit(Box::new(problem), exp.start), inputs, names));
@@ -707,6 +772,32 @@ impl<'m> Simulator<'m> {
         // The initialization solved for y and y′ together; IDA's own
         // consistent-initial-condition solve is needed only if it left a
         // residual (it stops at 1e-11 per block, far below IDA's tolerance).
+        if hybrid {
+            let plan = self.events.clone();
+            let mut state = EventState::new(&plan, exp.log_events);
+            let initial = (|| {
+                ida.problem().tape.set_initial(true);
+                events::start(&plan, &mut state, &mut ida);
+                let before = events::left_limits(&plan, &mut state, &mut ida);
+                events::iterate(&plan, &mut state, &mut ida, events::Cause::Initialization, before, exp.stop)?;
+                ida.problem().tape.set_initial(false);
+                let before = events::left_limits(&plan, &mut state, &mut ida);
+                events::iterate(&plan, &mut state, &mut ida, events::Cause::Start, before, exp.stop)
+            })();
+            if let Err(e) = initial {
+                return Err(fail(e, names.clone()));
+            }
+            let engine = Engine::Integrated(Box::new(ida));
+            let mut s = session(engine, inputs, names);
+            s.discrete = state;
+            if let Some((t, _)) = s.discrete.terminated {
+                s.stop = t;
+            }
+            if let Engine::Integrated(ida) = &mut s.engine {
+                ida.set_stop_time(s.stop);
+            }
+            return Ok(s);
+        }
         let consistent = {
             let (p, t, y, yp) = ida.problem_at();
             let mut r = vec![0.0; n];
@@ -720,6 +811,51 @@ impl<'m> Simulator<'m> {
         ida.set_stop_time(exp.stop);
         Ok(session(Engine::Integrated(Box::new(ida)), inputs, names))
     }
+}
+
+/// The column of each variable a `when` assigns (its own symbol, a live
+/// value on the tape), `None` for the others.
+fn held_columns(sys: &mut ReducedSystem) -> Vec<Option<Column>> {
+    let (outputs, pool) = (&sys.outputs, &mut sys.pool);
+    outputs
+        .iter()
+        .enumerate()
+        .map(|(i, (_, o))| matches!(o, Output::Held).then(|| Column::Expr(pool.var(VarId(i as u32)), 1.0)))
+        .collect()
+}
+
+/// The variables with a `pre` value in a hybrid model (none in a model
+/// without `when`s and `pre`): those `pre(...)` reads, those `when`s
+/// assign and the discrete unknowns (Integer, Boolean, `discrete`); each
+/// with its column and whether a change of it is a change of the discrete
+/// state.
+fn tracked_variables(model: &FlatModel, sys: &mut ReducedSystem) -> Vec<(VarId, Column, bool)> {
+    let mut read_pre = vec![false; model.variables.len()];
+    for i in 0..sys.pool.len() {
+        if let vib_compiler::Node::Pre(v) = sys.pool.node(ExprId(i as u32)) {
+            read_pre[v.0 as usize] = true;
+        }
+    }
+    if sys.discrete.is_empty() && !read_pre.contains(&true) {
+        return Vec::new();
+    }
+    let held = held_columns(sys);
+    let ns = sys.states.len();
+    let mut tracked = Vec::new();
+    for (i, v) in model.variables.iter().enumerate() {
+        let discrete = held[i].is_some()
+            || (v.is_unknown() && (v.ty != vib_compiler::ScalarType::Real || v.variability == Variability::Discrete));
+        if !(discrete || read_pre[i]) {
+            continue;
+        }
+        if let Some(c) = held[i].clone().or_else(|| resolve(&sys.outputs, i, ns)) {
+            tracked.push((VarId(i as u32), c, discrete));
+        } else if read_pre[i] {
+            // A parameter or constant: its `pre` is its value.
+            continue;
+        }
+    }
+    tracked
 }
 
 /// Each IDA unknown's nominal value: the smallest |nominal| among the flat
@@ -827,6 +963,14 @@ pub struct Session {
     inputs: Option<Inputs>,
     watch: Watch,
     context: Context,
+    /// The discrete part, and its state between events.
+    plan: Arc<EventPlan>,
+    discrete: EventState,
+    relation_texts: Arc<Vec<String>>,
+    /// Record a row before and after each event ([`Experiment::event_rows`]).
+    event_rows: bool,
+    /// Rows recorded at events since the last call of `record`.
+    pending: Vec<(f64, Vec<f64>)>,
 }
 
 /// A model's top-level inputs during a run: live values on the tape
@@ -978,6 +1122,11 @@ impl Session {
     }
 
     fn record(&mut self, results: &mut Results) -> Result<(), RunError> {
+        let mut last_event = None;
+        for (t, row) in self.pending.drain(..) {
+            last_event = Some(t);
+            results.push(t, row);
+        }
         let columns = &self.columns;
         let (tape, t, y) = match &mut self.engine {
             Engine::Integrated(ida) => {
@@ -990,6 +1139,11 @@ impl Session {
                 (&p.tape, *t, &[][..])
             }
         };
+        // An output time at the event just recorded: its row is the row
+        // after the event (checked here like any other).
+        if last_event.is_some_and(|te| (te - t).abs() <= 1e-12 * (1.0 + t.abs())) {
+            results.truncate(results.times.len() - 1);
+        }
         let row = results.times.len();
         results.push(t, columns.iter().map(|c| column_value(c, y, tape)));
         let ctx = &self.context;
@@ -1036,7 +1190,24 @@ impl Session {
             Engine::Integrated(ida) => ida.problem_ref().ns,
             Engine::Explicit(..) => 0,
         };
-        self.watch.warnings(&ctx.checks, &ctx.unknown_names[..ns.min(ctx.unknown_names.len())], ctx.rtol, &ctx.atol)
+        let mut w = self.watch.warnings(
+            &ctx.checks,
+            &ctx.unknown_names[..ns.min(ctx.unknown_names.len())],
+            ctx.rtol,
+            &ctx.atol,
+        );
+        w.extend(self.discrete.warnings.iter().cloned());
+        w
+    }
+
+    /// The `terminate` that ended the run (its time and message), if one did.
+    pub fn terminated(&self) -> Option<&(f64, String)> {
+        self.discrete.terminated.as_ref()
+    }
+
+    /// The events so far, when the experiment asked for a log.
+    pub fn event_log(&self) -> &[crate::solve::events::EventRecord] {
+        self.discrete.log.as_deref().unwrap_or(&[])
     }
 
     /// Sets a top-level `input` of the model to `x` from now on (held
@@ -1079,6 +1250,9 @@ impl Session {
         }
         let tout = tout.min(self.stop);
         self.check_cancel()?;
+        if self.discrete.terminated.is_some() {
+            return Ok(());
+        }
         let ida = match &mut self.engine {
             Engine::Explicit(_, t) => {
                 *t = tout.max(*t);
@@ -1091,13 +1265,14 @@ impl Session {
         }
         ida.problem().not_finite = None;
         loop {
+            let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
             match ida.solve_to(tout) {
                 Ok(Reached::Time(_)) => break,
                 Ok(Reached::Root(t, info)) => {
-                    on_event(ida, t, &info, self.stop).map_err(|e| self.context.solver_error(ida, e))?;
-                    self.events += 1;
-                    // An event exactly at the requested time: it is reached.
-                    if t >= tout - 1e-12 * (1.0 + tout.abs()) {
+                    self.event(t, &info)?;
+                    // An event exactly at the requested time (or a
+                    // `terminate`): it is reached.
+                    if t >= tout - 1e-12 * (1.0 + tout.abs()) || self.discrete.terminated.is_some() {
                         return self.after_step(false);
                     }
                 }
@@ -1114,10 +1289,7 @@ impl Session {
         ida.problem().not_finite = None;
         match ida.step_towards(self.stop) {
             Ok(Reached::Time(_)) => {}
-            Ok(Reached::Root(t, info)) => {
-                on_event(ida, t, &info, self.stop).map_err(|e| self.context.solver_error(ida, e))?;
-                self.events += 1;
-            }
+            Ok(Reached::Root(t, info)) => self.event(t, &info)?,
             Err(e) => return Err(self.context.solver_error(ida, e)),
         }
         self.after_step(false)
@@ -1251,6 +1423,56 @@ fn fmt_value(x: f64) -> &'static str {
     } else {
         "−Inf"
     }
+}
+
+impl Session {
+    /// An event at `t` (the root functions that crossed in `info`): the
+    /// crossed relations switch; in a hybrid model the event iteration
+    /// runs (with the rows before and after recorded), else IDA restarts
+    /// from consistent values.
+    fn event(&mut self, t: f64, info: &[i32]) -> Result<(), RunError> {
+        self.events += 1;
+        let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
+        if self.plan.is_empty() {
+            return on_event(ida, t, info, self.stop).map_err(|e| self.context.solver_error(ida, e));
+        }
+        if self.event_rows {
+            let row = current_row(&self.columns, ida);
+            self.pending.push((t, row));
+        }
+        let before = events::left_limits(&self.plan, &mut self.discrete, ida);
+        let p = ida.problem();
+        let mut crossed = Vec::new();
+        let mut took = Vec::new();
+        for (k, dir) in info.iter().enumerate() {
+            if *dir != 0 {
+                p.tape.cross(k, *dir > 0);
+                let r = p.tape.relation_of_root(k);
+                let text = self.relation_texts.get(r).cloned().unwrap_or_default();
+                let value = p.tape.modes[r];
+                crossed.push((r, format!("{text} → {value}")));
+                took.push((r, text, value));
+            }
+        }
+        events::check_chattering(&mut self.discrete, t, &took)?;
+        events::iterate(&self.plan, &mut self.discrete, ida, events::Cause::Crossed(&crossed), before, self.stop)?;
+        if let Some((tt, _)) = self.discrete.terminated {
+            self.stop = tt;
+            ida.set_stop_time(tt);
+        }
+        if self.event_rows {
+            let row = current_row(&self.columns, ida);
+            self.pending.push((t, row));
+        }
+        Ok(())
+    }
+}
+
+/// The recorded columns at IDA's current point.
+fn current_row(columns: &[Column], ida: &mut Ida<Problem>) -> Vec<f64> {
+    let (p, t, y, yp) = ida.problem_at();
+    p.tape.run_program(OUTPUTS, t, y, yp);
+    columns.iter().map(|c| column_value(c, y, &p.tape)).collect()
 }
 
 /// An event: switch the relations that crossed, then restart from

@@ -19,6 +19,10 @@ pub enum Source {
     /// The value of a flat variable given per run (a parameter's value or
     /// a start value), filled in by [`Tape::specialize`].
     Var(VarId),
+    /// `pre(v)`: the variable's start value, or on a tape made by
+    /// [`Tape::specialize_hybrid`] a value the event iteration sets
+    /// ([`Tape::set_pre`]).
+    Pre(VarId),
 }
 
 #[derive(Clone, Debug)]
@@ -98,6 +102,8 @@ pub struct Tape {
     pub held: bool,
     /// The ops holding each live input's value (see [`Tape::specialize_live`]).
     inputs: Vec<(VarId, usize)>,
+    /// The ops holding each `pre(v)` (see [`Tape::specialize_hybrid`]).
+    pre_ops: Vec<(VarId, usize)>,
     /// The ops of `initial()`: 1 while the initial conditions are solved
     /// ([`Tape::set_initial`]), 0 otherwise.
     initial_ops: Vec<usize>,
@@ -145,6 +151,7 @@ impl Tape {
                 // Per run, as a parameter's value: `Source::Var` of an
                 // unknown loads its start value.
                 Node::Start(v) => Op::Load(Source::Var(*v)),
+                Node::Pre(v) => Op::Load(Source::Pre(*v)),
                 Node::Add(a, b) => Op::Add(s(a), s(b)),
                 Node::Mul(a, b) => Op::Mul(s(a), s(b)),
                 Node::Div(a, b) => Op::Div(s(a), s(b)),
@@ -223,6 +230,7 @@ impl Tape {
             modes,
             held: false,
             inputs: Vec::new(),
+            pre_ops: Vec::new(),
             initial_ops,
             terminal_ops,
             fn_failure: failure,
@@ -241,6 +249,25 @@ impl Tape {
     /// model's top-level inputs) kept as values [`Tape::set_input`] can
     /// change during the run, instead of constants folded in.
     pub fn specialize_live(&self, values: &[f64], t0: f64, groups: Option<Vec<Vec<u32>>>, live: &[VarId]) -> Tape {
+        self.specialize_with(values, t0, groups, live, false)
+    }
+
+    /// As [`Tape::specialize_live`] for a simulation with events: `live`
+    /// holds the inputs and the variables `when`-equations assign, and
+    /// every `pre(v)` is a value [`Tape::set_pre`] changes (starting at
+    /// `v`'s start value).
+    pub fn specialize_hybrid(&self, values: &[f64], t0: f64, groups: Option<Vec<Vec<u32>>>, live: &[VarId]) -> Tape {
+        self.specialize_with(values, t0, groups, live, true)
+    }
+
+    fn specialize_with(
+        &self,
+        values: &[f64],
+        t0: f64,
+        groups: Option<Vec<Vec<u32>>>,
+        live: &[VarId],
+        live_pre: bool,
+    ) -> Tape {
         let mut t = self.clone();
         // A run of its own records its own function failures.
         t.fn_failure = std::sync::Arc::new(std::sync::Mutex::new(None));
@@ -254,6 +281,15 @@ impl Tape {
                 let x = values.get(v.0 as usize).copied().unwrap_or(f64::NAN);
                 if live.contains(v) {
                     t.inputs.push((*v, i));
+                    t.regs[i] = x;
+                    *op = Op::Input(x);
+                } else {
+                    *op = Op::Const(x);
+                }
+            } else if let Op::Load(Source::Pre(v)) = op {
+                let x = values.get(v.0 as usize).copied().unwrap_or(f64::NAN);
+                if live_pre {
+                    t.pre_ops.push((*v, i));
                     t.regs[i] = x;
                     *op = Op::Input(x);
                 } else {
@@ -320,6 +356,47 @@ impl Tape {
             }
         }
         found
+    }
+
+    /// Sets `pre(v)` to `x` for the following evaluations (a tape made by
+    /// [`Tape::specialize_hybrid`]).
+    pub fn set_pre(&mut self, v: VarId, x: f64) {
+        for &(w, i) in &self.pre_ops {
+            if w == v {
+                self.ops[i] = Op::Input(x);
+                self.regs[i] = x;
+            }
+        }
+    }
+
+    /// The value each relation has at the last full evaluation with
+    /// `held = false` ([`Tape::run`]), by relation.
+    pub fn relation_values(&self) -> Vec<bool> {
+        self.relations.iter().map(|(i, ..)| self.regs[*i] != 0.0).collect()
+    }
+
+    /// `lhs − rhs` of each relation at the last evaluation (by relation).
+    pub fn relation_gaps(&self) -> Vec<f64> {
+        self.relations.iter().map(|(_, _, a, b)| self.regs[*a as usize] - self.regs[*b as usize]).collect()
+    }
+
+    /// The expression of each relation (by relation).
+    pub fn relation_exprs(&self) -> Vec<ExprId> {
+        let mut of_op: rustc_hash::FxHashMap<u32, ExprId> = rustc_hash::FxHashMap::default();
+        for (e, slot) in &self.slot_of {
+            of_op.insert(*slot, *e);
+        }
+        self.relations.iter().map(|(i, ..)| of_op[&(*i as u32)]).collect()
+    }
+
+    /// The relation of root function `k`.
+    pub fn relation_of_root(&self, k: usize) -> usize {
+        self.active[k]
+    }
+
+    /// Holds relation `r` (by relation, not root function) at `value`.
+    pub fn hold_relation(&mut self, r: usize, value: bool) {
+        self.modes[r] = value;
     }
 
     /// The register lists of the template's groups (to choose from).
@@ -494,7 +571,7 @@ fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bo
         Op::Load(Source::Yp(k)) => yp[*k],
         Op::Load(Source::Value(v)) => *v,
         // Filled in by `specialize`; a template is never run.
-        Op::Load(Source::Var(_)) => f64::NAN,
+        Op::Load(Source::Var(_) | Source::Pre(_)) => f64::NAN,
         Op::Input(x) => *x,
         Op::Time => t,
         Op::Add(a, b) => r(a) + r(b),

@@ -253,14 +253,15 @@ pub(crate) fn reduced_expr(model: &FlatModel, sys: &mut ReducedSystem, e: &vib_c
 
 /// How the run computes variable `v`, as an expression.
 fn output_expr(sys: &mut ReducedSystem, v: VarId) -> Option<ExprId> {
-    let (sign, out) = match sys.outputs.get(v.0 as usize)?.1.clone() {
-        Output::Alias { sign, of } => (sign, sys.outputs.get(of.0 as usize)?.1.clone()),
-        o => (1.0, o),
+    let (sign, at, out) = match sys.outputs.get(v.0 as usize)?.1.clone() {
+        Output::Alias { sign, of } => (sign, of, sys.outputs.get(of.0 as usize)?.1.clone()),
+        o => (1.0, v, o),
     };
     let e = match out {
         Output::State(k) => sys.pool.sym(*sys.states.get(k)?),
         Output::Algebraic(j) => sys.pool.sym(*sys.algebraic.get(j)?),
         Output::Known(e) | Output::Observed(e) => e,
+        Output::Held => sys.pool.var(at),
         Output::Parameter(_) | Output::Alias { .. } => return None,
     };
     if sign == 1.0 {

@@ -12,7 +12,7 @@
 
 use super::ir::{Initialization, InitializationStats};
 use crate::diagnostic::{Diagnostic, Span};
-use crate::flatten::flat::{FlatModel, Origin, VarId};
+use crate::flatten::flat::{FlatModel, Origin, ScalarType, VarId, Variability};
 use crate::fmt::fmt_num;
 use crate::graph::matching::{maximum_matching, overdetermined, GrowingMatching, Incidence};
 use crate::symbolic::{ExprId, ExprPool, Sym};
@@ -41,6 +41,14 @@ pub(super) fn initialization(
     let dep = |s: Sym| varies[s.var.0 as usize];
     for (i, v) in model.variables.iter().enumerate() {
         if v.fixed != Some(true) || !v.is_unknown() {
+            continue;
+        }
+        // On a discrete variable (Integer, Boolean, `discrete`, or assigned
+        // by a `when`), `fixed = true` fixes `pre(v) = start`, which is how
+        // the runtime starts every `pre` value; the variable itself follows
+        // from its equation (specification §8.6).
+        let discrete = v.ty != ScalarType::Real || v.variability == Variability::Discrete || ir.dae.held[i];
+        if discrete {
             continue;
         }
         // Whether the condition is decided already (a fixed start on a

@@ -62,6 +62,9 @@ pub enum Output {
     Observed(ExprId),
     /// A parameter or constant (its value, when known at compile time).
     Parameter(Option<f64>),
+    /// A variable a `when`-equation assigns: held between events, its
+    /// value is the runtime's ([`Discrete::held`]).
+    Held,
 }
 
 /// The initialization problem: every symbol is unknown; the equations are
@@ -114,6 +117,70 @@ pub struct ReducedSystem {
     /// The equation each observed definition came from (same order).
     #[serde(default)]
     pub observed_origins: Vec<Origin>,
+    /// What happens at events: the `when`-equations and the variables
+    /// they assign (empty for a model without them).
+    #[serde(default)]
+    pub discrete: Discrete,
+}
+
+/// The discrete part of a hybrid model. Between events every variable in
+/// `held` keeps its value and the continuous system reads it as known;
+/// at an event the runtime's event iteration evaluates the `when`s.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Discrete {
+    /// The variables `when`-equations assign, in the order their equations
+    /// are evaluated at an event (after the variables their values read).
+    pub held: Vec<VarId>,
+    pub whens: Vec<ReducedWhen>,
+}
+
+impl Discrete {
+    pub fn is_empty(&self) -> bool {
+        self.whens.is_empty()
+    }
+}
+
+/// A `when`-equation: the `when` branch, then each `elsewhen`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ReducedWhen {
+    pub branches: Vec<ReducedBranch>,
+    pub origin: Origin,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ReducedBranch {
+    /// The branch is activated when one of these becomes true.
+    pub conditions: Vec<ExprId>,
+    /// Does a condition read `initial()` (so that it can fire at the
+    /// initialization, where the others cannot)?
+    pub at_initial: Vec<bool>,
+    /// `v = expr`, in the order of [`Discrete::held`].
+    pub assign: Vec<(VarId, ExprId)>,
+    /// `reinit`, `assert` and `terminate`, in the order written.
+    pub actions: Vec<WhenAction>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub enum WhenAction {
+    /// `reinit(x, value)`: state `state` (`y[state]`) is set to
+    /// `sign * value` (`x = sign * state`, through an alias).
+    Reinit {
+        var: VarId,
+        state: usize,
+        sign: f64,
+        value: ExprId,
+        span: crate::diagnostic::Span,
+    },
+    Assert {
+        condition: ExprId,
+        message: String,
+        warning: bool,
+        span: crate::diagnostic::Span,
+    },
+    Terminate {
+        message: String,
+        span: crate::diagnostic::Span,
+    },
 }
 
 impl ReducedSystem {
@@ -205,10 +272,41 @@ impl ReducedSystem {
                 writeln!(out, "  {} := {}", self.sym_name(*x), self.expr_text(*e)).ok();
             }
         }
+        if !self.discrete.is_empty() {
+            self.write_discrete(&mut out);
+        }
         if !self.initialization.added_start.is_empty() {
             writeln!(out, "initialization: start values used for {}", list(&self.initialization.added_start)).ok();
         }
         out
+    }
+
+    /// The `when`-equations, as the event iteration evaluates them.
+    fn write_discrete(&self, out: &mut String) {
+        let held: Vec<&str> = self.discrete.held.iter().map(|v| self.names[v.0 as usize].as_str()).collect();
+        writeln!(out, "held between events ({}): {}", held.len(), held.join(", ")).ok();
+        for w in &self.discrete.whens {
+            for (k, b) in w.branches.iter().enumerate() {
+                let conditions: Vec<String> = b.conditions.iter().map(|c| self.expr_text(*c)).collect();
+                let keyword = if k == 0 { "when" } else { "elsewhen" };
+                writeln!(out, "  {keyword} {}", conditions.join(", ")).ok();
+                for (v, e) in &b.assign {
+                    writeln!(out, "    {} := {}", self.names[v.0 as usize], self.expr_text(*e)).ok();
+                }
+                for a in &b.actions {
+                    match a {
+                        WhenAction::Reinit { var, value, .. } => {
+                            writeln!(out, "    reinit({}, {})", self.names[var.0 as usize], self.expr_text(*value))
+                        }
+                        WhenAction::Assert { condition, message, .. } => {
+                            writeln!(out, "    assert({}, {message:?})", self.expr_text(*condition))
+                        }
+                        WhenAction::Terminate { message, .. } => writeln!(out, "    terminate({message:?})"),
+                    }
+                    .ok();
+                }
+            }
+        }
     }
 
     /// JSON for `vibc flatten --stage reduced --json`.
@@ -266,6 +364,7 @@ impl ReducedSystem {
                         Output::Known(e) => OutputHow::Known(self.expr_text(*e)),
                         Output::Observed(e) => OutputHow::Observed(self.expr_text(*e)),
                         Output::Parameter(v) => OutputHow::Parameter(*v),
+                        Output::Held => OutputHow::Held,
                     },
                 })
                 .collect(),
@@ -306,6 +405,7 @@ impl ReducedSystem {
             match self.pool.node(ExprId(i as u32)) {
                 crate::symbolic::Node::Sym(s) => sym(s, "expression")?,
                 crate::symbolic::Node::Start(v) => sym(&Sym::new(*v), "start value")?,
+                crate::symbolic::Node::Pre(v) => sym(&Sym::new(*v), "pre value")?,
                 _ => {}
             }
         }
@@ -354,6 +454,28 @@ impl ReducedSystem {
         for (s, e) in &self.observed {
             sym(s, "observed")?;
             expr(*e, "observed")?;
+        }
+        for v in &self.discrete.held {
+            sym(&Sym::new(*v), "held variable")?;
+        }
+        for b in self.discrete.whens.iter().flat_map(|w| &w.branches) {
+            b.conditions.iter().try_for_each(|e| expr(*e, "when condition"))?;
+            for (v, e) in &b.assign {
+                sym(&Sym::new(*v), "when equation")?;
+                expr(*e, "when equation")?;
+            }
+            for a in &b.actions {
+                match a {
+                    WhenAction::Reinit { state, value, .. } => {
+                        if *state >= ns {
+                            return Err("a reinit's state is out of range".into());
+                        }
+                        expr(*value, "reinit")?;
+                    }
+                    WhenAction::Assert { condition, .. } => expr(*condition, "assert")?,
+                    WhenAction::Terminate { .. } => {}
+                }
+            }
         }
         for (e, _) in &self.initialization.equations {
             expr(*e, "initial equation")?;
@@ -419,6 +541,8 @@ pub enum OutputHow<'a> {
     Known(String),
     Observed(String),
     Parameter(Option<f64>),
+    /// Assigned by a `when`-equation, held between events.
+    Held,
     /// `"alias_of"` and `"sign"`.
     #[serde(untagged)]
     AliasOf {

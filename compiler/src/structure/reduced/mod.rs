@@ -12,9 +12,12 @@
 //!
 //! Files: `ir.rs` (the types, `check`, text and JSON), `init.rs` (the
 //! initialization system), `observed.rs` (explicit elimination), and
-//! `reduce.rs` (`reduce_model`). Within this module `ir` is at the bottom;
-//! `observed` and `init` use it; `reduce` uses all three.
+//! `discrete.rs` (the `when`-equations, over the reduced system's
+//! unknowns) and `reduce.rs` (`reduce_model`). Within this module `ir` is
+//! at the bottom; `observed`, `init` and `discrete` use it; `reduce` uses
+//! all four.
 
+mod discrete;
 mod init;
 pub mod ir;
 pub mod observed;
@@ -22,5 +25,8 @@ mod reduce;
 
 #[cfg(test)]
 pub(crate) use init::summarize_names;
-pub use ir::{Initialization, InitializationStats, Output, ReducedBlock, ReducedEquation, ReducedSystem, Unknown};
+pub use ir::{
+    Discrete, Initialization, InitializationStats, Output, ReducedBlock, ReducedBranch, ReducedEquation, ReducedSystem,
+    ReducedWhen, Unknown, WhenAction,
+};
 pub use reduce::reduce_model;

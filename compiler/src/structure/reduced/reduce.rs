@@ -5,9 +5,10 @@
 //! alias elimination → Pantelides → dummy derivatives → matching and BLT
 //! with tearing → the initialization system (`init.rs`) → explicit
 //! elimination (`observed.rs`) → the Jacobian's pattern and the output
-//! map. A model with hybrid constructs (`when`, algorithm sections,
-//! `pre`, `edge`, `change`, `sample`) is refused first, with E0310: they
-//! are counted by the balance check but not simulated yet. Must not:
+//! map, and the discrete part (`discrete.rs`: the `when`-equations). A
+//! model with algorithm sections or `sample` is refused first, with
+//! E0310: they are counted by the balance check but not simulated yet.
+//! Must not:
 //! evaluate the model numerically (state selection's start-value Jacobian
 //! entries aside, in `dummy`).
 
@@ -30,7 +31,7 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
         return Err(Diagnostic::error("E0310", format!("{what} not supported yet in simulation"))
             .at(span, "a hybrid construct")
             .note("`vibc check` counts it for the balance check, but nothing that needs the reduced system (run, linearize, modes, freqresp, sweep, export-fmu, sessions) can handle it")
-            .hint("hybrid support (events, `when`, `pre`, algorithm sections) is coming: until then, only `vibc check` and `vibc flatten` accept this model"));
+            .hint("`when`-equations, `pre`, `edge`, `change` and `reinit` are simulated; algorithm sections and `sample` are coming: until then, only `vibc check` and `vibc flatten` accept this model"));
     }
     if let Some(f) = model.functions.functions.iter().find(|f| f.external.is_some()) {
         return Err(Diagnostic::error(
@@ -156,11 +157,19 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
     let eliminated_unknowns =
         super::observed::eliminate(model, &mut ir.dae.pool, &mut equations, &mut reduced_blocks, &mut algebraic);
     let jacobian = jacobian_pattern(&ir.dae.pool, &equations, &states, &algebraic);
+    let cx = super::discrete::Context {
+        model,
+        aliases: &ir.dae.aliases,
+        varies: &ir.dae.varies,
+        states: &states,
+        observed: &eliminated_unknowns.observed,
+    };
+    let discrete = super::discrete::discrete(&cx, &mut ir.dae.pool)?;
 
     functions_differentiable(model, &mut ir.dae.pool)?;
 
     let names: Vec<String> = model.variables.iter().map(|v| v.name.clone()).collect();
-    let outputs = outputs(model, &ir.dae.aliases, &states, &algebraic, &eliminated_unknowns.observed);
+    let outputs = outputs(model, &ir.dae, &states, &algebraic, &eliminated_unknowns.observed);
     Ok(ReducedSystem {
         name: model.name.clone(),
         pool: std::mem::take(&mut ir.dae.pool),
@@ -177,6 +186,7 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
         eliminated_equations: eliminated,
         observed: eliminated_unknowns.observed,
         observed_origins: eliminated_unknowns.origins,
+        discrete,
     })
 }
 
@@ -207,7 +217,7 @@ fn jacobian_pattern(
 
 fn outputs(
     model: &FlatModel,
-    aliases: &[Option<Alias>],
+    dae: &Dae,
     states: &[Sym],
     algebraic: &[Sym],
     observed: &[(Sym, ExprId)],
@@ -236,8 +246,10 @@ fn outputs(
             let id = VarId(i as u32);
             let out = if matches!(v.variability, Variability::Parameter | Variability::Constant) || !v.is_unknown() {
                 Output::Parameter(v.value)
+            } else if dae.held[i] {
+                Output::Held
             } else {
-                match &aliases[i] {
+                match &dae.aliases[i] {
                     Some(Alias::Var { sign, rep }) => Output::Alias { sign: *sign, of: *rep },
                     Some(Alias::Known(e)) => Output::Known(*e),
                     None => where_is.get(&id).cloned().unwrap_or(Output::Parameter(None)),

@@ -69,6 +69,9 @@ pub fn linearize_with(
     let mut warnings = Vec::new();
     let sys = reduce_model(&cut, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?;
     let mut sim = Simulator::new(&cut, sys.clone());
+    if sim.is_hybrid() {
+        return Err(crate::error::ModelError::Hybrid { what: "linearization (linearize, modes, freqresp)" }.into());
+    }
     // The cut model's parameter and start values (a chosen input value is
     // the input's start), and its initial point.
     let mut cut_exp = exp.clone();
@@ -652,7 +655,7 @@ fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, NameError>
         Output::State(k) => sys.pool.sym(sys.states[k]),
         Output::Algebraic(j) => sys.pool.sym(sys.algebraic[j]),
         Output::Known(e) | Output::Observed(e) => e,
-        Output::Parameter(_) => sys.pool.var(VarId(at as u32)),
+        Output::Parameter(_) | Output::Held => sys.pool.var(VarId(at as u32)),
         Output::Alias { .. } => return Err(NameError::AliasOfAlias { name: name.to_string() }),
     };
     let s = sys.pool.constant(sign);

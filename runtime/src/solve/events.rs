@@ -1,0 +1,594 @@
+//! Events of hybrid models: the event iteration of the specification
+//! (§8.6), run by a [`Session`](crate::simulate::Session) at the start, at
+//! every root of the event indicators, and after the initialization.
+//!
+//! In: the compiler's discrete part (`ReducedSystem::discrete`: the
+//! `when`-equations and the variables they assign) lowered onto the
+//! simulation's tape ([`EventPlan`]), and IDA at the event. Out: the
+//! session's discrete state after the event ([`EventState`]: `pre`
+//! values, the conditions' previous values, a `terminate` and the event
+//! log) and IDA restarted from consistent values. The iteration, at a
+//! fixed time:
+//!
+//! 1. the continuous system is solved from the states (IDA's consistent
+//!    initial condition), with the relations, `pre` values and assigned
+//!    variables held;
+//! 2. every relation that did not cross at this event is evaluated again;
+//!    one that changed takes its new value and step 1 is repeated;
+//! 3. the `when` branches whose condition became true (false before, true
+//!    now; at the initialization only conditions that read `initial()`)
+//!    assign their variables, in the compiler's order, and run their
+//!    `reinit`, `assert` and `terminate`;
+//! 4. if a discrete variable (one a `when` assigns, an Integer, a Boolean,
+//!    a `discrete` Real) differs from its `pre` value or a branch fired,
+//!    every `pre` value takes the current value and the iteration goes
+//!    on; else the event is over.
+//!
+//! At most [`MAX_ITERATIONS`] rounds (E0508, naming the variables that
+//! kept changing). Must not: integrate, or decide when an event happens
+//! (IDA's root finding does).
+
+use crate::ida::Ida;
+use crate::report::RunError;
+use crate::solve::simulate::{column_value, Column, Problem};
+use crate::solve::tape::Tape;
+use std::collections::VecDeque;
+use vib_compiler::diagnostic::Span;
+use vib_compiler::{ReducedSystem, VarId, WhenAction};
+
+/// The event iteration did not settle.
+pub const NOT_CONVERGED: &str = "E0508";
+/// Events came ever faster (chattering, or a Zeno point).
+pub const CHATTERING: &str = "E0509";
+
+/// Rounds of the event iteration at one time before it is an error.
+pub const MAX_ITERATIONS: usize = 100;
+
+/// Chattering: this many events in a row, each within
+/// [`CHATTER_GAP`]·max(1, |t|) of the one before, stop the run.
+pub const CHATTER_EVENTS: usize = 20;
+pub const CHATTER_GAP: f64 = 1e-9;
+/// Zeno points: this many crossings of one relation, the same way, with
+/// ever shorter gaps, the last within [`ZENO_GAP`]·max(1, |t|).
+pub const ZENO_EVENTS: usize = 10;
+pub const ZENO_GAP: f64 = 1e-6;
+
+/// The tape's program of the discrete part.
+pub(crate) const EVENTS: usize = 3;
+
+/// The discrete part lowered onto a simulation tape (registers of the
+/// template, valid on every tape specialized from it).
+#[derive(Clone, Default)]
+pub(crate) struct EventPlan {
+    /// The variables `when`s assign: live values on the tape.
+    pub held: Vec<VarId>,
+    /// Every variable with a `pre` value: the `pre(...)` the equations
+    /// read, the assigned variables and the discrete unknowns.
+    pub tracked: Vec<Tracked>,
+    pub whens: Vec<LoweredWhen>,
+}
+
+#[derive(Clone)]
+pub(crate) struct Tracked {
+    pub var: VarId,
+    pub name: String,
+    /// How to read its current value after the event program ran.
+    pub column: Column,
+    /// A change of it is a change of the discrete state (another round).
+    pub discrete: bool,
+}
+
+#[derive(Clone)]
+pub(crate) struct LoweredWhen {
+    pub branches: Vec<LoweredBranch>,
+}
+
+#[derive(Clone)]
+pub(crate) struct LoweredBranch {
+    /// Registers of the conditions, whether each reads `initial()`, and
+    /// its text for the event log.
+    pub conditions: Vec<(u32, bool, String)>,
+    /// (variable, register of its value).
+    pub assign: Vec<(VarId, u32)>,
+    pub actions: Vec<LoweredAction>,
+}
+
+#[derive(Clone)]
+pub(crate) enum LoweredAction {
+    Reinit { name: String, state: usize, sign: f64, value: u32 },
+    Assert { condition: u32, message: String, warning: bool, span: Span },
+    Terminate { message: String },
+}
+
+impl EventPlan {
+    /// The expressions the event program needs (for the tape template's
+    /// group) and a function that, given the template, lowers the plan.
+    pub fn roots(sys: &mut ReducedSystem, columns: &[(VarId, Column)]) -> Vec<vib_compiler::ExprId> {
+        let mut roots = Vec::new();
+        for b in sys.discrete.whens.iter().flat_map(|w| &w.branches) {
+            roots.extend(b.conditions.iter().copied());
+            roots.extend(b.assign.iter().map(|(_, e)| *e));
+            for a in &b.actions {
+                match a {
+                    WhenAction::Reinit { value, .. } => roots.push(*value),
+                    WhenAction::Assert { condition, .. } => roots.push(*condition),
+                    WhenAction::Terminate { .. } => {}
+                }
+            }
+        }
+        roots.extend(columns.iter().filter_map(|(_, c)| if let Column::Expr(e, _) = c { Some(*e) } else { None }));
+        roots
+    }
+
+    /// Lowers the discrete part onto `template`; `tracked` are the
+    /// variables with a `pre` value and their columns (expressions among
+    /// them in `template`'s event group).
+    pub fn lower(sys: &ReducedSystem, template: &Tape, tracked: Vec<(VarId, Column, bool)>) -> EventPlan {
+        let name = |v: VarId| sys.names[v.0 as usize].clone();
+        let tracked = tracked
+            .into_iter()
+            .map(|(var, column, discrete)| Tracked {
+                var,
+                name: name(var),
+                column: match column {
+                    Column::Expr(e, sign) => Column::Reg(template.slot(e), sign),
+                    c => c,
+                },
+                discrete,
+            })
+            .collect();
+        let whens = sys
+            .discrete
+            .whens
+            .iter()
+            .map(|w| LoweredWhen {
+                branches: w
+                    .branches
+                    .iter()
+                    .map(|b| LoweredBranch {
+                        conditions: b
+                            .conditions
+                            .iter()
+                            .zip(&b.at_initial)
+                            .map(|(c, i)| (template.slot(*c), *i, sys.expr_text(*c)))
+                            .collect(),
+                        assign: b.assign.iter().map(|(v, e)| (*v, template.slot(*e))).collect(),
+                        actions: b
+                            .actions
+                            .iter()
+                            .map(|a| match a {
+                                WhenAction::Reinit { var, state, sign, value, .. } => LoweredAction::Reinit {
+                                    name: name(*var),
+                                    state: *state,
+                                    sign: *sign,
+                                    value: template.slot(*value),
+                                },
+                                WhenAction::Assert { condition, message, warning, span } => LoweredAction::Assert {
+                                    condition: template.slot(*condition),
+                                    message: message.clone(),
+                                    warning: *warning,
+                                    span: *span,
+                                },
+                                WhenAction::Terminate { message, .. } => {
+                                    LoweredAction::Terminate { message: message.clone() }
+                                }
+                            })
+                            .collect(),
+                    })
+                    .collect(),
+            })
+            .collect();
+        EventPlan { held: sys.discrete.held.clone(), tracked, whens }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.whens.is_empty() && self.tracked.is_empty()
+    }
+
+    fn n_conditions(&self) -> usize {
+        self.whens.iter().flat_map(|w| &w.branches).map(|b| b.conditions.len()).sum()
+    }
+}
+
+/// One event, for the event log (`vibc run --events`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EventRecord {
+    pub time: f64,
+    /// What caused it: the relations that crossed (their text), or
+    /// "initialization".
+    pub causes: Vec<String>,
+    /// The `when` conditions that fired (their text).
+    pub fired: Vec<String>,
+    /// The variables whose value changed: name, before, after.
+    pub changed: Vec<(String, f64, f64)>,
+    /// Rounds of the event iteration.
+    pub iterations: usize,
+}
+
+/// The discrete state of a session between events.
+#[derive(Clone, Default)]
+pub(crate) struct EventState {
+    /// Per tracked variable, its `pre` value.
+    pre: Vec<f64>,
+    /// Per condition (all branches, in order), its value after the last
+    /// event.
+    conditions: Vec<bool>,
+    /// The `terminate` that ended the run: its time and message.
+    pub terminated: Option<(f64, String)>,
+    /// Every event so far, when logging.
+    pub log: Option<Vec<EventRecord>>,
+    /// Times of the latest events (chattering detection).
+    recent: VecDeque<f64>,
+    /// Per relation and value it took: the times of its latest crossings
+    /// (Zeno detection).
+    crossings: std::collections::HashMap<(usize, bool), VecDeque<f64>>,
+    /// Warnings of `assert`s with `level = warning` inside `when`s.
+    pub warnings: Vec<vib_compiler::Diagnostic>,
+}
+
+impl EventState {
+    pub fn new(plan: &EventPlan, log: bool) -> EventState {
+        EventState {
+            pre: vec![0.0; plan.tracked.len()],
+            conditions: vec![false; plan.n_conditions()],
+            log: log.then(Vec::new),
+            ..EventState::default()
+        }
+    }
+}
+
+/// Why the event iteration runs.
+pub(crate) enum Cause<'a> {
+    /// After the initialization (`initial()` is true).
+    Initialization,
+    /// The start of the integration (`initial()` has become false).
+    Start,
+    /// Root functions crossed: (relation, text) of each.
+    Crossed(&'a [(usize, String)]),
+}
+
+/// The current value of every tracked variable (after the event program).
+fn tracked_values(plan: &EventPlan, tape: &Tape, y: &[f64]) -> Vec<f64> {
+    plan.tracked.iter().map(|t| column_value(&t.column, y, tape)).collect()
+}
+
+/// Sets every `pre` value to the current value.
+fn take_pre(plan: &EventPlan, state: &mut EventState, tape: &mut Tape, values: &[f64]) {
+    for (k, t) in plan.tracked.iter().enumerate() {
+        state.pre[k] = values[k];
+        tape.set_pre(t.var, values[k]);
+    }
+}
+
+/// Runs the event program at IDA's current point.
+fn run_events(ida: &mut Ida<Problem>) {
+    let (p, t, y, yp) = ida.problem_at();
+    p.tape.run_program(EVENTS, t, y, yp);
+}
+
+/// Starts the discrete state before the initial event: `pre` values from
+/// the current (initial) values, no condition true before.
+pub(crate) fn start(plan: &EventPlan, state: &mut EventState, ida: &mut Ida<Problem>) {
+    run_events(ida);
+    let (p, _, y, _) = ida.problem_at();
+    let values = tracked_values(plan, &p.tape, y);
+    take_pre(plan, state, &mut p.tape, &values);
+    let mut k = 0;
+    for b in plan.whens.iter().flat_map(|w| &w.branches) {
+        for (reg, at_initial, _) in &b.conditions {
+            // A condition true at the start is not an edge, unless it reads
+            // `initial()` (specification §8.6).
+            state.conditions[k] = !at_initial && p.tape.reg(*reg) != 0.0;
+            k += 1;
+        }
+    }
+}
+
+/// The left limits at an event, before anything switches: every `pre`
+/// value takes the value just before (returned, for the event log).
+pub(crate) fn left_limits(plan: &EventPlan, state: &mut EventState, ida: &mut Ida<Problem>) -> Vec<f64> {
+    run_events(ida);
+    let (p, _, y, _) = ida.problem_at();
+    let values = tracked_values(plan, &p.tape, y);
+    take_pre(plan, state, &mut p.tape, &values);
+    values
+}
+
+/// The event iteration at IDA's current time (see the module's
+/// documentation), after [`left_limits`] gave `before` and the crossed
+/// relations switched; `stop` bounds IDA's consistent-initial-condition
+/// solve.
+pub(crate) fn iterate(
+    plan: &EventPlan,
+    state: &mut EventState,
+    ida: &mut Ida<Problem>,
+    cause: Cause<'_>,
+    before: Vec<f64>,
+    stop: f64,
+) -> Result<(), RunError> {
+    let t = ida.time();
+    let crossed: Vec<usize> = match &cause {
+        Cause::Crossed(c) => c.iter().map(|(r, _)| *r).collect(),
+        Cause::Initialization | Cause::Start => Vec::new(),
+    };
+    let mut fired_text: Vec<String> = Vec::new();
+    let mut changing: Vec<String> = Vec::new();
+    let mut rounds = 0;
+    loop {
+        rounds += 1;
+        if rounds > MAX_ITERATIONS {
+            return Err(RunError::new(
+                NOT_CONVERGED,
+                t,
+                format!("the event iteration at t = {t} did not settle after {MAX_ITERATIONS} rounds"),
+            )
+            .note(format!("still changing: {}", changing.join(", ")))
+            .note(match &cause {
+                Cause::Initialization => "the event: the initialization".to_string(),
+                Cause::Start => "the event: the start of the integration".to_string(),
+                Cause::Crossed(c) => {
+                    format!("the event: {}", c.iter().map(|(_, t)| t.as_str()).collect::<Vec<_>>().join("; "))
+                }
+            })
+            .hint("the discrete equations switch each other back and forth: check the conditions that set these variables"));
+        }
+        restart(ida, t, stop)?;
+        if relations_changed(ida, &crossed, !matches!(cause, Cause::Initialization)) {
+            continue;
+        }
+        run_events(ida);
+        let (p, _, y, _) = ida.problem_at();
+        let now = tracked_values(plan, &p.tape, y);
+        changing = plan
+            .tracked
+            .iter()
+            .zip(now.iter().zip(&state.pre))
+            .filter(|(tr, (a, b))| tr.discrete && !same(**a, **b))
+            .map(|(tr, (a, b))| format!("{} ({} → {})", tr.name, b, a))
+            .collect();
+        let fired = fire(plan, state, ida, matches!(cause, Cause::Initialization), &mut fired_text)?;
+        if changing.is_empty() && !fired {
+            break;
+        }
+        let (p, _, _, _) = ida.problem_at();
+        take_pre(plan, state, &mut p.tape, &now);
+    }
+    let quiet = !matches!(cause, Cause::Crossed(_)) && fired_text.is_empty() && rounds == 1;
+    if let Some(log) = state.log.as_mut().filter(|_| !quiet) {
+        run_events(ida);
+        let (p, _, y, _) = ida.problem_at();
+        let after = tracked_values(plan, &p.tape, y);
+        let changed = plan
+            .tracked
+            .iter()
+            .zip(before.iter().zip(&after))
+            .filter(|(_, (a, b))| !same(**a, **b))
+            .map(|(tr, (a, b))| (tr.name.clone(), *a, *b))
+            .collect();
+        let causes = match &cause {
+            Cause::Initialization => vec!["initialization".to_string()],
+            Cause::Start => vec!["start".to_string()],
+            Cause::Crossed(c) => c.iter().map(|(_, text)| text.clone()).collect(),
+        };
+        log.push(EventRecord { time: t, causes, fired: fired_text, changed, iterations: rounds });
+    }
+    Ok(())
+}
+
+/// Equal, NaN included (a NaN that stays NaN is no change).
+fn same(a: f64, b: f64) -> bool {
+    a == b || (a.is_nan() && b.is_nan())
+}
+
+fn restart(ida: &mut Ida<Problem>, t: f64, stop: f64) -> Result<(), RunError> {
+    let tout1 = t + (1e-6 * (1.0 + t.abs())).min((stop - t).max(1e-12));
+    ida.restart(tout1).map_err(RunError::from)
+}
+
+/// Evaluates every relation at IDA's point; those that did not cross at
+/// this event and now have another value than held take it. Whether any
+/// did. With `look_ahead` (not during the initialization, where a
+/// relation has its value at the start), one exactly at its threshold
+/// takes the value it has just after.
+fn relations_changed(ida: &mut Ida<Problem>, crossed: &[usize], look_ahead: bool) -> bool {
+    let (p, t, y, yp) = ida.problem_at();
+    let tape = &mut p.tape;
+    tape.held = false;
+    tape.run(t, y, yp);
+    tape.held = true;
+    let mut values = tape.relation_values();
+    // A relation exactly at its threshold (`v < 0` with v = 0 at the
+    // start) takes the value it has just after: judged a little ahead
+    // along y′ (IDA reports no root for a function that leaves zero).
+    let gaps = tape.relation_gaps();
+    let at_zero: Vec<usize> =
+        (0..gaps.len()).filter(|r| look_ahead && gaps[*r] == 0.0 && !crossed.contains(r)).collect();
+    if !at_zero.is_empty() {
+        let dt = 1e-6 * t.abs().max(1.0);
+        let ahead: Vec<f64> = y.iter().zip(yp.iter()).map(|(a, b)| a + dt * b).collect();
+        tape.held = false;
+        tape.run(t + dt, &ahead, yp);
+        tape.held = true;
+        let later = tape.relation_values();
+        let gaps_later = tape.relation_gaps();
+        for r in at_zero {
+            if gaps_later[r] != 0.0 {
+                values[r] = later[r];
+            }
+        }
+        tape.held = false;
+        tape.run(t, y, yp);
+        tape.held = true;
+    }
+    let mut changed = false;
+    for (r, v) in values.into_iter().enumerate() {
+        if !crossed.contains(&r) && tape.modes[r] != v {
+            tape.hold_relation(r, v);
+            changed = true;
+        }
+    }
+    changed
+}
+
+/// Step 3: the branches whose condition became true run. Whether any did.
+fn fire(
+    plan: &EventPlan,
+    state: &mut EventState,
+    ida: &mut Ida<Problem>,
+    initial: bool,
+    fired_text: &mut Vec<String>,
+) -> Result<bool, RunError> {
+    let t = ida.time();
+    // The conditions now, and which branch of each `when` fires (the first
+    // whose condition became true).
+    let (p, _, _, _) = ida.problem_at();
+    let mut active = Vec::new();
+    let mut k = 0;
+    for (w, when) in plan.whens.iter().enumerate() {
+        let mut chosen = None;
+        for (b, branch) in when.branches.iter().enumerate() {
+            for (reg, at_initial, text) in &branch.conditions {
+                let now = p.tape.reg(*reg) != 0.0;
+                let edge = now && !state.conditions[k] && (!initial || *at_initial);
+                if edge && chosen.is_none() {
+                    chosen = Some(b);
+                    fired_text.push(text.clone());
+                }
+                state.conditions[k] = now;
+                k += 1;
+            }
+        }
+        if let Some(b) = chosen {
+            active.push((w, b));
+        }
+    }
+    if active.is_empty() {
+        return Ok(false);
+    }
+    // Assignments in the compiler's order, each seeing those before it.
+    let rank = |v: VarId| plan.held.iter().position(|h| *h == v).unwrap_or(usize::MAX);
+    let mut assign: Vec<(VarId, u32)> =
+        active.iter().flat_map(|(w, b)| plan.whens[*w].branches[*b].assign.iter().copied()).collect();
+    assign.sort_by_key(|(v, _)| rank(*v));
+    for (v, reg) in assign {
+        run_events(ida);
+        let p = ida.problem();
+        let x = p.tape.reg(reg);
+        p.tape.set_input(v, x);
+    }
+    run_events(ida);
+    let mut reinits = Vec::new();
+    for (w, b) in &active {
+        for a in &plan.whens[*w].branches[*b].actions {
+            let p = ida.problem();
+            match a {
+                LoweredAction::Reinit { state: k, sign, value, name } => {
+                    let x = p.tape.reg(*value);
+                    if !x.is_finite() {
+                        return Err(RunError::new(
+                            crate::report::NOT_FINITE,
+                            t,
+                            format!("`reinit({name}, …)` at t = {t} gives {x}"),
+                        ));
+                    }
+                    reinits.push((*k, sign * x));
+                }
+                LoweredAction::Assert { condition, message, warning, span } => {
+                    if p.tape.reg(*condition) == 0.0 {
+                        let d = vib_compiler::Diagnostic::warning(
+                            crate::solve::watch::ASSERT_WARNING,
+                            format!("assertion failed at t = {t}: {message}"),
+                        )
+                        .at(*span, "this condition was false at an event");
+                        if !*warning {
+                            return Err(RunError::new(
+                                crate::solve::watch::ASSERT_FAILED,
+                                t,
+                                format!("assertion failed at t = {t}: {message}"),
+                            )
+                            .at(Some(*span), "this condition was false at an event"));
+                        }
+                        state.warnings.push(d);
+                    }
+                }
+                LoweredAction::Terminate { message } => {
+                    state.terminated.get_or_insert((t, message.clone()));
+                }
+            }
+        }
+    }
+    let (_, _, y, _) = ida.problem_at_mut();
+    for (k, x) in reinits {
+        y[k] = x;
+    }
+    Ok(true)
+}
+
+/// Chattering and Zeno behaviour, checked at every event at `t`
+/// (`crossed`: the relations that crossed, and the value each took):
+///
+/// - *chattering*: the latest [`CHATTER_EVENTS`] events came each within
+///   [`CHATTER_GAP`]·max(1, |t|) of the one before;
+/// - *a Zeno point*: one relation crossed the same way [`ZENO_EVENTS`]
+///   times in a row with ever shorter gaps between them, the last shorter
+///   than [`ZENO_GAP`]·max(1, |t|): the events accumulate at a time the
+///   integrator cannot pass (a ball bouncing ever lower), and going on
+///   would miss crossings silently.
+///
+/// Either is error E0509, with the results up to `t` kept.
+pub(crate) fn check_chattering(
+    state: &mut EventState,
+    t: f64,
+    crossed: &[(usize, String, bool)],
+) -> Result<(), RunError> {
+    state.recent.push_back(t);
+    if state.recent.len() > CHATTER_EVENTS {
+        state.recent.pop_front();
+    }
+    let what: Vec<&str> = crossed.iter().map(|(_, s, _)| s.as_str()).collect();
+    let gap = CHATTER_GAP * t.abs().max(1.0);
+    let close = state.recent.len() == CHATTER_EVENTS
+        && state.recent.iter().zip(state.recent.iter().skip(1)).all(|(a, b)| b - a <= gap);
+    if close {
+        let first = state.recent.front().copied().unwrap_or(t);
+        return Err(RunError::new(
+            CHATTERING,
+            t,
+            format!(
+                "chattering at t = {t}: {CHATTER_EVENTS} events in {:e} s, each within {gap:e} s of the one before (the last: {})",
+                t - first,
+                what.join(", ")
+            ),
+        )
+        .note("a relation switches back and forth at every step")
+        .hint("the results up to here are kept; add hysteresis to the condition, or smooth the switch"));
+    }
+    for (r, text, value) in crossed {
+        let times = state.crossings.entry((*r, *value)).or_default();
+        times.push_back(t);
+        if times.len() > ZENO_EVENTS {
+            times.pop_front();
+        }
+        if times.len() < ZENO_EVENTS {
+            continue;
+        }
+        let gaps: Vec<f64> = times.iter().zip(times.iter().skip(1)).map(|(a, b)| b - a).collect();
+        let shrinking = gaps.windows(2).all(|w| w[1] < w[0]);
+        let last = gaps.last().copied().unwrap_or(f64::INFINITY);
+        if shrinking && last <= ZENO_GAP * t.abs().max(1.0) {
+            // Where they accumulate, if the gaps shrink geometrically.
+            let q = last / gaps[gaps.len() - 2];
+            let limit = t + last * q / (1.0 - q);
+            return Err(RunError::new(
+                CHATTERING,
+                t,
+                format!(
+                    "Zeno behaviour at t = {t}: `{text}` became {value} {ZENO_EVENTS} times in a row, ever faster (the last {last:e} s apart); the events accumulate near t = {limit}"
+                ),
+            )
+            .note("an infinite number of events before a finite time (a ball bouncing ever lower): no integrator can pass that point, and going on would miss events")
+            .hint("the results up to here are kept; stop the run before that time, or let the model come to rest (say, end the bounce once the impact speed is below a threshold)"));
+        }
+    }
+    Ok(())
+}
