@@ -30,6 +30,7 @@
 
 use crate::ida::Ida;
 use crate::report::RunError;
+use crate::solve::consistent::Tolerances;
 use crate::solve::simulate::{column_value, Column, Problem};
 use crate::solve::tape::Tape;
 use std::collections::VecDeque;
@@ -44,10 +45,11 @@ pub const CHATTERING: &str = "E0509";
 /// Rounds of the event iteration at one time before it is an error.
 pub const MAX_ITERATIONS: usize = 100;
 
-/// Chattering: this many events in a row, each within
-/// [`CHATTER_GAP`]·max(1, |t|) of the one before, stop the run.
-pub const CHATTER_EVENTS: usize = 20;
-pub const CHATTER_GAP: f64 = 1e-9;
+/// Chattering: this many events in a row within [`CHATTER_SPAN`]·max(1,
+/// |t|) s (10 MHz switching, far beyond any mechanical time scale) stop
+/// the run.
+pub const CHATTER_EVENTS: usize = 100;
+pub const CHATTER_SPAN: f64 = 1e-5;
 /// Zeno points: this many crossings of one relation, the same way, with
 /// ever shorter gaps, the last within [`ZENO_GAP`]·max(1, |t|).
 pub const ZENO_EVENTS: usize = 10;
@@ -237,6 +239,14 @@ impl EventState {
     }
 }
 
+/// How the continuous system is solved again at an event: to the run's
+/// tolerances, and IDA's own solve aimed no further than the stop time.
+#[derive(Clone, Copy)]
+pub(crate) struct Restart<'a> {
+    pub stop: f64,
+    pub tol: Tolerances<'a>,
+}
+
 /// Why the event iteration runs.
 pub(crate) enum Cause<'a> {
     /// After the initialization (`initial()` is true).
@@ -296,15 +306,14 @@ pub(crate) fn left_limits(plan: &EventPlan, state: &mut EventState, ida: &mut Id
 
 /// The event iteration at IDA's current time (see the module's
 /// documentation), after [`left_limits`] gave `before` and the crossed
-/// relations switched; `stop` bounds IDA's consistent-initial-condition
-/// solve.
+/// relations switched.
 pub(crate) fn iterate(
     plan: &EventPlan,
     state: &mut EventState,
     ida: &mut Ida<Problem>,
     cause: Cause<'_>,
     before: Vec<f64>,
-    stop: f64,
+    solve: Restart<'_>,
 ) -> Result<(), RunError> {
     let t = ida.time();
     let crossed: Vec<usize> = match &cause {
@@ -313,6 +322,7 @@ pub(crate) fn iterate(
     };
     let mut fired_text: Vec<String> = Vec::new();
     let mut changing: Vec<String> = Vec::new();
+    let mut seen: Vec<Vec<bool>> = Vec::new();
     let mut rounds = 0;
     loop {
         rounds += 1;
@@ -332,8 +342,8 @@ pub(crate) fn iterate(
             })
             .hint("the discrete equations switch each other back and forth: check the conditions that set these variables"));
         }
-        restart(ida, t, stop)?;
-        if relations_changed(ida, &crossed, !matches!(cause, Cause::Initialization)) {
+        restart(ida, t, solve)?;
+        if relations_changed(ida, &crossed, !matches!(cause, Cause::Initialization), &mut seen) {
             continue;
         }
         run_events(ida);
@@ -352,6 +362,9 @@ pub(crate) fn iterate(
         }
         let (p, _, _, _) = ida.problem_at();
         take_pre(plan, state, &mut p.tape, &now);
+        // New `pre` values: a new system, whose relation values are all
+        // open again.
+        seen.clear();
     }
     let quiet = !matches!(cause, Cause::Crossed(_)) && fired_text.is_empty() && rounds == 1;
     if let Some(log) = state.log.as_mut().filter(|_| !quiet) {
@@ -380,8 +393,16 @@ fn same(a: f64, b: f64) -> bool {
     a == b || (a.is_nan() && b.is_nan())
 }
 
-fn restart(ida: &mut Ida<Problem>, t: f64, stop: f64) -> Result<(), RunError> {
-    let tout1 = t + (1e-6 * (1.0 + t.abs())).min((stop - t).max(1e-12));
+/// Step 1: (x′, z) solved from the states by Newton's method on
+/// ∂F/∂(x′, z) (`consistent.rs`: one step for a system that the event
+/// made another linear one), and IDA restarted from there; where that
+/// fails, IDA's own consistent-initial-condition solve.
+fn restart(ida: &mut Ida<Problem>, t: f64, solve: Restart<'_>) -> Result<(), RunError> {
+    let (p, t_now, y, yp) = ida.problem_at_mut();
+    if p.projector.project(&mut p.tape, t_now, y, yp, solve.tol).is_ok() {
+        return ida.reinit().map_err(RunError::from);
+    }
+    let tout1 = t + (1e-6 * (1.0 + t.abs())).min((solve.stop - t).max(1e-12));
     ida.restart(tout1).map_err(RunError::from)
 }
 
@@ -390,29 +411,45 @@ fn restart(ida: &mut Ida<Problem>, t: f64, stop: f64) -> Result<(), RunError> {
 /// did. With `look_ahead` (not during the initialization, where a
 /// relation has its value at the start), one exactly at its threshold
 /// takes the value it has just after.
-fn relations_changed(ida: &mut Ida<Problem>, crossed: &[usize], look_ahead: bool) -> bool {
+///
+/// Switching every changed relation at once can cycle in a mixed system
+/// (MSL's friction at the end of a slip: under "slide forward" the
+/// solution says "backward", under "backward" it says "forward", and only
+/// "stuck", with neither, is consistent). `seen` holds the relation
+/// values tried at this event; when switching all would return to one of
+/// them, a single relation switches instead (the first whose switch gives
+/// values not tried yet).
+fn relations_changed(ida: &mut Ida<Problem>, crossed: &[usize], look_ahead: bool, seen: &mut Vec<Vec<bool>>) -> bool {
     let (p, t, y, yp) = ida.problem_at();
     let tape = &mut p.tape;
     tape.held = false;
     tape.run(t, y, yp);
     tape.held = true;
     let mut values = tape.relation_values();
-    // A relation exactly at its threshold (`v < 0` with v = 0 at the
-    // start) takes the value it has just after: judged a little ahead
-    // along y′ (IDA reports no root for a function that leaves zero).
-    let gaps = tape.relation_gaps();
-    let at_zero: Vec<usize> =
-        (0..gaps.len()).filter(|r| look_ahead && gaps[*r] == 0.0 && !crossed.contains(r)).collect();
-    if !at_zero.is_empty() {
+    // A relation at its threshold (`v < 0` with v = 0 at the start) or
+    // within rounding of it (`w_rel > 0` of a clutch that is stuck) takes
+    // the value it has just after, judged a little ahead along y′ (IDA
+    // reports no root for a function that leaves zero); if it stays there,
+    // an exact one keeps its exact value and one within rounding the value
+    // it holds (rounding does not switch a relation).
+    let at_threshold = tape.relations_at_threshold();
+    let near: Vec<usize> =
+        (0..at_threshold.len()).filter(|r| at_threshold[*r].is_some() && !crossed.contains(r)).collect();
+    for &r in &near {
+        if at_threshold[r] == Some(false) {
+            values[r] = tape.modes[r];
+        }
+    }
+    if look_ahead && !near.is_empty() {
         let dt = 1e-6 * t.abs().max(1.0);
         let ahead: Vec<f64> = y.iter().zip(yp.iter()).map(|(a, b)| a + dt * b).collect();
         tape.held = false;
         tape.run(t + dt, &ahead, yp);
         tape.held = true;
         let later = tape.relation_values();
-        let gaps_later = tape.relation_gaps();
-        for r in at_zero {
-            if gaps_later[r] != 0.0 {
+        let still = tape.relations_at_threshold();
+        for &r in &near {
+            if still[r].is_none() {
                 values[r] = later[r];
             }
         }
@@ -420,14 +457,36 @@ fn relations_changed(ida: &mut Ida<Problem>, crossed: &[usize], look_ahead: bool
         tape.run(t, y, yp);
         tape.held = true;
     }
-    let mut changed = false;
-    for (r, v) in values.into_iter().enumerate() {
-        if !crossed.contains(&r) && tape.modes[r] != v {
-            tape.hold_relation(r, v);
-            changed = true;
+    let differing: Vec<usize> =
+        (0..values.len()).filter(|r| !crossed.contains(r) && tape.modes[*r] != values[*r]).collect();
+    if differing.is_empty() {
+        return false;
+    }
+    if seen.is_empty() {
+        seen.push(tape.modes.clone());
+    }
+    let mut all = tape.modes.clone();
+    for &r in &differing {
+        all[r] = values[r];
+    }
+    let next = if !seen.contains(&all) {
+        all
+    } else {
+        let single = differing.iter().map(|&r| {
+            let mut m = tape.modes.clone();
+            m[r] = values[r];
+            m
+        });
+        let mut single = single.filter(|m| !seen.contains(m));
+        single.next().unwrap_or(all)
+    };
+    for (r, v) in next.iter().enumerate() {
+        if tape.modes[r] != *v {
+            tape.hold_relation(r, *v);
         }
     }
-    changed
+    seen.push(next);
+    true
 }
 
 /// Step 3: the branches whose condition became true run. Whether any did.
@@ -527,8 +586,8 @@ fn fire(
 /// Chattering and Zeno behaviour, checked at every event at `t`
 /// (`crossed`: the relations that crossed, and the value each took):
 ///
-/// - *chattering*: the latest [`CHATTER_EVENTS`] events came each within
-///   [`CHATTER_GAP`]·max(1, |t|) of the one before;
+/// - *chattering*: the latest [`CHATTER_EVENTS`] events came within
+///   [`CHATTER_SPAN`]·max(1, |t|) s;
 /// - *a Zeno point*: one relation crossed the same way [`ZENO_EVENTS`]
 ///   times in a row with ever shorter gaps between them, the last shorter
 ///   than [`ZENO_GAP`]·max(1, |t|): the events accumulate at a time the
@@ -546,16 +605,14 @@ pub(crate) fn check_chattering(
         state.recent.pop_front();
     }
     let what: Vec<&str> = crossed.iter().map(|(_, s, _)| s.as_str()).collect();
-    let gap = CHATTER_GAP * t.abs().max(1.0);
-    let close = state.recent.len() == CHATTER_EVENTS
-        && state.recent.iter().zip(state.recent.iter().skip(1)).all(|(a, b)| b - a <= gap);
-    if close {
-        let first = state.recent.front().copied().unwrap_or(t);
+    let span = CHATTER_SPAN * t.abs().max(1.0);
+    let first = state.recent.front().copied().unwrap_or(t);
+    if state.recent.len() == CHATTER_EVENTS && t - first <= span {
         return Err(RunError::new(
             CHATTERING,
             t,
             format!(
-                "chattering at t = {t}: {CHATTER_EVENTS} events in {:e} s, each within {gap:e} s of the one before (the last: {})",
+                "chattering at t = {t}: {CHATTER_EVENTS} events in {:e} s (the last: {})",
                 t - first,
                 what.join(", ")
             ),

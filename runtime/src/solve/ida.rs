@@ -487,6 +487,15 @@ impl<P: DaeProblem + 'static> Ida<P> {
     }
 
     /// Restarts the integration at the current time from the current
+    /// values, which the caller made consistent.
+    pub fn reinit(&mut self) -> Result<(), IdaError> {
+        self.earlier = self.stats();
+        // SAFETY: mem, y and yp are live and owned by self.
+        let flag = unsafe { sun::IDAReInit(self.mem, self.t, self.y, self.yp) };
+        self.result(flag, "restart after an event")
+    }
+
+    /// Restarts the integration at the current time from the current
     /// values (after an event changed the equations), and makes the
     /// algebraic unknowns and derivatives consistent again.
     pub fn restart(&mut self, tout1: f64) -> Result<(), IdaError> {

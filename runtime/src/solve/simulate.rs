@@ -288,8 +288,8 @@ pub(crate) struct Problem {
     /// report if IDA gives up there.
     not_finite: Option<NotFinite>,
     cancel: Option<CancelToken>,
-    /// Solves (x′, z) from the states at output times.
-    projector: Projector,
+    /// Solves (x′, z) from the states at output times (and at events).
+    pub(crate) projector: Projector,
 }
 
 /// Where a residual was last not finite for finite values: the time, the
@@ -779,10 +779,13 @@ impl<'m> Simulator<'m> {
                 ida.problem().tape.set_initial(true);
                 events::start(&plan, &mut state, &mut ida);
                 let before = events::left_limits(&plan, &mut state, &mut ida);
-                events::iterate(&plan, &mut state, &mut ida, events::Cause::Initialization, before, exp.stop)?;
+                let atol = crate::ida::absolute_tolerances(&self.nominals, n, &exp.solver);
+                let tol = Tolerances { rtol: exp.solver.rtol, atol: &atol };
+                let solve = events::Restart { stop: exp.stop, tol };
+                events::iterate(&plan, &mut state, &mut ida, events::Cause::Initialization, before, solve)?;
                 ida.problem().tape.set_initial(false);
                 let before = events::left_limits(&plan, &mut state, &mut ida);
-                events::iterate(&plan, &mut state, &mut ida, events::Cause::Start, before, exp.stop)
+                events::iterate(&plan, &mut state, &mut ida, events::Cause::Start, before, solve)
             })();
             if let Err(e) = initial {
                 return Err(fail(e, names.clone()));
@@ -1436,6 +1439,31 @@ impl Session {
         if self.plan.is_empty() {
             return on_event(ida, t, info, self.stop).map_err(|e| self.context.solver_error(ida, e));
         }
+        // A root function that crossed back to the side its relation is
+        // held on switches nothing: the last event's values, solved again,
+        // left it a rounding error across (a relation on a derivative, say),
+        // and IDA's own values at the root are on the right side. Not an
+        // event: IDA restarts from its own values, so that it does not
+        // find the same crossing again at once.
+        let p = ida.problem();
+        let switches = info
+            .iter()
+            .enumerate()
+            .any(|(k, dir)| *dir != 0 && p.tape.crossing_value(k, *dir > 0) != p.tape.held_value(k));
+        if !switches {
+            self.events -= 1;
+            // Still counted against chattering: a crossing that keeps
+            // coming back at once must not hang the run.
+            let again: Vec<(usize, String, bool)> = (0..info.len())
+                .filter(|k| info[*k] != 0)
+                .map(|k| {
+                    let r = p.tape.relation_of_root(k);
+                    (r, self.relation_texts.get(r).cloned().unwrap_or_default(), p.tape.held_value(k))
+                })
+                .collect();
+            events::check_chattering(&mut self.discrete, t, &again)?;
+            return ida.reinit().map_err(|e| self.context.solver_error(ida, e));
+        }
         if self.event_rows {
             let row = current_row(&self.columns, ida);
             self.pending.push((t, row));
@@ -1455,7 +1483,9 @@ impl Session {
             }
         }
         events::check_chattering(&mut self.discrete, t, &took)?;
-        events::iterate(&self.plan, &mut self.discrete, ida, events::Cause::Crossed(&crossed), before, self.stop)?;
+        let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
+        let solve = events::Restart { stop: self.stop, tol };
+        events::iterate(&self.plan, &mut self.discrete, ida, events::Cause::Crossed(&crossed), before, solve)?;
         if let Some((tt, _)) = self.discrete.terminated {
             self.stop = tt;
             ida.set_stop_time(tt);

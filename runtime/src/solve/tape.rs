@@ -375,9 +375,23 @@ impl Tape {
         self.relations.iter().map(|(i, ..)| self.regs[*i] != 0.0).collect()
     }
 
-    /// `lhs − rhs` of each relation at the last evaluation (by relation).
-    pub fn relation_gaps(&self) -> Vec<f64> {
-        self.relations.iter().map(|(_, _, a, b)| self.regs[*a as usize] - self.regs[*b as usize]).collect()
+    /// Where each relation is at the last evaluation: `Some(true)` exactly
+    /// at its threshold (lhs = rhs), `Some(false)` an ordering (`<`, `≤`,
+    /// `>`, `≥`) within rounding of it (0 < |lhs − rhs| ≤
+    /// 10⁻¹²·max(1, |lhs|, |rhs|)), `None` clear of it (and `==`, `<>`,
+    /// which compare exactly).
+    pub fn relations_at_threshold(&self) -> Vec<Option<bool>> {
+        self.relations
+            .iter()
+            .map(|(_, op, a, b)| {
+                let (l, r) = (self.regs[*a as usize], self.regs[*b as usize]);
+                if l == r {
+                    return Some(true);
+                }
+                let ordering = !matches!(op, Cmp::Eq | Cmp::Ne);
+                (ordering && (l - r).abs() <= 1e-12 * l.abs().max(r.abs()).max(1.0)).then_some(false)
+            })
+            .collect()
     }
 
     /// The expression of each relation (by relation).
@@ -496,16 +510,23 @@ impl Tape {
     /// After a root: the relation `k` crossed with `lhs - rhs` rising
     /// (`rising`) or falling; hold its value just past the crossing.
     pub fn cross(&mut self, k: usize, rising: bool) {
+        let value = self.crossing_value(k, rising);
         let k = self.active[k];
-        let op = self.relations[k].1;
+        self.modes[k] = value;
+    }
+
+    /// The value root function `k`'s relation has just past a crossing
+    /// with `lhs - rhs` rising (`rising`) or falling.
+    pub fn crossing_value(&self, k: usize, rising: bool) -> bool {
+        let op = self.relations[self.active[k]].1;
         // Just after the root, lhs - rhs has the sign of the crossing.
         let g: f64 = if rising { 1.0 } else { -1.0 };
-        self.modes[k] = match op {
+        match op {
             Cmp::Lt | Cmp::Le => g < 0.0,
             Cmp::Gt | Cmp::Ge => g > 0.0,
             Cmp::Eq => false,
             Cmp::Ne => true,
-        };
+        }
     }
 
     /// Evaluates every node at (t, y, y').

@@ -192,6 +192,13 @@ impl ReducedSystem {
         n
     }
 
+    /// Does the model have events of its own (`when`-equations, `pre`),
+    /// which need the runtime's event iteration?
+    pub fn is_hybrid(&self) -> bool {
+        !self.discrete.is_empty()
+            || (0..self.pool.len()).any(|i| matches!(self.pool.node(ExprId(i as u32)), crate::symbolic::Node::Pre(_)))
+    }
+
     /// The column of an unknown in `y = [states…, algebraic…]` (a state's
     /// derivative shares its state's column).
     pub fn column(&self, u: Unknown) -> usize {
