@@ -146,7 +146,7 @@ const EXAMPLES: &[(&str, Reached)] = &[
     ("Translational.Examples.EddyCurrentBrake", Reached::Matched),
     ("Translational.Examples.Friction", Reached::Checked),
     ("Translational.Examples.GenerationOfFMUs", Reached::Matched),
-    ("Translational.Examples.HeatLosses", Reached::Simulated),
+    ("Translational.Examples.HeatLosses", Reached::Checked),
     ("Translational.Examples.Vehicle", Reached::Checked),
     ("Rotational.Examples.Backlash", Reached::Matched),
     ("Rotational.Examples.CoupledClutches", Reached::Matched),

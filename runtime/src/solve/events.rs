@@ -4,8 +4,8 @@
 //!
 //! In: the compiler's discrete part (`ReducedSystem::discrete`: the
 //! `when`-equations and the variables they assign) lowered onto the
-//! simulation's tape ([`EventPlan`]), and IDA at the event. Out: the
-//! session's discrete state after the event ([`EventState`]: `pre`
+//! simulation's tape (`EventPlan`), and IDA at the event. Out: the
+//! session's discrete state after the event (`EventState`: `pre`
 //! values, the conditions' previous values, a `terminate` and the event
 //! log) and IDA restarted from consistent values. The iteration, at a
 //! fixed time:
