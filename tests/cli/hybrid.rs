@@ -72,6 +72,18 @@ equation
 end Ball;
 ";
 
+/// `vibc run` of `text` (written to `dir/name`) with its results and its
+/// event log in `dir`: the summary, the CSV and the log. The run must
+/// succeed.
+fn run_logged(dir: &Path, name: &str, text: &str) -> (String, std::path::PathBuf, std::path::PathBuf) {
+    let file = write(dir, name, text);
+    let (csv, log) = (dir.join("results.csv"), dir.join("events.json"));
+    let paths = [csv.to_str().expect("path"), log.to_str().expect("path")];
+    let (code, out, err) = vibc(&["run", &file, "--out", paths[0], "--events", paths[1], "--no-plot"]);
+    assert_eq!(code, 0, "{err}");
+    (out, csv, log)
+}
+
 /// The event log of a run: (time, fired conditions, changed variables as
 /// (name, before, after)).
 type Event = (f64, Vec<String>, Vec<(String, f64, f64)>);
@@ -99,19 +111,7 @@ fn event_log(path: &Path) -> Vec<Event> {
 #[test]
 fn a_bouncing_ball_matches_free_fall_between_impacts() {
     let dir = tempfile::tempdir().expect("temp dir");
-    let file = write(dir.path(), "ball.vib", BALL);
-    let csv = dir.path().join("ball.csv");
-    let log = dir.path().join("events.json");
-    let (code, out, err) = vibc(&[
-        "run",
-        &file,
-        "--out",
-        csv.to_str().expect("path"),
-        "--events",
-        log.to_str().expect("path"),
-        "--no-plot",
-    ]);
-    assert_eq!(code, 0, "{err}");
+    let (out, csv, log) = run_logged(dir.path(), "ball.vib", BALL);
     assert!(out.contains("events)"), "the summary counts the events: {out}");
     let (g, e, h0) = (9.81f64, 0.8f64, 1.0f64);
     let v1 = (2.0 * g * h0).sqrt();
@@ -183,19 +183,7 @@ fn a_bouncing_ball_stops_at_its_zeno_point_with_e0509() {
 #[test]
 fn stick_slip_on_a_belt_matches_the_piecewise_closed_form() {
     let dir = tempfile::tempdir().expect("temp dir");
-    let file = write(dir.path(), "belt.vib", BELT);
-    let csv = dir.path().join("belt.csv");
-    let log = dir.path().join("events.json");
-    let (code, _, err) = vibc(&[
-        "run",
-        &file,
-        "--out",
-        csv.to_str().expect("path"),
-        "--events",
-        log.to_str().expect("path"),
-        "--no-plot",
-    ]);
-    assert_eq!(code, 0, "{err}");
+    let (_, csv, log) = run_logged(dir.path(), "belt.vib", BELT);
     let (m, k, vb, fs, fk) = (1.0f64, 10.0f64, 0.1f64, 1.0f64, 0.7f64);
     let w = (k / m).sqrt();
     let (xs, xk) = (fs / k, fk / k);

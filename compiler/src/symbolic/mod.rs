@@ -1050,25 +1050,6 @@ impl ExprPool {
         self.any_node(e, |n| matches!(n, Node::Pre(_)))
     }
 
-    /// The variables whose `pre(...)` `e` reads, sorted, without duplicates.
-    pub fn pre_vars(&self, e: ExprId) -> Vec<VarId> {
-        let mut out = Vec::new();
-        let mut seen = Seen::new();
-        let mut stack = vec![e];
-        while let Some(x) = stack.pop() {
-            if !seen.insert(x) {
-                continue;
-            }
-            match self.node(x) {
-                Node::Pre(v) => out.push(*v),
-                n => stack.extend(children(n)),
-            }
-        }
-        out.sort_unstable();
-        out.dedup();
-        out
-    }
-
     /// Does `e` depend on `time` directly?
     pub fn contains_time(&self, e: ExprId) -> bool {
         self.any_node(e, |n| matches!(n, Node::Time))

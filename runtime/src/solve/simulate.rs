@@ -851,11 +851,10 @@ fn tracked_variables(model: &FlatModel, sys: &mut ReducedSystem) -> Vec<(VarId, 
         if !(discrete || read_pre[i]) {
             continue;
         }
+        // A parameter or constant has no column: its `pre` is its value,
+        // which the tape holds already.
         if let Some(c) = held[i].clone().or_else(|| resolve(&sys.outputs, i, ns)) {
             tracked.push((VarId(i as u32), c, discrete));
-        } else if read_pre[i] {
-            // A parameter or constant: its `pre` is its value.
-            continue;
         }
     }
     tracked
