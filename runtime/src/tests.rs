@@ -733,3 +733,55 @@ fn a_function_failing_at_run_time_names_itself_and_its_arguments() {
     let last = *f.partial.times.last().expect("rows before the failure");
     assert!((0.9..=1.1).contains(&last), "stopped at {last}");
 }
+
+/// A session of a hybrid model whose input is set as it goes (what the C
+/// API and a co-simulation FMU do): setting the input is an event, so the
+/// `when` on `u > 0.5` fires when the input rises past 0.5, not when it
+/// stays above or falls. Between the changes, x integrates the held
+/// level: x(4) = 2·1 + 2·1 + 1·1 = 5 by hand.
+#[test]
+fn setting_an_input_of_a_hybrid_model_is_an_event() {
+    let src = "model Latch
+  input Real u(start = 0);
+  Real x(start = 0, fixed = true);
+  discrete Real level(start = 0);
+  Integer count(start = 0);
+equation
+  der(x) = level;
+  when u > 0.5 then
+    level = u;
+    count = pre(count) + 1;
+  end when;
+  annotation(experiment(StopTime = 4));
+end Latch;
+";
+    let c = crate::Compiled::from_source("latch.vib", src).expect("compiles");
+    let id = |n: &str| vib_compiler::VarId(c.model.variables.iter().position(|v| v.name == n).unwrap() as u32);
+    let u = id("u");
+    let mut exp = c.experiment();
+    exp.solver.rtol = 1e-9;
+    let mut sim = c.simulator();
+    assert!(sim.is_hybrid());
+    let mut session = sim.start(&exp).expect("starts");
+    let col = |s: &crate::Session, n: &str| s.names().iter().position(|m| m == n).unwrap();
+    let (x, level, count) = (col(&session, "x"), col(&session, "level"), col(&session, "count"));
+    let mut at = |session: &mut crate::Session, t: f64| {
+        session.advance_to(t).expect("advances");
+        let v = session.values();
+        (v[x], v[level], v[count])
+    };
+    assert_eq!(at(&mut session, 1.0), (0.0, 0.0, 0.0));
+    session.set_input(u, 2.0).expect("an input");
+    let (x2, l2, n2) = at(&mut session, 2.0);
+    assert!((x2 - 2.0).abs() < 1e-7 && l2 == 2.0 && n2 == 1.0, "{x2} {l2} {n2}");
+    session.set_input(u, 3.0).expect("an input");
+    session.set_input(u, 0.0).expect("an input");
+    let (x3, l3, n3) = at(&mut session, 3.0);
+    assert!(
+        (x3 - 4.0).abs() < 1e-7 && l3 == 2.0 && n3 == 1.0,
+        "staying above or falling fires nothing: {x3} {l3} {n3}"
+    );
+    session.set_input(u, 1.0).expect("an input");
+    let (x4, l4, n4) = at(&mut session, 4.0);
+    assert!((x4 - 5.0).abs() < 1e-7 && l4 == 1.0 && n4 == 2.0, "{x4} {l4} {n4}");
+}

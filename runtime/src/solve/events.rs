@@ -253,6 +253,9 @@ pub(crate) enum Cause<'a> {
     Initialization,
     /// The start of the integration (`initial()` has become false).
     Start,
+    /// A top-level input was set (a session's owner, a co-simulation
+    /// master).
+    Input,
     /// Root functions crossed: (relation, text) of each.
     Crossed(&'a [(usize, String)]),
 }
@@ -318,7 +321,7 @@ pub(crate) fn iterate(
     let t = ida.time();
     let crossed: Vec<usize> = match &cause {
         Cause::Crossed(c) => c.iter().map(|(r, _)| *r).collect(),
-        Cause::Initialization | Cause::Start => Vec::new(),
+        Cause::Initialization | Cause::Start | Cause::Input => Vec::new(),
     };
     let mut fired_text: Vec<String> = Vec::new();
     let mut changing: Vec<String> = Vec::new();
@@ -336,6 +339,7 @@ pub(crate) fn iterate(
             .note(match &cause {
                 Cause::Initialization => "the event: the initialization".to_string(),
                 Cause::Start => "the event: the start of the integration".to_string(),
+                Cause::Input => "the event: an input was set".to_string(),
                 Cause::Crossed(c) => {
                     format!("the event: {}", c.iter().map(|(_, t)| t.as_str()).collect::<Vec<_>>().join("; "))
                 }
@@ -366,7 +370,7 @@ pub(crate) fn iterate(
         // open again.
         seen.clear();
     }
-    let quiet = !matches!(cause, Cause::Crossed(_)) && fired_text.is_empty() && rounds == 1;
+    let quiet = matches!(cause, Cause::Initialization | Cause::Start) && fired_text.is_empty() && rounds == 1;
     if let Some(log) = state.log.as_mut().filter(|_| !quiet) {
         run_events(ida);
         let (p, _, y, _) = ida.problem_at();
@@ -381,6 +385,7 @@ pub(crate) fn iterate(
         let causes = match &cause {
             Cause::Initialization => vec!["initialization".to_string()],
             Cause::Start => vec!["start".to_string()],
+            Cause::Input => vec!["input".to_string()],
             Cause::Crossed(c) => c.iter().map(|(_, text)| text.clone()).collect(),
         };
         log.push(EventRecord { time: t, causes, fired: fired_text, changed, iterations: rounds });

@@ -1221,6 +1221,19 @@ impl Session {
         let Some(inputs) = &mut self.inputs else { return Err(NameError::NoInputs.into()) };
         let stop = self.stop;
         match &mut self.engine {
+            Engine::Integrated(ida) if !self.plan.is_empty() => {
+                // In a hybrid model the change is an event: the left limits
+                // first, then the event iteration with the new value.
+                let before = events::left_limits(&self.plan, &mut self.discrete, ida);
+                if !inputs.set(var, x, &mut ida.problem().tape)? {
+                    return Ok(());
+                }
+                self.events += 1;
+                let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
+                let solve = events::Restart { stop, tol };
+                events::iterate(&self.plan, &mut self.discrete, ida, events::Cause::Input, before, solve)
+                    .map_err(Error::from)
+            }
             Engine::Integrated(ida) => {
                 let t = ida.time();
                 if !inputs.set(var, x, &mut ida.problem().tape)? {
