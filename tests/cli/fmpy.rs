@@ -302,6 +302,38 @@ fn a_co_simulation_only_fmu_has_no_model_exchange() {
     assert!(err.contains("[possible values: cs, me, both]"), "{err}");
 }
 
+/// A hybrid model (stick-slip on a belt, MSL's friction formulation with a
+/// mode Integer and `pre`) as a Co-Simulation FMU: vibc's event iteration
+/// runs inside `fmi2DoStep`, and FMPy's result follows the piecewise
+/// closed form of `hybrid::belt_closed_form`. Model Exchange has no event
+/// iteration for `when` and `pre` yet: the default export offers
+/// Co-Simulation only (and says so), `--kind me` is refused.
+#[test]
+fn a_stick_slip_model_co_simulates_through_its_sticking_phases() {
+    let fmpy = &fixture().fmpy;
+    let scratch = scratch();
+    let dir = scratch.path();
+    let model = root().join("tests/fmu/stick_slip.vib");
+    let fmu = dir.join("Belt.fmu");
+    let (code, _, err) = vibc(&["export-fmu", model.to_str().unwrap(), "-o", fmu.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("Co-Simulation only"), "{err}");
+    let v = Command::new(fmpy).arg("validate").arg(&fmu).output().expect("fmpy validate");
+    assert!(v.status.success(), "{}{}", String::from_utf8_lossy(&v.stdout), String::from_utf8_lossy(&v.stderr));
+    let csv = dir.join("belt.csv");
+    let args = ["--stop-time", "5", "--output-interval", "0.01", "--output-variables", "x"];
+    fmpy_simulate(fmpy, &fmu, "CoSimulation", &args, &csv, dir);
+    let rows = time_series(&csv);
+    assert_eq!(rows.len(), 501);
+    let (exact, ..) = super::hybrid::belt_closed_form();
+    let worst = rows.iter().map(|(t, x)| (x - exact(*t)).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-6, "x off the closed form by {worst} m");
+    let me = dir.join("me.fmu");
+    let (code, _, err) = vibc(&["export-fmu", model.to_str().unwrap(), "-o", me.to_str().unwrap(), "--kind", "me"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("E0310") && err.contains("--kind cs"), "{err}");
+}
+
 /// `vibc run MODEL` at rtol 1e-9 every `interval` seconds with `--set`s,
 /// recording `variable` (into `dir`, files named by `label`): its time
 /// series, for comparing with FMPy's.

@@ -184,24 +184,7 @@ fn a_bouncing_ball_stops_at_its_zeno_point_with_e0509() {
 fn stick_slip_on_a_belt_matches_the_piecewise_closed_form() {
     let dir = tempfile::tempdir().expect("temp dir");
     let (_, csv, log) = run_logged(dir.path(), "belt.vib", BELT);
-    let (m, k, vb, fs, fk) = (1.0f64, 10.0f64, 0.1f64, 1.0f64, 0.7f64);
-    let w = (k / m).sqrt();
-    let (xs, xk) = (fs / k, fk / k);
-    let a = xs - xk;
-    let slip = (2.0 * std::f64::consts::PI - 2.0 * (a * w / vb).atan()) / w;
-    let period = slip + 2.0 * a / vb;
-    let t_break = xs / vb;
-    let exact = |t: f64| {
-        if t <= t_break {
-            return vb * t;
-        }
-        let tau = (t - t_break) % period;
-        if tau < slip {
-            xk + a * (w * tau).cos() + vb / w * (w * tau).sin()
-        } else {
-            xk - a + vb * (tau - slip)
-        }
-    };
+    let (exact, t_break, slip, period) = belt_closed_form();
     let (names, rows) = super::table(&csv);
     let (t, x) = (0, names.iter().position(|n| n == "x").expect("x"));
     let worst = rows.iter().map(|r| (r[x] - exact(r[t])).abs()).fold(0.0, f64::max);
@@ -226,37 +209,8 @@ fn stick_slip_on_a_belt_matches_the_piecewise_closed_form() {
     }
 }
 
-const BELT: &str = "model Belt
-  parameter Real m = 1;
-  parameter Real k = 10;
-  parameter Real vb = 0.1 \"belt speed\";
-  parameter Real Fs = 1 \"largest static friction force\";
-  parameter Real Fk = 0.7 \"kinetic friction force\";
-  parameter Real vSmall = 1e-3;
-  Real x(start = 0, fixed = true);
-  Real v(start = 0.1, fixed = true);
-  Real vrel \"speed relative to the belt\";
-  Real arel;
-  Real f \"friction force, in the direction of vrel\";
-  Real sa \"force while stuck, shifted acceleration while slipping\";
-  Integer mode(start = 0, fixed = true) \"-1 backward, 0 stuck, 1 forward\";
-  Boolean startForward(start = false, fixed = true);
-  Boolean startBackward(start = false, fixed = true);
-  Boolean locked(start = false);
-equation
-  der(x) = v;
-  vrel = v - vb;
-  arel = der(v);
-  m*der(v) = -k*x - f;
-  startForward = pre(mode) == 0 and (sa > Fs or pre(startForward) and sa > Fk) or pre(mode) == -1 and vrel > vSmall or initial() and vrel > 0;
-  startBackward = pre(mode) == 0 and (sa < -Fs or pre(startBackward) and sa < -Fk) or pre(mode) == 1 and vrel < -vSmall or initial() and vrel < 0;
-  locked = not (pre(mode) == 1 or startForward or pre(mode) == -1 or startBackward);
-  arel = if locked then 0 elseif startForward then sa - Fs elseif startBackward then sa + Fs elseif pre(mode) == 1 then sa - Fs else sa + Fs;
-  f = if locked then sa elseif startForward then Fk elseif startBackward then -Fk elseif pre(mode) == 1 then Fk else -Fk;
-  mode = if (pre(mode) == 1 or startForward) and vrel > 0 then 1 elseif (pre(mode) == -1 or startBackward) and vrel < 0 then -1 else 0;
-  annotation(experiment(StopTime = 5, Interval = 0.001, Tolerance = 1e-8));
-end Belt;
-";
+/// The belt model (`tests/fmu/stick_slip.vib`, which the FMU tests export too).
+const BELT: &str = include_str!("../fmu/stick_slip.vib");
 
 /// `terminate` ends the run successfully where its `when` fires, with its
 /// message; `when initial()` fires at the start; `edge` and `change`.
@@ -405,4 +359,28 @@ end Bad;
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("error[E0315]: the branches of a `when` equation must assign the same variables"), "{err}");
     assert!(err.contains("this branch assigns `a`"), "{err}");
+}
+
+/// The belt's closed form (see the stick-slip test): the position at t,
+/// the breakaway time, the slip's duration and the period.
+pub(super) fn belt_closed_form() -> (impl Fn(f64) -> f64, f64, f64, f64) {
+    let (m, k, vb, fs, fk) = (1.0f64, 10.0f64, 0.1f64, 1.0f64, 0.7f64);
+    let w = (k / m).sqrt();
+    let (xs, xk) = (fs / k, fk / k);
+    let a = xs - xk;
+    let slip = (2.0 * std::f64::consts::PI - 2.0 * (a * w / vb).atan()) / w;
+    let period = slip + 2.0 * a / vb;
+    let t_break = xs / vb;
+    let exact = move |t: f64| {
+        if t <= t_break {
+            return vb * t;
+        }
+        let tau = (t - t_break) % period;
+        if tau < slip {
+            xk + a * (w * tau).cos() + vb / w * (w * tau).sin()
+        } else {
+            xk - a + vb * (tau - slip)
+        }
+    };
+    (exact, t_break, slip, period)
 }
