@@ -765,7 +765,7 @@ end Latch;
     let mut session = sim.start(&exp).expect("starts");
     let col = |s: &crate::Session, n: &str| s.names().iter().position(|m| m == n).unwrap();
     let (x, level, count) = (col(&session, "x"), col(&session, "level"), col(&session, "count"));
-    let mut at = |session: &mut crate::Session, t: f64| {
+    let at = |session: &mut crate::Session, t: f64| {
         session.advance_to(t).expect("advances");
         let v = session.values();
         (v[x], v[level], v[count])
