@@ -261,7 +261,8 @@ end T;
 }
 
 /// A `reinit` of a variable that is not a state, a discrete variable that
-/// never settles at an event, and the analyses (not yet for events).
+/// never settles at an event, an `assert` inside a `when` that fails, and
+/// the analyses (not yet for events).
 #[test]
 fn hybrid_errors_are_diagnosed() {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -300,6 +301,26 @@ end Flip;
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("error[E0508]: the event iteration at t = 0 did not settle after 100 rounds"), "{err}");
     assert!(err.contains("still changing: b"), "{err}");
+    let asserting = write(
+        dir.path(),
+        "assert.vib",
+        "model A
+  Real x(start = 0, fixed = true);
+equation
+  der(x) = 1;
+  when x > 0.5 then
+    assert(x < 0.4, \"x went past 0.4\");
+  end when;
+end A;
+",
+    );
+    let out = dir.path().join("a.csv");
+    let (code, _, err) = vibc(&["run", &asserting, "--no-plot", "--out", out.to_str().expect("path")]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("error[E0507]: assertion failed at t = 0.5") && err.contains("x went past 0.4"), "{err}");
+    assert!(err.contains("assert.vib:6:5"), "points at the assert: {err}");
+    let (_, rows) = super::table(&out);
+    assert!(rows.last().is_some_and(|r| r[0] <= 0.5 + 1e-9), "the rows up to the event are kept");
     let ball = write(dir.path(), "ball.vib", BALL);
     let (code, _, err) = vibc(&["modes", &ball]);
     assert_ne!(code, 0, "{err}");
