@@ -608,7 +608,7 @@ pub struct FlatModel {
     pub equations: Vec<FlatEquation>,
     pub initial_equations: Vec<FlatEquation>,
     pub asserts: Vec<FlatAssert>,
-    /// `when`-equations (counted by the balance check, not simulated yet).
+    /// `when`-equations (simulated through the reduced system's discrete part).
     #[serde(default)]
     pub whens: Vec<FlatWhen>,
     /// `algorithm` sections, one per section of each instance.

@@ -13,8 +13,10 @@
 //! variable, every branch assigns the same variables, `when`s are not
 //! nested and not in initial equations (E0315). Must not: simulate,
 //! reorder or solve anything; the balance check counts what this builds
-//! (`balance.rs`), and the structural stages refuse it
-//! (`FlatModel::first_hybrid`).
+//! (`balance.rs`), the structural stages turn the `when`s into the reduced
+//! system's discrete part (`structure/reduced/discrete.rs`) and refuse
+//! what is not simulated yet (`FlatModel::first_hybrid`: algorithm
+//! sections, `sample`).
 
 use super::flat::*;
 use super::{Flattener, Lowered, R};
