@@ -315,11 +315,8 @@ fn a_stick_slip_model_co_simulates_through_its_sticking_phases() {
     let dir = scratch.path();
     let model = root().join("tests/fmu/stick_slip.vib");
     let fmu = dir.join("Belt.fmu");
-    let (code, _, err) = vibc(&["export-fmu", model.to_str().unwrap(), "-o", fmu.to_str().unwrap()]);
-    assert_eq!(code, 0, "{err}");
+    let err = export_validated(fmpy, model.to_str().unwrap(), &fmu);
     assert!(err.contains("Co-Simulation only"), "{err}");
-    let v = Command::new(fmpy).arg("validate").arg(&fmu).output().expect("fmpy validate");
-    assert!(v.status.success(), "{}{}", String::from_utf8_lossy(&v.stdout), String::from_utf8_lossy(&v.stderr));
     let csv = dir.join("belt.csv");
     let args = ["--stop-time", "5", "--output-interval", "0.01", "--output-variables", "x"];
     fmpy_simulate(fmpy, &fmu, "CoSimulation", &args, &csv, dir);
@@ -349,8 +346,9 @@ fn vibc_run(dir: &Path, label: &str, model: &str, interval: &str, variable: &str
     time_series(&csv)
 }
 
-/// Exports `model` as `fmu` and checks that `fmpy validate` accepts it.
-fn export_validated(fmpy: &Path, model: &str, fmu: &Path) {
+/// Exports `model` as `fmu` and checks that `fmpy validate` accepts it;
+/// what the export printed to standard error (its notes).
+fn export_validated(fmpy: &Path, model: &str, fmu: &Path) -> String {
     let (code, out, err) = vibc(&["export-fmu", model, "-o", fmu.to_str().unwrap()]);
     assert_eq!(code, 0, "{out}{err}");
     let v = Command::new(fmpy).arg("validate").arg(fmu).output().expect("fmpy validate");
@@ -361,6 +359,7 @@ fn export_validated(fmpy: &Path, model: &str, fmu: &Path) {
         String::from_utf8_lossy(&v.stdout),
         String::from_utf8_lossy(&v.stderr)
     );
+    err
 }
 
 /// `fmpy simulate FMU --interface-type INTERFACE ARGS… --output-file CSV`

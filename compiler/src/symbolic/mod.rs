@@ -115,6 +115,18 @@ pub enum Node {
     Not(ExprId),
 }
 
+impl Node {
+    /// A node without operands (a number, a symbol, `time`, `initial()`,
+    /// `terminal()`, a start value, `pre(v)`): what every walk over the
+    /// pool stops at. `children` lists the same set, exhaustively.
+    pub fn is_leaf(&self) -> bool {
+        matches!(
+            self,
+            Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_)
+        )
+    }
+}
+
 /// The arena. Every constructor simplifies, then interns.
 #[derive(Clone, Default)]
 pub struct ExprPool {
@@ -703,9 +715,7 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if *t == s => Some(pool.constant(1.0)),
-                Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_) => {
-                    Some(pool.constant(0.0))
-                }
+                n if n.is_leaf() => Some(pool.constant(0.0)),
                 _ => None,
             },
             &mut memo,
@@ -721,10 +731,8 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
-                Node::Sym(_) | Node::Start(_) | Node::Pre(_) | Node::Initial | Node::Terminal => {
-                    Some(pool.constant(0.0))
-                }
                 Node::Time => Some(pool.constant(1.0)),
+                n if n.is_leaf() => Some(pool.constant(0.0)),
                 _ => None,
             },
             &mut memo,
@@ -985,13 +993,7 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if *t == s => Some(by),
-                Node::Sym(_)
-                | Node::Const(_)
-                | Node::Time
-                | Node::Initial
-                | Node::Terminal
-                | Node::Start(_)
-                | Node::Pre(_) => Some(pool.intern(node.clone())),
+                n if n.is_leaf() => Some(pool.intern(n.clone())),
                 _ => None,
             },
             &mut memo,
@@ -1011,9 +1013,7 @@ impl ExprPool {
                 Node::Sym(t) => {
                     Some(map.iter().find(|(s, _)| s == t).map_or_else(|| pool.intern(node.clone()), |(_, by)| *by))
                 }
-                Node::Const(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_) => {
-                    Some(pool.intern(node.clone()))
-                }
+                n if n.is_leaf() => Some(pool.intern(n.clone())),
                 _ => None,
             },
             &mut memo,
@@ -1030,9 +1030,7 @@ impl ExprPool {
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) => Some(map.get(t).copied().unwrap_or_else(|| pool.intern(node.clone()))),
-                Node::Const(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_) => {
-                    Some(pool.intern(node.clone()))
-                }
+                n if n.is_leaf() => Some(pool.intern(n.clone())),
                 _ => None,
             },
             &mut memo,

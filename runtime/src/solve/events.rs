@@ -103,9 +103,10 @@ pub(crate) enum LoweredAction {
 }
 
 impl EventPlan {
-    /// The expressions the event program needs (for the tape template's
-    /// group) and a function that, given the template, lowers the plan.
-    pub fn roots(sys: &mut ReducedSystem, columns: &[(VarId, Column)]) -> Vec<vib_compiler::ExprId> {
+    /// The expressions the event program needs (the tape template's
+    /// group `EVENTS`): the `when`s' conditions and values, and the
+    /// tracked variables' columns that are expressions.
+    pub fn roots(sys: &ReducedSystem, columns: &[(VarId, Column)]) -> Vec<vib_compiler::ExprId> {
         let mut roots = Vec::new();
         for b in sys.discrete.whens.iter().flat_map(|w| &w.branches) {
             roots.extend(b.conditions.iter().copied());
@@ -279,13 +280,13 @@ fn run_events(ida: &mut Ida<Problem>) {
     p.tape.run_program(EVENTS, t, y, yp);
 }
 
-/// Starts the discrete state before the initial event: `pre` values from
-/// the current (initial) values, no condition true before.
+/// Starts the discrete state before the initial event, after
+/// [`left_limits`] took the `pre` values from the initial point: no
+/// condition was true before, except the ones true at the start that do
+/// not read `initial()`.
 pub(crate) fn start(plan: &EventPlan, state: &mut EventState, ida: &mut Ida<Problem>) {
     run_events(ida);
-    let (p, _, y, _) = ida.problem_at();
-    let values = tracked_values(plan, &p.tape, y);
-    take_pre(plan, state, &mut p.tape, &values);
+    let (p, _, _, _) = ida.problem_at();
     let mut k = 0;
     for b in plan.whens.iter().flat_map(|w| &w.branches) {
         for (reg, at_initial, _) in &b.conditions {

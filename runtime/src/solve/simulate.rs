@@ -463,9 +463,8 @@ impl<'m> Simulator<'m> {
             .collect();
         let asserts_read_solved = checks.asserts.iter().any(|a| reads_solved(&sys.pool, a.condition));
         let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
-        let tracked = tracked_variables(model, &mut sys);
-        let event_roots =
-            EventPlan::roots(&mut sys, &tracked.iter().map(|(v, c, _)| (*v, c.clone())).collect::<Vec<_>>());
+        let tracked = tracked_variables(model, &sys, &held);
+        let event_roots = EventPlan::roots(&sys, &tracked.iter().map(|(v, c, _)| (*v, c.clone())).collect::<Vec<_>>());
         let source = |s: Sym| match positions.get(s) {
             SymbolPosition::State(k) => Source::Y(k),
             SymbolPosition::Derivative(k) => Source::Yp(k),
@@ -475,7 +474,13 @@ impl<'m> Simulator<'m> {
         };
         let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
         let events = Arc::new(EventPlan::lower(&sys, &template, tracked));
-        let relation_texts = Arc::new(template.relation_exprs().iter().map(|e| sys.expr_text(*e)).collect());
+        // The relations' text, for the event log and errors of hybrid
+        // models only (no start-up work for the others).
+        let relation_texts = Arc::new(if events.is_empty() {
+            Vec::new()
+        } else {
+            template.relation_exprs().iter().map(|e| sys.expr_text(*e)).collect()
+        });
         let outputs: Vec<(String, Column)> = columns
             .into_iter()
             .map(|(name, c)| match c {
@@ -777,8 +782,8 @@ impl<'m> Simulator<'m> {
             let mut state = EventState::new(&plan, exp.log_events);
             let initial = (|| {
                 ida.problem().tape.set_initial(true);
-                events::start(&plan, &mut state, &mut ida);
                 let before = events::left_limits(&plan, &mut state, &mut ida);
+                events::start(&plan, &mut state, &mut ida);
                 let atol = crate::ida::absolute_tolerances(&self.nominals, n, &exp.solver);
                 let tol = Tolerances { rtol: exp.solver.rtol, atol: &atol };
                 let solve = events::Restart { stop: exp.stop, tol };
@@ -829,10 +834,10 @@ fn held_columns(sys: &mut ReducedSystem) -> Vec<Option<Column>> {
 
 /// The variables with a `pre` value in a hybrid model (none in a model
 /// without `when`s and `pre`): those `pre(...)` reads, those `when`s
-/// assign and the discrete unknowns (Integer, Boolean, `discrete`); each
-/// with its column and whether a change of it is a change of the discrete
-/// state.
-fn tracked_variables(model: &FlatModel, sys: &mut ReducedSystem) -> Vec<(VarId, Column, bool)> {
+/// assign (their columns in `held`) and the discrete unknowns (Integer,
+/// Boolean, `discrete`); each with its column and whether a change of it
+/// is a change of the discrete state.
+fn tracked_variables(model: &FlatModel, sys: &ReducedSystem, held: &[Option<Column>]) -> Vec<(VarId, Column, bool)> {
     let mut read_pre = vec![false; model.variables.len()];
     for i in 0..sys.pool.len() {
         if let vib_compiler::Node::Pre(v) = sys.pool.node(ExprId(i as u32)) {
@@ -842,7 +847,6 @@ fn tracked_variables(model: &FlatModel, sys: &mut ReducedSystem) -> Vec<(VarId, 
     if sys.discrete.is_empty() && !read_pre.contains(&true) {
         return Vec::new();
     }
-    let held = held_columns(sys);
     let ns = sys.states.len();
     let mut tracked = Vec::new();
     for (i, v) in model.variables.iter().enumerate() {
