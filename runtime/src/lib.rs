@@ -73,6 +73,8 @@ pub use solve::ida::{Options, Stats};
 pub use solve::simulate::{CancelToken, Experiment, Failure, Results, Session, Simulator};
 
 #[cfg(test)]
+mod library_hybrid_tests;
+#[cfg(test)]
 mod library_tests;
 #[cfg(test)]
 mod tests;

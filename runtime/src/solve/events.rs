@@ -348,7 +348,7 @@ pub(crate) fn iterate(
             .hint("the discrete equations switch each other back and forth: check the conditions that set these variables"));
         }
         restart(ida, t, solve)?;
-        if relations_changed(ida, &crossed, !matches!(cause, Cause::Initialization), &mut seen) {
+        if relations_changed(ida, &crossed, !matches!(cause, Cause::Initialization), solve.tol, &mut seen) {
             continue;
         }
         run_events(ida);
@@ -394,6 +394,102 @@ pub(crate) fn iterate(
     Ok(())
 }
 
+/// IDA locates a crossing on its interpolating polynomial, where an
+/// algebraic unknown outside the error test can be far from the solution:
+/// the torque of a stuck friction element while the states stand still and
+/// the steps grow long (a bearing broke away 0.03 s late). The crossing is
+/// located again on consistent values (the states interpolated, the rest
+/// solved from them) within IDA's last step, no earlier than `from` (the
+/// last point already returned), by the Illinois method, and IDA moves
+/// there. Returns the event's time and the roots that cross at it; IDA's
+/// own when the values cannot be solved.
+pub(crate) fn relocate_crossing(
+    ida: &mut Ida<Problem>,
+    from: f64,
+    t: f64,
+    info: &[i32],
+    tol: Tolerances<'_>,
+) -> (f64, Vec<i32>) {
+    let unchanged = (t, info.to_vec());
+    let (lo, hi) = ida.last_step();
+    let lo = lo.max(from);
+    if !(lo < t && t <= hi) {
+        return unchanged;
+    }
+    let n = ida.y().len();
+    let (mut y, mut yp) = (vec![0.0; n], vec![0.0; n]);
+    let Some(g_lo) = consistent_roots(ida, lo, &mut y, &mut yp, tol) else { return unchanged };
+    let Some(g_hi) = consistent_roots(ida, hi, &mut y, &mut yp, tol) else { return unchanged };
+    let Some(g_t) = consistent_roots(ida, t, &mut y, &mut yp, tol) else { return unchanged };
+    let resolution = 100.0 * f64::EPSILON * (hi.abs() + (hi - lo));
+    let mut times = vec![f64::INFINITY; info.len()];
+    for k in (0..info.len()).filter(|k| info[*k] != 0) {
+        let old = g_lo[k] > 0.0;
+        if g_lo[k] == 0.0 || (g_hi[k] > 0.0) == old || g_t[k] == 0.0 {
+            times[k] = t;
+            continue;
+        }
+        // [a, b] brackets the crossing: g(a) on the old side, g(b) not.
+        let (mut a, mut b, mut ga, mut gb) =
+            if (g_t[k] > 0.0) == old { (t, hi, g_t[k], g_hi[k]) } else { (lo, t, g_lo[k], g_t[k]) };
+        let mut side = 0;
+        for _ in 0..100 {
+            if b - a <= resolution {
+                break;
+            }
+            let c = (a * gb - b * ga) / (gb - ga);
+            let c = if c > a && c < b { c } else { 0.5 * (a + b) };
+            let Some(g) = consistent_roots(ida, c, &mut y, &mut yp, tol) else { return unchanged };
+            let gc = g[k];
+            if gc == 0.0 || (gc > 0.0) != old {
+                (b, gb) = (c, gc);
+                // Illinois: halve the value kept twice at the other end.
+                if side == 1 {
+                    ga *= 0.5;
+                }
+                side = 1;
+            } else {
+                (a, ga) = (c, gc);
+                if side == -1 {
+                    gb *= 0.5;
+                }
+                side = -1;
+            }
+        }
+        times[k] = b;
+    }
+    let first = times.iter().copied().fold(f64::INFINITY, f64::min);
+    if !first.is_finite() || first == t {
+        return unchanged;
+    }
+    if consistent_roots(ida, first, &mut y, &mut yp, tol).is_none() {
+        return unchanged;
+    }
+    ida.move_to(first, &y, &yp);
+    let info = info.iter().zip(&times).map(|(d, tk)| if *tk <= first + resolution { *d } else { 0 }).collect();
+    (first, info)
+}
+
+/// The root functions at `t` on consistent values: the states as IDA
+/// interpolates them, (x′, z) solved from them with the relations held;
+/// `y`, `yp` hold that point.
+fn consistent_roots(
+    ida: &mut Ida<Problem>,
+    t: f64,
+    y: &mut [f64],
+    yp: &mut [f64],
+    tol: Tolerances<'_>,
+) -> Option<Vec<f64>> {
+    if !ida.interpolate(t, y, yp) {
+        return None;
+    }
+    let p = ida.problem();
+    p.projector.project(&mut p.tape, t, y, yp, tol).ok()?;
+    let mut g = vec![0.0; p.tape.n_relations()];
+    crate::solve::ida::DaeProblem::roots(p, t, y, yp, &mut g);
+    Some(g)
+}
+
 /// Equal, NaN included (a NaN that stays NaN is no change).
 fn same(a: f64, b: f64) -> bool {
     a == b || (a.is_nan() && b.is_nan())
@@ -425,7 +521,13 @@ fn restart(ida: &mut Ida<Problem>, t: f64, solve: Restart<'_>) -> Result<(), Run
 /// values tried at this event; when switching all would return to one of
 /// them, a single relation switches instead (the first whose switch gives
 /// values not tried yet).
-fn relations_changed(ida: &mut Ida<Problem>, crossed: &[usize], look_ahead: bool, seen: &mut Vec<Vec<bool>>) -> bool {
+fn relations_changed(
+    ida: &mut Ida<Problem>,
+    crossed: &[usize],
+    look_ahead: bool,
+    tol: Tolerances<'_>,
+    seen: &mut Vec<Vec<bool>>,
+) -> bool {
     let (p, t, y, yp) = ida.problem_at();
     let tape = &mut p.tape;
     tape.held = false;
@@ -447,10 +549,18 @@ fn relations_changed(ida: &mut Ida<Problem>, crossed: &[usize], look_ahead: bool
         }
     }
     if look_ahead && !near.is_empty() {
+        // The states a little ahead along y′, and the rest (x′, z) solved
+        // there with the relations held: a relation on a derivative (the
+        // relative speed der(φ₂) − der(φ₁) of a clutch whose angles are
+        // the states) moves too, as y′ alone would not.
         let dt = 1e-6 * t.abs().max(1.0);
-        let ahead: Vec<f64> = y.iter().zip(yp.iter()).map(|(a, b)| a + dt * b).collect();
+        let mut ahead: Vec<f64> = y.iter().zip(yp.iter()).map(|(a, b)| a + dt * b).collect();
+        let mut yp_ahead = yp.to_vec();
+        if p.projector.project(tape, t + dt, &mut ahead, &mut yp_ahead, tol).is_err() {
+            yp_ahead.copy_from_slice(yp);
+        }
         tape.held = false;
-        tape.run(t + dt, &ahead, yp);
+        tape.run(t + dt, &ahead, &yp_ahead);
         tape.held = true;
         let later = tape.relation_values();
         let still = tape.relations_at_threshold();

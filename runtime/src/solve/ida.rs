@@ -547,6 +547,49 @@ impl<P: DaeProblem + 'static> Ida<P> {
         }
     }
 
+    /// The interval of IDA's last internal step, (t_n − h, t_n): where
+    /// its interpolation is valid.
+    pub fn last_step(&self) -> (f64, f64) {
+        let (mut tn, mut h) = (self.t, 0.0);
+        // SAFETY: mem is a live IDA instance; both outputs are plain reals.
+        unsafe {
+            sun::IDAGetCurrentTime(self.mem, &mut tn);
+            sun::IDAGetLastStep(self.mem, &mut h);
+        }
+        (tn - h, tn)
+    }
+
+    /// IDA's interpolated y and y′ at `t` (within [`Ida::last_step`]) into
+    /// `y`, `yp` (length n). False when IDA refuses the time.
+    pub fn interpolate(&self, t: f64, y: &mut [f64], yp: &mut [f64]) -> bool {
+        // SAFETY: temporary vectors of the solver's length, copied out and
+        // freed below.
+        unsafe {
+            let (a, b) = (sun::N_VNew_Serial(self.n as i64, self.ctx), sun::N_VNew_Serial(self.n as i64, self.ctx));
+            if a.is_null() || b.is_null() {
+                return false;
+            }
+            let ok = sun::IDAGetDky(self.mem, t, 0, a) == 0 && sun::IDAGetDky(self.mem, t, 1, b) == 0;
+            if ok {
+                y.copy_from_slice(slice(a, self.n));
+                yp.copy_from_slice(slice(b, self.n));
+            }
+            sun::N_VDestroy(a);
+            sun::N_VDestroy(b);
+            ok
+        }
+    }
+
+    /// Moves the current point to `t` with the values `y`, `y′` (an event
+    /// located earlier than IDA's root): the caller restarts from there.
+    pub fn move_to(&mut self, t: f64, y: &[f64], yp: &[f64]) {
+        self.t = t;
+        // SAFETY: as in `problem_at_mut`.
+        let (ys, yps) = unsafe { (slice_mut(self.y, self.n), slice_mut(self.yp, self.n)) };
+        ys.copy_from_slice(y);
+        yps.copy_from_slice(yp);
+    }
+
     pub fn y(&self) -> &[f64] {
         // SAFETY: `y` is the serial vector of length n that `new` made and
         // `Drop` frees; IDA writes it only inside calls that take `&mut

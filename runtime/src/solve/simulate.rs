@@ -474,13 +474,9 @@ impl<'m> Simulator<'m> {
         };
         let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
         let events = Arc::new(EventPlan::lower(&sys, &template, tracked));
-        // The relations' text, for the event log and errors of hybrid
-        // models only (no start-up work for the others).
-        let relation_texts = Arc::new(if events.is_empty() {
-            Vec::new()
-        } else {
-            template.relation_exprs().iter().map(|e| sys.expr_text(*e)).collect()
-        });
+        // The relations' text, for the event log and errors (a model
+        // without relations has none to write).
+        let relation_texts = Arc::new(template.relation_exprs().iter().map(|e| sys.expr_text(*e)).collect());
         let outputs: Vec<(String, Column)> = columns
             .into_iter()
             .map(|(name, c)| match c {
@@ -847,12 +843,20 @@ fn tracked_variables(model: &FlatModel, sys: &ReducedSystem, held: &[Option<Colu
     if sys.discrete.is_empty() && !read_pre.contains(&true) {
         return Vec::new();
     }
+    // A state that a `reinit` sets is tracked too, so that the event log
+    // lists its jump (it is no discrete state: its change is no new round).
+    let mut reinit = vec![false; model.variables.len()];
+    for a in sys.discrete.whens.iter().flat_map(|w| &w.branches).flat_map(|b| &b.actions) {
+        if let vib_compiler::WhenAction::Reinit { var, .. } = a {
+            reinit[var.0 as usize] = true;
+        }
+    }
     let ns = sys.states.len();
     let mut tracked = Vec::new();
     for (i, v) in model.variables.iter().enumerate() {
         let discrete = held[i].is_some()
             || (v.is_unknown() && (v.ty != vib_compiler::ScalarType::Real || v.variability == Variability::Discrete));
-        if !(discrete || read_pre[i]) {
+        if !(discrete || read_pre[i] || reinit[i]) {
             continue;
         }
         // A parameter or constant has no column: its `pre` is its value,
@@ -1285,10 +1289,11 @@ impl Session {
         ida.problem().not_finite = None;
         loop {
             let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
+            let from = ida.time();
             match ida.solve_to(tout) {
                 Ok(Reached::Time(_)) => break,
                 Ok(Reached::Root(t, info)) => {
-                    self.event(t, &info)?;
+                    let t = self.event(from, t, &info)?;
                     // An event exactly at the requested time (or a
                     // `terminate`): it is reached.
                     if t >= tout - 1e-12 * (1.0 + tout.abs()) || self.discrete.terminated.is_some() {
@@ -1306,9 +1311,12 @@ impl Session {
         self.check_cancel()?;
         let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
         ida.problem().not_finite = None;
+        let from = ida.time();
         match ida.step_towards(self.stop) {
             Ok(Reached::Time(_)) => {}
-            Ok(Reached::Root(t, info)) => self.event(t, &info)?,
+            Ok(Reached::Root(t, info)) => {
+                self.event(from, t, &info)?;
+            }
             Err(e) => return Err(self.context.solver_error(ida, e)),
         }
         self.after_step(false)
@@ -1449,11 +1457,35 @@ impl Session {
     /// crossed relations switch; in a hybrid model the event iteration
     /// runs (with the rows before and after recorded), else IDA restarts
     /// from consistent values.
-    fn event(&mut self, t: f64, info: &[i32]) -> Result<(), RunError> {
+    fn event(&mut self, from: f64, t: f64, info: &[i32]) -> Result<f64, RunError> {
         self.events += 1;
-        let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
+        let Engine::Integrated(ida) = &mut self.engine else { return Ok(t) };
+        let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
+        let (t, info) = events::relocate_crossing(ida, from, t, info, tol);
+        let info = info.as_slice();
         if self.plan.is_empty() {
-            return on_event(ida, t, info, self.stop).map_err(|e| self.context.solver_error(ida, e));
+            on_event(ida, t, info, self.stop).map_err(|e| self.context.solver_error(ida, e))?;
+            if let Some(log) = self.discrete.log.as_mut() {
+                // No `when`s, no discrete state: the event is the relations
+                // that switched.
+                let p = ida.problem();
+                let causes = (0..info.len())
+                    .filter(|k| info[*k] != 0)
+                    .map(|k| {
+                        let r = p.tape.relation_of_root(k);
+                        let text = self.relation_texts.get(r).cloned().unwrap_or_default();
+                        format!("{text} → {}", p.tape.modes[r])
+                    })
+                    .collect();
+                log.push(events::EventRecord {
+                    time: t,
+                    causes,
+                    fired: Vec::new(),
+                    changed: Vec::new(),
+                    iterations: 1,
+                });
+            }
+            return Ok(t);
         }
         // A root function that crossed back to the side its relation is
         // held on switches nothing: the last event's values, solved again,
@@ -1478,7 +1510,7 @@ impl Session {
                 })
                 .collect();
             events::check_chattering(&mut self.discrete, t, &again)?;
-            return ida.reinit().map_err(|e| self.context.solver_error(ida, e));
+            return ida.reinit().map(|_| t).map_err(|e| self.context.solver_error(ida, e));
         }
         if self.event_rows {
             let row = current_row(&self.columns, ida);
@@ -1499,7 +1531,6 @@ impl Session {
             }
         }
         events::check_chattering(&mut self.discrete, t, &took)?;
-        let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
         let solve = events::Restart { stop: self.stop, tol };
         events::iterate(&self.plan, &mut self.discrete, ida, events::Cause::Crossed(&crossed), before, solve)?;
         if let Some((tt, _)) = self.discrete.terminated {
@@ -1510,7 +1541,7 @@ impl Session {
             let row = current_row(&self.columns, ida);
             self.pending.push((t, row));
         }
-        Ok(())
+        Ok(t)
     }
 }
 
