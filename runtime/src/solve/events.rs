@@ -410,9 +410,68 @@ pub(crate) fn relocate_crossing(
     info: &[i32],
     tol: Tolerances<'_>,
 ) -> (f64, Vec<i32>) {
-    let unchanged = (t, info.to_vec());
     let (lo, hi) = ida.last_step();
-    let lo = lo.max(from);
+    relocate_within(ida, lo.max(from), hi, t, info, tol)
+}
+
+/// A crossing between `from` and the output time `t` that IDA's polynomial
+/// put after `t`: a root function whose consistent values at the two ends
+/// differ in sign. The event's time (located as in [`relocate_crossing`])
+/// and its roots, IDA moved there; `None` when there is none.
+pub(crate) fn crossing_between(
+    ida: &mut Ida<Problem>,
+    from: f64,
+    t: f64,
+    tol: Tolerances<'_>,
+) -> Option<(f64, Vec<i32>)> {
+    if ida.problem_ref().tape.n_relations() == 0 || !(from < t) {
+        return None;
+    }
+    let n = ida.y().len();
+    let (mut y, mut yp) = (vec![0.0; n], vec![0.0; n]);
+    let g_from = consistent_roots(ida, from, &mut y, &mut yp, tol)?;
+    let g_t = consistent_roots(ida, t, &mut y, &mut yp, tol)?;
+    // Only a crossing that switches its relation (not one back to the side
+    // it is held on, a rounding error after the last event).
+    let tape = &ida.problem_ref().tape;
+    let info: Vec<i32> = g_from
+        .iter()
+        .zip(&g_t)
+        .enumerate()
+        .map(|(k, (a, b))| {
+            let dir = if *b > *a { 1 } else { -1 };
+            let crosses = *a != 0.0 && *b != 0.0 && (*a > 0.0) != (*b > 0.0);
+            if crosses && tape.crossing_value(k, dir > 0) != tape.held_value(k) {
+                dir
+            } else {
+                0
+            }
+        })
+        .collect();
+    if info.iter().all(|d| *d == 0) {
+        // Back to IDA's own point at `t` (the output's values are solved
+        // from it again by the caller).
+        return None;
+    }
+    let (at, info) = relocate_within(ida, from, t, t, &info, tol);
+    if at == t {
+        let (_, _, y0, yp0) = ida.problem_at_mut();
+        y0.copy_from_slice(&y);
+        yp0.copy_from_slice(&yp);
+    }
+    Some((at, info))
+}
+
+/// [`relocate_crossing`] within [lo, hi], IDA's root at `t`.
+fn relocate_within(
+    ida: &mut Ida<Problem>,
+    lo: f64,
+    hi: f64,
+    t: f64,
+    info: &[i32],
+    tol: Tolerances<'_>,
+) -> (f64, Vec<i32>) {
+    let unchanged = (t, info.to_vec());
     if !(lo < t && t <= hi) {
         return unchanged;
     }

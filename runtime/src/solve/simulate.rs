@@ -1291,7 +1291,11 @@ impl Session {
             let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
             let from = ida.time();
             match ida.solve_to(tout) {
-                Ok(Reached::Time(_)) => break,
+                Ok(Reached::Time(_)) => {
+                    if !self.crossing_before(from, tout)? {
+                        break;
+                    }
+                }
                 Ok(Reached::Root(t, info)) => {
                     let t = self.event(from, t, &info)?;
                     // An event exactly at the requested time (or a
@@ -1458,11 +1462,28 @@ impl Session {
     /// runs (with the rows before and after recorded), else IDA restarts
     /// from consistent values.
     fn event(&mut self, from: f64, t: f64, info: &[i32]) -> Result<f64, RunError> {
-        self.events += 1;
         let Engine::Integrated(ida) = &mut self.engine else { return Ok(t) };
         let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
         let (t, info) = events::relocate_crossing(ida, from, t, info, tol);
-        let info = info.as_slice();
+        self.event_at(t, &info)
+    }
+
+    /// After an output time `tout` reached from `from`: a crossing in
+    /// between that IDA's polynomial put after `tout` (so no root yet),
+    /// seen on consistent values at both ends, is an event where it is.
+    /// Whether there was one (then IDA is at it, and goes on from there).
+    fn crossing_before(&mut self, from: f64, tout: f64) -> Result<bool, RunError> {
+        let Engine::Integrated(ida) = &mut self.engine else { return Ok(false) };
+        let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
+        match events::crossing_between(ida, from, tout, tol) {
+            Some((t, info)) => self.event_at(t, &info).map(|_| true),
+            None => Ok(false),
+        }
+    }
+
+    fn event_at(&mut self, t: f64, info: &[i32]) -> Result<f64, RunError> {
+        self.events += 1;
+        let Engine::Integrated(ida) = &mut self.engine else { return Ok(t) };
         if self.plan.is_empty() {
             on_event(ida, t, info, self.stop).map_err(|e| self.context.solver_error(ida, e))?;
             if let Some(log) = self.discrete.log.as_mut() {
@@ -1531,6 +1552,7 @@ impl Session {
             }
         }
         events::check_chattering(&mut self.discrete, t, &took)?;
+        let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
         let solve = events::Restart { stop: self.stop, tol };
         events::iterate(&self.plan, &mut self.discrete, ida, events::Cause::Crossed(&crossed), before, solve)?;
         if let Some((tt, _)) = self.discrete.terminated {
