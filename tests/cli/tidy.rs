@@ -23,7 +23,10 @@
 //!   child's name, `crate::…` written inline) leads to its own module or
 //!   to one its row allows, and every row names only rows above it; the
 //!   other crates name only the compiler's IRs and leaves (its root, and
-//!   the modules of `OTHER_CRATES_MAY_IMPORT`, as ARCHITECTURE.md says).
+//!   the modules of `OTHER_CRATES_MAY_IMPORT`, as ARCHITECTURE.md says);
+//! - every class of the component library (`stdlib/*.vib`: models,
+//!   blocks, connectors, partials) is named, in backticks, in
+//!   docs/library.md.
 //!
 //! Each rule is a function of file contents, so that
 //! `checks_find_planted_problems` can show that it fails when it should.
@@ -503,6 +506,46 @@ fn rows_naming_later_rows(rows: &[(String, Vec<String>)]) -> Vec<String> {
 
 // ------------------------------------------------------------------ the repository
 
+/// The classes a `.vib` library file defines: the name after `model`,
+/// `block`, `connector`, `record` or `function` (also `partial model`) at
+/// the start of a line, the top-level package left out.
+fn library_classes(source: &str) -> Vec<String> {
+    const KINDS: &[&str] = &["model", "block", "connector", "record", "function"];
+    source
+        .lines()
+        .filter_map(|line| {
+            let words: Vec<&str> = line.split_whitespace().collect();
+            let at = usize::from(words.first() == Some(&"partial"));
+            let kind = words.get(at)?;
+            let name = words.get(at + 1)?;
+            KINDS.contains(kind).then(|| name.trim_end_matches(|c: char| !c.is_alphanumeric() && c != '_').to_string())
+        })
+        .collect()
+}
+
+#[test]
+fn every_library_class_is_documented() {
+    let doc = read(&root().join("docs/library.md"));
+    let mut files: Vec<PathBuf> = std::fs::read_dir(root().join("stdlib"))
+        .expect("stdlib/")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "vib"))
+        .collect();
+    files.sort();
+    let mut missing = Vec::new();
+    let mut count = 0;
+    for f in &files {
+        for class in library_classes(&read(f)) {
+            count += 1;
+            if !doc.contains(&format!("`{class}`")) && !doc.contains(&format!("`partial {class}`")) {
+                missing.push(format!("{} ({})", class, shown(f)));
+            }
+        }
+    }
+    assert!(count > 50, "found only {count} library classes: is the scan right?");
+    assert!(missing.is_empty(), "library classes not named in docs/library.md:\n{}", missing.join("\n"));
+}
+
 #[test]
 fn every_source_file_opens_with_its_contract() {
     let files = rust_files();
@@ -744,6 +787,10 @@ fn other_crates_name_only_the_compilers_irs_and_leaves() {
 /// corrected contents): the checks above can fail.
 #[test]
 fn checks_find_planted_problems() {
+    let lib =
+        "package P\n  connector C = input Real;\n  partial model Q \"q\"\n  block B\n  // model NotAClass\nend P;\n";
+    assert_eq!(library_classes(lib), ["C", "Q", "B"]);
+
     assert!(!has_contract("use std::fs;\n//! too late\n"));
     assert!(!has_contract("\n//! after a blank line\n"));
     assert!(has_contract("//! In: ... Out: ... Must-not: ...\n"));

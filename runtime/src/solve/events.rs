@@ -424,7 +424,7 @@ pub(crate) fn crossing_between(
     t: f64,
     tol: Tolerances<'_>,
 ) -> Option<(f64, Vec<i32>)> {
-    if ida.problem_ref().tape.n_relations() == 0 || !(from < t) {
+    if ida.problem_ref().tape.n_relations() == 0 || from >= t || from.is_nan() {
         return None;
     }
     let n = ida.y().len();
