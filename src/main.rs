@@ -362,26 +362,11 @@ fn export_fmu(args: &ExportFmuArgs) -> CliResult {
     render::diagnostics(&c);
     let (Some(model), Some(system)) = (c.model, reduced) else { return Err(CliError::reported(1)) };
     let compiled = vib_runtime::Compiled { model, system };
-    let mut kind = match args.kind {
+    let kind = match args.kind {
         FmuInterfaces::Cs => vib_fmu::FmuKind::CoSimulation,
         FmuInterfaces::Me => vib_fmu::FmuKind::ModelExchange,
         FmuInterfaces::Both => vib_fmu::FmuKind::Both,
     };
-    // Model Exchange has no event iteration for `when`s and `pre` yet.
-    if compiled.system.is_hybrid() {
-        match kind {
-            vib_fmu::FmuKind::ModelExchange => {
-                return Err(CliError::failed(
-                    "E0310: Model Exchange is not supported yet for a model with `when`-equations or `pre` (events of its own); export it with `--kind cs`",
-                ))
-            }
-            vib_fmu::FmuKind::Both => {
-                eprintln!("note: the model has `when`-equations or `pre` (events of its own), which Model Exchange does not support yet: the FMU offers Co-Simulation only");
-                kind = vib_fmu::FmuKind::CoSimulation;
-            }
-            vib_fmu::FmuKind::CoSimulation => {}
-        }
-    }
     fmu::export(&compiled, &args.out, kind).map_err(CliError::failed)?;
     emit(&format!("wrote {} (FMI 2.0 {})\n", args.out.display(), kind.interfaces()))
 }

@@ -21,8 +21,10 @@
 //! indicator's sign change marks a switch still to come; in
 //! fmi2NewDiscreteStates they take their values at the current point, and
 //! `newDiscreteStatesNeeded` asks the importer to call again while that
-//! changes one (event iteration); fmi2CompletedIntegratorStep switches
-//! nothing. The instance follows FMI 2's Event / Continuous-Time modes.
+//! changes one (event iteration). A model with `when`s and `pre` runs its
+//! whole event iteration (§8.6) in one fmi2NewDiscreteStates: its
+//! `reinit`s set `valuesOfContinuousStatesChanged`, a `terminate` sets
+//! `terminateSimulation`. fmi2CompletedIntegratorStep switches nothing. The instance follows FMI 2's Event / Continuous-Time modes.
 //! Top-level inputs are set at any time (held until set again), parameters
 //! and start values before initialization ends; `description.rs` says
 //! which value reference is what. Model Exchange's directional

@@ -3,8 +3,9 @@
 //! derivatives and the event indicators (every relation outside
 //! `noEvent`, `lhs − rhs`), and moves between FMI 2's Event Mode and
 //! Continuous-Time Mode; fmi2NewDiscreteStates lets the held relations
-//! take their values (event iteration), fmi2CompletedIntegratorStep
-//! switches nothing.
+//! take their values (event iteration; for a model with `when`s the whole
+//! iteration, with its `reinit`s and `terminate`),
+//! fmi2CompletedIntegratorStep switches nothing.
 //!
 //! In: times, states and mode changes from the importer. Out: derivatives,
 //! states, nominals, event indicators, event info. Must not: accept a call
@@ -85,10 +86,13 @@ pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventI
             return i.fail("fmi2NewDiscreteStates: NULL event info");
         }
         // The relations take their values here; while that changes one,
-        // the importer calls again (event iteration). No discrete states,
-        // the states do not jump, no time events announced.
-        let changed = match i.exchange().map(|x| x.event_update()) {
-            Some(Ok(changed)) => changed,
+        // the importer calls again (event iteration). A model with `when`s
+        // runs its whole event iteration in one call: its `reinit`s make
+        // the states jump, and a `terminate` ends the simulation. No time
+        // events are announced.
+        let update = i.exchange().map(|x| x.event_update().map(|c| (c, x.states_changed(), x.terminated().is_some())));
+        let (changed, jumped, terminate) = match update {
+            Some(Ok(u)) => u,
             Some(Err(e)) => return i.fail_on("fmi2NewDiscreteStates", &e),
             None => return i.fail("fmi2NewDiscreteStates: not initialized"),
         };
@@ -96,9 +100,9 @@ pub unsafe extern "C" fn fmi2NewDiscreteStates(c: *mut c_void, info: *mut EventI
         unsafe {
             *info = EventInfo {
                 new_discrete_states_needed: changed as c_int,
-                terminate_simulation: 0,
+                terminate_simulation: terminate as c_int,
                 nominals_changed: 0,
-                values_changed: 0,
+                values_changed: jumped as c_int,
                 next_event_time_defined: 0,
                 next_event_time: 0.0,
             }

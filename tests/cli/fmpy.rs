@@ -303,32 +303,31 @@ fn a_co_simulation_only_fmu_has_no_model_exchange() {
 }
 
 /// A hybrid model (stick-slip on a belt, MSL's friction formulation with a
-/// mode Integer and `pre`) as a Co-Simulation FMU: vibc's event iteration
-/// runs inside `fmi2DoStep`, and FMPy's result follows the piecewise
-/// closed form of `hybrid::belt_closed_form`. Model Exchange has no event
-/// iteration for `when` and `pre` yet: the default export offers
-/// Co-Simulation only (and says so), `--kind me` is refused.
+/// mode Integer and `pre`) as an FMU of both interfaces: vibc's event
+/// iteration runs inside `fmi2DoStep` (Co-Simulation) and inside
+/// `fmi2NewDiscreteStates` at the events FMPy's integrator finds from the
+/// event indicators (Model Exchange); both results follow the piecewise
+/// closed form of `hybrid::belt_closed_form`.
 #[test]
-fn a_stick_slip_model_co_simulates_through_its_sticking_phases() {
+fn a_stick_slip_model_runs_through_its_sticking_phases_in_both_interfaces() {
     let fmpy = &fixture().fmpy;
     let scratch = scratch();
     let dir = scratch.path();
     let model = root().join("tests/fmu/stick_slip.vib");
     let fmu = dir.join("Belt.fmu");
     let err = export_validated(fmpy, model.to_str().unwrap(), &fmu);
-    assert!(err.contains("Co-Simulation only"), "{err}");
-    let csv = dir.join("belt.csv");
-    let args = ["--stop-time", "5", "--output-interval", "0.01", "--output-variables", "x"];
-    fmpy_simulate(fmpy, &fmu, "CoSimulation", &args, &csv, dir);
-    let rows = time_series(&csv);
-    assert_eq!(rows.len(), 501);
+    assert!(!err.contains("Co-Simulation only"), "both interfaces: {err}");
     let (exact, ..) = super::hybrid::belt_closed_form();
-    let worst = rows.iter().map(|(t, x)| (x - exact(*t)).abs()).fold(0.0, f64::max);
-    assert!(worst < 1e-6, "x off the closed form by {worst} m");
-    let me = dir.join("me.fmu");
-    let (code, _, err) = vibc(&["export-fmu", model.to_str().unwrap(), "-o", me.to_str().unwrap(), "--kind", "me"]);
-    assert_ne!(code, 0);
-    assert!(err.contains("E0310") && err.contains("--kind cs"), "{err}");
+    for interface in ["CoSimulation", "ModelExchange"] {
+        let csv = dir.join(format!("belt-{interface}.csv"));
+        let args = ["--stop-time", "5", "--output-interval", "0.01", "--output-variables", "x"];
+        fmpy_simulate(fmpy, &fmu, interface, &args, &csv, dir);
+        let rows = time_series(&csv);
+        // Model Exchange also records the events (a row before and after).
+        assert!(rows.len() >= 501, "{interface}: {} rows", rows.len());
+        let worst = rows.iter().map(|(t, x)| (x - exact(*t)).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-6, "{interface}: x off the closed form by {worst} m");
+    }
 }
 
 /// `vibc run MODEL` at rtol 1e-9 every `interval` seconds with `--set`s,

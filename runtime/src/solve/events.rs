@@ -1,14 +1,16 @@
 //! Events of hybrid models: the event iteration of the specification
 //! (§8.6), run by a [`Session`](crate::simulate::Session) at the start, at
-//! every root of the event indicators, and after the initialization.
+//! every root of the event indicators, and after the initialization, and
+//! by a Model Exchange instance at the importer's events (both are an
+//! `EventHost`); and the location of a crossing on consistent values.
 //!
 //! In: the compiler's discrete part (`ReducedSystem::discrete`: the
 //! `when`-equations and the variables they assign) lowered onto the
-//! simulation's tape (`EventPlan`), and IDA at the event. Out: the
-//! session's discrete state after the event (`EventState`: `pre`
-//! values, the conditions' previous values, a `terminate` and the event
-//! log) and IDA restarted from consistent values. The iteration, at a
-//! fixed time:
+//! simulation's tape (`EventPlan`), and the host at the event. Out: the
+//! discrete state after the event (`EventState`: `pre` values, the
+//! conditions' previous values, a `terminate` and the event log) and the
+//! host at consistent values (IDA restarted from them). The iteration, at
+//! a fixed time:
 //!
 //! 1. the continuous system is solved from the states (IDA's consistent
 //!    initial condition), with the relations, `pre` values and assigned
@@ -25,8 +27,9 @@
 //!    on; else the event is over.
 //!
 //! At most [`MAX_ITERATIONS`] rounds (E0508, naming the variables that
-//! kept changing). Must not: integrate, or decide when an event happens
-//! (IDA's root finding does).
+//! kept changing). Must not: integrate, or decide whether an event happens
+//! (IDA's root finding, or the importer, does; `relocate_crossing` only
+//! says where within IDA's last step).
 
 use crate::ida::Ida;
 use crate::report::RunError;
@@ -274,37 +277,85 @@ fn take_pre(plan: &EventPlan, state: &mut EventState, tape: &mut Tape, values: &
     }
 }
 
-/// Runs the event program at IDA's current point.
-fn run_events(ida: &mut Ida<Problem>) {
-    let (p, t, y, yp) = ida.problem_at();
-    p.tape.run_program(EVENTS, t, y, yp);
+/// Where an event iteration runs: a point (t, y, y′) on a tape, whose
+/// continuous part the host can solve again (a session's IDA, or a Model
+/// Exchange instance, whose importer integrates).
+pub(crate) trait EventHost {
+    /// The tape and the current point.
+    fn point(&mut self) -> (&mut Tape, f64, &mut [f64], &mut [f64]);
+    /// Step 1: (x′, z) solved again from the states with everything
+    /// discrete held; the host goes on from there.
+    fn solve_again(&mut self) -> Result<(), RunError>;
+    /// (x′, z) solved at another point (t, y) with everything held, into
+    /// `y`, `yp`: whether that worked.
+    fn solve_at(&mut self, t: f64, y: &mut [f64], yp: &mut [f64]) -> bool;
+}
+
+/// A session's IDA at an event, restarted as [`Restart`] says.
+pub(crate) struct IdaHost<'a, 'b> {
+    pub ida: &'a mut Ida<Problem>,
+    pub solve: Restart<'b>,
+}
+
+impl EventHost for IdaHost<'_, '_> {
+    fn point(&mut self) -> (&mut Tape, f64, &mut [f64], &mut [f64]) {
+        let (p, t, y, yp) = self.ida.problem_at_mut();
+        (&mut p.tape, t, y, yp)
+    }
+    fn solve_again(&mut self) -> Result<(), RunError> {
+        let t = self.ida.time();
+        restart(self.ida, t, self.solve)
+    }
+    fn solve_at(&mut self, t: f64, y: &mut [f64], yp: &mut [f64]) -> bool {
+        let p = self.ida.problem();
+        p.projector.project(&mut p.tape, t, y, yp, self.solve.tol).is_ok()
+    }
+}
+
+/// Runs the event program at the host's current point.
+fn run_events(host: &mut impl EventHost) {
+    let (tape, t, y, yp) = host.point();
+    tape.run_program(EVENTS, t, y, yp);
 }
 
 /// Starts the discrete state before the initial event, after
 /// [`left_limits`] took the `pre` values from the initial point: no
 /// condition was true before, except the ones true at the start that do
 /// not read `initial()`.
-pub(crate) fn start(plan: &EventPlan, state: &mut EventState, ida: &mut Ida<Problem>) {
-    run_events(ida);
-    let (p, _, _, _) = ida.problem_at();
+pub(crate) fn start(plan: &EventPlan, state: &mut EventState, host: &mut impl EventHost) {
+    run_events(host);
+    let (tape, _, _, _) = host.point();
     let mut k = 0;
     for b in plan.whens.iter().flat_map(|w| &w.branches) {
         for (reg, at_initial, _) in &b.conditions {
             // A condition true at the start is not an edge, unless it reads
             // `initial()` (specification §8.6).
-            state.conditions[k] = !at_initial && p.tape.reg(*reg) != 0.0;
+            state.conditions[k] = !at_initial && tape.reg(*reg) != 0.0;
             k += 1;
         }
     }
 }
 
+/// The events of the start: the initialization's (with `initial()` true,
+/// where the conditions that read it fire), then the start of the
+/// integration's.
+pub(crate) fn initialize(plan: &EventPlan, state: &mut EventState, host: &mut impl EventHost) -> Result<(), RunError> {
+    host.point().0.set_initial(true);
+    let before = left_limits(plan, state, host);
+    start(plan, state, host);
+    iterate(plan, state, host, Cause::Initialization, before)?;
+    host.point().0.set_initial(false);
+    let before = left_limits(plan, state, host);
+    iterate(plan, state, host, Cause::Start, before)
+}
+
 /// The left limits at an event, before anything switches: every `pre`
 /// value takes the value just before (returned, for the event log).
-pub(crate) fn left_limits(plan: &EventPlan, state: &mut EventState, ida: &mut Ida<Problem>) -> Vec<f64> {
-    run_events(ida);
-    let (p, _, y, _) = ida.problem_at();
-    let values = tracked_values(plan, &p.tape, y);
-    take_pre(plan, state, &mut p.tape, &values);
+pub(crate) fn left_limits(plan: &EventPlan, state: &mut EventState, host: &mut impl EventHost) -> Vec<f64> {
+    run_events(host);
+    let (tape, _, y, _) = host.point();
+    let values = tracked_values(plan, tape, y);
+    take_pre(plan, state, tape, &values);
     values
 }
 
@@ -314,12 +365,11 @@ pub(crate) fn left_limits(plan: &EventPlan, state: &mut EventState, ida: &mut Id
 pub(crate) fn iterate(
     plan: &EventPlan,
     state: &mut EventState,
-    ida: &mut Ida<Problem>,
+    host: &mut impl EventHost,
     cause: Cause<'_>,
     before: Vec<f64>,
-    solve: Restart<'_>,
 ) -> Result<(), RunError> {
-    let t = ida.time();
+    let t = host.point().1;
     let crossed: Vec<usize> = match &cause {
         Cause::Crossed(c) => c.iter().map(|(r, _)| *r).collect(),
         Cause::Initialization | Cause::Start | Cause::Input => Vec::new(),
@@ -347,13 +397,13 @@ pub(crate) fn iterate(
             })
             .hint("the discrete equations switch each other back and forth: check the conditions that set these variables"));
         }
-        restart(ida, t, solve)?;
-        if relations_changed(ida, &crossed, !matches!(cause, Cause::Initialization), solve.tol, &mut seen) {
+        host.solve_again()?;
+        if relations_changed(host, &crossed, !matches!(cause, Cause::Initialization), &mut seen) {
             continue;
         }
-        run_events(ida);
-        let (p, _, y, _) = ida.problem_at();
-        let now = tracked_values(plan, &p.tape, y);
+        run_events(host);
+        let (tape, _, y, _) = host.point();
+        let now = tracked_values(plan, tape, y);
         changing = plan
             .tracked
             .iter()
@@ -361,21 +411,21 @@ pub(crate) fn iterate(
             .filter(|(tr, (a, b))| tr.discrete && !same(**a, **b))
             .map(|(tr, (a, b))| format!("{} ({} → {})", tr.name, b, a))
             .collect();
-        let fired = fire(plan, state, ida, matches!(cause, Cause::Initialization), &mut fired_text)?;
+        let fired = fire(plan, state, host, matches!(cause, Cause::Initialization), &mut fired_text)?;
         if changing.is_empty() && !fired {
             break;
         }
-        let (p, _, _, _) = ida.problem_at();
-        take_pre(plan, state, &mut p.tape, &now);
+        let (tape, _, _, _) = host.point();
+        take_pre(plan, state, tape, &now);
         // New `pre` values: a new system, whose relation values are all
         // open again.
         seen.clear();
     }
     let quiet = matches!(cause, Cause::Initialization | Cause::Start) && fired_text.is_empty() && rounds == 1;
     if let Some(log) = state.log.as_mut().filter(|_| !quiet) {
-        run_events(ida);
-        let (p, _, y, _) = ida.problem_at();
-        let after = tracked_values(plan, &p.tape, y);
+        run_events(host);
+        let (tape, _, y, _) = host.point();
+        let after = tracked_values(plan, tape, y);
         let changed = plan
             .tracked
             .iter()
@@ -581,14 +631,12 @@ fn restart(ida: &mut Ida<Problem>, t: f64, solve: Restart<'_>) -> Result<(), Run
 /// them, a single relation switches instead (the first whose switch gives
 /// values not tried yet).
 fn relations_changed(
-    ida: &mut Ida<Problem>,
+    host: &mut impl EventHost,
     crossed: &[usize],
     look_ahead: bool,
-    tol: Tolerances<'_>,
     seen: &mut Vec<Vec<bool>>,
 ) -> bool {
-    let (p, t, y, yp) = ida.problem_at();
-    let tape = &mut p.tape;
+    let (tape, t, y, yp) = host.point();
     tape.held = false;
     tape.run(t, y, yp);
     tape.held = true;
@@ -614,10 +662,12 @@ fn relations_changed(
         // the states) moves too, as y′ alone would not.
         let dt = 1e-6 * t.abs().max(1.0);
         let mut ahead: Vec<f64> = y.iter().zip(yp.iter()).map(|(a, b)| a + dt * b).collect();
-        let mut yp_ahead = yp.to_vec();
-        if p.projector.project(tape, t + dt, &mut ahead, &mut yp_ahead, tol).is_err() {
-            yp_ahead.copy_from_slice(yp);
+        let (here, here_p) = (y.to_vec(), yp.to_vec());
+        let mut yp_ahead = here_p.clone();
+        if !host.solve_at(t + dt, &mut ahead, &mut yp_ahead) {
+            yp_ahead.copy_from_slice(&here_p);
         }
+        let (tape, _, _, _) = host.point();
         tape.held = false;
         tape.run(t + dt, &ahead, &yp_ahead);
         tape.held = true;
@@ -629,9 +679,10 @@ fn relations_changed(
             }
         }
         tape.held = false;
-        tape.run(t, y, yp);
+        tape.run(t, &here, &here_p);
         tape.held = true;
     }
+    let (tape, _, _, _) = host.point();
     let differing: Vec<usize> =
         (0..values.len()).filter(|r| !crossed.contains(r) && tape.modes[*r] != values[*r]).collect();
     if differing.is_empty() {
@@ -668,21 +719,20 @@ fn relations_changed(
 fn fire(
     plan: &EventPlan,
     state: &mut EventState,
-    ida: &mut Ida<Problem>,
+    host: &mut impl EventHost,
     initial: bool,
     fired_text: &mut Vec<String>,
 ) -> Result<bool, RunError> {
-    let t = ida.time();
     // The conditions now, and which branch of each `when` fires (the first
     // whose condition became true).
-    let (p, _, _, _) = ida.problem_at();
+    let (tape, t, _, _) = host.point();
     let mut active = Vec::new();
     let mut k = 0;
     for (w, when) in plan.whens.iter().enumerate() {
         let mut chosen = None;
         for (b, branch) in when.branches.iter().enumerate() {
             for (reg, at_initial, text) in &branch.conditions {
-                let now = p.tape.reg(*reg) != 0.0;
+                let now = tape.reg(*reg) != 0.0;
                 let edge = now && !state.conditions[k] && (!initial || *at_initial);
                 if edge && chosen.is_none() {
                     chosen = Some(b);
@@ -705,19 +755,19 @@ fn fire(
         active.iter().flat_map(|(w, b)| plan.whens[*w].branches[*b].assign.iter().copied()).collect();
     assign.sort_by_key(|(v, _)| rank(*v));
     for (v, reg) in assign {
-        run_events(ida);
-        let p = ida.problem();
-        let x = p.tape.reg(reg);
-        p.tape.set_input(v, x);
+        run_events(host);
+        let (tape, _, _, _) = host.point();
+        let x = tape.reg(reg);
+        tape.set_input(v, x);
     }
-    run_events(ida);
+    run_events(host);
     let mut reinits = Vec::new();
+    let (tape, _, _, _) = host.point();
     for (w, b) in &active {
         for a in &plan.whens[*w].branches[*b].actions {
-            let p = ida.problem();
             match a {
                 LoweredAction::Reinit { state: k, sign, value, name } => {
-                    let x = p.tape.reg(*value);
+                    let x = tape.reg(*value);
                     if !x.is_finite() {
                         return Err(RunError::new(
                             crate::report::NOT_FINITE,
@@ -728,7 +778,7 @@ fn fire(
                     reinits.push((*k, sign * x));
                 }
                 LoweredAction::Assert { condition, message, warning, span } => {
-                    if p.tape.reg(*condition) == 0.0 {
+                    if tape.reg(*condition) == 0.0 {
                         let d = vib_compiler::Diagnostic::warning(
                             crate::solve::watch::ASSERT_WARNING,
                             format!("assertion failed at t = {t}: {message}"),
@@ -751,7 +801,7 @@ fn fire(
             }
         }
     }
-    let (_, _, y, _) = ida.problem_at_mut();
+    let (_, _, y, _) = host.point();
     for (k, x) in reinits {
         y[k] = x;
     }

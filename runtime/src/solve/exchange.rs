@@ -19,7 +19,13 @@
 //! relation outside `noEvent`) show where one would switch; at an event,
 //! [`Exchange::event_update`] lets them take their values at the current
 //! point, and the importer repeats it until nothing changes (event
-//! iteration).
+//! iteration). A model with `when`s and `pre` (a hybrid one) has its
+//! discrete part on the tape as a session has (`events.rs`): its events
+//! of the start run in [`Exchange::new`], and one `event_update` runs the
+//! whole event iteration of §8.6 at the importer's event, with the
+//! Exchange as the host whose Newton solve is step 1; its `reinit`s set
+//! the states ([`Exchange::states_changed`]), a `terminate` is
+//! [`Exchange::terminated`].
 //!
 //! Must not: integrate or decide when an event happens (the importer
 //! does), switch a relation anywhere but in `event_update`, evaluate with
@@ -28,9 +34,12 @@
 //! message.
 
 use crate::error::{Error, ExchangeError, InvalidValue, ModelError, NameError};
+use crate::report::RunError;
 use crate::simulate::{column_value, Column, Experiment, Inputs, Simulator};
+use crate::solve::events::{self, EventHost, EventPlan, EventState};
 use crate::solve::sparse::{FactorError, SparseFactor};
 use crate::solve::tape::Tape;
+use std::sync::Arc;
 use vib_compiler::VarId;
 
 /// The programs of the Exchange's tape.
@@ -38,8 +47,10 @@ const RESIDUALS: usize = 0;
 /// Only ∂F/∂x′ and ∂F/∂z: Newton does not need ∂F/∂x.
 const JACOBIAN: usize = 1;
 const OUTPUTS: usize = 2;
+// Program 3 is the discrete part's (`events::EVENTS`), empty for a model
+// without `when`s or `pre`.
 /// ∂F/∂x, for directional derivatives only.
-const JACOBIAN_X: usize = 3;
+const JACOBIAN_X: usize = 4;
 
 /// Newton's convergence test, per unknown: |error| ≤ RTOL·|w| + ATOL
 /// (nominal values 1). Far below any importer's tolerance, so that the
@@ -102,6 +113,13 @@ pub struct Exchange {
     /// Newton's workspace: the residuals and the step.
     r: Vec<f64>,
     dw: Vec<f64>,
+    /// The discrete part (`when`s, `pre` values; empty for a continuous
+    /// model), its state between events, and the relations' text.
+    plan: Arc<EventPlan>,
+    discrete: EventState,
+    relation_texts: Arc<Vec<String>>,
+    /// Did the last event set a state (`reinit`)?
+    states_changed: bool,
 }
 
 /// How a Newton iteration ended.
@@ -114,9 +132,9 @@ impl Exchange {
     /// At the consistent initial point of `exp`, with the relations'
     /// values there.
     pub fn new(sim: &mut Simulator, exp: &Experiment) -> Result<Exchange, Error> {
-        if sim.is_hybrid() {
-            return Err(ModelError::Hybrid { what: "Model Exchange" }.into());
-        }
+        let hybrid = sim.is_hybrid();
+        let plan = sim.event_plan();
+        let relation_texts = sim.relation_texts();
         let (values, y, yp) = sim.initial_point(exp)?;
         let low = sim.lowered();
         let (ns, n) = (low.ns, low.unknown_names.len());
@@ -137,13 +155,20 @@ impl Exchange {
             low.residuals.to_vec(),
             jacobian.iter().map(|j| j.2).collect(),
             shown,
+            if hybrid { low.template.group(events::EVENTS).to_vec() } else { Vec::new() },
             f_x.iter().map(|j| j.2).collect(),
         ];
         // No relation is decided in advance (IDA decides `time > c` for
         // c before the start): the importer moves time, and the number of
         // event indicators must not depend on the start time.
         let inputs = Inputs::of(low.model, &values);
-        let tape = low.template.specialize_live(&values, f64::NEG_INFINITY, Some(groups), &Inputs::vars(&inputs));
+        let mut live = Inputs::vars(&inputs);
+        let tape = if hybrid {
+            live.extend(plan.held.iter().copied());
+            low.template.specialize_hybrid(&values, f64::NEG_INFINITY, Some(groups), &live)
+        } else {
+            low.template.specialize_live(&values, f64::NEG_INFINITY, Some(groups), &live)
+        };
         let mut exchange = Exchange {
             ns,
             tape,
@@ -168,9 +193,18 @@ impl Exchange {
             event_iterations: 0,
             r: vec![0.0; n],
             dw: vec![0.0; n],
+            discrete: EventState::new(&plan, false),
+            plan,
+            relation_texts,
+            states_changed: false,
         };
         exchange.indicators = vec![0.0; exchange.tape.n_relations()];
         exchange.capture_modes();
+        if hybrid {
+            // The events of the start (specification §8.6), as a session
+            // runs them: the importer finds the model at their end.
+            exchange.with_discrete(|x, plan, discrete| events::initialize(plan, discrete, x))?;
+        }
         exchange.at_last_event = exchange.event_indicators()?.to_vec();
         exchange.side = exchange.at_last_event.iter().map(|z| if *z == 0.0 { 0.0 } else { z.signum() }).collect();
         Ok(exchange)
@@ -340,8 +374,72 @@ impl Exchange {
     /// t = 0.5. One that sits on zero keeps its value; the others take
     /// their values at the current point.
     pub fn event_update(&mut self) -> Result<bool, Error> {
+        if self.plan.is_empty() {
+            return self.relations_update().map(|(changed, _)| changed);
+        }
+        // A model with `when`s: the left limits first, then the relations
+        // that crossed switch and the event iteration runs to its end here
+        // (so one call suffices: the importer is told no more are needed).
+        self.solve()?;
+        let x = self.y[..self.ns].to_vec();
+        self.with_discrete(|ex, plan, discrete| {
+            let before = events::left_limits(plan, discrete, ex);
+            let (_, crossed) =
+                ex.relations_update().map_err(|e| RunError::new(crate::report::SOLVER, ex.t, e.to_string()))?;
+            let texts = ex.relation_texts.clone();
+            let crossed: Vec<(usize, String)> = crossed
+                .iter()
+                .map(|&k| {
+                    let r = ex.tape.relation_of_root(k);
+                    (r, format!("{} → {}", texts.get(r).cloned().unwrap_or_default(), ex.tape.modes[r]))
+                })
+                .collect();
+            events::iterate(plan, discrete, ex, events::Cause::Crossed(&crossed), before)
+        })?;
+        self.states_changed = self.y[..self.ns] != x[..];
+        self.event_iterations = 0;
+        self.solved = true;
+        self.values_current = false;
+        // The indicators where the integration goes on from.
+        let z = self.event_indicators()?.to_vec();
+        for (k, now) in z.iter().enumerate() {
+            self.at_last_event[k] = *now;
+            if *now != 0.0 {
+                self.side[k] = now.signum();
+            }
+        }
+        Ok(false)
+    }
+
+    /// Did the last [`Exchange::event_update`] set a state (a `reinit`)?
+    pub fn states_changed(&self) -> bool {
+        self.states_changed
+    }
+
+    /// The `terminate` that fired, if one did: its time and message.
+    pub fn terminated(&self) -> Option<&(f64, String)> {
+        self.discrete.terminated.as_ref()
+    }
+
+    /// Runs `f` on the discrete part with the Exchange as its host.
+    fn with_discrete(
+        &mut self,
+        f: impl FnOnce(&mut Exchange, &EventPlan, &mut EventState) -> Result<(), RunError>,
+    ) -> Result<(), Error> {
+        let plan = self.plan.clone();
+        let mut discrete = std::mem::take(&mut self.discrete);
+        let result = f(self, &plan, &mut discrete);
+        self.discrete = discrete;
+        result.map_err(Error::from)
+    }
+
+    /// The relations take their values at the current point (see
+    /// [`Exchange::event_update`]): whether any changed, and the
+    /// indicators (roots) that crossed.
+    fn relations_update(&mut self) -> Result<(bool, Vec<usize>), Error> {
         self.solve()?;
         let z = self.event_indicators()?.to_vec();
+        let mut crossed_roots = Vec::new();
         let before = self.tape.modes.clone();
         let held: Vec<bool> = (0..z.len()).map(|k| self.tape.held_value(k)).collect();
         self.capture_modes();
@@ -355,6 +453,7 @@ impl Exchange {
             let rising = if then != 0.0 { now > then } else { now > 0.0 };
             if crossed {
                 self.tape.cross(k, rising);
+                crossed_roots.push(k);
             } else if now == 0.0 {
                 self.tape.hold(k, held[k]);
             }
@@ -374,7 +473,7 @@ impl Exchange {
         }
         if self.tape.modes == before {
             self.event_iterations = 0;
-            return Ok(false);
+            return Ok((false, crossed_roots));
         }
         self.event_iterations += 1;
         if self.event_iterations > MAX_EVENT_ITERATIONS {
@@ -383,7 +482,7 @@ impl Exchange {
         self.solved = false;
         self.values_current = false;
         self.refactor = true;
-        Ok(true)
+        Ok((true, crossed_roots))
     }
 
     /// The relations' values at the current point become the held ones.
@@ -543,6 +642,36 @@ impl Exchange {
     }
 }
 
+/// The event iteration of a model with `when`s runs on the Exchange's own
+/// point: step 1 is its Newton solve, with everything discrete held.
+impl EventHost for Exchange {
+    fn point(&mut self) -> (&mut Tape, f64, &mut [f64], &mut [f64]) {
+        (&mut self.tape, self.t, &mut self.y, &mut self.yp)
+    }
+    fn solve_again(&mut self) -> Result<(), RunError> {
+        self.solved = false;
+        self.values_current = false;
+        self.refactor = true;
+        self.solve().map_err(|e| RunError::new(crate::report::SOLVER, self.t, e.to_string()))
+    }
+    fn solve_at(&mut self, t: f64, y: &mut [f64], yp: &mut [f64]) -> bool {
+        let (t0, y0, yp0) = (self.t, self.y.clone(), self.yp.clone());
+        self.t = t;
+        self.y.copy_from_slice(y);
+        self.solved = false;
+        self.refactor = true;
+        let ok = self.solve().is_ok();
+        if ok {
+            y.copy_from_slice(&self.y);
+            yp.copy_from_slice(&self.yp);
+        }
+        (self.t, self.y, self.yp) = (t0, y0, yp0);
+        self.solved = true;
+        self.refactor = true;
+        ok
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -571,6 +700,100 @@ mod tests {
             assert!((a - (u - 100.0 * 0.01 - 10.0 * -0.2)).abs() < 1e-12, "u = {u}: a = {a}");
         }
         assert!(ex.set_input(var("mass.s"), 1.0).unwrap_err().to_string().contains("not an input"));
+    }
+
+    /// A bouncing ball through Model Exchange, with the importer written
+    /// here: RK4 steps (exact for free fall), an indicator's sign change
+    /// located by bisection, then the event update. Derived here: impacts
+    /// at t1 = √(2h0/g), then 2eⁿv1/g apart; at each, `reinit` reverses
+    /// the speed to e times (the states jump, so `states_changed`), and
+    /// `n` counts; the `terminate` after the third impact ends the run.
+    #[test]
+    fn a_bouncing_ball_runs_its_when_equations_in_event_updates() {
+        let c = compile(
+            "model Ball
+  parameter Real e = 0.8;
+  Real h(start = 1, fixed = true);
+  Real v(start = 0, fixed = true);
+  Integer n(start = 0, fixed = true);
+equation
+  der(h) = v;
+  der(v) = -9.81;
+  when h < 0 then
+    reinit(v, -e*pre(v));
+    n = pre(n) + 1;
+  end when;
+  when n >= 3 then
+    terminate(\"three bounces\");
+  end when;
+end Ball;
+",
+        );
+        let mut sim = c.simulator();
+        let mut ex = Exchange::new(&mut sim, &c.experiment()).unwrap();
+        let names = ex.state_names().to_vec();
+        let (ih, iv) = (position(&names, "h"), position(&names, "v"));
+        let variables: Vec<String> = sim.variable_names().map(String::from).collect();
+        let n_col = position(&variables, "n");
+        let (g, e) = (9.81f64, 0.8f64);
+        let v1 = (2.0 * g).sqrt();
+        let mut expected = (2.0 / g).sqrt();
+        // Free fall from (t, h, v) over dt (what RK4 gives exactly).
+        let fall = |h: f64, v: f64, dt: f64| (h + v * dt - 0.5 * g * dt * dt, v - g * dt);
+        let (mut t, dt) = (0.0, 1e-3);
+        let mut impacts = 0;
+        while ex.terminated().is_none() && t < 5.0 {
+            let x = ex.states().to_vec();
+            let z0 = ex.event_indicators().unwrap().to_vec();
+            let (h1, v1_) = fall(x[ih], x[iv], dt);
+            let mut next = x.clone();
+            (next[ih], next[iv]) = (h1, v1_);
+            ex.set_time(t + dt).unwrap();
+            ex.set_states(&next).unwrap();
+            let z1 = ex.event_indicators().unwrap().to_vec();
+            if !z0.iter().zip(&z1).any(|(a, b)| (*a > 0.0) != (*b > 0.0)) {
+                t += dt;
+                continue;
+            }
+            // Bisection on the step for the indicator that changed sign.
+            let k = z0.iter().zip(&z1).position(|(a, b)| (*a > 0.0) != (*b > 0.0)).unwrap();
+            let (mut lo, mut hi) = (0.0, dt);
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                let (hm, vm) = fall(x[ih], x[iv], mid);
+                let mut xm = x.clone();
+                (xm[ih], xm[iv]) = (hm, vm);
+                ex.set_time(t + mid).unwrap();
+                ex.set_states(&xm).unwrap();
+                if (ex.event_indicators().unwrap()[k] > 0.0) == (z0[k] > 0.0) {
+                    lo = mid
+                } else {
+                    hi = mid
+                }
+            }
+            let (hr, vr) = fall(x[ih], x[iv], hi);
+            let mut xr = x.clone();
+            (xr[ih], xr[iv]) = (hr, vr);
+            t += hi;
+            ex.set_time(t).unwrap();
+            ex.set_states(&xr).unwrap();
+            assert!(!ex.event_update().unwrap(), "one update runs the whole event iteration");
+            if !ex.states_changed() {
+                // The indicator crossing back (h is a rounding error below 0
+                // after the impact, then rises): no `when` fires.
+                assert!(vr > 0.0, "only the rise after an impact switches nothing, at {t}");
+                continue;
+            }
+            impacts += 1;
+            assert!((t - expected).abs() < 1e-9, "impact {impacts} at {t}, expected {expected}");
+            let arriving = -e.powi(impacts - 1) * v1;
+            assert!((vr - arriving).abs() < 1e-9 && (ex.states()[iv] + e * arriving).abs() < 1e-9);
+            assert_eq!(ex.values().unwrap()[n_col], impacts as f64);
+            expected += 2.0 * e.powi(impacts) * v1 / g;
+        }
+        assert_eq!(impacts, 3);
+        let (at, message) = ex.terminated().expect("terminated");
+        assert!((at - t).abs() < 1e-12 && message == "three bounces", "{at} {message}");
     }
 
     fn exchange(c: &Compiled) -> Exchange {

@@ -561,6 +561,16 @@ impl<'m> Simulator<'m> {
         self.unknown_names.iter().cloned().zip(atol).collect()
     }
 
+    /// The discrete part on the tape (for Model Exchange).
+    pub(crate) fn event_plan(&self) -> Arc<EventPlan> {
+        self.events.clone()
+    }
+
+    /// The text of each event relation (for messages).
+    pub(crate) fn relation_texts(&self) -> Arc<Vec<String>> {
+        self.relation_texts.clone()
+    }
+
     /// Does the model have events of its own (`when`-equations, `pre`)?
     pub fn is_hybrid(&self) -> bool {
         !self.events.is_empty()
@@ -776,18 +786,10 @@ impl<'m> Simulator<'m> {
         if hybrid {
             let plan = self.events.clone();
             let mut state = EventState::new(&plan, exp.log_events);
-            let initial = (|| {
-                ida.problem().tape.set_initial(true);
-                let before = events::left_limits(&plan, &mut state, &mut ida);
-                events::start(&plan, &mut state, &mut ida);
-                let atol = crate::ida::absolute_tolerances(&self.nominals, n, &exp.solver);
-                let tol = Tolerances { rtol: exp.solver.rtol, atol: &atol };
-                let solve = events::Restart { stop: exp.stop, tol };
-                events::iterate(&plan, &mut state, &mut ida, events::Cause::Initialization, before, solve)?;
-                ida.problem().tape.set_initial(false);
-                let before = events::left_limits(&plan, &mut state, &mut ida);
-                events::iterate(&plan, &mut state, &mut ida, events::Cause::Start, before, solve)
-            })();
+            let atol = crate::ida::absolute_tolerances(&self.nominals, n, &exp.solver);
+            let tol = Tolerances { rtol: exp.solver.rtol, atol: &atol };
+            let mut host = events::IdaHost { ida: &mut ida, solve: events::Restart { stop: exp.stop, tol } };
+            let initial = events::initialize(&plan, &mut state, &mut host);
             if let Err(e) = initial {
                 return Err(fail(e, names.clone()));
             }
@@ -1232,14 +1234,14 @@ impl Session {
             Engine::Integrated(ida) if !self.plan.is_empty() => {
                 // In a hybrid model the change is an event: the left limits
                 // first, then the event iteration with the new value.
-                let before = events::left_limits(&self.plan, &mut self.discrete, ida);
-                if !inputs.set(var, x, &mut ida.problem().tape)? {
+                let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
+                let mut host = events::IdaHost { ida, solve: events::Restart { stop, tol } };
+                let before = events::left_limits(&self.plan, &mut self.discrete, &mut host);
+                if !inputs.set(var, x, &mut host.ida.problem().tape)? {
                     return Ok(());
                 }
                 self.events += 1;
-                let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
-                let solve = events::Restart { stop, tol };
-                events::iterate(&self.plan, &mut self.discrete, ida, events::Cause::Input, before, solve)
+                events::iterate(&self.plan, &mut self.discrete, &mut host, events::Cause::Input, before)
                     .map_err(Error::from)
             }
             Engine::Integrated(ida) => {
@@ -1537,8 +1539,10 @@ impl Session {
             let row = current_row(&self.columns, ida);
             self.pending.push((t, row));
         }
-        let before = events::left_limits(&self.plan, &mut self.discrete, ida);
-        let p = ida.problem();
+        let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
+        let mut host = events::IdaHost { ida, solve: events::Restart { stop: self.stop, tol } };
+        let before = events::left_limits(&self.plan, &mut self.discrete, &mut host);
+        let p = host.ida.problem();
         let mut crossed = Vec::new();
         let mut took = Vec::new();
         for (k, dir) in info.iter().enumerate() {
@@ -1552,9 +1556,8 @@ impl Session {
             }
         }
         events::check_chattering(&mut self.discrete, t, &took)?;
-        let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
-        let solve = events::Restart { stop: self.stop, tol };
-        events::iterate(&self.plan, &mut self.discrete, ida, events::Cause::Crossed(&crossed), before, solve)?;
+        events::iterate(&self.plan, &mut self.discrete, &mut host, events::Cause::Crossed(&crossed), before)?;
+        let ida = host.ida;
         if let Some((tt, _)) = self.discrete.terminated {
             self.stop = tt;
             ida.set_stop_time(tt);
