@@ -470,6 +470,75 @@ fn states_without_a_solution_are_discarded_not_errors() {
     fmi2FreeInstance(c);
 }
 
+/// A model with `when`s through Model Exchange's calls: a ball dropped
+/// from 1 m, `reinit(v, -e*pre(v))` at the floor, `terminate` at the
+/// second impact. The importer (here) puts the ball just below the floor
+/// with v = −4; fmi2NewDiscreteStates runs the whole event iteration in
+/// one call: the velocity jumps to 0.8·4 (valuesOfContinuousStatesChanged,
+/// read back with fmi2GetContinuousStates), the Integer counts it, and
+/// nothing more is needed; at the second impact `terminateSimulation`.
+#[test]
+fn model_exchange_runs_the_when_equations_at_an_event() {
+    let src = "model Ball\n  parameter Real e = 0.8;\n  Real h(start = 1, fixed = true);\n  Real v(start = 0, fixed = true);\n  Integer n(start = 0, fixed = true);\nequation\n  der(h) = v;\n  der(v) = -9.81;\n  when h < 0 then\n    reinit(v, -e*pre(v));\n    n = pre(n) + 1;\n  end when;\n  when n >= 2 then\n    terminate(\"two bounces\");\n  end when;\nend Ball;\n";
+    let fmu = Unpacked::new("ball", src);
+    let compiled = &fmu.compiled;
+    let vars = variables(compiled);
+    let vr = |name: &str| vars.iter().position(|v| v.name == name).unwrap() as u32;
+    let c = fmu.instantiate(0);
+    assert!(!c.is_null());
+    assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
+    assert_eq!(fmi2EnterInitializationMode(c), OK);
+    assert_eq!(fmi2ExitInitializationMode(c), OK);
+    let mut info = EventInfo {
+        new_discrete_states_needed: 1,
+        terminate_simulation: 1,
+        nominals_changed: 1,
+        values_changed: 1,
+        next_event_time_defined: 1,
+        next_event_time: 0.0,
+    };
+    assert_eq!(new_discrete_states(c, &mut info), OK);
+    assert_eq!((info.new_discrete_states_needed, info.values_changed, info.terminate_simulation), (0, 0, 0));
+    assert_eq!(fmi2EnterContinuousTimeMode(c), OK);
+    let names =
+        vib_runtime::Exchange::new(&mut compiled.simulator(), &compiled.experiment()).unwrap().state_names().to_vec();
+    let (ih, iv) = (names.iter().position(|n| n == "h").unwrap(), names.iter().position(|n| n == "v").unwrap());
+    for (bounce, t) in [(1, 0.45), (2, 1.2)] {
+        let mut x = [0.0; 2];
+        (x[ih], x[iv]) = (-1e-9, -4.0);
+        assert_eq!(fmi2SetTime(c, t), OK);
+        assert_eq!(set_states(c, &x), OK);
+        // Two indicators: `h < 0` and `n >= 2` (n is held, but its
+        // relation is one too).
+        let mut z = [0.0; 2];
+        assert_eq!(fmi2GetEventIndicators(c, z.as_mut_ptr(), 2), OK, "{}", last_message());
+        assert!(z.contains(&-1e-9), "h has crossed the floor: {z:?}");
+        assert_eq!(fmi2EnterEventMode(c), OK, "{}", last_message());
+        assert_eq!(new_discrete_states(c, &mut info), OK, "{}", last_message());
+        assert_eq!(info.new_discrete_states_needed, 0, "one call runs the whole iteration");
+        assert_eq!(info.values_changed, 1, "the reinit made the states jump");
+        assert_eq!(info.terminate_simulation, (bounce == 2) as c_int);
+        let mut after = [0.0; 2];
+        assert_eq!(fmi2GetContinuousStates(c, after.as_mut_ptr(), 2), OK);
+        assert!((after[iv] - 3.2).abs() < 1e-12 && after[ih] == -1e-9, "{after:?}");
+        let mut n: c_int = 0;
+        assert_eq!(get_integer(c, vr("n"), &mut n), OK);
+        assert_eq!(n, bounce);
+        assert_eq!(fmi2EnterContinuousTimeMode(c), OK);
+        // The ball rises through the floor again: the indicator's sign
+        // change is an event that switches the relation back and sets no
+        // state.
+        (x[ih], x[iv]) = (0.5, 1.0);
+        assert_eq!(fmi2SetTime(c, t + 0.3), OK);
+        assert_eq!(set_states(c, &x), OK);
+        assert_eq!(fmi2EnterEventMode(c), OK);
+        assert_eq!(new_discrete_states(c, &mut info), OK, "{}", last_message());
+        assert_eq!((info.new_discrete_states_needed, info.values_changed), (0, 0));
+        assert_eq!(fmi2EnterContinuousTimeMode(c), OK);
+    }
+    fmi2FreeInstance(c);
+}
+
 #[test]
 fn model_exchange_holds_relations_until_an_event() {
     let src = r#"model Held
