@@ -88,10 +88,6 @@ pub enum ModelError {
     /// The reduced system's residuals and unknowns differ in number.
     #[error("{residuals} residuals and {unknowns} unknowns (an inconsistent compiled model)")]
     Sizes { residuals: usize, unknowns: usize },
-    /// A model with events of its own (`when`-equations, `pre`) where
-    /// only continuous models are supported yet.
-    #[error("E0310: {what} is not supported yet for a model with `when`-equations or `pre` (it has events of its own): `vibc run`, sessions, the C API and FMU co-simulation simulate it")]
-    Hybrid { what: &'static str },
     /// The sparse LU refused the Jacobian's pattern.
     #[error("the Jacobian ∂F/∂(x′, z) cannot be factorized (an inconsistent compiled model)")]
     Unfactorizable,

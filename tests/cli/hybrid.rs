@@ -4,8 +4,8 @@
 //! `edge`, `change`, `reinit`, `terminate` and `initial()` with the event
 //! iteration (issue 16), checked against closed forms derived in the tests
 //! (a bouncing ball, stick-slip on a belt), with its event log
-//! (`--events`); algorithm sections stop with E0310, and the analyses
-//! refuse models with events for now.
+//! (`--events`); algorithm sections stop with E0310 (not supported yet),
+//! and the analyses hold the discrete state at the operating time (W0505).
 
 use super::vibc;
 use std::path::Path;
@@ -321,10 +321,33 @@ end A;
     assert!(err.contains("assert.vib:6:5"), "points at the assert: {err}");
     let (_, rows) = super::table(&out);
     assert!(rows.last().is_some_and(|r| r[0] <= 0.5 + 1e-9), "the rows up to the event are kept");
+}
+
+/// The analyses hold the discrete state at its values at the operating
+/// time, and say so (W0505): at t = 1 the ball has bounced once (at
+/// √(2/g) = 0.45 s) and its last apex was e²·h0 = 0.64 m; in free flight
+/// A = [[0, 1], [0, 0]].
+#[test]
+fn the_analyses_hold_the_discrete_state_at_the_operating_time() {
+    let dir = tempfile::tempdir().expect("temp dir");
     let ball = write(dir.path(), "ball.vib", BALL);
+    let (code, out, err) = vibc(&["linearize", &ball, "--at", "1", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let json: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let w = json["operating_point"]["warnings"]
+        .as_array()
+        .expect("warnings")
+        .iter()
+        .find(|w| w["code"] == "W0505")
+        .expect("W0505");
+    let message = w["message"].as_str().expect("message");
+    assert!(message.contains("n = 1") && message.contains("apex = 0.6399999"), "{message}");
+    let a = &json["A"];
+    let entry = |i: usize, j: usize| a[i][j].as_f64().expect("a number");
+    assert_eq!((entry(0, 0), entry(0, 1), entry(1, 0), entry(1, 1)), (0.0, 1.0, 0.0, 0.0), "{a}");
     let (code, _, err) = vibc(&["modes", &ball]);
-    assert_ne!(code, 0, "{err}");
-    assert!(err.contains("E0310") && err.contains("not supported yet for a model with `when`-equations"), "{err}");
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("warning[W0505]") && err.contains("n = 0, apex = 1"), "{err}");
 }
 
 #[test]
@@ -352,7 +375,7 @@ end Alg;
     assert!(out.contains("3 equations for 3 unknowns"), "{out}");
     let (code, _, err) = vibc(&["run", &file]);
     assert_eq!(code, 1, "{err}");
-    assert!(err.contains("`algorithm` sections are not supported yet in simulation"), "{err}");
+    assert!(err.contains("E0310") && err.contains("`algorithm` sections are not supported yet in simulation"), "{err}");
 }
 
 #[test]

@@ -69,9 +69,10 @@ pub fn linearize_with(
     let mut warnings = Vec::new();
     let sys = reduce_model(&cut, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?;
     let mut sim = Simulator::new(&cut, sys.clone());
-    if sim.is_hybrid() {
-        return Err(crate::error::ModelError::Hybrid { what: "linearization (linearize, modes, freqresp)" }.into());
-    }
+    // A model with events of its own is linearized in the discrete state it
+    // is in at the operating time (what a simulation to there gives), held.
+    let held_vars: Vec<VarId> = if sim.is_hybrid() { sim.event_plan().held.clone() } else { Vec::new() };
+    let hybrid = sim.is_hybrid();
     // The cut model's parameter and start values (a chosen input value is
     // the input's start), and its initial point.
     let mut cut_exp = exp.clone();
@@ -101,18 +102,32 @@ pub fn linearize_with(
     };
     let driven: Vec<usize> = cut_vars.iter().filter(|id| is_driven(**id)).map(|id| id.0 as usize).collect();
     let mut uncut: Option<ReducedSystem> = None;
-    if !driven.is_empty() || time > exp.start {
+    if hybrid || !driven.is_empty() || time > exp.start {
         let sys0 = reduce_model(model, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?;
         let mut run = exp.clone();
         run.stop = if time > exp.start { time } else { exp.start + 1e-9 * (1.0 + exp.start.abs()) };
         run.interval = run.stop - exp.start;
-        let wanted: Vec<String> =
-            states.iter().cloned().chain(driven.iter().map(|i| model.variables[*i].name.clone())).collect();
+        // The discrete state too (the held variables, and the algebraic
+        // unknowns, among them the discrete ones, as the first guess).
+        let algebraic: Vec<String> = sys.algebraic.iter().map(|s| sys.sym_name(*s)).collect();
+        let wanted: Vec<String> = states
+            .iter()
+            .cloned()
+            .chain(driven.iter().map(|i| model.variables[*i].name.clone()))
+            .chain(held_vars.iter().map(|v| model.variables[v.0 as usize].name.clone()))
+            .chain(algebraic.iter().filter(|n| model.variables.iter().any(|v| v.name == **n)).cloned())
+            .collect();
         run.variables = Some(wanted);
         let r = Simulator::new(model, sys0.clone())
             .run(&run, &mut |_| {})
             .map_err(|f| Error::Simulation { error: f.error, computed: f.partial.times.len() })?;
-        let row = if time > exp.start { r.times.len().saturating_sub(1) } else { 0 };
+        // At the start, the last row at the start time: after the events
+        // of the initialization, where a hybrid model has two rows.
+        let row = if time > exp.start {
+            r.times.len().saturating_sub(1)
+        } else {
+            r.times.iter().rposition(|t| *t == r.times[0]).unwrap_or(0)
+        };
         let pick_at = |row: usize, name: &str| r.names.iter().position(|n| n == name).map(|j| r.row(row)[j]);
         let pick = |name: &str| pick_at(row, name);
         for (k, name) in states.iter().enumerate() {
@@ -126,6 +141,16 @@ pub fn linearize_with(
         for i in &driven {
             if let Some(v) = pick(&model.variables[*i].name) {
                 values[*i] = v;
+            }
+        }
+        for v in &held_vars {
+            if let Some(x) = pick(&model.variables[v.0 as usize].name) {
+                values[v.0 as usize] = x;
+            }
+        }
+        for (j, name) in algebraic.iter().enumerate() {
+            if let Some(x) = pick(name) {
+                y[ns + j] = x;
             }
         }
         lin.solve_unknowns(Fixed { sys: &sys, values: &values, t: time }, &mut y, &mut yp, false)?;
@@ -330,7 +355,37 @@ pub fn linearize_with(
             analysed: false,
         });
     }
+    if hybrid {
+        // The discrete variables' values at the point (the held ones, and
+        // the discrete unknowns, most of them observed).
+        let mut shown = Vec::new();
+        for v in cut.variables.iter() {
+            let discrete = v.ty != vib_compiler::ScalarType::Real || v.variability == Variability::Discrete;
+            let held = held_vars.iter().any(|h| cut.variables[h.0 as usize].name == v.name);
+            if !(discrete || held) || matches!(v.variability, Variability::Parameter | Variability::Constant) {
+                continue;
+            }
+            if let Ok(e) = output_expr(&mut sys, &v.name) {
+                shown.push(format!("{} = {}", v.name, eval(&sys.pool, e)));
+            }
+        }
+        out.warnings.push(discrete_state_warning(&shown, time));
+    }
     Ok(out)
+}
+
+/// W0505: a model with events is linearized in its discrete state at the
+/// operating time, held: `shown` are the variables `when`s assign and the
+/// discrete unknowns (Integer, Boolean, `discrete`), with their values.
+fn discrete_state_warning(shown: &[String], time: f64) -> Warning {
+    Warning {
+        code: "W0505",
+        message: format!(
+            "the model has events of its own: it is linearized in its discrete state at t = {time}, held ({}); another state (a clutch locked instead of slipping) is another linear model",
+            if shown.is_empty() { "no discrete variables".to_string() } else { shown.join(", ") }
+        ),
+        hint: "choose the operating time (`--at T`) where the model is in the state to analyse".to_string(),
+    }
 }
 
 /// W0501: `subject` (an input, or a source inside the model, named

@@ -688,3 +688,52 @@ end Drive;
         }
     }
 }
+
+/// A model with events is linearized in its discrete state at the
+/// operating time, held (W0505 lists it). Two inertias on springs to the
+/// housing, J1 = 1 with k1 = 100 and J2 = 4 with k2 = 100, joined by a
+/// clutch. Open (no normal force): two independent oscillators,
+/// ω = √(k1/J1) = 10 and √(k2/J2) = 5 rad/s. Pressed from the start at
+/// rest, it is stuck: one rigid body, ω = √((k1 + k2)/(J1 + J2)) = √40,
+/// and the relative motion's double zero (a_rel = 0 while locked).
+#[test]
+fn a_clutch_is_linearized_in_the_state_it_is_in() {
+    let src = |press: f64| {
+        format!(
+            "model Coupled
+  Rotational.Fixed housing;
+  Rotational.Spring k1(c = 100);
+  Rotational.Spring k2(c = 100);
+  Rotational.Inertia J1(J = 1, phi(start = 0.01, fixed = true), w(start = 0, fixed = true));
+  Rotational.Inertia J2(J = 4, phi(start = 0, fixed = true), w(start = 0, fixed = true));
+  Rotational.Clutch clutch(mu_kinetic = 0.5, mu_static = 0.6, fn_max = 1000);
+  Blocks.Constant press(k = {press});
+equation
+  connect(housing.flange, k1.flange_a);
+  connect(k1.flange_b, J1.flange_a);
+  connect(housing.flange, k2.flange_a);
+  connect(k2.flange_b, J2.flange_a);
+  connect(J1.flange_b, clutch.flange_a);
+  connect(clutch.flange_b, J2.flange_b);
+  connect(press.y, clutch.f_normalized);
+end Coupled;
+"
+        )
+    };
+    let frequencies = |press: f64| {
+        let c = Compiled::from_source("coupled.vib", &src(press)).expect("compiles");
+        let lin =
+            linearize(&c.model, &[], &["J1.phi".into()], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        let warning = lin.warnings.iter().find(|w| w.code == "W0505").expect("W0505 says the discrete state is held");
+        let mode = if press > 0.0 { "clutch.mode = 0" } else { "clutch.mode = 2" };
+        assert!(warning.message.contains(mode), "{}", warning.message);
+        let mut w: Vec<f64> =
+            modes(&lin).unwrap().iter().filter(|m| m.kind == ModeKind::Oscillatory).map(|m| m.omega_n).collect();
+        w.sort_by(f64::total_cmp);
+        w
+    };
+    let open = frequencies(0.0);
+    assert!(open.len() == 2 && (open[0] - 5.0).abs() < 1e-9 && (open[1] - 10.0).abs() < 1e-9, "{open:?}");
+    let stuck = frequencies(1.0);
+    assert!(stuck.len() == 1 && (stuck[0] - 40f64.sqrt()).abs() < 1e-9, "{stuck:?}");
+}
