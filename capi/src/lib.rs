@@ -1125,6 +1125,63 @@ end Shaken;
         vib_model_free(model);
     }
 
+    /// A session of a model with events through the C API: a ball dropped
+    /// from 1 m, restitution 0.8, `terminate` at the third impact. Derived
+    /// here: impacts at t1 = √(2/g), then 2·0.8ⁿ·v1/g apart (v1 = g·t1);
+    /// between them free flight. After the `terminate` the session stays
+    /// at its time, and advancing further does not move it.
+    #[test]
+    fn a_session_with_events() {
+        let src = CString::new(
+            "model Ball\n  Real h(start = 1, fixed = true);\n  Real v(start = 0, fixed = true);\n  Integer n(start = 0, fixed = true);\nequation\n  der(h) = v;\n  der(v) = -9.81;\n  when h < 0 then\n    reinit(v, -0.8*pre(v));\n    n = pre(n) + 1;\n  end when;\n  when n >= 3 then\n    terminate(\"three bounces\");\n  end when;\nend Ball;\n",
+        )
+        .unwrap();
+        let model = vib_model_compile(src.as_ptr(), std::ptr::null());
+        assert!(!model.is_null(), "{}", last_error());
+        let session = vib_session_start(model, 0.0, 3.0, 1e-10);
+        assert!(!session.is_null(), "{}", last_error());
+        let (g, e) = (9.81f64, 0.8f64);
+        let t1 = (2.0 / g).sqrt();
+        let v1 = g * t1;
+        let impacts: Vec<f64> = (0..3)
+            .scan(t1, |t, k| {
+                let now = *t;
+                *t += 2.0 * e.powi(k + 1) * v1 / g;
+                Some(now)
+            })
+            .collect();
+        // Height and bounce count at t, from the impacts.
+        let exact = |t: f64| {
+            let k = impacts.iter().filter(|ti| **ti <= t).count();
+            if k == 0 {
+                (1.0 - 0.5 * g * t * t, 0.0)
+            } else {
+                let (ti, up) = (impacts[k - 1], e.powi(k as i32) * v1);
+                let s = t - ti;
+                (up * s - 0.5 * g * s * s, k as f64)
+            }
+        };
+        let get = |name: &std::ffi::CStr| {
+            let mut x = f64::NAN;
+            // SAFETY: a writable local.
+            assert_eq!(unsafe { vib_session_get(session, name.as_ptr(), &mut x) }, VIB_OK, "{}", last_error());
+            x
+        };
+        for t in [0.3, 0.8, 1.5] {
+            assert_eq!(vib_session_advance(session, t), VIB_OK, "{}", last_error());
+            let (h, n) = exact(t);
+            assert!((get(c"h") - h).abs() < 1e-7 && get(c"n") == n, "t = {t}: h = {}, n = {}", get(c"h"), get(c"n"));
+        }
+        assert_eq!(vib_session_advance(session, 2.5), VIB_OK, "{}", last_error());
+        let at = vib_session_time(session);
+        assert!((at - impacts[2]).abs() < 1e-8, "terminated at {at}, the third impact is at {}", impacts[2]);
+        assert_eq!(get(c"n"), 3.0);
+        assert_eq!(vib_session_advance(session, 2.9), VIB_OK);
+        assert_eq!(vib_session_time(session), at, "a terminated session stays where it ended");
+        vib_session_free(session);
+        vib_model_free(model);
+    }
+
     /// One C API call of a random sequence.
     #[derive(Clone, Debug)]
     enum Call {

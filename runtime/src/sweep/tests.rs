@@ -467,3 +467,40 @@ fn sweep_csv_quotes_metric_texts() {
     };
     assert_eq!(t.to_csv(), "a,\"amplitude(x, 2)\",error\n1,0.5,\n");
 }
+
+/// A sweep of a model with events: the clutch of
+/// `library_hybrid_tests` (J1 = 1 at 10 rad/s, J2 = 2 at rest, pressed at
+/// t = 0.5 s with the torque T = 0.1·0.3·fn_max), swept over fn_max.
+/// Derived here: J2 speeds up at T/J2 until the lock-up at
+/// 0.5 + 10/(T·(1/J1 + 1/J2)), then both turn at 10/3 rad/s; at t = 1.5
+/// (the stop time) J2 has T/J2 · 1 s if not locked yet.
+#[test]
+fn a_sweep_of_a_clutch_with_events_follows_the_lock_up() {
+    let src = "model ClutchLockUp
+  Rotational.Inertia J1(J = 1, w(start = 10, fixed = true), phi(start = 0, fixed = true));
+  Rotational.Inertia J2(J = 2, w(start = 0, fixed = true), phi(start = 0, fixed = true));
+  Rotational.Clutch clutch(mu_kinetic = 0.3, mu_static = 0.4, cgeo = 0.1, fn_max = 100);
+  Blocks.Step press(startTime = 0.5);
+equation
+  connect(J1.flange_b, clutch.flange_a);
+  connect(clutch.flange_b, J2.flange_a);
+  connect(press.y, clutch.f_normalized);
+  annotation(experiment(StopTime = 1.5, Interval = 0.01, Tolerance = 1e-8));
+end ClutchLockUp;
+";
+    let compiled = Compiled::from_source("clutch.vib", src).expect("compiles");
+    let forces = [100.0, 200.0, 400.0];
+    let grid = Grid::parse(&["clutch.fn_max=100,200,400".to_string()]).unwrap();
+    let metrics = vec![Metric::parse("final(J2.w)").unwrap(), Metric::parse("final(J1.w)").unwrap()];
+    let sweep = Sweep::new(&compiled, compiled.experiment(), grid, metrics).unwrap();
+    let table = sweep.run(&|| {});
+    assert_eq!(table.rows.len(), 3);
+    for (row, fn_max) in table.rows.iter().zip(forces) {
+        assert!(row.error.is_none(), "{:?}", row.error);
+        let torque = 0.1 * 0.3 * fn_max;
+        let t_lock = 0.5 + 10.0 / (torque * 1.5);
+        let (w1, w2) = if t_lock < 1.5 { (10.0 / 3.0, 10.0 / 3.0) } else { (10.0 - torque, torque / 2.0) };
+        assert!((row.metrics[0] - w2).abs() < 1e-6, "fn_max = {fn_max}: J2.w = {} against {w2}", row.metrics[0]);
+        assert!((row.metrics[1] - w1).abs() < 1e-6, "fn_max = {fn_max}: J1.w = {} against {w1}", row.metrics[1]);
+    }
+}
