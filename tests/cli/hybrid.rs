@@ -350,8 +350,12 @@ fn the_analyses_hold_the_discrete_state_at_the_operating_time() {
     assert!(err.contains("warning[W0505]") && err.contains("n = 0, apex = 1"), "{err}");
 }
 
+/// An algorithm section counts one equation per variable it assigns and
+/// runs as their values after the section (symbolic execution): here
+/// y = 2x + 1 and z = −y, so der(x) = 1 − 0.1z = 1.1 + 0.2x and, derived
+/// by hand, x = 5.5(e^(0.2t) − 1).
 #[test]
-fn an_algorithm_counts_two_equations_and_a_run_names_it() {
+fn an_algorithm_counts_its_assignments_and_runs_as_their_final_values() {
     let dir = tempfile::tempdir().expect("temp dir");
     // Unknowns x, y, z; equations der(x) and the algorithm's y and z.
     let file = write(
@@ -367,15 +371,126 @@ algorithm
   z := -y;
 equation
   der(x) = 1 - 0.1*z;
+  annotation(experiment(StopTime = 2, Interval = 0.1, Tolerance = 1e-10));
 end Alg;
 ",
     );
     let (code, out, err) = vibc(&["check", &file]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("3 equations for 3 unknowns"), "{out}");
-    let (code, _, err) = vibc(&["run", &file]);
+    let csv = dir.path().join("alg.csv");
+    let (code, _, err) = vibc(&["run", &file, "--no-plot", "--out", csv.to_str().expect("path")]);
+    assert_eq!(code, 0, "{err}");
+    let (names, rows) = super::table(&csv);
+    let col = |n: &str| names.iter().position(|x| x == n).expect(n);
+    for r in &rows {
+        let x = 5.5 * ((0.2 * r[0]).exp() - 1.0);
+        // (IDA's absolute tolerance stays at its default, 1e-8.)
+        assert!((r[col("x")] - x).abs() < 2e-7, "{r:?} against x = {x}");
+        assert!((r[col("z")] + 2.0 * r[col("x")] + 1.0).abs() < 1e-12, "{r:?}");
+    }
+}
+
+/// `if` and `for` statements, a `when` statement with `elsewhen`, an
+/// `assert` and an `initial algorithm`, each lowered to what it means:
+/// a saturated, sign-switched gain (`if`), a sum (`for`), a counter of
+/// upward crossings of sin(2πt) through 0.5 and of downward ones
+/// through −0.5 (`when`/`elsewhen`, each leaving the other's variable at
+/// its `pre`), and a start value computed by the initial algorithm.
+/// Derived here: sin(2πt) = 0.5 rises through it at t = 1/12 + k and
+/// −0.5 falls through it at t = 7/12 + k.
+#[test]
+fn if_for_when_and_initial_algorithm_statements_are_lowered() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = write(
+        dir.path(),
+        "stmts.vib",
+        "model Stmts
+  parameter Real k = 3;
+  Real u;
+  Real y \"k·u, within ±2\";
+  Real s \"1 + 2 + 3 times u\";
+  Integer up(start = 0, fixed = true);
+  Integer down(start = 0, fixed = true);
+  Real x(fixed = false);
+initial algorithm
+  x := 2*k;
+algorithm
+  y := k*u;
+  if y > 2 then
+    y := 2;
+  elseif y < -2 then
+    y := -2;
+  end if;
+  s := 0;
+  for i in 1:3 loop
+    s := s + i*u;
+  end for;
+  when u > 0.5 then
+    up := up + 1;
+  elsewhen u < -0.5 then
+    down := down + 1;
+  end when;
+  assert(s < 7, \"s stays below 7\");
+equation
+  u = sin(2*pi*time);
+  der(x) = 0;
+  annotation(experiment(StopTime = 2.7, Interval = 0.01, Tolerance = 1e-10));
+end Stmts;
+",
+    );
+    let (_, csv, log) = run_logged(dir.path(), "stmts.vib", &std::fs::read_to_string(&file).expect("model"));
+    let (names, rows) = super::table(&csv);
+    let col = |n: &str| names.iter().position(|x| x == n).expect(n);
+    for r in &rows {
+        let u = (2.0 * std::f64::consts::PI * r[0]).sin();
+        assert!((r[col("y")] - (3.0 * u).clamp(-2.0, 2.0)).abs() < 1e-9, "{r:?}");
+        assert!((r[col("s")] - 6.0 * u).abs() < 1e-9, "{r:?}");
+        assert_eq!(r[col("x")], 6.0, "the initial algorithm's x = 2k");
+    }
+    // The counters change only at their crossings, each by one.
+    let events = event_log(&log);
+    let ups: Vec<f64> = events.iter().filter(|e| e.2.iter().any(|c| c.0 == "up")).map(|e| e.0).collect();
+    let downs: Vec<f64> = events.iter().filter(|e| e.2.iter().any(|c| c.0 == "down")).map(|e| e.0).collect();
+    let expect_ups = [1.0 / 12.0, 1.0 + 1.0 / 12.0, 2.0 + 1.0 / 12.0];
+    let expect_downs = [7.0 / 12.0, 1.0 + 7.0 / 12.0, 2.0 + 7.0 / 12.0];
+    assert_eq!(ups.len(), 3, "{ups:?}");
+    assert_eq!(downs.len(), 3, "{downs:?}");
+    for (got, want) in ups.iter().zip(expect_ups).chain(downs.iter().zip(expect_downs)) {
+        assert!((got - want).abs() < 1e-8, "{got} vs {want}");
+    }
+    let last = rows.last().expect("rows");
+    assert_eq!((last[col("up")], last[col("down")]), (3.0, 3.0));
+}
+
+/// What the lowering cannot handle yet stays an algorithm section, and a
+/// run names the construct (E0310) instead of computing something else.
+#[test]
+fn an_algorithm_with_a_while_loop_is_refused_by_name() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = write(
+        dir.path(),
+        "while.vib",
+        "model W
+  Real x(start = 1, fixed = true);
+  Real y;
+algorithm
+  y := 0;
+  while y < x loop
+    y := y + 0.5;
+  end while;
+equation
+  der(x) = -y;
+end W;
+",
+    );
+    let (code, _, err) = vibc(&["run", &file, "--no-plot"]);
     assert_eq!(code, 1, "{err}");
-    assert!(err.contains("E0310") && err.contains("`algorithm` sections are not supported yet in simulation"), "{err}");
+    assert!(
+        err.contains("E0310") && err.contains("a `while` loop in an `algorithm` section is not supported yet"),
+        "{err}"
+    );
+    assert!(err.contains("while.vib:6:3"), "points at the loop: {err}");
 }
 
 #[test]

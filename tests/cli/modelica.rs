@@ -157,7 +157,7 @@ const EXAMPLES: &[(&str, Reached)] = &[
     ("Rotational.Examples.LossyGearDemo1", Reached::Simulated),
     ("Rotational.Examples.LossyGearDemo2", Reached::Checked),
     ("Rotational.Examples.LossyGearDemo3", Reached::Matched),
-    ("Rotational.Examples.OneWayClutch", Reached::Checked),
+    ("Rotational.Examples.OneWayClutch", Reached::Matched),
     ("Rotational.Examples.OneWayClutchDisengaged", Reached::Matched),
     ("Rotational.Examples.SimpleGearShift", Reached::Checked),
 ];

@@ -500,6 +500,10 @@ pub struct FlatAlgorithm {
     /// (specification §11.1.2).
     pub assigned: Vec<VarId>,
     pub origin: Origin,
+    /// Why it is still a section: the construct that the lowering to
+    /// equations (`flatten::algorithm`) cannot handle yet, and where.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unsupported: Option<(String, Span)>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -730,11 +734,16 @@ impl FlatModel {
     /// what it is, and where. `when`-equations, `pre`, `edge` and
     /// `change` are simulated.
     pub fn first_hybrid(&self) -> Option<(String, Span)> {
-        if let Some(a) = self.algorithms.first() {
-            return Some(("`algorithm` sections are".to_string(), a.origin.span));
-        }
-        if let Some(a) = self.initial_algorithms.first() {
-            return Some(("`initial algorithm` sections are".to_string(), a.origin.span));
+        for (a, keyword) in self
+            .algorithms
+            .iter()
+            .map(|a| (a, "algorithm"))
+            .chain(self.initial_algorithms.iter().map(|a| (a, "initial algorithm")))
+        {
+            return Some(match &a.unsupported {
+                Some((what, span)) => (format!("{what} in an `{keyword}` section is"), *span),
+                None => (format!("`{keyword}` sections are"), a.origin.span),
+            });
         }
         let eqs = self.equations.iter().chain(&self.initial_equations);
         let mut sides: Vec<(&FExpr, Span)> =

@@ -326,7 +326,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             let mut env = Vec::new();
             let statements = self.statements(&alg.section.statements, alg.instance, &mut env, &mut section);
             self.eval.lexical = outer;
-            let flat = FlatAlgorithm { statements, assigned: section.assigned, origin };
+            let flat = FlatAlgorithm { statements, assigned: section.assigned, origin, unsupported: None };
             if alg.initial {
                 self.model.initial_algorithms.push(flat);
             } else {

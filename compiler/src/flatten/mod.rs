@@ -16,8 +16,11 @@
 //! `hybrid.rs` (`when`-equations, algorithm sections, event operators),
 //! `lower.rs` (expressions), `calls.rs` (calls of Modelica functions:
 //! evaluated, inlined, or kept as calls), `connect.rs` (connections and their sets) and
-//! `experiment.rs` (the experiment annotation).
+//! `experiment.rs` (the experiment annotation). On the finished model,
+//! `algorithm.rs` lowers the algorithm sections to equations and
+//! `relations.rs` makes relations on `floor`/`integer` continuous ones.
 
+mod algorithm;
 pub mod balance;
 mod calls;
 mod connect;
@@ -31,6 +34,7 @@ mod lower;
 pub mod overdetermined;
 #[cfg(test)]
 mod overdetermined_tests;
+mod relations;
 mod variables;
 
 use crate::diagnostic::{Diagnostic, Span};
@@ -169,6 +173,8 @@ pub fn flatten<'a>(
     f.connection_equations();
     f.model.experiment = experiment::experiment(tree, classes, &mut f.diags);
     f.mark_structural();
+    algorithm::lower_algorithms(&mut f.model);
+    relations::continuous_relations(&mut f.model);
     diags.append(&mut f.diags);
     diags.append(&mut f.eval.warnings);
     f.model.functions = std::mem::take(&mut f.eval.functions);
