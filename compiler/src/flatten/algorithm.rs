@@ -166,11 +166,7 @@ fn when_assigned(statements: &[FlatStatement]) -> Vec<VarId> {
 fn assigned_in(statements: &[FlatStatement], out: &mut Vec<VarId>) {
     for st in statements {
         match &st.kind {
-            FlatStatementKind::Assign { target, .. } => {
-                if !out.contains(target) {
-                    out.push(*target);
-                }
-            }
+            FlatStatementKind::Assign { target, .. } if !out.contains(target) => out.push(*target),
             FlatStatementKind::If { branches, otherwise } => {
                 for (_, body) in branches {
                     assigned_in(body, out);

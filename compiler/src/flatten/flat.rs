@@ -734,12 +734,9 @@ impl FlatModel {
     /// what it is, and where. `when`-equations, `pre`, `edge` and
     /// `change` are simulated.
     pub fn first_hybrid(&self) -> Option<(String, Span)> {
-        for (a, keyword) in self
-            .algorithms
-            .iter()
-            .map(|a| (a, "algorithm"))
-            .chain(self.initial_algorithms.iter().map(|a| (a, "initial algorithm")))
-        {
+        let sections = self.algorithms.iter().map(|a| (a, "algorithm"));
+        let first = sections.chain(self.initial_algorithms.iter().map(|a| (a, "initial algorithm"))).next();
+        if let Some((a, keyword)) = first {
             return Some(match &a.unsupported {
                 Some((what, span)) => (format!("{what} in an `{keyword}` section is"), *span),
                 None => (format!("`{keyword}` sections are"), a.origin.span),
