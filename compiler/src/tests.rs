@@ -547,7 +547,17 @@ fn library_classes_instantiate_with_docs_and_units() {
                     continue;
                 }
                 // Parameters without a default (a spring's `c`) get one here.
-                let defaults: Vec<String> = ["c", "d", "m", "k"].iter().map(|p| format!("{p}=1")).collect();
+                let defaults: Vec<(&str, &str)> = [
+                    ("c", "1"),
+                    ("d", "1"),
+                    ("m", "1"),
+                    ("k", "1"),
+                    ("tau_coulomb", "1"),
+                    ("f_coulomb", "1"),
+                    ("smax", "1"),
+                    ("smin", "-1"),
+                ]
+                .to_vec();
                 let src = "model Dummy end Dummy;";
                 let mut comp = compile_bytes(
                     "lib.vib",
@@ -557,10 +567,10 @@ fn library_classes_instantiate_with_docs_and_units() {
                 if comp.diagnostics.iter().any(|d| d.code == "E0305") {
                     let overrides: Vec<String> = defaults
                         .iter()
-                        .filter(|o| {
-                            comp.diagnostics.iter().any(|d| d.message.contains(&format!("parameter `{}`", &o[..1])))
+                        .filter(|(p, _)| {
+                            comp.diagnostics.iter().any(|d| d.message.contains(&format!("parameter `{p}`")))
                         })
-                        .cloned()
+                        .map(|(p, v)| format!("{p}={v}"))
                         .collect();
                     comp = compile_bytes(
                         "lib.vib",
@@ -574,7 +584,8 @@ fn library_classes_instantiate_with_docs_and_units() {
                 assert!(errors.is_empty(), "{name}: {errors:?}");
                 if let Some(m) = comp.model {
                     if pkg.name.name == "Translational" {
-                        for v in &m.variables {
+                        // A Boolean or an Integer (a mode) has no unit.
+                        for v in m.variables.iter().filter(|v| v.ty == crate::flatten::flat::ScalarType::Real) {
                             assert!(v.unit.is_some(), "{name}: `{}` has no unit", v.name);
                         }
                     }

@@ -4,7 +4,7 @@
 //! counts (derived by hand in each test), and the structural stages'
 //! refusal (E0310) of what they cannot simulate yet.
 
-use crate::flatten::flat::{EventOp, FExpr, FlatStatementKind, VarId, Variability};
+use crate::flatten::flat::{BinOp, EventOp, FExpr, FlatStatementKind, VarId, Variability};
 use crate::{compile_bytes, Compilation, FlatModel, Options};
 
 fn compile(src: &str) -> Compilation {
@@ -161,7 +161,9 @@ fn the_rules_of_when_equations_are_checked() {
 }
 
 /// An algorithm section assigning y (three times) and z counts 2
-/// equations; with der(x) = … that balances the 3 unknowns x, y, z.
+/// equations; with der(x) = … that balances the 3 unknowns x, y, z. It
+/// is executed symbolically: y = 0 + 1x + 2x + 3x (the loop unrolled),
+/// z = if x > 1 then y else −y, with y's value substituted.
 #[test]
 fn an_algorithm_counts_one_equation_per_distinct_assigned_variable() {
     let m = balanced(
@@ -184,14 +186,11 @@ fn an_algorithm_counts_one_equation_per_distinct_assigned_variable() {
            der(x) = 1 - 0.1*z;
          end M;",
     );
-    assert_eq!(m.algorithms.len(), 1);
-    assert_eq!(m.algorithms[0].assigned, vec![id(&m, "y"), id(&m, "z")]);
+    assert!(m.algorithms.is_empty(), "lowered to equations");
     assert_eq!(m.summary().equations, 3);
-    let st = &m.algorithms[0].statements;
-    assert!(matches!(&st[1].kind, FlatStatementKind::For { iterations } if iterations.len() == 3));
-    assert!(
-        matches!(&st[2].kind, FlatStatementKind::If { branches, otherwise } if branches.len() == 1 && otherwise.len() == 1)
-    );
+    let text = m.to_text();
+    assert!(text.contains("  y = 0 + 1*x + 2*x + 3*x;"), "{text}");
+    assert!(text.contains("  z = if x > 1 then 0 + 1*x + 2*x + 3*x else -(0 + 1*x + 2*x + 3*x);"), "{text}");
 }
 
 /// Two unknowns, one equation, and an algorithm assigning one of them:
@@ -232,6 +231,10 @@ fn an_algorithm_with_when_while_and_break_is_kept_and_counted() {
         "{kinds:?}"
     );
     assert!(m.asserts.is_empty(), "the algorithm's assert stays in the algorithm");
+    // The `while` keeps the section, with the reason the simulation gives.
+    let (what, _) = m.algorithms[0].unsupported.as_ref().expect("a reason");
+    assert_eq!(what, "a `while` loop");
+    assert!(m.first_hybrid().is_some_and(|(w, _)| w == "a `while` loop in an `algorithm` section is"));
 }
 
 #[test]
@@ -246,9 +249,10 @@ fn initial_algorithms_count_with_the_initial_equations() {
            der(x) = -x;
          end M;",
     );
-    assert_eq!(m.initial_algorithms.len(), 1);
+    assert!(m.initial_algorithms.is_empty(), "lowered to an initial equation");
     let s = m.summary();
     assert_eq!((s.equations, s.initial_equations), (1, 1));
+    assert!(m.to_text().contains("initial equation\n  // M (the model)\n  x = x0;"), "{}", m.to_text());
 }
 
 #[test]
@@ -336,11 +340,16 @@ fn integer_of_a_variable_and_messages_built_from_variables_flatten() {
            end when;
          end M;",
     );
-    let FlatStatementKind::Assign { value, .. } = &m.initial_algorithms[0].statements[0].kind else {
-        panic!("an assignment")
-    };
-    assert!(matches!(value, FExpr::Call(crate::Func::Floor, _)), "{value:?}");
-    let actions = &m.whens[0].branches[0].actions;
+    // The initial algorithm gives the `when`-assigned count its value at the
+    // initialization: a first branch `when initial()`.
+    let first = &m.whens[0].branches[0];
+    assert!(matches!(first.conditions.as_slice(), [FExpr::Initial]), "{:?}", first.conditions);
+    assert!(matches!(&first.equations[0].rhs, FExpr::Call(crate::Func::Floor, _)), "{:?}", first.equations[0].rhs);
+    // integer(s/2) > pre(count) is s/2 >= pre(count) + 1: a continuous
+    // root function.
+    let condition = &m.whens[0].branches[1].conditions[0];
+    assert!(matches!(condition, FExpr::Binary(BinOp::Ge, ..)), "{condition:?}");
+    let actions = &m.whens[0].branches[1].actions;
     assert!(
         matches!(&actions[0].kind, FlatStatementKind::Assert { message, .. } if message == "s = … must not be negative"),
         "{actions:?}"
