@@ -109,6 +109,19 @@ fn set_states(c: *mut c_void, x: &[f64]) -> Status {
     unsafe { fmi2SetContinuousStates(c, x.as_ptr(), x.len()) }
 }
 
+/// An event info with every flag set, for a call that must clear the ones
+/// it does not mean.
+fn flags_set() -> EventInfo {
+    EventInfo {
+        new_discrete_states_needed: 1,
+        terminate_simulation: 1,
+        nominals_changed: 1,
+        values_changed: 1,
+        next_event_time_defined: 1,
+        next_event_time: 0.0,
+    }
+}
+
 fn new_discrete_states(c: *mut c_void, info: &mut EventInfo) -> Status {
     // SAFETY: a writable fmi2EventInfo.
     unsafe { fmi2NewDiscreteStates(c, info) }
@@ -489,14 +502,7 @@ fn model_exchange_runs_the_when_equations_at_an_event() {
     assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
     assert_eq!(fmi2EnterInitializationMode(c), OK);
     assert_eq!(fmi2ExitInitializationMode(c), OK);
-    let mut info = EventInfo {
-        new_discrete_states_needed: 1,
-        terminate_simulation: 1,
-        nominals_changed: 1,
-        values_changed: 1,
-        next_event_time_defined: 1,
-        next_event_time: 0.0,
-    };
+    let mut info = flags_set();
     assert_eq!(new_discrete_states(c, &mut info), OK);
     assert_eq!((info.new_discrete_states_needed, info.values_changed, info.terminate_simulation), (0, 0, 0));
     assert_eq!(fmi2EnterContinuousTimeMode(c), OK);
@@ -562,14 +568,7 @@ end Held;
     assert_eq!(fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0), OK);
     assert_eq!(fmi2EnterInitializationMode(c), OK);
     assert_eq!(fmi2ExitInitializationMode(c), OK);
-    let mut info = EventInfo {
-        new_discrete_states_needed: 1,
-        terminate_simulation: 1,
-        nominals_changed: 1,
-        values_changed: 1,
-        next_event_time_defined: 1,
-        next_event_time: 0.0,
-    };
+    let mut info = flags_set();
     assert_eq!(new_discrete_states(c, &mut info), OK);
     assert_eq!(
         (info.new_discrete_states_needed, info.values_changed, info.terminate_simulation),

@@ -65,15 +65,9 @@ fn nearest_event(log: &[EventRecord], t: f64) -> f64 {
 
 // ------------------------------------------------------------- friction
 
-/// Two inertias, J1 = 1 at 10 rad/s and J2 = 2 at rest, joined by a
-/// clutch that a step presses at t0 = 0.5 s with the friction torque
-/// T = cgeo·μk·fn = 0.1·0.3·100 = 3 N·m. Derived here: the relative speed
-/// falls at T(1/J1 + 1/J2) = 4.5 rad/s², so the clutch locks at
-/// t0 + 10/4.5 s, at the common speed of equal momentum, (J1·10)/(J1 + J2);
-/// with no torque outside it stays locked (0 < μs·cgeo·fn).
-#[test]
-fn a_clutch_locks_at_the_time_and_speed_of_momentum_and_friction_torque() {
-    let src = r#"model ClutchLockUp
+/// Two inertias and a clutch pressed at t = 0.5 s (the lock-up test; the
+/// sweep tests sweep it too).
+pub(crate) const CLUTCH_LOCK_UP: &str = r#"model ClutchLockUp
   Rotational.Inertia J1(J = 1, w(start = 10, fixed = true), phi(start = 0, fixed = true));
   Rotational.Inertia J2(J = 2, w(start = 0, fixed = true), phi(start = 0, fixed = true));
   Rotational.Clutch clutch(mu_kinetic = 0.3, mu_static = 0.4, cgeo = 0.1, fn_max = 100);
@@ -85,6 +79,16 @@ equation
   annotation(experiment(StopTime = 4, Interval = 0.01, Tolerance = 1e-8));
 end ClutchLockUp;
 "#;
+
+/// Two inertias, J1 = 1 at 10 rad/s and J2 = 2 at rest, joined by a
+/// clutch that a step presses at t0 = 0.5 s with the friction torque
+/// T = cgeo·μk·fn = 0.1·0.3·100 = 3 N·m. Derived here: the relative speed
+/// falls at T(1/J1 + 1/J2) = 4.5 rad/s², so the clutch locks at
+/// t0 + 10/4.5 s, at the common speed of equal momentum, (J1·10)/(J1 + J2);
+/// with no torque outside it stays locked (0 < μs·cgeo·fn).
+#[test]
+fn a_clutch_locks_at_the_time_and_speed_of_momentum_and_friction_torque() {
+    let src = CLUTCH_LOCK_UP;
     let r = run_logged(src, 1e-8);
     let (j1, j2, w0, t0, torque) = (1.0, 2.0, 10.0, 0.5, 0.1 * 0.3 * 100.0);
     let t_lock = t0 + w0 / (torque * (1.0 / j1 + 1.0 / j2));

@@ -476,23 +476,13 @@ fn sweep_csv_quotes_metric_texts() {
 /// (the stop time) J2 has T/J2 · 1 s if not locked yet.
 #[test]
 fn a_sweep_of_a_clutch_with_events_follows_the_lock_up() {
-    let src = "model ClutchLockUp
-  Rotational.Inertia J1(J = 1, w(start = 10, fixed = true), phi(start = 0, fixed = true));
-  Rotational.Inertia J2(J = 2, w(start = 0, fixed = true), phi(start = 0, fixed = true));
-  Rotational.Clutch clutch(mu_kinetic = 0.3, mu_static = 0.4, cgeo = 0.1, fn_max = 100);
-  Blocks.Step press(startTime = 0.5);
-equation
-  connect(J1.flange_b, clutch.flange_a);
-  connect(clutch.flange_b, J2.flange_a);
-  connect(press.y, clutch.f_normalized);
-  annotation(experiment(StopTime = 1.5, Interval = 0.01, Tolerance = 1e-8));
-end ClutchLockUp;
-";
-    let compiled = Compiled::from_source("clutch.vib", src).expect("compiles");
+    let compiled = Compiled::from_source("clutch.vib", crate::library_hybrid_tests::CLUTCH_LOCK_UP).expect("compiles");
     let forces = [100.0, 200.0, 400.0];
     let grid = Grid::parse(&["clutch.fn_max=100,200,400".to_string()]).unwrap();
     let metrics = vec![Metric::parse("final(J2.w)").unwrap(), Metric::parse("final(J1.w)").unwrap()];
-    let sweep = Sweep::new(&compiled, compiled.experiment(), grid, metrics).unwrap();
+    let mut exp = compiled.experiment();
+    exp.stop = 1.5;
+    let sweep = Sweep::new(&compiled, exp, grid, metrics).unwrap();
     let table = sweep.run(&|| {});
     assert_eq!(table.rows.len(), 3);
     for (row, fn_max) in table.rows.iter().zip(forces) {
