@@ -503,7 +503,7 @@ pub(crate) fn crossing_between(
         // from it again by the caller).
         return None;
     }
-    let (at, info) = relocate_within(ida, from, t, t, &info, tol);
+    let (at, info) = locate(ida, [from, t], t, &info, tol, [&g_from, &g_t, &g_t]);
     if at == t {
         let (_, _, y0, yp0) = ida.problem_at_mut();
         y0.copy_from_slice(&y);
@@ -530,6 +530,22 @@ fn relocate_within(
     let Some(g_lo) = consistent_roots(ida, lo, &mut y, &mut yp, tol) else { return unchanged };
     let Some(g_hi) = consistent_roots(ida, hi, &mut y, &mut yp, tol) else { return unchanged };
     let Some(g_t) = consistent_roots(ida, t, &mut y, &mut yp, tol) else { return unchanged };
+    locate(ida, [lo, hi], t, info, tol, [&g_lo, &g_hi, &g_t])
+}
+
+/// The Illinois search of [`relocate_within`], given the root functions'
+/// consistent values at `lo`, `hi` and `t`.
+fn locate(
+    ida: &mut Ida<Problem>,
+    [lo, hi]: [f64; 2],
+    t: f64,
+    info: &[i32],
+    tol: Tolerances<'_>,
+    [g_lo, g_hi, g_t]: [&[f64]; 3],
+) -> (f64, Vec<i32>) {
+    let unchanged = (t, info.to_vec());
+    let n = ida.y().len();
+    let (mut y, mut yp) = (vec![0.0; n], vec![0.0; n]);
     let resolution = 100.0 * f64::EPSILON * (hi.abs() + (hi - lo));
     let mut times = vec![f64::INFINITY; info.len()];
     for k in (0..info.len()).filter(|k| info[*k] != 0) {
@@ -597,6 +613,13 @@ fn consistent_roots(
     let mut g = vec![0.0; p.tape.n_relations()];
     crate::solve::ida::DaeProblem::roots(p, t, y, yp, &mut g);
     Some(g)
+}
+
+/// How the event log names the crossing of root `k`: its relation, and
+/// that relation's text with the value it took (`h < 0 → true`).
+pub(crate) fn crossing_text(tape: &Tape, texts: &[String], k: usize) -> (usize, String) {
+    let r = tape.relation_of_root(k);
+    (r, format!("{} → {}", texts.get(r).map(String::as_str).unwrap_or(""), tape.modes[r]))
 }
 
 /// Equal, NaN included (a NaN that stays NaN is no change).

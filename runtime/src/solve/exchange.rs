@@ -386,14 +386,8 @@ impl Exchange {
             let before = events::left_limits(plan, discrete, ex);
             let (_, crossed) =
                 ex.relations_update().map_err(|e| RunError::new(crate::report::SOLVER, ex.t, e.to_string()))?;
-            let texts = ex.relation_texts.clone();
-            let crossed: Vec<(usize, String)> = crossed
-                .iter()
-                .map(|&k| {
-                    let r = ex.tape.relation_of_root(k);
-                    (r, format!("{} → {}", texts.get(r).cloned().unwrap_or_default(), ex.tape.modes[r]))
-                })
-                .collect();
+            let crossed: Vec<(usize, String)> =
+                crossed.iter().map(|&k| events::crossing_text(&ex.tape, &ex.relation_texts, k)).collect();
             events::iterate(plan, discrete, ex, events::Cause::Crossed(&crossed), before)
         })?;
         self.states_changed = self.y[..self.ns] != x[..];

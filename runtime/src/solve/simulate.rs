@@ -1494,11 +1494,7 @@ impl Session {
                 let p = ida.problem();
                 let causes = (0..info.len())
                     .filter(|k| info[*k] != 0)
-                    .map(|k| {
-                        let r = p.tape.relation_of_root(k);
-                        let text = self.relation_texts.get(r).cloned().unwrap_or_default();
-                        format!("{text} → {}", p.tape.modes[r])
-                    })
+                    .map(|k| events::crossing_text(&p.tape, &self.relation_texts, k).1)
                     .collect();
                 log.push(events::EventRecord {
                     time: t,
@@ -1548,11 +1544,9 @@ impl Session {
         for (k, dir) in info.iter().enumerate() {
             if *dir != 0 {
                 p.tape.cross(k, *dir > 0);
-                let r = p.tape.relation_of_root(k);
-                let text = self.relation_texts.get(r).cloned().unwrap_or_default();
-                let value = p.tape.modes[r];
-                crossed.push((r, format!("{text} → {value}")));
-                took.push((r, text, value));
+                let (r, cause) = events::crossing_text(&p.tape, &self.relation_texts, k);
+                crossed.push((r, cause));
+                took.push((r, self.relation_texts.get(r).cloned().unwrap_or_default(), p.tape.modes[r]));
             }
         }
         events::check_chattering(&mut self.discrete, t, &took)?;
