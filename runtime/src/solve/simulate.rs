@@ -474,9 +474,10 @@ impl<'m> Simulator<'m> {
         };
         let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
         let events = Arc::new(EventPlan::lower(&sys, &template, tracked));
-        // The relations' text, for the event log and errors (a model
-        // without relations has none to write).
-        let relation_texts = Arc::new(template.relation_exprs().iter().map(|e| sys.expr_text(*e)).collect());
+        // The relations' text, for the event log and errors of hybrid
+        // models (a continuous model's run makes them only when it logs
+        // its events: no start-up work otherwise).
+        let relation_texts = Arc::new(if events.is_empty() { Vec::new() } else { relation_texts(&template, &sys) });
         let outputs: Vec<(String, Column)> = columns
             .into_iter()
             .map(|(name, c)| match c {
@@ -727,7 +728,11 @@ impl<'m> Simulator<'m> {
         let stop = exp.stop;
         let plan = self.events.clone();
         let discrete = EventState::new(&plan, exp.log_events);
-        let relation_texts = self.relation_texts.clone();
+        let relation_texts = if exp.log_events && self.relation_texts.is_empty() {
+            Arc::new(relation_texts(&self.template, &self.sys))
+        } else {
+            self.relation_texts.clone()
+        };
         let event_rows = hybrid && exp.event_rows;
         let session = move |engine: Engine, inputs: Option<Inputs>, names: Vec<String>| Session {
             engine,
@@ -817,6 +822,11 @@ impl<'m> Simulator<'m> {
         ida.set_stop_time(exp.stop);
         Ok(session(Engine::Integrated(Box::new(ida)), inputs, names))
     }
+}
+
+/// The text of each event relation of `template`, in its order.
+fn relation_texts(template: &Tape, sys: &ReducedSystem) -> Vec<String> {
+    template.relation_exprs().iter().map(|e| sys.expr_text(*e)).collect()
 }
 
 /// The column of each variable a `when` assigns (its own symbol, a live
