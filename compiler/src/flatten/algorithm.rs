@@ -192,8 +192,7 @@ impl Context<'_> {
     /// discrete one (or one a `when` assigns), else its start value.
     fn before(&self, v: VarId) -> FExpr {
         let var = self.model.var(v);
-        let discrete = var.ty != ScalarType::Real || var.variability == Variability::Discrete;
-        if discrete || self.in_when.contains(&v) {
+        if var.is_discrete() || self.in_when.contains(&v) {
             FExpr::Event(EventOp::Pre, vec![FExpr::Var(v)])
         } else {
             FExpr::Const(var.start_value.unwrap_or(0.0))

@@ -119,6 +119,13 @@ impl FlatVar {
     pub fn is_unknown(&self) -> bool {
         matches!(self.variability, Variability::Continuous | Variability::Discrete) && !self.external_input
     }
+
+    /// Does it change only at events: an Integer, a Boolean, or a
+    /// `discrete` Real (a variable a `when` assigns is one too, which only
+    /// the whole model tells: `FlatModel::when_assigned`)?
+    pub fn is_discrete(&self) -> bool {
+        self.ty != ScalarType::Real || self.variability == Variability::Discrete
+    }
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]

@@ -866,8 +866,7 @@ fn tracked_variables(model: &FlatModel, sys: &ReducedSystem, held: &[Option<Colu
     let ns = sys.states.len();
     let mut tracked = Vec::new();
     for (i, v) in model.variables.iter().enumerate() {
-        let discrete = held[i].is_some()
-            || (v.is_unknown() && (v.ty != vib_compiler::ScalarType::Real || v.variability == Variability::Discrete));
+        let discrete = held[i].is_some() || (v.is_unknown() && v.is_discrete());
         if !(discrete || read_pre[i] || reinit[i]) {
             continue;
         }

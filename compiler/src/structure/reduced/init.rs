@@ -12,7 +12,7 @@
 
 use super::ir::{Initialization, InitializationStats};
 use crate::diagnostic::{Diagnostic, Span};
-use crate::flatten::flat::{FlatModel, Origin, ScalarType, VarId, Variability};
+use crate::flatten::flat::{FlatModel, Origin, VarId};
 use crate::fmt::fmt_num;
 use crate::graph::matching::{maximum_matching, overdetermined, GrowingMatching, Incidence};
 use crate::symbolic::{ExprId, ExprPool, Sym};
@@ -47,7 +47,7 @@ pub(super) fn initialization(
         // by a `when`), `fixed = true` fixes `pre(v) = start`, which is how
         // the runtime starts every `pre` value; the variable itself follows
         // from its equation (specification §8.6).
-        let discrete = v.ty != ScalarType::Real || v.variability == Variability::Discrete || ir.dae.held[i];
+        let discrete = v.is_discrete() || ir.dae.held[i];
         if discrete {
             continue;
         }

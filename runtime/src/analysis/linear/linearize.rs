@@ -71,8 +71,8 @@ pub fn linearize_with(
     let mut sim = Simulator::new(&cut, sys.clone());
     // A model with events of its own is linearized in the discrete state it
     // is in at the operating time (what a simulation to there gives), held.
-    let held_vars: Vec<VarId> = if sim.is_hybrid() { sim.event_plan().held.clone() } else { Vec::new() };
     let hybrid = sim.is_hybrid();
+    let held_vars: Vec<VarId> = if hybrid { sim.event_plan().held.clone() } else { Vec::new() };
     // The cut model's parameter and start values (a chosen input value is
     // the input's start), and its initial point.
     let mut cut_exp = exp.clone();
@@ -109,13 +109,15 @@ pub fn linearize_with(
         run.interval = run.stop - exp.start;
         // The discrete state too (the held variables, and the algebraic
         // unknowns, among them the discrete ones, as the first guess).
-        let algebraic: Vec<String> = sys.algebraic.iter().map(|s| sys.sym_name(*s)).collect();
+        // (A derivative unknown, `der(x)`, is no variable of the results.)
+        let algebraic: Vec<Option<String>> =
+            sys.algebraic.iter().map(|s| (s.order == 0).then(|| sys.sym_name(*s))).collect();
         let wanted: Vec<String> = states
             .iter()
             .cloned()
             .chain(driven.iter().map(|i| model.variables[*i].name.clone()))
             .chain(held_vars.iter().map(|v| model.variables[v.0 as usize].name.clone()))
-            .chain(algebraic.iter().filter(|n| model.variables.iter().any(|v| v.name == **n)).cloned())
+            .chain(algebraic.iter().flatten().cloned())
             .collect();
         run.variables = Some(wanted);
         let r = Simulator::new(model, sys0.clone())
@@ -149,7 +151,7 @@ pub fn linearize_with(
             }
         }
         for (j, name) in algebraic.iter().enumerate() {
-            if let Some(x) = pick(name) {
+            if let Some(x) = name.as_deref().and_then(pick) {
                 y[ns + j] = x;
             }
         }
@@ -359,10 +361,11 @@ pub fn linearize_with(
         // The discrete variables' values at the point (the held ones, and
         // the discrete unknowns, most of them observed).
         let mut shown = Vec::new();
-        for v in cut.variables.iter() {
-            let discrete = v.ty != vib_compiler::ScalarType::Real || v.variability == Variability::Discrete;
-            let held = held_vars.iter().any(|h| cut.variables[h.0 as usize].name == v.name);
-            if !(discrete || held) || matches!(v.variability, Variability::Parameter | Variability::Constant) {
+        let mut held = vec![false; cut.variables.len()];
+        held_vars.iter().for_each(|h| held[h.0 as usize] = true);
+        for (i, v) in cut.variables.iter().enumerate() {
+            if !(v.is_discrete() || held[i]) || matches!(v.variability, Variability::Parameter | Variability::Constant)
+            {
                 continue;
             }
             if let Ok(e) = output_expr(&mut sys, &v.name) {
