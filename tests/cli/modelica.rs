@@ -59,8 +59,10 @@ fn a_library_class_runs_by_name_from_modelicapath_and_with_lib() {
 
     let lib = t.path().join("Osc");
     let csv = t.path().join("osc.csv");
-    let (code, _, err) =
-        vibc_with_path(&["run", "Osc.Example", "--lib", lib.to_str().unwrap(), "--out", csv.to_str().unwrap()], None);
+    let (code, _, err) = vibc_with_path(
+        &["run", "Osc.Example", "--lib", lib.to_str().unwrap(), "--out", csv.to_str().unwrap(), "--no-plot"],
+        None,
+    );
     assert_eq!(code, 0, "{err}");
     // x(t) = 0.5 cos(2t): the closed form of the undamped oscillator.
     let text = std::fs::read_to_string(&csv).expect("csv");
@@ -154,7 +156,7 @@ const EXAMPLES: &[(&str, Reached)] = &[
     ("Rotational.Examples.Friction", Reached::Matched),
     ("Rotational.Examples.GenerationOfFMUs", Reached::Matched),
     ("Rotational.Examples.HeatLosses", Reached::Checked),
-    ("Rotational.Examples.LossyGearDemo1", Reached::Simulated),
+    ("Rotational.Examples.LossyGearDemo1", Reached::Matched),
     ("Rotational.Examples.LossyGearDemo2", Reached::Checked),
     ("Rotational.Examples.LossyGearDemo3", Reached::Matched),
     ("Rotational.Examples.OneWayClutch", Reached::Matched),
@@ -217,10 +219,16 @@ pub(super) fn read_reference(dir: &Path, example: &str) -> Reference {
     }
 }
 
-/// vibc's result, linearly interpolated at `t`.
+/// vibc's result, linearly interpolated at `t`; at a time where vibc has
+/// two rows (an event: the values before and after it), the row after,
+/// the values the integration goes on from (at the start, the reference's
+/// single row is the one the integration starts from too).
 fn at(time: &[f64], values: &[f64], t: f64) -> f64 {
     let i = time.partition_point(|x| *x < t).min(time.len() - 1);
-    if i == 0 || time[i] == t {
+    if time[i] == t {
+        return values[time.partition_point(|x| *x <= t) - 1];
+    }
+    if i == 0 {
         return values[i];
     }
     let (t0, t1) = (time[i - 1], time[i]);
