@@ -1,9 +1,11 @@
 //! Numerical tests of the library's hybrid components (issue 16): the
 //! friction elements that stick (`Clutch`, `Brake`, `Friction`,
-//! `OneWayClutch`), the contacts (`ElastoBacklash`, `ElastoGap`,
-//! `MassWithStops`), the transmissions and sensors (`IdealGear`,
-//! `IdealGearR2T`, `IdealRollingWheel`, `PowerSensor`, the relative
-//! sensors) and the sources with events (`Pulse`, `Trapezoid`, `Chirp`).
+//! `OneWayClutch`, `LossyGear`), the contacts (`ElastoBacklash`,
+//! `ElastoGap`, `MassWithStops`), the transmissions and sensors
+//! (`IdealGear`, `IdealGearR2T`, `IdealRollingWheel`, `PowerSensor`, the
+//! relative sensors) and the sources with events (`Pulse`, `Trapezoid`,
+//! `Chirp`, `NormalNoise`/`BandLimitedNoise`, whose statistics are checked
+//! against theory).
 //! Every expected value — switching times, speeds, forces — is derived
 //! here from a closed form, a conservation law or an independent
 //! integration, never copied from the program's output.
@@ -670,4 +672,150 @@ end Sources;
     };
     assert_close(&r, "chirp.y", 1e-9, &[0.5], chirp);
     assert_close(&r, "chirp.f", 1e-12, &[0.5], |t| if t < 0.5 { 0.0 } else { 1.0 + 2.0 * (t - 0.5).min(2.0) });
+}
+
+/// A lossy gear (ratio i = 2, mesh efficiencies η₁ = 0.8 driving from
+/// flange_a and η₂ = 0.7 from flange_b, bearing friction 0.4 and 0.5 N·m)
+/// between J1 = 0.5 and J2 = 2, by hand: stuck, J1 at rest passes the
+/// drive torque T = 2t to the gear, which breaks away when η₁T exceeds
+/// τ_bf1 (t_b = 0.25 s); rolling forward, J1·a = T − τ_a and J2·a/i² =
+/// η₁τ_a − τ_bf1 give a = (T − τ_bf1/η₁)/(J1 + J2/(η₁i²)), so w =
+/// k(t − t_b)²/(2·J_eff). With T = 0 from t = 1, J1 still drives the
+/// gear (τ_a = −J1·a > 0: the first quadrant, checked here), a =
+/// −τ_bf1/(J2/i² + η₁J1) until it stops, and it stays stuck. From t = 3 a
+/// torque of −1.5 N·m on J2 drives backward through the second mesh
+/// efficiency: J2·a/i = T2 + i·(τ_a/η₂ + τ_bf2) gives a = (T2 + i·τ_bf2)/(J2/i + i·J1/η₂), with
+/// τ_a = −J1·a > 0 (the fourth quadrant, checked).
+#[test]
+fn a_lossy_gear_sticks_breaks_away_and_rolls_with_its_efficiencies() {
+    let src = r#"model LossyGearDrive
+  Rotational.Torque drive;
+  Rotational.Torque load;
+  Blocks.Step loadTorque(height = -1.5, startTime = 3);
+  Rotational.Inertia J1(J = 0.5, phi(start = 0, fixed = true), w(start = 0, fixed = true));
+  Rotational.LossyGear gear(ratio = 2, eta_mf1 = 0.8, eta_mf2 = 0.7, tau_bf1 = 0.4, tau_bf2 = 0.5);
+  Rotational.Inertia J2(J = 2);
+equation
+  drive.tau = if time < 1 then 2*time else 0;
+  connect(loadTorque.y, load.tau);
+  connect(drive.flange, J1.flange_a);
+  connect(J1.flange_b, gear.flange_a);
+  connect(gear.flange_b, J2.flange_a);
+  connect(load.flange, J2.flange_b);
+  annotation(experiment(StopTime = 4, Interval = 0.01, Tolerance = 1e-8));
+end LossyGearDrive;
+"#;
+    let r = run_logged(src, 1e-8);
+    let (j1, j2, i, eta1, eta2, bf1, bf2, k): (f64, f64, f64, f64, f64, f64, f64, f64) =
+        (0.5, 2.0, 2.0, 0.8, 0.7, 0.4, 0.5, 2.0);
+    let tau_bf_a = (bf1 - bf2) / (eta1 - 1.0 / eta2);
+    let t_b = bf1 / (eta1 * k);
+    let j_eff = j1 + j2 / (eta1 * i * i);
+    let w_1 = k * (1.0 - t_b).powi(2) / (2.0 * j_eff);
+    let a_down = -bf1 / (j2 / (i * i) + eta1 * j1);
+    assert!(-j1 * a_down - tau_bf_a > 0.0, "J1 drives while it slows down: the first quadrant");
+    let t_stop = 1.0 - w_1 / a_down;
+    let a_back = (-1.5 + i * bf2) / (j2 / i + i * j1 / eta2);
+    assert!(-j1 * a_back + tau_bf_a > 0.0, "the fourth quadrant while J2 drives backward");
+    let w = |t: f64| {
+        if t <= t_b {
+            0.0
+        } else if t <= 1.0 {
+            k * (t - t_b).powi(2) / (2.0 * j_eff)
+        } else if t <= t_stop {
+            w_1 + a_down * (t - 1.0)
+        } else if t <= 3.0 {
+            0.0
+        } else {
+            a_back * (t - 3.0)
+        }
+    };
+    assert_close(&r, "J1.w", 1e-6, &[t_b, 1.0, t_stop, 3.0], w);
+    assert_close(&r, "J2.w", 1e-6, &[t_b, 1.0, t_stop, 3.0], |t| w(t) / i);
+    assert!((breakaways(&r.event_log, "gear")[0] - t_b).abs() < 1e-8, "{:?}", r.event_log);
+    let stuck = switches(&r.event_log, "gear.mode", 0.0);
+    assert!(stuck.iter().any(|t| (t - t_stop).abs() < 1e-6), "stuck at {t_stop}: {stuck:?}");
+    assert_eq!(switches(&r.event_log, "gear.mode", -1.0), [3.0], "rolling backward at once");
+}
+
+// ---------------------------------------------------------------- noise
+
+/// Band-limited noise (bandwidth 50 Hz: a value every 0.01 s; noise power
+/// 0.02 per Hz: variance 2) driving a first-order lag; the sweep test
+/// runs it too.
+pub(crate) const NOISE: &str = r#"model Noise
+  Blocks.BandLimitedNoise noise(bandwidth = 50, noisePower = 0.02, seed = 1);
+  Real x(start = 0, fixed = true);
+equation
+  0.05*der(x) = noise.y - x;
+  annotation(experiment(StopTime = 81.915, Interval = 0.01));
+end Noise;
+"#;
+
+/// The values the noise took, in order: the value after each event.
+fn noise_values(seed: i64) -> Vec<f64> {
+    let r = crate::tests::run_configured(NOISE, &[&format!("noise.seed={seed}")], |exp| exp.log_events = true);
+    let values: Vec<f64> =
+        r.event_log.iter().filter_map(|e| e.changed.iter().find(|c| c.0 == "noise.value").map(|c| c.2)).collect();
+    assert_eq!(values.len(), 8192, "seed {seed}: a value every 0.01 s from 0 to 81.91");
+    values
+}
+
+/// The mean of the periodogram Ts/L·|Σ y_k e^(−2πi jk/L)|² over segments
+/// of L samples, for the bins j in `bins`.
+fn mean_periodogram(y: &[f64], ts: f64, l: usize, bins: std::ops::RangeInclusive<usize>) -> (f64, usize) {
+    let mut sum = 0.0;
+    let mut count = 0;
+    for segment in y.chunks_exact(l) {
+        for j in bins.clone() {
+            let (mut re, mut im) = (0.0, 0.0);
+            for (k, v) in segment.iter().enumerate() {
+                let phase = -2.0 * PI * (j * k) as f64 / l as f64;
+                re += v * phase.cos();
+                im += v * phase.sin();
+            }
+            sum += ts / l as f64 * (re * re + im * im);
+            count += 1;
+        }
+    }
+    (sum / count as f64, count)
+}
+
+/// A seeded Gaussian sequence held for 0.01 s: over four seeds, the mean,
+/// the variance (σ² = noisePower/Ts = 2), the lag-one correlation and the
+/// spectral density (noisePower = 0.02 per Hz, flat in four bands up to
+/// 50 Hz) are each within 5 standard errors of theory, derived here; the
+/// seeds give different signals, and one seed gives the same bits in two
+/// runs on two threads at once.
+#[test]
+fn band_limited_noise_has_the_statistics_and_spectrum_of_its_parameters() {
+    let (ts, variance, n) = (0.01, 2.0, 8192.0);
+    let seeds = [1, 2, 3, 12345];
+    let sequences: Vec<Vec<f64>> = seeds.iter().map(|s| noise_values(*s)).collect();
+    for (seed, y) in seeds.iter().zip(&sequences) {
+        let mean = y.iter().sum::<f64>() / n;
+        assert!(mean.abs() < 5.0 * (variance / n).sqrt(), "seed {seed}: mean {mean}");
+        let var = y.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        assert!((var - variance).abs() < 5.0 * variance * (2.0 / n).sqrt(), "seed {seed}: variance {var}");
+        let lag1 = y.windows(2).map(|w| (w[0] - mean) * (w[1] - mean)).sum::<f64>() / (n - 1.0) / var;
+        assert!(lag1.abs() < 5.0 / n.sqrt(), "seed {seed}: lag-one correlation {lag1}");
+        for band in [1..=32, 33..=64, 65..=96, 97..=127] {
+            let (psd, count) = mean_periodogram(y, ts, 256, band.clone());
+            // Each bin is 0.02·χ²₂/2: its mean is 0.02, its deviation 0.02.
+            let se = 0.02 / (count as f64).sqrt();
+            assert!((psd - 0.02).abs() < 5.0 * se, "seed {seed}, bins {band:?}: density {psd} per Hz");
+        }
+    }
+    for (i, a) in sequences.iter().enumerate() {
+        for b in &sequences[i + 1..] {
+            assert_ne!(a[..10], b[..10], "two seeds give different signals");
+        }
+    }
+    let twice = std::thread::scope(|s| {
+        let runs: Vec<_> = (0..2).map(|_| s.spawn(|| noise_values(3))).collect();
+        runs.into_iter().map(|h| h.join().expect("a run")).collect::<Vec<_>>()
+    });
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<u64>>();
+    assert_eq!(bits(&twice[0]), bits(&sequences[2]), "seed 3 on a thread");
+    assert_eq!(bits(&twice[1]), bits(&sequences[2]), "seed 3 on another thread");
 }

@@ -560,6 +560,84 @@ fn an_if_equation_with_a_varying_condition_switches_at_its_event() {
     }
 }
 
+/// `sample(start, interval)` is true at the events start + i·interval,
+/// i = 0, 1, … (the ticks before the start skipped, one at the start
+/// firing right after the initialization), and false at every output row
+/// (it is true only during the event's iteration). Two samples that tick
+/// together fire in one event. Counted here from the definition.
+#[test]
+fn sample_ticks_at_start_plus_multiples_of_its_interval() {
+    let r = crate::tests::run_configured(
+        "model S
+           parameter Real T = 0.25;
+           Integer n(start = 0, fixed = true);
+           Integer m(start = 0, fixed = true);
+           discrete Real tn(start = -1, fixed = true);
+           discrete Real held(start = 0, fixed = true);
+           Boolean trig;
+           Real x(start = 1, fixed = true);
+         equation
+           der(x) = -x;
+           trig = sample(0, T);
+           when trig then
+             n = pre(n) + 1;
+             tn = time;
+             held = x;
+           end when;
+           when sample(-0.1, 0.3) then
+             m = pre(m) + 1;
+           end when;
+           annotation(experiment(StopTime = 2, Interval = 0.01));
+         end S;",
+        &[],
+        |exp| exp.log_events = true,
+    );
+    let (t_, n, m) = (0.25, r.column("n").expect("n"), r.column("m").expect("m"));
+    let (tn, held, trig) =
+        (r.column("tn").expect("tn"), r.column("held").expect("held"), r.column("trig").expect("trig"));
+    let ticks_n: Vec<f64> = (0..=8).map(|i| i as f64 * t_).collect();
+    let ticks_m: Vec<f64> = (1..=7).map(|i| -0.1 + 0.3 * i as f64).collect();
+    for (i, t) in r.times.iter().enumerate() {
+        assert_eq!(trig[i], 0.0, "sample is false between events (t = {t})");
+        if ticks_n.iter().chain(&ticks_m).any(|k| (t - k).abs() < 1e-9) {
+            continue; // the two rows of an event: before and after
+        }
+        let (want_n, want_m) = ((t / t_).floor() + 1.0, ((t + 0.1) / 0.3).floor());
+        assert_eq!((n[i], m[i]), (want_n, want_m), "ticks up to t = {t}");
+        let last = (t / t_).floor() * t_;
+        assert!((tn[i] - last).abs() < 1e-12, "the last tick before {t}: {} (want {last})", tn[i]);
+        assert!((held[i] - (-last).exp()).abs() < 1e-5, "x at the last tick before {t}");
+    }
+    let times = |var: &str| -> Vec<f64> {
+        r.event_log.iter().filter(|e| e.changed.iter().any(|c| c.0 == var)).map(|e| e.time).collect()
+    };
+    let (at_n, at_m) = (times("n"), times("m"));
+    assert_eq!((at_n.len(), at_m.len()), (ticks_n.len(), ticks_m.len()), "{at_n:?} {at_m:?}");
+    for (got, want) in at_n.iter().zip(&ticks_n).chain(at_m.iter().zip(&ticks_m)) {
+        assert!((got - want).abs() < 1e-12, "a tick at {got}, want {want}");
+    }
+    // t = 0.5 and 2.0 are ticks of both: one event each.
+    let both: Vec<f64> = at_n.iter().filter(|t| at_m.contains(t)).copied().collect();
+    assert_eq!(both.len(), 2, "{both:?}");
+}
+
+/// A `sample` whose interval is not positive stops the run before it
+/// starts, with the assert the lowering adds (on parameters: E0308).
+#[test]
+fn a_sample_interval_that_is_not_positive_is_an_error() {
+    let src = "model Z\n  Integer n(start = 0, fixed = true);\nequation\n  when sample(0, 0) then\n    n = pre(n) + 1;\n  end when;\nend Z;\n";
+    let c = compile_bytes("z.vib", src.as_bytes(), &Options::default());
+    let model = c.model.expect("model");
+    let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let failure = simulate(&model, sys, &Experiment::of(&model)).expect_err("refused");
+    assert_eq!(failure.error.code(), "E0308");
+    assert!(
+        failure.error.to_string().contains("interval of `sample(start, interval)` must be positive"),
+        "{}",
+        failure.error
+    );
+}
+
 /// A warning-level assert on variables: the run goes on to the end and
 /// W0507 says when the condition first became false (x = t passes 0.5).
 #[test]

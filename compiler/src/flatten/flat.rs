@@ -223,9 +223,9 @@ pub struct FnCall {
     pub args: Vec<FExpr>,
 }
 
-/// The event operators of Modelica that the flat model keeps (§3.7.5 of
-/// the specification). The balance check counts models with them; the
-/// structural stages do not simulate them yet.
+/// The event operators of Modelica (§3.7.5 of the specification).
+/// Flattening lowers `sample` to a counter and a relation on time
+/// (`flatten/samples.rs`); the flat model keeps the others.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum EventOp {
@@ -737,36 +737,16 @@ impl FlatModel {
     }
 
     /// The first construct of the model that the structural stages and
-    /// the runtime cannot handle yet (an algorithm section, `sample`):
-    /// what it is, and where. `when`-equations, `pre`, `edge` and
-    /// `change` are simulated.
+    /// the runtime cannot handle yet (an algorithm section the lowering of
+    /// algorithms kept): what it is, and where. `when`-equations, `pre`,
+    /// `edge`, `change` and `sample` (lowered by flattening) are simulated.
     pub fn first_hybrid(&self) -> Option<(String, Span)> {
         let sections = self.algorithms.iter().map(|a| (a, "algorithm"));
-        let first = sections.chain(self.initial_algorithms.iter().map(|a| (a, "initial algorithm"))).next();
-        if let Some((a, keyword)) = first {
-            return Some(match &a.unsupported {
-                Some((what, span)) => (format!("{what} in an `{keyword}` section is"), *span),
-                None => (format!("`{keyword}` sections are"), a.origin.span),
-            });
-        }
-        let eqs = self.equations.iter().chain(&self.initial_equations);
-        let mut sides: Vec<(&FExpr, Span)> =
-            eqs.flat_map(|eq| [(&eq.lhs, eq.origin.span), (&eq.rhs, eq.origin.span)]).collect();
-        sides.extend(self.asserts.iter().map(|a| (&a.condition, a.origin.span)));
-        for w in &self.whens {
-            for b in &w.branches {
-                sides.extend(b.conditions.iter().map(|c| (c, w.origin.span)));
-                sides.extend(b.equations.iter().map(|eq| (&eq.rhs, eq.origin.span)));
-            }
-        }
-        for (e, span) in sides {
-            let mut sample = false;
-            e.visit(&mut |x| sample |= matches!(x, FExpr::Event(EventOp::Sample, _)));
-            if sample {
-                return Some(("`sample(...)` is".to_string(), span));
-            }
-        }
-        None
+        let (a, keyword) = sections.chain(self.initial_algorithms.iter().map(|a| (a, "initial algorithm"))).next()?;
+        Some(match &a.unsupported {
+            Some((what, span)) => (format!("{what} in an `{keyword}` section is"), *span),
+            None => (format!("`{keyword}` sections are"), a.origin.span),
+        })
     }
 
     fn name_fn(&self) -> impl Fn(VarId) -> String + '_ {

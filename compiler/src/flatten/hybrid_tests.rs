@@ -4,7 +4,7 @@
 //! counts (derived by hand in each test), and the structural stages'
 //! refusal (E0310) of what they cannot simulate yet.
 
-use crate::flatten::flat::{BinOp, EventOp, FExpr, FlatStatementKind, VarId, Variability};
+use crate::flatten::flat::{BinOp, EventOp, FExpr, FlatStatementKind, ScalarType, VarId, Variability};
 use crate::{compile_bytes, Compilation, FlatModel, Options};
 
 fn compile(src: &str) -> Compilation {
@@ -279,17 +279,29 @@ fn change_sample_and_pre_of_a_parameter_lower_to_their_flat_forms() {
     );
     assert_eq!(m.equations[0].rhs, FExpr::Event(EventOp::Change, vec![FExpr::Var(id(&m, "k"))]));
     assert!(!matches!(m.equations[1].rhs, FExpr::Event(..)), "pre of a parameter is the parameter");
+    // `sample` is a relation on its tick counter, a protected Integer held
+    // by a `when` of its own, with an assert on the interval.
+    let k = m.variables.iter().find(|v| v.name == "$sample1").expect("the counter");
+    assert!(k.protected && k.ty == ScalarType::Integer && k.variability == Variability::Discrete);
+    assert_eq!(m.expr_text(&m.whens[0].branches[0].conditions[0]), "not initial() and time >= 0 + 0.1*pre($sample1)");
+    let counter = &m.whens[1];
+    let texts: Vec<(String, String)> =
+        counter.branches.iter().map(|b| (m.expr_text(&b.conditions[0]), m.equation_text(&b.equations[0]))).collect();
     assert_eq!(
-        m.whens[0].branches[0].conditions[0],
-        FExpr::Event(EventOp::Sample, vec![FExpr::Const(0.0), FExpr::Const(0.1)])
+        texts,
+        [
+            ("initial()".to_string(), "$sample1 = max(0, ceil((time - 0)/0.1 - 1e-9))".to_string()),
+            ("not initial() and time >= 0 + 0.1*pre($sample1)".to_string(), "$sample1 = pre($sample1) + 1".to_string()),
+        ]
     );
+    assert_eq!(m.expr_text(&m.asserts[0].condition), "0.1 > 0");
 }
 
 /// The structural stages keep a `when` as the discrete part: the
 /// variables it assigns are held (known to the continuous system, not
 /// unknowns), its conditions and values are expressions of the reduced
 /// system, and `reinit` names a state; `pre(v)` is a leaf of its own.
-/// What they cannot simulate yet (`sample`) is E0310 at the construct.
+/// A `sample`'s counter is held like any `when`-assigned variable.
 #[test]
 fn reducing_a_hybrid_model_keeps_its_when_as_the_discrete_part() {
     let c = compile(BOUNCE);
@@ -317,9 +329,10 @@ fn reducing_a_hybrid_model_keeps_its_when_as_the_discrete_part() {
     assert!(sys.check(m).is_ok(), "{:?}", sys.check(m));
 
     let sampled = compile("model M discrete Real y; Real x(start = 1, fixed = true); equation der(x) = -x; when sample(0, 0.1) then y = x; end when; end M;");
-    let d = crate::reduce_model(sampled.model.as_ref().expect("a model"), &mut Vec::new()).err().expect("refused");
-    assert_eq!(d.code, "E0310");
-    assert!(d.message.contains("`sample(...)` is not supported yet"), "{}", d.message);
+    let sm = sampled.model.as_ref().expect("a model");
+    let sys = crate::reduce_model(sm, &mut Vec::new()).expect("reduces");
+    let held: Vec<&str> = sys.discrete.held.iter().map(|v| sm.var(*v).name.as_str()).collect();
+    assert_eq!(held, ["y", "$sample1"]);
 }
 
 /// MSL's sources and hard stops: `integer` of a variable is `floor` at

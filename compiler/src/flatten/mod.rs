@@ -35,6 +35,7 @@ pub mod overdetermined;
 #[cfg(test)]
 mod overdetermined_tests;
 mod relations;
+mod samples;
 mod variables;
 
 use crate::diagnostic::{Diagnostic, Span};
@@ -174,6 +175,7 @@ pub fn flatten<'a>(
     f.model.experiment = experiment::experiment(tree, classes, &mut f.diags);
     f.mark_structural();
     algorithm::lower_algorithms(&mut f.model);
+    samples::lower_samples(&mut f.model);
     relations::continuous_relations(&mut f.model);
     diags.append(&mut f.diags);
     diags.append(&mut f.eval.warnings);

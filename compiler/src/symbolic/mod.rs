@@ -607,8 +607,7 @@ impl ExprPool {
                     _ => self.cmp(Cmp::Ne, now, before),
                 }
             }
-            // The structural stages refuse `sample` (`FlatModel::first_hybrid`)
-            // before converting an expression with it.
+            // Flattening lowered every `sample` (`flatten/samples.rs`).
             FExpr::Event(EventOp::Sample, _) => self.constant(0.0),
         }
     }

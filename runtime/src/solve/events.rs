@@ -71,6 +71,10 @@ pub(crate) struct EventPlan {
     /// read, the assigned variables and the discrete unknowns.
     pub tracked: Vec<Tracked>,
     pub whens: Vec<LoweredWhen>,
+    /// By relation: does it read only time, parameters, held variables and
+    /// `pre` values (no continuous unknown)? Such a relation's evaluated
+    /// value is exact, not the rounding of a solve (`sample`'s relations).
+    pub on_knowns: Vec<bool>,
 }
 
 #[derive(Clone)]
@@ -184,7 +188,7 @@ impl EventPlan {
                     .collect(),
             })
             .collect();
-        EventPlan { held: sys.discrete.held.clone(), tracked, whens }
+        EventPlan { held: sys.discrete.held.clone(), tracked, whens, on_knowns: on_knowns(sys, template) }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -194,6 +198,19 @@ impl EventPlan {
     fn n_conditions(&self) -> usize {
         self.whens.iter().flat_map(|w| &w.branches).map(|b| b.conditions.len()).sum()
     }
+}
+
+/// [`EventPlan::on_knowns`]: the relations of `template` that read no
+/// state, derivative, algebraic or observed unknown.
+fn on_knowns(sys: &ReducedSystem, template: &Tape) -> Vec<bool> {
+    let mut unknown: rustc_hash::FxHashSet<vib_compiler::Sym> = rustc_hash::FxHashSet::default();
+    unknown.extend(sys.states.iter().chain(&sys.algebraic).chain(&sys.dummy_derivatives).copied());
+    unknown.extend(sys.observed.iter().map(|(s, _)| *s));
+    template
+        .relation_exprs()
+        .iter()
+        .map(|e| sys.pool.symbols(*e).iter().all(|s| s.order == 0 && !unknown.contains(s)))
+        .collect()
 }
 
 /// One event, for the event log (`vibc run --events`).
@@ -338,12 +355,31 @@ pub(crate) fn start(plan: &EventPlan, state: &mut EventState, host: &mut impl Ev
 
 /// The events of the start: the initialization's (with `initial()` true,
 /// where the conditions that read it fire), then the start of the
-/// integration's.
+/// integration's ([`begin_integration`]).
 pub(crate) fn initialize(plan: &EventPlan, state: &mut EventState, host: &mut impl EventHost) -> Result<(), RunError> {
+    initialization(plan, state, host)?;
+    begin_integration(plan, state, host)
+}
+
+/// The initialization's event iteration, with `initial()` true.
+pub(crate) fn initialization(
+    plan: &EventPlan,
+    state: &mut EventState,
+    host: &mut impl EventHost,
+) -> Result<(), RunError> {
     host.point().0.set_initial(true);
     let before = left_limits(plan, state, host);
     start(plan, state, host);
-    iterate(plan, state, host, Cause::Initialization, before)?;
+    iterate(plan, state, host, Cause::Initialization, before)
+}
+
+/// The event at the start of the integration, `initial()` false again
+/// (a `sample` ticking at the start fires here).
+pub(crate) fn begin_integration(
+    plan: &EventPlan,
+    state: &mut EventState,
+    host: &mut impl EventHost,
+) -> Result<(), RunError> {
     host.point().0.set_initial(false);
     let before = left_limits(plan, state, host);
     iterate(plan, state, host, Cause::Start, before)
@@ -377,6 +413,8 @@ pub(crate) fn iterate(
     let mut fired_text: Vec<String> = Vec::new();
     let mut changing: Vec<String> = Vec::new();
     let mut seen: Vec<Vec<bool>> = Vec::new();
+    // Each crossed relation's lhs − rhs at the crossing (the first round).
+    let mut at_crossing: Vec<(usize, f64)> = Vec::new();
     let mut rounds = 0;
     loop {
         rounds += 1;
@@ -398,7 +436,15 @@ pub(crate) fn iterate(
             .hint("the discrete equations switch each other back and forth: check the conditions that set these variables"));
         }
         host.solve_again()?;
-        if relations_changed(host, &crossed, !matches!(cause, Cause::Initialization), &mut seen) {
+        if at_crossing.is_empty() && !crossed.is_empty() {
+            let (tape, t, y, yp) = host.point();
+            tape.held = false;
+            tape.run(t, y, yp);
+            tape.held = true;
+            at_crossing = crossed.iter().map(|&r| (r, gap(tape.relation_sides(r)))).collect();
+        }
+        let still_crossed = still_at_crossing(plan, host, &at_crossing);
+        if relations_changed(host, &still_crossed, !matches!(cause, Cause::Initialization), &mut seen) {
             continue;
         }
         run_events(host);
@@ -464,52 +510,154 @@ pub(crate) fn relocate_crossing(
     relocate_within(ida, lo.max(from), hi, t, info, tol)
 }
 
+/// The root functions at IDA's current point, which is consistent (an
+/// output time solved, or the restart after an event): what
+/// [`crossing_between`] takes as the values at the start of the next
+/// interval, where IDA may no longer interpolate.
+pub(crate) fn roots_here(ida: &mut Ida<Problem>) -> Vec<f64> {
+    let (p, t, y, yp) = ida.problem_at_mut();
+    let mut g = vec![0.0; p.tape.n_relations()];
+    crate::solve::ida::DaeProblem::roots(p, t, &*y, &*yp, &mut g);
+    g
+}
+
+/// What [`crossing_between`] found: the event (its time and roots, IDA
+/// moved there), and else the root functions at the output time.
+pub(crate) enum Between {
+    Event(f64, Vec<i32>),
+    Quiet(Option<Vec<f64>>),
+}
+
 /// A crossing between `from` and the output time `t` that IDA's polynomial
 /// put after `t`: a root function whose consistent values at the two ends
-/// differ in sign. The event's time (located as in [`relocate_crossing`])
-/// and its roots, IDA moved there; `None` when there is none.
+/// differ in sign (when IDA still interpolates at `from`). The event's
+/// time (located as in [`relocate_crossing`]) and its roots, IDA moved
+/// there. A root function exactly zero at `from` (its values there given
+/// as `at_from` when the last event or output left them: IDA interpolates
+/// only within its last step) that leaves zero to the side its relation is
+/// not held on is an event too ([`left_threshold`]).
 pub(crate) fn crossing_between(
     ida: &mut Ida<Problem>,
     from: f64,
+    at_from: Option<Vec<f64>>,
     t: f64,
     tol: Tolerances<'_>,
-) -> Option<(f64, Vec<i32>)> {
+) -> Between {
     if ida.problem_ref().tape.n_relations() == 0 || from >= t || from.is_nan() {
-        return None;
+        return Between::Quiet(None);
     }
     let n = ida.y().len();
     let (mut y, mut yp) = (vec![0.0; n], vec![0.0; n]);
-    let g_from = consistent_roots(ida, from, &mut y, &mut yp, tol)?;
-    let g_t = consistent_roots(ida, t, &mut y, &mut yp, tol)?;
-    // Only a crossing that switches its relation (not one back to the side
-    // it is held on, a rounding error after the last event).
+    let interpolated = consistent_roots(ida, from, &mut y, &mut yp, tol);
+    let Some(g_t) = consistent_roots(ida, t, &mut y, &mut yp, tol) else { return Between::Quiet(None) };
     let tape = &ida.problem_ref().tape;
-    let info: Vec<i32> = g_from
-        .iter()
-        .zip(&g_t)
-        .enumerate()
-        .map(|(k, (a, b))| {
-            let dir = if *b > *a { 1 } else { -1 };
-            let crosses = *a != 0.0 && *b != 0.0 && (*a > 0.0) != (*b > 0.0);
-            if crosses && tape.crossing_value(k, dir > 0) != tape.held_value(k) {
-                dir
-            } else {
-                0
-            }
-        })
-        .collect();
+    let switches = |k: usize, dir: i32| tape.crossing_value(k, dir > 0) != tape.held_value(k);
+    // A root function exactly zero at `from` (as the last event left it)
+    // that left zero to the side its relation is not held on.
+    let g_from = at_from.as_ref().or(interpolated.as_ref());
+    let left: Vec<i32> = match g_from {
+        Some(g_from) => g_from
+            .iter()
+            .zip(&g_t)
+            .enumerate()
+            .map(|(k, (a, b))| {
+                let dir = b.signum() as i32;
+                if *a == 0.0 && *b != 0.0 && switches(k, dir) {
+                    dir
+                } else {
+                    0
+                }
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    // A crossing, seen where IDA still interpolates at `from`. Only one
+    // that switches its relation (not one back to the side it is held on,
+    // a rounding error after the last event).
+    let info: Vec<i32> = match &interpolated {
+        Some(g_from) => g_from
+            .iter()
+            .zip(&g_t)
+            .enumerate()
+            .map(|(k, (a, b))| {
+                let dir = if *b > *a { 1 } else { -1 };
+                let crosses = *a != 0.0 && *b != 0.0 && (*a > 0.0) != (*b > 0.0);
+                if crosses && switches(k, dir) {
+                    dir
+                } else {
+                    0
+                }
+            })
+            .collect(),
+        None => Vec::new(),
+    };
     if info.iter().all(|d| *d == 0) {
+        if left.iter().any(|d| *d != 0) {
+            let lo = from.max(ida.last_step().0);
+            if let Some((at, left)) = left_threshold(ida, lo, t, left, tol) {
+                return Between::Event(at, left);
+            }
+        }
         // Back to IDA's own point at `t` (the output's values are solved
         // from it again by the caller).
-        return None;
+        return Between::Quiet(Some(g_t));
     }
+    let g_from = interpolated.expect("a crossing was seen on it");
     let (at, info) = locate(ida, [from, t], t, &info, tol, [&g_from, &g_t, &g_t]);
     if at == t {
         let (_, _, y0, yp0) = ida.problem_at_mut();
         y0.copy_from_slice(&y);
         yp0.copy_from_slice(&yp);
     }
-    Some((at, info))
+    Between::Event(at, info)
+}
+
+/// The relations of `info`, exactly at their thresholds at the last event
+/// (which left them there: a gear or a clutch at its breakaway, where the
+/// acceleration is zero at that instant and the speed grows with the
+/// square of the time after), are clear of them at `t` on the side they
+/// are not held on. IDA reports no root for a function that leaves zero,
+/// so the event is found here: at the earliest time, by bisection, where
+/// every one of them is clear (beyond rounding, as
+/// [`Tape::relations_at_threshold`] judges) on its new side, no earlier
+/// than `from` (the start of IDA's last step, if the event was before);
+/// IDA is moved there.
+fn left_threshold(
+    ida: &mut Ida<Problem>,
+    from: f64,
+    t: f64,
+    info: Vec<i32>,
+    tol: Tolerances<'_>,
+) -> Option<(f64, Vec<i32>)> {
+    let n = ida.y().len();
+    let (mut y, mut yp) = (vec![0.0; n], vec![0.0; n]);
+    let clear_at = |ida: &mut Ida<Problem>, c: f64, y: &mut [f64], yp: &mut [f64]| -> Option<bool> {
+        let g = consistent_roots(ida, c, y, yp, tol)?;
+        let tape = &ida.problem_ref().tape;
+        let near = tape.relations_at_threshold();
+        Some(
+            info.iter()
+                .enumerate()
+                .filter(|(_, d)| **d != 0)
+                .all(|(k, d)| (g[k] > 0.0) == (*d > 0) && g[k] != 0.0 && near[tape.relation_of_root(k)].is_none()),
+        )
+    };
+    if !clear_at(ida, t, &mut y, &mut yp)? {
+        return None;
+    }
+    let resolution = 100.0 * f64::EPSILON * (t.abs() + (t - from));
+    let (mut lo, mut hi) = (from, t);
+    while hi - lo > resolution {
+        let c = 0.5 * (lo + hi);
+        if clear_at(ida, c, &mut y, &mut yp)? {
+            hi = c;
+        } else {
+            lo = c;
+        }
+    }
+    consistent_roots(ida, hi, &mut y, &mut yp, tol)?;
+    ida.move_to(hi, &y, &yp);
+    Some((hi, info))
 }
 
 /// [`relocate_crossing`] within [lo, hi], IDA's root at `t`.
@@ -736,6 +884,37 @@ fn relations_changed(
     }
     seen.push(next);
     true
+}
+
+fn gap((l, r): (f64, f64)) -> f64 {
+    l - r
+}
+
+/// The crossed relations that still hold the value their crossing gave
+/// them. A crossed relation sits at its threshold, where its evaluated
+/// value is rounding; but one on known values alone
+/// ([`EventPlan::on_knowns`]) whose sides a discrete change at the event
+/// moved away (the relation `time >= start + interval*pre(k)` of a
+/// `sample` once its tick counter `k` steps) has its evaluated value, as
+/// any other relation. (One on unknowns keeps its crossing's value: a
+/// friction element's path parameter moves with its mode, and its
+/// relations must not switch back with it.)
+fn still_at_crossing(plan: &EventPlan, host: &mut impl EventHost, at_crossing: &[(usize, f64)]) -> Vec<usize> {
+    let (tape, t, y, yp) = host.point();
+    tape.held = false;
+    tape.run(t, y, yp);
+    tape.held = true;
+    let moved = |r: usize, before: f64| {
+        let (l, rhs) = tape.relation_sides(r);
+        let scale = 1e-9 * l.abs().max(rhs.abs()).max(1.0);
+        let now = gap((l, rhs));
+        (now - before).abs() > scale && now.abs() > scale
+    };
+    at_crossing
+        .iter()
+        .filter(|(r, before)| !plan.on_knowns.get(*r).copied().unwrap_or(false) || !moved(*r, *before))
+        .map(|(r, _)| *r)
+        .collect()
 }
 
 /// Step 3: the branches whose condition became true run. Whether any did.

@@ -748,6 +748,7 @@ impl<'m> Simulator<'m> {
             relation_texts,
             event_rows,
             pending: Vec::new(),
+            roots_at: None,
         };
         if n == 0 && hybrid {
             return Err(fail(
@@ -794,13 +795,17 @@ impl<'m> Simulator<'m> {
             let atol = crate::ida::absolute_tolerances(&self.nominals, n, &exp.solver);
             let tol = Tolerances { rtol: exp.solver.rtol, atol: &atol };
             let mut host = events::IdaHost { ida: &mut ida, solve: events::Restart { stop: exp.stop, tol } };
-            let initial = events::initialize(&plan, &mut state, &mut host);
+            let initial = events::initialization(&plan, &mut state, &mut host);
             if let Err(e) = initial {
                 return Err(fail(e, names.clone()));
             }
             let engine = Engine::Integrated(Box::new(ida));
+            let all_names = names.clone();
             let mut s = session(engine, inputs, names);
             s.discrete = state;
+            if let Err(e) = s.begin_integration() {
+                return Err(fail(e, all_names));
+            }
             if let Some((t, _)) = s.discrete.terminated {
                 s.stop = t;
             }
@@ -992,6 +997,9 @@ pub struct Session {
     event_rows: bool,
     /// Rows recorded at events since the last call of `record`.
     pending: Vec<(f64, Vec<f64>)>,
+    /// The root functions at the last output time or event restart, where
+    /// the next search for a crossing starts.
+    roots_at: Option<(f64, Vec<f64>)>,
 }
 
 /// A model's top-level inputs during a run: live values on the tape
@@ -1479,6 +1487,27 @@ impl Session {
         self.event_at(t, &info)
     }
 
+    /// The event at the start of the integration, after the
+    /// initialization: with the initialization's values as the row before
+    /// it when it changes them (an output at the start then has two rows,
+    /// as at any event).
+    fn begin_integration(&mut self) -> Result<(), RunError> {
+        let Engine::Integrated(ida) = &mut self.engine else { return Ok(()) };
+        let before = self.event_rows.then(|| current_row(&self.columns, ida));
+        let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
+        let mut host = events::IdaHost { ida, solve: events::Restart { stop: self.stop, tol } };
+        events::begin_integration(&self.plan, &mut self.discrete, &mut host)?;
+        let bits = |row: &[f64]| row.iter().map(|x| x.to_bits()).collect::<Vec<u64>>();
+        if let Some(row) = before {
+            let after = current_row(&self.columns, ida);
+            if bits(&row) != bits(&after) {
+                self.pending.push((ida.time(), row));
+                self.pending.push((ida.time(), after));
+            }
+        }
+        Ok(())
+    }
+
     /// After an output time `tout` reached from `from`: a crossing in
     /// between that IDA's polynomial put after `tout` (so no root yet),
     /// seen on consistent values at both ends, is an event where it is.
@@ -1486,13 +1515,27 @@ impl Session {
     fn crossing_before(&mut self, from: f64, tout: f64) -> Result<bool, RunError> {
         let Engine::Integrated(ida) = &mut self.engine else { return Ok(false) };
         let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
-        match events::crossing_between(ida, from, tout, tol) {
-            Some((t, info)) => self.event_at(t, &info).map(|_| true),
-            None => Ok(false),
+        let at_from = self.roots_at.take().filter(|(t, _)| *t == from).map(|(_, g)| g);
+        match events::crossing_between(ida, from, at_from, tout, tol) {
+            events::Between::Event(t, info) => self.event_at(t, &info).map(|_| true),
+            events::Between::Quiet(g) => {
+                self.roots_at = g.map(|g| (tout, g));
+                Ok(false)
+            }
         }
     }
 
+    /// The event at `t`; then the root functions at the restart, for the
+    /// next [`Session::crossing_before`].
     fn event_at(&mut self, t: f64, info: &[i32]) -> Result<f64, RunError> {
+        let t = self.handle_event(t, info)?;
+        if let Engine::Integrated(ida) = &mut self.engine {
+            self.roots_at = Some((ida.time(), events::roots_here(ida)));
+        }
+        Ok(t)
+    }
+
+    fn handle_event(&mut self, t: f64, info: &[i32]) -> Result<f64, RunError> {
         self.events += 1;
         let Engine::Integrated(ida) = &mut self.engine else { return Ok(t) };
         if self.plan.is_empty() {

@@ -394,6 +394,12 @@ impl Tape {
             .collect()
     }
 
+    /// The two sides of relation `r` at the last evaluation.
+    pub fn relation_sides(&self, r: usize) -> (f64, f64) {
+        let (_, _, a, b) = self.relations[r];
+        (self.regs[a as usize], self.regs[b as usize])
+    }
+
     /// The expression of each relation (by relation).
     pub fn relation_exprs(&self) -> Vec<ExprId> {
         let mut of_op: rustc_hash::FxHashMap<u32, ExprId> = rustc_hash::FxHashMap::default();

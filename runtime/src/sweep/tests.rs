@@ -494,3 +494,35 @@ fn a_sweep_of_a_clutch_with_events_follows_the_lock_up() {
         assert!((row.metrics[1] - w1).abs() < 1e-6, "fn_max = {fn_max}: J1.w = {} against {w1}", row.metrics[1]);
     }
 }
+
+/// A sweep over the seed of a noise source gives, bit for bit, what a run
+/// of each seed alone gives, and a seed twice in the grid the same twice.
+#[test]
+fn a_sweep_over_noise_seeds_repeats_each_seed_bit_for_bit() {
+    let compiled = Compiled::from_source("noise.vib", crate::library_hybrid_tests::NOISE).expect("compiles");
+    let grid = Grid::parse(&["noise.seed=7,8,7".to_string()]).unwrap();
+    let metrics = vec![Metric::parse("final(x)").unwrap(), Metric::parse("max(noise.y)").unwrap()];
+    let mut exp = compiled.experiment();
+    exp.stop = 2.0;
+    let sweep = Sweep::new(&compiled, exp.clone(), grid, metrics).unwrap();
+    let table = sweep.run(&|| {});
+    let bits = |row: &table::Row| row.metrics.iter().map(|m| m.to_bits()).collect::<Vec<u64>>();
+    assert!(
+        table.rows.iter().all(|r| r.error.is_none()),
+        "{:?}",
+        table.rows.iter().map(|r| &r.error).collect::<Vec<_>>()
+    );
+    assert_eq!(bits(&table.rows[0]), bits(&table.rows[2]), "seed 7 twice");
+    assert_ne!(bits(&table.rows[0]), bits(&table.rows[1]), "seeds 7 and 8");
+    let seed = compiled.parameter("noise.seed").expect("a run-time parameter");
+    exp.parameters.push((seed, 7.0));
+    let r = compiled.simulate(&exp).expect("runs");
+    let x = r.column("x").expect("x");
+    let y = r.column("noise.y").expect("y");
+    let max_y = y.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    assert_eq!(
+        bits(&table.rows[0]),
+        vec![x.last().unwrap().to_bits(), max_y.to_bits()],
+        "the sweep's row is the run alone"
+    );
+}

@@ -1,0 +1,193 @@
+//! `sample(start, interval)` as a tick counter and a relation on time.
+//!
+//! Each distinct `sample(s, i)` of the model gets a hidden, protected
+//! Integer `$sampleN`, the index of its next tick, held by a `when`:
+//!
+//! ```text
+//! when initial() then $sampleN = max(0, ceil((time - s)/i - 1e-9));
+//! elsewhen not initial() and time >= s + i*pre($sampleN) then $sampleN = pre($sampleN) + 1;
+//! end when;
+//! ```
+//!
+//! and the `sample` call itself becomes that `elsewhen`'s condition. It is
+//! true at the event where `time` reaches the next tick (an ordinary
+//! relation, which the integrator's root finding locates), for the whole
+//! of that event's first iteration, in every `when` that reads it (they all
+//! see the same `pre` value); the counter's step makes it false again
+//! before the next iteration, so it is false during the integration. The
+//! initial value of the counter skips the ticks before the start; a tick
+//! at the start itself fires at the first event after the initialization
+//! (specification §8.6: a `when` is active during initialization only
+//! through `initial()`), as in Dymola and OpenModelica. An `assert` checks
+//! `interval > 0`.
+//!
+//! In: the flat model after flattening (the `sample` calls in its
+//! equations, initial equations, asserts and `when`s). Out: the same model
+//! without them, with one counter variable, one `when` and one assert per
+//! distinct pair of arguments. Must not: touch algorithm sections the
+//! lowering of algorithms kept (the structural stages refuse those), or
+//! change anything in a model without `sample`.
+
+use super::flat::*;
+use crate::builtins::Func;
+use std::sync::Arc;
+
+/// Replaces the model's `sample` calls by their counters' relations.
+pub(super) fn lower_samples(model: &mut FlatModel) {
+    let mut counters = Counters { found: Vec::new(), first_var: model.variables.len() as u32 };
+    let mut sites = std::mem::take(&mut model.equations);
+    for eq in &mut sites {
+        counters.lower_equation(eq);
+    }
+    model.equations = sites;
+    let mut initial = std::mem::take(&mut model.initial_equations);
+    for eq in &mut initial {
+        counters.lower_equation(eq);
+    }
+    model.initial_equations = initial;
+    for a in &mut model.asserts {
+        counters.lower(&mut a.condition, &a.origin);
+    }
+    for w in &mut model.whens {
+        for b in &mut w.branches {
+            for c in &mut b.conditions {
+                counters.lower(c, &w.origin);
+            }
+            for eq in &mut b.equations {
+                counters.lower(&mut eq.rhs, &w.origin);
+            }
+            for st in &mut b.actions {
+                match &mut st.kind {
+                    FlatStatementKind::Reinit { value: e, .. } | FlatStatementKind::Assert { condition: e, .. } => {
+                        counters.lower(e, &w.origin)
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+    for (n, c) in counters.found.into_iter().enumerate() {
+        add_counter(model, c, n + 1);
+    }
+}
+
+/// One distinct `sample(start, interval)`.
+struct Counter {
+    start: FExpr,
+    interval: FExpr,
+    /// Where it was first written.
+    origin: Origin,
+    /// Its variable's id, once the model has it.
+    var: VarId,
+}
+
+struct Counters {
+    found: Vec<Counter>,
+    /// The id of the first counter's variable: the model's size.
+    first_var: u32,
+}
+
+impl Counters {
+    fn lower_equation(&mut self, eq: &mut FlatEquation) {
+        let origin = eq.origin.clone();
+        self.lower(&mut eq.lhs, &origin);
+        self.lower(&mut eq.rhs, &origin);
+    }
+
+    /// Replaces every `sample` in `e`.
+    fn lower(&mut self, e: &mut FExpr, origin: &Origin) {
+        match e {
+            FExpr::Event(EventOp::Sample, args) if args.len() == 2 => {
+                let k = self.counter(&args[0], &args[1], origin);
+                *e = fires(&self.found[k]);
+            }
+            FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => self.lower(x, origin),
+            FExpr::Binary(_, a, b) => {
+                self.lower(a, origin);
+                self.lower(b, origin);
+            }
+            FExpr::If(c, a, b) => {
+                self.lower(c, origin);
+                self.lower(a, origin);
+                self.lower(b, origin);
+            }
+            FExpr::Call(_, args) | FExpr::Event(_, args) => args.iter_mut().for_each(|a| self.lower(a, origin)),
+            FExpr::FnCall(call) => call.args.iter_mut().for_each(|a| self.lower(a, origin)),
+            FExpr::Const(_) | FExpr::Bool(_) | FExpr::Var(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
+        }
+    }
+
+    /// The index of the counter of `sample(start, interval)`, made on first use.
+    fn counter(&mut self, start: &FExpr, interval: &FExpr, origin: &Origin) -> usize {
+        if let Some(k) = self.found.iter().position(|c| c.start == *start && c.interval == *interval) {
+            return k;
+        }
+        let var = VarId(self.first_var + self.found.len() as u32);
+        self.found.push(Counter { start: start.clone(), interval: interval.clone(), origin: origin.clone(), var });
+        self.found.len() - 1
+    }
+}
+
+/// `not initial() and time >= start + interval*pre(counter)`.
+fn fires(c: &Counter) -> FExpr {
+    let next = FExpr::binary(
+        BinOp::Add,
+        c.start.clone(),
+        FExpr::binary(BinOp::Mul, c.interval.clone(), FExpr::Event(EventOp::Pre, vec![FExpr::Var(c.var)])),
+    );
+    FExpr::binary(BinOp::And, FExpr::Not(Box::new(FExpr::Initial)), FExpr::binary(BinOp::Ge, FExpr::Time, next))
+}
+
+/// The counter's variable, its `when` and the assert on the interval.
+fn add_counter(model: &mut FlatModel, c: Counter, n: usize) {
+    debug_assert_eq!(c.var.0 as usize, model.variables.len());
+    let span = c.origin.span;
+    model.variables.push(FlatVar {
+        name: format!("$sample{n}"),
+        ty: ScalarType::Integer,
+        variability: Variability::Discrete,
+        causality: Causality::None,
+        flow: false,
+        external_input: false,
+        protected: true,
+        binding: None,
+        value: None,
+        start: Some(FExpr::Const(0.0)),
+        start_value: Some(0.0),
+        fixed: Some(true),
+        unit: None,
+        display_unit: None,
+        min: None,
+        max: None,
+        nominal: None,
+        state_select: StateSelect::Default,
+        structural: false,
+        doc: Some(Arc::from("the index of the next tick of a `sample(start, interval)`")),
+        span,
+        user_span: span,
+    });
+    let k = FExpr::Var(c.var);
+    let pre_k = FExpr::Event(EventOp::Pre, vec![k.clone()]);
+    // The ticks before the start (a tick at the start itself is not
+    // before it, hence the margin below one part in 10⁹ of an interval).
+    let elapsed =
+        FExpr::binary(BinOp::Div, FExpr::binary(BinOp::Sub, FExpr::Time, c.start.clone()), c.interval.clone());
+    let skipped = FExpr::Call(
+        Func::Max,
+        vec![FExpr::Const(0.0), FExpr::Call(Func::Ceil, vec![FExpr::binary(BinOp::Sub, elapsed, FExpr::Const(1e-9))])],
+    );
+    let equation = |rhs: FExpr| FlatEquation { lhs: k.clone(), rhs, origin: c.origin.clone() };
+    let at_start = WhenBranch { conditions: vec![FExpr::Initial], equations: vec![equation(skipped)], actions: vec![] };
+    let at_tick = WhenBranch {
+        conditions: vec![fires(&c)],
+        equations: vec![equation(FExpr::binary(BinOp::Add, pre_k, FExpr::Const(1.0)))],
+        actions: vec![],
+    };
+    model.whens.push(FlatWhen { branches: vec![at_start, at_tick], origin: c.origin.clone() });
+    model.asserts.push(FlatAssert {
+        condition: FExpr::binary(BinOp::Gt, c.interval.clone(), FExpr::Const(0.0)),
+        message: "the interval of `sample(start, interval)` must be positive".to_string(),
+        origin: c.origin,
+        warning: false,
+    });
+}
