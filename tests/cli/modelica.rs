@@ -148,7 +148,7 @@ const EXAMPLES: &[(&str, Reached)] = &[
     ("Translational.Examples.EddyCurrentBrake", Reached::Matched),
     ("Translational.Examples.Friction", Reached::Checked),
     ("Translational.Examples.GenerationOfFMUs", Reached::Matched),
-    ("Translational.Examples.HeatLosses", Reached::Checked),
+    ("Translational.Examples.HeatLosses", Reached::Simulated),
     ("Translational.Examples.Vehicle", Reached::Checked),
     ("Rotational.Examples.Backlash", Reached::Matched),
     ("Rotational.Examples.CoupledClutches", Reached::Matched),
@@ -161,7 +161,7 @@ const EXAMPLES: &[(&str, Reached)] = &[
     ("Rotational.Examples.LossyGearDemo3", Reached::Matched),
     ("Rotational.Examples.OneWayClutch", Reached::Matched),
     ("Rotational.Examples.OneWayClutchDisengaged", Reached::Matched),
-    ("Rotational.Examples.SimpleGearShift", Reached::Checked),
+    ("Rotational.Examples.SimpleGearShift", Reached::Simulated),
 ];
 
 /// The one tolerance of the comparison: each signal within this fraction

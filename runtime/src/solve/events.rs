@@ -510,6 +510,41 @@ pub(crate) fn relocate_crossing(
     relocate_within(ida, lo.max(from), hi, t, info, tol)
 }
 
+/// The crossed roots of `info` whose relation is within rounding of its
+/// threshold at the host's point and still is a little later (along y′,
+/// the rest solved there): rounding noise around the threshold, as IDA's
+/// values of the speed of a stuck element cross zero back and forth. A
+/// true crossing moves away from its threshold.
+pub(crate) fn noise_crossings(host: &mut impl EventHost, info: &[i32]) -> Vec<usize> {
+    let crossed: Vec<usize> = (0..info.len()).filter(|k| info[*k] != 0).collect();
+    if crossed.is_empty() {
+        return crossed;
+    }
+    let (tape, t, y, yp) = host.point();
+    tape.held = false;
+    tape.run(t, y, yp);
+    tape.held = true;
+    let near = tape.relations_at_threshold();
+    let now: Vec<usize> = crossed.into_iter().filter(|k| near[tape.relation_of_root(*k)].is_some()).collect();
+    if now.is_empty() {
+        return now;
+    }
+    let dt = 1e-6 * t.abs().max(1.0);
+    let (here, here_p) = (y.to_vec(), yp.to_vec());
+    let mut ahead: Vec<f64> = here.iter().zip(&here_p).map(|(a, b)| a + dt * b).collect();
+    let mut ahead_p = here_p.clone();
+    if !host.solve_at(t + dt, &mut ahead, &mut ahead_p) {
+        return Vec::new();
+    }
+    let (tape, _, _, _) = host.point();
+    tape.held = false;
+    tape.run(t + dt, &ahead, &ahead_p);
+    let later = tape.relations_at_threshold();
+    tape.run(t, &here, &here_p);
+    tape.held = true;
+    now.into_iter().filter(|k| later[tape.relation_of_root(*k)].is_some()).collect()
+}
+
 /// The root functions at IDA's current point, which is consistent (an
 /// output time solved, or the restart after an event): what
 /// [`crossing_between`] takes as the values at the start of the next
@@ -540,6 +575,7 @@ pub(crate) fn crossing_between(
     ida: &mut Ida<Problem>,
     from: f64,
     at_from: Option<Vec<f64>>,
+    was_muted: &[usize],
     t: f64,
     tol: Tolerances<'_>,
 ) -> Between {
@@ -555,7 +591,10 @@ pub(crate) fn crossing_between(
     // A root function exactly zero at `from` (as the last event left it)
     // that left zero to the side its relation is not held on.
     let g_from = at_from.as_ref().or(interpolated.as_ref());
-    let left: Vec<i32> = match g_from {
+    // And so is one muted since its last crossing, of rounding noise
+    // (`noise_crossings`), that is now clear of its threshold on that side.
+    let near = tape.relations_at_threshold();
+    let mut left: Vec<i32> = match g_from {
         Some(g_from) => g_from
             .iter()
             .zip(&g_t)
@@ -569,8 +608,14 @@ pub(crate) fn crossing_between(
                 }
             })
             .collect(),
-        None => Vec::new(),
+        None => vec![0; g_t.len()],
     };
+    for &k in was_muted {
+        let dir = g_t[k].signum() as i32;
+        if g_t[k] != 0.0 && switches(k, dir) && near[tape.relation_of_root(k)].is_none() {
+            left[k] = dir;
+        }
+    }
     // A crossing, seen where IDA still interpolates at `from`. Only one
     // that switches its relation (not one back to the side it is held on,
     // a rounding error after the last event).

@@ -1516,7 +1516,8 @@ impl Session {
         let Engine::Integrated(ida) = &mut self.engine else { return Ok(false) };
         let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
         let at_from = self.roots_at.take().filter(|(t, _)| *t == from).map(|(_, g)| g);
-        match events::crossing_between(ida, from, at_from, tout, tol) {
+        let was_muted = ida.problem().tape.unmute_roots();
+        match events::crossing_between(ida, from, at_from, &was_muted, tout, tol) {
             events::Between::Event(t, info) => self.event_at(t, &info).map(|_| true),
             events::Between::Quiet(g) => {
                 self.roots_at = g.map(|g| (tout, g));
@@ -1564,6 +1565,20 @@ impl Session {
         // and IDA's own values at the root are on the right side. Not an
         // event: IDA restarts from its own values, so that it does not
         // find the same crossing again at once.
+        // A crossing of rounding noise around a threshold is muted until the
+        // next output time (`events::noise_crossings`), where it is looked
+        // at again.
+        let mut info = info.to_vec();
+        let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
+        let noise = {
+            let mut host = events::IdaHost { ida, solve: events::Restart { stop: self.stop, tol } };
+            events::noise_crossings(&mut host, &info)
+        };
+        for k in noise {
+            ida.problem().tape.mute_root(k);
+            info[k] = 0;
+        }
+        let info = &info[..];
         let p = ida.problem();
         let switches = info
             .iter()

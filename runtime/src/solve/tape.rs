@@ -95,6 +95,10 @@ pub struct Tape {
     group_roots: Vec<Vec<u32>>,
     /// The relations that are root functions (indices into `relations`).
     active: Vec<usize>,
+    /// By root function: muted, its value a constant on the side its
+    /// relation is held on, so that the integrator sees no crossing of it
+    /// ([`Tape::mute_root`]).
+    muted: Vec<bool>,
     /// The value each event relation holds between events.
     pub modes: Vec<bool>,
     /// Hold the event relations at `modes` (during integration), or
@@ -227,6 +231,7 @@ impl Tape {
             programs,
             group_roots,
             active,
+            muted: Vec::new(),
             modes,
             held: false,
             inputs: Vec::new(),
@@ -487,11 +492,38 @@ impl Tape {
         fold_constants(&mut self.ops, &mut self.regs, &self.relation_of);
     }
 
-    /// Root functions `lhs - rhs` of the event relations (after `run`).
+    /// Root functions `lhs - rhs` of the event relations (after `run`);
+    /// a muted one is ±1, on the side its relation is held on.
     pub fn root_values(&self, g: &mut [f64]) {
-        for (k, (_, _, a, b)) in self.active.iter().map(|r| &self.relations[*r]).enumerate() {
-            g[k] = self.regs[*a as usize] - self.regs[*b as usize];
+        for (k, (_, op, a, b)) in self.active.iter().map(|r| &self.relations[*r]).enumerate() {
+            g[k] = if self.muted.get(k).copied().unwrap_or(false) {
+                let positive = matches!(op, Cmp::Gt | Cmp::Ge) == self.held_value(k);
+                if positive {
+                    1.0
+                } else {
+                    -1.0
+                }
+            } else {
+                self.regs[*a as usize] - self.regs[*b as usize]
+            };
         }
+    }
+
+    /// Mutes root function `k` (see [`Tape::root_values`]): a relation
+    /// whose crossings are rounding noise around its threshold (the speed
+    /// of a stuck element).
+    pub fn mute_root(&mut self, k: usize) {
+        if self.muted.len() < self.active.len() {
+            self.muted.resize(self.active.len(), false);
+        }
+        self.muted[k] = true;
+    }
+
+    /// Lets every muted root function go; the ones that were muted.
+    pub fn unmute_roots(&mut self) -> Vec<usize> {
+        let was: Vec<usize> = (0..self.muted.len()).filter(|k| self.muted[*k]).collect();
+        self.muted.clear();
+        was
     }
 
     /// Sets every held relation to its value now (after `run` with
