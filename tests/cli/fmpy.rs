@@ -330,6 +330,48 @@ fn a_stick_slip_model_runs_through_its_sticking_phases_in_both_interfaces() {
     }
 }
 
+/// A seeded noise source (`sample` ticks every 0.01 s, events for the
+/// importer) gives the same values, bit for bit, through FMPy's Model
+/// Exchange and Co-Simulation as `vibc run`; and the lag it drives follows
+/// the exact solution for a piecewise-constant input, x(k+1) = y(k) +
+/// (x(k) − y(k))·e^(−0.01/0.05), from those values.
+#[test]
+fn a_seeded_noise_source_is_the_same_through_both_interfaces() {
+    let fmpy = &fixture().fmpy;
+    let scratch = scratch();
+    let dir = scratch.path();
+    let model = root().join("tests/fmu/noise.vib");
+    let fmu = dir.join("NoiseLag.fmu");
+    export_validated(fmpy, model.to_str().unwrap(), &fmu);
+    // The held values, read at the middle of each sample period.
+    let held = |rows: &[Vec<f64>]| -> Vec<(f64, u64)> {
+        let mid = |t: f64| ((t / 0.005).round() as i64) % 2 == 1 && ((t / 0.005) - (t / 0.005).round()).abs() < 1e-6;
+        rows.iter().filter(|r| mid(r[0])).map(|r| (r[0], r[1].to_bits())).collect()
+    };
+    let csv = dir.join("noise-vibc.csv");
+    let (code, out, err) =
+        vibc(&["run", model.to_str().unwrap(), "--vars", "noise.y,x", "--out", csv.to_str().unwrap(), "--no-plot"]);
+    assert_eq!(code, 0, "{out}{err}");
+    let ours = held(&table(&csv).1);
+    assert_eq!(ours.len(), 100, "a value in each of the 100 periods");
+    for interface in ["ModelExchange", "CoSimulation"] {
+        let csv = dir.join(format!("noise-{interface}.csv"));
+        let args = ["--stop-time", "1", "--output-interval", "0.005", "--output-variables", "noise.y", "x"];
+        fmpy_simulate(fmpy, &fmu, interface, &args, &csv, dir);
+        let (_, rows) = table(&csv);
+        assert_eq!(held(&rows), ours, "{interface}: the same noise, bit for bit");
+        // The lag at the ticks k·0.01, from the held values alone.
+        let phi = (-0.01f64 / 0.05).exp();
+        let mut x = 0.0;
+        for (k, (_, y)) in ours.iter().enumerate().take(99) {
+            x = f64::from_bits(*y) + (x - f64::from_bits(*y)) * phi;
+            let t = 0.01 * (k + 1) as f64;
+            let row = rows.iter().rev().find(|r| (r[0] - t).abs() < 1e-9).expect("a row at the tick");
+            assert!((row[2] - x).abs() < 1e-6, "{interface}: x({t}) = {} against {x}", row[2]);
+        }
+    }
+}
+
 /// `vibc run MODEL` at rtol 1e-9 every `interval` seconds with `--set`s,
 /// recording `variable` (into `dir`, files named by `label`): its time
 /// series, for comparing with FMPy's.

@@ -281,17 +281,17 @@ fn change_sample_and_pre_of_a_parameter_lower_to_their_flat_forms() {
     assert!(!matches!(m.equations[1].rhs, FExpr::Event(..)), "pre of a parameter is the parameter");
     // `sample` is a relation on its tick counter, a protected Integer held
     // by a `when` of its own, with an assert on the interval.
-    let k = m.variables.iter().find(|v| v.name == "$sample1").expect("the counter");
+    let k = m.variables.iter().find(|v| v.name == "_sample1").expect("the counter");
     assert!(k.protected && k.ty == ScalarType::Integer && k.variability == Variability::Discrete);
-    assert_eq!(m.expr_text(&m.whens[0].branches[0].conditions[0]), "not initial() and time >= 0 + 0.1*pre($sample1)");
+    assert_eq!(m.expr_text(&m.whens[0].branches[0].conditions[0]), "not initial() and time >= 0 + 0.1*pre(_sample1)");
     let counter = &m.whens[1];
     let texts: Vec<(String, String)> =
         counter.branches.iter().map(|b| (m.expr_text(&b.conditions[0]), m.equation_text(&b.equations[0]))).collect();
     assert_eq!(
         texts,
         [
-            ("initial()".to_string(), "$sample1 = max(0, ceil((time - 0)/0.1 - 1e-9))".to_string()),
-            ("not initial() and time >= 0 + 0.1*pre($sample1)".to_string(), "$sample1 = pre($sample1) + 1".to_string()),
+            ("initial()".to_string(), "_sample1 = max(0, ceil((time - 0)/0.1 - 1e-9))".to_string()),
+            ("not initial() and time >= 0 + 0.1*pre(_sample1)".to_string(), "_sample1 = pre(_sample1) + 1".to_string()),
         ]
     );
     assert_eq!(m.expr_text(&m.asserts[0].condition), "0.1 > 0");
@@ -332,7 +332,7 @@ fn reducing_a_hybrid_model_keeps_its_when_as_the_discrete_part() {
     let sm = sampled.model.as_ref().expect("a model");
     let sys = crate::reduce_model(sm, &mut Vec::new()).expect("reduces");
     let held: Vec<&str> = sys.discrete.held.iter().map(|v| sm.var(*v).name.as_str()).collect();
-    assert_eq!(held, ["y", "$sample1"]);
+    assert_eq!(held, ["y", "_sample1"]);
 }
 
 /// MSL's sources and hard stops: `integer` of a variable is `floor` at

@@ -1,11 +1,11 @@
 //! `sample(start, interval)` as a tick counter and a relation on time.
 //!
 //! Each distinct `sample(s, i)` of the model gets a hidden, protected
-//! Integer `$sampleN`, the index of its next tick, held by a `when`:
+//! Integer `_sampleN`, the index of its next tick, held by a `when`:
 //!
 //! ```text
-//! when initial() then $sampleN = max(0, ceil((time - s)/i - 1e-9));
-//! elsewhen not initial() and time >= s + i*pre($sampleN) then $sampleN = pre($sampleN) + 1;
+//! when initial() then _sampleN = max(0, ceil((time - s)/i - 1e-9));
+//! elsewhen not initial() and time >= s + i*pre(_sampleN) then _sampleN = pre(_sampleN) + 1;
 //! end when;
 //! ```
 //!
@@ -138,12 +138,22 @@ fn fires(c: &Counter) -> FExpr {
     FExpr::binary(BinOp::And, FExpr::Not(Box::new(FExpr::Initial)), FExpr::binary(BinOp::Ge, FExpr::Time, next))
 }
 
+/// `_sampleN` (a name FMI's structured naming accepts), with more
+/// underscores while the model has a variable of that name.
+fn counter_name(model: &FlatModel, n: usize) -> String {
+    let mut name = format!("_sample{n}");
+    while model.variables.iter().any(|v| v.name == name) {
+        name.push('_');
+    }
+    name
+}
+
 /// The counter's variable, its `when` and the assert on the interval.
 fn add_counter(model: &mut FlatModel, c: Counter, n: usize) {
     debug_assert_eq!(c.var.0 as usize, model.variables.len());
     let span = c.origin.span;
     model.variables.push(FlatVar {
-        name: format!("$sample{n}"),
+        name: counter_name(model, n),
         ty: ScalarType::Integer,
         variability: Variability::Discrete,
         causality: Causality::None,
