@@ -15,8 +15,10 @@
 //! 1. the continuous system is solved from the states (IDA's consistent
 //!    initial condition), with the relations, `pre` values and assigned
 //!    variables held;
-//! 2. every relation that did not cross at this event is evaluated again;
-//!    one that changed takes its new value and step 1 is repeated;
+//! 2. every relation that did not cross at this event is evaluated again
+//!    (and a crossed one on known values alone, once a discrete change
+//!    moved its sides: `sample`'s); one that changed takes its new value
+//!    and step 1 is repeated;
 //! 3. the `when` branches whose condition became true (false before, true
 //!    now; at the initialization only conditions that read `initial()`)
 //!    assign their variables, in the compiler's order, and run their
@@ -27,9 +29,12 @@
 //!    on; else the event is over.
 //!
 //! At most [`MAX_ITERATIONS`] rounds (E0508, naming the variables that
-//! kept changing). Must not: integrate, or decide whether an event happens
-//! (IDA's root finding, or the importer, does; `relocate_crossing` only
-//! says where within IDA's last step).
+//! kept changing). Also here: where a crossing IDA's polynomial missed
+//! happened (`crossing_between`, `left_threshold`), and which crossings
+//! are rounding noise (`noise_crossings`). Must not: integrate, or decide
+//! whether an event happens on its own (IDA's root finding, the importer
+//! or the session's output times do; these only say where, within IDA's
+//! last step, and whether a crossing switches anything).
 
 use crate::ida::Ida;
 use crate::report::RunError;
@@ -436,14 +441,16 @@ pub(crate) fn iterate(
             .hint("the discrete equations switch each other back and forth: check the conditions that set these variables"));
         }
         host.solve_again()?;
-        if at_crossing.is_empty() && !crossed.is_empty() {
+        // Only a crossed relation on known values can be evaluated again.
+        if at_crossing.is_empty() && crossed.iter().any(|r| plan.on_knowns.get(*r).copied().unwrap_or(false)) {
             let (tape, t, y, yp) = host.point();
             tape.held = false;
             tape.run(t, y, yp);
             tape.held = true;
             at_crossing = crossed.iter().map(|&r| (r, gap(tape.relation_sides(r)))).collect();
         }
-        let still_crossed = still_at_crossing(plan, host, &at_crossing);
+        let still_crossed =
+            if at_crossing.is_empty() { crossed.clone() } else { still_at_crossing(plan, host, &at_crossing) };
         if relations_changed(host, &still_crossed, !matches!(cause, Cause::Initialization), &mut seen) {
             continue;
         }
