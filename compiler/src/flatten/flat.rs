@@ -116,6 +116,35 @@ pub struct FlatVar {
 }
 
 impl FlatVar {
+    /// A variable declared at `span`, with no attributes, binding or value
+    /// yet (not an input, not a flow, not protected, not structural).
+    pub fn new(name: String, ty: ScalarType, variability: Variability, span: Span) -> FlatVar {
+        FlatVar {
+            name,
+            ty,
+            variability,
+            causality: Causality::None,
+            flow: false,
+            external_input: false,
+            protected: false,
+            binding: None,
+            value: None,
+            start: None,
+            start_value: None,
+            fixed: None,
+            unit: None,
+            display_unit: None,
+            min: None,
+            max: None,
+            nominal: None,
+            state_select: StateSelect::Default,
+            structural: false,
+            doc: None,
+            span,
+            user_span: span,
+        }
+    }
+
     pub fn is_unknown(&self) -> bool {
         matches!(self.variability, Variability::Continuous | Variability::Discrete) && !self.external_input
     }

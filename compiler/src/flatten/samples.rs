@@ -152,30 +152,13 @@ fn counter_name(model: &FlatModel, n: usize) -> String {
 fn add_counter(model: &mut FlatModel, c: Counter, n: usize) {
     debug_assert_eq!(c.var.0 as usize, model.variables.len());
     let span = c.origin.span;
-    model.variables.push(FlatVar {
-        name: counter_name(model, n),
-        ty: ScalarType::Integer,
-        variability: Variability::Discrete,
-        causality: Causality::None,
-        flow: false,
-        external_input: false,
-        protected: true,
-        binding: None,
-        value: None,
-        start: Some(FExpr::Const(0.0)),
-        start_value: Some(0.0),
-        fixed: Some(true),
-        unit: None,
-        display_unit: None,
-        min: None,
-        max: None,
-        nominal: None,
-        state_select: StateSelect::Default,
-        structural: false,
-        doc: Some(Arc::from("the index of the next tick of a `sample(start, interval)`")),
-        span,
-        user_span: span,
-    });
+    let mut var = FlatVar::new(counter_name(model, n), ScalarType::Integer, Variability::Discrete, span);
+    var.protected = true;
+    var.start = Some(FExpr::Const(0.0));
+    var.start_value = Some(0.0);
+    var.fixed = Some(true);
+    var.doc = Some(Arc::from("the index of the next tick of a `sample(start, interval)`"));
+    model.variables.push(var);
     let k = FExpr::Var(c.var);
     let pre_k = FExpr::Event(EventOp::Pre, vec![k.clone()]);
     // The ticks before the start (a tick at the start itself is not

@@ -49,47 +49,32 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 }
                 let external_input =
                     node.prefixes.causality == ast::Causality::Input && !is_param && self.is_top_level(id);
-                let v = FlatVar {
-                    name: node.path.clone(),
-                    ty: match ty {
-                        Builtin::Real => ScalarType::Real,
-                        Builtin::Integer => ScalarType::Integer,
-                        Builtin::Boolean => ScalarType::Boolean,
-                        Builtin::String => ScalarType::String,
-                        Builtin::Enumeration => unreachable!("returned above"),
-                    },
-                    variability: match node.prefixes.variability {
-                        ast::Variability::Constant => Variability::Constant,
-                        ast::Variability::Parameter => Variability::Parameter,
-                        ast::Variability::Discrete => Variability::Discrete,
-                        // Integer and Boolean variables can only change at events.
-                        ast::Variability::Continuous if *ty != Builtin::Real => Variability::Discrete,
-                        ast::Variability::Continuous => Variability::Continuous,
-                    },
-                    causality: match node.prefixes.causality {
-                        ast::Causality::Input => Causality::Input,
-                        ast::Causality::Output => Causality::Output,
-                        ast::Causality::None => Causality::None,
-                    },
-                    flow: node.prefixes.flow,
-                    external_input,
-                    protected: self.is_protected(id),
-                    binding: None,
-                    value: None,
-                    start: None,
-                    start_value: None,
-                    fixed: None,
-                    unit: None,
-                    display_unit: None,
-                    min: None,
-                    max: None,
-                    nominal: None,
-                    state_select: StateSelect::Default,
-                    structural: false,
-                    doc: node.decl.and_then(|d| d.doc.as_deref()).map(|d| self.intern(d)),
-                    span: node.span,
-                    user_span: user_span.unwrap_or(node.span),
+                let ty = match ty {
+                    Builtin::Real => ScalarType::Real,
+                    Builtin::Integer => ScalarType::Integer,
+                    Builtin::Boolean => ScalarType::Boolean,
+                    Builtin::String => ScalarType::String,
+                    Builtin::Enumeration => unreachable!("returned above"),
                 };
+                let variability = match node.prefixes.variability {
+                    ast::Variability::Constant => Variability::Constant,
+                    ast::Variability::Parameter => Variability::Parameter,
+                    ast::Variability::Discrete => Variability::Discrete,
+                    // Integer and Boolean variables can only change at events.
+                    ast::Variability::Continuous if ty != ScalarType::Real => Variability::Discrete,
+                    ast::Variability::Continuous => Variability::Continuous,
+                };
+                let mut v = FlatVar::new(node.path.clone(), ty, variability, node.span);
+                v.causality = match node.prefixes.causality {
+                    ast::Causality::Input => Causality::Input,
+                    ast::Causality::Output => Causality::Output,
+                    ast::Causality::None => Causality::None,
+                };
+                v.flow = node.prefixes.flow;
+                v.external_input = external_input;
+                v.protected = self.is_protected(id);
+                v.doc = node.decl.and_then(|d| d.doc.as_deref()).map(|d| self.intern(d));
+                v.user_span = user_span.unwrap_or(node.span);
                 let vid = VarId(self.model.variables.len() as u32);
                 self.model.variables.push(v);
                 self.in_connector.push(in_connector);

@@ -749,6 +749,8 @@ impl<'m> Simulator<'m> {
             event_rows,
             pending: Vec::new(),
             roots_at: None,
+            muted_since: None,
+            interval: exp.interval,
         };
         if n == 0 && hybrid {
             return Err(fail(
@@ -1000,6 +1002,10 @@ pub struct Session {
     /// The root functions at the last output time or event restart, where
     /// the next search for a crossing starts.
     roots_at: Option<(f64, Vec<f64>)>,
+    /// Since when a root function is muted as rounding noise, if one is.
+    muted_since: Option<f64>,
+    /// The output interval (how long `--every-step` keeps a root muted).
+    interval: f64,
 }
 
 /// A model's top-level inputs during a run: live values on the tape
@@ -1336,6 +1342,12 @@ impl Session {
         ida.problem().not_finite = None;
         let from = ida.time();
         match ida.step_towards(self.stop) {
+            // A root muted as rounding noise is looked at again once a step
+            // ends an output interval after it was muted, as after an output
+            // time (after every step, noise would come back at every step).
+            Ok(Reached::Time(t)) if self.muted_since.is_some_and(|m| t >= m + self.interval) => {
+                self.crossing_before(from, t)?;
+            }
             Ok(Reached::Time(_)) => {}
             Ok(Reached::Root(t, info)) => {
                 self.event(from, t, &info)?;
@@ -1517,6 +1529,7 @@ impl Session {
         let tol = Tolerances { rtol: self.context.rtol, atol: &self.context.atol };
         let at_from = self.roots_at.take().filter(|(t, _)| *t == from).map(|(_, g)| g);
         let was_muted = ida.problem().tape.unmute_roots();
+        self.muted_since = None;
         match events::crossing_between(ida, from, at_from, &was_muted, tout, tol) {
             events::Between::Event(t, info) => self.event_at(t, &info).map(|_| true),
             events::Between::Quiet(g) => {
@@ -1577,6 +1590,7 @@ impl Session {
         for k in noise {
             ida.problem().tape.mute_root(k);
             info[k] = 0;
+            self.muted_since.get_or_insert(t);
         }
         let info = &info[..];
         let p = ida.problem();
