@@ -487,7 +487,10 @@ end W;
     let (code, _, err) = vibc(&["run", &file, "--no-plot"]);
     assert_eq!(code, 1, "{err}");
     assert!(
-        err.contains("E0310") && err.contains("a `while` loop in an `algorithm` section is not supported yet"),
+        err.contains("E0310")
+            && err.contains(
+                "a `while` loop whose condition varies at run time in an `algorithm` section is not supported yet"
+            ),
         "{err}"
     );
     assert!(err.contains("while.vib:6:3"), "points at the loop: {err}");

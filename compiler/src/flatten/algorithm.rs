@@ -8,19 +8,31 @@
 //! an `initial algorithm` becomes initial equations — those on a variable
 //! a `when` assigns a first branch `when initial()` of that `when`.
 //!
+//! A `while` loop runs as long as its condition is known when flattening
+//! (constants, parameters — which become structural — and the values the
+//! section computed from them: a counter), and `break` and `return` end
+//! their loop or the section where every condition around them is so
+//! known; the loop then unrolls like a `for`.
+//!
 //! In: the flat model with its algorithm sections. Out: the same model,
-//! the sections it could lower replaced by equations; a section with a
-//! construct it cannot lower yet (a `while` loop, `break`, `return`, a
-//! `when` inside an `if` or a `for`, an `assert` inside an `if`, a variable
-//! assigned both inside and outside a `when`) stays, with that reason,
-//! and the simulation refuses it with E0310. Must not: change what a
+//! the sections it could lower replaced by equations (and the parameters
+//! that decided a loop marked structural); a section with a construct it
+//! cannot lower yet (a `while` loop whose condition varies at run time,
+//! `break` or `return` under such a condition, a `when` inside an `if` or
+//! a `for`, an `assert` inside an `if`, a variable assigned both inside and
+//! outside a `when`) stays, with that reason, and the simulation refuses
+//! it with E0310. Must not: change what a
 //! section computes: a variable read before the section assigns it has
 //! the value the specification gives it there — `pre(v)` for a discrete
 //! variable (or one a `when` assigns), its start value otherwise.
 
 use super::flat::*;
 use crate::diagnostic::Span;
+use std::cell::RefCell;
 use std::collections::HashMap;
+
+/// The most rounds a `while` loop may take when flattening.
+const MAX_WHILE_ROUNDS: usize = 100_000;
 
 /// Lowers every algorithm section of `model` that it can (see the module
 /// documentation).
@@ -30,7 +42,12 @@ pub(super) fn lower_algorithms(model: &mut FlatModel) {
         let mut kept = Vec::new();
         for mut section in sections {
             match lower(model, &section, initial) {
-                Ok(lowered) => lowered.add_to(model, initial),
+                Ok(lowered) => {
+                    for p in &lowered.structural {
+                        model.variables[p.0 as usize].structural = true;
+                    }
+                    lowered.add_to(model, initial)
+                }
                 Err(reason) => {
                     section.unsupported = Some(reason);
                     kept.push(section);
@@ -89,6 +106,8 @@ struct Lowered {
     equations: Vec<FlatEquation>,
     whens: Vec<FlatWhen>,
     asserts: Vec<FlatAssert>,
+    /// The parameters a loop's condition read: its shape depends on them.
+    structural: Vec<VarId>,
 }
 
 impl Lowered {
@@ -116,7 +135,7 @@ fn lower(model: &FlatModel, section: &FlatAlgorithm, initial: bool) -> Result<Lo
     let mut env = Env::new();
     let mut out = Lowered::default();
     let mut assigned_outside: Vec<VarId> = Vec::new();
-    let cx = Context { model, in_when: &in_when, assigned: &section.assigned };
+    let cx = Context { model, in_when: &in_when, assigned: &section.assigned, decided_by: RefCell::default() };
     for st in &section.statements {
         match &st.kind {
             FlatStatementKind::When { branches } => {
@@ -131,9 +150,14 @@ fn lower(model: &FlatModel, section: &FlatAlgorithm, initial: bool) -> Result<Lo
                 origin: Origin { kind: origin.kind.clone(), span: st.span },
                 warning: *warning,
             }),
-            _ => cx.execute(st, &mut env, &mut assigned_outside)?,
+            _ => {
+                if cx.execute(st, &mut env, &mut assigned_outside)? == Flow::Return {
+                    break;
+                }
+            }
         }
     }
+    out.structural = cx.decided_by.take();
     for v in &section.assigned {
         if in_when.contains(v) {
             if assigned_outside.contains(v) {
@@ -185,6 +209,17 @@ struct Context<'m> {
     in_when: &'m [VarId],
     /// Every variable the section assigns.
     assigned: &'m [VarId],
+    /// The parameters whose values decided a loop or a `break`.
+    decided_by: RefCell<Vec<VarId>>,
+}
+
+/// How a statement ends: on to the next, or out of its loop, or out of
+/// the section.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Flow {
+    Next,
+    Break,
+    Return,
 }
 
 impl Context<'_> {
@@ -206,8 +241,83 @@ impl Context<'_> {
         substitute(e, env, &|v| self.assigned.contains(&v).then(|| self.before(v)))
     }
 
-    /// Executes an assignment, `if` or `for` symbolically.
-    fn execute(&self, st: &FlatStatement, env: &mut Env, assigned: &mut Vec<VarId>) -> Result<(), Unsupported> {
+    /// Executes the statements of a block in order, up to a `break` or a
+    /// `return` (its flow).
+    fn block(&self, body: &[FlatStatement], env: &mut Env, assigned: &mut Vec<VarId>) -> Result<Flow, Unsupported> {
+        for s in body {
+            self.no_when_or_assert(s)?;
+            let flow = self.execute(s, env, assigned)?;
+            if flow != Flow::Next {
+                return Ok(flow);
+            }
+        }
+        Ok(Flow::Next)
+    }
+
+    /// The value of `e` if it is known when flattening: constants, and
+    /// parameters (recorded when the value is known: they become
+    /// structural).
+    fn known(&self, e: &FExpr) -> Option<f64> {
+        let before = self.decided_by.borrow().len();
+        let value = self.fold(e);
+        if value.is_none() {
+            self.decided_by.borrow_mut().truncate(before);
+        }
+        value
+    }
+
+    fn fold(&self, e: &FExpr) -> Option<f64> {
+        let b = |x: bool| if x { 1.0 } else { 0.0 };
+        Some(match e {
+            FExpr::Const(x) => *x,
+            FExpr::Bool(x) => b(*x),
+            FExpr::Var(v) => {
+                let var = self.model.var(*v);
+                match var.variability {
+                    Variability::Constant => var.value?,
+                    Variability::Parameter => {
+                        let x = var.value?;
+                        self.decided_by.borrow_mut().push(*v);
+                        x
+                    }
+                    _ => return None,
+                }
+            }
+            FExpr::Neg(x) => -self.fold(x)?,
+            FExpr::Not(x) => b(self.fold(x)? == 0.0),
+            FExpr::Binary(op, x, y) => {
+                let (x, y) = (self.fold(x)?, self.fold(y)?);
+                match op {
+                    BinOp::Add => x + y,
+                    BinOp::Sub => x - y,
+                    BinOp::Mul => x * y,
+                    BinOp::Div => x / y,
+                    BinOp::Pow => x.powf(y),
+                    BinOp::Lt => b(x < y),
+                    BinOp::Le => b(x <= y),
+                    BinOp::Gt => b(x > y),
+                    BinOp::Ge => b(x >= y),
+                    BinOp::Eq => b(x == y),
+                    BinOp::Ne => b(x != y),
+                    BinOp::And => b(x != 0.0 && y != 0.0),
+                    BinOp::Or => b(x != 0.0 || y != 0.0),
+                }
+            }
+            FExpr::If(c, x, y) => {
+                if self.fold(c)? != 0.0 {
+                    self.fold(x)?
+                } else {
+                    self.fold(y)?
+                }
+            }
+            FExpr::Call(f, args) => f.apply(&args.iter().map(|a| self.fold(a)).collect::<Option<Vec<f64>>>()?),
+            _ => return None,
+        })
+    }
+
+    /// Executes an assignment, `if`, `for`, `while`, `break` or `return`
+    /// symbolically.
+    fn execute(&self, st: &FlatStatement, env: &mut Env, assigned: &mut Vec<VarId>) -> Result<Flow, Unsupported> {
         match &st.kind {
             FlatStatementKind::Assign { target, value } => {
                 let value = self.value(value, env);
@@ -215,16 +325,34 @@ impl Context<'_> {
                 if !assigned.contains(target) {
                     assigned.push(*target);
                 }
-                Ok(())
+                Ok(Flow::Next)
             }
             FlatStatementKind::If { branches, otherwise } => {
                 let conditions: Vec<FExpr> = branches.iter().map(|(c, _)| self.value(c, env)).collect();
+                // Conditions known now choose their branch.
+                let mut chosen = None;
+                for (k, c) in conditions.iter().enumerate() {
+                    match self.known(c) {
+                        Some(x) if x != 0.0 => {
+                            chosen = Some(&branches[k].1);
+                            break;
+                        }
+                        Some(_) => continue,
+                        None => {
+                            chosen = None;
+                            break;
+                        }
+                    }
+                }
+                let all_known_false = conditions.iter().all(|c| self.known(c) == Some(0.0));
+                if let Some(body) = chosen.or(all_known_false.then_some(otherwise)) {
+                    return self.block(body, env, assigned);
+                }
                 let mut results = Vec::new();
                 for body in branches.iter().map(|(_, b)| b).chain(std::iter::once(otherwise)) {
                     let mut branch = env.clone();
-                    for s in body {
-                        self.no_when_or_assert(s)?;
-                        self.execute(s, &mut branch, assigned)?;
+                    if self.block(body, &mut branch, assigned)? != Flow::Next {
+                        return Err(("`break` or `return` under a condition that varies at run time".into(), st.span));
                     }
                     results.push(branch);
                 }
@@ -246,20 +374,34 @@ impl Context<'_> {
                     }
                     env.insert(v, value);
                 }
-                Ok(())
+                Ok(Flow::Next)
             }
             FlatStatementKind::For { iterations } => {
                 for body in iterations {
-                    for s in body {
-                        self.no_when_or_assert(s)?;
-                        self.execute(s, env, assigned)?;
+                    match self.block(body, env, assigned)? {
+                        Flow::Next => {}
+                        Flow::Break => break,
+                        Flow::Return => return Ok(Flow::Return),
                     }
                 }
-                Ok(())
+                Ok(Flow::Next)
             }
-            FlatStatementKind::While { .. } => Err(("a `while` loop".into(), st.span)),
-            FlatStatementKind::Break => Err(("`break`".into(), st.span)),
-            FlatStatementKind::Return => Err(("`return`".into(), st.span)),
+            FlatStatementKind::While { condition, body } => {
+                for _ in 0..MAX_WHILE_ROUNDS {
+                    match self.known(&self.value(condition, env)) {
+                        Some(0.0) => return Ok(Flow::Next),
+                        Some(_) => match self.block(body, env, assigned)? {
+                            Flow::Next => {}
+                            Flow::Break => return Ok(Flow::Next),
+                            Flow::Return => return Ok(Flow::Return),
+                        },
+                        None => return Err(("a `while` loop whose condition varies at run time".into(), st.span)),
+                    }
+                }
+                Err((format!("a `while` loop that runs more than {MAX_WHILE_ROUNDS} times"), st.span))
+            }
+            FlatStatementKind::Break => Ok(Flow::Break),
+            FlatStatementKind::Return => Ok(Flow::Return),
             FlatStatementKind::Reinit { .. } => Err(("`reinit` outside a `when`".into(), st.span)),
             FlatStatementKind::Terminate { .. } => Err(("`terminate` outside a `when`".into(), st.span)),
             FlatStatementKind::When { .. } => Err(("a `when` inside an `if` or a `for`".into(), st.span)),
@@ -312,7 +454,11 @@ impl Context<'_> {
                     }),
                     FlatStatementKind::Terminate { .. } => actions.push(st.clone()),
                     FlatStatementKind::When { .. } => return Err(("a `when` inside a `when`".into(), st.span)),
-                    _ => self.execute(st, &mut local, &mut dummy)?,
+                    _ => {
+                        if self.execute(st, &mut local, &mut dummy)? != Flow::Next {
+                            return Err(("`break` or `return` in a `when`".into(), st.span));
+                        }
+                    }
                 }
             }
             let equations = assigned

@@ -233,8 +233,53 @@ fn an_algorithm_with_when_while_and_break_is_kept_and_counted() {
     assert!(m.asserts.is_empty(), "the algorithm's assert stays in the algorithm");
     // The `while` keeps the section, with the reason the simulation gives.
     let (what, _) = m.algorithms[0].unsupported.as_ref().expect("a reason");
-    assert_eq!(what, "a `while` loop");
-    assert!(m.first_hybrid().is_some_and(|(w, _)| w == "a `while` loop in an `algorithm` section is"));
+    assert_eq!(what, "a `while` loop whose condition varies at run time");
+    assert!(m
+        .first_hybrid()
+        .is_some_and(|(w, _)| w == "a `while` loop whose condition varies at run time in an `algorithm` section is"));
+}
+
+/// A `while` loop whose condition is known when flattening runs there (a
+/// counter up to a parameter, which becomes structural), and `break` and
+/// `return` under known conditions end their loop and the section: by
+/// hand, y = Σ_{i=1..n} i·x with n = 4 stopped by `break` at i = 3 (y =
+/// 6x), then z = 2 and the `return` skips z := 3.
+#[test]
+fn a_while_loop_with_a_known_condition_unrolls_with_break_and_return() {
+    let m = balanced(
+        "model M
+           parameter Integer n = 4;
+           Real x = time;
+           Real y;
+           Real z;
+           Integer i;
+         algorithm
+           y := 0;
+           i := 0;
+           while i < n loop
+             i := i + 1;
+             y := y + i*x;
+             if i >= 3 then
+               break;
+             end if;
+           end while;
+           z := 2;
+           if n > 1 then
+             return;
+           end if;
+           z := 3;
+         end M;",
+    );
+    assert!(m.algorithms.is_empty(), "lowered: {:?}", m.algorithms.first().map(|a| &a.unsupported));
+    let value = |name: &str| {
+        let v = id(&m, name);
+        let eq = m.equations.iter().find(|e| e.lhs == FExpr::Var(v)).expect("an equation");
+        m.expr_text(&eq.rhs)
+    };
+    assert_eq!(value("z"), "2");
+    assert_eq!(value("i"), "0 + 1 + 1 + 1");
+    assert_eq!(value("y"), "0 + (0 + 1)*x + (0 + 1 + 1)*x + (0 + 1 + 1 + 1)*x");
+    assert!(m.var(id(&m, "n")).structural, "the loop's bound shapes the model");
 }
 
 #[test]
