@@ -329,23 +329,18 @@ impl Context<'_> {
             }
             FlatStatementKind::If { branches, otherwise } => {
                 let conditions: Vec<FExpr> = branches.iter().map(|(c, _)| self.value(c, env)).collect();
-                // Conditions known now choose their branch.
-                let mut chosen = None;
-                for (k, c) in conditions.iter().enumerate() {
+                // Conditions known now choose their branch: the first true
+                // one, or `otherwise` when all are false.
+                let mut chosen = Some(otherwise);
+                for (c, (_, body)) in conditions.iter().zip(branches) {
                     match self.known(c) {
-                        Some(x) if x != 0.0 => {
-                            chosen = Some(&branches[k].1);
-                            break;
-                        }
-                        Some(_) => continue,
-                        None => {
-                            chosen = None;
-                            break;
-                        }
+                        Some(0.0) => continue,
+                        Some(_) => chosen = Some(body),
+                        None => chosen = None,
                     }
+                    break;
                 }
-                let all_known_false = conditions.iter().all(|c| self.known(c) == Some(0.0));
-                if let Some(body) = chosen.or(all_known_false.then_some(otherwise)) {
+                if let Some(body) = chosen {
                     return self.block(body, env, assigned);
                 }
                 let mut results = Vec::new();

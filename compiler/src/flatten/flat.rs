@@ -304,6 +304,27 @@ impl FExpr {
         }
     }
 
+    /// Calls `f` on every node, children before their parent (so that `f`
+    /// may replace a node whose children it has seen).
+    pub fn rewrite_up(&mut self, f: &mut impl FnMut(&mut FExpr)) {
+        match self {
+            FExpr::Const(_) | FExpr::Bool(_) | FExpr::Var(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
+            FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => x.rewrite_up(f),
+            FExpr::Binary(_, a, b) => {
+                a.rewrite_up(f);
+                b.rewrite_up(f);
+            }
+            FExpr::Call(_, args) | FExpr::Event(_, args) => args.iter_mut().for_each(|a| a.rewrite_up(f)),
+            FExpr::FnCall(call) => call.args.iter_mut().for_each(|a| a.rewrite_up(f)),
+            FExpr::If(c, a, b) => {
+                c.rewrite_up(f);
+                a.rewrite_up(f);
+                b.rewrite_up(f);
+            }
+        }
+        f(self);
+    }
+
     /// Calls `f` on every node ([`FExpr::walk`] into every child).
     pub fn visit<'e>(&'e self, f: &mut impl FnMut(&'e FExpr)) {
         self.walk(&mut |e| {
@@ -663,6 +684,33 @@ pub struct FlatModel {
 }
 
 impl FlatModel {
+    /// Calls `f` on every expression of the equations, initial equations,
+    /// asserts and `when`s (conditions, assigned values, `reinit` values and
+    /// `assert` conditions), with the origin of what holds it; not on
+    /// algorithm sections.
+    pub fn expressions_mut(&mut self, f: &mut impl FnMut(&mut FExpr, &Origin)) {
+        for eq in self.equations.iter_mut().chain(self.initial_equations.iter_mut()) {
+            f(&mut eq.lhs, &eq.origin);
+            f(&mut eq.rhs, &eq.origin);
+        }
+        for a in &mut self.asserts {
+            f(&mut a.condition, &a.origin);
+        }
+        for w in &mut self.whens {
+            for b in &mut w.branches {
+                b.conditions.iter_mut().for_each(|c| f(c, &w.origin));
+                b.equations.iter_mut().for_each(|eq| f(&mut eq.rhs, &w.origin));
+                for st in &mut b.actions {
+                    if let FlatStatementKind::Reinit { value: e, .. } | FlatStatementKind::Assert { condition: e, .. } =
+                        &mut st.kind
+                    {
+                        f(e, &w.origin);
+                    }
+                }
+            }
+        }
+    }
+
     /// Checks that every variable reference is in range (for models loaded
     /// from a file).
     pub fn check(&self) -> Result<(), String> {

@@ -9,7 +9,7 @@
 //!
 //! In: the flat model after flattening. Out: the same model with those
 //! relations rewritten in its equations, initial equations, asserts and
-//! `when`s. Must not: rewrite a relation whose other side is not
+//! `when`s (`FlatModel::expressions_mut`). Must not: rewrite a relation whose other side is not
 //! integer-valued for certain (Integer variables, their `pre`, integer
 //! constants, and sums, differences, products and negations of them), or
 //! `==` and `<>`.
@@ -20,45 +20,15 @@ use crate::builtins::Func;
 /// Rewrites the model's relations on `floor`, `integer` and `ceil`.
 pub(super) fn continuous_relations(model: &mut FlatModel) {
     let types: Vec<ScalarType> = model.variables.iter().map(|v| v.ty).collect();
-    let fix = |e: &mut FExpr| rewrite(e, &types);
-    for eq in model.equations.iter_mut().chain(model.initial_equations.iter_mut()) {
-        fix(&mut eq.lhs);
-        fix(&mut eq.rhs);
-    }
-    for a in &mut model.asserts {
-        fix(&mut a.condition);
-    }
-    for w in &mut model.whens {
-        for b in &mut w.branches {
-            b.conditions.iter_mut().for_each(fix);
-            for eq in &mut b.equations {
-                fix(&mut eq.rhs);
+    model.expressions_mut(&mut |e, _| {
+        e.rewrite_up(&mut |x| {
+            if let FExpr::Binary(op, a, b) = x {
+                if let Some(r) = on_rounded(*op, a, b, &types) {
+                    *x = r;
+                }
             }
-        }
-    }
-}
-
-fn rewrite(e: &mut FExpr, types: &[ScalarType]) {
-    match e {
-        FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => rewrite(x, types),
-        FExpr::Binary(_, a, b) => {
-            rewrite(a, types);
-            rewrite(b, types);
-        }
-        FExpr::Call(_, args) | FExpr::Event(_, args) => args.iter_mut().for_each(|a| rewrite(a, types)),
-        FExpr::If(c, a, b) => {
-            rewrite(c, types);
-            rewrite(a, types);
-            rewrite(b, types);
-        }
-        FExpr::FnCall(call) => call.args.iter_mut().for_each(|a| rewrite(a, types)),
-        FExpr::Const(_) | FExpr::Bool(_) | FExpr::Var(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
-    }
-    if let FExpr::Binary(op, a, b) = e {
-        if let Some(r) = on_rounded(*op, a, b, types) {
-            *e = r;
-        }
-    }
+        })
+    });
 }
 
 /// `round(x) op k` (or `k op round(x)`) as a relation on `x`, for

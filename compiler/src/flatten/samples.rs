@@ -35,37 +35,16 @@ use std::sync::Arc;
 /// Replaces the model's `sample` calls by their counters' relations.
 pub(super) fn lower_samples(model: &mut FlatModel) {
     let mut counters = Counters { found: Vec::new(), first_var: model.variables.len() as u32 };
-    let mut sites = std::mem::take(&mut model.equations);
-    for eq in &mut sites {
-        counters.lower_equation(eq);
-    }
-    model.equations = sites;
-    let mut initial = std::mem::take(&mut model.initial_equations);
-    for eq in &mut initial {
-        counters.lower_equation(eq);
-    }
-    model.initial_equations = initial;
-    for a in &mut model.asserts {
-        counters.lower(&mut a.condition, &a.origin);
-    }
-    for w in &mut model.whens {
-        for b in &mut w.branches {
-            for c in &mut b.conditions {
-                counters.lower(c, &w.origin);
-            }
-            for eq in &mut b.equations {
-                counters.lower(&mut eq.rhs, &w.origin);
-            }
-            for st in &mut b.actions {
-                match &mut st.kind {
-                    FlatStatementKind::Reinit { value: e, .. } | FlatStatementKind::Assert { condition: e, .. } => {
-                        counters.lower(e, &w.origin)
-                    }
-                    _ => {}
+    model.expressions_mut(&mut |e, origin| {
+        e.rewrite_up(&mut |x| {
+            if let FExpr::Event(EventOp::Sample, args) = x {
+                if let [start, interval] = &args[..] {
+                    let k = counters.counter(start, interval, origin);
+                    *x = fires(&counters.found[k]);
                 }
             }
-        }
-    }
+        })
+    });
     for (n, c) in counters.found.into_iter().enumerate() {
         add_counter(model, c, n + 1);
     }
@@ -88,35 +67,6 @@ struct Counters {
 }
 
 impl Counters {
-    fn lower_equation(&mut self, eq: &mut FlatEquation) {
-        let origin = eq.origin.clone();
-        self.lower(&mut eq.lhs, &origin);
-        self.lower(&mut eq.rhs, &origin);
-    }
-
-    /// Replaces every `sample` in `e`.
-    fn lower(&mut self, e: &mut FExpr, origin: &Origin) {
-        match e {
-            FExpr::Event(EventOp::Sample, args) if args.len() == 2 => {
-                let k = self.counter(&args[0], &args[1], origin);
-                *e = fires(&self.found[k]);
-            }
-            FExpr::Der(x) | FExpr::Neg(x) | FExpr::Not(x) => self.lower(x, origin),
-            FExpr::Binary(_, a, b) => {
-                self.lower(a, origin);
-                self.lower(b, origin);
-            }
-            FExpr::If(c, a, b) => {
-                self.lower(c, origin);
-                self.lower(a, origin);
-                self.lower(b, origin);
-            }
-            FExpr::Call(_, args) | FExpr::Event(_, args) => args.iter_mut().for_each(|a| self.lower(a, origin)),
-            FExpr::FnCall(call) => call.args.iter_mut().for_each(|a| self.lower(a, origin)),
-            FExpr::Const(_) | FExpr::Bool(_) | FExpr::Var(_) | FExpr::Time | FExpr::Initial | FExpr::Terminal => {}
-        }
-    }
-
     /// The index of the counter of `sample(start, interval)`, made on first use.
     fn counter(&mut self, start: &FExpr, interval: &FExpr, origin: &Origin) -> usize {
         if let Some(k) = self.found.iter().position(|c| c.start == *start && c.interval == *interval) {

@@ -598,9 +598,6 @@ pub(crate) fn crossing_between(
     // A root function exactly zero at `from` (as the last event left it)
     // that left zero to the side its relation is not held on.
     let g_from = at_from.as_ref().or(interpolated.as_ref());
-    // And so is one muted since its last crossing, of rounding noise
-    // (`noise_crossings`), that is now clear of its threshold on that side.
-    let near = tape.relations_at_threshold();
     let mut left: Vec<i32> = match g_from {
         Some(g_from) => g_from
             .iter()
@@ -617,10 +614,15 @@ pub(crate) fn crossing_between(
             .collect(),
         None => vec![0; g_t.len()],
     };
-    for &k in was_muted {
-        let dir = g_t[k].signum() as i32;
-        if g_t[k] != 0.0 && switches(k, dir) && near[tape.relation_of_root(k)].is_none() {
-            left[k] = dir;
+    // And so is one muted since its last crossing, of rounding noise
+    // (`noise_crossings`), that is now clear of its threshold on that side.
+    if !was_muted.is_empty() {
+        let near = tape.relations_at_threshold();
+        for &k in was_muted {
+            let dir = g_t[k].signum() as i32;
+            if g_t[k] != 0.0 && switches(k, dir) && near[tape.relation_of_root(k)].is_none() {
+                left[k] = dir;
+            }
         }
     }
     // A crossing, seen where IDA still interpolates at `from`. Only one
