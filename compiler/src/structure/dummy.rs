@@ -19,7 +19,12 @@
 //!    `always` is never made dummy unless nothing else fits;
 //! 2. higher derivatives first: the derivatives that index reduction
 //!    introduced become dummies, so the states are the model's own
-//!    variables (`w` rather than `der(phi)` when `w = der(phi)`);
+//!    variables (`w` rather than `der(phi)` when `w = der(phi)`); then a
+//!    velocity that only index reduction made a potential state
+//!    (`v = der(s)` without `der(v)`, see
+//!    `reduced::reduce::preferred_velocities`): it wins over a lower
+//!    `stateSelect` only, and a tie keeps the variables the model
+//!    differentiates itself;
 //! 3. variables without `fixed = true` first, so that the states are
 //!    the variables whose start the model fixes;
 //! 4. the largest |∂e/∂v| at the start values first (the candidate the
@@ -40,7 +45,7 @@ use crate::flatten::flat::{FlatModel, StateSelect};
 use crate::symbolic::Sym;
 
 /// The order in which candidates become dummies: smaller first.
-type DummyRank = (StateSelect, std::cmp::Reverse<u8>, bool, std::cmp::Reverse<u64>, u32);
+type DummyRank = (StateSelect, std::cmp::Reverse<u8>, bool, bool, std::cmp::Reverse<u64>, u32);
 
 pub struct StateSelection {
     /// For each symbol of the index-reduced system: is it a dummy
@@ -136,6 +141,7 @@ pub fn select_states(model: &FlatModel, r: &mut IndexReduced) -> Result<StateSel
                     (
                         fv.state_select,
                         std::cmp::Reverse(s.order),
+                        !r.potential[s.var.0 as usize],
                         fv.fixed == Some(true),
                         std::cmp::Reverse(pivot.to_bits()),
                         s.var.0,

@@ -11,6 +11,7 @@
 
 use super::dae::{Dae, DaeEquation};
 use crate::diagnostic::Diagnostic;
+use crate::flatten::flat::VarId;
 use crate::graph::matching::{maximum_matching, Incidence};
 use crate::symbolic::Sym;
 use rustc_hash::FxHashMap as HashMap;
@@ -35,6 +36,9 @@ pub struct IndexReduced {
     /// The structural differential index of the system as written (0 for
     /// an ODE, 1 for index 1, 3 for a Cartesian pendulum).
     pub index: u32,
+    /// For each flat variable: was it made a potential state although the
+    /// model writes no `der` of it (see [`reduce_with_potential_states`])?
+    pub potential: Vec<bool>,
 }
 
 impl IndexReduced {
@@ -117,7 +121,19 @@ impl State {
 
 /// Runs Pantelides' algorithm. Fails only for structurally singular
 /// systems (which the balance check should have caught).
-pub fn reduce(mut dae: Dae) -> Result<IndexReduced, Diagnostic> {
+pub fn reduce(dae: Dae) -> Result<IndexReduced, Diagnostic> {
+    reduce_with_potential_states(dae, &[])
+}
+
+/// Pantelides' algorithm with `potential` variables treated as
+/// differentiated from the start: each gets a derivative symbol although
+/// the model never writes `der` of it, so that index reduction
+/// differentiates whatever is needed to compute it, and the dummy
+/// derivatives can then choose it as a state. (A velocity `v = der(s)`
+/// that the model marks `stateSelect = prefer` is such a variable: as
+/// written, `v` is only an algebraic name for `der(s)`.) The number of
+/// highest-order unknowns is unchanged: `der(v)` takes the place of `v`.
+pub fn reduce_with_potential_states(mut dae: Dae, potential: &[VarId]) -> Result<IndexReduced, Diagnostic> {
     let unknown = |dae: &Dae, s: &Sym| dae.unknown[s.var.0 as usize] && dae.aliases[s.var.0 as usize].is_none();
     let mut st = State {
         vars: Vec::new(),
@@ -136,6 +152,9 @@ pub fn reduce(mut dae: Dae) -> Result<IndexReduced, Diagnostic> {
     let varies = |s: Sym| varies[s.var.0 as usize];
     for v in dae.remaining_unknowns() {
         st.symbol(Sym::new(v));
+    }
+    for &v in potential {
+        st.symbol(Sym::new(v).der());
     }
     for eq in &dae.equations {
         let syms: Vec<Sym> = dae.pool.symbols(eq.residual).into_iter().filter(|s| unknown(&dae, s)).collect();
@@ -232,7 +251,12 @@ pub fn reduce(mut dae: Dae) -> Result<IndexReduced, Diagnostic> {
     // differentiation to reach an ODE.
     let algebraic = (0..st.vars.len()).any(|i| st.vars[i].order == 0 && st.var_diff[i].is_none());
     let index = max_diff + algebraic as u32;
+    let mut is_potential = vec![false; dae.unknown.len()];
+    for v in potential {
+        is_potential[v.0 as usize] = true;
+    }
     Ok(IndexReduced {
+        potential: is_potential,
         dae,
         vars: st.vars,
         var_diff: st.var_diff,

@@ -563,3 +563,111 @@ mod random_networks {
         }
     }
 }
+
+/// Two bodies joined by a spring-damper, the left one (`sB`) rigidly
+/// carrying a second body (`s2`), the right one (`sM`) a stop's mass whose
+/// states are `always`; the spring's relative position and velocity are
+/// `prefer`, the bodies' own states `default`. `reinit` appended when
+/// `stop` is true.
+fn spring_between_bodies(stop: bool) -> String {
+    format!(
+        r#"model SpringBetweenBodies
+  Real sB(start = 0, fixed = true);
+  Real vB(start = 0, fixed = true);
+  Real aB;
+  Real s2;
+  Real v2;
+  Real a2;
+  Real sM(start = 0.1, fixed = true, stateSelect = StateSelect.always);
+  Real vM(start = 0, fixed = true, stateSelect = StateSelect.always);
+  Real srel(stateSelect = StateSelect.prefer);
+  Real vrel(stateSelect = StateSelect.prefer);
+  Real f;
+equation
+  vB = der(sB);
+  aB = der(vB);
+  s2 = sB + 0.05;
+  v2 = der(s2);
+  a2 = der(v2);
+  aB = -10*sB + f - 0.1*a2 - v2;
+  vM = der(sM);
+  der(vM) = -f;
+  srel = sM - s2;
+  vrel = der(srel);
+  f = 100*srel + 10*vrel;
+{}end SpringBetweenBodies;
+"#,
+        if stop { "  when sM < 0 then\n    reinit(vM, 0);\n  end when;\n" } else { "" }
+    )
+}
+
+/// A `prefer` velocity defined as `v = der(s)` competes with the bodies'
+/// velocities when the model has a `reinit` (what a reinit leaves
+/// unchanged is the other states: MSL's Translational HeatLosses keeps
+/// the spring's relative velocity across its stop, as Dymola chooses), and
+/// beats the `default` ones; without `reinit` the states are the bodies'
+/// own, as the model writes their derivatives.
+#[test]
+fn a_preferred_relative_velocity_is_a_state_across_a_reinit() {
+    let names = |r: &super::reduced::ReducedSystem| r.states.iter().map(|s| r.sym_name(*s)).collect::<Vec<_>>();
+    let (_, with_stop, _) = full(&spring_between_bodies(true));
+    assert_eq!(names(&with_stop), ["sM", "vM", "srel", "vrel"]);
+    let (_, without, _) = full(&spring_between_bodies(false));
+    assert_eq!(names(&without), ["sB", "vB", "sM", "vM"]);
+}
+
+/// Among equal `stateSelect`, the velocity that index reduction made a
+/// candidate loses to the body's own: vibc's library marks both a mass's
+/// `v` and a spring's `v_rel` `prefer`, and a stop on a neighbouring mass
+/// then keeps the mass's speed (a finite spring transmits no impulse).
+#[test]
+fn a_tie_keeps_the_velocity_the_model_differentiates() {
+    let src = r#"model Tie
+  Real s(start = 0, fixed = true, stateSelect = StateSelect.prefer);
+  Real v(start = 1, fixed = true, stateSelect = StateSelect.prefer);
+  Real sM(start = 0.1, fixed = true, stateSelect = StateSelect.always);
+  Real vM(start = 0, fixed = true, stateSelect = StateSelect.always);
+  Real srel(stateSelect = StateSelect.prefer);
+  Real vrel(stateSelect = StateSelect.prefer);
+  Real f;
+equation
+  v = der(s);
+  der(v) = f;
+  vM = der(sM);
+  der(vM) = -f;
+  srel = sM - s;
+  vrel = der(srel);
+  f = 100*srel + 10*vrel;
+  when sM < 0 then
+    reinit(vM, 0);
+  end when;
+end Tie;
+"#;
+    let (_, r, _) = full(src);
+    let names: Vec<String> = r.states.iter().map(|s| r.sym_name(*s)).collect();
+    assert_eq!(names, ["s", "v", "sM", "vM"]);
+}
+
+/// A state derivative that an equation gives by states alone (`der(s) =
+/// v`) is read as that expression everywhere else: a friction law of the
+/// velocity reads `v`, not IDA's `der(s)` (which is the predictor's
+/// derivative of the position during the Newton iteration; MSL's
+/// Translational.Friction stalled on a table's kink through it).
+#[test]
+fn other_equations_read_the_velocity_not_the_derivative_of_the_position() {
+    let src = r#"model Slide
+  Real s(start = 0, fixed = true);
+  Real v(start = 1, fixed = true);
+  Real vf "the friction's own velocity, as MSL's elements define it";
+equation
+  v = der(s);
+  vf = der(s);
+  der(v) = -(2 + 0.5*vf*vf);
+end Slide;
+"#;
+    let (_, r, _) = full(src);
+    let texts: Vec<String> = r.equations.iter().map(|e| r.pool.text(e.residual, &|s| r.sym_name(s))).collect();
+    assert_eq!(texts.len(), 2, "{texts:?}");
+    assert!(texts[0].contains("der(s)"), "der(s)'s own equation stays: {texts:?}");
+    assert!(texts[1].contains("v*v") && !texts[1].contains("der(s)"), "{texts:?}");
+}

@@ -1047,6 +1047,13 @@ impl ExprPool {
         self.any_node(e, |n| matches!(n, Node::Pre(_)))
     }
 
+    /// Does `e` branch or compare (`if`, relations), or read values held
+    /// between events or `initial()` — anything whose value an event can
+    /// switch?
+    pub fn contains_condition(&self, e: ExprId) -> bool {
+        self.any_node(e, |n| matches!(n, Node::If(..) | Node::Cmp(..) | Node::Pre(_) | Node::Initial | Node::Terminal))
+    }
+
     /// Does `e` depend on `time` directly?
     pub fn contains_time(&self, e: ExprId) -> bool {
         self.any_node(e, |n| matches!(n, Node::Time))

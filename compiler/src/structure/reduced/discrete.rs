@@ -27,6 +27,9 @@ pub(super) struct Context<'a> {
     pub states: &'a [Sym],
     /// The explicitly eliminated unknowns and their definitions.
     pub observed: &'a [(Sym, ExprId)],
+    /// State derivatives given by states alone, and their expressions
+    /// (read instead of the derivative, as the continuous equations do).
+    pub derivatives: &'a [(Sym, ExprId)],
 }
 
 /// Builds the discrete part (empty without `when`-equations).
@@ -34,7 +37,7 @@ pub(super) fn discrete(cx: &Context, pool: &mut ExprPool) -> Result<Discrete, Di
     if cx.model.whens.is_empty() {
         return Ok(Discrete::default());
     }
-    let observed: HashMap<Sym, ExprId> = cx.observed.iter().copied().collect();
+    let observed: HashMap<Sym, ExprId> = cx.observed.iter().chain(cx.derivatives).copied().collect();
     let mut cache = HashMap::default();
     let dep = |s: Sym| cx.varies[s.var.0 as usize];
     let mut convert = |pool: &mut ExprPool, e: &FExpr| -> ExprId {

@@ -17,6 +17,11 @@
 //! coefficients that depend on unknowns or time) stays implicit, where
 //! IDA's Newton iteration solves it.
 //!
+//! A state derivative that its equation gives in states alone
+//! (`der(s) = v`, no condition in it) is not eliminated — it is IDA's
+//! unknown — but every later equation and definition reads the expression
+//! instead (`Eliminated::derivatives`, which the discrete part reads too).
+//!
 //! Inside a torn algebraic loop the same holds for the equations the
 //! tearing solved one unknown at a time (in the block's causal order, from
 //! the tearing variables): those unknowns are eliminated too, and the
@@ -39,6 +44,11 @@ const MAX_NESTING: usize = 32;
 /// expression in terms of the remaining unknowns, states and derivatives.
 pub struct Eliminated {
     pub observed: Vec<(Sym, ExprId)>,
+    /// State derivatives that an equation gives in states alone
+    /// (`der(s) = v`), each with that expression: the other equations and
+    /// the definitions read it instead of the derivative (see
+    /// `explicit_derivative`).
+    pub derivatives: Vec<(Sym, ExprId)>,
     /// The origin of each observed definition: the equation it was solved
     /// from (run-time errors about the variable point there).
     pub origins: Vec<Origin>,
@@ -52,8 +62,11 @@ pub fn eliminate(
     pool: &mut ExprPool,
     equations: &mut Vec<ReducedEquation>,
     blocks: &mut Vec<ReducedBlock>,
+    states: &[Sym],
     algebraic: &mut Vec<Sym>,
 ) -> Eliminated {
+    let is_state: rustc_hash::FxHashSet<Sym> = states.iter().copied().collect();
+    let mut derivatives = Vec::new();
     let mut by: HashMap<Sym, ExprId> = HashMap::default();
     // How many eliminated definitions are nested in each one.
     let mut depth: HashMap<Sym, usize> = HashMap::default();
@@ -102,10 +115,18 @@ pub fn eliminate(
                 }
             }
             equations[e].residual = substitute(pool, original, &by);
+            if let (true, Unknown::StateDerivative(k)) = (scalar, solves) {
+                let dx = states[k].der();
+                if let Some(value) = explicit_derivative(model, pool, equations[e].residual, dx, &is_state) {
+                    by.insert(dx, value);
+                    depth.insert(dx, 1);
+                    derivatives.push((dx, value));
+                }
+            }
         }
     }
     if observed.is_empty() {
-        return Eliminated { observed, origins };
+        return Eliminated { observed, origins, derivatives };
     }
     // Renumber what remains.
     let mut new_index = vec![None; algebraic.len()];
@@ -144,7 +165,41 @@ pub fn eliminate(
     *equations = new_equations;
     *blocks = new_blocks;
     *algebraic = kept;
-    Eliminated { observed, origins }
+    Eliminated { observed, origins, derivatives }
+}
+
+/// The value of a state derivative `dx` from its equation, when the
+/// equation gives it in states, parameters and time alone — `der(s) = v`
+/// with `v` a state. The equation itself stays (it is the integrator's
+/// equation for `der(s)`), but everything else reads `v`: the two are
+/// equal on the solution, and not during the integrator's Newton
+/// iteration, where `der(s)` is the predictor's derivative of the
+/// position history. A friction table evaluated at that derivative is
+/// evaluated in another segment than the velocity's (MSL's
+/// Translational.Friction: its Jacobian's slope is the neighbour
+/// segment's, and the corrector stalls at every step size), and every
+/// equation that reads a velocity would otherwise couple to `der(s)`.
+fn explicit_derivative(
+    model: &FlatModel,
+    pool: &mut ExprPool,
+    residual: ExprId,
+    dx: Sym,
+    is_state: &rustc_hash::FxHashSet<Sym>,
+) -> Option<ExprId> {
+    let (solution, coefficient) = pool.solve_linear(residual, dx)?;
+    // A switching definition (`der(x) = if x > 0.5 then -1 else 1`) stays
+    // where it is: read elsewhere, its relations would be copied into
+    // other relations, and the event iteration would see them switch
+    // together rather than in their order.
+    if !coefficient_is_safe(model, pool, coefficient) || pool.contains_condition(solution) {
+        return None;
+    }
+    let in_states = pool.symbols(solution).iter().all(|s| {
+        let v = model.var(s.var);
+        is_state.contains(s)
+            || (s.order == 0 && matches!(v.variability, Variability::Parameter | Variability::Constant))
+    });
+    in_states.then_some(solution)
 }
 
 /// `e` with every eliminated unknown replaced by its expression.

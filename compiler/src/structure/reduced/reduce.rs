@@ -2,12 +2,16 @@
 //! reduced system.
 //!
 //! In: a balanced [`FlatModel`]. Out: a [`ReducedSystem`]. Pipeline:
-//! alias elimination → Pantelides → dummy derivatives → matching and BLT
+//! alias elimination → Pantelides (with the `prefer` velocities of a model
+//! with `reinit` as potential states, see `preferred_velocities`) →
+//! dummy derivatives → matching and BLT
 //! with tearing → the initialization system (`init.rs`) → explicit
 //! elimination (`observed.rs`) → the Jacobian's pattern and the output
 //! map, and the discrete part (`discrete.rs`: the `when`-equations). A
-//! model with algorithm sections or `sample` is refused first, with
-//! E0310: they are counted by the balance check but not simulated yet.
+//! model with an algorithm section that flattening could not lower (a
+//! `while` whose condition varies at run time) or an external function is
+//! refused first, with E0310: counted by the balance check, not simulated
+//! yet.
 //! Must not:
 //! evaluate the model numerically (state selection's start-value Jacobian
 //! entries aside, in `dummy`).
@@ -19,8 +23,8 @@ use crate::flatten::flat::{FlatModel, VarId, Variability};
 use crate::graph::blt::{self, Block};
 use crate::graph::matching::{maximum_matching, overdetermined, Incidence};
 use crate::structure::dae::{Alias, Dae};
-use crate::structure::dummy::select_states;
-use crate::structure::pantelides::reduce;
+use crate::structure::dummy::{select_states, StateSelection};
+use crate::structure::pantelides::{reduce_with_potential_states, IndexReduced};
 use crate::symbolic::{ExprId, ExprPool, Sym};
 use rustc_hash::FxHashMap as HashMap;
 
@@ -44,8 +48,14 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
     }
     let dae = Dae::from_flat(model);
     let eliminated = model.equations.len() - dae.equations.len();
-    let mut ir = reduce(dae)?;
-    let sel = select_states(model, &mut ir)?;
+    let potential = preferred_velocities(model, &dae);
+    let (mut ir, sel) = match reduce_and_select(model, dae, &potential) {
+        Ok(done) => done,
+        // Honouring the preference needs more differentiation than the
+        // model allows: choose among the states it writes `der` of.
+        Err(_) if !potential.is_empty() => reduce_and_select(model, Dae::from_flat(model), &[])?,
+        Err(e) => return Err(e),
+    };
 
     // Unknowns: everything but the states; a state's derivative is its
     // own kind of unknown.
@@ -154,8 +164,14 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
     }
     // The initialization solves for every unknown, eliminated or not.
     let initialization = initialization(model, &mut ir, &states, &algebraic, diags)?;
-    let eliminated_unknowns =
-        super::observed::eliminate(model, &mut ir.dae.pool, &mut equations, &mut reduced_blocks, &mut algebraic);
+    let eliminated_unknowns = super::observed::eliminate(
+        model,
+        &mut ir.dae.pool,
+        &mut equations,
+        &mut reduced_blocks,
+        &states,
+        &mut algebraic,
+    );
     let jacobian = jacobian_pattern(&ir.dae.pool, &equations, &states, &algebraic);
     let cx = super::discrete::Context {
         model,
@@ -163,6 +179,7 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
         varies: &ir.dae.varies,
         states: &states,
         observed: &eliminated_unknowns.observed,
+        derivatives: &eliminated_unknowns.derivatives,
     };
     let discrete = super::discrete::discrete(&cx, &mut ir.dae.pool)?;
 
@@ -288,4 +305,73 @@ fn functions_differentiable(model: &FlatModel, pool: &mut ExprPool) -> Result<()
         d = d.at(eq.origin.span, "a call of a function that cannot be differentiated");
     }
     Err(d)
+}
+
+/// Index reduction, then state selection, with `potential` velocities
+/// among the candidates (see [`preferred_velocities`]).
+fn reduce_and_select(
+    model: &FlatModel,
+    dae: Dae,
+    potential: &[VarId],
+) -> Result<(IndexReduced, StateSelection), Diagnostic> {
+    let mut ir = reduce_with_potential_states(dae, potential)?;
+    let sel = select_states(model, &mut ir)?;
+    // A state whose derivative is a state too: with potential velocities
+    // the caller tries again without them (the check below names it
+    // otherwise).
+    let is_state: Vec<bool> = {
+        let mut v = vec![false; ir.vars.len()];
+        sel.states.iter().for_each(|i| v[*i] = true);
+        v
+    };
+    if !potential.is_empty() && sel.states.iter().any(|i| ir.var_diff[*i].is_some_and(|d| is_state[d])) {
+        return Err(Diagnostic::error("E0405", "a potential velocity made a state and its derivative states"));
+    }
+    Ok((ir, sel))
+}
+
+/// Velocities the model asks to keep as states that, as written, can
+/// never be one: a variable `v` with `stateSelect = prefer` or `always`,
+/// defined by an equation in `v` and `der(x)` alone (`v = der(x)`), whose
+/// own derivative the model never writes (MSL's relative velocities
+/// `v_rel = der(s_rel)` of its springs and dampers). Index reduction
+/// treats them as differentiated, so that `v` competes with the other
+/// velocities of its mechanism, and a `prefer` beats a `default`.
+///
+/// Only for models with `reinit`: the choice of states changes nothing
+/// else in the solution, but what a `reinit` of one state leaves unchanged
+/// is the other states — a stop that zeroes a mass's speed keeps the
+/// spring's relative velocity across it, not its neighbour's speed, when
+/// the spring's is the preferred state (as Dymola and OpenModelica
+/// choose, and MSL's reference results show). Elsewhere the extra
+/// differentiations would only cost compile time.
+fn preferred_velocities(model: &FlatModel, dae: &Dae) -> Vec<VarId> {
+    use crate::flatten::flat::{FlatStatementKind, StateSelect};
+    let reinit = model
+        .whens
+        .iter()
+        .flat_map(|w| &w.branches)
+        .flat_map(|b| &b.actions)
+        .any(|a| matches!(a.kind, FlatStatementKind::Reinit { .. }));
+    if !reinit {
+        return Vec::new();
+    }
+    let unknown = |s: &Sym| dae.unknown[s.var.0 as usize] && dae.aliases[s.var.0 as usize].is_none();
+    let per_equation: Vec<Vec<Sym>> =
+        dae.equations.iter().map(|e| dae.pool.symbols(e.residual).into_iter().filter(unknown).collect()).collect();
+    let mut differentiated = vec![false; model.variables.len()];
+    for s in per_equation.iter().flatten().filter(|s| s.order > 0) {
+        differentiated[s.var.0 as usize] = true;
+    }
+    let mut out: Vec<VarId> = Vec::new();
+    for syms in &per_equation {
+        let [a, b] = syms[..] else { continue };
+        let (v, x) = if a.order == 0 { (a, b) } else { (b, a) };
+        let preferred = model.var(v.var).state_select >= StateSelect::Prefer;
+        let candidate = v.order == 0 && x.order == 1 && v.var != x.var && preferred;
+        if candidate && !differentiated[v.var.0 as usize] && !out.contains(&v.var) {
+            out.push(v.var);
+        }
+    }
+    out
 }
