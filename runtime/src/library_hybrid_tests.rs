@@ -286,6 +286,52 @@ end Slide;
     assert_close(&r, "friction.f", 1e-6, &[4.0], |t| if t < 4.0 { t } else { 3.0 });
 }
 
+/// Two `Friction`s hold one mass (m = 2) to the housing, 3 N and 1 N, each
+/// as strong stuck as slipping, pushed by a force ramping at 1 N/s. While
+/// the mass rests, the equations fix the sum of their forces (the push)
+/// and not its split: the Newton systems are singular, and vibc takes the
+/// split of least norm (`solve/min_norm.rs`). Derived here: Coulomb
+/// friction holds while some split within the limits exists, so the mass
+/// rests until the push reaches 3 + 1 = 4 N at t = 4 s; then
+/// m·v̇ = t − 4, v = (t − 4)²/(2m). The forces' sum is the push while the
+/// mass rests, and 4 N while it slides.
+#[test]
+fn two_frictions_stuck_on_one_mass_share_its_load_and_break_away_at_their_sum() {
+    let src = r#"model TwoFrictions
+  Translational.Fixed wall;
+  Translational.Friction strong(f_coulomb = 3, f_static = 3);
+  Translational.Friction weak(f_coulomb = 1, f_static = 1);
+  Translational.Mass mass(m = 2, s(start = 0, fixed = true), v(start = 0, fixed = true));
+  Translational.Force push;
+  Blocks.Ramp ramp(height = 10, duration = 10);
+equation
+  connect(wall.flange, strong.flange_a);
+  connect(wall.flange, weak.flange_a);
+  connect(strong.flange_b, mass.flange_a);
+  connect(weak.flange_b, mass.flange_a);
+  connect(push.flange, mass.flange_b);
+  connect(ramp.y, push.f);
+  annotation(experiment(StopTime = 6, Interval = 0.01, Tolerance = 1e-8));
+end TwoFrictions;
+"#;
+    let r = run_logged(src, 1e-8);
+    assert_close(&r, "mass.v", 1e-6, &[4.0], |t| if t < 4.0 { 0.0 } else { (t - 4.0).powi(2) / 4.0 });
+    let (strong, weak) = (col(&r, "strong.f"), col(&r, "weak.f"));
+    for ((t, a), b) in r.times.iter().zip(&strong).zip(&weak) {
+        if (t - 4.0).abs() > 1e-6 {
+            let want = if *t < 4.0 { *t } else { 4.0 };
+            assert!((a + b - want).abs() < 1e-6, "t = {t}: {a} + {b} != {want}");
+            assert!(*a <= 3.0 + 1e-9 && *b <= 1.0 + 1e-9, "t = {t}: a force beyond its limit: {a}, {b}");
+        }
+    }
+    // The last to break away lets the mass go, at the sum of the limits
+    // (which one goes first depends on the split, not the motion; the
+    // mode follows once the speed leaves zero).
+    let first = |element: &str| breakaways(&r.event_log, element).into_iter().fold(f64::INFINITY, f64::min);
+    let last = first("strong").max(first("weak"));
+    assert!((last - 4.0).abs() < 1e-8, "{last}: {:?}", r.event_log);
+}
+
 /// J1 = 1 drives J2 = 3 through a one-way clutch (J2 may overrun J1).
 /// The torque on J1 is 4 N·m until t = 1, −2 until t = 2, then 6.
 /// Derived here: locked, both accelerate at 4/(J1 + J2) = 1 (w = t); at

@@ -22,6 +22,7 @@
 //! Must not: change the states, or any of IDA's own memory (the vectors
 //! it returns are the caller's).
 
+use crate::solve::min_norm::MinNorm;
 use crate::solve::sparse::SparseFactor;
 use crate::solve::tape::Tape;
 
@@ -29,10 +30,17 @@ use crate::solve::tape::Tape;
 /// dominates a small one); as IDA's own dense limit.
 const DENSE_LIMIT: usize = 64;
 
+/// A dense factorization: an LU, or for a singular matrix its minimum-norm
+/// solver.
+enum DenseFactor {
+    Lu(nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>),
+    MinNorm(MinNorm),
+}
+
 /// The factorization of ∂F/∂(x′, z): dense for small systems, sparse (the
 /// runtime's one sparse LU) for large ones.
 enum Lu {
-    Dense { n: usize, lu: Option<Box<nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>>> },
+    Dense { n: usize, lu: Option<Box<DenseFactor>> },
     Sparse(Box<SparseFactor>),
 }
 
@@ -55,8 +63,13 @@ impl Lu {
                         m[(r, c)] += v;
                     }
                 }
-                let f = m.lu();
-                *lu = f.is_invertible().then(|| Box::new(f));
+                let f = m.clone().lu();
+                *lu = if f.is_invertible() {
+                    Some(Box::new(DenseFactor::Lu(f)))
+                } else {
+                    // Stuck friction sharing a load: see `min_norm`.
+                    MinNorm::new(m).map(|f| Box::new(DenseFactor::MinNorm(f)))
+                };
                 lu.is_some()
             }
             Lu::Sparse(f) => f
@@ -72,11 +85,14 @@ impl Lu {
     /// Solves into `x`; false if not factored or not finite.
     fn solve(&mut self, b: &[f64], x: &mut [f64]) -> bool {
         match self {
-            Lu::Dense { lu: Some(lu), .. } => {
-                let mut v = nalgebra::DVectorViewMut::from_slice(x, b.len());
-                v.copy_from_slice(b);
-                lu.solve_mut(&mut v) && x.iter().all(|v| v.is_finite())
-            }
+            Lu::Dense { lu: Some(lu), .. } => match lu.as_ref() {
+                DenseFactor::Lu(lu) => {
+                    let mut v = nalgebra::DVectorViewMut::from_slice(x, b.len());
+                    v.copy_from_slice(b);
+                    lu.solve_mut(&mut v) && x.iter().all(|v| v.is_finite())
+                }
+                DenseFactor::MinNorm(f) => f.solve(b, x),
+            },
             Lu::Dense { lu: None, .. } => false,
             Lu::Sparse(f) => f.solve(b, x),
         }

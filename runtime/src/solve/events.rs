@@ -90,6 +90,10 @@ pub(crate) struct Tracked {
     pub column: Column,
     /// A change of it is a change of the discrete state (another round).
     pub discrete: bool,
+    /// Integer-valued (Integer, Boolean, enumeration): read rounded, since
+    /// one that the integrator solves for (in a mixed system) carries the
+    /// rounding of its Newton step, which is no change.
+    pub whole: bool,
 }
 
 #[derive(Clone)]
@@ -138,7 +142,13 @@ impl EventPlan {
     /// Lowers the discrete part onto `template`; `tracked` are the
     /// variables with a `pre` value and their columns (expressions among
     /// them in `template`'s event group).
-    pub fn lower(sys: &ReducedSystem, template: &Tape, tracked: Vec<(VarId, Column, bool)>) -> EventPlan {
+    /// `whole(v)` says whether `v` takes integer values only.
+    pub fn lower(
+        sys: &ReducedSystem,
+        template: &Tape,
+        tracked: Vec<(VarId, Column, bool)>,
+        whole: impl Fn(VarId) -> bool,
+    ) -> EventPlan {
         let name = |v: VarId| sys.names[v.0 as usize].clone();
         let tracked = tracked
             .into_iter()
@@ -150,6 +160,7 @@ impl EventPlan {
                     c => c,
                 },
                 discrete,
+                whole: whole(var),
             })
             .collect();
         let whens = sys
@@ -288,7 +299,18 @@ pub(crate) enum Cause<'a> {
 
 /// The current value of every tracked variable (after the event program).
 fn tracked_values(plan: &EventPlan, tape: &Tape, y: &[f64]) -> Vec<f64> {
-    plan.tracked.iter().map(|t| column_value(&t.column, y, tape)).collect()
+    plan.tracked
+        .iter()
+        .map(|t| {
+            let x = column_value(&t.column, y, tape);
+            // `+ 0.0` makes a rounded -0 a 0.
+            if t.whole && x.is_finite() {
+                x.round() + 0.0
+            } else {
+                x
+            }
+        })
+        .collect()
 }
 
 /// Sets every `pre` value to the current value.
@@ -352,7 +374,7 @@ pub(crate) fn start(plan: &EventPlan, state: &mut EventState, host: &mut impl Ev
         for (reg, at_initial, _) in &b.conditions {
             // A condition true at the start is not an edge, unless it reads
             // `initial()` (specification §8.6).
-            state.conditions[k] = !at_initial && tape.reg(*reg) != 0.0;
+            state.conditions[k] = !at_initial && tape.reg(*reg) > 0.5;
             k += 1;
         }
     }
@@ -988,7 +1010,7 @@ fn fire(
         let mut chosen = None;
         for (b, branch) in when.branches.iter().enumerate() {
             for (reg, at_initial, text) in &branch.conditions {
-                let now = tape.reg(*reg) != 0.0;
+                let now = tape.reg(*reg) > 0.5;
                 let edge = now && !state.conditions[k] && (!initial || *at_initial);
                 if edge && chosen.is_none() {
                     chosen = Some(b);

@@ -115,6 +115,12 @@ pub struct Options {
     /// Systems with more unknowns than this use the sparse LU (faer)
     /// instead of the dense one (default 64).
     pub dense_limit: usize,
+    /// Use the runtime's own LU at every size (default false; runs of
+    /// hybrid models turn it on): where the iteration matrix is singular
+    /// it falls back to the minimum-norm solution, which friction
+    /// elements stuck together on one load need (`solve/min_norm.rs`);
+    /// SUNDIALS' dense LU fails there.
+    pub min_norm_fallback: bool,
     /// Leave the algebraic unknowns out of the local error test (default
     /// true). After index reduction they include dummy derivatives —
     /// accelerations and forces that the constraints determine exactly —
@@ -138,6 +144,7 @@ impl Default for Options {
             atol: 1e-8,
             max_steps: 100_000,
             dense_limit: 64,
+            min_norm_fallback: false,
             suppress_algebraic_error: true,
             consistent_outputs: true,
         }
@@ -398,7 +405,7 @@ impl<P: DaeProblem + 'static> Ida<P> {
             }
             let user = &mut *ida.data as *mut UserData<P> as *mut c_void;
             check(sun::IDASetUserData(ida.mem, user), "IDASetUserData")?;
-            if n > opts.dense_limit {
+            if n > opts.dense_limit || opts.min_norm_fallback {
                 // Sparse: our own solver on faer, fed by the analytic Jacobian.
                 let data: *mut UserData<P> = &mut *ida.data;
                 let jac =

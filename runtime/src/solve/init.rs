@@ -161,8 +161,13 @@ impl InitPlan {
                     }
                 }
                 let rhs = nalgebra::DVector::from_iterator(k, eqs.iter().map(|e| -tape.reg(residuals[*e])));
-                let Some(step) = jm.lu().solve(&rhs).filter(|s| s.iter().all(|x| x.is_finite())) else {
-                    singular = true;
+                let lu_step = jm.clone().lu().solve(&rhs).filter(|s| s.iter().all(|x| x.is_finite()));
+                // Singular: stuck friction elements sharing one load have
+                // a consistent system with many solutions; the step of
+                // least norm finds one (the residual test below says
+                // whether it did).
+                singular |= lu_step.is_none();
+                let Some(step) = lu_step.or_else(|| min_norm_step(jm, &rhs)) else {
                     break;
                 };
                 let mut scale = 1.0;
@@ -185,6 +190,8 @@ impl InitPlan {
             }
             if !current.is_finite() || current > 1e-8 {
                 let names: Vec<String> = unknowns.iter().map(|c| sys.sym_name(cols[*c])).collect();
+                // A singular block that no least-norm step could solve:
+                // named as singular, the cause to look for.
                 let why = if !current.is_finite() {
                     "are not finite at the start values".to_string()
                 } else if singular {
@@ -205,6 +212,14 @@ impl InitPlan {
         }
         Ok(())
     }
+}
+
+/// The minimum-norm solution of a singular Newton system (see
+/// [`crate::solve::min_norm`]).
+fn min_norm_step(jm: nalgebra::DMatrix<f64>, rhs: &nalgebra::DVector<f64>) -> Option<nalgebra::DVector<f64>> {
+    let f = crate::solve::min_norm::MinNorm::new(jm)?;
+    let mut x = vec![0.0; rhs.len()];
+    f.solve(rhs.as_slice(), &mut x).then(|| nalgebra::DVector::from_vec(x))
 }
 
 /// E0502 for a block of the initialization that cannot be solved: its

@@ -473,7 +473,9 @@ impl<'m> Simulator<'m> {
             SymbolPosition::Known => Source::Value(0.0),
         };
         let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
-        let events = Arc::new(EventPlan::lower(&sys, &template, tracked));
+        let whole =
+            |v: VarId| !matches!(model.var(v).ty, vib_compiler::ScalarType::Real | vib_compiler::ScalarType::String);
+        let events = Arc::new(EventPlan::lower(&sys, &template, tracked, whole));
         // The relations' text, for the event log and errors of hybrid
         // models (a continuous model's run makes them only when it logs
         // its events: no start-up work otherwise).
@@ -768,6 +770,9 @@ impl<'m> Simulator<'m> {
             return Ok(session(Engine::Explicit(Box::new(problem), exp.start), inputs, names));
         }
         let mut solver = exp.solver.clone();
+        // Modes can make the iteration matrix singular (stuck friction
+        // sharing a load): the runtime's own LU handles it.
+        solver.min_norm_fallback |= hybrid;
         if ns == 0 {
             // Without states, the algebraic unknowns are all the error test has
             // to limit the step size; without it IDA would stride past the

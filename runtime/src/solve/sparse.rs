@@ -41,6 +41,10 @@ pub type JacobianFn = dyn FnMut(f64, f64, &[f64], &[f64], &mut dyn FnMut(usize, 
 pub trait Scalar: faer::traits::ComplexField + Copy + std::ops::AddAssign {
     fn zero() -> Self;
     fn finite(&self) -> bool;
+    /// The value as a real number, for the minimum-norm fallback of a
+    /// singular matrix (real systems only: `None` for complex ones).
+    fn real(self) -> Option<f64>;
+    fn from_real(x: f64) -> Self;
 }
 
 impl Scalar for f64 {
@@ -50,6 +54,12 @@ impl Scalar for f64 {
     fn finite(&self) -> bool {
         self.is_finite()
     }
+    fn real(self) -> Option<f64> {
+        Some(self)
+    }
+    fn from_real(x: f64) -> f64 {
+        x
+    }
 }
 
 impl Scalar for faer::c64 {
@@ -58,6 +68,12 @@ impl Scalar for faer::c64 {
     }
     fn finite(&self) -> bool {
         self.re.is_finite() && self.im.is_finite()
+    }
+    fn real(self) -> Option<f64> {
+        None
+    }
+    fn from_real(x: f64) -> faer::c64 {
+        faer::c64::new(x, 0.0)
     }
 }
 
@@ -86,8 +102,12 @@ pub struct SparseFactor<T: Scalar = f64> {
     symbolic_len: usize,
     numeric: SimplicialLu<usize, T>,
     row_perm: (Vec<usize>, Vec<usize>),
-    /// Is `numeric` a valid factorization of the current pattern?
+    /// Is `numeric` (or `min_norm`) a valid factorization of the current
+    /// pattern?
     factored: bool,
+    /// For a singular real matrix: its minimum-norm solver
+    /// ([`crate::solve::min_norm`]), used instead of `numeric`.
+    min_norm: Option<crate::solve::min_norm::MinNorm>,
     /// Workspace for factorizing and solving.
     scratch: MemBuffer,
 }
@@ -122,6 +142,7 @@ impl<T: Scalar> SparseFactor<T> {
             numeric: SimplicialLu::new(),
             row_perm: (vec![0; n], vec![0; n]),
             factored: false,
+            min_norm: None,
             scratch: MemBuffer::new(StackReq::empty()),
         }
     }
@@ -140,6 +161,7 @@ impl<T: Scalar> SparseFactor<T> {
     /// (row, column, value), repeated positions adding up — and factorizes it.
     pub fn factorize(&mut self, entries: impl FnOnce(&mut dyn FnMut(usize, usize, T))) -> Result<(), FactorError> {
         self.factored = false;
+        self.min_norm = None;
         self.values.iter_mut().for_each(|v| *v = T::zero());
         let (n, slot, order, pattern, values, row_to) =
             (self.n, &mut self.slot, &mut self.order, &mut self.pattern, &mut self.values, &self.row_to);
@@ -202,19 +224,68 @@ impl<T: Scalar> SparseFactor<T> {
         let col_perm = PermRef::new_checked(fwd, inv, self.n);
         let stack = MemStack::new(&mut self.scratch);
         let (rf, ri) = (&mut self.row_perm.0, &mut self.row_perm.1);
-        simplicial::factorize_simplicial_numeric_lu(rf, ri, &mut self.numeric, mat.as_ref(), col_perm, stack)
-            .map_err(|_| FactorError::Singular)?;
+        if simplicial::factorize_simplicial_numeric_lu(rf, ri, &mut self.numeric, mat.as_ref(), col_perm, stack)
+            .is_err()
+        {
+            // Stuck friction sharing a load makes a consistent system with
+            // many solutions: take the one of least norm, if small enough.
+            self.min_norm = self.dense_min_norm();
+            if self.min_norm.is_none() {
+                return Err(FactorError::Singular);
+            }
+        }
         self.factored = true;
         Ok(())
+    }
+
+    /// The minimum-norm solver of the assembled (row-permuted) matrix, for
+    /// a real one of at most [`crate::solve::min_norm::MAX_SIZE`] rows.
+    fn dense_min_norm(&self) -> Option<crate::solve::min_norm::MinNorm> {
+        if self.n > crate::solve::min_norm::MAX_SIZE {
+            return None;
+        }
+        let mut a = nalgebra::DMatrix::<f64>::zeros(self.n, self.n);
+        for (&(r, c), v) in self.pattern.iter().zip(&self.values) {
+            a[(r, c)] += v.real()?;
+        }
+        crate::solve::min_norm::MinNorm::new(a)
     }
 
     /// Solves A x = b with the last factorization; false if there is none
     /// or the solution is not finite (a numerically singular matrix).
     pub fn solve(&mut self, b: &[T], x: &mut [T]) -> bool {
-        let Some((fwd, inv)) = &self.col_perm else { return false };
-        if !self.factored || b.len() != self.n || x.len() != self.n {
+        if self.col_perm.is_none() || !self.factored || b.len() != self.n || x.len() != self.n {
             return false;
         }
+        if self.min_norm.is_none() {
+            if self.solve_lu(b, x) {
+                return true;
+            }
+            // A zero pivot that the LU did not flag: a singular matrix,
+            // solved as one.
+            self.min_norm = self.dense_min_norm();
+        }
+        if let Some(f) = &self.min_norm {
+            let mut permuted = vec![0.0; self.n];
+            for (r, v) in b.iter().enumerate() {
+                permuted[self.row_to[r]] = match v.real() {
+                    Some(v) => v,
+                    None => return false,
+                };
+            }
+            let mut out = vec![0.0; self.n];
+            let ok = f.solve(&permuted, &mut out);
+            for (xi, v) in x.iter_mut().zip(out) {
+                *xi = T::from_real(v);
+            }
+            return ok;
+        }
+        false
+    }
+
+    /// The LU's solution; false if not finite.
+    fn solve_lu(&mut self, b: &[T], x: &mut [T]) -> bool {
+        let Some((fwd, inv)) = &self.col_perm else { return false };
         for (r, v) in b.iter().enumerate() {
             x[self.row_to[r]] = *v;
         }

@@ -649,7 +649,7 @@ fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bo
         }
         Op::FnCall(call) => call.eval(regs),
         Op::If(c, a, b) => {
-            if r(c) != 0.0 {
+            if truth(r(c)) {
                 r(a)
             } else {
                 r(b)
@@ -670,10 +670,20 @@ fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bo
                 res as i32 as f64
             }
         },
-        Op::And(a, b) => ((r(a) != 0.0) && (r(b) != 0.0)) as i32 as f64,
-        Op::Or(a, b) => ((r(a) != 0.0) || (r(b) != 0.0)) as i32 as f64,
-        Op::Not(a) => (r(a) == 0.0) as i32 as f64,
+        Op::And(a, b) => (truth(r(a)) && truth(r(b))) as i32 as f64,
+        Op::Or(a, b) => (truth(r(a)) || truth(r(b))) as i32 as f64,
+        Op::Not(a) => (!truth(r(a))) as i32 as f64,
     }
+}
+
+/// A Boolean's truth from its register: 1 is true, 0 false. A Boolean
+/// that the integrator solves for (in a mixed system: MSL's one-way
+/// clutch's `startForward`) carries the rounding of its Newton step
+/// (1e-27 for false where friction torques shared by a minimum-norm step
+/// move); the midpoint decides, so that the noise cannot flip it.
+#[inline(always)]
+fn truth(x: f64) -> bool {
+    x > 0.5
 }
 
 /// Parameters are constants on the tape: every op whose inputs are all
