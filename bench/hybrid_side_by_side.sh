@@ -29,6 +29,9 @@ runs=(
   "Modelica.Mechanics.Rotational.Examples.LossyGearDemo1 --tol 1e-6 --interval 0.0005"
   "Modelica.Mechanics.Rotational.Examples.SimpleGearShift --tol 1e-6 --interval 0.005"
   "Modelica.Mechanics.Translational.Examples.HeatLosses --tol 1e-6 --interval 0.0005"
+  "Modelica.Mechanics.Translational.Examples.Friction --tol 1e-6 --interval 0.0005"
+  "Modelica.Mechanics.Rotational.Examples.LossyGearDemo2 --tol 1e-6 --interval 0.0005"
+  "Modelica.Mechanics.Rotational.Examples.HeatLosses"
 )
 for run in "${runs[@]}"; do
   for i in 1 2 3; do

@@ -452,6 +452,125 @@ end Backlash;
     assert!(s.iter().zip(&g).all(|(a, b)| (a - b).abs() < 1e-12));
 }
 
+/// A two-inertia drive with an `IdealBacklash` (J_a = 1 driven, J_b = 2
+/// free, b = 0.2 rad, from the middle of the play at rest, plastic flanks):
+/// the torque on J_a is 1 N·m until t = 1, then −1. Derived here:
+/// J_a alone turns φ_a = t²/2 until the lower flank, φ_rel = −b/2, at
+/// t₁ = √b; the impact shares its momentum, w = J_a·t₁/(J_a + J_b), and
+/// the two go on together (contact = −1) at 1/3 rad/s², to w = 1/3 at
+/// t = 1 (all the impulse, 1 N·m·s, in 3 kg·m²). At t = 1 the reversed
+/// torque would pull the flanks apart (the torque holding them,
+/// (J_b·τ_a − J_a·τ_b)/(J_a + J_b) = −2/3, changes sign): they separate,
+/// J_b coasts at 1/3, J_a slows at 1 rad/s², and the play closes on the
+/// other flank at t₂ = 1 + √(2b), where momentum is shared again.
+#[test]
+fn an_ideal_backlash_closes_separates_and_closes_on_the_other_flank_as_its_momentum_says() {
+    let src = r#"model Drive
+  Rotational.IdealBacklash gear(J_a = 1, J_b = 2, b = 0.2,
+    phi_a(start = 0, fixed = true), w_a(start = 0, fixed = true),
+    phi_b(start = 0, fixed = true), w_b(start = 0, fixed = true));
+  Rotational.Torque motor;
+  Blocks.Step torque(height = -2, offset = 1, startTime = 1);
+equation
+  connect(torque.y, motor.tau);
+  connect(motor.flange, gear.flange_a);
+  annotation(experiment(StopTime = 2.5, Interval = 0.01, Tolerance = 1e-10));
+end Drive;
+"#;
+    let r = run_logged(src, 1e-10);
+    let (ja, jb, b) = (1.0f64, 2.0f64, 0.2f64);
+    let t1 = b.sqrt();
+    let w1 = ja * t1 / (ja + jb);
+    let t2 = 1.0 + (2.0 * b).sqrt();
+    let (wa2, wb2) = (1.0 / 3.0 - (t2 - 1.0), 1.0 / 3.0);
+    let w2 = (ja * wa2 + jb * wb2) / (ja + jb);
+    let closes = |to: f64| switches(&r.event_log, "gear.contact", to);
+    assert!(closes(-1.0).len() == 1 && (closes(-1.0)[0] - t1).abs() < 1e-8, "{:?}", closes(-1.0));
+    assert!(closes(1.0).len() == 1 && (closes(1.0)[0] - t2).abs() < 1e-8, "{:?}", closes(1.0));
+    let opens = closes(0.0);
+    assert!(opens.len() == 1 && (opens[0] - 1.0).abs() < 1e-9, "{opens:?}");
+    let skip = [t1, 1.0, t2];
+    assert_close(&r, "gear.w_a", 1e-7, &skip, |t| {
+        if t < t1 {
+            t
+        } else if t < 1.0 {
+            w1 + (t - t1) / 3.0
+        } else if t < t2 {
+            1.0 / 3.0 - (t - 1.0)
+        } else {
+            w2 - (t - t2) / 3.0
+        }
+    });
+    assert_close(&r, "gear.w_b", 1e-7, &skip, |t| {
+        if t < t1 {
+            0.0
+        } else if t < 1.0 {
+            w1 + (t - t1) / 3.0
+        } else if t < t2 {
+            1.0 / 3.0
+        } else {
+            w2 - (t - t2) / 3.0
+        }
+    });
+    // The play is never exceeded, and it is closed exactly while in contact.
+    let (phi, contact) = (col(&r, "gear.phi_rel"), col(&r, "gear.contact"));
+    for ((t, p), c) in r.times.iter().zip(&phi).zip(&contact) {
+        assert!(p.abs() <= b / 2.0 + 1e-9, "t = {t}: phi_rel = {p}");
+        if *c != 0.0 {
+            assert!((p - c * b / 2.0).abs() < 1e-8, "t = {t}: phi_rel = {p} in contact {c}");
+        }
+    }
+}
+
+/// Bouncing flanks: J_a = 1 pushed by 1 N·m against J_b = 2 (free), b = 0.2
+/// rad, restitution e = 0.5. Derived here: the first impact at t₁ = √b with
+/// relative speed t₁; every rebound leaves at e times the speed it came in
+/// with, and under the relative acceleration −1 rad/s² (J_b feels nothing
+/// while free) returns after twice that speed: impact k + 1 follows
+/// impact k after 2·eᵏ·t₁. Once a rebound would be slower than w_rest =
+/// 1e-3 rad/s the flanks stay together — the documented end of the Zeno
+/// sequence, not a hang — and from then on the two turn as one with all
+/// the impulse given: w = t/(J_a + J_b).
+#[test]
+fn ideal_backlash_bounces_shrink_by_the_restitution_and_come_to_rest() {
+    let src = r#"model Bounce
+  Rotational.IdealBacklash gear(J_a = 1, J_b = 2, b = 0.2, e = 0.5,
+    phi_a(start = 0, fixed = true), w_a(start = 0, fixed = true),
+    phi_b(start = 0, fixed = true), w_b(start = 0, fixed = true));
+  Rotational.ConstantTorque motor(tau_constant = 1);
+equation
+  connect(motor.flange, gear.flange_a);
+  annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-10));
+end Bounce;
+"#;
+    let r = run_logged(src, 1e-10);
+    let (b, e, w_rest) = (0.2f64, 0.5f64, 1e-3f64);
+    let t1 = b.sqrt();
+    // Impact times and incoming relative speeds until the flanks rest.
+    let mut impacts = vec![t1];
+    let mut speed = t1;
+    while e * speed >= w_rest {
+        let next = impacts.last().copied().unwrap_or(0.0) + 2.0 * e * speed;
+        impacts.push(next);
+        speed *= e;
+    }
+    let rest = *impacts.last().expect("an impact");
+    let logged: Vec<f64> =
+        r.event_log.iter().filter(|ev| ev.changed.iter().any(|c| c.0 == "gear.w_a")).map(|ev| ev.time).collect();
+    assert_eq!(logged.len(), impacts.len(), "{logged:?} vs {impacts:?}");
+    for (k, (got, want)) in logged.iter().zip(&impacts).enumerate().take(5) {
+        assert!((got - want).abs() < 1e-8, "impact {k}: {got} vs {want}");
+    }
+    let rests = switches(&r.event_log, "gear.contact", -1.0);
+    assert!(rests.len() == 1 && (rests[0] - rest).abs() < 1e-6, "{rests:?} vs {rest}");
+    let (wa, wb) = (col(&r, "gear.w_a"), col(&r, "gear.w_b"));
+    let after: Vec<usize> = (0..r.times.len()).filter(|i| r.times[*i] > rest + 1e-6).collect();
+    assert!(after.len() > 50, "the run goes on after the flanks rest");
+    for i in after {
+        let t = r.times[i];
+        assert!((wa[i] - t / 3.0).abs() < 1e-7 && (wb[i] - t / 3.0).abs() < 1e-7, "t = {t}: {} {}", wa[i], wb[i]);
+    }
+}
 /// A mass m = 1 at 1 m/s towards a wall 0.1 m away, with an `ElastoGap`
 /// (c = 10⁴ N/m, d = 20 N·s/m). Derived here: contact at 0.1 s; then the
 /// damped oscillator x'' + 20x' + 10⁴x = 0 from x = 0, x' = −1, until the
