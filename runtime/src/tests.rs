@@ -621,6 +621,54 @@ fn sample_ticks_at_start_plus_multiples_of_its_interval() {
     assert_eq!(both.len(), 2, "{both:?}");
 }
 
+/// A model with events and no state runs (IDA integrates a placeholder
+/// state, `der(p) = 0`, for its clock): a counter of `sample(0, 0.1)`
+/// ticks counts them at every row, and a band-limited noise source alone
+/// gives the signal it gives beside a state (the same seed, the same
+/// numbers at every row).
+#[test]
+fn a_model_with_events_and_no_state_runs_on_a_placeholder() {
+    let r = run("model Counter
+           Integer k(start = 0, fixed = true);
+           discrete Real last(start = -1, fixed = true);
+         equation
+           when sample(0, 0.1) then
+             k = pre(k) + 1;
+             last = time;
+           end when;
+           annotation(experiment(StopTime = 1, Interval = 0.05));
+         end Counter;");
+    let (k, last) = (r.column("k").expect("k"), r.column("last").expect("last"));
+    let ticks: Vec<f64> = (0..=10).map(|i| i as f64 * 0.1).collect();
+    let mut compared = 0;
+    for (i, t) in r.times.iter().enumerate() {
+        if ticks.iter().any(|x| (t - x).abs() < 1e-9) {
+            continue; // the rows before and after a tick
+        }
+        let want = (t / 0.1).floor();
+        assert_eq!(k[i], want + 1.0, "ticks up to t = {t}");
+        assert!((last[i] - want * 0.1).abs() < 1e-12, "the last tick before t = {t}: {}", last[i]);
+        compared += 1;
+    }
+    assert_eq!(compared, 10, "the rows between the ticks");
+    assert_eq!(*k.last().expect("rows"), 11.0, "the tick at the stop time");
+    let noise = |with_state: &str| {
+        let r = run(&format!(
+            "model N
+               Blocks.BandLimitedNoise noise(bandwidth = 50, noisePower = 0.02);
+               {with_state}
+               annotation(experiment(StopTime = 1, Interval = 0.01));
+             end N;"
+        ));
+        (r.times.clone(), r.column("noise.y").expect("noise.y"))
+    };
+    let alone = noise("");
+    let beside = noise("Real x(start = 0, fixed = true);\n equation\n der(x) = noise.y - x;");
+    assert_eq!(alone.0, beside.0, "the same rows");
+    assert_eq!(alone.1, beside.1, "the same signal");
+    assert!(alone.1.iter().any(|v| *v != 0.0), "a signal");
+}
+
 /// A `sample` whose interval is not positive stops the run before it
 /// starts, with the assert the lowering adds (on parameters: E0308).
 #[test]

@@ -275,6 +275,11 @@ const OUTPUTS: usize = 2;
 pub(crate) struct Problem {
     n: usize,
     ns: usize,
+    /// A model with events and nothing to integrate gets one placeholder
+    /// state, `der(p) = 0` (unknown n), so that IDA runs its clock and
+    /// finds the crossings (a noise source alone, a counter of `sample`
+    /// ticks).
+    placeholder: bool,
     pub(crate) tape: Tape,
     /// Registers of the residuals.
     residuals: Vec<u32>,
@@ -303,10 +308,10 @@ struct NotFinite {
 
 impl DaeProblem for Problem {
     fn size(&self) -> usize {
-        self.n
+        self.n + self.placeholder as usize
     }
     fn differential(&self) -> Vec<bool> {
-        (0..self.n).map(|i| i < self.ns).collect()
+        (0..self.size()).map(|i| i < self.ns || i == self.n).collect()
     }
     fn residual(&mut self, t: f64, y: &[f64], yp: &[f64], r: &mut [f64]) -> bool {
         self.tape.run_program(RESIDUALS, t, y, yp);
@@ -322,6 +327,9 @@ impl DaeProblem for Problem {
         if let (Some(row), true) = (bad, y.iter().chain(yp).all(|v| v.is_finite())) {
             self.not_finite = Some(NotFinite { t, row, y: y.to_vec(), yp: yp.to_vec() });
         }
+        if self.placeholder {
+            r[self.n] = yp[self.n];
+        }
         bad.is_none()
     }
     fn jacobian(&mut self, t: f64, cj: f64, y: &[f64], yp: &[f64], out: &mut dyn FnMut(usize, usize, f64)) {
@@ -329,6 +337,9 @@ impl DaeProblem for Problem {
         for (row, col, e, is_yp) in &self.jacobian {
             let v = self.tape.reg(*e);
             out(*row, *col, if *is_yp { cj * v } else { v });
+        }
+        if self.placeholder {
+            out(self.n, self.n, cj);
         }
     }
     fn n_roots(&self) -> usize {
@@ -339,10 +350,18 @@ impl DaeProblem for Problem {
         self.tape.root_values(g);
     }
     fn matching(&self) -> Option<Vec<usize>> {
-        Some(self.matching.clone())
+        let mut m = self.matching.clone();
+        if self.placeholder {
+            m.push(self.n);
+        }
+        Some(m)
     }
     fn nominals(&self) -> Vec<Option<f64>> {
-        self.nominals.clone()
+        let mut nominals = self.nominals.clone();
+        if self.placeholder {
+            nominals.push(None);
+        }
+        nominals
     }
     fn cancelled(&self) -> bool {
         self.cancel.as_ref().is_some_and(CancelToken::is_cancelled)
@@ -689,9 +708,11 @@ impl<'m> Simulator<'m> {
         };
         let projector =
             Projector::new(ns, &self.residual_regs, &self.jacobian, (RESIDUALS, JACOBIAN), self.matching.clone());
+        let placeholder = n == 0 && hybrid;
         let problem = Problem {
             n,
             ns,
+            placeholder,
             tape,
             residuals: self.residual_regs.clone(),
             jacobian: self.jacobian.clone(),
@@ -705,8 +726,8 @@ impl<'m> Simulator<'m> {
             |error: RunError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
         // Consistent start: the initialization system (fixed starts, initial
         // equations, the DAE itself) solved block by block.
-        let mut y0 = vec![0.0; n];
-        let mut yp0 = vec![0.0; n];
+        let mut y0 = vec![0.0; n + placeholder as usize];
+        let mut yp0 = vec![0.0; n + placeholder as usize];
         let run = RunModel { model: self.model, sys: &self.sys, values: &values };
         if let Err(e) = self.init.solve(run, &given.start, exp.start, &mut y0, &mut yp0) {
             return Err(fail(e, names));
@@ -754,18 +775,7 @@ impl<'m> Simulator<'m> {
             muted_since: None,
             interval: exp.interval,
         };
-        if n == 0 && hybrid {
-            return Err(fail(
-                RunError::new(
-                    report::SOLVER,
-                    exp.start,
-                    "a model with `when`-equations or `pre` and nothing to integrate is not supported yet",
-                )
-                .hint("the event iteration runs on the integrator's events: give the model a state"),
-                names,
-            ));
-        }
-        if n == 0 {
+        if n == 0 && !hybrid {
             // Nothing to integrate: every variable is a function of time.
             return Ok(session(Engine::Explicit(Box::new(problem), exp.start), inputs, names));
         }
