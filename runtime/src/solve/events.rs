@@ -40,7 +40,7 @@ use crate::ida::Ida;
 use crate::report::RunError;
 use crate::solve::consistent::Tolerances;
 use crate::solve::simulate::{column_value, Column, Problem};
-use crate::solve::tape::Tape;
+use crate::solve::tape::{truth, Tape};
 use std::collections::VecDeque;
 use vib_compiler::diagnostic::Span;
 use vib_compiler::{ReducedSystem, VarId, WhenAction};
@@ -374,7 +374,7 @@ pub(crate) fn start(plan: &EventPlan, state: &mut EventState, host: &mut impl Ev
         for (reg, at_initial, _) in &b.conditions {
             // A condition true at the start is not an edge, unless it reads
             // `initial()` (specification §8.6).
-            state.conditions[k] = !at_initial && tape.reg(*reg) > 0.5;
+            state.conditions[k] = !at_initial && truth(tape.reg(*reg));
             k += 1;
         }
     }
@@ -1010,7 +1010,7 @@ fn fire(
         let mut chosen = None;
         for (b, branch) in when.branches.iter().enumerate() {
             for (reg, at_initial, text) in &branch.conditions {
-                let now = tape.reg(*reg) > 0.5;
+                let now = truth(tape.reg(*reg));
                 let edge = now && !state.conditions[k] && (!initial || *at_initial);
                 if edge && chosen.is_none() {
                     chosen = Some(b);

@@ -377,7 +377,7 @@ impl Tape {
     /// The value each relation has at the last full evaluation with
     /// `held = false` ([`Tape::run`]), by relation.
     pub fn relation_values(&self) -> Vec<bool> {
-        self.relations.iter().map(|(i, ..)| self.regs[*i] != 0.0).collect()
+        self.relations.iter().map(|(i, ..)| truth(self.regs[*i])).collect()
     }
 
     /// Where each relation is at the last evaluation: `Some(true)` exactly
@@ -530,7 +530,7 @@ impl Tape {
     /// `held = false`).
     pub fn capture_modes(&mut self) {
         for (k, (i, _, _, _)) in self.relations.iter().enumerate() {
-            self.modes[k] = self.regs[*i] != 0.0;
+            self.modes[k] = truth(self.regs[*i]);
         }
     }
 
@@ -682,7 +682,7 @@ fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bo
 /// (1e-27 for false where friction torques shared by a minimum-norm step
 /// move); the midpoint decides, so that the noise cannot flip it.
 #[inline(always)]
-fn truth(x: f64) -> bool {
+pub(crate) fn truth(x: f64) -> bool {
     x > 0.5
 }
 
@@ -696,7 +696,7 @@ fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
         if let Op::If(c, a, b) = ops[i] {
             if constant[c as usize] {
                 // A decided condition: the op copies its branch.
-                ops[i] = Op::Copy(if regs[c as usize] != 0.0 { a } else { b });
+                ops[i] = Op::Copy(if truth(regs[c as usize]) { a } else { b });
             }
         }
         let foldable = match &ops[i] {

@@ -79,23 +79,6 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
             dummy_derivatives.push(ir.vars[i]);
         }
     }
-    // A state whose derivative is itself a state (x and der(x) both kept)
-    // would need an extra identity equation; the selection rules avoid it
-    // when the model has a velocity variable, so report the rest plainly.
-    if let Some(&i) = sel.states.iter().find(|i| ir.var_diff[**i].is_some_and(|d| state_of[d].is_some())) {
-        let s = ir.vars[i];
-        return Err(Diagnostic::error(
-            "E0405",
-            format!(
-                "state selection kept both `{}` and its derivative as states, which is not supported yet",
-                model.var(s.var).name
-            ),
-        )
-        .hint(format!(
-            "introduce a velocity variable `v = der({})` with `stateSelect = StateSelect.prefer`",
-            model.var(s.var).name
-        )));
-    }
     let n_unknowns = states.len() + algebraic.len();
     let col = |u: Unknown| match u {
         Unknown::StateDerivative(k) => k,
@@ -316,16 +299,19 @@ fn reduce_and_select(
 ) -> Result<(IndexReduced, StateSelection), Diagnostic> {
     let mut ir = reduce_with_potential_states(dae, potential)?;
     let sel = select_states(model, &mut ir)?;
-    // A state whose derivative is a state too: with potential velocities
-    // the caller tries again without them (the check below names it
-    // otherwise).
-    let is_state: Vec<bool> = {
-        let mut v = vec![false; ir.vars.len()];
-        sel.states.iter().for_each(|i| v[*i] = true);
-        v
-    };
-    if !potential.is_empty() && sel.states.iter().any(|i| ir.var_diff[*i].is_some_and(|d| is_state[d])) {
-        return Err(Diagnostic::error("E0405", "a potential velocity made a state and its derivative states"));
+    // A state whose derivative is itself a state (x and der(x) both kept)
+    // would need an extra identity equation; the selection rules avoid it
+    // when the model has a velocity variable, so report the rest plainly
+    // (with potential velocities, the caller tries again without them).
+    let mut is_state = vec![false; ir.vars.len()];
+    sel.states.iter().for_each(|i| is_state[*i] = true);
+    if let Some(&i) = sel.states.iter().find(|i| ir.var_diff[**i].is_some_and(|d| is_state[d])) {
+        let name = &model.var(ir.vars[i].var).name;
+        return Err(Diagnostic::error(
+            "E0405",
+            format!("state selection kept both `{name}` and its derivative as states, which is not supported yet"),
+        )
+        .hint(format!("introduce a velocity variable `v = der({name})` with `stateSelect = StateSelect.prefer`")));
     }
     Ok((ir, sel))
 }
