@@ -33,6 +33,14 @@ fn identifier(name: &str) -> String {
 
 /// Writes the FMU of `compiled` to `out`.
 pub fn export(compiled: &vib_runtime::Compiled, out: &Path, kind: vib_fmu::FmuKind) -> Result<(), String> {
+    if let Some(f) = compiled.system.pool.functions.functions.iter().find(|f| f.external.is_some()) {
+        let c = f.external.as_ref().map_or("", |x| x.c_name.as_str());
+        return Err(format!(
+            "this model calls external C code (`{}`, C `{c}`), which vibc does not pack into FMUs yet: \
+             simulate it with `vibc run`, or from the C API",
+            f.name
+        ));
+    }
     if kind.model_exchange() && !vib_fmu::supports_model_exchange(compiled, &vib_fmu::variables(compiled)) {
         return Err("this model cannot be exported for Model Exchange: one of its states is not a variable".into());
     }

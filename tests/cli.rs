@@ -35,23 +35,41 @@ mod redeclare;
 #[path = "cli/records.rs"]
 mod records;
 
+#[path = "cli/external.rs"]
+mod external;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
 /// Runs vibc in the repository root; returns (exit code, stdout, stderr).
 fn vibc(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_vibc"))
-        .args(args)
-        .current_dir(root())
-        .env("NO_COLOR", "1")
-        .output()
-        .expect("run vibc");
+    vibc_in(&root(), args)
+}
+
+/// Runs vibc in `dir`; returns (exit code, stdout, stderr).
+fn vibc_in(dir: &Path, args: &[&str]) -> (i32, String, String) {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_vibc"));
+    cmd.args(args).current_dir(dir).env("NO_COLOR", "1");
+    with_test_cache(&mut cmd);
+    let out = cmd.output().expect("run vibc");
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
+}
+
+/// Points vibc's cache of compiled C code (`$XDG_CACHE_HOME/vibc`) into
+/// `target/`: a fresh clone compiles it cold, as a new user's first run.
+fn with_test_cache(cmd: &mut Command) {
+    cmd.env("XDG_CACHE_HOME", root().join("target").join("test-cache")).env_remove("VIBC_CACHE_DIR");
+}
+
+fn write_file(dir: &Path, rel: &str, text: &str) {
+    let p = dir.join(rel);
+    std::fs::create_dir_all(p.parent().expect("parent")).expect("mkdir");
+    std::fs::write(p, text).expect("write");
 }
 
 /// A path relative to the repository root, with forward slashes.

@@ -90,6 +90,18 @@ const fn sig(name: &'static str, lo: usize, hi: usize, func: Option<Func>) -> Si
     Sig { name, arity: lo..=hi, func }
 }
 
+/// `v` repeated to the sizes `dims` (outermost first); `None` when a size
+/// is not an Integer ≥ 0.
+fn filled(v: &Value, dims: &[Value]) -> Option<Value> {
+    let Some((first, rest)) = dims.split_first() else { return Some(v.clone()) };
+    let n = match first {
+        Value::Int(n) if *n >= 0 => *n as usize,
+        _ => return None,
+    };
+    let inner = filled(v, rest)?;
+    Some(Value::Array(vec![inner; n]))
+}
+
 pub const SIGNATURES: &[Sig] = &[
     sig("sin", 1, 1, Some(Func::Sin)),
     sig("cos", 1, 1, Some(Func::Cos)),
@@ -115,9 +127,10 @@ pub const SIGNATURES: &[Sig] = &[
     sig("noEvent", 1, 1, Some(Func::NoEvent)),
     sig("integer", 1, 1, None),
     sig("size", 1, 2, None),
-    sig("fill", 2, 2, None),
-    sig("zeros", 1, 1, None),
-    sig("ones", 1, 1, None),
+    // `fill(s, n1, n2, …)`, `zeros(n1, n2, …)`: arrays of any dimension.
+    sig("fill", 2, 9, None),
+    sig("zeros", 1, 8, None),
+    sig("ones", 1, 8, None),
     sig("sum", 1, 1, None),
 ];
 
@@ -321,9 +334,9 @@ pub fn eval_call(name: &str, args: Vec<Value>, span: Span) -> Result<Value, Diag
         ("size", [Value::Array(items)]) => Ok(Value::Array(vec![Value::Int(items.len() as i64)])),
         ("size", [Value::Array(items), Value::Int(1)]) => Ok(Value::Int(items.len() as i64)),
         ("size", _) => Err(type_err("a one-dimensional array (and dimension 1)")),
-        ("fill", [v, Value::Int(n)]) if *n >= 0 => Ok(Value::Array(vec![v.clone(); *n as usize])),
-        ("zeros", [Value::Int(n)]) if *n >= 0 => Ok(Value::Array(vec![Value::Real(0.0); *n as usize])),
-        ("ones", [Value::Int(n)]) if *n >= 0 => Ok(Value::Array(vec![Value::Real(1.0); *n as usize])),
+        ("fill", [v, dims @ ..]) => filled(v, dims).ok_or_else(|| type_err("sizes that are Integers ≥ 0")),
+        ("zeros", dims) => filled(&Value::Real(0.0), dims).ok_or_else(|| type_err("sizes that are Integers ≥ 0")),
+        ("ones", dims) => filled(&Value::Real(1.0), dims).ok_or_else(|| type_err("sizes that are Integers ≥ 0")),
         ("sum", [Value::Array(items)]) => {
             let mut acc = 0.0;
             let mut all_int = true;

@@ -40,10 +40,14 @@ pub mod value;
 // "Module map and the layering rule").
 pub use builtins::Func;
 pub use diagnostic::{Diagnostic, SourceMap};
-pub use flatten::flat::{Causality, FExpr, FlatModel, FlatVar, Origin, OriginKind, ScalarType, VarId, Variability};
+pub use flatten::flat::{
+    Causality, FExpr, FlatModel, FlatObject, FlatVar, Origin, OriginKind, ScalarType, VarId, Variability,
+};
 pub use structure::reduced::{reduce_model, Discrete, Output, ReducedSystem, Unknown, WhenAction};
 pub use structure::{Positions, SymbolPosition};
 pub use symbolic::{ExprId, ExprPool, Node, Sym};
+/// A value of the function interpreter (arguments and results of calls, external ones too).
+pub use value::Value;
 
 pub use instantiate::classes::LoadStats;
 pub use library::LibraryPath;

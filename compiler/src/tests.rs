@@ -985,7 +985,7 @@ end P;
 }
 
 #[test]
-fn function_classes_declared_builtin_are_the_built_ins_and_external_ones_are_refused_in_simulation() {
+fn function_classes_declared_builtin_are_the_built_ins_and_external_ones_are_calls_of_their_c_functions() {
     let src = r#"
 package P
   package Math
@@ -1019,16 +1019,20 @@ end P;
     let c = flat_model(src, "P.N");
     assert!(!c.has_errors(), "{:#?}", c.diagnostics);
     assert!(c.model.expect("model").to_text().contains("x = 2*time"));
-    // External C functions are counted, but not called yet: the models
-    // that call them check, and do not simulate.
+    // An external C function is a run-time call of its C function; the
+    // default interface without an explicit call passes the inputs and
+    // returns the single output.
     let c = flat_model(
-        "function f input Real u; output Real y; external \"C\" y = cf(u); end f; model M Real x = f(time); end M;",
+        "function f input Real u; output Real y; external \"C\"; end f; model M Real x = f(time); end M;",
         "M",
     );
     assert!(!c.has_errors(), "{:#?}", c.diagnostics);
-    let d = crate::reduce_model(&c.model.expect("model"), &mut Vec::new()).err().expect("refused");
-    assert_eq!(d.code, "E0310");
-    assert!(d.message.contains("external function `f` (C `cf`)"), "{}", d.message);
+    let m = c.model.expect("model");
+    let f = m.functions.functions.iter().find(|f| f.name == "f").expect("f");
+    let x = f.external.as_ref().expect("external");
+    assert_eq!(x.c_name, "f");
+    assert!(matches!(x.args[..], [crate::function::ExternalArg::Local(0)]) && x.returns == Some(1), "{x:?}");
+    assert!(crate::reduce_model(&m, &mut Vec::new()).is_ok());
 }
 
 /// The errors of a model that must fail, as (code, message, the source text

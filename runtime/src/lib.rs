@@ -26,9 +26,11 @@
 //! | [`solve`] | lowering and running: [`simulate`] (`Simulator`, runs, sessions), [`events`] (the event iteration of hybrid models, the event log), [`exchange`] (Model Exchange), [`ida`] (the public low-level IDA wrapper), [`report`] (run-time diagnostics: [`RunError`], warnings); inside the crate the register `tape`, the `sparse` LU, the `init`ialization, `consistent` output values, `watch` (bounds, asserts) |
 //! | [`analysis`] | vibration analysis: [`linear`] (linearization, dense modes, frequency response), [`modal`] (the lowest modes by shift-invert Arnoldi) |
 //! | [`sweep`] | parameter grids run in parallel: grid, metric, runner, table |
+//! | [`external`] | external C code: built with the system C compiler into the cache, loaded, called; external objects |
 //!
-//! The rule (which module may import which): `parameters` imports only
-//! `error`; `solve` imports `parameters` and `error`; `analysis` imports
+//! The rule (which module may import which): `external` imports nothing
+//! of the crate; `parameters` imports only `error`; `solve` imports
+//! `external`, `parameters` and `error`; `analysis` imports
 //! `solve` and `error`; `compiled` imports `solve`, `parameters` and
 //! `error`; `sweep` imports `compiled`, `solve`, `parameters` and `error`.
 //! The one edge back: `error` imports `solve::report`, since
@@ -55,6 +57,7 @@
 pub mod analysis;
 pub mod compiled;
 pub mod error;
+pub mod external;
 pub mod parameters;
 pub mod solve;
 pub mod sweep;

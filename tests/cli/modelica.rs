@@ -12,6 +12,7 @@ use std::process::Command;
 pub(super) fn vibc_with_path(args: &[&str], path: Option<&Path>) -> (i32, String, String) {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_vibc"));
     cmd.args(args).current_dir(super::root()).env("NO_COLOR", "1");
+    super::with_test_cache(&mut cmd);
     match path {
         Some(p) => cmd.env("MODELICAPATH", p),
         None => cmd.env_remove("MODELICAPATH"),
@@ -127,9 +128,11 @@ enum Reached {
     Matched,
 }
 
-/// Where each example is expected to get (the 13 continuous examples must
-/// match, and so does Backlash, whose `if initial()` and event relations
-/// vibc handles; the others stop at a construct not supported yet).
+/// Where each example is expected to get: every one with a reference
+/// matches it but LossyGearDemo2 (its motion matches; the modes of two
+/// elements stuck together, whose split of the load the equations leave
+/// open, do not), Rotational HeatLosses has no reference, and Vehicle
+/// runs MSL's tables in their C code (`CombiTimeTable`).
 const EXAMPLES: &[(&str, Reached)] = &[
     ("Translational.Examples.SignConvention", Reached::Matched),
     ("Translational.Examples.InitialConditions", Reached::Matched),
@@ -149,7 +152,7 @@ const EXAMPLES: &[(&str, Reached)] = &[
     ("Translational.Examples.Friction", Reached::Matched),
     ("Translational.Examples.GenerationOfFMUs", Reached::Matched),
     ("Translational.Examples.HeatLosses", Reached::Matched),
-    ("Translational.Examples.Vehicle", Reached::Checked),
+    ("Translational.Examples.Vehicle", Reached::Matched),
     ("Rotational.Examples.Backlash", Reached::Matched),
     ("Rotational.Examples.CoupledClutches", Reached::Matched),
     ("Rotational.Examples.EddyCurrentBrake", Reached::Matched),
@@ -228,7 +231,7 @@ fn at(time: &[f64], values: &[f64], t: f64) -> f64 {
     if time[i] == t {
         return values[time.partition_point(|x| *x <= t) - 1];
     }
-    if i == 0 {
+    if i == 0 || t > time[time.len() - 1] {
         return values[i];
     }
     let (t0, t1) = (time[i - 1], time[i]);
@@ -668,4 +671,67 @@ fn msl_bessel_filter_computes_its_coefficients_and_has_the_bessel_overshoot() {
     assert!((overshoot - 0.0075).abs() < 3e-4, "overshoot {overshoot}");
     let integral: f64 = (1..t.len()).map(|k| (t[k] - t[k - 1]) * (dy[k] + dy[k - 1]) / 2.0).sum();
     assert!((integral - (last - y[0])).abs() < 1e-3, "∫ der(y) dt = {integral}, Δy = {}", last - y[0]);
+}
+
+/// MSL's `CombiTimeTable` reading its table from a file in MSL's text
+/// format (through MSL's own C code, `ModelicaStandardTables.c` and
+/// `ModelicaIO.c`), linear segments between the points and the last
+/// value held after them: checked against the interpolation done here.
+#[test]
+fn an_msl_time_table_is_read_from_a_text_file() {
+    let Some(msl) = msl() else { return };
+    let t = tempfile::tempdir().expect("tempdir");
+    let points = [(0.0, 1.0), (0.5, 3.0), (1.0, -1.0), (2.0, 0.5)];
+    let mut file = String::from("#1\n# a measured record\ndouble record(4,2)\n");
+    for (x, y) in points {
+        file.push_str(&format!("{x} {y}\n"));
+    }
+    write(t.path(), "record.txt", &file);
+    let table = t.path().join("record.txt");
+    let model = format!(
+        "model FromFile
+           Modelica.Blocks.Sources.CombiTimeTable source(tableOnFile = true, tableName = \"record\",
+             fileName = \"{}\", extrapolation = Modelica.Blocks.Types.Extrapolation.HoldLastPoint);
+           Real y = source.y[1];
+           annotation(experiment(StopTime = 3, Interval = 0.05));
+         end FromFile;",
+        table.display()
+    );
+    write(t.path(), "FromFile.vib", &model);
+    let out = t.path().join("out.csv");
+    let (code, _, err) = vibc_with_path(
+        &[
+            "run",
+            t.path().join("FromFile.vib").to_str().unwrap(),
+            "--no-plot",
+            "--vars",
+            "y",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        Some(&msl),
+    );
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&out).expect("results");
+    let rows: Vec<(f64, f64)> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let mut it = l.split(',').map(|x| x.parse::<f64>().expect("a number"));
+            (it.next().expect("time"), it.next().expect("y"))
+        })
+        .collect();
+    let expected = |t: f64| -> f64 {
+        let last = points[points.len() - 1];
+        if t >= last.0 {
+            return last.1;
+        }
+        let k = points.windows(2).position(|w| t < w[1].0).expect("a segment");
+        let ((x0, y0), (x1, y1)) = (points[k], points[k + 1]);
+        y0 + (y1 - y0) * (t - x0) / (x1 - x0)
+    };
+    assert!(rows.len() > 60, "{} rows", rows.len());
+    for (time, y) in rows {
+        assert!((y - expected(time)).abs() < 1e-9, "y at {time}: {y}, the table gives {}", expected(time));
+    }
 }

@@ -320,7 +320,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     .at(span, "incompatible connectors")
                     .note(format!("`{}` has: {}", x.path, describe(&shape_a)))
                     .note(format!("`{}` has: {}", y.path, describe(&shape_b)));
-            if let (InstKind::Array { len: la }, InstKind::Array { len: lb }) = (&x.kind, &y.kind) {
+            if let (InstKind::Array { len: la, .. }, InstKind::Array { len: lb, .. }) = (&x.kind, &y.kind) {
                 if la != lb {
                     d = Diagnostic::error(
                         "E0301",

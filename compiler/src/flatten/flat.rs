@@ -681,6 +681,25 @@ pub struct FlatModel {
     /// The functions the model's equations call at run time (`FExpr::FnCall`).
     #[serde(default)]
     pub functions: crate::function::FunctionTable,
+    /// The external objects, in declaration order: a run constructs them
+    /// before it evaluates the parameters (whose bindings may call
+    /// external functions on them) and destroys them in reverse order.
+    #[serde(default)]
+    pub objects: Vec<FlatObject>,
+}
+
+/// An external object (a parameter of a class that `extends
+/// ExternalObject`, such as MSL's tables): its variable (whose value at
+/// run time is the object's handle) and its constructor call, with the
+/// arguments evaluated when compiling (the parameters they read are
+/// structural).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FlatObject {
+    pub var: VarId,
+    pub constructor: crate::function::FnId,
+    /// One per input of the constructor; `None`: its default.
+    pub args: Vec<Option<crate::value::Value>>,
+    pub destructor: Option<crate::function::FnId>,
 }
 
 impl FlatModel {
@@ -746,6 +765,13 @@ impl FlatModel {
         for a in self.algorithms.iter().chain(&self.initial_algorithms) {
             a.statements.iter().for_each(|s| s.for_each_expr(&mut look));
             a.assigned.iter().for_each(|v| look(&FExpr::Var(*v)));
+        }
+        for o in &self.objects {
+            look(&FExpr::Var(o.var));
+            let known = |f: crate::function::FnId| (f.0 as usize) < self.functions.functions.len();
+            if !known(o.constructor) || o.destructor.is_some_and(|d| !known(d)) {
+                return Err(format!("the external object of variable {} calls an unknown function", o.var.0));
+            }
         }
         match bad {
             Some(v) => Err(format!("the flat model refers to variable {v}, beyond its {n} variables")),

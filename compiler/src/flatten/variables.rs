@@ -122,6 +122,78 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
     }
 
+    /// An external object: its constructor call, with the arguments
+    /// evaluated now (they must be parameter expressions, and become
+    /// structural), for the run to make before anything else; the
+    /// variable is its handle, which nothing may set.
+    fn external_object(
+        &mut self,
+        vid: VarId,
+        class: crate::instantiate::classes::ClassId,
+        binding: Option<&crate::instantiate::modification::Binding<'a>>,
+        at: crate::diagnostic::Span,
+    ) {
+        let ctx = self.tree.ctx(self.classes);
+        let name = self.model.variables[vid.0 as usize].name.clone();
+        self.model.variables[vid.0 as usize].structural = true;
+        let call = binding.and_then(|b| match &b.expr.kind {
+            ast::ExprKind::Call { func, args, named } => Some((b, func, args, named)),
+            _ => None,
+        });
+        let Some((b, func, args, named)) = call else {
+            self.diags.push(
+                Diagnostic::error("E0314", format!("the external object `{name}` has no constructor call"))
+                    .at(binding.map_or(at, |b| b.expr.span), "external object")
+                    .hint(format!(
+                        "bind it to its class's constructor: `{name} = {}(...)`",
+                        self.classes.def(class).name.name
+                    )),
+            );
+            return;
+        };
+        let result = (|| -> Result<FlatObject, EvalError> {
+            let constructor = match self.classes.member_class(class, "constructor") {
+                Some(c) => self.eval.function(ctx, c)?,
+                None => {
+                    return Err(EvalError::Diag(
+                        Diagnostic::error(
+                            "E0213",
+                            format!("`{}` has no `constructor` function", self.classes.full_name(class)),
+                        )
+                        .at(b.expr.span, "external object constructed here"),
+                    ))
+                }
+            };
+            let destructor = match self.classes.member_class(class, "destructor") {
+                Some(d) => Some(self.eval.function(ctx, d)?),
+                None => None,
+            };
+            let mut values = Vec::with_capacity(args.len());
+            for a in args {
+                values.push(self.eval.eval(ctx, a, b.scope, &[])?);
+            }
+            let mut given = Vec::with_capacity(named.len());
+            for (n, a) in named {
+                given.push((n, self.eval.eval(ctx, a, b.scope, &[])?));
+            }
+            let f = self.eval.functions.get(constructor);
+            let args = crate::instantiate::functions::place_arguments(f, func, values, given, b.expr.span)?;
+            Ok(FlatObject { var: vid, constructor, args, destructor })
+        })();
+        match result {
+            Ok(o) => self.model.objects.push(o),
+            Err(EvalError::NotParameter { name: v, span }) => self.diags.push(
+                Diagnostic::error(
+                    "E0314",
+                    format!("the external object `{name}` is constructed from the variable `{v}`"),
+                )
+                .at(span, "varies in time")
+                .hint("an external object's constructor takes parameter expressions only"),
+            ),
+            Err(e) => self.report(e),
+        }
+    }
+
     /// Evaluates bindings and attributes of every variable.
     pub(super) fn fill_attributes(&mut self) {
         let tree = self.tree;
@@ -134,6 +206,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 Variability::Parameter | Variability::Constant
             );
             let is_string = self.model.variables[vid.0 as usize].ty == ScalarType::String;
+            if let Some(&class) = tree.objects.get(&id) {
+                self.external_object(vid, class, binding.as_ref(), node.span);
+                continue;
+            }
             if is_param {
                 // A final parameter cannot change, at run time either.
                 let fixed = binding.as_ref().is_some_and(|b| b.is_final) || node.decl.is_some_and(|d| d.is_final);
@@ -142,7 +218,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 let evaluated = self.eval.param_value(tree.ctx(self.classes), id, node.span);
                 self.eval.not_structural = false;
                 // Lower the binding only when it evaluated: one mistake, one error.
-                if let (Some(b), true, false) = (binding, evaluated.is_ok(), is_string) {
+                // One that external code computes when the model runs (a
+                // table's bounds) is lowered too: a call at run time.
+                let lowered = evaluated.is_ok() || matches!(evaluated, Err(EvalError::External { .. }));
+                if let (Some(b), true, false) = (binding, lowered, is_string) {
                     // A binding that evaluated but has no flat form (it compares
                     // Strings or StateSelect literals) keeps just its value.
                     if let Ok(e) = self.lower_binding(b) {

@@ -30,7 +30,7 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
     }
     let f = table.get(id).clone();
     if f.external.is_some() {
-        return Err(format!("`{}` is an external function", f.name));
+        return Ok(numeric(table, id));
     }
     // The derivative's locals: the originals (outputs become protected),
     // then a derivative of each Real local but `for` variables.
@@ -69,6 +69,7 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
         no_derivative: Vec::new(),
         record: false,
         external: None,
+        numeric_of: None,
     });
     table.functions[id.0 as usize].generated = Some(new_id);
     let built = (|| -> R<Function> {
@@ -97,6 +98,7 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
             no_derivative: Vec::new(),
             record: false,
             external: None,
+            numeric_of: None,
         })
     })();
     match built {
@@ -110,6 +112,47 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
             Err(format!("`{}` cannot be differentiated: {why}", f.name))
         }
     }
+}
+
+/// The derivative of external function `id`, by central differences (see
+/// [`Function::numeric_of`]): the signature of a built derivative
+/// (the inputs, then a derivative of each Real input; a derivative of
+/// each Real output), no body.
+fn numeric(table: &mut FunctionTable, id: FnId) -> FnId {
+    let f = table.get(id).clone();
+    let mut locals = f.locals.clone();
+    for l in &mut locals {
+        if l.kind == LocalKind::Output {
+            l.kind = LocalKind::Protected;
+        }
+    }
+    let mut d_of: Vec<Option<u32>> = vec![None; f.locals.len()];
+    for (s, l) in f.locals.iter().enumerate() {
+        if l.ty == ScalarType::Real && matches!(l.kind, LocalKind::Input | LocalKind::Output) {
+            d_of[s] = Some(locals.len() as u32);
+            locals.push(Local { name: format!("der_{}", l.name), default: None, ..l.clone() });
+        }
+    }
+    let mut inputs = f.inputs.clone();
+    inputs.extend(f.inputs.iter().filter_map(|&s| d_of[s as usize]));
+    let outputs = f.outputs.iter().filter_map(|&s| d_of[s as usize]).collect();
+    let new_id = FnId(table.functions.len() as u32);
+    table.functions.push(Function {
+        name: format!("der({})", f.name),
+        locals,
+        inputs,
+        outputs,
+        body: Vec::new(),
+        span: f.span,
+        derivative: None,
+        generated: None,
+        no_derivative: Vec::new(),
+        record: false,
+        external: None,
+        numeric_of: Some(id),
+    });
+    table.functions[id.0 as usize].generated = Some(new_id);
+    new_id
 }
 
 /// The output of the derivative function that is the derivative of output

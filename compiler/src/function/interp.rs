@@ -98,6 +98,67 @@ pub fn show(v: &Value) -> String {
     }
 }
 
+/// The pure functions of MSL's `ModelicaStrings.c` that parameter
+/// bindings call, computed as the C code does (bytes, indices from 1), so
+/// that compiling does not need the C code; `None` for any other.
+fn string_function(c_name: &str, args: &[Value]) -> Option<Value> {
+    let text = |k: usize| match args.get(k) {
+        Some(Value::Str(s)) => Some(s.as_bytes()),
+        _ => None,
+    };
+    let int = |k: usize| match args.get(k) {
+        Some(Value::Int(n)) => Some(*n),
+        _ => None,
+    };
+    match c_name {
+        "ModelicaStrings_length" => Some(Value::Int(text(0)?.len() as i64)),
+        "ModelicaStrings_skipWhiteSpace" => {
+            let s = text(0)?;
+            let start = int(1)?.max(1) as usize;
+            let skipped = s
+                .iter()
+                .skip(start - 1)
+                .take_while(|c| matches!(c, b' ' | b'\t' | b'\n' | 0x0b | 0x0c | b'\r'))
+                .count();
+            Some(Value::Int((start + skipped).min(s.len() + 1) as i64))
+        }
+        _ => None,
+    }
+}
+
+/// The largest magnitude among a value's numbers.
+fn max_abs(v: &Value) -> f64 {
+    match v {
+        Value::Array(items) => items.iter().map(max_abs).fold(0.0, f64::max),
+        Value::Real(x) => x.abs(),
+        Value::Int(n) => (*n as f64).abs(),
+        _ => 0.0,
+    }
+}
+
+/// `x + a·y`, element by element (of the same shape); `x` where `y` has
+/// no number.
+fn along(x: &Value, a: f64, y: &Value) -> Value {
+    match (x, y) {
+        (Value::Array(xs), Value::Array(ys)) => Value::Array(xs.iter().zip(ys).map(|(x, y)| along(x, a, y)).collect()),
+        (Value::Real(x), Value::Real(y)) => Value::Real(x + a * y),
+        (Value::Real(x), Value::Int(y)) => Value::Real(x + a * *y as f64),
+        (Value::Int(x), Value::Real(y)) => Value::Real(*x as f64 + a * y),
+        (Value::Int(x), Value::Int(y)) => Value::Real(*x as f64 + a * *y as f64),
+        (x, _) => x.clone(),
+    }
+}
+
+/// `a·x`, element by element.
+fn scaled(x: &Value, a: f64) -> Value {
+    match x {
+        Value::Array(xs) => Value::Array(xs.iter().map(|x| scaled(x, a)).collect()),
+        Value::Real(v) => Value::Real(a * v),
+        Value::Int(n) => Value::Real(a * *n as f64),
+        other => other.clone(),
+    }
+}
+
 /// The sizes of a (possibly nested) array value; empty for a scalar.
 pub fn shape(v: &Value) -> Vec<usize> {
     let mut out = Vec::new();
@@ -125,7 +186,7 @@ pub fn default_of(table: &FunctionTable, ty: ScalarType) -> Value {
 fn zero_of(table: &FunctionTable, ty: ScalarType) -> Value {
     match ty {
         ScalarType::Real => Value::Real(0.0),
-        ScalarType::Integer | ScalarType::Enumeration => Value::Int(0),
+        ScalarType::Integer | ScalarType::Enumeration | ScalarType::Object => Value::Int(0),
         ScalarType::Boolean => Value::Bool(false),
         ScalarType::String => Value::Str(String::new()),
         ScalarType::Record(id) => {
@@ -176,7 +237,7 @@ fn coerce(table: &FunctionTable, v: Value, ty: ScalarType) -> Result<Value, Stri
         }
         (ScalarType::Real, Value::Int(n)) => Ok(Value::Real(n as f64)),
         (ScalarType::Real, v @ Value::Real(_))
-        | (ScalarType::Integer, v @ Value::Int(_))
+        | (ScalarType::Integer | ScalarType::Object, v @ Value::Int(_))
         | (ScalarType::Boolean, v @ Value::Bool(_))
         | (ScalarType::String, v @ Value::Str(_))
         | (ScalarType::Enumeration, v @ Value::Enum(_)) => Ok(v),
@@ -252,7 +313,7 @@ impl<'t> Machine<'t> {
         }
         self.depth += 1;
         self.names.push(&f.name);
-        let r = self.run(f, args);
+        let r = self.run(id, f, args);
         self.names.pop();
         self.depth -= 1;
         r
@@ -277,13 +338,7 @@ impl<'t> Machine<'t> {
         Ok(per_output.into_iter().map(Value::Array).collect())
     }
 
-    fn run(&mut self, f: &'t Function, args: Vec<Option<Value>>) -> R<Vec<Value>> {
-        if let Some(c) = &f.external {
-            let mut e =
-                fail(format!("`{}` is an external function (C `{c}`), which vibc does not call yet", f.name), f.span);
-            e.external = Some(f.name.clone());
-            return Err(e);
-        }
+    fn run(&mut self, id: FnId, f: &'t Function, args: Vec<Option<Value>>) -> R<Vec<Value>> {
         let mut frame = Frame {
             vals: vec![Value::Int(0); f.locals.len()],
             ends: Vec::new(),
@@ -355,7 +410,13 @@ impl<'t> Machine<'t> {
                 };
                 frame.vals[slot] = v;
             }
-            self.block(&mut frame, &f.body)?;
+            match (&f.external, f.numeric_of) {
+                (Some(x), _) => self.external(&mut frame, id, f, x)?,
+                (None, Some(of)) => self.central_difference(&mut frame, f, of)?,
+                (None, None) => {
+                    self.block(&mut frame, &f.body)?;
+                }
+            }
             for &s in &f.outputs {
                 let l = &f.locals[s as usize];
                 // A scalar output the body never gives a value has none: a
@@ -372,6 +433,116 @@ impl<'t> Machine<'t> {
         })
     }
 
+    /// Runs an external function's C code: its call's arguments from the
+    /// frame (outputs as buffers of their declared sizes), the outputs
+    /// and the return value written back.
+    fn external(&mut self, frame: &mut Frame, id: FnId, f: &Function, x: &External) -> R<()> {
+        let mut args = Vec::with_capacity(x.args.len());
+        for a in &x.args {
+            args.push(match a {
+                ExternalArg::Local(s) => frame.vals[*s as usize].clone(),
+                ExternalArg::Value { expr, ty } => {
+                    let v = self.eval(frame, expr)?;
+                    coerce(self.table, v, *ty)
+                        .map_err(|why| fail(format!("an argument of `{}`: {why}", x.c_name), f.span))?
+                }
+                ExternalArg::Size { slot, dim } => {
+                    Value::Int(shape(&frame.vals[*slot as usize]).get(*dim).copied().unwrap_or(0) as i64)
+                }
+            });
+        }
+        let mut ret = x.returns.map(|s| frame.vals[s as usize].clone());
+        let Some(ext) = self.table.externals.clone() else {
+            // Without the C code (compiling): MSL's string functions that
+            // parameter bindings use (`isEmpty(fileName)`), else unknown.
+            if let (Some(v), Some(s)) = (string_function(&x.c_name, &args), x.returns) {
+                frame.vals[s as usize] = v;
+                frame.assigned[s as usize] = true;
+                return Ok(());
+            }
+            let mut e = fail(
+                format!(
+                    "`{}` is an external function (C `{}`): its value is known when the model runs",
+                    f.name, x.c_name
+                ),
+                f.span,
+            );
+            e.external = Some(f.name.clone());
+            return Err(e);
+        };
+        ext.call(id, f, &mut args, ret.as_mut()).map_err(|message| {
+            let mut e = fail(format!("its C function `{}` reported: {message}", x.c_name), f.span);
+            e.external = Some(f.name.clone());
+            e
+        })?;
+        for (a, v) in x.args.iter().zip(args) {
+            if let ExternalArg::Local(s) = a {
+                if f.locals[*s as usize].kind != LocalKind::Input {
+                    frame.vals[*s as usize] = v;
+                    frame.assigned[*s as usize] = true;
+                }
+            }
+        }
+        if let (Some(s), Some(v)) = (x.returns, ret) {
+            frame.vals[s as usize] = v;
+            frame.assigned[s as usize] = true;
+        }
+        Ok(())
+    }
+
+    /// The derivative `d` of external function `of` (whose body vibc
+    /// cannot see) along its inputs' derivatives, by a central difference:
+    /// `(of(x + h·dx) − of(x − h·dx)) / 2h`, with `h` the cube root of the
+    /// machine epsilon relative to the inputs' size and the direction's
+    /// (an error of order h² where `of` is smooth, exact where it is
+    /// linear, as a table's segments are).
+    fn central_difference(&mut self, frame: &mut Frame, d: &Function, of: FnId) -> R<()> {
+        let f = self.table.get(of);
+        let n = f.inputs.len();
+        let x: Vec<Value> = d.inputs[..n].iter().map(|&s| frame.vals[s as usize].clone()).collect();
+        let mut dx: Vec<Option<Value>> = vec![None; n];
+        let mut next = n;
+        for (k, &s) in f.inputs.iter().enumerate() {
+            if f.locals[s as usize].ty == ScalarType::Real {
+                dx[k] = d.inputs.get(next).map(|&ds| frame.vals[ds as usize].clone());
+                next += 1;
+            }
+        }
+        let (mut scale, mut size) = (1.0_f64, 0.0_f64);
+        for (xk, dk) in x.iter().zip(&dx) {
+            if let Some(dk) = dk {
+                scale = scale.max(1.0 + max_abs(xk));
+                size = size.max(max_abs(dk));
+            }
+        }
+        let real_outputs: Vec<usize> =
+            (0..f.outputs.len()).filter(|&o| f.locals[f.outputs[o] as usize].ty == ScalarType::Real).collect();
+        if size == 0.0 || !size.is_finite() {
+            for (j, _) in real_outputs.iter().enumerate() {
+                let slot = d.outputs[j] as usize;
+                frame.vals[slot] = scaled(&frame.vals[slot], 0.0);
+                frame.assigned[slot] = true;
+            }
+            return Ok(());
+        }
+        let h = f64::EPSILON.cbrt() * scale / size;
+        let moved = |sign: f64| -> Vec<Option<Value>> {
+            x.iter()
+                .zip(&dx)
+                .map(|(xk, dk)| Some(dk.as_ref().map_or_else(|| xk.clone(), |dk| along(xk, sign * h, dk))))
+                .collect()
+        };
+        let (plus, minus) = (moved(1.0), moved(-1.0));
+        let above = self.call(of, plus, f.span)?;
+        let below = self.call(of, minus, f.span)?;
+        for (j, &o) in real_outputs.iter().enumerate() {
+            let slot = d.outputs[j] as usize;
+            frame.vals[slot] = scaled(&along(&above[o], -1.0, &below[o]), 0.5 / h);
+            frame.assigned[slot] = true;
+        }
+        Ok(())
+    }
+
     /// An input's declared sizes against its argument's.
     fn check_dims(&mut self, frame: &mut Frame, f: &Function, slot: u32) -> R<()> {
         let local = &f.locals[slot as usize];
@@ -385,6 +556,11 @@ impl<'t> Machine<'t> {
             return Ok(());
         }
         let have = shape(&frame.vals[slot as usize]);
+        // An empty array (`fill(0.0, 0, 2)`, MSL's table when it is read
+        // from a file) has no inner sizes to compare.
+        if have.first() == Some(&0) {
+            return Ok(());
+        }
         if have.len() < local.dims.len() {
             return Err(fail(
                 format!(
@@ -895,6 +1071,11 @@ pub fn builtin(name: &str, args: Vec<Value>, span: Span) -> R<Value> {
         ("size", 2) => {
             let d = as_int(arg(1)?, "a dimension", span)?;
             let s = shape(arg(0)?);
+            // An empty array's value keeps no inner sizes: they hold no
+            // element either way.
+            if d >= 1 && s.first() == Some(&0) && d as usize > s.len() {
+                return Ok(Value::Int(0));
+            }
             if d < 1 || d as usize > s.len() {
                 return Err(fail(format!("`size(a, {d})` of an array with {} dimension(s)", s.len()), span));
             }
@@ -1198,7 +1379,9 @@ fn shaped(xs: &[f64], shape: &[usize], ty: ScalarType) -> Value {
         None => {
             let x = xs.first().copied().unwrap_or(f64::NAN);
             match ty {
-                ScalarType::Integer if x.fract() == 0.0 && x.abs() < 9.0e15 => Value::Int(x as i64),
+                ScalarType::Integer | ScalarType::Object if x.fract() == 0.0 && x.abs() < 9.0e15 => {
+                    Value::Int(x as i64)
+                }
                 ScalarType::Boolean => Value::Bool(x != 0.0),
                 _ => Value::Real(x),
             }

@@ -38,6 +38,64 @@ pub struct CallSite {
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct FunctionTable {
     pub functions: Vec<Function>,
+    /// What calls the C code of `external` functions: the runtime's loaded
+    /// library (`vib_runtime::external`), attached before a run. Without
+    /// it (at compile time, in `vibc check`) a call of an external
+    /// function fails with [`interp::Failure::external`] set.
+    #[serde(skip)]
+    pub externals: Option<std::sync::Arc<dyn ExternalCalls>>,
+}
+
+/// Calls the C functions of a table's `external` functions (implemented
+/// by the runtime, which compiles and loads the C code).
+pub trait ExternalCalls: Send + Sync + std::fmt::Debug {
+    /// Calls the C function of `f` (table entry `id`). `args` holds one
+    /// value per C argument of [`External::args`], in order: the inputs'
+    /// values, and for outputs the value they start with (its shape is
+    /// the buffer's), which the call overwrites; `ret` the value of the
+    /// return value's local, overwritten likewise. An `Err` is the C
+    /// code's `ModelicaError` message (or why the call could not be made).
+    fn call(&self, id: FnId, f: &Function, args: &mut [Value], ret: Option<&mut Value>) -> Result<(), String>;
+}
+
+/// An `external "C"` function's interface (specification §12.9): the C
+/// function, how the Modelica function's locals map onto its arguments,
+/// and where its code is.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct External {
+    /// The C function's name.
+    pub c_name: String,
+    /// The C call's arguments, in order.
+    pub args: Vec<ExternalArg>,
+    /// The local the C function's return value is assigned to; `None`:
+    /// the C function returns `void`.
+    pub returns: Option<u32>,
+    /// The function's `Include` annotation (C text put before the call).
+    #[serde(default)]
+    pub includes: Vec<String>,
+    /// The `Library` annotation's names.
+    #[serde(default)]
+    pub libraries: Vec<String>,
+    /// The `IncludeDirectory` (C headers and sources), resolved to a path.
+    #[serde(default)]
+    pub include_directory: Option<String>,
+    /// The `LibraryDirectory` (prebuilt libraries), resolved to a path.
+    #[serde(default)]
+    pub library_directory: Option<String>,
+}
+
+/// One argument of an external C call.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub enum ExternalArg {
+    /// A local: an input scalar by value, an array by the address of its
+    /// first element (row-major), an output scalar by address.
+    Local(u32),
+    /// An expression (`size(x, 1)`, a constant): evaluated, by value, of
+    /// scalar type `ty`.
+    Value { expr: FnExpr, ty: ScalarType },
+    /// The size of dimension `dim` of array local `slot`, as a C `size_t`
+    /// (the default call's arguments after an array).
+    Size { slot: u32, dim: usize },
 }
 
 impl FunctionTable {
@@ -84,12 +142,17 @@ pub struct Function {
     /// record.
     #[serde(default)]
     pub record: bool,
-    /// An `external "C"` function: the C function it calls. vibc does
-    /// not call C code yet: a call fails (at compile time the value is not
-    /// known, `EvalError::External`), and `reduce_model` refuses a model
-    /// that calls one, so `vibc check` can count such a model.
+    /// An `external "C"` function: the C function it calls. At compile
+    /// time a call fails (the value is not known, `EvalError::External`);
+    /// at run time the table's [`FunctionTable::externals`] calls it.
     #[serde(default)]
-    pub external: Option<String>,
+    pub external: Option<External>,
+    /// The derivative of an external function without a derivative
+    /// annotation (whose body vibc cannot see): the interpreter runs that
+    /// function twice, at the inputs moved by ±h along their derivatives,
+    /// and takes the central difference.
+    #[serde(default)]
+    pub numeric_of: Option<FnId>,
 }
 
 impl Function {
@@ -134,6 +197,10 @@ pub enum ScalarType {
     Enumeration,
     /// A record, by its constructor (whose inputs are its fields).
     Record(FnId),
+    /// An external object (a class that `extends ExternalObject`): a
+    /// handle (`Value::Int`) that the runtime maps to the C pointer its
+    /// constructor returned.
+    Object,
 }
 
 impl ScalarType {
@@ -151,6 +218,7 @@ impl ScalarType {
             ScalarType::String => "String",
             ScalarType::Enumeration => "enumeration",
             ScalarType::Record(_) => "record",
+            ScalarType::Object => "external object",
         }
     }
 }

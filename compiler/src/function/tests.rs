@@ -587,12 +587,16 @@ package T
 end T;
 ";
 
-/// External functions and objects (MSL's tables) are counted: `check`
-/// finds the model balanced, a parameter bound by external code has no
-/// value yet, and everything that simulates refuses the model (E0310)
-/// rather than guess.
+/// External functions and objects (MSL's tables) compile to what the
+/// runtime calls: the object is a `FlatObject` with its constructor's
+/// arguments evaluated now, a parameter bound by external code has no
+/// value yet but keeps its binding (a run-time call), the C interface of
+/// each function is recorded, and a value needed at compile time (an
+/// array size) is E0310.
 #[test]
-fn external_functions_are_counted_and_refused_in_simulation() {
+fn external_functions_and_objects_compile_to_calls_the_runtime_makes() {
+    use crate::function::ExternalArg;
+    use crate::value::Value;
     let m = flat(&format!(
         "{EXTERNAL}
          model M
@@ -605,14 +609,25 @@ fn external_functions_are_counted_and_refused_in_simulation() {
     ));
     let top = m.variables.iter().find(|v| v.name == "top").expect("top");
     assert_eq!(top.value, None, "known only when external code runs");
+    assert!(matches!(&top.binding, Some(FExpr::FnCall(c)) if c.name == "T.xmax"), "{:?}", top.binding);
     assert!(
         matches!(&m.equations[0].rhs, FExpr::Binary(_, a, _) if matches!(**a, FExpr::FnCall(_))),
         "{}",
         m.expr_text(&m.equations[0].rhs)
     );
-    let why = crate::reduce_model(&m, &mut Vec::new()).err().expect("refused");
-    assert_eq!(why.code, "E0310");
-    assert!(why.message.contains("(C `table"), "{}", why.message);
+    assert_eq!(m.objects.len(), 1);
+    let o = &m.objects[0];
+    assert_eq!(m.var(o.var).name, "tab");
+    assert!(m.var(o.var).structural, "an object cannot be set at run time");
+    let rows = |r: [f64; 2]| Value::Array(r.iter().map(|x| Value::Int(*x as i64)).collect());
+    assert_eq!(o.args, vec![Some(Value::Array(vec![rows([0.0, 0.0]), rows([1.0, 2.0])]))]);
+    let ctor = m.functions.get(o.constructor);
+    let x = ctor.external.as_ref().expect("external");
+    assert_eq!(x.c_name, "tableNew");
+    assert!(matches!(x.args[..], [ExternalArg::Local(0)]) && x.returns == Some(1), "{x:?}");
+    let dtor = m.functions.get(o.destructor.expect("a destructor"));
+    assert_eq!(dtor.external.as_ref().map(|x| x.c_name.as_str()), Some("tableFree"));
+    assert!(crate::reduce_model(&m, &mut Vec::new()).is_ok(), "a model with external code reduces");
 
     let errs = errors(&format!(
         "{EXTERNAL}
@@ -649,4 +664,87 @@ fn an_output_never_assigned_fails_the_call() {
     );
     assert_eq!(errs.len(), 1, "{errs:#?}");
     assert!(errs[0].0 == "E0316" && errs[0].1.contains("the output `z` of `f` is never assigned"), "{errs:#?}");
+}
+
+/// A stand-in for the runtime's loaded C code: `cube(x) = x³`,
+/// `spread(x[:], a) = a·x` (an array output), written by hand.
+#[derive(Debug)]
+struct FakeC;
+
+impl crate::function::ExternalCalls for FakeC {
+    fn call(
+        &self,
+        _: crate::function::FnId,
+        f: &crate::function::Function,
+        args: &mut [crate::value::Value],
+        ret: Option<&mut crate::value::Value>,
+    ) -> Result<(), String> {
+        use crate::value::Value;
+        let x = f.external.as_ref().ok_or("not external")?;
+        match x.c_name.as_str() {
+            "cube" => {
+                let Value::Real(v) = args[0] else { return Err("a Real".into()) };
+                *ret.ok_or("a return value")? = Value::Real(v * v * v);
+            }
+            "spread" => {
+                let (Value::Array(xs), Value::Real(a)) = (args[0].clone(), &args[2]) else { return Err("args".into()) };
+                let a = *a;
+                args[3] = Value::Array(
+                    xs.iter()
+                        .map(|v| if let Value::Real(v) = v { Value::Real(a * v * v) } else { Value::Real(f64::NAN) })
+                        .collect(),
+                );
+            }
+            other => return Err(format!("no {other}")),
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn an_external_function_is_differentiated_by_central_differences_through_its_c_code() {
+    use crate::function::{derivative::derivative, interp::call};
+    use crate::value::Value;
+    let m = flat(
+        "model M
+           function cube input Real x; output Real y; external \"C\" y = cube(x); end cube;
+           function spread input Real x[:]; input Real a; output Real y[size(x, 1)];
+             external \"C\" spread(x, size(x, 1), a, y); end spread;
+           Real u = cube(time);
+           Real w[2] = spread({time, 2*time}, 3);
+         end M;",
+    );
+    let mut table = m.functions.clone();
+    table.externals = Some(std::sync::Arc::new(FakeC));
+    let id = |name: &str| {
+        crate::function::FnId(table.functions.iter().position(|f| f.name.ends_with(name)).expect("function") as u32)
+    };
+    let (cube, spread) = (id(".cube"), id(".spread"));
+    // The function itself, through the stand-in.
+    let (out, _) = call(&table, cube, vec![Some(Value::Real(2.0))]).expect("called");
+    assert_eq!(out, vec![Value::Real(8.0)]);
+    // d(x³) = 3x²·dx: at x = 2 along dx = 0.5, 6; the difference's error
+    // is x·h² with h ≈ 6e-6·3/0.5, far below 1e-8.
+    let d = derivative(&mut table, cube, false).expect("a derivative");
+    let (out, _) = call(&table, d, vec![Some(Value::Real(2.0)), Some(Value::Real(0.5))]).expect("called");
+    let Value::Real(dy) = out[0] else { panic!("a Real: {out:?}") };
+    assert!((dy - 6.0).abs() < 1e-8, "d(x³) at 2 along 0.5: {dy}");
+    // An array output, and an input (`a`) whose direction is zero:
+    // y = a·x² elementwise, dy = 2·a·x·dx.
+    let d = derivative(&mut table, spread, false).expect("a derivative");
+    let xs = Value::Array(vec![Value::Real(1.0), Value::Real(-2.0)]);
+    let dxs = Value::Array(vec![Value::Real(1.0), Value::Real(0.25)]);
+    let args = vec![Some(xs), Some(Value::Real(3.0)), Some(dxs), Some(Value::Real(0.0))];
+    let (out, _) = call(&table, d, args).expect("called");
+    let Value::Array(dy) = &out[0] else { panic!("an array: {out:?}") };
+    let expected = [2.0 * 3.0 * 1.0 * 1.0, 2.0 * 3.0 * -2.0 * 0.25];
+    for (got, want) in dy.iter().zip(expected) {
+        let Value::Real(g) = got else { panic!("{got:?}") };
+        assert!((g - want).abs() < 1e-8, "{g} against {want}");
+    }
+    // Without C code (compiling), a call is not known yet: no value.
+    let mut bare = m.functions.clone();
+    bare.externals = None;
+    let failure = call(&bare, cube, vec![Some(Value::Real(2.0))]).expect_err("no C code");
+    assert!(failure.external.is_some(), "{failure:?}");
 }

@@ -296,6 +296,11 @@ impl<'a> Classes<'a> {
         self.sources.borrow_mut().add(name, text)
     }
 
+    /// The name (for a file read from disk, its path) of a source file.
+    pub fn source_name(&self, file: FileId) -> String {
+        self.sources.borrow().get(file).name.clone()
+    }
+
     pub fn source_text(&self, file: FileId) -> String {
         self.sources.borrow().get(file).text.clone()
     }

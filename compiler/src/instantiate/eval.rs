@@ -228,7 +228,7 @@ impl Evaluator {
                 .into());
         };
         let len = match here.kind {
-            InstKind::Array { len } => len,
+            InstKind::Array { len, .. } => len,
             InstKind::Error => return Err(EvalError::Silent),
             _ => {
                 return Err(Diagnostic::error("E0306", format!("`{}` is not an array", here.path))
@@ -751,6 +751,13 @@ impl Evaluator {
             }
             ExprKind::Binary { op, lhs, rhs } => {
                 let a = self.eval(cx, lhs, scope, env)?;
+                // `false and …`, `true or …`: the right side is not needed
+                // (`tableOnFile and not isEmpty(fileName)` calls C code
+                // only for a table on a file).
+                match (op, &a) {
+                    (BinOp::And, Value::Bool(false)) | (BinOp::Or, Value::Bool(true)) => return Ok(a),
+                    _ => {}
+                }
                 let b = self.eval(cx, rhs, scope, env)?;
                 Ok(binary(*op, a, b, e.span)?)
             }
@@ -1271,7 +1278,7 @@ pub fn array_members(nodes: &[Instance<'_>], cref: &ComponentRef, scope: InstId)
                 _ => return None,
             }
         }
-        if let (InstKind::Array { len }, true) = (&nodes[node.0 as usize].kind, k + 1 < cref.parts.len()) {
+        if let (InstKind::Array { len, .. }, true) = (&nodes[node.0 as usize].kind, k + 1 < cref.parts.len()) {
             let mut out = Vec::new();
             for i in 1..=*len {
                 let mut c = cref.clone();
@@ -1352,11 +1359,14 @@ pub fn select(v: Value, steps: &[Step], span: Span) -> R<Value> {
 pub fn node_shape(nodes: &[Instance<'_>], id: InstId) -> Vec<usize> {
     let mut out = Vec::new();
     let mut cur = id;
-    while let InstKind::Array { len } = nodes[cur.0 as usize].kind {
-        out.push(len);
+    while let InstKind::Array { len, inner } = &nodes[cur.0 as usize].kind {
+        out.push(*len);
         match nodes[cur.0 as usize].children.first() {
             Some(&c) => cur = c,
-            None => break,
+            None => {
+                out.extend(inner);
+                break;
+            }
         }
     }
     out
@@ -1415,6 +1425,19 @@ pub fn shape_of(cx: Ctx<'_, '_>, ev: &mut Evaluator, e: &Expr, scope: InstId) ->
         }
         ExprKind::Call { func, args, .. } if func.dotted() == "der" && args.len() == 1 => {
             shape_of(cx, ev, &args[0], scope)
+        }
+        // `fill(0.0, 0, 2)`: its sizes say the shape, also where a size is
+        // 0 (an empty array's value has no inner sizes).
+        ExprKind::Call { func, args, .. } if matches!(func.dotted().as_str(), "fill" | "zeros" | "ones") => {
+            let skip = usize::from(func.dotted() == "fill");
+            let mut dims = Vec::new();
+            for a in args.iter().skip(skip) {
+                match ev.eval(cx, a, scope, &[]) {
+                    Ok(Value::Int(n)) if n >= 0 => dims.push(n as usize),
+                    _ => return None,
+                }
+            }
+            Some(dims)
         }
         _ => match ev.eval(cx, e, scope, &[]) {
             Ok(v) => Some(crate::function::interp::shape(&v)),

@@ -189,7 +189,8 @@ impl Evaluator {
             generated: None,
             no_derivative: Vec::new(),
             record,
-            external: external_c_function(def),
+            external: None,
+            numeric_of: None,
         });
         self.fn_ids.insert(class, id);
         // Phase 2: sizes, bindings and the body.
@@ -254,7 +255,12 @@ impl Evaluator {
                 b.stmt(s, &mut body)?;
             }
         }
+        let external = match def.body.composition().and_then(|comp| comp.external.as_ref()) {
+            Some(x) if x.language.as_deref() != Some("builtin") => Some(b.external(def, x)?),
+            _ => None,
+        };
         self.functions.functions[id.0 as usize].body = body;
+        self.functions.functions[id.0 as usize].external = external;
         self.derivative_annotation(cx, class, id)?;
         Ok(id)
     }
@@ -411,8 +417,9 @@ fn scalar_type(ev: &mut Evaluator, cx: Ctx<'_, '_>, lexical: ClassId, c: &Compon
             return Ok(ScalarType::Record(ev.function(cx, t)?));
         }
         if super::extends_external_object(def).is_some() {
-            // The handle of an external object, as instances have it.
-            return Ok(ScalarType::Integer);
+            // The handle of an external object (an Integer, as instances
+            // have it), a pointer in C.
+            return Ok(ScalarType::Object);
         }
         return Err(Diagnostic::error(
             "E0310",
@@ -443,6 +450,136 @@ struct Builder<'e, 't, 'a> {
 }
 
 impl Builder<'_, '_, '_> {
+    /// The interface of an `external "C"` function (specification §12.9):
+    /// its explicit call, or the default one (the inputs in order, each
+    /// array followed by its sizes as `size_t`; a single scalar output is
+    /// the return value, other outputs follow the inputs by address), and
+    /// the annotations that say where the C code is.
+    fn external(&mut self, def: &ClassDef, x: &crate::syntax::ast::External) -> R<crate::function::External> {
+        if let Some(language) = x.language.as_deref().filter(|l| !matches!(*l, "C" | "builtin")) {
+            return Err(Diagnostic::error(
+                "E0310",
+                format!("external functions in language \"{language}\" are not supported yet"),
+            )
+            .at(x.span, "external clause")
+            .hint("vibc calls C code: `external \"C\"`")
+            .into());
+        }
+        let f = self.ev.functions.get(self.id).clone();
+        for &s in f.inputs.iter().chain(&f.outputs) {
+            let l = &f.locals[s as usize];
+            if let ScalarType::Record(_) = l.ty {
+                return Err(Diagnostic::error(
+                    "E0310",
+                    format!("a record (`{}`) as an argument of an external C function is not supported yet", l.name),
+                )
+                .at(l.span, "record argument")
+                .into());
+            }
+        }
+        let (c_name, args, returns) = match &x.call {
+            Some(call) => {
+                let returns = match &call.output {
+                    Some(r) => Some(self.external_local(&f, r)?),
+                    None => None,
+                };
+                let mut args = Vec::with_capacity(call.args.len());
+                for a in &call.args {
+                    args.push(self.external_arg(&f, a)?);
+                }
+                (call.function.name.clone(), args, returns)
+            }
+            None => {
+                let single = f.outputs.len() == 1 && f.locals[f.outputs[0] as usize].dims.is_empty();
+                let returns = single.then(|| f.outputs[0]);
+                let mut args = Vec::new();
+                let passed = f.inputs.iter().chain(if single { &[][..] } else { &f.outputs[..] });
+                for &s in passed {
+                    args.push(ExternalArg::Local(s));
+                    for dim in 0..f.locals[s as usize].dims.len() {
+                        args.push(ExternalArg::Size { slot: s, dim });
+                    }
+                }
+                (def.name.name.clone(), args, returns)
+            }
+        };
+        let mut annotations: Vec<&ModArg> = x.annotation.iter().flat_map(|m| &m.args).collect();
+        if let Some(comp) = def.body.composition() {
+            annotations.extend(comp.annotations.iter().flat_map(|a| &a.args));
+        }
+        let strings = |key: &str| -> Vec<String> {
+            let Some(a) = annotations.iter().find(|a| a.name.dotted() == key) else { return Vec::new() };
+            match a.modification.as_ref().and_then(|m| m.binding.as_ref()).map(|e| &e.kind) {
+                Some(ExprKind::String(s)) => vec![s.clone()],
+                Some(ExprKind::Array(items)) => items
+                    .iter()
+                    .filter_map(|i| match &i.kind {
+                        ExprKind::String(s) => Some(s.clone()),
+                        _ => None,
+                    })
+                    .collect(),
+                _ => Vec::new(),
+            }
+        };
+        let file = self.cx.classes.source_name(def.name.span.file);
+        let top = top_package_dir(std::path::Path::new(&file));
+        let directory = |key: &str, default: &str| -> Option<String> {
+            let given = strings(key).into_iter().next();
+            let uri =
+                given.unwrap_or_else(|| format!("modelica://{}/{default}", top.as_ref().map_or("", |t| t.1.as_str())));
+            resolve_uri(&uri, top.as_ref().map(|t| t.0.as_path()), std::path::Path::new(&file))
+        };
+        Ok(crate::function::External {
+            c_name,
+            args,
+            returns,
+            includes: strings("Include"),
+            libraries: strings("Library"),
+            // A function in a file of its own (not a package): the
+            // file's directory.
+            include_directory: directory("IncludeDirectory", "Resources/Include").or_else(|| {
+                let dir = std::fs::canonicalize(&file).ok()?.parent()?.to_path_buf();
+                (top.is_none() && dir.is_dir()).then(|| dir.to_string_lossy().into_owned())
+            }),
+            library_directory: directory("LibraryDirectory", "Resources/Library"),
+        })
+    }
+
+    /// The local a name in an external call refers to.
+    fn external_local(&mut self, f: &Function, r: &ComponentRef) -> R<u32> {
+        let name = &r.parts[0].ident.name;
+        let slot = (r.parts.len() == 1 && r.parts[0].subscripts.is_empty())
+            .then(|| f.locals.iter().position(|l| &l.name == name && l.kind != LocalKind::Loop))
+            .flatten();
+        slot.map(|s| s as u32).ok_or_else(|| {
+            Diagnostic::error("E0310", format!("`{name}` in an external call is not supported yet"))
+                .at(r.span, "an external call passes the function's own inputs and outputs")
+                .into()
+        })
+    }
+
+    fn external_arg(&mut self, f: &Function, a: &Expr) -> R<ExternalArg> {
+        if let ExprKind::Ref(r) = &a.kind {
+            if r.parts.len() == 1 && f.locals.iter().any(|l| l.name == r.parts[0].ident.name) {
+                return Ok(ExternalArg::Local(self.external_local(f, r)?));
+            }
+        }
+        let ty = match &a.kind {
+            ExprKind::Number { integer: true, .. } => ScalarType::Integer,
+            ExprKind::Number { .. } => ScalarType::Real,
+            ExprKind::String(_) => ScalarType::String,
+            ExprKind::Bool(_) => ScalarType::Boolean,
+            ExprKind::Call { func, .. } if func.dotted() == "size" => ScalarType::Integer,
+            _ => {
+                return Err(Diagnostic::error("E0310", "this argument of an external call is not supported yet")
+                    .at(a.span, "argument")
+                    .hint("pass an input or output of the function, `size(x, k)` or a literal")
+                    .into())
+            }
+        };
+        Ok(ExternalArg::Value { expr: self.expr(a)?, ty })
+    }
+
     fn func(&self) -> &Function {
         self.ev.functions.get(self.id)
     }
@@ -888,14 +1025,49 @@ impl Builder<'_, '_, '_> {
     }
 }
 
-/// The C function an `external` function calls (its external call's
-/// name, else its own); `None` for other functions.
-fn external_c_function(def: &ClassDef) -> Option<String> {
-    let x = def.body.composition()?.external.as_ref()?;
-    if x.language.as_deref() == Some("builtin") {
+/// The directory of the top-level package that `file` belongs to, and
+/// that package's name (`…/msl/Modelica`, `Modelica`); `None` for a file
+/// outside a package directory.
+fn top_package_dir(file: &std::path::Path) -> Option<(std::path::PathBuf, String)> {
+    let file = std::fs::canonicalize(file).ok()?;
+    let mut dir = file.parent()?.to_path_buf();
+    if !dir.join("package.mo").is_file() {
         return None;
     }
-    Some(x.call.as_ref().map_or(def.name.name.clone(), |c| c.function.name.clone()))
+    while dir.parent().is_some_and(|p| p.join("package.mo").is_file()) {
+        dir = dir.parent()?.to_path_buf();
+    }
+    let name = crate::library::unversioned(&dir.file_name()?.to_string_lossy()).0.to_string();
+    Some((dir, name))
+}
+
+/// A directory an annotation names: `modelica://Top.Sub/path` (in the
+/// package tree of `top`, or beside it), `file:///path`, an absolute path,
+/// or a path relative to the file's directory. `None` when it does not
+/// exist.
+fn resolve_uri(uri: &str, top: Option<&std::path::Path>, file: &std::path::Path) -> Option<String> {
+    let path = if let Some(rest) = uri.strip_prefix("modelica://") {
+        let (class, sub) = rest.split_once('/').unwrap_or((rest, ""));
+        let mut names = class.split('.');
+        let first = names.next()?;
+        let root = top?;
+        let base = if root.file_name().is_some_and(|n| crate::library::unversioned(&n.to_string_lossy()).0 == first) {
+            root.to_path_buf()
+        } else {
+            root.parent()?.join(first)
+        };
+        names.fold(base, |p, n| p.join(n)).join(sub)
+    } else if let Some(rest) = uri.strip_prefix("file://") {
+        std::path::PathBuf::from(rest)
+    } else {
+        let p = std::path::PathBuf::from(uri);
+        if p.is_absolute() {
+            p
+        } else {
+            file.parent()?.join(p)
+        }
+    };
+    path.is_dir().then(|| path.canonicalize().unwrap_or(path).to_string_lossy().into_owned())
 }
 
 /// Is `class` an external function that calls `ModelicaError` (MSL's

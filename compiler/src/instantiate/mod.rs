@@ -64,6 +64,9 @@ pub enum InstKind<'a> {
     },
     Array {
         len: usize,
+        /// The sizes of the elements (`x[0, 2]`: `[2]`), which an empty
+        /// array keeps although it has no element to show them.
+        inner: Vec<usize>,
     },
     Scalar {
         ty: Builtin,
@@ -96,6 +99,10 @@ pub struct InstanceTree<'a> {
     /// declared `fixed = false` (`initial_parameters`): flattening skips
     /// them.
     pub computed_by_initial_equations: std::collections::HashSet<initial_parameters::EquationAt>,
+    /// The external objects (components of a class that `extends
+    /// ExternalObject`, MSL's tables), by instance: their class, whose
+    /// `constructor` and `destructor` the run calls.
+    pub objects: std::collections::HashMap<InstId, ClassId>,
 }
 
 /// An algorithm section of a model instance, with the class it is written in.
@@ -163,6 +170,8 @@ struct Instantiator<'a, 'c, 'd> {
     /// Default `inner` components added at the top level for `outer`
     /// ones that found none (`inner_outer.rs`).
     default_inners: Vec<InstId>,
+    /// See [`InstanceTree::objects`].
+    objects: std::collections::HashMap<InstId, ClassId>,
 }
 
 /// Builds the instance tree of class `root`, with `top_mod` (from `--set`)
@@ -183,6 +192,7 @@ pub fn instantiate<'a>(
         absent: std::collections::HashSet::new(),
         algorithms: Vec::new(),
         default_inners: Vec::new(),
+        objects: Default::default(),
     };
     let root_id = inst.push(Instance {
         name: String::new(),
@@ -227,6 +237,7 @@ pub fn instantiate<'a>(
         absent: inst.absent,
         algorithms: inst.algorithms,
         computed_by_initial_equations,
+        objects: inst.objects,
     };
     (tree, inst.eval)
 }
@@ -749,7 +760,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
             name: name.clone(),
             path: path.clone(),
             parent: Some(parent),
-            kind: InstKind::Array { len: n },
+            kind: InstKind::Array { len: n, inner: dims[1..].to_vec() },
             children: Vec::with_capacity(n),
             decl: Some(a.comp),
             prefixes: a.prefixes,
@@ -905,7 +916,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 // functions that take it are external too.
                 let ty = Builtin::Integer;
                 let binding = m.binding.clone();
-                self.push(Instance {
+                let id = self.push(Instance {
                     name,
                     path,
                     parent: Some(parent),
@@ -916,7 +927,9 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     connector,
                     protected: comp.protected,
                     span: comp.name.span,
-                })
+                });
+                self.objects.insert(id, class);
+                id
             }
             ClassRef::Class(class) => {
                 let def = self.classes.def(class);
@@ -1019,7 +1032,19 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         let cx = Ctx { classes: self.classes, nodes: &self.nodes };
         let r = self.eval.eval_binding(cx, b);
         match r {
-            Ok(v) => Some(crate::function::interp::shape(&v)),
+            Ok(v) => {
+                let shape = crate::function::interp::shape(&v);
+                // An empty array's value has no inner sizes (`fill(0.0, 0,
+                // 2)` is `{}`): the expression may say them.
+                if shape.contains(&0) {
+                    let indices = b.select.iter().filter(|x| matches!(x, modification::Step::Index(_))).count();
+                    let written = eval::shape_of(cx, &mut self.eval, b.expr, b.scope)
+                        .map(|s| s[indices.min(s.len())..].to_vec())
+                        .filter(|s| s.len() > shape.len());
+                    return written.or(Some(shape));
+                }
+                Some(shape)
+            }
             Err(EvalError::NotParameter { .. }) => {
                 let shape = eval::shape_of(cx, &mut self.eval, b.expr, b.scope).map(|s| {
                     let indices = b.select.iter().filter(|x| matches!(x, modification::Step::Index(_))).count();

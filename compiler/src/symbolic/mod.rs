@@ -849,8 +849,11 @@ impl ExprPool {
         };
         // Time derivatives (index reduction) take the library's derivative
         // function; partial ones (Jacobians) the exact one of the body,
-        // since `noDerivative` inputs do depend on the unknowns.
-        let annotated = self.time_mode;
+        // since `noDerivative` inputs do depend on the unknowns; an
+        // external function has no body to differentiate: its annotated
+        // derivative where it has one (else central differences).
+        let callee = self.functions.get(s.func);
+        let annotated = self.time_mode || (callee.external.is_some() && callee.derivative.is_some());
         let dfunc = match crate::function::derivative::derivative(&mut self.functions, s.func, annotated) {
             Ok(d) => d,
             Err(why) => {

@@ -119,6 +119,27 @@ pub(crate) enum LoweredAction {
 }
 
 impl EventPlan {
+    /// The registers of the `when` bodies (assigned values, `reinit`
+    /// values, `assert` conditions), and of what else the event iteration
+    /// reads (conditions, tracked columns).
+    pub fn registers(&self) -> (Vec<u32>, Vec<u32>) {
+        let (mut body, mut others) = (Vec::new(), Vec::new());
+        for b in self.whens.iter().flat_map(|w| &w.branches) {
+            others.extend(b.conditions.iter().map(|c| c.0));
+            body.extend(b.assign.iter().map(|a| a.1));
+            for a in &b.actions {
+                match a {
+                    LoweredAction::Reinit { value, .. } => body.push(*value),
+                    LoweredAction::Assert { condition, .. } => body.push(*condition),
+                    LoweredAction::Terminate { .. } => {}
+                }
+            }
+        }
+        others
+            .extend(self.tracked.iter().filter_map(|t| if let Column::Reg(r, _) = t.column { Some(r) } else { None }));
+        (body, others)
+    }
+
     /// The expressions the event program needs (the tape template's
     /// group `EVENTS`): the `when`s' conditions and values, and the
     /// tracked variables' columns that are expressions.
@@ -551,7 +572,7 @@ pub(crate) fn noise_crossings(host: &mut impl EventHost, info: &[i32]) -> Vec<us
     }
     let (tape, t, y, yp) = host.point();
     tape.held = false;
-    tape.run(t, y, yp);
+    tape.run_relations(t, y, yp);
     tape.held = true;
     let near = tape.relations_at_threshold();
     let now: Vec<usize> = crossed.into_iter().filter(|k| near[tape.relation_of_root(*k)].is_some()).collect();
@@ -567,9 +588,9 @@ pub(crate) fn noise_crossings(host: &mut impl EventHost, info: &[i32]) -> Vec<us
     }
     let (tape, _, _, _) = host.point();
     tape.held = false;
-    tape.run(t + dt, &ahead, &ahead_p);
+    tape.run_relations(t + dt, &ahead, &ahead_p);
     let later = tape.relations_at_threshold();
-    tape.run(t, &here, &here_p);
+    tape.run_relations(t, &here, &here_p);
     tape.held = true;
     now.into_iter().filter(|k| later[tape.relation_of_root(*k)].is_some()).collect()
 }
@@ -916,7 +937,7 @@ fn relations_changed(
         }
         let (tape, _, _, _) = host.point();
         tape.held = false;
-        tape.run(t + dt, &ahead, &yp_ahead);
+        tape.run_relations(t + dt, &ahead, &yp_ahead);
         tape.held = true;
         let later = tape.relation_values();
         let still = tape.relations_at_threshold();
@@ -1034,18 +1055,18 @@ fn fire(
     assign.sort_by_key(|(v, _)| rank(*v));
     for (v, reg) in assign {
         run_events(host);
-        let (tape, _, _, _) = host.point();
-        let x = tape.reg(reg);
+        let (tape, t, y, yp) = host.point();
+        let x = tape.eval_when_value(reg, t, y, yp);
         tape.set_input(v, x);
     }
     run_events(host);
     let mut reinits = Vec::new();
-    let (tape, _, _, _) = host.point();
+    let (tape, _, y, yp) = host.point();
     for (w, b) in &active {
         for a in &plan.whens[*w].branches[*b].actions {
             match a {
                 LoweredAction::Reinit { state: k, sign, value, name } => {
-                    let x = tape.reg(*value);
+                    let x = tape.eval_when_value(*value, t, y, yp);
                     if !x.is_finite() {
                         return Err(RunError::new(
                             crate::report::NOT_FINITE,
@@ -1056,7 +1077,7 @@ fn fire(
                     reinits.push((*k, sign * x));
                 }
                 LoweredAction::Assert { condition, message, warning, span } => {
-                    if tape.reg(*condition) == 0.0 {
+                    if tape.eval_when_value(*condition, t, y, yp) == 0.0 {
                         let d = vib_compiler::Diagnostic::warning(
                             crate::solve::watch::ASSERT_WARNING,
                             format!("assertion failed at t = {t}: {message}"),

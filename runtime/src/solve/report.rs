@@ -25,6 +25,9 @@ pub const BOUND_ERROR: &str = "E0503";
 pub const INTERRUPTED: &str = "E0504";
 /// The solver failed.
 pub const SOLVER: &str = "E0505";
+/// The model's external C code could not be built or loaded, or an
+/// external object's constructor failed.
+pub const EXTERNAL: &str = "E0510";
 /// A bound was left (a warning).
 pub const BOUND_WARNING: &str = "W0503";
 /// A state's motion was too small for the absolute tolerance.

@@ -424,11 +424,19 @@ pub struct Simulator<'m> {
     events: Arc<EventPlan>,
     /// The text of each event relation, for the event log and errors.
     relation_texts: Arc<Vec<String>>,
+    /// The model's external C code, loaded (or why it could not be).
+    external: Result<(), crate::external::ExternalError>,
+    /// The external objects, made by the first run and shared by the
+    /// later ones and their sessions (their constructors' arguments are
+    /// structural, so every run would make the same).
+    objects: Option<Arc<crate::external::Objects>>,
 }
 
 impl<'m> Simulator<'m> {
     /// Lowers `sys` (compiled from `model`) for simulation.
     pub fn new(model: &'m FlatModel, mut sys: ReducedSystem) -> Simulator<'m> {
+        // Before the tapes copy the function table: they call through it.
+        let external = crate::external::attach(&mut sys.pool.functions);
         let ns = sys.states.len();
         let n = ns + sys.algebraic.len();
         let positions = sys.positions();
@@ -491,7 +499,7 @@ impl<'m> Simulator<'m> {
             SymbolPosition::Known if s.order == 0 => Source::Var(s.var),
             SymbolPosition::Known => Source::Value(0.0),
         };
-        let template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
+        let mut template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
         let whole =
             |v: VarId| !matches!(model.var(v).ty, vib_compiler::ScalarType::Real | vib_compiler::ScalarType::String);
         let events = Arc::new(EventPlan::lower(&sys, &template, tracked, whole));
@@ -508,7 +516,13 @@ impl<'m> Simulator<'m> {
             .collect();
         let assert_regs = checks.asserts.iter().map(|a| template.slot(a.condition)).collect();
         let residual_regs = residuals.iter().map(|e| template.slot(*e)).collect();
-        let jacobian = jacobian.into_iter().map(|(r, c, e, yp)| (r, c, template.slot(e), yp)).collect();
+        let jacobian: Vec<(usize, usize, u32, bool)> =
+            jacobian.into_iter().map(|(r, c, e, yp)| (r, c, template.slot(e), yp)).collect();
+        // Calls only `when` bodies read run when their branch fires.
+        let (body, mut others) = events.registers();
+        others.extend(residuals.iter().chain(&derivatives).chain(&shown).map(|e| template.slot(*e)));
+        others.extend(checks.asserts.iter().map(|a| template.slot(a.condition)));
+        template.defer_when_calls(&body, &others);
         let unknown_names = sys.states.iter().chain(sys.algebraic.iter()).map(|s| sys.sym_name(*s)).collect();
         let matching = sys.matching();
         let nominals = unknown_nominals(model, &sys);
@@ -536,6 +550,8 @@ impl<'m> Simulator<'m> {
             init,
             events,
             relation_texts,
+            external,
+            objects: None,
         }
     }
 
@@ -547,9 +563,12 @@ impl<'m> Simulator<'m> {
     /// The run's values: parameters (overrides applied, bindings evaluated
     /// again) and start values; and per flat variable the value a tape
     /// loads for it (a parameter's value, else its start value).
-    fn values(&mut self, exp: &Experiment) -> (crate::parameters::Values, Vec<f64>) {
+    fn values(&mut self, exp: &Experiment) -> Result<(crate::parameters::Values, Vec<f64>), RunError> {
         let model = self.model;
-        let given = crate::parameters::evaluate(model, &mut self.sys.pool, &exp.parameters, &exp.starts);
+        let objects = self.objects(exp.start)?;
+        let mut overrides = exp.parameters.clone();
+        overrides.extend(objects.iter().flat_map(|o| o.handles.iter().copied()));
+        let given = crate::parameters::evaluate(model, &mut self.sys.pool, &overrides, &exp.starts);
         let values = model
             .variables
             .iter()
@@ -559,14 +578,29 @@ impl<'m> Simulator<'m> {
                 _ => given.start[i],
             })
             .collect();
-        (given, values)
+        Ok((given, values))
+    }
+
+    /// The model's external objects, made on first use; an error when its
+    /// C code could not be built or loaded, or a constructor failed (E0510).
+    fn objects(&mut self, start: f64) -> Result<Option<Arc<crate::external::Objects>>, RunError> {
+        if let Err(e) = &self.external {
+            return Err(RunError::new(report::EXTERNAL, start, e.message.clone())
+                .hint("external functions are compiled with the system C compiler (`cc`, or $CC) into vibc's cache"));
+        }
+        if self.objects.is_none() && !self.model.objects.is_empty() {
+            let made = crate::external::Objects::construct(&self.sys.pool.functions, &self.model.objects)
+                .map_err(|e| RunError::new(report::EXTERNAL, start, e.message))?;
+            self.objects = Some(Arc::new(made));
+        }
+        Ok(self.objects.clone())
     }
 
     /// The consistent initial point of `exp`: per flat variable the value
     /// a tape loads for it, and IDA's y and y′. Parameter values that break
     /// their bounds or an assert are an error (E0308), as in `vibc check`.
     pub fn initial_point(&mut self, exp: &Experiment) -> Result<InitialPoint, RunError> {
-        let (given, values) = self.values(exp);
+        let (given, values) = self.values(exp)?;
         self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start)?;
         let (mut y, mut yp) = (vec![0.0; self.n], vec![0.0; self.n]);
         let run = RunModel { model: self.model, sys: &self.sys, values: &values };
@@ -665,7 +699,9 @@ impl<'m> Simulator<'m> {
                 error: RunError::new(report::SOLVER, exp.start, why.to_string()),
             }));
         }
-        let (given, values) = self.values(exp);
+        let (given, values) =
+            self.values(exp).map_err(|error| Box::new(Failure { partial: Results::default(), error }))?;
+        let objects = self.objects.clone();
         // The recorded columns, and the output program that computes them
         // (with the bounded variables and the asserts, which are checked).
         let wanted: Option<rustc_hash::FxHashSet<&str>> =
@@ -774,6 +810,7 @@ impl<'m> Simulator<'m> {
             roots_at: None,
             muted_since: None,
             interval: exp.interval,
+            _objects: objects,
         };
         if n == 0 && !hybrid {
             // Nothing to integrate: every variable is a function of time.
@@ -1021,6 +1058,8 @@ pub struct Session {
     muted_since: Option<f64>,
     /// The output interval (how long `--every-step` keeps a root muted).
     interval: f64,
+    /// The external objects the run's calls use, alive while it is.
+    _objects: Option<Arc<crate::external::Objects>>,
 }
 
 /// A model's top-level inputs during a run: live values on the tape

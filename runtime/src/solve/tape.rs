@@ -91,6 +91,15 @@ pub struct Tape {
     /// residuals, the Jacobian, the outputs), so that a residual
     /// evaluation does not compute the Jacobian.
     programs: Vec<Vec<Instr>>,
+    /// The ops the relations need, in evaluation order (see
+    /// [`Tape::run_relations`]).
+    relation_ops: Vec<u32>,
+    /// Per op: a call that only the bodies of `when`s need, run only when
+    /// a branch that needs it fires ([`Tape::defer_when_calls`],
+    /// [`Tape::eval_when_value`]).
+    deferred: Vec<bool>,
+    /// The ops each `when` value needs, in order, found on first use.
+    when_cones: rustc_hash::FxHashMap<u32, Vec<u32>>,
     /// The registers of each group's roots, to rebuild the programs.
     group_roots: Vec<Vec<u32>>,
     /// The relations that are root functions (indices into `relations`).
@@ -229,6 +238,9 @@ impl Tape {
             relations,
             relation_of,
             programs,
+            relation_ops: Vec::new(),
+            deferred: Vec::new(),
+            when_cones: Default::default(),
             group_roots,
             active,
             muted: Vec::new(),
@@ -314,6 +326,7 @@ impl Tape {
             }
         }
         t.programs = build_programs(&t.ops, &t.relations, &t.relation_of, &t.active, &t.group_roots);
+        t.relation_ops = relation_ops(&t.ops, &t.relations);
         t
     }
 
@@ -574,6 +587,77 @@ impl Tape {
         }
     }
 
+    /// Evaluates the relations and what they need, nothing else: for a
+    /// look-ahead at a point that is not an event, where the bodies of
+    /// `when`s must not run (their external code may count the events it
+    /// has seen, as MSL's tables do in `getNextTimeEvent`).
+    pub fn run_relations(&mut self, t: f64, y: &[f64], yp: &[f64]) {
+        let ops = std::mem::take(&mut self.relation_ops);
+        for &i in &ops {
+            self.step(i as usize, t, y, yp);
+        }
+        self.relation_ops = ops;
+    }
+
+    /// Defers the function calls that only the bodies of `when`s read
+    /// (`body`: their assigned values, `reinit` values and `assert`
+    /// conditions) and nothing in `others` (every other root: residuals,
+    /// Jacobian, outputs, conditions, tracked columns) nor any relation:
+    /// they run when a branch that needs them fires, not at every
+    /// evaluation. External code may keep state across calls: MSL's
+    /// tables count the time events they were asked for
+    /// (`getNextTimeEvent`), and calling one between events breaks the
+    /// table's values.
+    pub fn defer_when_calls(&mut self, body: &[u32], others: &[u32]) {
+        let reach = |roots: &mut dyn Iterator<Item = u32>, ops: &[Op]| {
+            let mut seen = vec![false; ops.len()];
+            let mut stack: Vec<u32> = roots.collect();
+            while let Some(i) = stack.pop() {
+                if !std::mem::replace(&mut seen[i as usize], true) {
+                    each_arg(&ops[i as usize], |a| stack.push(a));
+                }
+            }
+            seen
+        };
+        let relations = self.relations.iter().flat_map(|r| [r.0 as u32, r.2, r.3]);
+        let needed = reach(&mut others.iter().copied().chain(relations), &self.ops);
+        let in_bodies = reach(&mut body.iter().copied(), &self.ops);
+        self.deferred =
+            (0..self.ops.len()).map(|i| in_bodies[i] && !needed[i] && matches!(self.ops[i], Op::FnCall(_))).collect();
+        self.when_cones.clear();
+    }
+
+    /// Evaluates a `when` value `reg` with the calls it needs (deferred
+    /// ones included), at (t, y, y′).
+    pub fn eval_when_value(&mut self, reg: u32, t: f64, y: &[f64], yp: &[f64]) -> f64 {
+        if !self.deferred.iter().any(|d| *d) {
+            return self.regs[reg as usize];
+        }
+        let cone = match self.when_cones.remove(&reg) {
+            Some(c) => c,
+            None => {
+                let mut seen = vec![false; self.ops.len()];
+                let mut stack = vec![reg];
+                let mut cone = Vec::new();
+                while let Some(i) = stack.pop() {
+                    if !std::mem::replace(&mut seen[i as usize], true) {
+                        cone.push(i);
+                        each_arg(&self.ops[i as usize], |a| stack.push(a));
+                    }
+                }
+                cone.sort_unstable();
+                cone
+            }
+        };
+        for &i in &cone {
+            let rel = self.relation_of[i as usize];
+            let held = if self.held && rel != u32::MAX { Some(self.modes[rel as usize]) } else { None };
+            self.regs[i as usize] = eval_op(&self.ops[i as usize], &self.regs, t, y, yp, held);
+        }
+        self.when_cones.insert(reg, cone);
+        self.regs[reg as usize]
+    }
+
     /// Evaluates what the root functions need ([`Tape::root_values`]).
     pub fn run_roots(&mut self, t: f64, y: &[f64], yp: &[f64]) {
         self.run_program(self.programs.len() - 1, t, y, yp);
@@ -583,7 +667,11 @@ impl Tape {
     pub fn run_program(&mut self, p: usize, t: f64, y: &[f64], yp: &[f64]) {
         let modes = if self.held { Some(&self.modes[..]) } else { None };
         let regs = &mut self.regs;
+        let deferred = &self.deferred;
         for ins in &self.programs[p] {
+            if deferred.get(ins.dest as usize).copied().unwrap_or(false) {
+                continue;
+            }
             let v = match &ins.op {
                 Op::Cmp(..) if ins.relation != u32::MAX && modes.is_some() => {
                     modes.map_or(0.0, |m| m[ins.relation as usize] as i32 as f64)
@@ -596,6 +684,9 @@ impl Tape {
 
     #[inline]
     fn step(&mut self, i: usize, t: f64, y: &[f64], yp: &[f64]) {
+        if self.deferred.get(i).copied().unwrap_or(false) {
+            return;
+        }
         let rel = self.relation_of[i];
         let held = if self.held && rel != u32::MAX { Some(self.modes[rel as usize]) } else { None };
         self.regs[i] = eval_op(&self.ops[i], &self.regs, t, y, yp, held);
@@ -715,6 +806,23 @@ fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
 
 /// The programs: for each group, the ops its roots need, in order; then
 /// one for the root functions of the `active` relations.
+/// The ops that relations read (their registers and both sides), in
+/// evaluation order.
+fn relation_ops(ops: &[Op], relations: &[(usize, Cmp, u32, u32)]) -> Vec<u32> {
+    let mut seen = vec![false; ops.len()];
+    let mut stack: Vec<u32> = relations.iter().flat_map(|r| [r.0 as u32, r.2, r.3]).collect();
+    let mut out = Vec::new();
+    while let Some(i) = stack.pop() {
+        if std::mem::replace(&mut seen[i as usize], true) {
+            continue;
+        }
+        out.push(i);
+        each_arg(&ops[i as usize], |a| stack.push(a));
+    }
+    out.sort_unstable();
+    out
+}
+
 fn build_programs(
     ops: &[Op],
     relations: &[(usize, Cmp, u32, u32)],

@@ -9,9 +9,8 @@
 //! elimination (`observed.rs`) → the Jacobian's pattern and the output
 //! map, and the discrete part (`discrete.rs`: the `when`-equations). A
 //! model with an algorithm section that flattening could not lower (a
-//! `while` whose condition varies at run time) or an external function is
-//! refused first, with E0310: counted by the balance check, not simulated
-//! yet.
+//! `while` whose condition varies at run time) is refused first, with
+//! E0310: counted by the balance check, not simulated yet.
 //! Must not:
 //! evaluate the model numerically (state selection's start-value Jacobian
 //! entries aside, in `dummy`).
@@ -36,15 +35,6 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
             .at(span, "a hybrid construct")
             .note("`vibc check` counts it for the balance check, but nothing that needs the reduced system (run, linearize, modes, freqresp, sweep, export-fmu, sessions) can handle it")
             .hint("`when`-equations, `pre`, `edge`, `change` and `reinit` are simulated; algorithm sections and `sample` are coming: until then, only `vibc check` and `vibc flatten` accept this model"));
-    }
-    if let Some(f) = model.functions.functions.iter().find(|f| f.external.is_some()) {
-        return Err(Diagnostic::error(
-            "E0310",
-            format!("the external function `{}` (C `{}`) is not supported yet in simulation", f.name, f.external.as_deref().unwrap_or("")),
-        )
-        .at(f.span, "external function")
-        .note("`vibc check` counts the model, but vibc does not compile or call C code yet (external functions, external objects such as MSL's tables)")
-        .hint("external C code and tables come with issue 17"));
     }
     let dae = Dae::from_flat(model);
     let eliminated = model.equations.len() - dae.equations.len();
