@@ -17,9 +17,9 @@ refs="$MODELICAPATH/../msl-reference/Modelica/Mechanics"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 export VIBC_CACHE_DIR="$work/cache"
+# One folder per example (Rotational HeatLosses' has no CSV, only its
+# settings).
 examples=$(cd "$refs" && ls -d Translational/Examples/* Rotational/Examples/* | tr / .)
-# Rotational HeatLosses has no reference: the model's own experiment.
-examples="$examples Rotational.Examples.HeatLosses"
 setting() { grep "^$2=" "$1/creation.txt" | sed 's/^[^=]*=//; s|//.*||; s/ //g'; }
 pass() {
   local start end

@@ -540,9 +540,12 @@ fn library_classes_instantiate_with_docs_and_units() {
                 let crate::syntax::ast::Element::Class(c) = el else { continue };
                 let name = format!("{}.{}", pkg.name.name, c.name.name);
                 assert!(c.doc.is_some(), "{name} has no doc string");
+                // Functions (the tables' helpers) are called, not instantiated:
+                // the blocks that call them are checked.
                 if c.partial
                     || matches!(c.body, crate::syntax::ast::ClassBody::Short(_))
                     || c.kind == crate::syntax::ast::ClassKind::Connector
+                    || c.kind == crate::syntax::ast::ClassKind::Function
                 {
                     continue;
                 }

@@ -735,3 +735,104 @@ fn an_msl_time_table_is_read_from_a_text_file() {
         assert!((y - expected(time)).abs() < 1e-9, "y at {time}: {y}, the table gives {}", expected(time));
     }
 }
+
+/// vibc's own tables (`Blocks.TimeTable`, `Blocks.Table1D`) against MSL's
+/// (`CombiTimeTable`, `CombiTable1Ds`, run in MSL's C code) in one model:
+/// every smoothness and extrapolation both have, a table that starts
+/// after 0 and has a jump, a start time with an offset, tables read from
+/// a file in MSL's text format and from a CSV file; each pair of outputs
+/// equal at every row (the rows before and after each event included).
+#[test]
+fn vibc_tables_reproduce_msl_tables() {
+    let Some(msl) = msl() else { return };
+    let t = tempfile::tempdir().expect("tempdir");
+    let rows = [(0.2, 1.0), (0.5, 3.0), (1.0, -1.0), (1.0, 2.0), (2.0, 0.5)];
+    let matrix: Vec<String> = rows.iter().map(|(x, y)| format!("{x}, {y}")).collect();
+    let matrix = format!("[{}]", matrix.join("; "));
+    // A 1-D table's abscissae increase strictly (MSL refuses a jump).
+    let lookup = "[0.2, 1; 0.5, 3; 1, -1; 2, 0.5]";
+    let mut text = format!("#1\ndouble tab({}, 2)\n", rows.len());
+    let mut csv = String::from("time, value\n");
+    for (x, y) in rows {
+        text.push_str(&format!("{x} {y}\n"));
+        csv.push_str(&format!("{x}, {y}\n"));
+    }
+    write(t.path(), "tab.txt", &text);
+    write(t.path(), "tab.csv", &csv);
+    let (txt, csv) = (t.path().join("tab.txt"), t.path().join("tab.csv"));
+    let msl_s = |s: usize| ["LinearSegments", "ConstantSegments"][s - 1];
+    let msl_e = |e: usize| ["HoldLastPoint", "LastTwoPoints", "Periodic"][e - 1];
+    let mut parts = Vec::new();
+    let mut pairs = Vec::new();
+    for s in 1..=2 {
+        for e in 1..=3 {
+            let name = format!("s{s}e{e}");
+            let shifted = s == 1 && e == 2;
+            let (start, offset) = if shifted { (0.3, 0.5) } else { (0.0, 0.0) };
+            parts.push(format!(
+                "Modelica.Blocks.Sources.CombiTimeTable m{name}(table = {matrix}, \
+                 smoothness = Modelica.Blocks.Types.Smoothness.{}, \
+                 extrapolation = Modelica.Blocks.Types.Extrapolation.{}, startTime = {start}, offset = {{{offset}}});\n\
+                 Blocks.TimeTable v{name}(table = {matrix}, smoothness = {s}, extrapolation = {e}, startTime = {start}, offset = {offset});",
+                msl_s(s),
+                msl_e(e)
+            ));
+            pairs.push((format!("m{name}.y[1]"), format!("v{name}.y")));
+            if e < 3 {
+                parts.push(format!(
+                    "Modelica.Blocks.Tables.CombiTable1Ds ml{name}(table = {lookup}, \
+                     smoothness = Modelica.Blocks.Types.Smoothness.{}, \
+                     extrapolation = Modelica.Blocks.Types.Extrapolation.{}, u = 2*time - 1);\n\
+                     Blocks.Table1D vl{name}(table = {lookup}, smoothness = {s}, extrapolation = {e}, u = 2*time - 1);",
+                    msl_s(s),
+                    msl_e(e)
+                ));
+                pairs.push((format!("ml{name}.y[1]"), format!("vl{name}.y")));
+            }
+        }
+    }
+    parts.push(format!(
+        "Modelica.Blocks.Sources.CombiTimeTable mfile(tableOnFile = true, tableName = \"tab\", fileName = \"{}\");\n\
+         Blocks.TimeTable vtext(table = Blocks.readTable(\"{}\", \"tab\"));\n\
+         Blocks.TimeTable vcsv(table = Blocks.readTable(\"{}\"));",
+        txt.display(),
+        txt.display(),
+        csv.display()
+    ));
+    pairs.push(("mfile.y[1]".into(), "vtext.y".into()));
+    pairs.push(("mfile.y[1]".into(), "vcsv.y".into()));
+    let model = format!(
+        "model Tables\n{}\n  annotation(experiment(StopTime = 5, Interval = 0.05));\nend Tables;\n",
+        parts.join("\n")
+    );
+    write(t.path(), "Tables.vib", &model);
+    let vars: Vec<&str> = pairs.iter().flat_map(|(a, b)| [a.as_str(), b.as_str()]).collect();
+    let out = t.path().join("out.csv");
+    let (code, _, err) = vibc_with_path(
+        &[
+            "run",
+            t.path().join("Tables.vib").to_str().unwrap(),
+            "--no-plot",
+            "--vars",
+            &vars.join(","),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        Some(&msl),
+    );
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&out).expect("results");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap_or_else(|| panic!("no {n}"));
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|x| x.parse().expect("a number")).collect()).collect();
+    assert!(rows.len() > 100, "{} rows", rows.len());
+    for (a, b) in &pairs {
+        let (i, j) = (col(a), col(b));
+        let moving = rows.iter().any(|r| (r[i] - rows[0][i]).abs() > 0.1);
+        assert!(moving, "{a} varies");
+        for r in &rows {
+            assert!((r[i] - r[j]).abs() < 1e-12, "at t = {}: {a} = {}, {b} = {}", r[0], r[i], r[j]);
+        }
+    }
+}

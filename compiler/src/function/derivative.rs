@@ -34,27 +34,7 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
     }
     // The derivative's locals: the originals (outputs become protected),
     // then a derivative of each Real local but `for` variables.
-    let mut locals = f.locals.clone();
-    for l in &mut locals {
-        if l.kind == LocalKind::Output {
-            l.kind = LocalKind::Protected;
-        }
-    }
-    let mut d_of: Vec<Option<u32>> = vec![None; f.locals.len()];
-    for (s, l) in f.locals.iter().enumerate() {
-        if l.ty.has_derivative() && l.kind != LocalKind::Loop {
-            d_of[s] = Some(locals.len() as u32);
-            let kind = l.kind;
-            locals.push(Local {
-                name: format!("der_{}", l.name),
-                kind,
-                ty: l.ty,
-                dims: l.dims.clone(),
-                default: None,
-                span: l.span,
-            });
-        }
-    }
+    let (locals, d_of) = derivative_locals(&f, |l| l.ty.has_derivative() && l.kind != LocalKind::Loop);
     let new_id = FnId(table.functions.len() as u32);
     // Entered first, so that a recursive function's derivative calls itself.
     table.functions.push(Function {
@@ -114,12 +94,10 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
     }
 }
 
-/// The derivative of external function `id`, by central differences (see
-/// [`Function::numeric_of`]): the signature of a built derivative
-/// (the inputs, then a derivative of each Real input; a derivative of
-/// each Real output), no body.
-fn numeric(table: &mut FunctionTable, id: FnId) -> FnId {
-    let f = table.get(id).clone();
+/// A derivative function's locals: `f`'s (its outputs protected), then
+/// `der_x` for each local `x` that `takes` (of its kind, type and sizes);
+/// and where each local's derivative is.
+fn derivative_locals(f: &Function, takes: impl Fn(&Local) -> bool) -> (Vec<Local>, Vec<Option<u32>>) {
     let mut locals = f.locals.clone();
     for l in &mut locals {
         if l.kind == LocalKind::Output {
@@ -128,11 +106,22 @@ fn numeric(table: &mut FunctionTable, id: FnId) -> FnId {
     }
     let mut d_of: Vec<Option<u32>> = vec![None; f.locals.len()];
     for (s, l) in f.locals.iter().enumerate() {
-        if l.ty == ScalarType::Real && matches!(l.kind, LocalKind::Input | LocalKind::Output) {
+        if takes(l) {
             d_of[s] = Some(locals.len() as u32);
             locals.push(Local { name: format!("der_{}", l.name), default: None, ..l.clone() });
         }
     }
+    (locals, d_of)
+}
+
+/// The derivative of external function `id`, by central differences (see
+/// [`Function::numeric_of`]): the signature of a built derivative
+/// (the inputs, then a derivative of each Real input; a derivative of
+/// each Real output), no body.
+fn numeric(table: &mut FunctionTable, id: FnId) -> FnId {
+    let f = table.get(id).clone();
+    let (locals, d_of) =
+        derivative_locals(&f, |l| l.ty == ScalarType::Real && matches!(l.kind, LocalKind::Input | LocalKind::Output));
     let mut inputs = f.inputs.clone();
     inputs.extend(f.inputs.iter().filter_map(|&s| d_of[s as usize]));
     let outputs = f.outputs.iter().filter_map(|&s| d_of[s as usize]).collect();

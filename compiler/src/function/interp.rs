@@ -1113,6 +1113,16 @@ pub fn builtin(name: &str, args: Vec<Value>, span: Span) -> R<Value> {
                     .collect(),
             ))
         }
+        // `Blocks.readTable(fileName, tableName)`: a table from a file.
+        ("readTable", 1 | 2) => {
+            let text = |k: usize| match args.get(k) {
+                Some(Value::Str(s)) => Ok(s.clone()),
+                None => Ok(String::new()),
+                Some(other) => Err(fail(format!("`readTable` takes Strings, not {}", other.type_name()), span)),
+            };
+            let rows = table_file::read(&text(0)?, &text(1)?).map_err(|e| fail(e, span))?;
+            Ok(Value::Array(rows.into_iter().map(|r| Value::Array(r.into_iter().map(Value::Real).collect())).collect()))
+        }
         ("linspace", 3) => {
             let (a, b) = (as_real(arg(0)?, span)?, as_real(arg(1)?, span)?);
             let k = as_int(arg(2)?, "the number of points", span)?;

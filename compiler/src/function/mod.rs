@@ -12,6 +12,7 @@
 
 pub mod derivative;
 pub mod interp;
+pub mod table_file;
 
 use crate::diagnostic::Span;
 use crate::syntax::ast::{BinOp, UnOp};

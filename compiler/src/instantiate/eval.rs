@@ -936,7 +936,7 @@ impl Evaluator {
         scope: InstId,
         env: &Env<'_>,
     ) -> R<Value> {
-        let fname = func.dotted();
+        let mut fname = func.dotted();
         if asks_graph(&fname) {
             return self.graph_query(cx, e, &fname, args, scope, env);
         }
@@ -949,8 +949,12 @@ impl Evaluator {
         }
         if !matches!(fname.as_str(), "der" | "initial" | "terminal" | "size") {
             let lexical = self.lexical_of(cx.nodes, scope);
-            if let Ok(super::functions::Callee::User(c)) = super::functions::resolve_callee(cx, lexical, func) {
-                return self.call_user(cx, e, c, args, named, scope, env);
+            match super::functions::resolve_callee(cx, lexical, func) {
+                Ok(super::functions::Callee::User(c)) => return self.call_user(cx, e, c, args, named, scope, env),
+                // A class declared `external "builtin"` (`Blocks.readTable`):
+                // the built-in it names.
+                Ok(super::functions::Callee::Builtin(b)) => fname = b.to_string(),
+                Err(_) => {}
             }
         }
         if let Some((id, _)) = named.first() {
@@ -1000,6 +1004,7 @@ impl Evaluator {
                 | "cat"
                 | "ndims"
                 | "product"
+                | "readTable"
         );
         if array_builtin || (args.len() == 1 && matches!(fname.as_str(), "min" | "max" | "sum")) {
             let mut vals = Vec::with_capacity(args.len());

@@ -24,6 +24,7 @@ type R<T> = Result<T, EvalError>;
 /// The built-in functions and operators a function body may call (the
 /// interpreter's `builtin`), besides those of `builtins::SIGNATURES`.
 const FUNCTION_BUILTINS: &[&str] = &[
+    "readTable",
     "size",
     "ndims",
     "sum",
