@@ -311,3 +311,22 @@ fn export_fmu_refuses_a_model_with_external_code_and_names_the_function() {
     assert!(err.contains("external C code") && err.contains("Cube.cube"), "{err}");
     assert!(!dir.path().join("cube.fmu").exists(), "no FMU is written");
 }
+
+#[test]
+fn a_c_function_vibc_cannot_call_yet_checks_and_a_run_that_calls_it_says_why() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    write_file(
+        dir.path(),
+        "Rec.vib",
+        "model Rec
+           record R Real a; Real b; end R;
+           function f input R r; output Real y; external \"C\" y = f(r); end f;
+           Real z = f(R(time, 1));
+         end Rec;",
+    );
+    let (code, _, err) = vibc_in(dir.path(), &["check", "Rec.vib"]);
+    assert_eq!(code, 0, "the model checks: {err}");
+    let (code, _, err) = vibc_in(dir.path(), &["run", "Rec.vib", "--no-plot", "--out", "r.csv"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("cannot be called") && err.contains("a record (`r`)"), "{err}");
+}

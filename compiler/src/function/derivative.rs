@@ -37,20 +37,7 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
     let (locals, d_of) = derivative_locals(&f, |l| l.ty.has_derivative() && l.kind != LocalKind::Loop);
     let new_id = FnId(table.functions.len() as u32);
     // Entered first, so that a recursive function's derivative calls itself.
-    table.functions.push(Function {
-        name: format!("der({})", f.name),
-        locals: locals.clone(),
-        inputs: Vec::new(),
-        outputs: Vec::new(),
-        body: Vec::new(),
-        span: f.span,
-        derivative: None,
-        generated: None,
-        no_derivative: Vec::new(),
-        record: false,
-        external: None,
-        numeric_of: None,
-    });
+    table.functions.push(derivative_of(&f, locals.clone(), Vec::new(), Vec::new(), Vec::new()));
     table.functions[id.0 as usize].generated = Some(new_id);
     let built = (|| -> R<Function> {
         let mut dx = Diff { table, d_of: &d_of };
@@ -66,20 +53,7 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
         // Only Real outputs have derivatives (`derivative_output`).
         let outputs = f.outputs.iter().filter_map(|&s| d_of[s as usize]).collect();
         let body = dx.block(&f.body)?;
-        Ok(Function {
-            name: format!("der({})", f.name),
-            locals,
-            inputs,
-            outputs,
-            body,
-            span: f.span,
-            derivative: None,
-            generated: None,
-            no_derivative: Vec::new(),
-            record: false,
-            external: None,
-            numeric_of: None,
-        })
+        Ok(derivative_of(&f, locals, inputs, outputs, body))
     })();
     match built {
         Ok(g) => {
@@ -91,6 +65,25 @@ pub fn derivative(table: &mut FunctionTable, id: FnId, annotated: bool) -> R<FnI
             table.functions.truncate(new_id.0 as usize);
             Err(format!("`{}` cannot be differentiated: {why}", f.name))
         }
+    }
+}
+
+/// The derivative function `der(f)` with these locals, inputs, outputs and
+/// body.
+fn derivative_of(f: &Function, locals: Vec<Local>, inputs: Vec<u32>, outputs: Vec<u32>, body: Vec<Stmt>) -> Function {
+    Function {
+        name: format!("der({})", f.name),
+        locals,
+        inputs,
+        outputs,
+        body,
+        span: f.span,
+        derivative: None,
+        generated: None,
+        no_derivative: Vec::new(),
+        record: false,
+        external: None,
+        numeric_of: None,
     }
 }
 
@@ -126,20 +119,7 @@ fn numeric(table: &mut FunctionTable, id: FnId) -> FnId {
     inputs.extend(f.inputs.iter().filter_map(|&s| d_of[s as usize]));
     let outputs = f.outputs.iter().filter_map(|&s| d_of[s as usize]).collect();
     let new_id = FnId(table.functions.len() as u32);
-    table.functions.push(Function {
-        name: format!("der({})", f.name),
-        locals,
-        inputs,
-        outputs,
-        body: Vec::new(),
-        span: f.span,
-        derivative: None,
-        generated: None,
-        no_derivative: Vec::new(),
-        record: false,
-        external: None,
-        numeric_of: Some(id),
-    });
+    table.functions.push(Function { numeric_of: Some(id), ..derivative_of(&f, locals, inputs, outputs, Vec::new()) });
     table.functions[id.0 as usize].generated = Some(new_id);
     new_id
 }

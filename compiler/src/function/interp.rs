@@ -437,6 +437,9 @@ impl<'t> Machine<'t> {
     /// frame (outputs as buffers of their declared sizes), the outputs
     /// and the return value written back.
     fn external(&mut self, frame: &mut Frame, id: FnId, f: &Function, x: &External) -> R<()> {
+        if let (Some(why), Some(_)) = (&x.unsupported, &self.table.externals) {
+            return Err(fail(format!("`{}` cannot be called: {why}", f.name), f.span));
+        }
         let mut args = Vec::with_capacity(x.args.len());
         for a in &x.args {
             args.push(match a {

@@ -83,6 +83,11 @@ pub struct External {
     /// The `LibraryDirectory` (prebuilt libraries), resolved to a path.
     #[serde(default)]
     pub library_directory: Option<String>,
+    /// Why vibc cannot call this function yet (another language than C, a
+    /// record argument, an output of unknown size): it is an opaque call
+    /// when compiling, and a call at run time fails with this.
+    #[serde(default)]
+    pub unsupported: Option<String>,
 }
 
 /// One argument of an external C call.

@@ -628,6 +628,18 @@ fn external_functions_and_objects_compile_to_calls_the_runtime_makes() {
     let dtor = m.functions.get(o.destructor.expect("a destructor"));
     assert_eq!(dtor.external.as_ref().map(|x| x.c_name.as_str()), Some("tableFree"));
     assert!(crate::reduce_model(&m, &mut Vec::new()).is_ok(), "a model with external code reduces");
+    // A record C code cannot take yet: the model still checks (an opaque
+    // call), and the function says why a run cannot call it.
+    let m = flat(
+        "model M
+           record R Real a; Real b; end R;
+           function f input R r; output Real y; external \"C\" y = f(r); end f;
+           Real z = f(R(time, 1));
+         end M;",
+    );
+    let f = m.functions.functions.iter().find(|f| f.name == "M.f").expect("f");
+    let why = f.external.as_ref().and_then(|x| x.unsupported.as_deref()).unwrap_or("");
+    assert!(why.contains("a record (`r`)"), "{why}");
 
     let errs = errors(&format!(
         "{EXTERNAL}

@@ -457,52 +457,13 @@ impl Builder<'_, '_, '_> {
     /// the return value, other outputs follow the inputs by address), and
     /// the annotations that say where the C code is.
     fn external(&mut self, def: &ClassDef, x: &crate::syntax::ast::External) -> R<crate::function::External> {
-        if let Some(language) = x.language.as_deref().filter(|l| !matches!(*l, "C" | "builtin")) {
-            return Err(Diagnostic::error(
-                "E0310",
-                format!("external functions in language \"{language}\" are not supported yet"),
-            )
-            .at(x.span, "external clause")
-            .hint("vibc calls C code: `external \"C\"`")
-            .into());
-        }
-        let f = self.ev.functions.get(self.id).clone();
-        for &s in f.inputs.iter().chain(&f.outputs) {
-            let l = &f.locals[s as usize];
-            if let ScalarType::Record(_) = l.ty {
-                return Err(Diagnostic::error(
-                    "E0310",
-                    format!("a record (`{}`) as an argument of an external C function is not supported yet", l.name),
-                )
-                .at(l.span, "record argument")
-                .into());
-            }
-        }
-        let (c_name, args, returns) = match &x.call {
-            Some(call) => {
-                let returns = match &call.output {
-                    Some(r) => Some(self.external_local(&f, r)?),
-                    None => None,
-                };
-                let mut args = Vec::with_capacity(call.args.len());
-                for a in &call.args {
-                    args.push(self.external_arg(&f, a)?);
-                }
-                (call.function.name.clone(), args, returns)
-            }
-            None => {
-                let single = f.outputs.len() == 1 && f.locals[f.outputs[0] as usize].dims.is_empty();
-                let returns = single.then(|| f.outputs[0]);
-                let mut args = Vec::new();
-                let passed = f.inputs.iter().chain(if single { &[][..] } else { &f.outputs[..] });
-                for &s in passed {
-                    args.push(ExternalArg::Local(s));
-                    for dim in 0..f.locals[s as usize].dims.len() {
-                        args.push(ExternalArg::Size { slot: s, dim });
-                    }
-                }
-                (def.name.name.clone(), args, returns)
-            }
+        // An interface vibc cannot call yet leaves the function callable
+        // at compile time as an opaque call (`vibc check` counts the
+        // model); a call at run time fails with the reason.
+        let (c_name, args, returns, unsupported) = match self.external_interface(def, x) {
+            Ok((c, a, r)) => (c, a, r, None),
+            Err(EvalError::Diag(d)) if d.code == "E0310" => (String::new(), Vec::new(), None, Some(d.message)),
+            Err(e) => return Err(e),
         };
         let mut annotations: Vec<&ModArg> = x.annotation.iter().flat_map(|m| &m.args).collect();
         if let Some(comp) = def.body.composition() {
@@ -534,6 +495,7 @@ impl Builder<'_, '_, '_> {
             c_name,
             args,
             returns,
+            unsupported,
             includes: strings("Include"),
             libraries: strings("Library"),
             // A function in a file of its own (not a package): the
@@ -543,6 +505,77 @@ impl Builder<'_, '_, '_> {
                 (top.is_none() && dir.is_dir()).then(|| dir.to_string_lossy().into_owned())
             }),
             library_directory: directory("LibraryDirectory", "Resources/Library"),
+        })
+    }
+
+    /// The C name, the C arguments and the returned local of an external
+    /// function; E0310 for what vibc cannot call yet (another language, a
+    /// record argument, an output of unknown size, an argument expression
+    /// other than a local, `size` or a literal).
+    #[allow(clippy::type_complexity)]
+    fn external_interface(
+        &mut self,
+        def: &ClassDef,
+        x: &crate::syntax::ast::External,
+    ) -> R<(String, Vec<ExternalArg>, Option<u32>)> {
+        if let Some(language) = x.language.as_deref().filter(|l| !matches!(*l, "C" | "builtin")) {
+            return Err(Diagnostic::error(
+                "E0310",
+                format!("external functions in language \"{language}\" are not supported yet"),
+            )
+            .at(x.span, "external clause")
+            .hint("vibc calls C code: `external \"C\"`")
+            .into());
+        }
+        let f = self.ev.functions.get(self.id).clone();
+        for &s in f.inputs.iter().chain(&f.outputs) {
+            let l = &f.locals[s as usize];
+            if let ScalarType::Record(_) = l.ty {
+                return Err(Diagnostic::error(
+                    "E0310",
+                    format!("a record (`{}`) as an argument of an external C function is not supported yet", l.name),
+                )
+                .at(l.span, "record argument")
+                .into());
+            }
+        }
+        for &s in &f.outputs {
+            let l = &f.locals[s as usize];
+            if l.dims.iter().any(|d| matches!(d, Dim::Colon)) {
+                return Err(Diagnostic::error(
+                    "E0310",
+                    format!("the output `{}` of an external C function needs its sizes (not `:`)", l.name),
+                )
+                .at(l.span, "output of unknown size")
+                .hint("C code writes into a buffer of the declared size: declare it from the inputs, `y[size(x, 1)]`")
+                .into());
+            }
+        }
+        Ok(match &x.call {
+            Some(call) => {
+                let returns = match &call.output {
+                    Some(r) => Some(self.external_local(&f, r)?),
+                    None => None,
+                };
+                let mut args = Vec::with_capacity(call.args.len());
+                for a in &call.args {
+                    args.push(self.external_arg(&f, a)?);
+                }
+                (call.function.name.clone(), args, returns)
+            }
+            None => {
+                let single = f.outputs.len() == 1 && f.locals[f.outputs[0] as usize].dims.is_empty();
+                let returns = single.then(|| f.outputs[0]);
+                let mut args = Vec::new();
+                let passed = f.inputs.iter().chain(if single { &[][..] } else { &f.outputs[..] });
+                for &s in passed {
+                    args.push(ExternalArg::Local(s));
+                    for dim in 0..f.locals[s as usize].dims.len() {
+                        args.push(ExternalArg::Size { slot: s, dim });
+                    }
+                }
+                (def.name.name.clone(), args, returns)
+            }
         })
     }
 

@@ -86,7 +86,7 @@ impl Loaded {
     /// Builds (or finds) and loads the C code of `table`.
     pub fn load(table: &FunctionTable) -> Result<Arc<dyn ExternalCalls>, ExternalError> {
         let mut recipe = build::Recipe::default();
-        for x in table.functions.iter().filter_map(|f| f.external.as_ref()) {
+        for x in table.functions.iter().filter_map(|f| f.external.as_ref()).filter(|x| x.unsupported.is_none()) {
             let inc = x.include_directory.as_deref().map(std::path::Path::new);
             let lib = x.library_directory.as_deref().map(std::path::Path::new);
             if let Some(d) = inc {
@@ -107,8 +107,8 @@ impl Loaded {
         let mut calls = Vec::with_capacity(table.functions.len());
         for (id, f) in table.functions.iter().enumerate() {
             calls.push(match &f.external {
-                Some(_) => Some(symbol::<CallFn>(&library, &format!("vibc_call_{id}"))?),
-                None => None,
+                Some(x) if x.unsupported.is_none() => Some(symbol::<CallFn>(&library, &format!("vibc_call_{id}"))?),
+                _ => None,
             });
         }
         Ok(Arc::new(Loaded {

@@ -58,7 +58,7 @@ pub fn interface(table: &FunctionTable) -> String {
          jmp_buf *vibc_jump_swap(jmp_buf *next);\n",
     );
     let mut seen: Vec<&str> = Vec::new();
-    for x in table.functions.iter().filter_map(|f| f.external.as_ref()) {
+    for x in table.functions.iter().filter_map(|f| f.external.as_ref()).filter(|x| x.unsupported.is_none()) {
         for i in &x.includes {
             if !seen.contains(&i.as_str()) {
                 seen.push(i);
@@ -68,7 +68,7 @@ pub fn interface(table: &FunctionTable) -> String {
     }
     let mut declared: Vec<&str> = Vec::new();
     for (id, f) in table.functions.iter().enumerate() {
-        let Some(x) = &f.external else { continue };
+        let Some(x) = f.external.as_ref().filter(|x| x.unsupported.is_none()) else { continue };
         let args: Vec<(String, String)> = x.args.iter().enumerate().map(|(k, a)| argument(f, a, k)).collect();
         let ret = x.returns.map(|s| c_scalar(f.locals[s as usize].ty));
         if x.includes.is_empty() && !declared.contains(&x.c_name.as_str()) {
