@@ -197,22 +197,36 @@ pub fn package_order(dir: &Path) -> Vec<String> {
 /// `None` for a file that is not in a package directory.
 pub fn library_root_of(file: &Path) -> Option<(PathBuf, String)> {
     let file = std::fs::canonicalize(file).ok()?;
+    let (top, _) = top_package_dir(&file)?;
+    let root = top.parent()?.to_path_buf();
+    let mut names: Vec<String> = file
+        .parent()?
+        .strip_prefix(&root)
+        .ok()?
+        .iter()
+        .map(|c| unversioned(&c.to_string_lossy()).0.to_string())
+        .collect();
+    let stem = file.file_stem()?.to_string_lossy().into_owned();
+    if stem != "package" {
+        names.push(stem);
+    }
+    Some((root, names.join(".")))
+}
+
+/// The directory of the top-level package that `file` belongs to, and
+/// that package's name (`…/msl/Modelica`, `Modelica`); `None` for a file
+/// outside a package directory.
+pub fn top_package_dir(file: &Path) -> Option<(PathBuf, String)> {
+    let file = std::fs::canonicalize(file).ok()?;
     let mut dir = file.parent()?.to_path_buf();
     if !dir.join("package.mo").is_file() {
         return None;
     }
-    let stem = file.file_stem()?.to_string_lossy().into_owned();
-    let mut names: Vec<String> = if stem == "package" { Vec::new() } else { vec![stem] };
-    loop {
-        let dir_name = dir.file_name()?.to_string_lossy().into_owned();
-        names.push(unversioned(&dir_name).0.to_string());
-        let parent = dir.parent()?.to_path_buf();
-        if !parent.join("package.mo").is_file() {
-            names.reverse();
-            return Some((parent, names.join(".")));
-        }
-        dir = parent;
+    while dir.parent().is_some_and(|p| p.join("package.mo").is_file()) {
+        dir = dir.parent()?.to_path_buf();
     }
+    let name = unversioned(&dir.file_name()?.to_string_lossy()).0.to_string();
+    Some((dir, name))
 }
 
 #[cfg(test)]

@@ -136,29 +136,6 @@ fn max_abs(v: &Value) -> f64 {
     }
 }
 
-/// `x + a·y`, element by element (of the same shape); `x` where `y` has
-/// no number.
-fn along(x: &Value, a: f64, y: &Value) -> Value {
-    match (x, y) {
-        (Value::Array(xs), Value::Array(ys)) => Value::Array(xs.iter().zip(ys).map(|(x, y)| along(x, a, y)).collect()),
-        (Value::Real(x), Value::Real(y)) => Value::Real(x + a * y),
-        (Value::Real(x), Value::Int(y)) => Value::Real(x + a * *y as f64),
-        (Value::Int(x), Value::Real(y)) => Value::Real(*x as f64 + a * y),
-        (Value::Int(x), Value::Int(y)) => Value::Real(*x as f64 + a * *y as f64),
-        (x, _) => x.clone(),
-    }
-}
-
-/// `a·x`, element by element.
-fn scaled(x: &Value, a: f64) -> Value {
-    match x {
-        Value::Array(xs) => Value::Array(xs.iter().map(|x| scaled(x, a)).collect()),
-        Value::Real(v) => Value::Real(a * v),
-        Value::Int(n) => Value::Real(a * *n as f64),
-        other => other.clone(),
-    }
-}
-
 /// The sizes of a (possibly nested) array value; empty for a scalar.
 pub fn shape(v: &Value) -> Vec<usize> {
     let mut out = Vec::new();
@@ -523,24 +500,36 @@ impl<'t> Machine<'t> {
         if size == 0.0 || !size.is_finite() {
             for (j, _) in real_outputs.iter().enumerate() {
                 let slot = d.outputs[j] as usize;
-                frame.vals[slot] = scaled(&frame.vals[slot], 0.0);
+                frame.vals[slot] = binary(BinOp::Mul, frame.vals[slot].clone(), Value::Real(0.0), f.span)
+                    .map_err(|d| diag(d, f.span))?;
                 frame.assigned[slot] = true;
             }
             return Ok(());
         }
         let h = f64::EPSILON.cbrt() * scale / size;
-        let moved = |sign: f64| -> Vec<Option<Value>> {
-            x.iter()
-                .zip(&dx)
-                .map(|(xk, dk)| Some(dk.as_ref().map_or_else(|| xk.clone(), |dk| along(xk, sign * h, dk))))
-                .collect()
+        let span = f.span;
+        // x + a·dx, element by element, in the interpreter's own arithmetic.
+        let along = |x: &Value, a: f64, dx: &Value| -> R<Value> {
+            let step = binary(BinOp::Mul, dx.clone(), Value::Real(a), span).map_err(|d| diag(d, span))?;
+            binary(BinOp::Add, x.clone(), step, span).map_err(|d| diag(d, span))
         };
-        let (plus, minus) = (moved(1.0), moved(-1.0));
+        let moved = |sign: f64| -> R<Vec<Option<Value>>> {
+            let mut args = Vec::with_capacity(x.len());
+            for (xk, dk) in x.iter().zip(&dx) {
+                args.push(Some(match dk {
+                    Some(dk) => along(xk, sign * h, dk)?,
+                    None => xk.clone(),
+                }));
+            }
+            Ok(args)
+        };
+        let (plus, minus) = (moved(1.0)?, moved(-1.0)?);
         let above = self.call(of, plus, f.span)?;
         let below = self.call(of, minus, f.span)?;
         for (j, &o) in real_outputs.iter().enumerate() {
             let slot = d.outputs[j] as usize;
-            frame.vals[slot] = scaled(&along(&above[o], -1.0, &below[o]), 0.5 / h);
+            let difference = binary(BinOp::Sub, above[o].clone(), below[o].clone(), span).map_err(|d| diag(d, span))?;
+            frame.vals[slot] = binary(BinOp::Mul, difference, Value::Real(0.5 / h), span).map_err(|d| diag(d, span))?;
             frame.assigned[slot] = true;
         }
         Ok(())

@@ -484,7 +484,7 @@ impl Builder<'_, '_, '_> {
             }
         };
         let file = self.cx.classes.source_name(def.name.span.file);
-        let top = top_package_dir(std::path::Path::new(&file));
+        let top = crate::library::top_package_dir(std::path::Path::new(&file));
         let directory = |key: &str, default: &str| -> Option<String> {
             let given = strings(key).into_iter().next();
             let uri =
@@ -1057,22 +1057,6 @@ impl Builder<'_, '_, '_> {
         }
         Ok(Stmt::Call(self.call(e, func, args, named, 0)?))
     }
-}
-
-/// The directory of the top-level package that `file` belongs to, and
-/// that package's name (`…/msl/Modelica`, `Modelica`); `None` for a file
-/// outside a package directory.
-fn top_package_dir(file: &std::path::Path) -> Option<(std::path::PathBuf, String)> {
-    let file = std::fs::canonicalize(file).ok()?;
-    let mut dir = file.parent()?.to_path_buf();
-    if !dir.join("package.mo").is_file() {
-        return None;
-    }
-    while dir.parent().is_some_and(|p| p.join("package.mo").is_file()) {
-        dir = dir.parent()?.to_path_buf();
-    }
-    let name = crate::library::unversioned(&dir.file_name()?.to_string_lossy()).0.to_string();
-    Some((dir, name))
 }
 
 /// A directory an annotation names: `modelica://Top.Sub/path` (in the

@@ -197,14 +197,11 @@ fn hex(d: impl AsRef<[u8]>) -> String {
     d.as_ref().iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// The headers a source may include: those beside it and in its include
-/// directories, by name and content, sorted (with `sources`, the C files
-/// too: an `Include` annotation may include a `.c` file).
-fn headers_key(source: &Source, h: &mut Sha256, sources: bool) {
-    let mut dirs: Vec<&Path> = source.includes.iter().map(PathBuf::as_path).collect();
-    if let Some(p) = source.file.parent() {
-        dirs.push(p);
-    }
+/// The files of `dirs` a compilation may read: their headers (with
+/// `sources`, their C files too: an `Include` annotation may include a
+/// `.c` file), by name and content, sorted.
+fn hash_files(dirs: &[&Path], h: &mut Sha256, sources: bool) {
+    let mut dirs = dirs.to_vec();
     dirs.sort();
     dirs.dedup();
     for d in dirs {
@@ -255,7 +252,9 @@ fn object(cache: &Path, cc: &(String, String), source: &Source) -> Result<PathBu
     h.update(CFLAGS.join(" "));
     h.update(source.defines.join(" "));
     h.update(&text);
-    headers_key(source, &mut h, false);
+    // The headers beside it and in its include directories.
+    let dirs: Vec<&Path> = source.includes.iter().map(PathBuf::as_path).chain(source.file.parent()).collect();
+    hash_files(&dirs, &mut h, false);
     let target = cache.join("obj").join(format!("{}.o", hex(h.finalize())));
     if target.is_file() {
         return Ok(target);
@@ -316,8 +315,8 @@ pub fn library(interface: &str, recipe: &Recipe) -> Result<PathBuf, ExternalErro
     h.update(UTILITIES_H);
     for i in &recipe.includes {
         h.update(i.to_string_lossy().as_bytes());
-        headers_key(&Source { file: i.join("-"), includes: Vec::new(), defines: Vec::new() }, &mut h, true);
     }
+    hash_files(&recipe.includes.iter().map(PathBuf::as_path).collect::<Vec<_>>(), &mut h, true);
     for o in &objects {
         h.update(o.to_string_lossy().as_bytes());
     }

@@ -25,7 +25,7 @@ mod build;
 mod call;
 mod shim;
 
-use std::sync::{Arc, Mutex, OnceLock, RwLock};
+use std::sync::{Arc, OnceLock, RwLock};
 use vib_compiler::function::FunctionTable;
 use vib_compiler::{FlatObject, VarId};
 
@@ -67,30 +67,31 @@ pub fn attach(functions: &mut FunctionTable) -> Result<(), ExternalError> {
 }
 
 /// The live external objects of the process: a handle (the value of an
-/// object's variable, from 1) is an index into this table, so a stale or
-/// forged handle is refused instead of reaching C code.
-fn live() -> &'static RwLock<Vec<Option<usize>>> {
-    static LIVE: OnceLock<RwLock<Vec<Option<usize>>>> = OnceLock::new();
-    LIVE.get_or_init(|| RwLock::new(Vec::new()))
+/// object's variable, from 1) is an index into `live`, so a stale or
+/// forged handle is refused instead of reaching C code; `free` are the
+/// slots later objects reuse.
+#[derive(Default)]
+struct Live {
+    live: Vec<Option<usize>>,
+    free: Vec<usize>,
 }
 
-/// Free slots of [`live`], reused by later objects.
-fn free_slots() -> &'static Mutex<Vec<usize>> {
-    static FREE: OnceLock<Mutex<Vec<usize>>> = OnceLock::new();
-    FREE.get_or_init(|| Mutex::new(Vec::new()))
+fn live() -> &'static RwLock<Live> {
+    static LIVE: OnceLock<RwLock<Live>> = OnceLock::new();
+    LIVE.get_or_init(Default::default)
 }
 
 /// Registers an object's pointer; its handle.
 fn register(pointer: usize) -> i64 {
-    let mut live = live().write().unwrap_or_else(|e| e.into_inner());
-    let slot = match free_slots().lock().unwrap_or_else(|e| e.into_inner()).pop() {
+    let mut l = live().write().unwrap_or_else(|e| e.into_inner());
+    let slot = match l.free.pop() {
         Some(s) => {
-            live[s] = Some(pointer);
+            l.live[s] = Some(pointer);
             s
         }
         None => {
-            live.push(Some(pointer));
-            live.len() - 1
+            l.live.push(Some(pointer));
+            l.live.len() - 1
         }
     };
     slot as i64 + 1
@@ -98,16 +99,16 @@ fn register(pointer: usize) -> i64 {
 
 /// The pointer of a live object.
 fn pointer(handle: i64) -> Option<usize> {
-    let live = live().read().unwrap_or_else(|e| e.into_inner());
-    usize::try_from(handle - 1).ok().and_then(|s| live.get(s).copied().flatten())
+    let l = live().read().unwrap_or_else(|e| e.into_inner());
+    usize::try_from(handle - 1).ok().and_then(|s| l.live.get(s).copied().flatten())
 }
 
 fn unregister(handle: i64) {
     if let Ok(s) = usize::try_from(handle - 1) {
-        let mut live = live().write().unwrap_or_else(|e| e.into_inner());
-        if let Some(slot @ Some(_)) = live.get_mut(s) {
+        let mut l = live().write().unwrap_or_else(|e| e.into_inner());
+        if let Some(slot @ Some(_)) = l.live.get_mut(s) {
             *slot = None;
-            free_slots().lock().unwrap_or_else(|e| e.into_inner()).push(s);
+            l.free.push(s);
         }
     }
 }

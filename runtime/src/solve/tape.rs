@@ -91,9 +91,9 @@ pub struct Tape {
     /// residuals, the Jacobian, the outputs), so that a residual
     /// evaluation does not compute the Jacobian.
     programs: Vec<Vec<Instr>>,
-    /// The ops the relations need, in evaluation order (see
+    /// The program of every relation and what it reads (see
     /// [`Tape::run_relations`]).
-    relation_ops: Vec<u32>,
+    relation_program: Vec<Instr>,
     /// Per op: a call that only the bodies of `when`s need, run only when
     /// a branch that needs it fires ([`Tape::defer_when_calls`],
     /// [`Tape::eval_when_value`]).
@@ -238,7 +238,7 @@ impl Tape {
             relations,
             relation_of,
             programs,
-            relation_ops: Vec::new(),
+            relation_program: Vec::new(),
             deferred: Vec::new(),
             when_cones: Default::default(),
             group_roots,
@@ -325,8 +325,8 @@ impl Tape {
                 t.regs[i] = *c;
             }
         }
-        t.programs = build_programs(&t.ops, &t.relations, &t.relation_of, &t.active, &t.group_roots);
-        t.relation_ops = relation_ops(&t.ops, &t.relations);
+        (t.programs, t.relation_program) =
+            build_programs(&t.ops, &t.relations, &t.relation_of, &t.active, &t.group_roots, &t.deferred);
         t
     }
 
@@ -592,11 +592,8 @@ impl Tape {
     /// `when`s must not run (their external code may count the events it
     /// has seen, as MSL's tables do in `getNextTimeEvent`).
     pub fn run_relations(&mut self, t: f64, y: &[f64], yp: &[f64]) {
-        let ops = std::mem::take(&mut self.relation_ops);
-        for &i in &ops {
-            self.step(i as usize, t, y, yp);
-        }
-        self.relation_ops = ops;
+        let modes = if self.held { Some(&self.modes[..]) } else { None };
+        execute(&self.relation_program, &mut self.regs, modes, t, y, yp);
     }
 
     /// Defers the function calls that only the bodies of `when`s read
@@ -619,6 +616,10 @@ impl Tape {
             }
             seen
         };
+        if body.is_empty() {
+            self.deferred.clear();
+            return;
+        }
         let relations = self.relations.iter().flat_map(|r| [r.0 as u32, r.2, r.3]);
         let needed = reach(&mut others.iter().copied().chain(relations), &self.ops);
         let in_bodies = reach(&mut body.iter().copied(), &self.ops);
@@ -666,20 +667,7 @@ impl Tape {
     /// Evaluates the nodes of program `p` at (t, y, y').
     pub fn run_program(&mut self, p: usize, t: f64, y: &[f64], yp: &[f64]) {
         let modes = if self.held { Some(&self.modes[..]) } else { None };
-        let regs = &mut self.regs;
-        let deferred = &self.deferred;
-        for ins in &self.programs[p] {
-            if deferred.get(ins.dest as usize).copied().unwrap_or(false) {
-                continue;
-            }
-            let v = match &ins.op {
-                Op::Cmp(..) if ins.relation != u32::MAX && modes.is_some() => {
-                    modes.map_or(0.0, |m| m[ins.relation as usize] as i32 as f64)
-                }
-                op => eval_op(op, regs, t, y, yp, None),
-            };
-            regs[ins.dest as usize] = v;
-        }
+        execute(&self.programs[p], &mut self.regs, modes, t, y, yp);
     }
 
     #[inline]
@@ -806,54 +794,69 @@ fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
 
 /// The programs: for each group, the ops its roots need, in order; then
 /// one for the root functions of the `active` relations.
-/// The ops that relations read (their registers and both sides), in
-/// evaluation order.
-fn relation_ops(ops: &[Op], relations: &[(usize, Cmp, u32, u32)]) -> Vec<u32> {
-    let mut seen = vec![false; ops.len()];
-    let mut stack: Vec<u32> = relations.iter().flat_map(|r| [r.0 as u32, r.2, r.3]).collect();
-    let mut out = Vec::new();
-    while let Some(i) = stack.pop() {
-        if std::mem::replace(&mut seen[i as usize], true) {
-            continue;
-        }
-        out.push(i);
-        each_arg(&ops[i as usize], |a| stack.push(a));
-    }
-    out.sort_unstable();
-    out
-}
-
+/// The program of each group of roots, then of the active relations' root
+/// functions (`Tape::run_roots`), and the program of every relation
+/// (`Tape::run_relations`); deferred calls are in none of them.
 fn build_programs(
     ops: &[Op],
     relations: &[(usize, Cmp, u32, u32)],
     relation_of: &[u32],
     active: &[usize],
     groups: &[Vec<u32>],
-) -> Vec<Vec<Instr>> {
+    deferred: &[bool],
+) -> (Vec<Vec<Instr>>, Vec<Instr>) {
     let mut programs = Vec::with_capacity(groups.len() + 1);
     // `seen[i] == g + 1`: op i is already in program g.
     let mut seen = vec![0u32; ops.len()];
     let root_operands: Vec<u32> = active.iter().flat_map(|k| [relations[*k].2, relations[*k].3]).collect();
     for (g, group) in groups.iter().chain(std::iter::once(&root_operands)).enumerate() {
-        let stamp = g as u32 + 1;
-        let mut stack: Vec<u32> = group.clone();
-        let mut program = Vec::new();
-        while let Some(i) = stack.pop() {
-            if std::mem::replace(&mut seen[i as usize], stamp) == stamp {
-                continue;
-            }
-            // Constants and live inputs are in their registers already
-            // (`Tape::set_input` writes an input's register).
-            if !matches!(ops[i as usize], Op::Const(_) | Op::Input(_)) {
-                program.push(i);
-            }
-            each_arg(&ops[i as usize], |a| stack.push(a));
-        }
-        // Children have smaller indices: sorted is evaluation order.
-        program.sort_unstable();
-        programs.push(program.iter().map(|&i| instr(ops, relation_of, i)).collect());
+        programs.push(program(ops, relation_of, deferred, group.clone(), &mut seen, g as u32 + 1));
     }
-    programs
+    let every_relation = relations.iter().flat_map(|r| [r.0 as u32, r.2, r.3]).collect();
+    let relation_program = program(ops, relation_of, deferred, every_relation, &mut seen, programs.len() as u32 + 1);
+    (programs, relation_program)
+}
+
+/// The ops `roots` need, in evaluation order, but constants, live inputs
+/// and deferred calls; `seen[i] == stamp` marks the ops already taken.
+fn program(
+    ops: &[Op],
+    relation_of: &[u32],
+    deferred: &[bool],
+    roots: Vec<u32>,
+    seen: &mut [u32],
+    stamp: u32,
+) -> Vec<Instr> {
+    let mut stack = roots;
+    let mut program = Vec::new();
+    while let Some(i) = stack.pop() {
+        if std::mem::replace(&mut seen[i as usize], stamp) == stamp || deferred.get(i as usize) == Some(&true) {
+            continue;
+        }
+        // Constants and live inputs are in their registers already
+        // (`Tape::set_input` writes an input's register).
+        if !matches!(ops[i as usize], Op::Const(_) | Op::Input(_)) {
+            program.push(i);
+        }
+        each_arg(&ops[i as usize], |a| stack.push(a));
+    }
+    // Children have smaller indices: sorted is evaluation order.
+    program.sort_unstable();
+    program.iter().map(|&i| instr(ops, relation_of, i)).collect()
+}
+
+/// Runs a program: each instruction into its register, a relation held
+/// at its mode when `modes` are given.
+fn execute(program: &[Instr], regs: &mut [f64], modes: Option<&[bool]>, t: f64, y: &[f64], yp: &[f64]) {
+    for ins in program {
+        let v = match &ins.op {
+            Op::Cmp(..) if ins.relation != u32::MAX && modes.is_some() => {
+                modes.map_or(0.0, |m| m[ins.relation as usize] as i32 as f64)
+            }
+            op => eval_op(op, regs, t, y, yp, None),
+        };
+        regs[ins.dest as usize] = v;
+    }
 }
 
 /// One instruction of a program: the op, where its value goes, and its
