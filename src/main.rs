@@ -9,6 +9,7 @@ mod outputs;
 mod plot;
 mod render;
 mod run;
+mod serve;
 mod signals;
 mod sweep;
 
@@ -50,6 +51,8 @@ enum Command {
     ExportFmu(ExportFmuArgs),
     /// Parse, instantiate and flatten a model and check that it is balanced.
     Check(CheckArgs),
+    /// Serve the model as an interactive page: gauges, plots, modes, frequency response, animation.
+    Serve(serve::ServeArgs),
     /// Print the flat model (every scalar variable and equation, with
     /// origins), or with `--stage reduced` the index-reduced, sorted system.
     Flatten(FlattenArgs),
@@ -223,23 +226,13 @@ impl Input {
     /// Compiles, and for a balanced model runs the structural stages; their
     /// diagnostics join the compilation's.
     fn compile_reduced(&self) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
-        let mut c = self.compile();
-        let reduced = match (&c.model, c.balanced) {
-            (Some(model), true) => {
-                let mut diags = Vec::new();
-                let r = vib_compiler::reduce_model(model, &mut diags);
-                c.diagnostics.append(&mut diags);
-                match r {
-                    Ok(r) => Some(r),
-                    Err(d) => {
-                        c.diagnostics.push(d);
-                        None
-                    }
-                }
-            }
-            _ => None,
-        };
-        (c, reduced)
+        reduce(self.compile())
+    }
+
+    /// As [`Input::compile_reduced`], with `extra` overrides after those of
+    /// `--set` (a structural change made on `vibc serve`'s page).
+    fn compile_reduced_with(&self, extra: &[String]) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
+        reduce(self.compile_with_overrides(extra))
     }
 
     fn compile(&self) -> Compilation {
@@ -283,6 +276,27 @@ impl Input {
     }
 }
 
+/// Runs the structural stages on a balanced model; their diagnostics join
+/// the compilation's.
+fn reduce(mut c: Compilation) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
+    let reduced = match (&c.model, c.balanced) {
+        (Some(model), true) => {
+            let mut diags = Vec::new();
+            let r = vib_compiler::reduce_model(model, &mut diags);
+            c.diagnostics.append(&mut diags);
+            match r {
+                Ok(r) => Some(r),
+                Err(d) => {
+                    c.diagnostics.push(d);
+                    None
+                }
+            }
+        }
+        _ => None,
+    };
+    (c, reduced)
+}
+
 /// The compiler recurses on nesting depth; a large stack lets pathological
 /// input reach the compiler's own depth limits instead of overflowing.
 const STACK_SIZE: usize = 1 << 30;
@@ -314,6 +328,7 @@ fn run(cli: Cli) -> u8 {
         Command::ExportFmu(args) => export_fmu(&args),
         Command::Check(args) => check(&args.input),
         Command::Flatten(args) => flatten(&args),
+        Command::Serve(args) => serve::serve(&args),
     };
     match done {
         Ok(()) => 0,

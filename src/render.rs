@@ -42,13 +42,24 @@ fn write(sources: &SourceMap, diags: &[Diagnostic]) {
     } else {
         termcolor::ColorChoice::Never
     };
+    let writer = termcolor::StandardStream::stderr(color);
+    emit_all(&mut writer.lock(), sources, diags);
+}
+
+/// The diagnostics as the command line prints them without colour: what
+/// `vibc serve` shows on the page, the same text as on a terminal.
+pub fn to_text(sources: &SourceMap, diags: &[Diagnostic]) -> String {
+    let mut out = termcolor::NoColor::new(Vec::new());
+    emit_all(&mut out, sources, diags);
+    String::from_utf8_lossy(&out.into_inner()).into_owned()
+}
+
+fn emit_all(out: &mut dyn termcolor::WriteColor, sources: &SourceMap, diags: &[Diagnostic]) {
     let mut files = SimpleFiles::new();
     for (_, f) in sources.files() {
         files.add(f.name.clone(), f.text.clone());
     }
-    let writer = termcolor::StandardStream::stderr(color);
     let config = term::Config::default();
-    let mut lock = writer.lock();
     for d in diags {
         let severity = match d.severity {
             Severity::Error => CsSeverity::Error,
@@ -76,7 +87,7 @@ fn write(sources: &SourceMap, diags: &[Diagnostic]) {
             .with_message(d.message.clone())
             .with_labels(labels)
             .with_notes(notes);
-        let _ = term::emit(&mut lock, &config, &files, &cs);
+        let _ = term::emit(out, &config, &files, &cs);
     }
 }
 

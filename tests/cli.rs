@@ -38,6 +38,9 @@ mod records;
 #[path = "cli/external.rs"]
 mod external;
 
+#[path = "cli/serve.rs"]
+mod serve;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
@@ -62,6 +65,34 @@ fn vibc_in(dir: &Path, args: &[&str]) -> (i32, String, String) {
 
 /// Points vibc's cache of compiled C code (`$XDG_CACHE_HOME/vibc`) into
 /// `target/`: a fresh clone compiles it cold, as a new user's first run.
+/// The project's one Python environment, `target/venv`, with the pinned
+/// packages of `tests/requirements.txt` (FMPy, Playwright): made on first
+/// use, and again when that file changes; one per test process.
+fn python_venv() -> PathBuf {
+    static VENV: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    VENV.get_or_init(|| {
+        let venv = root().join("target/venv");
+        let wanted = std::fs::read_to_string(root().join("tests/requirements.txt")).expect("tests/requirements.txt");
+        let installed = venv.join("requirements.installed");
+        if std::fs::read_to_string(&installed).ok().as_deref() == Some(wanted.as_str()) {
+            return venv;
+        }
+        if !venv.join("bin/python").exists() {
+            let ok = Command::new("python3").args(["-m", "venv"]).arg(&venv).status().is_ok_and(|s| s.success());
+            assert!(ok, "python3 -m venv failed (make deps installs python3-venv)");
+        }
+        let ok = Command::new(venv.join("bin/pip"))
+            .args(["install", "--quiet", "--disable-pip-version-check", "-r"])
+            .arg(root().join("tests/requirements.txt"))
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(ok, "pip install -r tests/requirements.txt failed (PyPI must be reachable)");
+        std::fs::write(&installed, &wanted).expect("write target/venv/requirements.installed");
+        venv
+    })
+    .clone()
+}
+
 fn with_test_cache(cmd: &mut Command) {
     cmd.env("XDG_CACHE_HOME", root().join("target").join("test-cache")).env_remove("VIBC_CACHE_DIR");
 }

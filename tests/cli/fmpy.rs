@@ -5,7 +5,8 @@
 //! solvers' tolerance.
 //!
 //! In: the example models and `tests/fmu/*.vib`; FMPy from PyPI in
-//! `target/fmpy-venv` (made on first use). Out: one test per scenario, so
+//! the project's Python environment `target/venv` (made on first use from
+//! `tests/requirements.txt`). Out: one test per scenario, so
 //! one failure does not hide the others. They share one fixture — the FMU
 //! library built, FMPy installed and the seed's Example 1 exported once,
 //! under cargo's `CARGO_TARGET_TMPDIR` — and write their own files into a
@@ -425,26 +426,9 @@ fn fmpy_simulate(fmpy: &Path, fmu: &Path, interface: &str, args: &[&str], csv: &
     );
 }
 
-/// FMPy from PyPI, in a virtual environment under target/ (made once).
+/// The `fmpy` command, in the project's Python environment.
 pub(super) fn fmpy() -> PathBuf {
-    let venv = root().join("target/fmpy-venv");
-    let bin = venv.join("bin/fmpy");
-    if !bin.exists() {
-        let ok = std::process::Command::new("python3")
-            .args(["-m", "venv"])
-            .arg(&venv)
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        assert!(ok, "python3 -m venv failed (make deps installs python3-venv)");
-        let ok = std::process::Command::new(venv.join("bin/pip"))
-            .args(["install", "--quiet", "fmpy==0.3.32"])
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        assert!(ok, "pip install fmpy failed (PyPI must be reachable)");
-    }
-    bin
+    super::python_venv().join("bin/fmpy")
 }
 
 /// A class of MSL, named instead of a file, exported and run by FMPy
