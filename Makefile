@@ -10,11 +10,13 @@ EXAMPLE ?= examples/spring_mass_damper.vib
 # a command on PATH or an absolute file path. A C compiler and linker are
 # needed by rustc itself; cmake and libclang build the vendored SUNDIALS of
 # the runtime (sundials-sys compiles it, bindgen reads its headers).
-# Python 3 with venv runs FMPy, the independent FMI implementation the
-# FMU tests check vibc's FMUs with (pip installs it into target/fmpy-venv).
-SYSTEM_DEPS := cc:gcc cmake:cmake /usr/lib/llvm-14/lib/libclang.so:libclang-dev python3:python3
+# Python 3 with venv runs the Python-based tests in one pinned environment
+# (target/venv, from tests/requirements.txt): FMPy, the independent FMI
+# implementation the FMU tests check vibc's FMUs with, and Playwright,
+# which drives Debian's Chromium in the browser tests of `vibc serve`.
+SYSTEM_DEPS := cc:gcc cmake:cmake /usr/lib/llvm-14/lib/libclang.so:libclang-dev python3:python3 chromium:chromium
 
-.PHONY: run test deps tools build release bench snapshots clean
+.PHONY: run test deps tools build release bench snapshots screenshots clean
 
 deps:
 	@missing=""; \
@@ -71,6 +73,12 @@ bench: build
 # Rewrite the golden files after a deliberate change; review the diff.
 snapshots: deps
 	INSTA_UPDATE=always $(CARGO) test --workspace
+
+# The README's screenshots of `vibc serve` (docs/images/serve-*.png), taken
+# by the browser test's script; `make test` writes its own to target/.
+screenshots: deps
+	$(CARGO) build
+	bash bench/serve_screenshots.sh docs/images
 
 clean:
 	$(CARGO) clean

@@ -88,8 +88,10 @@ fn stamp(files: &[PathBuf]) -> Vec<(PathBuf, Option<SystemTime>)> {
 
 /// `vibc serve`.
 pub fn serve(args: &ServeArgs) -> CliResult {
+    // Nothing to serve or watch: the compiler's E0001 says so.
     if args.input.class_name().is_none() && !args.input.file.exists() {
-        return Err(CliError::bad_path(format!("`{}`: no such file", args.input.file.display())));
+        crate::render::diagnostics(&args.input.compile());
+        return Err(CliError::reported(1));
     }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

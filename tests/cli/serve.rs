@@ -465,3 +465,35 @@ fn an_analysis_the_model_does_not_admit_says_why() {
     assert_eq!((code, r["error"]["code"].as_str()), (422, Some("E0605")), "{r}");
     assert!(r["error"]["message"].as_str().unwrap().contains("no equilibrium"), "{r}");
 }
+
+/// A class of MSL, named instead of a file: served, its parameters
+/// grouped by component, and its run (with the reference's interval and
+/// tolerance from the page's defaults) matches the Modelica Association's
+/// reference result.
+#[test]
+fn an_msl_class_is_served_and_its_run_matches_the_reference() {
+    use super::modelica::{compare, msl, read_reference, OSCILLATOR};
+    let Some(msl) = msl() else { return };
+    let s = Server::start(&[OSCILLATOR, "--lib", msl.to_str().unwrap()]);
+    let (code, r) = s.get("/api/model");
+    assert_eq!(code, 200, "{r}");
+    let groups: std::collections::BTreeSet<&str> =
+        r["model"]["parameters"].as_array().unwrap().iter().map(|p| p["group"].as_str().unwrap()).collect();
+    assert!(groups.contains("mass1") && groups.contains("spring1") && groups.len() >= 4, "{groups:?}");
+    let dir = msl.parent().unwrap().join("msl-reference/Modelica/Mechanics/Translational/Examples/Oscillator");
+    let reference = read_reference(&dir, OSCILLATOR);
+    let body = json!({"vars": reference.signals, "interval": reference.interval, "stop_time": reference.stop});
+    let (code, run) = s.post("/api/simulate", &body.to_string());
+    assert_eq!(code, 200, "{run}");
+    let time = numbers(&run["time"]);
+    for (k, name) in reference.signals.iter().enumerate() {
+        compare(&reference, k, &time, &column(&run, name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
+}
+
+#[test]
+fn serving_a_file_that_does_not_exist_fails_at_once() {
+    let (code, _, err) = super::vibc(&["serve", "no/such/model.vib", "--port", "0"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("no/such/model.vib") && err.contains("E0001"), "{err}");
+}

@@ -186,30 +186,39 @@ function buildGauges() {
     if (!groups.has(key)) groups.set(key, []);
     groups.get(key).push(g);
   }
+  // A group's gauges are made when it is first opened: a model with
+  // thousands of parameters (a long chain, an MSL model) opens at once.
   const open = all.length <= 40;
   for (const [name, gs] of groups) {
     const d = document.createElement("details");
-    d.open = (open && name !== "initialization guesses") || name === info.name;
     d.dataset.group = name;
     d.innerHTML = `<summary></summary>`;
     d.querySelector("summary").textContent = `${name} (${gs.length})`;
-    gs.forEach((g) => d.appendChild(gaugeElement(g)));
+    d.gauges = gs;
+    d.addEventListener("toggle", () => fillGroup(d));
     list.appendChild(d);
+    d.open = (open && name !== "initialization guesses") || name === info.name;
+    fillGroup(d);
   }
   if (!all.length) list.textContent = "This model has no parameters or start values to set.";
   applyFilter();
 }
 
+function fillGroup(d) {
+  if (!d.open || d.filled) return;
+  d.filled = true;
+  d.gauges.forEach((g) => d.appendChild(gaugeElement(g)));
+  applyFilter();
+}
+
 function applyFilter() {
   const f = $("filter").value.trim().toLowerCase();
+  const hit = (name) => !f || name.toLowerCase().includes(f);
   for (const d of $("gauge-list").querySelectorAll("details")) {
-    let shown = 0;
-    for (const g of d.querySelectorAll(".gauge")) {
-      const hit = !f || g.dataset.name.toLowerCase().includes(f);
-      g.hidden = !hit; shown += hit;
-    }
+    const shown = d.gauges.filter((g) => hit(g.name)).length;
     d.hidden = shown === 0;
-    if (f && shown) d.open = true;
+    if (f && shown && !d.open) { d.open = true; continue; } // its toggle fills it and filters again
+    for (const g of d.querySelectorAll(".gauge")) g.hidden = !hit(g.dataset.name);
   }
 }
 $("filter").addEventListener("input", applyFilter);
@@ -310,7 +319,10 @@ async function simulate() {
   // At most 4000 points come to the page; the integrator's own steps
   // (and so the accuracy) do not depend on the output interval.
   const interval = Math.max(info.experiment.interval, span / 4000);
-  const vars = Array.from(new Set(state.plotted.concat(info.mechanism.variables)));
+  // The mechanism's variables come along when there are few of them, or
+  // when the animation is shown (a 1,000-mass chain has 3,000).
+  const mech = info.mechanism.variables.length <= 100 || state.view === "anim" ? info.mechanism.variables : [];
+  const vars = Array.from(new Set(state.plotted.concat(mech)));
   const sent = performance.now();
   status("simulating…");
   const sentSet = Object.assign({}, state.changed);
@@ -331,6 +343,7 @@ async function simulate() {
   animation.load(r);
   const ms = performance.now() - sent;
   state.lastLatency = ms;
+  state.lastDrawn = r;
   status(`${r.time.length} points, ${r.steps} steps; ${ms.toFixed(0)} ms`);
 }
 
@@ -505,8 +518,9 @@ const animation = {
   traces: new Set(),
   drawn: [],  // what the last frame drew: { name, kind, points: [[x, y]] } in model coordinates
   load(run) {
-    this.run = run;
     const m = state.info.mechanism;
+    if (!m.variables.every((v) => v in run.series)) return; // asked for when the view is shown
+    this.run = run;
     this.box = null;
     if (m.kind === "planar") {
       let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;

@@ -152,6 +152,13 @@ class Plot {
   }
   xRange() { return this.zoom || this.dataRange(); }
 
+  // The layout and x range of the current picture, worked out once per
+  // drawing (the data range is a pass over every point).
+  frame() {
+    if (!this.cached) this.cached = { L: this.layout(), xr: this.xRange() };
+    return this.cached;
+  }
+
   layout() {
     const w = this.canvas.clientWidth || 800, h = this.canvas.clientHeight || 400;
     const left = 78, right = 16, top = 26, bottom = 40, gap = 18;
@@ -161,18 +168,18 @@ class Plot {
   }
   // Pixel of x and back.
   px(x) {
-    const L = this.layout(), [x0, x1] = this.xRange();
+    const { L, xr: [x0, x1] } = this.frame();
     const f = this.opts.logx ? Math.log(x / x0) / Math.log(x1 / x0) : (x - x0) / (x1 - x0);
     return L.left + f * L.pw;
   }
   unx(p) {
-    const L = this.layout(), [x0, x1] = this.xRange();
+    const { L, xr: [x0, x1] } = this.frame();
     const f = (p - L.left) / L.pw;
     return this.opts.logx ? x0 * Math.pow(x1 / x0, f) : x0 + f * (x1 - x0);
   }
   // Where x is on the screen (for tests and for the page's own markers).
   clientPointOf(x, panel) {
-    const r = this.canvas.getBoundingClientRect(), L = this.layout();
+    const r = this.canvas.getBoundingClientRect(), { L } = this.frame();
     return { x: r.left + this.px(x), y: r.top + L.top + (panel || 0) * (L.ph + L.gap) + L.ph / 2 };
   }
 
@@ -190,7 +197,8 @@ class Plot {
   }
 
   draw() {
-    const c = this.canvas, dpr = window.devicePixelRatio || 1, L = this.layout();
+    this.cached = null;
+    const c = this.canvas, dpr = window.devicePixelRatio || 1, { L } = this.frame();
     if (c.width !== Math.round(L.w * dpr) || c.height !== Math.round(L.h * dpr)) {
       c.width = Math.round(L.w * dpr); c.height = Math.round(L.h * dpr);
     }
@@ -213,7 +221,7 @@ class Plot {
 
   // Everything but the interaction marks, on any painter.
   paint(P, L) {
-    const [x0, x1] = this.xRange();
+    const [x0, x1] = this.frame().xr;
     this.drawn = [];
     if (!this.panels.length) { P.text(L.w / 2, L.h / 2, this.opts.empty || "nothing to show", "center", "#888"); return; }
     this.panels.forEach((panel, k) => {
@@ -283,7 +291,7 @@ class Plot {
   toCSV() {
     const s = this.drawn || [];
     if (!s.length) return "";
-    const [x0, x1] = this.xRange();
+    const [x0, x1] = this.frame().xr;
     const head = [this.opts.xlabel.split(" ")[0]].concat(s.map((d) => d.name + (d.unit ? ` (${d.unit})` : "")));
     const rows = [head.map((h) => `"${h.replace(/"/g, '""')}"`).join(",")];
     s[0].x.forEach((x, j) => {
@@ -300,7 +308,7 @@ class Plot {
   }
 
   toSVG() {
-    const L = this.layout();
+    const { L } = this.frame();
     const P = new SvgPainter(L.w, L.h);
     this.paint(P, L);
     return P.toString();
