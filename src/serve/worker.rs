@@ -35,6 +35,10 @@ pub const QUEUE_CAPACITY: usize = 8;
 /// The most output points one simulation may return to the page.
 pub const MAX_POINTS: f64 = 1e6;
 
+/// The most values (points times variables) one reply may hold: 160 MB of
+/// numbers, whatever a script asks for.
+pub const MAX_VALUES: f64 = 2e7;
+
 /// Counters the server reports at `/api/stats`, for its tests and for a
 /// user who wonders what it is doing.
 #[derive(Default, Debug)]
@@ -191,9 +195,12 @@ impl Queue {
     }
 
     /// Queues `job` after answering the cancelled ones (a newer request
-    /// replaced them); refuses it (false) when the queue is still full.
-    fn push(&self, job: Job, counters: &Counters) -> bool {
+    /// replaced them); refuses it when the queue is still full, or closed.
+    fn push(&self, job: Job, counters: &Counters) -> Result<(), ApiError> {
         let mut q = self.lock();
+        if q.1 {
+            return Err(stopped());
+        }
         let (kept, dropped): (VecDeque<Job>, VecDeque<Job>) = q.0.drain(..).partition(|j| !j.cancel.is_cancelled());
         q.0 = kept;
         for j in dropped {
@@ -201,13 +208,19 @@ impl Queue {
             let _ = j.reply.send(Err(ApiError::superseded()));
         }
         if q.0.len() >= QUEUE_CAPACITY {
-            return false;
+            counters.busy.fetch_add(1, Ordering::Relaxed);
+            return Err(ApiError::new(
+                503,
+                "E0603",
+                format!("the model is busy: {QUEUE_CAPACITY} requests are waiting"),
+            )
+            .hint("wait for the running requests to finish, then try again"));
         }
         q.0.push_back(job);
         counters.queued.store(q.0.len(), Ordering::Relaxed);
         counters.max_queued.fetch_max(q.0.len(), Ordering::Relaxed);
         self.ready.notify_one();
-        true
+        Ok(())
     }
 
     /// The next job, waiting for one; `None` once closed and empty.
@@ -225,9 +238,39 @@ impl Queue {
         }
     }
 
-    fn close(&self) {
-        self.lock().1 = true;
+    /// Takes no more requests; with `why`, those waiting are answered
+    /// with it (without, they are still served).
+    fn close(&self, why: Option<ApiError>) {
+        let waiting: Vec<Job> = {
+            let mut q = self.lock();
+            q.1 = true;
+            if why.is_some() {
+                q.0.drain(..).collect()
+            } else {
+                Vec::new()
+            }
+        };
         self.ready.notify_all();
+        for j in waiting {
+            let _ = j.reply.send(Err(why.clone().unwrap_or_else(stopped)));
+        }
+    }
+}
+
+/// Why a request cannot be answered: the model's thread is gone (a bug
+/// stopped it).
+fn stopped() -> ApiError {
+    ApiError::new(500, "E0603", "the model's thread stopped (this is a bug; please report it with the model)")
+        .hint("reload the model to go on")
+}
+
+/// Closes the queue when the worker thread ends, however it ends: a
+/// thread that panicked (a bug) must not leave requests waiting forever.
+struct CloseOnExit(Arc<Queue>);
+
+impl Drop for CloseOnExit {
+    fn drop(&mut self) {
+        self.0.close(Some(stopped()));
     }
 }
 
@@ -267,6 +310,7 @@ pub fn start(input: Input, set: Vec<String>, counters: Arc<Counters>) -> Started
     let thread_counters = counters.clone();
     let spawned =
         std::thread::Builder::new().name("vibc-model".into()).stack_size(crate::STACK_SIZE).spawn(move || {
+            let _closing = CloseOnExit(rx.clone());
             let (c, reduced) = input.compile_reduced_with(&set);
             let files = info::source_paths(&c.sources);
             let (Some(model), Some(sys), false) = (&c.model, reduced, c.has_errors()) else {
@@ -352,24 +396,15 @@ impl Worker {
 
     async fn queue_and_wait(&self, request: Request, cancel: CancelToken) -> Reply {
         let (reply, answer) = tokio::sync::oneshot::channel();
-        if !self.jobs.push(Job { request, cancel, reply }, &self.counters) {
-            self.counters.busy.fetch_add(1, Ordering::Relaxed);
-            return Err(ApiError::new(
-                503,
-                "E0603",
-                format!("the model is busy: {QUEUE_CAPACITY} requests are waiting"),
-            )
-            .hint("wait for the running requests to finish, then try again"));
-        }
-        answer.await.unwrap_or_else(|_| {
-            Err(ApiError::new(500, "E0603", "the model's thread stopped (this is a bug; please report it)"))
-        })
+        self.jobs.push(Job { request, cancel, reply }, &self.counters)?;
+        answer.await.unwrap_or_else(|_| Err(stopped()))
     }
 }
 
 impl Drop for Worker {
     fn drop(&mut self) {
-        self.jobs.close();
+        // The requests already queued are still answered.
+        self.jobs.close(None);
     }
 }
 
@@ -486,6 +521,14 @@ impl State<'_> {
                 }
                 return Err(e);
             }
+        }
+        if (points + 1.0) * vars.len() as f64 > MAX_VALUES {
+            return Err(ApiError::new(
+                400,
+                "E0308",
+                format!("{} variables at {} points are more than 2·10^7 values", vars.len(), points.round() + 1.0),
+            )
+            .hint("ask for fewer variables (`vars`) or a longer `interval`"));
         }
         exp.variables = Some(vars.clone());
         exp.cancel = Some(cancel.clone());

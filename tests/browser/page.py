@@ -81,6 +81,23 @@ def seed_page(page, out):
         check(abs(before(td) - exact(td)) > 1e-3, f"k = {k} and k = 16 give the same x({td}): a useless check")
         check("mass.s = " in text, f"the readout does not name mass.s: {text}")
     print(f"ok: the k gauge moved to {k}; the drawn response follows the closed form")
+    # The downloads, made in the browser from what is shown.
+    files = {}
+    for kind in ("csv", "svg", "png"):
+        with page.expect_download() as d:
+            page.click(f"[data-export='time:{kind}']")
+        check(d.value.suggested_filename == f"SeedGauges-time.{kind}", f"the {kind} download is called {d.value.suggested_filename}")
+        with open(d.value.path(), "rb") as f:
+            files[kind] = f.read()
+    lines = files["csv"].decode().splitlines()
+    header = [h.strip('"') for h in lines[0].split(",")]
+    col = header.index("mass.s (m)")
+    rows = [[float(x) if x else None for x in l.split(",")] for l in lines[1:]]
+    row = min(rows, key=lambda r: abs(r[0] - 3.0))
+    check(abs(row[col] - exact(row[0])) < 1e-4, f"the CSV has mass.s({row[0]}) = {row[col]}; the closed form gives {exact(row[0])}")
+    check(files["svg"].startswith(b"<svg") and files["svg"].count(b"<path") >= 2, "the SVG download has no curves")
+    check(files["png"][:8] == b"\x89PNG\r\n\x1a\n", "the PNG download is not a PNG")
+    print(f"ok: CSV ({len(rows)} rows, mass.s on the closed form), SVG and PNG downloads")
     # The previous run is overlaid, dashed.
     check(page.evaluate("vibc.timePlot.drawn.some((s) => s.dashed)"), "the previous run is not overlaid")
     # A bad value in a number box is refused with a message.

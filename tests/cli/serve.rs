@@ -212,6 +212,8 @@ fn modes_and_frequency_response_follow_the_gauges() {
 #[test]
 fn bad_requests_get_a_code_a_message_and_a_hint() {
     let s = Server::start(&["examples/seed_gauges.vib"]);
+    // 21 columns of 10^6 points: more than a reply may hold.
+    let too_many = json!({"vars": vec!["mass.s"; 21], "stop_time": 1e5, "interval": 0.1}).to_string();
     let cases = [
         ("/api/simulate", "{not json", 400, "E0601"),
         ("/api/simulate", r#"{"sett": {}}"#, 400, "E0601"),
@@ -222,6 +224,7 @@ fn bad_requests_get_a_code_a_message_and_a_hint() {
         ("/api/simulate", r#"{"vars": ["mass.q"]}"#, 400, "E0203"),
         ("/api/simulate", r#"{"stop_time": -1}"#, 400, "E0308"),
         ("/api/simulate", r#"{"interval": 1e-9}"#, 400, "E0308"),
+        ("/api/simulate", too_many.as_str(), 400, "E0308"),
         ("/api/modes", r#"{"at": "yesterday"}"#, 400, "E0309"),
         ("/api/freqresp", r#"{"input": "mass.s", "output": "mass.s"}"#, 400, "E0203"),
         ("/api/nothing", "{}", 404, "E0601"),
