@@ -27,8 +27,14 @@ PIDS=()
 trap 'kill "${PIDS[@]}" 2>/dev/null || true' EXIT
 seed=$(start examples/seed_gauges.vib)
 pendulum=$(start examples/spring_pendulum.vib)
+chain=$(start examples/mass_chain.vib)
+# The script edits this copy, to see the page offer a reload.
+copy=$(mktemp -d)
+cp examples/seed_gauges.vib "$copy/"
+reload=$(start "$copy/seed_gauges.vib")
 shots=$(mktemp -d)
-target/venv/bin/python tests/browser/page.py "$seed" "$pendulum" "$shots"
+target/venv/bin/python tests/browser/page.py "$seed" "$pendulum" "$chain" "$reload" "$copy/seed_gauges.vib" "$shots"
+rm -r "$copy"
 for f in "$shots"/*.png; do mv "$f" "$out/serve-$(basename "$f")"; done
 rmdir "$shots"
 ls "$out"/serve-*.png

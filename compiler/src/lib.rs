@@ -41,7 +41,8 @@ pub mod value;
 pub use builtins::Func;
 pub use diagnostic::{Diagnostic, SourceMap};
 pub use flatten::flat::{
-    Causality, FExpr, FlatModel, FlatObject, FlatVar, Origin, OriginKind, ScalarType, VarId, Variability,
+    Causality, FExpr, FlatEnumeration, FlatModel, FlatObject, FlatVar, Origin, OriginKind, ScalarType, VarId,
+    Variability,
 };
 pub use structure::reduced::{reduce_model, Discrete, Output, ReducedSystem, Unknown, WhenAction};
 pub use structure::{Positions, SymbolPosition};

@@ -404,6 +404,40 @@ fn mass_chain_size_follows_the_hand_count() {
 }
 
 #[test]
+fn enumeration_parameters_are_listed_with_their_literals_and_read_nothing_structurally() {
+    let src = "model E
+  type Mode = enumeration(slow, fast);
+  parameter Mode mode = if k > 1 then Mode.fast else Mode.slow \"which\";
+  parameter StateSelect how = StateSelect.prefer;
+  parameter Real k = 2;
+  Real x(start = 1, fixed = true);
+protected
+  parameter Mode hidden = Mode.slow;
+equation
+  der(x) = -k*x;
+end E;";
+    let m = flat(src);
+    let listed: Vec<(&str, &str, &str, Vec<&str>)> = m
+        .enumerations
+        .iter()
+        .map(|e| (e.name.as_str(), e.ty.as_str(), e.value.as_str(), e.literals.iter().map(|l| l.as_str()).collect()))
+        .collect();
+    assert_eq!(
+        listed,
+        [
+            ("mode", "E.Mode", "fast", vec!["slow", "fast"]),
+            ("how", "StateSelect", "prefer", vec!["never", "avoid", "default", "prefer", "always"]),
+        ]
+    );
+    assert_eq!(m.enumerations[0].doc.as_deref(), Some("which"));
+    // Listing `mode` read `k`, but nothing of the model depends on `mode`:
+    // `k` stays a run-time parameter.
+    assert!(!var(&m, "k").structural);
+    let m = flat_with(src, &["mode=E.Mode.slow"]);
+    assert_eq!(m.enumerations[0].value, "slow");
+}
+
+#[test]
 fn set_overrides_parameters_and_attributes() {
     let m = flat_with(EXAMPLE1, &["springDamper.c=2000", "mass.s.start=0.5", "source.amplitude=2*50+1"]);
     assert_eq!(value(&m, "springDamper.c"), 2000.0);

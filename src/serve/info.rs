@@ -70,6 +70,12 @@ pub struct Parameter {
     /// Its binding, when it is computed from other parameters (setting it
     /// overrides that).
     pub binding: Option<String>,
+    /// An enumeration parameter's type and literals (its `value` is the
+    /// literal's position, from 1); empty for the others.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub enumeration: Option<String>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub literals: Vec<String>,
 }
 
 /// A start value that the initialization uses, as a gauge (`name` is
@@ -181,7 +187,8 @@ fn group_of(name: &str) -> String {
 }
 
 /// The parameters a user can change: those that are not protected, of a
-/// number or Boolean type, with a value.
+/// number or Boolean type, with a value; then the enumeration parameters
+/// (structural: a choice among their literals recompiles).
 fn gauges(model: &FlatModel) -> Vec<Parameter> {
     model
         .variables
@@ -205,8 +212,24 @@ fn gauges(model: &FlatModel) -> Vec<Parameter> {
                 doc: v.doc.as_deref().map(String::from),
                 structural: v.structural,
                 binding: computed.map(|b| model.expr_text(b)),
+                enumeration: None,
+                literals: Vec::new(),
             })
         })
+        .chain(model.enumerations.iter().map(|e| Parameter {
+            name: e.name.clone(),
+            group: group_of(&e.name),
+            ty: "Enumeration",
+            value: e.literals.iter().position(|l| *l == e.value).map_or(0.0, |i| i as f64 + 1.0),
+            unit: None,
+            min: None,
+            max: None,
+            doc: e.doc.clone(),
+            structural: true,
+            binding: None,
+            enumeration: Some(e.ty.clone()),
+            literals: e.literals.clone(),
+        }))
         .collect()
 }
 

@@ -296,16 +296,28 @@ async fn compile(State(app): State<Arc<App>>, body: Bytes) -> Response {
         Err(e) => return reply(Err(e)),
     };
     let mut set = Vec::new();
+    // A name, and a number, a Boolean or an enumeration literal (a dotted
+    // name, `Mode.fast`): nothing else reaches the compiler.
+    let dotted = |s: &str| {
+        s.split('.').all(|p| {
+            p.chars().next().is_some_and(|c| c.is_alphabetic() || c == '_')
+                && p.chars().all(|c| c.is_alphanumeric() || c == '_')
+        })
+    };
     for (name, v) in &r.set {
-        let ok = v.is_number() || v.is_boolean();
-        if !ok || !name.chars().all(|c| c.is_alphanumeric() || "._[]".contains(c)) {
+        let value = match v {
+            Value::Number(_) | Value::Bool(_) => v.to_string(),
+            Value::String(s) if dotted(s) => s.clone(),
+            _ => String::new(),
+        };
+        if value.is_empty() || !name.chars().all(|c| c.is_alphanumeric() || "._[]".contains(c)) {
             return reply(Err(ApiError::new(
                 400,
                 "E0308",
-                format!("`{name}` = {v}: a structural value is a number or true/false"),
+                format!("`{name}` = {v}: a structural value is a number, true/false or an enumeration literal"),
             )));
         }
-        set.push(format!("{name}={v}"));
+        set.push(format!("{name}={value}"));
     }
     reply(app.recompile(set).await)
 }

@@ -4,11 +4,13 @@ download). What is checked is what the page draws — the hover readout of
 the time plot, the modes table, the animation's canvas — against closed
 forms derived here and the geometry of the mechanism, not the API's reply.
 
-    python page.py SEED_URL PENDULUM_URL OUTDIR
+    python page.py SEED_URL PENDULUM_URL CHAIN_URL RELOAD_URL RELOAD_FILE OUTDIR
 
 SEED_URL serves examples/seed_gauges.vib, PENDULUM_URL
-examples/spring_pendulum.vib. Screenshots of every view go to OUTDIR
-(target/... under `make test`; `make screenshots` writes the README's).
+examples/spring_pendulum.vib, CHAIN_URL examples/mass_chain.vib, and
+RELOAD_URL a copy of examples/seed_gauges.vib at RELOAD_FILE, which this
+script edits. Screenshots of every view go to OUTDIR (target/... under
+`make test`; `make screenshots` writes the README's).
 Exits 1 with the failed check's message.
 """
 
@@ -134,7 +136,23 @@ def seed_page(page, out):
     page.screenshot(path=f"{out}/frequency-normalized.png")
     page.uncheck("#freq-norm")
     wait(page, "vibc.freqPlot.drawn && vibc.freqPlot.drawn.length === 2", "the Bode plot is drawn")
+    # |x/F| = 1/|k − mω² + jcω| at k = 16, c = 0.4, m = 1, as drawn; then in
+    # dB, then against f in Hz.
+    linear = page.evaluate("[vibc.freqPlot.drawn[0].x, vibc.freqPlot.drawn[0].y]")
+    for w, g in list(zip(*linear))[::40]:
+        exact = 1 / math.hypot(16 - w * w, 0.4 * w)
+        check(abs(g - exact) < 1e-9 + 1e-6 * exact, f"the Bode plot shows |G({w})| = {g}, the closed form {exact}")
+    page.check("#freq-db")
+    wait(page, "vibc.freqPlot.opts && vibc.freqPlot.drawn[0].y[0] < 0", "the magnitude in dB")
+    page.check("#freq-hz")
+    wait(page, "vibc.freqPlot.opts.xlabel === 'f (Hz)'", "the frequency in Hz")
+    db = page.evaluate("[vibc.freqPlot.drawn[0].x, vibc.freqPlot.drawn[0].y]")
+    for (w, g), (f, d) in list(zip(zip(*linear), zip(*db)))[::40]:
+        check(abs(d - 20 * math.log10(g)) < 1e-9 and abs(f - w / (2 * math.pi)) < 1e-12, f"dB/Hz: ({f}, {d}) for ({w}, {g})")
+    print("ok: the Bode plot follows 1/|k − mω² + jcω|, in dB and against Hz too")
     page.screenshot(path=f"{out}/frequency.png")
+    page.uncheck("#freq-db")
+    page.uncheck("#freq-hz")
 
 
 def pendulum_page(page, out):
@@ -176,14 +194,84 @@ def pendulum_page(page, out):
     page.screenshot(path=f"{out}/animation.png")
 
 
+def chain_page(page, out):
+    """A structural gauge recompiles; the 2-mass chain's modes are drawn
+    as the closed form says: k = 1000 N/m, m = 1 kg, stiffness matrix
+    k [[2, -1], [-1, 1]], so ω² = k (3 ∓ √5)/2 and, in the first mode, the
+    second mass moves (1 + √5)/2 times as far as the first."""
+    wait(page, "window.vibc && vibc.run", "the chain's first simulation")
+    box = page.get_by_label("N value", exact=True)
+    box.fill("2")
+    box.press("Enter")
+    wait(page, "vibc.info.set.includes('N=2') && vibc.run", "the chain recompiled with N = 2")
+    check("(N=2)" in page.locator("#source").inner_text(), "the page does not say it was compiled with N = 2")
+    page.click("#tabs button[data-view=modes]")
+    wait(page, "document.querySelectorAll('#modes-table tbody tr').length === 2", "two modes are listed")
+    k = 1000.0
+    for row, exact in ((0, math.sqrt(k * (3 - math.sqrt(5)) / 2)), (1, math.sqrt(k * (3 + math.sqrt(5)) / 2))):
+        wn = float(page.locator("#modes-table tbody tr").nth(row).locator("td").nth(1).inner_text())
+        check(abs(wn - exact) < 1e-5 * exact, f"mode {row + 1}: the table shows ω_n = {wn}, the closed form {exact}")
+    wait(page, "vibc.modeDrawn && Math.abs(vibc.modeDrawn.find((p) => p.name === 'm[1]').offset) > 0.2", "the first mode swings")
+    drawn = {p["name"]: p["offset"] for p in page.evaluate("vibc.modeDrawn")}
+    ratio = drawn["m[2]"] / drawn["m[1]"]
+    golden = (1 + math.sqrt(5)) / 2
+    check(abs(ratio - golden) < 1e-4, f"the first mode is drawn with m[2]/m[1] = {ratio}, not (1 + √5)/2 = {golden}")
+    check(drawn["wall"] == 0, "the wall moves")
+    print(f"ok: N = 2 recompiled; modes ω_n as the closed form; the first mode drawn with m[2]/m[1] = {ratio:.6f}")
+    page.screenshot(path=f"{out}/modes-chain.png")
+
+
+def reload_page(page, path):
+    """The model's file changes on disk: the page offers to reload, keeps
+    what the user set, and draws the new model's response."""
+    wait(page, "window.vibc && vibc.run", "the copy's first simulation")
+    box = page.get_by_label("k value", exact=True)
+    box.fill("30")
+    box.press("Enter")
+    wait(page, "vibc.run && vibc.run.sent.k === 30", "the run with k = 30")
+    with open(path) as f:
+        text = f.read()
+    old = 'min = 0, max = 20) = 0.4'
+    check(old in text, "the model's damping declaration is not where the test expects it")
+    with open(path, "w") as f:
+        f.write(text.replace(old, 'min = 0, max = 20) = 1.2'))
+    wait(page, "!document.getElementById('banner').hidden", "the page offers to reload")
+    page.click("#reload")
+    wait(page, "vibc.info.parameters.find((p) => p.name === 'c').value === 1.2 && vibc.run && vibc.run.sent.k === 30",
+         "the reloaded model runs with the user's k")
+    check(page.get_by_label("k value", exact=True).input_value() == "30", "the k gauge lost the user's value")
+    check(page.get_by_label("c value", exact=True).input_value() == "1.2", "the c gauge does not show the new default")
+    exact = seed_response(30.0, 1.2, 0.5, 0.0)
+    td, values, _ = hover_readout(page, 2.5)
+    check(abs(values["mass.s"] - exact(td)) < 1e-4, f"after the reload mass.s({td}) = {values['mass.s']}, the closed form {exact(td)}")
+    print("ok: a changed file is offered for reload; the user's k is kept and the new c drawn")
+    # A run that fails says why, with the command line's text, and the
+    # last good plot stays.
+    with open(path) as f:
+        text = f.read()
+    with open(path, "w") as f:
+        f.write(text.replace("equation\n", 'equation\n  assert(time < 1, "the test stops the run at t = 1");\n', 1))
+    wait(page, "!document.getElementById('banner').hidden", "the page offers to reload again")
+    page.click("#reload")
+    wait(page, "!document.getElementById('error').hidden", "the failed run's error is shown")
+    error = page.locator("#error-text").inner_text()
+    check("error[E0507]" in error and "the test stops the run at t = 1" in error and "seed_gauges.vib:" in error,
+          f"the page shows: {error}")
+    td, values, _ = hover_readout(page, 2.5)
+    check(abs(values["mass.s"] - exact(td)) < 1e-4, "the last good plot was not kept")
+    print("ok: a failed run's error is shown as the command line prints it; the last good plot stays")
+
+
 def main():
-    seed_url, pendulum_url, out = sys.argv[1], sys.argv[2], sys.argv[3]
+    seed_url, pendulum_url, chain_url, reload_url, reload_file, out = sys.argv[1:7]
     with tempfile.TemporaryDirectory() as profile, sync_playwright() as p:
         browser = p.chromium.launch_persistent_context(
             profile, executable_path=CHROMIUM, args=FLAGS, viewport={"width": 1400, "height": 860})
         errors = []
         try:
-            for url, test in ((seed_url, seed_page), (pendulum_url, pendulum_page)):
+            pages = ((seed_url, seed_page), (pendulum_url, pendulum_page), (chain_url, chain_page),
+                     (reload_url, lambda page, out: reload_page(page, reload_file)))
+            for url, test in pages:
                 page = browser.new_page()
                 page.on("pageerror", lambda e: errors.append(str(e)))
                 page.goto(url)

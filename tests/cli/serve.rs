@@ -383,7 +383,9 @@ fn a_model_that_does_not_compile_is_served_with_its_errors() {
 /// (`tests/browser/page.py`): a gauge moved on the seed's k = 16 model
 /// redraws the response of the closed form, an invalid value is refused,
 /// the modes view shows ω_n, the normalized view peaks where 1/(2ζ) says,
-/// and the spring pendulum's body is drawn on its path. Screenshots of
+/// the spring pendulum's body is drawn on its path, a structural gauge
+/// recompiles the mass chain whose mode is drawn with the closed form's
+/// shape, and an edited file is offered for reload. Screenshots of
 /// every view go to `target/screenshots/`. Without Chromium (`make deps`
 /// installs it) the test says it skipped; with `CI=true` it fails.
 #[test]
@@ -399,18 +401,25 @@ fn the_page_in_a_browser_draws_what_the_closed_forms_say() {
     let python = super::python_venv().join("bin/python");
     let seed = Server::start(&["examples/seed_gauges.vib"]);
     let pendulum = Server::start(&["examples/spring_pendulum.vib"]);
+    let chain = Server::start(&["examples/mass_chain.vib"]);
+    // A copy the script edits, to see the page offer a reload.
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let copy = dir.path().join("seed_gauges.vib");
+    std::fs::copy(root().join("examples/seed_gauges.vib"), &copy).expect("copy");
+    let reload = Server::start_in(dir.path(), &["seed_gauges.vib"]);
     let out = root().join("target/screenshots");
     std::fs::create_dir_all(&out).expect("target/screenshots");
     let run = Command::new(python)
         .arg(root().join("tests/browser/page.py"))
-        .args([&seed.url, &pendulum.url])
+        .args([&seed.url, &pendulum.url, &chain.url, &reload.url])
+        .arg(&copy)
         .arg(&out)
         .output()
         .expect("run tests/browser/page.py");
     let (stdout, stderr) = (String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
     eprintln!("{stdout}");
     assert!(run.status.success(), "the browser test failed:\n{stdout}\n{stderr}");
-    for view in ["time", "invalid-value", "modes", "frequency", "frequency-normalized", "animation"] {
+    for view in ["time", "invalid-value", "modes", "modes-chain", "frequency", "frequency-normalized", "animation"] {
         assert!(out.join(format!("{view}.png")).exists(), "no screenshot of {view}");
     }
 }
@@ -499,4 +508,43 @@ fn serving_a_file_that_does_not_exist_fails_at_once() {
     let (code, _, err) = super::vibc(&["serve", "no/such/model.vib", "--port", "0"]);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("no/such/model.vib") && err.contains("E0001"), "{err}");
+}
+
+/// An enumeration parameter is a choice among its literals: listed with
+/// them, and choosing one recompiles (the parameter computed from it
+/// follows, and so does the run); a literal the type lacks is the
+/// compiler's error, with the last good model kept.
+#[test]
+fn an_enumeration_parameter_is_a_choice_that_recompiles() {
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let model = "model Choice\n  type Speed = enumeration(slow \"k = 1\", fast \"k = 10\");\n  parameter Speed speed = Speed.fast \"how fast x decays\";\n  parameter Real k = if speed == Speed.fast then 10 else 1;\n  Real x(start = 1, fixed = true);\nequation\n  der(x) = -k*x;\n  annotation(experiment(StopTime = 1));\nend Choice;\n";
+    std::fs::write(dir.path().join("choice.vib"), model).unwrap();
+    let s = Server::start_in(dir.path(), &["choice.vib"]);
+    let speed = |r: &Value| {
+        r["model"]["parameters"].as_array().unwrap().iter().find(|p| p["name"] == "speed").cloned().expect("speed")
+    };
+    let (_, r) = s.get("/api/model");
+    let p = speed(&r);
+    assert_eq!((p["type"].as_str(), p["enumeration"].as_str()), (Some("Enumeration"), Some("Choice.Speed")), "{p}");
+    assert_eq!(p["literals"], json!(["slow", "fast"]));
+    assert_eq!((p["value"].as_f64(), p["structural"].as_bool()), (Some(2.0), Some(true)));
+    assert_eq!(p["doc"], "how fast x decays");
+    let x_end = |s: &Server| {
+        let (code, r) = s.post("/api/simulate", r#"{"vars": ["x"], "interval": 0.5}"#);
+        assert_eq!(code, 200, "{r}");
+        *column(&r, "x").last().unwrap()
+    };
+    // IDA at the default tolerances (rtol 1e-6, atol 1e-8).
+    let near = |x: f64, exact: f64| (x - exact).abs() < 1e-5 * exact + 1e-7;
+    assert!(near(x_end(&s), (-10.0f64).exp()));
+    let (code, r) = s.post("/api/compile", r#"{"set": {"speed": "Choice.Speed.slow"}}"#);
+    assert_eq!(code, 200, "{r}");
+    assert!(r["error"].is_null(), "{r}");
+    assert_eq!(speed(&r)["value"], 1.0);
+    assert!(near(x_end(&s), (-1.0f64).exp()));
+    let (_, r) = s.post("/api/compile", r#"{"set": {"speed": "Choice.Speed.medium"}}"#);
+    assert!(r["error"]["text"].as_str().unwrap().contains("E0202"), "{r}");
+    assert_eq!(speed(&r)["value"], 1.0, "the last good model stays");
+    let (code, r) = s.post("/api/compile", r#"{"set": {"speed": "slow; x = 2"}}"#);
+    assert_eq!((code, r["error"]["code"].as_str()), (400, Some("E0308")), "{r}");
 }

@@ -686,6 +686,25 @@ pub struct FlatModel {
     /// external functions on them) and destroys them in reverse order.
     #[serde(default)]
     pub objects: Vec<FlatObject>,
+    /// The model's enumeration parameters that are not protected: not
+    /// flat variables (their values are structural, read when compiling),
+    /// listed for tools that offer the choice (`vibc serve`).
+    #[serde(default)]
+    pub enumerations: Vec<FlatEnumeration>,
+}
+
+/// An enumeration parameter: its value and its type's literals. Setting
+/// another value means compiling again (`--set mode=Mode.fast`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FlatEnumeration {
+    /// Instance path, e.g. `table.smoothness`.
+    pub name: String,
+    /// The type's full name (`StateSelect`, `Modelica.Blocks.Types.Smoothness`).
+    pub ty: String,
+    /// The literal it has.
+    pub value: String,
+    pub literals: Vec<String>,
+    pub doc: Option<String>,
 }
 
 /// An external object (a parameter of a class that `extends

@@ -133,6 +133,8 @@ pub struct Flattener<'t, 'a, 'c> {
     /// Leaf pairs of connections that close a loop of the graph: not
     /// equated (their `equalityConstraint` is an equation instead).
     broken: std::collections::HashSet<(InstId, InstId)>,
+    /// The enumeration parameters to list (`FlatModel::enumerations`).
+    enumerations: Vec<InstId>,
 }
 
 /// Flattens an instance tree. Errors are appended to `diags`.
@@ -161,6 +163,7 @@ pub fn flatten<'a>(
         graph: Default::default(),
         deferred: Vec::new(),
         broken: Default::default(),
+        enumerations: Vec::new(),
     };
     let scalars = tree.nodes.iter().filter(|n| matches!(n.kind, InstKind::Scalar { .. })).count();
     f.model.variables.reserve_exact(scalars);
@@ -174,6 +177,7 @@ pub fn flatten<'a>(
     f.connection_equations();
     f.model.experiment = experiment::experiment(tree, classes, &mut f.diags);
     f.mark_structural();
+    f.list_enumerations();
     algorithm::lower_algorithms(&mut f.model);
     samples::lower_samples(&mut f.model);
     relations::continuous_relations(&mut f.model);

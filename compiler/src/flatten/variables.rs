@@ -44,6 +44,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                             .at(node.span, "declared here")
                             .hint("make it a parameter, or use an Integer"),
                         );
+                    } else if node.prefixes.variability == ast::Variability::Parameter && !self.is_protected(id) {
+                        self.enumerations.push(id);
                     }
                     return;
                 }
@@ -87,6 +89,49 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
             // An `outer` component's variables are its `inner` one's.
             InstKind::Error | InstKind::Outer { .. } => {}
+        }
+    }
+
+    /// The enumeration parameters found by `declare_vars`, with their
+    /// values and literals, once everything else is flattened: evaluated
+    /// without marking what they read as structural, and left out when
+    /// that fails (an error there is the equations' to report, where the
+    /// value is used).
+    pub(super) fn list_enumerations(&mut self) {
+        let tree = self.tree;
+        for id in std::mem::take(&mut self.enumerations) {
+            let node = tree.node(id);
+            let was = std::mem::replace(&mut self.eval.not_structural, true);
+            let value = self.eval.param_value(tree.ctx(self.classes), id, node.span);
+            self.eval.not_structural = was;
+            let Ok(Value::Enum(e)) = value else { continue };
+            let literals: Vec<String> =
+                match crate::instantiate::classes::BUILTIN_ENUMERATIONS.iter().find(|(n, _)| *n == e.ty) {
+                    Some((_, l)) => l.iter().map(|s| s.to_string()).collect(),
+                    None => {
+                        let scope = crate::instantiate::eval::lexical_class(&tree.nodes, id);
+                        let class = node.decl.and_then(|d| self.classes.find_name(scope, &d.type_name));
+                        match class {
+                            Some(crate::instantiate::classes::ClassRef::Class(c)) => self
+                                .classes
+                                .enumeration(c)
+                                .map(|(_, l)| l.iter().map(|l| l.name.name.clone()).collect())
+                                .unwrap_or_default(),
+                            _ => Vec::new(),
+                        }
+                    }
+                };
+            if !literals.contains(&e.literal) {
+                continue;
+            }
+            let doc = node.decl.and_then(|d| d.doc.clone());
+            self.model.enumerations.push(super::flat::FlatEnumeration {
+                name: node.path.clone(),
+                ty: e.ty,
+                value: e.literal,
+                literals,
+                doc,
+            });
         }
     }
 

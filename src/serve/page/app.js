@@ -51,6 +51,11 @@ function showError(text) {
   $("error").hidden = !text;
   $("error-text").textContent = text || "";
 }
+// The compiler's and the run's warnings, as the command line prints them.
+function showWarnings(text) {
+  $("warnings").hidden = !text;
+  $("warnings-text").textContent = text || "";
+}
 function status(text) { $("status").textContent = text; }
 
 // ---------------------------------------------------------------- gauges
@@ -110,7 +115,16 @@ function gaugeElement(g) {
   row.className = "row";
   const err = document.createElement("div");
   err.className = "gauge-error";
-  if (g.type === "Boolean") {
+  if (g.type === "Enumeration") {
+    // A choice among the literals; structural, so choosing recompiles.
+    const sel = document.createElement("select");
+    sel.setAttribute("aria-label", g.name);
+    for (const l of g.literals) sel.add(new Option(l, l));
+    const current = state.structural[g.name];
+    sel.value = typeof current === "string" ? current.split(".").pop() : g.literals[g.value - 1];
+    sel.addEventListener("change", () => setValue(g, `${g.enumeration}.${sel.value}`));
+    row.appendChild(sel);
+  } else if (g.type === "Boolean") {
     const box = document.createElement("input");
     box.type = "checkbox";
     box.checked = Boolean(Number(gaugeValue(g)));
@@ -186,8 +200,9 @@ function buildGauges() {
     if (!groups.has(key)) groups.set(key, []);
     groups.get(key).push(g);
   }
-  // A group's gauges are made when it is first opened: a model with
-  // thousands of parameters (a long chain, an MSL model) opens at once.
+  // A group's gauges are made when it is opened, and at most 200 of them
+  // (those that match the filter): a model with thousands of parameters
+  // (a long chain, an MSL model) opens at once.
   const open = all.length <= 40;
   for (const [name, gs] of groups) {
     const d = document.createElement("details");
@@ -195,30 +210,50 @@ function buildGauges() {
     d.innerHTML = `<summary></summary>`;
     d.querySelector("summary").textContent = `${name} (${gs.length})`;
     d.gauges = gs;
-    d.addEventListener("toggle", () => fillGroup(d));
+    d.addEventListener("toggle", () => renderGroup(d));
     list.appendChild(d);
     d.open = (open && name !== "initialization guesses") || name === info.name;
-    fillGroup(d);
   }
   if (!all.length) list.textContent = "This model has no parameters or start values to set.";
   applyFilter();
 }
 
-function fillGroup(d) {
-  if (!d.open || d.filled) return;
-  d.filled = true;
-  d.gauges.forEach((g) => d.appendChild(gaugeElement(g)));
-  applyFilter();
+const GROUP_LIMIT = 200;
+const filterHit = (name) => {
+  const f = $("filter").value.trim().toLowerCase();
+  return !f || name.toLowerCase().includes(f);
+};
+
+// An open group shows its gauges that match the filter (made once each).
+function renderGroup(d) {
+  d.querySelectorAll(".gauge, .more").forEach((e) => e.remove());
+  if (!d.open) return;
+  const hits = d.gauges.filter((g) => filterHit(g.name));
+  for (const g of hits.slice(0, GROUP_LIMIT)) {
+    g.el = g.el || gaugeElement(g);
+    d.appendChild(g.el);
+  }
+  if (hits.length > GROUP_LIMIT) {
+    const more = document.createElement("div");
+    more.className = "more note";
+    more.textContent = `… ${hits.length - GROUP_LIMIT} more: narrow the filter`;
+    d.appendChild(more);
+  }
 }
 
+// Hides the groups with no match; opens the first 20 that match a filter.
 function applyFilter() {
-  const f = $("filter").value.trim().toLowerCase();
-  const hit = (name) => !f || name.toLowerCase().includes(f);
+  const filtering = $("filter").value.trim() !== "";
+  let opened = 0;
   for (const d of $("gauge-list").querySelectorAll("details")) {
-    const shown = d.gauges.filter((g) => hit(g.name)).length;
-    d.hidden = shown === 0;
-    if (f && shown && !d.open) { d.open = true; continue; } // its toggle fills it and filters again
-    for (const g of d.querySelectorAll(".gauge")) g.hidden = !hit(g.dataset.name);
+    const shown = d.gauges.some((g) => filterHit(g.name));
+    d.hidden = !shown;
+    if (filtering && shown && !d.open && opened < 20) {
+      opened++;
+      d.open = true; // its toggle event renders it
+    } else if (d.open) {
+      renderGroup(d);
+    }
   }
 }
 $("filter").addEventListener("input", applyFilter);
@@ -248,7 +283,8 @@ async function loadModel(reply) {
   buildFreqControls();
   buildTraces();
   $("banner").hidden = true;
-  state.run = null; state.previous = null;
+  // The last run stays drawn (and becomes the "previous" one to compare
+  // with) until the new model's first run replaces it.
   refresh();
 }
 
@@ -336,7 +372,8 @@ async function simulate() {
     status("the run failed");
     return;
   }
-  showError(r.warnings || "");
+  showError("");
+  showWarnings([state.info.warnings, r.warnings].filter((w) => w).join("\n"));
   state.previous = state.run;
   state.run = r;
   drawTime();
@@ -430,7 +467,30 @@ function drawMode(now) {
     c.width = w * dpr; c.height = h * dpr; ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     ctx.clearRect(0, 0, w, h);
     const phase = Math.sin(2 * Math.PI * (now / 1000) * 0.5);
-    const rows = m.shape.slice(0, 30), rh = Math.min(28, (h - 30) / Math.max(1, rows.length));
+    const mech = state.info.mechanism, shape = new Map(m.shape);
+    const masses = mech.kind === "translational" ? mech.parts.filter((p) => p.kind === "mass") : [];
+    if (masses.length && masses.length <= 40 && masses.every((p) => shape.has(p.at[0]))) {
+      drawModeBlocks(ctx, w, h, m, mech, shape, phase);
+      requestAnimationFrame(drawMode);
+      return;
+    }
+    if (m.shape.length > 12) {
+      // Many states (a chain): the shape as a line over the states, swinging.
+      const n = m.shape.length, x0 = 40, x1 = w - 20, mid = h / 2 + 10, amp = (h - 60) / 2;
+      ctx.strokeStyle = "#ddd"; ctx.beginPath(); ctx.moveTo(x0, mid); ctx.lineTo(x1, mid); ctx.stroke();
+      ctx.strokeStyle = "#1f77b4"; ctx.lineWidth = 2; ctx.beginPath();
+      m.shape.forEach(([, x], i) => {
+        const px = x0 + ((x1 - x0) * i) / Math.max(1, n - 1), py = mid - x * phase * amp;
+        if (i) ctx.lineTo(px, py); else ctx.moveTo(px, py);
+      });
+      ctx.stroke(); ctx.lineWidth = 1;
+      ctx.fillStyle = "#444";
+      ctx.fillText(m.shape[0][0], x0, h - 8);
+      ctx.textAlign = "right"; ctx.fillText(m.shape[n - 1][0], x1, h - 8); ctx.textAlign = "left";
+      requestAnimationFrame(drawMode);
+      return;
+    }
+    const rows = m.shape, rh = Math.min(28, (h - 30) / Math.max(1, rows.length));
     const mid = w * 0.6, half = w * 0.35;
     ctx.font = "12px sans-serif"; ctx.fillStyle = "#222";
     ctx.fillText(`mode ${state.selectedMode + 1}: ωn = ${fmt(m.omega_n)} rad/s, ζ = ${m.zeta === null ? "—" : fmt(m.zeta)}`, 8, 14);
@@ -447,6 +507,31 @@ function drawMode(now) {
   requestAnimationFrame(drawMode);
 }
 requestAnimationFrame(drawMode);
+
+// A translational chain swinging in a mode: its masses and walls evenly
+// spaced (in the order of their start positions when a run is at hand),
+// each mass displaced by its shape entry times the phase, the largest a
+// third of the spacing; springs and dampers between neighbours.
+function drawModeBlocks(ctx, w, h, m, mech, shape, phase) {
+  const rest = (p) => (state.run && state.run.series[p.at[0]] ? state.run.series[p.at[0]][0] : 0);
+  const objects = mech.parts.filter((p) => p.kind === "mass" || p.kind === "fixed");
+  objects.sort((a, b) => rest(a) - rest(b) || wallsFirst(a, b));
+  const slot = (w - 80) / Math.max(1, objects.length), y = h / 2;
+  const offset = (p) => (p.kind === "mass" ? shape.get(p.at[0]) * phase : 0);
+  const xOf = (p, k) => 40 + slot * (k + 0.5) + (offset(p) * slot) / 3;
+  state.modeDrawn = objects.map((p) => ({ name: p.name, kind: p.kind, offset: offset(p) }));
+  ctx.font = "12px sans-serif"; ctx.fillStyle = "#222";
+  ctx.fillText(`mode ${state.selectedMode + 1}: ωn = ${fmt(m.omega_n)} rad/s, ζ = ${m.zeta === null ? "—" : fmt(m.zeta)}`, 8, 14);
+  objects.forEach((p, k) => {
+    if (k) { ctx.strokeStyle = "#2ca02c"; zigzag(ctx, [xOf(objects[k - 1], k - 1) + 24, y], [xOf(p, k) - 24, y], 6, 8); }
+  });
+  objects.forEach((p, k) => {
+    const x = xOf(p, k);
+    if (p.kind === "fixed") { ctx.fillStyle = "#888"; ctx.fillRect(x - 4, y - 40, 8, 80); return; }
+    ctx.fillStyle = "#1f77b4"; ctx.fillRect(x - 24, y - 24, 48, 48);
+    ctx.fillStyle = "#fff"; ctx.textAlign = "center"; ctx.fillText(p.name, x, y + 4); ctx.textAlign = "left";
+  });
+}
 
 // ---------------------------------------------------------------- frequency response
 
@@ -599,7 +684,7 @@ const animation = {
     const run = this.run;
     const objects = m.parts.filter((p) => p.kind === "mass" || p.kind === "fixed");
     const rest = (p) => this.value(p.at[0], 0);
-    objects.sort((a, b) => rest(a) - rest(b));
+    objects.sort((a, b) => rest(a) - rest(b) || wallsFirst(a, b));
     const slot = (w - 80) / Math.max(1, objects.length);
     let amp = 1e-12;
     for (const p of objects) for (const x of run.series[p.at[0]] || []) if (x !== null) amp = Math.max(amp, Math.abs(x - rest(p)));
@@ -634,6 +719,8 @@ const animation = {
   },
 };
 state.animation = animation;
+// Where a wall and a mass start at one place, the wall is drawn first (left).
+function wallsFirst(a, b) { return (a.kind === "fixed" ? 0 : 1) - (b.kind === "fixed" ? 0 : 1); }
 function line(ctx, a, b) { ctx.beginPath(); ctx.moveTo(...a); ctx.lineTo(...b); ctx.stroke(); }
 function circle(ctx, c, r, fill) { ctx.beginPath(); ctx.arc(c[0], c[1], r, 0, 2 * Math.PI); if (fill) ctx.fill(); ctx.stroke(); }
 function ground(ctx, c, r) {
