@@ -3,6 +3,7 @@
 //! (see [`EXIT_CODES`]).
 
 mod analysis;
+mod diagnostics_text;
 mod error;
 mod fmu;
 mod outputs;

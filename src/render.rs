@@ -1,11 +1,8 @@
 //! Rendering of diagnostics (with codespan-reporting) and summaries. The
 //! only place where compiler data becomes terminal text.
 
-use codespan_reporting::diagnostic::{Diagnostic as CsDiagnostic, Label as CsLabel, Severity as CsSeverity};
-use codespan_reporting::files::SimpleFiles;
-use codespan_reporting::term::{self, termcolor};
+use codespan_reporting::term::termcolor;
 use std::io::IsTerminal;
-use vib_compiler::diagnostic::Severity;
 use vib_compiler::flatten::flat::Summary;
 use vib_compiler::{Compilation, Diagnostic, FlatModel, SourceMap};
 
@@ -43,53 +40,12 @@ fn write(sources: &SourceMap, diags: &[Diagnostic]) {
         termcolor::ColorChoice::Never
     };
     let writer = termcolor::StandardStream::stderr(color);
-    emit_all(&mut writer.lock(), sources, diags);
+    crate::diagnostics_text::emit_all(&mut writer.lock(), sources, diags);
 }
 
 /// The diagnostics as the command line prints them without colour: what
 /// `vibc serve` shows on the page, the same text as on a terminal.
-pub fn to_text(sources: &SourceMap, diags: &[Diagnostic]) -> String {
-    let mut out = termcolor::NoColor::new(Vec::new());
-    emit_all(&mut out, sources, diags);
-    String::from_utf8_lossy(&out.into_inner()).into_owned()
-}
-
-fn emit_all(out: &mut dyn termcolor::WriteColor, sources: &SourceMap, diags: &[Diagnostic]) {
-    let mut files = SimpleFiles::new();
-    for (_, f) in sources.files() {
-        files.add(f.name.clone(), f.text.clone());
-    }
-    let config = term::Config::default();
-    for d in diags {
-        let severity = match d.severity {
-            Severity::Error => CsSeverity::Error,
-            Severity::Warning => CsSeverity::Warning,
-        };
-        let labels = d
-            .labels
-            .iter()
-            .map(|l| {
-                let range = l.span.start as usize..l.span.end as usize;
-                let label = if l.primary {
-                    CsLabel::primary(l.span.file.0 as usize, range)
-                } else {
-                    CsLabel::secondary(l.span.file.0 as usize, range)
-                };
-                label.with_message(l.message.clone())
-            })
-            .collect();
-        let mut notes = d.notes.clone();
-        if let Some(h) = &d.hint {
-            notes.push(format!("help: {h}"));
-        }
-        let cs = CsDiagnostic::new(severity)
-            .with_code(d.code)
-            .with_message(d.message.clone())
-            .with_labels(labels)
-            .with_notes(notes);
-        let _ = term::emit(out, &config, &files, &cs);
-    }
-}
+pub use crate::diagnostics_text::to_text;
 
 /// The one-paragraph summary printed by `vibc check`.
 pub fn summary_paragraph(model: &FlatModel, file: &str, s: &Summary, balanced: bool) -> String {

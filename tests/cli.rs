@@ -41,6 +41,9 @@ mod external;
 #[path = "cli/serve.rs"]
 mod serve;
 
+#[path = "cli/python.rs"]
+mod python;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }

@@ -160,8 +160,11 @@ impl Compiled {
 }
 
 /// The format of [`Compiled::to_json`]'s JSON. It changes whenever the
-/// flat model's or the reduced system's serialized form does; a file in
-/// another format is refused on loading (compile the model again).
+/// flat model's or the reduced system's serialized form changes in a way
+/// that a reader of the other format would misread; a field added with a
+/// default (`#[serde(default)]`, such as `FlatModel::enumerations`), which
+/// both read alike, leaves it. A file in another format is refused on
+/// loading (compile the model again).
 pub const FORMAT: u64 = 2;
 
 /// What [`Compiled::to_json`] writes.
