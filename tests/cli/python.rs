@@ -1,34 +1,57 @@
-//! The `vibc` Python package (`python/`): built by maturin in the dev
-//! profile into the workspace's `target/` and installed (editable) into
-//! the project's Python environment, then its pytest suite
-//! (`python/tests/`) run there.
+//! The `vibc` Python package (`python/`): its native module built as the
+//! workspace builds it (the dev profile, the workspace's features, into
+//! `target/`), installed into the project's Python environment as an
+//! editable package, and its pytest suite (`python/tests/`) run there.
 //!
-//! In: `python/` and `target/venv` (tests/requirements.txt pins maturin,
-//! pytest, NumPy, pandas and matplotlib). Out: one test that fails with
-//! pytest's report.
+//! Not `maturin develop`: it builds PyO3 with an environment of its own
+//! (`PYO3_CONFIG_FILE`), so every `make test` would rebuild PyO3 twice,
+//! and it writes the module into the source tree. Here `target/python/vibc`
+//! holds links to the package's files and to `target/<profile>/lib_vibc.so`,
+//! and a `.pth` file in the environment puts `target/python` on its path.
+//! (`pip install ./python` builds a wheel with maturin, for users.)
 //!
-//! Must not: build in release (the benchmarks do), or install anything
-//! outside `target/`.
+//! In: `python/` and `target/venv` (tests/requirements.txt pins pytest,
+//! NumPy, pandas and matplotlib). Out: one test that fails with pytest's
+//! report.
+//!
+//! Must not: build in release (the benchmarks do), or write outside
+//! `target/`.
 
 use super::root;
+use std::path::{Path, PathBuf};
 use std::process::Command;
+
+/// The package's native module, built with the same command as the FMU
+/// tests' fixture (so nothing is built twice), and staged for import.
+fn staged_package(venv: &Path) -> PathBuf {
+    let status = Command::new(env!("CARGO"))
+        .args(["build", "--quiet", "--workspace", "--lib", "--tests"])
+        .current_dir(root())
+        .status()
+        .expect("cargo");
+    assert!(status.success(), "building the workspace's libraries failed");
+    let profile_dir = Path::new(env!("CARGO_BIN_EXE_vibc")).parent().expect("target/<profile>").to_path_buf();
+    let stage = root().join("target/python");
+    let package = stage.join("vibc");
+    let _ = std::fs::remove_dir_all(&package);
+    std::fs::create_dir_all(&package).expect("target/python/vibc");
+    for file in ["__init__.py", "_vibc.pyi", "py.typed"] {
+        std::os::unix::fs::symlink(root().join("python/vibc").join(file), package.join(file)).expect("link");
+    }
+    std::os::unix::fs::symlink(profile_dir.join("lib_vibc.so"), package.join("_vibc.abi3.so")).expect("link");
+    let purelib = Command::new(venv.join("bin/python"))
+        .args(["-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"])
+        .output()
+        .expect("python");
+    let site = PathBuf::from(String::from_utf8_lossy(&purelib.stdout).trim());
+    std::fs::write(site.join("vibc-dev.pth"), format!("{}\n", stage.display())).expect("write the .pth");
+    stage
+}
 
 #[test]
 fn the_python_package_builds_and_passes_its_tests() {
     let venv = super::python_venv();
-    let built = Command::new(venv.join("bin/maturin"))
-        .args(["develop", "--quiet"])
-        .current_dir(root().join("python"))
-        .env("VIRTUAL_ENV", &venv)
-        .env("CARGO_TARGET_DIR", root().join("target"))
-        .output()
-        .expect("run maturin");
-    assert!(
-        built.status.success(),
-        "maturin develop failed:\n{}{}",
-        String::from_utf8_lossy(&built.stdout),
-        String::from_utf8_lossy(&built.stderr)
-    );
+    staged_package(&venv);
     let tests = Command::new(venv.join("bin/python"))
         .args(["-m", "pytest", "-q", "-p", "no:cacheprovider", "python/tests"])
         .current_dir(root())

@@ -149,7 +149,8 @@ fn the_model_description_lists_gauges_variables_and_the_mechanism() {
     let kinds: Vec<&str> =
         m["mechanism"]["parts"].as_array().unwrap().iter().map(|p| p["kind"].as_str().unwrap()).collect();
     assert!(kinds.contains(&"mass") && kinds.contains(&"fixed") && kinds.contains(&"spring"), "{kinds:?}");
-    // The page itself and its assets come from the binary.
+    // The page itself and its assets come from the binary, and name
+    // nothing on the network (no CDN: the page works offline).
     let (code, page) = s.raw(&format!("GET / HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n", s.addr));
     assert_eq!(code, 200);
     assert!(page.contains("/assets/app.js") && page.contains("/assets/plot.js"), "{page}");
@@ -158,7 +159,14 @@ fn the_model_description_lists_gauges_variables_and_the_mechanism() {
             s.raw(&format!("GET /assets/{asset} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n", s.addr));
         assert_eq!(code, 200, "{asset}");
         assert!(body.len() > 500, "{asset}: {body}");
+        // The SVG namespace is a name, not a download.
+        let body = body.replace("http://www.w3.org/2000/svg", "");
+        assert!(
+            !body.contains("https://") && !body.contains("http://") && !body.contains("//cdn"),
+            "{asset} names a URL"
+        );
     }
+    assert!(!page.contains("https://") && !page.contains("http://"), "the page names a URL");
 }
 
 #[test]
@@ -547,4 +555,23 @@ fn an_enumeration_parameter_is_a_choice_that_recompiles() {
     assert_eq!(speed(&r)["value"], 1.0, "the last good model stays");
     let (code, r) = s.post("/api/compile", r#"{"set": {"speed": "slow; x = 2"}}"#);
     assert_eq!((code, r["error"]["code"].as_str()), (400, Some("E0308")), "{r}");
+}
+
+#[test]
+fn listening_beyond_loopback_warns() {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_vibc"));
+    cmd.args(["serve", "examples/seed_gauges.vib", "--host", "0.0.0.0", "--port", "0"]).current_dir(root());
+    super::with_test_cache(&mut cmd);
+    let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("start vibc serve");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("read the URL");
+    assert!(line.starts_with("vibc serve: http://0.0.0.0:"), "{line}");
+    let _ = child.kill();
+    let mut err = String::new();
+    let _ = child.stderr.take().expect("stderr").read_to_string(&mut err);
+    let _ = child.wait();
+    assert!(
+        err.contains("warning: listening on 0.0.0.0") && err.contains("anyone who can reach this machine"),
+        "{err}"
+    );
 }
