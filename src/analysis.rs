@@ -387,17 +387,7 @@ pub fn modes(args: &ModesArgs) -> CliResult {
     // Up to 64 states, every mode from the dense eigendecomposition of A;
     // above, the lowest ones by shift-invert Arnoldi on the sparse system.
     let dense = lin.a.nrows() == lin.states.len();
-    let count = count.unwrap_or(match (near, dense) {
-        (Some(_), _) => DEFAULT_NEAR_MODES,
-        (None, true) => usize::MAX,
-        (None, false) => DEFAULT_SPARSE_MODES,
-    });
-    let w = near.unwrap_or(0.0);
-    let found = if dense {
-        linear::modes(&lin).map(|m| vib_runtime::modal::nearest(m, count, w))
-    } else {
-        vib_runtime::modal::modes_near(&lin, count, w)
-    };
+    let found = vib_runtime::modal::modes_of(&lin, count, near);
     let modes = found.map_err(CliError::failed)?;
     let mut text = String::new();
     if as_json {
@@ -463,11 +453,6 @@ pub fn modes(args: &ModesArgs) -> CliResult {
     crate::emit(&text)
 }
 
-/// How many modes `vibc modes` computes, by default, of a model too large
-/// for the dense eigendecomposition.
-const DEFAULT_SPARSE_MODES: usize = 20;
-/// How many modes `vibc modes --near W` reports by default.
-const DEFAULT_NEAR_MODES: usize = 10;
 /// How many entries of a mode shape the text output shows.
 const SHAPE_ENTRIES: usize = 12;
 
@@ -485,11 +470,7 @@ pub fn freqresp(args: &FreqrespArgs) -> CliResult {
     // the highest (for models too large for the dense eigendecomposition,
     // the highest of the 20 lowest modes).
     let band = || -> Option<(f64, f64)> {
-        let found = if lin.a.nrows() == lin.states.len() {
-            linear::modes(&lin)
-        } else {
-            vib_runtime::modal::lowest_modes(&lin, DEFAULT_SPARSE_MODES)
-        };
+        let found = vib_runtime::modal::modes_of(&lin, None, None);
         let w: Vec<f64> = found.ok()?.iter().map(|x| x.omega_n).filter(|w| *w > 0.0).collect();
         let (a, b) = (w.iter().cloned().fold(f64::INFINITY, f64::min), w.iter().cloned().fold(0.0, f64::max));
         (a.is_finite() && b > 0.0).then_some((a / 10.0, b * 10.0))

@@ -406,22 +406,7 @@ impl Model {
         };
         let at = at.unwrap_or_else(|| "start".into_pyobject(py).map(|s| s.into_any()).expect("a string"));
         let lin = self.linear(py, (Vec::new(), Vec::new()), &at, exp, options)?;
-        let w = near.unwrap_or(0.0);
-        let dense = lin.a.nrows() == lin.states.len();
-        // As `vibc modes`: every mode up to 64 states, else the 20 lowest
-        // (10 near `near`) by shift-invert Arnoldi.
-        let count = count.unwrap_or(match (near, dense) {
-            (Some(_), _) => 10,
-            (None, true) => usize::MAX,
-            (None, false) => 20,
-        });
-        let found = py.detach(|| {
-            if dense {
-                linear::modes(&lin).map(|m| vib_runtime::modal::nearest(m, count, w))
-            } else {
-                vib_runtime::modal::modes_near(&lin, count, w)
-            }
-        });
+        let found = py.detach(|| vib_runtime::modal::modes_of(&lin, count, near));
         let modes = found.map_err(analysis_error)?;
         let list = PyList::empty(py);
         for m in modes {

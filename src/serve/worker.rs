@@ -580,7 +580,7 @@ impl State<'_> {
     fn modes(&self, r: &ModesRequest) -> Reply {
         let exp = self.experiment(&r.set)?;
         let lin = self.linearize(&exp, (&[], &[]), r.at.as_deref())?;
-        let modes = modes_of(&lin)?;
+        let modes = vib_runtime::modal::modes_of(&lin, None, None).map_err(analysis_error)?;
         let modes: Vec<Value> = modes
             .iter()
             .map(|m| {
@@ -619,8 +619,9 @@ impl State<'_> {
         for (value, set) in cases {
             let exp = self.experiment(&set)?;
             let lin = self.linearize(&exp, (&io.0, &io.1), r.at.as_deref())?;
-            let natural: Vec<f64> =
-                modes_of(&lin).map(|m| m.iter().map(|m| m.omega_n).filter(|w| *w > 0.0).collect()).unwrap_or_default();
+            let natural: Vec<f64> = vib_runtime::modal::modes_of(&lin, None, None)
+                .map(|m| m.iter().map(|m| m.omega_n).filter(|w| *w > 0.0).collect())
+                .unwrap_or_default();
             let lowest = natural.iter().cloned().fold(f64::INFINITY, f64::min);
             let highest = natural.iter().cloned().fold(0.0, f64::max);
             let (lo, hi) = if lowest.is_finite() { (lowest / 10.0, highest * 10.0) } else { (0.1, 100.0) };
@@ -652,16 +653,6 @@ impl State<'_> {
         Ok(
             json!({"input": r.input, "output": r.output, "overlay": r.overlay.as_ref().map(|o| &o.name), "curves": curves}),
         )
-    }
-}
-
-/// The modes as `vibc modes` finds them: every mode up to 64 states, the
-/// 20 lowest above.
-fn modes_of(lin: &linear::Linear) -> Result<Vec<linear::Mode>, ApiError> {
-    if lin.a.nrows() == lin.states.len() {
-        linear::modes(lin).map_err(analysis_error)
-    } else {
-        vib_runtime::modal::lowest_modes(lin, 20).map_err(analysis_error)
     }
 }
 

@@ -53,6 +53,36 @@ pub struct ModalStats {
     pub basis: usize,
 }
 
+/// How many modes [`modes_of`] finds by default of a model too large for
+/// the dense eigendecomposition.
+pub const DEFAULT_SPARSE_MODES: usize = 20;
+/// How many modes [`modes_of`] finds by default near a frequency.
+pub const DEFAULT_NEAR_MODES: usize = 10;
+
+/// The modes as `vibc modes` finds them (and `vibc serve`, the Python
+/// package): when `lin` has its dense A (up to 64 states), from its
+/// eigendecomposition, every mode unless `count` says otherwise; above,
+/// the [`DEFAULT_SPARSE_MODES`] lowest by shift-invert Arnoldi on the
+/// sparse pencil; with `near` (rad/s), the `count` (default
+/// [`DEFAULT_NEAR_MODES`]) nearest it. Sorted by ω_n.
+pub fn modes_of(lin: &Linear, count: Option<usize>, near: Option<f64>) -> Result<Vec<Mode>, Error> {
+    if let Some(w) = near.filter(|w| !(w.is_finite() && *w >= 0.0)) {
+        return Err(InvalidValue::Near(w).into());
+    }
+    let dense = lin.a.nrows() == lin.states.len();
+    let count = count.unwrap_or(match (near, dense) {
+        (Some(_), _) => DEFAULT_NEAR_MODES,
+        (None, true) => usize::MAX,
+        (None, false) => DEFAULT_SPARSE_MODES,
+    });
+    let w = near.unwrap_or(0.0);
+    if dense {
+        crate::linear::modes(lin).map(|m| nearest(m, count, w))
+    } else {
+        modes_near(lin, count, w)
+    }
+}
+
 /// The `count` lowest modes of `lin` (nearest λ = 0), from its sparse
 /// pencil. Fewer come back only if the model has fewer, or if the
 /// iteration stopped before they converged.
