@@ -16,32 +16,43 @@ use clap::Args;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
-use vib_runtime::sweep::{Grid, Metric, Statistic, Sweep, Table};
+use vib_runtime::sweep::{Grid, Metric, Shard, ShardFile, Statistic, Sweep, Table};
 use vib_runtime::Compiled;
 
 #[derive(Args)]
 pub struct SweepArgs {
     #[command(flatten)]
-    input: Input,
+    input: Option<Input>,
     /// A swept parameter: `NAME=START:STOP:COUNT` (COUNT evenly spaced
     /// values, both ends included), `NAME=START:STOP:COUNT:log` (a
     /// logarithmic scale) or `NAME=V1,V2,...`; several form the Cartesian
     /// product (the first varies slowest). `NAME` is a parameter (a
     /// structural one, such as an array size, compiles the model again for
     /// each of its values), or `x.start` for the start value of a variable.
-    #[arg(long = "param", value_name = "NAME=START:STOP:COUNT", required = true)]
+    #[arg(long = "param", value_name = "NAME=START:STOP:COUNT", required_unless_present = "merge")]
     params: Vec<String>,
     /// A metric of each run: `max(EXPR)`, `min`, `mean`, `rms`, `argmax`,
     /// `argmin` (each with an optional window `, T`: the last T seconds),
     /// `final(EXPR)`, `amplitude(EXPR, T)`; EXPR is a variable or `abs(VAR)`.
-    #[arg(long = "metric", value_name = "EXPR", required = true)]
+    #[arg(long = "metric", value_name = "EXPR", required_unless_present = "merge")]
     metrics: Vec<String>,
+    /// Run only slice K of N of the grid (1 ≤ K ≤ N; contiguous, in grid
+    /// order), for a job array: each job writes its slice as JSON (with
+    /// fingerprints of the model and the grid), and `--merge` joins them.
+    #[arg(long, value_name = "K/N", conflicts_with = "merge")]
+    shard: Option<String>,
+    /// Join the N slices written by `--shard K/N` into the whole table
+    /// (and plot), refusing slices of another model or grid, missing,
+    /// repeated or interrupted ones. Takes no model, `--param` or `--metric`.
+    #[arg(long, value_name = "SLICE.json", num_args = 1.., conflicts_with_all = ["params", "metrics", "file"])]
+    merge: Vec<PathBuf>,
     /// Where to write the table, CSV or JSON by the extension (default:
-    /// `<Model>_sweep.csv` in the current directory).
+    /// `<Model>_sweep.csv` in the current directory; with `--shard K/N`,
+    /// JSON only, default `<Model>_sweep_K_of_N.json`).
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
     /// Where to draw each metric against the first parameter, SVG or PNG by
-    /// the extension (default: `<Model>_sweep.svg`).
+    /// the extension (default: `<Model>_sweep.svg`; a slice is not drawn).
     #[arg(long, value_name = "FILE.svg|FILE.png")]
     plot: Option<PathBuf>,
     /// Print the progress to standard error about once a second, as lines
@@ -58,10 +69,28 @@ pub struct SweepArgs {
 /// Runs `vibc sweep`: `Ok` when every run succeeded; exit 1 for an error
 /// in the model or the request or a failed run, 2 for a bad command line.
 pub fn sweep(args: &SweepArgs) -> CliResult {
+    if !args.merge.is_empty() {
+        return merge(args);
+    }
+    let Some(input) = &args.input else {
+        return Err(CliError::usage("vibc sweep needs a model (FILE|CLASS), or --merge and the slices' files"));
+    };
+    let shard = args.shard.as_deref().map(Shard::parse).transpose().map_err(CliError::usage)?;
+    let table_kinds: &[&str] = if shard.is_some() { &["json"] } else { &["csv", "json"] };
     if let Some(p) = &args.out {
-        crate::outputs::check(p, &["csv", "json"], "--out").map_err(CliError::bad_path)?;
+        crate::outputs::check(p, table_kinds, "--out").map_err(|e| match shard {
+            Some(_) => CliError::bad_path(format!(
+                "{e} (a slice is written as JSON: it carries the fingerprints `--merge` checks)"
+            )),
+            None => CliError::bad_path(e),
+        })?;
     }
     if let Some(p) = &args.plot {
+        if shard.is_some() {
+            return Err(CliError::usage(
+                "--plot: a slice (--shard) is not drawn; plot the merged table (--merge … --plot)",
+            ));
+        }
         crate::outputs::check(p, &["svg", "png"], "--plot").map_err(CliError::bad_path)?;
     }
     let grid = Grid::parse(&args.params).map_err(CliError::usage)?;
@@ -73,19 +102,23 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
         render::run_diagnostics(&metric_sources, &[*d]);
         CliError::reported(2)
     })?;
-    let (mut c, reduced, set) = crate::run::compile_for_run(&args.input);
+    let (mut c, reduced, set) = crate::run::compile_for_run(input);
     render::diagnostics(&c);
     let (Some(model), Some(system)) = (c.model.take(), reduced) else { return Err(CliError::reported(1)) };
     let compiled = Compiled { model, system };
     let mut exp = args.experiment.apply(&compiled.model).map_err(CliError::usage)?;
     set.apply(&mut exp);
     let name = compiled.model.name.clone();
-    let path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.csv")));
+    let default_out = match shard {
+        Some(s) => format!("{name}_sweep_{}_of_{}.json", s.index, s.count),
+        None => format!("{name}_sweep.csv"),
+    };
+    let path = args.out.clone().unwrap_or_else(|| PathBuf::from(default_out));
     let plot_path = args.plot.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.svg")));
     // The paths given were checked first; the defaults need the model's name.
     let defaults: [(bool, &PathBuf, &[&str], &str); 2] = [
-        (args.out.is_none(), &path, &["csv", "json"], "--out"),
-        (args.plot.is_none(), &plot_path, &["svg", "png"], "--plot"),
+        (args.out.is_none(), &path, table_kinds, "--out"),
+        (args.plot.is_none() && shard.is_none(), &plot_path, &["svg", "png"], "--plot"),
     ];
     for (_, p, kinds, what) in defaults.into_iter().filter(|d| d.0) {
         crate::outputs::check(p, kinds, what).map_err(CliError::bad_path)?;
@@ -93,7 +126,7 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
     let cancel = crate::signals::cancel_on_signals();
     exp.cancel = Some(cancel.clone());
     for p in &grid.parameters {
-        if args.input.set.iter().any(|s| s.split_once('=').is_some_and(|(n, _)| n.trim() == p.name)) {
+        if input.set.iter().any(|s| s.split_once('=').is_some_and(|(n, _)| n.trim() == p.name)) {
             return Err(CliError::failed(format!(
                 "--param {}: the parameter is also set (--set); give it once",
                 p.name
@@ -102,9 +135,9 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
     }
     // Structural parameters are swept by compiling again, with the
     // `--set` overrides first.
-    let name = args.input.file.display().to_string();
+    let file_name = input.file.display().to_string();
     let recompile = |overrides: &[String]| -> Result<Compiled, vib_runtime::CompileError> {
-        Compiled::from_compilation(&args.input.compile_with_overrides(overrides), &name)
+        Compiled::from_compilation(&input.compile_with_overrides(overrides), &file_name)
     };
     let sweep = Sweep::with_recompile(&compiled, exp, grid, metrics, &recompile).map_err(CliError::failed)?;
     let pool = match args.threads {
@@ -112,7 +145,11 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
         None => rayon::ThreadPoolBuilder::new().build(),
     };
     let pool = pool.map_err(|e| CliError::io(format!("cannot start the worker threads: {e}")))?;
-    let runs = sweep.grid().len();
+    let range = match shard {
+        Some(s) => s.range(sweep.grid().len()),
+        None => 0..sweep.grid().len(),
+    };
+    let runs = range.len();
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let bar = if terminal { indicatif::ProgressBar::new(runs as u64) } else { indicatif::ProgressBar::hidden() };
     if let Ok(style) =
@@ -134,22 +171,24 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
             }
         }
     };
-    let table = pool.install(|| sweep.run(&step));
+    let table = pool.install(|| sweep.run_range(range.clone(), &step));
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
-    let name = &compiled.model.name;
-    let text = if crate::plot::extension(&path).as_deref() == Some("json") {
-        let mut s = serde_json::to_string_pretty(&table.view(name)).unwrap_or_default();
-        s.push('\n');
-        s
-    } else {
-        table.to_csv()
+    let text = match shard {
+        Some(s) => ShardFile::new(&sweep, s, &table).to_json(),
+        None => table_text(&path, &name, &table),
     };
     std::fs::write(&path, text).map_err(|e| CliError::io(format!("cannot write `{}`: {e}", path.display())))?;
     let done = table.rows.len();
     let incomplete = if table.is_complete() { String::new() } else { format!(" of {runs}, incomplete") };
+    let slice = match shard {
+        Some(s) => {
+            format!("slice {s} of the grid: runs {} to {} of {}, ", range.start + 1, range.end, sweep.grid().len())
+        }
+        None => String::new(),
+    };
     say!(
-        "wrote {} ({} run{}{incomplete}, {} metric{}; {:.3} s on {} thread{})",
+        "wrote {} ({slice}{} run{}{incomplete}, {} metric{}; {:.3} s on {} thread{})",
         path.display(),
         done,
         if done == 1 { "" } else { "s" },
@@ -162,33 +201,68 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
     let unit_of = |n: &str| {
         compiled.model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from))
     };
-    let plotted = match plot(&plot_path, name, &table, sweep.metrics(), &unit_of) {
-        Ok(()) => {
-            say!("plotted {}", plot_path.display());
-            true
-        }
-        Err(e) => {
-            eprintln!("error: cannot draw `{}`: {e}", plot_path.display());
-            false
-        }
-    };
-    let warned: Vec<&vib_runtime::sweep::Row> = table.rows.iter().filter(|r| !r.warnings.is_empty()).collect();
-    if let Some(r) = warned.first() {
-        let at: Vec<String> = table.parameters.iter().zip(&r.parameters).map(|(n, v)| format!("{n} = {v}")).collect();
-        eprintln!(
-            "warning: {} of {done} runs gave warnings (their metrics may be inaccurate); the first, at {}: {}",
-            warned.len(),
-            at.join(", "),
-            r.warnings.join("; ")
-        );
-    }
+    let plotted = shard.is_some() || draw_table(&plot_path, &name, &table, sweep.metrics(), &unit_of);
     if !table.is_complete() {
+        report_warnings(&table);
         eprintln!(
             "error[E0504]: the sweep was interrupted: {done} of {runs} runs finished; their rows are in `{}`",
             path.display()
         );
         return Err(CliError::reported(crate::signals::exit_code(&cancel)));
     }
+    finish(&table, plotted)
+}
+
+/// The table as the extension of `path` says: JSON, or CSV.
+fn table_text(path: &Path, model: &str, table: &Table) -> String {
+    if crate::plot::extension(path).as_deref() == Some("json") {
+        let mut s = serde_json::to_string_pretty(&table.view(model)).unwrap_or_default();
+        s.push('\n');
+        s
+    } else {
+        table.to_csv()
+    }
+}
+
+/// Draws the table, saying so; false when it could not.
+fn draw_table(
+    path: &Path,
+    model: &str,
+    table: &Table,
+    metrics: &[Metric],
+    unit_of: &dyn Fn(&str) -> Option<String>,
+) -> bool {
+    match plot(path, model, table, metrics, unit_of) {
+        Ok(()) => {
+            say!("plotted {}", path.display());
+            true
+        }
+        Err(e) => {
+            eprintln!("error: cannot draw `{}`: {e}", path.display());
+            false
+        }
+    }
+}
+
+/// Says how many runs gave warnings, and the first.
+fn report_warnings(table: &Table) {
+    let warned: Vec<&vib_runtime::sweep::Row> = table.rows.iter().filter(|r| !r.warnings.is_empty()).collect();
+    if let Some(r) = warned.first() {
+        let at: Vec<String> = table.parameters.iter().zip(&r.parameters).map(|(n, v)| format!("{n} = {v}")).collect();
+        eprintln!(
+            "warning: {} of {} runs gave warnings (their metrics may be inaccurate); the first, at {}: {}",
+            warned.len(),
+            table.rows.len(),
+            at.join(", "),
+            r.warnings.join("; ")
+        );
+    }
+}
+
+/// The end of a finished sweep (or merge): its warnings and failed runs,
+/// and the exit status.
+fn finish(table: &Table, plotted: bool) -> CliResult {
+    report_warnings(table);
     let failed = table.failures();
     if failed == 0 {
         return if plotted { Ok(()) } else { Err(CliError::reported(1)) };
@@ -197,12 +271,43 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
     if let Some(r) = first {
         let at: Vec<String> = table.parameters.iter().zip(&r.parameters).map(|(n, v)| format!("{n} = {v}")).collect();
         eprintln!(
-            "error: {failed} of {runs} runs failed (their metrics are NaN, the error is in the `error` column); the first, at {}: {}",
+            "error: {failed} of {} runs failed (their metrics are NaN, the error is in the `error` column); the first, at {}: {}",
+            table.runs,
             at.join(", "),
             r.error.as_deref().unwrap_or("")
         );
     }
     Err(CliError::reported(1))
+}
+
+/// `vibc sweep --merge SLICES…`: the whole table from its slices.
+fn merge(args: &SweepArgs) -> CliResult {
+    if args.shard.is_some() || args.input.is_some() {
+        return Err(CliError::usage("--merge takes the slices' files only (no model, --param, --metric or --shard)"));
+    }
+    if let Some(p) = &args.out {
+        crate::outputs::check(p, &["csv", "json"], "--out").map_err(CliError::bad_path)?;
+    }
+    if let Some(p) = &args.plot {
+        crate::outputs::check(p, &["svg", "png"], "--plot").map_err(CliError::bad_path)?;
+    }
+    let mut files = Vec::new();
+    for p in &args.merge {
+        let text =
+            std::fs::read_to_string(p).map_err(|e| CliError::io(format!("cannot read `{}`: {e}", p.display())))?;
+        let file = ShardFile::from_json(&text).map_err(|e| CliError::failed(format!("`{}`: {e}", p.display())))?;
+        files.push((p.display().to_string(), file));
+    }
+    let (name, table) = vib_runtime::sweep::merge(files).map_err(CliError::failed)?;
+    let path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.csv")));
+    let plot_path = args.plot.clone().unwrap_or_else(|| PathBuf::from(format!("{name}_sweep.svg")));
+    std::fs::write(&path, table_text(&path, &name, &table))
+        .map_err(|e| CliError::io(format!("cannot write `{}`: {e}", path.display())))?;
+    say!("wrote {} ({} runs merged from {} slices)", path.display(), table.rows.len(), args.merge.len());
+    // The metrics as written parsed again, for the plot's labels.
+    let metrics: Vec<Metric> = table.metrics.iter().filter_map(|m| Metric::parse(m).ok()).collect();
+    let plotted = metrics.len() == table.metrics.len() && draw_table(&plot_path, &name, &table, &metrics, &|_| None);
+    finish(&table, plotted)
 }
 
 /// Draws each metric against the first parameter, one panel per metric

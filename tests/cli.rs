@@ -44,6 +44,9 @@ mod serve;
 #[path = "cli/python.rs"]
 mod python;
 
+#[path = "cli/shards.rs"]
+mod shards;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }

@@ -292,6 +292,10 @@ pub enum SweepError {
     /// A setting not found in a model compiled again for a structural value.
     #[error("`{name}` in the model compiled again: {why}")]
     Recompiled { name: String, why: String },
+    /// A slice of a sweep (`--shard`) or a merge of slices (`--merge`)
+    /// that cannot be: why.
+    #[error("{why}")]
+    Shard { why: String },
 }
 
 #[cfg(test)]

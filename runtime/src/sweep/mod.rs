@@ -33,6 +33,7 @@
 mod grid;
 mod metric;
 mod runner;
+mod shard;
 mod table;
 #[cfg(test)]
 mod tests;
@@ -40,4 +41,5 @@ mod tests;
 pub use grid::{Grid, Parameter, MAX_RUNS};
 pub use metric::{Metric, Signal, Statistic, METRIC_SYNTAX};
 pub use runner::{Recompile, Sweep};
+pub use shard::{merge, Fingerprint, Shard, ShardFile, ShardInfo, ShardRow};
 pub use table::{Row, Table};

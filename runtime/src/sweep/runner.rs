@@ -364,11 +364,24 @@ impl<'c> Sweep<'c> {
     /// thread lowers its own [`Simulator`] once and reuses it), calling
     /// `progress()` after each run. The rows are in grid order.
     pub fn run(&self, progress: &(dyn Fn() + Sync)) -> Table {
+        self.run_range(0..self.grid.len(), progress)
+    }
+
+    /// Runs the grid points `range` (a slice of the grid: a [`Shard`] of
+    /// a job array, a batch of a distributed sweep) as [`Sweep::run`]
+    /// runs them all: the table's rows are those points, in grid order,
+    /// its `first` is `range.start` and its `runs` is the range's length.
+    /// A range past the grid's end is cut at the end.
+    ///
+    /// [`Shard`]: super::Shard
+    pub fn run_range(&self, range: std::ops::Range<usize>, progress: &(dyn Fn() + Sync)) -> Table {
+        let range = range.start.min(self.grid.len())..range.end.min(self.grid.len());
         // Each worker thread's simulator. A run takes it out of the cell and
         // puts it back, so that a task the thread starts while waiting
         // inside a run (work stealing) lowers its own rather than sharing.
         let simulators: ThreadLocal<RefCell<Option<Simulator<'c>>>> = ThreadLocal::new();
-        let rows = (0..self.grid.len())
+        let rows = range
+            .clone()
             .into_par_iter()
             .map(|i| {
                 if self.cancelled() {
@@ -392,7 +405,7 @@ impl<'c> Sweep<'c> {
                 *spare = Some(sim);
             }
         }
-        self.table(rows)
+        self.table(rows, range)
     }
 
     /// Runs every grid point one after the other on this thread, with one
@@ -407,16 +420,28 @@ impl<'c> Sweep<'c> {
         if let Ok(mut spare) = self.spare.lock() {
             *spare = Some(sim);
         }
-        self.table(rows)
+        self.table(rows, 0..self.grid.len())
     }
 
-    fn table(&self, rows: Vec<Row>) -> Table {
+    fn table(&self, rows: Vec<Row>, range: std::ops::Range<usize>) -> Table {
         Table {
             parameters: self.grid.names(),
             metrics: self.metrics.iter().map(|m| m.to_string()).collect(),
             rows,
-            runs: self.grid.len(),
+            first: range.start,
+            runs: range.len(),
         }
+    }
+
+    /// The experiment every run starts from (the grid's values are added
+    /// to it), with the recorded variables the metrics need.
+    pub fn experiment(&self) -> &Experiment {
+        &self.experiment
+    }
+
+    /// The model swept.
+    pub fn compiled(&self) -> &'c Compiled {
+        self.compiled
     }
 
     /// Has the sweep been asked to stop (its experiment's token)?

@@ -22,9 +22,12 @@ pub struct Table {
     pub parameters: Vec<String>,
     pub metrics: Vec<String>,
     pub rows: Vec<Row>,
-    /// How many runs the grid has: more than `rows` if the sweep was
-    /// cancelled (its experiment's token), which keeps the runs that had
-    /// finished.
+    /// The grid index of the first row: 0, unless the table holds one
+    /// slice of the grid ([`super::Sweep::run_range`]).
+    pub first: usize,
+    /// How many runs the table was to hold (the grid's, or the slice's):
+    /// more than `rows` if the sweep was cancelled (its experiment's
+    /// token), which keeps the runs that had finished.
     pub runs: usize,
 }
 

@@ -463,6 +463,7 @@ fn sweep_csv_quotes_metric_texts() {
         parameters: vec!["a".into()],
         metrics: vec!["amplitude(x, 2)".into()],
         rows: vec![Row { parameters: vec![1.0], metrics: vec![0.5], error: None, warnings: Vec::new() }],
+        first: 0,
         runs: 1,
     };
     assert_eq!(t.to_csv(), "a,\"amplitude(x, 2)\",error\n1,0.5,\n");
@@ -525,4 +526,103 @@ fn a_sweep_over_noise_seeds_repeats_each_seed_bit_for_bit() {
         vec![x.last().unwrap().to_bits(), max_y.to_bits()],
         "the sweep's row is the run alone"
     );
+}
+
+/// The slices of a grid cover it exactly once, in order, and differ in
+/// size by at most one, for grids smaller and larger than the number of
+/// slices.
+#[test]
+fn shards_partition_the_grid() {
+    for runs in [0usize, 1, 2, 7, 10, 2000, 10_000_001] {
+        for count in [1usize, 2, 3, 8, 13] {
+            let ranges: Vec<std::ops::Range<usize>> =
+                (1..=count).map(|index| Shard { index, count }.range(runs)).collect();
+            assert_eq!(ranges[0].start, 0);
+            assert_eq!(ranges[count - 1].end, runs);
+            for w in ranges.windows(2) {
+                assert_eq!(w[0].end, w[1].start, "{runs} runs in {count}");
+            }
+            let (lo, hi) = (ranges.iter().map(|r| r.len()).min(), ranges.iter().map(|r| r.len()).max());
+            assert!(hi.unwrap() - lo.unwrap() <= 1, "{runs} runs in {count}: {ranges:?}");
+        }
+    }
+    assert_eq!(Shard::parse(" 3/8").unwrap(), Shard { index: 3, count: 8 });
+    for bad in ["3", "0/2", "3/2", "a/2", "1/0", "-1/2"] {
+        let e = Shard::parse(bad).expect_err(bad).to_string();
+        assert!(e.starts_with(&format!("--shard `{bad}`")), "{e}");
+    }
+}
+
+/// Three slices of Example 1's sweep over k, run apart (through their
+/// files) and merged in a scrambled order, give the whole sweep's table
+/// to the last bit; each steady amplitude against the closed form. The
+/// merge refuses a slice twice, a slice missing, an interrupted slice, and
+/// slices of another grid or another model.
+#[test]
+fn shards_merge_into_the_whole_sweep() {
+    fn sweep_of<'c>(compiled: &'c Compiled, specs: &[&str]) -> Sweep<'c> {
+        let grid = Grid::parse(specs).unwrap();
+        let metrics = vec![Metric::parse("amplitude(mass.s, 3)").unwrap()];
+        let mut exp = compiled.experiment();
+        exp.stop = 30.0;
+        Sweep::new(compiled, exp, grid, metrics).unwrap()
+    }
+    let compiled = example1();
+    let specs = ["springDamper.c=800:1200:7"];
+    let whole = sweep_of(&compiled, &specs).run(&|| {});
+    assert!(whole.is_complete() && whole.failures() == 0);
+    for row in &whole.rows {
+        let k = row.parameters[0];
+        let x = closed_form_amplitude(10.0, 100.0, k, 100.0, 8.16);
+        assert!((row.metrics[0] - x).abs() < 1e-4 * x, "k = {k}: {} against {x}", row.metrics[0]);
+    }
+    let file = |index: usize, count: usize, compiled: &Compiled, specs: &[&str]| {
+        let sweep = sweep_of(compiled, specs);
+        let shard = Shard { index, count };
+        let table = sweep.run_range(shard.range(sweep.grid().len()), &|| {});
+        let text = ShardFile::new(&sweep, shard, &table).to_json();
+        (format!("part{index}.json"), ShardFile::from_json(&text).expect("reads back"))
+    };
+    let parts = vec![file(3, 3, &compiled, &specs), file(1, 3, &compiled, &specs), file(2, 3, &compiled, &specs)];
+    assert_eq!(parts.iter().map(|p| p.1.rows.len()).collect::<Vec<_>>(), [3, 2, 2]);
+    let (name, merged) = merge(parts.clone()).expect("merges");
+    assert_eq!(name, "SpringMassDamper");
+    assert_eq!(merged, whole, "the merged table is the whole sweep's, bit for bit");
+    assert_eq!(merged.to_csv(), whole.to_csv());
+
+    let refused = |files: Vec<(String, ShardFile)>| merge(files).expect_err("refused").to_string();
+    let e = refused(vec![parts[0].clone(), parts[1].clone(), parts[1].clone()]);
+    assert!(e.contains("slice 1/3 is given twice: `part1.json` and `part1.json`"), "{e}");
+    let e = refused(vec![parts[0].clone()]);
+    assert!(e.contains("the slices 1/3, 2/3 are missing"), "{e}");
+    let mut cut = parts[2].clone();
+    cut.1.rows.pop();
+    let e = refused(vec![parts[0].clone(), parts[1].clone(), cut]);
+    assert!(e.contains("`part2.json` (slice 2) is incomplete: 1 of its 2 runs finished"), "{e}");
+    let other_grid = file(2, 3, &compiled, &["springDamper.c=800:1200:8"]);
+    let e = refused(vec![parts[0].clone(), parts[1].clone(), other_grid]);
+    assert!(e.contains("`part2.json` is a slice of another grid than `part3.json`"), "{e}");
+    let heavier = Compiled::from_source("smd.vib", &EXAMPLE1.replace("m = 10", "m = 11")).expect("compiles");
+    let other_model = file(2, 3, &heavier, &specs);
+    let e = refused(vec![parts[0].clone(), parts[1].clone(), other_model]);
+    assert!(e.contains("`part2.json` is a slice of a sweep of another model"), "{e}");
+}
+
+/// Numbers read back from JSON (compiled models, pickles, slices) are the
+/// bits written, for values whose shortest decimal form is long.
+#[test]
+fn json_numbers_read_back_to_their_bits() {
+    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+    for _ in 0..20_000 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let v = f64::from_bits(x);
+        if !v.is_finite() {
+            continue;
+        }
+        let text = serde_json::to_string(&v).unwrap();
+        let back: f64 = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.to_bits(), v.to_bits(), "{text}");
+    }
 }
