@@ -37,7 +37,8 @@
 //! and status codes), `instance` (the registry of live instances and the
 //! life cycle), `get_set` (values by value reference), `co_simulation`,
 //! `model_exchange`, `directional` (directional derivatives) and
-//! `description` (the variables and `modelDescription.xml`).
+//! `description` (the variables and `modelDescription.xml`); and `package`,
+//! which packs the FMU file itself (for the exporters).
 
 mod co_simulation;
 mod description;
@@ -46,6 +47,7 @@ mod ffi;
 mod get_set;
 mod instance;
 mod model_exchange;
+mod package;
 #[cfg(test)]
 mod tests;
 
@@ -56,3 +58,4 @@ pub use ffi::*;
 pub use get_set::*;
 pub use instance::*;
 pub use model_exchange::*;
+pub use package::*;

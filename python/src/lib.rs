@@ -35,6 +35,10 @@ pyo3::create_exception!(_vibc, ParameterError, PyValueError, "A parameter or sta
 /// not compile again).
 static COMPILES: AtomicU64 = AtomicU64::new(0);
 
+/// How many runs and sweeps Ctrl-C stopped (for tests: that it was the
+/// native call that stopped, not Python after it returned).
+static INTERRUPTS: AtomicU64 = AtomicU64::new(0);
+
 /// The compiler recurses on nesting depth: it runs on a thread with a
 /// large stack, as on the command line.
 const STACK_SIZE: usize = 1 << 30;
@@ -190,6 +194,12 @@ fn compile_count() -> u64 {
     COMPILES.load(Ordering::Relaxed)
 }
 
+/// How many runs and sweeps Ctrl-C stopped in this process.
+#[pyfunction]
+fn interrupt_count() -> u64 {
+    INTERRUPTS.load(Ordering::Relaxed)
+}
+
 fn unit_and_doc(v: &vib_compiler::FlatVar) -> (Option<String>, Option<String>) {
     (v.unit.as_deref().map(String::from), v.doc.as_deref().map(String::from))
 }
@@ -281,6 +291,15 @@ impl Model {
         (e.start, e.stop, e.interval, e.solver.rtol)
     }
 
+    /// Writes the model as an FMU to `path` (`kind`: `me`, `cs` or
+    /// `both`), with `library` (libvib_fmu.so) as its binary.
+    fn export_fmu(&self, py: Python<'_>, path: String, kind: String, library: String) -> PyResult<()> {
+        let kind: vib_fmu::FmuKind = kind.parse().map_err(|e| PyValueError::new_err(format!("kind must be {e}")))?;
+        let c = self.lowered.borrow_owner();
+        py.detach(|| vib_fmu::write_fmu(c, std::path::Path::new(&path), kind, std::path::Path::new(&library)))
+            .map_err(PyValueError::new_err)
+    }
+
     /// The compiled model as JSON (what pickling stores).
     fn to_json(&self, py: Python<'_>) -> String {
         let c = self.lowered.borrow_owner().clone();
@@ -324,11 +343,29 @@ impl Model {
             }
             exp.variables = Some(vars.clone());
         }
+        let cancel = vib_runtime::CancelToken::new();
+        exp.cancel = Some(cancel.clone());
+        let mut interrupted: Option<PyErr> = None;
         let (results, failure) = py.detach(|| {
             self.lowered.with_dependent(|c, pool| {
                 let idle = pool.0.lock().unwrap_or_else(|p| p.into_inner()).pop();
                 let mut sim = idle.unwrap_or_else(|| Simulator::new(&c.model, c.system.clone()));
-                let outcome = sim.run(&exp, &mut |_| {});
+                // Ctrl-C (a Jupyter interrupt): looked at after an output
+                // point, at most every 0.1 s, with the GIL taken back for
+                // that moment (Python runs signal handlers on the main
+                // thread only, so this is the thread to look from).
+                let mut last = std::time::Instant::now();
+                let mut watch = |_: f64| {
+                    if interrupted.is_none() && last.elapsed() >= std::time::Duration::from_millis(100) {
+                        last = std::time::Instant::now();
+                        if let Err(e) = Python::attach(|py| py.check_signals()) {
+                            cancel.cancel();
+                            INTERRUPTS.fetch_add(1, Ordering::Relaxed);
+                            interrupted = Some(e);
+                        }
+                    }
+                };
+                let outcome = sim.run(&exp, &mut watch);
                 pool.0.lock().unwrap_or_else(|p| p.into_inner()).push(sim);
                 match outcome {
                     Ok(r) => (r, None),
@@ -336,6 +373,9 @@ impl Model {
                 }
             })
         });
+        if let Some(e) = interrupted {
+            return Err(e);
+        }
         let results = match &vars {
             Some(v) => results.select(v),
             None => results,
@@ -350,6 +390,117 @@ impl Model {
             (e.code(), e.diagnostic.message.clone(), e.time, text)
         });
         (time, results.names, values, error).into_pyobject(py).map(|b| b.into_any())
+    }
+
+    /// Runs the grid points `first..last` (default all) of the Cartesian
+    /// product of `grid` (pairs of a parameter or `x.start` name and its
+    /// values; the first varies slowest) on `threads` threads (default one
+    /// per core), with the GIL released; each run reduced to `metrics`.
+    /// Returns `(first, parameters, metrics, errors, warnings, complete)`:
+    /// two 2-D arrays (a row per run), a list of `None` or the run's error,
+    /// a list of lists of warnings, and whether every run of the range
+    /// ran (Ctrl-C stops it: the runs that finished, then
+    /// `KeyboardInterrupt`). `progress(done)` is called on this thread
+    /// about every 0.1 s.
+    #[pyo3(signature = (grid, metrics, first=0, last=None, threads=None, stop_time=None, interval=None, tol=None, atol=None, params=None, starts=None, progress=None))]
+    // Python's keyword arguments fix the signature (the CLI's options).
+    #[allow(clippy::too_many_arguments)]
+    fn sweep<'py>(
+        &self,
+        py: Python<'py>,
+        grid: Vec<(String, Vec<f64>)>,
+        metrics: Vec<String>,
+        first: usize,
+        last: Option<usize>,
+        threads: Option<usize>,
+        stop_time: Option<f64>,
+        interval: Option<f64>,
+        tol: Option<f64>,
+        atol: Option<f64>,
+        params: Option<BTreeMap<String, f64>>,
+        starts: Option<BTreeMap<String, f64>>,
+        progress: Option<Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        use vib_runtime::sweep::{Grid, Metric, Parameter, Sweep};
+        let c = self.lowered.borrow_owner();
+        let mut exp = experiment(c, stop_time, interval, tol, atol)?;
+        let set = self.experiment_with(params, starts)?;
+        (exp.parameters, exp.starts) = (set.parameters, set.starts);
+        let cancel = vib_runtime::CancelToken::new();
+        exp.cancel = Some(cancel.clone());
+        let grid = if grid.is_empty() {
+            Grid::single()
+        } else {
+            Grid::new(grid.into_iter().map(|(name, values)| Parameter { name, values }).collect())
+                .map_err(analysis_error)?
+        };
+        let metrics = metrics
+            .iter()
+            .map(|m| Metric::parse(m).map_err(|e| PyValueError::new_err(e.to_string())))
+            .collect::<PyResult<Vec<_>>>()?;
+        let sweep = Sweep::new(c, exp, grid, metrics).map_err(analysis_error)?;
+        let runs = sweep.grid().len();
+        let range = first.min(runs)..last.unwrap_or(runs).clamp(first.min(runs), runs);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.unwrap_or(0))
+            .build()
+            .map_err(|e| PyException::new_err(format!("cannot start the worker threads: {e}")))?;
+        let done = std::sync::atomic::AtomicUsize::new(0);
+        let step = || {
+            done.fetch_add(1, Ordering::Relaxed);
+        };
+        let ended = (Mutex::new(false), std::sync::Condvar::new());
+        let mut interrupted = None;
+        let table = std::thread::scope(|scope| {
+            let worker = scope.spawn(|| {
+                let table = pool.install(|| sweep.run_range(range.clone(), &step));
+                *ended.0.lock().unwrap_or_else(|p| p.into_inner()) = true;
+                ended.1.notify_all();
+                table
+            });
+            // This thread (the one that called, the main thread in a
+            // script) waits with the GIL released, and looks at Ctrl-C and
+            // reports progress between waits.
+            loop {
+                let finished = py.detach(|| {
+                    let flag = ended.0.lock().unwrap_or_else(|p| p.into_inner());
+                    let wait = std::time::Duration::from_millis(100);
+                    let (flag, _) = ended.1.wait_timeout_while(flag, wait, |f| !*f).unwrap_or_else(|p| p.into_inner());
+                    *flag
+                });
+                if interrupted.is_none() {
+                    if let Err(e) = py.check_signals() {
+                        cancel.cancel();
+                        INTERRUPTS.fetch_add(1, Ordering::Relaxed);
+                        interrupted = Some(e);
+                    }
+                }
+                if let Some(p) = &progress {
+                    if let Err(e) = p.call1((done.load(Ordering::Relaxed),)) {
+                        cancel.cancel();
+                        interrupted.get_or_insert(e);
+                    }
+                }
+                if finished {
+                    break;
+                }
+            }
+            worker.join()
+        })
+        .map_err(|_| PyException::new_err("vibc: internal error in a sweep (this is a bug; please report it)"))?;
+        if let Some(e) = interrupted {
+            return Err(e);
+        }
+        let (p, m) = (table.parameters.len(), table.metrics.len());
+        let n = table.rows.len();
+        let values: Vec<f64> = table.rows.iter().flat_map(|r| r.parameters.iter().copied()).collect();
+        let results: Vec<f64> = table.rows.iter().flat_map(|r| r.metrics.iter().copied()).collect();
+        let errors: Vec<Option<String>> = table.rows.iter().map(|r| r.error.clone()).collect();
+        let warnings: Vec<Vec<String>> = table.rows.iter().map(|r| r.warnings.clone()).collect();
+        let complete = table.is_complete();
+        let values = PyArray1::from_vec(py, values).reshape([n, p])?;
+        let results = PyArray1::from_vec(py, results).reshape([n, m])?;
+        (table.first, values, results, errors, warnings, complete).into_pyobject(py).map(|b| b.into_any())
     }
 
     /// `x' = A x + B u, y = C x + D u` about `at`: a dict with `A`, `B`,
@@ -505,8 +656,11 @@ impl Model {
 /// A runtime error of an analysis as a Python exception: names and values
 /// as `ParameterError`, the rest (singular, no equilibrium) as `ValueError`.
 fn analysis_error(e: vib_runtime::Error) -> PyErr {
+    use vib_runtime::error::SweepError;
     match e {
-        vib_runtime::Error::Name(_) | vib_runtime::Error::Invalid(_) => ParameterError::new_err(e.to_string()),
+        vib_runtime::Error::Name(_)
+        | vib_runtime::Error::Invalid(_)
+        | vib_runtime::Error::Sweep(SweepError::Parameter { .. }) => ParameterError::new_err(e.to_string()),
         e => PyValueError::new_err(e.to_string()),
     }
 }
@@ -590,6 +744,7 @@ fn _vibc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(compile, m)?)?;
     m.add_function(wrap_pyfunction!(from_json, m)?)?;
     m.add_function(wrap_pyfunction!(compile_count, m)?)?;
+    m.add_function(wrap_pyfunction!(interrupt_count, m)?)?;
     m.add("CompileError", m.py().get_type::<CompileError>())?;
     m.add("ParameterError", m.py().get_type::<ParameterError>())?;
     Ok(())

@@ -172,6 +172,22 @@ class Linear:
     outputs: List[str]
     time: float
 
+    def to_control(self) -> Any:
+        """The model as a python-control `StateSpace`, with the states',
+        inputs' and outputs' names (python-control must be installed).
+        python-control keeps `.` for subsystems' signals, so the names are
+        written with `_` for `.` (`mass.s` is `mass_s`)."""
+        import control  # optional dependency
+
+        def labels(names: List[str]) -> List[str]:
+            out = [n.replace(".", "_") for n in names]
+            if len(set(out)) != len(out):
+                raise ValueError(f"two names are the same with `_` for `.`: {names}")
+            return out
+
+        return control.ss(self.A, self.B, self.C, self.D, states=labels(self.states), inputs=labels(self.inputs),
+                          outputs=labels(self.outputs))
+
 
 @dataclass(frozen=True)
 class Mode:
@@ -197,9 +213,12 @@ class Model:
     like: parameter and start values given to `simulate` do not compile it
     again. Usable from several threads at once; picklable."""
 
-    def __init__(self, native: "_vibc.Model"):
+    def __init__(self, native: "_vibc.Model", source: Optional[Tuple[str, Optional[str], Dict[str, str], List[str]]] = None):
         self._native = native
         self._units = {v["name"]: v["unit"] for v in native.variables}
+        # What it was compiled from (source, model, set, lib), to compile
+        # it again for a structural parameter's values; None when unpickled.
+        self._source = source
 
     @property
     def name(self) -> str:
@@ -301,6 +320,57 @@ class Model:
                                        _floats(input_values), _floats(params), _floats(starts))
         return re + 1j * im
 
+    def sweep(
+        self,
+        grid: Mapping[str, Sequence[float]],
+        metrics: Sequence[str],
+        *,
+        client: Any = None,
+        threads: Optional[int] = None,
+        batch_size: Optional[int] = None,
+        progress: bool = True,
+        stop_time: Optional[float] = None,
+        interval: Optional[float] = None,
+        tol: Optional[float] = None,
+        atol: Optional[float] = None,
+        params: Optional[Mapping[str, float]] = None,
+        starts: Optional[Mapping[str, float]] = None,
+    ) -> Any:
+        """Simulates at every point of `grid` and reduces each run to
+        `metrics`, as `vibc sweep`: a pandas DataFrame with a column per
+        grid name and per metric (named as written) and `error` (None, or
+        why that run failed: its metrics are NaN), a row per point in grid
+        order (the Cartesian product, the first name varying slowest).
+
+        `grid` maps parameter names, or `x.start` for a start value, to
+        their values. A structural parameter is compiled again for each of
+        its values (on this machine), which needs a model compiled from its
+        source in this process. `metrics` are the command line's metric
+        expressions: `max(abs(mass.s))`, `amplitude(mass.s, 3)`,
+        `final(mass.v)`, …
+
+        Without `client`, the runs go on `threads` threads of this process
+        (default one per core) with the GIL released. With a
+        `dask.distributed.Client`, the compiled model is sent once to every
+        worker, the grid is cut into batches of `batch_size` points
+        (default: about four per worker thread) that run there on one
+        thread each, and the rows come back in grid order; on one machine
+        the table is the local one to the last bit. `progress` shows a
+        tqdm bar when tqdm is installed. Ctrl-C stops the sweep
+        (`KeyboardInterrupt`; Dask's tasks are cancelled)."""
+        from ._sweep import sweep
+
+        return sweep(self, grid, metrics, client=client, threads=threads, batch_size=batch_size,
+                      progress=progress, options=dict(stop_time=stop_time, interval=interval, tol=tol, atol=atol,
+                                                      params=_floats(params), starts=_floats(starts)))
+
+    def export_fmu(self, path: Union[str, "os.PathLike[str]"], kind: str = "both") -> None:
+        """Writes the model as an FMI 2.0 FMU, as `vibc export-fmu`: `kind`
+        is "me" (Model Exchange), "cs" (Co-Simulation) or "both". The FMU
+        holds vibc's FMU library, found next to this package's native
+        module, in `$VIBC_FMU_LIBRARY`, or next to a `vibc` on PATH."""
+        self._native.export_fmu(os.fspath(path), kind, _fmu_library())
+
     def to_json(self) -> str:
         """The compiled model as JSON (`Compiled::to_json`; what pickling stores)."""
         return self._native.to_json()
@@ -330,19 +400,39 @@ def compile(
     `CompileError`, whose `diagnostics` list every error (file, line,
     column, code, message, hint) and whose `str()` is the command line's
     rendering."""
-    overrides = [f"{k}={_literal(v)}" for k, v in (set or {}).items()]
+    settings = {k: _literal(v) for k, v in (set or {}).items()}
+    libs = [os.fspath(p) for p in (lib or [])]
     try:
-        native = _vibc.compile(os.fspath(source), model, overrides, [os.fspath(p) for p in (lib or [])])
+        native = _vibc.compile(os.fspath(source), model, [f"{k}={v}" for k, v in settings.items()], libs)
     except _vibc.CompileError as e:
         text, diagnostics = e.args
         raise CompileError(text, [Diagnostic(**d) for d in diagnostics]) from None
-    return Model(native)
+    return Model(native, (os.fspath(source), model, settings, libs))
 
 
 def compile_count() -> int:
     """How many models this process compiled (tests check that setting
     values does not compile again)."""
     return _vibc.compile_count()
+
+
+def _fmu_library() -> str:
+    """vibc's FMU library (libvib_fmu.so), which every FMU holds."""
+    import shutil
+
+    here = os.path.dirname(os.path.realpath(_vibc.__file__))
+    candidates = [os.environ.get("VIBC_FMU_LIBRARY", ""), os.path.join(here, "libvib_fmu.so"),
+                  os.path.join(os.path.dirname(os.path.abspath(_vibc.__file__)), "libvib_fmu.so")]
+    exe = shutil.which("vibc")
+    if exe:
+        candidates.append(os.path.join(os.path.dirname(os.path.realpath(exe)), "libvib_fmu.so"))
+    for c in candidates:
+        if c and os.path.isfile(c):
+            return c
+    raise FileNotFoundError(
+        "vibc's FMU library libvib_fmu.so was not found (not in $VIBC_FMU_LIBRARY, next to the vibc package, "
+        "or next to a vibc on PATH): `make run` (cargo build --release) builds it in target/release/; "
+        "point VIBC_FMU_LIBRARY at it")
 
 
 def _literal(v: Union[float, bool, str]) -> str:

@@ -11,8 +11,8 @@
 //! (`pip install ./python` builds a wheel with maturin, for users.)
 //!
 //! In: `python/` and `target/venv` (tests/requirements.txt pins pytest,
-//! NumPy, pandas and matplotlib). Out: one test that fails with pytest's
-//! report.
+//! NumPy, pandas, matplotlib, Dask, tqdm, python-control and the notebook
+//! runner). Out: one test that fails with pytest's report.
 //!
 //! Must not: build in release (the benchmarks do), or write outside
 //! `target/`.
@@ -35,10 +35,17 @@ fn staged_package(venv: &Path) -> PathBuf {
     let package = stage.join("vibc");
     let _ = std::fs::remove_dir_all(&package);
     std::fs::create_dir_all(&package).expect("target/python/vibc");
-    for file in ["__init__.py", "_vibc.pyi", "py.typed"] {
-        std::os::unix::fs::symlink(root().join("python/vibc").join(file), package.join(file)).expect("link");
+    for entry in std::fs::read_dir(root().join("python/vibc")).expect("python/vibc") {
+        let path = entry.expect("an entry").path();
+        let name = path.file_name().expect("a name").to_owned();
+        let is_source = path.extension().is_some_and(|e| e == "py" || e == "pyi") || name == "py.typed";
+        if is_source {
+            std::os::unix::fs::symlink(&path, package.join(name)).expect("link");
+        }
     }
     std::os::unix::fs::symlink(profile_dir.join("lib_vibc.so"), package.join("_vibc.abi3.so")).expect("link");
+    // What `Model.export_fmu` packs, found next to the native module.
+    std::os::unix::fs::symlink(profile_dir.join("libvib_fmu.so"), package.join("libvib_fmu.so")).expect("link");
     let purelib = Command::new(venv.join("bin/python"))
         .args(["-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"])
         .output()

@@ -158,6 +158,13 @@ impl Grid {
         Ok(Grid { parameters })
     }
 
+    /// The grid of no parameters: one point, the experiment as it is (for
+    /// a caller that sweeps the other parameters itself, a structural one
+    /// by compiling again per value, as the Python package does).
+    pub fn single() -> Grid {
+        Grid { parameters: Vec::new() }
+    }
+
     /// Parses each `--param` (see [`Parameter::parse`]) and forms the grid.
     pub fn parse<S: AsRef<str>>(specs: &[S]) -> Result<Grid, Error> {
         Grid::new(specs.iter().map(|s| Parameter::parse(s.as_ref())).collect::<Result<_, _>>()?)
