@@ -503,6 +503,40 @@ impl Model {
         (table.first, values, results, errors, warnings, complete).into_pyobject(py).map(|b| b.into_any())
     }
 
+    /// Starts a session from consistent initial values: a simulation that
+    /// the caller advances (and whose top-level inputs it sets) as it goes.
+    #[pyo3(signature = (stop_time=None, tol=None, atol=None, params=None, starts=None))]
+    fn session(
+        &self,
+        py: Python<'_>,
+        stop_time: Option<f64>,
+        tol: Option<f64>,
+        atol: Option<f64>,
+        params: Option<BTreeMap<String, f64>>,
+        starts: Option<BTreeMap<String, f64>>,
+    ) -> PyResult<Session> {
+        let c = self.lowered.borrow_owner();
+        let mut exp = experiment(c, stop_time, None, tol, atol)?;
+        let set = self.experiment_with(params, starts)?;
+        (exp.parameters, exp.starts) = (set.parameters, set.starts);
+        let started = py.detach(|| {
+            self.lowered.with_dependent(|c, pool| {
+                let idle = pool.0.lock().unwrap_or_else(|p| p.into_inner()).pop();
+                let mut sim = idle.unwrap_or_else(|| Simulator::new(&c.model, c.system.clone()));
+                let started = sim.start(&exp);
+                pool.0.lock().unwrap_or_else(|p| p.into_inner()).push(sim);
+                started
+            })
+        });
+        let session = started.map_err(|f| run_error(&f.error))?;
+        let vars = &c.model.variables;
+        let inputs = (0..vars.len())
+            .filter(|i| vars[*i].external_input)
+            .map(|i| (vars[i].name.clone(), vib_compiler::VarId(i as u32)))
+            .collect();
+        Ok(Session { inner: Mutex::new(session), inputs })
+    }
+
     /// `x' = A x + B u, y = C x + D u` about `at`: a dict with `A`, `B`,
     /// `C`, `D` (NumPy arrays), `states`, `inputs`, `outputs`, `time`.
     #[pyo3(signature = (inputs, outputs, at=None, input_values=None, params=None, starts=None))]
@@ -653,6 +687,101 @@ impl Model {
     }
 }
 
+/// A simulation in progress (`Model.session`), advanced from Python.
+#[pyclass(frozen, module = "vibc._vibc")]
+struct Session {
+    inner: Mutex<vib_runtime::Session>,
+    /// The model's top-level inputs, by name.
+    inputs: Vec<(String, vib_compiler::VarId)>,
+}
+
+pyo3::create_exception!(_vibc, RunError, PyException, "A run that stopped: (code, message, time, text).");
+
+/// A run's error as `RunError((code, message, time, text))`, which the
+/// Python half raises as `SimulationError`.
+fn run_error(e: &vib_runtime::report::RunError) -> PyErr {
+    let text = format!("error[{}]: {}", e.code(), e.diagnostic.message)
+        + &e.diagnostic.hint.as_ref().map(|h| format!("\n  = help: {h}")).unwrap_or_default();
+    RunError::new_err((e.code().to_string(), e.diagnostic.message.clone(), e.time, text))
+}
+
+impl Session {
+    fn lock(&self) -> std::sync::MutexGuard<'_, vib_runtime::Session> {
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+#[pymethods]
+impl Session {
+    /// The current time.
+    #[getter]
+    fn time(&self) -> f64 {
+        self.lock().time()
+    }
+
+    /// The stop time (never passed).
+    #[getter]
+    fn stop_time(&self) -> f64 {
+        self.lock().stop_time()
+    }
+
+    /// The recorded variables' names.
+    #[getter]
+    fn names(&self) -> Vec<String> {
+        self.lock().names().to_vec()
+    }
+
+    /// The model's top-level inputs' names.
+    #[getter]
+    fn inputs(&self) -> Vec<String> {
+        self.inputs.iter().map(|(n, _)| n.clone()).collect()
+    }
+
+    /// The recorded variables' values at the current time, in `names`' order.
+    fn values<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let values = self.lock().values();
+        PyArray1::from_vec(py, values)
+    }
+
+    /// The current value of top-level input `name`.
+    fn input(&self, name: &str) -> PyResult<f64> {
+        let id = self.input_id(name)?;
+        Ok(self.lock().input(id).unwrap_or(f64::NAN))
+    }
+
+    /// Sets top-level input `name` to `value` from now on (held until set
+    /// again; the integration restarts here, as at an event).
+    fn set_input(&self, py: Python<'_>, name: &str, value: f64) -> PyResult<()> {
+        let id = self.input_id(name)?;
+        py.detach(|| self.lock().set_input(id, value)).map_err(|e| match e {
+            vib_runtime::Error::Run(r) => run_error(&r),
+            e => ParameterError::new_err(format!("`{name}`: {e}")),
+        })
+    }
+
+    /// Integrates to `t` (at most the stop time), with the GIL released,
+    /// handling events on the way. On failure the session stays at the
+    /// last time reached.
+    fn advance_to(&self, py: Python<'_>, t: f64) -> PyResult<()> {
+        if !t.is_finite() {
+            return Err(PyValueError::new_err(format!("the time to advance to must be finite (it is {t})")));
+        }
+        py.detach(|| self.lock().advance_to(t)).map_err(|e| run_error(&e))
+    }
+}
+
+impl Session {
+    fn input_id(&self, name: &str) -> PyResult<vib_compiler::VarId> {
+        self.inputs.iter().find(|(n, _)| n == name).map(|(_, v)| *v).ok_or_else(|| {
+            let known: Vec<&str> = self.inputs.iter().map(|(n, _)| n.as_str()).collect();
+            ParameterError::new_err(format!(
+                "`{name}` is not an input of the model (its inputs: {})",
+                if known.is_empty() { "none".to_string() } else { known.join(", ") }
+            ))
+        })
+    }
+}
+
 /// A runtime error of an analysis as a Python exception: names and values
 /// as `ParameterError`, the rest (singular, no equilibrium) as `ValueError`.
 fn analysis_error(e: vib_runtime::Error) -> PyErr {
@@ -741,11 +870,13 @@ fn start_not_settable(_model: &FlatModel, name: &str, e: StartNotSettable) -> Py
 #[pymodule]
 fn _vibc(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Model>()?;
+    m.add_class::<Session>()?;
     m.add_function(wrap_pyfunction!(compile, m)?)?;
     m.add_function(wrap_pyfunction!(from_json, m)?)?;
     m.add_function(wrap_pyfunction!(compile_count, m)?)?;
     m.add_function(wrap_pyfunction!(interrupt_count, m)?)?;
     m.add("CompileError", m.py().get_type::<CompileError>())?;
     m.add("ParameterError", m.py().get_type::<ParameterError>())?;
+    m.add("RunError", m.py().get_type::<RunError>())?;
     Ok(())
 }

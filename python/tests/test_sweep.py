@@ -179,3 +179,46 @@ def test_a_linear_model_as_a_python_control_state_space(example1):
     assert abs(control.dcgain(sys) - 1e-3) < 1e-12
     poles = sorted(control.poles(sys), key=lambda p: p.imag)
     assert np.allclose(poles, [complex(-5, -math.sqrt(75)), complex(-5, math.sqrt(75))], atol=1e-9)
+
+
+DRIVEN = """model Driven "Example 1's mass, spring and damper, driven by an input force"
+  input Real u "force";
+  parameter Real m = 10, c = 100, k = 1000;
+  Real x(start = 0, fixed = true);
+  Real v(start = 0, fixed = true);
+equation
+  der(x) = v;
+  m*der(v) = u - c*v - k*x;
+end Driven;
+"""
+
+
+def step_response(t, m=10.0, c=100.0, k=1000.0):
+    """x(t)/F of m x'' + c x' + k x = F (t >= 0), at rest at 0, derived
+    here: (1 - e^(-z wn t)(cos wd t + z/sqrt(1-z^2) sin wd t))/k."""
+    if t <= 0:
+        return 0.0
+    wn, z = math.sqrt(k / m), c / (2 * math.sqrt(k * m))
+    wd = wn * math.sqrt(1 - z * z)
+    return (1 - math.exp(-z * wn * t) * (math.cos(wd * t) + z / math.sqrt(1 - z * z) * math.sin(wd * t))) / k
+
+
+def test_a_session_is_driven_from_python_step_by_step():
+    model = vibc.compile(DRIVEN)
+    s = model.session(stop_time=3, tol=1e-10)
+    assert s.inputs == ["u"] and s.time == 0 and s["x"] == 0
+    # 50 N from t = 0 to 1, then 0: x = 50 (h(t) - h(t - 1)), superposed.
+    s.set_input("u", 50.0)
+    worst = 0.0
+    while s.time < 3 - 1e-9:
+        if abs(s.time - 1.0) < 1e-9:
+            s.set_input("u", 0.0)
+        s.step(0.01)
+        expected = 50 * (step_response(s.time) - step_response(s.time - 1.0))
+        worst = max(worst, abs(s["x"] - expected))
+    assert worst < 1e-7, worst
+    assert abs(s.time - 3) < 1e-9 and s["u"] == 0.0 and set(s.values()) >= {"x", "v"}
+    with pytest.raises(vibc.ParameterError, match="its inputs: u"):
+        s.set_input("x", 1.0)
+    with pytest.raises(ValueError, match="finite"):
+        s.advance_to(float("nan"))

@@ -28,7 +28,7 @@ from . import _vibc
 from ._vibc import ParameterError
 
 __all__ = [
-    "compile", "Model", "Result", "Parameter", "Variable", "Diagnostic", "Linear", "Mode",
+    "compile", "Model", "Session", "Result", "Parameter", "Variable", "Diagnostic", "Linear", "Mode",
     "CompileError", "ParameterError", "SimulationError", "compile_count",
 ]
 
@@ -61,9 +61,10 @@ class CompileError(Exception):
 
 class SimulationError(RuntimeError):
     """A run that failed: `code` (E05xx), `message`, `time` where it
-    stopped, and `result`, what it computed up to there."""
+    stopped, and `result`, what it computed up to there (None for a
+    session, which stays at that time)."""
 
-    def __init__(self, code: str, message: str, time: float, text: str, result: "Result"):
+    def __init__(self, code: str, message: str, time: float, text: str, result: Optional["Result"]):
         super().__init__(text)
         self.code, self.message, self.time, self.result = code, message, time, result
 
@@ -320,6 +321,25 @@ class Model:
                                        _floats(input_values), _floats(params), _floats(starts))
         return re + 1j * im
 
+    def session(
+        self,
+        stop_time: Optional[float] = None,
+        tol: Optional[float] = None,
+        atol: Optional[float] = None,
+        params: Optional[Mapping[str, float]] = None,
+        starts: Optional[Mapping[str, float]] = None,
+    ) -> "Session":
+        """A simulation you advance yourself (co-simulation from Python):
+        it starts from consistent initial values at the start time; set
+        the model's top-level inputs and advance it step by step, reading
+        values as you go. `params` and `starts` as for `simulate`. A start
+        that fails raises `SimulationError`."""
+        try:
+            native = self._native.session(stop_time, tol, atol, _floats(params), _floats(starts))
+        except _vibc.RunError as e:
+            raise SimulationError(*e.args, None) from None
+        return Session(native)
+
     def sweep(
         self,
         grid: Mapping[str, Sequence[float]],
@@ -380,6 +400,71 @@ class Model:
 
     def __repr__(self) -> str:
         return f"<vibc.Model {self.name}: {len(self.states)} states>"
+
+
+class Session:
+    """A simulation in progress (from `Model.session`): `time`, `names`,
+    `inputs`; `session["mass.s"]` is a variable's value now; `set_input`
+    holds an input at a value from now on (the integration restarts
+    there, as at an event); `advance_to(t)` or `step(dt)` integrate, with
+    the GIL released, handling events on the way. A failure raises
+    `SimulationError` and leaves the session at the last time reached."""
+
+    def __init__(self, native: "_vibc.Session"):
+        self._native = native
+        self._index = {n: k for k, n in enumerate(native.names)}
+
+    @property
+    def time(self) -> float:
+        """The current time."""
+        return self._native.time
+
+    @property
+    def stop_time(self) -> float:
+        """The stop time, never passed."""
+        return self._native.stop_time
+
+    @property
+    def names(self) -> List[str]:
+        """The variables a session reads."""
+        return self._native.names
+
+    @property
+    def inputs(self) -> List[str]:
+        """The model's top-level inputs."""
+        return self._native.inputs
+
+    def __getitem__(self, name: str) -> float:
+        if name in self._index:
+            return float(self._native.values()[self._index[name]])
+        if name in self._native.inputs:
+            return self._native.input(name)
+        raise KeyError(f"the session has no variable `{name}` (see .names)")
+
+    def values(self) -> Dict[str, float]:
+        """Every variable's value now."""
+        return dict(zip(self._native.names, self._native.values().tolist()))
+
+    def set_input(self, name: str, value: float) -> None:
+        """Holds top-level input `name` at `value` from now on."""
+        try:
+            self._native.set_input(name, float(value))
+        except _vibc.RunError as e:
+            raise SimulationError(*e.args, None) from None
+
+    def advance_to(self, t: float) -> None:
+        """Integrates to time `t` (at most the stop time)."""
+        try:
+            self._native.advance_to(float(t))
+        except _vibc.RunError as e:
+            raise SimulationError(*e.args, None) from None
+
+    def step(self, dt: float) -> None:
+        """Integrates `dt` further."""
+        self.advance_to(self.time + dt)
+
+    def __repr__(self) -> str:
+        return f"<vibc.Session at t = {self.time:g} of {self.stop_time:g}: {len(self.inputs)} inputs>"
 
 
 def _from_json(text: str) -> Model:

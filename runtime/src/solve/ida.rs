@@ -186,6 +186,16 @@ pub struct Ida<P: DaeProblem + 'static> {
     earlier: Stats,
 }
 
+// SAFETY: every SUNDIALS object behind these pointers (the context, IDA's
+// memory, the vectors, the matrix and the linear solver) was created by
+// this `Ida` for it alone and is freed by its `Drop`, and the user data is
+// the owned `Box`; SUNDIALS keeps no thread-local state for them (serial
+// vectors, a context without a profiler or MPI communicator), so moving
+// the whole to another thread, which then has it alone, is sound (a
+// Python session advanced with the GIL released). Not `Sync`: IDA's calls
+// mutate all of it.
+unsafe impl<P: DaeProblem + Send + 'static> Send for Ida<P> {}
+
 /// The values of a serial N_Vector.
 ///
 /// # Safety
