@@ -39,6 +39,8 @@ def sweep(model: Any, grid: Any, metrics: Sequence[str], *, client: Any, threads
         raise ValueError("a sweep needs at least one metric, e.g. `max(abs(mass.s))`")
     if batch_size is not None and batch_size < 1:
         raise ValueError("batch_size must be at least 1")
+    if threads is not None and threads < 1:
+        raise ValueError("threads must be at least 1 (None: one per core)")
     total = math.prod(len(v) for v in values)
     structural = {p.name for p in model.parameters if p.structural}
     bar = _bar(total) if progress else None
@@ -95,11 +97,11 @@ def _on_dask(client: Any, model: Any, grid: List[Tuple[str, List[float]]], metri
     shipped = client.scatter(model, broadcast=True, hash=False)
     spans = [(a, min(a + batch_size, total)) for a in range(0, total, batch_size)]
     futures = [client.submit(run_batch, shipped, grid, metrics, a, b, options, pure=False) for a, b in spans]
+    sizes = {f.key: b - a for f, (a, b) in zip(futures, spans)}
     try:
         for future in as_completed(futures):
             if bar is not None:
-                first, last = spans[futures.index(future)]
-                bar.update(last - first)
+                bar.update(sizes[future.key])
         parts: List[Part] = client.gather(futures)
     except BaseException:
         client.cancel(futures)
