@@ -506,6 +506,8 @@ impl Model {
     /// Starts a session from consistent initial values: a simulation that
     /// the caller advances (and whose top-level inputs it sets) as it goes.
     #[pyo3(signature = (stop_time=None, tol=None, atol=None, params=None, starts=None))]
+    // Python's keyword arguments fix the signature (the CLI's options).
+    #[allow(clippy::too_many_arguments)]
     fn session(
         &self,
         py: Python<'_>,
