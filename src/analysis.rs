@@ -150,11 +150,12 @@ fn linearized_as(
     let input_values = input_values(&point.input_values).map_err(|e| CliError::usage(format!("--input-value: {e}")))?;
     let (c, reduced, settings) = compile_for_run(input);
     render::diagnostics(&c);
-    let (Some(model), Some(_)) = (&c.model, reduced) else { return Err(CliError::reported(1)) };
+    let (Some(model), Some(reduced)) = (&c.model, reduced) else { return Err(CliError::reported(1)) };
     let mut exp = experiment.apply(model).map_err(CliError::usage)?;
     settings.apply(&mut exp);
     let options = linear::Options { input_values, state_space: !sparse };
-    let lin = linear::linearize_with(model, inputs, outputs, point.at, &exp, &options).map_err(CliError::failed)?;
+    let lin = linear::linearize_reduced(model, &reduced, (inputs, outputs), point.at, &exp, &options)
+        .map_err(CliError::failed)?;
     for w in &lin.warnings {
         eprintln!("warning[{}]: {}\n  = help: {}", w.code, w.message, w.hint);
     }

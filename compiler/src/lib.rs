@@ -44,7 +44,9 @@ pub use flatten::flat::{
     Causality, FExpr, FlatEnumeration, FlatModel, FlatObject, FlatVar, Origin, OriginKind, ScalarType, VarId,
     Variability,
 };
-pub use structure::reduced::{reduce_model, Discrete, Output, ReducedSystem, Unknown, WhenAction};
+pub use structure::reduced::{
+    reduce_model, reductions_on_this_thread, Discrete, Output, ReducedSystem, Unknown, WhenAction,
+};
 pub use structure::{Positions, SymbolPosition};
 pub use symbolic::{ExprId, ExprPool, Node, Sym};
 /// A value of the function interpreter (arguments and results of calls, external ones too).

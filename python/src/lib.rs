@@ -684,8 +684,9 @@ impl Model {
                 at.extract::<String>()?.parse().map_err(|e: vib_runtime::Error| PyValueError::new_err(e.to_string()))?
             }
         };
-        let model = &self.lowered.borrow_owner().model;
-        py.detach(|| linear::linearize_with(model, &io.0, &io.1, at, &exp, &options)).map_err(analysis_error)
+        let c = self.lowered.borrow_owner();
+        py.detach(|| linear::linearize_reduced(&c.model, &c.system, (&io.0, &io.1), at, &exp, &options))
+            .map_err(analysis_error)
     }
 }
 

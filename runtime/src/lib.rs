@@ -80,6 +80,12 @@ mod library_hybrid_tests;
 #[cfg(test)]
 mod library_tests;
 #[cfg(test)]
+mod scaling_tests;
+/// The unit tests count each thread's allocations (`scaling_tests`).
+#[cfg(test)]
+#[global_allocator]
+static ALLOCATOR: scaling_tests::Counting = scaling_tests::Counting;
+#[cfg(test)]
 mod tests;
 #[cfg(test)]
 mod trust_tests;

@@ -131,7 +131,11 @@ impl Node {
 #[derive(Clone, Default)]
 pub struct ExprPool {
     nodes: Vec<Node>,
-    index: HashMap<Node, ExprId>,
+    /// The hash-consing index: each node's id, found by the node's hash
+    /// and compared with the node in `nodes`, so a node is stored once
+    /// (a map keyed by the nodes held each twice; its table was the
+    /// compiler's largest allocation).
+    index: hashbrown::HashTable<ExprId>,
     /// The functions that `Node::FnCall`s call (and their derivatives,
     /// added as differentiation needs them).
     pub functions: crate::function::FunctionTable,
@@ -177,7 +181,7 @@ impl Serialize for ExprPool {
 impl<'de> Deserialize<'de> for ExprPool {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<ExprPool, D::Error> {
         let PoolData { nodes, functions, sites } = PoolData::deserialize(d)?;
-        let mut index = HashMap::default();
+        let mut index = hashbrown::HashTable::with_capacity(nodes.len());
         for (i, n) in nodes.iter().enumerate() {
             if children(n).iter().any(|c| c.0 as usize >= i) {
                 return Err(serde::de::Error::custom(format!("expression {i} refers to a later expression")));
@@ -190,7 +194,10 @@ impl<'de> Deserialize<'de> for ExprPool {
                     return Err(serde::de::Error::custom(format!("expression {i} calls an unknown function")));
                 }
             }
-            index.insert(n.clone(), ExprId(i as u32));
+            let hash = hash_of(n);
+            if index.find(hash, |id: &ExprId| nodes[id.0 as usize] == *n).is_none() {
+                index.insert_unique(hash, ExprId(i as u32), |id: &ExprId| hash_of(&nodes[id.0 as usize]));
+            }
         }
         Ok(ExprPool { nodes, index, functions, sites, underivable: Vec::new(), time_mode: false })
     }
@@ -215,6 +222,13 @@ impl<F: Fn(Sym) -> bool> TimeDependence for F {
     fn varies(&self, s: Sym) -> bool {
         self(s)
     }
+}
+
+/// A node's hash in the pool's index (Fx: the nodes are small and hashed
+/// often; no untrusted keys).
+fn hash_of(n: &Node) -> u64 {
+    use std::hash::BuildHasher;
+    rustc_hash::FxBuildHasher.hash_one(n)
 }
 
 fn bits(x: f64) -> u64 {
@@ -243,12 +257,15 @@ impl ExprPool {
     }
 
     fn intern(&mut self, n: Node) -> ExprId {
-        if let Some(&id) = self.index.get(&n) {
+        let hash = hash_of(&n);
+        let nodes = &self.nodes;
+        if let Some(&id) = self.index.find(hash, |id| nodes[id.0 as usize] == n) {
             return id;
         }
         let id = ExprId(self.nodes.len() as u32);
-        self.nodes.push(n.clone());
-        self.index.insert(n, id);
+        self.nodes.push(n);
+        let nodes = &self.nodes;
+        self.index.insert_unique(hash, id, |id| hash_of(&nodes[id.0 as usize]));
         id
     }
 

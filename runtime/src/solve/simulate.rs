@@ -637,6 +637,12 @@ impl<'m> Simulator<'m> {
         &self.sys
     }
 
+    /// The length of the lowered tape (its operations), before a run
+    /// specializes it: a measure of the lowering's size.
+    pub fn tape_len(&self) -> usize {
+        self.template.len()
+    }
+
     /// Simulates over `exp`, calling `progress(t)` after every output point.
     /// A run that fails (or is cancelled) returns what it computed up to
     /// the last point where every value was finite, and why it stopped.

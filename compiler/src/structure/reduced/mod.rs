@@ -29,4 +29,4 @@ pub use ir::{
     Discrete, Initialization, InitializationStats, Output, ReducedBlock, ReducedBranch, ReducedEquation, ReducedSystem,
     ReducedWhen, Unknown, WhenAction,
 };
-pub use reduce::reduce_model;
+pub use reduce::{reduce_model, reductions_on_this_thread};

@@ -27,9 +27,22 @@ use crate::structure::pantelides::{reduce_with_potential_states, IndexReduced};
 use crate::symbolic::{ExprId, ExprPool, Sym};
 use rustc_hash::FxHashMap as HashMap;
 
+thread_local! {
+    /// How many times this thread ran [`reduce_model`]: tests check that
+    /// an analysis does not reduce a model it was given reduced.
+    static REDUCTIONS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+/// How many times this thread ran [`reduce_model`] (per thread, so that
+/// tests running at once do not count each other's).
+pub fn reductions_on_this_thread() -> usize {
+    REDUCTIONS.with(|r| r.get())
+}
+
 /// Runs the structural pipeline. Warnings (added start values) are pushed
 /// to `diags` too.
 pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<ReducedSystem, Diagnostic> {
+    REDUCTIONS.with(|r| r.set(r.get() + 1));
     if let Some((what, span)) = model.first_hybrid() {
         return Err(Diagnostic::error("E0310", format!("{what} not supported yet in simulation"))
             .at(span, "a hybrid construct")

@@ -45,6 +45,33 @@ pub fn linearize_with(
     exp: &Experiment,
     options: &Options,
 ) -> Result<Linear, Error> {
+    linearize_known(model, None, (inputs, outputs), at, exp, options)
+}
+
+/// As [`linearize_with`], given `reduced`, the model's reduced system as
+/// the caller has it already (the command line reduced it to check the
+/// model): the operating point's simulation uses it, and with nothing cut
+/// (no inputs, no input values: `vibc modes`) it is the system linearized,
+/// so the model is not reduced again.
+pub fn linearize_reduced(
+    model: &FlatModel,
+    reduced: &ReducedSystem,
+    (inputs, outputs): (&[String], &[String]),
+    at: OperatingPoint,
+    exp: &Experiment,
+    options: &Options,
+) -> Result<Linear, Error> {
+    linearize_known(model, Some(reduced), (inputs, outputs), at, exp, options)
+}
+
+fn linearize_known(
+    model: &FlatModel,
+    known: Option<&ReducedSystem>,
+    (inputs, outputs): (&[String], &[String]),
+    at: OperatingPoint,
+    exp: &Experiment,
+    options: &Options,
+) -> Result<Linear, Error> {
     // The variables to cut: the inputs, then those only given a value.
     let mut cut_names: Vec<String> = inputs.to_vec();
     for (name, v) in &options.input_values {
@@ -67,7 +94,10 @@ pub fn linearize_with(
     }
     let input_vars = &cut_vars[..inputs.len()];
     let mut warnings = Vec::new();
-    let sys = reduce_model(&cut, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?;
+    let sys = match known {
+        Some(reduced) if cut_names.is_empty() => reduced.clone(),
+        _ => reduce_model(&cut, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?,
+    };
     let mut sim = Simulator::new(&cut, sys.clone());
     // A model with events of its own is linearized in the discrete state it
     // is in at the operating time (what a simulation to there gives), held.
@@ -103,7 +133,10 @@ pub fn linearize_with(
     let driven: Vec<usize> = cut_vars.iter().filter(|id| is_driven(**id)).map(|id| id.0 as usize).collect();
     let mut uncut: Option<ReducedSystem> = None;
     if hybrid || !driven.is_empty() || time > exp.start {
-        let sys0 = reduce_model(model, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?;
+        let sys0 = match known {
+            Some(reduced) => reduced.clone(),
+            None => reduce_model(model, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?,
+        };
         let mut run = exp.clone();
         run.stop = if time > exp.start { time } else { exp.start + 1e-9 * (1.0 + exp.start.abs()) };
         run.interval = run.stop - exp.start;

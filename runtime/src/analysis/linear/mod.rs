@@ -300,7 +300,7 @@ mod response;
 #[cfg(test)]
 mod tests;
 
-pub use linearize::{linearize, linearize_sparse, linearize_with};
+pub use linearize::{linearize, linearize_reduced, linearize_sparse, linearize_with};
 pub(crate) use modes::classify;
 pub use modes::{modes, Mode, ModeKind, RIGID_BODY_TOLERANCE};
 pub(crate) use response::PencilLu;

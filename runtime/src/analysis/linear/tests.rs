@@ -737,3 +737,40 @@ end Coupled;
     let stuck = frequencies(1.0);
     assert!(stuck.len() == 1 && (stuck[0] - 40f64.sqrt()).abs() < 1e-9, "{stuck:?}");
 }
+
+/// Given the reduced system, an analysis with nothing to cut (the modes)
+/// does not reduce the model again, and gives the matrices of a
+/// linearization that reduces on its own, to the bit; with an input cut it
+/// reduces only the cut model (the operating point's run uses the
+/// system given). Example 1's A: [[0, 1], [−k/m, −c/m]].
+#[test]
+fn a_reduced_system_given_is_not_reduced_again() {
+    let c = example1();
+    let options = Options::default();
+    let count = vib_compiler::reductions_on_this_thread;
+    let before = count();
+    let own = linearize_with(&c.model, &[], &[], OperatingPoint::Start, &c.experiment(), &options).expect("linearizes");
+    assert_eq!(count() - before, 1, "linearize_with reduces the model itself");
+    let before = count();
+    let given = linearize_reduced(&c.model, &c.system, (&[], &[]), OperatingPoint::Start, &c.experiment(), &options)
+        .expect("linearizes");
+    assert_eq!(count(), before, "nothing to cut: the system given is linearized");
+    assert_eq!(own.states, given.states);
+    let dense = |l: &Linear| crate::modal::modes_of(l, None, None).expect("modes");
+    let (a, b) = (dense(&own), dense(&given));
+    assert_eq!(a.len(), 1);
+    assert_eq!(a[0].omega_n.to_bits(), b[0].omega_n.to_bits());
+    assert!((a[0].omega_n - 10.0).abs() < 1e-12 && (a[0].zeta.expect("oscillatory") - 0.5).abs() < 1e-12);
+    let before = count();
+    let cut = linearize_reduced(
+        &c.model,
+        &c.system,
+        (&["force.f".into()], &["mass.s".into()]),
+        OperatingPoint::Time(1.0),
+        &c.experiment(),
+        &Options { state_space: true, ..Options::default() },
+    )
+    .expect("linearizes");
+    assert_eq!(count() - before, 1, "only the cut model is reduced");
+    assert!((cut.b[(1, 0)] - 0.1).abs() < 1e-12);
+}

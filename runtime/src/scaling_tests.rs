@@ -1,0 +1,148 @@
+//! Linear growth, by counting: the mass chain (`examples/mass_chain.vib`)
+//! compiled, reduced and lowered at N = 1,000 and N = 10,000, and every
+//! size per flat equation compared between the two — the flat and reduced
+//! systems, the expression pool, the tape, and the peak of the memory
+//! allocated on the compiling thread. No timing: the counts and bytes are
+//! the same on a loaded machine.
+//!
+//! In: the example model with `N` overridden. Out: assertions that each
+//! per-equation size at N = 10,000 is within a constant factor of its
+//! value at N = 1,000. Must not: time anything.
+//!
+//! The bytes are counted by this test binary's global allocator
+//! ([`Counting`]), per thread (a thread's allocations minus its frees),
+//! so that the other tests running at once do not count.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+thread_local! {
+    static CURRENT: Cell<isize> = const { Cell::new(0) };
+    static PEAK: Cell<isize> = const { Cell::new(0) };
+}
+
+/// The system allocator, counting each thread's bytes in use and their
+/// peak (the unit tests' global allocator).
+pub(crate) struct Counting;
+
+fn count(bytes: isize) {
+    // `try_with`: a thread being torn down may still free memory.
+    let _ = CURRENT.try_with(|c| {
+        let now = c.get() + bytes;
+        c.set(now);
+        let _ = PEAK.try_with(|p| p.set(p.get().max(now)));
+    });
+}
+
+// SAFETY: every call is forwarded to `System` with the caller's layout and
+// pointer unchanged; counting touches only const-initialized thread-locals
+// without destructors, which neither allocate nor unwind.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        // SAFETY: the caller's contract for `alloc`, passed on.
+        let p = unsafe { System.alloc(layout) };
+        if !p.is_null() {
+            count(layout.size() as isize);
+        }
+        p
+    }
+
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        // SAFETY: the caller's contract for `alloc_zeroed`, passed on.
+        let p = unsafe { System.alloc_zeroed(layout) };
+        if !p.is_null() {
+            count(layout.size() as isize);
+        }
+        p
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: the caller's contract for `dealloc`: `ptr` came from this
+        // allocator (that is, from `System`) with `layout`.
+        unsafe { System.dealloc(ptr, layout) };
+        count(-(layout.size() as isize));
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        // SAFETY: the caller's contract for `realloc`, passed on.
+        let p = unsafe { System.realloc(ptr, layout, new_size) };
+        if !p.is_null() {
+            count(new_size as isize - layout.size() as isize);
+        }
+        p
+    }
+}
+
+/// Starts measuring a peak on this thread: the bytes in use now.
+fn start_peak() -> isize {
+    let now = CURRENT.with(|c| c.get());
+    PEAK.with(|p| p.set(now));
+    now
+}
+
+/// The peak bytes in use on this thread since `start_peak` returned `base`,
+/// above `base`.
+fn peak_since(base: isize) -> f64 {
+    (PEAK.with(|p| p.get()) - base).max(0) as f64
+}
+
+/// Sizes of the chain at one N, and the peak bytes of compiling, reducing
+/// and lowering it.
+#[derive(Debug)]
+struct Sizes {
+    flat_equations: f64,
+    flat_variables: f64,
+    reduced_unknowns: f64,
+    pool_nodes: f64,
+    tape: f64,
+    peak_bytes: f64,
+}
+
+fn chain(n: usize) -> Sizes {
+    let src = include_str!("../../examples/mass_chain.vib");
+    let options = vib_compiler::Options { overrides: vec![format!("N={n}")], ..Default::default() };
+    let base = start_peak();
+    let c = vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options);
+    let model = c.model.expect("the chain compiles");
+    let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    let sizes = (model.equations.len(), model.variables.len(), sys.states.len() + sys.algebraic.len(), sys.pool.len());
+    let simulator = crate::Simulator::new(&model, sys);
+    let tape = simulator.tape_len();
+    let peak_bytes = peak_since(base);
+    drop(simulator);
+    Sizes {
+        flat_equations: sizes.0 as f64,
+        flat_variables: sizes.1 as f64,
+        reduced_unknowns: sizes.2 as f64,
+        pool_nodes: sizes.3 as f64,
+        tape: tape as f64,
+        peak_bytes,
+    }
+}
+
+/// From N = 1,000 to N = 10,000 every size per flat equation stays within
+/// 25 % (the fixed part — the library, the wall, the source — is spread
+/// over ten times as many equations, so the ratios may fall, not rise),
+/// and the flat equations themselves grow tenfold.
+#[test]
+fn the_mass_chain_grows_linearly_by_every_count() {
+    let small = chain(1_000);
+    let large = chain(10_000);
+    let growth = large.flat_equations / small.flat_equations;
+    assert!((growth - 10.0).abs() < 0.1, "flat equations: {small:?} against {large:?}");
+    let per_equation = |f: fn(&Sizes) -> f64| (f(&small) / small.flat_equations, f(&large) / large.flat_equations);
+    let checks: [(&str, fn(&Sizes) -> f64); 5] = [
+        ("flat variables", |s| s.flat_variables),
+        ("reduced unknowns", |s| s.reduced_unknowns),
+        ("expression pool nodes", |s| s.pool_nodes),
+        ("tape operations", |s| s.tape),
+        ("peak bytes", |s| s.peak_bytes),
+    ];
+    for (what, f) in checks {
+        let (a, b) = per_equation(f);
+        eprintln!("{what} per flat equation: {a:.3} at N = 1,000, {b:.3} at N = 10,000");
+        assert!(b <= 1.25 * a && b >= 0.5 * a, "{what} per flat equation: {a:.3} at N = 1,000, {b:.3} at N = 10,000");
+    }
+    // The reduced system of a chain is two unknowns per mass (its states).
+    assert_eq!(large.reduced_unknowns, 20_000.0);
+}
