@@ -259,10 +259,6 @@ impl Tape {
         self.ops.len()
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.ops.is_empty()
-    }
-
     /// A runnable tape: `values[v]` for every `Source::Var(v)` load,
     /// constants folded again, relations `time ⋚ c` already decided at
     /// `t0` folded too, and the programs built — for `groups` (register
