@@ -120,6 +120,9 @@ fn chain(n: usize) -> Sizes {
     }
 }
 
+/// One size read from [`Sizes`].
+type Measure = fn(&Sizes) -> f64;
+
 /// From N = 1,000 to N = 10,000 every size per flat equation stays within
 /// 25 % (the fixed part — the library, the wall, the source — is spread
 /// over ten times as many equations, so the ratios may fall, not rise),
@@ -130,8 +133,8 @@ fn the_mass_chain_grows_linearly_by_every_count() {
     let large = chain(10_000);
     let growth = large.flat_equations / small.flat_equations;
     assert!((growth - 10.0).abs() < 0.1, "flat equations: {small:?} against {large:?}");
-    let per_equation = |f: fn(&Sizes) -> f64| (f(&small) / small.flat_equations, f(&large) / large.flat_equations);
-    let checks: [(&str, fn(&Sizes) -> f64); 5] = [
+    let per_equation = |f: Measure| (f(&small) / small.flat_equations, f(&large) / large.flat_equations);
+    let checks: [(&str, Measure); 5] = [
         ("flat variables", |s| s.flat_variables),
         ("reduced unknowns", |s| s.reduced_unknowns),
         ("expression pool nodes", |s| s.pool_nodes),
