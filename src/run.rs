@@ -204,19 +204,58 @@ pub fn run(args: &RunArgs) -> CliResult {
         b.set_position((1000.0 * (t - exp.start) / span) as u64);
         b.set_message(format!("{t:.4}"));
     };
-    let outcome = vib_runtime::simulate::simulate_with_progress(model, sys, &exp, &mut progress);
+    // CSV is written as the run goes (its memory does not grow with the
+    // output); JSON, whose columns are arrays, once the run has ended.
+    let plotted: Vec<String> = match (&plot_path, vars.is_empty()) {
+        (None, _) => Vec::new(),
+        (Some(_), true) => states.clone(),
+        (Some(_), false) => vars.to_vec(),
+    };
+    let mut csv = if plot::extension(&path).as_deref() == Some("json") {
+        None
+    } else {
+        Some(CsvStream::new(&path, vars, &plotted))
+    };
+    let mut simulator = vib_runtime::Simulator::new(model, sys);
+    let outcome = match csv.as_mut() {
+        Some(stream) => {
+            let mut take = |r: &mut vib_runtime::Results| {
+                if !stream.take(r, true) {
+                    cancel.cancel();
+                }
+            };
+            simulator.run_streaming(&exp, &mut progress, Some(&mut take))
+        }
+        None => simulator.run(&exp, &mut progress),
+    };
+    drop(simulator);
     if let Some(b) = bar.take() {
         b.finish_and_clear();
     }
-    let (mut results, failure) = match outcome {
+    let (mut results, mut failure) = match outcome {
         Ok(r) => (r, None),
         Err(f) => (f.partial, Some(f.error)),
     };
     let wall = started.elapsed();
     render::run_diagnostics(&c.sources, &results.warnings);
+    if let Some(stream) = csv.as_mut() {
+        stream.take(&mut results, false);
+        if let Some(e) = stream.finish() {
+            // A run stopped because its rows could not be written: that is
+            // the error to report, not the interruption it caused.
+            if failure.as_ref().is_some_and(|f| f.is_interrupt()) {
+                failure = None;
+            }
+            if let Some(f) = failure {
+                render::run_diagnostics(&c.sources, std::slice::from_ref(&*f.diagnostic));
+            }
+            return Err(CliError::io(format!("cannot write `{}`: {e}", path.display())));
+        }
+    }
     let interrupted = failure.as_ref().is_some_and(|e| e.is_interrupt());
     let failed_code = if interrupted { signals::exit_code(&cancel) } else { 1 };
-    if results.times.is_empty() {
+    let rows = csv.as_ref().map_or(results.times.len(), |s| s.written);
+    if rows == 0 {
         if let Some(e) = failure {
             render::run_diagnostics(&c.sources, std::slice::from_ref(&*e.diagnostic));
             eprintln!("vibc: nothing was computed");
@@ -230,17 +269,31 @@ pub fn run(args: &RunArgs) -> CliResult {
     if !vars.is_empty() {
         results = results.select(vars);
     }
-    write_results(&path, &model.name, &results, wall.as_secs_f64())
-        .map_err(|e| CliError::io(format!("cannot write `{}`: {e}", path.display())))?;
-    let end = results.times.last().copied().unwrap_or(exp.start);
+    let (columns, end) = match csv.take() {
+        Some(stream) => {
+            let end = stream.last_time.unwrap_or(exp.start);
+            let columns = stream.columns;
+            // What the plot draws: the plotted columns, kept as they went
+            // (with the run's statistics and end).
+            let mut plotted = stream.plotted;
+            plotted.stats = results.stats.clone();
+            plotted.events = results.events;
+            plotted.terminated = results.terminated.take();
+            results = plotted;
+            (columns, end)
+        }
+        None => {
+            write_results(&path, &model.name, &results, wall.as_secs_f64())
+                .map_err(|e| CliError::io(format!("cannot write `{}`: {e}", path.display())))?;
+            (results.names.len(), results.times.last().copied().unwrap_or(exp.start))
+        }
+    };
     // Standard output is collected and written once by `emit`, which
     // survives a closed pipe (`vibc run … | head`).
     let incomplete = if failure.is_some() { ", incomplete" } else { "" };
     let mut text = format!(
-        "wrote {} ({} variables, {} points, t = {} to {end}{incomplete})\n",
+        "wrote {} ({columns} variables, {rows} points, t = {} to {end}{incomplete})\n",
         path.display(),
-        results.names.len(),
-        results.times.len(),
         exp.start
     );
     if let Some(p) = &args.events {
@@ -251,10 +304,9 @@ pub fn run(args: &RunArgs) -> CliResult {
     }
     let unit_of =
         |n: &str| model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
-    let plotted = if vars.is_empty() { &states[..] } else { vars };
     let mut plot_failed = false;
     if let Some(plot_path) = &plot_path {
-        match plot::plot(plot_path, &model.name, &results, plotted, &unit_of) {
+        match plot::plot(plot_path, &model.name, &results, &plotted, &unit_of) {
             Ok(()) => text += &format!("plotted {}\n", plot_path.display()),
             Err(e) => {
                 eprintln!("error: cannot draw `{}`: {e}", plot_path.display());
@@ -279,6 +331,114 @@ pub fn run(args: &RunArgs) -> CliResult {
         return Err(CliError::reported(1));
     }
     printed
+}
+
+/// The rows of a run written to a CSV file as they are computed: the
+/// chosen columns (all, or `--vars` in their order), and the plotted
+/// columns kept in memory for the plot.
+struct CsvStream {
+    path: PathBuf,
+    /// The file, opened at the first rows (a run that computes nothing
+    /// leaves an earlier file of that name as it was).
+    out: Option<std::io::BufWriter<std::fs::File>>,
+    /// The columns written (indices into the run's names), known at the
+    /// first rows; `None` before.
+    chosen: Option<Vec<usize>>,
+    plotted_chosen: Vec<usize>,
+    vars: Vec<String>,
+    plotted_names: Vec<String>,
+    /// The rows written, the last one's time, the number of columns.
+    written: usize,
+    last_time: Option<f64>,
+    columns: usize,
+    /// The plotted columns of every row, for the plot.
+    plotted: vib_runtime::Results,
+    line: String,
+    error: Option<std::io::Error>,
+}
+
+impl CsvStream {
+    fn new(path: &std::path::Path, vars: &[String], plotted: &[String]) -> CsvStream {
+        CsvStream {
+            path: path.to_path_buf(),
+            out: None,
+            chosen: None,
+            plotted_chosen: Vec::new(),
+            vars: vars.to_vec(),
+            plotted_names: plotted.to_vec(),
+            written: 0,
+            last_time: None,
+            columns: 0,
+            plotted: vib_runtime::Results::default(),
+            line: String::new(),
+            error: None,
+        }
+    }
+
+    /// Writes the rows of `r` and takes them out of it, all but the last
+    /// when `keep_last` (the run may still replace it); false once a write
+    /// failed (the run should stop).
+    fn take(&mut self, r: &mut vib_runtime::Results, keep_last: bool) -> bool {
+        if self.error.is_some() {
+            return false;
+        }
+        let n = if keep_last { r.times.len().saturating_sub(1) } else { r.times.len() };
+        if n == 0 {
+            return true;
+        }
+        if self.chosen.is_none() {
+            let index = |names: &[String]| -> Vec<usize> {
+                names.iter().filter_map(|v| r.names.iter().position(|n| n == v)).collect()
+            };
+            let chosen = if self.vars.is_empty() { (0..r.names.len()).collect() } else { index(&self.vars) };
+            let names: Vec<String> = chosen.iter().map(|k| r.names[*k].clone()).collect();
+            self.plotted_chosen = index(&self.plotted_names);
+            self.plotted =
+                vib_runtime::Results::with_names(self.plotted_chosen.iter().map(|k| r.names[*k].clone()).collect());
+            self.columns = chosen.len();
+            self.chosen = Some(chosen);
+            let opened = std::fs::File::create(&self.path).map(std::io::BufWriter::new).and_then(|mut out| {
+                vib_runtime::Results::write_csv_header(&names, &mut out)?;
+                Ok(out)
+            });
+            match opened {
+                Ok(out) => self.out = Some(out),
+                Err(e) => {
+                    self.error = Some(e);
+                    return false;
+                }
+            }
+        }
+        let chosen = self.chosen.as_deref().unwrap_or_default();
+        let Some(out) = self.out.as_mut() else { return false };
+        let (line, plotted, plotted_chosen) = (&mut self.line, &mut self.plotted, &self.plotted_chosen);
+        let mut failed = None;
+        r.drain_front(n, &mut |t, row| {
+            if failed.is_none() {
+                if let Err(e) = vib_runtime::Results::write_csv_row(t, chosen.iter().map(|k| row[*k]), line, out) {
+                    failed = Some(e);
+                }
+            }
+            plotted.push(t, plotted_chosen.iter().map(|k| row[*k]));
+        });
+        self.written += n;
+        self.last_time = self.plotted.times.last().copied();
+        if let Some(e) = failed {
+            self.error = Some(e);
+            return false;
+        }
+        true
+    }
+
+    /// Flushes the file; the first write error, if there was one.
+    fn finish(&mut self) -> Option<std::io::Error> {
+        if let (None, Some(out)) = (&self.error, self.out.as_mut()) {
+            if let Err(e) = out.flush() {
+                self.error = Some(e);
+            }
+        }
+        self.error.take()
+    }
 }
 
 /// Writes the event log as JSON: an array with one object per event.

@@ -149,3 +149,45 @@ fn the_mass_chain_grows_linearly_by_every_count() {
     // The reduced system of a chain is two unknowns per mass (its states).
     assert_eq!(large.reduced_unknowns, 20_000.0);
 }
+
+/// A streamed run's memory does not grow with its output: Example 1 with
+/// 1,001 and with 100,001 output points of every variable, each row taken
+/// out as it comes (as `vibc run` writes CSV), peaks within 64 KiB of
+/// each other, where keeping the rows costs 100,000 × 20 values more; and
+/// the rows streamed are the rows a run keeps, to the bit.
+#[test]
+fn a_streamed_run_does_not_grow_with_its_output() {
+    let c = crate::Compiled::from_source("smd.vib", include_str!("../../examples/spring_mass_damper.vib"))
+        .expect("compiles");
+    let mut simulator = c.simulator();
+    let mut peak_of = |interval: f64| {
+        let mut exp = c.experiment();
+        exp.interval = interval;
+        let mut rows = 0usize;
+        let mut last = Vec::new();
+        let base = start_peak();
+        let mut take = |r: &mut crate::Results| {
+            let n = r.times.len().saturating_sub(1);
+            r.drain_front(n, &mut |_, row| {
+                rows += 1;
+                last.clear();
+                last.extend_from_slice(row);
+            });
+        };
+        let kept = simulator.run_streaming(&exp, &mut |_| {}, Some(&mut take)).expect("runs");
+        let peak = peak_since(base);
+        (peak, rows + kept.times.len(), last)
+    };
+    let (small, small_rows, _) = peak_of(0.01);
+    let (large, large_rows, streamed) = peak_of(1e-4);
+    assert_eq!((small_rows, large_rows), (1_001, 100_001));
+    assert!(large - small < 65_536.0, "peak {small} B with 1,001 rows, {large} B with 100,001");
+    let mut exp = c.experiment();
+    exp.interval = 1e-4;
+    let whole = simulator.run(&exp, &mut |_| {}).expect("runs");
+    let before_last = whole.row(whole.times.len() - 2);
+    assert_eq!(
+        streamed.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+        before_last.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+    );
+}

@@ -179,6 +179,18 @@ impl Results {
         }
     }
 
+    /// Removes the first `n` rows (those a streaming run has written out),
+    /// calling `each(t, row)` on each, in order.
+    pub fn drain_front(&mut self, n: usize, each: &mut dyn FnMut(f64, &[f64])) {
+        let n = n.min(self.times.len());
+        for i in 0..n {
+            let w = self.names.len();
+            each(self.times[i], &self.values[i * w..(i + 1) * w]);
+        }
+        self.times.drain(..n);
+        self.values.drain(..n * self.names.len());
+    }
+
     /// Drops the rows from output point `i` on (a failed run keeps what was
     /// finite).
     pub fn truncate(&mut self, i: usize) {
@@ -197,24 +209,41 @@ impl Results {
     /// shortest decimals that read back to the same value, with an
     /// exponent where that is shorter (`1e-300`, `2.5e20`).
     pub fn write_csv(&self, out: &mut dyn std::io::Write) -> std::io::Result<()> {
+        Results::write_csv_header(&self.names, out)?;
+        let mut line = String::new();
+        for (t, row) in self.times.iter().zip(self.rows()) {
+            Results::write_csv_row(*t, row.iter().copied(), &mut line, out)?;
+        }
+        Ok(())
+    }
+
+    /// The CSV header `time,<names>` (names quoted where they need it).
+    pub fn write_csv_header(names: &[String], out: &mut dyn std::io::Write) -> std::io::Result<()> {
         let mut line = String::from("time");
-        for n in &self.names {
+        for n in names {
             line.push(',');
             line.push_str(&csv_name(n));
         }
         line.push('\n');
-        out.write_all(line.as_bytes())?;
-        for (t, row) in self.times.iter().zip(self.rows()) {
-            line.clear();
-            line.push_str(&shortest(*t));
-            for v in row {
-                line.push(',');
-                line.push_str(&shortest(*v));
-            }
-            line.push('\n');
-            out.write_all(line.as_bytes())?;
+        out.write_all(line.as_bytes())
+    }
+
+    /// One CSV row, `t,<values>`, formatted as [`Results::write_csv`] does
+    /// (`line` is scratch space, reused between rows).
+    pub fn write_csv_row(
+        t: f64,
+        values: impl Iterator<Item = f64>,
+        line: &mut String,
+        out: &mut dyn std::io::Write,
+    ) -> std::io::Result<()> {
+        line.clear();
+        line.push_str(&shortest(t));
+        for v in values {
+            line.push(',');
+            line.push_str(&shortest(v));
         }
-        Ok(())
+        line.push('\n');
+        out.write_all(line.as_bytes())
     }
 }
 
@@ -647,12 +676,35 @@ impl<'m> Simulator<'m> {
     /// A run that fails (or is cancelled) returns what it computed up to
     /// the last point where every value was finite, and why it stopped.
     pub fn run(&mut self, exp: &Experiment, progress: &mut dyn FnMut(f64)) -> Result<Results, Box<Failure>> {
+        self.run_streaming(exp, progress, None)
+    }
+
+    /// As [`Simulator::run`], handing the rows to `stream` as they are
+    /// computed, so that a run's memory does not grow with its output:
+    /// after each output point `stream(results)` is called, and may take
+    /// every row but the last out of `results` ([`Results::drain_front`]);
+    /// the last may still be replaced (by the row after an event at the
+    /// same time, or at `terminal()`). The results returned (or a
+    /// failure's partial ones) hold the rows not taken.
+    pub fn run_streaming(
+        &mut self,
+        exp: &Experiment,
+        progress: &mut dyn FnMut(f64),
+        mut stream: Option<&mut dyn FnMut(&mut Results)>,
+    ) -> Result<Results, Box<Failure>> {
         let mut session = self.start(exp)?;
         let mut results = Results::with_names(session.names.clone());
+        let streaming = stream.is_some();
+        let mut stream = move |r: &mut Results| {
+            if let Some(s) = stream.as_mut() {
+                s(r);
+            }
+        };
         let (steps, output_time) = output_times(exp);
         // Room for the rows up front, but not for an output so large that
-        // the run may well be stopped long before it ends.
-        let rows = (steps + 1).min(1 << 20);
+        // the run may well be stopped long before it ends (none when
+        // the rows are streamed).
+        let rows = if streaming { 2 } else { (steps + 1).min(1 << 20) };
         results.times.reserve(rows);
         results.values.reserve(rows.saturating_mul(results.names.len()).min(1 << 26));
         let finish = |session: &mut Session, mut results: Results, error: Option<RunError>| {
@@ -669,12 +721,14 @@ impl<'m> Simulator<'m> {
         if let Err(e) = session.record(&mut results) {
             return finish(&mut session, results, Some(e));
         }
+        stream(&mut results);
         if exp.every_step && session.is_integrated() {
             // Output at every internal step (and at events), up to the stop time.
             while session.time() < session.stop_time() {
                 if let Err(e) = session.step().and_then(|_| session.record(&mut results)) {
                     return finish(&mut session, results, Some(e));
                 }
+                stream(&mut results);
                 progress(session.time());
             }
             let end = session.terminal(&mut results);
@@ -684,6 +738,7 @@ impl<'m> Simulator<'m> {
             if let Err(e) = session.advance_to(tout).and_then(|_| session.record(&mut results)) {
                 return finish(&mut session, results, Some(e));
             }
+            stream(&mut results);
             progress(tout);
             if session.discrete.terminated.is_some() {
                 return finish(&mut session, results, None);
