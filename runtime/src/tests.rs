@@ -911,3 +911,65 @@ end Latch;
     let (x4, l4, n4) = at(&mut session, 4.0);
     assert!((x4 - 5.0).abs() < 1e-7 && l4 == 1.0 && n4 == 2.0, "{x4} {l4} {n4}");
 }
+
+/// The CSV's number formatter without allocation gives what formatting
+/// twice gives (`{x}` and `{x:e}`, the shorter): over a million random
+/// bit patterns, decimals of every magnitude, and the special values.
+#[test]
+fn numbers_are_formatted_as_the_two_formattings_give() {
+    let shortest_by_two = |x: f64| {
+        let plain = format!("{x}");
+        let exp = format!("{x:e}");
+        if x.is_finite() && exp.len() < plain.len() {
+            exp
+        } else {
+            plain
+        }
+    };
+    let mut line = String::new();
+    let mut check = |x: f64| {
+        line.clear();
+        line.push_str("prefix,");
+        crate::simulate::push_shortest(&mut line, x);
+        assert_eq!(&line[7..], shortest_by_two(x), "{x:?}");
+        assert_eq!(crate::simulate::shortest(x), shortest_by_two(x));
+    };
+    let mut bits: u64 = 0x2545_f491_4f6c_dd1d;
+    for _ in 0..1_000_000 {
+        bits ^= bits << 13;
+        bits ^= bits >> 7;
+        bits ^= bits << 17;
+        check(f64::from_bits(bits));
+    }
+    for e in -320..=310 {
+        for m in [1.0, 1.5, 2.5, 9.999999999999999, 1.2345678901234567, 7.0] {
+            let x: f64 = format!("{m}e{e}").parse().unwrap();
+            check(x);
+            check(-x);
+        }
+    }
+    for x in [
+        0.0,
+        -0.0,
+        1.0,
+        10.0,
+        100.0,
+        0.1,
+        0.01,
+        123456.0,
+        1e15,
+        1e16,
+        1e17,
+        1e21,
+        1e-5,
+        1e-7,
+        f64::MAX,
+        f64::MIN_POSITIVE,
+        5e-324,
+        f64::NAN,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ] {
+        check(x);
+    }
+}

@@ -237,10 +237,10 @@ impl Results {
         out: &mut dyn std::io::Write,
     ) -> std::io::Result<()> {
         line.clear();
-        line.push_str(&shortest(t));
+        push_shortest(line, t);
         for v in values {
             line.push(',');
-            line.push_str(&shortest(v));
+            push_shortest(line, v);
         }
         line.push('\n');
         out.write_all(line.as_bytes())
@@ -250,15 +250,76 @@ impl Results {
 /// The shortest decimal that reads back as `x` (Rust's float formatting
 /// is round-trip exact): plain or with an exponent, whichever is shorter.
 pub fn shortest(x: f64) -> String {
-    let plain = format!("{x}");
+    let mut s = String::with_capacity(24);
+    push_shortest(&mut s, x);
+    s
+}
+
+/// Appends [`shortest`]`(x)` to `out` without allocating: the digits
+/// and exponent of `{x:e}` (Rust's shortest round-trip digits, the same
+/// digits `{x}` prints), and the plain form built from them when it is
+/// not longer — one formatting instead of two, and no `String` per
+/// number (the cost of writing a large CSV).
+pub fn push_shortest(out: &mut String, x: f64) {
+    use std::fmt::Write;
+    let start = out.len();
+    let _ = write!(out, "{x:e}");
     if !x.is_finite() {
-        return plain;
+        return;
     }
-    let exp = format!("{x:e}");
-    if exp.len() < plain.len() {
-        exp
+    let text = &out[start..];
+    let (negative, body) = match text.strip_prefix('-') {
+        Some(rest) => (true, rest),
+        None => (false, text),
+    };
+    let Some((mantissa, exponent)) = body.split_once('e') else { return };
+    let Ok(e) = exponent.parse::<i32>() else { return };
+    // The significant digits, without the point: at most 17.
+    let mut digits = [0u8; 24];
+    let mut n = 0;
+    for b in mantissa.bytes().filter(|b| b.is_ascii_digit()) {
+        if n == digits.len() {
+            return;
+        }
+        digits[n] = b;
+        n += 1;
+    }
+    let digits = &digits[..n];
+    let sign = usize::from(negative);
+    let plain_len = sign
+        + if e >= 0 {
+            let int = e as usize + 1;
+            if n > int {
+                n + 1
+            } else {
+                int
+            }
+        } else {
+            2 + (-e - 1) as usize + n
+        };
+    if plain_len > out.len() - start {
+        return;
+    }
+    out.truncate(start);
+    if negative {
+        out.push('-');
+    }
+    if e >= 0 {
+        let int = e as usize + 1;
+        for k in 0..int.max(n) {
+            if k == int {
+                out.push('.');
+            }
+            out.push(digits.get(k).map_or('0', |d| *d as char));
+        }
     } else {
-        plain
+        out.push_str("0.");
+        for _ in 0..(-e - 1) {
+            out.push('0');
+        }
+        for d in digits {
+            out.push(*d as char);
+        }
     }
 }
 
