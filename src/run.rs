@@ -133,8 +133,15 @@ pub fn run(args: &RunArgs) -> CliResult {
     if let Some(p) = &args.events {
         outputs::check(p, &["json"], "--events").map_err(CliError::bad_path)?;
     }
-    let (c, reduced, settings) = compile_for_run(&args.input);
+    let (mut c, reduced, settings) = compile_for_run(&args.input);
     render::diagnostics(&c);
+    // The flat equations were the reduction's input, not the run's (the
+    // reduced system keeps each equation's origin): dropped before
+    // lowering, where a large model's memory peaks.
+    if let (Some(model), Some(_)) = (c.model.as_mut(), &reduced) {
+        model.equations = Vec::new();
+        model.initial_equations = Vec::new();
+    }
     let (Some(model), Some(sys)) = (&c.model, reduced) else { return Err(CliError::reported(1)) };
     // Check the requested variables before spending time on the run.
     for v in vars {
