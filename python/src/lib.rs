@@ -325,10 +325,7 @@ impl Model {
         vars: Option<Vec<String>>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let c = self.lowered.borrow_owner();
-        let mut exp = experiment(c, stop_time, interval, tol, atol)?;
-        let set = self.experiment_with(params, starts)?;
-        exp.parameters = set.parameters;
-        exp.starts = set.starts;
+        let mut exp = self.run_experiment((stop_time, interval), (tol, atol), params, starts)?;
         if let Some(vars) = &vars {
             for v in vars {
                 if !c.model.variables.iter().any(|x| &x.name == v) {
@@ -423,9 +420,7 @@ impl Model {
     ) -> PyResult<Bound<'py, PyAny>> {
         use vib_runtime::sweep::{Grid, Metric, Parameter, Sweep};
         let c = self.lowered.borrow_owner();
-        let mut exp = experiment(c, stop_time, interval, tol, atol)?;
-        let set = self.experiment_with(params, starts)?;
-        (exp.parameters, exp.starts) = (set.parameters, set.starts);
+        let mut exp = self.run_experiment((stop_time, interval), (tol, atol), params, starts)?;
         let cancel = vib_runtime::CancelToken::new();
         exp.cancel = Some(cancel.clone());
         let grid = if grid.is_empty() {
@@ -518,9 +513,7 @@ impl Model {
         starts: Option<BTreeMap<String, f64>>,
     ) -> PyResult<Session> {
         let c = self.lowered.borrow_owner();
-        let mut exp = experiment(c, stop_time, None, tol, atol)?;
-        let set = self.experiment_with(params, starts)?;
-        (exp.parameters, exp.starts) = (set.parameters, set.starts);
+        let exp = self.run_experiment((stop_time, None), (tol, atol), params, starts)?;
         let started = py.detach(|| {
             self.lowered.with_dependent(|c, pool| {
                 let idle = pool.0.lock().unwrap_or_else(|p| p.into_inner()).pop();
@@ -644,6 +637,21 @@ impl Model {
 }
 
 impl Model {
+    /// The experiment of a run: the model's, with the call's stop time and
+    /// interval, tolerances, parameter and start values, each checked.
+    fn run_experiment(
+        &self,
+        (stop, interval): (Option<f64>, Option<f64>),
+        (tol, atol): (Option<f64>, Option<f64>),
+        params: Option<BTreeMap<String, f64>>,
+        starts: Option<BTreeMap<String, f64>>,
+    ) -> PyResult<Experiment> {
+        let mut exp = experiment(self.lowered.borrow_owner(), stop, interval, tol, atol)?;
+        let set = self.experiment_with(params, starts)?;
+        (exp.parameters, exp.starts) = (set.parameters, set.starts);
+        Ok(exp)
+    }
+
     /// The experiment with the call's parameter and start values, checked.
     fn experiment_with(
         &self,

@@ -264,6 +264,7 @@ fn the_documented_python_example_runs() {
         .arg(root().join("examples/python/simulate_fmu.py"))
         .arg(fmu)
         .current_dir(dir)
+        .env("TMPDIR", dir)
         .output()
         .expect("python");
     assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
@@ -294,6 +295,9 @@ fn a_co_simulation_only_fmu_has_no_model_exchange() {
         .arg(&cs_only)
         .args(["--interface-type", "ModelExchange"])
         .current_dir(dir)
+        // FMPy extracts the FMU into a temporary folder that it leaves
+        // behind when it fails (as here): in the scratch folder, removed.
+        .env("TMPDIR", dir)
         .output()
         .expect("fmpy");
     assert!(!s.status.success(), "a Co-Simulation-only FMU has no Model Exchange");
@@ -415,6 +419,7 @@ fn fmpy_simulate(fmpy: &Path, fmu: &Path, interface: &str, args: &[&str], csv: &
         .arg("--output-file")
         .arg(csv)
         .current_dir(dir)
+        .env("TMPDIR", dir)
         .output()
         .expect("fmpy simulate");
     assert!(

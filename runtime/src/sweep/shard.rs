@@ -147,7 +147,7 @@ impl ShardFile {
     /// The file of slice `shard` of `sweep`, whose rows are `table`
     /// (from [`Sweep::run_range`] of the slice's range).
     pub fn new(sweep: &Sweep<'_>, shard: Shard, table: &Table) -> ShardFile {
-        let finite = |xs: &[f64]| xs.iter().map(|x| x.is_finite().then_some(*x)).collect();
+        use super::table::finite;
         ShardFile {
             model: sweep.compiled().model.name.clone(),
             vibc: env!("CARGO_PKG_VERSION").to_string(),

@@ -71,7 +71,6 @@ impl Table {
     /// The table as a typed view (what [`Table::to_json`] serializes): keys
     /// in the documented order, numbers that are not finite as `null`.
     pub fn view<'a>(&'a self, model: &'a str) -> TableView<'a> {
-        let finite = |xs: &[f64]| xs.iter().map(|x| x.is_finite().then_some(*x)).collect();
         TableView {
             model,
             parameters: &self.parameters,
@@ -107,6 +106,11 @@ pub struct RowView<'a> {
     pub metrics: Vec<Option<f64>>,
     /// `CODE: message` of a failed run.
     pub error: Option<&'a str>,
+}
+
+/// Numbers for JSON: those that are not finite as `None` (`null`).
+pub(super) fn finite(xs: &[f64]) -> Vec<Option<f64>> {
+    xs.iter().map(|x| x.is_finite().then_some(*x)).collect()
 }
 
 fn csv_field(s: &str) -> String {
