@@ -8,6 +8,9 @@ use plotters::prelude::*;
 use std::path::Path;
 use vib_runtime::Results;
 
+/// How many variables a plot draws when none are named: the first ones.
+pub const DEFAULT_LINES: usize = 8;
+
 /// Draws `vars` (all result columns when empty, at most 8) against time,
 /// as SVG or PNG by the extension of `path`.
 pub fn plot(
@@ -75,7 +78,8 @@ fn draw<DB: DrawingBackend>(
     vars: &[String],
     unit_of: &dyn Fn(&str) -> Option<String>,
 ) -> Result<(), String> {
-    let chosen: Vec<String> = if vars.is_empty() { r.names.iter().take(8).cloned().collect() } else { vars.to_vec() };
+    let chosen: Vec<String> =
+        if vars.is_empty() { r.names.iter().take(DEFAULT_LINES).cloned().collect() } else { vars.to_vec() };
     let columns: Vec<(String, Vec<f64>)> = chosen
         .iter()
         .map(|n| r.column(n).map(|c| (n.clone(), c)).ok_or_else(|| format!("no variable `{n}` in the results")))

@@ -213,15 +213,11 @@ pub fn run(args: &RunArgs) -> CliResult {
     };
     // CSV is written as the run goes (its memory does not grow with the
     // output); JSON, whose columns are arrays, once the run has ended.
-    let plotted: Vec<String> = match (&plot_path, vars.is_empty()) {
-        (None, _) => Vec::new(),
-        (Some(_), true) => states.clone(),
-        (Some(_), false) => vars.to_vec(),
-    };
+    let plotted: Vec<String> = if vars.is_empty() { states.clone() } else { vars.to_vec() };
     let mut csv = if plot::extension(&path).as_deref() == Some("json") {
         None
     } else {
-        Some(CsvStream::new(&path, vars, &plotted))
+        Some(CsvStream::new(&path, vars, plot_path.as_ref().map(|_| &plotted[..])))
     };
     let mut simulator = vib_runtime::Simulator::new(model, sys);
     let outcome = match csv.as_mut() {
@@ -279,7 +275,7 @@ pub fn run(args: &RunArgs) -> CliResult {
     let (columns, end) = match csv.take() {
         Some(stream) => {
             let end = stream.last_time.unwrap_or(exp.start);
-            let columns = stream.columns;
+            let columns = stream.chosen.as_ref().map_or(0, Vec::len);
             // What the plot draws: the plotted columns, kept as they went
             // (with the run's statistics and end).
             let mut plotted = stream.plotted;
@@ -354,10 +350,12 @@ struct CsvStream {
     plotted_chosen: Vec<usize>,
     vars: Vec<String>,
     plotted_names: Vec<String>,
-    /// The rows written, the last one's time, the number of columns.
+    /// The rows written, and the last one's time.
     written: usize,
     last_time: Option<f64>,
-    columns: usize,
+    /// Whether a plot is drawn: then `plotted` keeps every row's time and
+    /// plotted columns; without one it keeps nothing.
+    plotting: bool,
     /// The plotted columns of every row, for the plot.
     plotted: vib_runtime::Results,
     line: String,
@@ -365,17 +363,17 @@ struct CsvStream {
 }
 
 impl CsvStream {
-    fn new(path: &std::path::Path, vars: &[String], plotted: &[String]) -> CsvStream {
+    fn new(path: &std::path::Path, vars: &[String], plotted: Option<&[String]>) -> CsvStream {
         CsvStream {
+            plotting: plotted.is_some(),
             path: path.to_path_buf(),
             out: None,
             chosen: None,
             plotted_chosen: Vec::new(),
             vars: vars.to_vec(),
-            plotted_names: plotted.to_vec(),
+            plotted_names: plotted.unwrap_or_default().to_vec(),
             written: 0,
             last_time: None,
-            columns: 0,
             plotted: vib_runtime::Results::default(),
             line: String::new(),
             error: None,
@@ -399,10 +397,15 @@ impl CsvStream {
             };
             let chosen = if self.vars.is_empty() { (0..r.names.len()).collect() } else { index(&self.vars) };
             let names: Vec<String> = chosen.iter().map(|k| r.names[*k].clone()).collect();
-            self.plotted_chosen = index(&self.plotted_names);
+            // No names to plot: the plot draws the first columns
+            // (`plot::plot`), so those are kept.
+            self.plotted_chosen = if self.plotted_names.is_empty() {
+                (0..r.names.len().min(plot::DEFAULT_LINES)).collect()
+            } else {
+                index(&self.plotted_names)
+            };
             self.plotted =
                 vib_runtime::Results::with_names(self.plotted_chosen.iter().map(|k| r.names[*k].clone()).collect());
-            self.columns = chosen.len();
             self.chosen = Some(chosen);
             let opened = std::fs::File::create(&self.path).map(std::io::BufWriter::new).and_then(|mut out| {
                 vib_runtime::Results::write_csv_header(&names, &mut out)?;
@@ -418,18 +421,22 @@ impl CsvStream {
         }
         let chosen = self.chosen.as_deref().unwrap_or_default();
         let Some(out) = self.out.as_mut() else { return false };
-        let (line, plotted, plotted_chosen) = (&mut self.line, &mut self.plotted, &self.plotted_chosen);
-        let mut failed = None;
+        let (line, plotted, plotted_chosen, plotting) =
+            (&mut self.line, &mut self.plotted, &self.plotted_chosen, self.plotting);
+        let (mut failed, mut last_time) = (None, None);
         r.drain_front(n, &mut |t, row| {
             if failed.is_none() {
                 if let Err(e) = vib_runtime::Results::write_csv_row(t, chosen.iter().map(|k| row[*k]), line, out) {
                     failed = Some(e);
                 }
             }
-            plotted.push(t, plotted_chosen.iter().map(|k| row[*k]));
+            if plotting {
+                plotted.push(t, plotted_chosen.iter().map(|k| row[*k]));
+            }
+            last_time = Some(t);
         });
         self.written += n;
-        self.last_time = self.plotted.times.last().copied();
+        self.last_time = last_time.or(self.last_time);
         if let Some(e) = failed {
             self.error = Some(e);
             return false;

@@ -461,3 +461,38 @@ fn help_lists_the_exit_codes() {
         assert!(out.contains(&format!("  {c}")), "{c}: {out}");
     }
 }
+
+/// CSV is written as the run goes, JSON at its end: both paths draw the
+/// same plot and carry the same numbers — for a model without states
+/// (whose plot falls back to its first variables) and for the pendulum.
+#[test]
+fn streamed_csv_and_json_give_the_same_run_and_plot() {
+    let scratch = scratch();
+    let dir = scratch.path().to_path_buf();
+    let stateless = dir.join("w.vib");
+    std::fs::write(&stateless, "model Wave\n  Real y = sin(6*time);\n  Real z = cos(6*time);\nend Wave;\n").unwrap();
+    let pendulum = root().join("examples/spring_pendulum.vib");
+    for model in [stateless, pendulum] {
+        let run = |out: &str, svg: &str| {
+            let (out, svg) = (dir.join(out), dir.join(svg));
+            let (code, _, err) = vibc(&["run", s(&model), "--out", s(&out), "--plot", s(&svg)]);
+            assert_eq!(code, 0, "{err}");
+            (std::fs::read_to_string(&out).unwrap(), std::fs::read_to_string(&svg).unwrap())
+        };
+        let (csv, streamed_svg) = run("a.csv", "a.svg");
+        let (json, json_svg) = run("a.json", "b.svg");
+        assert_eq!(streamed_svg, json_svg, "{}: the plots differ", model.display());
+        let json: serde_json::Value = serde_json::from_str(&json).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        let names: Vec<&str> = lines[0].split(',').skip(1).collect();
+        let times = json["time"].as_array().unwrap();
+        assert_eq!(lines.len() - 1, times.len());
+        for (i, line) in lines[1..].iter().enumerate() {
+            let fields: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+            assert_eq!(fields[0], times[i].as_f64().unwrap());
+            for (name, x) in names.iter().zip(&fields[1..]) {
+                assert_eq!(*x, json["variables"][*name][i].as_f64().unwrap(), "{name} at row {i}");
+            }
+        }
+    }
+}
