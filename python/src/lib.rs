@@ -344,9 +344,7 @@ impl Model {
         exp.cancel = Some(cancel.clone());
         let mut interrupted: Option<PyErr> = None;
         let (results, failure) = py.detach(|| {
-            self.lowered.with_dependent(|c, pool| {
-                let idle = pool.0.lock().unwrap_or_else(|p| p.into_inner()).pop();
-                let mut sim = idle.unwrap_or_else(|| Simulator::new(&c.model, c.system.clone()));
+            self.with_simulator(|sim| {
                 // Ctrl-C (a Jupyter interrupt): looked at after an output
                 // point, at most every 0.1 s, with the GIL taken back for
                 // that moment (Python runs signal handlers on the main
@@ -362,9 +360,7 @@ impl Model {
                         }
                     }
                 };
-                let outcome = sim.run(&exp, &mut watch);
-                pool.0.lock().unwrap_or_else(|p| p.into_inner()).push(sim);
-                match outcome {
+                match sim.run(&exp, &mut watch) {
                     Ok(r) => (r, None),
                     Err(f) => (f.partial, Some(f.error)),
                 }
@@ -381,11 +377,7 @@ impl Model {
         let flat: Vec<f64> = results.rows().flat_map(|r| r.iter().copied()).collect();
         let values = PyArray1::from_vec(py, flat).reshape([rows, cols])?;
         let time = PyArray1::from_vec(py, results.times.clone());
-        let error = failure.map(|e| {
-            let text = format!("error[{}]: {}", e.code(), e.diagnostic.message)
-                + &e.diagnostic.hint.as_ref().map(|h| format!("\n  = help: {h}")).unwrap_or_default();
-            (e.code(), e.diagnostic.message.clone(), e.time, text)
-        });
+        let error = failure.map(|e| run_error_fields(&e));
         (time, results.names, values, error).into_pyobject(py).map(|b| b.into_any())
     }
 
@@ -393,11 +385,10 @@ impl Model {
     /// product of `grid` (pairs of a parameter or `x.start` name and its
     /// values; the first varies slowest) on `threads` threads (default one
     /// per core), with the GIL released; each run reduced to `metrics`.
-    /// Returns `(first, parameters, metrics, errors, warnings, complete)`:
-    /// two 2-D arrays (a row per run), a list of `None` or the run's error,
-    /// a list of lists of warnings, and whether every run of the range
-    /// ran (Ctrl-C stops it: the runs that finished, then
-    /// `KeyboardInterrupt`). `progress(done)` is called on this thread
+    /// Returns `(parameters, metrics, errors, warnings)`: two 2-D arrays
+    /// (a row per run), a list of `None` or the run's error, and a list of
+    /// lists of warnings; Ctrl-C stops the runs and raises
+    /// `KeyboardInterrupt`. `progress(done)` is called on this thread
     /// about every 0.1 s.
     #[pyo3(signature = (grid, metrics, first=0, last=None, threads=None, stop_time=None, interval=None, tol=None, atol=None, params=None, starts=None, progress=None))]
     // Python's keyword arguments fix the signature (the CLI's options).
@@ -492,10 +483,9 @@ impl Model {
         let results: Vec<f64> = table.rows.iter().flat_map(|r| r.metrics.iter().copied()).collect();
         let errors: Vec<Option<String>> = table.rows.iter().map(|r| r.error.clone()).collect();
         let warnings: Vec<Vec<String>> = table.rows.iter().map(|r| r.warnings.clone()).collect();
-        let complete = table.is_complete();
         let values = PyArray1::from_vec(py, values).reshape([n, p])?;
         let results = PyArray1::from_vec(py, results).reshape([n, m])?;
-        (table.first, values, results, errors, warnings, complete).into_pyobject(py).map(|b| b.into_any())
+        (values, results, errors, warnings).into_pyobject(py).map(|b| b.into_any())
     }
 
     /// Starts a session from consistent initial values: a simulation that
@@ -514,15 +504,7 @@ impl Model {
     ) -> PyResult<Session> {
         let c = self.lowered.borrow_owner();
         let exp = self.run_experiment((stop_time, None), (tol, atol), params, starts)?;
-        let started = py.detach(|| {
-            self.lowered.with_dependent(|c, pool| {
-                let idle = pool.0.lock().unwrap_or_else(|p| p.into_inner()).pop();
-                let mut sim = idle.unwrap_or_else(|| Simulator::new(&c.model, c.system.clone()));
-                let started = sim.start(&exp);
-                pool.0.lock().unwrap_or_else(|p| p.into_inner()).push(sim);
-                started
-            })
-        });
+        let started = py.detach(|| self.with_simulator(|sim| sim.start(&exp)));
         let session = started.map_err(|f| run_error(&f.error))?;
         let vars = &c.model.variables;
         let inputs = (0..vars.len())
@@ -548,10 +530,7 @@ impl Model {
         starts: Option<BTreeMap<String, f64>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let exp = self.experiment_with(params, starts)?;
-        let options =
-            linear::Options { input_values: input_values.unwrap_or_default().into_iter().collect(), state_space: true };
-        let at = at.unwrap_or_else(|| "start".into_pyobject(py).map(|s| s.into_any()).expect("a string"));
-        let lin = self.linear(py, (inputs, outputs), &at, exp, options)?;
+        let lin = self.linear(py, (inputs, outputs), at, input_values, (exp, true))?;
         let d = PyDict::new(py);
         for (k, m) in [("A", &lin.a), ("B", &lin.b), ("C", &lin.c), ("D", &lin.d)] {
             d.set_item(k, matrix(py, m)?)?;
@@ -580,12 +559,7 @@ impl Model {
         starts: Option<BTreeMap<String, f64>>,
     ) -> PyResult<Bound<'py, PyList>> {
         let exp = self.experiment_with(params, starts)?;
-        let options = linear::Options {
-            input_values: input_values.unwrap_or_default().into_iter().collect(),
-            state_space: false,
-        };
-        let at = at.unwrap_or_else(|| "start".into_pyobject(py).map(|s| s.into_any()).expect("a string"));
-        let lin = self.linear(py, (Vec::new(), Vec::new()), &at, exp, options)?;
+        let lin = self.linear(py, (Vec::new(), Vec::new()), at, input_values, (exp, false))?;
         let found = py.detach(|| vib_runtime::modal::modes_of(&lin, count, near));
         let modes = found.map_err(analysis_error)?;
         let list = PyList::empty(py);
@@ -623,12 +597,7 @@ impl Model {
             return Err(PyValueError::new_err("omega must be finite frequencies in rad/s, not negative"));
         }
         let exp = self.experiment_with(params, starts)?;
-        let options = linear::Options {
-            input_values: input_values.unwrap_or_default().into_iter().collect(),
-            state_space: false,
-        };
-        let at = at.unwrap_or_else(|| "start".into_pyobject(py).map(|s| s.into_any()).expect("a string"));
-        let lin = self.linear(py, (vec![input], vec![output]), &at, exp, options)?;
+        let lin = self.linear(py, (vec![input], vec![output]), at, input_values, (exp, false))?;
         let g = py.detach(|| linear::frequency_response(&lin, 0, 0, &omega));
         let re: Vec<f64> = g.iter().map(|z| z.re).collect();
         let im: Vec<f64> = g.iter().map(|z| z.im).collect();
@@ -637,6 +606,18 @@ impl Model {
 }
 
 impl Model {
+    /// Runs `f` with an idle simulator of this model (lowered now if all
+    /// are busy), returned to the pool afterwards.
+    fn with_simulator<R>(&self, f: impl FnOnce(&mut Simulator<'_>) -> R) -> R {
+        self.lowered.with_dependent(|c, pool| {
+            let idle = pool.0.lock().unwrap_or_else(|p| p.into_inner()).pop();
+            let mut sim = idle.unwrap_or_else(|| Simulator::new(&c.model, c.system.clone()));
+            let r = f(&mut sim);
+            pool.0.lock().unwrap_or_else(|p| p.into_inner()).push(sim);
+            r
+        })
+    }
+
     /// The experiment of a run: the model's, with the call's stop time and
     /// interval, tolerances, parameter and start values, each checked.
     fn run_experiment(
@@ -646,10 +627,7 @@ impl Model {
         params: Option<BTreeMap<String, f64>>,
         starts: Option<BTreeMap<String, f64>>,
     ) -> PyResult<Experiment> {
-        let mut exp = experiment(self.lowered.borrow_owner(), stop, interval, tol, atol)?;
-        let set = self.experiment_with(params, starts)?;
-        (exp.parameters, exp.starts) = (set.parameters, set.starts);
-        Ok(exp)
+        timed(self.lowered.borrow_owner(), self.experiment_with(params, starts)?, (stop, interval), (tol, atol))
     }
 
     /// The experiment with the call's parameter and start values, checked.
@@ -677,21 +655,29 @@ impl Model {
         Ok(exp)
     }
 
-    /// Linearizes with the GIL released; `at` is `start`, `steady` or a time.
+    /// Linearizes with the GIL released; `at` is `start` (the default),
+    /// `steady` or a time; the inputs in `input_values` are held there;
+    /// the dense state-space form when `state_space`.
     fn linear(
         &self,
         py: Python<'_>,
         io: (Vec<String>, Vec<String>),
-        at: &Bound<'_, PyAny>,
-        exp: Experiment,
-        options: linear::Options,
+        at: Option<Bound<'_, PyAny>>,
+        input_values: Option<BTreeMap<String, f64>>,
+        (exp, state_space): (Experiment, bool),
     ) -> PyResult<linear::Linear> {
-        let at: OperatingPoint = match at.extract::<f64>() {
-            Ok(t) => OperatingPoint::Time(t),
-            Err(_) => {
-                at.extract::<String>()?.parse().map_err(|e: vib_runtime::Error| PyValueError::new_err(e.to_string()))?
-            }
+        let at: OperatingPoint = match at {
+            None => OperatingPoint::Start,
+            Some(at) => match at.extract::<f64>() {
+                Ok(t) => OperatingPoint::Time(t),
+                Err(_) => at
+                    .extract::<String>()?
+                    .parse()
+                    .map_err(|e: vib_runtime::Error| PyValueError::new_err(e.to_string()))?,
+            },
         };
+        let options =
+            linear::Options { input_values: input_values.unwrap_or_default().into_iter().collect(), state_space };
         let c = self.lowered.borrow_owner();
         py.detach(|| linear::linearize_reduced(&c.model, &c.system, (&io.0, &io.1), at, &exp, &options))
             .map_err(analysis_error)
@@ -711,9 +697,15 @@ pyo3::create_exception!(_vibc, RunError, PyException, "A run that stopped: (code
 /// A run's error as `RunError((code, message, time, text))`, which the
 /// Python half raises as `SimulationError`.
 fn run_error(e: &vib_runtime::report::RunError) -> PyErr {
+    RunError::new_err(run_error_fields(e))
+}
+
+/// A run's error as `(code, message, time, text)`, the text as the
+/// command line prints it.
+fn run_error_fields(e: &vib_runtime::report::RunError) -> (String, String, f64, String) {
     let text = format!("error[{}]: {}", e.code(), e.diagnostic.message)
         + &e.diagnostic.hint.as_ref().map(|h| format!("\n  = help: {h}")).unwrap_or_default();
-    RunError::new_err((e.code().to_string(), e.diagnostic.message.clone(), e.time, text))
+    (e.code().to_string(), e.diagnostic.message.clone(), e.time, text)
 }
 
 impl Session {
@@ -824,16 +816,14 @@ fn type_name(ty: ScalarType) -> &'static str {
     }
 }
 
-/// The model's experiment with the call's overrides, checked as `vibc run`
-/// checks its options.
-fn experiment(
+/// `exp` with the call's stop time, interval and tolerances, checked as
+/// `vibc run` checks its options.
+fn timed(
     c: &Compiled,
-    stop: Option<f64>,
-    interval: Option<f64>,
-    tol: Option<f64>,
-    atol: Option<f64>,
+    mut exp: Experiment,
+    (stop, interval): (Option<f64>, Option<f64>),
+    (tol, atol): (Option<f64>, Option<f64>),
 ) -> PyResult<Experiment> {
-    let mut exp = c.experiment();
     if let Some(t) = stop {
         exp.stop = t;
         exp.interval = c.model.experiment.interval.unwrap_or((exp.stop - exp.start) / 500.0);

@@ -18,9 +18,9 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-# What the native sweep returns for a range of the grid: its first index,
-# the parameter values and metrics (a row per run), errors and warnings.
-Part = Tuple[int, np.ndarray, np.ndarray, List[Optional[str]], List[List[str]], bool]
+# What the native sweep returns for a range of the grid: the parameter
+# values and metrics (a row per run), errors and warnings.
+Part = Tuple[np.ndarray, np.ndarray, List[Optional[str]], List[List[str]]]
 
 
 def sweep(model: Any, grid: Any, metrics: Sequence[str], *, client: Any, threads: Optional[int],
@@ -67,9 +67,6 @@ def _run(model: Any, names: List[str], values: List[List[float]], metrics: List[
          ) -> Tuple[np.ndarray, np.ndarray, List[Optional[str]], List[List[str]]]:
     """The whole grid of run-time settings on one compiled model."""
     grid = list(zip(names, values))
-    # The request is checked here (names, metrics, values) before any run
-    # or any shipping: an empty range runs nothing.
-    model._native.sweep(grid, metrics, 0, 0, 1, **options)
     if client is None:
         seen = [0]
 
@@ -78,7 +75,7 @@ def _run(model: Any, names: List[str], values: List[List[float]], metrics: List[
                 bar.update(done - seen[0])
                 seen[0] = done
 
-        _, p, m, e, w, _ = model._native.sweep(grid, metrics, 0, None, threads, progress=tick, **options)
+        p, m, e, w = model._native.sweep(grid, metrics, 0, None, threads, progress=tick, **options)
         tick(len(e))
         return p, m, e, w
     return _on_dask(client, model, grid, metrics, batch_size, bar, options)
@@ -89,6 +86,9 @@ def _on_dask(client: Any, model: Any, grid: List[Tuple[str, List[float]]], metri
              ) -> Tuple[np.ndarray, np.ndarray, List[Optional[str]], List[List[str]]]:
     from distributed import as_completed
 
+    # The request is checked here (names, metrics, values) before anything
+    # is shipped: an empty range runs nothing.
+    model._native.sweep(grid, metrics, 0, 0, 1, **options)
     total = math.prod(len(v) for _, v in grid)
     if batch_size is None:
         workers = sum(client.nthreads().values()) or 1
@@ -102,15 +102,15 @@ def _on_dask(client: Any, model: Any, grid: List[Tuple[str, List[float]]], metri
         for future in as_completed(futures):
             if bar is not None:
                 bar.update(sizes[future.key])
+        # In the futures' order: the spans', which is grid order.
         parts: List[Part] = client.gather(futures)
     except BaseException:
         client.cancel(futures)
         raise
-    parts.sort(key=lambda part: part[0])
-    p = np.concatenate([part[1] for part in parts])
-    m = np.concatenate([part[2] for part in parts])
-    e = [x for part in parts for x in part[3]]
-    w = [x for part in parts for x in part[4]]
+    p = np.concatenate([part[0] for part in parts])
+    m = np.concatenate([part[1] for part in parts])
+    e = [x for part in parts for x in part[2]]
+    w = [x for part in parts for x in part[3]]
     if len(e) != total:
         raise RuntimeError(f"the cluster returned {len(e)} of {total} runs")
     return p, m, e, w
@@ -151,13 +151,9 @@ def _structural(model: Any, names: List[str], values: List[List[float]], metrics
         chosen = {names[k]: _override(values[k][d]) for d, k in zip(digits, fixed)}
         try:
             compiled = compile(source, model=class_name, set={**settings, **chosen}, lib=libs)
-            if free:
-                _, m, e, w = _run(compiled, [names[k] for k in free], [values[k] for k in free], metrics, client,
-                                  threads, batch_size, bar, options)
-            else:
-                _, _, m, e, w, _ = compiled._native.sweep([], metrics, 0, None, 1, **options)
-                if bar is not None:
-                    bar.update(1)
+            # No run-time names left: a grid of one point, the model as compiled.
+            _, m, e, w = _run(compiled, [names[k] for k in free], [values[k] for k in free], metrics, client,
+                              threads, batch_size, bar, options)
         except CompileError as error:
             said = ", ".join(f"{n}={v}" for n, v in chosen.items())
             first = str(error).strip().splitlines()[0] if str(error).strip() else "it did not compile"

@@ -182,13 +182,12 @@ impl Results {
     /// Removes the first `n` rows (those a streaming run has written out),
     /// calling `each(t, row)` on each, in order.
     pub fn drain_front(&mut self, n: usize, each: &mut dyn FnMut(f64, &[f64])) {
-        let n = n.min(self.times.len());
+        let (n, w) = (n.min(self.times.len()), self.names.len());
         for i in 0..n {
-            let w = self.names.len();
             each(self.times[i], &self.values[i * w..(i + 1) * w]);
         }
         self.times.drain(..n);
-        self.values.drain(..n * self.names.len());
+        self.values.drain(..n * w);
     }
 
     /// Drops the rows from output point `i` on (a failed run keeps what was
