@@ -302,6 +302,14 @@ fn reduce(mut c: Compilation) -> (Compilation, Option<vib_compiler::ReducedSyste
 /// input reach the compiler's own depth limits instead of overflowing.
 const STACK_SIZE: usize = 1 << 30;
 
+/// mimalloc, not glibc's malloc: the compiler runs on a thread of its own
+/// (for its stack), and glibc gives that thread its own arena, which the
+/// main thread cannot reuse once the compiler's structures are freed — a
+/// large model's run held 1.6 times its heap (460 MB for 290 MB at 10,000
+/// masses).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let worker = std::thread::Builder::new().stack_size(STACK_SIZE).spawn(move || {

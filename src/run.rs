@@ -142,7 +142,9 @@ pub fn run(args: &RunArgs) -> CliResult {
         model.equations = Vec::new();
         model.initial_equations = Vec::new();
     }
-    let (Some(model), Some(sys)) = (&c.model, reduced) else { return Err(CliError::reported(1)) };
+    // The run owns the flat model: it is dropped, with the reduced
+    // system, once the run has been initialized (`run_once`).
+    let (Some(model), Some(sys)) = (c.model.take(), reduced) else { return Err(CliError::reported(1)) };
     // Check the requested variables before spending time on the run.
     for v in vars {
         if !model.variables.iter().any(|x| &x.name == v) {
@@ -156,7 +158,7 @@ pub fn run(args: &RunArgs) -> CliResult {
     // Plotted by default: the states (up to 8), the variables that carry the motion.
     let states: Vec<String> =
         sys.states.iter().filter(|s| s.order == 0).map(|s| model.var(s.var).name.clone()).take(8).collect();
-    let mut exp = args.experiment.apply(model).map_err(CliError::usage)?;
+    let mut exp = args.experiment.apply(&model).map_err(CliError::usage)?;
     settings.apply(&mut exp);
     if !vars.is_empty() {
         exp.variables = Some(vars.to_vec());
@@ -181,7 +183,7 @@ pub fn run(args: &RunArgs) -> CliResult {
         }
     };
     exp.log_events = args.events.is_some();
-    warn_if_large(model, &sys, &exp, vars);
+    warn_if_large(&model, &sys, &exp, vars);
     let cancel = signals::cancel_on_signals();
     exp.cancel = Some(cancel.clone());
     let started = std::time::Instant::now();
@@ -219,7 +221,12 @@ pub fn run(args: &RunArgs) -> CliResult {
     } else {
         Some(CsvStream::new(&path, vars, plot_path.as_ref().map(|_| &plotted[..])))
     };
-    let mut simulator = vib_runtime::Simulator::new(model, sys);
+    // What is written and drawn after the run, of the model it drops.
+    let name = model.name.clone();
+    let units: std::collections::HashMap<String, std::sync::Arc<str>> = plotted
+        .iter()
+        .filter_map(|n| model.variables.iter().find(|v| &v.name == n).and_then(|v| Some((n.clone(), v.unit.clone()?))))
+        .collect();
     let outcome = match csv.as_mut() {
         Some(stream) => {
             let mut take = |r: &mut vib_runtime::Results| {
@@ -227,11 +234,10 @@ pub fn run(args: &RunArgs) -> CliResult {
                     cancel.cancel();
                 }
             };
-            simulator.run_streaming(&exp, &mut progress, Some(&mut take))
+            vib_runtime::run_once(model, sys, &exp, &mut progress, Some(&mut take))
         }
-        None => simulator.run(&exp, &mut progress),
+        None => vib_runtime::run_once(model, sys, &exp, &mut progress, None),
     };
-    drop(simulator);
     if let Some(b) = bar.take() {
         b.finish_and_clear();
     }
@@ -286,7 +292,7 @@ pub fn run(args: &RunArgs) -> CliResult {
             (columns, end)
         }
         None => {
-            write_results(&path, &model.name, &results, wall.as_secs_f64())
+            write_results(&path, &name, &results, wall.as_secs_f64())
                 .map_err(|e| CliError::io(format!("cannot write `{}`: {e}", path.display())))?;
             (results.names.len(), results.times.last().copied().unwrap_or(exp.start))
         }
@@ -305,11 +311,10 @@ pub fn run(args: &RunArgs) -> CliResult {
     if let Some((t, message)) = &results.terminated {
         text += &format!("terminated at t = {t}: {message}\n");
     }
-    let unit_of =
-        |n: &str| model.variables.iter().find(|v| v.name == n).and_then(|v| v.unit.as_deref().map(String::from));
+    let unit_of = |n: &str| units.get(n).map(|u| u.to_string());
     let mut plot_failed = false;
     if let Some(plot_path) = &plot_path {
-        match plot::plot(plot_path, &model.name, &results, &plotted, &unit_of) {
+        match plot::plot(plot_path, &name, &results, &plotted, &unit_of) {
             Ok(()) => text += &format!("plotted {}\n", plot_path.display()),
             Err(e) => {
                 eprintln!("error: cannot draw `{}`: {e}", plot_path.display());

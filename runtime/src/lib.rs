@@ -73,7 +73,7 @@ pub use parameters::{NotASetting, NotSettable, Setting, StartNotSettable, StartR
 pub use report::RunError;
 pub use solve::exchange::Exchange;
 pub use solve::ida::{Options, Stats};
-pub use solve::simulate::{CancelToken, Experiment, Failure, Results, Session, Simulator};
+pub use solve::simulate::{run_once, CancelToken, Experiment, Failure, Results, Session, Simulator};
 
 #[cfg(test)]
 mod library_hybrid_tests;

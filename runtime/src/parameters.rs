@@ -11,7 +11,7 @@
 //! initialization refers to each start value, not to a number compiled in.
 
 use crate::error::{Error, InvalidValue};
-use vib_compiler::symbolic::children;
+use vib_compiler::symbolic::each_child;
 use vib_compiler::{ExprId, ExprPool, FExpr, FlatModel, Node, ReducedSystem, ScalarType, Sym, VarId, Variability};
 
 /// The values a simulation uses.
@@ -154,7 +154,7 @@ pub fn initial_values(sys: &ReducedSystem) -> Vec<VarId> {
         }
         match sys.pool.node(e) {
             Node::Start(v) => out.push(*v),
-            n => stack.extend(children(n)),
+            n => each_child(n, |c| stack.push(c)),
         }
     }
     out.sort_unstable();

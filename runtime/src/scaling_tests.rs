@@ -94,6 +94,9 @@ struct Sizes {
     flat_variables: f64,
     reduced_unknowns: f64,
     pool_nodes: f64,
+    /// Hash-consing lookups in the reduced system's pool, reduction and
+    /// lowering (each new node was also one insertion: `pool_nodes`).
+    pool_lookups: f64,
     tape: f64,
     peak_bytes: f64,
 }
@@ -108,6 +111,7 @@ fn chain(n: usize) -> Sizes {
     let sizes = (model.equations.len(), model.variables.len(), sys.states.len() + sys.algebraic.len(), sys.pool.len());
     let simulator = crate::Simulator::new(&model, sys);
     let tape = simulator.tape_len();
+    let pool_lookups = simulator.system().pool.lookups();
     let peak_bytes = peak_since(base);
     drop(simulator);
     Sizes {
@@ -115,6 +119,7 @@ fn chain(n: usize) -> Sizes {
         flat_variables: sizes.1 as f64,
         reduced_unknowns: sizes.2 as f64,
         pool_nodes: sizes.3 as f64,
+        pool_lookups: pool_lookups as f64,
         tape: tape as f64,
         peak_bytes,
     }
@@ -134,10 +139,11 @@ fn the_mass_chain_grows_linearly_by_every_count() {
     let growth = large.flat_equations / small.flat_equations;
     assert!((growth - 10.0).abs() < 0.1, "flat equations: {small:?} against {large:?}");
     let per_equation = |f: Measure| (f(&small) / small.flat_equations, f(&large) / large.flat_equations);
-    let checks: [(&str, Measure); 5] = [
+    let checks: [(&str, Measure); 6] = [
         ("flat variables", |s| s.flat_variables),
         ("reduced unknowns", |s| s.reduced_unknowns),
-        ("expression pool nodes", |s| s.pool_nodes),
+        ("expression pool nodes (hash-map insertions)", |s| s.pool_nodes),
+        ("expression pool lookups", |s| s.pool_lookups),
         ("tape operations", |s| s.tape),
         ("peak bytes", |s| s.peak_bytes),
     ];
@@ -190,4 +196,43 @@ fn a_streamed_run_does_not_grow_with_its_output() {
         streamed.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
         before_last.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
     );
+}
+
+/// `run_once` (what `vibc run` does) drops the compiled model before it
+/// integrates: while the chain (N = 2,000) integrates, the bytes in use
+/// are a small part of the peak of reducing and lowering it, and a few
+/// hundred bytes per IDA unknown above what the integration itself holds
+/// — and the run is the run a `Simulator` makes, to the bit. (The bytes
+/// counted are Rust's: SUNDIALS allocates its vectors with `malloc`, the
+/// same in both.)
+#[test]
+fn a_single_run_integrates_without_the_compiled_model() {
+    let src = include_str!("../../examples/mass_chain.vib");
+    let options = vib_compiler::Options { overrides: vec!["N=2000".into()], ..Default::default() };
+    let compiled = vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options).model.expect("compiles");
+    let mut exp = crate::Experiment::of(&compiled);
+    exp.stop = 0.05;
+    exp.interval = 0.01;
+    exp.variables = Some(vec!["m[1].s".into()]);
+    let reduce = |model: &vib_compiler::FlatModel| vib_compiler::reduce_model(model, &mut Vec::new()).expect("reduces");
+    let whole = crate::Simulator::new(&compiled, reduce(&compiled)).run(&exp, &mut |_| {}).expect("runs");
+    let base = start_peak();
+    // Made on this thread (the compiler's thread made `compiled`), so that
+    // its bytes and their freeing are counted here.
+    let model = compiled.clone();
+    let sys = reduce(&model);
+    let unknowns = (sys.states.len() + sys.algebraic.len()) as f64;
+    let mut during = Vec::new();
+    let once =
+        crate::run_once(model, sys, &exp, &mut |_| during.push(CURRENT.with(|c| c.get()) - base), None).expect("runs");
+    let peak = peak_since(base);
+    let integrating = *during.iter().max().expect("output points") as f64;
+    eprintln!(
+        "run_once, N = 2,000: peak {:.1} MB, {:.0} B per unknown while integrating",
+        peak / 1e6,
+        integrating / unknowns
+    );
+    assert!(integrating < 0.25 * peak, "{integrating} B in use while integrating, {peak} B at the peak");
+    let bits = |r: &crate::Results| r.rows().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!((once.times.len(), bits(&once)), (whole.times.len(), bits(&whole)));
 }

@@ -148,6 +148,10 @@ pub struct ExprPool {
     /// A time derivative is being taken (`time_derivative`): calls take
     /// the library's derivative functions.
     time_mode: bool,
+    /// How many times a node was looked up in `index` (every constructor
+    /// does, once): the hashing work, counted so that a test can see it
+    /// grow linearly with the model.
+    lookups: usize,
 }
 
 pub use crate::function::CallSite;
@@ -199,7 +203,7 @@ impl<'de> Deserialize<'de> for ExprPool {
                 index.insert_unique(hash, ExprId(i as u32), |id: &ExprId| hash_of(&nodes[id.0 as usize]));
             }
         }
-        Ok(ExprPool { nodes, index, functions, sites, underivable: Vec::new(), time_mode: false })
+        Ok(ExprPool { nodes, index, functions, sites, underivable: Vec::new(), time_mode: false, lookups: 0 })
     }
 }
 
@@ -257,6 +261,7 @@ impl ExprPool {
     }
 
     fn intern(&mut self, n: Node) -> ExprId {
+        self.lookups += 1;
         let hash = hash_of(&n);
         let nodes = &self.nodes;
         if let Some(&id) = self.index.find(hash, |id| nodes[id.0 as usize] == n) {
@@ -267,6 +272,13 @@ impl ExprPool {
         let nodes = &self.nodes;
         self.index.insert_unique(hash, id, |id| hash_of(&nodes[id.0 as usize]));
         id
+    }
+
+    /// How many nodes were looked up in the hash-consing index since the
+    /// pool was made; each new node was also inserted ([`ExprPool::len`]
+    /// insertions in all).
+    pub fn lookups(&self) -> usize {
+        self.lookups
     }
 
     /// The value of a constant node.
@@ -642,7 +654,7 @@ impl ExprPool {
             }
             match self.node(x) {
                 Node::Sym(s) => out.push(*s),
-                n => stack.extend(children(n)),
+                n => each_child(n, |c| stack.push(c)),
             }
         }
         out.sort_unstable();
@@ -1091,7 +1103,7 @@ impl ExprPool {
             if leaf(n) {
                 return true;
             }
-            stack.extend(children(n));
+            each_child(n, |c| stack.push(c));
         }
         false
     }
@@ -1221,7 +1233,7 @@ impl ExprPool {
                         return true;
                     }
                 }
-                n => stack.extend(children(n)),
+                n => each_child(n, |c| stack.push(c)),
             }
         }
         false
@@ -1384,6 +1396,32 @@ fn compare(op: Cmp, x: f64, y: f64) -> bool {
         Cmp::Ge => x >= y,
         Cmp::Eq => x == y,
         Cmp::Ne => x != y,
+    }
+}
+
+/// Calls `f` on each operand of a node, in order, without allocating (the
+/// traversals of a large model's pool visit millions of nodes).
+pub fn each_child(n: &Node, mut f: impl FnMut(ExprId)) {
+    match n {
+        Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_) => {
+        }
+        Node::Neg(a) | Node::Not(a) => f(*a),
+        Node::Add(a, b)
+        | Node::Mul(a, b)
+        | Node::Div(a, b)
+        | Node::Pow(a, b)
+        | Node::Cmp(_, a, b)
+        | Node::And(a, b)
+        | Node::Or(a, b) => {
+            f(*a);
+            f(*b);
+        }
+        Node::If(c, a, b) => {
+            f(*c);
+            f(*a);
+            f(*b);
+        }
+        Node::Call(_, args) | Node::FnCall(_, args) => args.iter().copied().for_each(f),
     }
 }
 

@@ -9,6 +9,7 @@
 //! it cheap on large models, where nearly every block is one equation.
 
 use crate::report::{self, RunError};
+use crate::solve::lists::Lists;
 use crate::solve::tape::{Source, Tape};
 use vib_compiler::fmt::fmt_num;
 use vib_compiler::graph::blt;
@@ -39,8 +40,11 @@ pub struct InitPlan {
     to_ida: Vec<Source>,
     residuals: Vec<u32>,
     /// Per equation: (column, register of ∂residual/∂u[column]).
-    jac: Vec<Vec<(usize, u32)>>,
-    blocks: Vec<blt::Block>,
+    jac: Lists<(u32, u32)>,
+    /// Per BLT block, in solving order: its equations, and its unknowns
+    /// (columns of `u`).
+    block_equations: Lists<u32>,
+    block_unknowns: Lists<u32>,
     template: Tape,
     /// A structural problem found while preparing (reported by `solve`).
     problem: Option<String>,
@@ -81,8 +85,9 @@ impl InitPlan {
             cols: cols.clone(),
             to_ida: Vec::new(),
             residuals: Vec::new(),
-            jac: Vec::new(),
-            blocks: Vec::new(),
+            jac: Lists::default(),
+            block_equations: Lists::default(),
+            block_unknowns: Lists::default(),
             template: Tape::template(&sys.pool, &[], &init_source),
             problem: Some(problem),
         };
@@ -111,8 +116,12 @@ impl InitPlan {
         let group_refs: Vec<&[ExprId]> = groups.iter().map(|g| &g[..]).collect();
         let template = Tape::template(&sys.pool, &group_refs, &init_source);
         let residuals = residuals.iter().map(|e| template.slot(*e)).collect();
-        let jac = jac.into_iter().map(|es| es.into_iter().map(|(c, d)| (c, template.slot(d))).collect()).collect();
-        InitPlan { cols, to_ida, residuals, jac, blocks, template, problem: None }
+        let jac =
+            jac.iter().map(|es| es.iter().map(|(c, d)| (*c as u32, template.slot(*d))).collect::<Vec<_>>()).collect();
+        let block_equations =
+            blocks.iter().map(|b| b.equations.iter().map(|e| *e as u32).collect::<Vec<_>>()).collect();
+        let block_unknowns = blocks.iter().map(|b| b.unknowns.iter().map(|u| *u as u32).collect::<Vec<_>>()).collect();
+        InitPlan { cols, to_ida, residuals, jac, block_equations, block_unknowns, template, problem: None }
     }
 
     /// Solves the initialization at time `t` with the run's values
@@ -138,13 +147,11 @@ impl InitPlan {
         tape.set_initial(true);
         let mut u: Vec<f64> = cols.iter().map(|s| if s.order == 0 { start[s.var.0 as usize] } else { 0.0 }).collect();
         let none: Vec<f64> = Vec::new();
-        for (program, b) in self.blocks.iter().enumerate() {
-            let unknowns: &[usize] = &b.unknowns;
-            let eqs: &[usize] = &b.equations;
+        for (program, (eqs, unknowns)) in self.block_equations.iter().zip(self.block_unknowns.iter()).enumerate() {
             let k = eqs.len();
             let residual_norm = |tape: &mut Tape, u: &[f64]| -> f64 {
                 tape.run_program(program, t, u, &none);
-                eqs.iter().map(|e| tape.reg(residuals[*e]).abs()).fold(0.0, f64::max)
+                eqs.iter().map(|e| tape.reg(residuals[*e as usize]).abs()).fold(0.0, f64::max)
             };
             let mut current = residual_norm(&mut tape, &u);
             let mut singular = false;
@@ -154,13 +161,13 @@ impl InitPlan {
                 }
                 let mut jm = nalgebra::DMatrix::<f64>::zeros(k, k);
                 for (a, e) in eqs.iter().enumerate() {
-                    for (c, d) in &jac[*e] {
+                    for (c, d) in jac.get(*e as usize) {
                         if let Some(bpos) = unknowns.iter().position(|u| u == c) {
                             jm[(a, bpos)] += tape.reg(*d);
                         }
                     }
                 }
-                let rhs = nalgebra::DVector::from_iterator(k, eqs.iter().map(|e| -tape.reg(residuals[*e])));
+                let rhs = nalgebra::DVector::from_iterator(k, eqs.iter().map(|e| -tape.reg(residuals[*e as usize])));
                 let lu_step = jm.clone().lu().solve(&rhs).filter(|s| s.iter().all(|x| x.is_finite()));
                 // Singular: stuck friction elements sharing one load have
                 // a consistent system with many solutions; the step of
@@ -173,7 +180,7 @@ impl InitPlan {
                 let mut scale = 1.0;
                 loop {
                     for (bpos, c) in unknowns.iter().enumerate() {
-                        u[*c] += scale * step[bpos];
+                        u[*c as usize] += scale * step[bpos];
                     }
                     let next = residual_norm(&mut tape, &u);
                     if next.is_finite() && (next < current || scale < 1e-4) {
@@ -181,7 +188,7 @@ impl InitPlan {
                         break;
                     }
                     for (bpos, c) in unknowns.iter().enumerate() {
-                        u[*c] -= scale * step[bpos];
+                        u[*c as usize] -= scale * step[bpos];
                     }
                     // Restore the tape's values at the accepted point.
                     residual_norm(&mut tape, &u);
@@ -189,7 +196,7 @@ impl InitPlan {
                 }
             }
             if !current.is_finite() || current > 1e-8 {
-                let names: Vec<String> = unknowns.iter().map(|c| sys.sym_name(cols[*c])).collect();
+                let names: Vec<String> = unknowns.iter().map(|c| sys.sym_name(cols[*c as usize])).collect();
                 // A singular block that no least-norm step could solve:
                 // named as singular, the cause to look for.
                 let why = if !current.is_finite() {
@@ -207,7 +214,7 @@ impl InitPlan {
             match to {
                 Source::Y(i) => y[*i] = *value,
                 Source::Yp(i) => yp[*i] = *value,
-                Source::Value(_) | Source::Var(_) | Source::Pre(_) => {}
+                Source::Value(_) | Source::Var(_) => {}
             }
         }
         Ok(())
@@ -227,11 +234,11 @@ fn min_norm_step(jm: nalgebra::DMatrix<f64>, rhs: &nalgebra::DVector<f64>) -> Op
 /// the equations with their values — those that are zero first, since a
 /// parameter that is zero at run time (a mass `m = 0`, a divisor) is the
 /// usual cause.
-fn block_failure(run: RunModel<'_>, eqs: &[usize], names: &[String], why: &str, t: f64) -> RunError {
+fn block_failure(run: RunModel<'_>, eqs: &[u32], names: &[String], why: &str, t: f64) -> RunError {
     let RunModel { model, sys, values } = run;
     let mut parameters: Vec<(String, f64)> = Vec::new();
     for &e in eqs {
-        let Some((residual, _)) = sys.initialization.equations.get(e) else { continue };
+        let Some((residual, _)) = sys.initialization.equations.get(e as usize) else { continue };
         for s in sys.pool.symbols(*residual) {
             let v = model.var(s.var);
             if s.order == 0
@@ -251,7 +258,7 @@ fn block_failure(run: RunModel<'_>, eqs: &[usize], names: &[String], why: &str, 
         t,
         format!("the initialization failed: the equations for {} {why}", report::name_list(names, 4)),
     );
-    if let Some((_, origin)) = eqs.first().and_then(|e| sys.initialization.equations.get(*e)) {
+    if let Some((_, origin)) = eqs.first().and_then(|e| sys.initialization.equations.get(*e as usize)) {
         let what = match &origin.kind {
             vib_compiler::OriginKind::Equation { component, .. } if !component.is_empty() => {
                 format!("this equation (in `{component}`)")

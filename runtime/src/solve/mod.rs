@@ -12,7 +12,8 @@
 //! public as the low-level layer), [`report`] (run-time diagnostics: why a
 //! run stopped, what it warns about), and inside the crate `tape` (the
 //! register tape), `sparse` (the sparse LU and its `SUNLinearSolver`),
-//! `init` (the block-by-block initialization), `min_norm` (minimum-norm
+//! `init` (the block-by-block initialization), `lists` (many short lists
+//! in one array), `min_norm` (minimum-norm
 //! solutions where stuck friction makes the Newton system singular), `consistent` (consistent
 //! values at output points) and `watch` (bounds, asserts, places of
 //! equations for reports); [`events`] is the event iteration of hybrid
@@ -25,6 +26,7 @@ pub mod events;
 pub mod exchange;
 pub mod ida;
 pub(crate) mod init;
+pub(crate) mod lists;
 pub(crate) mod min_norm;
 pub mod report;
 pub mod simulate;

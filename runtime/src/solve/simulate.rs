@@ -750,64 +750,9 @@ impl<'m> Simulator<'m> {
         &mut self,
         exp: &Experiment,
         progress: &mut dyn FnMut(f64),
-        mut stream: Option<&mut dyn FnMut(&mut Results)>,
+        stream: Option<&mut dyn FnMut(&mut Results)>,
     ) -> Result<Results, Box<Failure>> {
-        let mut session = self.start(exp)?;
-        let mut results = Results::with_names(session.names.clone());
-        let streaming = stream.is_some();
-        let mut stream = move |r: &mut Results| {
-            if let Some(s) = stream.as_mut() {
-                s(r);
-            }
-        };
-        let (steps, output_time) = output_times(exp);
-        // Room for the rows up front, but not for an output so large that
-        // the run may well be stopped long before it ends (none when
-        // the rows are streamed).
-        let rows = if streaming { 2 } else { (steps + 1).min(1 << 20) };
-        results.times.reserve(rows);
-        results.values.reserve(rows.saturating_mul(results.names.len()).min(1 << 26));
-        let finish = |session: &mut Session, mut results: Results, error: Option<RunError>| {
-            results.stats = session.stats();
-            results.events = session.events;
-            results.warnings = session.warnings();
-            results.terminated = session.discrete.terminated.clone();
-            results.event_log = session.discrete.log.take().unwrap_or_default();
-            match error {
-                None => Ok(results),
-                Some(error) => Err(Box::new(Failure { partial: results, error: session.explain(error) })),
-            }
-        };
-        if let Err(e) = session.record(&mut results) {
-            return finish(&mut session, results, Some(e));
-        }
-        stream(&mut results);
-        if exp.every_step && session.is_integrated() {
-            // Output at every internal step (and at events), up to the stop time.
-            while session.time() < session.stop_time() {
-                if let Err(e) = session.step().and_then(|_| session.record(&mut results)) {
-                    return finish(&mut session, results, Some(e));
-                }
-                stream(&mut results);
-                progress(session.time());
-            }
-            let end = session.terminal(&mut results);
-            return finish(&mut session, results, end.err());
-        }
-        for tout in (1..=steps).map(output_time) {
-            if let Err(e) = session.advance_to(tout).and_then(|_| session.record(&mut results)) {
-                return finish(&mut session, results, Some(e));
-            }
-            stream(&mut results);
-            progress(tout);
-            if session.discrete.terminated.is_some() {
-                return finish(&mut session, results, None);
-            }
-        }
-        if let Err(e) = session.terminal(&mut results) {
-            return finish(&mut session, results, Some(e));
-        }
-        finish(&mut session, results, None)
+        self.start(exp)?.run_to_end(exp, progress, stream)
     }
 
     /// Starts a simulation of `exp` that the caller advances itself
@@ -852,7 +797,18 @@ impl<'m> Simulator<'m> {
         if let Err(error) = self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start) {
             return Err(Box::new(Failure { partial: Results::with_names(names), error }));
         }
+        // Consistent start: the initialization system (fixed starts, initial
+        // equations, the DAE itself) solved block by block — before the
+        // integration's tape is made, so that the initialization's tape is
+        // gone by then (on a large model the two are the run's peak).
         let hybrid = !self.events.is_empty();
+        let placeholder = n == 0 && hybrid;
+        let mut y0 = vec![0.0; n + placeholder as usize];
+        let mut yp0 = vec![0.0; n + placeholder as usize];
+        let run = RunModel { model: self.model, sys: &self.sys, values: &values };
+        if let Err(error) = self.init.solve(run, &given.start, exp.start, &mut y0, &mut yp0) {
+            return Err(Box::new(Failure { partial: Results::with_names(names), error }));
+        }
         let mut groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
         let inputs = Inputs::of(self.model, &values);
         let mut live = Inputs::vars(&inputs);
@@ -865,7 +821,6 @@ impl<'m> Simulator<'m> {
         };
         let projector =
             Projector::new(ns, &self.residual_regs, &self.jacobian, (RESIDUALS, JACOBIAN), self.matching.clone());
-        let placeholder = n == 0 && hybrid;
         let problem = Problem {
             n,
             ns,
@@ -881,14 +836,6 @@ impl<'m> Simulator<'m> {
         };
         let fail =
             |error: RunError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
-        // Consistent start: the initialization system (fixed starts, initial
-        // equations, the DAE itself) solved block by block.
-        let mut y0 = vec![0.0; n + placeholder as usize];
-        let mut yp0 = vec![0.0; n + placeholder as usize];
-        let run = RunModel { model: self.model, sys: &self.sys, values: &values };
-        if let Err(e) = self.init.solve(run, &given.start, exp.start, &mut y0, &mut yp0) {
-            return Err(fail(e, names));
-        }
         let watch = Watch::new(ns, &self.checks);
         let context = Context {
             unknown_names: self.unknown_names.clone(),
@@ -1085,6 +1032,94 @@ fn unknown_nominals(model: &FlatModel, sys: &ReducedSystem) -> Vec<Option<f64>> 
         }
     }
     out
+}
+
+impl Session {
+    /// Runs a session just started ([`Simulator::start`] of `exp`) to the
+    /// stop time, as [`Simulator::run_streaming`] does (output points,
+    /// `stream`, `progress`). The session owns what it needs: its
+    /// simulator, flat model and reduced system may be dropped first
+    /// ([`run_once`]).
+    pub fn run_to_end(
+        mut self,
+        exp: &Experiment,
+        progress: &mut dyn FnMut(f64),
+        mut stream: Option<&mut dyn FnMut(&mut Results)>,
+    ) -> Result<Results, Box<Failure>> {
+        let session = &mut self;
+        let mut results = Results::with_names(session.names.clone());
+        let streaming = stream.is_some();
+        let mut stream = move |r: &mut Results| {
+            if let Some(s) = stream.as_mut() {
+                s(r);
+            }
+        };
+        let (steps, output_time) = output_times(exp);
+        // Room for the rows up front, but not for an output so large that
+        // the run may well be stopped long before it ends (none when
+        // the rows are streamed).
+        let rows = if streaming { 2 } else { (steps + 1).min(1 << 20) };
+        results.times.reserve(rows);
+        results.values.reserve(rows.saturating_mul(results.names.len()).min(1 << 26));
+        let finish = |session: &mut Session, mut results: Results, error: Option<RunError>| {
+            results.stats = session.stats();
+            results.events = session.events;
+            results.warnings = session.warnings();
+            results.terminated = session.discrete.terminated.clone();
+            results.event_log = session.discrete.log.take().unwrap_or_default();
+            match error {
+                None => Ok(results),
+                Some(error) => Err(Box::new(Failure { partial: results, error: session.explain(error) })),
+            }
+        };
+        if let Err(e) = session.record(&mut results) {
+            return finish(session, results, Some(e));
+        }
+        stream(&mut results);
+        if exp.every_step && session.is_integrated() {
+            // Output at every internal step (and at events), up to the stop time.
+            while session.time() < session.stop_time() {
+                if let Err(e) = session.step().and_then(|_| session.record(&mut results)) {
+                    return finish(session, results, Some(e));
+                }
+                stream(&mut results);
+                progress(session.time());
+            }
+            let end = session.terminal(&mut results);
+            return finish(session, results, end.err());
+        }
+        for tout in (1..=steps).map(output_time) {
+            if let Err(e) = session.advance_to(tout).and_then(|_| session.record(&mut results)) {
+                return finish(session, results, Some(e));
+            }
+            stream(&mut results);
+            progress(tout);
+            if session.discrete.terminated.is_some() {
+                return finish(session, results, None);
+            }
+        }
+        if let Err(e) = session.terminal(&mut results) {
+            return finish(session, results, Some(e));
+        }
+        finish(session, results, None)
+    }
+}
+
+/// One run of a model simulated once (`vibc run`): lowered, initialized,
+/// and then the compiled model — the flat model, the reduced system with
+/// its expression pool, the lowering's templates — dropped before the
+/// integration starts, so that a large model integrates in a fraction of
+/// the memory its compilation needed.
+pub fn run_once(
+    model: FlatModel,
+    sys: ReducedSystem,
+    exp: &Experiment,
+    progress: &mut dyn FnMut(f64),
+    stream: Option<&mut dyn FnMut(&mut Results)>,
+) -> Result<Results, Box<Failure>> {
+    let session = Simulator::new(&model, sys).start(exp)?;
+    drop(model);
+    session.run_to_end(exp, progress, stream)
 }
 
 /// The lowered model as an evaluator other than IDA needs it (Model

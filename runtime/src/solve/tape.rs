@@ -4,7 +4,8 @@
 //! (children have smaller ids), so sorting the needed ids is the schedule,
 //! and shared sub-expressions are computed once.
 
-use vib_compiler::symbolic::{children, Cmp};
+use crate::solve::lists::Lists;
+use vib_compiler::symbolic::{each_child, Cmp};
 use vib_compiler::{ExprId, ExprPool, Func, Node, Sym, VarId};
 
 /// Where a symbol's value comes from.
@@ -19,19 +20,29 @@ pub enum Source {
     /// The value of a flat variable given per run (a parameter's value or
     /// a start value), filled in by [`Tape::specialize`].
     Var(VarId),
-    /// `pre(v)`: the variable's start value, or on a tape made by
-    /// [`Tape::specialize_hybrid`] a value the event iteration sets
-    /// ([`Tape::set_pre`]).
-    Pre(VarId),
 }
 
+/// One operation, in 16 bytes (a test checks): every operand a register
+/// index, loads with their index, so that a tape costs about 30 bytes per
+/// operation with its register and program entry (half what an op with a
+/// `Source` and an argument `Vec` inline cost).
 #[derive(Clone, Debug)]
 enum Op {
     Const(f64),
     /// A top-level input's current value: not folded, so that
     /// [`Tape::set_input`] changes it in place between evaluations.
     Input(f64),
-    Load(Source),
+    /// `y[i]`
+    Y(u32),
+    /// `y'[i]`
+    Yp(u32),
+    /// A per-run value (`Source::Var`), filled in by [`Tape::specialize`].
+    Var(VarId),
+    /// `pre(v)`: the variable's start value, filled in by
+    /// [`Tape::specialize`], or on a tape made by
+    /// [`Tape::specialize_hybrid`] a value the event iteration sets
+    /// ([`Tape::set_pre`]).
+    Pre(VarId),
     Time,
     Add(u32, u32),
     /// `a − b`: the pool writes it `a + (−b)`; fused here.
@@ -42,7 +53,11 @@ enum Op {
     Neg(u32),
     /// The value of another register (an `if` whose condition is decided).
     Copy(u32),
-    Call(Func, Vec<u32>),
+    /// A built-in function of one or two arguments (every one has).
+    Call1(Func, u32),
+    Call2(Func, u32, u32),
+    /// ... of more, should the language give one more.
+    CallN(Func, Box<Args>),
     /// A call of a Modelica function, run by the function interpreter.
     FnCall(Box<FnOp>),
     If(u32, u32, u32),
@@ -50,6 +65,35 @@ enum Op {
     And(u32, u32),
     Or(u32, u32),
     Not(u32),
+}
+
+/// The registers a [`Op::CallN`] reads.
+#[derive(Clone, Debug)]
+struct Args(Vec<u32>);
+
+impl Op {
+    /// The op that loads `src`.
+    fn load(src: Source) -> Op {
+        match src {
+            Source::Y(k) => Op::Y(k as u32),
+            Source::Yp(k) => Op::Yp(k as u32),
+            Source::Value(v) => Op::Const(v),
+            Source::Var(v) => Op::Var(v),
+        }
+    }
+
+    /// The call of built-in `f` on registers `args`.
+    fn call(f: Func, args: &[u32]) -> Op {
+        match *args {
+            [a] => Op::Call1(f, a),
+            [a, b] => Op::Call2(f, a, b),
+            _ => Op::CallN(f, Box::new(Args(args.to_vec()))),
+        }
+    }
+
+    fn is_load(&self) -> bool {
+        matches!(self, Op::Y(_) | Op::Yp(_) | Op::Var(_) | Op::Pre(_))
+    }
 }
 
 /// A run-time function call on the tape.
@@ -82,7 +126,9 @@ impl FnOp {
 pub struct Tape {
     ops: Vec<Op>,
     regs: Vec<f64>,
-    slot_of: rustc_hash::FxHashMap<ExprId, u32>,
+    /// The pool's id of each op, sorted (the register of an id is found by
+    /// binary search); shared by the tapes specialized from a template.
+    ids: std::sync::Arc<[ExprId]>,
     /// Relations that generate events: (op index, relation, lhs, rhs).
     relations: Vec<(usize, Cmp, u32, u32)>,
     /// For each op, its index in `relations` (`u32::MAX` if none).
@@ -90,10 +136,11 @@ pub struct Tape {
     /// Sub-programs: the sorted op indices one group of roots needs (the
     /// residuals, the Jacobian, the outputs), so that a residual
     /// evaluation does not compute the Jacobian.
-    programs: Vec<Vec<Instr>>,
+    /// Each program is the op indices it evaluates, in order.
+    programs: Lists<u32>,
     /// The program of every relation and what it reads (see
     /// [`Tape::run_relations`]).
-    relation_program: Vec<Instr>,
+    relation_program: Vec<u32>,
     /// Per op: a call that only the bodies of `when`s need, run only when
     /// a branch that needs it fires ([`Tape::defer_when_calls`],
     /// [`Tape::eval_when_value`]).
@@ -101,7 +148,7 @@ pub struct Tape {
     /// The ops each `when` value needs, in order, found on first use.
     when_cones: rustc_hash::FxHashMap<u32, Vec<u32>>,
     /// The registers of each group's roots, to rebuild the programs.
-    group_roots: Vec<Vec<u32>>,
+    group_roots: std::sync::Arc<Lists<u32>>,
     /// The relations that are root functions (indices into `relations`).
     active: Vec<usize>,
     /// By root function: muted, its value a constant on the side its
@@ -133,44 +180,39 @@ impl Tape {
     pub fn template(pool: &ExprPool, groups: &[&[ExprId]], source: &dyn Fn(Sym) -> Source) -> Tape {
         let roots: Vec<ExprId> = groups.iter().flat_map(|g| g.iter().copied()).collect();
         let roots = &roots[..];
-        let mut needed = rustc_hash::FxHashSet::default();
+        // Marks by pool id (a byte per node: cheaper than hashing the ids,
+        // and read in order it is the sorted schedule).
+        let mut needed = vec![false; pool.len()];
         let mut stack: Vec<ExprId> = roots.to_vec();
         while let Some(e) = stack.pop() {
-            if !needed.insert(e) {
+            if std::mem::replace(&mut needed[e.0 as usize], true) {
                 continue;
             }
-            stack.extend(children(pool.node(e)));
+            each_child(pool.node(e), |c| stack.push(c));
         }
-        let mut ids: Vec<ExprId> = needed.into_iter().collect();
-        ids.sort_unstable();
-        let mut slot_of = rustc_hash::FxHashMap::default();
-        for (i, id) in ids.iter().enumerate() {
-            slot_of.insert(*id, i as u32);
-        }
-        let s = |e: &ExprId| slot_of[e];
+        let ids: Vec<ExprId> = (0..pool.len() as u32).filter(|i| needed[*i as usize]).map(ExprId).collect();
+        let slot_of = |e: &ExprId| ids.binary_search(e).expect("a needed id") as u32;
+        let s = slot_of;
         let functions = std::sync::Arc::new(pool.functions.clone());
         let failure = std::sync::Arc::new(std::sync::Mutex::new(None));
         let ops = ids
             .iter()
             .map(|id| match pool.node(*id) {
                 Node::Const(b) => Op::Const(f64::from_bits(*b)),
-                Node::Sym(sym) => match source(*sym) {
-                    Source::Value(v) => Op::Const(v),
-                    src => Op::Load(src),
-                },
+                Node::Sym(sym) => Op::load(source(*sym)),
                 Node::Time => Op::Time,
                 // A value set in place (`Tape::set_initial`), never folded.
                 Node::Initial | Node::Terminal => Op::Input(0.0),
                 // Per run, as a parameter's value: `Source::Var` of an
                 // unknown loads its start value.
-                Node::Start(v) => Op::Load(Source::Var(*v)),
-                Node::Pre(v) => Op::Load(Source::Pre(*v)),
+                Node::Start(v) => Op::Var(*v),
+                Node::Pre(v) => Op::Pre(*v),
                 Node::Add(a, b) => Op::Add(s(a), s(b)),
                 Node::Mul(a, b) => Op::Mul(s(a), s(b)),
                 Node::Div(a, b) => Op::Div(s(a), s(b)),
                 Node::Pow(a, b) => Op::Pow(s(a), s(b)),
                 Node::Neg(a) => Op::Neg(s(a)),
-                Node::Call(f, args) => Op::Call(*f, args.iter().map(s).collect()),
+                Node::Call(f, args) => Op::call(*f, &args.iter().map(s).collect::<Vec<_>>()),
                 Node::FnCall(site, args) => Op::FnCall(Box::new(FnOp {
                     site: pool.sites[*site as usize].clone(),
                     functions: functions.clone(),
@@ -190,28 +232,27 @@ impl Tape {
         };
         let (initial_ops, terminal_ops) = (ops_of(Node::Initial), ops_of(Node::Terminal));
         let mut regs = vec![0.0; ops.len()];
-        // Relations outside `noEvent(...)` switch at events.
-        let mut event = rustc_hash::FxHashSet::default();
-        let mut seen = rustc_hash::FxHashSet::default();
+        // Relations outside `noEvent(...)` switch at events (marked by
+        // pool id, as `needed` was).
+        let (mut seen, mut event) = (needed, vec![false; pool.len()]);
+        seen.fill(false);
         let mut stack: Vec<ExprId> = roots.to_vec();
         while let Some(e) = stack.pop() {
-            if !seen.insert(e) {
+            if std::mem::replace(&mut seen[e.0 as usize], true) {
                 continue;
             }
             match pool.node(e) {
                 Node::Call(Func::NoEvent, _) => {}
                 n => {
-                    if matches!(n, Node::Cmp(..)) {
-                        event.insert(e);
-                    }
-                    stack.extend(children(n));
+                    event[e.0 as usize] = matches!(n, Node::Cmp(..));
+                    each_child(n, |c| stack.push(c));
                 }
             }
         }
         let mut relations: Vec<(usize, Cmp, u32, u32)> = Vec::new();
         for (i, id) in ids.iter().enumerate() {
-            if let (true, Node::Cmp(op, a, b)) = (event.contains(id), pool.node(*id)) {
-                relations.push((i, *op, slot_of[a], slot_of[b]));
+            if let (true, Node::Cmp(op, a, b)) = (event[id.0 as usize], pool.node(*id)) {
+                relations.push((i, *op, slot_of(a), slot_of(b)));
             }
         }
         let modes = vec![false; relations.len()];
@@ -228,20 +269,19 @@ impl Tape {
                 regs[i] = *c;
             }
         }
-        let group_roots: Vec<Vec<u32>> = groups.iter().map(|g| g.iter().map(|e| slot_of[e]).collect()).collect();
+        let group_roots: Lists<u32> = groups.iter().map(|g| g.iter().map(slot_of).collect::<Vec<_>>()).collect();
         let active: Vec<usize> = (0..relations.len()).collect();
-        let programs = Vec::new();
         Tape {
             ops,
             regs,
-            slot_of,
+            ids: ids.into(),
             relations,
             relation_of,
-            programs,
+            programs: Lists::default(),
             relation_program: Vec::new(),
             deferred: Vec::new(),
             when_cones: Default::default(),
-            group_roots,
+            group_roots: std::sync::Arc::new(group_roots),
             active,
             muted: Vec::new(),
             modes,
@@ -299,7 +339,7 @@ impl Tape {
             }
         }
         for (i, op) in t.ops.iter_mut().enumerate() {
-            if let Op::Load(Source::Var(v)) = op {
+            if let Op::Var(v) = op {
                 let x = values.get(v.0 as usize).copied().unwrap_or(f64::NAN);
                 if live.contains(v) {
                     t.inputs.push((*v, i));
@@ -308,7 +348,7 @@ impl Tape {
                 } else {
                     *op = Op::Const(x);
                 }
-            } else if let Op::Load(Source::Pre(v)) = op {
+            } else if let Op::Pre(v) = op {
                 let x = values.get(v.0 as usize).copied().unwrap_or(f64::NAN);
                 if live_pre {
                     t.pre_ops.push((*v, i));
@@ -320,7 +360,7 @@ impl Tape {
             }
         }
         if let Some(g) = groups {
-            t.group_roots = g;
+            t.group_roots = std::sync::Arc::new(g.into_iter().collect());
         }
         fold_constants(&mut t.ops, &mut t.regs, &t.relation_of);
         t.decide_past_time_relations(t0);
@@ -330,8 +370,7 @@ impl Tape {
                 t.regs[i] = *c;
             }
         }
-        (t.programs, t.relation_program) =
-            build_programs(&t.ops, &t.relations, &t.relation_of, &t.active, &t.group_roots, &t.deferred);
+        (t.programs, t.relation_program) = build_programs(&t.ops, &t.relations, &t.active, &t.group_roots, &t.deferred);
         t
     }
 
@@ -425,11 +464,7 @@ impl Tape {
 
     /// The expression of each relation (by relation).
     pub fn relation_exprs(&self) -> Vec<ExprId> {
-        let mut of_op: rustc_hash::FxHashMap<u32, ExprId> = rustc_hash::FxHashMap::default();
-        for (e, slot) in &self.slot_of {
-            of_op.insert(*slot, *e);
-        }
-        self.relations.iter().map(|(i, ..)| of_op[&(*i as u32)]).collect()
+        self.relations.iter().map(|(i, ..)| self.ids[*i]).collect()
     }
 
     /// The relation of root function `k`.
@@ -444,12 +479,12 @@ impl Tape {
 
     /// The register lists of the template's groups (to choose from).
     pub fn group(&self, g: usize) -> &[u32] {
-        &self.group_roots[g]
+        self.group_roots.get(g)
     }
 
     /// The register that holds root `e` (for [`Tape::reg`]).
     pub fn slot(&self, e: ExprId) -> u32 {
-        self.slot_of[&e]
+        self.ids.binary_search(&e).expect("a root of the tape") as u32
     }
 
     /// The value in a register after a run.
@@ -598,7 +633,7 @@ impl Tape {
     /// has seen, as MSL's tables do in `getNextTimeEvent`).
     pub fn run_relations(&mut self, t: f64, y: &[f64], yp: &[f64]) {
         let modes = if self.held { Some(&self.modes[..]) } else { None };
-        execute(&self.relation_program, &mut self.regs, modes, t, y, yp);
+        execute(&self.relation_program, &self.ops, &self.relation_of, &mut self.regs, modes, (t, y, yp));
     }
 
     /// Defers the function calls that only the bodies of `when`s read
@@ -672,7 +707,7 @@ impl Tape {
     /// Evaluates the nodes of program `p` at (t, y, y').
     pub fn run_program(&mut self, p: usize, t: f64, y: &[f64], yp: &[f64]) {
         let modes = if self.held { Some(&self.modes[..]) } else { None };
-        execute(&self.programs[p], &mut self.regs, modes, t, y, yp);
+        execute(self.programs.get(p), &self.ops, &self.relation_of, &mut self.regs, modes, (t, y, yp));
     }
 
     #[inline]
@@ -710,11 +745,10 @@ fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bo
     let r = |k: &u32| unsafe { *regs.get_unchecked(*k as usize) };
     match op {
         Op::Const(c) => *c,
-        Op::Load(Source::Y(k)) => y[*k],
-        Op::Load(Source::Yp(k)) => yp[*k],
-        Op::Load(Source::Value(v)) => *v,
+        Op::Y(k) => y[*k as usize],
+        Op::Yp(k) => yp[*k as usize],
         // Filled in by `specialize`; a template is never run.
-        Op::Load(Source::Var(_) | Source::Pre(_)) => f64::NAN,
+        Op::Var(_) | Op::Pre(_) => f64::NAN,
         Op::Input(x) => *x,
         Op::Time => t,
         Op::Add(a, b) => r(a) + r(b),
@@ -724,13 +758,9 @@ fn eval_op(op: &Op, regs: &[f64], t: f64, y: &[f64], yp: &[f64], held: Option<bo
         Op::Pow(a, b) => r(a).powf(r(b)),
         Op::Neg(a) => -r(a),
         Op::Copy(a) => r(a),
-        Op::Call(f, xs) => {
-            let mut args = [0.0f64; 4];
-            for (k, x) in xs.iter().enumerate().take(4) {
-                args[k] = r(x);
-            }
-            f.apply(&args[..xs.len().min(4)])
-        }
+        Op::Call1(f, a) => f.apply(&[r(a)]),
+        Op::Call2(f, a, b) => f.apply(&[r(a), r(b)]),
+        Op::CallN(f, xs) => f.apply(&xs.0.iter().map(r).collect::<Vec<_>>()),
         Op::FnCall(call) => call.eval(regs),
         Op::If(c, a, b) => {
             if truth(r(c)) {
@@ -785,7 +815,8 @@ fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
         }
         let foldable = match &ops[i] {
             Op::Const(_) => true,
-            Op::Load(_) | Op::Time | Op::Input(_) => false,
+            op if op.is_load() => false,
+            Op::Time | Op::Input(_) => false,
             Op::Cmp(..) if relation_of[i] != u32::MAX => false,
             op => all_args(op, |a| constant[a as usize]),
         };
@@ -805,33 +836,25 @@ fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
 fn build_programs(
     ops: &[Op],
     relations: &[(usize, Cmp, u32, u32)],
-    relation_of: &[u32],
     active: &[usize],
-    groups: &[Vec<u32>],
+    groups: &Lists<u32>,
     deferred: &[bool],
-) -> (Vec<Vec<Instr>>, Vec<Instr>) {
-    let mut programs = Vec::with_capacity(groups.len() + 1);
+) -> (Lists<u32>, Vec<u32>) {
+    let mut programs = Lists::default();
     // `seen[i] == g + 1`: op i is already in program g.
     let mut seen = vec![0u32; ops.len()];
     let root_operands: Vec<u32> = active.iter().flat_map(|k| [relations[*k].2, relations[*k].3]).collect();
-    for (g, group) in groups.iter().chain(std::iter::once(&root_operands)).enumerate() {
-        programs.push(program(ops, relation_of, deferred, group.clone(), &mut seen, g as u32 + 1));
+    for (g, group) in groups.iter().chain(std::iter::once(&root_operands[..])).enumerate() {
+        programs.push(program(ops, deferred, group.to_vec(), &mut seen, g as u32 + 1));
     }
     let every_relation = relations.iter().flat_map(|r| [r.0 as u32, r.2, r.3]).collect();
-    let relation_program = program(ops, relation_of, deferred, every_relation, &mut seen, programs.len() as u32 + 1);
+    let relation_program = program(ops, deferred, every_relation, &mut seen, programs.len() as u32 + 1);
     (programs, relation_program)
 }
 
 /// The ops `roots` need, in evaluation order, but constants, live inputs
 /// and deferred calls; `seen[i] == stamp` marks the ops already taken.
-fn program(
-    ops: &[Op],
-    relation_of: &[u32],
-    deferred: &[bool],
-    roots: Vec<u32>,
-    seen: &mut [u32],
-    stamp: u32,
-) -> Vec<Instr> {
+fn program(ops: &[Op], deferred: &[bool], roots: Vec<u32>, seen: &mut [u32], stamp: u32) -> Vec<u32> {
     let mut stack = roots;
     let mut program = Vec::new();
     while let Some(i) = stack.pop() {
@@ -847,34 +870,27 @@ fn program(
     }
     // Children have smaller indices: sorted is evaluation order.
     program.sort_unstable();
-    program.iter().map(|&i| instr(ops, relation_of, i)).collect()
+    program
 }
 
-/// Runs a program: each instruction into its register, a relation held
-/// at its mode when `modes` are given.
-fn execute(program: &[Instr], regs: &mut [f64], modes: Option<&[bool]>, t: f64, y: &[f64], yp: &[f64]) {
-    for ins in program {
-        let v = match &ins.op {
-            Op::Cmp(..) if ins.relation != u32::MAX && modes.is_some() => {
-                modes.map_or(0.0, |m| m[ins.relation as usize] as i32 as f64)
-            }
-            op => eval_op(op, regs, t, y, yp, None),
+/// Runs a program (op indices, in order): each op into its register, an
+/// event relation held at its mode when `modes` are given.
+fn execute(
+    program: &[u32],
+    ops: &[Op],
+    relation_of: &[u32],
+    regs: &mut [f64],
+    modes: Option<&[bool]>,
+    (t, y, yp): (f64, &[f64], &[f64]),
+) {
+    for &i in program {
+        let i = i as usize;
+        let v = match (&ops[i], modes) {
+            (Op::Cmp(..), Some(m)) if relation_of[i] != u32::MAX => m[relation_of[i] as usize] as i32 as f64,
+            (op, _) => eval_op(op, regs, t, y, yp, None),
         };
-        regs[ins.dest as usize] = v;
+        regs[i] = v;
     }
-}
-
-/// One instruction of a program: the op, where its value goes, and its
-/// event relation (`u32::MAX` if none).
-#[derive(Clone, Debug)]
-struct Instr {
-    dest: u32,
-    relation: u32,
-    op: Op,
-}
-
-fn instr(ops: &[Op], relation_of: &[u32], i: u32) -> Instr {
-    Instr { dest: i, relation: relation_of[i as usize], op: ops[i as usize].clone() }
 }
 
 /// `x − 0`, `x + 0`, `0 + x`, `x·1`, `1·x`, `x/1` become copies of x (a
@@ -907,14 +923,15 @@ fn drop_identities(ops: &mut [Op]) {
 /// Calls `f` on each register an op reads, mutably.
 fn each_arg_mut(op: &mut Op, mut f: impl FnMut(&mut u32)) {
     match op {
-        Op::Const(_) | Op::Load(_) | Op::Time | Op::Input(_) => {}
-        Op::Neg(a) | Op::Not(a) | Op::Copy(a) => f(a),
+        Op::Const(_) | Op::Y(_) | Op::Yp(_) | Op::Var(_) | Op::Pre(_) | Op::Time | Op::Input(_) => {}
+        Op::Neg(a) | Op::Not(a) | Op::Copy(a) | Op::Call1(_, a) => f(a),
         Op::Add(a, b)
         | Op::Sub(a, b)
         | Op::Mul(a, b)
         | Op::Div(a, b)
         | Op::Pow(a, b)
         | Op::Cmp(_, a, b)
+        | Op::Call2(_, a, b)
         | Op::And(a, b)
         | Op::Or(a, b) => {
             f(a);
@@ -925,7 +942,7 @@ fn each_arg_mut(op: &mut Op, mut f: impl FnMut(&mut u32)) {
             f(a);
             f(b);
         }
-        Op::Call(_, xs) => xs.iter_mut().for_each(f),
+        Op::CallN(_, xs) => xs.0.iter_mut().for_each(f),
         Op::FnCall(call) => call.args.iter_mut().for_each(f),
     }
 }
@@ -935,14 +952,15 @@ fn each_arg_mut(op: &mut Op, mut f: impl FnMut(&mut u32)) {
 #[inline]
 fn each_arg(op: &Op, mut f: impl FnMut(u32)) {
     match op {
-        Op::Const(_) | Op::Load(_) | Op::Time | Op::Input(_) => {}
-        Op::Neg(a) | Op::Not(a) | Op::Copy(a) => f(*a),
+        Op::Const(_) | Op::Y(_) | Op::Yp(_) | Op::Var(_) | Op::Pre(_) | Op::Time | Op::Input(_) => {}
+        Op::Neg(a) | Op::Not(a) | Op::Copy(a) | Op::Call1(_, a) => f(*a),
         Op::Add(a, b)
         | Op::Sub(a, b)
         | Op::Mul(a, b)
         | Op::Div(a, b)
         | Op::Pow(a, b)
         | Op::Cmp(_, a, b)
+        | Op::Call2(_, a, b)
         | Op::And(a, b)
         | Op::Or(a, b) => {
             f(*a);
@@ -953,7 +971,7 @@ fn each_arg(op: &Op, mut f: impl FnMut(u32)) {
             f(*a);
             f(*b);
         }
-        Op::Call(_, xs) => xs.iter().for_each(|x| f(*x)),
+        Op::CallN(_, xs) => xs.0.iter().for_each(|x| f(*x)),
         Op::FnCall(call) => call.args.iter().for_each(|x| f(*x)),
     }
 }
@@ -963,4 +981,14 @@ fn all_args(op: &Op, ok: impl Fn(u32) -> bool) -> bool {
     let mut all = true;
     each_arg(op, |a| all &= ok(a));
     all
+}
+
+#[cfg(test)]
+mod tests {
+    /// The tape's memory is mostly ops: a larger op is felt on every model
+    /// (at 10,000 masses the tapes of a run hold over a million).
+    #[test]
+    fn an_op_takes_sixteen_bytes() {
+        assert_eq!(std::mem::size_of::<super::Op>(), 16);
+    }
 }

@@ -94,7 +94,7 @@ fn reads_initial(pool: &ExprPool, e: ExprId) -> bool {
     while let Some(x) = stack.pop() {
         match pool.node(x) {
             Node::Initial => return true,
-            n => stack.extend(crate::symbolic::children(n)),
+            n => crate::symbolic::each_child(n, |c| stack.push(c)),
         }
     }
     false
