@@ -61,24 +61,26 @@ impl InitPlan {
             None => source(s),
         };
         let residuals: Vec<ExprId> = sys.initialization.equations.iter().map(|(e, _)| *e).collect();
+        // Each structure is dropped as soon as the next is made from it: on
+        // a large model this plan is where the lowering's memory peaks.
         let mut rows: Vec<Vec<usize>> = Vec::with_capacity(residuals.len());
-        let mut jac: Vec<Vec<(usize, ExprId)>> = Vec::with_capacity(residuals.len());
+        let mut jac: Lists<(u32, ExprId)> = Lists::default();
+        let mut entries = Vec::new();
         for &r in &residuals {
             let mut row = Vec::new();
-            let mut entries = Vec::new();
             for s in sys.pool.symbols(r) {
                 if let Some(&c) = col_of.get(&s) {
                     row.push(c);
                     let d = sys.pool.diff(r, s);
                     if sys.pool.as_const(d) != Some(0.0) {
-                        entries.push((c, d));
+                        entries.push((c as u32, d));
                     }
                 }
             }
             row.sort_unstable();
             row.dedup();
             rows.push(row);
-            jac.push(entries);
+            jac.push(entries.drain(..));
         }
         let to_ida = cols.iter().map(|s| source(*s)).collect();
         let empty = |problem: String| InitPlan {
@@ -99,28 +101,29 @@ impl InitPlan {
             eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect(),
         };
         let m = maximum_matching(&inc);
+        drop(inc);
         if m.size() < rows.len() {
             return empty("the initialization system is structurally singular".into());
         }
         let eq_of: Vec<usize> = m.var_to_eq.iter().map(|e| e.expect("perfect") as usize).collect();
         let blocks = blt::sort(&rows, &eq_of);
-        let groups: Vec<Vec<ExprId>> = blocks
-            .iter()
-            .map(|b| {
-                b.equations
-                    .iter()
-                    .flat_map(|e| std::iter::once(residuals[*e]).chain(jac[*e].iter().map(|(_, d)| *d)))
-                    .collect()
-            })
-            .collect();
-        let group_refs: Vec<&[ExprId]> = groups.iter().map(|g| &g[..]).collect();
-        let template = Tape::template(&sys.pool, &group_refs, &init_source);
-        let residuals = residuals.iter().map(|e| template.slot(*e)).collect();
-        let jac =
-            jac.iter().map(|es| es.iter().map(|(c, d)| (*c as u32, template.slot(*d))).collect::<Vec<_>>()).collect();
-        let block_equations =
+        drop(rows);
+        let block_equations: Lists<u32> =
             blocks.iter().map(|b| b.equations.iter().map(|e| *e as u32).collect::<Vec<_>>()).collect();
         let block_unknowns = blocks.iter().map(|b| b.unknowns.iter().map(|u| *u as u32).collect::<Vec<_>>()).collect();
+        drop(blocks);
+        // Each block's roots (its residuals and their derivatives), one
+        // array for all.
+        let mut roots: Lists<ExprId> = Lists::default();
+        for eqs in block_equations.iter() {
+            roots.push(eqs.iter().flat_map(|e| {
+                std::iter::once(residuals[*e as usize]).chain(jac.get(*e as usize).iter().map(|(_, d)| *d))
+            }));
+        }
+        let template = Tape::template(&sys.pool, &roots.iter().collect::<Vec<_>>(), &init_source);
+        drop(roots);
+        let residuals = residuals.iter().map(|e| template.slot(*e)).collect();
+        let jac = jac.iter().map(|es| es.iter().map(|(c, d)| (*c, template.slot(*d))).collect::<Vec<_>>()).collect();
         InitPlan { cols, to_ida, residuals, jac, block_equations, block_unknowns, template, problem: None }
     }
 
