@@ -8,40 +8,14 @@
 //! machine's load; each figure is the best of REPEAT runs (default 200).
 
 use std::time::{Duration, Instant};
-use vib_runtime::ida::{DaeProblem, Ida, Reached};
+use vib_runtime::ida::{Ida, Reached};
 use vib_runtime::simulate::simulate;
 use vib_runtime::Options;
 use vib_runtime::{Experiment, Simulator};
 
-/// m x'' + c x' + k x = F0 cos(ω t), as y = [x, v]:
-/// F = [v − x', (F0 cos(ω t) − c v − k x)/m − v'].
-struct Oscillator {
-    m: f64,
-    c: f64,
-    k: f64,
-    f0: f64,
-    w: f64,
-}
-
-impl DaeProblem for Oscillator {
-    fn size(&self) -> usize {
-        2
-    }
-    fn differential(&self) -> Vec<bool> {
-        vec![true, true]
-    }
-    fn residual(&mut self, t: f64, y: &[f64], yp: &[f64], r: &mut [f64]) -> bool {
-        r[0] = y[1] - yp[0];
-        r[1] = (self.f0 * (self.w * t).cos() - self.c * y[1] - self.k * y[0]) / self.m - yp[1];
-        true
-    }
-    fn jacobian(&mut self, _t: f64, cj: f64, _y: &[f64], _yp: &[f64], out: &mut dyn FnMut(usize, usize, f64)) {
-        out(0, 0, -cj);
-        out(0, 1, 1.0);
-        out(1, 0, -self.k / self.m);
-        out(1, 1, -self.c / self.m - cj);
-    }
-}
+#[path = "common/oscillator.rs"]
+mod oscillator;
+use oscillator::Oscillator;
 
 fn hand_written(opts: &Options) -> (Duration, f64, vib_runtime::Stats) {
     let started = Instant::now();

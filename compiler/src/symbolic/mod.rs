@@ -1427,21 +1427,7 @@ pub fn each_child(n: &Node, mut f: impl FnMut(ExprId)) {
 
 /// The operands of a node.
 pub fn children(n: &Node) -> Vec<ExprId> {
-    match n {
-        Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_) => {
-            Vec::new()
-        }
-        Node::Neg(a) | Node::Not(a) => vec![*a],
-        Node::Add(a, b)
-        | Node::Mul(a, b)
-        | Node::Div(a, b)
-        | Node::Pow(a, b)
-        | Node::Cmp(_, a, b)
-        | Node::And(a, b)
-        | Node::Or(a, b) => {
-            vec![*a, *b]
-        }
-        Node::If(c, a, b) => vec![*c, *a, *b],
-        Node::Call(_, args) | Node::FnCall(_, args) => args.clone(),
-    }
+    let mut out = Vec::new();
+    each_child(n, |c| out.push(c));
+    out
 }
