@@ -59,9 +59,17 @@ fn staged_package(venv: &Path) -> PathBuf {
 fn the_python_package_builds_and_passes_its_tests() {
     let venv = super::python_venv();
     staged_package(&venv);
+    // pytest's temporary directories (an exported FMU and what FMPy
+    // extracts of it: 34 MB a run) and Dask's scratch space go into a
+    // directory removed when the test ends, not into /tmp for good.
+    let scratch = tempfile::tempdir().expect("a scratch directory");
+    let basetemp = scratch.path().join("pytest");
     let tests = Command::new(venv.join("bin/python"))
-        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider", "python/tests"])
+        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider", "--basetemp"])
+        .arg(&basetemp)
+        .arg("python/tests")
         .current_dir(root())
+        .env("TMPDIR", scratch.path())
         .env("MPLBACKEND", "Agg")
         .env("VIBC_BIN", env!("CARGO_BIN_EXE_vibc"))
         .output()
