@@ -221,10 +221,12 @@ pub fn run(args: &RunArgs) -> CliResult {
     } else {
         Some(CsvStream::new(&path, vars, plot_path.as_ref().map(|_| &plotted[..])))
     };
-    // What is written and drawn after the run, of the model it drops.
+    // What is written and drawn after the run, of the model it drops
+    // (the units only when there is a plot to label).
     let name = model.name.clone();
     let units: std::collections::HashMap<String, std::sync::Arc<str>> = plotted
         .iter()
+        .filter(|_| plot_path.is_some())
         .filter_map(|n| model.variables.iter().find(|v| &v.name == n).and_then(|v| Some((n.clone(), v.unit.clone()?))))
         .collect();
     let outcome = match csv.as_mut() {

@@ -108,9 +108,8 @@ impl InitPlan {
         let eq_of: Vec<usize> = m.var_to_eq.iter().map(|e| e.expect("perfect") as usize).collect();
         let blocks = blt::sort(&rows, &eq_of);
         drop(rows);
-        let block_equations: Lists<u32> =
-            blocks.iter().map(|b| b.equations.iter().map(|e| *e as u32).collect::<Vec<_>>()).collect();
-        let block_unknowns = blocks.iter().map(|b| b.unknowns.iter().map(|u| *u as u32).collect::<Vec<_>>()).collect();
+        let block_equations: Lists<u32> = blocks.iter().map(|b| b.equations.iter().map(|e| *e as u32)).collect();
+        let block_unknowns = blocks.iter().map(|b| b.unknowns.iter().map(|u| *u as u32)).collect();
         drop(blocks);
         // Each block's roots (its residuals and their derivatives), one
         // array for all.
@@ -123,7 +122,7 @@ impl InitPlan {
         let template = Tape::template(&sys.pool, &roots.iter().collect::<Vec<_>>(), &init_source);
         drop(roots);
         let residuals = residuals.iter().map(|e| template.slot(*e)).collect();
-        let jac = jac.iter().map(|es| es.iter().map(|(c, d)| (*c, template.slot(*d))).collect::<Vec<_>>()).collect();
+        let jac = jac.iter().map(|es| es.iter().map(|(c, d)| (*c, template.slot(*d)))).collect();
         InitPlan { cols, to_ida, residuals, jac, block_equations, block_unknowns, template, problem: None }
     }
 

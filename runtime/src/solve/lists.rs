@@ -42,11 +42,12 @@ impl<T: Copy> Lists<T> {
     }
 }
 
-impl<T: Copy, L: AsRef<[T]>> FromIterator<L> for Lists<T> {
+/// Lists from anything that yields lists of items (no `Vec` per list).
+impl<T: Copy, L: IntoIterator<Item = T>> FromIterator<L> for Lists<T> {
     fn from_iter<I: IntoIterator<Item = L>>(lists: I) -> Lists<T> {
         let mut all = Lists::default();
         for l in lists {
-            all.push(l.as_ref().iter().copied());
+            all.push(l);
         }
         all
     }
@@ -59,7 +60,7 @@ mod tests {
     #[test]
     fn lists_keep_their_items_and_order_empty_ones_included() {
         let given: Vec<Vec<u32>> = vec![vec![3, 1], vec![], vec![7], vec![2, 2, 2]];
-        let lists: Lists<u32> = given.iter().collect();
+        let lists: Lists<u32> = given.iter().map(|l| l.iter().copied()).collect();
         assert_eq!(lists.len(), 4);
         let back: Vec<Vec<u32>> = lists.iter().map(<[u32]>::to_vec).collect();
         assert_eq!(back, given);

@@ -82,17 +82,13 @@ impl Op {
         }
     }
 
-    /// The call of built-in `f` on registers `args`.
-    fn call(f: Func, args: &[u32]) -> Op {
-        match *args {
-            [a] => Op::Call1(f, a),
-            [a, b] => Op::Call2(f, a, b),
-            _ => Op::CallN(f, Box::new(Args(args.to_vec()))),
+    /// The call of built-in `f` on `args`, whose registers `slot` gives.
+    fn call(f: Func, args: &[ExprId], slot: impl Fn(&ExprId) -> u32) -> Op {
+        match args {
+            [a] => Op::Call1(f, slot(a)),
+            [a, b] => Op::Call2(f, slot(a), slot(b)),
+            _ => Op::CallN(f, Box::new(Args(args.iter().map(slot).collect()))),
         }
-    }
-
-    fn is_load(&self) -> bool {
-        matches!(self, Op::Y(_) | Op::Yp(_) | Op::Var(_) | Op::Pre(_))
     }
 }
 
@@ -191,8 +187,7 @@ impl Tape {
             each_child(pool.node(e), |c| stack.push(c));
         }
         let ids: Vec<ExprId> = (0..pool.len() as u32).filter(|i| needed[*i as usize]).map(ExprId).collect();
-        let slot_of = |e: &ExprId| ids.binary_search(e).expect("a needed id") as u32;
-        let s = slot_of;
+        let s = |e: &ExprId| ids.binary_search(e).expect("a needed id") as u32;
         let functions = std::sync::Arc::new(pool.functions.clone());
         let failure = std::sync::Arc::new(std::sync::Mutex::new(None));
         let ops = ids
@@ -212,7 +207,7 @@ impl Tape {
                 Node::Div(a, b) => Op::Div(s(a), s(b)),
                 Node::Pow(a, b) => Op::Pow(s(a), s(b)),
                 Node::Neg(a) => Op::Neg(s(a)),
-                Node::Call(f, args) => Op::call(*f, &args.iter().map(s).collect::<Vec<_>>()),
+                Node::Call(f, args) => Op::call(*f, args, s),
                 Node::FnCall(site, args) => Op::FnCall(Box::new(FnOp {
                     site: pool.sites[*site as usize].clone(),
                     functions: functions.clone(),
@@ -252,7 +247,7 @@ impl Tape {
         let mut relations: Vec<(usize, Cmp, u32, u32)> = Vec::new();
         for (i, id) in ids.iter().enumerate() {
             if let (true, Node::Cmp(op, a, b)) = (event[id.0 as usize], pool.node(*id)) {
-                relations.push((i, *op, slot_of(a), slot_of(b)));
+                relations.push((i, *op, s(a), s(b)));
             }
         }
         let modes = vec![false; relations.len()];
@@ -269,7 +264,7 @@ impl Tape {
                 regs[i] = *c;
             }
         }
-        let group_roots: Lists<u32> = groups.iter().map(|g| g.iter().map(slot_of).collect::<Vec<_>>()).collect();
+        let group_roots: Lists<u32> = groups.iter().map(|g| g.iter().map(s)).collect();
         let active: Vec<usize> = (0..relations.len()).collect();
         Tape {
             ops,
@@ -815,8 +810,7 @@ fn fold_constants(ops: &mut [Op], regs: &mut [f64], relation_of: &[u32]) {
         }
         let foldable = match &ops[i] {
             Op::Const(_) => true,
-            op if op.is_load() => false,
-            Op::Time | Op::Input(_) => false,
+            Op::Y(_) | Op::Yp(_) | Op::Var(_) | Op::Pre(_) | Op::Time | Op::Input(_) => false,
             Op::Cmp(..) if relation_of[i] != u32::MAX => false,
             op => all_args(op, |a| constant[a as usize]),
         };
