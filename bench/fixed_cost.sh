@@ -9,6 +9,7 @@
 #
 #   bash bench/fixed_cost.sh            # builds the release binaries if needed
 #   RUNS=50 bash bench/fixed_cost.sh
+#   BEFORE=/path/to/older/vibc bash bench/fixed_cost.sh   # and an older build, alternated too
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${RUNS:-30}
@@ -26,8 +27,11 @@ ms() { # command... → wall milliseconds of one process
     end=$(date +%s%N)
     echo $(((end - start) / 1000))
 }
-: > "$work/vibc" && : > "$work/base" && : > "$work/all"
+: > "$work/vibc" && : > "$work/base" && : > "$work/all" && : > "$work/before"
 for _ in $(seq "$RUNS"); do
+    if [ -n "${BEFORE:-}" ]; then
+        ms "$BEFORE" run "$model" --vars mass.s,mass.v --no-plot --out "$work/before.csv" >> "$work/before"
+    fi
     ms "$VIBC" run "$model" --vars mass.s,mass.v --no-plot --out "$work/vibc.csv" >> "$work/vibc"
     ms "$BASELINE" "$work/base.csv" >> "$work/base"
     ms "$VIBC" run "$model" --no-plot --out "$work/all.csv" >> "$work/all"
@@ -39,9 +43,12 @@ last = lambda f: [float(x) for x in open(f"{work}/{f}").read().split()[-1].split
 a, b = last("vibc.csv"), last("base.csv")
 if any(abs(x - y) > 1e-8 * max(abs(y), 1e-3) for x, y in zip(a, b)):
     sys.exit(f"the last rows differ: vibc {a}, baseline {b}")
-med = {k: statistics.median(int(x) for x in open(f"{work}/{k}").read().split()) / 1000 for k in ("vibc", "base", "all")}
+times = {k: [int(x) for x in open(f"{work}/{k}").read().split()] for k in ("vibc", "base", "all", "before")}
+med = {k: statistics.median(t) / 1000 for k, t in times.items() if t}
 print(f"Example 1, whole process, median of {runs} alternating runs:")
 print(f"  hand-written IDA program (baseline_process)  {med['base']:7.2f} ms")
 print(f"  vibc run --vars mass.s,mass.v --no-plot      {med['vibc']:7.2f} ms   ratio {med['vibc'] / med['base']:.2f}")
 print(f"  vibc run --no-plot (every variable)          {med['all']:7.2f} ms")
+if "before" in med:
+    print(f"  the older vibc (BEFORE), --vars as above     {med['before']:7.2f} ms   ratio {med['before'] / med['base']:.2f}")
 PY

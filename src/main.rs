@@ -218,7 +218,7 @@ struct Input {
     #[arg(long = "lib", value_name = "PATH")]
     lib: Vec<PathBuf>,
     /// Print the time each compiler stage took, and how many files were
-    /// parsed, to standard error.
+    /// loaded, to standard error.
     #[arg(long)]
     timings: bool,
 }
@@ -242,7 +242,7 @@ impl Input {
             for (stage, t) in &c.timings {
                 eprintln!("{stage:>12}: {:9.3} ms", t.as_secs_f64() * 1e3);
             }
-            eprintln!("{:>12}: {} files, {:.1} kB", "parsed", c.loaded.files, c.loaded.bytes as f64 / 1e3);
+            eprintln!("{:>12}: {} files, {:.1} kB", "loaded", c.loaded.files, c.loaded.bytes as f64 / 1e3);
         }
         c
     }

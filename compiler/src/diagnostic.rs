@@ -7,8 +7,35 @@
 use serde::{Deserialize, Serialize};
 
 /// Index of a source file in a [`SourceMap`].
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 pub struct FileId(pub u32);
+
+thread_local! {
+    /// Set by [`in_file`]: the file every deserialized [`FileId`] becomes.
+    static DESERIALIZING_INTO: std::cell::Cell<Option<FileId>> = const { std::cell::Cell::new(None) };
+}
+
+/// Runs `decode` with every [`FileId`] it deserializes replaced by `file`.
+/// A tree serialized apart from its source map (the standard library,
+/// parsed at build time) gets the file it is loaded as, which depends on
+/// what the compilation loaded before it.
+pub fn in_file<R>(file: FileId, decode: impl FnOnce() -> R) -> R {
+    let outer = DESERIALIZING_INTO.with(|f| f.replace(Some(file)));
+    let result = decode();
+    DESERIALIZING_INTO.with(|f| f.set(outer));
+    result
+}
+
+impl<'de> Deserialize<'de> for FileId {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<FileId, D::Error> {
+        // The same shape as the derived `Serialize` writes: a newtype.
+        #[derive(Deserialize)]
+        #[serde(rename = "FileId")]
+        struct Written(u32);
+        let Written(written) = Written::deserialize(d)?;
+        Ok(DESERIALIZING_INTO.with(|f| f.get()).unwrap_or(FileId(written)))
+    }
+}
 
 /// A byte range in one source file.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]

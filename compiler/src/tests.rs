@@ -558,13 +558,32 @@ fn deeply_nested_packages_do_not_overflow() {
     assert!(c.balanced, "{:?}", c.diagnostics);
 }
 
+/// The trees `build.rs` parsed and embedded are the trees the parser makes
+/// of the embedded text, with every span in the file they are loaded as.
+#[test]
+fn the_prebuilt_library_trees_are_the_parsed_ones() {
+    let file = crate::diagnostic::FileId(7);
+    for (name, text, tree) in crate::stdlib::FILES {
+        let bytes = tree.unwrap_or_else(|| panic!("{name} has no prebuilt tree: it did not parse cleanly"));
+        let decoded = crate::syntax::decode(bytes, file).unwrap_or_else(|| panic!("{name}: the tree does not decode"));
+        let mut diags = Vec::new();
+        let parsed = crate::syntax::parse(file, text, &mut diags);
+        assert!(diags.is_empty(), "{name}: {diags:?}");
+        assert_eq!(format!("{decoded:?}"), format!("{parsed:?}"), "{name}");
+        assert!(format!("{decoded:?}").contains("file: FileId(7)"), "{name}: spans not in the loaded file");
+        assert!(!format!("{decoded:?}").contains("file: FileId(0)"), "{name}: a span kept the build's file");
+    }
+    // Bytes that are not a tree are refused, not misread.
+    assert!(crate::syntax::decode(&[0xff; 16], file).is_none());
+}
+
 /// Every library class has a doc string and instantiates without a
 /// front-end error; every Translational variable has a unit.
 #[test]
 fn library_classes_instantiate_with_docs_and_units() {
     let mut diags = Vec::new();
     let mut checked = 0;
-    for (file, text) in crate::stdlib::FILES {
+    for (file, text, _) in crate::stdlib::FILES {
         let def = crate::syntax::parse(crate::diagnostic::FileId(0), text, &mut diags);
         assert!(diags.is_empty(), "{file}: {diags:?}");
         for pkg in &def.classes {

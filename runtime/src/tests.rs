@@ -912,9 +912,12 @@ end Latch;
     assert!((x4 - 5.0).abs() < 1e-7 && l4 == 1.0 && n4 == 2.0, "{x4} {l4} {n4}");
 }
 
-/// The CSV's number formatter without allocation gives what formatting
-/// twice gives (`{x}` and `{x:e}`, the shorter): over a million random
-/// bit patterns, decimals of every magnitude, and the special values.
+/// The CSV's number formatter gives what Rust's formatting twice gives
+/// (`{x}` and `{x:e}`, the shorter), over a million random bit patterns,
+/// decimals of every magnitude, and the special values — except where
+/// the exact value lies halfway between two shortest decimals: Rust
+/// rounds the last digit up, zmij to even. There the two must have the
+/// same length, differ in the last digit only, and both read back to `x`.
 #[test]
 fn numbers_are_formatted_as_the_two_formattings_give() {
     let shortest_by_two = |x: f64| {
@@ -927,12 +930,25 @@ fn numbers_are_formatted_as_the_two_formattings_give() {
         }
     };
     let mut line = String::new();
+    let mut ties = 0;
+    let mut checked = 0;
     let mut check = |x: f64| {
         line.clear();
         line.push_str("prefix,");
         crate::simulate::push_shortest(&mut line, x);
-        assert_eq!(&line[7..], shortest_by_two(x), "{x:?}");
-        assert_eq!(crate::simulate::shortest(x), shortest_by_two(x));
+        let (ours, rusts) = (&line[7..], shortest_by_two(x));
+        assert_eq!(crate::simulate::shortest(x), ours);
+        checked += 1;
+        if ours != rusts {
+            let last_digit = |s: &str| s.rfind(|c: char| c.is_ascii_digit() && c != '0').unwrap_or(0);
+            let at = last_digit(&rusts);
+            assert!(
+                ours.len() == rusts.len() && ours[..at] == rusts[..at] && ours[at + 1..] == rusts[at + 1..],
+                "{x:?}: {ours} against {rusts}"
+            );
+            assert_eq!(ours.parse::<f64>().map(f64::to_bits), Ok(x.to_bits()), "{ours} does not read back");
+            ties += 1;
+        }
     };
     let mut bits: u64 = 0x2545_f491_4f6c_dd1d;
     for _ in 0..1_000_000 {
@@ -972,4 +988,6 @@ fn numbers_are_formatted_as_the_two_formattings_give() {
     ] {
         check(x);
     }
+    // Ties need 17 digits and an exact value ending in 5 at the 18th.
+    assert!(ties * 1000 < checked, "{ties} of {checked} differ from Rust's digits");
 }

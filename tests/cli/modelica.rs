@@ -56,7 +56,7 @@ fn a_library_class_runs_by_name_from_modelicapath_and_with_lib() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("balanced"), "{out}");
     // Osc/package.mo, Example.mo, Parts/package.mo, Parts/Spring.mo.
-    assert!(err.contains("parsed: 4 files"), "{err}");
+    assert!(err.contains("loaded: 4 files"), "{err}");
 
     let lib = t.path().join("Osc");
     let csv = t.path().join("osc.csv");
@@ -412,10 +412,10 @@ fn msl_loading_is_lazy_for_oscillator() {
     assert_eq!(code, 0, "{err}");
     let files: usize = err
         .lines()
-        .find_map(|l| l.trim().strip_prefix("parsed: "))
+        .find_map(|l| l.trim().strip_prefix("loaded: "))
         .and_then(|l| l.split(' ').next())
         .and_then(|n| n.parse().ok())
-        .expect("the count of files parsed");
+        .expect("the count of files loaded");
     // MSL has 2,509 files; the oscillator needs its own, its components'
     // and their interfaces', the units and the icons: about 35.
     assert!((10..=60).contains(&files), "{files} files parsed");

@@ -119,7 +119,8 @@ pub struct Store<'a> {
 /// How much of the libraries a compilation read.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
 pub struct LoadStats {
-    /// Files read and parsed (the user's file, library files, vibc's own).
+    /// Files loaded: read and parsed (the user's file, library files), or
+    /// for vibc's own library, its tree decoded (parsed at build time).
     pub files: usize,
     pub bytes: usize,
 }
@@ -159,7 +160,7 @@ impl<'a> Classes<'a> {
         let vibc_roots = crate::stdlib::FILES
             .iter()
             .enumerate()
-            .map(|(i, (name, _))| {
+            .map(|(i, (name, _, _))| {
                 let stem = name.rsplit('/').next().unwrap_or(name).trim_end_matches(".vib").to_string();
                 (stem, Slot::Embedded(i))
             })
@@ -432,11 +433,14 @@ impl<'a> Classes<'a> {
             Slot::Loaded(_) | Slot::Broken => slot.clone(),
             Slot::OnDisk(loc) => self.load(loc, name, parent, origin).map_or(Slot::Broken, Slot::Loaded),
             Slot::Embedded(i) => {
-                let (fname, text) = crate::stdlib::FILES[*i];
+                let (fname, text, tree) = crate::stdlib::FILES[*i];
                 self.count_parsed(text.len());
                 let file = self.sources.borrow_mut().add(fname, text);
                 let mut diags = Vec::new();
-                let def = syntax::parse(file, text, &mut diags);
+                // Parsed at build time; the text only if it did not parse.
+                let def = tree
+                    .and_then(|bytes| syntax::decode(bytes, file))
+                    .unwrap_or_else(|| syntax::parse(file, text, &mut diags));
                 for d in diags {
                     self.report(d);
                 }

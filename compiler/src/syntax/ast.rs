@@ -8,15 +8,16 @@
 //! of a model.
 
 use crate::diagnostic::Span;
+use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Ident {
     pub name: String,
     pub span: Span,
 }
 
 /// A dotted name such as `Translational.Mass`.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Name {
     pub parts: Vec<Ident>,
     pub span: Span,
@@ -32,13 +33,13 @@ impl Name {
     }
 }
 
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct StoredDefinition {
     pub within: Option<Name>,
     pub classes: Vec<ClassDef>,
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ClassKind {
     Package,
     Model,
@@ -75,7 +76,7 @@ impl ClassKind {
 }
 
 /// `pure` / `impure` before `function`.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Default)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum Purity {
     #[default]
     Unspecified,
@@ -83,7 +84,7 @@ pub enum Purity {
     Impure,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ClassDef {
     pub name: Ident,
     pub kind: ClassKind,
@@ -105,7 +106,7 @@ pub struct ClassDef {
     pub constrainedby: Option<ConstrainingClause>,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum ClassBody {
     Long(Composition),
     Short(ShortClass),
@@ -136,20 +137,20 @@ impl ClassBody {
     }
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ExtendsClass {
     pub modification: Option<Modification>,
     pub composition: Composition,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct EnumLiteral {
     pub name: Ident,
     pub doc: Option<String>,
 }
 
 /// `constrainedby Base(mods) "doc" annotation(...)`.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ConstrainingClause {
     pub base: Name,
     pub modification: Option<Modification>,
@@ -159,7 +160,7 @@ pub struct ConstrainingClause {
 }
 
 /// `type Length = Real(unit = "m");`, `connector RealInput = input Real;`
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ShortClass {
     pub causality: Causality,
     pub base: Name,
@@ -167,7 +168,7 @@ pub struct ShortClass {
     pub modification: Option<Modification>,
 }
 
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Composition {
     pub elements: Vec<Element>,
     pub equations: Vec<Equation>,
@@ -181,7 +182,7 @@ pub struct Composition {
 }
 
 /// `external ["language"] [[out =] f(args)] [annotation(...)];`
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct External {
     pub language: Option<String>,
     pub call: Option<ExternalCall>,
@@ -189,7 +190,7 @@ pub struct External {
     pub span: Span,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ExternalCall {
     pub output: Option<ComponentRef>,
     pub function: Ident,
@@ -197,13 +198,13 @@ pub struct ExternalCall {
 }
 
 /// One `algorithm` (or `initial algorithm`) section.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Algorithm {
     pub statements: Vec<Statement>,
     pub span: Span,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum Element {
     Import(Import),
     Extends(Extends),
@@ -211,7 +212,7 @@ pub enum Element {
     Component(Component),
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum ImportKind {
     /// `import A.B;` makes `B` mean `A.B`. `import A.{B, C};` is written
     /// into the tree as `import A.B; import A.C;`, as the specification
@@ -223,13 +224,13 @@ pub enum ImportKind {
     Alias(Ident, Name),
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Import {
     pub kind: ImportKind,
     pub span: Span,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Extends {
     pub base: Name,
     pub modification: Option<Modification>,
@@ -241,13 +242,13 @@ pub struct Extends {
     pub breaks: Vec<InheritanceBreak>,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct InheritanceBreak {
     pub kind: BreakKind,
     pub span: Span,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum BreakKind {
     /// `break x`: the inherited element `x` is not inherited.
     Element(Ident),
@@ -255,7 +256,7 @@ pub enum BreakKind {
     Connect(ComponentRef, ComponentRef),
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Default)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Default, Serialize, Deserialize)]
 pub enum Variability {
     #[default]
     Continuous,
@@ -264,7 +265,7 @@ pub enum Variability {
     Constant,
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Default)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum Causality {
     #[default]
     None,
@@ -272,7 +273,7 @@ pub enum Causality {
     Output,
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Default)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Prefixes {
     pub flow: bool,
     pub stream: bool,
@@ -281,7 +282,7 @@ pub struct Prefixes {
 }
 
 /// One declared name of a component clause (`Real a, b;` gives two).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Component {
     pub prefixes: Prefixes,
     pub type_name: Name,
@@ -306,14 +307,14 @@ pub struct Component {
 }
 
 /// `(a = 1, b(start = 2)) = expr`
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Modification {
     pub args: Vec<ModArg>,
     pub binding: Option<Expr>,
     pub span: Span,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ModArg {
     pub each: bool,
     pub is_final: bool,
@@ -333,26 +334,26 @@ pub struct ModArg {
 }
 
 /// The element declared by a redeclaration or a replaceable in a modifier.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum ModElement {
     Class(ClassDef),
     Component(Component),
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum Subscript {
     Colon(Span),
     Expr(Expr),
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RefPart {
     pub ident: Ident,
     pub subscripts: Vec<Subscript>,
 }
 
 /// `a.b[i].c`
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ComponentRef {
     pub parts: Vec<RefPart>,
     pub span: Span,
@@ -367,14 +368,14 @@ impl ComponentRef {
     }
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum UnOp {
     Neg,
     Plus,
     Not,
 }
 
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum BinOp {
     Add,
     Sub,
@@ -396,13 +397,13 @@ pub enum BinOp {
     Or,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Expr {
     pub kind: ExprKind,
     pub span: Span,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum ExprKind {
     Number {
         value: f64,
@@ -462,13 +463,13 @@ pub enum ExprKind {
     Break,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Equation {
     pub kind: EquationKind,
     pub span: Span,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum EquationKind {
     Simple {
         lhs: Expr,
@@ -494,13 +495,13 @@ pub enum EquationKind {
     },
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Statement {
     pub kind: StatementKind,
     pub span: Span,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum StatementKind {
     /// `x := e;`
     Assign {

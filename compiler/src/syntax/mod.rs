@@ -398,6 +398,21 @@ fn describe_rule(r: Rule) -> &'static str {
 #[cfg(test)]
 mod tests;
 
+/// A parsed file as bytes (postcard), for the standard library, which
+/// `build.rs` parses with this very module and embeds: loading its tree is
+/// about 20 times faster than parsing its text. The spans are written with
+/// whatever file the tree was parsed as; [`decode`] gives them the file it is
+/// loaded as.
+pub fn encode(def: &StoredDefinition) -> Vec<u8> {
+    postcard::to_allocvec(def).expect("an AST serializes: it holds only strings, numbers and enums")
+}
+
+/// The tree [`encode`] wrote, with every span in `file`; `None` if the
+/// bytes are not such a tree (the caller parses the text instead).
+pub fn decode(bytes: &[u8], file: FileId) -> Option<StoredDefinition> {
+    crate::diagnostic::in_file(file, || postcard::from_bytes(bytes).ok())
+}
+
 /// Parses one expression standing alone, the whole of `text` (a
 /// command-line expression such as a sweep's metric `max(abs(m[3].s))`),
 /// with spans in `file`. `None` when it does not parse: the syntax error

@@ -254,72 +254,146 @@ pub fn shortest(x: f64) -> String {
     s
 }
 
-/// Appends [`shortest`]`(x)` to `out` without allocating: the digits
-/// and exponent of `{x:e}` (Rust's shortest round-trip digits, the same
-/// digits `{x}` prints), and the plain form built from them when it is
-/// not longer — one formatting instead of two, and no `String` per
-/// number (the cost of writing a large CSV).
+/// Appends [`shortest`]`(x)` to `out` without allocating: the shortest
+/// digits that read back as `x` (zmij's Schubfach, the digits Rust's `{x}`
+/// and `{x:e}` print, about five times faster), laid out as `{x:e}` or
+/// as `{x}`, whichever is shorter (plain on a tie) — the cost of writing a
+/// large CSV is this function.
 pub fn push_shortest(out: &mut String, x: f64) {
-    use std::fmt::Write;
-    let start = out.len();
-    let _ = write!(out, "{x:e}");
     if !x.is_finite() {
-        return;
-    }
-    let text = &out[start..];
-    let (negative, body) = match text.strip_prefix('-') {
-        Some(rest) => (true, rest),
-        None => (false, text),
-    };
-    let Some((mantissa, exponent)) = body.split_once('e') else { return };
-    let Ok(e) = exponent.parse::<i32>() else { return };
-    // The significant digits, without the point: at most 17.
-    let mut digits = [0u8; 24];
-    let mut n = 0;
-    for b in mantissa.bytes().filter(|b| b.is_ascii_digit()) {
-        if n == digits.len() {
-            return;
-        }
-        digits[n] = b;
-        n += 1;
-    }
-    let digits = &digits[..n];
-    let sign = usize::from(negative);
-    let plain_len = sign
-        + if e >= 0 {
-            let int = e as usize + 1;
-            if n > int {
-                n + 1
-            } else {
-                int
-            }
+        out.push_str(if x.is_nan() {
+            "NaN"
+        } else if x > 0.0 {
+            "inf"
         } else {
-            2 + (-e - 1) as usize + n
-        };
-    if plain_len > out.len() - start {
+            "-inf"
+        });
         return;
     }
-    out.truncate(start);
-    if negative {
-        out.push('-');
+    let mut buffer = zmij::Buffer::new();
+    let Some(d) = Decimal::read(buffer.format_finite(x)) else {
+        // Not the shape zmij documents: Rust's formatting, which is right.
+        use std::fmt::Write;
+        let _ = write!(out, "{x}");
+        return;
+    };
+    let (digits, e, n) = (&d.digits[..d.len], d.exponent, d.len);
+    // The chosen form is at most as long as the exponent form: 17 digits,
+    // a point, `e` and `-324` with the sign, 24 bytes. Built here and
+    // appended once (a push per character was half the time).
+    let mut text = [b'0'; 32];
+    let mut len = 0;
+    let mut put = |b: u8| {
+        text[len] = b;
+        len += 1;
+    };
+    if d.negative {
+        put(b'-');
     }
-    if e >= 0 {
+    let exp_len = n + usize::from(n > 1) + 1 + decimal_len(e);
+    let plain_len =
+        if e >= 0 { (e as usize + 1).max(n) + usize::from(n > e as usize + 1) } else { 1 + (-e) as usize + n };
+    if n == 0 {
+        put(b'0');
+    } else if exp_len < plain_len {
+        put(digits[0]);
+        if n > 1 {
+            put(b'.');
+            digits[1..].iter().for_each(|d| put(*d));
+        }
+        put(b'e');
+        if e < 0 {
+            put(b'-');
+        }
+        let magnitude = e.unsigned_abs();
+        for power in [100, 10, 1] {
+            if magnitude >= power || power == 1 {
+                put(b'0' + (magnitude / power % 10) as u8);
+            }
+        }
+    } else if e >= 0 {
         let int = e as usize + 1;
         for k in 0..int.max(n) {
             if k == int {
-                out.push('.');
+                put(b'.');
             }
-            out.push(digits.get(k).map_or('0', |d| *d as char));
+            put(digits.get(k).copied().unwrap_or(b'0'));
         }
     } else {
-        out.push_str("0.");
-        for _ in 0..(-e - 1) {
-            out.push('0');
-        }
-        for d in digits {
-            out.push(*d as char);
-        }
+        put(b'0');
+        put(b'.');
+        (0..(-e - 1)).for_each(|_| put(b'0'));
+        digits.iter().for_each(|d| put(*d));
     }
+    out.push_str(std::str::from_utf8(&text[..len]).expect("digits, signs, points and `e` are ASCII"));
+}
+
+/// A finite number's shortest digits (no leading or trailing zeros; none
+/// for zero) and the power of ten of the first: `d₁.d₂d₃… × 10^exponent`.
+struct Decimal {
+    negative: bool,
+    digits: [u8; 24],
+    len: usize,
+    exponent: i32,
+}
+
+impl Decimal {
+    /// Reads zmij's two forms: `-1.2345e-7`, `1e+21` and `-0.000015`,
+    /// `1234567.0`, `0.0`, in one pass over the bytes. `None` for
+    /// anything else.
+    fn read(text: &str) -> Option<Decimal> {
+        let bytes = text.as_bytes();
+        let negative = bytes.first() == Some(&b'-');
+        let mut d = Decimal { negative, digits: [0; 24], len: 0, exponent: 0 };
+        // Digits read, those before the point, and the index of the first
+        // significant one.
+        let (mut digits_read, mut int_digits, mut first, mut seen_point) = (0i32, 0i32, None, false);
+        let mut k = usize::from(negative);
+        while let Some(&b) = bytes.get(k) {
+            match b {
+                b'0'..=b'9' => {
+                    if b != b'0' || first.is_some() {
+                        first.get_or_insert(digits_read);
+                        *d.digits.get_mut(d.len)? = b;
+                        d.len += 1;
+                    }
+                    digits_read += 1;
+                    if !seen_point {
+                        int_digits += 1;
+                    }
+                }
+                b'.' if !seen_point => seen_point = true,
+                b'e' => break,
+                _ => return None,
+            }
+            k += 1;
+        }
+        let mut exp10 = 0i32;
+        if bytes.get(k) == Some(&b'e') {
+            let sign = match bytes.get(k + 1) {
+                Some(b'-') => -1,
+                Some(b'+') => 1,
+                _ => return None,
+            };
+            let exponent = bytes.get(k + 2..).filter(|e| (1..=3).contains(&e.len()))?;
+            for &b in exponent {
+                exp10 = exp10 * 10 + i32::from(b.checked_sub(b'0').filter(|v| *v <= 9)?);
+            }
+            exp10 *= sign;
+        }
+        while d.len > 0 && d.digits[d.len - 1] == b'0' {
+            d.len -= 1;
+        }
+        if let Some(first) = first {
+            d.exponent = int_digits - 1 - first + exp10;
+        }
+        Some(d)
+    }
+}
+
+/// The number of characters of `e` in decimal, with its sign.
+fn decimal_len(e: i32) -> usize {
+    usize::from(e < 0) + e.unsigned_abs().checked_ilog10().map_or(1, |l| l as usize + 1)
 }
 
 /// A column name as a CSV field: quoted if it holds a comma or quote
