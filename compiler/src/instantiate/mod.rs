@@ -230,6 +230,9 @@ pub fn instantiate<'a>(
         }
     }
     let computed_by_initial_equations = inst.bind_initial_parameters();
+    // The nodes grew by doubling; flattening, the front end's peak, runs
+    // while the tree is alive (issue 20: up to 28 MB at 10,000 masses).
+    inst.nodes.shrink_to_fit();
     let tree = InstanceTree {
         nodes: inst.nodes,
         root: root_id,

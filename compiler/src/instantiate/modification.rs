@@ -81,7 +81,7 @@ impl<'a> Mod<'a> {
         let Some(m) = m else { return Mod::default() };
         let mut out = Mod {
             binding: m.binding.as_ref().map(|e| Binding { expr: e, scope, select: Vec::new(), is_final: false }),
-            items: Vec::new(),
+            items: Vec::with_capacity(m.args.len()),
         };
         for arg in &m.args {
             if let Some(element) = arg.element.as_deref() {

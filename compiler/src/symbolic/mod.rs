@@ -739,11 +739,12 @@ impl ExprPool {
     /// piecewise constant (derivative zero away from their jumps).
     pub fn diff(&mut self, e: ExprId, s: Sym) -> ExprId {
         let mut memo = HashMap::default();
+        let (zero, one) = (self.constant(0.0), self.constant(1.0));
         self.derive(
             e,
-            &mut |pool, node| match node {
-                Node::Sym(t) if *t == s => Some(pool.constant(1.0)),
-                n if n.is_leaf() => Some(pool.constant(0.0)),
+            &mut |_, node| match node {
+                Node::Sym(t) if *t == s => Some(one),
+                n if n.is_leaf() => Some(zero),
                 _ => None,
             },
             &mut memo,
@@ -755,12 +756,13 @@ impl ExprPool {
     pub fn time_derivative(&mut self, e: ExprId, dep: &dyn TimeDependence) -> ExprId {
         let mut memo = HashMap::default();
         self.time_mode = true;
+        let (zero, one) = (self.constant(0.0), self.constant(1.0));
         let d = self.derive(
             e,
             &mut |pool, node| match node {
                 Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
-                Node::Time => Some(pool.constant(1.0)),
-                n if n.is_leaf() => Some(pool.constant(0.0)),
+                Node::Time => Some(one),
+                n if n.is_leaf() => Some(zero),
                 _ => None,
             },
             &mut memo,
@@ -1022,9 +1024,9 @@ impl ExprPool {
         let mut memo = HashMap::default();
         self.subst(
             e,
-            &mut |pool, node| match node {
+            &mut |_, e, node| match node {
                 Node::Sym(t) if *t == s => Some(by),
-                n if n.is_leaf() => Some(pool.intern(n.clone())),
+                n if n.is_leaf() => Some(e),
                 _ => None,
             },
             &mut memo,
@@ -1040,11 +1042,9 @@ impl ExprPool {
         let mut memo = HashMap::default();
         self.subst(
             e,
-            &mut |pool, node| match node {
-                Node::Sym(t) => {
-                    Some(map.iter().find(|(s, _)| s == t).map_or_else(|| pool.intern(node.clone()), |(_, by)| *by))
-                }
-                n if n.is_leaf() => Some(pool.intern(n.clone())),
+            &mut |_, e, node| match node {
+                Node::Sym(t) => Some(map.iter().find(|(s, _)| s == t).map_or(e, |(_, by)| *by)),
+                n if n.is_leaf() => Some(e),
                 _ => None,
             },
             &mut memo,
@@ -1059,9 +1059,9 @@ impl ExprPool {
         let mut memo = HashMap::default();
         self.subst(
             e,
-            &mut |pool, node| match node {
-                Node::Sym(t) => Some(map.get(t).copied().unwrap_or_else(|| pool.intern(node.clone()))),
-                n if n.is_leaf() => Some(pool.intern(n.clone())),
+            &mut |_, e, node| match node {
+                Node::Sym(t) => Some(map.get(t).copied().unwrap_or(e)),
+                n if n.is_leaf() => Some(e),
                 _ => None,
             },
             &mut memo,
@@ -1111,18 +1111,27 @@ impl ExprPool {
     fn subst(
         &mut self,
         e: ExprId,
-        leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
+        leaf: &mut dyn FnMut(&mut ExprPool, ExprId, &Node) -> Option<ExprId>,
         memo: &mut HashMap<ExprId, ExprId>,
     ) -> ExprId {
         if let Some(r) = memo.get(&e) {
             return *r;
         }
         let node = self.node(e).clone();
-        if let Some(r) = leaf(self, &node) {
+        if let Some(r) = leaf(self, e, &node) {
             memo.insert(e, r);
             return r;
         }
         let mut s = |x: ExprId, pool: &mut ExprPool| pool.subst(x, leaf, memo);
+        // A node none of whose children change is itself (hash-consing: its
+        // constructor would find it again), without a lookup; the children
+        // are memoized for the rebuild below when one does change.
+        let mut changed = false;
+        each_child(&node, |c| changed |= s(c, self) != c);
+        if !changed {
+            memo.insert(e, e);
+            return e;
+        }
         let r = match node {
             Node::Const(_)
             | Node::Sym(_)

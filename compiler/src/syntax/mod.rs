@@ -399,8 +399,8 @@ fn describe_rule(r: Rule) -> &'static str {
 mod tests;
 
 /// A parsed file as bytes (postcard), for the standard library, which
-/// `build.rs` parses with this very module and embeds: loading its tree is
-/// about 20 times faster than parsing its text. The spans are written with
+/// `build.rs` parses with this very module and embeds: decoding its trees
+/// takes about a tenth of the time parsing their text did. The spans are written with
 /// whatever file the tree was parsed as; [`decode`] gives them the file it is
 /// loaded as.
 pub fn encode(def: &StoredDefinition) -> Vec<u8> {
