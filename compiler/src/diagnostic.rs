@@ -20,10 +20,17 @@ thread_local! {
 /// parsed at build time) gets the file it is loaded as, which depends on
 /// what the compilation loaded before it.
 pub fn in_file<R>(file: FileId, decode: impl FnOnce() -> R) -> R {
-    let outer = DESERIALIZING_INTO.with(|f| f.replace(Some(file)));
-    let result = decode();
-    DESERIALIZING_INTO.with(|f| f.set(outer));
-    result
+    /// Puts the outer file back however `decode` ends, a panic included
+    /// (the compiler's thread survives panics: a stale file must not
+    /// outlive the call).
+    struct Restore(Option<FileId>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            DESERIALIZING_INTO.with(|f| f.set(self.0));
+        }
+    }
+    let _restore = Restore(DESERIALIZING_INTO.with(|f| f.replace(Some(file))));
+    decode()
 }
 
 impl<'de> Deserialize<'de> for FileId {

@@ -577,6 +577,20 @@ fn the_prebuilt_library_trees_are_the_parsed_ones() {
     assert!(crate::syntax::decode(&[0xff; 16], file).is_none());
 }
 
+/// A file id read inside `in_file` is the given file; outside, the one
+/// written — also after a decode that panicked.
+#[test]
+fn file_ids_are_replaced_only_inside_in_file() {
+    use crate::diagnostic::{in_file, FileId};
+    let read = || serde_json::from_str::<FileId>("3").expect("a file id");
+    assert_eq!(in_file(FileId(9), read), FileId(9));
+    assert_eq!(in_file(FileId(9), || in_file(FileId(5), read)), FileId(5));
+    assert_eq!(read(), FileId(3));
+    let panicked = std::panic::catch_unwind(|| in_file(FileId(9), || panic!("a decode that fails")));
+    assert!(panicked.is_err());
+    assert_eq!(read(), FileId(3));
+}
+
 /// Every library class has a doc string and instantiates without a
 /// front-end error; every Translational variable has a unit.
 #[test]

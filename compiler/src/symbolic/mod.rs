@@ -44,6 +44,37 @@ impl Seen {
     }
 }
 
+/// The results of one walk (a substitution, a derivative, an evaluation),
+/// by node: a short list while it is short — most expressions are a few
+/// nodes, and a hash map per call, grown by rehashing, was 5 % of a large
+/// model's run — and a hash map past 32 entries.
+struct Memo<V: Copy> {
+    small: Vec<(ExprId, V)>,
+    big: Option<HashMap<ExprId, V>>,
+}
+
+impl<V: Copy> Memo<V> {
+    fn new() -> Memo<V> {
+        Memo { small: Vec::new(), big: None }
+    }
+    fn get(&self, e: &ExprId) -> Option<&V> {
+        match &self.big {
+            Some(b) => b.get(e),
+            None => self.small.iter().find(|(k, _)| k == e).map(|(_, v)| v),
+        }
+    }
+    fn insert(&mut self, e: ExprId, v: V) {
+        if let Some(b) = &mut self.big {
+            b.insert(e, v);
+            return;
+        }
+        self.small.push((e, v));
+        if self.small.len() > 32 {
+            self.big = Some(self.small.drain(..).collect());
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests;
 
@@ -670,7 +701,7 @@ impl ExprPool {
     /// found only in initial conditions, are NaN: see [`ExprPool::eval_with_starts`]).
     /// `initial()` is false (the integration's value).
     pub fn eval(&self, e: ExprId, value: &dyn Fn(Sym) -> f64, time: f64) -> f64 {
-        let mut memo: HashMap<ExprId, f64> = HashMap::default();
+        let mut memo: Memo<f64> = Memo::new();
         self.eval_memo(e, &Leaves { value, start: &|_| f64::NAN, initial: false }, time, &mut memo)
     }
 
@@ -683,15 +714,15 @@ impl ExprPool {
         start: &dyn Fn(VarId) -> f64,
         time: f64,
     ) -> f64 {
-        let mut memo: HashMap<ExprId, f64> = HashMap::default();
+        let mut memo: Memo<f64> = Memo::new();
         self.eval_memo(e, &Leaves { value, start, initial: true }, time, &mut memo)
     }
 
-    fn eval_memo(&self, e: ExprId, leaves: &Leaves, t: f64, memo: &mut HashMap<ExprId, f64>) -> f64 {
+    fn eval_memo(&self, e: ExprId, leaves: &Leaves, t: f64, memo: &mut Memo<f64>) -> f64 {
         if let Some(v) = memo.get(&e) {
             return *v;
         }
-        let ev = |x: ExprId, memo: &mut HashMap<ExprId, f64>| self.eval_memo(x, leaves, t, memo);
+        let ev = |x: ExprId, memo: &mut Memo<f64>| self.eval_memo(x, leaves, t, memo);
         let v = match self.node(e).clone() {
             Node::Const(b) => f64::from_bits(b),
             Node::Sym(s) => (leaves.value)(s),
@@ -738,7 +769,7 @@ impl ExprPool {
     /// ∂e/∂s, exact. Relations and discontinuous functions are treated as
     /// piecewise constant (derivative zero away from their jumps).
     pub fn diff(&mut self, e: ExprId, s: Sym) -> ExprId {
-        let mut memo = HashMap::default();
+        let mut memo = Memo::new();
         let (zero, one) = (self.constant(0.0), self.constant(1.0));
         self.derive(
             e,
@@ -754,7 +785,7 @@ impl ExprPool {
     /// d e/dt by the chain rule: a time-varying symbol `x⁽ᵏ⁾` gives
     /// `x⁽ᵏ⁺¹⁾`, parameters give zero, `time` gives one.
     pub fn time_derivative(&mut self, e: ExprId, dep: &dyn TimeDependence) -> ExprId {
-        let mut memo = HashMap::default();
+        let mut memo = Memo::new();
         self.time_mode = true;
         let (zero, one) = (self.constant(0.0), self.constant(1.0));
         let d = self.derive(
@@ -777,7 +808,7 @@ impl ExprPool {
         &mut self,
         e: ExprId,
         leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
-        memo: &mut HashMap<ExprId, ExprId>,
+        memo: &mut Memo<ExprId>,
     ) -> ExprId {
         if let Some(d) = memo.get(&e) {
             return *d;
@@ -868,7 +899,7 @@ impl ExprPool {
         site: u32,
         args: &[ExprId],
         leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
-        memo: &mut HashMap<ExprId, ExprId>,
+        memo: &mut Memo<ExprId>,
     ) -> ExprId {
         let dargs: Vec<ExprId> = args.iter().map(|a| self.derive(*a, leaf, memo)).collect();
         if dargs.iter().all(|d| self.is(*d, 0.0)) {
@@ -919,7 +950,7 @@ impl ExprPool {
         f: Func,
         args: &[ExprId],
         leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
-        memo: &mut HashMap<ExprId, ExprId>,
+        memo: &mut Memo<ExprId>,
     ) -> ExprId {
         let x = args[0];
         let dx = self.derive(x, leaf, memo);
@@ -1021,7 +1052,7 @@ impl ExprPool {
 
     /// `e` with symbol `s` replaced by `by`.
     pub fn substitute(&mut self, e: ExprId, s: Sym, by: ExprId) -> ExprId {
-        let mut memo = HashMap::default();
+        let mut memo = Memo::new();
         self.subst(
             e,
             &mut |_, e, node| match node {
@@ -1039,7 +1070,7 @@ impl ExprPool {
         if map.is_empty() {
             return e;
         }
-        let mut memo = HashMap::default();
+        let mut memo = Memo::new();
         self.subst(
             e,
             &mut |_, e, node| match node {
@@ -1056,7 +1087,7 @@ impl ExprPool {
         if map.is_empty() {
             return e;
         }
-        let mut memo = HashMap::default();
+        let mut memo = Memo::new();
         self.subst(
             e,
             &mut |_, e, node| match node {
@@ -1112,7 +1143,7 @@ impl ExprPool {
         &mut self,
         e: ExprId,
         leaf: &mut dyn FnMut(&mut ExprPool, ExprId, &Node) -> Option<ExprId>,
-        memo: &mut HashMap<ExprId, ExprId>,
+        memo: &mut Memo<ExprId>,
     ) -> ExprId {
         if let Some(r) = memo.get(&e) {
             return *r;
