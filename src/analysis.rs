@@ -154,8 +154,10 @@ fn linearized_as(
     let mut exp = experiment.apply(model).map_err(CliError::usage)?;
     settings.apply(&mut exp);
     let options = linear::Options { input_values, state_space: !sparse };
-    let lin = linear::linearize_reduced(model, &reduced, (inputs, outputs), point.at, &exp, &options)
-        .map_err(CliError::failed)?;
+    // The system is the command's to give: linearized without a copy.
+    let lin =
+        linear::linearize_reduced(model, std::borrow::Cow::Owned(reduced), (inputs, outputs), point.at, &exp, &options)
+            .map_err(CliError::failed)?;
     for w in &lin.warnings {
         eprintln!("warning[{}]: {}\n  = help: {}", w.code, w.message, w.hint);
     }

@@ -679,8 +679,17 @@ impl Model {
         let options =
             linear::Options { input_values: input_values.unwrap_or_default().into_iter().collect(), state_space };
         let c = self.lowered.borrow_owner();
-        py.detach(|| linear::linearize_reduced(&c.model, &c.system, (&io.0, &io.1), at, &exp, &options))
-            .map_err(analysis_error)
+        py.detach(|| {
+            linear::linearize_reduced(
+                &c.model,
+                std::borrow::Cow::Borrowed(&c.system),
+                (&io.0, &io.1),
+                at,
+                &exp,
+                &options,
+            )
+        })
+        .map_err(analysis_error)
     }
 }
 

@@ -574,7 +574,8 @@ impl State<'_> {
             ApiError::new(400, "E0309", format!("the operating point: {e}")).hint("`start`, `steady` or a time")
         })?;
         let options = linear::Options { input_values: Vec::new(), state_space: false };
-        linear::linearize_reduced(self.model, self.sim.system(), io, at, exp, &options).map_err(analysis_error)
+        linear::linearize_reduced(self.model, std::borrow::Cow::Borrowed(self.sim.system()), io, at, exp, &options)
+            .map_err(analysis_error)
     }
 
     fn modes(&self, r: &ModesRequest) -> Reply {

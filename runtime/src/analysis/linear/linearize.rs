@@ -8,6 +8,7 @@
 //! time comes from `Simulator::run`).
 
 use super::*;
+use std::borrow::Cow;
 use vib_compiler::{Positions, SymbolPosition};
 
 /// Linearizes `model` about `at`; `exp` gives the start time and parameter
@@ -52,10 +53,11 @@ pub fn linearize_with(
 /// the caller has it already (the command line reduced it to check the
 /// model): the operating point's simulation uses it, and with nothing cut
 /// (no inputs, no input values: `vibc modes`) it is the system linearized,
-/// so the model is not reduced again.
+/// so the model is not reduced again. Given owned (`Cow::Owned`), the
+/// system is linearized without a copy of it.
 pub fn linearize_reduced(
     model: &FlatModel,
-    reduced: &ReducedSystem,
+    reduced: Cow<'_, ReducedSystem>,
     (inputs, outputs): (&[String], &[String]),
     at: OperatingPoint,
     exp: &Experiment,
@@ -66,7 +68,7 @@ pub fn linearize_reduced(
 
 fn linearize_known(
     model: &FlatModel,
-    known: Option<&ReducedSystem>,
+    known: Option<Cow<'_, ReducedSystem>>,
     (inputs, outputs): (&[String], &[String]),
     at: OperatingPoint,
     exp: &Experiment,
@@ -94,29 +96,7 @@ fn linearize_known(
     }
     let input_vars = &cut_vars[..inputs.len()];
     let mut warnings = Vec::new();
-    let sys = match known {
-        Some(reduced) if cut_names.is_empty() => reduced.clone(),
-        _ => reduce_model(&cut, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?,
-    };
-    let mut sim = Simulator::new(&cut, sys.clone());
-    // A model with events of its own is linearized in the discrete state it
-    // is in at the operating time (what a simulation to there gives), held.
-    let hybrid = sim.is_hybrid();
-    let held_vars: Vec<VarId> = if hybrid { sim.event_plan().held.clone() } else { Vec::new() };
-    // The cut model's parameter and start values (a chosen input value is
-    // the input's start), and its initial point.
-    let mut cut_exp = exp.clone();
-    cut_exp.starts.extend(cut_vars.iter().filter_map(|&id| chosen(id).map(|x| (id, x))));
-    let (mut values, mut y, mut yp) = sim.initial_point(&cut_exp)?;
-    let mut sys = sys;
-    let ns = sys.states.len();
-    let states: Vec<String> = sys.states.iter().map(|s| sys.sym_name(*s)).collect();
-    let lin = Jacobians::new(&mut sys, input_vars);
-    let mut start = y[..ns].to_vec();
-    // The operating point is the model's own, with its inputs driven as
-    // they are: simulate the model as written to the chosen time (an
-    // instant for `start` and `steady`), and take the states and the cut
-    // inputs' values there (unless a value was chosen).
+    // The operating time, and which inputs the model drives itself.
     let time = match at {
         OperatingPoint::Time(t) if t < exp.start => {
             return Err(InvalidValue::OperatingTime { time: t, start: exp.start }.into())
@@ -131,10 +111,47 @@ fn linearize_known(
             && chosen(id).is_none()
     };
     let driven: Vec<usize> = cut_vars.iter().filter(|id| is_driven(**id)).map(|id| id.0 as usize).collect();
+    // The system linearized, and the uncut one if the model is simulated
+    // to the operating point (below); a system given to own is not copied
+    // when it is the one linearized.
+    let (sys, mut known) = match known {
+        Some(reduced) if cut_names.is_empty() => match reduced {
+            Cow::Owned(r) => (r, None),
+            Cow::Borrowed(r) => (r.clone(), Some(Cow::Borrowed(r))),
+        },
+        known => (reduce_model(&cut, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?, known),
+    };
+    let mut sim = Simulator::new(&cut, sys.clone());
+    // A model with events of its own is linearized in the discrete state it
+    // is in at the operating time (what a simulation to there gives), held.
+    let hybrid = sim.is_hybrid();
+    let held_vars: Vec<VarId> = if hybrid { sim.event_plan().held.clone() } else { Vec::new() };
+    // The cut model's parameter and start values (a chosen input value is
+    // the input's start), and its initial point.
+    let mut cut_exp = exp.clone();
+    cut_exp.starts.extend(cut_vars.iter().filter_map(|&id| chosen(id).map(|x| (id, x))));
+    let (mut values, mut y, mut yp) = sim.initial_point(&cut_exp)?;
+    // Its copy of the system and its tapes are not needed again.
+    drop(sim);
+    let runs_to_the_point = hybrid || !driven.is_empty() || time > exp.start;
+    if runs_to_the_point && known.is_none() && cut_names.is_empty() {
+        // The system was given to own and is linearized: the run takes a
+        // copy from before the Jacobians add to it.
+        known = Some(Cow::Owned(sys.clone()));
+    }
+    let mut sys = sys;
+    let ns = sys.states.len();
+    let states: Vec<String> = sys.states.iter().map(|s| sys.sym_name(*s)).collect();
+    let lin = Jacobians::new(&mut sys, input_vars);
+    let mut start = y[..ns].to_vec();
+    // The operating point is the model's own, with its inputs driven as
+    // they are: simulate the model as written to the chosen time (an
+    // instant for `start` and `steady`), and take the states and the cut
+    // inputs' values there (unless a value was chosen).
     let mut uncut: Option<ReducedSystem> = None;
-    if hybrid || !driven.is_empty() || time > exp.start {
+    if runs_to_the_point {
         let sys0 = match known {
-            Some(reduced) => reduced.clone(),
+            Some(reduced) => reduced.into_owned(),
             None => reduce_model(model, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?,
         };
         let mut run = exp.clone();
@@ -530,13 +547,18 @@ fn realize(a: &Mat<f64>, c: &Mat<f64>, b_k: Vec<Mat<f64>>, d_k: Vec<Mat<f64>>) -
 
 /// A model with inputs cut: the model, the inputs' variables, and what
 /// drove each cut one (`None` for a parameter or a top-level input).
-type CutModel = (FlatModel, Vec<VarId>, Vec<Option<String>>);
+type CutModel<'m> = (Cow<'m, FlatModel>, Vec<VarId>, Vec<Option<String>>);
 
 /// The model with each input connector variable among `inputs` cut from
 /// what drives it (its connection equation removed, the variable made an
 /// input of the model); parameters stay. Returns the input variables and,
 /// for each cut one, what drove it (the other side of the connection).
-fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<CutModel, Error> {
+/// With nothing to cut, the model itself (no copy: it is the largest
+/// structure a linearization holds).
+fn cut_inputs<'m>(model: &'m FlatModel, inputs: &[String]) -> Result<CutModel<'m>, Error> {
+    if inputs.is_empty() {
+        return Ok((Cow::Borrowed(model), Vec::new(), Vec::new()));
+    }
     let mut cut = model.clone();
     let mut vars = Vec::new();
     let mut drivers = Vec::new();
@@ -568,7 +590,7 @@ fn cut_inputs(model: &FlatModel, inputs: &[String]) -> Result<CutModel, Error> {
         }
         cut.variables[i].external_input = true;
     }
-    Ok((cut, vars, drivers))
+    Ok((Cow::Owned(cut), vars, drivers))
 }
 
 /// What drives input `id`: the other side of its connection equation.

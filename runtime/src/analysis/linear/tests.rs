@@ -8,6 +8,7 @@
 use super::response::sparse_at;
 use super::*;
 use crate::Compiled;
+use std::borrow::Cow;
 
 fn example1() -> Compiled {
     Compiled::from_source("smd.vib", include_str!("../../../../examples/spring_mass_damper.vib")).expect("compiles")
@@ -752,8 +753,15 @@ fn a_reduced_system_given_is_not_reduced_again() {
     let own = linearize_with(&c.model, &[], &[], OperatingPoint::Start, &c.experiment(), &options).expect("linearizes");
     assert_eq!(count() - before, 1, "linearize_with reduces the model itself");
     let before = count();
-    let given = linearize_reduced(&c.model, &c.system, (&[], &[]), OperatingPoint::Start, &c.experiment(), &options)
-        .expect("linearizes");
+    let given = linearize_reduced(
+        &c.model,
+        Cow::Borrowed(&c.system),
+        (&[], &[]),
+        OperatingPoint::Start,
+        &c.experiment(),
+        &options,
+    )
+    .expect("linearizes");
     assert_eq!(count(), before, "nothing to cut: the system given is linearized");
     assert_eq!(own.states, given.states);
     let dense = |l: &Linear| crate::modal::modes_of(l, None, None).expect("modes");
@@ -761,10 +769,25 @@ fn a_reduced_system_given_is_not_reduced_again() {
     assert_eq!(a.len(), 1);
     assert_eq!(a[0].omega_n.to_bits(), b[0].omega_n.to_bits());
     assert!((a[0].omega_n - 10.0).abs() < 1e-12 && (a[0].zeta.expect("oscillatory") - 0.5).abs() < 1e-12);
+    // Given to own, at a time the model is simulated to: the same
+    // linearization as of a borrowed system, and still no reduction.
+    let at_one = |system| {
+        linearize_reduced(&c.model, system, (&[], &[]), OperatingPoint::Time(1.0), &c.experiment(), &options)
+            .expect("linearizes")
+    };
+    let before = count();
+    let (owned, borrowed) = (at_one(Cow::Owned(c.system.clone())), at_one(Cow::Borrowed(&c.system)));
+    assert_eq!(count(), before, "the system given is linearized and simulated, not reduced again");
+    assert_eq!(owned.states, borrowed.states);
+    let (o, b) = (dense(&owned), dense(&borrowed));
+    assert_eq!(
+        (o[0].omega_n.to_bits(), o[0].zeta.map(f64::to_bits)),
+        (b[0].omega_n.to_bits(), b[0].zeta.map(f64::to_bits))
+    );
     let before = count();
     let cut = linearize_reduced(
         &c.model,
-        &c.system,
+        Cow::Borrowed(&c.system),
         (&["force.f".into()], &["mass.s".into()]),
         OperatingPoint::Time(1.0),
         &c.experiment(),
