@@ -677,18 +677,25 @@ impl ExprPool {
     /// The symbols an expression depends on, sorted, without duplicates.
     pub fn symbols(&self, e: ExprId) -> Vec<Sym> {
         let mut out = Vec::new();
+        // Only operations are remembered (a shared one is walked once);
+        // a symbol reached twice is dropped by the dedup, and the other
+        // leaves are skipped: the list `Seen` searches stays short.
         let mut seen = Seen::new();
-        let mut stack = vec![e];
+        let mut stack = Vec::with_capacity(16);
+        stack.push(e);
         while let Some(x) = stack.pop() {
-            if !seen.insert(x) {
-                continue;
-            }
             match self.node(x) {
                 Node::Sym(s) => out.push(*s),
-                n => each_child(n, |c| stack.push(c)),
+                n if n.is_leaf() => {}
+                n => {
+                    if seen.insert(x) {
+                        each_child(n, |c| stack.push(c));
+                    }
+                }
             }
         }
         out.sort_unstable();
+        out.dedup();
         out
     }
 
