@@ -256,7 +256,7 @@ pub fn shortest(x: f64) -> String {
 
 /// Appends [`shortest`]`(x)` to `out` without allocating: the shortest
 /// digits that read back as `x` (zmij's Schubfach, the digits Rust's `{x}`
-/// and `{x:e}` print, about five times faster), laid out as `{x:e}` or
+/// and `{x:e}` print, 2.4–3 times as fast), laid out as `{x:e}` or
 /// as `{x}`, whichever is shorter (plain on a tie) — the cost of writing a
 /// large CSV is this function.
 pub fn push_shortest(out: &mut String, x: f64) {
