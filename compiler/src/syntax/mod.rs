@@ -8,7 +8,9 @@
 //! is for the later stages to say (E0310). Parsing is done with the pest
 //! grammar in `vib.pest`, one top-level class at a time so that a syntax
 //! error in one class does not hide errors in the next; a lexical prescan
-//! bounds bracket nesting first.
+//! bounds bracket nesting first. A tree also round-trips through bytes
+//! (`encode`, `decode`): `build.rs` includes this module to parse vibc's
+//! own library when vibc is built.
 
 pub mod ast;
 mod build;
@@ -400,9 +402,9 @@ mod tests;
 
 /// A parsed file as bytes (postcard), for the standard library, which
 /// `build.rs` parses with this very module and embeds: decoding its trees
-/// takes about a tenth of the time parsing their text did. The spans are written with
-/// whatever file the tree was parsed as; [`decode`] gives them the file it is
-/// loaded as.
+/// takes about a tenth of the time parsing their text did. The spans are
+/// written with whatever file the tree was parsed as; [`decode`] gives
+/// them the file it is loaded as.
 pub fn encode(def: &StoredDefinition) -> Vec<u8> {
     postcard::to_allocvec(def).expect("an AST serializes: it holds only strings, numbers and enums")
 }

@@ -135,8 +135,9 @@ fn linearize_known(
     drop(sim);
     let runs_to_the_point = hybrid || !driven.is_empty() || time > exp.start;
     if runs_to_the_point && known.is_none() && cut_names.is_empty() {
-        // The system was given to own and is linearized: the run takes a
-        // copy from before the Jacobians add to it.
+        // Nothing was cut, so the system linearized (given to own, or
+        // reduced here) is the uncut one: the run takes a copy of it from
+        // before the Jacobians add to it, instead of reducing again.
         known = Some(Cow::Owned(sys.clone()));
     }
     let mut sys = sys;
