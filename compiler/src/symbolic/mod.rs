@@ -17,29 +17,21 @@ use crate::flatten::flat::{BinOp as FlatOp, EventOp, FExpr, VarId};
 use rustc_hash::FxHashMap as HashMap;
 use serde::{Deserialize, Serialize};
 
-/// Visited-set for walks over one expression: a short vector for the
-/// small expressions of acausal models, a hash set past that.
-struct Seen {
-    small: Vec<ExprId>,
-    big: Option<rustc_hash::FxHashSet<ExprId>>,
-}
+/// Visited-set for walks over one expression: a [`Memo`] of nothing (a
+/// short vector for the small expressions of acausal models, a hash map
+/// past that).
+struct Seen(Memo<()>);
 
 impl Seen {
     fn new() -> Seen {
-        Seen { small: Vec::new(), big: None }
+        Seen(Memo::new())
     }
     /// True the first time `e` is seen.
     fn insert(&mut self, e: ExprId) -> bool {
-        if let Some(b) = &mut self.big {
-            return b.insert(e);
-        }
-        if self.small.contains(&e) {
+        if self.0.get(&e).is_some() {
             return false;
         }
-        self.small.push(e);
-        if self.small.len() > 48 {
-            self.big = Some(self.small.drain(..).collect());
-        }
+        self.0.insert(e, ());
         true
     }
 }
@@ -1062,9 +1054,8 @@ impl ExprPool {
         let mut memo = Memo::new();
         self.subst(
             e,
-            &mut |_, e, node| match node {
+            &mut |node| match node {
                 Node::Sym(t) if *t == s => Some(by),
-                n if n.is_leaf() => Some(e),
                 _ => None,
             },
             &mut memo,
@@ -1080,9 +1071,8 @@ impl ExprPool {
         let mut memo = Memo::new();
         self.subst(
             e,
-            &mut |_, e, node| match node {
-                Node::Sym(t) => Some(map.iter().find(|(s, _)| s == t).map_or(e, |(_, by)| *by)),
-                n if n.is_leaf() => Some(e),
+            &mut |node| match node {
+                Node::Sym(t) => map.iter().find(|(s, _)| s == t).map(|(_, by)| *by),
                 _ => None,
             },
             &mut memo,
@@ -1097,9 +1087,8 @@ impl ExprPool {
         let mut memo = Memo::new();
         self.subst(
             e,
-            &mut |_, e, node| match node {
-                Node::Sym(t) => Some(map.get(t).copied().unwrap_or(e)),
-                n if n.is_leaf() => Some(e),
+            &mut |node| match node {
+                Node::Sym(t) => map.get(t).copied(),
                 _ => None,
             },
             &mut memo,
@@ -1146,24 +1135,27 @@ impl ExprPool {
         false
     }
 
+    /// `e` with every node that `replace` gives a replacement for
+    /// replaced (the replacement is not walked), rebuilt bottom-up.
     fn subst(
         &mut self,
         e: ExprId,
-        leaf: &mut dyn FnMut(&mut ExprPool, ExprId, &Node) -> Option<ExprId>,
+        replace: &mut dyn FnMut(&Node) -> Option<ExprId>,
         memo: &mut Memo<ExprId>,
     ) -> ExprId {
         if let Some(r) = memo.get(&e) {
             return *r;
         }
         let node = self.node(e).clone();
-        if let Some(r) = leaf(self, e, &node) {
+        if let Some(r) = replace(&node) {
             memo.insert(e, r);
             return r;
         }
-        let mut s = |x: ExprId, pool: &mut ExprPool| pool.subst(x, leaf, memo);
-        // A node none of whose children change is itself (hash-consing: its
-        // constructor would find it again), without a lookup; the children
-        // are memoized for the rebuild below when one does change.
+        let mut s = |x: ExprId, pool: &mut ExprPool| pool.subst(x, replace, memo);
+        // A node none of whose children change — every leaf `replace` left
+        // alone among them — is itself (hash-consing: its constructor would
+        // find it again), without a lookup; the children are memoized for
+        // the rebuild below when one does change.
         let mut changed = false;
         each_child(&node, |c| changed |= s(c, self) != c);
         if !changed {
