@@ -294,7 +294,11 @@ end Slide;
 /// friction holds while some split within the limits exists, so the mass
 /// rests until the push reaches 3 + 1 = 4 N at t = 4 s; then
 /// m·v̇ = t − 4, v = (t − 4)²/(2m). The forces' sum is the push while the
-/// mass rests, and 4 N while it slides.
+/// mass rests, and 4 N while it slides. The split: the two elements enter
+/// the equations alike, so the least-norm split is half the push each
+/// until the weak one reaches its 1 N at t = 2 s; it then holds its limit
+/// (breaking away at zero acceleration: the strong one still holds the
+/// mass), and the strong one takes the rest, t − 1, up to its 3 N.
 #[test]
 fn two_frictions_stuck_on_one_mass_share_its_load_and_break_away_at_their_sum() {
     let src = r#"model TwoFrictions
@@ -321,7 +325,12 @@ end TwoFrictions;
         if (t - 4.0).abs() > 1e-6 {
             let want = if *t < 4.0 { *t } else { 4.0 };
             assert!((a + b - want).abs() < 1e-6, "t = {t}: {a} + {b} != {want}");
-            assert!(*a <= 3.0 + 1e-9 && *b <= 1.0 + 1e-9, "t = {t}: a force beyond its limit: {a}, {b}");
+            // Within the run's relative tolerance (1e-8) of the limits.
+            assert!(*a <= 3.0 * (1.0 + 1e-8) && *b <= 1.0 + 1e-8, "t = {t}: a force beyond its limit: {a}, {b}");
+        }
+        if *t < 4.0 - 1e-6 && (t - 2.0).abs() > 1e-6 {
+            let weak_share = (t / 2.0).min(1.0);
+            assert!((b - weak_share).abs() < 1e-6, "t = {t}: the weak one holds {b}, not {weak_share}");
         }
     }
     // The last to break away lets the mass go, at the sum of the limits
@@ -330,6 +339,41 @@ end TwoFrictions;
     let first = |element: &str| breakaways(&r.event_log, element).into_iter().fold(f64::INFINITY, f64::min);
     let last = first("strong").max(first("weak"));
     assert!((last - 4.0).abs() < 1e-8, "{last}: {:?}", r.event_log);
+}
+
+/// The same two `Friction`s (3 N and 1 N) stop a mass (m = 2) that slides
+/// at 2 m/s with nothing pushing it. Derived here: while it slides both
+/// brake it, m·v̇ = −4, so v = 2 − 2t, and it stops at t = 1 s after
+/// v0²/(2·2) = 1 m. Then nothing loads it, and friction that holds an
+/// unloaded body holds it with no force: both forces are zero. (At the
+/// stop the equations fix only their sum, zero; the split nearest the
+/// forces of the moment before, 3 N and 1 N, would leave 1 N and −1 N
+/// pulling against each other for ever. The split is taken afresh at the
+/// event, `solve/min_norm.rs`.)
+#[test]
+fn two_frictions_that_stop_an_unloaded_mass_then_hold_it_with_no_force() {
+    let src = r#"model TwoFrictionsCoast
+  Translational.Fixed wall;
+  Translational.Friction strong(f_coulomb = 3, f_static = 3);
+  Translational.Friction weak(f_coulomb = 1, f_static = 1);
+  Translational.Mass mass(m = 2, s(start = 0, fixed = true), v(start = 2, fixed = true));
+equation
+  connect(wall.flange, strong.flange_a);
+  connect(wall.flange, weak.flange_a);
+  connect(strong.flange_b, mass.flange_a);
+  connect(weak.flange_b, mass.flange_a);
+  annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-8));
+end TwoFrictionsCoast;
+"#;
+    let r = run_logged(src, 1e-8);
+    assert_close(&r, "mass.v", 1e-6, &[1.0], |t| (2.0 - 2.0 * t).max(0.0));
+    assert_close(&r, "mass.s", 1e-6, &[1.0], |t| if t < 1.0 { 2.0 * t - t * t } else { 1.0 });
+    let (strong, weak) = (col(&r, "strong.f"), col(&r, "weak.f"));
+    for ((t, a), b) in r.times.iter().zip(&strong).zip(&weak) {
+        if *t > 1.0 + 1e-6 {
+            assert!(a.abs() < 1e-9 && b.abs() < 1e-9, "t = {t}: the resting mass is held by {a} N and {b} N");
+        }
+    }
 }
 
 /// J1 = 1 drives J2 = 3 through a one-way clutch (J2 may overrun J1).

@@ -129,10 +129,11 @@ enum Reached {
 }
 
 /// Where each example is expected to get: every one with a reference
-/// matches it but LossyGearDemo2 (its motion matches; the modes of two
-/// elements stuck together, whose split of the load the equations leave
-/// open, do not), Rotational HeatLosses has no reference, and Vehicle
-/// runs MSL's tables in their C code (`CombiTimeTable`).
+/// matches it (LossyGearDemo2's modes, where two elements stuck together
+/// leave the split of their load open, with the least-norm split taken
+/// afresh at each event, `solve/min_norm.rs`); Rotational HeatLosses has
+/// no reference, and Vehicle runs MSL's tables in their C code
+/// (`CombiTimeTable`).
 const EXAMPLES: &[(&str, Reached)] = &[
     ("Translational.Examples.SignConvention", Reached::Matched),
     ("Translational.Examples.InitialConditions", Reached::Matched),
@@ -160,7 +161,7 @@ const EXAMPLES: &[(&str, Reached)] = &[
     ("Rotational.Examples.GenerationOfFMUs", Reached::Matched),
     ("Rotational.Examples.HeatLosses", Reached::Simulated),
     ("Rotational.Examples.LossyGearDemo1", Reached::Matched),
-    ("Rotational.Examples.LossyGearDemo2", Reached::Simulated),
+    ("Rotational.Examples.LossyGearDemo2", Reached::Matched),
     ("Rotational.Examples.LossyGearDemo3", Reached::Matched),
     ("Rotational.Examples.OneWayClutch", Reached::Matched),
     ("Rotational.Examples.OneWayClutchDisengaged", Reached::Matched),

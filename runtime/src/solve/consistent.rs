@@ -82,6 +82,18 @@ impl Lu {
         }
     }
 
+    /// The minimum-norm solver, when the factorized matrix is singular.
+    fn min_norm(&self) -> Option<&MinNorm> {
+        match self {
+            Lu::Dense { lu: Some(lu), .. } => match lu.as_ref() {
+                DenseFactor::MinNorm(f) => Some(f),
+                DenseFactor::Lu(_) => None,
+            },
+            Lu::Dense { lu: None, .. } => None,
+            Lu::Sparse(f) => f.min_norm(),
+        }
+    }
+
     /// Solves into `x`; false if not factored or not finite.
     fn solve(&mut self, b: &[f64], x: &mut [f64]) -> bool {
         match self {
@@ -140,6 +152,25 @@ pub(crate) struct Tolerances<'a> {
     pub atol: &'a [f64],
 }
 
+/// How a solve settles what a singular ∂F/∂(x′, z) leaves undetermined
+/// (friction elements stuck together on one load: the split of their
+/// holding torques, see [`crate::solve::min_norm`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Split {
+    /// As the guess has it: Newton's minimum-norm steps change nothing
+    /// along the undetermined directions, so a split found at an event is
+    /// carried along continuously between events (output times, the
+    /// location of a crossing).
+    Kept,
+    /// Afresh: the minimum-norm solution, whatever the guess — at an
+    /// event, where the discrete state changed and the split of the
+    /// moment before has no claim. The same state gives the same split,
+    /// however the solver got there (Dymola, whose results are MSL's
+    /// references, logs the same choice: "Simulation continues with
+    /// minimum norm solution", MSL issue #1121).
+    Least,
+}
+
 /// Newton gave up: the Jacobian was singular, a value not finite, or the
 /// iteration did not converge.
 #[derive(Debug)]
@@ -179,7 +210,9 @@ impl Projector {
     }
 
     /// Replaces the guess of (x′, z) in `y[ns..]`, `yp[..ns]` by the
-    /// solution of F = 0 at (t, x = y[..ns]), to the run's tolerances.
+    /// solution of F = 0 at (t, x = y[..ns]), to the run's tolerances;
+    /// what a singular system leaves undetermined stays as the guess has
+    /// it ([`Split::Kept`]).
     pub(crate) fn project(
         &mut self,
         tape: &mut Tape,
@@ -188,20 +221,50 @@ impl Projector {
         yp: &mut [f64],
         tol: Tolerances<'_>,
     ) -> Result<(), NotConsistent> {
+        self.solve(tape, t, y, yp, tol, Split::Kept)
+    }
+
+    /// [`Projector::project`] at an event: what a singular system leaves
+    /// undetermined is settled afresh ([`Split::Least`]).
+    pub(crate) fn project_afresh(
+        &mut self,
+        tape: &mut Tape,
+        t: f64,
+        y: &mut [f64],
+        yp: &mut [f64],
+        tol: Tolerances<'_>,
+    ) -> Result<(), NotConsistent> {
+        self.solve(tape, t, y, yp, tol, Split::Least)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn solve(
+        &mut self,
+        tape: &mut Tape,
+        t: f64,
+        y: &mut [f64],
+        yp: &mut [f64],
+        tol: Tolerances<'_>,
+        split: Split,
+    ) -> Result<(), NotConsistent> {
         if self.r.is_empty() {
             return Ok(());
         }
         self.solves += 1;
         let affine = *self.affine.get_or_insert_with(|| self.jacobian.iter().all(|j| tape.is_constant(j.2)));
         if affine {
-            return self.affine_step(tape, t, y, yp);
+            return self.affine_step(tape, t, y, yp, split);
         }
         let guess: Vec<f64> = self.unknowns(y, yp);
-        if self.lu.is_factored() && self.iterate(tape, t, y, yp, tol, false).is_ok() {
+        // A factorization from before an event may be regular where the
+        // system now is singular: it would converge to some solution, not
+        // the one of least norm.
+        let chord = self.lu.is_factored() && split == Split::Kept;
+        if chord && self.iterate(tape, t, y, yp, tol, false, split).is_ok() {
             return Ok(());
         }
         self.set_unknowns(&guess, y, yp);
-        match self.iterate(tape, t, y, yp, tol, true) {
+        match self.iterate(tape, t, y, yp, tol, true, split) {
             Ok(()) => Ok(()),
             Err(e) => {
                 self.set_unknowns(&guess, y, yp);
@@ -212,7 +275,14 @@ impl Projector {
 
     /// F affine in w with a constant ∂F/∂w: w − ∂F/∂w⁻¹ F(w) is the
     /// solution (to rounding), whatever the guess.
-    fn affine_step(&mut self, tape: &mut Tape, t: f64, y: &mut [f64], yp: &mut [f64]) -> Result<(), NotConsistent> {
+    fn affine_step(
+        &mut self,
+        tape: &mut Tape,
+        t: f64,
+        y: &mut [f64],
+        yp: &mut [f64],
+        split: Split,
+    ) -> Result<(), NotConsistent> {
         if !self.lu.is_factored() && !self.factorize(tape, t, y, yp) {
             return Err(NotConsistent);
         }
@@ -223,7 +293,22 @@ impl Projector {
             let w = if k < ns { &mut yp[k] } else { &mut y[k] };
             *w -= d;
         }
+        if split == Split::Least {
+            self.least_norm(y, yp);
+        }
         Ok(())
+    }
+
+    /// With a singular factorization: the unknowns' part along its null
+    /// space removed (the minimum-norm solution, [`Split::Least`]); what
+    /// moved is left in `dw`, for the convergence test. False, and nothing
+    /// changed, when the factorization is regular.
+    fn least_norm(&mut self, y: &mut [f64], yp: &mut [f64]) -> bool {
+        let Some(f) = self.lu.min_norm() else { return false };
+        let mut w = self.unknowns(y, yp);
+        f.remove_null_component(&mut w, &mut self.dw);
+        self.set_unknowns(&w, y, yp);
+        true
     }
 
     /// Newton's iteration from the current guess: with the factorization
@@ -238,6 +323,7 @@ impl Projector {
         yp: &mut [f64],
         tol: Tolerances<'_>,
         fresh: bool,
+        split: Split,
     ) -> Result<(), NotConsistent> {
         let limit = if fresh { NEWTON_ITERATIONS } else { CHORD_ITERATIONS };
         let mut previous = f64::NAN;
@@ -247,7 +333,12 @@ impl Projector {
                 return Err(NotConsistent);
             }
             self.newton_step(tape, t, y, yp)?;
-            let norm = self.apply_step(y, yp, tol);
+            let mut norm = self.apply_step(y, yp, tol);
+            // The move to the minimum-norm solution counts as part of the
+            // step: converged only once it no longer moves either.
+            if split == Split::Least && self.least_norm(y, yp) {
+                norm = norm.max(self.step_norm(y, yp, tol));
+            }
             if !norm.is_finite() {
                 return Err(NotConsistent);
             }
@@ -290,12 +381,22 @@ impl Projector {
     /// w ← w − dw; the step's max norm, weighted by FRACTION·(rtol·|w| +
     /// atol).
     fn apply_step(&mut self, y: &mut [f64], yp: &mut [f64], tol: Tolerances<'_>) -> f64 {
+        let ns = self.ns;
+        for (k, d) in self.dw.iter().enumerate() {
+            let w = if k < ns { &mut yp[k] } else { &mut y[k] };
+            *w -= d;
+        }
+        self.step_norm(y, yp, tol)
+    }
+
+    /// The max norm of the step in `dw` (taken to reach the current
+    /// iterate), weighted by FRACTION·(rtol·|w| + atol).
+    fn step_norm(&self, y: &[f64], yp: &[f64], tol: Tolerances<'_>) -> f64 {
         let Tolerances { rtol, atol } = tol;
         let ns = self.ns;
         let mut norm = 0.0f64;
         for (k, d) in self.dw.iter().enumerate() {
-            let w = if k < ns { &mut yp[k] } else { &mut y[k] };
-            *w -= d;
+            let w = if k < ns { yp[k] } else { y[k] };
             let scale = FRACTION * (rtol * w.abs() + atol.get(k).copied().unwrap_or(1e-8));
             let scaled = d.abs() / scale;
             // NaN wins, so that a non-finite step is seen.

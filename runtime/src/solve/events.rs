@@ -461,6 +461,8 @@ pub(crate) fn iterate(
     let mut fired_text: Vec<String> = Vec::new();
     let mut changing: Vec<String> = Vec::new();
     let mut seen: Vec<Vec<bool>> = Vec::new();
+    // The relations this event's iteration switched.
+    let mut switched: Vec<usize> = Vec::new();
     // Each crossed relation's lhs − rhs at the crossing (the first round).
     let mut at_crossing: Vec<(usize, f64)> = Vec::new();
     let mut rounds = 0;
@@ -494,7 +496,7 @@ pub(crate) fn iterate(
         }
         let still_crossed =
             if at_crossing.is_empty() { crossed.clone() } else { still_at_crossing(plan, host, &at_crossing) };
-        if relations_changed(host, &still_crossed, !matches!(cause, Cause::Initialization), &mut seen) {
+        if relations_changed(host, &still_crossed, !matches!(cause, Cause::Initialization), &mut seen, &mut switched) {
             continue;
         }
         run_events(host);
@@ -878,7 +880,7 @@ fn same(a: f64, b: f64) -> bool {
 /// fails, IDA's own consistent-initial-condition solve.
 fn restart(ida: &mut Ida<Problem>, t: f64, solve: Restart<'_>) -> Result<(), RunError> {
     let (p, t_now, y, yp) = ida.problem_at_mut();
-    if p.projector.project(&mut p.tape, t_now, y, yp, solve.tol).is_ok() {
+    if p.projector.project_afresh(&mut p.tape, t_now, y, yp, solve.tol).is_ok() {
         return ida.reinit().map_err(RunError::from);
     }
     let tout1 = t + (1e-6 * (1.0 + t.abs())).min((solve.stop - t).max(1e-12));
@@ -903,6 +905,7 @@ fn relations_changed(
     crossed: &[usize],
     look_ahead: bool,
     seen: &mut Vec<Vec<bool>>,
+    switched: &mut Vec<usize>,
 ) -> bool {
     let (tape, t, y, yp) = host.point();
     tape.held = false;
@@ -913,8 +916,13 @@ fn relations_changed(
     // within rounding of it (`w_rel > 0` of a clutch that is stuck) takes
     // the value it has just after, judged a little ahead along y′ (IDA
     // reports no root for a function that leaves zero); if it stays there,
-    // an exact one keeps its exact value and one within rounding the value
-    // it holds (rounding does not switch a relation).
+    // one within rounding keeps the value it holds (rounding does not
+    // switch a relation), and so does an exact one that this event's
+    // iteration switched — its switch put it on its threshold, which is
+    // consistent with either value (a friction element that breaks away
+    // at its limit while another still holds the load: its path parameter
+    // then sits exactly at the limit, with zero acceleration; switching it
+    // back would cycle). Any other exact one keeps its exact value.
     let at_threshold = tape.relations_at_threshold();
     let near: Vec<usize> =
         (0..at_threshold.len()).filter(|r| at_threshold[*r].is_some() && !crossed.contains(r)).collect();
@@ -944,6 +952,8 @@ fn relations_changed(
         for &r in &near {
             if still[r].is_none() {
                 values[r] = later[r];
+            } else if switched.contains(&r) {
+                values[r] = tape.modes[r];
             }
         }
         tape.held = false;
@@ -977,6 +987,9 @@ fn relations_changed(
     for (r, v) in next.iter().enumerate() {
         if tape.modes[r] != *v {
             tape.hold_relation(r, *v);
+            if !switched.contains(&r) {
+                switched.push(r);
+            }
         }
     }
     seen.push(next);

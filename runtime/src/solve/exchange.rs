@@ -36,6 +36,7 @@
 use crate::error::{Error, ExchangeError, InvalidValue, ModelError, NameError};
 use crate::report::RunError;
 use crate::simulate::{column_value, Column, Experiment, Inputs, Simulator};
+use crate::solve::consistent::Split;
 use crate::solve::events::{self, EventHost, EventPlan, EventState};
 use crate::solve::sparse::{FactorError, SparseFactor};
 use crate::solve::tape::Tape;
@@ -499,6 +500,12 @@ impl Exchange {
     /// little between an importer's calls), then, if that does not
     /// converge, with one made here.
     fn solve(&mut self) -> Result<(), Error> {
+        self.solve_with(Split::Kept)
+    }
+
+    /// [`Exchange::solve`], settling what a singular ∂F/∂(x′, z) leaves
+    /// undetermined as `split` says (at an event: afresh).
+    fn solve_with(&mut self, split: Split) -> Result<(), Error> {
         if self.solved {
             return Ok(());
         }
@@ -507,15 +514,15 @@ impl Exchange {
             return Ok(());
         }
         let guess = self.unknowns();
-        if self.lu.is_factored() && !self.refactor {
-            if let Newton::Converged = self.newton(false) {
+        if self.lu.is_factored() && !self.refactor && split == Split::Kept {
+            if let Newton::Converged = self.newton(false, split) {
                 self.solved = true;
                 return Ok(());
             }
             self.set_unknowns(&guess);
         }
         self.factorize()?;
-        match self.newton(true) {
+        match self.newton(true, split) {
             Newton::Converged => {
                 self.solved = true;
                 Ok(())
@@ -534,7 +541,7 @@ impl Exchange {
     /// proper, for when the last one did not do); else the chord method
     /// with the factorization as it is, given up when it contracts slowly
     /// (IDA's convergence-rate test).
-    fn newton(&mut self, fresh: bool) -> Newton {
+    fn newton(&mut self, fresh: bool, split: Split) -> Newton {
         let mut previous = f64::NAN;
         let limit = if fresh { MAX_ITERATIONS } else { MAX_CHORD_ITERATIONS };
         for k in 0..limit {
@@ -549,7 +556,17 @@ impl Exchange {
             if !self.lu.solve(&self.r, &mut self.dw) {
                 return Newton::Failed(ExchangeError::Singular { t: None }.to_string());
             }
-            let (norm, worst) = self.apply_step();
+            let (mut norm, mut worst) = self.apply_step();
+            // The move to the minimum-norm solution is part of the step.
+            if let Some(f) = self.lu.min_norm().filter(|_| split == Split::Least) {
+                let mut w = self.unknowns();
+                f.remove_null_component(&mut w, &mut self.dw);
+                self.set_unknowns(&w);
+                let (moved, at) = self.step_norm();
+                if moved > norm || moved.is_nan() {
+                    (norm, worst) = (moved, at);
+                }
+            }
             if !norm.is_finite() {
                 return Newton::Failed(format!("Newton's step in {} is not finite", self.unknown_name(worst)));
             }
@@ -584,10 +601,20 @@ impl Exchange {
     /// w ← w − dw; the step's weighted max norm and where it is largest.
     fn apply_step(&mut self) -> (f64, usize) {
         let ns = self.ns;
-        let (mut norm, mut worst) = (0.0f64, 0);
         for (k, d) in self.dw.iter().enumerate() {
             let w = if k < ns { &mut self.yp[k] } else { &mut self.y[k] };
             *w -= d;
+        }
+        self.step_norm()
+    }
+
+    /// The weighted max norm of the step in `dw` that reached the current
+    /// iterate, and where it is largest.
+    fn step_norm(&self) -> (f64, usize) {
+        let ns = self.ns;
+        let (mut norm, mut worst) = (0.0f64, 0);
+        for (k, d) in self.dw.iter().enumerate() {
+            let w = if k < ns { self.yp[k] } else { self.y[k] };
             let scaled = d.abs() / (RTOL * w.abs() + ATOL);
             // NaN wins, so that a non-finite step is seen.
             if scaled > norm || scaled.is_nan() {
@@ -646,7 +673,7 @@ impl EventHost for Exchange {
         self.solved = false;
         self.values_current = false;
         self.refactor = true;
-        self.solve().map_err(|e| RunError::new(crate::report::SOLVER, self.t, e.to_string()))
+        self.solve_with(Split::Least).map_err(|e| RunError::new(crate::report::SOLVER, self.t, e.to_string()))
     }
     fn solve_at(&mut self, t: f64, y: &mut [f64], yp: &mut [f64]) -> bool {
         let (t0, y0, yp0) = (self.t, self.y.clone(), self.yp.clone());
@@ -788,6 +815,76 @@ end Ball;
         assert_eq!(impacts, 3);
         let (at, message) = ex.terminated().expect("terminated");
         assert!((at - t).abs() < 1e-12 && message == "three bounces", "{at} {message}");
+    }
+
+    /// Two frictions (3 N and 1 N) stop a mass (m = 2) sliding at 2 m/s,
+    /// through Model Exchange with an importer written here (RK4, exact
+    /// for the constant deceleration). Derived here: v = 2 − 2t, at rest
+    /// from t = 1; at rest, unloaded, both friction forces are zero — the
+    /// event update takes the split of the holding forces afresh (least
+    /// norm), not the one nearest the sliding forces 3 N and 1 N, which
+    /// would leave 1 N and −1 N pulling against each other.
+    #[test]
+    fn friction_that_stops_an_unloaded_mass_holds_it_with_no_force_after_the_event_update() {
+        let c = compile(
+            "model Coast
+  Translational.Fixed wall;
+  Translational.Friction strong(f_coulomb = 3, f_static = 3);
+  Translational.Friction weak(f_coulomb = 1, f_static = 1);
+  Translational.Mass mass(m = 2, s(start = 0, fixed = true), v(start = 2, fixed = true));
+equation
+  connect(wall.flange, strong.flange_a);
+  connect(wall.flange, weak.flange_a);
+  connect(strong.flange_b, mass.flange_a);
+  connect(weak.flange_b, mass.flange_a);
+end Coast;
+",
+        );
+        let mut sim = c.simulator();
+        let mut ex = Exchange::new(&mut sim, &c.experiment()).unwrap_or_else(|e| panic!("{e}"));
+        let variables: Vec<String> = sim.variable_names().map(String::from).collect();
+        let column = |name: &str| position(&variables, name);
+        let (v, fs, fw) = (column("mass.v"), column("strong.f"), column("weak.f"));
+        let rk4 = |ex: &mut Exchange, t: f64, dt: f64| {
+            let x = ex.states().to_vec();
+            let slope = |ex: &mut Exchange, at: f64, x: &[f64]| {
+                ex.set_time(at).unwrap();
+                ex.set_states(x).unwrap();
+                ex.derivatives().unwrap().to_vec()
+            };
+            let shifted = |k: &[f64], h: f64| -> Vec<f64> { x.iter().zip(k).map(|(a, b)| a + h * b).collect() };
+            let k1 = slope(ex, t, &x);
+            let k2 = slope(ex, t + dt / 2.0, &shifted(&k1, dt / 2.0));
+            let k3 = slope(ex, t + dt / 2.0, &shifted(&k2, dt / 2.0));
+            let k4 = slope(ex, t + dt, &shifted(&k3, dt));
+            let next: Vec<f64> =
+                (0..x.len()).map(|i| x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])).collect();
+            ex.set_time(t + dt).unwrap();
+            ex.set_states(&next).unwrap();
+        };
+        // To 1 − 1e-9 s, sliding; then a step across the stop.
+        let mut t = 0.0;
+        for step in [0.25, 0.25, 0.25, 0.25 - 1e-9, 2e-9] {
+            rk4(&mut ex, t, step);
+            t += step;
+            let speed = ex.values().unwrap()[v];
+            if t < 1.0 {
+                assert!((speed - (2.0 - 2.0 * t)).abs() < 1e-9, "t = {t}: v = {speed}");
+            }
+        }
+        assert!(ex.values().unwrap()[v] < 0.0, "the step crossed the stop");
+        ex.event_update().unwrap();
+        for at in [t, t + 0.5] {
+            ex.set_time(at).unwrap();
+            let values = ex.values().unwrap();
+            assert!(values[v].abs() < 1e-8, "t = {at}: v = {}", values[v]);
+            assert!(
+                values[fs].abs() < 1e-9 && values[fw].abs() < 1e-9,
+                "t = {at}: the resting mass is held by {} N and {} N",
+                values[fs],
+                values[fw]
+            );
+        }
     }
 
     fn exchange(c: &Compiled) -> Exchange {

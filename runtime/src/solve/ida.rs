@@ -379,8 +379,16 @@ impl<P: DaeProblem + 'static> Ida<P> {
                 return Err(fail("setup (SUNContext)", -1));
             }
             // Failures come back as IdaError; SUNDIALS need not print them.
+            // Nor its warnings ("poor iterative algorithm performance"
+            // after a run of step failures): not actionable, and `--stats`
+            // counts the failures they are about.
             if std::env::var_os("VIBC_SUNDIALS_ERRORS").is_none() {
                 sun::SUNContext_ClearErrHandlers(ida.ctx);
+                let mut logger: sun::SUNLogger = std::ptr::null_mut();
+                if sun::SUNContext_GetLogger(ida.ctx, &mut logger) == 0 && !logger.is_null() {
+                    // (An empty name leaves the default, standard error.)
+                    sun::SUNLogger_SetWarningFilename(logger, c"/dev/null".as_ptr());
+                }
             }
             ida.y = sun::N_VNew_Serial(n as i64, ida.ctx);
             ida.yp = sun::N_VNew_Serial(n as i64, ida.ctx);

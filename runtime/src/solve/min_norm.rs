@@ -4,7 +4,10 @@
 //! sides. Out: for each right side, the solution of smallest norm (in
 //! equilibrated units) of the least-squares problem — the exact solution
 //! when the system is consistent, which the caller's Newton iteration
-//! checks through its residuals, as it does for any step.
+//! checks through its residuals, as it does for any step; and, for a
+//! point, its part along the null space removed
+//! ([`MinNorm::remove_null_component`]), which turns Newton's iterate into
+//! the minimum-norm solution of the nonlinear system.
 //!
 //! Why: friction elements that are stuck together on one rigid group
 //! (MSL's LossyGearDemo2: a gear's loss friction and a bearing friction
@@ -16,8 +19,17 @@
 //! friction models are stuck, there is no unique solution. Still a
 //! reliable Modelica simulator should be able to handle this situation").
 //! vibc takes the split of least norm — the holding torque shared out as
-//! evenly as the geometry allows — and keeps it as the load changes (a
-//! Newton correction has no component along the split).
+//! evenly as the geometry allows — afresh at every event (the solve of
+//! the event iteration removes the null-space part of its solution:
+//! `consistent::Split::Least`), so that the same state and discrete
+//! configuration give the same split whichever way the solver got there
+//! (Dymola, whose results are MSL's references, logs the same choice:
+//! "Simulation continues with minimum norm solution", MSL issue #1121).
+//! If that split puts an element beyond its limit, the event iteration
+//! lets it break away at the limit and the others take the rest. Between
+//! events the split is carried along as the load changes (a minimum-norm
+//! Newton correction has no component along it: `Split::Kept`), so that
+//! holding torques are continuous in time.
 //!
 //! How: rows and columns are equilibrated (each scaled by its largest
 //! entry), the scaled matrix is decomposed by SVD, and singular values
@@ -86,6 +98,29 @@ impl MinNorm {
         self.inverse.iter().filter(|x| **x == 0.0).count()
     }
 
+    /// Removes from `x` its part along the matrix's null space (in
+    /// equilibrated units): of all the points `x + n` with `A n = 0`, the
+    /// one of least norm. After a Newton step, this makes the iterate the
+    /// minimum-norm *solution* rather than the solution nearest the guess
+    /// (the minimum-norm *step*). `moved` gets how far each entry moved.
+    pub fn remove_null_component(&self, x: &mut [f64], moved: &mut [f64]) {
+        let n = self.inverse.len();
+        if x.len() != n || moved.len() != n {
+            return;
+        }
+        let mut y = DVector::from_iterator(n, x.iter().zip(&self.col_scale).map(|(x, s)| x / s));
+        let before = y.clone();
+        for (k, _) in self.inverse.iter().enumerate().filter(|(_, w)| **w == 0.0) {
+            let v = self.v.column(k);
+            let along = v.dot(&y);
+            y.axpy(-along, &v, 1.0);
+        }
+        for (i, s) in self.col_scale.iter().enumerate() {
+            moved[i] = (before[i] - y[i]) * s;
+            x[i] = y[i] * s;
+        }
+    }
+
     /// x = A⁺ b (in equilibrated units); false if not finite, or if the
     /// system is inconsistent (see [`INCONSISTENT`]).
     pub fn solve(&self, b: &[f64], x: &mut [f64]) -> bool {
@@ -139,6 +174,24 @@ mod tests {
         // The residual of the solution vanishes: the system is consistent.
         let r = &a * DVector::from_column_slice(&x) - DVector::from_column_slice(&b);
         assert!(r.amax() < 1e-12);
+    }
+
+    /// Removing the null-space part turns any solution into the one of
+    /// least norm, whichever it was: (3, 0, 0), (0, 3, 0) and (−7, 10, 0)
+    /// all solve the parallel holding system above, and all become
+    /// (1.5, 1.5, 0); what moved is reported.
+    #[test]
+    fn removing_the_null_component_gives_the_least_norm_solution_from_any_solution() {
+        let a = DMatrix::from_row_slice(3, 3, &[1.0, 1.0, 0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
+        let f = MinNorm::new(a).expect("small");
+        for start in [[3.0, 0.0, 0.0], [0.0, 3.0, 0.0], [-7.0, 10.0, 0.0]] {
+            let (mut x, mut moved) = (start, [0.0; 3]);
+            f.remove_null_component(&mut x, &mut moved);
+            assert!((x[0] - 1.5).abs() < 1e-12 && (x[1] - 1.5).abs() < 1e-12 && x[2].abs() < 1e-12, "{x:?}");
+            for k in 0..3 {
+                assert!((start[k] - moved[k] - x[k]).abs() < 1e-12, "{start:?} {moved:?} {x:?}");
+            }
+        }
     }
 
     /// An inconsistent right side has no solution, and `solve` says so

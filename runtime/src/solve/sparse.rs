@@ -238,6 +238,12 @@ impl<T: Scalar> SparseFactor<T> {
         Ok(())
     }
 
+    /// The minimum-norm solver in use, when the last factorized matrix was
+    /// singular (its columns are the unknowns' own order).
+    pub fn min_norm(&self) -> Option<&crate::solve::min_norm::MinNorm> {
+        self.min_norm.as_ref().filter(|_| self.factored)
+    }
+
     /// The minimum-norm solver of the assembled (row-permuted) matrix, for
     /// a real one of at most [`crate::solve::min_norm::MAX_SIZE`] rows.
     fn dense_min_norm(&self) -> Option<crate::solve::min_norm::MinNorm> {
