@@ -341,18 +341,10 @@ end TwoFrictions;
     assert!((last - 4.0).abs() < 1e-8, "{last}: {:?}", r.event_log);
 }
 
-/// The same two `Friction`s (3 N and 1 N) stop a mass (m = 2) that slides
-/// at 2 m/s with nothing pushing it. Derived here: while it slides both
-/// brake it, m·v̇ = −4, so v = 2 − 2t, and it stops at t = 1 s after
-/// v0²/(2·2) = 1 m. Then nothing loads it, and friction that holds an
-/// unloaded body holds it with no force: both forces are zero. (At the
-/// stop the equations fix only their sum, zero; the split nearest the
-/// forces of the moment before, 3 N and 1 N, would leave 1 N and −1 N
-/// pulling against each other for ever. The split is taken afresh at the
-/// event, `solve/min_norm.rs`.)
-#[test]
-fn two_frictions_that_stop_an_unloaded_mass_then_hold_it_with_no_force() {
-    let src = r#"model TwoFrictionsCoast
+/// Two frictions (3 N and 1 N) and the mass (m = 2, sliding at 2 m/s) they
+/// stop, with nothing pushing it (also run through Model Exchange:
+/// `solve/exchange.rs`).
+pub(crate) const TWO_FRICTIONS_COAST: &str = r#"model TwoFrictionsCoast
   Translational.Fixed wall;
   Translational.Friction strong(f_coulomb = 3, f_static = 3);
   Translational.Friction weak(f_coulomb = 1, f_static = 1);
@@ -365,7 +357,19 @@ equation
   annotation(experiment(StopTime = 2, Interval = 0.01, Tolerance = 1e-8));
 end TwoFrictionsCoast;
 "#;
-    let r = run_logged(src, 1e-8);
+
+/// The same two `Friction`s (3 N and 1 N) stop a mass (m = 2) that slides
+/// at 2 m/s with nothing pushing it. Derived here: while it slides both
+/// brake it, m·v̇ = −4, so v = 2 − 2t, and it stops at t = 1 s after
+/// v0²/(2·2) = 1 m. Then nothing loads it, and friction that holds an
+/// unloaded body holds it with no force: both forces are zero. (At the
+/// stop the equations fix only their sum, zero; the split nearest the
+/// forces of the moment before, 3 N and 1 N, would leave 1 N and −1 N
+/// pulling against each other for ever. The split is taken afresh at the
+/// event, `solve/min_norm.rs`.)
+#[test]
+fn two_frictions_that_stop_an_unloaded_mass_then_hold_it_with_no_force() {
+    let r = run_logged(TWO_FRICTIONS_COAST, 1e-8);
     assert_close(&r, "mass.v", 1e-6, &[1.0], |t| (2.0 - 2.0 * t).max(0.0));
     assert_close(&r, "mass.s", 1e-6, &[1.0], |t| if t < 1.0 { 2.0 * t - t * t } else { 1.0 });
     let (strong, weak) = (col(&r, "strong.f"), col(&r, "weak.f"));

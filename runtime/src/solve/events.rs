@@ -14,7 +14,9 @@
 //!
 //! 1. the continuous system is solved from the states (IDA's consistent
 //!    initial condition), with the relations, `pre` values and assigned
-//!    variables held;
+//!    variables held; what a singular system leaves undetermined (stuck
+//!    friction sharing a load) is settled afresh, by least norm
+//!    (`consistent::Split::Least`);
 //! 2. every relation that did not cross at this event is evaluated again
 //!    (and a crossed one on known values alone, once a discrete change
 //!    moved its sides: `sample`'s); one that changed takes its new value

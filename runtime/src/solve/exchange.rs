@@ -23,7 +23,8 @@
 //! discrete part on the tape as a session has (`events.rs`): its events
 //! of the start run in [`Exchange::new`], and one `event_update` runs the
 //! whole event iteration of §8.6 at the importer's event, with the
-//! Exchange as the host whose Newton solve is step 1; its `reinit`s set
+//! Exchange as the host whose Newton solve is step 1 (settling a singular
+//! system's undetermined split afresh, as a session does); its `reinit`s set
 //! the states ([`Exchange::states_changed`]), a `terminate` is
 //! [`Exchange::terminated`].
 //!
@@ -826,20 +827,7 @@ end Ball;
     /// would leave 1 N and −1 N pulling against each other.
     #[test]
     fn friction_that_stops_an_unloaded_mass_holds_it_with_no_force_after_the_event_update() {
-        let c = compile(
-            "model Coast
-  Translational.Fixed wall;
-  Translational.Friction strong(f_coulomb = 3, f_static = 3);
-  Translational.Friction weak(f_coulomb = 1, f_static = 1);
-  Translational.Mass mass(m = 2, s(start = 0, fixed = true), v(start = 2, fixed = true));
-equation
-  connect(wall.flange, strong.flange_a);
-  connect(wall.flange, weak.flange_a);
-  connect(strong.flange_b, mass.flange_a);
-  connect(weak.flange_b, mass.flange_a);
-end Coast;
-",
-        );
+        let c = compile(crate::library_hybrid_tests::TWO_FRICTIONS_COAST);
         let mut sim = c.simulator();
         let mut ex = Exchange::new(&mut sim, &c.experiment()).unwrap_or_else(|e| panic!("{e}"));
         let variables: Vec<String> = sim.variable_names().map(String::from).collect();
