@@ -288,27 +288,24 @@ impl Projector {
         }
         self.iterations += 1;
         self.newton_step(tape, t, y, yp)?;
+        if split == Split::Least {
+            self.aim_at_least_norm(y, yp);
+        }
         let ns = self.ns;
         for (k, d) in self.dw.iter().enumerate() {
             let w = if k < ns { &mut yp[k] } else { &mut y[k] };
             *w -= d;
         }
-        if split == Split::Least {
-            self.least_norm(y, yp);
-        }
         Ok(())
     }
 
-    /// With a singular factorization: the unknowns' part along its null
-    /// space removed (the minimum-norm solution, [`Split::Least`]); what
-    /// moved is left in `dw`, for the convergence test. False, and nothing
-    /// changed, when the factorization is regular.
-    fn least_norm(&mut self, y: &mut [f64], yp: &mut [f64]) -> bool {
-        let Some(f) = self.lu.min_norm() else { return false };
-        let mut w = self.unknowns(y, yp);
-        f.remove_null_component(&mut w, &mut self.dw);
-        self.set_unknowns(&w, y, yp);
-        true
+    /// With a singular factorization: Newton's step in `dw` also takes away
+    /// the current iterate's part along the null space, so that the step
+    /// lands on the minimum-norm solution ([`Split::Least`]).
+    fn aim_at_least_norm(&mut self, y: &[f64], yp: &[f64]) {
+        if let Some(f) = self.lu.min_norm() {
+            f.add_null_component(&self.unknowns(y, yp), &mut self.dw);
+        }
     }
 
     /// Newton's iteration from the current guess: with the factorization
@@ -333,12 +330,10 @@ impl Projector {
                 return Err(NotConsistent);
             }
             self.newton_step(tape, t, y, yp)?;
-            let mut norm = self.apply_step(y, yp, tol);
-            // The move to the minimum-norm solution counts as part of the
-            // step: converged only once it no longer moves either.
-            if split == Split::Least && self.least_norm(y, yp) {
-                norm = norm.max(self.step_norm(y, yp, tol));
+            if split == Split::Least {
+                self.aim_at_least_norm(y, yp);
             }
+            let norm = self.apply_step(y, yp, tol);
             if !norm.is_finite() {
                 return Err(NotConsistent);
             }
@@ -381,22 +376,12 @@ impl Projector {
     /// w ← w − dw; the step's max norm, weighted by FRACTION·(rtol·|w| +
     /// atol).
     fn apply_step(&mut self, y: &mut [f64], yp: &mut [f64], tol: Tolerances<'_>) -> f64 {
-        let ns = self.ns;
-        for (k, d) in self.dw.iter().enumerate() {
-            let w = if k < ns { &mut yp[k] } else { &mut y[k] };
-            *w -= d;
-        }
-        self.step_norm(y, yp, tol)
-    }
-
-    /// The max norm of the step in `dw` (taken to reach the current
-    /// iterate), weighted by FRACTION·(rtol·|w| + atol).
-    fn step_norm(&self, y: &[f64], yp: &[f64], tol: Tolerances<'_>) -> f64 {
         let Tolerances { rtol, atol } = tol;
         let ns = self.ns;
         let mut norm = 0.0f64;
         for (k, d) in self.dw.iter().enumerate() {
-            let w = if k < ns { yp[k] } else { y[k] };
+            let w = if k < ns { &mut yp[k] } else { &mut y[k] };
+            *w -= d;
             let scale = FRACTION * (rtol * w.abs() + atol.get(k).copied().unwrap_or(1e-8));
             let scaled = d.abs() / scale;
             // NaN wins, so that a non-finite step is seen.

@@ -557,17 +557,11 @@ impl Exchange {
             if !self.lu.solve(&self.r, &mut self.dw) {
                 return Newton::Failed(ExchangeError::Singular { t: None }.to_string());
             }
-            let (mut norm, mut worst) = self.apply_step();
-            // The move to the minimum-norm solution is part of the step.
+            // The step lands on the minimum-norm solution (see `min_norm`).
             if let Some(f) = self.lu.min_norm().filter(|_| split == Split::Least) {
-                let mut w = self.unknowns();
-                f.remove_null_component(&mut w, &mut self.dw);
-                self.set_unknowns(&w);
-                let (moved, at) = self.step_norm();
-                if moved > norm || moved.is_nan() {
-                    (norm, worst) = (moved, at);
-                }
+                f.add_null_component(&self.unknowns(), &mut self.dw);
             }
+            let (norm, worst) = self.apply_step();
             if !norm.is_finite() {
                 return Newton::Failed(format!("Newton's step in {} is not finite", self.unknown_name(worst)));
             }
@@ -602,20 +596,10 @@ impl Exchange {
     /// w ← w − dw; the step's weighted max norm and where it is largest.
     fn apply_step(&mut self) -> (f64, usize) {
         let ns = self.ns;
+        let (mut norm, mut worst) = (0.0f64, 0);
         for (k, d) in self.dw.iter().enumerate() {
             let w = if k < ns { &mut self.yp[k] } else { &mut self.y[k] };
             *w -= d;
-        }
-        self.step_norm()
-    }
-
-    /// The weighted max norm of the step in `dw` that reached the current
-    /// iterate, and where it is largest.
-    fn step_norm(&self) -> (f64, usize) {
-        let ns = self.ns;
-        let (mut norm, mut worst) = (0.0f64, 0);
-        for (k, d) in self.dw.iter().enumerate() {
-            let w = if k < ns { self.yp[k] } else { self.y[k] };
             let scaled = d.abs() / (RTOL * w.abs() + ATOL);
             // NaN wins, so that a non-finite step is seen.
             if scaled > norm || scaled.is_nan() {

@@ -6,7 +6,7 @@
 //! when the system is consistent, which the caller's Newton iteration
 //! checks through its residuals, as it does for any step; and, for a
 //! point, its part along the null space removed
-//! ([`MinNorm::remove_null_component`]), which turns Newton's iterate into
+//! ([`MinNorm::add_null_component`]), which turns Newton's iterate into
 //! the minimum-norm solution of the nonlinear system.
 //!
 //! Why: friction elements that are stuck together on one rigid group
@@ -98,26 +98,25 @@ impl MinNorm {
         self.inverse.iter().filter(|x| **x == 0.0).count()
     }
 
-    /// Removes from `x` its part along the matrix's null space (in
-    /// equilibrated units): of all the points `x + n` with `A n = 0`, the
-    /// one of least norm. After a Newton step, this makes the iterate the
-    /// minimum-norm *solution* rather than the solution nearest the guess
-    /// (the minimum-norm *step*). `moved` gets how far each entry moved.
-    pub fn remove_null_component(&self, x: &mut [f64], moved: &mut [f64]) {
+    /// Adds to `step` the part of `x` along the matrix's null space (in
+    /// equilibrated units), so that `x − step` has none: of all the points
+    /// that differ from `x − step` by a null vector, the one of least norm.
+    /// Added to a Newton step A⁺F (which has no such part), it makes the
+    /// new iterate the minimum-norm *solution* rather than the solution
+    /// nearest the guess (the minimum-norm *step*).
+    pub fn add_null_component(&self, x: &[f64], step: &mut [f64]) {
         let n = self.inverse.len();
-        if x.len() != n || moved.len() != n {
+        if x.len() != n || step.len() != n {
             return;
         }
-        let mut y = DVector::from_iterator(n, x.iter().zip(&self.col_scale).map(|(x, s)| x / s));
-        let before = y.clone();
+        let y = DVector::from_iterator(n, x.iter().zip(&self.col_scale).map(|(x, s)| x / s));
+        let mut null = DVector::zeros(n);
         for (k, _) in self.inverse.iter().enumerate().filter(|(_, w)| **w == 0.0) {
             let v = self.v.column(k);
-            let along = v.dot(&y);
-            y.axpy(-along, &v, 1.0);
+            null.axpy(v.dot(&y), &v, 1.0);
         }
-        for (i, s) in self.col_scale.iter().enumerate() {
-            moved[i] = (before[i] - y[i]) * s;
-            x[i] = y[i] * s;
+        for ((d, p), s) in step.iter_mut().zip(null.iter()).zip(&self.col_scale) {
+            *d += p * s;
         }
     }
 
@@ -176,21 +175,20 @@ mod tests {
         assert!(r.amax() < 1e-12);
     }
 
-    /// Removing the null-space part turns any solution into the one of
+    /// Taking away the null-space part turns any solution into the one of
     /// least norm, whichever it was: (3, 0, 0), (0, 3, 0) and (−7, 10, 0)
     /// all solve the parallel holding system above, and all become
-    /// (1.5, 1.5, 0); what moved is reported.
+    /// (1.5, 1.5, 0); a step that was already there is kept.
     #[test]
-    fn removing_the_null_component_gives_the_least_norm_solution_from_any_solution() {
+    fn the_null_component_leads_any_solution_to_the_least_norm_one() {
         let a = DMatrix::from_row_slice(3, 3, &[1.0, 1.0, 0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
         let f = MinNorm::new(a).expect("small");
         for start in [[3.0, 0.0, 0.0], [0.0, 3.0, 0.0], [-7.0, 10.0, 0.0]] {
-            let (mut x, mut moved) = (start, [0.0; 3]);
-            f.remove_null_component(&mut x, &mut moved);
-            assert!((x[0] - 1.5).abs() < 1e-12 && (x[1] - 1.5).abs() < 1e-12 && x[2].abs() < 1e-12, "{x:?}");
-            for k in 0..3 {
-                assert!((start[k] - moved[k] - x[k]).abs() < 1e-12, "{start:?} {moved:?} {x:?}");
-            }
+            let mut step = [0.0, 0.0, 0.25];
+            f.add_null_component(&start, &mut step);
+            let x: Vec<f64> = start.iter().zip(&step).map(|(x, d)| x - d).collect();
+            assert!((x[0] - 1.5).abs() < 1e-12 && (x[1] - 1.5).abs() < 1e-12, "{start:?} → {x:?}");
+            assert!((x[2] + 0.25).abs() < 1e-12, "the step's own part is kept: {x:?}");
         }
     }
 
