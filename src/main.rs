@@ -227,13 +227,24 @@ impl Input {
     /// Compiles, and for a balanced model runs the structural stages; their
     /// diagnostics join the compilation's.
     fn compile_reduced(&self) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
-        reduce(self.compile())
+        self.reduce_timed(self.compile())
     }
 
     /// As [`Input::compile_reduced`], with `extra` overrides after those of
     /// `--set` (a structural change made on `vibc serve`'s page).
     fn compile_reduced_with(&self, extra: &[String]) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
-        reduce(self.compile_with_overrides(extra))
+        self.reduce_timed(self.compile_with_overrides(extra))
+    }
+
+    /// [`reduce`], its time printed with the front end's under `--timings`
+    /// (the structural stages are a large model's largest).
+    fn reduce_timed(&self, c: Compilation) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
+        let started = std::time::Instant::now();
+        let reduced = reduce(c);
+        if self.timings {
+            eprintln!("{:>12}: {:9.3} ms", "reduce", started.elapsed().as_secs_f64() * 1e3);
+        }
+        reduced
     }
 
     fn compile(&self) -> Compilation {

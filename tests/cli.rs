@@ -353,6 +353,25 @@ fn check_prints_a_summary() {
     );
 }
 
+/// `--timings` lists every stage a command runs, each once, in order:
+/// the front end's for `check`, and the structural stages' too for a
+/// command that needs the reduced system.
+#[test]
+fn timings_list_the_stages_each_command_runs() {
+    let stages = |err: &str| -> Vec<String> {
+        err.lines()
+            .filter(|l| l.trim_end().ends_with(" ms"))
+            .filter_map(|l| l.split(':').next())
+            .map(|s| s.trim().to_string())
+            .collect()
+    };
+    let (code, _, err) = vibc(&["check", "examples/spring_mass_damper.vib", "--timings"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(stages(&err), ["parse", "instantiate", "flatten", "balance"], "{err}");
+    let (code, _, err) = vibc(&["flatten", "examples/spring_mass_damper.vib", "--stage", "reduced", "--timings"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(stages(&err), ["parse", "instantiate", "flatten", "balance", "reduce"], "{err}");
+}
 #[test]
 fn flatten_json_has_the_documented_keys() {
     let (code, out, err) = vibc(&["flatten", "--json", "examples/spring_mass_damper.vib"]);

@@ -25,11 +25,15 @@
 //! 1e-10 |θ| of its smallest wanted θ), keep its leading Schur vectors and
 //! expand again: memory stays m vectors of the state dimension, m =
 //! max(2·wanted, wanted + 30), and one small Schur decomposition per
-//! restart (sequential: no threads).
+//! restart. The basis is one matrix, so that Gram–Schmidt and a restart's
+//! recombination are faer's matrix products (sequential: no threads), and
+//! it is real as long as its vectors are (a real shift, until the first
+//! restart): Gram–Schmidt is bound by reading the basis from memory.
 
 use crate::error::{AnalysisError, Error, InvalidValue};
 use crate::linear::{classify, Linear, Mode, PencilLu};
-use faer::c64;
+use faer::linalg::matmul::matmul;
+use faer::{c64, Accum, Mat, MatMut, MatRef, Par};
 use nalgebra::DMatrix;
 
 /// The relative residual at which the wanted partial Schur form is accepted.
@@ -100,6 +104,17 @@ pub fn modes_near(lin: &Linear, count: usize, near: f64) -> Result<Vec<Mode>, Er
 
 /// As [`modes_near`], with what the iteration cost.
 pub fn modes_near_counted(lin: &Linear, count: usize, near: f64) -> Result<(Vec<Mode>, ModalStats), Error> {
+    modes_near_in_basis(lin, count, near, None)
+}
+
+/// As [`modes_near_counted`], with at most `basis` vectors (default
+/// max(2w, w + 30) for the w wanted eigenvalues).
+fn modes_near_in_basis(
+    lin: &Linear,
+    count: usize,
+    near: f64,
+    basis: Option<usize>,
+) -> Result<(Vec<Mode>, ModalStats), Error> {
     let ns = lin.states.len();
     if count == 0 || ns == 0 {
         return Ok((Vec::new(), ModalStats::default()));
@@ -114,7 +129,7 @@ pub fn modes_near_counted(lin: &Linear, count: usize, near: f64) -> Result<(Vec<
     // A mode is a pair of eigenvalues (or one, for a first-order state):
     // two per mode, and a pair more so that a pair is not cut in half.
     let want = (2 * count + 2).min(ns);
-    let basis = ns.min((2 * want).max(want + 30));
+    let basis = ns.min(basis.unwrap_or((2 * want).max(want + 30))).max(want.min(ns));
     let (ritz, mut stats) = krylov_schur(&mut op, want, basis);
     stats.solves = op.solves;
     let (lambdas, vectors): (Vec<c64>, Vec<Vec<c64>>) = ritz
@@ -231,12 +246,157 @@ impl Operator<'_> {
     }
 }
 
-fn dot(a: &[c64], b: &[c64]) -> c64 {
-    a.iter().zip(b).map(|(x, y)| x.conj() * y).sum()
-}
-
 fn norm(a: &[c64]) -> f64 {
     a.iter().map(|x| x.norm_sqr()).sum::<f64>().sqrt()
+}
+
+const ONE: c64 = c64::new(1.0, 0.0);
+
+/// The Krylov basis: the columns of one `n × (m + 1)` matrix, of which
+/// the first `len` are in use. Orthogonalizing against all of them and
+/// recombining them at a restart are then matrix products (faer's,
+/// vectorized, on this thread: `Par::Seq`). Gram–Schmidt reads the whole
+/// basis four times per new vector, and a basis of 20,000 states does not
+/// fit in the caches: it is bound by memory traffic, which the real form
+/// halves.
+struct Basis {
+    v: Columns,
+    len: usize,
+}
+
+/// Real while every vector is: a real shift's operator is real, and so is
+/// its Arnoldi basis from a real start vector, until a restart recombines
+/// it with the (complex) Schur vectors of the projection.
+enum Columns {
+    Real(Mat<f64>),
+    Complex(Mat<c64>),
+}
+
+/// `w` as an `n × 1` real matrix, or `n × 2` (real and imaginary parts)
+/// when it is complex.
+fn split(w: &[c64]) -> Mat<f64> {
+    let parts = if w.iter().all(|x| x.im == 0.0) { 1 } else { 2 };
+    Mat::from_fn(w.len(), parts, |i, j| if j == 0 { w[i].re } else { w[i].im })
+}
+
+/// The complex vector of `split`'s columns.
+fn join(parts: MatRef<'_, f64>) -> Vec<c64> {
+    (0..parts.nrows()).map(|i| c64::new(parts[(i, 0)], if parts.ncols() > 1 { parts[(i, 1)] } else { 0.0 })).collect()
+}
+
+impl Basis {
+    fn new(n: usize, m: usize) -> Basis {
+        Basis { v: Columns::Real(Mat::zeros(n, m + 1)), len: 0 }
+    }
+
+    fn column(&self, j: usize) -> Vec<c64> {
+        match &self.v {
+            Columns::Real(r) => r.col_as_slice(j).iter().map(|x| c64::new(*x, 0.0)).collect(),
+            Columns::Complex(c) => c.col_as_slice(j).to_vec(),
+        }
+    }
+
+    fn make_complex(&mut self) {
+        if let Columns::Real(r) = &self.v {
+            self.v = Columns::Complex(Mat::from_fn(r.nrows(), r.ncols(), |i, j| c64::new(r[(i, j)], 0.0)));
+        }
+    }
+
+    fn push(&mut self, w: &[c64]) {
+        if w.iter().any(|x| x.im != 0.0) {
+            self.make_complex();
+        }
+        let len = self.len;
+        match &mut self.v {
+            Columns::Real(r) => r.col_as_slice_mut(len).iter_mut().zip(w).for_each(|(r, w)| *r = w.re),
+            Columns::Complex(c) => c.col_as_slice_mut(len).copy_from_slice(w),
+        }
+        self.len += 1;
+    }
+
+    /// Removes from `w` its components along the basis, twice (classical
+    /// Gram–Schmidt repeated: as stable as the modified form with
+    /// reorthogonalization, and two matrix–vector products a pass instead
+    /// of a pass over `w` per column), adding the coefficients to `h`.
+    /// Always twice: in shift-invert the first pass cancels most of `w`
+    /// (three times in four on the mass chain, by the 1/√2 test of Daniel,
+    /// Gragg, Kaufman and Stewart), so a test would save little.
+    fn orthogonalize(&self, w: &mut [c64], h: &mut [c64]) {
+        let n = w.len();
+        match &self.v {
+            Columns::Real(r) => {
+                let used = r.subcols(0, self.len);
+                let mut parts = split(w);
+                let mut c = Mat::<f64>::zeros(self.len, parts.ncols());
+                for _ in 0..2 {
+                    matmul(c.as_mut(), Accum::Replace, used.transpose(), parts.as_ref(), 1.0, Par::Seq);
+                    matmul(parts.as_mut(), Accum::Add, used, c.as_ref(), -1.0, Par::Seq);
+                    h.iter_mut().zip(join(c.as_ref())).for_each(|(h, c)| *h += c);
+                }
+                w.copy_from_slice(&join(parts.as_ref()));
+            }
+            Columns::Complex(v) => {
+                let used = v.subcols(0, self.len);
+                let mut c = Mat::<c64>::zeros(self.len, 1);
+                for _ in 0..2 {
+                    let wv = MatRef::from_column_major_slice(w, n, 1);
+                    matmul(c.as_mut(), Accum::Replace, used.adjoint(), wv, ONE, Par::Seq);
+                    matmul(MatMut::from_column_major_slice_mut(w, n, 1), Accum::Add, used, c.as_ref(), -ONE, Par::Seq);
+                    h.iter_mut().zip(c.col_as_slice(0)).for_each(|(h, c)| *h += c);
+                }
+            }
+        }
+    }
+
+    /// `V coefficients`: one vector from the first `coefficients.len()`
+    /// columns.
+    fn combine(&self, coefficients: &[c64]) -> Vec<c64> {
+        let k = coefficients.len();
+        match &self.v {
+            Columns::Real(r) => {
+                let c = split(coefficients);
+                let mut y = Mat::<f64>::zeros(r.nrows(), c.ncols());
+                matmul(y.as_mut(), Accum::Replace, r.subcols(0, k), c.as_ref(), 1.0, Par::Seq);
+                join(y.as_ref())
+            }
+            Columns::Complex(v) => {
+                let n = v.nrows();
+                let mut y = vec![c64::new(0.0, 0.0); n];
+                let c = MatRef::from_column_major_slice(coefficients, k, 1);
+                let out = MatMut::from_column_major_slice_mut(&mut y, n, 1);
+                matmul(out, Accum::Replace, v.subcols(0, k), c, ONE, Par::Seq);
+                y
+            }
+        }
+    }
+
+    /// Replaces the first `q.ncols()` columns by `V q` (V: the first
+    /// `q.nrows()` columns) and puts the old column `q.nrows()` after
+    /// them: a restart's kept Schur vectors and residual vector.
+    fn restart(&mut self, q: MatRef<'_, c64>) {
+        let (k, keep) = (q.nrows(), q.ncols());
+        let residual = self.column(k);
+        let kept: Mat<c64> = match &self.v {
+            Columns::Real(r) => {
+                let parts =
+                    Mat::<f64>::from_fn(k, 2 * keep, |i, j| if j < keep { q[(i, j)].re } else { q[(i, j - keep)].im });
+                let mut y = Mat::<f64>::zeros(r.nrows(), 2 * keep);
+                matmul(y.as_mut(), Accum::Replace, r.subcols(0, k), parts.as_ref(), 1.0, Par::Seq);
+                Mat::from_fn(r.nrows(), keep, |i, j| c64::new(y[(i, j)], y[(i, j + keep)]))
+            }
+            Columns::Complex(v) => {
+                let mut y = Mat::<c64>::zeros(v.nrows(), keep);
+                matmul(y.as_mut(), Accum::Replace, v.subcols(0, k), q, ONE, Par::Seq);
+                y
+            }
+        };
+        self.make_complex();
+        if let Columns::Complex(v) = &mut self.v {
+            v.subcols_mut(0, keep).copy_from(&kept);
+            v.col_as_slice_mut(keep).copy_from_slice(&residual);
+        }
+        self.len = keep + 1;
+    }
 }
 
 /// Krylov–Schur on `op` for its `want` eigenvalues of largest modulus,
@@ -253,7 +413,8 @@ fn krylov_schur(op: &mut Operator, want: usize, m: usize) -> (Vec<(c64, Vec<c64>
         return (Vec::new(), stats);
     }
     v0.iter_mut().for_each(|x| *x /= n0);
-    let mut basis = vec![v0];
+    let mut basis = Basis::new(n, m);
+    basis.push(&v0);
     // The Krylov decomposition T V_k = V_k H_k + v_k h_k^T: rows 0..k of
     // column j hold T v_j's coefficients on the basis, row k the residual.
     let mut h = DMatrix::<c64>::zeros(m + 1, m);
@@ -261,16 +422,14 @@ fn krylov_schur(op: &mut Operator, want: usize, m: usize) -> (Vec<(c64, Vec<c64>
     loop {
         let mut invariant = false;
         while k < m {
-            let mut w = op.apply(&basis[k]);
+            let mut w = op.apply(&basis.column(k));
             if w.iter().any(|x| !(x.re.is_finite() && x.im.is_finite())) {
                 return (Vec::new(), stats);
             }
-            for _ in 0..2 {
-                for (i, b) in basis.iter().enumerate() {
-                    let c = dot(b, &w);
-                    h[(i, k)] += c;
-                    w.iter_mut().zip(b).for_each(|(x, y)| *x -= c * y);
-                }
+            let mut coefficients = vec![c64::new(0.0, 0.0); basis.len];
+            basis.orthogonalize(&mut w, &mut coefficients);
+            for (i, c) in coefficients.iter().enumerate() {
+                h[(i, k)] += c;
             }
             let beta = norm(&w);
             h[(k + 1, k)] = c64::new(beta, 0.0);
@@ -282,9 +441,9 @@ fn krylov_schur(op: &mut Operator, want: usize, m: usize) -> (Vec<(c64, Vec<c64>
                 break;
             }
             w.iter_mut().for_each(|x| *x /= beta);
-            basis.push(w);
+            basis.push(&w);
         }
-        stats.basis = stats.basis.max(basis.len());
+        stats.basis = stats.basis.max(basis.len);
         let Some((q, s)) = sorted_schur(&h.view((0, 0), (k, k)).into_owned()) else { return (Vec::new(), stats) };
         // The residual row in the Schur basis.
         let b: Vec<c64> = if invariant {
@@ -305,16 +464,13 @@ fn krylov_schur(op: &mut Operator, want: usize, m: usize) -> (Vec<(c64, Vec<c64>
         let residual = norm(&b[..wanted]);
         let done = invariant || residual <= TOLERANCE * smallest;
         if done || stats.restarts >= MAX_RESTARTS || wanted + 1 >= k {
-            return (ritz_pairs(&basis[..k], &q, &s, &b, wanted, done), stats);
+            return (ritz_pairs(&basis, &q, &s, &b, wanted, done), stats);
         }
         // Restart: keep the leading Schur vectors (the wanted ones and as
         // many again of the next), and the residual vector after them.
         let keep = ((wanted + m) / 2).clamp(wanted, k - 1);
-        let residual_vector = basis.pop().unwrap_or_default();
-        let mut kept: Vec<Vec<c64>> =
-            (0..keep).map(|j| combine(&basis, &(0..k).map(|i| q[(i, j)]).collect::<Vec<_>>())).collect();
-        kept.push(residual_vector);
-        basis = kept;
+        let q_kept = Mat::<c64>::from_fn(k, keep, |i, j| q[(i, j)]);
+        basis.restart(q_kept.as_ref());
         h.fill(c64::new(0.0, 0.0));
         for j in 0..keep {
             for i in 0..=j {
@@ -389,7 +545,7 @@ fn swap_schur(s: &mut DMatrix<c64>, q: &mut DMatrix<c64>, j: usize) {
 /// Schur form converged; otherwise those whose own residual |b·x| is
 /// below the loose tolerance.
 fn ritz_pairs(
-    basis: &[Vec<c64>],
+    basis: &Basis,
     q: &DMatrix<c64>,
     s: &DMatrix<c64>,
     b: &[c64],
@@ -419,18 +575,9 @@ fn ritz_pairs(
             continue;
         }
         let coefficients: Vec<c64> = (0..k).map(|r| (0..=i).map(|c| q[(r, c)] * x[c]).sum::<c64>() / nx).collect();
-        out.push((theta, combine(basis, &coefficients)));
+        out.push((theta, basis.combine(&coefficients)));
     }
     out
-}
-
-/// `V s`.
-fn combine(basis: &[Vec<c64>], s: &[c64]) -> Vec<c64> {
-    let mut y = vec![c64::new(0.0, 0.0); basis[0].len()];
-    for (b, c) in basis.iter().zip(s) {
-        y.iter_mut().zip(b).for_each(|(x, v)| *x += c * v);
-    }
-    y
 }
 
 #[cfg(test)]
@@ -523,11 +670,13 @@ mod tests {
             assert!((m.zeta.unwrap() - zeta).abs() < 1e-8, "mode {}: ζ = {:?} against {zeta}", j + 1, m.zeta);
             assert_eq!(m.kind, ModeKind::Oscillatory);
             // Mode j's shape is sin((2j − 1)πi/(2N + 1)) over the masses,
-            // scaled to a largest entry of ±1 (which of several nearly
-            // equal entries is largest is rounding: compare up to sign).
+            // scaled to 1 at the first entry within 1e-6 of the largest
+            // (the lobes are of nearly equal height: with the largest
+            // one, rounding chose the sign).
             let exact = |i: usize| ((2 * j + 1) as f64 * std::f64::consts::PI * i as f64 / (2 * n + 1) as f64).sin();
             let big = (1..=n).map(|i| exact(i).abs()).fold(0.0f64, f64::max);
-            let sign = m.shape.iter().enumerate().map(|(i, (_, x))| x * exact(i + 1)).sum::<f64>().signum();
+            let first = (1..=n).find(|i| exact(*i).abs() >= (1.0 - 1e-6) * big).expect("a largest entry");
+            let sign = exact(first).signum();
             for (i, (name, x)) in m.shape.iter().enumerate() {
                 assert_eq!(name, &format!("m[{}].s", i + 1));
                 let e = sign * exact(i + 1) / big;
@@ -558,6 +707,33 @@ mod tests {
             assert_eq!(m.kind, ModeKind::Oscillatory);
         }
         assert!(modes_near(&lin, 3, -1.0).is_err());
+    }
+
+    /// A basis barely larger than the wanted part makes the iteration
+    /// restart again and again — from the real basis of the shift 0 to
+    /// complex Schur vectors, and in complex arithmetic throughout for a
+    /// shift j·20 rad/s — and it still converges to the closed form (the
+    /// 300-mass chain's ω_j as in the test above).
+    #[test]
+    fn many_restarts_of_a_small_basis_reach_the_closed_form_from_real_and_complex_shifts() {
+        let (n, k) = (300usize, 1000.0f64);
+        let c = chain(n, 0.5);
+        let lin = linearize_sparse(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
+        let omega =
+            |j: usize| 2.0 * k.sqrt() * ((2 * j - 1) as f64 * std::f64::consts::PI / (2.0 * (2 * n + 1) as f64)).sin();
+        for (near, count) in [(0.0, 4usize), (20.0, 3)] {
+            let want = 2 * count + 2;
+            let (modes, stats) = modes_near_in_basis(&lin, count, near, Some(want + 6)).expect("modes");
+            assert!(stats.restarts >= 3 && stats.basis <= want + 7, "near {near}: {stats:?}");
+            let mut by_distance: Vec<usize> = (1..=n).collect();
+            by_distance.sort_by(|a, b| (omega(*a) - near).abs().total_cmp(&(omega(*b) - near).abs()));
+            let mut expected: Vec<f64> = by_distance[..count].iter().map(|j| omega(*j)).collect();
+            expected.sort_by(f64::total_cmp);
+            assert_eq!(modes.len(), count, "near {near}");
+            for (m, w) in modes.iter().zip(&expected) {
+                assert!((m.omega_n - w).abs() < 1e-8 * w, "near {near}: ω = {} against {w}", m.omega_n);
+            }
+        }
     }
 
     /// On a model small enough for both, the sparse iteration finds the

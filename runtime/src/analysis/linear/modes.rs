@@ -48,9 +48,15 @@ pub struct Mode {
     /// eigenvalues of one degree of freedom, from their product and sum).
     pub zeta: Option<f64>,
     /// The eigenvector on the position states (velocities left out),
-    /// scaled so that its largest entry is 1.
+    /// scaled so that its largest entry is 1 — of entries equal to within
+    /// 1e-6 of the largest, the first in state order, so that the sign
+    /// does not depend on rounding (the others may read 1 + 1e-6).
     pub shape: Vec<(String, f64)>,
 }
+
+/// How close to the largest entry of a mode shape an earlier entry must
+/// be to be the one scaled to 1 (relative).
+const SHAPE_TIE: f64 = 1e-6;
 
 /// The modes of `lin`, sorted by ω_n.
 pub fn modes(lin: &Linear) -> Result<Vec<Mode>, Error> {
@@ -85,7 +91,12 @@ pub(crate) fn classify(lin: &Linear, lambdas: &[c64], vectors: &[Vec<c64>], spec
     let shape_of = |i: usize| -> Vec<(String, f64)> {
         let v = &vectors[i];
         let pick: Vec<usize> = if positions.is_empty() { (0..ns).collect() } else { positions.clone() };
-        let big = pick.iter().copied().max_by(|a, b| v[*a].norm().total_cmp(&v[*b].norm())).unwrap_or(0);
+        // The first entry within 1e-6 of the largest, not the largest: a
+        // symmetric structure's shape has equal entries (a uniform chain's
+        // lobes nearly so), and which of them rounding makes largest would
+        // set the sign, so that it flipped between solvers and versions.
+        let largest = pick.iter().map(|k| v[*k].norm()).fold(0.0f64, f64::max);
+        let big = pick.iter().copied().find(|k| v[*k].norm() >= (1.0 - SHAPE_TIE) * largest).unwrap_or(0);
         let r = v[big];
         let rn = r.norm();
         pick.iter().map(|k| (lin.states[*k].clone(), if rn > 0.0 { (v[*k] / r).re } else { 0.0 })).collect()
