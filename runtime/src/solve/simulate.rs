@@ -800,6 +800,15 @@ impl<'m> Simulator<'m> {
         &self.sys
     }
 
+    /// The reduced system back, the simulator dropped: the one it was
+    /// made from, its pool grown by the expressions the lowering interned
+    /// (and its external functions attached). For a caller that needs a
+    /// simulator only briefly and the system after, without holding two
+    /// copies of a large one.
+    pub fn into_system(self) -> ReducedSystem {
+        self.sys
+    }
+
     /// The length of the lowered tape (its operations), before a run
     /// specializes it: a measure of the lowering's size.
     pub fn tape_len(&self) -> usize {

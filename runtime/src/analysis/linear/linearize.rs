@@ -121,7 +121,7 @@ fn linearize_known(
         },
         known => (reduce_model(&cut, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?, known),
     };
-    let mut sim = Simulator::new(&cut, sys.clone());
+    let mut sim = Simulator::new(&cut, sys);
     // A model with events of its own is linearized in the discrete state it
     // is in at the operating time (what a simulation to there gives), held.
     let hybrid = sim.is_hybrid();
@@ -131,8 +131,10 @@ fn linearize_known(
     let mut cut_exp = exp.clone();
     cut_exp.starts.extend(cut_vars.iter().filter_map(|&id| chosen(id).map(|x| (id, x))));
     let (mut values, mut y, mut yp) = sim.initial_point(&cut_exp)?;
-    // Its copy of the system and its tapes are not needed again.
-    drop(sim);
+    // The system back, the tapes dropped: lent to the simulator, not
+    // copied (a large model's system is its largest structure; the
+    // lowering only added expressions to its pool).
+    let mut sys = sim.into_system();
     let runs_to_the_point = hybrid || !driven.is_empty() || time > exp.start;
     if runs_to_the_point && known.is_none() && cut_names.is_empty() {
         // Nothing was cut, so the system linearized (given to own, or
@@ -140,7 +142,6 @@ fn linearize_known(
         // before the Jacobians add to it, instead of reducing again.
         known = Some(Cow::Owned(sys.clone()));
     }
-    let mut sys = sys;
     let ns = sys.states.len();
     let states: Vec<String> = sys.states.iter().map(|s| sys.sym_name(*s)).collect();
     let lin = Jacobians::new(&mut sys, input_vars);
@@ -171,9 +172,11 @@ fn linearize_known(
             .chain(algebraic.iter().flatten().cloned())
             .collect();
         run.variables = Some(wanted);
-        let r = Simulator::new(model, sys0.clone())
+        let mut to_the_point = Simulator::new(model, sys0);
+        let r = to_the_point
             .run(&run, &mut |_| {})
             .map_err(|f| Error::Simulation { error: f.error, computed: f.partial.times.len() })?;
+        let sys0 = to_the_point.into_system();
         // At the start, the last row at the start time: after the events
         // of the initialization, where a hybrid model has two rows.
         let row = if time > exp.start {
