@@ -685,6 +685,19 @@ mod tests {
         }
     }
 
+    /// The `count` natural frequencies of the fixed–free chain of `n` unit
+    /// masses and springs `k` nearest `near`, ω_j = 2√k sin((2j − 1)π /
+    /// (2(2n + 1))), sorted.
+    fn closed_forms_nearest(n: usize, k: f64, near: f64, count: usize) -> Vec<f64> {
+        let omega =
+            |j: usize| 2.0 * k.sqrt() * ((2 * j - 1) as f64 * std::f64::consts::PI / (2.0 * (2 * n + 1) as f64)).sin();
+        let mut by_distance: Vec<usize> = (1..=n).collect();
+        by_distance.sort_by(|a, b| (omega(*a) - near).abs().total_cmp(&(omega(*b) - near).abs()));
+        let mut nearest: Vec<f64> = by_distance[..count].iter().map(|j| omega(*j)).collect();
+        nearest.sort_by(f64::total_cmp);
+        nearest
+    }
+
     /// Modes far up the spectrum, found by shifting to them: the three
     /// nearest 20 rad/s of the 500-mass chain are ω_j of the closed form
     /// for the three j whose ω_j are nearest 20 rad/s.
@@ -693,12 +706,7 @@ mod tests {
         let (n, k) = (500usize, 1000.0f64);
         let c = chain(n, 0.5);
         let lin = linearize_sparse(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
-        let omega =
-            |j: usize| 2.0 * k.sqrt() * ((2 * j - 1) as f64 * std::f64::consts::PI / (2.0 * (2 * n + 1) as f64)).sin();
-        let mut by_distance: Vec<usize> = (1..=n).collect();
-        by_distance.sort_by(|a, b| (omega(*a) - 20.0).abs().total_cmp(&(omega(*b) - 20.0).abs()));
-        let mut expected: Vec<f64> = by_distance[..3].iter().map(|j| omega(*j)).collect();
-        expected.sort_by(f64::total_cmp);
+        let expected = closed_forms_nearest(n, k, 20.0, 3);
         assert!(expected[0] > 19.0 && expected[2] < 21.0, "{expected:?}");
         let modes = modes_near(&lin, 3, 20.0).expect("modes");
         assert_eq!(modes.len(), 3);
@@ -719,16 +727,11 @@ mod tests {
         let (n, k) = (300usize, 1000.0f64);
         let c = chain(n, 0.5);
         let lin = linearize_sparse(&c.model, &[], &[], OperatingPoint::Start, &c.experiment()).expect("linearizes");
-        let omega =
-            |j: usize| 2.0 * k.sqrt() * ((2 * j - 1) as f64 * std::f64::consts::PI / (2.0 * (2 * n + 1) as f64)).sin();
         for (near, count) in [(0.0, 4usize), (20.0, 3)] {
             let want = 2 * count + 2;
             let (modes, stats) = modes_near_in_basis(&lin, count, near, Some(want + 6)).expect("modes");
             assert!(stats.restarts >= 3 && stats.basis <= want + 7, "near {near}: {stats:?}");
-            let mut by_distance: Vec<usize> = (1..=n).collect();
-            by_distance.sort_by(|a, b| (omega(*a) - near).abs().total_cmp(&(omega(*b) - near).abs()));
-            let mut expected: Vec<f64> = by_distance[..count].iter().map(|j| omega(*j)).collect();
-            expected.sort_by(f64::total_cmp);
+            let expected = closed_forms_nearest(n, k, near, count);
             assert_eq!(modes.len(), count, "near {near}");
             for (m, w) in modes.iter().zip(&expected) {
                 assert!((m.omega_n - w).abs() < 1e-8 * w, "near {near}: ω = {} against {w}", m.omega_n);
