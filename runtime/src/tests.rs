@@ -991,3 +991,67 @@ fn numbers_are_formatted_as_the_two_formattings_give() {
     // Ties need 17 digits and an exact value ending in 5 at the 18th.
     assert!(ties * 1000 < checked, "{ties} of {checked} differ from Rust's digits");
 }
+
+/// The initial point found from the initialization alone
+/// (`initial_point_only`, what `linearize` and `modes` use for a model
+/// without events of its own) is the simulator's, to the bit: for the
+/// examples, one of them with a parameter and a start value changed at
+/// run time, and a nonlinear pendulum started at rest by an initial
+/// equation (its initialization a Newton iteration). A model with a
+/// `when`-equation gets none: its initial point needs the simulator.
+#[test]
+fn the_initial_point_without_a_simulator_is_the_simulators() {
+    let hanging = r#"model Hanging
+  parameter Real L = 0.5;
+  parameter Real g = 9.81;
+  Real phi(start = 0.3);
+  Real w;
+  Real x;
+  Real y;
+initial equation
+  der(w) = 0;
+  der(phi) = 0.2;
+equation
+  x = L * sin(phi);
+  y = -L * cos(phi);
+  der(phi) = w;
+  der(w) = -g / L * sin(phi) - 0.4 * w + 1.0;
+end Hanging;
+"#;
+    let models = [
+        ("smd.vib", include_str!("../../examples/spring_mass_damper.vib")),
+        ("pendulum.vib", include_str!("../../examples/spring_pendulum.vib")),
+        ("chain.vib", include_str!("../../examples/mass_chain.vib")),
+        ("turbine.vib", include_str!("../../examples/wind_turbine.vib")),
+        ("damping.vib", include_str!("../../examples/damping_comparison.vib")),
+        ("hanging.vib", hanging),
+    ];
+    for (name, src) in models {
+        let c = crate::Compiled::from_source(name, src).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let mut exp = c.experiment();
+        if name == "smd.vib" {
+            exp.parameters.push((c.parameter("springDamper.c").expect("a parameter"), 1500.0));
+            exp.starts.push((c.start_value("mass.s").expect("a start value").0, -0.02));
+        }
+        let full = c.simulator().initial_point(&exp).unwrap_or_else(|e| panic!("{name}: {e:?}"));
+        let mut sys = c.system.clone();
+        let light = crate::solve::simulate::initial_point_only(&c.model, &mut sys, &exp)
+            .unwrap_or_else(|| panic!("{name}: a continuous model"))
+            .unwrap_or_else(|e| panic!("{name}: {e:?}"));
+        assert!(full.1.iter().chain(&full.2).all(|x| x.is_finite()), "{name}: {full:?}");
+        assert_eq!(full, light, "{name}");
+    }
+    let when = r#"model Counter
+  Real x(start = 0, fixed = true);
+  discrete Integer n(start = 0, fixed = true);
+equation
+  der(x) = 1;
+  when x > 0.5 then
+    n = pre(n) + 1;
+  end when;
+end Counter;
+"#;
+    let c = crate::Compiled::from_source("counter.vib", when).expect("compiles");
+    let mut sys = c.system.clone();
+    assert!(crate::solve::simulate::initial_point_only(&c.model, &mut sys, &c.experiment()).is_none());
+}

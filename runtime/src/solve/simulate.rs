@@ -655,13 +655,7 @@ impl<'m> Simulator<'m> {
         let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
         let tracked = tracked_variables(model, &sys, &held);
         let event_roots = EventPlan::roots(&sys, &tracked.iter().map(|(v, c, _)| (*v, c.clone())).collect::<Vec<_>>());
-        let source = |s: Sym| match positions.get(s) {
-            SymbolPosition::State(k) => Source::Y(k),
-            SymbolPosition::Derivative(k) => Source::Yp(k),
-            SymbolPosition::Algebraic(j) => Source::Y(ns + j),
-            SymbolPosition::Known if s.order == 0 => Source::Var(s.var),
-            SymbolPosition::Known => Source::Value(0.0),
-        };
+        let source = |s: Sym| source(&positions, ns, s);
         let mut template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
         let whole =
             |v: VarId| !matches!(model.var(v).ty, vib_compiler::ScalarType::Real | vib_compiler::ScalarType::String);
@@ -727,29 +721,15 @@ impl<'m> Simulator<'m> {
     /// again) and start values; and per flat variable the value a tape
     /// loads for it (a parameter's value, else its start value).
     fn values(&mut self, exp: &Experiment) -> Result<(crate::parameters::Values, Vec<f64>), RunError> {
-        let model = self.model;
         let objects = self.objects(exp.start)?;
-        let mut overrides = exp.parameters.clone();
-        overrides.extend(objects.iter().flat_map(|o| o.handles.iter().copied()));
-        let given = crate::parameters::evaluate(model, &mut self.sys.pool, &overrides, &exp.starts);
-        let values = model
-            .variables
-            .iter()
-            .enumerate()
-            .map(|(i, v)| match v.variability {
-                Variability::Parameter | Variability::Constant => given.value[i],
-                _ => given.start[i],
-            })
-            .collect();
-        Ok((given, values))
+        Ok(run_values(self.model, &mut self.sys, exp, objects.as_deref()))
     }
 
     /// The model's external objects, made on first use; an error when its
     /// C code could not be built or loaded, or a constructor failed (E0510).
     fn objects(&mut self, start: f64) -> Result<Option<Arc<crate::external::Objects>>, RunError> {
         if let Err(e) = &self.external {
-            return Err(RunError::new(report::EXTERNAL, start, e.message.clone())
-                .hint("external functions are compiled with the system C compiler (`cc`, or $CC) into vibc's cache"));
+            return Err(external_error(e, start));
         }
         if self.objects.is_none() && !self.model.objects.is_empty() {
             let made = crate::external::Objects::construct(&self.sys.pool.functions, &self.model.objects)
@@ -763,12 +743,8 @@ impl<'m> Simulator<'m> {
     /// a tape loads for it, and IDA's y and y′. Parameter values that break
     /// their bounds or an assert are an error (E0308), as in `vibc check`.
     pub fn initial_point(&mut self, exp: &Experiment) -> Result<InitialPoint, RunError> {
-        let (given, values) = self.values(exp)?;
-        self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start)?;
-        let (mut y, mut yp) = (vec![0.0; self.n], vec![0.0; self.n]);
-        let run = RunModel { model: self.model, sys: &self.sys, values: &values };
-        self.init.solve(run, &given.start, exp.start, &mut y, &mut yp)?;
-        Ok((values, y, yp))
+        let given = self.values(exp)?;
+        solve_initial_point(self.model, &self.sys, (&self.init, &self.checks), exp, given)
     }
 
     /// The absolute tolerance of each unknown of the integrator (states,
@@ -1245,6 +1221,90 @@ impl Simulator<'_> {
 /// Per flat variable the value a tape loads for it, and IDA's y and y′, at
 /// the consistent initial point.
 pub type InitialPoint = (Vec<f64>, Vec<f64>, Vec<f64>);
+
+/// The consistent initial point of `exp`, as [`Simulator::initial_point`]
+/// finds it, without the rest of a simulator (the tapes of the residuals,
+/// their Jacobian and the outputs, which are most of a large model's
+/// lowering): for a model without events of its own (`when`, `pre`) or
+/// external objects, whose initial point is the initialization's solution
+/// alone. `None` for the others, which need the simulator. `sys`'s pool
+/// grows by the expressions the initialization plan interns.
+pub fn initial_point_only(
+    model: &FlatModel,
+    sys: &mut ReducedSystem,
+    exp: &Experiment,
+) -> Option<Result<InitialPoint, RunError>> {
+    if sys.is_hybrid() || !model.objects.is_empty() {
+        return None;
+    }
+    if let Err(e) = crate::external::attach(&mut sys.pool.functions) {
+        return Some(Err(external_error(&e, exp.start)));
+    }
+    let (positions, ns) = (sys.positions(), sys.states.len());
+    let checks = Checks::new(model, sys, &[]);
+    let init = crate::solve::init::InitPlan::new(sys, &|s| source(&positions, ns, s));
+    let given = run_values(model, sys, exp, None);
+    Some(solve_initial_point(model, sys, (&init, &checks), exp, given))
+}
+
+/// Where the tapes read a symbol from: IDA's y and y′, a variable's value
+/// (parameters, and what the system knows), or 0 for a known symbol's
+/// derivative.
+fn source(positions: &vib_compiler::structure::position::Positions, ns: usize, s: Sym) -> Source {
+    match positions.get(s) {
+        SymbolPosition::State(k) => Source::Y(k),
+        SymbolPosition::Derivative(k) => Source::Yp(k),
+        SymbolPosition::Algebraic(j) => Source::Y(ns + j),
+        SymbolPosition::Known if s.order == 0 => Source::Var(s.var),
+        SymbolPosition::Known => Source::Value(0.0),
+    }
+}
+
+/// A run's values: parameters (overrides and external objects' handles
+/// applied, bindings evaluated again) and start values; and per flat
+/// variable the value a tape loads for it (a parameter's value, else its
+/// start value).
+fn run_values(
+    model: &FlatModel,
+    sys: &mut ReducedSystem,
+    exp: &Experiment,
+    objects: Option<&crate::external::Objects>,
+) -> (crate::parameters::Values, Vec<f64>) {
+    let mut overrides = exp.parameters.clone();
+    overrides.extend(objects.iter().flat_map(|o| o.handles.iter().copied()));
+    let given = crate::parameters::evaluate(model, &mut sys.pool, &overrides, &exp.starts);
+    let values = model
+        .variables
+        .iter()
+        .enumerate()
+        .map(|(i, v)| match v.variability {
+            Variability::Parameter | Variability::Constant => given.value[i],
+            _ => given.start[i],
+        })
+        .collect();
+    (given, values)
+}
+
+/// The parameter values checked (E0308), then the initialization solved.
+fn solve_initial_point(
+    model: &FlatModel,
+    sys: &ReducedSystem,
+    (init, checks): (&crate::solve::init::InitPlan, &Checks),
+    exp: &Experiment,
+    (given, values): (crate::parameters::Values, Vec<f64>),
+) -> Result<InitialPoint, RunError> {
+    checks.parameters(model, &sys.pool, &given.value, exp.start)?;
+    let n = sys.states.len() + sys.algebraic.len();
+    let (mut y, mut yp) = (vec![0.0; n], vec![0.0; n]);
+    init.solve(RunModel { model, sys, values: &values }, &given.start, exp.start, &mut y, &mut yp)?;
+    Ok((values, y, yp))
+}
+
+/// Why a model's external code is not available (E0510).
+fn external_error(e: &crate::external::ExternalError, start: f64) -> RunError {
+    RunError::new(report::EXTERNAL, start, e.message.clone())
+        .hint("external functions are compiled with the system C compiler (`cc`, or $CC) into vibc's cache")
+}
 
 /// What a session needs to check and report, beyond its solver.
 struct Context {

@@ -121,20 +121,29 @@ fn linearize_known(
         },
         known => (reduce_model(&cut, &mut warnings).map_err(|d| AnalysisError::Reduce(d.message))?, known),
     };
-    let mut sim = Simulator::new(&cut, sys);
-    // A model with events of its own is linearized in the discrete state it
-    // is in at the operating time (what a simulation to there gives), held.
-    let hybrid = sim.is_hybrid();
-    let held_vars: Vec<VarId> = if hybrid { sim.event_plan().held.clone() } else { Vec::new() };
     // The cut model's parameter and start values (a chosen input value is
-    // the input's start), and its initial point.
+    // the input's start), and its initial point: of a continuous model
+    // from its initialization alone, else from a simulator, which is lent
+    // the system and gives it back (a large model's system is its largest
+    // structure; the lowering only adds expressions to its pool).
     let mut cut_exp = exp.clone();
     cut_exp.starts.extend(cut_vars.iter().filter_map(|&id| chosen(id).map(|x| (id, x))));
-    let (mut values, mut y, mut yp) = sim.initial_point(&cut_exp)?;
-    // The system back, the tapes dropped: lent to the simulator, not
-    // copied (a large model's system is its largest structure; the
-    // lowering only added expressions to its pool).
-    let mut sys = sim.into_system();
+    let mut sys = sys;
+    let (hybrid, held_vars, (mut values, mut y, mut yp)) =
+        match crate::solve::simulate::initial_point_only(&cut, &mut sys, &cut_exp) {
+            Some(point) => (false, Vec::new(), point?),
+            None => {
+                let mut sim = Simulator::new(&cut, sys);
+                // A model with events of its own is linearized in the
+                // discrete state it is in at the operating time (what a
+                // simulation to there gives), held.
+                let hybrid = sim.is_hybrid();
+                let held_vars: Vec<VarId> = if hybrid { sim.event_plan().held.clone() } else { Vec::new() };
+                let point = sim.initial_point(&cut_exp)?;
+                sys = sim.into_system();
+                (hybrid, held_vars, point)
+            }
+        };
     let runs_to_the_point = hybrid || !driven.is_empty() || time > exp.start;
     if runs_to_the_point && known.is_none() && cut_names.is_empty() {
         // Nothing was cut, so the system linearized (given to own, or
