@@ -1250,7 +1250,7 @@ pub fn initial_point_only(
 /// Where the tapes read a symbol from: IDA's y and y′, a variable's value
 /// (parameters, and what the system knows), or 0 for a known symbol's
 /// derivative.
-fn source(positions: &vib_compiler::structure::position::Positions, ns: usize, s: Sym) -> Source {
+fn source(positions: &vib_compiler::Positions, ns: usize, s: Sym) -> Source {
     match positions.get(s) {
         SymbolPosition::State(k) => Source::Y(k),
         SymbolPosition::Derivative(k) => Source::Yp(k),
