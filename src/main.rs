@@ -242,7 +242,7 @@ impl Input {
         let started = std::time::Instant::now();
         let reduced = reduce(c);
         if self.timings {
-            eprintln!("{:>12}: {:9.3} ms", "reduce", started.elapsed().as_secs_f64() * 1e3);
+            print_timing("reduce", started.elapsed());
         }
         reduced
     }
@@ -251,7 +251,7 @@ impl Input {
         let c = self.compile_with_overrides(&[]);
         if self.timings {
             for (stage, t) in &c.timings {
-                eprintln!("{stage:>12}: {:9.3} ms", t.as_secs_f64() * 1e3);
+                print_timing(stage, *t);
             }
             eprintln!("{:>12}: {} files, {:.1} kB", "loaded", c.loaded.files, c.loaded.bytes as f64 / 1e3);
         }
@@ -286,6 +286,11 @@ impl Input {
             s.contains('.') && s.split('.').all(ident) && !s.ends_with(".vib") && !s.ends_with(".mo");
         (looks_like_class && !self.file.exists()).then_some(s)
     }
+}
+
+/// One `--timings` line on standard error: the stage and its time in ms.
+fn print_timing(stage: &str, took: std::time::Duration) {
+    eprintln!("{stage:>12}: {:9.3} ms", took.as_secs_f64() * 1e3);
 }
 
 /// Runs the structural stages on a balanced model; their diagnostics join
