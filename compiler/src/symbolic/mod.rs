@@ -158,7 +158,7 @@ pub struct ExprPool {
     /// and compared with the node in `nodes`, so a node is stored once
     /// (a map keyed by the nodes held each twice; its table was the
     /// compiler's largest allocation).
-    index: hashbrown::HashTable<ExprId>,
+    index: hashbrown::HashTable<Entry>,
     /// The functions that `Node::FnCall`s call (and their derivatives,
     /// added as differentiation needs them).
     pub functions: crate::function::FunctionTable,
@@ -222,8 +222,8 @@ impl<'de> Deserialize<'de> for ExprPool {
                 }
             }
             let hash = hash_of(n);
-            if index.find(hash, |id: &ExprId| nodes[id.0 as usize] == *n).is_none() {
-                index.insert_unique(hash, ExprId(i as u32), |id: &ExprId| hash_of(&nodes[id.0 as usize]));
+            if index.find(hash.table(), |e: &Entry| e.is(&nodes, hash, n)).is_none() {
+                index.insert_unique(hash.table(), Entry { id: ExprId(i as u32), hash }, Entry::table);
             }
         }
         Ok(ExprPool { nodes, index, functions, sites, underivable: Vec::new(), time_mode: false, lookups: 0 })
@@ -252,10 +252,49 @@ impl<F: Fn(Sym) -> bool> TimeDependence for F {
 }
 
 /// A node's hash in the pool's index (Fx: the nodes are small and hashed
-/// often; no untrusted keys).
-fn hash_of(n: &Node) -> u64 {
+/// often; no untrusted keys), folded to 32 bits to be kept in its entry.
+fn hash_of(n: &Node) -> NodeHash {
     use std::hash::BuildHasher;
-    rustc_hash::FxBuildHasher.hash_one(n)
+    let h = rustc_hash::FxBuildHasher.hash_one(n);
+    NodeHash((h ^ (h >> 32)) as u32)
+}
+
+/// An entry of the pool's index: a node's id and its hash. With the hash
+/// kept, the table grows without reading its nodes again (hashing every
+/// node anew, in the table's random order, was 7 % of a large model's
+/// reduction) and a probe passes over a different node without reading
+/// it. 8 bytes an entry where the id alone was 4: 5 % more peak memory
+/// for the reduction of the 10,000-mass chain, 17 % less time (a parallel
+/// array of hashes by id was 3 % and 11 %).
+#[derive(Copy, Clone)]
+struct Entry {
+    id: ExprId,
+    hash: NodeHash,
+}
+
+impl Entry {
+    fn table(&self) -> u64 {
+        self.hash.table()
+    }
+
+    /// Is this the entry of node `n` of hash `hash` (the hashes first:
+    /// they are at hand, the node may not be)?
+    fn is(&self, nodes: &[Node], hash: NodeHash, n: &Node) -> bool {
+        self.hash == hash && nodes[self.id.0 as usize] == *n
+    }
+}
+
+/// 32 bits of a node's hash.
+#[derive(Copy, Clone, PartialEq, Eq)]
+struct NodeHash(u32);
+
+impl NodeHash {
+    /// The hash the table places an entry by: spread over 64 bits (the
+    /// table takes its bucket from the low bits and its tag from the top
+    /// seven).
+    fn table(self) -> u64 {
+        u64::from(self.0).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+    }
 }
 
 fn bits(x: f64) -> u64 {
@@ -287,13 +326,12 @@ impl ExprPool {
         self.lookups += 1;
         let hash = hash_of(&n);
         let nodes = &self.nodes;
-        if let Some(&id) = self.index.find(hash, |id| nodes[id.0 as usize] == n) {
-            return id;
+        if let Some(e) = self.index.find(hash.table(), |e| e.is(nodes, hash, &n)) {
+            return e.id;
         }
         let id = ExprId(self.nodes.len() as u32);
         self.nodes.push(n);
-        let nodes = &self.nodes;
-        self.index.insert_unique(hash, id, |id| hash_of(&nodes[id.0 as usize]));
+        self.index.insert_unique(hash.table(), Entry { id, hash }, Entry::table);
         id
     }
 

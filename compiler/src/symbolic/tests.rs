@@ -194,6 +194,31 @@ fn equal_expressions_share_one_node() {
     assert_eq!(p.len(), n, "no new nodes for an expression already present");
 }
 
+/// The index keeps each node's hash and grows by it (without hashing its
+/// nodes again): after the table has grown many times, every node is
+/// still found, the same node, and different nodes stay different —
+/// also a pool loaded from its serialized form, whose index is rebuilt.
+#[test]
+fn nodes_are_found_again_after_the_index_has_grown() {
+    let mut p = ExprPool::new();
+    let build = |p: &mut ExprPool, i: u32| {
+        let x = p.var(VarId(i));
+        let c = p.constant(f64::from(i) + 0.5);
+        let m = p.mul(c, x);
+        let s = p.call(Func::Sin, vec![m]);
+        p.add(s, x)
+    };
+    let first: Vec<ExprId> = (0..40_000).map(|i| build(&mut p, i)).collect();
+    let n = p.len();
+    assert_eq!(n, 5 * 40_000, "five distinct nodes per expression");
+    let again: Vec<ExprId> = (0..40_000).map(|i| build(&mut p, i)).collect();
+    assert_eq!(first, again);
+    assert_eq!(p.len(), n, "nothing interned twice");
+    let mut loaded: ExprPool = serde_json::from_str(&serde_json::to_string(&p).unwrap()).unwrap();
+    let from_loaded: Vec<ExprId> = (0..40_000).map(|i| build(&mut loaded, i)).collect();
+    assert_eq!(first, from_loaded);
+    assert_eq!(loaded.len(), n);
+}
 #[test]
 fn sound_simplifications_only() {
     let mut p = ExprPool::new();
