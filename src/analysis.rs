@@ -329,7 +329,8 @@ fn print_matrix(text: &mut String, name: &str, m: &linear::Mat<f64>, rows: &[Str
     for (i, r) in rows.iter().enumerate() {
         sayn!(text, "  {r:width$}");
         for j in 0..m.ncols() {
-            sayn!(text, " {:>14.6e}", m[(i, j)]);
+            // (+ 0.0: a zero computed as −0.0 prints as 0.)
+            sayn!(text, " {:>14.6e}", m[(i, j)] + 0.0);
         }
         say!(text);
     }

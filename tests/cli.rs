@@ -513,6 +513,17 @@ fn top_level_keys(json: &str) -> Vec<String> {
         .collect()
 }
 
+/// The text form of A: Example 1's rows are 0, 1 and −k/m, −c/m (a zero
+/// that the solve computes as −0.0 prints as 0, not "-0.000000e0").
+#[test]
+fn linearize_prints_example_1s_state_matrix() {
+    let (code, out, err) = vibc(&["linearize", "examples/spring_mass_damper.vib"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("\n  mass.s     0.000000e0     1.000000e0\n"), "{out}");
+    assert!(out.contains("\n  mass.v    -1.000000e2    -1.000000e1\n"), "{out}");
+    assert!(!out.contains("-0.000000e0"), "{out}");
+}
+
 /// The command line's JSON is written from typed views, keys in the order
 /// docs/language.md lists them (`run --out F.json`, `linearize`, `modes`,
 /// `freqresp --json`; a mode's keys too), not in alphabetical order.

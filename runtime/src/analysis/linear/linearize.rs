@@ -238,43 +238,61 @@ fn linearize_known(
         }
     }
     let ucol = |i: usize, k: u8| ucols.iter().position(|c| *c == (i, k)).unwrap_or(0);
-    let (dn, dm) = if dense { (n, ns + ucols.len()) } else { (0, 0) };
-    let mut fw = Mat::<f64>::zeros(dn, dn);
-    let mut rhs = Mat::<f64>::zeros(dn, dm);
+    let dm = if dense { ns + ucols.len() } else { 0 };
+    // The right-hand sides' entries, by column.
+    let mut rhs: Vec<Vec<(usize, f64)>> = vec![Vec::new(); dm];
     let mut pencil = Pencil { inputs: vec![Vec::new(); nu], ..Pencil::default() };
+    let mut fw = Vec::with_capacity(lin.f_w.len());
     for &(row, col, e) in &lin.f_w {
         let v = eval(&sys.pool, e);
-        if dense {
-            fw[(row, col)] += v;
-        }
+        fw.push((row, col, v));
         pencil.entries.push(if col < ns { (row, col, 0.0, v) } else { (row, col, v, 0.0) });
     }
     for &(row, col, e) in &lin.f_x {
         let v = eval(&sys.pool, e);
         if dense {
-            rhs[(row, col)] -= v;
+            rhs[col].push((row, -v));
         }
         pencil.entries.push((row, col, v, 0.0));
     }
     for &(row, i, k, e) in &lin.f_u {
         let v = eval(&sys.pool, e);
         if dense {
-            rhs[(row, ns + ucol(i, k))] -= v;
+            rhs[ns + ucol(i, k)].push((row, -v));
         }
         pencil.inputs[i].push((row, k, v));
     }
     pencil.matching = sys.matching();
-    let w = if n == 0 || !dense {
-        // (Nothing dense for a large model: an n × n zero matrix alone
-        // would be 800 MB at 10,000 states.)
-        Mat::<f64>::zeros(0, if dense { ns + ucols.len() } else { 0 })
-    } else {
-        use faer::linalg::solvers::Solve;
-        fw.partial_piv_lu().solve(&rhs)
-    };
-    if (0..w.nrows()).any(|i| (0..w.ncols()).any(|j| !w[(i, j)].is_finite())) {
-        return Err(AnalysisError::Singular.into());
+    // The outputs, and the rows of W they read (those of the unknowns of
+    // w they depend on), besides the states' rows that A and B are.
+    let mut output_exprs = Vec::with_capacity(outputs.len());
+    for name in outputs {
+        output_exprs.push(output_expr(&mut sys, name)?);
     }
+    let mut w_row: Vec<Option<usize>> = (0..n).map(|r| (r < ns).then_some(r)).collect();
+    let mut kept: Vec<usize> = (0..ns.min(n)).collect();
+    if dense {
+        for &e in &output_exprs {
+            for s in sys.pool.symbols(e) {
+                let row = match lin.positions.get(s) {
+                    SymbolPosition::Derivative(j) => j,
+                    SymbolPosition::Algebraic(j) => ns + j,
+                    _ => continue,
+                };
+                if w_row[row].is_none() {
+                    w_row[row] = Some(kept.len());
+                    kept.push(row);
+                }
+            }
+        }
+    }
+    let w = if n == 0 || !dense {
+        // (Nothing dense for a large model unless asked for: its A alone
+        // would be 800 MB at 10,000 states.)
+        Mat::<f64>::zeros(0, dm)
+    } else {
+        solve_columns(n, &fw, pencil.matching.clone(), &rhs, &kept)?
+    };
     let da = if dense { ns } else { 0 };
     let a = Mat::from_fn(da, da, |i, j| w[(i, j)]);
     // B_k, D_k per input derivative order k (D_k may reach orders the
@@ -301,8 +319,7 @@ fn linearize_known(
         .map(|e| e.2)
         .chain(lin.f_u.iter().map(|e| e.3))
         .any(|e| !constant_at_every_point(model, &sys.pool, e));
-    for (o, name) in outputs.iter().enumerate() {
-        let e = output_expr(&mut sys, name)?;
+    for (o, &e) in output_exprs.iter().enumerate() {
         let (mut g_cols, mut g_u) = (Vec::new(), vec![Vec::new(); nu]);
         for s in sys.pool.symbols(e) {
             let de = sys.pool.diff(e, s);
@@ -335,7 +352,7 @@ fn linearize_known(
                 (SymbolPosition::Known, None) => None,
             };
             // An unknown of w: through W's row, on the states and inputs.
-            if let (Some(j), true) = (row, dense) {
+            if let (Some(j), true) = (row.and_then(|j| w_row[j]), dense) {
                 for i in 0..ns {
                     c[(o, i)] += g * w[(j, i)];
                 }
@@ -493,6 +510,39 @@ fn varies(model: &FlatModel, sys: &mut ReducedSystem, name: &str) -> bool {
 }
 
 /// `v[k]`, adding zero `rows × cols` matrices up to it.
+/// W = F_w⁻¹ R on the rows `kept` (in that order), R given by its columns'
+/// entries: one sparse LU of F_w (of `n × n`, from its entries and the
+/// matching that puts the entry each equation solves for on the diagonal)
+/// and a solve per column. A dense F_w was 0.9 GB, and its LU O(n³), at
+/// 2,000 masses; W itself is only kept where A, B, C and D read it.
+pub(super) fn solve_columns(
+    n: usize,
+    fw: &[(usize, usize, f64)],
+    matching: Vec<usize>,
+    rhs: &[Vec<(usize, f64)>],
+    kept: &[usize],
+) -> Result<Mat<f64>, AnalysisError> {
+    let mut lu = SparseFactor::<f64>::new(n, Some(matching));
+    lu.factorize(|add| fw.iter().for_each(|&(r, c, v)| add(r, c, v))).map_err(|_| AnalysisError::Singular)?;
+    let mut w = Mat::<f64>::zeros(kept.len(), rhs.len());
+    let (mut b, mut x) = (vec![0.0; n], vec![0.0; n]);
+    for (col, entries) in rhs.iter().enumerate() {
+        b.iter_mut().for_each(|v| *v = 0.0);
+        for &(r, v) in entries {
+            b[r] += v;
+        }
+        // (A singular F_w has no W: the factorization's least-norm answer,
+        // right for stuck friction in a simulation, is not one here.)
+        if !lu.solve(&b, &mut x) || lu.min_norm().is_some() {
+            return Err(AnalysisError::Singular);
+        }
+        for (k, &r) in kept.iter().enumerate() {
+            w[(k, col)] = x[r];
+        }
+    }
+    Ok(w)
+}
+
 fn grow(v: &mut Vec<Mat<f64>>, k: u8, rows: usize, cols: usize) {
     while v.len() <= k as usize {
         v.push(Mat::zeros(rows, cols));

@@ -22,7 +22,7 @@ fn example1_linearizes_to_the_textbook_state_space() {
     let lin = linearize(
         &c.model,
         &["force.f".into()],
-        &["mass.s".into(), "mass.v".into(), "springDamper.f".into()],
+        &["mass.s".into(), "mass.v".into(), "springDamper.f".into(), "mass.a".into()],
         OperatingPoint::Start,
         &c.experiment(),
     )
@@ -39,6 +39,9 @@ fn example1_linearizes_to_the_textbook_state_space() {
     assert!(close(lin.c[(0, 0)], 1.0) && close(lin.c[(0, 1)], 0.0) && close(lin.c[(1, 1)], 1.0));
     // The spring-damper force k s + c v is an observed variable.
     assert!(close(lin.c[(2, 0)], 1000.0) && close(lin.c[(2, 1)], 100.0) && close(lin.d[(2, 0)], 0.0));
+    // The acceleration a = (f − k s − c v)/m is an unknown of the DAE (the
+    // derivative of a state): C and D read it from W's row of der(v).
+    assert!(close(lin.c[(3, 0)], -100.0) && close(lin.c[(3, 1)], -10.0) && close(lin.d[(3, 0)], 0.1));
     assert_eq!(lin.point, [0.01, 0.01], "the fixed start values");
     let modes = modes(&lin).expect("modes");
     assert_eq!(modes.len(), 1);
@@ -64,6 +67,34 @@ fn example1_linearizes_to_the_textbook_state_space() {
     .expect("linearizes");
     assert!(close(lin.b[(0, 0)], 0.0) && close(lin.b[(1, 0)], -0.01 / 10.0), "B = {:?}", lin.b);
     assert!(close(lin.d[(0, 0)], 0.01), "D = {:?}", lin.d);
+}
+
+/// W = F_w⁻¹ R, from the sparse LU: against Cramer's rule on a 2 × 2
+/// system, only on the rows asked for; a singular F_w is refused (the
+/// factorization's least-norm solution, which a simulation of stuck
+/// friction takes, is no linearization).
+#[test]
+fn w_is_solved_by_column_and_a_singular_system_refused() {
+    // F_w = [[2, 1], [1, 3]] (det 5), R = [[1, 0], [0, 1]] with one
+    // extra column [4, −2]: W = F_w⁻¹ R.
+    let fw = [(0, 0, 2.0), (0, 1, 1.0), (1, 0, 1.0), (1, 1, 3.0)];
+    let rhs = vec![vec![(0, 1.0)], vec![(1, 1.0)], vec![(0, 4.0), (1, -2.0)]];
+    let inverse = [[3.0 / 5.0, -1.0 / 5.0], [-1.0 / 5.0, 2.0 / 5.0]];
+    let w = super::linearize::solve_columns(2, &fw, vec![0, 1], &rhs, &[1, 0]).expect("regular");
+    assert_eq!((w.nrows(), w.ncols()), (2, 3));
+    for (k, row) in [1, 0].into_iter().enumerate() {
+        let exact = [inverse[row][0], inverse[row][1], 4.0 * inverse[row][0] - 2.0 * inverse[row][1]];
+        for (col, x) in exact.into_iter().enumerate() {
+            assert!((w[(k, col)] - x).abs() < 1e-15, "W[{row}][{col}] = {} against {x}", w[(k, col)]);
+        }
+    }
+    // Singular, with right-hand sides outside its range and (the one a
+    // least-norm solver would answer) inside it.
+    let singular = [(0, 0, 1.0), (0, 1, 2.0), (1, 0, 2.0), (1, 1, 4.0)];
+    for rhs in [rhs, vec![vec![(0, 1.0), (1, 2.0)]]] {
+        let refused = super::linearize::solve_columns(2, &singular, vec![0, 1], &rhs, &[0, 1]);
+        assert_eq!(refused.unwrap_err(), AnalysisError::Singular, "{rhs:?}");
+    }
 }
 
 /// The seed's Eq. 19 and phase: X·k/F0 = 1/√((1−r²)² + (2ζr)²) and
