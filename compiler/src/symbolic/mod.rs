@@ -126,10 +126,12 @@ pub enum Node {
     Div(ExprId, ExprId),
     Pow(ExprId, ExprId),
     Neg(ExprId),
-    Call(Func, Vec<ExprId>),
+    /// A built-in function's call. (Operands are boxed slices, not `Vec`s:
+    /// a node is 24 bytes, not 32.)
+    Call(Func, Box<[ExprId]>),
     /// A call of a Modelica function ([`CallSite`] `site` of the pool) on
     /// its arguments' scalars.
-    FnCall(u32, Vec<ExprId>),
+    FnCall(u32, Box<[ExprId]>),
     /// `if c then a else b`.
     If(ExprId, ExprId, ExprId),
     Cmp(Cmp, ExprId, ExprId),
@@ -263,9 +265,9 @@ fn hash_of(n: &Node) -> NodeHash {
 /// kept, the table grows without reading its nodes again (hashing every
 /// node anew, in the table's random order, was 7 % of a large model's
 /// reduction) and a probe passes over a different node without reading
-/// it. 8 bytes an entry where the id alone was 4: 5 % more peak memory
-/// for the reduction of the 10,000-mass chain, 17 % less time (a parallel
-/// array of hashes by id was 3 % and 11 %).
+/// it. 8 bytes an entry where the id alone was 4 (a parallel array of
+/// hashes by id saved less time: 11 % of the 10,000-mass chain's
+/// reduction against 17 %).
 #[derive(Copy, Clone)]
 struct Entry {
     id: ExprId,
@@ -539,7 +541,7 @@ impl ExprPool {
                 return e;
             }
         }
-        self.intern(Node::Call(f, args))
+        self.intern(Node::Call(f, args.into()))
     }
 
     /// A call of a function of the pool (its call site interned once).
@@ -559,7 +561,7 @@ impl ExprPool {
                 return e;
             }
         }
-        self.intern(Node::FnCall(k as u32, args))
+        self.intern(Node::FnCall(k as u32, args.into()))
     }
 
     /// The value of a call site on its arguments' scalars; NaN when the
@@ -1234,7 +1236,7 @@ impl ExprPool {
             }
             Node::FnCall(site, args) => {
                 let a: Vec<ExprId> = args.iter().map(|x| s(*x, self)).collect();
-                self.intern(Node::FnCall(site, a))
+                self.intern(Node::FnCall(site, a.into()))
             }
             Node::If(c, a, b) => {
                 let (c, a, b) = (s(c, self), s(a, self), s(b, self));

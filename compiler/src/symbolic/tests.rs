@@ -194,6 +194,15 @@ fn equal_expressions_share_one_node() {
     assert_eq!(p.len(), n, "no new nodes for an expression already present");
 }
 
+/// A node is 24 bytes (a call's operands are a boxed slice, not a `Vec`
+/// with its capacity) and an index entry 8 (its id and hash): the pool
+/// holds about 90 nodes per mass of a chain.
+#[test]
+fn nodes_and_index_entries_stay_small() {
+    assert_eq!(std::mem::size_of::<Node>(), 24);
+    assert_eq!(std::mem::size_of::<Entry>(), 8);
+}
+
 /// The index keeps each node's hash and grows by it (without hashing its
 /// nodes again): after the table has grown many times, every node is
 /// still found, the same node, and different nodes stay different —
