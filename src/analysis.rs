@@ -227,9 +227,32 @@ fn point_text(text: &mut String, lin: &Linear) {
 }
 
 /// A matrix as JSON: a list of rows.
-fn rows(m: &linear::Mat<f64>) -> Vec<Vec<f64>> {
-    (0..m.nrows()).map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect()).collect()
+/// A matrix written as JSON rows where it is (a large model's A is not
+/// copied to be written).
+struct Rows<'a>(&'a linear::Mat<f64>);
+
+impl Serialize for Rows<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeSeq;
+        struct Row<'a>(&'a linear::Mat<f64>, usize);
+        impl Serialize for Row<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                // (+ 0.0: a zero computed as −0.0 is written as 0.0.)
+                s.collect_seq((0..self.0.ncols()).map(|j| self.0[(self.1, j)] + 0.0))
+            }
+        }
+        let mut seq = s.serialize_seq(Some(self.0.nrows()))?;
+        for i in 0..self.0.nrows() {
+            seq.serialize_element(&Row(self.0, i))?;
+        }
+        seq.end()
+    }
 }
+
+/// Text is written out whenever it has grown past this, so that the text
+/// of a large model's matrices (240 MB for A of 4,000 states) is never
+/// held whole.
+const EMIT_AT: usize = 1 << 20;
 
 /// `vibc linearize --json`, keys in the documented order.
 #[derive(Serialize)]
@@ -240,14 +263,14 @@ struct LinearizeJson<'a> {
     time: f64,
     operating_point: linear::OperatingPointView<'a>,
     #[serde(rename = "A")]
-    a: Vec<Vec<f64>>,
+    a: Rows<'a>,
     #[serde(rename = "B")]
-    b: Vec<Vec<f64>>,
+    b: Rows<'a>,
     #[serde(rename = "C")]
-    c: Vec<Vec<f64>>,
+    c: Rows<'a>,
     #[serde(rename = "D")]
-    d: Vec<Vec<f64>>,
-    shift: Vec<Vec<Vec<f64>>>,
+    d: Rows<'a>,
+    shift: Vec<Rows<'a>>,
 }
 
 /// `vibc modes --json`.
@@ -314,11 +337,24 @@ fn pretty(v: &impl Serialize) -> String {
     serde_json::to_string_pretty(v).unwrap_or_default() + "\n"
 }
 
-fn print_matrix(text: &mut String, name: &str, m: &linear::Mat<f64>, rows: &[String], cols: &[String]) {
+/// Pretty JSON and a newline, written to standard output as it is made.
+fn emit_json(v: &impl Serialize) -> CliResult {
+    use std::io::Write as _;
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    serde_json::to_writer_pretty(&mut out, v)
+        .map_err(std::io::Error::other)
+        .and_then(|_| out.write_all(b"\n"))
+        .and_then(|_| out.flush())
+        .map_err(|_| CliError::reported(1))
+}
+
+/// A matrix's text, added to `text`, which is written out (and emptied)
+/// as it passes [`EMIT_AT`].
+fn print_matrix(text: &mut String, name: &str, m: &linear::Mat<f64>, rows: &[String], cols: &[String]) -> CliResult {
     say!(text, "{name} ({} × {}):", m.nrows(), m.ncols());
     if m.nrows() == 0 || m.ncols() == 0 {
         say!(text, "  (empty)");
-        return;
+        return Ok(());
     }
     let width = rows.iter().map(|r| r.len()).max().unwrap_or(0);
     sayn!(text, "  {:width$}", "");
@@ -333,7 +369,12 @@ fn print_matrix(text: &mut String, name: &str, m: &linear::Mat<f64>, rows: &[Str
             sayn!(text, " {:>14.6e}", m[(i, j)] + 0.0);
         }
         say!(text);
+        if text.len() >= EMIT_AT {
+            crate::emit(text)?;
+            text.clear();
+        }
     }
+    Ok(())
 }
 
 /// `vibc linearize`.
@@ -347,13 +388,13 @@ pub fn linearize(args: &LinearizeArgs) -> CliResult {
             outputs: &lin.outputs,
             time: lin.time,
             operating_point: lin.operating_point_view(),
-            a: rows(&lin.a),
-            b: rows(&lin.b),
-            c: rows(&lin.c),
-            d: rows(&lin.d),
-            shift: lin.shift.iter().map(rows).collect(),
+            a: Rows(&lin.a),
+            b: Rows(&lin.b),
+            c: Rows(&lin.c),
+            d: Rows(&lin.d),
+            shift: lin.shift.iter().map(Rows).collect(),
         };
-        return crate::emit(&pretty(&v));
+        return emit_json(&v);
     }
     say!(text, "x' = A x + B u, y = C x + D u about t = {} (deviations from the operating point)", lin.time);
     point_text(&mut text, &lin);
@@ -368,13 +409,13 @@ pub fn linearize(args: &LinearizeArgs) -> CliResult {
             .collect();
         say!(text, "the inputs' derivatives enter the model, so x is the shifted state x̃ = x − {}:", terms.join(" − "));
         for (k, m) in lin.shift.iter().enumerate() {
-            print_matrix(&mut text, &format!("M{}", k + 1), m, &lin.states, &lin.inputs);
+            print_matrix(&mut text, &format!("M{}", k + 1), m, &lin.states, &lin.inputs)?;
         }
     }
-    print_matrix(&mut text, "A", &lin.a, &lin.states, &lin.states);
-    print_matrix(&mut text, "B", &lin.b, &lin.states, &lin.inputs);
-    print_matrix(&mut text, "C", &lin.c, &lin.outputs, &lin.states);
-    print_matrix(&mut text, "D", &lin.d, &lin.outputs, &lin.inputs);
+    print_matrix(&mut text, "A", &lin.a, &lin.states, &lin.states)?;
+    print_matrix(&mut text, "B", &lin.b, &lin.states, &lin.inputs)?;
+    print_matrix(&mut text, "C", &lin.c, &lin.outputs, &lin.states)?;
+    print_matrix(&mut text, "D", &lin.d, &lin.outputs, &lin.inputs)?;
     crate::emit(&text)
 }
 

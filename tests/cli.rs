@@ -524,6 +524,49 @@ fn linearize_prints_example_1s_state_matrix() {
     assert!(!out.contains("-0.000000e0"), "{out}");
 }
 
+/// A large A is written as it is made (its text, 5 MB here, in pieces;
+/// its JSON without a copy): whole, in order, and the chain's closed form
+/// — m v_i′ = k (s_{i−1} − 2 s_i + s_{i+1}) + d (v_{i−1} − 2 v_i + v_{i+1})
+/// with k = 1000, d = 5, m = 1 — in text and JSON alike.
+#[test]
+fn a_large_state_matrix_is_written_whole() {
+    let n = 300;
+    let set = format!("N={n}");
+    let (code, text, err) = vibc(&["linearize", "examples/mass_chain.vib", "--set", &set]);
+    assert_eq!(code, 0, "{err}");
+    let (code, json, err) = vibc(&["linearize", "examples/mass_chain.vib", "--set", &set, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&json).expect("JSON");
+    let states: Vec<&str> = v["states"].as_array().unwrap().iter().map(|s| s.as_str().unwrap()).collect();
+    assert_eq!(states.len(), 2 * n);
+    let at = |name: &str| states.iter().position(|s| *s == name).unwrap();
+    let a_json: Vec<Vec<f64>> = serde_json::from_value(v["A"].clone()).expect("rows");
+    let header = format!("A ({} × {}):\n", 2 * n, 2 * n);
+    let start = text.find(&header).expect("A's header") + header.len();
+    let a_text: Vec<Vec<f64>> = text[start..]
+        .lines()
+        .skip(1)
+        .take(2 * n)
+        .map(|l| l.split_whitespace().skip(1).map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(a_text.len(), 2 * n);
+    assert!(text[start..].lines().nth(2 * n + 1).unwrap().starts_with("B ("), "A ends where B begins");
+    let (k, d) = (1000.0, 5.0);
+    for i in 2..n {
+        let row = at(&format!("m[{i}].v"));
+        let mut expected = vec![0.0; 2 * n];
+        for (j, c) in [(i - 1, 1.0), (i, -2.0), (i + 1, 1.0)] {
+            expected[at(&format!("m[{j}].s"))] = c * k;
+            expected[at(&format!("m[{j}].v"))] = c * d;
+        }
+        for (col, x) in expected.iter().enumerate() {
+            let (t, j) = (a_text[row][col], a_json[row][col]);
+            assert!((j - x).abs() < 1e-9 * k, "A[{row}][{col}] = {j} against {x}");
+            assert!((t - x).abs() <= 1e-6 * x.abs(), "text A[{row}][{col}] = {t} against {x}");
+        }
+    }
+}
+
 /// The command line's JSON is written from typed views, keys in the order
 /// docs/language.md lists them (`run --out F.json`, `linearize`, `modes`,
 /// `freqresp --json`; a mode's keys too), not in alphabetical order.

@@ -294,7 +294,11 @@ fn linearize_known(
         solve_columns(n, &fw, pencil.matching.clone(), &rhs, &kept)?
     };
     let da = if dense { ns } else { 0 };
-    let a = Mat::from_fn(da, da, |i, j| w[(i, j)]);
+    // A is W's leading block: W itself when that is all of it (no inputs,
+    // no outputs past the states' rows), else a copy.
+    let (a, w) =
+        if (w.nrows(), w.ncols()) == (da, da) { (w, None) } else { (Mat::from_fn(da, da, |i, j| w[(i, j)]), Some(w)) };
+    let w_at = |r: usize, c: usize| w.as_ref().map_or_else(|| a[(r, c)], |w| w[(r, c)]);
     // B_k, D_k per input derivative order k (D_k may reach orders the
     // residuals do not, when an output is an input's derivative).
     let mut b_k: Vec<Mat<f64>> = Vec::new();
@@ -304,7 +308,7 @@ fn linearize_known(
     for &(i, k) in &ucols {
         grow(&mut b_k, k, da, nb);
         for r in 0..da {
-            b_k[k as usize][(r, i)] = w[(r, ns + ucol(i, k))];
+            b_k[k as usize][(r, i)] = w_at(r, ns + ucol(i, k));
         }
     }
     grow(&mut b_k, 0, da, nb);
@@ -354,11 +358,11 @@ fn linearize_known(
             // An unknown of w: through W's row, on the states and inputs.
             if let (Some(j), true) = (row.and_then(|j| w_row[j]), dense) {
                 for i in 0..ns {
-                    c[(o, i)] += g * w[(j, i)];
+                    c[(o, i)] += g * w_at(j, i);
                 }
                 for &(i, k) in &ucols {
                     grow(&mut d_k, k, ny, nb);
-                    d_k[k as usize][(o, i)] += g * w[(j, ns + ucol(i, k))];
+                    d_k[k as usize][(o, i)] += g * w_at(j, ns + ucol(i, k));
                 }
             }
         }
