@@ -187,6 +187,14 @@ fn a_simulation_with_the_gauges_values_follows_the_closed_form() {
         let worst = t.iter().zip(&x).map(|(t, x)| (x - exact(*t)).abs()).fold(0.0, f64::max);
         assert!(worst < 1e-5, "{set}: off the closed form by {worst}");
     }
+    // A stop time without an interval keeps the model's `Interval` (0.01),
+    // as `vibc run --stop-time` does.
+    let body = json!({"vars": ["mass.s"], "stop_time": 2.0});
+    let (code, r) = s.post("/api/simulate", &body.to_string());
+    assert_eq!(code, 200, "{r}");
+    let t = numbers(&r["time"]);
+    assert_eq!(t.len(), 201, "t = 0, 0.01, …, 2");
+    assert!((t[1] - 0.01).abs() < 1e-12 && t[200] == 2.0, "{:?}", &t[..3]);
 }
 
 #[test]
