@@ -226,9 +226,8 @@ fn point_text(text: &mut String, lin: &Linear) {
     }
 }
 
-/// A matrix as JSON: a list of rows.
-/// A matrix written as JSON rows where it is (a large model's A is not
-/// copied to be written).
+/// A matrix as JSON, a list of rows, written from where it is (a large
+/// model's A is not copied to be written).
 struct Rows<'a>(&'a linear::Mat<f64>);
 
 impl Serialize for Rows<'_> {

@@ -513,7 +513,6 @@ fn varies(model: &FlatModel, sys: &mut ReducedSystem, name: &str) -> bool {
         })
 }
 
-/// `v[k]`, adding zero `rows × cols` matrices up to it.
 /// W = F_w⁻¹ R on the rows `kept` (in that order), R given by its columns'
 /// entries: one sparse LU of F_w (of `n × n`, from its entries and the
 /// matching that puts the entry each equation solves for on the diagonal)
@@ -547,6 +546,7 @@ pub(super) fn solve_columns(
     Ok(w)
 }
 
+/// `v[k]`, adding zero `rows × cols` matrices up to it.
 fn grow(v: &mut Vec<Mat<f64>>, k: u8, rows: usize, cols: usize) {
     while v.len() <= k as usize {
         v.push(Mat::zeros(rows, cols));
