@@ -236,8 +236,7 @@ impl Serialize for Rows<'_> {
         struct Row<'a>(&'a linear::Mat<f64>, usize);
         impl Serialize for Row<'_> {
             fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                // (+ 0.0: a zero computed as −0.0 is written as 0.0.)
-                s.collect_seq((0..self.0.ncols()).map(|j| self.0[(self.1, j)] + 0.0))
+                s.collect_seq((0..self.0.ncols()).map(|j| self.0[(self.1, j)]))
             }
         }
         let mut seq = s.serialize_seq(Some(self.0.nrows()))?;
@@ -364,8 +363,7 @@ fn print_matrix(text: &mut String, name: &str, m: &linear::Mat<f64>, rows: &[Str
     for (i, r) in rows.iter().enumerate() {
         sayn!(text, "  {r:width$}");
         for j in 0..m.ncols() {
-            // (+ 0.0: a zero computed as −0.0 prints as 0.)
-            sayn!(text, " {:>14.6e}", m[(i, j)] + 0.0);
+            sayn!(text, " {:>14.6e}", m[(i, j)]);
         }
         say!(text);
         if text.len() >= EMIT_AT {

@@ -382,12 +382,12 @@ fn linearize_known(
         states,
         inputs: inputs.to_vec(),
         outputs: outputs.to_vec(),
-        a,
-        b: realized.b,
-        c,
-        d: realized.d,
-        shift: realized.shift,
-        improper: realized.improper,
+        a: positive_zeros(a),
+        b: positive_zeros(realized.b),
+        c: positive_zeros(c),
+        d: positive_zeros(realized.d),
+        shift: realized.shift.into_iter().map(positive_zeros).collect(),
+        improper: realized.improper.into_iter().map(positive_zeros).collect(),
         at,
         time,
         point,
@@ -544,6 +544,16 @@ pub(super) fn solve_columns(
         }
     }
     Ok(w)
+}
+
+/// `m` with its zeros +0.0: a solve makes −0.0 of a zero right-hand side,
+/// which every reader of the matrices (the text, JSON, Python) would show
+/// as `-0`.
+fn positive_zeros(mut m: Mat<f64>) -> Mat<f64> {
+    for j in 0..m.ncols() {
+        m.col_as_slice_mut(j).iter_mut().for_each(|x| *x += 0.0);
+    }
+    m
 }
 
 /// `v[k]`, adding zero `rows × cols` matrices up to it.

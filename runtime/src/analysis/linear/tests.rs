@@ -36,6 +36,8 @@ fn example1_linearizes_to_the_textbook_state_space() {
         }
     }
     assert!(close(lin.b[(0, 0)], 0.0) && close(lin.b[(1, 0)], 0.1));
+    // Zeros are +0.0 (a solve makes −0.0 of them, which would print `-0`).
+    assert!(lin.a[(0, 0)].to_bits() == 0 && lin.b[(0, 0)].to_bits() == 0 && lin.c[(0, 1)].to_bits() == 0);
     assert!(close(lin.c[(0, 0)], 1.0) && close(lin.c[(0, 1)], 0.0) && close(lin.c[(1, 1)], 1.0));
     // The spring-damper force k s + c v is an observed variable.
     assert!(close(lin.c[(2, 0)], 1000.0) && close(lin.c[(2, 1)], 100.0) && close(lin.d[(2, 0)], 0.0));
