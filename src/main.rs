@@ -165,10 +165,8 @@ impl ExperimentArgs {
         if let Some(t) = self.stop_time {
             exp.stop = t;
         }
-        exp.interval = match (self.interval, model.experiment.interval) {
-            (Some(dt), _) | (None, Some(dt)) => dt,
-            (None, None) => (exp.stop - exp.start) / 500.0,
-        };
+        exp.interval =
+            self.interval.unwrap_or_else(|| vib_runtime::Experiment::default_interval(model, exp.start, exp.stop));
         if let Some(tol) = self.tol {
             exp.solver.rtol = tol;
         }

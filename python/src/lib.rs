@@ -835,7 +835,7 @@ fn timed(
 ) -> PyResult<Experiment> {
     if let Some(t) = stop {
         exp.stop = t;
-        exp.interval = c.model.experiment.interval.unwrap_or((exp.stop - exp.start) / 500.0);
+        exp.interval = Experiment::default_interval(&c.model, exp.start, exp.stop);
     }
     if let Some(dt) = interval {
         exp.interval = dt;

@@ -491,10 +491,9 @@ impl State<'_> {
     fn simulate(&mut self, r: &SimulateRequest, cancel: &CancelToken) -> Reply {
         let mut exp = self.experiment(&r.set)?;
         if let Some(t) = r.stop_time {
-            // The interval as `vibc run --stop-time` takes it: the model's
-            // `Interval`, else 500 of the new span.
+            // The interval as `vibc run --stop-time` takes it.
             exp.stop = t;
-            exp.interval = self.model.experiment.interval.unwrap_or((exp.stop - exp.start) / 500.0);
+            exp.interval = Experiment::default_interval(self.model, exp.start, exp.stop);
         }
         if let Some(dt) = r.interval {
             exp.interval = dt;

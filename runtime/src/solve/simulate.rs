@@ -87,12 +87,19 @@ impl CancelToken {
 }
 
 impl Experiment {
+    /// The output interval of a run from `start` to `stop` that gives
+    /// none: the model's `Interval`, else a 500th of the span (every
+    /// caller that changes the stop time takes it from here).
+    pub fn default_interval(model: &FlatModel, start: f64, stop: f64) -> f64 {
+        model.experiment.interval.unwrap_or((stop - start) / 500.0)
+    }
+
     /// The model's `experiment` annotation, with the defaults above.
     pub fn of(model: &FlatModel) -> Experiment {
         let e = &model.experiment;
         let start = e.start_time.unwrap_or(0.0);
         let stop = e.stop_time.unwrap_or(start + 1.0);
-        let interval = e.interval.unwrap_or((stop - start) / 500.0);
+        let interval = Experiment::default_interval(model, start, stop);
         let mut solver = Options::default();
         if let Some(tol) = e.tolerance {
             solver.rtol = tol;
