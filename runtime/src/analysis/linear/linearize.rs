@@ -242,10 +242,12 @@ fn linearize_known(
     // The right-hand sides' entries, by column.
     let mut rhs: Vec<Vec<(usize, f64)>> = vec![Vec::new(); dm];
     let mut pencil = Pencil { inputs: vec![Vec::new(); nu], ..Pencil::default() };
-    let mut fw = Vec::with_capacity(lin.f_w.len());
+    let mut fw = Vec::with_capacity(if dense { lin.f_w.len() } else { 0 });
     for &(row, col, e) in &lin.f_w {
         let v = eval(&sys.pool, e);
-        fw.push((row, col, v));
+        if dense {
+            fw.push((row, col, v));
+        }
         pencil.entries.push(if col < ns { (row, col, 0.0, v) } else { (row, col, v, 0.0) });
     }
     for &(row, col, e) in &lin.f_x {
