@@ -86,18 +86,39 @@ pub(crate) fn compile_for_run(input: &Input) -> Run {
         .collect();
     if let (Some(numeric), false) = (numeric, input.set.is_empty()) {
         let plain = Input { set: Vec::new(), ..input.clone() };
-        let (c, reduced) = plain.compile_reduced();
-        if let (Some(model), Some(sys), false) = (&c.model, &reduced, c.has_errors()) {
-            let settings: Option<Vec<_>> =
-                numeric.iter().map(|(n, x)| run_time_setting(model, sys, n, *x).map(|s| (s, *x))).collect();
-            if let Some(settings) = settings {
-                let (parameters, starts) = vib_runtime::parameters::split(&settings);
-                return (c, reduced, Settings { parameters, starts });
+        let c = plain.compile();
+        // The parameters are judged on the flat model: when one is
+        // structural (an array's size), the model with its own values is
+        // not reduced only to be thrown away.
+        let parameters_at_run_time = |model: &vib_compiler::FlatModel| {
+            numeric.iter().all(|(n, x)| {
+                vib_runtime::parameters::start_of(model, n).is_some() || run_time_parameter(model, n, *x).is_some()
+            })
+        };
+        if matches!((&c.model, c.has_errors()), (Some(model), false) if parameters_at_run_time(model)) {
+            let (c, reduced) = plain.reduce_timed(c);
+            if let (Some(model), Some(sys), false) = (&c.model, &reduced, c.has_errors()) {
+                let settings: Option<Vec<_>> =
+                    numeric.iter().map(|(n, x)| run_time_setting(model, sys, n, *x).map(|s| (s, *x))).collect();
+                if let Some(settings) = settings {
+                    let (parameters, starts) = vib_runtime::parameters::split(&settings);
+                    return (c, reduced, Settings { parameters, starts });
+                }
             }
         }
     }
     let (c, reduced) = input.compile_reduced();
     (c, reduced, Settings::default())
+}
+
+/// `NAME=VALUE` as a run-time parameter setting, if it is one: a
+/// non-structural Real or Integer parameter given a value of its type
+/// (Booleans are written `true`/`false`, which the compiler takes).
+fn run_time_parameter(model: &vib_compiler::FlatModel, name: &str, x: f64) -> Option<vib_compiler::VarId> {
+    use vib_runtime::parameters::{check_value, settable};
+    let v = settable(model, name).ok()?;
+    let boolean = model.var(v).ty == vib_compiler::ScalarType::Boolean;
+    (!boolean && check_value(model, v, x).is_ok()).then_some(v)
 }
 
 /// `NAME=VALUE` as a run-time setting, if it is one: a non-structural
@@ -109,11 +130,9 @@ fn run_time_setting(
     name: &str,
     x: f64,
 ) -> Option<vib_runtime::Setting> {
-    use vib_runtime::parameters::{check_value, setting};
     use vib_runtime::Setting;
-    match setting(model, sys, name).ok()? {
-        Setting::Parameter(v) if model.var(v).ty == vib_compiler::ScalarType::Boolean => None,
-        Setting::Parameter(v) => check_value(model, v, x).ok().map(|_| Setting::Parameter(v)),
+    match vib_runtime::parameters::setting(model, sys, name).ok()? {
+        Setting::Parameter(_) => run_time_parameter(model, name, x).map(Setting::Parameter),
         s => Some(s),
     }
 }

@@ -371,6 +371,19 @@ fn timings_list_the_stages_each_command_runs() {
     let (code, _, err) = vibc(&["flatten", "examples/spring_mass_damper.vib", "--stage", "reduced", "--timings"]);
     assert_eq!(code, 0, "{err}");
     assert_eq!(stages(&err), ["parse", "instantiate", "flatten", "balance", "reduce"], "{err}");
+    // `run --set`: a run-time parameter compiles once; a structural one
+    // (an array's size) compiles the model with its own values only to
+    // tell so, and reduces only the model with the new size.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("chain.csv");
+    let front = ["parse", "instantiate", "flatten", "balance"];
+    for (set, compiles) in [("k=500", 1), ("N=3", 2)] {
+        let args = ["run", "examples/mass_chain.vib", "--set", set, "--timings", "--no-plot", "--out"];
+        let (code, _, err) = vibc(&[&args[..], &[out.to_str().expect("path")]].concat());
+        assert_eq!(code, 0, "{err}");
+        let expected: Vec<&str> = front.iter().cycle().take(4 * compiles).copied().chain(["reduce"]).collect();
+        assert_eq!(stages(&err), expected, "--set {set}: {err}");
+    }
 }
 #[test]
 fn flatten_json_has_the_documented_keys() {

@@ -192,13 +192,19 @@ impl std::error::Error for NotASetting {}
 /// `x` (a variable's own name comes first: no variable is called `start`
 /// in the standard library, but a user's might be).
 pub fn setting(model: &FlatModel, sys: &ReducedSystem, name: &str) -> Result<Setting, NotASetting> {
-    let exists = |n: &str| model.variables.iter().any(|v| v.name == n);
-    match name.strip_suffix(".start") {
-        Some(var) if !exists(name) && exists(var) => {
-            start_role(model, sys, var).map(|(id, role)| Setting::Start(id, role)).map_err(NotASetting::Start)
-        }
-        _ => settable(model, name).map(Setting::Parameter).map_err(NotASetting::Parameter),
+    match start_of(model, name) {
+        Some(var) => start_role(model, sys, var).map(|(id, role)| Setting::Start(id, role)).map_err(NotASetting::Start),
+        None => settable(model, name).map(Setting::Parameter).map_err(NotASetting::Parameter),
     }
+}
+
+/// The variable `x` when `name` is `x.start` (and no variable is called
+/// `name` itself): a start-value setting, whose role only the reduced
+/// system tells ([`start_role`]). `None`: `name` can only be a parameter,
+/// which the flat model alone tells ([`settable`]).
+pub fn start_of<'n>(model: &FlatModel, name: &'n str) -> Option<&'n str> {
+    let exists = |n: &str| model.variables.iter().any(|v| v.name == n);
+    name.strip_suffix(".start").filter(|var| !exists(name) && exists(var))
 }
 
 /// Values by variable: an experiment's parameter or start overrides.
