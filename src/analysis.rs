@@ -148,7 +148,8 @@ fn linearized_as(
     sparse: bool,
 ) -> Result<Linear, CliError> {
     let input_values = input_values(&point.input_values).map_err(|e| CliError::usage(format!("--input-value: {e}")))?;
-    let (c, reduced, settings) = compile_for_run(input);
+    // `linearize` with inputs cut reduces the model again.
+    let (c, reduced, settings) = compile_for_run(input, crate::FlatEquations::Keep);
     render::diagnostics(&c);
     let (Some(model), Some(reduced)) = (&c.model, reduced) else { return Err(CliError::reported(1)) };
     let mut exp = experiment.apply(model).map_err(CliError::usage)?;

@@ -225,20 +225,24 @@ impl Input {
     /// Compiles, and for a balanced model runs the structural stages; their
     /// diagnostics join the compilation's.
     fn compile_reduced(&self) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
-        self.reduce_timed(self.compile())
+        self.reduce_timed(self.compile(), FlatEquations::Keep)
     }
 
     /// As [`Input::compile_reduced`], with `extra` overrides after those of
     /// `--set` (a structural change made on `vibc serve`'s page).
     fn compile_reduced_with(&self, extra: &[String]) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
-        self.reduce_timed(self.compile_with_overrides(extra))
+        self.reduce_timed(self.compile_with_overrides(extra), FlatEquations::Keep)
     }
 
     /// [`reduce`], its time printed with the front end's under `--timings`
     /// (the structural stages are a large model's largest).
-    fn reduce_timed(&self, c: Compilation) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
+    fn reduce_timed(
+        &self,
+        c: Compilation,
+        equations: FlatEquations,
+    ) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
         let started = std::time::Instant::now();
-        let reduced = reduce(c);
+        let reduced = reduce(c, equations);
         if self.timings {
             print_timing("reduce", started.elapsed());
         }
@@ -291,13 +295,28 @@ fn print_timing(stage: &str, took: std::time::Duration) {
     eprintln!("{stage:>12}: {:9.3} ms", took.as_secs_f64() * 1e3);
 }
 
+/// What becomes of the flat model's equations when it is reduced.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum FlatEquations {
+    /// Kept: the command reads them, or reduces the model again
+    /// (`linearize` of a model with inputs cut, `flatten`).
+    Keep,
+    /// Dropped as soon as the reduction has read them, before its memory
+    /// peaks: a simulation needs the variables and the reduced system
+    /// only (`run`, `sweep`).
+    Drop,
+}
+
 /// Runs the structural stages on a balanced model; their diagnostics join
 /// the compilation's.
-fn reduce(mut c: Compilation) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
-    let reduced = match (&c.model, c.balanced) {
+fn reduce(mut c: Compilation, equations: FlatEquations) -> (Compilation, Option<vib_compiler::ReducedSystem>) {
+    let reduced = match (c.model.as_mut(), c.balanced) {
         (Some(model), true) => {
             let mut diags = Vec::new();
-            let r = vib_compiler::reduce_model(model, &mut diags);
+            let r = match equations {
+                FlatEquations::Keep => vib_compiler::reduce_model(model, &mut diags),
+                FlatEquations::Drop => vib_compiler::reduce_model_dropping_equations(model, &mut diags),
+            };
             c.diagnostics.append(&mut diags);
             match r {
                 Ok(r) => Some(r),
@@ -327,6 +346,8 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let worker = std::thread::Builder::new().stack_size(STACK_SIZE).spawn(move || {
+        // The compiler needs no thread of its own on this one.
+        vib_compiler::declare_stack(STACK_SIZE);
         let code = run(cli);
         // Everything is written and flushed: exit without spending time on
         // freeing a large model piece by piece.

@@ -11,7 +11,7 @@
 //! what a failed or interrupted run computed.
 
 use crate::error::{CliError, CliResult};
-use crate::{emit, outputs, plot, render, signals, ExperimentArgs, Input};
+use crate::{emit, outputs, plot, render, signals, ExperimentArgs, FlatEquations, Input};
 use clap::Args;
 use std::io::Write;
 use std::path::PathBuf;
@@ -75,7 +75,7 @@ impl Settings {
 /// compiled once with its own values; anything else (structural
 /// parameters, expressions, unknown names, whose diagnostics the compiler
 /// gives) compiles with the overrides as modifiers.
-pub(crate) fn compile_for_run(input: &Input) -> Run {
+pub(crate) fn compile_for_run(input: &Input, equations: FlatEquations) -> Run {
     let numeric: Option<Vec<(String, f64)>> = input
         .set
         .iter()
@@ -96,7 +96,7 @@ pub(crate) fn compile_for_run(input: &Input) -> Run {
             })
         };
         if matches!((&c.model, c.has_errors()), (Some(model), false) if parameters_at_run_time(model)) {
-            let (c, reduced) = plain.reduce_timed(c);
+            let (c, reduced) = plain.reduce_timed(c, equations);
             if let (Some(model), Some(sys), false) = (&c.model, &reduced, c.has_errors()) {
                 let settings: Option<Vec<_>> =
                     numeric.iter().map(|(n, x)| run_time_setting(model, sys, n, *x).map(|s| (s, *x))).collect();
@@ -107,7 +107,7 @@ pub(crate) fn compile_for_run(input: &Input) -> Run {
             }
         }
     }
-    let (c, reduced) = input.compile_reduced();
+    let (c, reduced) = input.reduce_timed(input.compile(), equations);
     (c, reduced, Settings::default())
 }
 
@@ -152,13 +152,12 @@ pub fn run(args: &RunArgs) -> CliResult {
     if let Some(p) = &args.events {
         outputs::check(p, &["json"], "--events").map_err(CliError::bad_path)?;
     }
-    let (mut c, reduced, settings) = compile_for_run(&args.input);
-    render::diagnostics(&c);
     // The flat equations were the reduction's input, not the run's (the
-    // reduced system keeps each equation's origin): dropped before
-    // lowering, where a large model's memory peaks.
+    // reduced system keeps each equation's origin): dropped by the
+    // reduction once read, before its memory peaks.
+    let (mut c, reduced, settings) = compile_for_run(&args.input, FlatEquations::Drop);
+    render::diagnostics(&c);
     if let (Some(model), Some(_)) = (c.model.as_mut(), &reduced) {
-        model.equations = Vec::new();
         model.initial_equations = Vec::new();
     }
     // The run owns the flat model: it is dropped, with the reduced

@@ -102,7 +102,7 @@ pub fn sweep(args: &SweepArgs) -> CliResult {
         render::run_diagnostics(&metric_sources, &[*d]);
         CliError::reported(2)
     })?;
-    let (mut c, reduced, set) = crate::run::compile_for_run(input);
+    let (mut c, reduced, set) = crate::run::compile_for_run(input, crate::FlatEquations::Drop);
     render::diagnostics(&c);
     let (Some(model), Some(system)) = (c.model.take(), reduced) else { return Err(CliError::reported(1)) };
     let compiled = Compiled { model, system };

@@ -45,7 +45,8 @@ pub use flatten::flat::{
     Variability,
 };
 pub use structure::reduced::{
-    reduce_model, reductions_on_this_thread, Discrete, Output, ReducedSystem, Unknown, WhenAction,
+    reduce_model, reduce_model_dropping_equations, reductions_on_this_thread, Discrete, Output, ReducedSystem, Unknown,
+    WhenAction,
 };
 pub use structure::{Positions, SymbolPosition};
 pub use symbolic::{ExprId, ExprPool, Node, Sym};
@@ -147,11 +148,31 @@ pub fn compile_class(name: &str, opts: &Options) -> Compilation {
 /// Stack for the compiler's thread: the stages recurse on nesting depth,
 /// which the parser bounds (see [`syntax::MAX_NESTING`]); this leaves
 /// ample room for the deepest input that passes those bounds.
-const COMPILER_STACK: usize = 512 << 20;
+pub const COMPILER_STACK: usize = 512 << 20;
 
-/// Runs `f` on a thread of its own with a large stack, so that deeply
-/// nested input cannot overflow the caller's stack.
+thread_local! {
+    /// The stack this thread was declared to have ([`declare_stack`]);
+    /// 0 if nobody said.
+    static DECLARED_STACK: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+/// Declares that the calling thread was started with at least `bytes` of
+/// stack (`std::thread::Builder::stack_size`). A compilation on a thread
+/// with [`COMPILER_STACK`] or more runs on it, instead of on a thread of
+/// its own: a short run (a small model's whole process) then starts one
+/// thread less. Declaring more than the thread has defeats the guard
+/// against deeply nested input.
+pub fn declare_stack(bytes: usize) {
+    DECLARED_STACK.with(|s| s.set(bytes));
+}
+
+/// Runs `f` on a thread with a large stack (this one, if it was declared
+/// large enough, else a thread of its own), so that deeply nested input
+/// cannot overflow the caller's stack.
 fn on_compiler_stack(name: &str, f: impl FnOnce() -> Compilation + Send) -> Compilation {
+    if DECLARED_STACK.with(|s| s.get()) >= COMPILER_STACK {
+        return f();
+    }
     std::thread::scope(|s| {
         let worker = std::thread::Builder::new().stack_size(COMPILER_STACK).spawn_scoped(s, f);
         match worker {

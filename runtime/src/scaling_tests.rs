@@ -236,3 +236,43 @@ fn a_single_run_integrates_without_the_compiled_model() {
     let bits = |r: &crate::Results| r.rows().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!((once.times.len(), bits(&once)), (whole.times.len(), bits(&whole)));
 }
+
+/// `reduce_model_dropping_equations` (what `vibc run` reduces with) frees
+/// the flat equations before the reduction's memory peaks: the chain (N =
+/// 2,000) peaks lower, by nearly all the equations' bytes, than when the
+/// equations stay alive through the reduction — and the reduced system is
+/// the same, to the byte of its serialized form.
+#[test]
+fn the_flat_equations_are_freed_before_the_reduction_peaks() {
+    let src = include_str!("../../examples/mass_chain.vib");
+    let options = vib_compiler::Options { overrides: vec!["N=2000".into()], ..Default::default() };
+    let compiled = vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options).model.expect("compiles");
+    // Each copy made on this thread, so that its bytes and their freeing
+    // are counted here.
+    let kept = compiled.clone();
+    let mut dropping = compiled.clone();
+    // The bytes the equations hold: those a copy of them allocates.
+    let at = CURRENT.with(|c| c.get());
+    let copy = kept.equations.clone();
+    let equation_bytes = (CURRENT.with(|c| c.get()) - at) as f64;
+    drop(copy);
+    let base = start_peak();
+    let with_equations = vib_compiler::reduce_model(&kept, &mut Vec::new()).expect("reduces");
+    let peak_kept = peak_since(base);
+    let base = start_peak();
+    let without = vib_compiler::reduce_model_dropping_equations(&mut dropping, &mut Vec::new()).expect("reduces");
+    let peak_dropping = peak_since(base);
+    eprintln!(
+        "reduction of N = 2,000: peak {:.1} MB with the flat equations alive, {:.1} MB dropping them ({:.1} MB)",
+        peak_kept / 1e6,
+        peak_dropping / 1e6,
+        equation_bytes / 1e6
+    );
+    assert!(dropping.equations.is_empty() && !kept.equations.is_empty());
+    assert!(
+        peak_dropping <= peak_kept - 0.9 * equation_bytes,
+        "peak {peak_dropping} B dropping the equations, {peak_kept} B keeping them ({equation_bytes} B)"
+    );
+    let json = |s: &vib_compiler::ReducedSystem| serde_json::to_string(s).expect("serializes");
+    assert_eq!(json(&without), json(&with_equations));
+}

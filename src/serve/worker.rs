@@ -311,6 +311,7 @@ pub fn start(input: Input, set: Vec<String>, counters: Arc<Counters>) -> Started
     let spawned =
         std::thread::Builder::new().name("vibc-model".into()).stack_size(crate::STACK_SIZE).spawn(move || {
             let _closing = CloseOnExit(rx.clone());
+            vib_compiler::declare_stack(crate::STACK_SIZE);
             let (c, reduced) = input.compile_reduced_with(&set);
             let files = info::source_paths(&c.sources);
             let (Some(model), Some(sys), false) = (&c.model, reduced, c.has_errors()) else {

@@ -10,7 +10,7 @@
 //! This stage must not change the solution of the system: it only removes
 //! equations of the form `a = ±b` and `a = known` by substitution.
 
-use crate::flatten::flat::{FlatModel, Origin, StateSelect, VarId};
+use crate::flatten::flat::{FlatEquation, FlatModel, Origin, StateSelect, VarId};
 use crate::symbolic::{ExprId, ExprPool, Node, Sym};
 use rustc_hash::FxHashMap as HashMap;
 
@@ -57,6 +57,12 @@ pub struct Dae {
 impl Dae {
     /// Builds the residuals and eliminates aliases.
     pub fn from_flat(model: &FlatModel) -> Dae {
+        Dae::from_equations(model, &model.equations)
+    }
+
+    /// [`Dae::from_flat`] of `model`'s variables with the equations `flat` (the
+    /// model's, taken out of it by a caller that drops them early).
+    pub fn from_equations(model: &FlatModel, flat: &[FlatEquation]) -> Dae {
         // Variables assigned by `when`-equations are known between events
         // (held at their last value, derivative zero): not unknowns here.
         let held = model.when_assigned();
@@ -66,8 +72,8 @@ impl Dae {
         let mut pool = ExprPool::new();
         pool.functions = model.functions.clone();
         let dep = |s: Sym| varies[s.var.0 as usize];
-        let mut residuals = Vec::with_capacity(model.equations.len());
-        for eq in &model.equations {
+        let mut residuals = Vec::with_capacity(flat.len());
+        for eq in flat {
             let l = pool.from_flat(&eq.lhs, &dep);
             let r = pool.from_flat(&eq.rhs, &dep);
             residuals.push(pool.sub(l, r));
@@ -159,7 +165,7 @@ impl Dae {
             }
             equations.push(DaeEquation {
                 residual: r,
-                origin: model.equations[i].origin.clone(),
+                origin: flat[i].origin.clone(),
                 flat_index: i,
                 differentiated: 0,
             });

@@ -29,4 +29,4 @@ pub use ir::{
     Discrete, Initialization, InitializationStats, Output, ReducedBlock, ReducedBranch, ReducedEquation, ReducedSystem,
     ReducedWhen, Unknown, WhenAction,
 };
-pub use reduce::{reduce_model, reductions_on_this_thread};
+pub use reduce::{reduce_model, reduce_model_dropping_equations, reductions_on_this_thread};

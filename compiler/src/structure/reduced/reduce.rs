@@ -18,7 +18,8 @@
 use super::init::initialization;
 use super::ir::{Output, ReducedBlock, ReducedEquation, ReducedSystem, Unknown};
 use crate::diagnostic::Diagnostic;
-use crate::flatten::flat::{FlatModel, VarId, Variability};
+use crate::diagnostic::Span;
+use crate::flatten::flat::{FlatEquation, FlatModel, VarId, Variability};
 use crate::graph::blt::{self, Block};
 use crate::graph::matching::{maximum_matching, overdetermined, Incidence};
 use crate::structure::dae::{Alias, Dae};
@@ -42,6 +43,51 @@ pub fn reductions_on_this_thread() -> usize {
 /// Runs the structural pipeline. Warnings (added start values) are pushed
 /// to `diags` too.
 pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<ReducedSystem, Diagnostic> {
+    reduce(model, FlatEquations::Borrowed(&model.equations), diags)
+}
+
+/// [`reduce_model`] for a caller done with the flat equations once the
+/// model is reduced (a simulation: the reduced system keeps each
+/// equation's origin): they are taken out of `model` and dropped as soon
+/// as the reduction has read them, before its memory peaks (the chain of
+/// 10,000 masses: 140,000 equations, about 35 MB). `model` is left with
+/// no equations, whatever the outcome.
+pub fn reduce_model_dropping_equations(
+    model: &mut FlatModel,
+    diags: &mut Vec<Diagnostic>,
+) -> Result<ReducedSystem, Diagnostic> {
+    let equations = std::mem::take(&mut model.equations);
+    reduce(model, FlatEquations::Owned(equations), diags)
+}
+
+/// The flat equations a reduction reads: the model's own, or taken out
+/// of it to be dropped early ([`FlatEquations::release`]).
+enum FlatEquations<'m> {
+    Borrowed(&'m [FlatEquation]),
+    Owned(Vec<FlatEquation>),
+}
+
+impl FlatEquations<'_> {
+    fn get(&self) -> &[FlatEquation] {
+        match self {
+            FlatEquations::Borrowed(e) => e,
+            FlatEquations::Owned(e) => e,
+        }
+    }
+
+    /// Drops owned equations; borrowed ones stay with their model.
+    fn release(&mut self) {
+        if let FlatEquations::Owned(e) = self {
+            *e = Vec::new();
+        }
+    }
+}
+
+fn reduce(
+    model: &FlatModel,
+    mut flat: FlatEquations<'_>,
+    diags: &mut Vec<Diagnostic>,
+) -> Result<ReducedSystem, Diagnostic> {
     REDUCTIONS.with(|r| r.set(r.get() + 1));
     if let Some((what, span)) = model.first_hybrid() {
         return Err(Diagnostic::error("E0310", format!("{what} not supported yet in simulation"))
@@ -49,16 +95,23 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
             .note("`vibc check` counts it for the balance check, but nothing that needs the reduced system (run, linearize, modes, freqresp, sweep, export-fmu, sessions) can handle it")
             .hint("`when`-equations, `pre`, `edge`, `change` and `reinit` are simulated; algorithm sections and `sample` are coming: until then, only `vibc check` and `vibc flatten` accept this model"));
     }
-    let dae = Dae::from_flat(model);
-    let eliminated = model.equations.len() - dae.equations.len();
+    let dae = Dae::from_equations(model, flat.get());
+    let eliminated = flat.get().len() - dae.equations.len();
+    // Where to point if a function called at run time cannot be
+    // differentiated (found now: the equations may be gone by then).
+    let call_span = if dae.pool.sites.is_empty() { None } else { first_run_time_call(flat.get()) };
     let potential = preferred_velocities(model, &dae);
+    if potential.is_empty() {
+        flat.release();
+    }
     let (mut ir, sel) = match reduce_and_select(model, dae, &potential) {
         Ok(done) => done,
         // Honouring the preference needs more differentiation than the
         // model allows: choose among the states it writes `der` of.
-        Err(_) if !potential.is_empty() => reduce_and_select(model, Dae::from_flat(model), &[])?,
+        Err(_) if !potential.is_empty() => reduce_and_select(model, Dae::from_equations(model, flat.get()), &[])?,
         Err(e) => return Err(e),
     };
+    flat.release();
 
     // Unknowns: everything but the states; a state's derivative is its
     // own kind of unknown.
@@ -169,7 +222,7 @@ pub fn reduce_model(model: &FlatModel, diags: &mut Vec<Diagnostic>) -> Result<Re
     };
     let discrete = super::discrete::discrete(&cx, &mut ir.dae.pool)?;
 
-    functions_differentiable(model, &mut ir.dae.pool)?;
+    functions_differentiable(call_span, &mut ir.dae.pool)?;
 
     let names: Vec<String> = model.variables.iter().map(|v| v.name.clone()).collect();
     let outputs = outputs(model, &ir.dae, &states, &algebraic, &eliminated_unknowns.observed);
@@ -267,7 +320,7 @@ fn outputs(
 /// runtime's Jacobian calls them; index reduction may have built some
 /// already): a function that cannot be differentiated is an error here,
 /// not a NaN in a Jacobian during the run.
-fn functions_differentiable(model: &FlatModel, pool: &mut ExprPool) -> Result<(), Diagnostic> {
+fn functions_differentiable(call_span: Option<Span>, pool: &mut ExprPool) -> Result<(), Diagnostic> {
     let mut why = pool.underivable.first().cloned();
     let mut k = 0;
     while why.is_none() && k < pool.sites.len() {
@@ -278,19 +331,24 @@ fn functions_differentiable(model: &FlatModel, pool: &mut ExprPool) -> Result<()
         k += 1;
     }
     let Some(why) = why else { return Ok(()) };
-    let span = model.equations.iter().find(|eq| {
+    let mut d = Diagnostic::error("E0310", format!("differentiating a function called during the simulation: {why}"))
+        .hint("give the function a derivative with `annotation(derivative = f_der)`, or write it with operators vibc can differentiate");
+    if let Some(span) = call_span {
+        d = d.at(span, "a call of a function that cannot be differentiated");
+    }
+    Err(d)
+}
+
+/// The first flat equation that calls a function at run time.
+fn first_run_time_call(equations: &[FlatEquation]) -> Option<Span> {
+    let calls = |eq: &FlatEquation| {
         let mut calls = false;
         for side in [&eq.lhs, &eq.rhs] {
             side.visit(&mut |e| calls |= matches!(e, crate::flatten::flat::FExpr::FnCall(_)));
         }
         calls
-    });
-    let mut d = Diagnostic::error("E0310", format!("differentiating a function called during the simulation: {why}"))
-        .hint("give the function a derivative with `annotation(derivative = f_der)`, or write it with operators vibc can differentiate");
-    if let Some(eq) = span {
-        d = d.at(eq.origin.span, "a call of a function that cannot be differentiated");
-    }
-    Err(d)
+    };
+    equations.iter().find(|eq| calls(eq)).map(|eq| eq.origin.span)
 }
 
 /// Index reduction, then state selection, with `potential` velocities
