@@ -255,7 +255,8 @@ impl Input {
             for (stage, t) in &c.timings {
                 print_timing(stage, *t);
             }
-            eprintln!("{:>12}: {} files, {:.1} kB", "loaded", c.loaded.files, c.loaded.bytes as f64 / 1e3);
+            let (files, kb, classes) = (c.loaded.files, c.loaded.bytes as f64 / 1e3, c.loaded.classes);
+            eprintln!("{:>12}: {files} files, {kb:.1} kB, {classes} library classes", "loaded");
         }
         c
     }

@@ -559,16 +559,35 @@ fn deeply_nested_packages_do_not_overflow() {
 }
 
 /// The trees `build.rs` parsed and embedded are the trees the parser makes
-/// of the embedded text, with every span in the file they are loaded as.
+/// of the embedded text, with every span in the file they are loaded as:
+/// the package's without its classes, and each of its classes apart.
 #[test]
 fn the_prebuilt_library_trees_are_the_parsed_ones() {
+    use crate::syntax::ast::{ClassBody, Element};
     let file = crate::diagnostic::FileId(7);
-    for (name, text, tree) in crate::stdlib::FILES {
+    for (name, text, tree, classes) in crate::stdlib::FILES {
         let bytes = tree.unwrap_or_else(|| panic!("{name} has no prebuilt tree: it did not parse cleanly"));
         let decoded = crate::syntax::decode(bytes, file).unwrap_or_else(|| panic!("{name}: the tree does not decode"));
         let mut diags = Vec::new();
-        let parsed = crate::syntax::parse(file, text, &mut diags);
+        let mut parsed = crate::syntax::parse(file, text, &mut diags);
         assert!(diags.is_empty(), "{name}: {diags:?}");
+        let ClassBody::Long(body) = &mut parsed.classes[0].body else { panic!("{name}: not a package with a body") };
+        let (own, rest): (Vec<_>, Vec<_>) =
+            std::mem::take(&mut body.elements).into_iter().partition(|e| matches!(e, Element::Class(_)));
+        body.elements = rest;
+        assert!(
+            own.len() >= 5 && own.len() == classes.len(),
+            "{name}: {} classes, {} embedded",
+            own.len(),
+            classes.len()
+        );
+        for (parsed_class, (class_name, bytes)) in own.iter().zip(classes.iter()) {
+            let Element::Class(parsed_class) = parsed_class else { unreachable!("partitioned") };
+            let one =
+                crate::syntax::decode(bytes, file).unwrap_or_else(|| panic!("{name}: {class_name} does not decode"));
+            assert_eq!((one.classes.len(), &parsed_class.name.name), (1, &class_name.to_string()), "{name}");
+            assert_eq!(format!("{:?}", one.classes[0]), format!("{parsed_class:?}"), "{name}: {class_name}");
+        }
         assert_eq!(format!("{decoded:?}"), format!("{parsed:?}"), "{name}");
         assert!(format!("{decoded:?}").contains("file: FileId(7)"), "{name}: spans not in the loaded file");
         assert!(!format!("{decoded:?}").contains("file: FileId(0)"), "{name}: a span kept the build's file");
@@ -597,7 +616,7 @@ fn file_ids_are_replaced_only_inside_in_file() {
 fn library_classes_instantiate_with_docs_and_units() {
     let mut diags = Vec::new();
     let mut checked = 0;
-    for (file, text, _) in crate::stdlib::FILES {
+    for (file, text, _, _) in crate::stdlib::FILES {
         let def = crate::syntax::parse(crate::diagnostic::FileId(0), text, &mut diags);
         assert!(diags.is_empty(), "{file}: {diags:?}");
         for pkg in &def.classes {

@@ -103,6 +103,9 @@ enum Slot {
     OnDisk(Location),
     /// vibc's library file with this index in `stdlib::FILES`.
     Embedded(usize),
+    /// A class of one of vibc's library packages, loaded as `FileId`:
+    /// its tree as `build.rs` encoded it, decoded on first lookup.
+    EmbeddedClass(FileId, &'static [u8]),
     /// Loading failed (reported once).
     Broken,
 }
@@ -123,6 +126,9 @@ pub struct LoadStats {
     /// for vibc's own library, its tree decoded (parsed at build time).
     pub files: usize,
     pub bytes: usize,
+    /// Library classes loaded (vibc's and the libraries', nested ones
+    /// included): vibc's own are decoded one by one, when first named.
+    pub classes: usize,
 }
 
 /// Class lookups already answered: (scope, global, dotted name) → result.
@@ -160,7 +166,7 @@ impl<'a> Classes<'a> {
         let vibc_roots = crate::stdlib::FILES
             .iter()
             .enumerate()
-            .map(|(i, (name, _, _))| {
+            .map(|(i, (name, _, _, _))| {
                 let stem = name.rsplit('/').next().unwrap_or(name).trim_end_matches(".vib").to_string();
                 (stem, Slot::Embedded(i))
             })
@@ -311,6 +317,11 @@ impl<'a> Classes<'a> {
             Some(p) => format!("{}.{}", self.get(p).full_name, def.name.name),
             None => def.name.name.clone(),
         };
+        if origin != Origin::User {
+            let mut s = self.stats.get();
+            s.classes += 1;
+            self.stats.set(s);
+        }
         let entry: &'a ClassEntry<'a> = self.store.entries.alloc(ClassEntry {
             def,
             parent,
@@ -433,20 +444,33 @@ impl<'a> Classes<'a> {
             Slot::Loaded(_) | Slot::Broken => slot.clone(),
             Slot::OnDisk(loc) => self.load(loc, name, parent, origin).map_or(Slot::Broken, Slot::Loaded),
             Slot::Embedded(i) => {
-                let (fname, text, tree) = crate::stdlib::FILES[*i];
+                let (fname, text, tree, classes) = crate::stdlib::FILES[*i];
                 self.count_parsed(text.len());
                 let file = self.sources.borrow_mut().add(fname, text);
                 let mut diags = Vec::new();
                 // Parsed at build time; the text only if it did not parse.
-                let def = tree
-                    .and_then(|bytes| syntax::decode(bytes, file))
-                    .unwrap_or_else(|| syntax::parse(file, text, &mut diags));
+                let decoded = tree.and_then(|bytes| syntax::decode(bytes, file));
+                let split = decoded.is_some();
+                let def = decoded.unwrap_or_else(|| syntax::parse(file, text, &mut diags));
                 for d in diags {
                     self.report(d);
                 }
                 let def: &'a StoredDefinition = self.store.asts.alloc(def);
-                match def.classes.iter().find(|c| c.name.name == name) {
-                    Some(c) => Slot::Loaded(self.add_class(c, None, file, Origin::Vibc)),
+                let Some(c) = def.classes.iter().find(|c| c.name.name == name) else { return Slot::Broken };
+                let id = self.add_class(c, None, file, Origin::Vibc);
+                // The package's own classes, which build.rs took out of
+                // its tree: known by name now, decoded when first named.
+                if split {
+                    let lazy = classes.iter().map(|(n, bytes)| (n.to_string(), Slot::EmbeddedClass(file, bytes)));
+                    self.get(id).nested.borrow_mut().extend(lazy);
+                }
+                Slot::Loaded(id)
+            }
+            Slot::EmbeddedClass(file, bytes) => {
+                let Some(def) = syntax::decode(bytes, *file) else { return Slot::Broken };
+                let def: &'a StoredDefinition = self.store.asts.alloc(def);
+                match def.classes.first() {
+                    Some(c) => Slot::Loaded(self.add_class(c, parent, *file, origin)),
                     None => Slot::Broken,
                 }
             }

@@ -66,6 +66,25 @@ fn a_class_is_compiled_by_name_and_only_the_files_it_needs_are_read() {
     );
 }
 
+/// vibc's own library is decoded class by class: Example 1 loads the two
+/// packages it names and the classes it uses (with what they extend and
+/// the connectors), not every class of their files.
+#[test]
+fn only_the_classes_of_vibc_library_a_model_uses_are_loaded() {
+    let src = include_str!("../../../examples/spring_mass_damper.vib");
+    let c = compile_bytes("smd.vib", src.as_bytes(), &Options::default());
+    assert!(errors(&c).is_empty() && c.balanced, "{:#?}", errors(&c));
+    let in_files: usize = crate::stdlib::FILES.iter().map(|(_, _, _, classes)| 1 + classes.len()).sum();
+    let used = ["Fixed", "SpringDamper", "Mass", "Force", "SineSource"];
+    assert!(
+        c.loaded.classes > used.len() + 2 && 3 * c.loaded.classes < in_files,
+        "{} of the library's {in_files} classes loaded",
+        c.loaded.classes
+    );
+    let m = c.model.expect("model");
+    assert!(m.variables.iter().any(|v| v.name == "mass.flange_a.s"), "the connectors were loaded");
+}
+
 #[test]
 fn inline_classes_of_a_package_file_and_package_constants_in_names_are_found() {
     let t = tempfile::tempdir().expect("tempdir");
