@@ -154,6 +154,9 @@ fn linearized_as(
     let (Some(model), Some(reduced)) = (&c.model, reduced) else { return Err(CliError::reported(1)) };
     let mut exp = experiment.apply(model).map_err(CliError::usage)?;
     settings.apply(&mut exp);
+    if let Some(w) = large_state_matrix(&model.name, reduced.states.len()).filter(|_| !sparse) {
+        eprintln!("{w}");
+    }
     let options = linear::Options { input_values, state_space: !sparse };
     // The system is the command's to give: linearized without a copy.
     let lin =
@@ -163,6 +166,21 @@ fn linearized_as(
         eprintln!("warning[{}]: {}\n  = help: {}", w.code, w.message, w.hint);
     }
     Ok(lin)
+}
+
+/// The warning (W0508) before `linearize` makes a dense state matrix A
+/// whose text would pass [`outputs::LARGE_OUTPUT`]: every entry prints in
+/// 15 characters, and holds 8 bytes in memory meanwhile.
+fn large_state_matrix(model: &str, states: usize) -> Option<String> {
+    let entries = (states as f64).powi(2);
+    let text = 15.0 * entries;
+    (text > crate::outputs::LARGE_OUTPUT).then(|| {
+        format!(
+            "warning[W0508]: the state matrix A of `{model}` has {states} × {states} entries: {:.0} MB in memory, about {:.0} MB as text\n  = help: `vibc modes` and `vibc freqresp` work on the sparse system without forming A",
+            8.0 * entries / 1e6,
+            text / 1e6
+        )
+    })
 }
 
 /// `NAME=VALUE` pairs with numbers for values.
@@ -692,4 +710,31 @@ fn draw_bode<DB: DrawingBackend>(
         panel!(bottom, w0..w1, p0..p1, "phase [rad]", phase);
     }
     root.present().map_err(err)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// W0508 comes when A's text passes 100 MB (4,000 states: 240 MB; 2,000:
+    /// 60 MB), with its sizes; and its estimate is the printed size: every
+    /// entry is 15 characters, whatever its value.
+    #[test]
+    fn a_state_matrix_whose_text_passes_100_mb_is_warned_of() {
+        assert!(large_state_matrix("Chain", 2_000).is_none());
+        let w = large_state_matrix("Chain", 4_000).expect("a warning");
+        assert!(w.starts_with("warning[W0508]: the state matrix A of `Chain` has 4000 × 4000 entries"), "{w}");
+        assert!(w.contains("128 MB in memory, about 240 MB as text") && w.contains("= help: `vibc modes`"), "{w}");
+        let values = [-1.5e-300, 0.0, -0.0, 1e300, -123456.789, f64::MIN, 7.0, -1e-5, 1.0 / 3.0];
+        let m = linear::Mat::<f64>::from_fn(3, 3, |i, j| values[3 * i + j]);
+        let names: Vec<String> = ["x", "y", "z"].iter().map(|s| s.to_string()).collect();
+        let mut text = String::new();
+        print_matrix(&mut text, "A", &m, &names, &names).expect("printed");
+        let rows: Vec<&str> = text.lines().skip(2).collect();
+        assert_eq!(rows.len(), 3, "{text}");
+        for (row, name) in rows.iter().zip(&names) {
+            let entries = row.strip_prefix(&format!("  {name}")).expect("the row's name first");
+            assert_eq!(entries.chars().count(), 3 * 15, "{row:?}");
+        }
+    }
 }
