@@ -336,11 +336,9 @@ fn reduce(mut c: Compilation, equations: FlatEquations) -> (Compilation, Option<
 /// input reach the compiler's own depth limits instead of overflowing.
 const STACK_SIZE: usize = 1 << 30;
 
-/// mimalloc, not glibc's malloc: the compiler runs on a thread of its own
-/// (for its stack), and glibc gives that thread its own arena, which the
-/// main thread cannot reuse once the compiler's structures are freed — a
-/// large model's run held 1.6 times its heap (460 MB for 290 MB at 10,000
-/// masses).
+/// mimalloc, not glibc's malloc: faster on the compiler's millions of
+/// small allocations (the 10,000-mass chain's run: 1.9–2.4 s against
+/// 2.6–3.2 s on glibc, README "Dependencies").
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
