@@ -304,7 +304,7 @@ enum FlatEquations {
     Keep,
     /// Dropped as soon as the reduction has read them, before its memory
     /// peaks: a simulation needs the variables and the reduced system
-    /// only (`run`, `sweep`).
+    /// only (`run`, `sweep`), `flatten --stage reduced` the reduced system.
     Drop,
 }
 
@@ -398,7 +398,8 @@ fn flatten(args: &FlattenArgs) -> CliResult {
         serde_json::to_string_pretty(v).unwrap_or_default() + "\n"
     }
     if args.stage == Stage::Reduced {
-        let (c, reduced) = args.input.compile_reduced();
+        // Only the reduced system is printed.
+        let (c, reduced) = args.input.reduce_timed(args.input.compile(), FlatEquations::Drop);
         render::diagnostics(&c);
         let r = reduced.ok_or(CliError::reported(1))?;
         return emit(&if args.json { pretty(&r.json_view()) } else { r.to_text() });
