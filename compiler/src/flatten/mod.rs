@@ -169,7 +169,11 @@ pub fn flatten<'a>(
     f.model.variables.reserve_exact(scalars);
     f.in_connector.reserve_exact(scalars);
     f.declare_vars(tree.root, false, None);
-    f.count_connections();
+    // Counting the connections resolves every `connect` once more: only
+    // for a model whose sources can call `cardinality` at all.
+    if classes.some_source_contains("cardinality") {
+        f.count_connections();
+    }
     f.fill_attributes();
     f.equations_of(tree.root);
     f.algorithms();

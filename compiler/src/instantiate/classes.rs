@@ -272,6 +272,13 @@ impl<'a> Classes<'a> {
     }
 
     /// Counts a file parsed outside the table (the user's).
+    /// Does the text of some file loaded so far (the user's, a library's,
+    /// vibc's own, the `--set` values) contain `word`? A cheap, safe test
+    /// for a pass that only a model using some builtin needs.
+    pub fn some_source_contains(&self, word: &str) -> bool {
+        self.sources.borrow().files().any(|(_, f)| f.text.contains(word))
+    }
+
     pub fn count_parsed(&self, bytes: usize) {
         let mut s = self.stats.get();
         s.files += 1;
