@@ -523,11 +523,12 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             out.push((k, FlatEquation { lhs: sum.expect("non-empty set"), rhs: FExpr::Const(0.0), origin }));
         }
         // Deterministic order: by first connect, potentials before flows,
-        // then by the equation's first variable.
-        out.sort_by_key(|(k, eq)| (*k, matches!(eq.rhs, FExpr::Const(_)), first_var(&eq.lhs)));
+        // then by the equation's first variable (each key computed once:
+        // `first_var` walks the equation; both sorts are stable).
+        out.sort_by_cached_key(|(k, eq)| (*k, matches!(eq.rhs, FExpr::Const(_)), first_var(&eq.lhs)));
         self.model.equations.reserve(out.len() + unconnected.len());
         self.model.equations.extend(out.into_iter().map(|(_, e)| e));
-        unconnected.sort_by_key(|e| first_var(&e.lhs));
+        unconnected.sort_by_cached_key(|e| first_var(&e.lhs));
         self.model.equations.extend(unconnected);
     }
 }
