@@ -250,7 +250,24 @@ impl Input {
     }
 
     fn compile(&self) -> Compilation {
-        let c = self.compile_with_overrides(&[]);
+        self.compile_with_overrides(&[])
+    }
+
+    /// Compiles with `extra` overrides after those of `--set` (a sweep of
+    /// a structural parameter compiles once per value, `vibc serve` once
+    /// per structural change); under `--timings`, each compilation prints
+    /// its front end's stages.
+    fn compile_with_overrides(&self, extra: &[String]) -> Compilation {
+        let modelicapath = std::env::var("MODELICAPATH").ok();
+        let opts = Options {
+            model: self.model.clone(),
+            overrides: self.set.iter().chain(extra).cloned().collect(),
+            library_path: vib_compiler::LibraryPath::new(&self.lib, modelicapath.as_deref()),
+        };
+        let c = match self.class_name() {
+            Some(class) => vib_compiler::compile_class(class, &Options { model: None, ..opts }),
+            None => compile_path(&self.file, &opts),
+        };
         if self.timings {
             for (stage, t) in &c.timings {
                 print_timing(stage, *t);
@@ -259,21 +276,6 @@ impl Input {
             eprintln!("{:>12}: {files} files, {kb:.1} kB, {classes} library classes", "loaded");
         }
         c
-    }
-
-    /// Compiles with `extra` overrides after those of `--set` (a sweep of
-    /// a structural parameter compiles once per value).
-    fn compile_with_overrides(&self, extra: &[String]) -> Compilation {
-        let modelicapath = std::env::var("MODELICAPATH").ok();
-        let opts = Options {
-            model: self.model.clone(),
-            overrides: self.set.iter().chain(extra).cloned().collect(),
-            library_path: vib_compiler::LibraryPath::new(&self.lib, modelicapath.as_deref()),
-        };
-        match self.class_name() {
-            Some(class) => vib_compiler::compile_class(class, &Options { model: None, ..opts }),
-            None => compile_path(&self.file, &opts),
-        }
     }
 
     /// The model given as a class name (`Modelica.Mechanics.Rotational.

@@ -384,6 +384,16 @@ fn timings_list_the_stages_each_command_runs() {
         let expected: Vec<&str> = front.iter().cycle().take(4 * compiles).copied().chain(["reduce"]).collect();
         assert_eq!(stages(&err), expected, "--set {set}: {err}");
     }
+    // A sweep of a structural parameter compiles once per value: the
+    // model itself (reduced), then each value's front end.
+    let sweep_out = dir.path().join("sweep.csv");
+    let sweep = ["sweep", "examples/mass_chain.vib", "--param", "N=2,3", "--metric", "max(m[1].s)", "--timings"];
+    let plot = dir.path().join("sweep.svg");
+    let paths = ["--out", sweep_out.to_str().expect("path"), "--plot", plot.to_str().expect("path")];
+    let (code, _, err) = vibc(&[&sweep[..], &paths[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    let expected: Vec<&str> = front.iter().copied().chain(["reduce"]).chain(front).chain(front).collect();
+    assert_eq!(stages(&err), expected, "sweep: {err}");
 }
 #[test]
 fn flatten_json_has_the_documented_keys() {
