@@ -39,7 +39,7 @@ fn main() {
          /// that tree's package's own classes). The package's classes are\n\
          /// taken out of its tree and encoded each on its own (name, tree of\n\
          /// that one class), so that a compilation decodes only those it uses.\n\
-         pub static FILES: &[(&str, &str, Option<&[u8]>, &[(&str, &[u8])])] = &[\n",
+         pub static FILES: &[LibraryFile] = &[\n",
     );
     for f in &files {
         println!("cargo:rerun-if-changed={}", f.display());
