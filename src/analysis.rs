@@ -169,7 +169,7 @@ fn linearized_as(
 }
 
 /// The warning (W0508) before `linearize` makes a dense state matrix A
-/// whose text would pass [`outputs::LARGE_OUTPUT`]: every entry prints in
+/// whose text would pass [`crate::outputs::LARGE_OUTPUT`]: every entry prints in
 /// 15 characters, and holds 8 bytes in memory meanwhile.
 fn large_state_matrix(model: &str, states: usize) -> Option<String> {
     let entries = (states as f64).powi(2);
