@@ -271,7 +271,6 @@ impl<'a> Classes<'a> {
         def
     }
 
-    /// Counts a file parsed outside the table (the user's).
     /// Does the text of some file loaded so far (the user's, a library's,
     /// vibc's own, the `--set` values) contain `word`? A cheap, safe test
     /// for a pass that only a model using some builtin needs.
@@ -279,6 +278,7 @@ impl<'a> Classes<'a> {
         self.sources.borrow().files().any(|(_, f)| f.text.contains(word))
     }
 
+    /// Counts a file parsed outside the table (the user's).
     pub fn count_parsed(&self, bytes: usize) {
         let mut s = self.stats.get();
         s.files += 1;
@@ -474,6 +474,9 @@ impl<'a> Classes<'a> {
                 Slot::Loaded(id)
             }
             Slot::EmbeddedClass(file, bytes) => {
+                // build.rs wrote these bytes from a clean parse, and a test
+                // decodes every one: a failure here is a broken build, and
+                // the lookup reports the class unknown.
                 let Some(def) = syntax::decode(bytes, *file) else { return Slot::Broken };
                 let def: &'a StoredDefinition = self.store.asts.alloc(def);
                 match def.classes.first() {
