@@ -611,8 +611,11 @@ impl<'m> Simulator<'m> {
         let n = ns + sys.algebraic.len();
         let positions = sys.positions();
         let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
-        // The analytic Jacobian, symbolically: ∂F/∂y and ∂F/∂y'.
-        let mut jacobian = Vec::new();
+        // The analytic Jacobian, symbolically: ∂F/∂y and ∂F/∂y'. (The
+        // vectors here are sized before they are filled: grown by
+        // doubling, a large model's were up to twice their length, at the
+        // lowering's memory peak.)
+        let mut jacobian = Vec::with_capacity(sys.jacobian.len());
         for (row, &r) in residuals.iter().enumerate() {
             for s in sys.pool.symbols(r) {
                 let position = positions.get(s);
@@ -625,9 +628,10 @@ impl<'m> Simulator<'m> {
             }
         }
         // Output columns: every variable that is not a parameter.
-        let mut columns = Vec::new();
-        let mut output_vars = Vec::new();
-        let mut shown = Vec::new();
+        let at_most = sys.outputs.iter().filter(|(_, o)| !matches!(o, Output::Parameter(_))).count();
+        let mut columns = Vec::with_capacity(at_most);
+        let mut output_vars = Vec::with_capacity(at_most);
+        let mut shown = Vec::with_capacity(at_most);
         let held = held_columns(&mut sys);
         for (i, (name, out)) in sys.outputs.iter().enumerate() {
             match (out, held[i].clone().or_else(|| resolve(&sys.outputs, i, ns))) {
