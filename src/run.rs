@@ -87,19 +87,27 @@ pub(crate) fn compile_for_run(input: &Input, equations: FlatEquations) -> Run {
     if let (Some(numeric), false) = (numeric, input.set.is_empty()) {
         let plain = Input { set: Vec::new(), ..input.clone() };
         let c = plain.compile();
-        // The parameters are judged on the flat model: when one is
-        // structural (an array's size), the model with its own values is
-        // not reduced only to be thrown away.
-        let parameters_at_run_time = |model: &vib_compiler::FlatModel| {
-            numeric.iter().all(|(n, x)| {
-                vib_runtime::parameters::start_of(model, n).is_some() || run_time_parameter(model, n, *x).is_some()
-            })
+        // Each setting is judged once, on the flat model: when a parameter
+        // is structural (an array's size), the model with its own values
+        // is not reduced only to be thrown away; a start value's role
+        // alone needs the reduced system.
+        let judged: Option<Vec<(Judged, f64)>> = match (&c.model, c.has_errors()) {
+            (Some(model), false) => numeric.iter().map(|(n, x)| judge(model, n, *x).map(|j| (j, *x))).collect(),
+            _ => None,
         };
-        if matches!((&c.model, c.has_errors()), (Some(model), false) if parameters_at_run_time(model)) {
+        if let Some(judged) = judged {
             let (c, reduced) = plain.reduce_timed(c, equations);
             if let (Some(model), Some(sys), false) = (&c.model, &reduced, c.has_errors()) {
-                let settings: Option<Vec<_>> =
-                    numeric.iter().map(|(n, x)| run_time_setting(model, sys, n, *x).map(|s| (s, *x))).collect();
+                use vib_runtime::Setting;
+                let settings: Option<Vec<_>> = judged
+                    .iter()
+                    .map(|(j, x)| match j {
+                        Judged::Parameter(v) => Some((Setting::Parameter(*v), *x)),
+                        Judged::Start(var) => vib_runtime::parameters::start_role(model, sys, var)
+                            .ok()
+                            .map(|(id, role)| (Setting::Start(id, role), *x)),
+                    })
+                    .collect();
                 if let Some(settings) = settings {
                     let (parameters, starts) = vib_runtime::parameters::split(&settings);
                     return (c, reduced, Settings { parameters, starts });
@@ -111,30 +119,26 @@ pub(crate) fn compile_for_run(input: &Input, equations: FlatEquations) -> Run {
     (c, reduced, Settings::default())
 }
 
-/// `NAME=VALUE` as a run-time parameter setting, if it is one: a
-/// non-structural Real or Integer parameter given a value of its type
-/// (Booleans are written `true`/`false`, which the compiler takes).
-fn run_time_parameter(model: &vib_compiler::FlatModel, name: &str, x: f64) -> Option<vib_compiler::VarId> {
-    use vib_runtime::parameters::{check_value, settable};
-    let v = settable(model, name).ok()?;
-    let boolean = model.var(v).ty == vib_compiler::ScalarType::Boolean;
-    (!boolean && check_value(model, v, x).is_ok()).then_some(v)
+/// A `--set NAME=VALUE` that can be made at run time, as the flat model
+/// tells it: a parameter's value, or the start value of variable `x`
+/// (`NAME` = `x.start`), whose role the reduced system tells.
+enum Judged<'n> {
+    Parameter(vib_compiler::VarId),
+    Start(&'n str),
 }
 
-/// `NAME=VALUE` as a run-time setting, if it is one: a non-structural
-/// Real or Integer parameter given a value of its type (Booleans are
-/// written `true`/`false`, which the compiler takes), or a start value.
-fn run_time_setting(
-    model: &vib_compiler::FlatModel,
-    sys: &vib_compiler::ReducedSystem,
-    name: &str,
-    x: f64,
-) -> Option<vib_runtime::Setting> {
-    use vib_runtime::Setting;
-    match vib_runtime::parameters::setting(model, sys, name).ok()? {
-        Setting::Parameter(_) => run_time_parameter(model, name, x).map(Setting::Parameter),
-        s => Some(s),
+/// `NAME=VALUE` judged on the flat model: a start value, or a
+/// non-structural Real or Integer parameter given a value of its type
+/// (Booleans are written `true`/`false`, which the compiler takes);
+/// `None` for anything else.
+fn judge<'n>(model: &vib_compiler::FlatModel, name: &'n str, x: f64) -> Option<Judged<'n>> {
+    use vib_runtime::parameters::{check_value, settable, start_of};
+    if let Some(var) = start_of(model, name) {
+        return Some(Judged::Start(var));
     }
+    let v = settable(model, name).ok()?;
+    let boolean = model.var(v).ty == vib_compiler::ScalarType::Boolean;
+    (!boolean && check_value(model, v, x).is_ok()).then_some(Judged::Parameter(v))
 }
 
 /// `vibc run`: compile, reduce, simulate, write the results and a plot.
