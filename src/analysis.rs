@@ -154,7 +154,7 @@ fn linearized_as(
     let (Some(model), Some(reduced)) = (&c.model, reduced) else { return Err(CliError::reported(1)) };
     let mut exp = experiment.apply(model).map_err(CliError::usage)?;
     settings.apply(&mut exp);
-    if let Some(w) = large_state_matrix(&model.name, reduced.states.len()).filter(|_| !sparse) {
+    if let Some(w) = (!sparse).then(|| large_state_matrix(&model.name, reduced.states.len())).flatten() {
         eprintln!("{w}");
     }
     let options = linear::Options { input_values, state_space: !sparse };
