@@ -93,9 +93,12 @@ struct Sizes {
     flat_equations: f64,
     flat_variables: f64,
     reduced_unknowns: f64,
+    /// Nodes inserted into the pool's hash-consing index by the reduction.
+    pool_insertions: f64,
+    /// Nodes the reduced system keeps (the pool compacted).
     pool_nodes: f64,
     /// Hash-consing lookups in the reduced system's pool, reduction and
-    /// lowering (each new node was also one insertion: `pool_nodes`).
+    /// lowering.
     pool_lookups: f64,
     tape: f64,
     peak_bytes: f64,
@@ -109,6 +112,7 @@ fn chain(n: usize) -> Sizes {
     let model = c.model.expect("the chain compiles");
     let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
     let sizes = (model.equations.len(), model.variables.len(), sys.states.len() + sys.algebraic.len(), sys.pool.len());
+    let pool_insertions = sys.pool.insertions();
     let simulator = crate::Simulator::new(&model, sys);
     let tape = simulator.tape_len();
     let pool_lookups = simulator.system().pool.lookups();
@@ -118,6 +122,7 @@ fn chain(n: usize) -> Sizes {
         flat_equations: sizes.0 as f64,
         flat_variables: sizes.1 as f64,
         reduced_unknowns: sizes.2 as f64,
+        pool_insertions: pool_insertions as f64,
         pool_nodes: sizes.3 as f64,
         pool_lookups: pool_lookups as f64,
         tape: tape as f64,
@@ -139,10 +144,11 @@ fn the_mass_chain_grows_linearly_by_every_count() {
     let growth = large.flat_equations / small.flat_equations;
     assert!((growth - 10.0).abs() < 0.1, "flat equations: {small:?} against {large:?}");
     let per_equation = |f: Measure| (f(&small) / small.flat_equations, f(&large) / large.flat_equations);
-    let checks: [(&str, Measure); 6] = [
+    let checks: [(&str, Measure); 7] = [
         ("flat variables", |s| s.flat_variables),
         ("reduced unknowns", |s| s.reduced_unknowns),
-        ("expression pool nodes (hash-map insertions)", |s| s.pool_nodes),
+        ("expression pool hash-map insertions", |s| s.pool_insertions),
+        ("expression pool nodes kept", |s| s.pool_nodes),
         ("expression pool lookups", |s| s.pool_lookups),
         ("tape operations", |s| s.tape),
         ("peak bytes", |s| s.peak_bytes),

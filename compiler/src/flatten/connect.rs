@@ -526,7 +526,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         // then by the equation's first variable (each key computed once:
         // `first_var` walks the equation; both sorts are stable).
         out.sort_by_cached_key(|(k, eq)| (*k, matches!(eq.rhs, FExpr::Const(_)), first_var(&eq.lhs)));
-        self.model.equations.reserve(out.len() + unconnected.len());
+        // Exactly: grown by doubling, the equations' vector (the front end's
+        // largest) was here twice its length, at the front end's memory
+        // peak (the chain of 10,000 masses: 31 MB where 17 are used).
+        self.model.equations.reserve_exact(out.len() + unconnected.len());
         self.model.equations.extend(out.into_iter().map(|(_, e)| e));
         unconnected.sort_by_cached_key(|e| first_var(&e.lhs));
         self.model.equations.extend(unconnected);

@@ -671,3 +671,39 @@ end Slide;
     assert!(texts[0].contains("der(s)"), "der(s)'s own equation stays: {texts:?}");
     assert!(texts[1].contains("v*v") && !texts[1].contains("der(s)"), "{texts:?}");
 }
+
+/// The reduced system's pool holds only what the system reaches (the
+/// flat equations as interned and the reduction's intermediates are
+/// dropped), every id the system holds is in range, and the golden
+/// text is unchanged (`tests/cli.rs` snapshots it): on the fixtures, a
+/// chain, and a hybrid model whose `when` conditions, assignments,
+/// `reinit` and `assert` are roots of their own.
+#[test]
+fn the_reduced_pool_keeps_only_what_the_system_reaches() {
+    let hybrid = "model H
+  Real x(start = 1, fixed = true);
+  Real v(start = 0, fixed = true);
+  discrete Real hits(start = 0, fixed = true);
+equation
+  der(x) = v;
+  der(v) = -9.81;
+  when x < 0 then
+    reinit(v, -0.8 * pre(v));
+    hits = pre(hits) + 1;
+    assert(hits < 100, \"too many bounces\");
+  end when;
+end H;";
+    let chain = include_str!("../../../examples/mass_chain.vib");
+    for src in [BOLTED, JOINT, CARTESIAN, chain, hybrid] {
+        let m = flat(src);
+        let mut sys = crate::reduce_model(&m, &mut Vec::new()).expect("reduces");
+        sys.check(&m).expect("every id in range");
+        let mut reached = vec![false; sys.pool.len()];
+        sys.each_expr_mut(&mut |e| reached[e.0 as usize] = true);
+        for i in (0..sys.pool.len()).rev() {
+            assert!(reached[i], "node {i} of {} is unreachable in {}", sys.pool.len(), sys.name);
+            crate::symbolic::each_child(sys.pool.node(crate::ExprId(i as u32)), |c| reached[c.0 as usize] = true);
+        }
+        assert!(sys.pool.insertions() > sys.pool.len(), "{}: the reduction made intermediates", sys.name);
+    }
+}

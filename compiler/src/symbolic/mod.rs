@@ -177,6 +177,9 @@ pub struct ExprPool {
     /// does, once): the hashing work, counted so that a test can see it
     /// grow linearly with the model.
     lookups: usize,
+    /// How many nodes were inserted into `index` (every new node is, once;
+    /// [`ExprPool::retain`] drops nodes but not this count).
+    insertions: usize,
 }
 
 pub use crate::function::CallSite;
@@ -228,7 +231,16 @@ impl<'de> Deserialize<'de> for ExprPool {
                 index.insert_unique(hash.table(), Entry { id: ExprId(i as u32), hash }, Entry::table);
             }
         }
-        Ok(ExprPool { nodes, index, functions, sites, underivable: Vec::new(), time_mode: false, lookups: 0 })
+        Ok(ExprPool {
+            nodes,
+            index,
+            functions,
+            sites,
+            underivable: Vec::new(),
+            time_mode: false,
+            lookups: 0,
+            insertions: 0,
+        })
     }
 }
 
@@ -334,14 +346,76 @@ impl ExprPool {
         let id = ExprId(self.nodes.len() as u32);
         self.nodes.push(n);
         self.index.insert_unique(hash.table(), Entry { id, hash }, Entry::table);
+        self.insertions += 1;
         id
     }
 
     /// How many nodes were looked up in the hash-consing index since the
-    /// pool was made; each new node was also inserted ([`ExprPool::len`]
-    /// insertions in all).
+    /// pool was made; each new node was also inserted
+    /// ([`ExprPool::insertions`]).
     pub fn lookups(&self) -> usize {
         self.lookups
+    }
+
+    /// How many nodes were inserted into the hash-consing index since the
+    /// pool was made (the nodes [`ExprPool::retain`] dropped among them).
+    pub fn insertions(&self) -> usize {
+        self.insertions
+    }
+
+    /// Drops every node that no expression of `roots` reaches, and
+    /// renumbers the others, in their order (children still before their
+    /// parents, and ids compare as before). Returns the renumbering, by
+    /// which the caller must map every id it keeps; an id of a dropped
+    /// node has no new number.
+    ///
+    /// Why: a reduction interns every flat equation and every
+    /// intermediate of alias elimination, substitution and
+    /// differentiation; of the 10,000-mass chain's pool, the reduced
+    /// system reaches under half. What is dropped would otherwise be kept
+    /// (and walked by every pass over the whole pool) for as long as the
+    /// system lives.
+    pub fn retain(&mut self, roots: impl IntoIterator<Item = ExprId>) -> Renumbering {
+        let n = self.nodes.len();
+        // The index is made anew below: dropped first, so that the two are
+        // never held at once.
+        self.index = hashbrown::HashTable::new();
+        let mut live = vec![false; n];
+        for r in roots {
+            live[r.0 as usize] = true;
+        }
+        // Children come before their parents: one pass down marks all.
+        for i in (0..n).rev() {
+            if live[i] {
+                each_child(&self.nodes[i], |c| live[c.0 as usize] = true);
+            }
+        }
+        let mut new_id = vec![u32::MAX; n];
+        let mut kept = 0usize;
+        for i in 0..n {
+            if !live[i] {
+                continue;
+            }
+            new_id[i] = kept as u32;
+            let mut node = std::mem::replace(&mut self.nodes[i], Node::Time);
+            renumber_children(&mut node, |c| ExprId(new_id[c.0 as usize]));
+            self.nodes[kept] = node;
+            kept += 1;
+        }
+        drop(live);
+        // The vector keeps its allocation: shrunk, it would be copied
+        // (both copies held at once), and the lowering that follows
+        // interns more nodes into the room left.
+        self.nodes.truncate(kept);
+        // The nodes were distinct and the renumbering is one to one on the
+        // kept ones: each is inserted once, no lookup needed.
+        let mut index = hashbrown::HashTable::with_capacity(kept);
+        for (i, node) in self.nodes.iter().enumerate() {
+            let hash = hash_of(node);
+            index.insert_unique(hash.table(), Entry { id: ExprId(i as u32), hash }, Entry::table);
+        }
+        self.index = index;
+        Renumbering(new_id)
     }
 
     /// The value of a constant node.
@@ -1501,6 +1575,47 @@ pub fn each_child(n: &Node, mut f: impl FnMut(ExprId)) {
             f(*b);
         }
         Node::Call(_, args) | Node::FnCall(_, args) => args.iter().copied().for_each(f),
+    }
+}
+
+/// Replaces each operand `c` of a node by `f(c)`, in order.
+fn renumber_children(n: &mut Node, mut f: impl FnMut(ExprId) -> ExprId) {
+    match n {
+        Node::Const(_) | Node::Sym(_) | Node::Time | Node::Initial | Node::Terminal | Node::Start(_) | Node::Pre(_) => {
+        }
+        Node::Neg(a) | Node::Not(a) => *a = f(*a),
+        Node::Add(a, b)
+        | Node::Mul(a, b)
+        | Node::Div(a, b)
+        | Node::Pow(a, b)
+        | Node::Cmp(_, a, b)
+        | Node::And(a, b)
+        | Node::Or(a, b) => {
+            *a = f(*a);
+            *b = f(*b);
+        }
+        Node::If(c, a, b) => {
+            *c = f(*c);
+            *a = f(*a);
+            *b = f(*b);
+        }
+        Node::Call(_, args) | Node::FnCall(_, args) => args.iter_mut().for_each(|a| *a = f(*a)),
+    }
+}
+
+/// How [`ExprPool::retain`] renumbered the pool's nodes.
+pub struct Renumbering(Vec<u32>);
+
+impl Renumbering {
+    /// The new id of a node that was kept.
+    ///
+    /// Panics for a dropped node's id: a caller that maps an id it did not
+    /// give as a root (or reach from one) has a bug that would otherwise
+    /// read another expression.
+    pub fn get(&self, e: ExprId) -> ExprId {
+        let new = self.0[e.0 as usize];
+        assert!(new != u32::MAX, "expression {} was dropped from the pool", e.0);
+        ExprId(new)
     }
 }
 

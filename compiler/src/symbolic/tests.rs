@@ -122,6 +122,53 @@ proptest! {
         prop_assert!(close(got, want, 1e-9), "{got} vs {want}");
     }
 
+    /// Dropping the nodes that some expressions do not reach changes none
+    /// of the kept ones: the same text and value, found again by the
+    /// index (interning one anew gives its new id, no new node), and the
+    /// pool holds nothing those expressions do not reach.
+    #[test]
+    fn retaining_some_expressions_keeps_them_whole(
+        rs in proptest::collection::vec(raw(), 1..8),
+        keep in proptest::collection::vec(any::<bool>(), 8),
+        x in point(),
+    ) {
+        let mut p = ExprPool::new();
+        let ids: Vec<ExprId> = rs.iter().map(|r| build(&mut p, r)).collect();
+        let name = |s: Sym| format!("x{}", s.var.0);
+        let value = |s: Sym| x[s.var.0 as usize];
+        let kept: Vec<usize> = (0..ids.len()).filter(|i| keep[*i]).collect();
+        let before: Vec<(String, u64)> =
+            kept.iter().map(|&i| (p.text(ids[i], &name), p.eval(ids[i], &value, 0.0).to_bits())).collect();
+        let inserted = p.insertions();
+        let renumbering = p.retain(kept.iter().map(|&i| ids[i]));
+        let new_ids: Vec<ExprId> = kept.iter().map(|&i| renumbering.get(ids[i])).collect();
+        for (k, &e) in new_ids.iter().enumerate() {
+            prop_assert_eq!(&p.text(e, &name), &before[k].0);
+            prop_assert_eq!(p.eval(e, &value, 0.0).to_bits(), before[k].1);
+        }
+        let mut reached = vec![false; p.len()];
+        for &e in &new_ids {
+            reached[e.0 as usize] = true;
+        }
+        for i in (0..p.len()).rev() {
+            prop_assert!(reached[i], "node {} of {} is reached by no kept expression", i, p.len());
+            each_child(p.node(ExprId(i as u32)), |c| {
+                assert!(c.0 < i as u32, "a child after its parent");
+                reached[c.0 as usize] = true;
+            });
+        }
+        let len = p.len();
+        for i in 0..len {
+            let node = p.node(ExprId(i as u32)).clone();
+            prop_assert_eq!(p.intern(node), ExprId(i as u32), "a kept node is not found by the index");
+        }
+        prop_assert_eq!(p.len(), len, "a kept node interned again made a new one");
+        prop_assert_eq!(p.insertions(), inserted, "nothing new was inserted");
+        for (k, &i) in kept.iter().enumerate() {
+            prop_assert_eq!(build(&mut p, &rs[i]), new_ids[k]);
+        }
+    }
+
     /// ∂e/∂x agrees with a central finite difference.
     #[test]
     fn derivatives_match_finite_differences(r in raw(), x in point(), k in 0usize..3) {

@@ -385,6 +385,80 @@ impl ReducedSystem {
 }
 
 impl ReducedSystem {
+    /// Calls `f` on every expression id the system holds (its pool's nodes
+    /// aside), to read or to change it. Every struct is taken apart field
+    /// by field, so that a field added later does not compile until it is
+    /// listed here: [`ReducedSystem::compact_pool`] renumbers by this.
+    pub(crate) fn each_expr_mut(&mut self, f: &mut dyn FnMut(&mut ExprId)) {
+        let ReducedSystem {
+            name: _,
+            pool: _,
+            names: _,
+            states: _,
+            algebraic: _,
+            dummy_derivatives: _,
+            equations,
+            blocks: _,
+            index: _,
+            jacobian: _,
+            outputs,
+            initialization,
+            eliminated_equations: _,
+            observed,
+            observed_origins: _,
+            discrete,
+        } = self;
+        for ReducedEquation { residual, origin: _, differentiated: _, solves: _ } in equations {
+            f(residual);
+        }
+        for (_, output) in outputs {
+            match output {
+                Output::Known(e) | Output::Observed(e) => f(e),
+                Output::State(_)
+                | Output::Algebraic(_)
+                | Output::Alias { sign: _, of: _ }
+                | Output::Parameter(_)
+                | Output::Held => {}
+            }
+        }
+        let Initialization { unknowns: _, equations, added_start: _, stats: _ } = initialization;
+        for (e, _) in equations {
+            f(e);
+        }
+        for (_, e) in observed {
+            f(e);
+        }
+        let Discrete { held: _, whens } = discrete;
+        for ReducedWhen { branches, origin: _ } in whens {
+            for ReducedBranch { conditions, at_initial: _, assign, actions } in branches {
+                conditions.iter_mut().for_each(&mut *f);
+                for (_, e) in assign {
+                    f(e);
+                }
+                for action in actions {
+                    match action {
+                        WhenAction::Reinit { var: _, state: _, sign: _, value, span: _ } => f(value),
+                        WhenAction::Assert { condition, message: _, warning: _, span: _ } => f(condition),
+                        WhenAction::Terminate { message: _, span: _ } => {}
+                    }
+                }
+            }
+        }
+    }
+
+    /// Drops the pool's nodes that the system does not reach (the flat
+    /// equations as interned, and every intermediate of the reduction)
+    /// and renumbers the system's expressions. What each expression is
+    /// does not change: the same text, the same values.
+    pub fn compact_pool(&mut self) {
+        let mut roots = Vec::new();
+        self.each_expr_mut(&mut |e| roots.push(*e));
+        let renumbering = self.pool.retain(roots);
+        self.each_expr_mut(&mut |e| *e = renumbering.get(*e));
+    }
+}
+
+impl ReducedSystem {
     /// Checks that this system and `model` belong together and that every
     /// index in it is in range, so that a system loaded from a file (or
     /// edited by hand) cannot make the runtime index out of bounds.

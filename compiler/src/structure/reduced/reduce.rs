@@ -226,7 +226,7 @@ fn reduce(
 
     let names: Vec<String> = model.variables.iter().map(|v| v.name.clone()).collect();
     let outputs = outputs(model, &ir.dae, &states, &algebraic, &eliminated_unknowns.observed);
-    Ok(ReducedSystem {
+    let mut sys = ReducedSystem {
         name: model.name.clone(),
         pool: std::mem::take(&mut ir.dae.pool),
         names,
@@ -243,7 +243,9 @@ fn reduce(
         observed: eliminated_unknowns.observed,
         observed_origins: eliminated_unknowns.origins,
         discrete,
-    })
+    };
+    sys.compact_pool();
+    Ok(sys)
 }
 
 /// Non-zeros of dF/dy + cj·dF/dy′, columns `[states…, algebraic…]`.
