@@ -886,13 +886,63 @@ impl ExprPool {
         let (zero, one) = (self.constant(0.0), self.constant(1.0));
         self.derive(
             e,
-            &mut |_, node| match node {
+            &mut |_, _, node| match node {
                 Node::Sym(t) if *t == s => Some(one),
                 n if n.is_leaf() => Some(zero),
                 _ => None,
             },
             &mut memo,
         )
+    }
+
+    /// `∂e/∂s` for each `s` of `syms`: the same expressions as
+    /// [`ExprPool::diff`] gives one by one, found walking only the parts of
+    /// `e` that contain `s` (a part without it has derivative zero, which
+    /// `diff` finds by walking it). The Jacobian of a residual of `k`
+    /// symbols is then about one walk of it, not `k`.
+    pub fn partials(&mut self, e: ExprId, syms: &[Sym]) -> Vec<ExprId> {
+        // One symbol: nothing to share. Past 64: more than the bits.
+        if syms.len() < 2 || syms.len() > 64 {
+            return syms.iter().map(|s| self.diff(e, *s)).collect();
+        }
+        // Per node of `e`: which of `syms` it contains, one bit each.
+        let mut contains: rustc_hash::FxHashMap<ExprId, u64> = rustc_hash::FxHashMap::default();
+        self.symbol_bits(e, syms, &mut contains);
+        let (zero, one) = (self.constant(0.0), self.constant(1.0));
+        (0..syms.len())
+            .map(|j| {
+                let (s, bit) = (syms[j], 1u64 << j);
+                self.derive(
+                    e,
+                    &mut |_, id, node| match node {
+                        _ if contains.get(&id).is_some_and(|b| b & bit == 0) => Some(zero),
+                        Node::Sym(t) if *t == s => Some(one),
+                        n if n.is_leaf() => Some(zero),
+                        _ => None,
+                    },
+                    &mut Memo::new(),
+                )
+            })
+            .collect()
+    }
+
+    /// The bits of `syms` that `e` contains, recorded for `e` and every
+    /// node below it.
+    fn symbol_bits(&self, e: ExprId, syms: &[Sym], contains: &mut rustc_hash::FxHashMap<ExprId, u64>) -> u64 {
+        if let Some(b) = contains.get(&e) {
+            return *b;
+        }
+        let mut bits = 0u64;
+        match self.node(e) {
+            Node::Sym(t) => {
+                if let Some(j) = syms.iter().position(|s| s == t) {
+                    bits = 1 << j;
+                }
+            }
+            n => each_child(n, |c| bits |= self.symbol_bits(c, syms, contains)),
+        }
+        contains.insert(e, bits);
+        bits
     }
 
     /// d e/dt by the chain rule: a time-varying symbol `x⁽ᵏ⁾` gives
@@ -903,7 +953,7 @@ impl ExprPool {
         let (zero, one) = (self.constant(0.0), self.constant(1.0));
         let d = self.derive(
             e,
-            &mut |pool, node| match node {
+            &mut |pool, _, node| match node {
                 Node::Sym(t) if dep.varies(*t) => Some(pool.sym(t.der())),
                 Node::Time => Some(one),
                 n if n.is_leaf() => Some(zero),
@@ -920,14 +970,14 @@ impl ExprPool {
     fn derive(
         &mut self,
         e: ExprId,
-        leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
+        leaf: &mut dyn FnMut(&mut ExprPool, ExprId, &Node) -> Option<ExprId>,
         memo: &mut Memo<ExprId>,
     ) -> ExprId {
         if let Some(d) = memo.get(&e) {
             return *d;
         }
         let node = self.node(e).clone();
-        if let Some(d) = leaf(self, &node) {
+        if let Some(d) = leaf(self, e, &node) {
             memo.insert(e, d);
             return d;
         }
@@ -1011,7 +1061,7 @@ impl ExprPool {
         &mut self,
         site: u32,
         args: &[ExprId],
-        leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
+        leaf: &mut dyn FnMut(&mut ExprPool, ExprId, &Node) -> Option<ExprId>,
         memo: &mut Memo<ExprId>,
     ) -> ExprId {
         let dargs: Vec<ExprId> = args.iter().map(|a| self.derive(*a, leaf, memo)).collect();
@@ -1062,7 +1112,7 @@ impl ExprPool {
         e: ExprId,
         f: Func,
         args: &[ExprId],
-        leaf: &mut dyn FnMut(&mut ExprPool, &Node) -> Option<ExprId>,
+        leaf: &mut dyn FnMut(&mut ExprPool, ExprId, &Node) -> Option<ExprId>,
         memo: &mut Memo<ExprId>,
     ) -> ExprId {
         let x = args[0];

@@ -169,6 +169,19 @@ proptest! {
         }
     }
 
+    /// `partials` gives, for every symbol asked (those of the expression,
+    /// in any order, and one it does not contain), the very expression
+    /// `diff` gives: the same node of the pool.
+    #[test]
+    fn partials_are_the_derivatives_one_by_one(r in raw(), order in proptest::sample::subsequence(vec![0u32, 1, 2, 3], 0..=4)) {
+        let mut p = ExprPool::new();
+        let e = build(&mut p, &r);
+        let syms: Vec<Sym> = order.iter().rev().map(|v| Sym::new(VarId(*v))).collect();
+        let all = p.partials(e, &syms);
+        let one_by_one: Vec<ExprId> = syms.iter().map(|s| p.diff(e, *s)).collect();
+        prop_assert_eq!(all, one_by_one);
+    }
+
     /// ∂e/∂x agrees with a central finite difference.
     #[test]
     fn derivatives_match_finite_differences(r in raw(), x in point(), k in 0usize..3) {
@@ -409,4 +422,27 @@ fn text_round_trips_precedence() {
     let e = p.div(m, dx);
     let name = |s: Sym| ["x", "y"][s.var.0 as usize].to_string();
     assert_eq!(p.text(e, &name), "(x + y)*(x - y)/der(x)");
+}
+
+/// Past 64 symbols (and for one) `partials` takes each derivative on its
+/// own: still the derivatives, in the order asked.
+#[test]
+fn partials_of_many_symbols_are_the_derivatives() {
+    let mut p = ExprPool::new();
+    let mut e = p.constant(0.0);
+    for i in 0..70u32 {
+        let c = p.constant(f64::from(i) + 1.0);
+        let x = p.var(VarId(i));
+        let sq = p.mul(x, x);
+        let term = p.mul(c, sq);
+        e = p.add(e, term);
+    }
+    let syms: Vec<Sym> = (0..70).rev().map(|i| Sym::new(VarId(i))).collect();
+    let all = p.partials(e, &syms);
+    for (k, s) in syms.iter().enumerate() {
+        // ∂/∂x_i of (i+1)·x_i² is 2(i+1)·x_i: at x = 1, 2(i+1).
+        let at_one = p.eval(all[k], &|_| 1.0, 0.0);
+        assert_eq!(at_one, 2.0 * (f64::from(s.var.0) + 1.0));
+        assert_eq!(all[k], p.diff(e, *s));
+    }
 }

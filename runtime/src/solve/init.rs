@@ -66,15 +66,19 @@ impl InitPlan {
         let mut rows: Vec<Vec<usize>> = Vec::with_capacity(residuals.len());
         let mut jac: Lists<(u32, ExprId)> = Lists::default();
         let mut entries = Vec::new();
+        let mut wrt = Vec::new();
         for &r in &residuals {
             let mut row = Vec::new();
+            wrt.clear();
             for s in sys.pool.symbols(r) {
                 if let Some(&c) = col_of.get(&s) {
                     row.push(c);
-                    let d = sys.pool.diff(r, s);
-                    if sys.pool.as_const(d) != Some(0.0) {
-                        entries.push((c as u32, d));
-                    }
+                    wrt.push(s);
+                }
+            }
+            for (d, &c) in sys.pool.partials(r, &wrt).into_iter().zip(&row) {
+                if sys.pool.as_const(d) != Some(0.0) {
+                    entries.push((c as u32, d));
                 }
             }
             row.sort_unstable();

@@ -616,15 +616,19 @@ impl<'m> Simulator<'m> {
         // doubling, a large model's were up to twice their length, at the
         // lowering's memory peak.)
         let mut jacobian = Vec::with_capacity(sys.jacobian.len());
+        let (mut wrt, mut at) = (Vec::new(), Vec::new());
         for (row, &r) in residuals.iter().enumerate() {
+            (wrt.clear(), at.clear());
             for s in sys.pool.symbols(r) {
                 let position = positions.get(s);
                 let Some(c) = position.column(ns) else { continue };
-                let d = sys.pool.diff(r, s);
-                if sys.pool.as_const(d) == Some(0.0) {
-                    continue;
+                wrt.push(s);
+                at.push((c, matches!(position, SymbolPosition::Derivative(_))));
+            }
+            for (d, &(c, yp)) in sys.pool.partials(r, &wrt).into_iter().zip(&at) {
+                if sys.pool.as_const(d) != Some(0.0) {
+                    jacobian.push((row, c, d, yp));
                 }
-                jacobian.push((row, c, d, matches!(position, SymbolPosition::Derivative(_))));
             }
         }
         // Output columns: every variable that is not a parameter.

@@ -734,14 +734,18 @@ impl Jacobians {
             inputs: input_index,
         };
         lin.residuals = sys.equations.iter().map(|e| e.residual).collect();
+        let (mut wrt, mut at) = (Vec::new(), Vec::new());
         for row in 0..lin.residuals.len() {
             let r = lin.residuals[row];
+            (wrt.clear(), at.clear());
             for s in sys.pool.symbols(r) {
                 let (position, input) = (lin.positions.get(s), lin.input(s));
-                if (position, input) == (SymbolPosition::Known, None) {
-                    continue;
+                if (position, input) != (SymbolPosition::Known, None) {
+                    wrt.push(s);
+                    at.push((position, input));
                 }
-                let d = sys.pool.diff(r, s);
+            }
+            for (d, &(position, input)) in sys.pool.partials(r, &wrt).into_iter().zip(&at) {
                 if sys.pool.as_const(d) == Some(0.0) {
                     continue;
                 }
