@@ -618,7 +618,8 @@ impl<'m> Simulator<'m> {
         let mut jacobian = Vec::with_capacity(sys.jacobian.len());
         let (mut wrt, mut at) = (Vec::new(), Vec::new());
         for (row, &r) in residuals.iter().enumerate() {
-            (wrt.clear(), at.clear());
+            wrt.clear();
+            at.clear();
             for s in sys.pool.symbols(r) {
                 let position = positions.get(s);
                 let Some(c) = position.column(ns) else { continue };

@@ -737,7 +737,8 @@ impl Jacobians {
         let (mut wrt, mut at) = (Vec::new(), Vec::new());
         for row in 0..lin.residuals.len() {
             let r = lin.residuals[row];
-            (wrt.clear(), at.clear());
+            wrt.clear();
+            at.clear();
             for s in sys.pool.symbols(r) {
                 let (position, input) = (lin.positions.get(s), lin.input(s));
                 if (position, input) != (SymbolPosition::Known, None) {
