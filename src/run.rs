@@ -522,7 +522,7 @@ fn warn_if_large(
         return;
     }
     let columns = if vars.is_empty() {
-        sys.outputs.iter().filter(|(_, o)| !matches!(o, vib_compiler::Output::Parameter(_))).count()
+        sys.outputs.iter().filter(|o| !matches!(o, vib_compiler::Output::Parameter(_))).count()
     } else {
         vars.len()
     };

@@ -138,8 +138,9 @@ pub fn describe(
     let recorded: BTreeSet<&str> = sys
         .outputs
         .iter()
-        .filter(|(_, o)| !matches!(o, vib_compiler::Output::Parameter(_)))
-        .map(|(n, _)| n.as_str())
+        .zip(&sys.names)
+        .filter(|(o, _)| !matches!(o, vib_compiler::Output::Parameter(_)))
+        .map(|(_, n)| n.as_str())
         .collect();
     let states: BTreeSet<&str> = sys.states.iter().map(|s| model.var(s.var).name.as_str()).collect();
     let text = |s: &Option<std::sync::Arc<str>>| s.as_deref().map(String::from);

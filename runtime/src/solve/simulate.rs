@@ -633,19 +633,19 @@ impl<'m> Simulator<'m> {
             }
         }
         // Output columns: every variable that is not a parameter.
-        let at_most = sys.outputs.iter().filter(|(_, o)| !matches!(o, Output::Parameter(_))).count();
+        let at_most = sys.outputs.iter().filter(|o| !matches!(o, Output::Parameter(_))).count();
         let mut columns = Vec::with_capacity(at_most);
         let mut output_vars = Vec::with_capacity(at_most);
         let mut shown = Vec::with_capacity(at_most);
         let held = held_columns(&mut sys);
-        for (i, (name, out)) in sys.outputs.iter().enumerate() {
+        for (i, out) in sys.outputs.iter().enumerate() {
             match (out, held[i].clone().or_else(|| resolve(&sys.outputs, i, ns))) {
                 (Output::Parameter(_), _) | (_, None) => continue,
                 (_, Some(c)) => {
                     if let Column::Expr(e, _) = c {
                         shown.push(e);
                     }
-                    columns.push((name.clone(), c));
+                    columns.push((sys.names[i].clone(), c));
                     output_vars.push(VarId(i as u32));
                 }
             }
@@ -670,6 +670,9 @@ impl<'m> Simulator<'m> {
         let asserts_read_solved = checks.asserts.iter().any(|a| reads_solved(&sys.pool, a.condition));
         let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
         let tracked = tracked_variables(model, &sys, &held);
+        // A column per flat variable: not kept to the initialization
+        // plan below, where a large model's lowering peaks.
+        drop(held);
         let event_roots = EventPlan::roots(&sys, &tracked.iter().map(|(v, c, _)| (*v, c.clone())).collect::<Vec<_>>());
         let source = |s: Sym| source(&positions, ns, s);
         let mut template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
@@ -1038,7 +1041,7 @@ fn held_columns(sys: &mut ReducedSystem) -> Vec<Option<Column>> {
     outputs
         .iter()
         .enumerate()
-        .map(|(i, (_, o))| matches!(o, Output::Held).then(|| Column::Expr(pool.var(VarId(i as u32)), 1.0)))
+        .map(|(i, o)| matches!(o, Output::Held).then(|| Column::Expr(pool.var(VarId(i as u32)), 1.0)))
         .collect()
 }
 
@@ -1096,8 +1099,8 @@ fn unknown_nominals(model: &FlatModel, sys: &ReducedSystem) -> Vec<Option<f64>> 
     };
     for (i, v) in model.variables.iter().enumerate() {
         let Some(nominal) = v.nominal.filter(|x| x.is_finite() && *x != 0.0) else { continue };
-        let target = match sys.outputs.get(i).map(|o| &o.1) {
-            Some(Output::Alias { of, .. }) => sys.outputs.get(of.0 as usize).map(|o| &o.1),
+        let target = match sys.outputs.get(i) {
+            Some(Output::Alias { of, .. }) => sys.outputs.get(of.0 as usize),
             o => o,
         };
         match target {
@@ -2076,15 +2079,15 @@ pub(crate) fn column_value(c: &Column, y: &[f64], tape: &Tape) -> f64 {
 }
 
 /// The column for output `i`, following one alias step.
-fn resolve(outputs: &[(String, Output)], i: usize, ns: usize) -> Option<Column> {
+fn resolve(outputs: &[Output], i: usize, ns: usize) -> Option<Column> {
     let direct = |o: &Output, sign: f64| match o {
         Output::State(k) => Some(Column::Y(*k, sign)),
         Output::Algebraic(j) => Some(Column::Y(ns + j, sign)),
         Output::Known(e) | Output::Observed(e) => Some(Column::Expr(*e, sign)),
         _ => None,
     };
-    match &outputs[i].1 {
-        Output::Alias { sign, of } => direct(&outputs[of.0 as usize].1, *sign),
+    match &outputs[i] {
+        Output::Alias { sign, of } => direct(&outputs[of.0 as usize], *sign),
         o => direct(o, 1.0),
     }
 }

@@ -90,8 +90,8 @@ impl Places {
             _ => None,
         };
         let variables = (0..sys.outputs.len())
-            .map(|i| match &sys.outputs[i].1 {
-                Output::Alias { of, .. } => sys.outputs.get(of.0 as usize).and_then(|(_, o)| direct(of.0 as usize, o)),
+            .map(|i| match &sys.outputs[i] {
+                Output::Alias { of, .. } => sys.outputs.get(of.0 as usize).and_then(|o| direct(of.0 as usize, o)),
                 o => direct(i, o),
             })
             .collect();
@@ -253,8 +253,8 @@ pub(crate) fn reduced_expr(model: &FlatModel, sys: &mut ReducedSystem, e: &vib_c
 
 /// How the run computes variable `v`, as an expression.
 fn output_expr(sys: &mut ReducedSystem, v: VarId) -> Option<ExprId> {
-    let (sign, at, out) = match sys.outputs.get(v.0 as usize)?.1.clone() {
-        Output::Alias { sign, of } => (sign, of, sys.outputs.get(of.0 as usize)?.1.clone()),
+    let (sign, at, out) = match sys.outputs.get(v.0 as usize)?.clone() {
+        Output::Alias { sign, of } => (sign, of, sys.outputs.get(of.0 as usize)?.clone()),
         o => (1.0, v, o),
     };
     let e = match out {

@@ -107,7 +107,9 @@ pub struct ReducedSystem {
     /// Non-zeros of dF/dy + cj·dF/dy' as (equation, column) with columns
     /// `y = [states…, algebraic…]`.
     pub jacobian: Vec<(u32, u32)>,
-    pub outputs: Vec<(String, Output)>,
+    /// How each flat variable is obtained (index: `VarId`; its name is
+    /// `names`' at the same index).
+    pub outputs: Vec<Output>,
     pub initialization: Initialization,
     /// Flat equations removed as aliases or found trivially satisfied.
     pub eliminated_equations: usize,
@@ -360,7 +362,8 @@ impl ReducedSystem {
             outputs: self
                 .outputs
                 .iter()
-                .map(|(n, o)| OutputView {
+                .zip(&self.names)
+                .map(|(o, n)| OutputView {
                     name: n,
                     how: match o {
                         Output::State(i) => OutputHow::State(self.sym_name(self.states[*i])),
@@ -411,7 +414,7 @@ impl ReducedSystem {
         for ReducedEquation { residual, origin: _, differentiated: _, solves: _ } in equations {
             f(residual);
         }
-        for (_, output) in outputs {
+        for output in outputs {
             match output {
                 Output::Known(e) | Output::Observed(e) => f(e),
                 Output::State(_)
@@ -523,7 +526,7 @@ impl ReducedSystem {
                 return Err("a Jacobian entry is out of range".into());
             }
         }
-        for (_, o) in &self.outputs {
+        for o in &self.outputs {
             match o {
                 Output::State(k) if *k >= ns => return Err("an output state is out of range".into()),
                 Output::Algebraic(j) if *j >= na => return Err("an output unknown is out of range".into()),

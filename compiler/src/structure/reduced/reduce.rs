@@ -273,13 +273,7 @@ fn jacobian_pattern(
     jacobian
 }
 
-fn outputs(
-    model: &FlatModel,
-    dae: &Dae,
-    states: &[Sym],
-    algebraic: &[Sym],
-    observed: &[(Sym, ExprId)],
-) -> Vec<(String, Output)> {
+fn outputs(model: &FlatModel, dae: &Dae, states: &[Sym], algebraic: &[Sym], observed: &[(Sym, ExprId)]) -> Vec<Output> {
     let mut where_is: HashMap<VarId, Output> = HashMap::default();
     for (s, e) in observed {
         if s.order == 0 {
@@ -313,7 +307,7 @@ fn outputs(
                     None => where_is.get(&id).cloned().unwrap_or(Output::Parameter(None)),
                 }
             };
-            (v.name.clone(), out)
+            out
         })
         .collect()
 }

@@ -838,14 +838,19 @@ impl Jacobians {
 
 /// The expression of a variable in the reduced system.
 fn output_expr(sys: &mut ReducedSystem, name: &str) -> Result<ExprId, NameError> {
-    let Some(i) = sys.outputs.iter().position(|(n, _)| n == name) else {
+    let Some(i) = sys.names.iter().position(|n| n == name) else {
         // Suggest a variable rather than a parameter.
-        let variables = sys.outputs.iter().filter(|(_, o)| !matches!(o, Output::Parameter(_))).map(|(n, _)| n.as_str());
+        let variables = sys
+            .outputs
+            .iter()
+            .zip(&sys.names)
+            .filter(|(o, _)| !matches!(o, Output::Parameter(_)))
+            .map(|(_, n)| n.as_str());
         let suggestion = vib_compiler::diagnostic::did_you_mean(name, variables);
         return Err(NameError::UnknownVariable { name: name.to_string(), suggestion });
     };
-    let (sign, at, out) = match &sys.outputs[i].1 {
-        Output::Alias { sign, of } => (*sign, of.0 as usize, sys.outputs[of.0 as usize].1.clone()),
+    let (sign, at, out) = match &sys.outputs[i] {
+        Output::Alias { sign, of } => (*sign, of.0 as usize, sys.outputs[of.0 as usize].clone()),
         o => (1.0, i, o.clone()),
     };
     let e = match out {
