@@ -243,6 +243,46 @@ fn a_single_run_integrates_without_the_compiled_model() {
     assert_eq!((once.times.len(), bits(&once)), (whole.times.len(), bits(&whole)));
 }
 
+/// A simulator started once (`start_once`, what `run_once` and so `vibc
+/// run` use) drops its initialization plan once the start is solved,
+/// before the integration's tape is made: on the chain (N = 2,000) the
+/// start then peaks at under half of what a simulator kept for more runs
+/// peaks at, above what the lowered model holds — and the run is the
+/// same, to the bit.
+#[test]
+fn a_simulator_started_once_drops_its_initialization_before_the_integration_tape() {
+    let src = include_str!("../../examples/mass_chain.vib");
+    let options = vib_compiler::Options { overrides: vec!["N=2000".into()], ..Default::default() };
+    let compiled = vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options).model.expect("compiles");
+    let model = compiled.clone();
+    let mut exp = crate::Experiment::of(&model);
+    exp.stop = 0.05;
+    exp.interval = 0.01;
+    exp.variables = Some(vec!["m[1].s".into()]);
+    let reduce = || vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
+    // The peak of starting, above the bytes the simulator holds once made.
+    let starting = |start: &mut dyn FnMut() -> crate::Session| {
+        let base = start_peak();
+        let session = start();
+        (peak_since(base), session)
+    };
+    let mut kept = crate::Simulator::new(&model, reduce());
+    let (peak_kept, session) = starting(&mut || kept.start(&exp).expect("starts"));
+    let from_kept = session.run_to_end(&exp, &mut |_| {}, None).expect("runs");
+    drop(kept);
+    let mut once = Some(crate::Simulator::new(&model, reduce()));
+    let (peak_once, session) = starting(&mut || once.take().expect("made").start_once(&exp).expect("starts"));
+    let from_once = session.run_to_end(&exp, &mut |_| {}, None).expect("runs");
+    eprintln!(
+        "start, N = 2,000: peak {:.1} MB kept for more runs, {:.1} MB started once",
+        peak_kept / 1e6,
+        peak_once / 1e6
+    );
+    assert!(peak_once < 0.5 * peak_kept, "{peak_once} B started once, {peak_kept} B kept");
+    let bits = |r: &crate::Results| r.rows().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!((from_once.times.len(), bits(&from_once)), (from_kept.times.len(), bits(&from_kept)));
+}
+
 /// `reduce_model_dropping_equations` (what `vibc run` reduces with) frees
 /// the flat equations before the reduction's memory peaks: the chain (N =
 /// 2,000) peaks lower, by nearly all the equations' bytes, than when the

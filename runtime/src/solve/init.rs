@@ -143,13 +143,50 @@ impl InitPlan {
         y: &mut [f64],
         yp: &mut [f64],
     ) -> Result<(), RunError> {
-        let RunModel { sys, values, .. } = run;
-        if let Some(p) = &self.problem {
-            return Err(RunError::new(report::SINGULAR_START, t, format!("the initialization failed: {p}")));
-        }
-        let (cols, residuals, jac) = (&self.cols, &self.residuals, &self.jac);
+        self.fails_to_start(t)?;
         // Relations are evaluated, not held, during initialization.
-        let mut tape = self.template.specialize(values, f64::NEG_INFINITY, None);
+        let tape = self.template.specialize(run.values, f64::NEG_INFINITY, None);
+        self.solve_on(tape, run, start, t, (y, yp))
+    }
+
+    /// [`InitPlan::solve`] for a plan used once: its tape template is made
+    /// runnable in place instead of copied (on a large model the template
+    /// and its copy, with the lowered model, were the run's memory peak).
+    pub fn solve_once(
+        mut self,
+        run: RunModel<'_>,
+        start: &[f64],
+        t: f64,
+        y: &mut [f64],
+        yp: &mut [f64],
+    ) -> Result<(), RunError> {
+        self.fails_to_start(t)?;
+        let empty = Tape::template(&vib_compiler::ExprPool::new(), &[], &|s: Sym| Source::Var(s.var));
+        let tape = std::mem::replace(&mut self.template, empty).into_specialized(run.values, f64::NEG_INFINITY);
+        self.solve_on(tape, run, start, t, (y, yp))
+    }
+
+    /// The structural problem found while preparing, as the error of any
+    /// attempt to solve.
+    fn fails_to_start(&self, t: f64) -> Result<(), RunError> {
+        match &self.problem {
+            Some(p) => Err(RunError::new(report::SINGULAR_START, t, format!("the initialization failed: {p}"))),
+            None => Ok(()),
+        }
+    }
+
+    /// Solves the blocks in order on `tape`, the plan's template made
+    /// runnable with the run's values.
+    fn solve_on(
+        &self,
+        mut tape: Tape,
+        run: RunModel<'_>,
+        start: &[f64],
+        t: f64,
+        (y, yp): (&mut [f64], &mut [f64]),
+    ) -> Result<(), RunError> {
+        let RunModel { sys, .. } = run;
+        let (cols, residuals, jac) = (&self.cols, &self.residuals, &self.jac);
         tape.set_initial(true);
         let mut u: Vec<f64> = cols.iter().map(|s| if s.order == 0 { start[s.var.0 as usize] } else { 0.0 }).collect();
         let none: Vec<f64> = Vec::new();

@@ -589,7 +589,8 @@ pub struct Simulator<'m> {
     checks: Arc<Checks>,
     /// The registers of the asserts on variables.
     assert_regs: Vec<u32>,
-    init: crate::solve::init::InitPlan,
+    /// `None` once [`Simulator::start_once`] has used it.
+    init: Option<crate::solve::init::InitPlan>,
     /// The discrete part (`when`s, `pre` values) on the tape.
     events: Arc<EventPlan>,
     /// The text of each event relation, for the event log and errors.
@@ -675,6 +676,10 @@ impl<'m> Simulator<'m> {
         drop(held);
         let event_roots = EventPlan::roots(&sys, &tracked.iter().map(|(v, c, _)| (*v, c.clone())).collect::<Vec<_>>());
         let source = |s: Sym| source(&positions, ns, s);
+        // The initialization's plan before the integration's tape: each is
+        // made with only the other's finished form alive, not its
+        // transients (on a large model, the lowering's memory peak).
+        let init = crate::solve::init::InitPlan::new(&mut sys, &source);
         let mut template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
         let whole =
             |v: VarId| !matches!(model.var(v).ty, vib_compiler::ScalarType::Real | vib_compiler::ScalarType::String);
@@ -703,7 +708,6 @@ impl<'m> Simulator<'m> {
         let matching = sys.matching();
         let nominals = unknown_nominals(model, &sys);
         let places = Arc::new(Places::new(&sys));
-        let init = crate::solve::init::InitPlan::new(&mut sys, &source);
         let (outputs, output_vars) = (Arc::new(outputs), Arc::new(output_vars));
         Simulator {
             solved,
@@ -723,7 +727,7 @@ impl<'m> Simulator<'m> {
             places,
             checks: Arc::new(checks),
             assert_regs,
-            init,
+            init: Some(init),
             events,
             relation_texts,
             external,
@@ -763,7 +767,8 @@ impl<'m> Simulator<'m> {
     /// their bounds or an assert are an error (E0308), as in `vibc check`.
     pub fn initial_point(&mut self, exp: &Experiment) -> Result<InitialPoint, RunError> {
         let given = self.values(exp)?;
-        solve_initial_point(self.model, &self.sys, (&self.init, &self.checks), exp, given)
+        let init = self.init.as_ref().expect("a simulator started once is consumed");
+        solve_initial_point(self.model, &self.sys, (init, &self.checks), exp, given)
     }
 
     /// The absolute tolerance of each unknown of the integrator (states,
@@ -836,6 +841,20 @@ impl<'m> Simulator<'m> {
     /// Starts a simulation of `exp` that the caller advances itself
     /// ([`Session::advance_to`]): initialized, consistent, at the start time.
     pub fn start(&mut self, exp: &Experiment) -> Result<Session, Box<Failure>> {
+        self.start_keeping(exp, true)
+    }
+
+    /// [`Simulator::start`] for a simulator that runs once: the
+    /// initialization plan is dropped as soon as it has solved, before the
+    /// integration's tape is made (on a large model the plan, the lowered
+    /// model and that tape together were the run's memory peak).
+    pub fn start_once(mut self, exp: &Experiment) -> Result<Session, Box<Failure>> {
+        self.start_keeping(exp, false)
+    }
+
+    /// [`Simulator::start`]; `keep_init`: keep the initialization plan for
+    /// another run.
+    fn start_keeping(&mut self, exp: &Experiment, keep_init: bool) -> Result<Session, Box<Failure>> {
         let (ns, n) = (self.ns, self.n);
         if let Err(why) = check_times(exp) {
             return Err(Box::new(Failure {
@@ -884,7 +903,23 @@ impl<'m> Simulator<'m> {
         let mut y0 = vec![0.0; n + placeholder as usize];
         let mut yp0 = vec![0.0; n + placeholder as usize];
         let run = RunModel { model: self.model, sys: &self.sys, values: &values };
-        if let Err(error) = self.init.solve(run, &given.start, exp.start, &mut y0, &mut yp0) {
+        let solved = match keep_init {
+            true => self.init.as_ref().expect("a simulator started once is consumed").solve(
+                run,
+                &given.start,
+                exp.start,
+                &mut y0,
+                &mut yp0,
+            ),
+            false => self.init.take().expect("a simulator started once is consumed").solve_once(
+                run,
+                &given.start,
+                exp.start,
+                &mut y0,
+                &mut yp0,
+            ),
+        };
+        if let Err(error) = solved {
             return Err(Box::new(Failure { partial: Results::with_names(names), error }));
         }
         let mut groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
@@ -1195,7 +1230,7 @@ pub fn run_once(
     progress: &mut dyn FnMut(f64),
     stream: Option<&mut dyn FnMut(&mut Results)>,
 ) -> Result<Results, Box<Failure>> {
-    let session = Simulator::new(&model, sys).start(exp)?;
+    let session = Simulator::new(&model, sys).start_once(exp)?;
     drop(model);
     session.run_to_end(exp, progress, stream)
 }

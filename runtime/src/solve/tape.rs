@@ -317,6 +317,12 @@ impl Tape {
         self.specialize_with(values, t0, groups, live, true)
     }
 
+    /// [`Tape::specialize`] of a template used once: made runnable in
+    /// place, not copied.
+    pub fn into_specialized(self, values: &[f64], t0: f64) -> Tape {
+        Tape::specialized(self, values, t0, None, &[], false)
+    }
+
     fn specialize_with(
         &self,
         values: &[f64],
@@ -325,7 +331,18 @@ impl Tape {
         live: &[VarId],
         live_pre: bool,
     ) -> Tape {
-        let mut t = self.clone();
+        Tape::specialized(self.clone(), values, t0, groups, live, live_pre)
+    }
+
+    /// `t`, a template or a copy of one, made runnable.
+    fn specialized(
+        mut t: Tape,
+        values: &[f64],
+        t0: f64,
+        groups: Option<Vec<Vec<u32>>>,
+        live: &[VarId],
+        live_pre: bool,
+    ) -> Tape {
         // A run of its own records its own function failures.
         t.fn_failure = std::sync::Arc::new(std::sync::Mutex::new(None));
         for op in t.ops.iter_mut() {
