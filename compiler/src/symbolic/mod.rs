@@ -231,6 +231,7 @@ impl<'de> Deserialize<'de> for ExprPool {
                 index.insert_unique(hash.table(), Entry { id: ExprId(i as u32), hash }, Entry::table);
             }
         }
+        let insertions = index.len();
         Ok(ExprPool {
             nodes,
             index,
@@ -239,7 +240,7 @@ impl<'de> Deserialize<'de> for ExprPool {
             underivable: Vec::new(),
             time_mode: false,
             lookups: 0,
-            insertions: 0,
+            insertions,
         })
     }
 }
@@ -371,8 +372,8 @@ impl ExprPool {
     ///
     /// Why: a reduction interns every flat equation and every
     /// intermediate of alias elimination, substitution and
-    /// differentiation; of the 10,000-mass chain's pool, the reduced
-    /// system reaches under half. What is dropped would otherwise be kept
+    /// differentiation; of the 10,000-mass chain's 920,026 nodes the
+    /// reduced system reaches 710,007. What is dropped would otherwise be kept
     /// (and walked by every pass over the whole pool) for as long as the
     /// system lives.
     pub fn retain(&mut self, roots: impl IntoIterator<Item = ExprId>) -> Renumbering {

@@ -845,7 +845,8 @@ impl<'m> Simulator<'m> {
     }
 
     /// [`Simulator::start`] for a simulator that runs once: the
-    /// initialization plan is dropped as soon as it has solved, before the
+    /// initialization plan's tape is made runnable in place (not copied),
+    /// and the plan is dropped as soon as it has solved, before the
     /// integration's tape is made (on a large model the plan, the lowered
     /// model and that tape together were the run's memory peak).
     pub fn start_once(mut self, exp: &Experiment) -> Result<Session, Box<Failure>> {
@@ -903,21 +904,14 @@ impl<'m> Simulator<'m> {
         let mut y0 = vec![0.0; n + placeholder as usize];
         let mut yp0 = vec![0.0; n + placeholder as usize];
         let run = RunModel { model: self.model, sys: &self.sys, values: &values };
-        let solved = match keep_init {
-            true => self.init.as_ref().expect("a simulator started once is consumed").solve(
-                run,
-                &given.start,
-                exp.start,
-                &mut y0,
-                &mut yp0,
-            ),
-            false => self.init.take().expect("a simulator started once is consumed").solve_once(
-                run,
-                &given.start,
-                exp.start,
-                &mut y0,
-                &mut yp0,
-            ),
+        // (`init` is `None` only after `start_once`, which consumed the
+        // simulator.)
+        let solved = if keep_init {
+            let init = self.init.as_ref().expect("a simulator started once is consumed");
+            init.solve(run, &given.start, exp.start, &mut y0, &mut yp0)
+        } else {
+            let init = self.init.take().expect("a simulator started once is consumed");
+            init.solve_once(run, &given.start, exp.start, &mut y0, &mut yp0)
         };
         if let Err(error) = solved {
             return Err(Box::new(Failure { partial: Results::with_names(names), error }));
