@@ -165,7 +165,9 @@ impl Compiled {
 /// default (`#[serde(default)]`, such as `FlatModel::enumerations`), which
 /// both read alike, leaves it. A file in another format is refused on
 /// loading (compile the model again).
-pub const FORMAT: u64 = 2;
+/// Format 3: the reduced system's `outputs` lost their names (one
+/// `Output` per flat variable, named by `names`).
+pub const FORMAT: u64 = 3;
 
 /// What [`Compiled::to_json`] writes.
 #[derive(Serialize)]

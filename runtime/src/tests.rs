@@ -442,6 +442,12 @@ fn saved_models_carry_their_format_and_other_formats_are_refused() {
     assert!(matches!(err, crate::Error::Model(crate::error::ModelError::Format { found: None, .. })), "{err:?}");
     let text = err.to_string();
     assert!(text.contains("no numbered format") && text.contains("compile the model again"), "{text}");
+    // Format 2, whose reduced outputs carried their names: refused by
+    // number, not misread.
+    let format_2 =
+        serde_json::json!({ "format": 2, "vibc": "0.1.0", "model": saved["model"], "system": saved["system"] });
+    let err = crate::Compiled::from_json(&format_2.to_string()).err().expect("refused");
+    assert!(matches!(err, crate::Error::Model(crate::error::ModelError::Format { found: Some(2), .. })), "{err:?}");
     // A later format whose model this vibc could not read at all.
     let later = serde_json::json!({ "format": 99, "vibc": "9.0.0", "model": 17, "system": [] }).to_string();
     let text = crate::Compiled::from_json(&later).err().expect("refused").to_string();
