@@ -1519,3 +1519,32 @@ end M;
     }
     assert!(!m.variables.iter().any(|v| v.name.starts_with("sink.extra")), "extra is absent: where = here");
 }
+
+/// A flat variable is 152 bytes (it was 256): the attributes few
+/// variables set (`displayUnit`, `min`, `max`, `nominal`) live out of line,
+/// and only on the variables that set one; bindings and start expressions
+/// are boxed. A chain of 10,000 masses has 190,000 variables.
+#[test]
+fn flat_variables_stay_small_and_keep_their_rare_attributes() {
+    assert_eq!(std::mem::size_of::<crate::FlatVar>(), 152);
+    let m = flat(
+        "model M
+           parameter Real k(min = 0, max = 10, displayUnit = \"kN/m\") = 2 \"stiffness\";
+           Real x(nominal = 1e-3, start = 1, fixed = true);
+           Real y;
+         equation
+           der(x) = -k*x;
+           y = 2*x;
+         end M;",
+    );
+    let k = var(&m, "k");
+    assert_eq!((k.min(), k.max(), k.nominal()), (Some(0.0), Some(10.0), None));
+    assert_eq!(k.display_unit().map(|u| &**u), Some("kN/m"));
+    assert_eq!(k.doc.as_deref(), Some("stiffness"));
+    let x = var(&m, "x");
+    assert_eq!((x.min(), x.max(), x.nominal()), (None, None, Some(1e-3)));
+    assert_eq!(x.start.as_deref(), Some(&FExpr::Const(1.0)));
+    let y = var(&m, "y");
+    assert!(y.rare.is_none(), "nothing allocated for a variable without them");
+    assert!(m.to_text().contains("Real k(displayUnit = \"kN/m\", min = 0, max = 10"), "{}", m.to_text());
+}

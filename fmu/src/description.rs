@@ -139,9 +139,9 @@ fn variables_of(c: &Compiled, sim: &vib_runtime::Simulator) -> Vec<FmuVar> {
             output,
             unit: v.unit.as_deref().map(String::from),
             description: v.doc.as_deref().map(String::from),
-            min: v.min,
-            max: v.max,
-            nominal: v.nominal.filter(|n| n.is_finite() && *n != 0.0).map(f64::abs),
+            min: v.min(),
+            max: v.max(),
+            nominal: v.nominal().filter(|n| n.is_finite() && *n != 0.0).map(f64::abs),
         }
     };
     let exported = |i: usize| m.variables[i].ty != ScalarType::String;

@@ -242,8 +242,8 @@ impl Model {
                 ("type", obj(py, type_name(v.ty))?),
                 ("value", obj(py, v.value)?),
                 ("unit", obj(py, unit)?),
-                ("min", obj(py, v.min)?),
-                ("max", obj(py, v.max)?),
+                ("min", obj(py, v.min())?),
+                ("max", obj(py, v.max())?),
                 ("description", obj(py, doc)?),
                 ("structural", obj(py, v.structural)?),
             ]);

@@ -166,8 +166,10 @@ impl Compiled {
 /// both read alike, leaves it. A file in another format is refused on
 /// loading (compile the model again).
 /// Format 3: the reduced system's `outputs` lost their names (one
-/// `Output` per flat variable, named by `names`).
-pub const FORMAT: u64 = 3;
+/// `Output` per flat variable, named by `names`). Format 4: a flat
+/// variable's `displayUnit`, `min`, `max` and `nominal` moved into its
+/// `rare` attributes (a format-3 reader would drop them silently).
+pub const FORMAT: u64 = 4;
 
 /// What [`Compiled::to_json`] writes.
 #[derive(Serialize)]

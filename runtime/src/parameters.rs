@@ -244,7 +244,7 @@ pub fn check_value(model: &FlatModel, v: VarId, x: f64) -> Result<(), Error> {
 pub fn check_bounds(model: &FlatModel, v: VarId, x: f64) -> Result<(), Error> {
     let var = model.var(v);
     let name = var.name.clone();
-    match (var.min, var.max) {
+    match (var.min(), var.max()) {
         (Some(min), _) if x < min => Err(InvalidValue::BelowMin { name, value: x, min }.into()),
         (_, Some(max)) if x > max => Err(InvalidValue::AboveMax { name, value: x, max }.into()),
         _ => Ok(()),

@@ -408,6 +408,12 @@ fn compiled_models_save_load_and_refuse_damaged_files() {
     let after = loaded.simulate(&exp).expect("simulates");
     assert_eq!(before.names, after.names);
     assert!(before.rows().zip(after.rows()).all(|(a, b)| a == b), "the same numbers, bit for bit");
+    // Every attribute of every variable survives, the out-of-line ones
+    // (`min` of the mass, say) too.
+    assert!(compiled.model.variables.iter().any(|v| v.min() == Some(0.0)), "the stdlib's masses have min = 0");
+    for (a, b) in compiled.model.variables.iter().zip(&loaded.model.variables) {
+        assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    }
     // Damaged: an equation pointing past the expression pool.
     let mut v: serde_json::Value = serde_json::from_str(&saved).unwrap();
     v["system"]["equations"][0]["residual"] = serde_json::json!(1_000_000);
@@ -442,12 +448,17 @@ fn saved_models_carry_their_format_and_other_formats_are_refused() {
     assert!(matches!(err, crate::Error::Model(crate::error::ModelError::Format { found: None, .. })), "{err:?}");
     let text = err.to_string();
     assert!(text.contains("no numbered format") && text.contains("compile the model again"), "{text}");
-    // Format 2, whose reduced outputs carried their names: refused by
-    // number, not misread.
-    let format_2 =
-        serde_json::json!({ "format": 2, "vibc": "0.1.0", "model": saved["model"], "system": saved["system"] });
-    let err = crate::Compiled::from_json(&format_2.to_string()).err().expect("refused");
-    assert!(matches!(err, crate::Error::Model(crate::error::ModelError::Format { found: Some(2), .. })), "{err:?}");
+    // Format 2, whose reduced outputs carried their names, and format 3,
+    // whose variables carried `min` and `max` inline (this reader would
+    // have dropped them): refused by number, not misread.
+    for earlier in [2, 3] {
+        let file = serde_json::json!({ "format": earlier, "vibc": "0.1.0", "model": saved["model"], "system": saved["system"] });
+        let err = crate::Compiled::from_json(&file.to_string()).err().expect("refused");
+        assert!(
+            matches!(err, crate::Error::Model(crate::error::ModelError::Format { found: Some(f), .. }) if f == earlier),
+            "{err:?}"
+        );
+    }
     // A later format whose model this vibc could not read at all.
     let later = serde_json::json!({ "format": 99, "vibc": "9.0.0", "model": 17, "system": [] }).to_string();
     let text = crate::Compiled::from_json(&later).err().expect("refused").to_string();

@@ -197,7 +197,7 @@ fn gauges(model: &FlatModel) -> Vec<Parameter> {
         .filter(|v| v.variability == Variability::Parameter && !v.protected && v.ty != ScalarType::String)
         .filter_map(|v| {
             let value = v.value?;
-            let computed = v.binding.as_ref().filter(|b| !matches!(b, FExpr::Const(_) | FExpr::Bool(_)));
+            let computed = v.binding.as_deref().filter(|b| !matches!(b, FExpr::Const(_) | FExpr::Bool(_)));
             Some(Parameter {
                 name: v.name.clone(),
                 group: group_of(&v.name),
@@ -208,8 +208,8 @@ fn gauges(model: &FlatModel) -> Vec<Parameter> {
                 },
                 value,
                 unit: v.unit.as_deref().map(String::from),
-                min: v.min,
-                max: v.max,
+                min: v.min(),
+                max: v.max(),
                 doc: v.doc.as_deref().map(String::from),
                 structural: v.structural,
                 binding: computed.map(|b| model.expr_text(b)),
@@ -254,8 +254,8 @@ fn starts(model: &FlatModel, sys: &ReducedSystem) -> Vec<Start> {
                 group: group_of(&v.name),
                 value: v.start_value.unwrap_or(0.0),
                 unit: v.unit.as_deref().map(String::from),
-                min: v.min,
-                max: v.max,
+                min: v.min(),
+                max: v.max(),
                 doc: v.doc.as_deref().map(String::from),
                 role,
             })

@@ -86,33 +86,44 @@ pub struct FlatVar {
     /// unknown of the equation system.
     pub external_input: bool,
     pub protected: bool,
-    /// The binding of a parameter or constant (variables' bindings become
-    /// equations).
-    pub binding: Option<FExpr>,
-    /// The compile-time value of a parameter or constant (Booleans as 0/1).
-    pub value: Option<f64>,
-    pub start: Option<FExpr>,
-    pub start_value: Option<f64>,
     pub fixed: Option<bool>,
-    /// Units and doc strings are shared between the many variables that
-    /// declare the same one.
-    pub unit: Option<Arc<str>>,
-    pub display_unit: Option<Arc<str>>,
-    pub min: Option<f64>,
-    pub max: Option<f64>,
-    pub nominal: Option<f64>,
     pub state_select: StateSelect,
     /// A parameter whose value shaped the model (an array size, a loop
     /// range, an `if`-equation condition, …) or that is `final`: only the
     /// compiler can change it (recompiling, or reporting why not); the
     /// others can change at run time.
     pub structural: bool,
+    /// The binding of a parameter or constant (variables' bindings become
+    /// equations). Boxed, as `start` is: most variables have neither, and
+    /// a large model has hundreds of thousands of variables.
+    pub binding: Option<Box<FExpr>>,
+    /// The compile-time value of a parameter or constant (Booleans as 0/1).
+    pub value: Option<f64>,
+    pub start: Option<Box<FExpr>>,
+    pub start_value: Option<f64>,
+    /// Units and doc strings are shared between the many variables that
+    /// declare the same one.
+    pub unit: Option<Arc<str>>,
     pub doc: Option<Arc<str>>,
+    /// `displayUnit`, `min`, `max` and `nominal`, out of line: set on few
+    /// variables (read them with [`FlatVar::min`] and its siblings, set
+    /// them through [`FlatVar::rare_mut`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rare: Option<Box<RareAttributes>>,
     /// The declaration in its class.
     pub span: Span,
     /// The declaration of the outermost component on the path, in the
     /// user's model: where to point when talking about this variable.
     pub user_span: Span,
+}
+
+/// The attributes of a [`FlatVar`] that most variables leave unset.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RareAttributes {
+    pub display_unit: Option<Arc<str>>,
+    pub min: Option<f64>,
+    pub max: Option<f64>,
+    pub nominal: Option<f64>,
 }
 
 impl FlatVar {
@@ -127,22 +138,44 @@ impl FlatVar {
             flow: false,
             external_input: false,
             protected: false,
+            fixed: None,
+            state_select: StateSelect::Default,
+            structural: false,
             binding: None,
             value: None,
             start: None,
             start_value: None,
-            fixed: None,
             unit: None,
-            display_unit: None,
-            min: None,
-            max: None,
-            nominal: None,
-            state_select: StateSelect::Default,
-            structural: false,
             doc: None,
+            rare: None,
             span,
             user_span: span,
         }
+    }
+
+    /// `displayUnit`, if declared.
+    pub fn display_unit(&self) -> Option<&Arc<str>> {
+        self.rare.as_ref().and_then(|r| r.display_unit.as_ref())
+    }
+
+    /// `min`, if declared.
+    pub fn min(&self) -> Option<f64> {
+        self.rare.as_ref().and_then(|r| r.min)
+    }
+
+    /// `max`, if declared.
+    pub fn max(&self) -> Option<f64> {
+        self.rare.as_ref().and_then(|r| r.max)
+    }
+
+    /// `nominal`, if declared.
+    pub fn nominal(&self) -> Option<f64> {
+        self.rare.as_ref().and_then(|r| r.nominal)
+    }
+
+    /// The rarely set attributes, to set one (allocated on first use).
+    pub fn rare_mut(&mut self) -> &mut RareAttributes {
+        self.rare.get_or_insert_with(Box::default)
     }
 
     pub fn is_unknown(&self) -> bool {
@@ -762,7 +795,7 @@ impl FlatModel {
             })
         };
         for v in &self.variables {
-            v.binding.iter().chain(&v.start).for_each(&mut look);
+            v.binding.iter().chain(&v.start).for_each(|e| look(e));
         }
         for eq in self.equations.iter().chain(&self.initial_equations) {
             look(&eq.lhs);
@@ -1076,16 +1109,16 @@ impl FlatModel {
         if let Some(u) = &v.unit {
             attrs.push(format!("unit = {}", quote(u)));
         }
-        if let Some(u) = &v.display_unit {
+        if let Some(u) = v.display_unit() {
             attrs.push(format!("displayUnit = {}", quote(u)));
         }
-        if let Some(x) = v.min {
+        if let Some(x) = v.min() {
             attrs.push(format!("min = {}", fmt_num(x)));
         }
-        if let Some(x) = v.max {
+        if let Some(x) = v.max() {
             attrs.push(format!("max = {}", fmt_num(x)));
         }
-        if let Some(x) = v.nominal {
+        if let Some(x) = v.nominal() {
             attrs.push(format!("nominal = {}", fmt_num(x)));
         }
         if let Some(st) = &v.start {
@@ -1143,10 +1176,10 @@ impl FlatModel {
                 start_expr: v.start.as_ref().map(|st| self.expr_text(st)),
                 start: v.start_value.map(|x| JsonNumber::of(x, v.ty)),
                 unit: v.unit.as_deref(),
-                display_unit: v.display_unit.as_deref(),
-                min: v.min,
-                max: v.max,
-                nominal: v.nominal,
+                display_unit: v.display_unit().map(|u| &**u),
+                min: v.min(),
+                max: v.max(),
+                nominal: v.nominal(),
                 doc: v.doc.as_deref(),
             })
             .collect();

@@ -104,7 +104,7 @@ fn add_counter(model: &mut FlatModel, c: Counter, n: usize) {
     let span = c.origin.span;
     let mut var = FlatVar::new(counter_name(model, n), ScalarType::Integer, Variability::Discrete, span);
     var.protected = true;
-    var.start = Some(FExpr::Const(0.0));
+    var.start = Some(Box::new(FExpr::Const(0.0)));
     var.start_value = Some(0.0);
     var.fixed = Some(true);
     var.doc = Some(Arc::from("the index of the next tick of a `sample(start, interval)`"));

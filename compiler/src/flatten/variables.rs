@@ -270,7 +270,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     // A binding that evaluated but has no flat form (it compares
                     // Strings or StateSelect literals) keeps just its value.
                     if let Ok(e) = self.lower_binding(b) {
-                        self.model.variables[vid.0 as usize].binding = Some(e);
+                        self.model.variables[vid.0 as usize].binding = Some(Box::new(e));
                     }
                 }
                 match evaluated {
@@ -322,7 +322,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 };
                 if attr == "start" && matches!(v, Value::Real(_) | Value::Int(_) | Value::Bool(_)) {
                     match self.lower_binding(b) {
-                        Ok(e) => self.model.variables[vid.0 as usize].start = Some(e),
+                        Ok(e) => self.model.variables[vid.0 as usize].start = Some(Box::new(e)),
                         Err(e) => self.report(e),
                     }
                 }
@@ -345,15 +345,17 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         true
                     }
                     ("displayUnit", Value::Str(_)) => {
-                        var.display_unit = interned;
+                        if interned.is_some() {
+                            var.rare_mut().display_unit = interned;
+                        }
                         true
                     }
                     ("min" | "max" | "nominal", v) => match v.as_f64() {
                         Some(x) => {
                             match attr {
-                                "min" => var.min = Some(x),
-                                "max" => var.max = Some(x),
-                                _ => var.nominal = Some(x),
+                                "min" => var.rare_mut().min = Some(x),
+                                "max" => var.rare_mut().max = Some(x),
+                                _ => var.rare_mut().nominal = Some(x),
                             }
                             true
                         }
@@ -394,10 +396,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     fn check_bounds(&mut self, vid: VarId) {
         let v = &self.model.variables[vid.0 as usize];
         let Some(x) = v.value else { return };
-        let below = v.min.is_some_and(|m| x < m);
-        let above = v.max.is_some_and(|m| x > m);
+        let below = v.min().is_some_and(|m| x < m);
+        let above = v.max().is_some_and(|m| x > m);
         if below || above {
-            let (bound, lim) = if below { ("min", v.min) } else { ("max", v.max) };
+            let (bound, lim) = if below { ("min", v.min()) } else { ("max", v.max()) };
             self.diags.push(
                 Diagnostic::error(
                     "E0308",

@@ -609,7 +609,7 @@ fn external_functions_and_objects_compile_to_calls_the_runtime_makes() {
     ));
     let top = m.variables.iter().find(|v| v.name == "top").expect("top");
     assert_eq!(top.value, None, "known only when external code runs");
-    assert!(matches!(&top.binding, Some(FExpr::FnCall(c)) if c.name == "T.xmax"), "{:?}", top.binding);
+    assert!(matches!(top.binding.as_deref(), Some(FExpr::FnCall(c)) if c.name == "T.xmax"), "{:?}", top.binding);
     assert!(
         matches!(&m.equations[0].rhs, FExpr::Binary(_, a, _) if matches!(**a, FExpr::FnCall(_))),
         "{}",

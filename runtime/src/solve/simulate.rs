@@ -1127,7 +1127,7 @@ fn unknown_nominals(model: &FlatModel, sys: &ReducedSystem) -> Vec<Option<f64>> 
         }
     };
     for (i, v) in model.variables.iter().enumerate() {
-        let Some(nominal) = v.nominal.filter(|x| x.is_finite() && *x != 0.0) else { continue };
+        let Some(nominal) = v.nominal().filter(|x| x.is_finite() && *x != 0.0) else { continue };
         let target = match sys.outputs.get(i) {
             Some(Output::Alias { of, .. }) => sys.outputs.get(of.0 as usize),
             o => o,

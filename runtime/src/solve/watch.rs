@@ -151,14 +151,14 @@ impl Checks {
         let mut checks = Checks::default();
         for (k, v) in outputs.iter().enumerate() {
             let var = model.var(*v);
-            if var.min.is_some() || var.max.is_some() {
+            if var.min().is_some() || var.max().is_some() {
                 checks.bounded.push(Bounded {
                     name: var.name.clone(),
                     span: var.span,
                     user_span: var.user_span,
                     output: k,
-                    min: var.min,
-                    max: var.max,
+                    min: var.min(),
+                    max: var.max(),
                 });
             }
         }
@@ -194,10 +194,10 @@ impl Checks {
                 continue;
             }
             let x = value.get(i).copied().unwrap_or(f64::NAN);
-            let below = v.min.is_some_and(|m| x < m);
-            let above = v.max.is_some_and(|m| x > m);
+            let below = v.min().is_some_and(|m| x < m);
+            let above = v.max().is_some_and(|m| x > m);
             if below || above || (x.is_nan() && v.value.is_some_and(f64::is_finite)) {
-                let (bound, lim) = if below { ("min", v.min) } else { ("max", v.max) };
+                let (bound, lim) = if below { ("min", v.min()) } else { ("max", v.max()) };
                 let what = if x.is_nan() {
                     format!("parameter `{}` is not a number for the values given", v.name)
                 } else {
