@@ -86,8 +86,22 @@ fn peak_since(base: isize) -> f64 {
     (PEAK.with(|p| p.get()) - base).max(0) as f64
 }
 
+/// Runs `f` on a thread of its own declared to have the compiler's stack,
+/// so that a compilation inside runs on it and its bytes are counted with
+/// the rest (`compile_bytes` would otherwise start a thread of its own).
+fn counted_with_the_compiler<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    std::thread::scope(|s| {
+        let worker = std::thread::Builder::new().stack_size(vib_compiler::COMPILER_STACK).spawn_scoped(s, || {
+            vib_compiler::declare_stack(vib_compiler::COMPILER_STACK);
+            f()
+        });
+        worker.expect("a thread starts").join().expect("the measurement runs")
+    })
+}
+
 /// Sizes of the chain at one N, and the peak bytes of compiling, reducing
-/// and lowering it.
+/// and lowering it (run inside [`counted_with_the_compiler`], so that the
+/// front end's bytes count too).
 #[derive(Debug)]
 struct Sizes {
     flat_equations: f64,
@@ -139,8 +153,8 @@ type Measure = fn(&Sizes) -> f64;
 /// and the flat equations themselves grow tenfold.
 #[test]
 fn the_mass_chain_grows_linearly_by_every_count() {
-    let small = chain(1_000);
-    let large = chain(10_000);
+    let small = counted_with_the_compiler(|| chain(1_000));
+    let large = counted_with_the_compiler(|| chain(10_000));
     let growth = large.flat_equations / small.flat_equations;
     assert!((growth - 10.0).abs() < 0.1, "flat equations: {small:?} against {large:?}");
     let per_equation = |f: Measure| (f(&small) / small.flat_equations, f(&large) / large.flat_equations);
@@ -321,4 +335,37 @@ fn the_flat_equations_are_freed_before_the_reduction_peaks() {
     );
     let json = |s: &vib_compiler::ReducedSystem| serde_json::to_string(s).expect("serializes");
     assert_eq!(json(&without), json(&with_equations));
+}
+
+/// `vibc run`'s memory peaks in the front end, not in the reduction: the
+/// chain's reduction (N = 2,000, dropping the flat equations as `vibc run`
+/// does), on top of the flat model it reads, stays below the peak of
+/// compiling that model. (Before the reduction dropped the matching, the
+/// sort and index reduction's structures ahead of the initialization, and
+/// the initialization took the DAE's equations instead of copying them,
+/// it peaked above: 43.5 MB against the front end's 42.0 on 2026-12-25,
+/// 31.9 against 39.1 after.)
+#[test]
+fn the_reduction_peaks_below_the_front_end() {
+    let (front_end, model_bytes, reduction, states) = counted_with_the_compiler(|| {
+        let src = include_str!("../../examples/mass_chain.vib");
+        let options = vib_compiler::Options { overrides: vec!["N=2000".into()], ..Default::default() };
+        let base = start_peak();
+        let mut model =
+            vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options).model.expect("compiles");
+        let front_end = peak_since(base);
+        let model_bytes = (CURRENT.with(|c| c.get()) - base) as f64;
+        let at = start_peak();
+        let sys = vib_compiler::reduce_model_dropping_equations(&mut model, &mut Vec::new()).expect("reduces");
+        (front_end, model_bytes, model_bytes + peak_since(at), sys.states.len())
+    });
+    eprintln!(
+        "N = 2,000: front end peak {:.1} MB, leaving the flat model ({:.1} MB); the reduction peaks at {:.1} MB",
+        front_end / 1e6,
+        model_bytes / 1e6,
+        reduction / 1e6
+    );
+    assert_eq!(states, 4_000);
+    assert!(model_bytes > 0.0, "the flat model's bytes are counted on this thread");
+    assert!(reduction < front_end, "reduction {reduction} B against the front end's {front_end} B");
 }

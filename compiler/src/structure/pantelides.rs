@@ -46,6 +46,11 @@ impl IndexReduced {
     pub fn highest(&self, i: usize) -> bool {
         self.var_diff[i].is_none()
     }
+
+    /// The DAE alone, the index reduction's own structures dropped.
+    pub fn into_dae(self) -> Dae {
+        self.dae
+    }
 }
 
 struct State {

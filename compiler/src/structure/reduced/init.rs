@@ -1,7 +1,8 @@
 //! The initialization system of the reduced system.
 //!
-//! In: the flat model, the index-reduced equations and the chosen states
-//! and algebraic unknowns. Out: [`Initialization`] — every symbol unknown;
+//! In: the flat model, the index-reduced DAE (its equations taken: the
+//! reduced system has its own copies) and the chosen states and algebraic
+//! unknowns. Out: [`Initialization`] — every symbol unknown;
 //! the system's equations plus `v = start` for `fixed` variables (through
 //! aliases), the model's initial equations, and `x = start` for the states
 //! nothing else fixes (W0401); redundant but consistent conditions dropped
@@ -15,29 +16,35 @@ use crate::diagnostic::{Diagnostic, Span};
 use crate::flatten::flat::{FlatModel, Origin, VarId};
 use crate::fmt::fmt_num;
 use crate::graph::matching::{maximum_matching, overdetermined, GrowingMatching, Incidence};
+use crate::structure::dae::Dae;
 use crate::symbolic::{ExprId, ExprPool, Sym};
 use rustc_hash::FxHashMap as HashMap;
 
 /// Builds the initialization system and checks its balance.
 pub(super) fn initialization(
     model: &FlatModel,
-    ir: &mut crate::structure::pantelides::IndexReduced,
+    dae: &mut Dae,
     states: &[Sym],
     algebraic: &[Sym],
     diags: &mut Vec<Diagnostic>,
 ) -> Result<Initialization, Diagnostic> {
-    let pool = &mut ir.dae.pool;
+    // The system's equations are the first conditions: taken from the DAE
+    // (the reduced system has its own copies) with room for the rest.
+    let system = std::mem::take(&mut dae.equations);
+    let n_fixed = model.variables.iter().filter(|v| v.fixed == Some(true) && v.is_unknown()).count();
+    let mut equations: Vec<(ExprId, Origin)> =
+        Vec::with_capacity(system.len() + n_fixed + model.initial_equations.len());
+    equations.extend(system.into_iter().map(|e| (e.residual, e.origin)));
+    let pool = &mut dae.pool;
     let mut unknowns: Vec<Sym> = states.to_vec();
     unknowns.extend(states.iter().map(|s| s.der()));
     unknowns.extend(algebraic.iter().copied());
     unknowns.sort();
     unknowns.dedup();
     let index: HashMap<Sym, usize> = unknowns.iter().enumerate().map(|(i, s)| (*s, i)).collect();
-    let mut equations: Vec<(ExprId, Origin)> =
-        ir.dae.equations.iter().map(|e| (e.residual, e.origin.clone())).collect();
     let n_system = equations.len();
     // `fixed = true` start values, through aliases.
-    let varies = ir.dae.varies.clone();
+    let varies = &dae.varies;
     let dep = |s: Sym| varies[s.var.0 as usize];
     for (i, v) in model.variables.iter().enumerate() {
         if v.fixed != Some(true) || !v.is_unknown() {
@@ -47,7 +54,7 @@ pub(super) fn initialization(
         // by a `when`), `fixed = true` fixes `pre(v) = start`, which is how
         // the runtime starts every `pre` value; the variable itself follows
         // from its equation (specification §8.6).
-        let discrete = v.is_discrete() || ir.dae.held[i];
+        let discrete = v.is_discrete() || dae.held[i];
         if discrete {
             continue;
         }
@@ -59,9 +66,9 @@ pub(super) fn initialization(
             Some(e) => pool.from_flat(e, &dep),
             None => pool.constant(v.start_value.unwrap_or(0.0)),
         };
-        let value = match &ir.dae.aliases[i] {
+        let value = match &dae.aliases[i] {
             None => pool.var(VarId(i as u32)),
-            Some(_) => crate::structure::dae::alias_expr(pool, &ir.dae.aliases, Sym::new(VarId(i as u32)), &dep),
+            Some(_) => crate::structure::dae::alias_expr(pool, &dae.aliases, Sym::new(VarId(i as u32)), &dep),
         };
         let decided = pool.sub(value, start);
         if pool.as_const(decided).is_some() {
@@ -92,7 +99,7 @@ pub(super) fn initialization(
         let l = pool.from_flat(&eq.lhs, &dep);
         let r = pool.from_flat(&eq.rhs, &dep);
         let res = pool.sub(l, r);
-        let res = crate::structure::dae::substitute_aliases(pool, &ir.dae.aliases, res, &dep, &mut cache);
+        let res = crate::structure::dae::substitute_aliases(pool, &dae.aliases, res, &dep, &mut cache);
         equations.push((res, eq.origin.clone()));
     }
     let row = |pool: &ExprPool, e: ExprId| -> Vec<u32> {
@@ -101,10 +108,9 @@ pub(super) fn initialization(
         r.dedup();
         r
     };
-    let mut rows: Vec<Vec<u32>> = equations.iter().map(|(e, _)| row(pool, *e)).collect();
-    let mut m = maximum_matching(&Incidence { n_vars: unknowns.len(), eq_vars: rows.clone() });
+    let mut inc = Incidence { n_vars: unknowns.len(), eq_vars: equations.iter().map(|(e, _)| row(pool, *e)).collect() };
+    let mut m = maximum_matching(&inc);
     if m.size() < equations.len() {
-        let inc = Incidence { n_vars: unknowns.len(), eq_vars: rows.clone() };
         let (eqs, _) = overdetermined(&inc, &m);
         // Redundant conditions that the start values satisfy (say, both
         // coordinates of a pendulum fixed on its circle) are dropped with a
@@ -157,15 +163,14 @@ pub(super) fn initialization(
                 keep[k - 1]
             });
             let mut k = 0;
-            rows.retain(|_| {
+            inc.eq_vars.retain(|_| {
                 k += 1;
                 keep[k - 1]
             });
-            m = maximum_matching(&Incidence { n_vars: unknowns.len(), eq_vars: rows.clone() });
+            m = maximum_matching(&inc);
         }
     }
     if m.size() < equations.len() {
-        let inc = Incidence { n_vars: unknowns.len(), eq_vars: rows };
         let (eqs, _) = overdetermined(&inc, &m);
         let conditions: Vec<&(ExprId, Origin)> = eqs.iter().map(|e| &equations[*e as usize]).collect();
         let mut d = Diagnostic::error("E0406", "the initial conditions over-determine the model");
@@ -193,7 +198,7 @@ pub(super) fn initialization(
     // independent of the conditions so far is one augmenting-path search
     // from it in the current matching (see `GrowingMatching`).
     let mut added = Vec::new();
-    let mut growing = GrowingMatching::new(Incidence { n_vars: unknowns.len(), eq_vars: rows }, m);
+    let mut growing = GrowingMatching::new(inc, m);
     for s in states {
         if growing.size() == unknowns.len() {
             break;

@@ -104,7 +104,7 @@ fn reduce(
     if potential.is_empty() {
         flat.release();
     }
-    let (mut ir, sel) = match reduce_and_select(model, dae, &potential) {
+    let (ir, sel) = match reduce_and_select(model, dae, &potential) {
         Ok(done) => done,
         // Honouring the preference needs more differentiation than the
         // model allows: choose among the states it writes `der` of.
@@ -201,41 +201,44 @@ fn reduce(
             tearing: tearing.iter().map(|c| unknown_of_col(*c)).collect(),
         });
     }
+    // The matching, the sort and index reduction's structures are done
+    // with: from here on only the DAE is read. Dropped before the
+    // initialization and the elimination add to the pool, they no longer
+    // lift the reduction's peak above the front end's (the 2,000-mass
+    // chain: 43.5 → 31.9 MB with the initialization taking the DAE's
+    // equations, against the front end's 39.1; scaling_tests).
+    drop((rows, inc, m, blocks, slot, state_of, sel));
+    let index = ir.index;
+    let mut dae = ir.into_dae();
     // The initialization solves for every unknown, eliminated or not.
-    let initialization = initialization(model, &mut ir, &states, &algebraic, diags)?;
-    let eliminated_unknowns = super::observed::eliminate(
-        model,
-        &mut ir.dae.pool,
-        &mut equations,
-        &mut reduced_blocks,
-        &states,
-        &mut algebraic,
-    );
-    let jacobian = jacobian_pattern(&ir.dae.pool, &equations, &states, &algebraic);
+    let initialization = initialization(model, &mut dae, &states, &algebraic, diags)?;
+    let eliminated_unknowns =
+        super::observed::eliminate(model, &mut dae.pool, &mut equations, &mut reduced_blocks, &states, &mut algebraic);
+    let jacobian = jacobian_pattern(&dae.pool, &equations, &states, &algebraic);
     let cx = super::discrete::Context {
         model,
-        aliases: &ir.dae.aliases,
-        varies: &ir.dae.varies,
+        aliases: &dae.aliases,
+        varies: &dae.varies,
         states: &states,
         observed: &eliminated_unknowns.observed,
         derivatives: &eliminated_unknowns.derivatives,
     };
-    let discrete = super::discrete::discrete(&cx, &mut ir.dae.pool)?;
+    let discrete = super::discrete::discrete(&cx, &mut dae.pool)?;
 
-    functions_differentiable(call_span, &mut ir.dae.pool)?;
+    functions_differentiable(call_span, &mut dae.pool)?;
 
     let names: Vec<String> = model.variables.iter().map(|v| v.name.clone()).collect();
-    let outputs = outputs(model, &ir.dae, &states, &algebraic, &eliminated_unknowns.observed);
+    let outputs = outputs(model, &dae, &states, &algebraic, &eliminated_unknowns.observed);
     let mut sys = ReducedSystem {
         name: model.name.clone(),
-        pool: std::mem::take(&mut ir.dae.pool),
+        pool: std::mem::take(&mut dae.pool),
         names,
         states,
         algebraic,
         dummy_derivatives,
         equations,
         blocks: reduced_blocks,
-        index: ir.index,
+        index,
         jacobian,
         outputs,
         initialization,
