@@ -99,6 +99,15 @@ fn counted_with_the_compiler<T: Send>(f: impl FnOnce() -> T + Send) -> T {
     })
 }
 
+/// `examples/mass_chain.vib` with `n` masses, compiled (on this thread
+/// when it was declared to have the compiler's stack, as in
+/// [`counted_with_the_compiler`]).
+fn mass_chain(n: usize) -> vib_compiler::FlatModel {
+    let src = include_str!("../../examples/mass_chain.vib");
+    let options = vib_compiler::Options { overrides: vec![format!("N={n}")], ..Default::default() };
+    vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options).model.expect("the chain compiles")
+}
+
 /// Sizes of the chain at one N, and the peak bytes of compiling, reducing
 /// and lowering it (run inside [`counted_with_the_compiler`], so that the
 /// front end's bytes count too).
@@ -119,11 +128,8 @@ struct Sizes {
 }
 
 fn chain(n: usize) -> Sizes {
-    let src = include_str!("../../examples/mass_chain.vib");
-    let options = vib_compiler::Options { overrides: vec![format!("N={n}")], ..Default::default() };
     let base = start_peak();
-    let c = vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options);
-    let model = c.model.expect("the chain compiles");
+    let model = mass_chain(n);
     let sys = vib_compiler::reduce_model(&model, &mut Vec::new()).expect("reduces");
     let sizes = (model.equations.len(), model.variables.len(), sys.states.len() + sys.algebraic.len(), sys.pool.len());
     let pool_insertions = sys.pool.insertions();
@@ -227,9 +233,7 @@ fn a_streamed_run_does_not_grow_with_its_output() {
 /// same in both.)
 #[test]
 fn a_single_run_integrates_without_the_compiled_model() {
-    let src = include_str!("../../examples/mass_chain.vib");
-    let options = vib_compiler::Options { overrides: vec!["N=2000".into()], ..Default::default() };
-    let compiled = vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options).model.expect("compiles");
+    let compiled = mass_chain(2_000);
     let mut exp = crate::Experiment::of(&compiled);
     exp.stop = 0.05;
     exp.interval = 0.01;
@@ -265,9 +269,7 @@ fn a_single_run_integrates_without_the_compiled_model() {
 /// same, to the bit.
 #[test]
 fn a_simulator_started_once_drops_its_initialization_before_the_integration_tape() {
-    let src = include_str!("../../examples/mass_chain.vib");
-    let options = vib_compiler::Options { overrides: vec!["N=2000".into()], ..Default::default() };
-    let compiled = vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options).model.expect("compiles");
+    let compiled = mass_chain(2_000);
     let model = compiled.clone();
     let mut exp = crate::Experiment::of(&model);
     exp.stop = 0.05;
@@ -304,9 +306,7 @@ fn a_simulator_started_once_drops_its_initialization_before_the_integration_tape
 /// the same, to the byte of its serialized form.
 #[test]
 fn the_flat_equations_are_freed_before_the_reduction_peaks() {
-    let src = include_str!("../../examples/mass_chain.vib");
-    let options = vib_compiler::Options { overrides: vec!["N=2000".into()], ..Default::default() };
-    let compiled = vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options).model.expect("compiles");
+    let compiled = mass_chain(2_000);
     // Each copy made on this thread, so that its bytes and their freeing
     // are counted here.
     let kept = compiled.clone();
@@ -348,11 +348,8 @@ fn the_flat_equations_are_freed_before_the_reduction_peaks() {
 #[test]
 fn the_reduction_peaks_below_the_front_end() {
     let (front_end, model_bytes, reduction, states) = counted_with_the_compiler(|| {
-        let src = include_str!("../../examples/mass_chain.vib");
-        let options = vib_compiler::Options { overrides: vec!["N=2000".into()], ..Default::default() };
         let base = start_peak();
-        let mut model =
-            vib_compiler::compile_bytes("mass_chain.vib", src.as_bytes(), &options).model.expect("compiles");
+        let mut model = mass_chain(2_000);
         let front_end = peak_since(base);
         let model_bytes = (CURRENT.with(|c| c.get()) - base) as f64;
         let at = start_peak();

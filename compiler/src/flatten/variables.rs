@@ -345,9 +345,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         true
                     }
                     ("displayUnit", Value::Str(_)) => {
-                        if interned.is_some() {
-                            var.rare_mut().display_unit = interned;
-                        }
+                        var.rare_mut().display_unit = interned;
                         true
                     }
                     ("min" | "max" | "nominal", v) => match v.as_f64() {
