@@ -294,12 +294,12 @@ fn compile_with(mut sources: SourceMap, user_file: Option<FileId>, opts: &Option
         return done(&classes, diags, clock.laps);
     }
 
-    let (tree, eval) =
+    let (mut tree, eval) =
         instantiate::instantiate(&classes, root, |root_inst, _| overrides_mod(&overrides, root_inst), &mut diags);
     check_overrides(&tree, &overrides, set_file, &mut diags);
     classes.drain_diagnostics(&mut diags);
     clock.lap("instantiate");
-    let model = flatten::flatten(&tree, &classes, eval, &mut diags);
+    let model = flatten::flatten(&mut tree, &classes, eval, &mut diags);
     classes.drain_diagnostics(&mut diags);
     clock.lap("flatten");
     let front_end_ok = !diags.iter().any(|d| d.is_error());
@@ -535,10 +535,10 @@ fn check_overrides(
                 diags.push(
                     Diagnostic::error(
                         "E0309",
-                        format!("--set `{}`: `{}` is a variable, not a parameter", o.name.dotted(), n.path),
+                        format!("--set `{}`: `{}` is a variable, not a parameter", o.name.dotted(), tree.path(node)),
                     )
                     .at(o.name.span, "not a parameter")
-                    .hint(format!("to change its initial value, use `--set {}.start=...`", n.path)),
+                    .hint(format!("to change its initial value, use `--set {}.start=...`", tree.path(node))),
                 );
             }
         }

@@ -274,7 +274,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         "cannot connect `{}` to `{}`: `{}` is not a connector but {what}",
                         cref_text(a),
                         cref_text(b),
-                        node.path
+                        self.tree.path(n)
                     ),
                 )
                 .at(c.span, "only connectors can be connected")
@@ -283,7 +283,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     .children
                     .iter()
                     .filter(|ch| self.tree.node(**ch).connector)
-                    .map(|ch| format!("`{}`", self.tree.node(*ch).path))
+                    .map(|ch| format!("`{}`", self.tree.path(*ch)))
                     .collect();
                 if !conns.is_empty() {
                     d = d.hint(format!("connect one of its connectors: {}", conns.join(", ")));
@@ -299,6 +299,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     /// connection (element-wise for arrays of connectors).
     fn pair_connectors(&mut self, na: InstId, nb: InstId, a_out: bool, b_out: bool, span: Span) {
         let (x, y) = (self.tree.node(na), self.tree.node(nb));
+        let (x_path, y_path) = (self.tree.path(na), self.tree.path(nb));
         let shape_a = self.connector_shape(na);
         let shape_b = self.connector_shape(nb);
         if shape_a != shape_b {
@@ -315,19 +316,15 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             };
             let ta = self.type_desc(na);
             let tb = self.type_desc(nb);
-            let mut d =
-                Diagnostic::error("E0301", format!("cannot connect `{}` ({ta}) to `{}` ({tb})", x.path, y.path))
-                    .at(span, "incompatible connectors")
-                    .note(format!("`{}` has: {}", x.path, describe(&shape_a)))
-                    .note(format!("`{}` has: {}", y.path, describe(&shape_b)));
+            let mut d = Diagnostic::error("E0301", format!("cannot connect `{x_path}` ({ta}) to `{y_path}` ({tb})"))
+                .at(span, "incompatible connectors")
+                .note(format!("`{x_path}` has: {}", describe(&shape_a)))
+                .note(format!("`{y_path}` has: {}", describe(&shape_b)));
             if let (InstKind::Array { len: la, .. }, InstKind::Array { len: lb, .. }) = (&x.kind, &y.kind) {
                 if la != lb {
                     d = Diagnostic::error(
                         "E0301",
-                        format!(
-                            "cannot connect arrays of different sizes: `{}` has {la}, `{}` has {lb}",
-                            x.path, y.path
-                        ),
+                        format!("cannot connect arrays of different sizes: `{x_path}` has {la}, `{y_path}` has {lb}"),
                     )
                     .at(span, "size mismatch");
                 }
@@ -448,7 +445,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             let mut names: Vec<String> = Vec::new();
             for v in vars {
                 let name = match owner[v] {
-                    Some(n) => this.tree.node(n).path.clone(),
+                    Some(n) => this.tree.path(n),
                     None => this.model.variables[v].name.rsplit_once('.').map_or(String::new(), |(c, _)| c.to_string()),
                 };
                 if names.last() != Some(&name) {

@@ -30,7 +30,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             self.binding_equations(c);
         }
         let mut env: Vec<(&'a str, i64)> = Vec::new();
-        let component: Arc<str> = Arc::from(node.path.as_str());
+        let component: Arc<str> = Arc::from(tree.path(id));
         for (eq, lexical) in equations {
             let origin = self.origin_of(&component, *lexical);
             self.equation(eq, id, *lexical, &origin, &mut env, false);
@@ -515,7 +515,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 }
             },
             Ok(Value::Bool(false)) => {
-                let path = self.tree.node(scope).path.clone();
+                let path = self.tree.path(scope);
                 let whose = if path.is_empty() { String::new() } else { format!(" in `{path}`") };
                 let mut d = if warning {
                     Diagnostic::warning("W0308", format!("assertion failed{whose} (level = warning): {message}"))

@@ -318,7 +318,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     pub(super) fn algorithms(&mut self) {
         let tree = self.tree;
         for alg in &tree.algorithms {
-            let component: Arc<str> = Arc::from(tree.node(alg.instance).path.as_str());
+            let component: Arc<str> = Arc::from(tree.path(alg.instance));
             let class = self.intern(self.classes.full_name(alg.lexical));
             let origin = Origin { kind: OriginKind::Equation { component, class }, span: alg.section.span };
             let outer = self.eval.lexical.replace(alg.lexical);

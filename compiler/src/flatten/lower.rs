@@ -213,9 +213,10 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
     pub(super) fn node_expr(&self, id: InstId, span: Span) -> R<Lowered> {
         let node = self.tree.node(id);
         if let InstKind::Scalar { ty: crate::instantiate::classes::Builtin::Enumeration, .. } = node.kind {
-            return Err(Diagnostic::error("E0306", format!("`{}` is an enumeration value, not a number", node.path))
+            let path = self.tree.path(id);
+            return Err(Diagnostic::error("E0306", format!("`{path}` is an enumeration value, not a number"))
                 .at(span, "enumeration used as a number")
-                .hint(format!("compare it with a literal, e.g. `{} == StateSelect.prefer`", node.path))
+                .hint(format!("compare it with a literal, e.g. `{path} == StateSelect.prefer`"))
                 .into());
         }
         match &node.kind {
@@ -242,20 +243,17 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
             InstKind::Model { class, .. } => {
                 let what = if node.connector { "connector" } else { "component" };
+                let path = self.tree.path(id);
                 let mut d = Diagnostic::error(
                     "E0306",
-                    format!(
-                        "`{}` is a {what} of class `{}`, not a variable",
-                        node.path,
-                        self.classes.full_name(*class)
-                    ),
+                    format!("`{path}` is a {what} of class `{}`, not a variable", self.classes.full_name(*class)),
                 )
                 .at(span, format!("{what} used as a value"));
                 let names: Vec<&str> = node.children.iter().map(|c| self.tree.node(*c).name.as_str()).collect();
                 if !names.is_empty() {
                     d = d.hint(format!(
                         "use one of its variables: {}",
-                        names.iter().map(|n| format!("`{}.{n}`", node.path)).collect::<Vec<_>>().join(", ")
+                        names.iter().map(|n| format!("`{path}.{n}`")).collect::<Vec<_>>().join(", ")
                     ));
                 }
                 Err(d.into())

@@ -41,6 +41,7 @@ mod variables;
 use crate::diagnostic::{Diagnostic, Span};
 use crate::instantiate::classes::Classes;
 use crate::instantiate::eval::{EvalError, Evaluator};
+use crate::instantiate::modification::ModItem;
 use crate::instantiate::{InstId, InstKind, InstanceTree};
 use flat::*;
 use std::collections::HashMap;
@@ -113,6 +114,10 @@ struct Connect {
 
 pub struct Flattener<'t, 'a, 'c> {
     tree: &'t InstanceTree<'a>,
+    /// The scalars' attribute modifiers, by node, taken out of the tree
+    /// ([`InstanceTree::take_attributes`]); `fill_attributes` reads and
+    /// frees them.
+    attributes: Vec<Vec<ModItem<'a>>>,
     classes: &'c Classes<'a>,
     eval: Evaluator,
     var_of: Vec<Option<VarId>>,
@@ -139,14 +144,17 @@ pub struct Flattener<'t, 'a, 'c> {
 
 /// Flattens an instance tree. Errors are appended to `diags`.
 pub fn flatten<'a>(
-    tree: &InstanceTree<'a>,
+    tree: &mut InstanceTree<'a>,
     classes: &Classes<'a>,
     eval: Evaluator,
     diags: &mut Vec<Diagnostic>,
 ) -> FlatModel {
     let root_def = classes.def(tree.root_class);
+    let attributes = tree.take_attributes();
+    let tree = &*tree;
     let mut f = Flattener {
         tree,
+        attributes,
         classes,
         eval,
         var_of: vec![None; tree.nodes.len()],

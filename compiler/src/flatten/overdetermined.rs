@@ -281,8 +281,8 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         "E0306",
                         format!(
                             "two definite roots in one connected part of the connection graph: `{}` and `{}`",
-                            self.tree.node(nodes[other]).path,
-                            self.tree.node(nodes[r]).path
+                            self.tree.path(nodes[other]),
+                            self.tree.path(nodes[r])
                         ),
                     )
                     .at(span, "second root")
@@ -323,7 +323,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 self.diags.push(
                     Diagnostic::error(
                         "E0306",
-                        format!("no root in the connection graph part of `{}`", self.tree.node(*node).path),
+                        format!("no root in the connection graph part of `{}`", self.tree.path(*node)),
                     )
                     .at(self.tree.node(*node).span, "declared here")
                     .hint("some component must call `Connections.root` or `Connections.potentialRoot` on it (MultiBody: a `world` or a body)"),
@@ -353,8 +353,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         match residues {
             Ok(r) => {
                 let zero = super::lower::map1(r.clone(), &mut |_| super::flat::FExpr::Const(0.0));
-                let members: std::sync::Arc<[String]> =
-                    vec![self.tree.node(a).path.clone(), self.tree.node(b).path.clone()].into();
+                let members: std::sync::Arc<[String]> = vec![self.tree.path(a), self.tree.path(b)].into();
                 let origin = super::flat::Origin { kind: OriginKind::Connection { members }, span };
                 self.push_equations(zero, r, origin, span, false);
             }

@@ -39,7 +39,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         self.diags.push(
                             Diagnostic::error(
                                 "E0310",
-                                format!("`{}`: enumeration variables are not supported yet", node.path),
+                                format!("`{}`: enumeration variables are not supported yet", tree.path(id)),
                             )
                             .at(node.span, "declared here")
                             .hint("make it a parameter, or use an Integer"),
@@ -66,7 +66,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     ast::Variability::Continuous if ty != ScalarType::Real => Variability::Discrete,
                     ast::Variability::Continuous => Variability::Continuous,
                 };
-                let mut v = FlatVar::new(node.path.clone(), ty, variability, node.span);
+                let mut v = FlatVar::new(tree.path(id), ty, variability, node.span);
                 v.causality = match node.prefixes.causality {
                     ast::Causality::Input => Causality::Input,
                     ast::Causality::Output => Causality::Output,
@@ -126,7 +126,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
             }
             let doc = node.decl.and_then(|d| d.doc.clone());
             self.model.enumerations.push(super::flat::FlatEnumeration {
-                name: node.path.clone(),
+                name: tree.path(id),
                 ty: e.ty,
                 value: e.literal,
                 literals,
@@ -239,12 +239,15 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
         }
     }
 
-    /// Evaluates bindings and attributes of every variable.
+    /// Evaluates bindings and attributes of every variable, and frees the
+    /// attribute modifiers: nothing reads them after this.
     pub(super) fn fill_attributes(&mut self) {
         let tree = self.tree;
+        let attributes = std::mem::take(&mut self.attributes);
         for (i, node) in tree.nodes.iter().enumerate() {
             let Some(vid) = self.var_of[i] else { continue };
-            let InstKind::Scalar { attrs, binding, .. } = &node.kind else { continue };
+            let InstKind::Scalar { binding, .. } = &node.kind else { continue };
+            let attrs = &attributes[i];
             let id = InstId(i as u32);
             let is_param = matches!(
                 self.model.variables[vid.0 as usize].variability,
@@ -276,7 +279,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                 match evaluated {
                     Ok(v) => self.model.variables[vid.0 as usize].value = scalar_number(&v),
                     Err(EvalError::NotParameter { name, span }) => self.diags.push(
-                        Diagnostic::error("E0314", format!("parameter `{}` depends on the variable `{name}`", node.path))
+                        Diagnostic::error("E0314", format!("parameter `{}` depends on the variable `{name}`", tree.path(id)))
                             .at(span, "varies in time")
                             .also(node.span, "parameter declared here")
                             .hint("a parameter is constant during a simulation; make this a variable, or bind it to parameters only"),
@@ -287,7 +290,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     Err(e) => self.report(e),
                 }
             }
-            for item in &attrs.items {
+            for item in attrs {
                 let Some(b) = &item.m.binding else { continue };
                 let attr = item.name.name.as_str();
                 let allowed = crate::instantiate::REAL_ATTRIBUTES.contains(&attr);
@@ -308,7 +311,7 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                         self.diags.push(
                             Diagnostic::error(
                                 "E0305",
-                                format!("attribute `{attr}` of `{}` must be a parameter expression", node.path),
+                                format!("attribute `{attr}` of `{}` must be a parameter expression", tree.path(id)),
                             )
                             .at(b.expr.span, "depends on a variable")
                             .also(span, format!("`{name}` varies in time")),
@@ -380,7 +383,11 @@ impl<'t, 'a, 'c> Flattener<'t, 'a, 'c> {
                     self.diags.push(
                         Diagnostic::error(
                             "E0306",
-                            format!("attribute `{attr}` of `{}` must be {want}, found {}", node.path, v.type_name()),
+                            format!(
+                                "attribute `{attr}` of `{}` must be {want}, found {}",
+                                tree.path(id),
+                                v.type_name()
+                            ),
                         )
                         .at(b.expr.span, "wrong type"),
                     );

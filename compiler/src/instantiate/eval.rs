@@ -183,11 +183,11 @@ impl Evaluator {
                                 here.children.iter().map(|c| cx.nodes[c.0 as usize].name.as_str()).collect();
                             let mut d = Diagnostic::error(
                                 "E0202",
-                                format!("`{}` has no element `{}`", here.path, part.ident.name),
+                                format!("`{}` has no element `{}`", super::path(cx.nodes, node), part.ident.name),
                             )
                             .at(part.ident.span, "unknown element");
                             if let Some(b) = did_you_mean(&part.ident.name, names.iter().copied()) {
-                                d = d.hint(format!("did you mean `{}.{b}`?", here.path));
+                                d = d.hint(format!("did you mean `{}.{b}`?", super::path(cx.nodes, node)));
                             }
                             return Err(d.into());
                         }
@@ -195,7 +195,7 @@ impl Evaluator {
                     InstKind::Array { .. } => {
                         return Err(Diagnostic::error(
                             "E0306",
-                            format!("`{}` is an array; select an element first", here.path),
+                            format!("`{}` is an array; select an element first", super::path(cx.nodes, node)),
                         )
                         .at(part.ident.span, "element of an array")
                         .hint(format!("write `{}[i].{}`", here.name, part.ident.name))
@@ -204,7 +204,12 @@ impl Evaluator {
                     InstKind::Scalar { ty, .. } => {
                         return Err(Diagnostic::error(
                             "E0202",
-                            format!("`{}` is a {} and has no element `{}`", here.path, ty.name(), part.ident.name),
+                            format!(
+                                "`{}` is a {} and has no element `{}`",
+                                super::path(cx.nodes, node),
+                                ty.name(),
+                                part.ident.name
+                            ),
                         )
                         .at(part.ident.span, "unknown element")
                         .into())
@@ -231,7 +236,7 @@ impl Evaluator {
             InstKind::Array { len, .. } => len,
             InstKind::Error => return Err(EvalError::Silent),
             _ => {
-                return Err(Diagnostic::error("E0306", format!("`{}` is not an array", here.path))
+                return Err(Diagnostic::error("E0306", format!("`{}` is not an array", super::path(cx.nodes, node)))
                     .at(e.span, "cannot index a scalar")
                     .into())
             }
@@ -247,7 +252,7 @@ impl Evaluator {
         if i < 1 || i as usize > len {
             return Err(Diagnostic::error(
                 "E0303",
-                format!("index {i} is out of range for `{}` of size {len}", here.path),
+                format!("index {i} is out of range for `{}` of size {len}", super::path(cx.nodes, node)),
             )
             .at(e.span, format!("valid indices are 1 to {len}"))
             .also(here.span, format!("`{}` declared here", here.name))
@@ -561,7 +566,10 @@ impl Evaluator {
         let mut candidates: Vec<&str> = here.children.iter().map(|c| nodes[c.0 as usize].name.as_str()).collect();
         candidates.extend(env.iter().map(|(n, _)| *n));
         candidates.extend(["time", "pi"]);
-        let scope_desc = if here.path.is_empty() { "the model".to_string() } else { format!("`{}`", here.path) };
+        let scope_desc = match super::path(nodes, scope) {
+            p if p.is_empty() => "the model".to_string(),
+            p => format!("`{p}`"),
+        };
         let mut d = Diagnostic::error("E0202", format!("unknown variable `{}`", first.name))
             .at(first.span, format!("not found in {scope_desc}"));
         if let Some(b) = did_you_mean(&first.name, candidates.iter().copied()) {
@@ -591,9 +599,8 @@ impl Evaluator {
             return Err(EvalError::Silent);
         };
         if let Some(pos) = self.active.iter().position(|a| *a == id) {
-            let mut chain: Vec<&str> =
-                self.active[pos..].iter().map(|a| cx.nodes[a.0 as usize].path.as_str()).collect();
-            chain.push(&inst.path);
+            let mut chain: Vec<String> = self.active[pos..].iter().map(|a| super::path(cx.nodes, *a)).collect();
+            chain.push(super::path(cx.nodes, id));
             let mut d = Diagnostic::error("E0304", format!("cyclic parameter binding: {}", chain.join(" → ")))
                 .at(inst.span, "this parameter depends on itself")
                 .hint("break the cycle by giving one of these parameters a literal value");
@@ -604,12 +611,14 @@ impl Evaluator {
             self.failed.extend(members);
             return Err(d.into());
         }
-        let source = binding.clone().or_else(|| attrs.item("start").and_then(|s| s.m.binding.clone()));
+        let source =
+            binding.clone().or_else(|| super::modification::item(attrs, "start").and_then(|s| s.m.binding.clone()));
         let Some(b) = source else {
             let user = super::user_span(cx.nodes, id);
-            let mut d = Diagnostic::error("E0305", format!("parameter `{}` has no value", inst.path));
+            let inst_path = super::path(cx.nodes, id);
+            let mut d = Diagnostic::error("E0305", format!("parameter `{inst_path}` has no value"));
             d = if user != inst.span {
-                d.at(user, format!("`{}` is not given a value here", inst.path))
+                d.at(user, format!("`{inst_path}` is not given a value here"))
                     .also(inst.span, "declared without a value")
             } else {
                 d.at(inst.span, "declared without a value")
@@ -617,7 +626,7 @@ impl Evaluator {
             if at != inst.span && at != user {
                 d = d.also(at, "value needed here");
             }
-            let (comp, param) = inst.path.rsplit_once('.').unwrap_or(("", &inst.path));
+            let (comp, param) = inst_path.rsplit_once('.').unwrap_or(("", &inst_path));
             let example = if comp.is_empty() {
                 format!("`parameter Real {param} = ...;`")
             } else {
@@ -625,8 +634,7 @@ impl Evaluator {
             };
             return Err(d
                 .hint(format!(
-                    "give it a value with a modifier such as {example}, or on the command line with `--set {}=...`",
-                    inst.path
+                    "give it a value with a modifier such as {example}, or on the command line with `--set {inst_path}=...`"
                 ))
                 .into());
         };
@@ -650,7 +658,12 @@ impl Evaluator {
             | (Builtin::Enumeration, v @ (Value::Real(_) | Value::Int(_) | Value::Bool(_) | Value::Str(_))) => {
                 return Err(Diagnostic::error(
                     "E0306",
-                    format!("`{}` is {} but its value is {}", inst.path, article(ty.name()), article(v.type_name())),
+                    format!(
+                        "`{}` is {} but its value is {}",
+                        super::path(cx.nodes, id),
+                        article(ty.name()),
+                        article(v.type_name())
+                    ),
                 )
                 .at(b.expr.span, format!("{} value", v.type_name()))
                 .also(inst.span, format!("declared {}", ty.name()))
@@ -843,7 +856,7 @@ impl Evaluator {
                     }
                     self.param_value(cx, id, span)
                 }
-                _ => Err(EvalError::NotParameter { name: inst.path.clone(), span }),
+                _ => Err(EvalError::NotParameter { name: super::path(cx.nodes, id), span }),
             },
             InstKind::Array { .. } => {
                 let kids = inst.children.clone();
@@ -864,7 +877,7 @@ impl Evaluator {
                 Ok(Value::Record(Box::new(crate::value::Record { class, fields })))
             }
             InstKind::Model { .. } => {
-                Err(Diagnostic::error("E0306", format!("`{}` is a component, not a value", inst.path))
+                Err(Diagnostic::error("E0306", format!("`{}` is a component, not a value", super::path(cx.nodes, id)))
                     .at(span, "component used as a value")
                     .into())
             }
@@ -910,7 +923,7 @@ impl Evaluator {
         if name == "Connections.isRoot" {
             return Ok(Value::Bool(graph.roots.contains(&id)));
         }
-        let path = |id: InstId| cx.nodes[id.0 as usize].path.clone();
+        let path = |id: InstId| super::path(cx.nodes, id);
         let Some(&Some(other)) = graph.partner.get(&id) else {
             return Err(Diagnostic::error(
                 "E0306",
@@ -1202,8 +1215,9 @@ impl Evaluator {
             }
             _ => {
                 // getInstanceName(): the instance the call is written in.
-                let path = &cx.nodes.get(scope.0 as usize).map(|n| n.path.clone()).unwrap_or_default();
-                Ok(Value::Str(path.clone()))
+                let path =
+                    if (scope.0 as usize) < cx.nodes.len() { super::path(cx.nodes, scope) } else { String::new() };
+                Ok(Value::Str(path))
             }
         }
     }

@@ -38,7 +38,7 @@ impl<'a> Instantiator<'a, '_, '_> {
         for (leaf, b) in found {
             if let InstKind::Scalar { binding, attrs, .. } = &mut self.nodes[leaf.0 as usize].kind {
                 *binding = Some(b);
-                attrs.items.retain(|it| it.name.name != "fixed");
+                attrs.retain(|it| it.name.name != "fixed");
             }
         }
         consumed
@@ -120,7 +120,9 @@ impl<'a> Instantiator<'a, '_, '_> {
                 })
             }
             InstKind::Scalar { binding: None, attrs, .. } if node.prefixes.variability == Variability::Parameter => {
-                let Some(fixed) = attrs.item("fixed").and_then(|it| it.m.binding.clone()) else { return false };
+                let Some(fixed) = super::modification::item(attrs, "fixed").and_then(|it| it.m.binding.clone()) else {
+                    return false;
+                };
                 let cx = Ctx { classes: self.classes, nodes: &self.nodes };
                 let is_false = matches!(
                     self.eval.eval(cx, fixed.expr, fixed.scope, &[]).and_then(|v| super::eval::select(

@@ -42,15 +42,12 @@ impl<'a> Instantiator<'a, '_, '_> {
             Some(i) => Some(i),
             None => self.default_inner(parent, c, depth),
         };
-        let pp = &self.nodes[parent.0 as usize].path;
-        let path = if pp.is_empty() { name.to_string() } else { format!("{pp}.{name}") };
         let (kind, connector) = match inner {
             Some(inner) => (InstKind::Outer { inner }, self.nodes[inner.0 as usize].connector),
             None => (InstKind::Error, false),
         };
         self.push(Instance {
             name: name.to_string(),
-            path,
             parent: Some(parent),
             kind,
             children: Vec::new(),

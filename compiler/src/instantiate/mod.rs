@@ -38,10 +38,11 @@ pub const REAL_ATTRIBUTES: &[&str] =
 const OTHER_ATTRIBUTES: &[&str] = &["start", "fixed", "min", "max", "quantity"];
 
 pub struct Instance<'a> {
-    /// Last segment, e.g. `m[3]` or `mass`.
+    /// Last segment, e.g. `m[3]` or `mass`; an array's element has the
+    /// array's name with its indices (`x[1,2]`). The full path
+    /// (`chain.m[3]`) is [`path`]'s: kept for every node it was the
+    /// tree's largest part after the modifications.
     pub name: String,
-    /// Full path, e.g. `chain.m[3]`; empty for the model itself.
-    pub path: String,
     pub parent: Option<InstId>,
     pub kind: InstKind<'a>,
     /// In declaration order (for arrays: element order).
@@ -70,7 +71,12 @@ pub enum InstKind<'a> {
     },
     Scalar {
         ty: Builtin,
-        attrs: Mod<'a>,
+        /// The attribute modifiers (`unit`, `start`, `fixed`, …); the
+        /// value's modifier is `binding`. Flattening takes them
+        /// ([`InstanceTree::take_attributes`]) and frees them once the flat
+        /// variables hold their values, except the `start` of a parameter
+        /// without a binding, which a late evaluation of it may still read.
+        attrs: Vec<modification::ModItem<'a>>,
         binding: Option<modification::Binding<'a>>,
     },
     /// A component whose type could not be resolved; errors about it were
@@ -79,9 +85,7 @@ pub enum InstKind<'a> {
     /// An `outer` component: references to it are references to `inner`,
     /// the matching `inner` component of an enclosing instance
     /// ([`child_by_name`] follows it). It has no variables or equations.
-    Outer {
-        inner: InstId,
-    },
+    Outer { inner: InstId },
 }
 
 pub struct InstanceTree<'a> {
@@ -117,6 +121,29 @@ impl<'a> InstanceTree<'a> {
     pub fn node(&self, id: InstId) -> &Instance<'a> {
         &self.nodes[id.0 as usize]
     }
+
+    /// The full path of instance `id` ([`path`]).
+    pub fn path(&self, id: InstId) -> String {
+        path(&self.nodes, id)
+    }
+
+    /// Moves every scalar's attribute modifiers out of the tree, by node
+    /// (empty for the other nodes), so that flattening can free them once
+    /// the flat variables hold their values. A parameter or constant
+    /// without a binding keeps a copy of its `start`: evaluating it reads
+    /// that.
+    pub fn take_attributes(&mut self) -> Vec<Vec<modification::ModItem<'a>>> {
+        let fixed_in_time = |v: Variability| matches!(v, Variability::Parameter | Variability::Constant);
+        let take = |node: &mut Instance<'a>| {
+            let InstKind::Scalar { attrs, binding, .. } = &mut node.kind else { return Vec::new() };
+            let taken = std::mem::take(attrs);
+            if binding.is_none() && fixed_in_time(node.prefixes.variability) {
+                attrs.extend(modification::item(&taken, "start").cloned());
+            }
+            taken
+        };
+        self.nodes.iter_mut().map(take).collect()
+    }
 }
 
 /// Finds a child by name (not for array elements); an `outer` child is
@@ -127,6 +154,36 @@ pub fn child_by_name(nodes: &[Instance<'_>], id: InstId, name: &str) -> Option<I
         InstKind::Outer { inner } => Some(inner),
         _ => Some(c),
     }
+}
+
+/// The full path of instance `id`, e.g. `chain.m[3]`; empty for the model
+/// itself. An array element's name holds the array's name and its
+/// indices, so the arrays on the way are skipped.
+pub fn path(nodes: &[Instance<'_>], id: InstId) -> String {
+    let n = &nodes[id.0 as usize];
+    match n.parent {
+        Some(parent) => child_path(nodes, parent, &n.name),
+        None => String::new(),
+    }
+}
+
+/// The full path of a child `name` of instance `parent` (made or about to
+/// be made).
+pub fn child_path(nodes: &[Instance<'_>], parent: InstId, name: &str) -> String {
+    let skip_arrays = |mut id: InstId| {
+        while let (InstKind::Array { .. }, Some(up)) = (&nodes[id.0 as usize].kind, nodes[id.0 as usize].parent) {
+            id = up;
+        }
+        id
+    };
+    let mut names = vec![name];
+    let mut at = skip_arrays(parent);
+    while let Some(up) = nodes[at.0 as usize].parent {
+        names.push(&nodes[at.0 as usize].name);
+        at = skip_arrays(up);
+    }
+    names.reverse();
+    names.join(".")
 }
 
 /// Where to point when talking about an instance to the user: the
@@ -196,7 +253,6 @@ pub fn instantiate<'a>(
     };
     let root_id = inst.push(Instance {
         name: String::new(),
-        path: String::new(),
         parent: None,
         kind: InstKind::Error,
         children: Vec::new(),
@@ -615,14 +671,6 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         for d in unsupported::component(comp) {
             self.unsupported(d);
         }
-        let path = |name: &str, nodes: &[Instance<'a>]| {
-            let pp = &nodes[parent.0 as usize].path;
-            if pp.is_empty() {
-                name.to_string()
-            } else {
-                format!("{pp}.{name}")
-            }
-        };
         let resolved = self.lookup(parent, Some(c.lexical), &comp.type_name);
         // Sizes that come with the type (`type Axis = Real[3]`), after the
         // component's own.
@@ -637,7 +685,6 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 self.diags.push(d);
                 let id = self.push(Instance {
                     name: comp.name.name.clone(),
-                    path: path(&comp.name.name, &self.nodes),
                     parent: Some(parent),
                     kind: InstKind::Error,
                     children: Vec::new(),
@@ -726,7 +773,6 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         let Some(target) = target else {
             return self.push(Instance {
                 name: comp.name.name.clone(),
-                path: path(&comp.name.name, &self.nodes),
                 parent: Some(parent),
                 kind: InstKind::Error,
                 children: Vec::new(),
@@ -740,28 +786,18 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         if dims.is_empty() {
             self.element(parent, comp.name.name.clone(), comp, target, m, prefixes, connector, depth)
         } else {
-            let name = comp.name.name.clone();
-            let p = path(&name, &self.nodes);
             let shape = ArrayShape { comp, target, prefixes, connector, depth };
-            self.array(parent, (name, p), &shape, m, &dims)
+            self.array(parent, comp.name.name.clone(), &shape, m, &dims)
         }
     }
 
     /// An array node of size `dims[0]` whose elements are arrays of the
     /// remaining sizes (`x[2, 3]`: `x[1]` and `x[2]`, each of `x[i,1]` to
     /// `x[i,3]`), the leaves instances of the component's type.
-    fn array(
-        &mut self,
-        parent: InstId,
-        (name, path): (String, String),
-        a: &ArrayShape<'a>,
-        m: Mod<'a>,
-        dims: &[usize],
-    ) -> InstId {
+    fn array(&mut self, parent: InstId, name: String, a: &ArrayShape<'a>, m: Mod<'a>, dims: &[usize]) -> InstId {
         let n = dims[0];
         let arr = self.push(Instance {
             name: name.clone(),
-            path: path.clone(),
             parent: Some(parent),
             kind: InstKind::Array { len: n, inner: dims[1..].to_vec() },
             children: Vec::with_capacity(n),
@@ -774,7 +810,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         for i in 1..=n {
             let el_name = indexed(&name, i);
             let el = if dims.len() > 1 {
-                self.array(arr, (el_name, indexed(&path, i)), a, m.select(i), &dims[1..])
+                self.array(arr, el_name, a, m.select(i), &dims[1..])
             } else {
                 self.element(arr, el_name, a.comp, a.target, m.select(i), a.prefixes, a.connector, a.depth)
             };
@@ -866,15 +902,8 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
         connector: bool,
         depth: usize,
     ) -> InstId {
-        let parent_node = &self.nodes[parent.0 as usize];
-        let pp = &parent_node.path;
-        let path = match (&parent_node.kind, name.rfind(['[', ','])) {
-            // Elements of an array `x` are `x[1]`, `x[2]`, ...; of a row
-            // `x[1]` of a matrix, `x[1,1]`, `x[1,2]`, ...
-            (InstKind::Array { .. }, Some(i)) => indexed(pp, name[i + 1..].trim_end_matches(']').parse().unwrap_or(0)),
-            _ if pp.is_empty() => name.clone(),
-            _ => format!("{pp}.{name}"),
-        };
+        // For messages only: made when one is.
+        let path = |nodes: &[Instance<'a>]| child_path(nodes, parent, &name);
         match target {
             ClassRef::Builtin(ty) => {
                 let allowed = if ty == Builtin::Real { REAL_ATTRIBUTES } else { OTHER_ATTRIBUTES };
@@ -885,7 +914,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                             format!(
                                 "unknown modifier `{}`: `{}` is {} and has no such attribute",
                                 item.name.name,
-                                path,
+                                path(&self.nodes),
                                 eval::article(ty.name())
                             ),
                         )
@@ -898,10 +927,9 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     }
                 }
                 let binding = m.binding.clone();
-                let attrs = Mod { binding: None, items: m.items };
+                let attrs = m.items;
                 self.push(Instance {
                     name,
-                    path,
                     parent: Some(parent),
                     kind: InstKind::Scalar { ty, attrs, binding },
                     children: Vec::new(),
@@ -921,9 +949,8 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 let binding = m.binding.clone();
                 let id = self.push(Instance {
                     name,
-                    path,
                     parent: Some(parent),
-                    kind: InstKind::Scalar { ty, attrs: Mod { binding: None, items: Vec::new() }, binding },
+                    kind: InstKind::Scalar { ty, attrs: Vec::new(), binding },
                     children: Vec::new(),
                     decl: Some(comp),
                     prefixes,
@@ -970,7 +997,7 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                     self.diags.push(
                         Diagnostic::error(
                             "E0210",
-                            format!("components nested more than {MAX_DEPTH} levels deep at `{path}`"),
+                            format!("components nested more than {MAX_DEPTH} levels deep at `{}`", path(&self.nodes)),
                         )
                         .at(comp.type_name.span, "nesting limit reached here")
                         .hint("flatten the component hierarchy"),
@@ -984,7 +1011,8 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                         Diagnostic::error(
                             "E0306",
                             format!(
-                                "`{path}` is a component of class `{}` and cannot be given a value",
+                                "`{}` is a component of class `{}` and cannot be given a value",
+                                path(&self.nodes),
                                 self.classes.full_name(class)
                             ),
                         )
@@ -995,7 +1023,6 @@ impl<'a, 'c, 'd> Instantiator<'a, 'c, 'd> {
                 let ok = matches!(kind, InstKind::Model { .. });
                 let id = self.push(Instance {
                     name,
-                    path,
                     parent: Some(parent),
                     kind,
                     children: Vec::new(),

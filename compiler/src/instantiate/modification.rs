@@ -64,6 +64,11 @@ pub struct Redecl<'a> {
     pub span: Span,
 }
 
+/// The modifier item for `name` among `items`.
+pub fn item<'m, 'a>(items: &'m [ModItem<'a>], name: &str) -> Option<&'m ModItem<'a>> {
+    items.iter().find(|i| i.name.name == name)
+}
+
 impl<'a> Mod<'a> {
     pub fn is_empty(&self) -> bool {
         self.binding.is_none() && self.items.is_empty()
@@ -159,7 +164,7 @@ impl<'a> Mod<'a> {
     }
 
     pub fn item(&self, name: &str) -> Option<&ModItem<'a>> {
-        self.items.iter().find(|i| i.name.name == name)
+        item(&self.items, name)
     }
 
     /// The modifier for element `name`, or empty.
