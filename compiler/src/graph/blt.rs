@@ -32,9 +32,29 @@ impl Block {
     }
 }
 
+/// An unknown's index in an incidence row: a `usize`, or the `u32` of a
+/// [`super::matching::Incidence`] (sorted as it is, not copied into
+/// `usize` rows: on a large model the copy was a tenth of the reduction's
+/// memory peak).
+pub trait Column: Copy {
+    fn index(self) -> usize;
+}
+
+impl Column for usize {
+    fn index(self) -> usize {
+        self
+    }
+}
+
+impl Column for u32 {
+    fn index(self) -> usize {
+        self as usize
+    }
+}
+
 /// Sorts a matched system. `incidence[e]` lists the unknowns of equation
 /// `e`; `eq_of[v]` is the equation matched to unknown `v`.
-pub fn sort(incidence: &[Vec<usize>], eq_of: &[usize]) -> Vec<Block> {
+pub fn sort<C: Column>(incidence: &[Vec<C>], eq_of: &[usize]) -> Vec<Block> {
     let n = incidence.len();
     let mut var_of = vec![usize::MAX; n];
     for (v, &e) in eq_of.iter().enumerate() {
@@ -45,7 +65,7 @@ pub fn sort(incidence: &[Vec<usize>], eq_of: &[usize]) -> Vec<Block> {
     let nodes: Vec<NodeIndex> = (0..n).map(|_| g.add_node(())).collect();
     for (e, row) in incidence.iter().enumerate() {
         for &v in row {
-            let f = eq_of[v];
+            let f = eq_of[v.index()];
             if f != e {
                 g.add_edge(nodes[e], nodes[f], ());
             }
@@ -69,7 +89,7 @@ pub fn sort(incidence: &[Vec<usize>], eq_of: &[usize]) -> Vec<Block> {
 }
 
 /// Greedy tearing of one algebraic loop.
-fn tear(incidence: &[Vec<usize>], eqs: &[usize], var_of: &[usize]) -> Block {
+fn tear<C: Column>(incidence: &[Vec<C>], eqs: &[usize], var_of: &[usize]) -> Block {
     let in_block: rustc_hash::FxHashSet<usize> = eqs.iter().map(|e| var_of[*e]).collect();
     let mut known: rustc_hash::FxHashSet<usize> = rustc_hash::FxHashSet::default();
     let mut solved_eqs: Vec<usize> = Vec::new();
@@ -84,8 +104,11 @@ fn tear(incidence: &[Vec<usize>], eqs: &[usize], var_of: &[usize]) -> Block {
             let mut i = 0;
             while i < open.len() {
                 let e = open[i];
-                let unknown: Vec<usize> =
-                    incidence[e].iter().copied().filter(|v| in_block.contains(v) && !known.contains(v)).collect();
+                let unknown: Vec<usize> = incidence[e]
+                    .iter()
+                    .map(|v| v.index())
+                    .filter(|v| in_block.contains(v) && !known.contains(v))
+                    .collect();
                 if unknown.len() == 1 {
                     known.insert(unknown[0]);
                     solved_eqs.push(e);
@@ -106,9 +129,9 @@ fn tear(incidence: &[Vec<usize>], eqs: &[usize], var_of: &[usize]) -> Block {
         // Tear the unknown that occurs in most open equations.
         let mut count: rustc_hash::FxHashMap<usize, usize> = rustc_hash::FxHashMap::default();
         for e in &open {
-            for v in &incidence[*e] {
-                if in_block.contains(v) && !known.contains(v) {
-                    *count.entry(*v).or_default() += 1;
+            for v in incidence[*e].iter().map(|v| v.index()) {
+                if in_block.contains(&v) && !known.contains(&v) {
+                    *count.entry(v).or_default() += 1;
                 }
             }
         }
@@ -181,11 +204,11 @@ mod tests {
     #[test]
     fn a_chain_is_all_singletons_and_a_loop_is_torn_once() {
         // x0 = 1; x1 = x0; x2 = x1 (lower triangular).
-        let inc = vec![vec![0], vec![0, 1], vec![1, 2]];
+        let inc: Vec<Vec<usize>> = vec![vec![0], vec![0, 1], vec![1, 2]];
         let blocks = sort(&inc, &[0, 1, 2]);
         assert_eq!(blocks.iter().map(|b| b.equations.clone()).collect::<Vec<_>>(), [vec![0], vec![1], vec![2]]);
         // A cycle of three: e0(x0, x2), e1(x1, x0), e2(x2, x1) — one tear.
-        let inc = vec![vec![0, 2], vec![1, 0], vec![2, 1]];
+        let inc: Vec<Vec<u32>> = vec![vec![0, 2], vec![1, 0], vec![2, 1]];
         let blocks = sort(&inc, &[0, 1, 2]);
         assert_eq!(blocks.len(), 1);
         assert_eq!(blocks[0].tearing.len(), 1);

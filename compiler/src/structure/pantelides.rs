@@ -260,6 +260,15 @@ pub fn reduce_with_potential_states(mut dae: Dae, potential: &[VarId]) -> Result
     for v in potential {
         is_potential[v.0 as usize] = true;
     }
+    // Grown by doubling as equations were differentiated (one
+    // differentiated equation doubles them): shrunk to their length, since
+    // they live through the rest of the reduction, where its memory peaks.
+    dae.equations.shrink_to_fit();
+    st.incidence.shrink_to_fit();
+    st.eq_diff.shrink_to_fit();
+    st.vars.shrink_to_fit();
+    st.var_diff.shrink_to_fit();
+    st.assign.shrink_to_fit();
     Ok(IndexReduced {
         potential: is_potential,
         dae,

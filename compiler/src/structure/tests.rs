@@ -3,7 +3,7 @@
 
 use super::dae::{Alias, Dae};
 use super::pantelides::{reduce, IndexReduced};
-use crate::{compile_bytes, FlatModel, Options};
+use crate::{compile_bytes, FlatModel, Options, Sym};
 
 fn flat(src: &str) -> FlatModel {
     let c = compile_bytes("t.vib", src.as_bytes(), &Options::default());
@@ -432,6 +432,62 @@ fn free_states_of_a_long_chain_cost_linear_work() {
     }
     assert!(visits[0] >= 2000, "at least one visit per free state: {visits:?}");
     assert!(visits[1] as f64 <= 2.2 * visits[0] as f64, "augmenting-path visits at N = 1,000 and 2,000: {visits:?}");
+}
+
+/// The initialization is solved over the integration's unknowns: the
+/// chain's observed variables (the springs' stretches and forces, the
+/// flanges' positions and forces) are substituted in it, and of them only
+/// the masses' accelerations stay, whose equations divide by a parameter
+/// (`m*a = f`: a mass of 0 at run time must be a singular start the
+/// runtime names, E0502, not a value that is not finite). So its unknowns
+/// are the 2N states, their 2N derivatives and the N accelerations, where
+/// the whole system has more than 10N; it stays square, and its
+/// conditions are the 2N fixed starts, each on a state.
+#[test]
+fn the_initialization_is_over_the_integration_unknowns() {
+    let n = 50;
+    let src = include_str!("../../../examples/mass_chain.vib");
+    let c = compile_bytes(
+        "chain.vib",
+        src.as_bytes(),
+        &Options { overrides: vec![format!("N={n}")], ..Options::default() },
+    );
+    let m = c.model.expect("model");
+    let r = super::reduced::reduce_model(&m, &mut Vec::new()).unwrap_or_else(|d| panic!("{}", d.message));
+    let init = &r.initialization;
+    let states: std::collections::HashSet<Sym> = r.states.iter().copied().collect();
+    let integrated: std::collections::HashSet<Sym> =
+        r.states.iter().copied().chain(r.states.iter().map(|s| s.der())).chain(r.algebraic.iter().copied()).collect();
+    let observed: std::collections::HashSet<Sym> = r.observed.iter().map(|(x, _)| *x).collect();
+    assert!(
+        m.variables.len() > 10 * n && observed.len() > 8 * n,
+        "{} variables, {} observed",
+        m.variables.len(),
+        observed.len()
+    );
+    let mut kept_observed = Vec::new();
+    for u in &init.unknowns {
+        if observed.contains(u) {
+            kept_observed.push(m.var(u.var).name.clone());
+        } else {
+            assert!(integrated.contains(u), "`{}` is neither integrated nor observed", m.var(u.var).name);
+        }
+    }
+    let accelerations: Vec<String> = (1..=n).map(|i| format!("m[{i}].a")).collect();
+    kept_observed.sort();
+    let mut expected = accelerations.clone();
+    expected.sort();
+    assert_eq!(kept_observed, expected);
+    assert_eq!(init.unknowns.len(), 2 * r.states.len() + r.algebraic.len() + n);
+    assert_eq!(init.equations.len(), init.unknowns.len());
+    // The conditions after the system's own equations and the kept
+    // definitions: `x - start(x)`, one per state.
+    let conditions = &init.equations[r.equations.len() + n..];
+    assert_eq!(conditions.len(), 2 * n);
+    for (e, _) in conditions {
+        let symbols = r.pool.symbols(*e);
+        assert!(symbols.len() == 1 && states.contains(&symbols[0]), "a condition on a state: {symbols:?}");
+    }
 }
 
 /// W0401 on 2,000 free states: six names, how many more, and a note with

@@ -1260,6 +1260,18 @@ impl ExprPool {
         )
     }
 
+    /// `e` with every subexpression that is a key of `by` replaced by its
+    /// value (replacements are not themselves replaced again): the
+    /// inverse of a substitution, where `by` maps a substituted value back
+    /// to its symbol.
+    pub fn replace_subexpressions(&mut self, e: ExprId, by: &HashMap<Node, ExprId>) -> ExprId {
+        if by.is_empty() {
+            return e;
+        }
+        let mut memo = Memo::new();
+        self.subst(e, &mut |node| by.get(node).copied(), &mut memo)
+    }
+
     /// Does `e` read `initial()` or `terminal()` (so that its value
     /// differs between the initialization, the integration and the end)?
     pub fn contains_initial(&self, e: ExprId) -> bool {

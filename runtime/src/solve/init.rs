@@ -34,7 +34,9 @@ pub struct RunModel<'a> {
 /// size overall, where evaluating everything per block would be quadratic).
 pub struct InitPlan {
     /// The initialization's own unknown vector `u`: every symbol it solves
-    /// for, the unknowns that IDA does not store (observed variables) too.
+    /// for (the integration's unknowns and the states' derivatives; the
+    /// compiler substituted the observed variables, which the outputs
+    /// compute from these).
     cols: Vec<Sym>,
     /// Where each of them lives in IDA's vectors, if it does.
     to_ida: Vec<Source>,
@@ -63,7 +65,7 @@ impl InitPlan {
         let residuals: Vec<ExprId> = sys.initialization.equations.iter().map(|(e, _)| *e).collect();
         // Each structure is dropped as soon as the next is made from it: on
         // a large model this plan is where the lowering's memory peaks.
-        let mut rows: Vec<Vec<usize>> = Vec::with_capacity(residuals.len());
+        let mut rows: Vec<Vec<u32>> = Vec::with_capacity(residuals.len());
         let mut jac: Lists<(u32, ExprId)> = Lists::default();
         let mut entries = Vec::new();
         let mut wrt = Vec::new();
@@ -72,13 +74,13 @@ impl InitPlan {
             wrt.clear();
             for s in sys.pool.symbols(r) {
                 if let Some(&c) = col_of.get(&s) {
-                    row.push(c);
+                    row.push(c as u32);
                     wrt.push(s);
                 }
             }
             for (d, &c) in sys.pool.partials(r, &wrt).into_iter().zip(&row) {
                 if sys.pool.as_const(d) != Some(0.0) {
-                    entries.push((c as u32, d));
+                    entries.push((c, d));
                 }
             }
             row.sort_unstable();
@@ -100,18 +102,16 @@ impl InitPlan {
         if rows.len() != cols.len() {
             return empty(format!("{} initial conditions for {} unknowns", rows.len(), cols.len()));
         }
-        let inc = Incidence {
-            n_vars: cols.len(),
-            eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect(),
-        };
+        let n_rows = rows.len();
+        let inc = Incidence { n_vars: cols.len(), eq_vars: rows };
         let m = maximum_matching(&inc);
-        drop(inc);
-        if m.size() < rows.len() {
+        if m.size() < n_rows {
             return empty("the initialization system is structurally singular".into());
         }
         let eq_of: Vec<usize> = m.var_to_eq.iter().map(|e| e.expect("perfect") as usize).collect();
-        let blocks = blt::sort(&rows, &eq_of);
-        drop(rows);
+        drop(m);
+        let blocks = blt::sort(&inc.eq_vars, &eq_of);
+        drop(inc);
         let block_equations: Lists<u32> = blocks.iter().map(|b| b.equations.iter().map(|e| *e as u32)).collect();
         let block_unknowns = blocks.iter().map(|b| b.unknowns.iter().map(|u| *u as u32)).collect();
         drop(blocks);

@@ -2,8 +2,10 @@
 //!
 //! In: lists pushed one after another. Out: list `k` as a slice. Must not:
 //! allocate per list — the initialization of a 10,000-mass chain has
-//! 130,000 BLT blocks, each with its equations, unknowns, Jacobian entries
-//! and program; a `Vec` each cost more than their contents.
+//! tens of thousands of BLT blocks (130,000 before it was restated over
+//! the integration's unknowns), each with its equations, unknowns,
+//! Jacobian entries and program; a `Vec` each cost more than their
+//! contents.
 
 /// List `k` is `items[starts[k]..starts[k + 1]]`.
 #[derive(Clone, Debug)]

@@ -8,10 +8,13 @@
 //! nothing else fixes (W0401); redundant but consistent conditions dropped
 //! (W0402), conflicting ones E0406. Which states are free is decided in
 //! state order by one augmenting-path search each
-//! ([`GrowingMatching`]). Must not: evaluate the model, except the
+//! ([`GrowingMatching`]). Once the explicit elimination has run,
+//! [`over_the_integration`] restates the system over the unknowns the
+//! integration keeps (the observed ones substituted), which is what the
+//! runtime solves. Must not: evaluate the model, except the
 //! redundant conditions' residuals at the start values.
 
-use super::ir::{Initialization, InitializationStats};
+use super::ir::{Initialization, InitializationStats, ReducedEquation};
 use crate::diagnostic::{Diagnostic, Span};
 use crate::flatten::flat::{FlatModel, Origin, VarId};
 use crate::fmt::fmt_num;
@@ -20,14 +23,16 @@ use crate::structure::dae::Dae;
 use crate::symbolic::{ExprId, ExprPool, Sym};
 use rustc_hash::FxHashMap as HashMap;
 
-/// Builds the initialization system and checks its balance.
+/// Builds the initialization system and checks its balance; with it, how
+/// many of its equations are the system's own (the first ones: the
+/// conditions follow).
 pub(super) fn initialization(
     model: &FlatModel,
     dae: &mut Dae,
     states: &[Sym],
     algebraic: &[Sym],
     diags: &mut Vec<Diagnostic>,
-) -> Result<Initialization, Diagnostic> {
+) -> Result<(Initialization, usize), Diagnostic> {
     // The system's equations are the first conditions: taken from the DAE
     // (the reduced system has its own copies) with room for the rest.
     let system = std::mem::take(&mut dae.equations);
@@ -225,7 +230,69 @@ pub(super) fn initialization(
         diags.push(free_states_warning(model, &added));
     }
     let stats = InitializationStats { augmenting_path_visits: growing.visits };
-    Ok(Initialization { unknowns, equations, added_start: added, stats })
+    Ok((Initialization { unknowns, equations, added_start: added, stats }, n_system))
+}
+
+/// The initialization system over the integration's unknowns: the
+/// reduced system's `equations`, from which the explicit elimination took
+/// the observed unknowns with the equations that define them, then the
+/// conditions of `init` (its equations after the first `system`) with the
+/// observed unknowns substituted. The same system with fewer unknowns (the
+/// 10,000-mass chain: 50,000 instead of 130,000): each observed unknown
+/// left with its own equation, which gives it explicitly, so the rest
+/// determine the same solution, and the runtime computes the observed
+/// values from it as it does during the integration. The observed unknowns
+/// whose coefficient is a parameter expression stay, each with its own
+/// equation (`Eliminated::parametric`): a coefficient that is zero at run
+/// time must be a singular equation the start names (E0502), not a value
+/// that is not finite. The balance, the redundant conditions and the free
+/// states were decided on the whole system, as the user wrote it.
+pub(super) fn over_the_integration(
+    pool: &mut ExprPool,
+    (init, system): (Initialization, usize),
+    equations: &[ReducedEquation],
+    eliminated: &super::observed::Eliminated,
+    (states, algebraic): (&[Sym], &[Sym]),
+) -> Initialization {
+    if eliminated.observed.is_empty() {
+        return init;
+    }
+    let by: HashMap<Sym, ExprId> = eliminated.observed.iter().copied().collect();
+    let mut unknowns: Vec<Sym> = states.to_vec();
+    unknowns.extend(states.iter().map(|s| s.der()));
+    unknowns.extend(algebraic.iter().copied());
+    unknowns.extend(eliminated.parametric.iter().map(|(x, _)| *x));
+    unknowns.sort();
+    unknowns.dedup();
+    // Where the value of a kept observed unknown was substituted, the
+    // unknown itself again (`(f_a + f_b)/m - der(v)` is `a - der(v)`), so
+    // that a zero coefficient is its own equation's singularity, not a
+    // value that is not finite in the equations that read it. Valid
+    // anywhere: the unknown's equation gives it that value.
+    let mut back: HashMap<crate::symbolic::Node, ExprId> = HashMap::default();
+    for (x, _) in &eliminated.parametric {
+        let value = pool.node(by[x]).clone();
+        if !value.is_leaf() {
+            back.insert(value, pool.sym(*x));
+        }
+    }
+    let mut conditions = init.equations;
+    let conditions = conditions.split_off(system);
+    let mut out = Vec::with_capacity(equations.len() + eliminated.parametric.len() + conditions.len());
+    for e in equations {
+        out.push((pool.replace_subexpressions(e.residual, &back), e.origin.clone()));
+    }
+    let origin_of: HashMap<Sym, &Origin> =
+        eliminated.observed.iter().map(|(x, _)| *x).zip(&eliminated.origins).collect();
+    for (x, e) in &eliminated.parametric {
+        out.push((pool.replace_subexpressions(*e, &back), origin_of[x].clone()));
+    }
+    for (e, origin) in conditions {
+        let reads_observed = pool.symbols(e).iter().any(|s| by.contains_key(s));
+        let e = if reads_observed { pool.substitute_map(e, &by) } else { e };
+        out.push((pool.replace_subexpressions(e, &back), origin));
+    }
+    Initialization { unknowns, equations: out, ..init }
 }
 
 /// W0401 for the states given `x = start`. A few names are listed in

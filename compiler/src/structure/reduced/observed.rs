@@ -52,6 +52,13 @@ pub struct Eliminated {
     /// The origin of each observed definition: the equation it was solved
     /// from (run-time errors about the variable point there).
     pub origins: Vec<Origin>,
+    /// The observed unknowns solved with a coefficient that is an
+    /// expression of parameters (`q*k = s`), each with its equation as
+    /// written (the observed unknowns before it substituted): the
+    /// initialization keeps them as unknowns, so that a coefficient that
+    /// is zero at run time makes a singular equation, named (E0502), not
+    /// a value that is not finite.
+    pub parametric: Vec<(Sym, ExprId)>,
 }
 
 /// Eliminates what can be eliminated from `equations` / `blocks` (BLT
@@ -72,6 +79,7 @@ pub fn eliminate(
     let mut depth: HashMap<Sym, usize> = HashMap::default();
     let mut observed = Vec::new();
     let mut origins = Vec::new();
+    let mut parametric = Vec::new();
     let mut removed_eq = vec![false; equations.len()];
     for b in blocks.iter() {
         let scalar = b.unknowns.len() == 1 && b.tearing.is_empty();
@@ -105,6 +113,9 @@ pub fn eliminate(
                     let value = substitute(pool, solution, &by);
                     let causal = later.is_empty() || !pool.symbols(value).iter().any(|s| later.contains(s));
                     if causal && coefficient_is_safe(model, pool, coefficient) {
+                        if pool.as_const(coefficient).is_none() {
+                            parametric.push((x, substitute(pool, original, &by)));
+                        }
                         by.insert(x, value);
                         depth.insert(x, level);
                         observed.push((x, value));
@@ -126,7 +137,7 @@ pub fn eliminate(
         }
     }
     if observed.is_empty() {
-        return Eliminated { observed, origins, derivatives };
+        return Eliminated { observed, origins, derivatives, parametric };
     }
     // Renumber what remains.
     let mut new_index = vec![None; algebraic.len()];
@@ -165,7 +176,7 @@ pub fn eliminate(
     *equations = new_equations;
     *blocks = new_blocks;
     *algebraic = kept;
-    Eliminated { observed, origins, derivatives }
+    Eliminated { observed, origins, derivatives, parametric }
 }
 
 /// The value of a state derivative `dx` from its equation, when the

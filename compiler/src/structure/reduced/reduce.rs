@@ -6,7 +6,8 @@
 //! with `reinit` as potential states, see `preferred_velocities`) →
 //! dummy derivatives → matching and BLT
 //! with tearing → the initialization system (`init.rs`) → explicit
-//! elimination (`observed.rs`) → the Jacobian's pattern and the output
+//! elimination (`observed.rs`), and the initialization over the unknowns
+//! that remain (`init::over_the_integration`) → the Jacobian's pattern and the output
 //! map, and the discrete part (`discrete.rs`: the `when`-equations). A
 //! model with an algorithm section that flattening could not lower (a
 //! `while` whose condition varies at run time) is refused first, with
@@ -149,19 +150,18 @@ fn reduce(
         .hint("this is a structural problem of the model; `vibc check` names the culprits"));
     }
     // Match equations to unknowns (states known) and sort.
-    let rows: Vec<Vec<usize>> = ir
+    let eq_vars: Vec<Vec<u32>> = ir
         .incidence
         .iter()
         .map(|r| {
-            let mut c: Vec<usize> =
-                r.iter().filter(|v| state_of[**v].is_none()).map(|v| col(slot[*v].expect("slot"))).collect();
+            let mut c: Vec<u32> =
+                r.iter().filter(|v| state_of[**v].is_none()).map(|v| col(slot[*v].expect("slot")) as u32).collect();
             c.sort_unstable();
             c.dedup();
             c
         })
         .collect();
-    let inc =
-        Incidence { n_vars: n_unknowns, eq_vars: rows.iter().map(|r| r.iter().map(|c| *c as u32).collect()).collect() };
+    let inc = Incidence { n_vars: n_unknowns, eq_vars };
     let m = maximum_matching(&inc);
     if m.size() < n_eq {
         let (eqs, _) = overdetermined(&inc, &m);
@@ -172,7 +172,7 @@ fn reduce(
         return Err(d.hint("check that no two components fix the same position"));
     }
     let eq_of: Vec<usize> = m.var_to_eq.iter().map(|e| e.expect("perfect matching") as usize).collect();
-    let blocks = blt::sort(&rows, &eq_of);
+    let blocks = blt::sort(&inc.eq_vars, &eq_of);
     let unknown_of_col = |c: usize| {
         if c < states.len() {
             Unknown::StateDerivative(c)
@@ -207,13 +207,22 @@ fn reduce(
     // lift the reduction's peak above the front end's (the 2,000-mass
     // chain: 43.5 → 31.9 MB with the initialization taking the DAE's
     // equations, against the front end's 39.1; scaling_tests).
-    drop((rows, inc, m, blocks, slot, state_of, sel));
+    drop((inc, m, blocks, slot, state_of, sel));
     let index = ir.index;
     let mut dae = ir.into_dae();
-    // The initialization solves for every unknown, eliminated or not.
+    // The initialization is decided on the whole system (balance,
+    // redundant conditions, free states), then solved over the
+    // integration's unknowns: the observed ones follow from them.
     let initialization = initialization(model, &mut dae, &states, &algebraic, diags)?;
     let eliminated_unknowns =
         super::observed::eliminate(model, &mut dae.pool, &mut equations, &mut reduced_blocks, &states, &mut algebraic);
+    let initialization = super::init::over_the_integration(
+        &mut dae.pool,
+        initialization,
+        &equations,
+        &eliminated_unknowns,
+        (&states, &algebraic),
+    );
     let jacobian = jacobian_pattern(&dae.pool, &equations, &states, &algebraic);
     let cx = super::discrete::Context {
         model,
