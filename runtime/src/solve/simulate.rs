@@ -559,10 +559,7 @@ pub fn simulate_with_progress(
 /// [`Simulator::new`]; [`Simulator::run`] only fills in the values of the
 /// run, folds constants and integrates.
 pub struct Simulator<'m> {
-    model: &'m FlatModel,
-    sys: ReducedSystem,
-    ns: usize,
-    n: usize,
+    core: Core<'m>,
     /// Residuals, Jacobian entries and every output expression, with
     /// parameter and start values open (`Source::Var`).
     template: Tape,
@@ -585,16 +582,27 @@ pub struct Simulator<'m> {
     nominals: Vec<Option<f64>>,
     /// The equations behind the unknowns and variables, for reports.
     places: Arc<Places>,
-    /// Bounds, asserts: what each run checks.
-    checks: Arc<Checks>,
     /// The registers of the asserts on variables.
     assert_regs: Vec<u32>,
-    /// `None` once [`Simulator::start_once`] has used it.
-    init: Option<crate::solve::init::InitPlan>,
     /// The discrete part (`when`s, `pre` values) on the tape.
     events: Arc<EventPlan>,
     /// The text of each event relation, for the event log and errors.
     relation_texts: Arc<Vec<String>>,
+}
+
+/// What a consistent start needs, which the lowering makes before the
+/// integration's tape: the model and its system, their external code and
+/// objects, the checks, and the initialization plan.
+struct Core<'m> {
+    model: &'m FlatModel,
+    sys: ReducedSystem,
+    ns: usize,
+    n: usize,
+    /// Bounds, asserts: what each run checks.
+    checks: Arc<Checks>,
+    /// `None` once a start made once ([`Simulator::start_once`],
+    /// [`run_once`]) has used it.
+    init: Option<crate::solve::init::InitPlan>,
     /// The model's external C code, loaded (or why it could not be).
     external: Result<(), crate::external::ExternalError>,
     /// The external objects, made by the first run and shared by the
@@ -603,136 +611,41 @@ pub struct Simulator<'m> {
     objects: Option<Arc<crate::external::Objects>>,
 }
 
+/// A consistent start of a run: per flat variable the value a tape loads
+/// for it, and IDA's y and y′.
+struct Initialized {
+    values: Vec<f64>,
+    y0: Vec<f64>,
+    yp0: Vec<f64>,
+}
+
+/// The first half of [`Simulator::new`]: every expression the tapes
+/// compute, the checks and the initialization plan, but not the
+/// integration's tape. A run made once ([`run_once`]) solves its
+/// consistent start here and drops the plan before [`Lowering::finish`]
+/// makes that tape: on a large model the plan and the tape together were
+/// the run's memory peak.
+struct Lowering<'m> {
+    core: Core<'m>,
+    residuals: Vec<ExprId>,
+    /// (row, column, ∂F/∂y or ∂F/∂y′, is it the y′ part?)
+    jacobian: Vec<(usize, usize, ExprId, bool)>,
+    /// Every variable that can be recorded, with its column (an
+    /// expression not yet on a tape), and its flat variable.
+    columns: Vec<(String, Column)>,
+    output_vars: Vec<VarId>,
+    /// The expressions of the columns and the asserts.
+    shown: Vec<ExprId>,
+    solved: Vec<bool>,
+    asserts_read_solved: bool,
+    tracked: Vec<(VarId, Column, bool)>,
+    event_roots: Vec<ExprId>,
+}
+
 impl<'m> Simulator<'m> {
     /// Lowers `sys` (compiled from `model`) for simulation.
-    pub fn new(model: &'m FlatModel, mut sys: ReducedSystem) -> Simulator<'m> {
-        // Before the tapes copy the function table: they call through it.
-        let external = crate::external::attach(&mut sys.pool.functions);
-        let ns = sys.states.len();
-        let n = ns + sys.algebraic.len();
-        let positions = sys.positions();
-        let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
-        // The analytic Jacobian, symbolically: ∂F/∂y and ∂F/∂y'. (The
-        // vectors here are sized before they are filled: grown by
-        // doubling, a large model's were up to twice their length, at the
-        // lowering's memory peak.)
-        let mut jacobian = Vec::with_capacity(sys.jacobian.len());
-        let (mut wrt, mut at) = (Vec::new(), Vec::new());
-        for (row, &r) in residuals.iter().enumerate() {
-            wrt.clear();
-            at.clear();
-            for s in sys.pool.symbols(r) {
-                let position = positions.get(s);
-                let Some(c) = position.column(ns) else { continue };
-                wrt.push(s);
-                at.push((c, matches!(position, SymbolPosition::Derivative(_))));
-            }
-            for (d, &(c, yp)) in sys.pool.partials(r, &wrt).into_iter().zip(&at) {
-                if sys.pool.as_const(d) != Some(0.0) {
-                    jacobian.push((row, c, d, yp));
-                }
-            }
-        }
-        // Output columns: every variable that is not a parameter.
-        let at_most = sys.outputs.iter().filter(|o| !matches!(o, Output::Parameter(_))).count();
-        let mut columns = Vec::with_capacity(at_most);
-        let mut output_vars = Vec::with_capacity(at_most);
-        let mut shown = Vec::with_capacity(at_most);
-        let held = held_columns(&mut sys);
-        for (i, out) in sys.outputs.iter().enumerate() {
-            match (out, held[i].clone().or_else(|| resolve(&sys.outputs, i, ns))) {
-                (Output::Parameter(_), _) | (_, None) => continue,
-                (_, Some(c)) => {
-                    if let Column::Expr(e, _) = c {
-                        shown.push(e);
-                    }
-                    columns.push((sys.names[i].clone(), c));
-                    output_vars.push(VarId(i as u32));
-                }
-            }
-        }
-        let checks = Checks::new(model, &mut sys, &output_vars);
-        shown.extend(checks.asserts.iter().map(|a| a.condition));
-        // Which outputs (and asserts) read an algebraic unknown or a
-        // derivative: only those need the values solved at output times.
-        let reads_solved = |pool: &vib_compiler::ExprPool, e: ExprId| {
-            pool.symbols(e)
-                .iter()
-                .any(|s| matches!(positions.get(*s), SymbolPosition::Derivative(_) | SymbolPosition::Algebraic(_)))
-        };
-        let solved: Vec<bool> = columns
-            .iter()
-            .map(|(_, c)| match c {
-                Column::Y(k, _) => *k >= ns,
-                Column::Expr(e, _) => reads_solved(&sys.pool, *e),
-                Column::Reg(..) => true,
-            })
-            .collect();
-        let asserts_read_solved = checks.asserts.iter().any(|a| reads_solved(&sys.pool, a.condition));
-        let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
-        let tracked = tracked_variables(model, &sys, &held);
-        // A column per flat variable: not kept to the initialization
-        // plan below, where a large model's lowering peaks.
-        drop(held);
-        let event_roots = EventPlan::roots(&sys, &tracked.iter().map(|(v, c, _)| (*v, c.clone())).collect::<Vec<_>>());
-        let source = |s: Sym| source(&positions, ns, s);
-        // The initialization's plan before the integration's tape: each is
-        // made with only the other's finished form alive, not its
-        // transients (on a large model, the lowering's memory peak).
-        let init = crate::solve::init::InitPlan::new(&mut sys, &source);
-        let mut template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
-        let whole =
-            |v: VarId| !matches!(model.var(v).ty, vib_compiler::ScalarType::Real | vib_compiler::ScalarType::String);
-        let events = Arc::new(EventPlan::lower(&sys, &template, tracked, whole));
-        // The relations' text, for the event log and errors of hybrid
-        // models (a continuous model's run makes them only when it logs
-        // its events: no start-up work otherwise).
-        let relation_texts = Arc::new(if events.is_empty() { Vec::new() } else { relation_texts(&template, &sys) });
-        let outputs: Vec<(String, Column)> = columns
-            .into_iter()
-            .map(|(name, c)| match c {
-                Column::Expr(e, sign) => (name, Column::Reg(template.slot(e), sign)),
-                c => (name, c),
-            })
-            .collect();
-        let assert_regs = checks.asserts.iter().map(|a| template.slot(a.condition)).collect();
-        let residual_regs = residuals.iter().map(|e| template.slot(*e)).collect();
-        let jacobian: Vec<(usize, usize, u32, bool)> =
-            jacobian.into_iter().map(|(r, c, e, yp)| (r, c, template.slot(e), yp)).collect();
-        // Calls only `when` bodies read run when their branch fires.
-        let (body, mut others) = events.registers();
-        others.extend(residuals.iter().chain(&derivatives).chain(&shown).map(|e| template.slot(*e)));
-        others.extend(checks.asserts.iter().map(|a| template.slot(a.condition)));
-        template.defer_when_calls(&body, &others);
-        let unknown_names = sys.states.iter().chain(sys.algebraic.iter()).map(|s| sys.sym_name(*s)).collect();
-        let matching = sys.matching();
-        let nominals = unknown_nominals(model, &sys);
-        let places = Arc::new(Places::new(&sys));
-        let (outputs, output_vars) = (Arc::new(outputs), Arc::new(output_vars));
-        Simulator {
-            solved,
-            asserts_read_solved,
-            model,
-            sys,
-            ns,
-            n,
-            template,
-            residual_regs,
-            jacobian,
-            outputs,
-            output_vars,
-            matching,
-            unknown_names,
-            nominals,
-            places,
-            checks: Arc::new(checks),
-            assert_regs,
-            init: Some(init),
-            events,
-            relation_texts,
-            external,
-            objects: None,
-        }
+    pub fn new(model: &'m FlatModel, sys: ReducedSystem) -> Simulator<'m> {
+        Lowering::new(model, sys).finish()
     }
 
     /// The names of the variables a run can record, in the flat model's order.
@@ -740,35 +653,14 @@ impl<'m> Simulator<'m> {
         self.outputs.iter().map(|(n, _)| n.as_str())
     }
 
-    /// The run's values: parameters (overrides applied, bindings evaluated
-    /// again) and start values; and per flat variable the value a tape
-    /// loads for it (a parameter's value, else its start value).
-    fn values(&mut self, exp: &Experiment) -> Result<(crate::parameters::Values, Vec<f64>), RunError> {
-        let objects = self.objects(exp.start)?;
-        Ok(run_values(self.model, &mut self.sys, exp, objects.as_deref()))
-    }
-
-    /// The model's external objects, made on first use; an error when its
-    /// C code could not be built or loaded, or a constructor failed (E0510).
-    fn objects(&mut self, start: f64) -> Result<Option<Arc<crate::external::Objects>>, RunError> {
-        if let Err(e) = &self.external {
-            return Err(external_error(e, start));
-        }
-        if self.objects.is_none() && !self.model.objects.is_empty() {
-            let made = crate::external::Objects::construct(&self.sys.pool.functions, &self.model.objects)
-                .map_err(|e| RunError::new(report::EXTERNAL, start, e.message))?;
-            self.objects = Some(Arc::new(made));
-        }
-        Ok(self.objects.clone())
-    }
-
     /// The consistent initial point of `exp`: per flat variable the value
     /// a tape loads for it, and IDA's y and y′. Parameter values that break
     /// their bounds or an assert are an error (E0308), as in `vibc check`.
     pub fn initial_point(&mut self, exp: &Experiment) -> Result<InitialPoint, RunError> {
-        let given = self.values(exp)?;
-        let init = self.init.as_ref().expect("a simulator started once is consumed");
-        solve_initial_point(self.model, &self.sys, (init, &self.checks), exp, given)
+        let core = &mut self.core;
+        let given = core.values(exp)?;
+        let init = core.init.as_ref().expect("a simulator started once is consumed");
+        solve_initial_point(core.model, &core.sys, (init, &core.checks), exp, given)
     }
 
     /// The absolute tolerance of each unknown of the integrator (states,
@@ -776,7 +668,7 @@ impl<'m> Simulator<'m> {
     /// those whose variables have a `nominal` (the smallest in an alias
     /// set), else `opts.atol`.
     pub fn absolute_tolerances(&self, opts: &Options) -> Vec<(String, f64)> {
-        let atol = crate::ida::absolute_tolerances(&self.nominals, self.n, opts);
+        let atol = crate::ida::absolute_tolerances(&self.nominals, self.core.n, opts);
         self.unknown_names.iter().cloned().zip(atol).collect()
     }
 
@@ -797,7 +689,7 @@ impl<'m> Simulator<'m> {
 
     /// The reduced system being simulated.
     pub fn system(&self) -> &ReducedSystem {
-        &self.sys
+        &self.core.sys
     }
 
     /// The reduced system back, the simulator dropped: the one it was
@@ -806,7 +698,7 @@ impl<'m> Simulator<'m> {
     /// simulator only briefly and the system after, without holding two
     /// copies of a large one.
     pub fn into_system(self) -> ReducedSystem {
-        self.sys
+        self.core.sys
     }
 
     /// The length of the lowered tape (its operations), before a run
@@ -856,16 +748,17 @@ impl<'m> Simulator<'m> {
     /// [`Simulator::start`]; `keep_init`: keep the initialization plan for
     /// another run.
     fn start_keeping(&mut self, exp: &Experiment, keep_init: bool) -> Result<Session, Box<Failure>> {
-        let (ns, n) = (self.ns, self.n);
-        if let Err(why) = check_times(exp) {
-            return Err(Box::new(Failure {
-                partial: Results::default(),
-                error: RunError::new(report::SOLVER, exp.start, why.to_string()),
-            }));
-        }
-        let (given, values) =
-            self.values(exp).map_err(|error| Box::new(Failure { partial: Results::default(), error }))?;
-        let objects = self.objects.clone();
+        let outputs = &self.outputs;
+        let names = || recorded_names(outputs.iter().map(|(n, _)| n.as_str()), exp);
+        let initialized = self.core.initialize(exp, keep_init, &names)?;
+        self.start_from(exp, initialized)
+    }
+
+    /// Starts a run of `exp` from its consistent start.
+    fn start_from(&mut self, exp: &Experiment, start: Initialized) -> Result<Session, Box<Failure>> {
+        let (ns, n) = (self.core.ns, self.core.n);
+        let Initialized { values, mut y0, mut yp0 } = start;
+        let objects = self.core.objects.clone();
         // The recorded columns, and the output program that computes them
         // (with the bounded variables and the asserts, which are checked).
         let wanted: Option<rustc_hash::FxHashSet<&str>> =
@@ -874,7 +767,8 @@ impl<'m> Simulator<'m> {
         let mut columns = Vec::new();
         let mut recorded_vars = Vec::new();
         // States alone are as accurate interpolated as at IDA's steps.
-        let mut reads_solved = self.asserts_read_solved || self.checks.bounded.iter().any(|b| self.solved[b.output]);
+        let checks = self.core.checks.clone();
+        let mut reads_solved = self.asserts_read_solved || checks.bounded.iter().any(|b| self.solved[b.output]);
         for (((name, c), v), solved) in self.outputs.iter().zip(self.output_vars.iter()).zip(&self.solved) {
             if wanted.as_ref().is_some_and(|w| !w.contains(name.as_str())) {
                 continue;
@@ -884,40 +778,22 @@ impl<'m> Simulator<'m> {
             columns.push(c.clone());
             recorded_vars.push(*v);
         }
-        let bounded: Vec<Column> = self.checks.bounded.iter().map(|b| self.outputs[b.output].1.clone()).collect();
+        let bounded: Vec<Column> = checks.bounded.iter().map(|b| self.outputs[b.output].1.clone()).collect();
         let shown: Vec<u32> = columns
             .iter()
             .chain(&bounded)
             .filter_map(|c| if let Column::Reg(r, _) = c { Some(*r) } else { None })
             .chain(self.assert_regs.iter().copied())
             .collect();
-        // Values that break their bounds or asserts fail before any work.
-        if let Err(error) = self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start) {
-            return Err(Box::new(Failure { partial: Results::with_names(names), error }));
-        }
-        // Consistent start: the initialization system (fixed starts, initial
-        // equations, the DAE itself) solved block by block — before the
-        // integration's tape is made, so that the initialization's tape is
-        // gone by then (on a large model the two are the run's peak).
         let hybrid = !self.events.is_empty();
+        // A hybrid model without unknowns integrates one placeholder.
         let placeholder = n == 0 && hybrid;
-        let mut y0 = vec![0.0; n + placeholder as usize];
-        let mut yp0 = vec![0.0; n + placeholder as usize];
-        let run = RunModel { model: self.model, sys: &self.sys, values: &values };
-        // (`init` is `None` only after `start_once`, which consumed the
-        // simulator.)
-        let solved = if keep_init {
-            let init = self.init.as_ref().expect("a simulator started once is consumed");
-            init.solve(run, &given.start, exp.start, &mut y0, &mut yp0)
-        } else {
-            let init = self.init.take().expect("a simulator started once is consumed");
-            init.solve_once(run, &given.start, exp.start, &mut y0, &mut yp0)
-        };
-        if let Err(error) = solved {
-            return Err(Box::new(Failure { partial: Results::with_names(names), error }));
+        if placeholder {
+            y0.push(0.0);
+            yp0.push(0.0);
         }
         let mut groups = vec![self.template.group(RESIDUALS).to_vec(), self.template.group(JACOBIAN).to_vec(), shown];
-        let inputs = Inputs::of(self.model, &values);
+        let inputs = Inputs::of(self.core.model, &values);
         let mut live = Inputs::vars(&inputs);
         let tape = if hybrid {
             groups.push(self.template.group(events::EVENTS).to_vec());
@@ -943,13 +819,13 @@ impl<'m> Simulator<'m> {
         };
         let fail =
             |error: RunError, names: Vec<String>| Box::new(Failure { partial: Results::with_names(names), error });
-        let watch = Watch::new(ns, &self.checks);
+        let watch = Watch::new(ns, &checks);
         let context = Context {
             unknown_names: self.unknown_names.clone(),
             recorded_vars,
             bounded,
             places: self.places.clone(),
-            checks: self.checks.clone(),
+            checks,
             assert_regs: self.assert_regs.clone(),
             outputs: self.outputs.clone(),
             output_vars: self.output_vars.clone(),
@@ -963,7 +839,7 @@ impl<'m> Simulator<'m> {
         let plan = self.events.clone();
         let discrete = EventState::new(&plan, exp.log_events);
         let relation_texts = if exp.log_events && self.relation_texts.is_empty() {
-            Arc::new(relation_texts(&self.template, &self.sys))
+            Arc::new(relation_texts(&self.template, &self.core.sys))
         } else {
             self.relation_texts.clone()
         };
@@ -1055,6 +931,238 @@ impl<'m> Simulator<'m> {
         }
         ida.set_stop_time(exp.stop);
         Ok(session(Engine::Integrated(Box::new(ida)), inputs, names))
+    }
+}
+
+impl Core<'_> {
+    /// The run's values: parameters (overrides applied, bindings evaluated
+    /// again) and start values; and per flat variable the value a tape
+    /// loads for it (a parameter's value, else its start value).
+    fn values(&mut self, exp: &Experiment) -> Result<(crate::parameters::Values, Vec<f64>), RunError> {
+        let objects = self.objects(exp.start)?;
+        Ok(run_values(self.model, &mut self.sys, exp, objects.as_deref()))
+    }
+
+    /// The model's external objects, made on first use; an error when its
+    /// C code could not be built or loaded, or a constructor failed (E0510).
+    fn objects(&mut self, start: f64) -> Result<Option<Arc<crate::external::Objects>>, RunError> {
+        if let Err(e) = &self.external {
+            return Err(external_error(e, start));
+        }
+        if self.objects.is_none() && !self.model.objects.is_empty() {
+            let made = crate::external::Objects::construct(&self.sys.pool.functions, &self.model.objects)
+                .map_err(|e| RunError::new(report::EXTERNAL, start, e.message))?;
+            self.objects = Some(Arc::new(made));
+        }
+        Ok(self.objects.clone())
+    }
+
+    /// The consistent start of `exp`: its times checked, the run's values,
+    /// the parameters checked against their bounds and asserts (E0308),
+    /// then the initialization system (fixed starts, initial equations,
+    /// the DAE itself) solved block by block. `keep_init`: keep the plan
+    /// for another run; else its tape is made runnable in place and the
+    /// plan dropped once it has solved. A failure's partial results have
+    /// the columns `names()` gives.
+    fn initialize(
+        &mut self,
+        exp: &Experiment,
+        keep_init: bool,
+        names: &dyn Fn() -> Vec<String>,
+    ) -> Result<Initialized, Box<Failure>> {
+        if let Err(why) = check_times(exp) {
+            return Err(Box::new(Failure {
+                partial: Results::default(),
+                error: RunError::new(report::SOLVER, exp.start, why.to_string()),
+            }));
+        }
+        let (given, values) =
+            self.values(exp).map_err(|error| Box::new(Failure { partial: Results::default(), error }))?;
+        let fail = |error: RunError| Box::new(Failure { partial: Results::with_names(names()), error });
+        // Values that break their bounds or asserts fail before any work.
+        self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start).map_err(fail)?;
+        let (mut y0, mut yp0) = (vec![0.0; self.n], vec![0.0; self.n]);
+        let run = RunModel { model: self.model, sys: &self.sys, values: &values };
+        // (`init` is `None` only after a start made once, which consumed
+        // the simulator.)
+        let solved = if keep_init {
+            let init = self.init.as_ref().expect("a simulator started once is consumed");
+            init.solve(run, &given.start, exp.start, &mut y0, &mut yp0)
+        } else {
+            let init = self.init.take().expect("a simulator started once is consumed");
+            init.solve_once(run, &given.start, exp.start, &mut y0, &mut yp0)
+        };
+        solved.map_err(fail)?;
+        Ok(Initialized { values, y0, yp0 })
+    }
+}
+
+/// The names of the columns `exp` records, of `all`, in order.
+fn recorded_names<'n>(all: impl Iterator<Item = &'n str>, exp: &Experiment) -> Vec<String> {
+    match &exp.variables {
+        None => all.map(String::from).collect(),
+        Some(wanted) => {
+            let wanted: rustc_hash::FxHashSet<&str> = wanted.iter().map(|s| s.as_str()).collect();
+            all.filter(|n| wanted.contains(n)).map(String::from).collect()
+        }
+    }
+}
+
+impl<'m> Lowering<'m> {
+    /// The first half of the lowering of `sys` (compiled from `model`).
+    fn new(model: &'m FlatModel, mut sys: ReducedSystem) -> Lowering<'m> {
+        // Before the tapes copy the function table: they call through it.
+        let external = crate::external::attach(&mut sys.pool.functions);
+        let ns = sys.states.len();
+        let n = ns + sys.algebraic.len();
+        let positions = sys.positions();
+        let residuals: Vec<ExprId> = sys.equations.iter().map(|e| e.residual).collect();
+        // The analytic Jacobian, symbolically: ∂F/∂y and ∂F/∂y'. (The
+        // vectors here are sized before they are filled: grown by
+        // doubling, a large model's were up to twice their length, at the
+        // lowering's memory peak.)
+        let mut jacobian = Vec::with_capacity(sys.jacobian.len());
+        let (mut wrt, mut at) = (Vec::new(), Vec::new());
+        for (row, &r) in residuals.iter().enumerate() {
+            wrt.clear();
+            at.clear();
+            for s in sys.pool.symbols(r) {
+                let position = positions.get(s);
+                let Some(c) = position.column(ns) else { continue };
+                wrt.push(s);
+                at.push((c, matches!(position, SymbolPosition::Derivative(_))));
+            }
+            for (d, &(c, yp)) in sys.pool.partials(r, &wrt).into_iter().zip(&at) {
+                if sys.pool.as_const(d) != Some(0.0) {
+                    jacobian.push((row, c, d, yp));
+                }
+            }
+        }
+        // Output columns: every variable that is not a parameter.
+        let at_most = sys.outputs.iter().filter(|o| !matches!(o, Output::Parameter(_))).count();
+        let mut columns = Vec::with_capacity(at_most);
+        let mut output_vars = Vec::with_capacity(at_most);
+        let mut shown = Vec::with_capacity(at_most);
+        let held = held_columns(&mut sys);
+        for (i, out) in sys.outputs.iter().enumerate() {
+            match (out, held[i].clone().or_else(|| resolve(&sys.outputs, i, ns))) {
+                (Output::Parameter(_), _) | (_, None) => continue,
+                (_, Some(c)) => {
+                    if let Column::Expr(e, _) = c {
+                        shown.push(e);
+                    }
+                    columns.push((sys.names[i].clone(), c));
+                    output_vars.push(VarId(i as u32));
+                }
+            }
+        }
+        let checks = Checks::new(model, &mut sys, &output_vars);
+        shown.extend(checks.asserts.iter().map(|a| a.condition));
+        // Which outputs (and asserts) read an algebraic unknown or a
+        // derivative: only those need the values solved at output times.
+        let reads_solved = |pool: &vib_compiler::ExprPool, e: ExprId| {
+            pool.symbols(e)
+                .iter()
+                .any(|s| matches!(positions.get(*s), SymbolPosition::Derivative(_) | SymbolPosition::Algebraic(_)))
+        };
+        let solved: Vec<bool> = columns
+            .iter()
+            .map(|(_, c)| match c {
+                Column::Y(k, _) => *k >= ns,
+                Column::Expr(e, _) => reads_solved(&sys.pool, *e),
+                Column::Reg(..) => true,
+            })
+            .collect();
+        let asserts_read_solved = checks.asserts.iter().any(|a| reads_solved(&sys.pool, a.condition));
+        let tracked = tracked_variables(model, &sys, &held);
+        // A column per flat variable: not kept to the initialization
+        // plan below, where a large model's lowering peaks.
+        drop(held);
+        let event_roots = EventPlan::roots(&sys, &tracked.iter().map(|(v, c, _)| (*v, c.clone())).collect::<Vec<_>>());
+        // The initialization's plan before the integration's tape: each is
+        // made with only the other's finished form alive, not its
+        // transients (on a large model, the lowering's memory peak).
+        let init = crate::solve::init::InitPlan::new(&mut sys, &|s: Sym| source(&positions, ns, s));
+        let core = Core { model, sys, ns, n, checks: Arc::new(checks), init: Some(init), external, objects: None };
+        Lowering {
+            core,
+            residuals,
+            jacobian,
+            columns,
+            output_vars,
+            shown,
+            solved,
+            asserts_read_solved,
+            tracked,
+            event_roots,
+        }
+    }
+
+    /// The second half of [`Simulator::new`]: the integration's tape, and
+    /// what is made from it.
+    fn finish(self) -> Simulator<'m> {
+        let Lowering {
+            core,
+            residuals,
+            jacobian,
+            columns,
+            output_vars,
+            shown,
+            solved,
+            asserts_read_solved,
+            tracked,
+            event_roots,
+        } = self;
+        let (model, sys, ns, checks) = (core.model, &core.sys, core.ns, &core.checks);
+        let positions = sys.positions();
+        let source = |s: Sym| source(&positions, ns, s);
+        let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
+        let mut template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
+        let whole =
+            |v: VarId| !matches!(model.var(v).ty, vib_compiler::ScalarType::Real | vib_compiler::ScalarType::String);
+        let events = Arc::new(EventPlan::lower(sys, &template, tracked, whole));
+        // The relations' text, for the event log and errors of hybrid
+        // models (a continuous model's run makes them only when it logs
+        // its events: no start-up work otherwise).
+        let relation_texts = Arc::new(if events.is_empty() { Vec::new() } else { relation_texts(&template, sys) });
+        let outputs: Vec<(String, Column)> = columns
+            .into_iter()
+            .map(|(name, c)| match c {
+                Column::Expr(e, sign) => (name, Column::Reg(template.slot(e), sign)),
+                c => (name, c),
+            })
+            .collect();
+        let assert_regs = checks.asserts.iter().map(|a| template.slot(a.condition)).collect();
+        let residual_regs = residuals.iter().map(|e| template.slot(*e)).collect();
+        let jacobian: Vec<(usize, usize, u32, bool)> =
+            jacobian.into_iter().map(|(r, c, e, yp)| (r, c, template.slot(e), yp)).collect();
+        // Calls only `when` bodies read run when their branch fires.
+        let (body, mut others) = events.registers();
+        others.extend(residuals.iter().chain(&derivatives).chain(&shown).map(|e| template.slot(*e)));
+        others.extend(checks.asserts.iter().map(|a| template.slot(a.condition)));
+        template.defer_when_calls(&body, &others);
+        let unknown_names = sys.states.iter().chain(sys.algebraic.iter()).map(|s| sys.sym_name(*s)).collect();
+        let matching = sys.matching();
+        let nominals = unknown_nominals(model, sys);
+        let places = Arc::new(Places::new(sys));
+        let (outputs, output_vars) = (Arc::new(outputs), Arc::new(output_vars));
+        Simulator {
+            core,
+            solved,
+            asserts_read_solved,
+            template,
+            residual_regs,
+            jacobian,
+            outputs,
+            output_vars,
+            matching,
+            unknown_names,
+            nominals,
+            places,
+            assert_regs,
+            events,
+            relation_texts,
+        }
     }
 }
 
@@ -1224,7 +1332,14 @@ pub fn run_once(
     progress: &mut dyn FnMut(f64),
     stream: Option<&mut dyn FnMut(&mut Results)>,
 ) -> Result<Results, Box<Failure>> {
-    let session = Simulator::new(&model, sys).start_once(exp)?;
+    // The consistent start is solved, and the initialization plan
+    // dropped, before the integration's tape is made.
+    let mut lowering = Lowering::new(&model, sys);
+    let names = || recorded_names(lowering.columns.iter().map(|(n, _)| n.as_str()), exp);
+    let initialized = lowering.core.initialize(exp, false, &names)?;
+    let mut simulator = lowering.finish();
+    let session = simulator.start_from(exp, initialized)?;
+    drop(simulator);
     drop(model);
     session.run_to_end(exp, progress, stream)
 }
@@ -1253,7 +1368,7 @@ impl Simulator<'_> {
     /// What [`crate::exchange::Exchange`] evaluates.
     pub(crate) fn lowered(&self) -> Lowered<'_> {
         Lowered {
-            ns: self.ns,
+            ns: self.core.ns,
             template: &self.template,
             residuals: &self.residual_regs,
             jacobian: &self.jacobian,
@@ -1261,7 +1376,7 @@ impl Simulator<'_> {
             outputs: &self.outputs,
             unknown_names: &self.unknown_names,
             nominals: &self.nominals,
-            model: self.model,
+            model: self.core.model,
         }
     }
 }
