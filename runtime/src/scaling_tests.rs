@@ -226,8 +226,8 @@ fn a_streamed_run_does_not_grow_with_its_output() {
 
 /// `run_once` (what `vibc run` does) drops the compiled model before it
 /// integrates: while the chain (N = 2,000) integrates, the bytes in use
-/// are a small part of the peak of reducing and lowering it, and a few
-/// hundred bytes per IDA unknown above what the integration itself holds
+/// are fewer than the flat model's alone (which, kept, would be under
+/// them), and a few kilobytes per IDA unknown
 /// — and the run is the run a `Simulator` makes, to the bit. (The bytes
 /// counted are Rust's: SUNDIALS allocates its vectors with `malloc`, the
 /// same in both.)
@@ -244,6 +244,7 @@ fn a_single_run_integrates_without_the_compiled_model() {
     // Made on this thread (the compiler's thread made `compiled`), so that
     // its bytes and their freeing are counted here.
     let model = compiled.clone();
+    let model_bytes = (CURRENT.with(|c| c.get()) - base) as f64;
     let sys = reduce(&model);
     let unknowns = (sys.states.len() + sys.algebraic.len()) as f64;
     let mut during = Vec::new();
@@ -256,7 +257,10 @@ fn a_single_run_integrates_without_the_compiled_model() {
         peak / 1e6,
         integrating / unknowns
     );
-    assert!(integrating < 0.25 * peak, "{integrating} B in use while integrating, {peak} B at the peak");
+    assert!(
+        integrating < model_bytes,
+        "{integrating} B in use while integrating, the flat model {model_bytes} B (the peak {peak} B)"
+    );
     let bits = |r: &crate::Results| r.rows().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!((once.times.len(), bits(&once)), (whole.times.len(), bits(&whole)));
 }
@@ -337,32 +341,36 @@ fn the_flat_equations_are_freed_before_the_reduction_peaks() {
     assert_eq!(json(&without), json(&with_equations));
 }
 
-/// `vibc run`'s memory peaks in the front end, not in the reduction: the
-/// chain's reduction (N = 2,000, dropping the flat equations as `vibc run`
-/// does), on top of the flat model it reads, stays below the peak of
-/// compiling that model. (Before the reduction dropped the matching, the
-/// sort and index reduction's structures ahead of the initialization, and
-/// the initialization took the DAE's equations instead of copying them,
-/// it peaked above: 43.5 MB against the front end's 42.0 on 2026-12-25,
-/// 31.9 against 39.1 after.)
+/// Issue 20's aim for `vibc flatten --stage reduced`: at most a kilobyte
+/// per flat equation at the memory peak. The 10,000-mass chain (140,006
+/// flat equations), compiled and reduced as that command does (the flat
+/// equations dropped before the reduction's peak), peaks at under 1,024
+/// bytes per flat equation in the front end and in the reduction (on top
+/// of the flat model it reads). On 2026-12-25 it was 1,389 B (the front
+/// end's peak, with every node's path and attribute modifiers alive) before
+/// the ninth steps of the issue; the reduction is the peak now.
 #[test]
-fn the_reduction_peaks_below_the_front_end() {
-    let (front_end, model_bytes, reduction, states) = counted_with_the_compiler(|| {
+fn flattening_to_the_reduced_system_peaks_within_a_kibibyte_per_flat_equation() {
+    let (front_end, model_bytes, reduction, flat_equations) = counted_with_the_compiler(|| {
         let base = start_peak();
-        let mut model = mass_chain(2_000);
+        let mut model = mass_chain(10_000);
         let front_end = peak_since(base);
         let model_bytes = (CURRENT.with(|c| c.get()) - base) as f64;
+        let flat_equations = model.equations.len();
         let at = start_peak();
         let sys = vib_compiler::reduce_model_dropping_equations(&mut model, &mut Vec::new()).expect("reduces");
-        (front_end, model_bytes, model_bytes + peak_since(at), sys.states.len())
+        assert_eq!(sys.states.len(), 20_000);
+        (front_end, model_bytes, model_bytes + peak_since(at), flat_equations as f64)
     });
     eprintln!(
-        "N = 2,000: front end peak {:.1} MB, leaving the flat model ({:.1} MB); the reduction peaks at {:.1} MB",
-        front_end / 1e6,
-        model_bytes / 1e6,
-        reduction / 1e6
+        "N = 10,000 peaks per flat equation: the front end {:.0} B, the reduction {:.0} B (with the flat model, {:.1} MB)",
+        front_end / flat_equations,
+        reduction / flat_equations,
+        model_bytes / 1e6
     );
-    assert_eq!(states, 4_000);
+    assert_eq!(flat_equations, 140_006.0);
     assert!(model_bytes > 0.0, "the flat model's bytes are counted on this thread");
-    assert!(reduction < front_end, "reduction {reduction} B against the front end's {front_end} B");
+    for (stage, peak) in [("the front end", front_end), ("the reduction", reduction)] {
+        assert!(peak < 1024.0 * flat_equations, "{stage} peaks at {:.0} B per flat equation", peak / flat_equations);
+    }
 }
