@@ -1520,6 +1520,44 @@ end M;
     assert!(!m.variables.iter().any(|v| v.name.starts_with("sink.extra")), "extra is absent: where = here");
 }
 
+/// An instance-tree node is 160 bytes (it was 224): a scalar's attribute
+/// modifiers are a list, not a modification with a binding of its own,
+/// and no node keeps its full path (`instantiate::path` derives it). The
+/// 10,000-mass chain has 250,000 nodes. The path derived is the one a
+/// flat variable is named by, through arrays of components and of arrays.
+#[test]
+fn instance_nodes_stay_small_and_derive_their_paths() {
+    assert_eq!(std::mem::size_of::<crate::instantiate::Instance>(), 160);
+    let m = flat(
+        "model M
+           model C
+             Real x[2, 2];
+           equation
+             x = [1, 2; 3, 4];
+           end C;
+           C c[2];
+           Real y;
+         equation
+           y = 0;
+         end M;",
+    );
+    let names: Vec<&str> = m.variables.iter().map(|v| v.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "c[1].x[1,1]",
+            "c[1].x[1,2]",
+            "c[1].x[2,1]",
+            "c[1].x[2,2]",
+            "c[2].x[1,1]",
+            "c[2].x[1,2]",
+            "c[2].x[2,1]",
+            "c[2].x[2,2]",
+            "y"
+        ]
+    );
+}
+
 /// A flat variable is 152 bytes (it was 256): the attributes few
 /// variables set (`displayUnit`, `min`, `max`, `nominal`) live out of line,
 /// and only on the variables that set one; bindings and start expressions
