@@ -1101,31 +1101,22 @@ impl<'m> Lowering<'m> {
     /// The second half of [`Simulator::new`]: the integration's tape, and
     /// what is made from it.
     fn finish(self) -> Simulator<'m> {
-        let Lowering {
-            core,
-            residuals,
-            jacobian,
-            columns,
-            output_vars,
-            shown,
-            solved,
-            asserts_read_solved,
-            tracked,
-            event_roots,
-        } = self;
+        let core = self.core;
         let (model, sys, ns, checks) = (core.model, &core.sys, core.ns, &core.checks);
+        let (residuals, shown) = (&self.residuals, &self.shown);
         let positions = sys.positions();
         let source = |s: Sym| source(&positions, ns, s);
-        let derivatives: Vec<ExprId> = jacobian.iter().map(|j| j.2).collect();
-        let mut template = Tape::template(&sys.pool, &[&residuals, &derivatives, &shown, &event_roots], &source);
+        let derivatives: Vec<ExprId> = self.jacobian.iter().map(|j| j.2).collect();
+        let mut template = Tape::template(&sys.pool, &[residuals, &derivatives, shown, &self.event_roots], &source);
         let whole =
             |v: VarId| !matches!(model.var(v).ty, vib_compiler::ScalarType::Real | vib_compiler::ScalarType::String);
-        let events = Arc::new(EventPlan::lower(sys, &template, tracked, whole));
+        let events = Arc::new(EventPlan::lower(sys, &template, self.tracked, whole));
         // The relations' text, for the event log and errors of hybrid
         // models (a continuous model's run makes them only when it logs
         // its events: no start-up work otherwise).
         let relation_texts = Arc::new(if events.is_empty() { Vec::new() } else { relation_texts(&template, sys) });
-        let outputs: Vec<(String, Column)> = columns
+        let outputs: Vec<(String, Column)> = self
+            .columns
             .into_iter()
             .map(|(name, c)| match c {
                 Column::Expr(e, sign) => (name, Column::Reg(template.slot(e), sign)),
@@ -1135,21 +1126,21 @@ impl<'m> Lowering<'m> {
         let assert_regs = checks.asserts.iter().map(|a| template.slot(a.condition)).collect();
         let residual_regs = residuals.iter().map(|e| template.slot(*e)).collect();
         let jacobian: Vec<(usize, usize, u32, bool)> =
-            jacobian.into_iter().map(|(r, c, e, yp)| (r, c, template.slot(e), yp)).collect();
+            self.jacobian.into_iter().map(|(r, c, e, yp)| (r, c, template.slot(e), yp)).collect();
         // Calls only `when` bodies read run when their branch fires.
         let (body, mut others) = events.registers();
-        others.extend(residuals.iter().chain(&derivatives).chain(&shown).map(|e| template.slot(*e)));
+        others.extend(residuals.iter().chain(&derivatives).chain(shown).map(|e| template.slot(*e)));
         others.extend(checks.asserts.iter().map(|a| template.slot(a.condition)));
         template.defer_when_calls(&body, &others);
         let unknown_names = sys.states.iter().chain(sys.algebraic.iter()).map(|s| sys.sym_name(*s)).collect();
         let matching = sys.matching();
         let nominals = unknown_nominals(model, sys);
         let places = Arc::new(Places::new(sys));
-        let (outputs, output_vars) = (Arc::new(outputs), Arc::new(output_vars));
+        let (outputs, output_vars) = (Arc::new(outputs), Arc::new(self.output_vars));
         Simulator {
             core,
-            solved,
-            asserts_read_solved,
+            solved: self.solved,
+            asserts_read_solved: self.asserts_read_solved,
             template,
             residual_regs,
             jacobian,
