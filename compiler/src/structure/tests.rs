@@ -473,11 +473,10 @@ fn the_initialization_is_over_the_integration_unknowns() {
             assert!(integrated.contains(u), "`{}` is neither integrated nor observed", m.var(u.var).name);
         }
     }
-    let accelerations: Vec<String> = (1..=n).map(|i| format!("m[{i}].a")).collect();
+    let mut accelerations: Vec<String> = (1..=n).map(|i| format!("m[{i}].a")).collect();
     kept_observed.sort();
-    let mut expected = accelerations.clone();
-    expected.sort();
-    assert_eq!(kept_observed, expected);
+    accelerations.sort();
+    assert_eq!(kept_observed, accelerations);
     assert_eq!(init.unknowns.len(), 2 * r.states.len() + r.algebraic.len() + n);
     assert_eq!(init.equations.len(), init.unknowns.len());
     // The conditions after the system's own equations and the kept

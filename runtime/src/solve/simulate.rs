@@ -611,12 +611,11 @@ struct Core<'m> {
     objects: Option<Arc<crate::external::Objects>>,
 }
 
-/// A consistent start of a run: per flat variable the value a tape loads
-/// for it, and IDA's y and y′.
-struct Initialized {
-    values: Vec<f64>,
-    y0: Vec<f64>,
-    yp0: Vec<f64>,
+/// How a start uses the initialization plan: kept for more runs, or used
+/// once (its tape made runnable in place, the plan dropped once solved).
+enum PlanUse<'p> {
+    Kept(&'p crate::solve::init::InitPlan),
+    Once(Box<crate::solve::init::InitPlan>),
 }
 
 /// The first half of [`Simulator::new`]: every expression the tapes
@@ -660,7 +659,7 @@ impl<'m> Simulator<'m> {
         let core = &mut self.core;
         let given = core.values(exp)?;
         let init = core.init.as_ref().expect("a simulator started once is consumed");
-        solve_initial_point(core.model, &core.sys, (init, &core.checks), exp, given)
+        solve_initial_point(core.model, &core.sys, (PlanUse::Kept(init), &core.checks), exp, given)
     }
 
     /// The absolute tolerance of each unknown of the integrator (states,
@@ -755,9 +754,9 @@ impl<'m> Simulator<'m> {
     }
 
     /// Starts a run of `exp` from its consistent start.
-    fn start_from(&mut self, exp: &Experiment, start: Initialized) -> Result<Session, Box<Failure>> {
+    fn start_from(&mut self, exp: &Experiment, start: InitialPoint) -> Result<Session, Box<Failure>> {
         let (ns, n) = (self.core.ns, self.core.n);
-        let Initialized { values, mut y0, mut yp0 } = start;
+        let (values, mut y0, mut yp0) = start;
         let objects = self.core.objects.clone();
         // The recorded columns, and the output program that computes them
         // (with the bounded variables and the asserts, which are checked).
@@ -969,31 +968,24 @@ impl Core<'_> {
         exp: &Experiment,
         keep_init: bool,
         names: &dyn Fn() -> Vec<String>,
-    ) -> Result<Initialized, Box<Failure>> {
+    ) -> Result<InitialPoint, Box<Failure>> {
         if let Err(why) = check_times(exp) {
             return Err(Box::new(Failure {
                 partial: Results::default(),
                 error: RunError::new(report::SOLVER, exp.start, why.to_string()),
             }));
         }
-        let (given, values) =
-            self.values(exp).map_err(|error| Box::new(Failure { partial: Results::default(), error }))?;
-        let fail = |error: RunError| Box::new(Failure { partial: Results::with_names(names()), error });
-        // Values that break their bounds or asserts fail before any work.
-        self.checks.parameters(self.model, &self.sys.pool, &given.value, exp.start).map_err(fail)?;
-        let (mut y0, mut yp0) = (vec![0.0; self.n], vec![0.0; self.n]);
-        let run = RunModel { model: self.model, sys: &self.sys, values: &values };
+        let given = self.values(exp).map_err(|error| Box::new(Failure { partial: Results::default(), error }))?;
         // (`init` is `None` only after a start made once, which consumed
         // the simulator.)
-        let solved = if keep_init {
-            let init = self.init.as_ref().expect("a simulator started once is consumed");
-            init.solve(run, &given.start, exp.start, &mut y0, &mut yp0)
+        const CONSUMED: &str = "a simulator started once is consumed";
+        let plan = if keep_init {
+            PlanUse::Kept(self.init.as_ref().expect(CONSUMED))
         } else {
-            let init = self.init.take().expect("a simulator started once is consumed");
-            init.solve_once(run, &given.start, exp.start, &mut y0, &mut yp0)
+            PlanUse::Once(Box::new(self.init.take().expect(CONSUMED)))
         };
-        solved.map_err(fail)?;
-        Ok(Initialized { values, y0, yp0 })
+        solve_initial_point(self.model, &self.sys, (plan, &self.checks), exp, given)
+            .map_err(|error| Box::new(Failure { partial: Results::with_names(names()), error }))
     }
 }
 
@@ -1398,7 +1390,7 @@ pub fn initial_point_only(
     let checks = Checks::new(model, sys, &[]);
     let init = crate::solve::init::InitPlan::new(sys, &|s| source(&positions, ns, s));
     let given = run_values(model, sys, exp, None);
-    Some(solve_initial_point(model, sys, (&init, &checks), exp, given))
+    Some(solve_initial_point(model, sys, (PlanUse::Kept(&init), &checks), exp, given))
 }
 
 /// Where the tapes read a symbol from: IDA's y and y′, a variable's value
@@ -1439,18 +1431,24 @@ fn run_values(
     (given, values)
 }
 
-/// The parameter values checked (E0308), then the initialization solved.
+/// The parameter values checked against their bounds and asserts
+/// (E0308), before any work; then the initialization system (fixed
+/// starts, initial equations, the DAE itself) solved block by block.
 fn solve_initial_point(
     model: &FlatModel,
     sys: &ReducedSystem,
-    (init, checks): (&crate::solve::init::InitPlan, &Checks),
+    (init, checks): (PlanUse<'_>, &Checks),
     exp: &Experiment,
     (given, values): (crate::parameters::Values, Vec<f64>),
 ) -> Result<InitialPoint, RunError> {
     checks.parameters(model, &sys.pool, &given.value, exp.start)?;
     let n = sys.states.len() + sys.algebraic.len();
     let (mut y, mut yp) = (vec![0.0; n], vec![0.0; n]);
-    init.solve(RunModel { model, sys, values: &values }, &given.start, exp.start, &mut y, &mut yp)?;
+    let run = RunModel { model, sys, values: &values };
+    match init {
+        PlanUse::Kept(plan) => plan.solve(run, &given.start, exp.start, &mut y, &mut yp)?,
+        PlanUse::Once(plan) => plan.solve_once(run, &given.start, exp.start, &mut y, &mut yp)?,
+    }
     Ok((values, y, yp))
 }
 

@@ -41,11 +41,7 @@ pub(super) fn initialization(
         Vec::with_capacity(system.len() + n_fixed + model.initial_equations.len());
     equations.extend(system.into_iter().map(|e| (e.residual, e.origin)));
     let pool = &mut dae.pool;
-    let mut unknowns: Vec<Sym> = states.to_vec();
-    unknowns.extend(states.iter().map(|s| s.der()));
-    unknowns.extend(algebraic.iter().copied());
-    unknowns.sort();
-    unknowns.dedup();
+    let unknowns = unknowns_of(states, algebraic, &[]);
     let index: HashMap<Sym, usize> = unknowns.iter().enumerate().map(|(i, s)| (*s, i)).collect();
     let n_system = equations.len();
     // `fixed = true` start values, through aliases.
@@ -258,12 +254,8 @@ pub(super) fn over_the_integration(
         return init;
     }
     let by: HashMap<Sym, ExprId> = eliminated.observed.iter().copied().collect();
-    let mut unknowns: Vec<Sym> = states.to_vec();
-    unknowns.extend(states.iter().map(|s| s.der()));
-    unknowns.extend(algebraic.iter().copied());
-    unknowns.extend(eliminated.parametric.iter().map(|(x, _)| *x));
-    unknowns.sort();
-    unknowns.dedup();
+    let kept: Vec<Sym> = eliminated.parametric.iter().map(|(x, _)| *x).collect();
+    let unknowns = unknowns_of(states, algebraic, &kept);
     // Where the value of a kept observed unknown was substituted, the
     // unknown itself again (`(f_a + f_b)/m - der(v)` is `a - der(v)`), so
     // that a zero coefficient is its own equation's singularity, not a
@@ -288,11 +280,21 @@ pub(super) fn over_the_integration(
         out.push((pool.replace_subexpressions(*e, &back), origin_of[x].clone()));
     }
     for (e, origin) in conditions {
-        let reads_observed = pool.symbols(e).iter().any(|s| by.contains_key(s));
-        let e = if reads_observed { pool.substitute_map(e, &by) } else { e };
+        let e = super::observed::substitute(pool, e, &by);
         out.push((pool.replace_subexpressions(e, &back), origin));
     }
     Initialization { unknowns, equations: out, ..init }
+}
+
+/// The initialization's unknowns, sorted: the states, their derivatives,
+/// the algebraic unknowns and `more`.
+fn unknowns_of(states: &[Sym], algebraic: &[Sym], more: &[Sym]) -> Vec<Sym> {
+    let mut unknowns: Vec<Sym> = states.to_vec();
+    unknowns.extend(states.iter().map(|s| s.der()));
+    unknowns.extend(algebraic.iter().chain(more).copied());
+    unknowns.sort();
+    unknowns.dedup();
+    unknowns
 }
 
 /// W0401 for the states given `x = start`. A few names are listed in

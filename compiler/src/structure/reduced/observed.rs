@@ -214,7 +214,7 @@ fn explicit_derivative(
 }
 
 /// `e` with every eliminated unknown replaced by its expression.
-fn substitute(pool: &mut ExprPool, e: ExprId, by: &HashMap<Sym, ExprId>) -> ExprId {
+pub(super) fn substitute(pool: &mut ExprPool, e: ExprId, by: &HashMap<Sym, ExprId>) -> ExprId {
     if by.is_empty() || !pool.symbols(e).iter().any(|s| by.contains_key(s)) {
         return e;
     }
